@@ -1,0 +1,46 @@
+"""``ewr``: one console script, subcommands dispatched lazily so each loads only what it needs."""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+# subcommand -> (module, function, one-line help); the function takes argv (list[str]) and returns an exit code
+COMMANDS: dict[str, tuple[str, str, str]] = {
+    "mission": ("agent.mission_cli", "main", "fly one delivery scenario in fast simulated time under a real wind log (main job)"),
+    "wind": ("sim_bridge.windlog_cli", "main", "wind-log tools: 'ewr wind inspect PATH [--json]'"),
+    "bench": ("bench.cli", "main", "benchmarks: 'ewr bench planning|sim [--json PATH]'"),
+    "graph": ("agent.graph_cli", "main", "export a scenario's energy graph (GraphML / JSON)"),
+}
+
+
+def _usage() -> str:
+    lines = ["usage: ewr <command> [options]", "", "commands:"]
+    lines += [f"  {name:<10} {help_}" for name, (_, _, help_) in COMMANDS.items()]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(_usage())
+        return 0 if argv else 2
+    name, rest = argv[0], argv[1:]
+    if name not in COMMANDS:
+        print(f"ewr: unknown command '{name}'\n\n{_usage()}", file=sys.stderr)
+        return 2
+    mod_name, func, _ = COMMANDS[name]
+    from agent.errors import EwrError
+
+    try:
+        return int(getattr(importlib.import_module(mod_name), func)(rest) or 0)
+    except EwrError as exc:
+        print(f"ewr {name}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"ewr {name}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,160 @@
+"""Edge energy, its wind sensitivity, the uncertainty penalty and the adaptive margin.
+
+Power model (Liu, Sengupta and Kurzhanskiy, "A power consumption model for multi-rotor small
+unmanned aircraft systems", ICUAS 2017), with its published fitted coefficients:
+
+    P_liu(V, m) = (c1 + c2) [(m g - c5 (V cos a)^2)^2 + (c4 V^2)^2]^(3/4) + c4 V^3,   c1 = k1 / k2
+
+which gives ~175 W at 12 m/s for a 1.5 kg airframe and ~350 W with 1 kg of payload. The planner
+uses a calibrated simplification of it, the paper's eq. (edge_energy):
+
+    E_t(e) = l / V_G * (P_0 + P_par + P_perp + P_load)
+
+- P_0: nominal cruise power (paper: 180 W); the model is scaled by s = P_0 / P_liu(V_A, m_body).
+- P_load = s (P_liu(V_A, m_body + m_load) - P_liu(V_A, m_body)).
+- P_par, P_perp: at constant airspeed the steady power is the same in any wind; what wind adds is
+  the power of riding out its turbulence. Taking the expected value of P over zero-mean air-speed
+  fluctuations of intensity I |W_par| along and I |W_perp| across the track (second-order Taylor
+  expansion of P(|V_air|) at V_A) gives
+      P_par  = 1/2 s P''(V_A) (I W_par)^2,     P_perp = 1/2 s max(P'(V_A) / V_A, 0) (I W_perp)^2
+  (the across-track curvature of |V_air| is 1 / V_A). I follows MIL-F-8785C low-altitude turbulence.
+
+Wind sensitivity: ``grad_E`` is dE/dW analytically; ``lipschitz_bound`` bounds |grad_E| over the
+whole ball |W - W_hat| <= eps_W, so dE_W = L_E eps_W (paper eq. wind_energy_error_bound) bounds
+|E(W) - E(W_hat)| for every W in the ball (mean-value theorem on a convex set). Where the ball
+touches an unflyable wind (crosswind >= V_A or zero ground speed) L_E is infinite.
+
+sigma_E = |grad_E(W_hat)| sigma_W with sigma_W = eps_W / k (k from the chi-square confidence).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from agent.core.params import ModelParams, PowerModelParams
+from agent.core.wind import decompose, ground_speed_m_s
+
+WH_PER_J = 1.0 / 3600.0
+
+
+def liu_power_w(v_air_m_s, mass_kg, p: PowerModelParams | None = None):
+    """Electrical power (W) of a multirotor at air-relative speed ``v_air_m_s`` and total mass ``mass_kg``."""
+    p = p or PowerModelParams()
+    v = np.asarray(v_air_m_s, dtype=float)
+    m = np.asarray(mass_kg, dtype=float)
+    c1 = p.k1 / p.k2
+    vc = v * math.cos(math.radians(p.pitch_deg))
+    thrust_term = np.square(m * p.gravity_m_s2 - p.c5 * vc * vc) + np.square(p.c4 * v * v)
+    out = (c1 + p.c2) * thrust_term ** 0.75 + p.c4 * v ** 3
+    return float(out) if out.ndim == 0 else out
+
+
+@dataclasses.dataclass(frozen=True)
+class PowerTerms:
+    """Per-payload constants of the planner's power model: P = p_nominal_w + a_par W_par^2 + a_perp W_perp^2."""
+
+    payload_kg: float
+    p_nominal_w: float      # P_0 + P_load
+    p_load_w: float         # P_load alone
+    a_par_w_per_m2s2: float
+    a_perp_w_per_m2s2: float
+
+
+def power_terms(params: ModelParams, payload_kg: float) -> PowerTerms:
+    """Constants of eq. (edge_energy) for one payload mass (calibrated Liu et al. 2017 model)."""
+    u, pw = params.uav, params.power
+    va, m0 = u.airspeed_m_s, u.body_mass_kg
+    p_body = liu_power_w(va, m0, pw)
+    scale = u.cruise_power_w / p_body if pw.calibrate_to_cruise_power else 1.0
+    p0 = u.cruise_power_w if pw.calibrate_to_cruise_power else p_body
+    m = m0 + payload_kg
+    p_load = scale * (liu_power_w(va, m, pw) - p_body)
+    h = 1e-3 * va
+    p_plus, p_mid, p_minus = (liu_power_w(va + h, m, pw), liu_power_w(va, m, pw), liu_power_w(va - h, m, pw))
+    d1 = (p_plus - p_minus) / (2 * h)
+    d2 = (p_plus - 2 * p_mid + p_minus) / (h * h)
+    i2 = pw.turbulence_intensity ** 2
+    return PowerTerms(
+        payload_kg=float(payload_kg),
+        p_nominal_w=float(p0 + p_load),
+        p_load_w=float(p_load),
+        a_par_w_per_m2s2=float(0.5 * scale * max(d2, 0.0) * i2),
+        a_perp_w_per_m2s2=float(0.5 * scale * max(d1 / va, 0.0) * i2),
+    )
+
+
+def hover_power_w(params: ModelParams, payload_kg: float) -> float:
+    """Power to hover (waiting for the truck), from the same calibrated model at V = 0."""
+    u, pw = params.uav, params.power
+    if u.hover_power_w > 0:
+        return u.hover_power_w * liu_power_w(0.0, u.body_mass_kg + payload_kg, pw) / liu_power_w(0.0, u.body_mass_kg, pw)
+    p_body = liu_power_w(u.airspeed_m_s, u.body_mass_kg, pw)
+    scale = u.cruise_power_w / p_body if pw.calibrate_to_cruise_power else 1.0
+    return float(scale * liu_power_w(0.0, u.body_mass_kg + payload_kg, pw))
+
+
+@dataclasses.dataclass
+class EdgeEnergy:
+    """Vectorized outputs of eq. (edge_energy) and its sensitivity, one entry per edge."""
+
+    energy_wh: np.ndarray          # E_t(e); inf where the edge is not flyable at the estimate
+    ground_speed_m_s: np.ndarray   # V_G at the estimate (NaN where no crab solution)
+    grad_norm_wh_per_m_s: np.ndarray  # |dE/dW| at the estimate
+    lipschitz_wh_per_m_s: np.ndarray  # L_E over the eps_W ball; inf where the ball is not flyable
+    w_par_m_s: np.ndarray
+    w_perp_m_s: np.ndarray
+
+
+def edge_energy(length_m: np.ndarray, unit_ne: np.ndarray, wind_ne_m_s: np.ndarray, eps_m_s: np.ndarray,
+                terms: PowerTerms, airspeed_m_s: float, min_ground_speed_m_s: float) -> EdgeEnergy:
+    """E_t(e) = l / V_G (P_0 + P_par + P_perp + P_load) with dE/dW and the Lipschitz bound L_E (eq. 11)."""
+    length = np.asarray(length_m, dtype=float)
+    eps = np.broadcast_to(np.asarray(eps_m_s, dtype=float), length.shape)
+    w_par, w_perp = decompose(wind_ne_m_s, unit_ne)
+    va = airspeed_m_s
+    vg = ground_speed_m_s(w_par, w_perp, va)
+    a_par, a_perp = terms.a_par_w_per_m2s2, terms.a_perp_w_per_m2s2
+    power = terms.p_nominal_w + a_par * w_par * w_par + a_perp * w_perp * w_perp
+    with np.errstate(invalid="ignore", divide="ignore"):
+        flyable = np.isfinite(vg) & (vg > min_ground_speed_m_s) & (np.abs(w_perp) < va)
+        vg_safe = np.where(flyable, vg, 1.0)
+        lwh = length * WH_PER_J
+        energy = np.where(flyable, lwh * power / vg_safe, np.inf)
+        root = np.sqrt(np.maximum(va * va - w_perp * w_perp, 1e-12))
+        g_par = lwh * (2 * a_par * w_par / vg_safe - power / (vg_safe * vg_safe))
+        g_perp = lwh * (2 * a_perp * w_perp / vg_safe + power * w_perp / (vg_safe * vg_safe * root))
+        grad = np.where(flyable, np.hypot(g_par, g_perp), np.inf)
+        # Bound |grad E| over the eps ball: worst components, slowest ground speed.
+        q = np.abs(w_perp) + eps
+        apar_max = np.abs(w_par) + eps
+        root_q = np.sqrt(np.maximum(va * va - q * q, 0.0))
+        vmin = root_q + w_par - eps
+        ok = flyable & (q < va) & (vmin > 0.0)
+        vmin_s = np.where(ok, vmin, 1.0)
+        root_qs = np.where(ok, root_q, 1.0)
+        pmax = terms.p_nominal_w + a_par * apar_max ** 2 + a_perp * q * q
+        b_par = lwh * (2 * a_par * apar_max / vmin_s + pmax / (vmin_s * vmin_s))
+        b_perp = lwh * (2 * a_perp * q / vmin_s + pmax * q / (vmin_s * vmin_s * root_qs))
+        lip = np.where(ok, np.hypot(b_par, b_perp), np.inf)
+    return EdgeEnergy(energy, vg, grad, lip, w_par, w_perp)
+
+
+def uncertainty_penalty(eps_m_s, tau_s, wind_ne_m_s, prev_wind_ne_m_s, beta_w, beta_tau, beta_g):
+    """U_t(e) = beta_W eps_W + beta_tau tau_e + beta_g |W_t - W_t-| (paper eq. wind_uncertainty_penalty), in Wh."""
+    jump = np.linalg.norm(np.asarray(wind_ne_m_s, float) - np.asarray(prev_wind_ne_m_s, float), axis=-1)
+    return beta_w * np.asarray(eps_m_s, float) + beta_tau * np.asarray(tau_s, float) + beta_g * jump
+
+
+def adaptive_margin_wh(reserve_wh: float, sigma_e_wh, soc_error_wh: float, rho_phase: float,
+                       alpha_w: float, alpha_b: float, alpha_p_wh: float):
+    """E_safe(t, e) = E_res + alpha_w sigma_E + alpha_b dE_soc + alpha_p rho_phase (paper eq. adaptive_margin)."""
+    return reserve_wh + alpha_w * np.asarray(sigma_e_wh, float) + alpha_b * soc_error_wh + alpha_p_wh * rho_phase
+
+
+def feasibility_margin_wh(e_rem_wh, e_edge_wh, e_ret_wh, e_safe_wh, de_w_wh):
+    """E_rem - E_t(e) - E_ret(u) - E_safe(t, e) - dE_W(t, e): the decision rule, and the summand of M_min."""
+    return (np.asarray(e_rem_wh, float) - np.asarray(e_edge_wh, float) - np.asarray(e_ret_wh, float)
+            - np.asarray(e_safe_wh, float) - np.asarray(de_w_wh, float))

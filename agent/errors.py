@@ -1,0 +1,52 @@
+"""One error hierarchy for EWR.
+
+Every error says what is wrong, where, and (where it helps) what to do, e.g.
+``configs/uav.toml: [uav] unknown key 'v_a' (did you mean 'airspeed_m_s'?)``.
+"""
+
+from __future__ import annotations
+
+import enum
+
+
+class Reason(enum.Enum):
+    CONFIG = "config"
+    INPUT = "input"
+    WIND_LOG = "wind_log"
+    GRAPH = "graph"
+    SCENARIO = "scenario"
+    PLANNER = "planner"
+    PROTOCOL = "protocol"
+
+
+class EwrError(Exception):
+    """Root of every error EWR raises on purpose."""
+
+    reason: Reason = Reason.INPUT
+
+    def __init__(self, message: str, reason: Reason | None = None):
+        super().__init__(message)
+        if reason is not None:
+            self.reason = reason
+
+
+class ConfigError(EwrError, ValueError):
+    reason = Reason.CONFIG
+
+
+class InputError(EwrError, ValueError):
+    """Bad data handed to the core (NaN wind, negative length, ...)."""
+
+    reason = Reason.INPUT
+
+
+class WindLogError(EwrError, ValueError):
+    reason = Reason.WIND_LOG
+
+
+class GraphError(EwrError, ValueError):
+    reason = Reason.GRAPH
+
+
+class ScenarioError(EwrError, ValueError):
+    reason = Reason.SCENARIO
