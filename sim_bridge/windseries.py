@@ -12,7 +12,7 @@ import dataclasses
 
 import numpy as np
 
-KNOT_M_S = 0.514444
+from agent.core.wind import KNOT_M_S  # noqa: E402,F401  (one definition, in the core)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -106,6 +106,7 @@ class EdgeEnergy:
     lipschitz_wh_per_m_s: np.ndarray  # L_E over the eps_W ball; inf where the ball is not flyable
     w_par_m_s: np.ndarray
     w_perp_m_s: np.ndarray
+    ground_speed_min_m_s: np.ndarray  # slowest V_G over the eps ball (<= 0 where not certifiable)
 
 
 def edge_energy(length_m: np.ndarray, unit_ne: np.ndarray, wind_ne_m_s: np.ndarray, eps_m_s: np.ndarray,
@@ -139,7 +140,7 @@ def edge_energy(length_m: np.ndarray, unit_ne: np.ndarray, wind_ne_m_s: np.ndarr
         b_par = lwh * (2 * a_par * apar_max / vmin_s + pmax / (vmin_s * vmin_s))
         b_perp = lwh * (2 * a_perp * q / vmin_s + pmax * q / (vmin_s * vmin_s * root_qs))
         lip = np.where(ok, np.hypot(b_par, b_perp), np.inf)
-    return EdgeEnergy(energy, vg, grad, lip, w_par, w_perp)
+    return EdgeEnergy(energy, vg, grad, lip, w_par, w_perp, np.where(ok, vmin, 0.0))
 
 
 def uncertainty_penalty(eps_m_s, tau_s, wind_ne_m_s, prev_wind_ne_m_s, beta_w, beta_tau, beta_g):

@@ -13,7 +13,8 @@ import math
 
 from agent.core._validate import check, check_finite_range
 
-PHASES = ("outbound_loaded", "delivery", "return_unloaded", "final_approach")
+# Mission phases; "return_loaded" is the return of an aborted sortie that still carries its parcel.
+PHASES = ("outbound_loaded", "delivery", "return_unloaded", "return_loaded", "final_approach")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -29,6 +30,7 @@ class UavParams:
     payload_kg: float = 0.5             # payload carried on an outbound leg
     body_mass_kg: float = 1.5           # airframe + battery mass of the power model
     hover_power_w: float = 0.0          # 0 = derive from the power model at V = 0
+    delivery_hover_s: float = 20.0      # hover time at the customer to release the parcel
 
     def __post_init__(self) -> None:
         check_finite_range("airspeed_m_s", self.airspeed_m_s, 0.0, 60.0, lo_open=True)
@@ -40,6 +42,7 @@ class UavParams:
         check_finite_range("payload_kg", self.payload_kg, 0.0, self.payload_max_kg)
         check_finite_range("body_mass_kg", self.body_mass_kg, 0.0, 1000.0, lo_open=True)
         check_finite_range("hover_power_w", self.hover_power_w, 0.0, 1e5)
+        check_finite_range("delivery_hover_s", self.delivery_hover_s, 0.0, 3600.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,6 +109,7 @@ class MarginParams:
     rho_outbound_loaded: float = 1.0    # rho_phase per mission phase, normalized to [0, 1]
     rho_delivery: float = 1.0
     rho_return_unloaded: float = 0.5
+    rho_return_loaded: float = 1.0
     rho_final_approach: float = 0.25
 
     def __post_init__(self) -> None:

@@ -1,0 +1,102 @@
+"""Energy-ledger sortie simulator on the graph (no vehicle dynamics): the planner's own world.
+
+Each edge's true energy and duration come from the planner's energy model evaluated at a *true*
+per-edge wind that the planner never sees; the planner sees estimates (mean, eps_W, tau) from a
+caller-supplied function. This isolates the decision logic: if the true wind of every edge lies in
+every eps_W ball the planner is given, the true edge energy lies within E_t(e) +- dE_W(t, e), which is
+the premise of EWR's return-safety property. The vehicle-physics simulator (``sim_bridge``) is the
+harder world; this one is for property tests and quick what-ifs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Callable
+
+import numpy as np
+
+from agent.core.energy import edge_energy, hover_power_w, power_terms
+from agent.core.graph import CompiledGraph, EdgeWind
+from agent.core.mission import (Outcome, SortieState, on_arrival, on_decision, on_drop, on_energy_exhausted,
+                                on_landed, start_sortie)
+from agent.core.params import ModelParams
+from agent.core.step import ReturnWindows, StepContext, UavObservation
+
+
+@dataclasses.dataclass
+class AbstractResult:
+    outcome: Outcome
+    delivered: bool
+    energy_left_wh: float
+    m_min_wh: float
+    steps: int
+    path: list[int]
+    reasons: list[str]
+
+
+def true_edge_energy(graph: CompiledGraph, params: ModelParams, wind_ne_m_s: np.ndarray, payload_kg: float
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """(energy_wh, duration_s) of every edge at the given wind (no uncertainty)."""
+    ee = edge_energy(graph.length_m, graph.unit_ne, wind_ne_m_s, 0.0, power_terms(params, payload_kg),
+                     params.uav.airspeed_m_s, params.planner.min_ground_speed_m_s)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        dur = np.where(np.isfinite(ee.energy_wh), graph.length_m / ee.ground_speed_m_s, np.inf)
+    return ee.energy_wh, dur
+
+
+def fly_sortie(graph: CompiledGraph, params: ModelParams, planner, *, uav_id: int, customer: int, launch_node: int,
+               t0_s: float, energy_wh: float, windows: ReturnWindows, true_wind_ne_m_s: np.ndarray,
+               estimate: Callable[[int, float], EdgeWind], soc_bias_wh: float = 0.0,
+               soc_error_wh: float | None = None, max_steps: int = 1000) -> AbstractResult:
+    """Fly one sortie; ``estimate(step, t_s)`` gives the planner's per-edge wind at each decision."""
+    payload0 = params.uav.payload_kg
+    truth = {p: true_edge_energy(graph, params, true_wind_ne_m_s, p) for p in {payload0, 0.0}}
+    if soc_error_wh is None:
+        soc_error_wh = params.margin.soc_error_frac * params.uav.battery_capacity_wh
+    s: SortieState = start_sortie(uav_id, customer, launch_node, payload0)
+    e_true, t = float(energy_wh), float(t0_s)
+    m_min = math.inf
+    path, reasons = [launch_node], []
+    planner.start_leg(uav_id)
+    for step in range(max_steps):
+        ctx = StepContext(graph, params, t, estimate(step, t), windows)
+        obs = UavObservation(uav_id, t, s.node, s.goal, s.phase, s.payload_kg, e_true + soc_bias_wh, soc_error_wh)
+        d = planner.decide(ctx, obs)
+        reasons.append(d.reason)
+        if d.edge is None:
+            if ctx.target_available(s.node):
+                k = np.flatnonzero(graph.targets == s.node)
+                wait = max(0.0, float(np.min(windows.open_from_s[k])) - t)
+                e_true -= hover_power_w(params, s.payload_kg) * wait / 3600.0
+                if e_true < 0:
+                    s = on_energy_exhausted(s)
+                else:
+                    s = on_landed(s, s.node)
+            else:
+                s = on_energy_exhausted(s)  # stranded in the air with nothing to fly: cannot return
+            break
+        margins, _ = ctx.margin_terms(obs, np.array([d.edge]))
+        m_min = min(m_min, float(margins[0]))
+        was_outbound = s.phase == "outbound_loaded"
+        s = on_decision(s, d)
+        if was_outbound and d.returning:
+            planner.start_leg(uav_id)
+        energy, dur = truth[s.payload_kg]
+        e_true -= float(energy[d.edge])
+        t += float(dur[d.edge])
+        if not math.isfinite(e_true) or e_true < 0:
+            s = on_energy_exhausted(s)
+            break
+        u = int(graph.dst[d.edge])
+        path.append(u)
+        s = on_arrival(s, u)
+        if s.phase == "delivery":
+            e_true -= hover_power_w(params, s.payload_kg) * params.uav.delivery_hover_s / 3600.0
+            t += params.uav.delivery_hover_s
+            if e_true < 0:
+                s = on_energy_exhausted(s)
+                break
+            s = on_drop(s)
+            planner.start_leg(uav_id)
+    return AbstractResult(s.outcome, s.delivered, e_true, m_min, step + 1, path, reasons)

@@ -1,0 +1,406 @@
+"""EWR and the six baselines of the paper (section "Baseline Methods"), behind one interface.
+
+Every planner is ``decide(ctx: StepContext, obs: UavObservation) -> Decision``: at a waypoint, the
+next edge toward the goal (the assigned customer), or a return toward a return target (truck stop
+or depot). A planner keeps per-UAV state between steps (static plans, D* Lite search trees, EWR's
+return certificate); :meth:`Planner.start_leg` resets it at the start of a leg.
+
+EWR (paper, "Task Allocation and EWR Routing"): from waypoint v, an edge e = (v, u) is admissible iff
+it passes the robust reachability filter (eq. wind_feasibility) and
+
+    E_rem - E_t(e) - E_ret(u) - E_safe(t, e) - dE_W(t, e) >= 0
+
+with E_ret(u) the minimum *robust* return energy (edge weights E + dE_W, one reverse multi-source
+search per step). Among admissible edges it takes argmin c_t(e) + h(u), h the cost-to-go toward the
+customer on c_t = E + lambda U; with none admissible it returns (safe abort). While returning it
+follows the cheapest robust return path if that is still certified (bound <= E_rem - E_res), and
+otherwise the certificate stored at its last decision, whose bound was certified then. Hence if the
+true energy of every edge lies within E + dE_W of the estimates, no EWR decision leads to a state
+from which return is impossible (tests/core/test_return_safety.py).
+
+Baselines use a fixed reserve E_res and no uncertainty terms, each with its own energy model:
+SP-NoWind (Dijkstra on length, fixed at leg start, check with wind-free unloaded energy), Energy-SP
+(wind-free, payload-dependent energy, fixed), Initial-Wind-SP (wind estimate at mission start,
+weights then fixed), Online-Replan (Dijkstra on the latest estimate every step), D* Lite (same
+weights, incremental repair of one search tree), Greedy-Energy (the locally cheapest feasible
+out-edge that makes progress toward the goal).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Protocol
+
+import numpy as np
+
+from agent.core.graph import EdgeState, EdgeWind, cost_to_goal, follow, nominal_edge_energy_wh, update_edges
+from agent.core.step import Decision, StepContext, UavObservation
+
+
+class Planner(Protocol):
+    name: str
+
+    def start_leg(self, uav_id: int) -> None: ...
+
+    def decide(self, ctx: StepContext, obs: UavObservation) -> Decision: ...
+
+
+def _at_target(ctx: StepContext, v: int) -> bool:
+    return ctx.target_available(v)
+
+
+# ============================================================================================== EWR
+
+@dataclasses.dataclass
+class _Certificate:
+    path: list[int]            # node path from the certified node to a target
+    edge_bounds_wh: list[float]  # robust bound of each edge of the path at certification time
+    tail_wh: float             # target offset (hover wait) at certification time
+
+    def remaining(self, v: int) -> tuple[list[int], float] | None:
+        if v not in self.path:
+            return None
+        i = self.path.index(v)
+        return self.path[i:], float(sum(self.edge_bounds_wh[i:]) + self.tail_wh)
+
+
+class EWRPlanner:
+    """Energy-Aware Wind-Resilient Routing (the paper's method)."""
+
+    name = "EWR"
+
+    def __init__(self) -> None:
+        self._cert: dict[int, _Certificate] = {}
+        self.last_margins: dict[int, np.ndarray] = {}
+
+    def start_leg(self, uav_id: int) -> None:
+        # the certificate survives a leg change: it is a fact about energy, not about the goal
+        pass
+
+    def reset(self, uav_id: int) -> None:
+        self._cert.pop(uav_id, None)
+
+    def _certify(self, ctx: StepContext, obs: UavObservation, path: list[int]) -> _Certificate:
+        st = ctx.state(obs.payload_kg)
+        g = ctx.graph
+        edges = [g.edge_id(a, b) for a, b in zip(path[:-1], path[1:])]
+        k = np.flatnonzero(g.targets == path[-1])
+        tail = float(np.min(ctx.target_offsets_wh(obs.payload_kg)[k])) if k.size else math.inf
+        if not math.isfinite(tail):
+            tail = float(ctx.target_offsets_wh(obs.payload_kg, depot_only=True)[k].min()) if k.size else math.inf
+        return _Certificate(list(path), [float(st.robust_energy_wh[e]) for e in edges], tail)
+
+    def decide(self, ctx: StepContext, obs: UavObservation) -> Decision:
+        g = ctx.graph
+        v = obs.node
+        st = ctx.state(obs.payload_kg)
+        if obs.goal is not None:
+            d = self._forward(ctx, obs, st)
+            if d is not None:
+                return d
+        return self._return(ctx, obs, st, reason="returning" if obs.goal is None else "no admissible edge")
+
+    def _forward(self, ctx: StepContext, obs: UavObservation, st: EdgeState) -> Decision | None:
+        g = ctx.graph
+        v, goal = obs.node, obs.goal
+        out = g.out_edges(v)
+        if out.size == 0:
+            return None
+        cand = out[st.robust_ok[out]]
+        if cand.size == 0:
+            self.last_margins[obs.uav_id] = np.array([])
+            return None
+        margins, _ = ctx.margin_terms(obs, cand)
+        self.last_margins[obs.uav_id] = margins
+        ok = margins >= 0.0
+        if not np.any(ok):
+            return None
+        h, hop = ctx.cost_to_go("ewr_cost", st.cost, goal, obs.payload_kg)
+        score = st.cost[cand] + h[g.dst[cand]]
+        score = np.where(ok, score, math.inf)
+        if not np.isfinite(score).any():
+            return None
+        i = int(np.argmin(score))
+        e = int(cand[i])
+        u = int(g.dst[e])
+        t_u = ctx.t_s + float(st.duration_max_s[e]) + (ctx.params.uav.delivery_hover_s if u == goal else 0.0)
+        _, ret_path = ctx.robust_return(obs, u, t_u)
+        self._cert[obs.uav_id] = self._certify(ctx, obs, ret_path)
+        path = [v] + (follow(hop, u, g.n_nodes) if u != goal else [u])
+        return Decision(edge=e, returning=False, target=None, path=tuple(path), reason="admissible",
+                        admissible=int(ok.sum()))
+
+    def _return(self, ctx: StepContext, obs: UavObservation, st: EdgeState, reason: str) -> Decision:
+        g = ctx.graph
+        v = obs.node
+        e_ret, path = ctx.robust_return(obs, v, ctx.t_s)
+        if len(path) == 1 and math.isfinite(e_ret):
+            # v is the cheapest certified target itself (the search root): land (after any wait)
+            return Decision(edge=None, returning=True, target=v, path=(v,), reason="at return target")
+        budget = obs.energy_rem_wh - ctx.params.uav.reserve_wh - obs.soc_error_wh
+        cert = self._cert.get(obs.uav_id)
+        rem = cert.remaining(v) if cert is not None else None
+        if rem is not None and len(rem[0]) == 1 and ctx.target_available(v):
+            return Decision(edge=None, returning=True, target=v, path=(v,), reason="at certified return target")
+        use_cert = rem is not None and len(rem[0]) > 1 and (not math.isfinite(e_ret) or e_ret > budget) \
+            and rem[1] < e_ret
+        if use_cert:
+            path = rem[0]
+            why = f"{reason}; following the return certificate (bound {rem[1]:.2f} Wh)"
+        else:
+            if len(path) > 1 and math.isfinite(e_ret):
+                self._cert[obs.uav_id] = self._certify(ctx, obs, path)
+            why = f"{reason}; return bound {e_ret:.2f} Wh"
+        if len(path) < 2:
+            if ctx.target_available(v):
+                return Decision(edge=None, returning=True, target=v, path=(v,), reason=f"{reason}; landing here")
+            return Decision(edge=None, returning=True, target=None, path=(v,), reason=f"{reason}; no return path")
+        e = g.edge_id(path[0], path[1])
+        return Decision(edge=e, returning=True, target=int(path[-1]), path=tuple(path), reason=why)
+
+
+# ========================================================================================= baselines
+
+class _FixedReserveBaseline:
+    """Shared machinery: own energy model, fixed reserve check E_rem - E(e) - E_ret(u) - E_res >= 0."""
+
+    name = "baseline"
+    static = True          # plan fixed at leg start
+
+    def __init__(self) -> None:
+        self._plans: dict[int, list[int]] = {}
+        self._returning: dict[int, bool] = {}
+
+    def start_leg(self, uav_id: int) -> None:
+        self._plans.pop(uav_id, None)
+        self._returning.pop(uav_id, None)
+
+    # subclasses: (path-selection weights, energy weights for the check, durations)
+    def weights(self, ctx: StepContext, obs: UavObservation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def _key(self) -> str:
+        return self.name
+
+    def _check(self, ctx, obs, e: int, energy: np.ndarray, dur: np.ndarray) -> bool:
+        if not math.isfinite(energy[e]):
+            return False
+        u = int(ctx.graph.dst[e])
+        e_ret, _ = ctx.return_energy(self._key() + "_E", energy, dur, obs.payload_kg, u, ctx.t_s + float(dur[e]))
+        return obs.energy_rem_wh - energy[e] - e_ret - ctx.params.uav.reserve_wh >= 0.0
+
+    def _plan_path(self, ctx, obs, plan_w: np.ndarray, goal: int) -> list[int]:
+        dist, hop = ctx.cost_to_go(self._key() + "_P", plan_w, goal, obs.payload_kg)
+        if not math.isfinite(dist[obs.node]):
+            return [obs.node]
+        return follow(hop, obs.node, ctx.graph.n_nodes)
+
+    def _next_on_plan(self, ctx, obs, plan_w, goal) -> list[int]:
+        plan = self._plans.get(obs.uav_id)
+        if not self.static or plan is None or obs.node not in plan or plan[-1] != goal:
+            plan = self._plan_path(ctx, obs, plan_w, goal)
+            self._plans[obs.uav_id] = plan
+        return plan[plan.index(obs.node):]
+
+    def decide(self, ctx: StepContext, obs: UavObservation) -> Decision:
+        g = ctx.graph
+        plan_w, energy, dur = self.weights(ctx, obs)
+        if obs.goal is not None and not self._returning.get(obs.uav_id):
+            path = self._forward_path(ctx, obs, plan_w, energy, dur)
+            if len(path) >= 2:
+                e = g.edge_id(path[0], path[1])
+                if self._check(ctx, obs, e, energy, dur):
+                    return Decision(edge=e, returning=False, target=None, path=tuple(path), reason="planned")
+                reason = "fixed-reserve check failed"
+            else:
+                reason = "no path to customer"
+            self._returning[obs.uav_id] = True
+            self._plans.pop(obs.uav_id, None)
+        else:
+            reason = "returning"
+        return self._return(ctx, obs, energy, dur, reason)
+
+    def _forward_path(self, ctx, obs, plan_w, energy, dur) -> list[int]:
+        return self._next_on_plan(ctx, obs, plan_w, obs.goal)
+
+    def _return(self, ctx, obs, energy, dur, reason) -> Decision:
+        g = ctx.graph
+        v = obs.node
+        plan = self._plans.get(obs.uav_id)
+        if self.static and plan is not None and v in plan and _at_target(ctx, plan[-1]):
+            path = plan[plan.index(v):]
+        else:
+            _, path = ctx.return_energy(self._key() + "_E", energy, dur, obs.payload_kg, v, ctx.t_s)
+            self._plans[obs.uav_id] = path
+        if len(path) < 2:
+            if _at_target(ctx, v):
+                return Decision(edge=None, returning=True, target=v, path=(v,), reason="at return target")
+            return Decision(edge=None, returning=True, target=None, path=(v,), reason=f"{reason}; no return path")
+        return Decision(edge=g.edge_id(path[0], path[1]), returning=True, target=int(path[-1]), path=tuple(path),
+                        reason=reason)
+
+
+def _nominal(ctx: StepContext, payload_kg: float, cache: dict) -> tuple[np.ndarray, np.ndarray]:
+    key = (id(ctx.graph), round(payload_kg, 6))
+    r = cache.get(key)
+    if r is None:
+        e = nominal_edge_energy_wh(ctx.graph, ctx.params, payload_kg)
+        r = (e, ctx.graph.length_m / ctx.params.uav.airspeed_m_s)
+        cache[key] = r
+    return r
+
+
+class SPNoWindPlanner(_FixedReserveBaseline):
+    """SP-NoWind: Dijkstra on geometric length, no wind; checks with wind-free unloaded energy l/V_A P_0."""
+
+    name = "SP-NoWind"
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._cache: dict = {}
+
+    def weights(self, ctx, obs):
+        e, dur = _nominal(ctx, 0.0, self._cache)
+        return ctx.graph.length_m, e, dur
+
+
+class EnergySPPlanner(_FixedReserveBaseline):
+    """Energy-SP: distance-dependent, payload-aware energy l/V_A (P_0 + P_load); no wind."""
+
+    name = "Energy-SP"
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._cache: dict = {}
+
+    def weights(self, ctx, obs):
+        e, dur = _nominal(ctx, obs.payload_kg, self._cache)
+        return e, e, dur
+
+
+class InitialWindSPPlanner(_FixedReserveBaseline):
+    """Initial-Wind-SP: wind-aware energy from the estimate at mission start, then fixed."""
+
+    name = "Initial-Wind-SP"
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._wind0: dict[int, EdgeWind] = {}
+        self._states: dict[tuple[int, float], EdgeState] = {}
+
+    def reset(self, uav_id: int) -> None:
+        self._wind0.pop(uav_id, None)
+        for k in [k for k in self._states if k[0] == uav_id]:
+            del self._states[k]
+
+    def weights(self, ctx, obs):
+        if obs.uav_id not in self._wind0:
+            self._wind0[obs.uav_id] = ctx.wind
+        key = (obs.uav_id, round(obs.payload_kg, 6))
+        st = self._states.get(key)
+        if st is None:
+            st = update_edges(ctx.graph, self._wind0[obs.uav_id], ctx.params, obs.payload_kg, validate=False)
+            self._states[key] = st
+        return st.energy_wh, st.energy_wh, st.duration_s
+
+    def _key(self) -> str:
+        return f"{self.name}@{id(self)}"
+
+
+class OnlineReplanPlanner(_FixedReserveBaseline):
+    """Online-Replan: Dijkstra on the latest wind estimate at every step; fixed reserve, no margins."""
+
+    name = "Online-Replan"
+    static = False
+
+    def weights(self, ctx, obs):
+        st = ctx.state(obs.payload_kg)
+        return st.energy_wh, st.energy_wh, st.duration_s
+
+    def _key(self) -> str:
+        return "online"
+
+
+class DStarLitePlanner(OnlineReplanPlanner):
+    """D* Lite: Online-Replan's weights, one search tree per leg repaired incrementally as costs change."""
+
+    name = "D* Lite"
+    static = False
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._trees: dict[int, tuple[int, object]] = {}
+        self.expansions_total = 0
+
+    def start_leg(self, uav_id: int) -> None:
+        super().start_leg(uav_id)
+        self._trees.pop(uav_id, None)
+
+    def _forward_path(self, ctx, obs, plan_w, energy, dur) -> list[int]:
+        from agent.core.dstar_lite import DStarLite
+
+        g = ctx.graph
+        tree = self._trees.get(obs.uav_id)
+        if tree is None or tree[0] != obs.goal:
+            ds = DStarLite(g.n_nodes, g.src, g.dst, plan_w.copy(), obs.node, obs.goal)
+            self._trees[obs.uav_id] = (obs.goal, ds)
+        else:
+            ds = tree[1]
+            ds.update_costs(plan_w)
+            ds.move_start(obs.node)
+        ds.compute()
+        self.expansions_total += ds.expansions_last
+        return ds.path() or [obs.node]
+
+
+class GreedyEnergyPlanner(_FixedReserveBaseline):
+    """Greedy-Energy: the locally feasible out-edge with minimum predicted energy that makes progress."""
+
+    name = "Greedy-Energy"
+    static = False
+
+    def weights(self, ctx, obs):
+        st = ctx.state(obs.payload_kg)
+        return st.energy_wh, st.energy_wh, st.duration_s
+
+    def _key(self) -> str:
+        return "online"
+
+    def _forward_path(self, ctx, obs, plan_w, energy, dur) -> list[int]:
+        g = ctx.graph
+        v, goal = obs.node, obs.goal
+        out = g.out_edges(v)
+        if out.size == 0:
+            return [v]
+        d_now = np.hypot(*(g.ne_m[goal] - g.ne_m[v]))
+        d_next = np.hypot(*(g.ne_m[goal][None, :] - g.ne_m[g.dst[out]]).T)
+        ok = (d_next < d_now) & np.isfinite(energy[out])
+        ok &= np.array([self._check(ctx, obs, int(e), energy, dur) for e in out])
+        if not ok.any():
+            return [v]
+        e = int(out[np.argmin(np.where(ok, energy[out], math.inf))])
+        return [v, int(g.dst[e])]
+
+
+PLANNERS = {
+    "EWR": EWRPlanner,
+    "SP-NoWind": SPNoWindPlanner,
+    "Energy-SP": EnergySPPlanner,
+    "Initial-Wind-SP": InitialWindSPPlanner,
+    "Online-Replan": OnlineReplanPlanner,
+    "D* Lite": DStarLitePlanner,
+    "Greedy-Energy": GreedyEnergyPlanner,
+}
+
+
+def make_planner(name: str) -> Planner:
+    try:
+        return PLANNERS[name]()
+    except KeyError:
+        raise ValueError(f"unknown planner {name!r}; expected one of {list(PLANNERS)}") from None
+
+
+__all__ = ["PLANNERS", "make_planner", "Planner", "EWRPlanner", "SPNoWindPlanner", "EnergySPPlanner",
+           "InitialWindSPPlanner", "OnlineReplanPlanner", "DStarLitePlanner", "GreedyEnergyPlanner",
+           "cost_to_goal"]

@@ -1,0 +1,256 @@
+"""One decision step of the fleet: observations in, shared per-step quantities cached.
+
+:class:`StepContext` holds the energy graph, the per-edge wind estimate at decision time t, and
+caches everything that every UAV of the fleet shares in that step: the per-payload edge update
+(:func:`agent.core.graph.update_edges`), the reverse multi-source return search (E_ret) and the
+cost-to-go searches toward each goal. Planners read it; it is rebuilt every step.
+
+Return targets: the depot (always open) and the truck's rendezvous stops, each open during
+[arrive_s, depart_s]. Reaching a stop early costs hover energy until it opens; a conservative
+(shared) offset of hover power times the wait from *now* is used in the multi-source search, and
+the chosen stop's deadline is checked along the actual path; if it would be missed, the
+depot-only search is used instead.
+
+The EWR quantities (eqs. 4-12) and the paper's M_min summand are computed here so every method is
+measured by the same formula on the same estimate (:meth:`StepContext.margin_terms`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from agent.core.energy import adaptive_margin_wh, hover_power_w
+from agent.core.graph import (NO_PRED, CompiledGraph, EdgeState, EdgeWind, cost_to_goal, follow, next_edges,
+                              return_search, tree_accumulate, update_edges)
+from agent.core.params import PHASES, ModelParams
+from agent.errors import InputError
+
+
+@dataclasses.dataclass(frozen=True)
+class ReturnWindows:
+    """Time windows of ``graph.targets`` (same order): a target is open during [open_from_s, open_until_s]."""
+
+    open_from_s: np.ndarray
+    open_until_s: np.ndarray
+
+    @classmethod
+    def depot_only(cls, n_targets: int) -> "ReturnWindows":
+        lo = np.full(n_targets, math.inf)
+        hi = np.full(n_targets, -math.inf)
+        lo[0], hi[0] = -math.inf, math.inf
+        return cls(lo, hi)
+
+
+@dataclasses.dataclass(frozen=True)
+class UavObservation:
+    """What one UAV's planner knows at a decision: its waypoint, phase, payload and estimated energy."""
+
+    uav_id: int
+    t_s: float
+    node: int
+    goal: int | None          # the customer while outbound; None once the UAV is returning
+    phase: str
+    payload_kg: float
+    energy_rem_wh: float      # E_rem from the SOC estimate
+    soc_error_wh: float       # dE_soc, bound of the SOC estimate error in Wh
+
+    def validate(self, n_nodes: int) -> None:
+        if not (0 <= self.node < n_nodes):
+            raise InputError(f"uav {self.uav_id}: node {self.node} is not in the graph (0..{n_nodes - 1})")
+        if self.goal is not None and not (0 <= self.goal < n_nodes):
+            raise InputError(f"uav {self.uav_id}: goal {self.goal} is not in the graph")
+        if self.phase not in PHASES:
+            raise InputError(f"uav {self.uav_id}: unknown phase {self.phase!r}")
+        for name in ("t_s", "energy_rem_wh", "soc_error_wh", "payload_kg"):
+            if not math.isfinite(getattr(self, name)):
+                raise InputError(f"uav {self.uav_id}: {name} is {getattr(self, name)!r}, not a finite number")
+
+
+@dataclasses.dataclass(frozen=True)
+class Decision:
+    """Planner output: fly ``edge`` next (toward ``goal`` or, if ``returning``, toward ``target``)."""
+
+    edge: int | None              # next edge id; None when there is nothing to fly (at target / stuck)
+    returning: bool               # True: the UAV is (now) heading back to a return target
+    target: int | None            # return target node when returning
+    path: tuple[int, ...]         # planned node path from the current node
+    reason: str = ""
+    admissible: int = -1          # number of admissible out-edges (EWR), -1 if not counted
+
+
+@dataclasses.dataclass
+class ReturnPlan:
+    """Result of one multi-source return search, with per-node sums along each node's return path."""
+
+    e_ret_wh: np.ndarray       # (n,) min return energy per node (inf where none)
+    next_hop: np.ndarray       # (n,) next node toward the target (virtual node / NO_PRED at a target)
+    target: np.ndarray         # (n,) target node each node returns to (itself at a root)
+    t_ret_s: np.ndarray        # (n,) duration of the return path (with the durations given)
+    sigma_ret_wh: np.ndarray   # (n,) sum of sigma_E along the return path (fully correlated wind error)
+
+    def path(self, v: int, n_nodes: int) -> list[int]:
+        return follow(self.next_hop, v, n_nodes)
+
+
+class StepContext:
+    """Shared, cached per-step quantities for every UAV deciding at time ``t_s``."""
+
+    def __init__(self, graph: CompiledGraph, params: ModelParams, t_s: float, wind: EdgeWind,
+                 windows: ReturnWindows, validate: bool = True):
+        if validate:
+            wind.validate(graph.n_edges)
+            if windows.open_from_s.shape != graph.targets.shape:
+                raise InputError("return windows must have one entry per return target")
+        self.graph = graph
+        self.params = params
+        self.t_s = float(t_s)
+        self.wind = wind
+        self.windows = windows
+        self._states: dict[float, EdgeState] = {}
+        self._returns: dict[tuple, ReturnPlan] = {}
+        self._ctg: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+        order = np.argsort(graph.targets, kind="stable")
+        self._target_sorted = graph.targets[order]
+        self._until_sorted = windows.open_until_s[order]
+
+    # ---------------------------------------------------------------- per-payload edge quantities
+    def state(self, payload_kg: float) -> EdgeState:
+        key = round(float(payload_kg), 6)
+        st = self._states.get(key)
+        if st is None:
+            st = update_edges(self.graph, self.wind, self.params, key, validate=False)
+            self._states[key] = st
+        return st
+
+    # ---------------------------------------------------------------- return search (E_ret)
+    def target_offsets_wh(self, payload_kg: float, depot_only: bool = False) -> np.ndarray:
+        wait_s = np.maximum(self.windows.open_from_s - self.t_s, 0.0)
+        off = hover_power_w(self.params, payload_kg) * wait_s / 3600.0
+        off = np.where(self.windows.open_until_s < self.t_s, math.inf, off)
+        if depot_only:
+            off = np.full_like(off, math.inf)
+            off[0] = 0.0
+        return off
+
+    def return_plan(self, key: str, weights: np.ndarray, duration_s: np.ndarray, payload_kg: float,
+                    depot_only: bool = False, sigma_wh: np.ndarray | None = None) -> ReturnPlan:
+        """Cached multi-source return search on ``weights`` (``key`` names the weight vector)."""
+        ck = (key, round(float(payload_kg), 6), depot_only)
+        rp = self._returns.get(ck)
+        if rp is None:
+            g = self.graph
+            dist, hop = return_search(g, weights, self.target_offsets_wh(payload_kg, depot_only))
+            edge_of = next_edges(g, hop)
+            sig = np.zeros(g.n_edges) if sigma_wh is None else sigma_wh
+            sums, root = tree_accumulate(hop, edge_of, np.stack([duration_s, sig], axis=1))
+            rp = ReturnPlan(dist, hop, root, sums[:, 0], sums[:, 1])
+            self._returns[ck] = rp
+        return rp
+
+    def _deadline_ok(self, rp: ReturnPlan, u: np.ndarray, t_at_u_s: np.ndarray) -> np.ndarray:
+        """The target each node returns to is still open when the UAV gets there."""
+        g = self.graph
+        pos = np.searchsorted(self._target_sorted, rp.target[u])
+        pos = np.minimum(pos, self._target_sorted.size - 1)
+        is_t = self._target_sorted[pos] == rp.target[u]
+        until = np.where(is_t, self._until_sorted[pos], -math.inf)
+        return is_t & (t_at_u_s + rp.t_ret_s[u] <= until)
+
+    def return_energies(self, key: str, weights: np.ndarray, duration_s: np.ndarray, payload_kg: float,
+                        u: np.ndarray, t_at_u_s: np.ndarray, sigma_wh: np.ndarray | None = None
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Vectorized E_ret(u) honouring deadlines (else the depot): (e_ret, sigma_ret, used_depot_only)."""
+        u = np.asarray(u, dtype=np.int64)
+        t_at_u_s = np.broadcast_to(np.asarray(t_at_u_s, dtype=float), u.shape)
+        rp = self.return_plan(key, weights, duration_s, payload_kg, sigma_wh=sigma_wh)
+        ok = np.isfinite(rp.e_ret_wh[u]) & self._deadline_ok(rp, u, t_at_u_s)
+        e_ret = np.where(ok, rp.e_ret_wh[u], math.inf)
+        sig = np.where(ok, rp.sigma_ret_wh[u], 0.0)
+        if not ok.all():
+            dp = self.return_plan(key, weights, duration_s, payload_kg, depot_only=True, sigma_wh=sigma_wh)
+            e_ret = np.where(ok, e_ret, dp.e_ret_wh[u])
+            sig = np.where(ok, sig, dp.sigma_ret_wh[u])
+        return e_ret, sig, ~ok
+
+    def return_energy(self, key: str, weights: np.ndarray, duration_s: np.ndarray, payload_kg: float,
+                      u: int, t_at_u_s: float, sigma_wh: np.ndarray | None = None) -> tuple[float, list[int]]:
+        """E_ret(u) and its path, honouring the chosen truck stop's deadline (else the depot)."""
+        e, _, depot = self.return_energies(key, weights, duration_s, payload_kg, np.array([u]), t_at_u_s,
+                                           sigma_wh=sigma_wh)
+        if not math.isfinite(e[0]):
+            return math.inf, [u]
+        rp = self.return_plan(key, weights, duration_s, payload_kg, depot_only=bool(depot[0]), sigma_wh=sigma_wh)
+        return float(e[0]), rp.path(u, self.graph.n_nodes)
+
+    def target_available(self, v: int) -> bool:
+        """v is the depot or a truck stop whose window has not closed yet (landing there is possible)."""
+        k = np.flatnonzero(self.graph.targets == v)
+        return bool(k.size) and bool(np.any(self.windows.open_until_s[k] >= self.t_s))
+
+    # ---------------------------------------------------------------- cost-to-go toward a goal
+    def cost_to_go(self, key: str, weights: np.ndarray, goal: int, payload_kg: float = 0.0
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        ck = (key, goal, round(float(payload_kg), 6))
+        r = self._ctg.get(ck)
+        if r is None:
+            r = cost_to_goal(self.graph, weights, goal)
+            self._ctg[ck] = r
+        return r
+
+    # ---------------------------------------------------------------- EWR quantities and M_min
+    def robust_weights(self, payload_kg: float) -> np.ndarray:
+        st = self.state(payload_kg)
+        return st.robust_energy_wh
+
+    def robust_return(self, obs: UavObservation, u: int, t_at_u_s: float) -> tuple[float, list[int]]:
+        """EWR's E_ret(u) with robust weights E + dE_W, and its path."""
+        st = self.state(obs.payload_kg)
+        return self.return_energy("robust", st.robust_energy_wh, st.duration_max_s, obs.payload_kg, u, t_at_u_s,
+                                  sigma_wh=st.sigma_e_wh)
+
+    def e_safe_wh(self, obs: UavObservation, sigma_e_wh: np.ndarray) -> np.ndarray:
+        m = self.params.margin
+        return adaptive_margin_wh(self.params.uav.reserve_wh, sigma_e_wh, obs.soc_error_wh,
+                                  m.rho_phase(obs.phase), m.alpha_w, m.alpha_b, m.alpha_p_wh)
+
+    def margin_terms(self, obs: UavObservation, edges: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """E_rem - E_t(e) - E_ret(u) - E_safe(t,e) - dE_W(t,e) for each candidate edge e = (v, u).
+
+        E_ret(u) is the minimum return energy from u with robust edge weights E + dE_W (the certified
+        bound under any wind in the eps balls) and the current payload, to a return target whose
+        window the UAV can make at its slowest certified ground speed. sigma_E(t, e) is the standard
+        deviation of the energy the decision commits to, edge plus return path, taken as fully
+        correlated (sum of per-edge sigmas). The same expression is the paper's M_min summand.
+        Returns (margins, depot_only flags).
+        """
+        edges = np.atleast_1d(np.asarray(edges, dtype=np.int64))
+        st = self.state(obs.payload_kg)
+        u = self.graph.dst[edges].astype(np.int64)
+        drop_s = self.params.uav.delivery_hover_s
+        drop_wh = hover_power_w(self.params, obs.payload_kg) * drop_s / 3600.0
+        at_customer = (u == obs.goal) if obs.goal is not None else np.zeros(u.shape, bool)
+        t_u = self.t_s + st.duration_max_s[edges] + np.where(at_customer, drop_s, 0.0)
+        e_ret, sig_ret, depot = self.return_energies("robust", st.robust_energy_wh, st.duration_max_s,
+                                                     obs.payload_kg, u, t_u, sigma_wh=st.sigma_e_wh)
+        e_safe = self.e_safe_wh(obs, st.sigma_e_wh[edges] + sig_ret)
+        with np.errstate(invalid="ignore"):
+            m = (obs.energy_rem_wh - st.energy_wh[edges] - e_ret - e_safe - st.de_w_wh[edges]
+                 - np.where(at_customer, drop_wh, 0.0))
+        return np.where(np.isnan(m), -math.inf, m), depot
+
+
+def next_hop_is_target(hop: int, n_nodes: int) -> bool:
+    return hop == NO_PRED or hop >= n_nodes
+
+
+def graph_and_windows(scenario) -> tuple[CompiledGraph, ReturnWindows]:
+    """Compile a :class:`agent.core.scenario.Scenario` and its return-target windows (depot first)."""
+    from agent.core.graph import compile_graph
+
+    g = compile_graph(scenario.ne_m, scenario.edge_src, scenario.edge_dst, scenario.return_targets)
+    lo = np.concatenate([[-math.inf], np.asarray(scenario.truck_arrive_s, float)])
+    hi = np.concatenate([[math.inf], np.asarray(scenario.truck_depart_s, float)])
+    return g, ReturnWindows(lo, hi)
