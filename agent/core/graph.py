@@ -315,3 +315,12 @@ def tree_accumulate(next_hop: np.ndarray, edge_of: np.ndarray, values: np.ndarra
     else:  # pragma: no cover - a shortest-path tree has no cycles
         raise GraphError("next_hop contains a cycle")
     return acc, nxt
+
+
+def require_return_reachable(graph: CompiledGraph, nodes, what: str = "node") -> None:
+    """Raise GraphError if some ``nodes`` cannot reach any return target (geometric reachability)."""
+    offsets = np.zeros(graph.targets.size)
+    dist, _ = return_search(graph, graph.length_m, offsets)
+    for v in np.atleast_1d(np.asarray(nodes, dtype=np.int64)).tolist():
+        if not math.isfinite(dist[v]):
+            raise GraphError(f"{what} {v}: no return target (depot or truck stop) is reachable from it")

@@ -1,0 +1,36 @@
+"""One fleet decision step: one graph update, then every UAV's decision (paper: decoupled per-UAV routing).
+
+Multi-UAV coordination is through the shared truck and common safe-return constraints only (paper,
+"Task Allocation and EWR Routing"), so the step is a loop over UAVs on a shared
+:class:`StepContext` whose per-payload edge update and return searches are computed once.
+"""
+
+from __future__ import annotations
+
+from agent.core.graph import CompiledGraph, EdgeWind, require_return_reachable
+from agent.core.params import ModelParams
+from agent.core.step import Decision, ReturnWindows, StepContext, UavObservation
+from agent.errors import ScenarioError
+
+
+def check_assignment(graph: CompiledGraph, assignment, launch_node: int) -> None:
+    """An assignment must give at least one UAV a customer, and every customer must have a way home."""
+    if not assignment or not any(len(a) for a in assignment):
+        raise ScenarioError("empty assignment: no UAV has a customer to deliver")
+    require_return_reachable(graph, [launch_node], what="launch node")
+    for uav, custs in enumerate(assignment):
+        for c in custs:
+            if not (0 <= c < graph.n_nodes):
+                raise ScenarioError(f"uav {uav}: customer node {c} is not in the graph")
+        require_return_reachable(graph, list(custs), what=f"uav {uav} customer")
+
+
+def fleet_step(graph: CompiledGraph, params: ModelParams, t_s: float, wind: EdgeWind, windows: ReturnWindows,
+               planners: dict[int, object], observations: list[UavObservation]) -> dict[int, Decision]:
+    """Every UAV decides once on a shared step context; returns decisions keyed by uav id."""
+    ctx = StepContext(graph, params, t_s, wind, windows)
+    out: dict[int, Decision] = {}
+    for obs in observations:
+        obs.validate(graph.n_nodes)
+        out[obs.uav_id] = planners[obs.uav_id].decide(ctx, obs)
+    return out
