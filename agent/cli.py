@@ -7,7 +7,7 @@ import sys
 
 # subcommand -> (module, function, one-line help); the function takes argv (list[str]) and returns an exit code
 COMMANDS: dict[str, tuple[str, str, str]] = {
-    "mission": ("agent.mission_cli", "main", "fly one delivery scenario in fast simulated time under a real wind log (main job)"),
+    "mission": ("sim_bridge.mission_cli", "main", "fly one delivery scenario in fast simulated time under a real wind log (main job)"),
     "wind": ("sim_bridge.windlog_cli", "main", "wind-log tools: 'ewr wind inspect PATH [--json]'"),
     "bench": ("bench.cli", "main", "benchmarks: 'ewr bench planning|sim [--json PATH]'"),
     "graph": ("agent.graph_cli", "main", "export a scenario's energy graph (GraphML / JSON)"),

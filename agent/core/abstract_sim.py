@@ -33,6 +33,7 @@ class AbstractResult:
     steps: int
     path: list[int]
     reasons: list[str]
+    t_end_s: float = 0.0
 
 
 def true_edge_energy(graph: CompiledGraph, params: ModelParams, wind_ne_m_s: np.ndarray, payload_kg: float
@@ -46,12 +47,24 @@ def true_edge_energy(graph: CompiledGraph, params: ModelParams, wind_ne_m_s: np.
 
 
 def fly_sortie(graph: CompiledGraph, params: ModelParams, planner, *, uav_id: int, customer: int, launch_node: int,
-               t0_s: float, energy_wh: float, windows: ReturnWindows, true_wind_ne_m_s: np.ndarray,
+               t0_s: float, energy_wh: float, windows: ReturnWindows, true_wind_ne_m_s: np.ndarray | None = None,
                estimate: Callable[[int, float], EdgeWind], soc_bias_wh: float = 0.0,
-               soc_error_wh: float | None = None, max_steps: int = 1000) -> AbstractResult:
-    """Fly one sortie; ``estimate(step, t_s)`` gives the planner's per-edge wind at each decision."""
+               soc_error_wh: float | None = None, max_steps: int = 1000,
+               truth: Callable[[int, float, float], tuple[float, float]] | None = None,
+               on_step: Callable[[float, UavObservation, object, float], None] | None = None) -> AbstractResult:
+    """Fly one sortie; ``estimate(step, t_s)`` gives the planner's per-edge wind at each decision.
+
+    The truth is either a fixed per-edge wind ``true_wind_ne_m_s`` (E, 2) or a callable
+    ``truth(edge, t_depart_s, payload_kg) -> (energy_wh, duration_s)``. ``on_step(t, obs, decision,
+    margin_wh)`` is called after every decision (for logs and metrics).
+    """
     payload0 = params.uav.payload_kg
-    truth = {p: true_edge_energy(graph, params, true_wind_ne_m_s, p) for p in {payload0, 0.0}}
+    if truth is None:
+        tables = {p: true_edge_energy(graph, params, true_wind_ne_m_s, p) for p in {payload0, 0.0}}
+
+        def truth(e: int, t_s: float, payload_kg: float) -> tuple[float, float]:
+            en, du = tables[payload_kg]
+            return float(en[e]), float(du[e])
     if soc_error_wh is None:
         soc_error_wh = params.margin.soc_error_frac * params.uav.battery_capacity_wh
     s: SortieState = start_sortie(uav_id, customer, launch_node, payload0)
@@ -77,14 +90,18 @@ def fly_sortie(graph: CompiledGraph, params: ModelParams, planner, *, uav_id: in
                 s = on_energy_exhausted(s)  # stranded in the air with nothing to fly: cannot return
             break
         margins, _ = ctx.margin_terms(obs, np.array([d.edge]))
+        # an eps ball reaching unflyable wind makes dE_W infinite: clip at -E_max to keep means finite
+        margins = np.maximum(margins, -params.uav.battery_capacity_wh)
         m_min = min(m_min, float(margins[0]))
+        if on_step is not None:
+            on_step(t, obs, d, float(margins[0]))
         was_outbound = s.phase == "outbound_loaded"
         s = on_decision(s, d)
         if was_outbound and d.returning:
             planner.start_leg(uav_id)
-        energy, dur = truth[s.payload_kg]
-        e_true -= float(energy[d.edge])
-        t += float(dur[d.edge])
+        e_edge, dur = truth(d.edge, t, s.payload_kg)
+        e_true -= e_edge
+        t += dur
         if not math.isfinite(e_true) or e_true < 0:
             s = on_energy_exhausted(s)
             break
@@ -99,4 +116,4 @@ def fly_sortie(graph: CompiledGraph, params: ModelParams, planner, *, uav_id: in
                 break
             s = on_drop(s)
             planner.start_leg(uav_id)
-    return AbstractResult(s.outcome, s.delivered, e_true, m_min, step + 1, path, reasons)
+    return AbstractResult(s.outcome, s.delivered, e_true, m_min, step + 1, path, reasons, t)

@@ -20,7 +20,7 @@ locally inconsistent vertices, keyed lexicographically by
 ``rhs`` from their successors. When the vehicle moves, the heuristic's reference point moves,
 so instead of re-keying the whole queue the key modifier ``k_m`` grows by ``h(s_last, s_start)``
 and stale keys (which stay lower bounds) are refreshed lazily when they reach the top
-(Fig. 4 lines 12-15). ``k_m`` is brought up to date the first time the queue is touched after
+(Fig. 4 lines 12'-15'). ``k_m`` is brought up to date the first time the queue is touched after
 one or more ``move_start`` calls (an edge change or ``compute()``), which is exactly when Fig. 4
 does it. The queue is a ``heapq`` binary heap with lazy deletion: Update pushes a new entry,
 Remove only clears a membership flag, and entries whose key no longer matches are skipped.
@@ -29,6 +29,13 @@ When an edge ``(u, v)`` changes cost, only ``rhs(u)`` can change: a decrease giv
 ``rhs(u) = min(rhs(u), c_new + g(v))``; an increase recomputes ``rhs(u)`` if its old value came
 through this edge; then UpdateVertex(u). ``compute()`` then repairs only what the changes (and the
 moved start) actually affect.
+
+Zero-cost edges: the optimized termination test above relies on positive costs (through a
+zero-cost edge a vertex and an underconsistent successor get equal keys, and the test would stop
+with the stale successor value). While any zero-cost edge is present, ``compute()`` therefore uses
+the basic test instead -- continue while ``U.TopKey() <= key(s_start)`` -- which stops only when
+the start is locally consistent with a key strictly below every queued key. With positive costs
+the test is exactly Fig. 4's.
 
 After ``compute()``, ``cost_to_goal(start)`` is exact (it returns ``rhs(start)``, which is exact
 even when the optimized termination test leaves the start overconsistent), and following
@@ -60,21 +67,28 @@ Assumptions
 Complexity
 ----------
 Memory O(V + E). One ``compute()`` expands every vertex at most twice (once underconsistent,
-once overconsistent, Koenig & Likhachev Thm. 1), each expansion costing O(in-degree) plus
+once overconsistent; Koenig & Likhachev), each expansion costing O(in-degree) plus
 O(out-degree) per predecessor ``rhs`` recompute and O(log |heap|) per queue operation, so a
-from-scratch search is Dijkstra/A*-like, O((V + E) log V). A repair after a few changes touches
-only the vertices whose cost-to-goal changes and whose key is below the start's, which is
-usually a small fraction of the graph. ``expansions_last`` / ``expansions_total`` count the
+from-scratch search is Dijkstra/A*-like, O((V + E) log V). A repair expands only the vertices
+whose cost-to-goal changes and whose key is below the start's -- twice where it rose, once where
+it fell (on random graphs the measured repair count equals 2 * #increased + #decreased). How many
+those are depends on *where* the changes are, not on how many: the backward tree is rooted at
+the goal, so a change near the vehicle (a leaf) touches almost nothing, while a change near the
+goal can alter the cost-to-goal of most of the graph. ``expansions_last`` / ``expansions_total`` count the
 vertex expansions (over- and underconsistent; lazy key refreshes are not counted).
 
 When to use
 -----------
-A fixed goal, a vehicle advancing toward it, and costs that change a little between re-plans
-(e.g. a wind update touching some edges). If most edge costs change at once, a fresh search
-(or :func:`dijkstra_to_goal`) costs about the same or less, because a repair of an increased
-region expands its vertices twice.
+A fixed goal, a vehicle advancing toward it, and costs that change in a part of the graph
+between re-plans (e.g. a wind update touching some edges). Measured on 2,000-node random
+geometric graphs (tests/core/test_dstar_lite.py), repair vs from-scratch expansions after
+changing 1% of the edges by +-30%: ~0.5% when the changed edges surround the vehicle, ~10-25%
+for a gust cell at a random place, ~40% (single rounds 10%-100%) when the 1% is scattered
+uniformly. If most edge costs change at once (a global wind shift), a fresh search (or
+:func:`dijkstra_to_goal`) costs about the same or less, because a repair of a region whose costs
+rose expands its vertices twice.
 
-The module is pure: numpy and heapq only, no I/O, clocks or logging.
+The module is pure: numpy and heapq (plus :mod:`agent.errors`), no I/O, clocks or logging.
 """
 
 from __future__ import annotations
@@ -455,7 +469,7 @@ class DStarLite:
         return best, best_e
 
     def _sync_km(self) -> None:
-        """Fig. 4 lines 37'-38': k_m += h(s_last, s_start); s_last = s_start."""
+        """Fig. 4 main loop: k_m += h(s_last, s_start); s_last = s_start."""
         if self._start != self._last:
             if self._hs > 0.0:
                 lx, ly = self._xs[self._last], self._ys[self._last]
@@ -472,7 +486,7 @@ class DStarLite:
             heapq.heapify(self._heap)
 
     def _apply_edge_change(self, e: int, c_new: float) -> None:
-        """Fig. 4 lines 39'-46' for one edge whose cost changes to ``c_new``."""
+        """Fig. 4 main loop, the changed-edge update, for one edge whose cost becomes ``c_new``."""
         c_old = self._c[e]
         self._c[e] = c_new
         self._cost_np[e] = c_new
@@ -497,15 +511,13 @@ class DStarLite:
     def compute(self) -> None:
         """ComputeShortestPath (Fig. 4 lines 10'-28')."""
         self._sync_km()
-        g, rhs, c, src, dst = self._g, self._rhs, self._c, self._src, self._dst
-        inn, goal, start = self._in, self._goal, self._start
-        heap, inq = self._heap, self._inq
+        g, rhs, c, src = self._g, self._rhs, self._c, self._src
+        inn, goal, start, inq = self._in, self._goal, self._start, self._inq
         update_vertex, best_succ, top = self._update_vertex, self._best_succ, self._top
         h_start = self._h(start)
         expansions = 0
         while True:
             k1, k2, u = top()
-            heap = self._heap
             if u < 0:
                 break
             r_s, g_s = rhs[start], g[start]
@@ -528,7 +540,7 @@ class DStarLite:
             if g_u > r_u:                           # overconsistent
                 g[u] = r_u
                 inq[u] = False                       # U.Remove(u)
-                heapq.heappop(heap)
+                heapq.heappop(self._heap)              # (the valid top entry of u)
                 for e in inn[u]:
                     s = src[e]
                     if s != goal:
@@ -552,7 +564,7 @@ class DStarLite:
     def move_start(self, s: int) -> None:
         """The vehicle is now at ``s`` (any node; normally the head of the edge just flown).
 
-        ``k_m`` grows by ``h(s_last, s)`` when the queue is next touched (Fig. 4 line 37')."""
+        ``k_m`` grows by ``h(s_last, s)`` when the queue is next touched (as in Fig. 4's main loop)."""
         s = _node_index("s", s, self._n)
         if s != self._start:
             self._start = s
@@ -585,8 +597,15 @@ class DStarLite:
         e = _node_index("edge_id", edge_id, self._E) if self._E else None
         if e is None:
             raise GraphError(f"edge_id={edge_id!r} is out of range: the graph has no edges")
-        arr = _cost_array([c], 1, f"new cost of edge {e}")
-        c_new = float(arr[0])
+        try:
+            c_new = float(c)
+        except (TypeError, ValueError):
+            raise GraphError(f"new cost of edge {e} must be a float, got {c!r}") from None
+        if math.isnan(c_new):
+            raise GraphError(f"new cost of edge {e} is NaN")
+        if c_new < 0.0:
+            raise GraphError(f"new cost of edge {e} is negative ({c!r}); costs must be >= 0 or inf")
+        arr = np.array([c_new])
         if c_new == self._c[e]:
             return
         self._check_heuristic(arr, np.array([0]), edge_ids=np.array([e]))

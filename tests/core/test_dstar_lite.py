@@ -226,6 +226,21 @@ def scenarios(draw):
           suppress_health_check=[HealthCheck.too_slow])
 @given(scenarios())
 def test_property_matches_dijkstra_under_changes_and_moves(sc):
+    """Random graph (2..40 nodes, some inf / zero / tied costs, optional heuristic), random
+    start and goal, then a random sequence of batch and single cost changes (up, down, to and
+    from inf), moves along the path and teleports; checked against Dijkstra at every compute()."""
+    run_scenario(sc)
+
+
+@pytest.mark.soak
+@settings(max_examples=5000, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(scenarios())
+def test_property_matches_dijkstra_soak(sc):
+    run_scenario(sc)
+
+
+def run_scenario(sc) -> None:
     rng = np.random.default_rng(sc["seed"])
     n = sc["n"]
     mask = rng.random((n, n)) < sc["density"]
@@ -350,27 +365,39 @@ def _repair_vs_scratch(seed: int, mode: str, rounds: int) -> tuple[int, int]:
     return repair, scratch
 
 
-def test_incremental_repair_after_localised_change_is_cheap():
-    for seed in range(3):
-        repair, scratch = _repair_vs_scratch(seed, local=True, rounds=3)
-        print(f"local 1% change, seed {seed}: repair {repair} vs from-scratch {scratch} "
-              f"expansions ({repair / scratch:.0%})")
-        assert repair < 0.5 * scratch
-
-
-def test_incremental_repair_after_scattered_change_is_below_half_on_average():
-    # Uniformly scattered changes also hit edges near the goal, whose repair re-expands their
-    # whole subtree (twice where costs rise), so single rounds vary (about 0.1x to 1x of a fresh
-    # search); the sum over rounds and graphs is what is asserted.
+def _report(label: str, seeds, rounds: int) -> tuple[int, int]:
     total_r = total_s = 0
-    for seed in range(3):
-        repair, scratch = _repair_vs_scratch(seed, local=False, rounds=4)
-        print(f"scattered 1% change, seed {seed}: repair {repair} vs from-scratch {scratch} "
-              f"expansions ({repair / scratch:.0%})")
+    for seed in seeds:
+        repair, scratch = _repair_vs_scratch(seed, label, rounds)
+        print(f"{label} 1% change, graph {seed}, {rounds} rounds: repair {repair} vs from-scratch "
+              f"{scratch} expansions ({repair / scratch:.1%})")
         total_r += repair
         total_s += scratch
-    print(f"scattered total: repair {total_r} vs from-scratch {total_s} ({total_r / total_s:.0%})")
-    assert total_r < 0.5 * total_s
+    print(f"{label} total: repair {total_r} vs from-scratch {total_s} ({total_r / total_s:.1%})")
+    return total_r, total_s
+
+
+def test_incremental_repair_after_change_around_the_vehicle():
+    # D* Lite's design case: the changes are near the vehicle, i.e. near the leaves of the
+    # backward search tree, so the repair touches almost nothing.
+    for seed in range(3):
+        repair, scratch = _report("near_start", [seed], rounds=3)
+        assert repair < 0.1 * scratch
+
+
+def test_incremental_repair_after_gust_cell_anywhere():
+    # A cell at a random place: cheap unless it sits near the goal, where it changes the
+    # cost-to-goal of most of the graph.
+    repair, scratch = _report("cell", range(3), rounds=3)
+    assert repair < 0.5 * scratch
+
+
+def test_incremental_repair_after_scattered_change():
+    # 1% of the edges uniformly over the graph: some land near the goal and their repair
+    # re-expands their whole subtree (twice where costs rise), so single rounds vary from about
+    # 0.1x to 1x of a fresh search; the sum over rounds and graphs is asserted.
+    repair, scratch = _report("scattered", range(5), rounds=4)
+    assert repair < 0.5 * scratch
 
 
 def test_repair_work_is_bounded_by_two_expansions_per_vertex():

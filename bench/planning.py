@@ -1,0 +1,177 @@
+"""``ewr bench planning``: fleet decision-step latency of the EWR core on the paper's scenario sizes.
+
+For every size: one *fleet step* is one graph update from fresh per-edge wind estimates (both
+payload states) plus one EWR decision of every UAV; a *UAV decision* is one UAV deciding alone,
+its graph update included. The reference is a straightforward networkx implementation of the same
+fleet step (same vectorized energy update, weights written to the DiGraph, networkx Dijkstra for the
+return search and each UAV's cost-to-go, the same admissibility rule), timed in the same run, so
+the ratio is robust to a noisy machine. ``paper_ms`` is the paper's Table "scalability" (Python on a
+Ryzen 7 5800H).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+import numpy as np
+
+from agent.core.graph import EdgeWind, update_edges
+from agent.core.params import ModelParams
+from agent.core.planners import EWRPlanner
+from agent.core.scenario import PAPER_SIZES, generate_large_graph, generate_scenario
+from agent.core.step import StepContext, UavObservation, graph_and_windows
+
+PAPER_MS = {10: 3.8, 20: 7.6, 30: 14.9, 50: 31.5, 75: 64.2, 100: 158.6}
+
+
+def _winds(g, rng, k):
+    base = rng.normal(0, 5, 2)
+    out = []
+    for _ in range(k):
+        mean = base + rng.normal(0, 1.5, (g.n_edges, 2))
+        out.append(EdgeWind(mean, rng.uniform(0.3, 2.0, g.n_edges), rng.uniform(0, 20, g.n_edges), mean * 0.98))
+    return out
+
+
+def _observations(sc, g, rng, t_s=0.0):
+    obs = []
+    for uav in range(sc.n_uavs):
+        custs = sc.assignment[uav] if uav < len(sc.assignment) else ()
+        goal = int(custs[0]) if custs else int(rng.choice(sc.uav_customers))
+        # somewhere along the way: a random node within reach
+        node = int(rng.choice(np.flatnonzero(sc.kind == 0))) if rng.random() < 0.7 else sc.depot
+        obs.append(UavObservation(uav, t_s, node, goal, "outbound_loaded", 0.5, 85.0, 2.0))
+    return obs
+
+
+def fleet_step_core(g, win, params, wind, obs, planners):
+    ctx = StepContext(g, params, 0.0, wind, win)
+    ctx.state(0.5)
+    ctx.state(0.0)
+    return [planners[o.uav_id].decide(ctx, o) for o in obs]
+
+
+def fleet_step_networkx(g, win, params, wind, obs, nxg):
+    """The same step, done the straightforward way on a networkx DiGraph."""
+    import networkx as nx
+
+    st = update_edges(g, wind, params, 0.5)
+    update_edges(g, wind, params, 0.0)
+    rob = st.robust_energy_wh
+    src, dst = g.src.tolist(), g.dst.tolist()
+    for k, (a, b) in enumerate(zip(src, dst)):
+        d = nxg[a][b]
+        d["rob"] = rob[k] if math.isfinite(rob[k]) else 1e18
+        d["cost"] = st.cost[k] if math.isfinite(st.cost[k]) else 1e18
+    rev = nxg.reverse(copy=False)
+    e_ret = nx.multi_source_dijkstra_path_length(rev, set(g.targets.tolist()), weight="rob")
+    out = []
+    for o in obs:
+        h = nx.single_source_dijkstra_path_length(rev, o.goal, weight="cost")
+        best, best_score = None, math.inf
+        for _, u, d in nxg.out_edges(o.node, data=True):
+            k = g.edge_id(o.node, u)
+            if not st.robust_ok[k]:
+                continue
+            sigma = st.sigma_e_wh[k]
+            e_safe = params.uav.reserve_wh + params.margin.alpha_w * sigma + params.margin.alpha_b * o.soc_error_wh \
+                + params.margin.alpha_p_wh * params.margin.rho_phase(o.phase)
+            m = o.energy_rem_wh - st.energy_wh[k] - e_ret.get(u, math.inf) - e_safe - st.de_w_wh[k]
+            score = d["cost"] + h.get(u, math.inf)
+            if m >= 0 and score < best_score:
+                best, best_score = k, score
+        out.append(best)
+    return out
+
+
+def _time(fn, reps):
+    ts = []
+    for i in range(reps):
+        t0 = time.perf_counter()
+        fn(i)
+        ts.append((time.perf_counter() - t0) * 1e3)
+    return np.array(ts)
+
+
+def bench_size(sc, params, reps, rng, with_networkx=True):
+    import networkx as nx
+
+    g, win = graph_and_windows(sc)
+    winds = _winds(g, rng, 8)
+    obs = _observations(sc, g, rng)
+    planners = {o.uav_id: EWRPlanner() for o in obs}
+    fleet_step_core(g, win, params, winds[0], obs, planners)  # warm-up
+    fleet = _time(lambda i: fleet_step_core(g, win, params, winds[i % 8], obs, planners), reps)
+    one = _time(lambda i: fleet_step_core(g, win, params, winds[i % 8], obs[:1], planners), reps)
+    row = {"nodes": g.n_nodes, "edges": g.n_edges, "uavs": len(obs),
+           "fleet_step_ms_median": float(np.median(fleet)), "fleet_step_ms_p95": float(np.percentile(fleet, 95)),
+           "uav_decision_ms_median": float(np.median(one)),
+           "compiled_bytes_per_edge": g.nbytes() / g.n_edges}
+    if with_networkx:
+        nxg = nx.DiGraph()
+        nxg.add_edges_from(zip(g.src.tolist(), g.dst.tolist()))
+        nx_reps = max(3, min(reps, 30))
+        nxt = _time(lambda i: fleet_step_networkx(g, win, params, winds[i % 8], obs, nxg), nx_reps)
+        row["networkx_fleet_step_ms_median"] = float(np.median(nxt))
+        row["speedup_vs_networkx"] = row["networkx_fleet_step_ms_median"] / row["fleet_step_ms_median"]
+    else:
+        row["networkx_fleet_step_ms_median"] = None
+        row["speedup_vs_networkx"] = None
+    return row
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="ewr bench planning", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--json", metavar="PATH", help="write the rows as a JSON list")
+    ap.add_argument("--reps", type=int, default=60, help="fleet steps timed per size (default 60)")
+    ap.add_argument("--large", default="1000,10000,100000", help="large graph sizes (comma list, '' for none)")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    params = ModelParams()
+    rng = np.random.default_rng(args.seed)
+    rows = []
+    for c, n_uavs, _nodes, _edges in PAPER_SIZES:
+        sc = generate_scenario(c, n_uavs, seed=args.seed)
+        row = bench_size(sc, params, args.reps, rng)
+        row["customers"] = c
+        row["paper_ms"] = PAPER_MS[c]
+        row["speedup_vs_paper_fleet"] = PAPER_MS[c] / row["fleet_step_ms_median"]
+        row["speedup_vs_paper_uav"] = PAPER_MS[c] / row["uav_decision_ms_median"]
+        rows.append(row)
+        _print_row(row)
+    for n in [int(x) for x in args.large.split(",") if x.strip()]:
+        sc = generate_large_graph(n, seed=args.seed)
+        row = bench_size(sc, params, max(5, args.reps // (10 if n >= 100_000 else 3)), rng, with_networkx=n <= 10_000)
+        row.update(customers=int(sc.customers.size), paper_ms=None, speedup_vs_paper_fleet=None,
+                   speedup_vs_paper_uav=None)
+        rows.append(row)
+        _print_row(row)
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(rows, fh, indent=2)
+        print(f"wrote {args.json}", file=sys.stderr)
+    return 0
+
+
+def _fmt(x, spec):
+    return "-" if x is None else format(x, spec)
+
+
+def _print_row(r):
+    if not getattr(_print_row, "header", False):
+        print(f"{'nodes':>7} {'edges':>8} {'uavs':>4} {'fleet ms':>9} {'p95':>7} {'uav ms':>7} {'nx ms':>8} "
+              f"{'x nx':>6} {'paper':>6} {'x paper':>8} {'x pap/uav':>9} {'B/edge':>6}")
+        _print_row.header = True
+    print(f"{r['nodes']:>7} {r['edges']:>8} {r['uavs']:>4} {r['fleet_step_ms_median']:>9.3f} "
+          f"{r['fleet_step_ms_p95']:>7.3f} {r['uav_decision_ms_median']:>7.3f} "
+          f"{_fmt(r['networkx_fleet_step_ms_median'], '8.2f'):>8} {_fmt(r['speedup_vs_networkx'], '6.1f'):>6} "
+          f"{_fmt(r['paper_ms'], '6.1f'):>6} {_fmt(r['speedup_vs_paper_fleet'], '8.1f'):>8} "
+          f"{_fmt(r['speedup_vs_paper_uav'], '9.1f'):>9} {r['compiled_bytes_per_edge']:>6.0f}", flush=True)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
