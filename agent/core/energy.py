@@ -30,6 +30,7 @@ sigma_E = |grad_E(W_hat)| sigma_W with sigma_W = eps_W / k (k from the chi-squar
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -63,6 +64,7 @@ class PowerTerms:
     a_perp_w_per_m2s2: float
 
 
+@functools.lru_cache(maxsize=256)
 def power_terms(params: ModelParams, payload_kg: float) -> PowerTerms:
     """Constants of eq. (edge_energy) for one payload mass (calibrated Liu et al. 2017 model)."""
     u, pw = params.uav, params.power
@@ -86,6 +88,7 @@ def power_terms(params: ModelParams, payload_kg: float) -> PowerTerms:
     )
 
 
+@functools.lru_cache(maxsize=256)
 def hover_power_w(params: ModelParams, payload_kg: float) -> float:
     """Power to hover (waiting for the truck), from the same calibrated model at V = 0."""
     u, pw = params.uav, params.power

@@ -196,11 +196,10 @@ class EdgeState:
     robust_ok: np.ndarray      # bool, eq. (wind_feasibility) passed
     duration_s: np.ndarray     # l / V_G, inf where not flyable
     duration_max_s: np.ndarray  # l / min V_G over the eps ball: the certified latest arrival
+    robust_energy_wh: np.ndarray = dataclasses.field(init=False)  # E + dE_W, the certified upper bound
 
-    @property
-    def robust_energy_wh(self) -> np.ndarray:
-        """E + dE_W: the certified upper bound of the true edge energy inside the eps ball."""
-        return self.energy_wh + self.de_w_wh
+    def __post_init__(self) -> None:
+        self.robust_energy_wh = self.energy_wh + self.de_w_wh
 
 
 def update_edges(graph: CompiledGraph, wind: EdgeWind, params: ModelParams, payload_kg: float,
