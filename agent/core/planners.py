@@ -354,18 +354,10 @@ class DStarLitePlanner(OnlineReplanPlanner):
         return ds.path() or [obs.node]
 
 
-class GreedyEnergyPlanner(_FixedReserveBaseline):
+class GreedyEnergyPlanner(OnlineReplanPlanner):
     """Greedy-Energy: the locally feasible out-edge with minimum predicted energy that makes progress."""
 
     name = "Greedy-Energy"
-    static = False
-
-    def weights(self, ctx, obs):
-        st = ctx.state(obs.payload_kg)
-        return st.energy_wh, st.energy_wh, st.duration_s
-
-    def _key(self) -> str:
-        return "online"
 
     def _forward_path(self, ctx, obs, plan_w, energy, dur) -> list[int]:
         g = ctx.graph
