@@ -11,6 +11,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "wind": ("sim_bridge.windlog_cli", "main", "wind-log tools: 'ewr wind inspect PATH [--json]'"),
     "bench": ("bench.cli", "main", "benchmarks: 'ewr bench planning|sim [--json PATH]'"),
     "graph": ("agent.graph_cli", "main", "export a scenario's energy graph (GraphML / JSON)"),
+    "sim": ("sim_bridge.sim_cli", "main", "simulated MAVLink vehicle: 'ewr sim --listen udp:127.0.0.1:14540 --wind-log PATH'"),
 }
 
 

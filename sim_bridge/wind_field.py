@@ -169,6 +169,13 @@ class TrueWindField:
     ``rng`` seeds the spatial structure only (drawn once here); each :meth:`turbulence` state takes its own.
     """
 
+    __slots__ = (
+        '_g', '_g_arr', '_i', '_k_gust', '_n', '_p20', '_prof_alt', '_prof_val', '_s', '_s_arr', '_shear',
+        '_span', '_spatial', '_t', '_t_arr', '_t_off', '_vortex', '_vortex_on', '_w_arr', '_we', '_wn',
+        '_zone_arr', '_zones', 'params', 'ref_height_m', 'series', 'shear_axis_ne', 'speedup', 't_first_s',
+        't_last_s', 'vortex', 'zones',
+    )
+
     def __init__(self, series: WindSeries, params: WindFieldParams | None = None, *,
                  rng: np.random.Generator):
         if len(series) == 0:
@@ -376,9 +383,17 @@ class TurbulenceState:
     mean-wind axes, without mean and gusts) describe it.
     """
 
+    __slots__ = (
+        '_alt_cache', '_den_u', '_gp', '_gust', '_local', '_w20_k', '_k_gust', '_lu', '_lw', '_next_gust_t', '_su', '_sw', '_tp', '_tu',
+        '_tv', '_tw', '_xu', '_xv1', '_xv2', '_xw1', '_xw2', 'field', 'noise', 'rng',
+    )
+
     def __init__(self, field: TrueWindField, rng: np.random.Generator):
         self.field = field
         self.rng = rng
+        self._local = field.local
+        self._w20_k = 0.1 * field._p20      # sigma_w = 0.1 W20, W20 = p20 * speed10
+        self._k_gust = field._k_gust
         self.noise = NormalStream(rng)
         p = field.params
         self._tp = p.turbulence
@@ -425,11 +440,10 @@ class TurbulenceState:
     def sample_neu(self, n_m: float, e_m: float, alt_m: float, t_s: float, airspeed_m_s: float,
                    dt_s: float) -> tuple[float, float, float]:
         """``(wind_n, wind_e, wind_up)`` m/s felt by the vehicle; advances the filters by ``dt_s`` first."""
-        wn, we, s10, gex, gt = self.field.local(n_m, e_m, alt_m, t_s)
+        wn, we, s10, gex, gt = self._local(n_m, e_m, alt_m, t_s)
         tp = self._tp
         if not tp.enabled:
             return wn, we, 0.0
-        f = self.field
         # Dryden parameters (cached per altitude)
         if alt_m != self._alt_cache:
             h = min(max(alt_m / FT_M, 10.0), 1000.0)
@@ -438,9 +452,9 @@ class TurbulenceState:
             self._lu = h / den ** 1.2 * FT_M
             self._lw = h * FT_M
             self._alt_cache = alt_m
-        sw = 0.1 * s10 * f._p20
+        sw = self._w20_k * s10
         if tp.use_log_gusts and gex == gex:          # gex == gex: not NaN
-            sg = gex * f._k_gust
+            sg = gex * self._k_gust
             if sg > sw:
                 sw = sg
         sw *= gt * tp.intensity_scale
