@@ -19,7 +19,8 @@ import time
 
 import numpy as np
 
-from agent.core.graph import EdgeWind, update_edges
+from agent.core.fleet import fleet_context
+from agent.core.graph import EdgeWind, cost_to_goal, follow, update_edges
 from agent.core.params import ModelParams
 from agent.core.planners import EWRPlanner
 from agent.core.scenario import PAPER_SIZES, generate_large_graph, generate_scenario
@@ -38,20 +39,23 @@ def _winds(g, rng, k):
 
 
 def _observations(sc, g, rng, t_s=0.0):
+    """Each UAV somewhere on its way from the depot to its first customer (on the shortest path); one
+    in three still unloaded-returning style positions at the depot. Half carry the parcel."""
     obs = []
     for uav in range(sc.n_uavs):
         custs = sc.assignment[uav] if uav < len(sc.assignment) else ()
         goal = int(custs[0]) if custs else int(rng.choice(sc.uav_customers))
-        # somewhere along the way: a random node within reach
-        node = int(rng.choice(np.flatnonzero(sc.kind == 0))) if rng.random() < 0.7 else sc.depot
-        obs.append(UavObservation(uav, t_s, node, goal, "outbound_loaded", 0.5, 85.0, 2.0))
+        _, hop = cost_to_goal(g, g.length_m, goal)
+        route = follow(hop, sc.depot, g.n_nodes)
+        node = int(route[rng.integers(0, max(len(route) - 1, 1))])
+        payload = 0.5 if uav % 2 == 0 else 0.0
+        obs.append(UavObservation(uav, t_s, node, goal, "outbound_loaded", payload, 85.0, 2.0))
     return obs
 
 
-def fleet_step_core(g, win, params, wind, obs, planners):
-    ctx = StepContext(g, params, 0.0, wind, win)
-    ctx.state(0.5)
-    ctx.state(0.0)
+def fleet_step_core(g, win, params, wind, obs, planners, backend="kernel"):
+    """One graph update (every payload the fleet carries) and every UAV's decision."""
+    ctx = fleet_context(g, params, 0.0, wind, win, obs, backend=backend)
     return [planners[o.uav_id].decide(ctx, o) for o in obs]
 
 
@@ -60,7 +64,7 @@ def fleet_step_networkx(g, win, params, wind, obs, nxg):
     import networkx as nx
 
     st = update_edges(g, wind, params, 0.5)
-    update_edges(g, wind, params, 0.0)
+    update_edges(g, wind, params, 0.0)  # the core's step updates both payloads too (the fleet carries both)
     rob = st.robust_energy_wh
     src, dst = g.src.tolist(), g.dst.tolist()
     for k, (a, b) in enumerate(zip(src, dst)):

@@ -51,7 +51,8 @@ def fly_sortie(graph: CompiledGraph, params: ModelParams, planner, *, uav_id: in
                estimate: Callable[[int, float], EdgeWind], soc_bias_wh: float = 0.0,
                soc_error_wh: float | None = None, max_steps: int = 1000,
                truth: Callable[[int, float, float], tuple[float, float]] | None = None,
-               on_step: Callable[[float, UavObservation, object, float], None] | None = None) -> AbstractResult:
+               on_step: Callable[[float, UavObservation, object, float], None] | None = None,
+               backend: str = "kernel") -> AbstractResult:
     """Fly one sortie; ``estimate(step, t_s)`` gives the planner's per-edge wind at each decision.
 
     The truth is either a fixed per-edge wind ``true_wind_ne_m_s`` (E, 2) or a callable
@@ -73,7 +74,8 @@ def fly_sortie(graph: CompiledGraph, params: ModelParams, planner, *, uav_id: in
     path, reasons = [launch_node], []
     planner.start_leg(uav_id)
     for step in range(max_steps):
-        ctx = StepContext(graph, params, t, estimate(step, t), windows)
+        ctx = StepContext(graph, params, t, estimate(step, t), windows, backend=backend,
+                          energy_limit_wh=e_true + abs(soc_bias_wh) + params.uav.battery_capacity_wh)
         obs = UavObservation(uav_id, t, s.node, s.goal, s.phase, s.payload_kg, e_true + soc_bias_wh, soc_error_wh)
         d = planner.decide(ctx, obs)
         reasons.append(d.reason)

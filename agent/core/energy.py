@@ -30,7 +30,6 @@ sigma_E = |grad_E(W_hat)| sigma_W with sigma_W = eps_W / k (k from the chi-squar
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 
 import numpy as np
@@ -64,9 +63,25 @@ class PowerTerms:
     a_perp_w_per_m2s2: float
 
 
-@functools.lru_cache(maxsize=256)
+def _memo(params: ModelParams) -> dict:
+    """Per-params-object memo (hashing the nested frozen dataclasses on every call costs more than the work)."""
+    memo = params.__dict__.get("_ewr_memo")
+    if memo is None:
+        memo = {}
+        object.__setattr__(params, "_ewr_memo", memo)
+    return memo
+
+
 def power_terms(params: ModelParams, payload_kg: float) -> PowerTerms:
     """Constants of eq. (edge_energy) for one payload mass (calibrated Liu et al. 2017 model)."""
+    memo = _memo(params)
+    key = ("terms", float(payload_kg))
+    if key not in memo:
+        memo[key] = _power_terms(params, payload_kg)
+    return memo[key]
+
+
+def _power_terms(params: ModelParams, payload_kg: float) -> PowerTerms:
     u, pw = params.uav, params.power
     va, m0 = u.airspeed_m_s, u.body_mass_kg
     p_body = liu_power_w(va, m0, pw)
@@ -88,9 +103,16 @@ def power_terms(params: ModelParams, payload_kg: float) -> PowerTerms:
     )
 
 
-@functools.lru_cache(maxsize=256)
 def hover_power_w(params: ModelParams, payload_kg: float) -> float:
     """Power to hover (waiting for the truck), from the same calibrated model at V = 0."""
+    memo = _memo(params)
+    key = ("hover", float(payload_kg))
+    if key not in memo:
+        memo[key] = _hover_power_w(params, payload_kg)
+    return memo[key]
+
+
+def _hover_power_w(params: ModelParams, payload_kg: float) -> float:
     u, pw = params.uav, params.power
     if u.hover_power_w > 0:
         return u.hover_power_w * liu_power_w(0.0, u.body_mass_kg + payload_kg, pw) / liu_power_w(0.0, u.body_mass_kg, pw)

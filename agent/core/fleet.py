@@ -7,6 +7,8 @@ Multi-UAV coordination is through the shared truck and common safe-return constr
 
 from __future__ import annotations
 
+import numpy as np
+
 from agent.core.graph import CompiledGraph, EdgeWind, require_return_reachable
 from agent.core.params import ModelParams
 from agent.core.step import Decision, ReturnWindows, StepContext, UavObservation
@@ -28,9 +30,18 @@ def check_assignment(graph: CompiledGraph, assignment, launch_node: int) -> None
 def fleet_step(graph: CompiledGraph, params: ModelParams, t_s: float, wind: EdgeWind, windows: ReturnWindows,
                planners: dict[int, object], observations: list[UavObservation]) -> dict[int, Decision]:
     """Every UAV decides once on a shared step context; returns decisions keyed by uav id."""
-    ctx = StepContext(graph, params, t_s, wind, windows)
-    out: dict[int, Decision] = {}
     for obs in observations:
         obs.validate(graph.n_nodes)
-        out[obs.uav_id] = planners[obs.uav_id].decide(ctx, obs)
-    return out
+    ctx = fleet_context(graph, params, t_s, wind, windows, observations)
+    return {obs.uav_id: planners[obs.uav_id].decide(ctx, obs) for obs in observations}
+
+
+def fleet_context(graph: CompiledGraph, params: ModelParams, t_s: float, wind: EdgeWind, windows: ReturnWindows,
+                  observations: list[UavObservation], backend: str = "kernel") -> StepContext:
+    """The shared step context of a fleet: return searches bounded by the largest E_rem (plus E_max, so
+    clipped margins are unchanged) and stopped once every UAV's node and out-neighbours are settled."""
+    nodes = [o.node for o in observations]
+    focus = np.concatenate([np.asarray(nodes, dtype=np.int64)] +
+                           [graph.dst[graph.out_ptr[v]:graph.out_ptr[v + 1]].astype(np.int64) for v in nodes])
+    limit = max((o.energy_rem_wh for o in observations), default=0.0) + params.uav.battery_capacity_wh
+    return StepContext(graph, params, t_s, wind, windows, backend=backend, energy_limit_wh=limit, focus_nodes=focus)

@@ -60,6 +60,22 @@ class CompiledGraph:
     def n_edges(self) -> int:
         return int(self.src.shape[0])
 
+    _kernel_arrays: dict | None = None
+
+    def kernel_arrays(self) -> dict:
+        """int64 adjacency for the compiled kernels (built once): out_ptr, dst, rev_ptr, rev_src, rev_eid."""
+        if self._kernel_arrays is None:
+            n, e = self.n_nodes, self.n_edges
+            self._kernel_arrays = {
+                "out_ptr": np.ascontiguousarray(self.out_ptr, dtype=np.int64),
+                "dst": np.ascontiguousarray(self.dst, dtype=np.int64),
+                "rev_ptr": np.ascontiguousarray(self.rev.indptr[: n + 1], dtype=np.int64),
+                "rev_src": np.ascontiguousarray(self.rev.indices[:e], dtype=np.int64),
+                "rev_eid": np.ascontiguousarray(self.rev_perm, dtype=np.int64),
+                "targets": np.ascontiguousarray(self.targets, dtype=np.int64),
+            }
+        return self._kernel_arrays
+
     def out_edges(self, v: int) -> np.ndarray:
         return np.arange(self.out_ptr[v], self.out_ptr[v + 1])
 
@@ -74,6 +90,7 @@ class CompiledGraph:
         arrays = [self.ne_m, self.src, self.dst, self.length_m, self.unit_ne, self.out_ptr, self.targets,
                   self.rev_perm, self.fwd.data, self.fwd.indices, self.fwd.indptr,
                   self.rev.data, self.rev.indices, self.rev.indptr]
+        arrays += list((self._kernel_arrays or {}).values())
         return int(sum(a.nbytes for a in arrays))
 
     def to_networkx(self, weights: dict[str, np.ndarray] | None = None) -> nx.DiGraph:
@@ -160,6 +177,19 @@ class EdgeWind:
     prev_mean_ne_m_s: np.ndarray  # (E, 2) W_hat_t-(e), the previous accepted estimate
 
     def validate(self, n_edges: int) -> None:
+        m, e, t, pm = self.mean_ne_m_s, self.eps_m_s, self.tau_s, self.prev_mean_ne_m_s
+        try:  # fast path: everything well-formed (the common case, on every decision step)
+            if (m.shape == (n_edges, 2) and pm.shape == (n_edges, 2) and e.shape == (n_edges,)
+                    and t.shape == (n_edges,) and np.isfinite(m).all() and np.isfinite(pm).all()
+                    and np.isfinite(e).all() and np.isfinite(t).all() and (n_edges == 0 or (e.min() >= 0
+                                                                                          and t.min() >= 0))):
+                return
+        except (AttributeError, TypeError):
+            pass
+        self._explain(n_edges)
+
+    def _explain(self, n_edges: int) -> None:
+        """Raise InputError naming the first bad field and edge."""
         for name, shape in (("mean_ne_m_s", (n_edges, 2)), ("eps_m_s", (n_edges,)), ("tau_s", (n_edges,)),
                             ("prev_mean_ne_m_s", (n_edges, 2))):
             arr = np.asarray(getattr(self, name))
@@ -196,10 +226,11 @@ class EdgeState:
     robust_ok: np.ndarray      # bool, eq. (wind_feasibility) passed
     duration_s: np.ndarray     # l / V_G, inf where not flyable
     duration_max_s: np.ndarray  # l / min V_G over the eps ball: the certified latest arrival
-    robust_energy_wh: np.ndarray = dataclasses.field(init=False)  # E + dE_W, the certified upper bound
+    robust_energy_wh: np.ndarray | None = None  # E + dE_W, the certified upper bound (computed if not given)
 
     def __post_init__(self) -> None:
-        self.robust_energy_wh = self.energy_wh + self.de_w_wh
+        if self.robust_energy_wh is None:
+            self.robust_energy_wh = self.energy_wh + self.de_w_wh
 
 
 def update_edges(graph: CompiledGraph, wind: EdgeWind, params: ModelParams, payload_kg: float,
@@ -211,9 +242,10 @@ def update_edges(graph: CompiledGraph, wind: EdgeWind, params: ModelParams, payl
     terms = power_terms(params, payload_kg)
     ee = edge_energy(graph.length_m, graph.unit_ne, wind.mean_ne_m_s, wind.eps_m_s, terms,
                      u.airspeed_m_s, pl.min_ground_speed_m_s)
-    de_w = ee.lipschitz_wh_per_m_s * wind.eps_m_s
+    with np.errstate(invalid="ignore"):
+        de_w = ee.lipschitz_wh_per_m_s * wind.eps_m_s
+        sigma_e = ee.grad_norm_wh_per_m_s * (wind.eps_m_s * pl.sigma_per_eps)
     de_w = np.where(wind.eps_m_s == 0.0, np.where(np.isfinite(ee.energy_wh), 0.0, np.inf), de_w)
-    sigma_e = ee.grad_norm_wh_per_m_s * (wind.eps_m_s * pl.sigma_per_eps)
     sigma_e = np.where(np.isfinite(sigma_e), sigma_e, np.inf)
     pen = uncertainty_penalty(wind.eps_m_s, wind.tau_s, wind.mean_ne_m_s, wind.prev_mean_ne_m_s,
                               pl.beta_w_wh_per_m_s, pl.beta_tau_wh_per_s, pl.beta_g_wh_per_m_s)
@@ -224,6 +256,27 @@ def update_edges(graph: CompiledGraph, wind: EdgeWind, params: ModelParams, payl
         duration = np.where(np.isfinite(ee.energy_wh), graph.length_m / ee.ground_speed_m_s, np.inf)
         duration_max = np.where(ee.ground_speed_min_m_s > 0, graph.length_m / ee.ground_speed_min_m_s, np.inf)
     return EdgeState(float(payload_kg), ee.energy_wh, de_w, sigma_e, pen, cost, robust, duration, duration_max)
+
+
+def update_edges_kernel(graph: CompiledGraph, wind: EdgeWind, params: ModelParams, payload_kg: float) -> EdgeState:
+    """:func:`update_edges` through the compiled kernel (equal to it; tests/core/test_kernels.py)."""
+    from agent.core.kernels import edge_update
+
+    ka = graph.kernel_arrays()
+    u, pl = params.uav, params.planner
+    t = power_terms(params, payload_kg)
+    e = graph.n_edges
+    out = [np.empty(e) for _ in range(4)]
+    cost, dur, dur_max, robust = np.empty(e), np.empty(e), np.empty(e), np.empty(e)
+    ok = np.empty(e, dtype=np.bool_)
+    w = np.ascontiguousarray(wind.mean_ne_m_s, dtype=float)
+    pw = np.ascontiguousarray(wind.prev_mean_ne_m_s, dtype=float)
+    edge_update(graph.length_m, graph.unit_ne, w,
+                np.ascontiguousarray(wind.eps_m_s, dtype=float), np.ascontiguousarray(wind.tau_s, dtype=float), pw,
+                t.p_nominal_w, t.a_par_w_per_m2s2, t.a_perp_w_per_m2s2, u.airspeed_m_s, pl.min_ground_speed_m_s,
+                u.rho_perp, pl.lambda_risk, pl.beta_w_wh_per_m_s, pl.beta_tau_wh_per_s, pl.beta_g_wh_per_m_s,
+                pl.sigma_per_eps, out[0], out[1], out[2], out[3], cost, ok, dur, dur_max, robust)
+    return EdgeState(float(payload_kg), out[0], out[1], out[2], out[3], cost, ok, dur, dur_max, robust)
 
 
 def nominal_edge_energy_wh(graph: CompiledGraph, params: ModelParams, payload_kg: float) -> np.ndarray:

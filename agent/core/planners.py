@@ -34,6 +34,7 @@ from typing import Protocol
 
 import numpy as np
 
+from agent.core.energy import hover_power_w
 from agent.core.graph import EdgeState, EdgeWind, cost_to_goal, follow, nominal_edge_energy_wh, update_edges
 from agent.core.step import Decision, StepContext, UavObservation
 
@@ -52,13 +53,32 @@ def _at_target(ctx: StepContext, v: int) -> bool:
 
 # ============================================================================================== EWR
 
-@dataclasses.dataclass
 class _Certificate:
-    path: list[int]            # node path from the certified node to a target
-    edge_bounds_wh: list[float]  # robust bound of each edge of the path at certification time
-    tail_wh: float             # target offset (hover wait) at certification time
+    """A certified return path: from ``start`` along a return plan, with the robust edge bounds of its step.
+
+    Built lazily (the path is only walked if the UAV ever has to follow it).
+    """
+
+    def __init__(self, graph, plan, start: int, edge_bounds_wh: np.ndarray, offsets_wh: np.ndarray,
+                 depot_offsets_wh: np.ndarray):
+        self._g, self._plan, self._start = graph, plan, start
+        self._w, self._off, self._doff = edge_bounds_wh, offsets_wh, depot_offsets_wh
+        self._path: list[int] | None = None
+
+    def _materialize(self) -> None:
+        g = self._g
+        self.path = self._plan.path(self._start, g.n_nodes)
+        self.edge_bounds_wh = [float(self._w[g.edge_id(a, b)]) for a, b in zip(self.path[:-1], self.path[1:])]
+        k = np.flatnonzero(g.targets == self.path[-1])
+        tail = float(np.min(self._off[k])) if k.size else math.inf
+        if not math.isfinite(tail) and k.size:
+            tail = float(np.min(self._doff[k]))
+        self.tail_wh = tail
+        self._path = self.path
 
     def remaining(self, v: int) -> tuple[list[int], float] | None:
+        if self._path is None:
+            self._materialize()
         if v not in self.path:
             return None
         i = self.path.index(v)
@@ -81,15 +101,12 @@ class EWRPlanner:
     def reset(self, uav_id: int) -> None:
         self._cert.pop(uav_id, None)
 
-    def _certify(self, ctx: StepContext, obs: UavObservation, path: list[int]) -> _Certificate:
+    def _certify(self, ctx: StepContext, obs: UavObservation, start: int, depot_only: bool) -> _Certificate:
         st = ctx.state(obs.payload_kg)
-        g = ctx.graph
-        edges = [g.edge_id(a, b) for a, b in zip(path[:-1], path[1:])]
-        k = np.flatnonzero(g.targets == path[-1])
-        tail = float(np.min(ctx.target_offsets_wh(obs.payload_kg)[k])) if k.size else math.inf
-        if not math.isfinite(tail):
-            tail = float(ctx.target_offsets_wh(obs.payload_kg, depot_only=True)[k].min()) if k.size else math.inf
-        return _Certificate(list(path), [float(st.robust_energy_wh[e]) for e in edges], tail)
+        plan = ctx.return_plan("robust", st.robust_energy_wh, st.duration_max_s, obs.payload_kg,
+                               depot_only=depot_only, sigma_wh=st.sigma_e_wh)
+        return _Certificate(ctx.graph, plan, start, st.robust_energy_wh, ctx.target_offsets_wh(obs.payload_kg),
+                            ctx.target_offsets_wh(obs.payload_kg, depot_only=True))
 
     def decide(self, ctx: StepContext, obs: UavObservation) -> Decision:
         g = ctx.graph
@@ -102,6 +119,54 @@ class EWRPlanner:
         return self._return(ctx, obs, st, reason="returning" if obs.goal is None else "no admissible edge")
 
     def _forward(self, ctx: StepContext, obs: UavObservation, st: EdgeState) -> Decision | None:
+        if ctx.backend == "kernel":
+            return self._forward_kernel(ctx, obs, st)
+        return self._forward_reference(ctx, obs, st)
+
+    def _forward_kernel(self, ctx: StepContext, obs: UavObservation, st: EdgeState) -> Decision | None:
+        """The decision rule and the choice in one compiled call (equal to the reference by test)."""
+        from agent.core.kernels import ewr_choose
+
+        g = ctx.graph
+        v, goal = obs.node, obs.goal
+        if g.out_ptr[v + 1] == g.out_ptr[v]:
+            return None
+        rp = ctx.return_plan("robust", st.robust_energy_wh, st.duration_max_s, obs.payload_kg, sigma_wh=st.sigma_e_wh)
+        ka = g.kernel_arrays()
+        ws = ctx.kernel_workspace()
+        m = ctx.params.margin
+        u_p = ctx.params.uav
+        drop_wh = hover_power_w(ctx.params, obs.payload_kg) * u_p.delivery_hover_s / 3600.0
+        margins = ws["margin"]
+        fallback = None
+        for _ in range(2):
+            f = fallback if fallback is not None else rp
+            edge, n_ok = ewr_choose(
+                ka["out_ptr"], ka["dst"], ka["rev_ptr"], ka["rev_src"], ka["rev_eid"],
+                st.energy_wh, st.de_w_wh, st.sigma_e_wh, st.cost, st.robust_ok, st.duration_max_s,
+                rp.e_ret_wh, rp.target, rp.t_ret_s, rp.sigma_ret_wh, fallback is not None, f.e_ret_wh, f.sigma_ret_wh,
+                ka["targets"], ctx.windows.open_until_s, v, goal, obs.energy_rem_wh, obs.soc_error_wh,
+                m.rho_phase(obs.phase), ctx.t_s, u_p.reserve_wh, m.alpha_w, m.alpha_b, m.alpha_p_wh,
+                u_p.delivery_hover_s, drop_wh, *ws["search"], ws["zeros"], margins, ws["fallback"])
+            if edge != -2:
+                break
+            fallback = ctx.return_plan("robust", st.robust_energy_wh, st.duration_max_s, obs.payload_kg,
+                                       depot_only=True, sigma_wh=st.sigma_e_wh)
+        deg = int(g.out_ptr[v + 1] - g.out_ptr[v])
+        self.last_margins[obs.uav_id] = margins[:deg].copy()
+        if edge < 0:
+            return None
+        e = int(edge)
+        u = int(g.dst[e])
+        self._cert[obs.uav_id] = self._certify(ctx, obs, u, bool(ws["fallback"][e - int(g.out_ptr[v])]))
+        hhop = ws["search"][1]
+        path = [v, u]
+        while path[-1] != goal and hhop[path[-1]] >= 0 and len(path) <= g.n_nodes:
+            path.append(int(hhop[path[-1]]))
+        return Decision(edge=e, returning=False, target=None, path=tuple(path), reason="admissible",
+                        admissible=int(n_ok))
+
+    def _forward_reference(self, ctx: StepContext, obs: UavObservation, st: EdgeState) -> Decision | None:
         g = ctx.graph
         v, goal = obs.node, obs.goal
         out = g.out_edges(v)
@@ -111,7 +176,7 @@ class EWRPlanner:
         if cand.size == 0:
             self.last_margins[obs.uav_id] = np.array([])
             return None
-        margins, _ = ctx.margin_terms(obs, cand)
+        margins, depot = ctx.margin_terms(obs, cand)
         self.last_margins[obs.uav_id] = margins
         ok = margins >= 0.0
         if not np.any(ok):
@@ -124,9 +189,7 @@ class EWRPlanner:
         i = int(np.argmin(score))
         e = int(cand[i])
         u = int(g.dst[e])
-        t_u = ctx.t_s + float(st.duration_max_s[e]) + (ctx.params.uav.delivery_hover_s if u == goal else 0.0)
-        _, ret_path = ctx.robust_return(obs, u, t_u)
-        self._cert[obs.uav_id] = self._certify(ctx, obs, ret_path)
+        self._cert[obs.uav_id] = self._certify(ctx, obs, u, bool(depot[i]))
         path = [v] + (follow(hop, u, g.n_nodes) if u != goal else [u])
         return Decision(edge=e, returning=False, target=None, path=tuple(path), reason="admissible",
                         admissible=int(ok.sum()))
@@ -150,7 +213,7 @@ class EWRPlanner:
             why = f"{reason}; following the return certificate (bound {rem[1]:.2f} Wh)"
         else:
             if len(path) > 1 and math.isfinite(e_ret):
-                self._cert[obs.uav_id] = self._certify(ctx, obs, path)
+                self._cert[obs.uav_id] = self._certify(ctx, obs, v, depot_only=bool(ctx.last_return_depot_only))
             why = f"{reason}; return bound {e_ret:.2f} Wh"
         if len(path) < 2:
             if ctx.target_available(v):

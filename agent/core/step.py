@@ -24,7 +24,9 @@ import numpy as np
 
 from agent.core.energy import adaptive_margin_wh, hover_power_w
 from agent.core.graph import (NO_PRED, CompiledGraph, EdgeState, EdgeWind, cost_to_goal, follow, next_edges,
-                              return_search, tree_accumulate, update_edges)
+                              return_search, tree_accumulate, update_edges, update_edges_kernel)
+
+_NO_STOPS = np.empty(0, dtype=np.int64)
 from agent.core.params import PHASES, ModelParams
 from agent.errors import InputError
 
@@ -99,7 +101,24 @@ class StepContext:
     """Shared, cached per-step quantities for every UAV deciding at time ``t_s``."""
 
     def __init__(self, graph: CompiledGraph, params: ModelParams, t_s: float, wind: EdgeWind,
-                 windows: ReturnWindows, validate: bool = True):
+                 windows: ReturnWindows, validate: bool = True, backend: str = "kernel",
+                 energy_limit_wh: float = math.inf, focus_nodes=None):
+        """``backend``: "kernel" (compiled, the default) or "reference" (numpy + scipy), equal by test.
+
+        ``energy_limit_wh``: return searches stop beyond this energy; pass the fleet's largest E_rem
+        plus E_max: a node farther than E_rem from every target fails the decision rule anyway, and
+        margins below -E_max are clipped, so decisions and metrics are unchanged.
+        ``focus_nodes``: with the kernel backend, return searches stop once these nodes (the UAVs'
+        nodes and their out-neighbours) are settled; E_ret is then exact for them and for every node
+        on their return paths, and unknown (inf) elsewhere.
+        """
+        self._stops = (np.unique(np.asarray(focus_nodes, dtype=np.int64)) if focus_nodes is not None
+                       else _NO_STOPS)
+        self._offsets: dict = {}
+        if backend not in ("kernel", "reference"):
+            raise ValueError(f"backend must be 'kernel' or 'reference', not {backend!r}")
+        self.backend = backend
+        self.energy_limit_wh = float(energy_limit_wh)
         if validate:
             wind.validate(graph.n_edges)
             if windows.open_from_s.shape != graph.targets.shape:
@@ -112,6 +131,7 @@ class StepContext:
         self._states: dict[float, EdgeState] = {}
         self._returns: dict[tuple, ReturnPlan] = {}
         self._ctg: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+        self._heap_arrays = None
         order = np.argsort(graph.targets, kind="stable")
         self._target_sorted = graph.targets[order]
         self._until_sorted = windows.open_until_s[order]
@@ -121,18 +141,29 @@ class StepContext:
         key = round(float(payload_kg), 6)
         st = self._states.get(key)
         if st is None:
-            st = update_edges(self.graph, self.wind, self.params, key, validate=False)
+            if self.backend == "kernel":
+                st = update_edges_kernel(self.graph, self.wind, self.params, key)
+            else:
+                st = update_edges(self.graph, self.wind, self.params, key, validate=False)
             self._states[key] = st
         return st
 
     # ---------------------------------------------------------------- return search (E_ret)
     def target_offsets_wh(self, payload_kg: float, depot_only: bool = False) -> np.ndarray:
-        wait_s = np.maximum(self.windows.open_from_s - self.t_s, 0.0)
-        off = hover_power_w(self.params, payload_kg) * wait_s / 3600.0
-        off = np.where(self.windows.open_until_s < self.t_s, math.inf, off)
+        key = (float(payload_kg), depot_only)
+        off = self._offsets.get(key)
+        if off is None:
+            off = self._offsets[key] = self._target_offsets(payload_kg, depot_only)
+        return off
+
+    def _target_offsets(self, payload_kg: float, depot_only: bool) -> np.ndarray:
         if depot_only:
-            off = np.full_like(off, math.inf)
+            off = np.full(self.graph.targets.size, math.inf)
             off[0] = 0.0
+            return off
+        wait_s = np.maximum(self.windows.open_from_s - self.t_s, 0.0)
+        off = (hover_power_w(self.params, payload_kg) / 3600.0) * wait_s
+        off[self.windows.open_until_s < self.t_s] = math.inf
         return off
 
     def return_plan(self, key: str, weights: np.ndarray, duration_s: np.ndarray, payload_kg: float,
@@ -142,13 +173,58 @@ class StepContext:
         rp = self._returns.get(ck)
         if rp is None:
             g = self.graph
-            dist, hop = return_search(g, weights, self.target_offsets_wh(payload_kg, depot_only))
-            edge_of = next_edges(g, hop)
+            off = self.target_offsets_wh(payload_kg, depot_only)
             sig = np.zeros(g.n_edges) if sigma_wh is None else sigma_wh
-            sums, root = tree_accumulate(hop, edge_of, np.stack([duration_s, sig], axis=1))
-            rp = ReturnPlan(dist, hop, root, sums[:, 0], sums[:, 1])
+            if self.backend == "kernel":
+                rp = self._kernel_return_plan(weights, duration_s, sig, off)
+            else:
+                dist, hop = return_search(g, weights, off)
+                edge_of = next_edges(g, hop)
+                sums, root = tree_accumulate(hop, edge_of, np.stack([duration_s, sig], axis=1))
+                rp = ReturnPlan(dist, hop, root, sums[:, 0], sums[:, 1])
             self._returns[ck] = rp
         return rp
+
+    def _kernel_return_plan(self, weights, duration_s, sig, offsets) -> ReturnPlan:
+        from agent.core.kernels import reverse_search
+
+        g = self.graph
+        ka = g.kernel_arrays()
+        n = g.n_nodes
+        fin = np.isfinite(offsets)
+        sources = ka["targets"][fin]
+        dist, t_ret, s_ret = np.empty(n), np.empty(n), np.empty(n)
+        hop, nedge, root = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64)
+        settled = np.empty(n, np.bool_)
+        hk, hn = self._heap()
+        reverse_search(ka["rev_ptr"], ka["rev_src"], ka["rev_eid"], np.ascontiguousarray(weights, dtype=float),
+                       sources, np.ascontiguousarray(offsets[fin], dtype=float),
+                       np.ascontiguousarray(duration_s, dtype=float), np.ascontiguousarray(sig, dtype=float),
+                       self.energy_limit_wh, self._stops, dist, hop, nedge, root, t_ret, s_ret, settled, hk, hn)
+        # NO_PRED convention of the reference at roots and unreachable nodes; root = self where unreachable
+        hop = np.where(hop < 0, NO_PRED, hop)
+        root = np.where(root < 0, np.arange(n), root)
+        return ReturnPlan(dist, hop, root, t_ret, s_ret)
+
+    def kernel_workspace(self) -> dict:
+        """Preallocated search arrays for :func:`agent.core.kernels.ewr_choose` (reused by every UAV)."""
+        ws = getattr(self.graph, "_ewr_workspace", None)
+        n = self.graph.n_nodes
+        if ws is None:
+            hk, hn = (np.empty(self.graph.n_edges + n + 1), np.empty(self.graph.n_edges + n + 1, np.int64))
+            ws = {"search": (np.empty(n), np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64),
+                             np.empty(n), np.empty(n), np.empty(n, np.bool_), hk, hn),
+                  "zeros": np.zeros(self.graph.n_edges),
+                  "margin": np.empty(int(np.max(np.diff(self.graph.out_ptr))) if n else 0),
+                  "fallback": np.empty(int(np.max(np.diff(self.graph.out_ptr))) if n else 0, np.bool_)}
+            self.graph._ewr_workspace = ws
+        return ws
+
+    def _heap(self):
+        if self._heap_arrays is None:
+            size = self.graph.n_edges + self.graph.n_nodes + self.graph.targets.size + 1
+            self._heap_arrays = (np.empty(size), np.empty(size, np.int64))
+        return self._heap_arrays
 
     def _deadline_ok(self, rp: ReturnPlan, u: np.ndarray, t_at_u_s: np.ndarray) -> np.ndarray:
         """The target each node returns to is still open when the UAV gets there."""
@@ -180,6 +256,7 @@ class StepContext:
         """E_ret(u) and its path, honouring the chosen truck stop's deadline (else the depot)."""
         e, _, depot = self.return_energies(key, weights, duration_s, payload_kg, np.array([u]), t_at_u_s,
                                            sigma_wh=sigma_wh)
+        self.last_return_depot_only = bool(depot[0])
         if not math.isfinite(e[0]):
             return math.inf, [u]
         rp = self.return_plan(key, weights, duration_s, payload_kg, depot_only=bool(depot[0]), sigma_wh=sigma_wh)
