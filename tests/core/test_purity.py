@@ -7,7 +7,7 @@ from pathlib import Path
 
 CORE = Path(__file__).resolve().parents[2] / "agent" / "core"
 ALLOWED = {"__future__", "dataclasses", "math", "typing", "enum", "heapq", "collections", "itertools",
-           "functools", "operator", "numba", "numpy", "scipy", "networkx", "agent"}
+           "functools", "operator", "numba", "filterpy", "numpy", "scipy", "networkx", "agent"}
 
 
 def test_core_imports_only_pure_modules():
