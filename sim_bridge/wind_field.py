@@ -38,7 +38,7 @@ Model (``configs/sim.toml`` documents every parameter):
    ``v(t) = A/2 (1 - cos(2 pi (t - t0) / d))`` for 0 <= t - t0 <= d, arriving as a seeded Poisson
    process per vehicle, peak A = amplitude_sigma * sigma_u (+- spread), direction the mean wind +- spread.
 
-API: :class:`TrueWindField` (one per scenario; immutable after construction) gives the cheap,
+API: :class:`TrueWindField` (one per scenario; fixed after construction, bar lookup caches) gives the cheap,
 vectorized, turbulence-free :meth:`TrueWindField.mean_ne_m_s` (maps, per-edge truth) and hands out one
 stateful :class:`TurbulenceState` per vehicle, whose :meth:`TurbulenceState.sample` (numpy, (2,)) or
 :meth:`TurbulenceState.sample_neu` (three floats, the hot path: scalar ``math`` only) returns the wind
@@ -69,45 +69,6 @@ SQRT3 = math.sqrt(3.0)
 INV_SQRT2 = 1.0 / math.sqrt(2.0)
 LAMB_OSEEN_PEAK = 0.638161      # max over x of (1 - exp(-x^2)) / x, reached at x = 1.1209
 ZONE_CUTOFF = 9.0               # Gaussian bumps are 0 beyond 3 radii (exp(-9) = 1.2e-4)
-
-
-class NormalStream:
-    """Standard normals from a numpy Generator, drawn in blocks and handed out as Python floats.
-
-    One ``rng.standard_normal()`` call costs ~0.3 us; a block draw amortizes it to ~20 ns. The
-    sequence is a deterministic function of the Generator's state and the consumption pattern.
-    """
-
-    __slots__ = ("rng", "_buf", "_i", "_n", "_block")
-
-    def __init__(self, rng: np.random.Generator, block: int = 2048):
-        self.rng = rng
-        self._block = int(block)
-        self._buf: list[float] = []
-        self._i = 0
-        self._n = 0
-
-    def _refill(self) -> None:
-        self._buf = self.rng.standard_normal(self._block).tolist()
-        self._i = 0
-        self._n = self._block
-
-    def one(self) -> float:
-        i = self._i
-        if i >= self._n:
-            self._refill()
-            i = 0
-        self._i = i + 1
-        return self._buf[i]
-
-    def take(self, k: int) -> list[float]:
-        i = self._i
-        j = i + k
-        if j > self._n:
-            self._refill()
-            i, j = 0, k
-        self._i = j
-        return self._buf[i:j]
 
 
 def profile_factor(height_m, ref_height_m: float, p: WindProfileParams):
@@ -384,8 +345,9 @@ class TurbulenceState:
     """
 
     __slots__ = (
-        '_alt_cache', '_den_u', '_gp', '_gust', '_local', '_w20_k', '_k_gust', '_lu', '_lw', '_next_gust_t', '_su', '_sw', '_tp', '_tu',
-        '_tv', '_tw', '_xu', '_xv1', '_xv2', '_xw1', '_xw2', 'field', 'noise', 'rng',
+        '_alt_cache', '_den_u', '_gp', '_gust', '_local', '_w20_k', '_k_gust', '_lu', '_lw', '_next_gust_t',
+        '_su', '_sw', '_tp', '_tu',
+        '_tv', '_tw', '_xu', '_xv1', '_xv2', '_xw1', '_xw2', 'field', 'rng', '_rows', '_j',
     )
 
     def __init__(self, field: TrueWindField, rng: np.random.Generator):
@@ -394,12 +356,13 @@ class TurbulenceState:
         self._local = field.local
         self._w20_k = 0.1 * field._p20      # sigma_w = 0.1 W20, W20 = p20 * speed10
         self._k_gust = field._k_gust
-        self.noise = NormalStream(rng)
         p = field.params
         self._tp = p.turbulence
         self._gp = p.gusts
         # stationary initial state: x_u ~ N(0, 1); (x1, x2) ~ N(0, [[1, 1/2], [1/2, 1/2]])
-        n = self.noise.take(5)
+        n = rng.standard_normal(5).tolist()
+        self._rows: list[list[float]] = []     # blocks of 5 standard normals per step
+        self._j = 0
         self._xu = n[0]
         self._xv1 = n[1]
         self._xv2 = 0.5 * n[1] + 0.5 * n[2]
@@ -442,8 +405,6 @@ class TurbulenceState:
         """``(wind_n, wind_e, wind_up)`` m/s felt by the vehicle; advances the filters by ``dt_s`` first."""
         wn, we, s10, gex, gt = self._local(n_m, e_m, alt_m, t_s)
         tp = self._tp
-        if not tp.enabled:
-            return wn, we, 0.0
         # Dryden parameters (cached per altitude)
         if alt_m != self._alt_cache:
             h = min(max(alt_m / FT_M, 10.0), 1000.0)
@@ -460,10 +421,16 @@ class TurbulenceState:
         sw *= gt * tp.intensity_scale
         su = sw * self._den_u
         # advance the forming filters (exact discretization over dt along V / L)
-        if dt_s > 0.0:
+        if dt_s > 0.0 and tp.enabled:
             v = airspeed_m_s if airspeed_m_s > tp.min_airspeed_m_s else tp.min_airspeed_m_s
             vdt = v * dt_s
-            n1, n2, n3, n4, n5 = self.noise.take(5)
+            j = self._j
+            rows = self._rows
+            if j >= len(rows):
+                self._rows = rows = self.rng.standard_normal((64, 5)).tolist()
+                j = 0
+            n1, n2, n3, n4, n5 = rows[j]
+            self._j = j + 1
             a = vdt / self._lu
             phi = math.exp(-a)
             self._xu = phi * self._xu + math.sqrt(1.0 - phi * phi) * n1
@@ -497,9 +464,12 @@ class TurbulenceState:
                 x1 = self._xw1
                 self._xw1 = e1 * x1 + l11 * n4
                 self._xw2 = e1 * (aw * x1 + self._xw2) + l21 * n4 + l22 * n5
-        tu = su * self._xu
-        tv = su * INV_SQRT2 * (SQRT3 * self._xv1 + (1.0 - SQRT3) * self._xv2)
-        tw = sw * INV_SQRT2 * (SQRT3 * self._xw1 + (1.0 - SQRT3) * self._xw2) if tp.vertical else 0.0
+        if tp.enabled:
+            tu = su * self._xu
+            tv = su * INV_SQRT2 * (SQRT3 * self._xv1 + (1.0 - SQRT3) * self._xv2)
+            tw = sw * INV_SQRT2 * (SQRT3 * self._xw1 + (1.0 - SQRT3) * self._xw2) if tp.vertical else 0.0
+        else:
+            tu = tv = tw = 0.0
         self._su = su
         self._sw = sw
         self._tu = tu
