@@ -8,9 +8,12 @@ import sys
 # subcommand -> (module, function, one-line help); the function takes argv (list[str]) and returns an exit code
 COMMANDS: dict[str, tuple[str, str, str]] = {
     "mission": ("sim_bridge.mission_cli", "main", "fly one delivery scenario in fast simulated time under a real wind log (main job)"),
+    "campaign": ("sim_bridge.campaign_cli", "main", "reproduce the paper's experiments: 'ewr campaign --config configs/paper.toml --out DIR'"),
     "wind": ("sim_bridge.windlog_cli", "main", "wind-log tools: 'ewr wind inspect PATH [--json]'"),
     "bench": ("bench.cli", "main", "benchmarks: 'ewr bench planning|sim [--json PATH]'"),
     "graph": ("agent.graph_cli", "main", "export a scenario's energy graph (GraphML / JSON)"),
+    "agent": ("agent.agent_cli", "main", "companion agent: 'ewr agent --config configs/agent.toml --mavlink udpin:127.0.0.1:14540'"),
+    "replay": ("agent.replay_cli", "main", "re-run the planning core on a flight log: 'ewr replay LOG'"),
     "sim": ("sim_bridge.sim_cli", "main", "simulated MAVLink vehicle: 'ewr sim --listen udp:127.0.0.1:14540 --wind-log PATH'"),
 }
 
