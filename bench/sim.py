@@ -29,7 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
-CLE_LOG = Path("/work/shared/data/wind/iem_asos_CLE_2010-10-23_28_storm.csv")
+from agent.config import REPO_ROOT
+
+CLE_LOG = REPO_ROOT / "data" / "wind" / "iem_asos_CLE_2010-10-23_28_storm.csv"  # shipped with the repo
 DT_S = 0.1
 MISSION_S = 1800.0
 TARGET_STEPS_PER_S = 50_000.0

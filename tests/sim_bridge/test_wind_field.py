@@ -22,7 +22,7 @@ try:  # the reader is written concurrently; the lead removes this guard
 except ImportError:  # pragma: no cover
     read_wind_log = None
 
-CLE = Path("/work/shared/data/wind/iem_asos_CLE_2010-10-23_28_storm.csv")
+CLE = Path(__file__).resolve().parents[2] / "data" / "wind" / "iem_asos_CLE_2010-10-23_28_storm.csv"
 T0 = 1.2878e9
 
 
