@@ -91,23 +91,25 @@ from agent.errors import InputError
 
 G = 9.80665
 DEG = math.pi / 180.0
+V_VAR_LO = 1e-8          # bounds of the velocity variance (m/s)^2 (the wind's are configured)
+V_VAR_HI = 1e4
 
 SOURCES = ("wind", "wind_cov", "drag", "airspeed")
 
 # statuses returned by the input methods
-ACCEPTED = "accepted"
-GATED = "gated"
-RESET = "reset"            # gated, and the filter restarted from this measurement
-PENDING = "pending"        # a drag sample was buffered (no filter update yet)
-IGNORED = "ignored"        # a message this estimator does not use, or a disabled source
+ACCEPTED = "accepted"      # a Kalman update was applied
+GATED = "gated"            # the innovation failed the chi-square gate
+RESET = "reset"            # gated, and the sustained rejection restarted the filter from this measurement
+PENDING = "pending"        # valid input that did not update the wind (attitude sample, velocity (re)start)
+IGNORED = "ignored"        # a message this estimator does not use, a disabled source, a decimated report
 REASONS = ("nonfinite", "zero_time", "repeated_time", "out_of_order", "time_jump", "too_old", "wrong_sysid",
            "impossible_value")
-DRAG_SKIPS = ("gap", "not_airborne", "attitude_missing")
+DRAG_SKIPS = ("not_airborne", "attitude_missing", "velocity_gap", "late")
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
 class WindEstimate:
-    """One output of the estimator at time ``t_s`` (all finite)."""
+    """One output of the estimator at time ``t_s`` (every number finite)."""
 
     t_s: float
     north_m_s: float
@@ -132,119 +134,56 @@ class WindEstimate:
     @property
     def sigma_max_m_s(self) -> float:
         """sqrt of the larger eigenvalue of the covariance."""
-        return math.sqrt(_lambda_max(self.cov_nn, self.cov_ne, self.cov_ee))
+        h = 0.5 * (self.cov_nn - self.cov_ee)
+        return math.sqrt(0.5 * (self.cov_nn + self.cov_ee) + math.sqrt(h * h + self.cov_ne * self.cov_ne))
 
 
-def _lambda_max(a: float, b: float, c: float) -> float:
-    h = 0.5 * (a - c)
-    return 0.5 * (a + c) + math.sqrt(h * h + b * b)
+# ---- closed-form filter steps on the per-axis covariance C = [[c_ww, c_wv], [c_wv, c_vv]] ------------------
+# The full state is (W_n, W_e, v_n, v_e) with covariance C (x) I_2: every model and noise below is isotropic,
+# so both axes share C and the 4 x 4 algebra reduces to this 2 x 2 (tests compare with filterpy's 4-state filter).
+
+def drag_transition(k: float, dt: float, q: float, s_a: float, f_var: float):
+    """Exact discretization over dt of W' = w (density q), v' = f - k (v - W) + n_a (density s_a), f held
+    with error variance f_var: returns (a, b, g, Qww, Qwv, Qvv) with v+ = a v + b W + g f, F = [[1, 0], [b, a]]."""
+    b = -math.expm1(-k * dt)
+    a = 1.0 - b
+    g = b / k
+    h = (1.0 - a * a) / (2.0 * k)
+    return a, b, g, q * dt, q * (dt - g), q * (dt - 2.0 * g + h) + s_a * h + g * g * f_var
 
 
-def clamp_cov(a: float, b: float, c: float, lo: float, hi: float) -> tuple[float, float, float]:
-    """Clamp the eigenvalues of the symmetric 2x2 [[a, b], [b, c]] to [lo, hi] (closed form)."""
-    m = 0.5 * (a + c)
-    h = 0.5 * (a - c)
-    d = math.sqrt(h * h + b * b)
-    l1 = m + d
-    l2 = m - d
-    if l2 >= lo and l1 <= hi:
-        return a, b, c
-    n1 = hi if l1 > hi else lo if l1 < lo else l1
-    n2 = hi if l2 > hi else lo if l2 < lo else l2
-    if d <= 1e-300:
-        return n1, 0.0, n1
-    # eigenvector of l1: (cos t, sin t) with cos 2t = h / d, sin 2t = b / d
-    c2 = h / d
-    s2 = b / d
-    cc = 0.5 * (1.0 + c2)      # cos^2
-    ss = 0.5 * (1.0 - c2)      # sin^2
-    cs = 0.5 * s2              # cos sin
-    return n1 * cc + n2 * ss, (n1 - n2) * cs, n1 * ss + n2 * cc
+def predict_cov(cww, cwv, cvv, a, b, qww, qwv, qvv):
+    """F C F^T + Q with F = [[1, 0], [b, a]]."""
+    return (cww + qww, b * cww + a * cwv + qwv, b * b * cww + 2.0 * a * b * cwv + a * a * cvv + qvv)
 
 
-def update2_closed_form(x0, x1, p00, p01, p11, z0, z1, r00, r01, r11):
-    """One 2-D linear update with H = I, exactly filterpy's equations in closed form.
-
-    Returns ``(x0, x1, p00, p01, p11, nis)`` with the Joseph-form covariance
-    ``(I - K) P (I - K)^T + K R K^T`` (filterpy's), nis = y^T S^-1 y.
-    """
-    s00 = p00 + r00
-    s01 = p01 + r01
-    s11 = p11 + r11
-    inv = 1.0 / (s00 * s11 - s01 * s01)
-    i00 = s11 * inv
-    i01 = -s01 * inv
-    i11 = s00 * inv
-    y0 = z0 - x0
-    y1 = z1 - x1
-    nis = y0 * (i00 * y0 + i01 * y1) + y1 * (i01 * y0 + i11 * y1)
-    k00 = p00 * i00 + p01 * i01
-    k01 = p00 * i01 + p01 * i11
-    k10 = p01 * i00 + p11 * i01
-    k11 = p01 * i01 + p11 * i11
-    x0 = x0 + k00 * y0 + k01 * y1
-    x1 = x1 + k10 * y0 + k11 * y1
-    a00 = 1.0 - k00
-    a11 = 1.0 - k11
-    # M = (I - K) P
-    m00 = a00 * p00 - k01 * p01
-    m01 = a00 * p01 - k01 * p11
-    m10 = -k10 * p00 + a11 * p01
-    m11 = -k10 * p01 + a11 * p11
-    # C = K R
-    c00 = k00 * r00 + k01 * r01
-    c01 = k00 * r01 + k01 * r11
-    c10 = k10 * r00 + k11 * r01
-    c11 = k10 * r01 + k11 * r11
-    n00 = m00 * a00 - m01 * k01 + c00 * k00 + c01 * k01
-    n01 = -m00 * k10 + m01 * a11 + c00 * k10 + c01 * k11
-    n11 = -m10 * k10 + m11 * a11 + c10 * k10 + c11 * k11
-    return x0, x1, n00, n01, n11, nis
+def update_velocity(cww, cwv, cvv, r):
+    """Velocity measurement (H = [0, 1] per axis, noise r): gains (Kw, Kv), S and the Joseph-form C."""
+    s = cvv + r
+    kw = cwv / s
+    kv = cvv / s
+    m = 1.0 - kv
+    t = cwv - kw * cvv
+    return kw, kv, s, (cww - kw * cwv - kw * t + r * kw * kw, t * m + r * kw * kv, m * m * cvv + r * kv * kv)
 
 
-def update1_closed_form(x0, x1, p00, p01, p11, z, h0, h1, r):
-    """One scalar linear update z = h . x + v (Var v = r), filterpy's Joseph form in closed form.
-
-    Returns ``(x0, x1, p00, p01, p11, nis)``.
-    """
-    ph0 = p00 * h0 + p01 * h1
-    ph1 = p01 * h0 + p11 * h1
-    s = h0 * ph0 + h1 * ph1 + r
-    y = z - (h0 * x0 + h1 * x1)
-    nis = y * y / s
-    k0 = ph0 / s
-    k1 = ph1 / s
-    x0 = x0 + k0 * y
-    x1 = x1 + k1 * y
-    a00 = 1.0 - k0 * h0
-    a01 = -k0 * h1
-    a10 = -k1 * h0
-    a11 = 1.0 - k1 * h1
-    m00 = a00 * p00 + a01 * p01
-    m01 = a00 * p01 + a01 * p11
-    m10 = a10 * p00 + a11 * p01
-    m11 = a10 * p01 + a11 * p11
-    n00 = m00 * a00 + m01 * a01 + k0 * r * k0
-    n01 = m00 * a10 + m01 * a11 + k0 * r * k1
-    n11 = m10 * a10 + m11 * a11 + k1 * r * k1
-    return x0, x1, n00, n01, n11, nis
+def update_wind(cww, cwv, cvv, r):
+    """Wind measurement (H = [1, 0] per axis, noise r): gains (Kw, Kv), S and the Joseph-form C."""
+    s = cww + r
+    kw = cww / s
+    kv = cwv / s
+    m = 1.0 - kw
+    t = cwv - kv * cww
+    return kw, kv, s, (m * m * cww + r * kw * kw, m * t + r * kw * kv, cvv - kv * cwv - kv * t + r * kv * kv)
 
 
 def attitude_specific_force(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple[float, float]:
     """Horizontal specific force (north, east) m/s^2 of the thrust tilted to (roll, pitch, yaw), level flight."""
-    tp = math.tan(pitch_rad)
-    f_fwd = -G * tp
+    f_fwd = -G * math.tan(pitch_rad)
     f_right = G * math.tan(roll_rad) / math.cos(pitch_rad)
     cy = math.cos(yaw_rad)
     sy = math.sin(yaw_rad)
     return f_fwd * cy - f_right * sy, f_fwd * sy + f_right * cy
-
-
-def drag_speed(d_m_s2: float, mcoef: float, q_b: float) -> float:
-    """Air speed whose drag specific force is ``d_m_s2``: mcoef v + q_b v^2 = d (q_b = rho / (2 B))."""
-    if q_b > 0.0:
-        return 2.0 * d_m_s2 / (mcoef + math.sqrt(mcoef * mcoef + 4.0 * q_b * d_m_s2))
-    return d_m_s2 / mcoef
 
 
 class WindEstimator:
@@ -265,6 +204,10 @@ class WindEstimator:
         fp = p.filter
         self._q0 = fp.process_noise_m2_s3
         self._qk = fp.process_noise_per_speed2_per_s
+        self._adapt = fp.adaptive_process_noise
+        self._a_dt = fp.adapt_interval_s
+        self._a_gain = fp.adapt_gain
+        self._conv_c = fp.converged_max_eps_m_s ** 2 / fp.chi2_2dof
         self._lo = fp.min_sigma_m_s ** 2
         self._hi = fp.max_sigma_m_s ** 2
         self._gate1 = float(_chi2.ppf(fp.gate_probability, 1))
@@ -275,19 +218,17 @@ class WindEstimator:
         self._max_tilt = p.input.max_tilt_deg * DEG
         d = p.drag
         self._q_b = 0.5 * d.air_density_kg_m3 / d.bcoef_kg_m2 if d.bcoef_kg_m2 > 0.0 else 0.0
-        self._att_var = (d.attitude_sigma_deg * DEG) ** 2
+        self._f_var = (G * d.attitude_sigma_deg * DEG) ** 2
+        self._r_v = d.velocity_sigma_m_s ** 2
         self.rejected: dict[str, int] = dict.fromkeys(REASONS, 0)
         self.gated: dict[str, int] = dict.fromkeys(SOURCES, 0)
         self.accepted: dict[str, int] = dict.fromkeys(SOURCES, 0)
         self.drag_skipped: dict[str, int] = dict.fromkeys(DRAG_SKIPS, 0)
         self.ignored = 0
+        self.decimated = 0
         self.resets = 0
         self.rebases = 0
-        self._kf = None
-        if backend == "filterpy":
-            self._kf = KalmanFilter(dim_x=2, dim_z=2)
-            self._kf.F = np.eye(2)
-            self._kf.H = np.eye(2)
+        self._kf = KalmanFilter(dim_x=4, dim_z=2) if backend == "filterpy" else None
         self._t_newest: float | None = None
         self._t_start: float | None = None
         self._jump_n = 0
@@ -303,21 +244,24 @@ class WindEstimator:
 
     # ---- state ------------------------------------------------------------------------------------
     def _restart(self) -> None:
-        """Cold start: zero-mean prior with initial_sigma, no measurement history."""
+        """Cold start: zero-mean wind prior with initial_sigma, no velocity channel, no history."""
         s2 = self.params.filter.initial_sigma_m_s ** 2
-        self._x0 = self._x1 = 0.0
-        self._p00, self._p01, self._p11 = s2, 0.0, s2
+        self._w0 = self._w1 = 0.0
+        self._v0 = self._v1 = 0.0
+        self._cww, self._cwv, self._cvv = s2, 0.0, V_VAR_HI
+        self._v_ok = False                     # velocity channel (drag model) initialized
         self._tf: float | None = None          # filter time
         self._t_acc: float | None = None       # newest accepted measurement time
         self._n_acc = 0
         self._n_rej_run = 0
         self._last_acc = dict.fromkeys(SOURCES, -math.inf)
-        self._last_t = {"wind": -math.inf, "wind_cov": -math.inf, "position": -math.inf, "attitude": -math.inf,
-                        "airspeed": -math.inf}
-        self._gps: collections.deque = collections.deque()    # (t, vn, ve, rel_alt)
-        self._att: collections.deque = collections.deque()    # (t, fn, fe)
-        self._v_last = (-math.inf, 0.0, 0.0)                  # freshest ground velocity (t, vn, ve)
-        self._sync_kf()
+        self._last_t = dict.fromkeys(("wind", "wind_cov", "position", "attitude", "airspeed"), -math.inf)
+        self._t_gps = -math.inf
+        self._t_report = -math.inf             # last fused autopilot wind report (decimation clock)
+        self._att: collections.deque = collections.deque()   # (t, fn, fe) not yet used by a prediction
+        self._f_hold = (-math.inf, 0.0, 0.0)
+        self._qa: float | None = None          # adapted random-walk density (None: the |W|^2 prior)
+        self._snap = (math.nan, 0.0, 0.0)       # (t, W_n, W_e) at the start of the current increment
 
     def reset(self) -> None:
         """Forget everything (a new flight); the counters are kept."""
@@ -326,17 +270,45 @@ class WindEstimator:
         self._t_start = None
         self._jump_n = 0
 
-    def _sync_kf(self) -> None:
-        kf = self._kf
-        if kf is not None:
-            kf.x = np.array([[self._x0], [self._x1]])
-            kf.P = np.array([[self._p00, self._p01], [self._p01, self._p11]])
-
     def _q(self) -> float:
-        w2 = self._x0 * self._x0 + self._x1 * self._x1
+        if self._qa is not None:
+            return self._q0 + self._a_gain * self._qa
+        w2 = self._w0 * self._w0 + self._w1 * self._w1
         if w2 > self._max_wind2:
             w2 = self._max_wind2
         return self._q0 + self._qk * w2
+
+    def _adapt_q(self, t: float) -> None:
+        """Covariance matching: for a random walk Var(W(t + d) - W(t)) = q d per axis; match q to the
+        estimate's own increments over adapt_interval_s, averaged over adapt_time_constant_s. Starts once
+        the filter has converged (from the |W|^2 prior), so the cold-start transient is not taken for wind."""
+        ts, sn, se = self._snap
+        if ts != ts:                             # not started
+            if self._cww <= self._conv_c and self._n_acc >= self.params.filter.converged_min_updates:
+                self._snap = (t, self._w0, self._w1)
+            return
+        d = t - ts
+        if d < self._a_dt:
+            return
+        dn, de = self._w0 - sn, self._w1 - se
+        sample = 0.5 * (dn * dn + de * de) / d
+        if self._qa is None:
+            w2 = min(self._w0 * self._w0 + self._w1 * self._w1, self._max_wind2)
+            self._qa = self._qk * w2
+        k = d / self.params.filter.adapt_time_constant_s
+        self._qa += (sample - self._qa) * (k if k < 1.0 else 1.0)
+        self._snap = (t, self._w0, self._w1)
+
+    def _clamp(self) -> None:
+        cww, cwv, cvv = self._cww, self._cwv, self._cvv
+        cww = self._lo if cww < self._lo else self._hi if cww > self._hi else cww
+        cvv = V_VAR_LO if cvv < V_VAR_LO else V_VAR_HI if cvv > V_VAR_HI else cvv
+        lim = math.sqrt(cww * cvv) * (1.0 - 1e-9)
+        if cwv > lim:
+            cwv = lim
+        elif cwv < -lim:
+            cwv = -lim
+        self._cww, self._cwv, self._cvv = cww, cwv, cvv
 
     @property
     def filter_time_s(self) -> float | None:
@@ -344,84 +316,89 @@ class WindEstimator:
 
     @property
     def state(self) -> tuple[np.ndarray, np.ndarray]:
-        """(x (2,), P (2, 2)) at the filter time."""
-        return (np.array((self._x0, self._x1)),
-                np.array(((self._p00, self._p01), (self._p01, self._p11))))
+        """(x, P) of the full state (W_n, W_e, v_n, v_e) at the filter time: P = C (x) I_2."""
+        return self._x4(), self._p4()
+
+    def _x4(self) -> np.ndarray:
+        return np.array([[self._w0], [self._w1], [self._v0], [self._v1]])
+
+    def _p4(self) -> np.ndarray:
+        return np.kron(np.array([[self._cww, self._cwv], [self._cwv, self._cvv]]), np.eye(2))
 
     def kalman_filter(self) -> KalmanFilter:
-        """The current state as a filterpy KalmanFilter (F = H = I, Q for 1 s of the random walk)."""
-        kf = KalmanFilter(dim_x=2, dim_z=2)
-        kf.F = np.eye(2)
-        kf.H = np.eye(2)
-        kf.x = np.array([[self._x0], [self._x1]])
-        kf.P = np.array([[self._p00, self._p01], [self._p01, self._p11]])
-        kf.Q = self._q() * np.eye(2)
+        """The current state as a filterpy KalmanFilter (x = (W_n, W_e, v_n, v_e), H = the velocity rows)."""
+        kf = KalmanFilter(dim_x=4, dim_z=2)
+        kf.x = self._x4()
+        kf.P = self._p4()
+        kf.H = np.array([[0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+        kf.R = self._r_v * np.eye(2)
         return kf
+
+    def _kf_load(self) -> KalmanFilter:
+        kf = self._kf
+        kf.x = self._x4()
+        kf.P = self._p4()
+        return kf
+
+    def _kf_store(self, kf: KalmanFilter) -> None:
+        x, P = kf.x, kf.P
+        self._w0, self._w1, self._v0, self._v1 = float(x[0, 0]), float(x[1, 0]), float(x[2, 0]), float(x[3, 0])
+        self._cww, self._cwv, self._cvv = float(P[0, 0]), 0.5 * float(P[0, 2] + P[2, 0]), float(P[2, 2])
 
     # ---- filter steps -----------------------------------------------------------------------------
     def _predict_to(self, t: float) -> None:
+        """Advance the filter to t: the wind random walk, and the velocity through the drag model."""
         dt = t - self._tf
         if dt <= 0.0:
             return
-        qd = self._q() * dt
-        if self._kf is None:
-            p00, p01, p11 = clamp_cov(self._p00 + qd, self._p01, self._p11 + qd, self._lo, self._hi)
+        q = self._q()
+        if self._v_ok:
+            # specific force over (tf, t]: mean of the attitude samples in it, else the held one
+            att = self._att
+            sn = se = 0.0
+            n = 0
+            tf = self._tf
+            while att and att[0][0] <= t:
+                s = att.popleft()
+                if s[0] > tf:
+                    sn += s[1]
+                    se += s[2]
+                    n += 1
+                self._f_hold = s
+            if n:
+                fn, fe = sn / n, se / n
+            elif t - self._f_hold[0] <= self.params.drag.max_attitude_age_s:
+                fn, fe = self._f_hold[1], self._f_hold[2]
+                n = 1
+            else:
+                self.drag_skipped["attitude_missing"] += 1
+                self._v_ok = False
+        if self._v_ok:
+            dp = self.params.drag
+            k = dp.mcoef_per_s
+            if self._q_b:
+                xn, xe = self._v0 - self._w0, self._v1 - self._w1
+                k += self._q_b * math.sqrt(xn * xn + xe * xe)      # secant coefficient of the quadratic drag
+            fm2 = (fn * fn + fe * fe) / (G * G)
+            a, b, g, qww, qwv, qvv = drag_transition(k, dt, q, dp.accel_noise_m2_s3,
+                                                     self._f_var * (1.0 + fm2) ** 2 / n)
+            if self._kf is None:
+                self._v0 = a * self._v0 + b * self._w0 + g * fn
+                self._v1 = a * self._v1 + b * self._w1 + g * fe
+                self._cww, self._cwv, self._cvv = predict_cov(self._cww, self._cwv, self._cvv, a, b, qww, qwv, qvv)
+            else:
+                kf = self._kf_load()
+                F2 = np.array([[1.0, 0.0], [b, a]])
+                B = np.array([[0.0, 0.0], [0.0, 0.0], [g, 0.0], [0.0, g]])
+                kf.predict(u=np.array([[fn], [fe]]), B=B, F=np.kron(F2, np.eye(2)),
+                           Q=np.kron(np.array([[qww, qwv], [qwv, qvv]]), np.eye(2)))
+                self._kf_store(kf)
         else:
-            kf = self._kf
-            kf.predict(Q=qd * np.eye(2))
-            p00, p01, p11 = clamp_cov(float(kf.P[0, 0]), float(kf.P[0, 1]), float(kf.P[1, 1]), self._lo, self._hi)
-            kf.P = np.array([[p00, p01], [p01, p11]])
-        self._p00, self._p01, self._p11 = p00, p01, p11
+            self._cww += q * dt
         self._tf = t
+        self._clamp()
 
-    def _apply(self, src: str, t_m: float, z0: float, z1: float, r00: float, r01: float, r11: float,
-               h: tuple[float, float] | None = None) -> str:
-        """Predict to (or down-weight to) t_m, gate and apply; h: a scalar measurement z0 = h . W (r00)."""
-        tf = self._tf
-        if tf is None:
-            self._tf = tf = t_m
-        elif t_m < tf - self.params.filter.max_lag_s:
-            self.rejected["too_old"] += 1
-            return "too_old"
-        if t_m > tf:
-            self._predict_to(t_m)
-        elif t_m < tf:     # out of sequence: the random walk's growth since t_m as extra noise
-            qd = self._q() * (tf - t_m)
-            if h is None:
-                r00 += qd
-                r11 += qd
-            else:
-                r00 += qd * (h[0] * h[0] + h[1] * h[1])
-        x0, x1, p00, p01, p11 = self._x0, self._x1, self._p00, self._p01, self._p11
-        if h is None:
-            if self._kf is None:
-                nx0, nx1, n00, n01, n11, nis = update2_closed_form(x0, x1, p00, p01, p11, z0, z1, r00, r01, r11)
-            else:
-                nx0, nx1, n00, n01, n11, nis = self._kf_update(z0, z1, r00, r01, r11, None)
-            gate = self._gate2
-        else:
-            if self._kf is None:
-                nx0, nx1, n00, n01, n11, nis = update1_closed_form(x0, x1, p00, p01, p11, z0, h[0], h[1], r00)
-            else:
-                nx0, nx1, n00, n01, n11, nis = self._kf_update(z0, 0.0, r00, 0.0, 0.0, h)
-            gate = self._gate1
-        if not nis <= gate:        # also catches a NaN innovation
-            self.gated[src] += 1
-            self._n_rej_run += 1
-            if self._kf is not None:
-                self._sync_kf()    # undo the tentative filterpy update
-            if self._n_rej_run >= self.params.filter.reset_after_rejections and h is None:
-                self._reset_to(src, t_m, z0, z1, r00, r01, r11)
-                return RESET
-            return GATED
-        n00, n01, n11 = clamp_cov(n00, n01, n11, self._lo, self._hi)
-        if not (math.isfinite(nx0) and math.isfinite(nx1) and math.isfinite(n00 + n01 + n11)):
-            self.gated[src] += 1       # numerically unusable (cannot happen with P >= min_sigma^2 > 0)
-            self._sync_kf()
-            return GATED
-        self._x0, self._x1, self._p00, self._p01, self._p11 = nx0, nx1, n00, n01, n11
-        if self._kf is not None:
-            self._sync_kf()
+    def _accept(self, src: str, t_m: float) -> str:
         self._n_rej_run = 0
         self._n_acc += 1
         self.accepted[src] += 1
@@ -431,38 +408,90 @@ class WindEstimator:
             self._last_acc[src] = t_m
         return ACCEPTED
 
-    def _kf_update(self, z0, z1, r00, r01, r11, h):
-        kf = self._kf
-        if h is None:
-            R = np.array([[r00, r01], [r01, r11]])
-            P = kf.P
-            y = np.array([z0 - kf.x[0, 0], z1 - kf.x[1, 0]])
-            nis = float(y @ np.linalg.solve(P + R, y))
-            kf.update(np.array([[z0], [z1]]), R=R)
-        else:
-            H = np.array([[h[0], h[1]]])
-            R = np.array([[r00]])
-            s = float((H @ kf.P @ H.T)[0, 0] + r00)
-            y = z0 - float((H @ kf.x)[0, 0])
-            nis = y * y / s
-            kf.update(np.array([[z0]]), R=R, H=H)
-        P = kf.P
-        return (float(kf.x[0, 0]), float(kf.x[1, 0]), float(P[0, 0]), 0.5 * float(P[0, 1] + P[1, 0]),
-                float(P[1, 1]), nis)
+    def _gated(self, src: str) -> bool:
+        """Count a gated update; True when the rejection is sustained (time to reset)."""
+        self.gated[src] += 1
+        self._n_rej_run += 1
+        return self._n_rej_run >= self.params.filter.reset_after_rejections
 
-    def _reset_to(self, src, t_m, z0, z1, r00, r01, r11) -> None:
-        """Sustained rejection: the filter diverged; restart from this measurement (P = its R)."""
-        self.resets += 1
-        keep_t = self._t_acc
-        self._x0, self._x1 = z0, z1
-        self._p00, self._p01, self._p11 = clamp_cov(r00, r01, r11, self._lo, self._hi)
-        self._tf = max(self._tf, t_m) if self._tf is not None else t_m
-        self._n_acc = 1
-        self._n_rej_run = 0
-        self.accepted[src] += 1
-        self._t_acc = t_m if keep_t is None else max(keep_t, t_m)
-        self._last_acc[src] = max(self._last_acc[src], t_m)
-        self._sync_kf()
+    def _velocity_update(self, t: float, zn: float, ze: float) -> str:
+        r = self._r_v
+        if not self._v_ok:                       # (re)start the velocity channel from this sample
+            self._v0, self._v1 = zn, ze
+            self._cwv, self._cvv = 0.0, r
+            self._v_ok = True
+            self._att = collections.deque(s for s in self._att if s[0] > t)
+            return PENDING
+        yn, ye = zn - self._v0, ze - self._v1
+        kw, kv, s, c = update_velocity(self._cww, self._cwv, self._cvv, r)
+        nis = (yn * yn + ye * ye) / s
+        if not nis <= self._gate2:
+            if self._gated("drag"):
+                self.resets += 1                 # the drag channel diverged: restart it and the wind variance
+                self._v0, self._v1 = zn, ze
+                self._cww, self._cwv, self._cvv = self.params.filter.initial_sigma_m_s ** 2, 0.0, r
+                self._n_acc = 0
+                self._n_rej_run = 0
+                return RESET
+            return GATED
+        if self._kf is None:
+            self._w0 += kw * yn
+            self._w1 += kw * ye
+            self._v0 += kv * yn
+            self._v1 += kv * ye
+            self._cww, self._cwv, self._cvv = c
+        else:
+            kf = self._kf_load()
+            kf.update(np.array([[zn], [ze]]), R=r * np.eye(2),
+                      H=np.array([[0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]))
+            self._kf_store(kf)
+        self._clamp()
+        if self._adapt:
+            self._adapt_q(t)
+        return self._accept("drag", t)
+
+    def _wind_update(self, src: str, t_m: float, zn: float, ze: float, r: float) -> str:
+        """A measurement of the wind at t_m with per-axis noise r (predict, or down-weight if out of sequence)."""
+        tf = self._tf
+        if tf is None:
+            self._tf = tf = t_m
+        elif t_m < tf - self.params.filter.max_lag_s:
+            self.rejected["too_old"] += 1
+            return "too_old"
+        if t_m > tf:
+            self._predict_to(t_m)
+        elif t_m < tf:
+            r += self._q() * (tf - t_m)          # out of sequence: the random walk's growth since t_m
+        yn, ye = zn - self._w0, ze - self._w1
+        kw, kv, s, c = update_wind(self._cww, self._cwv, self._cvv, r)
+        nis = (yn * yn + ye * ye) / s
+        if not nis <= self._gate2:
+            if self._gated(src):
+                self.resets += 1                 # nothing agreed with the filter for a while: restart the wind
+                self._w0, self._w1 = zn, ze
+                self._cww, self._cwv = r, 0.0
+                self._clamp()
+                self._n_acc = 0
+                self._n_rej_run = 0
+                self._accept(src, t_m)
+                return RESET
+            return GATED
+        if self._kf is None:
+            self._w0 += kw * yn
+            self._w1 += kw * ye
+            if self._v_ok:
+                self._v0 += kv * yn
+                self._v1 += kv * ye
+            self._cww, self._cwv, self._cvv = c
+        else:
+            kf = self._kf_load()
+            kf.update(np.array([[zn], [ze]]), R=r * np.eye(2),
+                      H=np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]]))
+            if not self._v_ok:
+                kf.x[2, 0], kf.x[3, 0] = self._v0, self._v1
+            self._kf_store(kf)
+        self._clamp()
+        return self._accept(src, t_m)
 
     # ---- input checks -----------------------------------------------------------------------------
     def _check(self, key: str, t_s: float, sysid: int | None) -> str | None:
@@ -484,7 +513,7 @@ class WindEstimator:
             if t_s > newest + lim or t_s < newest - max(lim, self.params.filter.max_lag_s):
                 # a glitch, or a new time base (reboot) once enough consistent stamps agree
                 consistent = self._jump_n > 0 and abs(t_s - self._jump_t) <= lim
-                self._jump_n = self._jump_n + 1 if consistent or self._jump_n == 0 else 1
+                self._jump_n = self._jump_n + 1 if (consistent or self._jump_n == 0) else 1
                 self._jump_t = t_s
                 if self._jump_n >= ip.time_rebase_after:
                     self.rebases += 1
@@ -509,15 +538,18 @@ class WindEstimator:
             self._t_start = t_s
         return None
 
-    def _impossible(self) -> str:
-        self.rejected["impossible_value"] += 1
-        return "impossible_value"
-
-    def _nonfinite(self) -> str:
-        self.rejected["nonfinite"] += 1
-        return "nonfinite"
+    def _reject(self, reason: str) -> str:
+        self.rejected[reason] += 1
+        return reason
 
     # ---- (a) the autopilot's wind report ------------------------------------------------------------
+    def _decimate(self, t_m: float, min_interval_s: float) -> bool:
+        """True if an autopilot report was fused less than min_interval_s ago (its errors are correlated)."""
+        if abs(t_m - self._t_report) < min_interval_s:
+            self.decimated += 1
+            return True
+        return False
+
     def wind(self, t_s: float, direction_deg: float, speed_m_s: float, *, sysid: int | None = None) -> str:
         """WIND (168): ``direction_deg`` the wind comes FROM (any range, taken mod 360), ``speed_m_s``."""
         wp = self.params.wind_report
@@ -525,16 +557,21 @@ class WindEstimator:
             self.ignored += 1
             return IGNORED
         if not (math.isfinite(direction_deg) and math.isfinite(speed_m_s)):
-            return self._nonfinite()
+            return self._reject("nonfinite")
         if not 0.0 <= speed_m_s <= self.params.input.max_wind_speed_m_s:
-            return self._impossible()
+            return self._reject("impossible_value")
         bad = self._check("wind", t_s, sysid)
         if bad:
             return bad
+        t_m = t_s - wp.delay_s
+        if self._decimate(t_m, wp.min_interval_s):
+            return IGNORED
         th = (direction_deg % 360.0) * DEG
-        r = wp.sigma_m_s * wp.sigma_m_s
-        return self._apply("wind", t_s - wp.delay_s, -speed_m_s * math.cos(th), -speed_m_s * math.sin(th),
-                           r, 0.0, r)
+        st = self._wind_update("wind", t_m, -speed_m_s * math.cos(th), -speed_m_s * math.sin(th),
+                               wp.sigma_m_s * wp.sigma_m_s)
+        if st is not GATED and st != "too_old":
+            self._t_report = t_m
+        return st
 
     def wind_cov(self, t_s: float, wind_x_m_s: float, wind_y_m_s: float, var_horiz: float, *,
                  sysid: int | None = None) -> str:
@@ -544,168 +581,124 @@ class WindEstimator:
             self.ignored += 1
             return IGNORED
         if not (math.isfinite(wind_x_m_s) and math.isfinite(wind_y_m_s) and math.isfinite(var_horiz)):
-            return self._nonfinite()
+            return self._reject("nonfinite")
         if var_horiz < 0.0 or wind_x_m_s * wind_x_m_s + wind_y_m_s * wind_y_m_s > self._max_wind2:
-            return self._impossible()
+            return self._reject("impossible_value")
         bad = self._check("wind_cov", t_s, sysid)
         if bad:
             return bad
+        t_m = t_s - cp.delay_s
+        if self._decimate(t_m, cp.min_interval_s):
+            return IGNORED
         per_axis = 0.5 * var_horiz if cp.var_horiz_is_variance else 0.5 * var_horiz * var_horiz
         r = per_axis + cp.extra_sigma_m_s * cp.extra_sigma_m_s
-        if not r > 0.0:
+        if not r >= self._lo:
             r = self._lo
-        return self._apply("wind_cov", t_s - cp.delay_s, wind_x_m_s, wind_y_m_s, r, 0.0, r)
+        st = self._wind_update("wind_cov", t_m, wind_x_m_s, wind_y_m_s, r)
+        if st is not GATED and st != "too_old":
+            self._t_report = t_m
+        return st
 
     # ---- (b) ground velocity against the attitude-implied air velocity ------------------------------
     def position(self, t_s: float, vn_m_s: float, ve_m_s: float, relative_alt_m: float = math.inf, *,
                  sysid: int | None = None) -> str:
         """GLOBAL_POSITION_INT (33): ground velocity north/east (m/s; wire vx, vy are cm/s) and height (m)."""
         if not (math.isfinite(vn_m_s) and math.isfinite(ve_m_s)) or relative_alt_m != relative_alt_m:
-            return self._nonfinite()
+            return self._reject("nonfinite")
         if vn_m_s * vn_m_s + ve_m_s * ve_m_s > self._max_gs2:
-            return self._impossible()
+            return self._reject("impossible_value")
         prev = self._last_t["position"]
         bad = self._check("position", t_s, sysid)
         if bad:
             return bad
         if t_s < prev:
-            self.rejected["out_of_order"] += 1
-            return "out_of_order"
-        self._v_last = (t_s, vn_m_s, ve_m_s)
-        if not self.params.drag.enabled:
+            return self._reject("out_of_order")
+        dp = self.params.drag
+        if not dp.enabled:
+            self.ignored += 1
+            return IGNORED
+        gap = t_s - self._t_gps
+        self._t_gps = t_s
+        if relative_alt_m < dp.min_relative_alt_m:
+            self.drag_skipped["not_airborne"] += 1
+            self._v_ok = False
             return PENDING
-        gps = self._gps
-        if gps and t_s - gps[-1][0] > self.params.drag.max_sample_gap_s:
-            self.drag_skipped["gap"] += 1
-            gps.clear()
-        gps.append((t_s, vn_m_s, ve_m_s, relative_alt_m))
-        return self._try_drag()
+        if self._tf is None:
+            self._tf = t_s
+        elif t_s < self._tf:
+            self.drag_skipped["late"] += 1       # the filter already moved past it (a newer wind report)
+            return PENDING
+        if self._v_ok and gap > dp.max_velocity_gap_s:
+            self.drag_skipped["velocity_gap"] += 1
+            self._v_ok = False
+        self._predict_to(t_s)
+        return self._velocity_update(t_s, vn_m_s, ve_m_s)
 
     def attitude(self, t_s: float, roll_rad: float, pitch_rad: float, yaw_rad: float, *,
                  sysid: int | None = None) -> str:
         """ATTITUDE (30): roll, pitch, yaw (rad, NED body Euler angles)."""
         if not (math.isfinite(roll_rad) and math.isfinite(pitch_rad) and math.isfinite(yaw_rad)):
-            return self._nonfinite()
+            return self._reject("nonfinite")
         mt = self._max_tilt
         if not (-mt <= roll_rad <= mt and -mt <= pitch_rad <= mt and -4.0 * math.pi <= yaw_rad <= 4.0 * math.pi):
-            return self._impossible()
+            return self._reject("impossible_value")
         prev = self._last_t["attitude"]
         bad = self._check("attitude", t_s, sysid)
         if bad:
             return bad
         if t_s < prev:
-            self.rejected["out_of_order"] += 1
-            return "out_of_order"
+            return self._reject("out_of_order")
         if not self.params.drag.enabled:
+            self.ignored += 1
+            return IGNORED
+        if self._tf is not None and t_s <= self._tf:
+            self.drag_skipped["late"] += 1
             return PENDING
         fn, fe = attitude_specific_force(roll_rad, pitch_rad, yaw_rad)
-        self._att.append((t_s, fn, fe))
-        if len(self._att) > 4096:      # attitude without position: keep the buffer bounded
-            self._att.popleft()
-        return self._try_drag()
-
-    def _try_drag(self) -> str:
-        """Close the oldest drag window if its position samples span window_s and attitude has caught up."""
-        dp = self.params.drag
-        gps = self._gps
-        if len(gps) < 2:
-            return PENDING
-        t_a = gps[0][0]
-        if gps[-1][0] - t_a < dp.window_s:
-            return PENDING
-        j = 1
-        while gps[j][0] - t_a < dp.window_s:
-            j += 1
-        t_b = gps[j][0]
         att = self._att
-        att_t = att[-1][0] if att else -math.inf
-        if att_t < t_b - 0.5 / dp.attitude_rate_hz and (self._t_newest or 0.0) < t_b + dp.max_sample_gap_s:
-            return PENDING                 # attitude lags position: wait for it (up to max_sample_gap_s)
-        # position: trapezoid mean of v over [t_a, t_b], end-point difference, airborne check
-        sn = se = 0.0
-        tp, vnp, vep, alt = gps[0]
-        airborne = alt >= dp.min_relative_alt_m
-        for k in range(1, j + 1):
-            t, vn, ve, alt = gps[k]
-            dt = t - tp
-            sn += (vn + vnp) * dt
-            se += (ve + vep) * dt
-            tp, vnp, vep = t, vn, ve
-            if alt < dp.min_relative_alt_m:
-                airborne = False
-        T = t_b - t_a
-        vbar_n = 0.5 * sn / T
-        vbar_e = 0.5 * se / T
-        dvn = gps[j][1] - gps[0][1]
-        dve = gps[j][2] - gps[0][2]
-        n_gps = j + 1
-        for _ in range(j):
-            gps.popleft()
-        # attitude: mean specific force over (t_a, t_b]
-        fsn = fse = 0.0
-        n_att = 0
-        while att and att[0][0] <= t_b:
-            t, fn, fe = att.popleft()
-            if t > t_a:
-                fsn += fn
-                fse += fe
-                n_att += 1
-        if not airborne:
-            self.drag_skipped["not_airborne"] += 1
-            return PENDING
-        if n_att < max(1, dp.min_attitude_fill * T * dp.attitude_rate_hz):
-            self.drag_skipped["attitude_missing"] += 1
-            return PENDING
-        fbn = fsn / n_att
-        fbe = fse / n_att
-        dn = fbn - dvn / T
-        de = fbe - dve / T
-        dmag = math.sqrt(dn * dn + de * de)
-        mc = dp.mcoef_per_s
-        speed = drag_speed(dmag, mc, self._q_b)
-        if dmag > 0.0:
-            k = speed / dmag
-            an, ae = dn * k, de * k
-            un, ue = dn / dmag, de / dmag
-        else:
-            an = ae = 0.0
-            un, ue = 1.0, 0.0
-        z0 = vbar_n - an
-        z1 = vbar_e - ae
-        if z0 * z0 + z1 * z1 > self._max_wind2:
-            return self._impossible()
-        # measurement noise (per axis), derived from the sensor noise, the window and the random walk
-        dd = mc + 2.0 * self._q_b * speed           # dD/dv
-        sv2 = dp.velocity_sigma_m_s * dp.velocity_sigma_m_s
-        sf2 = self._att_var * (G * G + dmag * dmag)
-        iso = ((2.0 * sv2 / (T * T) + sf2 / n_att) / (dd * dd) + sv2 / n_gps + self._q() * T / 12.0
-               + dp.extra_sigma_m_s * dp.extra_sigma_m_s)
-        along = (dp.coef_rel_sigma * speed) ** 2
-        t_m = 0.5 * (t_a + t_b)
-        return self._apply("drag", t_m, z0, z1, iso + along * un * un, along * un * ue, iso + along * ue * ue)
+        att.append((t_s, fn, fe))
+        if len(att) > 1024:                      # attitude without velocity: keep the buffer bounded
+            self._f_hold = att.popleft()
+        return PENDING
 
     # ---- (c) airspeed sensor -----------------------------------------------------------------------
     def airspeed(self, t_s: float, airspeed_m_s: float, heading_deg: float, *, sysid: int | None = None) -> str:
-        """VFR_HUD (74) from a real airspeed sensor: airspeed along the heading (deg true)."""
+        """VFR_HUD (74) from a real airspeed sensor: airspeed along the heading (deg true).
+
+        z = (v - W) . h is linear in W. The mean gets the exact Kalman gain; the covariance is kept
+        (the update only informs the component along h, and the shared isotropic covariance keeps the
+        larger, perpendicular one: conservative)."""
         ap = self.params.airspeed
         if not ap.enabled:
             self.ignored += 1
             return IGNORED
         if not (math.isfinite(airspeed_m_s) and math.isfinite(heading_deg)):
-            return self._nonfinite()
+            return self._reject("nonfinite")
         if not 0.0 <= airspeed_m_s <= self.params.input.max_airspeed_m_s:
-            return self._impossible()
+            return self._reject("impossible_value")
         bad = self._check("airspeed", t_s, sysid)
         if bad:
             return bad
-        tv, vn, ve = self._v_last
-        if airspeed_m_s < ap.min_airspeed_m_s or abs(t_s - tv) > ap.max_velocity_age_s:
+        if airspeed_m_s < ap.min_airspeed_m_s or not self._v_ok or abs(t_s - self._tf) > ap.max_velocity_age_s:
             self.ignored += 1
             return IGNORED
         h0 = math.cos(heading_deg * DEG)
         h1 = math.sin(heading_deg * DEG)
-        z = vn * h0 + ve * h1 - airspeed_m_s            # = h . W
-        return self._apply("airspeed", t_s - ap.delay_s, z, 0.0, ap.sigma_m_s * ap.sigma_m_s, 0.0, 0.0, (h0, h1))
+        # the freshest ground velocity is the filter's; h . W = v . h - airspeed
+        z = self._v0 * h0 + self._v1 * h1 - airspeed_m_s
+        r = ap.sigma_m_s * ap.sigma_m_s + self._r_v
+        s = self._cww + r
+        y = z - (self._w0 * h0 + self._w1 * h1)
+        if not y * y / s <= self._gate1:
+            self._gated("airspeed")
+            return GATED
+        kw = self._cww / s * y
+        kv = self._cwv / s * y
+        self._w0 += kw * h0
+        self._w1 += kw * h1
+        self._v0 += kv * h0
+        self._v1 += kv * h1
+        return self._accept("airspeed", t_s - ap.delay_s)
 
     # ---- generic entry points ------------------------------------------------------------------------
     def feed(self, record, sysid: int | None = None) -> str:
@@ -735,16 +728,19 @@ class WindEstimator:
 
     # ---- output -------------------------------------------------------------------------------------
     def estimate(self, t_s: float) -> WindEstimate:
-        """The estimate at time ``t_s``: the filter predicted to t_s (the filter itself is unchanged)."""
+        """The estimate at time ``t_s``: the wind predicted to t_s (the filter itself is unchanged)."""
         if not math.isfinite(t_s):
             raise InputError(f"estimate: query time {t_s!r} is not finite")
         fp = self.params.filter
-        p00, p01, p11 = self._p00, self._p01, self._p11
+        c = self._cww
         tf = self._tf
         if tf is not None and t_s > tf:
-            qd = self._q() * (t_s - tf)
-            p00, p01, p11 = clamp_cov(p00 + qd, p01, p11 + qd, self._lo, self._hi)
-        eps = math.sqrt(self._chi2_out * _lambda_max(p00, p01, p11))
+            c += self._q() * (t_s - tf)
+        if self._v_ok:                           # the drag coefficient's error is systematic: not averaged
+            xn, xe = self._v0 - self._w0, self._v1 - self._w1
+            c += (self.params.drag.coef_rel_sigma * math.sqrt(xn * xn + xe * xe)) ** 2
+        c = self._lo if c < self._lo else self._hi if c > self._hi else c
+        eps = math.sqrt(self._chi2_out * c)
         if self._t_acc is None:
             tau = fp.cold_tau_s + (max(t_s - self._t_start, 0.0) if self._t_start is not None else 0.0)
         else:
@@ -752,10 +748,10 @@ class WindEstimator:
         recent = fp.source_recent_s
         srcs = tuple(s for s in SOURCES if t_s - self._last_acc[s] <= recent)
         conv = self._n_acc >= fp.converged_min_updates and eps <= fp.converged_max_eps_m_s
-        return WindEstimate(t_s, self._x0, self._x1, p00, p01, p11, eps, tau, srcs, conv, self._n_acc)
+        return WindEstimate(t_s, self._w0, self._w1, c, 0.0, c, eps, tau, srcs, conv, self._n_acc)
 
     def stats(self) -> dict:
-        """Counters: rejections by reason, gated / accepted per source, drag windows skipped, resets."""
+        """Counters: rejections by reason, gated / accepted per source, drag-channel skips, resets."""
         return {"rejected": dict(self.rejected), "gated": dict(self.gated), "accepted": dict(self.accepted),
-                "drag_skipped": dict(self.drag_skipped), "ignored": self.ignored, "resets": self.resets,
-                "rebases": self.rebases}
+                "drag_skipped": dict(self.drag_skipped), "ignored": self.ignored, "decimated": self.decimated,
+                "resets": self.resets, "rebases": self.rebases}

@@ -26,8 +26,12 @@ class FilterParams:
 
     confidence: float = 0.95                  # eps_W is the radius of this confidence ellipse (= [planner])
     initial_sigma_m_s: float = 10.0           # cold-start 1-sigma per axis of the (zero) prior wind
-    process_noise_m2_s3: float = 0.02         # q0: random-walk spectral density floor, (m/s)^2 per s
-    process_noise_per_speed2_per_s: float = 0.0015  # q += k |W|^2: turbulence grows with the mean wind
+    process_noise_m2_s3: float = 0.005        # q0: random-walk spectral density floor, (m/s)^2 per s
+    process_noise_per_speed2_per_s: float = 0.0025  # prior q += k |W|^2: turbulence grows with the mean wind
+    adaptive_process_noise: bool = True       # then q = q0 + gain * (q matched to the estimate's increments)
+    adapt_interval_s: float = 2.0             # increments of the estimate over this interval ...
+    adapt_time_constant_s: float = 60.0       # ... averaged (exponentially) over this time
+    adapt_gain: float = 1.0
     min_sigma_m_s: float = 0.05               # covariance bounds: eigenvalues of P in [min^2, max^2]
     max_sigma_m_s: float = 20.0
     gate_probability: float = 0.9999          # chi-square innovation gate (dof of the measurement)
@@ -43,6 +47,9 @@ class FilterParams:
         check_finite_range("initial_sigma_m_s", self.initial_sigma_m_s, 0.0, 100.0, lo_open=True)
         check_finite_range("process_noise_m2_s3", self.process_noise_m2_s3, 0.0, 100.0, lo_open=True)
         check_finite_range("process_noise_per_speed2_per_s", self.process_noise_per_speed2_per_s, 0.0, 10.0)
+        check_finite_range("adapt_interval_s", self.adapt_interval_s, 0.0, 600.0, lo_open=True)
+        check_finite_range("adapt_time_constant_s", self.adapt_time_constant_s, self.adapt_interval_s, 1e5)
+        check_finite_range("adapt_gain", self.adapt_gain, 0.0, 100.0)
         check_finite_range("min_sigma_m_s", self.min_sigma_m_s, 0.0, 10.0, lo_open=True)
         check_finite_range("max_sigma_m_s", self.max_sigma_m_s, self.min_sigma_m_s, 1000.0)
         check(self.min_sigma_m_s <= self.initial_sigma_m_s <= self.max_sigma_m_s, "initial_sigma_m_s",
@@ -95,10 +102,12 @@ class WindReportParams:
     enabled: bool = True
     sigma_m_s: float = 0.8                    # configured 1-sigma per axis (noise + bias + lag of the AHRS)
     delay_s: float = 2.0                      # known sensing delay: the report describes W(t_s - delay_s)
+    min_interval_s: float = 2.0               # fuse at most one autopilot report (WIND or WIND_COV) per this
 
     def __post_init__(self) -> None:
         check_finite_range("sigma_m_s", self.sigma_m_s, 0.0, 100.0, lo_open=True)
         check_finite_range("delay_s", self.delay_s, 0.0, 600.0)
+        check_finite_range("min_interval_s", self.min_interval_s, 0.0, 3600.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -109,28 +118,28 @@ class WindCovParams:
     var_horiz_is_variance: bool = True        # PX4: var_horiz = var_n + var_e in (m/s)^2; false: spec 1-sigma m/s
     extra_sigma_m_s: float = 0.7              # added per axis (root-sum-square): bias and lag PX4 does not report
     delay_s: float = 2.0                      # known sensing delay, as for WIND
+    min_interval_s: float = 2.0               # as for WIND (one clock for both reports)
 
     def __post_init__(self) -> None:
         check_finite_range("extra_sigma_m_s", self.extra_sigma_m_s, 0.0, 100.0)
         check_finite_range("delay_s", self.delay_s, 0.0, 600.0)
+        check_finite_range("min_interval_s", self.min_interval_s, 0.0, 3600.0)
 
 
 @dataclasses.dataclass(frozen=True)
 class DragParams:
-    """(b) Ground velocity minus the air velocity implied by attitude through the momentum-drag model."""
+    """(b) Ground velocity against the air velocity implied by attitude through the momentum-drag model."""
 
     enabled: bool = True
     mcoef_per_s: float = 0.144                # rotor momentum-drag coefficient (1/s), like EKF2_MCOEF
     bcoef_kg_m2: float = 0.0                  # bluff-body ballistic coefficient (EKF2_BCOEF_X; 0 = off)
     air_density_kg_m3: float = 1.225
-    coef_rel_sigma: float = 0.02              # 1-sigma relative error of the coefficient (along v_air)
-    window_s: float = 2.0                     # integration window of one measurement (non-overlapping)
+    coef_rel_sigma: float = 0.02              # 1-sigma relative error of the coefficient (systematic)
     velocity_sigma_m_s: float = 0.05          # GLOBAL_POSITION_INT velocity noise per axis (1-sigma)
-    attitude_sigma_deg: float = 0.2           # ATTITUDE roll/pitch noise (1-sigma)
-    extra_sigma_m_s: float = 0.1              # model error floor per axis (root-sum-square)
-    max_sample_gap_s: float = 0.5             # a gap between samples longer than this restarts the window
-    min_attitude_fill: float = 0.5            # at least this share of the window's expected attitude samples
-    attitude_rate_hz: float = 20.0            # ATTITUDE rate (for the expected sample count)
+    attitude_sigma_deg: float = 0.2           # ATTITUDE roll/pitch noise (1-sigma, per sample)
+    accel_noise_m2_s3: float = 0.002          # unmodelled specific force, white, density (m/s^2)^2 / Hz
+    max_attitude_age_s: float = 0.3           # hold the last attitude at most this long
+    max_velocity_gap_s: float = 1.0           # a longer gap between velocity samples restarts the channel
     min_relative_alt_m: float = 2.0           # below this height the drag model does not apply (ground)
 
     def __post_init__(self) -> None:
@@ -138,16 +147,12 @@ class DragParams:
         check_finite_range("bcoef_kg_m2", self.bcoef_kg_m2, 0.0, 1e4)
         check_finite_range("air_density_kg_m3", self.air_density_kg_m3, 0.0, 5.0, lo_open=True)
         check_finite_range("coef_rel_sigma", self.coef_rel_sigma, 0.0, 1.0)
-        check_finite_range("window_s", self.window_s, 0.05, 60.0)
-        check_finite_range("velocity_sigma_m_s", self.velocity_sigma_m_s, 0.0, 10.0)
+        check_finite_range("velocity_sigma_m_s", self.velocity_sigma_m_s, 0.0, 10.0, lo_open=True)
         check_finite_range("attitude_sigma_deg", self.attitude_sigma_deg, 0.0, 10.0)
-        check_finite_range("extra_sigma_m_s", self.extra_sigma_m_s, 0.0, 100.0)
-        check_finite_range("max_sample_gap_s", self.max_sample_gap_s, 0.0, 60.0, lo_open=True)
-        check_finite_range("min_attitude_fill", self.min_attitude_fill, 0.0, 1.0)
-        check_finite_range("attitude_rate_hz", self.attitude_rate_hz, 0.0, 1000.0, lo_open=True)
+        check_finite_range("accel_noise_m2_s3", self.accel_noise_m2_s3, 0.0, 100.0)
+        check_finite_range("max_attitude_age_s", self.max_attitude_age_s, 0.0, 60.0, lo_open=True)
+        check_finite_range("max_velocity_gap_s", self.max_velocity_gap_s, 0.0, 600.0, lo_open=True)
         check_finite_range("min_relative_alt_m", self.min_relative_alt_m, -1000.0, 10000.0)
-        check(self.velocity_sigma_m_s + self.attitude_sigma_deg + self.extra_sigma_m_s > 0.0, "extra_sigma_m_s",
-              "the drag measurement needs a positive noise (velocity, attitude or extra sigma)")
 
 
 @dataclasses.dataclass(frozen=True)

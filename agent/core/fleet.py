@@ -45,3 +45,15 @@ def fleet_context(graph: CompiledGraph, params: ModelParams, t_s: float, wind: E
                            [graph.dst[graph.out_ptr[v]:graph.out_ptr[v + 1]].astype(np.int64) for v in nodes])
     limit = max((o.energy_rem_wh for o in observations), default=0.0) + params.uav.battery_capacity_wh
     return StepContext(graph, params, t_s, wind, windows, backend=backend, energy_limit_wh=limit, focus_nodes=focus)
+
+
+def local_edge_wind(graph: CompiledGraph, mean_ne_m_s, eps_m_s: float, tau_s: float, uav_ne_m,
+                    prev_mean_ne_m_s=None, eps_per_km_m_s: float = 0.6, tau_per_km_s: float = 30.0) -> EdgeWind:
+    """Per-edge wind from one UAV's own estimate: the mean everywhere, eps_W and tau_e growing with the
+    distance of each edge's midpoint from the UAV (the single-agent case of the fleet wind map)."""
+    mid = 0.5 * (graph.ne_m[graph.src] + graph.ne_m[graph.dst])
+    d_km = np.hypot(mid[:, 0] - float(uav_ne_m[0]), mid[:, 1] - float(uav_ne_m[1])) / 1000.0
+    mean = np.broadcast_to(np.asarray(mean_ne_m_s, dtype=float), (graph.n_edges, 2)).copy()
+    prev = mean.copy() if prev_mean_ne_m_s is None else \
+        np.broadcast_to(np.asarray(prev_mean_ne_m_s, dtype=float), (graph.n_edges, 2)).copy()
+    return EdgeWind(mean, eps_m_s + eps_per_km_m_s * d_km, tau_s + tau_per_km_s * d_km, prev)

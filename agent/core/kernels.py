@@ -235,11 +235,14 @@ def ewr_choose(out_ptr, dst, rev_ptr, rev_src, rev_eid,
                energy, de_w, sigma, cost, robust_ok, dur_max,
                e_ret, root, t_ret, s_ret, has_fallback, f_e_ret, f_s_ret, target_nodes, target_until,
                node, goal, e_rem, soc_err, rho, t_now, reserve, alpha_w, alpha_b, alpha_p, drop_s, drop_wh,
-               h, hhop, hnedge, hroot, ht, hs, hsettled, hk, hn, zeros, out_margin, out_fb):
+               h, hhop, hnedge, hroot, ht, hs, hsettled, hk, hn, zeros, out_margin, out_fb,
+               blocked, lookahead, robust):
     """EWR's forward decision for one UAV at ``node`` toward ``goal``.
 
     Returns (edge, n_admissible); edge -1: nothing admissible; edge -2: a candidate's truck stop
-    would be missed and no depot-only fallback was given (call again with ``has_fallback``).
+    would be missed and no depot-only fallback was given (call again with ``has_fallback``); edge -3
+    (``lookahead``): the customer can no longer be certified along the chosen route, abort now.
+    Edges into ``blocked`` nodes (visited in this leg) are not candidates.
     ``out_margin[j]`` receives the margin of the j-th out-edge (-inf where filtered), ``out_fb[j]``
     whether its E_ret came from the depot-only fallback.
     """
@@ -249,7 +252,7 @@ def ewr_choose(out_ptr, dst, rev_ptr, rev_src, rev_eid,
     for k in range(lo, hi):
         out_margin[k - lo] = -INF
         out_fb[k - lo] = False
-        if not robust_ok[k]:
+        if not robust_ok[k] or blocked[dst[k]]:
             continue
         u = dst[k]
         at_c = u == goal
@@ -299,4 +302,15 @@ def ewr_choose(out_ptr, dst, rev_ptr, rev_src, rev_eid,
             if sc < best_score:
                 best_score = sc
                 best = k
+    if best >= 0 and lookahead:
+        need = robust[best] + drop_wh + reserve + alpha_b * soc_err + alpha_p * rho
+        v = dst[best]
+        steps = 0
+        while v != goal and hnedge[v] >= 0 and steps < hhop.shape[0]:
+            need += robust[hnedge[v]]
+            v = hhop[v]
+            steps += 1
+        need += e_ret[goal] if v == goal else INF
+        if not (e_rem >= need):
+            return -3, n_ok
     return best, n_ok

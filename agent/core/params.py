@@ -83,6 +83,10 @@ class PlannerParams:
     beta_g_wh_per_m_s: float = 0.5      # beta_g: Wh of penalty per m/s of estimate change
     confidence: float = 0.95            # confidence level of the eps_W ball (chi-square, 2 dof)
     min_ground_speed_m_s: float = 0.5   # edges slower than this are treated as unflyable
+    # EWR, beyond the paper's per-edge rule: abort as soon as the customer itself can no longer be
+    # certified (robust energy to it along the chosen route + its return > E_rem - E_safe), and never
+    # revisit a waypoint within a leg (the per-edge rule alone can ping-pong between two admissible edges).
+    lookahead: bool = True
 
     def __post_init__(self) -> None:
         check_finite_range("lambda_risk", self.lambda_risk, 0.0, 1e6)

@@ -92,11 +92,21 @@ class EWRPlanner:
 
     def __init__(self) -> None:
         self._cert: dict[int, _Certificate] = {}
+        self._visited: dict[int, set[int]] = {}
         self.last_margins: dict[int, np.ndarray] = {}
 
     def start_leg(self, uav_id: int) -> None:
         # the certificate survives a leg change: it is a fact about energy, not about the goal
-        pass
+        self._visited.pop(uav_id, None)
+
+    def _blocked(self, ctx: StepContext, obs: UavObservation) -> np.ndarray:
+        seen = self._visited.setdefault(obs.uav_id, set())
+        seen.add(obs.node)
+        mask = ctx.kernel_workspace()["blocked"]
+        mask[:] = False
+        if ctx.params.planner.lookahead:
+            mask[list(seen)] = True
+        return mask
 
     def reset(self, uav_id: int) -> None:
         self._cert.pop(uav_id, None)
@@ -138,6 +148,7 @@ class EWRPlanner:
         u_p = ctx.params.uav
         drop_wh = hover_power_w(ctx.params, obs.payload_kg) * u_p.delivery_hover_s / 3600.0
         margins = ws["margin"]
+        blocked = self._blocked(ctx, obs)
         fallback = None
         for _ in range(2):
             f = fallback if fallback is not None else rp
@@ -147,7 +158,8 @@ class EWRPlanner:
                 rp.e_ret_wh, rp.target, rp.t_ret_s, rp.sigma_ret_wh, fallback is not None, f.e_ret_wh, f.sigma_ret_wh,
                 ka["targets"], ctx.windows.open_until_s, v, goal, obs.energy_rem_wh, obs.soc_error_wh,
                 m.rho_phase(obs.phase), ctx.t_s, u_p.reserve_wh, m.alpha_w, m.alpha_b, m.alpha_p_wh,
-                u_p.delivery_hover_s, drop_wh, *ws["search"], ws["zeros"], margins, ws["fallback"])
+                u_p.delivery_hover_s, drop_wh, *ws["search"], ws["zeros"], margins, ws["fallback"],
+                blocked, ctx.params.planner.lookahead, st.robust_energy_wh)
             if edge != -2:
                 break
             fallback = ctx.return_plan("robust", st.robust_energy_wh, st.duration_max_s, obs.payload_kg,
@@ -172,7 +184,8 @@ class EWRPlanner:
         out = g.out_edges(v)
         if out.size == 0:
             return None
-        cand = out[st.robust_ok[out]]
+        blocked = self._blocked(ctx, obs)
+        cand = out[st.robust_ok[out] & ~blocked[g.dst[out]]]
         if cand.size == 0:
             self.last_margins[obs.uav_id] = np.array([])
             return None
@@ -189,10 +202,25 @@ class EWRPlanner:
         i = int(np.argmin(score))
         e = int(cand[i])
         u = int(g.dst[e])
+        if ctx.params.planner.lookahead and not self._goal_certifiable(ctx, obs, st, e, hop, goal):
+            return None
         self._cert[obs.uav_id] = self._certify(ctx, obs, u, bool(depot[i]))
         path = [v] + (follow(hop, u, g.n_nodes) if u != goal else [u])
         return Decision(edge=e, returning=False, target=None, path=tuple(path), reason="admissible",
                         admissible=int(ok.sum()))
+
+    def _goal_certifiable(self, ctx, obs, st, e, hop, goal) -> bool:
+        """Lookahead: robust energy of e, the route on to the customer, the drop, and the customer's E_ret."""
+        g, m, u_p = ctx.graph, ctx.params.margin, ctx.params.uav
+        drop_wh = hover_power_w(ctx.params, obs.payload_kg) * u_p.delivery_hover_s / 3600.0
+        need = float(st.robust_energy_wh[e]) + drop_wh + u_p.reserve_wh + m.alpha_b * obs.soc_error_wh \
+            + m.alpha_p_wh * m.rho_phase(obs.phase)
+        path = follow(hop, int(g.dst[e]), g.n_nodes)
+        if path[-1] != goal:
+            return False
+        need += sum(float(st.robust_energy_wh[g.edge_id(a, b)]) for a, b in zip(path[:-1], path[1:]))
+        rp = ctx.return_plan("robust", st.robust_energy_wh, st.duration_max_s, obs.payload_kg, sigma_wh=st.sigma_e_wh)
+        return obs.energy_rem_wh >= need + float(rp.e_ret_wh[goal])
 
     def _return(self, ctx: StepContext, obs: UavObservation, st: EdgeState, reason: str) -> Decision:
         g = ctx.graph

@@ -216,7 +216,8 @@ class StepContext:
                              np.empty(n), np.empty(n), np.empty(n, np.bool_), hk, hn),
                   "zeros": np.zeros(self.graph.n_edges),
                   "margin": np.empty(int(np.max(np.diff(self.graph.out_ptr))) if n else 0),
-                  "fallback": np.empty(int(np.max(np.diff(self.graph.out_ptr))) if n else 0, np.bool_)}
+                  "fallback": np.empty(int(np.max(np.diff(self.graph.out_ptr))) if n else 0, np.bool_),
+                  "blocked": np.zeros(n, np.bool_)}
             self.graph._ewr_workspace = ws
         return ws
 
