@@ -42,6 +42,7 @@ class FlightParams:
     land_alt_m: float = 0.5             # below this relative altitude after NAV_LAND: landed
     sortie_timeout_s: float = 7200.0    # vehicle-time limit of one sortie (then RTL)
     swap_time_s: float = 0.0            # wait on the truck between sorties (vehicle time)
+    converge_timeout_s: float = 120.0   # before launch, wait at most this long (vehicle time) for the wind estimate
 
     def __post_init__(self) -> None:
         check_finite_range("cruise_alt_m", self.cruise_alt_m, 2.0, 500.0)
@@ -50,6 +51,7 @@ class FlightParams:
         check_finite_range("land_alt_m", self.land_alt_m, 0.0, 10.0)
         check_finite_range("sortie_timeout_s", self.sortie_timeout_s, 10.0, 1e6)
         check_finite_range("swap_time_s", self.swap_time_s, 0.0, 1e5)
+        check_finite_range("converge_timeout_s", self.converge_timeout_s, 0.0, 1e5)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -352,6 +352,13 @@ class Agent:
         self.log.write({"event": "sortie_start", "uav": self.uav_id, "customer": customer, "node": launch_node,
                         "t_s": _finite(self.view.t_s, -1.0)})
         t_start = self.view.t_s
+        # on the truck, give the wind estimator time to converge (bounded, in vehicle time)
+        t_conv = self.view.t_s + fp.converge_timeout_s
+        try:
+            await self.wait_for(lambda: self.estimator.estimate(self.view.t_s).converged or self.view.t_s >= t_conv,
+                                600.0, "wind estimate convergence", poll_s=0.02)
+        except TimeoutError:
+            pass
         d = self.decide(s)
         if d.edge is None:  # not even the first edge is admissible: stay on the truck (safe abort)
             s = on_landed(s, s.node)

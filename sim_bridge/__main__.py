@@ -1,0 +1,8 @@
+"""``python -m sim_bridge``: the simulated MAVLink vehicle (same as ``ewr sim``)."""
+
+import sys
+
+from sim_bridge.sim_cli import main
+
+if __name__ == "__main__":
+    sys.exit(main())
