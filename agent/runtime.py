@@ -130,6 +130,10 @@ class Agent:
         self._mission_q: asyncio.Queue = asyncio.Queue(maxsize=64)
         self._prev_mean = None
         self.results: list[dict] = []
+        self._tick: asyncio.Event | None = None   # set on every position update (event-driven waits)
+        self._pos_wall = math.nan                  # wall time of the latest position message
+        self.latencies_ms: list[float] = []        # telemetry arrival -> command sent, per decision
+        self._decision_pos_wall = math.nan
         self.counters = {"decisions": 0, "commands": 0, "command_retries": 0, "holds": 0}
 
     # ------------------------------------------------------------------ telemetry in
@@ -152,6 +156,9 @@ class Agent:
             v.rel_alt_m = m.relative_alt / 1000.0
             v.vn_m_s, v.ve_m_s = m.vx / 100.0, m.vy / 100.0
             self.estimator.position(ts, v.vn_m_s, v.ve_m_s, v.rel_alt_m, sysid=sysid)
+            self._pos_wall = time.perf_counter()
+            if self._tick is not None:
+                self._tick.set()
         elif t == "ATTITUDE":
             self.estimator.attitude(m.time_boot_ms / 1000.0, m.roll, m.pitch, m.yaw, sysid=sysid)
         elif t == "WIND":
@@ -228,6 +235,9 @@ class Agent:
                            name=f"set_mode({custom_mode})")
 
     async def goto(self, n: float, e: float) -> None:
+        if math.isfinite(self._decision_pos_wall):
+            self.latencies_ms.append((time.perf_counter() - self._decision_pos_wall) * 1e3)
+            self._decision_pos_wall = math.nan
         lat, lon = self.latlon_of(n, e)
         await self.command(mav.MAV_CMD_DO_REPOSITION, (-1, mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0, math.nan,
                                                        int(round(lat * 1e7)), int(round(lon * 1e7)),
@@ -269,12 +279,20 @@ class Agent:
                                                      0, 0, mav.MAV_STATE_ACTIVE, 3))
             await asyncio.sleep(self.cfg.link.heartbeat_period_s)
 
-    async def wait_for(self, cond, timeout_s: float, what: str, poll_s: float = 0.01) -> None:
+    async def wait_for(self, cond, timeout_s: float, what: str, poll_s: float = 0.05) -> None:
+        """Wait (wall-time bounded) until ``cond()``; re-checked on every position update, or every poll_s."""
+        if self._tick is None:
+            self._tick = asyncio.Event()
         t_end = time.monotonic() + timeout_s
         while not cond():
-            if time.monotonic() > t_end:
+            left = t_end - time.monotonic()
+            if left <= 0:
                 raise TimeoutError(f"timed out after {timeout_s:.0f} s waiting for {what}")
-            await asyncio.sleep(poll_s)
+            self._tick.clear()
+            try:
+                await asyncio.wait_for(self._tick.wait(), min(poll_s, left))
+            except asyncio.TimeoutError:
+                pass
 
     async def hold_while_lost(self) -> None:
         """Failsafe: with the vehicle lost, send nothing and wait for it to come back."""
@@ -325,6 +343,7 @@ class Agent:
 
     def decide(self, sortie):
         v = self.view
+        self._decision_pos_wall = self._pos_wall
         est = self.estimator.estimate(v.t_s)
         est_d = {"north_m_s": est.north_m_s, "east_m_s": est.east_m_s, "eps_m_s": est.eps_m_s, "tau_s": est.tau_s,
                  "converged": bool(est.converged)}
@@ -387,8 +406,8 @@ class Agent:
                 break
             s = on_decision(s, d)
             u = int(self.graph.dst[d.edge])
-            await self.upload_route(list(d.path))
             await self.goto(*self.graph.ne_m[u])
+            await self.upload_route(list(d.path))  # for the ground station's map, after the command
             target_ne = self.graph.ne_m[u]
             await self.wait_for(lambda: self.view.home is not None and math.dist(
                 self.ne_of(self.view.lat_deg, self.view.lon_deg), target_ne) <= fp.acceptance_radius_m

@@ -8,6 +8,8 @@ import sys
 BENCHES = {
     "planning": "bench.planning",
     "sim": "bench.sim",
+    "agent": "bench.agent",
+    "estimator": "bench.estimator",
 }
 
 

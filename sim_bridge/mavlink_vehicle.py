@@ -88,6 +88,22 @@ Conventions (an ArduCopter 4.x look-alike; say ArduPilot when a ground station a
   impact) the vehicle sends STATUSTEXT EMERGENCY "CRASH: <reason>", reports ON_GROUND, system_status
   EMERGENCY, and refuses every flight command from then on.
 
+Clients
+-------
+- MAVSDK 4.x (the native ``mavsdk`` package, ``mavsdk.asyncio``; no ``mavsdk_server``): let it listen,
+  ``add_any_connection("udpin://127.0.0.1:P")``, and start the simulator with ``send_to=[("127.0.0.1", P)]``
+  (``ewr sim --listen udp:127.0.0.1:Q --send-to udp:127.0.0.1:P``). A ground-station MAVSDK does not
+  heartbeat before it has found a system, so ``udpout`` to the simulator would wait forever. At connect it
+  sends REQUEST_MESSAGE(AUTOPILOT_VERSION) (its mission transfer refuses to run unless the capabilities
+  have MISSION_INT), REQUEST_MESSAGE(HOME_POSITION) every 2 s until it has a home, and
+  SET_MESSAGE_INTERVAL(EXTENDED_SYS_STATE, 1 Hz); no parameters. Action.takeoff = DO_SET_MODE GUIDED +
+  NAV_TAKEOFF(param7 = set_takeoff_altitude); goto_location = COMMAND_INT DO_REPOSITION (GLOBAL_INT, AMSL,
+  CHANGE_MODE); Mission.start_mission = DO_SET_MODE AUTO + MISSION_START; return_to_launch = DO_SET_MODE
+  RTL; land = NAV_LAND. Mission items arrive as NAV_WAYPOINT + DO_CHANGE_SPEED pairs.
+- pymavlink / MAVProxy / the EWR agent: ``udpout:`` (or ``udp:``) to the ``--listen`` port and send a
+  HEARTBEAT first, or listen (``udpin:``) on a ``--send-to`` port. A listener and the simulator cannot both
+  bind one UDP port. REQUEST_DATA_STREAM (66) is ignored: use SET_MESSAGE_INTERVAL.
+
 Signing (MAVLink 2)
 -------------------
 With a key (:func:`load_signing_key`), :meth:`MavlinkVehicle.setup_signing` mirrors pymavlink's
@@ -159,7 +175,6 @@ _AMSL_FRAMES = frozenset({M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT})
 _REL_FRAMES = frozenset({M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                          M.MAV_FRAME_GLOBAL_TERRAIN_ALT, M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT})
 _GLOBAL_FRAMES = _AMSL_FRAMES | _REL_FRAMES
-_FLOAT_LATLON_FRAMES = frozenset({M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_TERRAIN_ALT})
 
 NAV_WAYPOINT, NAV_LOITER_UNLIM, NAV_LOITER_TIME, NAV_RTL, NAV_LAND, NAV_TAKEOFF, NAV_DELAY = 16, 17, 19, 20, 21, 22, 93
 DO_CHANGE_SPEED = 178
@@ -251,6 +266,10 @@ def _check_signature(self: mavlink.MAVLink, msgbuf: bytearray, srcSystem: int, s
     signing.stream_timestamps[key] = timestamp
     if timestamp > signing.timestamp:
         signing.timestamp = timestamp
+    return True
+
+
+def _allow_any(_mav, _msg_id: int) -> bool:
     return True
 
 
@@ -399,7 +418,7 @@ class MavlinkVehicle:
         self.signing_required = False
         if signing_key is not None:
             self.setup_signing(signing_key, sign_outgoing=True,
-                               allow_unsigned_callback=self._allow_unsigned if require_signing else None)
+                               allow_unsigned_callback=self._allow_unsigned if require_signing else _allow_any)
 
         # bookkeeping
         self.rejected: collections.Counter = collections.Counter()
@@ -408,6 +427,7 @@ class MavlinkVehicle:
         self.events: collections.Counter = collections.Counter()
         self.accepted: collections.Counter = collections.Counter()      # by message name
         self.commands_received: collections.Counter = collections.Counter()   # COMMAND_* by command name
+        self.command_log: collections.deque = collections.deque(maxlen=1000)  # (t_sim, src, name, result)
         self.last_accepted = 0          # valid messages in the last receive() call
         self.statustexts: collections.deque = collections.deque(maxlen=200)
         self._out: list[bytes] = []
@@ -516,7 +536,7 @@ class MavlinkVehicle:
         if initial_timestamp is None:
             initial_timestamp = self._signing_now()
         sg.timestamp = max(int(initial_timestamp), 1)
-        self.signing_required = allow_unsigned_callback is not None and allow_unsigned_callback is self._allow_unsigned
+        self.signing_required = allow_unsigned_callback is not None and allow_unsigned_callback == self._allow_unsigned
 
     def receive(self, data: bytes, wall_t: float, *, link: Any = None) -> list[bytes]:
         """Handle one UDP datagram (``link=None``) or a chunk of the stream ``link``; return frames to send."""
@@ -1002,6 +1022,7 @@ class MavlinkVehicle:
             result = h(p, frame, extra)
         if result != M.MAV_RESULT_ACCEPTED and h is not None:
             self.denied[MAV_CMD_NAME.get(command, str(command))] += 1
+        self.command_log.append((round(self.state.t_s, 3), src, MAV_CMD_NAME.get(command, str(command)), result))
         if cacheable and result == M.MAV_RESULT_ACCEPTED:    # rejected frames leave no trace, not even here
             self._last_cmd[src] = _LastCommand(command, key, result, self._wall)
         self._ack(m, command, result)

@@ -67,7 +67,7 @@ def _load_config(path: Path | None):
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from sim_bridge.mavlink_vehicle import MavlinkVehicle, VehicleServer, load_signing_key, parse_endpoint
+    from sim_bridge.mavlink_vehicle import MavlinkVehicle, load_signing_key, parse_endpoint
     from sim_bridge.windlog import read_wind_log
 
     udp = tcp = None
@@ -96,10 +96,16 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, OSError) as exc:
         print(f"ewr sim: error: {exc}", file=sys.stderr)
         return 2
-    cfg = _load_config(args.config)
-    series = read_wind_log(args.wind_log)
-    core = MavlinkVehicle(cfg, series, sysid=args.sysid, seed=args.seed, speedup=args.speedup,
-                          physics_hz=args.physics_hz, signing_key=key, require_signing=not args.allow_unsigned)
+    from agent.errors import EwrError
+
+    try:
+        cfg = _load_config(args.config)
+        series = read_wind_log(args.wind_log)
+        core = MavlinkVehicle(cfg, series, sysid=args.sysid, seed=args.seed, speedup=args.speedup,
+                              physics_hz=args.physics_hz, signing_key=key, require_signing=not args.allow_unsigned)
+    except (EwrError, ValueError, OSError) as exc:
+        print(f"ewr sim: error: {exc}", file=sys.stderr)
+        return 2
     return asyncio.run(_serve(core, udp, tcp, send_to, args))
 
 
