@@ -257,6 +257,8 @@ class Agent:
         while not self._mission_q.empty():
             self._mission_q.get_nowait()
         for _ in range(lp.mission_retries + 1):
+            if not self.link_alive():
+                return False  # never talk to a vehicle we cannot hear
             self._send(mav.MAVLink_mission_count_message(lp.vehicle_sysid, lp.vehicle_compid, len(items), 0))
             try:
                 while True:
@@ -303,6 +305,17 @@ class Agent:
         while not self.link_alive():
             await asyncio.sleep(0.05)
         self.log.write({"event": "link_restored", "t_s": _finite(self.view.t_s, -1.0)})
+
+    async def safe(self, make_call):
+        """Run a command coroutine; if the vehicle is lost, hold until it is back and try again."""
+        while True:
+            await self.hold_while_lost()
+            try:
+                return await make_call()
+            except CommandError:
+                if self.link_alive():
+                    raise
+                # lost while commanding: hold, then resend (the vehicle answers retries idempotently)
 
     # ------------------------------------------------------------------ the mission
     async def run(self, connect_timeout_s: float = 30.0) -> list[dict]:
@@ -382,31 +395,34 @@ class Agent:
         if d.edge is None:  # not even the first edge is admissible: stay on the truck (safe abort)
             s = on_landed(s, s.node)
             return self._result(s, customer)
-        await self.set_mode(GUIDED)
-        await self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0), name="arm")
-        await self.command(mav.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, math.nan, 0, 0, fp.cruise_alt_m), name="takeoff")
+        await self.safe(lambda: self.set_mode(GUIDED))
+        await self.safe(lambda: self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0), name="arm"))
+        await self.safe(lambda: self.command(mav.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, math.nan, 0, 0, fp.cruise_alt_m),
+                                             name="takeoff"))
         await self.wait_for(lambda: self.view.rel_alt_m >= 0.9 * fp.cruise_alt_m, 120.0, "takeoff altitude")
+        self._decision_pos_wall = math.nan  # the launch decision's latency includes the takeoff: not measured
         while not s.done:
             await self.hold_while_lost()
             if self.view.battery_pct <= 0.0:
                 s = on_energy_exhausted(s)
                 break
             if self.view.t_s - t_start > fp.sortie_timeout_s:
-                await self.command(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, name="rtl (sortie timeout)")
+                await self.safe(lambda: self.command(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, name="rtl (sortie timeout)"))
                 break
             if d.edge is None:
                 if d.target is not None:  # at the return target: land on the truck
-                    await self.command(mav.MAV_CMD_NAV_LAND, (0, 0, 0, math.nan, 0, 0, 0), name="land")
+                    await self.safe(lambda: self.command(mav.MAV_CMD_NAV_LAND, (0, 0, 0, math.nan, 0, 0, 0),
+                                                         name="land"))
                     await self.wait_for(lambda: self.view.rel_alt_m <= fp.land_alt_m, 600.0, "landing")
                     s = on_landed(s, s.node)
                 else:  # no return path: the autopilot's RTL is the fallback
-                    await self.command(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, name="rtl (no return path)")
+                    await self.safe(lambda: self.command(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, name="rtl (no return path)"))
                     await self.wait_for(lambda: self.view.rel_alt_m <= fp.land_alt_m, 3600.0, "RTL landing")
                     s = on_landed(s, self.scenario.depot)
                 break
             s = on_decision(s, d)
             u = int(self.graph.dst[d.edge])
-            await self.goto(*self.graph.ne_m[u])
+            await self.safe(lambda: self.goto(*self.graph.ne_m[u]))
             await self.upload_route(list(d.path))  # for the ground station's map, after the command
             target_ne = self.graph.ne_m[u]
             await self.wait_for(lambda: self.view.home is not None and math.dist(
@@ -426,7 +442,8 @@ class Agent:
             try:
                 await self.wait_for(lambda: not self.view.armed, 30.0, "auto-disarm", poll_s=0.05)
             except TimeoutError:
-                await self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (0, 0, 0, 0, 0, 0, 0), name="disarm")
+                await self.safe(lambda: self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (0, 0, 0, 0, 0, 0, 0),
+                                                     name="disarm"))
         return self._result(s, customer)
 
     def _result(self, s, customer: int) -> dict:
