@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from agent.adapters.mavlink_link import MavlinkLink, open_link
+from agent.adapters.mavlink_link import MavlinkLink, load_signing_key, open_link
 from agent.agent_params import AgentConfig
 from agent.core.estimator import WindEstimator
 from agent.core.fleet import local_edge_wind
@@ -75,15 +75,19 @@ class FlightLog:
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._fh = self.path.open("a", buffering=1)
+        self._fh = None  # opened on the first record
 
     def write(self, record: dict) -> None:
+        if self._fh is None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._fh = self.path.open("a", buffering=1)
         self._fh.write(json.dumps(record, allow_nan=False, default=_json_default) + "\n")
         self._fh.flush()
 
     def close(self) -> None:
-        self._fh.close()
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
 
 
 def _json_default(o):
@@ -454,14 +458,4 @@ class Agent:
 
 
 def _read_key(path: str) -> bytes | None:
-    if not path:
-        return None
-    raw = Path(path).read_bytes().strip()
-    try:
-        key = bytes.fromhex(raw.decode())
-    except (UnicodeDecodeError, ValueError):
-        key = raw
-    if len(key) != 32:
-        from agent.errors import ConfigError
-        raise ConfigError(f"{path}: a MAVLink 2 signing key is 32 bytes (64 hex characters), got {len(key)}")
-    return key
+    return load_signing_key(path) if path else None

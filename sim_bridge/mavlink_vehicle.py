@@ -146,6 +146,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
+from agent.adapters.mavlink_link import load_signing_key, reset_parser  # noqa: F401  (shared with the agent)
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim_bridge import telemetry as tlm
@@ -218,28 +219,6 @@ def _finite(*xs: float) -> bool:
     return True
 
 
-def load_signing_key(path: str | Path) -> bytes:
-    """The 32-byte MAVLink 2 signing key in ``path``.
-
-    The file holds 64 hex digits (the key), or exactly 32 raw bytes, or any other text: a passphrase,
-    whose SHA-256 is the key (MAVProxy's ``signing setup PASSPHRASE`` convention). Surrounding
-    whitespace of a text file is ignored.
-    """
-    raw = Path(path).read_bytes()
-    text = raw.strip()
-    try:
-        s = text.decode("ascii")
-        if len(s) == 64:
-            return bytes.fromhex(s)
-    except (UnicodeDecodeError, ValueError):
-        pass
-    if len(raw) == 32:
-        return raw
-    if not text:
-        raise ValueError(f"{path}: empty signing key file")
-    return hashlib.sha256(text).digest()
-
-
 def _check_signature(self: mavlink.MAVLink, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
     """Replacement for ``MAVLink.check_signature``: verify the HMAC first, then the timestamp.
 
@@ -278,11 +257,7 @@ def _clamp_i16(x: float) -> int:
     return -32768 if v < -32768 else 32767 if v > 32767 else v
 
 
-def _reset_parser(p: mavlink.MAVLink) -> None:
-    p.buf = bytearray()
-    p.buf_index = 0
-    p.expected_length = mavlink.HEADER_LEN_V1 + 2
-    p.have_prefix_error = False
+_reset_parser = reset_parser  # one implementation, in the adapter
 
 
 # ---- parameters ---------------------------------------------------------------------------------------

@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import hashlib
 import math
+from pathlib import Path
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -44,6 +46,15 @@ def parse_endpoint(spec: str) -> tuple[str, str, int]:
     return kind, host, port_i
 
 
+def reset_parser(p) -> None:
+    """Drop a parser's partial frame: each UDP datagram is parsed on its own, so a truncated one
+    cannot corrupt the frame that follows it."""
+    p.buf = bytearray()
+    p.buf_index = 0
+    p.expected_length = mavlink2.HEADER_LEN_V1 + 2
+    p.have_prefix_error = False
+
+
 def _finite_fields(msg) -> bool:
     for name in msg.get_fieldnames():
         v = getattr(msg, name, None)
@@ -52,6 +63,28 @@ def _finite_fields(msg) -> bool:
         if isinstance(v, (list, tuple)) and any(isinstance(x, float) and not math.isfinite(x) for x in v):
             return False
     return True
+
+
+def load_signing_key(path: str | Path) -> bytes:
+    """The 32-byte MAVLink 2 signing key in ``path``.
+
+    The file holds 64 hex digits (the key), or exactly 32 raw bytes, or any other text: a passphrase,
+    whose SHA-256 is the key (MAVProxy's ``signing setup PASSPHRASE`` convention). Surrounding
+    whitespace of a text file is ignored.
+    """
+    raw = Path(path).read_bytes()
+    text = raw.strip()
+    try:
+        s = text.decode("ascii")
+        if len(s) == 64:
+            return bytes.fromhex(s)
+    except (UnicodeDecodeError, ValueError):
+        pass
+    if len(raw) == 32:
+        return raw
+    if not text:
+        raise ConfigError(f"{path}: empty signing key file")
+    return hashlib.sha256(text).digest()
 
 
 class MavlinkLink(asyncio.DatagramProtocol):
@@ -84,7 +117,11 @@ class MavlinkLink(asyncio.DatagramProtocol):
             msgs = self.mav.parse_buffer(data) or []
         except Exception as exc:  # pymavlink raises on some malformed frames even in robust mode
             self.stats.rejected[f"parse:{type(exc).__name__}"] += 1
+            reset_parser(self.mav)
             return
+        if self.mav.buf_len() > 0:  # a datagram ended mid-frame: truncated
+            self.stats.rejected["truncated"] += 1
+            reset_parser(self.mav)
         for m in msgs:
             self.stats.rx_frames += 1
             mtype = m.get_type()

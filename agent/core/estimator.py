@@ -1,79 +1,92 @@
-"""Onboard wind estimator: a 2-state Kalman filter (filterpy) on MAVLink telemetry.
+"""Onboard wind estimator: a Kalman filter (filterpy) on MAVLink telemetry.
 
 What the planner sees of the wind comes from here: the mean, the covariance, eps_W (the radius of the
-``confidence`` ellipse, growing with staleness) and tau (age of the last accepted update plus the known
-sensing delay). Pure: time is an argument of every call; no clocks, I/O or logging.
+``confidence`` ellipse, growing with staleness) and tau (age of the newest accepted measurement plus the
+known sensing delay). Pure: time is an argument of every call; no clocks, I/O or logging.
 
-**State** x = (W_north, W_east), m/s, the horizontal wind the air moves TOWARD, at the vehicle. No slow
-term: the one a drag-based estimator could carry (a drag-coefficient scale) is only observable against
-an independent wind reference while the air velocity changes direction; the coefficient is configured
-(calibrated offline from logs, as PX4 users do for EKF2_MCOEF) and its uncertainty enters the drag
-measurement's noise along the air velocity instead (``[drag] coef_rel_sigma``).
+**State** x = (W_n, W_e, v_n, v_e): the horizontal wind (m/s, the direction the air moves TOWARD) and the
+vehicle's ground velocity. The velocity is an auxiliary state of the drag model, not a slow term: a
+"wind measurement" made by differencing noisy velocities (W = v - (f - dv/dt) / mcoef) has noise that is
+correlated from one window to the next and lags by half a window; with v in the state every 10 Hz
+velocity sample is used at its own time (steady-state Riccati at q = 0.18 (m/s)^2/s: 0.56 m/s vector
+error against 0.93 m/s for 2 s difference windows; on a 20-min simulated CLE flight under turbulence the
+RMSE fell from 0.83 to 0.56 m/s when this replaced the windowed design). No slow term: a
+drag-coefficient scale is only observable against an independent wind reference while the air velocity
+turns; the coefficient is configured (calibrated offline, as for EKF2_MCOEF) and its error, being
+systematic, is added to the output covariance as ``(coef_rel_sigma |v_air|)^2`` instead of being
+averaged away.
 
-**Process model**: random walk, W' = w, w white with spectral density
-``q = q0 + k |W_hat|^2`` ((m/s)^2/s, per axis): a floor plus a term that grows with the mean wind, because
-turbulence does (MIL-F-8785C: sigma_u proportional to the mean wind; a Dryden component with correlation
-time L/V behaves over a few seconds like a random walk of density 2 sigma^2 V / L). F = I, Q = q dt I.
+**Process model** (per axis; both axes share it):
+``W' = w`` (random walk, spectral density q) and the multirotor momentum-drag model
+``v' = f - D(v - W) + n_a``, ``D(v_air) = (mcoef + rho |v_air| / (2 B)) v_air`` (PX4 EKF2_MCOEF /
+EKF2_BCOEF_X, ArduPilot EK3_DRAG_MCOEF; B = 0 by default, else the secant coefficient is used),
+discretized exactly over each step (:func:`drag_transition`). f is the horizontal specific force of the
+tilted thrust from ATTITUDE with the level-flight thrust balance: ``f_fwd = -g tan(pitch)``,
+``f_right = g tan(roll) / cos(pitch)``, rotated by yaw to north/east (the mean of the samples over the
+step); in steady flight (v' = 0) this is the classic ``tan(tilt) = mcoef |v_air| / g``. The same model
+drives ``sim_bridge.vehicle`` (a = f - D(v - W_true)), so its inversion is exact up to sensor noise.
+n_a (``accel_noise_m2_s3``) covers unmodelled forces; the attitude noise enters through f. q is
+``q0 + gain q_hat``: q_hat matches the random walk to the estimate's own increments (for a consistent
+filter Var(W_hat(t + d) - W_hat(t)) = q d per axis), averaged over ``adapt_time_constant_s``; until the
+filter has converged it is the prior ``k |W|^2`` (turbulence grows with the mean wind: MIL-F-8785C,
+2 (sigma_u / W)^2 V / L_u = 0.003 at 30 m). Calm spells get a small eps_W, gusty ones a large one.
 
-**Measurement models** (H = I unless said):
+**Measurements**:
 
 - (a) WIND (168, ArduPilot): ``direction`` is where the wind comes FROM (deg, [0, 360) or ArduPilot's
   signed (-180, 180]: taken modulo 360), ``speed`` m/s; the vector TOWARD is
-  ``(-speed cos(dir), -speed sin(dir))``. No uncertainty on the wire: R = ``sigma_m_s^2`` I.
-  WIND_COV (231, PX4): ``wind_x`` north, ``wind_y`` east (TOWARD). PX4 fills ``var_horiz`` with
-  var_north + var_east in (m/s)^2 (the default reading: R = var_horiz / 2 per axis); the MAVLink spec
-  calls it a 1-sigma variability in m/s (``var_horiz_is_variance = false``: R = var_horiz^2 / 2 per axis).
-  ``extra_sigma_m_s`` is added for what the autopilot does not report (its bias and lag). Both reports
-  describe the autopilot's lagged estimate: they are stamped ``t_s - delay_s``.
-- (b) Momentum drag (PX4 EKF2_MCOEF / ArduPilot EK3_DRAG_MCOEF): the horizontal specific force of the
-  tilted thrust, f, from ATTITUDE (level-flight thrust balance: ``f_fwd = -g tan(pitch)``,
-  ``f_right = g tan(roll) / cos(pitch)``, rotated by yaw to north/east), drives the ground velocity v
-  against the rotor drag ``D(v_air) = (mcoef + rho |v_air| / (2 B)) v_air``, v_air = v - W:
-  ``dv/dt = f - D(v - W)``. Over a window [t_a, t_b] of GLOBAL_POSITION_INT samples this integrates
-  exactly to ``mean D = mean f - (v_b - v_a) / T``; inverting D gives the mean air velocity and
-  ``W = mean v - mean v_air`` at the window centre (non-overlapping windows of ``window_s``). Noise
-  (per axis, derived, not tuned): ``(2 sigma_v^2 / T^2 + sigma_f^2 / N_att) / (dD/dv)^2 + sigma_v^2 / N_gps
-  + q T / 12`` (the last: a window mean against the value at its centre, for the random walk) plus
-  ``extra_sigma^2``, and ``(coef_rel_sigma |v_air|)^2`` along the air velocity. In steady flight
-  (dv/dt = 0) this is the classic ``tan(tilt) = mcoef |v_air| / g``. Not used below
-  ``min_relative_alt_m`` (on the ground the rotors are not in free air).
-- (c) Airspeed along the heading (VFR_HUD ``airspeed``, a pitot): ``z = (v - W) . h``, linear in W:
-  pseudo-measurement ``v . h - z = h . W`` with H = h^T (1 x 2), v the freshest ground velocity.
-  Disabled by default: a copter has no airspeed sensor and reports a synthetic one.
+  ``(-speed cos(dir), -speed sin(dir))``; no uncertainty on the wire: R = ``sigma_m_s^2`` per axis.
+  WIND_COV (231, PX4): ``wind_x`` north, ``wind_y`` east (TOWARD); PX4 fills ``var_horiz`` with
+  var_n + var_e in (m/s)^2 (the default: R = var_horiz / 2 per axis); the MAVLink spec calls it a 1-sigma
+  in m/s (``var_horiz_is_variance = false``: R = var_horiz^2 / 2), plus ``extra_sigma_m_s`` for the bias and
+  lag PX4 does not report. Both describe the autopilot's own low-passed estimate: they are applied at
+  ``t_s - delay_s`` and at most one of them per ``min_interval_s`` (their errors are correlated in time).
+- (b) GLOBAL_POSITION_INT ground velocity (vx, vy), H picks v; with the drag process above this is
+  "ground velocity minus the air velocity implied by attitude". Off below ``min_relative_alt_m``.
+- (c) airspeed along the heading (VFR_HUD ``airspeed`` from a real pitot): ``z = (v - W) . h``, linear
+  in W with the freshest measured v. It corrects the mean with its exact gain but keeps the (isotropic)
+  covariance, which only the component along h could shrink: conservative, and on its own it never
+  reports converged. Off by default: a copter has no airspeed sensor and reports a synthetic one
+  (|v_ground - its own wind estimate|), which would count WIND twice.
 
-**Gating**: chi-square on the normalized innovation (``gate_probability``, dof of the measurement);
-``reset_after_rejections`` consecutive gated updates with no acceptance between them mean the filter,
-not the sources, is wrong: it restarts from the last rejected measurement (P = its R). Covariance
-bounds: the eigenvalues of P are clamped to [min_sigma^2, max_sigma^2] after every step.
+Every noise is isotropic, so the covariance stays ``C (x) I_2`` with one 2 x 2 C shared by both axes and
+the hot path is closed-form 2 x 2 algebra on floats (:func:`predict_cov`, :func:`update_velocity`,
+:func:`update_wind`: filterpy's equations, Joseph form); ``backend="filterpy"`` runs every step through a
+4-state ``filterpy.kalman.KalmanFilter`` instead (the reference: tests show both agree to 1e-9;
+the fast path is ~17x faster), and :meth:`WindEstimator.kalman_filter` returns the state as one.
 
-**Time**: every measurement is applied at its own time. A newer one predicts the filter to it. An older
-one (delay, reordering; the drag windows are always ~window_s / 2 behind) is applied by
-**out-of-sequence down-weighting**: for a random walk, W(t_f) = W(t_m) + w with Var w = q (t_f - t_m),
-so the measurement of W(t_m) is used as one of W(t_f) with R + q (t_f - t_m) I. This drops the
-correlation between w and the updates made after t_m, which makes the innovation covariance larger
-than the exact one (the update is conservative, never overconfident), costs O(1) and needs no buffer;
-a fixed-lag re-run would be exact but re-process every buffered update per late measurement and
-re-decide their gates. Measurements older than ``max_lag_s`` are rejected ("too_old"). Dropouts need
-nothing: the next measurement predicts across the gap and eps_W grows meanwhile.
+**Gating and bounds**: chi-square on the normalized innovation (``gate_probability``; 2 dof, 1 for
+airspeed). ``reset_after_rejections`` consecutive gated updates with no acceptance in between mean the
+filter, not one source, is wrong: it restarts from the rejected measurement (a wind report: W = z with
+its R; velocity: the velocity channel, and the wind variance back to its prior). The wind variance is
+clamped to [min_sigma^2, max_sigma^2] (and the velocity's and the cross term kept consistent).
 
-**Output** :meth:`WindEstimator.estimate` (t): the filter predicted to t without changing it:
-eps_W = sqrt(chi2_2(confidence) lambda_max(P + q (t - t_f) I)), tau = t - (time of the newest accepted
-measurement, which is its stamp minus the source's known delay), the sources accepted within
-``source_recent_s``, and ``converged`` = at least ``converged_min_updates`` accepted updates since the
-last (re)start AND eps_W <= ``converged_max_eps_m_s``. Before convergence eps_W is large (the prior:
-``initial_sigma``) and so is tau (``cold_tau_s`` before any accepted update).
+**Time**: measurements are applied by their own timestamps. A newer one predicts the filter to it. An
+older one (a delayed or reordered wind report) is applied by **out-of-sequence down-weighting**: for
+the random walk W(t_f) = W(t_m) + w with Var w = q (t_f - t_m), so it is used as a measurement of
+W(t_f) with R + q (t_f - t_m). This drops the correlation between w and the updates made after t_m,
+which makes the innovation covariance larger than the exact one (a conservative update), costs O(1) and
+needs no buffer; a fixed-lag re-run would be exact but re-process every buffered update (10 Hz velocity)
+for each late report and re-decide their gates. Older than ``max_lag_s``: rejected ("too_old"). A
+velocity or attitude sample older than the filter is dropped ("late"). Dropouts: the next measurement
+predicts across the gap (eps_W grows meanwhile); a velocity gap over ``max_velocity_gap_s`` or
+attitude older than ``max_attitude_age_s`` restarts the velocity channel from the next sample.
+
+**Output** :meth:`WindEstimator.estimate` (t): the wind predicted to t (the filter is unchanged):
+covariance ``c_ww + q (t - t_f)`` (+ the drag-coefficient term), eps_W = sqrt(chi2_2(confidence)
+lambda_max), tau = t - (time of the newest accepted measurement, i.e. its stamp minus the source's known
+delay), the sources accepted within ``source_recent_s``, and ``converged`` = at least
+``converged_min_updates`` accepted updates since the last (re)start AND eps_W <= ``converged_max_eps_m_s``.
+Before that the output says so explicitly: converged = False, eps_W from the prior (``initial_sigma``:
+~24 m/s) and tau = ``cold_tau_s`` + the time since the first record until a first acceptance.
 
 **Bad input** is rejected and counted per reason (:attr:`WindEstimator.rejected`): "nonfinite",
-"zero_time" (t <= 0: MAVLink's unset stamp), "repeated_time", "out_of_order" (a position or attitude
-sample older than the previous one), "time_jump" (more than ``max_time_jump_s`` from the newest time;
-``time_rebase_after`` consistent jumps in a row are a new time base: reboot, the estimator restarts),
-"too_old", "wrong_sysid", "impossible_value" (e.g. ground speed 300 m/s, tilt 80 deg, negative
-variance). The output is never NaN.
-
-**Hot path**: the 2x2 predict/update are written out in closed form on Python floats (about 20x faster
-than numpy 2x2 calls); ``backend="filterpy"`` runs every predict/update through a
-``filterpy.kalman.KalmanFilter`` instead (the reference; a test shows both agree to 1e-9), and
-:meth:`WindEstimator.kalman_filter` returns the state as a KalmanFilter in either mode.
+"zero_time" (t <= 0, MAVLink's unset stamp), "repeated_time", "out_of_order" (a velocity or attitude
+sample older than its predecessor), "time_jump" (a stamp more than ``jump_confirm_s`` ahead of the newest time is believed only when a
+second stamp agrees, e.g. the end of a blackout; one more than ``max_time_jump_s`` away, ahead or
+behind, only after ``time_rebase_after`` consistent ones in a row: a new time base, e.g. a reboot, and
+the estimator restarts), "too_old", "wrong_sysid", "impossible_value" (ground speed 300 m/s, tilt 80 deg, a negative
+variance, ...). Every output number is finite.
 """
 
 from __future__ import annotations
@@ -260,6 +273,7 @@ class WindEstimator:
         self._t_report = -math.inf             # last fused autopilot wind report (decimation clock)
         self._att: collections.deque = collections.deque()   # (t, fn, fe) not yet used by a prediction
         self._f_hold = (-math.inf, 0.0, 0.0)
+        self._v_meas = (-math.inf, 0.0, 0.0)   # freshest measured ground velocity (t, vn, ve)
         self._qa: float | None = None          # adapted random-walk density (None: the |W|^2 prior)
         self._snap = (math.nan, 0.0, 0.0)       # (t, W_n, W_e) at the start of the current increment
 
@@ -393,8 +407,12 @@ class WindEstimator:
                 kf.predict(u=np.array([[fn], [fe]]), B=B, F=np.kron(F2, np.eye(2)),
                            Q=np.kron(np.array([[qww, qwv], [qwv, qvv]]), np.eye(2)))
                 self._kf_store(kf)
+        elif self._kf is None:
+            self._cww += q * dt                  # no velocity channel: the wind's random walk alone
         else:
-            self._cww += q * dt
+            kf = self._kf_load()
+            kf.predict(F=np.eye(4), Q=np.diag([q * dt, q * dt, 0.0, 0.0]))
+            self._kf_store(kf)
         self._tf = t
         self._clamp()
 
@@ -420,7 +438,9 @@ class WindEstimator:
             self._v0, self._v1 = zn, ze
             self._cwv, self._cvv = 0.0, r
             self._v_ok = True
-            self._att = collections.deque(s for s in self._att if s[0] > t)
+            att = self._att
+            while att and att[0][0] <= t:
+                self._f_hold = att.popleft()
             return PENDING
         yn, ye = zn - self._v0, ze - self._v1
         kw, kv, s, c = update_velocity(self._cww, self._cwv, self._cvv, r)
@@ -432,6 +452,7 @@ class WindEstimator:
                 self._cww, self._cwv, self._cvv = self.params.filter.initial_sigma_m_s ** 2, 0.0, r
                 self._n_acc = 0
                 self._n_rej_run = 0
+                self._snap = (math.nan, 0.0, 0.0)   # the jump is not an increment of the wind
                 return RESET
             return GATED
         if self._kf is None:
@@ -473,6 +494,7 @@ class WindEstimator:
                 self._clamp()
                 self._n_acc = 0
                 self._n_rej_run = 0
+                self._snap = (math.nan, 0.0, 0.0)
                 self._accept(src, t_m)
                 return RESET
             return GATED
@@ -494,8 +516,9 @@ class WindEstimator:
         return self._accept(src, t_m)
 
     # ---- input checks -----------------------------------------------------------------------------
-    def _check(self, key: str, t_s: float, sysid: int | None) -> str | None:
-        """Common checks of one record's stamp and origin; None if fine (then the stamp is recorded)."""
+    def _check(self, key: str, t_s: float, sysid: int | None, ordered: bool = False) -> str | None:
+        """Common checks of one record's stamp and origin; None if fine (then the stamp is recorded).
+        ``ordered``: a stream that must arrive in time order (velocity, attitude)."""
         exp = self.params.input.expected_sysid
         if sysid is not None and exp and sysid != exp:
             self.rejected["wrong_sysid"] += 1
@@ -509,27 +532,34 @@ class WindEstimator:
         newest = self._t_newest
         if newest is not None:
             ip = self.params.input
-            lim = ip.max_time_jump_s
-            if t_s > newest + lim or t_s < newest - max(lim, self.params.filter.max_lag_s):
-                # a glitch, or a new time base (reboot) once enough consistent stamps agree
-                consistent = self._jump_n > 0 and abs(t_s - self._jump_t) <= lim
-                self._jump_n = self._jump_n + 1 if (consistent or self._jump_n == 0) else 1
+            ahead = t_s - newest
+            big = ahead > ip.max_time_jump_s or ahead < -max(ip.max_time_jump_s, self.params.filter.max_lag_s)
+            if big or ahead > ip.jump_confirm_s:
+                # a glitch, unless other stamps agree: a forward gap needs one more consistent stamp (a
+                # blackout ended), a big jump time_rebase_after of them (a reboot: a new time base)
+                consistent = self._jump_n > 0 and abs(t_s - self._jump_t) <= ip.jump_confirm_s
+                self._jump_n = self._jump_n + 1 if consistent else 1
                 self._jump_t = t_s
-                if self._jump_n >= ip.time_rebase_after:
+                if self._jump_n < (ip.time_rebase_after if big else 2):
+                    self.rejected["time_jump"] += 1
+                    return "time_jump"
+                self._jump_n = 0
+                if big:
                     self.rebases += 1
                     self._restart()
                     self._t_newest = t_s
                     self._t_start = t_s
-                    self._jump_n = 0
                     self._last_t[key] = t_s
                     return None
-                self.rejected["time_jump"] += 1
-                return "time_jump"
-        self._jump_n = 0
+            else:
+                self._jump_n = 0
         last = self._last_t[key]
         if t_s == last:
             self.rejected["repeated_time"] += 1
             return "repeated_time"
+        if t_s < last and ordered:
+            self.rejected["out_of_order"] += 1
+            return "out_of_order"
         if t_s > last:
             self._last_t[key] = t_s
         if newest is None or t_s > newest:
@@ -607,12 +637,10 @@ class WindEstimator:
             return self._reject("nonfinite")
         if vn_m_s * vn_m_s + ve_m_s * ve_m_s > self._max_gs2:
             return self._reject("impossible_value")
-        prev = self._last_t["position"]
-        bad = self._check("position", t_s, sysid)
+        bad = self._check("position", t_s, sysid, True)
         if bad:
             return bad
-        if t_s < prev:
-            return self._reject("out_of_order")
+        self._v_meas = (t_s, vn_m_s, ve_m_s)
         dp = self.params.drag
         if not dp.enabled:
             self.ignored += 1
@@ -642,12 +670,9 @@ class WindEstimator:
         mt = self._max_tilt
         if not (-mt <= roll_rad <= mt and -mt <= pitch_rad <= mt and -4.0 * math.pi <= yaw_rad <= 4.0 * math.pi):
             return self._reject("impossible_value")
-        prev = self._last_t["attitude"]
-        bad = self._check("attitude", t_s, sysid)
+        bad = self._check("attitude", t_s, sysid, True)
         if bad:
             return bad
-        if t_s < prev:
-            return self._reject("out_of_order")
         if not self.params.drag.enabled:
             self.ignored += 1
             return IGNORED
@@ -665,9 +690,11 @@ class WindEstimator:
     def airspeed(self, t_s: float, airspeed_m_s: float, heading_deg: float, *, sysid: int | None = None) -> str:
         """VFR_HUD (74) from a real airspeed sensor: airspeed along the heading (deg true).
 
-        z = (v - W) . h is linear in W. The mean gets the exact Kalman gain; the covariance is kept
-        (the update only informs the component along h, and the shared isotropic covariance keeps the
-        larger, perpendicular one: conservative)."""
+        ``airspeed = (v - W) . h`` is linear in W: with the freshest measured ground velocity v the
+        pseudo-measurement ``v . h - airspeed = h . W`` (noise sigma^2 + the velocity's) updates the mean
+        with its exact gain. The covariance is kept: the update informs only the component along h, and
+        the shared isotropic covariance keeps the larger, perpendicular one (conservative). So this
+        source corrects the mean but cannot make the estimate converge on its own (it says so)."""
         ap = self.params.airspeed
         if not ap.enabled:
             self.ignored += 1
@@ -679,26 +706,36 @@ class WindEstimator:
         bad = self._check("airspeed", t_s, sysid)
         if bad:
             return bad
-        if airspeed_m_s < ap.min_airspeed_m_s or not self._v_ok or abs(t_s - self._tf) > ap.max_velocity_age_s:
+        tv, vn, ve = self._v_meas
+        if airspeed_m_s < ap.min_airspeed_m_s or abs(t_s - tv) > ap.max_velocity_age_s:
             self.ignored += 1
             return IGNORED
+        t_m = t_s - ap.delay_s
+        tf = self._tf
+        if tf is None:
+            self._tf = tf = t_m
+        elif t_m < tf - self.params.filter.max_lag_s:
+            return self._reject("too_old")
+        r = ap.sigma_m_s * ap.sigma_m_s + self._r_v
+        if t_m > tf:
+            self._predict_to(t_m)
+        elif t_m < tf:
+            r += self._q() * (tf - t_m)
         h0 = math.cos(heading_deg * DEG)
         h1 = math.sin(heading_deg * DEG)
-        # the freshest ground velocity is the filter's; h . W = v . h - airspeed
-        z = self._v0 * h0 + self._v1 * h1 - airspeed_m_s
-        r = ap.sigma_m_s * ap.sigma_m_s + self._r_v
         s = self._cww + r
-        y = z - (self._w0 * h0 + self._w1 * h1)
+        y = vn * h0 + ve * h1 - airspeed_m_s - (self._w0 * h0 + self._w1 * h1)
         if not y * y / s <= self._gate1:
             self._gated("airspeed")
             return GATED
         kw = self._cww / s * y
-        kv = self._cwv / s * y
         self._w0 += kw * h0
         self._w1 += kw * h1
-        self._v0 += kv * h0
-        self._v1 += kv * h1
-        return self._accept("airspeed", t_s - ap.delay_s)
+        if self._v_ok:
+            kv = self._cwv / s * y
+            self._v0 += kv * h0
+            self._v1 += kv * h1
+        return self._accept("airspeed", t_m)
 
     # ---- generic entry points ------------------------------------------------------------------------
     def feed(self, record, sysid: int | None = None) -> str:

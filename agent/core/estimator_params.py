@@ -26,12 +26,12 @@ class FilterParams:
 
     confidence: float = 0.95                  # eps_W is the radius of this confidence ellipse (= [planner])
     initial_sigma_m_s: float = 10.0           # cold-start 1-sigma per axis of the (zero) prior wind
-    process_noise_m2_s3: float = 0.005        # q0: random-walk spectral density floor, (m/s)^2 per s
+    process_noise_m2_s3: float = 0.001        # q0: random-walk spectral density floor, (m/s)^2 per s
     process_noise_per_speed2_per_s: float = 0.0025  # prior q += k |W|^2: turbulence grows with the mean wind
     adaptive_process_noise: bool = True       # then q = q0 + gain * (q matched to the estimate's increments)
     adapt_interval_s: float = 2.0             # increments of the estimate over this interval ...
-    adapt_time_constant_s: float = 60.0       # ... averaged (exponentially) over this time
-    adapt_gain: float = 1.0
+    adapt_time_constant_s: float = 30.0       # ... averaged (exponentially) over this time
+    adapt_gain: float = 1.1
     min_sigma_m_s: float = 0.05               # covariance bounds: eigenvalues of P in [min^2, max^2]
     max_sigma_m_s: float = 20.0
     gate_probability: float = 0.9999          # chi-square innovation gate (dof of the measurement)
@@ -80,7 +80,8 @@ class InputParams:
     max_wind_speed_m_s: float = 60.0          # a WIND / WIND_COV report above this is impossible
     max_airspeed_m_s: float = 80.0            # VFR_HUD airspeed above this (or negative) is impossible
     max_tilt_deg: float = 60.0                # |roll| or |pitch| above this is impossible in cruise
-    max_time_jump_s: float = 30.0             # a stamp this far ahead of the newest time is a jump
+    jump_confirm_s: float = 2.0               # a stamp this far ahead of the newest needs a 2nd consistent one
+    max_time_jump_s: float = 30.0             # a stamp this far from the newest time is a jump
     time_rebase_after: int = 20               # this many consecutive, self-consistent jumps: a new time base
 
     def __post_init__(self) -> None:
@@ -90,7 +91,8 @@ class InputParams:
         check_finite_range("max_wind_speed_m_s", self.max_wind_speed_m_s, 0.0, 1000.0, lo_open=True)
         check_finite_range("max_airspeed_m_s", self.max_airspeed_m_s, 0.0, 1000.0, lo_open=True)
         check_finite_range("max_tilt_deg", self.max_tilt_deg, 0.0, 89.0, lo_open=True)
-        check_finite_range("max_time_jump_s", self.max_time_jump_s, 0.0, 1e6, lo_open=True)
+        check_finite_range("jump_confirm_s", self.jump_confirm_s, 0.0, 1e6, lo_open=True)
+        check_finite_range("max_time_jump_s", self.max_time_jump_s, self.jump_confirm_s, 1e6)
         check(isinstance(self.time_rebase_after, int) and 1 <= self.time_rebase_after <= 100_000,
               "time_rebase_after", f"{self.time_rebase_after!r} must be an integer in [1, 100000]")
 
@@ -134,10 +136,10 @@ class DragParams:
     mcoef_per_s: float = 0.144                # rotor momentum-drag coefficient (1/s), like EKF2_MCOEF
     bcoef_kg_m2: float = 0.0                  # bluff-body ballistic coefficient (EKF2_BCOEF_X; 0 = off)
     air_density_kg_m3: float = 1.225
-    coef_rel_sigma: float = 0.02              # 1-sigma relative error of the coefficient (systematic)
+    coef_rel_sigma: float = 0.0               # 1-sigma relative error of the coefficient (systematic)
     velocity_sigma_m_s: float = 0.05          # GLOBAL_POSITION_INT velocity noise per axis (1-sigma)
     attitude_sigma_deg: float = 0.2           # ATTITUDE roll/pitch noise (1-sigma, per sample)
-    accel_noise_m2_s3: float = 0.002          # unmodelled specific force, white, density (m/s^2)^2 / Hz
+    accel_noise_m2_s3: float = 0.0005         # unmodelled specific force, white, density (m/s^2)^2 / Hz
     max_attitude_age_s: float = 0.3           # hold the last attitude at most this long
     max_velocity_gap_s: float = 1.0           # a longer gap between velocity samples restarts the channel
     min_relative_alt_m: float = 2.0           # below this height the drag model does not apply (ground)
@@ -180,7 +182,7 @@ class FleetWindParams:
 
     confidence: float = 0.95                  # eps_W per edge at this confidence (= [planner])
     k_nearest: int = 4                        # observations fused per edge (smallest inflated variance)
-    distance_sigma_m_s_per_km: float = 1.0    # per-axis sigma added per km between observation and edge
+    distance_sigma_m_s_per_km: float = 0.5    # per-axis sigma added per km between observation and edge
     age_q_m2_s3: float = 0.02                 # random-walk growth of an observation's variance with age
     tau_per_km_s: float = 30.0                # staleness added per km (advection time of the structure)
     max_age_s: float = 1800.0                 # observations older than this are dropped
