@@ -39,9 +39,11 @@ def fleet_step(graph: CompiledGraph, params: ModelParams, t_s: float, wind: Edge
 def fleet_context(graph: CompiledGraph, params: ModelParams, t_s: float, wind: EdgeWind, windows: ReturnWindows,
                   observations: list[UavObservation], backend: str = "kernel") -> StepContext:
     """The shared step context of a fleet: return searches bounded by the largest E_rem (plus E_max, so
-    clipped margins are unchanged) and stopped once every UAV's node and out-neighbours are settled."""
+    clipped margins are unchanged) and stopped once every UAV's node, out-neighbours and goal are
+    settled (every E_ret a decision reads; tests/core/test_kernels.py holds it equal to the reference)."""
     nodes = [o.node for o in observations]
-    focus = np.concatenate([np.asarray(nodes, dtype=np.int64)] +
+    goals = [o.goal for o in observations if o.goal is not None]  # EWR's lookahead reads E_ret(goal)
+    focus = np.concatenate([np.asarray(nodes + goals, dtype=np.int64)] +
                            [graph.dst[graph.out_ptr[v]:graph.out_ptr[v + 1]].astype(np.int64) for v in nodes])
     limit = max((o.energy_rem_wh for o in observations), default=0.0) + params.uav.battery_capacity_wh
     return StepContext(graph, params, t_s, wind, windows, backend=backend, energy_limit_wh=limit, focus_nodes=focus)

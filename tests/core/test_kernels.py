@@ -96,3 +96,32 @@ def test_kernel_margins_equal_reference_margins():
     mk = pl_k.last_margins[0]
     f = st.robust_ok[out]
     np.testing.assert_allclose(mk[f], m_ref[f], rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_fleet_context_decisions_equal_the_reference(seed):
+    """The pruned, compiled fleet step decides exactly as the unpruned numpy/scipy reference."""
+    from agent.core.fleet import fleet_context
+    from agent.core.graph import cost_to_goal, follow
+    from agent.core.scenario import generate_scenario
+    from agent.core.step import graph_and_windows
+
+    sc = generate_scenario(20, 4, seed=seed)
+    g, win = graph_and_windows(sc)
+    rng = np.random.default_rng(seed)
+    w = random_wind(g, rng, 3.0 + seed)
+    obs = []
+    for uav, custs in enumerate(sc.assignment):
+        goal = int(custs[0])
+        route = follow(cost_to_goal(g, g.length_m, goal)[1], sc.depot, g.n_nodes)
+        node = int(route[int(rng.integers(0, max(len(route) - 1, 1)))])
+        obs.append(UavObservation(uav, 0.0, node, goal, "outbound_loaded", 0.5 * (uav % 2), 100.0, 2.0))
+    fast = fleet_context(g, P, 0.0, w, win, obs)
+    ref = StepContext(g, P, 0.0, w, win, backend="reference")
+    pk, pr = EWRPlanner(), EWRPlanner()
+    n_forward = 0
+    for o in obs:
+        dk, dr = pk.decide(fast, o), pr.decide(ref, o)
+        assert (dk.edge, dk.returning, dk.path, dk.reason) == (dr.edge, dr.returning, dr.path, dr.reason)
+        n_forward += not dk.returning
+    assert seed > 4 or n_forward > 0  # calm-ish seeds must include real forward decisions
