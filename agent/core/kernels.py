@@ -236,7 +236,7 @@ def ewr_choose(out_ptr, dst, rev_ptr, rev_src, rev_eid,
                e_ret, root, t_ret, s_ret, has_fallback, f_e_ret, f_s_ret, target_nodes, target_until,
                node, goal, e_rem, soc_err, rho, t_now, reserve, alpha_w, alpha_b, alpha_p, drop_s, drop_wh,
                h, hhop, hnedge, hroot, ht, hs, hsettled, hk, hn, zeros, out_margin, out_fb,
-               blocked, lookahead, robust):
+               blocked, lookahead, robust, sigma_return):
     """EWR's forward decision for one UAV at ``node`` toward ``goal``.
 
     Returns (edge, n_admissible); edge -1: nothing admissible; edge -2: a candidate's truck stop
@@ -273,7 +273,7 @@ def ewr_choose(out_ptr, dst, rev_ptr, rev_src, rev_eid,
                 out_fb[k - lo] = True
         else:
             sr = 0.0
-        e_safe = reserve + alpha_w * (sigma[k] + sr) + alpha_b * soc_err + alpha_p * rho
+        e_safe = reserve + alpha_w * (sigma[k] + (sr if sigma_return else 0.0)) + alpha_b * soc_err + alpha_p * rho
         m = e_rem - energy[k] - er - e_safe - de_w[k] - (drop_wh if at_c else 0.0)
         if math.isnan(m):
             m = -INF

@@ -110,6 +110,9 @@ class MarginParams:
     alpha_b: float = 1.0                # multiples of the SOC energy error dE_soc
     alpha_p_wh: float = 2.0             # Wh per unit of rho_phase
     soc_error_frac: float = 0.02        # bound of the SOC estimate error as a fraction of E_max
+    # sigma_E(t, e) of eq. adaptive_margin: the edge's own (the paper), or the edge plus its return
+    # path (more conservative; the return path's wind error is already bounded by its robust weights)
+    sigma_includes_return: bool = False
     rho_outbound_loaded: float = 1.0    # rho_phase per mission phase, normalized to [0, 1]
     rho_delivery: float = 1.0
     rho_return_unloaded: float = 0.5

@@ -159,7 +159,7 @@ class EWRPlanner:
                 ka["targets"], ctx.windows.open_until_s, v, goal, obs.energy_rem_wh, obs.soc_error_wh,
                 m.rho_phase(obs.phase), ctx.t_s, u_p.reserve_wh, m.alpha_w, m.alpha_b, m.alpha_p_wh,
                 u_p.delivery_hover_s, drop_wh, *ws["search"], ws["zeros"], margins, ws["fallback"],
-                blocked, ctx.params.planner.lookahead, st.robust_energy_wh)
+                blocked, ctx.params.planner.lookahead, st.robust_energy_wh, m.sigma_includes_return)
             if edge != -2:
                 break
             fallback = ctx.return_plan("robust", st.robust_energy_wh, st.duration_max_s, obs.payload_kg,

@@ -299,9 +299,9 @@ class StepContext:
 
         E_ret(u) is the minimum return energy from u with robust edge weights E + dE_W (the certified
         bound under any wind in the eps balls) and the current payload, to a return target whose
-        window the UAV can make at its slowest certified ground speed. sigma_E(t, e) is the standard
-        deviation of the energy the decision commits to, edge plus return path, taken as fully
-        correlated (sum of per-edge sigmas). The same expression is the paper's M_min summand.
+        window the UAV can make at its slowest certified ground speed. sigma_E(t, e) is the edge's
+        (paper), or with ``sigma_includes_return`` the edge's plus its return path's, taken as fully
+        correlated. The same expression is the paper's M_min summand.
         Returns (margins, depot_only flags).
         """
         edges = np.atleast_1d(np.asarray(edges, dtype=np.int64))
@@ -313,7 +313,8 @@ class StepContext:
         t_u = self.t_s + st.duration_max_s[edges] + np.where(at_customer, drop_s, 0.0)
         e_ret, sig_ret, depot = self.return_energies("robust", st.robust_energy_wh, st.duration_max_s,
                                                      obs.payload_kg, u, t_u, sigma_wh=st.sigma_e_wh)
-        e_safe = self.e_safe_wh(obs, st.sigma_e_wh[edges] + sig_ret)
+        sig = st.sigma_e_wh[edges] + (sig_ret if self.params.margin.sigma_includes_return else 0.0)
+        e_safe = self.e_safe_wh(obs, sig)
         with np.errstate(invalid="ignore"):
             m = (obs.energy_rem_wh - st.energy_wh[edges] - e_ret - e_safe - st.de_w_wh[edges]
                  - np.where(at_customer, drop_wh, 0.0))
