@@ -9,6 +9,7 @@ import sys
 COMMANDS: dict[str, tuple[str, str, str]] = {
     "mission": ("sim_bridge.mission_cli", "main", "fly one delivery scenario in fast simulated time under a real wind log (main job)"),
     "campaign": ("sim_bridge.campaign_cli", "main", "reproduce the paper's experiments: 'ewr campaign --config configs/paper.toml --out DIR'"),
+    "coordinator": ("agent.coordinator_cli", "main", "truck-side fleet coordinator over Zenoh: 'ewr coordinator --config configs/fleet.toml'"),
     "wind": ("sim_bridge.windlog_cli", "main", "wind-log tools: 'ewr wind inspect PATH [--json]'"),
     "bench": ("bench.cli", "main", "benchmarks: 'ewr bench planning|sim [--json PATH]'"),
     "graph": ("agent.graph_cli", "main", "export a scenario's energy graph (GraphML / JSON)"),

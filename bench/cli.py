@@ -9,6 +9,7 @@ BENCHES = {
     "planning": "bench.planning",
     "sim": "bench.sim",
     "agent": "bench.agent",
+    "fleet": "bench.fleet",
     "estimator": "bench.estimator",
 }
 

@@ -1,0 +1,478 @@
+"""The one bridge between Zenoh's threads and asyncio (adapter layer).
+
+zenoh-python is synchronous and runs every subscriber, liveliness and queryable callback on its
+own threads; those callbacks must not block and must not call Zenoh. So each callback here does
+three cheap things and returns: copy the payload to ``bytes``, decode it (pure Python; a
+malformed or wrong-version payload raises :class:`~agent.fleet_msgs.MessageError` and is only
+counted, per reason), and append the result to the subscription's :class:`Inbox`. The inbox wakes
+its asyncio consumer with ``loop.call_soon_threadsafe`` -- at most one pending wake-up per inbox,
+so a flood of samples cannot flood the event loop either.
+
+Two queue policies:
+
+* :attr:`Policy.LATEST` (telemetry: status, wind, plans, truck state, fleet wind) -- a bounded
+  deque that drops the *oldest* item when full (counted in ``stats.dropped``); consumers want the
+  freshest data, never a backlog.
+* :attr:`Policy.LOSSLESS` (assignments, delivery events, acks, liveliness, queries) -- an
+  unbounded deque, so the Zenoh thread never blocks and nothing is dropped on our side; its depth
+  is watched (``stats.high_water``) and depths beyond ``lossless_warn`` are counted and logged.
+  End-to-end delivery across a peer restart is not a queue property: the fleet layer re-publishes
+  state periodically and retries delivery events until they are acknowledged.
+
+Publishing is synchronous and non-blocking for telemetry (``CongestionControl.DROP``); lossless
+keys use ``CongestionControl.BLOCK`` (reliable, may wait briefly only if the TCP send queue is
+full, which the small, rare messages of those topics do not cause).
+
+Sessions (:class:`SessionSpec`):
+
+* **Loopback / tests / demo** -- ``mode: "peer"``, multicast scouting off, the coordinator listens
+  on ``tcp/127.0.0.1:<port>`` and every agent connects there (no agent listens, so peers never
+  dial each other). A peer re-dials a lost endpoint with back-off ``retry_init_ms`` to
+  ``retry_max_ms``, so a restarted coordinator is rejoined within about a second.
+* **Deployment with a router** -- zenohd is not packaged, but any zenoh-python session in
+  ``mode: "router"`` is a router. Either the coordinator's own session is the router
+  (``coordinator_mode = "router"``, ``coordinator_listen = ["tcp/0.0.0.0:7447"]``) or a standalone
+  one runs with :func:`serve_router` (``python -m agent.adapters.zenoh_link --listen
+  tcp/0.0.0.0:7447``); agents (and a standalone-router coordinator) are ``mode: "client"`` with
+  ``connect = ["tcp/<truck>:7447"]``. Clients reconnect to a restarted router by themselves. Peers
+  do *not* relay through a router here (zenoh 1.x peers expect to mesh), hence clients.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import collections
+import dataclasses
+import enum
+import json
+import logging
+import sys
+import threading
+import time
+from typing import Any, Callable, Generic, TypeVar
+
+import zenoh
+
+from agent.errors import EwrError, Reason
+from agent.fleet_msgs import MessageError
+
+log = logging.getLogger(__name__)
+
+T = TypeVar("T")
+
+
+class LinkError(EwrError):
+    """A Zenoh session could not be opened or used."""
+
+    reason = Reason.PROTOCOL
+
+
+class LinkClosed(LinkError):
+    """The link (and so every inbox) is closed."""
+
+
+class Policy(enum.Enum):
+    LATEST = "drop_oldest"
+    LOSSLESS = "lossless"
+
+
+@dataclasses.dataclass
+class LinkStats:
+    """Counters of one link; ``rejected`` is keyed by reason, ``rejected_by_topic`` by (topic, reason)."""
+
+    received: collections.Counter = dataclasses.field(default_factory=collections.Counter)
+    rejected: collections.Counter = dataclasses.field(default_factory=collections.Counter)
+    rejected_by_topic: collections.Counter = dataclasses.field(default_factory=collections.Counter)
+    dropped: collections.Counter = dataclasses.field(default_factory=collections.Counter)
+    published: collections.Counter = dataclasses.field(default_factory=collections.Counter)
+    publish_errors: collections.Counter = dataclasses.field(default_factory=collections.Counter)
+    high_water: dict = dataclasses.field(default_factory=dict)
+    over_warn: collections.Counter = dataclasses.field(default_factory=collections.Counter)
+
+    def as_dict(self) -> dict:
+        return {"received": dict(self.received), "rejected": dict(self.rejected),
+                "rejected_by_topic": {f"{t}:{r}": n for (t, r), n in self.rejected_by_topic.items()},
+                "dropped": dict(self.dropped), "published": dict(self.published),
+                "publish_errors": dict(self.publish_errors), "high_water": dict(self.high_water),
+                "over_warn": dict(self.over_warn)}
+
+
+@dataclasses.dataclass(frozen=True)
+class Presence:
+    """A liveliness change: ``key`` appeared (``alive``) or disappeared."""
+
+    key: str
+    alive: bool
+    rx_wall_s: float
+
+
+# --------------------------------------------------------------------------------------------
+# Session configuration
+# --------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class SessionSpec:
+    mode: str = "peer"
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    multicast_scouting: bool = False
+    connect_timeout_ms: int = 10000
+    retry_init_ms: int = 100
+    retry_max_ms: int = 1000
+    lease_ms: int = 3000
+
+    def to_zenoh_config(self) -> zenoh.Config:
+        c = zenoh.Config()
+        c.insert_json5("mode", json.dumps(self.mode))
+        c.insert_json5("scouting/multicast/enabled", json.dumps(bool(self.multicast_scouting)))
+        c.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
+        c.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+        retry = {"period_init_ms": self.retry_init_ms, "period_max_ms": self.retry_max_ms,
+                 "period_increase_factor": 2}
+        c.insert_json5("connect/retry", json.dumps(retry))
+        if self.mode == "client":
+            c.insert_json5("connect/timeout_ms", json.dumps(self.connect_timeout_ms))
+            c.insert_json5("connect/exit_on_failure", "false")
+        c.insert_json5("transport/link/tx/lease", json.dumps(self.lease_ms))
+        return c
+
+    @classmethod
+    def for_role(cls, network, role: str) -> "SessionSpec":
+        """``role`` is ``"coordinator"`` or ``"agent"``; ``network`` a :class:`NetworkParams`."""
+        return cls(mode=getattr(network, f"{role}_mode"), listen=tuple(getattr(network, f"{role}_listen")),
+                   connect=tuple(getattr(network, f"{role}_connect")),
+                   multicast_scouting=network.multicast_scouting, connect_timeout_ms=network.connect_timeout_ms,
+                   retry_init_ms=network.retry_init_ms, retry_max_ms=network.retry_max_ms,
+                   lease_ms=network.lease_ms)
+
+
+# --------------------------------------------------------------------------------------------
+# Inbox: Zenoh thread -> asyncio consumer
+# --------------------------------------------------------------------------------------------
+
+
+class Inbox(Generic[T]):
+    """A thread-safe deque filled by Zenoh callbacks and drained by one asyncio consumer.
+
+    ``maxlen`` set: drop-oldest (telemetry). ``maxlen`` None: unbounded (lossless).
+    """
+
+    def __init__(self, loop: asyncio.AbstractEventLoop, topic: str, maxlen: int | None, stats: LinkStats,
+                 warn_depth: int = 10_000, lock: threading.Lock | None = None):
+        self.topic = topic
+        self.maxlen = maxlen
+        self._loop = loop
+        self._dq: collections.deque = collections.deque(maxlen=maxlen)
+        self._lock = lock or threading.Lock()   # shared per link: it also guards the shared counters
+        self._event = asyncio.Event()
+        self._wake_pending = False
+        self._closed = False
+        self._stats = stats
+        self._warn_depth = warn_depth
+
+    # -- any thread ------------------------------------------------------------------------
+    def push(self, item: T) -> None:
+        st = self._stats
+        with self._lock:
+            if self._closed:
+                return
+            if self.maxlen is not None and len(self._dq) == self.maxlen:
+                st.dropped[self.topic] += 1
+            self._dq.append(item)
+            depth = len(self._dq)
+            st.received[self.topic] += 1
+            if depth > st.high_water.get(self.topic, 0):
+                st.high_water[self.topic] = depth
+            if self.maxlen is None and depth > self._warn_depth:
+                st.over_warn[self.topic] += 1
+            schedule = not self._wake_pending
+            self._wake_pending = True
+        if schedule:
+            try:
+                self._loop.call_soon_threadsafe(self._wake)
+            except RuntimeError:  # the loop is closed: nobody will consume any more
+                pass
+
+    # -- the loop --------------------------------------------------------------------------
+    def _wake(self) -> None:
+        with self._lock:
+            self._wake_pending = False
+        self._event.set()
+
+    def close(self) -> None:
+        with self._lock:
+            self._closed = True
+        self._event.set()
+
+    def __len__(self) -> int:
+        return len(self._dq)
+
+    def get_nowait(self) -> T | None:
+        with self._lock:
+            return self._dq.popleft() if self._dq else None
+
+    def drain(self) -> list[T]:
+        with self._lock:
+            out = list(self._dq)
+            self._dq.clear()
+            return out
+
+    async def get(self) -> T:
+        """The next item; raises :class:`LinkClosed` once closed and empty."""
+        while True:
+            with self._lock:
+                if self._dq:
+                    return self._dq.popleft()
+                if self._closed:
+                    raise LinkClosed(f"inbox {self.topic}: link closed")
+                self._event.clear()
+            await self._event.wait()
+
+    def __aiter__(self):
+        return self
+
+    async def __anext__(self) -> T:
+        try:
+            return await self.get()
+        except LinkClosed:
+            raise StopAsyncIteration from None
+
+
+# --------------------------------------------------------------------------------------------
+# The link
+# --------------------------------------------------------------------------------------------
+
+
+class ZenohLink:
+    """One Zenoh session bridged into the running asyncio loop; use as ``async with``."""
+
+    def __init__(self, spec: SessionSpec, *, name: str = "zenoh", lossless_warn: int = 10_000):
+        self.spec = spec
+        self.name = name
+        self.stats = LinkStats()
+        self.lossless_warn = lossless_warn
+        self.session: zenoh.Session | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._entities: list[Any] = []
+        self._inboxes: list[Inbox] = []
+        self._publishers: dict[tuple[str, bool], Any] = {}
+        self._stats_lock = threading.Lock()
+        self._closed = False
+
+    # ------------------------------------------------------------------ lifecycle
+    async def open(self) -> "ZenohLink":
+        self._loop = asyncio.get_running_loop()
+        conf = self.spec.to_zenoh_config()
+        try:  # opening may wait for a router (client mode): keep the loop free
+            self.session = await asyncio.to_thread(zenoh.open, conf)
+        except zenoh.ZError as exc:
+            raise LinkError(f"{self.name}: cannot open a Zenoh {self.spec.mode} session "
+                            f"(listen {list(self.spec.listen)}, connect {list(self.spec.connect)}): {exc}; "
+                            "is the router/coordinator endpoint right and reachable?") from None
+        return self
+
+    async def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for inbox in self._inboxes:
+            inbox.close()
+        for ent in reversed(self._entities):
+            try:
+                ent.undeclare()
+            except Exception:  # already gone with the session
+                pass
+        self._entities.clear()
+        self._publishers.clear()
+        if self.session is not None:
+            session, self.session = self.session, None
+            await asyncio.to_thread(session.close)
+
+    async def __aenter__(self) -> "ZenohLink":
+        return await self.open()
+
+    async def __aexit__(self, *exc) -> None:
+        await self.close()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def _require(self) -> zenoh.Session:
+        if self.session is None or self._closed:
+            raise LinkClosed(f"{self.name}: link is not open")
+        return self.session
+
+    def _inbox(self, topic: str, maxlen: int | None) -> Inbox:
+        inbox = Inbox(self._loop, topic, maxlen, self.stats, self.lossless_warn, self._stats_lock)
+        self._inboxes.append(inbox)
+        return inbox
+
+    def _reject(self, topic: str, reason: str, detail: str) -> None:
+        with self._stats_lock:
+            self.stats.rejected[reason] += 1
+            self.stats.rejected_by_topic[(topic, reason)] += 1
+        log.debug("%s: rejected on %s (%s): %s", self.name, topic, reason, detail)
+
+    # ------------------------------------------------------------------ subscriptions
+    def subscribe(self, key_expr: str, decode: Callable[[str, bytes], T], *, topic: str,
+                  policy: Policy, maxsize: int = 256) -> Inbox[T]:
+        """Decoded samples of ``key_expr`` into a new inbox (``decode(key, payload)`` on Zenoh's thread)."""
+        session = self._require()
+        inbox = self._inbox(topic, maxsize if policy is Policy.LATEST else None)
+
+        def on_sample(sample) -> None:  # Zenoh thread: never raise, never block, never call Zenoh
+            try:
+                key = str(sample.key_expr)
+                payload = bytes(sample.payload)
+                msg = decode(key, payload)
+            except MessageError as exc:
+                self._reject(topic, exc.reject.value, str(exc))
+                return
+            except Exception as exc:  # a decoder bug must not kill Zenoh's thread either
+                self._reject(topic, "internal", repr(exc))
+                return
+            inbox.push(msg)
+
+        self._entities.append(session.declare_subscriber(key_expr, on_sample))
+        return inbox
+
+    def subscribe_liveliness(self, key_expr: str, *, topic: str, history: bool = True) -> Inbox[Presence]:
+        """Liveliness tokens matching ``key_expr`` appearing / disappearing (lossless)."""
+        session = self._require()
+        inbox = self._inbox(topic, None)
+
+        def on_sample(sample) -> None:
+            try:
+                inbox.push(Presence(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT, time.time()))
+            except Exception as exc:  # pragma: no cover - defensive
+                self._reject(topic, "internal", repr(exc))
+
+        self._entities.append(session.liveliness().declare_subscriber(key_expr, on_sample, history=history))
+        return inbox
+
+    def declare_token(self, key: str):
+        token = self._require().liveliness().declare_token(key)
+        self._entities.append(token)
+        return token
+
+    def declare_queryable(self, key_expr: str, *, topic: str) -> Inbox:
+        """Queries on ``key_expr`` into a lossless inbox; the consumer replies with :meth:`reply`."""
+        session = self._require()
+        inbox = self._inbox(topic, None)
+        self._entities.append(session.declare_queryable(key_expr, lambda q: inbox.push(q)))
+        return inbox
+
+    def reply(self, query, key: str, payload: bytes) -> bool:
+        """Answer and finalize a query taken from a queryable inbox (on the loop thread)."""
+        try:
+            query.reply(key, payload)
+            return True
+        except zenoh.ZError as exc:
+            log.debug("%s: reply on %s failed: %s", self.name, key, exc)
+            return False
+        finally:
+            query.drop()
+
+    async def query(self, selector: str, decode: Callable[[str, bytes], T], *, topic: str,
+                    timeout_s: float = 2.0) -> list[T]:
+        """``session.get`` bridged: the decoded OK replies (bad ones counted) once the query completes."""
+        session = self._require()
+        inbox: Inbox = self._inbox(topic, None)
+        done = asyncio.Event()
+        loop = self._loop
+
+        def on_reply(reply) -> None:
+            try:
+                ok = reply.ok
+                if ok is None:
+                    self._reject(topic, "reply_error", "error reply")
+                    return
+                inbox.push(decode(str(ok.key_expr), bytes(ok.payload)))
+            except MessageError as exc:
+                self._reject(topic, exc.reject.value, str(exc))
+            except Exception as exc:
+                self._reject(topic, "internal", repr(exc))
+
+        def on_done() -> None:
+            try:
+                loop.call_soon_threadsafe(done.set)
+            except RuntimeError:
+                pass
+
+        session.get(selector, zenoh.handlers.Callback(on_reply, on_done), timeout=timeout_s)
+        try:
+            await asyncio.wait_for(done.wait(), timeout_s + 1.0)
+        except asyncio.TimeoutError:
+            pass
+        out = inbox.drain()
+        inbox.close()
+        self._inboxes.remove(inbox)
+        return out
+
+    # ------------------------------------------------------------------ publishing
+    def put(self, key: str, payload: bytes, *, topic: str, lossless: bool = False) -> bool:
+        """Publish ``payload`` on ``key``; False (counted) if the session is closed or the put fails."""
+        if self._closed or self.session is None:
+            self.stats.publish_errors[topic] += 1
+            return False
+        try:
+            pub = self._publishers.get((key, lossless))
+            if pub is None:
+                cc = zenoh.CongestionControl.BLOCK if lossless else zenoh.CongestionControl.DROP
+                prio = zenoh.Priority.DATA_HIGH if lossless else zenoh.Priority.DATA
+                pub = self.session.declare_publisher(key, congestion_control=cc, priority=prio, express=True)
+                self._publishers[(key, lossless)] = pub
+                self._entities.append(pub)
+            pub.put(payload)
+        except zenoh.ZError as exc:
+            self.stats.publish_errors[topic] += 1
+            log.debug("%s: put on %s failed: %s", self.name, key, exc)
+            return False
+        self.stats.published[topic] += 1
+        return True
+
+    def put_raw(self, key: str, payload: bytes) -> bool:
+        """Publish without a declared publisher (fuzzing / tools)."""
+        try:
+            self._require().put(key, payload)
+            return True
+        except zenoh.ZError:
+            return False
+
+
+# --------------------------------------------------------------------------------------------
+# A standalone router (deployment: zenohd is not packaged)
+# --------------------------------------------------------------------------------------------
+
+
+async def serve_router(listen: tuple[str, ...], stop: asyncio.Event) -> None:
+    """Run a zenoh-python session in router mode on ``listen`` until ``stop`` is set."""
+    async with ZenohLink(SessionSpec(mode="router", listen=tuple(listen)), name="router"):
+        await stop.wait()
+
+
+def main(argv: list[str] | None = None) -> int:  # pragma: no cover - thin CLI
+    ap = argparse.ArgumentParser(prog="python -m agent.adapters.zenoh_link",
+                                 description="a Zenoh router (zenoh-python session in router mode)")
+    ap.add_argument("--listen", action="append", default=None, help="endpoint, e.g. tcp/0.0.0.0:7447 (repeatable)")
+    args = ap.parse_args(argv)
+
+    async def run() -> None:
+        stop = asyncio.Event()
+        try:
+            await serve_router(tuple(args.listen or ["tcp/0.0.0.0:7447"]), stop)
+        except asyncio.CancelledError:
+            pass
+
+    try:
+        asyncio.run(run())
+    except KeyboardInterrupt:
+        pass
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Fleet layer tests: message schemas, the SQLite ledger, real Zenoh sessions on loopback."""
