@@ -25,7 +25,13 @@ def replay(log_path: Path, agent_config=None, model_config=None) -> tuple[int, l
 
     cfg = load_agent_config(agent_config)
     params = load_model_params(model_config)
-    sc = generate_scenario(cfg.scenario.customers, cfg.scenario.uavs, seed=cfg.scenario.seed)
+    sp = {"customers": cfg.scenario.customers, "uavs": cfg.scenario.uavs, "seed": cfg.scenario.seed}
+    with log_path.open() as fh:  # the flight's own scenario, from its start record, wins over the config
+        for line in fh:
+            if '"event": "start"' in line:
+                sp = json.loads(line).get("scenario", sp)
+                break
+    sc = generate_scenario(int(sp["customers"]), int(sp["uavs"]), seed=int(sp["seed"]))
     graph, windows = graph_and_windows(sc)
     planner = EWRPlanner()
     n, diffs = 0, []
@@ -45,7 +51,8 @@ def replay(log_path: Path, agent_config=None, model_config=None) -> tuple[int, l
             continue
         n += 1
         obs = UavObservation(**rec["obs"])
-        wind = decision_inputs(graph, params, rec["estimate"], rec["uav_ne_m"], cfg.wind_map, rec.get("prev_mean"))
+        wind = decision_inputs(graph, params, rec["estimate"], rec["uav_ne_m"], cfg.wind_map, rec.get("prev_mean"),
+                               fleet_obs=rec.get("fleet_obs"))
         ctx = StepContext(graph, params, obs.t_s, wind, windows,
                           energy_limit_wh=obs.energy_rem_wh + params.uav.battery_capacity_wh)
         d = planner.decide(ctx, obs)

@@ -104,8 +104,19 @@ def _finite(x: float, fill: float) -> float:
     return float(x) if math.isfinite(x) else fill
 
 
-def decision_inputs(graph, params: ModelParams, est, uav_ne, wind_map, prev_mean) -> EdgeWind:
-    """The per-edge wind a decision uses (pure; ``ewr replay`` calls the same function)."""
+def decision_inputs(graph, params: ModelParams, est, uav_ne, wind_map, prev_mean, fleet_obs=None) -> EdgeWind:
+    """The per-edge wind a decision uses (pure; ``ewr replay`` calls the same function).
+
+    With ``fleet_obs`` (the fleet wind map's observations, own estimate included) the fleet wind map
+    gives every edge its wind; otherwise the UAV's own estimate is extended with distance.
+    """
+    if fleet_obs is not None:
+        from agent.core.fleet_wind import FleetWindMap, WindObservation
+
+        m = FleetWindMap()
+        for o in fleet_obs:
+            m.add(WindObservation(**o))
+        return m.edge_wind(graph, est["t_s"])
     eps = est["eps_m_s"] if est["converged"] else max(est["eps_m_s"], wind_map.unconverged_eps_m_s)
     return local_edge_wind(graph, (est["north_m_s"], est["east_m_s"]), eps, est["tau_s"], uav_ne,
                            prev_mean, wind_map.eps_per_km_m_s, wind_map.tau_per_km_s)
@@ -115,10 +126,13 @@ class Agent:
     """One companion agent flying one UAV's assigned sorties."""
 
     def __init__(self, cfg: AgentConfig, params: ModelParams, mavlink: str, *, flight_log: str | None = None,
-                 estimator: WindEstimator | None = None):
+                 estimator: WindEstimator | None = None, fleet=None, scenario=None):
+        """``fleet``: an optional :class:`agent.fleet_agent.FleetClient` (the coordinator's assignment,
+        truck plan and fleet wind in; status, estimates, plans and delivery events out)."""
         self.cfg, self.params, self.mavlink_spec = cfg, params, mavlink
-        sc = generate_scenario(cfg.scenario.customers, cfg.scenario.uavs, seed=cfg.scenario.seed)
+        sc = scenario or generate_scenario(cfg.scenario.customers, cfg.scenario.uavs, seed=cfg.scenario.seed)
         self.scenario = sc
+        self.fleet = fleet
         self.graph, self.windows = graph_and_windows(sc)
         self.uav_id = cfg.scenario.uav_index
         customers = list(sc.assignment[self.uav_id]) if self.uav_id < len(sc.assignment) else []
@@ -138,6 +152,7 @@ class Agent:
         self._pos_wall = math.nan                  # wall time of the latest position message
         self.latencies_ms: list[float] = []        # telemetry arrival -> command sent, per decision
         self._decision_pos_wall = math.nan
+        self._sortie = None
         self.counters = {"decisions": 0, "commands": 0, "command_retries": 0, "holds": 0}
 
     # ------------------------------------------------------------------ telemetry in
@@ -328,6 +343,9 @@ class Agent:
                                     target_system=lp.vehicle_sysid, signing_key=_read_key(lp.signing_key_file),
                                     require_signing=lp.require_signing)
         hb = asyncio.create_task(self.heartbeat_task())
+        sp = self.cfg.scenario
+        self.log.write({"event": "start", "uav": self.uav_id, "scenario": {"customers": sp.customers, "uavs": sp.uavs,
+                                                                          "seed": sp.seed}, "fleet": self.fleet is not None})
         try:
             await self.wait_for(self.link_alive, connect_timeout_s, "the vehicle's HEARTBEAT")
             for msg_id, hz in ((33, 10), (30, 10), (147, 1), (168, 2), (231, 2), (74, 2), (242, 1)):
@@ -335,6 +353,15 @@ class Agent:
                                    name=f"set_message_interval({msg_id})")
             await self.wait_for(lambda: self.view.home is not None and math.isfinite(self.view.t_s),
                                 connect_timeout_s, "HOME_POSITION and GLOBAL_POSITION_INT")
+            if self.fleet is not None:
+                try:
+                    await self.fleet.wait_assignment(connect_timeout_s)
+                    self.customers = list(self.fleet.customers)
+                    if self.cfg.scenario.max_sorties:
+                        self.customers = self.customers[: self.cfg.scenario.max_sorties]
+                except asyncio.TimeoutError:
+                    self.log.write({"event": "no_assignment", "using": "scenario"})
+            status = asyncio.create_task(self.status_task()) if self.fleet is not None else None
             node = self.scenario.depot
             for c in self.customers:
                 r = await self.fly_sortie(int(c), node)
@@ -342,6 +369,8 @@ class Agent:
                 if r["outcome"] == Outcome.RETURN_FAILURE.value:
                     break
                 node = r["landed_node"]
+            if status is not None:
+                status.cancel()
         finally:
             hb.cancel()
             self.log.write({"event": "end", "results": self.results, "counters": self.counters,
@@ -362,10 +391,17 @@ class Agent:
         v = self.view
         self._decision_pos_wall = self._pos_wall
         est = self.estimator.estimate(v.t_s)
-        est_d = {"north_m_s": est.north_m_s, "east_m_s": est.east_m_s, "eps_m_s": est.eps_m_s, "tau_s": est.tau_s,
-                 "converged": bool(est.converged)}
+        est_d = {"t_s": v.t_s, "north_m_s": est.north_m_s, "east_m_s": est.east_m_s, "eps_m_s": est.eps_m_s,
+                 "tau_s": est.tau_s, "converged": bool(est.converged)}
         uav_ne = self.ne_of(v.lat_deg, v.lon_deg)
-        wind = decision_inputs(self.graph, self.params, est_d, uav_ne, self.cfg.wind_map, self._prev_mean)
+        fleet_obs = None
+        if self.fleet is not None:
+            wmap = self.fleet.wind_map(v.t_s, exclude_self=True)
+            wmap.observe(f"uav{self.uav_id}", v.t_s, uav_ne, est)
+            fleet_obs = [dataclasses.asdict(o) for o in wmap.observations()]
+            self.fleet.publish_estimate(est, uav_ne)
+        wind = decision_inputs(self.graph, self.params, est_d, uav_ne, self.cfg.wind_map, self._prev_mean,
+                               fleet_obs=fleet_obs)
         obs = self.observe(sortie)
         ctx = StepContext(self.graph, self.params, v.t_s, wind, self.windows,
                           energy_limit_wh=obs.energy_rem_wh + self.params.uav.battery_capacity_wh)
@@ -374,16 +410,60 @@ class Agent:
         plan_ms = (time.perf_counter() - t0) * 1e3
         self._prev_mean = (est.north_m_s, est.east_m_s)
         self.counters["decisions"] += 1
+        self._last_decision = (obs, d, self._margin_of(obs, d))
+        if self.fleet is not None:
+            self.fleet.publish_plan(t_s=v.t_s, path=list(d.path), delivery_id=self.fleet.delivery_id_for(sortie.customer),
+                                    target=d.target, returning=d.returning, reason=d.reason)
+            self._publish_status(sortie)
         self.log.write({"event": "decision", "uav": self.uav_id, "t_s": v.t_s, "obs": dataclasses.asdict(obs),
-                        "estimate": est_d, "uav_ne_m": list(uav_ne),
+                        "estimate": est_d, "uav_ne_m": list(uav_ne), "fleet_obs": fleet_obs,
+                        "margin_wh": self._last_decision[2] if math.isfinite(self._last_decision[2]) else None,
                         "prev_mean": list(wind.prev_mean_ne_m_s[0]) if wind.prev_mean_ne_m_s.size else None,
                         "decision": {"edge": d.edge, "returning": d.returning, "target": d.target,
                                      "path": list(d.path), "reason": d.reason}, "plan_ms": plan_ms})
         return d
 
+    def _margin_of(self, obs, d) -> float:
+        m = self.planner.last_margins.get(self.uav_id)
+        if d.edge is None or d.returning or m is None:
+            return math.nan
+        i = d.edge - int(self.graph.out_ptr[obs.node])
+        return float(m[i]) if 0 <= i < len(m) else math.nan
+
+    def _publish_status(self, sortie=None) -> None:
+        v = self.view
+        if self.fleet is None or v.home is None or not math.isfinite(v.t_s):
+            return
+        s = sortie or self._sortie
+        last = getattr(self, "_last_decision", None)
+        obs = self.observe(s) if s is not None else None
+        self.fleet.publish_status(
+            t_s=v.t_s, ne_m=self.ne_of(v.lat_deg, v.lon_deg), alt_rel_m=_finite(v.rel_alt_m, 0.0),
+            energy_rem_wh=obs.energy_rem_wh if obs else 0.0,
+            margin_wh=last[2] if last and math.isfinite(last[2]) else 0.0,
+            phase=s.phase if s is not None else "outbound_loaded",
+            next_node=(int(self.graph.dst[last[1].edge]) if last and last[1].edge is not None else None),
+            delivery_id=self.fleet.delivery_id_for(s.customer) if s is not None else None)
+
+    async def status_task(self) -> None:
+        while True:
+            await asyncio.sleep(0.5)
+            try:
+                self._publish_status()
+            except Exception as exc:  # a fleet hiccup must never stop the flight
+                self.log.write({"event": "fleet_error", "error": repr(exc)})
+
+    def _report(self, s, state: str, reason: str = "") -> None:
+        if self.fleet is None:
+            return
+        did = self.fleet.delivery_id_for(s.customer)
+        if did is not None:
+            self.fleet.report_delivery(did, state, t_s=_finite(self.view.t_s, 0.0), reason=reason)
+
     async def fly_sortie(self, customer: int, launch_node: int) -> dict:
         fp = self.cfg.flight
         s = start_sortie(self.uav_id, customer, launch_node, self.params.uav.payload_kg)
+        self._sortie = s
         self.planner.start_leg(self.uav_id)
         self.log.write({"event": "sortie_start", "uav": self.uav_id, "customer": customer, "node": launch_node,
                         "t_s": _finite(self.view.t_s, -1.0)})
@@ -398,11 +478,13 @@ class Agent:
         d = self.decide(s)
         if d.edge is None:  # not even the first edge is admissible: stay on the truck (safe abort)
             s = on_landed(s, s.node)
+            self._report(s, "aborted", "not certifiable at launch: " + d.reason)
             return self._result(s, customer)
         await self.safe(lambda: self.set_mode(GUIDED))
         await self.safe(lambda: self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0), name="arm"))
         await self.safe(lambda: self.command(mav.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, math.nan, 0, 0, fp.cruise_alt_m),
                                              name="takeoff"))
+        self._report(s, "in_flight")
         await self.wait_for(lambda: self.view.rel_alt_m >= 0.9 * fp.cruise_alt_m, 120.0, "takeoff altitude")
         self._decision_pos_wall = math.nan  # the launch decision's latency includes the takeoff: not measured
         while not s.done:
@@ -439,9 +521,16 @@ class Agent:
                 t_drop = self.view.t_s + self.params.uav.delivery_hover_s
                 await self.wait_for(lambda: self.view.t_s >= t_drop, 600.0, "parcel release hover")
                 s = on_drop(s)
+                self._report(s, "delivered")
                 self.planner.start_leg(self.uav_id)
                 self.log.write({"event": "delivered", "uav": self.uav_id, "customer": customer, "t_s": self.view.t_s})
+            self._sortie = s
             d = self.decide(s)
+        self._sortie = s
+        if s.outcome is Outcome.RETURN_FAILURE:
+            self._report(s, "failed", "energy exhausted")
+        elif not s.delivered:
+            self._report(s, "aborted", "safe abort: " + (d.reason if d is not None else ""))
         if self.view.armed and s.outcome is not Outcome.RETURN_FAILURE:
             try:
                 await self.wait_for(lambda: not self.view.armed, 30.0, "auto-disarm", poll_s=0.05)
