@@ -423,6 +423,27 @@ class Agent:
                                      "path": list(d.path), "reason": d.reason}, "plan_ms": plan_ms})
         return d
 
+    def recheck(self, sortie, edge: int) -> None:
+        """Along an edge: the decision rule's margin for the edge being flown, from the latest estimate
+        and battery, counting the whole edge's energy again (conservative mid-edge). Logged and published;
+        the decision itself is taken at the next waypoint, where the graph offers alternatives."""
+        v = self.view
+        est = self.estimator.estimate(v.t_s)
+        est_d = {"t_s": v.t_s, "north_m_s": est.north_m_s, "east_m_s": est.east_m_s, "eps_m_s": est.eps_m_s,
+                 "tau_s": est.tau_s, "converged": bool(est.converged)}
+        uav_ne = self.ne_of(v.lat_deg, v.lon_deg)
+        wind = decision_inputs(self.graph, self.params, est_d, uav_ne, self.cfg.wind_map, self._prev_mean)
+        obs = self.observe(sortie)
+        ctx = StepContext(self.graph, self.params, v.t_s, wind, self.windows,
+                          energy_limit_wh=obs.energy_rem_wh + self.params.uav.battery_capacity_wh)
+        margin = float(ctx.margin_terms(obs, [edge])[0][0])
+        self.counters["rechecks"] = self.counters.get("rechecks", 0) + 1
+        self.log.write({"event": "recheck", "uav": self.uav_id, "t_s": v.t_s, "edge": int(edge),
+                        "margin_wh": margin if math.isfinite(margin) else None,
+                        "energy_rem_wh": obs.energy_rem_wh})
+        if self.fleet is not None:
+            self._publish_status(sortie)
+
     def _margin_of(self, obs, d) -> float:
         m = self.planner.last_margins.get(self.uav_id)
         if d.edge is None or d.returning or m is None:
@@ -511,9 +532,18 @@ class Agent:
             await self.safe(lambda: self.goto(*self.graph.ne_m[u]))
             await self.upload_route(list(d.path))  # for the ground station's map, after the command
             target_ne = self.graph.ne_m[u]
-            await self.wait_for(lambda: self.view.home is not None and math.dist(
-                self.ne_of(self.view.lat_deg, self.view.lon_deg), target_ne) <= fp.acceptance_radius_m
-                or self.view.battery_pct <= 0.0 or not self.link_alive(), 3600.0, f"arrival at node {u}")
+            edge = d.edge
+            while True:  # fly the edge; re-check its margin every decision_period_s of vehicle time
+                t_check = self.view.t_s + fp.decision_period_s
+                await self.wait_for(lambda: self.view.home is not None and math.dist(
+                    self.ne_of(self.view.lat_deg, self.view.lon_deg), target_ne) <= fp.acceptance_radius_m
+                    or self.view.battery_pct <= 0.0 or not self.link_alive() or self.view.t_s >= t_check,
+                    3600.0, f"arrival at node {u}")
+                if (self.view.t_s < t_check or self.view.battery_pct <= 0.0 or not self.link_alive()
+                        or math.dist(self.ne_of(self.view.lat_deg, self.view.lon_deg), target_ne)
+                        <= fp.acceptance_radius_m):
+                    break
+                self.recheck(s, edge)
             if not self.link_alive():
                 continue  # hold, then re-plan from the same decision on reconnection
             s = on_arrival(s, u)

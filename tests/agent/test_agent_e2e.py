@@ -118,6 +118,7 @@ def test_agent_flies_three_sorties_and_survives_a_link_cut(tmp_path):
     log = [json.loads(x) for x in (tmp_path / "flight.jsonl").read_text().splitlines()]
     events = [r["event"] for r in log]
     assert "link_lost" in events and "link_restored" in events
+    assert "recheck" in events  # margins re-checked along the edges at decision_period_s
     assert events.count("delivered") == sum(r["delivered"] for r in results)
     assert events[-1] == "end"
     n, diffs = replay(tmp_path / "flight.jsonl", None, None)
