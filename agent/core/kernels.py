@@ -26,7 +26,7 @@ from numba import njit, prange
 INF = math.inf
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _edge(k, length, unit, wind, eps, tau, prev, p_nom, a_par, a_perp, va, vmin_gs, rho_perp,
           lam, bw, bt, bg, sigma_per_eps,
           energy, de_w, sigma, pen, cost, robust_ok, dur, dur_max, robust):
@@ -99,7 +99,7 @@ def _edge(k, length, unit, wind, eps, tau, prev, p_nom, a_par, a_perp, va, vmin_
 PARALLEL_MIN_EDGES = 50_000  # below this, thread start-up costs more than it saves
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _edge_update_serial(length, unit, wind, eps, tau, prev, p_nom, a_par, a_perp, va, vmin_gs, rho_perp,
                         lam, bw, bt, bg, sigma_per_eps,
                         energy, de_w, sigma, pen, cost, robust_ok, dur, dur_max, robust):
@@ -108,7 +108,7 @@ def _edge_update_serial(length, unit, wind, eps, tau, prev, p_nom, a_par, a_perp
               sigma_per_eps, energy, de_w, sigma, pen, cost, robust_ok, dur, dur_max, robust)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy")
 def _edge_update_parallel(length, unit, wind, eps, tau, prev, p_nom, a_par, a_perp, va, vmin_gs, rho_perp,
                           lam, bw, bt, bg, sigma_per_eps,
                           energy, de_w, sigma, pen, cost, robust_ok, dur, dur_max, robust):
@@ -123,7 +123,7 @@ def edge_update(length, *args):
     fn(length, *args)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _push(hk, hn, size, key, node):
     i = size
     hk[i] = key
@@ -138,7 +138,7 @@ def _push(hk, hn, size, key, node):
     return size + 1
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _pop(hk, hn, size):
     key = hk[0]
     node = hn[0]
@@ -161,7 +161,7 @@ def _pop(hk, hn, size):
     return key, node, size
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def reverse_search(rev_ptr, rev_src, rev_eid, weights, sources, source_dist, dur, sig, limit, stop_nodes,
                    dist, hop, nedge, root, t_ret, s_ret, settled, hk, hn):
     """Multi-source Dijkstra on reversed edges: dist[v] = min over sources s of source_dist[s] + w(v -> ... -> s).
@@ -230,7 +230,7 @@ def reverse_search(rev_ptr, rev_src, rev_eid, weights, sources, source_dist, dur
     return n_settled
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def ewr_choose(out_ptr, dst, rev_ptr, rev_src, rev_eid,
                energy, de_w, sigma, cost, robust_ok, dur_max,
                e_ret, root, t_ret, s_ret, has_fallback, f_e_ret, f_s_ret, target_nodes, target_until,
