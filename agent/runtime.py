@@ -390,9 +390,7 @@ class Agent:
     def decide(self, sortie):
         v = self.view
         self._decision_pos_wall = self._pos_wall
-        est = self.estimator.estimate(v.t_s)
-        est_d = {"t_s": v.t_s, "north_m_s": est.north_m_s, "east_m_s": est.east_m_s, "eps_m_s": est.eps_m_s,
-                 "tau_s": est.tau_s, "converged": bool(est.converged)}
+        est, est_d = self._estimate(v.t_s)
         uav_ne = self.ne_of(v.lat_deg, v.lon_deg)
         fleet_obs = None
         if self.fleet is not None:
@@ -428,9 +426,7 @@ class Agent:
         and battery, counting the whole edge's energy again (conservative mid-edge). Logged and published;
         the decision itself is taken at the next waypoint, where the graph offers alternatives."""
         v = self.view
-        est = self.estimator.estimate(v.t_s)
-        est_d = {"t_s": v.t_s, "north_m_s": est.north_m_s, "east_m_s": est.east_m_s, "eps_m_s": est.eps_m_s,
-                 "tau_s": est.tau_s, "converged": bool(est.converged)}
+        est, est_d = self._estimate(v.t_s)
         uav_ne = self.ne_of(v.lat_deg, v.lon_deg)
         wind = decision_inputs(self.graph, self.params, est_d, uav_ne, self.cfg.wind_map, self._prev_mean)
         obs = self.observe(sortie)
@@ -443,6 +439,12 @@ class Agent:
                         "energy_rem_wh": obs.energy_rem_wh})
         if self.fleet is not None:
             self._publish_status(sortie)
+
+    def _estimate(self, t_s: float):
+        """The estimator's output at t_s and the plain record of it that the flight log keeps."""
+        est = self.estimator.estimate(t_s)
+        return est, {"t_s": t_s, "north_m_s": est.north_m_s, "east_m_s": est.east_m_s, "eps_m_s": est.eps_m_s,
+                     "tau_s": est.tau_s, "converged": bool(est.converged)}
 
     def _margin_of(self, obs, d) -> float:
         m = self.planner.last_margins.get(self.uav_id)
