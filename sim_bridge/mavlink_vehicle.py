@@ -146,7 +146,8 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
-from agent.adapters.mavlink_link import load_signing_key, reset_parser  # noqa: F401  (shared with the agent)
+from agent.adapters.mavlink_link import (check_signature_hmac_first, load_signing_key,  # noqa: F401
+                                        reset_parser)  # shared with the agent
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim_bridge import telemetry as tlm
@@ -219,33 +220,7 @@ def _finite(*xs: float) -> bool:
     return True
 
 
-def _check_signature(self: mavlink.MAVLink, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
-    """Replacement for ``MAVLink.check_signature``: verify the HMAC first, then the timestamp.
-
-    pymavlink records the stream timestamp before comparing the signature, so one forged frame with a
-    large timestamp would make every later genuine frame of that stream "old". Bound to each parser.
-    """
-    signing = self.signing
-    if signing.secret_key is None or len(msgbuf) < 13 + 10:
-        return False
-    h = hashlib.new("sha256")
-    h.update(signing.secret_key)
-    h.update(msgbuf[:-6])
-    if h.digest()[:6] != bytes(msgbuf[-6:]):
-        return False
-    tlow, thigh = self.mav_sign_unpacker.unpack(msgbuf[-12:-6])
-    timestamp = tlow + (thigh << 32)
-    key = (msgbuf[-13], srcSystem, srcComponent)
-    last = signing.stream_timestamps.get(key)
-    if last is not None:
-        if timestamp <= last:
-            return False
-    elif timestamp + 6000 * 1000 < signing.timestamp:
-        return False
-    signing.stream_timestamps[key] = timestamp
-    if timestamp > signing.timestamp:
-        signing.timestamp = timestamp
-    return True
+_check_signature = check_signature_hmac_first  # shared with the agent's link
 
 
 def _allow_any(_mav, _msg_id: int) -> bool:

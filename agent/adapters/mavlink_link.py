@@ -16,6 +16,7 @@ import asyncio
 import collections
 import hashlib
 import math
+import types
 from pathlib import Path
 from dataclasses import dataclass, field
 from typing import Callable
@@ -87,6 +88,36 @@ def load_signing_key(path: str | Path) -> bytes:
     return hashlib.sha256(text).digest()
 
 
+def check_signature_hmac_first(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+    """Replacement for ``MAVLink.check_signature``: verify the HMAC first, then the timestamp.
+
+    pymavlink records the stream timestamp before comparing the signature, so one forged frame with a
+    large timestamp would make every later genuine frame of that stream "old". Bound to each parser
+    (agent and sim_bridge).
+    """
+    signing = self.signing
+    if signing.secret_key is None or len(msgbuf) < 13 + 10:
+        return False
+    h = hashlib.new("sha256")
+    h.update(signing.secret_key)
+    h.update(msgbuf[:-6])
+    if h.digest()[:6] != bytes(msgbuf[-6:]):
+        return False
+    tlow, thigh = self.mav_sign_unpacker.unpack(msgbuf[-12:-6])
+    timestamp = tlow + (thigh << 32)
+    key = (msgbuf[-13], srcSystem, srcComponent)
+    last = signing.stream_timestamps.get(key)
+    if last is not None:
+        if timestamp <= last:
+            return False
+    elif timestamp + 6000 * 1000 < signing.timestamp:
+        return False
+    signing.stream_timestamps[key] = timestamp
+    if timestamp > signing.timestamp:
+        signing.timestamp = timestamp
+    return True
+
+
 class MavlinkLink(asyncio.DatagramProtocol):
     """One MAVLink 2 endpoint. ``on_message(msg)`` is called on the loop for every accepted message."""
 
@@ -107,6 +138,7 @@ class MavlinkLink(asyncio.DatagramProtocol):
             self.mav.signing.sign_outgoing = True
             self.mav.signing.timestamp = 0
             self.mav.signing.allow_unsigned_callback = (lambda mav, msgid: not require_signing)
+            self.mav.check_signature = types.MethodType(check_signature_hmac_first, self.mav)
 
     # ------------------------------------------------------------------ asyncio protocol
     def connection_made(self, transport) -> None:

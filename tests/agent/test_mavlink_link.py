@@ -94,3 +94,20 @@ def test_signing_required_rejects_unsigned_and_wrong_key():
     got, link, _ = asyncio.run(_exchange([unsigned, signed, forged], signing_key=key, require=True))
     assert len(got) == 1 and got[0].get_signed()
     assert sum(link.stats.rejected.values()) == 2
+
+
+def test_a_forged_frame_with_a_huge_timestamp_does_not_lock_out_the_vehicle():
+    """pymavlink 2.4.50 records the timestamp before checking the HMAC; the link checks the HMAC first."""
+    key = bytes(range(32))
+    forger = _vehicle(1)
+    forger.signing.secret_key = bytes(32)
+    forger.signing.sign_outgoing = True
+    forger.signing.timestamp = 2**47
+    forged = mav.MAVLink_heartbeat_message(2, 3, 81, 4, 4, 3).pack(forger)
+    good = _vehicle(1)
+    good.signing.secret_key = key
+    good.signing.sign_outgoing = True
+    good.signing.timestamp = 10
+    genuine = mav.MAVLink_heartbeat_message(2, 3, 81, 4, 4, 3).pack(good)
+    got, link, _ = asyncio.run(_exchange([forged, genuine], signing_key=key, require=True))
+    assert len(got) == 1 and got[0].get_signed()
