@@ -24,7 +24,7 @@ from agent.core.graph import EdgeWind, cost_to_goal, follow, update_edges
 from agent.core.params import ModelParams
 from agent.core.planners import EWRPlanner
 from agent.core.scenario import PAPER_SIZES, generate_large_graph, generate_scenario
-from agent.core.step import StepContext, UavObservation, graph_and_windows
+from agent.core.step import UavObservation, graph_and_windows
 
 PAPER_MS = {10: 3.8, 20: 7.6, 30: 14.9, 50: 31.5, 75: 64.2, 100: 158.6}
 

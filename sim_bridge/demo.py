@@ -17,9 +17,7 @@ flight log per UAV (``ewr replay`` reproduces them).
 from __future__ import annotations
 
 import asyncio
-import dataclasses
 import json
-import math
 import re
 import socket
 import subprocess

@@ -142,7 +142,6 @@ import math
 import struct
 import time
 import types
-from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np

@@ -60,7 +60,8 @@ class CompiledGraph:
     def n_edges(self) -> int:
         return int(self.src.shape[0])
 
-    _kernel_arrays: dict | None = None
+    _kernel_arrays: dict | None = None   # int64 adjacency for the kernels, built on first use
+    _ewr_workspace: dict | None = None   # preallocated search buffers of StepContext.kernel_workspace
 
     def kernel_arrays(self) -> dict:
         """int64 adjacency for the compiled kernels (built once): out_ptr, dst, rev_ptr, rev_src, rev_eid."""
@@ -262,7 +263,6 @@ def update_edges_kernel(graph: CompiledGraph, wind: EdgeWind, params: ModelParam
     """:func:`update_edges` through the compiled kernel (equal to it; tests/core/test_kernels.py)."""
     from agent.core.kernels import edge_update
 
-    ka = graph.kernel_arrays()
     u, pl = params.uav, params.planner
     t = power_terms(params, payload_kg)
     e = graph.n_edges
@@ -286,11 +286,6 @@ def nominal_edge_energy_wh(graph: CompiledGraph, params: ModelParams, payload_kg
 
 
 # --------------------------------------------------------------------------------------------- searches
-
-def _write_fwd(graph: CompiledGraph, weights: np.ndarray) -> sp.csr_array:
-    graph.fwd.data[:] = weights
-    return graph.fwd
-
 
 def cost_to_goal(graph: CompiledGraph, weights: np.ndarray, goal: int, limit: float = math.inf
                  ) -> tuple[np.ndarray, np.ndarray]:
@@ -328,10 +323,6 @@ def follow(next_hop: np.ndarray, v: int, n_nodes: int, max_len: int = 100_000) -
         path.append(nxt)
         if len(path) > max_len:
             raise GraphError(f"path from {v} does not terminate (cycle in next_hop)")
-
-
-def path_edges(graph: CompiledGraph, path: list[int]) -> list[int]:
-    return [graph.edge_id(a, b) for a, b in zip(path[:-1], path[1:])]
 
 
 def next_edges(graph: CompiledGraph, next_hop: np.ndarray) -> np.ndarray:

@@ -28,7 +28,6 @@ out-edge that makes progress toward the goal).
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from typing import Protocol
 
@@ -119,8 +118,6 @@ class EWRPlanner:
                             ctx.target_offsets_wh(obs.payload_kg, depot_only=True))
 
     def decide(self, ctx: StepContext, obs: UavObservation) -> Decision:
-        g = ctx.graph
-        v = obs.node
         st = ctx.state(obs.payload_kg)
         if obs.goal is not None:
             d = self._forward(ctx, obs, st)

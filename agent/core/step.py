@@ -208,7 +208,7 @@ class StepContext:
 
     def kernel_workspace(self) -> dict:
         """Preallocated search arrays for :func:`agent.core.kernels.ewr_choose` (reused by every UAV)."""
-        ws = getattr(self.graph, "_ewr_workspace", None)
+        ws = self.graph._ewr_workspace
         n = self.graph.n_nodes
         if ws is None:
             hk, hn = (np.empty(self.graph.n_edges + n + 1), np.empty(self.graph.n_edges + n + 1, np.int64))
@@ -229,7 +229,6 @@ class StepContext:
 
     def _deadline_ok(self, rp: ReturnPlan, u: np.ndarray, t_at_u_s: np.ndarray) -> np.ndarray:
         """The target each node returns to is still open when the UAV gets there."""
-        g = self.graph
         pos = np.searchsorted(self._target_sorted, rp.target[u])
         pos = np.minimum(pos, self._target_sorted.size - 1)
         is_t = self._target_sorted[pos] == rp.target[u]
@@ -319,10 +318,6 @@ class StepContext:
             m = (obs.energy_rem_wh - st.energy_wh[edges] - e_ret - e_safe - st.de_w_wh[edges]
                  - np.where(at_customer, drop_wh, 0.0))
         return np.where(np.isnan(m), -math.inf, m), depot
-
-
-def next_hop_is_target(hop: int, n_nodes: int) -> bool:
-    return hop == NO_PRED or hop >= n_nodes
 
 
 def graph_and_windows(scenario) -> tuple[CompiledGraph, ReturnWindows]:
