@@ -40,7 +40,8 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from agent.adapters.zenoh_link import LinkClosed, Policy, Presence, SessionSpec, ZenohLink
+from agent.adapters.zenoh_link import (Policy, Presence, SessionSpec, ZenohLink, cancel_and_wait,
+                                      consume)
 from agent.core.estimator_params import FleetWindParams
 from agent.core.fleet_wind import FleetWindMap
 from agent.core.fleet_wind import WindObservation as MapObservation
@@ -241,14 +242,7 @@ class Coordinator:
         return self
 
     async def stop(self) -> None:
-        for t in self._tasks:
-            t.cancel()
-        for t in self._tasks:
-            try:
-                await t
-            except (asyncio.CancelledError, LinkClosed):
-                pass
-        self._tasks.clear()
+        await cancel_and_wait(self._tasks)
         await self.link.close()
         if self._own_ledger and self.ledger is not None:
             self.ledger.close()
@@ -340,12 +334,7 @@ class Coordinator:
 
     # ------------------------------------------------------------------ tasks
     async def _consume(self, inbox, handler) -> None:
-        async for item in inbox:
-            try:
-                handler(item)
-            except Exception:  # one bad item never stops the coordinator
-                self.counters["handler_errors"] += 1
-                log.exception("coordinator: handler %s failed", getattr(handler, "__name__", handler))
+        await consume(inbox, handler, self.counters, "coordinator")
 
     async def _publish_loop(self) -> None:
         r = self.cfg.rates

@@ -39,7 +39,8 @@ import time
 import typing
 from typing import Callable, Sequence
 
-from agent.adapters.zenoh_link import LinkClosed, Policy, Presence, SessionSpec, ZenohLink
+from agent.adapters.zenoh_link import (Policy, Presence, SessionSpec, ZenohLink, cancel_and_wait,
+                                      consume)
 from agent.errors import InputError
 from agent.fleet_config import FleetConfig
 from agent.fleet_msgs import (EVENT_STATES, AssignedDelivery, Assignments, DeliveryAck, DeliveryEvent, FleetKeys,
@@ -147,14 +148,7 @@ class FleetClient:
         return self
 
     async def stop(self) -> None:
-        for t in self._tasks:
-            t.cancel()
-        for t in self._tasks:
-            try:
-                await t
-            except (asyncio.CancelledError, LinkClosed):
-                pass
-        self._tasks.clear()
+        await cancel_and_wait(self._tasks)
         await self.link.close()
 
     async def __aenter__(self) -> "FleetClient":
@@ -305,12 +299,7 @@ class FleetClient:
 
     # ------------------------------------------------------------------ tasks
     async def _consume(self, inbox, handler) -> None:
-        async for item in inbox:
-            try:
-                handler(item)
-            except Exception:
-                self.counters["handler_errors"] += 1
-                log.exception("uav %d: fleet handler failed", self.uav_id)
+        await consume(inbox, handler, self.counters, f"uav {self.uav_id}")
 
     async def _retry_loop(self) -> None:
         period = self.cfg.rates.ack_retry_period_s

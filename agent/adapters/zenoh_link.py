@@ -448,6 +448,29 @@ class ZenohLink:
 # --------------------------------------------------------------------------------------------
 
 
+async def consume(inbox, handler, counters, who: str) -> None:
+    """Feed every item of a bridged inbox to ``handler`` on the loop; a failing item is counted
+    (``counters["handler_errors"]``) and logged, and never stops the consumer."""
+    async for item in inbox:
+        try:
+            handler(item)
+        except Exception:
+            counters["handler_errors"] += 1
+            log.exception("%s: handler %s failed", who, getattr(handler, "__name__", handler))
+
+
+async def cancel_and_wait(tasks: list) -> None:
+    """Cancel the consumer tasks of a peer and wait for each to end; empties ``tasks``."""
+    for t in tasks:
+        t.cancel()
+    for t in tasks:
+        try:
+            await t
+        except (asyncio.CancelledError, LinkClosed):
+            pass
+    tasks.clear()
+
+
 async def serve_router(listen: tuple[str, ...], stop: asyncio.Event) -> None:
     """Run a zenoh-python session in router mode on ``listen`` until ``stop`` is set."""
     async with ZenohLink(SessionSpec(mode="router", listen=tuple(listen)), name="router"):
