@@ -1,8 +1,10 @@
 """``ewr bench planning``: fleet decision-step latency of the EWR core on the paper's scenario sizes.
 
 For every size: one *fleet step* is one graph update from fresh per-edge wind estimates (both
-payload states) plus one EWR decision of every UAV; a *UAV decision* is one UAV deciding alone,
-its graph update included. The reference is a straightforward networkx implementation of the same
+payload states) plus one EWR decision of every UAV, through :class:`agent.core.fleet.FleetEWR` (one
+compiled call); a *UAV decision* is one UAV deciding alone, its graph update included. The same step
+through the per-UAV planner interface (one EWRPlanner per UAV on a shared step context) is timed
+too, and must decide identically. The reference is a straightforward networkx implementation of the same
 fleet step (same vectorized energy update, weights written to the DiGraph, networkx Dijkstra for the
 return search and each UAV's cost-to-go, the same admissibility rule), timed in the same run, so
 the ratio is robust to a noisy machine. ``paper_ms`` is the paper's Table "scalability" (Python on a
@@ -19,7 +21,7 @@ import time
 
 import numpy as np
 
-from agent.core.fleet import fleet_context
+from agent.core.fleet import FleetEWR, fleet_context
 from agent.core.graph import EdgeWind, cost_to_goal, follow, update_edges
 from agent.core.params import ModelParams
 from agent.core.planners import EWRPlanner
@@ -53,8 +55,13 @@ def _observations(sc, g, rng, t_s=0.0):
     return obs
 
 
-def fleet_step_core(g, win, params, wind, obs, planners, backend="kernel"):
-    """One graph update (every payload the fleet carries) and every UAV's decision."""
+def fleet_step_core(fleet: FleetEWR, win, wind, obs):
+    """One graph update (every payload the fleet carries) and every UAV's decision, in one compiled call."""
+    return fleet.step(0.0, wind, win, obs)
+
+
+def fleet_step_planners(g, win, params, wind, obs, planners, backend="kernel"):
+    """The same step through the per-UAV planner interface (one EWRPlanner per UAV on a shared context)."""
     ctx = fleet_context(g, params, 0.0, wind, win, obs, backend=backend)
     return [planners[o.uav_id].decide(ctx, o) for o in obs]
 
@@ -108,13 +115,19 @@ def bench_size(sc, params, reps, rng, with_networkx=True):
     winds = _winds(g, rng, 8)
     obs = _observations(sc, g, rng)
     planners = {o.uav_id: EWRPlanner() for o in obs}
-    fleet_step_core(g, win, params, winds[0], obs, planners)  # warm-up
-    fleet = _time(lambda i: fleet_step_core(g, win, params, winds[i % 8], obs, planners), reps)
-    one = _time(lambda i: fleet_step_core(g, win, params, winds[i % 8], obs[:1], planners), reps)
+    fl, fl1 = FleetEWR(g, params, max_uavs=len(obs)), FleetEWR(g, params, max_uavs=1)
+    ref = fleet_step_planners(g, win, params, winds[0], obs, planners)
+    if fleet_step_core(fl, win, winds[0], obs) != ref:  # warm-up, and the two forms must agree
+        raise AssertionError(f"{g.n_nodes} nodes: FleetEWR and the per-UAV planners decide differently")
+    fleet = _time(lambda i: fleet_step_core(fl, win, winds[i % 8], obs), reps)
+    one = _time(lambda i: fleet_step_core(fl1, win, winds[i % 8], obs[:1]), reps)
+    per_uav = _time(lambda i: fleet_step_planners(g, win, params, winds[i % 8], obs, planners), max(3, reps // 2))
     row = {"nodes": g.n_nodes, "edges": g.n_edges, "uavs": len(obs),
            "fleet_step_ms_median": float(np.median(fleet)), "fleet_step_ms_p95": float(np.percentile(fleet, 95)),
            "uav_decision_ms_median": float(np.median(one)),
-           "compiled_bytes_per_edge": g.nbytes() / g.n_edges}
+           "planner_interface_fleet_step_ms_median": float(np.median(per_uav)),
+           "compiled_bytes_per_edge": g.nbytes() / g.n_edges,
+           "step_workspace_bytes_per_edge": fl.workspace_nbytes() / g.n_edges}
     if with_networkx:
         nxg = nx.DiGraph()
         nxg.add_edges_from(zip(g.src.tolist(), g.dst.tolist()))
@@ -168,13 +181,14 @@ def _fmt(x, spec):
 def _print_row(r):
     if not getattr(_print_row, "header", False):
         print(f"{'nodes':>7} {'edges':>8} {'uavs':>4} {'fleet ms':>9} {'p95':>7} {'uav ms':>7} {'nx ms':>8} "
-              f"{'x nx':>6} {'paper':>6} {'x paper':>8} {'x pap/uav':>9} {'B/edge':>6}")
+              f"{'x nx':>6} {'paper':>6} {'x paper':>8} {'x pap/uav':>9} {'B/edge':>6} {'ws B/e':>6} {'iface ms':>8}")
         _print_row.header = True
     print(f"{r['nodes']:>7} {r['edges']:>8} {r['uavs']:>4} {r['fleet_step_ms_median']:>9.3f} "
           f"{r['fleet_step_ms_p95']:>7.3f} {r['uav_decision_ms_median']:>7.3f} "
           f"{_fmt(r['networkx_fleet_step_ms_median'], '8.2f'):>8} {_fmt(r['speedup_vs_networkx'], '6.1f'):>6} "
           f"{_fmt(r['paper_ms'], '6.1f'):>6} {_fmt(r['speedup_vs_paper_fleet'], '8.1f'):>8} "
-          f"{_fmt(r['speedup_vs_paper_uav'], '9.1f'):>9} {r['compiled_bytes_per_edge']:>6.0f}", flush=True)
+          f"{_fmt(r['speedup_vs_paper_uav'], '9.1f'):>9} {r['compiled_bytes_per_edge']:>6.0f} "
+          f"{r['step_workspace_bytes_per_edge']:>6.0f} {r['planner_interface_fleet_step_ms_median']:>8.3f}", flush=True)
 
 
 if __name__ == "__main__":  # pragma: no cover

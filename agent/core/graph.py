@@ -260,23 +260,36 @@ def update_edges(graph: CompiledGraph, wind: EdgeWind, params: ModelParams, payl
 
 
 def update_edges_kernel(graph: CompiledGraph, wind: EdgeWind, params: ModelParams, payload_kg: float) -> EdgeState:
-    """:func:`update_edges` through the compiled kernel (equal to it; tests/core/test_kernels.py)."""
-    from agent.core.kernels import edge_update
+    """:func:`update_edges` through the compiled kernel (equal to it; tests/core/test_kernels.py).
 
-    u, pl = params.uav, params.planner
+    The wind input is not validated here (the step context validates it once per step)."""
+    from agent.core import kernels as kn
+
     t = power_terms(params, payload_kg)
     e = graph.n_edges
-    out = [np.empty(e) for _ in range(4)]
-    cost, dur, dur_max, robust = np.empty(e), np.empty(e), np.empty(e), np.empty(e)
-    ok = np.empty(e, dtype=np.bool_)
-    w = np.ascontiguousarray(wind.mean_ne_m_s, dtype=float)
-    pw = np.ascontiguousarray(wind.prev_mean_ne_m_s, dtype=float)
-    edge_update(graph.length_m, graph.unit_ne, w,
-                np.ascontiguousarray(wind.eps_m_s, dtype=float), np.ascontiguousarray(wind.tau_s, dtype=float), pw,
-                t.p_nominal_w, t.a_par_w_per_m2s2, t.a_perp_w_per_m2s2, u.airspeed_m_s, pl.min_ground_speed_m_s,
-                u.rho_perp, pl.lambda_risk, pl.beta_w_wh_per_m_s, pl.beta_tau_wh_per_s, pl.beta_g_wh_per_m_s,
-                pl.sigma_per_eps, out[0], out[1], out[2], out[3], cost, ok, dur, dur_max, robust)
-    return EdgeState(float(payload_kg), out[0], out[1], out[2], out[3], cost, ok, dur, dur_max, robust)
+    prm = _param_vector(params)
+    coef = np.array([[t.p_nominal_w, t.a_par_w_per_m2s2, t.a_perp_w_per_m2s2, 0.0]])
+    st_f = np.empty((1, kn.N_FIELDS, e))
+    ok = np.empty((1, e), dtype=np.bool_)
+    kn.edge_update(graph.length_m, graph.unit_ne, np.ascontiguousarray(wind.mean_ne_m_s, dtype=float),
+                   np.ascontiguousarray(wind.eps_m_s, dtype=float), np.ascontiguousarray(wind.tau_s, dtype=float),
+                   np.ascontiguousarray(wind.prev_mean_ne_m_s, dtype=float), prm, coef, np.empty((kn.N_GEO, e)),
+                   st_f, ok)
+    f = st_f[0]
+    return EdgeState(float(payload_kg), f[kn.F_ENERGY], f[kn.F_DE_W], f[kn.F_SIGMA], f[kn.F_PEN], f[kn.F_COST], ok[0],
+                     f[kn.F_DUR], f[kn.F_DUR_MAX], f[kn.F_ROBUST])
+
+
+def _param_vector(params: ModelParams) -> np.ndarray:
+    """The kernels' parameter vector, memoized on the params object (params are frozen)."""
+    from agent.core.energy import _memo
+    from agent.core.kernels import param_vector
+
+    memo = _memo(params)
+    prm = memo.get("prm")
+    if prm is None:
+        prm = memo["prm"] = param_vector(params)
+    return prm
 
 
 def nominal_edge_energy_wh(graph: CompiledGraph, params: ModelParams, payload_kg: float) -> np.ndarray:

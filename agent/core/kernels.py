@@ -26,101 +26,166 @@ from numba import njit, prange
 INF = math.inf
 
 
+# Edge update in two passes, both branch-free so they vectorize: pass 1 writes the payload-independent
+# wind geometry of every edge into the scratch rows below, pass 2 every payload's quantities from them.
+G_PEN, G_ROB, G_IV, G_IVR, G_IM, G_IMR, G_WPAR, G_WPERP, G_APAR_MAX, G_Q, G_FLY, G_OK, G_LWH, G_DUR, \
+    G_DUR_MAX, N_GEO = range(16)
+# st_f rows (per payload)
+F_ENERGY, F_DE_W, F_SIGMA, F_PEN, F_COST, F_DUR, F_DUR_MAX, F_ROBUST, N_FIELDS = range(9)
+# prm: the parameter vector
+P_VA, P_VMIN_GS, P_RHO_PERP, P_LAM, P_BW, P_BT, P_BG, P_SIGMA_PER_EPS, P_RESERVE, P_ALPHA_W, P_ALPHA_B, \
+    P_ALPHA_P, P_DROP_S, P_LOOKAHEAD, P_SIGMA_RETURN, N_PRM = range(16)
+# pay_coef columns: P = p_nom + a_par W_par^2 + a_perp W_perp^2; hover power
+C_P_NOM, C_A_PAR, C_A_PERP, C_HOVER_W, N_COEF = range(5)
+
+
 @njit(cache=True, inline="always", error_model="numpy")
-def _edge(k, length, unit, wind, eps, tau, prev, p_nom, a_par, a_perp, va, vmin_gs, rho_perp,
-          lam, bw, bt, bg, sigma_per_eps,
-          energy, de_w, sigma, pen, cost, robust_ok, dur, dur_max, robust):
-    if True:
-        l = length[k]
-        ux = unit[k, 0]
-        uy = unit[k, 1]
-        wnk = wind[k, 0]
-        wek = wind[k, 1]
-        w_par = wnk * ux + wek * uy
-        w_perp = -wnk * uy + wek * ux
-        e = eps[k]
-        rad = va * va - w_perp * w_perp
-        lwh = l / 3600.0
-        p = p_nom + a_par * w_par * w_par + a_perp * w_perp * w_perp
-        if rad >= 0.0:
-            root = math.sqrt(rad)
-            vg = root + w_par
-        else:
-            root = 0.0
-            vg = math.nan
-        flyable = (rad >= 0.0) and (vg > vmin_gs) and (abs(w_perp) < va)
-        if flyable:
-            en = lwh * p / vg
-            r = math.sqrt(max(rad, 1e-12))
-            g_par = lwh * (2.0 * a_par * w_par / vg - p / (vg * vg))
-            g_perp = lwh * (2.0 * a_perp * w_perp / vg + p * w_perp / (vg * vg * r))
-            grad = math.hypot(g_par, g_perp)
-            d = l / vg
-        else:
-            en = INF
-            grad = INF
-            d = INF
-        q = abs(w_perp) + e
-        apar_max = abs(w_par) + e
-        root_q = math.sqrt(max(va * va - q * q, 0.0))
-        vmin = root_q + w_par - e
-        ok = flyable and (q < va) and (vmin > 0.0)
-        if ok:
-            pmax = p_nom + a_par * apar_max * apar_max + a_perp * q * q
-            b_par = lwh * (2.0 * a_par * apar_max / vmin + pmax / (vmin * vmin))
-            b_perp = lwh * (2.0 * a_perp * q / vmin + pmax * q / (vmin * vmin * root_q))
-            lip = math.hypot(b_par, b_perp)
-            dm = l / vmin
-        else:
-            lip = INF
-            dm = INF
-        if e == 0.0:
-            dw = 0.0 if flyable else INF
-        else:
-            dw = lip * e
-        s = grad * (e * sigma_per_eps)
-        if not math.isfinite(s):
-            s = INF
-        jn = wnk - prev[k, 0]
-        je = wek - prev[k, 1]
-        u_pen = bw * e + bt * tau[k] + bg * math.sqrt(jn * jn + je * je)
-        rob = (q <= rho_perp * va) and (vg - e > 0.0) and flyable and math.isfinite(dw)
-        energy[k] = en
-        de_w[k] = dw
-        sigma[k] = s
-        pen[k] = u_pen
-        cost[k] = en + lam * u_pen if rob else INF
-        robust_ok[k] = rob
-        dur[k] = d
-        dur_max[k] = dm
-        robust[k] = en + dw
+def _edge_geometry(k, length, unit, wind, eps, tau, prev, prm, geo):
+    """Pass 1 for edge k: W_par, W_perp, ground speeds and their reciprocals, U_t(e) (eq. wind_uncertainty_penalty),
+    the wind-feasibility flags (eq. wind_feasibility). Returns 1 if the edge's wind input is bad (non-finite,
+    or a negative eps_W / tau_e), else 0."""
+    va = prm[P_VA]
+    l = length[k]
+    ux = unit[k, 0]
+    uy = unit[k, 1]
+    wnk = wind[k, 0]
+    wek = wind[k, 1]
+    e = eps[k]
+    tk = tau[k]
+    pn = prev[k, 0]
+    pe = prev[k, 1]
+    w_par = wnk * ux + wek * uy
+    w_perp = -wnk * uy + wek * ux
+    rad = va * va - w_perp * w_perp
+    vg = math.sqrt(max(rad, 0.0)) + w_par                 # V_G = sqrt(V_A^2 - W_perp^2) + W_par
+    fly = (rad >= 0.0) & (vg > prm[P_VMIN_GS]) & (abs(w_perp) < va)
+    r = math.sqrt(max(rad, 1e-12))
+    q = abs(w_perp) + e                                   # worst |W_perp| over the eps ball
+    root_q = math.sqrt(max(va * va - q * q, 0.0))
+    vmin = root_q + w_par - e                             # slowest ground speed over the eps ball
+    ok = fly & (q < va) & (vmin > 0.0)
+    jn = wnk - pn
+    je = wek - pe
+    geo[G_PEN, k] = prm[P_BW] * e + prm[P_BT] * tk + prm[P_BG] * math.sqrt(jn * jn + je * je)
+    geo[G_ROB, k] = 1.0 if ((q <= prm[P_RHO_PERP] * va) & (vg - e > 0.0) & fly) else 0.0
+    iv = 1.0 / vg
+    im = 1.0 / vmin
+    geo[G_IV, k] = iv
+    geo[G_IVR, k] = iv * iv / r
+    geo[G_IM, k] = im
+    geo[G_IMR, k] = im * im / root_q
+    geo[G_WPAR, k] = w_par
+    geo[G_WPERP, k] = w_perp
+    geo[G_APAR_MAX, k] = abs(w_par) + e
+    geo[G_Q, k] = q
+    geo[G_FLY, k] = 1.0 if fly else 0.0
+    geo[G_OK, k] = 1.0 if ok else 0.0
+    geo[G_LWH, k] = l / 3600.0
+    geo[G_DUR, k] = l * iv if fly else INF
+    geo[G_DUR_MAX, k] = l * im if ok else INF
+    good = ((wnk - wnk == 0.0) & (wek - wek == 0.0) & (pn - pn == 0.0) & (pe - pe == 0.0) & (e - e == 0.0)
+            & (tk - tk == 0.0) & (e >= 0.0) & (tk >= 0.0))
+    return 0 if good else 1
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _edge_payload(k, eps, prm, p_nom, a_par, a_perp, geo, o):
+    """Pass 2 for edge k and one payload: E_t(e) (eq. edge_energy), its gradient norm and sigma_E, the
+    Lipschitz bound L_E over the eps ball and dE_W = L_E eps_W (eq. wind_energy_error_bound),
+    c_t = E + lambda U (eq. ber_edge_cost) where the robust filter passes, into the rows of ``o``."""
+    e = eps[k]
+    iv = geo[G_IV, k]
+    im = geo[G_IM, k]
+    w_par = geo[G_WPAR, k]
+    w_perp = geo[G_WPERP, k]
+    apm = geo[G_APAR_MAX, k]
+    q = geo[G_Q, k]
+    lwh = geo[G_LWH, k]
+    fly = geo[G_FLY, k] != 0.0
+    ok = geo[G_OK, k] != 0.0
+    u_pen = geo[G_PEN, k]
+    pw = p_nom + a_par * (w_par * w_par) + a_perp * (w_perp * w_perp)
+    en = lwh * pw * iv
+    g_par = lwh * (2.0 * a_par * w_par * iv - pw * (iv * iv))
+    g_perp = lwh * (2.0 * a_perp * w_perp * iv + pw * w_perp * geo[G_IVR, k])
+    grad = math.sqrt(g_par * g_par + g_perp * g_perp)
+    pmax = p_nom + a_par * (apm * apm) + a_perp * (q * q)
+    b_par = lwh * (2.0 * a_par * apm * im + pmax * (im * im))
+    b_perp = lwh * (2.0 * a_perp * q * im + pmax * q * geo[G_IMR, k])
+    lip = math.sqrt(b_par * b_par + b_perp * b_perp)
+    en = en if fly else INF
+    grad = grad if fly else INF
+    lip = lip if ok else INF
+    dw = (0.0 if fly else INF) if e == 0.0 else lip * e
+    s = grad * (e * prm[P_SIGMA_PER_EPS])
+    s = s if (s - s == 0.0) else INF
+    rob = (geo[G_ROB, k] != 0.0) & (dw - dw == 0.0)
+    o[F_ENERGY, k] = en
+    o[F_DE_W, k] = dw
+    o[F_SIGMA, k] = s
+    o[F_PEN, k] = u_pen
+    o[F_COST, k] = en + prm[P_LAM] * u_pen if rob else INF
+    o[F_DUR, k] = geo[G_DUR, k]
+    o[F_DUR_MAX, k] = geo[G_DUR_MAX, k]
+    o[F_ROBUST, k] = en + dw
+    return rob
+
+
+@njit(cache=True, error_model="numpy")
+def edges_serial(length, unit, wind, eps, tau, prev, prm, pay_coef, geo, st_f, st_ok):
+    """Every edge for every payload row of ``pay_coef``; returns the number of edges with bad wind input."""
+    bad = 0
+    for k in range(length.shape[0]):
+        bad += _edge_geometry(k, length, unit, wind, eps, tau, prev, prm, geo)
+    for p in range(pay_coef.shape[0]):
+        o = st_f[p]
+        ok = st_ok[p]
+        p_nom = pay_coef[p, C_P_NOM]
+        a_par = pay_coef[p, C_A_PAR]
+        a_perp = pay_coef[p, C_A_PERP]
+        for k in range(length.shape[0]):
+            ok[k] = _edge_payload(k, eps, prm, p_nom, a_par, a_perp, geo, o)
+    return bad
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def edges_parallel(length, unit, wind, eps, tau, prev, prm, pay_coef, geo, st_f, st_ok):
+    """:func:`edges_serial` over threads (same values: every edge is computed independently)."""
+    bad = 0
+    for k in prange(length.shape[0]):
+        bad += _edge_geometry(k, length, unit, wind, eps, tau, prev, prm, geo)
+    for p in range(pay_coef.shape[0]):
+        o = st_f[p]
+        ok = st_ok[p]
+        p_nom = pay_coef[p, C_P_NOM]
+        a_par = pay_coef[p, C_A_PAR]
+        a_perp = pay_coef[p, C_A_PERP]
+        for k in prange(length.shape[0]):
+            ok[k] = _edge_payload(k, eps, prm, p_nom, a_par, a_perp, geo, o)
+    return bad
 
 
 PARALLEL_MIN_EDGES = 50_000  # below this, thread start-up costs more than it saves
 
 
-@njit(cache=True, error_model="numpy")
-def _edge_update_serial(length, unit, wind, eps, tau, prev, p_nom, a_par, a_perp, va, vmin_gs, rho_perp,
-                        lam, bw, bt, bg, sigma_per_eps,
-                        energy, de_w, sigma, pen, cost, robust_ok, dur, dur_max, robust):
-    for k in range(length.shape[0]):
-        _edge(k, length, unit, wind, eps, tau, prev, p_nom, a_par, a_perp, va, vmin_gs, rho_perp, lam, bw, bt, bg,
-              sigma_per_eps, energy, de_w, sigma, pen, cost, robust_ok, dur, dur_max, robust)
+def edge_update(length, unit, wind, eps, tau, prev, prm, pay_coef, geo, st_f, st_ok) -> int:
+    """Every edge's E, dE_W, sigma_E, U, c, robust filter and durations for each payload (in place);
+    returns the number of edges whose wind input is bad (their outputs are then meaningless)."""
+    fn = edges_parallel if length.shape[0] >= PARALLEL_MIN_EDGES else edges_serial
+    return fn(length, unit, wind, eps, tau, prev, prm, pay_coef, geo, st_f, st_ok)
 
 
-@njit(cache=True, parallel=True, error_model="numpy")
-def _edge_update_parallel(length, unit, wind, eps, tau, prev, p_nom, a_par, a_perp, va, vmin_gs, rho_perp,
-                          lam, bw, bt, bg, sigma_per_eps,
-                          energy, de_w, sigma, pen, cost, robust_ok, dur, dur_max, robust):
-    for k in prange(length.shape[0]):
-        _edge(k, length, unit, wind, eps, tau, prev, p_nom, a_par, a_perp, va, vmin_gs, rho_perp, lam, bw, bt, bg,
-              sigma_per_eps, energy, de_w, sigma, pen, cost, robust_ok, dur, dur_max, robust)
-
-
-def edge_update(length, *args):
-    """Every edge's E, dE_W, sigma_E, U, c, robust filter and durations for one payload (in place)."""
-    fn = _edge_update_parallel if length.shape[0] >= PARALLEL_MIN_EDGES else _edge_update_serial
-    fn(length, *args)
+def param_vector(params) -> np.ndarray:
+    """The ``prm`` vector of the kernels from a :class:`agent.core.params.ModelParams`."""
+    u, pl, m = params.uav, params.planner, params.margin
+    prm = np.zeros(N_PRM)
+    prm[P_VA], prm[P_VMIN_GS], prm[P_RHO_PERP] = u.airspeed_m_s, pl.min_ground_speed_m_s, u.rho_perp
+    prm[P_LAM], prm[P_BW], prm[P_BT], prm[P_BG] = (pl.lambda_risk, pl.beta_w_wh_per_m_s, pl.beta_tau_wh_per_s,
+                                                    pl.beta_g_wh_per_m_s)
+    prm[P_SIGMA_PER_EPS], prm[P_RESERVE], prm[P_ALPHA_W] = pl.sigma_per_eps, u.reserve_wh, m.alpha_w
+    prm[P_ALPHA_B], prm[P_ALPHA_P], prm[P_DROP_S] = m.alpha_b, m.alpha_p_wh, u.delivery_hover_s
+    prm[P_LOOKAHEAD], prm[P_SIGMA_RETURN] = float(pl.lookahead), float(m.sigma_includes_return)
+    return prm
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -140,24 +205,34 @@ def _push(hk, hn, size, key, node):
 
 @njit(cache=True, inline="always", error_model="numpy")
 def _pop(hk, hn, size):
+    """Remove the minimum. Bottom-up (Floyd): the hole goes down to a leaf by the smaller child, chosen
+    without a branch, then the last element rises from there; far fewer mispredicted branches than the
+    textbook sift-down, the same pop order. ``hk`` needs one spare slot past the heap (a +inf sentinel)."""
     key = hk[0]
     node = hn[0]
     size -= 1
-    hk[0] = hk[size]
-    hn[0] = hn[size]
+    if size == 0:
+        return key, node, 0
+    last_k = hk[size]
+    last_n = hn[size]
+    hk[size] = INF
     i = 0
-    while True:
-        left = 2 * i + 1
-        if left >= size:
-            break
-        c = left
-        if left + 1 < size and hk[left + 1] < hk[left]:
-            c = left + 1
-        if hk[i] <= hk[c]:
-            break
-        hk[c], hk[i] = hk[i], hk[c]
-        hn[c], hn[i] = hn[i], hn[c]
+    left = 1
+    while left < size:
+        c = left + (hk[left + 1] < hk[left])
+        hk[i] = hk[c]
+        hn[i] = hn[c]
         i = c
+        left = 2 * i + 1
+    while i > 0:
+        parent = (i - 1) >> 1
+        if hk[parent] <= last_k:
+            break
+        hk[i] = hk[parent]
+        hn[i] = hn[parent]
+        i = parent
+    hk[i] = last_k
+    hn[i] = last_n
     return key, node, size
 
 
@@ -196,7 +271,7 @@ def reverse_search(rev_ptr, rev_src, rev_eid, weights, sources, source_dist, dur
     check_stop = stop_nodes.shape[0] > 0
     while size > 0:
         key, u, size = _pop(hk, hn, size)
-        if settled[u] or key > dist[u]:
+        if key > dist[u]:   # a stale entry (u was pushed again with a smaller key, or is settled)
             continue
         settled[u] = True
         n_settled += 1
@@ -210,12 +285,10 @@ def reverse_search(rev_ptr, rev_src, rev_eid, weights, sources, source_dist, dur
                 break
         du = dist[u]
         for j in range(rev_ptr[u], rev_ptr[u + 1]):
-            v = rev_src[j]
-            if settled[v]:
-                continue
+            v = rev_src[j]   # a settled v has dist[v] <= du <= nd (weights >= 0): no test needed
             e = rev_eid[j]
             nd = du + weights[e]
-            if nd < dist[v] and nd <= limit:
+            if (nd < dist[v]) & (nd <= limit):
                 dist[v] = nd
                 hop[v] = u
                 nedge[v] = e

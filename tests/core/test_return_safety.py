@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from agent.core.abstract_sim import fly_sortie
+from agent.core.fleet import FleetEWR
 from agent.core.graph import EdgeWind
 from agent.core.mission import Outcome
 from agent.core.params import ModelParams, UavParams
@@ -78,18 +79,20 @@ def estimator(g, true_w, mode, eps0, rng):
 
 
 def run_cases(n: int, start: int = 0):
-    counts = {"EWR": {o: 0 for o in Outcome}, "Online-Replan": {o: 0 for o in Outcome}}
+    counts = {name: {o: 0 for o in Outcome} for name in ("EWR", "EWR-fleet", "Online-Replan")}
     for seed in range(start, start + n):
         g, win, customer, launch, true_w, mode, eps0, battery, rng = make_case(seed)
         params = ModelParams(uav=UavParams(battery_capacity_wh=battery))
-        for name, planner in (("EWR", EWRPlanner()), ("Online-Replan", OnlineReplanPlanner())):
+        # EWR-fleet: the same method through the fused fleet step (agent.core.fleet.FleetEWR)
+        for name, planner in (("EWR", EWRPlanner()), ("EWR-fleet", FleetEWR(g, params, max_uavs=1)),
+                              ("Online-Replan", OnlineReplanPlanner())):
             est = estimator(g, true_w, mode, eps0, np.random.default_rng(seed))
             soc_bias = float(np.random.default_rng(seed + 7).uniform(-1, 1)) * params.margin.soc_error_frac * battery
             r = fly_sortie(g, params, planner, uav_id=0, customer=customer, launch_node=launch, t0_s=0.0,
                            energy_wh=battery, windows=win, true_wind_ne_m_s=true_w, estimate=est,
                            soc_bias_wh=soc_bias)
             counts[name][r.outcome] += 1
-            if name == "EWR":
+            if name.startswith("EWR"):
                 assert r.outcome is not Outcome.RETURN_FAILURE, (
                     f"seed {seed} mode {mode}: EWR stranded the UAV (left {r.energy_left_wh:.2f} Wh); "
                     f"path {r.path}; reasons {r.reasons}")
@@ -102,6 +105,7 @@ def test_ewr_never_strands_a_uav_2000_scenarios():
     ewr, base = counts["EWR"], counts["Online-Replan"]
     print("EWR", {k.value: v for k, v in ewr.items()}, "Online-Replan", {k.value: v for k, v in base.items()})
     assert ewr[Outcome.RETURN_FAILURE] == 0
+    assert counts["EWR-fleet"] == ewr  # the fused fleet step flies the same sorties
     # the scenarios are hard enough to matter: EWR delivers in many, and a margin-free planner fails in some
     assert ewr[Outcome.SUCCESS] > 300
     assert base[Outcome.RETURN_FAILURE] > 20
@@ -111,3 +115,4 @@ def test_ewr_never_strands_a_uav_2000_scenarios():
 def test_ewr_never_strands_a_uav_soak():
     counts = run_cases(20000, start=100_000)
     assert counts["EWR"][Outcome.RETURN_FAILURE] == 0
+    assert counts["EWR-fleet"][Outcome.RETURN_FAILURE] == 0

@@ -1,0 +1,229 @@
+"""The fused fleet step (agent.core.fleet.FleetEWR) decides exactly as one EWRPlanner per UAV.
+
+The reference is the per-UAV planner interface on the shared fleet context
+(:func:`agent.core.fleet.fleet_context`, itself held equal to the numpy/scipy reference in
+test_kernels.py). Equality is exact: decisions (edge, path, target, reason, admissible count),
+margins, and the return certificates each UAV carries between steps, over whole fleet missions in
+changing wind where UAVs deliver, abort, follow certificates and relaunch.
+"""
+
+from __future__ import annotations
+
+import re
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from agent.core.abstract_sim import fly_sortie
+from agent.core.fleet import FleetEWR, fleet_context
+from agent.core.graph import EdgeWind
+from agent.core.params import ModelParams, UavParams
+from agent.core.planners import EWRPlanner
+from agent.core.scenario import generate_large_graph, generate_scenario
+from agent.core.step import ReturnWindows, UavObservation, graph_and_windows
+from agent.errors import InputError
+from tests.core.test_return_safety import estimator, make_case
+
+P = ModelParams()
+
+
+def _wind(g, rng, scale):
+    base = rng.normal(0, scale, 2)
+    mean = base + rng.normal(0, 0.3 * scale + 0.2, (g.n_edges, 2))
+    eps = rng.uniform(0.0, 1.5, g.n_edges)
+    eps[rng.random(g.n_edges) < 0.1] = 0.0
+    return EdgeWind(mean, eps, rng.uniform(0, 40, g.n_edges), mean + rng.normal(0, 0.5, (g.n_edges, 2)))
+
+
+def _cert(planner: EWRPlanner, uav: int):
+    c = planner._cert.get(uav)
+    if c is None:
+        return None
+    c.remaining(c._start)  # materialize the lazy certificate
+    return c.path, c.edge_bounds_wh, c.tail_wh
+
+
+def _fly_fleet(seed: int, n_steps: int):
+    """A fleet mission on a paper-size scenario; both planners see the same observations every step."""
+    rng = np.random.default_rng(seed)
+    customers, n_uavs = [(10, 2), (20, 4), (30, 6)][seed % 3]
+    sc = generate_scenario(customers, n_uavs, seed=seed)
+    g, win = graph_and_windows(sc)
+    battery = float(rng.choice([100.0, 100.0, 60.0]))
+    params = ModelParams(uav=UavParams(battery_capacity_wh=battery))
+    fleet, ref = FleetEWR(g, params, max_uavs=2), EWRPlanner()
+    queue = {u: list(sc.assignment[u]) * 3 for u in range(n_uavs)}
+    state = {}
+
+    def launch(u, node):
+        goal = queue[u].pop(0) if queue[u] else None
+        state[u] = dict(node=node, goal=goal, phase="outbound_loaded" if goal is not None else "return_unloaded",
+                        payload=0.5 if goal is not None else 0.0, e=battery * float(rng.uniform(0.75, 1.0)))
+        fleet.start_leg(u)
+        ref.start_leg(u)
+
+    for u in range(n_uavs):
+        launch(u, sc.depot)
+    reasons = Counter()
+    scale = float(rng.choice([1.0, 3.0, 6.0]))
+    for step in range(n_steps):
+        t = 30.0 * step
+        w = _wind(g, rng, scale * float(rng.uniform(0.5, 1.5)))
+        obs = [UavObservation(u, t, s["node"], s["goal"], s["phase"], s["payload"], s["e"], 2.0)
+               for u, s in state.items()]
+        got = fleet.step(t, w, win, obs)
+        ctx = fleet_context(g, params, t, w, win, obs)
+        want = [ref.decide(ctx, o) for o in obs]
+        for o, a, b in zip(obs, got, want):
+            assert a == b, f"seed {seed} step {step} uav {o.uav_id}"
+            if o.uav_id in ref.last_margins:
+                assert np.array_equal(fleet.last_margins[o.uav_id], ref.last_margins[o.uav_id])
+            assert fleet.certificate(o.uav_id) == _cert(ref, o.uav_id), f"seed {seed} step {step} certificate"
+            reasons[re.sub(r"-?(\d+\.\d+|inf) Wh", "X Wh", a.reason)] += 1
+        st = ctx.state(0.5), ctx.state(0.0)
+        for o, d in zip(obs, got):
+            s = state[o.uav_id]
+            if d.edge is None:                       # landed (or stranded): relaunch from the depot
+                launch(o.uav_id, sc.depot if d.target is None else d.target)
+                continue
+            est = st[0 if s["payload"] > 0 else 1].energy_wh[d.edge]
+            s["e"] -= float(est) * float(rng.uniform(0.7, 1.3))  # the truth is off the estimate both ways
+            s["node"] = int(g.dst[d.edge])
+            if s["goal"] is not None and d.returning:  # abort: a new leg, still loaded
+                s.update(goal=None, phase="return_loaded")
+                fleet.start_leg(o.uav_id)
+                ref.start_leg(o.uav_id)
+            elif s["goal"] is not None and s["node"] == s["goal"]:  # delivered
+                s.update(goal=None, phase="return_unloaded", payload=0.0)
+                fleet.start_leg(o.uav_id)
+                ref.start_leg(o.uav_id)
+            if s["e"] < 0:
+                launch(o.uav_id, sc.depot)
+    return reasons
+
+
+def test_fleet_missions_decide_exactly_as_the_per_uav_planners():
+    reasons = Counter()
+    for seed in range(12):
+        reasons += _fly_fleet(seed, 40)
+    # the missions exercise every branch of the decision (otherwise the equality would prove little)
+    assert reasons["admissible"] > 300
+    assert reasons["at return target"] + reasons["at certified return target"] > 10
+    assert sum(v for k, v in reasons.items() if "return certificate" in k) > 5, reasons
+    assert sum(v for k, v in reasons.items() if k.startswith("no admissible edge")) > 20, reasons
+    assert sum(v for k, v in reasons.items() if k.startswith("returning")) > 200, reasons
+
+
+@pytest.mark.soak
+def test_fleet_missions_soak():
+    for seed in range(100, 300):
+        _fly_fleet(seed, 80)
+
+
+def test_fleet_ewr_flies_the_return_safety_sorties_exactly_as_ewr():
+    """300 adversarial sorties of the property test: identical paths, reasons and energy."""
+    for seed in range(300):
+        g, win, customer, launch, true_w, mode, eps0, battery, _ = make_case(seed)
+        params = ModelParams(uav=UavParams(battery_capacity_wh=battery))
+        runs = []
+        for planner in (EWRPlanner(), FleetEWR(g, params, max_uavs=1)):
+            est = estimator(g, true_w, mode, eps0, np.random.default_rng(seed))
+            runs.append(fly_sortie(g, params, planner, uav_id=0, customer=customer, launch_node=launch, t0_s=0.0,
+                                   energy_wh=battery, windows=win, true_wind_ne_m_s=true_w, estimate=est))
+        a, b = runs
+        assert (a.path, a.reasons, a.outcome) == (b.path, b.reasons, b.outcome), f"seed {seed}"
+        assert a.energy_left_wh == b.energy_left_wh and a.m_min_wh == b.m_min_wh
+
+
+def test_slots_and_payload_rows_grow_without_losing_state():
+    sc = generate_scenario(20, 4, seed=5)
+    g, win = graph_and_windows(sc)
+    rng = np.random.default_rng(5)
+    fleet, ref = FleetEWR(g, P, max_uavs=1), EWRPlanner()
+    goals = [int(c) for a in sc.assignment for c in a]
+    for step in range(6):
+        w = _wind(g, rng, 4.0)
+        n = 2 + 3 * step  # more UAVs every step, and a third and fourth payload value
+        obs = [UavObservation(u, 0.0, int(rng.integers(g.n_nodes)), goals[u % len(goals)] if u % 3 else None,
+                              "outbound_loaded" if u % 3 else "return_unloaded", [0.5, 0.0, 0.25, 0.125][u % 4],
+                              float(rng.uniform(20, 100)), 2.0) for u in range(n)]
+        ctx = fleet_context(g, P, 0.0, w, win, obs)
+        assert fleet.step(0.0, w, win, obs) == [ref.decide(ctx, o) for o in obs]
+        for o in obs:
+            assert fleet.certificate(o.uav_id) == _cert(ref, o.uav_id)
+
+
+def test_large_graph_uses_the_threaded_edge_update_and_still_agrees():
+    sc = generate_large_graph(6_000, seed=2)
+    g, win = graph_and_windows(sc)
+    assert g.n_edges >= 50_000
+    rng = np.random.default_rng(2)
+    w = _wind(g, rng, 5.0)
+    custs = [int(c) for c in sc.customers[:4]]
+    obs = [UavObservation(u, 0.0, int(sc.depot), custs[u], "outbound_loaded", 0.5 * (u % 2), 90.0, 2.0)
+           for u in range(4)]
+    ctx = fleet_context(g, P, 0.0, w, win, obs)
+    ref = EWRPlanner()
+    assert FleetEWR(g, P).step(0.0, w, win, obs) == [ref.decide(ctx, o) for o in obs]
+
+
+# ----------------------------------------------------------------------------------------- bad input
+
+def _setup():
+    sc = generate_scenario(10, 2, seed=1)
+    g, win = graph_and_windows(sc)
+    goal = int(sc.assignment[0][0])
+    obs = UavObservation(0, 0.0, int(sc.depot), goal, "outbound_loaded", 0.5, 90.0, 2.0)
+    return g, win, obs
+
+
+@pytest.mark.parametrize("field, index, value, message", [
+    ("mean_ne_m_s", (7, 1), np.nan, "mean_ne_m_s: edge 7"),
+    ("prev_mean_ne_m_s", (3, 0), np.inf, "prev_mean_ne_m_s: edge 3"),
+    ("eps_m_s", 11, -0.5, "eps_m_s: edge 11 is negative"),
+    ("tau_s", 2, np.nan, "tau_s: edge 2"),
+])
+def test_bad_wind_names_the_field_and_edge_and_keeps_the_state(field, index, value, message):
+    g, win, obs = _setup()
+    fleet = FleetEWR(g, P)
+    good = EdgeWind.uniform(g.n_edges, (3.0, -2.0), 0.5, 5.0)
+    first = fleet.step(0.0, good, win, [obs])
+    cert = fleet.certificate(0)
+    bad = EdgeWind(good.mean_ne_m_s.copy(), good.eps_m_s.copy(), good.tau_s.copy(), good.prev_mean_ne_m_s.copy())
+    getattr(bad, field)[index] = value
+    with pytest.raises(InputError, match=message):
+        fleet.step(0.0, bad, win, [obs])
+    assert fleet.certificate(0) == cert
+    assert fleet.step(0.0, good, win, [obs]) == first
+
+
+def test_bad_wind_shape_and_windows_are_errors():
+    g, win, obs = _setup()
+    fleet = FleetEWR(g, P)
+    w = EdgeWind.uniform(g.n_edges - 1)
+    with pytest.raises(InputError, match="shape"):
+        fleet.step(0.0, w, win, [obs])
+    with pytest.raises(InputError, match="one entry per return target"):
+        fleet.step(0.0, EdgeWind.uniform(g.n_edges), ReturnWindows.depot_only(g.targets.size + 1), [obs])
+
+
+@pytest.mark.parametrize("change, message", [
+    (dict(node=10_000), "node 10000 is not in the graph"),
+    (dict(goal=-3), "goal -3 is not in the graph"),
+    (dict(phase="cruise"), "unknown phase 'cruise'"),
+    (dict(energy_rem_wh=float("nan")), "energy_rem_wh is nan"),
+    (dict(soc_error_wh=float("inf")), "soc_error_wh is inf"),
+    (dict(payload_kg=float("nan")), "payload_kg is nan"),
+])
+def test_bad_observation_names_the_uav_and_field(change, message):
+    import dataclasses
+
+    g, win, obs = _setup()
+    with pytest.raises(InputError, match=f"uav 0: {message}"):
+        FleetEWR(g, P).step(0.0, EdgeWind.uniform(g.n_edges), win, [dataclasses.replace(obs, **change)])
+
+
+def test_no_observations_is_an_empty_step():
+    g, win, _ = _setup()
+    assert FleetEWR(g, P).step(0.0, EdgeWind.uniform(g.n_edges), win, []) == []
