@@ -44,12 +44,13 @@ def fleet_context(graph: CompiledGraph, params: ModelParams, t_s: float, wind: E
                   observations: list[UavObservation], backend: str = "kernel") -> StepContext:
     """The shared step context of a fleet: return searches bounded by the largest E_rem (plus E_max, so
     clipped margins are unchanged) and stopped once every UAV's node, out-neighbours and goal are
-    settled (every E_ret a decision reads; tests/core/test_kernels.py holds it equal to the reference)."""
+    settled (every E_ret a decision reads; tests/core/test_kernels.py holds it equal to the reference).
+    A negative E_rem counts as 0: the UAV still gets its cheapest return path, not "no return path"."""
     nodes = [o.node for o in observations]
     goals = [o.goal for o in observations if o.goal is not None]  # EWR's lookahead reads E_ret(goal)
     focus = np.concatenate([np.asarray(nodes + goals, dtype=np.int64)] +
                            [graph.dst[graph.out_ptr[v]:graph.out_ptr[v + 1]].astype(np.int64) for v in nodes])
-    limit = max((o.energy_rem_wh for o in observations), default=0.0) + params.uav.battery_capacity_wh
+    limit = max(0.0, max((o.energy_rem_wh for o in observations), default=0.0)) + params.uav.battery_capacity_wh
     return StepContext(graph, params, t_s, wind, windows, backend=backend, energy_limit_wh=limit, focus_nodes=focus)
 
 
@@ -75,7 +76,8 @@ class FleetEWR:
     written into buffers preallocated per graph. It is also a :class:`agent.core.planners.Planner`
     (``decide(ctx, obs)`` decides one UAV on the context's wind, windows and energy limit).
 
-    Payloads are keyed rounded to 1e-6 kg, as the step context keys its edge states.
+    Not thread-safe: one instance per planning thread. A slot per UAV id is kept for the instance's
+    life (a fleet has a bounded set of ids).
     """
 
     name = "EWR"
@@ -204,7 +206,7 @@ class FleetEWR:
         e_top = 0.0
         for o in observations:
             pk = o.payload_kg
-            key = round(pk, 6) if pk == pk and abs(pk) != math.inf else 0.0
+            key = float(pk) if pk == pk and abs(pk) != math.inf else 0.0
             p = pays.get(key)
             if p is None:
                 p = pays[key] = len(pays)
@@ -217,7 +219,12 @@ class FleetEWR:
             e = o.energy_rem_wh
             if e > e_top:
                 e_top = e
-            rows.append((s, o.node, -1 if o.goal is None else o.goal, p, e, o.soc_error_wh, r, pk, o.t_s))
+            goal = o.goal
+            if goal is None:
+                goal = -1
+            elif goal < 0:  # -1 means "no goal" to the kernel: a negative goal is an input error
+                o.validate(g.n_nodes)
+            rows.append((s, o.node, goal, p, e, o.soc_error_wh, r, pk, o.t_s))
         n_pay = len(pays)
         if n_obs == 0:
             return []
@@ -231,6 +238,9 @@ class FleetEWR:
             energy_limit_wh = e_top + self._e_max
         w, ne = wind, self._n_edges
         wm, we, wt, wp = w.mean_ne_m_s, w.eps_m_s, w.tau_s, w.prev_mean_ne_m_s
+        if not (type(wm) is np.ndarray and type(we) is np.ndarray and type(wt) is np.ndarray
+                and type(wp) is np.ndarray):
+            wm, we, wt, wp = (np.asarray(x, dtype=float) for x in (wm, we, wt, wp))
         if not (wm.shape == (ne, 2) and wp.shape == (ne, 2) and we.shape == (ne,) and wt.shape == (ne,)):
             w.validate(ne)  # raises, naming the field
         wm, we, wt, wp = _f64(wm), _f64(we), _f64(wt), _f64(wp)

@@ -118,6 +118,18 @@ def _return_plan(p, m, t_now, targets, open_from, open_until, pay_coef, limit, r
             if open_until[t] < t_now:
                 o = INF
         off[p, m, t] = o
+    if m == 0:
+        # a stop listed more than once: each open entry costs the longest wait among them (as
+        # StepContext._target_offsets), matching the deadline check against its latest window
+        for t in range(nt):  # sd_buf is scratch until the sources are written below
+            top = off[p, 0, t]
+            if math.isfinite(top):
+                for j in range(nt):
+                    if targets[j] == targets[t] and math.isfinite(off[p, 0, j]) and off[p, 0, j] > top:
+                        top = off[p, 0, j]
+            sd_buf[t] = top
+        for t in range(nt):
+            off[p, 0, t] = sd_buf[t]
     ns = 0
     for t in range(nt):
         if math.isfinite(off[p, m, t]):
@@ -148,14 +160,6 @@ def _until_max(targets, open_until, r):
         if targets[i] == r:
             until = max(until, open_until[i])
     return until
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _until_first(targets, open_until, r):
-    for i in range(targets.shape[0]):
-        if targets[i] == r:
-            return open_until[i], True
-    return -INF, False
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -381,8 +385,7 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
         er = rp_f[p, 0, R_DIST, v]
         ok_ret = False
         if math.isfinite(er):
-            until, is_t = _until_first(targets, open_until, rp_i[p, 0, R_ROOT, v])
-            ok_ret = is_t and (t_now + rp_f[p, 0, R_TRET, v] <= until)
+            ok_ret = t_now + rp_f[p, 0, R_TRET, v] <= _until_max(targets, open_until, rp_i[p, 0, R_ROOT, v])
         m = 0
         if not ok_ret:
             _return_plan(p, 1, t_now, targets, open_from, open_until, pay_coef, limit, rev_ptr, rev_src, rev_eid,
@@ -472,5 +475,6 @@ def empty_like_graph(n_nodes: int, n_edges: int, n_targets: int):
     heap = n_edges + n_nodes + n_targets + 1
     return dict(geo=np.empty((N_GEO, n_edges)), marks=np.zeros((3, n_nodes), np.bool_),
                 h_f=np.empty((1, n_nodes)), h_i=np.empty((3, n_nodes), np.int64),
-                src_buf=np.empty(max(n_targets, 1), np.int64), sd_buf=np.empty(max(n_targets, 1)), hk=np.empty(heap), hn=np.empty(heap, np.int64),
+                src_buf=np.empty(max(n_targets, 1), np.int64), sd_buf=np.empty(max(n_targets, 1)),
+                hk=np.empty(heap), hn=np.empty(heap, np.int64),
                 err=np.zeros(1, np.int64))

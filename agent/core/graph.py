@@ -62,6 +62,7 @@ class CompiledGraph:
 
     _kernel_arrays: dict | None = None   # int64 adjacency for the kernels, built on first use
     _ewr_workspace: dict | None = None   # preallocated search buffers of StepContext.kernel_workspace
+    _target_groups: tuple | None = None  # (distinct target nodes, entry -> node index, any repeated), built on use
 
     def kernel_arrays(self) -> dict:
         """int64 adjacency for the compiled kernels (built once): out_ptr, dst, rev_ptr, rev_src, rev_eid."""

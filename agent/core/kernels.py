@@ -24,6 +24,7 @@ import numpy as np
 from numba import njit, prange
 
 INF = math.inf
+WH_PER_J = 1.0 / 3600.0
 
 
 # Edge update in two passes, both branch-free so they vectorize: pass 1 writes the payload-independent
@@ -80,9 +81,9 @@ def _edge_geometry(k, length, unit, wind, eps, tau, prev, prm, geo):
     geo[G_Q, k] = q
     geo[G_FLY, k] = 1.0 if fly else 0.0
     geo[G_OK, k] = 1.0 if ok else 0.0
-    geo[G_LWH, k] = l / 3600.0
-    geo[G_DUR, k] = l * iv if fly else INF
-    geo[G_DUR_MAX, k] = l * im if ok else INF
+    geo[G_LWH, k] = l * WH_PER_J
+    geo[G_DUR, k] = l / vg if fly else INF
+    geo[G_DUR_MAX, k] = l / vmin if ok else INF
     good = ((wnk - wnk == 0.0) & (wek - wek == 0.0) & (pn - pn == 0.0) & (pe - pe == 0.0) & (e - e == 0.0)
             & (tk - tk == 0.0) & (e >= 0.0) & (tk >= 0.0))
     return 0 if good else 1
@@ -104,12 +105,12 @@ def _edge_payload(k, eps, prm, p_nom, a_par, a_perp, geo, o):
     fly = geo[G_FLY, k] != 0.0
     ok = geo[G_OK, k] != 0.0
     u_pen = geo[G_PEN, k]
-    pw = p_nom + a_par * (w_par * w_par) + a_perp * (w_perp * w_perp)
+    pw = p_nom + a_par * w_par * w_par + a_perp * w_perp * w_perp
     en = lwh * pw * iv
     g_par = lwh * (2.0 * a_par * w_par * iv - pw * (iv * iv))
     g_perp = lwh * (2.0 * a_perp * w_perp * iv + pw * w_perp * geo[G_IVR, k])
     grad = math.sqrt(g_par * g_par + g_perp * g_perp)
-    pmax = p_nom + a_par * (apm * apm) + a_perp * (q * q)
+    pmax = p_nom + a_par * (apm * apm) + a_perp * q * q
     b_par = lwh * (2.0 * a_par * apm * im + pmax * (im * im))
     b_perp = lwh * (2.0 * a_perp * q * im + pmax * q * geo[G_IMR, k])
     lip = math.sqrt(b_par * b_par + b_perp * b_perp)
@@ -207,7 +208,9 @@ def _push(hk, hn, size, key, node):
 def _pop(hk, hn, size):
     """Remove the minimum. Bottom-up (Floyd): the hole goes down to a leaf by the smaller child, chosen
     without a branch, then the last element rises from there; far fewer mispredicted branches than the
-    textbook sift-down, the same pop order. ``hk`` needs one spare slot past the heap (a +inf sentinel)."""
+    textbook sift-down. Keys pop in sorted order; equal keys may pop in another order than a textbook
+    heap's (every kernel path shares this heap, so they agree with each other exactly; against scipy
+    they agree up to ties). ``hk`` needs one spare slot past the heap (a +inf sentinel)."""
     key = hk[0]
     node = hn[0]
     size -= 1

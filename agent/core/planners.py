@@ -81,7 +81,10 @@ class _Certificate:
         if v not in self.path:
             return None
         i = self.path.index(v)
-        return self.path[i:], float(sum(self.edge_bounds_wh[i:]) + self.tail_wh)
+        total = 0.0
+        for b in self.edge_bounds_wh[i:]:  # left to right, as the compiled fleet step adds (not sum(): 3.12+ compensates)
+            total += b
+        return self.path[i:], float(total + self.tail_wh)
 
 
 class EWRPlanner:

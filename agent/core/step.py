@@ -60,6 +60,10 @@ class UavObservation:
     soc_error_wh: float       # dE_soc, bound of the SOC estimate error in Wh
 
     def validate(self, n_nodes: int) -> None:
+        for name in ("node", "goal"):
+            v = getattr(self, name)
+            if v is not None and not isinstance(v, (int, np.integer)):
+                raise InputError(f"uav {self.uav_id}: {name} {v!r} is not an integer node id")
         if not (0 <= self.node < n_nodes):
             raise InputError(f"uav {self.uav_id}: node {self.node} is not in the graph (0..{n_nodes - 1})")
         if self.goal is not None and not (0 <= self.goal < n_nodes):
@@ -132,13 +136,19 @@ class StepContext:
         self._returns: dict[tuple, ReturnPlan] = {}
         self._ctg: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         self._heap_arrays = None
-        order = np.argsort(graph.targets, kind="stable")
-        self._target_sorted = graph.targets[order]
-        self._until_sorted = windows.open_until_s[order]
+        # per distinct target node, its latest window end (a truck may come back to a stop)
+        nodes, inv, dup = _target_groups(graph)
+        self._target_sorted = nodes
+        if dup:
+            until = np.full(nodes.size, -math.inf)
+            np.maximum.at(until, inv, windows.open_until_s)
+            self._until_sorted = until
+        else:
+            self._until_sorted = windows.open_until_s[np.argsort(graph.targets, kind="stable")]
 
     # ---------------------------------------------------------------- per-payload edge quantities
     def state(self, payload_kg: float) -> EdgeState:
-        key = round(float(payload_kg), 6)
+        key = float(payload_kg)
         st = self._states.get(key)
         if st is None:
             if self.backend == "kernel":
@@ -164,12 +174,20 @@ class StepContext:
         wait_s = np.maximum(self.windows.open_from_s - self.t_s, 0.0)
         off = (hover_power_w(self.params, payload_kg) / 3600.0) * wait_s
         off[self.windows.open_until_s < self.t_s] = math.inf
+        nodes, inv, dup = _target_groups(self.graph)
+        if dup:
+            # a stop listed more than once: every open entry of it costs the longest wait among them, so
+            # E_ret never assumes a shorter hover than the window its deadline is checked against (the latest)
+            fin = np.isfinite(off)
+            top = np.full(nodes.size, -math.inf)
+            np.maximum.at(top, inv[fin], off[fin])
+            off[fin] = top[inv[fin]]
         return off
 
     def return_plan(self, key: str, weights: np.ndarray, duration_s: np.ndarray, payload_kg: float,
                     depot_only: bool = False, sigma_wh: np.ndarray | None = None) -> ReturnPlan:
         """Cached multi-source return search on ``weights`` (``key`` names the weight vector)."""
-        ck = (key, round(float(payload_kg), 6), depot_only)
+        ck = (key, float(payload_kg), depot_only)
         rp = self._returns.get(ck)
         if rp is None:
             g = self.graph
@@ -228,7 +246,7 @@ class StepContext:
         return self._heap_arrays
 
     def _deadline_ok(self, rp: ReturnPlan, u: np.ndarray, t_at_u_s: np.ndarray) -> np.ndarray:
-        """The target each node returns to is still open when the UAV gets there."""
+        """The target each node returns to is still open (its latest window) when the UAV gets there."""
         pos = np.searchsorted(self._target_sorted, rp.target[u])
         pos = np.minimum(pos, self._target_sorted.size - 1)
         is_t = self._target_sorted[pos] == rp.target[u]
@@ -270,7 +288,7 @@ class StepContext:
     # ---------------------------------------------------------------- cost-to-go toward a goal
     def cost_to_go(self, key: str, weights: np.ndarray, goal: int, payload_kg: float = 0.0
                    ) -> tuple[np.ndarray, np.ndarray]:
-        ck = (key, goal, round(float(payload_kg), 6))
+        ck = (key, goal, float(payload_kg))
         r = self._ctg.get(ck)
         if r is None:
             r = cost_to_goal(self.graph, weights, goal)
@@ -318,6 +336,15 @@ class StepContext:
             m = (obs.energy_rem_wh - st.energy_wh[edges] - e_ret - e_safe - st.de_w_wh[edges]
                  - np.where(at_customer, drop_wh, 0.0))
         return np.where(np.isnan(m), -math.inf, m), depot
+
+
+def _target_groups(graph: CompiledGraph) -> tuple[np.ndarray, np.ndarray, bool]:
+    """(distinct target nodes sorted, index of each target entry among them, whether any node repeats); cached."""
+    g = graph._target_groups
+    if g is None:
+        nodes, inv = np.unique(graph.targets, return_inverse=True)
+        g = graph._target_groups = (nodes, inv.astype(np.int64), bool(nodes.size < graph.targets.size))
+    return g
 
 
 def graph_and_windows(scenario) -> tuple[CompiledGraph, ReturnWindows]:

@@ -211,6 +211,7 @@ def test_bad_wind_shape_and_windows_are_errors():
 @pytest.mark.parametrize("change, message", [
     (dict(node=10_000), "node 10000 is not in the graph"),
     (dict(goal=-3), "goal -3 is not in the graph"),
+    (dict(goal=-1), "goal -1 is not in the graph"),
     (dict(phase="cruise"), "unknown phase 'cruise'"),
     (dict(energy_rem_wh=float("nan")), "energy_rem_wh is nan"),
     (dict(soc_error_wh=float("inf")), "soc_error_wh is inf"),
@@ -227,3 +228,181 @@ def test_bad_observation_names_the_uav_and_field(change, message):
 def test_no_observations_is_an_empty_step():
     g, win, _ = _setup()
     assert FleetEWR(g, P).step(0.0, EdgeWind.uniform(g.n_edges), win, []) == []
+
+
+# ------------------------------------------------------------- randomized differential test (odd inputs)
+
+def _odd_graph(rng, kind):
+    """Paper scenarios, or kNN graphs with dead ends, cut-off pieces, repeated return targets, closed windows."""
+    from agent.core.graph import compile_graph
+    from tests.core.graphs import knn_graph
+
+    if kind == "scenario":
+        c, u = [(10, 2), (20, 4)][int(rng.integers(2))]
+        return graph_and_windows(generate_scenario(c, u, seed=int(rng.integers(1000))))
+    n = int(rng.integers(15, 60))
+    g0 = knn_graph(n, int(rng.integers(1000)), half_m=float(rng.uniform(800, 4000)), k=int(rng.integers(2, 6)),
+                   n_targets=int(rng.integers(2, 5)))
+    src, dst = g0.src.astype(np.int64), g0.dst.astype(np.int64)
+    keep = np.ones(src.size, bool)
+    if "deadends" in kind:
+        keep &= ~np.isin(src, rng.choice(n, size=max(1, n // 8), replace=False))            # zero out-degree
+        keep &= ~np.isin(dst, rng.choice(n, size=max(1, n // 10), replace=False)) | (rng.random(src.size) < 0.3)
+    targets = g0.targets.copy()
+    if "dup" in kind:  # the truck comes back to a stop (maybe the depot)
+        targets = np.concatenate([targets, rng.choice(targets, size=int(rng.integers(1, 4)))])
+    g = compile_graph(g0.ne_m, src[keep], dst[keep], targets)
+    nt = targets.size
+    lo = rng.uniform(-500, 1500, nt)
+    hi = lo + rng.uniform(0, 900, nt)
+    closed = rng.random(nt) < 0.25
+    hi[closed] = rng.uniform(-1000, -1, closed.sum())
+    lo[0], hi[0] = -np.inf, np.inf
+    return g, ReturnWindows(lo, hi)
+
+
+def _odd_params(rng):
+    from agent.core.params import MarginParams, PlannerParams
+
+    return ModelParams(
+        uav=UavParams(battery_capacity_wh=float(rng.choice([100.0, 50.0, 30.0])),
+                      reserve_wh=float(rng.choice([10.0, 5.0, 0.0])), delivery_hover_s=float(rng.choice([20.0, 0.0])),
+                      hover_power_w=float(rng.choice([0.0, 0.0, 250.0]))),
+        planner=PlannerParams(lookahead=bool(rng.random() < 0.5)),
+        margin=MarginParams(sigma_includes_return=bool(rng.random() < 0.5), alpha_w=float(rng.choice([2.0, 0.0]))))
+
+
+def _differential(seed: int, n_steps: int = 25) -> Counter:
+    """FleetEWR against one EWRPlanner per UAV on fleet_context: random events, repeated and new ids."""
+    import dataclasses
+
+    from agent.core.params import PHASES
+
+    rng = np.random.default_rng(seed)
+    kind = ["scenario", "knn", "dup", "deadends", "dup_deadends"][seed % 5]
+    g, win = _odd_graph(rng, kind)
+    params = _odd_params(rng)
+    fleet, ref = FleetEWR(g, params, max_uavs=int(rng.integers(1, 3))), EWRPlanner()
+    e_max = params.uav.battery_capacity_wh
+
+    def new_state():
+        node = int(rng.integers(g.n_nodes)) if rng.random() < 0.5 else int(g.targets[0])
+        r = rng.random()
+        goal = None if r < 0.25 else (node if r < 0.35 else int(rng.integers(g.n_nodes)))
+        return dict(node=node, goal=goal, phase=str(rng.choice(PHASES)),
+                    payload=float(rng.choice([0.0, 0.5, 0.25, 0.5000004])), e=float(e_max * rng.uniform(-0.1, 1.0)))
+
+    st = {u: new_state() for u in range(int(rng.integers(1, 6)))}
+    seen = Counter()
+    scale = float(rng.choice([0.5, 3.0, 7.0, 11.0]))
+    for step in range(n_steps):
+        t = 40.0 * step + float(rng.uniform(-20, 20))
+        w = _wind(g, rng, scale)
+        for u in list(st):
+            r = rng.random()
+            if r < 0.05:
+                fleet.start_leg(u)
+                ref.start_leg(u)
+            elif r < 0.08:
+                fleet.reset(u)
+                ref.reset(u)
+        if rng.random() < 0.1:
+            st[max(st) + 1 + int(rng.integers(0, 50))] = new_state()
+        ids = list(st)
+        rng.shuffle(ids)
+        obs = [UavObservation(u, t, st[u]["node"], st[u]["goal"], st[u]["phase"], st[u]["payload"], st[u]["e"],
+                              float(rng.uniform(0, 3))) for u in ids]
+        if rng.random() < 0.1:  # the same UAV twice in one step
+            obs.append(dataclasses.replace(obs[int(rng.integers(len(obs)))], node=int(rng.integers(g.n_nodes))))
+        got = fleet.step(t, w, win, obs)
+        ctx = fleet_context(g, params, t, w, win, obs)
+        want = [ref.decide(ctx, o) for o in obs]
+        tag = f"seed {seed} ({kind}) step {step}"
+        assert got == want, tag
+        for o in {o.uav_id: o for o in obs}.values():
+            if o.uav_id in ref.last_margins:
+                assert np.array_equal(fleet.last_margins[o.uav_id], ref.last_margins[o.uav_id]), tag
+            assert fleet.certificate(o.uav_id) == _cert(ref, o.uav_id), tag
+        for o, d in zip(obs, want):
+            seen[re.sub(r"-?(\d+\.\d+|inf) Wh", "X Wh", d.reason)] += 1
+            s = st[o.uav_id]
+            if d.edge is None:
+                st[o.uav_id] = new_state()
+                fleet.start_leg(o.uav_id)
+                ref.start_leg(o.uav_id)
+                continue
+            s["node"] = int(g.dst[d.edge])
+            s["e"] -= float(rng.uniform(0.5, 4.0))
+            if s["goal"] is not None and d.returning:
+                s.update(goal=None, phase="return_loaded")
+            elif s["goal"] is not None and s["node"] == s["goal"] and rng.random() < 0.8:
+                s.update(goal=None, phase="return_unloaded", payload=0.0)
+    return seen
+
+
+def test_randomized_graphs_windows_and_params_decide_exactly_as_the_reference():
+    seen = Counter()
+    for seed in range(150):
+        seen += _differential(seed)
+    for reason in ("admissible", "at return target", "no admissible edge; return bound X Wh",
+                   "returning; return bound X Wh", "returning; no return path", "returning; landing here"):
+        assert seen[reason] > 5, (reason, seen)
+    assert sum(v for k, v in seen.items() if "certificate" in k) > 5, seen
+
+
+@pytest.mark.soak
+def test_randomized_differential_soak():
+    for seed in range(1000, 3000):
+        _differential(seed)
+
+
+def test_negative_remaining_energy_still_gets_the_cheapest_return_path():
+    """E_rem <= 0 everywhere: the search limit counts it as 0, so a UAV with a way home is told so."""
+    sc = generate_scenario(10, 2, seed=4)
+    g, win = graph_and_windows(sc)
+    params = ModelParams(uav=UavParams(battery_capacity_wh=20.0))
+    w = EdgeWind.uniform(g.n_edges, (2.0, 1.0), 0.3, 2.0)
+    far = int(np.argmax(np.hypot(*g.ne_m.T)))
+    obs = [UavObservation(0, 0.0, far, None, "return_unloaded", 0.0, -5.0, 0.4)]
+    ref = EWRPlanner().decide(fleet_context(g, params, 0.0, w, win, obs), obs[0])
+    assert FleetEWR(g, params).step(0.0, w, win, obs) == [ref]
+    assert ref.edge is not None and ref.target is not None, ref
+
+
+def test_a_stop_listed_twice_is_judged_by_its_latest_window_in_any_order():
+    """The truck comes back to stop s: closed first, open later. Entry order must not matter, and the
+    hover wait charged is the latest (open) window's."""
+    from agent.core.graph import compile_graph
+    from tests.core.graphs import knn_graph
+
+    g0 = knn_graph(40, 7, half_m=2500.0)
+    s = int(g0.targets[np.argmax(np.hypot(*g0.ne_m[g0.targets].T))])
+    g = compile_graph(g0.ne_m, g0.src, g0.dst, np.array([0, s, s]))
+    w = EdgeWind.uniform(g.n_edges, (1.0, 0.5), 0.3, 2.0)
+    cands = g0.src[g0.dst == s]
+    nb = int(cands[np.argmax(np.hypot(*g0.ne_m[cands].T))])  # next to s, far from the depot
+    t = 1000.0
+    out = []
+    for lo, hi in (([-np.inf, 0.0, 1010.0], [np.inf, 500.0, 5000.0]), ([-np.inf, 1010.0, 0.0], [np.inf, 5000.0, 500.0])):
+        win = ReturnWindows(np.array(lo), np.array(hi))
+        obs = [UavObservation(0, t, nb, None, "return_unloaded", 0.0, 60.0, 2.0)]
+        ctx = fleet_context(g, P, t, w, win, obs)
+        d = EWRPlanner().decide(ctx, obs[0])
+        assert FleetEWR(g, P).step(t, w, win, obs) == [d]
+        out.append(d)
+        from agent.core.energy import hover_power_w
+        off = ctx.target_offsets_wh(0.0)
+        assert sorted(off[1:]) == [pytest.approx(hover_power_w(P, 0.0) / 3600.0 * 10.0), np.inf]
+    assert out[0] == out[1]
+    assert out[0].target == s, out[0]
+
+
+def test_wind_given_as_lists_is_accepted_and_a_fractional_node_is_named():
+    import dataclasses
+
+    g, win, obs = _setup()
+    w = EdgeWind.uniform(g.n_edges, (1.0, 2.0), 0.5, 1.0)
+    as_lists = EdgeWind(w.mean_ne_m_s.tolist(), w.eps_m_s.tolist(), w.tau_s.tolist(), w.prev_mean_ne_m_s.tolist())
+    assert FleetEWR(g, P).step(0.0, as_lists, win, [obs]) == FleetEWR(g, P).step(0.0, w, win, [obs])
+    with pytest.raises(InputError, match="uav 0: node 2.5 is not an integer"):
+        FleetEWR(g, P).step(0.0, w, win, [dataclasses.replace(obs, node=2.5)])
