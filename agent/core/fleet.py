@@ -111,7 +111,6 @@ class FleetEWR:
         from agent.core.kernels import PARALLEL_MIN_EDGES, edges_parallel
 
         self._parallel_min_edges, self._edges_parallel = PARALLEL_MIN_EDGES, edges_parallel
-        self._coef_rows: dict[float, tuple] = {}
         self._max_deg = int(np.max(np.diff(graph.out_ptr))) if n else 0
         self._ws = fk.empty_like_graph(n, e, nt)
         self._n_pay = 0
@@ -233,6 +232,8 @@ class FleetEWR:
         pkey = tuple(pays)
         pay_coef = self._coef_arrays.get(pkey)
         if pay_coef is None:
+            if len(self._coef_arrays) > 64:  # payloads that vary continuously: keep the cache bounded
+                self._coef_arrays.clear()
             pay_coef = self._coef_arrays[pkey] = np.array([self._coef(k) for k in pkey], dtype=float).reshape(n_pay, 4)
         if energy_limit_wh is None:
             energy_limit_wh = e_top + self._e_max
