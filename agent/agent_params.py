@@ -43,6 +43,11 @@ class FlightParams:
     sortie_timeout_s: float = 7200.0    # vehicle-time limit of one sortie (then RTL)
     swap_time_s: float = 0.0            # wait on the truck between sorties (vehicle time)
     converge_timeout_s: float = 120.0   # before launch, wait at most this long (vehicle time) for the wind estimate
+    # wall-time limits of the waits on the autopilot, counted only while the link is up (a link loss
+    # holds the wait, it does not use it up); past them the agent ends the sortie and reports it
+    takeoff_timeout_s: float = 120.0
+    land_timeout_s: float = 600.0
+    rtl_timeout_s: float = 3600.0
 
     def __post_init__(self) -> None:
         check_finite_range("cruise_alt_m", self.cruise_alt_m, 2.0, 500.0)
@@ -52,6 +57,8 @@ class FlightParams:
         check_finite_range("sortie_timeout_s", self.sortie_timeout_s, 10.0, 1e6)
         check_finite_range("swap_time_s", self.swap_time_s, 0.0, 1e5)
         check_finite_range("converge_timeout_s", self.converge_timeout_s, 0.0, 1e5)
+        for name in ("takeoff_timeout_s", "land_timeout_s", "rtl_timeout_s"):
+            check_finite_range(name, getattr(self, name), 0.1, 1e5)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -153,7 +153,7 @@ class Agent:
         self.latencies_ms: list[float] = []        # telemetry arrival -> command sent, per decision
         self._decision_pos_wall = math.nan
         self._sortie = None
-        self.counters = {"decisions": 0, "commands": 0, "command_retries": 0, "holds": 0}
+        self.counters = {"decisions": 0, "commands": 0, "command_retries": 0, "holds": 0, "flight_timeouts": 0}
 
     # ------------------------------------------------------------------ telemetry in
     def on_message(self, m) -> None:
@@ -315,6 +315,18 @@ class Agent:
             except asyncio.TimeoutError:
                 pass
 
+    async def wait_flight(self, cond, timeout_s: float, what: str, poll_s: float = 0.05) -> None:
+        """:meth:`wait_for` a flight condition, holding while the vehicle is lost: time without a link does
+        not count against ``timeout_s``, and the wait goes on once the vehicle is back."""
+        left = timeout_s
+        while True:
+            await self.hold_while_lost()
+            t0 = time.monotonic()
+            await self.wait_for(lambda: cond() or not self.link_alive(), max(left, 1e-3), what, poll_s)
+            if cond():
+                return
+            left -= time.monotonic() - t0   # the link went down: hold, then wait for the rest
+
     async def hold_while_lost(self) -> None:
         """Failsafe: with the vehicle lost, send nothing and wait for it to come back."""
         if self.link_alive():
@@ -364,7 +376,13 @@ class Agent:
             status = asyncio.create_task(self.status_task()) if self.fleet is not None else None
             node = self.scenario.depot
             for c in self.customers:
-                r = await self.fly_sortie(int(c), node)
+                try:
+                    r = await self.fly_sortie(int(c), node)
+                except TimeoutError as e:
+                    # the autopilot did not do what it was told within its limit: hand the vehicle to its
+                    # own RTL, report, and fly no further sortie (its state is no longer known)
+                    await self._flight_timeout(str(e))
+                    break
                 self.results.append(r)
                 if r["outcome"] == Outcome.RETURN_FAILURE.value:
                     break
@@ -476,6 +494,17 @@ class Agent:
             except Exception as exc:  # a fleet hiccup must never stop the flight
                 self.log.write({"event": "fleet_error", "error": repr(exc)})
 
+    async def _flight_timeout(self, what: str) -> None:
+        self.counters["flight_timeouts"] += 1
+        self.log.write({"event": "flight_timeout", "what": what, "t_s": _finite(self.view.t_s, -1.0)})
+        if self._sortie is not None:
+            self._report(self._sortie, "failed", what)
+        if self.link_alive():
+            try:
+                await self.command(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, name="rtl (flight timeout)")
+            except CommandError:
+                pass
+
     def _report(self, s, state: str, reason: str = "") -> None:
         if self.fleet is None:
             return
@@ -508,7 +537,8 @@ class Agent:
         await self.safe(lambda: self.command(mav.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, math.nan, 0, 0, fp.cruise_alt_m),
                                              name="takeoff"))
         self._report(s, "in_flight")
-        await self.wait_for(lambda: self.view.rel_alt_m >= 0.9 * fp.cruise_alt_m, 120.0, "takeoff altitude")
+        await self.wait_flight(lambda: self.view.rel_alt_m >= 0.9 * fp.cruise_alt_m, fp.takeoff_timeout_s,
+                               "takeoff altitude")
         self._decision_pos_wall = math.nan  # the launch decision's latency includes the takeoff: not measured
         while not s.done:
             await self.hold_while_lost()
@@ -522,11 +552,12 @@ class Agent:
                 if d.target is not None:  # at the return target: land on the truck
                     await self.safe(lambda: self.command(mav.MAV_CMD_NAV_LAND, (0, 0, 0, math.nan, 0, 0, 0),
                                                          name="land"))
-                    await self.wait_for(lambda: self.view.rel_alt_m <= fp.land_alt_m, 600.0, "landing")
+                    await self.wait_flight(lambda: self.view.rel_alt_m <= fp.land_alt_m, fp.land_timeout_s, "landing")
                     s = on_landed(s, s.node)
                 else:  # no return path: the autopilot's RTL is the fallback
                     await self.safe(lambda: self.command(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, name="rtl (no return path)"))
-                    await self.wait_for(lambda: self.view.rel_alt_m <= fp.land_alt_m, 3600.0, "RTL landing")
+                    await self.wait_flight(lambda: self.view.rel_alt_m <= fp.land_alt_m, fp.rtl_timeout_s,
+                                           "RTL landing")
                     s = on_landed(s, self.scenario.depot)
                 break
             s = on_decision(s, d)
@@ -551,7 +582,7 @@ class Agent:
             s = on_arrival(s, u)
             if s.phase == "delivery":
                 t_drop = self.view.t_s + self.params.uav.delivery_hover_s
-                await self.wait_for(lambda: self.view.t_s >= t_drop, 600.0, "parcel release hover")
+                await self.wait_flight(lambda: self.view.t_s >= t_drop, 600.0, "parcel release hover")
                 s = on_drop(s)
                 self._report(s, "delivered")
                 self.planner.start_leg(self.uav_id)

@@ -69,23 +69,39 @@ class SimSide(asyncio.DatagramProtocol):
             self.relay.transport.sendto(data, self.relay.agent_addr)
 
 
-async def fly(tmp_path, sim_port, sorties, cut_at_s=None):
+async def fly(tmp_path, sim_port, sorties, cut_at_s=None, cut_on_command=None, cut_s=3.0, flight=None):
+    """Fly ``sorties``; cut the link at vehicle time ``cut_at_s``, or right after the agent sends the command
+    named ``cut_on_command``, for ``cut_s`` wall seconds."""
     loop = asyncio.get_running_loop()
     relay = Relay(("127.0.0.1", sim_port))
     t_in, _ = await loop.create_datagram_endpoint(lambda: relay, local_addr=("127.0.0.1", 0))
     side = SimSide(relay)
     t_out, _ = await loop.create_datagram_endpoint(lambda: side, local_addr=("127.0.0.1", 0))
     relay.sim_side = side
-    cfg = AgentConfig(link=LinkParams(heartbeat_timeout_s=2.0), flight=FlightParams(converge_timeout_s=120.0),
+    cfg = AgentConfig(link=LinkParams(heartbeat_timeout_s=2.0), flight=flight or FlightParams(converge_timeout_s=120.0),
                       scenario=ScenarioParams(max_sorties=sorties), flight_log=str(tmp_path / "flight.jsonl"))
     agent = Agent(cfg, load_model_params(), f"udpout:127.0.0.1:{t_in.get_extra_info('sockname')[1]}")
 
+    sent = asyncio.Event()
+    if cut_on_command is not None:
+        command = agent.command
+
+        async def spy(*a, **kw):
+            r = await command(*a, **kw)
+            if kw.get("name") == cut_on_command:
+                sent.set()
+            return r
+        agent.command = spy
+
     async def cutter():
-        while cut_at_s is not None and not (agent.view.t_s >= cut_at_s):
-            await asyncio.sleep(0.05)
-        if cut_at_s is not None:
+        if cut_on_command is not None:
+            await sent.wait()
+        else:
+            while cut_at_s is not None and not (agent.view.t_s >= cut_at_s):
+                await asyncio.sleep(0.05)
+        if cut_at_s is not None or cut_on_command is not None:
             relay.cut = True
-            await asyncio.sleep(3.0)   # longer than the heartbeat timeout: the agent must hold
+            await asyncio.sleep(cut_s)   # longer than the heartbeat timeout: the agent must hold
             relay.cut = False
 
     task = asyncio.create_task(cutter())
@@ -124,3 +140,52 @@ def test_agent_flies_three_sorties_and_survives_a_link_cut(tmp_path):
     n, diffs = replay(tmp_path / "flight.jsonl", None, None)
     # the replay uses the default agent config: same scenario as this test's
     assert n == events.count("decision") and not diffs, diffs[:3]
+
+
+@pytest.mark.timeout(300)
+def test_a_link_cut_during_landing_holds_instead_of_timing_out(tmp_path):
+    """The link goes down right after NAV_LAND for longer than the landing's own time limit: the agent
+    holds (the time without a link does not count), sees the touchdown once the link is back, and goes on."""
+    sim, port = start_sim(duration_s=2 * 3600)
+    flight = FlightParams(converge_timeout_s=120.0, land_timeout_s=4.0)
+    try:
+        agent, results, relay = asyncio.run(fly(tmp_path, port, sorties=1, cut_on_command="land", cut_s=6.0,
+                                                flight=flight))
+    finally:
+        sim.terminate()
+        try:
+            sim.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            sim.kill()
+            sim.wait(timeout=10)
+        sim.stdout.close()
+    log = [json.loads(x) for x in (tmp_path / "flight.jsonl").read_text().splitlines()]
+    events = [r["event"] for r in log]
+    assert relay.dropped > 0 and "link_lost" in events and "link_restored" in events
+    assert agent.counters["flight_timeouts"] == 0 and "flight_timeout" not in events
+    assert len(results) == 1 and results[0]["outcome"] in ("success", "safe_abort"), results
+    assert events[-1] == "end"
+
+
+@pytest.mark.timeout(300)
+def test_an_autopilot_that_does_not_land_in_time_gets_rtl_and_the_agent_ends_cleanly(tmp_path):
+    """A landing limit shorter than any real landing: the wait times out with the link up. The agent
+    hands the vehicle to the autopilot's RTL, reports, flies no further sortie and closes its log."""
+    sim, port = start_sim(duration_s=2 * 3600)
+    flight = FlightParams(converge_timeout_s=120.0, land_timeout_s=0.1)
+    try:
+        agent, results, _ = asyncio.run(fly(tmp_path, port, sorties=2, flight=flight))
+    finally:
+        sim.terminate()
+        try:
+            sim.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            sim.kill()
+            sim.wait(timeout=10)
+        sim.stdout.close()
+    log = [json.loads(x) for x in (tmp_path / "flight.jsonl").read_text().splitlines()]
+    events = [r["event"] for r in log]
+    assert agent.counters["flight_timeouts"] == 1 and "flight_timeout" in events
+    assert "timed out" in next(r["what"] for r in log if r["event"] == "flight_timeout")
+    assert results == []  # the timed-out sortie has no result, and no second sortie was flown
+    assert events.count("sortie_start") == 1 and events[-1] == "end"
