@@ -34,6 +34,21 @@ from agent.core.scenario import generate_scenario
 DEFAULT_LOG = REPO_ROOT / "data" / "wind" / "iem_asos_CLE_2010-10-23_28_storm.csv"
 
 
+def _per_sortie(records, keep):
+    """The kept records of a flight log, split at every ``sortie_start`` (empty sorties dropped)."""
+    segs, cur = [], []
+    for r in records:
+        if r.get("event") == "sortie_start":
+            if cur:
+                segs.append(cur)
+            cur = []
+        elif keep(r):
+            cur.append(r)
+    if cur:
+        segs.append(cur)
+    return segs
+
+
 def _free_tcp_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -198,9 +213,10 @@ def _figures(out: Path, sc, agents, wind_log: Path, seed: int) -> None:
     colors = plt.cm.tab10(np.arange(len(agents)))
     for (uav, rs), col in zip(recs.items(), colors):
         dec = [r for r in rs if r.get("event") == "decision"]
-        pts = np.array([r["uav_ne_m"] for r in dec]) if dec else np.zeros((0, 2))
-        if len(pts):
-            ax.plot(pts[:, 1], pts[:, 0], "-o", color=col, ms=3, lw=1.5, label=f"UAV {uav} track", zorder=6)
+        for k, seg in enumerate(_per_sortie(rs, lambda r: r.get("event") == "decision")):
+            pts = np.array([r["uav_ne_m"] for r in seg])
+            ax.plot(pts[:, 1], pts[:, 0], "-o", color=col, ms=3, lw=1.5, label=f"UAV {uav} track" if k == 0 else None,
+                    zorder=6)
         for r in dec:
             p = r["decision"]["path"]
             if r["decision"]["returning"] and len(p) > 1:
@@ -216,15 +232,14 @@ def _figures(out: Path, sc, agents, wind_log: Path, seed: int) -> None:
 
     fig, ax = plt.subplots(figsize=(9, 4.5), constrained_layout=True)
     for (uav, rs), col in zip(recs.items(), colors):
-        pts = [(r["t_s"], r["margin_wh"]) for r in rs if r.get("event") == "decision"
-               and r.get("margin_wh") is not None]
-        if pts:
-            t, m = zip(*pts)
-            ax.plot(t, m, "-o", color=col, ms=3, label=f"UAV {uav}")
+        segs = _per_sortie(rs, lambda r: r.get("event") == "decision" and r.get("margin_wh") is not None)
+        for k, seg in enumerate(segs):  # one line per sortie: the battery is swapped in between
+            ax.plot([r["t_s"] for r in seg], [r["margin_wh"] for r in seg], "-o", color=col, ms=3,
+                    label=f"UAV {uav}" if k == 0 else None)
     ax.axhline(0.0, color="k", lw=0.8)
     ax.set_xlabel("vehicle time (s)")
     ax.set_ylabel("feasibility margin of the chosen edge (Wh)")
-    ax.set_title("E_rem - E(e) - E_ret(u) - E_safe - dE_W at every en-route decision")
+    ax.set_title("E_rem - E(e) - E_ret(u) - E_safe - dE_W at every en-route decision (a line per sortie)")
     ax.legend()
     fig.savefig(out / "margins.png", dpi=110)
     plt.close(fig)
