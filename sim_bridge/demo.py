@@ -82,7 +82,12 @@ def _stop(p) -> str:
 
 async def run_demo(*, n_uavs: int = 3, customers: int = 10, seed: int = 0, speedup: float = 40.0,
                    wind_log: Path = DEFAULT_LOG, out: Path = Path("out/demo"), sorties: int = 0,
-                   live: bool = True, deadline_s: float = 170.0) -> dict:
+                   live: bool = True, deadline_s: float = 170.0, restart_coordinator_at_s: float | None = None,
+                   coordinator_down_s: float = 2.0) -> dict:
+    """Run the whole fleet; returns the summary. ``restart_coordinator_at_s`` (wall seconds after start)
+    stops the coordinator mid-mission and starts a new one on the same ledger ``coordinator_down_s`` later
+    (the truck computer rebooting): agents keep flying on their last truck plan, and the delivery events
+    they could not deliver meanwhile reach the new one."""
     from agent.coordinator import Coordinator, mission_from_scenario
     from agent.coordinator_cli import format_table
     from agent.fleet_agent import FleetClient
@@ -100,7 +105,9 @@ async def run_demo(*, n_uavs: int = 3, customers: int = 10, seed: int = 0, speed
     t0 = time.monotonic()
     results: list = []
     try:
-        async with Coordinator(fcfg, mission) as co:
+        holder = {"co": await Coordinator(fcfg, mission).start(), "up": True}
+        restarts: list[float] = []
+        try:
             clients = [await FleetClient(fcfg, k).start() for k in range(n_uavs)]
             agents = [Agent(AgentConfig(link=LinkParams(vehicle_sysid=k + 1),
                                         scenario=ScenarioParams(customers=customers, uavs=n_uavs, seed=seed,
@@ -114,9 +121,20 @@ async def run_demo(*, n_uavs: int = 3, customers: int = 10, seed: int = 0, speed
                 while True:
                     await asyncio.sleep(2.0)
                     if live:
-                        print(f"\n[t+{time.monotonic() - t0:5.1f} s wall]\n{format_table(co.table())}", flush=True)
+                        print(f"\n[t+{time.monotonic() - t0:5.1f} s wall]\n{format_table(holder['co'].table())}",
+                              flush=True)
+
+            async def restart():  # the truck computer reboots: same config, same ledger file
+                await asyncio.sleep(restart_coordinator_at_s)
+                holder["up"] = False
+                await holder["co"].stop()
+                restarts.append(round(time.monotonic() - t0, 1))
+                await asyncio.sleep(coordinator_down_s)
+                holder["co"] = await Coordinator(fcfg, mission).start()
+                holder["up"] = True
 
             shower = asyncio.create_task(show())
+            restarter = asyncio.create_task(restart()) if restart_coordinator_at_s is not None else None
             try:
                 done, pending = await asyncio.wait(tasks, timeout=deadline_s)
                 for t in pending:
@@ -125,12 +143,22 @@ async def run_demo(*, n_uavs: int = 3, customers: int = 10, seed: int = 0, speed
                            {"error": repr(t.exception()) if t in done else "demo deadline reached"} for t in tasks]
             finally:
                 shower.cancel()
+                if restarter is not None and not restarter.done():
+                    restarter.cancel()
+                    await asyncio.gather(restarter, return_exceptions=True)
+            if not holder["up"]:  # the demo ended while the truck was down: bring it back for the report
+                holder["co"] = await Coordinator(fcfg, mission).start()
+                holder["up"] = True
             await asyncio.sleep(1.0)  # let the last delivery events reach the ledger
             for c in clients:
                 await c.stop()
+            co = holder["co"]
             co.ledger.export(out / "ledger.csv")
             ledger_counts = co.ledger.counts(mission.mission_id)
-            fleet_summary = co.summary()
+            fleet_summary = dict(co.summary(), epoch=co.epoch, coordinator_restarts_wall_s=restarts)
+        finally:
+            if holder["up"]:
+                await holder["co"].stop()
     finally:
         sim_out = [_stop(p) for p, _ in sims]
     wall_s = time.monotonic() - t0
@@ -257,9 +285,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--wind-log", type=Path, default=DEFAULT_LOG)
     ap.add_argument("--out", type=Path, default=Path("out/demo"))
     ap.add_argument("--quiet", action="store_true", help="no live status table")
+    ap.add_argument("--restart-coordinator-at", type=float, metavar="S", default=None,
+                    help="fault drill: stop the coordinator S wall seconds in and start it again on the same ledger")
     args = ap.parse_args(argv)
     s = asyncio.run(run_demo(n_uavs=args.uavs, customers=args.customers, seed=args.seed, speedup=args.speedup,
-                             wind_log=args.wind_log, out=args.out, sorties=args.sorties, live=not args.quiet))
+                             wind_log=args.wind_log, out=args.out, sorties=args.sorties, live=not args.quiet,
+                             restart_coordinator_at_s=args.restart_coordinator_at))
     print("\n" + _markdown(s))
     print(f"report: {args.out}/ (map.png, margins.png, summary.md, summary.json, ledger.csv, flight_uav*.jsonl)")
     errors = [u["error"] for u in s["uavs"] if u["error"]]
