@@ -28,8 +28,8 @@ import numpy as np
 from numba import njit
 
 from agent.core.kernels import (C_HOVER_W, F_DUR_MAX, F_ROBUST, F_SIGMA, F_COST, F_DE_W, F_ENERGY, P_ALPHA_B,
-                                P_ALPHA_P, P_ALPHA_W, P_DROP_S, P_LOOKAHEAD, P_RESERVE, P_SIGMA_RETURN, _pop, _push,
-                                edges_serial, N_GEO)
+                                P_ALPHA_P, P_ALPHA_W, P_DROP_S, P_LOOKAHEAD, P_RESERVE, P_SIGMA_RETURN, edges_serial,
+                                N_GEO, search)
 
 INF = math.inf
 
@@ -44,61 +44,6 @@ KIND_FORWARD, KIND_RETURN, KIND_LAND, KIND_NO_PATH = range(4)
 WHY_ADMISSIBLE, WHY_AT_TARGET, WHY_AT_CERT_TARGET, WHY_CERT, WHY_BOUND, WHY_LAND, WHY_NO_PATH = range(7)
 # status
 OK, BAD_WIND, BAD_OBS = 0, 1, 2
-
-
-@njit(cache=True, error_model="numpy")
-def _search(rev_ptr, rev_src, rev_eid, weights, dur, sig, with_sums, sources, source_dist, n_sources, limit,
-            stop_mark, n_stops, dist, hop, nedge, root, t_ret, s_ret, settled, hk, hn):
-    """``kernels.reverse_search`` (same heap order, same values) with an O(1) stop test: ``stop_mark[v]``
-    marks the stop nodes, ``n_stops`` of them (0: run to exhaustion)."""
-    n = dist.shape[0]
-    for v in range(n):
-        dist[v] = INF
-        hop[v] = -1
-        nedge[v] = -1
-        root[v] = -1
-        settled[v] = False
-    if with_sums:
-        for v in range(n):
-            t_ret[v] = 0.0
-            s_ret[v] = 0.0
-    size = 0
-    for i in range(n_sources):
-        s = sources[i]
-        d0 = source_dist[i]
-        if d0 < dist[s] and d0 <= limit:
-            dist[s] = d0
-            root[s] = s
-            hop[s] = -1
-            nedge[s] = -1
-            size = _push(hk, hn, size, d0, s)
-    remaining = n_stops
-    while size > 0:
-        key, u, size = _pop(hk, hn, size)
-        if key > dist[u]:   # a stale entry (u was pushed again with a smaller key, or is settled)
-            continue
-        settled[u] = True
-        if n_stops > 0 and stop_mark[u]:
-            remaining -= 1
-            if remaining == 0:
-                break
-        du = dist[u]
-        for j in range(rev_ptr[u], rev_ptr[u + 1]):
-            v = rev_src[j]   # a settled v has dist[v] <= du <= nd (weights >= 0): no test needed
-            e = rev_eid[j]
-            nd = du + weights[e]
-            if (nd < dist[v]) & (nd <= limit):
-                dist[v] = nd
-                hop[v] = u
-                nedge[v] = e
-                root[v] = root[u]
-                if with_sums:
-                    t_ret[v] = dur[e] + t_ret[u]
-                    s_ret[v] = sig[e] + s_ret[u]
-                size = _push(hk, hn, size, nd, v)
-    for v in range(n):
-        if not settled[v]:
-            dist[v] = INF
 
 
 @njit(cache=True, error_model="numpy")
@@ -136,7 +81,7 @@ def _return_plan(p, m, t_now, targets, open_from, open_until, pay_coef, limit, r
             src_buf[ns] = targets[t]
             sd_buf[ns] = off[p, m, t]
             ns += 1
-    _search(rev_ptr, rev_src, rev_eid, st_f[p, F_ROBUST], st_f[p, F_DUR_MAX], st_f[p, F_SIGMA], True,
+    search(rev_ptr, rev_src, rev_eid, st_f[p, F_ROBUST], st_f[p, F_DUR_MAX], st_f[p, F_SIGMA], True,
             src_buf, sd_buf, ns, limit, stop_mark, n_stops,
             rp_f[p, m, R_DIST], rp_i[p, m, R_HOP], rp_i[p, m, R_NEDGE], rp_i[p, m, R_ROOT],
             rp_f[p, m, R_TRET], rp_f[p, m, R_SRET], settled, hk, hn)
@@ -340,7 +285,7 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
                         n_h += 1
                 src_buf[0] = goal
                 sd_buf[0] = 0.0
-                _search(rev_ptr, rev_src, rev_eid, cost, cost, cost, False, src_buf, sd_buf, 1, INF,
+                search(rev_ptr, rev_src, rev_eid, cost, cost, cost, False, src_buf, sd_buf, 1, INF,
                         hstop_mark, n_h, h, hhop, hnedge, hroot, h, h, settled, hk, hn)
                 for k in range(lo, hi):
                     hstop_mark[dst[k]] = False

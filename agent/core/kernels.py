@@ -5,10 +5,10 @@ equal (``tests/core/test_kernels.py``):
 
 - :func:`edge_update` = :func:`agent.core.graph.update_edges` (eqs. edge_energy, wind_feasibility,
   wind_energy_error_bound, wind_uncertainty_penalty, ber_edge_cost) fused into one pass per edge;
-- :func:`reverse_search` = the scipy multi-source reverse Dijkstra of :func:`agent.core.graph.return_search`
+- :func:`search` (and its wrapper :func:`reverse_search`) = the scipy multi-source reverse Dijkstra of :func:`agent.core.graph.return_search`
   plus the per-node sums of :func:`agent.core.graph.tree_accumulate`, computed while the tree grows,
   with two exact prunings: ``limit`` (nodes whose distance exceeds it are left at inf: for E_ret, a
-  node farther than the fleet's largest E_rem can never pass the decision rule) and ``stop_nodes``
+  node farther than the fleet's largest E_rem can never pass the decision rule) and the stop nodes
   (stop once all of them are settled: every node on their shortest paths is settled before them);
 - :func:`ewr_choose` = :meth:`agent.core.planners.EWRPlanner._forward` for many UAVs at once.
 
@@ -240,28 +240,27 @@ def _pop(hk, hn, size):
 
 
 @njit(cache=True, error_model="numpy")
-def reverse_search(rev_ptr, rev_src, rev_eid, weights, sources, source_dist, dur, sig, limit, stop_nodes,
-                   dist, hop, nedge, root, t_ret, s_ret, settled, hk, hn):
+def search(rev_ptr, rev_src, rev_eid, weights, dur, sig, with_sums, sources, source_dist, n_sources, limit,
+            stop_mark, n_stops, dist, hop, nedge, root, t_ret, s_ret, settled, hk, hn):
     """Multi-source Dijkstra on reversed edges: dist[v] = min over sources s of source_dist[s] + w(v -> ... -> s).
 
     ``hop``/``nedge``: next node / edge from v toward its root (-1 at a root); ``root``: the source
-    reached; ``t_ret``, ``s_ret``: sums of ``dur`` and ``sig`` along that path. Returns the number of
-    settled nodes.
-    """
+    reached; with ``with_sums``, ``t_ret`` and ``s_ret`` get the sums of ``dur`` and ``sig`` along that
+    path. Stops once the ``n_stops`` nodes marked in ``stop_mark`` are settled (0: run to exhaustion);
+    nodes not settled are left at inf. Returns the number of settled nodes."""
     n = dist.shape[0]
     for v in range(n):
         dist[v] = INF
         hop[v] = -1
         nedge[v] = -1
         root[v] = -1
-        t_ret[v] = 0.0
-        s_ret[v] = 0.0
         settled[v] = False
-    remaining = 0
-    for i in range(stop_nodes.shape[0]):
-        remaining += 1
+    if with_sums:
+        for v in range(n):
+            t_ret[v] = 0.0
+            s_ret[v] = 0.0
     size = 0
-    for i in range(sources.shape[0]):
+    for i in range(n_sources):
         s = sources[i]
         d0 = source_dist[i]
         if d0 < dist[s] and d0 <= limit:
@@ -270,21 +269,17 @@ def reverse_search(rev_ptr, rev_src, rev_eid, weights, sources, source_dist, dur
             hop[s] = -1
             nedge[s] = -1
             size = _push(hk, hn, size, d0, s)
+    remaining = n_stops
     n_settled = 0
-    check_stop = stop_nodes.shape[0] > 0
     while size > 0:
         key, u, size = _pop(hk, hn, size)
         if key > dist[u]:   # a stale entry (u was pushed again with a smaller key, or is settled)
             continue
         settled[u] = True
         n_settled += 1
-        if check_stop:
-            done = True
-            for i in range(stop_nodes.shape[0]):
-                if not settled[stop_nodes[i]]:
-                    done = False
-                    break
-            if done:
+        if n_stops > 0 and stop_mark[u]:
+            remaining -= 1
+            if remaining == 0:
                 break
         du = dist[u]
         for j in range(rev_ptr[u], rev_ptr[u + 1]):
@@ -296,14 +291,31 @@ def reverse_search(rev_ptr, rev_src, rev_eid, weights, sources, source_dist, dur
                 hop[v] = u
                 nedge[v] = e
                 root[v] = root[u]
-                t_ret[v] = dur[e] + t_ret[u]
-                s_ret[v] = sig[e] + s_ret[u]
+                if with_sums:
+                    t_ret[v] = dur[e] + t_ret[u]
+                    s_ret[v] = sig[e] + s_ret[u]
                 size = _push(hk, hn, size, nd, v)
-    # nodes reached but not settled (early stop) keep tentative values: mark them unknown
     for v in range(n):
         if not settled[v]:
             dist[v] = INF
     return n_settled
+
+
+@njit(cache=True, error_model="numpy")
+def reverse_search(rev_ptr, rev_src, rev_eid, weights, sources, source_dist, dur, sig, limit, stop_nodes,
+                   dist, hop, nedge, root, t_ret, s_ret, settled, hk, hn):
+    """:func:`search` with the sums, stopping once every node of ``stop_nodes`` is settled (none: run to
+    exhaustion). Returns the number of settled nodes."""
+    n = dist.shape[0]
+    mark = np.zeros(n, dtype=np.bool_)
+    n_stops = 0
+    for i in range(stop_nodes.shape[0]):
+        v = stop_nodes[i]
+        if not mark[v]:
+            mark[v] = True
+            n_stops += 1
+    return search(rev_ptr, rev_src, rev_eid, weights, dur, sig, True, sources, source_dist, sources.shape[0], limit,
+                  mark, n_stops, dist, hop, nedge, root, t_ret, s_ret, settled, hk, hn)
 
 
 @njit(cache=True, error_model="numpy")
