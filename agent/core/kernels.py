@@ -30,7 +30,7 @@ WH_PER_J = 1.0 / 3600.0
 # Edge update in two passes, both branch-free so they vectorize: pass 1 writes the payload-independent
 # wind geometry of every edge into the scratch rows below, pass 2 every payload's quantities from them.
 G_PEN, G_ROB, G_IV, G_IVR, G_IM, G_IMR, G_WPAR, G_WPERP, G_APAR_MAX, G_Q, G_FLY, G_OK, G_LWH, G_DUR, \
-    G_DUR_MAX, N_GEO = range(16)
+    G_DUR_MAX, G_VG, N_GEO = range(17)
 # st_f rows (per payload)
 F_ENERGY, F_DE_W, F_SIGMA, F_PEN, F_COST, F_DUR, F_DUR_MAX, F_ROBUST, N_FIELDS = range(9)
 # prm: the parameter vector
@@ -84,6 +84,7 @@ def _edge_geometry(k, length, unit, wind, eps, tau, prev, prm, geo):
     geo[G_LWH, k] = l * WH_PER_J
     geo[G_DUR, k] = l / vg if fly else INF
     geo[G_DUR_MAX, k] = l / vmin if ok else INF
+    geo[G_VG, k] = vg
     good = ((wnk - wnk == 0.0) & (wek - wek == 0.0) & (pn - pn == 0.0) & (pe - pe == 0.0) & (e - e == 0.0)
             & (tk - tk == 0.0) & (e >= 0.0) & (tk >= 0.0))
     return 0 if good else 1
@@ -106,7 +107,7 @@ def _edge_payload(k, eps, prm, p_nom, a_par, a_perp, geo, o):
     ok = geo[G_OK, k] != 0.0
     u_pen = geo[G_PEN, k]
     pw = p_nom + a_par * w_par * w_par + a_perp * w_perp * w_perp
-    en = lwh * pw * iv
+    en = lwh * pw / geo[G_VG, k]  # as the numpy reference: E_t(e) itself bit-identical
     g_par = lwh * (2.0 * a_par * w_par * iv - pw * (iv * iv))
     g_perp = lwh * (2.0 * a_perp * w_perp * iv + pw * w_perp * geo[G_IVR, k])
     grad = math.sqrt(g_par * g_par + g_perp * g_perp)
