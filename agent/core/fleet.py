@@ -83,41 +83,34 @@ class FleetEWR:
     name = "EWR"
 
     def __init__(self, graph: CompiledGraph, params: ModelParams, max_uavs: int = 16):
-        from agent.core import fleet_kernel as fk
-        from agent.core.energy import hover_power_w, power_terms
+        from agent.core import fleet_kernel as fk  # numba: imported on first use, not with the package
+        from agent.core import kernels as kn
 
-        self._fk = fk
+        self._fk, self._kn = fk, kn
         self.graph, self.params = graph, params
         n, e, nt = graph.n_nodes, graph.n_edges, int(graph.targets.size)
         ka = graph.kernel_arrays()
         self._g = (ka["out_ptr"], ka["dst"], ka["rev_ptr"], ka["rev_src"], ka["rev_eid"], ka["targets"],
                    np.ascontiguousarray(graph.length_m, dtype=float), np.ascontiguousarray(graph.unit_ne, dtype=float))
-        m = params.margin
-        from agent.core.kernels import param_vector
-
-        prm = param_vector(params)
-        self._prm = prm
-        self._rho = {p: m.rho_phase(p) for p in PHASES}
+        self._prm = kn.param_vector(params)
+        self._rho = {p: params.margin.rho_phase(p) for p in PHASES}
         self._e_max = params.uav.battery_capacity_wh
-
-        def coef(payload_kg: float) -> tuple:
-            t = power_terms(params, payload_kg)
-            return (t.p_nominal_w, t.a_par_w_per_m2s2, t.a_perp_w_per_m2s2, hover_power_w(params, payload_kg))
-
-        self._coef = coef
         self._coef_arrays: dict[tuple, np.ndarray] = {}
         self._n_edges, self._t_shape = e, graph.targets.shape
-        self._bufs: dict[int, tuple] = {}
-        from agent.core.kernels import PARALLEL_MIN_EDGES, edges_parallel
-
-        self._parallel_min_edges, self._edges_parallel = PARALLEL_MIN_EDGES, edges_parallel
         self._max_deg = int(np.max(np.diff(graph.out_ptr))) if n else 0
         self._ws = fk.empty_like_graph(n, e, nt)
-        self._n_pay = 0
+        self._bufs: dict[int, tuple] = {}
+        self._n_pay = self._n_obs_cap = 0
         self._slots: dict[int, int] = {}
         self._alloc_slots(max(1, int(max_uavs)))
-        self._n_obs_cap = 0
         self.last_margins: dict[int, np.ndarray] = {}
+
+    def _coef(self, payload_kg: float) -> tuple:
+        """One ``pay_coef`` row: the power-model constants of eq. (edge_energy) and the hover power."""
+        from agent.core.energy import hover_power_w, power_terms
+
+        t = power_terms(self.params, payload_kg)
+        return (t.p_nominal_w, t.a_par_w_per_m2s2, t.a_perp_w_per_m2s2, hover_power_w(self.params, payload_kg))
 
     # ---------------------------------------------------------------- buffers and planner state
     def _alloc_slots(self, cap: int) -> None:
@@ -144,8 +137,7 @@ class FleetEWR:
         return s
 
     def _alloc_payloads(self, n_pay: int) -> None:
-        from agent.core import kernels as kn
-
+        kn = self._kn
         n, e, nt = self.graph.n_nodes, self.graph.n_edges, int(self.graph.targets.size)
         self._st_f = np.empty((n_pay, kn.N_FIELDS, e))
         self._st_ok = np.empty((n_pay, e), np.bool_)
@@ -234,28 +226,28 @@ class FleetEWR:
         if pay_coef is None:
             if len(self._coef_arrays) > 64:  # payloads that vary continuously: keep the cache bounded
                 self._coef_arrays.clear()
-            pay_coef = self._coef_arrays[pkey] = np.array([self._coef(k) for k in pkey], dtype=float).reshape(n_pay, 4)
+            pay_coef = self._coef_arrays[pkey] = np.array([self._coef(k) for k in pkey], dtype=float).reshape(
+                n_pay, self._kn.N_COEF)
         if energy_limit_wh is None:
             energy_limit_wh = e_top + self._e_max
         w, ne = wind, self._n_edges
-        wm, we, wt, wp = w.mean_ne_m_s, w.eps_m_s, w.tau_s, w.prev_mean_ne_m_s
-        if not (type(wm) is np.ndarray and type(we) is np.ndarray and type(wt) is np.ndarray
-                and type(wp) is np.ndarray):
-            wm, we, wt, wp = (np.asarray(x, dtype=float) for x in (wm, we, wt, wp))
-        if not (wm.shape == (ne, 2) and wp.shape == (ne, 2) and we.shape == (ne,) and wt.shape == (ne,)):
+        try:
+            wm, we, wt, wp = _f64(w.mean_ne_m_s), _f64(w.eps_m_s), _f64(w.tau_s), _f64(w.prev_mean_ne_m_s)
+            shapes_ok = wm.shape == (ne, 2) and wp.shape == (ne, 2) and we.shape == (ne,) and wt.shape == (ne,)
+        except (TypeError, ValueError):
+            shapes_ok = False
+        if not shapes_ok:
             w.validate(ne)  # raises, naming the field
-        wm, we, wt, wp = _f64(wm), _f64(we), _f64(wt), _f64(wp)
         lo, hi = windows.open_from_s, windows.open_until_s
         if lo.shape != self._t_shape or hi.shape != self._t_shape:
             raise InputError("return windows must have one entry per return target")
         bufs = self._bufs[n_pay]
-        edges_done = ne >= self._parallel_min_edges
+        edges_done = ne >= self._kn.PARALLEL_MIN_EDGES
         if edges_done:  # large graphs: the threaded edge update first, then the rest in one call
             st_f, st_ok = self._st_f[:n_pay], self._st_ok[:n_pay]
-            if self._edges_parallel(self._g[6], self._g[7], wm, we, wt, wp, self._prm, pay_coef, self._ws["geo"],
-                                    st_f, st_ok) > 0:
-                w.validate(ne)
-                raise InputError("edge wind: an edge is not finite or has a negative eps_W / tau_e")
+            if self._kn.edges_parallel(self._g[6], self._g[7], wm, we, wt, wp, self._prm, pay_coef, self._ws["geo"],
+                                       st_f, st_ok) > 0:
+                self._explain(fk.BAD_WIND, -1, wind, observations)
         try:
             obs_rows = np.array(rows, dtype=float).reshape(n_obs, fk.N_OBS)
         except (TypeError, ValueError):
@@ -283,8 +275,8 @@ class FleetEWR:
 
     def _explain(self, status: int, where: int, wind: EdgeWind, observations) -> None:
         if status == self._fk.BAD_WIND:
-            wind.validate(self.graph.n_edges)
-            raise InputError(f"edge wind: edge {where} is not finite or has a negative eps_W / tau_e")
+            wind.validate(self.graph.n_edges)  # raises, naming the field and edge
+            raise InputError("edge wind: an edge is not finite or has a negative eps_W / tau_e")
         o = observations[where]
         o.validate(self.graph.n_nodes)
         raise InputError(f"uav {o.uav_id}: observation {where} is invalid")
@@ -295,7 +287,7 @@ class FleetEWR:
         out = []
         paths, margins, last = self._res_path, self._res_margin, self.last_margins
         for i, o in enumerate(observations):
-            kind, edge, target, plen, n_ok, why, n_m = res[i]
+            edge, target, plen, n_ok, why, n_m = res[i]
             if n_m >= 0:
                 last[o.uav_id] = margins[i, :n_m].copy()
             path = tuple(paths[i, :plen].tolist())

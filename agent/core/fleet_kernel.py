@@ -29,7 +29,7 @@ from numba import njit
 
 from agent.core.kernels import (C_HOVER_W, F_DUR_MAX, F_ROBUST, F_SIGMA, F_COST, F_DE_W, F_ENERGY, P_ALPHA_B,
                                 P_ALPHA_P, P_ALPHA_W, P_DROP_S, P_LOOKAHEAD, P_RESERVE, P_SIGMA_RETURN, edges_serial,
-                                N_GEO, search)
+                                N_GEO, best_admissible, edge_margin, goal_certifiable, search, until_max)
 
 INF = math.inf
 
@@ -39,8 +39,7 @@ R_HOP, R_NEDGE, R_ROOT = range(3)
 # obs columns: slot, node, goal (-1: none), payload row, E_rem, dE_soc, rho_phase, payload, t
 O_SLOT, O_NODE, O_GOAL, O_PAY, O_EREM, O_SOC, O_RHO, O_PAYLOAD, O_T, N_OBS = range(10)
 # res_i columns
-X_KIND, X_EDGE, X_TARGET, X_PATH_LEN, X_N_OK, X_REASON, X_N_MARGINS, N_XI = range(8)
-KIND_FORWARD, KIND_RETURN, KIND_LAND, KIND_NO_PATH = range(4)
+X_EDGE, X_TARGET, X_PATH_LEN, X_N_OK, X_REASON, X_N_MARGINS, N_XI = range(7)
 WHY_ADMISSIBLE, WHY_AT_TARGET, WHY_AT_CERT_TARGET, WHY_CERT, WHY_BOUND, WHY_LAND, WHY_NO_PATH = range(7)
 # status
 OK, BAD_WIND, BAD_OBS = 0, 1, 2
@@ -86,25 +85,6 @@ def _return_plan(p, m, t_now, targets, open_from, open_until, pay_coef, limit, r
             rp_f[p, m, R_DIST], rp_i[p, m, R_HOP], rp_i[p, m, R_NEDGE], rp_i[p, m, R_ROOT],
             rp_f[p, m, R_TRET], rp_f[p, m, R_SRET], settled, hk, hn)
     rp_have[p, m] = True
-
-
-@njit(cache=True, error_model="numpy")
-def _first_bad_edge(wind, eps, tau, prev):
-    for k in range(eps.shape[0]):
-        if not (math.isfinite(wind[k, 0]) and math.isfinite(wind[k, 1]) and math.isfinite(prev[k, 0])
-                and math.isfinite(prev[k, 1]) and math.isfinite(eps[k]) and math.isfinite(tau[k])
-                and eps[k] >= 0.0 and tau[k] >= 0.0):
-            return k
-    return -1
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _until_max(targets, open_until, r):
-    until = -INF
-    for i in range(targets.shape[0]):
-        if targets[i] == r:
-            until = max(until, open_until[i])
-    return until
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -153,8 +133,8 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
                       prm, geo, visited, cert_len, cert_nodes, cert_bounds, cert_tail,
                       st_f, st_ok, rp_f, rp_i, rp_have, off, res_i, res_f, res_path, res_margin, res_fb,
                       marks, h_f, h_i, src_buf, sd_buf, hk, hn, err):
-    """The whole step. Returns OK, BAD_WIND (``err[0]`` = first bad edge) or BAD_OBS (``err[0]`` = the
-    observation). Results per observation i: ``res_i[i]`` (kind, edge, target, path length, admissible
+    """The whole step. Returns OK, BAD_WIND or BAD_OBS (``err[0]`` = the
+    observation). Results per observation i: ``res_i[i]`` (edge, target, path length, admissible
     count, reason, number of margins written), ``res_f[i, 0]`` (the bound named in the reason),
     ``res_path[i]``, ``res_margin[i]`` (margins of the node's out-edges, when the forward rule ran)."""
     n = out_ptr.shape[0] - 1
@@ -176,8 +156,7 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
     # ---- every edge, every payload (eqs. 4-11), unless the caller ran the threaded update already
     if not edges_done:
         if edges_serial(length, unit, wind, eps, tau, prev, prm, pay_coef, geo, st_f, st_ok) > 0:
-            err[0] = _first_bad_edge(wind, eps, tau, prev)
-            return BAD_WIND
+            return BAD_WIND  # the caller names the field and edge (EdgeWind.validate)
     # ---- focus of the return searches: every UAV's node, its out-neighbours and its goal
     for v in range(n):
         stop_mark[v] = False
@@ -257,8 +236,7 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
                 er = e_ret[u]
                 sr = s_ret[u]
                 if math.isfinite(er):
-                    until = _until_max(targets, open_until, root[u])
-                    if not (t_u + t_ret[u] <= until):
+                    if not (t_u + t_ret[u] <= until_max(targets, open_until, root[u])):
                         _return_plan(p, 1, t_now, targets, open_from, open_until, pay_coef, limit, rev_ptr, rev_src,
                                      rev_eid, st_f, stop_mark, n_stops, off, rp_f, rp_i, rp_have, src_buf, sd_buf,
                                      settled, hk, hn)
@@ -267,11 +245,8 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
                         res_fb[i, j] = True
                 else:
                     sr = 0.0
-                e_safe = reserve + alpha_w * (sigma[k] + (sr if sigma_return else 0.0)) + alpha_b * soc_err \
-                    + alpha_p * rho
-                mg = e_rem - energy[k] - er - e_safe - de_w[k] - (drop_wh if at_c else 0.0)
-                if math.isnan(mg):
-                    mg = -INF
+                mg = edge_margin(e_rem, energy[k], er, sigma[k], sr, de_w[k], soc_err, rho, at_c, drop_wh, reserve,
+                                 alpha_w, alpha_b, alpha_p, sigma_return)
                 res_margin[i, j] = mg
                 if mg >= 0.0:
                     n_ok += 1
@@ -289,24 +264,11 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
                         hstop_mark, n_h, h, hhop, hnedge, hroot, h, h, settled, hk, hn)
                 for k in range(lo, hi):
                     hstop_mark[dst[k]] = False
-                best_score = INF
-                for k in range(lo, hi):
-                    if res_margin[i, k - lo] >= 0.0:
-                        sc = cost[k] + h[dst[k]]
-                        if sc < best_score:
-                            best_score = sc
-                            best = k
-                if best >= 0 and lookahead:
-                    need = robust[best] + drop_wh + reserve + alpha_b * soc_err + alpha_p * rho
-                    w = dst[best]
-                    steps = 0
-                    while w != goal and hnedge[w] >= 0 and steps < n:
-                        need += robust[hnedge[w]]
-                        w = hhop[w]
-                        steps += 1
-                    need += e_ret[goal] if w == goal else INF
-                    if not (e_rem >= need):
-                        best = -1
+                best = best_admissible(lo, hi, res_margin[i], cost, h, dst)
+                if best >= 0 and lookahead and not goal_certifiable(best, goal, dst, robust, hhop, hnedge, e_ret[goal],
+                                                                    e_rem, drop_wh, reserve, alpha_b, soc_err,
+                                                                    alpha_p, rho):
+                    best = -1
                 if best >= 0:
                     u = dst[best]
                     _write_cert(slot, u, p, 1 if res_fb[i, best - lo] else 0, rp_i, st_f, off, targets,
@@ -317,7 +279,6 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
                     while res_path[i, L - 1] != goal and hhop[res_path[i, L - 1]] >= 0 and L <= n:
                         res_path[i, L] = hhop[res_path[i, L - 1]]
                         L += 1
-                    res_i[i, X_KIND] = KIND_FORWARD
                     res_i[i, X_EDGE] = best
                     res_i[i, X_TARGET] = -1
                     res_i[i, X_PATH_LEN] = L
@@ -330,7 +291,7 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
         er = rp_f[p, 0, R_DIST, v]
         ok_ret = False
         if math.isfinite(er):
-            ok_ret = t_now + rp_f[p, 0, R_TRET, v] <= _until_max(targets, open_until, rp_i[p, 0, R_ROOT, v])
+            ok_ret = t_now + rp_f[p, 0, R_TRET, v] <= until_max(targets, open_until, rp_i[p, 0, R_ROOT, v])
         m = 0
         if not ok_ret:
             _return_plan(p, 1, t_now, targets, open_from, open_until, pay_coef, limit, rev_ptr, rev_src, rev_eid,
@@ -349,7 +310,6 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
                 L += 1
         why = WHY_BOUND
         if L == 1 and math.isfinite(er):
-            res_i[i, X_KIND] = KIND_LAND
             res_i[i, X_EDGE] = -1
             res_i[i, X_TARGET] = v
             res_i[i, X_PATH_LEN] = 1
@@ -363,7 +323,6 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
                 ci = j
                 break
         if ci >= 0 and cl - ci == 1 and _target_available(targets, open_until, v, t_now):
-            res_i[i, X_KIND] = KIND_LAND
             res_i[i, X_EDGE] = -1
             res_i[i, X_TARGET] = v
             res_i[i, X_PATH_LEN] = 1
@@ -392,11 +351,9 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
             res_i[i, X_EDGE] = -1
             res_i[i, X_PATH_LEN] = 1
             if _target_available(targets, open_until, v, t_now):
-                res_i[i, X_KIND] = KIND_LAND
                 res_i[i, X_TARGET] = v
                 res_i[i, X_REASON] = WHY_LAND
             else:
-                res_i[i, X_KIND] = KIND_NO_PATH
                 res_i[i, X_TARGET] = -1
                 res_i[i, X_REASON] = WHY_NO_PATH
             continue
@@ -407,7 +364,6 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
             if dst[k] == b:
                 e = k
                 break
-        res_i[i, X_KIND] = KIND_RETURN
         res_i[i, X_EDGE] = e
         res_i[i, X_TARGET] = res_path[i, L - 1]
         res_i[i, X_PATH_LEN] = L

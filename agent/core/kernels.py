@@ -150,6 +150,8 @@ def edges_serial(length, unit, wind, eps, tau, prev, prm, pay_coef, geo, st_f, s
     return bad
 
 
+# Two definitions, not one compiled twice: numba's disk cache is keyed by the Python function, so a
+# serial and a parallel build of the same function would load each other's machine code.
 @njit(cache=True, parallel=True, error_model="numpy")
 def edges_parallel(length, unit, wind, eps, tau, prev, prm, pay_coef, geo, st_f, st_ok):
     """:func:`edges_serial` over threads (same values: every edge is computed independently)."""
@@ -319,6 +321,55 @@ def reverse_search(rev_ptr, rev_src, rev_eid, weights, sources, source_dist, dur
                   mark, n_stops, dist, hop, nedge, root, t_ret, s_ret, settled, hk, hn)
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def until_max(targets, open_until, r):
+    """End of the latest window of target node ``r`` (-inf if ``r`` is not a target)."""
+    until = -INF
+    for i in range(targets.shape[0]):
+        if targets[i] == r:
+            until = max(until, open_until[i])
+    return until
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def edge_margin(e_rem, energy_k, e_ret_u, sigma_k, s_ret_u, de_w_k, soc_err, rho, at_customer, drop_wh,
+                reserve, alpha_w, alpha_b, alpha_p, sigma_return):
+    """E_rem - E_t(e) - E_ret(u) - E_safe(t,e) - dE_W(t,e) (minus the drop at the customer); -inf for NaN."""
+    e_safe = reserve + alpha_w * (sigma_k + (s_ret_u if sigma_return else 0.0)) + alpha_b * soc_err + alpha_p * rho
+    m = e_rem - energy_k - e_ret_u - e_safe - de_w_k - (drop_wh if at_customer else 0.0)
+    return -INF if math.isnan(m) else m
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def best_admissible(lo, hi, margins, cost, h, dst):
+    """argmin over admissible out-edges k (margins[k - lo] >= 0) of c_t(e) + h(u); -1 if none."""
+    best = -1
+    best_score = INF
+    for k in range(lo, hi):
+        if margins[k - lo] >= 0.0:
+            sc = cost[k] + h[dst[k]]
+            if sc < best_score:
+                best_score = sc
+                best = k
+    return best
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def goal_certifiable(best, goal, dst, robust, hhop, hnedge, e_ret_goal, e_rem, drop_wh, reserve, alpha_b, soc_err,
+                     alpha_p, rho):
+    """Lookahead: the robust energy of edge ``best``, the route on to the customer, the drop and the
+    customer's E_ret fit in E_rem (less the margin terms that do not depend on the edge)."""
+    need = robust[best] + drop_wh + reserve + alpha_b * soc_err + alpha_p * rho
+    v = dst[best]
+    steps = 0
+    while v != goal and hnedge[v] >= 0 and steps < hhop.shape[0]:
+        need += robust[hnedge[v]]
+        v = hhop[v]
+        steps += 1
+    need += e_ret_goal if v == goal else INF
+    return e_rem >= need
+
+
 @njit(cache=True, error_model="numpy")
 def ewr_choose(out_ptr, dst, rev_ptr, rev_src, rev_eid,
                energy, de_w, sigma, cost, robust_ok, dur_max,
@@ -349,12 +400,7 @@ def ewr_choose(out_ptr, dst, rev_ptr, rev_src, rev_eid,
         er = e_ret[u]
         sr = s_ret[u]
         if math.isfinite(er):
-            r = root[u]
-            until = -INF
-            for i in range(target_nodes.shape[0]):
-                if target_nodes[i] == r:
-                    until = max(until, target_until[i])
-            if not (t_u + t_ret[u] <= until):
+            if not (t_u + t_ret[u] <= until_max(target_nodes, target_until, root[u])):
                 if not has_fallback:
                     return -2, 0
                 er = f_e_ret[u]
@@ -362,10 +408,8 @@ def ewr_choose(out_ptr, dst, rev_ptr, rev_src, rev_eid,
                 out_fb[k - lo] = True
         else:
             sr = 0.0
-        e_safe = reserve + alpha_w * (sigma[k] + (sr if sigma_return else 0.0)) + alpha_b * soc_err + alpha_p * rho
-        m = e_rem - energy[k] - er - e_safe - de_w[k] - (drop_wh if at_c else 0.0)
-        if math.isnan(m):
-            m = -INF
+        m = edge_margin(e_rem, energy[k], er, sigma[k], sr, de_w[k], soc_err, rho, at_c, drop_wh, reserve, alpha_w,
+                        alpha_b, alpha_p, sigma_return)
         out_margin[k - lo] = m
         if m >= 0.0:
             n_ok += 1
@@ -383,23 +427,8 @@ def ewr_choose(out_ptr, dst, rev_ptr, rev_src, rev_eid,
     sd = np.zeros(1)
     reverse_search(rev_ptr, rev_src, rev_eid, cost, srcs, sd, zeros, zeros, INF, stops,
                    h, hhop, hnedge, hroot, ht, hs, hsettled, hk, hn)
-    best = -1
-    best_score = INF
-    for k in range(lo, hi):
-        if out_margin[k - lo] >= 0.0:
-            sc = cost[k] + h[dst[k]]
-            if sc < best_score:
-                best_score = sc
-                best = k
-    if best >= 0 and lookahead:
-        need = robust[best] + drop_wh + reserve + alpha_b * soc_err + alpha_p * rho
-        v = dst[best]
-        steps = 0
-        while v != goal and hnedge[v] >= 0 and steps < hhop.shape[0]:
-            need += robust[hnedge[v]]
-            v = hhop[v]
-            steps += 1
-        need += e_ret[goal] if v == goal else INF
-        if not (e_rem >= need):
-            return -3, n_ok
+    best = best_admissible(lo, hi, out_margin, cost, h, dst)
+    if best >= 0 and lookahead and not goal_certifiable(best, goal, dst, robust, hhop, hnedge, e_ret[goal], e_rem,
+                                                        drop_wh, reserve, alpha_b, soc_err, alpha_p, rho):
+        return -3, n_ok
     return best, n_ok

@@ -8,6 +8,7 @@ failsafe is exercised on real sockets. Everything is bounded in time and stops b
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import re
 import subprocess
@@ -33,6 +34,22 @@ def start_sim(duration_s: float):
         p.kill()
         raise RuntimeError(f"sim_bridge did not report its port: {line!r}")
     return p, int(m.group(1))
+
+
+@contextlib.contextmanager
+def running_sim(duration_s: float):
+    """sim_bridge as a subprocess for the length of the block; yields its UDP port."""
+    sim, port = start_sim(duration_s)
+    try:
+        yield port
+    finally:
+        sim.terminate()
+        try:
+            sim.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            sim.kill()
+            sim.wait(timeout=10)
+        sim.stdout.close()
 
 
 class Relay(asyncio.DatagramProtocol):
@@ -82,16 +99,16 @@ async def fly(tmp_path, sim_port, sorties, cut_at_s=None, cut_on_command=None, c
                       scenario=ScenarioParams(max_sorties=sorties), flight_log=str(tmp_path / "flight.jsonl"))
     agent = Agent(cfg, load_model_params(), f"udpout:127.0.0.1:{t_in.get_extra_info('sockname')[1]}")
 
-    sent = asyncio.Event()
-    if cut_on_command is not None:
-        command = agent.command
+    sent, command = asyncio.Event(), agent.command
+    agent.acked_commands = []  # names of the commands the vehicle acknowledged, in order
 
-        async def spy(*a, **kw):
-            r = await command(*a, **kw)
-            if kw.get("name") == cut_on_command:
-                sent.set()
-            return r
-        agent.command = spy
+    async def spy(*a, **kw):
+        r = await command(*a, **kw)
+        agent.acked_commands.append(kw.get("name"))
+        if kw.get("name") == cut_on_command:
+            sent.set()
+        return r
+    agent.command = spy
 
     async def cutter():
         if cut_on_command is not None:
@@ -116,17 +133,8 @@ async def fly(tmp_path, sim_port, sorties, cut_at_s=None, cut_on_command=None, c
 
 @pytest.mark.timeout(400)
 def test_agent_flies_three_sorties_and_survives_a_link_cut(tmp_path):
-    sim, port = start_sim(duration_s=4 * 3600)
-    try:
+    with running_sim(duration_s=4 * 3600) as port:
         agent, results, relay = asyncio.run(fly(tmp_path, port, sorties=3, cut_at_s=150.0))
-    finally:
-        sim.terminate()
-        try:
-            sim.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            sim.kill()
-            sim.wait(timeout=10)
-        sim.stdout.close()
     assert len(results) == 3
     assert all(r["outcome"] in ("success", "safe_abort") for r in results), results
     assert sum(r["delivered"] for r in results) >= 2, results
@@ -146,19 +154,10 @@ def test_agent_flies_three_sorties_and_survives_a_link_cut(tmp_path):
 def test_a_link_cut_during_landing_holds_instead_of_timing_out(tmp_path):
     """The link goes down right after NAV_LAND for longer than the landing's own time limit: the agent
     holds (the time without a link does not count), sees the touchdown once the link is back, and goes on."""
-    sim, port = start_sim(duration_s=2 * 3600)
     flight = FlightParams(converge_timeout_s=120.0, land_timeout_s=4.0)
-    try:
+    with running_sim(duration_s=2 * 3600) as port:
         agent, results, relay = asyncio.run(fly(tmp_path, port, sorties=1, cut_on_command="land", cut_s=6.0,
                                                 flight=flight))
-    finally:
-        sim.terminate()
-        try:
-            sim.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            sim.kill()
-            sim.wait(timeout=10)
-        sim.stdout.close()
     log = [json.loads(x) for x in (tmp_path / "flight.jsonl").read_text().splitlines()]
     events = [r["event"] for r in log]
     assert relay.dropped > 0 and "link_lost" in events and "link_restored" in events
@@ -171,21 +170,13 @@ def test_a_link_cut_during_landing_holds_instead_of_timing_out(tmp_path):
 def test_an_autopilot_that_does_not_land_in_time_gets_rtl_and_the_agent_ends_cleanly(tmp_path):
     """A landing limit shorter than any real landing: the wait times out with the link up. The agent
     hands the vehicle to the autopilot's RTL, reports, flies no further sortie and closes its log."""
-    sim, port = start_sim(duration_s=2 * 3600)
     flight = FlightParams(converge_timeout_s=120.0, land_timeout_s=0.1)
-    try:
+    with running_sim(duration_s=2 * 3600) as port:
         agent, results, _ = asyncio.run(fly(tmp_path, port, sorties=2, flight=flight))
-    finally:
-        sim.terminate()
-        try:
-            sim.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            sim.kill()
-            sim.wait(timeout=10)
-        sim.stdout.close()
     log = [json.loads(x) for x in (tmp_path / "flight.jsonl").read_text().splitlines()]
     events = [r["event"] for r in log]
     assert agent.counters["flight_timeouts"] == 1 and "flight_timeout" in events
     assert "timed out" in next(r["what"] for r in log if r["event"] == "flight_timeout")
     assert results == []  # the timed-out sortie has no result, and no second sortie was flown
+    assert agent.acked_commands[-1] == "rtl (flight timeout)"  # sim_bridge acknowledged the RTL
     assert events.count("sortie_start") == 1 and events[-1] == "end"
