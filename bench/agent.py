@@ -20,12 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.agent_params import AgentConfig, ScenarioParams
-from agent.config import REPO_ROOT, load_model_params
+from agent.runtime.config import AgentConfig, ScenarioParams
+from agent.adapters.toml_config import REPO_ROOT, load_model_params
 
 
 def main(argv: list[str] | None = None) -> int:
-    from agent.runtime import Agent
+    from agent.runtime.agent import Agent
 
     ap = argparse.ArgumentParser(prog="ewr bench agent", description=__doc__.split("\n\n")[0])
     ap.add_argument("--speedup", type=float, default=20.0)

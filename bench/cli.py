@@ -11,6 +11,8 @@ BENCHES = {
     "agent": "bench.agent",
     "fleet": "bench.fleet",
     "estimator": "bench.estimator",
+    "coverage": "bench.coverage",
+    "campaign": "bench.campaign",
 }
 
 

@@ -2,11 +2,11 @@
 
 For each wind log (``data/wind/``; the hold-out log of ``../shared/data/holdout/`` on its own line,
 never used to tune anything) the truth simulator flies one vehicle on a seeded waypoint pattern at
-30 m (physics at 10 Hz: :class:`~sim_bridge.wind_field.TrueWindField` with its profile law, gust zones,
-vortex and shear, Dryden turbulence and discrete gusts; :class:`~sim_bridge.vehicle.VehicleTruth`;
-:class:`~sim_bridge.telemetry.TelemetrySynth` at its configured rates, delays and noise: WIND, WIND_COV,
+30 m (physics at 10 Hz: :class:`~sim_bridge.wind.field.TrueWindField` with its profile law, gust zones,
+vortex and shear, Dryden turbulence and discrete gusts; :class:`~sim_bridge.vehicle.physics.VehicleTruth`;
+:class:`~sim_bridge.vehicle.telemetry.TelemetrySynth` at its configured rates, delays and noise: WIND, WIND_COV,
 GLOBAL_POSITION_INT, ATTITUDE, ...). Every record goes to a cold-started
-:class:`~agent.core.estimator.WindEstimator` (``configs/estimator.toml``); once per simulated second
+:class:`~agent.core.estimation.estimator.WindEstimator` (``configs/estimator.toml``); once per simulated second
 the estimate at that instant is compared with the truth.
 
 **Truth** is the wind felt at the vehicle at the query instant: mean + turbulence + gusts under
@@ -40,9 +40,9 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.config import REPO_ROOT, load_sections
-from agent.core.estimator import ACCEPTED, GATED, RESET, WindEstimator
-from agent.core.estimator_params import SECTIONS, EstimatorParams
+from agent.adapters.toml_config import REPO_ROOT, load_sections
+from agent.core.estimation.estimator import ACCEPTED, GATED, RESET, WindEstimator
+from agent.core.estimation.params import SECTIONS, EstimatorParams
 
 LOG_DIR = REPO_ROOT / "data" / "wind"
 HOLDOUT = REPO_ROOT.parent / "shared" / "data" / "holdout" / "iem_asos_ORD_2010-10-23_28_storm.csv"
@@ -90,9 +90,9 @@ def run_flight(series, params: EstimatorParams, *, seed: int, duration_s: float,
                start_offset_s: float = 0.0, backend: str = "fast", eval_every_s: float = 1.0,
                record_hook=None) -> dict:
     """Fly one seeded flight, feed every record to a cold estimator; truth vs estimate once per second."""
-    from sim_bridge.telemetry import TelemetrySynth
-    from sim_bridge.vehicle import Command, vehicle_from_config
-    from sim_bridge.wind_field import TrueWindField
+    from sim_bridge.vehicle.telemetry import TelemetrySynth
+    from sim_bridge.vehicle.physics import Command, vehicle_from_config
+    from sim_bridge.wind.field import TrueWindField
 
     cfg = sim_config(turbulence, start_offset_s)
     ss = np.random.SeedSequence(seed).spawn(5)
@@ -169,7 +169,7 @@ def metrics(runs: list[dict]) -> dict:
 
 
 def read_log(path: Path):
-    from sim_bridge.windlog import read_wind_log
+    from sim_bridge.wind.logs import read_wind_log
 
     return read_wind_log(path, max_gap_s=MAX_GAP_S)
 

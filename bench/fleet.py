@@ -33,7 +33,7 @@ import time
 import uuid
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[1]
 
 
 def _free_port() -> int:
@@ -55,8 +55,8 @@ def _pct(xs: list[float], q: float) -> float:
 
 async def _client(port: int, fleet: str, uav: int, hz: float, start_at: float, duration_s: float,
                   phase: float) -> dict:
-    from agent.fleet_agent import FleetClient
-    from agent.fleet_config import loopback_config
+    from agent.fleet.client import FleetClient
+    from agent.fleet.config import loopback_config
 
     cfg = loopback_config(port, fleet=fleet)
     async with FleetClient(cfg, uav) as fc:
@@ -144,8 +144,8 @@ def raw_reference(rate_hz: float, duration_s: float) -> list[float]:
 
 
 async def run_bench(uavs: int, hz: float, duration_s: float, aligned: bool = False) -> dict:
-    from agent.coordinator import Coordinator, load_mission
-    from agent.fleet_config import MissionParams, loopback_config
+    from agent.fleet.coordinator import Coordinator, load_mission
+    from agent.fleet.config import MissionParams, loopback_config
 
     port = _free_port()
     fleet = "bench" + uuid.uuid4().hex[:6]

@@ -1,7 +1,7 @@
 """``ewr bench planning``: fleet decision-step latency of the EWR core on the paper's scenario sizes.
 
 For every size: one *fleet step* is one graph update from fresh per-edge wind estimates (both
-payload states) plus one EWR decision of every UAV, through :class:`agent.core.fleet.FleetEWR` (one
+payload states) plus one EWR decision of every UAV, through :class:`agent.core.planners.fleet.FleetEWR` (one
 compiled call); a *UAV decision* is one UAV deciding alone, its graph update included. The same step
 through the per-UAV planner interface (one EWRPlanner per UAV on a shared step context) is timed
 too, and must decide identically. The reference is a straightforward networkx implementation of the same
@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-from agent.core.fleet import FleetEWR, fleet_context
+from agent.core.planners.fleet import FleetEWR, fleet_context
 from agent.core.graph import EdgeWind, cost_to_goal, follow, update_edges
 from agent.core.params import ModelParams
 from agent.core.planners import EWRPlanner

@@ -8,7 +8,7 @@ battery, and synthesizes telemetry at the configured rates. Figures are medians 
 
 - ``physics_only``: the same mission with a constant wind and no telemetry (the physics alone);
 - ``numpy_turbulence``: the Dryden forming-filter update written the obvious way, with numpy 2x2
-  matrices per step, against the scalar ``math`` hot path of :class:`~sim_bridge.wind_field.TurbulenceState`;
+  matrices per step, against the scalar ``math`` hot path of :class:`~sim_bridge.wind.field.TurbulenceState`;
 - ``components``: wind sampling, vehicle step and telemetry each timed alone along a recorded mission
   (their sum is below the full loop: interleaved, the three compete for the CPU caches).
 
@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.config import REPO_ROOT
+from agent.adapters.toml_config import REPO_ROOT
 
 CLE_LOG = REPO_ROOT / "data" / "wind" / "iem_asos_CLE_2010-10-23_28_storm.csv"  # shipped with the repo
 DT_S = 0.1
@@ -39,13 +39,13 @@ TARGET_STEPS_PER_S = 50_000.0
 
 def _series():
     try:
-        from sim_bridge.windlog import read_wind_log
+        from sim_bridge.wind.logs import read_wind_log
 
         if CLE_LOG.exists():
             return read_wind_log(CLE_LOG), str(CLE_LOG)
     except ImportError:
         pass
-    from sim_bridge.windseries import WindSeries
+    from sim_bridge.wind.series import WindSeries
 
     t = np.arange(0.0, 6 * 24 * 3600.0, 3600.0) + 1.2878e9
     k = np.arange(len(t))
@@ -70,9 +70,9 @@ WAYPOINTS = ((2000.0, 0.0), (2000.0, 2500.0), (-1500.0, 2500.0), (-1500.0, -2000
 
 def run_mission(cfg, series, *, turbulence: bool = True, telemetry: bool = True, seed: int = 7) -> dict:
     """Fly the benchmark mission once; returns timing and outcome."""
-    from sim_bridge.telemetry import TelemetrySynth
-    from sim_bridge.vehicle import Command, vehicle_from_config
-    from sim_bridge.wind_field import TrueWindField
+    from sim_bridge.vehicle.telemetry import TelemetrySynth
+    from sim_bridge.vehicle.physics import Command, vehicle_from_config
+    from sim_bridge.wind.field import TrueWindField
 
     ss = np.random.SeedSequence(seed).spawn(4)
     field = TrueWindField(series, cfg.wind_field, rng=np.random.default_rng(ss[0]))
@@ -108,9 +108,9 @@ def run_mission(cfg, series, *, turbulence: bool = True, telemetry: bool = True,
 
 def component_us(cfg, series, seed: int = 7) -> dict:
     """Per-step cost (us) of each component alone, replayed along one recorded mission."""
-    from sim_bridge.telemetry import TelemetrySynth
-    from sim_bridge.vehicle import Command, vehicle_from_config
-    from sim_bridge.wind_field import TrueWindField
+    from sim_bridge.vehicle.telemetry import TelemetrySynth
+    from sim_bridge.vehicle.physics import Command, vehicle_from_config
+    from sim_bridge.wind.field import TrueWindField
 
     ss = np.random.SeedSequence(seed).spawn(4)
     field = TrueWindField(series, cfg.wind_field, rng=np.random.default_rng(ss[0]))
@@ -150,7 +150,7 @@ def component_us(cfg, series, seed: int = 7) -> dict:
 
 def numpy_turbulence_reference(n_steps: int, seed: int = 3) -> float:
     """Steps/s of the Dryden update done per step with numpy matrices (the reference for the scalar path)."""
-    from sim_bridge.wind_field import lateral_discretization
+    from sim_bridge.wind.field import lateral_discretization
 
     rng = np.random.default_rng(seed)
     x_u = np.zeros(1)
@@ -175,7 +175,7 @@ def numpy_turbulence_reference(n_steps: int, seed: int = 3) -> float:
 
 
 def scalar_turbulence(n_steps: int, series, cfg, seed: int = 3) -> float:
-    from sim_bridge.wind_field import TrueWindField
+    from sim_bridge.wind.field import TrueWindField
 
     field = TrueWindField(series, cfg.wind_field, rng=np.random.default_rng(seed))
     turb = field.turbulence(np.random.default_rng(seed + 1))

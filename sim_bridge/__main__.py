@@ -2,7 +2,7 @@
 
 import sys
 
-from sim_bridge.sim_cli import main
+from sim_bridge.cli.sim import main
 
 if __name__ == "__main__":
     sys.exit(main())

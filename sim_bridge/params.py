@@ -5,21 +5,21 @@ One dataclass per section of ``configs/sim.toml`` (each value is documented ther
 =================  =========================  ==============================================
 TOML section       dataclass                  used by
 =================  =========================  ==============================================
-``[replay]``       :class:`ReplayParams`       :class:`sim_bridge.wind_field.TrueWindField`
+``[replay]``       :class:`ReplayParams`       :class:`sim_bridge.wind.field.TrueWindField`
 ``[wind_profile]`` :class:`WindProfileParams`  idem (10 m log mean to flight altitude)
 ``[turbulence]``   :class:`TurbulenceParams`   idem (Dryden, MIL-F-8785C / MIL-HDBK-1797)
 ``[gusts]``        :class:`DiscreteGustParams` idem (1-cosine discrete gusts)
 ``[spatial]``      :class:`SpatialParams`      idem (gust zones, vortex, linear shear)
-``[vehicle]``      :class:`VehicleParams`      :class:`sim_bridge.vehicle.VehicleTruth`
+``[vehicle]``      :class:`VehicleParams`      :class:`sim_bridge.vehicle.physics.VehicleTruth`
 ``[power_model]``  ``agent.core.params.PowerModelParams`` (Liu et al. 2017, same defaults as the planner)
-``[battery]``      :class:`BatteryParams`      :class:`sim_bridge.vehicle.Battery`
+``[battery]``      :class:`BatteryParams`      :class:`sim_bridge.vehicle.physics.Battery`
 ``[soc_estimate]`` :class:`SocEstimateParams`  the autopilot's coulomb counter
-``[telemetry]``    :class:`TelemetryParams`    :class:`sim_bridge.telemetry.TelemetrySynth`
+``[telemetry]``    :class:`TelemetryParams`    :class:`sim_bridge.vehicle.telemetry.TelemetrySynth`
 =================  =========================  ==============================================
 
 A missing section or key means the default below; an unknown key, a wrong type or an out-of-range
-value raises :class:`agent.errors.ConfigError` naming the file, the section and the key
-(through :func:`agent.config.load_sections`). Use :func:`load_sim_config`.
+value raises :class:`agent.core.errors.ConfigError` naming the file, the section and the key
+(through :func:`agent.adapters.toml_config.load_sections`). Use :func:`load_sim_config`.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ import dataclasses
 import math
 from pathlib import Path
 
-from agent.config import REPO_ROOT, load_sections
+from agent.adapters.toml_config import REPO_ROOT, load_sections
 from agent.core._validate import check, check_finite_range
 from agent.core.params import PowerModelParams
 
@@ -152,7 +152,7 @@ class SpatialParams:
 
 @dataclasses.dataclass(frozen=True)
 class WindFieldParams:
-    """Everything :class:`sim_bridge.wind_field.TrueWindField` needs (a bundle of sections, not a section)."""
+    """Everything :class:`sim_bridge.wind.field.TrueWindField` needs (a bundle of sections, not a section)."""
 
     replay: ReplayParams = dataclasses.field(default_factory=ReplayParams)
     profile: WindProfileParams = dataclasses.field(default_factory=WindProfileParams)

@@ -23,7 +23,7 @@ from typing import Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from agent.errors import ConfigError
+from agent.core.errors import ConfigError
 
 COMPANION_COMPONENT = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 

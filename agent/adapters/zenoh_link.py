@@ -3,7 +3,7 @@
 zenoh-python is synchronous and runs every subscriber, liveliness and queryable callback on its
 own threads; those callbacks must not block and must not call Zenoh. So each callback here does
 three cheap things and returns: copy the payload to ``bytes``, decode it (pure Python; a
-malformed or wrong-version payload raises :class:`~agent.fleet_msgs.MessageError` and is only
+malformed or wrong-version payload raises :class:`~agent.fleet.messages.MessageError` and is only
 counted, per reason), and append the result to the subscription's :class:`Inbox`. The inbox wakes
 its asyncio consumer with ``loop.call_soon_threadsafe`` -- at most one pending wake-up per inbox,
 so a flood of samples cannot flood the event loop either.
@@ -54,8 +54,8 @@ from typing import Any, Callable, Generic, TypeVar
 
 import zenoh
 
-from agent.errors import EwrError, Reason
-from agent.fleet_msgs import MessageError
+from agent.core.errors import EwrError, Reason
+from agent.fleet.messages import MessageError
 
 log = logging.getLogger(__name__)
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from agent.errors import ConfigError
+from agent.core.errors import ConfigError
 
 
 def check(cond: bool, key: str, msg: str) -> None:

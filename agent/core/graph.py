@@ -32,7 +32,7 @@ from scipy.sparse.csgraph import dijkstra
 from agent.core.energy import edge_energy, power_terms, uncertainty_penalty
 from agent.core.params import ModelParams
 from agent.core.wind import reachable_robust
-from agent.errors import GraphError, InputError
+from agent.core.errors import GraphError, InputError
 
 NO_PRED = -9999
 

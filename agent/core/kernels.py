@@ -10,7 +10,7 @@ equal (``tests/core/test_kernels.py``):
   with two exact prunings: ``limit`` (nodes whose distance exceeds it are left at inf: for E_ret, a
   node farther than the fleet's largest E_rem can never pass the decision rule) and the stop nodes
   (stop once all of them are settled: every node on their shortest paths is settled before them);
-- :func:`ewr_choose` = :meth:`agent.core.planners.EWRPlanner._forward` for many UAVs at once.
+- :func:`ewr_choose` = :meth:`agent.core.planners.ewr.EWRPlanner._forward` for many UAVs at once.
 
 Binary heap with lazy deletion; arrays are preallocated by the caller. Compiled on first use and
 cached on disk (``cache=True``).

@@ -3,7 +3,7 @@
 Defaults are the paper's Table "Key UAV parameters" (V_A = 12 m/s, P_0 = 180 W, E_max = 100 Wh,
 E_res = 10 Wh, rho_perp = 0.75, m_load <= 0.5 kg) and the published multirotor power model of
 Liu, Sengupta and Kurzhanskiy (ICUAS 2017). ``configs/uav.toml`` documents each value; loading it
-goes through :mod:`agent.config`, which names the file and key of any bad value.
+goes through :mod:`agent.adapters.toml_config`, which names the file and key of any bad value.
 """
 
 from __future__ import annotations

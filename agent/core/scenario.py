@@ -65,7 +65,7 @@ from scipy.sparse.csgraph import breadth_first_order, connected_components, mini
 from scipy.spatial import Delaunay, cKDTree
 from scipy.spatial.distance import pdist, squareform
 
-from agent.errors import ScenarioError
+from agent.core.errors import ScenarioError
 
 if TYPE_CHECKING:  # pragma: no cover
     import networkx as nx

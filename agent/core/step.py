@@ -28,7 +28,7 @@ from agent.core.graph import (NO_PRED, CompiledGraph, EdgeState, EdgeWind, cost_
 
 _NO_STOPS = np.empty(0, dtype=np.int64)
 from agent.core.params import PHASES, ModelParams
-from agent.errors import InputError
+from agent.core.errors import InputError
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,0 +1,317 @@
+"""Durable delivery ledger in SQLite (adapter: storage).
+
+One row per ``(delivery_id, uav_id)`` in ``deliveries`` holds the current state, ``assigned``,
+``in_flight``, ``delivered``, ``aborted`` or ``failed``, and ``last_event_seq``, the highest UAV
+event sequence number applied. Every event ever received is kept in ``events``, whose primary key
+``(delivery_id, uav_id, event_seq, source)`` is the idempotency key: a replayed or duplicated
+event inserts nothing and changes nothing. Rules (:func:`transition`, pure):
+
+* an event with ``event_seq <= last_event_seq`` (a duplicate or a late, reordered one) is recorded
+  (if new) but never changes the state;
+* ``delivered`` and ``failed`` are terminal: later events are recorded, the state stays;
+* otherwise the event's state becomes the row's state (``aborted -> in_flight`` is a re-attempt).
+
+The coordinator's own marks (a UAV whose liveliness disappeared: ``in_flight -> aborted``, reason
+``uav_lost``) are ``source = 'coordinator'`` events at the row's current ``last_event_seq``; they
+do not consume UAV sequence numbers, so a UAV that was only partitioned and reports again with a
+higher ``event_seq`` restores the truth. Nothing is ever deleted.
+
+Durability: WAL journal, ``synchronous = FULL``, one ``BEGIN IMMEDIATE`` transaction per update;
+reopening the file restores every row (restart without losing or duplicating a delivery). The
+``meta`` table keeps the coordinator ``epoch`` (incremented per start) and each mission's start
+time, so a restarted coordinator continues the truck's timeline.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import sqlite3
+import time
+from pathlib import Path
+from typing import Iterable
+
+from agent.core.errors import EwrError, Reason
+from agent.fleet.messages import DELIVERY_STATES, EVENT_STATES, TERMINAL_STATES, DeliveryEvent
+
+__all__ = ["Ledger", "LedgerError", "LedgerRow", "ApplyResult", "transition"]
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (
+    key   TEXT PRIMARY KEY,
+    value TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS deliveries (
+    delivery_id    TEXT    NOT NULL,
+    uav_id         INTEGER NOT NULL,
+    mission_id     TEXT    NOT NULL DEFAULT '',
+    customer_node  INTEGER NOT NULL DEFAULT -1,
+    tour_order     INTEGER NOT NULL DEFAULT 0,
+    state          TEXT    NOT NULL CHECK (state IN ('assigned','in_flight','delivered','aborted','failed')),
+    reason         TEXT    NOT NULL DEFAULT '',
+    last_event_seq INTEGER NOT NULL DEFAULT 0,
+    assigned       INTEGER NOT NULL DEFAULT 1,
+    updated_t_s    REAL,
+    updated_wall_s REAL    NOT NULL,
+    PRIMARY KEY (delivery_id, uav_id)
+);
+CREATE TABLE IF NOT EXISTS events (
+    delivery_id TEXT    NOT NULL,
+    uav_id      INTEGER NOT NULL,
+    event_seq   INTEGER NOT NULL,
+    source      TEXT    NOT NULL CHECK (source IN ('uav','coordinator')),
+    state       TEXT    NOT NULL,
+    reason      TEXT    NOT NULL DEFAULT '',
+    t_s         REAL,
+    wall_s      REAL    NOT NULL,
+    applied     INTEGER NOT NULL,
+    PRIMARY KEY (delivery_id, uav_id, event_seq, source)
+);
+"""
+
+
+class LedgerError(EwrError):
+    reason = Reason.INPUT
+
+
+@dataclasses.dataclass(frozen=True)
+class LedgerRow:
+    delivery_id: str
+    uav_id: int
+    mission_id: str
+    customer_node: int
+    order: int
+    state: str
+    reason: str
+    last_event_seq: int
+    assigned: bool
+    updated_t_s: float | None
+    updated_wall_s: float
+
+
+@dataclasses.dataclass(frozen=True)
+class ApplyResult:
+    """``duplicate``: the idempotency key was already recorded. ``applied``: the state changed."""
+
+    applied: bool
+    duplicate: bool
+    state: str
+    last_event_seq: int
+    note: str = ""
+
+
+def transition(state: str, last_seq: int, event_state: str, event_seq: int) -> tuple[str, int, bool, str]:
+    """Pure ledger rule: ``(new_state, new_last_seq, applied, note)`` for a new (non-duplicate) event."""
+    if state not in DELIVERY_STATES or event_state not in EVENT_STATES:
+        raise LedgerError(f"transition: unknown state {state!r} or event state {event_state!r}")
+    if event_seq <= last_seq:
+        return state, last_seq, False, "stale"
+    if state in TERMINAL_STATES:
+        return state, event_seq, False, "after_terminal"
+    return event_state, event_seq, True, ""
+
+
+class Ledger:
+    """The SQLite ledger; one writer (the coordinator), any number of readers (WAL)."""
+
+    def __init__(self, path: str | Path, *, wall_clock=time.time):
+        self.path = Path(path)
+        if str(path) != ":memory:":
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._clock = wall_clock
+        try:
+            self._db = sqlite3.connect(str(path), isolation_level=None, timeout=5.0)
+            self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute("PRAGMA synchronous=FULL")
+            self._db.executescript(_SCHEMA)
+        except sqlite3.DatabaseError as exc:
+            raise LedgerError(f"{path}: cannot open the delivery ledger ({exc}); "
+                              "is it an SQLite file written by 'ewr coordinator'?") from None
+        self.counters: dict[str, int] = {"applied": 0, "duplicate": 0, "stale": 0, "after_terminal": 0,
+                                         "unassigned": 0, "uav_lost_marks": 0}
+
+    # ------------------------------------------------------------------ lifecycle
+    def close(self) -> None:
+        if self._db is not None:
+            self._db.close()
+            self._db = None
+
+    def __enter__(self) -> "Ledger":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @property
+    def journal_mode(self) -> str:
+        return str(self._db.execute("PRAGMA journal_mode").fetchone()[0])
+
+    def _tx(self):
+        return _Tx(self._db)
+
+    # ------------------------------------------------------------------ meta
+    def get_meta(self, key: str, default: str | None = None) -> str | None:
+        row = self._db.execute("SELECT value FROM meta WHERE key = ?", (key,)).fetchone()
+        return row[0] if row else default
+
+    def set_meta(self, key: str, value: str) -> None:
+        with self._tx():
+            self._db.execute("INSERT INTO meta(key, value) VALUES (?, ?) "
+                             "ON CONFLICT(key) DO UPDATE SET value = excluded.value", (key, str(value)))
+
+    def bump_epoch(self) -> int:
+        """Increment and return the coordinator epoch (1 on a fresh ledger)."""
+        with self._tx():
+            row = self._db.execute("SELECT value FROM meta WHERE key = 'epoch'").fetchone()
+            epoch = (int(row[0]) if row else 0) + 1
+            self._db.execute("INSERT INTO meta(key, value) VALUES ('epoch', ?) "
+                             "ON CONFLICT(key) DO UPDATE SET value = excluded.value", (str(epoch),))
+        return epoch
+
+    def mission_start_wall(self, mission_id: str, now_wall_s: float) -> float:
+        """The wall time the mission started (set on the first call, then persistent)."""
+        key = f"mission_start:{mission_id}"
+        with self._tx():
+            row = self._db.execute("SELECT value FROM meta WHERE key = ?", (key,)).fetchone()
+            if row:
+                return float(row[0])
+            self._db.execute("INSERT INTO meta(key, value) VALUES (?, ?)", (key, repr(float(now_wall_s))))
+        return float(now_wall_s)
+
+    # ------------------------------------------------------------------ updates
+    def assign(self, mission_id: str, deliveries: Iterable[tuple[str, int, int, int]]) -> int:
+        """Insert ``(delivery_id, uav_id, customer_node, order)`` rows as ``assigned`` unless present.
+
+        Returns the number of new rows; existing rows (a restart) keep their state.
+        """
+        now = self._clock()
+        n = 0
+        with self._tx():
+            for did, uav, cust, order in deliveries:
+                cur = self._db.execute(
+                    "INSERT INTO deliveries(delivery_id, uav_id, mission_id, customer_node, tour_order, state, "
+                    "assigned, updated_wall_s) VALUES (?, ?, ?, ?, ?, 'assigned', 1, ?) "
+                    "ON CONFLICT(delivery_id, uav_id) DO UPDATE SET assigned = 1, "
+                    "mission_id = excluded.mission_id, customer_node = excluded.customer_node, "
+                    "tour_order = excluded.tour_order WHERE deliveries.assigned = 0",
+                    (str(did), int(uav), str(mission_id), int(cust), int(order), now))
+                n += cur.rowcount if cur.rowcount > 0 else 0
+        return n
+
+    def apply_event(self, ev: DeliveryEvent) -> ApplyResult:
+        """Record a UAV delivery event idempotently and apply it by :func:`transition`."""
+        now = self._clock()
+        with self._tx():
+            row = self._db.execute("SELECT state, last_event_seq FROM deliveries WHERE delivery_id = ? AND uav_id = ?",
+                                   (ev.delivery_id, ev.uav_id)).fetchone()
+            dup = self._db.execute("SELECT 1 FROM events WHERE delivery_id = ? AND uav_id = ? AND event_seq = ? "
+                                   "AND source = 'uav'", (ev.delivery_id, ev.uav_id, ev.event_seq)).fetchone()
+            if dup is not None:
+                self.counters["duplicate"] += 1
+                state, seq = (row[0], int(row[1])) if row else (ev.state, ev.event_seq)
+                return ApplyResult(False, True, state, seq, "duplicate")
+            if row is None:  # an event for a delivery we never assigned: keep it (never lose a fact)
+                self.counters["unassigned"] += 1
+                self._db.execute(
+                    "INSERT INTO deliveries(delivery_id, uav_id, state, reason, last_event_seq, assigned, "
+                    "updated_t_s, updated_wall_s) VALUES (?, ?, ?, ?, ?, 0, ?, ?)",
+                    (ev.delivery_id, ev.uav_id, ev.state, ev.reason, ev.event_seq, ev.t_s, now))
+                new_state, new_seq, applied, note = ev.state, ev.event_seq, True, "unassigned"
+            else:
+                new_state, new_seq, applied, note = transition(row[0], int(row[1]), ev.state, ev.event_seq)
+                if new_seq != int(row[1]) or applied:
+                    self._db.execute(
+                        "UPDATE deliveries SET state = ?, reason = CASE WHEN ? THEN ? ELSE reason END, "
+                        "last_event_seq = ?, updated_t_s = CASE WHEN ? THEN ? ELSE updated_t_s END, "
+                        "updated_wall_s = ? WHERE delivery_id = ? AND uav_id = ?",
+                        (new_state, applied, ev.reason, new_seq, applied, ev.t_s, now, ev.delivery_id, ev.uav_id))
+            self._db.execute("INSERT INTO events(delivery_id, uav_id, event_seq, source, state, reason, t_s, wall_s, "
+                             "applied) VALUES (?, ?, ?, 'uav', ?, ?, ?, ?, ?)",
+                             (ev.delivery_id, ev.uav_id, ev.event_seq, ev.state, ev.reason, ev.t_s, now, int(applied)))
+        self.counters["applied" if applied else (note or "stale")] += 1
+        return ApplyResult(applied, False, new_state, new_seq, note)
+
+    def mark_uav_lost(self, uav_id: int, *, reason: str = "uav_lost", t_s: float | None = None) -> list[str]:
+        """Every ``in_flight`` delivery of ``uav_id`` becomes ``aborted`` (``reason``); returns their ids."""
+        now = self._clock()
+        with self._tx():
+            rows = self._db.execute("SELECT delivery_id, last_event_seq FROM deliveries WHERE uav_id = ? AND "
+                                    "state = 'in_flight' ORDER BY delivery_id", (int(uav_id),)).fetchall()
+            for did, seq in rows:
+                self._db.execute("UPDATE deliveries SET state = 'aborted', reason = ?, updated_t_s = ?, "
+                                 "updated_wall_s = ? WHERE delivery_id = ? AND uav_id = ?",
+                                 (reason, t_s, now, did, int(uav_id)))
+                self._db.execute("INSERT OR IGNORE INTO events(delivery_id, uav_id, event_seq, source, state, reason, "
+                                 "t_s, wall_s, applied) VALUES (?, ?, ?, 'coordinator', 'aborted', ?, ?, ?, 1)",
+                                 (did, int(uav_id), int(seq), reason, t_s, now))
+        self.counters["uav_lost_marks"] += len(rows)
+        return [r[0] for r in rows]
+
+    # ------------------------------------------------------------------ queries
+    def get(self, delivery_id: str, uav_id: int) -> LedgerRow | None:
+        row = self._db.execute(f"SELECT {_COLS} FROM deliveries WHERE delivery_id = ? AND uav_id = ?",
+                               (delivery_id, int(uav_id))).fetchone()
+        return _row(row) if row else None
+
+    def rows(self, mission_id: str | None = None) -> list[LedgerRow]:
+        if mission_id is None:
+            q = self._db.execute(f"SELECT {_COLS} FROM deliveries ORDER BY uav_id, tour_order, delivery_id")
+        else:
+            q = self._db.execute(f"SELECT {_COLS} FROM deliveries WHERE mission_id = ? OR assigned = 0 "
+                                 "ORDER BY uav_id, tour_order, delivery_id", (mission_id,))
+        return [_row(r) for r in q.fetchall()]
+
+    def in_flight_uavs(self) -> set[int]:
+        return {int(r[0]) for r in self._db.execute(
+            "SELECT DISTINCT uav_id FROM deliveries WHERE state = 'in_flight'").fetchall()}
+
+    def counts(self, mission_id: str | None = None) -> dict[str, int]:
+        out = {s: 0 for s in DELIVERY_STATES}
+        for r in self.rows(mission_id):
+            out[r.state] += 1
+        return out
+
+    def events(self, delivery_id: str | None = None) -> list[dict]:
+        sql = ("SELECT delivery_id, uav_id, event_seq, source, state, reason, t_s, wall_s, applied FROM events"
+               + (" WHERE delivery_id = ?" if delivery_id else "") + " ORDER BY wall_s, delivery_id, event_seq")
+        cur = self._db.execute(sql, (delivery_id,) if delivery_id else ())
+        keys = ("delivery_id", "uav_id", "event_seq", "source", "state", "reason", "t_s", "wall_s", "applied")
+        return [dict(zip(keys, r)) for r in cur.fetchall()]
+
+    def export(self, path: str | Path) -> Path:
+        """Write the rows as ``.csv`` or ``.json`` (by suffix; JSON also holds the event history)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        rows = [dataclasses.asdict(r) for r in self.rows()]
+        if path.suffix == ".csv":
+            with path.open("w", newline="") as fh:
+                w = csv.DictWriter(fh, fieldnames=[f.name for f in dataclasses.fields(LedgerRow)])
+                w.writeheader()
+                w.writerows(rows)
+        else:
+            path.write_text(json.dumps({"deliveries": rows, "events": self.events()}, indent=1) + "\n")
+        return path
+
+
+_COLS = ("delivery_id, uav_id, mission_id, customer_node, tour_order, state, reason, last_event_seq, assigned, "
+         "updated_t_s, updated_wall_s")
+
+
+def _row(r) -> LedgerRow:
+    return LedgerRow(r[0], int(r[1]), r[2], int(r[3]), int(r[4]), r[5], r[6], int(r[7]), bool(r[8]),
+                     None if r[9] is None else float(r[9]), float(r[10]))
+
+
+class _Tx:
+    """``BEGIN IMMEDIATE`` ... ``COMMIT`` (``ROLLBACK`` on error) on an autocommit connection."""
+
+    def __init__(self, db: sqlite3.Connection):
+        self.db = db
+
+    def __enter__(self):
+        self.db.execute("BEGIN IMMEDIATE")
+        return self.db
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.db.execute("ROLLBACK" if exc_type else "COMMIT")

@@ -1,0 +1,100 @@
+"""``ewr coordinator``: the truck-side fleet coordinator over Zenoh, with its SQLite delivery ledger.
+
+    ewr coordinator --config configs/fleet.toml [--scenario PATH] [--ledger PATH] [--duration-s S]
+
+Runs until Ctrl-C / SIGTERM (or ``--duration-s``), printing a status table every
+``--table-period-s`` seconds, then prints a JSON summary (ledger counts per state, counters, link
+statistics) and exits 0. Restarting it on the same ledger file loses and duplicates nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import dataclasses
+import json
+import logging
+import math
+import signal
+import sys
+from pathlib import Path
+
+from agent.fleet.config import LedgerParams, load_fleet_config
+
+
+def format_table(rows: list[dict]) -> str:
+    """The live status table: UAV, alive, phase, energy, margin, next node, delivery, age."""
+    head = f"{'uav':>3} {'alive':>5} {'phase':<16} {'energy_wh':>9} {'margin_wh':>9} {'next':>5}  {'delivery':<22} {'age_s':>6}"
+    lines = [head]
+    for r in rows:
+        def num(x, fmt):
+            return format(x, fmt) if isinstance(x, float) and math.isfinite(x) else "-"
+        lines.append(f"{r['uav']:>3} {('yes' if r['alive'] else 'no'):>5} {r['phase']:<16} "
+                     f"{num(r['energy_wh'], '9.1f'):>9} {num(r['margin_wh'], '9.1f'):>9} "
+                     f"{(r['next_node'] if r['next_node'] is not None else '-'):>5}  {(r['delivery'] or '-'):<22} "
+                     f"{num(r['age_s'], '6.1f'):>6}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from agent.fleet.coordinator import Coordinator, load_mission
+
+    ap = argparse.ArgumentParser(prog="ewr coordinator", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--config", type=Path, default=None, help="fleet config (default configs/fleet.toml)")
+    ap.add_argument("--scenario", type=Path, default=None,
+                    help='JSON scenario {"customers", "uavs", "seed", "mission_id"?, "assignment"?}')
+    ap.add_argument("--ledger", default=None, help="SQLite ledger path (default from the config)")
+    ap.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
+                    help="override [network] coordinator_listen, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    ap.add_argument("--duration-s", type=float, default=None, help="stop after this many seconds")
+    ap.add_argument("--table-period-s", type=float, default=5.0, help="status table period (0 = never)")
+    ap.add_argument("--json", metavar="PATH", default=None, help="also write the summary as JSON")
+    ap.add_argument("-v", "--verbose", action="store_true")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    cfg = load_fleet_config(args.config)
+    if args.ledger:
+        cfg = dataclasses.replace(cfg, ledger=LedgerParams(args.ledger))
+    if args.listen:
+        cfg = dataclasses.replace(cfg, network=dataclasses.replace(cfg.network, coordinator_listen=tuple(args.listen)))
+    mission = load_mission(cfg, args.scenario)
+
+    async def run() -> dict:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                loop.add_signal_handler(sig, stop.set)
+            except (NotImplementedError, RuntimeError):  # pragma: no cover - non-main thread / Windows
+                pass
+        async with Coordinator(cfg, mission) as co:
+            print(f"coordinator: fleet '{cfg.fleet.name}', mission {mission.mission_id}, epoch {co.epoch}, "
+                  f"{len(mission.deliveries)} deliveries for {mission.n_uavs} UAVs, listening on "
+                  f"{list(cfg.network.coordinator_listen)} ({cfg.network.coordinator_mode}), ledger {cfg.ledger.path}",
+                  flush=True)
+            end = None if args.duration_s is None else loop.time() + args.duration_s
+            period = args.table_period_s if args.table_period_s > 0 else math.inf
+            while not stop.is_set():
+                timeout = period if end is None else min(period, max(0.0, end - loop.time()))
+                try:
+                    await asyncio.wait_for(stop.wait(), timeout)
+                except asyncio.TimeoutError:
+                    pass
+                if end is not None and loop.time() >= end:
+                    break
+                if not stop.is_set() and math.isfinite(period):
+                    print(format_table(co.table()), flush=True)
+            return co.summary()
+
+    summary = asyncio.run(run())
+    text = json.dumps(summary, indent=2, default=str)
+    print(text)
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,82 @@
+"""``ewr replay LOG``: re-run the pure planning core on a flight log and compare every decision.
+
+Each ``decision`` record holds the planner's inputs (observation, wind estimate, UAV position,
+previous estimate); the core is deterministic, so replaying them in order with a fresh planner must
+reproduce every decision exactly. Exit 0 if all match, 1 (listing the first differences) otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from agent.core.errors import InputError
+
+
+def replay(log_path: Path, agent_config=None, model_config=None) -> tuple[int, list[str]]:
+    from agent.runtime.config import load_agent_config
+    from agent.adapters.toml_config import load_model_params
+    from agent.core.planners import EWRPlanner
+    from agent.core.scenario import generate_scenario
+    from agent.core.step import StepContext, UavObservation, graph_and_windows
+    from agent.runtime.agent import decision_inputs
+
+    cfg = load_agent_config(agent_config)
+    params = load_model_params(model_config)
+    sp = {"customers": cfg.scenario.customers, "uavs": cfg.scenario.uavs, "seed": cfg.scenario.seed}
+    with log_path.open() as fh:  # the flight's own scenario, from its start record, wins over the config
+        for line in fh:
+            if '"event": "start"' in line:
+                sp = json.loads(line).get("scenario", sp)
+                break
+    sc = generate_scenario(int(sp["customers"]), int(sp["uavs"]), seed=int(sp["seed"]))
+    graph, windows = graph_and_windows(sc)
+    planner = EWRPlanner()
+    n, diffs = 0, []
+    for lineno, line in enumerate(log_path.read_text().splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError as exc:
+            raise InputError(f"{log_path} line {lineno}: not JSON ({exc.msg}); a truncated last line means the "
+                             f"flight ended mid-write") from None
+        ev = rec.get("event")
+        if ev == "sortie_start" or ev == "delivered":
+            planner.start_leg(int(rec["uav"]))
+            continue
+        if ev != "decision":
+            continue
+        n += 1
+        obs = UavObservation(**rec["obs"])
+        wind = decision_inputs(graph, params, rec["estimate"], rec["uav_ne_m"], cfg.wind_map, rec.get("prev_mean"),
+                               fleet_obs=rec.get("fleet_obs"))
+        ctx = StepContext(graph, params, obs.t_s, wind, windows,
+                          energy_limit_wh=obs.energy_rem_wh + params.uav.battery_capacity_wh)
+        d = planner.decide(ctx, obs)
+        got = {"edge": d.edge, "returning": d.returning, "target": d.target, "path": list(d.path), "reason": d.reason}
+        if got != rec["decision"]:
+            diffs.append(f"line {lineno} (t={obs.t_s:.1f} s): logged {rec['decision']} replayed {got}")
+    return n, diffs
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="ewr replay", description=__doc__.split("\n\n")[0])
+    ap.add_argument("log", type=Path)
+    ap.add_argument("--config", type=Path, default=None, help="agent config the flight used")
+    ap.add_argument("--model-config", type=Path, default=None)
+    args = ap.parse_args(argv)
+    n, diffs = replay(args.log, args.config, args.model_config)
+    if diffs:
+        print(f"{len(diffs)} of {n} decisions differ:")
+        for d in diffs[:20]:
+            print("  " + d)
+        return 1
+    print(f"all {n} decisions reproduced exactly")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

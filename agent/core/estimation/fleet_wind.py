@@ -1,0 +1,214 @@
+"""Fleet wind map: several UAVs' wind estimates (and a truck anemometer) fused into per-edge wind.
+
+Every source (a UAV's :class:`~agent.core.estimation.estimator.WindEstimate` at its position, or the truck mast)
+leaves a trail of observations (one every ``trail_spacing_m`` of its track, up to ``trail_length``,
+plus its newest). For an edge midpoint m and an observation k (wind w_k, per-axis variance v_k, time
+t_k, staleness tau_k, at distance d_k from m) at decision time t:
+
+- inflated variance (per axis): ``V_k = v_k + (alpha d_k)^2 + q_age (t - t_k)``: the spatial structure
+  grows with distance (``distance_sigma_m_s_per_km``, alpha) and the wind at a fixed point does a random
+  walk with age (``age_q_m2_s3``); both monotone;
+- staleness: ``T_k = tau_k + (t - t_k) + tau_per_km d_k`` (a structure seen d km away arrives later);
+- per source, the trail point with the smallest V_k (points of one trail share their filter's errors, so
+  they are not fused with each other); then the ``k_nearest`` sources with the smallest V are fused by
+  inverse-variance weighting, independent across sources (different vehicles' filters):
+  ``W = sum w_s W_s / sum w_s``, ``var = 1 / sum w_s`` with w_s = 1 / V_s, multiplied by the Birge
+  ratio ``max(1, chi2 / (n - 1))`` when the sources disagree more than their variances allow
+  (chi2 = sum w_s |W_s - W|^2 / 2 over both axes); tau_e = sum w_s T_s / sum w_s;
+- eps_W = sqrt(chi2_2(confidence) var) (isotropic: the larger eigenvalue is var).
+
+Edges no observation reaches (none younger than ``max_age_s``) get zero wind with ``no_data_sigma_m_s``
+and ``no_data_tau_s``. :meth:`FleetWindMap.edge_wind` returns the planner's
+:class:`~agent.core.graph.EdgeWind` directly (vectorized over edges x sources x trail points) and keeps
+the previous accepted per-edge mean for the beta_g term: the mean returned at the previous decision
+time (repeated calls at one time return the same previous mean). Pure: time is an argument.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from agent.core.estimation.params import FleetWindParams
+from agent.core.graph import CompiledGraph, EdgeWind
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class WindObservation:
+    """One source's wind at a place and time (per-axis variance: isotropic and conservative)."""
+
+    source: str
+    t_s: float
+    north_m: float
+    east_m: float
+    wind_n_m_s: float
+    wind_e_m_s: float
+    var_m2_s2: float
+    tau_s: float
+
+
+class FleetWindMap:
+    """Per-edge wind mean, eps_W and tau_e from the fleet's observations (see the module docstring)."""
+
+    def __init__(self, params: FleetWindParams | None = None):
+        self.params = params or FleetWindParams()
+        self._trails: dict[str, list[WindObservation]] = {}
+        self._latest: dict[str, WindObservation] = {}
+        self.rejected = 0
+        self._prev_key = None
+        self._prev_t = -math.inf
+        self._prev_mean: np.ndarray | None = None      # mean returned at _prev_t
+        self._prev_prev: np.ndarray | None = None      # the previous mean handed out at _prev_t
+
+    # ---- input ------------------------------------------------------------------------------------
+    def add(self, obs: WindObservation) -> bool:
+        """Add one observation; False (and counted) if any number is not finite or a variance is negative."""
+        vals = (obs.t_s, obs.north_m, obs.east_m, obs.wind_n_m_s, obs.wind_e_m_s, obs.var_m2_s2, obs.tau_s)
+        if not all(math.isfinite(v) for v in vals) or obs.var_m2_s2 < 0.0 or obs.tau_s < 0.0:
+            self.rejected += 1
+            return False
+        latest = self._latest.get(obs.source)
+        if latest is not None and obs.t_s < latest.t_s:
+            self.rejected += 1          # older than what we have from this source
+            return False
+        trail = self._trails.setdefault(obs.source, [])
+        if latest is not None:
+            ref = trail[-1] if trail else None
+            if ref is None or math.hypot(latest.north_m - ref.north_m,
+                                         latest.east_m - ref.east_m) >= self.params.trail_spacing_m:
+                trail.append(latest)
+                if len(trail) > self.params.trail_length - 1:
+                    del trail[0]
+        self._latest[obs.source] = obs
+        return True
+
+    def observe(self, source: str, t_s: float, ne_m, estimate) -> bool:
+        """A UAV's :class:`~agent.core.estimation.estimator.WindEstimate` (taken at ``t_s``) at position ``ne_m``."""
+        if not estimate.converged and not self.params.use_unconverged:
+            return False
+        var = estimate.sigma_max_m_s ** 2
+        return self.add(WindObservation(str(source), float(t_s), float(ne_m[0]), float(ne_m[1]),
+                                        float(estimate.north_m_s), float(estimate.east_m_s), var,
+                                        float(estimate.tau_s)))
+
+    def observe_anemometer(self, t_s: float, ne_m, wind_ne_m_s, sigma_m_s: float = 0.5, *,
+                           tau_s: float = 0.0, source: str = "truck") -> bool:
+        """The truck mast's wind at ``anemometer_height_m``, carried to the flight altitude by the power law;
+        its variance adds the profile-correction error (``anemometer_rel_sigma`` of |W|)."""
+        p = self.params
+        k = (p.flight_alt_m / p.anemometer_height_m) ** p.profile_exponent
+        wn, we = float(wind_ne_m_s[0]) * k, float(wind_ne_m_s[1]) * k
+        var = float(sigma_m_s) ** 2 * k * k + (p.anemometer_rel_sigma * math.hypot(wn, we)) ** 2
+        return self.add(WindObservation(str(source), float(t_s), float(ne_m[0]), float(ne_m[1]), wn, we, var,
+                                        float(tau_s)))
+
+    def observations(self) -> list[WindObservation]:
+        """Every kept observation (trails and newest), source by source."""
+        out = []
+        for src, last in self._latest.items():
+            out.extend(self._trails.get(src, []))
+            out.append(last)
+        return out
+
+    # ---- fusion -----------------------------------------------------------------------------------
+    def _arrays(self):
+        """Observations padded to (sources, trail) arrays; missing slots have infinite variance."""
+        srcs = list(self._latest)
+        L = max((len(self._trails.get(s, [])) + 1 for s in srcs), default=1)
+        S = len(srcs)
+        pos = np.zeros((S, L, 2))
+        w = np.zeros((S, L, 2))
+        var = np.full((S, L), np.inf)
+        t = np.zeros((S, L))
+        tau = np.zeros((S, L))
+        for i, s in enumerate(srcs):
+            for j, o in enumerate(self._trails.get(s, []) + [self._latest[s]]):
+                pos[i, j] = (o.north_m, o.east_m)
+                w[i, j] = (o.wind_n_m_s, o.wind_e_m_s)
+                var[i, j] = o.var_m2_s2
+                t[i, j] = o.t_s
+                tau[i, j] = o.tau_s
+        return pos, w, var, t, tau
+
+    def inflated_variance(self, var_m2_s2, distance_m, age_s):
+        """V = v + (alpha d)^2 + q_age age (per axis), vectorized; monotone in distance and age."""
+        p = self.params
+        d_km = np.asarray(distance_m, dtype=float) / 1000.0
+        return (np.asarray(var_m2_s2, dtype=float) + (p.distance_sigma_m_s_per_km * d_km) ** 2
+                + p.age_q_m2_s3 * np.maximum(np.asarray(age_s, dtype=float), 0.0))
+
+    def at_points(self, ne_m, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(mean (M, 2), per-axis variance (M,), tau (M,)) at points ``ne_m`` (M, 2) and time ``t_s``."""
+        p = self.params
+        pts = np.asarray(ne_m, dtype=float).reshape(-1, 2)
+        m = pts.shape[0]
+        mean = np.zeros((m, 2))
+        var_out = np.full(m, p.no_data_sigma_m_s ** 2)
+        tau_out = np.full(m, p.no_data_tau_s)
+        if not self._latest or m == 0:
+            return mean, var_out, tau_out
+        pos, w, var, t, tau = self._arrays()
+        age = t_s - t                                                          # (S, L)
+        base = np.where(age <= p.max_age_s, var + p.age_q_m2_s3 * np.maximum(age, 0.0), np.inf)
+        dn = pts[:, 0, None, None] - pos[None, :, :, 0]
+        de = pts[:, 1, None, None] - pos[None, :, :, 1]
+        d2 = dn * dn
+        d2 += de * de                                                          # (M, S, L) squared distance
+        a2 = (p.distance_sigma_m_s_per_km / 1000.0) ** 2
+        V = d2 * a2
+        V += base[None]                 # = inflated_variance(var, d, age); inf where too old or no point
+        # per source: the best trail point (its staleness from the same point)
+        j = np.argmin(V, axis=2)                                               # (M, S)
+        Vs = np.take_along_axis(V, j[..., None], axis=2)[..., 0]
+        ds = np.sqrt(np.take_along_axis(d2, j[..., None], axis=2)[..., 0])
+        si = np.arange(w.shape[0])[None, :]
+        Ts = tau[si, j] + np.maximum(age, 0.0)[si, j] + p.tau_per_km_s * ds / 1000.0
+        Ws = w[si, j]                                                          # (M, S, 2)
+        S = Vs.shape[1]
+        k = p.k_nearest
+        if S > k:
+            sel = np.argpartition(Vs, k - 1, axis=1)[:, :k]
+            Vs = np.take_along_axis(Vs, sel, axis=1)
+            Ts = np.take_along_axis(Ts, sel, axis=1)
+            Ws = np.take_along_axis(Ws, sel[..., None], axis=1)
+        ok = np.isfinite(Vs)
+        wt = np.where(ok, 1.0 / np.where(ok, np.maximum(Vs, 1e-12), 1.0), 0.0)   # (M, k)
+        wsum = wt.sum(axis=1)
+        have = wsum > 0.0
+        ws = np.where(have, wsum, 1.0)
+        mu = np.einsum("mk,mkc->mc", wt, np.where(ok[..., None], Ws, 0.0)) / ws[:, None]
+        var_f = 1.0 / ws
+        n = ok.sum(axis=1)
+        dev = np.where(ok[..., None], Ws - mu[:, None, :], 0.0)
+        chi2 = 0.5 * np.einsum("mk,mkc->m", wt, dev * dev)
+        birge = np.where(n > 1, chi2 / np.maximum(n - 1, 1), 0.0)
+        var_f = var_f * np.maximum(birge, 1.0)
+        tau_f = np.einsum("mk,mk->m", wt, np.where(ok, Ts, 0.0)) / ws
+        mean = np.where(have[:, None], mu, 0.0)
+        var_out = np.where(have, np.minimum(var_f, p.max_sigma_m_s ** 2), var_out)
+        tau_out = np.where(have, tau_f, tau_out)
+        return mean, var_out, tau_out
+
+    def edge_wind(self, graph: CompiledGraph, t_s: float) -> EdgeWind:
+        """Per-edge :class:`EdgeWind` at the edge midpoints at decision time ``t_s``."""
+        mid = 0.5 * (graph.ne_m[graph.src] + graph.ne_m[graph.dst])
+        mean, var, tau = self.at_points(mid, float(t_s))
+        eps = np.sqrt(self.params.chi2_2dof * var)
+        key = (id(graph), graph.n_edges)
+        if key != self._prev_key or self._prev_mean is None:
+            prev = mean.copy()
+            self._prev_key = key
+            self._prev_t = t_s
+            self._prev_prev = prev
+        elif t_s > self._prev_t:
+            prev = self._prev_mean
+            self._prev_t = t_s
+            self._prev_prev = prev
+        elif t_s == self._prev_t:
+            prev = self._prev_prev
+        else:                        # a query into the past: compare with the newest accepted mean
+            return EdgeWind(mean, eps, tau, self._prev_mean.copy())
+        self._prev_mean = mean.copy()
+        return EdgeWind(mean, eps, tau, prev.copy())

@@ -1,0 +1,237 @@
+"""EWR and the six baselines of the paper (section "Baseline Methods"), behind one interface.
+
+Every planner is ``decide(ctx: StepContext, obs: UavObservation) -> Decision``: at a waypoint, the
+next edge toward the goal (the assigned customer), or a return toward a return target (truck stop
+or depot). A planner keeps per-UAV state between steps (static plans, D* Lite search trees, EWR's
+return certificate); :meth:`Planner.start_leg` resets it at the start of a leg.
+
+EWR (paper, "Task Allocation and EWR Routing"): from waypoint v, an edge e = (v, u) is admissible iff
+it passes the robust reachability filter (eq. wind_feasibility) and
+
+    E_rem - E_t(e) - E_ret(u) - E_safe(t, e) - dE_W(t, e) >= 0
+
+with E_ret(u) the minimum *robust* return energy (edge weights E + dE_W, one reverse multi-source
+search per step). Among admissible edges it takes argmin c_t(e) + h(u), h the cost-to-go toward the
+customer on c_t = E + lambda U; with none admissible it returns (safe abort). While returning it
+follows the cheapest robust return path if that is still certified (bound <= E_rem - E_res), and
+otherwise the certificate stored at its last decision, whose bound was certified then. Hence if the
+true energy of every edge lies within E + dE_W of the estimates, no EWR decision leads to a state
+from which return is impossible (tests/core/test_return_safety.py).
+"""
+
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from agent.core.energy import hover_power_w
+from agent.core.graph import EdgeState, follow
+from agent.core.step import Decision, StepContext, UavObservation
+
+
+from agent.core.planners.base import Planner, _at_target  # noqa: F401
+
+
+# ============================================================================================== EWR
+
+class _Certificate:
+    """A certified return path: from ``start`` along a return plan, with the robust edge bounds of its step.
+
+    Built lazily (the path is only walked if the UAV ever has to follow it).
+    """
+
+    def __init__(self, graph, plan, start: int, edge_bounds_wh: np.ndarray, offsets_wh: np.ndarray,
+                 depot_offsets_wh: np.ndarray):
+        self._g, self._plan, self._start = graph, plan, start
+        self._w, self._off, self._doff = edge_bounds_wh, offsets_wh, depot_offsets_wh
+        self._path: list[int] | None = None
+
+    def _materialize(self) -> None:
+        g = self._g
+        self.path = self._plan.path(self._start, g.n_nodes)
+        self.edge_bounds_wh = [float(self._w[g.edge_id(a, b)]) for a, b in zip(self.path[:-1], self.path[1:])]
+        k = np.flatnonzero(g.targets == self.path[-1])
+        tail = float(np.min(self._off[k])) if k.size else math.inf
+        if not math.isfinite(tail) and k.size:
+            tail = float(np.min(self._doff[k]))
+        self.tail_wh = tail
+        self._path = self.path
+
+    def remaining(self, v: int) -> tuple[list[int], float] | None:
+        if self._path is None:
+            self._materialize()
+        if v not in self.path:
+            return None
+        i = self.path.index(v)
+        total = 0.0
+        for b in self.edge_bounds_wh[i:]:  # left to right, as the compiled fleet step adds (not sum(): 3.12+ compensates)
+            total += b
+        return self.path[i:], float(total + self.tail_wh)
+
+
+class EWRPlanner:
+    """Energy-Aware Wind-Resilient Routing (the paper's method)."""
+
+    name = "EWR"
+
+    def __init__(self) -> None:
+        self._cert: dict[int, _Certificate] = {}
+        self._visited: dict[int, set[int]] = {}
+        self.last_margins: dict[int, np.ndarray] = {}
+
+    def start_leg(self, uav_id: int) -> None:
+        # the certificate survives a leg change: it is a fact about energy, not about the goal
+        self._visited.pop(uav_id, None)
+
+    def _blocked(self, ctx: StepContext, obs: UavObservation) -> np.ndarray:
+        seen = self._visited.setdefault(obs.uav_id, set())
+        seen.add(obs.node)
+        mask = ctx.kernel_workspace()["blocked"]
+        mask[:] = False
+        if ctx.params.planner.lookahead:
+            mask[list(seen)] = True
+        return mask
+
+    def reset(self, uav_id: int) -> None:
+        self._cert.pop(uav_id, None)
+
+    def _certify(self, ctx: StepContext, obs: UavObservation, start: int, depot_only: bool) -> _Certificate:
+        st = ctx.state(obs.payload_kg)
+        plan = ctx.return_plan("robust", st.robust_energy_wh, st.duration_max_s, obs.payload_kg,
+                               depot_only=depot_only, sigma_wh=st.sigma_e_wh)
+        return _Certificate(ctx.graph, plan, start, st.robust_energy_wh, ctx.target_offsets_wh(obs.payload_kg),
+                            ctx.target_offsets_wh(obs.payload_kg, depot_only=True))
+
+    def decide(self, ctx: StepContext, obs: UavObservation) -> Decision:
+        st = ctx.state(obs.payload_kg)
+        if obs.goal is not None:
+            d = self._forward(ctx, obs, st)
+            if d is not None:
+                return d
+        return self._return(ctx, obs, st, reason="returning" if obs.goal is None else "no admissible edge")
+
+    def _forward(self, ctx: StepContext, obs: UavObservation, st: EdgeState) -> Decision | None:
+        if ctx.backend == "kernel":
+            return self._forward_kernel(ctx, obs, st)
+        return self._forward_reference(ctx, obs, st)
+
+    def _forward_kernel(self, ctx: StepContext, obs: UavObservation, st: EdgeState) -> Decision | None:
+        """The decision rule and the choice in one compiled call (equal to the reference by test)."""
+        from agent.core.kernels import ewr_choose
+
+        g = ctx.graph
+        v, goal = obs.node, obs.goal
+        if g.out_ptr[v + 1] == g.out_ptr[v]:
+            return None
+        rp = ctx.return_plan("robust", st.robust_energy_wh, st.duration_max_s, obs.payload_kg, sigma_wh=st.sigma_e_wh)
+        ka = g.kernel_arrays()
+        ws = ctx.kernel_workspace()
+        m = ctx.params.margin
+        u_p = ctx.params.uav
+        drop_wh = hover_power_w(ctx.params, obs.payload_kg) * u_p.delivery_hover_s / 3600.0
+        margins = ws["margin"]
+        blocked = self._blocked(ctx, obs)
+        fallback = None
+        for _ in range(2):
+            f = fallback if fallback is not None else rp
+            edge, n_ok = ewr_choose(
+                ka["out_ptr"], ka["dst"], ka["rev_ptr"], ka["rev_src"], ka["rev_eid"],
+                st.energy_wh, st.de_w_wh, st.sigma_e_wh, st.cost, st.robust_ok, st.duration_max_s,
+                rp.e_ret_wh, rp.target, rp.t_ret_s, rp.sigma_ret_wh, fallback is not None, f.e_ret_wh, f.sigma_ret_wh,
+                ka["targets"], ctx.windows.open_until_s, v, goal, obs.energy_rem_wh, obs.soc_error_wh,
+                m.rho_phase(obs.phase), ctx.t_s, u_p.reserve_wh, m.alpha_w, m.alpha_b, m.alpha_p_wh,
+                u_p.delivery_hover_s, drop_wh, *ws["search"], ws["zeros"], margins, ws["fallback"],
+                blocked, ctx.params.planner.lookahead, st.robust_energy_wh, m.sigma_includes_return)
+            if edge != -2:
+                break
+            fallback = ctx.return_plan("robust", st.robust_energy_wh, st.duration_max_s, obs.payload_kg,
+                                       depot_only=True, sigma_wh=st.sigma_e_wh)
+        deg = int(g.out_ptr[v + 1] - g.out_ptr[v])
+        self.last_margins[obs.uav_id] = margins[:deg].copy()
+        if edge < 0:
+            return None
+        e = int(edge)
+        u = int(g.dst[e])
+        self._cert[obs.uav_id] = self._certify(ctx, obs, u, bool(ws["fallback"][e - int(g.out_ptr[v])]))
+        hhop = ws["search"][1]
+        path = [v, u]
+        while path[-1] != goal and hhop[path[-1]] >= 0 and len(path) <= g.n_nodes:
+            path.append(int(hhop[path[-1]]))
+        return Decision(edge=e, returning=False, target=None, path=tuple(path), reason="admissible",
+                        admissible=int(n_ok))
+
+    def _forward_reference(self, ctx: StepContext, obs: UavObservation, st: EdgeState) -> Decision | None:
+        g = ctx.graph
+        v, goal = obs.node, obs.goal
+        out = g.out_edges(v)
+        if out.size == 0:
+            return None
+        blocked = self._blocked(ctx, obs)
+        cand = out[st.robust_ok[out] & ~blocked[g.dst[out]]]
+        if cand.size == 0:
+            self.last_margins[obs.uav_id] = np.array([])
+            return None
+        margins, depot = ctx.margin_terms(obs, cand)
+        self.last_margins[obs.uav_id] = margins
+        ok = margins >= 0.0
+        if not np.any(ok):
+            return None
+        h, hop = ctx.cost_to_go("ewr_cost", st.cost, goal, obs.payload_kg)
+        score = st.cost[cand] + h[g.dst[cand]]
+        score = np.where(ok, score, math.inf)
+        if not np.isfinite(score).any():
+            return None
+        i = int(np.argmin(score))
+        e = int(cand[i])
+        u = int(g.dst[e])
+        if ctx.params.planner.lookahead and not self._goal_certifiable(ctx, obs, st, e, hop, goal):
+            return None
+        self._cert[obs.uav_id] = self._certify(ctx, obs, u, bool(depot[i]))
+        path = [v] + (follow(hop, u, g.n_nodes) if u != goal else [u])
+        return Decision(edge=e, returning=False, target=None, path=tuple(path), reason="admissible",
+                        admissible=int(ok.sum()))
+
+    def _goal_certifiable(self, ctx, obs, st, e, hop, goal) -> bool:
+        """Lookahead: robust energy of e, the route on to the customer, the drop, and the customer's E_ret."""
+        g, m, u_p = ctx.graph, ctx.params.margin, ctx.params.uav
+        drop_wh = hover_power_w(ctx.params, obs.payload_kg) * u_p.delivery_hover_s / 3600.0
+        need = float(st.robust_energy_wh[e]) + drop_wh + u_p.reserve_wh + m.alpha_b * obs.soc_error_wh \
+            + m.alpha_p_wh * m.rho_phase(obs.phase)
+        path = follow(hop, int(g.dst[e]), g.n_nodes)
+        if path[-1] != goal:
+            return False
+        need += sum(float(st.robust_energy_wh[g.edge_id(a, b)]) for a, b in zip(path[:-1], path[1:]))
+        rp = ctx.return_plan("robust", st.robust_energy_wh, st.duration_max_s, obs.payload_kg, sigma_wh=st.sigma_e_wh)
+        return obs.energy_rem_wh >= need + float(rp.e_ret_wh[goal])
+
+    def _return(self, ctx: StepContext, obs: UavObservation, st: EdgeState, reason: str) -> Decision:
+        g = ctx.graph
+        v = obs.node
+        e_ret, path = ctx.robust_return(obs, v, ctx.t_s)
+        if len(path) == 1 and math.isfinite(e_ret):
+            # v is the cheapest certified target itself (the search root): land (after any wait)
+            return Decision(edge=None, returning=True, target=v, path=(v,), reason="at return target")
+        budget = obs.energy_rem_wh - ctx.params.uav.reserve_wh - obs.soc_error_wh
+        cert = self._cert.get(obs.uav_id)
+        rem = cert.remaining(v) if cert is not None else None
+        if rem is not None and len(rem[0]) == 1 and ctx.target_available(v):
+            return Decision(edge=None, returning=True, target=v, path=(v,), reason="at certified return target")
+        use_cert = rem is not None and len(rem[0]) > 1 and (not math.isfinite(e_ret) or e_ret > budget) \
+            and rem[1] < e_ret
+        if use_cert:
+            path = rem[0]
+            why = f"{reason}; following the return certificate (bound {rem[1]:.2f} Wh)"
+        else:
+            if len(path) > 1 and math.isfinite(e_ret):
+                self._cert[obs.uav_id] = self._certify(ctx, obs, v, depot_only=bool(ctx.last_return_depot_only))
+            why = f"{reason}; return bound {e_ret:.2f} Wh"
+        if len(path) < 2:
+            if ctx.target_available(v):
+                return Decision(edge=None, returning=True, target=v, path=(v,), reason=f"{reason}; landing here")
+            return Decision(edge=None, returning=True, target=None, path=(v,), reason=f"{reason}; no return path")
+        e = g.edge_id(path[0], path[1])
+        return Decision(edge=e, returning=True, target=int(path[-1]), path=tuple(path), reason=why)
+
+

@@ -1,0 +1,469 @@
+"""The truck-side fleet coordinator (runtime layer): mission, assignments, fleet wind, delivery ledger.
+
+What it does, over one :class:`~agent.adapters.zenoh_link.ZenohLink` session:
+
+* loads the mission (:func:`load_mission`: a seeded scenario ``generate_scenario(customers, uavs,
+  seed)``, from ``configs/fleet.toml`` or a JSON scenario file) and assigns customers to UAVs (the
+  scenario's balanced angular-sector assignment, paper "Task Allocation"; a file may override it);
+* publishes the truck's state (``truck_state_period_s``), and the truck plan and the assignments
+  with their ledger echo (every ``resync_period_s``, at once when a UAV's liveliness token
+  appears, and shortly after a delivery changed), so late joiners and restarted peers resync;
+* receives statuses, wind estimates, plans (telemetry, drop-oldest) and delivery events
+  (lossless); applies events to the SQLite :class:`~agent.adapters.ledger.Ledger` idempotently and answers
+  each with a :class:`~agent.fleet.messages.DeliveryAck` on ``uav/<id>/ack``;
+* fuses the fleet wind map (:class:`agent.core.estimation.fleet_wind.FleetWindMap`: per-UAV trails of
+  estimates, variance inflated with distance and age, inverse-variance fusion of the nearest
+  sources) and republishes its observations, with the fused wind at the truck, every
+  ``fleet_wind_period_s``; estimates are stamped with the mission clock on reception, so UAVs'
+  differing vehicle clocks never meet;
+* watches UAV liveliness: a token that disappears has its ``in_flight`` deliveries marked
+  ``aborted`` / ``uav_lost`` (never deleted; a later UAV event with a higher sequence restores the
+  truth). After a restart, UAVs holding in-flight rows whose token is not back within
+  ``lost_grace_s`` are marked the same way;
+* serves the ledger on the ``ewr/<fleet>/ledger`` queryable.
+
+A malformed, wrong-version or mismatched message is rejected and counted by the link and never
+stops the coordinator; a failure inside one handler is counted (``handler_errors``) and logged.
+Restart: the ledger file restores every delivery; the epoch increments; the mission clock
+continues from the persisted mission start.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import dataclasses
+import json
+import logging
+import math
+import time
+from pathlib import Path
+from typing import Callable
+
+from agent.adapters.zenoh_link import (Policy, Presence, SessionSpec, ZenohLink, cancel_and_wait,
+                                      consume)
+from agent.core.estimation.params import FleetWindParams
+from agent.core.estimation.fleet_wind import FleetWindMap
+from agent.core.estimation.fleet_wind import WindObservation as MapObservation
+from agent.core.errors import ConfigError, ScenarioError
+from agent.fleet.config import FleetConfig
+from agent.fleet.messages import (AssignedDelivery, Assignments, DeliveryAck, DeliveryEvent, FleetKeys, FleetWind,
+                              LedgerSnapshot, MessageError, RejectReason, ScenarioRef, TruckPlan, TruckState,
+                              TruckStop, UavPlan, UavStatus, WindEstimateMsg, WindObservationMsg, decode, encode,
+                              truck_state_at)
+from agent.adapters.ledger import Ledger
+
+log = logging.getLogger(__name__)
+
+__all__ = ["Mission", "Coordinator", "load_mission", "mission_from_scenario", "delivery_id_for", "decode_uav"]
+
+
+# --------------------------------------------------------------------------------------------
+# Mission
+# --------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Mission:
+    """Everything the coordinator publishes about one mission (plain data)."""
+
+    mission_id: str
+    scenario: ScenarioRef | None
+    n_uavs: int
+    depot_node: int
+    depot_ne_m: tuple[float, float]
+    stops: tuple[TruckStop, ...]
+    return_s: float
+    deliveries: tuple[tuple[str, int, int, int], ...]   # (delivery_id, uav_id, customer_node, order)
+
+    def for_uav(self, uav_id: int) -> list[tuple[str, int, int, int]]:
+        return [d for d in self.deliveries if d[1] == uav_id]
+
+
+def delivery_id_for(mission_id: str, customer_node: int) -> str:
+    """The delivery id of a customer in a mission: ``<mission_id>:c<node>`` (stable across restarts)."""
+    return f"{mission_id}:c{int(customer_node)}"
+
+
+def mission_from_scenario(sc, mission_id: str, *, scenario_ref: ScenarioRef | None = None,
+                          assignment: tuple[tuple[int, ...], ...] | None = None) -> Mission:
+    """A :class:`Mission` from a :class:`~agent.core.scenario.Scenario` (its assignment unless overridden)."""
+    assignment = sc.assignment if assignment is None else assignment
+    if len(assignment) != sc.n_uavs:
+        raise ScenarioError(f"assignment: {len(assignment)} lists for {sc.n_uavs} UAVs")
+    uav_c = set(int(c) for c in sc.uav_customers.tolist())
+    seen: set[int] = set()
+    deliveries = []
+    for uav, custs in enumerate(assignment):
+        for order, c in enumerate(custs):
+            c = int(c)
+            if c not in uav_c:
+                raise ScenarioError(f"assignment: node {c} (UAV {uav}) is not a UAV-served customer of the scenario")
+            if c in seen:
+                raise ScenarioError(f"assignment: customer {c} is assigned twice")
+            seen.add(c)
+            deliveries.append((delivery_id_for(mission_id, c), uav, c, order))
+    ne = sc.ne_m
+    stops = tuple(TruckStop(node=int(n), ne_m=(float(ne[n][0]), float(ne[n][1])), arrive_s=float(a),
+                            depart_s=float(d))
+                  for n, a, d in zip(sc.truck_stops.tolist(), sc.truck_arrive_s.tolist(), sc.truck_depart_s.tolist()))
+    return Mission(mission_id=mission_id, scenario=scenario_ref, n_uavs=int(sc.n_uavs), depot_node=int(sc.depot),
+                   depot_ne_m=(float(ne[sc.depot][0]), float(ne[sc.depot][1])), stops=stops,
+                   return_s=float(sc.truck_return_s), deliveries=tuple(deliveries))
+
+
+def load_mission(cfg: FleetConfig, scenario_path: str | Path | None = None) -> Mission:
+    """The mission of ``cfg.mission`` or of a JSON scenario file.
+
+    The file: ``{"customers": 10, "uavs": 3, "seed": 0, "mission_id": "demo-1",
+    "assignment": [[12, 4], [7], [3, 9]]}`` -- ``mission_id`` and ``assignment`` optional. Agents
+    regenerate the same graph from (customers, uavs, seed), which the truck plan carries.
+    """
+    from agent.core.scenario import generate_scenario
+
+    m = cfg.mission
+    customers, uavs, seed, mission_id, assignment = m.customers, m.uavs, m.seed, m.mission_id, None
+    if scenario_path is not None:
+        path = Path(scenario_path)
+        try:
+            data = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"{path}: scenario file not found") from None
+        except (ValueError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"{path}: not valid JSON ({exc})") from None
+        if not isinstance(data, dict):
+            raise ConfigError(f"{path}: expected a JSON object with customers, uavs, seed")
+        allowed = {"customers", "uavs", "seed", "mission_id", "assignment"}
+        extra = sorted(set(data) - allowed)
+        if extra:
+            raise ConfigError(f"{path}: unknown key '{extra[0]}' (allowed: {sorted(allowed)})")
+        for key in ("customers", "uavs", "seed"):
+            v = data.get(key, getattr(m, key))
+            if isinstance(v, bool) or not isinstance(v, int) or v < (0 if key == "seed" else 1):
+                raise ConfigError(f"{path}: '{key}' must be an integer >= {0 if key == 'seed' else 1}, got {v!r}")
+        customers, uavs, seed = data.get("customers", customers), data.get("uavs", uavs), data.get("seed", seed)
+        mission_id = data.get("mission_id", mission_id)
+        if not isinstance(mission_id, str):
+            raise ConfigError(f"{path}: 'mission_id' must be a string")
+        if "assignment" in data:
+            a = data["assignment"]
+            if not (isinstance(a, list) and all(isinstance(x, list) and all(isinstance(c, int) and not isinstance(
+                    c, bool) for c in x) for x in a)):
+                raise ConfigError(f"{path}: 'assignment' must be a list (one per UAV) of lists of customer node ids")
+            assignment = tuple(tuple(x) for x in a)
+    mission_id = mission_id or f"s{seed}-c{customers}-u{uavs}"
+    sc = generate_scenario(customers, uavs, seed=seed)
+    try:
+        return mission_from_scenario(sc, mission_id, scenario_ref=ScenarioRef(customers, uavs, seed),
+                                     assignment=assignment)
+    except MessageError as exc:
+        raise ConfigError(f"mission: {exc}") from None
+
+
+def decode_uav(keys: FleetKeys, key: str, payload: bytes, cls):
+    """Decode a per-UAV message and check the key's ``<id>`` is the payload's ``uav_id``."""
+    uid = keys.uav_id_of(key)
+    msg = decode(payload, cls)
+    if msg.uav_id != uid:
+        raise MessageError(f"{key}: payload uav_id {msg.uav_id} is not the key's {uid}", RejectReason.KEY_MISMATCH)
+    return msg
+
+
+# --------------------------------------------------------------------------------------------
+# The coordinator
+# --------------------------------------------------------------------------------------------
+
+
+class Coordinator:
+    """Use as ``async with Coordinator(cfg, mission) as co: ...``; ``await co.run(stop)`` for a CLI."""
+
+    def __init__(self, cfg: FleetConfig, mission: Mission, *, ledger: Ledger | None = None,
+                 link: ZenohLink | None = None, wind_params: FleetWindParams | None = None,
+                 wall_clock: Callable[[], float] = time.time, mission_clock: Callable[[], float] | None = None):
+        self.cfg, self.mission = cfg, mission
+        self.keys = FleetKeys(cfg.fleet.name)
+        self._own_ledger = ledger is None
+        self.ledger = ledger
+        self.link = link or ZenohLink(SessionSpec.for_role(cfg.network, "coordinator"), name="coordinator",
+                                      lossless_warn=cfg.queues.lossless_warn)
+        self._wall = wall_clock
+        self._mission_clock = mission_clock
+        self.epoch = 0
+        self.start_wall_s = 0.0
+        self.status: dict[int, UavStatus] = {}
+        self.status_rx_wall: dict[int, float] = {}
+        self.plans: dict[int, UavPlan] = {}
+        self.wind: dict[int, tuple[WindEstimateMsg, float]] = {}   # latest estimate, rx wall time
+        self.wind_map = FleetWindMap(wind_params)
+        self.alive: set[int] = set()
+        self.seen: set[int] = set()
+        self.status_latency_s: collections.deque = collections.deque(maxlen=500_000)
+        self.counters: collections.Counter = collections.Counter()
+        self.lost_log: list[tuple[int, list[str]]] = []
+        self._tasks: list[asyncio.Task] = []
+        self._resync_now = asyncio.Event()
+        self._assign_dirty = False
+        self._seq = collections.Counter()
+        self._revision = 0
+        self.last_fleet_wind: FleetWind | None = None
+
+    # ------------------------------------------------------------------ lifecycle
+    async def start(self) -> "Coordinator":
+        if self.ledger is None:
+            self.ledger = Ledger(self.cfg.ledger.path, wall_clock=self._wall)
+        led = self.ledger
+        self.epoch = led.bump_epoch()
+        led.assign(self.mission.mission_id, self.mission.deliveries)
+        self.start_wall_s = led.mission_start_wall(self.mission.mission_id, self._wall())
+        await self.link.open()
+        k, q, ln = self.keys, self.cfg.queues.telemetry_size, self.link
+        inbox_status = ln.subscribe(k.uav_any("status"), lambda key, p: decode_uav(k, key, p, UavStatus),
+                                    topic="status", policy=Policy.LATEST, maxsize=q)
+        inbox_wind = ln.subscribe(k.uav_any("wind"), lambda key, p: decode_uav(k, key, p, WindEstimateMsg),
+                                  topic="wind", policy=Policy.LATEST, maxsize=q)
+        inbox_plan = ln.subscribe(k.uav_any("plan"), lambda key, p: decode_uav(k, key, p, UavPlan),
+                                  topic="plan", policy=Policy.LATEST, maxsize=q)
+        inbox_events = ln.subscribe(k.uav_any("delivery"), lambda key, p: decode_uav(k, key, p, DeliveryEvent),
+                                    topic="delivery", policy=Policy.LOSSLESS)
+        inbox_alive = ln.subscribe_liveliness(k.alive_uav_any, topic="alive_uav", history=True)
+        inbox_ledger = ln.declare_queryable(k.ledger, topic="ledger_query")
+        ln.declare_token(k.alive_coordinator)  # after the subscriptions: a resyncing agent finds us listening
+        for name, coro in (("status", self._consume(inbox_status, self._on_status)),
+                           ("wind", self._consume(inbox_wind, self._on_wind)),
+                           ("plan", self._consume(inbox_plan, self._on_plan)),
+                           ("delivery", self._consume(inbox_events, self._on_event)),
+                           ("alive", self._consume(inbox_alive, self._on_presence)),
+                           ("ledger", self._consume(inbox_ledger, self._on_ledger_query)),
+                           ("publish", self._publish_loop()),
+                           ("grace", self._grace_check())):
+            self._tasks.append(asyncio.create_task(coro, name=f"coordinator-{name}"))
+        log.info("coordinator up: fleet %s, mission %s, epoch %d, %d deliveries", self.keys.fleet,
+                 self.mission.mission_id, self.epoch, len(self.mission.deliveries))
+        return self
+
+    async def stop(self) -> None:
+        await cancel_and_wait(self._tasks)
+        await self.link.close()
+        if self._own_ledger and self.ledger is not None:
+            self.ledger.close()
+
+    async def __aenter__(self) -> "Coordinator":
+        try:
+            return await self.start()
+        except BaseException:
+            await self.stop()
+            raise
+
+    async def __aexit__(self, *exc) -> None:
+        await self.stop()
+
+    async def run(self, stop: asyncio.Event, duration_s: float | None = None) -> None:
+        """Serve until ``stop`` is set (or ``duration_s`` wall seconds passed)."""
+        async with self:
+            try:
+                await asyncio.wait_for(stop.wait(), duration_s)
+            except asyncio.TimeoutError:
+                pass
+
+    # ------------------------------------------------------------------ clocks and messages
+    def mission_time_s(self) -> float:
+        if self._mission_clock is not None:
+            return float(self._mission_clock())
+        return (self._wall() - self.start_wall_s) * self.cfg.mission.time_scale
+
+    def _next(self, what: str) -> int:
+        self._seq[what] += 1
+        return self._seq[what]
+
+    def truck_plan_msg(self) -> TruckPlan:
+        m = self.mission
+        return TruckPlan(mission_id=m.mission_id, epoch=self.epoch, revision=0, depot_node=m.depot_node,
+                         depot_ne_m=m.depot_ne_m, stops=m.stops, return_s=m.return_s, scenario=m.scenario,
+                         sent_wall_s=self._wall())
+
+    def truck_state_msg(self) -> TruckState:
+        t = self.mission_time_s()
+        ne, status, nxt = truck_state_at(self.truck_plan_msg(), t)
+        return TruckState(mission_id=self.mission.mission_id, epoch=self.epoch, seq=self._next("truck_state"),
+                          t_s=t, ne_m=ne, status=status, next_stop=nxt, sent_wall_s=self._wall())
+
+    def _deliveries(self, *, assigned_only: bool = True) -> tuple[AssignedDelivery, ...]:
+        """Ledger rows of the mission (with ``assigned_only`` False, also events for unassigned deliveries)."""
+        out = []
+        for r in self.ledger.rows(self.mission.mission_id):
+            if r.uav_id >= self.mission.n_uavs or (assigned_only and not r.assigned):
+                continue
+            out.append(AssignedDelivery(delivery_id=r.delivery_id, uav_id=r.uav_id, customer_node=r.customer_node,
+                                        order=r.order, state=r.state, last_event_seq=r.last_event_seq,
+                                        reason=r.reason[:200]))
+        return tuple(out)
+
+    def assignments_msg(self) -> Assignments:
+        self._revision += 1
+        return Assignments(mission_id=self.mission.mission_id, epoch=self.epoch, revision=self._revision,
+                           n_uavs=self.mission.n_uavs, deliveries=self._deliveries(), sent_wall_s=self._wall())
+
+    def fleet_wind_msg(self) -> FleetWind | None:
+        """The map's fresh observations and its fused wind at the truck (None before any estimate)."""
+        t = self.mission_time_s()
+        max_age = self.wind_map.params.max_age_s
+        obs = []
+        for o in self.wind_map.observations():
+            age = max(0.0, t - o.t_s)
+            if age <= max_age and o.source.startswith("uav"):
+                obs.append(WindObservationMsg(uav_id=int(o.source[3:]), ne_m=(o.north_m, o.east_m),
+                                           wind_ne_m_s=(o.wind_n_m_s, o.wind_e_m_s),
+                                           sigma_m_s=min(math.sqrt(o.var_m2_s2), 100.0), tau_s=o.tau_s,
+                                           age_s=age, t_s=o.t_s))
+        if not obs:
+            return None
+        ne, _, _ = truck_state_at(self.truck_plan_msg(), t)
+        mean, var, _ = self.wind_map.at_points([ne], t)
+        return FleetWind(mission_id=self.mission.mission_id, epoch=self.epoch, seq=self._next("fleet_wind"),
+                         fused_wind_ne_m_s=(float(mean[0, 0]), float(mean[0, 1])),
+                         fused_sigma_m_s=min(math.sqrt(float(var[0])), 100.0), observations=tuple(obs),
+                         sent_wall_s=self._wall())
+
+    def _put(self, key: str, msg, topic: str, lossless: bool) -> bool:
+        return self.link.put(key, encode(msg), topic=topic, lossless=lossless)
+
+    def publish_plan_and_assignments(self) -> None:
+        self._put(self.keys.truck_plan, self.truck_plan_msg(), "truck_plan", True)
+        self._put(self.keys.assignments, self.assignments_msg(), "assignments", True)
+        self._assign_dirty = False
+
+    # ------------------------------------------------------------------ tasks
+    async def _consume(self, inbox, handler) -> None:
+        await consume(inbox, handler, self.counters, "coordinator")
+
+    async def _publish_loop(self) -> None:
+        r = self.cfg.rates
+        loop = asyncio.get_running_loop()
+        now = loop.time()
+        due = {"state": now, "resync": now, "wind": now + r.fleet_wind_period_s}
+        tick = min(0.05, r.truck_state_period_s)
+        while True:
+            now = loop.time()
+            if self._resync_now.is_set() or now >= due["resync"]:
+                self._resync_now.clear()
+                self.publish_plan_and_assignments()
+                due["resync"] = now + r.resync_period_s
+            elif self._assign_dirty:
+                self._put(self.keys.assignments, self.assignments_msg(), "assignments", True)
+                self._assign_dirty = False
+            if now >= due["state"]:
+                self._put(self.keys.truck_state, self.truck_state_msg(), "truck_state", False)
+                due["state"] = now + r.truck_state_period_s
+            if now >= due["wind"]:
+                fw = self.fleet_wind_msg()
+                if fw is not None:
+                    self.last_fleet_wind = fw
+                    self._put(self.keys.fleet_wind, fw, "fleet_wind", False)
+                due["wind"] = now + r.fleet_wind_period_s
+            try:
+                await asyncio.wait_for(self._resync_now.wait(), tick)
+            except asyncio.TimeoutError:
+                pass
+
+    async def _grace_check(self) -> None:
+        """After a (re)start: UAVs with in-flight rows whose token did not come back are lost."""
+        await asyncio.sleep(self.cfg.rates.lost_grace_s)
+        for uav in sorted(self.ledger.in_flight_uavs() - self.alive):
+            self._mark_lost(uav, "uav_lost")
+
+    # ------------------------------------------------------------------ handlers (loop thread)
+    def _known(self, uav_id: int) -> bool:
+        if uav_id >= self.mission.n_uavs:
+            self.counters["unknown_uav"] += 1
+            return False
+        return True
+
+    def _on_status(self, m: UavStatus) -> None:
+        now = self._wall()
+        self.status_latency_s.append(now - m.sent_wall_s)
+        if not self._known(m.uav_id):
+            return
+        prev = self.status.get(m.uav_id)
+        if prev is not None and m.seq <= prev.seq and m.sent_wall_s <= prev.sent_wall_s:
+            self.counters["status_out_of_order"] += 1
+            return
+        self.status[m.uav_id] = m
+        self.status_rx_wall[m.uav_id] = now
+        self.seen.add(m.uav_id)
+
+    def _on_wind(self, m: WindEstimateMsg) -> None:
+        if not self._known(m.uav_id):
+            return
+        self.wind[m.uav_id] = (m, self._wall())
+        if not m.converged and not self.wind_map.params.use_unconverged:
+            self.counters["wind_unconverged"] += 1
+            return
+        sigma = max(m.sigma_m_s, self.cfg.wind.min_sigma_m_s)
+        ok = self.wind_map.add(MapObservation(f"uav{m.uav_id}", self.mission_time_s(), m.ne_m[0], m.ne_m[1],
+                                              m.wind_ne_m_s[0], m.wind_ne_m_s[1], sigma * sigma, m.tau_s))
+        if not ok:
+            self.counters["wind_rejected_by_map"] += 1
+
+    def _on_plan(self, m: UavPlan) -> None:
+        if self._known(m.uav_id):
+            self.plans[m.uav_id] = m
+
+    def _on_event(self, ev: DeliveryEvent) -> None:
+        res = self.ledger.apply_event(ev)
+        self.counters["events"] += 1
+        self.counters["events_duplicate" if res.duplicate else ("events_applied" if res.applied else
+                                                                "events_noop")] += 1
+        ack = DeliveryAck(delivery_id=ev.delivery_id, uav_id=ev.uav_id, event_seq=ev.event_seq, applied=res.applied,
+                          state=res.state, last_event_seq=res.last_event_seq, epoch=self.epoch,
+                          sent_wall_s=self._wall())
+        self._put(self.keys.uav(ev.uav_id, "ack"), ack, "ack", True)
+        if res.applied:
+            self._assign_dirty = True
+            log.info("ledger: %s uav %d -> %s (seq %d)", ev.delivery_id, ev.uav_id, res.state, ev.event_seq)
+
+    def _on_presence(self, p: Presence) -> None:
+        try:
+            uav = self.keys.uav_id_of(p.key)
+        except MessageError:
+            self.counters["bad_liveliness_key"] += 1
+            return
+        if p.alive:
+            self.alive.add(uav)
+            self.seen.add(uav)
+            self.counters["uav_appeared"] += 1
+            self._resync_now.set()  # late joiner / restarted peer: plan + assignments at once
+        else:
+            self.alive.discard(uav)
+            self.counters["uav_disappeared"] += 1
+            self._mark_lost(uav, "uav_lost")
+
+    def _mark_lost(self, uav: int, reason: str) -> None:
+        marked = self.ledger.mark_uav_lost(uav, reason=reason, t_s=self.mission_time_s())
+        if marked:
+            self.lost_log.append((uav, marked))
+            self._assign_dirty = True
+            log.info("uav %d lost: %d in-flight deliveries marked aborted (%s)", uav, len(marked), reason)
+
+    def _on_ledger_query(self, query) -> None:
+        snap = LedgerSnapshot(mission_id=self.mission.mission_id, epoch=self.epoch,
+                              deliveries=self._deliveries(assigned_only=False),
+                              sent_wall_s=self._wall())
+        self.link.reply(query, self.keys.ledger, encode(snap))
+
+    # ------------------------------------------------------------------ views
+    def table(self) -> list[dict]:
+        """One row per UAV for a live status table: phase, energy, margin, next node, delivery, alive."""
+        now = self._wall()
+        rows = []
+        for uav in range(self.mission.n_uavs):
+            s = self.status.get(uav)
+            rows.append({"uav": uav, "alive": uav in self.alive, "phase": s.phase if s else "-",
+                         "energy_wh": s.energy_rem_wh if s else math.nan, "margin_wh": s.margin_wh if s else math.nan,
+                         "next_node": s.next_node if s else None, "delivery": s.delivery_id if s else None,
+                         "age_s": now - self.status_rx_wall[uav] if uav in self.status_rx_wall else math.nan})
+        return rows
+
+    def summary(self) -> dict:
+        return {"mission_id": self.mission.mission_id, "epoch": self.epoch, "alive": sorted(self.alive),
+                "ledger": self.ledger.counts(self.mission.mission_id) if self.ledger else {},
+                "counters": dict(self.counters), "link": self.link.stats.as_dict()}

@@ -1,0 +1,103 @@
+"""``configs/agent.toml``: the companion agent's link, timing, mission and wind-map settings."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+from agent.adapters.toml_config import REPO_ROOT, check, check_finite_range, load_sections
+
+DEFAULT_AGENT_CONFIG = REPO_ROOT / "configs" / "agent.toml"
+
+
+@dataclasses.dataclass(frozen=True)
+class LinkParams:
+    vehicle_sysid: int = 1              # the autopilot's system id; frames from any other system are rejected
+    vehicle_compid: int = 1
+    heartbeat_period_s: float = 1.0     # our HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER, component 191)
+    heartbeat_timeout_s: float = 5.0    # vehicle lost after ~5 missed heartbeats (wall time)
+    command_timeout_s: float = 0.5      # COMMAND_ACK timeout (MAVSDK's value), then resend with confirmation+1
+    command_retries: int = 3
+    mission_timeout_s: float = 1.5      # mission protocol: whole-transfer step timeout ...
+    mission_retries: int = 5            # ... and retries
+    signing_key_file: str = ""          # 32-byte MAVLink 2 signing key (hex or raw); "" = no signing
+    require_signing: bool = False       # reject unsigned frames from the vehicle
+
+    def __post_init__(self) -> None:
+        check(1 <= self.vehicle_sysid <= 255, "vehicle_sysid", f"{self.vehicle_sysid} must be 1..255")
+        check(0 <= self.vehicle_compid <= 255, "vehicle_compid", f"{self.vehicle_compid} must be 0..255")
+        check_finite_range("heartbeat_period_s", self.heartbeat_period_s, 0.05, 10.0)
+        check_finite_range("heartbeat_timeout_s", self.heartbeat_timeout_s, 0.5, 120.0)
+        check_finite_range("command_timeout_s", self.command_timeout_s, 0.01, 30.0)
+        check(0 <= self.command_retries <= 20, "command_retries", f"{self.command_retries} must be 0..20")
+        check_finite_range("mission_timeout_s", self.mission_timeout_s, 0.05, 60.0)
+        check(0 <= self.mission_retries <= 20, "mission_retries", f"{self.mission_retries} must be 0..20")
+
+
+@dataclasses.dataclass(frozen=True)
+class FlightParams:
+    cruise_alt_m: float = 30.0          # relative altitude of every leg
+    acceptance_radius_m: float = 12.0   # a waypoint is reached within this horizontal distance
+    decision_period_s: float = 2.0      # re-check the margin along an edge at this vehicle-time period
+    land_alt_m: float = 0.5             # below this relative altitude after NAV_LAND: landed
+    sortie_timeout_s: float = 7200.0    # vehicle-time limit of one sortie (then RTL)
+    swap_time_s: float = 0.0            # wait on the truck between sorties (vehicle time)
+    converge_timeout_s: float = 120.0   # before launch, wait at most this long (vehicle time) for the wind estimate
+    # wall-time limits of the waits on the autopilot, counted only while the link is up (a link loss
+    # holds the wait, it does not use it up); past them the agent ends the sortie and reports it
+    takeoff_timeout_s: float = 120.0
+    land_timeout_s: float = 600.0
+    rtl_timeout_s: float = 3600.0
+
+    def __post_init__(self) -> None:
+        check_finite_range("cruise_alt_m", self.cruise_alt_m, 2.0, 500.0)
+        check_finite_range("acceptance_radius_m", self.acceptance_radius_m, 0.5, 200.0)
+        check_finite_range("decision_period_s", self.decision_period_s, 0.05, 600.0)
+        check_finite_range("land_alt_m", self.land_alt_m, 0.0, 10.0)
+        check_finite_range("sortie_timeout_s", self.sortie_timeout_s, 10.0, 1e6)
+        check_finite_range("swap_time_s", self.swap_time_s, 0.0, 1e5)
+        check_finite_range("converge_timeout_s", self.converge_timeout_s, 0.0, 1e5)
+        for name in ("takeoff_timeout_s", "land_timeout_s", "rtl_timeout_s"):
+            check_finite_range(name, getattr(self, name), 0.1, 1e5)
+
+
+@dataclasses.dataclass(frozen=True)
+class ScenarioParams:
+    customers: int = 10
+    uavs: int = 2
+    seed: int = 0
+    uav_index: int = 0                  # which UAV of the scenario's assignment this agent flies
+    max_sorties: int = 0                # 0 = all assigned customers
+
+    def __post_init__(self) -> None:
+        check(self.customers >= 1, "customers", f"{self.customers} must be >= 1")
+        check(self.uavs >= 1, "uavs", f"{self.uavs} must be >= 1")
+        check(0 <= self.uav_index < self.uavs, "uav_index", f"{self.uav_index} must be in 0..uavs-1")
+        check(self.max_sorties >= 0, "max_sorties", f"{self.max_sorties} must be >= 0")
+
+
+@dataclasses.dataclass(frozen=True)
+class WindMapParams:
+    eps_per_km_m_s: float = 0.6         # eps_W growth per km of edge distance from the UAV
+    tau_per_km_s: float = 30.0          # staleness growth per km
+    unconverged_eps_m_s: float = 6.0    # eps_W used while the estimator has not converged
+
+    def __post_init__(self) -> None:
+        check_finite_range("eps_per_km_m_s", self.eps_per_km_m_s, 0.0, 50.0)
+        check_finite_range("tau_per_km_s", self.tau_per_km_s, 0.0, 3600.0)
+        check_finite_range("unconverged_eps_m_s", self.unconverged_eps_m_s, 0.0, 50.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class AgentConfig:
+    link: LinkParams = dataclasses.field(default_factory=LinkParams)
+    flight: FlightParams = dataclasses.field(default_factory=FlightParams)
+    scenario: ScenarioParams = dataclasses.field(default_factory=ScenarioParams)
+    wind_map: WindMapParams = dataclasses.field(default_factory=WindMapParams)
+    flight_log: str = "out/agent/flight.jsonl"
+
+
+def load_agent_config(path: str | Path | None = None) -> AgentConfig:
+    secs = load_sections(path or DEFAULT_AGENT_CONFIG, {"link": LinkParams, "flight": FlightParams,
+                                                        "scenario": ScenarioParams, "wind_map": WindMapParams})
+    return AgentConfig(**secs)

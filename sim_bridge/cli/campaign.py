@@ -1,0 +1,83 @@
+"""``ewr campaign``: reproduce the paper's experiments (EWR against six baselines) in fast simulated time.
+
+    ewr campaign --config configs/paper.toml --out DIR [--trials N] [--jobs J] [--resume]
+                 [--only main,lambda,scalability,acceptance] [--no-figures] [--quiet]
+
+Writes to DIR: ``trials.jsonl`` (the journal, one finished trial per line, flushed as it completes),
+``trials.csv`` (every trial, sorted), ``summary.json`` (per method and budget: R_succ, R_fail, safe-abort
+rate, M_min mean/std, planning ms, trials; lambda sensitivity; scalability; the real-log table; the
+targets with their p-values), ``tables.md`` (Markdown tables beside the paper's numbers) and PNG figures.
+Ctrl-C keeps every finished trial: rerun with ``--resume`` to continue. Results do not depend on
+``--jobs`` (each trial is a pure function of its seed); only the timing columns vary.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+from sim_bridge.experiments.campaign import DEFAULT_CONFIG, EXPERIMENTS, load_campaign_config, run_campaign, with_trials
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ap = argparse.ArgumentParser(prog="ewr campaign", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="campaign config (default configs/paper.toml)")
+    ap.add_argument("--out", type=Path, required=True, help="output directory")
+    ap.add_argument("--trials", type=int, default=None,
+                    help="main-comparison trials (caps the lambda, scalability and acceptance trial counts too)")
+    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: all cores)")
+    ap.add_argument("--resume", action="store_true", help="continue the campaign in --out, skipping finished trials")
+    ap.add_argument("--only", default=",".join(EXPERIMENTS),
+                    help="comma list of experiments to run: " + ", ".join(EXPERIMENTS))
+    ap.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    args = ap.parse_args(argv)
+    if args.jobs < 1:
+        print("ewr campaign: --jobs must be >= 1", file=sys.stderr)
+        return 2
+    only = [e.strip() for e in args.only.split(",") if e.strip()]
+    bad = [e for e in only if e not in EXPERIMENTS]
+    if bad:
+        print(f"ewr campaign: unknown experiment(s) {bad}; expected some of {list(EXPERIMENTS)}", file=sys.stderr)
+        return 2
+    cfg = load_campaign_config(args.config)
+    if args.trials is not None:
+        cfg = with_trials(cfg, args.trials)
+    t0 = time.perf_counter()
+    try:
+        s = run_campaign(cfg, args.out, jobs=args.jobs, resume=args.resume, experiments=only,
+                         progress=not args.quiet, figures=not args.no_figures, argv=argv)
+    except KeyboardInterrupt:
+        return 130
+    run = s["run"]
+    print(f"campaign: {run['trials_total']} trials ({run['trials_run_now']} run now, {run['trials_resumed']} resumed) "
+          f"in {time.perf_counter() - t0:.1f} s, {run['trials_per_s']} trials/s with --jobs {args.jobs}")
+    for bk, ms in s["main"].items():
+        print(f"\nmain comparison {bk}:")
+        print(f"  {'method':<16} {'R_succ %':>9} {'R_fail %':>9} {'abort %':>8} {'M_min Wh':>16} "
+              f"{'plan ms':>8} {'n':>4}")
+        for m, a in ms.items():
+            mm = "-" if a["M_min_mean"] is None else f"{a['M_min_mean']:7.2f} ± {a['M_min_std']:6.2f}"
+            pm = "-" if a["planning_ms_mean"] is None else f"{a['planning_ms_mean']:8.2f}"
+            print(f"  {m:<16} {a['R_succ']:9.1f} {a['R_fail']:9.1f} {a['safe_abort']:8.1f} {mm:>16} {pm:>8} "
+                  f"{a['trials']:>4}")
+    t = s.get("targets") or {}
+    if t.get("budgets"):
+        print(f"\ntargets ({t['method']}, alpha {t['alpha']:g}): {'ALL PASS' if t['all_pass'] else 'NOT MET'}")
+        for bk, res in t["budgets"].items():
+            ps = res["pass"]
+            worst_f = max((v["p"] for v in res["R_fail"].values()), default=float("nan"))
+            worst_m = max((v["p"] for v in res["M_min"].values()), default=float("nan"))
+            print(f"  {bk}: lowest R_fail {'pass' if ps['lowest_R_fail'] else 'FAIL'} (max McNemar p {worst_f:.2g}), "
+                  f"highest M_min {'pass' if ps['highest_M_min'] else 'FAIL'} (max Wilcoxon p {worst_m:.2g}), "
+                  f"R_succ within {res['R_succ']['tolerance_pts']:g} pts "
+                  f"{'pass' if ps['R_succ_within_tolerance'] else 'FAIL'}"
+                  f" (EWR {res['R_succ']['ewr']:.1f} vs best {res['R_succ']['best_other']} "
+                  f"{res['R_succ']['best_other_value']:.1f})")
+    print(f"\nwrote {args.out}/trials.csv, summary.json, tables.md" +
+          (", " + ", ".join(s.get("figures", [])) if s.get("figures") else ""))
+    return 0

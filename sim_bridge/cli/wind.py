@@ -1,0 +1,143 @@
+"""``ewr wind inspect PATH [--json] [--lenient] [--max-gap-s S]``: what a wind log holds, before it is replayed.
+
+Prints the detected format, station, valid / skipped rows, time span, speed range, gusts, calm and
+variable counts and the largest direction change between consecutive non-calm, non-variable reports.
+A :class:`WindLogError` propagates; the ``ewr`` dispatcher prints it and exits 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+import numpy as np
+
+from sim_bridge.wind.logs import DEFAULT_MAX_GAP_S, FORMATS, format_time, read_wind_log_report
+from sim_bridge.wind.series import KNOT_M_S, WindSeries
+
+_MAX_LISTED = 20
+
+
+def _positive_seconds(s: str) -> float:
+    try:
+        v = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{s!r} is not a number of seconds") from None
+    if not v > 0:  # also rejects NaN; 'inf' disables the gap check
+        raise argparse.ArgumentTypeError(f"{s!r} must be > 0 seconds ('inf' disables the gap check)")
+    return v
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="ewr wind", description="wind-log tools")
+    sub = p.add_subparsers(dest="cmd", required=True, metavar="{inspect}")
+    ins = sub.add_parser("inspect", help="summarise a wind log (format, rows, span, speeds, direction changes)",
+                         description=__doc__.split("\n\n")[1] if __doc__ else None)
+    ins.add_argument("path", metavar="PATH", help="IEM ASOS CSV / asos.py tab / high-frequency METAR / plain CSV")
+    ins.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    ins.add_argument("--lenient", action="store_true", help="skip malformed rows and sort out-of-order ones, "
+                     "reporting them (default: the first one is an error)")
+    ins.add_argument("--max-gap-s", type=_positive_seconds, default=DEFAULT_MAX_GAP_S, metavar="S",
+                     help=f"largest accepted gap between reports, seconds (default {DEFAULT_MAX_GAP_S:g}; inf = any)")
+    return p
+
+
+def _f(x: float, nd: int = 3) -> float | None:
+    return None if not math.isfinite(float(x)) else round(float(x), nd)
+
+
+def largest_direction_change(series: WindSeries) -> tuple[float, float, float, float] | None:
+    """(change deg, time s, from deg, to deg) between consecutive non-calm, non-variable reports, or None."""
+    keep = (~series.variable) & (series.speed_m_s > 0)
+    d, t = series.dir_from_deg[keep], series.t_s[keep]
+    if len(d) < 2:
+        return None
+    diff = np.abs(np.diff(d)) % 360.0
+    diff = np.minimum(diff, 360.0 - diff)
+    j = int(np.argmax(diff))
+    return float(diff[j]), float(t[j + 1]), float(d[j]), float(d[j + 1])
+
+
+def summarize(series: WindSeries, report) -> dict:
+    """The inspect summary as a JSON-ready dict."""
+    calm = int(np.sum((series.speed_m_s == 0) & ~series.variable))
+    gusts = series.gust_m_s[np.isfinite(series.gust_m_s)]
+    dchg = largest_direction_change(series)
+    gaps = np.diff(series.t_s)
+    return {
+        "source": report.source,
+        "format": report.format,
+        "format_description": FORMATS[report.format],
+        "station": series.station,
+        "height_m": series.height_m,
+        "rows_in_file": report.data_rows,
+        "rows_valid": len(series),
+        "rows_missing": report.missing,
+        "rows_malformed_skipped": report.malformed,
+        "duplicates_collapsed": report.duplicates_collapsed,
+        "duplicates_conflicting": report.duplicates_conflicting,
+        "rows_reordered": report.reordered,
+        "start_utc": format_time(series.t_s[0]),
+        "end_utc": format_time(series.t_s[-1]),
+        "start_s": float(series.t_s[0]),
+        "end_s": float(series.t_s[-1]),
+        "duration_h": _f((series.t_s[-1] - series.t_s[0]) / 3600.0),
+        "largest_gap_h": _f(gaps.max() / 3600.0) if len(gaps) else None,
+        "speed_min_m_s": _f(series.speed_m_s.min()),
+        "speed_mean_m_s": _f(series.speed_m_s.mean()),
+        "speed_max_m_s": _f(series.speed_m_s.max()),
+        "gust_max_m_s": _f(gusts.max()) if len(gusts) else None,
+        "calm_count": calm,
+        "variable_count": int(series.variable.sum()),
+        "max_dir_change_deg": _f(dchg[0], 1) if dchg else None,
+        "max_dir_change_utc": format_time(dchg[1]) if dchg else None,
+        "max_dir_change_from_to_deg": [_f(dchg[2], 1), _f(dchg[3], 1)] if dchg else None,
+        "lenient": report.lenient,
+        "skipped": [{"line": s.line, "kind": s.kind, "reason": s.reason} for s in report.skipped],
+    }
+
+
+def _text(s: dict) -> str:
+    def kt(x: float | None) -> str:
+        return "none" if x is None else f"{x:.2f} m/s ({x / KNOT_M_S:.1f} kt)"
+
+    out = [
+        f"file        {s['source']}",
+        f"format      {s['format']}: {s['format_description']}",
+        f"station     {s['station']} (anemometer {s['height_m']:g} m)",
+        f"rows        {s['rows_valid']} valid of {s['rows_in_file']} data rows; {s['rows_missing']} missing (M), "
+        f"{s['rows_malformed_skipped']} malformed skipped, {s['duplicates_collapsed']} identical duplicates "
+        f"collapsed, {s['duplicates_conflicting']} conflicting duplicates (later kept), "
+        f"{s['rows_reordered']} reordered",
+        f"span        {s['start_utc']} .. {s['end_utc']} UTC ({s['duration_h']:.1f} h; "
+        f"largest gap {s['largest_gap_h'] if s['largest_gap_h'] is not None else 0:.1f} h)",
+        f"speed       min {kt(s['speed_min_m_s'])}, mean {kt(s['speed_mean_m_s'])}, max {kt(s['speed_max_m_s'])}",
+        f"max gust    {kt(s['gust_max_m_s'])}",
+        f"calm        {s['calm_count']}",
+        f"variable    {s['variable_count']}",
+    ]
+    if s["max_dir_change_deg"] is None:
+        out.append("max dir change  none (fewer than 2 non-calm, non-variable reports)")
+    else:
+        a, b = s["max_dir_change_from_to_deg"]
+        out.append(f"max dir change  {s['max_dir_change_deg']:.0f} deg at {s['max_dir_change_utc']} UTC "
+                   f"({a:.0f} -> {b:.0f} deg from)")
+    if s["skipped"]:
+        out.append(f"skipped rows ({len(s['skipped'])}):")
+        out += [f"  line {r['line']}: {r['kind']}: {r['reason']}" for r in s["skipped"][:_MAX_LISTED]]
+        if len(s["skipped"]) > _MAX_LISTED:
+            out.append(f"  ... {len(s['skipped']) - _MAX_LISTED} more (see --json)")
+    return "\n".join(out)
+
+
+def main(argv: list[str]) -> int:
+    try:
+        args = _parser().parse_args(argv)
+    except SystemExit as exc:  # argparse: usage error (2) or --help (0); return it instead of exiting
+        return int(exc.code) if isinstance(exc.code, int) else (0 if exc.code is None else 2)
+    max_gap = None if math.isinf(args.max_gap_s) else args.max_gap_s
+    series, report = read_wind_log_report(args.path, lenient=args.lenient, max_gap_s=max_gap)
+    summary = summarize(series, report)
+    print(json.dumps(summary, allow_nan=False) if args.json else _text(summary))
+    return 0

@@ -1,0 +1,299 @@
+"""``ewr demo``: the whole system on one machine: a coordinator, N simulated vehicles, N agents.
+
+- the truck-side :class:`~agent.fleet.coordinator.Coordinator` (Zenoh peer on ``tcp/127.0.0.1:<free port>``,
+  multicast scouting off, a fresh SQLite ledger in the report folder) assigns the scenario's customers;
+- N ``sim_bridge`` vehicles (real subprocesses, MAVLink 2 over loopback UDP, accelerated time) fly the
+  vehicle truth under the replayed real wind log;
+- N companion :class:`~agent.runtime.agent.Agent` s (in this process's event loop) fly them with EWR, each with a
+  :class:`~agent.fleet.client.FleetClient` that brings the truck plan, assignment and fleet wind map in
+  and takes status, estimates, plans and delivery events out.
+
+A live status table (UAV, phase, energy, margin, next waypoint) is printed while it runs. The report
+folder gets ``map.png`` (wind field, truck route, UAV tracks and return links), ``margins.png``
+(energy margin over time per UAV), ``summary.md`` / ``summary.json``, ``ledger.csv`` and one JSONL
+flight log per UAV (``ewr replay`` reproduces them).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import re
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from agent.runtime.config import AgentConfig, LinkParams, ScenarioParams
+from agent.adapters.toml_config import REPO_ROOT, load_model_params
+from agent.core.scenario import generate_scenario
+
+DEFAULT_LOG = REPO_ROOT / "data" / "wind" / "iem_asos_CLE_2010-10-23_28_storm.csv"
+
+
+def _per_sortie(records, keep):
+    """The kept records of a flight log, split at every ``sortie_start`` (empty sorties dropped)."""
+    segs, cur = [], []
+    for r in records:
+        if r.get("event") == "sortie_start":
+            if cur:
+                segs.append(cur)
+            cur = []
+        elif keep(r):
+            cur.append(r)
+    if cur:
+        segs.append(cur)
+    return segs
+
+
+def _free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _start_sim(sysid: int, speedup: float, wind_log: Path, seed: int, duration_s: float):
+    p = subprocess.Popen([sys.executable, "-m", "sim_bridge", "--listen", "udp:127.0.0.1:0", "--speedup", str(speedup),
+                          "--sysid", str(sysid), "--wind-log", str(wind_log), "--seed", str(seed),
+                          "--duration-s", str(duration_s)],
+                         cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    line = p.stdout.readline()
+    m = re.search(r"udp:127\.0\.0\.1:(\d+)", line)
+    if not m:
+        p.kill()
+        p.wait()
+        p.stdout.close()
+        raise RuntimeError(f"sim_bridge {sysid} did not start: {line.strip()!r}")
+    return p, int(m.group(1))
+
+
+def _stop(p) -> str:
+    p.terminate()
+    try:
+        out, _ = p.communicate(timeout=10)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        out, _ = p.communicate(timeout=10)
+    return out or ""
+
+
+async def run_demo(*, n_uavs: int = 3, customers: int = 10, seed: int = 0, speedup: float = 40.0,
+                   wind_log: Path = DEFAULT_LOG, out: Path = Path("out/demo"), sorties: int = 0,
+                   live: bool = True, deadline_s: float = 170.0, restart_coordinator_at_s: float | None = None,
+                   coordinator_down_s: float = 2.0) -> dict:
+    """Run the whole fleet; returns the summary. ``restart_coordinator_at_s`` (wall seconds after start)
+    stops the coordinator mid-mission and starts a new one on the same ledger ``coordinator_down_s`` later
+    (the truck computer rebooting): agents keep flying on their last truck plan, and the delivery events
+    they could not deliver meanwhile reach the new one."""
+    from agent.fleet.coordinator import Coordinator, mission_from_scenario
+    from agent.cli.coordinator import format_table
+    from agent.fleet.client import FleetClient
+    from agent.fleet.config import loopback_config
+    from agent.runtime.agent import Agent
+
+    out.mkdir(parents=True, exist_ok=True)
+    for old in list(out.glob("ledger.sqlite*")) + list(out.glob("flight_uav*.jsonl")):
+        old.unlink()
+    sc = generate_scenario(customers, n_uavs, seed=seed)
+    params = load_model_params()
+    fcfg = loopback_config(_free_tcp_port(), ledger_path=out / "ledger.sqlite")
+    mission = mission_from_scenario(sc, f"demo-s{seed}")
+    sims = [_start_sim(k + 1, speedup, wind_log, seed, 6 * 3600.0) for k in range(n_uavs)]
+    t0 = time.monotonic()
+    results: list = []
+    try:
+        holder = {"co": await Coordinator(fcfg, mission).start(), "up": True}
+        restarts: list[float] = []
+        try:
+            clients = [await FleetClient(fcfg, k).start() for k in range(n_uavs)]
+            agents = [Agent(AgentConfig(link=LinkParams(vehicle_sysid=k + 1),
+                                        scenario=ScenarioParams(customers=customers, uavs=n_uavs, seed=seed,
+                                                                uav_index=k, max_sorties=sorties),
+                                        flight_log=str(out / f"flight_uav{k}.jsonl")),
+                            params, f"udpout:127.0.0.1:{port}", fleet=clients[k], scenario=sc)
+                      for k, (_, port) in enumerate(sims)]
+            tasks = [asyncio.create_task(a.run(connect_timeout_s=30.0)) for a in agents]
+
+            async def show():
+                while True:
+                    await asyncio.sleep(2.0)
+                    if live:
+                        print(f"\n[t+{time.monotonic() - t0:5.1f} s wall]\n{format_table(holder['co'].table())}",
+                              flush=True)
+
+            async def restart():  # the truck computer reboots: same config, same ledger file
+                await asyncio.sleep(restart_coordinator_at_s)
+                holder["up"] = False
+                await holder["co"].stop()
+                restarts.append(round(time.monotonic() - t0, 1))
+                await asyncio.sleep(coordinator_down_s)
+                holder["co"] = await Coordinator(fcfg, mission).start()
+                holder["up"] = True
+
+            shower = asyncio.create_task(show())
+            restarter = asyncio.create_task(restart()) if restart_coordinator_at_s is not None else None
+            try:
+                done, pending = await asyncio.wait(tasks, timeout=deadline_s)
+                for t in pending:
+                    t.cancel()
+                results = [t.result() if t in done and not t.exception() else
+                           {"error": repr(t.exception()) if t in done else "demo deadline reached"} for t in tasks]
+            finally:
+                shower.cancel()
+                if restarter is not None and not restarter.done():
+                    restarter.cancel()
+                    await asyncio.gather(restarter, return_exceptions=True)
+            if not holder["up"]:  # the demo ended while the truck was down: bring it back for the report
+                holder["co"] = await Coordinator(fcfg, mission).start()
+                holder["up"] = True
+            await asyncio.sleep(1.0)  # let the last delivery events reach the ledger
+            for c in clients:
+                await c.stop()
+            co = holder["co"]
+            co.ledger.export(out / "ledger.csv")
+            ledger_counts = co.ledger.counts(mission.mission_id)
+            fleet_summary = dict(co.summary(), epoch=co.epoch, coordinator_restarts_wall_s=restarts)
+        finally:
+            if holder["up"]:
+                await holder["co"].stop()
+    finally:
+        sim_out = [_stop(p) for p, _ in sims]
+    wall_s = time.monotonic() - t0
+    summary = _summarize(sc, agents, results, ledger_counts, fleet_summary, wall_s, speedup, wind_log, sim_out)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    (out / "summary.md").write_text(_markdown(summary))
+    _figures(out, sc, agents, wind_log, seed)
+    return summary
+
+
+def _summarize(sc, agents, results, ledger_counts, fleet_summary, wall_s, speedup, wind_log, sim_out) -> dict:
+    uavs = []
+    for a, r in zip(agents, results):
+        sorties = r if isinstance(r, list) else []
+        uavs.append({"uav": a.uav_id, "assigned": len(a.customers),
+                     "delivered": sum(bool(s.get("delivered")) for s in sorties),
+                     "outcomes": [s.get("outcome") for s in sorties],
+                     "decisions": a.counters["decisions"], "holds": a.counters["holds"],
+                     "link_rejected": dict(a.link.stats.rejected) if a.link else {},
+                     "error": r.get("error") if isinstance(r, dict) else None})
+    failures = sum(o == "return_failure" for u in uavs for o in u["outcomes"])
+    return {"scenario": repr(sc), "wind_log": str(wind_log), "speedup": speedup, "wall_s": round(wall_s, 1),
+            "uavs": uavs, "deliveries": sum(u["delivered"] for u in uavs),
+            "assigned": sum(u["assigned"] for u in uavs), "return_failures": failures,
+            "ledger": ledger_counts, "fleet": fleet_summary,
+            "sim_exit": [s.strip().splitlines()[-1] if s.strip() else "" for s in sim_out]}
+
+
+def _markdown(s: dict) -> str:
+    lines = [f"# EWR demo: {s['scenario']}", "",
+             f"Wind log `{Path(s['wind_log']).name}`, {s['speedup']:g}x, {s['wall_s']} s wall. "
+             f"Deliveries {s['deliveries']} of {s['assigned']}, return failures {s['return_failures']}.", "",
+             "| UAV | assigned | delivered | sortie outcomes | decisions | link holds |", "|---|---|---|---|---|---|"]
+    for u in s["uavs"]:
+        lines.append(f"| {u['uav']} | {u['assigned']} | {u['delivered']} | {', '.join(map(str, u['outcomes'])) or '-'}"
+                     f" | {u['decisions']} | {u['holds']} |")
+    lines += ["", "Ledger: " + ", ".join(f"{k} {v}" for k, v in sorted(s["ledger"].items())), ""]
+    return "\n".join(lines)
+
+
+def _flight_records(agent) -> list[dict]:
+    p = Path(agent.cfg.flight_log)
+    if not p.exists():
+        return []
+    return [json.loads(x) for x in p.read_text().splitlines() if x.strip()]
+
+
+def _figures(out: Path, sc, agents, wind_log: Path, seed: int) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from sim_bridge.params import load_sim_config
+    from sim_bridge.wind.field import TrueWindField
+    from sim_bridge.wind.logs import read_wind_log
+
+    sim = load_sim_config()
+    field = TrueWindField(read_wind_log(wind_log), sim.wind_field, rng=np.random.default_rng(seed))
+    recs = {a.uav_id: _flight_records(a) for a in agents}
+    t_end = max((r["t_s"] for rs in recs.values() for r in rs if r.get("event") == "decision"), default=600.0)
+    half = 0.55 * sc.area_m
+    gx = np.linspace(-half, half, 25)
+    G_e, G_n = np.meshgrid(gx, gx)
+    w = field.mean_ne_m_s(np.stack([G_n.ravel(), G_e.ravel()], axis=1), 0.5 * t_end, 30.0)
+    fig, ax = plt.subplots(figsize=(9, 9), constrained_layout=True)
+    spd = np.hypot(w[:, 0], w[:, 1])
+    q = ax.quiver(G_e.ravel(), G_n.ravel(), w[:, 1], w[:, 0], spd, cmap="YlOrRd", alpha=0.7)
+    fig.colorbar(q, ax=ax, shrink=0.7, label="true mean wind at 30 m (m/s), mid-mission")
+    ne = sc.ne_m
+    for a, b in zip(sc.edge_src.tolist(), sc.edge_dst.tolist()):
+        if a < b:
+            ax.plot([ne[a, 1], ne[b, 1]], [ne[a, 0], ne[b, 0]], color="0.85", lw=0.5, zorder=1)
+    route = np.vstack([ne[[sc.depot]], ne[sc.truck_stops], ne[[sc.depot]]])
+    ax.plot(route[:, 1], route[:, 0], "k--", lw=2, label="truck route", zorder=2)
+    ax.scatter(ne[sc.truck_stops, 1], ne[sc.truck_stops, 0], marker="s", c="k", s=30, zorder=3)
+    ax.scatter(ne[sc.uav_customers, 1], ne[sc.uav_customers, 0], marker="*", c="tab:blue", s=120, zorder=4,
+               label="UAV customers")
+    ax.scatter([0], [0], marker="P", c="k", s=150, zorder=5, label="depot")
+    colors = plt.cm.tab10(np.arange(len(agents)))
+    for (uav, rs), col in zip(recs.items(), colors):
+        dec = [r for r in rs if r.get("event") == "decision"]
+        for k, seg in enumerate(_per_sortie(rs, lambda r: r.get("event") == "decision")):
+            pts = np.array([r["uav_ne_m"] for r in seg])
+            ax.plot(pts[:, 1], pts[:, 0], "-o", color=col, ms=3, lw=1.5, label=f"UAV {uav} track" if k == 0 else None,
+                    zorder=6)
+        for r in dec:
+            p = r["decision"]["path"]
+            if r["decision"]["returning"] and len(p) > 1:
+                xy = ne[p]
+                ax.plot(xy[:, 1], xy[:, 0], ":", color=col, lw=1, alpha=0.6, zorder=5)
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.set_aspect("equal")
+    ax.set_title("EWR demo: wind field, truck route, UAV tracks, return links (dotted)")
+    ax.legend(loc="upper left", fontsize=8)
+    fig.savefig(out / "map.png", dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(9, 4.5), constrained_layout=True)
+    for (uav, rs), col in zip(recs.items(), colors):
+        segs = _per_sortie(rs, lambda r: r.get("event") == "decision" and r.get("margin_wh") is not None)
+        for k, seg in enumerate(segs):  # one line per sortie: the battery is swapped in between
+            ax.plot([r["t_s"] for r in seg], [r["margin_wh"] for r in seg], "-o", color=col, ms=3,
+                    label=f"UAV {uav}" if k == 0 else None)
+    ax.axhline(0.0, color="k", lw=0.8)
+    ax.set_xlabel("vehicle time (s)")
+    ax.set_ylabel("feasibility margin of the chosen edge (Wh)")
+    ax.set_title("E_rem - E(e) - E_ret(u) - E_safe - dE_W at every en-route decision (a line per sortie)")
+    ax.legend()
+    fig.savefig(out / "margins.png", dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="ewr demo", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--uavs", type=int, default=3)
+    ap.add_argument("--customers", type=int, default=10)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--speedup", type=float, default=40.0)
+    ap.add_argument("--sorties", type=int, default=0, help="sorties per UAV (0 = all assigned)")
+    ap.add_argument("--wind-log", type=Path, default=DEFAULT_LOG)
+    ap.add_argument("--out", type=Path, default=Path("out/demo"))
+    ap.add_argument("--quiet", action="store_true", help="no live status table")
+    ap.add_argument("--restart-coordinator-at", type=float, metavar="S", default=None,
+                    help="fault drill: stop the coordinator S wall seconds in and start it again on the same ledger")
+    args = ap.parse_args(argv)
+    s = asyncio.run(run_demo(n_uavs=args.uavs, customers=args.customers, seed=args.seed, speedup=args.speedup,
+                             wind_log=args.wind_log, out=args.out, sorties=args.sorties, live=not args.quiet,
+                             restart_coordinator_at_s=args.restart_coordinator_at))
+    print("\n" + _markdown(s))
+    print(f"report: {args.out}/ (map.png, margins.png, summary.md, summary.json, ledger.csv, flight_uav*.jsonl)")
+    errors = [u["error"] for u in s["uavs"] if u["error"]]
+    if errors:
+        print("errors: " + "; ".join(errors), file=sys.stderr)
+    return 0 if not errors and s["return_failures"] == 0 else 1

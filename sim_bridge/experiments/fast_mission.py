@@ -1,0 +1,424 @@
+"""Physics-based fleet mission in fast simulated time: the campaign's engine.
+
+One delivery scenario, one planner, one replayed real wind log. Every UAV flies its assigned
+customers one parcel per sortie; the planner decides at each waypoint from the wind ESTIMATE and the
+battery it reads from telemetry, the truth physics flies the chosen edge and drains the battery.
+
+Per sortie (a UAV, one customer):
+
+1. **Launch.** From the truck or the depot (see *Truck* below) with a fresh battery at the budget B
+   (``BatteryParams.initial_soc = B / 100``; the autopilot and the companion computer restart with the
+   swap: a new :class:`~sim_bridge.vehicle.telemetry.TelemetrySynth` and a cold :class:`WindEstimator`). The
+   vehicle takes off to the cruise altitude and hovers ``preflight_hover_s`` so the estimator has
+   telemetry before the first decision (a cold estimator has eps_W of ~25 m/s and no method could be
+   asked to trust it). If the first decision refuses to fly, the UAV lands where it is: a safe abort.
+2. **Decisions** at every waypoint (graph node), within ``acceptance_radius_m`` of it. Inputs, exactly
+   what the deployed agent uses (``agent/runtime/agent.py``):
+
+   - wind: the real :class:`agent.core.estimation.estimator.WindEstimator` fed, record by record, with the
+     synthesized MAVLink telemetry of the vehicle it is on (GLOBAL_POSITION_INT, ATTITUDE and the
+     autopilot's WIND (ArduPilot) or WIND_COV (PX4) report), ``estimate(t)`` -> mean, eps_W, tau;
+     eps_W is raised to ``unconverged_eps_m_s`` while the filter says it has not converged; per-edge
+     wind by :func:`agent.core.planners.fleet.local_edge_wind` (eps_W, tau_e grow with distance from the UAV);
+   - energy: E_rem = BATTERY_STATUS ``battery_remaining`` (the autopilot's coulomb-counter SOC, integer
+     percent) times E_max, dE_soc = ``soc_error_frac`` E_max;
+   - one step context per decision (:func:`agent.core.planners.fleet.fleet_context`).
+
+   Planning time per step = wall time of estimate -> per-edge wind -> context -> ``decide``; the M_min
+   summand (``ctx.margin_terms(obs, [edge])``, clipped at -E_max) is computed after that, untimed, for
+   every method alike.
+3. **Truth.** :class:`~sim_bridge.vehicle.physics.VehicleTruth` (crab at V_A, drag, tilt, Liu et al. power at
+   the true air speed, climb power, equivalent-circuit LiPo with sag and cutoff, biased SOC estimate)
+   under :class:`~sim_bridge.wind.field.TrueWindField` (the log mean, profile law, gust zones, vortex,
+   shear, Dryden turbulence and discrete gusts) sampled along the flown trajectory. A crash (battery
+   exhausted, voltage cutoff, power unavailable) is a return failure.
+4. **Delivery**: hover ``delivery_hover_s`` (the planner's own value) at the customer, drop the parcel.
+5. **Return**: when the planner lands at a return target (the depot, or a truck stop whose window is
+   open; it hovers until the window opens if early) the vehicle descends and lands. If the planner has
+   no return path at all, the autopilot failsafe RTL flies straight to the depot and lands (physics
+   decides whether it gets there).
+
+**Truck.** The truck drives the scenario's schedule (stops with windows [arrive, depart]); it does not
+wait for UAVs. After landing on the truck at stop k the battery swap takes ``swap_time_s``; the UAV
+relaunches there if the truck is still at stop k, otherwise it rides to the next stop (launching at
+its arrival) or back to the depot. At the depot it relaunches after the swap.
+
+**Fidelity** (the campaign's budget, ``[fidelity]`` of ``configs/paper.toml``): physics at
+``physics_hz`` (default 2 Hz; the vehicle's first-order loops have 0.5-2 s time constants and the
+Dryden filters are discretized exactly for any step), telemetry GLOBAL_POSITION_INT and ATTITUDE at
+``position_rate_hz`` / ``attitude_rate_hz`` (default 2 Hz each, a real autopilot streams 5-50 Hz), the
+autopilot wind report at ``wind_report_rate_hz`` (0.5 Hz; the estimator fuses at most one per 2 s
+anyway), BATTERY_STATUS at 1 Hz, VFR_HUD off (the estimator does not use a copter's synthetic airspeed).
+Every estimator update happens at its record's own time. Checked on ten main trials (EWR and
+Online-Replan, B = 100) against 10 Hz physics and 10 Hz position/attitude: mean electrical power within
+0.5 %, the same trial outcome in 9 of 10, estimator error 0.8-1.0 m/s at every rate. UAVs of a fleet are
+simulated one after the other (they interact only through the fixed truck schedule: the paper's
+decoupled routing), each planning from its own estimator only (no fleet wind map).
+
+Deterministic: every random draw comes from ``numpy.random.SeedSequence`` children of ``wind_seed``
+(field structure, per-UAV turbulence, per-sortie battery/SOC-sensor errors and telemetry noise), so a
+mission is a pure function of (scenario, log, offset, seeds, method, budget, parameters). Only the
+measured planning times vary between runs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import numpy as np
+
+from agent.core.estimation.estimator import WindEstimator
+from agent.core.planners.fleet import fleet_context, local_edge_wind
+from agent.core.mission import (Outcome, on_arrival, on_decision, on_drop, on_energy_exhausted, on_landed,
+                                start_sortie)
+from agent.core.params import ModelParams
+from agent.core.planners import make_planner
+from agent.core.scenario import Scenario
+from agent.core.step import StepContext, UavObservation, graph_and_windows
+from agent.core._validate import check, check_finite_range
+from sim_bridge.params import ReplayParams, SimConfig
+from sim_bridge.vehicle.telemetry import TelemetrySynth
+from sim_bridge.vehicle.physics import Command, vehicle_from_config
+from sim_bridge.wind.field import TrueWindField
+
+__all__ = ["FidelityParams", "MissionSetup", "MissionResult", "run_mission", "make_field"]
+
+
+@dataclasses.dataclass(frozen=True)
+class FidelityParams:
+    """How finely the fast campaign simulates (``[fidelity]`` of ``configs/paper.toml``)."""
+
+    physics_hz: float = 2.0             # truth physics + turbulence step rate
+    position_rate_hz: float = 2.0       # GLOBAL_POSITION_INT fed to the estimator
+    attitude_rate_hz: float = 2.0       # ATTITUDE fed to the estimator (drag model)
+    wind_report_rate_hz: float = 0.5    # the autopilot's WIND (ArduPilot) or WIND_COV (PX4)
+    battery_rate_hz: float = 1.0        # BATTERY_STATUS (E_rem)
+    autopilot: str = "alternate"        # "ardupilot" (WIND), "px4" (WIND_COV), "alternate" (by trial)
+    cruise_alt_m: float = 30.0          # flight altitude of every edge (the agent's cruise_alt_m)
+    acceptance_radius_m: float = 12.0   # a waypoint counts as reached within this (the agent's value)
+    preflight_hover_s: float = 10.0     # hover after takeoff before the first decision (estimator data)
+    swap_time_s: float = 120.0          # battery swap on the truck / at the depot between sorties
+    sortie_timeout_s: float = 5400.0    # vehicle-time limit of a sortie, then failsafe RTL
+    eps_per_km_m_s: float = 0.6         # per-edge eps_W growth with distance from the UAV (agent default)
+    tau_per_km_s: float = 30.0          # per-edge staleness growth with distance (agent default)
+    unconverged_eps_m_s: float = 6.0    # eps_W floor while the estimator is not converged (agent default)
+
+    def __post_init__(self) -> None:
+        check_finite_range("physics_hz", self.physics_hz, 0.2, 100.0)
+        for name in ("position_rate_hz", "attitude_rate_hz", "wind_report_rate_hz", "battery_rate_hz"):
+            check_finite_range(name, getattr(self, name), 0.0, 100.0, lo_open=True)
+        check(self.autopilot in ("ardupilot", "px4", "alternate"), "autopilot",
+              f"{self.autopilot!r} must be 'ardupilot', 'px4' or 'alternate'")
+        check_finite_range("cruise_alt_m", self.cruise_alt_m, 5.0, 500.0)
+        check_finite_range("acceptance_radius_m", self.acceptance_radius_m, 1.0, 200.0)
+        check_finite_range("preflight_hover_s", self.preflight_hover_s, 0.0, 600.0)
+        check_finite_range("swap_time_s", self.swap_time_s, 0.0, 7200.0)
+        check_finite_range("sortie_timeout_s", self.sortie_timeout_s, 60.0, 1e5)
+        check_finite_range("eps_per_km_m_s", self.eps_per_km_m_s, 0.0, 100.0)
+        check_finite_range("tau_per_km_s", self.tau_per_km_s, 0.0, 1e5)
+        check_finite_range("unconverged_eps_m_s", self.unconverged_eps_m_s, 0.0, 100.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class MissionSetup:
+    """Everything that fixes one trial's world except the method (paired across methods)."""
+
+    scenario: Scenario
+    series: object                      # WindSeries of the replayed log
+    start_offset_s: float               # where in the log the mission starts
+    speedup: float                      # log seconds per simulated second
+    wind_seed: int
+    autopilot: str                      # "ardupilot" | "px4"
+    budget_pct: float                   # B: battery at launch, % of E_max
+
+
+@dataclasses.dataclass
+class UavResult:
+    uav_id: int
+    outcome: str
+    deliveries: int
+    assigned: int
+    sorties: int
+    energy_used_wh: float
+    m_min_wh: float
+    decisions: int
+    crash_reason: str
+    paths: list[list[int]]
+
+
+@dataclasses.dataclass
+class MissionResult:
+    method: str
+    outcome: str                        # success | safe_abort | return_failure (fleet)
+    m_min_wh: float                     # min over every UAV's decisions (inf if none flew an edge)
+    deliveries: int
+    assigned: int
+    energy_used_wh: float
+    sorties: int
+    decisions: int
+    planning_ms_mean: float
+    planning_ms_max: float
+    flight_time_s: float                # summed airborne time of all sorties
+    sim_steps: int
+    est_err_m_s: float                  # mean |estimate - true local mean wind| at decisions (diagnostic)
+    est_eps_m_s: float                  # mean eps_W used at the UAV's own position
+    crash_reason: str
+    uavs: list[UavResult]
+    trace: list[dict] | None = None     # per-decision trace (figures), only when asked
+    track: list[tuple] | None = None    # (uav, t_s, n_m, e_m, alt_m) every ~2 s, only when tracing
+
+
+def make_field(setup: MissionSetup, sim: SimConfig) -> TrueWindField:
+    wf = dataclasses.replace(sim.wind_field, replay=ReplayParams(speedup=setup.speedup,
+                                                                 start_offset_s=setup.start_offset_s))
+    return TrueWindField(setup.series, wf, rng=np.random.default_rng(np.random.SeedSequence([setup.wind_seed, 0])))
+
+
+def step_context(graph, params: ModelParams, t_s: float, wind, windows, observations) -> StepContext:
+    """The fleet's shared step context (:func:`agent.core.planners.fleet.fleet_context`)."""
+    return fleet_context(graph, params, t_s, wind, windows, observations)
+
+
+def _telemetry_params(sim: SimConfig, fid: FidelityParams, autopilot: str):
+    return dataclasses.replace(
+        sim.telemetry, position_rate_hz=fid.position_rate_hz, attitude_rate_hz=fid.attitude_rate_hz,
+        vfr_hud_rate_hz=0.0, battery_rate_hz=fid.battery_rate_hz,
+        wind_rate_hz=fid.wind_report_rate_hz if autopilot == "ardupilot" else 0.0,
+        wind_cov_rate_hz=fid.wind_report_rate_hz if autopilot == "px4" else 0.0)
+
+
+def _next_launch(sc: Scenario, landed_node: int, t_land: float, swap_s: float) -> tuple[int, float]:
+    """Where and when the next sortie launches after landing at ``landed_node`` at ``t_land``."""
+    t_ready = t_land + swap_s
+    stops = [int(x) for x in sc.truck_stops]
+    if landed_node in stops:
+        k = stops.index(landed_node)
+        if t_ready <= float(sc.truck_depart_s[k]):
+            return landed_node, t_ready
+        for j in range(k + 1, len(stops)):          # ride the truck to its next stop
+            t_j = max(float(sc.truck_arrive_s[j]), t_ready)
+            if t_j <= float(sc.truck_depart_s[j]):
+                return stops[j], t_j
+        return int(sc.depot), max(float(sc.truck_return_s), t_ready)
+    return int(sc.depot), t_ready
+
+
+def _rtl(fly, target_ne, alt: float, *, acc_r: float, land: Command, max_s: float):
+    """The autopilot's RTL failsafe: straight to ``target_ne`` at cruise altitude, then LAND there."""
+    tn, te = float(target_ne[0]), float(target_ne[1])
+    s = fly(Command(target_ne_m=(tn, te), target_alt_m=alt),
+            lambda s: (s.n_m - tn) ** 2 + (s.e_m - te) ** 2 <= acc_r * acc_r, max_s)
+    if s.crashed:
+        return s
+    return fly(land, lambda s: not s.airborne, 900.0)
+
+
+def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimConfig, est_params,
+                fid: FidelityParams = FidelityParams(), *, field: TrueWindField | None = None,
+                trace: bool = False) -> MissionResult:
+    """Fly every UAV's sorties of ``setup`` with ``method``; see the module docstring."""
+    sc = setup.scenario
+    g, windows = graph_and_windows(sc)
+    field = field or make_field(setup, sim)
+    planner = make_planner(method)
+    dt = 1.0 / fid.physics_hz
+    alt = fid.cruise_alt_m
+    e_max = params.uav.battery_capacity_wh
+    soc_err = params.margin.soc_error_frac * e_max
+    payload0 = params.uav.payload_kg
+    tel_p = _telemetry_params(sim, fid, setup.autopilot)
+    sim_b = dataclasses.replace(sim, battery=dataclasses.replace(sim.battery, initial_soc=setup.budget_pct / 100.0))
+    hover_s = params.uav.delivery_hover_s
+    va_hold = sim.vehicle.max_airspeed_m_s      # holding a point, the position loop may use the full airspeed
+    land_here = Command(land=True, airspeed_m_s=va_hold)   # LAND mode: descend where it is
+    ne = g.ne_m
+    plan_ms: list[float] = []
+    err_sum = eps_sum = 0.0
+    n_est = 0
+    steps_total = 0
+    flight_s = 0.0
+    traces: list[dict] = []
+    track: list[tuple] | None = [] if trace else None
+    track_every = max(1, int(round(2.0 * fid.physics_hz)))     # a trajectory point every ~2 s when tracing
+    uav_results: list[UavResult] = []
+
+    for uav, customers in enumerate(sc.assignment):
+        if not customers:
+            continue
+        turb = field.turbulence(np.random.default_rng(np.random.SeedSequence([setup.wind_seed, 1, uav])))
+        node, t = int(sc.depot), 0.0
+        outcomes: list[Outcome] = []
+        used = 0.0
+        m_min = math.inf
+        decisions = 0
+        delivered = 0
+        crash = ""
+        paths: list[list[int]] = []
+        for k, cust in enumerate(customers):
+            ss = np.random.SeedSequence([setup.wind_seed, 2, uav, k]).spawn(2)
+            veh = vehicle_from_config(sim_b, np.random.default_rng(ss[0]), payload_kg=payload0,
+                                      start_ne_m=(float(ne[node, 0]), float(ne[node, 1])), start_alt_m=0.0, t_s=t)
+            tel = TelemetrySynth(tel_p, np.random.default_rng(ss[1]), cells=sim.battery.cells)
+            est = WindEstimator(est_params)
+            feed = est.feed
+            bat = {"pct": math.nan}
+            st = {"s": veh.state, "n": 0}
+
+            def fly(cmd: Command, done, max_s: float) -> object:
+                """Step physics + telemetry + estimator until ``done(state)``, a crash or ``max_s``."""
+                s = st["s"]
+                t_end = s.t_s + max_s
+                sample, step, tstep = turb.sample_neu, veh.step, tel.step
+                n = 0
+                while True:
+                    w = sample(s.n_m, s.e_m, s.alt_m, s.t_s + dt, s.airspeed_m_s, dt)
+                    s = step(cmd, w, dt)
+                    n += 1
+                    for r in tstep(s):
+                        if r.NAME == "BATTERY_STATUS":
+                            bat["pct"] = r.battery_remaining_pct
+                        else:
+                            feed(r)
+                    if track is not None and n % track_every == 0:
+                        track.append((uav, s.t_s, s.n_m, s.e_m, s.alt_m))
+                    if s.crashed or done(s) or s.t_s >= t_end:
+                        break
+                st["s"] = s
+                st["n"] += n
+                return s
+
+            t_launch = t
+            sortie = start_sortie(uav, int(cust), node, payload0)
+            planner.start_leg(uav)
+            path = [node]
+            prev_mean = None
+            # takeoff and preflight hover
+            s = fly(Command(target_alt_m=alt, airspeed_m_s=va_hold), lambda s: s.alt_m >= alt - 1.0, 120.0)
+            if not s.crashed and fid.preflight_hover_s > 0:
+                s = fly(Command(target_alt_m=alt, airspeed_m_s=va_hold), lambda s: False, fid.preflight_hover_s)
+            while not s.crashed:
+                if s.t_s - t_launch > fid.sortie_timeout_s:
+                    break
+                t_now = s.t_s
+                c0 = time.perf_counter()
+                e = est.estimate(t_now)
+                eps = e.eps_m_s if e.converged else max(e.eps_m_s, fid.unconverged_eps_m_s)
+                mean = (e.north_m_s, e.east_m_s)
+                wind = local_edge_wind(g, mean, eps, e.tau_s, ne[sortie.node], prev_mean,
+                                       fid.eps_per_km_m_s, fid.tau_per_km_s)
+                e_rem = bat["pct"] / 100.0 * e_max if math.isfinite(bat["pct"]) else 0.0
+                obs = UavObservation(uav, t_now, sortie.node, sortie.goal, sortie.phase, sortie.payload_kg,
+                                     e_rem, soc_err)
+                ctx = step_context(g, params, t_now, wind, windows, [obs])
+                d = planner.decide(ctx, obs)
+                plan_ms.append((time.perf_counter() - c0) * 1e3)
+                prev_mean = mean
+                decisions += 1
+                tw = field.mean_at(s.n_m, s.e_m, alt, t_now)
+                err_sum += math.hypot(mean[0] - tw[0], mean[1] - tw[1])
+                eps_sum += eps
+                n_est += 1
+                margin = math.nan
+                if d.edge is not None:
+                    mg, _ = ctx.margin_terms(obs, np.array([d.edge]))
+                    margin = max(float(mg[0]), -e_max)
+                    m_min = min(m_min, margin)
+                if trace:
+                    _, ret_path = ctx.robust_return(obs, sortie.node, t_now)
+                    traces.append({"ret_path": [int(x) for x in ret_path], "uav": uav, "sortie": k, "t_s": t_now,
+                                   "node": sortie.node, "edge": d.edge, "reason": d.reason,
+                                   "returning": d.returning, "target": d.target, "path": list(d.path),
+                                   "margin_wh": margin, "e_rem_wh": e_rem, "est_ne": list(mean), "eps": eps,
+                                   "true_ne": list(tw), "pos_ne": [s.n_m, s.e_m]})
+                if d.edge is None:
+                    if d.target is not None and ctx.target_available(sortie.node):
+                        kk = np.flatnonzero(g.targets == sortie.node)
+                        opens = float(np.min(windows.open_from_s[kk]))
+                        if s.t_s < opens:   # early at a truck stop: hover until the window opens
+                            s = fly(Command(target_ne_m=tuple(ne[sortie.node]), target_alt_m=alt,
+                                            airspeed_m_s=va_hold), lambda s: s.t_s >= opens, opens - s.t_s + dt)
+                        if not s.crashed:
+                            s = fly(land_here, lambda s: not s.airborne, 900.0)
+                        if not s.crashed:
+                            sortie = on_landed(sortie, sortie.node)
+                    else:                   # no return path: the autopilot's failsafe RTL to the depot
+                        s = _rtl(fly, ne[sc.depot], alt, acc_r=fid.acceptance_radius_m, land=land_here,
+                                 max_s=fid.sortie_timeout_s)
+                        if not s.crashed:
+                            sortie = on_landed(sortie, int(sc.depot))
+                            path.append(int(sc.depot))
+                    break
+                was_outbound = sortie.phase == "outbound_loaded"
+                sortie = on_decision(sortie, d)
+                if was_outbound and d.returning:
+                    planner.start_leg(uav)
+                u = int(g.dst[d.edge])
+                tn, te = float(ne[u, 0]), float(ne[u, 1])
+                acc = fid.acceptance_radius_m
+                s = fly(Command(target_ne_m=(tn, te), target_alt_m=alt),
+                        lambda s: (s.n_m - tn) ** 2 + (s.e_m - te) ** 2 <= acc * acc,
+                        fid.sortie_timeout_s - (s.t_s - t_launch) + dt)
+                if s.crashed:
+                    break
+                if (s.n_m - tn) ** 2 + (s.e_m - te) ** 2 > acc * acc:
+                    continue            # timed out on the edge: the loop's timeout check ends the sortie
+                path.append(u)
+                sortie = on_arrival(sortie, u)
+                if sortie.phase == "delivery":
+                    s = fly(Command(target_ne_m=(tn, te), target_alt_m=alt, airspeed_m_s=va_hold),
+                            lambda s: False, hover_s)
+                    if s.crashed:
+                        break
+                    veh.set_payload_kg(0.0)
+                    sortie = on_drop(sortie)
+                    planner.start_leg(uav)
+            s = st["s"]
+            if s.crashed:
+                sortie = on_energy_exhausted(sortie)
+                crash = s.crash_reason or "crashed"
+            elif not sortie.done:
+                # sortie timeout: failsafe RTL
+                s = _rtl(fly, ne[sc.depot], alt, acc_r=fid.acceptance_radius_m, land=land_here, max_s=3600.0)
+                if s.crashed:
+                    sortie = on_energy_exhausted(sortie)
+                    crash = s.crash_reason or "crashed"
+                else:
+                    sortie = on_landed(sortie, int(sc.depot))
+            outcomes.append(sortie.outcome)
+            used += s.energy_used_wh
+            steps_total += st["n"]
+            flight_s += s.t_s - t_launch
+            delivered += int(sortie.delivered)
+            paths.append(path)
+            if sortie.outcome is Outcome.RETURN_FAILURE:
+                break
+            node, t = _next_launch(sc, sortie.node, s.t_s, fid.swap_time_s)
+        if any(o is Outcome.RETURN_FAILURE for o in outcomes):
+            out = Outcome.RETURN_FAILURE
+        elif len(outcomes) == len(customers) and all(o is Outcome.SUCCESS for o in outcomes):
+            out = Outcome.SUCCESS
+        else:
+            out = Outcome.SAFE_ABORT
+        uav_results.append(UavResult(uav, out.value, delivered, len(customers), len(outcomes), used, m_min,
+                                     decisions, crash, paths))
+
+    outs = [u.outcome for u in uav_results]
+    if Outcome.RETURN_FAILURE.value in outs:
+        fleet = Outcome.RETURN_FAILURE
+    elif outs and all(o == Outcome.SUCCESS.value for o in outs):
+        fleet = Outcome.SUCCESS
+    else:
+        fleet = Outcome.SAFE_ABORT
+    return MissionResult(
+        method=method, outcome=fleet.value, m_min_wh=min((u.m_min_wh for u in uav_results), default=math.inf),
+        deliveries=sum(u.deliveries for u in uav_results), assigned=sum(u.assigned for u in uav_results),
+        energy_used_wh=sum(u.energy_used_wh for u in uav_results), sorties=sum(u.sorties for u in uav_results),
+        decisions=sum(u.decisions for u in uav_results),
+        planning_ms_mean=float(np.mean(plan_ms)) if plan_ms else math.nan,
+        planning_ms_max=float(np.max(plan_ms)) if plan_ms else math.nan,
+        flight_time_s=flight_s, sim_steps=steps_total,
+        est_err_m_s=err_sum / n_est if n_est else math.nan, est_eps_m_s=eps_sum / n_est if n_est else math.nan,
+        crash_reason=";".join(sorted({u.crash_reason for u in uav_results if u.crash_reason})),
+        uavs=uav_results, trace=traces if trace else None, track=track)

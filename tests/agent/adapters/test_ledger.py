@@ -1,0 +1,190 @@
+"""The SQLite delivery ledger: idempotent upserts, terminal states, uav_lost marks, restart, WAL."""
+
+from __future__ import annotations
+
+import random
+import sqlite3
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from agent.fleet.messages import EVENT_STATES, TERMINAL_STATES, DeliveryEvent
+from agent.adapters.ledger import Ledger, LedgerError, transition
+
+MISSION = "m-1"
+ASSIGN = [("m-1:c1", 0, 1, 0), ("m-1:c2", 0, 2, 1), ("m-1:c3", 1, 3, 0)]
+
+
+def ev(did: str, uav: int, seq: int, state: str, reason: str = "") -> DeliveryEvent:
+    return DeliveryEvent(did, uav, seq, state, float(seq), reason, 1.7e9)
+
+
+@pytest.fixture
+def ledger(tmp_path):
+    with Ledger(tmp_path / "ledger.sqlite") as led:
+        led.assign(MISSION, ASSIGN)
+        yield led
+
+
+def test_wal_and_assigned_rows(ledger):
+    assert ledger.journal_mode.lower() == "wal"
+    assert ledger.counts(MISSION) == {"assigned": 3, "in_flight": 0, "delivered": 0, "aborted": 0, "failed": 0}
+    assert ledger.assign(MISSION, ASSIGN) == 0  # idempotent
+    assert [r.delivery_id for r in ledger.rows(MISSION)] == ["m-1:c1", "m-1:c2", "m-1:c3"]
+
+
+def test_events_apply_in_order_and_duplicates_change_nothing(ledger):
+    r = ledger.apply_event(ev("m-1:c1", 0, 1, "in_flight"))
+    assert (r.applied, r.duplicate, r.state) == (True, False, "in_flight")
+    before = ledger.get("m-1:c1", 0)
+    r = ledger.apply_event(ev("m-1:c1", 0, 1, "in_flight"))
+    assert r.duplicate and not r.applied and ledger.get("m-1:c1", 0) == before
+    # the same key with another body is still the same event: first one wins
+    r = ledger.apply_event(ev("m-1:c1", 0, 1, "delivered"))
+    assert r.duplicate and ledger.get("m-1:c1", 0).state == "in_flight"
+    r = ledger.apply_event(ev("m-1:c1", 0, 3, "delivered"))
+    assert r.applied and ledger.get("m-1:c1", 0).state == "delivered"
+    # late (reordered) event: recorded, state unchanged
+    r = ledger.apply_event(ev("m-1:c1", 0, 2, "aborted"))
+    assert not r.applied and not r.duplicate and r.note == "stale" and r.state == "delivered"
+    # terminal: a later event is recorded but delivered stays delivered
+    r = ledger.apply_event(ev("m-1:c1", 0, 4, "failed"))
+    assert r.note == "after_terminal" and ledger.get("m-1:c1", 0).state == "delivered"
+    assert ledger.get("m-1:c1", 0).last_event_seq == 4
+    assert len(ledger.events("m-1:c1")) == 4  # 1, 3, 2, 4: each key once
+
+
+def test_unassigned_event_is_kept(ledger):
+    r = ledger.apply_event(ev("x:c99", 5, 1, "in_flight"))
+    row = ledger.get("x:c99", 5)
+    assert r.applied and row.state == "in_flight" and not row.assigned
+    assert ledger.counters["unassigned"] == 1
+
+
+def test_uav_lost_marks_only_in_flight_and_is_idempotent(ledger):
+    ledger.apply_event(ev("m-1:c1", 0, 1, "in_flight"))
+    ledger.apply_event(ev("m-1:c3", 1, 1, "in_flight"))
+    assert ledger.mark_uav_lost(0) == ["m-1:c1"]
+    row = ledger.get("m-1:c1", 0)
+    assert (row.state, row.reason, row.last_event_seq) == ("aborted", "uav_lost", 1)
+    assert ledger.get("m-1:c2", 0).state == "assigned"
+    assert ledger.get("m-1:c3", 1).state == "in_flight"  # other UAVs unaffected
+    assert ledger.mark_uav_lost(0) == []
+    # the UAV was only partitioned: its next event (higher seq) restores the truth
+    r = ledger.apply_event(ev("m-1:c1", 0, 2, "delivered"))
+    assert r.applied and ledger.get("m-1:c1", 0).state == "delivered"
+    srcs = [(e["source"], e["state"]) for e in ledger.events("m-1:c1")]
+    assert srcs == [("uav", "in_flight"), ("coordinator", "aborted"), ("uav", "delivered")]
+
+
+def test_restart_restores_everything(tmp_path):
+    path = tmp_path / "l.sqlite"
+    led = Ledger(path)
+    assert led.bump_epoch() == 1
+    led.assign(MISSION, ASSIGN)
+    t0 = led.mission_start_wall(MISSION, 100.0)
+    led.apply_event(ev("m-1:c1", 0, 1, "in_flight"))
+    led.apply_event(ev("m-1:c3", 1, 7, "delivered"))
+    rows = led.rows()
+    led.close()
+    led = Ledger(path)
+    try:
+        assert led.bump_epoch() == 2
+        assert led.assign(MISSION, ASSIGN) == 0
+        assert led.rows() == rows
+        assert led.mission_start_wall(MISSION, 999.0) == t0 == 100.0
+        assert led.apply_event(ev("m-1:c3", 1, 7, "delivered")).duplicate
+        assert led.rows() == rows
+    finally:
+        led.close()
+
+
+def test_committed_rows_survive_an_unclosed_connection(tmp_path):
+    """A crash (no close) loses nothing committed: another connection reads every row."""
+    path = tmp_path / "l.sqlite"
+    led = Ledger(path)
+    led.assign(MISSION, ASSIGN)
+    led.apply_event(ev("m-1:c2", 0, 1, "in_flight"))
+    other = sqlite3.connect(str(path))
+    try:
+        assert other.execute("SELECT state FROM deliveries WHERE delivery_id = 'm-1:c2'").fetchone() == ("in_flight",)
+    finally:
+        other.close()
+        led.close()
+
+
+def test_bad_file_is_a_clear_error(tmp_path):
+    p = tmp_path / "not.sqlite"
+    p.write_bytes(b"this is not a database" * 100)
+    with pytest.raises(LedgerError, match="cannot open the delivery ledger"):
+        Ledger(p)
+
+
+def test_transition_table():
+    assert transition("assigned", 0, "in_flight", 1) == ("in_flight", 1, True, "")
+    assert transition("in_flight", 5, "delivered", 5) == ("in_flight", 5, False, "stale")
+    assert transition("aborted", 2, "in_flight", 3) == ("in_flight", 3, True, "")  # re-attempt
+    for term in TERMINAL_STATES:
+        assert transition(term, 2, "in_flight", 3) == (term, 3, False, "after_terminal")
+    with pytest.raises(LedgerError):
+        transition("lost", 0, "in_flight", 1)
+
+
+def _reference(events: list[tuple[str, int, int, str]]) -> dict:
+    """Plain model: unique keys (first body wins), each applied in arrival order by the rule."""
+    state = {(d, u): ("assigned", 0) for d, u, _, _ in ASSIGN}
+    seen = set()
+    for did, uav, seq, st_ in events:
+        if (did, uav, seq) in seen:
+            continue
+        seen.add((did, uav, seq))
+        cur, last = state.get((did, uav), (None, 0))
+        if cur is None:
+            state[(did, uav)] = (st_, seq)
+            continue
+        new, nseq, _, _ = transition(cur, last, st_, seq)
+        state[(did, uav)] = (new, nseq)
+    return state
+
+
+@settings(max_examples=60, derandomize=True, database=None, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from([("m-1:c1", 0), ("m-1:c2", 0), ("m-1:c3", 1)]),
+                          st.integers(1, 6), st.sampled_from(EVENT_STATES)), max_size=25),
+       st.integers(0, 2 ** 32 - 1), st.integers(0, 25))
+def test_replays_duplicates_and_restarts_never_change_the_outcome(tmp_path_factory, evs, seed, restart_at):
+    """Any event stream, with duplicates and a restart anywhere, ends in the reference state;
+    replaying the whole stream (shuffled) afterwards changes nothing."""
+    flat = [(d, u, s, x) for (d, u), s, x in evs]
+    rng = random.Random(seed)
+    stream = flat + [rng.choice(flat) for _ in range(len(flat) // 2)] if flat else []
+    path = tmp_path_factory.mktemp("prop") / "l.sqlite"
+    led = Ledger(path)
+    led.assign(MISSION, ASSIGN)
+    try:
+        for i, (d, u, s, x) in enumerate(stream):
+            if i == restart_at:
+                led.close()
+                led = Ledger(path)
+            led.apply_event(ev(d, u, s, x))
+        want = _reference(stream)
+        got = {(r.delivery_id, r.uav_id): (r.state, r.last_event_seq) for r in led.rows()}
+        assert got == want
+        n_events = len(led.events())
+        assert n_events == len({(d, u, s) for d, u, s, _ in stream})
+        replay = list(stream)
+        rng.shuffle(replay)
+        for d, u, s, x in replay:
+            assert led.apply_event(ev(d, u, s, x)).duplicate
+        assert {(r.delivery_id, r.uav_id): (r.state, r.last_event_seq) for r in led.rows()} == want
+        assert len(led.events()) == n_events
+    finally:
+        led.close()
+
+
+def test_export(ledger, tmp_path):
+    ledger.apply_event(ev("m-1:c1", 0, 1, "in_flight"))
+    csv_p = ledger.export(tmp_path / "out" / "ledger.csv")
+    assert csv_p.read_text().splitlines()[0].startswith("delivery_id,uav_id,mission_id")
+    js = ledger.export(tmp_path / "out" / "ledger.json").read_text()
+    assert '"events"' in js and "m-1:c1" in js

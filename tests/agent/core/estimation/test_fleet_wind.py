@@ -1,0 +1,253 @@
+"""Fleet wind map: inflation monotone in distance and age, a UAV dominates near itself, EdgeWind out, finite."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from agent.core.estimation.estimator import WindEstimate
+from agent.core.estimation.params import FleetWindParams
+from agent.core.estimation.fleet_wind import FleetWindMap, WindObservation
+from agent.core.graph import EdgeWind
+from tests.agent.core.graphs import knn_graph
+
+
+def obs(src="uav0", t=0.0, n=0.0, e=0.0, wn=5.0, we=0.0, var=0.1, tau=1.0):
+    return WindObservation(src, t, n, e, wn, we, var, tau)
+
+
+def estimate(wn, we, var=0.1, tau=1.0, converged=True):
+    eps = math.sqrt(-2 * math.log(0.05) * var)
+    return WindEstimate(10.0, wn, we, var, 0.0, var, eps, tau, ("drag",), converged, 10)
+
+
+@settings(max_examples=300, deadline=None, derandomize=True)
+@given(st.floats(0.0, 10.0), st.floats(0.0, 2e4), st.floats(0.0, 2e4), st.floats(0.0, 3600.0),
+       st.floats(0.0, 3600.0))
+def test_inflation_is_monotone_in_distance_and_age(var, d1, d2, a1, a2):
+    m = FleetWindMap()
+    (d1, d2), (a1, a2) = sorted((d1, d2)), sorted((a1, a2))
+    v = m.inflated_variance(var, [d1, d2, d1, d2], [a1, a1, a2, a2])
+    assert v[0] <= v[1] and v[0] <= v[2] and v[1] <= v[3] and v[2] <= v[3]
+    assert v[0] >= var
+
+
+def test_one_observation_eps_and_tau_grow_with_distance_and_age():
+    m = FleetWindMap()
+    m.add(obs(t=100.0, tau=2.0))
+    pts = np.array([[0.0, d] for d in (0.0, 100.0, 500.0, 1000.0, 3000.0, 10000.0)])
+    _, var0, tau0 = m.at_points(pts, 100.0)
+    assert np.all(np.diff(var0) > 0) and np.all(np.diff(tau0) > 0)
+    assert math.isclose(var0[0], 0.1) and math.isclose(tau0[0], 2.0)
+    prev_var, prev_tau = var0, tau0
+    for t in (110.0, 200.0, 1000.0):
+        _, var, tau = m.at_points(pts, t)
+        assert np.all(var > prev_var) and np.all(tau > prev_tau)
+        prev_var, prev_tau = var, tau
+    p = m.params
+    assert math.isclose(tau0[3], 2.0 + p.tau_per_km_s * 1.0)
+    assert math.isclose(var0[3], 0.1 + p.distance_sigma_m_s_per_km ** 2)
+
+
+@settings(max_examples=60, deadline=None, derandomize=True)
+@given(st.lists(st.tuples(st.floats(-5e3, 5e3), st.floats(-5e3, 5e3), st.floats(0.01, 4.0),
+                          st.floats(0.0, 600.0)), min_size=1, max_size=8),
+       st.integers(0, 7), st.floats(1.0, 5e3), st.floats(0.0, 600.0))
+def test_fused_eps_grows_when_an_observation_moves_away_or_ages(sources, which, extra_m, extra_s):
+    """With agreeing sources (no Birge inflation) the fused variance at a point is monotone in each
+    observation's distance from that point and in its age."""
+    which %= len(sources)
+
+    def fused(dr=0.0, age=0.0):
+        m = FleetWindMap(FleetWindParams(k_nearest=len(sources)))
+        for i, (n, e, v, a) in enumerate(sources):
+            if i == which:                   # move it radially away from the query point (the origin)
+                r = math.hypot(n, e)
+                un, ue = (n / r, e / r) if r > 0 else (1.0, 0.0)
+                n, e, a = n + dr * un, e + dr * ue, a + age
+            m.add(obs(f"u{i}", 1000.0 - a, n, e, var=v))
+        return m.at_points([[0.0, 0.0]], 1000.0)[1][0]
+
+    base = fused()
+    assert fused(dr=extra_m) >= base * (1 - 1e-12)
+    assert fused(age=extra_s) >= base * (1 - 1e-12)
+
+
+def test_a_uavs_own_estimate_dominates_near_it():
+    m = FleetWindMap()
+    assert m.observe("uav0", 10.0, (0.0, 0.0), estimate(8.0, 0.0))
+    assert m.observe("uav1", 10.0, (3000.0, 0.0), estimate(6.0, 2.0))
+    assert m.observe_anemometer(10.0, (0.0, 6000.0), (5.0, 2.0), 0.5)
+    mean, var, _ = m.at_points([[20.0, 0.0], [2980.0, 10.0]], 10.0)
+    diff = math.hypot(2.0, -2.0)
+    assert np.hypot(*(mean[0] - (8.0, 0.0))) < 0.1 * diff
+    assert np.hypot(*(mean[1] - (6.0, 2.0))) < 0.1 * diff
+    assert var[0] < 0.11 and var[1] < 0.11                         # no worse than its own (0.1) + a little
+
+
+def test_disagreeing_sources_inflate_the_variance():
+    p = FleetWindParams()
+    agree, disagree = FleetWindMap(p), FleetWindMap(p)
+    for m, w1 in ((agree, (8.0, 0.0)), (disagree, (0.0, 6.0))):
+        m.add(obs("uav0", 10.0, 0.0, 0.0, 8.0, 0.0, 0.1))
+        m.add(obs("uav1", 10.0, 3000.0, 0.0, *w1, 0.1))
+    v_a = agree.at_points([[1500.0, 0.0]], 10.0)[1][0]
+    v_d = disagree.at_points([[1500.0, 0.0]], 10.0)[1][0]
+    V = 0.1 + (1.5 * p.distance_sigma_m_s_per_km) ** 2
+    assert math.isclose(v_a, V / 2)                                 # two independent, equal, agreeing sources
+    chi2 = 0.5 * 2 * (1 / V) * (4.0 ** 2 + 3.0 ** 2)                # both 5 m/s from the mean
+    assert math.isclose(v_d, V / 2 * chi2)
+
+
+def test_edge_wind_for_a_graph_is_finite_and_keeps_the_previous_mean():
+    g = knn_graph(80, seed=3)
+    m = FleetWindMap()
+    rng = np.random.default_rng(0)
+    for i in range(5):
+        for k in range(20):
+            m.add(obs(f"uav{i}", 10.0 * k, *rng.uniform(-3000, 3000, 2), *rng.normal(4.0, 1.0, 2),
+                      var=float(rng.uniform(0.05, 0.5)), tau=float(rng.uniform(0, 3))))
+    w1 = m.edge_wind(g, 200.0)
+    assert isinstance(w1, EdgeWind)
+    w1.validate(g.n_edges)
+    assert np.array_equal(w1.prev_mean_ne_m_s, w1.mean_ne_m_s)     # first step: nothing earlier
+    m.add(obs("uav0", 205.0, 0.0, 0.0, 12.0, -3.0, 0.05))
+    w2 = m.edge_wind(g, 210.0)
+    w2.validate(g.n_edges)
+    assert np.array_equal(w2.prev_mean_ne_m_s, w1.mean_ne_m_s)
+    assert not np.array_equal(w2.mean_ne_m_s, w1.mean_ne_m_s)
+    w2b = m.edge_wind(g, 210.0)                                      # same decision step again
+    assert np.array_equal(w2b.prev_mean_ne_m_s, w1.mean_ne_m_s)
+    w3 = m.edge_wind(g, 220.0)
+    assert np.array_equal(w3.prev_mean_ne_m_s, w2b.mean_ne_m_s)
+    assert np.all(w3.eps_m_s > 0) and np.all(w3.tau_s >= 0)
+    # a new graph starts a new history
+    g2 = knn_graph(30, seed=4)
+    w4 = m.edge_wind(g2, 230.0)
+    assert np.array_equal(w4.prev_mean_ne_m_s, w4.mean_ne_m_s) and w4.mean_ne_m_s.shape == (g2.n_edges, 2)
+
+
+def test_no_data_unconverged_and_bad_observations():
+    p = FleetWindParams()
+    m = FleetWindMap(p)
+    g = knn_graph(20, seed=1)
+    w = m.edge_wind(g, 0.0)
+    w.validate(g.n_edges)
+    assert np.all(w.mean_ne_m_s == 0.0) and np.allclose(w.eps_m_s, math.sqrt(p.chi2_2dof) * p.no_data_sigma_m_s)
+    assert np.all(w.tau_s == p.no_data_tau_s)
+    assert not m.observe("uav0", 1.0, (0.0, 0.0), estimate(5.0, 0.0, converged=False))
+    assert not m.add(obs(wn=math.nan))
+    assert not m.add(obs(var=-1.0))
+    assert not m.add(obs(t=math.inf))
+    assert m.add(obs(t=5.0)) and not m.add(obs(t=4.0))               # older than this source's newest
+    assert m.rejected == 4
+    # everything older than max_age_s: back to no data
+    _, var, tau = m.at_points([[0.0, 0.0]], 5.0 + p.max_age_s + 1.0)
+    assert var[0] == p.no_data_sigma_m_s ** 2 and tau[0] == p.no_data_tau_s
+
+
+def test_truck_anemometer_is_carried_to_flight_altitude():
+    p = FleetWindParams()
+    m = FleetWindMap(p)
+    m.observe_anemometer(1.0, (0.0, 0.0), (3.0, -4.0), sigma_m_s=0.5)
+    (o,) = m.observations()
+    k = (p.flight_alt_m / p.anemometer_height_m) ** p.profile_exponent
+    assert math.isclose(k, 10.0 ** (1.0 / 7.0))
+    assert math.isclose(o.wind_n_m_s, 3.0 * k) and math.isclose(o.wind_e_m_s, -4.0 * k)
+    assert math.isclose(o.var_m2_s2, 0.25 * k * k + (p.anemometer_rel_sigma * 5.0 * k) ** 2)
+
+
+def test_trail_keeps_spaced_past_estimates():
+    p = FleetWindParams(trail_spacing_m=250.0, trail_length=5, age_q_m2_s3=0.001, distance_sigma_m_s_per_km=1.0)
+    m = FleetWindMap(p)
+    for k in range(100):                                             # 10 m steps east, wind changing
+        m.add(obs("uav0", float(k), 0.0, 10.0 * k, wn=float(k)))
+    kept = m.observations()
+    assert len(kept) == 5
+    e = [o.east_m for o in kept]
+    assert e[-1] == 990.0 and all(b - a >= 250.0 for a, b in zip(e[:-2], e[1:-1]))
+    # an edge at the oldest trail point sees that point's wind, not the newest one 750+ m away
+    mean, _, _ = m.at_points([[0.0, e[0]]], 100.0)
+    assert mean[0, 0] == pytest.approx(kept[0].wind_n_m_s, abs=1.0)
+
+
+def reference_at_points(m: FleetWindMap, pts, t):
+    """The fusion written as plain loops (the vectorized version must equal it)."""
+    p = m.params
+    out = []
+    by_src: dict[str, list[WindObservation]] = {}
+    for o in m.observations():
+        by_src.setdefault(o.source, []).append(o)
+    for x, y in pts:
+        best = []
+        for src, lst in by_src.items():
+            cands = []
+            for o in lst:
+                age = t - o.t_s
+                if age > p.max_age_s:
+                    continue
+                d = math.hypot(x - o.north_m, y - o.east_m)
+                V = o.var_m2_s2 + (p.distance_sigma_m_s_per_km * d / 1000) ** 2 + p.age_q_m2_s3 * max(age, 0)
+                T = o.tau_s + max(age, 0) + p.tau_per_km_s * d / 1000
+                cands.append((V, T, o))
+            if cands:
+                best.append(min(cands, key=lambda c: c[0]))
+        best = sorted(best, key=lambda c: c[0])[: p.k_nearest]
+        if not best:
+            out.append(((0.0, 0.0), p.no_data_sigma_m_s ** 2, p.no_data_tau_s))
+            continue
+        w = [1 / max(V, 1e-12) for V, _, _ in best]
+        ws = sum(w)
+        mn = sum(wi * o.wind_n_m_s for wi, (_, _, o) in zip(w, best)) / ws
+        me = sum(wi * o.wind_e_m_s for wi, (_, _, o) in zip(w, best)) / ws
+        chi2 = 0.5 * sum(wi * ((o.wind_n_m_s - mn) ** 2 + (o.wind_e_m_s - me) ** 2) for wi, (_, _, o) in zip(w, best))
+        var = 1 / ws * (max(1.0, chi2 / (len(best) - 1)) if len(best) > 1 else 1.0)
+        tau = sum(wi * T for wi, (_, T, _) in zip(w, best)) / ws
+        out.append(((mn, me), min(var, p.max_sigma_m_s ** 2), tau))
+    return out
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_vectorized_fusion_equals_the_loop_reference(seed):
+    rng = np.random.default_rng(seed)
+    p = FleetWindParams(k_nearest=int(rng.integers(1, 5)), trail_spacing_m=float(rng.uniform(0, 800)),
+                        trail_length=int(rng.integers(1, 6)), max_age_s=300.0)
+    m = FleetWindMap(p)
+    for k in range(60):
+        src = f"u{rng.integers(0, 6)}"
+        m.add(obs(src, float(k * 7), *rng.uniform(-4000, 4000, 2), *rng.normal(3, 3, 2),
+                  var=float(rng.uniform(0.01, 2)), tau=float(rng.uniform(0, 5))))
+    pts = rng.uniform(-5000, 5000, (40, 2))
+    for t in (200.0, 420.0, 800.0):
+        mean, var, tau = m.at_points(pts, t)
+        for i, ((mn, me), v, ta) in enumerate(reference_at_points(m, pts, t)):
+            assert mean[i] == pytest.approx((mn, me), rel=1e-9, abs=1e-9)
+            assert var[i] == pytest.approx(v, rel=1e-9) and tau[i] == pytest.approx(ta, rel=1e-9)
+    assert np.all(np.isfinite(mean)) and np.all(np.isfinite(var)) and np.all(np.isfinite(tau))
+
+
+def test_estimates_from_real_estimators_feed_the_map():
+    from agent.core.estimation.estimator import WindEstimator
+    from agent.core.estimation.params import EstimatorParams
+
+    p = EstimatorParams()
+    p = dataclasses.replace(p, drag=dataclasses.replace(p.drag, enabled=False),
+                            wind_report=dataclasses.replace(p.wind_report, min_interval_s=0.0, delay_s=0.0))
+    m = FleetWindMap()
+    for i, (w, pos_) in enumerate((((6.0, 0.0), (0.0, 0.0)), ((0.0, 6.0), (4000.0, 0.0)))):
+        est = WindEstimator(p)
+        d = math.degrees(math.atan2(-w[1], -w[0])) % 360.0
+        for k in range(1, 21):
+            est.wind(k * 0.5, d, 6.0)
+        assert m.observe(f"uav{i}", 10.0, pos_, est.estimate(10.0))
+    g = knn_graph(60, seed=2, half_m=5000.0)
+    ew = m.edge_wind(g, 12.0)
+    ew.validate(g.n_edges)
+    mid = 0.5 * (g.ne_m[g.src] + g.ne_m[g.dst])
+    near0 = np.hypot(*mid.T) < 500.0
+    assert near0.any() and np.all(ew.mean_ne_m_s[near0, 0] > 5.0)
