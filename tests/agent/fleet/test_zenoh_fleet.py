@@ -19,7 +19,6 @@ import textwrap
 import threading
 import time
 import uuid
-from pathlib import Path
 
 import numpy as np
 import pytest
