@@ -139,7 +139,7 @@ def test_interrupt_keeps_finished_trials_and_resume_skips_them(tmp_path, monkeyp
     cfg_path = _cfg(tmp_path, TINY + "\n[snapshots]\nenabled = false\n")
     cfg = cp.with_trials(cp.load_campaign_config(cfg_path), 1)
     out = tmp_path / "run"
-    real = cp.config.run_trial
+    real = cp.trial.run_trial
     calls = {"n": 0}
 
     def flaky(spec):
@@ -148,13 +148,13 @@ def test_interrupt_keeps_finished_trials_and_resume_skips_them(tmp_path, monkeyp
             raise KeyboardInterrupt     # Ctrl-C during the third trial
         return real(spec)
 
-    monkeypatch.setattr(cp.config, "run_trial", flaky)
+    monkeypatch.setattr(cp.trial, "run_trial", flaky)
     with pytest.raises(KeyboardInterrupt):
         cp.run_campaign(cfg, out, jobs=1, experiments=("main",), progress=False, figures=False)
     kept = cp.read_journal(out / cp.JOURNAL)
     assert len(kept) == 2                                   # both finished trials survived
     assert len(_rows(out)) == 2                             # and the CSV was written from them
-    monkeypatch.setattr(cp.config, "run_trial", real)
+    monkeypatch.setattr(cp.trial, "run_trial", real)
 
     # a torn last line (killed mid-write) is ignored, not fatal
     with (out / cp.JOURNAL).open("a") as fh:

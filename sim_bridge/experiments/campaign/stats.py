@@ -1,0 +1,193 @@
+"""Campaign statistics: rates with binomial standard errors, exact McNemar and Wilcoxon signed-rank paired
+tests with a paired bootstrap, EWR's stated targets, and the whole-campaign summary."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from sim_bridge.experiments.campaign.config import (PAPER_MAIN_TEXT, PAPER_REAL_LOG_B100, PAPER_SCALABILITY,
+                                                    CampaignConfig)
+
+def _rate(x: list[int]) -> tuple[float, float]:
+    n = len(x)
+    if n == 0:
+        return math.nan, math.nan
+    p = sum(x) / n
+    return 100.0 * p, 100.0 * math.sqrt(p * (1.0 - p) / n)
+
+
+def aggregate(rows: list[dict]) -> dict:
+    """R_succ, R_fail, safe-abort rate (with binomial standard errors), M_min, planning ms, ... of some rows."""
+    n = len(rows)
+    s, s_se = _rate([r["success"] for r in rows])
+    f, f_se = _rate([r["return_failure"] for r in rows])
+    a, a_se = _rate([r["safe_abort"] for r in rows])
+    mm = np.array([r["m_min_wh"] for r in rows if r["m_min_wh"] is not None], dtype=float)
+    pm = np.array([r["planning_ms_mean"] for r in rows if r.get("planning_ms_mean") is not None], dtype=float)
+
+    def stat(x: np.ndarray, fn):
+        return float(fn(x)) if x.size else None
+
+    return {
+        "trials": n, "R_succ": s, "R_succ_se": s_se, "R_fail": f, "R_fail_se": f_se,
+        "safe_abort": a, "safe_abort_se": a_se,
+        "M_min_mean": stat(mm, np.mean), "M_min_std": stat(mm, lambda v: np.std(v, ddof=1) if v.size > 1 else 0.0),
+        "M_min_median": stat(mm, np.median), "M_min_n": int(mm.size),
+        "M_min_neg_frac": stat(mm, lambda v: np.mean(v < 0.0)),
+        "M_min_clipped_frac": stat(mm, lambda v: np.mean(v <= -99.999)),
+        "planning_ms_mean": stat(pm, np.mean),
+        "planning_ms_std": stat(pm, lambda v: np.std(v, ddof=1) if v.size > 1 else 0.0),
+        "deliveries_mean": float(np.mean([r["deliveries"] for r in rows])) if n else None,
+        "assigned_mean": float(np.mean([r["assigned"] for r in rows])) if n else None,
+        "energy_used_wh_mean": float(np.mean([r["energy_used_wh"] or 0.0 for r in rows])) if n else None,
+        "est_err_m_s_mean": stat(np.array([r["est_err_m_s"] for r in rows if r["est_err_m_s"] is not None]), np.mean),
+    }
+
+
+def mcnemar_less(a: list[int], b: list[int]) -> dict:
+    """Exact one-sided McNemar test that method A fails less often than B on paired binary outcomes."""
+    from scipy.stats import binomtest
+
+    n01 = sum(1 for x, y in zip(a, b) if x and not y)     # A failed, B did not
+    n10 = sum(1 for x, y in zip(a, b) if y and not x)     # B failed, A did not
+    p = binomtest(n01, n01 + n10, 0.5, alternative="less").pvalue if n01 + n10 else 1.0
+    return {"a_only": n01, "b_only": n10, "p": float(p)}
+
+
+def paired_greater(a: np.ndarray, b: np.ndarray, n_boot: int, alpha: float, seed: int = 0) -> dict:
+    """One-sided Wilcoxon signed-rank test that A > B, plus a paired-bootstrap CI of mean(A - B)."""
+    from scipy.stats import wilcoxon
+
+    d = a - b
+    if d.size == 0:
+        return {"n": 0, "mean_diff": None, "p": 1.0, "ci": [None, None]}
+    if np.all(d == 0):
+        p = 1.0
+    else:
+        p = float(wilcoxon(d, alternative="greater", zero_method="wilcox").pvalue)
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, d.size, size=(n_boot, d.size))
+    means = d[idx].mean(axis=1)
+    lo, hi = np.quantile(means, [alpha, 1.0])        # one-sided (1 - alpha) lower bound
+    return {"n": int(d.size), "mean_diff": float(d.mean()), "p": p, "ci": [float(lo), float(hi)],
+            "boot_p": float(np.mean(means <= 0.0))}
+
+
+def targets(cfg: CampaignConfig, main_rows: list[dict]) -> dict:
+    tp = cfg.targets
+    me = tp.method
+    out: dict = {"method": me, "alpha": tp.alpha, "tests": "R_fail: exact one-sided McNemar (binomial on discordant "
+                 "pairs); M_min: one-sided Wilcoxon signed-rank on paired trials with both M_min defined, plus a "
+                 "paired-bootstrap one-sided CI of the mean difference; R_succ: within succ_tolerance_pts of the "
+                 "best method or above", "budgets": {}}
+    all_pass = True
+    for b in cfg.campaign.budgets_pct:
+        rows_b = [r for r in main_rows if r["budget_pct"] == b]
+        by = {}
+        for r in rows_b:
+            by.setdefault(r["method"], {})[r["trial"]] = r
+        if me not in by:
+            continue
+        others = [m for m in cfg.campaign.methods if m != me and m in by]
+        agg = {m: aggregate(list(by[m].values())) for m in by}
+        res = {"R_fail": {}, "M_min": {}, "R_succ": {}}
+        ok_fail = ok_mmin = True
+        for m in others:
+            trials = sorted(set(by[me]) & set(by[m]))
+            a = [by[me][t]["return_failure"] for t in trials]
+            o = [by[m][t]["return_failure"] for t in trials]
+            mc = mcnemar_less(a, o)
+            passed = agg[me]["R_fail"] < agg[m]["R_fail"] and mc["p"] < tp.alpha
+            res["R_fail"][m] = {"ewr": agg[me]["R_fail"], "other": agg[m]["R_fail"], **mc, "pass": passed}
+            ok_fail &= passed
+            pairs = [(by[me][t]["m_min_wh"], by[m][t]["m_min_wh"]) for t in trials
+                     if by[me][t]["m_min_wh"] is not None and by[m][t]["m_min_wh"] is not None]
+            ea = np.array([p[0] for p in pairs], dtype=float)
+            oa = np.array([p[1] for p in pairs], dtype=float)
+            pg = paired_greater(ea, oa, tp.bootstrap_samples, tp.alpha, seed=int(b))
+            passed = pg["n"] > 0 and pg["mean_diff"] > 0 and pg["p"] < tp.alpha
+            res["M_min"][m] = {"ewr_mean": float(ea.mean()) if ea.size else None,
+                               "other_mean": float(oa.mean()) if oa.size else None, **pg, "pass": passed}
+            ok_mmin &= passed
+        best = max(others, key=lambda m: agg[m]["R_succ"]) if others else None
+        best_v = agg[best]["R_succ"] if best else -math.inf
+        ok_succ = agg[me]["R_succ"] >= best_v - tp.succ_tolerance_pts
+        res["R_succ"] = {"ewr": agg[me]["R_succ"], "best_other": best, "best_other_value": best_v,
+                         "tolerance_pts": tp.succ_tolerance_pts, "pass": ok_succ}
+        res["pass"] = {"lowest_R_fail": ok_fail, "highest_M_min": ok_mmin, "R_succ_within_tolerance": ok_succ,
+                       "all": ok_fail and ok_mmin and ok_succ}
+        all_pass &= ok_fail and ok_mmin and ok_succ
+        notes = []
+        for m, v in res["R_fail"].items():
+            if not v["pass"]:
+                notes.append(f"R_fail: {me} {v['ewr']:.1f} % vs {m} {v['other']:.1f} % (McNemar p = {v['p']:.3g})")
+        for m, v in res["M_min"].items():
+            if not v["pass"]:
+                notes.append(f"M_min: {me} vs {m}: mean difference {v['mean_diff']} Wh over {v['n']} paired trials "
+                             f"(Wilcoxon p = {v['p']:.3g})")
+        if not ok_succ:
+            notes.append(f"R_succ: {me} {agg[me]['R_succ']:.1f} % vs best {best} {best_v:.1f} % "
+                         f"(more than {tp.succ_tolerance_pts:g} points below)")
+        res["notes"] = notes
+        out["budgets"][f"B={b:g}"] = res
+    out["all_pass"] = all_pass
+    out["M_min_pairs"] = ("M_min is undefined for a trial in which no UAV flew an edge (every sortie refused at "
+                          "launch); such trials are left out of the M_min means and of the paired M_min tests")
+    return out
+
+
+def summarize(cfg: CampaignConfig, rows: list[dict]) -> dict:
+    main = [r for r in rows if r["experiment"] == "main"]
+    s: dict = {"main": {}, "lambda": {}, "scalability": [], "real_log": {}, "paper": {
+        "real_log_B100": PAPER_REAL_LOG_B100, "scalability": PAPER_SCALABILITY,
+        "main_text": {f"B={k:g}": v for k, v in PAPER_MAIN_TEXT.items()}}}
+    for b in cfg.campaign.budgets_pct:
+        s["main"][f"B={b:g}"] = {m: aggregate([r for r in main if r["budget_pct"] == b and r["method"] == m])
+                                 for m in cfg.campaign.methods}
+    lam = [r for r in rows if r["experiment"] == "lambda"]
+    for b in cfg.lambda_.budgets_pct:
+        s["lambda"][f"B={b:g}"] = {f"{v:g}": aggregate([r for r in lam if r["budget_pct"] == b
+                                                        and r["lambda_risk"] == float(v)])
+                                   for v in cfg.lambda_.values} if lam else {}
+    sc = [r for r in rows if r["experiment"] == "scalability"]
+    for n in (cfg.scalability.sizes if sc else ()):
+        rs = [r for r in sc if r["customers"] == n]
+        if rs:
+            a = aggregate(rs)
+            s["scalability"].append({"customers": n, "uavs": rs[0]["uavs"], "nodes": rs[0]["nodes"],
+                                     "edges": rs[0]["edges"], **a})
+    rl = cfg.real_log
+    b = rl.budget_pct
+    per_log: dict = {}
+    for m in rl.methods:
+        rs = [r for r in main if r["budget_pct"] == b and r["method"] == m]
+        if rs:
+            s["real_log"].setdefault("all_logs", {})[m] = aggregate(rs)
+            for lg in sorted({r["log"] for r in rs}):
+                per_log.setdefault(lg, {})[m] = aggregate([r for r in rs if r["log"] == lg])
+    s["real_log"]["per_log"] = per_log
+    acc = [r for r in rows if r["experiment"] == "acceptance"]
+    if acc:
+        s["real_log"]["acceptance"] = {
+            "label": "held-out log, acceptance only (never used for tuning)", "log": acc[0]["log"],
+            "methods": {m: aggregate([r for r in acc if r["method"] == m]) for m in rl.methods}}
+    s["targets"] = targets(cfg, main) if main else {}
+    return s
+
+
+def _clean(o):
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {str(k): _clean(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_clean(v) for v in o]
+    if isinstance(o, (np.floating,)):
+        return _clean(float(o))
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.bool_,)):
+        return bool(o)
+    return o
