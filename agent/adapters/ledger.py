@@ -11,6 +11,15 @@ event inserts nothing and changes nothing. Rules (:func:`transition`, pure):
 * ``delivered`` and ``failed`` are terminal: later events are recorded, the state stays;
 * otherwise the event's state becomes the row's state (``aborted -> in_flight`` is a re-attempt).
 
+Only the fleet writes it: an event for a ``(delivery_id, uav_id)`` the ledger never assigned (another
+UAV's delivery, an invented customer or UAV) is refused (``unassigned``) and stores nothing; so is an
+event whose ``event_seq`` jumps more than ``max_seq_step`` past the row's ``last_event_seq``
+(``seq_out_of_range``: a forged 10^15 would otherwise make every later real event stale).
+
+One writer: the constructor takes an exclusive ``flock`` on the sidecar ``<file>.lock`` (holding the
+writer's pid) and refuses with :class:`LedgerBusy`, naming the holder, if another process -- or
+another ``Ledger`` in this one -- has it; the lock goes with the file descriptor (close or death).
+
 The coordinator's own marks (a UAV whose liveliness disappeared: ``in_flight -> aborted``, reason
 ``uav_lost``) are ``source = 'coordinator'`` events at the row's current ``last_event_seq``; they
 do not consume UAV sequence numbers, so a UAV that was only partitioned and reports again with a
@@ -26,7 +35,10 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import errno
+import fcntl
 import json
+import os
 import sqlite3
 import time
 from pathlib import Path
@@ -35,7 +47,9 @@ from typing import Iterable
 from agent.core.errors import EwrError, Reason
 from agent.fleet.messages import DELIVERY_STATES, EVENT_STATES, TERMINAL_STATES, DeliveryEvent
 
-__all__ = ["Ledger", "LedgerError", "LedgerRow", "ApplyResult", "transition"]
+__all__ = ["Ledger", "LedgerError", "LedgerBusy", "LedgerRow", "ApplyResult", "transition", "DEFAULT_MAX_SEQ_STEP"]
+
+DEFAULT_MAX_SEQ_STEP = 1000
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (
@@ -73,6 +87,10 @@ CREATE TABLE IF NOT EXISTS events (
 
 class LedgerError(EwrError):
     reason = Reason.INPUT
+
+
+class LedgerBusy(LedgerError):
+    """Another writer holds the ledger's lock."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -115,10 +133,17 @@ def transition(state: str, last_seq: int, event_state: str, event_seq: int) -> t
 class Ledger:
     """The SQLite ledger; one writer (the coordinator), any number of readers (WAL)."""
 
-    def __init__(self, path: str | Path, *, wall_clock=time.time):
+    def __init__(self, path: str | Path, *, wall_clock=time.time, max_seq_step: int = DEFAULT_MAX_SEQ_STEP):
         self.path = Path(path)
+        self._db = None
+        self._lock_fd: int | None = None
         if str(path) != ":memory:":
             self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._lock_fd = _take_lock(self.path)
+        if isinstance(max_seq_step, bool) or not isinstance(max_seq_step, int) or max_seq_step < 1:
+            self._release_lock()
+            raise LedgerError(f"{path}: max_seq_step {max_seq_step!r} must be an integer >= 1")
+        self.max_seq_step = max_seq_step
         self._clock = wall_clock
         try:
             self._db = sqlite3.connect(str(path), isolation_level=None, timeout=5.0)
@@ -126,16 +151,27 @@ class Ledger:
             self._db.execute("PRAGMA synchronous=FULL")
             self._db.executescript(_SCHEMA)
         except sqlite3.DatabaseError as exc:
+            if self._db is not None:
+                self._db.close()
+                self._db = None
+            self._release_lock()
             raise LedgerError(f"{path}: cannot open the delivery ledger ({exc}); "
                               "is it an SQLite file written by 'ewr coordinator'?") from None
         self.counters: dict[str, int] = {"applied": 0, "duplicate": 0, "stale": 0, "after_terminal": 0,
-                                         "unassigned": 0, "uav_lost_marks": 0}
+                                         "unassigned": 0, "seq_out_of_range": 0, "uav_lost_marks": 0}
 
     # ------------------------------------------------------------------ lifecycle
     def close(self) -> None:
+        """Close the database (every update is already committed) and release the writer lock."""
         if self._db is not None:
             self._db.close()
             self._db = None
+        self._release_lock()
+
+    def _release_lock(self) -> None:
+        if self._lock_fd is not None:
+            fd, self._lock_fd = self._lock_fd, None
+            os.close(fd)  # closing the descriptor releases the flock
 
     def __enter__(self) -> "Ledger":
         return self
@@ -200,7 +236,11 @@ class Ledger:
         return n
 
     def apply_event(self, ev: DeliveryEvent) -> ApplyResult:
-        """Record a UAV delivery event idempotently and apply it by :func:`transition`."""
+        """Record a UAV delivery event idempotently and apply it by :func:`transition`.
+
+        Refused (nothing stored, ``note`` says why): ``unassigned`` -- no assigned row for
+        ``(delivery_id, uav_id)``; ``seq_out_of_range`` -- ``event_seq > last_event_seq + max_seq_step``.
+        """
         now = self._clock()
         with self._tx():
             row = self._db.execute("SELECT state, last_event_seq FROM deliveries WHERE delivery_id = ? AND uav_id = ?",
@@ -211,13 +251,12 @@ class Ledger:
                 self.counters["duplicate"] += 1
                 state, seq = (row[0], int(row[1])) if row else (ev.state, ev.event_seq)
                 return ApplyResult(False, True, state, seq, "duplicate")
-            if row is None:  # an event for a delivery we never assigned: keep it (never lose a fact)
+            if row is None:  # not a delivery of this fleet's UAV: refused, never stored
                 self.counters["unassigned"] += 1
-                self._db.execute(
-                    "INSERT INTO deliveries(delivery_id, uav_id, state, reason, last_event_seq, assigned, "
-                    "updated_t_s, updated_wall_s) VALUES (?, ?, ?, ?, ?, 0, ?, ?)",
-                    (ev.delivery_id, ev.uav_id, ev.state, ev.reason, ev.event_seq, ev.t_s, now))
-                new_state, new_seq, applied, note = ev.state, ev.event_seq, True, "unassigned"
+                return ApplyResult(False, False, "assigned", 0, "unassigned")
+            if ev.event_seq > int(row[1]) + self.max_seq_step:
+                self.counters["seq_out_of_range"] += 1
+                return ApplyResult(False, False, row[0], int(row[1]), "seq_out_of_range")
             else:
                 new_state, new_seq, applied, note = transition(row[0], int(row[1]), ev.state, ev.event_seq)
                 if new_seq != int(row[1]) or applied:
@@ -261,6 +300,25 @@ class Ledger:
             q = self._db.execute(f"SELECT {_COLS} FROM deliveries WHERE mission_id = ? OR assigned = 0 "
                                  "ORDER BY uav_id, tour_order, delivery_id", (mission_id,))
         return [_row(r) for r in q.fetchall()]
+
+    def count_rows(self, mission_id: str | None = None) -> int:
+        if mission_id is None:
+            return int(self._db.execute("SELECT COUNT(*) FROM deliveries").fetchone()[0])
+        return int(self._db.execute("SELECT COUNT(*) FROM deliveries WHERE mission_id = ? OR assigned = 0",
+                                    (mission_id,)).fetchone()[0])
+
+    def page(self, mission_id: str | None, offset: int, limit: int) -> list[LedgerRow]:
+        """Rows ``offset .. offset + limit - 1`` in :meth:`rows` order (one page of a paginated query)."""
+        where = "" if mission_id is None else "WHERE mission_id = ? OR assigned = 0 "
+        args: tuple = () if mission_id is None else (mission_id,)
+        q = self._db.execute(f"SELECT {_COLS} FROM deliveries {where}ORDER BY uav_id, tour_order, delivery_id "
+                             "LIMIT ? OFFSET ?", args + (int(limit), int(offset)))
+        return [_row(r) for r in q.fetchall()]
+
+    def last_seqs(self) -> dict[tuple[str, int], int]:
+        """``(delivery_id, uav_id) -> last_event_seq`` of every row."""
+        return {(r[0], int(r[1])): int(r[2]) for r in self._db.execute(
+            "SELECT delivery_id, uav_id, last_event_seq FROM deliveries").fetchall()}
 
     def in_flight_uavs(self) -> set[int]:
         return {int(r[0]) for r in self._db.execute(
@@ -315,3 +373,26 @@ class _Tx:
 
     def __exit__(self, exc_type, exc, tb) -> None:
         self.db.execute("ROLLBACK" if exc_type else "COMMIT")
+
+
+def _take_lock(db_path: Path) -> int:
+    """An exclusive, non-blocking ``flock`` on ``<db_path>.lock``; the fd (holding our pid) or :class:`LedgerBusy`."""
+    lock_path = db_path.with_name(db_path.name + ".lock")
+    fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as exc:
+        holder = ""
+        try:
+            holder = os.pread(fd, 64, 0).decode(errors="replace").strip()
+        except OSError:
+            pass
+        os.close(fd)
+        if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+            raise LedgerBusy(f"{db_path}: the ledger is in use by another coordinator"
+                             f"{f' (pid {holder})' if holder else ''}; one writer per ledger file "
+                             f"(lock {lock_path})") from None
+        raise LedgerError(f"{lock_path}: cannot lock the ledger ({exc})") from None
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+    return fd

@@ -75,6 +75,36 @@ class LinkClosed(LinkError):
 class Policy(enum.Enum):
     LATEST = "drop_oldest"
     LOSSLESS = "lossless"
+    BOUNDED = "refuse_newest"
+
+
+class TokenBucket:
+    """Per-key rate limit: ``rate_per_s`` sustained, ``burst`` at once; thread-safe, at most ``max_keys`` keys
+    (a new key beyond that is refused, so a flood of invented keys cannot grow it either)."""
+
+    def __init__(self, rate_per_s: float, burst: float, *, max_keys: int = 4096, clock=time.monotonic):
+        if not (rate_per_s > 0 and burst >= 1):
+            raise ValueError(f"TokenBucket: rate_per_s {rate_per_s!r} must be > 0 and burst {burst!r} >= 1")
+        self.rate_per_s, self.burst, self.max_keys = float(rate_per_s), float(burst), int(max_keys)
+        self._clock = clock
+        self._state: dict = {}
+        self._lock = threading.Lock()
+
+    def allow(self, key) -> bool:
+        now = self._clock()
+        with self._lock:
+            st = self._state.get(key)
+            if st is None:
+                if len(self._state) >= self.max_keys:
+                    return False
+                tokens = self.burst
+            else:
+                tokens = min(self.burst, st[0] + (now - st[1]) * self.rate_per_s)
+            if tokens < 1.0:
+                self._state[key] = (tokens, now)
+                return False
+            self._state[key] = (tokens - 1.0, now)
+            return True
 
 
 @dataclasses.dataclass
@@ -114,6 +144,10 @@ class Presence:
 
 @dataclasses.dataclass(frozen=True)
 class SessionSpec:
+    """One Zenoh session's configuration. ``tls`` is Zenoh's ``transport/link/tls`` table, ``usrpwd``
+    its ``transport/auth/usrpwd`` table and ``acl`` its ``access_control`` section (None = off);
+    :meth:`for_role` builds them from ``[security]`` of configs/fleet.toml."""
+
     mode: str = "peer"
     listen: tuple[str, ...] = ()
     connect: tuple[str, ...] = ()
@@ -122,6 +156,9 @@ class SessionSpec:
     retry_init_ms: int = 100
     retry_max_ms: int = 1000
     lease_ms: int = 3000
+    tls: dict | None = None
+    usrpwd: dict | None = None
+    acl: dict | None = None
 
     def to_zenoh_config(self) -> zenoh.Config:
         c = zenoh.Config()
@@ -136,16 +173,67 @@ class SessionSpec:
             c.insert_json5("connect/timeout_ms", json.dumps(self.connect_timeout_ms))
             c.insert_json5("connect/exit_on_failure", "false")
         c.insert_json5("transport/link/tx/lease", json.dumps(self.lease_ms))
+        if self.tls:
+            c.insert_json5("transport/link/tls", json.dumps(self.tls))
+        if self.usrpwd:
+            c.insert_json5("transport/auth/usrpwd", json.dumps(self.usrpwd))
+        if self.acl:
+            c.insert_json5("access_control", json.dumps(self.acl))
         return c
 
     @classmethod
-    def for_role(cls, network, role: str) -> "SessionSpec":
-        """``role`` is ``"coordinator"`` or ``"agent"``; ``network`` a :class:`NetworkParams`."""
+    def for_role(cls, network, role: str, security=None, *, uav_id: int | None = None,
+                 acl: dict | None = None) -> "SessionSpec":
+        """``role`` is ``"coordinator"`` or ``"agent"``; ``network`` a :class:`NetworkParams`,
+        ``security`` a :class:`SecurityParams` (None = plain links), ``uav_id`` the agent's UAV
+        (its certificate, user and password file), ``acl`` the coordinator's access-control section."""
+        tls = usrpwd = None
+        if security is not None:
+            tls, usrpwd = _security_tables(security, role, uav_id)
         return cls(mode=getattr(network, f"{role}_mode"), listen=tuple(getattr(network, f"{role}_listen")),
                    connect=tuple(getattr(network, f"{role}_connect")),
                    multicast_scouting=network.multicast_scouting, connect_timeout_ms=network.connect_timeout_ms,
                    retry_init_ms=network.retry_init_ms, retry_max_ms=network.retry_max_ms,
-                   lease_ms=network.lease_ms)
+                   lease_ms=network.lease_ms, tls=tls, usrpwd=usrpwd, acl=acl)
+
+
+def _security_file(security, key: str, uav_id: int | None) -> str:
+    """The path of ``[security] key`` (``{id}`` -> ``uav_id``); an error naming the key if it is missing."""
+    from pathlib import Path
+
+    raw = getattr(security, key)
+    if "{id}" in raw and uav_id is None:
+        raise LinkError(f"[security] {key} = {raw!r}: needs a UAV id")
+    path = Path(raw.replace("{id}", str(uav_id)))
+    if not path.is_file():
+        raise LinkError(f"[security] {key}: {str(path)!r} not found (cwd {Path.cwd()}); "
+                        "'ewr certs --out DIR --uavs N' writes the fleet's certificates, keys and passwords")
+    return str(path)
+
+
+def _security_tables(security, role: str, uav_id: int | None) -> tuple[dict | None, dict | None]:
+    """Zenoh's ``transport/link/tls`` and ``transport/auth/usrpwd`` tables for one role."""
+    tls = usrpwd = None
+    who = "coordinator" if role == "coordinator" else "agent"
+    if security.tls:
+        cert = _security_file(security, f"{who}_certificate", uav_id)
+        key = _security_file(security, f"{who}_private_key", uav_id)
+        # the same identity whether this session listens or dials: mutual TLS both ways
+        tls = {"root_ca_certificate": _security_file(security, "ca_certificate", uav_id), "enable_mtls": True,
+               "listen_certificate": cert, "listen_private_key": key,
+               "connect_certificate": cert, "connect_private_key": key, "verify_name_on_connect": True}
+    if security.usrpwd:
+        if role == "coordinator":
+            usrpwd = {"dictionary_file": _security_file(security, "coordinator_users_file", uav_id)}
+        else:
+            from pathlib import Path
+
+            pw_file = _security_file(security, "agent_password_file", uav_id)
+            password = Path(pw_file).read_text().strip()
+            if not password or "\n" in password:
+                raise LinkError(f"[security] agent_password_file: {pw_file!r} must hold one non-empty line")
+            usrpwd = {"user": security.agent_user.replace("{id}", str(uav_id)), "password": password}
+    return tls, usrpwd
 
 
 # --------------------------------------------------------------------------------------------
@@ -156,15 +244,18 @@ class SessionSpec:
 class Inbox(Generic[T]):
     """A thread-safe deque filled by Zenoh callbacks and drained by one asyncio consumer.
 
-    ``maxlen`` set: drop-oldest (telemetry). ``maxlen`` None: unbounded (lossless).
+    ``maxlen`` set: drop-oldest (telemetry), or with ``refuse_newest`` a full inbox refuses the new
+    item (counted in ``stats.dropped``; for topics the sender re-sends until acknowledged).
+    ``maxlen`` None: unbounded (lossless).
     """
 
     def __init__(self, loop: asyncio.AbstractEventLoop, topic: str, maxlen: int | None, stats: LinkStats,
-                 warn_depth: int = 10_000, lock: threading.Lock | None = None):
+                 warn_depth: int = 10_000, lock: threading.Lock | None = None, refuse_newest: bool = False):
         self.topic = topic
         self.maxlen = maxlen
+        self.refuse_newest = bool(refuse_newest and maxlen is not None)
         self._loop = loop
-        self._dq: collections.deque = collections.deque(maxlen=maxlen)
+        self._dq: collections.deque = collections.deque(maxlen=None if self.refuse_newest else maxlen)
         self._lock = lock or threading.Lock()   # shared per link: it also guards the shared counters
         self._event = asyncio.Event()
         self._wake_pending = False
@@ -173,13 +264,16 @@ class Inbox(Generic[T]):
         self._warn_depth = warn_depth
 
     # -- any thread ------------------------------------------------------------------------
-    def push(self, item: T) -> None:
+    def push(self, item: T) -> bool:
+        """Queue ``item``; False if it was refused (closed, or full with ``refuse_newest``)."""
         st = self._stats
         with self._lock:
             if self._closed:
-                return
-            if self.maxlen is not None and len(self._dq) == self.maxlen:
+                return False
+            if self.maxlen is not None and len(self._dq) >= self.maxlen:
                 st.dropped[self.topic] += 1
+                if self.refuse_newest:
+                    return False
             self._dq.append(item)
             depth = len(self._dq)
             st.received[self.topic] += 1
@@ -194,6 +288,7 @@ class Inbox(Generic[T]):
                 self._loop.call_soon_threadsafe(self._wake)
             except RuntimeError:  # the loop is closed: nobody will consume any more
                 pass
+        return True
 
     # -- the loop --------------------------------------------------------------------------
     def _wake(self) -> None:
@@ -305,8 +400,8 @@ class ZenohLink:
             raise LinkClosed(f"{self.name}: link is not open")
         return self.session
 
-    def _inbox(self, topic: str, maxlen: int | None) -> Inbox:
-        inbox = Inbox(self._loop, topic, maxlen, self.stats, self.lossless_warn, self._stats_lock)
+    def _inbox(self, topic: str, maxlen: int | None, refuse_newest: bool = False) -> Inbox:
+        inbox = Inbox(self._loop, topic, maxlen, self.stats, self.lossless_warn, self._stats_lock, refuse_newest)
         self._inboxes.append(inbox)
         return inbox
 
@@ -318,14 +413,23 @@ class ZenohLink:
 
     # ------------------------------------------------------------------ subscriptions
     def subscribe(self, key_expr: str, decode: Callable[[str, bytes], T], *, topic: str,
-                  policy: Policy, maxsize: int = 256) -> Inbox[T]:
-        """Decoded samples of ``key_expr`` into a new inbox (``decode(key, payload)`` on Zenoh's thread)."""
+                  policy: Policy, maxsize: int = 256, admit: Callable[[str], str | None] | None = None) -> Inbox[T]:
+        """Decoded samples of ``key_expr`` into a new inbox (``decode(key, payload)`` on Zenoh's thread).
+
+        ``admit(key)``, if given, runs first (before the payload is even copied) and returns a reject
+        reason (counted) or None: the place for a per-sender rate limit.
+        """
         session = self._require()
-        inbox = self._inbox(topic, maxsize if policy is Policy.LATEST else None)
+        inbox = self._inbox(topic, None if policy is Policy.LOSSLESS else maxsize, policy is Policy.BOUNDED)
 
         def on_sample(sample) -> None:  # Zenoh thread: never raise, never block, never call Zenoh
             try:
                 key = str(sample.key_expr)
+                if admit is not None:
+                    why = admit(key)
+                    if why is not None:
+                        self._reject(topic, why, key)
+                        return
                 payload = bytes(sample.payload)
                 msg = decode(key, payload)
             except MessageError as exc:
@@ -339,10 +443,12 @@ class ZenohLink:
         self._entities.append(session.declare_subscriber(key_expr, on_sample))
         return inbox
 
-    def subscribe_liveliness(self, key_expr: str, *, topic: str, history: bool = True) -> Inbox[Presence]:
-        """Liveliness tokens matching ``key_expr`` appearing / disappearing (lossless)."""
+    def subscribe_liveliness(self, key_expr: str, *, topic: str, history: bool = True,
+                             maxsize: int | None = None) -> Inbox[Presence]:
+        """Liveliness tokens matching ``key_expr`` appearing / disappearing (lossless, or at most
+        ``maxsize`` queued: beyond that the newest change is refused and counted)."""
         session = self._require()
-        inbox = self._inbox(topic, None)
+        inbox = self._inbox(topic, maxsize, maxsize is not None)
 
         def on_sample(sample) -> None:
             try:
@@ -358,11 +464,22 @@ class ZenohLink:
         self._entities.append(token)
         return token
 
-    def declare_queryable(self, key_expr: str, *, topic: str) -> Inbox:
-        """Queries on ``key_expr`` into a lossless inbox; the consumer replies with :meth:`reply`."""
+    def declare_queryable(self, key_expr: str, *, topic: str, maxsize: int | None = None) -> Inbox:
+        """Queries on ``key_expr`` into an inbox (lossless, or at most ``maxsize`` queued: a query beyond
+        that is answered with an error at once); the consumer replies with :meth:`reply`."""
         session = self._require()
-        inbox = self._inbox(topic, None)
-        self._entities.append(session.declare_queryable(key_expr, lambda q: inbox.push(q)))
+        inbox = self._inbox(topic, maxsize, maxsize is not None)
+
+        def on_query(q) -> None:
+            if not inbox.push(q):
+                try:
+                    q.reply_err(b"busy")
+                except Exception:
+                    pass
+                finally:
+                    q.drop()
+
+        self._entities.append(session.declare_queryable(key_expr, on_query))
         return inbox
 
     def reply(self, query, key: str, payload: bytes) -> bool:

@@ -24,8 +24,11 @@ shows a state that differs from the client's own latest one (e.g. the coordinato
 delivery ``aborted``/``uav_lost`` while this UAV was only partitioned) the client reports its
 state again with a new sequence number, which restores the truth in the ledger.
 
-Event sequence numbers: ``max(previous + 1, echoed last_event_seq + 1, wall-clock ms)``, so they
-increase across a client restart too (the idempotency key is (delivery_id, uav_id, event_seq)).
+Event sequence numbers: ``max(previous + 1, echoed last_event_seq + 1)`` per delivery -- 1, 2, 3, ...
+-- so they continue across a client restart from the ledger echo (the idempotency key is
+(delivery_id, uav_id, event_seq)) and stay within the coordinator's ``[ledger] max_seq_step`` of the
+ledger. An event the coordinator refuses as out of range is acknowledged with the ledger's
+``last_event_seq``; the client renumbers from there and reports its state again.
 """
 
 from __future__ import annotations
@@ -44,12 +47,12 @@ from agent.adapters.zenoh_link import (Policy, Presence, SessionSpec, ZenohLink,
 from agent.core.errors import InputError
 from agent.fleet.config import FleetConfig
 from agent.fleet.messages import (EVENT_STATES, AssignedDelivery, Assignments, DeliveryAck, DeliveryEvent, FleetKeys,
-                              FleetWind, LedgerSnapshot, MessageError, RejectReason, TruckPlan, TruckState, UavPlan,
+                              FleetWind, LedgerPage, MessageError, RejectReason, TruckPlan, TruckState, UavPlan,
                               UavStatus, WindEstimateMsg, decode, encode)
 
 log = logging.getLogger(__name__)
 
-__all__ = ["FleetClient", "FleetPort", "PendingEvent"]
+__all__ = ["FleetClient", "FleetPort", "PendingEvent", "LedgerView", "fetch_ledger"]
 
 
 @typing.runtime_checkable
@@ -99,8 +102,8 @@ class FleetClient:
             raise InputError(f"uav_id {uav_id!r}: must be an integer 0..999999")
         self.cfg, self.uav_id = cfg, uav_id
         self.keys = FleetKeys(cfg.fleet.name)
-        self.link = link or ZenohLink(SessionSpec.for_role(cfg.network, "agent"), name=f"uav{uav_id}",
-                                      lossless_warn=cfg.queues.lossless_warn)
+        self.link = link or ZenohLink(SessionSpec.for_role(cfg.network, "agent", cfg.security, uav_id=uav_id),
+                                      name=f"uav{uav_id}", lossless_warn=cfg.queues.lossless_warn)
         self._wall = wall_clock
         self.truck_plan: TruckPlan | None = None
         self.truck_state: TruckState | None = None
@@ -200,11 +203,12 @@ class FleetClient:
             await asyncio.sleep(0.02)
         return True
 
-    async def fetch_ledger(self, timeout_s: float = 2.0) -> LedgerSnapshot | None:
-        """Ask the coordinator's ledger queryable (None when no coordinator answers)."""
-        replies = await self.link.query(self.keys.ledger, lambda key, p: decode(p, LedgerSnapshot),
-                                        topic="ledger_reply", timeout_s=timeout_s)
-        return replies[0] if replies else None
+    async def fetch_ledger(self, timeout_s: float = 2.0, *, page_size: int | None = None,
+                           max_rows: int = 10_000_000) -> "LedgerView | None":
+        """Every row of the coordinator's ledger, page by page (None when no coordinator answers a page
+        within ``timeout_s``). Under the fleet ACL a UAV may not query the ledger: then None."""
+        return await fetch_ledger(self.link, self.keys, timeout_s=timeout_s,
+                                  page_size=page_size or self.cfg.ledger.page_size, max_rows=max_rows)
 
     # ------------------------------------------------------------------ publishing (sync, never blocks)
     def publish_status(self, *, t_s: float, ne_m: Sequence[float], alt_rel_m: float, energy_rem_wh: float,
@@ -274,7 +278,7 @@ class FleetClient:
         for d in self.assignment:
             if d.delivery_id == delivery_id:
                 echo = d.last_event_seq
-        seq = max(self._last_seq.get(delivery_id, 0) + 1, echo + 1, int(self._wall() * 1000.0))
+        seq = max(self._last_seq.get(delivery_id, 0) + 1, echo + 1)
         ev = DeliveryEvent(delivery_id=delivery_id, uav_id=self.uav_id, event_seq=seq, state=state,
                            t_s=self._last_t_s if t_s is None else t_s, reason=reason[:200], sent_wall_s=self._wall())
         self._last_seq[delivery_id] = seq
@@ -378,6 +382,15 @@ class FleetClient:
         self.acks[(ack.delivery_id, ack.event_seq)] = ack
         if self._pending.pop((ack.delivery_id, ack.event_seq), None) is not None:
             self.counters["acked"] += 1
+            if not ack.applied and ack.last_event_seq < ack.event_seq - 1 and \
+                    self._last_seq.get(ack.delivery_id, 0) == ack.event_seq and \
+                    not any(k[0] == ack.delivery_id for k in self._pending):
+                # refused as out of range: renumber from the ledger and report our state again
+                self.counters["renumbered"] += 1
+                self._last_seq[ack.delivery_id] = ack.last_event_seq
+                mine = self._local_state.get(ack.delivery_id)
+                if mine is not None:
+                    self.report_delivery(ack.delivery_id, mine, reason=self._local_reason.get(ack.delivery_id, ""))
         self._note_epoch(ack.epoch)
 
     def _on_coordinator_presence(self, p: Presence) -> None:
@@ -391,3 +404,36 @@ class FleetClient:
             self._coord_up.clear()
             self.counters["coordinator_lost"] += 1
             log.info("uav %d: coordinator lost; keeping the last truck plan", self.uav_id)
+
+
+@dataclasses.dataclass(frozen=True)
+class LedgerView:
+    """The ledger as one getter assembled it from :class:`LedgerPage` replies."""
+
+    mission_id: str
+    epoch: int
+    deliveries: tuple[AssignedDelivery, ...]
+    pages: int
+
+
+async def fetch_ledger(link: ZenohLink, keys: FleetKeys, *, timeout_s: float = 2.0, page_size: int = 200,
+                       max_rows: int = 10_000_000) -> LedgerView | None:
+    """Page through ``ewr/<fleet>/ledger`` (``offset``/``limit`` selector parameters) until ``total``."""
+    rows: list[AssignedDelivery] = []
+    offset, pages, first = 0, 0, None
+    while True:
+        replies = await link.query(f"{keys.ledger}?offset={offset};limit={int(page_size)}",
+                                   lambda key, p: decode(p, LedgerPage), topic="ledger_reply", timeout_s=timeout_s)
+        if not replies:
+            return None
+        page = replies[0]
+        if first is None:
+            first = page
+        elif page.epoch != first.epoch or page.mission_id != first.mission_id:
+            raise MessageError(f"{keys.ledger}: the coordinator changed (epoch {first.epoch} -> {page.epoch}) "
+                               "while the ledger was read", RejectReason.STALE)
+        pages += 1
+        rows.extend(page.deliveries)
+        offset += len(page.deliveries)
+        if offset >= page.total or not page.deliveries or len(rows) >= max_rows:
+            return LedgerView(first.mission_id, first.epoch, tuple(rows), pages)

@@ -12,6 +12,7 @@ import re
 from pathlib import Path
 
 from agent.adapters.toml_config import REPO_ROOT, check, check_finite_range, load_sections
+from agent.core.errors import ConfigError
 
 DEFAULT_FLEET_CONFIG = REPO_ROOT / "configs" / "fleet.toml"
 
@@ -82,19 +83,32 @@ class RateParams:
 @dataclasses.dataclass(frozen=True)
 class QueueParams:
     telemetry_size: int = 256           # drop-oldest queues (status, wind, plans, truck state, fleet wind)
-    lossless_warn: int = 10_000         # lossless queues are unbounded; depth above this is counted and logged
+    lossless_warn: int = 10_000         # agent-side lossless queues are unbounded; depth above this is counted
+    delivery_size: int = 1024           # coordinator: delivery events queued at most; a full queue refuses the newest
+    event_rate_per_s: float = 20.0      # coordinator: delivery events per UAV per second (token bucket) ...
+    event_burst: int = 100              # ... and at once; beyond, refused and counted (agents re-send until acked)
+    query_size: int = 64                # coordinator: ledger queries queued at most (beyond: answered "busy")
+    liveliness_size: int = 4096         # coordinator: liveliness changes queued at most
 
     def __post_init__(self) -> None:
         check(1 <= self.telemetry_size <= 1_000_000, "telemetry_size", f"{self.telemetry_size} must be 1..1e6")
         check(1 <= self.lossless_warn <= 100_000_000, "lossless_warn", f"{self.lossless_warn} must be >= 1")
+        for key in ("delivery_size", "query_size", "liveliness_size", "event_burst"):
+            v = getattr(self, key)
+            check(1 <= v <= 1_000_000, key, f"{v} must be 1..1000000")
+        check_finite_range("event_rate_per_s", self.event_rate_per_s, 0.0, 1e6, lo_open=True)
 
 
 @dataclasses.dataclass(frozen=True)
 class LedgerParams:
     path: str = "out/fleet/ledger.sqlite"   # SQLite (WAL); relative paths are relative to the working directory
+    max_seq_step: int = 1000                # an event_seq beyond last_event_seq + this is refused
+    page_size: int = 200                    # ledger rows per query reply (at most 500: 256 KiB payloads)
 
     def __post_init__(self) -> None:
         check(bool(self.path), "path", "must not be empty")
+        check(1 <= self.max_seq_step <= 1_000_000_000, "max_seq_step", f"{self.max_seq_step} must be 1..1e9")
+        check(1 <= self.page_size <= 500, "page_size", f"{self.page_size} must be 1..500")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -128,6 +142,42 @@ class WindFusionParams:
 
 
 @dataclasses.dataclass(frozen=True)
+class SecurityParams:
+    """Zenoh link security (TLS with client certificates, user/password, access control).
+
+    Paths are relative to the working directory; in agent paths ``{id}`` is the UAV id.
+    ``ewr certs --out DIR --uavs N`` writes every file named here (see agent/fleet/security.py).
+    """
+
+    tls: bool = False                         # mutual TLS: every endpoint must be tls/...
+    ca_certificate: str = ""                  # the fleet CA (PEM) both sides trust
+    coordinator_certificate: str = ""
+    coordinator_private_key: str = ""
+    agent_certificate: str = ""               # e.g. "certs/uav{id}.pem"
+    agent_private_key: str = ""               # e.g. "certs/uav{id}.key"
+    usrpwd: bool = False                      # Zenoh user/password authentication as well
+    coordinator_users_file: str = ""          # user:password lines the coordinator accepts
+    agent_user: str = "uav-{id}"
+    agent_password_file: str = ""             # e.g. "certs/uav{id}.password" (one line)
+    acl: bool = False                         # the coordinator's session enforces the fleet ACL
+    acl_by: str = "cert"                      # ACL subjects by "cert" common name, "user" name or "both"
+
+    def __post_init__(self) -> None:
+        if self.tls:
+            for key in ("ca_certificate", "coordinator_certificate", "coordinator_private_key",
+                        "agent_certificate", "agent_private_key"):
+                check(bool(getattr(self, key)), key, "must be set when tls = true (ewr certs writes the files)")
+        if self.usrpwd:
+            for key in ("coordinator_users_file", "agent_user", "agent_password_file"):
+                check(bool(getattr(self, key)), key, "must be set when usrpwd = true")
+        check(self.acl_by in ("cert", "user", "both"), "acl_by", f"{self.acl_by!r} must be 'cert', 'user' or 'both'")
+        if self.acl:
+            need = {"cert": self.tls, "user": self.usrpwd, "both": self.tls and self.usrpwd}[self.acl_by]
+            check(need, "acl", f"acl_by = {self.acl_by!r} needs {'tls' if self.acl_by != 'user' else 'usrpwd'} = true"
+                  " (the ACL names UAVs by their authenticated identity)")
+
+
+@dataclasses.dataclass(frozen=True)
 class FleetConfig:
     fleet: FleetParams = dataclasses.field(default_factory=FleetParams)
     network: NetworkParams = dataclasses.field(default_factory=NetworkParams)
@@ -136,15 +186,30 @@ class FleetConfig:
     ledger: LedgerParams = dataclasses.field(default_factory=LedgerParams)
     mission: MissionParams = dataclasses.field(default_factory=MissionParams)
     wind: WindFusionParams = dataclasses.field(default_factory=WindFusionParams)
+    security: SecurityParams = dataclasses.field(default_factory=SecurityParams)
+
+    def __post_init__(self) -> None:
+        if self.security.tls:
+            n = self.network
+            for key in ("coordinator_listen", "coordinator_connect", "agent_listen", "agent_connect"):
+                for e in getattr(n, key):
+                    if not e.startswith("tls/"):
+                        raise ConfigError(f"[network] {key}: {e!r} is not a tls/ endpoint, but [security] tls = true")
 
 
 _SECTIONS = {"fleet": FleetParams, "network": NetworkParams, "rates": RateParams, "queues": QueueParams,
-             "ledger": LedgerParams, "mission": MissionParams, "wind": WindFusionParams}
+             "ledger": LedgerParams, "mission": MissionParams, "wind": WindFusionParams, "security": SecurityParams}
 
 
 def load_fleet_config(path: str | Path | None = None) -> FleetConfig:
     """Load ``configs/fleet.toml`` (or ``path``); missing sections are the defaults."""
-    return FleetConfig(**load_sections(path or DEFAULT_FLEET_CONFIG, _SECTIONS))
+    path = path or DEFAULT_FLEET_CONFIG
+    try:
+        return FleetConfig(**load_sections(path, _SECTIONS))
+    except ConfigError as exc:
+        if str(exc).startswith("[network]"):
+            raise ConfigError(f"{path}: {exc}") from None
+        raise
 
 
 def loopback_config(port: int, *, fleet: str = "ewr", ledger_path: str | Path = "out/fleet/ledger.sqlite",
@@ -156,7 +221,7 @@ def loopback_config(port: int, *, fleet: str = "ewr", ledger_path: str | Path = 
                               coordinator_connect=(), agent_mode="peer", agent_listen=(), agent_connect=(ep,),
                               multicast_scouting=False)
     return dataclasses.replace(base, fleet=FleetParams(fleet), network=net,
-                               ledger=LedgerParams(str(ledger_path)),
+                               ledger=dataclasses.replace(base.ledger, path=str(ledger_path)),
                                rates=dataclasses.replace(base.rates, **rates))
 
 
@@ -169,5 +234,27 @@ def router_config(port: int, *, fleet: str = "ewr", ledger_path: str | Path = "o
                               coordinator_connect=(), agent_mode="client", agent_listen=(), agent_connect=(ep,),
                               multicast_scouting=False)
     return dataclasses.replace(base, fleet=FleetParams(fleet), network=net,
-                               ledger=LedgerParams(str(ledger_path)),
+                               ledger=dataclasses.replace(base.ledger, path=str(ledger_path)),
+                               rates=dataclasses.replace(base.rates, **rates))
+
+
+def tls_config(port: int, pki_dir: str | Path, *, fleet: str = "ewr", ledger_path: str | Path = "out/fleet/ledger.sqlite",
+               mode: str = "peer", usrpwd: bool = True, acl: bool = True, base: FleetConfig | None = None,
+               **rates: float) -> FleetConfig:
+    """The secure shape on 127.0.0.1: mutual TLS on ``tls/127.0.0.1:<port>`` with the files ``ewr certs
+    --out pki_dir`` wrote, user/password and the fleet ACL (``mode`` "router": agents are clients)."""
+    base = base or FleetConfig()
+    d = Path(pki_dir)
+    ep = f"tls/127.0.0.1:{int(port)}"
+    net = dataclasses.replace(base.network, coordinator_mode="router" if mode == "router" else "peer",
+                              coordinator_listen=(ep,), coordinator_connect=(), agent_listen=(), agent_connect=(ep,),
+                              agent_mode="client" if mode == "router" else "peer", multicast_scouting=False)
+    sec = SecurityParams(tls=True, ca_certificate=str(d / "ca.pem"), coordinator_certificate=str(d / "coordinator.pem"),
+                         coordinator_private_key=str(d / "coordinator.key"),
+                         agent_certificate=str(d / "uav{id}.pem"), agent_private_key=str(d / "uav{id}.key"),
+                         usrpwd=usrpwd, coordinator_users_file=str(d / "users.txt") if usrpwd else "",
+                         agent_password_file=str(d / "uav{id}.password") if usrpwd else "",
+                         acl=acl, acl_by="both" if usrpwd else "cert")
+    return dataclasses.replace(base, fleet=FleetParams(fleet), network=net, security=sec,
+                               ledger=dataclasses.replace(base.ledger, path=str(ledger_path)),
                                rates=dataclasses.replace(base.rates, **rates))

@@ -20,12 +20,23 @@ What it does, over one :class:`~agent.adapters.zenoh_link.ZenohLink` session:
   ``aborted`` / ``uav_lost`` (never deleted; a later UAV event with a higher sequence restores the
   truth). After a restart, UAVs holding in-flight rows whose token is not back within
   ``lost_grace_s`` are marked the same way;
-* serves the ledger on the ``ewr/<fleet>/ledger`` queryable.
+* serves the ledger on the ``ewr/<fleet>/ledger`` queryable, in pages (``?offset=<n>;limit=<m>``).
+
+Only the fleet writes the ledger. A delivery event is accepted only from the UAV the mission assigns
+that delivery to (the key's ``<id>`` is the payload's ``uav_id``; with ``[security] acl`` the transport
+binds the key to the UAV's certificate or user), for a delivery of the current mission, with an
+``event_seq`` at most ``last_event_seq + [ledger] max_seq_step``. Anything else is refused, counted in
+``rejected_events`` per reason (``unknown_uav``, ``not_in_mission``, ``not_assigned_uav``,
+``seq_out_of_range``; ``rate_limited`` and ``inbox_full`` in the link's ``rejected``/``dropped``),
+logged (rate-limited) and never stored. A liveliness token of a UAV outside the fleet is ignored.
+Bounded inboxes: delivery events pass a per-UAV token bucket on Zenoh's thread and queue at most
+``[queues] delivery_size``, so a flood neither grows memory nor starves the ledger queryable.
 
 A malformed, wrong-version or mismatched message is rejected and counted by the link and never
 stops the coordinator; a failure inside one handler is counted (``handler_errors``) and logged.
-Restart: the ledger file restores every delivery; the epoch increments; the mission clock
-continues from the persisted mission start.
+Restart: the ledger file restores every delivery; the epoch increments -- only once the session is
+open, so a start that fails (a busy port) uses none up; the mission clock continues from the persisted
+mission start. One coordinator per ledger file: a second one refuses to start (:class:`LedgerBusy`).
 """
 
 from __future__ import annotations
@@ -40,7 +51,7 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from agent.adapters.zenoh_link import (Policy, Presence, SessionSpec, ZenohLink, cancel_and_wait,
+from agent.adapters.zenoh_link import (Policy, Presence, SessionSpec, TokenBucket, ZenohLink, cancel_and_wait,
                                       consume)
 from agent.core.estimation.params import FleetWindParams
 from agent.core.estimation.fleet_wind import FleetWindMap
@@ -48,10 +59,11 @@ from agent.core.estimation.fleet_wind import WindObservation as MapObservation
 from agent.core.errors import ConfigError, ScenarioError
 from agent.fleet.config import FleetConfig
 from agent.fleet.messages import (AssignedDelivery, Assignments, DeliveryAck, DeliveryEvent, FleetKeys, FleetWind,
-                              LedgerSnapshot, MessageError, RejectReason, ScenarioRef, TruckPlan, TruckState,
+                              LedgerPage, MessageError, RejectReason, ScenarioRef, TruckPlan, TruckState,
                               TruckStop, UavPlan, UavStatus, WindEstimateMsg, WindObservationMsg, decode, encode,
                               truck_state_at)
 from agent.adapters.ledger import Ledger
+from agent.fleet.security import fleet_acl
 
 log = logging.getLogger(__name__)
 
@@ -184,8 +196,11 @@ class Coordinator:
         self.keys = FleetKeys(cfg.fleet.name)
         self._own_ledger = ledger is None
         self.ledger = ledger
-        self.link = link or ZenohLink(SessionSpec.for_role(cfg.network, "coordinator"), name="coordinator",
-                                      lossless_warn=cfg.queues.lossless_warn)
+        if link is None:
+            acl = fleet_acl(cfg.fleet.name, mission.n_uavs, by=cfg.security.acl_by) if cfg.security.acl else None
+            link = ZenohLink(SessionSpec.for_role(cfg.network, "coordinator", cfg.security, acl=acl),
+                             name="coordinator", lossless_warn=cfg.queues.lossless_warn)
+        self.link = link
         self._wall = wall_clock
         self._mission_clock = mission_clock
         self.epoch = 0
@@ -199,6 +214,10 @@ class Coordinator:
         self.seen: set[int] = set()
         self.status_latency_s: collections.deque = collections.deque(maxlen=500_000)
         self.counters: collections.Counter = collections.Counter()
+        self.rejected_events: collections.Counter = collections.Counter()   # per reason
+        self._mission_deliveries = {d[0]: (d[1], d[2]) for d in mission.deliveries}  # id -> (uav, customer)
+        self._event_bucket = TokenBucket(cfg.queues.event_rate_per_s, cfg.queues.event_burst,
+                                         max_keys=mission.n_uavs + 1)
         self.lost_log: list[tuple[int, list[str]]] = []
         self._tasks: list[asyncio.Task] = []
         self._resync_now = asyncio.Event()
@@ -209,14 +228,23 @@ class Coordinator:
 
     # ------------------------------------------------------------------ lifecycle
     async def start(self) -> "Coordinator":
+        """Take the ledger (its writer lock), open the session, then take an epoch and serve; a start
+        that fails releases everything again and uses no epoch."""
+        try:
+            return await self._start()
+        except BaseException:
+            await self.stop()
+            raise
+
+    async def _start(self) -> "Coordinator":
         if self.ledger is None:
-            self.ledger = Ledger(self.cfg.ledger.path, wall_clock=self._wall)
+            self.ledger = Ledger(self.cfg.ledger.path, wall_clock=self._wall, max_seq_step=self.cfg.ledger.max_seq_step)
         led = self.ledger
+        await self.link.open()   # a busy port fails here: before any epoch is taken
         self.epoch = led.bump_epoch()
         led.assign(self.mission.mission_id, self.mission.deliveries)
         self.start_wall_s = led.mission_start_wall(self.mission.mission_id, self._wall())
-        await self.link.open()
-        k, q, ln = self.keys, self.cfg.queues.telemetry_size, self.link
+        k, q, ln, qp = self.keys, self.cfg.queues.telemetry_size, self.link, self.cfg.queues
         inbox_status = ln.subscribe(k.uav_any("status"), lambda key, p: decode_uav(k, key, p, UavStatus),
                                     topic="status", policy=Policy.LATEST, maxsize=q)
         inbox_wind = ln.subscribe(k.uav_any("wind"), lambda key, p: decode_uav(k, key, p, WindEstimateMsg),
@@ -224,9 +252,11 @@ class Coordinator:
         inbox_plan = ln.subscribe(k.uav_any("plan"), lambda key, p: decode_uav(k, key, p, UavPlan),
                                   topic="plan", policy=Policy.LATEST, maxsize=q)
         inbox_events = ln.subscribe(k.uav_any("delivery"), lambda key, p: decode_uav(k, key, p, DeliveryEvent),
-                                    topic="delivery", policy=Policy.LOSSLESS)
-        inbox_alive = ln.subscribe_liveliness(k.alive_uav_any, topic="alive_uav", history=True)
-        inbox_ledger = ln.declare_queryable(k.ledger, topic="ledger_query")
+                                    topic="delivery", policy=Policy.BOUNDED, maxsize=qp.delivery_size,
+                                    admit=self._admit_event)
+        inbox_alive = ln.subscribe_liveliness(k.alive_uav_any, topic="alive_uav", history=True,
+                                              maxsize=qp.liveliness_size)
+        inbox_ledger = ln.declare_queryable(k.ledger, topic="ledger_query", maxsize=qp.query_size)
         ln.declare_token(k.alive_coordinator)  # after the subscriptions: a resyncing agent finds us listening
         for name, coro in (("status", self._consume(inbox_status, self._on_status)),
                            ("wind", self._consume(inbox_wind, self._on_wind)),
@@ -242,17 +272,16 @@ class Coordinator:
         return self
 
     async def stop(self) -> None:
+        """Stop serving, close the session, and (if it opened it) close the ledger: every applied event
+        is already committed; closing releases the writer lock."""
         await cancel_and_wait(self._tasks)
         await self.link.close()
         if self._own_ledger and self.ledger is not None:
             self.ledger.close()
+            self.ledger = None
 
     async def __aenter__(self) -> "Coordinator":
-        try:
-            return await self.start()
-        except BaseException:
-            await self.stop()
-            raise
+        return await self.start()
 
     async def __aexit__(self, *exc) -> None:
         await self.stop()
@@ -408,11 +437,50 @@ class Coordinator:
         if self._known(m.uav_id):
             self.plans[m.uav_id] = m
 
+    def _admit_event(self, key: str) -> str | None:
+        """Zenoh thread, before decoding: the per-UAV token bucket (unparsable keys share one bucket)."""
+        try:
+            uid = self.keys.uav_id_of(key)
+        except MessageError:
+            uid = -1
+        if uid >= self.mission.n_uavs:
+            uid = -1
+        return None if self._event_bucket.allow(uid) else "rate_limited"
+
+    def _refuse_event(self, ev: DeliveryEvent, reason: str) -> None:
+        self.rejected_events[reason] += 1
+        self.counters["events_rejected"] += 1
+        n = self.rejected_events[reason]
+        if n <= 5 or n % 1000 == 0:
+            log.warning("ledger: refused event %s uav %d seq %d (%s; %d refused for this reason)",
+                        ev.delivery_id, ev.uav_id, ev.event_seq, reason, n)
+
+    def event_check(self, ev: DeliveryEvent) -> str | None:
+        """Why ``ev`` is refused before it reaches the ledger (None: it may be applied)."""
+        if ev.uav_id >= self.mission.n_uavs:
+            return "unknown_uav"
+        owner = self._mission_deliveries.get(ev.delivery_id)
+        if owner is None:
+            return "not_in_mission"
+        if owner[0] != ev.uav_id:
+            return "not_assigned_uav"
+        return None
+
     def _on_event(self, ev: DeliveryEvent) -> None:
+        why = self.event_check(ev)
+        if why is not None:
+            self._refuse_event(ev, why)
+            return
         res = self.ledger.apply_event(ev)
-        self.counters["events"] += 1
-        self.counters["events_duplicate" if res.duplicate else ("events_applied" if res.applied else
-                                                                "events_noop")] += 1
+        if res.note in ("unassigned", "seq_out_of_range"):
+            self._refuse_event(ev, res.note)
+            if res.note == "unassigned":
+                return
+            # out of range from the assigned UAV: the ack (applied False) tells it the ledger's last_event_seq
+        else:
+            self.counters["events"] += 1
+            self.counters["events_duplicate" if res.duplicate else ("events_applied" if res.applied else
+                                                                    "events_noop")] += 1
         ack = DeliveryAck(delivery_id=ev.delivery_id, uav_id=ev.uav_id, event_seq=ev.event_seq, applied=res.applied,
                           state=res.state, last_event_seq=res.last_event_seq, epoch=self.epoch,
                           sent_wall_s=self._wall())
@@ -426,6 +494,9 @@ class Coordinator:
             uav = self.keys.uav_id_of(p.key)
         except MessageError:
             self.counters["bad_liveliness_key"] += 1
+            return
+        if uav >= self.mission.n_uavs:  # not a UAV of this fleet: neither alive nor lost
+            self.counters["unknown_uav_liveliness"] += 1
             return
         if p.alive:
             self.alive.add(uav)
@@ -444,11 +515,23 @@ class Coordinator:
             self._assign_dirty = True
             log.info("uav %d lost: %d in-flight deliveries marked aborted (%s)", uav, len(marked), reason)
 
+    def ledger_page(self, offset: int, limit: int) -> LedgerPage:
+        """Mission rows ``offset ..`` (at most ``limit``, capped by ``[ledger] page_size``)."""
+        limit = max(1, min(int(limit), self.cfg.ledger.page_size))
+        offset = max(0, int(offset))
+        mid = self.mission.mission_id
+        rows = [AssignedDelivery(delivery_id=r.delivery_id, uav_id=r.uav_id, customer_node=r.customer_node,
+                                 order=min(r.order, 10_000), state=r.state, last_event_seq=r.last_event_seq,
+                                 reason=r.reason[:200])
+                for r in self.ledger.page(mid, offset, limit)]
+        return LedgerPage(mission_id=mid, epoch=self.epoch, offset=offset,
+                          total=max(self.ledger.count_rows(mid), offset + len(rows)), deliveries=tuple(rows),
+                          sent_wall_s=self._wall())
+
     def _on_ledger_query(self, query) -> None:
-        snap = LedgerSnapshot(mission_id=self.mission.mission_id, epoch=self.epoch,
-                              deliveries=self._deliveries(assigned_only=False),
-                              sent_wall_s=self._wall())
-        self.link.reply(query, self.keys.ledger, encode(snap))
+        offset, limit = _page_params(query, self.cfg.ledger.page_size)
+        self.counters["ledger_queries"] += 1
+        self.link.reply(query, self.keys.ledger, encode(self.ledger_page(offset, limit)))
 
     # ------------------------------------------------------------------ views
     def table(self) -> list[dict]:
@@ -466,4 +549,19 @@ class Coordinator:
     def summary(self) -> dict:
         return {"mission_id": self.mission.mission_id, "epoch": self.epoch, "alive": sorted(self.alive),
                 "ledger": self.ledger.counts(self.mission.mission_id) if self.ledger else {},
-                "counters": dict(self.counters), "link": self.link.stats.as_dict()}
+                "counters": dict(self.counters), "rejected_events": dict(self.rejected_events),
+                "link": self.link.stats.as_dict()}
+
+
+def _page_params(query, page_size: int) -> tuple[int, int]:
+    """``offset`` and ``limit`` of a ledger query's selector parameters (bad or missing: 0 and page_size)."""
+    out = {"offset": 0, "limit": page_size}
+    try:
+        text = str(query.parameters)
+    except Exception:
+        text = ""
+    for part in text.replace("&", ";").split(";"):
+        name, _, value = part.partition("=")
+        if name in out and value.isdigit() and len(value) <= 12:
+            out[name] = int(value)
+    return out["offset"], out["limit"]

@@ -22,7 +22,7 @@ key                                          message            publisher -> sub
 ``ewr/<fleet>/uav/<id>/plan``                UavPlan            agent -> coordinator       telemetry
 ``ewr/<fleet>/uav/<id>/delivery``            DeliveryEvent      agent -> coordinator       lossless [2]
 ``ewr/<fleet>/uav/<id>/ack``                 DeliveryAck        coordinator -> agent       lossless
-``ewr/<fleet>/ledger`` (queryable)           LedgerSnapshot     coordinator -> any getter  reply
+``ewr/<fleet>/ledger`` (queryable)           LedgerPage         coordinator -> any getter  reply [3]
 ``ewr/<fleet>/alive/uav/<id>``               liveliness token   agent                      presence
 ``ewr/<fleet>/alive/coordinator``            liveliness token   coordinator                presence
 ==========================================  =================  =========================  ==========
@@ -31,7 +31,11 @@ key                                          message            publisher -> sub
 so late joiners and restarted peers resynchronize. ``Assignments`` doubles as the *ledger echo*:
 each delivery carries its ledger ``state`` and ``last_event_seq``.
 [2] idempotency key ``(delivery_id, uav_id, event_seq)``; the agent re-sends an event until a
-``DeliveryAck`` (or the ledger echo) covers its ``event_seq``.
+``DeliveryAck`` (or the ledger echo) covers its ``event_seq``. The coordinator accepts an event only
+from the UAV the delivery is assigned to, for a customer of the current mission, with ``event_seq``
+at most ``last_event_seq + [ledger] max_seq_step``; agents number a delivery's events 1, 2, 3, ...
+(continuing from the ledger echo after a restart).
+[3] selector parameters ``offset`` and ``limit`` (at most ``[ledger] page_size`` rows per reply).
 
 Delivery states: ``assigned`` (ledger only), ``in_flight``, ``delivered``, ``aborted``,
 ``failed``. UAV phases (``UavStatus.phase``, free-form identifier, documented values):
@@ -64,7 +68,7 @@ __all__ = [
     "RejectReason", "MessageError", "FleetKeys",
     "TruckStop", "ScenarioRef", "TruckPlan", "TruckState", "AssignedDelivery", "Assignments",
     "UavStatus", "WindEstimateMsg", "UavPlan", "DeliveryEvent", "DeliveryAck", "WindObservationMsg",
-    "FleetWind", "LedgerSnapshot", "MESSAGE_TYPES", "encode", "decode", "decode_any",
+    "FleetWind", "LedgerPage", "MESSAGE_TYPES", "encode", "decode", "decode_any",
     "truck_state_at",
 ]
 
@@ -640,24 +644,29 @@ class FleetWind(_Msg):
 
 
 @dataclasses.dataclass(frozen=True)
-class LedgerSnapshot(_Msg):
-    """Reply of the ``ewr/<fleet>/ledger`` queryable: every ledger row of the mission."""
+class LedgerPage(_Msg):
+    """Reply of the ``ewr/<fleet>/ledger?offset=<n>;limit=<m>`` queryable: ledger rows ``offset ..
+    offset + len(deliveries) - 1`` of ``total`` (a getter pages on until it has them all)."""
 
-    TYPE: ClassVar[str] = "ledger_snapshot"
+    TYPE: ClassVar[str] = "ledger_page"
     mission_id: str
     epoch: int
+    offset: int
+    total: int
     deliveries: tuple[AssignedDelivery, ...]
     sent_wall_s: float
 
     def _check(self, where: str) -> None:
         _ident(where, "mission_id", self.mission_id, _ID_RE)
         _range(where, "epoch", self.epoch, 0)
+        _range(where, "offset", self.offset, 0, _MAX_SEQ)
+        _range(where, "total", self.total, self.offset + len(self.deliveries), _MAX_SEQ)
         _range(where, "sent_wall_s", self.sent_wall_s, 0.0, 1e11)
 
 
 MESSAGE_TYPES: dict[str, type[_Msg]] = {c.TYPE: c for c in (
     TruckPlan, TruckState, Assignments, UavStatus, WindEstimateMsg, UavPlan, DeliveryEvent, DeliveryAck,
-    FleetWind, LedgerSnapshot)}
+    FleetWind, LedgerPage)}
 
 M = TypeVar("M", bound=_Msg)
 

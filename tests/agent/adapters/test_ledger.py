@@ -1,23 +1,27 @@
-"""The SQLite delivery ledger: idempotent upserts, terminal states, uav_lost marks, restart, WAL."""
+"""The SQLite delivery ledger: idempotent upserts, terminal states, uav_lost marks, restart, WAL, only
+assigned deliveries written, bounded sequence steps, one writer per file, pages."""
 
 from __future__ import annotations
 
+import os
 import random
 import sqlite3
+import subprocess
+import sys
 
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from agent.fleet.messages import EVENT_STATES, TERMINAL_STATES, DeliveryEvent
-from agent.adapters.ledger import Ledger, LedgerError, transition
+from agent.adapters.ledger import Ledger, LedgerBusy, LedgerError, transition
 
 MISSION = "m-1"
 ASSIGN = [("m-1:c1", 0, 1, 0), ("m-1:c2", 0, 2, 1), ("m-1:c3", 1, 3, 0)]
 
 
 def ev(did: str, uav: int, seq: int, state: str, reason: str = "") -> DeliveryEvent:
-    return DeliveryEvent(did, uav, seq, state, float(seq), reason, 1.7e9)
+    return DeliveryEvent(did, uav, seq, state, float(min(seq, 10 ** 6)), reason, 1.7e9)
 
 
 @pytest.fixture
@@ -55,11 +59,69 @@ def test_events_apply_in_order_and_duplicates_change_nothing(ledger):
     assert len(ledger.events("m-1:c1")) == 4  # 1, 3, 2, 4: each key once
 
 
-def test_unassigned_event_is_kept(ledger):
-    r = ledger.apply_event(ev("x:c99", 5, 1, "in_flight"))
-    row = ledger.get("x:c99", 5)
-    assert r.applied and row.state == "in_flight" and not row.assigned
-    assert ledger.counters["unassigned"] == 1
+def test_only_assigned_deliveries_of_their_uav_are_written(ledger):
+    """Another UAV's delivery, an invented customer or UAV: refused, nothing stored."""
+    before_rows, before_events = ledger.rows(), ledger.events()
+    for bad in (ev("m-1:c3", 0, 1, "failed"),      # UAV 1's delivery, claimed by UAV 0
+                ev("m-1:c999", 0, 1, "delivered"),  # no such customer
+                ev("m-1:c1", 42, 1, "delivered")):  # no such UAV
+        r = ledger.apply_event(bad)
+        assert (r.applied, r.duplicate, r.note) == (False, False, "unassigned")
+    assert ledger.rows() == before_rows and ledger.events() == before_events
+    assert ledger.get("m-1:c1", 42) is None and ledger.counters["unassigned"] == 3
+
+
+def test_a_sequence_jump_beyond_the_step_is_refused(tmp_path):
+    with Ledger(tmp_path / "l.sqlite", max_seq_step=1000) as led:
+        led.assign(MISSION, ASSIGN)
+        r = led.apply_event(ev("m-1:c1", 0, 10 ** 15, "delivered"))
+        assert (r.applied, r.note, r.state, r.last_event_seq) == (False, "seq_out_of_range", "assigned", 0)
+        assert led.get("m-1:c1", 0).state == "assigned" and led.events() == []
+        assert led.apply_event(ev("m-1:c1", 0, 1000, "in_flight")).applied       # exactly the step: fine
+        assert led.apply_event(ev("m-1:c1", 0, 2001, "delivered")).note == "seq_out_of_range"
+        r = led.apply_event(ev("m-1:c1", 0, 1001, "delivered"))                   # the real UAV goes on
+        assert r.applied and led.get("m-1:c1", 0).state == "delivered"
+        assert led.counters["seq_out_of_range"] == 2
+    with pytest.raises(LedgerError, match="max_seq_step"):
+        Ledger(tmp_path / "m.sqlite", max_seq_step=0)
+
+
+def test_one_writer_per_ledger_file(tmp_path):
+    path = tmp_path / "l.sqlite"
+    led = Ledger(path)
+    try:
+        with pytest.raises(LedgerBusy, match=rf"in use by another coordinator \(pid {os.getpid()}\)"):
+            Ledger(path)
+        # another process too, with a clear message
+        code = ("import sys; from agent.adapters.ledger import Ledger, LedgerBusy\n"
+                "try:\n    Ledger(sys.argv[1])\nexcept LedgerBusy as e:\n    print(e); sys.exit(3)\n")
+        p = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, timeout=60)
+        assert p.returncode == 3 and "in use by another coordinator" in p.stdout, p.stdout + p.stderr
+    finally:
+        led.close()
+    Ledger(path).close()  # released on close: the next writer gets it
+    # a writer killed -9 releases it too (the kernel drops the flock with the process)
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from agent.adapters.ledger import Ledger; "
+                               "Ledger(sys.argv[1]); print('held', flush=True); time.sleep(60)", str(path)],
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(LedgerBusy):
+            Ledger(path)
+    finally:
+        holder.kill()
+        holder.wait(10)
+        holder.stdout.close()
+    Ledger(path).close()
+
+
+def test_pages_cover_every_row_once(tmp_path):
+    with Ledger(tmp_path / "l.sqlite") as led:
+        led.assign("big", [(f"big:c{i}", i % 7, i, i // 7) for i in range(1234)])
+        assert led.count_rows("big") == 1234
+        got = [r for off in range(0, 1234, 100) for r in led.page("big", off, 100)]
+        assert [(r.delivery_id, r.uav_id) for r in got] == [(r.delivery_id, r.uav_id) for r in led.rows("big")]
+        assert led.page("big", 1234, 100) == []
 
 
 def test_uav_lost_marks_only_in_flight_and_is_idempotent(ledger):

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from agent.fleet.coordinator import decode_uav
 from agent.fleet.messages import (MAX_PAYLOAD_BYTES, MESSAGE_TYPES, SCHEMA_VERSION, AssignedDelivery, Assignments,
-                              DeliveryAck, DeliveryEvent, FleetKeys, FleetWind, LedgerSnapshot, MessageError,
+                              DeliveryAck, DeliveryEvent, FleetKeys, FleetWind, LedgerPage, MessageError,
                               RejectReason, ScenarioRef, TruckPlan, TruckState, TruckStop, UavPlan, UavStatus,
                               WindEstimateMsg, WindObservationMsg, decode, decode_any, encode, truck_state_at)
 
@@ -39,7 +39,7 @@ def examples() -> list:
         DeliveryEvent("m-1:c7", 1, 17, "delivered", 99.0, "", WALL),
         DeliveryAck("m-1:c7", 1, 17, True, "delivered", 17, 2, WALL),
         FleetWind("m-1", 2, 1, (4.0, -1.0), 0.3, (WindObservationMsg(1, (1.0, 2.0), (4.5, -1.25), 0.4, 0.2, 0.5, 3.0),), WALL),
-        LedgerSnapshot("m-1", 2, (d,), WALL),
+        LedgerPage("m-1", 2, 40, 41, (d,), WALL),
     ]
 
 
