@@ -42,7 +42,7 @@ import numpy as np
 
 from agent.adapters.toml_config import REPO_ROOT, load_sections
 from agent.core.estimation.estimator import ACCEPTED, GATED, RESET, WindEstimator
-from agent.core.estimation.params import SECTIONS, EstimatorParams
+from agent.core.estimation.params import SECTIONS, EstimatorParams, sim_bridge_params
 
 LOG_DIR = REPO_ROOT / "data" / "wind"
 HOLDOUT = REPO_ROOT.parent / "shared" / "data" / "holdout" / "iem_asos_ORD_2010-10-23_28_storm.csv"
@@ -57,8 +57,16 @@ SPEEDUP = 20.0
 MAX_GAP_S = 36000.0          # VOHY has a 10 h gap between reports
 
 
-def load_params(path: str | Path | None = None) -> EstimatorParams:
-    return EstimatorParams.from_sections(load_sections(path or DEFAULT_CONFIG, SECTIONS))
+def load_params(path: str | Path | None = None, confidence: float | None = None) -> EstimatorParams:
+    """``configs/estimator.toml`` (or ``path``) with the planner's confidence (configs/uav.toml [planner]
+    unless given). The bench flies sim_bridge's vehicle, so a config whose drag channel is off (a real
+    airframe's default) gets the drag channel calibrated for that vehicle (:data:`SIM_BRIDGE_DRAG`)."""
+    if confidence is None:
+        from agent.adapters.toml_config import load_model_params
+
+        confidence = load_model_params().planner.confidence
+    p = EstimatorParams.from_sections(load_sections(path or DEFAULT_CONFIG, SECTIONS), confidence)
+    return p if p.drag.enabled else sim_bridge_params(p)
 
 
 def sim_config(turbulence: bool, start_offset_s: float):

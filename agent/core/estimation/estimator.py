@@ -118,6 +118,7 @@ IGNORED = "ignored"        # a message this estimator does not use, a disabled s
 REASONS = ("nonfinite", "zero_time", "repeated_time", "out_of_order", "time_jump", "too_old", "wrong_sysid",
            "impossible_value")
 DRAG_SKIPS = ("not_airborne", "attitude_missing", "velocity_gap", "late")
+REPORT_SKIPS = ("not_airborne", "not_estimate")   # autopilot reports (WIND, WIND_COV) not used, by reason
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -135,6 +136,8 @@ class WindEstimate:
     sources: tuple[str, ...]    # sources accepted within source_recent_s
     converged: bool
     n_updates: int              # accepted updates since the last (re)start
+    disagreement: bool = False  # the autopilot's reports and the filter disagree (window chi-square test)
+    n_disagreements: int = 0    # disagreement episodes since the estimator was made (counter for the log)
 
     @property
     def mean_ne_m_s(self) -> np.ndarray:
@@ -220,12 +223,15 @@ class WindEstimator:
         self._adapt = fp.adaptive_process_noise
         self._a_dt = fp.adapt_interval_s
         self._a_gain = fp.adapt_gain
-        self._conv_c = fp.converged_max_eps_m_s ** 2 / fp.chi2_2dof
+        self._conv_c = fp.converged_max_eps_m_s ** 2 / p.chi2_2dof
         self._lo = fp.min_sigma_m_s ** 2
         self._hi = fp.max_sigma_m_s ** 2
         self._gate1 = float(_chi2.ppf(fp.gate_probability, 1))
         self._gate2 = -2.0 * math.log(1.0 - fp.gate_probability)
-        self._chi2_out = fp.chi2_2dof
+        self._chi2_out = p.chi2_2dof
+        dg = p.disagreement
+        # threshold of the window test for N reports: chi2_2N(probability)
+        self._dis_thr = [math.inf] + [float(_chi2.ppf(dg.probability, 2 * n)) for n in range(1, dg.window + 1)]
         self._max_wind2 = p.input.max_wind_speed_m_s ** 2
         self._max_gs2 = p.input.max_ground_speed_m_s ** 2
         self._max_tilt = p.input.max_tilt_deg * DEG
@@ -237,6 +243,11 @@ class WindEstimator:
         self.gated: dict[str, int] = dict.fromkeys(SOURCES, 0)
         self.accepted: dict[str, int] = dict.fromkeys(SOURCES, 0)
         self.drag_skipped: dict[str, int] = dict.fromkeys(DRAG_SKIPS, 0)
+        self.report_skipped: dict[str, int] = dict.fromkeys(REPORT_SKIPS, 0)
+        self.disagreements = 0                   # episodes (the test's verdict turning to "disagree")
+        self._dis_win: collections.deque = collections.deque(maxlen=p.disagreement.window)  # (nis, |y|^2)
+        self._dis_on = False
+        self._alt = (-math.inf, -math.inf)       # (t, relative_alt) of the newest GLOBAL_POSITION_INT
         self.ignored = 0
         self.decimated = 0
         self.resets = 0
@@ -276,6 +287,9 @@ class WindEstimator:
         self._v_meas = (-math.inf, 0.0, 0.0)   # freshest measured ground velocity (t, vn, ve)
         self._qa: float | None = None          # adapted random-walk density (None: the |W|^2 prior)
         self._snap = (math.nan, 0.0, 0.0)       # (t, W_n, W_e) at the start of the current increment
+        self._dis_win.clear()                  # the disagreement test starts afresh with the filter
+        self._dis_on = False
+        self._alt = (-math.inf, -math.inf)
 
     def reset(self) -> None:
         """Forget everything (a new flight); the counters are kept."""
@@ -486,6 +500,7 @@ class WindEstimator:
         yn, ye = zn - self._w0, ze - self._w1
         kw, kv, s, c = update_wind(self._cww, self._cwv, self._cvv, r)
         nis = (yn * yn + ye * ye) / s
+        self._disagreement_test(nis, yn * yn + ye * ye)
         if not nis <= self._gate2:
             if self._gated(src):
                 self.resets += 1                 # nothing agreed with the filter for a while: restart the wind
@@ -514,6 +529,45 @@ class WindEstimator:
             self._kf_store(kf)
         self._clamp()
         return self._accept(src, t_m)
+
+    def _disagreement_test(self, nis: float, y2: float) -> None:
+        """Window chi-square test of the autopilot reports against the filter (DisagreementParams)."""
+        dg = self.params.disagreement
+        if not dg.enabled:
+            return
+        win = self._dis_win
+        win.append((nis, y2))
+        n = len(win)
+        on = n >= dg.min_reports and sum(w[0] for w in win) > self._dis_thr[n]
+        if on and not self._dis_on:
+            self.disagreements += 1
+        self._dis_on = on
+
+    def _disagreement_var(self) -> float:
+        """Per-axis variance added to the output while the reports disagree: mean |y|^2 / 2 over the window."""
+        if not (self._dis_on and self.params.disagreement.widen):
+            return 0.0
+        win = self._dis_win
+        return 0.5 * sum(w[1] for w in win) / len(win)
+
+    def _airborne(self, t_s: float) -> bool:
+        """Airborne by the newest GLOBAL_POSITION_INT: relative_alt >= min_relative_alt_m, fresh enough."""
+        wp = self.params.wind_report
+        ta, alt = self._alt
+        return alt >= wp.min_relative_alt_m and abs(t_s - ta) <= wp.max_position_age_s
+
+    def _report_usable(self, t_s: float, not_estimate: bool, airborne: bool | None) -> bool:
+        """An autopilot report is used only while airborne and when it is a real estimate (counted if not)."""
+        if not_estimate:
+            self.report_skipped["not_estimate"] += 1
+            return False
+        if self.params.wind_report.require_airborne:
+            if airborne is None:
+                airborne = self._airborne(t_s)
+            if not airborne:
+                self.report_skipped["not_airborne"] += 1
+                return False
+        return True
 
     # ---- input checks -----------------------------------------------------------------------------
     def _check(self, key: str, t_s: float, sysid: int | None, ordered: bool = False) -> str | None:
@@ -580,8 +634,16 @@ class WindEstimator:
             return True
         return False
 
-    def wind(self, t_s: float, direction_deg: float, speed_m_s: float, *, sysid: int | None = None) -> str:
-        """WIND (168): ``direction_deg`` the wind comes FROM (any range, taken mod 360), ``speed_m_s``."""
+    def wind(self, t_s: float, direction_deg: float, speed_m_s: float, *, sysid: int | None = None,
+             airborne: bool | None = None) -> str:
+        """WIND (168): ``direction_deg`` the wind comes FROM (any range, taken mod 360), ``speed_m_s``.
+
+        Used only while airborne and when it is an estimate (``wind_report.require_airborne``): ``airborne``
+        from the caller (e.g. EXTENDED_SYS_STATE landed_state IN_AIR), or None (the default) to judge by the
+        newest GLOBAL_POSITION_INT (relative_alt >= ``min_relative_alt_m``, at most ``max_position_age_s``
+        old; no position: not airborne). Speed exactly 0 is ArduCopter's "no estimate" (it streams speed 0,
+        direction -180 while its EKF does not estimate wind, e.g. on the ground). Skips return IGNORED and
+        are counted in :attr:`report_skipped`."""
         wp = self.params.wind_report
         if not wp.enabled:
             self.ignored += 1
@@ -593,6 +655,9 @@ class WindEstimator:
         bad = self._check("wind", t_s, sysid)
         if bad:
             return bad
+        if not self._report_usable(t_s, speed_m_s == 0.0, airborne):
+            self.ignored += 1
+            return IGNORED
         t_m = t_s - wp.delay_s
         if self._decimate(t_m, wp.min_interval_s):
             return IGNORED
@@ -604,8 +669,9 @@ class WindEstimator:
         return st
 
     def wind_cov(self, t_s: float, wind_x_m_s: float, wind_y_m_s: float, var_horiz: float, *,
-                 sysid: int | None = None) -> str:
-        """WIND_COV (231): ``wind_x`` north, ``wind_y`` east (TOWARD), ``var_horiz`` (read per ``[wind_cov]``)."""
+                 sysid: int | None = None, airborne: bool | None = None) -> str:
+        """WIND_COV (231): ``wind_x`` north, ``wind_y`` east (TOWARD), ``var_horiz`` (read per ``[wind_cov]``).
+        Airborne and not-an-estimate (an exact zero vector) as for :meth:`wind`."""
         cp = self.params.wind_cov
         if not cp.enabled:
             self.ignored += 1
@@ -617,6 +683,9 @@ class WindEstimator:
         bad = self._check("wind_cov", t_s, sysid)
         if bad:
             return bad
+        if not self._report_usable(t_s, wind_x_m_s == 0.0 and wind_y_m_s == 0.0, airborne):
+            self.ignored += 1
+            return IGNORED
         t_m = t_s - cp.delay_s
         if self._decimate(t_m, cp.min_interval_s):
             return IGNORED
@@ -641,6 +710,7 @@ class WindEstimator:
         if bad:
             return bad
         self._v_meas = (t_s, vn_m_s, ve_m_s)
+        self._alt = (t_s, relative_alt_m)
         dp = self.params.drag
         if not dp.enabled:
             self.ignored += 1
@@ -738,6 +808,7 @@ class WindEstimator:
         return self._accept("airspeed", t_m)
 
     # ---- generic entry points ------------------------------------------------------------------------
+
     def feed(self, record, sysid: int | None = None) -> str:
         """Dispatch a typed telemetry record by its ``NAME`` (field names as in ``sim_bridge.vehicle.telemetry``)."""
         f = self._dispatch.get(getattr(record, "NAME", None))
@@ -776,6 +847,7 @@ class WindEstimator:
         if self._v_ok:                           # the drag coefficient's error is systematic: not averaged
             xn, xe = self._v0 - self._w0, self._v1 - self._w1
             c += (self.params.drag.coef_rel_sigma * math.sqrt(xn * xn + xe * xe)) ** 2
+        c += self._disagreement_var()            # the reports disagree: span the gap (DisagreementParams)
         c = self._lo if c < self._lo else self._hi if c > self._hi else c
         eps = math.sqrt(self._chi2_out * c)
         if self._t_acc is None:
@@ -785,10 +857,12 @@ class WindEstimator:
         recent = fp.source_recent_s
         srcs = tuple(s for s in SOURCES if t_s - self._last_acc[s] <= recent)
         conv = self._n_acc >= fp.converged_min_updates and eps <= fp.converged_max_eps_m_s
-        return WindEstimate(t_s, self._w0, self._w1, c, 0.0, c, eps, tau, srcs, conv, self._n_acc)
+        return WindEstimate(t_s, self._w0, self._w1, c, 0.0, c, eps, tau, srcs, conv, self._n_acc,
+                            self._dis_on, self.disagreements)
 
     def stats(self) -> dict:
         """Counters: rejections by reason, gated / accepted per source, drag-channel skips, resets."""
         return {"rejected": dict(self.rejected), "gated": dict(self.gated), "accepted": dict(self.accepted),
-                "drag_skipped": dict(self.drag_skipped), "ignored": self.ignored, "decimated": self.decimated,
-                "resets": self.resets, "rebases": self.rebases}
+                "drag_skipped": dict(self.drag_skipped), "report_skipped": dict(self.report_skipped),
+                "ignored": self.ignored, "decimated": self.decimated, "resets": self.resets, "rebases": self.rebases,
+                "disagreements": self.disagreements}

@@ -15,7 +15,8 @@ t_k, staleness tau_k, at distance d_k from m) at decision time t:
   ``W = sum w_s W_s / sum w_s``, ``var = 1 / sum w_s`` with w_s = 1 / V_s, multiplied by the Birge
   ratio ``max(1, chi2 / (n - 1))`` when the sources disagree more than their variances allow
   (chi2 = sum w_s |W_s - W|^2 / 2 over both axes); tau_e = sum w_s T_s / sum w_s;
-- eps_W = sqrt(chi2_2(confidence) var) (isotropic: the larger eigenvalue is var).
+- eps_W = sqrt(chi2_2(confidence) var) (isotropic: the larger eigenvalue is var); ``confidence`` is the
+  planner's (configs/uav.toml [planner] confidence), an argument of :class:`FleetWindMap` (default 0.95).
 
 Edges no observation reaches (none younger than ``max_age_s``) get zero wind with ``no_data_sigma_m_s``
 and ``no_data_tau_s``. :meth:`FleetWindMap.edge_wind` returns the planner's
@@ -31,7 +32,7 @@ import math
 
 import numpy as np
 
-from agent.core.estimation.params import FleetWindParams
+from agent.core.estimation.params import FleetWindParams, check_confidence, chi2_2dof
 from agent.core.graph import CompiledGraph, EdgeWind
 
 
@@ -52,8 +53,11 @@ class WindObservation:
 class FleetWindMap:
     """Per-edge wind mean, eps_W and tau_e from the fleet's observations (see the module docstring)."""
 
-    def __init__(self, params: FleetWindParams | None = None):
+    def __init__(self, params: FleetWindParams | None = None, *, confidence: float = 0.95):
         self.params = params or FleetWindParams()
+        check_confidence(confidence)
+        self.confidence = confidence
+        self._chi2 = chi2_2dof(confidence)
         self._trails: dict[str, list[WindObservation]] = {}
         self._latest: dict[str, WindObservation] = {}
         self.rejected = 0
@@ -195,7 +199,7 @@ class FleetWindMap:
         """Per-edge :class:`EdgeWind` at the edge midpoints at decision time ``t_s``."""
         mid = 0.5 * (graph.ne_m[graph.src] + graph.ne_m[graph.dst])
         mean, var, tau = self.at_points(mid, float(t_s))
-        eps = np.sqrt(self.params.chi2_2dof * var)
+        eps = np.sqrt(self._chi2 * var)
         key = (id(graph), graph.n_edges)
         if key != self._prev_key or self._prev_mean is None:
             prev = mean.copy()

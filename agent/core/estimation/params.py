@@ -10,6 +10,18 @@ through :func:`agent.adapters.toml_config.load_sections` outside it::
 
 Defaults are the calibrated values (shipped wind logs only, never the hold-out log; see
 ``bench/estimator.py``). A missing key means the default; a bad value raises ConfigError naming the key.
+
+**One confidence.** eps_W is the radius of the ``confidence`` ellipse, and that confidence is the
+planner's (``configs/uav.toml [planner] confidence``): it is an argument where the parameters are built
+(:meth:`EstimatorParams.from_sections`, ``EstimatorParams(confidence=...)``,
+:class:`~agent.core.estimation.fleet_wind.FleetWindMap` ``(confidence=...)``), default 0.95. The old
+``[filter] confidence`` and ``[fleet_wind] confidence`` keys are rejected with an error saying so.
+
+**Drag channel off unless calibrated.** :class:`DragParams` is disabled by default: its coefficients
+describe one airframe, and on another one they are wrong by a factor (sim_bridge's 0.144 1/s against
+ArduCopter SITL's ~0.3 + quadratic term: the wind diverged to 33 m/s). Enabling it needs ``airframe``
+(where the calibration came from: ``ewr calibrate TLOG`` writes the section); :data:`SIM_BRIDGE_DRAG`
+is sim_bridge's own vehicle (configs/sim.toml [vehicle]), for the simulator's benches and tests.
 """
 
 from __future__ import annotations
@@ -19,12 +31,24 @@ import math
 
 from agent.core._validate import check, check_finite_range
 
+CONFIDENCE_MOVED = ("is no longer set in the estimator config: eps_W uses the planner's confidence "
+                    "(configs/uav.toml [planner] confidence), passed where the parameters are built; remove this key")
+
+
+def check_confidence(value: float) -> None:
+    check(isinstance(value, (int, float)) and 0.5 <= value < 1.0, "confidence", f"{value!r} must be in [0.5, 1)")
+
+
+def chi2_2dof(confidence: float) -> float:
+    """chi2_2(confidence) = -2 ln(1 - confidence): eps_W = sqrt(chi2_2 lambda_max(P))."""
+    return -2.0 * math.log(1.0 - confidence)
+
 
 @dataclasses.dataclass(frozen=True)
 class FilterParams:
     """State, process model, gating, covariance bounds and output of the 2-state wind filter."""
 
-    confidence: float = 0.95                  # eps_W is the radius of this confidence ellipse (= [planner])
+    confidence: float | None = None           # removed: the planner's confidence (EstimatorParams.confidence)
     initial_sigma_m_s: float = 10.0           # cold-start 1-sigma per axis of the (zero) prior wind
     process_noise_m2_s3: float = 0.001        # q0: random-walk spectral density floor, (m/s)^2 per s
     process_noise_per_speed2_per_s: float = 0.0025  # prior q += k |W|^2: turbulence grows with the mean wind
@@ -43,7 +67,7 @@ class FilterParams:
     source_recent_s: float = 10.0             # a source "contributes" if accepted within this
 
     def __post_init__(self) -> None:
-        check(0.5 <= self.confidence < 1.0, "confidence", f"{self.confidence!r} must be in [0.5, 1)")
+        check(self.confidence is None, "confidence", f"{self.confidence!r} {CONFIDENCE_MOVED}")
         check_finite_range("initial_sigma_m_s", self.initial_sigma_m_s, 0.0, 100.0, lo_open=True)
         check_finite_range("process_noise_m2_s3", self.process_noise_m2_s3, 0.0, 100.0, lo_open=True)
         check_finite_range("process_noise_per_speed2_per_s", self.process_noise_per_speed2_per_s, 0.0, 10.0)
@@ -64,11 +88,6 @@ class FilterParams:
         check_finite_range("converged_max_eps_m_s", self.converged_max_eps_m_s, 0.0, 1000.0, lo_open=True)
         check_finite_range("cold_tau_s", self.cold_tau_s, 0.0, 1e7)
         check_finite_range("source_recent_s", self.source_recent_s, 0.0, 1e6, lo_open=True)
-
-    @property
-    def chi2_2dof(self) -> float:
-        """chi2_2(confidence) = -2 ln(1 - confidence): eps_W = sqrt(chi2_2 lambda_max(P))."""
-        return -2.0 * math.log(1.0 - self.confidence)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,11 +124,42 @@ class WindReportParams:
     sigma_m_s: float = 0.8                    # configured 1-sigma per axis (noise + bias + lag of the AHRS)
     delay_s: float = 2.0                      # known sensing delay: the report describes W(t_s - delay_s)
     min_interval_s: float = 2.0               # fuse at most one autopilot report (WIND or WIND_COV) per this
+    require_airborne: bool = True             # autopilot reports (WIND and WIND_COV) only while airborne
+    min_relative_alt_m: float = 2.0           # airborne (when the caller does not say): GLOBAL_POSITION_INT
+    max_position_age_s: float = 2.0           # relative_alt >= this, from a sample at most this old
 
     def __post_init__(self) -> None:
         check_finite_range("sigma_m_s", self.sigma_m_s, 0.0, 100.0, lo_open=True)
         check_finite_range("delay_s", self.delay_s, 0.0, 600.0)
         check_finite_range("min_interval_s", self.min_interval_s, 0.0, 3600.0)
+        check_finite_range("min_relative_alt_m", self.min_relative_alt_m, -1000.0, 10000.0)
+        check_finite_range("max_position_age_s", self.max_position_age_s, 0.0, 600.0, lo_open=True)
+
+
+@dataclasses.dataclass(frozen=True)
+class DisagreementParams:
+    """The agent's estimate against the autopilot's: a windowed chi-square test on the report innovations.
+
+    For each autopilot report (fused, gated or reset) the normalized innovation nis_k = y^T S^-1 y
+    (y = report - the filter's wind before it, S = its covariance + the report's) is kept for the last
+    ``window`` reports. If the filter and the reports are consistent, sum nis_k ~ chi2(2N). When the sum
+    exceeds chi2_2N(``probability``) (with at least ``min_reports``) they disagree: the estimate says so
+    (``disagreement``, counted in ``n_disagreements`` per episode), and eps_W widens by the rule
+    ``C_out += (mean over the window of |y_k|^2) / 2`` per axis, so the confidence ellipse spans the gap
+    between the two estimates (eps_W >= sqrt(chi2_2(confidence) / 2) * rms |y|)."""
+
+    enabled: bool = True
+    window: int = 10                          # autopilot reports in the test window
+    min_reports: int = 3                      # no verdict on fewer
+    probability: float = 0.999                # chi-square quantile of the window test (2 N dof)
+    widen: bool = True                        # widen eps_W while they disagree (the rule above)
+
+    def __post_init__(self) -> None:
+        check(isinstance(self.window, int) and 1 <= self.window <= 1000, "window",
+              f"{self.window!r} must be an integer in [1, 1000]")
+        check(isinstance(self.min_reports, int) and 1 <= self.min_reports <= self.window, "min_reports",
+              f"{self.min_reports!r} must be an integer in [1, window]")
+        check(0.5 <= self.probability < 1.0, "probability", f"{self.probability!r} must be in [0.5, 1)")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -132,7 +182,8 @@ class WindCovParams:
 class DragParams:
     """(b) Ground velocity against the air velocity implied by attitude through the momentum-drag model."""
 
-    enabled: bool = True
+    enabled: bool = False                     # off unless calibrated for this airframe (then ``airframe`` says how)
+    airframe: str = ""                        # the calibration's source (``ewr calibrate`` writes it)
     mcoef_per_s: float = 0.144                # rotor momentum-drag coefficient (1/s), like EKF2_MCOEF
     bcoef_kg_m2: float = 0.0                  # bluff-body ballistic coefficient (EKF2_BCOEF_X; 0 = off)
     air_density_kg_m3: float = 1.225
@@ -145,6 +196,9 @@ class DragParams:
     min_relative_alt_m: float = 2.0           # below this height the drag model does not apply (ground)
 
     def __post_init__(self) -> None:
+        check(not self.enabled or bool(self.airframe.strip()), "enabled",
+              "true needs 'airframe' (where the drag coefficients were calibrated): the coefficients describe one "
+              "airframe; fit yours with `ewr calibrate TLOG` and paste its [drag] section")
         check_finite_range("mcoef_per_s", self.mcoef_per_s, 0.0, 10.0, lo_open=True)
         check_finite_range("bcoef_kg_m2", self.bcoef_kg_m2, 0.0, 1e4)
         check_finite_range("air_density_kg_m3", self.air_density_kg_m3, 0.0, 5.0, lo_open=True)
@@ -180,7 +234,7 @@ class AirspeedParams:
 class FleetWindParams:
     """Fusion of several UAVs' estimates (+ a truck anemometer) into per-edge wind (``[fleet_wind]``)."""
 
-    confidence: float = 0.95                  # eps_W per edge at this confidence (= [planner])
+    confidence: float | None = None           # removed: the planner's confidence (FleetWindMap(confidence=))
     k_nearest: int = 4                        # observations fused per edge (smallest inflated variance)
     distance_sigma_m_s_per_km: float = 0.5    # per-axis sigma added per km between observation and edge
     age_q_m2_s3: float = 0.02                 # random-walk growth of an observation's variance with age
@@ -198,7 +252,7 @@ class FleetWindParams:
     max_sigma_m_s: float = 20.0               # per-edge sigma never reported above this
 
     def __post_init__(self) -> None:
-        check(0.5 <= self.confidence < 1.0, "confidence", f"{self.confidence!r} must be in [0.5, 1)")
+        check(self.confidence is None, "confidence", f"{self.confidence!r} {CONFIDENCE_MOVED}")
         check(isinstance(self.k_nearest, int) and 1 <= self.k_nearest <= 1000, "k_nearest",
               f"{self.k_nearest!r} must be an integer in [1, 1000]")
         check_finite_range("distance_sigma_m_s_per_km", self.distance_sigma_m_s_per_km, 0.0, 100.0)
@@ -216,31 +270,53 @@ class FleetWindParams:
         check_finite_range("anemometer_rel_sigma", self.anemometer_rel_sigma, 0.0, 10.0)
         check_finite_range("max_sigma_m_s", self.max_sigma_m_s, 0.0, 1000.0, lo_open=True)
 
-    @property
-    def chi2_2dof(self) -> float:
-        return -2.0 * math.log(1.0 - self.confidence)
-
 
 @dataclasses.dataclass(frozen=True)
 class EstimatorParams:
-    """Everything :class:`agent.core.estimation.estimator.WindEstimator` needs (one object)."""
+    """Everything :class:`agent.core.estimation.estimator.WindEstimator` needs (one object).
 
+    ``confidence`` is the planner's (configs/uav.toml [planner] confidence), not a key of estimator.toml."""
+
+    confidence: float = 0.95                  # eps_W is the radius of this confidence ellipse
     filter: FilterParams = dataclasses.field(default_factory=FilterParams)
     input: InputParams = dataclasses.field(default_factory=InputParams)
     wind_report: WindReportParams = dataclasses.field(default_factory=WindReportParams)
     wind_cov: WindCovParams = dataclasses.field(default_factory=WindCovParams)
     drag: DragParams = dataclasses.field(default_factory=DragParams)
     airspeed: AirspeedParams = dataclasses.field(default_factory=AirspeedParams)
+    disagreement: DisagreementParams = dataclasses.field(default_factory=DisagreementParams)
+
+    def __post_init__(self) -> None:
+        check_confidence(self.confidence)
+
+    @property
+    def chi2_2dof(self) -> float:
+        """chi2_2(confidence): eps_W = sqrt(chi2_2 lambda_max(P))."""
+        return chi2_2dof(self.confidence)
 
     @classmethod
-    def from_sections(cls, secs: dict) -> "EstimatorParams":
-        """Bundle the sections loaded with :data:`SECTIONS` (``fleet_wind`` is ignored here)."""
-        return cls(**{k: secs[k] for k in ("filter", "input", "wind_report", "wind_cov", "drag", "airspeed")
-                      if k in secs})
+    def from_sections(cls, secs: dict, confidence: float = 0.95) -> "EstimatorParams":
+        """Bundle the sections loaded with :data:`SECTIONS` (``fleet_wind`` is ignored here) with the
+        planner's ``confidence`` (configs/uav.toml [planner] confidence; 0.95 is its default)."""
+        return cls(confidence=confidence, **{k: secs[k] for k in _ESTIMATOR_SECTIONS if k in secs})
+
+
+_ESTIMATOR_SECTIONS = ("filter", "input", "wind_report", "wind_cov", "drag", "airspeed", "disagreement")
+
+# sim_bridge's own vehicle (configs/sim.toml [vehicle] drag_mcoef_per_s / drag_bcoef_kg_m2, [telemetry] noise):
+# the drag channel calibrated for the simulator, for its benches and tests (never a real airframe)
+SIM_BRIDGE_DRAG = DragParams(enabled=True, airframe="sim_bridge vehicle (configs/sim.toml [vehicle])",
+                             mcoef_per_s=0.144, bcoef_kg_m2=0.0)
+
+
+def sim_bridge_params(base: EstimatorParams | None = None) -> EstimatorParams:
+    """``base`` (default: the defaults) with the drag channel calibrated for sim_bridge's vehicle."""
+    return dataclasses.replace(base or EstimatorParams(), drag=SIM_BRIDGE_DRAG)
 
 
 # TOML section -> dataclass of configs/estimator.toml
 SECTIONS: dict[str, type] = {
     "filter": FilterParams, "input": InputParams, "wind_report": WindReportParams, "wind_cov": WindCovParams,
-    "drag": DragParams, "airspeed": AirspeedParams, "fleet_wind": FleetWindParams,
+    "drag": DragParams, "airspeed": AirspeedParams, "disagreement": DisagreementParams,
+    "fleet_wind": FleetWindParams,
 }

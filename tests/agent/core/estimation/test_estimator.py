@@ -19,8 +19,8 @@ from agent.adapters.toml_config import REPO_ROOT, load_sections
 from agent.core.estimation import estimator as E
 from agent.core.estimation.estimator import (ACCEPTED, GATED, IGNORED, PENDING, RESET, WindEstimator, attitude_specific_force,
                                   drag_transition, predict_cov, update_velocity, update_wind)
-from agent.core.estimation.params import (SECTIONS, AirspeedParams, DragParams, EstimatorParams, FilterParams,
-                                         InputParams, WindCovParams, WindReportParams)
+from agent.core.estimation.params import (SECTIONS, SIM_BRIDGE_DRAG, AirspeedParams, DragParams, EstimatorParams,
+                                         FilterParams, InputParams, WindCovParams, WindReportParams, sim_bridge_params)
 from agent.core.errors import ConfigError, InputError
 
 CONFIG = REPO_ROOT / "configs" / "estimator.toml"
@@ -32,8 +32,11 @@ def replace(p: EstimatorParams, **sections) -> EstimatorParams:
     return dataclasses.replace(p, **{k: dataclasses.replace(getattr(p, k), **v) for k, v in sections.items()})
 
 
-REPORTS_ONLY = replace(EstimatorParams(), drag={"enabled": False},
-                       wind_report={"min_interval_s": 0.0, "delay_s": 0.0},
+SIM = sim_bridge_params()        # the simulator's vehicle: its drag channel is calibrated (the default is off)
+
+
+REPORTS_ONLY = replace(EstimatorParams(),       # no position fed: airborne is tested on the tlogs and below
+                       wind_report={"min_interval_s": 0.0, "delay_s": 0.0, "require_airborne": False},
                        wind_cov={"min_interval_s": 0.0, "delay_s": 0.0})
 
 
@@ -106,8 +109,8 @@ def test_backends_agree_on_a_simulated_flight():
     from bench.estimator import read_log, run_flight
 
     series = read_log(CLE)
-    fast = run_flight(series, EstimatorParams(), seed=5, duration_s=60.0, start_offset_s=30 * 3600.0)
-    ref = run_flight(series, EstimatorParams(), seed=5, duration_s=60.0, start_offset_s=30 * 3600.0,
+    fast = run_flight(series, SIM, seed=5, duration_s=60.0, start_offset_s=30 * 3600.0)
+    ref = run_flight(series, SIM, seed=5, duration_s=60.0, start_offset_s=30 * 3600.0,
                      backend="filterpy")
     assert np.max(np.abs(fast["rows"][:, 3:10] - ref["rows"][:, 3:10])) <= 1e-9
     assert fast["stats"] == ref["stats"]
@@ -134,8 +137,8 @@ def test_attitude_inversion_matches_the_simulator():
     for roll, pitch, yaw in rng.uniform([-0.5, -0.5, -math.pi], [0.5, 0.5, math.pi], (50, 3)):
         fn, fe = attitude_specific_force(roll, pitch, yaw)
         want = air_velocity_from_attitude(roll, pitch, yaw, np.zeros(2), vp)
-        assert np.allclose(np.array([fn, fe]) / DragParams().mcoef_per_s, want, atol=1e-9)
-    assert DragParams().mcoef_per_s == vp.drag_mcoef_per_s and DragParams().bcoef_kg_m2 == vp.drag_bcoef_kg_m2
+        assert np.allclose(np.array([fn, fe]) / SIM_BRIDGE_DRAG.mcoef_per_s, want, atol=1e-9)
+    assert SIM_BRIDGE_DRAG.mcoef_per_s == vp.drag_mcoef_per_s and SIM_BRIDGE_DRAG.bcoef_kg_m2 == vp.drag_bcoef_kg_m2
 
 
 # ---- calibration on the truth simulator --------------------------------------------------------------
@@ -150,7 +153,7 @@ def cle():
 def test_coverage_rmse_and_nees_on_seeded_turbulent_flights(cle):
     from bench.estimator import metrics, run_flight
 
-    runs = [run_flight(cle, EstimatorParams(), seed=11 + i, duration_s=400.0, start_offset_s=o)
+    runs = [run_flight(cle, SIM, seed=11 + i, duration_s=400.0, start_offset_s=o)
             for i, o in enumerate((20 * 3600.0, 60 * 3600.0, 100 * 3600.0))]
     m = metrics(runs)
     assert m["samples"] > 1000
@@ -169,7 +172,7 @@ def test_soak_coverage_band_on_every_shipped_log(log):
     from bench.estimator import metrics, offsets, read_log, run_flight
 
     series = read_log(LOGS / log)
-    m = metrics([run_flight(series, EstimatorParams(), seed=31 + i, duration_s=900.0, start_offset_s=o)
+    m = metrics([run_flight(series, SIM, seed=31 + i, duration_s=900.0, start_offset_s=o)
                  for i, o in enumerate(offsets(series, 4))])
     assert 0.92 <= m["coverage"] <= 0.98 and m["rmse_m_s"] <= 1.0, m
 
@@ -177,7 +180,7 @@ def test_soak_coverage_band_on_every_shipped_log(log):
 def test_steady_wind_rmse_after_convergence(cle):
     from bench.estimator import metrics, run_flight
 
-    m = metrics([run_flight(cle, EstimatorParams(), seed=3, duration_s=300.0, turbulence=False,
+    m = metrics([run_flight(cle, SIM, seed=3, duration_s=300.0, turbulence=False,
                             start_offset_s=40 * 3600.0)])
     assert m["rmse_m_s"] <= 0.5, m
     assert m["coverage"] >= 0.92, m
@@ -191,7 +194,7 @@ STATED_CONVERGENCE_S = {"all sources": 3.0, "drag only": 10.0}
 def test_convergence_from_cold_start_within_the_stated_time(cle, which):
     from bench.estimator import run_flight
 
-    p = EstimatorParams()
+    p = SIM
     if which == "drag only":
         p = replace(p, wind_report={"enabled": False}, wind_cov={"enabled": False})
     r = run_flight(cle, p, seed=21, duration_s=120.0, start_offset_s=50 * 3600.0, eval_every_s=0.5)
@@ -241,7 +244,7 @@ def test_dropouts_and_reordering_in_flight(cle, monkeypatch):
         return orig(self, r, sysid)
 
     monkeypatch.setattr(WindEstimator, "feed", feed)
-    run = run_flight(cle, EstimatorParams(), seed=13, duration_s=400.0, start_offset_s=80 * 3600.0, eval_every_s=0.5)
+    run = run_flight(cle, SIM, seed=13, duration_s=400.0, start_offset_s=80 * 3600.0, eval_every_s=0.5)
     a = run["rows"]
     assert seen["blackout"] > 500 and np.all(np.isfinite(a))
     st_ = run["stats"]
@@ -282,7 +285,7 @@ def test_wind_report_conventions_and_wind_cov_reading():
 def test_injected_outliers_are_gated_and_counted(cle, monkeypatch):
     from bench.estimator import metrics, run_flight
 
-    clean = run_flight(cle, EstimatorParams(), seed=8, duration_s=300.0, start_offset_s=70 * 3600.0)
+    clean = run_flight(cle, SIM, seed=8, duration_s=300.0, start_offset_s=70 * 3600.0)
     # the same flight with outliers: 1 in 5 WIND reports 25 m/s off, 1 in 50 velocity samples 8 m/s off
     rng = np.random.default_rng(4)
     outcome: dict[str, int] = {}
@@ -302,7 +305,7 @@ def test_injected_outliers_are_gated_and_counted(cle, monkeypatch):
         return out
 
     monkeypatch.setattr(WindEstimator, "feed", feed)
-    dirty = run_flight(cle, EstimatorParams(), seed=8, duration_s=300.0, start_offset_s=70 * 3600.0)
+    dirty = run_flight(cle, SIM, seed=8, duration_s=300.0, start_offset_s=70 * 3600.0)
     # every outlier is gated (or fell between two fused autopilot reports), none is accepted, and counted
     assert set(outcome) <= {GATED, IGNORED} and outcome.get(GATED, 0) > 50, outcome
     gated = sum(dirty["stats"]["gated"].values()) - sum(clean["stats"]["gated"].values())
@@ -374,11 +377,11 @@ def test_eps_and_tau_grow_with_staleness_through_a_dropout():
     e = est.estimate(t_last + 60.0)
     assert e.sources == ()                                      # nothing accepted within source_recent_s
     assert est.estimate(t_last).sources == ("wind",)
-    assert est.estimate(t_last + 1e7).eps_m_s <= math.sqrt(p.filter.chi2_2dof) * p.filter.max_sigma_m_s + 1e-9
+    assert est.estimate(t_last + 1e7).eps_m_s <= math.sqrt(p.chi2_2dof) * p.filter.max_sigma_m_s + 1e-9
 
 
 def test_bad_input_is_rejected_and_counted_per_reason():
-    est = WindEstimator(EstimatorParams())
+    est = WindEstimator(SIM)
     nan, inf = math.nan, math.inf
     cases = [
         (lambda: est.wind(1.0, nan, 5.0), "nonfinite"),
@@ -415,7 +418,7 @@ def test_bad_input_is_rejected_and_counted_per_reason():
 
 
 def test_a_new_time_base_after_consistent_jumps():
-    p = EstimatorParams()
+    p = SIM
     est = WindEstimator(p)
     for k in range(1, 30):
         est.position(1000.0 + 0.1 * k, 5.0, 0.0, 30.0)
@@ -427,7 +430,7 @@ def test_a_new_time_base_after_consistent_jumps():
 
 
 def test_a_lone_forward_glitch_is_rejected_and_a_blackout_end_is_believed():
-    est = WindEstimator(EstimatorParams())
+    est = WindEstimator(SIM)
     for k in range(1, 11):
         assert est.attitude(0.1 * k - 0.01, 0.0, -0.17, 0.0) == PENDING
         assert est.position(0.1 * k, 5.0, 0.0, 30.0) in (PENDING, ACCEPTED)
@@ -441,7 +444,7 @@ def test_a_lone_forward_glitch_is_rejected_and_a_blackout_end_is_believed():
 
 
 def test_ground_and_disabled_sources_and_unknown_messages():
-    est = WindEstimator(EstimatorParams())
+    est = WindEstimator(SIM)
     assert est.position(1.0, 0.0, 0.0, 0.5) == PENDING          # on the ground: no drag model
     assert est.drag_skipped["not_airborne"] == 1
     assert est.airspeed(1.0, 12.0, 90.0) == IGNORED               # no airspeed sensor by default
@@ -453,7 +456,7 @@ def test_ground_and_disabled_sources_and_unknown_messages():
 
 @pytest.mark.parametrize("drag", [False, True])
 def test_airspeed_sensor_corrects_the_mean(drag):
-    p = replace(EstimatorParams(), airspeed={"enabled": True}, wind_report={"enabled": False},
+    p = replace(SIM, airspeed={"enabled": True}, wind_report={"enabled": False},
                 wind_cov={"enabled": False}, drag={"enabled": drag})
     est = WindEstimator(p)
     w = np.array([3.0, -4.0])
@@ -496,7 +499,7 @@ def test_feed_mavlink_converts_wire_units():
         def get_srcSystem(self):
             return self._s
 
-    est = WindEstimator(replace(EstimatorParams(), wind_report={"min_interval_s": 0.0, "delay_s": 0.0}))
+    est = WindEstimator(replace(SIM, wind_report={"min_interval_s": 0.0, "delay_s": 0.0}))
     assert est.feed_mavlink(Msg("ATTITUDE", roll=0.0, pitch=-0.17, yaw=0.0), 1.0) == PENDING
     assert est.feed_mavlink(Msg("GLOBAL_POSITION_INT", vx=1200, vy=-50, relative_alt=30000), 1.05) == PENDING
     assert est._v0 == 12.0 and est._v1 == -0.5
@@ -519,7 +522,7 @@ record = st.tuples(st.sampled_from(["wind", "wind_cov", "position", "attitude", 
 @settings(max_examples=300, deadline=None, derandomize=True)
 @given(st.lists(record, max_size=60), st.floats(0.1, 500.0), st.booleans())
 def test_fuzzed_records_never_produce_nan(records, t_query, airspeed):
-    p = replace(EstimatorParams(), airspeed={"enabled": airspeed})
+    p = replace(SIM, airspeed={"enabled": airspeed})
     est = WindEstimator(p)
     for kind, t, a, b, c, sysid in records:
         if kind == "wind":
@@ -550,11 +553,18 @@ def test_shipped_config_equals_the_defaults():
     assert secs["fleet_wind"] == SECTIONS["fleet_wind"]()
     from agent.core.params import PlannerParams
 
-    assert FilterParams().confidence == PlannerParams().confidence
+    assert EstimatorParams().confidence == PlannerParams().confidence      # the built-in default only
+    assert not EstimatorParams().drag.enabled                              # off unless calibrated
+    p = EstimatorParams.from_sections(secs, confidence=0.9)
+    assert p.confidence == 0.9 and p.chi2_2dof == pytest.approx(-2.0 * math.log(0.1))
 
 
 @pytest.mark.parametrize("text, match", [
-    ("[filter]\nconfidense = 0.9\n", r"unknown key 'confidense' \(did you mean 'confidence'\?\)"),
+    ("[filter]\nconfidence = 0.9\n", r"\[filter\]\.confidence: 0.9 is no longer set .*uav.toml \[planner\] confidence"),
+    ("[fleet_wind]\nconfidence = 0.95\n", r"\[fleet_wind\]\.confidence: 0.95 is no longer set"),
+    ("[drag]\nenabled = true\n", r"\[drag\]\.enabled: true needs 'airframe'.*ewr calibrate"),
+    ("[disagreement]\nmin_reports = 20\n", r"\[disagreement\]\.min_reports"),
+    ("[wind_report]\nrequire_airborne = 1\n", r"expected true or false"),
     ("[filter]\ngate_probability = 1.0\n", r"\[filter\]\.gate_probability"),
     ("[drag]\nmcoef_per_s = 0.0\n", r"\[drag\]\.mcoef_per_s: 0.0 is out of range"),
     ("[input]\nexpected_sysid = 300\n", r"\[input\]\.expected_sysid"),

@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from agent.core.estimation.estimator import WindEstimate
+from agent.core.errors import ConfigError
 from agent.core.estimation.params import FleetWindParams
 from agent.core.estimation.fleet_wind import FleetWindMap, WindObservation
 from agent.core.graph import EdgeWind
@@ -138,7 +139,14 @@ def test_no_data_unconverged_and_bad_observations():
     g = knn_graph(20, seed=1)
     w = m.edge_wind(g, 0.0)
     w.validate(g.n_edges)
-    assert np.all(w.mean_ne_m_s == 0.0) and np.allclose(w.eps_m_s, math.sqrt(p.chi2_2dof) * p.no_data_sigma_m_s)
+    assert np.all(w.mean_ne_m_s == 0.0) and np.allclose(w.eps_m_s, math.sqrt(-2.0 * math.log(0.05)) * p.no_data_sigma_m_s)
+    # the planner's confidence is an argument (configs/uav.toml [planner] confidence), not a fleet_wind key
+    w90 = FleetWindMap(p, confidence=0.9).edge_wind(g, 0.0)
+    assert np.allclose(w90.eps_m_s, math.sqrt(-2.0 * math.log(0.1)) * p.no_data_sigma_m_s)
+    with pytest.raises(ConfigError, match="confidence"):
+        FleetWindMap(p, confidence=1.0)
+    with pytest.raises(ConfigError, match=r"uav.toml \[planner\] confidence"):
+        FleetWindParams(confidence=0.95)
     assert np.all(w.tau_s == p.no_data_tau_s)
     assert not m.observe("uav0", 1.0, (0.0, 0.0), estimate(5.0, 0.0, converged=False))
     assert not m.add(obs(wn=math.nan))
@@ -243,7 +251,7 @@ def test_estimates_from_real_estimators_feed_the_map():
         est = WindEstimator(p)
         d = math.degrees(math.atan2(-w[1], -w[0])) % 360.0
         for k in range(1, 21):
-            est.wind(k * 0.5, d, 6.0)
+            est.wind(k * 0.5, d, 6.0, airborne=True)
         assert m.observe(f"uav{i}", 10.0, pos_, est.estimate(10.0))
     g = knn_graph(60, seed=2, half_m=5000.0)
     ew = m.edge_wind(g, 12.0)
