@@ -1,5 +1,14 @@
 """``ewr bench fleet [--uavs 12] [--hz 5] [--duration-s 10] [--json PATH]``: the fleet layer under load.
 
+``ewr bench fleet --attack [--flood N]``: an anonymous Zenoh peer against ``ewr coordinator`` (its own
+process, plain loopback tcp, the shipped config): the issue-13 forgeries (a delivered mark with
+event_seq 10^15, another UAV's delivery marked failed, rows for customer c999 and UAV 42, a UAV-42
+liveliness token), then a flood of N valid-looking delivery events for invented customers while a
+second peer queries the ledger every 0.1 s. Figures: forgeries stored vs refused (the last one uses the
+owner's own key and id: on plain tcp only TLS + the fleet ACL can refuse it), the coordinator's
+peak RSS growth, ledger query latency during the flood, deliveries in the ledger afterwards.
+It drives only the CLI and raw zenoh, so the same code measures an older checkout (``--repo``).
+
 The paper's largest fleet (12 UAVs) on this machine: a coordinator (in this process) and one fleet
 client per UAV, each its own OS process with its own Zenoh session, peers on 127.0.0.1 (multicast
 scouting off). Every client publishes its status at ``--hz`` plus a wind estimate and a plan at
@@ -23,6 +32,7 @@ import asyncio
 import dataclasses
 import json
 import os
+import signal
 import socket
 import statistics
 import subprocess
@@ -204,6 +214,155 @@ async def run_bench(uavs: int, hz: float, duration_s: float, aligned: bool = Fal
     return res
 
 
+# ------------------------------------------------------------------------------ attack / flood
+
+
+def _rss_kb(pid: int) -> int:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    except OSError:
+        pass
+    return 0
+
+
+def _ledger_rows(path: Path) -> dict:
+    import sqlite3
+
+    db = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+    try:
+        rows = db.execute("SELECT delivery_id, uav_id, state, last_event_seq FROM deliveries").fetchall()
+    finally:
+        db.close()
+    return {(d, u): (st, seq) for d, u, st, seq in rows}
+
+
+def run_attack(flood: int = 10_000, *, repo: Path = REPO, flood_s: float = 10.0) -> dict:
+    """Forgeries and a flood from an anonymous peer against ``ewr coordinator`` (see the module docstring)."""
+    import zenoh
+
+    port = _free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    tmp = Path(tempfile.mkdtemp(prefix="ewr-attack-"))
+    led_path = tmp / "ledger.sqlite"
+    env = dict(os.environ, PYTHONPATH=str(repo))
+    co = subprocess.Popen([sys.executable, "-m", "agent.cli.main", "coordinator", "--listen", ep, "--ledger",
+                           str(led_path), "--table-period-s", "0", "--json", str(tmp / "summary.json")],
+                          cwd=str(repo), env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    sessions = []
+    try:
+        line = co.stdout.readline()
+        if not line.startswith("coordinator:"):
+            raise RuntimeError(f"coordinator did not start: {line!r} {co.stderr.read()[-2000:]}")
+
+        def peer():
+            c = zenoh.Config()
+            c.insert_json5("mode", '"peer"')
+            c.insert_json5("scouting/multicast/enabled", "false")
+            c.insert_json5("connect/endpoints", json.dumps([ep]))
+            s = zenoh.open(c)
+            sessions.append(s)
+            return s
+
+        atk, reader = peer(), peer()
+        time.sleep(1.0)
+        fleet = "ewr"
+
+        def query(timeout_s: float = 5.0) -> tuple[float, int | str]:
+            t0 = time.perf_counter()
+            for r in reader.get(f"ewr/{fleet}/ledger?offset=0;limit=200", timeout=timeout_s):
+                if r.ok is not None:
+                    obj = json.loads(bytes(r.ok.payload))
+                    return time.perf_counter() - t0, len(obj.get("deliveries", ()))
+                return time.perf_counter() - t0, "error reply"
+            return time.perf_counter() - t0, "no reply"
+
+        _, n0 = query()
+        before = _ledger_rows(led_path)
+        assigned = sorted(before)
+        mission = assigned[0][0].split(":c")[0]
+        (d0, u0), (d1, u1) = assigned[0], next(a for a in assigned if a[1] != assigned[0][1])
+
+        def event(did, uav, seq, state, key_uav=None):
+            body = {"schema_version": 1, "type": "delivery_event", "delivery_id": did, "uav_id": uav,
+                    "event_seq": seq, "state": state, "t_s": 1.0, "reason": "", "sent_wall_s": time.time()}
+            atk.put(f"ewr/{fleet}/uav/{uav if key_uav is None else key_uav}/delivery", json.dumps(body).encode())
+
+        forged = {"delivered_seq_1e15": (d0, u0, 10 ** 15, "delivered"),
+                  "other_uav_failed": (d1, u0, 5, "failed"),
+                  "customer_c999": (f"{mission}:c999", u0, 1, "delivered"),
+                  "uav_42": (d0, 42, 1, "delivered"),
+                  # the owner's own key and id: only the transport (TLS + ACL) can tell a forger from the UAV
+                  "owner_key_forged_plain_tcp": (d1, u1, 5, "failed")}
+        for did, uav, seq, state in forged.values():
+            event(did, uav, seq, state)
+        tok = atk.liveliness().declare_token(f"ewr/{fleet}/alive/uav/42")
+        time.sleep(0.5)
+        tok.undeclare()
+        time.sleep(1.0)
+        after = _ledger_rows(led_path)
+        stored = {name: (after.get((did, uav)) != before.get((did, uav))) for name, (did, uav, _, _) in forged.items()}
+        # the flood: valid-looking events for invented customers, round robin over the fleet's UAVs
+        uavs = sorted({u for _, u in assigned})
+        lat, answers, rss = [], [], [_rss_kb(co.pid)]
+        done = threading.Event()
+
+        def prober():
+            while not done.is_set():
+                dt, n = query()
+                lat.append(dt)
+                answers.append(n)
+                rss.append(_rss_kb(co.pid))
+                time.sleep(0.1)
+
+        th = threading.Thread(target=prober, daemon=True)
+        th.start()
+        t0 = time.perf_counter()
+        for i in range(flood):
+            u = uavs[i % len(uavs)]
+            event(f"{mission}:c{100000 + i}", u, i + 1, "delivered")
+            if flood_s > 0 and i % 100 == 99:
+                lag = (i + 1) * flood_s / flood - (time.perf_counter() - t0)
+                if lag > 0:
+                    time.sleep(lag)
+        send_s = time.perf_counter() - t0
+        time.sleep(2.0)
+        done.set()
+        th.join(30.0)
+        drain_dt, drain_n = query(10.0)
+        rss.append(_rss_kb(co.pid))
+        co.send_signal(signal.SIGTERM)
+        try:
+            co.wait(30)
+        except subprocess.TimeoutExpired:
+            co.kill()
+            co.wait(10)
+        final = _ledger_rows(led_path)
+        summary = json.loads((tmp / "summary.json").read_text()) if (tmp / "summary.json").exists() else {}
+    finally:
+        for s in sessions:
+            s.close()
+        if co.poll() is None:
+            co.kill()
+            co.wait(10)
+        co.stdout.close()
+        co.stderr.close()
+    ok = [x for x in lat]
+    return {"repo": str(repo), "flood_events": flood, "flood_send_s": round(send_s, 2),
+            "ledger_rows_before": len(before), "query_rows_before": n0,
+            "forgeries_stored": stored, "forgeries_stored_n": sum(stored.values()),
+            "uav42_liveliness_marked_lost": any(st == "aborted" for st, _ in final.values()),
+            "rows_after_flood": len(final), "delivered_after_flood": sum(st == "delivered" for st, _ in final.values()),
+            "query_during_flood": {"n": len(lat), "answered": sum(isinstance(a, int) for a in answers),
+                                   "p50_ms": 1e3 * _pct(ok, 50), "max_ms": 1e3 * max(ok, default=float("nan"))},
+            "query_after_flood": {"ms": 1e3 * drain_dt, "answer": drain_n},
+            "coordinator_rss_kb": {"start": rss[0], "peak": max(rss), "growth": max(rss) - rss[0]},
+            "coordinator_exit": co.returncode, "rejected_events": summary.get("rejected_events"),
+            "link_rejected": (summary.get("link") or {}).get("rejected"),
+            "link_dropped": (summary.get("link") or {}).get("dropped")}
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "--_client":
@@ -215,7 +374,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--aligned", action="store_true",
                     help="all agents publish at the same instant (worst-case bursts; default: phases spread)")
     ap.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
+    ap.add_argument("--attack", action="store_true", help="forgeries and a flood from an anonymous peer instead")
+    ap.add_argument("--flood", type=int, default=10_000, help="--attack: flood size (events)")
+    ap.add_argument("--flood-s", type=float, default=10.0, help="--attack: spread the flood over this many seconds")
+    ap.add_argument("--repo", type=Path, default=REPO, help="--attack: the checkout whose coordinator is attacked")
     args = ap.parse_args(argv)
+    if args.attack:
+        res = run_attack(args.flood, repo=args.repo.resolve(), flood_s=args.flood_s)
+        print(json.dumps(res, indent=2))
+        if args.json:
+            Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.json).write_text(json.dumps(res, indent=2) + "\n")
+        return 0
     if not (1 <= args.uavs <= 200 and 0.1 <= args.hz <= 200 and 1.0 <= args.duration_s <= 600):
         ap.error("need 1 <= --uavs <= 200, 0.1 <= --hz <= 200, 1 <= --duration-s <= 600")
     res = asyncio.run(run_bench(args.uavs, args.hz, args.duration_s, args.aligned))
