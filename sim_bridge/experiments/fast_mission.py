@@ -4,7 +4,9 @@ One delivery scenario, one planner, one replayed real wind log. Every UAV flies 
 customers one parcel per sortie; the planner decides at each waypoint from the wind ESTIMATE and the
 battery it reads from telemetry, the truth physics flies the chosen edge and drains the battery.
 
-Per sortie (a UAV, one customer):
+Per sortie (a UAV, one customer), flown by the one sortie driver :func:`agent.core.sortie.sortie_driver`
+(this module supplies only its effects: simulated physics, telemetry and the estimator; policy
+:func:`sortie_policy`):
 
 1. **Launch.** From the truck or the depot (see *Truck* below) with a fresh battery at the budget B
    (``BatteryParams.initial_soc = B / 100``; the autopilot and the companion computer restart with the
@@ -71,12 +73,13 @@ import numpy as np
 
 from agent.core.estimation.estimator import WindEstimator
 from agent.core.planners.fleet import fleet_context, local_edge_wind
-from agent.core.mission import (Outcome, on_arrival, on_decision, on_drop, on_energy_exhausted, on_landed,
-                                start_sortie)
+from agent.core.mission import Outcome
+from agent.core.sortie import (Event, FlightStatus, Goto, Hold, Land, Reading, Release, ReturnToLaunch, Sense,
+                               SortiePolicy, SortieSpec, Takeoff, run_sync, sortie_driver)
 from agent.core.params import ModelParams
 from agent.core.planners import make_planner
 from agent.core.scenario import Scenario
-from agent.core.step import StepContext, UavObservation, graph_and_windows
+from agent.core.step import StepContext, graph_and_windows
 from agent.core._validate import check, check_finite_range
 from sim_bridge.params import ReplayParams, SimConfig
 from sim_bridge.vehicle.telemetry import TelemetrySynth
@@ -215,6 +218,19 @@ def _rtl(fly, target_ne, alt: float, *, acc_r: float, land: Command, max_s: floa
     return fly(land, lambda s: not s.airborne, 900.0)
 
 
+def sortie_policy(fid: FidelityParams) -> SortiePolicy:
+    """The campaign's sortie policy: airborne launch with a fixed preflight hover, no re-checks."""
+    return SortiePolicy(cruise_alt_m=fid.cruise_alt_m, launch="airborne", min_hover_s=fid.preflight_hover_s,
+                        converge_timeout_s=fid.preflight_hover_s, sortie_timeout_s=fid.sortie_timeout_s)
+
+
+def _eps_used_fn(fid: FidelityParams):
+    def eps_used(rd: Reading) -> float:
+        e = rd.estimate
+        return e["eps_m_s"] if e["converged"] else max(e["eps_m_s"], fid.unconverged_eps_m_s)
+    return eps_used
+
+
 def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimConfig, est_params,
                 fid: FidelityParams = FidelityParams(), *, field: TrueWindField | None = None,
                 trace: bool = False) -> MissionResult:
@@ -230,7 +246,6 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
     payload0 = params.uav.payload_kg
     tel_p = _telemetry_params(sim, fid, setup.autopilot)
     sim_b = dataclasses.replace(sim, battery=dataclasses.replace(sim.battery, initial_soc=setup.budget_pct / 100.0))
-    hover_s = params.uav.delivery_hover_s
     va_hold = sim.vehicle.max_airspeed_m_s      # holding a point, the position loop may use the full airspeed
     land_here = Command(land=True, airspeed_m_s=va_hold)   # LAND mode: descend where it is
     ne = g.ne_m
@@ -243,6 +258,7 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
     track: list[tuple] | None = [] if trace else None
     track_every = max(1, int(round(2.0 * fid.physics_hz)))     # a trajectory point every ~2 s when tracing
     uav_results: list[UavResult] = []
+    _eps_used = _eps_used_fn(fid)
 
     for uav, customers in enumerate(sc.assignment):
         if not customers:
@@ -290,102 +306,82 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                 return s
 
             t_launch = t
-            sortie = start_sortie(uav, int(cust), node, payload0)
-            planner.start_leg(uav)
-            path = [node]
-            prev_mean = None
-            # takeoff and preflight hover
-            s = fly(Command(target_alt_m=alt, airspeed_m_s=va_hold), lambda s: s.alt_m >= alt - 1.0, 120.0)
-            if not s.crashed and fid.preflight_hover_s > 0:
-                s = fly(Command(target_alt_m=alt, airspeed_m_s=va_hold), lambda s: False, fid.preflight_hover_s)
-            while not s.crashed:
-                if s.t_s - t_launch > fid.sortie_timeout_s:
-                    break
-                t_now = s.t_s
-                c0 = time.perf_counter()
-                e = est.estimate(t_now)
-                eps = e.eps_m_s if e.converged else max(e.eps_m_s, fid.unconverged_eps_m_s)
-                mean = (e.north_m_s, e.east_m_s)
-                wind = local_edge_wind(g, mean, eps, e.tau_s, ne[sortie.node], prev_mean,
+            policy = sortie_policy(fid)
+            rec = {"t0": 0.0}
+
+            def wind_fn(rd: Reading, v: int, prev_mean):
+                e = rd.estimate
+                eps = e["eps_m_s"] if e["converged"] else max(e["eps_m_s"], fid.unconverged_eps_m_s)
+                return local_edge_wind(g, (e["north_m_s"], e["east_m_s"]), eps, e["tau_s"], ne[v], prev_mean,
                                        fid.eps_per_km_m_s, fid.tau_per_km_s)
-                e_rem = bat["pct"] / 100.0 * e_max if math.isfinite(bat["pct"]) else 0.0
-                obs = UavObservation(uav, t_now, sortie.node, sortie.goal, sortie.phase, sortie.payload_kg,
-                                     e_rem, soc_err)
-                ctx = step_context(g, params, t_now, wind, windows, [obs])
-                d = planner.decide(ctx, obs)
-                plan_ms.append((time.perf_counter() - c0) * 1e3)
-                prev_mean = mean
-                decisions += 1
-                tw = field.mean_at(s.n_m, s.e_m, alt, t_now)
-                err_sum += math.hypot(mean[0] - tw[0], mean[1] - tw[1])
-                eps_sum += eps
-                n_est += 1
-                margin = math.nan
-                if d.edge is not None:
-                    mg, _ = ctx.margin_terms(obs, np.array([d.edge]))
-                    margin = max(float(mg[0]), -e_max)
-                    m_min = min(m_min, margin)
-                if trace:
-                    _, ret_path = ctx.robust_return(obs, sortie.node, t_now)
-                    traces.append({"ret_path": [int(x) for x in ret_path], "uav": uav, "sortie": k, "t_s": t_now,
-                                   "node": sortie.node, "edge": d.edge, "reason": d.reason,
-                                   "returning": d.returning, "target": d.target, "path": list(d.path),
-                                   "margin_wh": margin, "e_rem_wh": e_rem, "est_ne": list(mean), "eps": eps,
-                                   "true_ne": list(tw), "pos_ne": [s.n_m, s.e_m]})
-                if d.edge is None:
-                    if d.target is not None and ctx.target_available(sortie.node):
-                        kk = np.flatnonzero(g.targets == sortie.node)
-                        opens = float(np.min(windows.open_from_s[kk]))
-                        if s.t_s < opens:   # early at a truck stop: hover until the window opens
-                            s = fly(Command(target_ne_m=tuple(ne[sortie.node]), target_alt_m=alt,
-                                            airspeed_m_s=va_hold), lambda s: s.t_s >= opens, opens - s.t_s + dt)
-                        if not s.crashed:
-                            s = fly(land_here, lambda s: not s.airborne, 900.0)
-                        if not s.crashed:
-                            sortie = on_landed(sortie, sortie.node)
-                    else:                   # no return path: the autopilot's failsafe RTL to the depot
-                        s = _rtl(fly, ne[sc.depot], alt, acc_r=fid.acceptance_radius_m, land=land_here,
-                                 max_s=fid.sortie_timeout_s)
-                        if not s.crashed:
-                            sortie = on_landed(sortie, int(sc.depot))
-                            path.append(int(sc.depot))
-                    break
-                was_outbound = sortie.phase == "outbound_loaded"
-                sortie = on_decision(sortie, d)
-                if was_outbound and d.returning:
-                    planner.start_leg(uav)
-                u = int(g.dst[d.edge])
-                tn, te = float(ne[u, 0]), float(ne[u, 1])
-                acc = fid.acceptance_radius_m
-                s = fly(Command(target_ne_m=(tn, te), target_alt_m=alt),
-                        lambda s: (s.n_m - tn) ** 2 + (s.e_m - te) ** 2 <= acc * acc,
-                        fid.sortie_timeout_s - (s.t_s - t_launch) + dt)
-                if s.crashed:
-                    break
-                if (s.n_m - tn) ** 2 + (s.e_m - te) ** 2 > acc * acc:
-                    continue            # timed out on the edge: the loop's timeout check ends the sortie
-                path.append(u)
-                sortie = on_arrival(sortie, u)
-                if sortie.phase == "delivery":
-                    s = fly(Command(target_ne_m=(tn, te), target_alt_m=alt, airspeed_m_s=va_hold),
-                            lambda s: False, hover_s)
-                    if s.crashed:
-                        break
+
+            def perform(eff):
+                """The campaign's effects: simulated physics, telemetry and estimator (see the module docstring)."""
+                nonlocal err_sum, eps_sum, n_est
+                s = st["s"]
+                if isinstance(eff, Sense):
+                    rec["t0"] = time.perf_counter()
+                    e = est.estimate(s.t_s)
+                    e_rem = bat["pct"] / 100.0 * e_max if math.isfinite(bat["pct"]) else 0.0
+                    return Reading(s.t_s, e_rem, soc_err, {"north_m_s": e.north_m_s, "east_m_s": e.east_m_s,
+                                                           "eps_m_s": e.eps_m_s, "tau_s": e.tau_s,
+                                                           "converged": bool(e.converged)})
+                if isinstance(eff, Event):
+                    if eff.kind == "decision":
+                        plan_ms.append((time.perf_counter() - rec["t0"]) * 1e3)
+                        dd = eff.data
+                        rd, d, obs = dd["reading"], dd["decision"], dd["obs"]
+                        mean = (rd.estimate["north_m_s"], rd.estimate["east_m_s"])
+                        tw = field.mean_at(s.n_m, s.e_m, alt, rd.t_s)
+                        err_sum += math.hypot(mean[0] - tw[0], mean[1] - tw[1])
+                        eps_sum += _eps_used(rd)
+                        n_est += 1
+                        if trace:
+                            _, ret_path = dd["ctx"].robust_return(obs, obs.node, rd.t_s)
+                            traces.append({"ret_path": [int(x) for x in ret_path], "uav": uav, "sortie": k,
+                                           "t_s": rd.t_s, "node": obs.node, "edge": d.edge, "reason": d.reason,
+                                           "returning": d.returning, "target": d.target, "path": list(d.path),
+                                           "margin_wh": dd["margin_wh"], "e_rem_wh": rd.energy_rem_wh,
+                                           "est_ne": list(mean), "eps": _eps_used(rd), "true_ne": list(tw),
+                                           "pos_ne": [s.n_m, s.e_m]})
+                    return None
+                if isinstance(eff, Takeoff):
+                    s = fly(Command(target_alt_m=eff.alt_m, airspeed_m_s=va_hold),
+                            lambda s: s.alt_m >= eff.alt_m - 1.0, 120.0)
+                elif isinstance(eff, Hold):
+                    until = eff.until_t_s
+                    cmd = Command(target_alt_m=alt, airspeed_m_s=va_hold) if eff.at_node is None else \
+                        Command(target_ne_m=tuple(ne[eff.at_node]), target_alt_m=alt, airspeed_m_s=va_hold)
+                    s = fly(cmd, lambda s: s.t_s >= until, until - s.t_s + dt)
+                elif isinstance(eff, Goto):
+                    tn, te = float(ne[eff.node, 0]), float(ne[eff.node, 1])
+                    acc = fid.acceptance_radius_m
+                    s = fly(Command(target_ne_m=(tn, te), target_alt_m=alt),
+                            lambda s: (s.n_m - tn) ** 2 + (s.e_m - te) ** 2 <= acc * acc, eff.timeout_s + dt)
+                    arrived = (s.n_m - tn) ** 2 + (s.e_m - te) ** 2 <= acc * acc
+                    return FlightStatus(s.t_s, s.airborne, s.crashed, arrived and not s.crashed, s.crash_reason or "")
+                elif isinstance(eff, Release):
                     veh.set_payload_kg(0.0)
-                    sortie = on_drop(sortie)
-                    planner.start_leg(uav)
+                    return None
+                elif isinstance(eff, Land):
+                    s = fly(land_here, lambda s: not s.airborne, 900.0)
+                elif isinstance(eff, ReturnToLaunch):
+                    s = _rtl(fly, ne[sc.depot], alt, acc_r=fid.acceptance_radius_m, land=land_here,
+                             max_s=eff.timeout_s)
+                else:  # pragma: no cover - a new effect the campaign does not know is a bug
+                    raise TypeError(f"unknown sortie effect {eff!r}")
+                return FlightStatus(s.t_s, s.airborne, s.crashed, False, s.crash_reason or "")
+
+            drv = sortie_driver(SortieSpec(uav, int(cust), node, t_launch), policy, planner, g, params, windows,
+                                int(sc.depot), wind_fn)
+            res = run_sync(drv, perform)
             s = st["s"]
-            if s.crashed:
-                sortie = on_energy_exhausted(sortie)
-                crash = s.crash_reason or "crashed"
-            elif not sortie.done:
-                # sortie timeout: failsafe RTL
-                s = _rtl(fly, ne[sc.depot], alt, acc_r=fid.acceptance_radius_m, land=land_here, max_s=3600.0)
-                if s.crashed:
-                    sortie = on_energy_exhausted(sortie)
-                    crash = s.crash_reason or "crashed"
-                else:
-                    sortie = on_landed(sortie, int(sc.depot))
+            sortie = res.state
+            path = res.path
+            decisions += res.decisions
+            m_min = min(m_min, res.m_min_wh)
+            if res.crash_reason:
+                crash = res.crash_reason
             outcomes.append(sortie.outcome)
             used += s.energy_used_wh
             steps_total += st["n"]
