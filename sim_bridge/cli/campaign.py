@@ -1,14 +1,21 @@
 """``ewr campaign``: reproduce the paper's experiments (EWR against six baselines) in fast simulated time.
 
-    ewr campaign --config configs/paper.toml --out DIR [--trials N] [--jobs J] [--resume]
-                 [--only main,lambda,scalability,acceptance] [--no-figures] [--quiet]
+    ewr campaign --config configs/paper.toml --out DIR [--trials N] [--resume] [--sweep FILE]
+                 [--engine local|dask] [--jobs J] [--workers N] [--scheduler tcp://HOST:8786]
+                 [--only main,lambda,scalability,acceptance,sweep] [--no-figures] [--quiet]
 
-Writes to DIR: ``trials.jsonl`` (the journal, one finished trial per line, flushed as it completes),
-``trials.csv`` (every trial, sorted), ``summary.json`` (per method and budget: R_succ, R_fail, safe-abort
-rate, M_min mean/std, planning ms, trials; lambda sensitivity; scalability; the real-log table; the
-targets with their p-values), ``tables.md`` (Markdown tables beside the paper's numbers) and PNG figures.
-Ctrl-C keeps every finished trial: rerun with ``--resume`` to continue. Results do not depend on
-``--jobs`` (each trial is a pure function of its seed); only the timing columns vary.
+Writes to DIR: ``trials.sqlite`` (the results store: one row per finished trial, appended as it completes,
+keyed by config fingerprint and trial), ``trials.csv`` (every trial, sorted), ``summary.json`` (per method
+and budget: R_succ, R_fail, safe-abort rate, M_min mean/std, planning ms, trials; lambda sensitivity;
+scalability; the real-log table; the targets with their p-values; the sweep axes), ``tables.md`` (Markdown
+tables beside the paper's numbers, one per sweep axis) and PNG figures, all computed from the store.
+Ctrl-C keeps every finished trial: rerun with ``--resume`` (on either engine) to continue. Results do not
+depend on the engine, ``--jobs`` or ``--workers`` (each trial is a pure function of its seed); only the
+timing columns vary.
+
+Engines: ``local`` runs in this process (``--jobs 1``) or a pool of ``--jobs`` processes; ``dask`` runs on
+Dask distributed: a LocalCluster of ``--workers`` processes on 127.0.0.1 (dashboard off), or the cluster
+of ``--scheduler``, whose workers need only the installed package.
 """
 
 from __future__ import annotations
@@ -19,7 +26,8 @@ import sys
 import time
 from pathlib import Path
 
-from sim_bridge.experiments.campaign import DEFAULT_CONFIG, EXPERIMENTS, load_campaign_config, run_campaign, with_trials
+from sim_bridge.experiments.campaign import (DEFAULT_CONFIG, ENGINES, EXPERIMENTS, load_campaign_config,
+                                             make_engine, run_campaign, with_sweep, with_trials)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -28,34 +36,50 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="campaign config (default configs/paper.toml)")
     ap.add_argument("--out", type=Path, required=True, help="output directory")
     ap.add_argument("--trials", type=int, default=None,
-                    help="main-comparison trials (caps the lambda, scalability and acceptance trial counts too)")
-    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: all cores)")
+                    help="main-comparison trials (caps the lambda, scalability, acceptance and sweep counts too)")
+    ap.add_argument("--sweep", type=Path, default=None, help="a TOML file whose [sweep] replaces the config's")
+    ap.add_argument("--engine", choices=ENGINES, default="local", help="where trials run (default local)")
+    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
+                    help="local engine: worker processes (default: all cores)")
+    ap.add_argument("--workers", type=int, default=None,
+                    help="dask engine without --scheduler: LocalCluster worker processes (default: all cores)")
+    ap.add_argument("--scheduler", default=None, help="dask engine: attach to this scheduler (tcp://HOST:8786)")
     ap.add_argument("--resume", action="store_true", help="continue the campaign in --out, skipping finished trials")
-    ap.add_argument("--only", default=",".join(EXPERIMENTS),
-                    help="comma list of experiments to run: " + ", ".join(EXPERIMENTS))
+    ap.add_argument("--only", default=None,
+                    help="comma list of experiments to run: " + ", ".join(EXPERIMENTS) + " (default: all)")
     ap.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
     if args.jobs < 1:
         print("ewr campaign: --jobs must be >= 1", file=sys.stderr)
         return 2
-    only = [e.strip() for e in args.only.split(",") if e.strip()]
+    if args.workers is not None and args.workers < 1:
+        print("ewr campaign: --workers must be >= 1", file=sys.stderr)
+        return 2
+    if args.engine == "local" and (args.workers is not None or args.scheduler is not None):
+        print("ewr campaign: --workers and --scheduler need --engine dask", file=sys.stderr)
+        return 2
+    only = [e.strip() for e in (args.only or ",".join(EXPERIMENTS)).split(",") if e.strip()]
     bad = [e for e in only if e not in EXPERIMENTS]
     if bad:
         print(f"ewr campaign: unknown experiment(s) {bad}; expected some of {list(EXPERIMENTS)}", file=sys.stderr)
         return 2
     cfg = load_campaign_config(args.config)
+    if args.sweep is not None:
+        cfg = with_sweep(cfg, args.sweep)
     if args.trials is not None:
         cfg = with_trials(cfg, args.trials)
+    engine = make_engine(args.engine, jobs=args.jobs, scheduler=args.scheduler, workers=args.workers)
     t0 = time.perf_counter()
     try:
         s = run_campaign(cfg, args.out, jobs=args.jobs, resume=args.resume, experiments=only,
-                         progress=not args.quiet, figures=not args.no_figures, argv=argv)
+                         progress=not args.quiet, figures=not args.no_figures, argv=argv, engine=engine)
     except KeyboardInterrupt:
         return 130
     run = s["run"]
     print(f"campaign: {run['trials_total']} trials ({run['trials_run_now']} run now, {run['trials_resumed']} resumed) "
-          f"in {time.perf_counter() - t0:.1f} s, {run['trials_per_s']} trials/s with --jobs {args.jobs}")
+          f"in {time.perf_counter() - t0:.1f} s (start-up {run['startup_s']} s), {run['trials_per_s']} trials/s "
+          f"({run['engine']})")
     for bk, ms in s["main"].items():
         print(f"\nmain comparison {bk}:")
         print(f"  {'method':<16} {'R_succ %':>9} {'R_fail %':>9} {'abort %':>8} {'M_min Wh':>16} "
@@ -78,6 +102,14 @@ def main(argv: list[str] | None = None) -> int:
                   f"{'pass' if ps['R_succ_within_tolerance'] else 'FAIL'}"
                   f" (EWR {res['R_succ']['ewr']:.1f} vs best {res['R_succ']['best_other']} "
                   f"{res['R_succ']['best_other_value']:.1f})")
-    print(f"\nwrote {args.out}/trials.csv, summary.json, tables.md" +
+    for ax, a in (s.get("sweep") or {}).get("axes", {}).items():
+        print(f"\nsweep axis {ax} (reference {a['reference']}; paired d R_succ pts, "
+              f"{100 * s['sweep']['confidence']:g} % CI):")
+        for e in a["values"]:
+            d = e.get("d_R_succ_pts")
+            ci = "" if not d or d["mean"] is None else f"  d {d['mean']:+.1f} [{d['ci'][0]:+.1f}, {d['ci'][1]:+.1f}]"
+            print(f"  {str(e['value']):<40} R_succ {e['R_succ']:5.1f} %  R_fail {e['R_fail']:5.1f} %  "
+                  f"n {e['trials']}{ci}")
+    print(f"\nwrote {args.out}/trials.sqlite, trials.csv, summary.json, tables.md" +
           (", " + ", ".join(s.get("figures", [])) if s.get("figures") else ""))
     return 0

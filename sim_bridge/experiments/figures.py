@@ -5,6 +5,8 @@
   (binomial standard error; standard deviation over trials) (paper Fig. return_safety);
 - ``lambda_sensitivity.png``: EWR's R_succ, R_fail and M_min against lambda at each budget (Fig. mission_success b);
 - ``scalability.png``: planning ms per step and R_succ against graph size, with the paper's values;
+- ``sweep_<axis>.png``: one per sweep axis: R_succ, R_fail and M_min at each value (± s.e. / sd), and the
+  paired difference from the axis's reference value with its paired-bootstrap CI;
 - ``routing_snapshots.png``: four moments of one traced mission: the true mean wind field at flight
   altitude (speed and arrows), the truck route and the truck, the UAV paths flown so far and each UAV's
   current return link (the robust return path of its latest decision) (paper Fig. visual).
@@ -233,6 +235,41 @@ def fig_snapshots(out: Path, snap: dict) -> str | None:
     return p.name
 
 
+def fig_sweep_axis(out: Path, axis: str, a: dict, confidence: float) -> str:
+    """One sweep axis: the three metrics per value (top) and their paired differences from the reference
+    value with CIs (bottom)."""
+    vals = a["values"]
+    labels = [str(e["value"]) for e in vals]
+    x = np.arange(len(vals))
+    fig, axs = plt.subplots(2, 3, figsize=(13, 6.5), sharex=True)
+    panels = (("R_succ", "R_succ_se", "R_succ (%)", "d_R_succ_pts", "d R_succ (pts)"),
+              ("R_fail", "R_fail_se", "R_fail (%)", "d_R_fail_pts", "d R_fail (pts)"),
+              ("M_min_mean", "M_min_std", "M_min (Wh)", "d_M_min_wh", "d M_min (Wh)"))
+    for k, (f, fe, lab, df, dlab) in enumerate(panels):
+        ys = [_v(e.get(f)) for e in vals]
+        es = [_v(e.get(fe), 0.0) for e in vals]
+        axs[0, k].errorbar(x, ys, yerr=es, marker="o", capsize=3, color=COLORS[k])
+        axs[0, k].set_ylabel(lab)
+        axs[0, k].grid(alpha=0.3)
+        d = [e.get(df) or {} for e in vals]
+        m = [0.0 if j == 0 else _v(di.get("mean")) for j, di in enumerate(d)]
+        lo = [0.0 if j == 0 or di.get("mean") is None else m[j] - di["ci"][0] for j, di in enumerate(d)]
+        hi = [0.0 if j == 0 or di.get("mean") is None else di["ci"][1] - m[j] for j, di in enumerate(d)]
+        axs[1, k].errorbar(x, m, yerr=[lo, hi], marker="s", capsize=3, color=COLORS[k], ls="none")
+        axs[1, k].axhline(0.0, color="k", lw=0.8)
+        axs[1, k].set_ylabel(dlab)
+        axs[1, k].grid(alpha=0.3)
+        axs[1, k].set_xticks(x)
+        axs[1, k].set_xticklabels(labels, rotation=25, ha="right", fontsize=8)
+    axs[0, 0].set_title(f"Sweep axis {axis}: value (± s.e. / sd)", fontsize=10)
+    axs[1, 0].set_title(f"paired difference from {a['reference']} ({100 * confidence:g} % CI)", fontsize=10)
+    fig.tight_layout()
+    p = out / f"sweep_{axis}.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return p.name
+
+
 def write_all(out: Path, cfg, summary: dict, rows: list[dict], snap: dict | None) -> list[str]:
     out = Path(out)
     names = []
@@ -242,6 +279,9 @@ def write_all(out: Path, cfg, summary: dict, rows: list[dict], snap: dict | None
         n = fn(out, summary)
         if n:
             names.append(n)
+    sw = summary.get("sweep") or {}
+    for axis, a in sw.get("axes", {}).items():
+        names.append(fig_sweep_axis(out, axis, a, sw["confidence"]))
     if snap is not None:
         snap = dict(snap, fractions=cfg.snapshots.fractions)
         n = fig_snapshots(out, snap)

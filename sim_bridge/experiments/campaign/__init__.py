@@ -15,11 +15,15 @@ Experiments (``configs/paper.toml`` documents every knob):
   (every trial replays a real ASOS/METAR log, so this is a view of the main runs), with a per-log
   breakdown. An optional, explicitly labelled acceptance line can replay one extra log
   (``[real_log] acceptance_log``); nothing is ever tuned on it.
+- **sweep** (``[sweep]`` or ``--sweep FILE``): a grid of paired trials over logs (globs of IEM files),
+  methods, budgets, lambda and sizes; one table with paired confidence intervals and one figure per axis.
 
-Each trial is a pure function of (config, experiment key): a row of the per-trial table. Rows are
-appended to ``DIR/trials.jsonl`` (flushed) as they complete, so an interrupted campaign keeps every
-finished trial and ``--resume`` skips them; ``DIR/trials.csv`` is rewritten, sorted, from the journal.
-Only the timing columns (``planning_ms_*``, ``wall_s``) differ between runs or ``--jobs`` values.
+Each trial is a pure function of (config, experiment key): a row of the per-trial table. It runs on the
+local engine (this process or a process pool) or on Dask distributed (a LocalCluster or an existing
+scheduler). Rows are appended to the results store ``DIR/trials.sqlite`` as they complete, keyed by
+(config fingerprint, trial key), so an interrupted campaign keeps every finished trial and ``--resume``
+skips them on any engine; ``DIR/trials.csv``, the summary, tables and figures are computed from the
+store. Only the timing columns (``planning_ms_*``, ``wall_s``) differ between runs, engines or ``--jobs``.
 
 Metrics (paper, "Evaluation Metrics"): a trial is a SUCCESS if every assigned delivery was made and every
 UAV landed safely on the truck or at the depot, a RETURN FAILURE if any UAV ran out of energy in the air
@@ -35,25 +39,32 @@ test at p < alpha (with a paired-bootstrap CI of the mean difference); (3) an R_
 ``succ_tolerance_pts`` of the best method or above it. They are measured, never tuned for.
 
 Modules: :mod:`.config` (the ``paper.toml`` sections, the trial list, each trial's world), :mod:`.trial`
-(worker state and one trial), :mod:`.runner` (progress, journal, ``--resume``, :func:`run_campaign`),
-:mod:`.stats` (aggregates, paired tests, targets, the summary) and :mod:`.report` (CSV, Markdown tables,
-the snapshot trace). The public names are re-exported here.
+(worker state and one trial), :mod:`.engines` (local and Dask), :mod:`.store` (the SQLite results
+store), :mod:`.runner` (progress, ``--resume``, :func:`run_campaign`), :mod:`.stats` (aggregates, paired
+tests, targets, sweep axes, the summary) and :mod:`.report` (CSV, Markdown tables, the snapshot trace).
+The public names are re-exported here.
 """
 
 from sim_bridge.experiments.campaign.config import (
     ALL_METHODS, DEFAULT_CONFIG, EXPERIMENTS, PAPER_MAIN_TEXT, PAPER_REAL_LOG_B100, PAPER_SCALABILITY, SECTIONS,
     CampaignConfig, CampaignParams, LambdaParams, RealLogParams, ScalabilityParams, SnapshotParams, TargetParams,
-    TrialSpec, WindReplayParams, load_campaign_config, trial_specs, with_trials, world_seeds)
+    SweepParams, TrialSpec, WindReplayParams, load_campaign_config, load_sweep, trial_specs, with_sweep, with_trials,
+    world_seeds)
+from sim_bridge.experiments.campaign.engines import ENGINES, DaskEngine, LocalEngine, make_engine
 from sim_bridge.experiments.campaign.report import fidelity_text, markdown_tables, snapshot_trace, write_csv
-from sim_bridge.experiments.campaign.runner import JOURNAL, META, Progress, read_journal, run_campaign
+from sim_bridge.experiments.campaign.runner import JOURNAL, Progress, read_journal, read_store, run_campaign
 from sim_bridge.experiments.campaign.stats import aggregate, mcnemar_less, paired_greater, summarize, targets
-from sim_bridge.experiments.campaign.trial import CSV_COLUMNS, TIMING_COLUMNS, init_worker, run_trial
+from sim_bridge.experiments.campaign.store import STORE, ResultStore
+from sim_bridge.experiments.campaign.trial import (CSV_COLUMNS, TIMING_COLUMNS, WorkerContext, init_context,
+                                                   init_worker, run_trial)
 
 __all__ = [
-    "ALL_METHODS", "CSV_COLUMNS", "CampaignConfig", "CampaignParams", "DEFAULT_CONFIG", "EXPERIMENTS", "JOURNAL",
-    "LambdaParams", "META", "PAPER_MAIN_TEXT", "PAPER_REAL_LOG_B100", "PAPER_SCALABILITY", "Progress",
-    "RealLogParams", "SECTIONS", "ScalabilityParams", "SnapshotParams", "TIMING_COLUMNS", "TargetParams",
-    "TrialSpec", "WindReplayParams", "aggregate", "fidelity_text", "init_worker", "load_campaign_config",
-    "markdown_tables", "mcnemar_less", "paired_greater", "read_journal", "run_campaign", "run_trial",
-    "snapshot_trace", "summarize", "targets", "trial_specs", "with_trials", "world_seeds", "write_csv",
+    "ALL_METHODS", "CSV_COLUMNS", "CampaignConfig", "CampaignParams", "DEFAULT_CONFIG", "DaskEngine", "ENGINES",
+    "EXPERIMENTS", "JOURNAL", "LambdaParams", "LocalEngine", "PAPER_MAIN_TEXT", "PAPER_REAL_LOG_B100",
+    "PAPER_SCALABILITY", "Progress", "RealLogParams", "ResultStore", "SECTIONS", "STORE", "ScalabilityParams",
+    "SnapshotParams", "SweepParams", "TIMING_COLUMNS", "TargetParams", "TrialSpec", "WindReplayParams",
+    "WorkerContext", "aggregate", "fidelity_text", "init_context", "init_worker", "load_campaign_config",
+    "load_sweep", "make_engine", "markdown_tables", "mcnemar_less", "paired_greater", "read_journal",
+    "read_store", "run_campaign", "run_trial", "snapshot_trace", "summarize", "targets", "trial_specs",
+    "with_sweep", "with_trials", "world_seeds", "write_csv",
 ]

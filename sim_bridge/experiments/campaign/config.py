@@ -12,7 +12,7 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from agent.adapters.toml_config import REPO_ROOT, load_model_params, load_sections
+from agent.adapters.toml_config import REPO_ROOT, load_model_params, load_section, load_sections, read_toml
 from agent.core._validate import check, check_finite_range
 from agent.core.errors import ConfigError
 from agent.core.planners import PLANNERS
@@ -183,10 +183,49 @@ class SnapshotParams:
               "must be four fractions in [0, 1]")
 
 
+@dataclasses.dataclass(frozen=True)
+class SweepParams:
+    """[sweep]: a grid of paired trials, one cell per (log, method, budget, lambda, size).
+
+    Trial i of every cell shares one world draw (scenario seed, turbulence seed, log offset fraction,
+    autopilot), so each axis is compared paired. The first value of each axis is its reference."""
+
+    enabled: bool = False
+    logs: tuple[str, ...] = ("data/wind/*.csv",)       # globs of IEM ASOS/METAR files
+    methods: tuple[str, ...] = ("EWR", "Online-Replan")
+    budgets_pct: tuple[float, ...] = (100.0,)
+    lambda_values: tuple[float, ...] = ()               # () = the configured lambda_risk only
+    sizes: tuple[int, ...] = (10,)                      # customers; UAVs from the paper's table
+    trials: int = 10                                    # paired trials per cell
+    confidence: float = 0.95                            # two-sided paired-bootstrap CI of each axis difference
+    bootstrap_samples: int = 2000
+
+    def __post_init__(self) -> None:
+        check(len(self.logs) > 0 and all(isinstance(g, str) and g for g in self.logs), "logs",
+              "must list at least one glob of wind-log files")
+        _check_methods("methods", self.methods)
+        _check_budgets("budgets_pct", self.budgets_pct)
+        check(all(math.isfinite(v) and 0.0 <= v <= 1e6 for v in self.lambda_values), "lambda_values",
+              "must be lambda values in [0, 1e6] (or [] for the configured one)")
+        check(len(set(self.lambda_values)) == len(self.lambda_values), "lambda_values", "lists a value twice")
+        check(len(self.sizes) > 0 and all(isinstance(c, int) and 1 <= c <= 1000 for c in self.sizes), "sizes",
+              "must be a non-empty list of customer counts in [1, 1000]")
+        check(len(set(self.sizes)) == len(self.sizes), "sizes", "lists a size twice")
+        check(isinstance(self.trials, int) and 1 <= self.trials <= 100_000, "trials",
+              f"{self.trials!r} must be an integer in [1, 100000]")
+        check(isinstance(self.confidence, float) and 0.5 <= self.confidence < 1.0, "confidence",
+              f"{self.confidence!r} must be a level in [0.5, 1)")
+        check(isinstance(self.bootstrap_samples, int) and 100 <= self.bootstrap_samples <= 10 ** 6,
+              "bootstrap_samples", f"{self.bootstrap_samples!r} must be an integer in [100, 1e6]")
+
+    def cells(self) -> int:
+        return len(self.methods) * len(self.budgets_pct) * max(len(self.lambda_values), 1) * len(self.sizes)
+
+
 SECTIONS: dict[str, type] = {
     "campaign": CampaignParams, "wind": WindReplayParams, "fidelity": FidelityParams,
     "lambda_sensitivity": LambdaParams, "scalability": ScalabilityParams, "real_log": RealLogParams,
-    "targets": TargetParams, "snapshots": SnapshotParams,
+    "targets": TargetParams, "snapshots": SnapshotParams, "sweep": SweepParams,
 }
 
 
@@ -208,6 +247,9 @@ class CampaignConfig:
     estimator: Any                       # agent.core.estimation.params.EstimatorParams
     log_paths: tuple[str, ...]
     acceptance_log_path: str
+    sweep: SweepParams = SweepParams()
+    sweep_log_paths: tuple[str, ...] = ()   # the [sweep] globs, expanded (sorted, one per file name)
+    sweep_path: str = ""                     # the --sweep file, if any
 
     @property
     def uavs(self) -> int:
@@ -236,6 +278,48 @@ def _resolve(p: str, where: str) -> Path:
     raise ConfigError(f"{where}: file not found: {p!r} (looked in {Path.cwd()} and {REPO_ROOT})")
 
 
+def _expand_globs(globs: tuple[str, ...], where: str) -> tuple[str, ...]:
+    """Each glob as given (absolute or relative to the working directory), else relative to the repository
+    root; every glob must match a file and two matches may not share a file name (it keys the trials)."""
+    out: dict[str, Path] = {}
+    for i, g in enumerate(globs):
+        gp = Path(g).expanduser()
+        if gp.is_absolute():
+            hits = sorted(Path(gp.anchor).glob(str(gp.relative_to(gp.anchor))))
+        else:
+            hits = sorted(Path.cwd().glob(g)) or sorted(REPO_ROOT.glob(g))
+        hits = [h.resolve() for h in hits if h.is_file()]
+        if not hits:
+            raise ConfigError(f"{where}[{i}]: no file matches {g!r} (looked in {Path.cwd()} and {REPO_ROOT})")
+        for h in hits:
+            if h.name in out and out[h.name] != h:
+                raise ConfigError(f"{where}[{i}]: two logs share the file name {h.name!r} ({out[h.name]} and {h}); "
+                                  "the file name keys the trials")
+            out[h.name] = h
+    return tuple(str(out[k]) for k in sorted(out))
+
+
+def load_sweep(path: str | Path) -> SweepParams:
+    """A ``--sweep`` file: one ``[sweep]`` section (enabled unless it says otherwise)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"--sweep: file not found: {str(path)!r}")
+    data = read_toml(path)
+    if "sweep" in data and "enabled" not in data.get("sweep", {}):
+        data["sweep"]["enabled"] = True
+    for name in data:
+        if name != "sweep":
+            raise ConfigError(f"{path}: unknown section '[{name}]' (a --sweep file holds only [sweep])")
+    return load_section(SweepParams, data.get("sweep", {"enabled": True}), f"{path}: [sweep]")
+
+
+def with_sweep(cfg: CampaignConfig, sweep_file: str | Path) -> CampaignConfig:
+    """``--sweep FILE``: its [sweep] replaces the config's."""
+    sw = load_sweep(sweep_file)
+    logs = _expand_globs(sw.logs, f"{sweep_file}: [sweep] logs") if sw.enabled else ()
+    return dataclasses.replace(cfg, sweep=sw, sweep_log_paths=logs, sweep_path=str(sweep_file))
+
+
 def load_campaign_config(path: str | Path | None = None) -> CampaignConfig:
     """Load ``configs/paper.toml`` (or ``path``) and the model files it names; errors name file, section, key."""
     from agent.core.estimation.params import SECTIONS as EST_SECTIONS, EstimatorParams
@@ -258,25 +342,29 @@ def load_campaign_config(path: str | Path | None = None) -> CampaignConfig:
         est = EstimatorParams()
     logs = tuple(str(_resolve(p, f"{path}: [wind] logs[{i}]")) for i, p in enumerate(w.logs))
     acc = str(_resolve(rl.acceptance_log, f"{path}: [real_log] acceptance_log")) if rl.acceptance_log else ""
+    sw: SweepParams = secs["sweep"]
+    sweep_logs = _expand_globs(sw.logs, f"{path}: [sweep] logs") if sw.enabled else ()
     return CampaignConfig(str(path), c, w, secs["fidelity"], secs["lambda_sensitivity"], secs["scalability"], rl,
-                          secs["targets"], secs["snapshots"], params, sim, est, logs, acc)
+                          secs["targets"], secs["snapshots"], params, sim, est, logs, acc, sw, sweep_logs)
 
 
 def with_trials(cfg: CampaignConfig, n: int) -> CampaignConfig:
-    """``--trials N``: N main trials; the lambda, scalability and acceptance trial counts are capped at N."""
+    """``--trials N``: N main trials; the lambda, scalability, acceptance and per-cell sweep trial counts are
+    capped at N."""
     if not (isinstance(n, int) and n >= 1):
         raise ConfigError(f"--trials: {n!r} must be an integer >= 1")
     return dataclasses.replace(
         cfg, campaign=dataclasses.replace(cfg.campaign, trials=n),
         lambda_=dataclasses.replace(cfg.lambda_, trials=min(cfg.lambda_.trials, n)),
         scalability=dataclasses.replace(cfg.scalability, trials=min(cfg.scalability.trials, n)),
-        real_log=dataclasses.replace(cfg.real_log, acceptance_trials=min(cfg.real_log.acceptance_trials, n)))
+        real_log=dataclasses.replace(cfg.real_log, acceptance_trials=min(cfg.real_log.acceptance_trials, n)),
+        sweep=dataclasses.replace(cfg.sweep, trials=min(cfg.sweep.trials, n)))
 
 
 # ============================================================================================ trials
 
-EXPERIMENTS = ("main", "lambda", "scalability", "acceptance")
-_FAMILY = {"main": 0, "lambda": 0, "scalability": 1, "acceptance": 2}   # lambda reuses the main worlds
+EXPERIMENTS = ("main", "lambda", "scalability", "acceptance", "sweep")
+_FAMILY = {"main": 0, "lambda": 0, "scalability": 1, "acceptance": 2, "sweep": 3}   # lambda reuses the main worlds
 
 
 @dataclasses.dataclass(frozen=True, order=True)
@@ -288,11 +376,14 @@ class TrialSpec:
     customers: int
     uavs: int
     trial: int
+    log: str = ""                       # sweep trials: the replayed log's file name ("" = rotate [wind] logs)
 
     @property
     def key(self) -> str:
+        """The trial's identity in the results store (with the config fingerprint)."""
         lam = "-" if math.isnan(self.lambda_risk) else f"{self.lambda_risk:g}"
-        return f"{self.experiment}|{self.method}|{self.budget_pct:g}|{lam}|{self.customers}|{self.uavs}|{self.trial}"
+        k = f"{self.experiment}|{self.method}|{self.budget_pct:g}|{lam}|{self.customers}|{self.uavs}|{self.trial}"
+        return f"{k}|{self.log}" if self.log else k
 
 
 def trial_specs(cfg: CampaignConfig, experiments: Iterable[str] = EXPERIMENTS) -> list[TrialSpec]:
@@ -321,12 +412,24 @@ def trial_specs(cfg: CampaignConfig, experiments: Iterable[str] = EXPERIMENTS) -
         for i in range(rl.acceptance_trials):
             for m in rl.methods:
                 out.append(TrialSpec("acceptance", m, rl.budget_pct, nan, c.customers, cfg.uavs, i))
+    sw = cfg.sweep
+    if "sweep" in exps and sw.enabled:
+        lams = tuple(float(v) for v in sw.lambda_values) or (nan,)
+        for lg in cfg.sweep_log_paths:
+            for n in sw.sizes:
+                for b in sw.budgets_pct:
+                    for lam in lams:
+                        for m in sw.methods:
+                            for i in range(sw.trials):
+                                out.append(TrialSpec("sweep", m, b, lam, n, paper_size(n)[0], i, Path(lg).name))
     return out
 
 
 def world_seeds(cfg: CampaignConfig, spec: TrialSpec) -> dict:
-    """The trial's world, shared by every method and budget: a pure function of (seed, family, size, trial)."""
-    ss = np.random.SeedSequence([cfg.campaign.seed, _FAMILY[spec.experiment], spec.customers, spec.trial])
+    """The trial's world, shared by every method and budget: a pure function of (seed, family, size, trial).
+    A sweep trial's draw leaves out the size too, so trial i is paired along every sweep axis."""
+    size = 0 if spec.experiment == "sweep" else spec.customers
+    ss = np.random.SeedSequence([cfg.campaign.seed, _FAMILY[spec.experiment], size, spec.trial])
     a = ss.generate_state(4)
     n_logs = 1 if spec.experiment == "acceptance" else len(cfg.log_paths)
     ap = cfg.fidelity.autopilot

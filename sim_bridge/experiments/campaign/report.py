@@ -10,7 +10,7 @@ from typing import Iterable
 from agent.core.planners import PLANNERS
 from sim_bridge.experiments.campaign.config import (EXPERIMENTS, PAPER_REAL_LOG_B100, PAPER_SCALABILITY,
                                                     CampaignConfig, TrialSpec)
-from sim_bridge.experiments.campaign.trial import CSV_COLUMNS, _load_series, _setup
+from sim_bridge.experiments.campaign.trial import CSV_COLUMNS, WorkerContext, _load_series, _setup
 from sim_bridge.experiments.fast_mission import run_mission
 
 def write_csv(path: Path, rows: Iterable[dict]) -> None:
@@ -42,8 +42,8 @@ def snapshot_trace(cfg: CampaignConfig) -> dict:
     """Re-fly one trial with the decision trace on (for the routing-snapshot figure)."""
     sp = cfg.snapshots
     spec = TrialSpec("main", sp.method, sp.budget_pct, math.nan, cfg.campaign.customers, cfg.uavs, sp.trial)
-    series = [_load_series(p, cfg.wind.max_gap_s) for p in cfg.log_paths]
-    setup, ws, s = _setup(cfg, spec, series, None)
+    series = tuple(_load_series(p, cfg.wind.max_gap_s) for p in cfg.log_paths)
+    setup, ws, s = _setup(cfg, spec, WorkerContext(cfg, series, {}, None, ""))
     from sim_bridge.experiments.fast_mission import make_field
 
     field = make_field(setup, cfg.sim)
@@ -69,8 +69,9 @@ def markdown_tables(cfg: CampaignConfig, s: dict) -> str:
           "those with M_min < 0, `clip` = share at the clip); "
           "planning ms is the mean per decision step (estimate -> per-edge wind -> step context -> decide).", ""]
     if run:
-        L += [f"Wall time {run.get('wall_s')} s for {run.get('trials_run_now')} trials "
-              f"({run.get('trials_per_s')} trials/s, --jobs {run.get('jobs')}; "
+        L += [f"Wall time {run.get('wall_s')} s (engine start-up {run.get('startup_s')} s) for "
+              f"{run.get('trials_run_now')} trials ({run.get('trials_per_s')} trials/s after start-up, "
+              f"{run.get('engine')}, {run.get('workers')} workers; "
               f"{run.get('trials_resumed')} resumed).", ""]
     for bk, ms in s["main"].items():
         L += [f"## Main comparison, {bk} (paper, text: {s['paper']['main_text'].get(bk, '-')})", "",
@@ -161,4 +162,34 @@ def markdown_tables(cfg: CampaignConfig, s: dict) -> str:
                 L.append(f"- not met: {note}")
             L.append("")
         L += [t.get("M_min_pairs", "") + ".", ""]
+    L += sweep_tables(s.get("sweep"))
     return "\n".join(L) + "\n"
+
+
+def _ci(d: dict | None, nd: int = 1) -> str:
+    if not d or d.get("mean") is None:
+        return "-"
+    return f"{d['mean']:+.{nd}f} [{d['ci'][0]:+.{nd}f}, {d['ci'][1]:+.{nd}f}]"
+
+
+def sweep_tables(sw: dict | None) -> list[str]:
+    """One Markdown table per sweep axis: each value's rates and M_min, and its paired difference from the
+    axis's reference value with a two-sided paired-bootstrap CI."""
+    if not sw:
+        return []
+    pct = f"{100 * sw['confidence']:g} %"
+    fixed = ", ".join(f"{k} = {v}" for k, v in sw["fixed"].items()) or "none"
+    L = [f"## Sweep: {sw['cells']} cells x {sw['trials_per_cell']} paired trials", "",
+         f"Reference: {sw['reference']}; {sw['pairing']}. Differences are value minus reference, mean "
+         f"[{pct} paired-bootstrap CI]. Fixed axes: {fixed}.", ""]
+    for ax, a in sw["axes"].items():
+        L += [f"### Sweep axis `{ax}` (reference {a['reference']})", "",
+              f"| {ax} | trials | R_succ % | R_fail % | M_min Wh | pairs | d R_succ pts | d R_fail pts | d M_min Wh |",
+              "|---|---|---|---|---|---|---|---|---|"]
+        for e in a["values"]:
+            L.append(f"| {e['value']} | {e['trials']} | {_f(e['R_succ'], 1, e['R_succ_se'])} | "
+                     f"{_f(e['R_fail'], 1, e['R_fail_se'])} | {_f(e['M_min_mean'], 2, e['M_min_std'])} | "
+                     f"{e.get('paired_n', '-')} | {_ci(e.get('d_R_succ_pts'))} | {_ci(e.get('d_R_fail_pts'))} | "
+                     f"{_ci(e.get('d_M_min_wh'), 2)} |")
+        L.append("")
+    return L

@@ -4,6 +4,7 @@ tests with a paired bootstrap, EWR's stated targets, and the whole-campaign summ
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -143,7 +144,7 @@ def summarize(cfg: CampaignConfig, rows: list[dict]) -> dict:
     s: dict = {"main": {}, "lambda": {}, "scalability": [], "real_log": {}, "paper": {
         "real_log_B100": PAPER_REAL_LOG_B100, "scalability": PAPER_SCALABILITY,
         "main_text": {f"B={k:g}": v for k, v in PAPER_MAIN_TEXT.items()}}}
-    for b in cfg.campaign.budgets_pct:
+    for b in (cfg.campaign.budgets_pct if main else ()):
         s["main"][f"B={b:g}"] = {m: aggregate([r for r in main if r["budget_pct"] == b and r["method"] == m])
                                  for m in cfg.campaign.methods}
     lam = [r for r in rows if r["experiment"] == "lambda"]
@@ -174,7 +175,80 @@ def summarize(cfg: CampaignConfig, rows: list[dict]) -> dict:
             "label": "held-out log, acceptance only (never used for tuning)", "log": acc[0]["log"],
             "methods": {m: aggregate([r for r in acc if r["method"] == m]) for m in rl.methods}}
     s["targets"] = targets(cfg, main) if main else {}
+    sw = [r for r in rows if r["experiment"] == "sweep"]
+    if sw:
+        s["sweep"] = sweep_summary(cfg, sw)
     return s
+
+
+# ---- sweeps -----------------------------------------------------------------------------------------
+SWEEP_AXES = (("log", "log_file"), ("method", "method"), ("budget_pct", "budget_pct"),
+              ("lambda", "lambda_risk"), ("customers", "customers"))   # (axis name, row column)
+
+
+def paired_ci(d: np.ndarray, confidence: float, n_boot: int, seed: int = 0) -> dict:
+    """Mean of paired differences with a two-sided percentile paired-bootstrap CI (chunked: bounded memory)."""
+    d = np.asarray(d, dtype=float)
+    if d.size == 0:
+        return {"n": 0, "mean": None, "ci": [None, None]}
+    rng = np.random.default_rng(seed)
+    means = np.empty(n_boot)
+    chunk = max(1, 2_000_000 // d.size)
+    for a in range(0, n_boot, chunk):
+        b = min(n_boot, a + chunk)
+        means[a:b] = d[rng.integers(0, d.size, size=(b - a, d.size))].mean(axis=1)
+    q = (1.0 - confidence) / 2.0
+    lo, hi = np.quantile(means, [q, 1.0 - q])
+    return {"n": int(d.size), "mean": float(d.mean()), "ci": [float(lo), float(hi)]}
+
+
+def sweep_summary(cfg: CampaignConfig, rows: list[dict]) -> dict:
+    """One entry per sweep axis with two or more values: each value's aggregate, and its paired difference
+    from the axis's first (reference) value over trials matched on every other axis and the trial index."""
+    sp = cfg.sweep
+    order = {"log": [Path(p).name for p in cfg.sweep_log_paths], "method": list(sp.methods),
+             "budget_pct": [float(b) for b in sp.budgets_pct], "customers": list(sp.sizes),
+             "lambda": [float(v) for v in sp.lambda_values] or sorted({r["lambda_risk"] for r in rows})}
+    out: dict = {"confidence": sp.confidence, "trials_per_cell": sp.trials, "cells": 0, "axes": {}, "fixed": {},
+                 "reference": "the first listed value of each axis", "pairing": (
+                     "trial i of every cell shares one world draw (scenario seed, turbulence seed, log offset "
+                     "fraction, autopilot); differences are paired on every other axis and the trial index")}
+    cells = {tuple(r[c] for _, c in SWEEP_AXES) for r in rows}
+    out["cells"] = len(cells)
+    for ax, col in SWEEP_AXES:
+        vals = [v for v in order[ax] if any(r[col] == v for r in rows)]
+        if len(vals) < 2:
+            if vals:
+                out["fixed"][ax] = vals[0]
+            continue
+        others = [c for a, c in SWEEP_AXES if a != ax] + ["trial"]
+        by_val = {v: {tuple(r[c] for c in others): r for r in rows if r[col] == v} for v in vals}
+        ref = by_val[vals[0]]
+        entries = []
+        for j, v in enumerate(vals):
+            e = {"value": v, **aggregate(list(by_val[v].values()))}
+            if j > 0:
+                common = sorted(set(ref) & set(by_val[v]))
+                a = [by_val[v][k] for k in common]
+                b = [ref[k] for k in common]
+                seed = hash_seed(ax, j)
+                e["paired_n"] = len(common)
+                e["d_R_succ_pts"] = paired_ci(100.0 * np.array([x["success"] - y["success"] for x, y in zip(a, b)]),
+                                              sp.confidence, sp.bootstrap_samples, seed)
+                e["d_R_fail_pts"] = paired_ci(
+                    100.0 * np.array([x["return_failure"] - y["return_failure"] for x, y in zip(a, b)]),
+                    sp.confidence, sp.bootstrap_samples, seed + 1)
+                e["d_M_min_wh"] = paired_ci(np.array([x["m_min_wh"] - y["m_min_wh"] for x, y in zip(a, b)
+                                                      if x["m_min_wh"] is not None and y["m_min_wh"] is not None]),
+                                            sp.confidence, sp.bootstrap_samples, seed + 2)
+            entries.append(e)
+        out["axes"][ax] = {"column": col, "reference": vals[0], "values": entries}
+    return out
+
+
+def hash_seed(axis: str, j: int) -> int:
+    """A fixed bootstrap seed per (axis, value index): the report is reproducible."""
+    return (sum(ord(c) for c in axis) * 1009 + 7 * j) % (2 ** 31)
 
 
 def _clean(o):

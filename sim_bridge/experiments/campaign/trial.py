@@ -5,10 +5,13 @@ row of the per-trial table."""
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import math
 import signal
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -26,21 +29,56 @@ def _load_series(path: str, max_gap_s: float):
     return read_wind_log(path, max_gap_s=max_gap_s)
 
 
-def init_worker(cfg: CampaignConfig, in_pool: bool = True) -> None:
-    """Per-process state: the config, the parsed logs, warmed-up compiled kernels."""
+@dataclasses.dataclass(frozen=True)
+class WorkerContext:
+    """All a worker needs besides the installed package: the config and the parsed wind logs (read once by
+    the caller and shipped, so a remote worker needs no data files)."""
+
+    cfg: CampaignConfig
+    series: tuple                       # the [wind] logs, in order (main, lambda and scalability rotate them)
+    sweep_series: dict                  # file name -> series, for the [sweep] logs
+    acceptance: Any                     # the acceptance log's series, or None
+    token: str                          # identifies (fingerprint, logs): a worker re-initializes on a new one
+
+    @classmethod
+    def load(cls, cfg: CampaignConfig) -> WorkerContext:
+        gap = cfg.wind.max_gap_s
+        series = tuple(_load_series(p, gap) for p in cfg.log_paths)
+        sweep = {Path(p).name: _load_series(p, gap) for p in cfg.sweep_log_paths}
+        acc = _load_series(cfg.acceptance_log_path, gap) if cfg.acceptance_log_path else None
+        ident = [cfg.fingerprint(), [Path(p).name for p in cfg.log_paths], sorted(sweep), cfg.acceptance_log_path]
+        token = hashlib.sha256(json.dumps(ident).encode()).hexdigest()[:16]
+        return cls(cfg, series, sweep, acc, token)
+
+
+def init_context(ctx: WorkerContext, in_pool: bool = False, single_thread: bool = False) -> None:
+    """Per-process state from a context: config, logs, warmed-up compiled kernels. ``in_pool``: the parent
+    handles Ctrl-C; ``single_thread``: one process per core, so no nested numba threads."""
     if in_pool:
         signal.signal(signal.SIGINT, signal.SIG_IGN)   # the parent handles Ctrl-C and terminates the pool
+    if in_pool or single_thread:
         try:
             import numba
 
-            numba.set_num_threads(1)                  # one process per core: no nested threads
+            numba.set_num_threads(1)
         except Exception:  # noqa: BLE001 - numba absent or already configured
             pass
     _W.clear()
-    _W["cfg"] = cfg
-    _W["series"] = [_load_series(p, cfg.wind.max_gap_s) for p in cfg.log_paths]
-    _W["acceptance"] = _load_series(cfg.acceptance_log_path, cfg.wind.max_gap_s) if cfg.acceptance_log_path else None
-    _warm_up(cfg)
+    _W["ctx"] = ctx
+    _W["token"] = ctx.token
+    _warm_up(ctx.cfg)
+
+
+def init_worker(cfg: CampaignConfig, in_pool: bool = True) -> None:
+    """Per-process state from a config (reads the logs here)."""
+    init_context(WorkerContext.load(cfg), in_pool=in_pool)
+
+
+def run_trial_in(ctx: WorkerContext, spec: TrialSpec) -> dict:
+    """A distributed task: one trial on whichever worker process runs it (initialized on first use)."""
+    if _W.get("token") != ctx.token:
+        init_context(ctx, single_thread=True)
+    return run_trial(spec)
 
 
 def _warm_up(cfg: CampaignConfig) -> None:
@@ -63,9 +101,16 @@ def _warm_up(cfg: CampaignConfig) -> None:
             ctx.margin_terms(obs, np.array([d.edge]))
 
 
-def _setup(cfg: CampaignConfig, spec: TrialSpec, series_list, acceptance):
+def _setup(cfg: CampaignConfig, spec: TrialSpec, ctx: WorkerContext):
+    """The trial's mission: its scenario, its log from the offset its seed draws, its turbulence seed."""
     ws = world_seeds(cfg, spec)
-    series = acceptance if spec.experiment == "acceptance" else series_list[ws["log_index"]]
+    if spec.experiment == "acceptance":
+        series, log_file = ctx.acceptance, Path(cfg.acceptance_log_path).name
+    elif spec.log:
+        series, log_file = ctx.sweep_series[spec.log], spec.log
+    else:
+        series, log_file = ctx.series[ws["log_index"]], Path(cfg.log_paths[ws["log_index"]]).name
+    ws = dict(ws, log_file=log_file)
     t = np.asarray(series.t_s, dtype=float)
     span = float(t[-1] - t[0]) if t.size else 0.0
     room = max(span - cfg.wind.speedup * cfg.wind.horizon_h * 3600.0, 0.0)
@@ -88,7 +133,7 @@ def _num(x: float, nd: int = 4):
 
 TIMING_COLUMNS = ("planning_ms_mean", "planning_ms_max", "wall_s")
 CSV_COLUMNS = ("key", "experiment", "method", "budget_pct", "lambda_risk", "customers", "uavs", "nodes", "edges",
-               "trial", "scenario_seed", "wind_seed", "log", "start_offset_h", "autopilot", "outcome",
+               "trial", "scenario_seed", "wind_seed", "log", "log_file", "start_offset_h", "autopilot", "outcome",
                "success", "return_failure", "safe_abort", "m_min_wh", "deliveries", "assigned",
                "energy_used_wh", "sorties", "decisions", "flight_time_s", "sim_steps", "est_err_m_s",
                "est_eps_m_s", "crash_reason", "planning_ms_mean", "planning_ms_max", "wall_s")
@@ -96,9 +141,10 @@ CSV_COLUMNS = ("key", "experiment", "method", "budget_pct", "lambda_risk", "cust
 
 def run_trial(spec: TrialSpec) -> dict:
     """One trial in this process (after :func:`init_worker`): the row of the per-trial table."""
-    cfg: CampaignConfig = _W["cfg"]
+    ctx: WorkerContext = _W["ctx"]
+    cfg = ctx.cfg
     t0 = time.perf_counter()
-    setup, ws, series = _setup(cfg, spec, _W["series"], _W["acceptance"])
+    setup, ws, series = _setup(cfg, spec, ctx)
     params = _params_for(cfg, spec)
     r = run_mission(setup, spec.method, params, cfg.sim, cfg.estimator, cfg.fidelity)
     sc = setup.scenario
@@ -106,7 +152,8 @@ def run_trial(spec: TrialSpec) -> dict:
         "key": spec.key, "experiment": spec.experiment, "method": spec.method, "budget_pct": spec.budget_pct,
         "lambda_risk": float(params.planner.lambda_risk), "customers": spec.customers, "uavs": spec.uavs,
         "nodes": sc.n_nodes, "edges": sc.n_edges, "trial": spec.trial, "scenario_seed": ws["scenario_seed"],
-        "wind_seed": ws["wind_seed"], "log": series.station or Path(str(series.source)).name,
+        "wind_seed": ws["wind_seed"], "log": series.station or ws["log_file"],
+        "log_file": ws["log_file"],
         "start_offset_h": round(setup.start_offset_s / 3600.0, 4), "autopilot": ws["autopilot"],
         "outcome": r.outcome, "success": int(r.outcome == "success"),
         "return_failure": int(r.outcome == "return_failure"), "safe_abort": int(r.outcome == "safe_abort"),

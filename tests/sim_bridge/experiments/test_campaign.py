@@ -80,9 +80,11 @@ def test_outputs_and_schema(tiny_runs):
         assert 0 <= int(r["deliveries"]) <= int(r["assigned"])
         assert r["m_min_wh"] == "" or float(r["m_min_wh"]) >= -100.0 - 1e-9
         assert float(r["planning_ms_mean"]) > 0
-    # the journal holds exactly the same trials
-    journal = [json.loads(line) for line in (out / "trials.jsonl").read_text().splitlines()]
-    assert sorted(j["key"] for j in journal) == sorted(r["key"] for r in rows)
+    # the results store holds exactly the same trials, once each
+    stored = cp.read_store(out)
+    assert sorted(stored) == sorted(r["key"] for r in rows)
+    with cp.ResultStore(out / cp.STORE) as st:
+        assert st.count() == len(rows)
 
     s = json.loads((out / "summary.json").read_text())
     assert set(s["main"]) == {"B=100", "B=50"}
@@ -151,17 +153,14 @@ def test_interrupt_keeps_finished_trials_and_resume_skips_them(tmp_path, monkeyp
     monkeypatch.setattr(cp.trial, "run_trial", flaky)
     with pytest.raises(KeyboardInterrupt):
         cp.run_campaign(cfg, out, jobs=1, experiments=("main",), progress=False, figures=False)
-    kept = cp.read_journal(out / cp.JOURNAL)
+    kept = cp.read_store(out)
     assert len(kept) == 2                                   # both finished trials survived
     assert len(_rows(out)) == 2                             # and the CSV was written from them
     monkeypatch.setattr(cp.trial, "run_trial", real)
 
-    # a torn last line (killed mid-write) is ignored, not fatal
-    with (out / cp.JOURNAL).open("a") as fh:
-        fh.write('{"key": "main|EWR|100|-|10|2|0", "trunc')
     s = cp.run_campaign(cfg, out, jobs=1, resume=True, experiments=("main",), progress=False, figures=False)
     assert s["run"]["trials_resumed"] == 2 and s["run"]["trials_run_now"] == 2
-    after = cp.read_journal(out / cp.JOURNAL)
+    after = cp.read_store(out)
     for k, r in kept.items():
         assert after[k] == r                                # untouched: not redone (wall_s identical)
 
@@ -170,7 +169,7 @@ def test_interrupt_keeps_finished_trials_and_resume_skips_them(tmp_path, monkeyp
                         figures=False)
     assert s["run"]["trials_resumed"] == 4 and s["run"]["trials_run_now"] == 4
     assert len(_rows(out)) == 8
-    final = cp.read_journal(out / cp.JOURNAL)
+    final = cp.read_store(out)
     for k, r in after.items():
         assert final[k] == r
 
@@ -181,14 +180,14 @@ def test_cli_resume_and_refusals(tmp_path, capsys):
     args = ["campaign", "--config", str(cfg), "--out", str(out), "--jobs", "1", "--quiet", "--no-figures",
             "--only", "main"]
     assert main(args + ["--trials", "1"]) == 0
-    first = cp.read_journal(out / cp.JOURNAL)
+    first = cp.read_store(out)
     assert len(first) == 2
     capsys.readouterr()
     assert main(args + ["--trials", "1"]) == 2                       # refuses to overwrite without --resume
     assert "--resume" in capsys.readouterr().err
     assert main(args + ["--trials", "2", "--resume"]) == 0
     assert "2 resumed" in capsys.readouterr().out
-    final = cp.read_journal(out / cp.JOURNAL)
+    final = cp.read_store(out)
     assert len(final) == 4 and all(final[k] == v for k, v in first.items())
     # a changed world (seed) cannot be resumed into the same directory
     cfg2 = _cfg(tmp_path, "[campaign]\nseed = 7\n" + TINY.split("\n", 2)[2], name="seed7.toml")

@@ -1,0 +1,210 @@
+"""Where the trials run: the local engine (this process, or a process pool) or Dask distributed.
+
+Both run the same pure function of (config, trial spec) and hand each finished row to a callback as it
+arrives (the runner stores it at once), so the rows do not depend on the engine. The Dask engine starts a
+``LocalCluster`` of separate worker processes on loopback (127.0.0.1, dashboard off) or attaches to a
+running scheduler (``tcp://HOST:8786``); its workers need only the installed package: the config and the
+parsed wind logs are shipped to them once (scattered), not read from their disks. A worker that dies
+loses only the trial it was running: the scheduler runs it again on another worker.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from typing import Callable, Iterable
+
+from agent.core.errors import ConfigError
+from sim_bridge.experiments.campaign import trial as _trial
+from sim_bridge.experiments.campaign.config import TrialSpec
+from sim_bridge.experiments.campaign.trial import WorkerContext
+
+ENGINES = ("local", "dask")
+OnRow = Callable[[dict], None]
+
+
+class LocalEngine:
+    """``--jobs 1``: trials in this process; ``--jobs J``: a pool of J forked processes."""
+
+    name = "local"
+
+    def __init__(self, jobs: int = 1):
+        if not (isinstance(jobs, int) and jobs >= 1):
+            raise ConfigError(f"--jobs: {jobs!r} must be an integer >= 1")
+        self.jobs = jobs
+        self._pool = None
+        self._ctx: WorkerContext | None = None
+
+    def open(self, ctx: WorkerContext) -> None:
+        self._ctx = ctx
+        if self.jobs <= 1:
+            _trial.init_context(ctx)
+        else:
+            import multiprocessing as mp
+
+            mpc = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
+            self._pool = mpc.Pool(processes=self.jobs, initializer=_trial.init_context, initargs=(ctx, True))
+
+    def workers(self) -> int:
+        return self.jobs
+
+    def describe(self) -> str:
+        return f"local engine, --jobs {self.jobs}"
+
+    def run(self, specs: Iterable[TrialSpec], on_row: OnRow) -> None:
+        specs = list(specs)
+        if self._pool is None:
+            for s in specs:
+                on_row(_trial.run_trial(s))
+            return
+        try:
+            for row in self._pool.imap_unordered(_trial.run_trial, specs, chunksize=1):
+                on_row(row)
+        except BaseException:
+            self._pool.terminate()
+            self._pool.join()
+            self._pool = None
+            raise
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.close()
+            self._pool.join()
+            self._pool = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class DaskEngine:
+    """Trials as Dask tasks: a ``LocalCluster`` of ``workers`` processes on loopback, or ``scheduler``."""
+
+    name = "dask"
+
+    def __init__(self, scheduler: str | None = None, workers: int | None = None, window_per_thread: int = 4):
+        if workers is not None and not (isinstance(workers, int) and workers >= 1):
+            raise ConfigError(f"--workers: {workers!r} must be an integer >= 1")
+        if scheduler is not None and "://" not in scheduler:
+            raise ConfigError(f"--scheduler: {scheduler!r} must be an address such as tcp://HOST:8786")
+        self.scheduler = scheduler
+        self.n_workers = workers or (os.cpu_count() or 1)
+        self.window_per_thread = window_per_thread
+        self.cluster = None
+        self.client = None
+        self._ctx_future = None
+        self._ctx: WorkerContext | None = None
+
+    def open(self, ctx: WorkerContext) -> None:
+        try:
+            from distributed import Client, LocalCluster
+        except ImportError as exc:  # pragma: no cover - a dependency of the package
+            raise ConfigError("--engine dask needs the 'distributed' package (pip install distributed)") from exc
+        self._ctx = ctx
+        try:
+            if self.scheduler is None:
+                self.cluster = LocalCluster(
+                    n_workers=self.n_workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                    protocol="tcp", dashboard_address=None, worker_dashboard_address=None,
+                    scheduler_kwargs={"dashboard": False},
+                    env={"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
+                         "MKL_NUM_THREADS": "1"})
+                self.client = Client(self.cluster)
+            else:
+                try:
+                    self.client = Client(self.scheduler, timeout="20s")
+                except OSError as exc:
+                    raise ConfigError(f"--scheduler {self.scheduler}: cannot reach the Dask scheduler ({exc})") from exc
+            self._ctx_future = self.client.scatter(ctx, broadcast=True, hash=False)
+        except BaseException:
+            self.close()
+            raise
+
+    def workers(self) -> int:
+        if self.client is None:
+            return 0
+        return len(self.client.scheduler_info().get("workers", {}))
+
+    def describe(self) -> str:
+        where = self.scheduler or f"LocalCluster of {self.n_workers} worker processes on 127.0.0.1"
+        return f"dask engine, {where}"
+
+    def _threads(self) -> int:
+        info = self.client.scheduler_info().get("workers", {})
+        return max(1, sum(int(w.get("nthreads", 1)) for w in info.values()))
+
+    def warm_up(self) -> None:
+        """Initialize every connected worker now (parse nothing: the context is already there)."""
+        self.client.run(_init_on_worker, self._ctx)
+
+    def run(self, specs: Iterable[TrialSpec], on_row: OnRow) -> None:
+        """Submit a bounded window of trials (``window_per_thread`` per worker thread), hand each row to
+        ``on_row`` as it completes and top the window up, so 100,000 trials never sit in memory at once."""
+        from distributed import as_completed
+
+        it = iter(specs)
+        token = self._ctx.token
+        pending = as_completed()
+        n_pending = 0
+
+        def submit_more() -> None:
+            nonlocal n_pending
+            want = self.window_per_thread * self._threads() + 2
+            while n_pending < want:
+                s = next(it, None)
+                if s is None:
+                    return
+                key = "ewr-trial-" + hashlib.sha256(f"{token}|{s.key}".encode()).hexdigest()[:24]
+                pending.add(self.client.submit(_trial.run_trial_in, self._ctx_future, s, key=key))
+                n_pending += 1
+
+        try:
+            submit_more()
+            for fut in pending:
+                n_pending -= 1
+                row = fut.result()
+                fut.release()
+                on_row(row)
+                submit_more()
+        except BaseException:
+            futs = list(pending.futures)
+            if futs:
+                self.client.cancel(futs)
+            raise
+
+    def close(self) -> None:
+        if self.client is not None:
+            try:
+                self.client.close()
+            finally:
+                self.client = None
+        if self.cluster is not None:
+            try:
+                self.cluster.close()
+            finally:
+                self.cluster = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _init_on_worker(ctx: WorkerContext) -> None:
+    if _trial._W.get("token") != ctx.token:
+        _trial.init_context(ctx, single_thread=True)
+
+
+def make_engine(engine: str = "local", *, jobs: int = 1, scheduler: str | None = None,
+                workers: int | None = None):
+    """``--engine local|dask`` with its options."""
+    if engine == "local":
+        if scheduler is not None:
+            raise ConfigError("--scheduler needs --engine dask")
+        return LocalEngine(jobs)
+    if engine == "dask":
+        return DaskEngine(scheduler, workers)
+    raise ConfigError(f"--engine: {engine!r} is not one of {list(ENGINES)}")

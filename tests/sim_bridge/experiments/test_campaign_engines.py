@@ -1,0 +1,151 @@
+"""Campaign engines and the results store: a real Dask LocalCluster (two worker processes on 127.0.0.1) gives
+the local engine's rows trial for trial, resumes a store another engine started without duplicating a row,
+and loses nothing when a worker process is killed mid-run; the SQLite store; the progress line.
+
+Small on purpose: 6-customer scenarios, one budget, two methods, three paired trials (about 0.2 s each).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import signal
+import sqlite3
+from pathlib import Path
+
+import pytest
+
+from agent.core.errors import ConfigError
+from sim_bridge.experiments import campaign as cp
+
+SMALL = """
+[campaign]
+trials = 3
+methods = ["EWR", "Online-Replan"]
+budgets_pct = [100.0]
+customers = 6
+
+[snapshots]
+enabled = false
+"""
+
+TIMING = set(cp.TIMING_COLUMNS)
+
+
+def _cfg(tmp_path: Path):
+    p = tmp_path / "small.toml"
+    p.write_text(SMALL)
+    return cp.load_campaign_config(p)
+
+
+def _csv(out: Path) -> list[dict]:
+    with (out / "trials.csv").open() as fh:
+        return [{k: v for k, v in r.items() if k not in TIMING} for r in csv.DictReader(fh)]
+
+
+def test_dask_resumes_a_local_store_and_survives_a_killed_worker(tmp_path):
+    cfg = _cfg(tmp_path)
+    ref = tmp_path / "local"
+    s_ref = cp.run_campaign(cfg, ref, jobs=1, experiments=("main",), progress=False, figures=False)
+    assert s_ref["run"]["trials_run_now"] == 6
+    local_rows = cp.read_store(ref)
+
+    # another run's store, pre-populated with two finished trials (as if that run had been killed)
+    out = tmp_path / "dask"
+    out.mkdir()
+    pre = sorted(local_rows)[:2]
+    with cp.ResultStore(out / cp.STORE) as st:
+        st.set_meta("fingerprint", cfg.fingerprint())
+        for k in pre:
+            assert st.append(cfg.fingerprint(), local_rows[k], "local")
+        assert not st.append(cfg.fingerprint(), local_rows[pre[0]], "local")   # never twice
+
+    eng = cp.DaskEngine(workers=2)
+    real_run = eng.run
+    killed: list[int] = []
+
+    def run_and_kill_one_worker(specs, on_row):
+        def hook(row):
+            on_row(row)
+            if not killed:                      # after the first row: SIGKILL one worker process
+                pids = eng.client.run(os.getpid)
+                assert len(pids) == 2
+                pid = sorted(pids.values())[0]
+                os.kill(pid, signal.SIGKILL)
+                killed.append(pid)
+        real_run(specs, hook)
+
+    eng.run = run_and_kill_one_worker
+    s = cp.run_campaign(cfg, out, resume=True, experiments=("main",), progress=False, figures=False, engine=eng)
+    assert killed and eng.client is None                                # the engine closed its cluster
+    assert s["run"]["trials_resumed"] == 2 and s["run"]["trials_run_now"] == 4
+    assert s["run"]["engine"].startswith("dask engine, LocalCluster of 2")
+    assert _csv(out) == _csv(ref)                                        # trial for trial, timing aside
+    with cp.ResultStore(out / cp.STORE) as st:
+        assert st.count() == 6 and st.count(cfg.fingerprint()) == 6       # no duplicates
+        engines = dict(st.db.execute("SELECT key, engine FROM trials").fetchall())
+    assert {engines[k] for k in pre} == {"local"}
+    assert {v for k, v in engines.items() if k not in pre} == {"dask"}
+    stored = cp.read_store(out)
+    for k in pre:
+        assert stored[k] == local_rows[k]                                # resumed rows untouched
+
+    def untimed(summary):
+        return {m: {k: v for k, v in a.items() if not k.startswith("planning_ms")}
+                for m, a in summary["main"]["B=100"].items()}
+
+    assert untimed(s) == untimed(s_ref)                                  # the summary, from the store
+
+
+def test_store_is_wal_keyed_and_rejects_foreign_files(tmp_path):
+    p = tmp_path / cp.STORE
+    with cp.ResultStore(p) as st:
+        assert st.db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+        row = {"key": "main|EWR|100|-|6|1|0", "experiment": "main", "success": 1}
+        assert st.append("fp1", row) and not st.append("fp1", row)
+        assert st.append("fp2", row)                                     # another configuration's trial
+        assert st.count() == 2 and st.keys("fp1") == {row["key"]} and st.rows("fp2")[row["key"]] == row
+    # a second connection reads what the first committed (the rows are durable at append)
+    con = sqlite3.connect(str(p))
+    assert con.execute("SELECT COUNT(*) FROM trials").fetchone()[0] == 2
+    con.close()
+    bad = tmp_path / "not_a_store.sqlite"
+    bad.write_text("hello, I am not SQLite" * 100)
+    with pytest.raises(ConfigError, match="not_a_store.sqlite"):
+        cp.ResultStore(bad)
+
+
+def test_resume_refuses_another_configuration_and_fresh_run_refuses_a_store(tmp_path):
+    cfg = _cfg(tmp_path)
+    out = tmp_path / "o"
+    out.mkdir()
+    with cp.ResultStore(out / cp.STORE) as st:
+        st.set_meta("fingerprint", "0123456789abcdef")
+        st.append("0123456789abcdef", {"key": "k", "experiment": "main"})
+    with pytest.raises(ConfigError, match="different configuration"):
+        cp.run_campaign(cfg, out, resume=True, experiments=("main",), progress=False, figures=False)
+    with pytest.raises(ConfigError, match="--resume"):
+        cp.run_campaign(cfg, out, experiments=("main",), progress=False, figures=False)
+
+
+def test_engine_options_are_checked():
+    with pytest.raises(ConfigError, match="--engine"):
+        cp.make_engine("spark")
+    with pytest.raises(ConfigError, match="--scheduler"):
+        cp.make_engine("local", scheduler="tcp://127.0.0.1:8786")
+    with pytest.raises(ConfigError, match="--scheduler"):
+        cp.make_engine("dask", scheduler="127.0.0.1:8786")
+    with pytest.raises(ConfigError, match="--workers"):
+        cp.make_engine("dask", workers=0)
+
+
+def test_progress_shows_done_rate_workers_and_eta():
+    buf = io.StringIO()
+    bar = cp.Progress(10, done=2, stream=buf, workers=lambda: 3)
+    bar.t0 -= 2.0                                                        # 2 s elapsed
+    bar.update(2)
+    line = buf.getvalue().strip().splitlines()[-1]
+    assert "4/10 trials" in line and "on 3 workers" in line and "ETA" in line
+    rate = float(line.split("trials/s")[0].split()[-1])
+    assert 0.5 < rate < 1.01                                             # 2 new trials in ~2 s
