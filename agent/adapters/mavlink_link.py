@@ -1,13 +1,23 @@
-"""Thin MAVLink adapter: pymavlink's sans-I/O codec driven by an asyncio datagram transport.
+"""Thin MAVLink adapter: pymavlink's sans-I/O codec driven by asyncio transports.
 
 pymavlink's ``MAVLink`` object parses bytes (``parse_buffer``) and packs messages (``msg.pack``)
-without doing any I/O, so an ``asyncio.DatagramProtocol`` feeds it and nothing ever blocks the loop.
-Connection strings follow MAVProxy/pymavlink: ``udpin:HOST:PORT`` listens and answers the first peer
-heard; ``udpout:HOST:PORT`` sends to that address from an ephemeral port.
+without doing any I/O, so asyncio transports feed it and nothing ever blocks the loop.
+Connection strings follow MAVProxy/pymavlink:
 
-Every received frame that is not usable is counted by reason and dropped: bad CRC or framing,
-a sender other than the expected autopilot system, unsigned or wrongly signed frames when signing is
-required, non-finite fields. Nothing received can raise out of the protocol callback.
+- ``udpin:HOST:PORT`` listens; the link locks onto the address of the first valid HEARTBEAT of the
+  configured vehicle (sysid/compid), or onto a configured ``lock_address``;
+- ``udpout:HOST:PORT`` sends to that address from an ephemeral port and is locked onto it;
+- ``tcp:HOST:PORT`` is a TCP client (ArduPilot SITL serves 5760), reconnecting after EOF;
+- ``serial:DEVICE:BAUD`` a serial port (pyserial); TCP and serial are byte streams, reassembled
+  across reads (:mod:`agent.adapters.transports`).
+
+The lock never moves: a later frame from any other address is dropped and counted
+(``wrong_address``) before it is even parsed, so a spoofer can neither feed the agent nor receive
+its commands. Every other frame that is not usable is counted by reason and dropped: bad CRC or
+framing, a sender other than the expected autopilot system, unsigned or wrongly signed frames when
+signing is required, a non-finite value in a field the agent reads (:data:`NEEDED_FINITE`; NaN where
+MAVLink means "unknown", e.g. HOME_POSITION.q, is accepted). Nothing received can raise out of the
+protocol callbacks.
 """
 
 from __future__ import annotations
@@ -35,16 +45,40 @@ class LinkStats:
     rejected: collections.Counter = field(default_factory=collections.Counter)
 
 
+ENDPOINT_FORMS = "udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or serial:DEVICE:BAUD"
+
+
 def parse_endpoint(spec: str) -> tuple[str, str, int]:
-    """'udpin:127.0.0.1:14540' -> ('udpin', '127.0.0.1', 14540)."""
+    """'udpin:127.0.0.1:14540' -> ('udpin', '127.0.0.1', 14540); 'serial:/dev/ttyAMA0:921600' ->
+    ('serial', '/dev/ttyAMA0', 921600) (the number is the baud rate)."""
+    kind, _, rest = spec.partition(":")
+    host, _, port = rest.rpartition(":")
     try:
-        kind, host, port = spec.split(":")
         port_i = int(port)
     except ValueError:
-        raise ConfigError(f"mavlink endpoint {spec!r}: expected udpin:HOST:PORT or udpout:HOST:PORT") from None
-    if kind not in ("udpin", "udpout") or not (0 <= port_i < 65536):
-        raise ConfigError(f"mavlink endpoint {spec!r}: expected udpin:HOST:PORT or udpout:HOST:PORT")
+        raise ConfigError(f"mavlink endpoint {spec!r}: expected {ENDPOINT_FORMS}") from None
+    if kind not in ("udpin", "udpout", "tcp", "serial") or not host:
+        raise ConfigError(f"mavlink endpoint {spec!r}: expected {ENDPOINT_FORMS}")
+    if kind == "serial":
+        if port_i <= 0:
+            raise ConfigError(f"mavlink endpoint {spec!r}: baud rate {port_i} must be > 0")
+    elif not (0 <= port_i < 65536):
+        raise ConfigError(f"mavlink endpoint {spec!r}: port {port_i} must be 0..65535")
     return kind, host, port_i
+
+
+def parse_address(spec: str, what: str = "address") -> tuple[str, int] | None:
+    """'127.0.0.1:14550' -> ('127.0.0.1', 14550); '' -> None."""
+    if not spec:
+        return None
+    host, _, port = spec.rpartition(":")
+    try:
+        port_i = int(port)
+    except ValueError:
+        port_i = -1
+    if not host or not (0 < port_i < 65536):
+        raise ConfigError(f"{what} {spec!r}: expected HOST:PORT")
+    return host, port_i
 
 
 def reset_parser(p) -> None:
@@ -56,12 +90,23 @@ def reset_parser(p) -> None:
     p.have_prefix_error = False
 
 
+# The float fields the agent reads, per message: these must be finite, or the frame is dropped
+# (``non_finite``). Every other field may be NaN, which MAVLink uses for "unknown" (HOME_POSITION.q and
+# approach_*, yaw in commands, WIND_COV's unknown variances). Add a message here when the agent starts
+# reading one of its float fields.
+NEEDED_FINITE: dict[str, tuple[str, ...]] = {
+    "ATTITUDE": ("roll", "pitch", "yaw"),
+    "WIND": ("direction", "speed"),
+    "WIND_COV": ("wind_x", "wind_y", "var_horiz"),
+    "VFR_HUD": ("airspeed", "groundspeed"),
+}
+
+
 def _finite_fields(msg) -> bool:
-    for name in msg.get_fieldnames():
+    """Whether every field the agent reads from ``msg`` is finite (see :data:`NEEDED_FINITE`)."""
+    for name in NEEDED_FINITE.get(msg.get_type(), ()):
         v = getattr(msg, name, None)
         if isinstance(v, float) and not math.isfinite(v):
-            return False
-        if isinstance(v, (list, tuple)) and any(isinstance(x, float) and not math.isfinite(x) for x in v):
             return False
     return True
 
@@ -119,19 +164,33 @@ def check_signature_hmac_first(self, msgbuf: bytearray, srcSystem: int, srcCompo
 
 
 class MavlinkLink(asyncio.DatagramProtocol):
-    """One MAVLink 2 endpoint. ``on_message(msg)`` is called on the loop for every accepted message."""
+    """One MAVLink 2 endpoint locked onto one vehicle. ``on_message(msg)`` is called on the loop for every
+    accepted message.
+
+    ``target_system`` / ``target_component``: the vehicle; its first valid HEARTBEAT (component
+    ``target_component``, any if None) locks an unlocked UDP link onto the sender's address.
+    ``lock_address``: lock onto this (host, port) from the start instead. Datagrams from any other
+    address are dropped unparsed and counted as ``wrong_address``.
+    """
 
     def __init__(self, on_message: Callable[[object], None], *, source_system: int, target_system: int,
-                 source_component: int = COMPANION_COMPONENT, signing_key: bytes | None = None,
-                 require_signing: bool = False):
+                 source_component: int = COMPANION_COMPONENT, target_component: int | None = None,
+                 signing_key: bytes | None = None, require_signing: bool = False,
+                 lock_address: tuple[str, int] | None = None):
         self.mav = mavlink2.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
         self.mav.robust_parsing = True
         self.target_system = target_system
+        self.target_component = target_component
         self.on_message = on_message
         self.stats = LinkStats()
-        self.transport: asyncio.DatagramTransport | None = None
-        self.peer: tuple[str, int] | None = None
+        self.transport = None
+        self.peer: tuple[str, int] | None = tuple(lock_address) if lock_address else None
+        self.locked = lock_address is not None
+        self.kind = "udp"
+        self._writer: Callable[[bytes], None] | None = None   # byte-stream transports (tcp, serial)
+        self._closer: Callable[[], None] | None = None
         self.require_signing = require_signing
+        self.signing = signing_key is not None
         if signing_key is not None:
             self.mav.signing.secret_key = bytes(signing_key)
             self.mav.signing.link_id = 0
@@ -140,11 +199,22 @@ class MavlinkLink(asyncio.DatagramProtocol):
             self.mav.signing.allow_unsigned_callback = (lambda mav, msgid: not require_signing)
             self.mav.check_signature = types.MethodType(check_signature_hmac_first, self.mav)
 
-    # ------------------------------------------------------------------ asyncio protocol
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        """The (host, port) this link's UDP socket is bound to (None for byte streams)."""
+        if self.kind != "udp" or self.transport is None:
+            return None
+        return tuple(self.transport.get_extra_info("sockname")[:2])
+
+    # ------------------------------------------------------------------ asyncio datagram protocol
     def connection_made(self, transport) -> None:
         self.transport = transport
 
     def datagram_received(self, data: bytes, addr) -> None:
+        addr = tuple(addr[:2])
+        if self.locked and addr != self.peer:
+            self.stats.rejected["wrong_address"] += 1   # never parsed: cannot touch parser or signing state
+            return
         try:
             msgs = self.mav.parse_buffer(data) or []
         except Exception as exc:  # pymavlink raises on some malformed frames even in robust mode
@@ -154,6 +224,24 @@ class MavlinkLink(asyncio.DatagramProtocol):
         if self.mav.buf_len() > 0:  # a datagram ended mid-frame: truncated
             self.stats.rejected["truncated"] += 1
             reset_parser(self.mav)
+        self._accept(msgs, addr)
+
+    def stream_received(self, data: bytes) -> None:
+        """Bytes of a byte-stream transport (TCP, serial): a frame may span reads, so the parser keeps
+        its partial frame between calls; garbage is skipped by pymavlink's robust parsing."""
+        try:
+            msgs = self.mav.parse_buffer(data) or []
+        except Exception as exc:
+            self.stats.rejected[f"parse:{type(exc).__name__}"] += 1
+            reset_parser(self.mav)
+            return
+        self._accept(msgs, None)
+
+    def stream_reset(self) -> None:
+        """A byte stream was cut (EOF, reconnect): drop its partial frame."""
+        reset_parser(self.mav)
+
+    def _accept(self, msgs, addr) -> None:
         for m in msgs:
             self.stats.rx_frames += 1
             mtype = m.get_type()
@@ -170,8 +258,12 @@ class MavlinkLink(asyncio.DatagramProtocol):
             if not _finite_fields(m):
                 self.stats.rejected["non_finite"] += 1
                 continue
-            if self.peer is None or self.peer != addr:
-                self.peer = addr
+            if addr is not None and not self.locked:
+                if mtype != "HEARTBEAT" or (self.target_component is not None
+                                            and m.get_srcComponent() != self.target_component):
+                    self.stats.rejected["before_lock"] += 1
+                    continue
+                self.peer, self.locked = addr, True     # the vehicle's address, for good
             try:
                 self.on_message(m)
             except Exception as exc:  # a handler bug must not kill the link; it is counted and visible
@@ -181,8 +273,18 @@ class MavlinkLink(asyncio.DatagramProtocol):
         self.stats.rejected["socket_error"] += 1
 
     # ------------------------------------------------------------------ sending
+    def attach_stream(self, write: Callable[[bytes], None] | None, close: Callable[[], None] | None = None,
+                      kind: str = "tcp") -> None:
+        """Send through a byte-stream writer (None while disconnected)."""
+        self.kind, self._writer = kind, write
+        if close is not None:
+            self._closer = close
+        self.locked = True
+
     def send(self, msg) -> bool:
-        if self.transport is None or self.peer is None:
+        if self.kind == "udp" and (self.transport is None or self.peer is None):
+            return False
+        if self.kind != "udp" and self._writer is None:
             return False
         try:
             buf = msg.pack(self.mav)
@@ -190,19 +292,42 @@ class MavlinkLink(asyncio.DatagramProtocol):
             self.stats.rejected["pack_error"] += 1
             return False
         self.mav.seq = (self.mav.seq + 1) % 256
-        self.transport.sendto(buf, self.peer)
+        try:
+            if self.kind == "udp":
+                self.transport.sendto(buf, self.peer)
+            else:
+                self._writer(buf)
+        except OSError:
+            self.stats.rejected["send_error"] += 1
+            return False
         self.stats.tx_frames += 1
         return True
 
+    def close(self) -> None:
+        if self._closer is not None:
+            self._closer()
+        if self.transport is not None:
+            self.transport.close()
 
-async def open_link(spec: str, on_message, **kwargs) -> MavlinkLink:
+
+async def open_link(spec: str, on_message, *, lock_address: tuple[str, int] | None = None, **kwargs) -> MavlinkLink:
+    """Open ``spec`` (see the module docstring) and return its :class:`MavlinkLink`."""
     kind, host, port = parse_endpoint(spec)
     loop = asyncio.get_running_loop()
     if kind == "udpin":
-        _, proto = await loop.create_datagram_endpoint(lambda: MavlinkLink(on_message, **kwargs),
-                                                       local_addr=(host, port))
+        _, proto = await loop.create_datagram_endpoint(
+            lambda: MavlinkLink(on_message, lock_address=lock_address, **kwargs), local_addr=(host, port))
+        return proto
+    if kind == "udpout":
+        _, proto = await loop.create_datagram_endpoint(
+            lambda: MavlinkLink(on_message, lock_address=lock_address or (host, port), **kwargs),
+            local_addr=("127.0.0.1" if host.startswith("127.") else "0.0.0.0", 0))
+        return proto
+    from agent.adapters.transports import open_serial, open_tcp
+
+    link = MavlinkLink(on_message, **kwargs)
+    if kind == "tcp":
+        await open_tcp(link, host, port)
     else:
-        _, proto = await loop.create_datagram_endpoint(lambda: MavlinkLink(on_message, **kwargs),
-                                                       local_addr=("127.0.0.1" if host.startswith("127.") else "0.0.0.0", 0))
-        proto.peer = (host, port)
-    return proto
+        await open_serial(link, host, port)
+    return link

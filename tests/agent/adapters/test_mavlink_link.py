@@ -7,6 +7,8 @@ import math
 import random
 import socket
 
+import pytest
+
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from agent.adapters.mavlink_link import open_link
@@ -71,8 +73,10 @@ def test_random_garbage_never_raises():
         elif k == 2:
             f = bytearray(rng.randbytes(rng.randrange(1, 80)))
         frames.append(bytes(f))
-    got, link, _ = asyncio.run(_exchange(frames))
-    assert all(m.get_type() == "GLOBAL_POSITION_INT" for m in got)
+    hb = mav.MAVLink_heartbeat_message(2, 3, 81, 4, 4, 3).pack(v)
+    got, link, _ = asyncio.run(_exchange([hb] + frames))
+    assert got[0].get_type() == "HEARTBEAT"
+    assert len(got) > 20 and all(m.get_type() == "GLOBAL_POSITION_INT" for m in got[1:])
     assert sum(link.stats.rejected.values()) > 0
 
 
@@ -111,3 +115,96 @@ def test_a_forged_frame_with_a_huge_timestamp_does_not_lock_out_the_vehicle():
     genuine = mav.MAVLink_heartbeat_message(2, 3, 81, 4, 4, 3).pack(good)
     got, link, _ = asyncio.run(_exchange([forged, genuine], signing_key=key, require=True))
     assert len(got) == 1 and got[0].get_signed()
+
+
+def _hb(m):
+    return mav.MAVLink_heartbeat_message(2, 3, 81, 4, 4, 3).pack(m)
+
+
+async def _two_senders(first, second, **kw):
+    """``first`` and ``second``: lists of frames sent from two different sockets, in that order."""
+    got = []
+    link = await open_link("udpin:127.0.0.1:0", got.append, source_system=1, target_system=1, target_component=1, **kw)
+    port = link.local_address[1]
+    a, b = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+    for s in (a, b):
+        s.bind(("127.0.0.1", 0))
+        s.settimeout(0.3)
+    try:
+        for s, frames in ((a, first), (b, second)):
+            for f in frames:
+                s.sendto(f, ("127.0.0.1", port))
+                await asyncio.sleep(0.001)
+        for _ in range(200):
+            await asyncio.sleep(0.005)
+            if link.stats.rx_frames + sum(link.stats.rejected.values()) >= len(first) + len(second):
+                break
+        link.send(mav.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
+        heard = {}
+        for name, s in (("a", a), ("b", b)):
+            try:
+                heard[name] = len(s.recv(512))
+            except socket.timeout:
+                heard[name] = 0
+    finally:
+        a.close()
+        b.close()
+        link.close()
+    return got, link, heard, (a, b)
+
+
+def test_the_link_locks_onto_the_first_vehicle_heartbeat_and_never_repoints():
+    """The first valid HEARTBEAT of sysid 1 / compid 1 locks the link onto its sender; a later sender of
+    perfectly valid frames claiming the same sysid is dropped unparsed, counted, and never answered."""
+    v, spoof = _vehicle(1), _vehicle(1)
+    pos = mav.MAVLink_global_position_int_message(1000, 1, 2, 3, 4, 5, 6, 7, 8)
+    first = [pos.pack(v), _hb(v), pos.pack(v)]       # a position before any heartbeat: not yet locked
+    second = [_hb(spoof)] + [mav.MAVLink_battery_status_message(0, 0, 1, 2500, [11100] + [65535] * 9, 500, -1, -1,
+                                                                0).pack(spoof) for _ in range(50)]
+    got, link, heard, _ = asyncio.run(_two_senders(first, second))
+    assert [m.get_type() for m in got] == ["HEARTBEAT", "GLOBAL_POSITION_INT"]
+    assert link.stats.rejected["before_lock"] == 1
+    assert link.stats.rejected["wrong_address"] == 51
+    assert heard["a"] > 0 and heard["b"] == 0
+
+
+def test_a_heartbeat_of_another_component_does_not_lock():
+    gimbal = mav.MAVLink(None, srcSystem=1, srcComponent=154)
+    v = _vehicle(1)
+    got, link, heard, _ = asyncio.run(_two_senders([_hb(gimbal)], [_hb(v)]))
+    assert link.peer is not None and heard["b"] > 0 and heard["a"] == 0
+    assert link.stats.rejected["before_lock"] == 1 and len(got) == 1
+
+
+def test_a_configured_vehicle_address_is_locked_from_the_start():
+    v = _vehicle(1)
+    got, link, heard, _ = asyncio.run(_two_senders([_hb(v)], [_hb(v)], lock_address=("127.0.0.1", 9)))
+    assert got == [] and link.stats.rejected["wrong_address"] == 2
+    assert link.peer == ("127.0.0.1", 9)
+
+
+def test_nan_is_accepted_where_mavlink_means_unknown_and_rejected_where_the_agent_reads_it():
+    v = _vehicle(1)
+    nan = math.nan
+    home = mav.MAVLink_home_position_message(473977418, 85455939, 584080, 0, 0, 0, [nan] * 4, nan, nan, nan, 0)
+    wind_cov = mav.MAVLink_wind_cov_message(1000, 1.0, 2.0, nan, 0.5, nan, nan, nan, nan)
+    att_yaw = mav.MAVLink_attitude_message(1000, 0.0, 0.0, nan, 0, 0, 0)
+    wind_nan = mav.MAVLink_wind_message(nan, 3.0, 0)
+    got, link, _ = asyncio.run(_exchange([_hb(v)] + [m.pack(v) for m in (home, wind_cov, att_yaw, wind_nan)]))
+    assert [m.get_type() for m in got] == ["HEARTBEAT", "HOME_POSITION", "WIND_COV"]
+    assert link.stats.rejected["non_finite"] == 2
+
+
+def test_endpoint_forms_and_clear_errors():
+    from agent.adapters.mavlink_link import parse_address, parse_endpoint
+    from agent.core.errors import ConfigError
+
+    assert parse_endpoint("udpin:127.0.0.1:14540") == ("udpin", "127.0.0.1", 14540)
+    assert parse_endpoint("tcp:127.0.0.1:5760") == ("tcp", "127.0.0.1", 5760)
+    assert parse_endpoint("serial:/dev/ttyAMA0:921600") == ("serial", "/dev/ttyAMA0", 921600)
+    assert parse_address("") is None and parse_address("10.0.0.2:14550") == ("10.0.0.2", 14550)
+    for bad in ("udp:1.2.3.4:5", "tcp:127.0.0.1", "tcp:127.0.0.1:99999", "serial:/dev/x:0", "nonsense"):
+        with pytest.raises(ConfigError, match="mavlink endpoint"):
+            parse_endpoint(bad)
+    with pytest.raises(ConfigError, match="vehicle_address"):
+        parse_address("localhost", "vehicle_address")
