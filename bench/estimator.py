@@ -231,6 +231,74 @@ def filterpy_reference(path: Path, params: EstimatorParams, seed: int, duration_
             "updates": len(ref["update_ns"])}
 
 
+# ---- recorded flights of a real autopilot (ArduCopter SITL tlogs, ../shared/data/ardupilot-sitl/) ----------------
+
+TLOG_DIR = REPO_ROOT.parent / "shared" / "data" / "ardupilot-sitl"
+# tlog -> (true wind FROM deg, speed m/s), as the recordings' README gives them (SIM_WIND_DIR, SIM_WIND_SPD)
+RECORDED_FLIGHTS: dict[str, tuple[float, float]] = {
+    "companion-flight-wind5.tlog": (90.0, 5.0),
+    "companion-delivery-wind5.tlog": (90.0, 5.0),
+    "companion-strongwind12.tlog": (90.0, 12.0),
+    "companion-turbulent-wind8.tlog": (45.0, 8.0),       # SIM_WIND_TURB 2: the mean wind is the truth here
+    "companion-reboot-midflight.tlog": (270.0, 5.0),
+}
+IN_FLIGHT_ALT_M = 5.0        # "in flight" for the figures: GLOBAL_POSITION_INT relative_alt at least this
+
+
+def toward_ne(from_deg: float, speed_m_s: float) -> tuple[float, float]:
+    """The (north, east) vector of a wind blowing FROM ``from_deg`` at ``speed_m_s``."""
+    th = math.radians(from_deg)
+    return -speed_m_s * math.cos(th), -speed_m_s * math.sin(th)
+
+
+def replay_tlog(path: str | Path, params: EstimatorParams, wind_from_deg: float, wind_speed_m_s: float, *,
+                eval_every_s: float = 1.0) -> dict:
+    """Feed every record of one tlog to a cold estimator (as the runtime does: WIND stamped with the newest
+    vehicle time) and compare the estimate with the true wind once per ``eval_every_s`` of vehicle time.
+
+    Returns the rows (boot, t, alt, est n/e, eps, converged, disagreement), the estimator and the in-flight
+    figures: samples at relative_alt >= IN_FLIGHT_ALT_M after the first converged estimate of that boot
+    (``rmse_m_s``, ``max_m_s``, ``coverage`` of eps_W), ``converged_share`` of all in-flight samples, and
+    ``max_any_m_s`` over every in-flight sample, converged or not."""
+    from agent.adapters.tlog import TlogReader
+
+    wn, we = toward_ne(wind_from_deg, wind_speed_m_s)
+    est = WindEstimator(params)
+    rows = []
+    t_next = -math.inf
+    boot_seen = 0
+    for r in TlogReader(path):
+        st = est.feed(r, 1)
+        del st
+        if r.NAME != "GLOBAL_POSITION_INT":
+            continue
+        if r.boot != boot_seen:
+            boot_seen, t_next = r.boot, -math.inf
+        if r.t_s >= t_next:
+            t_next = r.t_s + eval_every_s
+            e = est.estimate(r.t_s)
+            rows.append((r.boot, r.t_s, r.alt_rel_m, e.north_m_s, e.east_m_s, e.eps_m_s, float(e.converged),
+                         float(e.disagreement)))
+    a = np.array(rows)
+    fl = a[:, 2] >= IN_FLIGHT_ALT_M
+    err = np.hypot(a[:, 3] - wn, a[:, 4] - we)
+    after = np.zeros(len(a), bool)
+    for b in np.unique(a[:, 0]):
+        m = (a[:, 0] == b) & fl & (a[:, 6] > 0.5)
+        if m.any():
+            after |= (a[:, 0] == b) & fl & (a[:, 1] >= a[m, 1][0])
+    use = after & (a[:, 6] > 0.5)
+    e = err[use]
+    return {"rows": a, "estimator": est, "stats": est.stats(), "in_flight_samples": int(fl.sum()),
+            "samples": int(use.sum()),
+            "rmse_m_s": float(np.sqrt(np.mean(e * e))) if e.size else math.nan,
+            "max_m_s": float(e.max()) if e.size else math.nan,
+            "coverage": float(np.mean(e <= a[use, 5])) if e.size else math.nan,
+            "converged_share": float(np.mean(a[fl, 6] > 0.5)) if fl.any() else math.nan,
+            "max_any_m_s": float(err[fl].max()) if fl.any() else math.nan,
+            "disagreement_share": float(np.mean(a[fl, 7] > 0.5)) if fl.any() else math.nan}
+
+
 def _verdict(r: dict) -> str:
     t, s = r["turb"], r["steady"]
     bad = []
