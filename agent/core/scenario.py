@@ -735,3 +735,57 @@ def _build_edges(ne: np.ndarray, links: int, cap_m: float, strict: bool = True,
     if n_comp != 1:  # pragma: no cover - the MST makes this impossible
         raise ScenarioError(f"graph: {n_comp} strongly connected components")
     return src, dst
+
+
+# --------------------------------------------------------------------------------------------
+# Where a sortie launches (truck-assisted delivery)
+# --------------------------------------------------------------------------------------------
+
+
+def next_launch(sc: Scenario, customer: int, landed_node: int, t_ready_s: float, *,
+                truck_assisted: bool = True) -> tuple[int, float]:
+    """Where and when a UAV launches for ``customer``, ready (battery swapped) at ``t_ready_s`` after
+    landing at ``landed_node`` (the depot at the start of the mission, at t = 0).
+
+    A UAV that landed on the truck rides it; one at the depot rides it only while the truck is there
+    (the start of the mission, or after the truck is back). ``truck_assisted`` (the paper's
+    truck-assisted geometry): among the places it can launch from, the stop the truck still reaches
+    (or is at) that is closest to the customer, at ``max(arrival, t_ready_s)``, or the depot if that
+    is closer; ties go to the earlier launch. Without it: relaunch where it landed while the truck is
+    still there, else at the truck's next stop, else the depot (the truck-as-base geometry).
+    """
+    stops = [int(x) for x in sc.truck_stops]
+    arrive = [float(x) for x in sc.truck_arrive_s]
+    depart = [float(x) for x in sc.truck_depart_s]
+    depot = int(sc.depot)
+    t_back = max(float(sc.truck_return_s), t_ready_s)
+    if landed_node in stops:
+        first = stops.index(landed_node)
+        on_truck = True
+    else:
+        first = 0
+        on_truck = landed_node == depot and t_ready_s <= 0.0    # the truck leaves the depot at t = 0
+    if not truck_assisted:
+        if landed_node in stops:
+            k = first
+            if t_ready_s <= depart[k]:
+                return landed_node, t_ready_s
+            for j in range(k + 1, len(stops)):
+                t_j = max(arrive[j], t_ready_s)
+                if t_j <= depart[j]:
+                    return stops[j], t_j
+            return depot, t_back
+        return depot, t_ready_s
+    c = np.asarray(sc.ne_m[int(customer)], dtype=float)
+    dist = lambda v: float(np.hypot(*(np.asarray(sc.ne_m[v], dtype=float) - c)))  # noqa: E731
+    options: list[tuple[float, float, int]] = []
+    if on_truck:
+        for j in range(first, len(stops)):
+            t_j = max(arrive[j], t_ready_s)
+            if t_j <= depart[j]:
+                options.append((dist(stops[j]), t_j, stops[j]))
+        options.append((dist(depot), t_ready_s if landed_node == depot else t_back, depot))
+    else:
+        options.append((dist(depot), t_ready_s, depot))
+    _, t_l, node = min(options)
+    return node, t_l

@@ -41,9 +41,13 @@ Per sortie (a UAV, one customer), flown by the one sortie driver :func:`agent.co
    decides whether it gets there).
 
 **Truck.** The truck drives the scenario's schedule (stops with windows [arrive, depart]); it does not
-wait for UAVs. After landing on the truck at stop k the battery swap takes ``swap_time_s``; the UAV
-relaunches there if the truck is still at stop k, otherwise it rides to the next stop (launching at
-its arrival) or back to the depot. At the depot it relaunches after the swap.
+wait for UAVs. A UAV on the truck (at the start of the mission, or after landing on it) rides it and,
+with ``truck_launch`` (the default: the paper's truck-assisted geometry), launches each sortie from the
+stop the truck still reaches that is closest to its customer, when the truck gets there
+(:func:`agent.core.scenario.next_launch`); it launches from the depot only when that is closer, or when
+it is left at the depot after the truck has gone. The battery swap takes ``swap_time_s`` after each
+landing. Without ``truck_launch``, the truck is only a base: the UAV relaunches where it landed while the
+truck is still there, otherwise at the truck's next stop or the depot.
 
 **Fidelity** (the campaign's budget, ``[fidelity]`` of ``configs/paper.toml``): physics at
 ``physics_hz`` (default 2 Hz; the vehicle's first-order loops have 0.5-2 s time constants and the
@@ -78,7 +82,7 @@ from agent.core.sortie import (Event, FlightStatus, Goto, Hold, Land, Reading, R
                                SortiePolicy, SortieSpec, Takeoff, run_sync, sortie_driver)
 from agent.core.params import ModelParams
 from agent.core.planners import make_planner
-from agent.core.scenario import Scenario
+from agent.core.scenario import Scenario, next_launch
 from agent.core.step import StepContext, graph_and_windows
 from agent.core._validate import check, check_finite_range
 from sim_bridge.params import ReplayParams, SimConfig
@@ -86,7 +90,25 @@ from sim_bridge.vehicle.telemetry import TelemetrySynth
 from sim_bridge.vehicle.physics import Command, vehicle_from_config
 from sim_bridge.wind.field import TrueWindField
 
-__all__ = ["FidelityParams", "MissionSetup", "MissionResult", "run_mission", "make_field"]
+__all__ = ["FidelityParams", "MissionSetup", "MissionResult", "run_mission", "make_field", "CLAIRVOYANT",
+           "truth_edge_wind"]
+
+CLAIRVOYANT = "Clairvoyant-EWR"
+"""The reference row: EWR's own planner given the true mean wind of every edge now, with eps_W = 0 and
+tau = 0 (it still meets turbulence, gusts, battery sag and a coulomb-counter E_rem). It shows the
+headroom: how far below a planner that knew the wind each method is."""
+
+
+def truth_edge_wind(field: TrueWindField, graph, t_s: float, alt_m: float, prev_mean=None):
+    """Per-edge true mean wind at ``t_s``: the mean of the field at the edge's two ends and midpoint."""
+    from agent.core.graph import EdgeWind
+
+    a, b = graph.ne_m[graph.src], graph.ne_m[graph.dst]
+    pts = np.concatenate([a, 0.5 * (a + b), b])
+    w = field.mean_ne_m_s(pts, t_s, alt_m).reshape(3, graph.n_edges, 2).mean(axis=0)
+    prev = w.copy() if prev_mean is None else np.asarray(prev_mean, dtype=float)
+    zeros = np.zeros(graph.n_edges)
+    return EdgeWind(w, zeros, zeros.copy(), prev)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,6 +125,7 @@ class FidelityParams:
     acceptance_radius_m: float = 12.0   # a waypoint counts as reached within this (the agent's value)
     preflight_hover_s: float = 10.0     # hover after takeoff before the first decision (estimator data)
     swap_time_s: float = 120.0          # battery swap on the truck / at the depot between sorties
+    truck_launch: bool = True           # launch from the truck stop nearest the customer (truck-assisted)
     sortie_timeout_s: float = 5400.0    # vehicle-time limit of a sortie, then failsafe RTL
     eps_per_km_m_s: float = 0.6         # per-edge eps_W growth with distance from the UAV (agent default)
     tau_per_km_s: float = 30.0          # per-edge staleness growth with distance (agent default)
@@ -192,22 +215,6 @@ def _telemetry_params(sim: SimConfig, fid: FidelityParams, autopilot: str):
         wind_cov_rate_hz=fid.wind_report_rate_hz if autopilot == "px4" else 0.0)
 
 
-def _next_launch(sc: Scenario, landed_node: int, t_land: float, swap_s: float) -> tuple[int, float]:
-    """Where and when the next sortie launches after landing at ``landed_node`` at ``t_land``."""
-    t_ready = t_land + swap_s
-    stops = [int(x) for x in sc.truck_stops]
-    if landed_node in stops:
-        k = stops.index(landed_node)
-        if t_ready <= float(sc.truck_depart_s[k]):
-            return landed_node, t_ready
-        for j in range(k + 1, len(stops)):          # ride the truck to its next stop
-            t_j = max(float(sc.truck_arrive_s[j]), t_ready)
-            if t_j <= float(sc.truck_depart_s[j]):
-                return stops[j], t_j
-        return int(sc.depot), max(float(sc.truck_return_s), t_ready)
-    return int(sc.depot), t_ready
-
-
 def _rtl(fly, target_ne, alt: float, *, acc_r: float, land: Command, max_s: float):
     """The autopilot's RTL failsafe: straight to ``target_ne`` at cruise altitude, then LAND there."""
     tn, te = float(target_ne[0]), float(target_ne[1])
@@ -238,7 +245,8 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
     sc = setup.scenario
     g, windows = graph_and_windows(sc)
     field = field or make_field(setup, sim)
-    planner = make_planner(method)
+    clairvoyant = method == CLAIRVOYANT
+    planner = make_planner("EWR" if clairvoyant else method)
     dt = 1.0 / fid.physics_hz
     alt = fid.cruise_alt_m
     e_max = params.uav.battery_capacity_wh
@@ -264,7 +272,7 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
         if not customers:
             continue
         turb = field.turbulence(np.random.default_rng(np.random.SeedSequence([setup.wind_seed, 1, uav])))
-        node, t = int(sc.depot), 0.0
+        landed, t_ready = int(sc.depot), 0.0
         outcomes: list[Outcome] = []
         used = 0.0
         m_min = math.inf
@@ -273,6 +281,7 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
         crash = ""
         paths: list[list[int]] = []
         for k, cust in enumerate(customers):
+            node, t = next_launch(sc, int(cust), landed, t_ready, truck_assisted=fid.truck_launch)
             ss = np.random.SeedSequence([setup.wind_seed, 2, uav, k]).spawn(2)
             veh = vehicle_from_config(sim_b, np.random.default_rng(ss[0]), payload_kg=payload0,
                                       start_ne_m=(float(ne[node, 0]), float(ne[node, 1])), start_alt_m=0.0, t_s=t)
@@ -310,6 +319,10 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
             rec = {"t0": 0.0}
 
             def wind_fn(rd: Reading, v: int, prev_mean):
+                if clairvoyant:
+                    truth = truth_edge_wind(field, g, rd.t_s, alt, rec.get("prev_truth"))
+                    rec["prev_truth"] = truth.mean_ne_m_s
+                    return truth
                 e = rd.estimate
                 eps = e["eps_m_s"] if e["converged"] else max(e["eps_m_s"], fid.unconverged_eps_m_s)
                 return local_edge_wind(g, (e["north_m_s"], e["east_m_s"]), eps, e["tau_s"], ne[v], prev_mean,
@@ -390,7 +403,7 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
             paths.append(path)
             if sortie.outcome is Outcome.RETURN_FAILURE:
                 break
-            node, t = _next_launch(sc, sortie.node, s.t_s, fid.swap_time_s)
+            landed, t_ready = sortie.node, s.t_s + fid.swap_time_s
         if any(o is Outcome.RETURN_FAILURE for o in outcomes):
             out = Outcome.RETURN_FAILURE
         elif len(outcomes) == len(customers) and all(o is Outcome.SUCCESS for o in outcomes):
