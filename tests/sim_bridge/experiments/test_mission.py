@@ -1,4 +1,5 @@
-"""The main job: `ewr mission` on its built-in default (shipped real log, paper-size scenario)."""
+"""`ewr mission` on its built-in default (shipped real log, paper-size scenario): every method on the
+campaign's engine (physics, telemetry, the real estimator, the one sortie driver)."""
 
 from __future__ import annotations
 
@@ -6,15 +7,17 @@ import json
 
 from agent.cli.main import main
 from agent.core.planners import PLANNERS
+from sim_bridge.experiments.fast_mission import CLAIRVOYANT
 
 
 def test_main_job_default_runs_and_writes_its_outputs(tmp_path, capsys):
     assert main(["mission", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    for m in PLANNERS:
+    for m in list(PLANNERS) + [CLAIRVOYANT]:
         assert m in out
     s = json.loads((tmp_path / "summary.json").read_text())
-    assert set(s["methods"]) == set(PLANNERS)
+    assert set(s["methods"]) == set(PLANNERS) | {CLAIRVOYANT}
+    assert s["speedup"] == 1.0                      # physical-time replay by default
     for r in s["methods"].values():
         assert r["outcome"] in ("success", "safe_abort", "return_failure")
         assert 0 <= r["deliveries"] <= r["assigned"] == 7
@@ -28,7 +31,7 @@ def test_main_job_is_deterministic(tmp_path):
     assert main(["mission", "--out", str(b), "--methods", "EWR,Online-Replan", "--battery", "50"]) == 0
     def strip(d):  # wall-clock timings differ run to run; everything else must not
         if isinstance(d, dict):
-            return {k: strip(v) for k, v in d.items() if k != "step_ms"}
+            return {k: strip(v) for k, v in d.items() if not k.startswith("planning_ms")}
         return [strip(v) for v in d] if isinstance(d, list) else d
 
     sa, sb = (json.loads((p / "summary.json").read_text()) for p in (a, b))
