@@ -544,11 +544,10 @@ class WindEstimator:
         self._dis_on = on
 
     def _disagreement_var(self) -> float:
-        """Per-axis variance added to the output while the reports disagree: mean |y|^2 / 2 over the window."""
+        """Per-axis variance added to the output while the reports disagree: max |y|^2 / 2 over the window."""
         if not (self._dis_on and self.params.disagreement.widen):
             return 0.0
-        win = self._dis_win
-        return 0.5 * sum(w[1] for w in win) / len(win)
+        return 0.5 * max(w[1] for w in self._dis_win)
 
     def _airborne(self, t_s: float) -> bool:
         """Airborne by the newest GLOBAL_POSITION_INT: relative_alt >= min_relative_alt_m, fresh enough."""

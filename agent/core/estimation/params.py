@@ -145,8 +145,9 @@ class DisagreementParams:
     ``window`` reports. If the filter and the reports are consistent, sum nis_k ~ chi2(2N). When the sum
     exceeds chi2_2N(``probability``) (with at least ``min_reports``) they disagree: the estimate says so
     (``disagreement``, counted in ``n_disagreements`` per episode), and eps_W widens by the rule
-    ``C_out += (mean over the window of |y_k|^2) / 2`` per axis, so the confidence ellipse spans the gap
-    between the two estimates (eps_W >= sqrt(chi2_2(confidence) / 2) * rms |y|)."""
+    ``C_out += (max over the window of |y_k|^2) / 2`` per axis, so the confidence ellipse spans the largest
+    gap between the two estimates in the window (eps_W >= sqrt(chi2_2(confidence) / 2) max |y| = 1.73 max |y|
+    at 95 %)."""
 
     enabled: bool = True
     window: int = 10                          # autopilot reports in the test window

@@ -591,3 +591,81 @@ def test_param_classes_validate_directly():
         AirspeedParams(min_airspeed_m_s=-1.0)
     with pytest.raises(ValueError, match="backend"):
         WindEstimator(backend="numpy")
+
+
+# ---- the autopilot's report: airborne only, real estimates only; disagreement with the filter ---------------
+
+def test_autopilot_reports_only_airborne_and_only_estimates():
+    p = replace(EstimatorParams(), wind_report={"min_interval_s": 0.0, "delay_s": 0.0},
+                wind_cov={"min_interval_s": 0.0, "delay_s": 0.0})
+    est = WindEstimator(p)
+    assert est.wind(1.0, 90.0, 5.0) == IGNORED                      # no position yet: not airborne
+    est.position(1.5, 0.0, 0.0, 0.0)
+    assert est.wind(2.0, 90.0, 5.0) == IGNORED                      # on the ground
+    assert est.report_skipped == {"not_airborne": 2, "not_estimate": 0}
+    est.position(2.5, 0.0, 0.0, 30.0)
+    assert est.wind(3.0, -180.0, 0.0) == IGNORED                    # ArduCopter's "no estimate", even airborne
+    assert est.wind_cov(3.2, 0.0, 0.0, 0.0) == IGNORED
+    assert est.report_skipped["not_estimate"] == 2
+    assert est.wind(3.5, 90.0, 5.0) == ACCEPTED
+    assert est.wind(2.6 + p.wind_report.max_position_age_s, 90.0, 5.0) == IGNORED   # the altitude is stale
+    assert est.wind(6.0, 90.0, 5.0, airborne=True) == ACCEPTED      # the caller knows (landed_state IN_AIR)
+    est.position(6.5, 0.0, 0.0, 30.0)
+    assert est.wind(7.0, 90.0, 5.0, airborne=False) == IGNORED
+    assert est.wind_cov(7.5, 0.0, -5.0, 0.5) == ACCEPTED
+    assert est.report_skipped == {"not_airborne": 4, "not_estimate": 2}
+    assert est.stats()["report_skipped"] == est.report_skipped
+    off = WindEstimator(replace(p, wind_report={"require_airborne": False}))
+    assert off.wind(1.0, 90.0, 5.0) == ACCEPTED and off.wind(2.0, -180.0, 0.0) == IGNORED
+
+
+def test_disagreement_is_detected_widens_eps_and_clears():
+    p = replace(REPORTS_ONLY, filter={"reset_after_rejections": 4})
+    est = WindEstimator(p)
+    t = 0.0
+    for _ in range(30):                                             # consistent reports: no verdict
+        t += 0.5
+        est.wind(t, *_from_deg(5.0, 0.0))
+    e0 = est.estimate(t)
+    assert not e0.disagreement and e0.n_disagreements == 0
+    outs = []
+    for _ in range(3):                                              # the reports jump by 10 m/s
+        t += 0.5
+        outs.append(est.wind(t, *_from_deg(-5.0, 0.0)))
+    e1 = est.estimate(t)
+    assert outs == [GATED, GATED, GATED] and e1.disagreement and e1.n_disagreements == 1
+    quiet = WindEstimator(replace(p, disagreement={"widen": False}))
+    tq = 0.0
+    for k in range(33):
+        tq += 0.5
+        quiet.wind(tq, *_from_deg(5.0 if k < 30 else -5.0, 0.0))
+    eq = quiet.estimate(tq)
+    assert eq.disagreement and eq.north_m_s == pytest.approx(e1.north_m_s)
+    # the rule: per-axis covariance + max |y|^2 / 2 over the window, so eps_W spans the 10 m/s gap
+    assert e1.cov_nn == pytest.approx(eq.cov_nn + 0.5 * max(y2 for _, y2 in est._dis_win))
+    assert e1.eps_m_s >= 10.0 > eq.eps_m_s
+    for _ in range(40):                                             # the filter resets to the new wind ...
+        t += 0.5
+        est.wind(t, *_from_deg(-5.0, 0.0))
+    e2 = est.estimate(t)                                            # ... and, the window refilled, agrees again
+    assert not e2.disagreement and e2.n_disagreements == 1 and e2.north_m_s == pytest.approx(-5.0, abs=0.3)
+    assert est.stats()["disagreements"] == 1 and est.resets == 1
+    off = WindEstimator(replace(p, disagreement={"enabled": False}))
+    for k in range(33):
+        off.wind(0.5 * (k + 1), *_from_deg(5.0 if k < 30 else -5.0, 0.0))
+    assert not off.estimate(16.5).disagreement
+
+
+def test_old_call_signatures_still_work():
+    est = WindEstimator()                                           # defaults: the shipped config's values
+    assert not est.params.drag.enabled and est.params.confidence == 0.95
+    est.position(1.0, 0.0, 0.0, 30.0)
+    assert est.wind(1.2, 90.0, 5.0) == ACCEPTED                     # no airborne argument: judged by altitude
+    e = est.estimate(2.0)
+    assert e == dataclasses.replace(e) and len(dataclasses.astuple(e)) == 13
+    with pytest.raises(ConfigError, match="confidence"):
+        EstimatorParams(confidence=1.0)
+    with pytest.raises(ConfigError, match=r"uav.toml \[planner\] confidence"):
+        FilterParams(confidence=0.95)
+    with pytest.raises(ConfigError, match="airframe"):
+        DragParams(enabled=True)
