@@ -241,6 +241,7 @@ def fig_sweep_axis(out: Path, axis: str, a: dict, confidence: float) -> str:
     vals = a["values"]
     labels = [str(e["value"]) for e in vals]
     x = np.arange(len(vals))
+    ls = "-" if all(isinstance(e["value"], (int, float)) for e in vals) else "none"   # join ordered values only
     fig, axs = plt.subplots(2, 3, figsize=(13, 6.5), sharex=True)
     panels = (("R_succ", "R_succ_se", "R_succ (%)", "d_R_succ_pts", "d R_succ (pts)"),
               ("R_fail", "R_fail_se", "R_fail (%)", "d_R_fail_pts", "d R_fail (pts)"),
@@ -248,7 +249,7 @@ def fig_sweep_axis(out: Path, axis: str, a: dict, confidence: float) -> str:
     for k, (f, fe, lab, df, dlab) in enumerate(panels):
         ys = [_v(e.get(f)) for e in vals]
         es = [_v(e.get(fe), 0.0) for e in vals]
-        axs[0, k].errorbar(x, ys, yerr=es, marker="o", capsize=3, color=COLORS[k])
+        axs[0, k].errorbar(x, ys, yerr=es, marker="o", capsize=3, color=COLORS[k], ls=ls)
         axs[0, k].set_ylabel(lab)
         axs[0, k].grid(alpha=0.3)
         d = [e.get(df) or {} for e in vals]

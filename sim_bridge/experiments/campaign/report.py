@@ -172,6 +172,11 @@ def _ci(d: dict | None, nd: int = 1) -> str:
     return f"{d['mean']:+.{nd}f} [{d['ci'][0]:+.{nd}f}, {d['ci'][1]:+.{nd}f}]"
 
 
+def _n_if_fewer(e: dict) -> str:
+    d = e.get("d_M_min_wh")
+    return f" (n={d['n']})" if d and d.get("n") != e.get("paired_n") else ""
+
+
 def sweep_tables(sw: dict | None) -> list[str]:
     """One Markdown table per sweep axis: each value's rates and M_min, and its paired difference from the
     axis's reference value with a two-sided paired-bootstrap CI."""
@@ -181,7 +186,8 @@ def sweep_tables(sw: dict | None) -> list[str]:
     fixed = ", ".join(f"{k} = {v}" for k, v in sw["fixed"].items()) or "none"
     L = [f"## Sweep: {sw['cells']} cells x {sw['trials_per_cell']} paired trials", "",
          f"Reference: {sw['reference']}; {sw['pairing']}. Differences are value minus reference, mean "
-         f"[{pct} paired-bootstrap CI]. Fixed axes: {fixed}.", ""]
+         f"[{pct} paired-bootstrap CI]; d M_min pairs only trials with M_min defined in both (n shown when "
+         f"fewer). Fixed axes: {fixed}.", ""]
     for ax, a in sw["axes"].items():
         L += [f"### Sweep axis `{ax}` (reference {a['reference']})", "",
               f"| {ax} | trials | R_succ % | R_fail % | M_min Wh | pairs | d R_succ pts | d R_fail pts | d M_min Wh |",
@@ -190,6 +196,6 @@ def sweep_tables(sw: dict | None) -> list[str]:
             L.append(f"| {e['value']} | {e['trials']} | {_f(e['R_succ'], 1, e['R_succ_se'])} | "
                      f"{_f(e['R_fail'], 1, e['R_fail_se'])} | {_f(e['M_min_mean'], 2, e['M_min_std'])} | "
                      f"{e.get('paired_n', '-')} | {_ci(e.get('d_R_succ_pts'))} | {_ci(e.get('d_R_fail_pts'))} | "
-                     f"{_ci(e.get('d_M_min_wh'), 2)} |")
+                     f"{_ci(e.get('d_M_min_wh'), 2)}{_n_if_fewer(e)} |")
         L.append("")
     return L

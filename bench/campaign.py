@@ -1,0 +1,161 @@
+"""``ewr bench campaign``: campaign throughput on the local engine and on Dask with 1 and 2 worker processes.
+
+One run times the same trials (the main comparison's first trials, B = 100) three ways, after each engine's
+start-up and warm-up: the local engine in this process, then a Dask ``LocalCluster`` (127.0.0.1, dashboard
+off) with 1 and with 2 worker processes. It reports trials/s for each, the 2-worker / 1-worker ratio
+(target >= 1.8), the scheduling overhead per trial (the 1-worker cluster's wall time per trial minus the
+trial's own compute time, and the round trip of a no-op task), checks the three engines gave the same rows,
+and projects the wall time of a 100,000-trial sweep on N workers from the measured per-trial cost:
+
+    T(N) = max(100000 (c + o) / (N e), 100000 s)
+
+with c the mean compute time of one trial in a worker, o the per-trial overhead measured with 1 worker,
+e the parallel efficiency measured with 2 workers (ratio / 2, at most 1; e = 1 for N = 1: a pessimistic
+figure on a shared 2-core machine, where two workers also compete with the client and the scheduler for
+the cores, and with other users) and s the scheduler's time per
+task (no-op tasks through the 1-worker cluster: the bound one scheduler puts on any number of workers).
+The machine's load average is printed beside the figures: the ratio is only as good as the cores are free.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+PROJECT_TRIALS = 100_000
+PROJECT_WORKERS = (1, 2, 8, 32, 128, 512)
+
+
+def _noop(x):
+    return x
+
+
+def _load() -> list[float]:
+    try:
+        return [round(v, 2) for v in os.getloadavg()]
+    except OSError:
+        return []
+
+
+def project(n_trials: int, compute_s: float, overhead_s: float, efficiency: float, sched_s: float,
+            workers: tuple[int, ...] = PROJECT_WORKERS) -> dict[str, float]:
+    """Projected wall seconds of ``n_trials`` on each worker count (see the module docstring)."""
+    e = min(max(efficiency, 1e-3), 1.0)
+    return {str(n): max(n_trials * (compute_s + overhead_s) / (n * (e if n > 1 else 1.0)), n_trials * sched_s)
+            for n in workers}
+
+
+def _untimed(rows: list[dict]) -> list[dict]:
+    from sim_bridge.experiments.campaign import TIMING_COLUMNS
+
+    return sorted(({k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows), key=lambda r: r["key"])
+
+
+def _time_engine(eng, ctx, specs) -> tuple[float, float, list[dict]]:
+    """(start-up s, run s, rows) of one engine on ``specs`` (start-up includes the workers' warm-up)."""
+    rows: list[dict] = []
+    t0 = time.perf_counter()
+    eng.open(ctx)
+    try:
+        if hasattr(eng, "warm_up"):
+            eng.warm_up()
+        t1 = time.perf_counter()
+        eng.run(specs, rows.append)
+        t2 = time.perf_counter()
+    except BaseException:
+        eng.close()
+        raise
+    return t1 - t0, t2 - t1, rows
+
+
+def _noop_round_trip_s(client, n: int) -> float:
+    """Scheduler time per task: ``n`` no-op tasks through the cluster, submitted at once."""
+    client.gather(client.map(_noop, range(8), pure=False))         # connections up
+    t0 = time.perf_counter()
+    client.gather(client.map(_noop, range(n), pure=False))
+    return (time.perf_counter() - t0) / n
+
+
+def main(argv: list[str] | None = None) -> int:
+    from sim_bridge.experiments.campaign import (DEFAULT_CONFIG, DaskEngine, LocalEngine, WorkerContext,
+                                                 load_campaign_config, trial_specs)
+
+    ap = argparse.ArgumentParser(prog="ewr bench campaign", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
+    ap.add_argument("--trials", type=int, default=40, help="trials timed per engine (default 40)")
+    ap.add_argument("--customers", type=int, default=10, help="scenario size (default 10: 42 nodes, 2 UAVs)")
+    ap.add_argument("--methods", default="EWR,Online-Replan", help="comma list (default EWR,Online-Replan)")
+    ap.add_argument("--noop-tasks", type=int, default=2000, help="no-op tasks for the scheduler overhead")
+    ap.add_argument("--json", metavar="PATH")
+    args = ap.parse_args(argv)
+    if args.trials < 2:
+        print("ewr bench campaign: --trials must be >= 2", file=sys.stderr)
+        return 2
+    methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
+    cfg = load_campaign_config(args.config)
+    cfg = dataclasses.replace(cfg, campaign=dataclasses.replace(
+        cfg.campaign, methods=methods, budgets_pct=(100.0,), customers=args.customers, uavs=0,
+        trials=-(-args.trials // len(methods))))
+    specs = trial_specs(cfg, ("main",))[:args.trials]
+    ctx = WorkerContext.load(cfg)
+    load_before = _load()
+
+    res: dict = {"trials": len(specs), "customers": args.customers, "uavs": cfg.uavs, "methods": list(methods),
+                 "cpu_count": os.cpu_count(), "load_avg_before": load_before, "engines": {}}
+    local = LocalEngine(1)
+    t_su, t_run, rows_local = _time_engine(local, ctx, specs)
+    local.close()
+    res["engines"]["local"] = {"startup_s": round(t_su, 2), "run_s": round(t_run, 2),
+                               "trials_per_s": len(specs) / t_run}
+    rows_by = {"local": rows_local}
+    for w in (1, 2):
+        eng = DaskEngine(workers=w)
+        t_su, t_run, rows = _time_engine(eng, ctx, specs)
+        try:
+            e = {"startup_s": round(t_su, 2), "run_s": round(t_run, 2), "trials_per_s": len(specs) / t_run,
+                 "workers": eng.workers()}
+            compute = sum(r["wall_s"] for r in rows)
+            e["compute_s_per_trial"] = compute / len(rows)
+            e["overhead_s_per_trial"] = (w * t_run - compute) / len(rows)   # idle + scheduling, per trial
+            if w == 1:
+                e["noop_task_s"] = _noop_round_trip_s(eng.client, args.noop_tasks)
+        finally:
+            eng.close()
+        res["engines"][f"dask_{w}"] = e
+        rows_by[f"dask_{w}"] = rows
+    res["load_avg_after"] = _load()
+    ref = _untimed(rows_local)
+    res["same_rows_all_engines"] = all(_untimed(r) == ref for r in rows_by.values())
+    d1, d2 = res["engines"]["dask_1"], res["engines"]["dask_2"]
+    ratio = d2["trials_per_s"] / d1["trials_per_s"]
+    res["dask2_over_dask1"] = ratio
+    res["target_dask2_over_dask1"] = 1.8
+    res["dask1_over_local"] = d1["trials_per_s"] / res["engines"]["local"]["trials_per_s"]
+    res["scheduling_overhead_s_per_trial"] = d1["overhead_s_per_trial"]
+    c, o, s = d1["compute_s_per_trial"], max(d1["overhead_s_per_trial"], 0.0), d1["noop_task_s"]
+    res["projection"] = {"trials": PROJECT_TRIALS, "compute_s_per_trial": c, "overhead_s_per_trial": o,
+                         "efficiency": min(ratio / 2.0, 1.0), "scheduler_s_per_task": s,
+                         "wall_s_by_workers": project(PROJECT_TRIALS, c, o, ratio / 2.0, s)}
+
+    L = res["engines"]
+    print(f"campaign throughput, {len(specs)} trials of {args.customers} customers / {cfg.uavs} UAVs "
+          f"({', '.join(methods)}, B = 100), {os.cpu_count()} cores, load average {load_before} -> "
+          f"{res['load_avg_after']}:")
+    for name, e in L.items():
+        print(f"  {name:<7} {e['trials_per_s']:6.2f} trials/s  (run {e['run_s']:.1f} s, start-up {e['startup_s']:.1f} s)")
+    print(f"  dask 2 workers / 1 worker = {ratio:.2f}x (target >= 1.8: {'met' if ratio >= 1.8 else 'NOT met'}); "
+          f"dask 1 worker / local = {res['dask1_over_local']:.2f}x")
+    print(f"  per trial: compute {c * 1e3:.0f} ms, overhead with 1 worker {d1['overhead_s_per_trial'] * 1e3:.1f} ms, "
+          f"with 2 workers {d2['overhead_s_per_trial'] * 1e3:.1f} ms; no-op task round trip {s * 1e3:.2f} ms")
+    print(f"  same rows on every engine (timing columns aside): {res['same_rows_all_engines']}")
+    proj = res["projection"]["wall_s_by_workers"]
+    print(f"  projected {PROJECT_TRIALS:,}-trial sweep: " + ", ".join(
+        f"{n} workers {v / 3600:.2f} h" if v >= 3600 else f"{n} workers {v / 60:.1f} min" for n, v in proj.items()))
+    if args.json:
+        Path(args.json).write_text(json.dumps(res, indent=2))
+    return 0 if res["same_rows_all_engines"] else 1
