@@ -1,0 +1,106 @@
+"""The parameter protocol: PARAM_REQUEST_LIST / _READ / PARAM_SET and the vehicle's parameter table.
+
+- Parameters (c-cast encoding, as ArduPilot): SYSID_THISMAV, WPNAV_SPEED (cm/s: the airspeed held along
+  the track in AUTO and GUIDED), WPNAV_SPEED_UP, WPNAV_SPEED_DN, WPNAV_RADIUS, RTL_ALT (cm), RTL_SPEED
+  (cm/s, 0 = WPNAV_SPEED), LAND_SPEED, DISARM_DELAY, BATT_CAPACITY, SIM_SPEEDUP. Read-only ones answer a
+  PARAM_SET with their unchanged value (counted ``param_readonly``); unknown names get no answer.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from sim_bridge.autopilot.common import M
+
+
+# ---- parameters ---------------------------------------------------------------------------------------
+@dataclasses.dataclass
+class Param:
+    name: str
+    ptype: int
+    value: float
+    lo: float
+    hi: float
+    writable: bool = True
+
+    def wire_value(self) -> float:
+        return float(self.value)      # c-cast encoding: integers travel as their float value
+
+
+
+class ParamsMixin:
+    """The parameter table and protocol. Mixed into :class:`MavlinkVehicle`."""
+
+    # ================================================================ parameters
+    def _make_params(self) -> dict[str, Param]:
+        vp = self.vp
+        T = M
+        cap_mah = self.vehicle.battery.capacity_nominal_ah * 1000.0
+        plist = [
+            Param("SYSID_THISMAV", T.MAV_PARAM_TYPE_INT8, float(self.sysid), 1, 255, writable=False),
+            Param("WPNAV_SPEED", T.MAV_PARAM_TYPE_REAL32, vp.airspeed_m_s * 100.0, 50.0, vp.max_airspeed_m_s * 100.0),
+            Param("WPNAV_SPEED_UP", T.MAV_PARAM_TYPE_REAL32, vp.climb_rate_m_s * 100.0, 0, 5000, writable=False),
+            Param("WPNAV_SPEED_DN", T.MAV_PARAM_TYPE_REAL32, vp.descent_rate_m_s * 100.0, 0, 5000, writable=False),
+            Param("WPNAV_RADIUS", T.MAV_PARAM_TYPE_REAL32, vp.acceptance_radius_m * 100.0, 0, 100000, writable=False),
+            Param("RTL_ALT", T.MAV_PARAM_TYPE_INT32, 1500.0, 0.0, 300000.0),
+            Param("RTL_SPEED", T.MAV_PARAM_TYPE_INT16, 0.0, 0.0, vp.max_airspeed_m_s * 100.0),
+            Param("LAND_SPEED", T.MAV_PARAM_TYPE_INT16, vp.land_speed_m_s * 100.0, 0, 5000, writable=False),
+            Param("DISARM_DELAY", T.MAV_PARAM_TYPE_INT8, 0.0, 0.0, 127.0),
+            Param("BATT_CAPACITY", T.MAV_PARAM_TYPE_INT32, float(round(cap_mah)), 0, 1e9, writable=False),
+            Param("SIM_SPEEDUP", T.MAV_PARAM_TYPE_REAL32, float(self.speedup), 0, 1e7, writable=False),
+        ]
+        return {p.name: p for p in plist}
+
+    def _send_param(self, p: Param, index: int) -> None:
+        self._send(self._mav.param_value_encode(p.name.encode(), p.wire_value(), p.ptype, len(self._params), index))
+
+    def _on_param_request_list(self, m) -> None:
+        for i, p in enumerate(self._params.values()):
+            self._send_param(p, i)
+
+    def _on_param_request_read(self, m) -> None:
+        names = list(self._params)
+        idx = m.param_index
+        if 0 <= idx < len(names):
+            self._send_param(self._params[names[idx]], idx)
+            return
+        name = self._param_name(m.param_id)
+        if idx == -1 and name in self._params:
+            self._send_param(self._params[name], names.index(name))
+        else:
+            self._reject("param_unknown")
+
+    @staticmethod
+    def _param_name(pid) -> str:
+        if isinstance(pid, (bytes, bytearray)):
+            pid = pid.decode("ascii", "replace")
+        return str(pid).split("\x00", 1)[0]
+
+    def _on_param_set(self, m) -> None:
+        name = self._param_name(m.param_id)
+        p = self._params.get(name)
+        if p is None:
+            self._reject("param_unknown")
+            return
+        idx = list(self._params).index(name)
+        v = float(m.param_value)
+        if not math.isfinite(v):
+            self._reject("nan_field")
+            self._send_param(p, idx)
+            return
+        if not p.writable:
+            self._reject("param_readonly")
+            self._send_param(p, idx)
+            return
+        if p.ptype != M.MAV_PARAM_TYPE_REAL32:
+            v = float(round(v))
+        if not (p.lo <= v <= p.hi):
+            self._reject("invalid_param")
+            self._send_param(p, idx)
+            return
+        p.value = v
+        if name == "WPNAV_SPEED":
+            self._refresh_speed()
+        self._send_param(p, idx)
+

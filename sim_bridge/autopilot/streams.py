@@ -1,0 +1,220 @@
+"""Telemetry streams and the messages the vehicle builds (HEARTBEAT, SYS_STATUS, HOME_POSITION, ...).
+
+- HEARTBEAT: type MAV_TYPE_QUADROTOR (2), autopilot MAV_AUTOPILOT_ARDUPILOTMEGA (3), mavlink_version 3.
+  ``base_mode`` as ArduCopter builds it: CUSTOM_MODE_ENABLED | STABILIZE_ENABLED | MANUAL_INPUT_ENABLED,
+  plus GUIDED_ENABLED in AUTO, GUIDED, LOITER, RTL, plus SAFETY_ARMED when armed. ``custom_mode`` is the
+  copter mode number. ``system_status``: STANDBY disarmed, ACTIVE armed, CRITICAL with the estimated
+  state of charge below 15 %, EMERGENCY after a crash. 1 Hz in simulated time and never less than 1 Hz of
+  wall time (an extra heartbeat also follows every mode or arming change).
+- EXTENDED_SYS_STATE landed_state: ON_GROUND (also after a crash), TAKEOFF (climbing to a takeoff
+  altitude), LANDING (any landing descent), IN_AIR; vtol_state UNDEFINED.
+- Streams and their default rates in SIMULATED time (SET_MESSAGE_INTERVAL / REQUEST_MESSAGE act on them;
+  intervals are simulated time, like SITL with a speedup): HEARTBEAT 1 Hz, SYS_STATUS 1, GPS_RAW_INT 2,
+  ATTITUDE, GLOBAL_POSITION_INT, VFR_HUD, BATTERY_STATUS, WIND (168), WIND_COV (231) at the ``[telemetry]``
+  rates of ``configs/sim.toml`` with their delays and noise (:mod:`sim_bridge.vehicle.telemetry` builds these
+  records), HOME_POSITION 0.2 Hz, EXTENDED_SYS_STATE 1, MISSION_CURRENT 1. STATUSTEXT is sent on events
+  (crash, landing, mission complete, refusals) and on request (REQUEST_MESSAGE 253: the rejection
+  counters).
+"""
+
+from __future__ import annotations
+
+import collections
+import hashlib
+import math
+from typing import Callable
+
+from sim_bridge.autopilot.common import (AUTO, CAPABILITIES, FLIGHT_SW_VERSION, M, MSG_STATUSTEXT, _ADDRESS_REASONS,
+                                         _FRAMING_REASONS, _GUIDED_FLAG_MODES, _SENSORS, _SIGNING_REASONS, _Stream,
+                                         _clamp_i16)
+from sim_bridge.vehicle import telemetry as tlm
+
+
+class StreamsMixin:
+    """Stream scheduling and message builders. Mixed into :class:`MavlinkVehicle`."""
+
+    # ================================================================ streams
+    def _make_streams(self) -> dict[int, _Stream]:
+        tp = self.tp
+
+        def per(hz: float) -> float | None:
+            return 1.0 / hz if hz > 0 else None
+
+        d = {
+            M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+            M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+            M.MAVLINK_MSG_ID_GPS_RAW_INT: 0.5,
+            M.MAVLINK_MSG_ID_ATTITUDE: per(tp.attitude_rate_hz),
+            M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: per(tp.position_rate_hz),
+            M.MAVLINK_MSG_ID_VFR_HUD: per(tp.vfr_hud_rate_hz),
+            M.MAVLINK_MSG_ID_BATTERY_STATUS: per(tp.battery_rate_hz),
+            M.MAVLINK_MSG_ID_WIND: per(tp.wind_rate_hz),
+            M.MAVLINK_MSG_ID_WIND_COV: per(tp.wind_cov_rate_hz),
+            M.MAVLINK_MSG_ID_HOME_POSITION: 5.0,
+            M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+            M.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
+        }
+        return {k: _Stream(v, v, 0.0) for k, v in d.items()}
+
+    def _make_builders(self) -> dict[int, Callable[[float], None]]:
+        return {
+            M.MAVLINK_MSG_ID_HEARTBEAT: lambda t: self._send_heartbeat(),
+            M.MAVLINK_MSG_ID_SYS_STATUS: lambda t: self._send(self._sys_status()),
+            M.MAVLINK_MSG_ID_GPS_RAW_INT: lambda t: self._send(self._gps_raw_int(t)),
+            M.MAVLINK_MSG_ID_ATTITUDE: self._build_attitude,
+            M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self._build_position,
+            M.MAVLINK_MSG_ID_VFR_HUD: self._build_vfr_hud,
+            M.MAVLINK_MSG_ID_BATTERY_STATUS: self._build_battery,
+            M.MAVLINK_MSG_ID_WIND: self._build_wind,
+            M.MAVLINK_MSG_ID_WIND_COV: self._build_wind_cov,
+            M.MAVLINK_MSG_ID_HOME_POSITION: lambda t: self._send(self._home_position()),
+            M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: lambda t: self._send(
+                self._mav.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, self.landed_state)),
+            M.MAVLINK_MSG_ID_MISSION_CURRENT: lambda t: self._send_mission_current(),
+        }
+
+    # delayed telemetry records from sim_bridge.vehicle.telemetry (queued until t + the stream's delay)
+    def _queue(self, rec) -> None:
+        self._pending.append((rec.available_t_s, rec))
+
+    def _build_attitude(self, t: float) -> None:
+        self._queue(tlm.make_attitude(self.state, t, self.tp.attitude_delay_s, self._noise["att"].row()))
+
+    def _build_position(self, t: float) -> None:
+        self._queue(tlm.make_global_position_int(self.state, t, self.tp.position_delay_s, self._noise["pos"].row(),
+                                                 self.origin))
+
+    def _wind_est(self, z=(0.0, 0.0)) -> tuple[float, float]:
+        return self._synth.wind_estimate_ne_m_s(z)
+
+    def _build_vfr_hud(self, t: float) -> None:
+        z = self._noise["vfr"].row()
+        self._queue(tlm.make_vfr_hud(self.state, t, self.tp.vfr_hud_delay_s, z, self.origin, self._wind_est(z[4:6])))
+
+    def _build_battery(self, t: float) -> None:
+        self._queue(tlm.make_battery_status(self.state, t, self.tp.battery_delay_s, self._noise["bat"].row(),
+                                            self.cfg.battery.cells))
+
+    def _build_wind(self, t: float) -> None:
+        self._queue(tlm.make_wind(t, self.tp.wind_delay_s, self._wind_est(self._noise["wind"].row()),
+                                  self.tp.ardupilot_signed_direction))
+
+    def _build_wind_cov(self, t: float) -> None:
+        self._queue(tlm.make_wind_cov(t, self.tp.wind_cov_delay_s, self._wind_est(self._noise["wind"].row()),
+                                      self.origin.alt_msl_m + self.state.alt_m, self.tp.wind_cov_sigma_m_s))
+
+    def _encode_record(self, rec) -> None:
+        enc = getattr(self._mav, rec.NAME.lower() + "_encode")
+        self._send(enc(**rec.mavlink_fields()))
+
+    def _run_streams(self) -> None:
+        t = self.state.t_s
+        tol = t + 1e-9
+        for mid, st in self._streams.items():
+            if st.interval is None or st.next_due > tol:
+                continue
+            self._builders[mid](t)
+            st.next_due += st.interval
+            if st.next_due <= tol:                 # fell behind (interval < dt): resynchronise
+                st.next_due = t + st.interval
+        pend = self._pending
+        if pend:
+            keep = collections.deque()
+            while pend:
+                avail, rec = pend.popleft()
+                if avail <= tol:
+                    self._encode_record(rec)
+                else:
+                    keep.append((avail, rec))
+            self._pending = keep
+
+    def _build_now(self, mid: int) -> bool:
+        """Send one message ``mid`` now (REQUEST_MESSAGE); False if we cannot produce it."""
+        t = self.state.t_s
+        if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            self._send(self._autopilot_version())
+        elif mid == MSG_STATUSTEXT:
+            self._send_counters()
+        elif mid in (M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_VFR_HUD,
+                     M.MAVLINK_MSG_ID_BATTERY_STATUS, M.MAVLINK_MSG_ID_WIND, M.MAVLINK_MSG_ID_WIND_COV):
+            n = len(self._pending)
+            self._builders[mid](t)
+            if len(self._pending) > n:              # a request gets the current value without the delay
+                _, rec = self._pending.pop()
+                self._encode_record(rec)
+        elif mid in self._builders:
+            self._builders[mid](t)
+        else:
+            return False
+        return True
+
+    # message builders
+    def _base_mode(self) -> int:
+        b = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED | M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+        if self.mode in _GUIDED_FLAG_MODES:
+            b |= M.MAV_MODE_FLAG_GUIDED_ENABLED
+        if self.state.armed:
+            b |= M.MAV_MODE_FLAG_SAFETY_ARMED
+        return b
+
+    def _system_status(self) -> int:
+        s = self.state
+        if s.crashed:
+            return M.MAV_STATE_EMERGENCY
+        if s.armed and s.soc_est < 0.15:
+            return M.MAV_STATE_CRITICAL
+        return M.MAV_STATE_ACTIVE if s.armed else M.MAV_STATE_STANDBY
+
+    def _send_heartbeat(self) -> None:
+        self._last_hb_wall = self._wall
+        self._send(self._mav.heartbeat_encode(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA, self._base_mode(),
+                                              self.mode, self._system_status(), 3))
+
+    def _sys_status(self):
+        s = self.state
+        r = self.rejected
+        health = _SENSORS if not s.crashed else _SENSORS & ~M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+        if not s.crashed and s.soc_est >= 0.05:
+            health |= M.MAV_SYS_STATUS_PREARM_CHECK
+        present = _SENSORS | M.MAV_SYS_STATUS_PREARM_CHECK
+
+        def c16(keys) -> int:
+            return min(sum(r[k] for k in keys), 65535)
+
+        return self._mav.sys_status_encode(
+            present, present, health, 0, min(max(int(round(s.voltage_v * 1000)), 0), 65534),
+            _clamp_i16(s.current_a * 100.0), max(min(int(round(s.soc_est * 100)), 100), 0), 0,
+            min(self.rejected_total, 65535), c16(_SIGNING_REASONS), c16(_ADDRESS_REASONS), c16(_FRAMING_REASONS),
+            c16(("nan_field", "invalid_param", "unsupported_frame", "unsupported_setpoint", "mission_protocol",
+                 "param_unknown", "param_readonly", "not_guided")))
+
+    def _gps_raw_int(self, t: float):
+        s = self.state
+        z = self._noise["gps"].row()
+        lat, lon = self.origin.ne_to_latlon(s.n_m + z[0], s.e_m + z[1])
+        vel = math.hypot(s.vn_m_s, s.ve_m_s)
+        cog = int(round(math.degrees(math.atan2(s.ve_m_s, s.vn_m_s)) * 100)) % 36000 if vel > 0.2 else 65535
+        return self._mav.gps_raw_int_encode(int(t * 1e6), 3, int(round(lat * 1e7)), int(round(lon * 1e7)),
+                                            int(round((self.origin.alt_msl_m + s.alt_m + z[2]) * 1000)), 80, 120,
+                                            min(int(round(vel * 100)), 65534), cog, 14)
+
+    def _home_position(self):
+        lat, lon = self.origin.ne_to_latlon(*self.home_ne)
+        return self._mav.home_position_encode(int(round(lat * 1e7)), int(round(lon * 1e7)),
+                                              int(round(self.home_alt_msl * 1000)), self.home_ne[0], self.home_ne[1],
+                                              -(self.home_alt_msl - self.origin.alt_msl_m), [1.0, 0.0, 0.0, 0.0],
+                                              0.0, 0.0, 0.0, int(self.state.t_s * 1e6))
+
+    def _autopilot_version(self):
+        uid2 = list(hashlib.sha256(f"ewr-sim-{self.sysid}".encode()).digest()[:18])
+        return self._mav.autopilot_version_encode(CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, list(b"ewrsim\0\0"),
+                                                  [0] * 8, [0] * 8, 0x1209, 0x5741, self.sysid, uid2)
+
+    def _send_mission_current(self) -> None:
+        n = len(self.mission)
+        seq = min(self.mission_current, max(n - 1, 0))
+        self._send(self._mav.mission_current_encode(seq, n, self.mission_state, 1 if self.mode == AUTO else 2))
+
+    def _send_counters(self) -> None:
+        self._statustext(M.MAV_SEVERITY_INFO, "EWR " + self.rejection_report())
+
