@@ -84,7 +84,8 @@ class DaskEngine:
 
     name = "dask"
 
-    def __init__(self, scheduler: str | None = None, workers: int | None = None, window_per_thread: int = 4):
+    def __init__(self, scheduler: str | None = None, workers: int | None = None, window_per_thread: int = 4,
+                 connect_timeout_s: float = 20.0):
         if workers is not None and not (isinstance(workers, int) and workers >= 1):
             raise ConfigError(f"--workers: {workers!r} must be an integer >= 1")
         if scheduler is not None and "://" not in scheduler:
@@ -92,6 +93,7 @@ class DaskEngine:
         self.scheduler = scheduler
         self.n_workers = workers or (os.cpu_count() or 1)
         self.window_per_thread = window_per_thread
+        self.connect_timeout_s = connect_timeout_s
         self.cluster = None
         self.client = None
         self._ctx_future = None
@@ -114,9 +116,10 @@ class DaskEngine:
                 self.client = Client(self.cluster)
             else:
                 try:
-                    self.client = Client(self.scheduler, timeout="20s")
+                    self.client = Client(self.scheduler, timeout=f"{self.connect_timeout_s}s")
                 except OSError as exc:
-                    raise ConfigError(f"--scheduler {self.scheduler}: cannot reach the Dask scheduler ({exc})") from exc
+                    raise ConfigError(f"--scheduler {self.scheduler}: cannot reach the Dask scheduler within "
+                                      f"{self.connect_timeout_s:g} s ({exc})") from exc
             self._ctx_future = self.client.scatter(ctx, broadcast=True, hash=False)
         except BaseException:
             self.close()

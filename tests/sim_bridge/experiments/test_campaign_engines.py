@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import os
 import signal
 import sqlite3
@@ -149,3 +150,44 @@ def test_progress_shows_done_rate_workers_and_eta():
     assert "4/10 trials" in line and "on 3 workers" in line and "ETA" in line
     rate = float(line.split("trials/s")[0].split()[-1])
     assert 0.5 < rate < 1.01                                             # 2 new trials in ~2 s
+
+
+def test_cli_attaches_to_a_running_scheduler(tmp_path, capsys):
+    """``--engine dask --scheduler tcp://...``: trials run on an existing cluster (one worker process here)."""
+    from distributed import LocalCluster
+
+    from agent.cli.main import main
+
+    cfg_p = tmp_path / "small.toml"
+    cfg_p.write_text(SMALL.replace("trials = 3", "trials = 1"))
+    base = ["campaign", "--config", str(cfg_p), "--only", "main", "--quiet", "--no-figures"]
+    assert main(base + ["--out", str(tmp_path / "local"), "--jobs", "1"]) == 0
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None, scheduler_kwargs={"dashboard": False}) as cluster:
+        addr = cluster.scheduler_address
+        assert addr.startswith("tcp://127.0.0.1:")
+        assert main(base + ["--out", str(tmp_path / "attached"), "--engine", "dask", "--scheduler", addr]) == 0
+        assert len(cluster.scheduler.workers) == 1                       # the cluster outlives the campaign
+    assert f"dask engine, {addr}" in capsys.readouterr().out
+    assert _csv(tmp_path / "attached") == _csv(tmp_path / "local")
+    eng = cp.DaskEngine(scheduler="tcp://127.0.0.1:9", connect_timeout_s=1.0)   # nothing listens there
+    with pytest.raises(ConfigError, match="--scheduler tcp://127.0.0.1:9: cannot reach"):
+        eng.open(cp.WorkerContext.load(cp.load_campaign_config(cfg_p)))
+    assert eng.client is None
+
+
+def test_resume_imports_an_older_journal(tmp_path):
+    """An output folder of an older ewr (``trials.jsonl`` + ``campaign_meta.json``, torn last line) resumes."""
+    cfg = cp.with_trials(_cfg(tmp_path), 1)
+    ref = tmp_path / "ref"
+    cp.run_campaign(cfg, ref, experiments=("main",), progress=False, figures=False)
+    rows = cp.read_store(ref)
+    old = tmp_path / "old"
+    old.mkdir()
+    (old / "campaign_meta.json").write_text(json.dumps({"fingerprint": cfg.fingerprint(), "config": cfg.path}))
+    (old / cp.JOURNAL).write_text("".join(json.dumps(r) + "\n" for r in rows.values()) + '{"key": "main|EW')
+    with pytest.raises(ConfigError, match="--resume"):
+        cp.run_campaign(cfg, old, experiments=("main",), progress=False, figures=False)
+    s = cp.run_campaign(cfg, old, resume=True, experiments=("main",), progress=False, figures=False)
+    assert s["run"]["trials_resumed"] == 2 and s["run"]["trials_run_now"] == 0
+    assert cp.read_store(old) == rows
