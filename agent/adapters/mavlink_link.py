@@ -26,6 +26,7 @@ import asyncio
 import collections
 import hashlib
 import math
+import time
 import types
 from pathlib import Path
 from dataclasses import dataclass, field
@@ -133,6 +134,14 @@ def load_signing_key(path: str | Path) -> bytes:
     return hashlib.sha256(text).digest()
 
 
+SIGNING_EPOCH_S = 1420070400  # 2015-01-01T00:00:00Z
+
+
+def signing_timestamp_now() -> int:
+    """The current MAVLink 2 signing timestamp (10 us units since 2015-01-01 UTC)."""
+    return int((time.time() - SIGNING_EPOCH_S) * 100_000)
+
+
 def check_signature_hmac_first(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
     """Replacement for ``MAVLink.check_signature``: verify the HMAC first, then the timestamp.
 
@@ -195,7 +204,9 @@ class MavlinkLink(asyncio.DatagramProtocol):
             self.mav.signing.secret_key = bytes(signing_key)
             self.mav.signing.link_id = 0
             self.mav.signing.sign_outgoing = True
-            self.mav.signing.timestamp = 0
+            # MAVLink 2 signing time: 10 us units since 2015-01-01 (an autopilot rejects a new stream whose
+            # timestamps start more than a minute behind its own clock)
+            self.mav.signing.timestamp = signing_timestamp_now()
             self.mav.signing.allow_unsigned_callback = (lambda mav, msgid: not require_signing)
             self.mav.check_signature = types.MethodType(check_signature_hmac_first, self.mav)
 

@@ -49,6 +49,15 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"ewr {name}: interrupted", file=sys.stderr)
         return 130
+    except SystemExit:
+        raise
+    except Exception as exc:  # any other failure: one line, not a traceback (EWR_TRACEBACK=1 shows it)
+        import os
+
+        if os.environ.get("EWR_TRACEBACK"):
+            raise
+        print(f"ewr {name}: error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

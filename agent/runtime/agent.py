@@ -13,6 +13,16 @@ Failsafes: heartbeat lost -> hold (no command is sent blind), re-plan on reconne
 estimate -> eps_W and tau grow and the margins with them; no admissible edge -> return; no return
 path -> RTL. Input never crashes the agent: the link drops and counts bad frames, the estimator
 rejects and counts bad values.
+
+One failsafe path (:meth:`Agent.failsafe`) ends every other failure: a refused or unanswered command,
+an exception, a flight timeout, a loss of headway or an energy burn beyond the certificate, SIGTERM /
+SIGINT. It logs the reason, commands RTL (LAND where it is when that is the safer choice), falling
+back to the mode change and then LAND if the autopilot refuses, and waits (bounded by
+``rtl_timeout_s``, holding while the link is lost) until the vehicle is on the ground or, on a second
+stop request, handed over; only then does the run end with a non-zero exit code. An autopilot reboot
+(its ``time_boot_ms`` jumps back, or a BOOT heartbeat) is re-synchronized instead: streams are
+requested again, and a vehicle on the ground at a return target flies its sortie again (re-plan),
+one still airborne lands.
 """
 
 from __future__ import annotations
@@ -53,6 +63,30 @@ class CommandError(RuntimeError):
         self.call = call
 
 
+class VehicleRebooted(RuntimeError):
+    """The autopilot rebooted: its clock went back or it sent a BOOT heartbeat (raised out of every wait)."""
+
+
+class LinkLost(TimeoutError):
+    """The vehicle was lost for longer than ``lost_handover_s``."""
+
+
+class StopRequested(RuntimeError):
+    """SIGTERM / SIGINT (or :meth:`Agent.request_stop`): end in the failsafe."""
+
+
+class HandedOver(RuntimeError):
+    """A second stop request during the failsafe: stop waiting, the autopilot keeps its RTL/LAND."""
+
+
+class FlightAnomaly(RuntimeError):
+    """Progress is not what the certificate assumed (no headway, energy burn): ``land`` = LAND where it is."""
+
+    def __init__(self, what: str, land: bool = False):
+        super().__init__(what)
+        self.land = land
+
+
 @dataclasses.dataclass
 class VehicleView:
     """Latest telemetry, in the vehicle's clock."""
@@ -68,6 +102,24 @@ class VehicleView:
     custom_mode: int = -1
     last_heartbeat_wall: float = -math.inf
     home: tuple[float, float] | None = None
+    autopilot: int = -1             # HEARTBEAT.autopilot (MAV_AUTOPILOT_*)
+    system_status: int = -1         # HEARTBEAT.system_status (MAV_STATE_*)
+    boot_ms: int = -1               # the latest time_boot_ms seen (reboot detection)
+    flight_sw_version: int | None = None
+
+
+AUTOPILOT_NAMES = {mav.MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot", mav.MAV_AUTOPILOT_PX4: "px4"}
+# SET_MESSAGE_INTERVAL requests, (message id, Hz, needed). A needed stream that never arrives is a
+# preflight error; an optional one that is refused or missing is logged and flown without.
+STREAMS_COMMON = ((33, 10, True),    # GLOBAL_POSITION_INT
+                  (147, 1, True),    # BATTERY_STATUS
+                  (242, 1, True),    # HOME_POSITION (ArduPilot sends it on events only unless asked)
+                  (30, 10, False),   # ATTITUDE
+                  (168, 2, False),   # WIND (ArduPilot: only once the EKF has an origin)
+                  (74, 2, False))    # VFR_HUD
+STREAMS_BY_AUTOPILOT = {"ardupilot": STREAMS_COMMON,                    # WIND_COV (231) is PX4's: DENIED
+                        "px4": STREAMS_COMMON + ((231, 2, False),)}
+REBOOT_CLOCK_JUMP_MS = 1000          # time_boot_ms going back by more than this is a reboot
 
 
 class FlightLog:
@@ -153,22 +205,101 @@ class Agent:
         self.latencies_ms: list[float] = []        # telemetry arrival -> command sent, per decision
         self._decision_pos_wall = math.nan
         self._sortie = None
-        self.counters = {"decisions": 0, "commands": 0, "command_retries": 0, "holds": 0, "flight_timeouts": 0}
+        self.counters = {"decisions": 0, "commands": 0, "command_retries": 0, "holds": 0, "flight_timeouts": 0,
+                         "failsafes": 0, "reboots": 0, "disarm_refused": 0}
+        self._seen: dict[int, float] = {}          # message id -> wall time last accepted (stream checks)
+        self._last_ms: dict[str, int] = {}         # message type -> its latest time_boot_ms
+        self._reboot_pending: str | None = None    # why a reboot was detected, until re-synchronized
+        self._resyncing = False
+        self._failsafe_active = False
+        self.stop_reason: str | None = None
+        self._stop_count = 0
+        self.failsafe_reasons: list[str] = []
+        self.stall = None                          # LoopStallMonitor of the run
+        self.streams: dict[int, str] = {}          # message id -> "ok" | "refused" | "missing"
+        self._edge_watch = None                    # (edge, energy at start Wh, certified E + dE_W Wh)
+
+    # ------------------------------------------------------------------ control
+    def request_stop(self, reason: str = "stop requested") -> None:
+        """SIGTERM / SIGINT: the run ends in the failsafe; a second request hands the vehicle over."""
+        self._stop_count += 1
+        if self.stop_reason is None:
+            self.stop_reason = reason
+        self.log.write({"event": "stop_requested", "reason": reason, "count": self._stop_count,
+                        "t_s": _finite(self.view.t_s, -1.0)})
+        if self._tick is not None:
+            self._tick.set()
+
+    @property
+    def exit_code(self) -> int:
+        """0: every sortie ended well; 1: a return failure or nothing flown; 3: the run ended in the failsafe."""
+        if self.failsafe_reasons:
+            return 3
+        if not self.results or any(r["outcome"] == Outcome.RETURN_FAILURE.value for r in self.results):
+            return 1
+        return 0
+
+    def _check(self) -> None:
+        """Raised out of every wait: a stop request, or a detected reboot (not during the failsafe/resync)."""
+        if self._failsafe_active:
+            if self._stop_count >= 2:
+                raise HandedOver(f"second stop request ({self.stop_reason})")
+            return
+        if self.stop_reason is not None:
+            raise StopRequested(self.stop_reason)
+        if self._reboot_pending is not None and not self._resyncing:
+            raise VehicleRebooted(self._reboot_pending)
+
+    def _reboot(self, why: str) -> None:
+        if self._reboot_pending is not None:
+            return
+        self._reboot_pending = why
+        self.counters["reboots"] += 1
+        self._seen.clear()            # the autopilot forgot every stream request
+        self.view.home = None
+        self.log.write({"event": "reboot_detected", "why": why, "t_s": _finite(self.view.t_s, -1.0)})
+        est = self.estimator          # a fresh clock: a fresh estimator on it
+        self.estimator = type(est)(est.params, backend=est.backend) if hasattr(est, "backend") else type(est)()
+        self.view.t_s = math.nan
+        if self._tick is not None:
+            self._tick.set()
 
     # ------------------------------------------------------------------ telemetry in
+    def _clock(self, boot_ms: int, kind: str) -> bool:
+        """Track time_boot_ms: a jump back of more than REBOOT_CLOCK_JUMP_MS below the latest of any
+        message is a reboot; a frame older than the previous one of its own type is dropped (False)."""
+        v = self.view
+        if v.boot_ms >= 0 and boot_ms < v.boot_ms - REBOOT_CLOCK_JUMP_MS:
+            self._reboot(f"time_boot_ms went back from {v.boot_ms} to {boot_ms}")
+            v.boot_ms = boot_ms
+            self._last_ms = {kind: boot_ms}
+            return True
+        if boot_ms < self._last_ms.get(kind, -1):
+            return False
+        self._last_ms[kind] = boot_ms
+        v.boot_ms = max(v.boot_ms, boot_ms)
+        return True
+
     def on_message(self, m) -> None:
         t = m.get_type()
         v = self.view
         sysid = m.get_srcSystem()
+        self._seen[m.get_msgId()] = time.monotonic()
         if t == "HEARTBEAT":
             if m.get_srcComponent() != self.cfg.link.vehicle_compid:
                 return
             v.last_heartbeat_wall = time.monotonic()
             v.armed = bool(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
             v.custom_mode = int(m.custom_mode)
+            v.autopilot = int(m.autopilot)
+            if m.system_status == mav.MAV_STATE_BOOT and v.system_status > mav.MAV_STATE_BOOT:
+                self._reboot("BOOT heartbeat")
+            v.system_status = int(m.system_status)
         elif t == "GLOBAL_POSITION_INT":
+            if not self._clock(int(m.time_boot_ms), t):
+                return
             ts = m.time_boot_ms / 1000.0
-            if math.isfinite(v.t_s) and ts < v.t_s:
+            if ts <= 0:
                 return
             v.t_s = ts
             v.lat_deg, v.lon_deg = m.lat / 1e7, m.lon / 1e7
@@ -179,6 +310,8 @@ class Agent:
             if self._tick is not None:
                 self._tick.set()
         elif t == "ATTITUDE":
+            if not self._clock(int(m.time_boot_ms), t) or m.time_boot_ms <= 0:
+                return
             self.estimator.attitude(m.time_boot_ms / 1000.0, m.roll, m.pitch, m.yaw, sysid=sysid)
         elif t == "WIND":
             if math.isfinite(v.t_s):
@@ -190,6 +323,8 @@ class Agent:
                 v.battery_pct = float(m.battery_remaining)
         elif t == "HOME_POSITION":
             v.home = (m.latitude / 1e7, m.longitude / 1e7)
+        elif t == "AUTOPILOT_VERSION":
+            v.flight_sw_version = int(m.flight_sw_version)
         elif t == "COMMAND_ACK":
             fut = self._acks.get(int(m.command))
             if fut is not None and not fut.done():
@@ -202,12 +337,19 @@ class Agent:
 
     # ------------------------------------------------------------------ geometry
     def ne_of(self, lat: float, lon: float) -> tuple[float, float]:
+        self._need_home()
         lat0, lon0 = self.view.home
         n = math.radians(lat - lat0) * EARTH_R_M
         e = math.radians(lon - lon0) * EARTH_R_M * math.cos(math.radians(lat0))
         return n, e
 
+    def _need_home(self) -> None:
+        if self.view.home is None:
+            self._check()       # after a reboot the home is unknown until re-synchronized
+            raise VehicleRebooted("no HOME_POSITION (vehicle not synchronized)")
+
     def latlon_of(self, n: float, e: float) -> tuple[float, float]:
+        self._need_home()
         lat0, lon0 = self.view.home
         return (lat0 + math.degrees(n / EARTH_R_M),
                 lon0 + math.degrees(e / (EARTH_R_M * math.cos(math.radians(lat0)))))
@@ -220,10 +362,12 @@ class Agent:
                       name: str = "") -> int:
         """COMMAND_LONG / COMMAND_INT with ACK, timeout and retries (confirmation incremented)."""
         lp = self.cfg.link
+        self._check()
         if not self.link_alive():
             raise CommandError(None, f"{name or cmd} (vehicle lost: not sent)")
         loop = asyncio.get_running_loop()
         for attempt in range(lp.command_retries + 1):
+            self._check()
             fut = loop.create_future()
             self._acks[cmd] = fut
             if use_int:
@@ -305,7 +449,10 @@ class Agent:
         if self._tick is None:
             self._tick = asyncio.Event()
         t_end = time.monotonic() + timeout_s
-        while not cond():
+        while True:
+            self._check()
+            if cond():
+                return
             left = t_end - time.monotonic()
             if left <= 0:
                 raise TimeoutError(f"timed out after {timeout_s:.0f} s waiting for {what}")
@@ -333,38 +480,235 @@ class Agent:
             return
         self.counters["holds"] += 1
         self.log.write({"event": "link_lost", "t_s": _finite(self.view.t_s, -1.0)})
+        t_lost = time.monotonic()
         while not self.link_alive():
+            self._check()
+            if not self._failsafe_active and time.monotonic() - t_lost > self.cfg.link.lost_handover_s:
+                raise LinkLost(f"vehicle lost for {self.cfg.link.lost_handover_s:.0f} s")
             await asyncio.sleep(0.05)
         self.log.write({"event": "link_restored", "t_s": _finite(self.view.t_s, -1.0)})
+        self._check()
 
-    async def safe(self, make_call):
-        """Run a command coroutine; if the vehicle is lost, hold until it is back and try again."""
+    async def safe(self, make_call, no_ack_rounds: int = 2):
+        """Run a command coroutine; if the vehicle is lost, hold until it is back and try again. An
+        unanswered command (no COMMAND_ACK, link up: a loaded link or autopilot) gets ``no_ack_rounds``
+        more rounds of retries; a refusal is raised (the caller's failsafe handles it)."""
         while True:
             await self.hold_while_lost()
+            self._check()
             try:
                 return await make_call()
-            except CommandError:
+            except CommandError as exc:
                 if self.link_alive():
-                    raise
+                    if exc.result is not None or no_ack_rounds <= 0:
+                        raise
+                    no_ack_rounds -= 1
+                    self.log.write({"event": "no_ack", "call": exc.call, "t_s": _finite(self.view.t_s, -1.0)})
                 # lost while commanding: hold, then resend (the vehicle answers retries idempotently)
+
+    # ------------------------------------------------------------------ connection and streams
+    async def warm_up(self) -> float:
+        """Compile (or load from numba's on-disk cache) the planning kernels in a worker thread, so that
+        no JIT compilation ever runs on the event loop; returns the wall seconds it took."""
+        from agent.runtime.warmup import warm_planner
+
+        t0 = time.perf_counter()
+        await asyncio.to_thread(warm_planner, self.graph, self.windows, self.params, self.scenario, self.cfg)
+        dt = time.perf_counter() - t0
+        self.log.write({"event": "warm_up", "wall_s": round(dt, 3)})
+        return dt
+
+    def autopilot_name(self) -> str:
+        return AUTOPILOT_NAMES.get(self.view.autopilot, f"autopilot {self.view.autopilot}")
+
+    async def sync_vehicle(self, timeout_s: float) -> None:
+        """Wait for the vehicle, identify it, request the streams it has and check they arrive; then wait
+        for home and position. Used at connection and after a reboot."""
+        lp = self.cfg.link
+        await self.wait_for(self.link_alive, timeout_s, "the vehicle's HEARTBEAT")
+        try:   # ArduPilot accepts stream requests during BOOT but may never start them: wait for STANDBY
+            await self.wait_for(lambda: self.view.system_status >= mav.MAV_STATE_STANDBY, lp.standby_timeout_s,
+                                "a STANDBY heartbeat")
+        except TimeoutError:
+            self.log.write({"event": "no_standby", "system_status": self.view.system_status})
+        name = self.autopilot_name()
+        try:
+            await self.command(mav.MAV_CMD_REQUEST_MESSAGE, (mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0),
+                               name="request_message(AUTOPILOT_VERSION)")
+            await self.wait_for(lambda: self.view.flight_sw_version is not None, lp.stream_timeout_s,
+                                "AUTOPILOT_VERSION")
+        except (CommandError, TimeoutError) as exc:   # optional: identification by the HEARTBEAT alone
+            self.log.write({"event": "autopilot_version_unavailable", "why": str(exc)})
+        fsw = self.view.flight_sw_version
+        self.log.write({"event": "autopilot", "autopilot": name, "heartbeat_autopilot": self.view.autopilot,
+                        "flight_sw_version": None if fsw is None else
+                        f"{fsw >> 24 & 255}.{fsw >> 16 & 255}.{fsw >> 8 & 255}"})
+        plan = STREAMS_BY_AUTOPILOT.get(name, STREAMS_BY_AUTOPILOT["px4"])
+        await self.request_streams(plan)
+        await self.wait_for(lambda: self.view.home is not None and math.isfinite(self.view.t_s),
+                            timeout_s, "HOME_POSITION and GLOBAL_POSITION_INT")
+
+    async def request_streams(self, plan) -> None:
+        """SET_MESSAGE_INTERVAL for each stream; a refusal of an optional one is logged, not fatal. Each
+        accepted stream must then arrive within ``stream_timeout_s``; a missing one is requested once more."""
+        lp = self.cfg.link
+        wanted = []
+        for msg_id, hz, needed in plan:
+            try:
+                await self.safe(lambda: self.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL,
+                                                     (msg_id, 1e6 / hz, 0, 0, 0, 0, 0),
+                                                     name=f"set_message_interval({msg_id})"))
+                wanted.append((msg_id, hz, needed))
+            except CommandError as exc:
+                if needed:
+                    raise
+                self.streams[msg_id] = "refused"
+                self.log.write({"event": "stream_refused", "msg_id": msg_id, "why": str(exc)})
+        t_req = time.monotonic()
+        for attempt in (0, 1):
+            try:
+                await self.wait_for(lambda: all(self._seen.get(i, -math.inf) >= t_req for i, _, _ in wanted),
+                                    lp.stream_timeout_s, "the requested streams")
+            except TimeoutError:
+                pass
+            missing = [(i, hz, n) for i, hz, n in wanted if self._seen.get(i, -math.inf) < t_req]
+            for i, _, _ in wanted:
+                if (i, _, _) not in missing:
+                    self.streams[i] = "ok"
+            if not missing:
+                return
+            if attempt == 0:
+                self.log.write({"event": "stream_missing", "msg_ids": [i for i, _, _ in missing], "retry": True})
+                for i, hz, _ in missing:
+                    try:
+                        await self.safe(lambda: self.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL,
+                                                             (i, 1e6 / hz, 0, 0, 0, 0, 0),
+                                                             name=f"set_message_interval({i})"))
+                    except CommandError:
+                        pass
+                wanted = missing
+                t_req = time.monotonic()
+        for i, _, _ in missing:
+            self.streams[i] = "missing"
+        self.log.write({"event": "stream_missing", "msg_ids": [i for i, _, _ in missing], "retry": False})
+        needed = [i for i, _, n in missing if n]
+        if needed:
+            raise CommandError(None, f"streams {needed} requested twice and never arrived")
+
+    # ------------------------------------------------------------------ the failsafe (one path)
+    def _on_ground(self) -> bool:
+        v = self.view
+        return (not v.armed) or (math.isfinite(v.rel_alt_m) and v.rel_alt_m <= self.cfg.flight.land_alt_m)
+
+    async def failsafe(self, reason: str, *, land: bool = False, label: str = "failsafe") -> str:
+        """The one failsafe: log, RTL (or LAND), wait until on the ground or handed over (bounded).
+        Returns the outcome: 'on_ground', 'handed_over', 'lost' (never heard again within the bound)."""
+        fp = self.cfg.flight
+        self._failsafe_active = True
+        self.counters["failsafes"] += 1
+        self.failsafe_reasons.append(reason)
+        action = "land" if land else "rtl"
+        self.log.write({"event": "failsafe", "reason": reason, "action": action, "t_s": _finite(self.view.t_s, -1.0),
+                        "armed": self.view.armed, "rel_alt_m": _finite(self.view.rel_alt_m, -1.0),
+                        "battery_pct": _finite(self.view.battery_pct, -1.0)})
+        log.warning("failsafe (%s): %s", action, reason)
+        if self._sortie is not None and not self._sortie.done:
+            self._report(self._sortie, "failed", reason)
+        outcome = "on_ground"
+        t_end = time.monotonic() + fp.rtl_timeout_s
+        try:
+            if self.view.last_heartbeat_wall == -math.inf:
+                outcome = "no_vehicle"          # never heard: nothing to command
+            elif self.view.armed:               # (if lost while armed, the command waits for the link)
+                await self._failsafe_command(action, label, t_end)
+                outcome = "handed_over"
+                await self.wait_for(lambda: self.link_alive() and self._on_ground(),
+                                    max(t_end - time.monotonic(), 0.01), "touchdown after the failsafe", poll_s=0.05)
+                outcome = "on_ground"
+        except HandedOver:
+            outcome = "handed_over"
+        except TimeoutError:
+            outcome = "handed_over" if self.link_alive() else "lost"
+        finally:
+            self._failsafe_active = False
+        self.log.write({"event": "failsafe_end", "reason": reason, "outcome": outcome,
+                        "t_s": _finite(self.view.t_s, -1.0), "armed": self.view.armed,
+                        "rel_alt_m": _finite(self.view.rel_alt_m, -1.0)})
+        return outcome
+
+    async def _failsafe_command(self, action: str, label: str, t_end: float) -> None:
+        """RTL (or LAND) by command; if refused, by mode change; then LAND; retried while the link is lost
+        until ``t_end``."""
+        rtl = [(f"rtl ({label})", lambda: self.command(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, name=f"rtl ({label})")),
+               (f"set_mode({RTL_MODE})", lambda: self.set_mode(RTL_MODE))]
+        lnd = [(f"land ({label})", lambda: self.command(mav.MAV_CMD_NAV_LAND, (0, 0, 0, math.nan, 0, 0, 0),
+                                                         name=f"land ({label})")),
+               (f"set_mode({LAND_MODE})", lambda: self.set_mode(LAND_MODE))]
+        tries = (rtl + lnd) if action == "rtl" else lnd
+        while time.monotonic() < t_end:
+            self._check()
+            if self.link_alive():
+                for call, make in tries:
+                    try:
+                        await make()
+                        self.log.write({"event": "failsafe_commanded", "call": call,
+                                        "t_s": _finite(self.view.t_s, -1.0)})
+                        return
+                    except CommandError as exc:
+                        self.log.write({"event": "failsafe_command_failed", "call": exc.call, "result": exc.result})
+                        self._check()
+                        if not self.link_alive():
+                            break
+                else:
+                    await asyncio.sleep(0.5)   # every form refused with the link up: try again shortly
+                    continue
+            await asyncio.sleep(0.05)
+        raise TimeoutError("failsafe command not acknowledged before rtl_timeout_s")
+
+    async def disarm_on_ground(self) -> None:
+        """After touchdown: wait for the autopilot's auto-disarm, else disarm; a refusal (MAV_RESULT_FAILED:
+        it does not think it has landed) is retried, then left to its auto-disarm. Never raises a refusal."""
+        lp = self.cfg.link
+        try:
+            await self.wait_for(lambda: not self.view.armed, 30.0, "auto-disarm", poll_s=0.05)
+            return
+        except TimeoutError:
+            pass
+        for attempt in range(lp.disarm_retries + 1):
+            try:
+                await self.safe(lambda: self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (0, 0, 0, 0, 0, 0, 0),
+                                                     name="disarm"))
+                return
+            except CommandError as exc:
+                self.counters["disarm_refused"] += 1
+                self.log.write({"event": "disarm_refused", "attempt": attempt, "result": exc.result})
+                await asyncio.sleep(1.0)
+        self.log.write({"event": "disarm_left_to_autopilot"})
 
     # ------------------------------------------------------------------ the mission
     async def run(self, connect_timeout_s: float = 30.0) -> list[dict]:
+        """Fly every assigned sortie; every failure ends in :meth:`failsafe` (see :attr:`exit_code`)."""
+        from agent.adapters.mavlink_link import parse_address
+        from agent.runtime.loop_monitor import LoopStallMonitor
+
         lp = self.cfg.link
-        self.link = await open_link(self.mavlink_spec, self.on_message, source_system=lp.vehicle_sysid,
-                                    target_system=lp.vehicle_sysid, signing_key=_read_key(lp.signing_key_file),
-                                    require_signing=lp.require_signing)
-        hb = asyncio.create_task(self.heartbeat_task())
+        self.stall = LoopStallMonitor().start()
+        self._tick = asyncio.Event()
         sp = self.cfg.scenario
         self.log.write({"event": "start", "uav": self.uav_id, "scenario": {"customers": sp.customers, "uavs": sp.uavs,
-                                                                          "seed": sp.seed}, "fleet": self.fleet is not None})
+                                                                          "seed": sp.seed}, "fleet": self.fleet is not None,
+                        "mavlink": self.mavlink_spec, "signing": bool(lp.signing_key_file),
+                        "require_signing": lp.require_signing})
+        hb = status = None
         try:
-            await self.wait_for(self.link_alive, connect_timeout_s, "the vehicle's HEARTBEAT")
-            for msg_id, hz in ((33, 10), (30, 10), (147, 1), (168, 2), (231, 2), (74, 2), (242, 1)):
-                await self.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, 1e6 / hz, 0, 0, 0, 0, 0),
-                                   name=f"set_message_interval({msg_id})")
-            await self.wait_for(lambda: self.view.home is not None and math.isfinite(self.view.t_s),
-                                connect_timeout_s, "HOME_POSITION and GLOBAL_POSITION_INT")
+            await self.warm_up()   # before the link: the first heartbeat is not needed yet
+            self.link = await open_link(self.mavlink_spec, self.on_message, source_system=lp.vehicle_sysid,
+                                        target_system=lp.vehicle_sysid, target_component=lp.vehicle_compid,
+                                        signing_key=_read_key(lp.signing_key_file),
+                                        require_signing=lp.require_signing,
+                                        lock_address=parse_address(lp.vehicle_address, "vehicle_address"))
+            hb = asyncio.create_task(self.heartbeat_task())
+            await self.sync_vehicle(connect_timeout_s)
             if self.fleet is not None:
                 try:
                     await self.fleet.wait_assignment(connect_timeout_s)
@@ -374,30 +718,89 @@ class Agent:
                 except asyncio.TimeoutError:
                     self.log.write({"event": "no_assignment", "using": "scenario"})
             status = asyncio.create_task(self.status_task()) if self.fleet is not None else None
-            node = self.scenario.depot
-            for c in self.customers:
-                try:
-                    r = await self.fly_sortie(int(c), node)
-                except TimeoutError as e:
-                    # the autopilot did not do what it was told within its limit: hand the vehicle to its
-                    # own RTL, report, and fly no further sortie (its state is no longer known)
-                    await self._flight_timeout(str(e))
-                    break
-                self.results.append(r)
-                if r["outcome"] == Outcome.RETURN_FAILURE.value:
-                    break
-                node = r["landed_node"]
+            await self._fly_all(connect_timeout_s)
+        except (StopRequested, CommandError, TimeoutError, VehicleRebooted, OSError) as exc:
+            # before or between sorties: the failsafe still runs (it does nothing to a disarmed vehicle)
+            await self.failsafe(f"{type(exc).__name__}: {exc}", label=_label(exc))
+        finally:
             if status is not None:
                 status.cancel()
-        finally:
-            hb.cancel()
+            if hb is not None:
+                hb.cancel()
+            self.stall.stop()
             self.log.write({"event": "end", "results": self.results, "counters": self.counters,
+                            "failsafes": self.failsafe_reasons, "exit_code": self.exit_code,
+                            "streams": {str(k): v for k, v in self.streams.items()},
+                            "autopilot": self.autopilot_name(), "loop": self.stall.report(),
                             "link_rejected": dict(self.link.stats.rejected) if self.link else {},
                             "estimator_rejected": dict(getattr(self.estimator, "rejected", {}) or {})})
             self.log.close()
-            if self.link and self.link.transport:
-                self.link.transport.close()
+            if self.link is not None:
+                self.link.close()
         return self.results
+
+    async def _fly_all(self, connect_timeout_s: float) -> None:
+        node = self.scenario.depot
+        queue = list(self.customers)
+        retried: set[int] = set()
+        while queue:
+            c = int(queue.pop(0))
+            try:
+                r = await self.fly_sortie(c, node)
+            except VehicleRebooted as exc:
+                r = await self._after_reboot(c, node, str(exc), connect_timeout_s)
+                if r is None:
+                    return
+                if not r["delivered"] and c not in retried:  # re-plan: fly the interrupted sortie again
+                    retried.add(c)
+                    queue.insert(0, c)
+            except (StopRequested, CommandError, TimeoutError, FlightAnomaly, Exception) as exc:
+                if isinstance(exc, TimeoutError):
+                    self.counters["flight_timeouts"] += 1
+                    self.log.write({"event": "flight_timeout", "what": str(exc), "t_s": _finite(self.view.t_s, -1.0)})
+                if not isinstance(exc, (StopRequested, CommandError, TimeoutError, FlightAnomaly)):
+                    log.exception("agent error in flight")
+                s = self._sortie
+                outcome = await self.failsafe(f"{type(exc).__name__}: {exc}", land=getattr(exc, "land", False),
+                                              label=_label(exc))
+                if s is not None:
+                    s = on_energy_exhausted(s) if self.view.battery_pct <= 0.0 else s
+                    self.results.append(self._result(s, c, failsafe=str(exc), failsafe_outcome=outcome))
+                return
+            self.results.append(r)
+            if r["outcome"] == Outcome.RETURN_FAILURE.value:
+                return
+            node = r["landed_node"]
+
+    async def _after_reboot(self, customer: int, node: int, why: str, timeout_s: float) -> dict | None:
+        """Re-sync after an autopilot reboot; the interrupted sortie's result, or None (the run ends)."""
+        s = self._sortie
+        self._resyncing = True
+        try:
+            self.log.write({"event": "resync", "why": why})
+            await self.hold_while_lost()
+            await self.sync_vehicle(timeout_s)
+        finally:
+            self._resyncing = False
+            self._reboot_pending = None
+        self.log.write({"event": "resynced", "t_s": self.view.t_s, "armed": self.view.armed,
+                        "rel_alt_m": self.view.rel_alt_m})
+        if self.view.armed and not self._on_ground():   # still flying on a fresh autopilot: land it
+            await self.failsafe(f"vehicle rebooted in flight ({why})", land=True, label="reboot")
+            return None
+        here = self.ne_of(self.view.lat_deg, self.view.lon_deg)
+        near = [int(n) for n in (node, self.scenario.depot)
+                if math.dist(here, self.graph.ne_m[n]) <= self.cfg.flight.acceptance_radius_m]
+        s = s or start_sortie(self.uav_id, customer, node, self.params.uav.payload_kg)
+        if not near:
+            await self.failsafe(f"vehicle rebooted away from a return target ({why})", label="reboot")
+            self.results.append(self._result(s, customer, failsafe="reboot", landed_node=None))
+            return None
+        if not s.done:
+            s = dataclasses.replace(s, node=near[0], outcome=Outcome.SAFE_ABORT)
+            self._report(s, "aborted", "vehicle rebooted")
+        self._sortie = s
+        return self._result(s, customer, rebooted=True, landed_node=near[0])
 
     def observe(self, sortie) -> UavObservation:
         e_max = self.params.uav.battery_capacity_wh
@@ -425,6 +828,9 @@ class Agent:
         d = self.planner.decide(ctx, obs)
         plan_ms = (time.perf_counter() - t0) * 1e3
         self._prev_mean = (est.north_m_s, est.east_m_s)
+        if d.edge is not None:   # the certified energy of the edge about to be flown: the burn watch's budget
+            st = ctx.state(obs.payload_kg)
+            self._edge_watch = (int(d.edge), obs.energy_rem_wh, float(st.energy_wh[d.edge] + st.de_w_wh[d.edge]))
         self.counters["decisions"] += 1
         self._last_decision = (obs, d, self._margin_of(obs, d))
         if self.fleet is not None:
@@ -494,17 +900,6 @@ class Agent:
             except Exception as exc:  # a fleet hiccup must never stop the flight
                 self.log.write({"event": "fleet_error", "error": repr(exc)})
 
-    async def _flight_timeout(self, what: str) -> None:
-        self.counters["flight_timeouts"] += 1
-        self.log.write({"event": "flight_timeout", "what": what, "t_s": _finite(self.view.t_s, -1.0)})
-        if self._sortie is not None:
-            self._report(self._sortie, "failed", what)
-        if self.link_alive():
-            try:
-                await self.command(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, name="rtl (flight timeout)")
-            except CommandError:
-                pass
-
     def _report(self, s, state: str, reason: str = "") -> None:
         if self.fleet is None:
             return
@@ -513,6 +908,7 @@ class Agent:
             self.fleet.report_delivery(did, state, t_s=_finite(self.view.t_s, 0.0), reason=reason)
 
     async def fly_sortie(self, customer: int, launch_node: int) -> dict:
+        """One sortie; raises on any failure (the caller's :meth:`failsafe` ends it)."""
         fp = self.cfg.flight
         s = start_sortie(self.uav_id, customer, launch_node, self.params.uav.payload_kg)
         self._sortie = s
@@ -520,25 +916,38 @@ class Agent:
         self.log.write({"event": "sortie_start", "uav": self.uav_id, "customer": customer, "node": launch_node,
                         "t_s": _finite(self.view.t_s, -1.0)})
         t_start = self.view.t_s
-        # on the truck, give the wind estimator time to converge (bounded, in vehicle time)
-        t_conv = self.view.t_s + fp.converge_timeout_s
-        try:
-            await self.wait_for(lambda: self.estimator.estimate(self.view.t_s).converged or self.view.t_s >= t_conv,
-                                600.0, "wind estimate convergence", poll_s=0.02)
-        except TimeoutError:
-            pass
-        d = self.decide(s)
-        if d.edge is None:  # not even the first edge is admissible: stay on the truck (safe abort)
-            s = on_landed(s, s.node)
-            self._report(s, "aborted", "not certifiable at launch: " + d.reason)
-            return self._result(s, customer)
-        await self.safe(lambda: self.set_mode(GUIDED))
-        await self.safe(lambda: self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0), name="arm"))
-        await self.safe(lambda: self.command(mav.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, math.nan, 0, 0, fp.cruise_alt_m),
-                                             name="takeoff"))
-        self._report(s, "in_flight")
-        await self.wait_flight(lambda: self.view.rel_alt_m >= 0.9 * fp.cruise_alt_m, fp.takeoff_timeout_s,
-                               "takeoff altitude")
+
+        async def converge(min_s: float) -> None:   # bounded, in vehicle time
+            t_min, t_conv = self.view.t_s + min_s, self.view.t_s + fp.converge_timeout_s
+            try:
+                await self.wait_flight(lambda: self.view.t_s >= t_min and (
+                    self.estimator.estimate(self.view.t_s).converged or self.view.t_s >= t_conv),
+                    600.0, "wind estimate convergence", poll_s=0.02)
+            except TimeoutError:
+                pass
+
+        async def take_off() -> None:
+            await self.safe(lambda: self.set_mode(GUIDED))
+            await self.safe(lambda: self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0), name="arm"))
+            await self.safe(lambda: self.command(mav.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, math.nan, 0, 0, fp.cruise_alt_m),
+                                                 name="takeoff"))
+            self._report(s, "in_flight")
+            await self.wait_flight(lambda: self.view.rel_alt_m >= 0.9 * fp.cruise_alt_m, fp.takeoff_timeout_s,
+                                   "takeoff altitude")
+
+        if fp.launch == "airborne":   # the autopilot's wind is an estimate only in the air
+            await take_off()
+            await converge(fp.min_hover_s)
+            d = self.decide(s)
+            # not certifiable from the launch point: the loop below lands it back on the truck (safe abort)
+        else:
+            await converge(0.0)
+            d = self.decide(s)
+            if d.edge is None:  # not even the first edge is admissible: stay on the truck (safe abort)
+                s = on_landed(s, s.node)
+                self._report(s, "aborted", "not certifiable at launch: " + d.reason)
+                return self._result(s, customer)
+            await take_off()
         self._decision_pos_wall = math.nan  # the launch decision's latency includes the takeoff: not measured
         while not s.done:
             await self.hold_while_lost()
@@ -546,10 +955,9 @@ class Agent:
                 s = on_energy_exhausted(s)
                 break
             if self.view.t_s - t_start > fp.sortie_timeout_s:
-                await self.safe(lambda: self.command(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, name="rtl (sortie timeout)"))
-                break
+                raise FlightAnomaly(f"sortie timeout: {fp.sortie_timeout_s:.0f} s of vehicle time")
             if d.edge is None:
-                if d.target is not None:  # at the return target: land on the truck
+                if d.target is not None:  # at the return target (arrived within the radius): land on the truck
                     await self.safe(lambda: self.command(mav.MAV_CMD_NAV_LAND, (0, 0, 0, math.nan, 0, 0, 0),
                                                          name="land"))
                     await self.wait_flight(lambda: self.view.rel_alt_m <= fp.land_alt_m, fp.land_timeout_s, "landing")
@@ -561,24 +969,13 @@ class Agent:
                     s = on_landed(s, self.scenario.depot)
                 break
             s = on_decision(s, d)
+            self._sortie = s
             u = int(self.graph.dst[d.edge])
             await self.safe(lambda: self.goto(*self.graph.ne_m[u]))
             await self.upload_route(list(d.path))  # for the ground station's map, after the command
-            target_ne = self.graph.ne_m[u]
-            edge = d.edge
-            while True:  # fly the edge; re-check its margin every decision_period_s of vehicle time
-                t_check = self.view.t_s + fp.decision_period_s
-                await self.wait_for(lambda: self.view.home is not None and math.dist(
-                    self.ne_of(self.view.lat_deg, self.view.lon_deg), target_ne) <= fp.acceptance_radius_m
-                    or self.view.battery_pct <= 0.0 or not self.link_alive() or self.view.t_s >= t_check,
-                    3600.0, f"arrival at node {u}")
-                if (self.view.t_s < t_check or self.view.battery_pct <= 0.0 or not self.link_alive()
-                        or math.dist(self.ne_of(self.view.lat_deg, self.view.lon_deg), target_ne)
-                        <= fp.acceptance_radius_m):
-                    break
-                self.recheck(s, edge)
-            if not self.link_alive():
-                continue  # hold, then re-plan from the same decision on reconnection
+            arrived = await self.fly_edge(s, d.edge, u)
+            if not arrived:
+                continue  # lost link (hold, then re-plan from the same decision) or battery empty (top of loop)
             s = on_arrival(s, u)
             if s.phase == "delivery":
                 t_drop = self.view.t_s + self.params.uav.delivery_hover_s
@@ -592,21 +989,83 @@ class Agent:
         self._sortie = s
         if s.outcome is Outcome.RETURN_FAILURE:
             self._report(s, "failed", "energy exhausted")
-        elif not s.delivered:
+            if self.view.armed and not self._on_ground():   # never leave it in the air: land where it is
+                outcome = await self.failsafe("energy exhausted in flight", land=True, label="energy exhausted")
+                return self._result(s, customer, failsafe="energy exhausted", failsafe_outcome=outcome)
+            return self._result(s, customer)
+        if not s.delivered:
             self._report(s, "aborted", "safe abort: " + (d.reason if d is not None else ""))
-        if self.view.armed and s.outcome is not Outcome.RETURN_FAILURE:
-            try:
-                await self.wait_for(lambda: not self.view.armed, 30.0, "auto-disarm", poll_s=0.05)
-            except TimeoutError:
-                await self.safe(lambda: self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (0, 0, 0, 0, 0, 0, 0),
-                                                     name="disarm"))
+        if self.view.armed:
+            await self.disarm_on_ground()
         return self._result(s, customer)
 
-    def _result(self, s, customer: int) -> dict:
+    async def fly_edge(self, s, edge: int, u: int) -> bool:
+        """Fly to node ``u``; True on arrival (within the acceptance radius, nothing else). Re-checks the
+        margin every decision_period_s of vehicle time and watches progress: no headway over
+        headway_window_s or an energy burn beyond the certificate raises :class:`FlightAnomaly`."""
+        fp = self.cfg.flight
+        target_ne = self.graph.ne_m[u]
+
+        def dist_m() -> float:
+            if self.view.home is None or not math.isfinite(self.view.lat_deg):
+                return math.inf
+            return math.dist(self.ne_of(self.view.lat_deg, self.view.lon_deg), target_ne)
+
+        track: list[tuple[float, float]] = [(self.view.t_s, dist_m())]
+        while True:
+            t_check = self.view.t_s + fp.decision_period_s
+            await self.wait_for(lambda: dist_m() <= fp.acceptance_radius_m or self.view.battery_pct <= 0.0
+                                or not self.link_alive() or self.view.t_s >= t_check, 3600.0, f"arrival at node {u}")
+            if dist_m() <= fp.acceptance_radius_m:
+                return True
+            if self.view.battery_pct <= 0.0 or not self.link_alive():
+                return False
+            self.recheck(s, edge)
+            self._watch_progress(s, edge, u, track, dist_m())
+
+    def _watch_progress(self, s, edge: int, u: int, track: list, dist_now_m: float) -> None:
+        fp = self.cfg.flight
+        t = self.view.t_s
+        track.append((t, dist_now_m))
+        old = [d for (ti, d) in track if t - ti >= fp.headway_window_s]
+        if old and old[-1] - dist_now_m < fp.headway_min_m:
+            returning = s.phase not in ("outbound_loaded", "delivery")
+            self.log.write({"event": "no_headway", "t_s": t, "node": u, "progress_m": old[-1] - dist_now_m,
+                            "window_s": fp.headway_window_s, "returning": returning})
+            raise FlightAnomaly(f"no headway toward node {u}: {old[-1] - dist_now_m:.1f} m in "
+                                f"{fp.headway_window_s:.0f} s", land=returning)
+        w = self._edge_watch
+        if w is not None and w[0] == edge and math.isfinite(self.view.battery_pct):
+            used = w[1] - self.view.battery_pct / 100.0 * self.params.uav.battery_capacity_wh
+            allowed = fp.burn_factor * w[2] + fp.burn_slack_wh
+            if used > allowed:
+                self.log.write({"event": "energy_burn", "t_s": t, "edge": int(edge), "used_wh": used,
+                                "certified_wh": w[2], "allowed_wh": allowed})
+                raise FlightAnomaly(f"energy burn on edge {edge}: {used:.1f} Wh used, certified {w[2]:.1f} Wh")
+
+    def _result(self, s, customer: int, **extra) -> dict:
         r = {"customer": customer, "outcome": s.outcome.value, "delivered": s.delivered, "landed_node": s.node,
              "battery_pct": _finite(self.view.battery_pct, -1.0), "t_s": _finite(self.view.t_s, -1.0)}
+        if s.outcome is Outcome.IN_PROGRESS:    # ended by the failsafe
+            r["outcome"] = Outcome.SAFE_ABORT.value
+        r.update(extra)
         self.log.write({"event": "sortie", **r})
         return r
+
+
+def _label(exc: BaseException) -> str:
+    """The failsafe command's name suffix for a failure (as the flight log and tests read it)."""
+    if isinstance(exc, LinkLost):
+        return "link lost"
+    if isinstance(exc, TimeoutError):
+        return "flight timeout"
+    if isinstance(exc, StopRequested):
+        return "stop requested"
+    if isinstance(exc, CommandError):
+        return "command failed"
+    if isinstance(exc, FlightAnomaly):
+        return "flight anomaly"
+    return "failsafe"
 
 
 def _read_key(path: str) -> bytes | None:

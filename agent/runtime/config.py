@@ -22,6 +22,12 @@ class LinkParams:
     mission_retries: int = 5            # ... and retries
     signing_key_file: str = ""          # 32-byte MAVLink 2 signing key (hex or raw); "" = no signing
     require_signing: bool = False       # reject unsigned frames from the vehicle
+    vehicle_address: str = ""           # HOST:PORT to lock the link onto; "" = the first valid vehicle HEARTBEAT's
+    standby_timeout_s: float = 30.0     # wait this long (wall) for a STANDBY/ACTIVE heartbeat before requesting streams
+    stream_timeout_s: float = 3.0       # each requested stream must arrive within this (wall), else re-requested once
+    disarm_retries: int = 3             # a refused disarm (MAV_RESULT_FAILED) is retried, then left to auto-disarm
+    lost_handover_s: float = 600.0      # vehicle lost this long (wall): the failsafe ends the run, the autopilot's
+                                        # own link-loss failsafe has the vehicle
 
     def __post_init__(self) -> None:
         check(1 <= self.vehicle_sysid <= 255, "vehicle_sysid", f"{self.vehicle_sysid} must be 1..255")
@@ -32,6 +38,17 @@ class LinkParams:
         check(0 <= self.command_retries <= 20, "command_retries", f"{self.command_retries} must be 0..20")
         check_finite_range("mission_timeout_s", self.mission_timeout_s, 0.05, 60.0)
         check(0 <= self.mission_retries <= 20, "mission_retries", f"{self.mission_retries} must be 0..20")
+        check(isinstance(self.vehicle_address, str), "vehicle_address", "must be a string HOST:PORT")
+        if self.vehicle_address:
+            from agent.adapters.mavlink_link import parse_address
+
+            parse_address(self.vehicle_address, "vehicle_address")
+        check(not self.require_signing or bool(self.signing_key_file), "require_signing",
+              "true needs signing_key_file (generate one with 'ewr keys generate')")
+        check_finite_range("standby_timeout_s", self.standby_timeout_s, 0.0, 600.0)
+        check_finite_range("stream_timeout_s", self.stream_timeout_s, 0.1, 120.0)
+        check(0 <= self.disarm_retries <= 20, "disarm_retries", f"{self.disarm_retries} must be 0..20")
+        check_finite_range("lost_handover_s", self.lost_handover_s, 1.0, 1e6)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,12 +59,22 @@ class FlightParams:
     land_alt_m: float = 0.5             # below this relative altitude after NAV_LAND: landed
     sortie_timeout_s: float = 7200.0    # vehicle-time limit of one sortie (then RTL)
     swap_time_s: float = 0.0            # wait on the truck between sorties (vehicle time)
-    converge_timeout_s: float = 120.0   # before launch, wait at most this long (vehicle time) for the wind estimate
+    converge_timeout_s: float = 120.0   # wait at most this long (vehicle time) for the wind estimate to converge
+    launch: str = "airborne"            # "airborne": take off, hover, converge, decide (the autopilot's wind is
+                                        # only an estimate in the air); "ground": converge and decide on the truck
+    min_hover_s: float = 10.0           # airborne launch: hover at least this long (vehicle time) before deciding
     # wall-time limits of the waits on the autopilot, counted only while the link is up (a link loss
     # holds the wait, it does not use it up); past them the agent ends the sortie and reports it
     takeoff_timeout_s: float = 120.0
     land_timeout_s: float = 600.0
     rtl_timeout_s: float = 3600.0
+    # progress watch along an edge (vehicle time): less than headway_min_m closer to the target over
+    # headway_window_s, or more energy used than burn_factor x the edge's certified E + dE_W plus
+    # burn_slack_wh, is a flight anomaly: RTL (LAND where it is when already returning without headway)
+    headway_window_s: float = 60.0
+    headway_min_m: float = 10.0
+    burn_factor: float = 1.5
+    burn_slack_wh: float = 3.0
 
     def __post_init__(self) -> None:
         check_finite_range("cruise_alt_m", self.cruise_alt_m, 2.0, 500.0)
@@ -57,8 +84,14 @@ class FlightParams:
         check_finite_range("sortie_timeout_s", self.sortie_timeout_s, 10.0, 1e6)
         check_finite_range("swap_time_s", self.swap_time_s, 0.0, 1e5)
         check_finite_range("converge_timeout_s", self.converge_timeout_s, 0.0, 1e5)
+        check(self.launch in ("airborne", "ground"), "launch", f"{self.launch!r} must be 'airborne' or 'ground'")
+        check_finite_range("min_hover_s", self.min_hover_s, 0.0, 3600.0)
         for name in ("takeoff_timeout_s", "land_timeout_s", "rtl_timeout_s"):
             check_finite_range(name, getattr(self, name), 0.1, 1e5)
+        check_finite_range("headway_window_s", self.headway_window_s, 1.0, 1e5)
+        check_finite_range("headway_min_m", self.headway_min_m, 0.0, 1e4)
+        check_finite_range("burn_factor", self.burn_factor, 1.0, 100.0)
+        check_finite_range("burn_slack_wh", self.burn_slack_wh, 0.0, 1e4)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -11,7 +11,7 @@ import pytest
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from agent.adapters.mavlink_link import open_link
+from agent.adapters.mavlink_link import open_link, signing_timestamp_now
 
 
 def _vehicle(sysid=1):
@@ -88,16 +88,34 @@ def test_signing_required_rejects_unsigned_and_wrong_key():
     signer.signing.secret_key = key
     signer.signing.sign_outgoing = True
     signer.signing.link_id = 0
-    signer.signing.timestamp = 1
+    signer.signing.timestamp = signing_timestamp_now()
     signed = mav.MAVLink_heartbeat_message(2, 3, 81, 4, 4, 3).pack(signer)
     wrong = _vehicle(1)
     wrong.signing.secret_key = bytes(32)
     wrong.signing.sign_outgoing = True
-    wrong.signing.timestamp = 1
+    wrong.signing.timestamp = signing_timestamp_now()
     forged = mav.MAVLink_heartbeat_message(2, 3, 81, 4, 4, 3).pack(wrong)
     got, link, _ = asyncio.run(_exchange([unsigned, signed, forged], signing_key=key, require=True))
     assert len(got) == 1 and got[0].get_signed()
     assert sum(link.stats.rejected.values()) == 2
+
+
+def test_a_stream_starting_more_than_a_minute_behind_our_clock_is_rejected():
+    """The link's signing clock is wall time (10 us since 2015), so a replayed or fabricated signed stream
+    that starts far in the past is refused, as ArduPilot refuses it."""
+    key = bytes(range(32))
+    old = _vehicle(1)
+    old.signing.secret_key = key
+    old.signing.sign_outgoing = True
+    old.signing.timestamp = signing_timestamp_now() - 100 * 60 * 100_000    # 100 min ago
+    stale = mav.MAVLink_heartbeat_message(2, 3, 81, 4, 4, 3).pack(old)
+    fresh = _vehicle(1)
+    fresh.signing.secret_key = key
+    fresh.signing.sign_outgoing = True
+    fresh.signing.timestamp = signing_timestamp_now()
+    ok = mav.MAVLink_heartbeat_message(2, 3, 81, 4, 4, 3).pack(fresh)
+    got, link, _ = asyncio.run(_exchange([stale, ok], signing_key=key, require=True))
+    assert len(got) == 1 and sum(link.stats.rejected.values()) == 1
 
 
 def test_a_forged_frame_with_a_huge_timestamp_does_not_lock_out_the_vehicle():
@@ -111,7 +129,7 @@ def test_a_forged_frame_with_a_huge_timestamp_does_not_lock_out_the_vehicle():
     good = _vehicle(1)
     good.signing.secret_key = key
     good.signing.sign_outgoing = True
-    good.signing.timestamp = 10
+    good.signing.timestamp = signing_timestamp_now()
     genuine = mav.MAVLink_heartbeat_message(2, 3, 81, 4, 4, 3).pack(good)
     got, link, _ = asyncio.run(_exchange([forged, genuine], signing_key=key, require=True))
     assert len(got) == 1 and got[0].get_signed()

@@ -169,7 +169,8 @@ def test_a_link_cut_during_landing_holds_instead_of_timing_out(tmp_path):
 @pytest.mark.timeout(300)
 def test_an_autopilot_that_does_not_land_in_time_gets_rtl_and_the_agent_ends_cleanly(tmp_path):
     """A landing limit shorter than any real landing: the wait times out with the link up. The agent
-    hands the vehicle to the autopilot's RTL, reports, flies no further sortie and closes its log."""
+    hands the vehicle to the autopilot's RTL (the failsafe), waits for touchdown, reports, flies no further
+    sortie and closes its log."""
     flight = FlightParams(converge_timeout_s=120.0, land_timeout_s=0.1)
     with running_sim(duration_s=2 * 3600) as port:
         agent, results, _ = asyncio.run(fly(tmp_path, port, sorties=2, flight=flight))
@@ -177,6 +178,8 @@ def test_an_autopilot_that_does_not_land_in_time_gets_rtl_and_the_agent_ends_cle
     events = [r["event"] for r in log]
     assert agent.counters["flight_timeouts"] == 1 and "flight_timeout" in events
     assert "timed out" in next(r["what"] for r in log if r["event"] == "flight_timeout")
-    assert results == []  # the timed-out sortie has no result, and no second sortie was flown
+    # the timed-out sortie's result says so, and no second sortie was flown
+    assert len(results) == 1 and "timed out" in results[0]["failsafe"], results
     assert agent.acked_commands[-1] == "rtl (flight timeout)"  # sim_bridge acknowledged the RTL
-    assert events.count("sortie_start") == 1 and events[-1] == "end"
+    assert next(r for r in log if r["event"] == "failsafe_end")["outcome"] == "on_ground"
+    assert events.count("sortie_start") == 1 and events[-1] == "end" and agent.exit_code == 3

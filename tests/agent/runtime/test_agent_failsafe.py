@@ -1,0 +1,226 @@
+"""Issue 13.2 / 12.3: every failure path ends in the one failsafe, against sim_bridge on loopback UDP.
+
+sim_bridge runs as a real subprocess (40x); the agent in this test's loop talks to it directly or through a
+UDP relay that can drop chosen frames. Each test checks the outcome at the vehicle (acknowledged RTL, the
+vehicle on the ground), the reason in the flight log, and the exit code.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from agent.adapters.toml_config import REPO_ROOT, load_model_params
+from agent.runtime.agent import Agent
+from agent.runtime.config import AgentConfig, FlightParams, LinkParams, ScenarioParams
+from tests.agent.runtime.simproc import running_sim, start_sim, stop_sim
+
+
+def _events(path):
+    return [json.loads(x) for x in path.read_text().splitlines()]
+
+
+def _agent(tmp_path, port, *, sorties=1, link=None, flight=None):
+    cfg = AgentConfig(link=link or LinkParams(heartbeat_timeout_s=2.0, command_timeout_s=1.0),
+                      flight=flight or FlightParams(converge_timeout_s=120.0),
+                      scenario=ScenarioParams(max_sorties=sorties), flight_log=str(tmp_path / "flight.jsonl"))
+    agent = Agent(cfg, load_model_params(), f"udpout:127.0.0.1:{port}")
+    agent.acked = []
+    command = agent.command
+
+    async def spy(*a, **kw):
+        r = await command(*a, **kw)
+        agent.acked.append(kw.get("name"))
+        return r
+    agent.command = spy
+    return agent
+
+
+async def _run(agent, timeout_s=240.0):
+    return await asyncio.wait_for(agent.run(connect_timeout_s=20.0), timeout=timeout_s)
+
+
+class DropRelay(asyncio.DatagramProtocol):
+    """agent <-> relay <-> sim on 127.0.0.1; ``drop_from_sim(bytes) -> bool`` drops chosen vehicle frames."""
+
+    def __init__(self, sim_addr, drop_from_sim):
+        self.sim_addr, self.drop_from_sim, self.agent_addr, self.dropped = sim_addr, drop_from_sim, None, 0
+        self.transport = self.sim_side = None
+
+    def connection_made(self, t):
+        self.transport = t
+
+    def datagram_received(self, data, addr):
+        self.agent_addr = addr
+        self.sim_side.sendto(data, self.sim_addr)
+
+
+class _SimSide(asyncio.DatagramProtocol):
+    def __init__(self, relay):
+        self.relay = relay
+
+    def datagram_received(self, data, addr):
+        r = self.relay
+        if r.drop_from_sim(data):
+            r.dropped += 1
+        elif r.agent_addr:
+            r.transport.sendto(data, r.agent_addr)
+
+
+async def _relay(sim_port, drop_from_sim):
+    loop = asyncio.get_running_loop()
+    relay = DropRelay(("127.0.0.1", sim_port), drop_from_sim)
+    t_in, _ = await loop.create_datagram_endpoint(lambda: relay, local_addr=("127.0.0.1", 0))
+    t_out, _ = await loop.create_datagram_endpoint(lambda: _SimSide(relay), local_addr=("127.0.0.1", 0))
+    relay.sim_side = t_out
+    return relay, t_in, t_out
+
+
+def _assert_rtl_to_the_ground(agent, log, reason_part, label):
+    fs = [r for r in log if r["event"] == "failsafe"]
+    end = [r for r in log if r["event"] == "failsafe_end"]
+    assert fs and reason_part in fs[0]["reason"], fs
+    assert fs[0]["armed"] and fs[0]["rel_alt_m"] > 5.0, fs   # it was flying when the failure came
+    assert f"rtl ({label})" in agent.acked, agent.acked      # the vehicle acknowledged the RTL
+    assert end and end[-1]["outcome"] == "on_ground", end
+    assert not agent.view.armed or agent.view.rel_alt_m <= 0.5
+    assert log[-1]["event"] == "end" and log[-1]["exit_code"] == 3 and agent.exit_code == 3
+
+
+@pytest.mark.timeout(300)
+def test_a_refused_command_in_flight_ends_in_rtl_and_touchdown(tmp_path):
+    """The second reposition is sent in a frame the autopilot does not support (MAV_FRAME_BODY_FRD):
+    sim_bridge answers DENIED. The agent does not crash: RTL, wait for touchdown, exit code 3."""
+    with running_sim(duration_s=2 * 3600) as port:
+        agent = _agent(tmp_path, port)
+        goto, n = agent.goto, {"k": 0}
+
+        async def refused_goto(n_m, e_m):
+            n["k"] += 1
+            if n["k"] < 2:
+                return await goto(n_m, e_m)
+            lat, lon = agent.latlon_of(n_m, e_m)
+            await agent.command(mav.MAV_CMD_DO_REPOSITION, (-1, 1, 0, float("nan"), int(lat * 1e7), int(lon * 1e7),
+                                                            30.0), use_int=True, frame=mav.MAV_FRAME_BODY_FRD,
+                                name="reposition")
+        agent.goto = refused_goto
+        results = asyncio.run(_run(agent))
+    log = _events(tmp_path / "flight.jsonl")
+    _assert_rtl_to_the_ground(agent, log, "reposition: MAV_RESULT", "command failed")
+    assert len(results) == 1 and results[0]["failsafe"] and results[0]["outcome"] == "safe_abort"
+
+
+@pytest.mark.timeout(300)
+def test_an_unanswered_command_ends_in_rtl_not_a_crash(tmp_path):
+    """Every COMMAND_ACK for DO_REPOSITION is lost on the way back (the load case of issue 13): after its
+    retries and two more rounds the agent ends in the failsafe; the RTL's own ACK gets through."""
+    def drop(data: bytes) -> bool:
+        try:
+            msgs = mav.MAVLink(None).parse_buffer(data) or []
+        except Exception:
+            return False
+        return any(m.get_type() == "COMMAND_ACK" and m.command == mav.MAV_CMD_DO_REPOSITION for m in msgs)
+
+    async def go(port):
+        relay, t_in, t_out = await _relay(port, drop)
+        agent = _agent(tmp_path, t_in.get_extra_info("sockname")[1],
+                       link=LinkParams(heartbeat_timeout_s=2.0, command_timeout_s=0.3, command_retries=2))
+        try:
+            return agent, await _run(agent), relay
+        finally:
+            t_in.close()
+            t_out.close()
+
+    with running_sim(duration_s=2 * 3600) as port:
+        agent, results, relay = asyncio.run(go(port))
+    log = _events(tmp_path / "flight.jsonl")
+    assert relay.dropped >= 3
+    assert sum(r["event"] == "no_ack" for r in log) == 2
+    _assert_rtl_to_the_ground(agent, log, "reposition: no COMMAND_ACK", "command failed")
+
+
+@pytest.mark.timeout(300)
+def test_an_autopilot_reboot_mid_flight_is_resynced_and_the_sortie_flown_again(tmp_path):
+    """sim_bridge is killed (SIGKILL) in flight and restarted on the same port: its clock starts again at 0,
+    it is disarmed on the ground at home and has forgotten every stream request. The agent detects the
+    reboot, re-requests its streams, ends the interrupted sortie (safe abort, 'rebooted') and flies it again."""
+    async def go(tmp_path):
+        sim, port = start_sim(2 * 3600)
+        agent = _agent(tmp_path, port)
+        out = {}
+
+        async def reboot():
+            nonlocal sim
+            while not (agent.view.armed and agent.view.rel_alt_m > 20.0 and agent.counters["decisions"] >= 2):
+                await asyncio.sleep(0.05)
+            out["killed_at_s"] = agent.view.t_s
+            stop_sim(sim, kill=True)
+            await asyncio.sleep(3.0)            # longer than the heartbeat timeout: the agent holds
+            sim, _ = start_sim(2 * 3600, port=port)
+
+        task = asyncio.create_task(reboot())
+        try:
+            results = await _run(agent, timeout_s=280.0)
+        finally:
+            task.cancel()
+            stop_sim(sim)
+        return agent, results, out
+
+    agent, results, out = asyncio.run(go(tmp_path))
+    log = _events(tmp_path / "flight.jsonl")
+    ev = [r["event"] for r in log]
+    assert "killed_at_s" in out
+    assert "link_lost" in ev and "reboot_detected" in ev and "resynced" in ev, ev
+    assert agent.counters["reboots"] == 1
+    i = ev.index("resynced")
+    assert "stream_refused" not in ev[i:] and log[-1]["streams"]["33"] == "ok"
+    assert results[0].get("rebooted") and results[0]["outcome"] == "safe_abort" and not results[0]["delivered"]
+    assert len(results) == 2 and results[1]["customer"] == results[0]["customer"], results
+    assert results[1]["outcome"] in ("success", "safe_abort") and "failsafe" not in results[1], results
+    assert ev[-1] == "end"
+
+
+@pytest.mark.timeout(300)
+def test_sigterm_mid_flight_rtl_arrives_at_the_sim_and_the_exit_code_says_so(tmp_path):
+    """``ewr agent`` as a subprocess; SIGTERM once it is flying an edge. It must command RTL (sim_bridge
+    acknowledges it and lands), wait for touchdown, log the reason and exit 3."""
+    cfg = tmp_path / "agent.toml"
+    cfg.write_text("[link]\nheartbeat_timeout_s = 2.0\ncommand_timeout_s = 1.0\n[scenario]\nmax_sorties = 1\n")
+    flight_log = tmp_path / "flight.jsonl"
+    with running_sim(duration_s=2 * 3600) as port:
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        p = subprocess.Popen([sys.executable, "-m", "agent.cli.main", "agent", "--config", str(cfg), "--mavlink",
+                              f"udpout:127.0.0.1:{port}", "--flight-log", str(flight_log)], cwd=REPO_ROOT, env=env,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            t_end = time.monotonic() + 120
+            while time.monotonic() < t_end:
+                if flight_log.exists() and flight_log.read_text().count('"event": "recheck"') >= 2:
+                    break
+                time.sleep(0.1)
+            else:
+                pytest.fail("the agent never flew an edge")
+            p.send_signal(signal.SIGTERM)
+            out, err = p.communicate(timeout=150)
+        finally:
+            if p.poll() is None:
+                p.kill()
+                p.communicate()
+    log = _events(flight_log)
+    ev = [r["event"] for r in log]
+    assert p.returncode == 3, (p.returncode, err[-2000:])
+    assert "stop_requested" in ev
+    fs = next(r for r in log if r["event"] == "failsafe")
+    assert "SIGTERM" in fs["reason"] and fs["armed"] and fs["rel_alt_m"] > 5.0
+    assert next(r for r in log if r["event"] == "failsafe_commanded")["call"] == "rtl (stop requested)"
+    assert next(r for r in log if r["event"] == "failsafe_end")["outcome"] == "on_ground"
+    assert "ended in the failsafe" in err and "Traceback" not in err
+    assert ev[-1] == "end"
