@@ -38,6 +38,15 @@ for the same time collapse silently; conflicting duplicates keep the later row (
 same minute) and are counted; a gap longer than ``max_gap_s`` between consecutive valid reports is an
 error (``None`` disables the check). Shorter gaps are the consumer's: :func:`resample` interpolates.
 
+Plausibility: a speed or gust above ``max_speed_m_s`` (default ``DEFAULT_MAX_SPEED_KT`` = 100 kt, 51.4 m/s:
+at a routine 10 m station mast a report above that is almost surely a typo or a unit error; the highest
+gust ever measured, 220 kt, was a tropical cyclone's, so raise the limit for such a site) is a malformed row (strict: an error naming file and line,
+``wind.csv line 41: sknt 150 kt is above the plausibility limit of 100 kt ...``; lenient: skipped and
+reported). ``None`` disables it.
+
+Memory: files are streamed line by line (never read whole) and the valid rows kept in typed arrays
+(41 bytes a row until the final :class:`WindSeries`); sorting, duplicate and gap checks are vectorized.
+
 References: IEM ASOS download service, https://mesonet.agron.iastate.edu/request/download.phtml
 (``cgi-bin/request/asos.py``); METAR wind group: WMO-No. 306 Manual on Codes, FM 15, and
 NOAA/OFCM FMH-1 ch. 12.
@@ -45,6 +54,7 @@ NOAA/OFCM FMH-1 ch. 12.
 
 from __future__ import annotations
 
+import array
 import calendar
 import dataclasses
 import datetime as _dt
@@ -59,10 +69,12 @@ from sim_bridge.wind.series import KNOT_M_S, WindSeries
 
 __all__ = [
     "FORMATS", "SkippedRow", "WindLogReport", "read_wind_log", "read_wind_log_report", "read_wind_text",
-    "read_wind_text_report", "resample", "format_time",
+    "read_wind_text_report", "resample", "format_time", "DEFAULT_MAX_SPEED_KT", "DEFAULT_MAX_SPEED_M_S",
 ]
 
 DEFAULT_MAX_GAP_S = 3 * 3600.0
+DEFAULT_MAX_SPEED_KT = 100.0
+DEFAULT_MAX_SPEED_M_S = DEFAULT_MAX_SPEED_KT * KNOT_M_S   # plausibility limit of a surface wind or gust (51.4 m/s)
 
 FORMATS: dict[str, str] = {
     "iem_asos_csv": "IEM ASOS CSV (comma-separated)",
@@ -228,6 +240,19 @@ class _Parser:
     fmt: str
     columns: list[str]
     delim: str
+    speed_col = "speed"          # names in plausibility messages
+    gust_col = "gust"
+    in_knots = True              # the log's own unit
+
+    def implausible(self, is_speed: bool, v_m_s: float, limit_m_s: float) -> str:
+        """The message for a speed or gust above the plausibility limit, in the log's unit first."""
+        col = self.speed_col if is_speed else self.gust_col
+        kt, lim_kt = v_m_s / KNOT_M_S, limit_m_s / KNOT_M_S
+        if self.in_knots:
+            return (f"{col} {kt:g} kt is above the plausibility limit of {lim_kt:g} kt ({limit_m_s:.1f} m/s; "
+                    "max_speed_m_s): not a surface wind")
+        return (f"{col} {v_m_s:g} m/s is above the plausibility limit of {limit_m_s:.1f} m/s ({lim_kt:g} kt; "
+                "max_speed_m_s): not a surface wind")
 
     def __init__(self, fmt: str, columns: list[str], delim: str):
         self.fmt, self.columns, self.delim = fmt, columns, delim
@@ -248,6 +273,8 @@ class _Parser:
 
 
 class _AsosParser(_Parser):
+    speed_col, gust_col = "sknt", "gust"
+
     def parse(self, fields):
         self.station_of(fields)
         t = _parse_time("valid", fields[self.idx["valid"]])
@@ -270,6 +297,8 @@ class _AsosParser(_Parser):
 
 
 class _MetarParser(_Parser):
+    speed_col, gust_col = "metar wind speed", "metar gust"
+
     def parse(self, fields):
         self.station_of(fields)
         t = _parse_time("valid", fields[self.idx["valid"]])
@@ -278,6 +307,9 @@ class _MetarParser(_Parser):
 
 
 class _PlainParser(_Parser):
+    speed_col, gust_col = "speed_m_s", "gust_m_s"
+    in_knots = False
+
     def parse(self, fields):
         t = _parse_time("time_utc", fields[self.idx["time_utc"]])
         s_s = fields[self.idx["speed_m_s"]].strip()
@@ -332,115 +364,223 @@ def _sniff(header: str, where: str) -> _Parser:
 
 # ----------------------------------------------------------------------------- driver
 
-def read_wind_text_report(text: str, source: str = "<text>", *, lenient: bool = False,
-                          max_gap_s: float | None = DEFAULT_MAX_GAP_S) -> tuple[WindSeries, WindLogReport]:
-    """Parse a wind log given as text; ``source`` names it in messages. Returns (series, report)."""
+class _Lines:
+    """Numbered lines of a log, one at a time, with one line of lookahead (is this the last one? did it
+    end with a newline?). ``\n`` separates lines, a trailing ``\r`` is dropped, a leading BOM too."""
+
+    def __init__(self, chunks, src: str, decode: bool):
+        self._it = iter(chunks)
+        self._src = src
+        self._decode = decode
+        self._offset = 0
+        self._lineno = 0
+        self._next = self._read()
+
+    def _read(self):
+        raw = next(self._it, None)
+        if raw is None:
+            return None
+        self._lineno += 1
+        if self._decode:
+            try:
+                text = raw.decode("utf-8")
+            except UnicodeDecodeError as exc:
+                raise WindLogError(f"{self._src} line {self._lineno}: not UTF-8 text (byte offset "
+                                   f"{self._offset + exc.start}); expected a text wind log") from None
+            self._offset += len(raw)
+        else:
+            text = raw
+        if self._lineno == 1 and text.startswith("\ufeff"):
+            text = text[1:]
+        nl = text.endswith("\n")
+        if nl:
+            text = text[:-1]
+        if text.endswith("\r"):
+            text = text[:-1]
+        return self._lineno, text, nl
+
+    def __iter__(self):
+        return self
+
+    def __next__(self) -> tuple[int, str, bool, bool]:
+        """(line number, text, is the last line, ends with a newline)."""
+        cur = self._next
+        if cur is None:
+            raise StopIteration
+        self._next = self._read()
+        lineno, text, nl = cur
+        return lineno, text, self._next is None, nl
+
+
+def _text_chunks(text: str):
+    """Lines of an in-memory text, each with its newline (like iterating a file)."""
+    start = 0
+    n = len(text)
+    while start < n:
+        i = text.find("\n", start)
+        if i < 0:
+            yield text[start:]
+            return
+        yield text[start:i + 1]
+        start = i + 1
+
+
+class _Columns:
+    """The valid reports, kept compact while streaming: typed arrays, 41 bytes per row."""
+
+    def __init__(self):
+        self.line = array.array("q")
+        self.t = array.array("d")
+        self.speed = array.array("d")
+        self.dir = array.array("d")
+        self.gust = array.array("d")
+        self.variable = array.array("b")
+
+    def append(self, line: int, t: float, speed: float, d: float, gust: float, var: bool) -> None:
+        self.line.append(line)
+        self.t.append(t)
+        self.speed.append(speed)
+        self.dir.append(d)
+        self.gust.append(gust)
+        self.variable.append(var)
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """numpy views of the buffers (no copy; the arrays keep them alive)."""
+        return {"line": np.frombuffer(self.line, dtype=np.int64),
+                "t": np.frombuffer(self.t, dtype=np.float64),
+                "speed": np.frombuffer(self.speed, dtype=np.float64),
+                "dir": np.frombuffer(self.dir, dtype=np.float64),
+                "gust": np.frombuffer(self.gust, dtype=np.float64),
+                "variable": np.frombuffer(self.variable, dtype=np.int8).view(bool)}
+
+
+def _check_limit(max_speed_m_s: float | None) -> float:
+    if max_speed_m_s is None:
+        return math.inf
+    if not (isinstance(max_speed_m_s, (int, float)) and max_speed_m_s > 0 and not math.isnan(max_speed_m_s)):
+        raise InputError(f"max_speed_m_s must be > 0 or None, got {max_speed_m_s!r}")
+    return float(max_speed_m_s)
+
+
+def _parse_lines(lines: _Lines, src: str, *, lenient: bool, max_gap_s: float | None,
+                 max_speed_m_s: float | None) -> tuple[WindSeries, WindLogReport]:
+    """The reader proper, one line at a time (see the module docstring)."""
     if max_gap_s is not None and not max_gap_s > 0:
         raise InputError(f"max_gap_s must be > 0 or None, got {max_gap_s!r}")
-    src = str(source)
-    if text.startswith("\ufeff"):
-        text = text[1:]
-    raw = text.split("\n")
-    ends_newline = raw[-1] == ""
-    if ends_newline:
-        raw.pop()
-    lines = [ln[:-1] if ln.endswith("\r") else ln for ln in raw]
-    if not any(ln.strip() for ln in lines):
-        raise WindLogError(f"{src} line 1: file is empty; {_EXPECTED_HEADER}")
-
+    limit = _check_limit(max_speed_m_s)
     meta: dict[str, str] = {}
-    hi = 0
-    while hi < len(lines) and (not lines[hi].strip() or lines[hi].lstrip().startswith("#")):
-        m = re.match(r"^#\s*(station|height_m)\s*:\s*(\S+)\s*$", lines[hi].strip())
-        if m:
-            meta[m.group(1)] = m.group(2)
-        hi += 1
-    if hi == len(lines):
-        raise WindLogError(f"{src} line {hi + 1}: no header after {hi} comment line(s); {_EXPECTED_HEADER}")
-    parser = _sniff(lines[hi], f"{src} line {hi + 1}")
+    header = None
+    seen_text = False
+    n_lines = 0
+    for lineno, ln, _last, _nl in lines:
+        n_lines = lineno
+        if ln.strip():
+            seen_text = True
+        if not ln.strip() or ln.lstrip().startswith("#"):
+            m = re.match(r"^#\s*(station|height_m)\s*:\s*(\S+)\s*$", ln.strip())
+            if m:
+                meta[m.group(1)] = m.group(2)
+            continue
+        header = (lineno, ln)
+        break
+    if not seen_text:
+        raise WindLogError(f"{src} line 1: file is empty; {_EXPECTED_HEADER}")
+    if header is None:
+        raise WindLogError(f"{src} line {n_lines + 1}: no header after {n_lines} comment line(s); {_EXPECTED_HEADER}")
+    hline, htext = header
+    parser = _sniff(htext, f"{src} line {hline}")
     ncol = len(parser.columns)
     sep = "tab" if parser.delim == "\t" else "comma"
+    delim = parser.delim
 
-    obs: list[_Obs] = []
+    cols = _Columns()
     skipped: list[SkippedRow] = []
     data_rows = 0
-    last_lineno = len(lines)
-    for i in range(hi + 1, len(lines)):
-        ln, lineno = lines[i], i + 1
+    for lineno, ln, last, nl in lines:
         if not ln.strip() or ln.lstrip().startswith("#"):
             continue
         data_rows += 1
-        fields = ln.split(parser.delim)
+        fields = ln.split(delim)
         try:
             if len(fields) != ncol:
-                if lineno == last_lineno and not ends_newline and len(fields) < ncol:
+                if last and not nl and len(fields) < ncol:
                     raise _RowError(f"truncated last row: {len(fields)} of {ncol} {sep}-separated columns "
                                     "and no final newline")
-                other = next((c for c in "\t,;|" if c != parser.delim and c in ln), None)
+                other = next((c for c in "\t,;|" if c != delim and c in ln), None)
                 hint = f" (the row contains {other!r}: wrong delimiter?)" if other and len(fields) < ncol else ""
                 raise _RowError(f"expected {ncol} {sep}-separated columns ({', '.join(parser.columns)}), "
                                 f"got {len(fields)}{hint}")
-            t, s, d, g, var = parser.parse(fields)
+            t, sp, d, g, var = parser.parse(fields)
+            if sp > limit or g > limit:                  # NaN gust compares False
+                raise _RowError(parser.implausible(sp > limit, sp if sp > limit else g, limit))
         except _RowMissing as exc:
             skipped.append(SkippedRow(lineno, "missing", str(exc)))
             continue
         except _RowError as exc:
             msg = str(exc)
-            if lineno == last_lineno and not ends_newline and not msg.startswith("truncated"):
+            if last and not nl and not msg.startswith("truncated"):
                 msg += " (last row has no final newline: truncated?)"
             if not lenient:
                 raise WindLogError(f"{src} line {lineno}: {msg}") from None
             skipped.append(SkippedRow(lineno, "malformed", msg))
             continue
-        obs.append(_Obs(lineno, t, s, d, g, var))
+        cols.append(lineno, t, sp, d, g, var)
 
     if data_rows == 0:
-        raise WindLogError(f"{src} line {hi + 1}: header only, no data rows after it")
+        raise WindLogError(f"{src} line {hline}: header only, no data rows after it")
 
+    a = cols.arrays()
+    del cols
+    t_all = a["t"]
     # order: strict refuses time going backwards; lenient sorts (stable: file order breaks ties)
     reordered = 0
-    running = -math.inf
-    for prev, o in zip([None, *obs[:-1]], obs):
-        if o.t < running:
+    if len(t_all) > 1:
+        running = np.maximum.accumulate(t_all)
+        back = t_all[1:] < running[:-1]
+        if back.any():
             if not lenient:
-                assert prev is not None
+                j = int(np.argmax(back)) + 1
                 raise WindLogError(
-                    f"{src} line {o.line}: time {format_time(o.t)} is earlier than line {prev.line} "
-                    f"({format_time(prev.t)}); timestamps must increase (lenient mode sorts them)")
-            reordered += 1
-        running = max(running, o.t)
-    if reordered:
-        obs.sort(key=lambda o: o.t)
+                    f"{src} line {a['line'][j]}: time {format_time(t_all[j])} is earlier than line "
+                    f"{a['line'][j - 1]} ({format_time(t_all[j - 1])}); timestamps must increase "
+                    "(lenient mode sorts them)")
+            reordered = int(back.sum())
+            order = np.argsort(t_all, kind="stable")
+            a = {k: v[order] for k, v in a.items()}
+            t_all = a["t"]
 
     # duplicates: identical collapse silently, conflicting keep the later row
-    kept: list[_Obs] = []
     collapsed = 0
-    for o in obs:
-        if kept and kept[-1].t == o.t:
-            prev = kept[-1]
-            if prev.same_wind(o):
-                collapsed += 1
-            else:
-                skipped.append(SkippedRow(prev.line, "duplicate",
-                                          f"same time {format_time(o.t)} as line {o.line} with different wind; "
-                                          "kept the later row"))
-            kept[-1] = o
-        else:
-            kept.append(o)
+    if len(t_all) > 1:
+        same_t = t_all[1:] == t_all[:-1]
+        if same_t.any():
+            def eq(x):
+                return (x[1:] == x[:-1]) | (np.isnan(x[1:]) & np.isnan(x[:-1]))
+            same_w = (a["variable"][1:] == a["variable"][:-1]) & eq(a["speed"]) & eq(a["dir"]) & eq(a["gust"])
+            collapsed = int(np.sum(same_t & same_w))
+            for j in np.flatnonzero(same_t & ~same_w):
+                skipped.append(SkippedRow(int(a["line"][j]), "duplicate",
+                                          f"same time {format_time(t_all[j + 1])} as line {a['line'][j + 1]} "
+                                          "with different wind; kept the later row"))
+            keep = np.concatenate((~same_t, [True]))
+            a = {k: v[keep] for k, v in a.items()}
+            t_all = a["t"]
 
-    if not kept:
+    if not len(t_all):
         raise WindLogError(f"{src}: no valid wind reports in {data_rows} data row(s) "
                            f"({len(skipped)} skipped, e.g. line {skipped[0].line}: {skipped[0].reason})")
 
-    t_s = np.array([o.t for o in kept], dtype=float)
-    if max_gap_s is not None and len(kept) > 1:
-        dt = np.diff(t_s)
+    if max_gap_s is not None and len(t_all) > 1:
+        dt = np.diff(t_all)
         j = int(np.argmax(dt))
         if dt[j] > max_gap_s:
-            a, b = kept[j], kept[j + 1]
+            la, lb = a["line"][j], a["line"][j + 1]
             raise WindLogError(
-                f"{src} line {b.line}: gap of {dt[j] / 3600:.1f} h between line {a.line} ({format_time(a.t)}) "
-                f"and line {b.line} ({format_time(b.t)}) exceeds max_gap_s = {max_gap_s:g} s "
+                f"{src} line {lb}: gap of {dt[j] / 3600:.1f} h between line {la} ({format_time(t_all[j])}) "
+                f"and line {lb} ({format_time(t_all[j + 1])}) exceeds max_gap_s = {max_gap_s:g} s "
                 f"({max_gap_s / 3600:.1f} h); raise max_gap_s (--max-gap-s) to accept it")
 
     station = parser.station or meta.get("station") or (Path(src).stem if src and not src.startswith("<") else "unknown")
@@ -452,30 +592,37 @@ def read_wind_text_report(text: str, source: str = "<text>", *, lenient: bool = 
             height = math.nan
         if not (math.isfinite(height) and height > 0):
             raise WindLogError(f"{src}: '# height_m: {meta['height_m']}' is not a positive number of metres")
-    series = WindSeries(
-        station=station, source=src, t_s=t_s,
-        speed_m_s=np.array([o.speed for o in kept], dtype=float),
-        dir_from_deg=np.array([o.dir for o in kept], dtype=float),
-        gust_m_s=np.array([o.gust for o in kept], dtype=float),
-        variable=np.array([o.variable for o in kept], dtype=bool),
-        height_m=height,
-    )
-    skipped.sort(key=lambda s: s.line)
+    series = WindSeries(station=station, source=src, t_s=t_all, speed_m_s=a["speed"], dir_from_deg=a["dir"],
+                        gust_m_s=a["gust"], variable=a["variable"], height_m=height)
+    skipped.sort(key=lambda r: r.line)
     report = WindLogReport(source=src, format=parser.fmt, station=station, data_rows=data_rows,
                            skipped=tuple(skipped), duplicates_collapsed=collapsed, reordered=reordered,
                            lenient=lenient)
     return series, report
 
 
+def read_wind_text_report(text: str, source: str = "<text>", *, lenient: bool = False,
+                          max_gap_s: float | None = DEFAULT_MAX_GAP_S,
+                          max_speed_m_s: float | None = DEFAULT_MAX_SPEED_M_S) -> tuple[WindSeries, WindLogReport]:
+    """Parse a wind log given as text; ``source`` names it in messages. Returns (series, report)."""
+    src = str(source)
+    return _parse_lines(_Lines(_text_chunks(text), src, decode=False), src, lenient=lenient, max_gap_s=max_gap_s,
+                        max_speed_m_s=max_speed_m_s)
+
+
 def read_wind_text(text: str, source: str = "<text>", *, lenient: bool = False,
-                   max_gap_s: float | None = DEFAULT_MAX_GAP_S) -> WindSeries:
-    return read_wind_text_report(text, source, lenient=lenient, max_gap_s=max_gap_s)[0]
+                   max_gap_s: float | None = DEFAULT_MAX_GAP_S,
+                   max_speed_m_s: float | None = DEFAULT_MAX_SPEED_M_S) -> WindSeries:
+    return read_wind_text_report(text, source, lenient=lenient, max_gap_s=max_gap_s, max_speed_m_s=max_speed_m_s)[0]
 
 
-def _read_text(path: str | Path) -> str:
+def read_wind_log_report(path: str | Path, *, lenient: bool = False,
+                         max_gap_s: float | None = DEFAULT_MAX_GAP_S,
+                         max_speed_m_s: float | None = DEFAULT_MAX_SPEED_M_S) -> tuple[WindSeries, WindLogReport]:
+    """Read any supported wind log (format sniffed), streaming it line by line; returns (series, report)."""
     p = Path(path)
     try:
-        data = p.read_bytes()
+        fh = p.open("rb")
     except FileNotFoundError:
         raise WindLogError(f"{path}: no such file") from None
     except IsADirectoryError:
@@ -483,23 +630,20 @@ def _read_text(path: str | Path) -> str:
     except OSError as exc:
         raise WindLogError(f"{path}: cannot read ({exc.strerror or exc})") from None
     try:
-        return data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        line = data[:exc.start].count(b"\n") + 1
-        raise WindLogError(f"{path} line {line}: not UTF-8 text (byte offset {exc.start}); "
-                           "expected a text wind log") from None
-
-
-def read_wind_log_report(path: str | Path, *, lenient: bool = False,
-                         max_gap_s: float | None = DEFAULT_MAX_GAP_S) -> tuple[WindSeries, WindLogReport]:
-    """Read any supported wind log (format sniffed); returns (series, report of skipped rows)."""
-    return read_wind_text_report(_read_text(path), str(path), lenient=lenient, max_gap_s=max_gap_s)
+        with fh:
+            return _parse_lines(_Lines(fh, str(path), decode=True), str(path), lenient=lenient,
+                                max_gap_s=max_gap_s, max_speed_m_s=max_speed_m_s)
+    except IsADirectoryError:
+        raise WindLogError(f"{path}: is a directory, expected a wind log file") from None
+    except OSError as exc:
+        raise WindLogError(f"{path}: cannot read ({exc.strerror or exc})") from None
 
 
 def read_wind_log(path: str | Path, *, lenient: bool = False,
-                  max_gap_s: float | None = DEFAULT_MAX_GAP_S) -> WindSeries:
+                  max_gap_s: float | None = DEFAULT_MAX_GAP_S,
+                  max_speed_m_s: float | None = DEFAULT_MAX_SPEED_M_S) -> WindSeries:
     """Read any supported wind log (format sniffed) into a validated :class:`WindSeries`."""
-    return read_wind_log_report(path, lenient=lenient, max_gap_s=max_gap_s)[0]
+    return read_wind_log_report(path, lenient=lenient, max_gap_s=max_gap_s, max_speed_m_s=max_speed_m_s)[0]
 
 
 # ----------------------------------------------------------------------------- resampling
