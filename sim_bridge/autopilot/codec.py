@@ -37,7 +37,7 @@ from typing import Any, Callable
 from agent.adapters.mavlink_link import check_signature_hmac_first, reset_parser  # shared with the agent
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sim_bridge.autopilot.common import SIGNING_EPOCH_UNIX_S, UNSIGNED_OK_MSGIDS
+from sim_bridge.autopilot.common import SIGNING_EPOCH_UNIX_S, UNSIGNED_OK_MSGIDS, _allow_any
 
 log = logging.getLogger("sim_bridge.autopilot.vehicle")
 
@@ -68,6 +68,33 @@ class CodecMixin:
             initial_timestamp = self._signing_now()
         sg.timestamp = max(int(initial_timestamp), 1)
         self.signing_required = allow_unsigned_callback is not None and allow_unsigned_callback == self._allow_unsigned
+
+    def _on_setup_signing(self, m) -> None:
+        """SETUP_SIGNING (256), as ArduPilot: provision the key (an all-zero key with timestamp 0 turns signing off).
+
+        Addressed to us (the dispatcher checks the target). While signing is required, this frame itself
+        must be signed with the current key (SETUP_SIGNING is not in the unsigned allow-list), so only a
+        holder of the key can change it. No reply (ArduPilot sends none): a client checks the new key by
+        sending a signed command.
+        """
+        key = bytes(bytearray(m.secret_key))
+        ts = int(m.initial_timestamp)
+        if len(key) != 32:
+            self._reject("invalid_param")
+            return
+        if key == bytes(32) and ts == 0:
+            sg = self._mav.signing
+            sg.secret_key = None
+            sg.sign_outgoing = False
+            sg.allow_unsigned_callback = None
+            self.signing_required = False
+            self.events["signing_disabled"] += 1
+            return
+        require = self.signing_required or self._signing_policy_require
+        self.setup_signing(key, sign_outgoing=True,
+                           allow_unsigned_callback=self._allow_unsigned if require else _allow_any,
+                           initial_timestamp=max(ts, self._mav.signing.timestamp or 1, self._signing_now()))
+        self.events["signing_setup"] += 1
 
     def receive(self, data: bytes, wall_t: float, *, link: Any = None) -> list[bytes]:
         """Handle one UDP datagram (``link=None``) or a chunk of the stream ``link``; return frames to send."""

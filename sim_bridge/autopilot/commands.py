@@ -43,9 +43,12 @@ import dataclasses
 import math
 import struct
 
-from sim_bridge.autopilot.common import (ARDUCOPTER_OTHER_MODES, AUTO, FORCE_MAGIC, GUIDED, INT32_MAX, LAND,
-                                         MAV_CMD_NAME, MODE_NAMES, MSG_STATUSTEXT, RTL, M, _AMSL_FRAMES,
+from sim_bridge.autopilot.common import (ARDUCOPTER_OTHER_MODES, AUTO, FORCE_MAGIC, GUIDED, INT32_MAX, LAND, LOITER,
+                                         MAV_CMD_NAME, MODE_NAMES, MSG_STATUSTEXT, RTL, STABILIZE, M, _AMSL_FRAMES,
                                          _GLOBAL_FRAMES, _GROUND, _QUERY_COMMANDS, _REL_FRAMES, _finite)
+from sim_bridge.autopilot.profiles import (DATA_STREAM_GROUPS, PX4_AUTO_LAND, PX4_AUTO_LOITER, PX4_AUTO_MISSION,
+                                           PX4_AUTO_RTL, PX4_AUTO_TAKEOFF, PX4_MAIN_AUTO, PX4_MAIN_POSCTL,
+                                           px4_custom_mode)
 from sim_bridge.vehicle.physics import Command, VehicleState
 
 
@@ -74,6 +77,10 @@ class CommandsMixin:
         if not (m.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
             self._reject("invalid_param")
             self._ack(m, M.MAVLINK_MSG_ID_SET_MODE, M.MAV_RESULT_DENIED)
+            return
+        if self.profile.px4_modes:
+            cm = int(m.custom_mode)
+            self._ack(m, M.MAVLINK_MSG_ID_SET_MODE, self._request_px4_mode((cm >> 16) & 0xFF, (cm >> 24) & 0xFF))
             return
         self._ack(m, M.MAVLINK_MSG_ID_SET_MODE, self._request_mode(int(m.custom_mode)))
 
@@ -145,7 +152,10 @@ class CommandsMixin:
             if not self._home_locked:
                 self.home_ne = (s.n_m, s.e_m)
             self._armed_idle_t = s.t_s
+            if self.profile.ardupilot_texts:
+                self._statustext(M.MAV_SEVERITY_INFO, "Arming motors")
             self._set_armed_view(True)
+            self._home_event()
             return M.MAV_RESULT_ACCEPTED
         if p1 == 0.0:
             if not s.armed:
@@ -153,8 +163,14 @@ class CommandsMixin:
             if s.airborne:
                 self._statustext(M.MAV_SEVERITY_CRITICAL, "Disarm: vehicle is flying" + (" (force refused)" if force else ""))
                 return M.MAV_RESULT_FAILED
+            if self._land_pending and not force:       # the land detector: not landed yet (wind)
+                self.denied["disarm_not_landed"] += 1
+                return M.MAV_RESULT_FAILED
             if not self.vehicle.disarm():
                 return M.MAV_RESULT_FAILED
+            self._land_pending = False
+            if self.profile.ardupilot_texts:
+                self._statustext(M.MAV_SEVERITY_INFO, "Disarming motors")
             self._set_armed_view(False)
             return M.MAV_RESULT_ACCEPTED
         return self._invalid()
@@ -174,6 +190,9 @@ class CommandsMixin:
         if not (0.0 < alt <= 1000.0):
             return self._invalid()
         s = self.state
+        if (self.profile.takeoff_any_mode and self.mode != GUIDED and not s.crashed and s.armed
+                and not s.airborne):
+            self._enter_mode(GUIDED)                   # PX4: NAV_TAKEOFF switches to AUTO.TAKEOFF itself
         if s.crashed or self.mode != GUIDED:
             return M.MAV_RESULT_DENIED
         if not s.armed:
@@ -190,7 +209,33 @@ class CommandsMixin:
             return self._nan()
         if not (int(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED) or p[1] != int(p[1]) or not 0 <= p[1] < 256:
             return self._invalid()
+        if self.profile.px4_modes:
+            sub = p[2] if math.isfinite(p[2]) and p[2] == int(p[2]) and 0 <= p[2] < 256 else 0
+            return self._request_px4_mode(int(p[1]), int(sub))
         return self._request_mode(int(p[1]))
+
+    def _request_px4_mode(self, main: int, sub: int) -> int:
+        """PX4 main/sub mode -> our mode (hold and guided are both AUTO.LOITER); other PX4 modes UNSUPPORTED."""
+        if main == PX4_MAIN_POSCTL:
+            return self._request_mode(STABILIZE)
+        if main == PX4_MAIN_AUTO:
+            mode = {PX4_AUTO_LOITER: LOITER, PX4_AUTO_MISSION: AUTO, PX4_AUTO_RTL: RTL, PX4_AUTO_LAND: LAND}.get(sub)
+            if mode is not None:
+                return self._request_mode(mode)
+            return M.MAV_RESULT_UNSUPPORTED if 1 <= sub <= 9 else self._invalid()
+        return M.MAV_RESULT_UNSUPPORTED if 1 <= main <= 8 else self._invalid()
+
+    def _wire_mode(self) -> int:
+        """HEARTBEAT.custom_mode: the ArduCopter mode number, or PX4's main/sub encoding."""
+        if not self.profile.px4_modes:
+            return self.mode
+        mode = self.mode
+        if mode == STABILIZE:
+            return px4_custom_mode(PX4_MAIN_POSCTL)
+        if mode == GUIDED and self._takeoff_alt is not None:
+            return px4_custom_mode(PX4_MAIN_AUTO, PX4_AUTO_TAKEOFF)
+        sub = {AUTO: PX4_AUTO_MISSION, RTL: PX4_AUTO_RTL, LAND: PX4_AUTO_LAND}.get(mode, PX4_AUTO_LOITER)
+        return px4_custom_mode(PX4_MAIN_AUTO, sub)
 
     def _request_mode(self, mode: int) -> int:
         if mode not in MODE_NAMES:
@@ -199,7 +244,7 @@ class CommandsMixin:
             return self._invalid()
         if self.state.crashed:
             return M.MAV_RESULT_DENIED
-        if mode == AUTO and not self.mission:
+        if mode == AUTO and not self._has_mission():
             self._statustext(M.MAV_SEVERITY_WARNING, "Mode change to AUTO failed: no mission")
             return M.MAV_RESULT_FAILED
         if mode != self.mode:              # as ArduPilot: the mode it is already in is not re-entered
@@ -248,6 +293,8 @@ class CommandsMixin:
             self._speed = min(max(float(v), 0.5), self.vp.max_airspeed_m_s)
 
     def _cmd_reposition(self, p, frame, extra) -> int:
+        if frame is None and not self.profile.reposition_long:
+            return M.MAV_RESULT_UNSUPPORTED            # ArduCopter: DO_REPOSITION only as COMMAND_INT
         tgt = self._target_from(p, frame, int_frame=frame is not None, default_frame=M.MAV_FRAME_GLOBAL)
         if isinstance(tgt, int):
             return tgt
@@ -256,10 +303,12 @@ class CommandsMixin:
         if s.crashed:
             return M.MAV_RESULT_DENIED
         if not s.airborne:
+            if self.profile.reposition_on_ground_ok:
+                return M.MAV_RESULT_ACCEPTED           # ArduCopter on the ground: accepted, nothing moves
             self._statustext(M.MAV_SEVERITY_WARNING, "Reposition: not flying")
             return M.MAV_RESULT_FAILED
         if self.mode != GUIDED:
-            if not (int(flags) & M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE):
+            if not (int(flags) & M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE) and not self.profile.takeoff_any_mode:
                 return M.MAV_RESULT_DENIED
             self._enter_mode(GUIDED)
         self._speed_from(p[0])
@@ -297,17 +346,39 @@ class CommandsMixin:
         extra.append(lambda: self._send(self._home_position()))
         return M.MAV_RESULT_ACCEPTED
 
+    def _cmd_get_home_position(self, p, frame, extra) -> int:
+        """MAV_CMD_GET_HOME_POSITION (410), ArduPilot: FAILED until home is known (the EKF origin)."""
+        if self.profile.home_events and not self._origin_set:
+            return M.MAV_RESULT_FAILED
+        extra.append(lambda: self._send(self._home_position()))
+        return M.MAV_RESULT_ACCEPTED
+
+    def _on_request_data_stream(self, m) -> None:
+        """REQUEST_DATA_STREAM (66), ArduPilot's legacy stream groups: start sets every member to the rate."""
+        group = DATA_STREAM_GROUPS.get(int(m.req_stream_id))
+        if group is None:
+            self._reject("invalid_param")
+            return
+        rate = int(m.req_message_rate)
+        for mid in group:
+            st = self._streams.get(mid)
+            if st is None:
+                continue
+            st.interval = 1.0 / rate if (m.start_stop and rate > 0) else None
+            st.next_due = self.state.t_s
+        self.events["request_data_stream"] += 1
+
     def _cmd_mission_start(self, p, frame, extra) -> int:
         first = p[0] if math.isfinite(p[0]) else 0.0
         if first != int(first) or first < 0:
             return self._invalid()
         if self.state.crashed:
             return M.MAV_RESULT_DENIED
-        if not self.mission:
+        if not self._has_mission():
             return M.MAV_RESULT_FAILED
         if int(first) >= len(self.mission):
             return self._invalid()
-        self.mission_current = int(first)
+        self.mission_current = max(int(first), self._first_item())
         self._reset_item()
         self.mission_state = M.MISSION_STATE_NOT_STARTED
         self._enter_mode(AUTO)
@@ -343,6 +414,9 @@ class CommandsMixin:
             return self._invalid()
         st = self._streams.get(int(mid))
         if st is None:
+            if self.profile.deny_unknown_streams:     # ArduPilot: a message it has no sender for
+                extra.append(lambda: self._statustext(M.MAV_SEVERITY_INFO, f"No ap_message for mavlink id ({int(mid)})"))
+                return M.MAV_RESULT_DENIED
             return M.MAV_RESULT_UNSUPPORTED
         if abs(us + 1.0) < 1e-3:
             if int(mid) == M.MAVLINK_MSG_ID_HEARTBEAT:
@@ -378,7 +452,7 @@ class CommandsMixin:
         if mid != int(mid) or mid < 0:
             return self._invalid()
         mid = int(mid)
-        if mid not in self._builders and mid not in (M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, MSG_STATUSTEXT):
+        if mid not in self._streams and mid not in (M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, MSG_STATUSTEXT):
             return M.MAV_RESULT_UNSUPPORTED
         extra.append(lambda: self._build_now(mid))
         return M.MAV_RESULT_ACCEPTED
@@ -477,6 +551,7 @@ class CommandsMixin:
         if mode == AUTO:
             if self.mission_state == M.MISSION_STATE_COMPLETE or self.mission_current >= len(self.mission):
                 self.mission_current = 0
+            self.mission_current = max(self.mission_current, self._first_item())
             self._reset_item()
             if self.mission:
                 self.mission_state = M.MISSION_STATE_ACTIVE

@@ -82,8 +82,17 @@ class MissionMixin:
     def _mission_ack(self, dst: tuple[int, int], result: int, mission_type: int = 0) -> None:
         self._send(self._mav.mission_ack_encode(dst[0], dst[1], result, mission_type))
 
+    def _first_item(self) -> int:
+        """The first item AUTO flies: 1 when item 0 is ArduPilot's home item, else 0."""
+        return 1 if self.profile.home_item and len(self.mission) > 1 else 0
+
+    def _has_mission(self) -> bool:
+        """A mission AUTO can fly (ArduPilot: more than the home item)."""
+        return len(self.mission) > (1 if self.profile.home_item else 0)
+
     def _request_item(self, up: _Upload) -> None:
-        self._send(self._mav.mission_request_int_encode(up.partner[0], up.partner[1], up.next_seq, up.mission_type))
+        enc = self._mav.mission_request_int_encode if self.profile.mission_request_int else self._mav.mission_request_encode
+        self._send(enc(up.partner[0], up.partner[1], up.next_seq, up.mission_type))
         up.deadline = self._wall + self.mission_timeout_s
 
     def _on_mission_count(self, m) -> None:
@@ -200,7 +209,8 @@ class MissionMixin:
             return
         try:
             it = self._item_from_msg(m)
-            self._validate_item(it)
+            if not (self.profile.home_item and it.seq == 0):     # ArduPilot's home item is taken as it is
+                self._validate_item(it)
         except _ItemError as err:
             self._reject(err.reason)
             self._upload = None
@@ -215,11 +225,13 @@ class MissionMixin:
         self._upload = None
         self._install_mission(up.items)
         self._mission_ack(src, M.MAV_MISSION_ACCEPTED, up.mission_type)
+        if self.profile.ardupilot_texts:
+            self._statustext(M.MAV_SEVERITY_INFO, "Flight plan received")
 
     def _install_mission(self, items: list[MissionItem]) -> None:
         self.mission = list(items)
         cur = next((i for i, it in enumerate(items) if it.current), 0)
-        self.mission_current = cur
+        self.mission_current = max(cur, self._first_item())
         self._reset_item()
         self.mission_state = M.MISSION_STATE_NOT_STARTED
         if self.mode == AUTO and self.state.airborne:
@@ -249,6 +261,10 @@ class MissionMixin:
             self._mission_ack(src, M.MAV_MISSION_INVALID_SEQUENCE, mtype)
             return
         it = self.mission[m.seq]
+        if self.profile.home_item and m.seq == 0:            # ArduPilot answers item 0 with its home
+            lat, lon = self.origin.ne_to_latlon(*self.home_ne)
+            it = dataclasses.replace(it, frame=M.MAV_FRAME_GLOBAL, command=NAV_WAYPOINT, x=int(round(lat * 1e7)),
+                                     y=int(round(lon * 1e7)), z=float(self.home_alt_msl))
         cur = 1 if m.seq == self.mission_current else 0
         if m.get_msgId() == M.MAVLINK_MSG_ID_MISSION_REQUEST_INT:
             self._send(self._mav.mission_item_int_encode(src[0], src[1], it.seq, it.frame, it.command, cur,
@@ -285,7 +301,7 @@ class MissionMixin:
             self.events["mission_upload_cancelled"] += 1
 
     def _set_current(self, seq: int) -> None:
-        self.mission_current = seq
+        self.mission_current = max(seq, self._first_item())
         self._reset_item()
         if self.mission_state == M.MISSION_STATE_COMPLETE:
             self.mission_state = M.MISSION_STATE_ACTIVE if self.mode == AUTO else M.MISSION_STATE_PAUSED

@@ -1,5 +1,8 @@
 """The parameter protocol: PARAM_REQUEST_LIST / _READ / PARAM_SET and the vehicle's parameter table.
 
+The ``ardupilot`` profile answers a read by name and a PARAM_SET with param_index 65535, as ArduCopter
+does; DISARM_DELAY defaults to the profile's (10 s for ``ardupilot`` and ``px4``, 0 for ``legacy``).
+
 - Parameters (c-cast encoding, as ArduPilot): SYSID_THISMAV, WPNAV_SPEED (cm/s: the airspeed held along
   the track in AUTO and GUIDED), WPNAV_SPEED_UP, WPNAV_SPEED_DN, WPNAV_RADIUS, RTL_ALT (cm), RTL_SPEED
   (cm/s, 0 = WPNAV_SPEED), LAND_SPEED, DISARM_DELAY, BATT_CAPACITY, SIM_SPEEDUP. Read-only ones answer a
@@ -46,7 +49,7 @@ class ParamsMixin:
             Param("RTL_ALT", T.MAV_PARAM_TYPE_INT32, 1500.0, 0.0, 300000.0),
             Param("RTL_SPEED", T.MAV_PARAM_TYPE_INT16, 0.0, 0.0, vp.max_airspeed_m_s * 100.0),
             Param("LAND_SPEED", T.MAV_PARAM_TYPE_INT16, vp.land_speed_m_s * 100.0, 0, 5000, writable=False),
-            Param("DISARM_DELAY", T.MAV_PARAM_TYPE_INT8, 0.0, 0.0, 127.0),
+            Param("DISARM_DELAY", T.MAV_PARAM_TYPE_INT8, float(self.profile.disarm_delay_s), 0.0, 127.0),
             Param("BATT_CAPACITY", T.MAV_PARAM_TYPE_INT32, float(round(cap_mah)), 0, 1e9, writable=False),
             Param("SIM_SPEEDUP", T.MAV_PARAM_TYPE_REAL32, float(self.speedup), 0, 1e7, writable=False),
         ]
@@ -67,7 +70,7 @@ class ParamsMixin:
             return
         name = self._param_name(m.param_id)
         if idx == -1 and name in self._params:
-            self._send_param(self._params[name], names.index(name))
+            self._send_param(self._params[name], names.index(name) if self.profile.param_index_by_name else 65535)
         else:
             self._reject("param_unknown")
 
@@ -83,7 +86,7 @@ class ParamsMixin:
         if p is None:
             self._reject("param_unknown")
             return
-        idx = list(self._params).index(name)
+        idx = list(self._params).index(name) if self.profile.param_index_by_name else 65535
         v = float(m.param_value)
         if not math.isfinite(v):
             self._reject("nan_field")

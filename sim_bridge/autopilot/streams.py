@@ -24,7 +24,7 @@ import hashlib
 import math
 from typing import Callable
 
-from sim_bridge.autopilot.common import (AUTO, CAPABILITIES, FLIGHT_SW_VERSION, M, MSG_STATUSTEXT, _ADDRESS_REASONS,
+from sim_bridge.autopilot.common import (AUTO, LAND, M, MSG_STATUSTEXT, _ADDRESS_REASONS,
                                          _FRAMING_REASONS, _GUIDED_FLAG_MODES, _SENSORS, _SIGNING_REASONS, _Stream,
                                          _clamp_i16)
 from sim_bridge.vehicle import telemetry as tlm
@@ -54,6 +54,13 @@ class StreamsMixin:
             M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
             M.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
         }
+        prof = self.profile
+        if not prof.wind_msg:
+            del d[M.MAVLINK_MSG_ID_WIND]
+        if not prof.wind_cov_msg:
+            del d[M.MAVLINK_MSG_ID_WIND_COV]
+        if not prof.streams_by_default:          # ArduPilot: nothing until requested; HEARTBEAT always
+            return {k: _Stream(v if k == M.MAVLINK_MSG_ID_HEARTBEAT else None, v, 0.0) for k, v in d.items()}
         return {k: _Stream(v, v, 0.0) for k, v in d.items()}
 
     def _make_builders(self) -> dict[int, Callable[[float], None]]:
@@ -96,6 +103,9 @@ class StreamsMixin:
                                             self.cfg.battery.cells))
 
     def _build_wind(self, t: float) -> None:
+        if self.profile.wind_zero_on_ground and not self.state.airborne:
+            self._send(self._mav.wind_encode(-180.0, 0.0, 0.0))    # ArduCopter on the ground: not an estimate
+            return
         self._queue(tlm.make_wind(t, self.tp.wind_delay_s, self._wind_est(self._noise["wind"].row()),
                                   self.tp.ardupilot_signed_direction))
 
@@ -151,7 +161,7 @@ class StreamsMixin:
     # message builders
     def _base_mode(self) -> int:
         b = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED | M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-        if self.mode in _GUIDED_FLAG_MODES:
+        if self.mode in _GUIDED_FLAG_MODES or (self.mode == LAND and self.profile.guided_flag_land):
             b |= M.MAV_MODE_FLAG_GUIDED_ENABLED
         if self.state.armed:
             b |= M.MAV_MODE_FLAG_SAFETY_ARMED
@@ -163,12 +173,14 @@ class StreamsMixin:
             return M.MAV_STATE_EMERGENCY
         if s.armed and s.soc_est < 0.15:
             return M.MAV_STATE_CRITICAL
+        if s.armed and not s.airborne and self.profile.standby_armed_on_ground:
+            return M.MAV_STATE_STANDBY
         return M.MAV_STATE_ACTIVE if s.armed else M.MAV_STATE_STANDBY
 
     def _send_heartbeat(self) -> None:
         self._last_hb_wall = self._wall
-        self._send(self._mav.heartbeat_encode(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA, self._base_mode(),
-                                              self.mode, self._system_status(), 3))
+        self._send(self._mav.heartbeat_encode(M.MAV_TYPE_QUADROTOR, self.profile.autopilot, self._base_mode(),
+                                              self._wire_mode(), self._system_status(), 3))
 
     def _sys_status(self):
         s = self.state
@@ -202,18 +214,41 @@ class StreamsMixin:
         lat, lon = self.origin.ne_to_latlon(*self.home_ne)
         return self._mav.home_position_encode(int(round(lat * 1e7)), int(round(lon * 1e7)),
                                               int(round(self.home_alt_msl * 1000)), self.home_ne[0], self.home_ne[1],
-                                              -(self.home_alt_msl - self.origin.alt_msl_m), [1.0, 0.0, 0.0, 0.0],
+                                              -(self.home_alt_msl - self.origin.alt_msl_m),
+                                              [math.nan] * 4 if self.profile.home_q_nan else [1.0, 0.0, 0.0, 0.0],
                                               0.0, 0.0, 0.0, int(self.state.t_s * 1e6))
 
     def _autopilot_version(self):
         uid2 = list(hashlib.sha256(f"ewr-sim-{self.sysid}".encode()).digest()[:18])
-        return self._mav.autopilot_version_encode(CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, list(b"ewrsim\0\0"),
+        prof = self.profile
+        return self._mav.autopilot_version_encode(prof.capabilities, prof.flight_sw_version, 0, 0, 0, list(b"ewrsim\0\0"),
                                                   [0] * 8, [0] * 8, 0x1209, 0x5741, self.sysid, uid2)
 
     def _send_mission_current(self) -> None:
         n = len(self.mission)
         seq = min(self.mission_current, max(n - 1, 0))
         self._send(self._mav.mission_current_encode(seq, n, self.mission_state, 1 if self.mode == AUTO else 2))
+
+    def _profile_events(self) -> None:
+        """Events of the profile that are not streams: the EKF origin (ArduPilot), vehicle-initiated TIMESYNC."""
+        prof = self.profile
+        t = self.state.t_s
+        if prof.home_events and not self._origin_set and t + 1e-9 >= prof.origin_set_s:
+            self._origin_set = True
+            lat, lon = self.origin.ne_to_latlon(0.0, 0.0)
+            self._send(self._mav.gps_global_origin_encode(int(round(lat * 1e7)), int(round(lon * 1e7)),
+                                                          int(round(self.origin.alt_msl_m * 1000)), int(t * 1e6)))
+            self._send(self._home_position())
+            if prof.ardupilot_texts:
+                self._statustext(M.MAV_SEVERITY_INFO, "EKF3 IMU0 origin set")
+        if prof.timesync_period_s is not None and t + 1e-9 >= self._next_timesync_t:
+            self._next_timesync_t = t + prof.timesync_period_s
+            self._send(self._mav.timesync_encode(0, int(t * 1e9)))
+
+    def _home_event(self) -> None:
+        """Home changed: ArduPilot sends HOME_POSITION at once."""
+        if self.profile.home_events:
+            self._send(self._home_position())
 
     def _send_counters(self) -> None:
         self._statustext(M.MAV_SEVERITY_INFO, "EWR " + self.rejection_report())

@@ -63,6 +63,7 @@ from sim_bridge.autopilot.common import (AUTO, GUIDED, LAND, LOITER, MAV_CMD_NAM
                                          STABILIZE, M, _GROUND, _allow_any)
 from sim_bridge.autopilot.mission_protocol import MissionItem, MissionMixin, _Upload
 from sim_bridge.autopilot.params_protocol import Param, ParamsMixin
+from sim_bridge.autopilot.profiles import DEFAULT_PROFILE, PROFILES, AutopilotProfile, get_profile
 from sim_bridge.autopilot.streams import StreamsMixin
 from sim_bridge.autopilot.transport import VehicleServer, parse_endpoint  # noqa: F401
 from sim_bridge.params import SimConfig, TelemetryParams
@@ -71,7 +72,7 @@ from sim_bridge.vehicle.physics import Command, VehicleState, vehicle_from_confi
 from sim_bridge.wind.field import TrueWindField
 from sim_bridge.wind.series import WindSeries
 
-__all__ = ["AUTO", "GUIDED", "LAND", "LOITER", "MAV_CMD_NAME", "MODE_NAMES", "MODE_NUMBERS", "RTL", "STABILIZE",
+__all__ = ["PROFILES", "AutopilotProfile", "AUTO", "GUIDED", "LAND", "LOITER", "MAV_CMD_NAME", "MODE_NAMES", "MODE_NUMBERS", "RTL", "STABILIZE",
            "MavlinkVehicle", "MissionItem", "Param", "VehicleServer", "load_signing_key", "parse_endpoint"]
 
 
@@ -88,7 +89,9 @@ class MavlinkVehicle(CodecMixin, StreamsMixin, ParamsMixin, CommandsMixin, Missi
                  speedup: float = 1.0, physics_hz: float = 50.0, signing_key: bytes | None = None,
                  require_signing: bool = True, unix_clock: Callable[[], float] | None = time.time,
                  max_steps_per_update: int = 2000, mission_timeout_s: float = 1.5, mission_retries: int = 5,
-                 retry_window_s: float = 3.0, max_range_m: float = 50_000.0, max_mission_items: int = 700):
+                 retry_window_s: float = 3.0, max_range_m: float = 50_000.0, max_mission_items: int = 700,
+                 profile: str | AutopilotProfile = DEFAULT_PROFILE):
+        self.profile: AutopilotProfile = get_profile(profile)
         if not (1 <= sysid <= 255 and 0 <= compid <= 255):
             raise ValueError(f"sysid {sysid} must be 1..255 and compid {compid} 0..255")
         if not (math.isfinite(speedup) and speedup > 0):
@@ -138,6 +141,7 @@ class MavlinkVehicle(CodecMixin, StreamsMixin, ParamsMixin, CommandsMixin, Missi
         self._udp_parser = self._new_parser()
         self._stream_parsers: dict[Any, mavlink.MAVLink] = {}
         self.signing_required = False
+        self._signing_policy_require = bool(require_signing)   # for a key provisioned later by SETUP_SIGNING
         if signing_key is not None:
             self.setup_signing(signing_key, sign_outgoing=True,
                                allow_unsigned_callback=self._allow_unsigned if require_signing else _allow_any)
@@ -172,6 +176,10 @@ class MavlinkVehicle(CodecMixin, StreamsMixin, ParamsMixin, CommandsMixin, Missi
         self._speed: float | None = None      # DO_CHANGE_SPEED / reposition override (m/s)
         self._armed_idle_t: float | None = None
         self._crash_reported = False
+        self._origin_set = False                   # ArduPilot's "EKF origin set" event was sent
+        self._next_timesync_t = 0.0
+        self._land_pending = False                 # touched down, but the land detector says not landed (wind)
+        self._calm_since_t: float | None = None
         self.mission: list[MissionItem] = []
         self.mission_current = 0
         self.mission_state = M.MISSION_STATE_NO_MISSION
@@ -201,7 +209,10 @@ class MavlinkVehicle(CodecMixin, StreamsMixin, ParamsMixin, CommandsMixin, Missi
             M.MAVLINK_MSG_ID_PARAM_REQUEST_READ: self._on_param_request_read,
             M.MAVLINK_MSG_ID_PARAM_SET: self._on_param_set,
             M.MAVLINK_MSG_ID_TIMESYNC: self._on_timesync,
+            M.MAVLINK_MSG_ID_SETUP_SIGNING: self._on_setup_signing,
         }
+        if self.profile.request_data_stream:
+            self._handlers[M.MAVLINK_MSG_ID_REQUEST_DATA_STREAM] = self._on_request_data_stream
         self._commands = {
             M.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
             M.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff,
@@ -218,6 +229,8 @@ class MavlinkVehicle(CodecMixin, StreamsMixin, ParamsMixin, CommandsMixin, Missi
             M.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
             M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_request_capabilities,
         }
+        if self.profile.get_home_position:
+            self._commands[M.MAV_CMD_GET_HOME_POSITION] = self._cmd_get_home_position
 
     # ================================================================ public API
     @property
@@ -231,6 +244,8 @@ class MavlinkVehicle(CodecMixin, StreamsMixin, ParamsMixin, CommandsMixin, Missi
     @property
     def landed_state(self) -> int:
         s = self.state
+        if self._land_pending and not s.crashed:
+            return M.MAV_LANDED_STATE_LANDING
         if s.crashed or not s.airborne:
             return M.MAV_LANDED_STATE_ON_GROUND
         cmd = self._current_cmd_hint()
@@ -302,6 +317,7 @@ class MavlinkVehicle(CodecMixin, StreamsMixin, ParamsMixin, CommandsMixin, Missi
         self._synth.step(s2)
         self._after_step(s, s2, cmd)
         self._run_streams()
+        self._profile_events()
 
     def _after_step(self, s: VehicleState, s2: VehicleState, cmd: Command) -> None:
         if s2.crashed:
@@ -321,9 +337,19 @@ class MavlinkVehicle(CodecMixin, StreamsMixin, ParamsMixin, CommandsMixin, Missi
         if s2.airborne and not s.airborne:
             self.events["takeoff"] += 1
             self._armed_idle_t = None
+            self._land_pending = False
         if s.airborne and not s2.airborne:                  # touchdown (the truth disarms)
             self.events["landed"] += 1
-            self._statustext(M.MAV_SEVERITY_INFO, f"Landed ({self.mode_name}), disarmed")
+            if self._near_ground_wind_too_strong(s2) and self.vehicle.arm():
+                # ArduCopter's land detector in wind: on the ground but not "landed", so it stays armed
+                s2 = self.state = s2._replace(armed=True)
+                self._land_pending = True
+                self._calm_since_t = None
+                self.events["land_not_detected"] += 1
+            elif self.profile.ardupilot_texts:
+                self._statustext(M.MAV_SEVERITY_INFO, "Disarming motors")
+            else:
+                self._statustext(M.MAV_SEVERITY_INFO, f"Landed ({self.mode_name}), disarmed")
             if self.mode == AUTO and self._item_kind == "land":
                 self._item_done()
             elif self.mode == AUTO and self._item_kind == "rtl" and self._item_rtl is not None:
@@ -343,6 +369,8 @@ class MavlinkVehicle(CodecMixin, StreamsMixin, ParamsMixin, CommandsMixin, Missi
                 self._rtl_advance(self._rtl, s2)
             if self.mode == AUTO:
                 self._mission_progress(s2)
+        elif self._land_pending:
+            self._land_detector_step(s2)
         else:
             delay = self._params["DISARM_DELAY"].value
             if s2.armed:
@@ -350,8 +378,29 @@ class MavlinkVehicle(CodecMixin, StreamsMixin, ParamsMixin, CommandsMixin, Missi
                     self._armed_idle_t = s2.t_s
                 if delay > 0 and s2.t_s - self._armed_idle_t >= delay and cmd is _GROUND:
                     if self.vehicle.disarm():
-                        self._statustext(M.MAV_SEVERITY_INFO, "Disarming motors (DISARM_DELAY)")
+                        self._statustext(M.MAV_SEVERITY_INFO, "Disarming motors" if self.profile.ardupilot_texts
+                                         else "Disarming motors (DISARM_DELAY)")
                         self._set_armed_view(False)
             else:
                 self._armed_idle_t = None
 
+    # ---- the land detector (ardupilot profile)
+    def _near_ground_wind_too_strong(self, s: VehicleState) -> bool:
+        """True when the mean wind at 10 m exceeds the profile's land-detector limit (never for other profiles)."""
+        lim = self.profile.land_detect_max_wind_m_s
+        if lim is None:
+            return False
+        wn, we = self.field.mean_at(s.n_m, s.e_m, 10.0, s.t_s)
+        return math.hypot(wn, we) > lim
+
+    def _land_detector_step(self, s: VehicleState) -> None:
+        """On the ground, armed, not yet "landed": disarm once the wind has stayed below the limit for 1 s."""
+        if self._near_ground_wind_too_strong(s):
+            self._calm_since_t = None
+            return
+        if self._calm_since_t is None:
+            self._calm_since_t = s.t_s
+        elif s.t_s - self._calm_since_t >= 1.0 and self.vehicle.disarm():
+            self._land_pending = False
+            self._statustext(M.MAV_SEVERITY_INFO, "Disarming motors")
+            self._set_armed_view(False)

@@ -4,7 +4,7 @@
 
     ewr sim --listen udp:127.0.0.1:14540 [--tcp] [--listen tcp:127.0.0.1:5760] [--send-to udp:127.0.0.1:14550]
             --wind-log PATH --speedup S [--sysid N] [--signing-key FILE] [--allow-unsigned] [--seed N]
-            [--duration-s D] [--config configs/sim.toml] [--physics-hz 50]
+            [--duration-s D] [--config configs/sim.toml] [--physics-hz 50] [--profile ardupilot|px4|legacy]
 
 - ``--listen udp:HOST:PORT``: bind there and answer whoever sends valid MAVLink (port 0 = a free port;
   the bound address is printed). ``--listen tcp:HOST:PORT`` adds a TCP server; ``--tcp`` adds one on the
@@ -19,6 +19,11 @@
   SHA-256); incoming frames must then be signed, except HEARTBEAT and RADIO_STATUS, unless
   ``--allow-unsigned``.
 
+- ``--profile``: which autopilot it imitates on the wire (:mod:`sim_bridge.autopilot.profiles`):
+  ``ardupilot`` (ArduCopter 4.7 as recorded: nothing streams until requested, WIND_COV denied, ...), ``px4``
+  (PX4's conventions) or ``legacy`` (sim_bridge before profiles: streams everything at once and accepts every
+  command form). The default is ``legacy`` until the companion agent flies the ``ardupilot`` profile.
+
 On exit it prints the rejection counters. Exit code 0, or 2 on a usage or configuration error.
 """
 
@@ -32,6 +37,9 @@ from pathlib import Path
 
 from agent.adapters.toml_config import REPO_ROOT
 
+# the agent's end-to-end tests and `ewr demo` start `python -m sim_bridge` without --profile and are written
+# for the legacy behavior; this becomes "ardupilot" once the agent flies that profile
+CLI_DEFAULT_PROFILE = "legacy"
 DEFAULT_WIND_LOG = REPO_ROOT / "data" / "wind" / "iem_asos_CLE_2010-10-23_28_storm.csv"
 
 
@@ -53,6 +61,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--duration-s", type=float, default=None, help="stop after this much simulated time")
     ap.add_argument("--config", type=Path, default=None, help="simulator config (default configs/sim.toml)")
     ap.add_argument("--physics-hz", type=float, default=50.0, help="physics rate in simulated time")
+    ap.add_argument("--profile", choices=("ardupilot", "px4", "legacy"), default=CLI_DEFAULT_PROFILE,
+                    help=f"autopilot to imitate on the wire (default {CLI_DEFAULT_PROFILE})")
     ap.add_argument("--quiet", action="store_true", help="print only errors")
     return ap
 
@@ -102,7 +112,8 @@ def main(argv: list[str] | None = None) -> int:
         cfg = _load_config(args.config)
         series = read_wind_log(args.wind_log)
         core = MavlinkVehicle(cfg, series, sysid=args.sysid, seed=args.seed, speedup=args.speedup,
-                              physics_hz=args.physics_hz, signing_key=key, require_signing=not args.allow_unsigned)
+                              physics_hz=args.physics_hz, signing_key=key, require_signing=not args.allow_unsigned,
+                              profile=args.profile)
     except (EwrError, ValueError, OSError) as exc:
         print(f"ewr sim: error: {exc}", file=sys.stderr)
         return 2
@@ -133,7 +144,7 @@ async def _serve(core, udp, tcp, send_to, args) -> int:
             where.append(f"tcp:{server.tcp_address[0]}:{server.tcp_address[1]}")
         print(f"ewr sim: listening {' '.join(where)}"
               + (f" sending to {' '.join(f'udp:{h}:{p}' for h, p in send_to)}" if send_to else "")
-              + f" sysid {core.sysid} speedup {core.speedup:g} signing {'required' if core.signing_required else 'on' if core.signing_enabled else 'off'}"
+              + f" sysid {core.sysid} profile {core.profile.name} speedup {core.speedup:g} signing {'required' if core.signing_required else 'on' if core.signing_enabled else 'off'}"
               + f" wind-log {args.wind_log}", flush=True)
     try:
         await server.run(args.duration_s)

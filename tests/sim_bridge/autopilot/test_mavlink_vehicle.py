@@ -60,6 +60,7 @@ def make_core(**kw) -> MavlinkVehicle:
     cfg = kw.pop("cfg", None) or sim_config()
     kw.setdefault("seed", 7)
     kw.setdefault("speedup", 20.0)
+    kw.setdefault("profile", "legacy")          # these tests were written for the pre-profile behavior
     return MavlinkVehicle(cfg, wind_series(), **kw)
 
 
