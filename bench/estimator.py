@@ -1,4 +1,9 @@
-"""``ewr bench estimator [--json PATH]``: the wind estimator on simulated telemetry under every shipped log.
+"""``ewr bench estimator [--json PATH] [--tlogs]``: the wind estimator on simulated telemetry under every shipped log.
+
+``--tlogs``: instead, the estimator on the recorded ArduCopter SITL flights (real autopilot telemetry,
+``../shared/data/ardupilot-sitl/``) against each run's true wind, with the drag channel off (the default),
+calibrated by ``ewr calibrate`` on the delivery flight, and with sim_bridge's uncalibrated drag
+(:func:`bench_tlogs`, :func:`replay_tlog`).
 
 For each wind log (``data/wind/``; the hold-out log of ``../shared/data/holdout/`` on its own line,
 never used to tune anything) the truth simulator flies one vehicle on a seeded waypoint pattern at
@@ -259,7 +264,7 @@ def replay_tlog(path: str | Path, params: EstimatorParams, wind_from_deg: float,
     Returns the rows (boot, t, alt, est n/e, eps, converged, disagreement), the estimator and the in-flight
     figures: samples at relative_alt >= IN_FLIGHT_ALT_M after the first converged estimate of that boot
     (``rmse_m_s``, ``max_m_s``, ``coverage`` of eps_W), ``converged_share`` of all in-flight samples, and
-    ``max_any_m_s`` over every in-flight sample, converged or not."""
+    ``rmse_any_m_s`` / ``max_any_m_s`` over every in-flight sample, converged or not."""
     from agent.adapters.tlog import TlogReader
 
     wn, we = toward_ne(wind_from_deg, wind_speed_m_s)
@@ -296,7 +301,62 @@ def replay_tlog(path: str | Path, params: EstimatorParams, wind_from_deg: float,
             "coverage": float(np.mean(e <= a[use, 5])) if e.size else math.nan,
             "converged_share": float(np.mean(a[fl, 6] > 0.5)) if fl.any() else math.nan,
             "max_any_m_s": float(err[fl].max()) if fl.any() else math.nan,
+            "rmse_any_m_s": float(np.sqrt(np.mean(err[fl] ** 2))) if fl.any() else math.nan,
             "disagreement_share": float(np.mean(a[fl, 7] > 0.5)) if fl.any() else math.nan}
+
+
+def bench_tlogs(tlog_dir: Path = TLOG_DIR, calibrate_on: str = "companion-delivery-wind5.tlog") -> dict:
+    """The estimator on every recorded flight: default config (drag off), the drag channel calibrated by
+    ``ewr calibrate`` on ``calibrate_on`` (its known wind; fitted in this run), and sim_bridge's drag."""
+    from agent.cli.calibrate import calibrate
+
+    d_from, d_speed = RECORDED_FLIGHTS[calibrate_on]
+    fit = calibrate(tlog_dir / calibrate_on, wind_from_deg=d_from, wind_speed_m_s=d_speed)
+    base = EstimatorParams()
+    configs = {"drag off (default)": base,
+               f"calibrated on {calibrate_on.split('-', 1)[1].removesuffix('.tlog')}":
+                   dataclasses.replace(base, drag=fit.drag_params(calibrate_on)),
+               "sim_bridge drag (uncalibrated)": sim_bridge_params(base)}
+    rows = []
+    for name, (from_deg, speed) in RECORDED_FLIGHTS.items():
+        if not (tlog_dir / name).exists():
+            continue
+        for cname, p in configs.items():
+            r = replay_tlog(tlog_dir / name, p, from_deg, speed)
+            a = r["rows"]
+            fl = a[:, 2] >= IN_FLIGHT_ALT_M
+            wn, we = toward_ne(from_deg, speed)
+            err = np.hypot(a[fl, 3] - wn, a[fl, 4] - we)
+            rows.append({"tlog": name, "config": cname, "true_from_deg": from_deg, "true_speed_m_s": speed,
+                         "rmse_m_s": r["rmse_m_s"], "max_m_s": r["max_m_s"], "coverage": r["coverage"],
+                         "samples": r["samples"], "in_flight_samples": r["in_flight_samples"],
+                         "converged_share": r["converged_share"], "max_any_m_s": r["max_any_m_s"],
+                         "rmse_any_m_s": r["rmse_any_m_s"],
+                         "coverage_any": float(np.mean(err <= a[fl, 5])) if fl.any() else math.nan,
+                         "disagreement_share": r["disagreement_share"],
+                         "disagreements": r["stats"]["disagreements"], "gated_reports": r["stats"]["gated"]["wind"],
+                         "skipped_reports": r["stats"]["report_skipped"]})
+    return {"fit": dataclasses.asdict(fit), "rows": rows}
+
+
+def print_tlogs(res: dict) -> None:
+    f = res["fit"]
+    print(f"ewr bench estimator --tlogs: recorded ArduCopter SITL flights ({TLOG_DIR}), estimate vs the run's true "
+          f"wind (SIM_WIND_*), in flight = relative alt >= {IN_FLIGHT_ALT_M:g} m after the first converged estimate")
+    print(f"calibration (ewr calibrate, known wind): mcoef {f['mcoef_per_s']:.4f} 1/s, bcoef {f['bcoef_kg_m2']:.2f} kg/m^2, "
+          f"residual {f['residual_rms_m_s2']:.3f} m/s^2, coef_rel_sigma {f['coef_rel_sigma']:.3f}, "
+          f"accel_noise {f['accel_noise_m2_s3']:.4f}")
+    hdr = (f"{'tlog':<34} {'config':<34} {'RMSE':>5} {'max':>6} {'cover':>6} {'conv':>5} {'n':>5} | "
+           f"{'RMSE any':>8} {'max any':>7} {'cov any':>7} {'disagr':>6} {'gated':>5}")
+    print(hdr)
+    print("-" * len(hdr))
+    for r in res["rows"]:
+        print(f"{r['tlog']:<34} {r['config']:<34} {r['rmse_m_s']:5.2f} {r['max_m_s']:6.2f} "
+              f"{100 * r['coverage']:5.1f}% {100 * r['converged_share']:4.0f}% {r['samples']:5d} | "
+              f"{r['rmse_any_m_s']:8.2f} {r['max_any_m_s']:7.2f} {100 * r['coverage_any']:6.1f}% {100 * r['disagreement_share']:5.0f}% "
+              f"{r['gated_reports']:5d}")
+    print("RMSE/max/cover over converged in-flight samples (nan: never converged); conv = share of in-flight samples "
+          "converged; 'any' columns over every in-flight sample; disagr = share flagged by the report/filter test")
 
 
 def _verdict(r: dict) -> str:
@@ -325,7 +385,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=2024)
     ap.add_argument("--no-holdout", action="store_true", help="skip the hold-out log")
     ap.add_argument("--holdout", metavar="PATH", default=str(HOLDOUT), help="the hold-out log (reported, never tuned)")
+    ap.add_argument("--tlogs", action="store_true",
+                    help="only the recorded ArduCopter SITL flights (../shared/data/ardupilot-sitl): error vs true wind")
     args = ap.parse_args(argv)
+    if args.tlogs:
+        res = bench_tlogs()
+        print_tlogs(res)
+        if args.json:
+            Path(args.json).write_text(json.dumps(res, indent=2, default=float) + "\n")
+        return 0
     params = load_params(args.config)
     logs = sorted(p for p in LOG_DIR.iterdir() if p.suffix in (".csv", ".txt"))
     t_start = time.perf_counter()

@@ -80,6 +80,13 @@ class DragFit:
         """|D| at an air speed."""
         return (self.mcoef_per_s + self.quad_per_m * air_speed_m_s) * air_speed_m_s
 
+    def drag_params(self, airframe: str):
+        """The estimator's :class:`~agent.core.estimation.params.DragParams` for this fit (enabled)."""
+        from agent.core.estimation.params import DragParams
+
+        return DragParams(enabled=True, airframe=airframe, mcoef_per_s=self.mcoef_per_s, bcoef_kg_m2=self.bcoef_kg_m2,
+                          coef_rel_sigma=min(self.coef_rel_sigma, 1.0), accel_noise_m2_s3=self.accel_noise_m2_s3)
+
     def toml_section(self, airframe: str) -> str:
         """The [drag] section of configs/estimator.toml for this fit (enabled, with its source)."""
         src = airframe.replace("\\", "/").replace('"', "'")

@@ -41,8 +41,24 @@ filter has converged it is the prior ``k |W|^2`` (turbulence grows with the mean
   in m/s (``var_horiz_is_variance = false``: R = var_horiz^2 / 2), plus ``extra_sigma_m_s`` for the bias and
   lag PX4 does not report. Both describe the autopilot's own low-passed estimate: they are applied at
   ``t_s - delay_s`` and at most one of them per ``min_interval_s`` (their errors are correlated in time).
+  **Only airborne, only estimates** (``wind_report.require_airborne``): on the ground ArduCopter streams
+  WIND speed 0 from -180 (its EKF estimates no wind there), which fused as a measurement made a
+  converged calm of 0 +- 1.1 m/s in any wind. A report with speed exactly 0 (WIND_COV: an exact zero
+  vector) is "not_estimate"; one while not airborne is "not_airborne" (both IGNORED and counted in
+  :attr:`WindEstimator.report_skipped`). Airborne is the caller's ``airborne=`` (e.g. landed_state), or,
+  by default, the newest GLOBAL_POSITION_INT relative_alt >= ``min_relative_alt_m`` at most
+  ``max_position_age_s`` old (no position: not airborne).
+  **Disagreement** (``[disagreement]``): every report's normalized innovation against the filter
+  (fused, gated or reset) enters a window of the last ``window`` reports; a windowed chi-square test
+  (sum > chi2_2N(``probability``)) says the agent's estimate and the autopilot's disagree (a drag
+  channel calibrated for another airframe, a diverged EKF). Then the estimate's ``disagreement`` is
+  True (``n_disagreements`` counts episodes) and eps_W widens: per-axis covariance + max |y|^2 / 2 over
+  the window, so the ellipse spans the largest gap (eps_W >= 1.73 max |y| at 95 %).
 - (b) GLOBAL_POSITION_INT ground velocity (vx, vy), H picks v; with the drag process above this is
   "ground velocity minus the air velocity implied by attitude". Off below ``min_relative_alt_m``.
+  **Off unless calibrated** for the airframe (``[drag] enabled`` needs ``airframe``; ``ewr calibrate``
+  fits it from a tlog, :mod:`agent.core.estimation.calibration`): sim_bridge's coefficients diverged to
+  33 m/s on ArduCopter SITL, whose drag is ~1.8x larger.
 - (c) airspeed along the heading (VFR_HUD ``airspeed`` from a real pitot): ``z = (v - W) . h``, linear
   in W with the freshest measured v. It corrects the mean with its exact gain but keeps the (isotropic)
   covariance, which only the component along h could shrink: conservative, and on its own it never
@@ -73,8 +89,8 @@ predicts across the gap (eps_W grows meanwhile); a velocity gap over ``max_veloc
 attitude older than ``max_attitude_age_s`` restarts the velocity channel from the next sample.
 
 **Output** :meth:`WindEstimator.estimate` (t): the wind predicted to t (the filter is unchanged):
-covariance ``c_ww + q (t - t_f)`` (+ the drag-coefficient term), eps_W = sqrt(chi2_2(confidence)
-lambda_max), tau = t - (time of the newest accepted measurement, i.e. its stamp minus the source's known
+covariance ``c_ww + q (t - t_f)`` (+ the drag-coefficient term, + the disagreement term), eps_W =
+sqrt(chi2_2(confidence) lambda_max) with the planner's confidence (``EstimatorParams.confidence``), tau = t - (time of the newest accepted measurement, i.e. its stamp minus the source's known
 delay), the sources accepted within ``source_recent_s``, and ``converged`` = at least
 ``converged_min_updates`` accepted updates since the last (re)start AND eps_W <= ``converged_max_eps_m_s``.
 Before that the output says so explicitly: converged = False, eps_W from the prior (``initial_sigma``:

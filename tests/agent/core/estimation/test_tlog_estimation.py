@@ -13,20 +13,25 @@ import numpy as np
 import pytest
 
 from agent.core.estimation.estimator import WindEstimator
-from agent.core.estimation.params import DragParams, EstimatorParams, sim_bridge_params
+from agent.core.estimation.params import EstimatorParams, sim_bridge_params
 from tests.paths import SHARED_DATA
 
 SITL = SHARED_DATA / "ardupilot-sitl"
 pytestmark = pytest.mark.skipif(not (SITL / "companion-delivery-wind5.tlog").exists(),
                                 reason=f"recorded ArduCopter tlogs not found in {SITL}")
 
-# ArduCopter SITL's drag as `ewr calibrate companion-delivery-wind5.tlog --wind-from-deg 90 --wind-speed-m-s 5`
-# fits it (tests/agent/core/estimation/test_calibration.py checks the fit itself)
-CALIBRATED = dataclasses.replace(EstimatorParams(), drag=DragParams(
-    enabled=True, airframe="ewr calibrate companion-delivery-wind5.tlog", mcoef_per_s=0.2531, bcoef_kg_m2=21.968,
-    coef_rel_sigma=0.05, accel_noise_m2_s3=0.0532))
-
 _cache: dict = {}
+
+
+def calibrated() -> EstimatorParams:
+    """The drag channel as `ewr calibrate companion-delivery-wind5.tlog --wind-from-deg 90 --wind-speed-m-s 5`
+    fits ArduCopter SITL (tests/agent/core/estimation/test_calibration.py checks the fit itself)."""
+    if "calibrated" not in _cache:
+        from agent.cli.calibrate import calibrate
+
+        fit = calibrate(SITL / "companion-delivery-wind5.tlog", wind_from_deg=90.0, wind_speed_m_s=5.0)
+        _cache["calibrated"] = dataclasses.replace(EstimatorParams(), drag=fit.drag_params("delivery-wind5"))
+    return _cache["calibrated"]
 
 
 def replay(name: str, which: str) -> dict:
@@ -34,7 +39,7 @@ def replay(name: str, which: str) -> dict:
 
     key = (name, which)
     if key not in _cache:
-        p = {"default": EstimatorParams(), "calibrated": CALIBRATED, "sim_bridge drag": sim_bridge_params()}[which]
+        p = {"default": EstimatorParams, "calibrated": calibrated, "sim_bridge drag": sim_bridge_params}[which]()
         _cache[key] = replay_tlog(SITL / name, p, *RECORDED_FLIGHTS[name])
     return _cache[key]
 
