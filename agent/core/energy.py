@@ -19,10 +19,21 @@ uses a calibrated simplification of it, the paper's eq. (edge_energy):
       P_par  = 1/2 s P''(V_A) (I W_par)^2,     P_perp = 1/2 s max(P'(V_A) / V_A, 0) (I W_perp)^2
   (the across-track curvature of |V_air| is 1 / V_A). I follows MIL-F-8785C low-altitude turbulence.
 
-Wind sensitivity: ``grad_E`` is dE/dW analytically; ``lipschitz_bound`` bounds |grad_E| over the
-whole ball |W - W_hat| <= eps_W, so dE_W = L_E eps_W (paper eq. wind_energy_error_bound) bounds
-|E(W) - E(W_hat)| for every W in the ball (mean-value theorem on a convex set). Where the ball
-touches an unflyable wind (crosswind >= V_A or zero ground speed) L_E is infinite.
+Wind uncertainty: the claimed set of an edge is the disk |W - W_hat| <= eps_W. E is convex in the
+wind over the flyable set (P is a convex quadratic, 1/V_G is convex because V_G is concave and
+positive; tests/agent/core/test_energy.py checks the Hessian), so its maximum over any convex polygon
+is at a vertex. The disk lies inside the circumscribed regular ``POLY_N``-gon (vertex radius
+eps_W / cos(pi / POLY_N)), hence
+
+    dE_W(t, e) = max_j E(W_hat + eps_W R v_j) - E(W_hat),   R = 1 / cos(pi / POLY_N)
+
+bounds E(W) - E(W_hat) for every W in the disk (and |E(W) - E(W_hat)| too: by convexity the drop
+toward -d is at most the rise toward +d). It is exact up to the polygon's radius over-bound R - 1
+(3.5 % of eps_W at POLY_N = 12); the property test checks it against dense sampling of the disk.
+``L_E = dE_W / eps_W`` is the bound's slope (the paper's local Lipschitz constant, eq.
+wind_energy_error_bound, now the exact secant slope instead of a gradient bound). The slowest ground
+speed over the disk is bounded by the slowest vertex (V_G is concave: its minimum over the polygon is
+at a vertex). Where a vertex is unflyable (crosswind >= V_A or no headway) dE_W is infinite.
 
 sigma_E = |grad_E(W_hat)| sigma_W with sigma_W = eps_W / k (k from the chi-square confidence).
 """
@@ -121,6 +132,12 @@ def _hover_power_w(params: ModelParams, payload_kg: float) -> float:
     return float(scale * liu_power_w(0.0, u.body_mass_kg + payload_kg, pw))
 
 
+POLY_N = 12                                   # vertices of the circumscribed polygon of the eps_W disk
+POLY_R = 1.0 / math.cos(math.pi / POLY_N)     # vertex radius / disk radius (1.0353 at 12)
+POLY_COS = np.cos(2.0 * math.pi * np.arange(POLY_N) / POLY_N)  # vertex directions in the (par, perp) frame
+POLY_SIN = np.sin(2.0 * math.pi * np.arange(POLY_N) / POLY_N)
+
+
 @dataclasses.dataclass
 class EdgeEnergy:
     """Vectorized outputs of eq. (edge_energy) and its sensitivity, one entry per edge."""
@@ -128,10 +145,11 @@ class EdgeEnergy:
     energy_wh: np.ndarray          # E_t(e); inf where the edge is not flyable at the estimate
     ground_speed_m_s: np.ndarray   # V_G at the estimate (NaN where no crab solution)
     grad_norm_wh_per_m_s: np.ndarray  # |dE/dW| at the estimate
-    lipschitz_wh_per_m_s: np.ndarray  # L_E over the eps_W ball; inf where the ball is not flyable
+    lipschitz_wh_per_m_s: np.ndarray  # L_E = dE_W / eps_W, the bound's slope (0 at eps 0); inf where not certifiable
     w_par_m_s: np.ndarray
     w_perp_m_s: np.ndarray
-    ground_speed_min_m_s: np.ndarray  # slowest V_G over the eps ball (<= 0 where not certifiable)
+    ground_speed_min_m_s: np.ndarray  # slowest V_G over the eps disk (0 where not certifiable)
+    de_w_wh: np.ndarray | None = None  # dE_W = max over the polygon's vertices of E, minus E(W_hat)
 
 
 def edge_energy(length_m: np.ndarray, unit_ne: np.ndarray, wind_ne_m_s: np.ndarray, eps_m_s: np.ndarray,
@@ -153,19 +171,25 @@ def edge_energy(length_m: np.ndarray, unit_ne: np.ndarray, wind_ne_m_s: np.ndarr
         g_par = lwh * (2 * a_par * w_par / vg_safe - power / (vg_safe * vg_safe))
         g_perp = lwh * (2 * a_perp * w_perp / vg_safe + power * w_perp / (vg_safe * vg_safe * root))
         grad = np.where(flyable, np.hypot(g_par, g_perp), np.inf)
-        # Bound |grad E| over the eps ball: worst components, slowest ground speed.
-        q = np.abs(w_perp) + eps
-        apar_max = np.abs(w_par) + eps
-        root_q = np.sqrt(np.maximum(va * va - q * q, 0.0))
-        vmin = root_q + w_par - eps
-        ok = flyable & (q < va) & (vmin > 0.0)
-        vmin_s = np.where(ok, vmin, 1.0)
-        root_qs = np.where(ok, root_q, 1.0)
-        pmax = terms.p_nominal_w + a_par * apar_max ** 2 + a_perp * q * q
-        b_par = lwh * (2 * a_par * apar_max / vmin_s + pmax / (vmin_s * vmin_s))
-        b_perp = lwh * (2 * a_perp * q / vmin_s + pmax * q / (vmin_s * vmin_s * root_qs))
-        lip = np.where(ok, np.hypot(b_par, b_perp), np.inf)
-    return EdgeEnergy(energy, vg, grad, lip, w_par, w_perp, np.where(ok, vmin, 0.0))
+        # Worst case over the eps disk: the vertices of its circumscribed regular polygon.
+        r = eps * POLY_R
+        e_max = np.where(flyable, energy, np.inf)
+        vmin = np.where(flyable, vg, 0.0)
+        ok = flyable.copy()
+        for j in range(POLY_N):
+            wp = w_par + r * POLY_COS[j]
+            wq = w_perp + r * POLY_SIN[j]
+            rad_j = va * va - wq * wq
+            vg_j = np.sqrt(np.maximum(rad_j, 0.0)) + wp
+            ok &= (np.abs(wq) < va) & (vg_j > 0.0)
+            vg_js = np.where(ok, vg_j, 1.0)
+            e_j = lwh * (terms.p_nominal_w + a_par * wp * wp + a_perp * wq * wq) / vg_js
+            e_max = np.maximum(e_max, e_j)
+            vmin = np.minimum(vmin, vg_j)
+        de_w = np.where(eps == 0.0, np.where(flyable, 0.0, np.inf), np.where(ok, e_max - energy, np.inf))
+        ok &= eps >= 0.0
+        lip = np.where(ok, np.where(eps > 0.0, de_w / np.where(eps > 0.0, eps, 1.0), 0.0), np.inf)
+    return EdgeEnergy(energy, vg, grad, lip, w_par, w_perp, np.where(ok, vmin, 0.0), de_w)
 
 
 def uncertainty_penalty(eps_m_s, tau_s, wind_ne_m_s, prev_wind_ne_m_s, beta_w, beta_tau, beta_g):

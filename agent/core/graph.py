@@ -14,8 +14,8 @@ Weights are written into the existing CSR ``data`` arrays (no rebuild per step);
 ``scipy.sparse.csgraph.dijkstra`` runs the searches.
 
 One decision step (:func:`update_edges`) recomputes every edge from per-edge wind estimates
-(mean, eps_W, tau_e, previous mean) with vectorized numpy: E_t(e) (eq. edge_energy), dE_W = L_E eps_W
-(eq. wind_energy_error_bound), sigma_E, U_t(e) (eq. wind_uncertainty_penalty), c_t = E + lambda U
+(mean, eps_W, tau_e, previous mean) with vectorized numpy: E_t(e) (eq. edge_energy), dE_W, the exact
+worst case over the eps_W disk by its circumscribed polygon (eq. wind_energy_error_bound, slope L_E), sigma_E, U_t(e) (eq. wind_uncertainty_penalty), c_t = E + lambda U
 (eq. ber_edge_cost) and the robust reachability filter (eq. wind_feasibility).
 """
 
@@ -221,7 +221,7 @@ class EdgeState:
 
     payload_kg: float
     energy_wh: np.ndarray      # E_t(e), inf where not flyable at the estimate
-    de_w_wh: np.ndarray        # dE_W(t, e) = L_E eps_W, inf where the eps ball is not flyable
+    de_w_wh: np.ndarray        # dE_W(t, e): worst case of E over the eps disk minus E (slope L_E); inf where not flyable
     sigma_e_wh: np.ndarray     # sigma_E(t, e)
     penalty_wh: np.ndarray     # U_t(e)
     cost: np.ndarray           # c_t(e) = E + lambda U, inf where the robust filter rejects the edge
@@ -245,9 +245,8 @@ def update_edges(graph: CompiledGraph, wind: EdgeWind, params: ModelParams, payl
     ee = edge_energy(graph.length_m, graph.unit_ne, wind.mean_ne_m_s, wind.eps_m_s, terms,
                      u.airspeed_m_s, pl.min_ground_speed_m_s)
     with np.errstate(invalid="ignore"):
-        de_w = ee.lipschitz_wh_per_m_s * wind.eps_m_s
         sigma_e = ee.grad_norm_wh_per_m_s * (wind.eps_m_s * pl.sigma_per_eps)
-    de_w = np.where(wind.eps_m_s == 0.0, np.where(np.isfinite(ee.energy_wh), 0.0, np.inf), de_w)
+    de_w = ee.de_w_wh
     sigma_e = np.where(np.isfinite(sigma_e), sigma_e, np.inf)
     pen = uncertainty_penalty(wind.eps_m_s, wind.tau_s, wind.mean_ne_m_s, wind.prev_mean_ne_m_s,
                               pl.beta_w_wh_per_m_s, pl.beta_tau_wh_per_s, pl.beta_g_wh_per_m_s)

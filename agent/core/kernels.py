@@ -23,14 +23,18 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from agent.core.energy import POLY_COS, POLY_N, POLY_R, POLY_SIN
+
 INF = math.inf
 WH_PER_J = 1.0 / 3600.0
 
 
 # Edge update in two passes, both branch-free so they vectorize: pass 1 writes the payload-independent
 # wind geometry of every edge into the scratch rows below, pass 2 every payload's quantities from them.
-G_PEN, G_ROB, G_IV, G_IVR, G_IM, G_IMR, G_WPAR, G_WPERP, G_APAR_MAX, G_Q, G_FLY, G_OK, G_LWH, G_DUR, \
-    G_DUR_MAX, G_VG, N_GEO = range(17)
+# The eps_W disk is bounded by the vertices of its circumscribed regular polygon (agent.core.energy):
+# rows G_PV .. G_PV + POLY_N - 1 hold 1 / V_G at each vertex.
+G_PEN, G_ROB, G_IV, G_IVR, G_WPAR, G_WPERP, G_FLY, G_OK, G_LWH, G_DUR, G_DUR_MAX, G_VG, G_PV = range(13)
+N_GEO = G_PV + POLY_N
 # st_f rows (per payload)
 F_ENERGY, F_DE_W, F_SIGMA, F_PEN, F_COST, F_DUR, F_DUR_MAX, F_ROBUST, N_FIELDS = range(9)
 # prm: the parameter vector
@@ -38,13 +42,16 @@ P_VA, P_VMIN_GS, P_RHO_PERP, P_LAM, P_BW, P_BT, P_BG, P_SIGMA_PER_EPS, P_RESERVE
     P_ALPHA_P, P_DROP_S, P_LOOKAHEAD, P_SIGMA_RETURN, N_PRM = range(16)
 # pay_coef columns: P = p_nom + a_par W_par^2 + a_perp W_perp^2; hover power
 C_P_NOM, C_A_PAR, C_A_PERP, C_HOVER_W, N_COEF = range(5)
+_PCOS = POLY_COS.copy()
+_PSIN = POLY_SIN.copy()
 
 
 @njit(cache=True, inline="always", error_model="numpy")
 def _edge_geometry(k, length, unit, wind, eps, tau, prev, prm, geo):
-    """Pass 1 for edge k: W_par, W_perp, ground speeds and their reciprocals, U_t(e) (eq. wind_uncertainty_penalty),
-    the wind-feasibility flags (eq. wind_feasibility). Returns 1 if the edge's wind input is bad (non-finite,
-    or a negative eps_W / tau_e), else 0."""
+    """Pass 1 for edge k: W_par, W_perp, ground speeds and their reciprocals (at the estimate and at every
+    vertex of the eps disk's polygon), U_t(e) (eq. wind_uncertainty_penalty), the wind-feasibility flags
+    (eq. wind_feasibility). Returns 1 if the edge's wind input is bad (non-finite, or a negative eps_W /
+    tau_e), else 0."""
     va = prm[P_VA]
     l = length[k]
     ux = unit[k, 0]
@@ -61,24 +68,26 @@ def _edge_geometry(k, length, unit, wind, eps, tau, prev, prm, geo):
     vg = math.sqrt(max(rad, 0.0)) + w_par                 # V_G = sqrt(V_A^2 - W_perp^2) + W_par
     fly = (rad >= 0.0) & (vg > prm[P_VMIN_GS]) & (abs(w_perp) < va)
     r = math.sqrt(max(rad, 1e-12))
-    q = abs(w_perp) + e                                   # worst |W_perp| over the eps ball
-    root_q = math.sqrt(max(va * va - q * q, 0.0))
-    vmin = root_q + w_par - e                             # slowest ground speed over the eps ball
-    ok = fly & (q < va) & (vmin > 0.0)
+    q = abs(w_perp) + e                                   # worst |W_perp| over the eps disk
+    rr = e * POLY_R
+    ok = fly
+    vmin = vg if fly else 0.0
+    for j in range(POLY_N):                              # vertices of the disk's circumscribed polygon
+        wp = w_par + rr * _PCOS[j]
+        wq = w_perp + rr * _PSIN[j]
+        vg_j = math.sqrt(max(va * va - wq * wq, 0.0)) + wp
+        ok = ok & (abs(wq) < va) & (vg_j > 0.0)
+        vmin = min(vmin, vg_j)
+        geo[G_PV + j, k] = 1.0 / vg_j
     jn = wnk - pn
     je = wek - pe
     geo[G_PEN, k] = prm[P_BW] * e + prm[P_BT] * tk + prm[P_BG] * math.sqrt(jn * jn + je * je)
     geo[G_ROB, k] = 1.0 if ((q <= prm[P_RHO_PERP] * va) & (vg - e > 0.0) & fly) else 0.0
     iv = 1.0 / vg
-    im = 1.0 / vmin
     geo[G_IV, k] = iv
     geo[G_IVR, k] = iv * iv / r
-    geo[G_IM, k] = im
-    geo[G_IMR, k] = im * im / root_q
     geo[G_WPAR, k] = w_par
     geo[G_WPERP, k] = w_perp
-    geo[G_APAR_MAX, k] = abs(w_par) + e
-    geo[G_Q, k] = q
     geo[G_FLY, k] = 1.0 if fly else 0.0
     geo[G_OK, k] = 1.0 if ok else 0.0
     geo[G_LWH, k] = l * WH_PER_J
@@ -92,16 +101,13 @@ def _edge_geometry(k, length, unit, wind, eps, tau, prev, prm, geo):
 
 @njit(cache=True, inline="always", error_model="numpy")
 def _edge_payload(k, eps, prm, p_nom, a_par, a_perp, geo, o):
-    """Pass 2 for edge k and one payload: E_t(e) (eq. edge_energy), its gradient norm and sigma_E, the
-    Lipschitz bound L_E over the eps ball and dE_W = L_E eps_W (eq. wind_energy_error_bound),
-    c_t = E + lambda U (eq. ber_edge_cost) where the robust filter passes, into the rows of ``o``."""
+    """Pass 2 for edge k and one payload: E_t(e) (eq. edge_energy), its gradient norm and sigma_E, dE_W =
+    the worst E over the eps disk's polygon minus E (eq. wind_energy_error_bound), c_t = E + lambda U
+    (eq. ber_edge_cost) where the robust filter passes, into the rows of ``o``."""
     e = eps[k]
     iv = geo[G_IV, k]
-    im = geo[G_IM, k]
     w_par = geo[G_WPAR, k]
     w_perp = geo[G_WPERP, k]
-    apm = geo[G_APAR_MAX, k]
-    q = geo[G_Q, k]
     lwh = geo[G_LWH, k]
     fly = geo[G_FLY, k] != 0.0
     ok = geo[G_OK, k] != 0.0
@@ -111,14 +117,15 @@ def _edge_payload(k, eps, prm, p_nom, a_par, a_perp, geo, o):
     g_par = lwh * (2.0 * a_par * w_par * iv - pw * (iv * iv))
     g_perp = lwh * (2.0 * a_perp * w_perp * iv + pw * w_perp * geo[G_IVR, k])
     grad = math.sqrt(g_par * g_par + g_perp * g_perp)
-    pmax = p_nom + a_par * (apm * apm) + a_perp * q * q
-    b_par = lwh * (2.0 * a_par * apm * im + pmax * (im * im))
-    b_perp = lwh * (2.0 * a_perp * q * im + pmax * q * geo[G_IMR, k])
-    lip = math.sqrt(b_par * b_par + b_perp * b_perp)
+    rr = e * POLY_R
+    e_max = en
+    for j in range(POLY_N):
+        wp = w_par + rr * _PCOS[j]
+        wq = w_perp + rr * _PSIN[j]
+        e_max = max(e_max, lwh * (p_nom + a_par * wp * wp + a_perp * wq * wq) * geo[G_PV + j, k])
     en = en if fly else INF
     grad = grad if fly else INF
-    lip = lip if ok else INF
-    dw = (0.0 if fly else INF) if e == 0.0 else lip * e
+    dw = (0.0 if fly else INF) if e == 0.0 else (e_max - en if ok else INF)
     s = grad * (e * prm[P_SIGMA_PER_EPS])
     s = s if (s - s == 0.0) else INF
     rob = (geo[G_ROB, k] != 0.0) & (dw - dw == 0.0)

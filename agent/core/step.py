@@ -300,10 +300,15 @@ class StepContext:
         st = self.state(payload_kg)
         return st.robust_energy_wh
 
+    def return_payload_kg(self, payload_kg: float, at_customer: bool = False) -> float:
+        """The payload a return is priced at: the current one (an abort carries its parcel home)."""
+        return float(payload_kg)
+
     def robust_return(self, obs: UavObservation, u: int, t_at_u_s: float) -> tuple[float, list[int]]:
         """EWR's E_ret(u) with robust weights E + dE_W, and its path."""
-        st = self.state(obs.payload_kg)
-        return self.return_energy("robust", st.robust_energy_wh, st.duration_max_s, obs.payload_kg, u, t_at_u_s,
+        pay = self.return_payload_kg(obs.payload_kg)
+        st = self.state(pay)
+        return self.return_energy("robust", st.robust_energy_wh, st.duration_max_s, pay, u, t_at_u_s,
                                   sigma_wh=st.sigma_e_wh)
 
     def e_safe_wh(self, obs: UavObservation, sigma_e_wh: np.ndarray) -> np.ndarray:
@@ -328,8 +333,10 @@ class StepContext:
         drop_wh = hover_power_w(self.params, obs.payload_kg) * drop_s / 3600.0
         at_customer = (u == obs.goal) if obs.goal is not None else np.zeros(u.shape, bool)
         t_u = self.t_s + st.duration_max_s[edges] + np.where(at_customer, drop_s, 0.0)
-        e_ret, sig_ret, depot = self.return_energies("robust", st.robust_energy_wh, st.duration_max_s,
-                                                     obs.payload_kg, u, t_u, sigma_wh=st.sigma_e_wh)
+        pay = self.return_payload_kg(obs.payload_kg)
+        sr = self.state(pay)
+        e_ret, sig_ret, depot = self.return_energies("robust", sr.robust_energy_wh, sr.duration_max_s,
+                                                     pay, u, t_u, sigma_wh=sr.sigma_e_wh)
         sig = st.sigma_e_wh[edges] + (sig_ret if self.params.margin.sigma_includes_return else 0.0)
         e_safe = self.e_safe_wh(obs, sig)
         with np.errstate(invalid="ignore"):

@@ -98,11 +98,12 @@ class EWRPlanner:
         self._cert.pop(uav_id, None)
 
     def _certify(self, ctx: StepContext, obs: UavObservation, start: int, depot_only: bool) -> _Certificate:
-        st = ctx.state(obs.payload_kg)
-        plan = ctx.return_plan("robust", st.robust_energy_wh, st.duration_max_s, obs.payload_kg,
+        pay = ctx.return_payload_kg(obs.payload_kg, at_customer=obs.goal is not None and start == obs.goal)
+        st = ctx.state(pay)
+        plan = ctx.return_plan("robust", st.robust_energy_wh, st.duration_max_s, pay,
                                depot_only=depot_only, sigma_wh=st.sigma_e_wh)
-        return _Certificate(ctx.graph, plan, start, st.robust_energy_wh, ctx.target_offsets_wh(obs.payload_kg),
-                            ctx.target_offsets_wh(obs.payload_kg, depot_only=True))
+        return _Certificate(ctx.graph, plan, start, st.robust_energy_wh, ctx.target_offsets_wh(pay),
+                            ctx.target_offsets_wh(pay, depot_only=True))
 
     def decide(self, ctx: StepContext, obs: UavObservation) -> Decision:
         st = ctx.state(obs.payload_kg)
@@ -203,7 +204,9 @@ class EWRPlanner:
         if path[-1] != goal:
             return False
         need += sum(float(st.robust_energy_wh[g.edge_id(a, b)]) for a, b in zip(path[:-1], path[1:]))
-        rp = ctx.return_plan("robust", st.robust_energy_wh, st.duration_max_s, obs.payload_kg, sigma_wh=st.sigma_e_wh)
+        pay = ctx.return_payload_kg(obs.payload_kg, at_customer=True)
+        sr = ctx.state(pay)
+        rp = ctx.return_plan("robust", sr.robust_energy_wh, sr.duration_max_s, pay, sigma_wh=sr.sigma_e_wh)
         return obs.energy_rem_wh >= need + float(rp.e_ret_wh[goal])
 
     def _return(self, ctx: StepContext, obs: UavObservation, st: EdgeState, reason: str) -> Decision:

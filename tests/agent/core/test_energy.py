@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent.core.energy import (adaptive_margin_wh, edge_energy, feasibility_margin_wh, liu_power_w, power_terms,
-                               uncertainty_penalty)
+from agent.core.energy import (POLY_COS, POLY_R, POLY_SIN, adaptive_margin_wh, edge_energy, feasibility_margin_wh,
+                               liu_power_w, power_terms, uncertainty_penalty)
 from agent.core.params import ModelParams
 from agent.core.wind import decompose, ground_speed_m_s, reachable_nominal, reachable_robust, wind_from_met
 
@@ -104,25 +104,98 @@ def test_penalty_margin_and_feasibility_expression():
 vec = st.tuples(st.floats(-14, 14), st.floats(-14, 14))
 
 
+def _disk_samples(w, eps, seed, k_ring=720, k_in=256):
+    """Dense samples of the eps disk around w: the boundary circle (where a convex maximum lives) and the inside."""
+    rng = np.random.default_rng(seed)
+    ang = np.concatenate([np.linspace(0, 2 * math.pi, k_ring, endpoint=False), rng.uniform(0, 2 * math.pi, k_in)])
+    rad = np.concatenate([np.full(k_ring, eps), eps * np.sqrt(rng.uniform(0, 1, k_in))])
+    return np.asarray(w)[None, :] + np.stack([rad * np.cos(ang), rad * np.sin(ang)], axis=1)
+
+
+def _energies(points, length, unit, t):
+    k = points.shape[0]
+    return edge_energy(np.full(k, length), np.repeat(unit, k, 0), points, np.zeros(k), t, VA, 1e-9)
+
+
+def polygon_bound_violations(de_w_wh, e0, length, unit, w, eps, t, seed, radius_factor=POLY_R):
+    """(below, above): how far the bound falls below the sampled worst case of E over the disk (must be
+    <= 0), and how far it exceeds it beyond the stated slack (must be <= 0). The slack: the polygon lies
+    within radius R eps, so the over-bound is at most (R - 1) eps times the largest |grad E| on the
+    annulus eps <= |W - W_hat| <= R eps (mean-value theorem along the ray; 5 % for the sampling of both)."""
+    pts = _disk_samples(w, eps, seed)
+    e = _energies(pts, length, unit, t).energy_wh
+    assert np.all(np.isfinite(e))
+    sampled = float(np.max(np.abs(e - e0)))
+    ang = np.linspace(0, 2 * math.pi, 360, endpoint=False)
+    ring = [np.asarray(w)[None, :] + (eps * f) * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+            for f in np.linspace(1.0, radius_factor, 4)]
+    g_max = float(np.max(_energies(np.concatenate(ring), length, unit, t).grad_norm_wh_per_m_s))
+    slack = (radius_factor - 1.0) * eps * g_max
+    return sampled - de_w_wh, de_w_wh - (sampled + 1.05 * slack + 1e-9 * (1 + sampled))
+
+
 @settings(max_examples=300, deadline=None, derandomize=True)
 @given(length=st.floats(50, 5000), heading=st.floats(0, 2 * math.pi), w=vec, eps=st.floats(0.0, 3.0),
        payload=st.sampled_from([0.0, 0.25, 0.5]), seed=st.integers(0, 2**31 - 1))
-def test_lipschitz_bound_covers_every_perturbation_in_the_ball(length, heading, w, eps, payload, seed):
-    """Property (a): |E(W) - E(W_hat)| <= L_E eps_W for every W in the eps_W ball."""
+def test_polygon_bound_is_the_worst_case_over_the_disk(length, heading, w, eps, payload, seed):
+    """Property (a): dE_W >= |E(W) - E(W_hat)| for every sampled W in the eps_W disk, and dE_W exceeds the
+    sampled worst case by at most the stated polygon slack; L_E is its slope dE_W / eps_W."""
     unit = np.array([[math.cos(heading), math.sin(heading)]])
     ee, t = energy_of(list(w), length=length, eps=eps, payload=payload, unit=unit)
-    lip = ee.lipschitz_wh_per_m_s[0]
-    if not math.isfinite(lip):
+    de_w = float(ee.de_w_wh[0])
+    if not math.isfinite(de_w):
         return
-    rng = np.random.default_rng(seed)
-    k = 64
-    ang = rng.uniform(0, 2 * math.pi, k)
-    rad = eps * np.sqrt(rng.uniform(0, 1, k))
-    rad[: k // 4] = eps  # boundary points, where the worst case lives
-    pert = np.asarray(w)[None, :] + np.stack([rad * np.cos(ang), rad * np.sin(ang)], axis=1)
-    e2 = edge_energy(np.full(k, length), np.repeat(unit, k, 0), pert, np.zeros(k), t, VA, 1e-9).energy_wh
-    assert np.all(np.isfinite(e2))
-    assert np.all(np.abs(e2 - ee.energy_wh[0]) <= lip * eps * (1 + 1e-9) + 1e-12)
+    if eps == 0.0:
+        assert de_w == 0.0 and ee.lipschitz_wh_per_m_s[0] == 0.0
+        return
+    assert ee.lipschitz_wh_per_m_s[0] == pytest.approx(de_w / eps, rel=1e-12)
+    below, above = polygon_bound_violations(de_w, ee.energy_wh[0], length, unit, w, eps, t, seed)
+    assert below <= 1e-12 * (1 + de_w), f"bound {de_w} below the sampled worst case by {below}"
+    assert above <= 0.0, f"bound {de_w} above the sampled worst case beyond the slack by {above}"
+    # the slowest certified ground speed is a lower bound on V_G over the disk
+    pts = _disk_samples(w, eps, seed, k_ring=360, k_in=64)
+    vg = _energies(pts, length, unit, t).ground_speed_m_s
+    assert ee.ground_speed_min_m_s[0] <= np.min(vg) + 1e-12
+
+
+def test_polygon_bound_test_fails_on_an_inscribed_polygon():
+    """The property above can fail: the polygon inscribed in the disk (vertices at eps, not R eps) misses
+    the worst case between its vertices, and the check sees it."""
+    t = power_terms(P, 0.5)
+    unit = np.array([[1.0, 0.0]])
+    misses = 0
+    for wn, we, eps in ((-6.0, 1.0, 2.0), (-8.0, 3.0, 2.5), (4.0, -5.0, 3.0), (-3.0, 0.0, 1.0)):
+        ee, _ = energy_of([wn, we], eps=eps, payload=0.5)
+        # the same vertex maximum with the vertex radius eps instead of R eps
+        pts = np.asarray([wn, we])[None, :] + eps * np.stack([POLY_COS, POLY_SIN], axis=1) @ np.array(
+            [[0.0, 1.0], [1.0, 0.0]])  # unit north: par = north, perp = east
+        inscribed = float(np.max(_energies(pts, 1200.0, unit, t).energy_wh) - ee.energy_wh[0])
+        below, _ = polygon_bound_violations(inscribed, ee.energy_wh[0], 1200.0, unit, [wn, we], eps, t, 0)
+        misses += below > 1e-9
+        below_ok, above_ok = polygon_bound_violations(float(ee.de_w_wh[0]), ee.energy_wh[0], 1200.0, unit,
+                                                      [wn, we], eps, t, 0)
+        assert below_ok <= 1e-12 and above_ok <= 0.0
+    assert misses >= 3
+
+
+def test_edge_energy_is_convex_in_the_wind_where_flyable():
+    """The polygon bound rests on convexity of E(W): the Hessian is positive semi-definite on a dense grid."""
+    h = 1e-3
+    for payload in (0.0, 0.5):
+        t = power_terms(P, payload)
+        xs, ys = np.meshgrid(np.linspace(-11, 20, 160), np.linspace(-11.8, 11.8, 160))
+
+        def e(x, y):
+            r = VA * VA - y * y
+            vg = np.sqrt(np.maximum(r, 0.0)) + x
+            return (t.p_nominal_w + t.a_par_w_per_m2s2 * x * x + t.a_perp_w_per_m2s2 * y * y) / vg
+
+        ok = (np.sqrt(np.maximum(VA * VA - (np.abs(ys) + h) ** 2, 0)) + xs - h > 0.3)
+        fxx = (e(xs + h, ys) - 2 * e(xs, ys) + e(xs - h, ys)) / h**2
+        fyy = (e(xs, ys + h) - 2 * e(xs, ys) + e(xs, ys - h)) / h**2
+        fxy = (e(xs + h, ys + h) - e(xs + h, ys - h) - e(xs - h, ys + h) + e(xs - h, ys - h)) / (4 * h * h)
+        assert np.all(fxx[ok] > 0) and np.all(fyy[ok] > 0)
+        assert np.all((fxx * fyy - fxy**2)[ok] >= -1e-6 * (fxx * fyy)[ok])
 
 
 @settings(max_examples=200, deadline=None, derandomize=True)

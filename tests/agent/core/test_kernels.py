@@ -5,13 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agent.core.abstract_sim import fly_sortie
 from agent.core.graph import EdgeWind, update_edges, update_edges_kernel
 from agent.core.params import ModelParams, UavParams
 from agent.core.planners import EWRPlanner
 from agent.core.step import ReturnWindows, StepContext, UavObservation
 from tests.agent.core.graphs import knn_graph
-from tests.agent.core.test_return_safety import estimator, make_case
+from tests.agent.core.test_return_safety import case_params, fly, make_case
 
 P = ModelParams()
 
@@ -65,14 +64,9 @@ def test_kernel_return_plan_equals_scipy(seed):
 def test_ewr_decisions_equal_between_backends():
     """300 seeded sorties of the return-safety generator: identical paths and outcomes."""
     for seed in range(300):
-        g, win, customer, launch, true_w, mode, eps0, battery, _ = make_case(seed)
-        params = ModelParams(uav=UavParams(battery_capacity_wh=battery))
-        runs = []
-        for backend in ("reference", "kernel"):
-            est = estimator(g, true_w, mode, eps0, np.random.default_rng(seed))
-            runs.append(fly_sortie(g, params, EWRPlanner(), uav_id=0, customer=customer, launch_node=launch,
-                                   t0_s=0.0, energy_wh=battery, windows=win, true_wind_ne_m_s=true_w, estimate=est,
-                                   backend=backend))
+        case = make_case(seed)
+        params = case_params(case)
+        runs = [fly(case, params, EWRPlanner(), backend=backend) for backend in ("reference", "kernel")]
         a, b = runs
         assert a.path == b.path, f"seed {seed}"
         assert a.outcome == b.outcome and a.energy_left_wh == pytest.approx(b.energy_left_wh, rel=1e-12)

@@ -15,7 +15,6 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from agent.core.abstract_sim import fly_sortie
 from agent.core.planners.fleet import FleetEWR, fleet_context
 from agent.core.graph import EdgeWind
 from agent.core.params import ModelParams, UavParams
@@ -23,7 +22,7 @@ from agent.core.planners import EWRPlanner
 from agent.core.scenario import generate_large_graph, generate_scenario
 from agent.core.step import ReturnWindows, UavObservation, graph_and_windows
 from agent.core.errors import InputError
-from tests.agent.core.test_return_safety import estimator, make_case
+from tests.agent.core.test_return_safety import case_params, fly, make_case
 
 P = ModelParams()
 
@@ -124,13 +123,9 @@ def test_fleet_missions_soak():
 def test_fleet_ewr_flies_the_return_safety_sorties_exactly_as_ewr():
     """300 adversarial sorties of the property test: identical paths, reasons and energy."""
     for seed in range(300):
-        g, win, customer, launch, true_w, mode, eps0, battery, _ = make_case(seed)
-        params = ModelParams(uav=UavParams(battery_capacity_wh=battery))
-        runs = []
-        for planner in (EWRPlanner(), FleetEWR(g, params, max_uavs=1)):
-            est = estimator(g, true_w, mode, eps0, np.random.default_rng(seed))
-            runs.append(fly_sortie(g, params, planner, uav_id=0, customer=customer, launch_node=launch, t0_s=0.0,
-                                   energy_wh=battery, windows=win, true_wind_ne_m_s=true_w, estimate=est))
+        case = make_case(seed)
+        params = case_params(case)
+        runs = [fly(case, params, planner) for planner in (EWRPlanner(), FleetEWR(case.g, params, max_uavs=1))]
         a, b = runs
         assert (a.path, a.reasons, a.outcome) == (b.path, b.reasons, b.outcome), f"seed {seed}"
         assert a.energy_left_wh == b.energy_left_wh and a.m_min_wh == b.m_min_wh

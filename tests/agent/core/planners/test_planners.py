@@ -115,15 +115,11 @@ def test_greedy_makes_progress_toward_the_goal():
 
 def test_ewr_outbound_never_revisits_a_waypoint():
     """The per-edge rule alone can ping-pong between two admissible edges; EWR's leg memory prevents it."""
-    from tests.agent.core.test_return_safety import estimator, make_case
-    from agent.core.params import UavParams
+    from tests.agent.core.test_return_safety import case_params, fly, make_case
 
     for seed in range(200):
-        g, win, customer, launch, true_w, mode, eps0, battery, _ = make_case(seed)
-        params = ModelParams(uav=UavParams(battery_capacity_wh=battery))
-        r = fly_sortie(g, params, EWRPlanner(), uav_id=0, customer=customer, launch_node=launch, t0_s=0.0,
-                       energy_wh=battery, windows=win, true_wind_ne_m_s=true_w,
-                       estimate=estimator(g, true_w, mode, eps0, np.random.default_rng(seed)))
+        case = make_case(seed)
+        r = fly(case, case_params(case), EWRPlanner())
         k = 0
         while k < len(r.reasons) and r.reasons[k] == "admissible":
             k += 1
