@@ -6,8 +6,9 @@ loop form of the step that :func:`agent.core.planners.fleet.fleet_context` plus 
 decision by decision and certificate by certificate (``tests/core/test_fleet_kernel.py``):
 
 - every edge for every payload the fleet carries (eqs. edge_energy, wind_feasibility,
-  wind_energy_error_bound, wind_uncertainty_penalty, ber_edge_cost), with the payload-independent
-  wind geometry computed once per edge, and the wind input checked (finite, eps and tau >= 0);
+  wind_energy_error_bound with dE_W the worst case over the eps disk's circumscribed polygon,
+  wind_uncertainty_penalty, ber_edge_cost), with the payload-independent wind geometry computed once
+  per edge, and the wind input checked (finite, eps and tau >= 0);
 - per payload, one reverse multi-source search for the robust E_ret to every open return target
   (truck stops with their hover-wait offsets, the depot), stopped once every UAV's node,
   out-neighbours and goal are settled; the depot-only search only when a stop's deadline is missed;
