@@ -76,6 +76,7 @@ def _run_once(args) -> dict:
            "latency_ms_max": float(lat.max()) if lat.size else None,
            "planner_ms_median": float(np.median(pl)) if pl.size else None,
            "warm_up_s": round(warm_s, 3), "loop_max_stall_ms": loop["max_stall_ms"],
+           "loop_max_stall_before_link_ms": loop["earlier_phases_max_stall_ms"].get("start"),
            "loop_stalls_over_20ms": loop["stalls_over_limit"], "warmed": not args.no_warm,
            "numba_cache_dir": os.environ.get("NUMBA_CACHE_DIR", "(default: beside the sources)"),
            "sorties": results, "failsafes": agent.failsafe_reasons, "target_p99_ms": 20.0}
@@ -90,9 +91,10 @@ def _print(row: dict, label: str) -> None:
            if row["decisions"] else "no en-route decision")
     print(f"[{label}] agent decision latency on {row['nodes']} nodes / {row['edges']} edges, {row['decisions']} "
           f"decisions: {lat}")
-    print(f"[{label}] warm-up before the loop {row['warm_up_s']:.2f} s; longest event-loop stall "
-          f"{row['loop_max_stall_ms']:.1f} ms, {row['loop_stalls_over_20ms']} over 20 ms "
-          f"(target: none: {'met' if row['loop_stalls_over_20ms'] == 0 else 'NOT met'})")
+    print(f"[{label}] warm-up before the loop {row['warm_up_s']:.2f} s; longest event-loop stall with the link "
+          f"open {row['loop_max_stall_ms']:.1f} ms, {row['loop_stalls_over_20ms']} over 20 ms "
+          f"(target: none: {'met' if row['loop_stalls_over_20ms'] == 0 else 'NOT met'}); before the link "
+          f"{row['loop_max_stall_before_link_ms']} ms")
 
 
 def main(argv: list[str] | None = None) -> int:

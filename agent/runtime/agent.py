@@ -192,7 +192,7 @@ class Agent:
             customers = customers[: cfg.scenario.max_sorties]
         self.customers = customers
         self.planner = EWRPlanner()
-        self.estimator = estimator or WindEstimator()
+        self.estimator = estimator or WindEstimator(estimator_params(params, cfg.link.vehicle_sysid))
         self.view = VehicleView()
         self.log = FlightLog(flight_log or cfg.flight_log)
         self.link: MavlinkLink | None = None
@@ -557,9 +557,13 @@ class Agent:
             try:
                 await self.safe(lambda: self.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL,
                                                      (msg_id, 1e6 / hz, 0, 0, 0, 0, 0),
-                                                     name=f"set_message_interval({msg_id})"))
+                                                     name=f"set_message_interval({msg_id})"), no_ack_rounds=0)
                 wanted.append((msg_id, hz, needed))
             except CommandError as exc:
+                if exc.result is None:   # unanswered (a loaded link): whether the stream arrives decides
+                    self.log.write({"event": "no_ack", "call": exc.call, "t_s": _finite(self.view.t_s, -1.0)})
+                    wanted.append((msg_id, hz, needed))
+                    continue
                 if needed:
                     raise
                 self.streams[msg_id] = "refused"
@@ -583,7 +587,7 @@ class Agent:
                     try:
                         await self.safe(lambda: self.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL,
                                                              (i, 1e6 / hz, 0, 0, 0, 0, 0),
-                                                             name=f"set_message_interval({i})"))
+                                                             name=f"set_message_interval({i})"), no_ack_rounds=0)
                     except CommandError:
                         pass
                 wanted = missing
@@ -702,6 +706,7 @@ class Agent:
         hb = status = None
         try:
             await self.warm_up()   # before the link: the first heartbeat is not needed yet
+            self.stall.new_phase("flight")   # stalls from here on are the ones the link can feel
             self.link = await open_link(self.mavlink_spec, self.on_message, source_system=lp.vehicle_sysid,
                                         target_system=lp.vehicle_sysid, target_component=lp.vehicle_compid,
                                         signing_key=_read_key(lp.signing_key_file),
@@ -1066,6 +1071,18 @@ def _label(exc: BaseException) -> str:
     if isinstance(exc, FlightAnomaly):
         return "flight anomaly"
     return "failsafe"
+
+
+def estimator_params(params: ModelParams, vehicle_sysid: int, path=None):
+    """configs/estimator.toml (or ``path``) with the planner's confidence, taking telemetry from this
+    agent's vehicle system id (the estimator rejects every other id)."""
+    from agent.adapters.toml_config import REPO_ROOT, load_sections
+    from agent.core.estimation.params import SECTIONS, EstimatorParams
+
+    p = Path(path) if path is not None else REPO_ROOT / "configs" / "estimator.toml"
+    secs = load_sections(p, SECTIONS) if p.exists() else {}
+    ep = EstimatorParams.from_sections(secs, confidence=params.planner.confidence)
+    return dataclasses.replace(ep, input=dataclasses.replace(ep.input, expected_sysid=int(vehicle_sysid)))
 
 
 def _read_key(path: str) -> bytes | None:

@@ -1,7 +1,9 @@
 """Event-loop stall monitor: a task that sleeps 5 ms and records by how much each sleep overshot.
 
-A blocked loop (a JIT compile, a long synchronous call) shows up as a large overshoot. The agent runs
-one for its whole life and reports the longest stall in its flight log; ``ewr bench agent`` prints it.
+A blocked loop (a JIT compile, a long synchronous call) shows up as a large overshoot; so does a process
+the OS did not schedule (a loaded machine). The agent runs one for its whole life, in phases (the
+warm-up before the link opens, then the flight), and reports the longest stall of each in its flight
+log; ``ewr bench agent`` prints them.
 """
 
 from __future__ import annotations
@@ -18,7 +20,14 @@ class LoopStallMonitor:
         self.max_stall_ms = 0.0
         self.over_limit = 0
         self.samples = 0
+        self.phases: dict[str, float] = {}   # finished phase -> its longest stall (ms)
+        self._phase = "start"
         self._task: asyncio.Task | None = None
+
+    def new_phase(self, name: str) -> None:
+        """Close the current phase (its longest stall is kept in ``phases``) and start counting ``name``."""
+        self.phases[self._phase] = round(self.max_stall_ms, 2)
+        self._phase, self.max_stall_ms, self.over_limit = name, 0.0, 0
 
     def start(self) -> "LoopStallMonitor":
         self._task = asyncio.get_running_loop().create_task(self._run())
@@ -41,5 +50,7 @@ class LoopStallMonitor:
             self._task = None
 
     def report(self) -> dict:
-        return {"max_stall_ms": round(self.max_stall_ms, 2), "stalls_over_limit": self.over_limit,
-                "limit_ms": self.limit_ms, "samples": self.samples}
+        """The current phase's longest stall and count over the limit, and the earlier phases' longest."""
+        return {"phase": self._phase, "max_stall_ms": round(self.max_stall_ms, 2),
+                "stalls_over_limit": self.over_limit, "limit_ms": self.limit_ms, "samples": self.samples,
+                "earlier_phases_max_stall_ms": dict(self.phases)}
