@@ -38,6 +38,7 @@ import argparse
 import dataclasses
 import json
 import math
+import os
 import statistics
 import sys
 import time
@@ -238,7 +239,8 @@ def filterpy_reference(path: Path, params: EstimatorParams, seed: int, duration_
 
 # ---- recorded flights of a real autopilot (ArduCopter SITL tlogs, ../shared/data/ardupilot-sitl/) ----------------
 
-TLOG_DIR = REPO_ROOT.parent / "shared" / "data" / "ardupilot-sitl"
+# ../shared/data beside the checkout, or EWR_SHARED_DATA (as tests/paths.py)
+TLOG_DIR = Path(os.environ.get("EWR_SHARED_DATA", REPO_ROOT.parent / "shared" / "data")) / "ardupilot-sitl"
 # tlog -> (true wind FROM deg, speed m/s), as the recordings' README gives them (SIM_WIND_DIR, SIM_WIND_SPD)
 RECORDED_FLIGHTS: dict[str, tuple[float, float]] = {
     "companion-flight-wind5.tlog": (90.0, 5.0),

@@ -106,3 +106,23 @@ def test_cli_writes_the_section_and_errors_are_one_line(tmp_path, capsys):
     assert rc == 2 and "companion-reboot-midflight.tlog" in err and "--wind-from-deg" in err
     rc = ewr.main(["calibrate", str(tmp_path / "missing.tlog")])
     assert rc == 2 and "tlog not found" in capsys.readouterr().err
+
+
+@needs_sitl
+def test_autopilot_wind_reference_and_argument_errors():
+    from agent.cli.calibrate import calibrate
+
+    ref = calibrate(SITL / "companion-delivery-wind5.tlog", wind_reference="autopilot")
+    assert not ref.wind_fitted and 4.3 <= ref.drag_m_s2(10.0) <= 6.0      # ArduCopter's own WIND as the truth
+    assert math.hypot(ref.wind_n_m_s, ref.wind_e_m_s + 5.0) < 1.0           # its mean over the samples
+    with pytest.raises(InputError, match="give both"):
+        calibrate(SITL / "companion-delivery-wind5.tlog", wind_from_deg=90.0)
+    with pytest.raises(InputError, match="exclude each other"):
+        calibrate(SITL / "companion-delivery-wind5.tlog", wind_from_deg=90.0, wind_speed_m_s=5.0,
+                  wind_reference="autopilot")
+    with pytest.raises(InputError, match="is not a wind"):
+        calibrate(SITL / "companion-delivery-wind5.tlog", wind_from_deg=90.0, wind_speed_m_s=-1.0)
+    with pytest.raises(InputError, match="no flight found"):
+        calibrate(SITL / "mavproxy-gcs-session.tlog")              # no telemetry streamed in that session
+    with pytest.raises(InputError, match=r"2 quasi-steady samples in flight \(of 2 airborne\), need at least 50"):
+        calibrate(SITL / "companion-refusals.tlog", min_alt_m=500.0)   # DO_SET_HOME to 0 AMSL: +584 m "up"
