@@ -140,6 +140,9 @@ class CommandsMixin:
                 return M.MAV_RESULT_FAILED
             if s.armed:
                 return M.MAV_RESULT_ACCEPTED
+            if self.state.t_s < self.profile.position_ready_s:
+                self._statustext(M.MAV_SEVERITY_CRITICAL, "Arm: Need Position Estimate")
+                return M.MAV_RESULT_FAILED
             if not force:
                 if self.mode in (RTL, LAND):
                     self._statustext(M.MAV_SEVERITY_CRITICAL, f"Arm: Mode not armable ({self.mode_name})")
@@ -251,7 +254,8 @@ class CommandsMixin:
             self._enter_mode(mode)
         return M.MAV_RESULT_ACCEPTED
 
-    def _target_from(self, p, frame, *, int_frame: bool, default_frame: int) -> tuple[float, float, float] | int:
+    def _target_from(self, p, frame, *, int_frame: bool, default_frame: int,
+                     any_alt: bool = False) -> tuple[float, float, float] | int:
         """(n, e, alt_rel) of a positional command, or a MAV_RESULT on error. alt 0 = keep the altitude."""
         s = self.state
         if int_frame:
@@ -284,7 +288,7 @@ class CommandsMixin:
             return M.MAV_RESULT_DENIED
         if alt == 0.0 and fr in _REL_FRAMES:
             alt = s.alt_m
-        if not (0.0 <= alt <= 1000.0) or math.hypot(n, e) > self.max_range_m:
+        if not ((0.0 <= alt <= 1000.0) or any_alt) or math.hypot(n, e) > self.max_range_m:
             return self._invalid()
         return (float(n), float(e), float(alt))
 
@@ -331,7 +335,8 @@ class CommandsMixin:
             self.home_ne = (s.n_m, s.e_m)
             self.home_alt_msl = self.origin.alt_msl_m
         elif p[0] == 0.0:
-            tgt = self._target_from(p, frame, int_frame=frame is not None, default_frame=M.MAV_FRAME_GLOBAL)
+            tgt = self._target_from(p, frame, int_frame=frame is not None, default_frame=M.MAV_FRAME_GLOBAL,
+                                    any_alt=self.profile.home_events)      # ArduPilot: any home altitude
             if isinstance(tgt, int):
                 return tgt
             if frame is not None and frame not in _AMSL_FRAMES:

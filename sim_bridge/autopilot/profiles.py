@@ -7,7 +7,9 @@ One vehicle, three faces, chosen with ``MavlinkVehicle(..., profile=NAME)`` or `
 
   - no telemetry until a client asks (SET_MESSAGE_INTERVAL or REQUEST_DATA_STREAM): only HEARTBEAT, TIMESYNC
     (0.1 Hz), STATUSTEXT on events, and GPS_GLOBAL_ORIGIN and HOME_POSITION once when the "EKF origin" is set
-    (``origin_set_s`` of simulated time after boot) and whenever home changes;
+    (``origin_set_s`` = 20 s of simulated time after boot, as recorded) and whenever home changes; WIND only
+    once the EKF uses GPS (``position_ready_s`` = 40 s, as recorded), and arming is refused before that
+    ("Arm: Need Position Estimate");
   - SET_MESSAGE_INTERVAL for a message it cannot send (WIND_COV 231, a PX4 message, included): DENIED with
     STATUSTEXT "No ap_message for mavlink id (N)";
   - WIND on the ground: direction -180, speed 0 (not an estimate); the estimate once airborne;
@@ -54,7 +56,8 @@ class AutopilotProfile:
     wind_zero_on_ground: bool               # WIND speed 0, direction -180 while on the ground
     home_q_nan: bool                        # HOME_POSITION.q = NaN
     home_events: bool                       # HOME_POSITION / GPS_GLOBAL_ORIGIN at origin set and home changes
-    origin_set_s: float                     # simulated time of the "EKF origin set" event
+    origin_set_s: float                     # simulated time of the "EKF origin set" event (WIND starts then)
+    position_ready_s: float                 # simulated time the EKF uses GPS: arming is refused before it
     timesync_period_s: float | None         # vehicle-initiated TIMESYNC (simulated s), None = off
     mission_request_int: bool               # upload with MISSION_REQUEST_INT (else MISSION_REQUEST)
     home_item: bool                         # item 0 is home: accepted as is, never flown
@@ -85,7 +88,7 @@ PX4_SW_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 255     # v1.14.0 official
 LEGACY = AutopilotProfile(
     name="legacy", autopilot=M.MAV_AUTOPILOT_ARDUPILOTMEGA, streams_by_default=True, wind_msg=True,
     wind_cov_msg=True, deny_unknown_streams=False, wind_zero_on_ground=False, home_q_nan=False, home_events=False,
-    origin_set_s=0.0, timesync_period_s=None, mission_request_int=True, home_item=False, disarm_delay_s=0.0,
+    origin_set_s=0.0, position_ready_s=0.0, timesync_period_s=None, mission_request_int=True, home_item=False, disarm_delay_s=0.0,
     standby_armed_on_ground=False, reposition_long=True, reposition_on_ground_ok=False, takeoff_any_mode=False,
     px4_modes=False, flight_sw_version=(4 << 24) | (5 << 16) | (0 << 8) | 255, capabilities=_CAP_LEGACY,
     param_index_by_name=True, request_data_stream=False, get_home_position=False, ardupilot_texts=False,
@@ -93,7 +96,8 @@ LEGACY = AutopilotProfile(
 
 ARDUPILOT = dataclasses.replace(
     LEGACY, name="ardupilot", streams_by_default=False, wind_cov_msg=False, deny_unknown_streams=True,
-    wind_zero_on_ground=True, home_q_nan=True, home_events=True, origin_set_s=2.0, timesync_period_s=10.0,
+    wind_zero_on_ground=True, home_q_nan=True, home_events=True, origin_set_s=20.0, position_ready_s=40.0,
+    timesync_period_s=10.0,
     mission_request_int=False, home_item=True, disarm_delay_s=10.0, standby_armed_on_ground=True,
     reposition_long=False, reposition_on_ground_ok=True, flight_sw_version=ARDUCOPTER_SW_VERSION,
     capabilities=ARDUCOPTER_CAPABILITIES, param_index_by_name=False, request_data_stream=True,

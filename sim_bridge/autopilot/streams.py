@@ -103,6 +103,8 @@ class StreamsMixin:
                                             self.cfg.battery.cells))
 
     def _build_wind(self, t: float) -> None:
+        if self.state.t_s < self.profile.position_ready_s:
+            return                                   # ArduPilot: no WIND before the EKF uses GPS (40 s)
         if self.profile.wind_zero_on_ground and not self.state.airborne:
             self._send(self._mav.wind_encode(-180.0, 0.0, 0.0))    # ArduCopter on the ground: not an estimate
             return
