@@ -22,7 +22,9 @@
 - ``--profile``: which autopilot it imitates on the wire (:mod:`sim_bridge.autopilot.profiles`):
   ``ardupilot`` (ArduCopter 4.7 as recorded: nothing streams until requested, WIND_COV denied, ...), ``px4``
   (PX4's conventions) or ``legacy`` (sim_bridge before profiles: streams everything at once and accepts every
-  command form). The default is ``legacy`` until the companion agent flies the ``ardupilot`` profile.
+  command form). The default is ``legacy`` until the companion agent flies the ``ardupilot`` profile; the
+  environment variable ``EWR_SIM_PROFILE`` changes the default (e.g. to run the agent's end-to-end tests,
+  which start ``python -m sim_bridge`` without ``--profile``, against ``ardupilot``).
 
 On exit it prints the rejection counters. Exit code 0, or 2 on a usage or configuration error.
 """
@@ -31,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import os
 import signal
 import sys
 from pathlib import Path
@@ -61,8 +64,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--duration-s", type=float, default=None, help="stop after this much simulated time")
     ap.add_argument("--config", type=Path, default=None, help="simulator config (default configs/sim.toml)")
     ap.add_argument("--physics-hz", type=float, default=50.0, help="physics rate in simulated time")
-    ap.add_argument("--profile", choices=("ardupilot", "px4", "legacy"), default=CLI_DEFAULT_PROFILE,
-                    help=f"autopilot to imitate on the wire (default {CLI_DEFAULT_PROFILE})")
+    default_profile = os.environ.get("EWR_SIM_PROFILE", CLI_DEFAULT_PROFILE)
+    ap.add_argument("--profile", choices=("ardupilot", "px4", "legacy"), default=default_profile,
+                    help=f"autopilot to imitate on the wire (default {default_profile}; the EWR_SIM_PROFILE "
+                         f"environment variable sets the default)")
     ap.add_argument("--quiet", action="store_true", help="print only errors")
     return ap
 

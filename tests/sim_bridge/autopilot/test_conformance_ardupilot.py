@@ -427,6 +427,6 @@ def test_zz_print_conformance_table():
     lines.append("")
     lines += [f"exception {k[0]}/{k[1]}: {v}" for k, v in EXCEPTIONS.items()]
     print("\n" + "\n".join(lines))
-    print(f"replay wall time: " + ", ".join(f"{n} {replay(n).wall_s:.1f} s" for n in SESSIONS
+    print("replay wall time: " + ", ".join(f"{n} {replay(n).wall_s:.1f} s" for n in SESSIONS
                                             if replay.cache_info().currsize))
     assert not [r for r in CONFORMANCE_TABLE if r[4] == "NO"]
