@@ -585,6 +585,8 @@ async def cancel_and_wait(tasks: list) -> None:
             await t
         except (asyncio.CancelledError, LinkClosed):
             pass
+        except Exception:  # a task that had died: logged, and the shutdown goes on (sessions still close)
+            log.exception("task %s had failed", t.get_name())
     tasks.clear()
 
 

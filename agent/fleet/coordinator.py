@@ -356,9 +356,22 @@ class Coordinator:
     def _put(self, key: str, msg, topic: str, lossless: bool) -> bool:
         return self.link.put(key, encode(msg), topic=topic, lossless=lossless)
 
+    def _publish(self, key: str, build, topic: str, lossless: bool) -> bool:
+        """Build and publish one message; one that cannot be built or encoded (e.g. a mission too large for
+        one Assignments message) is counted (``publish_invalid``) and logged once, and never stops the loop."""
+        try:
+            msg = build()
+            return msg is not None and self._put(key, msg, topic, lossless)
+        except MessageError as exc:
+            self.counters["publish_invalid"] += 1
+            if self.counters[f"publish_invalid_{topic}"] == 0:
+                log.error("coordinator: cannot publish %s: %s", topic, exc)
+            self.counters[f"publish_invalid_{topic}"] += 1
+            return False
+
     def publish_plan_and_assignments(self) -> None:
-        self._put(self.keys.truck_plan, self.truck_plan_msg(), "truck_plan", True)
-        self._put(self.keys.assignments, self.assignments_msg(), "assignments", True)
+        self._publish(self.keys.truck_plan, self.truck_plan_msg, "truck_plan", True)
+        self._publish(self.keys.assignments, self.assignments_msg, "assignments", True)
         self._assign_dirty = False
 
     # ------------------------------------------------------------------ tasks
@@ -378,10 +391,10 @@ class Coordinator:
                 self.publish_plan_and_assignments()
                 due["resync"] = now + r.resync_period_s
             elif self._assign_dirty:
-                self._put(self.keys.assignments, self.assignments_msg(), "assignments", True)
+                self._publish(self.keys.assignments, self.assignments_msg, "assignments", True)
                 self._assign_dirty = False
             if now >= due["state"]:
-                self._put(self.keys.truck_state, self.truck_state_msg(), "truck_state", False)
+                self._publish(self.keys.truck_state, self.truck_state_msg, "truck_state", False)
                 due["state"] = now + r.truck_state_period_s
             if now >= due["wind"]:
                 fw = self.fleet_wind_msg()

@@ -12,13 +12,21 @@ A live status table (UAV, phase, energy, margin, next waypoint) is printed while
 folder gets ``map.png`` (wind field, truck route, UAV tracks and return links), ``margins.png``
 (energy margin over time per UAV), ``summary.md`` / ``summary.json``, ``ledger.csv`` and one JSONL
 flight log per UAV (``ewr replay`` reproduces them).
+
+Clean-up: the sim subprocesses die with the demo, however it ends. Each is started through a tiny
+bootstrap that arms ``prctl(PR_SET_PDEATHSIG, SIGTERM)`` (Linux) before it runs ``sim_bridge``, so even a
+``kill -9`` of the demo stops them; they run in their own process group, and on SIGTERM or SIGINT the
+demo cancels its run, stops the agents, the fleet clients and the coordinator (closing the ledger)
+and terminates the sims, then exits 130 (SIGINT) or 143 (SIGTERM).
 """
 
 from __future__ import annotations
 
 import asyncio
 import json
+import os
 import re
+import signal
 import socket
 import subprocess
 import sys
@@ -55,11 +63,32 @@ def _free_tcp_port() -> int:
         return s.getsockname()[1]
 
 
+# Runs a module as ``python -m`` would, after arming a parent-death signal: argv = [parent_pid, module, args...].
+# The death signal is armed in the child itself (no preexec_fn, which is unsafe with threads in the parent);
+# a parent that died before it was armed is caught by the getppid check.
+_CHILD_BOOT = """\
+import ctypes, os, runpy, signal, sys
+parent = int(sys.argv[1])
+if sys.platform.startswith("linux"):
+    ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM), 0, 0, 0)  # PR_SET_PDEATHSIG
+if os.getppid() != parent:
+    sys.exit("parent gone before start")
+sys.argv = sys.argv[2:]
+runpy.run_module(sys.argv[0], run_name="__main__", alter_sys=True)
+"""
+
+
+def child_command(module: str, *args: str) -> list[str]:
+    """``python -m module args...`` that receives SIGTERM when this process dies (even by SIGKILL)."""
+    return [sys.executable, "-c", _CHILD_BOOT, str(os.getpid()), module, *args]
+
+
 def _start_sim(sysid: int, speedup: float, wind_log: Path, seed: int, duration_s: float):
-    p = subprocess.Popen([sys.executable, "-m", "sim_bridge", "--listen", "udp:127.0.0.1:0", "--speedup", str(speedup),
-                          "--sysid", str(sysid), "--wind-log", str(wind_log), "--seed", str(seed),
-                          "--duration-s", str(duration_s)],
-                         cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    p = subprocess.Popen(child_command("sim_bridge", "--listen", "udp:127.0.0.1:0", "--speedup", str(speedup),
+                                       "--sysid", str(sysid), "--wind-log", str(wind_log), "--seed", str(seed),
+                                       "--duration-s", str(duration_s)),
+                         cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                         start_new_session=True)  # its own group: a terminal's Ctrl-C reaches the demo, which stops it
     line = p.stdout.readline()
     m = re.search(r"udp:127\.0\.0\.1:(\d+)", line)
     if not m:
@@ -71,6 +100,9 @@ def _start_sim(sysid: int, speedup: float, wind_log: Path, seed: int, duration_s
 
 
 def _stop(p) -> str:
+    if p.poll() is not None:
+        out, _ = p.communicate(timeout=10)
+        return out or ""
     p.terminate()
     try:
         out, _ = p.communicate(timeout=10)
@@ -95,8 +127,9 @@ async def run_demo(*, n_uavs: int = 3, customers: int = 10, seed: int = 0, speed
     from agent.runtime.agent import Agent
 
     out.mkdir(parents=True, exist_ok=True)
-    for old in list(out.glob("ledger.sqlite*")) + list(out.glob("flight_uav*.jsonl")):
-        old.unlink()
+    _check_not_in_use(out / "ledger.sqlite")
+    for old in [out / f"ledger.sqlite{x}" for x in ("", "-wal", "-shm")] + list(out.glob("flight_uav*.jsonl")):
+        old.unlink(missing_ok=True)
     sc = generate_scenario(customers, n_uavs, seed=seed)
     params = load_model_params()
     fcfg = loopback_config(_free_tcp_port(), ledger_path=out / "ledger.sqlite")
@@ -104,11 +137,14 @@ async def run_demo(*, n_uavs: int = 3, customers: int = 10, seed: int = 0, speed
     sims = [_start_sim(k + 1, speedup, wind_log, seed, 6 * 3600.0) for k in range(n_uavs)]
     t0 = time.monotonic()
     results: list = []
+    clients: list = []
+    tasks: list = []
     try:
         holder = {"co": await Coordinator(fcfg, mission).start(), "up": True}
         restarts: list[float] = []
         try:
-            clients = [await FleetClient(fcfg, k).start() for k in range(n_uavs)]
+            for k in range(n_uavs):
+                clients.append(await FleetClient(fcfg, k).start())
             agents = [Agent(AgentConfig(link=LinkParams(vehicle_sysid=k + 1),
                                         scenario=ScenarioParams(customers=customers, uavs=n_uavs, seed=seed,
                                                                 uav_index=k, max_sorties=sorties),
@@ -152,11 +188,17 @@ async def run_demo(*, n_uavs: int = 3, customers: int = 10, seed: int = 0, speed
             await asyncio.sleep(1.0)  # let the last delivery events reach the ledger
             for c in clients:
                 await c.stop()
+            clients = []
             co = holder["co"]
             co.ledger.export(out / "ledger.csv")
             ledger_counts = co.ledger.counts(mission.mission_id)
             fleet_summary = dict(co.summary(), epoch=co.epoch, coordinator_restarts_wall_s=restarts)
-        finally:
+        finally:  # also on cancellation (SIGTERM / SIGINT): agents, clients, coordinator, in that order
+            for t in tasks:
+                t.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
+            for c in clients:
+                await c.stop()
             if holder["up"]:
                 await holder["co"].stop()
     finally:
@@ -167,6 +209,25 @@ async def run_demo(*, n_uavs: int = 3, customers: int = 10, seed: int = 0, speed
     (out / "summary.md").write_text(_markdown(summary))
     _figures(out, sc, agents, wind_log, seed)
     return summary
+
+
+def _check_not_in_use(ledger: Path) -> None:
+    """Refuse to clear a report folder whose ledger another running demo or coordinator holds."""
+    import fcntl
+
+    from agent.core.errors import ConfigError
+
+    lock = ledger.with_name(ledger.name + ".lock")
+    if not lock.exists():
+        return
+    fd = os.open(lock, os.O_RDWR)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        raise ConfigError(f"{ledger.parent}: in use by another running demo or coordinator (lock {lock}); "
+                          "use another --out") from None
+    finally:
+        os.close(fd)
 
 
 def _summarize(sc, agents, results, ledger_counts, fleet_summary, wall_s, speedup, wind_log, sim_out) -> dict:
@@ -288,9 +349,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--restart-coordinator-at", type=float, metavar="S", default=None,
                     help="fault drill: stop the coordinator S wall seconds in and start it again on the same ledger")
     args = ap.parse_args(argv)
-    s = asyncio.run(run_demo(n_uavs=args.uavs, customers=args.customers, seed=args.seed, speedup=args.speedup,
-                             wind_log=args.wind_log, out=args.out, sorties=args.sorties, live=not args.quiet,
-                             restart_coordinator_at_s=args.restart_coordinator_at))
+    got: list[int] = []
+
+    async def guarded() -> dict:
+        task, loop = asyncio.current_task(), asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, lambda sig=sig: (got.append(sig), task.cancel()))
+        return await run_demo(n_uavs=args.uavs, customers=args.customers, seed=args.seed, speedup=args.speedup,
+                              wind_log=args.wind_log, out=args.out, sorties=args.sorties, live=not args.quiet,
+                              restart_coordinator_at_s=args.restart_coordinator_at)
+
+    try:
+        s = asyncio.run(guarded())
+    except asyncio.CancelledError:
+        if not got:
+            raise
+        print(f"ewr demo: stopped by {signal.Signals(got[0]).name}; the sims, agents and coordinator were "
+              f"shut down, the ledger is in {args.out}/ledger.sqlite", file=sys.stderr)
+        return 128 + int(got[0])
     print("\n" + _markdown(s))
     print(f"report: {args.out}/ (map.png, margins.png, summary.md, summary.json, ledger.csv, flight_uav*.jsonl)")
     errors = [u["error"] for u in s["uavs"] if u["error"]]

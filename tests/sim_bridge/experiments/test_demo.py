@@ -5,11 +5,18 @@ from __future__ import annotations
 import asyncio
 import csv
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import pytest
 
 from agent.cli.replay import replay
 from sim_bridge.experiments.demo import run_demo
+from tests.paths import REPO
 
 
 @pytest.mark.timeout(300)
@@ -46,3 +53,90 @@ def _check_ledger_matches_the_flights(s, tmp_path):
         n, diffs = replay(tmp_path / f"flight_uav{k}.jsonl")
         assert n > 0 and not diffs, diffs[:2]
     assert json.loads((tmp_path / "summary.json").read_text())["deliveries"] == s["deliveries"]
+
+
+# ------------------------------------------------------------------------------ processes that clean up
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            out += [int(x) for x in (task / "children").read_text().split()]
+        except OSError:
+            pass
+    return out
+
+
+def _alive(pid: int) -> bool:
+    """True while ``pid`` runs (a zombie waiting for a reaper counts as gone)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+def _start_demo(tmp_path):
+    p = subprocess.Popen([sys.executable, "-m", "agent.cli.main", "demo", "--quiet", "--sorties", "1",
+                          "--speedup", "50", "--out", str(tmp_path)], cwd=REPO, stdout=subprocess.DEVNULL,
+                         stderr=subprocess.PIPE, text=True)
+    end = time.monotonic() + 120.0
+    sims: list[int] = []
+    while time.monotonic() < end and p.poll() is None:
+        sims = [c for c in _children(p.pid) if "sim_bridge" in Path(f"/proc/{c}/cmdline").read_text()]
+        if len(sims) == 3 and (tmp_path / "ledger.sqlite").exists():
+            return p, sims
+        time.sleep(0.2)
+    p.kill()
+    p.wait(10)
+    raise AssertionError(f"the demo did not start its 3 sims and coordinator (rc {p.poll()}): "
+                         f"{p.stderr.read()[-2000:]}")
+
+
+def _gone_within(pids: list[int], timeout_s: float) -> list[int]:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end and any(_alive(c) for c in pids):
+        time.sleep(0.1)
+    return [c for c in pids if _alive(c)]
+
+
+@pytest.mark.timeout(240)
+def test_sims_die_with_a_demo_killed_by_sigkill(tmp_path):
+    p, sims = _start_demo(tmp_path)
+    try:
+        assert all(_alive(c) for c in sims)
+        os.kill(p.pid, signal.SIGKILL)
+        p.wait(10)
+        assert _gone_within(sims, 5.0) == [], "orphaned sims still running after kill -9 of the demo"
+    finally:
+        for c in sims:
+            if _alive(c):
+                os.kill(c, signal.SIGKILL)
+        p.stderr.close()
+
+
+@pytest.mark.timeout(240)
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_demo_stops_cleanly_on_sigterm_and_sigint(tmp_path, sig):
+    from agent.adapters.ledger import Ledger
+
+    p, sims = _start_demo(tmp_path)
+    try:
+        time.sleep(1.0)
+        p.send_signal(sig)
+        rc = p.wait(60)
+        err = p.stderr.read()
+        assert rc == 128 + int(sig), err[-2000:]
+        assert f"stopped by {sig.name}" in err and "Traceback" not in err, err[-2000:]
+        assert _gone_within(sims, 5.0) == []
+        with Ledger(tmp_path / "ledger.sqlite") as led:   # closed and unlocked: the next coordinator gets it
+            assert led.get_meta("epoch") == "1"
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait(10)
+        for c in sims:
+            if _alive(c):
+                os.kill(c, signal.SIGKILL)
+        p.stderr.close()
