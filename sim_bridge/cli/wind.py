@@ -13,7 +13,9 @@ import math
 
 import numpy as np
 
-from sim_bridge.wind.logs import DEFAULT_MAX_GAP_S, FORMATS, format_time, read_wind_log_report
+from sim_bridge.wind.logs import (DEFAULT_MAX_GAP_S, DEFAULT_MAX_SPEED_KT, FORMATS, format_time,
+                                  read_wind_log_report)
+from sim_bridge.wind.series import KNOT_M_S
 from sim_bridge.wind.series import KNOT_M_S, WindSeries
 
 _MAX_LISTED = 20
@@ -29,6 +31,16 @@ def _positive_seconds(s: str) -> float:
     return v
 
 
+def _positive_knots(s: str) -> float:
+    try:
+        v = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{s!r} is not a number of knots") from None
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"{s!r} must be > 0 kt ('inf' disables the plausibility limit)")
+    return v
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="ewr wind", description="wind-log tools")
     sub = p.add_subparsers(dest="cmd", required=True, metavar="{inspect}")
@@ -40,6 +52,8 @@ def _parser() -> argparse.ArgumentParser:
                      "reporting them (default: the first one is an error)")
     ins.add_argument("--max-gap-s", type=_positive_seconds, default=DEFAULT_MAX_GAP_S, metavar="S",
                      help=f"largest accepted gap between reports, seconds (default {DEFAULT_MAX_GAP_S:g}; inf = any)")
+    ins.add_argument("--max-speed-kt", type=_positive_knots, default=DEFAULT_MAX_SPEED_KT, metavar="KT",
+                     help=f"plausibility limit of a speed or gust, knots (default {DEFAULT_MAX_SPEED_KT:g}; inf = none)")
     return p
 
 
@@ -137,7 +151,9 @@ def main(argv: list[str]) -> int:
     except SystemExit as exc:  # argparse: usage error (2) or --help (0); return it instead of exiting
         return int(exc.code) if isinstance(exc.code, int) else (0 if exc.code is None else 2)
     max_gap = None if math.isinf(args.max_gap_s) else args.max_gap_s
-    series, report = read_wind_log_report(args.path, lenient=args.lenient, max_gap_s=max_gap)
+    max_speed = None if math.isinf(args.max_speed_kt) else args.max_speed_kt * KNOT_M_S
+    series, report = read_wind_log_report(args.path, lenient=args.lenient, max_gap_s=max_gap,
+                                          max_speed_m_s=max_speed)
     summary = summarize(series, report)
     print(json.dumps(summary, allow_nan=False) if args.json else _text(summary))
     return 0

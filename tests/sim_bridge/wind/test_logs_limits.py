@@ -93,3 +93,17 @@ def test_soak_a_large_log_streams(tmp_path):
     rows, peak = _peak_bytes(tmp_path / "big.csv")
     assert rows == 500_000 and size > 50e6
     assert peak < 0.75 * size and peak / rows < 100, (peak, size, peak / rows)
+
+
+def test_cli_inspect_applies_and_sets_the_plausibility_limit(tmp_path, capsys):
+    from agent.cli.main import main
+
+    p = tmp_path / "fast.csv"
+    p.write_text("station,valid, tmpc ,  dwpc ,  drct ,  sknt ,  mslp ,  p01m\n"
+                 "CLE,2010-10-23 00:51,7,1,190,10,1021,M\nCLE,2010-10-23 01:51,7,1,190,150,1021,M\n"
+                 "CLE,2010-10-23 02:51,7,1,190,12,1021,M\n")
+    assert main(["wind", "inspect", str(p)]) == 2
+    assert "line 3: sknt 150 kt is above the plausibility limit of 100 kt" in capsys.readouterr().err
+    assert main(["wind", "inspect", str(p), "--max-speed-kt", "200", "--json"]) == 0
+    assert main(["wind", "inspect", str(p), "--max-speed-kt", "inf", "--json"]) == 0
+    assert main(["wind", "inspect", str(p), "--max-speed-kt", "0"]) == 2
