@@ -47,6 +47,7 @@ import dataclasses
 import enum
 import json
 import logging
+import signal
 import sys
 import threading
 import time
@@ -590,29 +591,62 @@ async def cancel_and_wait(tasks: list) -> None:
     tasks.clear()
 
 
-async def serve_router(listen: tuple[str, ...], stop: asyncio.Event) -> None:
+async def serve_router(listen: tuple[str, ...], stop: asyncio.Event, *, tls: dict | None = None,
+                       usrpwd: dict | None = None, acl: dict | None = None) -> None:
     """Run a zenoh-python session in router mode on ``listen`` until ``stop`` is set."""
-    async with ZenohLink(SessionSpec(mode="router", listen=tuple(listen)), name="router"):
+    spec = SessionSpec(mode="router", listen=tuple(listen), tls=tls, usrpwd=usrpwd, acl=acl)
+    async with ZenohLink(spec, name="router"):
         await stop.wait()
+
+
+def router_security(certs_dir: str, *, users: bool = True) -> tuple[dict, dict | None, dict]:
+    """TLS (the ``coordinator`` certificate: clients verify the router's name), user/password and ACL tables
+    from the folder ``ewr certs --out DIR`` wrote (``acl.json5`` is JSON)."""
+    from pathlib import Path
+
+    d = Path(certs_dir)
+    need = ["ca.pem", "coordinator.pem", "coordinator.key", "acl.json5"] + (["users.txt"] if users else [])
+    missing = [n for n in need if not (d / n).is_file()]
+    if missing:
+        raise LinkError(f"{d}: missing {', '.join(missing)} (run 'ewr certs --out {d} --uavs N')")
+    tls = {"root_ca_certificate": str(d / "ca.pem"), "enable_mtls": True,
+           "listen_certificate": str(d / "coordinator.pem"), "listen_private_key": str(d / "coordinator.key")}
+    try:
+        acl = json.loads((d / "acl.json5").read_text())["access_control"]
+    except (ValueError, KeyError) as exc:
+        raise LinkError(f"{d / 'acl.json5'}: not the access_control document ewr certs writes ({exc})") from None
+    return tls, ({"dictionary_file": str(d / "users.txt")} if users else None), acl
 
 
 def main(argv: list[str] | None = None) -> int:  # pragma: no cover - thin CLI
     ap = argparse.ArgumentParser(prog="python -m agent.adapters.zenoh_link",
-                                 description="a Zenoh router (zenoh-python session in router mode)")
-    ap.add_argument("--listen", action="append", default=None, help="endpoint, e.g. tcp/0.0.0.0:7447 (repeatable)")
+                                 description="a Zenoh router (zenoh-python session in router mode); SIGTERM/SIGINT "
+                                             "close it cleanly")
+    ap.add_argument("--listen", action="append", default=None,
+                    help="endpoint, e.g. tls/192.168.10.1:7447 (repeatable; default tcp/127.0.0.1:7447)")
+    ap.add_argument("--certs", default=None, metavar="DIR",
+                    help="secure router: mutual TLS, user/password and the fleet ACL from 'ewr certs --out DIR'")
+    ap.add_argument("--no-users", action="store_true", help="with --certs: certificates and ACL only")
     args = ap.parse_args(argv)
+    listen = tuple(args.listen or ["tcp/127.0.0.1:7447"])
+    tls = usrpwd = acl = None
+    if args.certs:
+        tls, usrpwd, acl = router_security(args.certs, users=not args.no_users)
+        if any(not e.startswith("tls/") for e in listen):
+            ap.error("--certs needs tls/ endpoints")
 
     async def run() -> None:
         stop = asyncio.Event()
-        try:
-            await serve_router(tuple(args.listen or ["tcp/0.0.0.0:7447"]), stop)
-        except asyncio.CancelledError:
-            pass
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        await serve_router(listen, stop, tls=tls, usrpwd=usrpwd, acl=acl)
 
     try:
         asyncio.run(run())
-    except KeyboardInterrupt:
-        pass
+    except LinkError as exc:
+        print(f"router: {exc}", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -7,6 +7,7 @@ gets no session with the coordinator; a trusted UAV cannot write another UAV's k
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import json
 import stat
 import time
@@ -21,7 +22,7 @@ from agent.core.errors import ConfigError
 from agent.fleet.client import FleetClient
 from agent.fleet.config import FleetConfig, SecurityParams, load_fleet_config, tls_config
 from agent.fleet.coordinator import Coordinator, load_mission
-from agent.fleet.messages import DeliveryEvent, UavStatus, decode, encode
+from agent.fleet.messages import DeliveryEvent, UavStatus, encode
 from agent.fleet.security import fleet_acl, generate_fleet_pki
 from tests.agent.fleet.test_zenoh_fleet import FAST, free_port, run, status, until
 
@@ -229,4 +230,70 @@ def test_secure_router_deployment_shape(tmp_path, pki):
             c2.report_delivery(d, "in_flight")
             assert await c2.wait_acked(5.0)
             assert co.ledger.get(d, 2).state == "in_flight"
+    run(main(), 60.0)
+
+
+def test_shipped_secure_config_is_the_secure_deployment_and_works(tmp_path, monkeypatch):
+    """configs/fleet_secure.toml as shipped (tls, user/password, ACL, no 0.0.0.0), flown on loopback with the
+    files `ewr certs` writes into ./certs."""
+    from tests.paths import REPO
+
+    text = (REPO / "configs" / "fleet_secure.toml").read_text()
+    assert "0.0.0.0" not in text and "tcp/" not in text.replace("#", "\n#").split("[network]")[1].split("[")[0]
+    shipped = load_fleet_config(REPO / "configs" / "fleet_secure.toml")
+    sec = shipped.security
+    assert sec.tls and sec.usrpwd and sec.acl and sec.acl_by == "both"
+    assert all(e.startswith("tls/") for e in shipped.network.coordinator_listen + shipped.network.agent_connect)
+    assert "tls/" in (REPO / "configs" / "fleet.toml").read_text().split("[rates]")[0]
+    monkeypatch.chdir(tmp_path)
+    assert certs_main(["--out", "certs", "--uavs", "3"]) == 0
+    ep = (f"tls/127.0.0.1:{free_port()}",)
+    cfg = dataclasses.replace(shipped, fleet=dataclasses.replace(shipped.fleet, name="s" + uuid.uuid4().hex[:8]),
+                              network=dataclasses.replace(shipped.network, coordinator_listen=ep, agent_connect=ep),
+                              ledger=dataclasses.replace(shipped.ledger, path=str(tmp_path / "ledger.sqlite")),
+                              rates=dataclasses.replace(shipped.rates, **FAST))
+    mission = load_mission(cfg)
+
+    async def main():
+        async with Coordinator(cfg, mission) as co, FleetClient(cfg, 2) as c2:
+            d = (await c2.wait_assignment(10.0))[0].delivery_id
+            c2.report_delivery(d, "in_flight")
+            assert await c2.wait_acked(5.0)
+            assert co.ledger.get(d, 2).state == "in_flight" and co.link.spec.mode == "router"
+    run(main(), 60.0)
+
+
+def test_standalone_secure_router(tmp_path, pki):
+    """Deployment (b): `python -m agent.adapters.zenoh_link --listen tls/... --certs DIR` routes between the
+    coordinator and the UAVs (all clients) with TLS, passwords and the fleet ACL."""
+    from agent.adapters.zenoh_link import router_security, serve_router
+
+    cfg = secure_cfg(tmp_path, pki, mode="router")
+    (pki.out_dir / "acl.json5").write_text(json.dumps({"access_control": fleet_acl(cfg.fleet.name, 3, by="both")}))
+    ep = cfg.network.coordinator_listen
+    cfg = dataclasses.replace(cfg, network=dataclasses.replace(cfg.network, coordinator_mode="client",
+                                                               coordinator_listen=(), coordinator_connect=ep))
+    cfg = dataclasses.replace(cfg, security=dataclasses.replace(cfg.security, acl=False))  # the router enforces it
+    mission = load_mission(cfg)
+    tls, usrpwd, acl = router_security(str(pki.out_dir))
+    # the coordinator authenticates to the router like everyone else: its user and password
+    co_user = {"user": "coordinator", "password": (pki.out_dir / "coordinator.password").read_text().strip()}
+
+    async def main():
+        stop = asyncio.Event()
+        router = asyncio.create_task(serve_router(ep, stop, tls=tls, usrpwd=usrpwd, acl=acl))
+        try:
+            await asyncio.sleep(0.3)
+            spec = SessionSpec.for_role(cfg.network, "coordinator", cfg.security)
+            spec = dataclasses.replace(spec, usrpwd=co_user)
+            link = ZenohLink(spec, name="coordinator")
+            async with Coordinator(cfg, mission, link=link) as co, FleetClient(cfg, 1) as c1:
+                d = (await c1.wait_assignment(10.0))[0].delivery_id
+                c1.report_delivery(d, "delivered")
+                assert await c1.wait_acked(5.0)
+                assert co.ledger.get(d, 1).state == "delivered"
+                await until(lambda: co.alive == {1}, 5.0, "UAV 1's token through the router")
+        finally:
+            stop.set()
+            await router
     run(main(), 60.0)
