@@ -77,6 +77,7 @@ def _run_once(args) -> dict:
            "planner_ms_median": float(np.median(pl)) if pl.size else None,
            "warm_up_s": round(warm_s, 3), "loop_max_stall_ms": loop["max_stall_ms"],
            "loop_max_stall_before_link_ms": loop["earlier_phases_max_stall_ms"].get("start"),
+           "loop_max_busy_stall_ms": loop["max_busy_stall_ms"], "loop_busy_stalls_over_20ms": loop["busy_stalls_over_limit"],
            "loop_stalls_over_20ms": loop["stalls_over_limit"], "warmed": not args.no_warm,
            "numba_cache_dir": os.environ.get("NUMBA_CACHE_DIR", "(default: beside the sources)"),
            "sorties": results, "failsafes": agent.failsafe_reasons, "target_p99_ms": 20.0}
@@ -94,7 +95,8 @@ def _print(row: dict, label: str) -> None:
     print(f"[{label}] warm-up before the loop {row['warm_up_s']:.2f} s; longest event-loop stall with the link "
           f"open {row['loop_max_stall_ms']:.1f} ms, {row['loop_stalls_over_20ms']} over 20 ms "
           f"(target: none: {'met' if row['loop_stalls_over_20ms'] == 0 else 'NOT met'}); before the link "
-          f"{row['loop_max_stall_before_link_ms']} ms")
+          f"{row['loop_max_stall_before_link_ms']} ms; of it computing in the loop thread (not waiting for a "
+          f"CPU): longest {row['loop_max_busy_stall_ms']:.1f} ms, {row['loop_busy_stalls_over_20ms']} over 20 ms")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import gc
 import json
 import logging
 import math
@@ -514,6 +515,7 @@ class Agent:
 
         t0 = time.perf_counter()
         await asyncio.to_thread(warm_planner, self.graph, self.windows, self.params, self.scenario, self.cfg)
+        gc.freeze()   # what the warm-up left behind is never walked by a collection in flight
         dt = time.perf_counter() - t0
         self.log.write({"event": "warm_up", "wall_s": round(dt, 3)})
         return dt

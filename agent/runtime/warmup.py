@@ -28,6 +28,7 @@ def warm_planner(graph, windows, params, scenario, cfg) -> None:
         wind = decision_inputs(graph, params, est, graph.ne_m[depot], cfg.wind_map, None)
         e_max = params.uav.battery_capacity_wh
         planner = EWRPlanner()
+        _warm_estimator(params, cfg)
         for phase, payload_kg, g in (("outbound_loaded", params.uav.payload_kg, goal), ("return_unloaded", 0.0, None)):
             obs = UavObservation(0, 1.0, depot, g, phase, payload_kg, e_max, params.margin.soc_error_frac * e_max)
             ctx = StepContext(graph, params, 1.0, wind, windows, energy_limit_wh=2 * e_max)
@@ -35,6 +36,22 @@ def warm_planner(graph, windows, params, scenario, cfg) -> None:
             d = planner.decide(ctx, obs)
             if int(graph.out_ptr[depot + 1]) > int(graph.out_ptr[depot]):
                 ctx.margin_terms(obs, [d.edge if d.edge is not None else int(graph.out_ptr[depot])])
+
+
+def _warm_estimator(params, cfg) -> None:
+    """Feed a throwaway estimator a few seconds of hovering telemetry (lazy imports, scipy set-up)."""
+    from agent.runtime.agent import estimator_params
+    from agent.core.estimation.estimator import WindEstimator
+
+    est = WindEstimator(estimator_params(params, cfg.link.vehicle_sysid))
+    sysid = cfg.link.vehicle_sysid
+    for k in range(1, 60):
+        t = 0.1 * k
+        est.position(t, 0.5, -0.5, 30.0, sysid=sysid)
+        est.attitude(t, 0.01, -0.02, 0.3, sysid=sysid)
+        if k % 5 == 0:
+            est.wind(t, 90.0, 5.0, sysid=sysid)
+            est.estimate(t)
 
 
 def prewarm(cfg=None, params=None) -> float:
@@ -48,10 +65,16 @@ def prewarm(cfg=None, params=None) -> float:
     from agent.core.step import graph_and_windows
     from agent.runtime.config import AgentConfig
 
+    import gc
+
     t0 = time.perf_counter()
     cfg = cfg or AgentConfig()
     params = params or load_model_params()
     sc = generate_scenario(cfg.scenario.customers, cfg.scenario.uavs, seed=cfg.scenario.seed)
     graph, windows = graph_and_windows(sc)
     warm_planner(graph, windows, params, sc, cfg)
+    # a compile leaves millions of objects behind: collect them now, and move the survivors out of the
+    # collector's reach, so that no full collection walks them later inside the event loop
+    gc.collect()
+    gc.freeze()
     return time.perf_counter() - t0
