@@ -16,7 +16,7 @@ from typing import Callable
 
 import numpy as np
 
-from agent.core.energy import edge_energy, hover_power_w, power_terms
+from agent.core.energy import edge_energy, hover_coefficients, hover_power_w, hover_power_wind_w, power_terms
 from agent.core.graph import CompiledGraph, EdgeWind
 from agent.core.mission import (Outcome, SortieState, on_arrival, on_decision, on_drop, on_energy_exhausted,
                                 on_landed, start_sortie)
@@ -52,13 +52,28 @@ def fly_sortie(graph: CompiledGraph, params: ModelParams, planner, *, uav_id: in
                soc_error_wh: float | None = None, max_steps: int = 1000,
                truth: Callable[[int, float, float], tuple[float, float]] | None = None,
                on_step: Callable[[float, UavObservation, object, float], None] | None = None,
-               backend: str = "kernel") -> AbstractResult:
+               backend: str = "kernel", reading_resolution_wh: float = 0.0) -> AbstractResult:
     """Fly one sortie; ``estimate(step, t_s)`` gives the planner's per-edge wind at each decision.
 
     The truth is either a fixed per-edge wind ``true_wind_ne_m_s`` (E, 2) or a callable
     ``truth(edge, t_depart_s, payload_kg) -> (energy_wh, duration_s)``. ``on_step(t, obs, decision,
-    margin_wh)`` is called after every decision (for logs and metrics).
+    margin_wh)`` is called after every decision (for logs and metrics). Hovering (the drop, a wait at
+    a truck stop) costs the hover power at the true wind of the edge the UAV arrived by (still air
+    with a ``truth`` callable). ``reading_resolution_wh``: the E_rem reading is quantized to this and
+    reads high by up to one step (the adversarial rounding of an integer-percent BATTERY_STATUS).
     """
+    true_speed = None if true_wind_ne_m_s is None else np.hypot(true_wind_ne_m_s[:, 0], true_wind_ne_m_s[:, 1])
+
+    def hover_w(payload_kg: float, last_edge: int | None) -> float:
+        if true_speed is None or last_edge is None:
+            return hover_power_w(params, payload_kg)
+        return float(hover_power_wind_w(hover_coefficients(params, payload_kg), true_speed[last_edge]))
+
+    def reading(e_wh: float) -> float:
+        if reading_resolution_wh <= 0 or not math.isfinite(e_wh):
+            return e_wh
+        return math.ceil(e_wh / reading_resolution_wh) * reading_resolution_wh
+
     payload0 = params.uav.payload_kg
     if truth is None:
         tables = {p: true_edge_energy(graph, params, true_wind_ne_m_s, p) for p in {payload0, 0.0}}
@@ -72,18 +87,20 @@ def fly_sortie(graph: CompiledGraph, params: ModelParams, planner, *, uav_id: in
     e_true, t = float(energy_wh), float(t0_s)
     m_min = math.inf
     path, reasons = [launch_node], []
+    last_edge = None
     planner.start_leg(uav_id)
     for step in range(max_steps):
         ctx = StepContext(graph, params, t, estimate(step, t), windows, backend=backend,
                           energy_limit_wh=e_true + abs(soc_bias_wh) + params.uav.battery_capacity_wh)
-        obs = UavObservation(uav_id, t, s.node, s.goal, s.phase, s.payload_kg, e_true + soc_bias_wh, soc_error_wh)
+        obs = UavObservation(uav_id, t, s.node, s.goal, s.phase, s.payload_kg, reading(e_true + soc_bias_wh),
+                             soc_error_wh)
         d = planner.decide(ctx, obs)
         reasons.append(d.reason)
         if d.edge is None:
             if ctx.target_available(s.node):
                 k = np.flatnonzero(graph.targets == s.node)
                 wait = max(0.0, float(np.min(windows.open_from_s[k])) - t)
-                e_true -= hover_power_w(params, s.payload_kg) * wait / 3600.0
+                e_true -= hover_w(s.payload_kg, last_edge) * wait / 3600.0
                 if e_true < 0:
                     s = on_energy_exhausted(s)
                 else:
@@ -108,10 +125,11 @@ def fly_sortie(graph: CompiledGraph, params: ModelParams, planner, *, uav_id: in
             s = on_energy_exhausted(s)
             break
         u = int(graph.dst[d.edge])
+        last_edge = int(d.edge)
         path.append(u)
         s = on_arrival(s, u)
         if s.phase == "delivery":
-            e_true -= hover_power_w(params, s.payload_kg) * params.uav.delivery_hover_s / 3600.0
+            e_true -= hover_w(s.payload_kg, last_edge) * params.uav.delivery_hover_s / 3600.0
             t += params.uav.delivery_hover_s
             if e_true < 0:
                 s = on_energy_exhausted(s)

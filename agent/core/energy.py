@@ -138,6 +138,55 @@ POLY_COS = np.cos(2.0 * math.pi * np.arange(POLY_N) / POLY_N)  # vertex directio
 POLY_SIN = np.sin(2.0 * math.pi * np.arange(POLY_N) / POLY_N)
 
 
+def hover_coefficients(params: ModelParams, payload_kg: float) -> tuple[float, float, float, float, float]:
+    """(K, m g, c5 cos^2 a, c4, S) of the hover power in wind, P_h(V) = K [(m g - c5 cos^2 a V^2)^2 +
+    (c4 V^2)^2]^(3/4) + S V^3: the calibrated Liu et al. model at air speed V = |W| (holding position in
+    wind W is flying at air speed |W|); P_h(0) = :func:`hover_power_w`."""
+    memo = _memo(params)
+    key = ("hover_coef", float(payload_kg))
+    if key not in memo:
+        u, pw = params.uav, params.power
+        if u.hover_power_w > 0:
+            scale = u.hover_power_w / liu_power_w(0.0, u.body_mass_kg, pw)
+        else:
+            scale = u.cruise_power_w / liu_power_w(u.airspeed_m_s, u.body_mass_kg, pw) \
+                if pw.calibrate_to_cruise_power else 1.0
+        cos_a = math.cos(math.radians(pw.pitch_deg))
+        memo[key] = (scale * (pw.k1 / pw.k2 + pw.c2), (u.body_mass_kg + payload_kg) * pw.gravity_m_s2,
+                     pw.c5 * cos_a * cos_a, pw.c4, scale * pw.c4)
+    return memo[key]
+
+
+def hover_power_wind_w(coef, v_air_m_s):
+    """P_h(V) from :func:`hover_coefficients` (vectorized over V)."""
+    k, mg, c5, c4, s4 = coef
+    v = np.asarray(v_air_m_s, dtype=float)
+    v2 = v * v
+    t = (mg - c5 * v2) ** 2 + (c4 * v2) ** 2
+    return k * t ** 0.75 + s4 * v2 * v
+
+
+def hover_bound_w(graph, wind, params: ModelParams, payload_kg: float, nodes) -> np.ndarray:
+    """Upper bound of the hover power at each node over the eps disks of its in-edges' wind: P_h has one
+    minimum in V (tests/agent/core/test_energy.py), so over |W| in [|W_hat| - eps, |W_hat| + eps] its
+    maximum is at an end. A node without in-edges gets still-air hover."""
+    coef = hover_coefficients(params, payload_kg)
+    nodes = np.atleast_1d(np.asarray(nodes, dtype=np.int64))
+    speed = np.hypot(wind.mean_ne_m_s[:, 0], wind.mean_ne_m_s[:, 1])
+    eps = np.asarray(wind.eps_m_s, dtype=float)
+    out = np.empty(nodes.size)
+    p0 = float(hover_power_wind_w(coef, 0.0))
+    for i, v in enumerate(nodes.tolist()):
+        k = np.flatnonzero(graph.dst == v)
+        if k.size == 0:
+            out[i] = p0
+            continue
+        lo = hover_power_wind_w(coef, np.maximum(speed[k] - eps[k], 0.0))
+        hi = hover_power_wind_w(coef, speed[k] + eps[k])
+        out[i] = float(np.max(np.maximum(lo, hi)))
+    return out
+
+
 @dataclasses.dataclass
 class EdgeEnergy:
     """Vectorized outputs of eq. (edge_energy) and its sensitivity, one entry per edge."""

@@ -265,10 +265,9 @@ def update_edges_kernel(graph: CompiledGraph, wind: EdgeWind, params: ModelParam
     The wind input is not validated here (the step context validates it once per step)."""
     from agent.core import kernels as kn
 
-    t = power_terms(params, payload_kg)
     e = graph.n_edges
     prm = _param_vector(params)
-    coef = np.array([[t.p_nominal_w, t.a_par_w_per_m2s2, t.a_perp_w_per_m2s2, 0.0]])
+    coef = pay_coef_array(params, payload_kg)
     st_f = np.empty((1, kn.N_FIELDS, e))
     ok = np.empty((1, e), dtype=np.bool_)
     kn.edge_update(graph.length_m, graph.unit_ne, np.ascontiguousarray(wind.mean_ne_m_s, dtype=float),
@@ -278,6 +277,19 @@ def update_edges_kernel(graph: CompiledGraph, wind: EdgeWind, params: ModelParam
     f = st_f[0]
     return EdgeState(float(payload_kg), f[kn.F_ENERGY], f[kn.F_DE_W], f[kn.F_SIGMA], f[kn.F_PEN], f[kn.F_COST], ok[0],
                      f[kn.F_DUR], f[kn.F_DUR_MAX], f[kn.F_ROBUST])
+
+
+def pay_coef_array(params: ModelParams, payload_kg: float) -> np.ndarray:
+    """The kernels' (1, N_COEF) ``pay_coef`` for one payload, memoized on the params object."""
+    from agent.core.energy import _memo
+    from agent.core.kernels import pay_coef_row
+
+    memo = _memo(params)
+    key = ("pay_coef", float(payload_kg))
+    arr = memo.get(key)
+    if arr is None:
+        arr = memo[key] = np.array([pay_coef_row(params, payload_kg)], dtype=float)
+    return arr
 
 
 def _param_vector(params: ModelParams) -> np.ndarray:

@@ -40,8 +40,9 @@ F_ENERGY, F_DE_W, F_SIGMA, F_PEN, F_COST, F_DUR, F_DUR_MAX, F_ROBUST, N_FIELDS =
 # prm: the parameter vector
 P_VA, P_VMIN_GS, P_RHO_PERP, P_LAM, P_BW, P_BT, P_BG, P_SIGMA_PER_EPS, P_RESERVE, P_ALPHA_W, P_ALPHA_B, \
     P_ALPHA_P, P_DROP_S, P_LOOKAHEAD, P_SIGMA_RETURN, N_PRM = range(16)
-# pay_coef columns: P = p_nom + a_par W_par^2 + a_perp W_perp^2; hover power
-C_P_NOM, C_A_PAR, C_A_PERP, C_HOVER_W, N_COEF = range(5)
+# pay_coef columns: P = p_nom + a_par W_par^2 + a_perp W_perp^2; still-air hover power; the hover power in
+# wind P_h(V) = K [(m g - c5' V^2)^2 + (c4 V^2)^2]^(3/4) + S V^3 (agent.core.energy.hover_coefficients)
+C_P_NOM, C_A_PAR, C_A_PERP, C_HOVER_W, C_H_K, C_H_MG, C_H_C5, C_H_C4, C_H_S4, N_COEF = range(10)
 _PCOS = POLY_COS.copy()
 _PSIN = POLY_SIN.copy()
 
@@ -186,6 +187,46 @@ def edge_update(length, unit, wind, eps, tau, prev, prm, pay_coef, geo, st_f, st
     return fn(length, unit, wind, eps, tau, prev, prm, pay_coef, geo, st_f, st_ok)
 
 
+def pay_coef_row(params, payload_kg: float) -> tuple:
+    """One ``pay_coef`` row: the power-model constants of eq. (edge_energy), the still-air hover power and
+    the hover-in-wind coefficients."""
+    from agent.core.energy import hover_coefficients, hover_power_w, power_terms
+
+    t = power_terms(params, payload_kg)
+    return (t.p_nominal_w, t.a_par_w_per_m2s2, t.a_perp_w_per_m2s2, hover_power_w(params, payload_kg)) + \
+        tuple(hover_coefficients(params, payload_kg))
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _hover_at(v, pay_coef, p):
+    v2 = v * v
+    a = pay_coef[p, C_H_MG] - pay_coef[p, C_H_C5] * v2
+    b = pay_coef[p, C_H_C4] * v2
+    return pay_coef[p, C_H_K] * (a * a + b * b) ** 0.75 + pay_coef[p, C_H_S4] * v2 * v
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def hover_bound(node, rev_ptr, rev_eid, wind, eps, pay_coef, p):
+    """Upper bound of the hover power at ``node`` (payload row p) over the eps disks of its in-edges' wind
+    (= agent.core.energy.hover_bound_w): P_h has one minimum in V, so the maximum is at an end of each
+    in-edge's |W| interval. Still-air hover where the node has no in-edge."""
+    if rev_ptr[node + 1] == rev_ptr[node]:
+        return _hover_at(0.0, pay_coef, p)
+    best = 0.0
+    for j in range(rev_ptr[node], rev_ptr[node + 1]):
+        k = rev_eid[j]
+        sp = math.sqrt(wind[k, 0] * wind[k, 0] + wind[k, 1] * wind[k, 1])
+        best = max(best, _hover_at(max(sp - eps[k], 0.0), pay_coef, p), _hover_at(sp + eps[k], pay_coef, p))
+    return best
+
+
+@njit(cache=True, error_model="numpy")
+def hover_bounds(nodes, rev_ptr, rev_eid, wind, eps, pay_coef, p, out):
+    """:func:`hover_bound` for each of ``nodes`` into ``out`` (the Python-side entry point)."""
+    for i in range(nodes.shape[0]):
+        out[i] = hover_bound(nodes[i], rev_ptr, rev_eid, wind, eps, pay_coef, p)
+
+
 def param_vector(params) -> np.ndarray:
     """The ``prm`` vector of the kernels from a :class:`agent.core.params.ModelParams`."""
     u, pl, m = params.uav, params.planner, params.margin
@@ -193,7 +234,7 @@ def param_vector(params) -> np.ndarray:
     prm[P_VA], prm[P_VMIN_GS], prm[P_RHO_PERP] = u.airspeed_m_s, pl.min_ground_speed_m_s, u.rho_perp
     prm[P_LAM], prm[P_BW], prm[P_BT], prm[P_BG] = (pl.lambda_risk, pl.beta_w_wh_per_m_s, pl.beta_tau_wh_per_s,
                                                     pl.beta_g_wh_per_m_s)
-    prm[P_SIGMA_PER_EPS], prm[P_RESERVE], prm[P_ALPHA_W] = pl.sigma_per_eps, u.reserve_wh, m.alpha_w
+    prm[P_SIGMA_PER_EPS], prm[P_RESERVE], prm[P_ALPHA_W] = pl.sigma_per_eps, params.floor_wh, m.alpha_w
     prm[P_ALPHA_B], prm[P_ALPHA_P], prm[P_DROP_S] = m.alpha_b, m.alpha_p_wh, u.delivery_hover_s
     prm[P_LOOKAHEAD], prm[P_SIGMA_RETURN] = float(pl.lookahead), float(m.sigma_includes_return)
     return prm
@@ -383,13 +424,16 @@ def ewr_choose(out_ptr, dst, rev_ptr, rev_src, rev_eid,
                e_ret, root, t_ret, s_ret, has_fallback, f_e_ret, f_s_ret, target_nodes, target_until,
                node, goal, e_rem, soc_err, rho, t_now, reserve, alpha_w, alpha_b, alpha_p, drop_s, drop_wh,
                h, hhop, hnedge, hroot, ht, hs, hsettled, hk, hn, zeros, out_margin, out_fb,
-               blocked, lookahead, robust, sigma_return):
+               blocked, lookahead, robust, sigma_return, g_e_ret, g_s_ret, g_fb, g_e_ret_plan):
     """EWR's forward decision for one UAV at ``node`` toward ``goal``.
 
     Returns (edge, n_admissible); edge -1: nothing admissible; edge -2: a candidate's truck stop
     would be missed and no depot-only fallback was given (call again with ``has_fallback``); edge -3
     (``lookahead``): the customer can no longer be certified along the chosen route, abort now.
-    Edges into ``blocked`` nodes (visited in this leg) are not candidates.
+    Edges into ``blocked`` nodes (visited in this leg) are not candidates. The edge into the customer
+    is priced with the return after the drop (post-drop payload): ``g_e_ret``, ``g_s_ret`` (deadline
+    honoured, ``g_fb``: from the depot-only plan); the lookahead reads ``g_e_ret_plan`` (the customer's
+    unloaded E_ret in the plan, no deadline), as the per-UAV reference does.
     ``out_margin[j]`` receives the margin of the j-th out-edge (-inf where filtered), ``out_fb[j]``
     whether its E_ret came from the depot-only fallback.
     """
@@ -403,18 +447,23 @@ def ewr_choose(out_ptr, dst, rev_ptr, rev_src, rev_eid,
             continue
         u = dst[k]
         at_c = u == goal
-        t_u = t_now + dur_max[k] + (drop_s if at_c else 0.0)
-        er = e_ret[u]
-        sr = s_ret[u]
-        if math.isfinite(er):
-            if not (t_u + t_ret[u] <= until_max(target_nodes, target_until, root[u])):
-                if not has_fallback:
-                    return -2, 0
-                er = f_e_ret[u]
-                sr = f_s_ret[u]
-                out_fb[k - lo] = True
+        if at_c:
+            er = g_e_ret
+            sr = g_s_ret
+            out_fb[k - lo] = g_fb
         else:
-            sr = 0.0
+            t_u = t_now + dur_max[k]
+            er = e_ret[u]
+            sr = s_ret[u]
+            if math.isfinite(er):
+                if not (t_u + t_ret[u] <= until_max(target_nodes, target_until, root[u])):
+                    if not has_fallback:
+                        return -2, 0
+                    er = f_e_ret[u]
+                    sr = f_s_ret[u]
+                    out_fb[k - lo] = True
+            else:
+                sr = 0.0
         m = edge_margin(e_rem, energy[k], er, sigma[k], sr, de_w[k], soc_err, rho, at_c, drop_wh, reserve, alpha_w,
                         alpha_b, alpha_p, sigma_return)
         out_margin[k - lo] = m
@@ -435,7 +484,7 @@ def ewr_choose(out_ptr, dst, rev_ptr, rev_src, rev_eid,
     reverse_search(rev_ptr, rev_src, rev_eid, cost, srcs, sd, zeros, zeros, INF, stops,
                    h, hhop, hnedge, hroot, ht, hs, hsettled, hk, hn)
     best = best_admissible(lo, hi, out_margin, cost, h, dst)
-    if best >= 0 and lookahead and not goal_certifiable(best, goal, dst, robust, hhop, hnedge, e_ret[goal], e_rem,
+    if best >= 0 and lookahead and not goal_certifiable(best, goal, dst, robust, hhop, hnedge, g_e_ret_plan, e_rem,
                                                         drop_wh, reserve, alpha_b, soc_err, alpha_p, rho):
         return -3, n_ok
     return best, n_ok

@@ -110,6 +110,9 @@ class MarginParams:
     alpha_b: float = 1.0                # multiples of the SOC energy error dE_soc
     alpha_p_wh: float = 2.0             # Wh per unit of rho_phase
     soc_error_frac: float = 0.02        # bound of the SOC estimate error as a fraction of E_max
+    # resolution of the E_rem reading as a fraction of E_max (BATTERY_STATUS battery_remaining is an
+    # integer percent: up to 1 % off by rounding alone); the margin covers it on top of dE_soc
+    reading_resolution_frac: float = 0.01
     # sigma_E(t, e) of eq. adaptive_margin: the edge's own (the paper), or the edge plus its return
     # path (more conservative; the return path's wind error is already bounded by its robust weights)
     sigma_includes_return: bool = False
@@ -124,6 +127,7 @@ class MarginParams:
         check_finite_range("alpha_b", self.alpha_b, 0.0, 100.0)
         check_finite_range("alpha_p_wh", self.alpha_p_wh, 0.0, 1e4)
         check_finite_range("soc_error_frac", self.soc_error_frac, 0.0, 0.5)
+        check_finite_range("reading_resolution_frac", self.reading_resolution_frac, 0.0, 0.5)
         for p in PHASES:
             check_finite_range(f"rho_{p}", getattr(self, f"rho_{p}"), 0.0, 1.0)
 
@@ -141,3 +145,8 @@ class ModelParams:
     power: PowerModelParams = dataclasses.field(default_factory=PowerModelParams)
     planner: PlannerParams = dataclasses.field(default_factory=PlannerParams)
     margin: MarginParams = dataclasses.field(default_factory=MarginParams)
+
+    @property
+    def floor_wh(self) -> float:
+        """The energy every certificate keeps at landing: E_res plus the E_rem reading's resolution."""
+        return self.uav.reserve_wh + self.margin.reading_resolution_frac * self.uav.battery_capacity_wh

@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from agent.core.energy import adaptive_margin_wh, hover_power_w
+from agent.core.energy import adaptive_margin_wh, hover_bound_w
 from agent.core.graph import (NO_PRED, CompiledGraph, EdgeState, EdgeWind, cost_to_goal, follow, next_edges,
                               return_search, tree_accumulate, update_edges, update_edges_kernel)
 
@@ -129,6 +129,7 @@ class StepContext:
                 raise InputError("return windows must have one entry per return target")
         self.graph = graph
         self.params = params
+        self.floor_wh = params.floor_wh   # E_res plus the E_rem reading's resolution
         self.t_s = float(t_s)
         self.wind = wind
         self.windows = windows
@@ -172,7 +173,7 @@ class StepContext:
             off[0] = 0.0
             return off
         wait_s = np.maximum(self.windows.open_from_s - self.t_s, 0.0)
-        off = (hover_power_w(self.params, payload_kg) / 3600.0) * wait_s
+        off = (self.hover_bound_w(payload_kg, self.graph.targets) / 3600.0) * wait_s
         off[self.windows.open_until_s < self.t_s] = math.inf
         nodes, inv, dup = _target_groups(self.graph)
         if dup:
@@ -301,8 +302,37 @@ class StepContext:
         return st.robust_energy_wh
 
     def return_payload_kg(self, payload_kg: float, at_customer: bool = False) -> float:
-        """The payload a return is priced at: the current one (an abort carries its parcel home)."""
-        return float(payload_kg)
+        """The payload a return is priced at: after the drop at the customer none, else the current one
+        (an abort carries its parcel home)."""
+        return 0.0 if at_customer else float(payload_kg)
+
+    def hover_bound_w(self, payload_kg: float, nodes) -> np.ndarray:
+        """Hover power bound at ``nodes`` over the eps disks of their in-edges (wind-dependent hover)."""
+        nodes = np.ascontiguousarray(np.atleast_1d(nodes), dtype=np.int64)
+        if self.backend == "kernel":
+            from agent.core.graph import pay_coef_array
+            from agent.core.kernels import hover_bounds
+
+            ka = self.graph.kernel_arrays()
+            out = np.empty(nodes.size)
+            hover_bounds(nodes, ka["rev_ptr"], ka["rev_eid"], np.ascontiguousarray(self.wind.mean_ne_m_s, dtype=float),
+                         np.ascontiguousarray(self.wind.eps_m_s, dtype=float), pay_coef_array(self.params, payload_kg),
+                         0, out)
+            return out
+        return hover_bound_w(self.graph, self.wind, self.params, payload_kg, nodes)
+
+    def drop_wh(self, payload_kg: float, goal: int) -> float:
+        """Energy bound of the parcel-release hover at the customer (wind-dependent hover power)."""
+        return float(self.hover_bound_w(payload_kg, [goal])[0]) * self.params.uav.delivery_hover_s / 3600.0
+
+    def depot_return(self, obs: UavObservation, u: int) -> tuple[float, list[int]]:
+        """The robust return from u to the depot alone (no truck stop), and its path."""
+        pay = self.return_payload_kg(obs.payload_kg)
+        st = self.state(pay)
+        rp = self.return_plan("robust", st.robust_energy_wh, st.duration_max_s, pay, depot_only=True,
+                              sigma_wh=st.sigma_e_wh)
+        e = float(rp.e_ret_wh[u])
+        return (e, rp.path(u, self.graph.n_nodes)) if math.isfinite(e) else (math.inf, [u])
 
     def robust_return(self, obs: UavObservation, u: int, t_at_u_s: float) -> tuple[float, list[int]]:
         """EWR's E_ret(u) with robust weights E + dE_W, and its path."""
@@ -313,7 +343,7 @@ class StepContext:
 
     def e_safe_wh(self, obs: UavObservation, sigma_e_wh: np.ndarray) -> np.ndarray:
         m = self.params.margin
-        return adaptive_margin_wh(self.params.uav.reserve_wh, sigma_e_wh, obs.soc_error_wh,
+        return adaptive_margin_wh(self.floor_wh, sigma_e_wh, obs.soc_error_wh,
                                   m.rho_phase(obs.phase), m.alpha_w, m.alpha_b, m.alpha_p_wh)
 
     def margin_terms(self, obs: UavObservation, edges: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -330,13 +360,20 @@ class StepContext:
         st = self.state(obs.payload_kg)
         u = self.graph.dst[edges].astype(np.int64)
         drop_s = self.params.uav.delivery_hover_s
-        drop_wh = hover_power_w(self.params, obs.payload_kg) * drop_s / 3600.0
         at_customer = (u == obs.goal) if obs.goal is not None else np.zeros(u.shape, bool)
-        t_u = self.t_s + st.duration_max_s[edges] + np.where(at_customer, drop_s, 0.0)
-        pay = self.return_payload_kg(obs.payload_kg)
-        sr = self.state(pay)
-        e_ret, sig_ret, depot = self.return_energies("robust", sr.robust_energy_wh, sr.duration_max_s,
-                                                     pay, u, t_u, sigma_wh=sr.sigma_e_wh)
+        drop_wh = self.drop_wh(obs.payload_kg, obs.goal) if at_customer.any() else 0.0
+        e_ret = np.empty(u.shape)
+        sig_ret = np.empty(u.shape)
+        depot = np.zeros(u.shape, bool)
+        for at_c in (False, True):  # the return from the customer is priced after the drop (post-drop payload)
+            sel = at_customer == at_c
+            if not sel.any():
+                continue
+            pay = self.return_payload_kg(obs.payload_kg, at_customer=at_c)
+            sr = self.state(pay)
+            t_u = self.t_s + st.duration_max_s[edges[sel]] + (drop_s if at_c else 0.0)
+            e_ret[sel], sig_ret[sel], depot[sel] = self.return_energies(
+                "robust", sr.robust_energy_wh, sr.duration_max_s, pay, u[sel], t_u, sigma_wh=sr.sigma_e_wh)
         sig = st.sigma_e_wh[edges] + (sig_ret if self.params.margin.sigma_includes_return else 0.0)
         e_safe = self.e_safe_wh(obs, sig)
         with np.errstate(invalid="ignore"):

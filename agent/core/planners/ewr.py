@@ -26,7 +26,6 @@ import math
 
 import numpy as np
 
-from agent.core.energy import hover_power_w
 from agent.core.graph import EdgeState, follow
 from agent.core.step import Decision, StepContext, UavObservation
 
@@ -97,8 +96,10 @@ class EWRPlanner:
     def reset(self, uav_id: int) -> None:
         self._cert.pop(uav_id, None)
 
-    def _certify(self, ctx: StepContext, obs: UavObservation, start: int, depot_only: bool) -> _Certificate:
-        pay = ctx.return_payload_kg(obs.payload_kg, at_customer=obs.goal is not None and start == obs.goal)
+    def _certify(self, ctx: StepContext, obs: UavObservation, start: int, depot_only: bool,
+                 at_customer: bool = False) -> _Certificate:
+        """The return certificate from ``start`` (after the drop when ``start`` is the customer being flown to)."""
+        pay = ctx.return_payload_kg(obs.payload_kg, at_customer=at_customer)
         st = ctx.state(pay)
         plan = ctx.return_plan("robust", st.robust_energy_wh, st.duration_max_s, pay,
                                depot_only=depot_only, sigma_wh=st.sigma_e_wh)
@@ -131,7 +132,8 @@ class EWRPlanner:
         ws = ctx.kernel_workspace()
         m = ctx.params.margin
         u_p = ctx.params.uav
-        drop_wh = hover_power_w(ctx.params, obs.payload_kg) * u_p.delivery_hover_s / 3600.0
+        drop_wh = ctx.drop_wh(obs.payload_kg, goal)
+        g_er, g_sr, g_fb, g_plan = self._customer_return(ctx, obs, v)
         margins = ws["margin"]
         blocked = self._blocked(ctx, obs)
         fallback = None
@@ -142,9 +144,10 @@ class EWRPlanner:
                 st.energy_wh, st.de_w_wh, st.sigma_e_wh, st.cost, st.robust_ok, st.duration_max_s,
                 rp.e_ret_wh, rp.target, rp.t_ret_s, rp.sigma_ret_wh, fallback is not None, f.e_ret_wh, f.sigma_ret_wh,
                 ka["targets"], ctx.windows.open_until_s, v, goal, obs.energy_rem_wh, obs.soc_error_wh,
-                m.rho_phase(obs.phase), ctx.t_s, u_p.reserve_wh, m.alpha_w, m.alpha_b, m.alpha_p_wh,
+                m.rho_phase(obs.phase), ctx.t_s, ctx.floor_wh, m.alpha_w, m.alpha_b, m.alpha_p_wh,
                 u_p.delivery_hover_s, drop_wh, *ws["search"], ws["zeros"], margins, ws["fallback"],
-                blocked, ctx.params.planner.lookahead, st.robust_energy_wh, m.sigma_includes_return)
+                blocked, ctx.params.planner.lookahead, st.robust_energy_wh, m.sigma_includes_return,
+                g_er, g_sr, g_fb, g_plan)
             if edge != -2:
                 break
             fallback = ctx.return_plan("robust", st.robust_energy_wh, st.duration_max_s, obs.payload_kg,
@@ -155,13 +158,41 @@ class EWRPlanner:
             return None
         e = int(edge)
         u = int(g.dst[e])
-        self._cert[obs.uav_id] = self._certify(ctx, obs, u, bool(ws["fallback"][e - int(g.out_ptr[v])]))
+        self._cert[obs.uav_id] = self._certify(ctx, obs, u, bool(ws["fallback"][e - int(g.out_ptr[v])]),
+                                               at_customer=u == goal)
         hhop = ws["search"][1]
         path = [v, u]
         while path[-1] != goal and hhop[path[-1]] >= 0 and len(path) <= g.n_nodes:
             path.append(int(hhop[path[-1]]))
         return Decision(edge=e, returning=False, target=None, path=tuple(path), reason="admissible",
                         admissible=int(n_ok))
+
+    @staticmethod
+    def _customer_return(ctx: StepContext, obs: UavObservation, v: int) -> tuple[float, float, bool, float]:
+        """The return from the customer after the drop (post-drop payload) for the edge v -> customer:
+        (E_ret with the chosen stop's deadline honoured, its sigma sum, whether from the depot-only plan,
+        and the plan's E_ret of the customer for the lookahead)."""
+        g, goal = ctx.graph, obs.goal
+        pay = ctx.return_payload_kg(obs.payload_kg, at_customer=True)
+        s0 = ctx.state(pay)
+        rp = ctx.return_plan("robust", s0.robust_energy_wh, s0.duration_max_s, pay, sigma_wh=s0.sigma_e_wh)
+        plan = float(rp.e_ret_wh[goal])
+        lo, hi = int(g.out_ptr[v]), int(g.out_ptr[v + 1])
+        j = lo + int(np.searchsorted(g.dst[lo:hi], goal))
+        if j >= hi or g.dst[j] != goal:
+            return math.inf, 0.0, False, plan
+        st = ctx.state(obs.payload_kg)
+        er, sr = plan, float(rp.sigma_ret_wh[goal])
+        if not math.isfinite(er):
+            return er, 0.0, False, plan
+        t_u = ctx.t_s + float(st.duration_max_s[j]) + ctx.params.uav.delivery_hover_s
+        k = np.flatnonzero(g.targets == rp.target[goal])
+        until = float(np.max(ctx.windows.open_until_s[k])) if k.size else -math.inf
+        if t_u + float(rp.t_ret_s[goal]) <= until:
+            return er, sr, False, plan
+        fb = ctx.return_plan("robust", s0.robust_energy_wh, s0.duration_max_s, pay, depot_only=True,
+                             sigma_wh=s0.sigma_e_wh)
+        return float(fb.e_ret_wh[goal]), float(fb.sigma_ret_wh[goal]), True, plan
 
     def _forward_reference(self, ctx: StepContext, obs: UavObservation, st: EdgeState) -> Decision | None:
         g = ctx.graph
@@ -189,16 +220,16 @@ class EWRPlanner:
         u = int(g.dst[e])
         if ctx.params.planner.lookahead and not self._goal_certifiable(ctx, obs, st, e, hop, goal):
             return None
-        self._cert[obs.uav_id] = self._certify(ctx, obs, u, bool(depot[i]))
+        self._cert[obs.uav_id] = self._certify(ctx, obs, u, bool(depot[i]), at_customer=u == goal)
         path = [v] + (follow(hop, u, g.n_nodes) if u != goal else [u])
         return Decision(edge=e, returning=False, target=None, path=tuple(path), reason="admissible",
                         admissible=int(ok.sum()))
 
     def _goal_certifiable(self, ctx, obs, st, e, hop, goal) -> bool:
         """Lookahead: robust energy of e, the route on to the customer, the drop, and the customer's E_ret."""
-        g, m, u_p = ctx.graph, ctx.params.margin, ctx.params.uav
-        drop_wh = hover_power_w(ctx.params, obs.payload_kg) * u_p.delivery_hover_s / 3600.0
-        need = float(st.robust_energy_wh[e]) + drop_wh + u_p.reserve_wh + m.alpha_b * obs.soc_error_wh \
+        g, m = ctx.graph, ctx.params.margin
+        drop_wh = ctx.drop_wh(obs.payload_kg, goal)
+        need = float(st.robust_energy_wh[e]) + drop_wh + ctx.floor_wh + m.alpha_b * obs.soc_error_wh \
             + m.alpha_p_wh * m.rho_phase(obs.phase)
         path = follow(hop, int(g.dst[e]), g.n_nodes)
         if path[-1] != goal:
@@ -209,17 +240,30 @@ class EWRPlanner:
         rp = ctx.return_plan("robust", sr.robust_energy_wh, sr.duration_max_s, pay, sigma_wh=sr.sigma_e_wh)
         return obs.energy_rem_wh >= need + float(rp.e_ret_wh[goal])
 
+    @staticmethod
+    def _divert(ctx: StepContext, hover_wh: float, budget_wh: float) -> bool:
+        """The hover wait at the target does not fit: look for a certified alternative (hook of the tests)."""
+        return hover_wh > budget_wh
+
     def _return(self, ctx: StepContext, obs: UavObservation, st: EdgeState, reason: str) -> Decision:
         g = ctx.graph
         v = obs.node
         e_ret, path = ctx.robust_return(obs, v, ctx.t_s)
-        if len(path) == 1 and math.isfinite(e_ret):
-            # v is the cheapest certified target itself (the search root): land (after any wait)
-            return Decision(edge=None, returning=True, target=v, path=(v,), reason="at return target")
-        budget = obs.energy_rem_wh - ctx.params.uav.reserve_wh - obs.soc_error_wh
+        budget = obs.energy_rem_wh - ctx.floor_wh - obs.soc_error_wh
+        diverting = len(path) == 1 and math.isfinite(e_ret)
+        if diverting:
+            # v is the cheapest certified target itself (the search root): hold until its window opens and
+            # land, if the hover wait (wind-dependent hover power, the wait from now) fits in the budget;
+            # else divert to the depot if that return fits, else hold (nothing cheaper is certified)
+            if not self._divert(ctx, e_ret, budget):
+                return Decision(edge=None, returning=True, target=v, path=(v,), reason="at return target")
+            e_ret, path = ctx.depot_return(obs, v)
+            ctx.last_return_depot_only = True
+            if not (len(path) > 1 and e_ret <= budget):
+                return Decision(edge=None, returning=True, target=v, path=(v,), reason="at return target")
         cert = self._cert.get(obs.uav_id)
         rem = cert.remaining(v) if cert is not None else None
-        if rem is not None and len(rem[0]) == 1 and ctx.target_available(v):
+        if not diverting and rem is not None and len(rem[0]) == 1 and ctx.target_available(v):
             return Decision(edge=None, returning=True, target=v, path=(v,), reason="at certified return target")
         use_cert = rem is not None and len(rem[0]) > 1 and (not math.isfinite(e_ret) or e_ret > budget) \
             and rem[1] < e_ret

@@ -107,10 +107,7 @@ class FleetEWR:
 
     def _coef(self, payload_kg: float) -> tuple:
         """One ``pay_coef`` row: the power-model constants of eq. (edge_energy) and the hover power."""
-        from agent.core.energy import hover_power_w, power_terms
-
-        t = power_terms(self.params, payload_kg)
-        return (t.p_nominal_w, t.a_par_w_per_m2s2, t.a_perp_w_per_m2s2, hover_power_w(self.params, payload_kg))
+        return self._kn.pay_coef_row(self.params, payload_kg)
 
     # ---------------------------------------------------------------- buffers and planner state
     def _alloc_slots(self, cap: int) -> None:
@@ -216,6 +213,9 @@ class FleetEWR:
             elif goal < 0:  # -1 means "no goal" to the kernel: a negative goal is an input error
                 o.validate(g.n_nodes)
             rows.append((s, o.node, goal, p, e, o.soc_error_wh, r, pk, o.t_s))
+        if n_obs and 0.0 not in pays and any(o.goal is not None for o in observations):
+            pays[0.0] = len(pays)   # the return from a customer is priced after the drop (empty UAV)
+        p0 = pays.get(0.0, -1)
         n_pay = len(pays)
         if n_obs == 0:
             return []
@@ -255,7 +255,7 @@ class FleetEWR:
                 o.validate(g.n_nodes)
             raise InputError("observations: a field is not a number") from None
         status = fk.fleet_step_kernel(*self._g, wm, we, wt, wp, pay_coef, _f64(lo), _f64(hi), obs_rows, float(t_s),
-                                      float(energy_limit_wh), edges_done, *bufs)
+                                      float(energy_limit_wh), edges_done, p0, *bufs)
         if status != fk.OK:
             self._explain(status, int(self._ws["err"][0]), wind, observations)
         return self._decisions(observations)

@@ -28,7 +28,7 @@ import math
 import numpy as np
 from numba import njit
 
-from agent.core.kernels import (C_HOVER_W, F_DUR_MAX, F_ROBUST, F_SIGMA, F_COST, F_DE_W, F_ENERGY, P_ALPHA_B,
+from agent.core.kernels import (hover_bound, F_DUR_MAX, F_ROBUST, F_SIGMA, F_COST, F_DE_W, F_ENERGY, P_ALPHA_B,
                                 P_ALPHA_P, P_ALPHA_W, P_DROP_S, P_LOOKAHEAD, P_RESERVE, P_SIGMA_RETURN, edges_serial,
                                 N_GEO, best_admissible, edge_margin, goal_certifiable, search, until_max)
 
@@ -48,18 +48,18 @@ OK, BAD_WIND, BAD_OBS = 0, 1, 2
 
 @njit(cache=True, error_model="numpy")
 def _return_plan(p, m, t_now, targets, open_from, open_until, pay_coef, limit, rev_ptr, rev_src, rev_eid, st_f,
-                 stop_mark, n_stops, off, rp_f, rp_i, rp_have, src_buf, sd_buf, settled, hk, hn):
-    """Return plan of payload p, mode m (0: every open target, 1: depot only), computed once per step."""
+                 stop_mark, n_stops, off, rp_f, rp_i, rp_have, src_buf, sd_buf, settled, hk, hn, wind, eps):
+    """Return plan of payload p, mode m (0: every open target, 1: depot only), computed once per step.
+    A truck stop's offset is its hover wait from now at the stop's wind-dependent hover power bound."""
     if rp_have[p, m]:
         return
     nt = targets.shape[0]
-    hover = pay_coef[p, C_HOVER_W]
     for t in range(nt):
         if m == 1:
             o = 0.0 if t == 0 else INF
         else:
             wait_s = max(open_from[t] - t_now, 0.0)
-            o = (hover / 3600.0) * wait_s
+            o = (hover_bound(targets[t], rev_ptr, rev_eid, wind, eps, pay_coef, p) / 3600.0) * wait_s
             if open_until[t] < t_now:
                 o = INF
         off[p, m, t] = o
@@ -130,12 +130,13 @@ def _write_cert(slot, start, p, m, rp_i, st_f, off, targets, cert_len, cert_node
 
 @njit(cache=True, error_model="numpy")
 def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, unit,
-                      wind, eps, tau, prev, pay_coef, open_from, open_until, obs, t_now, limit, edges_done,
+                      wind, eps, tau, prev, pay_coef, open_from, open_until, obs, t_now, limit, edges_done, p0,
                       prm, geo, visited, cert_len, cert_nodes, cert_bounds, cert_tail,
                       st_f, st_ok, rp_f, rp_i, rp_have, off, res_i, res_f, res_path, res_margin, res_fb,
                       marks, h_f, h_i, src_buf, sd_buf, hk, hn, err):
     """The whole step. Returns OK, BAD_WIND or BAD_OBS (``err[0]`` = the
-    observation). Results per observation i: ``res_i[i]`` (edge, target, path length, admissible
+    observation). ``p0`` is the payload row of the empty UAV (the return from a customer is priced
+    after the drop), -1 if no UAV has a customer. Results per observation i: ``res_i[i]`` (edge, target, path length, admissible
     count, reason, number of margins written), ``res_f[i, 0]`` (the bound named in the reason),
     ``res_path[i]``, ``res_margin[i]`` (margins of the node's out-edges, when the forward rule ran)."""
     n = out_ptr.shape[0] - 1
@@ -200,8 +201,9 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
         e_rem = obs[i, O_EREM]
         soc_err = obs[i, O_SOC]
         rho = obs[i, O_RHO]
-        hover = pay_coef[p, C_HOVER_W]
-        drop_wh = hover * drop_s / 3600.0
+        drop_wh = 0.0
+        if goal >= 0:
+            drop_wh = hover_bound(goal, rev_ptr, rev_eid, wind, eps, pay_coef, p) * drop_s / 3600.0
         res_i[i, X_N_MARGINS] = -1
         res_i[i, X_N_OK] = -1
         res_f[i, 0] = math.nan
@@ -218,7 +220,7 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
         best = -1
         if goal >= 0 and hi > lo:
             _return_plan(p, 0, t_now, targets, open_from, open_until, pay_coef, limit, rev_ptr, rev_src, rev_eid,
-                         st_f, stop_mark, n_stops, off, rp_f, rp_i, rp_have, src_buf, sd_buf, settled, hk, hn)
+                         st_f, stop_mark, n_stops, off, rp_f, rp_i, rp_have, src_buf, sd_buf, settled, hk, hn, wind, eps)
             e_ret = rp_f[p, 0, R_DIST]
             s_ret = rp_f[p, 0, R_SRET]
             t_ret = rp_f[p, 0, R_TRET]
@@ -233,19 +235,38 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
                 if not ok_e[k] or (lookahead and visited[slot, u]):
                     continue
                 at_c = u == goal
-                t_u = t_now + dur_max[k] + (drop_s if at_c else 0.0)
-                er = e_ret[u]
-                sr = s_ret[u]
-                if math.isfinite(er):
-                    if not (t_u + t_ret[u] <= until_max(targets, open_until, root[u])):
-                        _return_plan(p, 1, t_now, targets, open_from, open_until, pay_coef, limit, rev_ptr, rev_src,
-                                     rev_eid, st_f, stop_mark, n_stops, off, rp_f, rp_i, rp_have, src_buf, sd_buf,
-                                     settled, hk, hn)
-                        er = rp_f[p, 1, R_DIST, u]
-                        sr = rp_f[p, 1, R_SRET, u]
-                        res_fb[i, j] = True
+                if at_c:  # the return from the customer, after the drop: the empty UAV's plan (row p0)
+                    _return_plan(p0, 0, t_now, targets, open_from, open_until, pay_coef, limit, rev_ptr, rev_src,
+                                 rev_eid, st_f, stop_mark, n_stops, off, rp_f, rp_i, rp_have, src_buf, sd_buf,
+                                 settled, hk, hn, wind, eps)
+                    er = rp_f[p0, 0, R_DIST, goal]
+                    sr = rp_f[p0, 0, R_SRET, goal]
+                    if math.isfinite(er):
+                        t_u = t_now + dur_max[k] + drop_s
+                        if not (t_u + rp_f[p0, 0, R_TRET, goal] <= until_max(targets, open_until,
+                                                                             rp_i[p0, 0, R_ROOT, goal])):
+                            _return_plan(p0, 1, t_now, targets, open_from, open_until, pay_coef, limit, rev_ptr,
+                                         rev_src, rev_eid, st_f, stop_mark, n_stops, off, rp_f, rp_i, rp_have,
+                                         src_buf, sd_buf, settled, hk, hn, wind, eps)
+                            er = rp_f[p0, 1, R_DIST, goal]
+                            sr = rp_f[p0, 1, R_SRET, goal]
+                            res_fb[i, j] = True
+                    else:
+                        sr = 0.0
                 else:
-                    sr = 0.0
+                    t_u = t_now + dur_max[k]
+                    er = e_ret[u]
+                    sr = s_ret[u]
+                    if math.isfinite(er):
+                        if not (t_u + t_ret[u] <= until_max(targets, open_until, root[u])):
+                            _return_plan(p, 1, t_now, targets, open_from, open_until, pay_coef, limit, rev_ptr,
+                                         rev_src, rev_eid, st_f, stop_mark, n_stops, off, rp_f, rp_i, rp_have,
+                                         src_buf, sd_buf, settled, hk, hn, wind, eps)
+                            er = rp_f[p, 1, R_DIST, u]
+                            sr = rp_f[p, 1, R_SRET, u]
+                            res_fb[i, j] = True
+                    else:
+                        sr = 0.0
                 mg = edge_margin(e_rem, energy[k], er, sigma[k], sr, de_w[k], soc_err, rho, at_c, drop_wh, reserve,
                                  alpha_w, alpha_b, alpha_p, sigma_return)
                 res_margin[i, j] = mg
@@ -266,14 +287,17 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
                 for k in range(lo, hi):
                     hstop_mark[dst[k]] = False
                 best = best_admissible(lo, hi, res_margin[i], cost, h, dst)
-                if best >= 0 and lookahead and not goal_certifiable(best, goal, dst, robust, hhop, hnedge, e_ret[goal],
-                                                                    e_rem, drop_wh, reserve, alpha_b, soc_err,
-                                                                    alpha_p, rho):
-                    best = -1
+                if best >= 0 and lookahead:
+                    _return_plan(p0, 0, t_now, targets, open_from, open_until, pay_coef, limit, rev_ptr, rev_src,
+                                 rev_eid, st_f, stop_mark, n_stops, off, rp_f, rp_i, rp_have, src_buf, sd_buf,
+                                 settled, hk, hn, wind, eps)
+                    if not goal_certifiable(best, goal, dst, robust, hhop, hnedge, rp_f[p0, 0, R_DIST, goal], e_rem,
+                                            drop_wh, reserve, alpha_b, soc_err, alpha_p, rho):
+                        best = -1
                 if best >= 0:
                     u = dst[best]
-                    _write_cert(slot, u, p, 1 if res_fb[i, best - lo] else 0, rp_i, st_f, off, targets,
-                                cert_len, cert_nodes, cert_bounds, cert_tail)
+                    _write_cert(slot, u, p0 if u == goal else p, 1 if res_fb[i, best - lo] else 0, rp_i, st_f, off,
+                                targets, cert_len, cert_nodes, cert_bounds, cert_tail)
                     res_path[i, 0] = v
                     res_path[i, 1] = u
                     L = 2
@@ -288,7 +312,7 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
                     continue
         # ================================================= return branch (planners.EWRPlanner._return)
         _return_plan(p, 0, t_now, targets, open_from, open_until, pay_coef, limit, rev_ptr, rev_src, rev_eid,
-                     st_f, stop_mark, n_stops, off, rp_f, rp_i, rp_have, src_buf, sd_buf, settled, hk, hn)
+                     st_f, stop_mark, n_stops, off, rp_f, rp_i, rp_have, src_buf, sd_buf, settled, hk, hn, wind, eps)
         er = rp_f[p, 0, R_DIST, v]
         ok_ret = False
         if math.isfinite(er):
@@ -296,7 +320,7 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
         m = 0
         if not ok_ret:
             _return_plan(p, 1, t_now, targets, open_from, open_until, pay_coef, limit, rev_ptr, rev_src, rev_eid,
-                         st_f, stop_mark, n_stops, off, rp_f, rp_i, rp_have, src_buf, sd_buf, settled, hk, hn)
+                         st_f, stop_mark, n_stops, off, rp_f, rp_i, rp_have, src_buf, sd_buf, settled, hk, hn, wind, eps)
             er = rp_f[p, 1, R_DIST, v]
             m = 1
         # the robust return path from v (just v when unreachable)
@@ -310,20 +334,41 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
                 res_path[i, L] = w
                 L += 1
         why = WHY_BOUND
-        if L == 1 and math.isfinite(er):
-            res_i[i, X_EDGE] = -1
-            res_i[i, X_TARGET] = v
-            res_i[i, X_PATH_LEN] = 1
-            res_i[i, X_REASON] = WHY_AT_TARGET
-            continue
         budget = e_rem - reserve - soc_err
+        diverting = L == 1 and math.isfinite(er)
+        if diverting:
+            # at the cheapest certified target: hold if the hover wait fits, else divert to the depot if
+            # that return fits, else hold (EWRPlanner._return)
+            hold = not (er > budget)
+            if not hold:
+                _return_plan(p, 1, t_now, targets, open_from, open_until, pay_coef, limit, rev_ptr, rev_src, rev_eid,
+                             st_f, stop_mark, n_stops, off, rp_f, rp_i, rp_have, src_buf, sd_buf, settled, hk, hn,
+                             wind, eps)
+                er = rp_f[p, 1, R_DIST, v]
+                m = 1
+                L = 1
+                if math.isfinite(er):
+                    hop = rp_i[p, 1, R_HOP]
+                    w = v
+                    while hop[w] >= 0 and L <= n:
+                        w = hop[w]
+                        res_path[i, L] = w
+                        L += 1
+                hold = not (L > 1 and er <= budget)
+            if hold:
+                res_i[i, X_EDGE] = -1
+                res_i[i, X_TARGET] = v
+                res_i[i, X_PATH_LEN] = 1
+                res_path[i, 0] = v
+                res_i[i, X_REASON] = WHY_AT_TARGET
+                continue
         cl = cert_len[slot]
         ci = -1
         for j in range(cl):
             if cert_nodes[slot, j] == v:
                 ci = j
                 break
-        if ci >= 0 and cl - ci == 1 and _target_available(targets, open_until, v, t_now):
+        if not diverting and ci >= 0 and cl - ci == 1 and _target_available(targets, open_until, v, t_now):
             res_i[i, X_EDGE] = -1
             res_i[i, X_TARGET] = v
             res_i[i, X_PATH_LEN] = 1

@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 
 from agent.core.abstract_sim import fly_sortie
-from agent.core.energy import edge_energy, hover_power_w, power_terms
+from agent.core.energy import edge_energy, power_terms
 from agent.core.graph import EdgeWind, follow
 from agent.core.mission import Outcome
 from agent.core.params import MarginParams, ModelParams, PlannerParams, UavParams
@@ -196,8 +196,8 @@ def certified_need_wh(case: Case, params: ModelParams) -> float:
                          params.margin.soc_error_frac * params.uav.battery_capacity_wh)
     e_ret, _ = ctx.robust_return(obs, case.customer, 0.0)
     m = params.margin
-    drop = hover_power_w(params, params.uav.payload_kg) * params.uav.delivery_hover_s / 3600.0
-    fixed = params.uav.reserve_wh + m.alpha_b * m.soc_error_frac * 100.0 + m.alpha_p_wh * m.rho_outbound_loaded
+    drop = ctx.drop_wh(params.uav.payload_kg, case.customer)
+    fixed = params.floor_wh + m.alpha_b * m.soc_error_frac * 100.0 + m.alpha_p_wh * m.rho_outbound_loaded
     return route + drop + e_ret + fixed
 
 
@@ -208,7 +208,9 @@ def fly(case: Case, params: ModelParams, planner, backend: str = "kernel"):
     soc_bias = frac * params.margin.soc_error_frac * params.uav.battery_capacity_wh
     return fly_sortie(case.g, params, planner, uav_id=0, customer=case.customer, launch_node=case.launch, t0_s=0.0,
                       energy_wh=params.uav.battery_capacity_wh, windows=case.win, true_wind_ne_m_s=case.true_w,
-                      estimate=est, soc_bias_wh=soc_bias, backend=backend)
+                      estimate=est, soc_bias_wh=soc_bias, backend=backend,
+                      reading_resolution_wh=params.margin.reading_resolution_frac * params.uav.battery_capacity_wh
+                      if case.tight else 0.0)
 
 
 def case_params(case: Case, lookahead: bool = True) -> ModelParams:
@@ -318,7 +320,7 @@ def _weaken_hover_unchecked(mp):
         return np.where(np.isfinite(off), 0.0, off)
 
     mp.setattr(StepContext, "_target_offsets", offsets)
-    mp.setattr(StepContext, "hover_fits", lambda self, *a, **k: True, raising=False)
+    mp.setattr(EWRPlanner, "_divert", staticmethod(lambda ctx, hover_wh, budget_wh: False))
 
 
 def _tight(c: Case) -> bool:
@@ -333,7 +335,7 @@ WEAKENINGS = {
     # name: (monkeypatch, lookahead, case filter, backend the patch reaches, battery / certified need)
     "no_dew_next_edge": (_weaken_no_dew_next_edge, False, _boundary, "reference", (0.8, 1.02)),
     # the first-order slope misses only the curvature of E over the disk: batteries just below the need
-    "gradient_at_estimate": (_weaken_gradient_at_estimate, False, _boundary, "kernel", (0.93, 1.01)),
+    "gradient_at_estimate": (_weaken_gradient_at_estimate, False, _boundary, "kernel", (0.88, 1.0)),
     "return_priced_unloaded": (_weaken_return_priced_unloaded, False, _tight, "reference", (0.8, 1.02)),
     "hover_unchecked": (_weaken_hover_unchecked, True, lambda c: c.seed % 2 == 1 and _tight(c), "kernel",
                         (0.8, 1.02)),

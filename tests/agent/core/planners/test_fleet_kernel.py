@@ -385,9 +385,10 @@ def test_a_stop_listed_twice_is_judged_by_its_latest_window_in_any_order():
         d = EWRPlanner().decide(ctx, obs[0])
         assert FleetEWR(g, P).step(t, w, win, obs) == [d]
         out.append(d)
-        from agent.core.energy import hover_power_w
+        from agent.core.energy import hover_bound_w
         off = ctx.target_offsets_wh(0.0)
-        assert sorted(off[1:]) == [pytest.approx(hover_power_w(P, 0.0) / 3600.0 * 10.0), np.inf]
+        hover = float(hover_bound_w(g, w, P, 0.0, [s])[0])  # wind-dependent hover power at the stop
+        assert sorted(off[1:]) == [pytest.approx(hover / 3600.0 * 10.0, rel=1e-12), np.inf]
     assert out[0] == out[1]
     assert out[0].target == s, out[0]
 
