@@ -13,11 +13,15 @@ Two queue policies:
 * :attr:`Policy.LATEST` (telemetry: status, wind, plans, truck state, fleet wind) -- a bounded
   deque that drops the *oldest* item when full (counted in ``stats.dropped``); consumers want the
   freshest data, never a backlog.
-* :attr:`Policy.LOSSLESS` (assignments, delivery events, acks, liveliness, queries) -- an
-  unbounded deque, so the Zenoh thread never blocks and nothing is dropped on our side; its depth
-  is watched (``stats.high_water``) and depths beyond ``lossless_warn`` are counted and logged.
-  End-to-end delivery across a peer restart is not a queue property: the fleet layer re-publishes
-  state periodically and retries delivery events until they are acknowledged.
+* :attr:`Policy.LOSSLESS` (agent side: assignments, acks, liveliness) -- an unbounded deque, so the
+  Zenoh thread never blocks and nothing is dropped on our side; its depth is watched
+  (``stats.high_water``) and depths beyond ``lossless_warn`` are counted and logged.
+* :attr:`Policy.BOUNDED` (coordinator side: delivery events; liveliness and queries likewise take a
+  ``maxsize``) -- at most ``maxsize`` queued, a full inbox refuses the *newest* item (counted in
+  ``stats.dropped``); an ``admit(key)`` check (the per-UAV :class:`TokenBucket`) runs on Zenoh's
+  thread before the payload is even copied, so a flood from anyone costs little and grows nothing.
+  End-to-end delivery is not a queue property: the fleet layer re-publishes state periodically and
+  agents retry delivery events until they are acknowledged.
 
 Publishing is synchronous and non-blocking for telemetry (``CongestionControl.DROP``); lossless
 keys use ``CongestionControl.BLOCK`` (reliable, may wait briefly only if the TCP send queue is
@@ -31,11 +35,16 @@ Sessions (:class:`SessionSpec`):
   ``retry_max_ms``, so a restarted coordinator is rejoined within about a second.
 * **Deployment with a router** -- zenohd is not packaged, but any zenoh-python session in
   ``mode: "router"`` is a router. Either the coordinator's own session is the router
-  (``coordinator_mode = "router"``, ``coordinator_listen = ["tcp/0.0.0.0:7447"]``) or a standalone
-  one runs with :func:`serve_router` (``python -m agent.adapters.zenoh_link --listen
-  tcp/0.0.0.0:7447``); agents (and a standalone-router coordinator) are ``mode: "client"`` with
-  ``connect = ["tcp/<truck>:7447"]``. Clients reconnect to a restarted router by themselves. Peers
-  do *not* relay through a router here (zenoh 1.x peers expect to mesh), hence clients.
+  (``coordinator_mode = "router"``, ``coordinator_listen = ["tls/<truck radio address>:7447"]``) or a
+  standalone one runs with :func:`serve_router` (``python -m agent.adapters.zenoh_link --listen
+  tls/<address>:7447 --certs DIR``); agents (and a standalone-router coordinator) are ``mode:
+  "client"`` with ``connect = ["tls/<truck>:7447"]``. Clients reconnect to a restarted router by
+  themselves. Peers do *not* relay through a router here (zenoh 1.x peers expect to mesh), hence clients.
+* **Security** (``[security]`` of configs/fleet.toml, :meth:`SessionSpec.for_role`): mutual TLS
+  (``transport/link/tls``: ``root_ca_certificate``, ``listen_/connect_certificate`` and
+  ``_private_key``, ``enable_mtls``, ``verify_name_on_connect``), user/password
+  (``transport/auth/usrpwd``: ``user``/``password`` to connect, ``dictionary_file`` to accept) and the
+  coordinator's ``access_control`` section (agent/fleet/security.py). Checked on eclipse-zenoh 1.10.
 """
 
 from __future__ import annotations

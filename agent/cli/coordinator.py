@@ -3,8 +3,11 @@
     ewr coordinator --config configs/fleet.toml [--scenario PATH] [--ledger PATH] [--duration-s S]
 
 Runs until Ctrl-C / SIGTERM (or ``--duration-s``), printing a status table every
-``--table-period-s`` seconds, then prints a JSON summary (ledger counts per state, counters, link
-statistics) and exits 0. Restarting it on the same ledger file loses and duplicates nothing.
+``--table-period-s`` seconds; on SIGINT or SIGTERM it stops serving, closes the session and the
+ledger (every applied event is already committed; the writer lock is released), prints a JSON
+summary (ledger counts per state, counters, refused events per reason, link statistics) and exits 0.
+Restarting it on the same ledger file loses and duplicates nothing; a second coordinator on a ledger
+file that one is using refuses to start (exit 2, naming the holder's pid).
 """
 
 from __future__ import annotations

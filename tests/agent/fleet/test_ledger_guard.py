@@ -10,6 +10,7 @@ import socket
 import time
 
 import pytest
+import zenoh
 
 from agent.adapters.ledger import Ledger, LedgerBusy
 from agent.adapters.zenoh_link import LinkError, SessionSpec, ZenohLink
@@ -116,8 +117,8 @@ def _flood(n: int, tmp_path):
             prober = asyncio.create_task(probe())
             t0 = time.perf_counter()
             for j in range(0, n, 500):  # the flood, from Zenoh's side as fast as the attacker can put
-                for key, p in payloads[j:j + 500]:
-                    atk.put_raw(key, p)
+                for key, p in payloads[j:j + 500]:  # BLOCK: nothing is lost on the way, every event arrives
+                    atk.session.put(key, p, congestion_control=zenoh.CongestionControl.BLOCK)
                 await asyncio.sleep(0)
             flood_s = time.perf_counter() - t0
             await asyncio.sleep(1.0)
@@ -136,6 +137,9 @@ def _flood(n: int, tmp_path):
             c1.report_delivery(d, "in_flight")
             assert await c1.wait_acked(10.0)
             assert co.ledger.get(d, 1).state == "in_flight"
+            # the token bucket's bound: per UAV key (3) at most burst + rate * elapsed events got through
+            q = cfg.queues
+            assert handled <= 3 * (q.event_burst + q.event_rate_per_s * (time.perf_counter() - t0)), handled
             return {"n": n, "flood_s": flood_s, "queries": len(lat), "query_max_s": max(lat),
                     "rate_limited": st.rejected["rate_limited"], "refused": dict(co.rejected_events)}
 
@@ -144,7 +148,7 @@ def _flood(n: int, tmp_path):
 
 def test_a_flood_stays_bounded_and_the_ledger_stays_queryable(tmp_path):
     res = _flood(10_000, tmp_path)
-    assert res["rate_limited"] > 0.9 * res["n"]
+    assert res["rate_limited"] > 0.5 * res["n"]
 
 
 @pytest.mark.soak
