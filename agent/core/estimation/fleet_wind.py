@@ -5,16 +5,26 @@ leaves a trail of observations (one every ``trail_spacing_m`` of its track, up t
 plus its newest). For an edge midpoint m and an observation k (wind w_k, per-axis variance v_k, time
 t_k, staleness tau_k, at distance d_k from m) at decision time t:
 
-- inflated variance (per axis): ``V_k = v_k + (alpha d_k)^2 + q_age (t - t_k)``: the spatial structure
-  grows with distance (``distance_sigma_m_s_per_km``, alpha) and the wind at a fixed point does a random
-  walk with age (``age_q_m2_s3``); both monotone;
+- inflated variance (per axis): ``V_k = v_k + s^2 d_k^(2H) + q_age (t - t_k)`` (d in km): the wind
+  difference across d km has the structure function of a fractional Brownian field, per-axis sigma
+  ``s d^H`` (``distance_sigma_m_s_at_1km`` s, ``distance_hurst`` H; configs/estimator.toml gives the
+  calibration: H = 0.5 fits the sim's field at 1-4 km), and the wind at a fixed point does a random walk
+  with age (``age_q_m2_s3``); both monotone;
 - staleness: ``T_k = tau_k + (t - t_k) + tau_per_km d_k`` (a structure seen d km away arrives later);
 - per source, the trail point with the smallest V_k (points of one trail share their filter's errors, so
   they are not fused with each other); then the ``k_nearest`` sources with the smallest V are fused by
-  inverse-variance weighting, independent across sources (different vehicles' filters):
-  ``W = sum w_s W_s / sum w_s``, ``var = 1 / sum w_s`` with w_s = 1 / V_s, multiplied by the Birge
-  ratio ``max(1, chi2 / (n - 1))`` when the sources disagree more than their variances allow
-  (chi2 = sum w_s |W_s - W|^2 / 2 over both axes); tau_e = sum w_s T_s / sum w_s;
+  generalized least squares. **Shared errors**: the sources' filter errors are independent (different
+  vehicles), but the spatial and temporal parts of V are not: the wind at the edge differs from the wind
+  at two nearby UAVs by nearly the same amount. The spatial parts are the increments of one field seen
+  from the edge, ``Cov_sp(k, l) = s^2 (d_k^2H + d_l^2H - d_kl^2H) / 2`` (d_kl between the sources; its
+  diagonal is the ``s^2 d_k^2H`` above; >= 0 for H <= 0.5 by the triangle inequality), and the temporal
+  random walk is shared in time, ``Cov_age(k, l) = q_age min(age_k, age_l)``;
+  with Sigma = diag(own) + Cov_sp + Cov_age, ``W = w^T W_s`` with ``w = Sigma^-1 1 / (1^T Sigma^-1 1)``
+  and ``var = 1 / (1^T Sigma^-1 1)``, multiplied by the Birge ratio ``max(1, chi2 / (n - 1))`` when the
+  sources disagree more than Sigma allows (``chi2 = sum over axes r^T Sigma^-1 r / 2``). Treating the
+  sources as independent (``var = 1 / sum 1/V_s``) would shrink the spatial term by the number of
+  clustered UAVs: eps_W up to 2x too small for far edges, on the unsafe side
+  (tests/agent/core/estimation/test_fleet_wind_shared.py). tau_e = sum T_s / V_s / sum 1 / V_s;
 - eps_W = sqrt(chi2_2(confidence) var) (isotropic: the larger eigenvalue is var); ``confidence`` is the
   planner's (configs/uav.toml [planner] confidence), an argument of :class:`FleetWindMap` (default 0.95).
 
@@ -136,11 +146,16 @@ class FleetWindMap:
                 tau[i, j] = o.tau_s
         return pos, w, var, t, tau
 
-    def inflated_variance(self, var_m2_s2, distance_m, age_s):
-        """V = v + (alpha d)^2 + q_age age (per axis), vectorized; monotone in distance and age."""
+    def spatial_variance(self, distance_m):
+        """Per-axis variance of the wind difference across ``distance_m``: s^2 d_km^(2H) (vectorized)."""
         p = self.params
         d_km = np.asarray(distance_m, dtype=float) / 1000.0
-        return (np.asarray(var_m2_s2, dtype=float) + (p.distance_sigma_m_s_per_km * d_km) ** 2
+        return p.distance_sigma_m_s_at_1km ** 2 * d_km ** (2.0 * p.distance_hurst)
+
+    def inflated_variance(self, var_m2_s2, distance_m, age_s):
+        """V = v + s^2 d^2H + q_age age (per axis), vectorized; monotone in distance and age."""
+        p = self.params
+        return (np.asarray(var_m2_s2, dtype=float) + self.spatial_variance(distance_m)
                 + p.age_q_m2_s3 * np.maximum(np.asarray(age_s, dtype=float), 0.0))
 
     def at_points(self, ne_m, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -160,8 +175,9 @@ class FleetWindMap:
         de = pts[:, 1, None, None] - pos[None, :, :, 1]
         d2 = dn * dn
         d2 += de * de                                                          # (M, S, L) squared distance
-        a2 = (p.distance_sigma_m_s_per_km / 1000.0) ** 2
-        V = d2 * a2
+        h2 = 2.0 * p.distance_hurst
+        s2 = p.distance_sigma_m_s_at_1km ** 2
+        V = s2 * (d2 * 1e-6) ** (0.5 * h2)
         V += base[None]                 # = inflated_variance(var, d, age); inf where too old or no point
         # per source: the best trail point (its staleness from the same point)
         j = np.argmin(V, axis=2)                                               # (M, S)
@@ -177,16 +193,37 @@ class FleetWindMap:
             Vs = np.take_along_axis(Vs, sel, axis=1)
             Ts = np.take_along_axis(Ts, sel, axis=1)
             Ws = np.take_along_axis(Ws, sel[..., None], axis=1)
+        Ps = pos[si, j]                                                        # (M, S, 2) chosen points
+        As = np.maximum(age, 0.0)[si, j]                                       # (M, S) their ages
+        if S > k:
+            Ps = np.take_along_axis(Ps, sel[..., None], axis=1)
+            As = np.take_along_axis(As, sel, axis=1)
         ok = np.isfinite(Vs)
+        # inverse marginal variance: the staleness bookkeeping (and, with no shared terms, the fusion itself)
         wt = np.where(ok, 1.0 / np.where(ok, np.maximum(Vs, 1e-12), 1.0), 0.0)   # (M, k)
         wsum = wt.sum(axis=1)
         have = wsum > 0.0
         ws = np.where(have, wsum, 1.0)
-        mu = np.einsum("mk,mkc->mc", wt, np.where(ok[..., None], Ws, 0.0)) / ws[:, None]
-        var_f = 1.0 / ws
         n = ok.sum(axis=1)
+        # generalized least squares with the errors the sources share (module docstring, "shared errors"):
+        # Sigma = diag(V_k - shared_kk) + a^2 (x_k - m).(x_l - m) + q_age min(age_k, age_l)
+        okf = ok.astype(float)
+        dk = np.where(ok, np.hypot(Ps[..., 0] - pts[:, None, 0], Ps[..., 1] - pts[:, None, 1]), 0.0) * 1e-3
+        dkl = np.hypot(Ps[:, :, None, 0] - Ps[:, None, :, 0], Ps[:, :, None, 1] - Ps[:, None, :, 1]) * 1e-3
+        gk = dk ** h2
+        A = np.where(ok, As, 0.0)
+        shared = (0.5 * s2) * (gk[:, :, None] + gk[:, None, :] - dkl ** h2)
+        shared += p.age_q_m2_s3 * np.minimum(A[:, :, None], A[:, None, :])
+        diag_own = np.where(ok, np.maximum(Vs - np.einsum("mkk->mk", shared), 1e-9), 1.0)
+        Sig = shared * (okf[:, :, None] * okf[:, None, :])
+        Sig[:, np.arange(Sig.shape[1]), np.arange(Sig.shape[1])] += diag_own
+        x = np.linalg.solve(Sig, okf[..., None])[..., 0]                      # Sigma^-1 1 (0 for unused)
+        xsum = np.where(have, x.sum(axis=1), 1.0)
+        wgls = x / xsum[:, None]
+        mu = np.einsum("mk,mkc->mc", wgls, np.where(ok[..., None], Ws, 0.0))
+        var_f = 1.0 / xsum
         dev = np.where(ok[..., None], Ws - mu[:, None, :], 0.0)
-        chi2 = 0.5 * np.einsum("mk,mkc->m", wt, dev * dev)
+        chi2 = 0.5 * np.einsum("mkc,mkc->m", dev, np.linalg.solve(Sig, dev))
         birge = np.where(n > 1, chi2 / np.maximum(n - 1, 1), 0.0)
         var_f = var_f * np.maximum(birge, 1.0)
         tau_f = np.einsum("mk,mk->m", wt, np.where(ok, Ts, 0.0)) / ws

@@ -237,7 +237,8 @@ class FleetWindParams:
 
     confidence: float | None = None           # removed: the planner's confidence (FleetWindMap(confidence=))
     k_nearest: int = 4                        # observations fused per edge (smallest inflated variance)
-    distance_sigma_m_s_per_km: float = 0.5    # per-axis sigma added per km between observation and edge
+    distance_sigma_m_s_at_1km: float = 0.5    # per-axis sigma of the wind difference 1 km apart ...
+    distance_hurst: float = 0.5               # ... growing as d^H (0.5: sqrt, the measured structure; 1: linear)
     age_q_m2_s3: float = 0.02                 # random-walk growth of an observation's variance with age
     tau_per_km_s: float = 30.0                # staleness added per km (advection time of the structure)
     max_age_s: float = 1800.0                 # observations older than this are dropped
@@ -256,7 +257,8 @@ class FleetWindParams:
         check(self.confidence is None, "confidence", f"{self.confidence!r} {CONFIDENCE_MOVED}")
         check(isinstance(self.k_nearest, int) and 1 <= self.k_nearest <= 1000, "k_nearest",
               f"{self.k_nearest!r} must be an integer in [1, 1000]")
-        check_finite_range("distance_sigma_m_s_per_km", self.distance_sigma_m_s_per_km, 0.0, 100.0)
+        check_finite_range("distance_sigma_m_s_at_1km", self.distance_sigma_m_s_at_1km, 0.0, 100.0)
+        check_finite_range("distance_hurst", self.distance_hurst, 0.0, 1.0, lo_open=True)
         check_finite_range("age_q_m2_s3", self.age_q_m2_s3, 0.0, 100.0)
         check_finite_range("tau_per_km_s", self.tau_per_km_s, 0.0, 1e5)
         check_finite_range("max_age_s", self.max_age_s, 0.0, 1e7, lo_open=True)

@@ -52,7 +52,7 @@ def test_one_observation_eps_and_tau_grow_with_distance_and_age():
         prev_var, prev_tau = var, tau
     p = m.params
     assert math.isclose(tau0[3], 2.0 + p.tau_per_km_s * 1.0)
-    assert math.isclose(var0[3], 0.1 + p.distance_sigma_m_s_per_km ** 2)
+    assert math.isclose(var0[3], 0.1 + p.distance_sigma_m_s_at_1km ** 2)          # 1 km: s^2 1^(2H)
 
 
 @settings(max_examples=60, deadline=None, derandomize=True)
@@ -86,9 +86,12 @@ def test_a_uavs_own_estimate_dominates_near_it():
     assert m.observe_anemometer(10.0, (0.0, 6000.0), (5.0, 2.0), 0.5)
     mean, var, _ = m.at_points([[20.0, 0.0], [2980.0, 10.0]], 10.0)
     diff = math.hypot(2.0, -2.0)
-    assert np.hypot(*(mean[0] - (8.0, 0.0))) < 0.1 * diff
-    assert np.hypot(*(mean[1] - (6.0, 2.0))) < 0.1 * diff
-    assert var[0] < 0.11 and var[1] < 0.11                         # no worse than its own (0.1) + a little
+    # 20 m away its own estimate carries ~85 % of the weight (sqrt structure: 0.07 m/s of spatial sigma there)
+    assert np.hypot(*(mean[0] - (8.0, 0.0))) < 0.15 * diff
+    assert np.hypot(*(mean[1] - (6.0, 2.0))) < 0.15 * diff
+    # no worse than its own (0.1) times the Birge ratio of three sources that disagree by 2-3 m/s over 3-6 km
+    # (more than the structure function allows: a conservative inflation)
+    assert var[0] < 0.25 and var[1] < 0.25
 
 
 def test_disagreeing_sources_inflate_the_variance():
@@ -99,8 +102,9 @@ def test_disagreeing_sources_inflate_the_variance():
         m.add(obs("uav1", 10.0, 3000.0, 0.0, *w1, 0.1))
     v_a = agree.at_points([[1500.0, 0.0]], 10.0)[1][0]
     v_d = disagree.at_points([[1500.0, 0.0]], 10.0)[1][0]
-    V = 0.1 + (1.5 * p.distance_sigma_m_s_per_km) ** 2
-    assert math.isclose(v_a, V / 2)                                 # two independent, equal, agreeing sources
+    V = 0.1 + p.distance_sigma_m_s_at_1km ** 2 * 1.5 ** (2 * p.distance_hurst)
+    # two equal, agreeing sources on opposite sides: their increments share nothing (d_kl = d_k + d_l)
+    assert p.distance_hurst == 0.5 and math.isclose(v_a, V / 2)
     chi2 = 0.5 * 2 * (1 / V) * (4.0 ** 2 + 3.0 ** 2)                # both 5 m/s from the mean
     assert math.isclose(v_d, V / 2 * chi2)
 
@@ -171,7 +175,7 @@ def test_truck_anemometer_is_carried_to_flight_altitude():
 
 
 def test_trail_keeps_spaced_past_estimates():
-    p = FleetWindParams(trail_spacing_m=250.0, trail_length=5, age_q_m2_s3=0.001, distance_sigma_m_s_per_km=1.0)
+    p = FleetWindParams(trail_spacing_m=250.0, trail_length=5, age_q_m2_s3=0.001, distance_sigma_m_s_at_1km=1.0)
     m = FleetWindMap(p)
     for k in range(100):                                             # 10 m steps east, wind changing
         m.add(obs("uav0", float(k), 0.0, 10.0 * k, wn=float(k)))
@@ -185,8 +189,11 @@ def test_trail_keeps_spaced_past_estimates():
 
 
 def reference_at_points(m: FleetWindMap, pts, t):
-    """The fusion written as plain loops (the vectorized version must equal it)."""
+    """The fusion written as plain loops over points and sources (the vectorized version must equal it):
+    per source the trail point of least inflated variance, the k best sources, then generalized least
+    squares with the shared spatial (fractional Brownian increments) and age (random walk) covariance."""
     p = m.params
+    s2, h2 = p.distance_sigma_m_s_at_1km ** 2, 2 * p.distance_hurst
     out = []
     by_src: dict[str, list[WindObservation]] = {}
     for o in m.observations():
@@ -200,22 +207,32 @@ def reference_at_points(m: FleetWindMap, pts, t):
                 if age > p.max_age_s:
                     continue
                 d = math.hypot(x - o.north_m, y - o.east_m)
-                V = o.var_m2_s2 + (p.distance_sigma_m_s_per_km * d / 1000) ** 2 + p.age_q_m2_s3 * max(age, 0)
+                V = o.var_m2_s2 + s2 * (d / 1000) ** h2 + p.age_q_m2_s3 * max(age, 0)
                 T = o.tau_s + max(age, 0) + p.tau_per_km_s * d / 1000
-                cands.append((V, T, o))
+                cands.append((V, T, o, d / 1000, max(age, 0)))
             if cands:
                 best.append(min(cands, key=lambda c: c[0]))
         best = sorted(best, key=lambda c: c[0])[: p.k_nearest]
         if not best:
             out.append(((0.0, 0.0), p.no_data_sigma_m_s ** 2, p.no_data_tau_s))
             continue
-        w = [1 / max(V, 1e-12) for V, _, _ in best]
-        ws = sum(w)
-        mn = sum(wi * o.wind_n_m_s for wi, (_, _, o) in zip(w, best)) / ws
-        me = sum(wi * o.wind_e_m_s for wi, (_, _, o) in zip(w, best)) / ws
-        chi2 = 0.5 * sum(wi * ((o.wind_n_m_s - mn) ** 2 + (o.wind_e_m_s - me) ** 2) for wi, (_, _, o) in zip(w, best))
-        var = 1 / ws * (max(1.0, chi2 / (len(best) - 1)) if len(best) > 1 else 1.0)
-        tau = sum(wi * T for wi, (_, T, _) in zip(w, best)) / ws
+        n = len(best)
+        S = np.zeros((n, n))
+        for i, (Vi, _, oi, di, ai) in enumerate(best):
+            for j, (Vj, _, oj, dj, aj) in enumerate(best):
+                dij = math.hypot(oi.north_m - oj.north_m, oi.east_m - oj.east_m) / 1000
+                S[i, j] = 0.5 * s2 * (di ** h2 + dj ** h2 - dij ** h2) + p.age_q_m2_s3 * min(ai, aj)
+        for i, (Vi, *_ ) in enumerate(best):
+            S[i, i] += max(Vi - S[i, i], 1e-9)
+        x1 = np.linalg.solve(S, np.ones(n))
+        wg = x1 / x1.sum()
+        W = np.array([[o.wind_n_m_s, o.wind_e_m_s] for _, _, o, _, _ in best])
+        mn, me = wg @ W
+        r = W - np.array([mn, me])
+        chi2 = 0.5 * float(np.sum(r * np.linalg.solve(S, r)))
+        var = 1 / x1.sum() * (max(1.0, chi2 / (n - 1)) if n > 1 else 1.0)
+        w = [1 / max(V, 1e-12) for V, *_ in best]
+        tau = sum(wi * T for wi, (_, T, *_r) in zip(w, best)) / sum(w)
         out.append(((mn, me), min(var, p.max_sigma_m_s ** 2), tau))
     return out
 
