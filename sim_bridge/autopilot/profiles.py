@@ -8,14 +8,14 @@ One vehicle, three faces, chosen with ``MavlinkVehicle(..., profile=NAME)`` or `
   - no telemetry until a client asks (SET_MESSAGE_INTERVAL or REQUEST_DATA_STREAM): only HEARTBEAT, TIMESYNC
     (0.1 Hz), STATUSTEXT on events, and GPS_GLOBAL_ORIGIN and HOME_POSITION once when the "EKF origin" is set
     (``origin_set_s`` = 20 s of simulated time after boot, as recorded) and whenever home changes; WIND only
-    once the EKF uses GPS (``position_ready_s`` = 40 s, as recorded), and arming is refused before that
+    once the EKF uses GPS (``position_ready_s`` = 41 s, as recorded), and arming is refused before that
     ("Arm: Need Position Estimate");
   - SET_MESSAGE_INTERVAL for a message it cannot send (WIND_COV 231, a PX4 message, included): DENIED with
     STATUSTEXT "No ap_message for mavlink id (N)";
   - WIND on the ground: direction -180, speed 0 (not an estimate); the estimate once airborne;
   - HOME_POSITION.q NaN; MISSION_REQUEST (not _INT) during an upload; item 0 is the home item (accepted with
     any altitude, 0 included, never flown; AUTO starts at 1, so MISSION_ITEM_REACHED counts from 1);
-    STATUSTEXT "Flight plan received";
+    STATUSTEXT "Flight plan received"; SIMSTATE (164) and SIM_STATE (108), SITL's truth, when requested;
   - DISARM_DELAY 10 s: an armed copter that has not taken off disarms itself; system_status STANDBY while
     armed on the ground, ACTIVE in the air; "Arming motors" / "Disarming motors";
   - DO_REPOSITION as COMMAND_LONG: UNSUPPORTED; as COMMAND_INT on the ground: ACCEPTED, nothing moves;
@@ -75,6 +75,7 @@ class AutopilotProfile:
     ardupilot_texts: bool                    # "Arming motors", "Disarming motors", "Flight plan received", "EKF3 IMU0 origin set"
     land_detect_max_wind_m_s: float | None  # refused landing detection above this near-ground wind
     guided_flag_land: bool                  # base_mode GUIDED_ENABLED also in LAND (ArduCopter)
+    sim_truth: bool                         # SIMSTATE (164) and SIM_STATE (108), ArduPilot SITL's truth
 
 
 _CAP_LEGACY = (M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
@@ -92,16 +93,17 @@ LEGACY = AutopilotProfile(
     standby_armed_on_ground=False, reposition_long=True, reposition_on_ground_ok=False, takeoff_any_mode=False,
     px4_modes=False, flight_sw_version=(4 << 24) | (5 << 16) | (0 << 8) | 255, capabilities=_CAP_LEGACY,
     param_index_by_name=True, request_data_stream=False, get_home_position=False, ardupilot_texts=False,
-    land_detect_max_wind_m_s=None, guided_flag_land=False)
+    land_detect_max_wind_m_s=None, guided_flag_land=False, sim_truth=False)
 
 ARDUPILOT = dataclasses.replace(
     LEGACY, name="ardupilot", streams_by_default=False, wind_cov_msg=False, deny_unknown_streams=True,
-    wind_zero_on_ground=True, home_q_nan=True, home_events=True, origin_set_s=20.0, position_ready_s=40.0,
+    wind_zero_on_ground=True, home_q_nan=True, home_events=True, origin_set_s=20.0, position_ready_s=41.0,
     timesync_period_s=10.0,
     mission_request_int=False, home_item=True, disarm_delay_s=10.0, standby_armed_on_ground=True,
     reposition_long=False, reposition_on_ground_ok=True, flight_sw_version=ARDUCOPTER_SW_VERSION,
     capabilities=ARDUCOPTER_CAPABILITIES, param_index_by_name=False, request_data_stream=True,
-    get_home_position=True, ardupilot_texts=True, land_detect_max_wind_m_s=7.5, guided_flag_land=True)
+    get_home_position=True, ardupilot_texts=True, land_detect_max_wind_m_s=7.5, guided_flag_land=True,
+    sim_truth=True)
 
 PX4 = dataclasses.replace(
     LEGACY, name="px4", autopilot=M.MAV_AUTOPILOT_PX4, wind_msg=False, disarm_delay_s=10.0, takeoff_any_mode=True,
@@ -135,7 +137,7 @@ DATA_STREAM_GROUPS: dict[int, tuple[int, ...]] = {
     M.MAV_DATA_STREAM_EXTENDED_STATUS: (M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_GPS_RAW_INT,
                                         M.MAVLINK_MSG_ID_MISSION_CURRENT),
     M.MAV_DATA_STREAM_POSITION: (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,),
-    M.MAV_DATA_STREAM_EXTRA1: (M.MAVLINK_MSG_ID_ATTITUDE,),
+    M.MAV_DATA_STREAM_EXTRA1: (M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_SIMSTATE),
     M.MAV_DATA_STREAM_EXTRA2: (M.MAVLINK_MSG_ID_VFR_HUD,),
     M.MAV_DATA_STREAM_EXTRA3: (M.MAVLINK_MSG_ID_BATTERY_STATUS, M.MAVLINK_MSG_ID_WIND),
 }

@@ -59,6 +59,9 @@ class StreamsMixin:
             del d[M.MAVLINK_MSG_ID_WIND]
         if not prof.wind_cov_msg:
             del d[M.MAVLINK_MSG_ID_WIND_COV]
+        if prof.sim_truth:                           # ArduPilot SITL's truth messages, 5 Hz when asked
+            d[M.MAVLINK_MSG_ID_SIMSTATE] = 0.2
+            d[M.MAVLINK_MSG_ID_SIM_STATE] = 0.2
         if not prof.streams_by_default:          # ArduPilot: nothing until requested; HEARTBEAT always
             return {k: _Stream(v if k == M.MAVLINK_MSG_ID_HEARTBEAT else None, v, 0.0) for k, v in d.items()}
         return {k: _Stream(v, v, 0.0) for k, v in d.items()}
@@ -78,7 +81,44 @@ class StreamsMixin:
             M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: lambda t: self._send(
                 self._mav.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, self.landed_state)),
             M.MAVLINK_MSG_ID_MISSION_CURRENT: lambda t: self._send_mission_current(),
+            M.MAVLINK_MSG_ID_SIMSTATE: lambda t: self._send(self._simstate()),
+            M.MAVLINK_MSG_ID_SIM_STATE: lambda t: self._send(self._sim_state()),
         }
+
+    # ArduPilot SITL's truth (no noise, no delay): attitude, body specific force and rates, position, velocity
+    def _truth_imu(self) -> tuple[float, float, float]:
+        """Specific force in the body frame (m/s^2): R^T (a_ned - g_ned), a_ned from the last physics step."""
+        s = self.state
+        an, ae, ad = self._acc_ned
+        fn, fe, fd = an, ae, ad - 9.80665
+        cr, sr = math.cos(s.roll_rad), math.sin(s.roll_rad)
+        cp, sp = math.cos(s.pitch_rad), math.sin(s.pitch_rad)
+        cy, sy = math.cos(s.yaw_rad), math.sin(s.yaw_rad)
+        x = cp * cy * fn + cp * sy * fe - sp * fd
+        y = (sr * sp * cy - cr * sy) * fn + (sr * sp * sy + cr * cy) * fe + sr * cp * fd
+        z = (cr * sp * cy + sr * sy) * fn + (cr * sp * sy - sr * cy) * fe + cr * cp * fd
+        return x, y, z
+
+    def _simstate(self):
+        s = self.state
+        lat, lon = self.origin.ne_to_latlon(s.n_m, s.e_m)
+        ax, ay, az = self._truth_imu()
+        return self._mav.simstate_encode(s.roll_rad, s.pitch_rad, s.yaw_rad, ax, ay, az, s.rollspeed_rad_s,
+                                         s.pitchspeed_rad_s, s.yawspeed_rad_s, int(round(lat * 1e7)),
+                                         int(round(lon * 1e7)))
+
+    def _sim_state(self):
+        s = self.state
+        lat, lon = self.origin.ne_to_latlon(s.n_m, s.e_m)
+        ax, ay, az = self._truth_imu()
+        hr, hp, hy = s.roll_rad / 2, s.pitch_rad / 2, s.yaw_rad / 2
+        cr, sr, cp, sp, cy, sy = math.cos(hr), math.sin(hr), math.cos(hp), math.sin(hp), math.cos(hy), math.sin(hy)
+        q = (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+             cr * cp * sy - sr * sp * cy)
+        return self._mav.sim_state_encode(*q, s.roll_rad, s.pitch_rad, s.yaw_rad, ax, ay, az, s.rollspeed_rad_s,
+                                          s.pitchspeed_rad_s, s.yawspeed_rad_s, lat, lon,
+                                          self.origin.alt_msl_m + s.alt_m, 0.0, 0.0, s.vn_m_s, s.ve_m_s, -s.vu_m_s,
+                                          int(round(lat * 1e7)), int(round(lon * 1e7)))
 
     # delayed telemetry records from sim_bridge.vehicle.telemetry (queued until t + the stream's delay)
     def _queue(self, rec) -> None:
@@ -104,7 +144,7 @@ class StreamsMixin:
 
     def _build_wind(self, t: float) -> None:
         if self.state.t_s < self.profile.position_ready_s:
-            return                                   # ArduPilot: no WIND before the EKF uses GPS (40 s)
+            return                                   # ArduPilot: no WIND before the EKF uses GPS (41 s)
         if self.profile.wind_zero_on_ground and not self.state.airborne:
             self._send(self._mav.wind_encode(-180.0, 0.0, 0.0))    # ArduCopter on the ground: not an estimate
             return

@@ -135,6 +135,9 @@ class MavlinkVehicle(CodecMixin, StreamsMixin, ParamsMixin, CommandsMixin, Missi
             "gps": tlm.RowNoise(r_noise, (tp.position_noise_m, tp.position_noise_m, tp.alt_noise_m)),
         }
         self._first_sample = True
+        # a lock-step driver (a replay, a debugger) may hold simulated time: update() never passes this
+        self.sim_time_limit_s: float | None = None
+        self._acc_ned = (0.0, 0.0, 0.0)            # NED acceleration of the last physics step (SIMSTATE)
 
         # codec: one MAVLink object to pack, one parser for datagrams, one per stream link; shared signing
         self._mav = mavlink.MAVLink(None, srcSystem=self.sysid, srcComponent=self.compid)
@@ -261,6 +264,10 @@ class MavlinkVehicle(CodecMixin, StreamsMixin, ParamsMixin, CommandsMixin, Missi
         if self._wall0 is None:
             self._wall0 = self._wall - self.state.t_s / self.speedup
         target = (self._wall - self._wall0) * self.speedup
+        lim = self.sim_time_limit_s
+        if lim is not None and target > lim:          # held by a lock-step driver: wait there, then no burst
+            target = lim
+            self._wall0 = self._wall - lim / self.speedup
         n = int((target - self.state.t_s) / self.dt + 1e-9)
         if n > self.max_steps_per_update:
             self.events["overrun_steps"] += n - self.max_steps_per_update
@@ -310,6 +317,7 @@ class MavlinkVehicle(CodecMixin, StreamsMixin, ParamsMixin, CommandsMixin, Missi
         w = self._turb.sample_neu(s.n_m, s.e_m, s.alt_m, s.t_s + dt, s.airspeed_m_s, 0.0 if self._first_sample else dt)
         self._first_sample = False
         s2 = self.vehicle.step(cmd, w, dt)
+        self._acc_ned = ((s2.vn_m_s - s.vn_m_s) / dt, (s2.ve_m_s - s.ve_m_s) / dt, -(s2.vu_m_s - s.vu_m_s) / dt)
         if s2.crashed and (s2.alt_m != 0.0 or s2.vn_m_s or s2.ve_m_s or s2.vu_m_s):
             # the truth stops where it failed; what is reported is the wreck on the ground
             s2 = s2._replace(alt_m=0.0, vn_m_s=0.0, ve_m_s=0.0, vu_m_s=0.0)

@@ -5,7 +5,9 @@ The tlogs in ``SHARED_DATA/ardupilot-sitl/`` hold both directions of real sessio
 autopilot, system 1 / component 1: MAVProxy is 255/230, the companion 1/191), replays those exact bytes over
 a real UDP socket to a :class:`VehicleServer` running the ``ardupilot`` profile (placed at the recorded home,
 under the recorded wind), each frame sent when the simulator's vehicle clock reaches the recorded vehicle
-time (tlog wall time x 5), and compares what sim_bridge answers with what ArduCopter answered:
+time (tlog wall time x 5). The simulator runs as fast as it can but in lock-step with the replay
+(``sim_time_limit_s`` is raised 1 s of vehicle time at a time), so a loaded machine changes the wall time
+of the replay, not what is compared. It compares what sim_bridge answers with what ArduCopter answered:
 
 - COMMAND_ACK result per command (COMMAND_LONG and COMMAND_INT, in order);
 - the parameter protocol: the PARAM_VALUE answering each PARAM_REQUEST_READ / PARAM_SET (id, type, index,
@@ -39,7 +41,7 @@ from tests.sim_bridge.autopilot.test_mavlink_vehicle import Client, SimThread, s
 M = mavlink
 TLOG_DIR = SHARED_DATA / "ardupilot-sitl"
 REC_SPEEDUP = 5.0                 # the SITL ran at speedup 5: vehicle time = 5 x tlog wall time
-REPLAY_SPEEDUP = 100.0            # sim_bridge's speedup during the replay (vehicle time per wall second)
+STEP_S = 1.0                      # the replay releases simulated time in slices of this (lock-step with the client)
 HOME = (-35.3632621, 149.1652374, 584.09)   # the recorded home (CMAC), lat, lon, alt AMSL
 AUTOPILOT = (1, 1)
 
@@ -53,6 +55,7 @@ SESSIONS = {
     "mavproxy-gcs-session.tlog": (0.0, 0.0),
     "companion-request-data-stream.tlog": (0.0, 0.0),
     "companion-flight-wind5.tlog": (5.0, 90.0),
+    "companion-turbulent-wind8.tlog": (8.0, 45.0),
 }
 
 # Accepted differences: (kind, key) -> reason. Keys are produced by the tests below.
@@ -67,7 +70,7 @@ EXCEPTIONS: dict[tuple[str, str], str] = {
     ("stream", "extra types"): "after REQUEST_DATA_STREAM ArduCopter also streams sensor internals sim_bridge "
                                "does not model (AHRS, AHRS2, RAW_IMU, SCALED_IMU2/3, SCALED_PRESSURE(2), "
                                "EKF_STATUS_REPORT, ESC_TELEMETRY_1_TO_4, MEMINFO, NAV_CONTROLLER_OUTPUT, "
-                               "POWER_STATUS, RC_CHANNELS, SERVO_OUTPUT_RAW, SIMSTATE, SYSTEM_TIME, "
+                               "POWER_STATUS, RC_CHANNELS, SERVO_OUTPUT_RAW, SYSTEM_TIME, "
                                "TERRAIN_REPORT, TERRAIN_REQUEST, VIBRATION, LOCAL_POSITION_NED)",
     ("stream", "unsolicited PARAM_VALUE"): "ArduCopter broadcasts PARAM_VALUE when it saves a calibration or "
                                            "statistics value (STAT_RUNTIME, INS_*, BARO*); sim_bridge saves none",
@@ -76,7 +79,7 @@ EXCEPTIONS: dict[tuple[str, str], str] = {
 NOT_MODELLED = frozenset({
     "AHRS", "AHRS2", "RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "SCALED_PRESSURE", "SCALED_PRESSURE2",
     "EKF_STATUS_REPORT", "ESC_TELEMETRY_1_TO_4", "MEMINFO", "NAV_CONTROLLER_OUTPUT", "POWER_STATUS",
-    "RC_CHANNELS", "SERVO_OUTPUT_RAW", "SIMSTATE", "SIM_STATE", "SYSTEM_TIME", "TERRAIN_REPORT",
+    "RC_CHANNELS", "SERVO_OUTPUT_RAW", "SYSTEM_TIME", "TERRAIN_REPORT",
     "TERRAIN_REQUEST", "VIBRATION", "LOCAL_POSITION_NED", "RC_CHANNELS_RAW", "RAW_RPM",
     "MCU_STATUS", "GIMBAL_DEVICE_ATTITUDE_STATUS", "AOA_SSA", "GPS2_RAW", "FENCE_STATUS", "BATTERY2"})
 EVENT_TYPES = frozenset({"COMMAND_ACK", "STATUSTEXT", "PARAM_VALUE", "AUTOPILOT_VERSION", "MISSION_REQUEST",
@@ -150,26 +153,36 @@ def replay(name: str) -> Replay:
     offset = boot_offset_s(frames)
     client = [f for f in frames if f.src != AUTOPILOT]
     end_s = frames[-1].t_veh_s + offset
-    core = MavlinkVehicle(recorded_home_config(), constant_series(*SESSIONS[name]), seed=3, speedup=REPLAY_SPEEDUP,
+    core = MavlinkVehicle(recorded_home_config(), constant_series(*SESSIONS[name]), seed=3, speedup=1e4,
                           physics_hz=25.0, profile="ardupilot")
+    core.sim_time_limit_s = 0.0                  # lock-step: the replay releases simulated time in STEP_S slices
     events: list = []
     t_wall0 = time.perf_counter()
     with SimThread(core) as sim, Client(sim.port) as c:
-        def pump(until_s: float, wall_limit_s: float) -> None:
-            deadline = time.monotonic() + wall_limit_s
-            while core.sim_time < until_s:
-                assert time.monotonic() < deadline, f"{name}: simulator stuck at {core.sim_time:.1f} s"
-                c._poll(0.002)
-                while c.inbox:
-                    m = c.inbox.popleft()
-                    events.append(("V", core.sim_time, m))
+        c.sock.settimeout(0.001)
+        def collect() -> None:
+            while c.inbox:
+                events.append(("V", core.sim_time, c.inbox.popleft()))
+
+        def advance_to(t_s: float) -> None:
+            while core.sim_time_limit_s < t_s:
+                core.sim_time_limit_s = min(core.sim_time_limit_s + STEP_S, t_s)
+                deadline = time.monotonic() + 10.0
+                while core.sim_time < core.sim_time_limit_s - core.dt:
+                    assert time.monotonic() < deadline, f"{name}: simulator stuck at {core.sim_time:.1f} s"
+                    c._poll(0.001)
+                    collect()
+                c._poll(0.001)
+                collect()
         for i, f in enumerate(client):
-            pump(f.t_veh_s + offset, 30.0)
+            advance_to(f.t_veh_s + offset)
             c.send_raw(f.raw)
             events.append(("C", i, core.sim_time, f.msg))
-        pump(end_s, 30.0)
+            c._poll(0.002)
+            collect()
+        advance_to(end_s)
         c._poll(0.05)
-        events.extend(("V", core.sim_time, m) for m in c.inbox)
+        collect()
     return Replay(events, core, time.perf_counter() - t_wall0)
 
 
@@ -353,7 +366,7 @@ def _first_request_t(events) -> float:
 
 
 @pytest.mark.parametrize("name", ["companion-refusals.tlog", "companion-request-data-stream.tlog",
-                                  "companion-flight-wind5.tlog"])
+                                  "companion-flight-wind5.tlog", "companion-turbulent-wind8.tlog"])
 def test_stream_set_and_rates_match_arducopter(name):
     rec_ev, our_ev = recorded_events(name), replay(name).events
     # before any request: nothing but events (no stream at all)

@@ -64,8 +64,8 @@ def latlon_e7(core, n, e):
 def fly_to(link: CoreLink, alt_m: float = 10.0) -> None:
     """ardupilot profile: wait for GPS, GUIDED, arm, take off to ``alt_m``."""
     core = link.core
-    if core.sim_time < 41.0:
-        link.run(41.0 - core.sim_time)
+    if core.sim_time < 42.0:
+        link.run(42.0 - core.sim_time)
     assert link.cmd(M.MAV_CMD_DO_SET_MODE, 1, GUIDED) == M.MAV_RESULT_ACCEPTED
     assert link.cmd(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
     assert link.cmd(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, 0, 0, alt_m) == M.MAV_RESULT_ACCEPTED
@@ -117,7 +117,7 @@ def test_ardupilot_boot_origin_home_nan_q_gps_gating_and_ground_wind():
     assert link.cmd(M.MAV_CMD_DO_SET_MODE, 1, GUIDED) == M.MAV_RESULT_ACCEPTED
     r, out = send_cmd(link, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     assert r == M.MAV_RESULT_FAILED and "Arm: Need Position Estimate" in texts(out)
-    got = link.run(20.0)                                               # past 40 s: WIND, 0 / -180 on the ground
+    got = link.run(20.0)                                               # past 41 s: WIND, 0 / -180 on the ground
     winds = [m for m in got if m.get_type() == "WIND"]
     assert len(winds) >= 8 and all(w.speed == 0.0 and w.direction == -180.0 for w in winds)
     fly_to(link, 15.0)
@@ -129,7 +129,7 @@ def test_ardupilot_boot_origin_home_nan_q_gps_gating_and_ground_wind():
 def test_ardupilot_disarm_delay_standby_and_takeoff_after_it_fails():
     core = make("ardupilot")
     link = CoreLink(core)
-    link.run(41.0)
+    link.run(42.0)
     assert link.cmd(M.MAV_CMD_DO_SET_MODE, 1, GUIDED) == M.MAV_RESULT_ACCEPTED
     r, out = send_cmd(link, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     assert r == M.MAV_RESULT_ACCEPTED and "Arming motors" in texts(out)
@@ -148,7 +148,7 @@ def test_ardupilot_disarm_delay_standby_and_takeoff_after_it_fails():
 def test_ardupilot_reposition_forms_and_change_speed_sets_the_guided_speed():
     core = make("ardupilot")
     link = CoreLink(core)
-    link.run(41.0)
+    link.run(42.0)
     lat, lon = latlon_e7(core, 0.0, 0.0)
     assert link.cmd(M.MAV_CMD_DO_SET_MODE, 1, GUIDED) == M.MAV_RESULT_ACCEPTED
     # on the ground, disarmed: COMMAND_INT accepted and nothing moves
@@ -187,7 +187,7 @@ def _upload(link: CoreLink, items) -> list:
 def test_ardupilot_mission_home_item_request_type_and_reached_from_one():
     core = make("ardupilot")
     link = CoreLink(core)
-    link.run(41.0)
+    link.run(42.0)
     h_lat, h_lon = latlon_e7(core, 0.0, 0.0)
     w_lat, w_lon = latlon_e7(core, 60.0, 0.0)
     rel = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
