@@ -9,7 +9,7 @@
         fc.truck_plan, fc.truck_state, fc.assignment, fc.fleet_wind, fc.coordinator_alive
         wind = fc.wind_map(t_s).edge_wind(graph, t_s)                   # fleet wind -> per-edge EdgeWind
 
-Subscriptions: truck plan and assignments (lossless), truck state and fleet wind (drop-oldest),
+Subscriptions: truck plan and this UAV's ``uav/<id>/assignments`` (lossless), truck state and fleet wind (drop-oldest),
 ``uav/<id>/ack`` (lossless), the coordinator's liveliness token. Publications: status, local
 wind estimate, plan (telemetry, the latest wins), delivery events (lossless + acknowledged).
 Presence: the token ``ewr/<fleet>/alive/uav/<id>`` lives as long as the client.
@@ -133,7 +133,7 @@ class FleetClient:
         inboxes = [
             (ln.subscribe(k.truck_plan, lambda key, p: decode(p, TruckPlan), topic="truck_plan",
                           policy=Policy.LOSSLESS), self._on_truck_plan),
-            (ln.subscribe(k.assignments, lambda key, p: decode(p, Assignments), topic="assignments",
+            (ln.subscribe(k.uav(self.uav_id, "assignments"), self._decode_assignments, topic="assignments",
                           policy=Policy.LOSSLESS), self._on_assignments),
             (ln.subscribe(k.truck_state, lambda key, p: decode(p, TruckState), topic="truck_state",
                           policy=Policy.LATEST, maxsize=min(q, 16)), self._on_truck_state),
@@ -331,6 +331,12 @@ class FleetClient:
             self.link.put(self.keys.uav(self.uav_id, "plan"), self._last_plan, topic="plan")
 
     # ------------------------------------------------------------------ handlers (loop thread)
+    def _decode_assignments(self, key: str, payload: bytes) -> Assignments:
+        m = decode(payload, Assignments)
+        if any(d.uav_id != self.uav_id for d in m.deliveries):
+            raise MessageError(f"{key}: assignments for another UAV", RejectReason.KEY_MISMATCH)
+        return m
+
     def _decode_ack(self, key: str, payload: bytes) -> DeliveryAck:
         ack = decode(payload, DeliveryAck)
         if ack.uav_id != self.uav_id:

@@ -327,10 +327,20 @@ class Coordinator:
                                         reason=r.reason[:200]))
         return tuple(out)
 
-    def assignments_msg(self) -> Assignments:
+    def publish_assignments(self) -> None:
+        """Each UAV its own deliveries on ``uav/<id>/assignments`` (one ledger read for all)."""
         self._revision += 1
-        return Assignments(mission_id=self.mission.mission_id, epoch=self.epoch, revision=self._revision,
-                           n_uavs=self.mission.n_uavs, deliveries=self._deliveries(), sent_wall_s=self._wall())
+        self._assign_dirty = False
+        rows = self._deliveries()
+        by_uav: dict[int, list] = {u: [] for u in range(self.mission.n_uavs)}
+        for d in rows:
+            by_uav[d.uav_id].append(d)
+        for uav, ds in by_uav.items():
+            self._publish(self.keys.uav(uav, "assignments"),
+                          lambda ds=ds: Assignments(mission_id=self.mission.mission_id, epoch=self.epoch,
+                                                    revision=self._revision, n_uavs=self.mission.n_uavs,
+                                                    deliveries=tuple(ds), sent_wall_s=self._wall()),
+                          "assignments", True)
 
     def fleet_wind_msg(self) -> FleetWind | None:
         """The map's fresh observations and its fused wind at the truck (None before any estimate)."""
@@ -371,8 +381,7 @@ class Coordinator:
 
     def publish_plan_and_assignments(self) -> None:
         self._publish(self.keys.truck_plan, self.truck_plan_msg, "truck_plan", True)
-        self._publish(self.keys.assignments, self.assignments_msg, "assignments", True)
-        self._assign_dirty = False
+        self.publish_assignments()
 
     # ------------------------------------------------------------------ tasks
     async def _consume(self, inbox, handler) -> None:
@@ -391,8 +400,7 @@ class Coordinator:
                 self.publish_plan_and_assignments()
                 due["resync"] = now + r.resync_period_s
             elif self._assign_dirty:
-                self._publish(self.keys.assignments, self.assignments_msg, "assignments", True)
-                self._assign_dirty = False
+                self.publish_assignments()
             if now >= due["state"]:
                 self._publish(self.keys.truck_state, self.truck_state_msg, "truck_state", False)
                 due["state"] = now + r.truck_state_period_s

@@ -15,7 +15,7 @@ key                                          message            publisher -> sub
 ==========================================  =================  =========================  ==========
 ``ewr/<fleet>/truck/state``                  TruckState         coordinator -> agents      telemetry
 ``ewr/<fleet>/truck/plan``                   TruckPlan          coordinator -> agents      state [1]
-``ewr/<fleet>/assignments``                  Assignments        coordinator -> agents      lossless [1]
+``ewr/<fleet>/uav/<id>/assignments``         Assignments        coordinator -> agent       lossless [1]
 ``ewr/<fleet>/fleet_wind``                   FleetWind          coordinator -> agents      telemetry
 ``ewr/<fleet>/uav/<id>/status``              UavStatus          agent -> coordinator       telemetry
 ``ewr/<fleet>/uav/<id>/wind``                WindEstimateMsg       agent -> coordinator       telemetry
@@ -29,7 +29,8 @@ key                                          message            publisher -> sub
 
 [1] re-published every ``resync_period_s`` and at once when a UAV's liveliness token appears,
 so late joiners and restarted peers resynchronize. ``Assignments`` doubles as the *ledger echo*:
-each delivery carries its ledger ``state`` and ``last_event_seq``.
+each delivery carries its ledger ``state`` and ``last_event_seq``. Each UAV gets its own deliveries
+only, on its own key (the fleet ACL lets it read no other UAV's).
 [2] idempotency key ``(delivery_id, uav_id, event_seq)``; the agent re-sends an event until a
 ``DeliveryAck`` (or the ledger echo) covers its ``event_seq``. The coordinator accepts an event only
 from the UAV the delivery is assigned to, for a customer of the current mission, with ``event_seq``
@@ -118,7 +119,7 @@ class MessageError(EwrError, ValueError):
 class FleetKeys:
     """The key expressions of one fleet (see the module docstring for the table)."""
 
-    UAV_TOPICS = ("status", "wind", "plan", "delivery", "ack")
+    UAV_TOPICS = ("status", "wind", "plan", "delivery", "ack", "assignments")
 
     def __init__(self, fleet: str):
         if not isinstance(fleet, str) or not _NAME_RE.match(fleet):
@@ -127,7 +128,6 @@ class FleetKeys:
         self.root = f"ewr/{fleet}"
         self.truck_state = f"{self.root}/truck/state"
         self.truck_plan = f"{self.root}/truck/plan"
-        self.assignments = f"{self.root}/assignments"
         self.fleet_wind = f"{self.root}/fleet_wind"
         self.ledger = f"{self.root}/ledger"
         self.alive_coordinator = f"{self.root}/alive/coordinator"

@@ -8,7 +8,7 @@ as subject alternative names, since clients verify the name they dial); UAV ``k`
 
 * **ingress** (what UAV ``k`` may send the coordinator): ``put`` on ``ewr/<fleet>/uav/<k>/{status,wind,
   plan,delivery}``; its liveliness token ``ewr/<fleet>/alive/uav/<k>``; subscriptions to the truck
-  state and plan, the assignments, the fleet wind and its own ``uav/<k>/ack``; a liveliness
+  state and plan, the fleet wind, its own ``uav/<k>/assignments`` and ``uav/<k>/ack``; a liveliness
   subscription to ``alive/coordinator``. Nothing else: no ledger query, no other UAV's keys, no
   ``**`` subscription (a wider key expression than a rule's is not a match, so it is denied);
 * **egress** (what the coordinator sends UAV ``k``): puts on exactly those subscribed keys, and the
@@ -33,7 +33,7 @@ from agent.core.errors import ConfigError
 __all__ = ["uav_common_name", "COORDINATOR_CN", "generate_fleet_pki", "FleetPki", "fleet_acl", "write_private"]
 
 COORDINATOR_CN = "coordinator"
-UAV_READ_TOPICS = ("truck/state", "truck/plan", "assignments", "fleet_wind")
+UAV_READ_TOPICS = ("truck/state", "truck/plan", "fleet_wind")
 UAV_WRITE_TOPICS = ("status", "wind", "plan", "delivery")
 
 
@@ -197,12 +197,12 @@ def fleet_acl(fleet: str, n_uavs: int, *, by: str = "cert") -> dict:
             {"id": f"uav{k}-token", "permission": "allow", "flows": ["ingress"], "messages": ["liveliness_token"],
              "key_exprs": [f"{root}/alive/uav/{k}"]},
             {"id": f"uav{k}-sub", "permission": "allow", "flows": ["ingress"], "messages": ["declare_subscriber"],
-             "key_exprs": reads + [f"{uk}/ack"]},
+             "key_exprs": reads + [f"{uk}/ack", f"{uk}/assignments"]},
             {"id": f"uav{k}-alive-sub", "permission": "allow", "flows": ["ingress"],
              "messages": ["declare_liveliness_subscriber", "liveliness_query"],
              "key_exprs": [f"{root}/alive/coordinator"]},
             {"id": f"uav{k}-read", "permission": "allow", "flows": ["egress"], "messages": ["put"],
-             "key_exprs": reads + [f"{uk}/ack"]},
+             "key_exprs": reads + [f"{uk}/ack", f"{uk}/assignments"]},
             {"id": f"uav{k}-see", "permission": "allow", "flows": ["egress"],
              "messages": ["declare_subscriber", "declare_queryable", "liveliness_token",
                           "declare_liveliness_subscriber"],

@@ -160,7 +160,7 @@ def test_keys():
     k = FleetKeys("demo")
     assert k.truck_state == "ewr/demo/truck/state"
     assert k.truck_plan == "ewr/demo/truck/plan"
-    assert k.assignments == "ewr/demo/assignments"
+    assert k.uav(2, "assignments") == "ewr/demo/uav/2/assignments"
     assert k.fleet_wind == "ewr/demo/fleet_wind"
     assert k.uav(3, "status") == "ewr/demo/uav/3/status"
     assert k.uav(3, "delivery") == "ewr/demo/uav/3/delivery"

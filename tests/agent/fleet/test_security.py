@@ -138,7 +138,8 @@ def test_secure_fleet_refuses_untrusted_peers(tmp_path, pki, rogue, who):
     async def main():
         async with Coordinator(cfg, mission) as co, ZenohLink(raw_spec(cfg, **spec), name=who) as atk:
             atk.declare_token(co.keys.alive_uav(0))
-            got = atk.subscribe(co.keys.assignments, lambda k, p: p, topic="assignments", policy=Policy.LOSSLESS)
+            got = atk.subscribe(co.keys.uav(0, "assignments"), lambda k, p: p, topic="assignments",
+                                policy=Policy.LOSSLESS)
             end = time.monotonic() + 2.5
             while time.monotonic() < end:
                 atk.put_raw(co.keys.uav(0, "delivery"),
@@ -199,6 +200,8 @@ def test_acl_binds_each_uav_to_its_own_keys(tmp_path, pki):
             assert len(spy_ack) == 0
             seen = {key for key in spy_all.drain()}    # (a session hears its own puts: uav/0/status, delivery)
             assert k.uav(0, "plan") not in seen and k.uav(0, "ack") not in seen and k.uav(1, "ack") in seen, seen
+            assert k.uav(0, "assignments") not in seen and k.uav(1, "assignments") in seen, seen
+            assert {d.uav_id for d in c1.assignments.deliveries} == {1}   # only its own deliveries
             await until(lambda: 0 in co.plans, 5.0, "UAV 0's plan at the coordinator")
             assert co.counters["events"] == 2 and not co.rejected_events  # dropped by the transport, not here
     run(main(), 60.0)

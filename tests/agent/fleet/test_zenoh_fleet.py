@@ -444,7 +444,7 @@ def test_fuzzed_payloads_on_every_topic(fuzz_fleet, topic, uav, payload):
     elif topic == "ack":
         key = f"{k.root}/uav/{uav}/ack"
     else:
-        key = {"truck_state": k.truck_state, "truck_plan": k.truck_plan, "assignments": k.assignments,
+        key = {"truck_state": k.truck_state, "truck_plan": k.truck_plan, "assignments": k.uav(0, "assignments"),
                "fleet_wind": k.fleet_wind}[topic]
     pub = f.pubs.get(key)
     if pub is None:  # BLOCK: nothing is dropped on the way, so the accounting below is exact
