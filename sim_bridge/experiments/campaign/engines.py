@@ -10,8 +10,11 @@ loses only the trial it was running: the scheduler runs it again on another work
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
+import signal
+import threading
 from typing import Callable, Iterable
 
 from agent.core.errors import ConfigError
@@ -43,7 +46,7 @@ class LocalEngine:
             import multiprocessing as mp
 
             mpc = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
-            self._pool = mpc.Pool(processes=self.jobs, initializer=_trial.init_context, initargs=(ctx, True))
+            self._pool = mpc.Pool(processes=self.jobs, initializer=_pool_init, initargs=(ctx,))
 
     def workers(self) -> int:
         return self.jobs
@@ -58,7 +61,7 @@ class LocalEngine:
                 on_row(_trial.run_trial(s))
             return
         try:
-            for row in self._pool.imap_unordered(_trial.run_trial, specs, chunksize=1):
+            for row in self._pool.imap_unordered(_pool_trial, specs, chunksize=1):
                 on_row(row)
         except BaseException:
             self._pool.terminate()
@@ -77,6 +80,23 @@ class LocalEngine:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _pool_init(ctx: WorkerContext) -> None:
+    """A pool worker's set-up; a failure is kept and raised by its first trial (multiprocessing would
+    otherwise replace the failed worker forever and the campaign would hang)."""
+    try:
+        _trial.init_context(ctx, in_pool=True)
+    except Exception as exc:  # noqa: BLE001 - re-raised in the parent by _pool_trial
+        _trial._W.clear()
+        _trial._W["init_error"] = exc
+
+
+def _pool_trial(spec: TrialSpec) -> dict:
+    err = _trial._W.get("init_error")
+    if err is not None:
+        raise RuntimeError(f"campaign worker set-up failed: {err!r}") from err
+    return _trial.run_trial(spec)
 
 
 class DaskEngine:
@@ -107,12 +127,8 @@ class DaskEngine:
         self._ctx = ctx
         try:
             if self.scheduler is None:
-                self.cluster = LocalCluster(
-                    n_workers=self.n_workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                    protocol="tcp", dashboard_address=None, worker_dashboard_address=None,
-                    scheduler_kwargs={"dashboard": False},
-                    env={"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
-                         "MKL_NUM_THREADS": "1"})
+                with _workers_ignore_sigint():
+                    self.cluster = self._local_cluster(LocalCluster)
                 self.client = Client(self.cluster)
             else:
                 try:
@@ -124,6 +140,13 @@ class DaskEngine:
         except BaseException:
             self.close()
             raise
+
+    def _local_cluster(self, LocalCluster):
+        return LocalCluster(
+            n_workers=self.n_workers, threads_per_worker=1, processes=True, host="127.0.0.1", protocol="tcp",
+            dashboard_address=None, worker_dashboard_address=None, scheduler_kwargs={"dashboard": False},
+            env={"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
+                 "MKL_NUM_THREADS": "1"})
 
     def workers(self) -> int:
         if self.client is None:
@@ -194,6 +217,19 @@ class DaskEngine:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+@contextlib.contextmanager
+def _workers_ignore_sigint():
+    """Worker processes started inside inherit an ignored SIGINT: Ctrl-C reaches the whole process group,
+    and only this process should handle it (it cancels the trials and closes the cluster)."""
+    main = threading.current_thread() is threading.main_thread()
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    try:
+        yield
+    finally:
+        if main:
+            signal.signal(signal.SIGINT, old)
 
 
 def _init_on_worker(ctx: WorkerContext) -> None:

@@ -103,12 +103,12 @@ def _open_store(cfg: CampaignConfig, out: Path, resume: bool) -> ResultStore:
     fp = cfg.fingerprint()
     st = ResultStore(out / STORE)
     try:
-        held = st.get_meta("fingerprint")
+        others = [f for f in st.fingerprints() if f != fp]
         if resume:
-            if held is not None and held != fp:
+            if others:
                 raise ConfigError(
-                    f"{out}: --resume with a different configuration (fingerprint {held} of the existing trials, "
-                    f"{fp} now): seeds, wind, fidelity or model parameters changed; use a new --out")
+                    f"{out}: --resume with a different configuration (fingerprint {others[0]} of the existing "
+                    f"trials, {fp} now): seeds, wind, fidelity or model parameters changed; use a new --out")
             old = out / "campaign_meta.json"
             if (out / JOURNAL).exists() and old.exists() and json.loads(old.read_text()).get("fingerprint") == fp:
                 st.append_many(fp, read_journal(out / JOURNAL).values(), engine="journal")

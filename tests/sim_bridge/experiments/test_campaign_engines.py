@@ -191,3 +191,16 @@ def test_resume_imports_an_older_journal(tmp_path):
     s = cp.run_campaign(cfg, old, resume=True, experiments=("main",), progress=False, figures=False)
     assert s["run"]["trials_resumed"] == 2 and s["run"]["trials_run_now"] == 0
     assert cp.read_store(old) == rows
+
+
+@pytest.mark.timeout(120)
+def test_a_pool_worker_that_cannot_start_fails_the_run_instead_of_hanging(tmp_path, monkeypatch):
+    cfg = cp.with_trials(_cfg(tmp_path), 1)
+
+    def broken(cfg):
+        raise ValueError("kernels not loadable")
+
+    monkeypatch.setattr(cp.trial, "_warm_up", broken)                    # inherited by the forked workers
+    with pytest.raises(RuntimeError, match="set-up failed.*kernels not loadable"):
+        cp.run_campaign(cfg, tmp_path / "o", jobs=2, experiments=("main",), progress=False, figures=False)
+    assert cp.read_store(tmp_path / "o") == {}
