@@ -1,6 +1,6 @@
 """The simulated MAVLink vehicle: an ArduPilot-style copter flying the vehicle truth under the true wind.
 
-Two layers, in one module:
+Two layers:
 
 - :class:`MavlinkVehicle`, the **sans-I/O core**: bytes in, bytes out. ``receive(data, wall_t)`` takes one
   UDP datagram (or, with ``link=``, a chunk of a TCP stream) and returns the frames to send back;
@@ -10,6 +10,8 @@ Two layers, in one module:
   pymavlink's ``MAVLink`` codec does the framing (``parse_buffer`` / ``pack``), MAVLink 2, system id
   ``sysid`` (default 1), component 1. No sockets, no clocks, no asyncio: every time is an argument (the
   only clock read is the optional ``unix_clock`` that keeps outgoing signing timestamps near real time).
+  ``sim_time_limit_s`` (None by default) holds simulated time for a lock-step driver such as the
+  conformance replay: ``update`` never passes it.
 - :class:`VehicleServer`, a thin **asyncio driver**: a UDP ``DatagramProtocol`` (listen address; replies
   and streams go to every peer that sent a valid frame in the last ``peer_timeout_s`` and to the static
   ``send_to`` peers, like PX4 SITL sending to 14540) and an optional TCP server (one parser per
@@ -17,10 +19,14 @@ Two layers, in one module:
 
 The core is one class composed of one mixin per protocol job: :mod:`~sim_bridge.autopilot.codec` (framing,
 addressing, rejections, signing), :mod:`~sim_bridge.autopilot.streams` (telemetry and message builders),
-:mod:`~sim_bridge.autopilot.params_protocol`, :mod:`~sim_bridge.autopilot.commands` (commands, modes,
-guidance), :mod:`~sim_bridge.autopilot.mission_protocol` (transfer and AUTO execution); the asyncio driver
+:mod:`~sim_bridge.autopilot.params_protocol`, :mod:`~sim_bridge.autopilot.commands` (COMMAND_LONG/INT,
+SET_MODE, setpoints), :mod:`~sim_bridge.autopilot.modes` (modes, RTL, guidance),
+:mod:`~sim_bridge.autopilot.mission_protocol` (transfer and AUTO execution); the asyncio driver
 is :mod:`~sim_bridge.autopilot.transport`. This module holds the state, the public API and the physics step.
-Every convention is documented in the module that implements it.
+Every convention is documented in the module that implements it; the conventions there are the ``legacy``
+profile's, and :mod:`~sim_bridge.autopilot.profiles` lists what the ``ardupilot`` profile (the default of
+the constructor: ArduCopter 4.7 as recorded, held to the recordings by
+``tests/sim_bridge/autopilot/test_conformance_ardupilot.py``) and the ``px4`` profile change.
 
 - Crash: when the truth reports ``crashed`` (battery exhausted, voltage cutoff, power not deliverable,
   impact) the vehicle sends STATUSTEXT EMERGENCY "CRASH: <reason>", reports ON_GROUND, system_status
@@ -40,7 +46,8 @@ Clients
   RTL; land = NAV_LAND. Mission items arrive as NAV_WAYPOINT + DO_CHANGE_SPEED pairs.
 - pymavlink / MAVProxy / the EWR agent: ``udpout:`` (or ``udp:``) to the ``--listen`` port and send a
   HEARTBEAT first, or listen (``udpin:``) on a ``--send-to`` port. A listener and the simulator cannot both
-  bind one UDP port. REQUEST_DATA_STREAM (66) is ignored: use SET_MESSAGE_INTERVAL.
+  bind one UDP port. REQUEST_DATA_STREAM (66) is honoured by the ``ardupilot`` profile only: use
+  SET_MESSAGE_INTERVAL. The ``ardupilot`` profile streams nothing until asked, as ArduCopter.
 
 """
 
@@ -62,6 +69,7 @@ from sim_bridge.autopilot.commands import _LastCommand
 from sim_bridge.autopilot.common import (AUTO, GUIDED, LAND, LOITER, MAV_CMD_NAME, MODE_NAMES, MODE_NUMBERS, RTL,
                                          STABILIZE, M, _GROUND, _allow_any)
 from sim_bridge.autopilot.mission_protocol import MissionItem, MissionMixin, _Upload
+from sim_bridge.autopilot.modes import ModesMixin
 from sim_bridge.autopilot.params_protocol import Param, ParamsMixin
 from sim_bridge.autopilot.profiles import DEFAULT_PROFILE, PROFILES, AutopilotProfile, get_profile
 from sim_bridge.autopilot.streams import StreamsMixin
@@ -77,7 +85,7 @@ __all__ = ["PROFILES", "AutopilotProfile", "AUTO", "GUIDED", "LAND", "LOITER", "
 
 
 # ---- the core -----------------------------------------------------------------------------------------
-class MavlinkVehicle(CodecMixin, StreamsMixin, ParamsMixin, CommandsMixin, MissionMixin):
+class MavlinkVehicle(CodecMixin, StreamsMixin, ParamsMixin, CommandsMixin, ModesMixin, MissionMixin):
     """Sans-I/O MAVLink endpoint of one simulated copter (see the module docstring for the conventions).
 
     ``cfg`` gives the vehicle, battery, wind and telemetry models; ``series`` the replayed wind log.
