@@ -204,3 +204,48 @@ def test_a_pool_worker_that_cannot_start_fails_the_run_instead_of_hanging(tmp_pa
     with pytest.raises(RuntimeError, match="set-up failed.*kernels not loadable"):
         cp.run_campaign(cfg, tmp_path / "o", jobs=2, experiments=("main",), progress=False, figures=False)
     assert cp.read_store(tmp_path / "o") == {}
+
+
+@pytest.mark.timeout(180)
+def test_a_killed_campaign_process_keeps_its_finished_trials(tmp_path):
+    """SIGKILL of `ewr campaign` part-way (no clean-up runs at all): the store keeps every committed trial,
+    a reader sees them while it runs (WAL), and --resume completes the same rows without duplicates."""
+    import subprocess
+    import sys
+    import time
+
+    cfg_p = tmp_path / "small.toml"
+    cfg_p.write_text(SMALL.replace("trials = 3", "trials = 4"))
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "agent.cli.main", "campaign", "--config", str(cfg_p), "--out", str(out),
+           "--only", "main", "--jobs", "1", "--quiet", "--no-figures"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    n_seen = 0
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            if (out / cp.STORE).exists():
+                try:
+                    con = sqlite3.connect(f"file:{out / cp.STORE}?mode=ro", uri=True, timeout=5)
+                    n_seen = con.execute("SELECT COUNT(*) FROM trials").fetchone()[0]
+                    con.close()
+                except sqlite3.OperationalError:
+                    n_seen = 0                                           # schema not created yet
+            if n_seen >= 2:
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None, proc.stderr.read()                  # still running when killed
+        proc.kill()
+    finally:
+        proc.wait(timeout=30)
+        proc.stderr.close()
+    kept = cp.read_store(out)
+    assert 2 <= len(kept) < 8
+    cfg = cp.load_campaign_config(cfg_p)
+    s = cp.run_campaign(cfg, out, resume=True, experiments=("main",), progress=False, figures=False)
+    assert s["run"]["trials_resumed"] == len(kept) and s["run"]["trials_run_now"] == 8 - len(kept)
+    with cp.ResultStore(out / cp.STORE) as st:
+        assert st.count() == 8
+    ref = tmp_path / "ref"
+    cp.run_campaign(cfg, ref, experiments=("main",), progress=False, figures=False)
+    assert _csv(out) == _csv(ref)
