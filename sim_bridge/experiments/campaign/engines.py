@@ -15,6 +15,7 @@ import hashlib
 import os
 import signal
 import threading
+import time
 from typing import Callable, Iterable
 
 from agent.core.errors import ConfigError
@@ -118,6 +119,7 @@ class DaskEngine:
         self.client = None
         self._ctx_future = None
         self._ctx: WorkerContext | None = None
+        self._info_cache: tuple[float, int, int] | None = None
 
     def open(self, ctx: WorkerContext) -> None:
         try:
@@ -148,18 +150,25 @@ class DaskEngine:
             env={"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
                  "MKL_NUM_THREADS": "1"})
 
+    def _info(self) -> tuple[int, int]:
+        """(workers, threads) of the cluster, asked of the scheduler at most every 2 s (one RPC each)."""
+        now = time.monotonic()
+        if self._info_cache is None or now - self._info_cache[0] > 2.0:
+            info = self.client.scheduler_info().get("workers", {})
+            self._info_cache = (now, len(info), sum(int(w.get("nthreads", 1)) for w in info.values()))
+        return self._info_cache[1], self._info_cache[2]
+
     def workers(self) -> int:
         if self.client is None:
             return 0
-        return len(self.client.scheduler_info().get("workers", {}))
+        return self._info()[0]
 
     def describe(self) -> str:
         where = self.scheduler or f"LocalCluster of {self.n_workers} worker processes on 127.0.0.1"
         return f"dask engine, {where}"
 
     def _threads(self) -> int:
-        info = self.client.scheduler_info().get("workers", {})
-        return max(1, sum(int(w.get("nthreads", 1)) for w in info.values()))
+        return max(1, self._info()[1])
 
     def warm_up(self) -> None:
         """Initialize every connected worker now (parse nothing: the context is already there)."""
@@ -201,6 +210,7 @@ class DaskEngine:
             raise
 
     def close(self) -> None:
+        self._info_cache = None
         if self.client is not None:
             try:
                 self.client.close()
