@@ -10,13 +10,14 @@ import sys
 from agent.adapters.toml_config import REPO_ROOT
 
 
-def start_sim(duration_s: float, *, speedup: float = 40.0, seed: int = 3, port: int = 0, extra=()):
-    """Start sim_bridge listening on udp:127.0.0.1:``port`` (0 = free); returns (process, port)."""
+def start_sim(duration_s: float, *, speedup: float = 40.0, seed: int = 3, port: int = 0, extra=(), want: str = "udp"):
+    """Start sim_bridge listening on udp:127.0.0.1:``port`` (0 = free); returns (process, port), the UDP
+    port, or with ``want="tcp"`` the TCP port (``extra=("--listen", "tcp:127.0.0.1:0")``)."""
     p = subprocess.Popen([sys.executable, "-m", "sim_bridge", "--listen", f"udp:127.0.0.1:{port}", "--speedup",
                           str(speedup), "--duration-s", str(duration_s), "--seed", str(seed), *extra],
                          cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     line = p.stdout.readline()
-    m = re.search(r"udp:127\.0\.0\.1:(\d+)", line)
+    m = re.search(rf"{want}:127\.0\.0\.1:(\d+)", line)
     if not m:
         p.kill()
         rest, _ = p.communicate(timeout=10)

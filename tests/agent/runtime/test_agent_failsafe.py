@@ -224,3 +224,59 @@ def test_sigterm_mid_flight_rtl_arrives_at_the_sim_and_the_exit_code_says_so(tmp
     assert next(r for r in log if r["event"] == "failsafe_end")["outcome"] == "on_ground"
     assert "ended in the failsafe" in err and "Traceback" not in err
     assert ev[-1] == "end"
+
+
+@pytest.mark.timeout(300)
+def test_no_headway_over_the_window_ends_in_rtl(tmp_path):
+    """A progress requirement no copter meets (10 km closer within 6 s of vehicle time): the progress watch
+    fires on the first edge and the failsafe returns the vehicle (outbound: RTL) and waits for touchdown."""
+    flight = FlightParams(converge_timeout_s=120.0, headway_window_s=6.0, headway_min_m=10_000.0)
+    with running_sim(duration_s=2 * 3600) as port:
+        agent = _agent(tmp_path, port, flight=flight)
+        asyncio.run(_run(agent))
+    log = _events(tmp_path / "flight.jsonl")
+    nh = next(r for r in log if r["event"] == "no_headway")
+    assert nh["window_s"] == 6.0 and nh["progress_m"] < 10_000.0 and not nh["returning"]
+    _assert_rtl_to_the_ground(agent, log, "no headway", "flight anomaly")
+
+
+@pytest.mark.timeout(300)
+def test_an_energy_burn_beyond_the_certificate_ends_in_rtl(tmp_path):
+    """The certified energy of the first edge is replaced by 0.01 Wh: as soon as the battery reading drops
+    by more than burn_slack_wh along it, the burn watch fires and the failsafe returns the vehicle."""
+    flight = FlightParams(converge_timeout_s=120.0, burn_factor=1.0, burn_slack_wh=0.5)
+    with running_sim(duration_s=2 * 3600) as port:
+        agent = _agent(tmp_path, port, flight=flight)
+        decide = agent.decide
+
+        def decide_with_a_tiny_certificate(s):
+            d = decide(s)
+            if agent._edge_watch is not None:
+                e, e0, _ = agent._edge_watch
+                agent._edge_watch = (e, e0, 0.01)
+            return d
+        agent.decide = decide_with_a_tiny_certificate
+        asyncio.run(_run(agent))
+    log = _events(tmp_path / "flight.jsonl")
+    burn = next(r for r in log if r["event"] == "energy_burn")
+    assert burn["certified_wh"] == 0.01 and burn["used_wh"] > burn["allowed_wh"] == pytest.approx(0.51)
+    _assert_rtl_to_the_ground(agent, log, "energy burn", "flight anomaly")
+
+
+@pytest.mark.timeout(300)
+def test_an_exception_in_flight_ends_in_rtl_not_a_traceback(tmp_path):
+    """A bug in the agent (here: the second decision raises) must not leave the vehicle in the air."""
+    with running_sim(duration_s=2 * 3600) as port:
+        agent = _agent(tmp_path, port)
+        decide, n = agent.decide, {"k": 0}
+
+        def failing_decide(s):
+            n["k"] += 1
+            if n["k"] == 2:
+                raise ZeroDivisionError("injected")
+            return decide(s)
+        agent.decide = failing_decide
+        results = asyncio.run(_run(agent))
+    log = _events(tmp_path / "flight.jsonl")
+    _assert_rtl_to_the_ground(agent, log, "ZeroDivisionError: injected", "failsafe")
+    assert results[0]["failsafe"] == "injected"
