@@ -64,11 +64,11 @@ def _pct(xs: list[float], q: float) -> float:
 
 
 async def _client(port: int, fleet: str, uav: int, hz: float, start_at: float, duration_s: float,
-                  phase: float) -> dict:
+                  phase: float, pki_dir: str = "") -> dict:
     from agent.fleet.client import FleetClient
-    from agent.fleet.config import loopback_config
+    from agent.fleet.config import loopback_config, tls_config
 
-    cfg = loopback_config(port, fleet=fleet)
+    cfg = tls_config(port, pki_dir, fleet=fleet) if pki_dir else loopback_config(port, fleet=fleet)
     async with FleetClient(cfg, uav) as fc:
         await fc.wait_assignment(30.0)
         period = 1.0 / hz
@@ -98,8 +98,9 @@ async def _client(port: int, fleet: str, uav: int, hz: float, start_at: float, d
 
 
 def _client_main(argv: list[str]) -> int:
-    port, fleet, uav, hz, start_at, dur, phase = argv
-    res = asyncio.run(_client(int(port), fleet, int(uav), float(hz), float(start_at), float(dur), float(phase)))
+    port, fleet, uav, hz, start_at, dur, phase, pki_dir = argv
+    res = asyncio.run(_client(int(port), fleet, int(uav), float(hz), float(start_at), float(dur), float(phase),
+                              pki_dir))
     print(json.dumps(res), flush=True)
     return 0
 
@@ -153,14 +154,20 @@ def raw_reference(rate_hz: float, duration_s: float) -> list[float]:
 # ------------------------------------------------------------------------------ the bench
 
 
-async def run_bench(uavs: int, hz: float, duration_s: float, aligned: bool = False) -> dict:
+async def run_bench(uavs: int, hz: float, duration_s: float, aligned: bool = False, tls: bool = False) -> dict:
     from agent.fleet.coordinator import Coordinator, load_mission
-    from agent.fleet.config import MissionParams, loopback_config
+    from agent.fleet.config import MissionParams, loopback_config, tls_config
+    from agent.fleet.security import generate_fleet_pki
 
     port = _free_port()
     fleet = "bench" + uuid.uuid4().hex[:6]
     with tempfile.TemporaryDirectory() as tmp:
-        cfg = loopback_config(port, fleet=fleet, ledger_path=Path(tmp) / "ledger.sqlite")
+        pki_dir = ""
+        if tls:  # mutual TLS + user/password + the fleet ACL, as configs/fleet_secure.toml
+            pki_dir = str(generate_fleet_pki(Path(tmp) / "pki", uavs).out_dir)
+            cfg = tls_config(port, pki_dir, fleet=fleet, ledger_path=Path(tmp) / "ledger.sqlite")
+        else:
+            cfg = loopback_config(port, fleet=fleet, ledger_path=Path(tmp) / "ledger.sqlite")
         cfg = dataclasses.replace(cfg, mission=MissionParams(customers=max(24, 2 * uavs), uavs=uavs, seed=0))
         mission = load_mission(cfg)
         env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
@@ -168,7 +175,7 @@ async def run_bench(uavs: int, hz: float, duration_s: float, aligned: bool = Fal
             start_at = time.time() + 3.0 + 0.15 * uavs
             procs = [await asyncio.create_subprocess_exec(
                 sys.executable, "-m", "bench.fleet", "--_client", str(port), fleet, str(i), str(hz),
-                repr(start_at), str(duration_s), "0" if aligned else repr(i / uavs), stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=str(REPO),
+                repr(start_at), str(duration_s), "0" if aligned else repr(i / uavs), pki_dir, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=str(REPO),
                 env=env) for i in range(uavs)]
             try:
                 await asyncio.sleep(max(0.0, start_at - time.time()))
@@ -198,7 +205,8 @@ async def run_bench(uavs: int, hz: float, duration_s: float, aligned: bool = Fal
     ref = raw_reference(uavs * hz, min(duration_s, 5.0))
     cpu = [c["cpu_frac"] for c in clients]
     res = {
-        "uavs": uavs, "status_hz": hz, "duration_s": duration_s, "aligned": aligned, "host_cpus": os.cpu_count(),
+        "uavs": uavs, "status_hz": hz, "duration_s": duration_s, "aligned": aligned, "tls": tls,
+        "host_cpus": os.cpu_count(),
         "status_sent": sent, "status_received": len(lat),
         "latency_ms": {"p50": 1e3 * _pct(lat, 50), "p99": 1e3 * _pct(lat, 99), "max": 1e3 * max(lat, default=0.0),
                        "mean": 1e3 * statistics.fmean(lat) if lat else float("nan")},
@@ -374,6 +382,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--aligned", action="store_true",
                     help="all agents publish at the same instant (worst-case bursts; default: phases spread)")
     ap.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
+    ap.add_argument("--tls", action="store_true", help="the secure links: mutual TLS, passwords and the fleet ACL")
     ap.add_argument("--attack", action="store_true", help="forgeries and a flood from an anonymous peer instead")
     ap.add_argument("--flood", type=int, default=10_000, help="--attack: flood size (events)")
     ap.add_argument("--flood-s", type=float, default=10.0, help="--attack: spread the flood over this many seconds")
@@ -388,9 +397,10 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if not (1 <= args.uavs <= 200 and 0.1 <= args.hz <= 200 and 1.0 <= args.duration_s <= 600):
         ap.error("need 1 <= --uavs <= 200, 0.1 <= --hz <= 200, 1 <= --duration-s <= 600")
-    res = asyncio.run(run_bench(args.uavs, args.hz, args.duration_s, args.aligned))
+    res = asyncio.run(run_bench(args.uavs, args.hz, args.duration_s, args.aligned, args.tls))
     lat, cpu, ref = res["latency_ms"], res["cpu_per_agent"], res["reference_raw_zenoh_latency_ms"]
-    print(f"ewr bench fleet: {res['uavs']} agents (one process each) + coordinator, peers on 127.0.0.1, "
+    print(f"ewr bench fleet: {res['uavs']} agents (one process each) + coordinator, peers on 127.0.0.1 "
+          f"({'mutual TLS + passwords + ACL' if res['tls'] else 'plain tcp'}), "
           f"status {res['status_hz']:g} Hz for {res['duration_s']:g} s "
           f"({'aligned' if res['aligned'] else 'phases spread'}), {res['host_cpus']} CPUs")
     print(f"  status agent -> coordinator: {res['status_received']} of {res['status_sent']} received, "
