@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import asyncio
+import socket
 from typing import TYPE_CHECKING, Any, Iterable, Sequence
 
 if TYPE_CHECKING:
     from sim_bridge.autopilot.vehicle import MavlinkVehicle
+
+UDP_RCVBUF_BYTES = 1 << 22          # the kernel caps it at net.core.rmem_max
 
 
 def parse_endpoint(spec: str) -> tuple[str, str, int]:
@@ -74,6 +77,11 @@ class VehicleServer:
             self._udp, _ = await self._loop.create_datagram_endpoint(lambda: _UdpProtocol(self),
                                                                     local_addr=(host, port))
             self.udp_address = self._udp.get_extra_info("sockname")[:2]
+            sock = self._udp.get_extra_info("socket")
+            try:                                   # room for a burst (a parameter fetch, a fuzzer) on a busy host
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RCVBUF_BYTES)
+            except (OSError, AttributeError):      # pragma: no cover - the OS keeps its default
+                pass
         if self._tcp_spec is not None:
             self._tcp_server = await asyncio.start_server(self._on_tcp, self._tcp_spec[0], self._tcp_spec[1])
             self.tcp_address = self._tcp_server.sockets[0].getsockname()[:2]

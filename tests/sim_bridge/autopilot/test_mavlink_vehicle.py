@@ -509,8 +509,9 @@ def test_guided_flight_arm_takeoff_reposition_setpoint_rtl_land():
         assert c.recv_match("HEARTBEAT", lambda h: h.custom_mode == RTL, timeout=3) is not None
         c.wait(lambda: not core.state.airborne, timeout=40, what="RTL landing")
         assert distance_home(core) < 2.5 and not core.state.armed and not core.state.crashed
-        ess = c.recv_match("EXTENDED_SYS_STATE", timeout=3)
-        assert ess.landed_state == M.MAV_LANDED_STATE_ON_GROUND
+        # (one sent before touchdown may still be in the socket on a loaded host: wait for ON_GROUND)
+        ess = c.recv_match("EXTENDED_SYS_STATE", lambda m: m.landed_state == M.MAV_LANDED_STATE_ON_GROUND, timeout=3)
+        assert ess is not None
 
         # take off again and LAND where it is
         assert c.command_long(M.MAV_CMD_DO_SET_MODE, 1, GUIDED).result == M.MAV_RESULT_ACCEPTED
