@@ -19,6 +19,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from agent.adapters.toml_config import REPO_ROOT, load_model_params
+from agent.cli.replay import replay
 from agent.runtime.agent import Agent
 from agent.runtime.config import AgentConfig, FlightParams, LinkParams, ScenarioParams
 from tests.agent.runtime.simproc import running_sim, start_sim, stop_sim
@@ -186,6 +187,8 @@ def test_an_autopilot_reboot_mid_flight_is_resynced_and_the_sortie_flown_again(t
     assert len(results) == 2 and results[1]["customer"] == results[0]["customer"], results
     assert results[1]["outcome"] in ("success", "safe_abort") and "failsafe" not in results[1], results
     assert ev[-1] == "end"
+    n, diffs = replay(tmp_path / "flight.jsonl", None, None)   # both boots' decisions reproduce exactly
+    assert n == ev.count("decision") and not diffs, diffs[:3]
 
 
 @pytest.mark.timeout(300)
@@ -280,3 +283,60 @@ def test_an_exception_in_flight_ends_in_rtl_not_a_traceback(tmp_path):
     log = _events(tmp_path / "flight.jsonl")
     _assert_rtl_to_the_ground(agent, log, "ZeroDivisionError: injected", "failsafe")
     assert results[0]["failsafe"] == "injected"
+
+
+def test_no_headway_when_already_returning_lands_where_it_is():
+    """RTL would fly the same headwind again: the progress watch asks for LAND instead (sans I/O)."""
+    import math
+
+    from agent.core.mission import start_sortie
+    from agent.runtime.agent import FlightAnomaly
+    import dataclasses
+
+    agent = Agent(AgentConfig(flight=FlightParams(headway_window_s=30.0, headway_min_m=10.0), flight_log="/dev/null"),
+                  load_model_params(), "udpin:127.0.0.1:0")
+    s = dataclasses.replace(start_sortie(0, 7, 0, 0.5), phase="return_unloaded", payload_kg=0.0, delivered=True)
+    agent.view.battery_pct = math.nan
+    track = [(100.0, 800.0)]
+    agent.view.t_s = 115.0
+    agent._watch_progress(s, 3, 0, track, 797.0)            # within the window: fine
+    agent.view.t_s = 131.0
+    with pytest.raises(FlightAnomaly) as e:
+        agent._watch_progress(s, 3, 0, track, 795.0)        # 5 m in 31 s
+    assert e.value.land and "no headway" in str(e.value)
+    agent.view.t_s = 200.0
+    agent._watch_progress(s, 3, 0, [(150.0, 800.0)], 500.0)  # 300 m in 50 s: progress
+    agent.log.close()
+
+
+@pytest.mark.timeout(120)
+def test_a_vehicle_that_never_comes_back_ends_the_run_bounded(tmp_path):
+    """sim_bridge dies in flight and is not restarted: the agent holds for lost_handover_s, then ends in the
+    failsafe, which cannot reach the vehicle and gives up after rtl_timeout_s: outcome 'lost', exit 3."""
+    link = LinkParams(heartbeat_timeout_s=1.0, command_timeout_s=1.0, lost_handover_s=3.0)
+    flight = FlightParams(converge_timeout_s=120.0, rtl_timeout_s=3.0)
+
+    async def go():
+        sim, port = start_sim(2 * 3600)
+        agent = _agent(tmp_path, port, link=link, flight=flight)
+
+        async def kill():
+            while not (agent.view.armed and agent.view.rel_alt_m > 20.0):
+                await asyncio.sleep(0.05)
+            stop_sim(sim, kill=True)
+
+        task = asyncio.create_task(kill())
+        t0 = time.monotonic()
+        try:
+            await _run(agent, timeout_s=90.0)
+        finally:
+            task.cancel()
+            stop_sim(sim)
+        return agent, time.monotonic() - t0
+
+    agent, wall_s = asyncio.run(go())
+    log = _events(tmp_path / "flight.jsonl")
+    fs = next(r for r in log if r["event"] == "failsafe")
+    assert "vehicle lost for 3 s" in fs["reason"] and fs["armed"]
+    assert next(r for r in log if r["event"] == "failsafe_end")["outcome"] == "lost"
+    assert agent.exit_code == 3 and log[-1]["event"] == "end"
