@@ -9,8 +9,9 @@
         fc.truck_plan, fc.truck_state, fc.assignment, fc.fleet_wind, fc.coordinator_alive
         wind = fc.wind_map(t_s).edge_wind(graph, t_s)                   # fleet wind -> per-edge EdgeWind
 
-Subscriptions: truck plan and this UAV's ``uav/<id>/assignments`` (lossless), truck state and fleet wind (drop-oldest),
-``uav/<id>/ack`` (lossless), the coordinator's liveliness token. Publications: status, local
+Subscriptions (all bounded): truck plan and this UAV's ``uav/<id>/assignments``, truck state and
+fleet wind (drop-oldest: the latest wins), ``uav/<id>/ack`` (a full queue refuses the newest; the
+event is re-sent and acknowledged again), the coordinator's liveliness token. Publications: status, local
 wind estimate, plan (telemetry, the latest wins), delivery events (lossless + acknowledged).
 Presence: the token ``ewr/<fleet>/alive/uav/<id>`` lives as long as the client.
 
@@ -131,16 +132,18 @@ class FleetClient:
         await self.link.open()
         k, ln, q = self.keys, self.link, self.cfg.queues.telemetry_size
         inboxes = [
+            # bounded everywhere (a flood on a key we read cannot grow memory): the plan and the assignments
+            # are state (the latest wins, each carries its epoch/revision), acks are re-earned by re-sending
             (ln.subscribe(k.truck_plan, lambda key, p: decode(p, TruckPlan), topic="truck_plan",
-                          policy=Policy.LOSSLESS), self._on_truck_plan),
+                          policy=Policy.LATEST, maxsize=64), self._on_truck_plan),
             (ln.subscribe(k.uav(self.uav_id, "assignments"), self._decode_assignments, topic="assignments",
-                          policy=Policy.LOSSLESS), self._on_assignments),
+                          policy=Policy.LATEST, maxsize=64), self._on_assignments),
             (ln.subscribe(k.truck_state, lambda key, p: decode(p, TruckState), topic="truck_state",
                           policy=Policy.LATEST, maxsize=min(q, 16)), self._on_truck_state),
             (ln.subscribe(k.fleet_wind, lambda key, p: decode(p, FleetWind), topic="fleet_wind",
                           policy=Policy.LATEST, maxsize=min(q, 16)), self._on_fleet_wind),
-            (ln.subscribe(k.uav(self.uav_id, "ack"), self._decode_ack, topic="ack", policy=Policy.LOSSLESS),
-             self._on_ack),
+            (ln.subscribe(k.uav(self.uav_id, "ack"), self._decode_ack, topic="ack", policy=Policy.BOUNDED,
+                          maxsize=self.cfg.queues.delivery_size), self._on_ack),
             (ln.subscribe_liveliness(k.alive_coordinator, topic="alive_coordinator", history=True),
              self._on_coordinator_presence),
         ]

@@ -216,3 +216,32 @@ def test_a_start_that_fails_on_a_busy_port_takes_no_epoch(tmp_path):
         async with Coordinator(cfg, mission) as co:
             assert co.epoch == 1
     run(main(), 60.0)
+
+
+def test_a_flood_on_a_uavs_keys_stays_bounded_at_the_uav(tmp_path):
+    """Plain tcp behind a router (which relays between clients) lets anyone publish to what a UAV reads: its
+    inboxes stay bounded and it keeps working."""
+    from agent.fleet.messages import Assignments, DeliveryAck
+
+    cfg = make_cfg(tmp_path, router=True)
+    mission = load_mission(cfg)
+    atk_link = ZenohLink(SessionSpec(mode="client", connect=cfg.network.agent_connect), name="attacker")
+
+    async def main():
+        async with Coordinator(cfg, mission) as co, FleetClient(cfg, 0) as c0, atk_link as atk:
+            k = co.keys
+            d = (await c0.wait_assignment(10.0))[0].delivery_id
+            ack = encode(DeliveryAck(d, 0, 10 ** 6, False, "assigned", 0, co.epoch, time.time()))
+            junk = encode(Assignments(mission.mission_id, co.epoch, 0, mission.n_uavs, (), time.time()))
+            for j in range(5_000):
+                atk.session.put(k.uav(0, "ack"), ack, congestion_control=zenoh.CongestionControl.BLOCK)
+                atk.session.put(k.uav(0, "assignments"), junk, congestion_control=zenoh.CongestionControl.BLOCK)
+                if j % 500 == 0:
+                    await asyncio.sleep(0)
+            await asyncio.sleep(0.5)
+            hw = c0.link.stats.high_water
+            assert hw["ack"] <= cfg.queues.delivery_size and hw["assignments"] <= 64, hw
+            c0.report_delivery(d, "in_flight")    # and the real exchange still works
+            assert await c0.wait_acked(10.0)
+            await until(lambda: c0.assignment and c0.assignment[0].state == "in_flight", 5.0, "a genuine echo")
+    run(main(), 60.0)
