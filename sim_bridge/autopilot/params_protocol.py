@@ -53,6 +53,8 @@ class ParamsMixin:
             Param("BATT_CAPACITY", T.MAV_PARAM_TYPE_INT32, float(round(cap_mah)), 0, 1e9, writable=False),
             Param("SIM_SPEEDUP", T.MAV_PARAM_TYPE_REAL32, float(self.speedup), 0, 1e7, writable=False),
         ]
+        if self.profile.stat_runtime_period_s is not None:
+            plist.append(Param("STAT_RUNTIME", T.MAV_PARAM_TYPE_INT32, 0.0, 0, 4e9, writable=False))
         return {p.name: p for p in plist}
 
     def _send_param(self, p: Param, index: int) -> None:

@@ -16,6 +16,8 @@ One vehicle, three faces, chosen with ``MavlinkVehicle(..., profile=NAME)`` or `
   - HOME_POSITION.q NaN; MISSION_REQUEST (not _INT) during an upload; item 0 is the home item (accepted with
     any altitude, 0 included, never flown; AUTO starts at 1, so MISSION_ITEM_REACHED counts from 1);
     STATUSTEXT "Flight plan received"; SIMSTATE (164) and SIM_STATE (108), SITL's truth, when requested;
+  - HEARTBEAT system_status BOOT for the first 2 s, then STANDBY; an unsolicited PARAM_VALUE STAT_RUNTIME
+    (index 65535) every 30 s, as ArduCopter saves it; STATUSTEXT "SIM Hit ground at V m/s" at touchdown;
   - DISARM_DELAY 10 s: an armed copter that has not taken off disarms itself; system_status STANDBY while
     armed on the ground, ACTIVE in the air; "Arming motors" / "Disarming motors";
   - DO_REPOSITION as COMMAND_LONG: UNSUPPORTED; as COMMAND_INT on the ground: ACCEPTED, nothing moves;
@@ -76,6 +78,8 @@ class AutopilotProfile:
     land_detect_max_wind_m_s: float | None  # refused landing detection above this near-ground wind
     guided_flag_land: bool                  # base_mode GUIDED_ENABLED also in LAND (ArduCopter)
     sim_truth: bool                         # SIMSTATE (164) and SIM_STATE (108), ArduPilot SITL's truth
+    boot_s: float                           # system_status BOOT until this simulated time (0 = none)
+    stat_runtime_period_s: float | None     # unsolicited PARAM_VALUE STAT_RUNTIME (index 65535) period
 
 
 _CAP_LEGACY = (M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
@@ -93,7 +97,7 @@ LEGACY = AutopilotProfile(
     standby_armed_on_ground=False, reposition_long=True, reposition_on_ground_ok=False, takeoff_any_mode=False,
     px4_modes=False, flight_sw_version=(4 << 24) | (5 << 16) | (0 << 8) | 255, capabilities=_CAP_LEGACY,
     param_index_by_name=True, request_data_stream=False, get_home_position=False, ardupilot_texts=False,
-    land_detect_max_wind_m_s=None, guided_flag_land=False, sim_truth=False)
+    land_detect_max_wind_m_s=None, guided_flag_land=False, sim_truth=False, boot_s=0.0, stat_runtime_period_s=None)
 
 ARDUPILOT = dataclasses.replace(
     LEGACY, name="ardupilot", streams_by_default=False, wind_cov_msg=False, deny_unknown_streams=True,
@@ -103,7 +107,7 @@ ARDUPILOT = dataclasses.replace(
     reposition_long=False, reposition_on_ground_ok=True, flight_sw_version=ARDUCOPTER_SW_VERSION,
     capabilities=ARDUCOPTER_CAPABILITIES, param_index_by_name=False, request_data_stream=True,
     get_home_position=True, ardupilot_texts=True, land_detect_max_wind_m_s=7.5, guided_flag_land=True,
-    sim_truth=True)
+    sim_truth=True, boot_s=2.0, stat_runtime_period_s=30.0)
 
 PX4 = dataclasses.replace(
     LEGACY, name="px4", autopilot=M.MAV_AUTOPILOT_PX4, wind_msg=False, disarm_delay_s=10.0, takeoff_any_mode=True,

@@ -213,6 +213,8 @@ class StreamsMixin:
         s = self.state
         if s.crashed:
             return M.MAV_STATE_EMERGENCY
+        if s.t_s < self.profile.boot_s:
+            return M.MAV_STATE_BOOT
         if s.armed and s.soc_est < 0.15:
             return M.MAV_STATE_CRITICAL
         if s.armed and not s.airborne and self.profile.standby_armed_on_ground:
@@ -283,6 +285,12 @@ class StreamsMixin:
             self._send(self._home_position())
             if prof.ardupilot_texts:
                 self._statustext(M.MAV_SEVERITY_INFO, "EKF3 IMU0 origin set")
+        if prof.stat_runtime_period_s is not None and t + 1e-9 >= self._next_stat_runtime_t:
+            self._next_stat_runtime_t += prof.stat_runtime_period_s
+            if t > 1.0:                              # the first save is one period after boot
+                p = self._params["STAT_RUNTIME"]
+                p.value = float(round(t))
+                self._send_param(p, 65535)
         if prof.timesync_period_s is not None and t + 1e-9 >= self._next_timesync_t:
             self._next_timesync_t = t + prof.timesync_period_s
             self._send(self._mav.timesync_encode(0, int(t * 1e9)))

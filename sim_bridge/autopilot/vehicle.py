@@ -189,6 +189,7 @@ class MavlinkVehicle(CodecMixin, StreamsMixin, ParamsMixin, CommandsMixin, Modes
         self._crash_reported = False
         self._origin_set = False                   # ArduPilot's "EKF origin set" event was sent
         self._next_timesync_t = 0.0
+        self._next_stat_runtime_t = 0.0
         self._land_pending = False                 # touched down, but the land detector says not landed (wind)
         self._calm_since_t: float | None = None
         self.mission: list[MissionItem] = []
@@ -356,6 +357,8 @@ class MavlinkVehicle(CodecMixin, StreamsMixin, ParamsMixin, CommandsMixin, Modes
             self._land_pending = False
         if s.airborne and not s2.airborne:                  # touchdown (the truth disarms)
             self.events["landed"] += 1
+            if self.profile.ardupilot_texts:
+                self._statustext(M.MAV_SEVERITY_INFO, f"SIM Hit ground at {abs(s.vu_m_s):.6f} m/s")
             if self._near_ground_wind_too_strong(s2) and self.vehicle.arm():
                 # ArduCopter's land detector in wind: on the ground but not "landed", so it stays armed
                 s2 = self.state = s2._replace(armed=True)

@@ -72,8 +72,9 @@ EXCEPTIONS: dict[tuple[str, str], str] = {
                                "EKF_STATUS_REPORT, ESC_TELEMETRY_1_TO_4, MEMINFO, NAV_CONTROLLER_OUTPUT, "
                                "POWER_STATUS, RC_CHANNELS, SERVO_OUTPUT_RAW, SYSTEM_TIME, "
                                "TERRAIN_REPORT, TERRAIN_REQUEST, VIBRATION, LOCAL_POSITION_NED)",
-    ("stream", "unsolicited PARAM_VALUE"): "ArduCopter broadcasts PARAM_VALUE when it saves a calibration or "
-                                           "statistics value (STAT_RUNTIME, INS_*, BARO*); sim_bridge saves none",
+    ("stream", "unsolicited PARAM_VALUE"): "ArduCopter broadcasts PARAM_VALUE when it saves a value: sim_bridge "
+                                           "does it for STAT_RUNTIME (every 30 s), not for the calibration "
+                                           "values (INS_*, BARO*, COMPASS_*) or STAT_FLTTIME it has none of",
 }
 # message types ArduCopter sends that sim_bridge does not synthesize (the ("stream", "extra types") exception)
 NOT_MODELLED = frozenset({

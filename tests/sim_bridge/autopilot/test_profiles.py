@@ -126,6 +126,20 @@ def test_ardupilot_boot_origin_home_nan_q_gps_gating_and_ground_wind():
     assert winds and all(3.0 < w.speed < 9.0 for w in winds)           # the estimate, once airborne
 
 
+def test_ardupilot_boot_status_and_unsolicited_stat_runtime():
+    core = make("ardupilot")
+    link = CoreLink(core)
+    got = link.run(3.0)
+    st = [m.system_status for m in got if m.get_type() == "HEARTBEAT"]
+    assert st[0] == M.MAV_STATE_BOOT and st[-1] == M.MAV_STATE_STANDBY
+    got = link.run(62.0)
+    pv = [m for m in got if m.get_type() == "PARAM_VALUE"]
+    assert [(m.param_id, m.param_value, m.param_index) for m in pv] == [("STAT_RUNTIME", 30.0, 65535),
+                                                                         ("STAT_RUNTIME", 60.0, 65535)]
+    assert pv[0].param_count == len(core.snapshot()["params"])
+    assert not [m for m in CoreLink(make("legacy")).run(65.0) if m.get_type() == "PARAM_VALUE"]
+
+
 def test_ardupilot_disarm_delay_standby_and_takeoff_after_it_fails():
     core = make("ardupilot")
     link = CoreLink(core)
@@ -221,12 +235,15 @@ def test_ardupilot_refuses_the_disarm_after_landing_in_strong_wind(wind_m_s, ref
     link = CoreLink(core)
     fly_to(link, 8.0)
     assert link.cmd(M.MAV_CMD_NAV_LAND, 0, 0, 0, NAN) == M.MAV_RESULT_ACCEPTED
+    said: list[str] = []
     for _ in range(60):
-        link.run(1.0)
+        said += texts(link.run(1.0))
         if not core.state.airborne:
             break
     assert not core.state.airborne
-    link.run(3.0)
+    said += texts(link.run(3.0))
+    assert any(t.startswith("SIM Hit ground at ") for t in said)
+    assert ("Disarming motors" in said) == (not refused)
     if not refused:
         assert not core.state.armed and core.landed_state == M.MAV_LANDED_STATE_ON_GROUND
         return
