@@ -305,12 +305,13 @@ def load_sweep(path: str | Path) -> SweepParams:
     if not path.is_file():
         raise ConfigError(f"--sweep: file not found: {str(path)!r}")
     data = read_toml(path)
-    if "sweep" in data and "enabled" not in data.get("sweep", {}):
-        data["sweep"]["enabled"] = True
     for name in data:
         if name != "sweep":
             raise ConfigError(f"{path}: unknown section '[{name}]' (a --sweep file holds only [sweep])")
-    return load_section(SweepParams, data.get("sweep", {"enabled": True}), f"{path}: [sweep]")
+    table = data.get("sweep")
+    if not isinstance(table, dict):
+        raise ConfigError(f"{path}: no [sweep] section (a --sweep file holds one [sweep] table)")
+    return load_section(SweepParams, {"enabled": True, **table}, f"{path}: [sweep]")
 
 
 def with_sweep(cfg: CampaignConfig, sweep_file: str | Path) -> CampaignConfig:

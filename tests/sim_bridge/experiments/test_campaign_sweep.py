@@ -124,6 +124,7 @@ def _write(p: Path, text: str) -> Path:
     ('[sweep]\ntrails = 3\n', ("grid.toml", "[sweep]", "trails", "trials")),
     ('[sweep]\nconfidence = 1.5\n', ("grid.toml", "[sweep]", "confidence")),
     ('[campaign]\ntrials = 3\n', ("grid.toml", "[campaign]", "only [sweep]")),
+    ('# nothing here\n', ("grid.toml", "no [sweep] section")),
 ])
 def test_bad_sweep_file_names_the_key(tmp_path, capsys, text, needles):
     (tmp_path / "base.toml").write_text(BASE)
