@@ -9,6 +9,10 @@ so they take milliseconds of wall time per simulated minute; the signing test ru
 from __future__ import annotations
 
 import math
+import os
+import re
+import subprocess
+import sys
 import time
 
 import pytest
@@ -17,7 +21,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from sim_bridge.autopilot.profiles import PROFILES, px4_custom_mode
 from sim_bridge.autopilot.vehicle import AUTO, GUIDED, LOITER, MavlinkVehicle
 from tests.sim_bridge.autopilot.test_conformance_ardupilot import constant_series
-from tests.sim_bridge.autopilot.test_mavlink_vehicle import Client, CoreLink, SimThread, setup_signing, sim_config
+from tests.paths import REPO
+from tests.sim_bridge.autopilot.test_mavlink_vehicle import (WIND_LOG, Client, CoreLink, SimThread, setup_signing,
+                                                            sim_config)
 
 M = mavlink
 NAN = float("nan")
@@ -353,3 +359,35 @@ def test_setup_signing_unsigned_is_refused_while_signing_is_required():
     setup_signing(link.mav, key, 3)
     link.send(link.mav.setup_signing_encode(1, 1, list(other), 1))             # signed with the key: accepted
     assert core._mav.signing.secret_key == other and core.signing_required
+
+
+# ---------------------------------------------------------------- the CLI
+@pytest.mark.parametrize("how, autopilot, custom_mode", [
+    (["--profile", "px4"], M.MAV_AUTOPILOT_PX4, px4_custom_mode(3)),
+    ("env:ardupilot", M.MAV_AUTOPILOT_ARDUPILOTMEGA, 0)])
+def test_cli_profile_option_and_environment_default(how, autopilot, custom_mode):
+    """``ewr sim --profile px4`` (or EWR_SIM_PROFILE=ardupilot) serves that profile and says so."""
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env.pop("EWR_SIM_PROFILE", None)
+    args = how if isinstance(how, list) else []
+    if isinstance(how, str):
+        env["EWR_SIM_PROFILE"] = how.split(":", 1)[1]
+    proc = subprocess.Popen([sys.executable, "-m", "sim_bridge", "--listen", "udp:127.0.0.1:0", "--speedup", "10",
+                             "--duration-s", "600", "--wind-log", str(WIND_LOG), *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO, env=env)
+    try:
+        line = proc.stdout.readline()
+        m = re.search(r"listening udp:127\.0\.0\.1:(\d+) .*profile (\w+)", line)
+        assert m, f"unexpected first line {line!r}"
+        assert m.group(2) == (args[1] if args else "ardupilot")
+        with Client(int(m.group(1))) as c:
+            hb = c.connect()
+            assert (hb.autopilot, hb.custom_mode) == (autopilot, custom_mode)
+    finally:
+        proc.terminate()
+        out, err = proc.communicate(timeout=10)
+    assert proc.returncode == 0, err
+    env["EWR_SIM_PROFILE"] = "apm"
+    bad = subprocess.run([sys.executable, "-m", "sim_bridge", "--duration-s", "1"], capture_output=True, text=True,
+                         cwd=REPO, env=env, timeout=60)
+    assert bad.returncode == 2 and "autopilot profile 'apm'" in bad.stderr
