@@ -640,7 +640,11 @@ def main(argv: list[str] | None = None) -> int:  # pragma: no cover - thin CLI
     listen = tuple(args.listen or ["tcp/127.0.0.1:7447"])
     tls = usrpwd = acl = None
     if args.certs:
-        tls, usrpwd, acl = router_security(args.certs, users=not args.no_users)
+        try:
+            tls, usrpwd, acl = router_security(args.certs, users=not args.no_users)
+        except LinkError as exc:
+            print(f"router: {exc}", file=sys.stderr)
+            return 2
         if any(not e.startswith("tls/") for e in listen):
             ap.error("--certs needs tls/ endpoints")
 

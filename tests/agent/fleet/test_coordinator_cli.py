@@ -49,3 +49,37 @@ def _second_refuses(ledger, pid: int) -> None:
     assert second.returncode == 2, second.stdout + second.stderr
     assert f"ewr coordinator: error: {ledger}: the ledger is in use by another coordinator (pid {pid})" \
         in second.stderr
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_standalone_router_stops_cleanly_on_a_signal(tmp_path, sig):
+    import time
+
+    import zenoh
+
+    port = free_port()
+    r = subprocess.Popen([sys.executable, "-m", "agent.adapters.zenoh_link", "--listen", f"tcp/127.0.0.1:{port}"],
+                         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"client"')
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+        conf.insert_json5("connect/timeout_ms", "20000")
+        with zenoh.open(conf) as s:  # the router is up (a client session opens only with its router)
+            assert list(s.info.routers_zid())
+        time.sleep(0.2)
+        r.send_signal(sig)
+        out, err = r.communicate(timeout=30)
+    finally:
+        if r.poll() is None:
+            r.kill()
+            r.communicate(timeout=10)
+    assert r.returncode == 0 and "Traceback" not in err, err
+
+
+def test_standalone_router_with_certs_needs_the_files(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "agent.adapters.zenoh_link", "--listen", "tls/127.0.0.1:1",
+                        "--certs", str(tmp_path)], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
+    assert "missing ca.pem, coordinator.pem, coordinator.key, acl.json5, users.txt" in p.stderr, p.stderr
