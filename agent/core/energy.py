@@ -241,6 +241,47 @@ def edge_energy(length_m: np.ndarray, unit_ne: np.ndarray, wind_ne_m_s: np.ndarr
     return EdgeEnergy(energy, vg, grad, lip, w_par, w_perp, np.where(ok, vmin, 0.0), de_w)
 
 
+def shared_path_bound_wh(length_m, unit_ne, wind_ne_m_s, eps_m_s, eps_shared_m_s: float, groups, airspeed_m_s: float
+                         ) -> float:
+    """Worst case of a path's energy sum under the structured claim: one error d with |d| <= eps_shared
+    common to every edge, plus each edge's own deviation of radius eps_e - eps_shared.
+
+    ``groups``: [(edge ids, PowerTerms)], e.g. the outbound part loaded and the return empty. For fixed d
+    the sum of per-edge maxima over their own disks is convex in d (a sum of maxima of convex functions),
+    so its maximum over d's disk is at a vertex of d's circumscribed polygon; each edge's own maximum is at
+    a vertex of its own polygon. Sound; the numpy reference of :func:`agent.core.kernels.shared_route_need`.
+    inf if any vertex is unflyable."""
+    length = np.asarray(length_m, dtype=float)
+    unit = np.asarray(unit_ne, dtype=float)
+    wind = np.asarray(wind_ne_m_s, dtype=float)
+    eps = np.asarray(eps_m_s, dtype=float)
+    va = airspeed_m_s
+    worst = -np.inf
+    for j in range(POLY_N):
+        d = eps_shared_m_s * POLY_R * np.array([POLY_COS[j], POLY_SIN[j]])
+        tot = 0.0
+        for edges, terms in groups:
+            edges = np.asarray(edges, dtype=np.int64)
+            if edges.size == 0:
+                continue
+            w_par, w_perp = decompose(wind[edges] + d[None, :], unit[edges])
+            rr = np.maximum(eps[edges] - eps_shared_m_s, 0.0) * POLY_R
+            e_max = np.full(edges.size, -np.inf)
+            for k in range(POLY_N):
+                wp = w_par + rr * POLY_COS[k]
+                wq = w_perp + rr * POLY_SIN[k]
+                rad = va * va - wq * wq
+                vg = np.sqrt(np.maximum(rad, 0.0)) + wp
+                if not np.all((rad > 0.0) & (vg > 0.0)):
+                    return math.inf
+                e_k = length[edges] * WH_PER_J * (terms.p_nominal_w + terms.a_par_w_per_m2s2 * wp * wp
+                                                  + terms.a_perp_w_per_m2s2 * wq * wq) / vg
+                e_max = np.maximum(e_max, e_k)
+            tot += float(np.sum(e_max))
+        worst = max(worst, tot)
+    return float(worst)
+
+
 def uncertainty_penalty(eps_m_s, tau_s, wind_ne_m_s, prev_wind_ne_m_s, beta_w, beta_tau, beta_g):
     """U_t(e) = beta_W eps_W + beta_tau tau_e + beta_g |W_t - W_t-| (paper eq. wind_uncertainty_penalty), in Wh."""
     jump = np.linalg.norm(np.asarray(wind_ne_m_s, float) - np.asarray(prev_wind_ne_m_s, float), axis=-1)

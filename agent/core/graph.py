@@ -174,9 +174,13 @@ class EdgeWind:
     """Per-edge wind estimate handed to the planner (the planner never sees the truth)."""
 
     mean_ne_m_s: np.ndarray       # (E, 2) W_hat_t(e)
-    eps_m_s: np.ndarray           # (E,) confidence radius eps_W(t, e)
+    eps_m_s: np.ndarray           # (E,) confidence radius eps_W(t, e): the whole claimed disk of the edge
     tau_s: np.ndarray             # (E,) staleness tau_e
     prev_mean_ne_m_s: np.ndarray  # (E, 2) W_hat_t-(e), the previous accepted estimate
+    # Structure of the claim: the part of every edge's eps_W that is ONE error vector shared by all edges
+    # (the estimator's own error at the UAV); each edge adds its own deviation of radius eps_W - eps_shared.
+    # 0 = no structure (every edge's disk independent). Must not exceed any edge's eps_W.
+    eps_shared_m_s: float = 0.0
 
     def validate(self, n_edges: int) -> None:
         m, e, t, pm = self.mean_ne_m_s, self.eps_m_s, self.tau_s, self.prev_mean_ne_m_s
@@ -184,7 +188,8 @@ class EdgeWind:
             if (m.shape == (n_edges, 2) and pm.shape == (n_edges, 2) and e.shape == (n_edges,)
                     and t.shape == (n_edges,) and np.isfinite(m).all() and np.isfinite(pm).all()
                     and np.isfinite(e).all() and np.isfinite(t).all() and (n_edges == 0 or (e.min() >= 0
-                                                                                          and t.min() >= 0))):
+                                                                                          and t.min() >= 0))
+                    and self._shared_ok(e)):
                 return
         except (AttributeError, TypeError):
             pass
@@ -206,6 +211,21 @@ class EdgeWind:
             if np.any(arr < 0):
                 k = int(np.argmax(arr < 0))
                 raise InputError(f"edge wind {name}: edge {k} is negative ({arr[k]})")
+        s = self.eps_shared_m_s
+        if not (isinstance(s, (int, float, np.floating)) and math.isfinite(s) and s >= 0):
+            raise InputError(f"edge wind eps_shared_m_s: {s!r} must be a finite number >= 0")
+        eps = np.asarray(self.eps_m_s, dtype=float)
+        if eps.size and s > eps.min():
+            k = int(np.argmin(eps))
+            raise InputError(f"edge wind eps_shared_m_s: {s} exceeds edge {k}'s eps_W {eps[k]} (the shared error "
+                             "is part of every edge's disk)")
+
+    def _shared_ok(self, eps: np.ndarray) -> bool:
+        s = self.eps_shared_m_s
+        if s == 0.0:
+            return True
+        return isinstance(s, (int, float, np.floating)) and math.isfinite(s) and s >= 0 and \
+            (eps.size == 0 or s <= eps.min())
 
     @classmethod
     def uniform(cls, n_edges: int, wind_ne_m_s=(0.0, 0.0), eps_m_s: float = 0.0, tau_s: float = 0.0,

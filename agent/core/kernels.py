@@ -404,18 +404,107 @@ def best_admissible(lo, hi, margins, cost, h, dst):
 
 @njit(cache=True, inline="always", error_model="numpy")
 def goal_certifiable(best, goal, dst, robust, hhop, hnedge, e_ret_goal, e_rem, drop_wh, reserve, alpha_b, soc_err,
-                     alpha_p, rho):
+                     alpha_p, rho, shared_alt):
     """Lookahead: the robust energy of edge ``best``, the route on to the customer, the drop and the
-    customer's E_ret fit in E_rem (less the margin terms that do not depend on the edge)."""
+    customer's E_ret fit in E_rem (less the margin terms that do not depend on the edge). ``shared_alt``:
+    the same route and return bounded with the shared-error path bound (:func:`shared_route_need`; inf
+    when not used); the smaller of the two sound bounds is used."""
     need = robust[best] + drop_wh + reserve + alpha_b * soc_err + alpha_p * rho
     v = dst[best]
     steps = 0
+    wind_part = robust[best]
     while v != goal and hnedge[v] >= 0 and steps < hhop.shape[0]:
         need += robust[hnedge[v]]
+        wind_part += robust[hnedge[v]]
         v = hhop[v]
         steps += 1
     need += e_ret_goal if v == goal else INF
+    if v == goal and shared_alt < wind_part + e_ret_goal:
+        need = need - (wind_part + e_ret_goal) + shared_alt
     return e_rem >= need
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _edge_max_e(k, dn, de, rr, length, unit, wind, pay_coef, p, va):
+    """max of E_k over the polygon of radius ``rr`` (own deviation) around W_hat_k + (dn, de); inf if unflyable."""
+    ux = unit[k, 0]
+    uy = unit[k, 1]
+    wn = wind[k, 0] + dn
+    we = wind[k, 1] + de
+    wp0 = wn * ux + we * uy
+    wq0 = -wn * uy + we * ux
+    lwh = length[k] * WH_PER_J
+    pn = pay_coef[p, C_P_NOM]
+    ap = pay_coef[p, C_A_PAR]
+    aq = pay_coef[p, C_A_PERP]
+    best = -INF
+    for j in range(POLY_N):
+        wp = wp0 + rr * _PCOS[j]
+        wq = wq0 + rr * _PSIN[j]
+        rad = va * va - wq * wq
+        if not (rad > 0.0):
+            return INF
+        vg = math.sqrt(rad) + wp
+        if not (vg > 0.0):
+            return INF
+        best = max(best, lwh * (pn + ap * wp * wp + aq * wq * wq) / vg)
+    return best
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _edge_to(out_ptr, dst, a, b):
+    for k in range(out_ptr[a], out_ptr[a + 1]):
+        if dst[k] == b:
+            return k
+    return -1
+
+
+@njit(cache=True, error_model="numpy")
+def shared_route_need(best, goal, out_ptr, dst, hhop, hnedge, ret_hop, robust0, e_ret_goal, length, unit, wind, eps,
+                      eps_shared, pay_coef, p, p0, va):
+    """Shared-error bound of the lookahead route: edge ``best``, the cost-to-go route on to ``goal`` (payload
+    row p) and the customer's return path in the empty UAV's plan (``ret_hop``, row p0), plus that return's
+    target offset. One estimator error d (|d| <= eps_shared) is common to every edge, each edge adds its
+    own deviation (radius eps_e - eps_shared): the worst case of the sum over d is at a vertex of d's
+    circumscribed polygon (the sum of per-edge maxima is convex in d), each edge's own worst case at a
+    vertex of its own polygon. Sound, and never above the sum of per-edge bounds by more than the polygon
+    slack. inf where the route does not reach ``goal`` or a vertex is unflyable."""
+    n = out_ptr.shape[0] - 1
+    if not math.isfinite(e_ret_goal):
+        return INF
+    # the return path's tail: E_ret(goal) minus its robust edge sum is the target's hover offset
+    tail = e_ret_goal
+    v = goal
+    steps = 0
+    while ret_hop[v] >= 0 and ret_hop[v] < n and steps < n:
+        k = _edge_to(out_ptr, dst, v, ret_hop[v])
+        tail -= robust0[k]
+        v = ret_hop[v]
+        steps += 1
+    sr = eps_shared * POLY_R
+    worst = -INF
+    for j in range(POLY_N):
+        dn = sr * _PCOS[j]
+        de = sr * _PSIN[j]
+        tot = _edge_max_e(best, dn, de, max(eps[best] - eps_shared, 0.0) * POLY_R, length, unit, wind, pay_coef, p, va)
+        v = dst[best]
+        steps = 0
+        while v != goal and hnedge[v] >= 0 and steps < n:
+            k = hnedge[v]
+            tot += _edge_max_e(k, dn, de, max(eps[k] - eps_shared, 0.0) * POLY_R, length, unit, wind, pay_coef, p, va)
+            v = hhop[v]
+            steps += 1
+        if v != goal:
+            return INF
+        v = goal
+        steps = 0
+        while ret_hop[v] >= 0 and ret_hop[v] < n and steps < n:
+            k = _edge_to(out_ptr, dst, v, ret_hop[v])
+            tot += _edge_max_e(k, dn, de, max(eps[k] - eps_shared, 0.0) * POLY_R, length, unit, wind, pay_coef, p0, va)
+            v = ret_hop[v]
+            steps += 1
+        worst = max(worst, tot)
+    return worst + tail
 
 
 @njit(cache=True, error_model="numpy")
@@ -424,7 +513,8 @@ def ewr_choose(out_ptr, dst, rev_ptr, rev_src, rev_eid,
                e_ret, root, t_ret, s_ret, has_fallback, f_e_ret, f_s_ret, target_nodes, target_until,
                node, goal, e_rem, soc_err, rho, t_now, reserve, alpha_w, alpha_b, alpha_p, drop_s, drop_wh,
                h, hhop, hnedge, hroot, ht, hs, hsettled, hk, hn, zeros, out_margin, out_fb,
-               blocked, lookahead, robust, sigma_return, g_e_ret, g_s_ret, g_fb, g_e_ret_plan):
+               blocked, lookahead, robust, sigma_return, g_e_ret, g_s_ret, g_fb, g_e_ret_plan,
+               eps_shared, ret_hop0, robust0, length, unit, wind, eps, pay_coef, va):
     """EWR's forward decision for one UAV at ``node`` toward ``goal``.
 
     Returns (edge, n_admissible); edge -1: nothing admissible; edge -2: a candidate's truck stop
@@ -433,7 +523,10 @@ def ewr_choose(out_ptr, dst, rev_ptr, rev_src, rev_eid,
     Edges into ``blocked`` nodes (visited in this leg) are not candidates. The edge into the customer
     is priced with the return after the drop (post-drop payload): ``g_e_ret``, ``g_s_ret`` (deadline
     honoured, ``g_fb``: from the depot-only plan); the lookahead reads ``g_e_ret_plan`` (the customer's
-    unloaded E_ret in the plan, no deadline), as the per-UAV reference does.
+    unloaded E_ret in the plan, no deadline), as the per-UAV reference does; with ``eps_shared`` > 0 it
+    also bounds the route with the shared-error path bound (:func:`shared_route_need`; ``ret_hop0`` and
+    ``robust0`` are the empty UAV's return plan and robust weights, ``pay_coef`` rows 0 = this payload,
+    1 = empty).
     ``out_margin[j]`` receives the margin of the j-th out-edge (-inf where filtered), ``out_fb[j]``
     whether its E_ret came from the depot-only fallback.
     """
@@ -484,7 +577,12 @@ def ewr_choose(out_ptr, dst, rev_ptr, rev_src, rev_eid,
     reverse_search(rev_ptr, rev_src, rev_eid, cost, srcs, sd, zeros, zeros, INF, stops,
                    h, hhop, hnedge, hroot, ht, hs, hsettled, hk, hn)
     best = best_admissible(lo, hi, out_margin, cost, h, dst)
-    if best >= 0 and lookahead and not goal_certifiable(best, goal, dst, robust, hhop, hnedge, g_e_ret_plan, e_rem,
-                                                        drop_wh, reserve, alpha_b, soc_err, alpha_p, rho):
-        return -3, n_ok
+    if best >= 0 and lookahead:
+        alt = INF
+        if eps_shared > 0.0:
+            alt = shared_route_need(best, goal, out_ptr, dst, hhop, hnedge, ret_hop0, robust0, g_e_ret_plan, length,
+                                    unit, wind, eps, eps_shared, pay_coef, 0, 1, va)
+        if not goal_certifiable(best, goal, dst, robust, hhop, hnedge, g_e_ret_plan, e_rem, drop_wh, reserve, alpha_b,
+                                soc_err, alpha_p, rho, alt):
+            return -3, n_ok
     return best, n_ok

@@ -85,6 +85,17 @@ class Decision:
     path: tuple[int, ...]         # planned node path from the current node
     reason: str = ""
     admissible: int = -1          # number of admissible out-edges (EWR), -1 if not counted
+    de_w_wh: float | None = None  # EWR: dE_W(t, e) of ``edge`` (worst case over its eps_W disk), the paper's term
+    l_e_wh_per_m_s: float | None = None  # EWR: L_E = dE_W / eps_W, the bound's slope (0 at eps_W = 0)
+
+
+def with_wind_terms(d: "Decision", de_w_wh: np.ndarray, eps_m_s: np.ndarray) -> "Decision":
+    """``d`` with the paper's dE_W and L_E of its edge filled in (unchanged when it flies no edge)."""
+    if d.edge is None:
+        return d
+    de = float(de_w_wh[d.edge])
+    eps = float(eps_m_s[d.edge])
+    return dataclasses.replace(d, de_w_wh=de, l_e_wh_per_m_s=de / eps if eps > 0.0 else 0.0)
 
 
 @dataclasses.dataclass

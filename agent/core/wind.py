@@ -16,7 +16,12 @@ All functions are vectorized over edges: ``wind_ne_m_s`` has shape (n, 2), ``uni
 
 from __future__ import annotations
 
+import dataclasses
+import math
+
 import numpy as np
+
+from agent.core._validate import check_finite_range
 
 KNOT_M_S = 0.514444
 
@@ -60,3 +65,38 @@ def wind_from_met(speed_m_s: np.ndarray, dir_from_deg: np.ndarray) -> np.ndarray
     th = np.deg2rad(np.asarray(dir_from_deg, dtype=float))
     s = np.asarray(speed_m_s, dtype=float)
     return np.stack([-s * np.cos(th), -s * np.sin(th)], axis=-1)
+
+
+@dataclasses.dataclass(frozen=True)
+class StructureFunction:
+    """Radius (at ``confidence``) of how far the true mean wind over an edge d km from the UAV can differ
+    from the wind at the UAV: a spatial structure function plus an age term for the time until the UAV
+    gets there. The spatial part is linear up to ``near_km`` and sublinear beyond,
+    r(d) = a d (d <= d0), a d0 (d / d0)^p (d > d0), fitted to the calibration of the fleet wind map
+    (configs/estimator.toml [fleet_wind]: the 95th percentile of |W(a) - W(b)| is 0.45-0.50 m/s per km
+    up to 1 km, 0.37 per km at 2 km, 0.24 per km at 4 km; a = 0.5, d0 = 1, p = 0.6 covers all three).
+    The age part is a random walk of the mean wind at a fixed point, k sqrt(q t), t = d / v_arrive,
+    k the 2-D chi-square radius at ``confidence``."""
+
+    near_m_s_per_km: float = 0.5
+    near_km: float = 1.0
+    exponent: float = 0.6
+    age_q_m2_s3: float = 0.0002       # per-axis variance growth of the mean wind at a point, (m/s)^2 per s
+    arrival_speed_m_s: float = 8.0    # ground speed assumed to reach an edge (conservative: later = older)
+    confidence: float = 0.95
+
+    def __post_init__(self) -> None:
+        check_finite_range("near_m_s_per_km", self.near_m_s_per_km, 0.0, 100.0)
+        check_finite_range("near_km", self.near_km, 0.0, 1000.0, lo_open=True)
+        check_finite_range("exponent", self.exponent, 0.0, 1.0)
+        check_finite_range("age_q_m2_s3", self.age_q_m2_s3, 0.0, 100.0)
+        check_finite_range("arrival_speed_m_s", self.arrival_speed_m_s, 0.0, 100.0, lo_open=True)
+        check_finite_range("confidence", self.confidence, 0.5, 0.999999)
+
+    def radius_m_s(self, d_km) -> np.ndarray:
+        d = np.maximum(np.asarray(d_km, dtype=float), 0.0)
+        a, d0 = self.near_m_s_per_km, self.near_km
+        space = np.where(d <= d0, a * d, a * d0 * (d / d0) ** self.exponent)
+        k = math.sqrt(-2.0 * math.log(1.0 - self.confidence))
+        age_s = d * 1000.0 / self.arrival_speed_m_s
+        return space + k * np.sqrt(self.age_q_m2_s3 * age_s)

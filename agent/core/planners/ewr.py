@@ -27,7 +27,7 @@ import math
 import numpy as np
 
 from agent.core.graph import EdgeState, follow
-from agent.core.step import Decision, StepContext, UavObservation
+from agent.core.step import Decision, StepContext, UavObservation, with_wind_terms
 
 
 from agent.core.planners.base import Planner, _at_target  # noqa: F401
@@ -108,11 +108,10 @@ class EWRPlanner:
 
     def decide(self, ctx: StepContext, obs: UavObservation) -> Decision:
         st = ctx.state(obs.payload_kg)
-        if obs.goal is not None:
-            d = self._forward(ctx, obs, st)
-            if d is not None:
-                return d
-        return self._return(ctx, obs, st, reason="returning" if obs.goal is None else "no admissible edge")
+        d = self._forward(ctx, obs, st) if obs.goal is not None else None
+        if d is None:
+            d = self._return(ctx, obs, st, reason="returning" if obs.goal is None else "no admissible edge")
+        return with_wind_terms(d, st.de_w_wh, ctx.wind.eps_m_s)
 
     def _forward(self, ctx: StepContext, obs: UavObservation, st: EdgeState) -> Decision | None:
         if ctx.backend == "kernel":
@@ -134,6 +133,7 @@ class EWRPlanner:
         u_p = ctx.params.uav
         drop_wh = ctx.drop_wh(obs.payload_kg, goal)
         g_er, g_sr, g_fb, g_plan = self._customer_return(ctx, obs, v)
+        shared = self._shared_args(ctx, obs)
         margins = ws["margin"]
         blocked = self._blocked(ctx, obs)
         fallback = None
@@ -147,7 +147,7 @@ class EWRPlanner:
                 m.rho_phase(obs.phase), ctx.t_s, ctx.floor_wh, m.alpha_w, m.alpha_b, m.alpha_p_wh,
                 u_p.delivery_hover_s, drop_wh, *ws["search"], ws["zeros"], margins, ws["fallback"],
                 blocked, ctx.params.planner.lookahead, st.robust_energy_wh, m.sigma_includes_return,
-                g_er, g_sr, g_fb, g_plan)
+                g_er, g_sr, g_fb, g_plan, *shared)
             if edge != -2:
                 break
             fallback = ctx.return_plan("robust", st.robust_energy_wh, st.duration_max_s, obs.payload_kg,
@@ -166,6 +166,22 @@ class EWRPlanner:
             path.append(int(hhop[path[-1]]))
         return Decision(edge=e, returning=False, target=None, path=tuple(path), reason="admissible",
                         admissible=int(n_ok))
+
+    @staticmethod
+    def _shared_args(ctx: StepContext, obs: UavObservation) -> tuple:
+        """Inputs of the shared-error lookahead bound (:func:`agent.core.kernels.shared_route_need`)."""
+        from agent.core.graph import pay_coef_array
+
+        g, w = ctx.graph, ctx.wind
+        pay0 = ctx.return_payload_kg(obs.payload_kg, at_customer=True)
+        s0 = ctx.state(pay0)
+        rp = ctx.return_plan("robust", s0.robust_energy_wh, s0.duration_max_s, pay0, sigma_wh=s0.sigma_e_wh)
+        hop = np.ascontiguousarray(rp.next_hop, dtype=np.int64)
+        coef = np.concatenate([pay_coef_array(ctx.params, obs.payload_kg), pay_coef_array(ctx.params, pay0)])
+        return (float(getattr(w, "eps_shared_m_s", 0.0)), hop, s0.robust_energy_wh,
+                np.ascontiguousarray(g.length_m, dtype=float), np.ascontiguousarray(g.unit_ne, dtype=float),
+                np.ascontiguousarray(w.mean_ne_m_s, dtype=float), np.ascontiguousarray(w.eps_m_s, dtype=float),
+                coef, ctx.params.uav.airspeed_m_s)
 
     @staticmethod
     def _customer_return(ctx: StepContext, obs: UavObservation, v: int) -> tuple[float, float, bool, float]:
@@ -234,11 +250,28 @@ class EWRPlanner:
         path = follow(hop, int(g.dst[e]), g.n_nodes)
         if path[-1] != goal:
             return False
-        need += sum(float(st.robust_energy_wh[g.edge_id(a, b)]) for a, b in zip(path[:-1], path[1:]))
+        route = [e] + [g.edge_id(a, b) for a, b in zip(path[:-1], path[1:])]
+        need += sum(float(st.robust_energy_wh[k]) for k in route[1:])
         pay = ctx.return_payload_kg(obs.payload_kg, at_customer=True)
         sr = ctx.state(pay)
         rp = ctx.return_plan("robust", sr.robust_energy_wh, sr.duration_max_s, pay, sigma_wh=sr.sigma_e_wh)
-        return obs.energy_rem_wh >= need + float(rp.e_ret_wh[goal])
+        e_ret = float(rp.e_ret_wh[goal])
+        shared = float(getattr(ctx.wind, "eps_shared_m_s", 0.0))
+        if shared > 0.0 and math.isfinite(e_ret):
+            # the same route and return under the structured claim (one shared error): the smaller sound bound
+            from agent.core.energy import power_terms, shared_path_bound_wh
+
+            rpath = rp.path(goal, g.n_nodes)
+            ret = [g.edge_id(a, b) for a, b in zip(rpath[:-1], rpath[1:])]
+            tail = e_ret - sum(float(sr.robust_energy_wh[k]) for k in ret)
+            wind_part = sum(float(st.robust_energy_wh[k]) for k in route) + e_ret
+            alt = shared_path_bound_wh(g.length_m, g.unit_ne, ctx.wind.mean_ne_m_s, ctx.wind.eps_m_s, shared,
+                                       [(route, power_terms(ctx.params, obs.payload_kg)),
+                                        (ret, power_terms(ctx.params, pay))], ctx.params.uav.airspeed_m_s) + tail
+            if alt < wind_part:
+                fixed = drop_wh + ctx.floor_wh + m.alpha_b * obs.soc_error_wh + m.alpha_p_wh * m.rho_phase(obs.phase)
+                return obs.energy_rem_wh >= fixed + alt
+        return obs.energy_rem_wh >= need + e_ret
 
     @staticmethod
     def _divert(ctx: StepContext, hover_wh: float, budget_wh: float) -> bool:

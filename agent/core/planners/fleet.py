@@ -15,7 +15,7 @@ import numpy as np
 
 from agent.core.graph import CompiledGraph, EdgeWind, require_return_reachable
 from agent.core.params import PHASES, ModelParams
-from agent.core.step import Decision, ReturnWindows, StepContext, UavObservation
+from agent.core.step import Decision, ReturnWindows, StepContext, UavObservation, with_wind_terms
 from agent.core.errors import InputError, ScenarioError
 
 
@@ -55,15 +55,24 @@ def fleet_context(graph: CompiledGraph, params: ModelParams, t_s: float, wind: E
 
 
 def local_edge_wind(graph: CompiledGraph, mean_ne_m_s, eps_m_s: float, tau_s: float, uav_ne_m,
-                    prev_mean_ne_m_s=None, eps_per_km_m_s: float = 0.6, tau_per_km_s: float = 30.0) -> EdgeWind:
+                    prev_mean_ne_m_s=None, eps_per_km_m_s: float = 0.6, tau_per_km_s: float = 30.0,
+                    structure=None) -> EdgeWind:
     """Per-edge wind from one UAV's own estimate: the mean everywhere, eps_W and tau_e growing with the
-    distance of each edge's midpoint from the UAV (the single-agent case of the fleet wind map)."""
+    distance of each edge's midpoint from the UAV (the single-agent case of the fleet wind map).
+
+    The claim is structured: the estimator's own error (radius ``eps_m_s``) is one vector shared by
+    every edge (``EdgeWind.eps_shared_m_s``), and each edge adds its own deviation: ``eps_per_km_m_s``
+    per km (linear), or, with ``structure`` (an :class:`agent.core.wind.StructureFunction`), the
+    calibrated sublinear structure function of distance plus the age term for the time to get there."""
     mid = 0.5 * (graph.ne_m[graph.src] + graph.ne_m[graph.dst])
     d_km = np.hypot(mid[:, 0] - float(uav_ne_m[0]), mid[:, 1] - float(uav_ne_m[1])) / 1000.0
     mean = np.broadcast_to(np.asarray(mean_ne_m_s, dtype=float), (graph.n_edges, 2)).copy()
     prev = mean.copy() if prev_mean_ne_m_s is None else \
         np.broadcast_to(np.asarray(prev_mean_ne_m_s, dtype=float), (graph.n_edges, 2)).copy()
-    return EdgeWind(mean, eps_m_s + eps_per_km_m_s * d_km, tau_s + tau_per_km_s * d_km, prev)
+    own = eps_per_km_m_s * d_km if structure is None else structure.radius_m_s(d_km)
+    eps0 = float(eps_m_s)
+    shared = eps0 if math.isfinite(eps0) and eps0 >= 0 else 0.0
+    return EdgeWind(mean, eps_m_s + own, tau_s + tau_per_km_s * d_km, prev, eps_shared_m_s=shared)
 
 
 class FleetEWR:
@@ -213,6 +222,7 @@ class FleetEWR:
             elif goal < 0:  # -1 means "no goal" to the kernel: a negative goal is an input error
                 o.validate(g.n_nodes)
             rows.append((s, o.node, goal, p, e, o.soc_error_wh, r, pk, o.t_s))
+        self._rows_pay = [row[3] for row in rows]
         if n_obs and 0.0 not in pays and any(o.goal is not None for o in observations):
             pays[0.0] = len(pays)   # the return from a customer is priced after the drop (empty UAV)
         p0 = pays.get(0.0, -1)
@@ -255,10 +265,13 @@ class FleetEWR:
                 o.validate(g.n_nodes)
             raise InputError("observations: a field is not a number") from None
         status = fk.fleet_step_kernel(*self._g, wm, we, wt, wp, pay_coef, _f64(lo), _f64(hi), obs_rows, float(t_s),
-                                      float(energy_limit_wh), edges_done, p0, *bufs)
+                                      float(energy_limit_wh), edges_done, p0, float(getattr(w, "eps_shared_m_s", 0.0)),
+                                      *bufs)
         if status != fk.OK:
             self._explain(status, int(self._ws["err"][0]), wind, observations)
-        return self._decisions(observations)
+        out = self._decisions(observations)
+        eps = we
+        return [with_wind_terms(d, self._st_f[p, self._kn.F_DE_W], eps) for d, p in zip(out, self._rows_pay)]
 
     def _grow(self, n_pay: int, n_obs: int) -> None:
         if n_pay > self._n_pay:

@@ -30,7 +30,8 @@ from numba import njit
 
 from agent.core.kernels import (hover_bound, F_DUR_MAX, F_ROBUST, F_SIGMA, F_COST, F_DE_W, F_ENERGY, P_ALPHA_B,
                                 P_ALPHA_P, P_ALPHA_W, P_DROP_S, P_LOOKAHEAD, P_RESERVE, P_SIGMA_RETURN, edges_serial,
-                                N_GEO, best_admissible, edge_margin, goal_certifiable, search, until_max)
+                                N_GEO, P_VA, best_admissible, edge_margin, goal_certifiable, search,
+                                shared_route_need, until_max)
 
 INF = math.inf
 
@@ -131,7 +132,7 @@ def _write_cert(slot, start, p, m, rp_i, st_f, off, targets, cert_len, cert_node
 @njit(cache=True, error_model="numpy")
 def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, unit,
                       wind, eps, tau, prev, pay_coef, open_from, open_until, obs, t_now, limit, edges_done, p0,
-                      prm, geo, visited, cert_len, cert_nodes, cert_bounds, cert_tail,
+                      eps_shared, prm, geo, visited, cert_len, cert_nodes, cert_bounds, cert_tail,
                       st_f, st_ok, rp_f, rp_i, rp_have, off, res_i, res_f, res_path, res_margin, res_fb,
                       marks, h_f, h_i, src_buf, sd_buf, hk, hn, err):
     """The whole step. Returns OK, BAD_WIND or BAD_OBS (``err[0]`` = the
@@ -291,8 +292,13 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
                     _return_plan(p0, 0, t_now, targets, open_from, open_until, pay_coef, limit, rev_ptr, rev_src,
                                  rev_eid, st_f, stop_mark, n_stops, off, rp_f, rp_i, rp_have, src_buf, sd_buf,
                                  settled, hk, hn, wind, eps)
+                    alt = INF
+                    if eps_shared > 0.0:
+                        alt = shared_route_need(best, goal, out_ptr, dst, hhop, hnedge, rp_i[p0, 0, R_HOP],
+                                                st_f[p0, F_ROBUST], rp_f[p0, 0, R_DIST, goal], length, unit, wind,
+                                                eps, eps_shared, pay_coef, p, p0, prm[P_VA])
                     if not goal_certifiable(best, goal, dst, robust, hhop, hnedge, rp_f[p0, 0, R_DIST, goal], e_rem,
-                                            drop_wh, reserve, alpha_b, soc_err, alpha_p, rho):
+                                            drop_wh, reserve, alpha_b, soc_err, alpha_p, rho, alt):
                         best = -1
                 if best >= 0:
                     u = dst[best]

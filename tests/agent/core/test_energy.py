@@ -210,3 +210,129 @@ def test_analytic_gradient_matches_finite_differences(w, heading):
     e = edge_energy(np.full(4, 1200.0), np.repeat(unit, 4, 0), pts, np.zeros(4), t, VA, 1e-9).energy_wh
     g = np.array([(e[0] - e[1]) / (2 * h), (e[2] - e[3]) / (2 * h)])
     assert np.linalg.norm(g) == pytest.approx(ee.grad_norm_wh_per_m_s[0], rel=1e-4, abs=1e-8)
+
+
+# ------------------------------------------------------------------ the structured (shared-error) path bound
+
+def _sampled_shared_worst(length, unit, wind, eps, shared, groups, n_shared=360, n_own=240):
+    """max over d on the shared disk's boundary of the sum over edges of each edge's max over its own disk's
+    boundary (dense sampling; the exact worst case lies on both boundaries by convexity)."""
+    a = np.linspace(0, 2 * math.pi, n_shared, endpoint=False)
+    b = np.linspace(0, 2 * math.pi, n_own, endpoint=False)
+    d = shared * np.stack([np.cos(a), np.sin(a)], axis=1)             # (A, 2)
+    own_dir = np.stack([np.cos(b), np.sin(b)], axis=1)                 # (B, 2)
+    tot = np.zeros(n_shared)
+    for edges, t in groups:
+        for k in edges:
+            pts = (wind[k][None, None, :] + d[:, None, :] + (eps[k] - shared) * own_dir[None, :, :]).reshape(-1, 2)
+            e = _energies(pts, length[k], unit[k:k + 1], t).energy_wh
+            if not np.all(np.isfinite(e)):
+                return math.inf
+            tot += e.reshape(n_shared, n_own).max(axis=1)
+    return float(tot.max())
+
+
+@settings(max_examples=25, deadline=None, derandomize=True)
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 5), speed=st.floats(0.0, 9.0), shared=st.floats(0.0, 2.0))
+def test_shared_path_bound_is_the_worst_case_of_the_path_sum(seed, n, speed, shared):
+    """Sound against dense sampling of the structured set, within the polygon slack of it, never above the
+    sum of the per-edge bounds (one shared error cannot be worst on every edge at once)."""
+    from agent.core.energy import shared_path_bound_wh
+
+    rng = np.random.default_rng(seed)
+    m = 2 * n
+    heading = rng.uniform(0, 2 * math.pi, m)
+    heading[n:] = heading[:n][::-1] + math.pi          # out and back: a headwind out is a tailwind back
+    unit = np.stack([np.cos(heading), np.sin(heading)], axis=1)
+    length = rng.uniform(200, 3000, m)
+    th = rng.uniform(0, 2 * math.pi)
+    wind = speed * np.array([math.cos(th), math.sin(th)]) + rng.normal(0, 0.5, (m, 2))
+    eps = shared + rng.uniform(0.0, 1.5, m)
+    groups = [(np.arange(n), power_terms(P, 0.5)), (np.arange(n, m), power_terms(P, 0.0))]
+    bound = shared_path_bound_wh(length, unit, wind, eps, shared, groups, VA)
+    per_edge = sum(float(np.sum(edge_energy(length[e], unit[e], wind[e], eps[e], t, VA, 1e-9).energy_wh
+                                + edge_energy(length[e], unit[e], wind[e], eps[e], t, VA, 1e-9).de_w_wh))
+                   for e, t in groups)
+    if not math.isfinite(bound):
+        return
+    sampled = _sampled_shared_worst(length, unit, wind, eps, shared, groups)
+    assert bound >= sampled - 1e-9 * (1 + sampled)
+    assert bound <= per_edge * (1 + 1e-12) + 1e-12
+    assert bound <= sampled * (1 + 0.02) + 1e-6   # the polygons' radius over-bound (3.5 %) on the wind part
+
+
+def test_shared_path_bound_test_fails_when_the_own_deviation_is_dropped():
+    """The check above can fail: a bound that keeps only the shared error (each edge's own radius dropped)
+    falls below the sampled worst case."""
+    from agent.core.energy import shared_path_bound_wh
+
+    rng = np.random.default_rng(4)
+    unit = np.array([[1.0, 0.0], [-1.0, 0.0]])
+    length = np.array([2000.0, 2000.0])
+    wind = np.array([[-5.0, 2.0], [-5.0, 2.0]])
+    eps = np.array([2.0, 2.5])
+    groups = [(np.array([0]), power_terms(P, 0.5)), (np.array([1]), power_terms(P, 0.0))]
+    sampled = _sampled_shared_worst(length, unit, wind, eps, 0.8, groups)
+    weak = shared_path_bound_wh(length, unit, wind, np.full(2, 0.8), 0.8, groups, VA)  # own radius 0
+    good = shared_path_bound_wh(length, unit, wind, eps, 0.8, groups, VA)
+    assert weak < sampled - 1e-3 < good
+    assert rng is not None
+
+
+def test_shared_route_kernel_equals_the_numpy_reference():
+    """kernels.shared_route_need on an out-and-back chain = energy.shared_path_bound_wh plus the return tail."""
+    from agent.core.energy import shared_path_bound_wh
+    from agent.core.graph import EdgeWind, compile_graph, pay_coef_array, update_edges
+    from agent.core.kernels import shared_route_need
+
+    rng = np.random.default_rng(2)
+    n = 6
+    ne = np.cumsum(rng.uniform(300, 900, (n, 2)), axis=0)
+    src = np.concatenate([np.arange(n - 1), np.arange(1, n)])
+    dst = np.concatenate([np.arange(1, n), np.arange(n - 1)])
+    g = compile_graph(ne, src, dst, np.array([0]))
+    mean = np.tile([3.0, -4.0], (g.n_edges, 1)) + rng.normal(0, 0.4, (g.n_edges, 2))
+    shared = 0.7
+    w = EdgeWind(mean, shared + rng.uniform(0, 1.2, g.n_edges), np.zeros(g.n_edges), mean, eps_shared_m_s=shared)
+    hhop = np.array([1, 2, 3, 4, 5, -1], np.int64)       # toward the customer n - 1
+    hnedge = np.array([g.edge_id(i, i + 1) for i in range(n - 1)] + [-1], np.int64)
+    ret_hop = np.array([-1, 0, 1, 2, 3, 4], np.int64)    # back to the depot 0
+    st0 = update_edges(g, w, P, 0.0)
+    ret = [g.edge_id(i, i - 1) for i in range(n - 1, 0, -1)]
+    tail = 1.25
+    e_ret_goal = float(np.sum(st0.robust_energy_wh[ret])) + tail
+    coef = np.concatenate([pay_coef_array(P, 0.5), pay_coef_array(P, 0.0)])
+    best = g.edge_id(0, 1)
+    got = shared_route_need(best, n - 1, g.out_ptr.astype(np.int64), g.dst.astype(np.int64), hhop, hnedge, ret_hop,
+                            st0.robust_energy_wh, e_ret_goal, g.length_m, g.unit_ne, mean, w.eps_m_s, shared, coef,
+                            0, 1, VA)
+    route = [best] + [int(hnedge[v]) for v in range(1, n - 1)]
+    want = shared_path_bound_wh(g.length_m, g.unit_ne, mean, w.eps_m_s, shared,
+                                [(route, power_terms(P, 0.5)), (ret, power_terms(P, 0.0))], VA) + tail
+    assert got == pytest.approx(want, rel=1e-12)
+    st1 = update_edges(g, w, P, 0.5)
+    assert got < float(np.sum(st1.robust_energy_wh[route])) + e_ret_goal   # tighter than the per-edge sum
+
+
+def test_structure_function_covers_the_calibration_and_is_sublinear():
+    from agent.core.wind import StructureFunction
+
+    sf = StructureFunction(age_q_m2_s3=0.0)
+    r = sf.radius_m_s([0.5, 1.0, 2.0, 4.0])
+    # configs/estimator.toml [fleet_wind]: 95th percentiles 0.45-0.50 /km (<= 1 km), 0.37 /km (2 km), 0.24 /km (4 km)
+    assert r[1] >= 0.50 and r[2] >= 0.37 * 2 and r[3] >= 0.24 * 4
+    assert r[3] / 4.0 < r[1] / 1.0   # sublinear beyond 1 km
+    assert np.all(StructureFunction().radius_m_s([1.0, 4.0]) > r[[1, 3]])   # the age term adds
+
+
+def test_edge_wind_shared_radius_is_checked():
+    from agent.core.errors import InputError
+    from agent.core.graph import EdgeWind
+
+    w = EdgeWind.uniform(3, (1.0, 0.0), 0.5)
+    w.validate(3)
+    import dataclasses
+    with pytest.raises(InputError, match="eps_shared_m_s: 0.8 exceeds edge 0"):
+        dataclasses.replace(w, eps_shared_m_s=0.8).validate(3)
+    with pytest.raises(InputError, match="eps_shared_m_s"):
+        dataclasses.replace(w, eps_shared_m_s=float("nan")).validate(3)
