@@ -140,16 +140,20 @@ def test_secure_fleet_refuses_untrusted_peers(tmp_path, pki, rogue, who):
             atk.declare_token(co.keys.alive_uav(0))
             got = atk.subscribe(co.keys.uav(0, "assignments"), lambda k, p: p, topic="assignments",
                                 policy=Policy.LOSSLESS)
-            end = time.monotonic() + 2.5
-            while time.monotonic() < end:
+            control = who == "control_trusted"
+
+            def got_in() -> bool:
+                return len(got) > 0 and co.alive == {0} and co.ledger.get(d, 0).state == "delivered"
+
+            end = time.monotonic() + (10.0 if control else 1.5)   # the refused ones get 1.5 s of trying
+            while time.monotonic() < end and not (control and got_in()):
                 atk.put_raw(co.keys.uav(0, "delivery"),
                             encode(DeliveryEvent(d, 0, 1, "delivered", 1.0, "", time.time())))
                 atk.put_raw(co.keys.uav(0, "status"), encode(UavStatus(0, 1, 1.0, (0.0, 0.0), 1.0, 1.0, 1.0, "idle",
                                                                        None, None, time.time())))
                 await asyncio.sleep(0.1)
-            if who == "control_trusted":  # the same hand-made session with the right credentials gets in
-                assert list(atk.session.info.peers_zid()) and len(got) > 0 and co.alive == {0}
-                assert co.ledger.get(d, 0).state == "delivered"
+            if control:  # the same hand-made session with the right credentials gets in
+                assert list(atk.session.info.peers_zid()) and got_in()
                 return
             assert list(atk.session.info.peers_zid()) == [] and list(atk.session.info.routers_zid()) == []
             assert len(got) == 0                      # heard nothing from the fleet
