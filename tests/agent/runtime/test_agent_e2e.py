@@ -87,8 +87,8 @@ class SimSide(asyncio.DatagramProtocol):
 
 
 async def fly(tmp_path, sim_port, sorties, cut_at_s=None, cut_on_command=None, cut_s=3.0, flight=None):
-    """Fly ``sorties``; cut the link at vehicle time ``cut_at_s``, or right after the agent sends the command
-    named ``cut_on_command``, for ``cut_s`` wall seconds."""
+    """Fly ``sorties``; cut the link ``cut_at_s`` of vehicle time after the first climb through 20 m, or right
+    after the agent sends the command named ``cut_on_command``, for ``cut_s`` wall seconds."""
     loop = asyncio.get_running_loop()
     relay = Relay(("127.0.0.1", sim_port))
     t_in, _ = await loop.create_datagram_endpoint(lambda: relay, local_addr=("127.0.0.1", 0))
@@ -114,7 +114,11 @@ async def fly(tmp_path, sim_port, sorties, cut_at_s=None, cut_on_command=None, c
         if cut_on_command is not None:
             await sent.wait()
         else:
-            while cut_at_s is not None and not (agent.view.t_s >= cut_at_s):
+            # vehicle time since the first takeoff (the warm-up may take a while on a fresh install)
+            while cut_at_s is not None and not (agent.view.armed and agent.view.rel_alt_m > 20.0):
+                await asyncio.sleep(0.05)
+            t_cut = agent.view.t_s + (cut_at_s or 0.0)
+            while cut_at_s is not None and not (agent.view.t_s >= t_cut):
                 await asyncio.sleep(0.05)
         if cut_at_s is not None or cut_on_command is not None:
             relay.cut = True
@@ -134,7 +138,7 @@ async def fly(tmp_path, sim_port, sorties, cut_at_s=None, cut_on_command=None, c
 @pytest.mark.timeout(400)
 def test_agent_flies_three_sorties_and_survives_a_link_cut(tmp_path):
     with running_sim(duration_s=4 * 3600) as port:
-        agent, results, relay = asyncio.run(fly(tmp_path, port, sorties=3, cut_at_s=150.0))
+        agent, results, relay = asyncio.run(fly(tmp_path, port, sorties=3, cut_at_s=60.0))
     assert len(results) == 3
     assert all(r["outcome"] in ("success", "safe_abort") for r in results), results
     assert sum(r["delivered"] for r in results) >= 2, results
