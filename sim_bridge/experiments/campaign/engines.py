@@ -171,7 +171,7 @@ class DaskEngine:
         return max(1, self._info()[1])
 
     def warm_up(self) -> None:
-        """Initialize every connected worker now (parse nothing: the context is already there)."""
+        """Load the compiled kernels on every connected worker now (before anything is timed)."""
         self.client.run(_init_on_worker, self._ctx)
 
     def run(self, specs: Iterable[TrialSpec], on_row: OnRow) -> None:
@@ -243,8 +243,7 @@ def _workers_ignore_sigint():
 
 
 def _init_on_worker(ctx: WorkerContext) -> None:
-    if _trial._W.get("token") != ctx.token:
-        _trial.init_context(ctx, single_thread=True)
+    _trial.warm_up_process(ctx)
 
 
 def make_engine(engine: str = "local", *, jobs: int = 1, scheduler: str | None = None,

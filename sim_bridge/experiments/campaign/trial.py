@@ -9,6 +9,7 @@ import hashlib
 import json
 import math
 import signal
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -38,7 +39,7 @@ class WorkerContext:
     series: tuple                       # the [wind] logs, in order (main, lambda and scalability rotate them)
     sweep_series: dict                  # file name -> series, for the [sweep] logs
     acceptance: Any                     # the acceptance log's series, or None
-    token: str                          # identifies (fingerprint, logs): a worker re-initializes on a new one
+    token: str                          # identifies (fingerprint, logs): names the Dask tasks of this campaign
 
     @classmethod
     def load(cls, cfg: CampaignConfig) -> WorkerContext:
@@ -65,8 +66,8 @@ def init_context(ctx: WorkerContext, in_pool: bool = False, single_thread: bool 
             pass
     _W.clear()
     _W["ctx"] = ctx
-    _W["token"] = ctx.token
     _warm_up(ctx.cfg)
+    _W["warm"] = True
 
 
 def init_worker(cfg: CampaignConfig, in_pool: bool = True) -> None:
@@ -74,11 +75,30 @@ def init_worker(cfg: CampaignConfig, in_pool: bool = True) -> None:
     init_context(WorkerContext.load(cfg), in_pool=in_pool)
 
 
+_WARM_LOCK = threading.Lock()
+
+
 def run_trial_in(ctx: WorkerContext, spec: TrialSpec) -> dict:
-    """A distributed task: one trial on whichever worker process runs it (initialized on first use)."""
-    if _W.get("token") != ctx.token:
-        init_context(ctx, single_thread=True)
-    return run_trial(spec)
+    """A distributed task: one trial of ``ctx`` on whichever worker runs it. The context travels with the
+    task (several campaigns may share a cluster, a worker may run several threads); the compiled kernels
+    are warmed up once per process."""
+    warm_up_process(ctx)
+    return run_trial(spec, ctx)
+
+
+def warm_up_process(ctx: WorkerContext) -> None:
+    """Once per process (thread-safe): load the compiled kernels; no nested numba threads per task."""
+    if not _W.get("warm"):
+        with _WARM_LOCK:
+            if not _W.get("warm"):
+                _warm_up(ctx.cfg)
+                _W["warm"] = True
+    try:
+        import numba
+
+        numba.set_num_threads(1)                      # per calling thread
+    except Exception:  # noqa: BLE001 - numba absent or already configured
+        pass
 
 
 def _warm_up(cfg: CampaignConfig) -> None:
@@ -139,9 +159,9 @@ CSV_COLUMNS = ("key", "experiment", "method", "budget_pct", "lambda_risk", "cust
                "est_eps_m_s", "crash_reason", "planning_ms_mean", "planning_ms_max", "wall_s")
 
 
-def run_trial(spec: TrialSpec) -> dict:
-    """One trial in this process (after :func:`init_worker`): the row of the per-trial table."""
-    ctx: WorkerContext = _W["ctx"]
+def run_trial(spec: TrialSpec, ctx: WorkerContext | None = None) -> dict:
+    """One trial (of ``ctx``, else of this process's :func:`init_context`): the row of the per-trial table."""
+    ctx = ctx if ctx is not None else _W["ctx"]
     cfg = ctx.cfg
     t0 = time.perf_counter()
     setup, ws, series = _setup(cfg, spec, ctx)

@@ -153,7 +153,8 @@ def test_progress_shows_done_rate_workers_and_eta():
 
 
 def test_cli_attaches_to_a_running_scheduler(tmp_path, capsys):
-    """``--engine dask --scheduler tcp://...``: trials run on an existing cluster (one worker process here)."""
+    """``--engine dask --scheduler tcp://...``: trials run on an existing cluster (here one worker process
+    with two threads: two trials at once in one process, sharing its warmed-up kernels)."""
     from distributed import LocalCluster
 
     from agent.cli.main import main
@@ -162,7 +163,7 @@ def test_cli_attaches_to_a_running_scheduler(tmp_path, capsys):
     cfg_p.write_text(SMALL.replace("trials = 3", "trials = 1"))
     base = ["campaign", "--config", str(cfg_p), "--only", "main", "--quiet", "--no-figures"]
     assert main(base + ["--out", str(tmp_path / "local"), "--jobs", "1"]) == 0
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+    with LocalCluster(n_workers=1, threads_per_worker=2, processes=True, host="127.0.0.1",
                       dashboard_address=None, scheduler_kwargs={"dashboard": False}) as cluster:
         addr = cluster.scheduler_address
         assert addr.startswith("tcp://127.0.0.1:")
