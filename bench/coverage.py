@@ -1,0 +1,161 @@
+"""``ewr bench coverage``: how often the true mean wind over an edge lies inside the per-edge ball the planner used.
+
+Single UAV. For each wind log (``data/wind/``; the hold-out log of ``../shared/data/holdout/`` on its
+own line, evaluated only, never used to tune anything) the truth simulator flies one vehicle on a seeded
+waypoint pattern (as ``ewr bench estimator``: :class:`~sim_bridge.wind.field.TrueWindField`, vehicle
+physics and telemetry at 10 Hz) and a cold-started estimator (``configs/estimator.toml``, a black box
+here) reads its telemetry. Every ``--every`` simulated seconds after convergence, seeded random edges
+around the UAV (midpoints uniformly 0-5 km away, 300-1000 m long, random headings) get the per-edge wind the
+planner is handed (:func:`agent.core.planners.fleet.local_edge_wind`: the estimate everywhere, the
+estimator's eps_W as the shared part, plus each edge's own radius), and each edge's **truth** is the
+mean wind of the field averaged over 5 points along the edge *at the time the UAV would fly it*
+(now + distance / ``--arrival-speed``): inside means |W_true - W_hat| <= eps_W(e).
+
+Two per-edge radius models, side by side: ``linear`` (eps + 0.6 m/s per km, as shipped in the
+campaign and the agent) and ``structure`` (eps + :class:`agent.core.wind.StructureFunction`, the
+calibrated sublinear structure function plus the age term). Near edges (< 1 km) and far edges
+(>= 1 km) separately. Target: 92-98 % at the 95 % claim. The log mean is replayed at ``--speedup``
+(1 = physical time; the campaign's stress setting is 10).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+
+import numpy as np
+
+from bench.estimator import ALT_M, DT_S, HOLDOUT, LOG_DIR, load_params, read_log, sim_config, waypoints
+
+NEAR_KM = 1.0
+
+
+def _edges(rng, uav_ne, k: int):
+    """k random edges around the UAV: (a (k, 2), b (k, 2), midpoint distance km)."""
+    d = rng.uniform(0.0, 5000.0, k)
+    th = rng.uniform(0, 2 * math.pi, k)
+    mid = np.asarray(uav_ne)[None, :] + np.stack([d * np.cos(th), d * np.sin(th)], axis=1)
+    ln = rng.uniform(300.0, 1000.0, k)
+    hd = rng.uniform(0, 2 * math.pi, k)
+    half = 0.5 * ln[:, None] * np.stack([np.cos(hd), np.sin(hd)], axis=1)
+    return mid - half, mid + half, d / 1000.0
+
+
+def fly(series, params, *, seed: int, duration_s: float, speedup: float, every_s: float, edges_per_eval: int,
+        arrival_speed_m_s: float, structure, eps_per_km_m_s: float) -> dict:
+    """One flight; returns per-sample (distance km, |error| m/s, radius linear, radius structure, eps_W, |W_hat|)."""
+    from sim_bridge.vehicle.physics import Command, vehicle_from_config
+    from sim_bridge.vehicle.telemetry import TelemetrySynth
+    from sim_bridge.wind.field import TrueWindField
+
+    from agent.core.estimation.estimator import WindEstimator
+
+    cfg = sim_config(True, 0.0)
+    off = float(np.random.default_rng(seed).uniform(0.0, max(float(series.t_s[-1] - series.t_s[0])
+                                                                - speedup * duration_s, 0.0)))
+    cfg = dataclasses.replace(cfg, replay=dataclasses.replace(cfg.replay, speedup=speedup, start_offset_s=off))
+    ss = np.random.SeedSequence(seed).spawn(6)
+    field = TrueWindField(series, cfg.wind_field, rng=np.random.default_rng(ss[0]))
+    turb = field.turbulence(np.random.default_rng(ss[1]))
+    veh = vehicle_from_config(cfg, np.random.default_rng(ss[2]), start_alt_m=ALT_M)
+    tel = TelemetrySynth(cfg.telemetry, np.random.default_rng(ss[3]), cells=cfg.battery.cells)
+    cmds = [Command(target_ne_m=w, target_alt_m=ALT_M) for w in waypoints(np.random.default_rng(ss[4]))]
+    erng = np.random.default_rng(ss[5])
+    est = WindEstimator(params)
+    s = veh.state
+    k = 0
+    every = max(int(round(every_s / DT_S)), 1)
+    out = []
+    fracs = np.linspace(0.0, 1.0, 5)
+    for i in range(1, int(round(duration_s / DT_S)) + 1):
+        w = turb.sample_neu(s.n_m, s.e_m, s.alt_m, s.t_s + DT_S, s.airspeed_m_s, DT_S)
+        s = veh.step(cmds[k], w, DT_S)
+        recs = tel.step(s)
+        recs.sort(key=lambda r: r.available_t_s)
+        for r in recs:
+            est.feed(r, 1)
+        if s.arrived:
+            k = (k + 1) % len(cmds)
+        if i % every:
+            continue
+        e = est.estimate(s.t_s)
+        if not e.converged:
+            continue
+        a, b, d_km = _edges(erng, (s.n_m, s.e_m), edges_per_eval)
+        t_fly = s.t_s + d_km * 1000.0 / arrival_speed_m_s
+        truth = np.zeros((d_km.size, 2))
+        for f in fracs:
+            pts = a + f * (b - a)
+            truth += np.array([field.mean_at(float(p[0]), float(p[1]), ALT_M, float(t)) for p, t in zip(pts, t_fly)])
+        truth /= fracs.size
+        err = np.hypot(truth[:, 0] - e.north_m_s, truth[:, 1] - e.east_m_s)
+        speed = math.hypot(e.north_m_s, e.east_m_s)
+        out.append(np.stack([d_km, err, e.eps_m_s + eps_per_km_m_s * d_km,
+                             structure.shared_radius_m_s(e.eps_m_s, speed) + structure.radius_m_s(d_km),
+                             np.full(d_km.size, e.eps_m_s), np.full(d_km.size, speed)], axis=1))
+    return {"rows": np.concatenate(out) if out else np.empty((0, 6))}
+
+
+def summarize(rows: np.ndarray) -> dict:
+    near = rows[:, 0] < NEAR_KM
+    res = {"samples_near": int(near.sum()), "samples_far": int((~near).sum())}
+    for name, col in (("linear", 2), ("structure", 3)):
+        inside = rows[:, 1] <= rows[:, col]
+        res[f"{name}_near"] = float(inside[near].mean()) if near.any() else math.nan
+        res[f"{name}_far"] = float(inside[~near].mean()) if (~near).any() else math.nan
+        res[f"{name}_mean_radius_far_m_s"] = float(rows[~near, col].mean()) if (~near).any() else math.nan
+    return res
+
+
+def main(argv: list[str] | None = None) -> int:
+    from agent.core.wind import StructureFunction
+
+    ap = argparse.ArgumentParser(prog="ewr bench coverage", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--json", metavar="PATH", help="write the rows as a JSON list")
+    ap.add_argument("--flights", type=int, default=2, help="flights per log (default 2)")
+    ap.add_argument("--flight-s", type=float, default=900.0, help="simulated seconds per flight (default 900)")
+    ap.add_argument("--every", type=float, default=30.0, help="evaluation period, simulated s (default 30)")
+    ap.add_argument("--edges", type=int, default=40, help="random edges per evaluation (default 40)")
+    ap.add_argument("--speedup", type=float, default=1.0, help="log replay speed (1 = physical time)")
+    ap.add_argument("--arrival-speed", type=float, default=10.0, help="ground speed to reach an edge, m/s")
+    ap.add_argument("--eps-per-km", type=float, default=0.6, help="the linear model's growth (default 0.6)")
+    ap.add_argument("--age-q", type=float, default=StructureFunction().age_q_m2_s3,
+                    help="StructureFunction age_q_m2_s3")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--logs", default="", help="comma list of log file names (default: every shipped log)")
+    args = ap.parse_args(argv)
+    params = load_params()
+    structure = StructureFunction(age_q_m2_s3=args.age_q, confidence=params.confidence
+                                  if hasattr(params, "confidence") else 0.95)
+    logs = sorted(p for p in LOG_DIR.iterdir() if p.suffix in (".csv", ".txt") and p.name != "README.md")
+    if args.logs:
+        keep = set(args.logs.split(","))
+        logs = [p for p in logs if p.name in keep]
+    items = [(p, False) for p in logs] + ([(HOLDOUT, True)] if HOLDOUT.exists() else [])
+    rows = []
+    print(f"{'log':<40} {'near n':>7} {'far n':>7} {'lin near':>8} {'lin far':>8} {'str near':>8} {'str far':>8} "
+          f"{'r far lin':>9} {'r far str':>9}")
+    for path, hold in items:
+        series = read_log(path)
+        runs = [fly(series, params, seed=args.seed + 1000 * j + 17, duration_s=args.flight_s, speedup=args.speedup,
+                    every_s=args.every, edges_per_eval=args.edges, arrival_speed_m_s=args.arrival_speed,
+                    structure=structure, eps_per_km_m_s=args.eps_per_km)["rows"] for j in range(args.flights)]
+        r = summarize(np.concatenate(runs))
+        r.update(log=path.name, holdout=hold, speedup=args.speedup)
+        rows.append(r)
+        tag = ("[holdout] " if hold else "") + path.name
+        print(f"{tag:<40} {r['samples_near']:>7} {r['samples_far']:>7} {100 * r['linear_near']:>7.1f}% "
+              f"{100 * r['linear_far']:>7.1f}% {100 * r['structure_near']:>7.1f}% {100 * r['structure_far']:>7.1f}% "
+              f"{r['linear_mean_radius_far_m_s']:>9.2f} {r['structure_mean_radius_far_m_s']:>9.2f}", flush=True)
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(rows, fh, indent=2)
+        print(f"wrote {args.json}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
