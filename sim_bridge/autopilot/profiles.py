@@ -26,12 +26,21 @@ One vehicle, three faces, chosen with ``MavlinkVehicle(..., profile=NAME)`` or `
   - PARAM_VALUE answering a read by name or a PARAM_SET carries param_index 65535;
   - the land detector: after a touchdown with the near-ground wind (the mean wind at 10 m) above
     ``land_detect_max_wind_m_s`` the copter is not "landed": it stays armed (landed_state LANDING) and a
-    disarm is refused with MAV_RESULT_FAILED until the wind has been below the limit for 1 s.
+    disarm is refused with MAV_RESULT_FAILED until the wind has been below the limit for 1 s (a forced
+    disarm, param2 21196, is accepted).
+
+  Not modelled: the 1349 parameters (12 here), the sensor-internal streams (AHRS, RAW_IMU, EKF_STATUS_REPORT,
+  ...), LOCAL_POSITION_NED, GLOBAL_POSITION_INT with lat/lon 0 before the origin, a reboot, STAT_FLTTIME and
+  the calibration PARAM_VALUE broadcasts; ``tests/sim_bridge/autopilot/test_conformance_ardupilot.py`` lists
+  each accepted difference.
 - ``px4``: PX4 by its documented behavior: streams from the start (WIND_COV, no WIND: 168 is an ArduPilot
   message), HEARTBEAT autopilot MAV_AUTOPILOT_PX4 (12) with PX4 custom modes (main mode << 16 | sub mode << 24:
   POSCTL, AUTO.LOITER for hold and guided, AUTO.TAKEOFF, AUTO.MISSION, AUTO.RTL, AUTO.LAND), NAV_TAKEOFF and
   DO_REPOSITION (COMMAND_LONG or _INT) in any mode (they switch to AUTO.TAKEOFF / AUTO.LOITER), mission items
   0..n-1 requested with MISSION_REQUEST_INT, COM_DISARM_PRFLT-style auto-disarm after 10 s on the ground.
+  Not modelled (documented differences): PX4's parameter names and bytewise parameter encoding (the table
+  keeps ArduPilot's names, c-cast), and SET_MESSAGE_INTERVAL of a message it cannot send answers
+  UNSUPPORTED (not checked against a PX4 recording).
 - ``legacy``: sim_bridge before profiles existed, byte for byte (streams at once, WIND and WIND_COV, every
   command form accepted, item 0 a waypoint, no auto-disarm); the tests written against it select it.
 """
