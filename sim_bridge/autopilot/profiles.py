@@ -51,6 +51,8 @@ import dataclasses
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from sim_bridge.autopilot.common import CAPABILITIES, FLIGHT_SW_VERSION
+
 M = mavlink
 
 
@@ -91,10 +93,6 @@ class AutopilotProfile:
     stat_runtime_period_s: float | None     # unsolicited PARAM_VALUE STAT_RUNTIME (index 65535) period
 
 
-_CAP_LEGACY = (M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-               | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-               | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-               | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST)
 ARDUCOPTER_CAPABILITIES = 64495            # as the recorded ArduCopter 4.7.0-dev reports
 ARDUCOPTER_SW_VERSION = 0x04070000         # 4.7.0, FIRMWARE_VERSION_TYPE_DEV
 PX4_SW_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 255     # v1.14.0 official
@@ -104,7 +102,7 @@ LEGACY = AutopilotProfile(
     wind_cov_msg=True, deny_unknown_streams=False, wind_zero_on_ground=False, home_q_nan=False, home_events=False,
     origin_set_s=0.0, position_ready_s=0.0, timesync_period_s=None, mission_request_int=True, home_item=False, disarm_delay_s=0.0,
     standby_armed_on_ground=False, reposition_long=True, reposition_on_ground_ok=False, takeoff_any_mode=False,
-    px4_modes=False, flight_sw_version=(4 << 24) | (5 << 16) | (0 << 8) | 255, capabilities=_CAP_LEGACY,
+    px4_modes=False, flight_sw_version=FLIGHT_SW_VERSION, capabilities=CAPABILITIES,
     param_index_by_name=True, request_data_stream=False, get_home_position=False, ardupilot_texts=False,
     land_detect_max_wind_m_s=None, guided_flag_land=False, sim_truth=False, boot_s=0.0, stat_runtime_period_s=None)
 
