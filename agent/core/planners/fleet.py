@@ -69,10 +69,15 @@ def local_edge_wind(graph: CompiledGraph, mean_ne_m_s, eps_m_s: float, tau_s: fl
     mean = np.broadcast_to(np.asarray(mean_ne_m_s, dtype=float), (graph.n_edges, 2)).copy()
     prev = mean.copy() if prev_mean_ne_m_s is None else \
         np.broadcast_to(np.asarray(prev_mean_ne_m_s, dtype=float), (graph.n_edges, 2)).copy()
-    own = eps_per_km_m_s * d_km if structure is None else structure.radius_m_s(d_km)
     eps0 = float(eps_m_s)
-    shared = eps0 if math.isfinite(eps0) and eps0 >= 0 else 0.0
-    return EdgeWind(mean, eps_m_s + own, tau_s + tau_per_km_s * d_km, prev, eps_shared_m_s=shared)
+    if structure is None:
+        shared, own = eps0, eps_per_km_m_s * d_km
+    else:  # the estimator's eps plus the mean-vs-felt term are one shared error; distance and age per edge
+        shared = structure.shared_radius_m_s(eps0, math.hypot(float(mean[0, 0]), float(mean[0, 1]))) \
+            if mean.shape[0] else eps0
+        own = structure.radius_m_s(d_km)
+    shared = shared if math.isfinite(shared) and shared >= 0 else 0.0
+    return EdgeWind(mean, shared + own, tau_s + tau_per_km_s * d_km, prev, eps_shared_m_s=shared)
 
 
 class FleetEWR:

@@ -336,3 +336,22 @@ def test_edge_wind_shared_radius_is_checked():
         dataclasses.replace(w, eps_shared_m_s=0.8).validate(3)
     with pytest.raises(InputError, match="eps_shared_m_s"):
         dataclasses.replace(w, eps_shared_m_s=float("nan")).validate(3)
+
+
+def test_local_edge_wind_marks_the_shared_error_and_grows_with_distance():
+    from agent.core.planners.fleet import local_edge_wind
+    from agent.core.wind import StructureFunction
+    from tests.agent.core.graphs import knn_graph
+
+    g = knn_graph(30, 1)
+    lin = local_edge_wind(g, (3.0, 4.0), 0.8, 2.0, (0.0, 0.0))
+    assert lin.eps_shared_m_s == 0.8 and np.all(lin.eps_m_s >= 0.8)
+    lin.validate(g.n_edges)
+    sf = StructureFunction()
+    st_ = local_edge_wind(g, (3.0, 4.0), 0.8, 2.0, (0.0, 0.0), structure=sf)
+    assert st_.eps_shared_m_s == pytest.approx(0.8 + sf.mean_frac * 5.0)
+    mid = 0.5 * (g.ne_m[g.src] + g.ne_m[g.dst])
+    d = np.hypot(mid[:, 0], mid[:, 1])
+    order = np.argsort(d)
+    assert np.all(np.diff(st_.eps_m_s[order]) >= -1e-12)
+    st_.validate(g.n_edges)
