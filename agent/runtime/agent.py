@@ -631,6 +631,8 @@ class Agent:
                 await self.wait_for(lambda: self.link_alive() and self._on_ground(),
                                     max(t_end - time.monotonic(), 0.01), "touchdown after the failsafe", poll_s=0.05)
                 outcome = "on_ground"
+                if self.view.armed:   # touched down: the autopilot disarms, or we do (a refusal is left to it)
+                    await self.disarm_on_ground()
         except HandedOver:
             outcome = "handed_over"
         except TimeoutError:

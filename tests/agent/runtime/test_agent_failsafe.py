@@ -92,7 +92,7 @@ def _assert_rtl_to_the_ground(agent, log, reason_part, label):
     assert fs[0]["armed"] and fs[0]["rel_alt_m"] > 5.0, fs   # it was flying when the failure came
     assert f"rtl ({label})" in agent.acked, agent.acked      # the vehicle acknowledged the RTL
     assert end and end[-1]["outcome"] == "on_ground", end
-    assert not agent.view.armed or agent.view.rel_alt_m <= 0.5
+    assert end[-1]["armed"] is False and end[-1]["rel_alt_m"] <= 0.5    # on the ground and disarmed
     assert log[-1]["event"] == "end" and log[-1]["exit_code"] == 3 and agent.exit_code == 3
 
 
@@ -224,7 +224,8 @@ def test_sigterm_mid_flight_rtl_arrives_at_the_sim_and_the_exit_code_says_so(tmp
     fs = next(r for r in log if r["event"] == "failsafe")
     assert "SIGTERM" in fs["reason"] and fs["armed"] and fs["rel_alt_m"] > 5.0
     assert next(r for r in log if r["event"] == "failsafe_commanded")["call"] == "rtl (stop requested)"
-    assert next(r for r in log if r["event"] == "failsafe_end")["outcome"] == "on_ground"
+    end = next(r for r in log if r["event"] == "failsafe_end")
+    assert end["outcome"] == "on_ground" and end["armed"] is False
     assert "ended in the failsafe" in err and "Traceback" not in err
     assert ev[-1] == "end"
 
