@@ -32,8 +32,9 @@ WH_PER_J = 1.0 / 3600.0
 # Edge update in two passes, both branch-free so they vectorize: pass 1 writes the payload-independent
 # wind geometry of every edge into the scratch rows below, pass 2 every payload's quantities from them.
 # The eps_W disk is bounded by the vertices of its circumscribed regular polygon (agent.core.energy):
-# rows G_PV .. G_PV + POLY_N - 1 hold 1 / V_G at each vertex.
-G_PEN, G_ROB, G_IV, G_IVR, G_WPAR, G_WPERP, G_FLY, G_OK, G_LWH, G_DUR, G_DUR_MAX, G_VG, G_PV = range(13)
+# rows G_PV .. G_PV + POLY_N - 1 hold 1 / V_G at each vertex. The vertex loops run vertex-outer,
+# edge-inner (contiguous rows: they vectorize).
+G_PEN, G_ROB, G_IV, G_IVR, G_WPAR, G_WPERP, G_FLY, G_OK, G_LWH, G_DUR, G_DUR_MAX, G_VG, G_VMIN, G_PV = range(14)
 N_GEO = G_PV + POLY_N
 # st_f rows (per payload)
 F_ENERGY, F_DE_W, F_SIGMA, F_PEN, F_COST, F_DUR, F_DUR_MAX, F_ROBUST, N_FIELDS = range(9)
@@ -49,10 +50,9 @@ _PSIN = POLY_SIN.copy()
 
 @njit(cache=True, inline="always", error_model="numpy")
 def _edge_geometry(k, length, unit, wind, eps, tau, prev, prm, geo):
-    """Pass 1 for edge k: W_par, W_perp, ground speeds and their reciprocals (at the estimate and at every
-    vertex of the eps disk's polygon), U_t(e) (eq. wind_uncertainty_penalty), the wind-feasibility flags
-    (eq. wind_feasibility). Returns 1 if the edge's wind input is bad (non-finite, or a negative eps_W /
-    tau_e), else 0."""
+    """Pass 1 for edge k: W_par, W_perp, ground speed and its reciprocal, U_t(e) (eq. wind_uncertainty_penalty),
+    the wind-feasibility flags (eq. wind_feasibility). Returns 1 if the edge's wind input is bad (non-finite,
+    or a negative eps_W / tau_e), else 0. The polygon's vertices follow in :func:`_vertex_geometry`."""
     va = prm[P_VA]
     l = length[k]
     ux = unit[k, 0]
@@ -70,16 +70,6 @@ def _edge_geometry(k, length, unit, wind, eps, tau, prev, prm, geo):
     fly = (rad >= 0.0) & (vg > prm[P_VMIN_GS]) & (abs(w_perp) < va)
     r = math.sqrt(max(rad, 1e-12))
     q = abs(w_perp) + e                                   # worst |W_perp| over the eps disk
-    rr = e * POLY_R
-    ok = fly
-    vmin = vg if fly else 0.0
-    for j in range(POLY_N):                              # vertices of the disk's circumscribed polygon
-        wp = w_par + rr * _PCOS[j]
-        wq = w_perp + rr * _PSIN[j]
-        vg_j = math.sqrt(max(va * va - wq * wq, 0.0)) + wp
-        ok = ok & (abs(wq) < va) & (vg_j > 0.0)
-        vmin = min(vmin, vg_j)
-        geo[G_PV + j, k] = 1.0 / vg_j
     jn = wnk - pn
     je = wek - pe
     geo[G_PEN, k] = prm[P_BW] * e + prm[P_BT] * tk + prm[P_BG] * math.sqrt(jn * jn + je * je)
@@ -90,49 +80,75 @@ def _edge_geometry(k, length, unit, wind, eps, tau, prev, prm, geo):
     geo[G_WPAR, k] = w_par
     geo[G_WPERP, k] = w_perp
     geo[G_FLY, k] = 1.0 if fly else 0.0
-    geo[G_OK, k] = 1.0 if ok else 0.0
+    geo[G_OK, k] = 1.0 if fly else 0.0
     geo[G_LWH, k] = l * WH_PER_J
     geo[G_DUR, k] = l / vg if fly else INF
-    geo[G_DUR_MAX, k] = l / vmin if ok else INF
     geo[G_VG, k] = vg
+    geo[G_VMIN, k] = vg if fly else 0.0
     good = ((wnk - wnk == 0.0) & (wek - wek == 0.0) & (pn - pn == 0.0) & (pe - pe == 0.0) & (e - e == 0.0)
             & (tk - tk == 0.0) & (e >= 0.0) & (tk >= 0.0))
     return 0 if good else 1
 
 
 @njit(cache=True, inline="always", error_model="numpy")
+def _vertex_geometry(j, k, eps, va, geo):
+    """Vertex j of edge k's polygon: 1 / V_G there, the slowest vertex and the all-vertices-flyable flag."""
+    rr = eps[k] * POLY_R
+    wp = geo[G_WPAR, k] + rr * _PCOS[j]
+    wq = geo[G_WPERP, k] + rr * _PSIN[j]
+    vg_j = math.sqrt(max(va * va - wq * wq, 0.0)) + wp
+    geo[G_PV + j, k] = 1.0 / vg_j
+    geo[G_VMIN, k] = min(geo[G_VMIN, k], vg_j)
+    geo[G_OK, k] = geo[G_OK, k] if ((abs(wq) < va) & (vg_j > 0.0)) else 0.0
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _edge_duration_max(k, length, geo):
+    geo[G_DUR_MAX, k] = length[k] / geo[G_VMIN, k] if geo[G_OK, k] != 0.0 else INF
+
+
+@njit(cache=True, inline="always", error_model="numpy")
 def _edge_payload(k, eps, prm, p_nom, a_par, a_perp, geo, o):
-    """Pass 2 for edge k and one payload: E_t(e) (eq. edge_energy), its gradient norm and sigma_E, dE_W =
-    the worst E over the eps disk's polygon minus E (eq. wind_energy_error_bound), c_t = E + lambda U
-    (eq. ber_edge_cost) where the robust filter passes, into the rows of ``o``."""
+    """Pass 2 for edge k and one payload: E_t(e) (eq. edge_energy), its gradient norm and sigma_E, and the
+    running polygon maximum (started at E) in ``o[F_DE_W]``; :func:`_vertex_energy` and
+    :func:`_edge_finish` complete dE_W (eq. wind_energy_error_bound) and c_t = E + lambda U."""
     e = eps[k]
     iv = geo[G_IV, k]
     w_par = geo[G_WPAR, k]
     w_perp = geo[G_WPERP, k]
     lwh = geo[G_LWH, k]
     fly = geo[G_FLY, k] != 0.0
-    ok = geo[G_OK, k] != 0.0
-    u_pen = geo[G_PEN, k]
     pw = p_nom + a_par * w_par * w_par + a_perp * w_perp * w_perp
     en = lwh * pw / geo[G_VG, k]  # as the numpy reference: E_t(e) itself bit-identical
     g_par = lwh * (2.0 * a_par * w_par * iv - pw * (iv * iv))
     g_perp = lwh * (2.0 * a_perp * w_perp * iv + pw * w_perp * geo[G_IVR, k])
     grad = math.sqrt(g_par * g_par + g_perp * g_perp)
-    rr = e * POLY_R
-    e_max = en
-    for j in range(POLY_N):
-        wp = w_par + rr * _PCOS[j]
-        wq = w_perp + rr * _PSIN[j]
-        e_max = max(e_max, lwh * (p_nom + a_par * wp * wp + a_perp * wq * wq) * geo[G_PV + j, k])
+    o[F_DE_W, k] = en                 # running maximum over the polygon's vertices
     en = en if fly else INF
     grad = grad if fly else INF
-    dw = (0.0 if fly else INF) if e == 0.0 else (e_max - en if ok else INF)
     s = grad * (e * prm[P_SIGMA_PER_EPS])
-    s = s if (s - s == 0.0) else INF
-    rob = (geo[G_ROB, k] != 0.0) & (dw - dw == 0.0)
     o[F_ENERGY, k] = en
+    o[F_SIGMA, k] = s if (s - s == 0.0) else INF
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _vertex_energy(j, k, eps, p_nom, a_par, a_perp, geo, o):
+    rr = eps[k] * POLY_R
+    wp = geo[G_WPAR, k] + rr * _PCOS[j]
+    wq = geo[G_WPERP, k] + rr * _PSIN[j]
+    o[F_DE_W, k] = max(o[F_DE_W, k], geo[G_LWH, k] * (p_nom + a_par * wp * wp + a_perp * wq * wq) * geo[G_PV + j, k])
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _edge_finish(k, eps, prm, geo, o):
+    e = eps[k]
+    en = o[F_ENERGY, k]
+    fly = geo[G_FLY, k] != 0.0
+    ok = geo[G_OK, k] != 0.0
+    u_pen = geo[G_PEN, k]
+    dw = (0.0 if fly else INF) if e == 0.0 else (o[F_DE_W, k] - en if ok else INF)
+    rob = (geo[G_ROB, k] != 0.0) & (dw - dw == 0.0)
     o[F_DE_W, k] = dw
-    o[F_SIGMA, k] = s
     o[F_PEN, k] = u_pen
     o[F_COST, k] = en + prm[P_LAM] * u_pen if rob else INF
     o[F_DUR, k] = geo[G_DUR, k]
@@ -145,16 +161,28 @@ def _edge_payload(k, eps, prm, p_nom, a_par, a_perp, geo, o):
 def edges_serial(length, unit, wind, eps, tau, prev, prm, pay_coef, geo, st_f, st_ok):
     """Every edge for every payload row of ``pay_coef``; returns the number of edges with bad wind input."""
     bad = 0
-    for k in range(length.shape[0]):
+    ne = length.shape[0]
+    va = prm[P_VA]
+    for k in range(ne):
         bad += _edge_geometry(k, length, unit, wind, eps, tau, prev, prm, geo)
+    for j in range(POLY_N):
+        for k in range(ne):
+            _vertex_geometry(j, k, eps, va, geo)
+    for k in range(ne):
+        _edge_duration_max(k, length, geo)
     for p in range(pay_coef.shape[0]):
         o = st_f[p]
         ok = st_ok[p]
         p_nom = pay_coef[p, C_P_NOM]
         a_par = pay_coef[p, C_A_PAR]
         a_perp = pay_coef[p, C_A_PERP]
-        for k in range(length.shape[0]):
-            ok[k] = _edge_payload(k, eps, prm, p_nom, a_par, a_perp, geo, o)
+        for k in range(ne):
+            _edge_payload(k, eps, prm, p_nom, a_par, a_perp, geo, o)
+        for j in range(POLY_N):
+            for k in range(ne):
+                _vertex_energy(j, k, eps, p_nom, a_par, a_perp, geo, o)
+        for k in range(ne):
+            ok[k] = _edge_finish(k, eps, prm, geo, o)
     return bad
 
 
@@ -164,16 +192,28 @@ def edges_serial(length, unit, wind, eps, tau, prev, prm, pay_coef, geo, st_f, s
 def edges_parallel(length, unit, wind, eps, tau, prev, prm, pay_coef, geo, st_f, st_ok):
     """:func:`edges_serial` over threads (same values: every edge is computed independently)."""
     bad = 0
-    for k in prange(length.shape[0]):
+    ne = length.shape[0]
+    va = prm[P_VA]
+    for k in prange(ne):
         bad += _edge_geometry(k, length, unit, wind, eps, tau, prev, prm, geo)
+    for j in range(POLY_N):
+        for k in prange(ne):
+            _vertex_geometry(j, k, eps, va, geo)
+    for k in prange(ne):
+        _edge_duration_max(k, length, geo)
     for p in range(pay_coef.shape[0]):
         o = st_f[p]
         ok = st_ok[p]
         p_nom = pay_coef[p, C_P_NOM]
         a_par = pay_coef[p, C_A_PAR]
         a_perp = pay_coef[p, C_A_PERP]
-        for k in prange(length.shape[0]):
-            ok[k] = _edge_payload(k, eps, prm, p_nom, a_par, a_perp, geo, o)
+        for k in prange(ne):
+            _edge_payload(k, eps, prm, p_nom, a_par, a_perp, geo, o)
+        for j in range(POLY_N):
+            for k in prange(ne):
+                _vertex_energy(j, k, eps, p_nom, a_par, a_perp, geo, o)
+        for k in prange(ne):
+            ok[k] = _edge_finish(k, eps, prm, geo, o)
     return bad
 
 

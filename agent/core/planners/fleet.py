@@ -15,7 +15,7 @@ import numpy as np
 
 from agent.core.graph import CompiledGraph, EdgeWind, require_return_reachable
 from agent.core.params import PHASES, ModelParams
-from agent.core.step import Decision, ReturnWindows, StepContext, UavObservation, with_wind_terms
+from agent.core.step import Decision, ReturnWindows, StepContext, UavObservation
 from agent.core.errors import InputError, ScenarioError
 
 
@@ -274,9 +274,7 @@ class FleetEWR:
                                       *bufs)
         if status != fk.OK:
             self._explain(status, int(self._ws["err"][0]), wind, observations)
-        out = self._decisions(observations)
-        eps = we
-        return [with_wind_terms(d, self._st_f[p, self._kn.F_DE_W], eps) for d, p in zip(out, self._rows_pay)]
+        return self._decisions(observations, we)
 
     def _grow(self, n_pay: int, n_obs: int) -> None:
         if n_pay > self._n_pay:
@@ -299,19 +297,25 @@ class FleetEWR:
         o.validate(self.graph.n_nodes)
         raise InputError(f"uav {o.uav_id}: observation {where} is invalid")
 
-    def _decisions(self, observations) -> list[Decision]:
+    def _decisions(self, observations, eps) -> list[Decision]:
         fk = self._fk
         res = self._res_i[:len(observations)].tolist()
         out = []
         paths, margins, last = self._res_path, self._res_margin, self.last_margins
+        de_w_rows = self._st_f[:, self._kn.F_DE_W]
         for i, o in enumerate(observations):
             edge, target, plen, n_ok, why, n_m = res[i]
+            de = le = None
+            if edge >= 0:  # the paper's dE_W and L_E of the edge (as step.with_wind_terms)
+                de = float(de_w_rows[self._rows_pay[i], edge])
+                ep = float(eps[edge])
+                le = de / ep if ep > 0.0 else 0.0
             if n_m >= 0:
                 last[o.uav_id] = margins[i, :n_m].copy()
             path = tuple(paths[i, :plen].tolist())
             if why == 0:  # fk.WHY_ADMISSIBLE
                 out.append(Decision(edge=edge, returning=False, target=None, path=path, reason="admissible",
-                                    admissible=n_ok))
+                                    admissible=n_ok, de_w_wh=de, l_e_wh_per_m_s=le))
                 continue
             base = "returning" if o.goal is None else "no admissible edge"
             if why == fk.WHY_AT_TARGET:
@@ -327,7 +331,7 @@ class FleetEWR:
             else:
                 reason = f"{base}; no return path"
             out.append(Decision(edge=None if edge < 0 else edge, returning=True, target=None if target < 0 else target,
-                                path=path, reason=reason))
+                                path=path, reason=reason, de_w_wh=de, l_e_wh_per_m_s=le))
         return out
 
 

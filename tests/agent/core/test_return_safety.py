@@ -263,7 +263,7 @@ def test_ewr_lands_with_the_reserve_in_2000_scenarios():
     # some, and EWR's closest landing is close to E_res (the test sees the margin it guards)
     assert ewr[Outcome.SUCCESS] > 250
     assert base[Outcome.RETURN_FAILURE] > 20
-    assert low["EWR"] < 2.0
+    assert low["EWR"] < 1.0
 
 
 @pytest.mark.soak
