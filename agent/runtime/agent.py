@@ -55,6 +55,10 @@ log = logging.getLogger(__name__)
 
 EARTH_R_M = 6378137.0
 GUIDED, RTL_MODE, LAND_MODE = 4, 6, 9  # ArduCopter custom modes
+# MAV_CMD_DO_SET_MODE (param2, param3) per autopilot and mode: ArduCopter's custom mode number; PX4's main
+# and sub mode (AUTO = 4; LOITER 3 = "Hold", where DO_REPOSITION works; RTL 5; LAND 6)
+MODE_PARAMS = {"ardupilot": {"guided": (GUIDED, 0), "rtl": (RTL_MODE, 0), "land": (LAND_MODE, 0)},
+               "px4": {"guided": (4, 3), "rtl": (4, 5), "land": (4, 6)}}
 
 
 class CommandError(RuntimeError):
@@ -394,9 +398,15 @@ class Agent:
             return result
         raise CommandError(None, name or str(cmd))
 
-    async def set_mode(self, custom_mode: int) -> None:
-        await self.command(mav.MAV_CMD_DO_SET_MODE, (mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode, 0, 0, 0, 0, 0),
-                           name=f"set_mode({custom_mode})")
+    async def set_mode(self, mode: int | str) -> None:
+        """DO_SET_MODE: an ArduCopter custom mode number, or 'guided' / 'rtl' / 'land' in the identified
+        autopilot's own numbering (ArduPilot's unless it is PX4)."""
+        if isinstance(mode, str):
+            main, sub = MODE_PARAMS["px4" if self.autopilot_name() == "px4" else "ardupilot"][mode]
+        else:
+            main, sub = int(mode), 0
+        await self.command(mav.MAV_CMD_DO_SET_MODE, (mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub, 0, 0, 0, 0),
+                           name=f"set_mode({mode})")
 
     async def goto(self, n: float, e: float) -> None:
         if math.isfinite(self._decision_pos_wall):
@@ -648,10 +658,10 @@ class Agent:
         """RTL (or LAND) by command; if refused, by mode change; then LAND; retried while the link is lost
         until ``t_end``."""
         rtl = [(f"rtl ({label})", lambda: self.command(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, name=f"rtl ({label})")),
-               (f"set_mode({RTL_MODE})", lambda: self.set_mode(RTL_MODE))]
+               ("set_mode(rtl)", lambda: self.set_mode("rtl"))]
         lnd = [(f"land ({label})", lambda: self.command(mav.MAV_CMD_NAV_LAND, (0, 0, 0, math.nan, 0, 0, 0),
                                                          name=f"land ({label})")),
-               (f"set_mode({LAND_MODE})", lambda: self.set_mode(LAND_MODE))]
+               ("set_mode(land)", lambda: self.set_mode("land"))]
         tries = (rtl + lnd) if action == "rtl" else lnd
         while time.monotonic() < t_end:
             self._check()
@@ -936,7 +946,7 @@ class Agent:
                 pass
 
         async def take_off() -> None:
-            await self.safe(lambda: self.set_mode(GUIDED))
+            await self.safe(lambda: self.set_mode("guided"))
             await self.safe(lambda: self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0), name="arm"))
             await self.safe(lambda: self.command(mav.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, math.nan, 0, 0, fp.cruise_alt_m),
                                                  name="takeoff"))

@@ -56,3 +56,37 @@ def test_a_refused_disarm_is_retried_then_left_to_the_autopilot(tmp_path, monkey
     assert a.counters["disarm_refused"] == 3
     ev = [json.loads(x)["event"] for x in (tmp_path / "flight.jsonl").read_text().splitlines()]
     assert ev.count("disarm_refused") == 3 and ev[-1] == "disarm_left_to_autopilot"
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("autopilot,expected", [
+    (mav.MAV_AUTOPILOT_ARDUPILOTMEGA, {"guided": (4, 0), "rtl": (6, 0), "land": (9, 0)}),
+    (mav.MAV_AUTOPILOT_PX4, {"guided": (4, 3), "rtl": (4, 5), "land": (4, 6)})], ids=["ardupilot", "px4"])
+def test_modes_are_set_in_the_identified_autopilots_own_numbering(tmp_path, autopilot, expected):
+    ap = MiniAutopilot()
+    ap.autopilot = autopilot
+    ap.start()
+
+    async def go():
+        a = Agent(AgentConfig(flight_log=str(tmp_path / "f.jsonl")), load_model_params(), f"udpout:127.0.0.1:{ap.port}")
+        a._tick = asyncio.Event()
+        a.link = await open_link(a.mavlink_spec, a.on_message, source_system=1, target_system=1, target_component=1)
+        hb = asyncio.create_task(a.heartbeat_task())
+        try:
+            await a.wait_for(a.link_alive, 5.0, "heartbeat")
+            for mode in ("guided", "rtl", "land"):
+                await a.set_mode(mode)
+            return a.autopilot_name()
+        finally:
+            hb.cancel()
+            a.link.close()
+            a.log.close()
+
+    try:
+        name = asyncio.run(go())
+    finally:
+        ap.stop.set()
+        ap.join(2)
+    got = [(int(p2), int(p3)) for c, _, p2, p3 in ap.received if c == mav.MAV_CMD_DO_SET_MODE]
+    assert name == ("px4" if autopilot == mav.MAV_AUTOPILOT_PX4 else "ardupilot")
+    assert got == [expected["guided"], expected["rtl"], expected["land"]]

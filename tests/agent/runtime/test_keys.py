@@ -49,6 +49,8 @@ class MiniAutopilot(threading.Thread):
         self.key = None
         self.stop = threading.Event()
         self.base_mode = 81
+        self.autopilot = mav.MAV_AUTOPILOT_ARDUPILOTMEGA
+        self.received = []                  # (command, param1, param2, param3) of every command
         self.commands = []                  # (command, result) answered
         self.answer = lambda command: mav.MAV_RESULT_ACCEPTED
 
@@ -67,13 +69,14 @@ class MiniAutopilot(threading.Thread):
                         self.mav.signing.timestamp = max(m.initial_timestamp, signing_timestamp_now())
                     elif m.get_type() in ("COMMAND_LONG", "COMMAND_INT") and m.target_system == 1:
                         result = self.answer(m.command)
+                        self.received.append((m.command, m.param1, m.param2, m.param3))
                         self.commands.append((m.command, result))
                         self.sock.sendto(mav.MAVLink_command_ack_message(m.command, result).pack(self.mav), addr)
             except socket.timeout:
                 pass
             if self.peer and time.monotonic() - last > 0.1:
                 last = time.monotonic()
-                self.sock.sendto(mav.MAVLink_heartbeat_message(2, 3, self.base_mode, 4, 3, 3).pack(self.mav), self.peer)
+                self.sock.sendto(mav.MAVLink_heartbeat_message(2, self.autopilot, self.base_mode, 4, 3, 3).pack(self.mav), self.peer)
         self.sock.close()
 
 
