@@ -182,6 +182,7 @@ class SortieResult:
     path: list[int]                         # waypoints reached, launch node first
     decisions: int = 0
     m_min_wh: float = math.inf              # min decision-rule margin over the edges taken
+    launch_margin_wh: float = math.nan      # the launch decision's best first-edge margin (taken or not)
     crash_reason: str = ""
     last_decision: Decision | None = None
     t_end_s: float = math.nan
@@ -228,6 +229,11 @@ def sortie_driver(spec: SortieSpec, policy: SortiePolicy, planner, graph: Compil
             mg, _ = ctx.margin_terms(obs, np.array([d.edge]))
             margin = max(float(mg[0]), -e_max)
             res.m_min_wh = min(res.m_min_wh, margin)
+        if res.decisions == 0:      # the launch decision's best margin: counts even when it refuses
+            lo, hi = int(graph.out_ptr[st.node]), int(graph.out_ptr[st.node + 1])
+            if hi > lo:
+                mg_all, _ = ctx.margin_terms(obs, np.arange(lo, hi))
+                res.launch_margin_wh = max(float(np.max(mg_all)), -e_max)
         res.decisions += 1
         res.last_decision = d
         yield Event("decision", {"obs": obs, "decision": d, "ctx": ctx, "wind": wind, "reading": rd,
@@ -368,4 +374,12 @@ def run_sync(driver: Generator[Effect, Any, SortieResult], perform: Callable[[Ef
 
 __all__ = ["Effect", "Sense", "Takeoff", "Hold", "Goto", "Release", "Land", "ReturnToLaunch", "Event",
            "FlightStatus", "Reading", "SortiePolicy", "SortieSpec", "SortieResult", "sortie_driver", "run_sync",
-           "fleet_context_fn", "Outcome"]
+           "fleet_context_fn", "Outcome", "sortie_m_min_wh"]
+
+
+def sortie_m_min_wh(res: SortieResult) -> float:
+    """A sortie's M_min summand over every sortie: its minimum margin over the edges taken, or, when it
+    took none (refused at launch), its launch decision's best margin, so refusals stay in the mean."""
+    if math.isfinite(res.m_min_wh):
+        return res.m_min_wh
+    return res.launch_margin_wh if math.isfinite(res.launch_margin_wh) else math.inf

@@ -38,6 +38,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--trials", type=int, default=None,
                     help="main-comparison trials (caps the lambda, scalability, acceptance and sweep counts too)")
     ap.add_argument("--sweep", type=Path, default=None, help="a TOML file whose [sweep] replaces the config's")
+    ap.add_argument("--stress-speedup", type=float, default=None, metavar="S",
+                    help="time-compression stress experiment: replay the logs' mean at S x instead of the "
+                         "config's (physical time, 1x, in configs/paper.toml); labelled in every output")
     ap.add_argument("--engine", choices=ENGINES, default="local", help="where trials run (default local)")
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
                     help="local engine: worker processes (default: all cores)")
@@ -69,6 +72,15 @@ def main(argv: list[str] | None = None) -> int:
         cfg = with_sweep(cfg, args.sweep)
     if args.trials is not None:
         cfg = with_trials(cfg, args.trials)
+    if args.stress_speedup is not None:
+        if not (args.stress_speedup > 0 and args.stress_speedup < 1e4):
+            print(f"ewr campaign: --stress-speedup {args.stress_speedup:g} must be in (0, 10000)", file=sys.stderr)
+            return 2
+        import dataclasses
+
+        cfg = dataclasses.replace(cfg, wind=dataclasses.replace(cfg.wind, speedup=float(args.stress_speedup)))
+        print(f"ewr campaign: STRESS experiment: the logs' mean is replayed at {args.stress_speedup:g}x "
+              "(a mission sees that many times its duration of weather)")
     engine = make_engine(args.engine, jobs=args.jobs, scheduler=args.scheduler, workers=args.workers)
     t0 = time.perf_counter()
     try:

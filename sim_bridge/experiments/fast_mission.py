@@ -10,10 +10,12 @@ Per sortie (a UAV, one customer), flown by the one sortie driver :func:`agent.co
 
 1. **Launch.** From the truck or the depot (see *Truck* below) with a fresh battery at the budget B
    (``BatteryParams.initial_soc = B / 100``; the autopilot and the companion computer restart with the
-   swap: a new :class:`~sim_bridge.vehicle.telemetry.TelemetrySynth` and a cold :class:`WindEstimator`). The
-   vehicle takes off to the cruise altitude and hovers ``preflight_hover_s`` so the estimator has
-   telemetry before the first decision (a cold estimator has eps_W of ~25 m/s and no method could be
-   asked to trust it). If the first decision refuses to fly, the UAV lands where it is: a safe abort.
+   swap: a new :class:`~sim_bridge.vehicle.telemetry.TelemetrySynth` and a cold :class:`WindEstimator`). As
+   the agent (configs/agent.toml [flight] ``launch``, ``min_hover_s``, ``converge_timeout_s``): the vehicle
+   takes off to the cruise altitude and hovers at least ``min_hover_s`` and until the estimate converges
+   (bounded), so the estimator has airborne telemetry before the first decision (a cold estimator has
+   eps_W of ~25 m/s, and ArduPilot reports no wind on the ground). If the first decision refuses to fly,
+   the UAV lands where it is: a safe abort.
 2. **Decisions** at every waypoint (graph node), within ``acceptance_radius_m`` of it. Inputs, exactly
    what the deployed agent uses (``agent/runtime/agent.py``):
 
@@ -79,7 +81,8 @@ from agent.core.estimation.estimator import WindEstimator
 from agent.core.planners.fleet import fleet_context, local_edge_wind
 from agent.core.mission import Outcome
 from agent.core.sortie import (Event, FlightStatus, Goto, Hold, Land, Reading, Release, ReturnToLaunch, Sense,
-                               SortiePolicy, SortieSpec, Takeoff, run_sync, sortie_driver)
+                               SortiePolicy, SortieSpec, Takeoff, run_sync, sortie_driver,
+                               sortie_m_min_wh)
 from agent.core.params import ModelParams
 from agent.core.planners import make_planner
 from agent.core.scenario import Scenario, next_launch
@@ -121,15 +124,11 @@ class FidelityParams:
     wind_report_rate_hz: float = 0.5    # the autopilot's WIND (ArduPilot) or WIND_COV (PX4)
     battery_rate_hz: float = 1.0        # BATTERY_STATUS (E_rem)
     autopilot: str = "alternate"        # "ardupilot" (WIND), "px4" (WIND_COV), "alternate" (by trial)
-    cruise_alt_m: float = 30.0          # flight altitude of every edge (the agent's cruise_alt_m)
-    acceptance_radius_m: float = 12.0   # a waypoint counts as reached within this (the agent's value)
-    preflight_hover_s: float = 10.0     # hover after takeoff before the first decision (estimator data)
     swap_time_s: float = 120.0          # battery swap on the truck / at the depot between sorties
     truck_launch: bool = True           # launch from the truck stop nearest the customer (truck-assisted)
-    sortie_timeout_s: float = 5400.0    # vehicle-time limit of a sortie, then failsafe RTL
-    eps_per_km_m_s: float = 0.6         # per-edge eps_W growth with distance from the UAV (agent default)
-    tau_per_km_s: float = 30.0          # per-edge staleness growth with distance (agent default)
-    unconverged_eps_m_s: float = 6.0    # eps_W floor while the estimator is not converged (agent default)
+    # How the UAV flies (cruise altitude, acceptance radius, launch hover and convergence wait, sortie
+    # timeout, per-edge wind growth) is not here: it is the agent's own configs/agent.toml ([flight],
+    # [wind_map]), passed to run_mission, so the campaign flies exactly what the agent flies.
 
     def __post_init__(self) -> None:
         check_finite_range("physics_hz", self.physics_hz, 0.2, 100.0)
@@ -137,14 +136,7 @@ class FidelityParams:
             check_finite_range(name, getattr(self, name), 0.0, 100.0, lo_open=True)
         check(self.autopilot in ("ardupilot", "px4", "alternate"), "autopilot",
               f"{self.autopilot!r} must be 'ardupilot', 'px4' or 'alternate'")
-        check_finite_range("cruise_alt_m", self.cruise_alt_m, 5.0, 500.0)
-        check_finite_range("acceptance_radius_m", self.acceptance_radius_m, 1.0, 200.0)
-        check_finite_range("preflight_hover_s", self.preflight_hover_s, 0.0, 600.0)
         check_finite_range("swap_time_s", self.swap_time_s, 0.0, 7200.0)
-        check_finite_range("sortie_timeout_s", self.sortie_timeout_s, 60.0, 1e5)
-        check_finite_range("eps_per_km_m_s", self.eps_per_km_m_s, 0.0, 100.0)
-        check_finite_range("tau_per_km_s", self.tau_per_km_s, 0.0, 1e5)
-        check_finite_range("unconverged_eps_m_s", self.unconverged_eps_m_s, 0.0, 100.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -178,7 +170,7 @@ class UavResult:
 class MissionResult:
     method: str
     outcome: str                        # success | safe_abort | return_failure (fleet)
-    m_min_wh: float                     # min over every UAV's decisions (inf if none flew an edge)
+    m_min_wh: float                     # min over every sortie (a refused launch: its best launch margin)
     deliveries: int
     assigned: int
     energy_used_wh: float
@@ -225,30 +217,37 @@ def _rtl(fly, target_ne, alt: float, *, acc_r: float, land: Command, max_s: floa
     return fly(land, lambda s: not s.airborne, 900.0)
 
 
-def sortie_policy(fid: FidelityParams) -> SortiePolicy:
-    """The campaign's sortie policy: airborne launch with a fixed preflight hover, no re-checks."""
-    return SortiePolicy(cruise_alt_m=fid.cruise_alt_m, launch="airborne", min_hover_s=fid.preflight_hover_s,
-                        converge_timeout_s=fid.preflight_hover_s, sortie_timeout_s=fid.sortie_timeout_s)
+def sortie_policy(flight) -> SortiePolicy:
+    """The agent's sortie policy (configs/agent.toml [flight]) as the campaign flies it: the launch, its
+    hover and convergence wait, the sortie timeout. (Edge re-checks only log margins: not simulated.)"""
+    return SortiePolicy(cruise_alt_m=flight.cruise_alt_m, launch=flight.launch, min_hover_s=flight.min_hover_s,
+                        converge_timeout_s=flight.converge_timeout_s, sortie_timeout_s=flight.sortie_timeout_s,
+                        rtl_timeout_s=flight.rtl_timeout_s)
 
 
-def _eps_used_fn(fid: FidelityParams):
+def _eps_used_fn(wind_map):
     def eps_used(rd: Reading) -> float:
         e = rd.estimate
-        return e["eps_m_s"] if e["converged"] else max(e["eps_m_s"], fid.unconverged_eps_m_s)
+        return e["eps_m_s"] if e["converged"] else max(e["eps_m_s"], wind_map.unconverged_eps_m_s)
     return eps_used
 
 
 def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimConfig, est_params,
-                fid: FidelityParams = FidelityParams(), *, field: TrueWindField | None = None,
+                fid: FidelityParams = FidelityParams(), *, agent=None, field: TrueWindField | None = None,
                 trace: bool = False) -> MissionResult:
-    """Fly every UAV's sorties of ``setup`` with ``method``; see the module docstring."""
+    """Fly every UAV's sorties of ``setup`` with ``method``; see the module docstring. ``agent``: the
+    agent's :class:`agent.runtime.config.AgentConfig` (default: its built-in defaults, = configs/agent.toml)."""
+    from agent.runtime.config import AgentConfig
+
+    agent = agent or AgentConfig()
+    flight, wind_map = agent.flight, agent.wind_map
     sc = setup.scenario
     g, windows = graph_and_windows(sc)
     field = field or make_field(setup, sim)
     clairvoyant = method == CLAIRVOYANT
     planner = make_planner("EWR" if clairvoyant else method)
     dt = 1.0 / fid.physics_hz
-    alt = fid.cruise_alt_m
+    alt = flight.cruise_alt_m
     e_max = params.uav.battery_capacity_wh
     soc_err = params.margin.soc_error_frac * e_max
     payload0 = params.uav.payload_kg
@@ -266,7 +265,7 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
     track: list[tuple] | None = [] if trace else None
     track_every = max(1, int(round(2.0 * fid.physics_hz)))     # a trajectory point every ~2 s when tracing
     uav_results: list[UavResult] = []
-    _eps_used = _eps_used_fn(fid)
+    _eps_used = _eps_used_fn(wind_map)
 
     for uav, customers in enumerate(sc.assignment):
         if not customers:
@@ -315,7 +314,7 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                 return s
 
             t_launch = t
-            policy = sortie_policy(fid)
+            policy = sortie_policy(flight)
             rec = {"t0": 0.0}
 
             def wind_fn(rd: Reading, v: int, prev_mean):
@@ -324,9 +323,9 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                     rec["prev_truth"] = truth.mean_ne_m_s
                     return truth
                 e = rd.estimate
-                eps = e["eps_m_s"] if e["converged"] else max(e["eps_m_s"], fid.unconverged_eps_m_s)
+                eps = e["eps_m_s"] if e["converged"] else max(e["eps_m_s"], wind_map.unconverged_eps_m_s)
                 return local_edge_wind(g, (e["north_m_s"], e["east_m_s"]), eps, e["tau_s"], ne[v], prev_mean,
-                                       fid.eps_per_km_m_s, fid.tau_per_km_s)
+                                       wind_map.eps_per_km_m_s, wind_map.tau_per_km_s)
 
             def perform(eff):
                 """The campaign's effects: simulated physics, telemetry and estimator (see the module docstring)."""
@@ -363,12 +362,16 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                             lambda s: s.alt_m >= eff.alt_m - 1.0, 120.0)
                 elif isinstance(eff, Hold):
                     until = eff.until_t_s
-                    cmd = Command(target_alt_m=alt, airspeed_m_s=va_hold) if eff.at_node is None else \
-                        Command(target_ne_m=tuple(ne[eff.at_node]), target_alt_m=alt, airspeed_m_s=va_hold)
+                    if not s.airborne:          # a ground launch waiting on the truck: stay down
+                        cmd = land_here
+                    elif eff.at_node is None:
+                        cmd = Command(target_alt_m=alt, airspeed_m_s=va_hold)
+                    else:
+                        cmd = Command(target_ne_m=tuple(ne[eff.at_node]), target_alt_m=alt, airspeed_m_s=va_hold)
                     s = fly(cmd, lambda s: s.t_s >= until, until - s.t_s + dt)
                 elif isinstance(eff, Goto):
                     tn, te = float(ne[eff.node, 0]), float(ne[eff.node, 1])
-                    acc = fid.acceptance_radius_m
+                    acc = flight.acceptance_radius_m
                     s = fly(Command(target_ne_m=(tn, te), target_alt_m=alt),
                             lambda s: (s.n_m - tn) ** 2 + (s.e_m - te) ** 2 <= acc * acc, eff.timeout_s + dt)
                     arrived = (s.n_m - tn) ** 2 + (s.e_m - te) ** 2 <= acc * acc
@@ -379,7 +382,7 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                 elif isinstance(eff, Land):
                     s = fly(land_here, lambda s: not s.airborne, 900.0)
                 elif isinstance(eff, ReturnToLaunch):
-                    s = _rtl(fly, ne[sc.depot], alt, acc_r=fid.acceptance_radius_m, land=land_here,
+                    s = _rtl(fly, ne[sc.depot], alt, acc_r=flight.acceptance_radius_m, land=land_here,
                              max_s=eff.timeout_s)
                 else:  # pragma: no cover - a new effect the campaign does not know is a bug
                     raise TypeError(f"unknown sortie effect {eff!r}")
@@ -392,7 +395,7 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
             sortie = res.state
             path = res.path
             decisions += res.decisions
-            m_min = min(m_min, res.m_min_wh)
+            m_min = min(m_min, sortie_m_min_wh(res))
             if res.crash_reason:
                 crash = res.crash_reason
             outcomes.append(sortie.outcome)

@@ -20,7 +20,9 @@ from agent.core.scenario import PAPER_SIZES, paper_size
 from sim_bridge.experiments.fast_mission import FidelityParams
 
 DEFAULT_CONFIG = REPO_ROOT / "configs" / "paper.toml"
-ALL_METHODS = tuple(PLANNERS)
+from sim_bridge.experiments.fast_mission import CLAIRVOYANT  # noqa: E402
+
+ALL_METHODS = tuple(PLANNERS) + (CLAIRVOYANT,)
 
 # The paper's numbers (LaTeX source, tables "real_wind_validation" and "scalability", section "Results").
 PAPER_REAL_LOG_B100 = {   # method: (R_succ %, sd, R_fail %, sd, M_min Wh, sd)
@@ -41,7 +43,7 @@ PAPER_MAIN_TEXT = {100.0: "EWR ~92 % (highest)", 50.0: "EWR > 75 % (highest)"}  
 def _check_methods(key: str, methods: tuple[str, ...]) -> None:
     check(len(methods) > 0, key, "must list at least one method")
     for m in methods:
-        check(m in PLANNERS, key, f"unknown method {m!r}; expected some of {list(PLANNERS)}")
+        check(m in ALL_METHODS, key, f"unknown method {m!r}; expected some of {list(ALL_METHODS)}")
     check(len(set(methods)) == len(methods), key, "lists a method twice")
 
 
@@ -65,6 +67,7 @@ class CampaignParams:
     uav_config: str = "configs/uav.toml"
     sim_config: str = "configs/sim.toml"
     estimator_config: str = ""          # "" = configs/estimator.toml if it exists, else built-in defaults
+    agent_config: str = "configs/agent.toml"   # how the UAV flies ([flight], [wind_map]): what the agent flies
 
     def __post_init__(self) -> None:
         check(isinstance(self.seed, int) and 0 <= self.seed < 2 ** 63, "seed", f"{self.seed!r} must be an int >= 0")
@@ -86,7 +89,7 @@ class WindReplayParams:
         "data/wind/iem_asos_MSP_2010-10-23_28_storm.csv", "data/wind/iem_asos_VOHY_2014-03_tab.txt",
         "data/wind/iem_hfmetar5min_CVG_2024-03-01_tab.txt")
     max_gap_s: float = 36000.0          # reader's longest accepted gap between reports (VOHY has 10 h gaps)
-    speedup: float = 10.0               # log seconds per simulated second (the mean only; turbulence is physical)
+    speedup: float = 1.0                # log seconds per simulated second (the mean only): 1 = physical time
     horizon_h: float = 3.0              # simulated hours a trial may need: offsets leave this much log after them
 
     def __post_init__(self) -> None:
@@ -250,6 +253,7 @@ class CampaignConfig:
     sweep: SweepParams = SweepParams()
     sweep_log_paths: tuple[str, ...] = ()   # the [sweep] globs, expanded (sorted, one per file name)
     sweep_path: str = ""                     # the --sweep file, if any
+    agent: Any = None                        # agent.runtime.config.AgentConfig (how the UAV flies)
 
     @property
     def uavs(self) -> int:
@@ -261,6 +265,8 @@ class CampaignConfig:
              "wind": dataclasses.asdict(self.wind), "logs": [Path(p).name for p in self.log_paths],
              "fidelity": dataclasses.asdict(self.fidelity), "params": dataclasses.asdict(self.params),
              "sim": dataclasses.asdict(self.sim), "estimator": dataclasses.asdict(self.estimator),
+             "agent": {k: dataclasses.asdict(getattr(self.agent, k)) for k in ("flight", "wind_map")}
+             if self.agent is not None else None,
              "acceptance_log": Path(self.acceptance_log_path).name if self.acceptance_log_path else ""}
         d["wind"].pop("logs")
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
@@ -323,7 +329,8 @@ def with_sweep(cfg: CampaignConfig, sweep_file: str | Path) -> CampaignConfig:
 
 def load_campaign_config(path: str | Path | None = None) -> CampaignConfig:
     """Load ``configs/paper.toml`` (or ``path``) and the model files it names; errors name file, section, key."""
-    from agent.core.estimation.params import SECTIONS as EST_SECTIONS, EstimatorParams
+    from agent.core.estimation.params import SECTIONS as EST_SECTIONS, EstimatorParams, sim_bridge_params
+    from agent.runtime.config import load_agent_config
     from sim_bridge.params import load_sim_config
 
     path = Path(path) if path is not None else DEFAULT_CONFIG
@@ -337,16 +344,23 @@ def load_campaign_config(path: str | Path | None = None) -> CampaignConfig:
         est_path = _resolve(c.estimator_config, f"{path}: [campaign] estimator_config")
     else:
         est_path = REPO_ROOT / "configs" / "estimator.toml"
+    conf = params.planner.confidence            # one confidence for the whole model (configs/uav.toml)
     if est_path.exists():
-        est = EstimatorParams.from_sections(load_sections(est_path, EST_SECTIONS))
+        est = EstimatorParams.from_sections(load_sections(est_path, EST_SECTIONS), conf)
     else:
-        est = EstimatorParams()
+        est = EstimatorParams(confidence=conf)
+    if not est.drag.enabled:
+        # the simulated airframe is sim_bridge's own vehicle, whose drag is known exactly (as `ewr calibrate`
+        # would fit it); a real airframe's drag channel stays off until calibrated
+        est = sim_bridge_params(est)
+    agent_cfg = load_agent_config(_resolve(c.agent_config, f"{path}: [campaign] agent_config"))
     logs = tuple(str(_resolve(p, f"{path}: [wind] logs[{i}]")) for i, p in enumerate(w.logs))
     acc = str(_resolve(rl.acceptance_log, f"{path}: [real_log] acceptance_log")) if rl.acceptance_log else ""
     sw: SweepParams = secs["sweep"]
     sweep_logs = _expand_globs(sw.logs, f"{path}: [sweep] logs") if sw.enabled else ()
     return CampaignConfig(str(path), c, w, secs["fidelity"], secs["lambda_sensitivity"], secs["scalability"], rl,
-                          secs["targets"], secs["snapshots"], params, sim, est, logs, acc, sw, sweep_logs)
+                          secs["targets"], secs["snapshots"], params, sim, est, logs, acc, sw, sweep_logs,
+                          agent=agent_cfg)
 
 
 def with_trials(cfg: CampaignConfig, n: int) -> CampaignConfig:

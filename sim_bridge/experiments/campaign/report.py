@@ -34,8 +34,11 @@ def fidelity_text(cfg: CampaignConfig) -> str:
     return (f"truth physics + Dryden turbulence at {f.physics_hz:g} Hz; telemetry to the estimator: "
             f"GLOBAL_POSITION_INT {f.position_rate_hz:g} Hz, ATTITUDE {f.attitude_rate_hz:g} Hz, autopilot wind "
             f"report ({f.autopilot}: WIND/WIND_COV) {f.wind_report_rate_hz:g} Hz, BATTERY_STATUS "
-            f"{f.battery_rate_hz:g} Hz; decisions at every waypoint ({f.acceptance_radius_m:g} m acceptance); "
-            f"log mean replayed at {cfg.wind.speedup:g}x; UAVs of a fleet simulated in turn (decoupled routing)")
+            f"{f.battery_rate_hz:g} Hz; decisions at every waypoint "
+            f"({cfg.agent.flight.acceptance_radius_m if cfg.agent else 12.0:g} m acceptance, the agent's); "
+            f"log mean replayed at {cfg.wind.speedup:g}x"
+            + (" (physical time)" if cfg.wind.speedup == 1.0 else " (TIME-COMPRESSION STRESS, not physical time)")
+            + "; UAVs of a fleet simulated in turn (decoupled routing)")
 
 
 def snapshot_trace(cfg: CampaignConfig) -> dict:
@@ -47,7 +50,8 @@ def snapshot_trace(cfg: CampaignConfig) -> dict:
     from sim_bridge.experiments.fast_mission import make_field
 
     field = make_field(setup, cfg.sim)
-    r = run_mission(setup, sp.method, cfg.params, cfg.sim, cfg.estimator, cfg.fidelity, field=field, trace=True)
+    r = run_mission(setup, sp.method, cfg.params, cfg.sim, cfg.estimator, cfg.fidelity, agent=cfg.agent,
+                    field=field, trace=True)
     return {"setup": setup, "field": field, "result": r, "log": s.station, "spec": spec}
 
 

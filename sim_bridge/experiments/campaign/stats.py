@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sim_bridge.experiments.fast_mission import CLAIRVOYANT
+
 from sim_bridge.experiments.campaign.config import (PAPER_MAIN_TEXT, PAPER_REAL_LOG_B100, PAPER_SCALABILITY,
                                                     CampaignConfig)
 
@@ -91,7 +93,8 @@ def targets(cfg: CampaignConfig, main_rows: list[dict]) -> dict:
             by.setdefault(r["method"], {})[r["trial"]] = r
         if me not in by:
             continue
-        others = [m for m in cfg.campaign.methods if m != me and m in by]
+        # the clairvoyant row is a reference (headroom), not a baseline EWR must beat
+        others = [m for m in cfg.campaign.methods if m != me and m != CLAIRVOYANT and m in by]
         agg = {m: aggregate(list(by[m].values())) for m in by}
         res = {"R_fail": {}, "M_min": {}, "R_succ": {}}
         ok_fail = ok_mmin = True
@@ -119,6 +122,10 @@ def targets(cfg: CampaignConfig, main_rows: list[dict]) -> dict:
                          "tolerance_pts": tp.succ_tolerance_pts, "pass": ok_succ}
         res["pass"] = {"lowest_R_fail": ok_fail, "highest_M_min": ok_mmin, "R_succ_within_tolerance": ok_succ,
                        "all": ok_fail and ok_mmin and ok_succ}
+        if CLAIRVOYANT in by:      # headroom: how far below the planner that knew the wind (reported, not gated)
+            cv = agg[CLAIRVOYANT]["R_succ"]
+            res["clairvoyant"] = {"R_succ": cv, "ewr_minus_clairvoyant_pts": agg[me]["R_succ"] - cv,
+                                  "within_8_pts": agg[me]["R_succ"] >= cv - 8.0}
         all_pass &= ok_fail and ok_mmin and ok_succ
         notes = []
         for m, v in res["R_fail"].items():
@@ -134,8 +141,8 @@ def targets(cfg: CampaignConfig, main_rows: list[dict]) -> dict:
         res["notes"] = notes
         out["budgets"][f"B={b:g}"] = res
     out["all_pass"] = all_pass
-    out["M_min_pairs"] = ("M_min is undefined for a trial in which no UAV flew an edge (every sortie refused at "
-                          "launch); such trials are left out of the M_min means and of the paired M_min tests")
+    out["M_min_pairs"] = ("M_min counts every trial: a sortie refused at launch contributes its launch decision's "
+                          "best margin (the margin of the most admissible first edge, negative when it refused)")
     return out
 
 

@@ -166,7 +166,7 @@ def run_trial(spec: TrialSpec, ctx: WorkerContext | None = None) -> dict:
     t0 = time.perf_counter()
     setup, ws, series = _setup(cfg, spec, ctx)
     params = _params_for(cfg, spec)
-    r = run_mission(setup, spec.method, params, cfg.sim, cfg.estimator, cfg.fidelity)
+    r = run_mission(setup, spec.method, params, cfg.sim, cfg.estimator, cfg.fidelity, agent=cfg.agent)
     sc = setup.scenario
     return {
         "key": spec.key, "experiment": spec.experiment, "method": spec.method, "budget_pct": spec.budget_pct,
