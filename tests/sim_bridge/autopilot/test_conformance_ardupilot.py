@@ -9,7 +9,7 @@ time (tlog wall time x 5). The simulator runs as fast as it can but in lock-step
 (``sim_time_limit_s`` is raised 2 s of vehicle time at a time), so a loaded machine changes the wall time
 of the replay, not what is compared. It compares what sim_bridge answers with what ArduCopter answered:
 
-- COMMAND_ACK result per command (COMMAND_LONG and COMMAND_INT, in order);
+- COMMAND_ACK result per command (COMMAND_LONG and COMMAND_INT, in order), in six sessions;
 - the parameter protocol: the PARAM_VALUE answering each PARAM_REQUEST_READ / PARAM_SET (id, type, index,
   the echoed value of a PARAM_SET);
 - the mission protocol: the message types the vehicle sends during an upload and a download, and the
@@ -56,6 +56,7 @@ SESSIONS = {
     "companion-request-data-stream.tlog": (0.0, 0.0),
     "companion-flight-wind5.tlog": (5.0, 90.0),
     "companion-turbulent-wind8.tlog": (8.0, 45.0),
+    "companion-delivery-wind5.tlog": (5.0, 90.0),
 }
 
 # Accepted differences: (kind, key) -> reason. Keys are produced by the tests below.
@@ -89,6 +90,7 @@ EVENT_TYPES = frozenset({"COMMAND_ACK", "STATUSTEXT", "PARAM_VALUE", "AUTOPILOT_
                          "MESSAGE_INTERVAL"})
 
 CONFORMANCE_TABLE: list[tuple[str, str, str, str, str]] = []    # (session, what, ArduCopter, sim_bridge, match)
+REPLAY_WALL_S: dict[str, float] = {}
 
 
 @dataclasses.dataclass
@@ -184,7 +186,8 @@ def replay(name: str) -> Replay:
         advance_to(end_s)
         c._poll(0.05)
         collect()
-    return Replay(events, core, time.perf_counter() - t_wall0)
+    REPLAY_WALL_S[name] = time.perf_counter() - t_wall0
+    return Replay(events, core, REPLAY_WALL_S[name])
 
 
 def recorded_events(name: str) -> list:
@@ -441,6 +444,5 @@ def test_zz_print_conformance_table():
     lines.append("")
     lines += [f"exception {k[0]}/{k[1]}: {v}" for k, v in EXCEPTIONS.items()]
     print("\n" + "\n".join(lines))
-    print("replay wall time: " + ", ".join(f"{n} {replay(n).wall_s:.1f} s" for n in SESSIONS
-                                            if replay.cache_info().currsize))
+    print("replay wall time: " + ", ".join(f"{n} {t:.1f} s" for n, t in REPLAY_WALL_S.items()))
     assert not [r for r in CONFORMANCE_TABLE if r[4] == "NO"]
