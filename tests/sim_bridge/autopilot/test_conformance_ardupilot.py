@@ -6,7 +6,7 @@ autopilot, system 1 / component 1: MAVProxy is 255/230, the companion 1/191), re
 a real UDP socket to a :class:`VehicleServer` running the ``ardupilot`` profile (placed at the recorded home,
 under the recorded wind), each frame sent when the simulator's vehicle clock reaches the recorded vehicle
 time (tlog wall time x 5). The simulator runs as fast as it can but in lock-step with the replay
-(``sim_time_limit_s`` is raised 2 s of vehicle time at a time), so a loaded machine changes the wall time
+(``sim_time_limit_s`` is raised 4 s of vehicle time at a time), so a loaded machine changes the wall time
 of the replay, not what is compared. It compares what sim_bridge answers with what ArduCopter answered:
 
 - COMMAND_ACK result per command (COMMAND_LONG and COMMAND_INT, in order), in six sessions;
@@ -41,7 +41,7 @@ from tests.sim_bridge.autopilot.test_mavlink_vehicle import Client, SimThread, s
 M = mavlink
 TLOG_DIR = SHARED_DATA / "ardupilot-sitl"
 REC_SPEEDUP = 5.0                 # the SITL ran at speedup 5: vehicle time = 5 x tlog wall time
-STEP_S = 2.0                      # the replay releases simulated time in slices of this (lock-step with the client)
+STEP_S = 4.0                      # the replay releases simulated time in slices of this (lock-step with the client)
 HOME = (-35.3632621, 149.1652374, 584.09)   # the recorded home (CMAC), lat, lon, alt AMSL
 AUTOPILOT = (1, 1)
 
