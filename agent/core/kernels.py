@@ -32,10 +32,8 @@ WH_PER_J = 1.0 / 3600.0
 # Edge update in two passes, both branch-free so they vectorize: pass 1 writes the payload-independent
 # wind geometry of every edge into the scratch rows below, pass 2 every payload's quantities from them.
 # The eps_W disk is bounded by the vertices of its circumscribed regular polygon (agent.core.energy):
-# rows G_PV .. G_PV + POLY_N - 1 hold 1 / V_G at each vertex. The vertex loops run vertex-outer,
-# edge-inner (contiguous rows: they vectorize).
-G_PEN, G_ROB, G_IV, G_IVR, G_WPAR, G_WPERP, G_FLY, G_OK, G_LWH, G_DUR, G_DUR_MAX, G_VG, G_VMIN, G_PV = range(14)
-N_GEO = G_PV + POLY_N
+# one fused pass per edge (:func:`_edge_polygon`) walks the vertices once for every payload, in registers.
+G_PEN, G_ROB, G_IV, G_IVR, G_WPAR, G_WPERP, G_FLY, G_OK, G_LWH, G_DUR, G_DUR_MAX, G_VG, G_VMIN, N_GEO = range(14)
 # st_f rows (per payload)
 F_ENERGY, F_DE_W, F_SIGMA, F_PEN, F_COST, F_DUR, F_DUR_MAX, F_ROBUST, N_FIELDS = range(9)
 # prm: the parameter vector
@@ -52,7 +50,7 @@ _PSIN = POLY_SIN.copy()
 def _edge_geometry(k, length, unit, wind, eps, tau, prev, prm, geo):
     """Pass 1 for edge k: W_par, W_perp, ground speed and its reciprocal, U_t(e) (eq. wind_uncertainty_penalty),
     the wind-feasibility flags (eq. wind_feasibility). Returns 1 if the edge's wind input is bad (non-finite,
-    or a negative eps_W / tau_e), else 0. The polygon's vertices follow in :func:`_vertex_geometry`."""
+    or a negative eps_W / tau_e), else 0. The polygon's vertices follow in :func:`_edge_polygon`."""
     va = prm[P_VA]
     l = length[k]
     ux = unit[k, 0]
@@ -91,26 +89,9 @@ def _edge_geometry(k, length, unit, wind, eps, tau, prev, prm, geo):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _vertex_geometry(j, k, eps, va, geo):
-    """Vertex j of edge k's polygon: 1 / V_G there, the slowest vertex and the all-vertices-flyable flag."""
-    rr = eps[k] * POLY_R
-    wp = geo[G_WPAR, k] + rr * _PCOS[j]
-    wq = geo[G_WPERP, k] + rr * _PSIN[j]
-    vg_j = math.sqrt(max(va * va - wq * wq, 0.0)) + wp
-    geo[G_PV + j, k] = 1.0 / vg_j
-    geo[G_VMIN, k] = min(geo[G_VMIN, k], vg_j)
-    geo[G_OK, k] = geo[G_OK, k] if ((abs(wq) < va) & (vg_j > 0.0)) else 0.0
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _edge_duration_max(k, length, geo):
-    geo[G_DUR_MAX, k] = length[k] / geo[G_VMIN, k] if geo[G_OK, k] != 0.0 else INF
-
-
-@njit(cache=True, inline="always", error_model="numpy")
 def _edge_payload(k, eps, prm, p_nom, a_par, a_perp, geo, o):
     """Pass 2 for edge k and one payload: E_t(e) (eq. edge_energy), its gradient norm and sigma_E, and the
-    running polygon maximum (started at E) in ``o[F_DE_W]``; :func:`_vertex_energy` and
+    running polygon maximum (started at E) in ``o[F_DE_W]``; :func:`_edge_polygon` and
     :func:`_edge_finish` complete dE_W (eq. wind_energy_error_bound) and c_t = E + lambda U."""
     e = eps[k]
     iv = geo[G_IV, k]
@@ -132,11 +113,29 @@ def _edge_payload(k, eps, prm, p_nom, a_par, a_perp, geo, o):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _vertex_energy(j, k, eps, p_nom, a_par, a_perp, geo, o):
+def _edge_polygon(k, length, eps, va, pay_coef, geo, st_f):
+    """Every vertex of edge k's polygon once: the all-vertices-flyable flag, the slowest vertex (the
+    certified latest arrival) and, for every payload, the running maximum of E in ``st_f[p, F_DE_W]``."""
     rr = eps[k] * POLY_R
-    wp = geo[G_WPAR, k] + rr * _PCOS[j]
-    wq = geo[G_WPERP, k] + rr * _PSIN[j]
-    o[F_DE_W, k] = max(o[F_DE_W, k], geo[G_LWH, k] * (p_nom + a_par * wp * wp + a_perp * wq * wq) * geo[G_PV + j, k])
+    w_par = geo[G_WPAR, k]
+    w_perp = geo[G_WPERP, k]
+    lwh = geo[G_LWH, k]
+    ok = geo[G_OK, k] != 0.0
+    vmin = geo[G_VMIN, k]
+    n_pay = pay_coef.shape[0]
+    for j in range(POLY_N):
+        wp = w_par + rr * _PCOS[j]
+        wq = w_perp + rr * _PSIN[j]
+        vg_j = math.sqrt(max(va * va - wq * wq, 0.0)) + wp
+        ok = ok & (abs(wq) < va) & (vg_j > 0.0)
+        vmin = min(vmin, vg_j)
+        iv = 1.0 / vg_j
+        for p in range(n_pay):
+            e_j = lwh * (pay_coef[p, C_P_NOM] + pay_coef[p, C_A_PAR] * wp * wp + pay_coef[p, C_A_PERP] * wq * wq) * iv
+            st_f[p, F_DE_W, k] = max(st_f[p, F_DE_W, k], e_j)
+    geo[G_OK, k] = 1.0 if ok else 0.0
+    geo[G_VMIN, k] = vmin
+    geo[G_DUR_MAX, k] = length[k] / vmin if ok else INF
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -165,22 +164,18 @@ def edges_serial(length, unit, wind, eps, tau, prev, prm, pay_coef, geo, st_f, s
     va = prm[P_VA]
     for k in range(ne):
         bad += _edge_geometry(k, length, unit, wind, eps, tau, prev, prm, geo)
-    for j in range(POLY_N):
-        for k in range(ne):
-            _vertex_geometry(j, k, eps, va, geo)
-    for k in range(ne):
-        _edge_duration_max(k, length, geo)
     for p in range(pay_coef.shape[0]):
         o = st_f[p]
-        ok = st_ok[p]
         p_nom = pay_coef[p, C_P_NOM]
         a_par = pay_coef[p, C_A_PAR]
         a_perp = pay_coef[p, C_A_PERP]
         for k in range(ne):
             _edge_payload(k, eps, prm, p_nom, a_par, a_perp, geo, o)
-        for j in range(POLY_N):
-            for k in range(ne):
-                _vertex_energy(j, k, eps, p_nom, a_par, a_perp, geo, o)
+    for k in range(ne):
+        _edge_polygon(k, length, eps, va, pay_coef, geo, st_f)
+    for p in range(pay_coef.shape[0]):
+        o = st_f[p]
+        ok = st_ok[p]
         for k in range(ne):
             ok[k] = _edge_finish(k, eps, prm, geo, o)
     return bad
@@ -196,22 +191,18 @@ def edges_parallel(length, unit, wind, eps, tau, prev, prm, pay_coef, geo, st_f,
     va = prm[P_VA]
     for k in prange(ne):
         bad += _edge_geometry(k, length, unit, wind, eps, tau, prev, prm, geo)
-    for j in range(POLY_N):
-        for k in prange(ne):
-            _vertex_geometry(j, k, eps, va, geo)
-    for k in prange(ne):
-        _edge_duration_max(k, length, geo)
     for p in range(pay_coef.shape[0]):
         o = st_f[p]
-        ok = st_ok[p]
         p_nom = pay_coef[p, C_P_NOM]
         a_par = pay_coef[p, C_A_PAR]
         a_perp = pay_coef[p, C_A_PERP]
         for k in prange(ne):
             _edge_payload(k, eps, prm, p_nom, a_par, a_perp, geo, o)
-        for j in range(POLY_N):
-            for k in prange(ne):
-                _vertex_energy(j, k, eps, p_nom, a_par, a_perp, geo, o)
+    for k in prange(ne):
+        _edge_polygon(k, length, eps, va, pay_coef, geo, st_f)
+    for p in range(pay_coef.shape[0]):
+        o = st_f[p]
+        ok = st_ok[p]
         for k in prange(ne):
             ok[k] = _edge_finish(k, eps, prm, geo, o)
     return bad
