@@ -181,9 +181,10 @@ def hover_bound_w(graph, wind, params: ModelParams, payload_kg: float, nodes) ->
         if k.size == 0:
             out[i] = p0
             continue
-        lo = hover_power_wind_w(coef, np.maximum(speed[k] - eps[k], 0.0))
-        hi = hover_power_wind_w(coef, speed[k] + eps[k])
-        out[i] = float(np.max(np.maximum(lo, hi)))
+        # over the union of the intervals the maximum is at its lowest or highest end (one minimum in V)
+        lo = hover_power_wind_w(coef, float(np.min(np.maximum(speed[k] - eps[k], 0.0))))
+        hi = hover_power_wind_w(coef, float(np.max(speed[k] + eps[k])))
+        out[i] = float(max(lo, hi))
     return out
 
 

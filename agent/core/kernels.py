@@ -243,12 +243,15 @@ def hover_bound(node, rev_ptr, rev_eid, wind, eps, pay_coef, p):
     in-edge's |W| interval. Still-air hover where the node has no in-edge."""
     if rev_ptr[node + 1] == rev_ptr[node]:
         return _hover_at(0.0, pay_coef, p)
-    best = 0.0
+    # the maximum over the union of the intervals is at its lowest or highest end (one minimum in V)
+    lo = INF
+    hi = 0.0
     for j in range(rev_ptr[node], rev_ptr[node + 1]):
         k = rev_eid[j]
         sp = math.sqrt(wind[k, 0] * wind[k, 0] + wind[k, 1] * wind[k, 1])
-        best = max(best, _hover_at(max(sp - eps[k], 0.0), pay_coef, p), _hover_at(sp + eps[k], pay_coef, p))
-    return best
+        lo = min(lo, max(sp - eps[k], 0.0))
+        hi = max(hi, sp + eps[k])
+    return max(_hover_at(lo, pay_coef, p), _hover_at(hi, pay_coef, p))
 
 
 @njit(cache=True, error_model="numpy")

@@ -355,3 +355,31 @@ def test_local_edge_wind_marks_the_shared_error_and_grows_with_distance():
     order = np.argsort(d)
     assert np.all(np.diff(st_.eps_m_s[order]) >= -1e-12)
     st_.validate(g.n_edges)
+
+
+def test_hover_power_bound_covers_every_wind_in_the_in_edges_disks():
+    """P_h(|W|) has one minimum in V (so interval ends bound it), and the node bound covers dense samples
+    of every in-edge's disk; the still-air hover power is its value at V = 0."""
+    from agent.core.energy import hover_bound_w, hover_coefficients, hover_power_w, hover_power_wind_w
+    from agent.core.graph import EdgeWind
+    from tests.agent.core.graphs import knn_graph
+
+    for payload in (0.0, 0.5):
+        c = hover_coefficients(P, payload)
+        v = np.linspace(0, 25, 2501)
+        d = np.sign(np.diff(hover_power_wind_w(c, v)))
+        assert np.count_nonzero(np.diff(d)) == 1                       # decreasing, then increasing
+        assert float(hover_power_wind_w(c, 0.0)) == pytest.approx(hover_power_w(P, payload), rel=1e-12)
+    g = knn_graph(30, 3)
+    rng = np.random.default_rng(3)
+    mean = rng.normal(0, 6, (g.n_edges, 2))
+    w = EdgeWind(mean, rng.uniform(0, 3, g.n_edges), np.zeros(g.n_edges), mean)
+    nodes = np.arange(g.n_nodes)
+    bound = hover_bound_w(g, w, P, 0.5, nodes)
+    c = hover_coefficients(P, 0.5)
+    ang = np.linspace(0, 2 * math.pi, 90, endpoint=False)
+    for v in nodes.tolist():
+        for k in np.flatnonzero(g.dst == v).tolist():
+            for r in (0.0, 0.5, 1.0):
+                pts = mean[k] + r * w.eps_m_s[k] * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+                assert np.all(hover_power_wind_w(c, np.hypot(pts[:, 0], pts[:, 1])) <= bound[v] * (1 + 1e-12))
