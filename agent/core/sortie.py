@@ -236,7 +236,7 @@ def sortie_driver(spec: SortieSpec, policy: SortiePolicy, planner, graph: Compil
                 res.launch_margin_wh = max(float(np.max(mg_all)), -e_max)
         res.decisions += 1
         res.last_decision = d
-        yield Event("decision", {"obs": obs, "decision": d, "ctx": ctx, "wind": wind, "reading": rd,
+        yield Event("decision", {"state": st, "obs": obs, "decision": d, "ctx": ctx, "wind": wind, "reading": rd,
                                  "margin_wh": margin})
         return d, ctx
 
@@ -328,7 +328,7 @@ def sortie_driver(spec: SortieSpec, policy: SortiePolicy, planner, graph: Compil
                                  rd.energy_rem_wh, rd.energy_err_wh)
             ctx_r = context_fn(rd.t_s, wind, win if rd.windows is None else rd.windows, obs)
             m = float(ctx_r.margin_terms(obs, np.array([d.edge]))[0][0])
-            yield Event("recheck", {"edge": int(d.edge), "t_s": rd.t_s, "margin_wh": m,
+            yield Event("recheck", {"state": s, "edge": int(d.edge), "t_s": rd.t_s, "margin_wh": m,
                                     "energy_rem_wh": rd.energy_rem_wh})
         if fs.crashed:
             break
@@ -343,7 +343,7 @@ def sortie_driver(spec: SortieSpec, policy: SortiePolicy, planner, graph: Compil
             yield Release(s.customer)
             s = on_drop(s)
             planner.start_leg(spec.uav_id)
-            yield Event("delivered", {"customer": s.customer, "t_s": fs.t_s})
+            yield Event("delivered", {"state": s, "customer": s.customer, "t_s": fs.t_s})
 
     # ---------------------------------------------------------------- 6. terminal states
     if fs.crashed:
@@ -362,6 +362,18 @@ def sortie_driver(spec: SortieSpec, policy: SortiePolicy, planner, graph: Compil
     return (yield from finish(on_landed(s, depot), fs, "sortie timeout: RTL"))
 
 
+async def run_async(driver: Generator[Effect, Any, SortieResult], perform) -> SortieResult:
+    """Drive a sortie with an asyncio host: ``await perform(effect) -> reply`` (the MAVLink agent). An
+    exception the host raises (a failsafe condition) propagates to the caller, which handles it."""
+    effect = next(driver)
+    while True:
+        reply = await perform(effect)
+        try:
+            effect = driver.send(reply)
+        except StopIteration as stop:
+            return stop.value
+
+
 def run_sync(driver: Generator[Effect, Any, SortieResult], perform: Callable[[Effect], Any]) -> SortieResult:
     """Drive a sortie with a synchronous host: ``perform(effect) -> reply``."""
     effect = next(driver)
@@ -373,7 +385,7 @@ def run_sync(driver: Generator[Effect, Any, SortieResult], perform: Callable[[Ef
 
 
 __all__ = ["Effect", "Sense", "Takeoff", "Hold", "Goto", "Release", "Land", "ReturnToLaunch", "Event",
-           "FlightStatus", "Reading", "SortiePolicy", "SortieSpec", "SortieResult", "sortie_driver", "run_sync",
+           "FlightStatus", "Reading", "SortiePolicy", "SortieSpec", "SortieResult", "sortie_driver", "run_sync", "run_async",
            "fleet_context_fn", "Outcome", "sortie_m_min_wh"]
 
 

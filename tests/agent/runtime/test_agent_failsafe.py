@@ -251,15 +251,14 @@ def test_an_energy_burn_beyond_the_certificate_ends_in_rtl(tmp_path):
     flight = FlightParams(converge_timeout_s=120.0, burn_factor=1.0, burn_slack_wh=0.5)
     with running_sim(duration_s=2 * 3600) as port:
         agent = _agent(tmp_path, port, flight=flight)
-        decide = agent.decide
+        on_event = agent._on_event
 
-        def decide_with_a_tiny_certificate(s):
-            d = decide(s)
-            if agent._edge_watch is not None:
+        def decide_with_a_tiny_certificate(eff):      # after each decision the driver hands the agent
+            on_event(eff)
+            if eff.kind == "decision" and agent._edge_watch is not None:
                 e, e0, _ = agent._edge_watch
                 agent._edge_watch = (e, e0, 0.01)
-            return d
-        agent.decide = decide_with_a_tiny_certificate
+        agent._on_event = decide_with_a_tiny_certificate
         asyncio.run(_run(agent))
     log = _events(tmp_path / "flight.jsonl")
     burn = next(r for r in log if r["event"] == "energy_burn")
@@ -272,14 +271,15 @@ def test_an_exception_in_flight_ends_in_rtl_not_a_traceback(tmp_path):
     """A bug in the agent (here: the second decision raises) must not leave the vehicle in the air."""
     with running_sim(duration_s=2 * 3600) as port:
         agent = _agent(tmp_path, port)
-        decide, n = agent.decide, {"k": 0}
+        on_event, n = agent._on_event, {"k": 0}
 
-        def failing_decide(s):
-            n["k"] += 1
-            if n["k"] == 2:
-                raise ZeroDivisionError("injected")
-            return decide(s)
-        agent.decide = failing_decide
+        def failing_decide(eff):                      # the agent's handling of the second decision raises
+            if eff.kind == "decision":
+                n["k"] += 1
+                if n["k"] == 2:
+                    raise ZeroDivisionError("injected")
+            on_event(eff)
+        agent._on_event = failing_decide
         results = asyncio.run(_run(agent))
     log = _events(tmp_path / "flight.jsonl")
     _assert_rtl_to_the_ground(agent, log, "ZeroDivisionError: injected", "failsafe")
