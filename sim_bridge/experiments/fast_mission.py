@@ -241,6 +241,7 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
 
     agent = agent or AgentConfig()
     flight, wind_map = agent.flight, agent.wind_map
+    structure = wind_map.structure_function(params.planner.confidence)
     sc = setup.scenario
     g, windows = graph_and_windows(sc)
     field = field or make_field(setup, sim)
@@ -325,7 +326,7 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                 e = rd.estimate
                 eps = e["eps_m_s"] if e["converged"] else max(e["eps_m_s"], wind_map.unconverged_eps_m_s)
                 return local_edge_wind(g, (e["north_m_s"], e["east_m_s"]), eps, e["tau_s"], ne[v], prev_mean,
-                                       wind_map.eps_per_km_m_s, wind_map.tau_per_km_s)
+                                       wind_map.eps_per_km_m_s, wind_map.tau_per_km_s, structure=structure)
 
             def perform(eff):
                 """The campaign's effects: simulated physics, telemetry and estimator (see the module docstring)."""
