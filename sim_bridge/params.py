@@ -65,7 +65,6 @@ class WindProfileParams:
     power_exponent: float = 1.0 / 7.0   # alpha of the power law (1/7: neutral, open terrain)
     roughness_length_m: float = 0.03    # z0 of the log law (0.03 m: open flat terrain, grass)
     min_height_m: float = 2.0       # heights below this use this height (the profile vanishes at the ground)
-    map_alt_m: float = 30.0         # altitude used by ``mean_ne_m_s`` when none is given
 
     def __post_init__(self) -> None:
         check(self.law in ("power", "log"), "law", f"{self.law!r} must be 'power' or 'log'")
@@ -74,7 +73,6 @@ class WindProfileParams:
         check_finite_range("min_height_m", self.min_height_m, 0.0, 100.0, lo_open=True)
         check(self.law != "log" or self.min_height_m > self.roughness_length_m, "min_height_m",
               f"{self.min_height_m!r} must exceed roughness_length_m for the log law")
-        check_finite_range("map_alt_m", self.map_alt_m, 0.0, 3000.0)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -284,7 +284,8 @@ def _figures(out: Path, sc, agents, wind_log: Path, seed: int) -> None:
     half = 0.55 * sc.area_m
     gx = np.linspace(-half, half, 25)
     G_e, G_n = np.meshgrid(gx, gx)
-    w = field.mean_ne_m_s(np.stack([G_n.ravel(), G_e.ravel()], axis=1), 0.5 * t_end, 30.0)
+    alt = agents[0].cfg.flight.cruise_alt_m if agents else 30.0      # the altitude the agents fly
+    w = field.mean_ne_m_s(np.stack([G_n.ravel(), G_e.ravel()], axis=1), 0.5 * t_end, alt)
     fig, ax = plt.subplots(figsize=(9, 9), constrained_layout=True)
     spd = np.hypot(w[:, 0], w[:, 1])
     q = ax.quiver(G_e.ravel(), G_n.ravel(), w[:, 1], w[:, 0], spd, cmap="YlOrRd", alpha=0.7)

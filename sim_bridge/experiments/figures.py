@@ -175,7 +175,7 @@ def fig_snapshots(out: Path, snap: dict) -> str | None:
     vmax = 0.0
     winds = []
     for f in fracs:
-        w = field.mean_ne_m_s(grid, f * t_end, 30.0)
+        w = field.mean_ne_m_s(grid, f * t_end, snap.get("alt_m", 30.0))   # the agents' cruise altitude
         winds.append(w)
         vmax = max(vmax, float(np.hypot(w[:, 0], w[:, 1]).max()))
     im = None

@@ -288,17 +288,17 @@ class TrueWindField:
         wn, we, _, _, _ = self.local(n_m, e_m, alt_m, t_s)
         return wn, we
 
-    def mean_ne_m_s(self, ne_m, t_s: float, alt_m=None) -> np.ndarray:
+    def mean_ne_m_s(self, ne_m, t_s: float, alt_m) -> np.ndarray:
         """Vectorized mean wind (k, 2) at points ``ne_m`` (k, 2), time ``t_s``, altitude ``alt_m`` (scalar or (k,)).
 
-        No turbulence, no gusts: for wind maps and per-edge truth. ``alt_m`` defaults to
-        ``[wind_profile] map_alt_m``. Same arithmetic as :meth:`local` (a test checks the equality).
+        No turbulence, no gusts: for wind maps and per-edge truth. ``alt_m``: the flight altitude (the
+        agent's configs/agent.toml [flight] cruise_alt_m; the truth has no altitude of its own). Same arithmetic as :meth:`local` (a test checks the equality).
         """
         ne = np.asarray(ne_m, dtype=float)
         shape = ne.shape
         ne = ne.reshape(-1, 2)
         n, e = ne[:, 0], ne[:, 1]
-        alt = self.params.profile.map_alt_m if alt_m is None else alt_m
+        alt = alt_m
         wn10, we10, _, _ = self._interp(self.log_time_s(float(t_s)))
         fz = np.broadcast_to(profile_factor(alt, self.ref_height_m, self.params.profile), n.shape)
         wn = wn10 * fz

@@ -52,7 +52,8 @@ def snapshot_trace(cfg: CampaignConfig) -> dict:
     field = make_field(setup, cfg.sim)
     r = run_mission(setup, sp.method, cfg.params, cfg.sim, cfg.estimator, cfg.fidelity, agent=cfg.agent,
                     field=field, trace=True)
-    return {"setup": setup, "field": field, "result": r, "log": s.station, "spec": spec}
+    return {"setup": setup, "field": field, "result": r, "log": s.station, "spec": spec,
+            "alt_m": cfg.agent.flight.cruise_alt_m if cfg.agent else 30.0}
 
 
 def _f(x, nd: int = 1, pm=None) -> str:

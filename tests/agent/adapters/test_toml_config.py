@@ -41,3 +41,22 @@ def test_missing_file_and_partial_sections(tmp_path):
     p = load_model_params(f)
     assert p.uav.battery_capacity_wh == 50.0 and p.planner == ModelParams().planner
     assert DEFAULT_UAV_CONFIG.exists()
+
+
+def test_shared_settings_have_one_value_in_the_shipped_configs():
+    """A physical quantity the configs must share is one value: the flight altitude (the agent's, the
+    campaign reads it from there; the coordinator's fleet wind map carries the mast wind to it), and the
+    confidence (configs/uav.toml only: the estimator's files may not set it)."""
+    import tomllib
+
+    from agent.adapters.toml_config import REPO_ROOT
+    from agent.runtime.config import load_agent_config
+
+    agent = load_agent_config(REPO_ROOT / "configs" / "agent.toml")
+    est = tomllib.loads((REPO_ROOT / "configs" / "estimator.toml").read_text())
+    assert est["fleet_wind"]["flight_alt_m"] == agent.flight.cruise_alt_m
+    assert all("confidence" not in sec for sec in est.values() if isinstance(sec, dict))
+    paper = tomllib.loads((REPO_ROOT / "configs" / "paper.toml").read_text())
+    assert "cruise_alt_m" not in paper["fidelity"] and "eps_per_km_m_s" not in paper["fidelity"]
+    sim = tomllib.loads((REPO_ROOT / "configs" / "sim.toml").read_text())
+    assert "map_alt_m" not in sim.get("wind_profile", {})

@@ -197,7 +197,7 @@ def test_vectorized_mean_equals_the_scalar_hot_path():
         vec = f.mean_ne_m_s(pts, t, 35.0)
         sca = np.array([f.mean_at(n, e, 35.0, t) for n, e in pts])
         np.testing.assert_allclose(vec, sca, rtol=1e-12, atol=1e-12)
-    assert f.mean_ne_m_s(pts, 0.0).shape == (500, 2)            # default altitude
+    assert f.mean_ne_m_s(pts, 0.0, 30.0).shape == (500, 2)
 
 
 def test_gust_zone_amplifies_the_mean_and_the_turbulence():
