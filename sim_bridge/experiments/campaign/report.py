@@ -70,7 +70,7 @@ def markdown_tables(cfg: CampaignConfig, s: dict) -> str:
     run = s.get("run", {})
     L += [f"Config `{cfg.path}`, fingerprint `{cfg.fingerprint()}`. Fidelity: {fidelity_text(cfg)}.", "",
           "Rates are % of trials ± binomial standard error; M_min is mean ± standard deviation over trials "
-          "(Wh, clipped at -E_max, over the `M_min n` trials in which some UAV flew an edge; `neg` = share of "
+          "(Wh, clipped at -E_max, over the `M_min n` trials; a sortie refused at launch counts with its best launch margin; `neg` = share of "
           "those with M_min < 0, `clip` = share at the clip); "
           "planning ms is the mean per decision step (estimate -> per-edge wind -> step context -> decide).", ""]
     if run:
