@@ -153,12 +153,20 @@ def test_fleet_exchanges_everything(tmp_path):
                 assert fc.truck_plan.scenario.seed == cfg.mission.seed
             await until(lambda: all(fc.truck_state is not None for fc in clients), 5.0, "truck state")
             await until(lambda: co.alive == {0, 1, 2}, 5.0, "three liveliness tokens")
-            for i, fc in enumerate(clients):
-                status(fc, 1.0, "outbound_loaded")
-                fc.publish_wind(t_s=1.0, ne_m=(0.0, 100.0 * i), wind_ne_m_s=(3.0 + i, -1.0), sigma_m_s=0.5,
-                                eps_m_s=1.0, tau_s=0.2)
-                fc.publish_plan(t_s=1.0, path=[0, 4, fc.customers[0]], delivery_id=fc.assignment[0].delivery_id)
-            await until(lambda: len(co.status) == 3 and len(co.plans) == 3 and len(co.wind) == 3, 5.0, "telemetry")
+            def publish_telemetry():
+                for i, fc in enumerate(clients):
+                    status(fc, 1.0, "outbound_loaded")
+                    fc.publish_wind(t_s=1.0, ne_m=(0.0, 100.0 * i), wind_ne_m_s=(3.0 + i, -1.0), sigma_m_s=0.5,
+                                    eps_m_s=1.0, tau_s=0.2)
+                    fc.publish_plan(t_s=1.0, path=[0, 4, fc.customers[0]], delivery_id=fc.assignment[0].delivery_id)
+
+            # telemetry is the lossy, periodic channel (drop-oldest inboxes; agents publish it every 0.5 s):
+            # publish it as an agent does, periodically, until the coordinator has every UAV's (bounded)
+            t_end = time.monotonic() + 15.0
+            while not (len(co.status) == 3 and len(co.plans) == 3 and len(co.wind) == 3):
+                assert time.monotonic() < t_end, "timed out after 15 s waiting for telemetry"
+                publish_telemetry()
+                await asyncio.sleep(0.5)
             assert co.plans[1].path[-1] == c1.customers[0]
             await until(lambda: all(fc.fleet_wind and len(fc.fleet_wind.observations) == 3 for fc in clients), 5.0,
                         "fleet wind with three observations")

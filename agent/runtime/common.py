@@ -1,0 +1,110 @@
+"""What the agent's modules share: the vehicle view, the failure types its failsafe handles, the
+autopilots' modes and streams, and the pure per-edge wind of a decision (``ewr replay`` calls it)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from agent.core.planners.fleet import local_edge_wind
+from agent.core.graph import EdgeWind
+from agent.core.params import ModelParams
+
+
+EARTH_R_M = 6378137.0
+GUIDED, RTL_MODE, LAND_MODE = 4, 6, 9  # ArduCopter custom modes
+# MAV_CMD_DO_SET_MODE (param2, param3) per autopilot and mode: ArduCopter's custom mode number; PX4's main
+# and sub mode (AUTO = 4; LOITER 3 = "Hold", where DO_REPOSITION works; RTL 5; LAND 6)
+MODE_PARAMS = {"ardupilot": {"guided": (GUIDED, 0), "rtl": (RTL_MODE, 0), "land": (LAND_MODE, 0)},
+               "px4": {"guided": (4, 3), "rtl": (4, 5), "land": (4, 6)}}
+
+
+class CommandError(RuntimeError):
+    def __init__(self, result: int | None, call: str):
+        super().__init__(f"{call}: {'no COMMAND_ACK' if result is None else f'MAV_RESULT {result}'}")
+        self.result = result
+        self.call = call
+
+
+class VehicleRebooted(RuntimeError):
+    """The autopilot rebooted: its clock went back or it sent a BOOT heartbeat (raised out of every wait)."""
+
+
+class LinkLost(TimeoutError):
+    """The vehicle was lost for longer than ``lost_handover_s``."""
+
+
+class StopRequested(RuntimeError):
+    """SIGTERM / SIGINT (or :meth:`Agent.request_stop`): end in the failsafe."""
+
+
+class HandedOver(RuntimeError):
+    """A second stop request during the failsafe: stop waiting, the autopilot keeps its RTL/LAND."""
+
+
+class FlightAnomaly(RuntimeError):
+    """Progress is not what the certificate assumed (no headway, energy burn): ``land`` = LAND where it is."""
+
+    def __init__(self, what: str, land: bool = False):
+        super().__init__(what)
+        self.land = land
+
+
+@dataclasses.dataclass
+class VehicleView:
+    """Latest telemetry, in the vehicle's clock."""
+
+    t_s: float = math.nan
+    lat_deg: float = math.nan
+    lon_deg: float = math.nan
+    rel_alt_m: float = math.nan
+    vn_m_s: float = 0.0
+    ve_m_s: float = 0.0
+    battery_pct: float = math.nan
+    armed: bool = False
+    custom_mode: int = -1
+    last_heartbeat_wall: float = -math.inf
+    home: tuple[float, float] | None = None
+    autopilot: int = -1             # HEARTBEAT.autopilot (MAV_AUTOPILOT_*)
+    system_status: int = -1         # HEARTBEAT.system_status (MAV_STATE_*)
+    boot_ms: int = -1               # the latest time_boot_ms seen (reboot detection)
+    flight_sw_version: int | None = None
+
+
+AUTOPILOT_NAMES = {mav.MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot", mav.MAV_AUTOPILOT_PX4: "px4"}
+# SET_MESSAGE_INTERVAL requests, (message id, Hz, needed). A needed stream that never arrives is a
+# preflight error; an optional one that is refused or missing is logged and flown without.
+STREAMS_COMMON = ((33, 10, True),    # GLOBAL_POSITION_INT
+                  (147, 1, True),    # BATTERY_STATUS
+                  (242, 1, True),    # HOME_POSITION (ArduPilot sends it on events only unless asked)
+                  (30, 10, False),   # ATTITUDE
+                  (168, 2, False),   # WIND (ArduPilot: only once the EKF has an origin)
+                  (74, 2, False))    # VFR_HUD
+STREAMS_BY_AUTOPILOT = {"ardupilot": STREAMS_COMMON,                    # WIND_COV (231) is PX4's: DENIED
+                        "px4": STREAMS_COMMON + ((231, 2, False),)}
+REBOOT_CLOCK_JUMP_MS = 1000          # time_boot_ms going back by more than this is a reboot
+
+
+def _finite(x: float, fill: float) -> float:
+    return float(x) if math.isfinite(x) else fill
+
+
+def decision_inputs(graph, params: ModelParams, est, uav_ne, wind_map, prev_mean, fleet_obs=None) -> EdgeWind:
+    """The per-edge wind a decision uses (pure; ``ewr replay`` calls the same function).
+
+    With ``fleet_obs`` (the fleet wind map's observations, own estimate included) the fleet wind map
+    gives every edge its wind; otherwise the UAV's own estimate is extended with distance.
+    """
+    if fleet_obs is not None:
+        from agent.core.estimation.fleet_wind import FleetWindMap, WindObservation
+
+        m = FleetWindMap(confidence=params.planner.confidence)
+        for o in fleet_obs:
+            m.add(WindObservation(**o))
+        return m.edge_wind(graph, est["t_s"])
+    eps = est["eps_m_s"] if est["converged"] else max(est["eps_m_s"], wind_map.unconverged_eps_m_s)
+    return local_edge_wind(graph, (est["north_m_s"], est["east_m_s"]), eps, est["tau_s"], uav_ne,
+                           prev_mean, wind_map.eps_per_km_m_s, wind_map.tau_per_km_s,
+                           structure=wind_map.structure_function(params.planner.confidence))

@@ -1,0 +1,275 @@
+"""The agent as the host of the core's one sortie driver (:mod:`agent.core.sortie`): it performs the
+driver's effects as MAVLink commands and waits on telemetry, and turns its records into the flight log
+and the fleet link. A mixin of :class:`agent.runtime.agent.Agent` (the link, commands, waits, failsafe)."""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import math
+import time
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from agent.core.graph import EdgeWind
+from agent.core.mission import (Outcome, start_sortie)
+from agent.core.sortie import (Event, FlightStatus, Goto, Hold, Land, Reading, Release, ReturnToLaunch,
+                               Sense, SortiePolicy, SortieSpec, Takeoff, run_async, sortie_driver)
+from agent.core.step import StepContext, UavObservation
+
+from agent.runtime.common import FlightAnomaly, _finite, decision_inputs
+
+
+class SortieHost:
+    """Sortie methods of :class:`agent.runtime.agent.Agent`."""
+
+    def observe(self, sortie) -> UavObservation:
+        e_max = self.params.uav.battery_capacity_wh
+        e_rem = self.view.battery_pct / 100.0 * e_max if math.isfinite(self.view.battery_pct) else 0.0
+        return UavObservation(self.uav_id, self.view.t_s, sortie.node, sortie.goal, sortie.phase, sortie.payload_kg,
+                              e_rem, self.params.margin.soc_error_frac * e_max)
+
+    def _estimate(self, t_s: float):
+        """The estimator's output at t_s and the plain record of it that the flight log keeps."""
+        est = self.estimator.estimate(t_s)
+        return est, {"t_s": t_s, "north_m_s": est.north_m_s, "east_m_s": est.east_m_s, "eps_m_s": est.eps_m_s,
+                     "tau_s": est.tau_s, "converged": bool(est.converged)}
+
+    def _margin_of(self, obs, d) -> float:
+        m = self.planner.last_margins.get(self.uav_id)
+        if d.edge is None or d.returning or m is None:
+            return math.nan
+        i = d.edge - int(self.graph.out_ptr[obs.node])
+        return float(m[i]) if 0 <= i < len(m) else math.nan
+
+    def _publish_status(self, sortie=None) -> None:
+        v = self.view
+        if self.fleet is None or v.home is None or not math.isfinite(v.t_s):
+            return
+        s = sortie or self._sortie
+        last = getattr(self, "_last_decision", None)
+        obs = self.observe(s) if s is not None else None
+        self.fleet.publish_status(
+            t_s=v.t_s, ne_m=self.ne_of(v.lat_deg, v.lon_deg), alt_rel_m=_finite(v.rel_alt_m, 0.0),
+            energy_rem_wh=obs.energy_rem_wh if obs else 0.0,
+            margin_wh=last[2] if last and math.isfinite(last[2]) else 0.0,
+            phase=s.phase if s is not None else "outbound_loaded",
+            next_node=(int(self.graph.dst[last[1].edge]) if last and last[1].edge is not None else None),
+            delivery_id=self.fleet.delivery_id_for(s.customer) if s is not None else None)
+
+    async def status_task(self) -> None:
+        while True:
+            await asyncio.sleep(0.5)
+            try:
+                self._publish_status()
+            except Exception as exc:  # a fleet hiccup must never stop the flight
+                self.log.write({"event": "fleet_error", "error": repr(exc)})
+
+    def _report(self, s, state: str, reason: str = "") -> None:
+        if self.fleet is None:
+            return
+        did = self.fleet.delivery_id_for(s.customer)
+        if did is not None:
+            self.fleet.report_delivery(did, state, t_s=_finite(self.view.t_s, 0.0), reason=reason)
+
+    # ------------------------------------------------------------------ the sortie: the core's one driver
+    def sortie_policy(self) -> SortiePolicy:
+        """configs/agent.toml [flight] as the driver's policy (the campaign reads the same section)."""
+        fp = self.cfg.flight
+        return SortiePolicy(cruise_alt_m=fp.cruise_alt_m, launch=fp.launch, min_hover_s=fp.min_hover_s,
+                            converge_timeout_s=fp.converge_timeout_s, converge_poll_s=0.5,
+                            sortie_timeout_s=fp.sortie_timeout_s, rtl_timeout_s=fp.rtl_timeout_s,
+                            recheck_period_s=fp.decision_period_s, hold_redecide_period_s=fp.decision_period_s)
+
+    def _wind_fn(self, rd: Reading, node: int, prev_mean) -> EdgeWind:
+        """The per-edge wind of a decision (the same pure function ``ewr replay`` calls)."""
+        e = rd.estimate
+        return decision_inputs(self.graph, self.params, e, e["uav_ne_m"], self.cfg.wind_map, self._prev_mean,
+                               fleet_obs=e.get("fleet_obs"))
+
+    def _context_fn(self, t_s: float, wind: EdgeWind, windows, obs: UavObservation) -> StepContext:
+        return StepContext(self.graph, self.params, t_s, wind, windows,
+                           energy_limit_wh=obs.energy_rem_wh + self.params.uav.battery_capacity_wh)
+
+    async def fly_sortie(self, customer: int, launch_node: int) -> dict:
+        """One sortie, flown by :func:`agent.core.sortie.sortie_driver` (the campaign flies the same
+        driver); this agent performs its effects as MAVLink commands. Raises on any failure (the caller's
+        :meth:`failsafe` ends it)."""
+        s = start_sortie(self.uav_id, customer, launch_node, self.params.uav.payload_kg)
+        self._sortie = s
+        self._goto_node = None
+        self._failsafe_outcome = None
+        self.log.write({"event": "sortie_start", "uav": self.uav_id, "customer": customer, "node": launch_node,
+                        "t_s": _finite(self.view.t_s, -1.0)})
+        drv = sortie_driver(SortieSpec(self.uav_id, customer, launch_node, self.view.t_s), self.sortie_policy(),
+                            self.planner, self.graph, self.params, self.windows, int(self.scenario.depot),
+                            self._wind_fn, self._context_fn)
+        res = await run_async(drv, self._perform)
+        s = res.state
+        d = res.last_decision
+        self._sortie = s
+        if s.outcome is Outcome.RETURN_FAILURE:
+            self._report(s, "failed", "energy exhausted")
+            if self._failsafe_outcome is not None:
+                return self._result(s, customer, failsafe="energy exhausted", failsafe_outcome=self._failsafe_outcome)
+            return self._result(s, customer)
+        if not s.delivered:
+            why = ("not certifiable at launch: " if res.decisions <= 1 and s.node == launch_node else "safe abort: ")
+            self._report(s, "aborted", why + (d.reason if d is not None else ""))
+        if self.view.armed:
+            await self.disarm_on_ground()
+        return self._result(s, customer)
+
+    def _status(self, arrived: bool = False) -> FlightStatus:
+        return FlightStatus(self.view.t_s, airborne=not self._on_ground(), arrived=arrived)
+
+    def _dist_to(self, node: int) -> float:
+        if self.view.home is None or not math.isfinite(self.view.lat_deg):
+            return math.inf
+        return math.dist(self.ne_of(self.view.lat_deg, self.view.lon_deg), self.graph.ne_m[node])
+
+    async def _perform(self, eff):
+        """One effect of the sortie driver, as MAVLink commands and waits on telemetry."""
+        fp = self.cfg.flight
+        v = self.view
+        if isinstance(eff, Sense):
+            await self.hold_while_lost()
+            self._decision_pos_wall = self._pos_wall
+            est, est_d = self._estimate(v.t_s)
+            uav_ne = self.ne_of(v.lat_deg, v.lon_deg)
+            fleet_obs = None
+            if self.fleet is not None:
+                wmap = self.fleet.wind_map(v.t_s, exclude_self=True)
+                wmap.observe(f"uav{self.uav_id}", v.t_s, uav_ne, est)
+                fleet_obs = [dataclasses.asdict(o) for o in wmap.observations()]
+            self._sensed = (est, uav_ne, time.perf_counter())
+            e_max = self.params.uav.battery_capacity_wh
+            e_rem = v.battery_pct / 100.0 * e_max if math.isfinite(v.battery_pct) else 0.0
+            return Reading(v.t_s, e_rem, self.params.margin.soc_error_frac * e_max,
+                           dict(est_d, uav_ne_m=list(uav_ne), fleet_obs=fleet_obs),
+                           battery_empty=bool(v.battery_pct <= 0.0))
+        if isinstance(eff, Event):
+            self._on_event(eff)
+            return None
+        if isinstance(eff, Takeoff):
+            s = self._sortie
+            await self.safe(lambda: self.set_mode("guided"))
+            await self.safe(lambda: self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0), name="arm"))
+            await self.safe(lambda: self.command(mav.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, math.nan, 0, 0, eff.alt_m),
+                                                 name="takeoff"))
+            self._report(s, "in_flight")
+            await self.wait_flight(lambda: self.view.rel_alt_m >= 0.9 * eff.alt_m, fp.takeoff_timeout_s,
+                                   "takeoff altitude")
+            self._decision_pos_wall = math.nan  # the launch decision's latency includes the takeoff: not measured
+            return self._status()
+        if isinstance(eff, Hold):
+            until = eff.until_t_s
+            wait = self.wait_flight if not self._on_ground() else self.wait_for
+            await wait(lambda: self.view.t_s >= until, max(until - v.t_s, 0.0) + 600.0,
+                       "hold" if eff.at_node is None else f"hold at node {eff.at_node}", poll_s=0.02)
+            return self._status()
+        if isinstance(eff, Goto):
+            u = eff.node
+            if self._goto_node != u:        # a new leg: command it, then show the route to the ground station
+                s = self._sortie
+                await self.safe(lambda: self.goto(*self.graph.ne_m[u]))
+                d = self._last_decision[1] if getattr(self, "_last_decision", None) else None
+                await self.upload_route(list(d.path) if d is not None else [u])
+                self._goto_node = u
+                self._track = [(v.t_s, self._dist_to(u))]
+            t_check = v.t_s + eff.timeout_s
+            await self.wait_for(lambda: self._dist_to(u) <= fp.acceptance_radius_m or self.view.battery_pct <= 0.0
+                                or not self.link_alive() or self.view.t_s >= t_check, 3600.0, f"arrival at node {u}")
+            if self._dist_to(u) <= fp.acceptance_radius_m:   # arrival: within the radius, nothing else
+                self._goto_node = None
+                return self._status(arrived=True)
+            if self.view.battery_pct > 0.0 and self.link_alive():
+                self._watch_progress(self._sortie, eff.edge, u, self._track, self._dist_to(u))
+            return self._status()
+        if isinstance(eff, Release):
+            return None                     # the parcel release itself is the payload's (gripper) job
+        if isinstance(eff, Land):
+            if eff.reason == "battery empty":   # never leave it in the air: land where it is
+                self._failsafe_outcome = await self.failsafe("energy exhausted in flight", land=True,
+                                                             label="energy exhausted")
+                return self._status()
+            await self.safe(lambda: self.command(mav.MAV_CMD_NAV_LAND, (0, 0, 0, math.nan, 0, 0, 0), name="land"))
+            await self.wait_flight(lambda: self.view.rel_alt_m <= fp.land_alt_m, fp.land_timeout_s, "landing")
+            return self._status()
+        if isinstance(eff, ReturnToLaunch):
+            if eff.reason.startswith("sortie timeout"):
+                raise FlightAnomaly(f"sortie timeout: {fp.sortie_timeout_s:.0f} s of vehicle time")
+            await self.safe(lambda: self.command(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, name="rtl (no return path)"))
+            await self.wait_flight(lambda: self.view.rel_alt_m <= fp.land_alt_m, fp.rtl_timeout_s, "RTL landing")
+            return self._status()
+        raise TypeError(f"unknown sortie effect {eff!r}")   # pragma: no cover - a driver/host mismatch
+
+    def _on_event(self, eff: Event) -> None:
+        """The driver's records: the flight log (``ewr replay`` re-runs its decisions) and the fleet link."""
+        dd = eff.data
+        if "state" in dd:
+            self._sortie = dd["state"]
+        if eff.kind == "decision":
+            v = self.view
+            obs, d, ctx, wind, rd = dd["obs"], dd["decision"], dd["ctx"], dd["wind"], dd["reading"]
+            est, uav_ne, t_sense = self._sensed
+            plan_ms = (time.perf_counter() - t_sense) * 1e3      # per-edge wind, context and decide
+            self._prev_mean = (est.north_m_s, est.east_m_s)
+            if d.edge is not None:   # the certified energy of the edge about to be flown: the burn watch's budget
+                st = ctx.state(obs.payload_kg)
+                self._edge_watch = (int(d.edge), obs.energy_rem_wh, float(st.energy_wh[d.edge] + st.de_w_wh[d.edge]))
+            self.counters["decisions"] += 1
+            self._last_decision = (obs, d, self._margin_of(obs, d))
+            sortie = dd["state"]
+            if self.fleet is not None:
+                self.fleet.publish_estimate(est, uav_ne)
+                self.fleet.publish_plan(t_s=v.t_s, path=list(d.path),
+                                        delivery_id=self.fleet.delivery_id_for(sortie.customer),
+                                        target=d.target, returning=d.returning, reason=d.reason)
+                self._publish_status(sortie)
+            est_d = {k: rd.estimate[k] for k in ("t_s", "north_m_s", "east_m_s", "eps_m_s", "tau_s", "converged")}
+            self.log.write({"event": "decision", "uav": self.uav_id, "t_s": obs.t_s, "obs": dataclasses.asdict(obs),
+                            "estimate": est_d, "uav_ne_m": list(uav_ne), "fleet_obs": rd.estimate.get("fleet_obs"),
+                            "margin_wh": self._last_decision[2] if math.isfinite(self._last_decision[2]) else None,
+                            "prev_mean": list(wind.prev_mean_ne_m_s[0]) if wind.prev_mean_ne_m_s.size else None,
+                            "decision": {"edge": d.edge, "returning": d.returning, "target": d.target,
+                                         "path": list(d.path), "reason": d.reason}, "plan_ms": plan_ms})
+        elif eff.kind == "recheck":
+            m = dd["margin_wh"]
+            self.counters["rechecks"] = self.counters.get("rechecks", 0) + 1
+            self.log.write({"event": "recheck", "uav": self.uav_id, "t_s": dd["t_s"], "edge": dd["edge"],
+                            "margin_wh": m if math.isfinite(m) else None, "energy_rem_wh": dd["energy_rem_wh"]})
+            if self.fleet is not None:
+                self._publish_status(dd["state"])
+        elif eff.kind == "delivered":
+            self._report(dd["state"], "delivered")
+            self.log.write({"event": "delivered", "uav": self.uav_id, "customer": dd["customer"], "t_s": self.view.t_s})
+
+    def _watch_progress(self, s, edge: int, u: int, track: list, dist_now_m: float) -> None:
+        fp = self.cfg.flight
+        t = self.view.t_s
+        track.append((t, dist_now_m))
+        old = [d for (ti, d) in track if t - ti >= fp.headway_window_s]
+        if old and old[-1] - dist_now_m < fp.headway_min_m:
+            returning = s.phase not in ("outbound_loaded", "delivery")
+            self.log.write({"event": "no_headway", "t_s": t, "node": u, "progress_m": old[-1] - dist_now_m,
+                            "window_s": fp.headway_window_s, "returning": returning})
+            raise FlightAnomaly(f"no headway toward node {u}: {old[-1] - dist_now_m:.1f} m in "
+                                f"{fp.headway_window_s:.0f} s", land=returning)
+        w = self._edge_watch
+        if w is not None and w[0] == edge and math.isfinite(self.view.battery_pct):
+            used = w[1] - self.view.battery_pct / 100.0 * self.params.uav.battery_capacity_wh
+            allowed = fp.burn_factor * w[2] + fp.burn_slack_wh
+            if used > allowed:
+                self.log.write({"event": "energy_burn", "t_s": t, "edge": int(edge), "used_wh": used,
+                                "certified_wh": w[2], "allowed_wh": allowed})
+                raise FlightAnomaly(f"energy burn on edge {edge}: {used:.1f} Wh used, certified {w[2]:.1f} Wh")
+
+    def _result(self, s, customer: int, **extra) -> dict:
+        r = {"customer": customer, "outcome": s.outcome.value, "delivered": s.delivered, "landed_node": s.node,
+             "battery_pct": _finite(self.view.battery_pct, -1.0), "t_s": _finite(self.view.t_s, -1.0)}
+        if s.outcome is Outcome.IN_PROGRESS:    # ended by the failsafe
+            r["outcome"] = Outcome.SAFE_ABORT.value
+        r.update(extra)
+        self.log.write({"event": "sortie", **r})
+        return r
