@@ -104,7 +104,7 @@ def decision_inputs(graph, params: ModelParams, est, uav_ne, wind_map, prev_mean
         for o in fleet_obs:
             m.add(WindObservation(**o))
         return m.edge_wind(graph, est["t_s"])
-    eps = est["eps_m_s"] if est["converged"] else max(est["eps_m_s"], wind_map.unconverged_eps_m_s)
+    eps = wind_map.decision_eps_m_s(est)
     return local_edge_wind(graph, (est["north_m_s"], est["east_m_s"]), eps, est["tau_s"], uav_ne,
                            prev_mean, wind_map.eps_per_km_m_s, wind_map.tau_per_km_s,
                            structure=wind_map.structure_function(params.planner.confidence))

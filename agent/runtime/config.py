@@ -136,6 +136,10 @@ class WindMapParams:
         check_finite_range("unconverged_eps_m_s", self.unconverged_eps_m_s, 0.0, 50.0)
         self.structure_function(0.95)    # validates the structure keys (each names itself)
 
+    def decision_eps_m_s(self, est: dict) -> float:
+        """eps_W a decision uses at the UAV: the estimator's, floored while it has not converged."""
+        return est["eps_m_s"] if est["converged"] else max(est["eps_m_s"], self.unconverged_eps_m_s)
+
     def structure_function(self, confidence: float):
         """The :class:`agent.core.wind.StructureFunction` at the planner's ``confidence``, or None (linear)."""
         from agent.core.wind import StructureFunction

@@ -78,7 +78,8 @@ import time
 import numpy as np
 
 from agent.core.estimation.estimator import WindEstimator
-from agent.core.planners.fleet import fleet_context, local_edge_wind
+from agent.runtime.common import decision_inputs
+from agent.core.planners.fleet import fleet_context
 from agent.core.mission import Outcome
 from agent.core.sortie import (Event, FlightStatus, Goto, Hold, Land, Reading, Release, ReturnToLaunch, Sense,
                                SortiePolicy, SortieSpec, Takeoff, run_sync, sortie_driver,
@@ -226,10 +227,7 @@ def sortie_policy(flight) -> SortiePolicy:
 
 
 def _eps_used_fn(wind_map):
-    def eps_used(rd: Reading) -> float:
-        e = rd.estimate
-        return e["eps_m_s"] if e["converged"] else max(e["eps_m_s"], wind_map.unconverged_eps_m_s)
-    return eps_used
+    return lambda rd: wind_map.decision_eps_m_s(rd.estimate)
 
 
 def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimConfig, est_params,
@@ -241,7 +239,6 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
 
     agent = agent or AgentConfig()
     flight, wind_map = agent.flight, agent.wind_map
-    structure = wind_map.structure_function(params.planner.confidence)
     sc = setup.scenario
     g, windows = graph_and_windows(sc)
     field = field or make_field(setup, sim)
@@ -323,10 +320,8 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                     truth = truth_edge_wind(field, g, rd.t_s, alt, rec.get("prev_truth"))
                     rec["prev_truth"] = truth.mean_ne_m_s
                     return truth
-                e = rd.estimate
-                eps = e["eps_m_s"] if e["converged"] else max(e["eps_m_s"], wind_map.unconverged_eps_m_s)
-                return local_edge_wind(g, (e["north_m_s"], e["east_m_s"]), eps, e["tau_s"], ne[v], prev_mean,
-                                       wind_map.eps_per_km_m_s, wind_map.tau_per_km_s, structure=structure)
+                # the agent's own per-edge wind (agent.runtime.common.decision_inputs), from the waypoint
+                return decision_inputs(g, params, rd.estimate, ne[v], wind_map, prev_mean)
 
             def perform(eff):
                 """The campaign's effects: simulated physics, telemetry and estimator (see the module docstring)."""
