@@ -32,6 +32,7 @@ import dataclasses
 import gc
 import logging
 import math
+import struct
 import time
 from pathlib import Path
 
@@ -55,6 +56,8 @@ from agent.runtime.common import decision_inputs  # noqa: F401  (re-exported: ew
 from agent.runtime.sortie_host import SortieHost
 
 log = logging.getLogger(__name__)
+_INT_PARAM_TYPES = (mav.MAV_PARAM_TYPE_UINT8, mav.MAV_PARAM_TYPE_INT8, mav.MAV_PARAM_TYPE_UINT16,
+                    mav.MAV_PARAM_TYPE_INT16, mav.MAV_PARAM_TYPE_UINT32, mav.MAV_PARAM_TYPE_INT32)
 
 
 class Agent(SortieHost):
@@ -101,6 +104,7 @@ class Agent(SortieHost):
         self.stall = None                          # LoopStallMonitor of the run
         self.streams: dict[int, str] = {}          # message id -> "ok" | "refused" | "missing"
         self._edge_watch = None                    # (edge, energy at start Wh, certified E + dE_W Wh)
+        self.params_read: dict[str, float] = {}   # PARAM_VALUE by name (read_params)
 
     # ------------------------------------------------------------------ control
     def request_stop(self, reason: str = "stop requested") -> None:
@@ -208,6 +212,8 @@ class Agent(SortieHost):
             v.home = (m.latitude / 1e7, m.longitude / 1e7)
         elif t == "AUTOPILOT_VERSION":
             v.flight_sw_version = int(m.flight_sw_version)
+        elif t == "PARAM_VALUE":
+            self._on_param_value(m)
         elif t == "COMMAND_ACK":
             fut = self._acks.get(int(m.command))
             if fut is not None and not fut.done():
@@ -217,6 +223,47 @@ class Agent(SortieHost):
                 self._mission_q.put_nowait(m)
             except asyncio.QueueFull:
                 pass
+
+    def _on_param_value(self, m) -> None:
+        """PARAM_VALUE: stored by name. PX4 sends integer parameters bytewise (the int's bits in the float),
+        ArduPilot c-cast (the int's value as a float)."""
+        pid = m.param_id
+        if isinstance(pid, (bytes, bytearray)):
+            pid = pid.decode("ascii", "replace")
+        name = str(pid).split("\x00", 1)[0].strip()
+        v = float(m.param_value)
+        if self.autopilot_name() == "px4" and int(m.param_type) in _INT_PARAM_TYPES:
+            v = float(struct.unpack("<i", struct.pack("<f", v))[0])
+        if name and math.isfinite(v):
+            self.params_read[name] = v
+
+    async def read_params(self, names: list[str], timeout_s: float) -> dict[str, float | None]:
+        """PARAM_REQUEST_READ by name (param_index -1) for each of ``names`` not yet answered, in up to
+        ``link.command_retries + 1`` rounds within ``timeout_s`` (wall); PARAM_VALUE is matched by param_id.
+        A parameter never answered (unknown to the autopilot, or the link lost) is None: never fatal."""
+        lp = self.cfg.link
+        want = [str(n)[:16] for n in names]
+        for n in want:
+            self.params_read.pop(n, None)
+        rounds = lp.command_retries + 1
+        t_end = time.monotonic() + max(float(timeout_s), 0.0)
+        for r in range(rounds):
+            missing = [n for n in want if n not in self.params_read]
+            left = t_end - time.monotonic()
+            if not missing or left <= 0:
+                break
+            if self.link_alive():
+                for n in missing:
+                    self._send(mav.MAVLink_param_request_read_message(lp.vehicle_sysid, lp.vehicle_compid,
+                                                                     n.encode("ascii"), -1))
+            try:
+                await self.wait_for(lambda: all(n in self.params_read for n in missing),
+                                    min(left / (rounds - r), left), f"PARAM_VALUE {missing}")
+            except TimeoutError:
+                continue
+        got = {n: self.params_read.get(n) for n in want}
+        self.log.write({"event": "params_read", "values": got})
+        return got
 
     # ------------------------------------------------------------------ geometry
     def ne_of(self, lat: float, lon: float) -> tuple[float, float]:
