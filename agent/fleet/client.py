@@ -8,6 +8,8 @@
         seq = fc.report_delivery(delivery_id, "in_flight", t_s=...)   # retried until acknowledged
         fc.truck_plan, fc.truck_state, fc.assignment, fc.fleet_wind, fc.coordinator_alive
         wind = fc.wind_map(t_s).edge_wind(graph, t_s)                   # fleet wind -> per-edge EdgeWind
+        win = fc.return_windows(graph.targets, t_s)   # the truck's latest windows (ReturnWindows), or None
+        fc.plan_revision                                # their TruckPlan.revision (-1: no plan yet)
 
 Subscriptions (all bounded): truck plan and this UAV's ``uav/<id>/assignments``, truck state and
 fleet wind (drop-oldest: the latest wins), ``uav/<id>/ack`` (a full queue refuses the newest; the
@@ -24,6 +26,16 @@ until a :class:`DeliveryAck` (or the ledger echo in ``Assignments``) covers them
 shows a state that differs from the client's own latest one (e.g. the coordinator marked the
 delivery ``aborted``/``uav_lost`` while this UAV was only partitioned) the client reports its
 state again with a new sequence number, which restores the truth in the ledger.
+
+The late truck: the coordinator revises the truck plan (a delay shifts the later windows, a skipped
+stop is removed; ``revision`` increments). The client keeps the newest revision of the newest epoch and
+:meth:`FleetClient.return_windows` turns it into the planner's
+:class:`~agent.core.step.ReturnWindows` (same targets, same order as
+:func:`agent.core.step.graph_and_windows`: the depot always open, a stop the plan no longer lists closed).
+With a live coordinator and a fresh :class:`TruckState` of the same revision, the truck's own state
+decides whether a stop whose window is open *now* may be landed on: only while the truck dwells there
+(otherwise the stop opens ``not_there_hold_s`` from now at the earliest: the UAV holds and re-certifies,
+or diverts; once the truck has left it, it is closed).
 
 Event sequence numbers: ``max(previous + 1, echoed last_event_seq + 1)`` per delivery -- 1, 2, 3, ...
 -- so they continue across a client restart from the ledger echo (the idempotency key is
@@ -85,6 +97,8 @@ class FleetPort(typing.Protocol):
 
     def wind_map(self, t_s: float, params=None, *, exclude_self: bool = False): ...
 
+    def return_windows(self, targets, t_s: float | None = None, *, not_there_hold_s: float = 2.0): ...
+
 
 @dataclasses.dataclass
 class PendingEvent:
@@ -108,6 +122,7 @@ class FleetClient:
         self._wall = wall_clock
         self.truck_plan: TruckPlan | None = None
         self.truck_state: TruckState | None = None
+        self._truck_state_rx_wall = -math.inf
         self.assignments: Assignments | None = None
         self.fleet_wind: FleetWind | None = None
         self.coordinator_alive = False
@@ -182,6 +197,81 @@ class FleetClient:
             if d.customer_node == int(customer_node):
                 return d.delivery_id
         return None
+
+    @property
+    def plan_revision(self) -> int:
+        """The held truck plan's ``revision`` (-1 before any plan)."""
+        return self.truck_plan.revision if self.truck_plan is not None else -1
+
+    def truck_at(self, stop_node: int, *, max_age_s: float | None = None) -> bool | None:
+        """Whether the truck dwells at ``stop_node`` now by its live state: True / False, or None when there
+        is no live coordinator, no state younger than ``max_age_s`` wall seconds (default three state
+        periods), or the state is of another plan revision than the held plan."""
+        ts, plan = self.truck_state, self.truck_plan
+        if ts is None or plan is None or not self.coordinator_alive:
+            return None
+        age = self._wall() - self._truck_state_rx_wall
+        if age > (3.0 * self.cfg.rates.truck_state_period_s if max_age_s is None else max_age_s):
+            return None
+        if ts.epoch != plan.epoch or ts.plan_revision != plan.revision:
+            return None
+        return (ts.status == "dwelling" and 0 <= ts.next_stop < len(plan.stops)
+                and plan.stops[ts.next_stop].node == int(stop_node))
+
+    def truck_passed(self, stop_index: int) -> bool:
+        """By the live state (same revision), the truck has left stop ``stop_index`` of the held plan."""
+        ts, plan = self.truck_state, self.truck_plan
+        if ts is None or plan is None or ts.epoch != plan.epoch or ts.plan_revision != plan.revision:
+            return False
+        return ts.status == "returned" or ts.next_stop == -1 or ts.next_stop > stop_index
+
+    def return_windows(self, targets, t_s: float | None = None, *, not_there_hold_s: float = 2.0):
+        """The held truck plan as :class:`~agent.core.step.ReturnWindows` over ``targets`` (``graph.targets``:
+        the depot first, then the stops, as :func:`agent.core.step.graph_and_windows` builds the plan's).
+
+        The depot is always open; a stop is open during its revised ``[arrive_s, depart_s]``; a target the
+        plan no longer lists (a skipped stop) is closed. With ``t_s`` (the UAV's mission time) and a live
+        truck state (:meth:`truck_at` not None): a stop whose window is open at ``t_s`` but where the truck
+        is not dwelling opens ``not_there_hold_s`` later at the earliest, or is closed once the truck has
+        left it; a stop the truck dwells at is open now. None before any truck plan arrived."""
+        import numpy as np
+
+        from agent.core.step import ReturnWindows
+
+        plan = self.truck_plan
+        if plan is None:
+            return None
+        tg = np.asarray(targets, dtype=np.int64)
+        lo = np.full(tg.size, math.inf)
+        hi = np.full(tg.size, -math.inf)
+        entries: dict[int, list[int]] = {}
+        for i, st in enumerate(plan.stops):
+            entries.setdefault(int(st.node), []).append(i)
+        for j, node in enumerate(tg.tolist()):
+            if j == 0:                          # the depot
+                lo[j], hi[j] = -math.inf, math.inf
+                continue
+            left = entries.get(node)
+            if not left:
+                continue                        # not in the plan (skipped): closed
+            i = left.pop(0)
+            st = plan.stops[i]
+            lo[j], hi[j] = st.arrive_s, st.depart_s
+            if t_s is None:
+                continue
+            there = self.truck_at(node)
+            if there is None:
+                continue
+            if there:
+                lo[j] = min(lo[j], float(t_s))
+                hi[j] = max(hi[j], float(t_s))
+            elif lo[j] <= t_s <= hi[j] or self.truck_passed(i):
+                if self.truck_passed(i):
+                    lo[j], hi[j] = math.inf, -math.inf
+                else:
+                    lo[j] = float(t_s) + not_there_hold_s
+                    hi[j] = max(hi[j], lo[j])
+        return ReturnWindows(lo, hi)
 
     @property
     def unacked(self) -> list[DeliveryEvent]:
@@ -354,6 +444,12 @@ class FleetClient:
             self.coordinator_epoch = epoch
 
     def _on_truck_plan(self, m: TruckPlan) -> None:
+        cur = self.truck_plan
+        if cur is not None and m.epoch == cur.epoch and m.revision < cur.revision:
+            self.counters["truck_plan_out_of_order"] += 1
+            return
+        if cur is None or m.revision != cur.revision or m.epoch != cur.epoch:
+            self.counters["truck_plan_revisions"] += 1
         self.truck_plan = m
         self._note_epoch(m.epoch)
         if self.assignments is not None:
@@ -362,6 +458,7 @@ class FleetClient:
     def _on_truck_state(self, m: TruckState) -> None:
         if self.truck_state is None or m.epoch != self.truck_state.epoch or m.seq > self.truck_state.seq:
             self.truck_state = m
+            self._truck_state_rx_wall = self._wall()
 
     def _on_fleet_wind(self, m: FleetWind) -> None:
         self.fleet_wind = m

@@ -5,7 +5,9 @@ What it does, over one :class:`~agent.adapters.zenoh_link.ZenohLink` session:
 * loads the mission (:func:`load_mission`: a seeded scenario ``generate_scenario(customers, uavs,
   seed)``, from ``configs/fleet.toml`` or a JSON scenario file) and assigns customers to UAVs (the
   scenario's balanced angular-sector assignment, paper "Task Allocation"; a file may override it);
-* publishes the truck's state (``truck_state_period_s``), and the truck plan and the assignments
+* publishes the truck's live state (position on its live schedule, ``truck_state_period_s``), and the
+  truck plan (revised by :meth:`Coordinator.delay_truck` / :meth:`Coordinator.skip_stop`: a late truck or
+  a skipped stop bumps ``revision`` and is published at once) and the assignments
   with their ledger echo (every ``resync_period_s``, at once when a UAV's liveliness token
   appears, and shortly after a delivery changed), so late joiners and restarted peers resync;
 * receives statuses, wind estimates, plans (telemetry, drop-oldest) and delivery events
@@ -225,6 +227,11 @@ class Coordinator:
         self._seq = collections.Counter()
         self._revision = 0
         self.last_fleet_wind: FleetWind | None = None
+        # the truck's live schedule: the mission's, revised by delay_truck / skip_stop (TruckPlan.revision)
+        self.plan_revision = 0
+        self.stops: tuple[TruckStop, ...] = tuple(mission.stops)
+        self.return_s = float(mission.return_s)
+        self.revisions: list[dict] = []           # what was revised, when (mission time): the drill's record
 
     # ------------------------------------------------------------------ lifecycle
     async def start(self) -> "Coordinator":
@@ -305,16 +312,77 @@ class Coordinator:
         return self._seq[what]
 
     def truck_plan_msg(self) -> TruckPlan:
+        """The truck's live schedule (the mission's as revised by :meth:`delay_truck` / :meth:`skip_stop`)."""
         m = self.mission
-        return TruckPlan(mission_id=m.mission_id, epoch=self.epoch, revision=0, depot_node=m.depot_node,
-                         depot_ne_m=m.depot_ne_m, stops=m.stops, return_s=m.return_s, scenario=m.scenario,
-                         sent_wall_s=self._wall())
+        return TruckPlan(mission_id=m.mission_id, epoch=self.epoch, revision=self.plan_revision,
+                         depot_node=m.depot_node, depot_ne_m=m.depot_ne_m, stops=self.stops, return_s=self.return_s,
+                         scenario=m.scenario, sent_wall_s=self._wall())
 
     def truck_state_msg(self) -> TruckState:
+        """Where the truck is now on its live schedule (its position moves with a delay)."""
         t = self.mission_time_s()
         ne, status, nxt = truck_state_at(self.truck_plan_msg(), t)
         return TruckState(mission_id=self.mission.mission_id, epoch=self.epoch, seq=self._next("truck_state"),
-                          t_s=t, ne_m=ne, status=status, next_stop=nxt, sent_wall_s=self._wall())
+                          t_s=t, ne_m=ne, status=status, next_stop=nxt, plan_revision=self.plan_revision,
+                          sent_wall_s=self._wall())
+
+    # ------------------------------------------------------------------ the late truck
+    def next_stop_index(self, t_s: float | None = None) -> int:
+        """Index (into the live ``stops``) of the stop the truck drives to or dwells at; -1 heading home."""
+        return truck_state_at(self.truck_plan_msg(), self.mission_time_s() if t_s is None else t_s)[2]
+
+    def delay_truck(self, delay_s: float, from_stop: int | None = None) -> TruckPlan:
+        """The truck is ``delay_s`` late from stop ``from_stop`` on (an index into the live ``stops``; None:
+        the stop it is driving to now): that stop's and every later stop's window and the return time
+        shift by ``delay_s``. Bumps ``revision`` and publishes the plan and the truck state at once (and in
+        every resync). A stop the truck is dwelling at keeps its arrival and departs later."""
+        d = float(delay_s)
+        if not (math.isfinite(d) and 0.0 < d <= 86_400.0):
+            raise ScenarioError(f"delay_truck: delay_s {delay_s!r} must be in (0, 86400] s")
+        t = self.mission_time_s()
+        k = self._stop_index("delay_truck", self.next_stop_index(t) if from_stop is None else from_stop)
+        new = list(self.stops)
+        for j in range(k, len(new)) if k >= 0 else ():
+            s = new[j]
+            if s.depart_s < t:          # already left: the past is not revised
+                continue
+            arrive = s.arrive_s if s.arrive_s <= t else s.arrive_s + d
+            new[j] = TruckStop(node=s.node, ne_m=s.ne_m, arrive_s=arrive, depart_s=s.depart_s + d)
+        return self._revise(tuple(new), self.return_s + d, {"kind": "delay", "delay_s": d, "from_stop": k})
+
+    def skip_stop(self, k: int) -> TruckPlan:
+        """The truck will not stop at stop ``k`` (an index into the live ``stops``): it is removed from the
+        plan; the other windows are kept (the truck still meets them). Bumps ``revision``, publishes at once."""
+        k = self._stop_index("skip_stop", k)
+        if k < 0:
+            raise ScenarioError("skip_stop: the truck is heading home; there is no stop to skip")
+        node = self.stops[k].node
+        new = self.stops[:k] + self.stops[k + 1:]
+        return self._revise(new, self.return_s, {"kind": "skip", "stop": k, "node": node})
+
+    def _stop_index(self, what: str, k) -> int:
+        if k == -1:
+            return -1
+        if isinstance(k, bool) or not isinstance(k, int) or not 0 <= k < len(self.stops):
+            raise ScenarioError(f"{what}: stop {k!r} is not an index of the live plan's {len(self.stops)} stops")
+        return k
+
+    def _revise(self, stops: tuple[TruckStop, ...], return_s: float, what: dict) -> TruckPlan:
+        prev = (self.stops, self.return_s)
+        self.stops, self.return_s = stops, float(return_s)
+        try:
+            plan = self.truck_plan_msg()      # validates the revised schedule (order, return after the last stop)
+        except MessageError:
+            self.stops, self.return_s = prev
+            raise
+        self.plan_revision += 1
+        plan = dataclasses.replace(plan, revision=self.plan_revision)
+        self.revisions.append(dict(what, revision=self.plan_revision, t_s=self.mission_time_s()))
+        log.info("truck plan revision %d: %s", self.plan_revision, what)
+        if getattr(self.link, "session", None) is not None and not self.link.closed:   # at once (else: at start)
+            self._publish(self.keys.truck_plan, self.truck_plan_msg, "truck_plan", True)
+            self._publish(self.keys.truck_state, self.truck_state_msg, "truck_state", False)
+        return plan
 
     def _deliveries(self, *, assigned_only: bool = True) -> tuple[AssignedDelivery, ...]:
         """Ledger rows of the mission (with ``assigned_only`` False, also events for unassigned deliveries)."""

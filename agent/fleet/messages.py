@@ -1,7 +1,7 @@
-"""Fleet messages over Zenoh: key expressions and versioned JSON schemas (schema_version 1).
+"""Fleet messages over Zenoh: key expressions and versioned JSON schemas (schema_version 2).
 
 Every message is a frozen dataclass; on the wire it is one UTF-8 JSON object (at most
-:data:`MAX_PAYLOAD_BYTES`) carrying ``"schema_version": 1`` and ``"type": "<TYPE>"`` beside its
+:data:`MAX_PAYLOAD_BYTES`) carrying ``"schema_version": 2`` and ``"type": "<TYPE>"`` beside its
 fields. Construction validates and normalizes every field (numpy scalars become Python numbers,
 lists become tuples, floats must be finite, ranges are checked), so an invalid message cannot be
 built, sent or received. :func:`decode` is strict: not JSON, not an object, another schema version,
@@ -46,7 +46,8 @@ Delivery states: ``assigned`` (ledger only), ``in_flight``, ``delivered``, ``abo
 Units are in the names: ``ne_m`` metres north/east of the depot, ``t_s`` mission (vehicle) time,
 ``sent_wall_s`` the sender's wall clock (``time.time()``; used for latency on one host).
 Versioning: a change of a field's meaning or a removed/added required field bumps
-:data:`SCHEMA_VERSION`; peers reject other versions and count them (``wrong_version``).
+:data:`SCHEMA_VERSION`; peers reject other versions and count them (``wrong_version``). Version 2:
+``TruckState.plan_revision`` (the truck plan is revised when the truck is late or skips a stop).
 """
 
 from __future__ import annotations
@@ -73,7 +74,7 @@ __all__ = [
     "truck_state_at",
 ]
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 MAX_PAYLOAD_BYTES = 256 * 1024
 _MAX_STR = 256
 _MAX_SEQ = 1 << 62          # sequence numbers and ids stay exact in every JSON implementation we care for
@@ -364,7 +365,7 @@ class TruckPlan(_Msg):
     TYPE: ClassVar[str] = "truck_plan"
     mission_id: str
     epoch: int
-    revision: int               # increments when the plan changes (the route is static today: 0)
+    revision: int               # 0 as planned; +1 at every revision (a delay, a skipped stop: Coordinator.delay_truck)
     depot_node: int
     depot_ne_m: tuple[float, float]
     stops: tuple[TruckStop, ...]
@@ -389,7 +390,9 @@ class TruckPlan(_Msg):
 
 @dataclasses.dataclass(frozen=True)
 class TruckState(_Msg):
-    """Where the truck is now (``status``: at_depot, driving, dwelling, returned)."""
+    """Where the truck is now (``status``: at_depot, driving, dwelling, returned), on the plan of revision
+    ``plan_revision`` (``next_stop`` indexes that plan's stops, so a receiver holding another revision
+    must not read it against its own)."""
 
     TYPE: ClassVar[str] = "truck_state"
     mission_id: str
@@ -399,6 +402,7 @@ class TruckState(_Msg):
     ne_m: tuple[float, float]
     status: Literal["at_depot", "driving", "dwelling", "returned"]
     next_stop: int          # index into TruckPlan.stops of the next (or current) stop; -1 when heading home
+    plan_revision: int      # the TruckPlan.revision this state was computed on
     sent_wall_s: float
 
     def _check(self, where: str) -> None:
@@ -408,6 +412,7 @@ class TruckState(_Msg):
         _range(where, "t_s", self.t_s, -_T_MAX, _T_MAX)
         _ne(where, "ne_m", self.ne_m)
         _range(where, "next_stop", self.next_stop, -1, 100_000)
+        _range(where, "plan_revision", self.plan_revision, 0)
         _range(where, "sent_wall_s", self.sent_wall_s, 0.0, 1e11)
 
 

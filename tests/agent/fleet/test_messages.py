@@ -29,7 +29,7 @@ def examples() -> list:
     d = AssignedDelivery("m-1:c7", 1, 7, 0, "in_flight", 3, "")
     return [
         _plan(),
-        TruckState("m-1", 2, 5, 12.5, (100.0, 0.0), "dwelling", 0, WALL),
+        TruckState("m-1", 2, 5, 12.5, (100.0, 0.0), "dwelling", 0, 1, WALL),
         Assignments("m-1", 2, 9, 3, (d, AssignedDelivery("m-1:c8", 2, 8, 0, "assigned", 0, "")), WALL),
         UavStatus(1, 4, 3.0, (1.0, -2.0), 30.0, 80.5, 6.25, "outbound_loaded", 12, "m-1:c7", WALL),
         UavStatus(1, 4, 3.0, (1.0, -2.0), 30.0, 80.5, -1.0, "idle", None, None, WALL),
@@ -89,7 +89,7 @@ _DROP = object()
     (b"[1, 2]", RejectReason.NOT_OBJECT),
     (b'"status"', RejectReason.NOT_OBJECT),
     (b" " * (MAX_PAYLOAD_BYTES + 1), RejectReason.TOO_LARGE),
-    (_mut(schema_version=2), RejectReason.WRONG_VERSION),
+    (_mut(schema_version=SCHEMA_VERSION + 1), RejectReason.WRONG_VERSION),
     (_mut(schema_version=_DROP), RejectReason.WRONG_VERSION),
     (_mut(schema_version=True), RejectReason.WRONG_VERSION),
     (_mut(type="uav_plan"), RejectReason.WRONG_TYPE),
@@ -118,8 +118,8 @@ def test_strict_decode_rejects_with_reason(payload, reason):
 def test_error_names_the_field():
     with pytest.raises(MessageError, match=r"uav_status\.energy_rem_wh: 'x' is not a number"):
         decode(_mut(energy_rem_wh="x"), UavStatus)
-    with pytest.raises(MessageError, match=r"schema_version 2: this peer speaks 1"):
-        decode(_mut(schema_version=2), UavStatus)
+    with pytest.raises(MessageError, match=r"schema_version 3: this peer speaks 2"):
+        decode(_mut(schema_version=3), UavStatus)
 
 
 def test_nested_and_cross_field_rules():

@@ -433,7 +433,7 @@ def payloads(draw):
         return json.dumps(draw(_jsonv)).encode()
     obj = json.loads(encode(draw(st.sampled_from(examples()))))
     if kind == "version":
-        obj["schema_version"] = draw(st.sampled_from([0, 2, "1", None, 1.0001]))
+        obj["schema_version"] = draw(st.sampled_from([0, 1, 3, "2", None, 2.0001]))
         return json.dumps(obj).encode()
     key = draw(st.sampled_from(sorted(obj)))
     obj[key] = draw(_jsonv)
