@@ -1,10 +1,16 @@
 """``ewr agent``: the companion agent against a real or simulated autopilot over MAVLink.
 
 ``--mavlink``: ``udpin:HOST:PORT`` (listen; locks onto the first valid vehicle HEARTBEAT), ``udpout:HOST:PORT``,
-``tcp:HOST:PORT`` (ArduPilot SITL: ``tcp:127.0.0.1:5760``) or ``serial:DEVICE:BAUD``. SIGTERM / Ctrl-C end
-the run in the failsafe (RTL, wait for touchdown); a second one hands the vehicle over at once.
-Exit codes: 0 every sortie ended well; 1 a return failure or nothing flown; 2 a usage/configuration
-error; 3 the run ended in the failsafe (the reason is in the flight log and on stderr).
+``tcp:HOST:PORT`` (ArduPilot SITL: ``tcp:127.0.0.1:5760``) or ``serial:DEVICE:BAUD``. The default
+``udpin:127.0.0.1:14540`` is where ``ewr sim`` streams on its own defaults (it listens on 18570).
+``--check``: the preflight report only (link, autopilot and version, streams, home, battery capacity
+against the model's E_max, estimator, signing; with ``--fleet`` the coordinator's assignment); it never
+arms. ``--fleet configs/fleet.toml`` (or ``[fleet] config``): join the truck coordinator over Zenoh as UAV
+``[scenario] uav_index`` and fly its assignment. A status line on stderr while flying (``--quiet``: off).
+SIGTERM / Ctrl-C end the run in the failsafe (RTL, wait for touchdown); a second one hands the vehicle over.
+Exit codes: 0 every sortie ended well (``--check``: no blocker); 1 a return failure or nothing flown; 2 a
+usage/configuration error; 3 the run ended in the failsafe (the reason is in the flight log and on
+stderr); 4 a preflight blocker (never armed).
 """
 
 from __future__ import annotations
@@ -17,54 +23,148 @@ import signal
 import sys
 from pathlib import Path
 
-from agent.runtime.config import load_agent_config
 from agent.adapters.toml_config import load_model_params
+from agent.core.errors import ConfigError, EwrError
+from agent.runtime.config import load_agent_config
 
 
-async def _run(agent, connect_timeout_s: float):
+def _install_signals(agent) -> None:
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGTERM, signal.SIGINT):
         try:
             loop.add_signal_handler(sig, agent.request_stop, signal.Signals(sig).name)
         except (NotImplementedError, RuntimeError):  # pragma: no cover - non-Unix
             pass
+
+
+def _remove_signals() -> None:
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        try:
+            loop.remove_signal_handler(sig)
+        except (NotImplementedError, RuntimeError):  # pragma: no cover
+            pass
+
+
+async def _start_fleet(fleet_path: str | None, cfg):
+    """The fleet client of ``--fleet`` / ``[fleet] config`` (None without one), as ``ewr demo`` wires it."""
+    if not fleet_path:
+        return None
+    from agent.fleet.client import FleetClient
+    from agent.fleet.config import load_fleet_config
+
+    fcfg = load_fleet_config(fleet_path)
+    sp, mp = cfg.scenario, fcfg.mission
+    if (sp.customers, sp.uavs, sp.seed) != (mp.customers, mp.uavs, mp.seed):
+        raise ConfigError(f"{fleet_path}: [mission] customers/uavs/seed = {mp.customers}/{mp.uavs}/{mp.seed} but the "
+                          f"agent config's [scenario] is {sp.customers}/{sp.uavs}/{sp.seed}: the assignment's "
+                          "customer nodes would name another scenario's waypoints")
+    return await FleetClient(fcfg, sp.uav_index).start()
+
+
+async def _run(agent, args, cfg, fleet_path):
+    from agent.runtime.status_line import StatusLine
+
+    agent.fleet = await _start_fleet(fleet_path, cfg)
+    _install_signals(agent)
+    line = task = None
     try:
-        return await agent.run(connect_timeout_s=connect_timeout_s)
+        if not args.quiet:
+            line = StatusLine(agent, tty_period_s=cfg.status.tty_period_s, period_s=cfg.status.period_s)
+            task = asyncio.create_task(line.run())
+        return await agent.run(connect_timeout_s=args.connect_timeout_s)
     finally:
-        for sig in (signal.SIGTERM, signal.SIGINT):
+        if task is not None:
+            task.cancel()
+            line.close()
+        _remove_signals()
+        if agent.fleet is not None:
+            await agent.fleet.stop()
+
+
+async def _check(agent, args, cfg, fleet_path):
+    from agent.runtime.preflight import BLOCK, OK, WARN, Check, run_check
+
+    checks = await run_check(agent, args.connect_timeout_s)
+    if fleet_path:
+        try:
+            fleet = await _start_fleet(fleet_path, cfg)
+        except EwrError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - a fleet that cannot start is a preflight finding
+            checks.append(Check("fleet", BLOCK, f"{fleet_path}: {type(exc).__name__}: {exc}"))
+            return checks
+        try:
             try:
-                loop.remove_signal_handler(sig)
-            except (NotImplementedError, RuntimeError):  # pragma: no cover
-                pass
+                await fleet.wait_assignment(cfg.fleet.assignment_timeout_s)
+                cs = list(fleet.customers)
+                checks.append(Check("fleet", OK if cs else WARN, f"uav {cfg.scenario.uav_index}: coordinator's "
+                                    f"assignment received, customers {cs}"))
+            except asyncio.TimeoutError:
+                checks.append(Check("fleet", WARN, f"no assignment from the coordinator within "
+                                    f"{cfg.fleet.assignment_timeout_s:g} s ({fleet_path}): the scenario's is flown"))
+        finally:
+            await fleet.stop()
+    return checks
 
 
 def main(argv: list[str] | None = None) -> int:
     from agent.runtime.agent import Agent
-    from agent.runtime.warmup import prewarm
+    from agent.runtime.common import CommandError
+    from agent.runtime.preflight import BLOCK, EXIT_BLOCKED, format_report
 
     ap = argparse.ArgumentParser(prog="ewr agent", description=__doc__.split("\n\n")[0])
     ap.add_argument("--config", type=Path, default=None, help="agent config (default configs/agent.toml)")
     ap.add_argument("--model-config", type=Path, default=None, help="UAV/planner config (default configs/uav.toml)")
     ap.add_argument("--mavlink", default="udpin:127.0.0.1:14540",
                     help="udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or serial:DEVICE:BAUD")
+    ap.add_argument("--fleet", default=None, metavar="FLEET_TOML",
+                    help="join the truck coordinator with this fleet config (default [fleet] config; '' = alone)")
+    ap.add_argument("--check", action="store_true", help="print the preflight report and exit (0, or 4 on a blocker)")
     ap.add_argument("--flight-log", default=None, help="JSONL flight log (default from the config)")
     ap.add_argument("--connect-timeout-s", type=float, default=30.0)
+    ap.add_argument("--quiet", action="store_true", help="no live status line on stderr")
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    cfg, params = load_agent_config(args.config), load_model_params(args.model_config)
-    from agent.adapters.mavlink_link import parse_endpoint
+    try:
+        cfg, params = load_agent_config(args.config), load_model_params(args.model_config)
+        from agent.adapters.mavlink_link import parse_endpoint
 
-    parse_endpoint(args.mavlink)            # a bad endpoint is a usage error before anything starts
-    prewarm(cfg, params)                    # JIT / cache load before the event loop: never inside it
-    agent = Agent(cfg, params, args.mavlink, flight_log=args.flight_log)
-    results = asyncio.run(_run(agent, args.connect_timeout_s))
+        parse_endpoint(args.mavlink)            # a bad endpoint is a usage error before anything starts
+        if not (0.1 <= args.connect_timeout_s <= 3600.0):
+            raise ConfigError(f"--connect-timeout-s {args.connect_timeout_s}: must be 0.1..3600")
+        fleet_path = cfg.fleet.config if args.fleet is None else args.fleet
+        if fleet_path and not Path(fleet_path).is_file():
+            raise ConfigError(f"fleet config {fleet_path!r} (--fleet / [fleet] config): no such file")
+        if args.check:
+            agent = Agent(cfg, params, args.mavlink, flight_log=args.flight_log)
+            checks = asyncio.run(_check(agent, args, cfg, fleet_path))
+            print(format_report(checks))
+            return EXIT_BLOCKED if any(c.level == BLOCK for c in checks) else 0
+        from agent.runtime.warmup import prewarm
+
+        prewarm(cfg, params)                    # JIT / cache load before the event loop: never inside it
+        agent = Agent(cfg, params, args.mavlink, flight_log=args.flight_log)
+        results = asyncio.run(_run(agent, args, cfg, fleet_path))
+    except CommandError as exc:                 # a refused or unanswered command outside a flight
+        print(f"ewr agent: error: {exc}", file=sys.stderr)
+        return 3
+    except EwrError as exc:
+        print(f"ewr agent: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:                      # a serial device or port that cannot be opened
+        print(f"ewr agent: error: {exc.strerror or exc} ({args.mavlink})", file=sys.stderr)
+        return 2
     print(json.dumps({"results": results, "counters": agent.counters, "failsafes": agent.failsafe_reasons,
+                      "preflight_blocked": agent.preflight_blocked,
                       "loop": agent.stall.report() if agent.stall else None,
                       "link_rejected": dict(agent.link.stats.rejected) if agent.link else {}}, indent=2))
     if agent.failsafe_reasons:
         print(f"ewr agent: ended in the failsafe: {agent.failsafe_reasons[0]}", file=sys.stderr)
+    if agent.preflight_blocked:
+        print(f"ewr agent: preflight blocked, not armed: {agent.preflight_blocked}", file=sys.stderr)
     return agent.exit_code
 
 

@@ -53,6 +53,8 @@ from agent.runtime.common import (AUTOPILOT_NAMES, EARTH_R_M, MODE_PARAMS, REBOO
                                   LinkLost,
                                   StopRequested, VehicleRebooted, VehicleView, _finite)
 from agent.runtime.common import decision_inputs  # noqa: F401  (re-exported: ewr replay, tests)
+from agent.runtime.battery import pack_voltage_v
+from agent.runtime.preflight import PreflightBlocked, launch_checks
 from agent.runtime.sortie_host import SortieHost
 
 log = logging.getLogger(__name__)
@@ -105,6 +107,8 @@ class Agent(SortieHost):
         self.streams: dict[int, str] = {}          # message id -> "ok" | "refused" | "missing"
         self._edge_watch = None                    # (edge, energy at start Wh, certified E + dE_W Wh)
         self.params_read: dict[str, float] = {}   # PARAM_VALUE by name (read_params)
+        self.pack: tuple[float, float] | None = None   # (E_pack Wh, nominal V) read at connection (preflight)
+        self.preflight_blocked: str | None = None
 
     # ------------------------------------------------------------------ control
     def request_stop(self, reason: str = "stop requested") -> None:
@@ -119,9 +123,12 @@ class Agent(SortieHost):
 
     @property
     def exit_code(self) -> int:
-        """0: every sortie ended well; 1: a return failure or nothing flown; 3: the run ended in the failsafe."""
+        """0: every sortie ended well; 1: a return failure or nothing flown; 3: the run ended in the failsafe;
+        4: a preflight blocker (never armed)."""
         if self.failsafe_reasons:
             return 3
+        if self.preflight_blocked:
+            return 4
         if not self.results or any(r["outcome"] == Outcome.RETURN_FAILURE.value for r in self.results):
             return 1
         return 0
@@ -176,6 +183,7 @@ class Agent(SortieHost):
             if m.get_srcComponent() != self.cfg.link.vehicle_compid:
                 return
             v.last_heartbeat_wall = time.monotonic()
+            v.heartbeat_signed = bool(getattr(m, "_signed", False))
             v.armed = bool(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
             v.custom_mode = int(m.custom_mode)
             v.autopilot = int(m.autopilot)
@@ -206,8 +214,18 @@ class Agent(SortieHost):
         elif t == "WIND_COV":
             self.estimator.wind_cov(m.time_usec / 1e6, m.wind_x, m.wind_y, m.var_horiz, sysid=sysid)
         elif t == "BATTERY_STATUS":
+            if m.id != 0:        # the first battery (the flight pack) only
+                return
             if 0 <= m.battery_remaining <= 100:
                 v.battery_pct = float(m.battery_remaining)
+            v.battery_energy_consumed_hj = int(m.energy_consumed) if m.energy_consumed >= 0 else -1
+            v.battery_current_consumed_mah = int(m.current_consumed) if m.current_consumed >= 0 else -1
+            volt = pack_voltage_v(m.voltages)
+            if math.isfinite(volt):
+                v.battery_voltage_v = volt
+        elif t == "SYS_STATUS":
+            if not math.isfinite(v.battery_voltage_v):
+                v.battery_voltage_v = pack_voltage_v((), m.voltage_battery)
         elif t == "HOME_POSITION":
             v.home = (m.latitude / 1e7, m.longitude / 1e7)
         elif t == "AUTOPILOT_VERSION":
@@ -653,9 +671,10 @@ class Agent(SortieHost):
                                         lock_address=parse_address(lp.vehicle_address, "vehicle_address"))
             hb = asyncio.create_task(self.heartbeat_task())
             await self.sync_vehicle(connect_timeout_s)
+            await launch_checks(self)     # the pack against the model's E_max: a blocker never arms
             if self.fleet is not None:
                 try:
-                    await self.fleet.wait_assignment(connect_timeout_s)
+                    await self.fleet.wait_assignment(self.cfg.fleet.assignment_timeout_s)
                     self.customers = list(self.fleet.customers)
                     if self.cfg.scenario.max_sorties:
                         self.customers = self.customers[: self.cfg.scenario.max_sorties]
@@ -663,6 +682,11 @@ class Agent(SortieHost):
                     self.log.write({"event": "no_assignment", "using": "scenario"})
             status = asyncio.create_task(self.status_task()) if self.fleet is not None else None
             await self._fly_all(connect_timeout_s)
+        except PreflightBlocked as exc:
+            self.preflight_blocked = str(exc)
+            self.log.write({"event": "preflight_blocked", "reason": str(exc)})
+            if self.view.armed and not self._on_ground():   # taken over in the air: never left without RTL
+                await self.failsafe(f"preflight blocked: {exc}", label="preflight")
         except (StopRequested, CommandError, TimeoutError, VehicleRebooted, OSError) as exc:
             # before or between sorties: the failsafe still runs (it does nothing to a disarmed vehicle)
             await self.failsafe(f"{type(exc).__name__}: {exc}", label=_label(exc))

@@ -71,6 +71,11 @@ class VehicleView:
     system_status: int = -1         # HEARTBEAT.system_status (MAV_STATE_*)
     boot_ms: int = -1               # the latest time_boot_ms seen (reboot detection)
     flight_sw_version: int | None = None
+    battery_energy_consumed_hj: int = -1    # BATTERY_STATUS.energy_consumed (hJ), -1 = unknown
+    battery_current_consumed_mah: int = -1  # BATTERY_STATUS.current_consumed (mAh), -1 = unknown
+    battery_voltage_v: float = math.nan     # pack voltage: voltages[] / SYS_STATUS.voltage_battery
+    pack_capacity_mah: float | None = None  # BATT_CAPACITY / BAT1_CAPACITY as read (None = not read / unknown)
+    heartbeat_signed: bool = False          # the latest vehicle HEARTBEAT carried a MAVLink 2 signature
 
 
 AUTOPILOT_NAMES = {mav.MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot", mav.MAV_AUTOPILOT_PX4: "px4"}

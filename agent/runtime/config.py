@@ -63,6 +63,9 @@ class FlightParams:
     launch: str = "airborne"            # "airborne": take off, hover, converge, decide (the autopilot's wind is
                                         # only an estimate in the air); "ground": converge and decide on the truck
     min_hover_s: float = 10.0           # airborne launch: hover at least this long (vehicle time) before deciding
+    takeoff_retries: int = 5            # a refused arm/takeoff or a disarm before the climb (ArduCopter: EKF not
+                                        # ready yet, DISARM_DELAY): re-arm and take off again this many times ...
+    takeoff_retry_wait_s: float = 5.0   # ... this long apart (vehicle time)
     # wall-time limits of the waits on the autopilot, counted only while the link is up (a link loss
     # holds the wait, it does not use it up); past them the agent ends the sortie and reports it
     takeoff_timeout_s: float = 120.0
@@ -86,6 +89,9 @@ class FlightParams:
         check_finite_range("converge_timeout_s", self.converge_timeout_s, 0.0, 1e5)
         check(self.launch in ("airborne", "ground"), "launch", f"{self.launch!r} must be 'airborne' or 'ground'")
         check_finite_range("min_hover_s", self.min_hover_s, 0.0, 3600.0)
+        check(isinstance(self.takeoff_retries, int) and 0 <= self.takeoff_retries <= 50, "takeoff_retries",
+              f"{self.takeoff_retries} must be an integer 0..50")
+        check_finite_range("takeoff_retry_wait_s", self.takeoff_retry_wait_s, 0.0, 600.0)
         for name in ("takeoff_timeout_s", "land_timeout_s", "rtl_timeout_s"):
             check_finite_range(name, getattr(self, name), 0.1, 1e5)
         check_finite_range("headway_window_s", self.headway_window_s, 1.0, 1e5)
@@ -151,15 +157,65 @@ class WindMapParams:
 
 
 @dataclasses.dataclass(frozen=True)
+class BatteryParams:
+    """[battery]: the pack as the autopilot reports it (:mod:`agent.runtime.battery`)."""
+
+    capacity_param: str = ""            # "" = BATT_CAPACITY (ArduPilot) / BAT1_CAPACITY (PX4), in mAh
+    cells: int = 0                      # series cells; 0 = from the pack voltage (smallest count at 3.5-4.35 V/cell)
+    cell_nominal_v: float = 3.7         # nominal cell voltage (LiPo label convention): E_pack = mAh x cells x this
+    voltage_error_frac: float = 0.05    # current_consumed x nominal voltage vs the energy drawn: error bound
+    capacity_tolerance_frac: float = 0.10   # |E_pack - E_max| / E_max above this is a preflight blocker
+    param_timeout_s: float = 3.0        # wall time to read the capacity parameter (then: unknown, percent fallback)
+
+    def __post_init__(self) -> None:
+        check(isinstance(self.capacity_param, str) and len(self.capacity_param) <= 16, "capacity_param",
+              f"{self.capacity_param!r} must be a parameter name of at most 16 characters")
+        check(isinstance(self.cells, int) and 0 <= self.cells <= 24, "cells", f"{self.cells} must be 0..24")
+        check_finite_range("cell_nominal_v", self.cell_nominal_v, 1.0, 5.0)
+        check_finite_range("voltage_error_frac", self.voltage_error_frac, 0.0, 0.5)
+        check_finite_range("capacity_tolerance_frac", self.capacity_tolerance_frac, 0.0, 1.0)
+        check_finite_range("param_timeout_s", self.param_timeout_s, 0.1, 60.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class FleetSection:
+    """[fleet]: join the truck coordinator over Zenoh (``ewr agent --fleet`` overrides ``config``)."""
+
+    config: str = ""                    # a fleet config (configs/fleet.toml); "" = fly the scenario's assignment alone
+    assignment_timeout_s: float = 30.0  # wall time to wait for the coordinator's assignment, then the scenario's
+
+    def __post_init__(self) -> None:
+        check(isinstance(self.config, str), "config", "must be a path string")
+        check_finite_range("assignment_timeout_s", self.assignment_timeout_s, 0.1, 3600.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class StatusParams:
+    """[status]: the live status line on stderr while flying (``--quiet`` turns it off)."""
+
+    tty_period_s: float = 1.0           # a TTY: one line redrawn in place at this wall-time period
+    period_s: float = 10.0              # not a TTY (a journal, a file): one plain line at this period
+
+    def __post_init__(self) -> None:
+        check_finite_range("tty_period_s", self.tty_period_s, 0.1, 60.0)
+        check_finite_range("period_s", self.period_s, 0.5, 3600.0)
+
+
+@dataclasses.dataclass(frozen=True)
 class AgentConfig:
     link: LinkParams = dataclasses.field(default_factory=LinkParams)
     flight: FlightParams = dataclasses.field(default_factory=FlightParams)
     scenario: ScenarioParams = dataclasses.field(default_factory=ScenarioParams)
     wind_map: WindMapParams = dataclasses.field(default_factory=WindMapParams)
+    battery: BatteryParams = dataclasses.field(default_factory=BatteryParams)
+    fleet: FleetSection = dataclasses.field(default_factory=FleetSection)
+    status: StatusParams = dataclasses.field(default_factory=StatusParams)
     flight_log: str = "out/agent/flight.jsonl"
 
 
 def load_agent_config(path: str | Path | None = None) -> AgentConfig:
     secs = load_sections(path or DEFAULT_AGENT_CONFIG, {"link": LinkParams, "flight": FlightParams,
-                                                        "scenario": ScenarioParams, "wind_map": WindMapParams})
+                                                        "scenario": ScenarioParams, "wind_map": WindMapParams,
+                                                        "battery": BatteryParams, "fleet": FleetSection,
+                                                        "status": StatusParams})
     return AgentConfig(**secs)

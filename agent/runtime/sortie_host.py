@@ -23,11 +23,24 @@ from agent.runtime.common import FlightAnomaly, _finite, decision_inputs
 class SortieHost:
     """Sortie methods of :class:`agent.runtime.agent.Agent`."""
 
+    def energy_now(self):
+        """E_rem and its error bound (dE_soc) as the autopilot reports them: :func:`agent.runtime.battery.energy_estimate`
+        with the pack read at connection (``self.pack``: E_pack Wh, V_nom), percent x E_max without it."""
+        from agent.runtime.battery import BatteryReading, energy_estimate, next_anchor
+
+        v = self.view
+        pack_wh, nominal_v = getattr(self, "pack", None) or (None, None)
+        r = BatteryReading(v.battery_pct, v.battery_energy_consumed_hj, v.battery_current_consumed_mah,
+                           v.battery_voltage_v)
+        self._batt_anchor = next_anchor(getattr(self, "_batt_anchor", None), r, nominal_v, v.armed)
+        return energy_estimate(r, pack_wh, nominal_v, self.params.uav.battery_capacity_wh,
+                               self.params.margin.soc_error_frac, self.cfg.battery.voltage_error_frac,
+                               self._batt_anchor)
+
     def observe(self, sortie) -> UavObservation:
-        e_max = self.params.uav.battery_capacity_wh
-        e_rem = self.view.battery_pct / 100.0 * e_max if math.isfinite(self.view.battery_pct) else 0.0
+        en = self.energy_now()
         return UavObservation(self.uav_id, self.view.t_s, sortie.node, sortie.goal, sortie.phase, sortie.payload_kg,
-                              e_rem, self.params.margin.soc_error_frac * e_max)
+                              en.e_rem_wh, en.err_wh)
 
     def _estimate(self, t_s: float):
         """The estimator's output at t_s and the plain record of it that the flight log keeps."""
@@ -143,9 +156,8 @@ class SortieHost:
                 wmap.observe(f"uav{self.uav_id}", v.t_s, uav_ne, est)
                 fleet_obs = [dataclasses.asdict(o) for o in wmap.observations()]
             self._sensed = (est, uav_ne, time.perf_counter())
-            e_max = self.params.uav.battery_capacity_wh
-            e_rem = v.battery_pct / 100.0 * e_max if math.isfinite(v.battery_pct) else 0.0
-            return Reading(v.t_s, e_rem, self.params.margin.soc_error_frac * e_max,
+            en = self.energy_now()
+            return Reading(v.t_s, en.e_rem_wh, en.err_wh,
                            dict(est_d, uav_ne_m=list(uav_ne), fleet_obs=fleet_obs),
                            battery_empty=bool(v.battery_pct <= 0.0))
         if isinstance(eff, Event):
@@ -257,8 +269,9 @@ class SortieHost:
             raise FlightAnomaly(f"no headway toward node {u}: {old[-1] - dist_now_m:.1f} m in "
                                 f"{fp.headway_window_s:.0f} s", land=returning)
         w = self._edge_watch
-        if w is not None and w[0] == edge and math.isfinite(self.view.battery_pct):
-            used = w[1] - self.view.battery_pct / 100.0 * self.params.uav.battery_capacity_wh
+        en = self.energy_now()
+        if w is not None and w[0] == edge and en.source != "none":
+            used = w[1] - en.e_rem_wh
             allowed = fp.burn_factor * w[2] + fp.burn_slack_wh
             if used > allowed:
                 self.log.write({"event": "energy_burn", "t_s": t, "edge": int(edge), "used_wh": used,

@@ -2,7 +2,7 @@
 
 ::
 
-    ewr sim --listen udp:127.0.0.1:14540 [--tcp] [--listen tcp:127.0.0.1:5760] [--send-to udp:127.0.0.1:14550]
+    ewr sim --listen udp:127.0.0.1:18570 [--tcp] [--listen tcp:127.0.0.1:5760] [--send-to udp:127.0.0.1:14550]
             --wind-log PATH --speedup S [--sysid N] [--signing-key FILE] [--allow-unsigned] [--seed N]
             [--duration-s D] [--config configs/sim.toml] [--physics-hz 50] [--profile ardupilot|px4|legacy]
 
@@ -43,6 +43,8 @@ from agent.adapters.toml_config import REPO_ROOT
 # the agent's end-to-end tests and `ewr demo` start `python -m sim_bridge` without --profile and are written
 # for the legacy behavior; this becomes "ardupilot" once the agent flies that profile
 CLI_DEFAULT_PROFILE = "legacy"
+# defaults that never collide with `ewr agent` (udpin:127.0.0.1:14540) or a ground station (14550)
+DEFAULT_LISTEN, DEFAULT_SEND_TO = "udp:127.0.0.1:18570", "udp:127.0.0.1:14540"
 DEFAULT_WIND_LOG = REPO_ROOT / "data" / "wind" / "iem_asos_CLE_2010-10-23_28_storm.csv"
 
 
@@ -50,7 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="ewr sim", description="Simulated ArduPilot-style MAVLink copter flying "
                                  "the vehicle truth under a replayed real wind log.")
     ap.add_argument("--listen", action="append", default=[], metavar="udp:HOST:PORT|tcp:HOST:PORT",
-                    help="address to listen on (repeatable; default udp:127.0.0.1:14540)")
+                    help="address to listen on (repeatable; default udp:127.0.0.1:18570, PX4 SITL's; with neither "
+                         "--listen nor --send-to it also streams to udp:127.0.0.1:14540, where `ewr agent` listens)")
     ap.add_argument("--tcp", action="store_true", help="also listen on TCP at the UDP listen host and port")
     ap.add_argument("--send-to", action="append", default=[], metavar="udp:HOST:PORT",
                     help="static UDP peer that gets every frame from the start (repeatable)")
@@ -87,7 +90,9 @@ def main(argv: list[str] | None = None) -> int:
 
     udp = tcp = None
     try:
-        for spec in args.listen or ["udp:127.0.0.1:14540"]:
+        if not args.listen and not args.send_to:   # `ewr sim` + `ewr agent` on their defaults: no shared port
+            args.send_to = [DEFAULT_SEND_TO]
+        for spec in args.listen or [DEFAULT_LISTEN]:
             kind, host, port = parse_endpoint(spec)
             if kind == "udp":
                 udp = (host, port)

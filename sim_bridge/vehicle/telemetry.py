@@ -20,6 +20,8 @@ Streams and their semantics (rates, delays and noise in ``[telemetry]`` of ``con
   groundspeed, heading (deg 0..359), throttle (%), alt (MSL), climb (up-positive).
 - BATTERY_STATUS (147): voltage, current, current_consumed (mAh), energy_consumed (hJ, 1 hJ = 100 J)
   and battery_remaining (%) from the autopilot's ESTIMATED state of charge (coulomb counter), not the truth.
+  The counters are clipped at 0 (a current-sensor offset on the ground would make them negative, and -1
+  means "unknown" on the wire); BATT_CAPACITY (params_protocol) is the pack's nominal capacity in mAh.
 - WIND (168, ardupilotmega): the autopilot's own crude estimate, a first-order lag of the true wind at
   the vehicle plus a seeded constant bias and white noise. ``direction`` is where the wind comes FROM
   (deg); ArduPilot computes ``degrees(atan2(-wind.y, -wind.x))``, i.e. in (-180, 180]; by default this
@@ -362,8 +364,8 @@ def make_battery_status(s: VehicleState, t_s: float, delay_s: float, z, cells: i
     """BATTERY_STATUS from the truth's terminal values and its SOC ESTIMATE; ``z`` = noise of (V, A)."""
     pct = int(round(100.0 * s.soc_est))
     return _new(BatteryStatus, (
-        t_s, t_s + delay_s, s.voltage_v + z[0], s.current_a + z[1], int(s.est_consumed_mah),
-        int(s.est_energy_consumed_j / 100.0), 0 if pct < 0 else 100 if pct > 100 else pct, cells))
+        t_s, t_s + delay_s, s.voltage_v + z[0], s.current_a + z[1], max(int(s.est_consumed_mah), 0),
+        max(int(s.est_energy_consumed_j / 100.0), 0), 0 if pct < 0 else 100 if pct > 100 else pct, cells))
 
 
 def wind_from_deg(wind_n_m_s: float, wind_e_m_s: float, signed: bool = False) -> float:

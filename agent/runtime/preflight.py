@@ -1,0 +1,204 @@
+"""Preflight: ``ewr agent --check`` and the battery check every run makes before it arms.
+
+``run_check`` connects exactly as a run does (the same link, the same :meth:`Agent.sync_vehicle`:
+HEARTBEAT, AUTOPILOT_VERSION, the streams of the identified autopilot, home), reads the pack capacity
+and prints one line per check, ``OK`` / ``WARN`` / ``BLOCK`` and a detail. It never arms and sends no
+command that moves the vehicle (only stream requests, REQUEST_MESSAGE and PARAM_REQUEST_READ).
+
+The battery check (also run by :meth:`Agent.run` before the first sortie): the pack energy
+E_pack = capacity x cells x cell_nominal_v against the model's E_max (configs/uav.toml
+battery_capacity_wh); a relative difference above ``[battery] capacity_tolerance_frac`` is a BLOCK: the
+certificate would be computed for a battery the vehicle does not carry.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import math
+
+from agent.runtime.battery import (capacity_mismatch_frac, cells_from_voltage, pack_energy_wh)
+
+OK, WARN, BLOCK = "OK", "WARN", "BLOCK"
+EXIT_BLOCKED = 4
+
+
+@dataclasses.dataclass(frozen=True)
+class Check:
+    name: str
+    level: str          # OK | WARN | BLOCK
+    detail: str
+
+
+class PreflightBlocked(RuntimeError):
+    """A preflight blocker: the run does not arm (exit code 4)."""
+
+
+def capacity_param_name(agent) -> str:
+    bp = agent.cfg.battery
+    return bp.capacity_param or ("BAT1_CAPACITY" if agent.autopilot_name() == "px4" else "BATT_CAPACITY")
+
+
+async def read_pack(agent) -> list[Check]:
+    """Read the capacity parameter, work out the cells and E_pack; set ``agent.pack`` (E_pack Wh, V_nom)
+    for :meth:`SortieHost.energy_now`, and return the battery checks (the capacity one may be a BLOCK)."""
+    bp = agent.cfg.battery
+    v = agent.view
+    name = capacity_param_name(agent)
+    got = await agent.read_params([name], bp.param_timeout_s)
+    cap = got.get(name)
+    v.pack_capacity_mah = cap if cap is not None and cap > 0 else None
+    cells = bp.cells or cells_from_voltage(v.battery_voltage_v)
+    cells_how = "configured" if bp.cells else (f"from {v.battery_voltage_v:.2f} V" if cells else "unknown")
+    pack_wh = pack_energy_wh(v.pack_capacity_mah, cells, bp.cell_nominal_v)
+    agent.pack = (pack_wh, cells * bp.cell_nominal_v) if pack_wh is not None else None
+    e_max = agent.params.uav.battery_capacity_wh
+    checks = []
+    if cap is None:
+        checks.append(Check("battery capacity", WARN, f"{name} not answered: E_rem from battery_remaining % x "
+                                                     f"E_max {e_max:.1f} Wh"))
+    elif v.pack_capacity_mah is None:
+        checks.append(Check("battery capacity", WARN, f"{name} = {cap:g} (unset): E_rem from battery_remaining % "
+                                                     f"x E_max {e_max:.1f} Wh"))
+    elif pack_wh is None:
+        checks.append(Check("battery capacity", WARN, f"{name} = {cap:.0f} mAh but the cell count is unknown (no "
+                                                     "pack voltage; set [battery] cells): percent fallback"))
+    else:
+        frac = capacity_mismatch_frac(pack_wh, e_max)
+        detail = (f"{name} = {cap:.0f} mAh x {cells}S ({cells_how}) x {bp.cell_nominal_v:g} V = {pack_wh:.1f} Wh, "
+                  f"model E_max {e_max:.1f} Wh ({100 * frac:.1f} % apart, tolerance "
+                  f"{100 * bp.capacity_tolerance_frac:.0f} %)")
+        checks.append(Check("battery capacity", BLOCK if frac > bp.capacity_tolerance_frac else OK, detail))
+    en = agent.energy_now()
+    pct = "unknown" if not math.isfinite(v.battery_pct) else f"{v.battery_pct:.0f} %"
+    lvl = OK if en.source in ("energy_consumed", "current_consumed") else WARN
+    checks.append(Check("battery reading", lvl, f"E_rem {en.e_rem_wh:.1f} Wh +- {en.err_wh:.2f} Wh from {en.source} "
+                                                f"(battery_remaining {pct})"))
+    agent.log.write({"event": "battery_pack", "param": name, "capacity_mah": cap, "cells": cells,
+                     "cells_how": cells_how, "pack_wh": pack_wh, "e_max_wh": e_max, "source": en.source,
+                     "e_rem_wh": en.e_rem_wh, "err_wh": en.err_wh,
+                     "checks": [dataclasses.asdict(c) for c in checks]})
+    return checks
+
+
+async def launch_checks(agent) -> None:
+    """Before the first sortie of a run: the battery checks; a BLOCK raises :class:`PreflightBlocked`."""
+    blocked = [c for c in await read_pack(agent) if c.level == BLOCK]
+    if blocked:
+        raise PreflightBlocked("; ".join(f"{c.name}: {c.detail}" for c in blocked))
+
+
+def _version(fsw: int | None) -> str:
+    return "unknown" if fsw is None else f"{fsw >> 24 & 255}.{fsw >> 16 & 255}.{fsw >> 8 & 255}"
+
+
+async def run_check(agent, connect_timeout_s: float) -> list[Check]:
+    """Connect, identify, request the streams, wait for home, read the pack; the checks (never arms)."""
+    from agent.adapters.mavlink_link import open_link, parse_address
+    from agent.runtime.agent import _read_key
+    from agent.runtime.common import CommandError, STREAMS_BY_AUTOPILOT
+
+    lp = agent.cfg.link
+    agent._tick = asyncio.Event()
+    checks: list[Check] = []
+    hb = None
+    agent.log.write({"event": "check_start", "mavlink": agent.mavlink_spec})
+    try:
+        agent.link = await open_link(agent.mavlink_spec, agent.on_message, source_system=lp.vehicle_sysid,
+                                     target_system=lp.vehicle_sysid, target_component=lp.vehicle_compid,
+                                     signing_key=_read_key(lp.signing_key_file), require_signing=lp.require_signing,
+                                     lock_address=parse_address(lp.vehicle_address, "vehicle_address"))
+        hb = asyncio.create_task(agent.heartbeat_task())
+        try:
+            await agent.wait_for(agent.link_alive, connect_timeout_s, "the vehicle's HEARTBEAT")
+        except TimeoutError:
+            rej = dict(agent.link.stats.rejected)
+            checks.append(Check("link", BLOCK, f"no HEARTBEAT from system {lp.vehicle_sysid} component "
+                                               f"{lp.vehicle_compid} on {agent.mavlink_spec} within "
+                                               f"{connect_timeout_s:g} s" + (f" (rejected frames: {rej})" if rej else "")))
+            return checks
+        peer = agent.link.peer
+        checks.append(Check("link", OK, f"HEARTBEAT from system {lp.vehicle_sysid} on {agent.mavlink_spec}"
+                                        + (f" (vehicle at {peer[0]}:{peer[1]})" if peer else "")))
+        sync_err = None
+        try:
+            await agent.sync_vehicle(connect_timeout_s)
+        except (CommandError, TimeoutError) as exc:
+            sync_err = exc
+        v = agent.view
+        name = agent.autopilot_name()
+        known = name in STREAMS_BY_AUTOPILOT
+        checks.append(Check("autopilot", OK if known and v.flight_sw_version is not None else WARN,
+                            f"{name} {_version(v.flight_sw_version)}"
+                            + ("" if v.flight_sw_version is not None else " (no AUTOPILOT_VERSION)")
+                            + ("" if known else " (not ArduPilot or PX4: PX4's streams requested)")))
+        plan = STREAMS_BY_AUTOPILOT.get(name, STREAMS_BY_AUTOPILOT["px4"])
+        needed_bad = [i for i, _, n in plan if n and agent.streams.get(i) != "ok"]
+        optional_bad = [f"{i} {agent.streams.get(i, '?')}" for i, _, n in plan if not n and agent.streams.get(i) != "ok"]
+        if needed_bad or isinstance(sync_err, CommandError):
+            checks.append(Check("streams", BLOCK, f"needed streams {needed_bad} not arriving"
+                                + (f" ({sync_err})" if sync_err else "")))
+        else:
+            checks.append(Check("streams", WARN if optional_bad else OK,
+                                f"{sum(1 for i, _, _ in plan if agent.streams.get(i) == 'ok')} of {len(plan)} arriving"
+                                + (f"; optional without: {', '.join(optional_bad)}" if optional_bad else "")))
+        if v.home is not None and math.isfinite(v.t_s):
+            checks.append(Check("home", OK, f"{v.home[0]:.7f}, {v.home[1]:.7f}"))
+        else:
+            checks.append(Check("home", BLOCK, f"no HOME_POSITION / position within {connect_timeout_s:g} s"
+                                               + (f" ({sync_err})" if isinstance(sync_err, TimeoutError) else "")))
+        checks += await read_pack(agent)
+        checks.append(_estimator_check(agent))
+        checks.append(_signing_check(agent))
+        checks.append(Check("vehicle", WARN if v.armed else OK,
+                            ("ARMED: the agent would take it over as it is" if v.armed else "disarmed")
+                            + (f", {v.rel_alt_m:.1f} m above home" if math.isfinite(v.rel_alt_m) else "")))
+        return checks
+    finally:
+        if hb is not None:
+            hb.cancel()
+        agent.log.write({"event": "check", "checks": [dataclasses.asdict(c) for c in checks],
+                         "blocked": any(c.level == BLOCK for c in checks)})
+        agent.log.close()
+        if agent.link is not None:
+            agent.link.close()
+
+
+def _estimator_check(agent) -> Check:
+    v = agent.view
+    ep = agent.estimator.params
+    drag = (f"drag channel calibrated ({ep.drag.airframe})" if ep.drag.enabled
+            else "drag channel off (not calibrated: `ewr calibrate TLOG`)")
+    if not math.isfinite(v.t_s):
+        return Check("estimator", WARN, f"no vehicle time yet; {drag}")
+    est = agent.estimator.estimate(v.t_s)
+    airborne = agent.cfg.flight.launch == "airborne"
+    state = (f"converged: {math.hypot(est.north_m_s, est.east_m_s):.1f} +- {est.eps_m_s:.2f} m/s" if est.converged
+             else f"not converged (eps {est.eps_m_s:.2f} m/s)")
+    note = "; converges in the launch hover (launch = airborne)" if airborne and not est.converged else ""
+    lvl = OK if est.converged or airborne else WARN
+    return Check("estimator", lvl, f"{state}{note}; {drag}")
+
+
+def _signing_check(agent) -> Check:
+    lp = agent.cfg.link
+    v = agent.view
+    if not lp.signing_key_file:
+        return Check("signing", WARN, "unsigned MAVLink (configs/agent.deploy.toml signs and requires signing)")
+    if lp.require_signing:
+        return Check("signing", OK if v.heartbeat_signed else BLOCK,
+                     "signed both ways, unsigned frames dropped" if v.heartbeat_signed
+                     else "signing required but the vehicle's HEARTBEAT is unsigned (`ewr keys provision`)")
+    return Check("signing", WARN if not v.heartbeat_signed else OK,
+                 "signing outgoing; the vehicle's frames are " + ("signed" if v.heartbeat_signed else
+                                                                  "UNSIGNED and accepted (require_signing = false)"))
+
+
+def format_report(checks: list[Check]) -> str:
+    """One line per check, then the verdict."""
+    w = max((len(c.name) for c in checks), default=4)
+    lines = [f"{c.level:<5} {c.name:<{w}}  {c.detail}" for c in checks]
+    n_block = sum(1 for c in checks if c.level == BLOCK)
+    n_warn = sum(1 for c in checks if c.level == WARN)
+    lines.append(f"preflight: {'BLOCKED' if n_block else 'ready'} ({n_block} blocker(s), {n_warn} warning(s))")
+    return "\n".join(lines)

@@ -1,0 +1,153 @@
+"""Preflight and the battery as the autopilot reports it.
+
+- the pure battery reading (agent.runtime.battery): counters against the pack capacity, the anchor, the
+  percent fallback, the cell count from the voltage;
+- ``ewr agent --check`` as a real process against a real sim_bridge (``ardupilot`` profile) over loopback
+  UDP: a ready vehicle exits 0, a pack far from the model's E_max is a BLOCK (exit 4), and a run with that
+  mismatch never arms (exit 4)."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import subprocess
+import sys
+
+import pytest
+
+from agent.adapters.toml_config import REPO_ROOT
+from agent.runtime.battery import (Anchor, BatteryReading, cells_from_voltage, energy_estimate, next_anchor,
+                                   pack_energy_wh, pack_voltage_v)
+from tests.agent.runtime.simproc import running_sim
+
+# ---------------------------------------------------------------- the reading (pure)
+
+
+def test_energy_counter_against_the_pack_capacity_not_percent_times_e_max():
+    pack = pack_energy_wh(6480.0, 4, 3.7)                    # 95.9 Wh
+    assert pack == pytest.approx(6.48 * 4 * 3.7)
+    r = BatteryReading(pct=80.0, energy_consumed_hj=36 * 20, current_consumed_mah=1400, voltage_v=15.2)
+    a = Anchor(100.0, 0.0, "energy_consumed")
+    e = energy_estimate(r, pack, 14.8, 100.0, 0.02, 0.05, a)
+    assert e.source == "energy_consumed"
+    assert e.e_rem_wh == pytest.approx(pack - 20.0)          # not 80 % x 100 Wh
+    assert e.err_wh == pytest.approx(2.0 + 1 / 36)           # dE_soc plus the counter's 1 hJ
+    # without the energy counter: charge x nominal voltage, its error grows with the charge used
+    r2 = BatteryReading(pct=80.0, energy_consumed_hj=-1, current_consumed_mah=1000, voltage_v=15.2)
+    e2 = energy_estimate(r2, pack, 14.8, 100.0, 0.02, 0.05, Anchor(100.0, 0.0, "current_consumed"))
+    assert e2.source == "current_consumed" and e2.e_rem_wh == pytest.approx(pack - 14.8)
+    assert e2.err_wh == pytest.approx(2.0 + 0.0148 + 0.05 * 14.8)
+    # no capacity: percent x E_max, as before
+    e3 = energy_estimate(r, None, None, 100.0, 0.02, 0.05)
+    assert e3.source == "percent" and e3.e_rem_wh == pytest.approx(80.0) and e3.err_wh == pytest.approx(2.0)
+    assert energy_estimate(BatteryReading(), None, None, 100.0, 0.02, 0.05).source == "none"
+
+
+def test_a_pack_that_was_not_full_is_not_taken_as_full():
+    """The anchor: battery_remaining and the counter while disarmed; the counter counts from there."""
+    pack = 100.0
+    ground = BatteryReading(pct=50.0, energy_consumed_hj=36, voltage_v=15.0)
+    a = next_anchor(None, ground, 14.8, armed=False)
+    assert a == Anchor(50.0, 1.0, "energy_consumed")
+    flying = BatteryReading(pct=40.0, energy_consumed_hj=36 * 11, voltage_v=14.6)
+    assert next_anchor(a, flying, 14.8, armed=True) is a         # kept while armed
+    e = energy_estimate(flying, pack, 14.8, 100.0, 0.02, 0.05, a)
+    assert e.e_rem_wh == pytest.approx(50.0 - 10.0)              # half a pack, minus 10 Wh since
+    reset = BatteryReading(pct=40.0, energy_consumed_hj=0, voltage_v=14.6)   # autopilot rebooted: counter at 0
+    assert next_anchor(a, reset, 14.8, armed=True).used_wh == 0.0
+
+
+def test_pack_voltage_and_cell_count():
+    assert pack_voltage_v([16800] + [65535] * 9) == pytest.approx(16.8)         # ArduPilot: the pack in cell 0
+    assert pack_voltage_v([4100, 4100, 4100, 4100] + [65535] * 6) == pytest.approx(16.4)   # per cell: summed
+    assert pack_voltage_v([65535] * 10, 12600) == pytest.approx(12.6)          # SYS_STATUS fallback
+    assert math.isnan(pack_voltage_v([65535] * 10, 65535))
+    assert cells_from_voltage(16.8) == 4 and cells_from_voltage(14.8) == 4 and cells_from_voltage(25.2) == 6
+    assert cells_from_voltage(12.6) == 3 and cells_from_voltage(float("nan")) is None
+    assert pack_energy_wh(0.0, 4, 3.7) is None and pack_energy_wh(5000.0, None, 3.7) is None
+
+
+# ---------------------------------------------------------------- ewr agent --check on a real sim_bridge
+
+
+def _uav_toml(tmp_path, e_max_wh: float):
+    src = (REPO_ROOT / "configs" / "uav.toml").read_text()
+    out, n = re.subn(r"(?m)^battery_capacity_wh = [0-9.]+", f"battery_capacity_wh = {e_max_wh}", src)
+    assert n == 1
+    p = tmp_path / "uav.toml"
+    p.write_text(out)
+    return p
+
+
+def _ewr_agent(port, tmp_path, *args, timeout=240):
+    return subprocess.run([sys.executable, "-m", "agent.cli.main", "agent", "--mavlink", f"udpout:127.0.0.1:{port}",
+                           "--flight-log", str(tmp_path / "flight.jsonl"), "--connect-timeout-s", "20", "--quiet",
+                           *args], cwd=REPO_ROOT, capture_output=True, text=True, timeout=timeout)
+
+
+def _lines(out: str) -> dict:
+    rows = {}
+    for ln in out.splitlines():
+        m = re.match(r"^(OK|WARN|BLOCK)\s+(.+?)\s{2,}(.*)$", ln)
+        if m:
+            rows[m.group(2)] = (m.group(1), m.group(3))
+    return rows
+
+
+def _events(path):
+    return [json.loads(x) for x in path.read_text().splitlines()]
+
+
+@pytest.mark.timeout(240)
+def test_check_on_a_ready_vehicle_reports_every_check_and_exits_0(tmp_path):
+    with running_sim(duration_s=3600, speedup=10.0, extra=("--profile", "ardupilot")) as port:
+        p = _ewr_agent(port, tmp_path, "--check")
+    rows = _lines(p.stdout)
+    assert p.returncode == 0, p.stdout + p.stderr
+    for name in ("link", "autopilot", "streams", "home", "battery capacity", "battery reading", "estimator",
+                 "signing", "vehicle"):
+        assert name in rows, (name, p.stdout)
+    assert rows["autopilot"] == ("OK", "ardupilot 4.7.0")
+    assert rows["battery capacity"][0] == "OK" and "BATT_CAPACITY = 6480 mAh" in rows["battery capacity"][1]
+    assert rows["battery reading"][0] == "OK" and "energy_consumed" in rows["battery reading"][1]
+    assert rows["signing"][0] == "WARN"                           # unsigned: said, not a blocker
+    assert "preflight: ready" in p.stdout
+    ev = _events(tmp_path / "flight.jsonl")
+    assert not any(e["event"] in ("sortie_start", "failsafe") for e in ev)   # never arms, never flies
+    assert ev[-1]["event"] == "check" and ev[-1]["blocked"] is False
+
+
+@pytest.mark.timeout(300)
+def test_a_pack_far_from_the_models_e_max_blocks_the_check_and_the_run(tmp_path):
+    uav = _uav_toml(tmp_path, 150.0)                              # the model thinks 150 Wh; the pack is 96 Wh
+    with running_sim(duration_s=3600, speedup=10.0, extra=("--profile", "ardupilot")) as port:
+        chk = _ewr_agent(port, tmp_path, "--check", "--model-config", str(uav))
+        run = _ewr_agent(port, tmp_path, "--model-config", str(uav))
+    rows = _lines(chk.stdout)
+    assert chk.returncode == 4, chk.stdout + chk.stderr
+    assert rows["battery capacity"][0] == "BLOCK" and "150.0 Wh" in rows["battery capacity"][1]
+    assert "preflight: BLOCKED (1 blocker(s)" in chk.stdout
+    assert run.returncode == 4, run.stdout[-2000:] + run.stderr[-2000:]
+    assert "preflight blocked, not armed" in run.stderr and "Traceback" not in run.stderr
+    ev = _events(tmp_path / "flight.jsonl")
+    assert any(e["event"] == "preflight_blocked" for e in ev)
+    assert not any(e["event"] == "sortie_start" for e in ev)     # never armed
+    assert ev[-1]["event"] == "end" and ev[-1]["exit_code"] == 4
+
+
+@pytest.mark.timeout(120)
+def test_check_without_a_vehicle_is_a_blocker_not_a_traceback(tmp_path):
+    import socket
+
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]          # bound and silent: nobody answers
+    try:
+        p = subprocess.run([sys.executable, "-m", "agent.cli.main", "agent", "--check", "--mavlink",
+                            f"udpout:127.0.0.1:{port}", "--flight-log", str(tmp_path / "f.jsonl"),
+                            "--connect-timeout-s", "2"], cwd=REPO_ROOT, capture_output=True, text=True, timeout=60)
+    finally:
+        s.close()
+    assert p.returncode == 4 and "Traceback" not in p.stderr
+    assert _lines(p.stdout)["link"][0] == "BLOCK"
