@@ -17,7 +17,7 @@ from agent.core.sortie import (Event, FlightStatus, Goto, Hold, Land, Reading, R
                                Sense, SortiePolicy, SortieSpec, Takeoff, run_async, sortie_driver)
 from agent.core.step import StepContext, UavObservation
 
-from agent.runtime.common import FlightAnomaly, _finite, decision_inputs
+from agent.runtime.common import CommandError, FlightAnomaly, _finite, decision_inputs
 
 
 class SortieHost:
@@ -164,14 +164,7 @@ class SortieHost:
             self._on_event(eff)
             return None
         if isinstance(eff, Takeoff):
-            s = self._sortie
-            await self.safe(lambda: self.set_mode("guided"))
-            await self.safe(lambda: self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0), name="arm"))
-            await self.safe(lambda: self.command(mav.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, math.nan, 0, 0, eff.alt_m),
-                                                 name="takeoff"))
-            self._report(s, "in_flight")
-            await self.wait_flight(lambda: self.view.rel_alt_m >= 0.9 * eff.alt_m, fp.takeoff_timeout_s,
-                                   "takeoff altitude")
+            await self.launch(eff.alt_m)
             self._decision_pos_wall = math.nan  # the launch decision's latency includes the takeoff: not measured
             return self._status()
         if isinstance(eff, Hold):
@@ -215,6 +208,53 @@ class SortieHost:
             await self.wait_flight(lambda: self.view.rel_alt_m <= fp.land_alt_m, fp.rtl_timeout_s, "RTL landing")
             return self._status()
         raise TypeError(f"unknown sortie effect {eff!r}")   # pragma: no cover - a driver/host mismatch
+
+    async def launch(self, alt_m: float) -> None:
+        """GUIDED, arm, NAV_TAKEOFF right after the arm ACK, climb to ``alt_m``. ArduCopter refuses to arm
+        before its EKF uses GPS and disarms an armed copter that has not taken off after DISARM_DELAY (10 s of
+        vehicle time; NAV_TAKEOFF is then FAILED): a refused arm or takeoff, or the vehicle found disarmed on
+        the ground before it climbed, is re-armed and retried ``takeoff_retries`` times, ``takeoff_retry_wait_s``
+        of vehicle time apart, each logged (``takeoff_retry``). Raises the last refusal after that."""
+        fp = self.cfg.flight
+        for attempt in range(fp.takeoff_retries + 1):
+            last = attempt == fp.takeoff_retries
+            try:
+                await self.safe(lambda: self.set_mode("guided"))
+                await self.safe(lambda: self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0),
+                                                     name="arm"))
+                await self.safe(lambda: self.command(mav.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, math.nan, 0, 0, alt_m),
+                                                     name="takeoff"))
+            except CommandError as exc:
+                if last or exc.result is None:     # unanswered: safe() already retried it
+                    raise
+                why = str(exc)
+            else:
+                if attempt == 0:
+                    self._report(self._sortie, "in_flight")
+                t_ack = time.monotonic()
+                climbed = lambda: self.view.rel_alt_m >= 0.9 * alt_m                        # noqa: E731
+                # disarmed before climbing: a heartbeat sent after the takeoff ACK says disarmed
+                dropped = lambda: self.view.last_heartbeat_wall > t_ack and not self.view.armed  # noqa: E731
+                await self.wait_flight(lambda: climbed() or dropped(), fp.takeoff_timeout_s, "takeoff altitude")
+                if climbed():
+                    return
+                if last:
+                    raise FlightAnomaly(f"disarmed before climbing after {attempt + 1} takeoffs")
+                why = "disarmed on the ground before climbing"
+            self.log.write({"event": "takeoff_retry", "attempt": attempt + 1, "why": why,
+                            "t_s": _finite(self.view.t_s, -1.0), "armed": self.view.armed})
+            t0 = self.view.t_s
+            await self.wait_for(lambda: self.view.t_s >= t0 + fp.takeoff_retry_wait_s, fp.takeoff_timeout_s,
+                                "the takeoff retry wait")
+
+    def _truck_windows(self, t_s: float):
+        """The coordinator's latest truck windows for a decision at ``t_s`` (None: the plan's, no fleet or
+        no truck plan yet): :meth:`agent.fleet.client.FleetClient.return_windows`, a revised schedule and,
+        with a live truck state, a stop landable only while the truck dwells there."""
+        rw = getattr(self.fleet, "return_windows", None) if self.fleet is not None else None
+        if rw is None:
+            return None
+        return rw(self.graph.targets, t_s, not_there_hold_s=self.cfg.flight.decision_period_s)
 
     def _on_event(self, eff: Event) -> None:
         """The driver's records: the flight log (``ewr replay`` re-runs its decisions) and the fleet link."""

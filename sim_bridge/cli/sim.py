@@ -22,9 +22,9 @@
 - ``--profile``: which autopilot it imitates on the wire (:mod:`sim_bridge.autopilot.profiles`):
   ``ardupilot`` (ArduCopter 4.7 as recorded: nothing streams until requested, WIND_COV denied, ...), ``px4``
   (PX4's conventions) or ``legacy`` (sim_bridge before profiles: streams everything at once and accepts every
-  command form). The default is ``legacy`` until the companion agent flies the ``ardupilot`` profile; the
-  environment variable ``EWR_SIM_PROFILE`` changes the default (e.g. to run the agent's end-to-end tests,
-  which start ``python -m sim_bridge`` without ``--profile``, against ``ardupilot``).
+  command form). The default is ``ardupilot`` (the agent's end-to-end tests and ``ewr demo`` fly it); the
+  environment variable ``EWR_SIM_PROFILE`` changes the default (e.g. ``legacy`` for a client written before
+  the profiles).
 
 On exit it prints the rejection counters. Exit code 0, or 2 on a usage or configuration error.
 """
@@ -40,9 +40,8 @@ from pathlib import Path
 
 from agent.adapters.toml_config import REPO_ROOT
 
-# the agent's end-to-end tests and `ewr demo` start `python -m sim_bridge` without --profile and are written
-# for the legacy behavior; this becomes "ardupilot" once the agent flies that profile
-CLI_DEFAULT_PROFILE = "legacy"
+# the recorded ArduCopter's behavior: what the agent's end-to-end tests and `ewr demo` fly
+CLI_DEFAULT_PROFILE = "ardupilot"
 # defaults that never collide with `ewr agent` (udpin:127.0.0.1:14540) or a ground station (14550)
 DEFAULT_LISTEN, DEFAULT_SEND_TO = "udp:127.0.0.1:18570", "udp:127.0.0.1:14540"
 DEFAULT_WIND_LOG = REPO_ROOT / "data" / "wind" / "iem_asos_CLE_2010-10-23_28_storm.csv"

@@ -2,8 +2,9 @@
 
 - the truck-side :class:`~agent.fleet.coordinator.Coordinator` (Zenoh peer on ``tcp/127.0.0.1:<free port>``,
   multicast scouting off, a fresh SQLite ledger in the report folder) assigns the scenario's customers;
-- N ``sim_bridge`` vehicles (real subprocesses, MAVLink 2 over loopback UDP, accelerated time) fly the
-  vehicle truth under the replayed real wind log;
+- N ``sim_bridge`` vehicles (real subprocesses, MAVLink 2 over loopback UDP, accelerated time, the ``ardupilot``
+  profile: the recorded ArduCopter's behavior, DISARM_DELAY included) fly the vehicle truth under the replayed
+  real wind log;
 - N companion :class:`~agent.runtime.agent.Agent` s (in this process's event loop) fly them with EWR, each with a
   :class:`~agent.fleet.client.FleetClient` that brings the truck plan, assignment and fleet wind map in
   and takes status, estimates, plans and delivery events out.
@@ -83,10 +84,10 @@ def child_command(module: str, *args: str) -> list[str]:
     return [sys.executable, "-c", _CHILD_BOOT, str(os.getpid()), module, *args]
 
 
-def _start_sim(sysid: int, speedup: float, wind_log: Path, seed: int, duration_s: float):
+def _start_sim(sysid: int, speedup: float, wind_log: Path, seed: int, duration_s: float, profile: str = "ardupilot"):
     p = subprocess.Popen(child_command("sim_bridge", "--listen", "udp:127.0.0.1:0", "--speedup", str(speedup),
                                        "--sysid", str(sysid), "--wind-log", str(wind_log), "--seed", str(seed),
-                                       "--duration-s", str(duration_s)),
+                                       "--duration-s", str(duration_s), "--profile", profile),
                          cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                          start_new_session=True)  # its own group: a terminal's Ctrl-C reaches the demo, which stops it
     line = p.stdout.readline()

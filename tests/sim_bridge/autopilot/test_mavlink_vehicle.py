@@ -302,9 +302,9 @@ def distance_home(core) -> float:
 def test_cli_subprocess_heartbeat_and_command():
     """``python -m sim_bridge --listen udp:127.0.0.1:0`` prints its port, heartbeats and answers a command."""
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    env.pop("EWR_SIM_PROFILE", None)            # the CLI's own default (legacy)
+    env.pop("EWR_SIM_PROFILE", None)
     proc = subprocess.Popen([sys.executable, "-m", "sim_bridge", "--listen", "udp:127.0.0.1:0", "--speedup", "10",
-                             "--duration-s", "600", "--seed", "3", "--wind-log", str(WIND_LOG)],
+                             "--duration-s", "600", "--seed", "3", "--wind-log", str(WIND_LOG), "--profile", "legacy"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO, env=env)
     try:
         line = proc.stdout.readline()

@@ -364,7 +364,8 @@ def test_setup_signing_unsigned_is_refused_while_signing_is_required():
 # ---------------------------------------------------------------- the CLI
 @pytest.mark.parametrize("how, autopilot, custom_mode", [
     (["--profile", "px4"], M.MAV_AUTOPILOT_PX4, px4_custom_mode(3)),
-    ("env:ardupilot", M.MAV_AUTOPILOT_ARDUPILOTMEGA, 0)])
+    ("env:ardupilot", M.MAV_AUTOPILOT_ARDUPILOTMEGA, 0),
+    ([], M.MAV_AUTOPILOT_ARDUPILOTMEGA, 0)])      # the CLI default: ardupilot
 def test_cli_profile_option_and_environment_default(how, autopilot, custom_mode):
     """``ewr sim --profile px4`` (or EWR_SIM_PROFILE=ardupilot) serves that profile and says so."""
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
