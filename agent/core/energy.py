@@ -291,8 +291,11 @@ def uncertainty_penalty(eps_m_s, tau_s, wind_ne_m_s, prev_wind_ne_m_s, beta_w, b
 
 def adaptive_margin_wh(reserve_wh: float, sigma_e_wh, soc_error_wh: float, rho_phase: float,
                        alpha_w: float, alpha_b: float, alpha_p_wh: float):
-    """E_safe(t, e) = E_res + alpha_w sigma_E + alpha_b dE_soc + alpha_p rho_phase (paper eq. adaptive_margin)."""
-    return reserve_wh + alpha_w * np.asarray(sigma_e_wh, float) + alpha_b * soc_error_wh + alpha_p_wh * rho_phase
+    """E_safe(t, e) = E_res + alpha_w sigma_E + alpha_b dE_soc + alpha_p rho_phase (paper eq. adaptive_margin).
+    With alpha_w = 0 the sigma term is 0 also on an unflyable edge (sigma_E = inf), not 0 * inf = nan."""
+    sig = np.asarray(sigma_e_wh, float)
+    w_term = alpha_w * sig if alpha_w != 0.0 else np.zeros_like(sig)
+    return reserve_wh + w_term + alpha_b * soc_error_wh + alpha_p_wh * rho_phase
 
 
 def feasibility_margin_wh(e_rem_wh, e_edge_wh, e_ret_wh, e_safe_wh, de_w_wh):

@@ -282,7 +282,7 @@ def _weaken_no_dew_next_edge(mp):
     def margin_terms(self, obs, edges):
         m, depot = orig(self, obs, edges)
         de = self.state(obs.payload_kg).de_w_wh[np.atleast_1d(np.asarray(edges, dtype=np.int64))]
-        return np.where(np.isfinite(de), m + de, m), depot
+        return np.where(np.isfinite(de) & np.isfinite(m), m + np.where(np.isfinite(de), de, 0.0), m), depot
 
     mp.setattr(StepContext, "margin_terms", margin_terms)
 
