@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import dataclasses
 import json
 import logging
 import signal
@@ -46,26 +47,36 @@ def _remove_signals() -> None:
             pass
 
 
-async def _start_fleet(fleet_path: str | None, cfg):
-    """The fleet client of ``--fleet`` / ``[fleet] config`` (None without one), as ``ewr demo`` wires it."""
-    if not fleet_path:
-        return None
-    from agent.fleet.client import FleetClient
+def _fleet_scenario(fleet_path: str, cfg):
+    """With a fleet the mission is the coordinator's: the agent flies the fleet config's [mission] scenario
+    (customers, uavs, seed) as UAV ``[scenario] uav_index`` (the coordinator's truck plan names its scenario;
+    a different one is a preflight blocker)."""
     from agent.fleet.config import load_fleet_config
+    from agent.runtime.config import ScenarioParams
 
     fcfg = load_fleet_config(fleet_path)
     sp, mp = cfg.scenario, fcfg.mission
-    if (sp.customers, sp.uavs, sp.seed) != (mp.customers, mp.uavs, mp.seed):
-        raise ConfigError(f"{fleet_path}: [mission] customers/uavs/seed = {mp.customers}/{mp.uavs}/{mp.seed} but the "
-                          f"agent config's [scenario] is {sp.customers}/{sp.uavs}/{sp.seed}: the assignment's "
-                          "customer nodes would name another scenario's waypoints")
-    return await FleetClient(fcfg, sp.uav_index).start()
+    if not 0 <= sp.uav_index < mp.uavs:
+        raise ConfigError(f"[scenario] uav_index = {sp.uav_index}: the fleet's mission in {fleet_path} has "
+                          f"{mp.uavs} UAVs (0..{mp.uavs - 1})")
+    scen = ScenarioParams(customers=mp.customers, uavs=mp.uavs, seed=mp.seed, uav_index=sp.uav_index,
+                          max_sorties=sp.max_sorties)
+    return fcfg, dataclasses.replace(cfg, scenario=scen)
 
 
-async def _run(agent, args, cfg, fleet_path):
+async def _start_fleet(fcfg, cfg):
+    """The fleet client (None without a fleet config), as ``ewr demo`` wires it: FleetClient(cfg, uav id)."""
+    if fcfg is None:
+        return None
+    from agent.fleet.client import FleetClient
+
+    return await FleetClient(fcfg, cfg.scenario.uav_index).start()
+
+
+async def _run(agent, args, cfg, fcfg):
     from agent.runtime.status_line import StatusLine
 
-    agent.fleet = await _start_fleet(fleet_path, cfg)
+    agent.fleet = await _start_fleet(fcfg, cfg)
     _install_signals(agent)
     line = task = None
     try:
@@ -82,13 +93,13 @@ async def _run(agent, args, cfg, fleet_path):
             await agent.fleet.stop()
 
 
-async def _check(agent, args, cfg, fleet_path):
-    from agent.runtime.preflight import BLOCK, OK, WARN, Check, run_check
+async def _check(agent, args, cfg, fcfg, fleet_path):
+    from agent.runtime.preflight import BLOCK, Check, fleet_check, run_check
 
     checks = await run_check(agent, args.connect_timeout_s)
-    if fleet_path:
+    if fcfg is not None:
         try:
-            fleet = await _start_fleet(fleet_path, cfg)
+            fleet = await _start_fleet(fcfg, cfg)
         except EwrError:
             raise
         except Exception as exc:  # noqa: BLE001 - a fleet that cannot start is a preflight finding
@@ -97,12 +108,9 @@ async def _check(agent, args, cfg, fleet_path):
         try:
             try:
                 await fleet.wait_assignment(cfg.fleet.assignment_timeout_s)
-                cs = list(fleet.customers)
-                checks.append(Check("fleet", OK if cs else WARN, f"uav {cfg.scenario.uav_index}: coordinator's "
-                                    f"assignment received, customers {cs}"))
             except asyncio.TimeoutError:
-                checks.append(Check("fleet", WARN, f"no assignment from the coordinator within "
-                                    f"{cfg.fleet.assignment_timeout_s:g} s ({fleet_path}): the scenario's is flown"))
+                pass
+            checks.append(fleet_check(agent, fleet, fleet_path))
         finally:
             await fleet.stop()
     return checks
@@ -136,18 +144,21 @@ def main(argv: list[str] | None = None) -> int:
         if not (0.1 <= args.connect_timeout_s <= 3600.0):
             raise ConfigError(f"--connect-timeout-s {args.connect_timeout_s}: must be 0.1..3600")
         fleet_path = cfg.fleet.config if args.fleet is None else args.fleet
-        if fleet_path and not Path(fleet_path).is_file():
-            raise ConfigError(f"fleet config {fleet_path!r} (--fleet / [fleet] config): no such file")
+        fcfg = None
+        if fleet_path:
+            if not Path(fleet_path).is_file():
+                raise ConfigError(f"fleet config {fleet_path!r} (--fleet / [fleet] config): no such file")
+            fcfg, cfg = _fleet_scenario(fleet_path, cfg)
         if args.check:
             agent = Agent(cfg, params, args.mavlink, flight_log=args.flight_log)
-            checks = asyncio.run(_check(agent, args, cfg, fleet_path))
+            checks = asyncio.run(_check(agent, args, cfg, fcfg, fleet_path))
             print(format_report(checks))
             return EXIT_BLOCKED if any(c.level == BLOCK for c in checks) else 0
         from agent.runtime.warmup import prewarm
 
         prewarm(cfg, params)                    # JIT / cache load before the event loop: never inside it
         agent = Agent(cfg, params, args.mavlink, flight_log=args.flight_log)
-        results = asyncio.run(_run(agent, args, cfg, fleet_path))
+        results = asyncio.run(_run(agent, args, cfg, fcfg))
     except CommandError as exc:                 # a refused or unanswered command outside a flight
         print(f"ewr agent: error: {exc}", file=sys.stderr)
         return 3

@@ -54,7 +54,7 @@ from agent.runtime.common import (AUTOPILOT_NAMES, EARTH_R_M, MODE_PARAMS, REBOO
                                   StopRequested, VehicleRebooted, VehicleView, _finite)
 from agent.runtime.common import decision_inputs  # noqa: F401  (re-exported: ewr replay, tests)
 from agent.runtime.battery import pack_voltage_v
-from agent.runtime.preflight import PreflightBlocked, launch_checks
+from agent.runtime.preflight import PreflightBlocked, launch_checks, scenario_mismatch
 from agent.runtime.sortie_host import SortieHost
 
 log = logging.getLogger(__name__)
@@ -675,6 +675,9 @@ class Agent(SortieHost):
             if self.fleet is not None:
                 try:
                     await self.fleet.wait_assignment(self.cfg.fleet.assignment_timeout_s)
+                    bad = scenario_mismatch(self, self.fleet)
+                    if bad:
+                        raise PreflightBlocked(bad)
                     self.customers = list(self.fleet.customers)
                     if self.cfg.scenario.max_sorties:
                         self.customers = self.customers[: self.cfg.scenario.max_sorties]

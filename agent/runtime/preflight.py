@@ -164,6 +164,30 @@ async def run_check(agent, connect_timeout_s: float) -> list[Check]:
             agent.link.close()
 
 
+def scenario_mismatch(agent, fleet) -> str | None:
+    """The coordinator's truck plan names its scenario; a different one than the agent's is a blocker (the
+    assignment's customer nodes would be another graph's waypoints). None when they agree or it is unknown."""
+    ref = getattr(getattr(fleet, "truck_plan", None), "scenario", None)
+    sp = agent.cfg.scenario
+    if ref is None or (ref.customers, ref.uavs, ref.seed) == (sp.customers, sp.uavs, sp.seed):
+        return None
+    return (f"the coordinator flies scenario customers/uavs/seed {ref.customers}/{ref.uavs}/{ref.seed}, this agent "
+            f"{sp.customers}/{sp.uavs}/{sp.seed}")
+
+
+def fleet_check(agent, fleet, where: str) -> Check:
+    """The coordinator's assignment for this UAV (after :meth:`FleetClient.wait_assignment`)."""
+    bad = scenario_mismatch(agent, fleet)
+    if bad:
+        return Check("fleet", BLOCK, f"{where}: {bad}")
+    if fleet.assignments is None:
+        return Check("fleet", WARN, f"{where}: no assignment from the coordinator within "
+                                    f"{agent.cfg.fleet.assignment_timeout_s:g} s: the scenario's would be flown")
+    cs = list(fleet.customers)
+    return Check("fleet", OK if cs else WARN, f"uav {fleet.uav_id} of mission {fleet.assignments.mission_id}: "
+                                              f"customers {cs}" + ("" if cs else " (nothing assigned)"))
+
+
 def _estimator_check(agent) -> Check:
     v = agent.view
     ep = agent.estimator.params

@@ -1,0 +1,138 @@
+"""``ewr agent`` as a real process: it joins a real coordinator over Zenoh (tcp/127.0.0.1, multicast scouting
+off) with ``--fleet`` and gets its assignment, flies against a real sim_bridge over loopback UDP with the
+live status line on stderr, and reports bad input in one line (no traceback)."""
+
+from __future__ import annotations
+
+import re
+import socket
+import subprocess
+import sys
+
+import pytest
+
+from agent.adapters.toml_config import REPO_ROOT
+from agent.core.scenario import generate_scenario
+from tests.agent.runtime.simproc import running_sim
+
+
+def _free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _fleet_toml(tmp_path, port: int, uavs: int = 3):
+    p = tmp_path / "fleet.toml"
+    p.write_text(f"""[fleet]
+name = "ewrtest{port}"
+[network]
+coordinator_mode = "peer"
+coordinator_listen = ["tcp/127.0.0.1:{port}"]
+coordinator_connect = []
+agent_mode = "peer"
+agent_listen = []
+agent_connect = ["tcp/127.0.0.1:{port}"]
+multicast_scouting = false
+[ledger]
+path = "{tmp_path / 'ledger.sqlite'}"
+[mission]
+customers = 10
+uavs = {uavs}
+seed = 0
+""")
+    return p
+
+
+def _agent_toml(tmp_path, uav_index: int, extra: str = ""):
+    p = tmp_path / "agent.toml"
+    p.write_text(f"[scenario]\nuav_index = {uav_index}\nmax_sorties = 1\n{extra}")
+    return p
+
+
+def _start_coordinator(fleet_toml, duration_s: float):
+    p = subprocess.Popen([sys.executable, "-m", "agent.cli.main", "coordinator", "--config", str(fleet_toml),
+                          "--duration-s", str(duration_s), "--table-period-s", "0"], cwd=REPO_ROOT,
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    line = p.stdout.readline()
+    if "coordinator:" not in line:
+        p.kill()
+        raise RuntimeError(f"coordinator did not start: {line}{p.communicate(timeout=10)[0]}")
+    return p
+
+
+def _stop(p) -> str:
+    if p.poll() is None:
+        p.terminate()
+    try:
+        out, _ = p.communicate(timeout=20)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        out, _ = p.communicate(timeout=10)
+    return out or ""
+
+
+def _agent(args, timeout):
+    return subprocess.run([sys.executable, "-m", "agent.cli.main", "agent", *args], cwd=REPO_ROOT,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.mark.timeout(300)
+def test_ewr_agent_joins_the_coordinator_and_gets_its_assignment(tmp_path):
+    uav = 1
+    want = [int(c) for c in generate_scenario(10, 3, seed=0).assignment[uav]]
+    fleet = _fleet_toml(tmp_path, _free_tcp_port())
+    co = _start_coordinator(fleet, 240.0)
+    try:
+        with running_sim(duration_s=3600, speedup=10.0, extra=("--profile", "ardupilot")) as port:
+            p = _agent(["--check", "--config", str(_agent_toml(tmp_path, uav)), "--fleet", str(fleet),
+                        "--mavlink", f"udpout:127.0.0.1:{port}", "--flight-log", str(tmp_path / "f.jsonl"),
+                        "--connect-timeout-s", "20"], 240)
+    finally:
+        co_out = _stop(co)
+    assert p.returncode == 0, p.stdout + p.stderr + co_out[-2000:]
+    line = next(ln for ln in p.stdout.splitlines() if re.match(r"^OK\s+fleet\s", ln))
+    assert f"uav {uav} of mission s0-c10-u3: customers {want}" in line, line
+    # a UAV id beyond the fleet's mission is a one-line configuration error
+    cfg = tmp_path / "agent6.toml"
+    cfg.write_text("[scenario]\nuavs = 6\nuav_index = 5\n")
+    bad = _agent(["--check", "--config", str(cfg), "--fleet", str(fleet)], 60)
+    assert bad.returncode == 2 and "uav_index = 5" in bad.stderr and "has 3 UAVs" in bad.stderr, bad.stderr
+    assert "Traceback" not in bad.stderr
+
+
+@pytest.mark.timeout(400)
+def test_ewr_agent_flies_a_fleet_sortie_with_a_status_line(tmp_path):
+    """One assigned sortie, flown by the `ewr agent` process against sim_bridge at 40x, in the fleet: the
+    coordinator's ledger gets the UAV's delivery events, stderr (not a TTY) gets plain status lines."""
+    uav = 0
+    fleet = _fleet_toml(tmp_path, _free_tcp_port())
+    co = _start_coordinator(fleet, 360.0)
+    try:
+        with running_sim(duration_s=4 * 3600, speedup=40.0, extra=("--profile", "ardupilot")) as port:
+            cfg = _agent_toml(tmp_path, uav, "[status]\nperiod_s = 1.0\n")
+            p = _agent(["--config", str(cfg), "--fleet", str(fleet), "--mavlink", f"udpout:127.0.0.1:{port}",
+                        "--flight-log", str(tmp_path / "f.jsonl"), "--connect-timeout-s", "30"], 340)
+    finally:
+        co_out = _stop(co)
+    assert p.returncode in (0, 1), p.stdout[-3000:] + p.stderr[-3000:]
+    assert "Traceback" not in p.stderr
+    status = [ln for ln in p.stderr.splitlines() if ln.startswith(f"uav {uav} | ")]
+    assert len(status) >= 5, p.stderr[-3000:]
+    flying = [ln for ln in status if "outbound" in ln or "return" in ln or "delivery" in ln]
+    assert flying and all("E_rem" in ln and "margin" in ln and "next" in ln and "wind" in ln for ln in flying)
+    assert any(re.search(r"E_rem +\d+\.\d Wh \(energy_consumed\)", ln) for ln in flying), flying[:3]
+    assert re.search(r"\+- \d+\.\d", flying[-1])                       # wind estimate with its eps
+    # the coordinator applied this UAV's delivery events (its summary counts them per state)
+    assert re.search(r'"(in_flight|delivered|aborted|failed)"', co_out), co_out[-3000:]
+
+
+def test_bad_input_is_one_line_not_a_traceback(tmp_path):
+    p = _agent(["--mavlink", "bogus:1"], 60)
+    assert p.returncode == 2 and "mavlink endpoint 'bogus:1'" in p.stderr and "Traceback" not in p.stderr
+    p = _agent(["--check", "--fleet", str(tmp_path / "none.toml")], 60)
+    assert p.returncode == 2 and "no such file" in p.stderr and "Traceback" not in p.stderr
+    bad = tmp_path / "agent.toml"
+    bad.write_text("[battery]\ncapacity_tolerance_frac = 2.0\n")
+    p = _agent(["--check", "--config", str(bad)], 60)
+    assert p.returncode == 2 and "capacity_tolerance_frac" in p.stderr and "Traceback" not in p.stderr
