@@ -16,7 +16,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "graph": ("agent.cli.graph", "main", "export a scenario's energy graph (GraphML / JSON)"),
     "agent": ("agent.cli.agent", "main", "companion agent: 'ewr agent --config configs/agent.toml --mavlink udpin:127.0.0.1:14540'"),
     "replay": ("agent.cli.replay", "main", "re-run the planning core on a flight log: 'ewr replay LOG'"),
-    "sim": ("sim_bridge.cli.sim", "main", "simulated MAVLink vehicle: 'ewr sim --listen udp:127.0.0.1:14540 --wind-log PATH'"),
+    "sim": ("sim_bridge.cli.sim", "main", "simulated MAVLink vehicle: 'ewr sim --listen udp:127.0.0.1:18570 --send-to udp:127.0.0.1:14540 --wind-log PATH'"),
     "keys": ("agent.cli.keys", "main", "MAVLink 2 signing keys: generate (0600) and provision the autopilot with SETUP_SIGNING"),
     "certs": ("agent.cli.certs", "main", "dev CA and per-UAV / coordinator certificates for Zenoh TLS"),
     "calibrate": ("agent.cli.calibrate", "main", "fit the estimator's drag channel for an airframe from a MAVLink tlog"),

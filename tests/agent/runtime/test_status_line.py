@@ -1,0 +1,62 @@
+"""The live status line: one redrawn line on a TTY, plain lines otherwise, every field from the agent's state."""
+
+from __future__ import annotations
+
+import io
+import math
+
+from agent.adapters.toml_config import load_model_params
+from agent.core.mission import start_sortie
+from agent.runtime.agent import Agent
+from agent.runtime.config import AgentConfig
+from agent.runtime.status_line import StatusLine, status_text
+
+
+class _Tty(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def _agent():
+    a = Agent(AgentConfig(flight_log="/dev/null"), load_model_params(), "udpin:127.0.0.1:0")
+    return a
+
+
+def test_status_text_before_the_link_and_in_flight():
+    a = _agent()
+    assert status_text(a).startswith("uav 0 | starting | E_rem -")
+    a.link = object()                         # connected, no telemetry yet
+    assert "connecting" in status_text(a)
+    v = a.view
+    v.t_s, v.armed, v.rel_alt_m = 120.0, True, 30.0
+    v.battery_pct, v.battery_energy_consumed_hj, v.battery_voltage_v = 90.0, 36 * 5, 15.9
+    a.pack = (95.9, 14.8)
+    a._sortie = start_sortie(0, 7, 0, 0.5)
+    txt = status_text(a)
+    assert "outbound_loaded" in txt and "t   120.0 s" in txt
+    assert "E_rem  86.3 Wh (energy_consumed)" in txt       # 90 % of the 95.9 Wh pack: the anchor
+    v.battery_energy_consumed_hj = 36 * 15                 # 10 Wh more counted since
+    assert "E_rem  76.3 Wh (energy_consumed)" in status_text(a)
+    assert "margin -" in txt and "next -" in txt and "wind" in txt and "+-" in txt
+    a.log.close()
+
+
+def test_tty_redraws_one_line_and_a_pipe_gets_plain_lines():
+    a = _agent()
+    tty = _Tty()
+    s = StatusLine(a, stream=tty, tty_period_s=1.0, period_s=10.0)
+    assert s.tty and s.period_s == 1.0
+    s.write_once()
+    s.write_once()
+    s.close()
+    out = tty.getvalue()
+    assert out.count("\r\x1b[2K") == 2 and out.endswith("\n") and out.count("\n") == 1
+    pipe = io.StringIO()
+    p = StatusLine(a, stream=pipe, tty_period_s=1.0, period_s=10.0)
+    assert not p.tty and p.period_s == 10.0
+    p.write_once()
+    p.write_once()
+    p.close()
+    assert pipe.getvalue().count("\n") == 2 and "\r" not in pipe.getvalue()
+    assert math.isnan(a.view.t_s)
+    a.log.close()
