@@ -494,6 +494,58 @@ def _edge_to(out_ptr, dst, a, b):
 
 
 @njit(cache=True, error_model="numpy")
+def structured_return_bound(dist, hop, nedge, robust, length, unit, wind, eps, eps_shared, pay_coef, p, va,
+                            e_sum):
+    """E_ret under the structured claim, on the return tree of a robust search (in place).
+
+    ``dist`` holds the search's E_ret (the sum of per-edge bounds E + dE_W along each node's return path,
+    plus its target's offset); on return it holds, where smaller, the worst case of the *same path's* energy
+    over one shared error d (|d| <= eps_shared, common to every edge: a headwind error on one leg is a tailwind
+    error on the opposite leg) plus each edge's own deviation (radius eps_e - eps_shared): max over the
+    vertices of d's circumscribed polygon of the sum of per-edge maxima (convex in d), each edge's own
+    maximum at its own polygon's vertices (:func:`_edge_max_e`). Sound for the path each node returns on
+    (the tree's), never above the per-edge sum. ``e_sum`` receives the untightened E_ret (the lookahead
+    subtracts edge bounds from it to find a path's target offset). Nodes are taken in order of E_ret, so a
+    node's next hop is done before it (edge bounds are positive); a node whose next hop is not done keeps its
+    sum."""
+    n = dist.shape[0]
+    for u in range(n):
+        e_sum[u] = dist[u]
+    if not (eps_shared > 0.0):
+        return
+    order = np.argsort(dist, kind="mergesort")
+    acc = np.zeros((POLY_N, n))
+    ssum = np.zeros(n)
+    done = np.zeros(n, dtype=np.bool_)
+    sr = eps_shared * POLY_R
+    for i in range(n):
+        u = order[i]
+        if not math.isfinite(e_sum[u]):
+            break
+        h = hop[u]
+        if h < 0 or h >= n:
+            done[u] = True               # a root (target): nothing to add, its offset is its E_ret
+            continue
+        if not done[h]:
+            continue
+        k = nedge[u]
+        if k < 0:
+            continue
+        own = max(eps[k] - eps_shared, 0.0) * POLY_R
+        ssum[u] = ssum[h] + robust[k]
+        worst = -INF
+        for j in range(POLY_N):
+            acc[j, u] = acc[j, h] + _edge_max_e(k, sr * _PCOS[j], sr * _PSIN[j], own, length, unit, wind, pay_coef, p,
+                                                va)
+            if acc[j, u] > worst:
+                worst = acc[j, u]
+        done[u] = True
+        cand = (e_sum[u] - ssum[u]) + worst
+        if cand < dist[u]:
+            dist[u] = cand
+
+
+@njit(cache=True, error_model="numpy")
 def shared_route_need(best, goal, out_ptr, dst, hhop, hnedge, ret_hop, robust0, e_ret_goal, length, unit, wind, eps,
                       eps_shared, pay_coef, p, p0, va):
     """Shared-error bound of the lookahead route: edge ``best``, the cost-to-go route on to ``goal`` (payload
@@ -548,7 +600,7 @@ def ewr_choose(out_ptr, dst, rev_ptr, rev_src, rev_eid,
                node, goal, e_rem, soc_err, rho, t_now, reserve, alpha_w, alpha_b, alpha_p, drop_s, drop_wh,
                h, hhop, hnedge, hroot, ht, hs, hsettled, hk, hn, zeros, out_margin, out_fb,
                blocked, lookahead, robust, sigma_return, g_e_ret, g_s_ret, g_fb, g_e_ret_plan,
-               eps_shared, ret_hop0, robust0, length, unit, wind, eps, pay_coef, va):
+               eps_shared, ret_hop0, robust0, length, unit, wind, eps, pay_coef, va, g_e_sum_plan):
     """EWR's forward decision for one UAV at ``node`` toward ``goal``.
 
     Returns (edge, n_admissible); edge -1: nothing admissible; edge -2: a candidate's truck stop
@@ -560,7 +612,8 @@ def ewr_choose(out_ptr, dst, rev_ptr, rev_src, rev_eid,
     unloaded E_ret in the plan, no deadline), as the per-UAV reference does; with ``eps_shared`` > 0 it
     also bounds the route with the shared-error path bound (:func:`shared_route_need`; ``ret_hop0`` and
     ``robust0`` are the empty UAV's return plan and robust weights, ``pay_coef`` rows 0 = this payload,
-    1 = empty).
+    1 = empty; ``g_e_sum_plan`` the customer's untightened E_ret, the per-edge sum the route bound's
+    target offset is read from).
     ``out_margin[j]`` receives the margin of the j-th out-edge (-inf where filtered), ``out_fb[j]``
     whether its E_ret came from the depot-only fallback.
     """
@@ -614,7 +667,7 @@ def ewr_choose(out_ptr, dst, rev_ptr, rev_src, rev_eid,
     if best >= 0 and lookahead:
         alt = INF
         if eps_shared > 0.0:
-            alt = shared_route_need(best, goal, out_ptr, dst, hhop, hnedge, ret_hop0, robust0, g_e_ret_plan, length,
+            alt = shared_route_need(best, goal, out_ptr, dst, hhop, hnedge, ret_hop0, robust0, g_e_sum_plan, length,
                                     unit, wind, eps, eps_shared, pay_coef, 0, 1, va)
         if not goal_certifiable(best, goal, dst, robust, hhop, hnedge, g_e_ret_plan, e_rem, drop_wh, reserve, alpha_b,
                                 soc_err, alpha_p, rho, alt):

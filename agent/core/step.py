@@ -107,6 +107,9 @@ class ReturnPlan:
     target: np.ndarray         # (n,) target node each node returns to (itself at a root)
     t_ret_s: np.ndarray        # (n,) duration of the return path (with the durations given)
     sigma_ret_wh: np.ndarray   # (n,) sum of sigma_E along the return path (fully correlated wind error)
+    # (n,) the search's E_ret, the sum of per-edge bounds along the path plus the target offset, where
+    # e_ret_wh is the structured (shared-error) bound of the same path (robust plans with eps_shared > 0)
+    e_sum_wh: np.ndarray | None = None
 
     def path(self, v: int, n_nodes: int) -> list[int]:
         return follow(self.next_hop, v, n_nodes)
@@ -206,12 +209,14 @@ class StepContext:
             off = self.target_offsets_wh(payload_kg, depot_only)
             sig = np.zeros(g.n_edges) if sigma_wh is None else sigma_wh
             if self.backend == "kernel":
-                rp = self._kernel_return_plan(weights, duration_s, sig, off)
+                rp, edge_of = self._kernel_return_plan(weights, duration_s, sig, off)
             else:
                 dist, hop = return_search(g, weights, off)
                 edge_of = next_edges(g, hop)
                 sums, root = tree_accumulate(hop, edge_of, np.stack([duration_s, sig], axis=1))
                 rp = ReturnPlan(dist, hop, root, sums[:, 0], sums[:, 1])
+            if key == "robust":
+                self._structured(rp, edge_of, weights, payload_kg)
             self._returns[ck] = rp
         return rp
 
@@ -234,7 +239,24 @@ class StepContext:
         # NO_PRED convention of the reference at roots and unreachable nodes; root = self where unreachable
         hop = np.where(hop < 0, NO_PRED, hop)
         root = np.where(root < 0, np.arange(n), root)
-        return ReturnPlan(dist, hop, root, t_ret, s_ret)
+        return ReturnPlan(dist, hop, root, t_ret, s_ret), nedge
+
+    def _structured(self, rp: ReturnPlan, edge_of: np.ndarray, weights: np.ndarray, payload_kg: float) -> None:
+        """Tighten a robust plan's E_ret to the shared-error bound of each node's return path, in place
+        (:func:`agent.core.kernels.structured_return_bound`; the fleet kernel calls the same function)."""
+        from agent.core.graph import pay_coef_array
+        from agent.core.kernels import structured_return_bound
+
+        g, w = self.graph, self.wind
+        rp.e_sum_wh = np.empty_like(rp.e_ret_wh)
+        structured_return_bound(rp.e_ret_wh, np.ascontiguousarray(rp.next_hop, dtype=np.int64),
+                                np.ascontiguousarray(edge_of, dtype=np.int64),
+                                np.ascontiguousarray(weights, dtype=float), np.ascontiguousarray(g.length_m, dtype=float),
+                                np.ascontiguousarray(g.unit_ne, dtype=float),
+                                np.ascontiguousarray(w.mean_ne_m_s, dtype=float),
+                                np.ascontiguousarray(w.eps_m_s, dtype=float), float(w.eps_shared_m_s),
+                                pay_coef_array(self.params, payload_kg), 0, float(self.params.uav.airspeed_m_s),
+                                rp.e_sum_wh)
 
     def kernel_workspace(self) -> dict:
         """Preallocated search arrays for :func:`agent.core.kernels.ewr_choose` (reused by every UAV)."""

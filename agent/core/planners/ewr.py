@@ -132,7 +132,7 @@ class EWRPlanner:
         m = ctx.params.margin
         u_p = ctx.params.uav
         drop_wh = ctx.drop_wh(obs.payload_kg, goal)
-        g_er, g_sr, g_fb, g_plan = self._customer_return(ctx, obs, v)
+        g_er, g_sr, g_fb, g_plan, g_sum = self._customer_return(ctx, obs, v)
         shared = self._shared_args(ctx, obs)
         margins = ws["margin"]
         blocked = self._blocked(ctx, obs)
@@ -147,7 +147,7 @@ class EWRPlanner:
                 m.rho_phase(obs.phase), ctx.t_s, ctx.floor_wh, m.alpha_w, m.alpha_b, m.alpha_p_wh,
                 u_p.delivery_hover_s, drop_wh, *ws["search"], ws["zeros"], margins, ws["fallback"],
                 blocked, ctx.params.planner.lookahead, st.robust_energy_wh, m.sigma_includes_return,
-                g_er, g_sr, g_fb, g_plan, *shared)
+                g_er, g_sr, g_fb, g_plan, *shared, g_sum)
             if edge != -2:
                 break
             fallback = ctx.return_plan("robust", st.robust_energy_wh, st.duration_max_s, obs.payload_kg,
@@ -184,31 +184,32 @@ class EWRPlanner:
                 coef, ctx.params.uav.airspeed_m_s)
 
     @staticmethod
-    def _customer_return(ctx: StepContext, obs: UavObservation, v: int) -> tuple[float, float, bool, float]:
+    def _customer_return(ctx: StepContext, obs: UavObservation, v: int) -> tuple[float, float, bool, float, float]:
         """The return from the customer after the drop (post-drop payload) for the edge v -> customer:
         (E_ret with the chosen stop's deadline honoured, its sigma sum, whether from the depot-only plan,
-        and the plan's E_ret of the customer for the lookahead)."""
+        the plan's E_ret of the customer for the lookahead, and its untightened per-edge sum)."""
         g, goal = ctx.graph, obs.goal
         pay = ctx.return_payload_kg(obs.payload_kg, at_customer=True)
         s0 = ctx.state(pay)
         rp = ctx.return_plan("robust", s0.robust_energy_wh, s0.duration_max_s, pay, sigma_wh=s0.sigma_e_wh)
         plan = float(rp.e_ret_wh[goal])
+        plan_sum = float((rp.e_sum_wh if rp.e_sum_wh is not None else rp.e_ret_wh)[goal])
         lo, hi = int(g.out_ptr[v]), int(g.out_ptr[v + 1])
         j = lo + int(np.searchsorted(g.dst[lo:hi], goal))
         if j >= hi or g.dst[j] != goal:
-            return math.inf, 0.0, False, plan
+            return math.inf, 0.0, False, plan, plan_sum
         st = ctx.state(obs.payload_kg)
         er, sr = plan, float(rp.sigma_ret_wh[goal])
         if not math.isfinite(er):
-            return er, 0.0, False, plan
+            return er, 0.0, False, plan, plan_sum
         t_u = ctx.t_s + float(st.duration_max_s[j]) + ctx.params.uav.delivery_hover_s
         k = np.flatnonzero(g.targets == rp.target[goal])
         until = float(np.max(ctx.windows.open_until_s[k])) if k.size else -math.inf
         if t_u + float(rp.t_ret_s[goal]) <= until:
-            return er, sr, False, plan
+            return er, sr, False, plan, plan_sum
         fb = ctx.return_plan("robust", s0.robust_energy_wh, s0.duration_max_s, pay, depot_only=True,
                              sigma_wh=s0.sigma_e_wh)
-        return float(fb.e_ret_wh[goal]), float(fb.sigma_ret_wh[goal]), True, plan
+        return float(fb.e_ret_wh[goal]), float(fb.sigma_ret_wh[goal]), True, plan, plan_sum
 
     def _forward_reference(self, ctx: StepContext, obs: UavObservation, st: EdgeState) -> Decision | None:
         g = ctx.graph
@@ -263,7 +264,8 @@ class EWRPlanner:
 
             rpath = rp.path(goal, g.n_nodes)
             ret = [g.edge_id(a, b) for a, b in zip(rpath[:-1], rpath[1:])]
-            tail = e_ret - sum(float(sr.robust_energy_wh[k]) for k in ret)
+            e_sum = float((rp.e_sum_wh if rp.e_sum_wh is not None else rp.e_ret_wh)[goal])
+            tail = e_sum - sum(float(sr.robust_energy_wh[k]) for k in ret)
             wind_part = sum(float(st.robust_energy_wh[k]) for k in route) + e_ret
             alt = shared_path_bound_wh(g.length_m, g.unit_ne, ctx.wind.mean_ne_m_s, ctx.wind.eps_m_s, shared,
                                        [(route, power_terms(ctx.params, obs.payload_kg)),
@@ -277,6 +279,15 @@ class EWRPlanner:
     def _divert(ctx: StepContext, hover_wh: float, budget_wh: float) -> bool:
         """The hover wait at the target does not fit: look for a certified alternative (hook of the tests)."""
         return hover_wh > budget_wh
+
+    def _hover_fits(self, ctx: StepContext, obs: UavObservation, v: int, budget_wh: float) -> bool:
+        """At the certified target ``v``: landing there means hovering until its window opens (the latest
+        windows: a late truck moves it); only if that hover (wind-dependent hover power times the wait, the
+        return search's target offset) fits the budget, else the return search's path is flown."""
+        k = np.flatnonzero(ctx.graph.targets == v)
+        off = ctx.target_offsets_wh(obs.payload_kg)[k]
+        off = off[np.isfinite(off)]
+        return off.size > 0 and not self._divert(ctx, float(np.min(off)), budget_wh)
 
     def _return(self, ctx: StepContext, obs: UavObservation, st: EdgeState, reason: str) -> Decision:
         g = ctx.graph
@@ -296,7 +307,8 @@ class EWRPlanner:
                 return Decision(edge=None, returning=True, target=v, path=(v,), reason="at return target")
         cert = self._cert.get(obs.uav_id)
         rem = cert.remaining(v) if cert is not None else None
-        if not diverting and rem is not None and len(rem[0]) == 1 and ctx.target_available(v):
+        if not diverting and rem is not None and len(rem[0]) == 1 and ctx.target_available(v) \
+                and self._hover_fits(ctx, obs, v, budget):
             return Decision(edge=None, returning=True, target=v, path=(v,), reason="at certified return target")
         use_cert = rem is not None and len(rem[0]) > 1 and (not math.isfinite(e_ret) or e_ret > budget) \
             and rem[1] < e_ret

@@ -152,7 +152,7 @@ class FleetEWR:
         n, e, nt = self.graph.n_nodes, self.graph.n_edges, int(self.graph.targets.size)
         self._st_f = np.empty((n_pay, kn.N_FIELDS, e))
         self._st_ok = np.empty((n_pay, e), np.bool_)
-        self._rp_f = np.empty((n_pay, 2, 3, n))
+        self._rp_f = np.empty((n_pay, 2, 4, n))
         self._rp_i = np.empty((n_pay, 2, 3, n), np.int64)
         self._rp_have = np.zeros((n_pay, 2), np.bool_)
         self._off = np.empty((n_pay, 2, max(nt, 1)))

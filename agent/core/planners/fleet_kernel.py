@@ -31,12 +31,12 @@ from numba import njit
 from agent.core.kernels import (hover_bound, F_DUR_MAX, F_ROBUST, F_SIGMA, F_COST, F_DE_W, F_ENERGY, P_ALPHA_B,
                                 P_ALPHA_P, P_ALPHA_W, P_DROP_S, P_LOOKAHEAD, P_RESERVE, P_SIGMA_RETURN, edges_serial,
                                 N_GEO, P_VA, best_admissible, edge_margin, goal_certifiable, search,
-                                shared_route_need, until_max)
+                                shared_route_need, structured_return_bound, until_max)
 
 INF = math.inf
 
 # rp_f / rp_i fields
-R_DIST, R_TRET, R_SRET = range(3)
+R_DIST, R_TRET, R_SRET, R_SUM = range(4)   # R_DIST: E_ret (structured); R_SUM: the per-edge sum
 R_HOP, R_NEDGE, R_ROOT = range(3)
 # obs columns: slot, node, goal (-1: none), payload row, E_rem, dE_soc, rho_phase, payload, t
 O_SLOT, O_NODE, O_GOAL, O_PAY, O_EREM, O_SOC, O_RHO, O_PAYLOAD, O_T, N_OBS = range(10)
@@ -49,7 +49,7 @@ OK, BAD_WIND, BAD_OBS = 0, 1, 2
 
 @njit(cache=True, error_model="numpy")
 def _return_plan(p, m, t_now, targets, open_from, open_until, pay_coef, limit, rev_ptr, rev_src, rev_eid, st_f,
-                 stop_mark, n_stops, off, rp_f, rp_i, rp_have, src_buf, sd_buf, settled, hk, hn, wind, eps):
+                 stop_mark, n_stops, off, rp_f, rp_i, rp_have, src_buf, sd_buf, settled, hk, hn, wind, eps, sx):
     """Return plan of payload p, mode m (0: every open target, 1: depot only), computed once per step.
     A truck stop's offset is its hover wait from now at the stop's wind-dependent hover power bound."""
     if rp_have[p, m]:
@@ -86,6 +86,9 @@ def _return_plan(p, m, t_now, targets, open_from, open_until, pay_coef, limit, r
             src_buf, sd_buf, ns, limit, stop_mark, n_stops,
             rp_f[p, m, R_DIST], rp_i[p, m, R_HOP], rp_i[p, m, R_NEDGE], rp_i[p, m, R_ROOT],
             rp_f[p, m, R_TRET], rp_f[p, m, R_SRET], settled, hk, hn)
+    # E_ret under the structured claim (as StepContext.return_plan); sx = (length, unit, eps_shared, V_A)
+    structured_return_bound(rp_f[p, m, R_DIST], rp_i[p, m, R_HOP], rp_i[p, m, R_NEDGE], st_f[p, F_ROBUST], sx[0],
+                            sx[1], wind, eps, sx[2], pay_coef, p, sx[3], rp_f[p, m, R_SUM])
     rp_have[p, m] = True
 
 
@@ -144,6 +147,7 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
     n_obs = obs.shape[0]
     stop_mark = marks[0]
     hstop_mark = marks[1]
+    sx = (length, unit, eps_shared, prm[P_VA])
     settled = marks[2]
     # ---- observations
     for i in range(n_obs):
@@ -221,7 +225,8 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
         best = -1
         if goal >= 0 and hi > lo:
             _return_plan(p, 0, t_now, targets, open_from, open_until, pay_coef, limit, rev_ptr, rev_src, rev_eid,
-                         st_f, stop_mark, n_stops, off, rp_f, rp_i, rp_have, src_buf, sd_buf, settled, hk, hn, wind, eps)
+                         st_f, stop_mark, n_stops, off, rp_f, rp_i, rp_have, src_buf, sd_buf, settled, hk, hn, wind, eps,
+                         sx)
             e_ret = rp_f[p, 0, R_DIST]
             s_ret = rp_f[p, 0, R_SRET]
             t_ret = rp_f[p, 0, R_TRET]
@@ -239,7 +244,7 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
                 if at_c:  # the return from the customer, after the drop: the empty UAV's plan (row p0)
                     _return_plan(p0, 0, t_now, targets, open_from, open_until, pay_coef, limit, rev_ptr, rev_src,
                                  rev_eid, st_f, stop_mark, n_stops, off, rp_f, rp_i, rp_have, src_buf, sd_buf,
-                                 settled, hk, hn, wind, eps)
+                                 settled, hk, hn, wind, eps, sx)
                     er = rp_f[p0, 0, R_DIST, goal]
                     sr = rp_f[p0, 0, R_SRET, goal]
                     if math.isfinite(er):
@@ -248,7 +253,7 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
                                                                              rp_i[p0, 0, R_ROOT, goal])):
                             _return_plan(p0, 1, t_now, targets, open_from, open_until, pay_coef, limit, rev_ptr,
                                          rev_src, rev_eid, st_f, stop_mark, n_stops, off, rp_f, rp_i, rp_have,
-                                         src_buf, sd_buf, settled, hk, hn, wind, eps)
+                                         src_buf, sd_buf, settled, hk, hn, wind, eps, sx)
                             er = rp_f[p0, 1, R_DIST, goal]
                             sr = rp_f[p0, 1, R_SRET, goal]
                             res_fb[i, j] = True
@@ -262,7 +267,7 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
                         if not (t_u + t_ret[u] <= until_max(targets, open_until, root[u])):
                             _return_plan(p, 1, t_now, targets, open_from, open_until, pay_coef, limit, rev_ptr,
                                          rev_src, rev_eid, st_f, stop_mark, n_stops, off, rp_f, rp_i, rp_have,
-                                         src_buf, sd_buf, settled, hk, hn, wind, eps)
+                                         src_buf, sd_buf, settled, hk, hn, wind, eps, sx)
                             er = rp_f[p, 1, R_DIST, u]
                             sr = rp_f[p, 1, R_SRET, u]
                             res_fb[i, j] = True
@@ -291,11 +296,11 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
                 if best >= 0 and lookahead:
                     _return_plan(p0, 0, t_now, targets, open_from, open_until, pay_coef, limit, rev_ptr, rev_src,
                                  rev_eid, st_f, stop_mark, n_stops, off, rp_f, rp_i, rp_have, src_buf, sd_buf,
-                                 settled, hk, hn, wind, eps)
+                                 settled, hk, hn, wind, eps, sx)
                     alt = INF
                     if eps_shared > 0.0:
                         alt = shared_route_need(best, goal, out_ptr, dst, hhop, hnedge, rp_i[p0, 0, R_HOP],
-                                                st_f[p0, F_ROBUST], rp_f[p0, 0, R_DIST, goal], length, unit, wind,
+                                                st_f[p0, F_ROBUST], rp_f[p0, 0, R_SUM, goal], length, unit, wind,
                                                 eps, eps_shared, pay_coef, p, p0, prm[P_VA])
                     if not goal_certifiable(best, goal, dst, robust, hhop, hnedge, rp_f[p0, 0, R_DIST, goal], e_rem,
                                             drop_wh, reserve, alpha_b, soc_err, alpha_p, rho, alt):
@@ -318,7 +323,8 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
                     continue
         # ================================================= return branch (planners.EWRPlanner._return)
         _return_plan(p, 0, t_now, targets, open_from, open_until, pay_coef, limit, rev_ptr, rev_src, rev_eid,
-                     st_f, stop_mark, n_stops, off, rp_f, rp_i, rp_have, src_buf, sd_buf, settled, hk, hn, wind, eps)
+                     st_f, stop_mark, n_stops, off, rp_f, rp_i, rp_have, src_buf, sd_buf, settled, hk, hn, wind, eps,
+                     sx)
         er = rp_f[p, 0, R_DIST, v]
         ok_ret = False
         if math.isfinite(er):
@@ -326,7 +332,8 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
         m = 0
         if not ok_ret:
             _return_plan(p, 1, t_now, targets, open_from, open_until, pay_coef, limit, rev_ptr, rev_src, rev_eid,
-                         st_f, stop_mark, n_stops, off, rp_f, rp_i, rp_have, src_buf, sd_buf, settled, hk, hn, wind, eps)
+                         st_f, stop_mark, n_stops, off, rp_f, rp_i, rp_have, src_buf, sd_buf, settled, hk, hn, wind, eps,
+                         sx)
             er = rp_f[p, 1, R_DIST, v]
             m = 1
         # the robust return path from v (just v when unreachable)
@@ -349,7 +356,7 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
             if not hold:
                 _return_plan(p, 1, t_now, targets, open_from, open_until, pay_coef, limit, rev_ptr, rev_src, rev_eid,
                              st_f, stop_mark, n_stops, off, rp_f, rp_i, rp_have, src_buf, sd_buf, settled, hk, hn,
-                             wind, eps)
+                             wind, eps, sx)
                 er = rp_f[p, 1, R_DIST, v]
                 m = 1
                 L = 1
@@ -374,7 +381,15 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
             if cert_nodes[slot, j] == v:
                 ci = j
                 break
-        if not diverting and ci >= 0 and cl - ci == 1 and _target_available(targets, open_until, v, t_now):
+        # at the certified target: land (hold until it opens) only if that hover fits (EWRPlanner._hover_fits)
+        hover_ok = False
+        if not diverting and ci >= 0 and cl - ci == 1:
+            h_min = INF
+            for t in range(targets.shape[0]):
+                if targets[t] == v and off[p, 0, t] < h_min:
+                    h_min = off[p, 0, t]
+            hover_ok = math.isfinite(h_min) and not (h_min > budget)
+        if hover_ok and _target_available(targets, open_until, v, t_now):
             res_i[i, X_EDGE] = -1
             res_i[i, X_TARGET] = v
             res_i[i, X_PATH_LEN] = 1
