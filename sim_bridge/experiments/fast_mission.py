@@ -187,6 +187,19 @@ class MissionResult:
     uavs: list[UavResult]
     trace: list[dict] | None = None     # per-decision trace (figures), only when asked
     track: list[tuple] | None = None    # (uav, t_s, n_m, e_m, alt_m) every ~2 s, only when tracing
+    edges_flown: int = 0                # edges flown to arrival (every UAV, every sortie)
+    edges_outside: int = 0              # ... whose true mean wind left the claimed disk (see edge_truth_inside)
+
+
+def edge_truth_inside(field: TrueWindField, a_ne_m, b_ne_m, t_mid_s: float, alt_m: float, mean_ne_m_s,
+                      eps_m_s: float) -> bool:
+    """Did the truth stay inside the claim on a flown edge: the field's mean wind averaged over 5 points
+    along the edge at the flight's mid time lies within eps_W(e) of the W_hat(e) the edge was certified
+    with (the definition of ``ewr bench coverage``)."""
+    f = np.linspace(0.0, 1.0, 5)[:, None]
+    a, b = np.asarray(a_ne_m, dtype=float), np.asarray(b_ne_m, dtype=float)
+    w = field.mean_ne_m_s(a[None, :] + f * (b - a)[None, :], t_mid_s, alt_m).mean(axis=0)
+    return math.hypot(w[0] - mean_ne_m_s[0], w[1] - mean_ne_m_s[1]) <= eps_m_s + 1e-9
 
 
 def make_field(setup: MissionSetup, sim: SimConfig) -> TrueWindField:
@@ -256,6 +269,7 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
     ne = g.ne_m
     plan_ms: list[float] = []
     err_sum = eps_sum = 0.0
+    edges_flown = edges_outside = 0
     n_est = 0
     steps_total = 0
     flight_s = 0.0
@@ -325,7 +339,7 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
 
             def perform(eff):
                 """The campaign's effects: simulated physics, telemetry and estimator (see the module docstring)."""
-                nonlocal err_sum, eps_sum, n_est
+                nonlocal err_sum, eps_sum, n_est, edges_flown, edges_outside
                 s = st["s"]
                 if isinstance(eff, Sense):
                     rec["t0"] = time.perf_counter()
@@ -339,6 +353,9 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                         plan_ms.append((time.perf_counter() - rec["t0"]) * 1e3)
                         dd = eff.data
                         rd, d, obs = dd["reading"], dd["decision"], dd["obs"]
+                        if d.edge is not None:      # the claim the edge is certified with
+                            w_e = dd["wind"]
+                            rec["claim"] = (int(d.edge), w_e.mean_ne_m_s[d.edge].copy(), float(w_e.eps_m_s[d.edge]))
                         mean = (rd.estimate["north_m_s"], rd.estimate["east_m_s"])
                         tw = field.mean_at(s.n_m, s.e_m, alt, rd.t_s)
                         err_sum += math.hypot(mean[0] - tw[0], mean[1] - tw[1])
@@ -368,9 +385,17 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                 elif isinstance(eff, Goto):
                     tn, te = float(ne[eff.node, 0]), float(ne[eff.node, 1])
                     acc = flight.acceptance_radius_m
+                    if rec.get("leg") != eff.edge:
+                        rec["leg"], rec["leg_t0"] = eff.edge, s.t_s
                     s = fly(Command(target_ne_m=(tn, te), target_alt_m=alt),
                             lambda s: (s.n_m - tn) ** 2 + (s.e_m - te) ** 2 <= acc * acc, eff.timeout_s + dt)
                     arrived = (s.n_m - tn) ** 2 + (s.e_m - te) ** 2 <= acc * acc
+                    if arrived and not s.crashed and rec.get("claim", (None,))[0] == eff.edge:
+                        _, m_e, eps_e = rec["claim"]
+                        edges_flown += 1
+                        edges_outside += not edge_truth_inside(field, ne[g.src[eff.edge]], ne[g.dst[eff.edge]],
+                                                               0.5 * (rec["leg_t0"] + s.t_s), alt, m_e, eps_e)
+                        rec["leg"] = None
                     return FlightStatus(s.t_s, s.airborne, s.crashed, arrived and not s.crashed, s.crash_reason or "")
                 elif isinstance(eff, Release):
                     veh.set_payload_kg(0.0)
@@ -429,4 +454,5 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
         flight_time_s=flight_s, sim_steps=steps_total,
         est_err_m_s=err_sum / n_est if n_est else math.nan, est_eps_m_s=eps_sum / n_est if n_est else math.nan,
         crash_reason=";".join(sorted({u.crash_reason for u in uav_results if u.crash_reason})),
-        uavs=uav_results, trace=traces if trace else None, track=track)
+        uavs=uav_results, trace=traces if trace else None, track=track, edges_flown=edges_flown,
+        edges_outside=edges_outside)

@@ -10,6 +10,7 @@ from typing import Iterable
 from agent.core.planners import PLANNERS
 from sim_bridge.experiments.campaign.config import (EXPERIMENTS, PAPER_REAL_LOG_B100, PAPER_SCALABILITY,
                                                     CampaignConfig, TrialSpec)
+from sim_bridge.experiments.campaign.stats import issue_target_lines
 from sim_bridge.experiments.campaign.trial import CSV_COLUMNS, WorkerContext, _load_series, _setup
 from sim_bridge.experiments.fast_mission import run_mission
 
@@ -167,6 +168,7 @@ def markdown_tables(cfg: CampaignConfig, s: dict) -> str:
                 L.append(f"- not met: {note}")
             L.append("")
         L += [t.get("M_min_pairs", "") + ".", ""]
+    L += issue_target_lines(t.get("issue11") or {})
     L += sweep_tables(s.get("sweep"))
     return "\n".join(L) + "\n"
 

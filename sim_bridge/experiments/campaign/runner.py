@@ -4,6 +4,12 @@ Every finished trial is appended to the store (``DIR/trials.sqlite``) the moment
 engine; ``trials.csv``, ``summary.json``, ``tables.md`` and the figures are then computed from the store.
 ``--resume`` skips every trial the store holds for this configuration (fingerprint), whichever engine or
 machine ran it. A ``trials.jsonl`` journal from an older ewr is imported on ``--resume``.
+
+``summary.json`` ``targets``: the ``[targets]`` checks, and ``targets.issue11``, issue 11's targets per main
+budget with whether each is met (:func:`~sim_bridge.experiments.campaign.stats.issue_targets`: EWR's and the
+best baseline's R_fail / R_succ, exact McNemar p of EWR vs each baseline on R_fail, R_succ within 3 points
+of the best baseline, at least the clairvoyant row's minus 8 at B = 100, EWR return failures in trials whose
+truth stayed inside the claimed set); ``tables.md`` states the same lines.
 """
 
 from __future__ import annotations

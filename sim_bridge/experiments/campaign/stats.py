@@ -146,6 +146,112 @@ def targets(cfg: CampaignConfig, main_rows: list[dict]) -> dict:
     return out
 
 
+# Issue 11 item 7's targets, stated as the issue states them (fixed numbers, not [targets] knobs).
+ISSUE_ALPHA = 0.01                 # EWR's R_fail lower than each baseline's, exact McNemar p < 0.01
+ISSUE_SUCC_TOL_PTS = 3.0           # EWR's R_succ at or above the best baseline's, or within 3 points
+ISSUE_CLAIRVOYANT_GAP_PTS = 8.0    # ... and at least the clairvoyant row's R_succ minus 8 points at B = 100
+ISSUE_CLAIRVOYANT_BUDGET = 100.0
+ISSUE_TRIALS = 100                 # the issue's size: 100 paired trials per budget
+
+
+def issue_targets(cfg: CampaignConfig, main_rows: list[dict]) -> dict:
+    """Issue 11's targets per main budget, each with whether it is met, computed from the paired trials.
+
+    Baselines: every method of the main comparison except EWR and the Clairvoyant-EWR reference row.
+    ``ewr_return_failures_truth_inside``: EWR's return failures among its trials whose true mean wind stayed
+    inside the claimed disk on every flown edge (the trial's ``truth_inside``; None when the rows predate it).
+    """
+    me = cfg.targets.method
+    out: dict = {"method": me, "baselines_exclude": [CLAIRVOYANT], "test": (
+        "R_fail: exact one-sided McNemar (binomial sign test on the discordant paired trials), EWR fails less"),
+        "alpha": ISSUE_ALPHA, "succ_tolerance_pts": ISSUE_SUCC_TOL_PTS,
+        "clairvoyant_gap_pts": ISSUE_CLAIRVOYANT_GAP_PTS, "trials_stated": ISSUE_TRIALS, "budgets": {}}
+    all_met = True
+    for b in cfg.campaign.budgets_pct:
+        by: dict = {}
+        for r in main_rows:
+            if r["budget_pct"] == b:
+                by.setdefault(r["method"], {})[r["trial"]] = r
+        if me not in by:
+            continue
+        base = [m for m in cfg.campaign.methods if m not in (me, CLAIRVOYANT) and m in by]
+        agg = {m: aggregate(list(by[m].values())) for m in by}
+        ewr_rows = list(by[me].values())
+        p, low = {}, {}
+        for m in base:
+            trials = sorted(set(by[me]) & set(by[m]))
+            mc = mcnemar_less([by[me][t]["return_failure"] for t in trials],
+                              [by[m][t]["return_failure"] for t in trials])
+            p[m] = mc["p"]
+            low[m] = bool(agg[me]["R_fail"] < agg[m]["R_fail"] and mc["p"] < ISSUE_ALPHA)
+        best = max(base, key=lambda m: (agg[m]["R_succ"], -agg[m]["R_fail"])) if base else None
+        safest = min(base, key=lambda m: (agg[m]["R_fail"], -agg[m]["R_succ"])) if base else None
+        within = bool(best is not None and agg[me]["R_succ"] >= agg[best]["R_succ"] - ISSUE_SUCC_TOL_PTS)
+        clair = None
+        if b == ISSUE_CLAIRVOYANT_BUDGET and CLAIRVOYANT in by:
+            clair = bool(agg[me]["R_succ"] >= agg[CLAIRVOYANT]["R_succ"] - ISSUE_CLAIRVOYANT_GAP_PTS)
+        known = [r for r in ewr_rows if r.get("truth_inside") is not None]
+        inside = [r for r in known if int(r["truth_inside"]) == 1]
+        fails_in = sum(int(r["return_failure"]) for r in inside) if len(known) == len(ewr_rows) else None
+        res = {
+            "trials": len(ewr_rows), "trials_at_stated_size": len(ewr_rows) >= ISSUE_TRIALS,
+            "ewr": {"R_fail": agg[me]["R_fail"], "R_succ": agg[me]["R_succ"]},
+            "best_baseline": None if best is None else {"method": best, "R_succ": agg[best]["R_succ"],
+                                                        "R_fail": agg[best]["R_fail"]},
+            "lowest_R_fail_baseline": None if safest is None else {"method": safest, "R_fail": agg[safest]["R_fail"],
+                                                                   "R_succ": agg[safest]["R_succ"]},
+            "baselines": {m: {"R_fail": agg[m]["R_fail"], "R_succ": agg[m]["R_succ"]} for m in base},
+            "r_fail_p": p,
+            "r_fail_lowest_p_lt_0_01": low,
+            "r_succ_within_3_of_best": within,
+            "clairvoyant_R_succ": agg[CLAIRVOYANT]["R_succ"] if CLAIRVOYANT in by else None,
+            "r_succ_ge_clairvoyant_minus_8": clair,      # stated at B = 100 only (None elsewhere / no reference row)
+            "ewr_trials_truth_inside": len(inside) if fails_in is not None else None,
+            "ewr_return_failures_truth_inside": fails_in,
+        }
+        checks = [all(low.values()) and bool(low), within, fails_in == 0]
+        if b == ISSUE_CLAIRVOYANT_BUDGET:
+            checks.append(clair is True)
+        res["all_met"] = all(checks)
+        all_met &= res["all_met"]
+        out["budgets"][f"B={b:g}"] = res
+    out["all_met"] = bool(out["budgets"]) and all_met
+    return out
+
+
+def issue_target_lines(t: dict) -> list[str]:
+    """The issue's targets as Markdown lines (tables.md), from :func:`issue_targets`' block."""
+    if not t or not t.get("budgets"):
+        return []
+    yn = {True: "met", False: "NOT met", None: "n/a"}
+    L = [f"## Issue 11 targets ({t['method']}; baselines exclude {', '.join(t['baselines_exclude'])}): "
+         f"{'ALL MET' if t['all_met'] else 'NOT ALL MET'}", "", t["test"] + ".", ""]
+    for bk, r in t["budgets"].items():
+        bb = r["best_baseline"] or {}
+        size = "" if r["trials_at_stated_size"] else f" (fewer than the stated {t['trials_stated']})"
+        L += [f"### {bk}: {r['trials']} paired trials{size}", "",
+              f"- EWR R_fail {_pct(r['ewr']['R_fail'])}, R_succ {_pct(r['ewr']['R_succ'])}; best baseline "
+              f"{bb.get('method', '-')} R_succ {_pct(bb.get('R_succ'))}, R_fail {_pct(bb.get('R_fail'))}"]
+        for m, ok in r["r_fail_lowest_p_lt_0_01"].items():
+            L.append(f"- lowest R_fail vs {m} ({_pct(r['baselines'][m]['R_fail'])}), McNemar p = "
+                     f"{r['r_fail_p'][m]:.3g} < {t['alpha']:g}: {yn[ok]}")
+        L.append(f"- R_succ at or within {t['succ_tolerance_pts']:g} pts of the best baseline: "
+                 f"{yn[r['r_succ_within_3_of_best']]}")
+        if r["r_succ_ge_clairvoyant_minus_8"] is not None:
+            L.append(f"- R_succ >= clairvoyant's ({_pct(r['clairvoyant_R_succ'])}) - {t['clairvoyant_gap_pts']:g} "
+                     f"pts: {yn[r['r_succ_ge_clairvoyant_minus_8']]}")
+        n_in = r["ewr_trials_truth_inside"]
+        L.append(f"- EWR return failures where the truth stayed inside the claimed set: "
+                 f"{'-' if n_in is None else r['ewr_return_failures_truth_inside']} of {'-' if n_in is None else n_in}"
+                 f" such trials: {yn[None if n_in is None else r['ewr_return_failures_truth_inside'] == 0]}")
+        L.append("")
+    return L
+
+
+def _pct(x) -> str:
+    return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.1f} %"
+
+
 def summarize(cfg: CampaignConfig, rows: list[dict]) -> dict:
     main = [r for r in rows if r["experiment"] == "main"]
     s: dict = {"main": {}, "lambda": {}, "scalability": [], "real_log": {}, "paper": {
@@ -182,10 +288,32 @@ def summarize(cfg: CampaignConfig, rows: list[dict]) -> dict:
             "label": "held-out log, acceptance only (never used for tuning)", "log": acc[0]["log"],
             "methods": {m: aggregate([r for r in acc if r["method"] == m]) for m in rl.methods}}
     s["targets"] = targets(cfg, main) if main else {}
+    if main:
+        s["targets"]["issue11"] = issue_targets(cfg, main)
     sw = [r for r in rows if r["experiment"] == "sweep"]
     if sw:
         s["sweep"] = sweep_summary(cfg, sw)
+    td = [r for r in rows if r["experiment"] == "truck_delay"]
+    if td:
+        s["truck_delay"] = truck_delay_summary(cfg, td)
     return s
+
+
+def truck_delay_summary(cfg: CampaignConfig, rows: list[dict]) -> dict:
+    """The late-truck stress experiment per method: of the sorties airborne when the truck became late,
+    the fractions that waited and landed on the truck, diverted, or landed without a wait; hold decisions
+    whose hover ran past their budget; landings on a stop without the truck; return failures."""
+    out = {"label": "stress: the truck becomes late mid-mission (not a headline table)",
+           "delay_s": cfg.truck_delay.delay_s, "at_s_range": [cfg.truck_delay.at_min_s, cfg.truck_delay.at_max_s]}
+    for m in sorted({r["method"] for r in rows}):
+        rs = [r for r in rows if r["method"] == m]
+        n = sum(r["truck_affected"] or 0 for r in rs)
+        tot = {k: sum(r[f"truck_{k}"] or 0 for r in rs) for k in ("waited", "diverted", "landed", "over_budget",
+                                                                  "landed_without_truck", "return_failures")}
+        out[m] = {"trials": len(rs), "affected_sorties": n, **tot,
+                  **{f"{k}_frac": (tot[k] / n if n else None) for k in ("waited", "diverted", "landed")},
+                  "trial_return_failures": sum(r["return_failure"] for r in rs)}
+    return out
 
 
 # ---- sweeps -----------------------------------------------------------------------------------------

@@ -156,7 +156,8 @@ CSV_COLUMNS = ("key", "experiment", "method", "budget_pct", "lambda_risk", "cust
                "trial", "scenario_seed", "wind_seed", "log", "log_file", "start_offset_h", "autopilot", "outcome",
                "success", "return_failure", "safe_abort", "m_min_wh", "deliveries", "assigned",
                "energy_used_wh", "sorties", "decisions", "flight_time_s", "sim_steps", "est_err_m_s",
-               "est_eps_m_s", "crash_reason", "planning_ms_mean", "planning_ms_max", "wall_s")
+               "est_eps_m_s", "crash_reason", "edges_flown", "edges_outside", "truth_inside", "planning_ms_mean",
+               "planning_ms_max", "wall_s")
 
 
 def run_trial(spec: TrialSpec, ctx: WorkerContext | None = None) -> dict:
@@ -181,6 +182,8 @@ def run_trial(spec: TrialSpec, ctx: WorkerContext | None = None) -> dict:
         "energy_used_wh": _num(r.energy_used_wh), "sorties": r.sorties, "decisions": r.decisions,
         "flight_time_s": _num(r.flight_time_s, 2), "sim_steps": r.sim_steps, "est_err_m_s": _num(r.est_err_m_s),
         "est_eps_m_s": _num(r.est_eps_m_s), "crash_reason": r.crash_reason,
+        # did the true mean wind stay inside the claimed disk on every flown edge (fast_mission.edge_truth_inside)
+        "edges_flown": r.edges_flown, "edges_outside": r.edges_outside, "truth_inside": int(r.edges_outside == 0),
         "planning_ms_mean": _num(r.planning_ms_mean), "planning_ms_max": _num(r.planning_ms_max),
         "wall_s": _num(time.perf_counter() - t0, 3),
     }
