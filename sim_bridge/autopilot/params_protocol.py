@@ -5,7 +5,9 @@ does; DISARM_DELAY defaults to the profile's (10 s for ``ardupilot`` and ``px4``
 
 - Parameters (c-cast encoding, as ArduPilot): SYSID_THISMAV, WPNAV_SPEED (cm/s: the airspeed held along
   the track in AUTO and GUIDED), WPNAV_SPEED_UP, WPNAV_SPEED_DN, WPNAV_RADIUS, RTL_ALT (cm), RTL_SPEED
-  (cm/s, 0 = WPNAV_SPEED), LAND_SPEED, DISARM_DELAY, BATT_CAPACITY, SIM_SPEEDUP. Read-only ones answer a
+  (cm/s, 0 = WPNAV_SPEED), LAND_SPEED, DISARM_DELAY, BATT_CAPACITY (mAh: the battery model's nominal
+  capacity, the one its coulomb counter and battery_remaining use), SIM_SPEEDUP; the ``px4`` profile also
+  BAT1_CAPACITY (PX4's name, the same value). Read-only ones answer a
   PARAM_SET with their unchanged value (counted ``param_readonly``); unknown names get no answer.
 """
 
@@ -53,6 +55,9 @@ class ParamsMixin:
             Param("BATT_CAPACITY", T.MAV_PARAM_TYPE_INT32, float(round(cap_mah)), 0, 1e9, writable=False),
             Param("SIM_SPEEDUP", T.MAV_PARAM_TYPE_REAL32, float(self.speedup), 0, 1e7, writable=False),
         ]
+        if self.profile.name == "px4":   # PX4's name for the pack capacity (mAh, FLOAT; -1 = unset)
+            plist.append(Param("BAT1_CAPACITY", T.MAV_PARAM_TYPE_REAL32, float(round(cap_mah)), -1.0, 1e6,
+                               writable=False))
         if self.profile.stat_runtime_period_s is not None:
             plist.append(Param("STAT_RUNTIME", T.MAV_PARAM_TYPE_INT32, 0.0, 0, 4e9, writable=False))
         return {p.name: p for p in plist}

@@ -151,3 +151,49 @@ def test_check_without_a_vehicle_is_a_blocker_not_a_traceback(tmp_path):
         s.close()
     assert p.returncode == 4 and "Traceback" not in p.stderr
     assert _lines(p.stdout)["link"][0] == "BLOCK"
+
+
+# ---------------------------------------------------------------- the recorded ArduCopter's BATTERY_STATUS
+
+
+def test_the_battery_reading_on_the_recorded_arducopter_delivery():
+    """ArduCopter SITL (recorded, BATT_CAPACITY 10000): 12.6 V in voltages[0] (3S), energy_consumed hJ,
+    current_consumed mAh, battery_remaining from the charge. The pack is 111 Wh at 3.7 V/cell: 11 % from
+    the model's 100 Wh, a blocker at the default 10 % (9000 mAh would pass); at touchdown the energy
+    counter leaves 23.4 Wh where percent x E_max would claim 30 Wh."""
+    from pymavlink import mavutil
+
+    from agent.runtime.battery import capacity_mismatch_frac
+    from tests.paths import SHARED_DATA
+
+    tlog = SHARED_DATA / "ardupilot-sitl" / "companion-delivery-wind5.tlog"
+    if not tlog.is_file():
+        pytest.skip(f"recorded ArduCopter sessions not found: {tlog}")
+    m = mavutil.mavlink_connection(str(tlog))
+    first = last = None
+    while (x := m.recv_match(type="BATTERY_STATUS")) is not None:
+        if x.get_srcSystem() == 1 and x.id == 0:
+            first = first or x
+            last = x
+    v = pack_voltage_v(first.voltages)
+    cells = cells_from_voltage(v)
+    assert v == pytest.approx(12.6) and cells == 3
+    pack = pack_energy_wh(10000.0, cells, 3.7)
+    assert pack == pytest.approx(111.0) and capacity_mismatch_frac(pack, 100.0) > 0.10
+    assert capacity_mismatch_frac(pack_energy_wh(9000.0, cells, 3.7), 100.0) <= 0.10
+    a = next_anchor(None, BatteryReading(first.battery_remaining, first.energy_consumed, first.current_consumed, v),
+                    cells * 3.7, armed=False)
+    r = BatteryReading(last.battery_remaining, last.energy_consumed, last.current_consumed, v)
+    e = energy_estimate(r, pack, cells * 3.7, 100.0, 0.02, 0.05, a)
+    assert e.source == "energy_consumed" and e.e_rem_wh == pytest.approx(111.0 - last.energy_consumed / 36.0)
+    assert e.e_rem_wh == pytest.approx(23.4, abs=0.1) and last.battery_remaining == 30
+
+
+@pytest.mark.timeout(240)
+def test_check_on_px4_reads_bat1_capacity(tmp_path):
+    with running_sim(duration_s=3600, speedup=10.0, extra=("--profile", "px4")) as port:
+        p = _ewr_agent(port, tmp_path, "--check")
+    rows = _lines(p.stdout)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert rows["autopilot"][1].startswith("px4 1.14.0")
+    assert rows["battery capacity"][0] == "OK" and "BAT1_CAPACITY = 6480 mAh" in rows["battery capacity"][1]
