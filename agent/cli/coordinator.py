@@ -1,12 +1,16 @@
 """``ewr coordinator``: the truck-side fleet coordinator over Zenoh, with its SQLite delivery ledger.
 
     ewr coordinator --config configs/fleet.toml [--scenario PATH] [--ledger PATH] [--duration-s S]
+                    [--delay-truck D@T] [--skip-stop K@T]
 
 Runs until Ctrl-C / SIGTERM (or ``--duration-s``), printing a status table every
 ``--table-period-s`` seconds; on SIGINT or SIGTERM it stops serving, closes the session and the
 ledger (every applied event is already committed; the writer lock is released), prints a JSON
 summary (ledger counts per state, counters, refused events per reason, link statistics) and exits 0.
-Restarting it on the same ledger file loses and duplicates nothing; a second coordinator on a ledger
+``--delay-truck D@T`` (the late truck: D mission seconds late from its next stop on) and ``--skip-stop K@T``
+(stop K of the live plan dropped) revise the truck plan T wall seconds after start; the revision is
+published at once, every agent re-certifies against it. Restarting it on the same ledger file loses and
+duplicates nothing (a revision of the truck plan is not in the ledger: re-issue it after a restart); a second coordinator on a ledger
 file that one is using refuses to start (exit 2, naming the holder's pid).
 """
 
@@ -39,6 +43,29 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def _at_arg(flag: str, kind):
+    """``VALUE@T`` (T wall seconds after start) for ``flag``; a clear error naming the flag otherwise."""
+    def parse(text: str):
+        value, sep, at = text.partition("@")
+        try:
+            v, t = kind(value), float(at) if sep else 0.0
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{flag} {text!r}: expected VALUE@T, e.g. 600@30") from None
+        if not (math.isfinite(t) and t >= 0.0):
+            raise argparse.ArgumentTypeError(f"{flag} {text!r}: T must be >= 0 wall seconds")
+        return v, t
+    return parse
+
+
+def _revise(co, kind: str, value) -> None:
+    """Apply one truck-plan revision; a bad one is reported, never fatal."""
+    try:
+        plan = co.delay_truck(value) if kind == "delay" else co.skip_stop(value)
+        print(f"coordinator: truck plan revision {plan.revision}: {co.revisions[-1]}", flush=True)
+    except Exception as exc:  # noqa: BLE001 - e.g. a stop index the live plan no longer has
+        print(f"coordinator: truck plan not revised ({kind} {value}): {exc}", file=sys.stderr, flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     from agent.fleet.coordinator import Coordinator, load_mission
 
@@ -52,6 +79,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration-s", type=float, default=None, help="stop after this many seconds")
     ap.add_argument("--table-period-s", type=float, default=5.0, help="status table period (0 = never)")
     ap.add_argument("--json", metavar="PATH", default=None, help="also write the summary as JSON")
+    ap.add_argument("--delay-truck", action="append", default=[], metavar="D@T", type=_at_arg("--delay-truck", float),
+                    help="the truck is D mission seconds late from its next stop on, T wall seconds after start")
+    ap.add_argument("--skip-stop", action="append", default=[], metavar="K@T", type=_at_arg("--skip-stop", int),
+                    help="the truck skips stop K (index into the live plan) T wall seconds after start")
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
@@ -72,6 +103,10 @@ def main(argv: list[str] | None = None) -> int:
             except (NotImplementedError, RuntimeError):  # pragma: no cover - non-main thread / Windows
                 pass
         async with Coordinator(cfg, mission) as co:
+            for value, at_s in args.delay_truck:
+                loop.call_later(at_s, _revise, co, "delay", value)
+            for value, at_s in args.skip_stop:
+                loop.call_later(at_s, _revise, co, "skip", value)
             print(f"coordinator: fleet '{cfg.fleet.name}', mission {mission.mission_id}, epoch {co.epoch}, "
                   f"{len(mission.deliveries)} deliveries for {mission.n_uavs} UAVs, listening on "
                   f"{list(cfg.network.coordinator_listen)} ({cfg.network.coordinator_mode}), ledger {cfg.ledger.path}",

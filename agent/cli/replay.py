@@ -1,8 +1,9 @@
 """``ewr replay LOG``: re-run the pure planning core on a flight log and compare every decision.
 
 Each ``decision`` record holds the planner's inputs (observation, wind estimate, UAV position,
-previous estimate); the core is deterministic, so replaying them in order with a fresh planner must
-reproduce every decision exactly. Exit 0 if all match, 1 (listing the first differences) otherwise.
+previous estimate; with a coordinator, the truck windows it used); the core is deterministic, so
+replaying them in order with a fresh planner must reproduce every decision exactly. Exit 0 if all
+match, 1 (listing the first differences) otherwise.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ def replay(log_path: Path, agent_config=None, model_config=None) -> tuple[int, l
     from agent.core.scenario import generate_scenario
     from agent.core.step import StepContext, UavObservation, graph_and_windows
     from agent.runtime.agent import decision_inputs
+    from agent.runtime.sortie_host import windows_from_record
 
     cfg = load_agent_config(agent_config)
     params = load_model_params(model_config)
@@ -53,7 +55,8 @@ def replay(log_path: Path, agent_config=None, model_config=None) -> tuple[int, l
         obs = UavObservation(**rec["obs"])
         wind = decision_inputs(graph, params, rec["estimate"], rec["uav_ne_m"], cfg.wind_map, rec.get("prev_mean"),
                                fleet_obs=rec.get("fleet_obs"))
-        ctx = StepContext(graph, params, obs.t_s, wind, windows,
+        win = windows_from_record(rec["windows"]) if rec.get("windows") else windows   # the truck's, as flown
+        ctx = StepContext(graph, params, obs.t_s, wind, win,
                           energy_limit_wh=obs.energy_rem_wh + params.uav.battery_capacity_wh)
         d = planner.decide(ctx, obs)
         got = {"edge": d.edge, "returning": d.returning, "target": d.target, "path": list(d.path), "reason": d.reason}

@@ -31,8 +31,9 @@ One sortie (paper, "Task Allocation and EWR Routing"; the state machine is :mod:
 4. **Delivery**: hover ``delivery_hover_s`` at the customer, release the parcel, start the return leg.
 5. **Return target.** At a truck stop whose window has not opened yet the UAV holds; with
    ``hold_redecide_period_s`` it re-decides every period while holding (the planner re-certifies the
-   hover against the latest windows and may divert), and lands only once the window is open: the truck
-   is there. At the depot or an open stop it lands. With no return path at all the autopilot's RTL.
+   hover against the latest windows and may divert), and lands only on a decision whose windows
+   (``Reading.windows``: the coordinator's revised ones, or the plan's) say it is open: the truck is
+   there. At the depot or an open stop it lands. With no return path at all the autopilot's RTL.
 6. **Terminal states.** A crash, or a battery reading of empty, is a return failure; a sortie timeout
    hands the vehicle to RTL. In every terminal state with the vehicle still airborne the driver yields
    a :class:`Land` or :class:`ReturnToLaunch` first: no sortie ends with the vehicle left in the air.
@@ -297,8 +298,9 @@ def sortie_driver(spec: SortieSpec, policy: SortiePolicy, planner, graph: Compil
                     else:
                         fs = yield Hold(until_t_s=min(opens, fs.t_s + policy.hold_redecide_period_s),
                                         at_node=s.node)
-                        if not fs.crashed and fs.t_s < opens:
-                            continue        # re-decide while holding: re-certify, maybe divert
+                        if not fs.crashed:
+                            continue        # re-decide: re-certify, maybe divert; land on a decision that
+                                            # finds the window open (the latest windows: the truck is there)
                 if not fs.crashed:
                     fs = yield Land(s.node, "at return target")
                 if not fs.crashed:

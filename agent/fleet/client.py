@@ -34,8 +34,8 @@ stop is removed; ``revision`` increments). The client keeps the newest revision 
 :func:`agent.core.step.graph_and_windows`: the depot always open, a stop the plan no longer lists closed).
 With a live coordinator and a fresh :class:`TruckState` of the same revision, the truck's own state
 decides whether a stop whose window is open *now* may be landed on: only while the truck dwells there
-(otherwise the stop opens ``not_there_hold_s`` from now at the earliest: the UAV holds and re-certifies,
-or diverts; once the truck has left it, it is closed).
+(otherwise it opens when the truck gets there by the truck's clock: the UAV holds and re-certifies that
+wait, or diverts; once the truck has left it, it is closed).
 
 Event sequence numbers: ``max(previous + 1, echoed last_event_seq + 1)`` per delivery -- 1, 2, 3, ...
 -- so they continue across a client restart from the ledger echo (the idempotency key is
@@ -218,6 +218,13 @@ class FleetClient:
         return (ts.status == "dwelling" and 0 <= ts.next_stop < len(plan.stops)
                 and plan.stops[ts.next_stop].node == int(stop_node))
 
+    def truck_now_s(self) -> float:
+        """The coordinator's mission time now: its latest truck state's ``t_s`` advanced by the state's age."""
+        ts = self.truck_state
+        if ts is None:
+            return math.nan
+        return ts.t_s + max(0.0, self._wall() - self._truck_state_rx_wall) * self.cfg.mission.time_scale
+
     def truck_passed(self, stop_index: int) -> bool:
         """By the live state (same revision), the truck has left stop ``stop_index`` of the held plan."""
         ts, plan = self.truck_state, self.truck_plan
@@ -232,8 +239,10 @@ class FleetClient:
         The depot is always open; a stop is open during its revised ``[arrive_s, depart_s]``; a target the
         plan no longer lists (a skipped stop) is closed. With ``t_s`` (the UAV's mission time) and a live
         truck state (:meth:`truck_at` not None): a stop whose window is open at ``t_s`` but where the truck
-        is not dwelling opens ``not_there_hold_s`` later at the earliest, or is closed once the truck has
-        left it; a stop the truck dwells at is open now. None before any truck plan arrived."""
+        is not dwelling (the UAV's clock runs ahead of the truck's) opens when the truck gets there by the
+        truck's own clock (``arrive_s`` minus :meth:`truck_now_s` from now, at least ``not_there_hold_s``), or
+        is closed once the truck has left it; a stop the truck dwells at is open now. None before any truck
+        plan arrived."""
         import numpy as np
 
         from agent.core.step import ReturnWindows
@@ -268,8 +277,8 @@ class FleetClient:
             elif lo[j] <= t_s <= hi[j] or self.truck_passed(i):
                 if self.truck_passed(i):
                     lo[j], hi[j] = math.inf, -math.inf
-                else:
-                    lo[j] = float(t_s) + not_there_hold_s
+                else:       # not there yet by the truck's clock: it arrives arrive_s - (its now) from now
+                    lo[j] = float(t_s) + max(st.arrive_s - self.truck_now_s(), not_there_hold_s)
                     hi[j] = max(hi[j], lo[j])
         return ReturnWindows(lo, hi)
 

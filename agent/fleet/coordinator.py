@@ -639,6 +639,7 @@ class Coordinator:
         return {"mission_id": self.mission.mission_id, "epoch": self.epoch, "alive": sorted(self.alive),
                 "ledger": self.ledger.counts(self.mission.mission_id) if self.ledger else {},
                 "counters": dict(self.counters), "rejected_events": dict(self.rejected_events),
+                "truck_plan": {"revision": self.plan_revision, "revisions": list(self.revisions)},
                 "link": self.link.stats.as_dict()}
 
 

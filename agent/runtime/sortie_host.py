@@ -9,6 +9,7 @@ import dataclasses
 import math
 import time
 
+import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from agent.core.graph import EdgeWind
@@ -159,7 +160,7 @@ class SortieHost:
             en = self.energy_now()
             return Reading(v.t_s, en.e_rem_wh, en.err_wh,
                            dict(est_d, uav_ne_m=list(uav_ne), fleet_obs=fleet_obs),
-                           battery_empty=bool(v.battery_pct <= 0.0))
+                           battery_empty=bool(v.battery_pct <= 0.0), windows=self._truck_windows(v.t_s))
         if isinstance(eff, Event):
             self._on_event(eff)
             return None
@@ -256,6 +257,15 @@ class SortieHost:
             return None
         return rw(self.graph.targets, t_s, not_there_hold_s=self.cfg.flight.decision_period_s)
 
+    def _truck_windows(self, t_s: float):
+        """The coordinator's latest truck windows for a decision at ``t_s`` (None: the plan's, no fleet or
+        no truck plan yet): :meth:`agent.fleet.client.FleetClient.return_windows`, a revised schedule and,
+        with a live truck state, a stop landable only while the truck dwells there."""
+        rw = getattr(self.fleet, "return_windows", None) if self.fleet is not None else None
+        if rw is None:
+            return None
+        return rw(self.graph.targets, t_s, not_there_hold_s=self.cfg.flight.decision_period_s)
+
     def _on_event(self, eff: Event) -> None:
         """The driver's records: the flight log (``ewr replay`` re-runs its decisions) and the fleet link."""
         dd = eff.data
@@ -285,7 +295,8 @@ class SortieHost:
                             "margin_wh": self._last_decision[2] if math.isfinite(self._last_decision[2]) else None,
                             "prev_mean": list(wind.prev_mean_ne_m_s[0]) if wind.prev_mean_ne_m_s.size else None,
                             "decision": {"edge": d.edge, "returning": d.returning, "target": d.target,
-                                         "path": list(d.path), "reason": d.reason}, "plan_ms": plan_ms})
+                                         "path": list(d.path), "reason": d.reason}, "plan_ms": plan_ms,
+                            **self._truck_record(obs, d, ctx, rd)})
         elif eff.kind == "recheck":
             m = dd["margin_wh"]
             self.counters["rechecks"] = self.counters.get("rechecks", 0) + 1
@@ -296,6 +307,23 @@ class SortieHost:
         elif eff.kind == "delivered":
             self._report(dd["state"], "delivered")
             self.log.write({"event": "delivered", "uav": self.uav_id, "customer": dd["customer"], "t_s": self.view.t_s})
+
+    def _truck_record(self, obs, d, ctx, rd) -> dict:
+        """The decision record's truck part: the windows it used (``ewr replay`` feeds them back) and, holding
+        at a truck stop, the wait until it opens and the hover budget (hover to E_res + the reading's error)."""
+        out = {}
+        if rd.windows is not None:
+            out["windows"] = windows_record(rd.windows, getattr(self.fleet, "plan_revision", -1))
+        v = obs.node
+        if d.edge is None and d.target == v and v != int(self.scenario.depot):
+            k = np.flatnonzero(self.graph.targets == v)
+            opens = float(np.min(ctx.windows.open_from_s[k])) if k.size else math.inf
+            hover_w = float(ctx.hover_bound_w(obs.payload_kg, [v])[0])
+            budget_wh = obs.energy_rem_wh - ctx.floor_wh - obs.soc_error_wh
+            out["hold"] = {"node": int(v), "wait_s": max(opens - obs.t_s, 0.0) if math.isfinite(opens) else None,
+                           "hover_w": hover_w, "budget_wh": budget_wh,
+                           "hover_budget_s": max(budget_wh, 0.0) / hover_w * 3600.0 if hover_w > 0 else None}
+        return out
 
     def _watch_progress(self, s, edge: int, u: int, track: list, dist_now_m: float) -> None:
         fp = self.cfg.flight
@@ -326,3 +354,16 @@ class SortieHost:
         r.update(extra)
         self.log.write({"event": "sortie", **r})
         return r
+
+def windows_record(win, revision: int) -> dict:
+    """Truck windows as a JSON record (infinities as the strings "inf" / "-inf"; the log allows no NaN/inf)."""
+    enc = lambda a: [float(x) if math.isfinite(x) else ("inf" if x > 0 else "-inf") for x in a.tolist()]
+    return {"revision": int(revision), "open_from_s": enc(win.open_from_s), "open_until_s": enc(win.open_until_s)}
+
+
+def windows_from_record(rec: dict):
+    """The :class:`~agent.core.step.ReturnWindows` of a :func:`windows_record`."""
+    from agent.core.step import ReturnWindows
+
+    dec = lambda a: np.array([float(x) for x in a], dtype=float)
+    return ReturnWindows(dec(rec["open_from_s"]), dec(rec["open_until_s"]))

@@ -2,7 +2,7 @@
 
     ewr campaign --config configs/paper.toml --out DIR [--trials N] [--resume] [--sweep FILE]
                  [--engine local|dask] [--jobs J] [--workers N] [--scheduler tcp://HOST:8786]
-                 [--only main,lambda,scalability,acceptance,sweep] [--no-figures] [--quiet]
+                 [--only main,lambda,scalability,acceptance,sweep,truck_delay] [--no-figures] [--quiet]
 
 Writes to DIR: ``trials.sqlite`` (the results store: one row per finished trial, appended as it completes,
 keyed by config fingerprint and trial), ``trials.csv`` (every trial, sorted), ``summary.json`` (per method

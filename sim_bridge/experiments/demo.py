@@ -24,6 +24,7 @@ and terminates the sims, then exits 130 (SIGINT) or 143 (SIGTERM).
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import json
 import os
 import re
@@ -116,11 +117,19 @@ def _stop(p) -> str:
 async def run_demo(*, n_uavs: int = 3, customers: int = 10, seed: int = 0, speedup: float = 40.0,
                    wind_log: Path = DEFAULT_LOG, out: Path = Path("out/demo"), sorties: int = 0,
                    live: bool = True, deadline_s: float = 170.0, restart_coordinator_at_s: float | None = None,
-                   coordinator_down_s: float = 2.0) -> dict:
+                   coordinator_down_s: float = 2.0, truck_delay_s: float | None = None,
+                   truck_delay_at_s: float | None = None) -> dict:
     """Run the whole fleet; returns the summary. ``restart_coordinator_at_s`` (wall seconds after start)
     stops the coordinator mid-mission and starts a new one on the same ledger ``coordinator_down_s`` later
     (the truck computer rebooting): agents keep flying on their last truck plan, and the delivery events
-    they could not deliver meanwhile reach the new one."""
+    they could not deliver meanwhile reach the new one. ``truck_delay_s`` (mission seconds): the late truck,
+    at mission time ``truck_delay_at_s`` (the vehicles' clock; None: as soon as a UAV's status says it is
+    returning, i.e. mid-mission, when it matters) the coordinator delays it from its next stop on
+    (:meth:`~agent.fleet.coordinator.Coordinator.delay_truck`) and republishes the plan; every agent
+    re-certifies against the revised windows. The coordinator's mission clock is the sims' vehicle clock
+    (``speedup`` x wall seconds since the sims started, their median), so its truck state and the agents' windows
+    agree up to the vehicles' start offsets.
+    The summary's ``truck`` lists every hold at a truck stop from the flight logs with its hover budget."""
     from agent.fleet.coordinator import Coordinator, mission_from_scenario
     from agent.cli.coordinator import format_table
     from agent.fleet.client import FleetClient
@@ -134,14 +143,28 @@ async def run_demo(*, n_uavs: int = 3, customers: int = 10, seed: int = 0, speed
     sc = generate_scenario(customers, n_uavs, seed=seed)
     params = load_model_params()
     fcfg = loopback_config(_free_tcp_port(), ledger_path=out / "ledger.sqlite")
+    fcfg = dataclasses.replace(fcfg, mission=dataclasses.replace(fcfg.mission, time_scale=speedup))
     mission = mission_from_scenario(sc, f"demo-s{seed}")
-    sims = [_start_sim(k + 1, speedup, wind_log, seed, 6 * 3600.0) for k in range(n_uavs)]
+    sims, t_zero = [], []        # a vehicle's clock starts when it reports its port (speedup x wall time from then)
+    for k in range(n_uavs):
+        sims.append(_start_sim(k + 1, speedup, wind_log, seed, 6 * 3600.0))
+        t_zero.append(time.monotonic())
+    t_sims = float(np.median(t_zero))   # the coordinator's mission clock: the vehicles' (their median start)
+    clock = lambda: (time.monotonic() - t_sims) * speedup   # noqa: E731
+    revisions: list[dict] = []
+    live_stops = [(s.node, s.arrive_s, s.depart_s) for s in mission.stops]   # the truck's schedule as flown
     t0 = time.monotonic()
     results: list = []
     clients: list = []
     tasks: list = []
     try:
-        holder = {"co": await Coordinator(fcfg, mission).start(), "up": True}
+        def coordinator(prev=None):
+            co = Coordinator(fcfg, mission, mission_clock=clock)
+            if prev is not None:    # the truck's revised schedule survives a restart of its computer
+                co.stops, co.return_s, co.plan_revision = prev.stops, prev.return_s, prev.plan_revision
+            return co
+
+        holder = {"co": await coordinator().start(), "up": True}
         restarts: list[float] = []
         try:
             for k in range(n_uavs):
@@ -164,14 +187,31 @@ async def run_demo(*, n_uavs: int = 3, customers: int = 10, seed: int = 0, speed
             async def restart():  # the truck computer reboots: same config, same ledger file
                 await asyncio.sleep(restart_coordinator_at_s)
                 holder["up"] = False
-                await holder["co"].stop()
+                old = holder["co"]
+                await old.stop()
                 restarts.append(round(time.monotonic() - t0, 1))
                 await asyncio.sleep(coordinator_down_s)
-                holder["co"] = await Coordinator(fcfg, mission).start()
+                holder["co"] = await coordinator(old).start()
                 holder["up"] = True
+
+            async def delay():  # the truck is late: revised windows for every agent
+                def due() -> bool:
+                    if truck_delay_at_s is not None:
+                        return clock() >= truck_delay_at_s
+                    return holder["up"] and any(str(r["phase"]).startswith("return") for r in holder["co"].table())
+
+                while not due():
+                    await asyncio.sleep(0.05)
+                while not holder["up"]:     # (the truck computer is rebooting)
+                    await asyncio.sleep(0.05)
+                co = holder["co"]
+                co.delay_truck(truck_delay_s)
+                revisions.append(dict(co.revisions[-1], wall_s=round(time.monotonic() - t0, 1)))
+                live_stops[:] = [(s.node, s.arrive_s, s.depart_s) for s in co.stops]
 
             shower = asyncio.create_task(show())
             restarter = asyncio.create_task(restart()) if restart_coordinator_at_s is not None else None
+            delayer = asyncio.create_task(delay()) if truck_delay_s is not None else None
             try:
                 done, pending = await asyncio.wait(tasks, timeout=deadline_s)
                 for t in pending:
@@ -180,11 +220,12 @@ async def run_demo(*, n_uavs: int = 3, customers: int = 10, seed: int = 0, speed
                            {"error": repr(t.exception()) if t in done else "demo deadline reached"} for t in tasks]
             finally:
                 shower.cancel()
-                if restarter is not None and not restarter.done():
-                    restarter.cancel()
-                    await asyncio.gather(restarter, return_exceptions=True)
+                for extra in (restarter, delayer):
+                    if extra is not None and not extra.done():
+                        extra.cancel()
+                        await asyncio.gather(extra, return_exceptions=True)
             if not holder["up"]:  # the demo ended while the truck was down: bring it back for the report
-                holder["co"] = await Coordinator(fcfg, mission).start()
+                holder["co"] = await coordinator().start()
                 holder["up"] = True
             await asyncio.sleep(1.0)  # let the last delivery events reach the ledger
             for c in clients:
@@ -206,6 +247,8 @@ async def run_demo(*, n_uavs: int = 3, customers: int = 10, seed: int = 0, speed
         sim_out = [_stop(p) for p, _ in sims]
     wall_s = time.monotonic() - t0
     summary = _summarize(sc, agents, results, ledger_counts, fleet_summary, wall_s, speedup, wind_log, sim_out)
+    summary["truck"] = dict(truck_holds(agents), delay_s=truck_delay_s, delay_at_s=truck_delay_at_s,
+                            revisions=revisions, stops=live_stops)
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
     (out / "summary.md").write_text(_markdown(summary))
     _figures(out, sc, agents, wind_log, seed)
@@ -247,6 +290,39 @@ def _summarize(sc, agents, results, ledger_counts, fleet_summary, wall_s, speedu
             "assigned": sum(u["assigned"] for u in uavs), "return_failures": failures,
             "ledger": ledger_counts, "fleet": fleet_summary,
             "sim_exit": [s.strip().splitlines()[-1] if s.strip() else "" for s in sim_out]}
+
+
+def truck_holds(agents) -> dict:
+    """Every hold at a truck stop in the flight logs: from each hold decision (its ``hold`` record: the wait
+    and the hover budget to E_res) to the next record that is not a hold there (the landing's sortie record
+    or a decision to fly on), the hover against that decision's budget. ``over_budget``: holds that hovered
+    longer than a hold decision's budget allowed."""
+    holds, over = [], 0
+    for a in agents:
+        recs = [r for r in _flight_records(a) if r.get("event") in ("decision", "sortie", "sortie_start")]
+        i = 0
+        while i < len(recs):
+            r = recs[i]
+            h = r.get("hold") if r.get("event") == "decision" else None
+            if not h:
+                i += 1
+                continue
+            run = [r]
+            j = i + 1
+            while j < len(recs) and recs[j].get("event") == "decision" and (recs[j].get("hold") or {}).get(
+                    "node") == h["node"]:
+                run.append(recs[j])
+                j += 1
+            t_end = recs[j]["t_s"] if j < len(recs) else run[-1]["t_s"]
+            slack = min((x["hold"]["hover_budget_s"] or 0.0) - (t_end - x["t_s"]) for x in run)
+            landed = j < len(recs) and recs[j].get("event") == "sortie" and recs[j].get("landed_node") == h["node"]
+            holds.append({"uav": a.uav_id, "node": h["node"], "t_s": r["t_s"], "hover_s": t_end - r["t_s"],
+                          "budget_s": run[0]["hold"]["hover_budget_s"], "min_slack_s": slack, "decisions": len(run),
+                          "landed_here": bool(landed),
+                          "revisions": sorted({(x.get("windows") or {}).get("revision", -1) for x in run})})
+            over += slack < 0.0
+            i = j
+    return {"holds": holds, "over_budget": over}
 
 
 def _markdown(s: dict) -> str:
@@ -350,6 +426,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quiet", action="store_true", help="no live status table")
     ap.add_argument("--restart-coordinator-at", type=float, metavar="S", default=None,
                     help="fault drill: stop the coordinator S wall seconds in and start it again on the same ledger")
+    ap.add_argument("--truck-delay-s", type=float, metavar="D", default=None,
+                    help="the late truck: the coordinator delays the truck by D mission seconds from its next stop on")
+    ap.add_argument("--truck-delay-at", type=float, metavar="T", default=None,
+                    help="... at mission time T s, the vehicles' clock (default: when the first UAV turns back)")
     args = ap.parse_args(argv)
     got: list[int] = []
 
@@ -359,7 +439,8 @@ def main(argv: list[str] | None = None) -> int:
             loop.add_signal_handler(sig, lambda sig=sig: (got.append(sig), task.cancel()))
         return await run_demo(n_uavs=args.uavs, customers=args.customers, seed=args.seed, speedup=args.speedup,
                               wind_log=args.wind_log, out=args.out, sorties=args.sorties, live=not args.quiet,
-                              restart_coordinator_at_s=args.restart_coordinator_at)
+                              restart_coordinator_at_s=args.restart_coordinator_at,
+                              truck_delay_s=args.truck_delay_s, truck_delay_at_s=args.truck_delay_at)
 
     try:
         s = asyncio.run(guarded())

@@ -51,6 +51,17 @@ it is left at the depot after the truck has gone. The battery swap takes ``swap_
 landing. Without ``truck_launch``, the truck is only a base: the UAV relaunches where it landed while the
 truck is still there, otherwise at the truck's next stop or the depot.
 
+**The late truck** (``truck_delay``, :class:`TruckDelay`; the stress experiment ``[truck_delay]`` of
+``configs/paper.toml``, off in the headline tables): at mission time ``at_s`` the truck runs ``delay_s``
+late from the stop it is driving to or dwelling at on (:func:`late_schedule`, the rule of
+:meth:`agent.fleet.coordinator.Coordinator.delay_truck`), and the coordinator announces it at once: from
+then on every decision's ``Reading.windows`` is the revised schedule (the driver re-certifies against it)
+and the truck really is late (launches from the truck follow the revised schedule). Holding at a stop
+the UAV re-decides every ``decision_period_s`` (the agent's policy), so a revised window reaches it
+while it waits. Each sortie's holds at truck stops, the hover budget at each hold decision and how the
+sortie ended (waited and landed on the truck, diverted, landed without a wait) are in
+``MissionResult.truck``.
+
 **Fidelity** (the campaign's budget, ``[fidelity]`` of ``configs/paper.toml``): physics at
 ``physics_hz`` (default 2 Hz; the vehicle's first-order loops have 0.5-2 s time constants and the
 Dryden filters are discretized exactly for any step), telemetry GLOBAL_POSITION_INT and ATTITUDE at
@@ -94,7 +105,8 @@ from sim_bridge.vehicle.telemetry import TelemetrySynth
 from sim_bridge.vehicle.physics import Command, vehicle_from_config
 from sim_bridge.wind.field import TrueWindField
 
-__all__ = ["FidelityParams", "MissionSetup", "MissionResult", "run_mission", "make_field", "CLAIRVOYANT",
+__all__ = ["FidelityParams", "TruckDelay", "late_schedule", "MissionSetup", "MissionResult", "run_mission",
+           "make_field", "CLAIRVOYANT",
            "truth_edge_wind"]
 
 CLAIRVOYANT = "Clairvoyant-EWR"
@@ -138,6 +150,32 @@ class FidelityParams:
         check(self.autopilot in ("ardupilot", "px4", "alternate"), "autopilot",
               f"{self.autopilot!r} must be 'ardupilot', 'px4' or 'alternate'")
         check_finite_range("swap_time_s", self.swap_time_s, 0.0, 7200.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class TruckDelay:
+    """The late truck: at mission time ``at_s`` the truck becomes ``delay_s`` late (and the coordinator says so)."""
+
+    delay_s: float
+    at_s: float
+
+    def __post_init__(self) -> None:
+        check_finite_range("delay_s", self.delay_s, 0.0, 86_400.0, lo_open=True)
+        check_finite_range("at_s", self.at_s, 0.0, 1e6)
+
+
+def late_schedule(sc: Scenario, at_s: float, delay_s: float) -> Scenario:
+    """``sc`` with the truck ``delay_s`` late from mission time ``at_s`` on: a stop already left keeps its
+    window, the stop it dwells at departs later, every later stop and the return shift by ``delay_s``
+    (:meth:`agent.fleet.coordinator.Coordinator.delay_truck` with ``from_stop`` None)."""
+    arr = np.asarray(sc.truck_arrive_s, dtype=float).copy()
+    dep = np.asarray(sc.truck_depart_s, dtype=float).copy()
+    later = arr > at_s
+    dwelling = (arr <= at_s) & (dep >= at_s)
+    arr[later] += delay_s
+    dep[later | dwelling] += delay_s
+    return dataclasses.replace(sc, truck_arrive_s=arr, truck_depart_s=dep,
+                               truck_return_s=float(sc.truck_return_s) + delay_s)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -187,6 +225,7 @@ class MissionResult:
     uavs: list[UavResult]
     trace: list[dict] | None = None     # per-decision trace (figures), only when asked
     track: list[tuple] | None = None    # (uav, t_s, n_m, e_m, alt_m) every ~2 s, only when tracing
+    truck: dict | None = None           # the late-truck record (run_mission's truck_delay): per-sortie holds, counts
     edges_flown: int = 0                # edges flown to arrival (every UAV, every sortie)
     edges_outside: int = 0              # ... whose true mean wind left the claimed disk (see edge_truth_inside)
 
@@ -245,9 +284,10 @@ def _eps_used_fn(wind_map):
 
 def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimConfig, est_params,
                 fid: FidelityParams = FidelityParams(), *, agent=None, field: TrueWindField | None = None,
-                trace: bool = False) -> MissionResult:
+                trace: bool = False, truck_delay: TruckDelay | None = None) -> MissionResult:
     """Fly every UAV's sorties of ``setup`` with ``method``; see the module docstring. ``agent``: the
-    agent's :class:`agent.runtime.config.AgentConfig` (default: its built-in defaults, = configs/agent.toml)."""
+    agent's :class:`agent.runtime.config.AgentConfig` (default: its built-in defaults, = configs/agent.toml).
+    ``truck_delay``: the late truck (module docstring, *The late truck*); None: the truck keeps its schedule."""
     from agent.runtime.config import AgentConfig
 
     agent = agent or AgentConfig()
@@ -278,6 +318,11 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
     track_every = max(1, int(round(2.0 * fid.physics_hz)))     # a trajectory point every ~2 s when tracing
     uav_results: list[UavResult] = []
     _eps_used = _eps_used_fn(wind_map)
+    late = truck_delay
+    sc_late = late_schedule(sc, late.at_s, late.delay_s) if late is not None else None
+    win_late = graph_and_windows(sc_late)[1] if late is not None else None
+    stop_nodes = {int(x) for x in sc.truck_stops}
+    truck_rec: list[dict] = []
 
     for uav, customers in enumerate(sc.assignment):
         if not customers:
@@ -293,6 +338,8 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
         paths: list[list[int]] = []
         for k, cust in enumerate(customers):
             node, t = next_launch(sc, int(cust), landed, t_ready, truck_assisted=fid.truck_launch)
+            if late is not None and t >= late.at_s:     # the truck is late by then: it launches on its real schedule
+                node, t = next_launch(sc_late, int(cust), landed, t_ready, truck_assisted=fid.truck_launch)
             ss = np.random.SeedSequence([setup.wind_seed, 2, uav, k]).spawn(2)
             veh = vehicle_from_config(sim_b, np.random.default_rng(ss[0]), payload_kg=payload0,
                                       start_ne_m=(float(ne[node, 0]), float(ne[node, 1])), start_alt_m=0.0, t_s=t)
@@ -327,7 +374,10 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
 
             t_launch = t
             policy = sortie_policy(flight)
+            if late is not None:        # holding at a stop, re-decide every decision period (as the agent does)
+                policy = dataclasses.replace(policy, hold_redecide_period_s=flight.decision_period_s)
             rec = {"t0": 0.0}
+            trk = {"hold_decisions": [], "holds": [], "targets": []}
 
             def wind_fn(rd: Reading, v: int, prev_mean):
                 if clairvoyant:
@@ -347,7 +397,8 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                     e_rem = bat["pct"] / 100.0 * e_max if math.isfinite(bat["pct"]) else 0.0
                     return Reading(s.t_s, e_rem, soc_err, {"north_m_s": e.north_m_s, "east_m_s": e.east_m_s,
                                                            "eps_m_s": e.eps_m_s, "tau_s": e.tau_s,
-                                                           "converged": bool(e.converged)})
+                                                           "converged": bool(e.converged)},
+                                   windows=win_late if late is not None and s.t_s >= late.at_s else None)
                 if isinstance(eff, Event):
                     if eff.kind == "decision":
                         plan_ms.append((time.perf_counter() - rec["t0"]) * 1e3)
@@ -356,6 +407,8 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                         if d.edge is not None:      # the claim the edge is certified with
                             w_e = dd["wind"]
                             rec["claim"] = (int(d.edge), w_e.mean_ne_m_s[d.edge].copy(), float(w_e.eps_m_s[d.edge]))
+                        if late is not None:
+                            _truck_decision(trk, dd, stop_nodes)
                         mean = (rd.estimate["north_m_s"], rd.estimate["east_m_s"])
                         tw = field.mean_at(s.n_m, s.e_m, alt, rd.t_s)
                         err_sum += math.hypot(mean[0] - tw[0], mean[1] - tw[1])
@@ -381,7 +434,10 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                         cmd = Command(target_alt_m=alt, airspeed_m_s=va_hold)
                     else:
                         cmd = Command(target_ne_m=tuple(ne[eff.at_node]), target_alt_m=alt, airspeed_m_s=va_hold)
+                    t_hold0 = s.t_s
                     s = fly(cmd, lambda s: s.t_s >= until, until - s.t_s + dt)
+                    if eff.at_node in stop_nodes and s.airborne:
+                        trk["holds"].append((int(eff.at_node), t_hold0, s.t_s))
                 elif isinstance(eff, Goto):
                     tn, te = float(ne[eff.node, 0]), float(ne[eff.node, 1])
                     acc = flight.acceptance_radius_m
@@ -401,6 +457,8 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                     veh.set_payload_kg(0.0)
                     return None
                 elif isinstance(eff, Land):
+                    if eff.node is not None:
+                        trk["land"] = (int(eff.node), s.t_s)
                     s = fly(land_here, lambda s: not s.airborne, 900.0)
                 elif isinstance(eff, ReturnToLaunch):
                     s = _rtl(fly, ne[sc.depot], alt, acc_r=flight.acceptance_radius_m, land=land_here,
@@ -425,6 +483,8 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
             flight_s += s.t_s - t_launch
             delivered += int(sortie.delivered)
             paths.append(path)
+            if late is not None:
+                truck_rec.append(_truck_sortie(trk, late, uav, k, t_launch, s.t_s, sortie, dt, sc, sc_late))
             if sortie.outcome is Outcome.RETURN_FAILURE:
                 break
             landed, t_ready = sortie.node, s.t_s + fid.swap_time_s
@@ -454,5 +514,71 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
         flight_time_s=flight_s, sim_steps=steps_total,
         est_err_m_s=err_sum / n_est if n_est else math.nan, est_eps_m_s=eps_sum / n_est if n_est else math.nan,
         crash_reason=";".join(sorted({u.crash_reason for u in uav_results if u.crash_reason})),
-        uavs=uav_results, trace=traces if trace else None, track=track, edges_flown=edges_flown,
+        uavs=uav_results, trace=traces if trace else None, track=track,
+        truck=_truck_summary(truck_rec, late) if late is not None else None, edges_flown=edges_flown,
         edges_outside=edges_outside)
+
+
+# ------------------------------------------------------------------------------------------ the late truck
+def _truck_decision(trk: dict, dd: dict, stop_nodes: set) -> None:
+    """A decision's late-truck record: its return target, and at a truck stop it holds at, the hover budget
+    (hover power bound at the stop over its in-edges' eps disks; hover to E_res + the reading's error)."""
+    d, obs, rd, ctx = dd["decision"], dd["obs"], dd["reading"], dd["ctx"]
+    v = int(obs.node)
+    if d.returning and d.target is not None:
+        trk["targets"].append((rd.t_s, int(d.target)))
+    if d.edge is None and d.target == v and v in stop_nodes:
+        hover_w = float(ctx.hover_bound_w(obs.payload_kg, [v])[0])
+        budget_wh = rd.energy_rem_wh - ctx.floor_wh - obs.soc_error_wh
+        trk["hold_decisions"].append((rd.t_s, v, max(budget_wh, 0.0) / hover_w * 3600.0 if hover_w > 0 else math.inf))
+
+
+def _truck_sortie(trk: dict, late: TruckDelay, uav: int, k: int, t_launch: float, t_end: float, sortie,
+                  dt: float, sc: Scenario, sc_late: Scenario) -> dict:
+    """One sortie under the late truck: how it ended (``waited``: held at a stop and landed on the truck there;
+    ``diverted``: held at a stop or changed its return target after the delay, and landed elsewhere;
+    ``landed``: neither), for every hold decision the hover after it against its budget, and whether a
+    landing on a truck stop began while the truck was really there (its true schedule: the late one from
+    ``at_s`` on). ``affected``: airborne when the truck became late."""
+    hold_s = sum(b - a for _, a, b in trk["holds"])
+    hold_nodes = {v for v, _, _ in trk["holds"]}
+    failed = sortie.outcome is Outcome.RETURN_FAILURE
+    landed = None if failed else int(sortie.node)
+    before = [tg for t, tg in trk["targets"] if t < late.at_s]
+    after = {tg for t, tg in trk["targets"] if t >= late.at_s}
+    changed = bool(before) and bool(after - {before[-1]})
+    if hold_s > 0 and landed in hold_nodes:
+        kind = "waited"
+    elif hold_s > 0 or changed:
+        kind = "diverted"
+    else:
+        kind = "landed"
+    slack = []
+    for t_i, v, budget_s in trk["hold_decisions"]:
+        ends = [b for u, a, b in trk["holds"] if u == v and b > t_i]
+        hovered = (max(ends) - t_i) if ends else 0.0
+        slack.append(budget_s - hovered)
+    on_truck = None
+    if "land" in trk and trk["land"][0] in {int(x) for x in sc.truck_stops}:
+        v, t_l = trk["land"]
+        true = sc_late if t_l >= late.at_s else sc
+        on_truck = any(a - 1e-6 <= t_l <= b + 1e-6 for n, a, b in
+                       zip(true.truck_stops.tolist(), true.truck_arrive_s.tolist(), true.truck_depart_s.tolist())
+                       if n == v)
+    return {"uav": uav, "sortie": k, "t_launch_s": t_launch, "t_end_s": t_end,
+            "affected": t_launch <= late.at_s <= t_end, "landed_on_truck": on_truck,
+            "kind": kind, "hold_s": hold_s, "landed_node": landed, "outcome": sortie.outcome.value,
+            "hold_decisions": len(slack), "over_budget": sum(x < -dt for x in slack),
+            "min_hover_slack_s": min(slack) if slack else None}
+
+
+def _truck_summary(recs: list[dict], late: TruckDelay) -> dict:
+    """Counts over the sorties still flying when the truck became late (``affected``)."""
+    aff = [r for r in recs if r["affected"]]
+    out = {"delay_s": late.delay_s, "at_s": late.at_s, "sorties": recs, "affected": len(aff),
+           "over_budget": sum(r["over_budget"] for r in recs),
+           "landed_without_truck": sum(r["landed_on_truck"] is False for r in recs),
+           "return_failures": sum(r["outcome"] == Outcome.RETURN_FAILURE.value for r in aff)}
+    for kind in ("waited", "diverted", "landed"):
+        out[kind] = sum(r["kind"] == kind for r in aff)
+    return out

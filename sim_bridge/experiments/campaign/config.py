@@ -225,10 +225,40 @@ class SweepParams:
         return len(self.methods) * len(self.budgets_pct) * max(len(self.lambda_values), 1) * len(self.sizes)
 
 
+@dataclasses.dataclass(frozen=True)
+class TruckDelayParams:
+    """[truck_delay]: the late-truck stress experiment (issue 11.4), off by default and never in the headline
+    tables. Trial i flies main world i; at a mission time drawn uniformly from [at_min_s, at_max_s] (its own
+    seed) the truck becomes ``delay_s`` late and the coordinator announces it
+    (:class:`sim_bridge.experiments.fast_mission.TruckDelay`)."""
+
+    enabled: bool = False
+    delay_s: float = 900.0
+    at_min_s: float = 300.0
+    at_max_s: float = 3300.0
+    trials: int = 20
+    budget_pct: float = 100.0
+    methods: tuple[str, ...] = ("EWR",)
+
+    def __post_init__(self) -> None:
+        check_finite_range("delay_s", self.delay_s, 0.0, 86_400.0, lo_open=True)
+        check_finite_range("at_min_s", self.at_min_s, 0.0, 1e6)
+        check_finite_range("at_max_s", self.at_max_s, self.at_min_s, 1e6)
+        check(isinstance(self.trials, int) and 1 <= self.trials <= 100_000, "trials",
+              f"{self.trials!r} must be an integer in [1, 100000]")
+        _check_budgets("budget_pct", (self.budget_pct,))
+        _check_methods("methods", self.methods)
+
+    def at_s(self, seed: int, trial: int) -> float:
+        """Trial ``trial``'s delay time: uniform in [at_min_s, at_max_s], a pure function of (seed, trial)."""
+        u = float(np.random.SeedSequence([seed, 11, trial]).generate_state(1)[0]) / 2.0 ** 32
+        return self.at_min_s + u * (self.at_max_s - self.at_min_s)
+
+
 SECTIONS: dict[str, type] = {
     "campaign": CampaignParams, "wind": WindReplayParams, "fidelity": FidelityParams,
     "lambda_sensitivity": LambdaParams, "scalability": ScalabilityParams, "real_log": RealLogParams,
-    "targets": TargetParams, "snapshots": SnapshotParams, "sweep": SweepParams,
+    "targets": TargetParams, "snapshots": SnapshotParams, "sweep": SweepParams, "truck_delay": TruckDelayParams,
 }
 
 
@@ -254,6 +284,7 @@ class CampaignConfig:
     sweep_log_paths: tuple[str, ...] = ()   # the [sweep] globs, expanded (sorted, one per file name)
     sweep_path: str = ""                     # the --sweep file, if any
     agent: Any = None                        # agent.runtime.config.AgentConfig (how the UAV flies)
+    truck_delay: TruckDelayParams = TruckDelayParams()   # the late-truck stress experiment (off by default)
 
     @property
     def uavs(self) -> int:
@@ -269,6 +300,8 @@ class CampaignConfig:
              if self.agent is not None else None,
              "acceptance_log": Path(self.acceptance_log_path).name if self.acceptance_log_path else ""}
         d["wind"].pop("logs")
+        if self.truck_delay.enabled:    # only then: stores of campaigns without it keep their fingerprint
+            d["truck_delay"] = dataclasses.asdict(self.truck_delay)
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
@@ -360,12 +393,12 @@ def load_campaign_config(path: str | Path | None = None) -> CampaignConfig:
     sweep_logs = _expand_globs(sw.logs, f"{path}: [sweep] logs") if sw.enabled else ()
     return CampaignConfig(str(path), c, w, secs["fidelity"], secs["lambda_sensitivity"], secs["scalability"], rl,
                           secs["targets"], secs["snapshots"], params, sim, est, logs, acc, sw, sweep_logs,
-                          agent=agent_cfg)
+                          agent=agent_cfg, truck_delay=secs["truck_delay"])
 
 
 def with_trials(cfg: CampaignConfig, n: int) -> CampaignConfig:
-    """``--trials N``: N main trials; the lambda, scalability, acceptance and per-cell sweep trial counts are
-    capped at N."""
+    """``--trials N``: N main trials; the lambda, scalability, acceptance, per-cell sweep and truck-delay trial
+    counts are capped at N."""
     if not (isinstance(n, int) and n >= 1):
         raise ConfigError(f"--trials: {n!r} must be an integer >= 1")
     return dataclasses.replace(
@@ -373,13 +406,15 @@ def with_trials(cfg: CampaignConfig, n: int) -> CampaignConfig:
         lambda_=dataclasses.replace(cfg.lambda_, trials=min(cfg.lambda_.trials, n)),
         scalability=dataclasses.replace(cfg.scalability, trials=min(cfg.scalability.trials, n)),
         real_log=dataclasses.replace(cfg.real_log, acceptance_trials=min(cfg.real_log.acceptance_trials, n)),
-        sweep=dataclasses.replace(cfg.sweep, trials=min(cfg.sweep.trials, n)))
+        sweep=dataclasses.replace(cfg.sweep, trials=min(cfg.sweep.trials, n)),
+        truck_delay=dataclasses.replace(cfg.truck_delay, trials=min(cfg.truck_delay.trials, n)))
 
 
 # ============================================================================================ trials
 
-EXPERIMENTS = ("main", "lambda", "scalability", "acceptance", "sweep")
-_FAMILY = {"main": 0, "lambda": 0, "scalability": 1, "acceptance": 2, "sweep": 3}   # lambda reuses the main worlds
+EXPERIMENTS = ("main", "lambda", "scalability", "acceptance", "sweep", "truck_delay")
+_FAMILY = {"main": 0, "lambda": 0, "scalability": 1, "acceptance": 2, "sweep": 3,
+           "truck_delay": 0}   # lambda and truck_delay reuse the main worlds
 
 
 @dataclasses.dataclass(frozen=True, order=True)
@@ -427,6 +462,11 @@ def trial_specs(cfg: CampaignConfig, experiments: Iterable[str] = EXPERIMENTS) -
         for i in range(rl.acceptance_trials):
             for m in rl.methods:
                 out.append(TrialSpec("acceptance", m, rl.budget_pct, nan, c.customers, cfg.uavs, i))
+    td = cfg.truck_delay
+    if "truck_delay" in exps and td.enabled:
+        for i in range(td.trials):
+            for m in td.methods:
+                out.append(TrialSpec("truck_delay", m, td.budget_pct, nan, c.customers, cfg.uavs, i))
     sw = cfg.sweep
     if "sweep" in exps and sw.enabled:
         lams = tuple(float(v) for v in sw.lambda_values) or (nan,)

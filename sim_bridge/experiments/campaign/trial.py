@@ -19,7 +19,7 @@ import numpy as np
 from agent.core.planners import PLANNERS
 from agent.core.scenario import generate_scenario
 from sim_bridge.experiments.campaign.config import CampaignConfig, TrialSpec, world_seeds
-from sim_bridge.experiments.fast_mission import MissionSetup, run_mission
+from sim_bridge.experiments.fast_mission import MissionSetup, TruckDelay, run_mission
 
 _W: dict = {}
 
@@ -152,12 +152,14 @@ def _num(x: float, nd: int = 4):
 
 
 TIMING_COLUMNS = ("planning_ms_mean", "planning_ms_max", "wall_s")
+TRUCK_KEYS = ("at_s", "delay_s", "affected", "waited", "diverted", "landed", "over_budget", "landed_without_truck",
+              "return_failures")
 CSV_COLUMNS = ("key", "experiment", "method", "budget_pct", "lambda_risk", "customers", "uavs", "nodes", "edges",
                "trial", "scenario_seed", "wind_seed", "log", "log_file", "start_offset_h", "autopilot", "outcome",
                "success", "return_failure", "safe_abort", "m_min_wh", "deliveries", "assigned",
                "energy_used_wh", "sorties", "decisions", "flight_time_s", "sim_steps", "est_err_m_s",
                "est_eps_m_s", "crash_reason", "edges_flown", "edges_outside", "truth_inside", "planning_ms_mean",
-               "planning_ms_max", "wall_s")
+               "planning_ms_max", "wall_s") + tuple(f"truck_{k}" for k in TRUCK_KEYS)
 
 
 def run_trial(spec: TrialSpec, ctx: WorkerContext | None = None) -> dict:
@@ -167,8 +169,13 @@ def run_trial(spec: TrialSpec, ctx: WorkerContext | None = None) -> dict:
     t0 = time.perf_counter()
     setup, ws, series = _setup(cfg, spec, ctx)
     params = _params_for(cfg, spec)
-    r = run_mission(setup, spec.method, params, cfg.sim, cfg.estimator, cfg.fidelity, agent=cfg.agent)
+    late = None
+    if spec.experiment == "truck_delay":
+        late = TruckDelay(cfg.truck_delay.delay_s, cfg.truck_delay.at_s(cfg.campaign.seed, spec.trial))
+    r = run_mission(setup, spec.method, params, cfg.sim, cfg.estimator, cfg.fidelity, agent=cfg.agent,
+                    truck_delay=late)
     sc = setup.scenario
+    tk = r.truck or {}
     return {
         "key": spec.key, "experiment": spec.experiment, "method": spec.method, "budget_pct": spec.budget_pct,
         "lambda_risk": float(params.planner.lambda_risk), "customers": spec.customers, "uavs": spec.uavs,
@@ -186,4 +193,6 @@ def run_trial(spec: TrialSpec, ctx: WorkerContext | None = None) -> dict:
         "edges_flown": r.edges_flown, "edges_outside": r.edges_outside, "truth_inside": int(r.edges_outside == 0),
         "planning_ms_mean": _num(r.planning_ms_mean), "planning_ms_max": _num(r.planning_ms_max),
         "wall_s": _num(time.perf_counter() - t0, 3),
+        # the late-truck stress experiment only (None elsewhere): fast_mission.MissionResult.truck
+        **{f"truck_{k}": (_num(tk[k], 2) if isinstance(tk.get(k), float) else tk.get(k)) for k in TRUCK_KEYS},
     }

@@ -100,10 +100,11 @@ def test_truck_state_moves_with_the_delay_and_gates_landing(tmp_path):
                 assert w.open_from_s[2] == st1.arrive_s + 200.0 > t               # not open yet: hold or divert
 
                 # the UAV's clock runs ahead of the truck's: by the revised window stop 1 is open at the UAV's t,
-                # but the truck is not there yet; the stop is not landable now (opens a moment later at the earliest)
+                # but the truck is not there yet: the stop opens when the truck gets there by the truck's clock
                 t_uav = st1.arrive_s + 200.0 + 5.0
                 w = fc.return_windows(g.targets, t_uav, not_there_hold_s=3.0)
-                assert w.open_from_s[2] == t_uav + 3.0
+                assert w.open_from_s[2] == pytest.approx(t_uav + (co.stops[1].arrive_s - clock["t"]), abs=1.0)
+                assert w.open_from_s[2] - t_uav > 200.0
                 clock["t"] = t_uav
                 await until(lambda: fc.truck_at(node1) is True, 5.0, "the late truck arriving at stop 1")
                 assert fc.return_windows(g.targets, t_uav).open_from_s[2] <= t_uav
@@ -155,3 +156,22 @@ def test_revisions_are_validated_and_ordered(tmp_path):
                                 mission.return_s, None, 1.0))
     w = fc.return_windows(np.array([0, st[0].node, st[1].node, st[2].node]))
     assert list(w.open_from_s) == [-math.inf, st[0].arrive_s, math.inf, st[2].arrive_s]
+
+
+def test_coordinator_cli_revises_the_truck_plan(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    from tests.agent.fleet.test_zenoh_fleet import free_port
+    from tests.paths import REPO
+
+    p = subprocess.run([sys.executable, "-m", "agent.cli.main", "coordinator", "--ledger", str(tmp_path / "l.sqlite"),
+                        "--listen", f"tcp/127.0.0.1:{free_port()}", "--table-period-s", "0", "--duration-s", "3",
+                        "--delay-truck", "600@0.2", "--skip-stop", "99@0.3", "--json", str(tmp_path / "s.json")],
+                       cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert "truck plan revision 1:" in p.stdout
+    assert "truck plan not revised (skip 99): skip_stop: stop 99 is not an index" in p.stderr
+    tp = json.loads((tmp_path / "s.json").read_text())["truck_plan"]
+    assert tp["revision"] == 1 and tp["revisions"][0]["kind"] == "delay" and tp["revisions"][0]["delay_s"] == 600.0
