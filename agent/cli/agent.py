@@ -29,6 +29,20 @@ from agent.core.errors import ConfigError, EwrError
 from agent.runtime.config import load_agent_config
 
 
+DEFAULT_FLIGHT_LOG = "out/agent/flight-uav{uav}-{utc}.jsonl"
+
+
+def flight_log_path(template: str, uav: int, now_s: float | None = None) -> str:
+    """The run's flight log: ``{utc}`` and ``{uav}`` filled in (one log per run); a bad template is a usage error."""
+    import time
+
+    utc = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime(time.time() if now_s is None else now_s))
+    try:
+        return template.format(utc=utc, uav=uav)
+    except (KeyError, IndexError, ValueError) as exc:
+        raise ConfigError(f"--flight-log {template!r}: only {{utc}} and {{uav}} can be filled in ({exc})") from None
+
+
 def _install_signals(agent) -> None:
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGTERM, signal.SIGINT):
@@ -129,7 +143,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fleet", default=None, metavar="FLEET_TOML",
                     help="join the truck coordinator with this fleet config (default [fleet] config; '' = alone)")
     ap.add_argument("--check", action="store_true", help="print the preflight report and exit (0, or 4 on a blocker)")
-    ap.add_argument("--flight-log", default=None, help="JSONL flight log (default from the config)")
+    ap.add_argument("--flight-log", default=DEFAULT_FLIGHT_LOG,
+                    help="JSONL flight log; {utc} (the run's UTC start, 20261217T103000Z) and {uav} are filled "
+                         f"in, one log per run (default {DEFAULT_FLIGHT_LOG}); a plain path is appended to")
     ap.add_argument("--connect-timeout-s", type=float, default=30.0)
     ap.add_argument("--quiet", action="store_true", help="no live status line on stderr")
     ap.add_argument("-v", "--verbose", action="store_true")
@@ -149,15 +165,18 @@ def main(argv: list[str] | None = None) -> int:
             if not Path(fleet_path).is_file():
                 raise ConfigError(f"fleet config {fleet_path!r} (--fleet / [fleet] config): no such file")
             fcfg, cfg = _fleet_scenario(fleet_path, cfg)
+        log_path = flight_log_path(args.flight_log, cfg.scenario.uav_index)
         if args.check:
-            agent = Agent(cfg, params, args.mavlink, flight_log=args.flight_log)
+            agent = Agent(cfg, params, args.mavlink, flight_log=log_path)
             checks = asyncio.run(_check(agent, args, cfg, fcfg, fleet_path))
             print(format_report(checks))
             return EXIT_BLOCKED if any(c.level == BLOCK for c in checks) else 0
         from agent.runtime.warmup import prewarm
 
         prewarm(cfg, params)                    # JIT / cache load before the event loop: never inside it
-        agent = Agent(cfg, params, args.mavlink, flight_log=args.flight_log)
+        agent = Agent(cfg, params, args.mavlink, flight_log=log_path)
+        if not args.quiet:
+            print(f"ewr agent: flight log {log_path}", file=sys.stderr)
         results = asyncio.run(_run(agent, args, cfg, fcfg))
     except CommandError as exc:                 # a refused or unanswered command outside a flight
         print(f"ewr agent: error: {exc}", file=sys.stderr)

@@ -730,7 +730,11 @@ class Agent(SortieHost):
                     self.counters["flight_timeouts"] += 1
                     self.log.write({"event": "flight_timeout", "what": str(exc), "t_s": _finite(self.view.t_s, -1.0)})
                 if not isinstance(exc, (StopRequested, CommandError, TimeoutError, FlightAnomaly)):
-                    log.exception("agent error in flight")
+                    import traceback   # one line on stderr; the traceback goes to the flight log
+
+                    log.error("agent error in flight: %s: %s (traceback in the flight log)", type(exc).__name__, exc)
+                    self.log.write({"event": "exception", "error": f"{type(exc).__name__}: {exc}",
+                                    "traceback": traceback.format_exc()})
                 s = self._sortie
                 outcome = await self.failsafe(f"{type(exc).__name__}: {exc}", land=getattr(exc, "land", False),
                                               label=_label(exc))

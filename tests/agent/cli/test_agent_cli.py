@@ -132,7 +132,18 @@ def test_bad_input_is_one_line_not_a_traceback(tmp_path):
     assert p.returncode == 2 and "mavlink endpoint 'bogus:1'" in p.stderr and "Traceback" not in p.stderr
     p = _agent(["--check", "--fleet", str(tmp_path / "none.toml")], 60)
     assert p.returncode == 2 and "no such file" in p.stderr and "Traceback" not in p.stderr
+    p = _agent(["--check", "--flight-log", "out/{nope}.jsonl"], 60)
+    assert p.returncode == 2 and "only {utc} and {uav}" in p.stderr and "Traceback" not in p.stderr
     bad = tmp_path / "agent.toml"
     bad.write_text("[battery]\ncapacity_tolerance_frac = 2.0\n")
     p = _agent(["--check", "--config", str(bad)], 60)
     assert p.returncode == 2 and "capacity_tolerance_frac" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_one_flight_log_per_run():
+    from agent.cli.agent import DEFAULT_FLIGHT_LOG, flight_log_path
+
+    a = flight_log_path(DEFAULT_FLIGHT_LOG, 2, now_s=1_800_000_000.0)
+    b = flight_log_path(DEFAULT_FLIGHT_LOG, 2, now_s=1_800_000_001.0)
+    assert a == "out/agent/flight-uav2-20270115T080000Z.jsonl" and a != b
+    assert flight_log_path("/var/log/ewr/flight.jsonl", 0) == "/var/log/ewr/flight.jsonl"   # plain: appended to
