@@ -197,3 +197,20 @@ def test_check_on_px4_reads_bat1_capacity(tmp_path):
     assert p.returncode == 0, p.stdout + p.stderr
     assert rows["autopilot"][1].startswith("px4 1.14.0")
     assert rows["battery capacity"][0] == "OK" and "BAT1_CAPACITY = 6480 mAh" in rows["battery capacity"][1]
+
+
+@pytest.mark.timeout(240)
+def test_check_with_signing_required_on_a_signed_vehicle(tmp_path):
+    """sim_bridge with a signing key (unsigned frames refused), the agent with the same key and
+    require_signing = true: the signing check is OK (the vehicle's HEARTBEAT carries a valid signature)."""
+    from agent.cli.keys import generate_key_file
+
+    key = tmp_path / "mavlink.key"
+    generate_key_file(key)
+    cfg = tmp_path / "agent.toml"
+    cfg.write_text(f'[link]\nsigning_key_file = "{key}"\nrequire_signing = true\n')
+    with running_sim(duration_s=3600, speedup=10.0, extra=("--profile", "ardupilot", "--signing-key", str(key))) as port:
+        p = _ewr_agent(port, tmp_path, "--check", "--config", str(cfg))
+    rows = _lines(p.stdout)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert rows["signing"] == ("OK", "signed both ways, unsigned frames dropped")
