@@ -122,6 +122,10 @@ async def _check(agent, args, cfg, fcfg, fleet_path):
         try:
             try:
                 await fleet.wait_assignment(cfg.fleet.assignment_timeout_s)
+                for _ in range(40):          # the truck plan names the coordinator's scenario: up to 2 s more
+                    if fleet.truck_plan is not None:
+                        break
+                    await asyncio.sleep(0.05)
             except asyncio.TimeoutError:
                 pass
             checks.append(fleet_check(agent, fleet, fleet_path))
