@@ -22,8 +22,8 @@ def _free_tcp_port() -> int:
         return s.getsockname()[1]
 
 
-def _fleet_toml(tmp_path, port: int, uavs: int = 3):
-    p = tmp_path / "fleet.toml"
+def _fleet_toml(tmp_path, port: int, uavs: int = 3, seed: int = 0, name: str = "fleet.toml"):
+    p = tmp_path / name
     p.write_text(f"""[fleet]
 name = "ewrtest{port}"
 [network]
@@ -39,7 +39,7 @@ path = "{tmp_path / 'ledger.sqlite'}"
 [mission]
 customers = 10
 uavs = {uavs}
-seed = 0
+seed = {seed}
 """)
     return p
 
@@ -99,6 +99,24 @@ def test_ewr_agent_joins_the_coordinator_and_gets_its_assignment(tmp_path):
     bad = _agent(["--check", "--config", str(cfg), "--fleet", str(fleet)], 60)
     assert bad.returncode == 2 and "uav_index = 5" in bad.stderr and "has 3 UAVs" in bad.stderr, bad.stderr
     assert "Traceback" not in bad.stderr
+
+
+@pytest.mark.timeout(300)
+def test_a_coordinator_on_another_scenario_is_a_blocker(tmp_path):
+    """The coordinator flies seed 1, the agent's fleet config says seed 0: the customer nodes of the
+    assignment would be another graph's; the check blocks (exit 4)."""
+    port = _free_tcp_port()
+    co = _start_coordinator(_fleet_toml(tmp_path, port, seed=1, name="truck.toml"), 240.0)
+    try:
+        with running_sim(duration_s=3600, speedup=10.0, extra=("--profile", "ardupilot")) as sim_port:
+            p = _agent(["--check", "--config", str(_agent_toml(tmp_path, 0)), "--fleet", str(_fleet_toml(tmp_path, port)),
+                        "--mavlink", f"udpout:127.0.0.1:{sim_port}", "--flight-log", str(tmp_path / "f.jsonl"),
+                        "--connect-timeout-s", "20"], 240)
+    finally:
+        _stop(co)
+    assert p.returncode == 4, p.stdout + p.stderr
+    line = next(ln for ln in p.stdout.splitlines() if re.match(r"^BLOCK\s+fleet\s", ln))
+    assert "the coordinator flies scenario customers/uavs/seed 10/3/1, this agent 10/3/0" in line, line
 
 
 @pytest.mark.timeout(400)
