@@ -16,6 +16,16 @@ square delivery area of side ``area_m``):
    ``arrive_k = depart_{k-1} + |p_k - p_{k-1}| / v`` (depart_0 = 0 at the depot),
    ``depart_k = arrive_k + dwell_s``, ``truck_return_s = depart_K + |p_K| / v``. The stop's
    rendezvous window is ``[arrive_k, depart_k]``; the depot is always a valid return target.
+   Truck-assisted (``truck_waits``, the default; the paper's geometry: UAVs launch from the truck near
+   their customers): each UAV customer is served from the stop (or depot) closest to it, every UAV
+   flies its list in the truck's route order, and the truck dwells at a stop at least as long as the
+   busiest UAV's sorties from it (out-and-back at ``uav_ground_speed_m_s`` + ``sortie_overhead_s`` each).
+   A UAV customer farther than ``launch_reach_m`` (1 km) from every stop gets a *launch stop*: the truck
+   leaves the loop after the stop closest to it, toward it, to ``launch_reach_m`` short of it. Why: with
+   UAV customers 1-3 km from the loop (the truck serves the nearest 30 %), a half battery (B = 50) could
+   not fly most sorties even knowing the wind (1 % of missions for the clairvoyant planner); with launch
+   stops it flies 73 % (B = 100: 83 %) on the campaign's first 30 worlds, so the budgets tell the planners
+   apart. ``truck_waits=False`` gives the plain loop (stops every 800-1500 m, ``dwell_s`` each).
 2. **Customers** uniform over the square (for :func:`generate_large_graph`, over a central
    mission region of at most 7 km x 7 km). The ``C - round(uav_fraction * C)`` customers closest
    to the truck polyline are truck-served (their service is assumed to fit in the dwell at the
@@ -24,7 +34,8 @@ square delivery area of side ``area_m``):
    around the depot, starting after the widest angular gap, and cut into ``n_uavs`` contiguous
    sectors of balanced count (sizes differ by at most one). Each UAV's list is ordered as a
    nearest-neighbour tour from the depot. If there are fewer UAV customers than UAVs, the last
-   UAVs get an empty tuple (allowed; :func:`validate_scenario` only rejects *all* empty).
+   UAVs get an empty tuple (allowed; :func:`validate_scenario` only rejects *all* empty). With the
+   truck-assisted geometry (1.) each list is then reordered into the truck's route order.
 4. **Free-air waypoints** uniform over the whole square fill up to the target node count. All
    points (depot, stops, customers, waypoints) are placed by dart throwing with a minimum spacing
    ``d_min = max(50 m, 0.2 * area / sqrt(n))``, so no two nodes (hence no edge) are closer than
@@ -242,6 +253,10 @@ def generate_scenario(
     truck_speed_m_s: float = 8.0,
     dwell_s: float = 240.0,
     uav_fraction: float = 0.7,
+    truck_waits: bool = True,
+    uav_ground_speed_m_s: float = 8.0,
+    sortie_overhead_s: float = 300.0,
+    launch_reach_m: float = 1000.0,
 ) -> Scenario:
     """A paper-style scenario; with defaults the node/edge counts equal :func:`paper_size`.
 
@@ -266,6 +281,11 @@ def generate_scenario(
         _check_int("target_nodes", target_nodes, 3)
     if target_edges is not None:
         _check_int("target_edges", target_edges, 2)
+    _check_pos("uav_ground_speed_m_s", uav_ground_speed_m_s)
+    if not (isinstance(sortie_overhead_s, (int, float)) and math.isfinite(sortie_overhead_s) and sortie_overhead_s >= 0):
+        raise ScenarioError(f"sortie_overhead_s: {sortie_overhead_s!r} must be finite and >= 0")
+    if not (isinstance(launch_reach_m, (int, float)) and math.isfinite(launch_reach_m) and launch_reach_m >= 0):
+        raise ScenarioError(f"launch_reach_m: {launch_reach_m!r} must be finite and >= 0 (0: no launch stops)")
     _, paper_nodes, paper_edges = paper_size(n_customers)
     return _build(
         seed=seed, n_customers=n_customers, n_uavs=n_uavs, area_m=float(area_m),
@@ -273,6 +293,7 @@ def generate_scenario(
         default_nodes=paper_nodes, default_edges=paper_edges,
         out_degree=_paper_out_degree(n_customers), truck_speed_m_s=float(truck_speed_m_s),
         dwell_s=float(dwell_s), uav_fraction=float(uav_fraction),
+        service=(float(uav_ground_speed_m_s), float(sortie_overhead_s), float(launch_reach_m)) if truck_waits else None,
     )
 
 
@@ -450,7 +471,7 @@ def _build(
     *, seed: int, n_customers: int, n_uavs: int, area_m: float, mission_half_m: float,
     target_nodes: int | None, target_edges: int | None, default_nodes: int, default_edges: int,
     out_degree: float, truck_speed_m_s: float, dwell_s: float, uav_fraction: float,
-    nodes_name: str = "target_nodes",
+    nodes_name: str = "target_nodes", service: tuple[float, float, float] | None = None,
 ) -> Scenario:
     rng = np.random.default_rng(seed)
     half = 0.5 * area_m
@@ -477,6 +498,18 @@ def _build(
         raise ScenarioError(f"area_m: {area_m:g} m is too small for the truck loop "
                             f"(stops closer than {d_min:.0f} m)")
     cust_ne = _place(rng, fixed, n_customers, mission_half_m, d_min, "customers", area_m)
+    # Truck vs UAV customers (by the distance to the road loop: the truck serves the nearest).
+    n_uav_c = min(n_customers, max(1, int(round(uav_fraction * n_customers))))
+    n_truck_c = n_customers - n_uav_c
+    loop = np.vstack([np.zeros((1, 2)), stops_ne, np.zeros((1, 2))])
+    order = np.argsort(_dist_to_polyline(cust_ne, loop), kind="stable")
+    if service is not None and service[2] > 0.0:
+        # launch stops: the truck leaves the loop to within reach of each far UAV customer
+        stops_ne = _launch_stops(stops_ne, cust_ne[order[n_truck_c:]], service[2], d_min,
+                                 max(n_total - n_struct - 4, 0), cust_ne)
+        fixed = np.vstack([np.zeros((1, 2)), stops_ne])
+        n_stops = stops_ne.shape[0]
+        n_struct = 1 + n_customers + n_stops
     cap_m = _EDGE_CAP_FRAC * area_m
     for _ in range(_CAP_RETRIES):
         way_ne = _place(rng, np.vstack([fixed, cust_ne]), n_total - n_struct, half, d_min,
@@ -494,7 +527,16 @@ def _build(
     kind[customers] = KIND_CUSTOMER
     kind[truck_stops] = KIND_TRUCK_STOP
 
-    # Truck schedule along the polyline depot -> stops -> depot.
+    truck_customers = np.sort(customers[order[:n_truck_c]])
+    uav_customers = np.sort(customers[order[n_truck_c:]])
+
+    # 3. Assignment.
+    assignment = _assign(ne, uav_customers, n_uavs)
+
+    # Truck schedule along the polyline depot -> stops -> depot (with ``service``: the truck waits for its UAVs).
+    dwell = np.full(n_stops, float(dwell_s))
+    if service is not None:
+        assignment, dwell = _truck_assisted(ne, truck_stops, assignment, dwell, service[0], service[1])
     leg = np.hypot(*np.diff(np.vstack([np.zeros((1, 2)), stops_ne]), axis=0).T)
     arrive = np.empty(n_stops)
     depart = np.empty(n_stops)
@@ -502,21 +544,9 @@ def _build(
     for k in range(n_stops):
         t += float(leg[k]) / truck_speed_m_s
         arrive[k] = t
-        t += dwell_s
+        t += float(dwell[k])
         depart[k] = t
     truck_return_s = t + float(np.hypot(*stops_ne[-1])) / truck_speed_m_s
-
-    # Truck vs UAV customers.
-    n_uav_c = min(n_customers, max(1, int(round(uav_fraction * n_customers))))
-    n_truck_c = n_customers - n_uav_c
-    route = np.vstack([np.zeros((1, 2)), stops_ne, np.zeros((1, 2))])
-    d_route = _dist_to_polyline(cust_ne, route)
-    order = np.argsort(d_route, kind="stable")
-    truck_customers = np.sort(customers[order[:n_truck_c]])
-    uav_customers = np.sort(customers[order[n_truck_c:]])
-
-    # 3. Assignment.
-    assignment = _assign(ne, uav_customers, n_uavs)
 
     # 5. Edges.
     if target_edges is None:
@@ -543,6 +573,79 @@ def _build(
     )
     validate_scenario(s)
     return s
+
+
+def _truck_assisted(ne: np.ndarray, stops: np.ndarray, assignment, dwell: np.ndarray, ground_speed_m_s: float,
+                    overhead_s: float):
+    """The truck-assisted geometry: each UAV customer is served from its *home*, the truck stop (or the
+    depot) closest to it; every UAV flies its customers in the truck's route order (stop by stop, the
+    nearest first at a stop, depot customers last, once the truck is back), and the truck dwells at a stop
+    at least as long as the busiest UAV's sorties from it take, each estimated as the out-and-back flight
+    at ``ground_speed_m_s`` plus ``overhead_s`` (take-off, convergence hover, the drop, landing, the
+    battery swap). Returns (assignment, per-stop dwell)."""
+    homes = np.concatenate([[0], stops]).astype(np.int64)
+    dwell = dwell.copy()
+    new = []
+    need = np.zeros((len(assignment), stops.size))
+    for i, cs in enumerate(assignment):
+        keyed = []
+        for c in cs:
+            d = np.hypot(*(ne[homes] - ne[int(c)]).T)
+            h = int(np.argmin(d))                       # 0: the depot, j >= 1: stop j - 1
+            rank = h - 1 if h > 0 else stops.size       # depot customers after the last stop
+            keyed.append((rank, float(d[h]), int(c)))
+            if h > 0:
+                need[i, h - 1] += 2.0 * float(d[h]) / ground_speed_m_s + overhead_s
+        keyed.sort()
+        new.append(tuple(c for _, _, c in keyed))
+    if stops.size:
+        dwell = np.maximum(dwell, need.max(axis=0))
+    return tuple(new), dwell
+
+
+def _launch_stops(stops_ne: np.ndarray, uav_ne: np.ndarray, reach_m: float, d_min: float, room: int,
+                  others_ne: np.ndarray) -> np.ndarray:
+    """The stops with launch stops inserted (route order): for each UAV customer farther than ``reach_m``
+    from every stop and the depot (farthest first, at most ``room``), a stop on the straight line from its
+    closest stop (or the depot) toward it, ``reach_m`` short of it; driven right after that stop (the
+    depot's: first). A point within ``d_min`` of another node (a stop, a customer in ``others_ne``) is
+    moved closer to the customer or turned off the line, else the customer keeps its stop."""
+    homes = np.vstack([np.zeros((1, 2)), stops_ne])
+    after: dict[int, list[tuple[float, np.ndarray]]] = {}
+    placed = [p for p in homes] + [p for p in others_ne]
+    d_all = np.hypot(*(homes[None, :, :] - uav_ne[:, None, :]).transpose(2, 0, 1))
+    far = np.argsort(-d_all.min(axis=1), kind="stable")
+    added = 0
+    for i in far:
+        h = int(np.argmin(d_all[i]))
+        d = float(d_all[i, h])
+        if d <= reach_m or added >= room:
+            continue
+        p = None
+        back = (homes[h] - uav_ne[i]) / d                  # unit vector from the customer toward its stop
+        for r in (reach_m, 0.8 * reach_m, 0.6 * reach_m):    # the line first, then turned +-20, +-40 degrees
+            for a in (0.0, 0.35, -0.35, 0.7, -0.7):
+                if r < d_min:
+                    continue
+                c, s_ = math.cos(a), math.sin(a)
+                q = uav_ne[i] + r * np.array([c * back[0] - s_ * back[1], s_ * back[0] + c * back[1]])
+                if min(float(np.hypot(*(x - q))) for x in placed) >= d_min:
+                    p = q
+                    break
+            if p is not None:
+                break
+        if p is None:
+            continue
+        placed.append(p)
+        after.setdefault(h - 1, []).append((float(np.hypot(*(p - homes[h]))), p))
+        added += 1
+    if not added:
+        return stops_ne
+    out = [p for _, p in sorted(after.get(-1, []), key=lambda x: x[0])]
+    for k in range(stops_ne.shape[0]):
+        out.append(stops_ne[k])
+        out.extend(p for _, p in sorted(after.get(k, []), key=lambda x: x[0]))
+    return np.asarray(out, dtype=float)
 
 
 def _ro(a: np.ndarray) -> np.ndarray:

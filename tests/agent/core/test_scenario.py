@@ -218,20 +218,48 @@ def test_large_graph_100k() -> None:
 
 
 @pytest.mark.parametrize("speed,dwell", [(8.0, 240.0), (12.5, 0.0), (5.0, 600.0)])
-def test_truck_schedule_consistent(speed: float, dwell: float) -> None:
-    s = generate_scenario(30, 6, seed=5, truck_speed_m_s=speed, dwell_s=dwell)
+@pytest.mark.parametrize("waits", [False, True])
+def test_truck_schedule_consistent(speed: float, dwell: float, waits: bool) -> None:
+    s = generate_scenario(30, 6, seed=5, truck_speed_m_s=speed, dwell_s=dwell, truck_waits=waits)
     arr, dep = s.truck_arrive_s, s.truck_depart_s
     assert arr.shape == dep.shape == s.truck_stops.shape
     assert np.all(np.diff(arr) > 0)
     assert np.all(dep >= arr)
-    np.testing.assert_allclose(dep - arr, dwell)
+    if not waits:
+        np.testing.assert_allclose(dep - arr, dwell)
+    else:
+        # the truck waits at each stop for the busiest UAV's sorties from it (out-and-back at 8 m/s + 300 s)
+        homes = np.concatenate([[s.depot], s.truck_stops])
+        need = np.zeros((len(s.assignment), s.truck_stops.size))
+        for i, lst in enumerate(s.assignment):
+            for c in lst:
+                d = np.linalg.norm(s.ne_m[homes] - s.ne_m[c], axis=1)
+                h = int(np.argmin(d))
+                if h > 0:
+                    need[i, h - 1] += 2.0 * d[h] / 8.0 + 300.0
+        np.testing.assert_allclose(dep - arr, np.maximum(dwell, need.max(axis=0)))
+        assert np.any(dep - arr > dwell + 1.0)
     route = np.vstack([s.ne_m[s.depot], s.ne_m[s.truck_stops], s.ne_m[s.depot]])
     legs = np.linalg.norm(np.diff(route, axis=0), axis=1)
     starts = np.concatenate([[0.0], dep])
     np.testing.assert_allclose(arr - starts[:-1], legs[:-1] / speed, rtol=1e-12, atol=1e-9)
     assert s.truck_return_s == pytest.approx(dep[-1] + legs[-1] / speed)
-    # Stops every ~800-1500 m of road.
-    assert np.all(legs[1:-1] <= 1500.0 + 1e-6) and np.all(legs[1:-1] >= 300.0)
+    # Stops every ~800-1500 m of road (launch stops, with the truck waiting, leave the loop).
+    if not waits:
+        assert np.all(legs[1:-1] <= 1500.0 + 1e-6) and np.all(legs[1:-1] >= 300.0)
+    else:
+        assert s.truck_stops.size > generate_scenario(30, 6, seed=5, truck_waits=False).truck_stops.size
+
+
+def test_launch_stops_bring_every_uav_customer_within_reach() -> None:
+    for seed in range(8):
+        s = generate_scenario(10, 2, seed=seed)
+        homes = np.concatenate([[s.depot], s.truck_stops])
+        d = np.array([np.min(np.linalg.norm(s.ne_m[homes] - s.ne_m[c], axis=1)) for c in s.uav_customers])
+        # within reach (a launch point that would crowd another node moves closer or turns off the line)
+        assert np.all(d <= 1000.0 + 1e-6), (seed, d.max())
+        plain = generate_scenario(10, 2, seed=seed, truck_waits=False)
+        assert np.array_equal(plain.uav_customers, s.uav_customers)     # the same customers, the same split
 
 
 # -------------------------------------------------------------------------------- customers
@@ -249,7 +277,18 @@ def test_customer_partition_and_assignment(c: int, u: int,
     assert sorted(flat) == sorted(uc) and len(flat) == len(set(flat))
     sizes = [len(a) for a in s.assignment]
     assert len(sizes) == u and min(sizes) >= 1 and max(sizes) - min(sizes) <= 1
-    # Each UAV's list is a nearest-neighbour tour from the depot.
+    # Each UAV's list is in the truck's route order: customers by their home (the closest stop, the depot
+    # last), the nearest first at a home.
+    homes = np.concatenate([[s.depot], s.truck_stops])
+    for lst in s.assignment:
+        keys = []
+        for x in lst:
+            d = np.linalg.norm(s.ne_m[homes] - s.ne_m[x], axis=1)
+            h = int(np.argmin(d))
+            keys.append((h - 1 if h > 0 else homes.size, float(d[h])))
+        assert keys == sorted(keys)
+    # Without the truck-assisted geometry, each UAV's list is a nearest-neighbour tour from the depot.
+    s = generate_scenario(c, u, seed=s.seed, truck_waits=False)
     for lst in s.assignment:
         pos, left = s.ne_m[s.depot], list(lst)
         for x in lst:
