@@ -13,6 +13,7 @@ BENCHES = {
     "estimator": "bench.estimator",
     "coverage": "bench.coverage",
     "campaign": "bench.campaign",
+    "winds": "bench.winds",
 }
 
 

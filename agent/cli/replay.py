@@ -9,6 +9,7 @@ match, 1 (listing the first differences) otherwise.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -53,11 +54,14 @@ def replay(log_path: Path, agent_config=None, model_config=None) -> tuple[int, l
             continue
         n += 1
         obs = UavObservation(**rec["obs"])
-        wind = decision_inputs(graph, params, rec["estimate"], rec["uav_ne_m"], cfg.wind_map, rec.get("prev_mean"),
+        p = params   # the V_A the agent planned with (min of the autopilot's cruise speed and the model's; a divert's)
+        if rec.get("airspeed_m_s") is not None and rec["airspeed_m_s"] != params.uav.airspeed_m_s:
+            p = dataclasses.replace(params, uav=dataclasses.replace(params.uav, airspeed_m_s=float(rec["airspeed_m_s"])))
+        wind = decision_inputs(graph, p, rec["estimate"], rec["uav_ne_m"], cfg.wind_map, rec.get("prev_mean"),
                                fleet_obs=rec.get("fleet_obs"))
         win = windows_from_record(rec["windows"]) if rec.get("windows") else windows   # the truck's, as flown
-        ctx = StepContext(graph, params, obs.t_s, wind, win,
-                          energy_limit_wh=obs.energy_rem_wh + params.uav.battery_capacity_wh)
+        ctx = StepContext(graph, p, obs.t_s, wind, win,
+                          energy_limit_wh=obs.energy_rem_wh + p.uav.battery_capacity_wh)
         d = planner.decide(ctx, obs)
         got = {"edge": d.edge, "returning": d.returning, "target": d.target, "path": list(d.path), "reason": d.reason}
         if got != rec["decision"]:

@@ -15,8 +15,9 @@ path -> RTL. Input never crashes the agent: the link drops and counts bad frames
 rejects and counts bad values.
 
 One failsafe path (:meth:`Agent.failsafe`) ends every other failure: a refused or unanswered command,
-an exception, a flight timeout, a loss of headway or an energy burn beyond the certificate, SIGTERM /
-SIGINT. It logs the reason, commands RTL (LAND where it is when that is the safer choice), falling
+an exception, a flight timeout, a loss of headway or an energy burn beyond the certificate when no divert
+to a certified target exists (:meth:`SortieHost.divert`), SIGTERM / SIGINT. It logs the reason, commands
+RTL (LAND where it is when that is the safer choice), falling
 back to the mode change and then LAND if the autopilot refuses, and waits (bounded by
 ``rtl_timeout_s``, holding while the link is lost) until the vehicle is on the ground or, on a second
 stop request, handed over; only then does the run end with a non-zero exit code. An autopilot reboot
@@ -672,6 +673,7 @@ class Agent(SortieHost):
             hb = asyncio.create_task(self.heartbeat_task())
             await self.sync_vehicle(connect_timeout_s)
             await launch_checks(self)     # the pack against the model's E_max: a blocker never arms
+            await self.cruise_speed_setup()   # V_A of the certificate: min(WPNAV_SPEED / MPC_XY_CRUISE, model V_A)
             if self.fleet is not None:
                 try:
                     await self.fleet.wait_assignment(self.cfg.fleet.assignment_timeout_s)

@@ -21,6 +21,14 @@ from agent.core.step import StepContext, UavObservation
 from agent.runtime.common import CommandError, FlightAnomaly, _finite, decision_inputs
 
 
+class Diverted(Exception):
+    """A sortie ended by a divert: landed at the certified return target ``node`` (not a failure)."""
+
+    def __init__(self, node: int, what: str):
+        super().__init__(what)
+        self.node = node
+
+
 class SortieHost:
     """Sortie methods of :class:`agent.runtime.agent.Agent`."""
 
@@ -118,7 +126,15 @@ class SortieHost:
         drv = sortie_driver(SortieSpec(self.uav_id, customer, launch_node, self.view.t_s), self.sortie_policy(),
                             self.planner, self.graph, self.params, self.windows, int(self.scenario.depot),
                             self._wind_fn, self._context_fn)
-        res = await run_async(drv, self._perform)
+        try:
+            res = await run_async(drv, self._perform)
+        except Diverted as dv:
+            s = self._sortie
+            if not s.delivered:
+                self._report(s, "aborted", str(dv))
+            if self.view.armed:
+                await self.disarm_on_ground()
+            return self._result(s, customer, diverted=dv.node, landed_node=dv.node)
         s = res.state
         d = res.last_decision
         self._sortie = s
@@ -165,6 +181,7 @@ class SortieHost:
             self._on_event(eff)
             return None
         if isinstance(eff, Takeoff):
+            s = self._sortie
             await self.launch(eff.alt_m)
             self._decision_pos_wall = math.nan  # the launch decision's latency includes the takeoff: not measured
             return self._status()
@@ -190,7 +207,12 @@ class SortieHost:
                 self._goto_node = None
                 return self._status(arrived=True)
             if self.view.battery_pct > 0.0 and self.link_alive():
-                self._watch_progress(self._sortie, eff.edge, u, self._track, self._dist_to(u))
+                try:
+                    self._watch_progress(self._sortie, eff.edge, u, self._track, self._dist_to(u))
+                except FlightAnomaly as exc:
+                    if getattr(self, "_diverting", False):
+                        raise
+                    await self.divert(exc, eff.edge, u)   # lands at a certified target (Diverted), else raises
             return self._status()
         if isinstance(eff, Release):
             return None                     # the parcel release itself is the payload's (gripper) job
@@ -238,6 +260,7 @@ class SortieHost:
                 dropped = lambda: self.view.last_heartbeat_wall > t_ack and not self.view.armed  # noqa: E731
                 await self.wait_flight(lambda: climbed() or dropped(), fp.takeoff_timeout_s, "takeoff altitude")
                 if climbed():
+                    await self.set_cruise_speed()
                     return
                 if last:
                     raise FlightAnomaly(f"disarmed before climbing after {attempt + 1} takeoffs")
@@ -257,14 +280,172 @@ class SortieHost:
             return None
         return rw(self.graph.targets, t_s, not_there_hold_s=self.cfg.flight.decision_period_s)
 
-    def _truck_windows(self, t_s: float):
-        """The coordinator's latest truck windows for a decision at ``t_s`` (None: the plan's, no fleet or
-        no truck plan yet): :meth:`agent.fleet.client.FleetClient.return_windows`, a revised schedule and,
-        with a live truck state, a stop landable only while the truck dwells there."""
-        rw = getattr(self.fleet, "return_windows", None) if self.fleet is not None else None
-        if rw is None:
+    # ------------------------------------------------------------------ the speed the airframe holds
+    SPEED_PARAMS = {"ardupilot": ("WPNAV_SPEED", 0.01), "px4": ("MPC_XY_CRUISE", 1.0)}   # name, to m/s
+
+    async def cruise_speed_setup(self) -> None:
+        """The V_A the certificate uses for this vehicle: min(the autopilot's cruise speed, the model's V_A).
+        ArduPilot reports WPNAV_SPEED (cm/s), PX4 MPC_XY_CRUISE (m/s); unknown or unanswered: the model's V_A.
+        ``self.params`` becomes a replaced copy (the planner and the sortie driver take it as data); every
+        decision record carries it (``airspeed_m_s``) so ``ewr replay`` plans with the same speed."""
+        v_model = self.model_airspeed_m_s = float(getattr(self, "model_airspeed_m_s", self.params.uav.airspeed_m_s))
+        name, scale = self.SPEED_PARAMS.get(self.autopilot_name(), (None, None))
+        reported = None
+        if name is not None:
+            got = (await self.read_params([name], self.cfg.link.stream_timeout_s)).get(name)
+            if got is not None and math.isfinite(got) and got > 0:
+                reported = float(got) * scale
+        v_plan = min(reported, v_model) if reported is not None else v_model
+        if v_plan != self.params.uav.airspeed_m_s:
+            self.params = dataclasses.replace(self.params, uav=dataclasses.replace(self.params.uav, airspeed_m_s=v_plan))
+        self.log.write({"event": "cruise_speed", "param": name, "reported_m_s": reported, "model_v_a_m_s": v_model,
+                        "planning_v_a_m_s": v_plan})
+
+    async def set_cruise_speed(self) -> None:
+        """DO_CHANGE_SPEED (airspeed, the model's V_A) once airborne in GUIDED, where the autopilot keeps it for
+        the legs to come; a refusal is logged and flown without (the certificate already uses min(WPNAV, V_A))."""
+        v = float(getattr(self, "model_airspeed_m_s", self.params.uav.airspeed_m_s))
+        try:
+            await self.safe(lambda: self.command(mav.MAV_CMD_DO_CHANGE_SPEED, (0, v, -1, 0, 0, 0, 0),
+                                                 name="change_speed"), no_ack_rounds=0)
+            self.log.write({"event": "speed_set", "airspeed_m_s": v, "t_s": _finite(self.view.t_s, -1.0)})
+        except CommandError as exc:
+            self.log.write({"event": "speed_refused", "airspeed_m_s": v, "why": str(exc)})
+
+    def headway_m_s(self) -> float:
+        """Measured headway: the ground speed toward the leg's waypoint averaged over the leg so far (m/s;
+        NaN before two samples)."""
+        tr = getattr(self, "_track", None)
+        u = getattr(self, "_goto_node", None)
+        if not tr or u is None:
+            return math.nan
+        t0, d0 = tr[0]
+        t, d = self.view.t_s, self._dist_to(u)
+        return (d0 - d) / (t - t0) if t > t0 and math.isfinite(d0) and math.isfinite(d) else math.nan
+
+    # ------------------------------------------------------------------ divert on lost headway / energy burn
+    def divert_plan(self, edge: int, u: int) -> dict:
+        """The divert after a loss of headway or an energy burn on ``edge`` (toward ``u``): the return
+        certificate re-run with the airspeed the airframe actually made good. From the measured headway V_G
+        along the edge and the estimated wind (W_par, W_perp), the effective airspeed solves the ground-speed
+        relation V_G = sqrt(V^2 - W_perp^2) + W_par (the model's, paper eq. of V_G), capped at the planning
+        V_A. With it, for each end x of the edge (back to its source, on to ``u``) the part of the edge still
+        to fly to x (its robust E + dE_W, pro rata) is taken off E_rem and EWR's return from x is certified:
+        E_rem - E_back - E_ret(x) - E_res - dE_soc >= 0 (E_ret to the depot or a truck stop whose window is
+        open then). Returns the chosen plan (``plan``: None when no end certifies) and every candidate."""
+        from agent.core.step import StepContext, UavObservation
+
+        g, v = self.graph, self.view
+        t = v.t_s
+        s = self._sortie
+        a = int(g.src[edge])
+        here = np.asarray(self.ne_of(v.lat_deg, v.lon_deg), dtype=float)
+        est, est_d = self._estimate(t)
+        unit = np.asarray(g.unit_ne[edge], dtype=float)
+        w = np.array([est.north_m_s, est.east_m_s], dtype=float)
+        w_par = float(w @ unit)
+        w_perp = float(abs(w[0] * unit[1] - w[1] * unit[0]))
+        v_plan = float(self.params.uav.airspeed_m_s)
+        headway = self.headway_m_s()
+        v_eff = effective_airspeed_m_s(headway, w_par, w_perp, v_plan)
+        prm = dataclasses.replace(self.params, uav=dataclasses.replace(self.params.uav, airspeed_m_s=v_eff))
+        en = self.energy_now()
+        est_d = dict(est_d, uav_ne_m=list(map(float, here)))
+        wind = decision_inputs(g, prm, est_d, est_d["uav_ne_m"], self.cfg.wind_map, self._prev_mean)
+        windows = self._truck_windows(t)
+        windows = windows if windows is not None else self.windows
+        ctx = StepContext(g, prm, t, wind, windows, energy_limit_wh=en.e_rem_wh + prm.uav.battery_capacity_wh)
+        phase = "return_unloaded" if s.delivered else "return_loaded"
+        pay = ctx.return_payload_kg(s.payload_kg)
+        st = ctx.state(pay)
+        length = float(g.length_m[edge])
+        cands = []
+        for x, fly_edge in ((a, self._edge_or_none(u, a)), (int(u), int(edge))):
+            frac = min(float(np.linalg.norm(here - g.ne_m[x])) / length, 1.5) if length > 0 else 0.0
+            ok_edge = fly_edge is not None and bool(st.robust_ok[fly_edge]) and math.isfinite(st.robust_energy_wh[fly_edge])
+            back_wh = frac * float(st.robust_energy_wh[fly_edge]) if ok_edge else math.inf
+            back_s = frac * float(st.duration_max_s[fly_edge]) if ok_edge else math.inf
+            obs = UavObservation(self.uav_id, t, x, None, phase, pay, en.e_rem_wh - back_wh if ok_edge else en.e_rem_wh,
+                                 en.err_wh)
+            e_ret, path = ctx.robust_return(obs, x, t + back_s) if ok_edge else (math.inf, [x])
+            budget = obs.energy_rem_wh - ctx.floor_wh - obs.soc_error_wh if ok_edge else None
+            at_target = len(path) == 1 and ctx.target_available(x)
+            certified = ok_edge and math.isfinite(e_ret) and (len(path) > 1 or at_target) and e_ret <= budget
+            cands.append({"node": x, "via_edge": fly_edge, "edge_eps_m_s": float(wind.eps_m_s[fly_edge]) if fly_edge
+                          is not None else None, "edge_robust_ok": bool(st.robust_ok[fly_edge]) if fly_edge is not None
+                          else False, "back_wh": back_wh if ok_edge else None, "e_ret_wh": e_ret if math.isfinite(e_ret)
+                          else None, "budget_wh": budget, "path": [int(n) for n in path], "certified": certified,
+                          "margin_wh": budget - e_ret if certified else None, "obs": obs})
+        ok = [c for c in cands if c["certified"]]
+        best = max(ok, key=lambda c: c["margin_wh"]) if ok else None
+        return {"t_s": t, "edge": int(edge), "headway_m_s": _finite(headway, None), "w_par_m_s": w_par,
+                "w_perp_m_s": w_perp, "planning_v_a_m_s": v_plan, "effective_v_a_m_s": v_eff, "params": prm,
+                "ctx": ctx, "estimate": est_d, "wind": wind, "windows": windows, "candidates": cands, "plan": best}
+
+    def _edge_or_none(self, a: int, b: int):
+        from agent.core.errors import EwrError
+
+        try:
+            return self.graph.edge_id(int(a), int(b))
+        except (EwrError, ValueError, IndexError):
             return None
-        return rw(self.graph.targets, t_s, not_there_hold_s=self.cfg.flight.decision_period_s)
+
+    async def divert(self, exc: FlightAnomaly, edge: int, u: int) -> None:
+        """Lost headway or an energy burn: divert to the nearest certified return target given the measured
+        headway (:meth:`divert_plan`), fly there with the progress watch and land, then raise
+        :class:`Diverted`; when nothing certifies, re-raise ``exc`` (the failsafe: RTL, or LAND returning)."""
+        dp = self.divert_plan(edge, u)
+        best = dp["plan"]
+        self.log.write({"event": "divert", "why": str(exc), "t_s": dp["t_s"], "edge": dp["edge"],
+                        "estimate": {k: dp["estimate"][k] for k in ("north_m_s", "east_m_s", "eps_m_s", "converged")},
+                        "headway_m_s": dp["headway_m_s"], "w_par_m_s": dp["w_par_m_s"], "w_perp_m_s": dp["w_perp_m_s"],
+                        "planning_v_a_m_s": dp["planning_v_a_m_s"], "effective_v_a_m_s": dp["effective_v_a_m_s"],
+                        "candidates": [{k: c[k] for k in ("node", "via_edge", "edge_eps_m_s", "edge_robust_ok", "back_wh", "e_ret_wh", "budget_wh", "path",
+                                                           "certified", "margin_wh")} for c in dp["candidates"]],
+                        "decision": None if best is None else {"via": best["node"], "target": best["path"][-1],
+                                                               "path": best["path"]},
+                        "action": "divert" if best is not None else ("land" if exc.land else "rtl")})
+        if best is None:
+            raise exc
+        obs = best["obs"]
+        # the planner's decision from the divert node, with the effective speed: logged as a decision record
+        # (``ewr replay`` re-runs it with the record's airspeed_m_s)
+        d = self.planner.decide(dp["ctx"], obs)
+        self.counters["decisions"] += 1
+        self.counters["diverts"] = self.counters.get("diverts", 0) + 1
+        rec = {"event": "decision", "uav": self.uav_id, "t_s": obs.t_s, "obs": dataclasses.asdict(obs),
+               "estimate": {k: dp["estimate"][k] for k in ("t_s", "north_m_s", "east_m_s", "eps_m_s", "tau_s",
+                                                            "converged")},
+               "uav_ne_m": dp["estimate"]["uav_ne_m"], "fleet_obs": None, "margin_wh": best["margin_wh"],
+               "prev_mean": list(dp["wind"].prev_mean_ne_m_s[0]) if dp["wind"].prev_mean_ne_m_s.size else None,
+               "decision": {"edge": d.edge, "returning": d.returning, "target": d.target, "path": list(d.path),
+                            "reason": d.reason}, "plan_ms": 0.0, "airspeed_m_s": dp["effective_v_a_m_s"], "divert": True}
+        if self.fleet is not None and getattr(self, "_truck_windows", None) is not None:
+            if self._truck_windows(dp["t_s"]) is not None:
+                rec["windows"] = windows_record(dp["windows"], getattr(self.fleet, "plan_revision", -1))
+        self.log.write(rec)
+        route = [int(obs.node)] + [int(n) for n in d.path[1:]]
+        target = int(d.target) if d.target is not None else int(route[-1])
+        self._diverting = True
+        try:
+            fp = self.cfg.flight
+            for k, node in enumerate(route):
+                e = edge if k == 0 else self._edge_or_none(route[k - 1], node)
+                self._edge_watch = None          # the burn watch: the divert legs are priced at V_eff
+                self._goto_node = None
+                await self._perform(Goto(node=node, edge=e if e is not None else edge,
+                                         timeout_s=fp.headway_window_s))
+                while self._dist_to(node) > fp.acceptance_radius_m:
+                    await self._perform(Goto(node=node, edge=e if e is not None else edge,
+                                             timeout_s=fp.decision_period_s))
+            await self.safe(lambda: self.command(mav.MAV_CMD_NAV_LAND, (0, 0, 0, math.nan, 0, 0, 0),
+                                                 name="land (divert)"))
+            await self.wait_flight(lambda: self.view.rel_alt_m <= fp.land_alt_m, fp.land_timeout_s, "divert landing")
+        finally:
+            self._diverting = False
+        outcome = Outcome.SUCCESS if self._sortie.delivered else Outcome.SAFE_ABORT
+        self._sortie = dataclasses.replace(self._sortie, node=target, outcome=outcome)
+        raise Diverted(target, f"diverted to node {target} ({exc})")
 
     def _on_event(self, eff: Event) -> None:
         """The driver's records: the flight log (``ewr replay`` re-runs its decisions) and the fleet link."""
@@ -296,12 +477,14 @@ class SortieHost:
                             "prev_mean": list(wind.prev_mean_ne_m_s[0]) if wind.prev_mean_ne_m_s.size else None,
                             "decision": {"edge": d.edge, "returning": d.returning, "target": d.target,
                                          "path": list(d.path), "reason": d.reason}, "plan_ms": plan_ms,
+                            "airspeed_m_s": self.params.uav.airspeed_m_s,
                             **self._truck_record(obs, d, ctx, rd)})
         elif eff.kind == "recheck":
             m = dd["margin_wh"]
             self.counters["rechecks"] = self.counters.get("rechecks", 0) + 1
             self.log.write({"event": "recheck", "uav": self.uav_id, "t_s": dd["t_s"], "edge": dd["edge"],
-                            "margin_wh": m if math.isfinite(m) else None, "energy_rem_wh": dd["energy_rem_wh"]})
+                            "margin_wh": m if math.isfinite(m) else None, "energy_rem_wh": dd["energy_rem_wh"],
+                            "headway_m_s": _finite(self.headway_m_s(), None)})
             if self.fleet is not None:
                 self._publish_status(dd["state"])
         elif eff.kind == "delivered":
@@ -354,6 +537,18 @@ class SortieHost:
         r.update(extra)
         self.log.write({"event": "sortie", **r})
         return r
+
+
+def effective_airspeed_m_s(headway_m_s: float, w_par_m_s: float, w_perp_m_s: float, cap_m_s: float,
+                           floor_m_s: float = 0.5) -> float:
+    """The airspeed the airframe made good, from the measured ground speed along the track (headway) and the
+    estimated wind: the inverse of the model's V_G = sqrt(V_A^2 - W_perp^2) + W_par (paper, ground speed of an
+    edge), V = sqrt((V_G - W_par)^2 + W_perp^2), within [floor_m_s, cap_m_s]; the cap without a measurement."""
+    if not math.isfinite(headway_m_s):
+        return float(cap_m_s)
+    v = math.sqrt((headway_m_s - w_par_m_s) ** 2 + w_perp_m_s ** 2)
+    return float(min(max(v, floor_m_s), cap_m_s))
+
 
 def windows_record(win, revision: int) -> dict:
     """Truck windows as a JSON record (infinities as the strings "inf" / "-inf"; the log allows no NaN/inf)."""

@@ -72,7 +72,9 @@ class ModesMixin:
         if mode == GUIDED and prev != GUIDED:
             self._guided_cmd = self._hold_here() if s.airborne else None
         self._hold_cmd = self._hold_here() if s.airborne else None
-        self._land_cmd = Command(target_ne_m=(s.n_m, s.e_m), land=True) if mode == LAND else None
+        # LAND descends where it is while holding that point as well as it can (ArduCopter: in a wind it
+        # cannot hold against it drifts on the way down); a target would first be flown to, then descended on
+        self._land_cmd = Command(target_ne_m=None, land=True) if mode == LAND else None
         self._rtl = None
         if mode == RTL:
             self._rtl = self._rtl_start()
@@ -148,7 +150,7 @@ class ModesMixin:
             return self._rtl_cmd(self._rtl)
         if mode == LAND:
             if self._land_cmd is None:
-                self._land_cmd = Command(target_ne_m=(s.n_m, s.e_m), land=True)
+                self._land_cmd = Command(target_ne_m=None, land=True)
             return self._land_cmd
         if self._hold_cmd is None:
             self._hold_cmd = self._hold_here()

@@ -244,10 +244,9 @@ def test_no_headway_over_the_window_ends_in_rtl(tmp_path):
     _assert_rtl_to_the_ground(agent, log, "no headway", "flight anomaly")
 
 
-@pytest.mark.timeout(300)
-def test_an_energy_burn_beyond_the_certificate_ends_in_rtl(tmp_path):
-    """The certified energy of the first edge is replaced by 0.01 Wh: as soon as the battery reading drops
-    by more than burn_slack_wh along it, the burn watch fires and the failsafe returns the vehicle."""
+def _fly_with_a_tiny_certificate(tmp_path, nothing_certifies=False):
+    """The certified energy of the first edge is replaced by 0.01 Wh: as soon as the battery reading drops by
+    more than burn_slack_wh along it, the burn watch fires. ``nothing_certifies``: the divert finds no target."""
     flight = FlightParams(converge_timeout_s=120.0, burn_factor=1.0, burn_slack_wh=0.5)
     with running_sim(duration_s=2 * 3600) as port:
         agent = _agent(tmp_path, port, flight=flight)
@@ -259,10 +258,34 @@ def test_an_energy_burn_beyond_the_certificate_ends_in_rtl(tmp_path):
                 e, e0, _ = agent._edge_watch
                 agent._edge_watch = (e, e0, 0.01)
         agent._on_event = decide_with_a_tiny_certificate
-        asyncio.run(_run(agent))
+        if nothing_certifies:
+            plan = agent.divert_plan
+            agent.divert_plan = lambda edge, u: dict(plan(edge, u), plan=None)
+        results = asyncio.run(_run(agent))
     log = _events(tmp_path / "flight.jsonl")
     burn = next(r for r in log if r["event"] == "energy_burn")
     assert burn["certified_wh"] == 0.01 and burn["used_wh"] > burn["allowed_wh"] == pytest.approx(0.51)
+    return agent, results, log
+
+
+@pytest.mark.timeout(300)
+def test_an_energy_burn_beyond_the_certificate_diverts_to_a_certified_target(tmp_path):
+    """The burn first tries a divert: the return certificate re-run from the edge's ends (here the depot it
+    has just left certifies); the agent flies back, lands there and the sortie ends without the failsafe."""
+    agent, results, log = _fly_with_a_tiny_certificate(tmp_path)
+    dv = next(r for r in log if r["event"] == "divert")
+    assert dv["action"] == "divert" and dv["decision"]["target"] == 0, dv
+    assert "land (divert)" in agent.acked and not agent.failsafe_reasons and agent.exit_code == 0
+    assert results[0]["diverted"] == 0 and results[0]["landed_node"] == 0 and results[0]["outcome"] == "safe_abort"
+    assert not agent.view.armed and agent.view.rel_alt_m <= 0.5
+    n, diffs = replay(tmp_path / "flight.jsonl", None, None)     # the divert's decision included
+    assert n == sum(r["event"] == "decision" for r in log) and not diffs, diffs[:3]
+
+
+@pytest.mark.timeout(300)
+def test_an_energy_burn_with_nothing_certifiable_ends_in_rtl(tmp_path):
+    agent, results, log = _fly_with_a_tiny_certificate(tmp_path, nothing_certifies=True)
+    assert next(r for r in log if r["event"] == "divert")["action"] == "rtl"
     _assert_rtl_to_the_ground(agent, log, "energy burn", "flight anomaly")
 
 
