@@ -52,8 +52,9 @@ landing. Without ``truck_launch``, the truck is only a base: the UAV relaunches 
 truck is still there, otherwise at the truck's next stop or the depot.
 
 **The late truck** (``truck_delay``, :class:`TruckDelay`; the stress experiment ``[truck_delay]`` of
-``configs/paper.toml``, off in the headline tables): at mission time ``at_s`` the truck runs ``delay_s``
-late from the stop it is driving to or dwelling at on (:func:`late_schedule`, the rule of
+``configs/paper.toml``, off in the headline tables): at mission time ``at_s`` (or when the first UAV turns
+back toward a truck stop after ``after_s``) the truck runs ``delay_s`` late from the stop it is driving to or
+dwelling at on (:func:`late_schedule`, the rule of
 :meth:`agent.fleet.coordinator.Coordinator.delay_truck`), and the coordinator announces it at once: from
 then on every decision's ``Reading.windows`` is the revised schedule (the driver re-certifies against it)
 and the truck really is late (launches from the truck follow the revised schedule). Holding at a stop
@@ -154,14 +155,23 @@ class FidelityParams:
 
 @dataclasses.dataclass(frozen=True)
 class TruckDelay:
-    """The late truck: at mission time ``at_s`` the truck becomes ``delay_s`` late (and the coordinator says so)."""
+    """The late truck: at mission time ``at_s`` the truck becomes ``delay_s`` late (and the coordinator says so).
+    ``at_s`` None: at the first decision (of the first UAV in simulation order to make one) at or after
+    ``after_s`` that ``trigger`` s: ``"turn_back"``, it returns toward a truck stop (the moment a late truck
+    matters); ``"hold"``, it stays at a truck stop before the truck's arrival; never if none does.
+    ``run_mission`` also takes a list of them: each happens after the previous one, their delays add up."""
 
     delay_s: float
-    at_s: float
+    at_s: float | None = None
+    after_s: float = 0.0
+    trigger: str = "turn_back"
 
     def __post_init__(self) -> None:
         check_finite_range("delay_s", self.delay_s, 0.0, 86_400.0, lo_open=True)
-        check_finite_range("at_s", self.at_s, 0.0, 1e6)
+        if self.at_s is not None:
+            check_finite_range("at_s", self.at_s, 0.0, 1e6)
+        check_finite_range("after_s", self.after_s, 0.0, 1e6)
+        check(self.trigger in ("turn_back", "hold"), "trigger", f"{self.trigger!r} must be 'turn_back' or 'hold'")
 
 
 def late_schedule(sc: Scenario, at_s: float, delay_s: float) -> Scenario:
@@ -318,11 +328,42 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
     track_every = max(1, int(round(2.0 * fid.physics_hz)))     # a trajectory point every ~2 s when tracing
     uav_results: list[UavResult] = []
     _eps_used = _eps_used_fn(wind_map)
-    late = truck_delay
-    sc_late = late_schedule(sc, late.at_s, late.delay_s) if late is not None else None
-    win_late = graph_and_windows(sc_late)[1] if late is not None else None
+    events = [] if truck_delay is None else (
+        list(truck_delay) if isinstance(truck_delay, (list, tuple)) else [truck_delay])
+    late = events[0] if events else None
+    ev_at: list[float] = []         # mission times of the delays that happened, in order
+    scheds: dict = {0: (sc, None)}  # k delays applied -> (the truck's schedule, its ReturnWindows)
+
+    def sched(k: int):
+        if k not in scheds:
+            prev = sched(k - 1)[0]
+            nxt = late_schedule(prev, ev_at[k - 1], events[k - 1].delay_s)
+            scheds[k] = (nxt, graph_and_windows(nxt)[1])
+        return scheds[k]
+
+    def arm_fixed() -> None:        # the next delays with a fixed time, in order
+        while len(ev_at) < len(events) and events[len(ev_at)].at_s is not None:
+            ev_at.append(max([events[len(ev_at)].at_s] + ev_at[-1:]))
+
+    def n_late(t_s: float) -> int:  # how many delays have happened by mission time t_s
+        return sum(1 for a in ev_at if t_s >= a)
+
+    def trigger(dd: dict) -> None:  # a decision that may be the moment the next triggered delay happens
+        if len(ev_at) >= len(events) or events[len(ev_at)].at_s is not None:
+            return
+        ev, d, obs, t = events[len(ev_at)], dd["decision"], dd["obs"], dd["reading"].t_s
+        if t < ev.after_s or (ev_at and t < ev_at[-1]):
+            return
+        hit = d.returning and d.target in stop_nodes if ev.trigger == "turn_back" else (
+            d.edge is None and d.target == obs.node and obs.node in stop_nodes
+            and t < float(np.min(dd["ctx"].windows.open_from_s[g.targets == obs.node])))
+        if hit:
+            ev_at.append(float(t))
+            arm_fixed()
+
+    arm_fixed()
     stop_nodes = {int(x) for x in sc.truck_stops}
-    truck_rec: list[dict] = []
+    truck_raw: list[tuple] = []
 
     for uav, customers in enumerate(sc.assignment):
         if not customers:
@@ -338,8 +379,8 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
         paths: list[list[int]] = []
         for k, cust in enumerate(customers):
             node, t = next_launch(sc, int(cust), landed, t_ready, truck_assisted=fid.truck_launch)
-            if late is not None and t >= late.at_s:     # the truck is late by then: it launches on its real schedule
-                node, t = next_launch(sc_late, int(cust), landed, t_ready, truck_assisted=fid.truck_launch)
+            if n_late(t):      # the truck is late by then: it launches on its real schedule
+                node, t = next_launch(sched(n_late(t))[0], int(cust), landed, t_ready, truck_assisted=fid.truck_launch)
             ss = np.random.SeedSequence([setup.wind_seed, 2, uav, k]).spawn(2)
             veh = vehicle_from_config(sim_b, np.random.default_rng(ss[0]), payload_kg=payload0,
                                       start_ne_m=(float(ne[node, 0]), float(ne[node, 1])), start_alt_m=0.0, t_s=t)
@@ -398,7 +439,7 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                     return Reading(s.t_s, e_rem, soc_err, {"north_m_s": e.north_m_s, "east_m_s": e.east_m_s,
                                                            "eps_m_s": e.eps_m_s, "tau_s": e.tau_s,
                                                            "converged": bool(e.converged)},
-                                   windows=win_late if late is not None and s.t_s >= late.at_s else None)
+                                   windows=sched(n_late(s.t_s))[1])
                 if isinstance(eff, Event):
                     if eff.kind == "decision":
                         plan_ms.append((time.perf_counter() - rec["t0"]) * 1e3)
@@ -409,6 +450,7 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                             rec["claim"] = (int(d.edge), w_e.mean_ne_m_s[d.edge].copy(), float(w_e.eps_m_s[d.edge]))
                         if late is not None:
                             _truck_decision(trk, dd, stop_nodes)
+                            trigger(dd)     # turning back to a stop / holding at one: the truck is late from now on
                         mean = (rd.estimate["north_m_s"], rd.estimate["east_m_s"])
                         tw = field.mean_at(s.n_m, s.e_m, alt, rd.t_s)
                         err_sum += math.hypot(mean[0] - tw[0], mean[1] - tw[1])
@@ -484,7 +526,7 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
             delivered += int(sortie.delivered)
             paths.append(path)
             if late is not None:
-                truck_rec.append(_truck_sortie(trk, late, uav, k, t_launch, s.t_s, sortie, dt, sc, sc_late))
+                truck_raw.append((trk, uav, k, t_launch, s.t_s, sortie))
             if sortie.outcome is Outcome.RETURN_FAILURE:
                 break
             landed, t_ready = sortie.node, s.t_s + fid.swap_time_s
@@ -515,7 +557,8 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
         est_err_m_s=err_sum / n_est if n_est else math.nan, est_eps_m_s=eps_sum / n_est if n_est else math.nan,
         crash_reason=";".join(sorted({u.crash_reason for u in uav_results if u.crash_reason})),
         uavs=uav_results, trace=traces if trace else None, track=track,
-        truck=_truck_summary(truck_rec, late) if late is not None else None, edges_flown=edges_flown,
+        truck=_truck_summary([_truck_sortie(*raw, ev_at[0] if ev_at else None, dt, lambda t: sched(n_late(t))[0])
+                              for raw in truck_raw], events, ev_at) if events else None, edges_flown=edges_flown,
         edges_outside=edges_outside)
 
 
@@ -533,19 +576,20 @@ def _truck_decision(trk: dict, dd: dict, stop_nodes: set) -> None:
         trk["hold_decisions"].append((rd.t_s, v, max(budget_wh, 0.0) / hover_w * 3600.0 if hover_w > 0 else math.inf))
 
 
-def _truck_sortie(trk: dict, late: TruckDelay, uav: int, k: int, t_launch: float, t_end: float, sortie,
-                  dt: float, sc: Scenario, sc_late: Scenario) -> dict:
+def _truck_sortie(trk: dict, uav: int, k: int, t_launch: float, t_end: float, sortie, at_s: float | None,
+                  dt: float, schedule_at) -> dict:
     """One sortie under the late truck: how it ended (``waited``: held at a stop and landed on the truck there;
     ``diverted``: held at a stop or changed its return target after the delay, and landed elsewhere;
     ``landed``: neither), for every hold decision the hover after it against its budget, and whether a
     landing on a truck stop began while the truck was really there (its true schedule: the late one from
-    ``at_s`` on). ``affected``: airborne when the truck became late."""
+    ``at_s`` on). ``affected``: airborne when the truck became late (never when it never was)."""
+    at = math.inf if at_s is None else at_s
     hold_s = sum(b - a for _, a, b in trk["holds"])
     hold_nodes = {v for v, _, _ in trk["holds"]}
     failed = sortie.outcome is Outcome.RETURN_FAILURE
     landed = None if failed else int(sortie.node)
-    before = [tg for t, tg in trk["targets"] if t < late.at_s]
-    after = {tg for t, tg in trk["targets"] if t >= late.at_s}
+    before = [tg for t, tg in trk["targets"] if t < at]
+    after = {tg for t, tg in trk["targets"] if t >= at}
     changed = bool(before) and bool(after - {before[-1]})
     if hold_s > 0 and landed in hold_nodes:
         kind = "waited"
@@ -559,23 +603,26 @@ def _truck_sortie(trk: dict, late: TruckDelay, uav: int, k: int, t_launch: float
         hovered = (max(ends) - t_i) if ends else 0.0
         slack.append(budget_s - hovered)
     on_truck = None
-    if "land" in trk and trk["land"][0] in {int(x) for x in sc.truck_stops}:
+    true0 = schedule_at(0.0)
+    if "land" in trk and trk["land"][0] in {int(x) for x in true0.truck_stops}:
         v, t_l = trk["land"]
-        true = sc_late if t_l >= late.at_s else sc
+        true = schedule_at(t_l)
         on_truck = any(a - 1e-6 <= t_l <= b + 1e-6 for n, a, b in
                        zip(true.truck_stops.tolist(), true.truck_arrive_s.tolist(), true.truck_depart_s.tolist())
                        if n == v)
     return {"uav": uav, "sortie": k, "t_launch_s": t_launch, "t_end_s": t_end,
-            "affected": t_launch <= late.at_s <= t_end, "landed_on_truck": on_truck,
+            "affected": t_launch <= at <= t_end, "landed_on_truck": on_truck,
             "kind": kind, "hold_s": hold_s, "landed_node": landed, "outcome": sortie.outcome.value,
             "hold_decisions": len(slack), "over_budget": sum(x < -dt for x in slack),
             "min_hover_slack_s": min(slack) if slack else None}
 
 
-def _truck_summary(recs: list[dict], late: TruckDelay) -> dict:
+def _truck_summary(recs: list[dict], events: list, ev_at: list) -> dict:
     """Counts over the sorties still flying when the truck became late (``affected``)."""
+    at_s = ev_at[0] if ev_at else None
     aff = [r for r in recs if r["affected"]]
-    out = {"delay_s": late.delay_s, "at_s": late.at_s, "sorties": recs, "affected": len(aff),
+    out = {"delay_s": sum(e.delay_s for e in events[:len(ev_at)]), "at_s": at_s, "delays_at_s": list(ev_at),
+           "sorties": recs, "affected": len(aff),
            "over_budget": sum(r["over_budget"] for r in recs),
            "landed_without_truck": sum(r["landed_on_truck"] is False for r in recs),
            "return_failures": sum(r["outcome"] == Outcome.RETURN_FAILURE.value for r in aff)}

@@ -228,11 +228,13 @@ class SweepParams:
 @dataclasses.dataclass(frozen=True)
 class TruckDelayParams:
     """[truck_delay]: the late-truck stress experiment (issue 11.4), off by default and never in the headline
-    tables. Trial i flies main world i; at a mission time drawn uniformly from [at_min_s, at_max_s] (its own
-    seed) the truck becomes ``delay_s`` late and the coordinator announces it
-    (:class:`sim_bridge.experiments.fast_mission.TruckDelay`)."""
+    tables. Trial i flies main world i; a mission time is drawn uniformly from [at_min_s, at_max_s] (its own
+    seed); ``when = "turn_back"``: the truck becomes ``delay_s`` late when the first UAV turns back toward a
+    truck stop after that time (when a late truck matters), ``"at"``: at that time; the coordinator announces
+    it at once (:class:`sim_bridge.experiments.fast_mission.TruckDelay`)."""
 
     enabled: bool = False
+    when: str = "turn_back"
     delay_s: float = 900.0
     at_min_s: float = 300.0
     at_max_s: float = 3300.0
@@ -241,6 +243,7 @@ class TruckDelayParams:
     methods: tuple[str, ...] = ("EWR",)
 
     def __post_init__(self) -> None:
+        check(self.when in ("turn_back", "at"), "when", f"{self.when!r} must be 'turn_back' or 'at'")
         check_finite_range("delay_s", self.delay_s, 0.0, 86_400.0, lo_open=True)
         check_finite_range("at_min_s", self.at_min_s, 0.0, 1e6)
         check_finite_range("at_max_s", self.at_max_s, self.at_min_s, 1e6)

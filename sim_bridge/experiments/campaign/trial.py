@@ -171,7 +171,9 @@ def run_trial(spec: TrialSpec, ctx: WorkerContext | None = None) -> dict:
     params = _params_for(cfg, spec)
     late = None
     if spec.experiment == "truck_delay":
-        late = TruckDelay(cfg.truck_delay.delay_s, cfg.truck_delay.at_s(cfg.campaign.seed, spec.trial))
+        td = cfg.truck_delay
+        t_draw = td.at_s(cfg.campaign.seed, spec.trial)
+        late = TruckDelay(td.delay_s, at_s=t_draw) if td.when == "at" else TruckDelay(td.delay_s, after_s=t_draw)
     r = run_mission(setup, spec.method, params, cfg.sim, cfg.estimator, cfg.fidelity, agent=cfg.agent,
                     truck_delay=late)
     sc = setup.scenario

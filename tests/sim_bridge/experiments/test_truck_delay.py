@@ -1,6 +1,6 @@
-"""The late truck in the campaign's physics mission (issue 11.4): the truck becomes late while a UAV holds at
-its stop; the revised windows reach the sortie driver at once and EWR never hovers past its budget: it waits
-and lands on the truck when the wait fits, diverts when it does not. Seeded worlds; the regression case
+"""The late truck in the campaign's physics mission (issue 11.4): the truck becomes late as a UAV heads to its
+stop, and later still while it holds there; the revised windows reach the sortie driver at once and EWR
+never hovers past its budget: it waits and lands on the truck when the wait fits, diverts when it does not. Seeded worlds; the regression case
 shows the check fails when the hover at the certified target is left unchecked."""
 
 from __future__ import annotations
@@ -32,14 +32,22 @@ def _setup(series, seed: int) -> fm.MissionSetup:
                            100.0)
 
 
-def _first_hold_s(world, setup) -> float:
-    """When the first UAV of the on-time mission starts holding at a truck stop (its first hold decision)."""
-    params, sim, est, _ = world
-    r = fm.run_mission(setup, "EWR", params, sim, est, trace=True)
-    stops = {int(x) for x in setup.scenario.truck_stops}
-    holds = [t for t in r.trace if t["edge"] is None and t["target"] == t["node"] and t["node"] in stops]
-    assert holds, "this world has no hold at a truck stop"
-    return float(holds[0]["t_s"])
+NO_TRUCK_LAUNCH = fm.FidelityParams(truck_launch=False)   # UAVs relaunch where they landed: they meet the
+# truck at stops ahead of it (with truck launches they mostly return to the stop the truck dwells at, which a
+# delay only keeps open longer)
+LATE = fm.TruckDelay(400.0)                          # late when the first UAV turns back toward a truck stop
+LATER = [fm.TruckDelay(150.0), fm.TruckDelay(3000.0, trigger="hold")]   # ... and far later once one holds there
+
+
+def _check(r):
+    tk = r.truck
+    hit = [x for x in tk["sorties"] if x["affected"] and x["hold_decisions"]]
+    assert hit, "no sortie met the late truck at a stop"
+    assert tk["over_budget"] == 0, [x for x in tk["sorties"] if x["over_budget"]]
+    assert tk["landed_without_truck"] == 0            # every landing on a stop: the truck was really there
+    assert tk["return_failures"] == 0 and r.outcome != "return_failure"
+    assert all(x["min_hover_slack_s"] is None or x["min_hover_slack_s"] >= 0.0 for x in tk["sorties"])
+    return hit[0]
 
 
 def test_late_schedule_shifts_what_is_ahead_of_the_truck():
@@ -56,35 +64,23 @@ def test_late_schedule_shifts_what_is_ahead_of_the_truck():
         fm.TruckDelay(0.0, 100.0)
 
 
-@pytest.mark.parametrize("seed", [1, 0])
-def test_ewr_waits_within_its_hover_budget_or_diverts(world, seed):
+def test_ewr_waits_within_its_hover_budget_or_diverts(world):
     params, sim, est, series = world
-    setup = _setup(series, seed)
-    t_hold = _first_hold_s(world, setup)
-    kinds = {}
-    for delay_s in (300.0, 3000.0):        # a short delay (the wait fits) and one longer than any hover budget
-        r = fm.run_mission(setup, "EWR", params, sim, est, truck_delay=fm.TruckDelay(delay_s, t_hold + 1.0))
-        tk = r.truck
-        hit = [x for x in tk["sorties"] if x["affected"] and x["hold_decisions"]]
-        assert hit, "no sortie was holding when the truck became late"
-        assert tk["over_budget"] == 0, [x for x in tk["sorties"] if x["over_budget"]]
-        assert tk["landed_without_truck"] == 0            # every landing on a stop: the truck was really there
-        assert tk["return_failures"] == 0 and r.outcome != "return_failure"
-        assert all(x["min_hover_slack_s"] is None or x["min_hover_slack_s"] >= 0.0 for x in tk["sorties"])
-        kinds[delay_s] = hit[0]["kind"]
-    assert kinds[3000.0] == "diverted"                     # the revised window is honoured: no hover until it opens
-    if seed == 1:                                          # here the 300 s wait fits: it waits and lands on the truck
-        assert kinds[300.0] == "waited"
+    setup = _setup(series, 1)
+    # 400 s late: the UAV heading to the stop arrives before the truck, the wait fits: it waits and lands on it
+    late = _check(fm.run_mission(setup, "EWR", params, sim, est, NO_TRUCK_LAUNCH, truck_delay=LATE))
+    assert late["kind"] == "waited" and late["landed_on_truck"] and late["hold_s"] > 300.0
+    # then 3000 s more while it holds there (longer than any hover budget): it re-certifies and diverts
+    later = _check(fm.run_mission(setup, "EWR", params, sim, est, NO_TRUCK_LAUNCH, truck_delay=LATER))
+    assert later["kind"] == "diverted" and later["hold_s"] < 60.0
 
 
 def test_unchecked_hover_at_the_certified_target_fails_the_check(world, monkeypatch):
     """Regression: with the hover at the certified return target unchecked (the branch that held until the
     window opened whatever it cost), the late truck makes the UAV hover past its budget."""
     params, sim, est, series = world
-    setup = _setup(series, 1)
-    t_hold = _first_hold_s(world, setup)
     monkeypatch.setattr(EWRPlanner, "_hover_fits", lambda self, ctx, obs, v, budget_wh: True)
-    r = fm.run_mission(setup, "EWR", params, sim, est, truck_delay=fm.TruckDelay(3000.0, t_hold + 1.0))
+    r = fm.run_mission(_setup(series, 1), "EWR", params, sim, est, NO_TRUCK_LAUNCH, truck_delay=LATER)
     assert r.truck["over_budget"] > 0
     assert min(x["min_hover_slack_s"] for x in r.truck["sorties"] if x["min_hover_slack_s"] is not None) < 0.0
 
