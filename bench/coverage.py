@@ -16,6 +16,17 @@ campaign and the agent) and ``structure`` (eps + :class:`agent.core.wind.Structu
 calibrated sublinear structure function plus the age term). Near edges (< 1 km) and far edges
 (>= 1 km) separately. Target: 92-98 % at the 95 % claim. The log mean is replayed at ``--speedup``
 (1 = physical time; the campaign's stress setting is 10).
+
+Fleet (``--fleet K``, issue 11 item 2): K UAVs fly seeded waypoint patterns inside one disk of radius
+``--cluster-m`` (default 500 m: every pair within ~1 km) in one true wind field, each with its own
+turbulence, vehicle, telemetry and cold-started estimator. Every ``--publish`` s (the agent's decision
+period) each converged UAV's estimate reaches the coordinator's :class:`FleetWindMap` as the fleet link
+delivers it (sigma floored at ``[wind] min_sigma_m_s`` of configs/fleet.toml, stamped on reception). At
+each evaluation the reference UAV (uav0) builds its map as the agent does (the coordinator's
+observations of the others, then its own fresh estimate) and gets the per-edge wind from
+:func:`agent.runtime.common.decision_inputs` with those ``fleet_obs``. The same random edges and the
+same truth give, side by side, the single-UAV ball (the reference UAV's own estimate and the structure
+function, as above) and the fleet ball (fused per-edge mean and eps_W).
 """
 
 from __future__ import annotations
@@ -99,6 +110,123 @@ def fly(series, params, *, seed: int, duration_s: float, speedup: float, every_s
     return {"rows": np.concatenate(out) if out else np.empty((0, 6))}
 
 
+def _truth(field, a, b, t_fly) -> np.ndarray:
+    """Field mean wind averaged over 5 points along each edge at its flight time ((k, 2), m/s)."""
+    fracs = np.linspace(0.0, 1.0, 5)
+    truth = np.zeros((a.shape[0], 2))
+    for f in fracs:
+        pts = a + f * (b - a)
+        truth += np.array([field.mean_at(float(p[0]), float(p[1]), ALT_M, float(t)) for p, t in zip(pts, t_fly)])
+    return truth / fracs.size
+
+
+def cluster_waypoints(rng, radius_m: float, k: int = 40) -> list[tuple[float, float]]:
+    """k waypoints uniform in the disk of ``radius_m`` around the origin (the fleet's cluster)."""
+    r = radius_m * np.sqrt(rng.random(k))
+    th = 2 * np.pi * rng.random(k)
+    return [(float(x), float(y)) for x, y in zip(r * np.cos(th), r * np.sin(th))]
+
+
+def fly_fleet(series, params, model_params, *, seed: int, n_uavs: int, cluster_m: float, duration_s: float,
+              speedup: float, every_s: float, publish_s: float, edges_per_eval: int, arrival_speed_m_s: float,
+              structure, fleet_params=None, min_sigma_m_s: float = 0.1) -> dict:
+    """One fleet flight (module docstring, "Fleet"); per-sample rows at the reference UAV:
+    (distance km, |error| single, radius single, |error| fleet, radius fleet, distance to the nearest other UAV km)."""
+    import types
+
+    from sim_bridge.vehicle.physics import Command, vehicle_from_config
+    from sim_bridge.vehicle.telemetry import TelemetrySynth
+    from sim_bridge.wind.field import TrueWindField
+
+    from agent.core.estimation.estimator import WindEstimator
+    from agent.core.estimation.fleet_wind import FleetWindMap, WindObservation
+    from agent.core.planners.fleet import local_edge_wind
+    from agent.runtime.common import decision_inputs
+
+    if n_uavs < 2:
+        raise ValueError(f"bench coverage --fleet: {n_uavs} UAVs; a fleet needs at least 2")
+    cfg = sim_config(True, 0.0)
+    off = float(np.random.default_rng(seed).uniform(0.0, max(float(series.t_s[-1] - series.t_s[0])
+                                                                - speedup * duration_s, 0.0)))
+    cfg = dataclasses.replace(cfg, replay=dataclasses.replace(cfg.replay, speedup=speedup, start_offset_s=off))
+    ss = np.random.SeedSequence(seed).spawn(2 + n_uavs)
+    field = TrueWindField(series, cfg.wind_field, rng=np.random.default_rng(ss[0]))
+    erng = np.random.default_rng(ss[1])
+    uavs = []
+    for i in range(n_uavs):
+        us = ss[2 + i].spawn(4)
+        uavs.append(types.SimpleNamespace(
+            turb=field.turbulence(np.random.default_rng(us[0])),
+            veh=vehicle_from_config(cfg, np.random.default_rng(us[1]), start_alt_m=ALT_M),
+            tel=TelemetrySynth(cfg.telemetry, np.random.default_rng(us[2]), cells=cfg.battery.cells),
+            cmds=[Command(target_ne_m=w, target_alt_m=ALT_M)
+                  for w in cluster_waypoints(np.random.default_rng(us[3]), cluster_m)],
+            est=WindEstimator(params), k=0))
+        uavs[-1].state = uavs[-1].veh.state
+    coord = FleetWindMap(fleet_params)                       # the coordinator's map (its trails)
+    every = max(int(round(every_s / DT_S)), 1)
+    publish = max(int(round(publish_s / DT_S)), 1)
+    out = []
+    for i in range(1, int(round(duration_s / DT_S)) + 1):
+        for u in uavs:
+            s = u.state
+            w = u.turb.sample_neu(s.n_m, s.e_m, s.alt_m, s.t_s + DT_S, s.airspeed_m_s, DT_S)
+            u.state = s = u.veh.step(u.cmds[u.k], w, DT_S)
+            recs = u.tel.step(s)
+            recs.sort(key=lambda r: r.available_t_s)
+            for r in recs:
+                u.est.feed(r, 1)
+            if s.arrived:
+                u.k = (u.k + 1) % len(u.cmds)
+        t = uavs[0].state.t_s
+        if i % publish == 0:            # each UAV's decision: publish_estimate -> the coordinator's map
+            for j, u in enumerate(uavs):
+                e = u.est.estimate(u.state.t_s)
+                if e.converged or coord.params.use_unconverged:
+                    sig = max(min(float(e.sigma_max_m_s), 100.0), min_sigma_m_s)
+                    coord.add(WindObservation(f"uav{j}", t, u.state.n_m, u.state.e_m, e.north_m_s, e.east_m_s,
+                                              sig * sig, min(e.tau_s, 1e8)))
+        if i % every:
+            continue
+        ref = uavs[0]
+        s = ref.state
+        e = ref.est.estimate(s.t_s)
+        if not e.converged:
+            continue
+        ne = (s.n_m, s.e_m)
+        wmap = FleetWindMap(fleet_params)                   # the agent's Sense: the others, then itself
+        for o in coord.observations():
+            if o.source != "uav0":
+                wmap.add(o)
+        wmap.observe("uav0", t, ne, e)
+        fleet_obs = [dataclasses.asdict(o) for o in wmap.observations()]
+        a, b, d_km = _edges(erng, ne, edges_per_eval)
+        n = d_km.size
+        graph = types.SimpleNamespace(ne_m=np.concatenate([a, b]), src=np.arange(n), dst=np.arange(n) + n,
+                                      n_edges=n)
+        fw = decision_inputs(graph, model_params, {"t_s": t}, ne, None, None, fleet_obs)
+        sw = local_edge_wind(graph, (e.north_m_s, e.east_m_s), e.eps_m_s, e.tau_s, ne, structure=structure)
+        truth = _truth(field, a, b, s.t_s + d_km * 1000.0 / arrival_speed_m_s)
+        err_s = np.hypot(truth[:, 0] - sw.mean_ne_m_s[:, 0], truth[:, 1] - sw.mean_ne_m_s[:, 1])
+        err_f = np.hypot(truth[:, 0] - fw.mean_ne_m_s[:, 0], truth[:, 1] - fw.mean_ne_m_s[:, 1])
+        near_other = min(math.hypot(u.state.n_m - s.n_m, u.state.e_m - s.e_m) for u in uavs[1:]) / 1000.0
+        out.append(np.stack([d_km, err_s, sw.eps_m_s, err_f, fw.eps_m_s, np.full(n, near_other)], axis=1))
+    return {"rows": np.concatenate(out) if out else np.empty((0, 6))}
+
+
+def summarize_fleet(rows: np.ndarray) -> dict:
+    """Coverage of the single and fleet balls, near and far, from :func:`fly_fleet`'s rows."""
+    near = rows[:, 0] < NEAR_KM
+    res = {"samples_near": int(near.sum()), "samples_far": int((~near).sum()),
+           "mean_nearest_other_km": float(rows[:, 5].mean()) if rows.size else math.nan}
+    for name, ec, rc in (("single", 1, 2), ("fleet", 3, 4)):
+        inside = rows[:, ec] <= rows[:, rc]
+        for part, m in (("near", near), ("far", ~near)):
+            res[f"{name}_{part}"] = float(inside[m].mean()) if m.any() else math.nan
+            res[f"{name}_mean_radius_{part}_m_s"] = float(rows[m, rc].mean()) if m.any() else math.nan
+    return res
+
+
 def summarize(rows: np.ndarray) -> dict:
     near = rows[:, 0] < NEAR_KM
     res = {"samples_near": int(near.sum()), "samples_far": int((~near).sum())}
@@ -124,6 +252,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--eps-per-km", type=float, default=0.6, help="the linear model's growth (default 0.6)")
     ap.add_argument("--age-q", type=float, default=StructureFunction().age_q_m2_s3,
                     help="StructureFunction age_q_m2_s3")
+    ap.add_argument("--fleet", type=int, default=0, metavar="K",
+                    help="K >= 2: the fleet table (K clustered UAVs, single vs fleet wind map at uav0); 0 = single")
+    ap.add_argument("--cluster-m", type=float, default=500.0, help="fleet: radius of the UAVs' common disk, m")
+    ap.add_argument("--publish", type=float, default=2.0,
+                    help="fleet: estimate publication period, s (configs/agent.toml [flight] decision_period_s)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--logs", default="", help="comma list of log file names (default: every shipped log)")
     args = ap.parse_args(argv)
@@ -135,6 +268,8 @@ def main(argv: list[str] | None = None) -> int:
         keep = set(args.logs.split(","))
         logs = [p for p in logs if p.name in keep]
     items = [(p, False) for p in logs] + ([(HOLDOUT, True)] if HOLDOUT.exists() else [])
+    if args.fleet:
+        return _main_fleet(args, params, structure, items)
     rows = []
     print(f"{'log':<40} {'near n':>7} {'far n':>7} {'lin near':>8} {'lin far':>8} {'str near':>8} {'str far':>8} "
           f"{'r far lin':>9} {'r far str':>9}")
@@ -150,6 +285,52 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{tag:<40} {r['samples_near']:>7} {r['samples_far']:>7} {100 * r['linear_near']:>7.1f}% "
               f"{100 * r['linear_far']:>7.1f}% {100 * r['structure_near']:>7.1f}% {100 * r['structure_far']:>7.1f}% "
               f"{r['linear_mean_radius_far_m_s']:>9.2f} {r['structure_mean_radius_far_m_s']:>9.2f}", flush=True)
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(rows, fh, indent=2)
+        print(f"wrote {args.json}", file=sys.stderr)
+    return 0
+
+
+def _main_fleet(args, params, structure, items) -> int:
+    """The fleet table: per log, near/far coverage of the single-UAV ball and the fleet wind map's ball."""
+    from agent.adapters.toml_config import load_model_params
+    from agent.core.estimation.params import SECTIONS
+
+    from bench.estimator import DEFAULT_CONFIG, load_sections
+
+    if args.fleet < 2:
+        print(f"ewr bench coverage: --fleet {args.fleet}: a fleet needs at least 2 UAVs", file=sys.stderr)
+        return 2
+    if not 0.0 < args.cluster_m <= 5000.0:
+        print(f"ewr bench coverage: --cluster-m {args.cluster_m}: must be in (0, 5000] m", file=sys.stderr)
+        return 2
+    if not 0.0 < args.publish <= args.every:
+        print(f"ewr bench coverage: --publish {args.publish}: must be in (0, --every = {args.every}] s", file=sys.stderr)
+        return 2
+    model_params = load_model_params()
+    fleet_params = load_sections(DEFAULT_CONFIG, SECTIONS).get("fleet_wind")
+    rows = []
+    print(f"fleet of {args.fleet} UAVs in a {args.cluster_m:.0f} m disk, reference uav0; coverage at the "
+          f"{100 * model_params.planner.confidence:.0f} % claim")
+    print(f"{'log':<40} {'near n':>7} {'far n':>7} {'sgl near':>8} {'sgl far':>8} {'flt near':>8} {'flt far':>8} "
+          f"{'r near s':>8} {'r near f':>8} {'r far s':>8} {'r far f':>8} {'other km':>8}")
+    for path, hold in items:
+        series = read_log(path)
+        runs = [fly_fleet(series, params, model_params, seed=args.seed + 1000 * j + 17, n_uavs=args.fleet,
+                          cluster_m=args.cluster_m, duration_s=args.flight_s, speedup=args.speedup,
+                          every_s=args.every, publish_s=args.publish, edges_per_eval=args.edges,
+                          arrival_speed_m_s=args.arrival_speed, structure=structure,
+                          fleet_params=fleet_params)["rows"] for j in range(args.flights)]
+        r = summarize_fleet(np.concatenate(runs))
+        r.update(log=path.name, holdout=hold, speedup=args.speedup, n_uavs=args.fleet, cluster_m=args.cluster_m)
+        rows.append(r)
+        tag = ("[holdout] " if hold else "") + path.name
+        print(f"{tag:<40} {r['samples_near']:>7} {r['samples_far']:>7} {100 * r['single_near']:>7.1f}% "
+              f"{100 * r['single_far']:>7.1f}% {100 * r['fleet_near']:>7.1f}% {100 * r['fleet_far']:>7.1f}% "
+              f"{r['single_mean_radius_near_m_s']:>8.2f} {r['fleet_mean_radius_near_m_s']:>8.2f} "
+              f"{r['single_mean_radius_far_m_s']:>8.2f} {r['fleet_mean_radius_far_m_s']:>8.2f} "
+              f"{r['mean_nearest_other_km']:>8.2f}", flush=True)
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(rows, fh, indent=2)
