@@ -22,7 +22,9 @@ What it does, over one :class:`~agent.adapters.zenoh_link.ZenohLink` session:
   ``aborted`` / ``uav_lost`` (never deleted; a later UAV event with a higher sequence restores the
   truth). After a restart, UAVs holding in-flight rows whose token is not back within
   ``lost_grace_s`` are marked the same way;
-* serves the ledger on the ``ewr/<fleet>/ledger`` queryable, in pages (``?offset=<n>;limit=<m>``).
+* serves the ledger on the ``ewr/<fleet>/ledger`` queryable, in pages (``?offset=<n>;limit=<m>``);
+* keeps the truck plan's revisions in the ledger (meta ``truck_plan:<mission_id>``): a restarted
+  coordinator publishes the revised plan, not the mission's.
 
 Only the fleet writes the ledger. A delivery event is accepted only from the UAV the mission assigns
 that delivery to (the key's ``<id>`` is the payload's ``uav_id``; with ``[security] acl`` the transport
@@ -251,6 +253,7 @@ class Coordinator:
         self.epoch = led.bump_epoch()
         led.assign(self.mission.mission_id, self.mission.deliveries)
         self.start_wall_s = led.mission_start_wall(self.mission.mission_id, self._wall())
+        self._restore_truck_plan()
         k, q, ln, qp = self.keys, self.cfg.queues.telemetry_size, self.link, self.cfg.queues
         inbox_status = ln.subscribe(k.uav_any("status"), lambda key, p: decode_uav(k, key, p, UavStatus),
                                     topic="status", policy=Policy.LATEST, maxsize=q)
@@ -360,6 +363,26 @@ class Coordinator:
         new = self.stops[:k] + self.stops[k + 1:]
         return self._revise(new, self.return_s, {"kind": "skip", "stop": k, "node": node})
 
+    def _plan_key(self) -> str:
+        return f"truck_plan:{self.mission.mission_id}"
+
+    def _restore_truck_plan(self) -> None:
+        """After a restart: the truck's revised schedule from the ledger (a reboot of the truck computer
+        does not make the truck punctual again); a newer revision already set here wins."""
+        raw = self.ledger.get_meta(self._plan_key())
+        if raw is None:
+            return
+        try:
+            d = json.loads(raw)
+            stops = tuple(TruckStop(node=int(n), ne_m=(float(a), float(b)), arrive_s=float(t0), depart_s=float(t1))
+                          for n, a, b, t0, t1 in d["stops"])
+            if int(d["revision"]) > self.plan_revision:
+                self.stops, self.return_s, self.plan_revision = stops, float(d["return_s"]), int(d["revision"])
+                self.revisions = list(d.get("revisions", []))
+        except (ValueError, KeyError, TypeError, MessageError) as exc:
+            log.error("coordinator: ledger %s: unreadable truck plan revision (%s); using the mission's",
+                      self._plan_key(), exc)
+
     def _stop_index(self, what: str, k) -> int:
         if k == -1:
             return -1
@@ -378,6 +401,10 @@ class Coordinator:
         self.plan_revision += 1
         plan = dataclasses.replace(plan, revision=self.plan_revision)
         self.revisions.append(dict(what, revision=self.plan_revision, t_s=self.mission_time_s()))
+        if self.ledger is not None:     # durable: a restarted coordinator republishes the revised plan
+            self.ledger.set_meta(self._plan_key(), json.dumps({
+                "revision": self.plan_revision, "return_s": self.return_s, "revisions": self.revisions,
+                "stops": [[s.node, s.ne_m[0], s.ne_m[1], s.arrive_s, s.depart_s] for s in self.stops]}))
         log.info("truck plan revision %d: %s", self.plan_revision, what)
         if getattr(self.link, "session", None) is not None and not self.link.closed:   # at once (else: at start)
             self._publish(self.keys.truck_plan, self.truck_plan_msg, "truck_plan", True)

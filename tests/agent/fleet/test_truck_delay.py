@@ -175,3 +175,23 @@ def test_coordinator_cli_revises_the_truck_plan(tmp_path):
     assert "truck plan not revised (skip 99): skip_stop: stop 99 is not an index" in p.stderr
     tp = json.loads((tmp_path / "s.json").read_text())["truck_plan"]
     assert tp["revision"] == 1 and tp["revisions"][0]["kind"] == "delay" and tp["revisions"][0]["delay_s"] == 600.0
+
+
+def test_a_restarted_coordinator_keeps_the_revised_plan(tmp_path):
+    cfg, mission, g, win = _setup(tmp_path)
+    clock = {"t": 10.0}
+
+    async def main():
+        async with Coordinator(cfg, mission, mission_clock=lambda: clock["t"]) as co:
+            co.delay_truck(450.0, from_stop=2)
+            co.skip_stop(0)
+            stops = co.stops
+        async with Coordinator(cfg, mission, mission_clock=lambda: clock["t"]) as co2, FleetClient(cfg, 0) as fc:
+            assert co2.epoch == 2 and co2.plan_revision == 2 and co2.stops == stops
+            await fc.wait_assignment(10.0)
+            await until(lambda: fc.truck_plan is not None and fc.truck_plan.epoch == 2, 5.0, "the new epoch's plan")
+            assert fc.plan_revision == 2 and fc.truck_plan.stops == stops
+            w = fc.return_windows(g.targets)
+            assert w.open_from_s[1] == math.inf and w.open_from_s[3] == win.open_from_s[3] + 450.0
+
+    run(main(), 60.0)
