@@ -10,7 +10,7 @@ summary (ledger counts per state, counters, refused events per reason, link stat
 ``--delay-truck D@T`` (the late truck: D mission seconds late from its next stop on) and ``--skip-stop K@T``
 (stop K of the live plan dropped) revise the truck plan T wall seconds after start; the revision is
 published at once, every agent re-certifies against it. Restarting it on the same ledger file loses and
-duplicates nothing (a revision of the truck plan is not in the ledger: re-issue it after a restart); a second coordinator on a ledger
+duplicates nothing (the truck plan's revisions included: they are kept in the ledger); a second coordinator on a ledger
 file that one is using refuses to start (exit 2, naming the holder's pid).
 """
 
