@@ -435,7 +435,14 @@ class SortieHost:
                 self._goto_node = None
                 await self._perform(Goto(node=node, edge=e if e is not None else edge,
                                          timeout_s=fp.headway_window_s))
-                while self._dist_to(node) > fp.acceptance_radius_m:
+                t_end = self.view.t_s + fp.sortie_timeout_s
+                while self._dist_to(node) > fp.acceptance_radius_m:   # bounded: headway watch, battery, time
+                    if self.view.battery_pct <= 0.0:
+                        raise FlightAnomaly(f"battery empty diverting to node {target}", land=True)
+                    if self.view.t_s > t_end:
+                        raise FlightAnomaly(f"divert to node {target} not done in {fp.sortie_timeout_s:.0f} s",
+                                            land=True)
+                    await self.hold_while_lost()
                     await self._perform(Goto(node=node, edge=e if e is not None else edge,
                                              timeout_s=fp.decision_period_s))
             await self.safe(lambda: self.command(mav.MAV_CMD_NAV_LAND, (0, 0, 0, math.nan, 0, 0, 0),
