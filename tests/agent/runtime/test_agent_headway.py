@@ -9,6 +9,7 @@ home."""
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -69,3 +70,45 @@ def test_effective_airspeed_inverts_the_ground_speed_model():
     assert effective_airspeed_m_s(20.0, 0.0, 0.0, cap_m_s=12.0) == 12.0                   # never above the plan
     assert effective_airspeed_m_s(math.nan, 3.0, 1.0, cap_m_s=11.0) == 11.0               # nothing measured yet
     assert effective_airspeed_m_s(-9.0, -9.0, 0.0, cap_m_s=12.0) == 0.5                   # floor
+
+
+async def _cruise_speed(tmp_path, port):
+    import asyncio
+
+    from agent.adapters.mavlink_link import open_link
+    from agent.adapters.toml_config import load_model_params
+    from agent.runtime.agent import Agent
+    from agent.runtime.config import AgentConfig, LinkParams
+
+    a = Agent(AgentConfig(link=LinkParams(heartbeat_timeout_s=2.0, stream_timeout_s=1.0),
+                          flight_log=str(tmp_path / "flight.jsonl")), load_model_params(), f"udpout:127.0.0.1:{port}")
+    a._tick = asyncio.Event()
+    a.link = await open_link(a.mavlink_spec, a.on_message, source_system=1, target_system=1, target_component=1)
+    hb = asyncio.create_task(a.heartbeat_task())
+    try:
+        await a.wait_for(lambda: a.link_alive() and a.view.autopilot >= 0, 20.0, "HEARTBEAT")
+        await a.cruise_speed_setup()
+        return a
+    finally:
+        hb.cancel()
+        a.link.close()
+        a.log.close()
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("profile, airspeed, expect", [
+    ("ardupilot", 10.0, ("WPNAV_SPEED", 10.0, 10.0)),     # WPNAV_SPEED 1000 cm/s < V_A: planned at 10 m/s
+    ("ardupilot", 15.0, ("WPNAV_SPEED", 15.0, 12.0)),     # faster than V_A: the model's V_A
+    ("px4", 10.0, ("MPC_XY_CRUISE", None, 12.0))])        # sim_bridge's px4 keeps ArduPilot names: unknown -> V_A
+def test_the_planning_airspeed_is_min_of_the_autopilots_cruise_speed_and_v_a(tmp_path, profile, airspeed, expect):
+    import asyncio
+
+    from tests.agent.runtime.simproc import running_sim
+
+    cfg = tmp_path / "sim.toml"
+    cfg.write_text(f"[vehicle]\nairspeed_m_s = {airspeed}\nmax_airspeed_m_s = 20.0\n")
+    with running_sim(3600, extra=("--profile", profile, "--config", str(cfg))) as port:
+        a = asyncio.run(_cruise_speed(tmp_path, port))
+    rec = next(json.loads(x) for x in (tmp_path / "flight.jsonl").read_text().splitlines() if '"cruise_speed"' in x)
+    assert (rec["param"], rec["reported_m_s"], rec["planning_v_a_m_s"]) == expect
+    assert a.params.uav.airspeed_m_s == expect[2] and a.model_airspeed_m_s == 12.0
