@@ -32,7 +32,8 @@ WH_PER_J = 1.0 / 3600.0
 # Edge update in two passes, both branch-free so they vectorize: pass 1 writes the payload-independent
 # wind geometry of every edge into the scratch rows below, pass 2 every payload's quantities from them.
 # The eps_W disk is bounded by the vertices of its circumscribed regular polygon (agent.core.energy):
-# one fused pass per edge (:func:`_edge_polygon`) walks the vertices once for every payload, in registers.
+# one pass over the edges (:func:`_polygon_pass`) walks every vertex once per two payload rows, in registers,
+# four edges per vector instruction.
 G_PEN, G_ROB, G_IV, G_IVR, G_WPAR, G_WPERP, G_FLY, G_OK, G_LWH, G_DUR, G_DUR_MAX, G_VG, G_VMIN, N_GEO = range(14)
 # st_f rows (per payload)
 F_ENERGY, F_DE_W, F_SIGMA, F_PEN, F_COST, F_DUR, F_DUR_MAX, F_ROBUST, N_FIELDS = range(9)
@@ -50,7 +51,7 @@ _PSIN = POLY_SIN.copy()
 def _edge_geometry(k, length, unit, wind, eps, tau, prev, prm, geo):
     """Pass 1 for edge k: W_par, W_perp, ground speed and its reciprocal, U_t(e) (eq. wind_uncertainty_penalty),
     the wind-feasibility flags (eq. wind_feasibility). Returns 1 if the edge's wind input is bad (non-finite,
-    or a negative eps_W / tau_e), else 0. The polygon's vertices follow in :func:`_edge_polygon`."""
+    or a negative eps_W / tau_e), else 0. The polygon's vertices follow in :func:`_polygon_pass`."""
     va = prm[P_VA]
     l = length[k]
     ux = unit[k, 0]
@@ -91,7 +92,7 @@ def _edge_geometry(k, length, unit, wind, eps, tau, prev, prm, geo):
 @njit(cache=True, inline="always", error_model="numpy")
 def _edge_payload(k, eps, prm, p_nom, a_par, a_perp, geo, o):
     """Pass 2 for edge k and one payload: E_t(e) (eq. edge_energy), its gradient norm and sigma_E, and the
-    running polygon maximum (started at E) in ``o[F_DE_W]``; :func:`_edge_polygon` and
+    running polygon maximum (started at E) in ``o[F_DE_W]``; :func:`_polygon_pass` and
     :func:`_edge_finish` complete dE_W (eq. wind_energy_error_bound) and c_t = E + lambda U."""
     e = eps[k]
     iv = geo[G_IV, k]
@@ -113,29 +114,71 @@ def _edge_payload(k, eps, prm, p_nom, a_par, a_perp, geo, o):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _edge_polygon(k, length, eps, va, pay_coef, geo, st_f):
-    """Every vertex of edge k's polygon once: the all-vertices-flyable flag, the slowest vertex (the
-    certified latest arrival) and, for every payload, the running maximum of E in ``st_f[p, F_DE_W]``."""
-    rr = eps[k] * POLY_R
-    w_par = geo[G_WPAR, k]
-    w_perp = geo[G_WPERP, k]
-    lwh = geo[G_LWH, k]
-    ok = geo[G_OK, k] != 0.0
-    vmin = geo[G_VMIN, k]
-    n_pay = pay_coef.shape[0]
-    for j in range(POLY_N):
+def _polygon_vertices(j0, j1, rr, w_par, w_perp, lwh, va, pn0, ap0, aq0, pn1, ap1, aq1, ok, vmin, m0, m1):
+    """Vertices j0 .. j1 - 1 of one edge's polygon: the flyable flag, the slowest vertex and the running
+    maxima of E for two payload rows. Called on two halves of the polygon so that LLVM unrolls each
+    half fully and the edge loop around it vectorizes (one 12-vertex loop is above its unroll limit)."""
+    for j in range(j0, j1):
         wp = w_par + rr * _PCOS[j]
         wq = w_perp + rr * _PSIN[j]
         vg_j = math.sqrt(max(va * va - wq * wq, 0.0)) + wp
-        ok = ok & (abs(wq) < va) & (vg_j > 0.0)
+        ok = ok if ((abs(wq) < va) & (vg_j > 0.0)) else 0.0
         vmin = min(vmin, vg_j)
         iv = 1.0 / vg_j
-        for p in range(n_pay):
-            e_j = lwh * (pay_coef[p, C_P_NOM] + pay_coef[p, C_A_PAR] * wp * wp + pay_coef[p, C_A_PERP] * wq * wq) * iv
-            st_f[p, F_DE_W, k] = max(st_f[p, F_DE_W, k], e_j)
-    geo[G_OK, k] = 1.0 if ok else 0.0
-    geo[G_VMIN, k] = vmin
-    geo[G_DUR_MAX, k] = length[k] / vmin if ok else INF
+        m0 = max(m0, lwh * (pn0 + ap0 * wp * wp + aq0 * wq * wq) * iv)
+        m1 = max(m1, lwh * (pn1 + ap1 * wp * wp + aq1 * wq * wq) * iv)
+    return ok, vmin, m0, m1
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _polygon_pass(lo, hi, length, eps, va, pay_coef, p, q, geo, st_f):
+    """Every vertex of the polygons of edges lo .. hi - 1 for payload rows p and q (q == p: one row): the
+    all-vertices-flyable flag, the slowest vertex (the certified latest arrival) and the running maximum
+    of E in ``st_f[., F_DE_W]`` (started at E by :func:`_edge_payload`). Rows are contiguous 1-D views
+    and the vertices are unrolled, so the edge loop runs 4 edges per AVX2 instruction; the flag and the
+    slowest vertex are idempotent, so a later pair of rows may recompute them."""
+    pn0 = pay_coef[p, C_P_NOM]
+    ap0 = pay_coef[p, C_A_PAR]
+    aq0 = pay_coef[p, C_A_PERP]
+    pn1 = pay_coef[q, C_P_NOM]
+    ap1 = pay_coef[q, C_A_PAR]
+    aq1 = pay_coef[q, C_A_PERP]
+    wpar = geo[G_WPAR]
+    wperp = geo[G_WPERP]
+    lwhr = geo[G_LWH]
+    okr = geo[G_OK]
+    vminr = geo[G_VMIN]
+    durr = geo[G_DUR_MAX]
+    d0 = st_f[p, F_DE_W]
+    d1 = st_f[q, F_DE_W]
+    two = q != p
+    half = POLY_N // 2
+    for k in range(lo, hi):
+        rr = eps[k] * POLY_R
+        w_par = wpar[k]
+        w_perp = wperp[k]
+        lwh = lwhr[k]
+        ok, vmin, m0, m1 = _polygon_vertices(0, half, rr, w_par, w_perp, lwh, va, pn0, ap0, aq0, pn1, ap1, aq1,
+                                             okr[k], vminr[k], d0[k], d1[k])
+        ok, vmin, m0, m1 = _polygon_vertices(half, POLY_N, rr, w_par, w_perp, lwh, va, pn0, ap0, aq0, pn1, ap1,
+                                             aq1, ok, vmin, m0, m1)
+        d0[k] = m0
+        if two:
+            d1[k] = m1
+        okr[k] = ok
+        vminr[k] = vmin
+        durr[k] = length[k] / vmin if ok != 0.0 else INF
+
+
+_CHUNK = 4096  # edges per thread task of the parallel polygon pass
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _polygon_all(lo, hi, length, eps, va, pay_coef, geo, st_f):
+    """:func:`_polygon_pass` for every payload row of ``pay_coef``, two rows at a time."""
+    n_pay = pay_coef.shape[0]
+    for p in range(0, n_pay, 2):
+        _polygon_pass(lo, hi, length, eps, va, pay_coef, p, min(p + 1, n_pay - 1), geo, st_f)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -171,8 +214,7 @@ def edges_serial(length, unit, wind, eps, tau, prev, prm, pay_coef, geo, st_f, s
         a_perp = pay_coef[p, C_A_PERP]
         for k in range(ne):
             _edge_payload(k, eps, prm, p_nom, a_par, a_perp, geo, o)
-    for k in range(ne):
-        _edge_polygon(k, length, eps, va, pay_coef, geo, st_f)
+    _polygon_all(0, ne, length, eps, va, pay_coef, geo, st_f)
     for p in range(pay_coef.shape[0]):
         o = st_f[p]
         ok = st_ok[p]
@@ -198,8 +240,9 @@ def edges_parallel(length, unit, wind, eps, tau, prev, prm, pay_coef, geo, st_f,
         a_perp = pay_coef[p, C_A_PERP]
         for k in prange(ne):
             _edge_payload(k, eps, prm, p_nom, a_par, a_perp, geo, o)
-    for k in prange(ne):
-        _edge_polygon(k, length, eps, va, pay_coef, geo, st_f)
+    n_chunks = (ne + _CHUNK - 1) // _CHUNK
+    for c in prange(n_chunks):
+        _polygon_all(c * _CHUNK, min(ne, (c + 1) * _CHUNK), length, eps, va, pay_coef, geo, st_f)
     for p in range(pay_coef.shape[0]):
         o = st_f[p]
         ok = st_ok[p]
