@@ -258,7 +258,13 @@ def test_shared_path_bound_is_the_worst_case_of_the_path_sum(seed, n, speed, sha
     sampled = _sampled_shared_worst(length, unit, wind, eps, shared, groups)
     assert bound >= sampled - 1e-9 * (1 + sampled)
     assert bound <= per_edge * (1 + 1e-12) + 1e-12
-    assert bound <= sampled * (1 + 0.02) + 1e-6   # the polygons' radius over-bound (3.5 %) on the wind part
+    # tight up to the polygons: every vertex lies on the circle of radius x POLY_R (3.5 % over), so the bound
+    # is at most the sampled worst case over the disks grown by that factor (a relative slack is wrong near
+    # a stall, where E is steep in the wind: seed 0, n 1, 7 m/s, shared 2 is 3.2 % above the plain disks)
+    from agent.core.energy import POLY_R
+
+    grown = _sampled_shared_worst(length, unit, wind, eps * POLY_R, shared * POLY_R, groups)
+    assert bound <= grown * (1 + 0.005) + 1e-6
 
 
 def test_shared_path_bound_test_fails_when_the_own_deviation_is_dropped():
