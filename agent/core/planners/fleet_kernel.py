@@ -19,6 +19,11 @@ decision by decision and certificate by certificate (``tests/core/test_fleet_ker
 Planner state (visited waypoints of the leg, the certified return path) lives in arrays owned by the
 caller and is updated in place. Arithmetic is written exactly as in ``agent.core.kernels`` and
 ``agent.core.planners.ewr`` so results are bit-identical, not merely close.
+
+numba's disk cache of this module is keyed by this file's contents only, yet its machine code links the
+kernels it calls from ``agent.core.kernels``: a change to kernels.py alone would leave it stale.
+``KERNELS_SHA256`` below is kernels.py's hash; tests/agent/core/planners/test_fleet_kernel.py fails until it
+is updated, and updating it is the edit that recompiles this module.
 """
 
 from __future__ import annotations
@@ -34,6 +39,7 @@ from agent.core.kernels import (hover_bound, F_DUR_MAX, F_ROBUST, F_SIGMA, F_COS
                                 shared_route_need, structured_return_bound, until_max)
 
 INF = math.inf
+KERNELS_SHA256 = "3af155b5bbfa2763ab4815567e46e09bbac1583c830bcb1ff253981419b7cc58"  # of kernels.py (docstring)
 
 # rp_f / rp_i fields
 R_DIST, R_TRET, R_SRET, R_SUM = range(4)   # R_DIST: E_ret (structured); R_SUM: the per-edge sum

@@ -402,3 +402,17 @@ def test_wind_given_as_lists_is_accepted_and_a_fractional_node_is_named():
     assert FleetEWR(g, P).step(0.0, as_lists, win, [obs]) == FleetEWR(g, P).step(0.0, w, win, [obs])
     with pytest.raises(InputError, match="uav 0: node 2.5 is not an integer"):
         FleetEWR(g, P).step(0.0, w, win, [dataclasses.replace(obs, node=2.5)])
+
+
+def test_fleet_kernel_cache_stamp_matches_the_kernels_it_links():
+    """numba caches fleet_kernel.py's machine code keyed by that file's contents, yet the code links
+    agent/core/kernels.py's kernels: KERNELS_SHA256 must be kernels.py's hash, so that any change to the
+    kernels also changes fleet_kernel.py and recompiles it (else FleetEWR runs the old kernels)."""
+    import hashlib
+    from agent.core import kernels
+    from agent.core.planners import fleet_kernel
+
+    with open(kernels.__file__, "rb") as fh:
+        sha = hashlib.sha256(fh.read()).hexdigest()
+    assert fleet_kernel.KERNELS_SHA256 == sha, \
+        f"agent/core/kernels.py changed: set KERNELS_SHA256 = \"{sha}\" in agent/core/planners/fleet_kernel.py"
