@@ -161,7 +161,7 @@ class FleetEWR:
     def _alloc_obs(self, n_obs: int) -> None:
         fk, n, d = self._fk, self.graph.n_nodes, max(self._max_deg, 1)
         self._res_i = np.empty((n_obs, fk.N_XI), np.int64)
-        self._res_f = np.empty((n_obs, 1))
+        self._res_f = np.empty((n_obs, 3))  # the bound named in the reason, dE_W and L_E of the edge
         self._res_path = np.empty((n_obs, n + 1), np.int64)
         self._res_margin = np.empty((n_obs, d))
         self._res_fb = np.empty((n_obs, d), np.bool_)
@@ -206,6 +206,7 @@ class FleetEWR:
         rows, pays = [], {}
         rho, slots = self._rho, self._slots
         e_top = 0.0
+        any_goal = False
         for o in observations:
             pk = o.payload_kg
             key = float(pk) if pk == pk and abs(pk) != math.inf else 0.0
@@ -224,11 +225,12 @@ class FleetEWR:
             goal = o.goal
             if goal is None:
                 goal = -1
-            elif goal < 0:  # -1 means "no goal" to the kernel: a negative goal is an input error
-                o.validate(g.n_nodes)
+            else:
+                any_goal = True
+                if goal < 0:  # -1 means "no goal" to the kernel: a negative goal is an input error
+                    o.validate(g.n_nodes)
             rows.append((s, o.node, goal, p, e, o.soc_error_wh, r, pk, o.t_s))
-        self._rows_pay = [row[3] for row in rows]
-        if n_obs and 0.0 not in pays and any(o.goal is not None for o in observations):
+        if any_goal and 0.0 not in pays:
             pays[0.0] = len(pays)   # the return from a customer is priced after the drop (empty UAV)
         p0 = pays.get(0.0, -1)
         n_pay = len(pays)
@@ -274,7 +276,7 @@ class FleetEWR:
                                       *bufs)
         if status != fk.OK:
             self._explain(status, int(self._ws["err"][0]), wind, observations)
-        return self._decisions(observations, we)
+        return self._decisions(observations)
 
     def _grow(self, n_pay: int, n_obs: int) -> None:
         if n_pay > self._n_pay:
@@ -297,25 +299,24 @@ class FleetEWR:
         o.validate(self.graph.n_nodes)
         raise InputError(f"uav {o.uav_id}: observation {where} is invalid")
 
-    def _decisions(self, observations, eps) -> list[Decision]:
+    def _decisions(self, observations) -> list[Decision]:
         fk = self._fk
-        res = self._res_i[:len(observations)].tolist()
+        n = len(observations)
+        res = self._res_i[:n].tolist()
+        resf = self._res_f[:n].tolist()
         out = []
-        paths, margins, last = self._res_path, self._res_margin, self.last_margins
-        de_w_rows = self._st_f[:, self._kn.F_DE_W]
+        paths, last = self._res_path, self.last_margins
+        margins = self._res_margin[:n].copy()  # one copy per step; each UAV's margins are a row of it
         for i, o in enumerate(observations):
             edge, target, plen, n_ok, why, n_m = res[i]
-            de = le = None
-            if edge >= 0:  # the paper's dE_W and L_E of the edge (as step.with_wind_terms)
-                de = float(de_w_rows[self._rows_pay[i], edge])
-                ep = float(eps[edge])
-                le = de / ep if ep > 0.0 else 0.0
+            bound, de, le = resf[i]
+            if edge < 0:
+                de = le = None
             if n_m >= 0:
-                last[o.uav_id] = margins[i, :n_m].copy()
+                last[o.uav_id] = margins[i, :n_m]
             path = tuple(paths[i, :plen].tolist())
             if why == 0:  # fk.WHY_ADMISSIBLE
-                out.append(Decision(edge=edge, returning=False, target=None, path=path, reason="admissible",
-                                    admissible=n_ok, de_w_wh=de, l_e_wh_per_m_s=le))
+                out.append(_decision(edge, False, None, path, "admissible", n_ok, de, le))
                 continue
             base = "returning" if o.goal is None else "no admissible edge"
             if why == fk.WHY_AT_TARGET:
@@ -323,16 +324,28 @@ class FleetEWR:
             elif why == fk.WHY_AT_CERT_TARGET:
                 reason = "at certified return target"
             elif why == fk.WHY_CERT:
-                reason = f"{base}; following the return certificate (bound {self._res_f[i, 0]:.2f} Wh)"
+                reason = f"{base}; following the return certificate (bound {bound:.2f} Wh)"
             elif why == fk.WHY_BOUND:
-                reason = f"{base}; return bound {self._res_f[i, 0]:.2f} Wh"
+                reason = f"{base}; return bound {bound:.2f} Wh"
             elif why == fk.WHY_LAND:
                 reason = f"{base}; landing here"
             else:
                 reason = f"{base}; no return path"
-            out.append(Decision(edge=None if edge < 0 else edge, returning=True, target=None if target < 0 else target,
-                                path=path, reason=reason, de_w_wh=de, l_e_wh_per_m_s=le))
+            out.append(_decision(None if edge < 0 else edge, True, None if target < 0 else target, path, reason, -1,
+                                 de, le))
         return out
+
+
+_new_object, _set_attr = object.__new__, object.__setattr__
+
+
+def _decision(edge, returning, target, path, reason, admissible, de_w_wh, l_e_wh_per_m_s) -> Decision:
+    """``Decision(...)`` without the frozen dataclass's per-field ``object.__setattr__`` (a third of the cost);
+    equal, hashable and printed as the dataclass's own (tests/agent/core/planners/test_fleet_kernel.py)."""
+    d = _new_object(Decision)
+    _set_attr(d, "__dict__", {"edge": edge, "returning": returning, "target": target, "path": path, "reason": reason,
+                              "admissible": admissible, "de_w_wh": de_w_wh, "l_e_wh_per_m_s": l_e_wh_per_m_s})
+    return d
 
 
 def _f64(a) -> np.ndarray:

@@ -147,7 +147,7 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
     """The whole step. Returns OK, BAD_WIND or BAD_OBS (``err[0]`` = the
     observation). ``p0`` is the payload row of the empty UAV (the return from a customer is priced
     after the drop), -1 if no UAV has a customer. Results per observation i: ``res_i[i]`` (edge, target, path length, admissible
-    count, reason, number of margins written), ``res_f[i, 0]`` (the bound named in the reason),
+    count, reason, number of margins written), ``res_f[i]`` (the bound named in the reason, dE_W and L_E of the edge),
     ``res_path[i]``, ``res_margin[i]`` (margins of the node's out-edges, when the forward rule ran)."""
     n = out_ptr.shape[0] - 1
     n_obs = obs.shape[0]
@@ -441,6 +441,13 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
         res_i[i, X_TARGET] = res_path[i, L - 1]
         res_i[i, X_PATH_LEN] = L
         res_i[i, X_REASON] = why
+    # the paper's dE_W and L_E = dE_W / eps_W of each chosen edge (as step.with_wind_terms)
+    for i in range(n_obs):
+        e = res_i[i, X_EDGE]
+        if e >= 0:
+            de = st_f[int(obs[i, O_PAY]), F_DE_W, e]
+            res_f[i, 1] = de
+            res_f[i, 2] = de / eps[e] if eps[e] > 0.0 else 0.0
     return OK
 
 

@@ -416,3 +416,18 @@ def test_fleet_kernel_cache_stamp_matches_the_kernels_it_links():
         sha = hashlib.sha256(fh.read()).hexdigest()
     assert fleet_kernel.KERNELS_SHA256 == sha, \
         f"agent/core/kernels.py changed: set KERNELS_SHA256 = \"{sha}\" in agent/core/planners/fleet_kernel.py"
+
+
+def test_fast_decision_is_the_dataclass_itself():
+    """FleetEWR builds its Decisions without the frozen dataclass's __init__: equal, same hash, repr and
+    fields, still frozen; a field added to Decision and not to the fast path fails here."""
+    import dataclasses
+    from agent.core.planners.fleet import _decision
+    from agent.core.step import Decision
+
+    args = (3, True, 7, (1, 3, 7), "returning; return bound 1.00 Wh", -1, 0.25, 0.5)
+    a, b = _decision(*args), Decision(*args)
+    assert a == b and hash(a) == hash(b) and repr(a) == repr(b) and type(a) is Decision
+    assert dataclasses.astuple(a) == args and dataclasses.replace(a, edge=4) == Decision(4, *args[1:])
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        a.edge = 5
