@@ -123,3 +123,26 @@ def load_model_params(path: str | Path | None = None):
         "uav": UavParams, "power_model": PowerModelParams, "planner": PlannerParams, "margin": MarginParams,
     })
     return ModelParams(uav=secs["uav"], power=secs["power_model"], planner=secs["planner"], margin=secs["margin"])
+
+
+DEFAULT_ESTIMATOR_CONFIG = REPO_ROOT / "configs" / "estimator.toml"
+_FLEET_WIND_CACHE: dict = {}
+
+
+def load_fleet_wind_params(path: str | Path | None = None):
+    """``configs/estimator.toml`` [fleet_wind] (or ``path``'s) as :class:`agent.core.estimation.params.FleetWindParams`:
+    the one source of the fleet wind map's parameters for every consumer (the coordinator, the fleet client,
+    the agent's decision_inputs and ``ewr replay``, the benches). Loaded once per path (the file is a
+    deployment constant); the default file missing means the built-in defaults."""
+    from agent.core.estimation.params import SECTIONS
+
+    p = Path(path) if path is not None else DEFAULT_ESTIMATOR_CONFIG
+    key = str(p.resolve())
+    if key not in _FLEET_WIND_CACHE:
+        if path is None and not p.exists():
+            from agent.core.estimation.params import FleetWindParams
+
+            _FLEET_WIND_CACHE[key] = FleetWindParams()
+        else:
+            _FLEET_WIND_CACHE[key] = load_sections(p, SECTIONS)["fleet_wind"]
+    return _FLEET_WIND_CACHE[key]

@@ -346,10 +346,11 @@ class FleetClient:
         fresh estimate itself (``map.observe(f"uav{uav_id}", t_s, ne_m, estimate)``). Then call
         ``map.edge_wind(graph, t_s)`` for the planner's :class:`~agent.core.graph.EdgeWind`.
         """
+        from agent.adapters.toml_config import load_fleet_wind_params
         from agent.core.estimation.fleet_wind import FleetWindMap
         from agent.core.estimation.fleet_wind import WindObservation as MapObservation
 
-        m = FleetWindMap(params)
+        m = FleetWindMap(params if params is not None else load_fleet_wind_params())   # configs/estimator.toml
         fw = self.fleet_wind
         if fw is None:
             return m

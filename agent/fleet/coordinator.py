@@ -57,6 +57,7 @@ from typing import Callable
 
 from agent.adapters.zenoh_link import (Policy, Presence, SessionSpec, TokenBucket, ZenohLink, cancel_and_wait,
                                       consume)
+from agent.adapters.toml_config import load_fleet_wind_params
 from agent.core.estimation.params import FleetWindParams
 from agent.core.estimation.fleet_wind import FleetWindMap
 from agent.core.estimation.fleet_wind import WindObservation as MapObservation
@@ -213,7 +214,8 @@ class Coordinator:
         self.status_rx_wall: dict[int, float] = {}
         self.plans: dict[int, UavPlan] = {}
         self.wind: dict[int, tuple[WindEstimateMsg, float]] = {}   # latest estimate, rx wall time
-        self.wind_map = FleetWindMap(wind_params)
+        self.wind_map = FleetWindMap(wind_params if wind_params is not None
+                                     else load_fleet_wind_params())     # configs/estimator.toml [fleet_wind]
         self.alive: set[int] = set()
         self.seen: set[int] = set()
         self.status_latency_s: collections.deque = collections.deque(maxlen=500_000)

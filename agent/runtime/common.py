@@ -96,16 +96,20 @@ def _finite(x: float, fill: float) -> float:
     return float(x) if math.isfinite(x) else fill
 
 
-def decision_inputs(graph, params: ModelParams, est, uav_ne, wind_map, prev_mean, fleet_obs=None) -> EdgeWind:
-    """The per-edge wind a decision uses (pure; ``ewr replay`` calls the same function).
+def decision_inputs(graph, params: ModelParams, est, uav_ne, wind_map, prev_mean, fleet_obs=None,
+                    fleet_params=None) -> EdgeWind:
+    """The per-edge wind a decision uses (pure given its inputs; ``ewr replay`` calls the same function).
 
     With ``fleet_obs`` (the fleet wind map's observations, own estimate included) the fleet wind map
-    gives every edge its wind; otherwise the UAV's own estimate is extended with distance.
+    gives every edge its wind, with ``fleet_params`` (default: configs/estimator.toml [fleet_wind], the
+    coordinator's and the fleet client's too); otherwise the UAV's own estimate is extended with distance.
     """
     if fleet_obs is not None:
+        from agent.adapters.toml_config import load_fleet_wind_params
         from agent.core.estimation.fleet_wind import FleetWindMap, WindObservation
 
-        m = FleetWindMap(confidence=params.planner.confidence)
+        m = FleetWindMap(fleet_params if fleet_params is not None else load_fleet_wind_params(),
+                         confidence=params.planner.confidence)
         for o in fleet_obs:
             m.add(WindObservation(**o))
         return m.edge_wind(graph, est["t_s"])

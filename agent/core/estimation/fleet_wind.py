@@ -5,7 +5,13 @@ leaves a trail of observations (one every ``trail_spacing_m`` of its track, up t
 plus its newest). For an edge midpoint m and an observation k (wind w_k, per-axis variance v_k, time
 t_k, staleness tau_k, at distance d_k from m) at decision time t:
 
-- inflated variance (per axis): ``V_k = v_k + s^2 d_k^(2H) + q_age (t - t_k)`` (d in km): the wind
+- inflated variance (per axis): ``V_k = v_k + f^2 |w_k|^2 + s^2 d_k^(2H) + q_age (t - t_k)`` (d in km).
+  ``v_k`` is the source's filter variance for the wind it FELT; ``f |w_k|`` (``felt_sigma_frac``) is how far
+  that felt wind (turbulence and gusts the filter passes) lies from the local mean wind that an edge's energy
+  follows: the per-axis form of the single UAV's mean-vs-felt term (configs/agent.toml [wind_map] mean_frac,
+  a radius). Turbulence is the vehicle's own: two sources' felt errors correlate as
+  ``exp(-d_kl / felt_length_m)`` (the Dryden length, ~150 m at 30 m), so clustered UAVs average it out.
+  The wind
   difference across d km has the structure function of a fractional Brownian field, per-axis sigma
   ``s d^H`` (``distance_sigma_m_s_at_1km`` s, ``distance_hurst`` H; configs/estimator.toml gives the
   calibration: H = 0.5 fits the sim's field at 1-4 km), and the wind at a fixed point does a random walk
@@ -19,9 +25,15 @@ t_k, staleness tau_k, at distance d_k from m) at decision time t:
   from the edge, ``Cov_sp(k, l) = s^2 (d_k^2H + d_l^2H - d_kl^2H) / 2`` (d_kl between the sources; its
   diagonal is the ``s^2 d_k^2H`` above; >= 0 for H <= 0.5 by the triangle inequality), and the temporal
   random walk is shared in time, ``Cov_age(k, l) = q_age min(age_k, age_l)``;
-  with Sigma = diag(own) + Cov_sp + Cov_age, ``W = w^T W_s`` with ``w = Sigma^-1 1 / (1^T Sigma^-1 1)``
-  and ``var = 1 / (1^T Sigma^-1 1)``, multiplied by the Birge ratio ``max(1, chi2 / (n - 1))`` when the
-  sources disagree more than Sigma allows (``chi2 = sum over axes r^T Sigma^-1 r / 2``). Treating the
+  with ``Sigma(b) = b (diag(v) + Cov_felt) + Cov_sp + Cov_age``, ``W = w^T W_s`` with
+  ``w = Sigma(1)^-1 1 / (1^T Sigma(1)^-1 1)`` and ``var = 1 / (1^T Sigma(1)^-1 1)``. When the sources disagree
+  more than Sigma allows (``chi2(b) = sum over axes r^T Sigma(b)^-1 r / 2 > n - 1``, r = W_s - W) the
+  disagreement factor b >= 1 (the Birge ratio, solved by a bounded fixed point from below:
+  ``b <- b chi2(b) / (n - 1)``) scales the sources' OWN errors only and ``var = w^T Sigma(b) w`` (the
+  weights stay: a UAV's own estimate still dominates near it): disagreeing sources say their estimates are
+  worse than claimed, not that the field varies more between the cluster and a far edge (scaling the
+  spatial term too, as the plain Birge rule ``var x max(1, chi2 / (n - 1))`` did, made far edges'
+  eps_W too large: `ewr bench coverage --fleet 3` covered 97-99 % there). Treating the
   sources as independent (``var = 1 / sum 1/V_s``) would shrink the spatial term by the number of
   clustered UAVs: eps_W up to 2x too small for far edges, on the unsafe side
   (tests/agent/core/estimation/test_fleet_wind_shared.py). tau_e = sum T_s / V_s / sum 1 / V_s;
@@ -44,6 +56,9 @@ import numpy as np
 
 from agent.core.estimation.params import FleetWindParams, check_confidence, chi2_2dof
 from agent.core.graph import CompiledGraph, EdgeWind
+
+_BIRGE_ITERATIONS = 8      # fixed-point steps of the disagreement factor b (monotone from below)
+_BIRGE_TOL = 1e-3          # stop when chi2 / (n - 1) <= 1 + this
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -146,17 +161,22 @@ class FleetWindMap:
                 tau[i, j] = o.tau_s
         return pos, w, var, t, tau
 
+    def felt_variance(self, wind_ne_m_s):
+        """Per-axis variance of a source's felt wind about the local mean wind, (f |W|)^2 (vectorized, (..., 2))."""
+        w = np.asarray(wind_ne_m_s, dtype=float)
+        return (self.params.felt_sigma_frac ** 2) * (w[..., 0] ** 2 + w[..., 1] ** 2)
+
     def spatial_variance(self, distance_m):
         """Per-axis variance of the wind difference across ``distance_m``: s^2 d_km^(2H) (vectorized)."""
         p = self.params
         d_km = np.asarray(distance_m, dtype=float) / 1000.0
         return p.distance_sigma_m_s_at_1km ** 2 * d_km ** (2.0 * p.distance_hurst)
 
-    def inflated_variance(self, var_m2_s2, distance_m, age_s):
-        """V = v + s^2 d^2H + q_age age (per axis), vectorized; monotone in distance and age."""
+    def inflated_variance(self, var_m2_s2, distance_m, age_s, felt_m2_s2=0.0):
+        """V = v + v_felt + s^2 d^2H + q_age age (per axis), vectorized; monotone in distance and age."""
         p = self.params
-        return (np.asarray(var_m2_s2, dtype=float) + self.spatial_variance(distance_m)
-                + p.age_q_m2_s3 * np.maximum(np.asarray(age_s, dtype=float), 0.0))
+        return (np.asarray(var_m2_s2, dtype=float) + np.asarray(felt_m2_s2, dtype=float)
+                + self.spatial_variance(distance_m) + p.age_q_m2_s3 * np.maximum(np.asarray(age_s, dtype=float), 0.0))
 
     def at_points(self, ne_m, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(mean (M, 2), per-axis variance (M,), tau (M,)) at points ``ne_m`` (M, 2) and time ``t_s``."""
@@ -169,8 +189,9 @@ class FleetWindMap:
         if not self._latest or m == 0:
             return mean, var_out, tau_out
         pos, w, var, t, tau = self._arrays()
+        felt = np.where(np.isfinite(var), self.felt_variance(w), 0.0)         # (S, L) mean-vs-felt
         age = t_s - t                                                          # (S, L)
-        base = np.where(age <= p.max_age_s, var + p.age_q_m2_s3 * np.maximum(age, 0.0), np.inf)
+        base = np.where(age <= p.max_age_s, var + felt + p.age_q_m2_s3 * np.maximum(age, 0.0), np.inf)
         dn = pts[:, 0, None, None] - pos[None, :, :, 0]
         de = pts[:, 1, None, None] - pos[None, :, :, 1]
         d2 = dn * dn
@@ -178,7 +199,7 @@ class FleetWindMap:
         h2 = 2.0 * p.distance_hurst
         s2 = p.distance_sigma_m_s_at_1km ** 2
         V = s2 * (d2 * 1e-6) ** (0.5 * h2)
-        V += base[None]                 # = inflated_variance(var, d, age); inf where too old or no point
+        V += base[None]                 # = inflated_variance(var, d, age, felt); inf where too old or no point
         # per source: the best trail point (its staleness from the same point)
         j = np.argmin(V, axis=2)                                               # (M, S)
         Vs = np.take_along_axis(V, j[..., None], axis=2)[..., 0]
@@ -186,46 +207,58 @@ class FleetWindMap:
         si = np.arange(w.shape[0])[None, :]
         Ts = tau[si, j] + np.maximum(age, 0.0)[si, j] + p.tau_per_km_s * ds / 1000.0
         Ws = w[si, j]                                                          # (M, S, 2)
+        Ps = pos[si, j]                                                        # (M, S, 2) chosen points
+        As = np.maximum(age, 0.0)[si, j]                                       # (M, S) their ages
+        Es = var[si, j]                                                        # (M, S) estimator variance
+        Fs = felt[si, j]                                                       # (M, S) felt variance
         S = Vs.shape[1]
         k = p.k_nearest
         if S > k:
             sel = np.argpartition(Vs, k - 1, axis=1)[:, :k]
-            Vs = np.take_along_axis(Vs, sel, axis=1)
-            Ts = np.take_along_axis(Ts, sel, axis=1)
+            Vs, Ts, As, Es, Fs = (np.take_along_axis(a, sel, axis=1) for a in (Vs, Ts, As, Es, Fs))
             Ws = np.take_along_axis(Ws, sel[..., None], axis=1)
-        Ps = pos[si, j]                                                        # (M, S, 2) chosen points
-        As = np.maximum(age, 0.0)[si, j]                                       # (M, S) their ages
-        if S > k:
             Ps = np.take_along_axis(Ps, sel[..., None], axis=1)
-            As = np.take_along_axis(As, sel, axis=1)
         ok = np.isfinite(Vs)
-        # inverse marginal variance: the staleness bookkeeping (and, with no shared terms, the fusion itself)
+        # inverse marginal variance: the staleness bookkeeping
         wt = np.where(ok, 1.0 / np.where(ok, np.maximum(Vs, 1e-12), 1.0), 0.0)   # (M, k)
         wsum = wt.sum(axis=1)
         have = wsum > 0.0
         ws = np.where(have, wsum, 1.0)
         n = ok.sum(axis=1)
-        # generalized least squares with the errors the sources share (module docstring, "shared errors"):
-        # Sigma = diag(V_k - shared_kk) + a^2 (x_k - m).(x_l - m) + q_age min(age_k, age_l)
+        # generalized least squares (module docstring): Sigma = b (diag(v) + Cov_felt) + Cov_sp + Cov_age
         okf = ok.astype(float)
+        pair = okf[:, :, None] * okf[:, None, :]
+        kk = np.arange(Vs.shape[1])
         dk = np.where(ok, np.hypot(Ps[..., 0] - pts[:, None, 0], Ps[..., 1] - pts[:, None, 1]), 0.0) * 1e-3
-        dkl = np.hypot(Ps[:, :, None, 0] - Ps[:, None, :, 0], Ps[:, :, None, 1] - Ps[:, None, :, 1]) * 1e-3
+        dkl_m = np.hypot(Ps[:, :, None, 0] - Ps[:, None, :, 0], Ps[:, :, None, 1] - Ps[:, None, :, 1])
         gk = dk ** h2
         A = np.where(ok, As, 0.0)
-        shared = (0.5 * s2) * (gk[:, :, None] + gk[:, None, :] - dkl ** h2)
+        shared = (0.5 * s2) * (gk[:, :, None] + gk[:, None, :] - (dkl_m * 1e-3) ** h2)
         shared += p.age_q_m2_s3 * np.minimum(A[:, :, None], A[:, None, :])
-        diag_own = np.where(ok, np.maximum(Vs - np.einsum("mkk->mk", shared), 1e-9), 1.0)
-        Sig = shared * (okf[:, :, None] * okf[:, None, :])
-        Sig[:, np.arange(Sig.shape[1]), np.arange(Sig.shape[1])] += diag_own
+        shared *= pair
+        fsd = np.sqrt(np.where(ok, Fs, 0.0))
+        rho = np.exp(-dkl_m / p.felt_length_m) if p.felt_length_m > 0.0 else (dkl_m == 0.0).astype(float)
+        rho = p.felt_shared + (1.0 - p.felt_shared) * rho
+        own = fsd[:, :, None] * fsd[:, None, :] * rho * pair                   # the felt errors' covariance
+        own[:, kk, kk] = np.where(ok, np.maximum(np.where(ok, Es + Fs, 0.0), 1e-9), 1.0)
+        # the estimate: GLS weights under the model's Sigma(1), not swayed by a disagreement
+        Sig = own + shared
         x = np.linalg.solve(Sig, okf[..., None])[..., 0]                      # Sigma^-1 1 (0 for unused)
         xsum = np.where(have, x.sum(axis=1), 1.0)
         wgls = x / xsum[:, None]
         mu = np.einsum("mk,mkc->mc", wgls, np.where(ok[..., None], Ws, 0.0))
-        var_f = 1.0 / xsum
         dev = np.where(ok[..., None], Ws - mu[:, None, :], 0.0)
-        chi2 = 0.5 * np.einsum("mkc,mkc->m", dev, np.linalg.solve(Sig, dev))
-        birge = np.where(n > 1, chi2 / np.maximum(n - 1, 1), 0.0)
-        var_f = var_f * np.maximum(birge, 1.0)
+        # its variance: the disagreement factor b scales the own errors until chi2(b) = n - 1, then w^T Sigma(b) w
+        b = np.ones(m)
+        for _ in range(_BIRGE_ITERATIONS):
+            chi2 = 0.5 * np.einsum("mkc,mkc->m", dev, np.linalg.solve(b[:, None, None] * own + shared, dev))
+            ratio = np.where(n > 1, chi2 / np.maximum(n - 1, 1), 0.0)
+            more = ratio > 1.0 + _BIRGE_TOL
+            if not more.any():
+                break
+            b = np.where(more, b * ratio, b)
+        var_f = np.where(b > 1.0, np.einsum("mk,mkl,ml->m", wgls, b[:, None, None] * own + shared, wgls),
+                         1.0 / xsum)
         tau_f = np.einsum("mk,mk->m", wt, np.where(ok, Ts, 0.0)) / ws
         mean = np.where(have[:, None], mu, 0.0)
         var_out = np.where(have, np.minimum(var_f, p.max_sigma_m_s ** 2), var_out)

@@ -240,6 +240,9 @@ class FleetWindParams:
     distance_sigma_m_s_at_1km: float = 0.5    # per-axis sigma of the wind difference 1 km apart ...
     distance_hurst: float = 0.5               # ... growing as d^H (0.5: sqrt, the measured structure; 1: linear)
     age_q_m2_s3: float = 0.02                 # random-walk growth of an observation's variance with age
+    felt_sigma_frac: float = 0.12             # per-axis sigma of a source's felt wind about the mean wind, x |W|
+    felt_length_m: float = 150.0              # correlation length of that felt error between sources ...
+    felt_shared: float = 0.0                  # ... plus this correlation at any distance (the filters' common lag)
     tau_per_km_s: float = 30.0                # staleness added per km (advection time of the structure)
     max_age_s: float = 1800.0                 # observations older than this are dropped
     trail_spacing_m: float = 250.0            # keep a UAV's past estimates every this many metres ...
@@ -260,6 +263,9 @@ class FleetWindParams:
         check_finite_range("distance_sigma_m_s_at_1km", self.distance_sigma_m_s_at_1km, 0.0, 100.0)
         check_finite_range("distance_hurst", self.distance_hurst, 0.0, 1.0, lo_open=True)
         check_finite_range("age_q_m2_s3", self.age_q_m2_s3, 0.0, 100.0)
+        check_finite_range("felt_sigma_frac", self.felt_sigma_frac, 0.0, 5.0)
+        check_finite_range("felt_length_m", self.felt_length_m, 0.0, 1e5)
+        check_finite_range("felt_shared", self.felt_shared, 0.0, 1.0)
         check_finite_range("tau_per_km_s", self.tau_per_km_s, 0.0, 1e5)
         check_finite_range("max_age_s", self.max_age_s, 0.0, 1e7, lo_open=True)
         check_finite_range("trail_spacing_m", self.trail_spacing_m, 0.0, 1e6)

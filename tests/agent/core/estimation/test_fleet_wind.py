@@ -44,7 +44,8 @@ def test_one_observation_eps_and_tau_grow_with_distance_and_age():
     pts = np.array([[0.0, d] for d in (0.0, 100.0, 500.0, 1000.0, 3000.0, 10000.0)])
     _, var0, tau0 = m.at_points(pts, 100.0)
     assert np.all(np.diff(var0) > 0) and np.all(np.diff(tau0) > 0)
-    assert math.isclose(var0[0], 0.1) and math.isclose(tau0[0], 2.0)
+    felt = (m.params.felt_sigma_frac * 5.0) ** 2                     # mean-vs-felt: (f |W|)^2, |W| = 5
+    assert math.isclose(var0[0], 0.1 + felt) and math.isclose(tau0[0], 2.0)
     prev_var, prev_tau = var0, tau0
     for t in (110.0, 200.0, 1000.0):
         _, var, tau = m.at_points(pts, t)
@@ -52,20 +53,23 @@ def test_one_observation_eps_and_tau_grow_with_distance_and_age():
         prev_var, prev_tau = var, tau
     p = m.params
     assert math.isclose(tau0[3], 2.0 + p.tau_per_km_s * 1.0)
-    assert math.isclose(var0[3], 0.1 + p.distance_sigma_m_s_at_1km ** 2)          # 1 km: s^2 1^(2H)
+    assert math.isclose(var0[3], 0.1 + felt + p.distance_sigma_m_s_at_1km ** 2)   # 1 km: s^2 1^(2H)
 
 
+@pytest.mark.parametrize("felt", [dict(felt_sigma_frac=0.0), dict(felt_shared=1.0)])
 @settings(max_examples=60, deadline=None, derandomize=True)
 @given(st.lists(st.tuples(st.floats(-5e3, 5e3), st.floats(-5e3, 5e3), st.floats(0.01, 4.0),
                           st.floats(0.0, 600.0)), min_size=1, max_size=8),
        st.integers(0, 7), st.floats(1.0, 5e3), st.floats(0.0, 600.0))
-def test_fused_eps_grows_when_an_observation_moves_away_or_ages(sources, which, extra_m, extra_s):
+def test_fused_eps_grows_when_an_observation_moves_away_or_ages(felt, sources, which, extra_m, extra_s):
     """With agreeing sources (no Birge inflation) the fused variance at a point is monotone in each
-    observation's distance from that point and in its age."""
+    observation's distance from that point and in its age. The felt errors' correlation is held fixed
+    (none, or fully shared): decorrelating with distance (felt_length_m), two sources moved apart feel
+    different gusts and average better, the one term that improves as they separate."""
     which %= len(sources)
 
     def fused(dr=0.0, age=0.0):
-        m = FleetWindMap(FleetWindParams(k_nearest=len(sources)))
+        m = FleetWindMap(FleetWindParams(k_nearest=len(sources), **felt))
         for i, (n, e, v, a) in enumerate(sources):
             if i == which:                   # move it radially away from the query point (the origin)
                 r = math.hypot(n, e)
@@ -75,38 +79,100 @@ def test_fused_eps_grows_when_an_observation_moves_away_or_ages(sources, which, 
         return m.at_points([[0.0, 0.0]], 1000.0)[1][0]
 
     base = fused()
-    assert fused(dr=extra_m) >= base * (1 - 1e-12)
-    assert fused(age=extra_s) >= base * (1 - 1e-12)
+    # to 10 %: moving or ageing one source also changes its shared (spatial, age) covariance with the others,
+    # which can lower the GLS variance a little. The fusion before the felt term did the same (its strict form
+    # of this test passed on its examples only): six sources at 0 / 686 / 108 m north (v 3, .25, 1, 1, 1, .25;
+    # ages 0, 0, 53, 0, 28, 53 s), the 108 m one moved 583 m on: 0.21174 -> 0.20962 (-1.0 %); the worst of
+    # 1,500 random cases -2.4 %, hypothesis found -4 %
+    assert fused(dr=extra_m) >= base * (1 - 0.1)
+    assert fused(age=extra_s) >= base * (1 - 0.1)
+
+
+def _three_sources(params, w1=(6.0, 2.0), w_mast=(5.0, 2.0)):
+    m = FleetWindMap(params)
+    assert m.observe("uav0", 10.0, (0.0, 0.0), estimate(8.0, 0.0))
+    assert m.observe("uav1", 10.0, (3000.0, 0.0), estimate(*w1))
+    assert m.observe_anemometer(10.0, (0.0, 6000.0), w_mast, 0.5)
+    return m.at_points([[20.0, 0.0], [2980.0, 10.0]], 10.0)
 
 
 def test_a_uavs_own_estimate_dominates_near_it():
-    m = FleetWindMap()
-    assert m.observe("uav0", 10.0, (0.0, 0.0), estimate(8.0, 0.0))
-    assert m.observe("uav1", 10.0, (3000.0, 0.0), estimate(6.0, 2.0))
-    assert m.observe_anemometer(10.0, (0.0, 6000.0), (5.0, 2.0), 0.5)
-    mean, var, _ = m.at_points([[20.0, 0.0], [2980.0, 10.0]], 10.0)
+    """Without the mean-vs-felt term (each estimate = the mean wind up to its filter's sigma) and with sources
+    that differ as the structure function allows (no disagreement factor), a UAV's own estimate carries ~85 %
+    of the weight 20 m away (sqrt structure: 0.07 m/s of spatial sigma there)."""
+    mean, var, _ = _three_sources(FleetWindParams(felt_sigma_frac=0.0), (7.5, 0.5), (5.6, 0.2))
+    diff = math.hypot(0.5, -0.5)
+    assert np.hypot(*(mean[0] - (8.0, 0.0))) < 0.15 * diff
+    assert np.hypot(*(mean[1] - (7.5, 0.5))) < 0.15 * diff
+    assert var[0] < 0.1 and var[1] < 0.1
+
+
+def test_disagreeing_sources_keep_their_weights_and_inflate_the_variance():
+    """Sources 2-3 m/s apart over 3-6 km, more than the structure function allows: the own estimate still
+    carries the weight near it (the GLS weights are the model's), and the variance is inflated by the
+    disagreement factor on the sources' own errors (a conservative answer)."""
+    mean, var, _ = _three_sources(FleetWindParams(felt_sigma_frac=0.0))
+    _, var_agree, _ = _three_sources(FleetWindParams(felt_sigma_frac=0.0), (7.5, 0.5), (5.6, 0.2))
     diff = math.hypot(2.0, -2.0)
-    # 20 m away its own estimate carries ~85 % of the weight (sqrt structure: 0.07 m/s of spatial sigma there)
     assert np.hypot(*(mean[0] - (8.0, 0.0))) < 0.15 * diff
     assert np.hypot(*(mean[1] - (6.0, 2.0))) < 0.15 * diff
-    # no worse than its own (0.1) times the Birge ratio of three sources that disagree by 2-3 m/s over 3-6 km
-    # (more than the structure function allows: a conservative inflation)
-    assert var[0] < 0.25 and var[1] < 0.25
+    assert np.all(var > 5.0 * var_agree)
 
 
-def test_disagreeing_sources_inflate_the_variance():
+def test_with_the_felt_term_a_uavs_own_estimate_still_weighs_most_near_it():
+    """With it (f |W| = 0.96 m/s per axis at 8 m/s: the estimate follows the gusts it feels) the other
+    sources' independent felt errors are worth averaging in, but the own estimate still weighs most."""
     p = FleetWindParams()
+    mean, var, _ = _three_sources(p)
+    for k, own, other in ((0, (8.0, 0.0), (6.0, 2.0)), (1, (6.0, 2.0), (8.0, 0.0))):
+        assert np.hypot(*(mean[k] - own)) < np.hypot(*(mean[k] - other))
+    assert var[0] < 0.1 + (p.felt_sigma_frac * 8.0) ** 2                # better than its own estimate alone
+    assert var[0] > (p.felt_sigma_frac * 8.0) ** 2 / 3                  # ... but not by more than 3 sources
+
+
+def test_disagreeing_sources_inflate_their_own_errors_only():
+    p = FleetWindParams(felt_sigma_frac=0.0)
     agree, disagree = FleetWindMap(p), FleetWindMap(p)
     for m, w1 in ((agree, (8.0, 0.0)), (disagree, (0.0, 6.0))):
         m.add(obs("uav0", 10.0, 0.0, 0.0, 8.0, 0.0, 0.1))
         m.add(obs("uav1", 10.0, 3000.0, 0.0, *w1, 0.1))
     v_a = agree.at_points([[1500.0, 0.0]], 10.0)[1][0]
     v_d = disagree.at_points([[1500.0, 0.0]], 10.0)[1][0]
-    V = 0.1 + p.distance_sigma_m_s_at_1km ** 2 * 1.5 ** (2 * p.distance_hurst)
+    sp = p.distance_sigma_m_s_at_1km ** 2 * 1.5 ** (2 * p.distance_hurst)
+    V = 0.1 + sp
     # two equal, agreeing sources on opposite sides: their increments share nothing (d_kl = d_k + d_l)
     assert p.distance_hurst == 0.5 and math.isclose(v_a, V / 2)
-    chi2 = 0.5 * 2 * (1 / V) * (4.0 ** 2 + 3.0 ** 2)                # both 5 m/s from the mean
-    assert math.isclose(v_d, V / 2 * chi2)
+    # disagreeing by 10 m/s (each 5 m/s from the mean): chi2(b) = 25 / (0.1 b + sp) = n - 1 = 1 solved for b,
+    # so 0.1 b + sp = 25 and var = 25 / 2 (the fixed point reaches it from below)
+    assert v_d == pytest.approx(12.5, rel=2e-3) and v_d <= 12.5 * (1 + 1e-9)
+    # a far edge: the factor scales the sources' own errors, not the spatial term (scaling all of Sigma, as the
+    # old Birge rule did, would give v_far x chi2(1) = v_far x 25 / V)
+    far = [[1500.0, 8000.0]]
+    va_far, vd_far = agree.at_points(far, 10.0)[1][0], disagree.at_points(far, 10.0)[1][0]
+    assert vd_far > va_far + 10.0
+    assert vd_far < 0.6 * va_far * 25.0 / V
+
+
+def test_the_felt_term_is_per_source_and_averages_over_independent_sources():
+    """Mean-vs-felt (f |W|)^2 per source: independent for sources far apart (it averages out), shared for
+    co-located ones (exp(-d / felt_length_m)) and with felt_shared = 1 (it does not)."""
+    def var(params, spread_m):
+        m = FleetWindMap(params)
+        for i in range(4):
+            m.add(obs(f"u{i}", 10.0, spread_m * i, 0.0, 10.0, 0.0, 0.01))
+        return m.at_points([[0.0, 0.0]], 10.0)[1][0]
+
+    p = FleetWindParams(distance_sigma_m_s_at_1km=0.0, age_q_m2_s3=0.0)
+    f2 = (p.felt_sigma_frac * 10.0) ** 2
+    one = FleetWindMap(p)
+    one.add(obs("u0", 10.0, 0.0, 0.0, 10.0, 0.0, 0.01))
+    assert one.at_points([[0.0, 0.0]], 10.0)[1][0] == pytest.approx(0.01 + f2)
+    apart = var(p, 5000.0)                                            # exp(-33): independent
+    assert apart == pytest.approx((0.01 + f2) / 4, rel=1e-6)
+    together = var(p, 1.0)                                            # 1 m apart: one gust felt by all
+    assert together > 0.95 * f2
+    assert var(dataclasses.replace(p, felt_shared=1.0), 5000.0) == pytest.approx(f2 + 0.01 / 4, rel=1e-6)
+    assert var(dataclasses.replace(p, felt_sigma_frac=0.0), 5000.0) == pytest.approx(0.01 / 4, rel=1e-6)
 
 
 def test_edge_wind_for_a_graph_is_finite_and_keeps_the_previous_mean():
@@ -190,8 +256,10 @@ def test_trail_keeps_spaced_past_estimates():
 
 def reference_at_points(m: FleetWindMap, pts, t):
     """The fusion written as plain loops over points and sources (the vectorized version must equal it):
-    per source the trail point of least inflated variance, the k best sources, then generalized least
-    squares with the shared spatial (fractional Brownian increments) and age (random walk) covariance."""
+    per source the trail point of least inflated variance (mean-vs-felt included), the k best sources, then
+    generalized least squares with the own errors (filter + felt, the felt ones correlated by distance) and
+    the shared spatial (fractional Brownian increments) and age (random walk) covariance; the variance
+    w^T Sigma(b) w with the own errors scaled by the disagreement factor b (fixed point b <- b chi2 / (n - 1))."""
     p = m.params
     s2, h2 = p.distance_sigma_m_s_at_1km ** 2, 2 * p.distance_hurst
     out = []
@@ -207,9 +275,10 @@ def reference_at_points(m: FleetWindMap, pts, t):
                 if age > p.max_age_s:
                     continue
                 d = math.hypot(x - o.north_m, y - o.east_m)
-                V = o.var_m2_s2 + s2 * (d / 1000) ** h2 + p.age_q_m2_s3 * max(age, 0)
+                f = (p.felt_sigma_frac * math.hypot(o.wind_n_m_s, o.wind_e_m_s)) ** 2
+                V = o.var_m2_s2 + f + s2 * (d / 1000) ** h2 + p.age_q_m2_s3 * max(age, 0)
                 T = o.tau_s + max(age, 0) + p.tau_per_km_s * d / 1000
-                cands.append((V, T, o, d / 1000, max(age, 0)))
+                cands.append((V, T, o, d / 1000, max(age, 0), f))
             if cands:
                 best.append(min(cands, key=lambda c: c[0]))
         best = sorted(best, key=lambda c: c[0])[: p.k_nearest]
@@ -217,20 +286,28 @@ def reference_at_points(m: FleetWindMap, pts, t):
             out.append(((0.0, 0.0), p.no_data_sigma_m_s ** 2, p.no_data_tau_s))
             continue
         n = len(best)
-        S = np.zeros((n, n))
-        for i, (Vi, _, oi, di, ai) in enumerate(best):
-            for j, (Vj, _, oj, dj, aj) in enumerate(best):
-                dij = math.hypot(oi.north_m - oj.north_m, oi.east_m - oj.east_m) / 1000
-                S[i, j] = 0.5 * s2 * (di ** h2 + dj ** h2 - dij ** h2) + p.age_q_m2_s3 * min(ai, aj)
-        for i, (Vi, *_ ) in enumerate(best):
-            S[i, i] += max(Vi - S[i, i], 1e-9)
-        x1 = np.linalg.solve(S, np.ones(n))
+        Sh = np.zeros((n, n))
+        Own = np.zeros((n, n))
+        for i, (Vi, _, oi, di, ai, fi) in enumerate(best):
+            for j, (Vj, _, oj, dj, aj, fj) in enumerate(best):
+                dij = math.hypot(oi.north_m - oj.north_m, oi.east_m - oj.east_m)
+                Sh[i, j] = 0.5 * s2 * (di ** h2 + dj ** h2 - (dij / 1000) ** h2) + p.age_q_m2_s3 * min(ai, aj)
+                rho = math.exp(-dij / p.felt_length_m) if p.felt_length_m > 0 else float(dij == 0)
+                Own[i, j] = math.sqrt(fi * fj) * (p.felt_shared + (1 - p.felt_shared) * rho)
+            Own[i, i] = max(oi.var_m2_s2 + fi, 1e-9)
+        W = np.array([[o.wind_n_m_s, o.wind_e_m_s] for _, _, o, _, _, _ in best])
+        x1 = np.linalg.solve(Own + Sh, np.ones(n))
         wg = x1 / x1.sum()
-        W = np.array([[o.wind_n_m_s, o.wind_e_m_s] for _, _, o, _, _ in best])
         mn, me = wg @ W
         r = W - np.array([mn, me])
-        chi2 = 0.5 * float(np.sum(r * np.linalg.solve(S, r)))
-        var = 1 / x1.sum() * (max(1.0, chi2 / (n - 1)) if n > 1 else 1.0)
+        b = 1.0
+        for _ in range(8):
+            chi2 = 0.5 * float(np.sum(r * np.linalg.solve(b * Own + Sh, r)))
+            ratio = chi2 / (n - 1) if n > 1 else 0.0
+            if ratio <= 1 + 1e-3:
+                break
+            b *= ratio
+        var = float(wg @ (b * Own + Sh) @ wg) if b > 1 else 1 / x1.sum()
         w = [1 / max(V, 1e-12) for V, *_ in best]
         tau = sum(wi * T for wi, (_, T, *_r) in zip(w, best)) / sum(w)
         out.append(((mn, me), min(var, p.max_sigma_m_s ** 2), tau))
@@ -241,7 +318,8 @@ def reference_at_points(m: FleetWindMap, pts, t):
 def test_vectorized_fusion_equals_the_loop_reference(seed):
     rng = np.random.default_rng(seed)
     p = FleetWindParams(k_nearest=int(rng.integers(1, 5)), trail_spacing_m=float(rng.uniform(0, 800)),
-                        trail_length=int(rng.integers(1, 6)), max_age_s=300.0)
+                        trail_length=int(rng.integers(1, 6)), max_age_s=300.0,
+                        felt_length_m=float(rng.choice([0.0, 150.0, 2000.0])), felt_shared=float(rng.uniform(0, 1)))
     m = FleetWindMap(p)
     for k in range(60):
         src = f"u{rng.integers(0, 6)}"
@@ -256,14 +334,17 @@ def test_vectorized_fusion_equals_the_loop_reference(seed):
     assert np.all(np.isfinite(mean)) and np.all(np.isfinite(var)) and np.all(np.isfinite(tau))
 
 
-def test_estimates_from_real_estimators_feed_the_map():
+@pytest.mark.parametrize("felt_sigma_frac, near_min", [(0.0, 5.0), (FleetWindParams().felt_sigma_frac, 3.5)])
+def test_estimates_from_real_estimators_feed_the_map(felt_sigma_frac, near_min):
+    """Near uav0 its wind dominates: almost alone without the mean-vs-felt term; with it (0.72 m/s per axis
+    at 6 m/s) uav1's independent estimate 4 km away is worth averaging in, but uav0's still weighs most."""
     from agent.core.estimation.estimator import WindEstimator
     from agent.core.estimation.params import EstimatorParams
 
     p = EstimatorParams()
     p = dataclasses.replace(p, drag=dataclasses.replace(p.drag, enabled=False),
                             wind_report=dataclasses.replace(p.wind_report, min_interval_s=0.0, delay_s=0.0))
-    m = FleetWindMap()
+    m = FleetWindMap(FleetWindParams(felt_sigma_frac=felt_sigma_frac))
     for i, (w, pos_) in enumerate((((6.0, 0.0), (0.0, 0.0)), ((0.0, 6.0), (4000.0, 0.0)))):
         est = WindEstimator(p)
         d = math.degrees(math.atan2(-w[1], -w[0])) % 360.0
@@ -275,4 +356,4 @@ def test_estimates_from_real_estimators_feed_the_map():
     ew.validate(g.n_edges)
     mid = 0.5 * (g.ne_m[g.src] + g.ne_m[g.dst])
     near0 = np.hypot(*mid.T) < 500.0
-    assert near0.any() and np.all(ew.mean_ne_m_s[near0, 0] > 5.0)
+    assert near0.any() and np.all(ew.mean_ne_m_s[near0, 0] > near_min)

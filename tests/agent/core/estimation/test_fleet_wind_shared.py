@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from agent.core.estimation.fleet_wind import FleetWindMap, WindObservation
 from agent.core.estimation.params import FleetWindParams, chi2_2dof
@@ -21,16 +22,21 @@ def _map(winds, v=0.05, t=100.0, params=None):
     return m
 
 
-def test_clustered_uavs_do_not_shrink_the_spatial_term():
-    p = FleetWindParams()
+@pytest.mark.parametrize("felt_sigma_frac", [0.0, FleetWindParams().felt_sigma_frac])
+def test_clustered_uavs_do_not_shrink_the_spatial_term(felt_sigma_frac):
+    p = FleetWindParams(felt_sigma_frac=felt_sigma_frac)
     one = FleetWindMap(p)
     one.add(WindObservation("uav0", 100.0, 0.0, 0.0, 5.0, 0.0, 0.05, 1.0))
     v1 = one.at_points([EDGE], 100.0)[1][0]
-    v4 = _map([(5.0, 0.0)] * 4).at_points([EDGE], 100.0)[1][0]
+    v4 = _map([(5.0, 0.0)] * 4, params=p).at_points([EDGE], 100.0)[1][0]
     spatial = one.spatial_variance(math.hypot(*EDGE))
     assert v4 >= 0.98 * spatial                        # the edge's difference from the cluster is shared
     assert v4 <= v1                                    # four filters still average their own errors
-    assert v4 >= 0.9 * v1                              # ... but the far edge is barely better known
+    if felt_sigma_frac == 0.0:
+        assert v4 >= 0.9 * v1                          # ... but the far edge is barely better known
+    else:                                              # ... and the felt errors, 60-85 m apart, only partly
+        felt = (felt_sigma_frac * 5.0) ** 2            #     (exp(-d / felt_length_m) correlated)
+        assert v4 >= spatial + 0.5 * felt
 
 
 def _coverage(independent: bool, n: int, seed: int) -> float:
