@@ -9,6 +9,11 @@ fleet step (same vectorized energy update, weights written to the DiGraph, netwo
 return search and each UAV's cost-to-go, the same admissibility rule), timed in the same run, so
 the ratio is robust to a noisy machine. ``paper_ms`` is the paper's Table "scalability" (Python on a
 Ryzen 7 5800H).
+
+Targets (issue 11.7, stated in every paper-size row and checked on the last line): the fleet step at
+least ``TARGET_FLEET_X`` = 100x faster than ``paper_ms`` at every paper size, and one UAV's decision at
+the largest size (352 nodes, 100 customers) at least ``TARGET_UAV_X`` = 500x. The paper ratios are
+absolute wall-clock figures and move with the machine's load; the networkx ratio of the same run does not.
 """
 
 from __future__ import annotations
@@ -29,6 +34,8 @@ from agent.core.scenario import PAPER_SIZES, generate_large_graph, generate_scen
 from agent.core.step import UavObservation, graph_and_windows
 
 PAPER_MS = {10: 3.8, 20: 7.6, 30: 14.9, 50: 31.5, 75: 64.2, 100: 158.6}
+TARGET_FLEET_X = 100.0   # fleet step vs the paper's time, every paper size
+TARGET_UAV_X = 500.0     # one UAV's decision vs the paper's time, at the largest paper size
 
 
 def _winds(g, rng, k):
@@ -158,8 +165,14 @@ def main(argv: list[str] | None = None) -> int:
         row["paper_ms"] = PAPER_MS[c]
         row["speedup_vs_paper_fleet"] = PAPER_MS[c] / row["fleet_step_ms_median"]
         row["speedup_vs_paper_uav"] = PAPER_MS[c] / row["uav_decision_ms_median"]
+        row["target_fleet_x"] = TARGET_FLEET_X
+        row["meets_fleet_target"] = bool(row["speedup_vs_paper_fleet"] >= TARGET_FLEET_X)
+        if c == max(PAPER_MS):
+            row["target_uav_x"] = TARGET_UAV_X
+            row["meets_uav_target"] = bool(row["speedup_vs_paper_uav"] >= TARGET_UAV_X)
         rows.append(row)
         _print_row(row)
+    print(_targets_line(rows), flush=True)
     for n in [int(x) for x in args.large.split(",") if x.strip()]:
         sc = generate_large_graph(n, seed=args.seed)
         row = bench_size(sc, params, max(5, args.reps // (10 if n >= 100_000 else 3)), rng, with_networkx=n <= 10_000)
@@ -172,6 +185,16 @@ def main(argv: list[str] | None = None) -> int:
             json.dump(rows, fh, indent=2)
         print(f"wrote {args.json}", file=sys.stderr)
     return 0
+
+
+def _targets_line(rows) -> str:
+    """One line: which paper-size rows meet the fleet target and whether the largest meets the UAV target."""
+    miss = [f"{r['nodes']} nodes ({r['speedup_vs_paper_fleet']:.0f}x)" for r in rows if not r["meets_fleet_target"]]
+    big = [r for r in rows if "meets_uav_target" in r]
+    uav = "" if not big else (f"; one UAV at {big[0]['nodes']} nodes {big[0]['speedup_vs_paper_uav']:.0f}x "
+                              f"(target {TARGET_UAV_X:.0f}x: {'met' if big[0]['meets_uav_target'] else 'MISSED'})")
+    fleet = "met at every paper size" if not miss else "MISSED at " + ", ".join(miss)
+    return f"targets: fleet step >= {TARGET_FLEET_X:.0f}x paper {fleet}{uav}"
 
 
 def _fmt(x, spec):
