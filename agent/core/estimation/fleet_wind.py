@@ -9,7 +9,8 @@ t_k, staleness tau_k, at distance d_k from m) at decision time t:
   ``v_k`` is the source's filter variance for the wind it FELT; ``f |w_k|`` (``felt_sigma_frac``) is how far
   that felt wind (turbulence and gusts the filter passes) lies from the local mean wind that an edge's energy
   follows: the per-axis form of the single UAV's mean-vs-felt term (configs/agent.toml [wind_map] mean_frac,
-  a radius). Turbulence is the vehicle's own: two sources' felt errors correlate as
+  a radius). In the fusion every source fused at a point gets the largest of these (f max|w_k|)^2, so the
+  weights do not favour the sources that report less wind. Turbulence is the vehicle's own: two sources' felt errors correlate as
   ``exp(-d_kl / felt_length_m)`` (the Dryden length, ~150 m at 30 m), so clustered UAVs average it out.
   The wind
   difference across d km has the structure function of a fractional Brownian field, per-axis sigma
@@ -236,7 +237,10 @@ class FleetWindMap:
         shared = (0.5 * s2) * (gk[:, :, None] + gk[:, None, :] - (dkl_m * 1e-3) ** h2)
         shared += p.age_q_m2_s3 * np.minimum(A[:, :, None], A[:, None, :])
         shared *= pair
-        fsd = np.sqrt(np.where(ok, Fs, 0.0))
+        # one felt variance for every fused source, the largest (f max|w_k|)^2: per-source values would weigh the
+        # sources reporting less wind more, a bias toward calm readings
+        Fs = np.where(ok, np.max(np.where(ok, Fs, 0.0), axis=1)[:, None], 0.0)
+        fsd = np.sqrt(Fs)
         rho = np.exp(-dkl_m / p.felt_length_m) if p.felt_length_m > 0.0 else (dkl_m == 0.0).astype(float)
         rho = p.felt_shared + (1.0 - p.felt_shared) * rho
         own = fsd[:, :, None] * fsd[:, None, :] * rho * pair                   # the felt errors' covariance

@@ -240,7 +240,7 @@ class FleetWindParams:
     distance_sigma_m_s_at_1km: float = 0.5    # per-axis sigma of the wind difference 1 km apart ...
     distance_hurst: float = 0.5               # ... growing as d^H (0.5: sqrt, the measured structure; 1: linear)
     age_q_m2_s3: float = 0.02                 # random-walk growth of an observation's variance with age
-    felt_sigma_frac: float = 0.12             # per-axis sigma of a source's felt wind about the mean wind, x |W|
+    felt_sigma_frac: float = 0.14             # per-axis sigma of a source's felt wind about the mean wind, x |W|
     felt_length_m: float = 150.0              # correlation length of that felt error between sources ...
     felt_shared: float = 0.0                  # ... plus this correlation at any distance (the filters' common lag)
     tau_per_km_s: float = 30.0                # staleness added per km (advection time of the structure)

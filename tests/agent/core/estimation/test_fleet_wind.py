@@ -288,6 +288,8 @@ def reference_at_points(m: FleetWindMap, pts, t):
         n = len(best)
         Sh = np.zeros((n, n))
         Own = np.zeros((n, n))
+        fc = max(c[5] for c in best)                       # one felt variance for all: the largest
+        best = [c[:5] + (fc,) for c in best]
         for i, (Vi, _, oi, di, ai, fi) in enumerate(best):
             for j, (Vj, _, oj, dj, aj, fj) in enumerate(best):
                 dij = math.hypot(oi.north_m - oj.north_m, oi.east_m - oj.east_m)
