@@ -186,15 +186,60 @@ def _polygon_pass(lo, hi, length, eps, va, pay_coef, p, q, geo, st_f):
         durr[k] = length[k] / vmin if ok != 0.0 else INF
 
 
-_CHUNK = 4096  # edges per thread task of the parallel polygon pass
-
-
 @njit(cache=True, inline="always", error_model="numpy")
 def _polygon_all(lo, hi, length, eps, va, pay_coef, geo, st_f):
     """:func:`_polygon_pass` for every payload row of ``pay_coef``, two rows at a time."""
     n_pay = pay_coef.shape[0]
     for p in range(0, n_pay, 2):
         _polygon_pass(lo, hi, length, eps, va, pay_coef, p, min(p + 1, n_pay - 1), geo, st_f)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _edge_payload(k, eps, prm, p_nom, a_par, a_perp, geo, o):
+    """:func:`_payload_pass` for edge k alone, the threaded update's form (inside ``prange`` the row passes
+    ran 2x slower than this per-edge loop: measured at 1M edges)."""
+    e = eps[k]
+    iv = geo[G_IV, k]
+    w_par = geo[G_WPAR, k]
+    w_perp = geo[G_WPERP, k]
+    lwh = geo[G_LWH, k]
+    fly = geo[G_FLY, k] != 0.0
+    pw = p_nom + a_par * w_par * w_par + a_perp * w_perp * w_perp
+    en = lwh * pw / geo[G_VG, k]  # as the numpy reference: E_t(e) itself bit-identical
+    g_par = lwh * (2.0 * a_par * w_par * iv - pw * (iv * iv))
+    g_perp = lwh * (2.0 * a_perp * w_perp * iv + pw * w_perp * geo[G_IVR, k])
+    grad = math.sqrt(g_par * g_par + g_perp * g_perp)
+    o[F_DE_W, k] = en                 # running maximum over the polygon's vertices
+    en = en if fly else INF
+    grad = grad if fly else INF
+    s = grad * (e * prm[P_SIGMA_PER_EPS])
+    o[F_ENERGY, k] = en
+    o[F_SIGMA, k] = s if (s - s == 0.0) else INF
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _edge_polygon(k, length, eps, va, pay_coef, geo, st_f):
+    """:func:`_polygon_all` for edge k alone, the threaded update's form (as :func:`_edge_payload`)."""
+    rr = eps[k] * POLY_R
+    w_par = geo[G_WPAR, k]
+    w_perp = geo[G_WPERP, k]
+    lwh = geo[G_LWH, k]
+    ok = geo[G_OK, k] != 0.0
+    vmin = geo[G_VMIN, k]
+    n_pay = pay_coef.shape[0]
+    for j in range(POLY_N):
+        wp = w_par + rr * _PCOS[j]
+        wq = w_perp + rr * _PSIN[j]
+        vg_j = math.sqrt(max(va * va - wq * wq, 0.0)) + wp
+        ok = ok & (abs(wq) < va) & (vg_j > 0.0)
+        vmin = min(vmin, vg_j)
+        iv = 1.0 / vg_j
+        for p in range(n_pay):
+            e_j = lwh * (pay_coef[p, C_P_NOM] + pay_coef[p, C_A_PAR] * wp * wp + pay_coef[p, C_A_PERP] * wq * wq) * iv
+            st_f[p, F_DE_W, k] = max(st_f[p, F_DE_W, k], e_j)
+    geo[G_OK, k] = 1.0 if ok else 0.0
+    geo[G_VMIN, k] = vmin
+    geo[G_DUR_MAX, k] = length[k] / vmin if ok else INF
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -244,12 +289,15 @@ def edges_parallel(length, unit, wind, eps, tau, prev, prm, pay_coef, geo, st_f,
     va = prm[P_VA]
     for k in prange(ne):
         bad += _edge_geometry(k, length, unit, wind, eps, tau, prev, prm, geo)
-    n_chunks = (ne + _CHUNK - 1) // _CHUNK
     for p in range(pay_coef.shape[0]):
-        for c in prange(n_chunks):
-            _payload_pass(c * _CHUNK, min(ne, (c + 1) * _CHUNK), eps, prm, pay_coef, p, geo, st_f)
-    for c in prange(n_chunks):
-        _polygon_all(c * _CHUNK, min(ne, (c + 1) * _CHUNK), length, eps, va, pay_coef, geo, st_f)
+        o = st_f[p]
+        p_nom = pay_coef[p, C_P_NOM]
+        a_par = pay_coef[p, C_A_PAR]
+        a_perp = pay_coef[p, C_A_PERP]
+        for k in prange(ne):
+            _edge_payload(k, eps, prm, p_nom, a_par, a_perp, geo, o)
+    for k in prange(ne):
+        _edge_polygon(k, length, eps, va, pay_coef, geo, st_f)
     for p in range(pay_coef.shape[0]):
         o = st_f[p]
         ok = st_ok[p]

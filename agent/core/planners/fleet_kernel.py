@@ -39,7 +39,7 @@ from agent.core.kernels import (hover_bound, F_DUR_MAX, F_ROBUST, F_SIGMA, F_COS
                                 shared_route_need, structured_return_bound, until_max)
 
 INF = math.inf
-KERNELS_SHA256 = "91cdd0f2f9d3c32fa9c49ed9454157186d3292f7224b5ca8fcf2f259fc3c36b9"  # of kernels.py (docstring)
+KERNELS_SHA256 = "9b33ca16f59d6bb4f18a15dcdf75bd30eac9eaf93b8ce5c5f694cd88734d9386"  # of kernels.py (docstring)
 
 # rp_f / rp_i fields
 R_DIST, R_TRET, R_SRET, R_SUM = range(4)   # R_DIST: E_ret (structured); R_SUM: the per-edge sum
