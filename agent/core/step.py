@@ -123,9 +123,11 @@ class StepContext:
                  energy_limit_wh: float = math.inf, focus_nodes=None):
         """``backend``: "kernel" (compiled, the default) or "reference" (numpy + scipy), equal by test.
 
-        ``energy_limit_wh``: return searches stop beyond this energy; pass the fleet's largest E_rem
-        plus E_max: a node farther than E_rem from every target fails the decision rule anyway, and
-        margins below -E_max are clipped, so decisions and metrics are unchanged.
+        ``energy_limit_wh``: return searches stop beyond this energy, and a node whose E_ret exceeds it
+        has no return path (both backends); pass the fleet's largest E_rem plus E_max: a node farther
+        than E_rem from every target fails the decision rule anyway and margins below -E_max are clipped,
+        so forward decisions and metrics are unchanged; a UAV whose own return needs more than that
+        (E_max beyond its battery) is treated as having none: it lands where it is.
         ``focus_nodes``: with the kernel backend, return searches stop once these nodes (the UAVs'
         nodes and their out-neighbours) are settled; E_ret is then exact for them and for every node
         on their return paths, and unknown (inf) elsewhere.
@@ -212,6 +214,12 @@ class StepContext:
                 rp, edge_of = self._kernel_return_plan(weights, duration_s, sig, off)
             else:
                 dist, hop = return_search(g, weights, off)
+                if math.isfinite(self.energy_limit_wh):
+                    # the energy limit as the kernel's search applies it: a node whose E_ret exceeds it is
+                    # unreachable (no node on a within-limit return path is beyond it)
+                    far = dist > self.energy_limit_wh
+                    dist = np.where(far, math.inf, dist)
+                    hop = np.where(far, NO_PRED, hop)
                 edge_of = next_edges(g, hop)
                 sums, root = tree_accumulate(hop, edge_of, np.stack([duration_s, sig], axis=1))
                 rp = ReturnPlan(dist, hop, root, sums[:, 0], sums[:, 1])

@@ -94,7 +94,9 @@ def test_kernel_margins_equal_reference_margins():
 
 @pytest.mark.parametrize("seed", range(8))
 def test_fleet_context_decisions_equal_the_reference(seed):
-    """The pruned, compiled fleet step decides exactly as the unpruned numpy/scipy reference."""
+    """The pruned, compiled fleet step decides exactly as the numpy/scipy reference with full searches and
+    the same energy limit (a node whose E_ret exceeds it has no return path in both: seed 6 has a UAV whose
+    own return needs 212 Wh against the 200 Wh limit, once a disagreement)."""
     from agent.core.planners.fleet import fleet_context
     from agent.core.graph import cost_to_goal, follow
     from agent.core.scenario import generate_scenario
@@ -111,7 +113,7 @@ def test_fleet_context_decisions_equal_the_reference(seed):
         node = int(route[int(rng.integers(0, max(len(route) - 1, 1)))])
         obs.append(UavObservation(uav, 0.0, node, goal, "outbound_loaded", 0.5 * (uav % 2), 100.0, 2.0))
     fast = fleet_context(g, P, 0.0, w, win, obs)
-    ref = StepContext(g, P, 0.0, w, win, backend="reference")
+    ref = StepContext(g, P, 0.0, w, win, backend="reference", energy_limit_wh=fast.energy_limit_wh)
     pk, pr = EWRPlanner(), EWRPlanner()
     n_forward = 0
     for o in obs:
