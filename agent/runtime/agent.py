@@ -183,9 +183,16 @@ class Agent(SortieHost):
         if t == "HEARTBEAT":
             if m.get_srcComponent() != self.cfg.link.vehicle_compid:
                 return
-            v.last_heartbeat_wall = time.monotonic()
+            now = time.monotonic()
+            armed = bool(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+            if (v.armed and not armed and v.rel_alt_m > 2.0
+                    and now - v.last_heartbeat_wall > self.cfg.link.heartbeat_timeout_s):
+                # back after a loss, disarmed though it was flying: it restarted (its BOOT heartbeats went
+                # out before it knew our address, and ArduPilot streams nothing until asked again)
+                self._reboot("disarmed after a link loss while flying")
+            v.last_heartbeat_wall = now
             v.heartbeat_signed = bool(getattr(m, "_signed", False))
-            v.armed = bool(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+            v.armed = armed
             v.custom_mode = int(m.custom_mode)
             v.autopilot = int(m.autopilot)
             if m.system_status == mav.MAV_STATE_BOOT and v.system_status > mav.MAV_STATE_BOOT:

@@ -171,10 +171,13 @@ def test_the_battery_reading_on_the_recorded_arducopter_delivery():
         pytest.skip(f"recorded ArduCopter sessions not found: {tlog}")
     m = mavutil.mavlink_connection(str(tlog))
     first = last = None
-    while (x := m.recv_match(type="BATTERY_STATUS")) is not None:
-        if x.get_srcSystem() == 1 and x.id == 0:
-            first = first or x
-            last = x
+    try:
+        while (x := m.recv_match(type="BATTERY_STATUS")) is not None:
+            if x.get_srcSystem() == 1 and x.id == 0:
+                first = first or x
+                last = x
+    finally:
+        m.close()               # an unclosed tlog is a ResourceWarning (an error) in whichever test collects it
     v = pack_voltage_v(first.voltages)
     cells = cells_from_voltage(v)
     assert v == pytest.approx(12.6) and cells == 3
