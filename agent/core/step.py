@@ -256,6 +256,8 @@ class StepContext:
         from agent.core.kernels import structured_return_bound
 
         g, w = self.graph, self.wind
+        if not float(w.eps_shared_m_s) > 0.0:
+            return                      # no structure: E_ret is the per-edge sum (e_sum_wh None means that)
         rp.e_sum_wh = np.empty_like(rp.e_ret_wh)
         structured_return_bound(rp.e_ret_wh, np.ascontiguousarray(rp.next_hop, dtype=np.int64),
                                 np.ascontiguousarray(edge_of, dtype=np.int64),
