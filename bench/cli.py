@@ -14,6 +14,7 @@ BENCHES = {
     "coverage": "bench.coverage",
     "campaign": "bench.campaign",
     "winds": "bench.winds",
+    "claim": "bench.claim",
 }
 
 

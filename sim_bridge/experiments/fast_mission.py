@@ -107,13 +107,43 @@ from sim_bridge.vehicle.physics import Command, vehicle_from_config
 from sim_bridge.wind.field import TrueWindField
 
 __all__ = ["FidelityParams", "TruckDelay", "late_schedule", "MissionSetup", "MissionResult", "run_mission",
-           "make_field", "CLAIRVOYANT",
+           "make_field", "CLAIRVOYANT", "TRUE_MEAN", "NO_RADIUS", "REFERENCES", "reference_view",
            "truth_edge_wind"]
 
 CLAIRVOYANT = "Clairvoyant-EWR"
 """The reference row: EWR's own planner given the true mean wind of every edge now, with eps_W = 0 and
 tau = 0 (it still meets turbulence, gusts, battery sag and a coulomb-counter E_rem). It shows the
 headroom: how far below a planner that knew the wind each method is."""
+
+TRUE_MEAN = "EWR-TrueMean"
+"""Ablation reference: EWR's planner given the true mean wind of every edge now (as the clairvoyant row)
+but with EWR's own claimed radii (eps_W, eps_shared, tau from its estimator and wind map, unchanged). The
+gap to EWR is what the estimate's error costs; the gap to the clairvoyant row is what the radius costs."""
+
+NO_RADIUS = "EWR-NoRadius"
+"""Ablation reference: EWR's planner on its own estimate (mean, tau) with every radius set to 0 (eps_W = 0,
+no shared error): the decision rule without dE_W, the robust filter without eps. It shows what the claimed
+radius buys in return failures."""
+
+REFERENCES = (CLAIRVOYANT, TRUE_MEAN, NO_RADIUS)
+"""Methods that are references, not baselines: EWR's planner on a different view of the wind."""
+
+
+def reference_view(view: str, own, truth=None):
+    """The per-edge wind a method decides on: ``own`` (the agent's, from its estimate) for every planner;
+    for the ablation references :data:`TRUE_MEAN` the truth's means with ``own``'s radii and staleness, and
+    :data:`NO_RADIUS` ``own`` with every radius 0. (:data:`CLAIRVOYANT` is the truth itself.)"""
+    if view == TRUE_MEAN:
+        if truth is None:
+            raise ValueError(f"{TRUE_MEAN} needs the true per-edge wind")
+        return dataclasses.replace(own, mean_ne_m_s=truth.mean_ne_m_s, prev_mean_ne_m_s=truth.prev_mean_ne_m_s)
+    if view == NO_RADIUS:
+        return dataclasses.replace(own, eps_m_s=np.zeros_like(own.eps_m_s), eps_shared_m_s=0.0)
+    if view == CLAIRVOYANT:
+        if truth is None:
+            raise ValueError(f"{CLAIRVOYANT} needs the true per-edge wind")
+        return truth
+    return own
 
 
 def truth_edge_wind(field: TrueWindField, graph, t_s: float, alt_m: float, prev_mean=None):
@@ -305,8 +335,8 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
     sc = setup.scenario
     g, windows = graph_and_windows(sc)
     field = field or make_field(setup, sim)
-    clairvoyant = method == CLAIRVOYANT
-    planner = make_planner("EWR" if clairvoyant else method)
+    view = method if method in REFERENCES else ""
+    planner = make_planner("EWR" if view else method)
     dt = 1.0 / fid.physics_hz
     alt = flight.cruise_alt_m
     e_max = params.uav.battery_capacity_wh
@@ -421,12 +451,14 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
             trk = {"hold_decisions": [], "holds": [], "targets": []}
 
             def wind_fn(rd: Reading, v: int, prev_mean):
-                if clairvoyant:
+                truth = None
+                if view in (CLAIRVOYANT, TRUE_MEAN):
                     truth = truth_edge_wind(field, g, rd.t_s, alt, rec.get("prev_truth"))
                     rec["prev_truth"] = truth.mean_ne_m_s
-                    return truth
+                    if view == CLAIRVOYANT:
+                        return truth
                 # the agent's own per-edge wind (agent.runtime.common.decision_inputs), from the waypoint
-                return decision_inputs(g, params, rd.estimate, ne[v], wind_map, prev_mean)
+                return reference_view(view, decision_inputs(g, params, rd.estimate, ne[v], wind_map, prev_mean), truth)
 
             def perform(eff):
                 """The campaign's effects: simulated physics, telemetry and estimator (see the module docstring)."""

@@ -20,9 +20,10 @@ from agent.core.scenario import PAPER_SIZES, paper_size
 from sim_bridge.experiments.fast_mission import FidelityParams
 
 DEFAULT_CONFIG = REPO_ROOT / "configs" / "paper.toml"
-from sim_bridge.experiments.fast_mission import CLAIRVOYANT  # noqa: E402
+from sim_bridge.experiments.fast_mission import CLAIRVOYANT, REFERENCES  # noqa: E402
 
-ALL_METHODS = tuple(PLANNERS) + (CLAIRVOYANT,)
+ALL_METHODS = tuple(PLANNERS) + REFERENCES      # every name a [campaign] methods list may hold
+DEFAULT_METHODS = tuple(PLANNERS) + (CLAIRVOYANT,)   # the paper's seven and the clairvoyant reference row
 
 # The paper's numbers (LaTeX source, tables "real_wind_validation" and "scalability", section "Results").
 PAPER_REAL_LOG_B100 = {   # method: (R_succ %, sd, R_fail %, sd, M_min Wh, sd)
@@ -60,7 +61,7 @@ class CampaignParams:
 
     seed: int = 20240601
     trials: int = 100
-    methods: tuple[str, ...] = ALL_METHODS
+    methods: tuple[str, ...] = DEFAULT_METHODS
     budgets_pct: tuple[float, ...] = (100.0, 50.0)
     customers: int = 10
     uavs: int = 0                       # 0 = the paper's UAV count for this size (2 at 10 customers)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim_bridge.experiments.fast_mission import CLAIRVOYANT
+from sim_bridge.experiments.fast_mission import CLAIRVOYANT, REFERENCES
 
 from sim_bridge.experiments.campaign.config import (PAPER_MAIN_TEXT, PAPER_REAL_LOG_B100, PAPER_SCALABILITY,
                                                     CampaignConfig)
@@ -94,7 +94,7 @@ def targets(cfg: CampaignConfig, main_rows: list[dict]) -> dict:
         if me not in by:
             continue
         # the clairvoyant row is a reference (headroom), not a baseline EWR must beat
-        others = [m for m in cfg.campaign.methods if m != me and m != CLAIRVOYANT and m in by]
+        others = [m for m in cfg.campaign.methods if m != me and m not in REFERENCES and m in by]
         agg = {m: aggregate(list(by[m].values())) for m in by}
         res = {"R_fail": {}, "M_min": {}, "R_succ": {}}
         ok_fail = ok_mmin = True
@@ -162,7 +162,7 @@ def issue_targets(cfg: CampaignConfig, main_rows: list[dict]) -> dict:
     inside the claimed disk on every flown edge (the trial's ``truth_inside``; None when the rows predate it).
     """
     me = cfg.targets.method
-    out: dict = {"method": me, "baselines_exclude": [CLAIRVOYANT], "test": (
+    out: dict = {"method": me, "baselines_exclude": [m for m in REFERENCES if m in cfg.campaign.methods], "test": (
         "R_fail: exact one-sided McNemar (binomial sign test on the discordant paired trials), EWR fails less"),
         "alpha": ISSUE_ALPHA, "succ_tolerance_pts": ISSUE_SUCC_TOL_PTS,
         "clairvoyant_gap_pts": ISSUE_CLAIRVOYANT_GAP_PTS, "trials_stated": ISSUE_TRIALS, "budgets": {}}
@@ -174,7 +174,7 @@ def issue_targets(cfg: CampaignConfig, main_rows: list[dict]) -> dict:
                 by.setdefault(r["method"], {})[r["trial"]] = r
         if me not in by:
             continue
-        base = [m for m in cfg.campaign.methods if m not in (me, CLAIRVOYANT) and m in by]
+        base = [m for m in cfg.campaign.methods if m != me and m not in REFERENCES and m in by]
         agg = {m: aggregate(list(by[m].values())) for m in by}
         ewr_rows = list(by[me].values())
         p, low = {}, {}

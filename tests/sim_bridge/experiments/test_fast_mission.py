@@ -61,3 +61,41 @@ def test_truck_launch_starts_sorties_at_truck_stops(world):
     first_off = [u.paths[0][0] for u in off.uavs if u.paths]
     assert all(n == int(sc.depot) for n in first_off)
     assert any(n in stops for n in first_on)
+
+
+def test_reference_views_change_only_what_they_name():
+    """EWR-TrueMean: the truth's means, EWR's own radii and staleness; EWR-NoRadius: EWR's own means and
+    staleness, every radius 0 (shared part too); every other method decides on its own wind unchanged."""
+    from agent.core.graph import EdgeWind
+
+    rng = np.random.default_rng(3)
+    m = rng.normal(0, 4, (7, 2))
+    own = EdgeWind(m, rng.uniform(1, 3, 7), rng.uniform(0, 9, 7), m * 0.9, eps_shared_m_s=0.8)
+    tm = rng.normal(0, 4, (7, 2))
+    truth = EdgeWind(tm, np.zeros(7), np.zeros(7), tm.copy())
+    a = fm.reference_view(fm.TRUE_MEAN, own, truth)
+    assert np.array_equal(a.mean_ne_m_s, tm) and np.array_equal(a.eps_m_s, own.eps_m_s)
+    assert np.array_equal(a.tau_s, own.tau_s) and a.eps_shared_m_s == 0.8
+    b = fm.reference_view(fm.NO_RADIUS, own)
+    assert np.array_equal(b.mean_ne_m_s, m) and not b.eps_m_s.any() and b.eps_shared_m_s == 0.0
+    assert np.array_equal(b.tau_s, own.tau_s)
+    assert fm.reference_view("", own) is own
+    assert fm.reference_view(fm.CLAIRVOYANT, own, truth) is truth
+    with pytest.raises(ValueError, match="true per-edge wind"):
+        fm.reference_view(fm.TRUE_MEAN, own)
+
+
+def test_ablation_references_fly_their_views(world):
+    """Flown end to end: with no radius the truth is never inside a claimed disk (a zero radius holds only an
+    exact estimate), while the true means with EWR's radii keep it inside at least as often as EWR's own."""
+    params, sim, est, series = world
+    sc = generate_scenario(10, 2, seed=5)
+    setup = fm.MissionSetup(sc, series, 3600.0 * 20, 1.0, 17, "px4", 100.0)
+    fid = fm.FidelityParams()
+    r_e = fm.run_mission(setup, "EWR", params, sim, est, fid)
+    r_t = fm.run_mission(setup, fm.TRUE_MEAN, params, sim, est, fid)
+    r_n = fm.run_mission(setup, fm.NO_RADIUS, params, sim, est, fid)
+    assert r_t.method == fm.TRUE_MEAN and r_n.method == fm.NO_RADIUS
+    assert r_n.edges_flown > 0 and r_n.edges_outside == r_n.edges_flown
+    assert r_t.edges_flown > 0 and r_e.edges_flown > 0
+    assert r_t.edges_outside / r_t.edges_flown <= r_e.edges_outside / r_e.edges_flown
