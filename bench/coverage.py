@@ -23,10 +23,13 @@ turbulence, vehicle, telemetry and cold-started estimator. Every ``--publish`` s
 period) each converged UAV's estimate reaches the coordinator's :class:`FleetWindMap` as the fleet link
 delivers it (sigma floored at ``[wind] min_sigma_m_s`` of configs/fleet.toml, stamped on reception). At
 each evaluation the reference UAV (uav0) builds its map as the agent does (the coordinator's
-observations of the others, then its own fresh estimate) and gets the per-edge wind from
-:func:`agent.runtime.common.decision_inputs` with those ``fleet_obs``. The same random edges and the
-same truth give, side by side, the single-UAV ball (the reference UAV's own estimate and the structure
-function, as above) and the fleet ball (fused per-edge mean and eps_W).
+observations of the others, then its own fresh estimate) and gets the per-edge wind as
+:func:`agent.runtime.common.decision_inputs` builds it from those ``fleet_obs`` (:func:`fleet_edge_wind`:
+the same map, plus the arrival age term from uav0's position, ``FleetWindMap.edge_wind(from_ne_m=)``).
+The same random edges and the same truth give, side by side, the single-UAV ball (the reference UAV's own
+estimate and the structure function, as above) and the fleet ball (fused per-edge mean and eps_W, which
+includes any shared radius the map claims). ``shared``: the mean eps_shared_m_s the fleet wind claimed,
+``sh %``: the share of evaluations where it was > 0.
 """
 
 from __future__ import annotations
@@ -131,7 +134,8 @@ def fly_fleet(series, params, model_params, *, seed: int, n_uavs: int, cluster_m
               speedup: float, every_s: float, publish_s: float, edges_per_eval: int, arrival_speed_m_s: float,
               structure, fleet_params=None, min_sigma_m_s: float = 0.1) -> dict:
     """One fleet flight (module docstring, "Fleet"); per-sample rows at the reference UAV:
-    (distance km, |error| single, radius single, |error| fleet, radius fleet, distance to the nearest other UAV km)."""
+    (distance km, |error| single, radius single, |error| fleet, radius fleet, distance to the nearest other UAV km,
+    the fleet wind's eps_shared_m_s)."""
     import types
 
     from sim_bridge.vehicle.physics import Command, vehicle_from_config
@@ -141,7 +145,6 @@ def fly_fleet(series, params, model_params, *, seed: int, n_uavs: int, cluster_m
     from agent.core.estimation.estimator import WindEstimator
     from agent.core.estimation.fleet_wind import FleetWindMap, WindObservation
     from agent.core.planners.fleet import local_edge_wind
-    from agent.runtime.common import decision_inputs
 
     if n_uavs < 2:
         raise ValueError(f"bench coverage --fleet: {n_uavs} UAVs; a fleet needs at least 2")
@@ -204,21 +207,37 @@ def fly_fleet(series, params, model_params, *, seed: int, n_uavs: int, cluster_m
         n = d_km.size
         graph = types.SimpleNamespace(ne_m=np.concatenate([a, b]), src=np.arange(n), dst=np.arange(n) + n,
                                       n_edges=n)
-        fw = decision_inputs(graph, model_params, {"t_s": t}, ne, None, None, fleet_obs)
+        fw = fleet_edge_wind(graph, model_params, t, ne, fleet_obs, fleet_params)
         sw = local_edge_wind(graph, (e.north_m_s, e.east_m_s), e.eps_m_s, e.tau_s, ne, structure=structure)
         truth = _truth(field, a, b, s.t_s + d_km * 1000.0 / arrival_speed_m_s)
         err_s = np.hypot(truth[:, 0] - sw.mean_ne_m_s[:, 0], truth[:, 1] - sw.mean_ne_m_s[:, 1])
         err_f = np.hypot(truth[:, 0] - fw.mean_ne_m_s[:, 0], truth[:, 1] - fw.mean_ne_m_s[:, 1])
         near_other = min(math.hypot(u.state.n_m - s.n_m, u.state.e_m - s.e_m) for u in uavs[1:]) / 1000.0
-        out.append(np.stack([d_km, err_s, sw.eps_m_s, err_f, fw.eps_m_s, np.full(n, near_other)], axis=1))
-    return {"rows": np.concatenate(out) if out else np.empty((0, 6))}
+        out.append(np.stack([d_km, err_s, sw.eps_m_s, err_f, fw.eps_m_s, np.full(n, near_other),
+                             np.full(n, fw.eps_shared_m_s)], axis=1))
+    return {"rows": np.concatenate(out) if out else np.empty((0, 7))}
+
+
+def fleet_edge_wind(graph, model_params, t_s: float, uav_ne, fleet_obs, fleet_params=None):
+    """The fleet per-edge wind of :func:`agent.runtime.common.decision_inputs` (same map, same observations, the
+    planner's confidence) with the arrival age term from the deciding UAV at ``uav_ne`` (``from_ne_m``)."""
+    from agent.adapters.toml_config import load_fleet_wind_params
+    from agent.core.estimation.fleet_wind import FleetWindMap, WindObservation
+
+    m = FleetWindMap(fleet_params if fleet_params is not None else load_fleet_wind_params(),
+                     confidence=model_params.planner.confidence)
+    for o in fleet_obs:
+        m.add(WindObservation(**o))
+    return m.edge_wind(graph, t_s, from_ne_m=uav_ne)
 
 
 def summarize_fleet(rows: np.ndarray) -> dict:
     """Coverage of the single and fleet balls, near and far, from :func:`fly_fleet`'s rows."""
     near = rows[:, 0] < NEAR_KM
     res = {"samples_near": int(near.sum()), "samples_far": int((~near).sum()),
-           "mean_nearest_other_km": float(rows[:, 5].mean()) if rows.size else math.nan}
+           "mean_nearest_other_km": float(rows[:, 5].mean()) if rows.size else math.nan,
+           "fleet_mean_shared_m_s": float(rows[:, 6].mean()) if rows.size and rows.shape[1] > 6 else math.nan,
+           "fleet_shared_claimed": float((rows[:, 6] > 0).mean()) if rows.size and rows.shape[1] > 6 else math.nan}
     for name, ec, rc in (("single", 1, 2), ("fleet", 3, 4)):
         inside = rows[:, ec] <= rows[:, rc]
         for part, m in (("near", near), ("far", ~near)):
@@ -314,7 +333,7 @@ def _main_fleet(args, params, structure, items) -> int:
     print(f"fleet of {args.fleet} UAVs in a {args.cluster_m:.0f} m disk, reference uav0; coverage at the "
           f"{100 * model_params.planner.confidence:.0f} % claim")
     print(f"{'log':<40} {'near n':>7} {'far n':>7} {'sgl near':>8} {'sgl far':>8} {'flt near':>8} {'flt far':>8} "
-          f"{'r near s':>8} {'r near f':>8} {'r far s':>8} {'r far f':>8} {'other km':>8}")
+          f"{'r near s':>8} {'r near f':>8} {'r far s':>8} {'r far f':>8} {'other km':>8} {'shared':>6} {'sh %':>5}")
     for path, hold in items:
         series = read_log(path)
         runs = [fly_fleet(series, params, model_params, seed=args.seed + 1000 * j + 17, n_uavs=args.fleet,
@@ -330,7 +349,8 @@ def _main_fleet(args, params, structure, items) -> int:
               f"{100 * r['single_far']:>7.1f}% {100 * r['fleet_near']:>7.1f}% {100 * r['fleet_far']:>7.1f}% "
               f"{r['single_mean_radius_near_m_s']:>8.2f} {r['fleet_mean_radius_near_m_s']:>8.2f} "
               f"{r['single_mean_radius_far_m_s']:>8.2f} {r['fleet_mean_radius_far_m_s']:>8.2f} "
-              f"{r['mean_nearest_other_km']:>8.2f}", flush=True)
+              f"{r['mean_nearest_other_km']:>8.2f} {r['fleet_mean_shared_m_s']:>6.2f} "
+              f"{100 * r['fleet_shared_claimed']:>4.0f}%", flush=True)
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(rows, fh, indent=2)

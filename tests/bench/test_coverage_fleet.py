@@ -21,7 +21,7 @@ LOG = "iem_asos_MSP_2010-10-23_28_storm.csv"
 def _recompute(rows: np.ndarray) -> dict:
     """Coverage by a plain loop over the samples (independent of summarize_fleet's vector code)."""
     cnt = {}
-    for d, es, rs, ef, rf, _ in rows:
+    for d, es, rs, ef, rf, *_ in rows:
         part = "near" if d < cov.NEAR_KM else "far"
         for name, e, r in (("single", es, rs), ("fleet", ef, rf)):
             n, k = cnt.get((name, part), (0, 0))
@@ -33,11 +33,13 @@ def test_summarize_fleet_counts_the_samples():
     rng = np.random.default_rng(5)
     n = 400
     rows = np.stack([rng.uniform(0, 5, n), rng.uniform(0, 3, n), rng.uniform(0, 3, n), rng.uniform(0, 3, n),
-                     rng.uniform(0, 3, n), rng.uniform(0, 1, n)], axis=1)
+                     rng.uniform(0, 3, n), rng.uniform(0, 1, n), np.where(rng.random(n) < 0.3, 0.0, 0.5)], axis=1)
     r = cov.summarize_fleet(rows)
     want = _recompute(rows)
     for k, v in want.items():
         assert r[k] == pytest.approx(v, abs=1e-12), k
+    assert r["fleet_shared_claimed"] == pytest.approx(float(np.mean(rows[:, 6] > 0)), abs=1e-12)
+    assert r["fleet_mean_shared_m_s"] == pytest.approx(float(np.mean(rows[:, 6])), abs=1e-12)
     assert r["samples_near"] + r["samples_far"] == n
     assert r["samples_near"] == int((rows[:, 0] < 1.0).sum())
     # a larger fleet radius covers more: the number follows the samples
@@ -62,9 +64,10 @@ def fleet_run():
 
 def test_fleet_rows_are_seeded_and_computed(fleet_run):
     rows, again = fleet_run
-    assert rows.ndim == 2 and rows.shape[1] == 6 and rows.shape[0] >= 50      # >= 2 converged evaluations
+    assert rows.ndim == 2 and rows.shape[1] == 7 and rows.shape[0] >= 50      # >= 2 converged evaluations
     np.testing.assert_array_equal(rows, again)                                  # seeded: same samples
-    d, es, rs, ef, rf, other = rows.T
+    d, es, rs, ef, rf, other, shared = rows.T
+    assert np.all(shared >= 0.0) and np.all(shared <= rf + 1e-12)              # never above an edge's radius
     assert np.all((d >= 0) & (d <= 5.0))
     assert np.all(es >= 0) and np.all(ef >= 0) and np.all(rs > 0) and np.all(rf > 0)
     assert np.all(other <= 1.0)                                                 # clustered within ~1 km
@@ -75,6 +78,36 @@ def test_fleet_rows_are_seeded_and_computed(fleet_run):
     r = cov.summarize_fleet(rows)
     for k, v in _recompute(rows).items():
         assert r[k] == pytest.approx(v, abs=1e-12), k
+
+
+def test_fleet_edge_wind_is_decision_inputs_plus_the_arrival_term():
+    """The bench's fleet wind is the agent's (agent.runtime.common.decision_inputs) with the arrival age term
+    from the deciding UAV: equal when the term is 0, wider with it."""
+    import dataclasses
+    import types
+
+    from agent.adapters.toml_config import load_fleet_wind_params, load_model_params
+    from agent.core.estimation.fleet_wind import WindObservation
+    from agent.runtime.common import decision_inputs
+
+    mp = load_model_params()
+    obs = [dataclasses.asdict(WindObservation(f"uav{i}", 50.0, 200.0 * i, -100.0 * i, 6.0 - i, 1.0, 0.04, 1.0))
+           for i in range(3)]
+    rng = np.random.default_rng(2)
+    a = rng.uniform(-4000, 4000, (12, 2))
+    g = types.SimpleNamespace(ne_m=np.concatenate([a, a + 300.0]), src=np.arange(12), dst=np.arange(12) + 12,
+                              n_edges=12)
+    fp0 = dataclasses.replace(load_fleet_wind_params(), arrival_age_q_m2_s3=0.0)
+    ref = decision_inputs(g, mp, {"t_s": 50.0}, (0.0, 0.0), None, None, obs, fp0)
+    got = cov.fleet_edge_wind(g, mp, 50.0, (0.0, 0.0), obs, fp0)
+    for f in ("mean_ne_m_s", "eps_m_s", "tau_s", "prev_mean_ne_m_s", "eps_shared_m_s"):
+        np.testing.assert_array_equal(getattr(got, f), getattr(ref, f), err_msg=f)
+    with_term = cov.fleet_edge_wind(g, mp, 50.0, (0.0, 0.0), obs, None)
+    # wider on the whole (an edge's disk can shrink a little where the shared fraction the map claims changes)
+    assert with_term.eps_m_s.mean() > ref.eps_m_s.mean()
+    d = np.hypot(*(0.5 * (g.ne_m[g.src] + g.ne_m[g.dst])).T)
+    grow = with_term.eps_m_s - ref.eps_m_s
+    assert grow[np.argmax(d)] > 0.0
 
 
 def test_fleet_table_and_json(tmp_path, capsys):
@@ -90,7 +123,7 @@ def test_fleet_table_and_json(tmp_path, capsys):
     if HOLDOUT.exists():                        # the hold-out log on its own line, after the shipped ones
         assert len(rows) == 2 and rows[1]["holdout"] is True and text[3].startswith("[holdout] ")
     for r in rows:
-        for k in ("single_near", "single_far", "fleet_near", "fleet_far"):
+        for k in ("single_near", "single_far", "fleet_near", "fleet_far", "fleet_shared_claimed"):
             assert math.isnan(r[k]) or 0.0 <= r[k] <= 1.0
         assert r["samples_near"] + r["samples_far"] > 0
 

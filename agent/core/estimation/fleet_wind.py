@@ -38,8 +38,43 @@ t_k, staleness tau_k, at distance d_k from m) at decision time t:
   sources as independent (``var = 1 / sum 1/V_s``) would shrink the spatial term by the number of
   clustered UAVs: eps_W up to 2x too small for far edges, on the unsafe side
   (tests/agent/core/estimation/test_fleet_wind_shared.py). tau_e = sum T_s / V_s / sum 1 / V_s;
-- eps_W = sqrt(chi2_2(confidence) var) (isotropic: the larger eigenvalue is var); ``confidence`` is the
-  planner's (configs/uav.toml [planner] confidence), an argument of :class:`FleetWindMap` (default 0.95).
+- eps_W = sqrt(chi2_2(confidence) var) (isotropic: the larger eigenvalue is var), widened where a shared error is
+  claimed (below); ``confidence`` is the planner's (configs/uav.toml [planner] confidence), an argument of
+  :class:`FleetWindMap` (default 0.95).
+
+**Arrival age** (``arrival_age_q_m2_s3``, ``arrival_speed_m_s``): the planner needs the wind when the deciding
+UAV gets to the edge, t_a = |m - x_uav| / arrival_speed_m_s from now (:meth:`FleetWindMap.edge_wind`'s
+``from_ne_m``; the single UAV's :class:`~agent.core.wind.StructureFunction` age term in the fleet's form). The
+mean wind at a point random-walks over t_a, independently of the fusion's errors (a later increment of the
+walk), so the per-axis variance adds ``q_a t_a`` after the fusion (the weights sum to 1): monotone in distance;
+it is part of each edge's own deviation, never of the shared error (t_a -> 0 at the UAV).
+
+**Shared error** (EdgeWind.eps_shared_m_s: one error vector d common to every edge, each edge adding its own
+deviation of radius eps_W(e) - eps_shared; the planner's structured return bound). With the estimate at point e
+``W_e = sum_o w_eo W_o`` (GLS weights, sum_o w_eo = 1, 0 for an observation o the point does not fuse) and
+``W_o = truth(x_o) + n_o`` (n_o: the source's own error, filter + felt), the error is
+``W_e - truth(e) = sum_o w_eo n_o + Z_e`` (Z_e: the spatial, age and arrival increments, independent of the
+n_o). An observation's error n_o enters every point with its own weight, so the part of it common to ALL points
+of the call (every edge of the graph) is at most ``c_o = max(0, min_e w_eo)`` of it: d = alpha sum_o c_o n_o
+(alpha in [0, 1]) is one vector, and ``W_e - truth(e) - d = sum_o (w_eo - alpha c_o) n_o + Z_e`` is each
+point's remainder. A c_o > 0 needs o fused at every point, and each point fuses one trail point per source, so
+d's observations are of distinct sources and in every point's covariance model. Per axis:
+``var(d) = alpha^2 c^T (b_max Own) c`` (Own with the largest felt variance any point used and the largest
+disagreement factor: an upper bound over the points' models, c >= 0 and correlations >= 0), and the remainder
+``var_r(e) = var(e) - 2 alpha (b_e + a_e) + alpha^2 a_e`` with a_e = c^T (b Own_e) c, b_e = c^T (b Own_e) (w_e - c)
+(exact under the point's model: (w - alpha c)^T b Own (w - alpha c) + w^T (Cov_sp + Cov_age) w + q_a t_a). The
+claim, each part at the confidence as the single UAV's (its shared estimator error and its own structure radius):
+``eps_shared = alpha k sqrt(var(d))``, ``eps_W(e) = max(k sqrt(var(e)), eps_shared + k sqrt(var_r(e)))``:
+|d| <= eps_shared and |error_e - d| <= eps_W(e) - eps_shared at the confidence, eps_shared <= every eps_W(e).
+Radii add where variances add in quadrature, so claiming d always widens the whole disk: with eps_W fixed the
+only sound shared radius is 0 (s + r_e <= k sqrt(var) needs cov(d, error_e) >= sd(d) sd(error_e), Cauchy-Schwarz
+equality), hence the choice of alpha (:meth:`FleetWindMap.shared_fraction`): the largest gain of
+J(alpha) = sum_e 2 (k sqrt(var(e)) - r_e(alpha)) - eps_shared(alpha) (the own radius a there-and-back pair of
+legs no longer pays, minus the disk's growth on a one-way leg), 0 when no alpha > 0 gains. alpha is a function
+of the model (positions, variances), not of the errors, so the claim is sound for every alpha. An edge no
+observation reaches (all w_eo = 0), or a source not fused at some edge (k_nearest, another trail point), makes
+its c_o = 0: nothing shared is the honest answer there (tests/agent/core/estimation/test_fleet_wind_structure.py
+samples the model's errors and checks each part; an over-claimed shared radius fails it).
 
 Edges no observation reaches (none younger than ``max_age_s``) get zero wind with ``no_data_sigma_m_s``
 and ``no_data_tau_s``. :meth:`FleetWindMap.edge_wind` returns the planner's
@@ -56,10 +91,12 @@ import math
 import numpy as np
 
 from agent.core.estimation.params import FleetWindParams, check_confidence, chi2_2dof
+from agent.core.errors import InputError
 from agent.core.graph import CompiledGraph, EdgeWind
 
 _BIRGE_ITERATIONS = 8      # fixed-point steps of the disagreement factor b (monotone from below)
 _BIRGE_TOL = 1e-3          # stop when chi2 / (n - 1) <= 1 + this
+_ALPHA_GRID = np.linspace(0.0, 1.0, 21)   # candidate fractions of the shared vector claimed (shared_fraction)
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -74,6 +111,33 @@ class WindObservation:
     wind_e_m_s: float
     var_m2_s2: float
     tau_s: float
+
+
+@dataclasses.dataclass(frozen=True)
+class Fusion:
+    """The fused wind at M points and its decomposition (module docstring, "Shared error").
+
+    ``weights`` (M, O): each point's GLS weight on each observation id (source x trail slot; 0 where unused),
+    ``shared_weights`` (O,) = c = max(0, min over the points of ``weights``): the common part d = sum c_o n_o
+    of the sources' own errors n_o, per-axis variance ``var_shared`` (an upper bound over the points' models);
+    ``var`` (M,): each point's whole error (arrival term included); ``cross_a`` = c^T (b Own) c and
+    ``cross_b`` = c^T (b Own) (w - c) per point (its own-error model); ``disagreement`` (M,): b."""
+
+    mean: np.ndarray
+    var: np.ndarray
+    tau: np.ndarray
+    var_shared: float
+    cross_a: np.ndarray
+    cross_b: np.ndarray
+    weights: np.ndarray
+    shared_weights: np.ndarray
+    disagreement: np.ndarray
+
+    def var_own(self, alpha: float) -> np.ndarray:
+        """Per-axis variance of each point's error minus the shared vector alpha d:
+        var - 2 alpha (b_x + a_x) + alpha^2 a_x (>= 0), a_x = ``cross_a``, b_x = ``cross_b``."""
+        a = float(alpha)
+        return np.maximum(self.var - 2.0 * a * (self.cross_b + self.cross_a) + a * a * self.cross_a, 0.0)
 
 
 class FleetWindMap:
@@ -179,16 +243,43 @@ class FleetWindMap:
         return (np.asarray(var_m2_s2, dtype=float) + np.asarray(felt_m2_s2, dtype=float)
                 + self.spatial_variance(distance_m) + p.age_q_m2_s3 * np.maximum(np.asarray(age_s, dtype=float), 0.0))
 
-    def at_points(self, ne_m, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(mean (M, 2), per-axis variance (M,), tau (M,)) at points ``ne_m`` (M, 2) and time ``t_s``."""
+    def at_points(self, ne_m, t_s: float, *, from_ne_m=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(mean (M, 2), per-axis variance (M,), tau (M,)) at points ``ne_m`` (M, 2) and time ``t_s``; with
+        ``from_ne_m`` (the deciding UAV) the variance adds the arrival age term (module docstring)."""
+        f = self.fusion(ne_m, t_s, from_ne_m=from_ne_m)
+        return f.mean, f.var, f.tau
+
+    def arrival_variance(self, distance_m):
+        """Per-axis variance the mean wind at a point random-walks until a UAV ``distance_m`` away gets there:
+        ``arrival_age_q_m2_s3 * distance / arrival_speed_m_s`` (vectorized; monotone in distance)."""
+        p = self.params
+        return p.arrival_age_q_m2_s3 * np.maximum(np.asarray(distance_m, dtype=float), 0.0) / p.arrival_speed_m_s
+
+    def fusion(self, ne_m, t_s: float, *, from_ne_m=None) -> "Fusion":
+        """The fused wind at points ``ne_m`` (M, 2) with its shared/own decomposition (:class:`Fusion`)."""
         p = self.params
         pts = np.asarray(ne_m, dtype=float).reshape(-1, 2)
+        if not np.all(np.isfinite(pts)):
+            raise InputError(f"fleet wind map: point {int(np.argwhere(~np.isfinite(pts))[0, 0])} is not finite")
         m = pts.shape[0]
+        if from_ne_m is not None:
+            try:
+                org = np.asarray(from_ne_m, dtype=float).reshape(-1)
+            except (TypeError, ValueError):
+                org = np.full(1, np.nan)
+            if org.shape != (2,) or not np.all(np.isfinite(org)):
+                raise InputError(f"fleet wind map: from_ne_m {from_ne_m!r} must be a finite "
+                                 "(north, east) position in metres")
+            arrival = self.arrival_variance(np.hypot(pts[:, 0] - org[0], pts[:, 1] - org[1]))
+        else:
+            arrival = np.zeros(m)
         mean = np.zeros((m, 2))
         var_out = np.full(m, p.no_data_sigma_m_s ** 2)
         tau_out = np.full(m, p.no_data_tau_s)
         if not self._latest or m == 0:
-            return mean, var_out, tau_out
+            var_out = np.minimum(var_out + arrival, p.max_sigma_m_s ** 2)
+            return Fusion(mean, var_out, tau_out, 0.0, np.zeros(m), np.zeros(m), np.zeros((m, 0)), np.zeros(0),
+                          np.ones(m))
         pos, w, var, t, tau = self._arrays()
         felt = np.where(np.isfinite(var), self.felt_variance(w), 0.0)         # (S, L) mean-vs-felt
         age = t_s - t                                                          # (S, L)
@@ -214,8 +305,10 @@ class FleetWindMap:
         Fs = felt[si, j]                                                       # (M, S) felt variance
         S = Vs.shape[1]
         k = p.k_nearest
+        src_of = np.broadcast_to(np.arange(S)[None, :], (m, S))                 # (M, k) source of each slot
         if S > k:
             sel = np.argpartition(Vs, k - 1, axis=1)[:, :k]
+            src_of = sel
             Vs, Ts, As, Es, Fs = (np.take_along_axis(a, sel, axis=1) for a in (Vs, Ts, As, Es, Fs))
             Ws = np.take_along_axis(Ws, sel[..., None], axis=1)
             Ps = np.take_along_axis(Ps, sel[..., None], axis=1)
@@ -265,15 +358,45 @@ class FleetWindMap:
                          1.0 / xsum)
         tau_f = np.einsum("mk,mk->m", wt, np.where(ok, Ts, 0.0)) / ws
         mean = np.where(have[:, None], mu, 0.0)
-        var_out = np.where(have, np.minimum(var_f, p.max_sigma_m_s ** 2), var_out)
+        cap = p.max_sigma_m_s ** 2
+        var_out = np.where(have, var_f, var_out)
         tau_out = np.where(have, tau_f, tau_out)
-        return mean, var_out, tau_out
+        # shared/own decomposition (module docstring, "Shared error"): the GLS weights over observation ids
+        L = w.shape[1]
+        oid = src_of * L + np.take_along_axis(j, src_of, axis=1)              # (M, k) observation of each slot
+        wgls = np.where(ok, wgls, 0.0)
+        weights = np.zeros((m, S * L))
+        np.put_along_axis(weights, oid, wgls, axis=1)                         # one slot per source: no clash
+        c_obs = np.maximum(weights.min(axis=0), 0.0) if m else np.zeros(S * L)   # min over every point, >= 0
+        var_sh = 0.0
+        cross_a = np.zeros(m)
+        cross_b = np.zeros(m)
+        if np.any(c_obs > 0.0) and have.all():
+            ids = np.flatnonzero(c_obs > 0.0)
+            cs = c_obs[ids]
+            pd = pos.reshape(-1, 2)[ids]
+            fmax = float(np.max(np.where(ok, Fs, 0.0)))                       # the largest felt variance used
+            dd = np.hypot(pd[:, None, 0] - pd[None, :, 0], pd[:, None, 1] - pd[None, :, 1])
+            rd = np.exp(-dd / p.felt_length_m) if p.felt_length_m > 0.0 else (dd == 0.0).astype(float)
+            rd = p.felt_shared + (1.0 - p.felt_shared) * rd
+            own_d = fmax * rd
+            own_d[np.arange(ids.size), np.arange(ids.size)] = np.maximum(var.reshape(-1)[ids] + fmax, 1e-9)
+            var_sh = float(np.max(b)) * float(cs @ own_d @ cs)
+            cm = np.where(ok, c_obs[oid], 0.0)                                  # (M, k) c in each point's slots
+            bown = b[:, None, None] * own
+            cross_a = np.einsum("mk,mkl,ml->m", cm, bown, cm)                  # c^T (b own) c, per point
+            cross_b = np.einsum("mk,mkl,ml->m", cm, bown, wgls - cm)           # c^T (b own) (w - c) >= 0
+        var_out = np.minimum(var_out + arrival, cap)
+        return Fusion(mean, var_out, tau_out, var_sh, cross_a, cross_b, weights, c_obs, b)
 
-    def edge_wind(self, graph: CompiledGraph, t_s: float) -> EdgeWind:
-        """Per-edge :class:`EdgeWind` at the edge midpoints at decision time ``t_s``."""
+    def edge_wind(self, graph: CompiledGraph, t_s: float, *, from_ne_m=None) -> EdgeWind:
+        """Per-edge :class:`EdgeWind` at the edge midpoints at decision time ``t_s``, for the UAV deciding at
+        ``from_ne_m`` (its distance to each edge sets the arrival age term; None: no arrival term). The
+        shared radius is ``eps_shared_m_s`` (module docstring, "Shared error"; 0 where nothing is shared)."""
         mid = 0.5 * (graph.ne_m[graph.src] + graph.ne_m[graph.dst])
-        mean, var, tau = self.at_points(mid, float(t_s))
-        eps = np.sqrt(self._chi2 * var)
+        f = self.fusion(mid, float(t_s), from_ne_m=from_ne_m)
+        mean, tau = f.mean, f.tau
+        eps, eps_shared = self.radii(f)
         key = (id(graph), graph.n_edges)
         if key != self._prev_key or self._prev_mean is None:
             prev = mean.copy()
@@ -287,6 +410,36 @@ class FleetWindMap:
         elif t_s == self._prev_t:
             prev = self._prev_prev
         else:                        # a query into the past: compare with the newest accepted mean
-            return EdgeWind(mean, eps, tau, self._prev_mean.copy())
+            return EdgeWind(mean, eps, tau, self._prev_mean.copy(), eps_shared)
         self._prev_mean = mean.copy()
-        return EdgeWind(mean, eps, tau, prev.copy())
+        return EdgeWind(mean, eps, tau, prev.copy(), eps_shared)
+
+    def radii(self, f: "Fusion", alpha: float | None = None) -> tuple[np.ndarray, float]:
+        """(per-point eps_W (M,), eps_shared) from a :class:`Fusion` at the map's confidence, for the shared
+        vector alpha d (``alpha`` None: :meth:`shared_fraction`): eps_shared = alpha k sqrt(var_shared), each
+        point's own radius r = k sqrt(var_own(alpha)), eps_W = max(k sqrt(var), eps_shared + r) (k^2 =
+        chi2_2(confidence)); with nothing shared (alpha 0) eps_W = k sqrt(var) and eps_shared = 0."""
+        eps = np.sqrt(self._chi2 * f.var)
+        a = self.shared_fraction(f) if alpha is None else float(alpha)
+        if not (0.0 <= a <= 1.0):
+            raise InputError(f"fleet wind map: shared fraction alpha {alpha!r} must be in [0, 1]")
+        if not (a > 0.0 and f.var_shared > 0.0):
+            return eps, 0.0
+        shared = a * math.sqrt(self._chi2 * f.var_shared)
+        return np.maximum(eps, shared + np.sqrt(self._chi2 * f.var_own(a))), shared
+
+    def shared_fraction(self, f: "Fusion") -> float:
+        """The alpha in [0, 1] (a 0.05 grid) that claims the shared vector alpha d where it pays (module
+        docstring, "Shared error"): maximizes J(alpha) = sum over points of 2 (k sqrt(var) - r(alpha)) -
+        eps_shared(alpha), the own radius freed on a there-and-back pair minus the growth of the whole disk;
+        0 unless J > 0 (J is concave: r(alpha) is the norm of an affine function of alpha)."""
+        if not f.var_shared > 0.0 or f.var.size == 0:
+            return 0.0
+        k = math.sqrt(self._chi2)
+        eps0 = k * np.sqrt(f.var)
+        best, arg = 0.0, 0.0
+        for a in _ALPHA_GRID[1:]:
+            j = float(np.sum(2.0 * (eps0 - k * np.sqrt(f.var_own(a))))) - f.var.size * a * k * math.sqrt(f.var_shared)
+            if j > best * (1.0 + 1e-12) + 1e-12:
+                best, arg = j, float(a)
+        return arg

@@ -255,6 +255,8 @@ class FleetWindParams:
     profile_exponent: float = 1.0 / 7.0       # power-law profile from the mast to the flight altitude
     anemometer_rel_sigma: float = 0.15        # profile-correction error, a fraction of |W| (per axis)
     max_sigma_m_s: float = 20.0               # per-edge sigma never reported above this
+    arrival_age_q_m2_s3: float = 0.0001       # random walk of the mean wind at a point until the UAV gets there ...
+    arrival_speed_m_s: float = 8.0            # ... at this ground speed from the deciding UAV (FleetWindMap.edge_wind)
 
     def __post_init__(self) -> None:
         check(self.confidence is None, "confidence", f"{self.confidence!r} {CONFIDENCE_MOVED}")
@@ -278,6 +280,8 @@ class FleetWindParams:
         check_finite_range("profile_exponent", self.profile_exponent, 0.0, 1.0)
         check_finite_range("anemometer_rel_sigma", self.anemometer_rel_sigma, 0.0, 10.0)
         check_finite_range("max_sigma_m_s", self.max_sigma_m_s, 0.0, 1000.0, lo_open=True)
+        check_finite_range("arrival_age_q_m2_s3", self.arrival_age_q_m2_s3, 0.0, 100.0)
+        check_finite_range("arrival_speed_m_s", self.arrival_speed_m_s, 0.0, 100.0, lo_open=True)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -26,7 +26,10 @@ def test_the_loader_reads_the_shipped_section():
 @pytest.mark.parametrize("line, key", [("felt_sigma_frac = -0.1", "felt_sigma_frac"),
                                        ("felt_shared = 1.5", "felt_shared"),
                                        ("felt_length_m = nan", "felt_length_m"),
-                                       ("felt_sigma = 0.1", "felt_sigma")])
+                                       ("felt_sigma = 0.1", "felt_sigma"),
+                                       ("arrival_age_q_m2_s3 = -0.001", "arrival_age_q_m2_s3"),
+                                       ("arrival_speed_m_s = 0.0", "arrival_speed_m_s"),
+                                       ("arrival_speed = 8.0", "arrival_speed")])
 def test_bad_keys_name_file_section_and_key(tmp_path, line, key):
     f = tmp_path / "estimator.toml"
     f.write_text(f"[fleet_wind]\n{line}\n")
@@ -34,6 +37,30 @@ def test_bad_keys_name_file_section_and_key(tmp_path, line, key):
         load_fleet_wind_params(f)
     msg = str(ei.value)
     assert str(f) in msg and "[fleet_wind]" in msg and key in msg
+
+
+def test_the_arrival_age_term_is_configured_and_is_the_single_uavs():
+    """[fleet_wind] arrival_age_q_m2_s3 / arrival_speed_m_s are read (a file setting them is what the map uses)
+    and the shipped values are the single UAV's age term (configs/agent.toml [wind_map]): one physical
+    quantity, one value."""
+    from agent.runtime.config import load_agent_config
+
+    p = load_fleet_wind_params()
+    wm = load_agent_config(REPO_ROOT / "configs" / "agent.toml").wind_map
+    assert p.arrival_age_q_m2_s3 == wm.age_q_m2_s3 > 0.0
+    assert p.arrival_speed_m_s == wm.arrival_speed_m_s > 0.0
+
+
+def test_a_file_sets_the_arrival_age_term(tmp_path):
+    f = tmp_path / "estimator.toml"
+    f.write_text("[fleet_wind]\narrival_age_q_m2_s3 = 0.003\narrival_speed_m_s = 12.5\n")
+    p = load_fleet_wind_params(f)
+    assert (p.arrival_age_q_m2_s3, p.arrival_speed_m_s) == (0.003, 12.5)
+    m = FleetWindMap(p)
+    m.add(WindObservation("uav0", 100.0, 0.0, 0.0, 5.0, 0.0, 0.04, 1.0))
+    v0 = m.at_points([[2500.0, 0.0]], 100.0)[1][0]
+    v1 = m.at_points([[2500.0, 0.0]], 100.0, from_ne_m=(0.0, 0.0))[1][0]
+    assert v1 - v0 == pytest.approx(0.003 * 2500.0 / 12.5, rel=1e-9)
 
 
 def _obs():
