@@ -6,9 +6,15 @@ compiled call); a *UAV decision* is one UAV deciding alone, its graph update inc
 through the per-UAV planner interface (one EWRPlanner per UAV on a shared step context) is timed
 too, and must decide identically. The reference is a straightforward networkx implementation of the same
 fleet step (same vectorized energy update, weights written to the DiGraph, networkx Dijkstra for the
-return search and each UAV's cost-to-go, the same admissibility rule), timed in the same run, so
-the ratio is robust to a noisy machine. ``paper_ms`` is the paper's Table "scalability" (Python on a
-Ryzen 7 5800H).
+return search and each UAV's cost-to-go, the same admissibility rule, the structured E_ret of every node a
+decision reads by :func:`agent.core.energy.shared_path_bound_wh` on its networkx return path), timed in the
+same run, so the ratio is robust to a noisy machine.
+
+The winds are what flies: each edge's claim has a shared part (``eps_shared_m_s``, the smallest eps_W,
+as :func:`agent.core.planners.fleet.local_edge_wind` builds for the agent and the campaign), so every step
+runs the structured E_ret; the targets are judged on these rows. The ``*_no_shared`` columns time the
+same winds with no shared part (independent per-edge disks, no structured pass) for comparison.
+``paper_ms`` is the paper's Table "scalability" (Python on a Ryzen 7 5800H).
 
 Targets (issue 11.7, stated in every paper-size row and checked on the last line): the fleet step at
 least ``TARGET_FLEET_X`` = 100x faster than ``paper_ms`` at every paper size, and one UAV's decision at
@@ -19,6 +25,7 @@ absolute wall-clock figures and move with the machine's load; the networkx ratio
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -26,6 +33,7 @@ import time
 
 import numpy as np
 
+from agent.core.energy import power_terms, shared_path_bound_wh
 from agent.core.planners.fleet import FleetEWR, fleet_context
 from agent.core.graph import EdgeWind, cost_to_goal, follow, update_edges
 from agent.core.params import ModelParams
@@ -36,15 +44,27 @@ from agent.core.step import UavObservation, graph_and_windows
 PAPER_MS = {10: 3.8, 20: 7.6, 30: 14.9, 50: 31.5, 75: 64.2, 100: 158.6}
 TARGET_FLEET_X = 100.0   # fleet step vs the paper's time, every paper size
 TARGET_UAV_X = 500.0     # one UAV's decision vs the paper's time, at the largest paper size
+SHARED_FRAC = 1.0        # eps_shared = this fraction of the smallest eps_W (local_edge_wind: the whole of it)
 
 
 def _winds(g, rng, k):
+    """``k`` per-edge wind estimates with a structured claim, as the agent's and the campaign's winds
+    (:func:`agent.core.planners.fleet.local_edge_wind`): the shared error is the estimator's own radius, the
+    smallest eps_W of any edge (each edge adds its own deviation on top), so every decision runs the
+    structured E_ret (:func:`agent.core.kernels.structured_return_bound`)."""
     base = rng.normal(0, 5, 2)
     out = []
     for _ in range(k):
         mean = base + rng.normal(0, 1.5, (g.n_edges, 2))
-        out.append(EdgeWind(mean, rng.uniform(0.3, 2.0, g.n_edges), rng.uniform(0, 20, g.n_edges), mean * 0.98))
+        eps = rng.uniform(0.3, 2.0, g.n_edges)
+        out.append(EdgeWind(mean, eps, rng.uniform(0, 20, g.n_edges), mean * 0.98,
+                            eps_shared_m_s=float(eps.min()) * SHARED_FRAC))
     return out
+
+
+def _unshared(winds):
+    """The same winds with no shared part (every edge's disk independent: no structured pass)."""
+    return [dataclasses.replace(w, eps_shared_m_s=0.0) for w in winds]
 
 
 def _observations(sc, g, rng, t_s=0.0):
@@ -86,7 +106,17 @@ def fleet_step_networkx(g, win, params, wind, obs, nxg):
         d["rob"] = rob[k] if math.isfinite(rob[k]) else 1e18
         d["cost"] = st.cost[k] if math.isfinite(st.cost[k]) else 1e18
     rev = nxg.reverse(copy=False)
-    e_ret = nx.multi_source_dijkstra_path_length(rev, set(g.targets.tolist()), weight="rob")
+    e_ret, paths = nx.multi_source_dijkstra(rev, set(g.targets.tolist()), weight="rob")
+    if wind.eps_shared_m_s > 0.0:  # E_ret under the structured claim, for every node a decision reads
+        terms = power_terms(params, 0.5)
+        for u in {u for o in obs for u in nxg.successors(o.node)}:
+            pth = paths.get(u)
+            if pth is not None and len(pth) > 1:
+                pth = pth[::-1]   # u -> ... -> target
+                edges = [g.edge_id(a, b) for a, b in zip(pth[:-1], pth[1:])]
+                e_ret[u] = min(e_ret[u], shared_path_bound_wh(g.length_m, g.unit_ne, wind.mean_ne_m_s, wind.eps_m_s,
+                                                              wind.eps_shared_m_s, [(edges, terms)],
+                                                              params.uav.airspeed_m_s))
     out = []
     for o in obs:
         h = nx.single_source_dijkstra_path_length(rev, o.goal, weight="cost")
@@ -126,12 +156,20 @@ def bench_size(sc, params, reps, rng, with_networkx=True):
     ref = fleet_step_planners(g, win, params, winds[0], obs, planners)
     if fleet_step_core(fl, win, winds[0], obs) != ref:  # warm-up, and the two forms must agree
         raise AssertionError(f"{g.n_nodes} nodes: FleetEWR and the per-UAV planners decide differently")
+    flat = _unshared(winds)
+    if fleet_step_core(fl, win, flat[0], obs) != fleet_step_planners(g, win, params, flat[0], obs, planners):
+        raise AssertionError(f"{g.n_nodes} nodes: FleetEWR and the per-UAV planners decide differently (eps_shared 0)")
     fleet = _time(lambda i: fleet_step_core(fl, win, winds[i % 8], obs), reps)
     one = _time(lambda i: fleet_step_core(fl1, win, winds[i % 8], obs[:1]), reps)
+    fleet_flat = _time(lambda i: fleet_step_core(fl, win, flat[i % 8], obs), reps)
+    one_flat = _time(lambda i: fleet_step_core(fl1, win, flat[i % 8], obs[:1]), reps)
     per_uav = _time(lambda i: fleet_step_planners(g, win, params, winds[i % 8], obs, planners), max(3, reps // 2))
     row = {"nodes": g.n_nodes, "edges": g.n_edges, "uavs": len(obs),
            "fleet_step_ms_median": float(np.median(fleet)), "fleet_step_ms_p95": float(np.percentile(fleet, 95)),
            "uav_decision_ms_median": float(np.median(one)),
+           "eps_shared_m_s": float(winds[0].eps_shared_m_s),
+           "fleet_step_ms_median_no_shared": float(np.median(fleet_flat)),
+           "uav_decision_ms_median_no_shared": float(np.median(one_flat)),
            "planner_interface_fleet_step_ms_median": float(np.median(per_uav)),
            "compiled_bytes_per_edge": g.nbytes() / g.n_edges,
            "step_workspace_bytes_per_edge": fl.workspace_nbytes() / g.n_edges}
@@ -203,15 +241,19 @@ def _fmt(x, spec):
 
 def _print_row(r):
     if not getattr(_print_row, "header", False):
+        print("(fleet/uav ms: winds with a shared error, as the agent's; fleet0/uav0 ms: the same winds with "
+              "eps_shared 0)")
         print(f"{'nodes':>7} {'edges':>8} {'uavs':>4} {'fleet ms':>9} {'p95':>7} {'uav ms':>7} {'nx ms':>8} "
-              f"{'x nx':>6} {'paper':>6} {'x paper':>8} {'x pap/uav':>9} {'B/edge':>6} {'ws B/e':>6} {'iface ms':>8}")
+              f"{'x nx':>6} {'paper':>6} {'x paper':>8} {'x pap/uav':>9} {'B/edge':>6} {'ws B/e':>6} {'iface ms':>8} "
+              f"{'fleet0 ms':>9} {'uav0 ms':>7}")
         _print_row.header = True
     print(f"{r['nodes']:>7} {r['edges']:>8} {r['uavs']:>4} {r['fleet_step_ms_median']:>9.3f} "
           f"{r['fleet_step_ms_p95']:>7.3f} {r['uav_decision_ms_median']:>7.3f} "
           f"{_fmt(r['networkx_fleet_step_ms_median'], '8.2f'):>8} {_fmt(r['speedup_vs_networkx'], '6.1f'):>6} "
           f"{_fmt(r['paper_ms'], '6.1f'):>6} {_fmt(r['speedup_vs_paper_fleet'], '8.1f'):>8} "
           f"{_fmt(r['speedup_vs_paper_uav'], '9.1f'):>9} {r['compiled_bytes_per_edge']:>6.0f} "
-          f"{r['step_workspace_bytes_per_edge']:>6.0f} {r['planner_interface_fleet_step_ms_median']:>8.3f}", flush=True)
+          f"{r['step_workspace_bytes_per_edge']:>6.0f} {r['planner_interface_fleet_step_ms_median']:>8.3f} "
+          f"{r['fleet_step_ms_median_no_shared']:>9.3f} {r['uav_decision_ms_median_no_shared']:>7.3f}", flush=True)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -591,9 +591,59 @@ def _edge_to(out_ptr, dst, a, b):
     return -1
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def _edge_max_polygon(k, dn, de, rr, length, unit, wind, pay_coef, p, va, pc, ps, tmp, out):
+    """``out[j]`` = :func:`_edge_max_e` (k, dn[j], de[j], rr, ...) for every shared vertex j at once, with the
+    same arithmetic: the own polygon's vertices (``pc``/``ps``: runtime copies of its cosines and sines, so
+    that the loop over them vectorizes instead of unrolling) into ``tmp`` (inf where unflyable), then their max."""
+    ux = unit[k, 0]
+    uy = unit[k, 1]
+    lwh = length[k] * WH_PER_J
+    pn = pay_coef[p, C_P_NOM]
+    ap = pay_coef[p, C_A_PAR]
+    aq = pay_coef[p, C_A_PERP]
+    w0 = wind[k, 0]
+    w1 = wind[k, 1]
+    vv = va * va
+    nq = pc.shape[0]
+    for j in range(dn.shape[0]):
+        wn = w0 + dn[j]
+        we = w1 + de[j]
+        wp0 = wn * ux + we * uy
+        wq0 = -wn * uy + we * ux
+        for q in range(nq):
+            wp = wp0 + rr * pc[q]
+            wq = wq0 + rr * ps[q]
+            rad = vv - wq * wq
+            vg = math.sqrt(rad) + wp            # nan where rad < 0: flagged below
+            e = lwh * (pn + ap * wp * wp + aq * wq * wq) / vg
+            tmp[q] = e if ((rad > 0.0) & (vg > 0.0)) else INF
+        m = -INF
+        for q in range(nq):
+            m = max(m, tmp[q])
+        out[j] = m
+
+
+@njit(cache=True, error_model="numpy")
+def _shared_vertices(eps_shared):
+    """The shared error's circumscribed polygon: vertex offsets (north, east); runtime copies of the polygon's
+    cosines and sines (not inlined: their length must stay unknown to the compiler); scratch rows."""
+    sr = eps_shared * POLY_R
+    dn = np.empty(POLY_N)
+    de = np.empty(POLY_N)
+    pc = np.empty(POLY_N)
+    ps = np.empty(POLY_N)
+    for j in range(POLY_N):
+        dn[j] = sr * _PCOS[j]
+        de[j] = sr * _PSIN[j]
+        pc[j] = _PCOS[j]
+        ps[j] = _PSIN[j]
+    return dn, de, pc, ps, np.empty(POLY_N), np.empty(POLY_N)
+
+
 @njit(cache=True, error_model="numpy")
 def structured_return_bound(dist, hop, nedge, robust, length, unit, wind, eps, eps_shared, pay_coef, p, va,
-                            e_sum):
+                            e_sum, focus):
     """E_ret under the structured claim, on the return tree of a robust search (in place).
 
     ``dist`` holds the search's E_ret (the sum of per-edge bounds E + dE_W along each node's return path,
@@ -603,44 +653,69 @@ def structured_return_bound(dist, hop, nedge, robust, length, unit, wind, eps, e
     vertices of d's circumscribed polygon of the sum of per-edge maxima (convex in d), each edge's own
     maximum at its own polygon's vertices (:func:`_edge_max_e`). Sound for the path each node returns on
     (the tree's), never above the per-edge sum. ``e_sum`` receives the untightened E_ret (the lookahead
-    subtracts edge bounds from it to find a path's target offset). Nodes are taken in order of E_ret, so a
-    node's next hop is done before it (edge bounds are positive); a node whose next hop is not done keeps its
-    sum."""
+    subtracts edge bounds from it to find a path's target offset).
+
+    A node is tightened when its next hop is tightened (or is a root) and comes before it in the order of
+    E_ret (stable: ties by node id; edge bounds are positive, so a next hop always does); otherwise it keeps
+    its sum. ``focus`` (bool per node): only the marked nodes (the ones the decisions read) and the nodes on
+    their return paths are tightened, to the same values as in the whole pass; the others keep their sums.
+    An empty ``focus``: every node."""
     n = dist.shape[0]
     for u in range(n):
         e_sum[u] = dist[u]
     if not (eps_shared > 0.0):
         return
-    order = np.argsort(dist, kind="mergesort")
-    acc = np.zeros((POLY_N, n))
-    ssum = np.zeros(n)
-    done = np.zeros(n, dtype=np.bool_)
-    sr = eps_shared * POLY_R
-    for i in range(n):
-        u = order[i]
-        if not math.isfinite(e_sum[u]):
-            break
-        h = hop[u]
-        if h < 0 or h >= n:
-            done[u] = True               # a root (target): nothing to add, its offset is its E_ret
+    dn, de, pc, ps, tmp, em = _shared_vertices(eps_shared)
+    acc = np.empty((n, POLY_N))
+    ssum = np.empty(n)
+    state = np.zeros(n, dtype=np.int8)   # 0 unknown, 1 tightened (acc/ssum valid), 2 keeps its sum
+    stack = np.empty(n, dtype=np.int64)
+    every = focus.shape[0] == 0
+    for f in range(n):
+        if not every and not focus[f]:
             continue
-        if not done[h]:
-            continue
-        k = nedge[u]
-        if k < 0:
-            continue
-        own = max(eps[k] - eps_shared, 0.0) * POLY_R
-        ssum[u] = ssum[h] + robust[k]
-        worst = -INF
-        for j in range(POLY_N):
-            acc[j, u] = acc[j, h] + _edge_max_e(k, sr * _PCOS[j], sr * _PSIN[j], own, length, unit, wind, pay_coef, p,
-                                                va)
-            if acc[j, u] > worst:
-                worst = acc[j, u]
-        done[u] = True
-        cand = (e_sum[u] - ssum[u]) + worst
-        if cand < dist[u]:
-            dist[u] = cand
+        # walk up to a resolved node (or a root), then resolve the chain from the root side
+        top = 0
+        u = f
+        while state[u] == 0 and top < n:
+            stack[top] = u
+            top += 1
+            h = hop[u]
+            if h < 0 or h >= n or not math.isfinite(e_sum[u]):
+                break
+            u = h
+        while top > 0:
+            top -= 1
+            u = stack[top]
+            if state[u] != 0:
+                continue
+            if not math.isfinite(e_sum[u]):
+                state[u] = 2
+                continue
+            h = hop[u]
+            if h < 0 or h >= n:
+                state[u] = 1             # a root (target): nothing to add, its offset is its E_ret
+                ssum[u] = 0.0
+                for j in range(POLY_N):
+                    acc[u, j] = 0.0
+                continue
+            k = nedge[u]
+            if state[h] != 1 or k < 0 or not (e_sum[h] < e_sum[u] or (e_sum[h] == e_sum[u] and h < u)):
+                state[u] = 2
+                continue
+            _edge_max_polygon(k, dn, de, max(eps[k] - eps_shared, 0.0) * POLY_R, length, unit, wind, pay_coef, p,
+                              va, pc, ps, tmp, em)
+            ssum[u] = ssum[h] + robust[k]
+            worst = -INF
+            for j in range(POLY_N):
+                a = acc[h, j] + em[j]
+                acc[u, j] = a
+                if a > worst:
+                    worst = a
+            state[u] = 1
+            cand = (e_sum[u] - ssum[u]) + worst
+            if cand < dist[u]:
+                dist[u] = cand
 
 
 @njit(cache=True, error_model="numpy")
@@ -665,29 +740,40 @@ def shared_route_need(best, goal, out_ptr, dst, hhop, hnedge, ret_hop, robust0, 
         tail -= robust0[k]
         v = ret_hop[v]
         steps += 1
-    sr = eps_shared * POLY_R
+    v = dst[best]
+    steps = 0
+    while v != goal and hnedge[v] >= 0 and steps < n:
+        v = hhop[v]
+        steps += 1
+    if v != goal:
+        return INF
+    dn, de, pc, ps, tmp, em = _shared_vertices(eps_shared)
+    tot = np.empty(POLY_N)
+    _edge_max_polygon(best, dn, de, max(eps[best] - eps_shared, 0.0) * POLY_R, length, unit, wind, pay_coef, p, va,
+                      pc, ps, tmp, tot)
+    v = dst[best]
+    steps = 0
+    while v != goal and hnedge[v] >= 0 and steps < n:
+        k = hnedge[v]
+        _edge_max_polygon(k, dn, de, max(eps[k] - eps_shared, 0.0) * POLY_R, length, unit, wind, pay_coef, p, va,
+                          pc, ps, tmp, em)
+        for j in range(POLY_N):
+            tot[j] += em[j]
+        v = hhop[v]
+        steps += 1
+    v = goal
+    steps = 0
+    while ret_hop[v] >= 0 and ret_hop[v] < n and steps < n:
+        k = _edge_to(out_ptr, dst, v, ret_hop[v])
+        _edge_max_polygon(k, dn, de, max(eps[k] - eps_shared, 0.0) * POLY_R, length, unit, wind, pay_coef, p0, va,
+                          pc, ps, tmp, em)
+        for j in range(POLY_N):
+            tot[j] += em[j]
+        v = ret_hop[v]
+        steps += 1
     worst = -INF
     for j in range(POLY_N):
-        dn = sr * _PCOS[j]
-        de = sr * _PSIN[j]
-        tot = _edge_max_e(best, dn, de, max(eps[best] - eps_shared, 0.0) * POLY_R, length, unit, wind, pay_coef, p, va)
-        v = dst[best]
-        steps = 0
-        while v != goal and hnedge[v] >= 0 and steps < n:
-            k = hnedge[v]
-            tot += _edge_max_e(k, dn, de, max(eps[k] - eps_shared, 0.0) * POLY_R, length, unit, wind, pay_coef, p, va)
-            v = hhop[v]
-            steps += 1
-        if v != goal:
-            return INF
-        v = goal
-        steps = 0
-        while ret_hop[v] >= 0 and ret_hop[v] < n and steps < n:
-            k = _edge_to(out_ptr, dst, v, ret_hop[v])
-            tot += _edge_max_e(k, dn, de, max(eps[k] - eps_shared, 0.0) * POLY_R, length, unit, wind, pay_coef, p0, va)
-            v = ret_hop[v]
-            steps += 1
-        worst = max(worst, tot)
+        worst = max(worst, tot[j])
     return worst + tail
 
 

@@ -266,7 +266,7 @@ class StepContext:
                                 np.ascontiguousarray(w.mean_ne_m_s, dtype=float),
                                 np.ascontiguousarray(w.eps_m_s, dtype=float), float(w.eps_shared_m_s),
                                 pay_coef_array(self.params, payload_kg), 0, float(self.params.uav.airspeed_m_s),
-                                rp.e_sum_wh)
+                                rp.e_sum_wh, np.zeros(0, dtype=np.bool_))  # every node (no focus)
 
     def kernel_workspace(self) -> dict:
         """Preallocated search arrays for :func:`agent.core.kernels.ewr_choose` (reused by every UAV)."""

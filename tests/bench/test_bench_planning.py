@@ -13,7 +13,8 @@ from bench.planning import main
 FIELDS = {"nodes", "edges", "uavs", "fleet_step_ms_median", "fleet_step_ms_p95", "uav_decision_ms_median",
           "networkx_fleet_step_ms_median", "paper_ms", "speedup_vs_paper_fleet", "speedup_vs_paper_uav",
           "speedup_vs_networkx", "planner_interface_fleet_step_ms_median", "compiled_bytes_per_edge",
-          "step_workspace_bytes_per_edge"}
+          "step_workspace_bytes_per_edge", "eps_shared_m_s", "fleet_step_ms_median_no_shared",
+          "uav_decision_ms_median_no_shared"}
 
 
 def test_bench_planning_writes_one_row_per_paper_size(tmp_path, capsys):
@@ -25,6 +26,8 @@ def test_bench_planning_writes_one_row_per_paper_size(tmp_path, capsys):
         assert FIELDS <= set(r), FIELDS - set(r)
         assert r["fleet_step_ms_median"] > 0 and r["networkx_fleet_step_ms_median"] > 0
         assert r["speedup_vs_paper_fleet"] == r["paper_ms"] / r["fleet_step_ms_median"]
+        # the targets are judged on the agent's winds: a shared error under every edge (structured E_ret)
+        assert r["eps_shared_m_s"] > 0 and r["fleet_step_ms_median_no_shared"] > 0
     out_text = capsys.readouterr().out
     assert "x paper" in out_text
     for r in rows:  # the targets are stated in the rows and checked on the last line

@@ -39,7 +39,7 @@ from agent.core.kernels import (hover_bound, F_DUR_MAX, F_ROBUST, F_SIGMA, F_COS
                                 shared_route_need, structured_return_bound, until_max)
 
 INF = math.inf
-KERNELS_SHA256 = "9b33ca16f59d6bb4f18a15dcdf75bd30eac9eaf93b8ce5c5f694cd88734d9386"  # of kernels.py (docstring)
+KERNELS_SHA256 = "d6bcf1de07fc2b51d727c33113badb05b9920cc98b8036457e5f291df178524c"  # of kernels.py (docstring)
 
 # rp_f / rp_i fields
 R_DIST, R_TRET, R_SRET, R_SUM = range(4)   # R_DIST: E_ret (structured); R_SUM: the per-edge sum
@@ -92,9 +92,10 @@ def _return_plan(p, m, t_now, targets, open_from, open_until, pay_coef, limit, r
             src_buf, sd_buf, ns, limit, stop_mark, n_stops,
             rp_f[p, m, R_DIST], rp_i[p, m, R_HOP], rp_i[p, m, R_NEDGE], rp_i[p, m, R_ROOT],
             rp_f[p, m, R_TRET], rp_f[p, m, R_SRET], settled, hk, hn)
-    # E_ret under the structured claim (as StepContext.return_plan); sx = (length, unit, eps_shared, V_A)
+    # E_ret under the structured claim (as StepContext.return_plan), tightened only where the step reads this
+    # payload's plans (sx[4][p]), to the values of the whole-tree pass; sx = (length, unit, eps_shared, V_A, marks)
     structured_return_bound(rp_f[p, m, R_DIST], rp_i[p, m, R_HOP], rp_i[p, m, R_NEDGE], st_f[p, F_ROBUST], sx[0],
-                            sx[1], wind, eps, sx[2], pay_coef, p, sx[3], rp_f[p, m, R_SUM])
+                            sx[1], wind, eps, sx[2], pay_coef, p, sx[3], rp_f[p, m, R_SUM], sx[4][p])
     rp_have[p, m] = True
 
 
@@ -153,7 +154,6 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
     n_obs = obs.shape[0]
     stop_mark = marks[0]
     hstop_mark = marks[1]
-    sx = (length, unit, eps_shared, prm[P_VA])
     settled = marks[2]
     # ---- observations
     for i in range(n_obs):
@@ -191,6 +191,21 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
     for p in range(rp_have.shape[0]):
         rp_have[p, 0] = False
         rp_have[p, 1] = False
+    # where the step reads each payload's E_ret (both modes): a UAV's own row at its node (return branch) and
+    # its out-neighbours other than its goal (forward rule); the empty row p0 at every goal (the return from
+    # the customer, the lookahead). The structured pass tightens these nodes only.
+    read = np.zeros((rp_have.shape[0], n), dtype=np.bool_)
+    for i in range(n_obs):
+        v = int(obs[i, O_NODE])
+        g = int(obs[i, O_GOAL])
+        p = int(obs[i, O_PAY])
+        read[p, v] = True
+        for k in range(out_ptr[v], out_ptr[v + 1]):
+            if dst[k] != g:
+                read[p, dst[k]] = True
+        if g >= 0:
+            read[p0, g] = True
+    sx = (length, unit, eps_shared, prm[P_VA], read)
     drop_s = prm[P_DROP_S]
     reserve = prm[P_RESERVE]
     alpha_w = prm[P_ALPHA_W]
