@@ -229,7 +229,7 @@ class FleetEWR:
                 any_goal = True
                 if goal < 0:  # -1 means "no goal" to the kernel: a negative goal is an input error
                     o.validate(g.n_nodes)
-            rows.append((s, o.node, goal, p, e, o.soc_error_wh, r, pk, o.t_s))
+            rows += (s, o.node, goal, p, e, o.soc_error_wh, r, pk, o.t_s)   # one flat list: a third cheaper
         if any_goal and 0.0 not in pays:
             pays[0.0] = len(pays)   # the return from a customer is priced after the drop (empty UAV)
         p0 = pays.get(0.0, -1)
@@ -266,7 +266,7 @@ class FleetEWR:
                                        st_f, st_ok) > 0:
                 self._explain(fk.BAD_WIND, -1, wind, observations)
         try:
-            obs_rows = np.array(rows, dtype=float).reshape(n_obs, fk.N_OBS)
+            obs_rows = np.array(rows, dtype=float).reshape(n_obs, fk.N_OBS)  # a field that is a sequence: caught
         except (TypeError, ValueError):
             for o in observations:
                 o.validate(g.n_nodes)
