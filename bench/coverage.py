@@ -276,6 +276,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cluster-m", type=float, default=500.0, help="fleet: radius of the UAVs' common disk, m")
     ap.add_argument("--publish", type=float, default=2.0,
                     help="fleet: estimate publication period, s (configs/agent.toml [flight] decision_period_s)")
+    ap.add_argument("--shared-fraction", type=float, default=None, metavar="ALPHA",
+                    help="fleet: claim this fraction of the common error as eps_shared (default: [fleet_wind])")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--logs", default="", help="comma list of log file names (default: every shipped log)")
     args = ap.parse_args(argv)
@@ -329,9 +331,14 @@ def _main_fleet(args, params, structure, items) -> int:
         return 2
     model_params = load_model_params()
     fleet_params = load_sections(DEFAULT_CONFIG, SECTIONS).get("fleet_wind")
+    if args.shared_fraction is not None:
+        if not 0.0 <= args.shared_fraction <= 1.0:
+            print(f"ewr bench coverage: --shared-fraction {args.shared_fraction}: must be in [0, 1]", file=sys.stderr)
+            return 2
+        fleet_params = dataclasses.replace(fleet_params, shared_fraction=args.shared_fraction)
     rows = []
     print(f"fleet of {args.fleet} UAVs in a {args.cluster_m:.0f} m disk, reference uav0; coverage at the "
-          f"{100 * model_params.planner.confidence:.0f} % claim")
+          f"{100 * model_params.planner.confidence:.0f} % claim; shared fraction {fleet_params.shared_fraction:g}")
     print(f"{'log':<40} {'near n':>7} {'far n':>7} {'sgl near':>8} {'sgl far':>8} {'flt near':>8} {'flt far':>8} "
           f"{'r near s':>8} {'r near f':>8} {'r far s':>8} {'r far f':>8} {'other km':>8} {'shared':>6} {'sh %':>5}")
     for path, hold in items:
@@ -342,7 +349,8 @@ def _main_fleet(args, params, structure, items) -> int:
                           arrival_speed_m_s=args.arrival_speed, structure=structure,
                           fleet_params=fleet_params)["rows"] for j in range(args.flights)]
         r = summarize_fleet(np.concatenate(runs))
-        r.update(log=path.name, holdout=hold, speedup=args.speedup, n_uavs=args.fleet, cluster_m=args.cluster_m)
+        r.update(log=path.name, holdout=hold, speedup=args.speedup, n_uavs=args.fleet, cluster_m=args.cluster_m,
+                 shared_fraction=fleet_params.shared_fraction)
         rows.append(r)
         tag = ("[holdout] " if hold else "") + path.name
         print(f"{tag:<40} {r['samples_near']:>7} {r['samples_far']:>7} {100 * r['single_near']:>7.1f}% "

@@ -119,6 +119,7 @@ def test_fleet_table_and_json(tmp_path, capsys):
     assert "flt near" in text[1] and "sgl far" in text[1]
     rows = json.loads(out.read_text())
     assert rows[0]["log"] == LOG and rows[0]["holdout"] is False and rows[0]["n_uavs"] == 2
+    assert rows[0]["shared_fraction"] == 0.0 and rows[0]["fleet_mean_shared_m_s"] == 0.0   # the shipped claim
     assert text[2].startswith(LOG)
     if HOLDOUT.exists():                        # the hold-out log on its own line, after the shipped ones
         assert len(rows) == 2 and rows[1]["holdout"] is True and text[3].startswith("[holdout] ")
@@ -130,7 +131,8 @@ def test_fleet_table_and_json(tmp_path, capsys):
 
 @pytest.mark.parametrize("argv,what", [(["--fleet", "1"], "--fleet 1"), (["--fleet", "2", "--cluster-m", "0"],
                                                                        "--cluster-m"),
-                                       (["--fleet", "2", "--publish", "60"], "--publish")])
+                                       (["--fleet", "2", "--publish", "60"], "--publish"),
+                                       (["--fleet", "2", "--shared-fraction", "1.5"], "--shared-fraction")])
 def test_fleet_bad_arguments(argv, what, capsys):
     assert cov.main(argv + ["--logs", LOG]) == 2
     err = capsys.readouterr().err

@@ -68,10 +68,17 @@ claim, each part at the confidence as the single UAV's (its shared estimator err
 |d| <= eps_shared and |error_e - d| <= eps_W(e) - eps_shared at the confidence, eps_shared <= every eps_W(e).
 Radii add where variances add in quadrature, so claiming d always widens the whole disk: with eps_W fixed the
 only sound shared radius is 0 (s + r_e <= k sqrt(var) needs cov(d, error_e) >= sd(d) sd(error_e), Cauchy-Schwarz
-equality), hence the choice of alpha (:meth:`FleetWindMap.shared_fraction`): the largest gain of
-J(alpha) = sum_e 2 (k sqrt(var(e)) - r_e(alpha)) - eps_shared(alpha) (the own radius a there-and-back pair of
-legs no longer pays, minus the disk's growth on a one-way leg), 0 when no alpha > 0 gains. alpha is a function
-of the model (positions, variances), not of the errors, so the claim is sound for every alpha. An edge no
+equality), hence alpha = ``shared_fraction`` ([fleet_wind], shipped 0: nothing claimed). Claiming d pays only
+where a path's energy cancels the common error (a headwind error out is a tailwind error back) by more than
+the wider disks cost. It does not here: only the along-track part of d cancels between opposite legs (the
+crosswind part raises both, E is even and convex in it) and E is convex in the headwind, so the structured
+worst case of a there-and-back route with the wider disks is above the plain per-edge sum with the narrow
+ones on most routes and in sum over all directions (a route across a weak wind gains a little;
+test_claiming_the_shared_error_raises_a_there_and_back_bound), and the wider disks raise
+`ewr bench coverage --fleet K --shared-fraction 1` above the band. Both parts hold together for one edge with probability
+>= 1 - 2 (1 - confidence) by the union bound (the single UAV's claim has the same form); the Monte Carlo test
+measures each part and every pair's joint condition at >= 95 %. A fixed alpha does not depend on the errors,
+so the claim is sound for every alpha. An edge no
 observation reaches (all w_eo = 0), or a source not fused at some edge (k_nearest, another trail point), makes
 its c_o = 0: nothing shared is the honest answer there (tests/agent/core/estimation/test_fleet_wind_structure.py
 samples the model's errors and checks each part; an over-claimed shared radius fails it).
@@ -96,7 +103,6 @@ from agent.core.graph import CompiledGraph, EdgeWind
 
 _BIRGE_ITERATIONS = 8      # fixed-point steps of the disagreement factor b (monotone from below)
 _BIRGE_TOL = 1e-3          # stop when chi2 / (n - 1) <= 1 + this
-_ALPHA_GRID = np.linspace(0.0, 1.0, 21)   # candidate fractions of the shared vector claimed (shared_fraction)
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -416,30 +422,14 @@ class FleetWindMap:
 
     def radii(self, f: "Fusion", alpha: float | None = None) -> tuple[np.ndarray, float]:
         """(per-point eps_W (M,), eps_shared) from a :class:`Fusion` at the map's confidence, for the shared
-        vector alpha d (``alpha`` None: :meth:`shared_fraction`): eps_shared = alpha k sqrt(var_shared), each
+        vector alpha d (``alpha`` None: the params' ``shared_fraction``): eps_shared = alpha k sqrt(var_shared), each
         point's own radius r = k sqrt(var_own(alpha)), eps_W = max(k sqrt(var), eps_shared + r) (k^2 =
         chi2_2(confidence)); with nothing shared (alpha 0) eps_W = k sqrt(var) and eps_shared = 0."""
         eps = np.sqrt(self._chi2 * f.var)
-        a = self.shared_fraction(f) if alpha is None else float(alpha)
+        a = self.params.shared_fraction if alpha is None else float(alpha)
         if not (0.0 <= a <= 1.0):
             raise InputError(f"fleet wind map: shared fraction alpha {alpha!r} must be in [0, 1]")
         if not (a > 0.0 and f.var_shared > 0.0):
             return eps, 0.0
         shared = a * math.sqrt(self._chi2 * f.var_shared)
         return np.maximum(eps, shared + np.sqrt(self._chi2 * f.var_own(a))), shared
-
-    def shared_fraction(self, f: "Fusion") -> float:
-        """The alpha in [0, 1] (a 0.05 grid) that claims the shared vector alpha d where it pays (module
-        docstring, "Shared error"): maximizes J(alpha) = sum over points of 2 (k sqrt(var) - r(alpha)) -
-        eps_shared(alpha), the own radius freed on a there-and-back pair minus the growth of the whole disk;
-        0 unless J > 0 (J is concave: r(alpha) is the norm of an affine function of alpha)."""
-        if not f.var_shared > 0.0 or f.var.size == 0:
-            return 0.0
-        k = math.sqrt(self._chi2)
-        eps0 = k * np.sqrt(f.var)
-        best, arg = 0.0, 0.0
-        for a in _ALPHA_GRID[1:]:
-            j = float(np.sum(2.0 * (eps0 - k * np.sqrt(f.var_own(a))))) - f.var.size * a * k * math.sqrt(f.var_shared)
-            if j > best * (1.0 + 1e-12) + 1e-12:
-                best, arg = j, float(a)
-        return arg

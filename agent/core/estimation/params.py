@@ -257,6 +257,7 @@ class FleetWindParams:
     max_sigma_m_s: float = 20.0               # per-edge sigma never reported above this
     arrival_age_q_m2_s3: float = 0.0001       # random walk of the mean wind at a point until the UAV gets there ...
     arrival_speed_m_s: float = 8.0            # ... at this ground speed from the deciding UAV (FleetWindMap.edge_wind)
+    shared_fraction: float = 0.0              # alpha: the part of the sources' common error claimed as shared (0: none)
 
     def __post_init__(self) -> None:
         check(self.confidence is None, "confidence", f"{self.confidence!r} {CONFIDENCE_MOVED}")
@@ -282,6 +283,7 @@ class FleetWindParams:
         check_finite_range("max_sigma_m_s", self.max_sigma_m_s, 0.0, 1000.0, lo_open=True)
         check_finite_range("arrival_age_q_m2_s3", self.arrival_age_q_m2_s3, 0.0, 100.0)
         check_finite_range("arrival_speed_m_s", self.arrival_speed_m_s, 0.0, 100.0, lo_open=True)
+        check_finite_range("shared_fraction", self.shared_fraction, 0.0, 1.0)
 
 
 @dataclasses.dataclass(frozen=True)

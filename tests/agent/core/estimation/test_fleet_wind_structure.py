@@ -104,14 +104,13 @@ def _edge_wind(m: FleetWindMap, f, alpha=None) -> EdgeWind:
     return ew
 
 
-@pytest.mark.parametrize("seed,lo,alpha", [(1, 0.0, None), (2, 0.0, 1.0), (3, 2000.0, 1.0), (4, 0.0, 0.5)])
-def test_structured_claim_covers_under_the_model(seed, lo, alpha):
+@pytest.mark.parametrize("seed,lo,a", [(1, 0.0, 0.25), (2, 0.0, 1.0), (3, 2000.0, 1.0), (4, 0.0, 0.5)])
+def test_structured_claim_covers_under_the_model(seed, lo, a):
     m = _map()
     pts = _points(seed, lo=lo)
     f, n, err = _sample_errors(m, pts, (0.0, 0.0), 10000, seed)
-    ew = _edge_wind(m, f, alpha)
-    a = m.shared_fraction(f) if alpha is None else alpha
-    assert a > 0.0 and ew.eps_shared_m_s > 0.0       # something is shared here: the test can see the claim
+    ew = _edge_wind(m, f, a)
+    assert ew.eps_shared_m_s > 0.0                   # something is shared here: the test can see the claim
     assert np.all(f.shared_weights >= 0.0) and np.all(f.shared_weights <= f.weights.min(axis=0) + 1e-12)
     d = a * np.einsum("o,noc->nc", f.shared_weights, n)          # the one vector common to every edge
     r = _rates(ew, d, err)
@@ -194,22 +193,58 @@ def test_nothing_shared_keeps_the_old_radii_exactly():
         m.radii(f, 1.5)
 
 
-def test_shared_fraction_maximizes_its_criterion():
-    """The chosen alpha is the best of the grid for J(alpha) = sum 2 (eps0 - r) - n s (a brute-force loop)."""
+def test_the_shipped_map_claims_nothing_and_a_configured_fraction_is_used():
+    pts = _points(13)
+    g = _graph(pts)
     m = _map()
-    for seed, lo in ((8, 0.0), (9, 2500.0)):
-        f = m.fusion(_points(seed, lo=lo), 100.0, from_ne_m=(0.0, 0.0))
-        k = math.sqrt(chi2_2dof(CONF))
+    assert m.params.shared_fraction == 0.0
+    ew = m.edge_wind(g, 100.0, from_ne_m=(0.0, 0.0))
+    f = m.fusion(0.5 * (g.ne_m[g.src] + g.ne_m[g.dst]), 100.0, from_ne_m=(0.0, 0.0))
+    assert ew.eps_shared_m_s == 0.0 and f.var_shared > 0.0
+    np.testing.assert_array_equal(ew.eps_m_s, np.sqrt(chi2_2dof(CONF) * f.var))
+    half = _map(params=FleetWindParams(shared_fraction=0.5))
+    ew2 = half.edge_wind(g, 100.0, from_ne_m=(0.0, 0.0))
+    eps, s = half.radii(f, 0.5)
+    assert ew2.eps_shared_m_s == s > 0.0
+    np.testing.assert_array_equal(ew2.eps_m_s, eps)
+    ew2.validate(g.n_edges)
 
-        def J(a):
-            eps0 = k * np.sqrt(f.var)
-            r = k * np.sqrt(np.maximum(f.var - 2 * a * (f.cross_b + f.cross_a) + a * a * f.cross_a, 0.0))
-            return float(np.sum(2 * (eps0 - r))) - f.var.size * a * k * math.sqrt(f.var_shared)
 
-        a = m.shared_fraction(f)
-        grid = [i / 20 for i in range(21)]
-        assert J(a) >= max(J(g) for g in grid) - 1e-9
-        assert a == 0.0 or J(a) > 0.0
+@pytest.mark.parametrize("wind", [(5.0, 0.0), (6.0, 5.0)])
+def test_claiming_the_shared_error_raises_a_there_and_back_bound(wind):
+    """Why the shipped shared_fraction is 0: on there-and-back routes the structured worst case with the
+    widened disks (one common d, own radius eps - s) is above the per-edge sum on the narrow disks. Only d's
+    along-track part cancels between opposite legs; its crosswind part raises both (E is even in it), and E is
+    convex in the headwind."""
+    from agent.adapters.toml_config import load_model_params
+    from agent.core.energy import edge_energy, power_terms, shared_path_bound_wh
+
+    mp = load_model_params()
+    terms, va = power_terms(mp, 0.0), mp.uav.airspeed_m_s
+    m = _map(winds=[wind] * 3)
+    rows = []
+    for hd in range(0, 360, 30):                     # routes in every direction from uav0
+        u = np.array([math.cos(math.radians(hd)), math.sin(math.radians(hd))])
+        nodes = [u * 1000.0 * i for i in range(4)]
+        a = np.array(nodes[:-1] + nodes[:0:-1])
+        b = np.array(nodes[1:] + nodes[-2::-1])
+        a = np.concatenate([a, _points(14, n=20) + [0.0, 0.0]])
+        b = np.concatenate([b, a[6:] + [400.0, 0.0]])
+        vec = b - a
+        ln = np.hypot(vec[:, 0], vec[:, 1])
+        f = m.fusion(0.5 * (a + b), 100.0, from_ne_m=(0.0, 0.0))
+        route = [(np.arange(6), terms)]
+        bounds = []
+        for alpha in (0.0, 0.5, 1.0):
+            eps, s = m.radii(f, alpha)
+            nominal = float(edge_energy(ln, vec / ln[:, None], f.mean, eps, terms, va, 0.0).energy_wh[:6].sum())
+            bounds.append(shared_path_bound_wh(ln, vec / ln[:, None], f.mean, eps, s, route, va) - nominal)
+        rows.append(bounds)
+    b = np.array(rows)                               # (heading, alpha 0 / 0.5 / 1): certified dE_W of the route
+    assert np.all(b > 0.0)
+    assert b[:, 0].sum() < b[:, 1].sum() < b[:, 2].sum(), b   # in sum over the directions it only costs ...
+    assert np.sum(b[:, 1] > b[:, 0]) >= 9, b                  # ... and it costs on most routes (a cross-wind
+    assert np.all(b[:, 2] > b[:, 0]), b                       # route may gain a little at alpha 0.5)
 
 
 def _graph(pts):
