@@ -91,7 +91,7 @@ class WindReplayParams:
         "data/wind/iem_hfmetar5min_CVG_2024-03-01_tab.txt")
     max_gap_s: float = 36000.0          # reader's longest accepted gap between reports (VOHY has 10 h gaps)
     speedup: float = 1.0                # log seconds per simulated second (the mean only): 1 = physical time
-    horizon_h: float = 3.0              # simulated hours a trial may need: offsets leave this much log after them
+    horizon_h: float = 3.0              # simulated hours a trial may need at least (trial.mission_horizon_s)
 
     def __post_init__(self) -> None:
         check(len(self.logs) > 0, "logs", "must list at least one wind log")

@@ -133,11 +133,22 @@ def _setup(cfg: CampaignConfig, spec: TrialSpec, ctx: WorkerContext):
     ws = dict(ws, log_file=log_file)
     t = np.asarray(series.t_s, dtype=float)
     span = float(t[-1] - t[0]) if t.size else 0.0
-    room = max(span - cfg.wind.speedup * cfg.wind.horizon_h * 3600.0, 0.0)
-    offset = ws["offset_u"] * room
     sc = generate_scenario(spec.customers, spec.uavs, seed=ws["scenario_seed"])
+    room = max(span - cfg.wind.speedup * mission_horizon_s(cfg, sc), 0.0)
+    offset = ws["offset_u"] * room
     setup = MissionSetup(sc, series, offset, cfg.wind.speedup, ws["wind_seed"], ws["autopilot"], spec.budget_pct)
     return setup, ws, series
+
+
+MISSION_TAIL_S = 1800.0     # after the truck is back: the last sorties' flights home
+
+
+def mission_horizon_s(cfg: CampaignConfig, scenario) -> float:
+    """Simulated seconds of log a trial's start offset leaves after it: ``[wind] horizon_h``, or the
+    scenario's own span when longer (the truck's tour plus :data:`MISSION_TAIL_S`), so a large mission
+    (the scalability sizes' tours run 3-15 h) never replays past the log's end, where the wind would
+    hold its last report."""
+    return max(cfg.wind.horizon_h * 3600.0, float(scenario.truck_return_s) + MISSION_TAIL_S)
 
 
 def _params_for(cfg: CampaignConfig, spec: TrialSpec):
