@@ -125,9 +125,9 @@ def test_over_claimed_shared_radius_fails():
     on the same disks, claims the edges near uav0 and near uav1 share their sources' own errors: it fails."""
     m = _map()
     pts = np.concatenate([_points(5), [[30.0, 20.0], [420.0, -10.0], [-20.0, 430.0]]])
-    f, n, err = _sample_errors(m, pts, (0.0, 0.0), 4000, 5)
+    f, n, err = _sample_errors(m, pts, (0.0, 0.0), 10000, 5)
     good = _edge_wind(m, f, 1.0)
-    r_good = _rates(good, f and 1.0 * np.einsum("o,noc->nc", f.shared_weights, n), err)
+    r_good = _rates(good, np.einsum("o,noc->nc", f.shared_weights, n), err)
     assert min(r_good.values()) >= CONF - TOL, r_good
     p = m.params
     F = (p.felt_sigma_frac * math.hypot(*WIND)) ** 2
@@ -148,7 +148,7 @@ def test_shared_radius_without_widening_the_disks_fails():
     eps_W - s): radii add where variances add in quadrature, so the own deviation leaves its radius too often."""
     m = _map()
     pts = _points(12, lo=0.0)
-    f, n, err = _sample_errors(m, pts, (0.0, 0.0), 4000, 12)
+    f, n, err = _sample_errors(m, pts, (0.0, 0.0), 10000, 12)
     good = _edge_wind(m, f, 1.0)
     d = np.einsum("o,noc->nc", f.shared_weights, n)
     narrow = dataclasses.replace(good, eps_m_s=np.sqrt(chi2_2dof(CONF) * f.var))
