@@ -625,20 +625,19 @@ def _edge_max_polygon(k, dn, de, rr, length, unit, wind, pay_coef, p, va, pc, ps
 
 
 @njit(cache=True, error_model="numpy")
-def _shared_vertices(eps_shared):
-    """The shared error's circumscribed polygon: vertex offsets (north, east); runtime copies of the polygon's
-    cosines and sines (not inlined: their length must stay unknown to the compiler); scratch rows."""
+def structured_workspace(n, eps_shared):
+    """Scratch of the structured bounds, allocated once per step: ``vert`` rows (the shared error's polygon
+    vertex offsets north and east; runtime copies of the polygon's cosines and sines, not inlined so that
+    their length stays unknown to the compiler and the vertex loops vectorize; three scratch rows), and the
+    per-node arrays of :func:`structured_return_bound`'s pass for a graph of ``n`` nodes."""
     sr = eps_shared * POLY_R
-    dn = np.empty(POLY_N)
-    de = np.empty(POLY_N)
-    pc = np.empty(POLY_N)
-    ps = np.empty(POLY_N)
+    vert = np.empty((7, POLY_N))
     for j in range(POLY_N):
-        dn[j] = sr * _PCOS[j]
-        de[j] = sr * _PSIN[j]
-        pc[j] = _PCOS[j]
-        ps[j] = _PSIN[j]
-    return dn, de, pc, ps, np.empty(POLY_N), np.empty(POLY_N)
+        vert[0, j] = sr * _PCOS[j]
+        vert[1, j] = sr * _PSIN[j]
+        vert[2, j] = _PCOS[j]
+        vert[3, j] = _PSIN[j]
+    return vert, np.empty((n, POLY_N)), np.empty(n), np.empty(n, dtype=np.int8), np.empty(n, dtype=np.int64)
 
 
 @njit(cache=True, error_model="numpy")
@@ -660,16 +659,27 @@ def structured_return_bound(dist, hop, nedge, robust, length, unit, wind, eps, e
     its sum. ``focus`` (bool per node): only the marked nodes (the ones the decisions read) and the nodes on
     their return paths are tightened, to the same values as in the whole pass; the others keep their sums.
     An empty ``focus``: every node."""
+    if not (eps_shared > 0.0):
+        for u in range(dist.shape[0]):
+            e_sum[u] = dist[u]
+        return
+    _structured_pass(dist, hop, nedge, robust, length, unit, wind, eps, eps_shared, pay_coef, p, va, e_sum, focus,
+                     structured_workspace(dist.shape[0], eps_shared))
+
+
+@njit(cache=True, error_model="numpy")
+def _structured_pass(dist, hop, nedge, robust, length, unit, wind, eps, eps_shared, pay_coef, p, va, e_sum, focus,
+                     ws):
+    """:func:`structured_return_bound` on the scratch ``ws`` of :func:`structured_workspace`."""
     n = dist.shape[0]
     for u in range(n):
         e_sum[u] = dist[u]
     if not (eps_shared > 0.0):
         return
-    dn, de, pc, ps, tmp, em = _shared_vertices(eps_shared)
-    acc = np.empty((n, POLY_N))
-    ssum = np.empty(n)
-    state = np.zeros(n, dtype=np.int8)   # 0 unknown, 1 tightened (acc/ssum valid), 2 keeps its sum
-    stack = np.empty(n, dtype=np.int64)
+    vert, acc, ssum, state, stack = ws
+    dn, de, pc, ps, tmp, em = vert[0], vert[1], vert[2], vert[3], vert[4], vert[5]
+    for u in range(n):
+        state[u] = 0                     # 0 unknown, 1 tightened (acc/ssum valid), 2 keeps its sum
     every = focus.shape[0] == 0
     for f in range(n):
         if not every and not focus[f]:
@@ -728,6 +738,14 @@ def shared_route_need(best, goal, out_ptr, dst, hhop, hnedge, ret_hop, robust0, 
     circumscribed polygon (the sum of per-edge maxima is convex in d), each edge's own worst case at a
     vertex of its own polygon. Sound, and never above the sum of per-edge bounds by more than the polygon
     slack. inf where the route does not reach ``goal`` or a vertex is unflyable."""
+    return _route_need(best, goal, out_ptr, dst, hhop, hnedge, ret_hop, robust0, e_ret_goal, length, unit, wind, eps,
+                       eps_shared, pay_coef, p, p0, va, structured_workspace(0, eps_shared)[0])
+
+
+@njit(cache=True, error_model="numpy")
+def _route_need(best, goal, out_ptr, dst, hhop, hnedge, ret_hop, robust0, e_ret_goal, length, unit, wind, eps,
+                eps_shared, pay_coef, p, p0, va, vert):
+    """:func:`shared_route_need` on the scratch rows ``vert`` of :func:`structured_workspace`."""
     n = out_ptr.shape[0] - 1
     if not math.isfinite(e_ret_goal):
         return INF
@@ -747,8 +765,7 @@ def shared_route_need(best, goal, out_ptr, dst, hhop, hnedge, ret_hop, robust0, 
         steps += 1
     if v != goal:
         return INF
-    dn, de, pc, ps, tmp, em = _shared_vertices(eps_shared)
-    tot = np.empty(POLY_N)
+    dn, de, pc, ps, tmp, em, tot = vert[0], vert[1], vert[2], vert[3], vert[4], vert[5], vert[6]
     _edge_max_polygon(best, dn, de, max(eps[best] - eps_shared, 0.0) * POLY_R, length, unit, wind, pay_coef, p, va,
                       pc, ps, tmp, tot)
     v = dst[best]

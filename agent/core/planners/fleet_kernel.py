@@ -36,10 +36,10 @@ from numba import njit
 from agent.core.kernels import (hover_bound, F_DUR_MAX, F_ROBUST, F_SIGMA, F_COST, F_DE_W, F_ENERGY, P_ALPHA_B,
                                 P_ALPHA_P, P_ALPHA_W, P_DROP_S, P_LOOKAHEAD, P_RESERVE, P_SIGMA_RETURN, edges_serial,
                                 N_GEO, P_VA, best_admissible, edge_margin, goal_certifiable, search,
-                                shared_route_need, structured_return_bound, until_max)
+                                _route_need, _structured_pass, structured_workspace, until_max)
 
 INF = math.inf
-KERNELS_SHA256 = "d6bcf1de07fc2b51d727c33113badb05b9920cc98b8036457e5f291df178524c"  # of kernels.py (docstring)
+KERNELS_SHA256 = "5fc24d1e10340f9b404d8515968e2556189f4a929332c7354baaa1e56b502bc8"  # of kernels.py (docstring)
 
 # rp_f / rp_i fields
 R_DIST, R_TRET, R_SRET, R_SUM = range(4)   # R_DIST: E_ret (structured); R_SUM: the per-edge sum
@@ -93,9 +93,9 @@ def _return_plan(p, m, t_now, targets, open_from, open_until, pay_coef, limit, r
             rp_f[p, m, R_DIST], rp_i[p, m, R_HOP], rp_i[p, m, R_NEDGE], rp_i[p, m, R_ROOT],
             rp_f[p, m, R_TRET], rp_f[p, m, R_SRET], settled, hk, hn)
     # E_ret under the structured claim (as StepContext.return_plan), tightened only where the step reads this
-    # payload's plans (sx[4][p]), to the values of the whole-tree pass; sx = (length, unit, eps_shared, V_A, marks)
-    structured_return_bound(rp_f[p, m, R_DIST], rp_i[p, m, R_HOP], rp_i[p, m, R_NEDGE], st_f[p, F_ROBUST], sx[0],
-                            sx[1], wind, eps, sx[2], pay_coef, p, sx[3], rp_f[p, m, R_SUM], sx[4][p])
+    # payload's plans (sx[4][p]), to the values of the whole-tree pass; sx = (length, unit, eps_shared, V_A, marks, scratch)
+    _structured_pass(rp_f[p, m, R_DIST], rp_i[p, m, R_HOP], rp_i[p, m, R_NEDGE], st_f[p, F_ROBUST], sx[0], sx[1], wind,
+                     eps, sx[2], pay_coef, p, sx[3], rp_f[p, m, R_SUM], sx[4][p], sx[5])
     rp_have[p, m] = True
 
 
@@ -205,7 +205,8 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
                 read[p, dst[k]] = True
         if g >= 0:
             read[p0, g] = True
-    sx = (length, unit, eps_shared, prm[P_VA], read)
+    sw = structured_workspace(n if eps_shared > 0.0 else 0, eps_shared)   # once per step, not per plan
+    sx = (length, unit, eps_shared, prm[P_VA], read, sw)
     drop_s = prm[P_DROP_S]
     reserve = prm[P_RESERVE]
     alpha_w = prm[P_ALPHA_W]
@@ -320,9 +321,9 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
                                  settled, hk, hn, wind, eps, sx)
                     alt = INF
                     if eps_shared > 0.0:
-                        alt = shared_route_need(best, goal, out_ptr, dst, hhop, hnedge, rp_i[p0, 0, R_HOP],
-                                                st_f[p0, F_ROBUST], rp_f[p0, 0, R_SUM, goal], length, unit, wind,
-                                                eps, eps_shared, pay_coef, p, p0, prm[P_VA])
+                        alt = _route_need(best, goal, out_ptr, dst, hhop, hnedge, rp_i[p0, 0, R_HOP],
+                                          st_f[p0, F_ROBUST], rp_f[p0, 0, R_SUM, goal], length, unit, wind,
+                                          eps, eps_shared, pay_coef, p, p0, prm[P_VA], sw[0])
                     if not goal_certifiable(best, goal, dst, robust, hhop, hnedge, rp_f[p0, 0, R_DIST, goal], e_rem,
                                             drop_wh, reserve, alpha_b, soc_err, alpha_p, rho, alt):
                         best = -1

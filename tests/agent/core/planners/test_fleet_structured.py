@@ -96,7 +96,8 @@ def test_vectorized_edge_worst_case_is_bit_identical_to_the_scalar_one():
     n_inf = 0
     for seed in range(40):
         _, g, mean, eps, shared, pay, va, *_ = _tree_case(seed)
-        dn, de, pc, ps, tmp, out = kn._shared_vertices(shared)
+        vert = kn.structured_workspace(0, shared)[0]
+        dn, de, pc, ps, tmp, out = vert[0], vert[1], vert[2], vert[3], vert[4], vert[5]
         for k in range(g.n_edges):
             rr = max(eps[k] - shared, 0.0) * kn.POLY_R
             p = k % 2
