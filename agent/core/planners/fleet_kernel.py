@@ -320,7 +320,13 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
                                  rev_eid, st_f, stop_mark, n_stops, off, rp_f, rp_i, rp_have, src_buf, sd_buf,
                                  settled, hk, hn, wind, eps, sx)
                     alt = INF
-                    if eps_shared > 0.0:
+                    # the shared-error route bound can only lower the need: skip it when the per-edge need
+                    # already fits with room to spare (1e-9 Wh + 1e-12 E_rem, far above the few ulps by which
+                    # swapping the bound in could raise the need), so the outcome is the same either way
+                    if eps_shared > 0.0 and not goal_certifiable(best, goal, dst, robust, hhop, hnedge,
+                                                                 rp_f[p0, 0, R_DIST, goal],
+                                                                 e_rem - (1e-9 + 1e-12 * abs(e_rem)), drop_wh,
+                                                                 reserve, alpha_b, soc_err, alpha_p, rho, INF):
                         alt = _route_need(best, goal, out_ptr, dst, hhop, hnedge, rp_i[p0, 0, R_HOP],
                                           st_f[p0, F_ROBUST], rp_f[p0, 0, R_SUM, goal], length, unit, wind,
                                           eps, eps_shared, pay_coef, p, p0, prm[P_VA], sw[0])
