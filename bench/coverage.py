@@ -219,16 +219,11 @@ def fly_fleet(series, params, model_params, *, seed: int, n_uavs: int, cluster_m
 
 
 def fleet_edge_wind(graph, model_params, t_s: float, uav_ne, fleet_obs, fleet_params=None):
-    """The fleet per-edge wind of :func:`agent.runtime.common.decision_inputs` (same map, same observations, the
-    planner's confidence) with the arrival age term from the deciding UAV at ``uav_ne`` (``from_ne_m``)."""
-    from agent.adapters.toml_config import load_fleet_wind_params
-    from agent.core.estimation.fleet_wind import FleetWindMap, WindObservation
+    """The fleet per-edge wind the agent decides on: :func:`agent.runtime.common.decision_inputs` itself (same
+    map, same observations, the planner's confidence, the arrival age term from the deciding UAV at ``uav_ne``)."""
+    from agent.runtime.common import decision_inputs
 
-    m = FleetWindMap(fleet_params if fleet_params is not None else load_fleet_wind_params(),
-                     confidence=model_params.planner.confidence)
-    for o in fleet_obs:
-        m.add(WindObservation(**o))
-    return m.edge_wind(graph, t_s, from_ne_m=uav_ne)
+    return decision_inputs(graph, model_params, {"t_s": float(t_s)}, uav_ne, None, None, fleet_obs, fleet_params)
 
 
 def summarize_fleet(rows: np.ndarray) -> dict:

@@ -112,7 +112,8 @@ def decision_inputs(graph, params: ModelParams, est, uav_ne, wind_map, prev_mean
                          confidence=params.planner.confidence)
         for o in fleet_obs:
             m.add(WindObservation(**o))
-        return m.edge_wind(graph, est["t_s"])
+        # the deciding UAV's position: each edge's radius grows with the time it takes to get there
+        return m.edge_wind(graph, est["t_s"], from_ne_m=uav_ne)
     eps = wind_map.decision_eps_m_s(est)
     return local_edge_wind(graph, (est["north_m_s"], est["east_m_s"]), eps, est["tau_s"], uav_ne,
                            prev_mean, wind_map.eps_per_km_m_s, wind_map.tau_per_km_s,

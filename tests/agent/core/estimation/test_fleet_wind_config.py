@@ -86,7 +86,7 @@ def test_decision_inputs_use_the_configured_fleet_params(monkeypatch):
         m = FleetWindMap(params, confidence=mp.planner.confidence)
         for o in _obs():
             m.add(WindObservation(**o))
-        return m.edge_wind(g, 100.0).eps_m_s
+        return m.edge_wind(g, 100.0, from_ne_m=(0.0, 0.0)).eps_m_s    # the deciding UAV's arrival age term
 
     got = decision_inputs(g, mp, {"t_s": 100.0}, (0.0, 0.0), None, None, _obs()).eps_m_s
     np.testing.assert_allclose(got, expect(load_fleet_wind_params()), rtol=1e-12)
