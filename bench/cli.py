@@ -15,6 +15,8 @@ BENCHES = {
     "campaign": "bench.campaign",
     "winds": "bench.winds",
     "claim": "bench.claim",
+    "lambda": "bench.lambda_choices",
+    "refusals": "bench.refusals",
 }
 
 
