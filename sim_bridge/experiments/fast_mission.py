@@ -266,7 +266,7 @@ class MissionResult:
     trace: list[dict] | None = None     # per-decision trace (figures), only when asked
     track: list[tuple] | None = None    # (uav, t_s, n_m, e_m, alt_m) every ~2 s, only when tracing
     truck: dict | None = None           # the late-truck record (run_mission's truck_delay): per-sortie holds, counts
-    edges_flown: int = 0                # edges flown to arrival (every UAV, every sortie)
+    edges_flown: int = 0                # edges flown to arrival or lost on (every UAV, every sortie)
     edges_outside: int = 0              # ... whose true mean wind left the claimed disk (see edge_truth_inside)
 
 
@@ -520,7 +520,9 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                     s = fly(Command(target_ne_m=(tn, te), target_alt_m=alt),
                             lambda s: (s.n_m - tn) ** 2 + (s.e_m - te) ** 2 <= acc * acc, eff.timeout_s + dt)
                     arrived = (s.n_m - tn) ** 2 + (s.e_m - te) ** 2 <= acc * acc
-                    if arrived and not s.crashed and rec.get("claim", (None,))[0] == eff.edge:
+                    # an edge counts once flown to its end, or when the UAV is lost on it (a crash on an edge
+                    # whose truth left the claim must not count as a trial whose truth stayed inside)
+                    if (arrived or s.crashed) and rec.get("claim", (None,))[0] == eff.edge:
                         _, m_e, eps_e = rec["claim"]
                         edges_flown += 1
                         edges_outside += not edge_truth_inside(field, ne[g.src[eff.edge]], ne[g.dst[eff.edge]],

@@ -1,0 +1,20 @@
+"""A UAV lost on an edge counts that edge in the trial's truth-inside accounting (issue 11.7: "zero EWR
+return failures in trials where the truth stayed inside the claimed set" must not count a crash on an edge
+whose true wind left its claim as a trial whose truth stayed inside)."""
+
+from __future__ import annotations
+
+from sim_bridge.experiments.campaign import trial as T
+from sim_bridge.experiments.campaign.config import load_campaign_config, trial_specs
+
+
+def test_a_crash_on_an_edge_is_judged_against_that_edges_claim():
+    # a real campaign world (scalability, 50 customers, trial 6, the GRB storm log): EWR's UAV 7 launches on an
+    # edge certified with an estimate 4.5 m/s off the true wind and is lost on it before arriving
+    cfg = load_campaign_config(None)
+    ctx = T.WorkerContext.load(cfg)
+    spec = next(s for s in trial_specs(cfg, ["scalability"]) if s.customers == 50 and s.trial == 6)
+    r = T.run_trial(spec, ctx)
+    assert r["log_file"].startswith("iem_asos_GRB") and r["outcome"] == "return_failure"
+    assert r["edges_flown"] >= 1 and r["edges_outside"] >= 1
+    assert r["truth_inside"] == 0
