@@ -252,7 +252,7 @@ class FleetWindMap:
     def at_points(self, ne_m, t_s: float, *, from_ne_m=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(mean (M, 2), per-axis variance (M,), tau (M,)) at points ``ne_m`` (M, 2) and time ``t_s``; with
         ``from_ne_m`` (the deciding UAV) the variance adds the arrival age term (module docstring)."""
-        f = self.fusion(ne_m, t_s, from_ne_m=from_ne_m)
+        f = self.fusion(ne_m, t_s, from_ne_m=from_ne_m, decompose=False)
         return f.mean, f.var, f.tau
 
     def arrival_variance(self, distance_m):
@@ -261,8 +261,10 @@ class FleetWindMap:
         p = self.params
         return p.arrival_age_q_m2_s3 * np.maximum(np.asarray(distance_m, dtype=float), 0.0) / p.arrival_speed_m_s
 
-    def fusion(self, ne_m, t_s: float, *, from_ne_m=None) -> "Fusion":
-        """The fused wind at points ``ne_m`` (M, 2) with its shared/own decomposition (:class:`Fusion`)."""
+    def fusion(self, ne_m, t_s: float, *, from_ne_m=None, decompose: bool = True) -> "Fusion":
+        """The fused wind at points ``ne_m`` (M, 2) with its shared/own decomposition (:class:`Fusion`);
+        ``decompose`` False skips the decomposition (nothing shared: ``var_shared`` 0, zero weights), for callers
+        that claim no shared error (the mean, var and tau are the same either way)."""
         p = self.params
         pts = np.asarray(ne_m, dtype=float).reshape(-1, 2)
         if not np.all(np.isfinite(pts)):
@@ -367,6 +369,9 @@ class FleetWindMap:
         cap = p.max_sigma_m_s ** 2
         var_out = np.where(have, var_f, var_out)
         tau_out = np.where(have, tau_f, tau_out)
+        var_out = np.minimum(var_out + arrival, cap)
+        if not decompose:
+            return Fusion(mean, var_out, tau_out, 0.0, np.zeros(m), np.zeros(m), np.zeros((m, 0)), np.zeros(0), b)
         # shared/own decomposition (module docstring, "Shared error"): the GLS weights over observation ids
         L = w.shape[1]
         oid = src_of * L + np.take_along_axis(j, src_of, axis=1)              # (M, k) observation of each slot
@@ -392,7 +397,6 @@ class FleetWindMap:
             bown = b[:, None, None] * own
             cross_a = np.einsum("mk,mkl,ml->m", cm, bown, cm)                  # c^T (b own) c, per point
             cross_b = np.einsum("mk,mkl,ml->m", cm, bown, wgls - cm)           # c^T (b own) (w - c) >= 0
-        var_out = np.minimum(var_out + arrival, cap)
         return Fusion(mean, var_out, tau_out, var_sh, cross_a, cross_b, weights, c_obs, b)
 
     def edge_wind(self, graph: CompiledGraph, t_s: float, *, from_ne_m=None) -> EdgeWind:
@@ -400,7 +404,8 @@ class FleetWindMap:
         ``from_ne_m`` (its distance to each edge sets the arrival age term; None: no arrival term). The
         shared radius is ``eps_shared_m_s`` (module docstring, "Shared error"; 0 where nothing is shared)."""
         mid = 0.5 * (graph.ne_m[graph.src] + graph.ne_m[graph.dst])
-        f = self.fusion(mid, float(t_s), from_ne_m=from_ne_m)
+        # the decomposition only where a shared error is claimed (shipped: none)
+        f = self.fusion(mid, float(t_s), from_ne_m=from_ne_m, decompose=self.params.shared_fraction > 0.0)
         mean, tau = f.mean, f.tau
         eps, eps_shared = self.radii(f)
         key = (id(graph), graph.n_edges)

@@ -202,6 +202,9 @@ def test_the_shipped_map_claims_nothing_and_a_configured_fraction_is_used():
     f = m.fusion(0.5 * (g.ne_m[g.src] + g.ne_m[g.dst]), 100.0, from_ne_m=(0.0, 0.0))
     assert ew.eps_shared_m_s == 0.0 and f.var_shared > 0.0
     np.testing.assert_array_equal(ew.eps_m_s, np.sqrt(chi2_2dof(CONF) * f.var))
+    # edge_wind skips the decomposition when nothing is claimed: the fused wind itself is the same
+    np.testing.assert_array_equal(ew.mean_ne_m_s, f.mean)
+    np.testing.assert_array_equal(ew.tau_s, f.tau)
     half = _map(params=FleetWindParams(shared_fraction=0.5))
     ew2 = half.edge_wind(g, 100.0, from_ne_m=(0.0, 0.0))
     eps, s = half.radii(f, 0.5)
