@@ -23,9 +23,9 @@ turbulence, vehicle, telemetry and cold-started estimator. Every ``--publish`` s
 period) each converged UAV's estimate reaches the coordinator's :class:`FleetWindMap` as the fleet link
 delivers it (sigma floored at ``[wind] min_sigma_m_s`` of configs/fleet.toml, stamped on reception). At
 each evaluation the reference UAV (uav0) builds its map as the agent does (the coordinator's
-observations of the others, then its own fresh estimate) and gets the per-edge wind as
-:func:`agent.runtime.common.decision_inputs` builds it from those ``fleet_obs`` (:func:`fleet_edge_wind`:
-the same map, plus the arrival age term from uav0's position, ``FleetWindMap.edge_wind(from_ne_m=)``).
+observations of the others, then its own fresh estimate) and gets the per-edge wind from
+:func:`agent.runtime.common.decision_inputs` with those ``fleet_obs``, as the agent does (the arrival age
+term from uav0's position included).
 The same random edges and the same truth give, side by side, the single-UAV ball (the reference UAV's own
 estimate and the structure function, as above) and the fleet ball (fused per-edge mean and eps_W, which
 includes any shared radius the map claims). ``shared``: the mean eps_shared_m_s the fleet wind claimed,
@@ -145,6 +145,7 @@ def fly_fleet(series, params, model_params, *, seed: int, n_uavs: int, cluster_m
     from agent.core.estimation.estimator import WindEstimator
     from agent.core.estimation.fleet_wind import FleetWindMap, WindObservation
     from agent.core.planners.fleet import local_edge_wind
+    from agent.runtime.common import decision_inputs
 
     if n_uavs < 2:
         raise ValueError(f"bench coverage --fleet: {n_uavs} UAVs; a fleet needs at least 2")
@@ -207,7 +208,7 @@ def fly_fleet(series, params, model_params, *, seed: int, n_uavs: int, cluster_m
         n = d_km.size
         graph = types.SimpleNamespace(ne_m=np.concatenate([a, b]), src=np.arange(n), dst=np.arange(n) + n,
                                       n_edges=n)
-        fw = fleet_edge_wind(graph, model_params, t, ne, fleet_obs, fleet_params)
+        fw = decision_inputs(graph, model_params, {"t_s": float(t)}, ne, None, None, fleet_obs, fleet_params)
         sw = local_edge_wind(graph, (e.north_m_s, e.east_m_s), e.eps_m_s, e.tau_s, ne, structure=structure)
         truth = _truth(field, a, b, s.t_s + d_km * 1000.0 / arrival_speed_m_s)
         err_s = np.hypot(truth[:, 0] - sw.mean_ne_m_s[:, 0], truth[:, 1] - sw.mean_ne_m_s[:, 1])
@@ -216,14 +217,6 @@ def fly_fleet(series, params, model_params, *, seed: int, n_uavs: int, cluster_m
         out.append(np.stack([d_km, err_s, sw.eps_m_s, err_f, fw.eps_m_s, np.full(n, near_other),
                              np.full(n, fw.eps_shared_m_s)], axis=1))
     return {"rows": np.concatenate(out) if out else np.empty((0, 7))}
-
-
-def fleet_edge_wind(graph, model_params, t_s: float, uav_ne, fleet_obs, fleet_params=None):
-    """The fleet per-edge wind the agent decides on: :func:`agent.runtime.common.decision_inputs` itself (same
-    map, same observations, the planner's confidence, the arrival age term from the deciding UAV at ``uav_ne``)."""
-    from agent.runtime.common import decision_inputs
-
-    return decision_inputs(graph, model_params, {"t_s": float(t_s)}, uav_ne, None, None, fleet_obs, fleet_params)
 
 
 def summarize_fleet(rows: np.ndarray) -> dict:

@@ -132,17 +132,14 @@ REFERENCES = (CLAIRVOYANT, TRUE_MEAN, NO_RADIUS)
 def reference_view(view: str, own, truth=None):
     """The per-edge wind a method decides on: ``own`` (the agent's, from its estimate) for every planner;
     for the ablation references :data:`TRUE_MEAN` the truth's means with ``own``'s radii and staleness, and
-    :data:`NO_RADIUS` ``own`` with every radius 0. (:data:`CLAIRVOYANT` is the truth itself.)"""
+    :data:`NO_RADIUS` ``own`` with every radius 0. (:data:`CLAIRVOYANT` decides on the truth itself, without
+    ``own``: run_mission never builds it for that view.)"""
     if view == TRUE_MEAN:
         if truth is None:
             raise ValueError(f"{TRUE_MEAN} needs the true per-edge wind")
         return dataclasses.replace(own, mean_ne_m_s=truth.mean_ne_m_s, prev_mean_ne_m_s=truth.prev_mean_ne_m_s)
     if view == NO_RADIUS:
         return dataclasses.replace(own, eps_m_s=np.zeros_like(own.eps_m_s), eps_shared_m_s=0.0)
-    if view == CLAIRVOYANT:
-        if truth is None:
-            raise ValueError(f"{CLAIRVOYANT} needs the true per-edge wind")
-        return truth
     return own
 
 

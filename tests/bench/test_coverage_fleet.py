@@ -80,9 +80,9 @@ def test_fleet_rows_are_seeded_and_computed(fleet_run):
         assert r[k] == pytest.approx(v, abs=1e-12), k
 
 
-def test_fleet_edge_wind_is_decision_inputs_with_the_arrival_term():
-    """The bench's fleet wind is the agent's (agent.runtime.common.decision_inputs), arrival age term from the
-    deciding UAV included: with the term each far edge's disk is wider than without it."""
+def test_the_agents_fleet_wind_has_the_arrival_term():
+    """decision_inputs (what the agent and this bench decide on) widens each edge's disk with the time the
+    deciding UAV needs to get there: wider than with the term off, most at the farthest edge."""
     import dataclasses
     import types
 
@@ -99,11 +99,8 @@ def test_fleet_edge_wind_is_decision_inputs_with_the_arrival_term():
                               n_edges=12)
     fp0 = dataclasses.replace(load_fleet_wind_params(), arrival_age_q_m2_s3=0.0)
     with_term = decision_inputs(g, mp, {"t_s": 50.0}, (0.0, 0.0), None, None, obs, None)
-    got = cov.fleet_edge_wind(g, mp, 50.0, (0.0, 0.0), obs, None)
-    for f in ("mean_ne_m_s", "eps_m_s", "tau_s", "prev_mean_ne_m_s", "eps_shared_m_s"):
-        np.testing.assert_array_equal(getattr(got, f), getattr(with_term, f), err_msg=f)
     ref = decision_inputs(g, mp, {"t_s": 50.0}, (0.0, 0.0), None, None, obs, fp0)
-    # wider on the whole (an edge's disk can shrink a little where the shared fraction the map claims changes)
+    np.testing.assert_array_equal(with_term.mean_ne_m_s, ref.mean_ne_m_s)
     assert with_term.eps_m_s.mean() > ref.eps_m_s.mean()
     d = np.hypot(*(0.5 * (g.ne_m[g.src] + g.ne_m[g.dst])).T)
     grow = with_term.eps_m_s - ref.eps_m_s

@@ -80,7 +80,6 @@ def test_reference_views_change_only_what_they_name():
     assert np.array_equal(b.mean_ne_m_s, m) and not b.eps_m_s.any() and b.eps_shared_m_s == 0.0
     assert np.array_equal(b.tau_s, own.tau_s)
     assert fm.reference_view("", own) is own
-    assert fm.reference_view(fm.CLAIRVOYANT, own, truth) is truth
     with pytest.raises(ValueError, match="true per-edge wind"):
         fm.reference_view(fm.TRUE_MEAN, own)
 
