@@ -24,9 +24,10 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import multiprocessing as mp
 import sys
 import time
+
+from bench.pool import map_jobs
 
 VARIANTS = ("EWR", "EWR conf 0.90", "EWR conf 0.80", "EWR rho_perp 1.0", "EWR-TrueMean", "EWR-NoRadius",
             "Clairvoyant-EWR", "SP-NoWind", "Online-Replan")
@@ -112,12 +113,7 @@ def main(argv: list[str] | None = None) -> int:
     trials = list(range(args.trials))
     jobs = [(n, t, args.budget) for n in names for t in trials]
     t0 = time.perf_counter()
-    if args.jobs == 1:
-        _init(args.config)
-        done = [_run(j) for j in jobs]
-    else:
-        with mp.get_context("spawn").Pool(args.jobs, initializer=_init, initargs=(args.config,)) as pool:
-            done = pool.map(_run, jobs, chunksize=4)
+    done = map_jobs(_run, jobs, args.jobs, _init, (args.config,), chunksize=4)
     rows: dict = {n: {} for n in names}
     for n, t, r in done:
         rows[n][t] = r

@@ -23,11 +23,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import multiprocessing as mp
 import sys
 import time
 
 import numpy as np
+
+from bench.pool import map_jobs
 
 METHODS = ("EWR", "Clairvoyant-EWR")
 WIND_BINS_M_S = (0.0, 4.0, 6.0, 8.0, 10.0, 12.0, math.inf)
@@ -163,12 +164,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     jobs = [(m, c, i) for m in methods for c, n in plan for i in range(n)]
     t0 = time.perf_counter()
-    if args.jobs == 1:
-        _init(args.config)
-        missions = [_run(j) for j in jobs]
-    else:
-        with mp.get_context("spawn").Pool(args.jobs, initializer=_init, initargs=(args.config,)) as pool:
-            missions = pool.map(_run, jobs, chunksize=1)
+    missions = map_jobs(_run, jobs, args.jobs, _init, (args.config,), chunksize=1)
     res = summarize(missions, tuple(edges) + (math.inf,))
     print(f"ewr bench refusals: scalability worlds {args.sizes}, {len(jobs)} missions in "
           f"{time.perf_counter() - t0:.0f} s")
