@@ -23,7 +23,9 @@ One sortie (paper, "Task Allocation and EWR Routing"; the state machine is :mod:
    until converged or ``converge_timeout_s``, decide, and take off only if the first edge is admissible
    (otherwise the UAV never leaves the truck: a safe abort).
 2. **Decisions** at every waypoint: :class:`Reading` -> per-edge wind (``wind_fn``, the host's wind map) ->
-   step context -> ``planner.decide``. The decision rule's margin of the chosen edge (eq. decision rule)
+   step context -> ``planner.decide``. An estimate that is not converged at a later waypoint (after a
+   link loss the filter has predicted across the gap) is the launch rule again: hover there until it has
+   re-converged or ``reconverge_timeout_s`` has passed, then decide on what it says. The decision rule's margin of the chosen edge (eq. decision rule)
    is the M_min summand (clipped at -E_max).
 3. **Edge flight** toward the next waypoint; with ``recheck_period_s`` the driver wakes every period of
    vehicle time, re-reads the battery and the estimate and re-evaluates the flown edge's margin (logged).
@@ -150,6 +152,7 @@ class SortiePolicy:
     min_hover_s: float = 10.0                # airborne launch: hover at least this long before deciding
     converge_timeout_s: float = 10.0         # ... and at most this long waiting for convergence
     converge_poll_s: float = 1.0             # convergence is checked this often while waiting
+    reconverge_timeout_s: float = 30.0       # a later decision on an unconverged estimate: hover this long at most
     sortie_timeout_s: float = 5400.0         # vehicle time from launch, then RTL
     rtl_timeout_s: float = 3600.0            # the flight home of a timed-out sortie's RTL
     recheck_period_s: float | None = None    # re-check the flown edge's margin every period (None: never)
@@ -161,6 +164,7 @@ class SortiePolicy:
         check_finite_range("min_hover_s", self.min_hover_s, 0.0, 3600.0)
         check_finite_range("converge_timeout_s", self.converge_timeout_s, 0.0, 3600.0)
         check_finite_range("converge_poll_s", self.converge_poll_s, 0.01, 600.0)
+        check_finite_range("reconverge_timeout_s", self.reconverge_timeout_s, 0.0, 3600.0)
         check_finite_range("sortie_timeout_s", self.sortie_timeout_s, 1.0, 1e6)
         check_finite_range("rtl_timeout_s", self.rtl_timeout_s, 1.0, 1e6)
         for name in ("recheck_period_s", "hold_redecide_period_s"):
@@ -282,6 +286,17 @@ def sortie_driver(spec: SortieSpec, policy: SortiePolicy, planner, graph: Compil
             if fs.t_s - spec.t_launch_s > policy.sortie_timeout_s:
                 break
             rd = yield Sense()
+            if res.decisions > 0 and not rd.estimate.get("converged", False):
+                t_rc = rd.t_s + policy.reconverge_timeout_s   # the launch rule: no decision on an
+                while not rd.battery_empty and rd.t_s < t_rc:  # estimate that has not re-converged
+                    fs = yield Hold(until_t_s=min(t_rc, rd.t_s + policy.converge_poll_s), at_node=s.node)
+                    if fs.crashed:
+                        break
+                    rd = yield Sense()
+                    if rd.estimate.get("converged", False):
+                        break
+                if fs.crashed:
+                    break
             if rd.battery_empty:
                 res.crash_reason = "battery empty"
                 break

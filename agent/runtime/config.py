@@ -60,6 +60,8 @@ class FlightParams:
     sortie_timeout_s: float = 7200.0    # vehicle-time limit of one sortie (then RTL)
     swap_time_s: float = 0.0            # wait on the truck between sorties (vehicle time)
     converge_timeout_s: float = 120.0   # wait at most this long (vehicle time) for the wind estimate to converge
+    reconverge_timeout_s: float = 30.0  # a later waypoint's decision on an unconverged estimate (after a link
+                                        # loss): hover there at most this long (vehicle time) for it to re-converge
     launch: str = "airborne"            # "airborne": take off, hover, converge, decide (the autopilot's wind is
                                         # only an estimate in the air); "ground": converge and decide on the truck
     min_hover_s: float = 10.0           # airborne launch: hover at least this long (vehicle time) before deciding
@@ -87,6 +89,7 @@ class FlightParams:
         check_finite_range("sortie_timeout_s", self.sortie_timeout_s, 10.0, 1e6)
         check_finite_range("swap_time_s", self.swap_time_s, 0.0, 1e5)
         check_finite_range("converge_timeout_s", self.converge_timeout_s, 0.0, 1e5)
+        check_finite_range("reconverge_timeout_s", self.reconverge_timeout_s, 0.0, 3600.0)
         check(self.launch in ("airborne", "ground"), "launch", f"{self.launch!r} must be 'airborne' or 'ground'")
         check_finite_range("min_hover_s", self.min_hover_s, 0.0, 3600.0)
         check(isinstance(self.takeoff_retries, int) and 0 <= self.takeoff_retries <= 50, "takeoff_retries",

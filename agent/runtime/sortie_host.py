@@ -100,6 +100,7 @@ class SortieHost:
         fp = self.cfg.flight
         return SortiePolicy(cruise_alt_m=fp.cruise_alt_m, launch=fp.launch, min_hover_s=fp.min_hover_s,
                             converge_timeout_s=fp.converge_timeout_s, converge_poll_s=0.5,
+                            reconverge_timeout_s=fp.reconverge_timeout_s,
                             sortie_timeout_s=fp.sortie_timeout_s, rtl_timeout_s=fp.rtl_timeout_s,
                             recheck_period_s=fp.decision_period_s, hold_redecide_period_s=fp.decision_period_s)
 

@@ -237,3 +237,45 @@ def test_policy_errors_name_the_key():
     with pytest.raises(ConfigError, match="recheck_period_s"):
         SortiePolicy(recheck_period_s=-1.0)
     assert dataclasses.replace(SortiePolicy(), recheck_period_s=None).recheck_period_s is None
+
+
+class LinkGapHost(TeleportHost):
+    """The estimate is unconverged (a filter that predicted across a link gap) for the first
+    ``unconverged_senses`` readings after the first decision, then converged again."""
+
+    def __init__(self, g, unconverged_senses: int, **kw):
+        super().__init__(g, **kw)
+        self.left, self.decided, self.decisions_seen = unconverged_senses, False, []
+
+    def perform(self, eff):
+        if isinstance(eff, Event) and eff.kind == "decision":
+            self.decided = True
+            self.decisions_seen.append(bool(eff.data["reading"].estimate["converged"]))
+        if isinstance(eff, Sense) and self.decided:
+            self.conv = self.left <= 0
+            self.left -= 1
+        return super().perform(eff)
+
+
+def test_a_later_decision_waits_for_the_estimate_to_reconverge():
+    """The launch rule again after a link gap: no decision on an unconverged estimate while
+    ``reconverge_timeout_s`` lasts; the hover in between is at the waypoint."""
+    sc, g, win = _world()
+    host = LinkGapHost(g, unconverged_senses=3, e_rem_wh=PARAMS.uav.battery_capacity_wh, drain_wh=0.5,
+                       wind=(1.0, 0.0), eps=0.3)
+    res = _fly(host, sc, g, win, SortiePolicy(converge_poll_s=1.0, reconverge_timeout_s=30.0))
+    assert res.decisions >= 2 and all(host.decisions_seen), host.decisions_seen
+    holds = [e for e in host.effects if isinstance(e, Hold) and e.at_node is not None]
+    assert len(holds) >= 3
+    _assert_brought_down(host, res)
+
+
+def test_the_reconvergence_wait_is_bounded():
+    """An estimate that never re-converges: the driver decides on it after reconverge_timeout_s."""
+    sc, g, win = _world()
+    host = LinkGapHost(g, unconverged_senses=10**6, e_rem_wh=PARAMS.uav.battery_capacity_wh, drain_wh=0.1,
+                       wind=(1.0, 0.0), eps=0.3)
+    res = _fly(host, sc, g, win, SortiePolicy(converge_poll_s=1.0, reconverge_timeout_s=5.0))
+    assert res.decisions >= 2 and not all(host.decisions_seen)
+    assert sum(isinstance(e, Hold) and e.at_node is not None for e in host.effects) <= 6 * res.decisions
+    _assert_brought_down(host, res)

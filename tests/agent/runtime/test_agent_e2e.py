@@ -146,6 +146,10 @@ def test_agent_flies_three_sorties_and_survives_a_link_cut(tmp_path):
     log = [json.loads(x) for x in (tmp_path / "flight.jsonl").read_text().splitlines()]
     events = [r["event"] for r in log]
     assert "link_lost" in events and "link_restored" in events
+    # the cause of the old race: no decision after the link came back rests on an estimate that had not
+    # re-converged (the launch rule again, reconverge_timeout_s = 30 s is far longer than a re-fix needs)
+    after = [r for r in log[events.index("link_restored"):] if r["event"] == "decision"]
+    assert after and all(r["estimate"]["converged"] for r in after), [r["estimate"] for r in after][:3]
     assert "recheck" in events  # margins re-checked along the edges at decision_period_s
     assert events.count("delivered") == sum(r["delivered"] for r in results)
     assert events[-1] == "end"
