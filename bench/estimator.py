@@ -46,13 +46,13 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.adapters.toml_config import REPO_ROOT, load_sections
+from agent.adapters.toml_config import CONFIG_DIR, REPO_ROOT, load_sections
 from agent.core.estimation.estimator import ACCEPTED, GATED, RESET, WindEstimator
 from agent.core.estimation.params import SECTIONS, EstimatorParams, sim_bridge_params
 
 LOG_DIR = REPO_ROOT / "data" / "wind"
 HOLDOUT = REPO_ROOT.parent / "shared" / "data" / "holdout" / "iem_asos_ORD_2010-10-23_28_storm.csv"
-DEFAULT_CONFIG = REPO_ROOT / "configs" / "estimator.toml"
+DEFAULT_CONFIG = CONFIG_DIR / "estimator.toml"
 DT_S = 0.1
 ALT_M = 30.0
 AREA_M = 2500.0

@@ -28,11 +28,11 @@ import dataclasses
 import math
 from pathlib import Path
 
-from agent.adapters.toml_config import REPO_ROOT, load_sections
+from agent.adapters.toml_config import CONFIG_DIR, load_sections
 from agent.core._validate import check, check_finite_range
 from agent.core.params import PowerModelParams
 
-DEFAULT_SIM_CONFIG = REPO_ROOT / "configs" / "sim.toml"
+DEFAULT_SIM_CONFIG = CONFIG_DIR / "sim.toml"
 
 # A LiPo cell's open-circuit voltage against state of charge (typical resting curve, 5 % steps).
 LIPO_OCV_SOC: tuple[float, ...] = tuple(round(0.05 * i, 2) for i in range(21))

@@ -28,7 +28,17 @@ from agent.core._validate import check, check_finite_range  # noqa: F401  (re-ex
 T = TypeVar("T")
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-DEFAULT_UAV_CONFIG = REPO_ROOT / "configs" / "uav.toml"
+
+
+def _config_dir() -> Path:
+    """The shipped configs: ``configs/`` of a source checkout, else the copy ``pip install .`` puts under
+    ``<prefix>/share/ewr/configs`` (pyproject's data-files), so a lean install on a companion has its defaults."""
+    here = REPO_ROOT / "configs"
+    return here if here.is_dir() else Path(sys.prefix) / "share" / "ewr" / "configs"
+
+
+CONFIG_DIR = _config_dir()
+DEFAULT_UAV_CONFIG = CONFIG_DIR / "uav.toml"
 
 
 def read_toml(path: str | Path) -> dict[str, Any]:
@@ -125,7 +135,7 @@ def load_model_params(path: str | Path | None = None):
     return ModelParams(uav=secs["uav"], power=secs["power_model"], planner=secs["planner"], margin=secs["margin"])
 
 
-DEFAULT_ESTIMATOR_CONFIG = REPO_ROOT / "configs" / "estimator.toml"
+DEFAULT_ESTIMATOR_CONFIG = CONFIG_DIR / "estimator.toml"
 _FLEET_WIND_CACHE: dict = {}
 
 

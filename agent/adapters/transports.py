@@ -99,10 +99,10 @@ class SerialPort:
 
     def __init__(self, link, device: str, baud: int):
         try:
-            import serial  # pyserial
+            import serial  # pyserial: a dependency of the lean install
         except ImportError:
             raise ConfigError(f"mavlink endpoint serial:{device}:{baud}: pyserial is not installed "
-                              f"(pip install pyserial)") from None
+                              f"(pip install pyserial, or reinstall ewr)") from None
         try:
             self.port = serial.Serial(device, baud, timeout=0.05)
         except (serial.SerialException, OSError, ValueError) as exc:

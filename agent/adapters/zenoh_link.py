@@ -62,9 +62,9 @@ import threading
 import time
 from typing import Any, Callable, Generic, TypeVar
 
-import zenoh
+from agent.core.errors import EwrError, Reason, require_extra
 
-from agent.core.errors import EwrError, Reason
+zenoh = require_extra("zenoh", "fleet", "the fleet link (Eclipse Zenoh)")
 from agent.fleet.messages import MessageError
 
 log = logging.getLogger(__name__)

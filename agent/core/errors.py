@@ -34,6 +34,27 @@ class ConfigError(EwrError, ValueError):
     reason = Reason.CONFIG
 
 
+class MissingExtra(EwrError, ImportError):
+    """An optional dependency of one feature is not installed (the lean companion install has none)."""
+
+    reason = Reason.CONFIG
+
+    def __init__(self, module: str, extra: str, what: str):
+        super().__init__(f"{what} needs the optional package '{module}', which is not installed: "
+                         f"pip install 'ewr[{extra}]'")
+        self.module, self.extra = module, extra
+
+
+def require_extra(module: str, extra: str, what: str):
+    """Import ``module`` or raise :class:`MissingExtra` naming the extra that brings it."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError as exc:
+        raise MissingExtra(module, extra, what) from exc
+
+
 class InputError(EwrError, ValueError):
     """Bad data handed to the core (NaN wind, negative length, ...)."""
 

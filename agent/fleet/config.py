@@ -11,10 +11,10 @@ import dataclasses
 import re
 from pathlib import Path
 
-from agent.adapters.toml_config import REPO_ROOT, check, check_finite_range, load_sections
+from agent.adapters.toml_config import CONFIG_DIR, check, check_finite_range, load_sections
 from agent.core.errors import ConfigError
 
-DEFAULT_FLEET_CONFIG = REPO_ROOT / "configs" / "fleet.toml"
+DEFAULT_FLEET_CONFIG = CONFIG_DIR / "fleet.toml"
 
 _MODES = ("peer", "client", "router")
 _ENDPOINT_RE = re.compile(r"(tcp|udp|tls|quic|ws)/[^\s/]+:\d{1,5}\Z")

@@ -5,9 +5,9 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from agent.adapters.toml_config import REPO_ROOT, check, check_finite_range, load_sections
+from agent.adapters.toml_config import CONFIG_DIR, check, check_finite_range, load_sections
 
-DEFAULT_AGENT_CONFIG = REPO_ROOT / "configs" / "agent.toml"
+DEFAULT_AGENT_CONFIG = CONFIG_DIR / "agent.toml"
 
 
 @dataclasses.dataclass(frozen=True)

@@ -19,14 +19,14 @@ import math
 import sys
 from pathlib import Path
 
-from agent.adapters.toml_config import REPO_ROOT, load_model_params, load_sections
+from agent.adapters.toml_config import CONFIG_DIR, REPO_ROOT, load_model_params, load_sections
 from agent.core.planners import PLANNERS
 from agent.core.scenario import generate_scenario
 from sim_bridge.params import DEFAULT_SIM_CONFIG, SimConfig, load_sim_config
 from sim_bridge.wind.logs import read_wind_log
 
 DEFAULT_LOG = "iem_asos_CLE_2010-10-23_28_storm.csv"
-DEFAULT_ESTIMATOR_CONFIG = REPO_ROOT / "configs" / "estimator.toml"
+DEFAULT_ESTIMATOR_CONFIG = CONFIG_DIR / "estimator.toml"
 
 
 def default_wind_log() -> Path:

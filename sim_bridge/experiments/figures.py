@@ -19,8 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-import matplotlib
+from agent.core.errors import require_extra
 
+matplotlib = require_extra("matplotlib", "campaign", "figures (campaign, demo)")
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 

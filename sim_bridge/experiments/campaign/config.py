@@ -12,14 +12,14 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from agent.adapters.toml_config import REPO_ROOT, load_model_params, load_section, load_sections, read_toml
+from agent.adapters.toml_config import CONFIG_DIR, REPO_ROOT, load_model_params, load_section, load_sections, read_toml
 from agent.core._validate import check, check_finite_range
 from agent.core.errors import ConfigError
 from agent.core.planners import PLANNERS
 from agent.core.scenario import PAPER_SIZES, paper_size
 from sim_bridge.experiments.fast_mission import FidelityParams
 
-DEFAULT_CONFIG = REPO_ROOT / "configs" / "paper.toml"
+DEFAULT_CONFIG = CONFIG_DIR / "paper.toml"
 from sim_bridge.experiments.fast_mission import CLAIRVOYANT, REFERENCES  # noqa: E402
 
 ALL_METHODS = tuple(PLANNERS) + REFERENCES      # every name a [campaign] methods list may hold
@@ -380,7 +380,7 @@ def load_campaign_config(path: str | Path | None = None) -> CampaignConfig:
     if c.estimator_config:
         est_path = _resolve(c.estimator_config, f"{path}: [campaign] estimator_config")
     else:
-        est_path = REPO_ROOT / "configs" / "estimator.toml"
+        est_path = CONFIG_DIR / "estimator.toml"
     conf = params.planner.confidence            # one confidence for the whole model (configs/uav.toml)
     if est_path.exists():
         est = EstimatorParams.from_sections(load_sections(est_path, EST_SECTIONS), conf)

@@ -18,7 +18,7 @@ import threading
 import time
 from typing import Callable, Iterable
 
-from agent.core.errors import ConfigError
+from agent.core.errors import ConfigError, MissingExtra
 from sim_bridge.experiments.campaign import trial as _trial
 from sim_bridge.experiments.campaign.config import TrialSpec
 from sim_bridge.experiments.campaign.trial import WorkerContext
@@ -124,8 +124,8 @@ class DaskEngine:
     def open(self, ctx: WorkerContext) -> None:
         try:
             from distributed import Client, LocalCluster
-        except ImportError as exc:  # pragma: no cover - a dependency of the package
-            raise ConfigError("--engine dask needs the 'distributed' package (pip install distributed)") from exc
+        except ImportError as exc:
+            raise MissingExtra("distributed", "campaign", "--engine dask") from exc
         self._ctx = ctx
         try:
             if self.scheduler is None:
