@@ -486,7 +486,9 @@ def test_guided_flight_arm_takeoff_reposition_setpoint_rtl_land():
         assert ack.result == M.MAV_RESULT_ACCEPTED
         c.wait(lambda: math.hypot(core.state.n_m - 150, core.state.e_m + 100) < 2.5 and abs(core.state.alt_m - 30) < 1,
                what="reposition")
-        gpi = c.recv_match("GLOBAL_POSITION_INT", timeout=3)
+        # a report of the state at or after arrival (an older one may still sit in the socket buffer)
+        t_arrived_ms = core.state.t_s * 1e3
+        gpi = c.recv_match("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms >= t_arrived_ms, timeout=3)
         n, e = core.origin.latlon_to_ne(gpi.lat * 1e-7, gpi.lon * 1e-7)
         assert math.hypot(n - 150, e + 100) < 5 and abs(gpi.relative_alt / 1000 - 30) < 2
         x, y = latlon_e7(core, -60.0, 40.0)
