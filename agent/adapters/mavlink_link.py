@@ -112,14 +112,61 @@ def _finite_fields(msg) -> bool:
     return True
 
 
-def load_signing_key(path: str | Path) -> bytes:
+KEY_FIX = ("generate one with 'ewr keys generate --out PATH' and provision the autopilot with "
+           "'ewr keys provision --key PATH --mavlink ...', or set [link] signing_key_file = \"\" to fly unsigned")
+
+
+# From an address other than the vehicle's, only these messages are parsed, at a bounded rate: what
+# can lock the link or move the lock (HEARTBEAT) and answer the lock's challenge (COMMAND_ACK,
+# AUTOPILOT_VERSION); everything else is dropped unparsed (``wrong_address``).
+LOCK_MSG_IDS = frozenset({0, 77, 148})
+OTHER_ADDRESS_RATE_HZ = 200.0      # per address (a router at 40x speed-up sends ~40 HEARTBEAT/s)
+OTHER_ADDRESS_BURST = 200.0
+OTHER_ADDRESS_FIRST = 5.0          # a new address starts with this many (many source ports cost little)
+OTHER_ADDRESSES = 32
+
+
+def _first_msgid(data: bytes) -> int:
+    """The message id of the first frame of a datagram from its header, without parsing (-1: none)."""
+    if len(data) >= 10 and data[0] == 0xFD:
+        return data[7] | (data[8] << 8) | (data[9] << 16)
+    if len(data) >= 6 and data[0] == 0xFE:
+        return data[5]
+    return -1
+
+
+def signing_timestamp_of(m) -> int | None:
+    """The MAVLink 2 signing timestamp (10 us units since 2015-01-01 UTC) of a parsed signed frame."""
+    if not getattr(m, "_signed", False):
+        return None
+    buf = m.get_msgbuf()
+    if len(buf) < 13:
+        return None
+    return int.from_bytes(bytes(buf[-12:-6]), "little")
+
+
+def load_signing_key(path: str | Path, what: str = "signing key file") -> bytes:
     """The 32-byte MAVLink 2 signing key in ``path``.
 
     The file holds 64 hex digits (the key), or exactly 32 raw bytes, or any other text: a passphrase,
     whose SHA-256 is the key (MAVProxy's ``signing setup PASSPHRASE`` convention). Surrounding
-    whitespace of a text file is ignored.
+    whitespace of a text file is ignored (a 64-character passphrase is taken for a mistyped key). A missing, unreadable, empty or malformed file (hex digits but
+    not 64 of them: a truncated key; binary that is not 32 bytes) is a :class:`ConfigError` naming the
+    path and the fix, raised before any link opens.
     """
-    raw = Path(path).read_bytes()
+    fix = KEY_FIX.replace("PATH", str(path))
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except FileNotFoundError:
+        raise ConfigError(f"{what} {str(path)!r}: no such file ({fix})") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{what} {str(path)!r}: is a directory, not a key file ({fix})") from None
+    except PermissionError:
+        raise ConfigError(f"{what} {str(path)!r}: not readable by this user (chmod 600 it and run the agent "
+                          f"as its owner)") from None
+    except OSError as exc:
+        raise ConfigError(f"{what} {str(path)!r}: cannot read: {exc.strerror or exc}") from None
     text = raw.strip()
     try:
         s = text.decode("ascii")
@@ -128,9 +175,18 @@ def load_signing_key(path: str | Path) -> bytes:
     except (UnicodeDecodeError, ValueError):
         pass
     if len(raw) == 32:
-        return raw
+        return raw               # 32 raw bytes
     if not text:
-        raise ConfigError(f"{path}: empty signing key file")
+        raise ConfigError(f"{what} {str(path)!r}: empty ({fix})")
+    try:
+        s = text.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ConfigError(f"{what} {str(path)!r}: malformed: {len(raw)} bytes of binary, a raw key is 32 "
+                          f"({fix})") from None
+    if len(s) == 64:
+        raise ConfigError(f"{what} {str(path)!r}: malformed: 64 characters but not all hex digits ({fix})")
+    if len(s) >= 16 and all(c in "0123456789abcdefABCDEF" for c in s):
+        raise ConfigError(f"{what} {str(path)!r}: malformed: {len(s)} hex digits, a key is 64 ({fix})")
     return hashlib.sha256(text).digest()
 
 
@@ -185,7 +241,7 @@ class MavlinkLink(asyncio.DatagramProtocol):
     def __init__(self, on_message: Callable[[object], None], *, source_system: int, target_system: int,
                  source_component: int = COMPANION_COMPONENT, target_component: int | None = None,
                  signing_key: bytes | None = None, require_signing: bool = False,
-                 lock_address: tuple[str, int] | None = None):
+                 lock_address: tuple[str, int] | None = None, gate=None):
         self.mav = mavlink2.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
         self.mav.robust_parsing = True
         self.target_system = target_system
@@ -195,6 +251,9 @@ class MavlinkLink(asyncio.DatagramProtocol):
         self.transport = None
         self.peer: tuple[str, int] | None = tuple(lock_address) if lock_address else None
         self.locked = lock_address is not None
+        self.pinned = lock_address is not None          # a configured address: never moves
+        self.gate = None if self.pinned else gate
+        self._budget: dict[tuple[str, int], list[float]] = {}   # other address -> [tokens, last refill]
         self.kind = "udp"
         self._writer: Callable[[bytes], None] | None = None   # byte-stream transports (tcp, serial)
         self._closer: Callable[[], None] | None = None
@@ -223,9 +282,14 @@ class MavlinkLink(asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr) -> None:
         addr = tuple(addr[:2])
-        if self.locked and addr != self.peer:
-            self.stats.rejected["wrong_address"] += 1   # never parsed: cannot touch parser or signing state
-            return
+        if addr != self.peer:
+            if self.gate is None:
+                if self.locked:
+                    self.stats.rejected["wrong_address"] += 1   # never parsed: cannot touch parser or signing state
+                    return
+            elif _first_msgid(data) not in LOCK_MSG_IDS or not self._spend(addr):
+                self.stats.rejected["wrong_address"] += 1       # only what can lock or move the lock is parsed
+                return
         try:
             msgs = self.mav.parse_buffer(data) or []
         except Exception as exc:  # pymavlink raises on some malformed frames even in robust mode
@@ -253,23 +317,32 @@ class MavlinkLink(asyncio.DatagramProtocol):
         reset_parser(self.mav)
 
     def _accept(self, msgs, addr) -> None:
+        gated = self.gate is not None and addr is not None
         for m in msgs:
             self.stats.rx_frames += 1
             mtype = m.get_type()
             if mtype == "BAD_DATA":
                 reason = getattr(m, "reason", "bad data")
-                self.stats.rejected["bad_signature" if "sign" in str(reason).lower() else "bad_frame"] += 1
+                self._reject("bad_signature" if "sign" in str(reason).lower() else "bad_frame", addr)
                 continue
             if m.get_srcSystem() != self.target_system:
-                self.stats.rejected["wrong_system"] += 1
+                self._reject("wrong_system", addr)
                 continue
             if self.require_signing and not getattr(m, "_signed", False):
-                self.stats.rejected["unsigned"] += 1
+                self._reject("unsigned", addr)
                 continue
             if not _finite_fields(m):
-                self.stats.rejected["non_finite"] += 1
+                self._reject("non_finite", addr)
                 continue
-            if addr is not None and not self.locked:
+            if gated:
+                try:
+                    ok = self.gate.admit(m, addr)
+                except Exception as exc:   # a gate bug must not kill the link either
+                    self.stats.rejected[f"gate:{type(exc).__name__}"] += 1
+                    ok = False
+                if not ok:
+                    continue
+            elif addr is not None and not self.locked:
                 if mtype != "HEARTBEAT" or (self.target_component is not None
                                             and m.get_srcComponent() != self.target_component):
                     self.stats.rejected["before_lock"] += 1
@@ -279,6 +352,51 @@ class MavlinkLink(asyncio.DatagramProtocol):
                 self.on_message(m)
             except Exception as exc:  # a handler bug must not kill the link; it is counted and visible
                 self.stats.rejected[f"handler:{type(exc).__name__}"] += 1
+
+    def _reject(self, reason: str, addr) -> None:
+        """Count a dropped frame; with a gate, any frame from an address other than the vehicle's is
+        ``wrong_address`` whatever else is wrong with it."""
+        if self.gate is not None and addr is not None and addr != self.peer:
+            reason = "wrong_address"
+        self.stats.rejected[reason] += 1
+
+    def _spend(self, addr: tuple[str, int]) -> bool:
+        """Token bucket per other address (:data:`OTHER_ADDRESS_RATE_HZ`): a flood from one address costs a
+        bounded parse rate; at most :data:`OTHER_ADDRESSES` are tracked (the least recent is forgotten)."""
+        now = time.monotonic()
+        b = self._budget.get(addr)
+        if b is None:
+            if len(self._budget) >= OTHER_ADDRESSES:
+                del self._budget[min(self._budget, key=lambda a: self._budget[a][1])]
+            b = self._budget[addr] = [OTHER_ADDRESS_FIRST, now]
+        b[0] = min(OTHER_ADDRESS_BURST, b[0] + (now - b[1]) * OTHER_ADDRESS_RATE_HZ)
+        b[1] = now
+        if b[0] < 1.0:
+            return False
+        b[0] -= 1.0
+        return True
+
+    def move_to(self, addr: tuple[str, int]) -> None:
+        """The gate's decision: the vehicle is at ``addr`` now (first lock or a move)."""
+        self.peer, self.locked = tuple(addr), True
+
+    def send_to(self, msg, addr: tuple[str, int]) -> bool:
+        """Send ``msg`` to ``addr`` (the gate's challenge to a candidate address), not to the peer."""
+        if self.kind != "udp" or self.transport is None:
+            return False
+        try:
+            buf = msg.pack(self.mav)
+        except Exception:
+            self.stats.rejected["pack_error"] += 1
+            return False
+        self.mav.seq = (self.mav.seq + 1) % 256
+        try:
+            self.transport.sendto(buf, tuple(addr))
+        except OSError:
+            self.stats.rejected["send_error"] += 1
+            return False
+        self.stats.tx_frames += 1
+        return True
 
     def error_received(self, exc) -> None:
         self.stats.rejected["socket_error"] += 1

@@ -161,6 +161,9 @@ def main(argv: list[str] | None = None) -> int:
         from agent.adapters.mavlink_link import parse_endpoint
 
         parse_endpoint(args.mavlink)            # a bad endpoint is a usage error before anything starts
+        from agent.runtime.link import read_link_key
+
+        read_link_key(cfg.link)                 # a missing / unreadable / malformed key too (exit 2)
         if not (0.1 <= args.connect_timeout_s <= 3600.0):
             raise ConfigError(f"--connect-timeout-s {args.connect_timeout_s}: must be 0.1..3600")
         fleet_path = cfg.fleet.config if args.fleet is None else args.fleet

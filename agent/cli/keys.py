@@ -110,10 +110,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     from agent.adapters.mavlink_link import load_signing_key
 
-    try:
-        key = load_signing_key(args.key)
-    except OSError as exc:
-        raise ConfigError(f"{args.key}: cannot read the key: {exc.strerror}") from None
+    key = load_signing_key(args.key, "--key")   # missing / unreadable / malformed: ConfigError with the fix
     mode = args.key.stat().st_mode & 0o777
     if mode & 0o077:
         print(f"ewr keys: warning: {args.key} is readable by others (mode {mode:o}); chmod 600 it", file=sys.stderr)

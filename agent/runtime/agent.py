@@ -39,7 +39,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from agent.adapters.mavlink_link import MavlinkLink, load_signing_key, open_link
+from agent.adapters.mavlink_link import MavlinkLink, load_signing_key
 from agent.runtime.config import AgentConfig
 from agent.core.estimation.estimator import WindEstimator
 from agent.core.mission import (Outcome, on_energy_exhausted, start_sortie)
@@ -55,6 +55,7 @@ from agent.runtime.common import (AUTOPILOT_NAMES, EARTH_R_M, MODE_PARAMS, REBOO
                                   StopRequested, VehicleRebooted, VehicleView, _finite)
 from agent.runtime.common import decision_inputs  # noqa: F401  (re-exported: ewr replay, tests)
 from agent.runtime.battery import pack_voltage_v
+from agent.runtime.link import VehicleLink
 from agent.runtime.preflight import PreflightBlocked, launch_checks, scenario_mismatch
 from agent.runtime.sortie_host import SortieHost
 
@@ -85,7 +86,6 @@ class Agent(SortieHost):
         self.view = VehicleView()
         self.log = FlightLog(flight_log or cfg.flight_log)
         self.link: MavlinkLink | None = None
-        self._acks: dict[int, asyncio.Future] = {}
         self._mission_q: asyncio.Queue = asyncio.Queue(maxsize=64)
         self._prev_mean = None
         self.results: list[dict] = []
@@ -110,6 +110,10 @@ class Agent(SortieHost):
         self.params_read: dict[str, float] = {}   # PARAM_VALUE by name (read_params)
         self.pack: tuple[float, float] | None = None   # (E_pack Wh, nominal V) read at connection (preflight)
         self.preflight_blocked: str | None = None
+        # the vehicle link: lock, heartbeats, commands (the signing key is read here: a bad one is a
+        # configuration error before anything starts)
+        self.vlink = VehicleLink(cfg.link, send=lambda msg: self._send(msg), check=lambda: self._check(),
+                                 log_write=lambda rec: self.log.write(rec), counters=self.counters)
 
     # ------------------------------------------------------------------ control
     def request_stop(self, reason: str = "stop requested") -> None:
@@ -241,9 +245,7 @@ class Agent(SortieHost):
         elif t == "PARAM_VALUE":
             self._on_param_value(m)
         elif t == "COMMAND_ACK":
-            fut = self._acks.get(int(m.command))
-            if fut is not None and not fut.done():
-                fut.set_result(int(m.result))
+            self.vlink.on_command_ack(m)     # the agent's own ACKs only
         elif t in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"):
             try:
                 self._mission_q.put_nowait(m)
@@ -316,38 +318,11 @@ class Agent(SortieHost):
 
     async def command(self, cmd: int, params=(0, 0, 0, 0, 0, 0, 0), *, use_int: bool = False, frame: int = 0,
                       name: str = "") -> int:
-        """COMMAND_LONG / COMMAND_INT with ACK, timeout and retries (confirmation incremented)."""
-        lp = self.cfg.link
+        """COMMAND_LONG / COMMAND_INT with the agent's own ACK, timeout and retries (:meth:`VehicleLink.command`)."""
         self._check()
         if not self.link_alive():
             raise CommandError(None, f"{name or cmd} (vehicle lost: not sent)")
-        loop = asyncio.get_running_loop()
-        for attempt in range(lp.command_retries + 1):
-            self._check()
-            fut = loop.create_future()
-            self._acks[cmd] = fut
-            if use_int:
-                p = list(params)
-                msg = mav.MAVLink_command_int_message(lp.vehicle_sysid, lp.vehicle_compid, frame, cmd, 0, 0,
-                                                      p[0], p[1], p[2], p[3], int(p[4]), int(p[5]), p[6])
-            else:
-                msg = mav.MAVLink_command_long_message(lp.vehicle_sysid, lp.vehicle_compid, cmd, attempt, *params)
-            self._send(msg)
-            self.counters["commands"] += 1
-            if attempt:
-                self.counters["command_retries"] += 1
-            try:
-                result = await asyncio.wait_for(fut, lp.command_timeout_s)
-            except asyncio.TimeoutError:
-                continue
-            finally:
-                self._acks.pop(cmd, None)
-            if result == mav.MAV_RESULT_IN_PROGRESS:
-                continue
-            if result != mav.MAV_RESULT_ACCEPTED:
-                raise CommandError(result, name or str(cmd))
-            return result
-        raise CommandError(None, name or str(cmd))
+        return await self.vlink.command(cmd, params, use_int=use_int, frame=frame, name=name)
 
     async def set_mode(self, mode: int | str) -> None:
         """DO_SET_MODE: an ArduCopter custom mode number, or 'guided' / 'rtl' / 'land' in the identified
@@ -401,10 +376,7 @@ class Agent(SortieHost):
         return time.monotonic() - self.view.last_heartbeat_wall <= self.cfg.link.heartbeat_timeout_s
 
     async def heartbeat_task(self) -> None:
-        while True:
-            self._send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID,
-                                                     0, 0, mav.MAV_STATE_ACTIVE, 3))
-            await asyncio.sleep(self.cfg.link.heartbeat_period_s)
+        await self.vlink.heartbeat_task()
 
     async def wait_for(self, cond, timeout_s: float, what: str, poll_s: float = 0.05) -> None:
         """Wait (wall-time bounded) until ``cond()``; re-checked on every position update, or every poll_s."""
@@ -657,7 +629,6 @@ class Agent(SortieHost):
     # ------------------------------------------------------------------ the mission
     async def run(self, connect_timeout_s: float = 30.0) -> list[dict]:
         """Fly every assigned sortie; every failure ends in :meth:`failsafe` (see :attr:`exit_code`)."""
-        from agent.adapters.mavlink_link import parse_address
         from agent.runtime.loop_monitor import LoopStallMonitor
 
         lp = self.cfg.link
@@ -672,11 +643,7 @@ class Agent(SortieHost):
         try:
             await self.warm_up()   # before the link: the first heartbeat is not needed yet
             self.stall.new_phase("flight")   # stalls from here on are the ones the link can feel
-            self.link = await open_link(self.mavlink_spec, self.on_message, source_system=lp.vehicle_sysid,
-                                        target_system=lp.vehicle_sysid, target_component=lp.vehicle_compid,
-                                        signing_key=_read_key(lp.signing_key_file),
-                                        require_signing=lp.require_signing,
-                                        lock_address=parse_address(lp.vehicle_address, "vehicle_address"))
+            self.link = await self.vlink.open(self.mavlink_spec, self.on_message)
             hb = asyncio.create_task(self.heartbeat_task())
             await self.sync_vehicle(connect_timeout_s)
             await launch_checks(self)     # the pack against the model's E_max: a blocker never arms
@@ -713,6 +680,7 @@ class Agent(SortieHost):
                             "streams": {str(k): v for k, v in self.streams.items()},
                             "autopilot": self.autopilot_name(), "loop": self.stall.report(),
                             "link_rejected": dict(self.link.stats.rejected) if self.link else {},
+                            "vehicle_moves": self.vlink.moves,
                             "estimator_rejected": dict(getattr(self.estimator, "rejected", {}) or {})})
             self.log.close()
             if self.link is not None:
@@ -815,4 +783,4 @@ def estimator_params(params: ModelParams, vehicle_sysid: int, path=None):
 
 
 def _read_key(path: str) -> bytes | None:
-    return load_signing_key(path) if path else None
+    return load_signing_key(path, "[link] signing_key_file") if path else None

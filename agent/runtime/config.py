@@ -22,7 +22,9 @@ class LinkParams:
     mission_retries: int = 5            # ... and retries
     signing_key_file: str = ""          # 32-byte MAVLink 2 signing key (hex or raw); "" = no signing
     require_signing: bool = False       # reject unsigned frames from the vehicle
-    vehicle_address: str = ""           # HOST:PORT to lock the link onto; "" = the first valid vehicle HEARTBEAT's
+    vehicle_address: str = ""           # HOST:PORT to pin the link to; "" = the vehicle lock (agent/runtime/link.py)
+    move_after_silence_s: float = 2.0   # the lock follows the vehicle to a new address once the old one is silent
+    signing_skew_s: float = 60.0        # a signed frame that locks or moves the lock: within this of the local clock
     standby_timeout_s: float = 30.0     # wait this long (wall) for a STANDBY/ACTIVE heartbeat before requesting streams
     stream_timeout_s: float = 3.0       # each requested stream must arrive within this (wall), else re-requested once
     disarm_retries: int = 3             # a refused disarm (MAV_RESULT_FAILED) is retried, then left to auto-disarm
@@ -45,6 +47,8 @@ class LinkParams:
             parse_address(self.vehicle_address, "vehicle_address")
         check(not self.require_signing or bool(self.signing_key_file), "require_signing",
               "true needs signing_key_file (generate one with 'ewr keys generate')")
+        check_finite_range("move_after_silence_s", self.move_after_silence_s, 0.1, 120.0)
+        check_finite_range("signing_skew_s", self.signing_skew_s, 1.0, 86400.0)
         check_finite_range("standby_timeout_s", self.standby_timeout_s, 0.0, 600.0)
         check_finite_range("stream_timeout_s", self.stream_timeout_s, 0.1, 120.0)
         check(0 <= self.disarm_retries <= 20, "disarm_retries", f"{self.disarm_retries} must be 0..20")

@@ -94,8 +94,6 @@ def _version(fsw: int | None) -> str:
 
 async def run_check(agent, connect_timeout_s: float) -> list[Check]:
     """Connect, identify, request the streams, wait for home, read the pack; the checks (never arms)."""
-    from agent.adapters.mavlink_link import open_link, parse_address
-    from agent.runtime.agent import _read_key
     from agent.runtime.common import CommandError, STREAMS_BY_AUTOPILOT
 
     lp = agent.cfg.link
@@ -104,10 +102,7 @@ async def run_check(agent, connect_timeout_s: float) -> list[Check]:
     hb = None
     agent.log.write({"event": "check_start", "mavlink": agent.mavlink_spec})
     try:
-        agent.link = await open_link(agent.mavlink_spec, agent.on_message, source_system=lp.vehicle_sysid,
-                                     target_system=lp.vehicle_sysid, target_component=lp.vehicle_compid,
-                                     signing_key=_read_key(lp.signing_key_file), require_signing=lp.require_signing,
-                                     lock_address=parse_address(lp.vehicle_address, "vehicle_address"))
+        agent.link = await agent.vlink.open(agent.mavlink_spec, agent.on_message)
         hb = asyncio.create_task(agent.heartbeat_task())
         try:
             await agent.wait_for(agent.link_alive, connect_timeout_s, "the vehicle's HEARTBEAT")
@@ -150,6 +145,7 @@ async def run_check(agent, connect_timeout_s: float) -> list[Check]:
         checks += await read_pack(agent)
         checks.append(_estimator_check(agent))
         checks.append(_signing_check(agent))
+        checks.append(_lock_check(agent))
         checks.append(Check("vehicle", WARN if v.armed else OK,
                             ("ARMED: the agent would take it over as it is" if v.armed else "disarmed")
                             + (f", {v.rel_alt_m:.1f} m above home" if math.isfinite(v.rel_alt_m) else "")))
@@ -216,6 +212,19 @@ def _signing_check(agent) -> Check:
     return Check("signing", WARN if not v.heartbeat_signed else OK,
                  "signing outgoing; the vehicle's frames are " + ("signed" if v.heartbeat_signed else
                                                                   "UNSIGNED and accepted (require_signing = false)"))
+
+
+def _lock_check(agent) -> Check:
+    """The vehicle lock (agent/runtime/link.py): WARN when the first peer takes it (spoofable)."""
+    vl = agent.vlink
+    ad = agent.link
+    if ad is None or ad.gate is None:
+        return Check("vehicle lock", OK, "pinned to the configured address" if ad is not None and ad.pinned
+                     else "one byte-stream peer")
+    if vl.spoofable():
+        return Check("vehicle lock", WARN, "first-peer lock on the vehicle's HEARTBEAT: spoofable without "
+                                           "require_signing = true (configs/agent.deploy.toml)")
+    return Check("vehicle lock", OK, "authenticated: fresh signed frames and a challenge answered")
 
 
 def format_report(checks: list[Check]) -> str:

@@ -71,7 +71,10 @@ class MiniAutopilot(threading.Thread):
                         result = self.answer(m.command)
                         self.received.append((m.command, m.param1, m.param2, m.param3))
                         self.commands.append((m.command, result))
-                        self.sock.sendto(mav.MAVLink_command_ack_message(m.command, result).pack(self.mav), addr)
+                        # addressed to the requester, as both recorded autopilots do
+                        ack = mav.MAVLink_command_ack_message(m.command, result, 0, 0, m.get_srcSystem(),
+                                                              m.get_srcComponent())
+                        self.sock.sendto(ack.pack(self.mav), addr)
             except socket.timeout:
                 pass
             if self.peer and time.monotonic() - last > 0.1:
