@@ -143,6 +143,8 @@ class VehicleLink:
         if mtype == "HEARTBEAT":
             if cand is None:
                 cand = self._new_candidate(addr, now)
+            elif now - cand.last_wall > self.lp.heartbeat_timeout_s:   # it had gone quiet: start over
+                cand.heartbeats, cand.answered_wall, cand.challenge_wall = 0, -math.inf, -math.inf
             cand.heartbeats += 1
             cand.last_wall = now
             cand.signed = ts is not None
