@@ -5,15 +5,19 @@ without doing any I/O, so asyncio transports feed it and nothing ever blocks the
 Connection strings follow MAVProxy/pymavlink:
 
 - ``udpin:HOST:PORT`` listens; the link locks onto the address of the first valid HEARTBEAT of the
-  configured vehicle (sysid/compid), or onto a configured ``lock_address``;
+  configured vehicle (sysid/compid), or the ``gate`` decides, or it is pinned to a ``lock_address``;
 - ``udpout:HOST:PORT`` sends to that address from an ephemeral port and is locked onto it;
 - ``tcp:HOST:PORT`` is a TCP client (ArduPilot SITL serves 5760), reconnecting after EOF;
 - ``serial:DEVICE:BAUD`` a serial port (pyserial); TCP and serial are byte streams, reassembled
   across reads (:mod:`agent.adapters.transports`).
 
-The lock never moves: a later frame from any other address is dropped and counted
+Without a ``gate`` the lock never moves: a later frame from any other address is dropped and counted
 (``wrong_address``) before it is even parsed, so a spoofer can neither feed the agent nor receive
-its commands. Every other frame that is not usable is counted by reason and dropped: bad CRC or
+its commands. With a ``gate`` (the agent's vehicle lock, :mod:`agent.runtime.link`) the gate decides who
+the vehicle is and may move the lock (:meth:`MavlinkLink.move_to`); from other addresses only HEARTBEAT,
+COMMAND_ACK and AUTOPILOT_VERSION are parsed (by their header's message id, at a bounded rate per address)
+and reach the gate, everything else is dropped unparsed (``wrong_address``). A configured
+``lock_address`` (``udpout``, ``vehicle_address``) is pinned: never moved, no gate. Every other frame that is not usable is counted by reason and dropped: bad CRC or
 framing, a sender other than the expected autopilot system, unsigned or wrongly signed frames when
 signing is required, a non-finite value in a field the agent reads (:data:`NEEDED_FINITE`; NaN where
 MAVLink means "unknown", e.g. HOME_POSITION.q, is accepted). Nothing received can raise out of the

@@ -1,6 +1,6 @@
 """``ewr agent``: the companion agent against a real or simulated autopilot over MAVLink.
 
-``--mavlink``: ``udpin:HOST:PORT`` (listen; locks onto the first valid vehicle HEARTBEAT), ``udpout:HOST:PORT``,
+``--mavlink``: ``udpin:HOST:PORT`` (listen; locks onto the vehicle, see agent/runtime/link.py), ``udpout:HOST:PORT``,
 ``tcp:HOST:PORT`` (ArduPilot SITL: ``tcp:127.0.0.1:5760``) or ``serial:DEVICE:BAUD``. The default
 ``udpin:127.0.0.1:14540`` is where ``ewr sim`` streams on its own defaults (it listens on 18570).
 ``--check``: the preflight report only (link, autopilot and version, streams, home, battery capacity
@@ -9,7 +9,8 @@ arms. ``--fleet configs/fleet.toml`` (or ``[fleet] config``): join the truck coo
 ``[scenario] uav_index`` and fly its assignment. A status line on stderr while flying (``--quiet``: off).
 SIGTERM / Ctrl-C end the run in the failsafe (RTL, wait for touchdown); a second one hands the vehicle over.
 Exit codes: 0 every sortie ended well (``--check``: no blocker); 1 a return failure or nothing flown; 2 a
-usage/configuration error; 3 the run ended in the failsafe (the reason is in the flight log and on
+usage/configuration error (a missing, unreadable or malformed signing key file included, before any link
+opens); 3 the run ended in the failsafe (the reason is in the flight log and on
 stderr); 4 a preflight blocker (never armed).
 """
 

@@ -1,6 +1,7 @@
 """The asyncio companion agent: MAVLink telemetry in, EWR decisions out, one sortie after another.
 
-Composition (the only place that picks implementations): a :class:`MavlinkLink` (adapter), the
+Composition (the only place that picks implementations): a :class:`VehicleLink` (agent/runtime/link.py:
+the lock on the vehicle, heartbeats, commands with the agent's own ACKs) over a :class:`MavlinkLink` (adapter), the
 pure :class:`WindEstimator` and EWR planning core, a JSONL flight log (adapter). Supervised tasks:
 heartbeat out at 1 Hz, link watchdog, and the mission task, which is an explicit state machine
 whose every step checks the previous result, failsafe first:

@@ -36,13 +36,21 @@ import asyncio
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from agent.adapters.mavlink_link import (COMPANION_COMPONENT, MavlinkLink, load_signing_key, open_link,
-                                         parse_address, parse_endpoint, signing_timestamp_now, signing_timestamp_of)
+from agent.adapters.mavlink_link import (
+    COMPANION_COMPONENT,
+    MavlinkLink,
+    load_signing_key,
+    open_link,
+    parse_address,
+    parse_endpoint,
+    signing_timestamp_now,
+    signing_timestamp_of,
+)
 from agent.runtime.common import CommandError
 
 log = logging.getLogger(__name__)

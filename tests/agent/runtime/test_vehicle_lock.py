@@ -160,7 +160,7 @@ def test_a_spoofer_with_the_vehicles_ids_never_moves_or_feeds_the_lock(tmp_path)
         a = _agent(tmp_path)
         hb = await _open(a)
         port = a.link.local_address
-        core, srv, task = await _vehicle([port])
+        _core, srv, task = await _vehicle([port])
         spoof = _udp()
         same = mav.MAVLink(None, srcSystem=1, srcComponent=1)
         gimbal = mav.MAVLink(None, srcSystem=1, srcComponent=154)
@@ -229,7 +229,7 @@ def test_the_lock_follows_the_vehicle_through_a_router_restart_mid_flight(tmp_pa
         a = _agent(tmp_path, key=key)
         hb = await _open(a)
         master = _free_port()
-        core, srv, task = await _vehicle([(LOOP, master)], key)
+        _core, srv, task = await _vehicle([(LOOP, master)], key)
         router = _mavproxy(master, a.link.local_address[1], wd)
         try:
             await _until(a.link_alive, 10.0, "the vehicle through MAVProxy")
@@ -263,7 +263,7 @@ def test_the_lock_follows_the_vehicle_through_a_router_restart_mid_flight(tmp_pa
             a.log.close()
 
     first, second, alt, a = asyncio.run(go())
-    assert second != first and alt > 5.0
+    assert second != first and alt > 5.0 and a.counters["vehicle_moves"] == 1
     moves = [r for r in _events(tmp_path / "flight.jsonl") if r["event"] == "vehicle_moved"]
     assert len(moves) == 1, moves
     assert moves[0]["old"] == f"{first[0]}:{first[1]}" and moves[0]["new"] == f"{second[0]}:{second[1]}"
@@ -318,7 +318,7 @@ def test_another_clients_command_ack_never_answers_the_agents_request(tmp_path, 
 
     async def go():
         loop = asyncio.get_running_loop()
-        core, srv, task = await _vehicle([])
+        _core, srv, task = await _vehicle([])
         relay = _DelayRelay(srv.udp_address, 0.25 if late else None)
         t_in, _ = await loop.create_datagram_endpoint(lambda: relay, local_addr=(LOOP, 0))
         t_out, _ = await loop.create_datagram_endpoint(lambda: _SimSide(relay), local_addr=(LOOP, 0))
@@ -367,3 +367,90 @@ def test_another_clients_command_ack_never_answers_the_agents_request(tmp_path, 
         assert isinstance(r, CommandError) and r.result is None, f"the ground station's ACK answered the agent: {r!r}"
         assert relay.held >= 2                        # both of the agent's attempts were answered, and lost
     assert a.link.stats.rejected["ack_not_ours"] > 5, dict(a.link.stats.rejected)
+
+
+# ---------------------------------------------------------------- the challenge is what moves a signed lock
+class _Relay(asyncio.DatagramProtocol):
+    """sim -> agent, and (``both``) agent -> sim; ``on`` False drops everything."""
+
+    def __init__(self, agent_addr, sim_addr, both=True):
+        self.agent_addr, self.sim_addr, self.both, self.on = agent_addr, sim_addr, both, True
+        self.transport = None
+
+    def connection_made(self, t):
+        self.transport = t
+
+    def datagram_received(self, data, addr):
+        if not self.on:
+            return
+        if addr == self.sim_addr:
+            self.transport.sendto(data, self.agent_addr)
+        elif self.both:
+            self.transport.sendto(data, self.sim_addr)
+
+
+def test_fresh_signed_frames_from_a_one_way_relay_never_move_the_lock_without_the_challenge(tmp_path):
+    """Signed, locked through relay A. A second socket B forwards every frame of the vehicle to the agent (fresh,
+    validly signed: the vehicle's own) but nothing back. A is cut: the locked address is silent, B's frames are
+    fresh, yet B never answers the challenge, so the lock stays; once B forwards both ways (a real router) the
+    challenge is answered there and the lock moves to B."""
+    key = _key(7)
+
+    async def go():
+        loop = asyncio.get_running_loop()
+        a = _agent(tmp_path, key=key)
+        hb = await _open(a)
+        port = a.link.local_address
+        sim_port = _free_port()
+        ra, rb = _Relay(port, (LOOP, sim_port)), _Relay(port, (LOOP, sim_port), both=False)
+        ta, _ = await loop.create_datagram_endpoint(lambda: ra, local_addr=(LOOP, 0))
+        tb, _ = await loop.create_datagram_endpoint(lambda: rb, local_addr=(LOOP, 0))
+        core = make_core(profile="ardupilot", speedup=20.0, signing_key=key, require_signing=True)
+        srv = VehicleServer(core, udp=(LOOP, sim_port), send_to=[ta.get_extra_info("sockname")[:2],
+                                                                 tb.get_extra_info("sockname")[:2]])
+        await srv.start()
+        task = asyncio.create_task(srv.run())
+        try:
+            await _until(a.link_alive, 5.0, "the vehicle through A")
+            first = a.link.peer
+            ra.on = False                                  # A is cut; B goes on forwarding, one way
+            await asyncio.sleep(4.0)
+            cand = a.vlink.candidates.get(tb.get_extra_info("sockname")[:2])
+            one_way = a.link.peer, None if cand is None else (cand.challenges, cand.answered_wall)
+            rb.both = True                                 # B becomes a router
+            await _until(lambda: a.link.peer == tb.get_extra_info("sockname")[:2] and a.link_alive(), 5.0,
+                         "the move to B")
+            return first, one_way, a
+        finally:
+            hb.cancel()
+            ta.close()
+            tb.close()
+            await _stop(srv, task)
+            a.link.close()
+            a.log.close()
+
+    first, (peer, cand), a = asyncio.run(go())
+    assert peer == first, "fresh frames without the challenge answered moved the lock"
+    assert cand is not None and cand[0] >= 2 and not math.isfinite(cand[1]), cand
+    moves = [r for r in _events(tmp_path / "flight.jsonl") if r["event"] == "vehicle_moved"]
+    assert len(moves) == 1 and moves[0]["authenticated"] is True
+
+
+def test_the_first_peer_lock_is_said_spoofable_in_the_log_and_the_preflight(tmp_path):
+    from agent.runtime.preflight import OK, WARN, _lock_check
+
+    async def go(key):
+        a = _agent(tmp_path, key=key)
+        hb = await _open(a)
+        try:
+            return _lock_check(a), a.vlink.spoofable()
+        finally:
+            hb.cancel()
+            a.link.close()
+            a.log.close()
+
+    (unsigned, sp_u), (signed, sp_s) = asyncio.run(go(None)), asyncio.run(go(_key(1)))
+    assert unsigned.level == WARN and "spoofable" in unsigned.detail and sp_u
+    assert signed.level == OK and not sp_s
+    modes = [r for r in _events(tmp_path / "flight.jsonl") if r["event"] == "vehicle_lock_mode"]
+    assert [m["spoofable"] for m in modes] == [True, False]
