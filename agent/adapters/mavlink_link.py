@@ -14,8 +14,8 @@ Connection strings follow MAVProxy/pymavlink:
 Without a ``gate`` the lock never moves: a later frame from any other address is dropped and counted
 (``wrong_address``) before it is even parsed, so a spoofer can neither feed the agent nor receive
 its commands. With a ``gate`` (the agent's vehicle lock, :mod:`agent.runtime.link`) the gate decides who
-the vehicle is and may move the lock (:meth:`MavlinkLink.move_to`); from other addresses only HEARTBEAT,
-COMMAND_ACK and AUTOPILOT_VERSION are parsed (by their header's message id, at a bounded rate per address)
+the vehicle is and may move the lock (:meth:`MavlinkLink.move_to`); from other addresses only HEARTBEAT
+and TIMESYNC are parsed (by their header's message id, at a bounded rate per address)
 and reach the gate, everything else is dropped unparsed (``wrong_address``). A configured
 ``lock_address`` (``udpout``, ``vehicle_address``) is pinned: never moved, no gate. Every other frame that is not usable is counted by reason and dropped: bad CRC or
 framing, a sender other than the expected autopilot system, unsigned or wrongly signed frames when
@@ -121,9 +121,9 @@ KEY_FIX = ("generate one with 'ewr keys generate --out PATH' and provision the a
 
 
 # From an address other than the vehicle's, only these messages are parsed, at a bounded rate: what
-# can lock the link or move the lock (HEARTBEAT) and answer the lock's challenge (COMMAND_ACK,
-# AUTOPILOT_VERSION); everything else is dropped unparsed (``wrong_address``).
-LOCK_MSG_IDS = frozenset({0, 77, 148})
+# can lock the link or move the lock (HEARTBEAT) and answer the lock's challenge (TIMESYNC); everything
+# else is dropped unparsed (``wrong_address``).
+LOCK_MSG_IDS = frozenset({0, 111})
 OTHER_ADDRESS_RATE_HZ = 200.0      # per address (a router at 40x speed-up sends ~40 HEARTBEAT/s)
 OTHER_ADDRESS_BURST = 200.0
 OTHER_ADDRESS_FIRST = 5.0          # a new address starts with this many (many source ports cost little)

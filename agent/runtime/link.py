@@ -9,10 +9,13 @@ The lock (a gate the UDP adapter asks about every frame, :meth:`VehicleLink.admi
   from the locked address reach the agent; every other address is dropped and counted ``wrong_address``);
 - with a signing key, a signed frame counts for a candidate only if it is FRESH: its signing timestamp (10 us
   units since 2015-01-01 UTC) is ahead of every signed frame seen before on this link and within
-  ``signing_skew_s`` of the local clock; and the candidate must answer a CHALLENGE (a signed COMMAND_LONG
-  REQUEST_MESSAGE(AUTOPILOT_VERSION) sent to that address) with a fresh signed COMMAND_ACK addressed to the
-  agent or AUTOPILOT_VERSION before the lock holds. A replayed signed HEARTBEAT, however valid its signature,
-  cannot answer and never takes or moves the lock;
+  ``signing_skew_s`` of the local clock; and the candidate must answer a CHALLENGE before the lock holds: a
+  signed TIMESYNC request (tc1 = 0) sent to that address whose ts1 is a random 62-bit nonce, answered by a
+  fresh signed TIMESYNC from the vehicle's ids echoing that nonce (ArduPilot's GCS_MAVLINK::handle_timesync
+  and PX4's timesync answer every request with tc1 = 0 and echo ts1; sim_bridge does the same). A replayed
+  signed frame, however valid its signature and recent its timestamp, cannot echo a nonce drawn after it was
+  recorded: it never takes or moves the lock (an answer that is an ACK or AUTOPILOT_VERSION would be: a
+  recording of the agent's previous session would do);
 - without signing (or for unsigned frames with ``require_signing = false``) the first vehicle HEARTBEAT
   takes the lock: spoofable by anyone who can reach the port first (logged, and a preflight WARN);
 - the lock FOLLOWS the vehicle to a new address (a router restarted on another source port): once the
@@ -35,6 +38,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+import secrets
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -69,6 +73,7 @@ class _Candidate:
     signed: bool = False
     challenge_wall: float = -math.inf  # when the latest challenge went out
     challenges: int = 0
+    nonces: tuple[int, ...] = ()       # the latest challenges' TIMESYNC ts1 (a late answer still counts)
     answered_wall: float = -math.inf   # when a fresh signed answer came back
 
 
@@ -152,14 +157,14 @@ class VehicleLink:
             if cand is None:
                 cand = self._new_candidate(addr, now)
             elif now - cand.last_wall > self.lp.heartbeat_timeout_s:   # it had gone quiet: start over
-                cand.heartbeats, cand.answered_wall, cand.challenge_wall = 0, -math.inf, -math.inf
+                cand.heartbeats, cand.answered_wall, cand.challenge_wall, cand.nonces = 0, -math.inf, -math.inf, ()
             cand.heartbeats += 1
             cand.last_wall = now
             cand.signed = ts is not None
             if cand.signed and not math.isfinite(cand.answered_wall) \
                     and now - cand.challenge_wall >= self.lp.command_timeout_s:
                 self._challenge(addr, cand, now)
-        elif cand is not None and ts is not None and now >= cand.challenge_wall and self._answers(m):
+        elif cand is not None and ts is not None and self._answers(m, cand):
             cand.answered_wall = now
             self._log({"event": "vehicle_challenge_answered", "address": _fmt(addr), "by": mtype})
         else:
@@ -183,13 +188,10 @@ class VehicleLink:
             return False
         return True
 
-    def _answers(self, m) -> bool:
-        """A fresh signed answer to the challenge: our REQUEST_MESSAGE's ACK, or AUTOPILOT_VERSION."""
-        t = m.get_type()
-        if t == "AUTOPILOT_VERSION":
-            return True
-        return (t == "COMMAND_ACK" and int(m.command) == mav.MAV_CMD_REQUEST_MESSAGE
-                and (int(m.target_system), int(m.target_component)) == self.own)
+    @staticmethod
+    def _answers(m, cand: _Candidate) -> bool:
+        """The (fresh, signed: checked by the caller) answer to a challenge: TIMESYNC echoing its nonce."""
+        return m.get_type() == "TIMESYNC" and int(m.ts1) in cand.nonces
 
     def _new_candidate(self, addr, now: float) -> _Candidate:
         if len(self.candidates) >= MAX_CANDIDATES:
@@ -200,11 +202,12 @@ class VehicleLink:
         return cand
 
     def _challenge(self, addr, cand: _Candidate, now: float) -> None:
-        msg = mav.MAVLink_command_long_message(self.sysid, self.compid, mav.MAV_CMD_REQUEST_MESSAGE, 0,
-                                               mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
-        if self.adapter.send_to(msg, addr):
+        """A signed TIMESYNC request to ``addr`` with a fresh random nonce in ts1."""
+        nonce = secrets.randbits(62) | 1
+        if self.adapter.send_to(mav.MAVLink_timesync_message(0, nonce), addr):
             cand.challenge_wall = now
             cand.challenges += 1
+            cand.nonces = (cand.nonces + (nonce,))[-3:]
 
     def _maybe_lock(self, addr, cand: _Candidate, now: float) -> bool:
         ad, lp = self.adapter, self.lp

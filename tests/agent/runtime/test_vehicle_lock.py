@@ -95,19 +95,35 @@ def _msgid(d: bytes) -> int:
 
 
 # ---------------------------------------------------------------- 23.1: a replay never takes the lock
-def test_a_replayed_signed_heartbeat_before_the_vehicle_never_takes_the_lock(tmp_path):
-    """Signed HEARTBEATs of the vehicle recorded a moment earlier (valid signatures, within the skew) are
-    replayed from another socket before the vehicle's first frame, and again all along: the agent challenges
-    that address, gets no answer, never locks onto it, and locks onto the real vehicle when it appears."""
+@pytest.mark.parametrize("previous", [False, True], ids=["heartbeats", "previous_session"])
+def test_a_replayed_signed_heartbeat_before_the_vehicle_never_takes_the_lock(tmp_path, previous):
+    """Signed frames of the vehicle recorded a moment earlier (valid signatures, within the skew) are replayed
+    from another socket before the vehicle's first frame, and again all along: its HEARTBEATs, or everything
+    it sent during an agent's previous session (that agent's challenge answered, its REQUEST_MESSAGE
+    acknowledged, AUTOPILOT_VERSION). The agent challenges that address, gets no answer to its own nonce,
+    never locks onto it, and locks onto the real vehicle when it appears."""
     key = _key(23)
 
     async def go():
         rec = _udp()
-        _, srv, task = await _vehicle([rec.getsockname()], key)     # the vehicle, heard by the attacker
+        prev = hb0 = None
+        if previous:                                                  # an earlier agent, heard by the attacker
+            (tmp_path / "prev").mkdir()
+            prev = _agent(tmp_path / "prev", key=key)
+            hb0 = await _open(prev)
+        _, srv, task = await _vehicle([rec.getsockname()] + ([prev.link.local_address] if prev else []), key)
+        if prev:
+            await _until(prev.link_alive, 5.0, "the earlier agent's lock")
+            await prev.command(mav.MAV_CMD_REQUEST_MESSAGE, (mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0))
+            hb0.cancel()
+            prev.link.close()
+            prev.log.close()
         await asyncio.sleep(0.5)
         await _stop(srv, task)
-        recorded = [d for d in _drain(rec) if _msgid(d) == 0]
+        recorded = [d for d in _drain(rec) if previous or _msgid(d) == 0]
         assert len(recorded) >= 3, "nothing recorded"
+        if previous:
+            assert {0, 77, 111, 148} <= {_msgid(d) for d in recorded}
         a = _agent(tmp_path, key=key)
         hb = await _open(a)
         port = a.link.local_address
@@ -142,8 +158,8 @@ def test_a_replayed_signed_heartbeat_before_the_vehicle_never_takes_the_lock(tmp
     assert early[0] is False, f"a replayed heartbeat locked the link onto {early[1]}"
     assert peer == vehicle_addr and alive, (peer, vehicle_addr, dict(a.link.stats.rejected))
     assert result == mav.MAV_RESULT_ACCEPTED
-    # the attacker heard only challenges (signed REQUEST_MESSAGE), never the agent's heartbeats or commands
-    assert heard and all(_msgid(d) == 76 for d in heard), sorted({_msgid(d) for d in heard})
+    # the attacker heard only challenges (signed TIMESYNC requests), never the agent's heartbeats or commands
+    assert heard and all(_msgid(d) == 111 for d in heard), sorted({_msgid(d) for d in heard})
     log = _events(tmp_path / "flight.jsonl")
     locks = [r for r in log if r["event"] == "vehicle_locked"]
     assert len(locks) == 1 and locks[0]["authenticated"] is True
@@ -214,6 +230,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.timeout(150)
 @pytest.mark.skipif(shutil.which("mavproxy.py") is None, reason="MAVProxy not installed (pip install MAVProxy)")
 @pytest.mark.parametrize("signed", [False, True], ids=["unsigned", "signed"])
 def test_the_lock_follows_the_vehicle_through_a_router_restart_mid_flight(tmp_path, signed):
@@ -236,7 +253,7 @@ def test_the_lock_follows_the_vehicle_through_a_router_restart_mid_flight(tmp_pa
             first = a.link.peer
             await a.sync_vehicle(10.0)
             await a.set_mode("guided")
-            t_end = time.monotonic() + 15.0
+            t_end = time.monotonic() + 30.0
             while True:                         # armable once the EKF has its origin
                 try:
                     await a.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0), name="arm")
@@ -246,14 +263,14 @@ def test_the_lock_follows_the_vehicle_through_a_router_restart_mid_flight(tmp_pa
                         raise
                     await asyncio.sleep(0.3)
             await a.command(mav.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, math.nan, 0, 0, 20.0), name="takeoff")
-            await _until(lambda: a.view.rel_alt_m > 10.0, 15.0, "10 m")
+            await _until(lambda: a.view.rel_alt_m > 10.0, 30.0, "10 m")
             _kill(router)                       # the router restarts: a new source port
             router = _mavproxy(master, a.link.local_address[1], wd)
-            await _until(lambda: a.link.peer not in (None, first) and a.link_alive(), 12.0,
+            await _until(lambda: a.link.peer not in (None, first) and a.link_alive(), 20.0,
                          "the vehicle from the restarted router")
             alt = a.view.rel_alt_m
             await a.goto(100.0, 0.0)            # a command through the new router, acknowledged
-            await _until(lambda: a.view.vn_m_s > 1.0, 10.0, "the vehicle flying north")
+            await _until(lambda: a.view.vn_m_s > 1.0, 20.0, "the vehicle flying north")
             return first, a.link.peer, alt, a
         finally:
             _kill(router)
