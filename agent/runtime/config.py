@@ -24,7 +24,7 @@ class LinkParams:
     require_signing: bool = False       # reject unsigned frames from the vehicle
     vehicle_address: str = ""           # HOST:PORT to pin the link to; "" = the vehicle lock (agent/runtime/link.py)
     move_after_silence_s: float = 2.0   # the lock follows the vehicle to a new address once the old one is silent
-    signing_skew_s: float = 60.0        # a signed frame that locks or moves the lock: within this of the local clock
+    signing_skew_s: float = 60.0        # a signed frame that locks or moves the lock: at most this behind the local clock
     standby_timeout_s: float = 30.0     # wait this long (wall) for a STANDBY/ACTIVE heartbeat before requesting streams
     stream_timeout_s: float = 3.0       # each requested stream must arrive within this (wall), else re-requested once
     disarm_retries: int = 3             # a refused disarm (MAV_RESULT_FAILED) is retried, then left to auto-disarm

@@ -8,8 +8,8 @@ The lock (a gate the UDP adapter asks about every frame, :meth:`VehicleLink.admi
 - states ``unlocked`` -> ``candidate`` (an address that sent the vehicle's HEARTBEAT) -> ``locked`` (frames
   from the locked address reach the agent; every other address is dropped and counted ``wrong_address``);
 - with a signing key, a signed frame counts for a candidate only if it is FRESH: its signing timestamp (10 us
-  units since 2015-01-01 UTC) is ahead of every signed frame seen before on this link and within
-  ``signing_skew_s`` of the local clock; and the candidate must answer a CHALLENGE before the lock holds: a
+  units since 2015-01-01 UTC) is ahead of every signed frame seen before on this link and not more than
+  ``signing_skew_s`` behind the local clock; and the candidate must answer a CHALLENGE before the lock holds: a
   signed TIMESYNC request (tc1 = 0) sent to that address whose ts1 is a random 62-bit nonce, answered by a
   fresh signed TIMESYNC from the vehicle's ids echoing that nonce (ArduPilot's GCS_MAVLINK::handle_timesync
   and PX4's timesync answer every request with tc1 = 0 and echo ts1; sim_bridge does the same). A replayed
@@ -176,10 +176,12 @@ class VehicleLink:
         return False
 
     def _fresh(self, ts: int) -> bool:
-        """Ahead of every signing timestamp seen on this link, within ``signing_skew_s`` of the local clock."""
+        """Ahead of every signing timestamp seen on this link, and not more than ``signing_skew_s`` behind the
+        local clock. A timestamp ahead of the clock is accepted: a replay is always behind, only the key holder
+        can sign ahead, and an accelerated SITL's GPS-fed signing clock runs ahead of wall time."""
         if ts <= self.max_sig_ts:
             return False
-        skew_s = abs(ts - signing_timestamp_now()) / 1e5
+        skew_s = (signing_timestamp_now() - ts) / 1e5
         if skew_s > self.lp.signing_skew_s:
             if not self._skew_logged:
                 self._skew_logged = True

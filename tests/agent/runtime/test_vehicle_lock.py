@@ -471,3 +471,48 @@ def test_the_first_peer_lock_is_said_spoofable_in_the_log_and_the_preflight(tmp_
     assert signed.level == OK and not sp_s
     modes = [r for r in _events(tmp_path / "flight.jsonl") if r["event"] == "vehicle_lock_mode"]
     assert [m["spoofable"] for m in modes] == [True, False]
+
+
+def test_signed_frames_older_than_the_skew_or_than_the_last_seen_are_not_even_challenged(tmp_path):
+    """Signed HEARTBEATs whose signing timestamp is 30 s behind the local clock (signing_skew_s = 10) never make
+    a candidate: no challenge is sent; nor does one behind a timestamp already seen on the link."""
+    from agent.adapters.mavlink_link import signing_timestamp_now
+
+    key = _key(5)
+
+    def signer(behind_s):
+        m = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+        m.signing.secret_key, m.signing.sign_outgoing, m.signing.link_id = key, True, 0
+        m.signing.timestamp = signing_timestamp_now() - int(behind_s * 1e5)
+        return m
+
+    async def go():
+        a = _agent(tmp_path, key=key, signing_skew_s=10.0)
+        hb = await _open(a)
+        port = a.link.local_address
+        s1, s2 = _udp(), _udp()
+        try:
+            old, fresh = signer(30.0), signer(0.0)
+            for _ in range(5):
+                s1.sendto(mav.MAVLink_heartbeat_message(2, 3, 81, 4, 4, 3).pack(old), port)
+            await asyncio.sleep(0.2)
+            stale = a.link.stats.rejected["lock_stale_signed"], dict(a.vlink.candidates), _drain(s1)
+            s2.sendto(mav.MAVLink_heartbeat_message(2, 3, 81, 4, 4, 3).pack(fresh), port)   # fresh: challenged
+            await asyncio.sleep(0.2)
+            behind = signer(5.0)                     # within the skew, but behind what s2 sent
+            s1.sendto(mav.MAVLink_heartbeat_message(2, 3, 81, 4, 4, 3).pack(behind), port)
+            await asyncio.sleep(0.2)
+            return stale, _drain(s2), _drain(s1), list(a.vlink.candidates), a
+        finally:
+            hb.cancel()
+            s1.close()
+            s2.close()
+            a.link.close()
+            a.log.close()
+
+    (n_stale, cands, heard_old), heard_fresh, heard_behind, cands_after, a = asyncio.run(go())
+    assert n_stale == 5 and cands == {} and heard_old == []
+    assert [_msgid(d) for d in heard_fresh] == [111]           # the fresh one was challenged
+    assert heard_behind == [] and len(cands_after) == 1 and a.link.locked is False
+    skew = [r for r in _events(tmp_path / "flight.jsonl") if r["event"] == "signing_clock_skew"]
+    assert len(skew) == 1 and skew[0]["skew_s"] >= 29.0
