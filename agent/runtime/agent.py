@@ -681,7 +681,7 @@ class Agent(SortieHost):
                             "streams": {str(k): v for k, v in self.streams.items()},
                             "autopilot": self.autopilot_name(), "loop": self.stall.report(),
                             "link_rejected": dict(self.link.stats.rejected) if self.link else {},
-                            "vehicle_moves": self.vlink.moves,
+                            "vehicle_moves": self.vlink.moves, "vehicle_lock": self.vlink.report(),
                             "estimator_rejected": dict(getattr(self.estimator, "rejected", {}) or {})})
             self.log.close()
             if self.link is not None:

@@ -99,9 +99,16 @@ class VehicleLink:
         self.authenticated = False         # the lock holds by a challenge answered with the key
         self.moves: list[dict] = []
         self._acks: dict[int, asyncio.Future] = {}
+        self._cmd_locks: dict[int, asyncio.Lock] = {}   # one request per command id at a time: its ACK is its own
         self._skew_logged = False
 
     # ------------------------------------------------------------------ opening
+    def report(self) -> dict:
+        """The lock at the end of a run (the flight log's ``end`` record)."""
+        ad = self.adapter
+        return {"state": self.state, "peer": _fmt(ad.peer) if ad is not None else None,
+                "authenticated": self.authenticated, "moves": len(self.moves)}
+
     @property
     def state(self) -> str:
         if self.adapter is not None and self.adapter.locked:
@@ -111,6 +118,7 @@ class VehicleLink:
     async def open(self, spec: str, on_message) -> MavlinkLink:
         """Open ``spec`` with this lock as the UDP gate (a ``udpin`` endpoint without a configured address)."""
         lp = self.lp
+        self._cmd_locks.clear()            # (bound to the loop that opens the link)
         kind = parse_endpoint(spec)[0]
         pin = parse_address(lp.vehicle_address, "vehicle_address")
         gated = kind == "udpin" and pin is None
@@ -259,9 +267,15 @@ class VehicleLink:
                       name: str = "") -> int:
         """COMMAND_LONG / COMMAND_INT, wait ``command_timeout_s`` for the agent's own COMMAND_ACK, resend up to
         ``command_retries`` times (COMMAND_LONG with confirmation incremented, as MAVSDK; IN_PROGRESS is resent
-        like silence). A refusal raises :class:`CommandError` with its result, silence with None."""
-        lp = self.lp
+        like silence). A refusal raises :class:`CommandError` with its result, silence with None. Two requests
+        of the same command wait for each other, so that an ACK (which names only the command) is unambiguous."""
         loop = asyncio.get_running_loop()
+        lock = self._cmd_locks.setdefault(cmd, asyncio.Lock())
+        async with lock:
+            return await self._command(cmd, params, use_int, frame, name, loop)
+
+    async def _command(self, cmd, params, use_int, frame, name, loop) -> int:
+        lp = self.lp
         for attempt in range(lp.command_retries + 1):
             self._check()
             fut = loop.create_future()

@@ -451,6 +451,7 @@ def test_fresh_signed_frames_from_a_one_way_relay_never_move_the_lock_without_th
     assert cand is not None and cand[0] >= 2 and not math.isfinite(cand[1]), cand
     moves = [r for r in _events(tmp_path / "flight.jsonl") if r["event"] == "vehicle_moved"]
     assert len(moves) == 1 and moves[0]["authenticated"] is True
+    assert a.vlink.report() == {"state": "locked", "peer": moves[0]["new"], "authenticated": True, "moves": 1}
 
 
 def test_the_first_peer_lock_is_said_spoofable_in_the_log_and_the_preflight(tmp_path):
