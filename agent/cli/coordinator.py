@@ -1,7 +1,7 @@
 """``ewr coordinator``: the truck-side fleet coordinator over Zenoh, with its SQLite delivery ledger.
 
     ewr coordinator --config configs/fleet.toml [--scenario PATH] [--ledger PATH] [--duration-s S]
-                    [--delay-truck D@T] [--skip-stop K@T]
+                    [--delay-truck D@T] [--skip-stop K@T] [--web HOST:PORT [--web-origin LAT,LON]]
 
 Runs until Ctrl-C / SIGTERM (or ``--duration-s``), printing a status table every
 ``--table-period-s`` seconds; on SIGINT or SIGTERM it stops serving, closes the session and the
@@ -11,7 +11,9 @@ summary (ledger counts per state, counters, refused events per reason, link stat
 (stop K of the live plan dropped) revise the truck plan T wall seconds after start; the revision is
 published at once, every agent re-certifies against it. Restarting it on the same ledger file loses and
 duplicates nothing (the truck plan's revisions included: they are kept in the ledger); a second coordinator on a ledger
-file that one is using refuses to start (exit 2, naming the holder's pid).
+file that one is using refuses to start (exit 2, naming the holder's pid). ``--web HOST:PORT`` serves the live
+fleet view (:mod:`agent.fleet.webview`: map, energy and certificate per UAV, refusals) read-only; loopback unless
+asked, with a printed token off loopback. The table and the page show one state object.
 """
 
 from __future__ import annotations
@@ -29,18 +31,35 @@ from pathlib import Path
 from agent.fleet.config import LedgerParams, load_fleet_config
 
 
-def format_table(rows: list[dict]) -> str:
-    """The live status table: UAV, alive, phase, energy, margin, next node, delivery, age."""
-    head = f"{'uav':>3} {'alive':>5} {'phase':<16} {'energy_wh':>9} {'margin_wh':>9} {'next':>5}  {'delivery':<22} {'age_s':>6}"
-    lines = [head]
-    for r in rows:
-        def num(x, fmt):
-            return format(x, fmt) if isinstance(x, float) and math.isfinite(x) else "-"
-        lines.append(f"{r['uav']:>3} {('yes' if r['alive'] else 'no'):>5} {r['phase']:<16} "
-                     f"{num(r['energy_wh'], '9.1f'):>9} {num(r['margin_wh'], '9.1f'):>9} "
-                     f"{(r['next_node'] if r['next_node'] is not None else '-'):>5}  {(r['delivery'] or '-'):<22} "
-                     f"{num(r['age_s'], '6.1f'):>6}")
-    return "\n".join(lines)
+def format_table(state: dict) -> str:
+    """The live status table (see :func:`agent.fleet.webview.format_table`: the page's numbers)."""
+    from agent.fleet.webview import format_table as fmt
+
+    return fmt(state)
+
+
+def _origin_arg(text: str) -> tuple[float, float]:
+    lat, sep, lon = text.partition(",")
+    try:
+        la, lo = float(lat), float(lon)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--web-origin {text!r}: expected LAT,LON in degrees") from None
+    if not (sep and -90.0 < la < 90.0 and -180.0 <= lo <= 180.0):
+        raise argparse.ArgumentTypeError(f"--web-origin {text!r}: expected LAT,LON in degrees")
+    return la, lo
+
+
+async def start_web(view, spec: str | None, who: str):
+    """Start the fleet view's server for ``--web HOST:PORT`` (None: no server) and say where it is."""
+    from agent.fleet.webview import WebServer, parse_web_address
+
+    if spec is None:
+        return None
+    host, port = parse_web_address(spec)
+    srv = await WebServer(view, host, port).start()
+    print(f"{who}: fleet view on {srv.url} (read-only" + ("" if srv.loopback else
+          f"; off loopback: token {srv.token} required") + ")", flush=True)
+    return srv
 
 
 def _at_arg(flag: str, kind):
@@ -83,8 +102,17 @@ def main(argv: list[str] | None = None) -> int:
                     help="the truck is D mission seconds late from its next stop on, T wall seconds after start")
     ap.add_argument("--skip-stop", action="append", default=[], metavar="K@T", type=_at_arg("--skip-stop", int),
                     help="the truck skips stop K (index into the live plan) T wall seconds after start")
+    ap.add_argument("--web", metavar="HOST:PORT", default=None,
+                    help="serve the live fleet view (read-only; e.g. 127.0.0.1:8080, port 0: a free one; off "
+                         "loopback a token printed at start is required)")
+    ap.add_argument("--web-origin", metavar="LAT,LON", type=_origin_arg, default=None,
+                    help="the depot's latitude,longitude for the view's lat/lon (default: none, north/east metres only)")
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args(argv)
+    if args.web is not None:
+        from agent.fleet.webview import parse_web_address
+
+        parse_web_address(args.web)      # a bad address is a clear error before anything starts
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     cfg = load_fleet_config(args.config)
@@ -95,6 +123,8 @@ def main(argv: list[str] | None = None) -> int:
     mission = load_mission(cfg, args.scenario)
 
     async def run() -> dict:
+        from agent.fleet.webview import FleetView
+
         stop = asyncio.Event()
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -111,19 +141,32 @@ def main(argv: list[str] | None = None) -> int:
                   f"{len(mission.deliveries)} deliveries for {mission.n_uavs} UAVs, listening on "
                   f"{list(cfg.network.coordinator_listen)} ({cfg.network.coordinator_mode}), ledger {cfg.ledger.path}",
                   flush=True)
-            end = None if args.duration_s is None else loop.time() + args.duration_s
-            period = args.table_period_s if args.table_period_s > 0 else math.inf
-            while not stop.is_set():
-                timeout = period if end is None else min(period, max(0.0, end - loop.time()))
-                try:
-                    await asyncio.wait_for(stop.wait(), timeout)
-                except asyncio.TimeoutError:
-                    pass
-                if end is not None and loop.time() >= end:
-                    break
-                if not stop.is_set() and math.isfinite(period):
-                    print(format_table(co.table()), flush=True)
+            view = FleetView(lambda: co, origin_deg=args.web_origin)
+            sampler = asyncio.create_task(view.run()) if args.web is not None else None
+            web = await start_web(view, args.web, "coordinator")
+            try:
+                await _serve(co, view, stop, loop, args)
+            finally:
+                if sampler is not None:
+                    sampler.cancel()
+                if web is not None:
+                    await web.stop()
             return co.summary()
+
+    async def _serve(co, view, stop, loop, args) -> None:
+        """Serve until stopped, printing the status table (the view's state) every period."""
+        end = None if args.duration_s is None else loop.time() + args.duration_s
+        period = args.table_period_s if args.table_period_s > 0 else math.inf
+        while not stop.is_set():
+            timeout = period if end is None else min(period, max(0.0, end - loop.time()))
+            try:
+                await asyncio.wait_for(stop.wait(), timeout)
+            except asyncio.TimeoutError:
+                pass
+            if end is not None and loop.time() >= end:
+                break
+            if not stop.is_set() and math.isfinite(period):
+                print(format_table(view.sample()), flush=True)
 
     summary = asyncio.run(run())
     text = json.dumps(summary, indent=2, default=str)

@@ -213,6 +213,7 @@ class Coordinator:
         self.status: dict[int, UavStatus] = {}
         self.status_rx_wall: dict[int, float] = {}
         self.plans: dict[int, UavPlan] = {}
+        self.plan_listeners: list[Callable[[UavPlan], None]] = []   # e.g. the web view (agent/fleet/webview.py)
         self.wind: dict[int, tuple[WindEstimateMsg, float]] = {}   # latest estimate, rx wall time
         self.wind_map = FleetWindMap(wind_params if wind_params is not None
                                      else load_fleet_wind_params())     # configs/estimator.toml [fleet_wind]
@@ -554,6 +555,8 @@ class Coordinator:
     def _on_plan(self, m: UavPlan) -> None:
         if self._known(m.uav_id):
             self.plans[m.uav_id] = m
+            for fn in self.plan_listeners:
+                fn(m)
 
     def _admit_event(self, key: str) -> str | None:
         """Zenoh thread, before decoding: the per-UAV token bucket (unparsable keys share one bucket)."""

@@ -57,25 +57,106 @@ class SortieHost:
         return est, {"t_s": t_s, "north_m_s": est.north_m_s, "east_m_s": est.east_m_s, "eps_m_s": est.eps_m_s,
                      "tau_s": est.tau_s, "converged": bool(est.converged)}
 
-    def _margin_of(self, obs, d) -> float:
-        m = self.planner.last_margins.get(self.uav_id)
-        if d.edge is None or d.returning or m is None:
+    def _margin_of(self, obs, d, ctx=None) -> float:
+        """The certified margin (Wh) of decision ``d``. Forward: the decision rule's slack of the chosen edge,
+        E_rem - E(e) - E_ret(u) - E_safe - dE_W (the planner's own value). Returning: the return
+        certificate's slack E_rem - E_res - dE_soc - E_ret(v) on the bound the planner used (EWRPlanner._return:
+        the hover at a certified target, the certificate it follows, the fresh return search or the depot's),
+        clipped at -E_max as the driver clips M_min (no return path: -E_max). NaN when it cannot be told."""
+        if not d.returning:
+            m = self.planner.last_margins.get(self.uav_id)
+            if d.edge is None or m is None:
+                return math.nan
+            i = d.edge - int(self.graph.out_ptr[obs.node])
+            return float(m[i]) if 0 <= i < len(m) else math.nan
+        if ctx is None:
             return math.nan
-        i = d.edge - int(self.graph.out_ptr[obs.node])
-        return float(m[i]) if 0 <= i < len(m) else math.nan
+        e_max = self.params.uav.battery_capacity_wh
+        if d.target is None:                     # no return path: nothing certifies
+            return -e_max
+        v, path = int(obs.node), tuple(int(n) for n in d.path)
+        budget = obs.energy_rem_wh - ctx.floor_wh - obs.soc_error_wh
+        keep = getattr(ctx, "last_return_depot_only", None)   # the searches below must not change the context
+        try:
+            e_ret, p_ret = ctx.robust_return(obs, v, ctx.t_s)
+            cert = getattr(self.planner, "_cert", {}).get(self.uav_id)
+            rem = cert.remaining(v) if cert is not None else None
+            bound = math.nan
+            if path == (v,):
+                bound = e_ret if len(p_ret) == 1 else math.nan   # holding / landing at the target: its hover
+            elif rem is not None and tuple(rem[0]) == path and (not math.isfinite(e_ret) or e_ret > budget) \
+                    and rem[1] < e_ret:
+                bound = rem[1]                                   # following the return certificate
+            elif tuple(p_ret) == path:
+                bound = e_ret
+            else:
+                e_dep, p_dep = ctx.depot_return(obs, v)
+                if tuple(p_dep) == path:
+                    bound = e_dep
+        finally:
+            if keep is not None:
+                ctx.last_return_depot_only = keep
+        if not math.isfinite(bound):
+            return -e_max if bound == math.inf else math.nan
+        return max(budget - float(bound), -e_max)
 
-    def _publish_status(self, sortie=None) -> None:
+    def _note_decision(self, obs, d, ctx) -> float:
+        """Keep what the fleet status says about this sortie (its refusal) and return ``d``'s margin."""
+        flags = getattr(self, "_status_flags", None)
+        if flags is None:
+            flags = self._status_flags = {"decisions": 0, "refused": False, "divert_margin_wh": None}
+        if flags["decisions"] == 0 and d.returning and obs.goal is not None:
+            flags["refused"] = True              # the launch decision found no admissible edge
+        flags["decisions"] += 1
+        flags["recheck"] = None
+        return self._margin_of(obs, d, ctx)
+
+    def _status_phase(self, s) -> str:
+        """The phase the fleet sees: the sortie's, or what overrides it (refused, diverting, failsafe, holding),
+        or the ended sortie's outcome (landed, aborted, return_failure); ``idle`` before the first sortie."""
+        flags = getattr(self, "_status_flags", None) or {}
+        if getattr(self, "_failsafe_active", False):
+            return "failsafe"
+        if s is None:
+            return "idle"
+        if flags.get("refused"):
+            return "refused"
+        if getattr(self, "_diverting", False):
+            return "diverting"
+        if s.done:
+            return {Outcome.SUCCESS: "landed", Outcome.SAFE_ABORT: "aborted"}.get(s.outcome, s.outcome.value)
+        last = getattr(self, "_last_decision", None)
+        if flags.get("decisions") and last is not None and last[1].edge is None and last[1].target == s.node \
+                and not self._on_ground():
+            return "holding"
+        return s.phase
+
+    def _publish_status(self, sortie=None, recheck=None) -> None:
+        """The fleet status: position, E_rem, phase (:meth:`_status_phase`) and the certified margin of the
+        current decision (:meth:`_margin_of`; along a forward edge its latest re-check ``recheck`` =
+        (edge, margin), diverting the divert target's certified margin). Unknown margins go out as -E_max
+        for "nothing certifies" and the last known value otherwise (the message carries finite numbers)."""
         v = self.view
         if self.fleet is None or v.home is None or not math.isfinite(v.t_s):
             return
         s = sortie or self._sortie
         last = getattr(self, "_last_decision", None)
+        flags = getattr(self, "_status_flags", None) or {}
+        if recheck is not None and last is not None and not last[1].returning and last[1].edge == recheck[0] \
+                and math.isfinite(recheck[1]):
+            flags["recheck"] = float(recheck[1])
+        margin = last[2] if last is not None else math.nan
+        if flags.get("recheck") is not None:
+            margin = flags["recheck"]
+        if getattr(self, "_diverting", False) and flags.get("divert_margin_wh") is not None:
+            margin = flags["divert_margin_wh"]
+        if not math.isfinite(margin):
+            margin = getattr(self, "_published_margin_wh", 0.0)
+        self._published_margin_wh = margin
         obs = self.observe(s) if s is not None else None
         self.fleet.publish_status(
             t_s=v.t_s, ne_m=self.ne_of(v.lat_deg, v.lon_deg), alt_rel_m=_finite(v.rel_alt_m, 0.0),
-            energy_rem_wh=obs.energy_rem_wh if obs else 0.0,
-            margin_wh=last[2] if last and math.isfinite(last[2]) else 0.0,
-            phase=s.phase if s is not None else "outbound_loaded",
+            energy_rem_wh=obs.energy_rem_wh if obs else 0.0, margin_wh=margin, phase=self._status_phase(s),
             next_node=(int(self.graph.dst[last[1].edge]) if last and last[1].edge is not None else None),
             delivery_id=self.fleet.delivery_id_for(s.customer) if s is not None else None)
 
@@ -122,6 +203,7 @@ class SortieHost:
         self._sortie = s
         self._goto_node = None
         self._failsafe_outcome = None
+        self._status_flags = {"decisions": 0, "refused": False, "divert_margin_wh": None}   # for _publish_status
         self.log.write({"event": "sortie_start", "uav": self.uav_id, "customer": customer, "node": launch_node,
                         "t_s": _finite(self.view.t_s, -1.0)})
         drv = sortie_driver(SortieSpec(self.uav_id, customer, launch_node, self.view.t_s), self.sortie_policy(),
@@ -427,6 +509,8 @@ class SortieHost:
         self.log.write(rec)
         route = [int(obs.node)] + [int(n) for n in d.path[1:]]
         target = int(d.target) if d.target is not None else int(route[-1])
+        if getattr(self, "_status_flags", None) is not None:   # the fleet status shows the divert's certified margin
+            self._status_flags["divert_margin_wh"] = best["margin_wh"]
         self._diverting = True
         try:
             fp = self.cfg.flight
@@ -470,7 +554,7 @@ class SortieHost:
                 st = ctx.state(obs.payload_kg)
                 self._edge_watch = (int(d.edge), obs.energy_rem_wh, float(st.energy_wh[d.edge] + st.de_w_wh[d.edge]))
             self.counters["decisions"] += 1
-            self._last_decision = (obs, d, self._margin_of(obs, d))
+            self._last_decision = (obs, d, self._note_decision(obs, d, ctx))
             sortie = dd["state"]
             if self.fleet is not None:
                 self.fleet.publish_estimate(est, uav_ne)
@@ -481,7 +565,8 @@ class SortieHost:
             est_d = {k: rd.estimate[k] for k in ("t_s", "north_m_s", "east_m_s", "eps_m_s", "tau_s", "converged")}
             self.log.write({"event": "decision", "uav": self.uav_id, "t_s": obs.t_s, "obs": dataclasses.asdict(obs),
                             "estimate": est_d, "uav_ne_m": list(uav_ne), "fleet_obs": rd.estimate.get("fleet_obs"),
-                            "margin_wh": self._last_decision[2] if math.isfinite(self._last_decision[2]) else None,
+                            "margin_wh": self._last_decision[2] if not d.returning and math.isfinite(
+                                self._last_decision[2]) else None,
                             "prev_mean": list(wind.prev_mean_ne_m_s[0]) if wind.prev_mean_ne_m_s.size else None,
                             "decision": {"edge": d.edge, "returning": d.returning, "target": d.target,
                                          "path": list(d.path), "reason": d.reason}, "plan_ms": plan_ms,
@@ -494,7 +579,7 @@ class SortieHost:
                             "margin_wh": m if math.isfinite(m) else None, "energy_rem_wh": dd["energy_rem_wh"],
                             "headway_m_s": _finite(self.headway_m_s(), None)})
             if self.fleet is not None:
-                self._publish_status(dd["state"])
+                self._publish_status(dd["state"], recheck=(dd["edge"], m))
         elif eff.kind == "delivered":
             self._report(dd["state"], "delivered")
             self.log.write({"event": "delivered", "uav": self.uav_id, "customer": dd["customer"], "t_s": self.view.t_s})
@@ -544,6 +629,10 @@ class SortieHost:
             r["outcome"] = Outcome.SAFE_ABORT.value
         r.update(extra)
         self.log.write({"event": "sortie", **r})
+        try:                        # the fleet sees the sortie's end (the status task may stop right after)
+            self._publish_status(s)
+        except Exception as exc:  # noqa: BLE001 - a fleet hiccup must never stop the flight
+            self.log.write({"event": "fleet_error", "error": repr(exc)})
         return r
 
 

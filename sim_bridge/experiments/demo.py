@@ -118,7 +118,7 @@ async def run_demo(*, n_uavs: int = 3, customers: int = 10, seed: int = 0, speed
                    wind_log: Path = DEFAULT_LOG, out: Path = Path("out/demo"), sorties: int = 0,
                    live: bool = True, deadline_s: float = 170.0, restart_coordinator_at_s: float | None = None,
                    coordinator_down_s: float = 2.0, truck_delay_s: float | None = None,
-                   truck_delay_at_s: float | None = None) -> dict:
+                   truck_delay_at_s: float | None = None, web: str | None = None, web_hold_s: float = 0.0) -> dict:
     """Run the whole fleet; returns the summary. ``restart_coordinator_at_s`` (wall seconds after start)
     stops the coordinator mid-mission and starts a new one on the same ledger ``coordinator_down_s`` later
     (the truck computer rebooting): agents keep flying on their last truck plan, and the delivery events
@@ -129,9 +129,13 @@ async def run_demo(*, n_uavs: int = 3, customers: int = 10, seed: int = 0, speed
     re-certifies against the revised windows. The coordinator's mission clock is the sims' vehicle clock
     (``speedup`` x wall seconds since the sims started, their median), so its truck state and the agents' windows
     agree up to the vehicles' start offsets.
-    The summary's ``truck`` lists every hold at a truck stop from the flight logs with its hover budget."""
+    The summary's ``truck`` lists every hold at a truck stop from the flight logs with its hover budget.
+    ``web`` (``HOST:PORT``): the live fleet view (:mod:`agent.fleet.webview`) of the coordinator, kept up
+    ``web_hold_s`` wall seconds after the flights with the final state."""
     from agent.fleet.coordinator import Coordinator, mission_from_scenario
-    from agent.cli.coordinator import format_table
+    from agent.cli.coordinator import start_web
+    from agent.fleet.webview import FleetView, format_table
+    from sim_bridge.params import load_sim_config
     from agent.fleet.client import FleetClient
     from agent.fleet.config import loopback_config
     from agent.runtime.agent import Agent
@@ -166,7 +170,13 @@ async def run_demo(*, n_uavs: int = 3, customers: int = 10, seed: int = 0, speed
 
         holder = {"co": await coordinator().start(), "up": True}
         restarts: list[float] = []
+        tel = load_sim_config().telemetry      # the sims' local origin: the depot's lat/lon
+        view = FleetView(lambda: holder["co"] if holder["up"] else None, scenario=sc,
+                         origin_deg=(tel.origin_lat_deg, tel.origin_lon_deg))
+        sampler = asyncio.create_task(view.run()) if web is not None else None   # tracks, the E_rem plot
+        web_srv = None
         try:
+            web_srv = await start_web(view, web, "demo")
             for k in range(n_uavs):
                 clients.append(await FleetClient(fcfg, k).start())
             agents = [Agent(AgentConfig(link=LinkParams(vehicle_sysid=k + 1),
@@ -181,8 +191,7 @@ async def run_demo(*, n_uavs: int = 3, customers: int = 10, seed: int = 0, speed
                 while True:
                     await asyncio.sleep(2.0)
                     if live:
-                        print(f"\n[t+{time.monotonic() - t0:5.1f} s wall]\n{format_table(holder['co'].table())}",
-                              flush=True)
+                        print(f"\n[t+{time.monotonic() - t0:5.1f} s wall]\n{format_table(view.sample())}", flush=True)
 
             async def restart():  # the truck computer reboots: same config, same ledger file
                 await asyncio.sleep(restart_coordinator_at_s)
@@ -228,6 +237,10 @@ async def run_demo(*, n_uavs: int = 3, customers: int = 10, seed: int = 0, speed
                 holder["co"] = await coordinator().start()
                 holder["up"] = True
             await asyncio.sleep(1.0)  # let the last delivery events reach the ledger
+            if web_srv is not None and web_hold_s > 0:
+                view.sample()
+                print(f"demo: flights done; the fleet view holds the final state for {web_hold_s:g} s", flush=True)
+                await asyncio.sleep(web_hold_s)
             for c in clients:
                 await c.stop()
             clients = []
@@ -241,6 +254,10 @@ async def run_demo(*, n_uavs: int = 3, customers: int = 10, seed: int = 0, speed
             await asyncio.gather(*tasks, return_exceptions=True)
             for c in clients:
                 await c.stop()
+            if sampler is not None:
+                sampler.cancel()
+            if web_srv is not None:
+                await web_srv.stop()
             if holder["up"]:
                 await holder["co"].stop()
     finally:
@@ -424,6 +441,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--wind-log", type=Path, default=DEFAULT_LOG)
     ap.add_argument("--out", type=Path, default=Path("out/demo"))
     ap.add_argument("--quiet", action="store_true", help="no live status table")
+    ap.add_argument("--web", metavar="HOST:PORT", default=None,
+                    help="serve the live fleet view, read-only (e.g. 127.0.0.1:8080; port 0: a free one)")
+    ap.add_argument("--web-hold-s", type=float, metavar="S", default=0.0,
+                    help="keep the fleet view up S wall seconds after the flights, with the final state")
     ap.add_argument("--restart-coordinator-at", type=float, metavar="S", default=None,
                     help="fault drill: stop the coordinator S wall seconds in and start it again on the same ledger")
     ap.add_argument("--truck-delay-s", type=float, metavar="D", default=None,
@@ -431,6 +452,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--truck-delay-at", type=float, metavar="T", default=None,
                     help="... at mission time T s, the vehicles' clock (default: when the first UAV turns back)")
     args = ap.parse_args(argv)
+    if args.web is not None:
+        from agent.fleet.webview import parse_web_address
+
+        parse_web_address(args.web)      # a bad address is a clear error before anything starts
     got: list[int] = []
 
     async def guarded() -> dict:
@@ -440,7 +465,8 @@ def main(argv: list[str] | None = None) -> int:
         return await run_demo(n_uavs=args.uavs, customers=args.customers, seed=args.seed, speedup=args.speedup,
                               wind_log=args.wind_log, out=args.out, sorties=args.sorties, live=not args.quiet,
                               restart_coordinator_at_s=args.restart_coordinator_at,
-                              truck_delay_s=args.truck_delay_s, truck_delay_at_s=args.truck_delay_at)
+                              truck_delay_s=args.truck_delay_s, truck_delay_at_s=args.truck_delay_at,
+                              web=args.web, web_hold_s=args.web_hold_s)
 
     try:
         s = asyncio.run(guarded())
