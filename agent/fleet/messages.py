@@ -41,7 +41,10 @@ at most ``last_event_seq + [ledger] max_seq_step``; agents number a delivery's e
 Delivery states: ``assigned`` (ledger only), ``in_flight``, ``delivered``, ``aborted``,
 ``failed``. UAV phases (``UavStatus.phase``, free-form identifier, documented values):
 ``idle``, ``takeoff``, ``outbound_loaded``, ``delivery``, ``return_loaded``,
-``return_unloaded``, ``final_approach``, ``landed``, ``holding``, ``rtl``.
+``return_unloaded``, ``final_approach``, ``landed``, ``holding``, ``rtl``, and (no new field, so
+schema 2 still) ``refused`` (the launch decision found no admissible edge), ``diverting``,
+``aborted``, ``return_failure``, ``failsafe``. ``UavStatus.margin_wh`` is the certified margin of
+the current decision: forward the decision rule's slack, returning E_rem - E_res - dE_soc - E_ret.
 
 Units are in the names: ``ne_m`` metres north/east of the depot, ``t_s`` mission (vehicle) time,
 ``sent_wall_s`` the sender's wall clock (``time.time()``; used for latency on one host).

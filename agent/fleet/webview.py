@@ -41,6 +41,8 @@ EARTH_R_M = 6378137.0
 STATE_UAV_FIELDS = ("id", "label", "alive", "phase", "e_rem_wh", "margin_wh", "need_wh", "ne_m", "lat", "lon",
                     "alt_rel_m", "t_s", "age_s", "next_node", "delivery_id", "assigned", "delivered", "plan",
                     "last_event", "track", "history")
+#: Phases in which a UAV has made no decision yet: its status's margin means nothing, the view shows none.
+NO_DECISION_PHASES = ("idle", "takeoff", "unknown")
 _TRACK_MAX = 400
 _HISTORY_MAX = 300
 
@@ -195,9 +197,10 @@ class FleetView:
         plan = co.plans.get(u)
         if plan is not None and self._plans.get(u) is not plan:
             self.on_plan(plan)       # a coordinator without the listener hook: sampled
+        decided = s is not None and s.phase not in NO_DECISION_PHASES
         d = {"id": u, "label": f"UAV {u}", "alive": u in co.alive, "phase": s.phase if s else "unknown",
-             "e_rem_wh": _r(s.energy_rem_wh) if s else None, "margin_wh": _r(s.margin_wh) if s else None,
-             "need_wh": _r(s.energy_rem_wh - s.margin_wh) if s else None,
+             "e_rem_wh": _r(s.energy_rem_wh) if s else None, "margin_wh": _r(s.margin_wh) if decided else None,
+             "need_wh": _r(s.energy_rem_wh - s.margin_wh) if decided else None,
              "ne_m": [_r(s.ne_m[0], 1), _r(s.ne_m[1], 1)] if s else None,
              "alt_rel_m": _r(s.alt_rel_m, 1) if s else None, "t_s": _r(s.t_s, 1) if s else None,
              "age_s": _r(now - co.status_rx_wall[u], 1) if u in co.status_rx_wall else None,

@@ -112,8 +112,9 @@ class SortieHost:
         return self._margin_of(obs, d, ctx)
 
     def _status_phase(self, s) -> str:
-        """The phase the fleet sees: the sortie's, or what overrides it (refused, diverting, failsafe, holding),
-        or the ended sortie's outcome (landed, aborted, return_failure); ``idle`` before the first sortie."""
+        """The phase the fleet sees: the sortie's, or what overrides it (refused, diverting, failsafe, holding,
+        takeoff before the sortie's first decision), or the ended sortie's outcome (landed, aborted,
+        return_failure); ``idle`` before the first sortie."""
         flags = getattr(self, "_status_flags", None) or {}
         if getattr(self, "_failsafe_active", False):
             return "failsafe"
@@ -125,17 +126,19 @@ class SortieHost:
             return "diverting"
         if s.done:
             return {Outcome.SUCCESS: "landed", Outcome.SAFE_ABORT: "aborted"}.get(s.outcome, s.outcome.value)
+        if not flags.get("decisions"):
+            return "takeoff"                     # launched, no decision yet (climbing, converging): no margin
         last = getattr(self, "_last_decision", None)
-        if flags.get("decisions") and last is not None and last[1].edge is None and last[1].target == s.node \
-                and not self._on_ground():
+        if last is not None and last[1].edge is None and last[1].target == s.node and not self._on_ground():
             return "holding"
         return s.phase
 
     def _publish_status(self, sortie=None, recheck=None) -> None:
         """The fleet status: position, E_rem, phase (:meth:`_status_phase`) and the certified margin of the
         current decision (:meth:`_margin_of`; along a forward edge its latest re-check ``recheck`` =
-        (edge, margin), diverting the divert target's certified margin). Unknown margins go out as -E_max
-        for "nothing certifies" and the last known value otherwise (the message carries finite numbers)."""
+        (edge, margin), diverting the divert target's certified margin). The message carries finite numbers:
+        "nothing certifies" is -E_max (:meth:`_margin_of`), a margin not known (no decision yet: phase idle or
+        takeoff) repeats the last one published (0.0 at first), which the fleet view does not show."""
         v = self.view
         if self.fleet is None or v.home is None or not math.isfinite(v.t_s):
             return
@@ -582,6 +585,8 @@ class SortieHost:
                 self._publish_status(dd["state"], recheck=(dd["edge"], m))
         elif eff.kind == "delivered":
             self._report(dd["state"], "delivered")
+            if self.fleet is not None:      # the status says so as soon as the ledger does
+                self._publish_status(dd["state"])
             self.log.write({"event": "delivered", "uav": self.uav_id, "customer": dd["customer"], "t_s": self.view.t_s})
 
     def _truck_record(self, obs, d, ctx, rd) -> dict:

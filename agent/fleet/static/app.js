@@ -74,7 +74,7 @@
     const t0 = pts[0][0], t1 = pts[pts.length - 1][0];
     let lo = Infinity, hi = -Infinity;
     for (const h of pts) for (const v of [h[1], h[2]]) if (v !== null) { lo = Math.min(lo, v); hi = Math.max(hi, v); }
-    lo = Math.min(lo, 0); hi = Math.max(hi, lo + 1);
+    lo = Math.min(lo, 0); hi = Math.max(hi, lo + 1) * 1.15;
     const sx = (t) => 44 + (W - 48) * (t - t0) / Math.max(t1 - t0, 1e-9), sy = (v) => H - 12 - (H - 18) * (v - lo) / (hi - lo);
     const line = (k, attrs) => {
       const d = pts.filter((h) => h[k] !== null).map((h) => sx(h[0]).toFixed(1) + "," + sy(h[k]).toFixed(1)).join(" ");
@@ -85,7 +85,7 @@
     line(2, {stroke: "#d62728", "stroke-width": 1.2, "stroke-dasharray": "4 2", class: "need"});
     const lab = (x, y, s, c) => { const t = el("text", {x: x, y: y, "font-size": 11, fill: c || "#555"}, svg); t.textContent = s; };
     lab(2, sy(hi) + 8, fmt(hi, 0) + " Wh"); lab(2, H - 2, fmt(lo, 0));
-    lab(50, 11, "E_rem", "#1f2a37"); lab(96, 11, "certified need (E_rem - margin)", "#d62728");
+    lab(W - 300, 11, "\u2014 E_rem", "#1f2a37"); lab(W - 240, 11, "- - certified need (E_rem - margin)", "#d62728");
     lab(W - 110, H - 2, "t " + fmt(t0, 0) + "-" + fmt(t1, 0) + " s");
   }
 
@@ -153,6 +153,7 @@
     }
     const gk = $("tracks"), gu = $("uavs");
     gk.textContent = ""; gu.textContent = "";
+    const placed = [];                                      // label positions: UAVs close together stack
     for (const u of st.uavs) {
       const col = color(u.id);
       for (const cst of u.assigned) {
@@ -169,7 +170,10 @@
       if (u.ne_m) {
         const g = el("g", {class: "uav", "data-uav": u.id}, gu);
         el("circle", {cx: X(u.ne_m), cy: Y(u.ne_m), r: unit * 1.1, fill: col, stroke: "#fff", "stroke-width": unit * 0.3}, g);
-        const tx = el("text", {x: X(u.ne_m) + unit * 1.6, y: Y(u.ne_m) - unit * 1.2, "font-size": unit * 2.4,
+        let ly = Y(u.ne_m) - unit * 1.2;
+        while (placed.some((p) => Math.abs(p[0] - X(u.ne_m)) < 9 * unit && Math.abs(p[1] - ly) < 2.6 * unit)) ly += 2.8 * unit;
+        placed.push([X(u.ne_m), ly]);
+        const tx = el("text", {x: X(u.ne_m) + unit * 1.6, y: ly, "font-size": unit * 2.4,
                                "font-weight": "bold", fill: col, class: "uav-label"}, g);
         tx.textContent = u.label;
       }

@@ -9,6 +9,7 @@ messages from fd 3 and writes them to fd 4, each a JSON object ended by a NUL by
 from __future__ import annotations
 
 import base64
+import fcntl
 import json
 import os
 import select
@@ -30,10 +31,19 @@ def find_chromium() -> str | None:
     return None
 
 
+def _high_pipe() -> tuple[int, int]:
+    """A pipe whose ends are numbered >= 10, so bash's ``3<&r 4>&w`` cannot overwrite one with the other."""
+    r, w = os.pipe()
+    hr, hw = fcntl.fcntl(r, fcntl.F_DUPFD_CLOEXEC, 10), fcntl.fcntl(w, fcntl.F_DUPFD_CLOEXEC, 10)
+    os.close(r)
+    os.close(w)
+    return hr, hw
+
+
 class Browser:
     """``with Browser() as b: b.open(url); b.wait_for("expr"); b.eval("expr"); b.screenshot(path)``."""
 
-    def __init__(self, executable: str | None = None, width: int = 1400, height: int = 860):
+    def __init__(self, executable: str | None = None, width: int = 1280, height: int = 800):
         self.exe = executable or find_chromium()
         if self.exe is None:
             raise FileNotFoundError("no chromium on PATH")
@@ -44,12 +54,13 @@ class Browser:
 
     def __enter__(self) -> "Browser":
         self._profile = tempfile.mkdtemp(prefix="ewr-chromium-")
-        to_r, self._to_w = os.pipe()          # we write, chromium reads at fd 3
-        self._from_r, from_w = os.pipe()      # chromium writes at fd 4, we read
-        cmd = ["sh", "-c", f'exec "$0" "$@" 3<&{to_r} 4>&{from_w}', self.exe, *CHROMIUM_FLAGS,
+        to_r, self._to_w = _high_pipe()        # we write, chromium reads at fd 3
+        self._from_r, from_w = _high_pipe()    # chromium writes at fd 4, we read
+        cmd = ["bash", "-c", f'exec "$0" "$@" 3<&{to_r} 4>&{from_w}', self.exe, *CHROMIUM_FLAGS,
                f"--user-data-dir={self._profile}", "--remote-debugging-pipe", "about:blank"]
+        self._log = open(os.path.join(self._profile, "chromium.log"), "wb")
         self.proc = subprocess.Popen(cmd, pass_fds=(to_r, from_w), stdin=subprocess.DEVNULL,
-                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                                     stdout=self._log, stderr=subprocess.STDOUT)
         os.close(to_r)
         os.close(from_w)
         target = self.call("Target.createTarget", {"url": "about:blank"})["targetId"]
@@ -75,6 +86,7 @@ class Browser:
                 os.close(fd)
             except OSError:
                 pass
+        self._log.close()
         shutil.rmtree(self._profile, ignore_errors=True)
 
     # ------------------------------------------------------------------ protocol
@@ -83,7 +95,10 @@ class Browser:
         msg = {"id": self._id, "method": method, "params": params or {}}
         if session:
             msg["sessionId"] = self.session
-        os.write(self._to_w, json.dumps(msg).encode() + b"\0")
+        try:
+            os.write(self._to_w, json.dumps(msg).encode() + b"\0")
+        except BrokenPipeError:
+            raise EOFError(f"chromium has exited ({self.proc.poll()}): {self.log_tail()}") from None
         deadline = time.monotonic() + timeout_s
         while True:
             reply = self._read(deadline)
@@ -106,10 +121,17 @@ class Browser:
             if ready:
                 chunk = os.read(self._from_r, 1 << 20)
                 if not chunk:
-                    raise EOFError("chromium closed its protocol pipe")
+                    raise EOFError(f"chromium closed its protocol pipe: {self.log_tail()}")
                 self._buf += chunk
         msg, _, self._buf = self._buf.partition(b"\0")
         return json.loads(msg)
+
+    def log_tail(self, n: int = 1500) -> str:
+        try:
+            with open(os.path.join(self._profile, "chromium.log"), "rb") as fh:
+                return fh.read()[-n:].decode(errors="replace")
+        except OSError:
+            return ""
 
     # ------------------------------------------------------------------ page helpers
     def open(self, url: str) -> None:

@@ -74,6 +74,9 @@ def test_state_schema_and_numbers_match_the_statuses(fleet):
     assert u0["assigned"] == [c for _, _, c, _ in mission.for_uav(0)] and u0["delivered"] == []
     assert u0["history"][-1] == [12.0, 79.0, 67.75]
     assert st["uavs"][1]["phase"] == "unknown" and st["uavs"][1]["e_rem_wh"] is None
+    co._on_status(status(1, 1, phase="takeoff", e=95.0, margin=0.0))    # no decision yet: no margin shown
+    u1 = view.sample()["uavs"][1]
+    assert (u1["phase"], u1["e_rem_wh"], u1["margin_wh"], u1["need_wh"]) == ("takeoff", 95.0, None, None)
     assert st["deliveries"]["delivered"] == 0 and st["deliveries"]["total"] == len(mission.deliveries)
     assert st["truck"]["status"] in ("driving", "dwelling") and len(st["truck"]["route"]) == len(mission.stops) + 2
     lay = view.layout()
