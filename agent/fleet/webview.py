@@ -327,6 +327,11 @@ class WebServer:
         pkg = resources.files("agent.fleet") / "static"
         for path, (name, _) in _STATIC.items():
             self._static[path] = (pkg / name).read_bytes()
+        if self.token is not None:   # the page's own script and style carry the token too (every request needs it)
+            q = "?token=" + urllib.parse.quote(self.token, safe="")
+            for path in ("/", "/index.html"):
+                self._static[path] = self._static[path].replace(b'src="app.js"', f'src="app.js{q}"'.encode()) \
+                    .replace(b'href="style.css"', f'href="style.css{q}"'.encode())
         self._server = await asyncio.start_server(self._handle, self.host, self.port, limit=16384)
         self.port = self._server.sockets[0].getsockname()[1]
         if self.view.state is None:

@@ -240,9 +240,54 @@ def test_a_token_is_required_when_set_and_generated_off_loopback(fleet):
                 assert (await _request(srv.port, _get(path)))[0] == 401, path
             assert (await _request(srv.port, _get("/api/state?token=wrong")))[0] == 401
             assert (await _request(srv.port, _get("/api/state?token=s3cret-token")))[0] == 200
+            code, _, page = await _request(srv.port, _get("/?token=s3cret-token"))
+            assert code == 200 and b'src="app.js?token=s3cret-token"' in page    # the page's assets carry it
+            assert (await _request(srv.port, _get("/app.js?token=s3cret-token")))[0] == 200
+            assert (await _request(srv.port, _get("/style.css?token=s3cret-token")))[0] == 200
             assert (await _request(srv.port, _get("/api/state", extra="Authorization: Bearer s3cret-token\r\n")))[0] \
                 == 200
             assert (await _request(srv.port, _get("/api/state?token=s3cret-token", method="POST")))[0] == 405
         finally:
             await srv.stop()
     asyncio.run(go())
+
+
+def test_ewr_coordinator_web_serves_the_view_and_its_table(tmp_path):
+    import socket
+    import subprocess
+    import sys
+    import urllib.error
+    import urllib.request
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        zport = s.getsockname()[1]
+    bad = subprocess.run([sys.executable, "-m", "agent.cli.main", "coordinator", "--web", "nowhere"], cwd=REPO,
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "--web 'nowhere': expected HOST:PORT" in bad.stderr, bad.stderr
+    p = subprocess.Popen([sys.executable, "-m", "agent.cli.main", "coordinator", "--ledger", str(tmp_path / "l.sqlite"),
+                          "--listen", f"tcp/127.0.0.1:{zport}", "--web", "127.0.0.1:0", "--web-origin", "41.4,-81.8",
+                          "--duration-s", "6", "--table-period-s", "1"], cwd=REPO, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        assert p.stdout.readline().startswith("coordinator: fleet 'ewr'")
+        line = p.stdout.readline()
+        assert line.startswith("coordinator: fleet view on http://127.0.0.1:") and "(read-only)" in line, line
+        url = line.split()[4]
+        with urllib.request.urlopen(url + "api/state", timeout=5) as r:
+            st = json.load(r)
+        assert [u["label"] for u in st["uavs"]] == ["UAV 0", "UAV 1", "UAV 2"] and st["deliveries"]["total"] == 7
+        assert st["truck"]["lat"] is not None
+        with pytest.raises(urllib.error.HTTPError) as exc:
+            urllib.request.urlopen(urllib.request.Request(url + "api/state", data=b"{}", method="POST"), timeout=5)
+        assert exc.value.code == 405
+        exc.value.close()
+        out, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.communicate(timeout=10)
+        p.stdout.close()
+        p.stderr.close()
+    assert p.returncode == 0, err
+    assert "deliveries 0 of 7" in out and "last refusal/divert" in out

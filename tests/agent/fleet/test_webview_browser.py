@@ -98,6 +98,7 @@ def test_demo_fleet_view_in_headless_chromium(tmp_path):
             flying()
             shot = os.environ.get("EWR_FLEET_VIEW_SCREENSHOT")      # mid-mission: UAVs in the air, one delivered
             assert b.screenshot(shot or tmp_path / "fleet_view.png") > 20_000
+            _wait("a return leg in /api/state", lambda: (flying(), return_margins)[1], 30.0, 0.2)
             _wait("the demo's final state", lambda: any("holds the final state" in ln for ln in out), 60.0)
             final = _state(url)
             time.sleep(1.2)           # one more push (2 per second at most)
