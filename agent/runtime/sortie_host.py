@@ -109,7 +109,11 @@ class SortieHost:
             flags["refused"] = True              # the launch decision found no admissible edge
         flags["decisions"] += 1
         flags["recheck"] = None
-        return self._margin_of(obs, d, ctx)
+        try:
+            return self._margin_of(obs, d, ctx)
+        except Exception as exc:  # noqa: BLE001 - what the fleet is told must never stop the flight
+            self.log.write({"event": "fleet_error", "error": f"margin of the decision: {exc!r}"})
+            return math.nan
 
     def _status_phase(self, s) -> str:
         """The phase the fleet sees: the sortie's, or what overrides it (refused, diverting, failsafe, holding,
@@ -134,11 +138,13 @@ class SortieHost:
         return s.phase
 
     def _publish_status(self, sortie=None, recheck=None) -> None:
-        """The fleet status: position, E_rem, phase (:meth:`_status_phase`) and the certified margin of the
-        current decision (:meth:`_margin_of`; along a forward edge its latest re-check ``recheck`` =
-        (edge, margin), diverting the divert target's certified margin). The message carries finite numbers:
-        "nothing certifies" is -E_max (:meth:`_margin_of`), a margin not known (no decision yet: phase idle or
-        takeoff) repeats the last one published (0.0 at first), which the fleet view does not show."""
+        """The fleet status: position, E_rem, phase (:meth:`_status_phase`) and the margin of the current
+        decision now: E_rem now minus the energy that decision certified it needs (its margin, :meth:`_margin_of`,
+        taken at the E_rem it was decided on), so need = E_rem - margin is the decision's certified need; along a
+        forward edge the driver's latest re-check ``recheck`` = (edge, margin, E_rem) re-evaluates it, and
+        diverting it is the divert target's certified margin. The message carries finite numbers: "nothing
+        certifies" is -E_max (:meth:`_margin_of`); a margin not known (no decision yet: phase idle or takeoff)
+        repeats the last one published (0.0 at first), which the fleet view does not show."""
         v = self.view
         if self.fleet is None or v.home is None or not math.isfinite(v.t_s):
             return
@@ -146,17 +152,20 @@ class SortieHost:
         last = getattr(self, "_last_decision", None)
         flags = getattr(self, "_status_flags", None) or {}
         if recheck is not None and last is not None and not last[1].returning and last[1].edge == recheck[0] \
-                and math.isfinite(recheck[1]):
-            flags["recheck"] = float(recheck[1])
-        margin = last[2] if last is not None else math.nan
+                and math.isfinite(recheck[1]) and math.isfinite(recheck[2]):
+            flags["recheck"] = (float(recheck[1]), float(recheck[2]))
+        obs = self.observe(s) if s is not None else None
+        margin, at_wh = (last[2], last[0].energy_rem_wh) if last is not None else (math.nan, math.nan)
         if flags.get("recheck") is not None:
-            margin = flags["recheck"]
+            margin, at_wh = flags["recheck"]
         if getattr(self, "_diverting", False) and flags.get("divert_margin_wh") is not None:
-            margin = flags["divert_margin_wh"]
+            margin, at_wh = flags["divert_margin_wh"], math.nan
+        if math.isfinite(margin) and obs is not None and math.isfinite(at_wh) and math.isfinite(obs.energy_rem_wh) \
+                and margin > -self.params.uav.battery_capacity_wh:
+            margin -= at_wh - obs.energy_rem_wh          # the energy spent since: the certified need stays
         if not math.isfinite(margin):
             margin = getattr(self, "_published_margin_wh", 0.0)
         self._published_margin_wh = margin
-        obs = self.observe(s) if s is not None else None
         self.fleet.publish_status(
             t_s=v.t_s, ne_m=self.ne_of(v.lat_deg, v.lon_deg), alt_rel_m=_finite(v.rel_alt_m, 0.0),
             energy_rem_wh=obs.energy_rem_wh if obs else 0.0, margin_wh=margin, phase=self._status_phase(s),
@@ -582,7 +591,7 @@ class SortieHost:
                             "margin_wh": m if math.isfinite(m) else None, "energy_rem_wh": dd["energy_rem_wh"],
                             "headway_m_s": _finite(self.headway_m_s(), None)})
             if self.fleet is not None:
-                self._publish_status(dd["state"], recheck=(dd["edge"], m))
+                self._publish_status(dd["state"], recheck=(dd["edge"], m, dd["energy_rem_wh"]))
         elif eff.kind == "delivered":
             self._report(dd["state"], "delivered")
             if self.fleet is not None:      # the status says so as soon as the ledger does

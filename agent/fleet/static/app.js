@@ -59,7 +59,7 @@
       const p = lay.nodes[lay.depot];
       el("rect", {x: X(p) - 1.6 * unit, y: Y(p) - 1.6 * unit, width: 3.2 * unit, height: 3.2 * unit, fill: "#111",
                   class: "depot"}, gp);
-      const t = el("text", {x: X(p) + 2.2 * unit, y: Y(p) - 1.6 * unit, "font-size": unit * 2.2}, gp);
+      const t = el("text", {x: X(p), y: Y(p) + 4.4 * unit, "font-size": unit * 2.2, "text-anchor": "middle"}, gp);
       t.textContent = "depot";
     }
     $("mission").textContent = "mission " + (lay.mission_id || "-");

@@ -92,10 +92,14 @@ def test_a_return_leg_publishes_its_certified_margin(world):
     assert tuple(path) == d.path
     assert margin == pytest.approx(60.0 - ctx.floor_wh - 1.5 - e_ret) and margin > 1.0
     host._last_decision = (obs, d, margin)
+    host._energy_wh = 60.0                                    # E_rem as decided
     host._publish_status(on_decision(s, d))
     sent = host.fleet.sent[-1]
     assert sent["margin_wh"] == pytest.approx(margin) and sent["phase"] in ("return_unloaded", "final_approach")
     assert sent["next_node"] == int(g.dst[d.edge])
+    host._energy_wh = 57.0                                    # 3 Wh flown since: the certified need stays
+    host._publish_status(on_decision(s, d))
+    assert host.fleet.sent[-1]["margin_wh"] == pytest.approx(margin - 3.0)
 
 
 def test_a_forward_edge_publishes_its_margin_and_then_its_recheck(world):
@@ -112,12 +116,13 @@ def test_a_forward_edge_publishes_its_margin_and_then_its_recheck(world):
     margin = host._note_decision(obs, d, ctx)
     assert margin == pytest.approx(float(ctx.margin_terms(obs, np.array([d.edge]))[0][0]), abs=1e-6)
     host._last_decision = (obs, d, margin)
+    host._energy_wh = 95.0
     host._publish_status(s)
     assert host.fleet.sent[-1]["margin_wh"] == pytest.approx(margin)
     assert host.fleet.sent[-1]["phase"] == "outbound_loaded"
-    host._publish_status(s, recheck=(d.edge, margin - 2.5))   # the driver's re-check along the edge
+    host._publish_status(s, recheck=(d.edge, margin - 2.5, 95.0))   # the driver's re-check along the edge
     assert host.fleet.sent[-1]["margin_wh"] == pytest.approx(margin - 2.5)
-    host._publish_status(s, recheck=(d.edge + 1, -50.0))       # another edge's re-check is not this decision's
+    host._publish_status(s, recheck=(d.edge + 1, -50.0, 95.0))      # another edge's re-check is not this one's
     assert host.fleet.sent[-1]["margin_wh"] == pytest.approx(margin - 2.5)
 
 
@@ -136,6 +141,7 @@ def test_a_sortie_refused_at_launch_is_published_as_refused(world):
     e_ret, _ = ctx.robust_return(obs, int(sc.depot), 0.0)
     assert margin == pytest.approx(95.0 - ctx.floor_wh - 1.0 - e_ret)
     host._last_decision = (obs, d, margin)
+    host._energy_wh = 95.0
     host._publish_status(s)
     assert host.fleet.sent[-1]["phase"] == "refused" and host.fleet.sent[-1]["margin_wh"] == pytest.approx(margin)
     host._publish_status(dataclasses.replace(s, outcome=Outcome.SAFE_ABORT))   # landed again: still refused
