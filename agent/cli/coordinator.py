@@ -106,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="serve the live fleet view (read-only; e.g. 127.0.0.1:8080, port 0: a free one; off "
                          "loopback a token printed at start is required)")
     ap.add_argument("--web-origin", metavar="LAT,LON", type=_origin_arg, default=None,
-                    help="the depot's latitude,longitude for the view's lat/lon (default: none, north/east metres only)")
+                    help="the depot's latitude,longitude for the view's lat/lon (default: none, north/east metres)")
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args(argv)
     if args.web is not None:

@@ -177,8 +177,8 @@ class FleetView:
             truck["lat"], truck["lon"] = self.latlon(ts.ne_m)
         except Exception as exc:  # noqa: BLE001 - the view never breaks the coordinator
             truck = {"error": str(exc)[:200]}
-        truck["route"] = [[_r(m.depot_ne_m[0], 1), _r(m.depot_ne_m[1], 1)]] + \
-            [[_r(s.ne_m[0], 1), _r(s.ne_m[1], 1)] for s in co.stops] + [[_r(m.depot_ne_m[0], 1), _r(m.depot_ne_m[1], 1)]]
+        depot = [_r(m.depot_ne_m[0], 1), _r(m.depot_ne_m[1], 1)]
+        truck["route"] = [depot] + [[_r(s.ne_m[0], 1), _r(s.ne_m[1], 1)] for s in co.stops] + [depot]
         truck["stops"] = [{"node": s.node, "arrive_s": _r(s.arrive_s, 1), "depart_s": _r(s.depart_s, 1)}
                           for s in co.stops]
         state = {"mission_id": m.mission_id, "epoch": co.epoch, "coordinator": "up", "wall_s": round(now, 3),
@@ -292,7 +292,8 @@ def parse_web_address(text: str) -> tuple[str, int]:
 
 
 _STATIC = {"/": ("index.html", "text/html; charset=utf-8"), "/index.html": ("index.html", "text/html; charset=utf-8"),
-           "/app.js": ("app.js", "text/javascript; charset=utf-8"), "/style.css": ("style.css", "text/css; charset=utf-8")}
+           "/app.js": ("app.js", "text/javascript; charset=utf-8"),
+           "/style.css": ("style.css", "text/css; charset=utf-8")}
 _REASONS = {200: "OK", 400: "Bad Request", 401: "Unauthorized", 403: "Forbidden", 404: "Not Found",
             405: "Method Not Allowed", 408: "Request Timeout", 431: "Request Header Fields Too Large",
             503: "Service Unavailable"}

@@ -1,7 +1,8 @@
 """A sortie refused at launch shows as refused, with its reason and its certified margin, in the coordinator's
-status and the fleet view: a real agent flying sim_bridge (a subprocess, MAVLink over loopback UDP) in a steady
-12 m/s wind that no first edge can certify (calm after three minutes, so the landed copter may disarm), joined to a real coordinator over Zenoh (tcp/127.0.0.1). Before
-the fix the status said ``outbound_loaded`` with a margin of 0.0 for the whole refused sortie."""
+status and the fleet view: a real agent flying sim_bridge (a subprocess, MAVLink over loopback UDP) in a 12 m/s
+wind that no first edge can certify (calm after three minutes, so the landed copter may disarm), joined to a
+real coordinator over Zenoh (tcp/127.0.0.1). Before the fix the status said ``outbound_loaded`` for the whole
+refused sortie."""
 
 from __future__ import annotations
 
