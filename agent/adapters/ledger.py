@@ -16,9 +16,15 @@ UAV's delivery, an invented customer or UAV) is refused (``unassigned``) and sto
 event whose ``event_seq`` jumps more than ``max_seq_step`` past the row's ``last_event_seq``
 (``seq_out_of_range``: a forged 10^15 would otherwise make every later real event stale).
 
-One writer: the constructor takes an exclusive ``flock`` on the sidecar ``<file>.lock`` (holding the
-writer's pid) and refuses with :class:`LedgerBusy`, naming the holder, if another process -- or
-another ``Ledger`` in this one -- has it; the lock goes with the file descriptor (close or death).
+One writer per ledger *file*: the constructor takes an exclusive, non-blocking ``flock`` on the
+database file itself (opened through its resolved path), so every name of that file -- a symlink, a
+hard link, a ``..`` path, a bind mount -- meets the same kernel lock; a second writer, in another
+process or this one, gets :class:`LedgerBusy` naming the holder (pid, host, start time: the
+``writer`` row the holder wrote into the file's ``meta`` table) and the file's device and inode. The
+lock goes with the descriptor (close or death). SQLite's own locks are POSIX ``fcntl`` locks, which
+``flock`` does not meet on Linux; since closing *any* descriptor of a file drops this process's
+``fcntl`` locks on it, a ledger already held in this process is refused from a registry keyed by
+(device, inode) before a second descriptor is opened.
 
 The coordinator's own marks (a UAV whose liveliness disappeared: ``in_flight -> aborted``, reason
 ``uav_lost``) are ``source = 'coordinator'`` events at the row's current ``last_event_seq``; they
@@ -39,15 +45,19 @@ import errno
 import fcntl
 import json
 import os
+import socket
 import sqlite3
+import stat
+import threading
 import time
+import urllib.parse
 from pathlib import Path
 from typing import Iterable
 
 from agent.core.errors import EwrError, Reason
 from agent.fleet.messages import DELIVERY_STATES, EVENT_STATES, TERMINAL_STATES, DeliveryEvent
 
-__all__ = ["Ledger", "LedgerError", "LedgerBusy", "LedgerRow", "ApplyResult", "transition", "DEFAULT_MAX_SEQ_STEP"]
+__all__ = ["Ledger", "LedgerError", "LedgerBusy", "ledger_holder", "LedgerRow", "ApplyResult", "transition", "DEFAULT_MAX_SEQ_STEP"]
 
 DEFAULT_MAX_SEQ_STEP = 1000
 
@@ -137,19 +147,27 @@ class Ledger:
         self.path = Path(path)
         self._db = None
         self._lock_fd: int | None = None
-        if str(path) != ":memory:":
+        self._lock_key: tuple[int, int] | None = None
+        self.writer: dict | None = None     # pid, host, start time of this writer (None: in memory)
+        db_name = str(path)
+        if db_name != ":memory:":
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._lock_fd = _take_lock(self.path)
+            self._lock_fd, self._lock_key, real, self.writer = _take_lock(self.path)
+            db_name = str(real)   # SQLite's -wal/-shm beside the file itself, whatever name it was given
         if isinstance(max_seq_step, bool) or not isinstance(max_seq_step, int) or max_seq_step < 1:
             self._release_lock()
             raise LedgerError(f"{path}: max_seq_step {max_seq_step!r} must be an integer >= 1")
         self.max_seq_step = max_seq_step
         self._clock = wall_clock
         try:
-            self._db = sqlite3.connect(str(path), isolation_level=None, timeout=5.0)
+            self._db = sqlite3.connect(db_name, isolation_level=None, timeout=5.0)
             self._db.execute("PRAGMA journal_mode=WAL")
             self._db.execute("PRAGMA synchronous=FULL")
             self._db.executescript(_SCHEMA)
+            if self._lock_fd is not None:   # who holds the file: what a refused second writer reports
+                self._db.execute("INSERT INTO meta(key, value) VALUES ('writer', ?) "
+                                 "ON CONFLICT(key) DO UPDATE SET value = excluded.value", (json.dumps(self.writer),))
+                self._db.execute("PRAGMA wal_checkpoint(TRUNCATE)")   # into the main file, for any name of it
         except sqlite3.DatabaseError as exc:
             if self._db is not None:
                 self._db.close()
@@ -171,7 +189,9 @@ class Ledger:
     def _release_lock(self) -> None:
         if self._lock_fd is not None:
             fd, self._lock_fd = self._lock_fd, None
-            os.close(fd)  # closing the descriptor releases the flock
+            os.close(fd)  # closing the descriptor releases the flock (after SQLite's own descriptor is closed)
+            with _HELD_LOCK:
+                _HELD.pop(self._lock_key, None)
 
     def __enter__(self) -> "Ledger":
         return self
@@ -375,24 +395,87 @@ class _Tx:
         self.db.execute("ROLLBACK" if exc_type else "COMMIT")
 
 
-def _take_lock(db_path: Path) -> int:
-    """An exclusive, non-blocking ``flock`` on ``<db_path>.lock``; the fd (holding our pid) or :class:`LedgerBusy`."""
-    lock_path = db_path.with_name(db_path.name + ".lock")
-    fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+_HELD: dict[tuple[int, int], str] = {}     # (device, inode) -> holder text, ledgers this process holds
+_HELD_LOCK = threading.Lock()
+
+
+def _holder_text(real: Path, info: dict | None) -> str:
+    if not info:
+        return "holder unknown (it has not written its 'writer' row yet)"
+    return f"pid {info.get('pid')} on host {info.get('host')}, started {info.get('started_utc')}"
+
+
+def _read_holder(real: Path) -> dict | None:
+    """The holder's ``writer`` row, read from the main file without locking or writing (the holder checkpointed
+    it there; a hard link has no -wal/-shm of its own name); None if it cannot be read."""
     try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError as exc:
-        holder = ""
+        db = sqlite3.connect(f"file:{urllib.parse.quote(str(real))}?mode=ro&immutable=1", uri=True, timeout=1.0)
         try:
-            holder = os.pread(fd, 64, 0).decode(errors="replace").strip()
+            row = db.execute("SELECT value FROM meta WHERE key = 'writer'").fetchone()
+        finally:
+            db.close()
+        return json.loads(row[0]) if row else None
+    except (sqlite3.Error, ValueError, TypeError):
+        return None
+
+
+def _busy(db_path: Path, real: Path, key: tuple[int, int], holder: str) -> LedgerBusy:
+    alias = "" if str(real) == str(db_path) else f" = {real}"
+    return LedgerBusy(f"{db_path}: the ledger is in use by another coordinator ({holder}); one writer per ledger "
+                      f"file (file{alias}, device {key[0]} inode {key[1]}, any name of it); stop that coordinator "
+                      "or give this one another ledger path")
+
+
+def ledger_holder(path: str | Path) -> str | None:
+    """Who holds the ledger file at ``path`` (any name of it), or None if nobody does (or it does not exist)."""
+    real = Path(os.path.realpath(path))
+    try:
+        st = os.stat(real)
+    except FileNotFoundError:
+        return None
+    key = (st.st_dev, st.st_ino)
+    with _HELD_LOCK:
+        if key in _HELD:
+            return _HELD[key]
+        fd = os.open(real, os.O_RDONLY)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
+            return _holder_text(real, _read_holder(real))
+        finally:
+            os.close(fd)
+    return None
+
+
+def _take_lock(db_path: Path) -> tuple[int, tuple[int, int], Path, dict]:
+    """An exclusive, non-blocking ``flock`` on the database file itself: (fd, (device, inode), resolved path,
+    the writer's pid/host/start), or :class:`LedgerBusy` naming the holder."""
+    real = Path(os.path.realpath(db_path))
+    with _HELD_LOCK:
+        try:
+            st = os.stat(real)
+            key = (st.st_dev, st.st_ino)
+            if key in _HELD:     # held here: refuse before a second descriptor could drop SQLite's locks
+                raise _busy(db_path, real, key, _HELD[key])
+        except FileNotFoundError:
             pass
-        os.close(fd)
-        if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
-            raise LedgerBusy(f"{db_path}: the ledger is in use by another coordinator"
-                             f"{f' (pid {holder})' if holder else ''}; one writer per ledger file "
-                             f"(lock {lock_path})") from None
-        raise LedgerError(f"{lock_path}: cannot lock the ledger ({exc})") from None
-    os.ftruncate(fd, 0)
-    os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
-    return fd
+        try:
+            fd = os.open(real, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise LedgerError(f"{db_path}: cannot open the ledger file ({exc})") from None
+        st = os.fstat(fd)
+        key = (st.st_dev, st.st_ino)
+        if not stat.S_ISREG(st.st_mode):
+            os.close(fd)
+            raise LedgerError(f"{db_path}: not a regular file; the ledger is an SQLite file")
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            os.close(fd)
+            if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise _busy(db_path, real, key, _holder_text(real, _read_holder(real))) from None
+            raise LedgerError(f"{db_path}: cannot lock the ledger ({exc})") from None
+        writer = {"pid": os.getpid(), "host": socket.gethostname(),
+                  "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+        _HELD[key] = _holder_text(real, writer) + ", this process"
+    return fd, key, real, writer

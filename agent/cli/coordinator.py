@@ -11,7 +11,8 @@ summary (ledger counts per state, counters, refused events per reason, link stat
 (stop K of the live plan dropped) revise the truck plan T wall seconds after start; the revision is
 published at once, every agent re-certifies against it. Restarting it on the same ledger file loses and
 duplicates nothing (the truck plan's revisions included: they are kept in the ledger); a second coordinator on a ledger
-file that one is using refuses to start (exit 2, naming the holder's pid).
+file that one is using -- under any name of it: symlink, hard link, ``..`` path, bind mount -- refuses to
+start (exit 2, naming the holder's pid, host and start time).
 """
 
 from __future__ import annotations

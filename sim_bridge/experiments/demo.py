@@ -256,22 +256,14 @@ async def run_demo(*, n_uavs: int = 3, customers: int = 10, seed: int = 0, speed
 
 
 def _check_not_in_use(ledger: Path) -> None:
-    """Refuse to clear a report folder whose ledger another running demo or coordinator holds."""
-    import fcntl
-
+    """Refuse to clear a report folder whose ledger file another running demo or coordinator holds."""
+    from agent.adapters.ledger import ledger_holder
     from agent.core.errors import ConfigError
 
-    lock = ledger.with_name(ledger.name + ".lock")
-    if not lock.exists():
-        return
-    fd = os.open(lock, os.O_RDWR)
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        raise ConfigError(f"{ledger.parent}: in use by another running demo or coordinator (lock {lock}); "
-                          "use another --out") from None
-    finally:
-        os.close(fd)
+    holder = ledger_holder(ledger)
+    if holder is not None:
+        raise ConfigError(f"{ledger.parent}: in use by another running demo or coordinator ({holder}); "
+                          "use another --out")
 
 
 def _summarize(sc, agents, results, ledger_counts, fleet_summary, wall_s, speedup, wind_log, sim_out) -> dict:

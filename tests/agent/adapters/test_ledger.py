@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import os
 import random
+import shutil
+import socket
 import sqlite3
 import subprocess
 import sys
@@ -90,7 +92,7 @@ def test_one_writer_per_ledger_file(tmp_path):
     path = tmp_path / "l.sqlite"
     led = Ledger(path)
     try:
-        with pytest.raises(LedgerBusy, match=rf"in use by another coordinator \(pid {os.getpid()}\)"):
+        with pytest.raises(LedgerBusy, match=rf"in use by another coordinator \(pid {os.getpid()} on host "):
             Ledger(path)
         # another process too, with a clear message
         code = ("import sys; from agent.adapters.ledger import Ledger, LedgerBusy\n"
@@ -113,6 +115,59 @@ def test_one_writer_per_ledger_file(tmp_path):
         holder.wait(10)
         holder.stdout.close()
     Ledger(path).close()
+
+
+def _aliases(tmp_path, path):
+    """Other names of the same file: a symlink, a hard link, a '..' path, a relative path."""
+    (tmp_path / "elsewhere").mkdir()
+    sym = tmp_path / "elsewhere" / "sym.sqlite"
+    sym.symlink_to(path)
+    hard = tmp_path / "elsewhere" / "hard.sqlite"
+    os.link(path, hard)
+    dotdot = tmp_path / "elsewhere" / ".." / path.name
+    rel = os.path.relpath(path)
+    return {"symlink": sym, "hardlink": hard, "dotdot": dotdot, "relative": rel}
+
+
+def test_one_writer_per_ledger_file_whatever_its_name(tmp_path):
+    """The attack: a second writer opens the ledger through another name of the same file. Each is refused,
+    in another process and in this one, with the holder's pid, host and start time, and nothing was written."""
+    path = tmp_path / "l.sqlite"
+    led = Ledger(path)
+    led.assign("m", [("m:c1", 0, 1, 0)])
+    try:
+        code = ("import sys; from agent.adapters.ledger import Ledger, LedgerBusy\n"
+                "try:\n    Ledger(sys.argv[1])\nexcept LedgerBusy as e:\n    print(e); sys.exit(3)\n"
+                "print('took the lock'); sys.exit(0)\n")
+        for how, alias in _aliases(tmp_path, path).items():
+            p = subprocess.run([sys.executable, "-c", code, str(alias)], capture_output=True, text=True, timeout=60)
+            assert p.returncode == 3, (how, p.stdout + p.stderr)
+            started = led.writer["started_utc"]
+            assert f"pid {os.getpid()} on host {socket.gethostname()}, started {started}" in p.stdout, (how, p.stdout)
+            assert f"inode {path.stat().st_ino}" in p.stdout
+            with pytest.raises(LedgerBusy, match=f"pid {os.getpid()} .*this process"):
+                Ledger(alias)
+        assert [r.delivery_id for r in led.rows()] == ["m:c1"]   # the holder is intact and still writes
+        led.assign("m", [("m:c2", 0, 2, 1)])
+    finally:
+        led.close()
+    with Ledger(tmp_path / "elsewhere" / "hard.sqlite") as again:   # released: any name of it takes it now
+        assert len(again.rows()) == 2
+
+
+@pytest.mark.skipif(os.geteuid() != 0 or not shutil.which("mount"), reason="a bind mount needs root")
+def test_one_writer_through_a_bind_mount(tmp_path):
+    src, dst = tmp_path / "src", tmp_path / "dst"
+    src.mkdir()
+    dst.mkdir()
+    if subprocess.run(["mount", "--bind", str(src), str(dst)], capture_output=True).returncode != 0:
+        pytest.skip("mount --bind is not permitted here")
+    try:
+        with Ledger(src / "l.sqlite"):
+            with pytest.raises(LedgerBusy, match="in use by another coordinator"):
+                Ledger(dst / "l.sqlite")
+    finally:
+        subprocess.run(["umount", str(dst)], capture_output=True)
 
 
 def test_pages_cover_every_row_once(tmp_path):

@@ -47,8 +47,8 @@ def _second_refuses(ledger, pid: int) -> None:
                              "--listen", f"tcp/127.0.0.1:{free_port()}", "--duration-s", "1"],
                             cwd=REPO, capture_output=True, text=True, timeout=60)
     assert second.returncode == 2, second.stdout + second.stderr
-    assert f"ewr coordinator: error: {ledger}: the ledger is in use by another coordinator (pid {pid})" \
-        in second.stderr
+    assert f"ewr coordinator: error: {ledger}: the ledger is in use by another coordinator (pid {pid} on host " \
+        in second.stderr and ", started 20" in second.stderr
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])

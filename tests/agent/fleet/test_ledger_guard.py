@@ -6,8 +6,10 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import os
 import socket
 import time
+from pathlib import Path
 
 import pytest
 import zenoh
@@ -196,6 +198,33 @@ def test_a_second_coordinator_on_the_same_ledger_refuses_to_start(tmp_path):
             assert await c0.wait_acked(5.0)
         async with Coordinator(other, mission) as co2:  # once it stopped, the file is free
             assert co2.epoch == 2
+    run(main(), 60.0)
+
+
+def test_a_second_coordinator_through_another_name_of_the_ledger_file_refuses_to_start(tmp_path):
+    """The split-ledger attack: a second coordinator given a symlink, a hard link or a '..' path to the file the
+    first one writes. Each is refused before its session opens, naming the holder; the first serves on."""
+    cfg = make_cfg(tmp_path)
+    mission = load_mission(cfg)
+    real = Path(cfg.ledger.path)
+    (tmp_path / "b").mkdir()
+
+    async def main():
+        async with Coordinator(cfg, mission) as co, FleetClient(cfg, 0) as c0:
+            (tmp_path / "b" / "sym.sqlite").symlink_to(real)
+            os.link(real, tmp_path / "b" / "hard.sqlite")
+            for alias in (tmp_path / "b" / "sym.sqlite", tmp_path / "b" / "hard.sqlite",
+                          tmp_path / "b" / ".." / real.name):
+                other = dataclasses.replace(make_cfg(tmp_path), ledger=dataclasses.replace(cfg.ledger, path=str(alias)))
+                second = Coordinator(other, mission)
+                with pytest.raises(LedgerBusy, match=rf"in use by another coordinator \(pid {os.getpid()} on host "
+                                                     rf"{socket.gethostname()}, started 20"):
+                    await second.start()
+                assert second.link.session is None     # refused before any session opened
+            await c0.wait_assignment(10.0)   # the first one serves on, and alone
+            c0.report_delivery(c0.assignment[0].delivery_id, "in_flight")
+            assert await c0.wait_acked(5.0)
+            assert co.ledger.get_meta("epoch") == "1"
     run(main(), 60.0)
 
 
