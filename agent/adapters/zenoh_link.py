@@ -162,6 +162,8 @@ class SessionSpec:
     listen: tuple[str, ...] = ()
     connect: tuple[str, ...] = ()
     multicast_scouting: bool = False
+    gossip: bool = False                 # off: a session dials only its configured endpoints (no locator a
+                                         # peer announces: an authenticated UAV's own plain listener included)
     connect_timeout_ms: int = 10000
     retry_init_ms: int = 100
     retry_max_ms: int = 1000
@@ -174,6 +176,7 @@ class SessionSpec:
         c = zenoh.Config()
         c.insert_json5("mode", json.dumps(self.mode))
         c.insert_json5("scouting/multicast/enabled", json.dumps(bool(self.multicast_scouting)))
+        c.insert_json5("scouting/gossip/enabled", json.dumps(bool(self.gossip)))
         c.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
         c.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
         retry = {"period_init_ms": self.retry_init_ms, "period_max_ms": self.retry_max_ms,
@@ -207,41 +210,28 @@ class SessionSpec:
                    lease_ms=network.lease_ms, tls=tls, usrpwd=usrpwd, acl=acl)
 
 
-def _security_file(security, key: str, uav_id: int | None) -> str:
-    """The path of ``[security] key`` (``{id}`` -> ``uav_id``); an error naming the key if it is missing."""
+def _security_tables(security, role: str, uav_id: int | None) -> tuple[dict | None, dict | None]:
+    """Zenoh's ``transport/link/tls`` and ``transport/auth/usrpwd`` tables for one role; every file checked
+    first (:func:`agent.fleet.config.security_files`: a missing, unreadable or malformed one is a ConfigError
+    naming the key, the path and the fix, before any session opens)."""
     from pathlib import Path
 
-    raw = getattr(security, key)
-    if "{id}" in raw and uav_id is None:
-        raise LinkError(f"[security] {key} = {raw!r}: needs a UAV id")
-    path = Path(raw.replace("{id}", str(uav_id)))
-    if not path.is_file():
-        raise LinkError(f"[security] {key}: {str(path)!r} not found (cwd {Path.cwd()}); "
-                        "'ewr certs --out DIR --uavs N' writes the fleet's certificates, keys and passwords")
-    return str(path)
+    from agent.fleet.config import security_files
 
-
-def _security_tables(security, role: str, uav_id: int | None) -> tuple[dict | None, dict | None]:
-    """Zenoh's ``transport/link/tls`` and ``transport/auth/usrpwd`` tables for one role."""
+    files = security_files(security, role, uav_id)
     tls = usrpwd = None
     who = "coordinator" if role == "coordinator" else "agent"
     if security.tls:
-        cert = _security_file(security, f"{who}_certificate", uav_id)
-        key = _security_file(security, f"{who}_private_key", uav_id)
+        cert, key = files[f"{who}_certificate"], files[f"{who}_private_key"]
         # the same identity whether this session listens or dials: mutual TLS both ways
-        tls = {"root_ca_certificate": _security_file(security, "ca_certificate", uav_id), "enable_mtls": True,
+        tls = {"root_ca_certificate": files["ca_certificate"], "enable_mtls": True,
                "listen_certificate": cert, "listen_private_key": key,
                "connect_certificate": cert, "connect_private_key": key, "verify_name_on_connect": True}
     if security.usrpwd:
         if role == "coordinator":
-            usrpwd = {"dictionary_file": _security_file(security, "coordinator_users_file", uav_id)}
+            usrpwd = {"dictionary_file": files["coordinator_users_file"]}
         else:
-            from pathlib import Path
-
-            pw_file = _security_file(security, "agent_password_file", uav_id)
-            password = Path(pw_file).read_text().strip()
-            if not password or "\n" in password:
-                raise LinkError(f"[security] agent_password_file: {pw_file!r} must hold one non-empty line")
+            password = Path(files["agent_password_file"]).read_text().strip()
             usrpwd = {"user": security.agent_user.replace("{id}", str(uav_id)), "password": password}
     return tls, usrpwd
 
@@ -369,6 +359,10 @@ class ZenohLink:
     # ------------------------------------------------------------------ lifecycle
     async def open(self) -> "ZenohLink":
         self._loop = asyncio.get_running_loop()
+        if not self.spec.tls:
+            log.warning("%s: plain Zenoh session (no TLS, no authentication) on %s: any local process can join "
+                        "and forge; the secure default is configs/fleet.toml", self.name,
+                        list(self.spec.listen) + list(self.spec.connect))
         conf = self.spec.to_zenoh_config()
         try:  # opening may wait for a router (client mode): keep the loop free
             self.session = await asyncio.to_thread(zenoh.open, conf)

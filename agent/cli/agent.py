@@ -65,7 +65,7 @@ def _fleet_scenario(fleet_path: str, cfg):
     """With a fleet the mission is the coordinator's: the agent flies the fleet config's [mission] scenario
     (customers, uavs, seed) as UAV ``[scenario] uav_index`` (the coordinator's truck plan names its scenario;
     a different one is a preflight blocker)."""
-    from agent.fleet.config import load_fleet_config
+    from agent.fleet.config import check_security, load_fleet_config
     from agent.runtime.config import ScenarioParams
 
     fcfg = load_fleet_config(fleet_path)

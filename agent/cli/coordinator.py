@@ -1,7 +1,11 @@
 """``ewr coordinator``: the truck-side fleet coordinator over Zenoh, with its SQLite delivery ledger.
 
     ewr coordinator --config configs/fleet.toml [--scenario PATH] [--ledger PATH] [--duration-s S]
-                    [--delay-truck D@T] [--skip-stop K@T]
+                    [--delay-truck D@T] [--skip-stop K@T] [--insecure]
+
+Secure by default: the config's mutual TLS, passwords and ACL (``ewr certs --out certs --uavs N`` writes
+the files; a missing, unreadable or malformed one is a configuration error, exit 2, before anything
+opens). ``--insecure`` runs plain tcp/ links instead and says so on stderr (loopback experiments only).
 
 Runs until Ctrl-C / SIGTERM (or ``--duration-s``), printing a status table every
 ``--table-period-s`` seconds; on SIGINT or SIGTERM it stops serving, closes the session and the
@@ -27,7 +31,7 @@ import signal
 import sys
 from pathlib import Path
 
-from agent.fleet.config import LedgerParams, load_fleet_config
+from agent.fleet.config import INSECURE_WARNING, LedgerParams, check_security, insecure_config, load_fleet_config
 
 
 def format_table(rows: list[dict]) -> str:
@@ -84,16 +88,21 @@ def main(argv: list[str] | None = None) -> int:
                     help="the truck is D mission seconds late from its next stop on, T wall seconds after start")
     ap.add_argument("--skip-stop", action="append", default=[], metavar="K@T", type=_at_arg("--skip-stop", int),
                     help="the truck skips stop K (index into the live plan) T wall seconds after start")
+    ap.add_argument("--insecure", action="store_true",
+                    help="plain tcp/ Zenoh without TLS, passwords or ACL (prints a warning; loopback experiments only)")
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     cfg = load_fleet_config(args.config)
-    if args.ledger:
+    if args.insecure:
+        cfg = insecure_config(cfg)
+        print(f"ewr coordinator: {INSECURE_WARNING}", file=sys.stderr, flush=True)
         cfg = dataclasses.replace(cfg, ledger=LedgerParams(args.ledger))
     if args.listen:
         cfg = dataclasses.replace(cfg, network=dataclasses.replace(cfg.network, coordinator_listen=tuple(args.listen)))
     mission = load_mission(cfg, args.scenario)
+    check_security(cfg, "coordinator")     # every certificate, key and password file, before anything opens
 
     async def run() -> dict:
         stop = asyncio.Event()

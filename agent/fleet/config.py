@@ -13,6 +13,7 @@ from pathlib import Path
 
 from agent.adapters.toml_config import REPO_ROOT, check, check_finite_range, load_sections
 from agent.core.errors import ConfigError
+from agent.fleet.messages import MAX_PAYLOAD_BYTES
 
 DEFAULT_FLEET_CONFIG = REPO_ROOT / "configs" / "fleet.toml"
 
@@ -23,6 +24,19 @@ _ENDPOINT_RE = re.compile(r"(tcp|udp|tls|quic|ws)/[^\s/]+:\d{1,5}\Z")
 def _check_endpoints(key: str, eps: tuple[str, ...]) -> None:
     for e in eps:
         check(bool(_ENDPOINT_RE.match(e)), key, f"{e!r} is not a Zenoh endpoint like 'tcp/127.0.0.1:7447'")
+
+
+def _is_loopback(endpoint: str) -> bool:
+    """Whether a Zenoh endpoint's host is a loopback address (127.0.0.0/8, ::1, localhost)."""
+    import ipaddress
+
+    host = endpoint.split("/", 1)[1].rsplit(":", 1)[0].strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,14 +50,16 @@ class FleetParams:
 
 @dataclasses.dataclass(frozen=True)
 class NetworkParams:
-    """Zenoh sessions of the two roles. Loopback default: peers, the coordinator listens, agents connect."""
+    """Zenoh sessions of the two roles. Default: peers over mutual TLS on loopback, the coordinator listens,
+    agents connect; a listener beyond loopback only with ``listen_beyond_loopback``."""
 
     coordinator_mode: str = "peer"
-    coordinator_listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    coordinator_listen: tuple[str, ...] = ("tls/127.0.0.1:7447",)
     coordinator_connect: tuple[str, ...] = ()
     agent_mode: str = "peer"
     agent_listen: tuple[str, ...] = ()
-    agent_connect: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    agent_connect: tuple[str, ...] = ("tls/127.0.0.1:7447",)
+    listen_beyond_loopback: bool = False  # a *_listen endpoint off 127.0.0.0/8, ::1, localhost needs true
     multicast_scouting: bool = False    # off: explicit endpoints only (tests, demo, deployment)
     connect_timeout_ms: int = 10000     # opening a client session waits this long for its router
     retry_init_ms: int = 100            # reconnection back-off: first period ...
@@ -56,6 +72,11 @@ class NetworkParams:
             check(mode in _MODES, f"{role}_mode", f"{mode!r} must be one of {_MODES}")
             _check_endpoints(f"{role}_listen", getattr(self, f"{role}_listen"))
             _check_endpoints(f"{role}_connect", getattr(self, f"{role}_connect"))
+            if not self.listen_beyond_loopback:
+                for e in getattr(self, f"{role}_listen"):
+                    check(_is_loopback(e), f"{role}_listen",
+                          f"{e!r} listens beyond loopback: name the interface's own address and set "
+                          "[network] listen_beyond_loopback = true to accept peers from the network")
         check(self.agent_mode != "router", "agent_mode", "agents are peers or clients, not routers")
         check(bool(self.agent_connect) or self.agent_mode == "peer", "agent_connect",
               "a client session needs at least one router endpoint to connect to")
@@ -89,6 +110,11 @@ class QueueParams:
     event_burst: int = 100              # ... and at once; beyond, refused and counted (agents re-send until acked)
     query_size: int = 64                # coordinator: ledger queries queued at most (beyond: answered "busy")
     liveliness_size: int = 4096         # coordinator: liveliness changes queued at most
+    telemetry_rate_per_s: float = 50.0  # coordinator: status + wind + plan messages per UAV identity per second ...
+    telemetry_burst: int = 100          # ... and at once; beyond, refused and counted per identity
+    uav_max_message_bytes: int = 65536  # coordinator: a UAV message larger than this is refused before it is copied
+    uav_bytes_per_s: int = 262144       # coordinator: bytes per UAV identity per second, all its messages
+                                        # (burst: one second's worth + one largest message)
 
     def __post_init__(self) -> None:
         check(1 <= self.telemetry_size <= 1_000_000, "telemetry_size", f"{self.telemetry_size} must be 1..1e6")
@@ -97,6 +123,11 @@ class QueueParams:
             v = getattr(self, key)
             check(1 <= v <= 1_000_000, key, f"{v} must be 1..1000000")
         check_finite_range("event_rate_per_s", self.event_rate_per_s, 0.0, 1e6, lo_open=True)
+        check_finite_range("telemetry_rate_per_s", self.telemetry_rate_per_s, 0.0, 1e6, lo_open=True)
+        check(1 <= self.telemetry_burst <= 1_000_000, "telemetry_burst", f"{self.telemetry_burst} must be 1..1000000")
+        check(1024 <= self.uav_max_message_bytes <= MAX_PAYLOAD_BYTES, "uav_max_message_bytes",
+              f"{self.uav_max_message_bytes} must be 1024..{MAX_PAYLOAD_BYTES} (the schema's largest payload)")
+        check(1024 <= self.uav_bytes_per_s <= 1 << 30, "uav_bytes_per_s", f"{self.uav_bytes_per_s} must be 1024..2^30")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,24 +174,26 @@ class WindFusionParams:
 
 @dataclasses.dataclass(frozen=True)
 class SecurityParams:
-    """Zenoh link security (TLS with client certificates, user/password, access control).
+    """Zenoh link security: mutual TLS, user/password and the coordinator's access control, on by default.
 
     Paths are relative to the working directory; in agent paths ``{id}`` is the UAV id.
-    ``ewr certs --out DIR --uavs N`` writes every file named here (see agent/fleet/security.py).
+    ``ewr certs --out certs --uavs N`` writes every file named here (see agent/fleet/security.py).
+    Turning TLS or the ACL off is a plain, forgeable fleet: it needs ``insecure = true`` said explicitly.
     """
 
-    tls: bool = False                         # mutual TLS: every endpoint must be tls/...
-    ca_certificate: str = ""                  # the fleet CA (PEM) both sides trust
-    coordinator_certificate: str = ""
-    coordinator_private_key: str = ""
-    agent_certificate: str = ""               # e.g. "certs/uav{id}.pem"
-    agent_private_key: str = ""               # e.g. "certs/uav{id}.key"
-    usrpwd: bool = False                      # Zenoh user/password authentication as well
-    coordinator_users_file: str = ""          # user:password lines the coordinator accepts
+    tls: bool = True                          # mutual TLS: every endpoint must be tls/...
+    ca_certificate: str = "certs/ca.pem"      # the fleet CA (PEM) both sides trust
+    coordinator_certificate: str = "certs/coordinator.pem"
+    coordinator_private_key: str = "certs/coordinator.key"
+    agent_certificate: str = "certs/uav{id}.pem"
+    agent_private_key: str = "certs/uav{id}.key"
+    usrpwd: bool = True                       # Zenoh user/password authentication as well
+    coordinator_users_file: str = "certs/users.txt"   # user:password lines the coordinator accepts
     agent_user: str = "uav-{id}"
-    agent_password_file: str = ""             # e.g. "certs/uav{id}.password" (one line)
-    acl: bool = False                         # the coordinator's session enforces the fleet ACL
-    acl_by: str = "cert"                      # ACL subjects by "cert" common name, "user" name or "both"
+    agent_password_file: str = "certs/uav{id}.password"   # one line
+    acl: bool = True                          # the coordinator's session enforces the fleet ACL
+    acl_by: str = "both"                      # ACL subjects by "cert" common name, "user" name or "both"
+    insecure: bool = False                    # true: tls or acl may be off (any local peer can forge)
 
     def __post_init__(self) -> None:
         if self.tls:
@@ -175,6 +208,128 @@ class SecurityParams:
             need = {"cert": self.tls, "user": self.usrpwd, "both": self.tls and self.usrpwd}[self.acl_by]
             check(need, "acl", f"acl_by = {self.acl_by!r} needs {'tls' if self.acl_by != 'user' else 'usrpwd'} = true"
                   " (the ACL names UAVs by their authenticated identity)")
+        if not self.tls:
+            check(self.insecure, "insecure", f"tls = false, acl = {str(self.acl).lower()}: a fleet without TLS "
+                  "lets any local peer forge truck plans and events; set insecure = true to run it anyway (or "
+                  "'ewr certs --out certs --uavs N' and keep the secure defaults)")
+
+    @property
+    def authenticated(self) -> bool:
+        """Whether a UAV's keys are bound to its authenticated identity (TLS certificate / user + the ACL)."""
+        return bool(self.acl and (self.tls or self.usrpwd))
+
+
+INSECURE_WARNING = ("WARNING: plain Zenoh (--insecure): no TLS, no access control; any process on this host can "
+                    "join the fleet, forge truck plans and flood the coordinator. For loopback experiments only.")
+
+
+def security_files(security: SecurityParams, role: str, uav_id: int | None = None) -> dict[str, str]:
+    """Every certificate, key and password file ``role`` ("coordinator" or "agent") needs, checked: it exists,
+    is readable and parses (a PEM certificate, a PEM private key matching it, ``user:password`` lines, one
+    password line). A :class:`ConfigError` with the key, the path and the fix otherwise: before any session."""
+    who = "coordinator" if role == "coordinator" else "agent"
+    keys = []
+    if security.tls:
+        keys += ["ca_certificate", f"{who}_certificate", f"{who}_private_key"]
+    if security.usrpwd:
+        keys.append("coordinator_users_file" if who == "coordinator" else "agent_password_file")
+    out = {}
+    for key in keys:
+        raw = getattr(security, key)
+        if "{id}" in raw and uav_id is None:
+            raise ConfigError(f"[security] {key} = {raw!r}: needs a UAV id")
+        out[key] = _read_checked(key, Path(raw.replace("{id}", str(uav_id))))[0]
+    if security.tls:
+        _check_pair(f"{who}_certificate", out[f"{who}_certificate"], f"{who}_private_key", out[f"{who}_private_key"])
+    return out
+
+
+def _fix(path) -> str:
+    return (f"'ewr certs --out {Path(path).parent} --uavs N' writes the fleet's certificates, keys and passwords "
+            "(keys 0600), or run a plain loopback experiment with --insecure")
+
+
+def _read_checked(key: str, path: Path) -> tuple[str, bytes]:
+    where = f"[security] {key}: {str(path)!r}"
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise ConfigError(f"{where} not found (cwd {Path.cwd()}); {_fix(path)}") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{where} is a directory, not a file; {_fix(path)}") from None
+    except PermissionError:
+        raise ConfigError(f"{where} is not readable by this user (uid {_uid()}); fix its owner/mode "
+                          "(chown to the service user, chmod 600)") from None
+    except OSError as exc:
+        raise ConfigError(f"{where} cannot be read ({exc.strerror}); {_fix(path)}") from None
+    kind = "certificate" if key.endswith("certificate") else "key" if key.endswith("private_key") else (
+        "users" if key.endswith("users_file") else "password")
+    text = data.decode("utf-8", errors="replace")
+    if kind == "certificate":
+        _parse_pem(where, data, "certificate", "-----BEGIN CERTIFICATE-----", path)
+    elif kind == "key":
+        _parse_pem(where, data, "private key", "PRIVATE KEY-----", path)
+    elif kind == "users":
+        lines = [ln for ln in text.splitlines() if ln.strip()]
+        bad = next((i + 1 for i, ln in enumerate(lines) if ":" not in ln or not ln.split(":", 1)[1]), None)
+        if not lines or bad is not None:
+            raise ConfigError(f"{where} is malformed ({'empty' if not lines else f'line {bad} is not user:password'}); "
+                              f"{_fix(path)}")
+    else:
+        pw = text.strip()
+        if not pw or "\n" in pw:
+            raise ConfigError(f"{where} must hold one non-empty line (the UAV's password); {_fix(path)}")
+    return str(path), data
+
+
+def _uid() -> str:
+    import os
+
+    return str(os.getuid()) if hasattr(os, "getuid") else "?"
+
+
+def _parse_pem(where: str, data: bytes, what: str, marker: str, path: Path) -> None:
+    if marker.encode() not in data:
+        raise ConfigError(f"{where} is not a PEM {what} (no '{marker}' block); {_fix(path)}")
+    try:
+        from cryptography import x509
+        from cryptography.hazmat.primitives import serialization
+    except ImportError:   # the PEM block is all that can be checked without it
+        return
+    try:
+        if what == "certificate":
+            cert = x509.load_pem_x509_certificate(data)
+            import datetime
+
+            end = cert.not_valid_after_utc
+            if end < datetime.datetime.now(datetime.timezone.utc):
+                raise ConfigError(f"{where}: the certificate expired on {end:%Y-%m-%d %H:%M} UTC; {_fix(path)}")
+        else:
+            serialization.load_pem_private_key(data, password=None)
+    except ConfigError:
+        raise
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(f"{where} is a malformed PEM {what} ({exc}); {_fix(path)}") from None
+
+
+def _check_pair(cert_key: str, cert_path: str, key_key: str, key_path: str) -> None:
+    try:
+        from cryptography import x509
+        from cryptography.hazmat.primitives import serialization
+    except ImportError:
+        return
+    cert = x509.load_pem_x509_certificate(Path(cert_path).read_bytes())
+    key = serialization.load_pem_private_key(Path(key_path).read_bytes(), password=None)
+    pub = serialization.PublicFormat.SubjectPublicKeyInfo
+    enc = serialization.Encoding.DER
+    if cert.public_key().public_bytes(enc, pub) != key.public_key().public_bytes(enc, pub):
+        raise ConfigError(f"[security] {key_key}: {key_path!r} is not the private key of {cert_key} {cert_path!r}; "
+                          f"{_fix(key_path)}")
+
+
+def check_security(cfg: "FleetConfig", role: str, uav_id: int | None = None) -> None:
+    """The security files of ``role`` checked (see :func:`security_files`); nothing to check without TLS/usrpwd."""
+    security_files(cfg.security, role, uav_id)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -189,12 +344,24 @@ class FleetConfig:
     security: SecurityParams = dataclasses.field(default_factory=SecurityParams)
 
     def __post_init__(self) -> None:
+        sec = self.security
+        if not sec.acl and not sec.insecure and self.network.coordinator_mode != "client":
+            # (a coordinator that is a client of a standalone router leaves the ACL to the router)
+            raise ConfigError("[security] insecure: acl = false on a coordinator that accepts sessions lets every "
+                              "certificate holder write any UAV's keys; set acl = true, or insecure = true to run "
+                              "it anyway")
         if self.security.tls:
             n = self.network
             for key in ("coordinator_listen", "coordinator_connect", "agent_listen", "agent_connect"):
                 for e in getattr(n, key):
                     if not e.startswith("tls/"):
-                        raise ConfigError(f"[network] {key}: {e!r} is not a tls/ endpoint, but [security] tls = true")
+                        raise ConfigError(f"[network] {key}: {e!r} is not a tls/ endpoint, but [security] tls = true"
+                                          " (plain links: --insecure, or [security] tls = false and insecure = true)")
+        else:
+            for key in ("coordinator_listen", "coordinator_connect", "agent_listen", "agent_connect"):
+                for e in getattr(self.network, key):
+                    if e.startswith("tls/"):
+                        raise ConfigError(f"[network] {key}: {e!r} is a tls/ endpoint, but [security] tls = false")
 
 
 _SECTIONS = {"fleet": FleetParams, "network": NetworkParams, "rates": RateParams, "queues": QueueParams,
@@ -212,28 +379,58 @@ def load_fleet_config(path: str | Path | None = None) -> FleetConfig:
         raise
 
 
+PLAIN_SECURITY = SecurityParams(tls=False, usrpwd=False, acl=False, insecure=True)
+
+
+def insecure_config(cfg: FleetConfig) -> FleetConfig:
+    """``cfg`` with plain links (``--insecure``): no TLS, passwords or ACL, every tls/ endpoint made tcp/."""
+    n = cfg.network
+
+    def plain(eps):
+        return tuple("tcp/" + e[4:] if e.startswith("tls/") else e for e in eps)
+
+    net = dataclasses.replace(n, coordinator_listen=plain(n.coordinator_listen),
+                              coordinator_connect=plain(n.coordinator_connect), agent_listen=plain(n.agent_listen),
+                              agent_connect=plain(n.agent_connect))
+    return dataclasses.replace(cfg, network=net, security=PLAIN_SECURITY)
+
+
+def with_port(cfg: FleetConfig, port: int) -> FleetConfig:
+    """``cfg`` with the port of every endpoint replaced by ``port`` (one host: tests, the demo)."""
+    n = cfg.network
+
+    def move(eps):
+        return tuple(f"{e.rsplit(':', 1)[0]}:{int(port)}" for e in eps)
+
+    net = dataclasses.replace(n, coordinator_listen=move(n.coordinator_listen),
+                              coordinator_connect=move(n.coordinator_connect), agent_listen=move(n.agent_listen),
+                              agent_connect=move(n.agent_connect))
+    return dataclasses.replace(cfg, network=net)
+
+
 def loopback_config(port: int, *, fleet: str = "ewr", ledger_path: str | Path = "out/fleet/ledger.sqlite",
                     base: FleetConfig | None = None, **rates: float) -> FleetConfig:
-    """Peers on 127.0.0.1: the coordinator listens on ``port``, agents connect to it (tests, bench, demo)."""
+    """Plain (insecure) peers on 127.0.0.1: the coordinator listens on ``port``, agents connect to it (tests,
+    bench, ``ewr demo --insecure``); the secure shape is :func:`tls_config`."""
     base = base or FleetConfig()
     ep = f"tcp/127.0.0.1:{int(port)}"
     net = dataclasses.replace(base.network, coordinator_mode="peer", coordinator_listen=(ep,),
                               coordinator_connect=(), agent_mode="peer", agent_listen=(), agent_connect=(ep,),
                               multicast_scouting=False)
-    return dataclasses.replace(base, fleet=FleetParams(fleet), network=net,
+    return dataclasses.replace(base, fleet=FleetParams(fleet), network=net, security=PLAIN_SECURITY,
                                ledger=dataclasses.replace(base.ledger, path=str(ledger_path)),
                                rates=dataclasses.replace(base.rates, **rates))
 
 
 def router_config(port: int, *, fleet: str = "ewr", ledger_path: str | Path = "out/fleet/ledger.sqlite",
                   base: FleetConfig | None = None, **rates: float) -> FleetConfig:
-    """The deployment shape on one host: the coordinator's session is the router, agents are clients."""
+    """The router shape on one host, plain (insecure): the coordinator's session is the router, agents are clients."""
     base = base or FleetConfig()
     ep = f"tcp/127.0.0.1:{int(port)}"
     net = dataclasses.replace(base.network, coordinator_mode="router", coordinator_listen=(ep,),
                               coordinator_connect=(), agent_mode="client", agent_listen=(), agent_connect=(ep,),
                               multicast_scouting=False)
-    return dataclasses.replace(base, fleet=FleetParams(fleet), network=net,
+    return dataclasses.replace(base, fleet=FleetParams(fleet), network=net, security=PLAIN_SECURITY,
                                ledger=dataclasses.replace(base.ledger, path=str(ledger_path)),
                                rates=dataclasses.replace(base.rates, **rates))
 
@@ -254,7 +451,7 @@ def tls_config(port: int, pki_dir: str | Path, *, fleet: str = "ewr", ledger_pat
                          agent_certificate=str(d / "uav{id}.pem"), agent_private_key=str(d / "uav{id}.key"),
                          usrpwd=usrpwd, coordinator_users_file=str(d / "users.txt") if usrpwd else "",
                          agent_password_file=str(d / "uav{id}.password") if usrpwd else "",
-                         acl=acl, acl_by="both" if usrpwd else "cert")
+                         acl=acl, acl_by="both" if usrpwd else "cert", insecure=not acl)
     return dataclasses.replace(base, fleet=FleetParams(fleet), network=net, security=sec,
                                ledger=dataclasses.replace(base.ledger, path=str(ledger_path)),
                                rates=dataclasses.replace(base.rates, **rates))

@@ -1,7 +1,9 @@
 """``ewr demo``: the whole system on one machine: a coordinator, N simulated vehicles, N agents.
 
-- the truck-side :class:`~agent.fleet.coordinator.Coordinator` (Zenoh peer on ``tcp/127.0.0.1:<free port>``,
-  multicast scouting off, a fresh SQLite ledger in the report folder) assigns the scenario's customers;
+- the truck-side :class:`~agent.fleet.coordinator.Coordinator` (Zenoh peer on ``tls/127.0.0.1:<free port>``,
+  mutual TLS with certificates made for this run in ``<out>/certs``, passwords and the fleet ACL; multicast
+  scouting off; a fresh SQLite ledger in the report folder) assigns the scenario's customers; ``--insecure``:
+  plain ``tcp/`` instead, with a warning;
 - N ``sim_bridge`` vehicles (real subprocesses, MAVLink 2 over loopback UDP, accelerated time, the ``ardupilot``
   profile: the recorded ArduCopter's behavior, DISARM_DELAY included) fly the vehicle truth under the replayed
   real wind log;
@@ -118,7 +120,7 @@ async def run_demo(*, n_uavs: int = 3, customers: int = 10, seed: int = 0, speed
                    wind_log: Path = DEFAULT_LOG, out: Path = Path("out/demo"), sorties: int = 0,
                    live: bool = True, deadline_s: float = 170.0, restart_coordinator_at_s: float | None = None,
                    coordinator_down_s: float = 2.0, truck_delay_s: float | None = None,
-                   truck_delay_at_s: float | None = None) -> dict:
+                   truck_delay_at_s: float | None = None, insecure: bool = False) -> dict:
     """Run the whole fleet; returns the summary. ``restart_coordinator_at_s`` (wall seconds after start)
     stops the coordinator mid-mission and starts a new one on the same ledger ``coordinator_down_s`` later
     (the truck computer rebooting): agents keep flying on their last truck plan, and the delivery events
@@ -128,12 +130,14 @@ async def run_demo(*, n_uavs: int = 3, customers: int = 10, seed: int = 0, speed
     (:meth:`~agent.fleet.coordinator.Coordinator.delay_truck`) and republishes the plan; every agent
     re-certifies against the revised windows. The coordinator's mission clock is the sims' vehicle clock
     (``speedup`` x wall seconds since the sims started, their median), so its truck state and the agents' windows
-    agree up to the vehicles' start offsets.
+    agree up to the vehicles' start offsets. The fleet links are mutual TLS with a dev CA made for this run in
+    ``out/certs`` (passwords and the ACL too); ``insecure``: plain tcp/ (a warning is printed).
     The summary's ``truck`` lists every hold at a truck stop from the flight logs with its hover budget."""
     from agent.fleet.coordinator import Coordinator, mission_from_scenario
     from agent.cli.coordinator import format_table
     from agent.fleet.client import FleetClient
-    from agent.fleet.config import loopback_config
+    from agent.fleet.config import INSECURE_WARNING, loopback_config, tls_config
+    from agent.fleet.security import generate_fleet_pki
     from agent.runtime.agent import Agent
 
     out.mkdir(parents=True, exist_ok=True)
@@ -142,7 +146,12 @@ async def run_demo(*, n_uavs: int = 3, customers: int = 10, seed: int = 0, speed
         old.unlink(missing_ok=True)
     sc = generate_scenario(customers, n_uavs, seed=seed)
     params = load_model_params()
-    fcfg = loopback_config(_free_tcp_port(), ledger_path=out / "ledger.sqlite")
+    if insecure:
+        print(f"ewr demo: {INSECURE_WARNING}", file=sys.stderr, flush=True)
+        fcfg = loopback_config(_free_tcp_port(), ledger_path=out / "ledger.sqlite")
+    else:   # secure by default: a dev CA and certificates for this run only (loopback; never a deployment's)
+        generate_fleet_pki(out / "certs", n_uavs, hosts=("127.0.0.1", "localhost"), days=1)
+        fcfg = tls_config(_free_tcp_port(), out / "certs", ledger_path=out / "ledger.sqlite")
     fcfg = dataclasses.replace(fcfg, mission=dataclasses.replace(fcfg.mission, time_scale=speedup))
     mission = mission_from_scenario(sc, f"demo-s{seed}")
     sims, t_zero = [], []        # a vehicle's clock starts when it reports its port (speedup x wall time from then)
@@ -247,6 +256,8 @@ async def run_demo(*, n_uavs: int = 3, customers: int = 10, seed: int = 0, speed
         sim_out = [_stop(p) for p, _ in sims]
     wall_s = time.monotonic() - t0
     summary = _summarize(sc, agents, results, ledger_counts, fleet_summary, wall_s, speedup, wind_log, sim_out)
+    summary["fleet_security"] = ("plain tcp (insecure)" if insecure else
+                                 "mutual TLS + user/password + ACL, certificates in certs/")
     summary["truck"] = dict(truck_holds(agents), delay_s=truck_delay_s, delay_at_s=truck_delay_at_s,
                             revisions=revisions, stops=live_stops)
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
@@ -422,6 +433,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="the late truck: the coordinator delays the truck by D mission seconds from its next stop on")
     ap.add_argument("--truck-delay-at", type=float, metavar="T", default=None,
                     help="... at mission time T s, the vehicles' clock (default: when the first UAV turns back)")
+    ap.add_argument("--insecure", action="store_true",
+                    help="plain tcp/ Zenoh without TLS, passwords or ACL (prints a warning)")
     args = ap.parse_args(argv)
     got: list[int] = []
 
@@ -432,7 +445,8 @@ def main(argv: list[str] | None = None) -> int:
         return await run_demo(n_uavs=args.uavs, customers=args.customers, seed=args.seed, speedup=args.speedup,
                               wind_log=args.wind_log, out=args.out, sorties=args.sorties, live=not args.quiet,
                               restart_coordinator_at_s=args.restart_coordinator_at,
-                              truck_delay_s=args.truck_delay_s, truck_delay_at_s=args.truck_delay_at)
+                              truck_delay_s=args.truck_delay_s, truck_delay_at_s=args.truck_delay_at,
+                              insecure=args.insecure)
 
     try:
         s = asyncio.run(guarded())

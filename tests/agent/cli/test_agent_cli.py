@@ -34,6 +34,11 @@ agent_mode = "peer"
 agent_listen = []
 agent_connect = ["tcp/127.0.0.1:{port}"]
 multicast_scouting = false
+[security]
+tls = false
+usrpwd = false
+acl = false
+insecure = true
 [ledger]
 path = "{tmp_path / 'ledger.sqlite'}"
 [mission]

@@ -17,7 +17,8 @@ from tests.paths import REPO
 
 def _coordinator(ledger, port, *extra):
     return subprocess.Popen([sys.executable, "-m", "agent.cli.main", "coordinator", "--ledger", str(ledger),
-                             "--listen", f"tcp/127.0.0.1:{port}", "--table-period-s", "0", *extra],
+                             "--listen", f"tcp/127.0.0.1:{port}", "--insecure", "--table-period-s", "0",
+                             *extra],
                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -44,7 +45,7 @@ def test_coordinator_stops_cleanly_on_a_signal_and_is_the_only_writer(tmp_path, 
 
 def _second_refuses(ledger, pid: int) -> None:
     second = subprocess.run([sys.executable, "-m", "agent.cli.main", "coordinator", "--ledger", str(ledger),
-                             "--listen", f"tcp/127.0.0.1:{free_port()}", "--duration-s", "1"],
+                             "--listen", f"tcp/127.0.0.1:{free_port()}", "--insecure", "--duration-s", "1"],
                             cwd=REPO, capture_output=True, text=True, timeout=60)
     assert second.returncode == 2, second.stdout + second.stderr
     assert f"ewr coordinator: error: {ledger}: the ledger is in use by another coordinator (pid {pid} on host " \

@@ -81,18 +81,27 @@ def test_certs_command_writes_a_fleet_pki(tmp_path, capsys):
 
 def test_security_config_errors_name_the_key(tmp_path):
     bad = tmp_path / "fleet.toml"
-    bad.write_text('[security]\ntls = true\n')
+    bad.write_text('[security]\ntls = true\nca_certificate = ""\n')
     with pytest.raises(ConfigError, match=r"\[security\]\.ca_certificate: must be set when tls = true"):
         load_fleet_config(bad)
-    bad.write_text('[security]\nacl = true\n')
+    bad.write_text('[security]\ntls = false\nusrpwd = false\nacl = false\n')   # plain, but not said so
+    with pytest.raises(ConfigError, match=r"\[security\]\.insecure: tls = false, acl = false: .*set insecure = true"):
+        load_fleet_config(bad)
+    bad.write_text('[security]\ntls = false\nusrpwd = false\nacl = true\nacl_by = "cert"\ninsecure = true\n')
     with pytest.raises(ConfigError, match=r"\[security\]\.acl: acl_by = 'cert' needs tls"):
         load_fleet_config(bad)
+    bad.write_text('[network]\ncoordinator_listen = ["tcp/127.0.0.1:7447"]\n')
+    with pytest.raises(ConfigError, match=r"\[network\] coordinator_listen: 'tcp/127.0.0.1:7447' is not a tls/.*--insecure"):
+        load_fleet_config(bad)
+    for ep in ("tls/0.0.0.0:7447", "tls/192.168.10.1:7447", "tls/[::]:7447", "tls/truck.local:7447"):
+        bad.write_text(f'[network]\ncoordinator_listen = ["{ep}"]\n')
+        with pytest.raises(ConfigError, match=r"coordinator_listen: .* listens beyond loopback.*listen_beyond_loopback"):
+            load_fleet_config(bad)
+    bad.write_text('[network]\ncoordinator_listen = ["tls/192.168.10.1:7447"]\nlisten_beyond_loopback = true\n')
+    assert load_fleet_config(bad).network.coordinator_listen == ("tls/192.168.10.1:7447",)   # asked for: allowed
     files = {k: str(tmp_path / k) for k in ("ca_certificate", "coordinator_certificate", "coordinator_private_key",
                                            "agent_certificate", "agent_private_key")}
-    bad.write_text("[security]\ntls = true\n" + "".join(f'{k} = "{v}"\n' for k, v in files.items()))
-    with pytest.raises(ConfigError, match=r"\[network\] coordinator_listen: 'tcp/127.0.0.1:7447' is not a tls/"):
-        load_fleet_config(bad)
-    with pytest.raises(LinkError, match=r"\[security\] agent_certificate: .*not found.*ewr certs"):
+    with pytest.raises(ConfigError, match=r"\[security\] ca_certificate: .*not found.*ewr certs"):
         SessionSpec.for_role(FleetConfig().network, "agent", SecurityParams(tls=True, **files), uav_id=0)
 
 
