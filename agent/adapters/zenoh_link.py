@@ -18,8 +18,14 @@ Two queue policies:
   (``stats.high_water``) and depths beyond ``lossless_warn`` are counted and logged.
 * :attr:`Policy.BOUNDED` (coordinator side: delivery events; liveliness and queries likewise take a
   ``maxsize``) -- at most ``maxsize`` queued, a full inbox refuses the *newest* item (counted in
-  ``stats.dropped``); an ``admit(key)`` check (the per-UAV :class:`TokenBucket`) runs on Zenoh's
-  thread before the payload is even copied, so a flood from anyone costs little and grows nothing.
+  ``stats.dropped``).
+
+Per sender: an ``admit(key, size)`` check (the coordinator's :class:`IdentityLimits`: a size cap and
+token buckets per sender identity) runs on Zenoh's thread before the payload is even copied, so a flood
+from anyone costs little and grows nothing; with ``sender(key)`` the inbox is a :class:`FairInbox`, one
+bounded queue per sender served round-robin, so one sender's flood fills, drops and delays only its own
+messages. zenoh-python does not say which transport a sample came from: the sender identity is the key's
+UAV, which the fleet ACL lets only that UAV's certificate / user write (without the ACL, only the key).
   End-to-end delivery is not a queue property: the fleet layer re-publishes state periodically and
   agents retry delivery events until they are acknowledged.
 
@@ -29,9 +35,9 @@ full, which the small, rare messages of those topics do not cause).
 
 Sessions (:class:`SessionSpec`):
 
-* **Loopback / tests / demo** -- ``mode: "peer"``, multicast scouting off, the coordinator listens
-  on ``tcp/127.0.0.1:<port>`` and every agent connects there (no agent listens, so peers never
-  dial each other). A peer re-dials a lost endpoint with back-off ``retry_init_ms`` to
+* **Loopback / tests / demo** -- ``mode: "peer"``, multicast and gossip scouting off, the coordinator
+  listens on ``tls/127.0.0.1:<port>`` (``tcp/`` only with ``--insecure``) and every agent connects there
+  (no agent listens and no session dials a locator it was told about, so peers never dial each other). A peer re-dials a lost endpoint with back-off ``retry_init_ms`` to
   ``retry_max_ms``, so a restarted coordinator is rejoined within about a second.
 * **Deployment with a router** -- zenohd is not packaged, but any zenoh-python session in
   ``mode: "router"`` is a router. Either the coordinator's own session is the router
@@ -100,7 +106,8 @@ class TokenBucket:
         self._state: dict = {}
         self._lock = threading.Lock()
 
-    def allow(self, key) -> bool:
+    def allow(self, key, cost: float = 1.0) -> bool:
+        """Take ``cost`` tokens from ``key``'s bucket; False (nothing taken) if it has fewer."""
         now = self._clock()
         with self._lock:
             st = self._state.get(key)
@@ -110,11 +117,60 @@ class TokenBucket:
                 tokens = self.burst
             else:
                 tokens = min(self.burst, st[0] + (now - st[1]) * self.rate_per_s)
-            if tokens < 1.0:
+            if tokens < cost:
                 self._state[key] = (tokens, now)
                 return False
-            self._state[key] = (tokens - 1.0, now)
+            self._state[key] = (tokens - cost, now)
             return True
+
+
+class IdentityLimits:
+    """Rate and size limits per sender identity (thread-safe; checked on Zenoh's thread before a payload is
+    copied): a message size cap, a message token bucket per (identity, class) -- classes like "telemetry" and
+    "delivery" each with their own rate and burst -- and one byte token bucket per identity (burst: one
+    second's worth plus one largest message). Counted per identity (:meth:`as_dict`). At most ``max_identities``
+    identities are tracked; a new one beyond is refused (``identity_limit``)."""
+
+    def __init__(self, classes: dict[str, tuple[float, float]], *, max_bytes: int, bytes_per_s: float,
+                 max_identities: int = 4096, clock=time.monotonic):
+        self.max_bytes = int(max_bytes)
+        self._msgs = {c: TokenBucket(r, b, max_keys=max_identities, clock=clock) for c, (r, b) in classes.items()}
+        self._bytes = TokenBucket(bytes_per_s, bytes_per_s + max_bytes, max_keys=max_identities, clock=clock)
+        self._max_ids = int(max_identities)
+        self._lock = threading.Lock()
+        self.counts: dict[str, collections.Counter] = {}
+
+    def _count(self, identity: str, what: str, n: int = 1) -> None:
+        with self._lock:
+            c = self.counts.get(identity)
+            if c is None:
+                if len(self.counts) >= self._max_ids:
+                    return
+                c = self.counts[identity] = collections.Counter()
+            c[what] += n
+
+    def admit(self, identity: str, cls: str, size: int) -> str | None:
+        """None if ``identity`` may send one more ``cls`` message of ``size`` bytes, else the refusal reason."""
+        if size > self.max_bytes:
+            why = "oversize"
+        elif not self._msgs[cls].allow(identity):
+            why = "rate_limited"
+        elif not self._bytes.allow(identity, float(size)):
+            why = "byte_rate_limited"
+        else:
+            self._count(identity, f"{cls}_admitted")
+            self._count(identity, "bytes", size)
+            return None
+        self._count(identity, f"{cls}_{why}")
+        return why
+
+    def note(self, identity: str, what: str) -> None:
+        """Count something else against ``identity`` (e.g. its queue was full)."""
+        self._count(identity, what)
+
+    def as_dict(self) -> dict[str, dict[str, int]]:
+        with self._lock:
+            return {k: dict(v) for k, v in sorted(self.counts.items())}
 
 
 @dataclasses.dataclass
@@ -335,6 +391,92 @@ class Inbox(Generic[T]):
             raise StopAsyncIteration from None
 
 
+class FairInbox(Inbox[T]):
+    """An :class:`Inbox` with one queue per sender, served round-robin: each sender's queue is bounded by
+    ``maxlen`` with the inbox's policy (drop its oldest, or refuse its newest), so a flooding sender fills and
+    drops only its own queue, and another sender's next message waits for at most one message of each other
+    sender. ``dropped_by_sender`` counts per sender; at most ``max_senders`` senders (a new one beyond is refused)."""
+
+    def __init__(self, loop, topic, maxlen, stats, warn_depth=10_000, lock=None, refuse_newest=False, *,
+                 max_senders: int = 4096):
+        super().__init__(loop, topic, maxlen, stats, warn_depth, lock, refuse_newest)
+        self.refuse_newest = bool(refuse_newest and maxlen is not None)
+        self.max_senders = int(max_senders)
+        self._per: dict[Any, collections.deque] = {}
+        self._ready: collections.deque = collections.deque()   # senders with queued items, in service order
+        self._n = 0
+        self.dropped_by_sender: collections.Counter = collections.Counter()
+
+    def push(self, item: T, sender: Any = None) -> bool:
+        st = self._stats
+        with self._lock:
+            if self._closed:
+                return False
+            dq = self._per.get(sender)
+            if dq is None:
+                if len(self._per) >= self.max_senders:
+                    st.dropped[self.topic] += 1
+                    self.dropped_by_sender["<too many senders>"] += 1
+                    return False
+                dq = self._per[sender] = collections.deque()
+            if self.maxlen is not None and len(dq) >= self.maxlen:
+                st.dropped[self.topic] += 1
+                self.dropped_by_sender[sender] += 1
+                if self.refuse_newest:
+                    return False
+                dq.popleft()
+                self._n -= 1
+            if not dq:
+                self._ready.append(sender)
+            dq.append(item)
+            self._n += 1
+            st.received[self.topic] += 1
+            if len(dq) > st.high_water.get(self.topic, 0):
+                st.high_water[self.topic] = len(dq)
+            if self.maxlen is None and len(dq) > self._warn_depth:
+                st.over_warn[self.topic] += 1
+            schedule = not self._wake_pending
+            self._wake_pending = True
+        if schedule:
+            try:
+                self._loop.call_soon_threadsafe(self._wake)
+            except RuntimeError:
+                pass
+        return True
+
+    def _take(self):
+        """The next item round-robin (under the lock); the inbox must not be empty."""
+        s = self._ready.popleft()
+        dq = self._per[s]
+        item = dq.popleft()
+        self._n -= 1
+        if dq:
+            self._ready.append(s)
+        return item
+
+    def __len__(self) -> int:
+        return self._n
+
+    def get_nowait(self) -> T | None:
+        with self._lock:
+            return self._take() if self._n else None
+
+    def drain(self) -> list[T]:
+        with self._lock:
+            out = [self._take() for _ in range(self._n)]
+            return out
+
+    async def get(self) -> T:
+        while True:
+            with self._lock:
+                if self._n:
+                    return self._take()
+                if self._closed:
+                    raise LinkClosed(f"inbox {self.topic}: link closed")
+                self._event.clear()
+            await self._event.wait()
+
+
 # --------------------------------------------------------------------------------------------
 # The link
 # --------------------------------------------------------------------------------------------
@@ -417,20 +559,30 @@ class ZenohLink:
 
     # ------------------------------------------------------------------ subscriptions
     def subscribe(self, key_expr: str, decode: Callable[[str, bytes], T], *, topic: str,
-                  policy: Policy, maxsize: int = 256, admit: Callable[[str], str | None] | None = None) -> Inbox[T]:
+                  policy: Policy, maxsize: int = 256, admit: Callable[[str, int], str | None] | None = None,
+                  sender: Callable[[str], Any] | None = None, max_senders: int = 4096) -> Inbox[T]:
         """Decoded samples of ``key_expr`` into a new inbox (``decode(key, payload)`` on Zenoh's thread).
 
-        ``admit(key)``, if given, runs first (before the payload is even copied) and returns a reject
-        reason (counted) or None: the place for a per-sender rate limit.
+        ``admit(key, size)``, if given, runs first (before the payload is even copied) and returns a reject
+        reason (counted) or None: the place for per-sender rate and size limits. ``sender(key)``, if given,
+        names the sample's sender identity: the inbox then keeps one queue per sender (each ``maxsize``, same
+        policy; at most ``max_senders``) served round-robin, so one sender's flood drops or refuses only its
+        own messages and never queues another's behind it.
         """
         session = self._require()
-        inbox = self._inbox(topic, None if policy is Policy.LOSSLESS else maxsize, policy is Policy.BOUNDED)
+        maxlen = None if policy is Policy.LOSSLESS else maxsize
+        if sender is None:
+            inbox = self._inbox(topic, maxlen, policy is Policy.BOUNDED)
+        else:
+            inbox = FairInbox(self._loop, topic, maxlen, self.stats, self.lossless_warn, self._stats_lock,
+                              policy is Policy.BOUNDED, max_senders=max_senders)
+            self._inboxes.append(inbox)
 
         def on_sample(sample) -> None:  # Zenoh thread: never raise, never block, never call Zenoh
             try:
                 key = str(sample.key_expr)
                 if admit is not None:
-                    why = admit(key)
+                    why = admit(key, len(sample.payload))
                     if why is not None:
                         self._reject(topic, why, key)
                         return
@@ -442,7 +594,10 @@ class ZenohLink:
             except Exception as exc:  # a decoder bug must not kill Zenoh's thread either
                 self._reject(topic, "internal", repr(exc))
                 return
-            inbox.push(msg)
+            if sender is None:
+                inbox.push(msg)
+            else:
+                inbox.push(msg, sender(key))
 
         self._entities.append(session.declare_subscriber(key_expr, on_sample))
         return inbox

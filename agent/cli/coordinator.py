@@ -35,8 +35,10 @@ from agent.fleet.config import INSECURE_WARNING, LedgerParams, check_security, i
 
 
 def format_table(rows: list[dict]) -> str:
-    """The live status table: UAV, alive, phase, energy, margin, next node, delivery, age."""
-    head = f"{'uav':>3} {'alive':>5} {'phase':<16} {'energy_wh':>9} {'margin_wh':>9} {'next':>5}  {'delivery':<22} {'age_s':>6}"
+    """The live status table: UAV, alive, phase, energy, margin, next node, delivery, age, and the messages of
+    the UAV's identity its limits refused (rate, size, full queue)."""
+    head = (f"{'uav':>3} {'alive':>5} {'phase':<16} {'energy_wh':>9} {'margin_wh':>9} {'next':>5}  {'delivery':<22} "
+            f"{'age_s':>6} {'refused':>7}")
     lines = [head]
     for r in rows:
         def num(x, fmt):
@@ -44,7 +46,7 @@ def format_table(rows: list[dict]) -> str:
         lines.append(f"{r['uav']:>3} {('yes' if r['alive'] else 'no'):>5} {r['phase']:<16} "
                      f"{num(r['energy_wh'], '9.1f'):>9} {num(r['margin_wh'], '9.1f'):>9} "
                      f"{(r['next_node'] if r['next_node'] is not None else '-'):>5}  {(r['delivery'] or '-'):<22} "
-                     f"{num(r['age_s'], '6.1f'):>6}")
+                     f"{num(r['age_s'], '6.1f'):>6} {r.get('refused', 0):>7}")
     return "\n".join(lines)
 
 

@@ -33,8 +33,13 @@ binds the key to the UAV's certificate or user), for a delivery of the current m
 ``rejected_events`` per reason (``unknown_uav``, ``not_in_mission``, ``not_assigned_uav``,
 ``seq_out_of_range``; ``rate_limited`` and ``inbox_full`` in the link's ``rejected``/``dropped``),
 logged (rate-limited) and never stored. A liveliness token of a UAV outside the fleet is ignored.
-Bounded inboxes: delivery events pass a per-UAV token bucket on Zenoh's thread and queue at most
-``[queues] delivery_size``, so a flood neither grows memory nor starves the ledger queryable.
+Limits per sender identity (``uav-<k>``, the certificate common name and user name the ACL binds to
+``uav/<k>/**``): on Zenoh's thread, before a payload is copied, each UAV message passes its identity's size
+cap and token buckets (telemetry and delivery events each their own rate, bytes shared; ``[queues]``), and
+each identity has its own queue slots served round-robin, so one UAV's flood is refused and counted against
+it alone and never delays another UAV's messages (``summary()["limits"]``, the table's ``refused``). Delivery
+events queue at most ``[queues] delivery_size`` per identity, so a flood neither grows memory nor starves
+the ledger queryable.
 
 A malformed, wrong-version or mismatched message is rejected and counted by the link and never
 stops the coordinator; a failure inside one handler is counted (``handler_errors``) and logged.
@@ -55,7 +60,7 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from agent.adapters.zenoh_link import (Policy, Presence, SessionSpec, TokenBucket, ZenohLink, cancel_and_wait,
+from agent.adapters.zenoh_link import (IdentityLimits, Policy, Presence, SessionSpec, ZenohLink, cancel_and_wait,
                                       consume)
 from agent.adapters.toml_config import load_fleet_wind_params
 from agent.core.estimation.params import FleetWindParams
@@ -68,7 +73,7 @@ from agent.fleet.messages import (AssignedDelivery, Assignments, DeliveryAck, De
                               TruckStop, UavPlan, UavStatus, WindEstimateMsg, WindObservationMsg, decode, encode,
                               truck_state_at)
 from agent.adapters.ledger import Ledger
-from agent.fleet.security import fleet_acl
+from agent.fleet.security import fleet_acl, uav_common_name
 
 log = logging.getLogger(__name__)
 
@@ -222,8 +227,12 @@ class Coordinator:
         self.counters: collections.Counter = collections.Counter()
         self.rejected_events: collections.Counter = collections.Counter()   # per reason
         self._mission_deliveries = {d[0]: (d[1], d[2]) for d in mission.deliveries}  # id -> (uav, customer)
-        self._event_bucket = TokenBucket(cfg.queues.event_rate_per_s, cfg.queues.event_burst,
-                                         max_keys=mission.n_uavs + 1)
+        qp = cfg.queues   # limits per sender identity (uav-<k>; see _identity)
+        self.limits = IdentityLimits({"telemetry": (qp.telemetry_rate_per_s, qp.telemetry_burst),
+                                      "delivery": (qp.event_rate_per_s, qp.event_burst)},
+                                     max_bytes=qp.uav_max_message_bytes, bytes_per_s=qp.uav_bytes_per_s,
+                                     max_identities=mission.n_uavs + 1)
+        self._fair: dict[str, object] = {}   # topic -> its per-identity inbox
         self.lost_log: list[tuple[int, list[str]]] = []
         self._tasks: list[asyncio.Task] = []
         self._resync_now = asyncio.Event()
@@ -257,15 +266,18 @@ class Coordinator:
         self.start_wall_s = led.mission_start_wall(self.mission.mission_id, self._wall())
         self._restore_truck_plan()
         k, q, ln, qp = self.keys, self.cfg.queues.telemetry_size, self.link, self.cfg.queues
+        fair = dict(sender=self._identity, max_senders=self.mission.n_uavs + 1)
+        tel = self._admitter("telemetry")
         inbox_status = ln.subscribe(k.uav_any("status"), lambda key, p: decode_uav(k, key, p, UavStatus),
-                                    topic="status", policy=Policy.LATEST, maxsize=q)
+                                    topic="status", policy=Policy.LATEST, maxsize=q, admit=tel, **fair)
         inbox_wind = ln.subscribe(k.uav_any("wind"), lambda key, p: decode_uav(k, key, p, WindEstimateMsg),
-                                  topic="wind", policy=Policy.LATEST, maxsize=q)
+                                  topic="wind", policy=Policy.LATEST, maxsize=q, admit=tel, **fair)
         inbox_plan = ln.subscribe(k.uav_any("plan"), lambda key, p: decode_uav(k, key, p, UavPlan),
-                                  topic="plan", policy=Policy.LATEST, maxsize=q)
+                                  topic="plan", policy=Policy.LATEST, maxsize=q, admit=tel, **fair)
         inbox_events = ln.subscribe(k.uav_any("delivery"), lambda key, p: decode_uav(k, key, p, DeliveryEvent),
                                     topic="delivery", policy=Policy.BOUNDED, maxsize=qp.delivery_size,
-                                    admit=self._admit_event)
+                                    admit=self._admitter("delivery"), **fair)
+        self._fair = {"status": inbox_status, "wind": inbox_wind, "plan": inbox_plan, "delivery": inbox_events}
         inbox_alive = ln.subscribe_liveliness(k.alive_uav_any, topic="alive_uav", history=True,
                                               maxsize=qp.liveliness_size)
         inbox_ledger = ln.declare_queryable(k.ledger, topic="ledger_query", maxsize=qp.query_size)
@@ -555,15 +567,37 @@ class Coordinator:
         if self._known(m.uav_id):
             self.plans[m.uav_id] = m
 
-    def _admit_event(self, key: str) -> str | None:
-        """Zenoh thread, before decoding: the per-UAV token bucket (unparsable keys share one bucket)."""
+    def _identity(self, key: str) -> str:
+        """The sender identity of a UAV key: ``uav-<k>``, the common name and user name that the fleet ACL
+        admits (alone) to ``uav/<k>/**`` -- with ``[security] acl`` the transport has authenticated it; without,
+        it is only what the key says. A key outside the fleet is ``unknown`` (one shared identity)."""
         try:
             uid = self.keys.uav_id_of(key)
         except MessageError:
-            uid = -1
-        if uid >= self.mission.n_uavs:
-            uid = -1
-        return None if self._event_bucket.allow(uid) else "rate_limited"
+            return "unknown"
+        return uav_common_name(uid) if 0 <= uid < self.mission.n_uavs else "unknown"
+
+    def _admitter(self, cls: str):
+        """Zenoh thread, before the payload is copied: the sender identity's size cap and token buckets."""
+        limits, identity = self.limits, self._identity
+        return lambda key, size: limits.admit(identity(key), cls, size)
+
+    def limits_status(self) -> dict:
+        """Per sender identity: messages admitted and refused (per class and reason), bytes, queue drops."""
+        per = self.limits.as_dict()
+        for topic, inbox in self._fair.items():
+            for who, n in getattr(inbox, "dropped_by_sender", {}).items():
+                per.setdefault(str(who), {})[f"{topic}_queue_dropped"] = n
+        sec = self.cfg.security
+        bound = ("acl: certificate common name + user name" if sec.acl and sec.tls and sec.usrpwd else
+                 "acl: certificate common name" if sec.acl and sec.tls else "acl: user name" if sec.acl else
+                 "key only (no ACL: unauthenticated)")
+        return {"identity": bound, "per_identity": dict(sorted(per.items()))}
+
+    def refused_by(self, identity: str) -> int:
+        """Messages of ``identity`` refused by its limits or dropped from its queues."""
+        st = self.limits_status()["per_identity"].get(identity, {})
+        return sum(n for k, n in st.items() if not k.endswith("_admitted") and k != "bytes")
 
     def _refuse_event(self, ev: DeliveryEvent, reason: str) -> None:
         self.rejected_events[reason] += 1
@@ -661,6 +695,7 @@ class Coordinator:
             rows.append({"uav": uav, "alive": uav in self.alive, "phase": s.phase if s else "-",
                          "energy_wh": s.energy_rem_wh if s else math.nan, "margin_wh": s.margin_wh if s else math.nan,
                          "next_node": s.next_node if s else None, "delivery": s.delivery_id if s else None,
+                         "refused": self.refused_by(uav_common_name(uav)),
                          "age_s": now - self.status_rx_wall[uav] if uav in self.status_rx_wall else math.nan})
         return rows
 
@@ -669,7 +704,7 @@ class Coordinator:
                 "ledger": self.ledger.counts(self.mission.mission_id) if self.ledger else {},
                 "counters": dict(self.counters), "rejected_events": dict(self.rejected_events),
                 "truck_plan": {"revision": self.plan_revision, "revisions": list(self.revisions)},
-                "link": self.link.stats.as_dict()}
+                "limits": self.limits_status(), "link": self.link.stats.as_dict()}
 
 
 def _page_params(query, page_size: int) -> tuple[int, int]:

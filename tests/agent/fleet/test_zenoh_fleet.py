@@ -515,7 +515,7 @@ def test_coordinator_cli_serves_a_scenario_file(tmp_path, capsys):
     ledger = tmp_path / "cli.sqlite"
     rc: list[int] = []
     th = threading.Thread(target=lambda: rc.append(main([
-        "--scenario", str(sc), "--ledger", str(ledger), "--listen", f"tcp/127.0.0.1:{port}",
+        "--scenario", str(sc), "--ledger", str(ledger), "--listen", f"tcp/127.0.0.1:{port}", "--insecure",
         "--duration-s", "6", "--table-period-s", "1", "--json", str(tmp_path / "summary.json")])))
     th.start()
     try:
