@@ -255,8 +255,9 @@ def run_attack(flood: int = 10_000, *, repo: Path = REPO, flood_s: float = 10.0)
     tmp = Path(tempfile.mkdtemp(prefix="ewr-attack-"))
     led_path = tmp / "ledger.sqlite"
     env = dict(os.environ, PYTHONPATH=str(repo))
-    co = subprocess.Popen([sys.executable, "-m", "agent.cli.main", "coordinator", "--listen", ep, "--ledger",
-                           str(led_path), "--table-period-s", "0", "--json", str(tmp / "summary.json")],
+    # --insecure: the anonymous peer needs the plain fleet to get in at all (the default refuses it: TLS)
+    co = subprocess.Popen([sys.executable, "-m", "agent.cli.main", "coordinator", "--insecure", "--listen", ep,
+                           "--ledger", str(led_path), "--table-period-s", "0", "--json", str(tmp / "summary.json")],
                           cwd=str(repo), env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     sessions = []
     try:

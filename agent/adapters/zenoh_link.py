@@ -482,6 +482,9 @@ class FairInbox(Inbox[T]):
 # --------------------------------------------------------------------------------------------
 
 
+_PLAIN_WARNED: list[str] = []
+
+
 class ZenohLink:
     """One Zenoh session bridged into the running asyncio loop; use as ``async with``."""
 
@@ -501,7 +504,8 @@ class ZenohLink:
     # ------------------------------------------------------------------ lifecycle
     async def open(self) -> "ZenohLink":
         self._loop = asyncio.get_running_loop()
-        if not self.spec.tls:
+        if not self.spec.tls and not _PLAIN_WARNED:   # once per process: the first plain session says it
+            _PLAIN_WARNED.append(self.name)
             log.warning("%s: plain Zenoh session (no TLS, no authentication) on %s: any local process can join "
                         "and forge; the secure default is configs/fleet.toml", self.name,
                         list(self.spec.listen) + list(self.spec.connect))

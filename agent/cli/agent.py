@@ -73,6 +73,7 @@ def _fleet_scenario(fleet_path: str, cfg):
     if not 0 <= sp.uav_index < mp.uavs:
         raise ConfigError(f"[scenario] uav_index = {sp.uav_index}: the fleet's mission in {fleet_path} has "
                           f"{mp.uavs} UAVs (0..{mp.uavs - 1})")
+    check_security(fcfg, "agent", sp.uav_index)   # certificate, key, password: a config error before any link
     scen = ScenarioParams(customers=mp.customers, uavs=mp.uavs, seed=mp.seed, uav_index=sp.uav_index,
                           max_sorties=sp.max_sorties)
     return fcfg, dataclasses.replace(cfg, scenario=scen)

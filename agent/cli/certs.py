@@ -3,6 +3,9 @@ files and the fleet's access-control config.
 
     ewr certs --out certs --uavs 3 [--host 192.168.10.1] [--fleet ewr] [--days 30]
 
+``--out certs`` in the working directory is what the default ``configs/fleet.toml`` names (the fleet is
+secure by default); ``configs/fleet_secure.toml`` is the deployment.
+
 Writes ``ca.pem`` (+ ``ca.key``), ``coordinator.pem`` / ``.key`` / ``.password``, ``uav<k>.pem`` /
 ``.key`` / ``.password``, ``users.txt`` (the coordinator's user:password dictionary) and
 ``acl.json5`` (the Zenoh ``access_control`` section for a standalone router; the coordinator builds
@@ -39,5 +42,5 @@ def main(argv: list[str] | None = None) -> int:
           f"{args.uavs} UAV certificates uav0..uav{args.uavs - 1}, users {pki.dictionary}, "
           f"ACL {args.out / 'acl.json5'}; valid {args.days} days")
     print(f"  [security] tls = true, ca_certificate = \"{args.out}/ca.pem\", agent_certificate = "
-          f"\"{args.out}/uav{{id}}.pem\", ... (configs/fleet_secure.toml)")
+          f"\"{args.out}/uav{{id}}.pem\", ... (configs/fleet.toml names certs/..., the default: --out certs)")
     return 0

@@ -6,7 +6,6 @@ limits."""
 from __future__ import annotations
 
 import asyncio
-import dataclasses
 import time
 import uuid
 

@@ -170,3 +170,16 @@ def test_the_coordinator_without_certificates_exits_2_naming_the_file_and_the_fi
     assert "'ewr certs --out certs --uavs N'" in p.stderr and "--insecure" in p.stderr
     assert "Traceback" not in p.stderr and not (tmp_path / "l.sqlite").exists()
 
+
+
+def test_the_agent_with_a_missing_key_exits_2_before_any_link(tmp_path):
+    """``ewr agent --fleet configs/fleet.toml`` whose UAV key is missing: a configuration error (exit 2) naming the
+    key's path and the fix, before the vehicle link or a Zenoh session opens (no preflight, no failsafe)."""
+    assert certs_main(["--out", str(tmp_path / "certs"), "--uavs", "3"]) == 0
+    (tmp_path / "certs" / "uav0.key").unlink()
+    p = subprocess.run([sys.executable, "-m", "agent.cli.main", "agent", "--fleet", str(REPO / "configs" / "fleet.toml"),
+                        "--check", "--mavlink", f"udpin:127.0.0.1:{free_port()}", "--connect-timeout-s", "1"],
+                       cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2, p.stdout + p.stderr
+    assert "[security] agent_private_key: 'certs/uav0.key' not found" in p.stderr
+    assert "'ewr certs --out certs --uavs N'" in p.stderr and "Traceback" not in p.stderr

@@ -16,7 +16,7 @@ import uuid
 import pytest
 import zenoh
 
-from agent.adapters.zenoh_link import LinkError, Policy, SessionSpec, ZenohLink
+from agent.adapters.zenoh_link import Policy, SessionSpec, ZenohLink
 from agent.cli.certs import main as certs_main
 from agent.core.errors import ConfigError
 from agent.fleet.client import FleetClient

@@ -167,7 +167,7 @@ def test_coordinator_cli_revises_the_truck_plan(tmp_path):
     from tests.paths import REPO
 
     p = subprocess.run([sys.executable, "-m", "agent.cli.main", "coordinator", "--ledger", str(tmp_path / "l.sqlite"),
-                        "--listen", f"tcp/127.0.0.1:{free_port()}", "--table-period-s", "0", "--duration-s", "3",
+                        "--listen", f"tcp/127.0.0.1:{free_port()}", "--insecure", "--table-period-s", "0", "--duration-s", "3",
                         "--delay-truck", "600@0.2", "--skip-stop", "99@0.3", "--json", str(tmp_path / "s.json")],
                        cwd=REPO, capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr
