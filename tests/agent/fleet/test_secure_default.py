@@ -28,6 +28,9 @@ from tests.agent.fleet.test_zenoh_fleet import FAST, free_port, run, until
 from tests.paths import REPO
 
 
+ENV = dict(os.environ, PYTHONPATH=str(REPO))   # a process in tmp_path imports this tree, not an installed one
+
+
 def shipped_on(tmp_path, port: int):
     """configs/fleet.toml as shipped, moved to ``port`` (every endpoint) and a ledger in ``tmp_path``."""
     cfg = load_fleet_config(REPO / "configs" / "fleet.toml")
@@ -101,7 +104,7 @@ def test_a_plain_fleet_needs_insecure_and_says_so(tmp_path):
         load_fleet_config(bad)
     p = subprocess.run([sys.executable, "-m", "agent.cli.main", "coordinator", "--ledger", str(tmp_path / "l.sqlite"),
                         "--insecure", "--listen", f"tcp/127.0.0.1:{free_port()}", "--duration-s", "0.2",
-                        "--table-period-s", "0"], cwd=tmp_path, capture_output=True, text=True, timeout=60)
+                        "--table-period-s", "0"], cwd=tmp_path, env=ENV, capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
     assert "WARNING: plain Zenoh (--insecure): no TLS, no access control" in p.stderr
 
@@ -121,7 +124,8 @@ def _break(kind: str, d):
         (d / "ca.pem").unlink()
         return "ca_certificate", d / "ca.pem", "not found"
     if kind == "garbage_certificate":
-        (d / "coordinator.pem").write_text("-----BEGIN CERTIFICATE-----\nnot base64 at all\n-----END CERTIFICATE-----\n")
+        (d / "coordinator.pem").write_text("-----BEGIN CERTIFICATE-----\nnot base64 at all\n"
+                                           "-----END CERTIFICATE-----\n")
         return "coordinator_certificate", d / "coordinator.pem", "malformed PEM certificate"
     if kind == "not_pem_key":
         (d / "coordinator.key").write_bytes(b"\x00\x01binary")
@@ -163,7 +167,7 @@ def test_a_bad_security_file_is_a_config_error_before_anything_opens(tmp_path, m
 
 def test_the_coordinator_without_certificates_exits_2_naming_the_file_and_the_fix(tmp_path):
     p = subprocess.run([sys.executable, "-m", "agent.cli.main", "coordinator", "--ledger", str(tmp_path / "l.sqlite"),
-                        "--duration-s", "0.2", "--table-period-s", "0"], cwd=tmp_path, capture_output=True,
+                        "--duration-s", "0.2", "--table-period-s", "0"], cwd=tmp_path, env=ENV, capture_output=True,
                        text=True, timeout=60)
     assert p.returncode == 2, p.stdout + p.stderr
     assert "[security] ca_certificate: 'certs/ca.pem' not found" in p.stderr
@@ -177,9 +181,10 @@ def test_the_agent_with_a_missing_key_exits_2_before_any_link(tmp_path):
     key's path and the fix, before the vehicle link or a Zenoh session opens (no preflight, no failsafe)."""
     assert certs_main(["--out", str(tmp_path / "certs"), "--uavs", "3"]) == 0
     (tmp_path / "certs" / "uav0.key").unlink()
-    p = subprocess.run([sys.executable, "-m", "agent.cli.main", "agent", "--fleet", str(REPO / "configs" / "fleet.toml"),
+    p = subprocess.run([sys.executable, "-m", "agent.cli.main", "agent", "--fleet",
+                        str(REPO / "configs" / "fleet.toml"),
                         "--check", "--mavlink", f"udpin:127.0.0.1:{free_port()}", "--connect-timeout-s", "1"],
-                       cwd=tmp_path, capture_output=True, text=True, timeout=60)
+                       cwd=tmp_path, env=ENV, capture_output=True, text=True, timeout=60)
     assert p.returncode == 2, p.stdout + p.stderr
     assert "[security] agent_private_key: 'certs/uav0.key' not found" in p.stderr
     assert "'ewr certs --out certs --uavs N'" in p.stderr and "Traceback" not in p.stderr
