@@ -66,7 +66,7 @@ def _fleet_scenario(fleet_path: str, cfg):
     """With a fleet the mission is the coordinator's: the agent flies the fleet config's [mission] scenario
     (customers, uavs, seed) as UAV ``[scenario] uav_index`` (the coordinator's truck plan names its scenario;
     a different one is a preflight blocker)."""
-    from agent.fleet.config import load_fleet_config
+    from agent.fleet.config import check_security, load_fleet_config
     from agent.runtime.config import ScenarioParams
 
     fcfg = load_fleet_config(fleet_path)
@@ -74,6 +74,7 @@ def _fleet_scenario(fleet_path: str, cfg):
     if not 0 <= sp.uav_index < mp.uavs:
         raise ConfigError(f"[scenario] uav_index = {sp.uav_index}: the fleet's mission in {fleet_path} has "
                           f"{mp.uavs} UAVs (0..{mp.uavs - 1})")
+    check_security(fcfg, "agent", sp.uav_index)   # certificate, key, password: a config error before any link
     scen = ScenarioParams(customers=mp.customers, uavs=mp.uavs, seed=mp.seed, uav_index=sp.uav_index,
                           max_sorties=sp.max_sorties)
     return fcfg, dataclasses.replace(cfg, scenario=scen)

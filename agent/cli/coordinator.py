@@ -1,7 +1,11 @@
 """``ewr coordinator``: the truck-side fleet coordinator over Zenoh, with its SQLite delivery ledger.
 
     ewr coordinator --config configs/fleet.toml [--scenario PATH] [--ledger PATH] [--duration-s S]
-                    [--delay-truck D@T] [--skip-stop K@T] [--web HOST:PORT [--web-origin LAT,LON]]
+                    [--delay-truck D@T] [--skip-stop K@T] [--web HOST:PORT [--web-origin LAT,LON]] [--insecure]
+
+Secure by default: the config's mutual TLS, passwords and ACL (``ewr certs --out certs --uavs N`` writes
+the files; a missing, unreadable or malformed one is a configuration error, exit 2, before anything
+opens). ``--insecure`` runs plain tcp/ links instead and says so on stderr (loopback experiments only).
 
 Runs until Ctrl-C / SIGTERM (or ``--duration-s``), printing a status table every
 ``--table-period-s`` seconds; on SIGINT or SIGTERM it stops serving, closes the session and the
@@ -11,7 +15,8 @@ summary (ledger counts per state, counters, refused events per reason, link stat
 (stop K of the live plan dropped) revise the truck plan T wall seconds after start; the revision is
 published at once, every agent re-certifies against it. Restarting it on the same ledger file loses and
 duplicates nothing (the truck plan's revisions included: they are kept in the ledger); a second coordinator on a ledger
-file that one is using refuses to start (exit 2, naming the holder's pid). ``--web HOST:PORT`` serves the live
+file that one is using -- under any name of it: symlink, hard link, ``..`` path, bind mount -- refuses to
+start (exit 2, naming the holder's pid, host and start time). ``--web HOST:PORT`` serves the live
 fleet view (:mod:`agent.fleet.webview`: map, energy and certificate per UAV, refusals) read-only; loopback unless
 asked, with a printed token off loopback. The table and the page show one state object.
 """
@@ -28,7 +33,7 @@ import signal
 import sys
 from pathlib import Path
 
-from agent.fleet.config import LedgerParams, load_fleet_config
+from agent.fleet.config import INSECURE_WARNING, LedgerParams, check_security, insecure_config, load_fleet_config
 
 
 def format_table(state: dict) -> str:
@@ -107,6 +112,8 @@ def main(argv: list[str] | None = None) -> int:
                          "loopback a token printed at start is required)")
     ap.add_argument("--web-origin", metavar="LAT,LON", type=_origin_arg, default=None,
                     help="the depot's latitude,longitude for the view's lat/lon (default: none, north/east metres)")
+    ap.add_argument("--insecure", action="store_true",
+                    help="plain tcp/ Zenoh without TLS, passwords or ACL (prints a warning; loopback experiments only)")
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args(argv)
     if args.web is not None:
@@ -116,11 +123,14 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     cfg = load_fleet_config(args.config)
-    if args.ledger:
+    if args.insecure:
+        cfg = insecure_config(cfg)
+        print(f"ewr coordinator: {INSECURE_WARNING}", file=sys.stderr, flush=True)
         cfg = dataclasses.replace(cfg, ledger=LedgerParams(args.ledger))
     if args.listen:
         cfg = dataclasses.replace(cfg, network=dataclasses.replace(cfg.network, coordinator_listen=tuple(args.listen)))
     mission = load_mission(cfg, args.scenario)
+    check_security(cfg, "coordinator")     # every certificate, key and password file, before anything opens
 
     async def run() -> dict:
         from agent.fleet.webview import FleetView

@@ -31,6 +31,7 @@ from importlib import resources
 from typing import Callable
 
 from agent.core.errors import ConfigError
+from agent.fleet.security import uav_common_name
 
 log = logging.getLogger(__name__)
 
@@ -40,7 +41,7 @@ EARTH_R_M = 6378137.0
 #: The fields of every ``uavs[k]`` of the state (the JSON API's schema; tests hold the state to it).
 STATE_UAV_FIELDS = ("id", "label", "alive", "phase", "e_rem_wh", "margin_wh", "need_wh", "ne_m", "lat", "lon",
                     "alt_rel_m", "t_s", "age_s", "next_node", "delivery_id", "assigned", "delivered", "plan",
-                    "last_event", "track", "history")
+                    "last_event", "track", "history", "refused")
 #: Phases in which a UAV has made no decision yet: its status's margin means nothing, the view shows none.
 NO_DECISION_PHASES = ("idle", "takeoff", "unknown")
 _TRACK_MAX = 400
@@ -205,6 +206,7 @@ class FleetView:
              "alt_rel_m": _r(s.alt_rel_m, 1) if s else None, "t_s": _r(s.t_s, 1) if s else None,
              "age_s": _r(now - co.status_rx_wall[u], 1) if u in co.status_rx_wall else None,
              "next_node": s.next_node if s else None, "delivery_id": s.delivery_id if s else None,
+             "refused": co.refused_by(uav_common_name(u)) if hasattr(co, "refused_by") else 0,
              "assigned": [r.customer_node for r in sorted(rows, key=lambda r: r.order) if r.assigned],
              "delivered": [r.customer_node for r in rows if r.state == "delivered"],
              "plan": ({"path": list(plan.path), "target": plan.target, "returning": plan.returning,
@@ -253,7 +255,7 @@ class FleetView:
 def format_table(state: dict) -> str:
     """The terminal status table from the view's state (the page shows the same numbers)."""
     head = (f"{'uav':>3} {'alive':>5} {'phase':<16} {'energy_wh':>9} {'margin_wh':>9} {'next':>5} {'done':>5}  "
-            f"{'delivery':<22} {'age_s':>6}  last refusal/divert")
+            f"{'delivery':<22} {'age_s':>6} {'refused':>7}  last refusal/divert")
     lines = [head]
 
     def num(x, fmt):
@@ -265,7 +267,7 @@ def format_table(state: dict) -> str:
         lines.append(f"{r['id']:>3} {('yes' if r['alive'] else 'no'):>5} {r['phase']:<16} "
                      f"{num(r['e_rem_wh'], '9.1f'):>9} {num(r['margin_wh'], '9.1f'):>9} "
                      f"{(r['next_node'] if r['next_node'] is not None else '-'):>5} {done:>5}  "
-                     f"{(r['delivery_id'] or '-'):<22} {num(r['age_s'], '6.1f'):>6}  {evs}")
+                     f"{(r['delivery_id'] or '-'):<22} {num(r['age_s'], '6.1f'):>6} {r.get('refused', 0):>7}  {evs}")
     dl = state.get("deliveries") or {}
     if dl:
         lines.append(f"deliveries {dl.get('delivered', 0)} of {dl.get('total', 0)}"

@@ -267,7 +267,7 @@ def test_ewr_coordinator_web_serves_the_view_and_its_table(tmp_path):
     assert bad.returncode == 2 and "--web 'nowhere': expected HOST:PORT" in bad.stderr, bad.stderr
     p = subprocess.Popen([sys.executable, "-m", "agent.cli.main", "coordinator", "--ledger", str(tmp_path / "l.sqlite"),
                           "--listen", f"tcp/127.0.0.1:{zport}", "--web", "127.0.0.1:0", "--web-origin", "41.4,-81.8",
-                          "--duration-s", "6", "--table-period-s", "1"], cwd=REPO, stdout=subprocess.PIPE,
+                          "--duration-s", "6", "--table-period-s", "1", "--insecure"], cwd=REPO, stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
     try:
         assert p.stdout.readline().startswith("coordinator: fleet 'ewr'")
