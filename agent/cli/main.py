@@ -7,7 +7,7 @@ import sys
 
 # subcommand -> (module, function, one-line help); the function takes argv (list[str]) and returns an exit code
 COMMANDS: dict[str, tuple[str, str, str]] = {
-    "demo": ("sim_bridge.experiments.demo", "main", "the whole fleet on loopback: coordinator, N sim vehicles, N agents (main job)"),
+    "demo": ("agent.cli.demo", "main", "the whole fleet on loopback: coordinator, N sim vehicles, N agents (main job)"),
     "mission": ("sim_bridge.cli.mission", "main", "fly one delivery scenario in fast simulated time under a real wind log (main job)"),
     "campaign": ("sim_bridge.cli.campaign", "main", "reproduce the paper's experiments: 'ewr campaign --config configs/paper.toml --out DIR'"),
     "coordinator": ("agent.cli.coordinator", "main", "truck-side fleet coordinator over Zenoh: 'ewr coordinator --config configs/fleet.toml'"),

@@ -30,6 +30,7 @@ import dataclasses
 import json
 import os
 import re
+import shutil
 import signal
 import socket
 import subprocess
@@ -116,7 +117,33 @@ def _stop(p) -> str:
     return out or ""
 
 
-async def run_demo(*, n_uavs: int = 3, customers: int = 10, seed: int = 0, speedup: float = 40.0,
+def partial_dir(out: Path) -> Path:
+    """Where a run writes until it has its summary: ``<out>.partial`` beside the report folder."""
+    out = Path(out)
+    return out.parent / f"{out.name}.partial"
+
+
+async def run_demo(*, out: Path = Path("out/demo"), **kw) -> dict:
+    """:func:`fly_demo` into ``<out>.partial``; ``out`` is replaced only by a run that wrote its summary, so a
+    failed or interrupted run never deletes an earlier run's report (its own files stay in ``<out>.partial``)."""
+    out = Path(out)
+    part = partial_dir(out)
+    if part.exists():
+        _check_not_in_use(part / "ledger.sqlite")      # another demo is writing there right now
+        shutil.rmtree(part)
+    part.mkdir(parents=True)
+    summary = await fly_demo(out=part, **kw)
+    old = out.parent / f"{out.name}.previous"
+    shutil.rmtree(old, ignore_errors=True)
+    if out.exists():
+        _check_not_in_use(out / "ledger.sqlite")       # a coordinator started on the old report's ledger
+        out.rename(old)
+    part.rename(out)
+    shutil.rmtree(old, ignore_errors=True)
+    return summary
+
+
+async def fly_demo(*, n_uavs: int = 3, customers: int = 10, seed: int = 0, speedup: float = 40.0,
                    wind_log: Path = DEFAULT_LOG, out: Path = Path("out/demo"), sorties: int = 0,
                    live: bool = True, deadline_s: float = 170.0, restart_coordinator_at_s: float | None = None,
                    coordinator_down_s: float = 2.0, truck_delay_s: float | None = None,
@@ -146,9 +173,6 @@ async def run_demo(*, n_uavs: int = 3, customers: int = 10, seed: int = 0, speed
     from agent.runtime.agent import Agent
 
     out.mkdir(parents=True, exist_ok=True)
-    _check_not_in_use(out / "ledger.sqlite")
-    for old in [out / f"ledger.sqlite{x}" for x in ("", "-wal", "-shm")] + list(out.glob("flight_uav*.jsonl")):
-        old.unlink(missing_ok=True)
     sc = generate_scenario(customers, n_uavs, seed=seed)
     params = load_model_params()
     if insecure:
@@ -480,7 +504,8 @@ def main(argv: list[str] | None = None) -> int:
         if not got:
             raise
         print(f"ewr demo: stopped by {signal.Signals(got[0]).name}; the sims, agents and coordinator were "
-              f"shut down, the ledger is in {args.out}/ledger.sqlite", file=sys.stderr)
+              f"shut down, the ledger is in {partial_dir(args.out)}/ledger.sqlite (the earlier report in "
+              f"{args.out}/ is untouched)", file=sys.stderr)
         return 128 + int(got[0])
     print("\n" + _markdown(s))
     print(f"report: {args.out}/ (map.png, margins.png, summary.md, summary.json, ledger.csv, flight_uav*.jsonl)")

@@ -13,7 +13,7 @@ import pytest
 
 from agent.cli.replay import replay
 from agent.core.scenario import generate_scenario
-from sim_bridge.experiments.demo import run_demo
+from agent.cli.demo import run_demo
 
 
 @pytest.mark.timeout(400)

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from agent.cli.replay import replay
-from sim_bridge.experiments.demo import run_demo
+from agent.cli.demo import partial_dir, run_demo
 from tests.paths import REPO
 
 
@@ -85,7 +85,7 @@ def _start_demo(tmp_path):
     sims: list[int] = []
     while time.monotonic() < end and p.poll() is None:
         sims = [c for c in _children(p.pid) if "sim_bridge" in Path(f"/proc/{c}/cmdline").read_text()]
-        if len(sims) == 3 and (tmp_path / "ledger.sqlite").exists():
+        if len(sims) == 3 and (partial_dir(tmp_path) / "ledger.sqlite").exists():
             return p, sims
         time.sleep(0.2)
     p.kill()
@@ -130,7 +130,8 @@ def test_demo_stops_cleanly_on_sigterm_and_sigint(tmp_path, sig):
         assert rc == 128 + int(sig), err[-2000:]
         assert f"stopped by {sig.name}" in err and "Traceback" not in err, err[-2000:]
         assert _gone_within(sims, 5.0) == []
-        with Ledger(tmp_path / "ledger.sqlite") as led:   # closed and unlocked: the next coordinator gets it
+        assert str(partial_dir(tmp_path)) in err     # where the interrupted run's files are
+        with Ledger(partial_dir(tmp_path) / "ledger.sqlite") as led:   # closed and unlocked: the next coordinator gets it
             assert led.get_meta("epoch") == "1"
     finally:
         if p.poll() is None:
@@ -140,3 +141,17 @@ def test_demo_stops_cleanly_on_sigterm_and_sigint(tmp_path, sig):
             if _alive(c):
                 os.kill(c, signal.SIGKILL)
         p.stderr.close()
+
+
+def test_a_failed_demo_keeps_the_earlier_report(tmp_path):
+    """A run that fails (here: its wind log is missing, so no vehicle starts) never touches the earlier
+    report: its own files stay in <out>.partial."""
+    out = tmp_path / "demo"
+    out.mkdir()
+    (out / "summary.json").write_text('{"earlier": true}')
+    (out / "flight_uav0.jsonl").write_text('{"event": "end"}\n')
+    with pytest.raises(Exception):
+        asyncio.run(run_demo(out=out, wind_log=tmp_path / "no-such-log.csv", live=False, sorties=1))
+    assert (out / "summary.json").read_text() == '{"earlier": true}'
+    assert (out / "flight_uav0.jsonl").exists()
+    assert partial_dir(out).is_dir()
