@@ -8,9 +8,11 @@ against the model's E_max, estimator, signing; with ``--fleet`` the coordinator'
 arms. ``--fleet configs/fleet.toml`` (or ``[fleet] config``): join the truck coordinator over Zenoh as UAV
 ``[scenario] uav_index`` and fly its assignment. A status line on stderr while flying (``--quiet``: off).
 SIGTERM / Ctrl-C end the run in the failsafe (RTL, wait for touchdown); a second one hands the vehicle over.
-Exit codes: 0 every sortie ended well (``--check``: no blocker); 1 a return failure or nothing flown; 2 a
-usage/configuration error; 3 the run ended in the failsafe (the reason is in the flight log and on
-stderr); 4 a preflight blocker (never armed).
+Exit codes (:attr:`agent.runtime.agent.Agent.exit_code`): 0 delivered (``--check``: no blocker); 1 a return
+failure; 2 a usage/configuration error; 3 the run ended in the failsafe or by a pilot's landing, on the ground
+and disarmed (the reason is in the flight log and on stderr); 4 a preflight blocker (never armed); 5 refused
+everything: nothing delivered, nothing failed, on the ground and disarmed; 6 failed unsafe: the vehicle may be
+armed or airborne (a refused disarm, lost, handed over, a pilot keeping control): a human must look.
 """
 
 from __future__ import annotations
@@ -199,6 +201,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"ewr agent: ended in the failsafe: {agent.failsafe_reasons[0]}", file=sys.stderr)
     if agent.preflight_blocked:
         print(f"ewr agent: preflight blocked, not armed: {agent.preflight_blocked}", file=sys.stderr)
+    if agent.left_unsafe:
+        print(f"ewr agent: VEHICLE NOT LEFT SAFE: {agent.left_unsafe}", file=sys.stderr)
     return agent.exit_code
 
 

@@ -51,19 +51,22 @@ from agent.core.step import graph_and_windows
 from agent.adapters.flight_log import FlightLog, _json_default  # noqa: F401  (re-exported)
 from agent.runtime.common import (AUTOPILOT_NAMES, EARTH_R_M, MODE_PARAMS, REBOOT_CLOCK_JUMP_MS,
                                   STREAMS_BY_AUTOPILOT, STREAMS_COMMON, CommandError, FlightAnomaly, HandedOver,  # noqa: F401
-                                  LinkLost,
-                                  StopRequested, VehicleRebooted, VehicleView, _finite)
+                                  LinkLost, PilotTakeover,
+                                  StopRequested, VehicleRebooted, VehicleUnobserved, VehicleView, _finite)
 from agent.runtime.common import decision_inputs  # noqa: F401  (re-exported: ewr replay, tests)
 from agent.runtime.battery import pack_voltage_v
 from agent.runtime.preflight import PreflightBlocked, launch_checks, scenario_mismatch
-from agent.runtime.sortie_host import SortieHost
+from agent.runtime.failsafe import FailsafeHost, GroundEvidence
+from agent.runtime.pilot import PASSIVE_COMMANDS, ModeWatch, PilotHost, raise_if_pilot
+from agent.runtime.sortie_host import Diverted, SortieHost
+from agent.runtime.watchdog import StreamWatch, WatchdogHost
 
 log = logging.getLogger(__name__)
 _INT_PARAM_TYPES = (mav.MAV_PARAM_TYPE_UINT8, mav.MAV_PARAM_TYPE_INT8, mav.MAV_PARAM_TYPE_UINT16,
                     mav.MAV_PARAM_TYPE_INT16, mav.MAV_PARAM_TYPE_UINT32, mav.MAV_PARAM_TYPE_INT32)
 
 
-class Agent(SortieHost):
+class Agent(FailsafeHost, PilotHost, WatchdogHost, SortieHost):
     """One companion agent flying one UAV's assigned sorties."""
 
     def __init__(self, cfg: AgentConfig, params: ModelParams, mavlink: str, *, flight_log: str | None = None,
@@ -110,6 +113,12 @@ class Agent(SortieHost):
         self.params_read: dict[str, float] = {}   # PARAM_VALUE by name (read_params)
         self.pack: tuple[float, float] | None = None   # (E_pack Wh, nominal V) read at connection (preflight)
         self.preflight_blocked: str | None = None
+        self.watch = StreamWatch(cfg.streams)      # per-stream freshness (agent.runtime.watchdog)
+        self.unobserved: str | None = None         # why the vehicle is unobserved (a needed stream stale too long)
+        self.pilot = ModeWatch(cfg.pilot, self.autopilot_name)   # mode awareness (agent.runtime.pilot)
+        self._pilot_phase = False
+        self.evidence = GroundEvidence()           # touchdown evidence over time (agent.runtime.failsafe)
+        self.left_unsafe: str | None = None        # why the vehicle may not be on the ground and disarmed (exit 6)
 
     # ------------------------------------------------------------------ control
     def request_stop(self, reason: str = "stop requested") -> None:
@@ -124,15 +133,25 @@ class Agent(SortieHost):
 
     @property
     def exit_code(self) -> int:
-        """0: every sortie ended well; 1: a return failure or nothing flown; 3: the run ended in the failsafe;
-        4: a preflight blocker (never armed)."""
+        """What a supervisor needs to tell apart (2, configuration, is the CLI's):
+        0 delivered: at least one delivery, nothing failed, the vehicle on the ground and disarmed;
+        1 a return failure; 3 ended in the failsafe (or by a pilot's landing), on the ground and disarmed;
+        4 a preflight blocker (never armed); 5 refused everything: nothing delivered, nothing failed, the
+        vehicle on the ground and disarmed; 6 failed unsafe: the agent could not leave the vehicle on the
+        ground and disarmed (a refused disarm, lost, handed over, a pilot keeping control): a human must look."""
+        if self.left_unsafe is not None:
+            return 6
         if self.failsafe_reasons:
             return 3
         if self.preflight_blocked:
             return 4
-        if not self.results or any(r["outcome"] == Outcome.RETURN_FAILURE.value for r in self.results):
+        if any(r["outcome"] == Outcome.RETURN_FAILURE.value for r in self.results):
             return 1
-        return 0
+        if any(r.get("pilot") for r in self.results):
+            return 3
+        if any(r.get("delivered") for r in self.results):
+            return 0
+        return 5
 
     def _check(self) -> None:
         """Raised out of every wait: a stop request, or a detected reboot (not during the failsafe/resync)."""
@@ -144,6 +163,9 @@ class Agent(SortieHost):
             raise StopRequested(self.stop_reason)
         if self._reboot_pending is not None and not self._resyncing:
             raise VehicleRebooted(self._reboot_pending)
+        raise_if_pilot(self)
+        if self.unobserved is not None and not self._pilot_phase:
+            raise VehicleUnobserved(f"vehicle unobserved: {self.unobserved}")
 
     def _reboot(self, why: str) -> None:
         if self._reboot_pending is not None:
@@ -151,6 +173,8 @@ class Agent(SortieHost):
         self._reboot_pending = why
         self.counters["reboots"] += 1
         self._seen.clear()            # the autopilot forgot every stream request
+        self.watch.forget()
+        self.unobserved = None
         self.view.home = None
         self.log.write({"event": "reboot_detected", "why": why, "t_s": _finite(self.view.t_s, -1.0)})
         est = self.estimator          # a fresh clock: a fresh estimator on it
@@ -180,6 +204,7 @@ class Agent(SortieHost):
         v = self.view
         sysid = m.get_srcSystem()
         self._seen[m.get_msgId()] = time.monotonic()
+        self.watch.seen(m.get_msgId(), self._seen[m.get_msgId()])
         if t == "HEARTBEAT":
             if m.get_srcComponent() != self.cfg.link.vehicle_compid:
                 return
@@ -198,6 +223,7 @@ class Agent(SortieHost):
             if m.system_status == mav.MAV_STATE_BOOT and v.system_status > mav.MAV_STATE_BOOT:
                 self._reboot("BOOT heartbeat")
             v.system_status = int(m.system_status)
+            self._on_mode_heartbeat(v.custom_mode, armed)
         elif t == "GLOBAL_POSITION_INT":
             if not self._clock(int(m.time_boot_ms), t):
                 return
@@ -208,6 +234,7 @@ class Agent(SortieHost):
             v.lat_deg, v.lon_deg = m.lat / 1e7, m.lon / 1e7
             v.rel_alt_m = m.relative_alt / 1000.0
             v.vn_m_s, v.ve_m_s = m.vx / 100.0, m.vy / 100.0
+            v.vd_m_s = m.vz / 100.0
             self.estimator.position(ts, v.vn_m_s, v.ve_m_s, v.rel_alt_m, sysid=sysid)
             self._pos_wall = time.perf_counter()
             if self._tick is not None:
@@ -234,6 +261,8 @@ class Agent(SortieHost):
         elif t == "SYS_STATUS":
             if not math.isfinite(v.battery_voltage_v):
                 v.battery_voltage_v = pack_voltage_v((), m.voltage_battery)
+        elif t == "EXTENDED_SYS_STATE":
+            v.landed_state = int(m.landed_state)
         elif t == "HOME_POSITION":
             v.home = (m.latitude / 1e7, m.longitude / 1e7)
         elif t == "AUTOPILOT_VERSION":
@@ -321,6 +350,9 @@ class Agent(SortieHost):
         self._check()
         if not self.link_alive():
             raise CommandError(None, f"{name or cmd} (vehicle lost: not sent)")
+        if self.pilot.active and int(cmd) not in PASSIVE_COMMANDS:   # never fight a pilot
+            raise CommandError(None, f"{name or cmd} (a pilot has control: not sent)")
+        self.pilot.before_command(cmd, params)
         loop = asyncio.get_running_loop()
         for attempt in range(lp.command_retries + 1):
             self._check()
@@ -543,7 +575,7 @@ class Agent(SortieHost):
                 if (i, _, _) not in missing:
                     self.streams[i] = "ok"
             if not missing:
-                return
+                break
             if attempt == 0:
                 self.log.write({"event": "stream_missing", "msg_ids": [i for i, _, _ in missing], "retry": True})
                 for i, hz, _ in missing:
@@ -555,104 +587,18 @@ class Agent(SortieHost):
                         pass
                 wanted = missing
                 t_req = time.monotonic()
+        now = time.monotonic()
+        for msg_id, hz, needed in plan:     # the watchdog's deadlines: every stream that arrived
+            if self.streams.get(msg_id) == "ok":
+                self.watch.requested(msg_id, hz, needed, now)
+        if not missing:
+            return
         for i, _, _ in missing:
             self.streams[i] = "missing"
         self.log.write({"event": "stream_missing", "msg_ids": [i for i, _, _ in missing], "retry": False})
         needed = [i for i, _, n in missing if n]
         if needed:
             raise CommandError(None, f"streams {needed} requested twice and never arrived")
-
-    # ------------------------------------------------------------------ the failsafe (one path)
-    def _on_ground(self) -> bool:
-        v = self.view
-        return (not v.armed) or (math.isfinite(v.rel_alt_m) and v.rel_alt_m <= self.cfg.flight.land_alt_m)
-
-    async def failsafe(self, reason: str, *, land: bool = False, label: str = "failsafe") -> str:
-        """The one failsafe: log, RTL (or LAND), wait until on the ground or handed over (bounded).
-        Returns the outcome: 'on_ground', 'handed_over', 'lost' (never heard again within the bound)."""
-        fp = self.cfg.flight
-        self._failsafe_active = True
-        self.counters["failsafes"] += 1
-        self.failsafe_reasons.append(reason)
-        action = "land" if land else "rtl"
-        self.log.write({"event": "failsafe", "reason": reason, "action": action, "t_s": _finite(self.view.t_s, -1.0),
-                        "armed": self.view.armed, "rel_alt_m": _finite(self.view.rel_alt_m, -1.0),
-                        "battery_pct": _finite(self.view.battery_pct, -1.0)})
-        log.warning("failsafe (%s): %s", action, reason)
-        if self._sortie is not None and not self._sortie.done:
-            self._report(self._sortie, "failed", reason)
-        outcome = "on_ground"
-        t_end = time.monotonic() + fp.rtl_timeout_s
-        try:
-            if self.view.last_heartbeat_wall == -math.inf:
-                outcome = "no_vehicle"          # never heard: nothing to command
-            elif self.view.armed:               # (if lost while armed, the command waits for the link)
-                await self._failsafe_command(action, label, t_end)
-                outcome = "handed_over"
-                await self.wait_for(lambda: self.link_alive() and self._on_ground(),
-                                    max(t_end - time.monotonic(), 0.01), "touchdown after the failsafe", poll_s=0.05)
-                outcome = "on_ground"
-                if self.view.armed:   # touched down: the autopilot disarms, or we do (a refusal is left to it)
-                    await self.disarm_on_ground()
-        except HandedOver:
-            outcome = "handed_over"
-        except TimeoutError:
-            outcome = "handed_over" if self.link_alive() else "lost"
-        finally:
-            self._failsafe_active = False
-        self.log.write({"event": "failsafe_end", "reason": reason, "outcome": outcome,
-                        "t_s": _finite(self.view.t_s, -1.0), "armed": self.view.armed,
-                        "rel_alt_m": _finite(self.view.rel_alt_m, -1.0)})
-        return outcome
-
-    async def _failsafe_command(self, action: str, label: str, t_end: float) -> None:
-        """RTL (or LAND) by command; if refused, by mode change; then LAND; retried while the link is lost
-        until ``t_end``."""
-        rtl = [(f"rtl ({label})", lambda: self.command(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, name=f"rtl ({label})")),
-               ("set_mode(rtl)", lambda: self.set_mode("rtl"))]
-        lnd = [(f"land ({label})", lambda: self.command(mav.MAV_CMD_NAV_LAND, (0, 0, 0, math.nan, 0, 0, 0),
-                                                         name=f"land ({label})")),
-               ("set_mode(land)", lambda: self.set_mode("land"))]
-        tries = (rtl + lnd) if action == "rtl" else lnd
-        while time.monotonic() < t_end:
-            self._check()
-            if self.link_alive():
-                for call, make in tries:
-                    try:
-                        await make()
-                        self.log.write({"event": "failsafe_commanded", "call": call,
-                                        "t_s": _finite(self.view.t_s, -1.0)})
-                        return
-                    except CommandError as exc:
-                        self.log.write({"event": "failsafe_command_failed", "call": exc.call, "result": exc.result})
-                        self._check()
-                        if not self.link_alive():
-                            break
-                else:
-                    await asyncio.sleep(0.5)   # every form refused with the link up: try again shortly
-                    continue
-            await asyncio.sleep(0.05)
-        raise TimeoutError("failsafe command not acknowledged before rtl_timeout_s")
-
-    async def disarm_on_ground(self) -> None:
-        """After touchdown: wait for the autopilot's auto-disarm, else disarm; a refusal (MAV_RESULT_FAILED:
-        it does not think it has landed) is retried, then left to its auto-disarm. Never raises a refusal."""
-        lp = self.cfg.link
-        try:
-            await self.wait_for(lambda: not self.view.armed, 30.0, "auto-disarm", poll_s=0.05)
-            return
-        except TimeoutError:
-            pass
-        for attempt in range(lp.disarm_retries + 1):
-            try:
-                await self.safe(lambda: self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (0, 0, 0, 0, 0, 0, 0),
-                                                     name="disarm"))
-                return
-            except CommandError as exc:
-                self.counters["disarm_refused"] += 1
-                self.log.write({"event": "disarm_refused", "attempt": attempt, "result": exc.result})
-                await asyncio.sleep(1.0)
-        self.log.write({"event": "disarm_left_to_autopilot"})
 
     # ------------------------------------------------------------------ the mission
     async def run(self, connect_timeout_s: float = 30.0) -> list[dict]:
@@ -668,7 +614,7 @@ class Agent(SortieHost):
                                                                           "seed": sp.seed}, "fleet": self.fleet is not None,
                         "mavlink": self.mavlink_spec, "signing": bool(lp.signing_key_file),
                         "require_signing": lp.require_signing})
-        hb = status = None
+        hb = status = wd = None
         try:
             await self.warm_up()   # before the link: the first heartbeat is not needed yet
             self.stall.new_phase("flight")   # stalls from here on are the ones the link can feel
@@ -678,6 +624,7 @@ class Agent(SortieHost):
                                         require_signing=lp.require_signing,
                                         lock_address=parse_address(lp.vehicle_address, "vehicle_address"))
             hb = asyncio.create_task(self.heartbeat_task())
+            wd = asyncio.create_task(self.watchdog_task())
             await self.sync_vehicle(connect_timeout_s)
             await launch_checks(self)     # the pack against the model's E_max: a blocker never arms
             await self.cruise_speed_setup()   # V_A of the certificate: min(WPNAV_SPEED / MPC_XY_CRUISE, model V_A)
@@ -707,9 +654,13 @@ class Agent(SortieHost):
                 status.cancel()
             if hb is not None:
                 hb.cancel()
+            if wd is not None:
+                wd.cancel()
+            self._final_check()
             self.stall.stop()
             self.log.write({"event": "end", "results": self.results, "counters": self.counters,
                             "failsafes": self.failsafe_reasons, "exit_code": self.exit_code,
+                            "left_unsafe": self.left_unsafe, "pilot_takeovers": self.pilot.takeovers,
                             "streams": {str(k): v for k, v in self.streams.items()},
                             "autopilot": self.autopilot_name(), "loop": self.stall.report(),
                             "link_rejected": dict(self.link.stats.rejected) if self.link else {},
@@ -726,7 +677,14 @@ class Agent(SortieHost):
         while queue:
             c = int(queue.pop(0))
             try:
-                r = await self.fly_sortie(c, node)
+                try:
+                    r = await self.fly_sortie(c, node)
+                except PilotTakeover as exc:
+                    self.log.write({"event": "pilot_control", "why": str(exc), "t_s": _finite(self.view.t_s, -1.0)})
+                    r, go_on = await self._fly_under_pilot(c)
+                    if not go_on:
+                        self.results.append(r)
+                        return
             except VehicleRebooted as exc:
                 r = await self._after_reboot(c, node, str(exc), connect_timeout_s)
                 if r is None:
@@ -755,6 +713,28 @@ class Agent(SortieHost):
             if r["outcome"] == Outcome.RETURN_FAILURE.value:
                 return
             node = r["landed_node"]
+
+    async def _fly_under_pilot(self, customer: int) -> tuple[dict, bool]:
+        """A pilot took over mid-sortie (:meth:`PilotHost.pilot_phase`): (the sortie's result, whether the run
+        goes on). A hand-back that lands at a certified target goes on; a pilot's landing, a stop or a pilot
+        keeping control ends the run. Raises what the resumed flight raises (the failsafe handles it)."""
+        while True:
+            try:
+                r = await self.pilot_phase(customer)
+                return r, False
+            except PilotTakeover:
+                continue             # taken over again while flying the re-planned return
+            except Diverted as dv:
+                if self.view.armed:
+                    await self.disarm_on_ground()
+                return self._result(self._sortie, customer, diverted=dv.node, landed_node=dv.node,
+                                    pilot="handed back"), True
+
+    def _final_check(self) -> None:
+        """At the end of the run: a vehicle still armed (its link up) is not left safe (exit 6)."""
+        if self.left_unsafe is None and self.link is not None and self.link_alive() and self.view.armed:
+            self.left_unsafe = "armed at the end of the run"
+            self.log.write({"event": "left_armed", "evidence": self._evidence_record()})
 
     async def _after_reboot(self, customer: int, node: int, why: str, timeout_s: float) -> dict | None:
         """Re-sync after an autopilot reboot; the interrupted sortie's result, or None (the run ends)."""

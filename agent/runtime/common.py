@@ -44,12 +44,20 @@ class HandedOver(RuntimeError):
     """A second stop request during the failsafe: stop waiting, the autopilot keeps its RTL/LAND."""
 
 
+class PilotTakeover(RuntimeError):
+    """A mode change the agent did not command while armed: a pilot (or another client) has the vehicle."""
+
+
 class FlightAnomaly(RuntimeError):
     """Progress is not what the certificate assumed (no headway, energy burn): ``land`` = LAND where it is."""
 
     def __init__(self, what: str, land: bool = False):
         super().__init__(what)
         self.land = land
+
+
+class VehicleUnobserved(FlightAnomaly):
+    """A needed telemetry stream stayed stale past ``[streams] unobserved_s``: no decision on stale data."""
 
 
 @dataclasses.dataclass
@@ -76,6 +84,8 @@ class VehicleView:
     battery_voltage_v: float = math.nan     # pack voltage: voltages[] / SYS_STATUS.voltage_battery
     pack_capacity_mah: float | None = None  # BATT_CAPACITY / BAT1_CAPACITY as read (None = not read / unknown)
     heartbeat_signed: bool = False          # the latest vehicle HEARTBEAT carried a MAVLink 2 signature
+    vd_m_s: float = math.nan                # GLOBAL_POSITION_INT.vz: vertical speed, down positive
+    landed_state: int = -1                  # EXTENDED_SYS_STATE.landed_state (MAV_LANDED_STATE_*), -1 = never sent
 
 
 AUTOPILOT_NAMES = {mav.MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot", mav.MAV_AUTOPILOT_PX4: "px4"}
@@ -86,7 +96,9 @@ STREAMS_COMMON = ((33, 10, True),    # GLOBAL_POSITION_INT
                   (242, 1, True),    # HOME_POSITION (ArduPilot sends it on events only unless asked)
                   (30, 10, False),   # ATTITUDE
                   (168, 2, False),   # WIND (ArduPilot: only once the EKF has an origin)
-                  (74, 2, False))    # VFR_HUD
+                  (74, 2, False),    # VFR_HUD
+                  (245, 1, False))   # EXTENDED_SYS_STATE (landed_state: touchdown evidence; PX4 streams it at 5 Hz
+                                     # by default, ArduCopter only on request)
 STREAMS_BY_AUTOPILOT = {"ardupilot": STREAMS_COMMON,                    # WIND_COV (231) is PX4's: DENIED
                         "px4": STREAMS_COMMON + ((231, 2, False),)}
 REBOOT_CLOCK_JUMP_MS = 1000          # time_boot_ms going back by more than this is a reboot

@@ -205,6 +205,70 @@ class StatusParams:
 
 
 @dataclasses.dataclass(frozen=True)
+class FailsafeParams:
+    """[failsafe]: touchdown on evidence, disarm on the ground (:mod:`agent.runtime.failsafe`)."""
+
+    touchdown_hold_s: float = 3.0       # the ground evidence must hold this long (wall) before it counts
+    touchdown_alt_m: float = 3.0        # relative altitude at or below this is "at ground height" (PX4 reports
+                                        # ON_GROUND at +1.98 m; below home is ground too)
+    touchdown_vz_m_s: float = 0.3       # |vertical speed| at or below this is "not climbing or sinking" (both
+                                        # autopilots' final landing descent is 0.5-0.7 m/s)
+    auto_disarm_wait_s: float = 10.0    # on the ground, armed: wait this long (wall) for the autopilot's auto-disarm
+    force_disarm: bool = True           # a disarm refused disarm_retries + 1 times is forced (param2 21196), only
+                                        # when landed_state ON_GROUND and the position agree
+    reassert_period_s: float = 2.0      # the failsafe's RTL/LAND cancelled by another client (mode changed while
+                                        # airborne, no pilot): re-commanded at most this often
+
+    def __post_init__(self) -> None:
+        check_finite_range("touchdown_hold_s", self.touchdown_hold_s, 0.0, 120.0)
+        check_finite_range("touchdown_alt_m", self.touchdown_alt_m, 0.1, 20.0)
+        check_finite_range("touchdown_vz_m_s", self.touchdown_vz_m_s, 0.05, 5.0)
+        check_finite_range("auto_disarm_wait_s", self.auto_disarm_wait_s, 0.0, 600.0)
+        check(isinstance(self.force_disarm, bool), "force_disarm", "must be true or false")
+        check_finite_range("reassert_period_s", self.reassert_period_s, 0.1, 60.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class PilotParams:
+    """[pilot]: mode awareness (:mod:`agent.runtime.pilot`): a mode the agent did not command is a takeover."""
+
+    handback_modes: tuple[str, ...] = ("guided",)  # a pilot selecting one of these (agent mode names) hands control back
+    takeover_grace_s: float = 3.0       # after the agent's own mode command the old mode may still show this long
+    pilot_timeout_s: float = 300.0      # the pilot keeps control this long (wall): the agent's part ends (exit 6)
+    certify_period_s: float = 5.0       # under a pilot: re-certify the return from where the vehicle is this often
+
+    def __post_init__(self) -> None:
+        modes = tuple(self.handback_modes)
+        check(all(m in ("guided", "rtl", "land") for m in modes), "handback_modes",
+              f"{list(modes)} must name modes among 'guided', 'rtl', 'land'")
+        object.__setattr__(self, "handback_modes", modes)
+        check_finite_range("takeover_grace_s", self.takeover_grace_s, 0.0, 60.0)
+        check_finite_range("pilot_timeout_s", self.pilot_timeout_s, 1.0, 1e5)
+        check_finite_range("certify_period_s", self.certify_period_s, 0.1, 600.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class StreamWatchParams:
+    """[streams]: the stream watchdog (:mod:`agent.runtime.watchdog`), per requested message."""
+
+    stale_periods: float = 5.0          # a stream is stale after this many of its requested periods without a frame
+    min_deadline_s: float = 1.0         # ... and never sooner than this (wall)
+    slowed_frac: float = 0.5            # fewer than this fraction of the requested frames over rate_window_s: slowed
+    rate_window_s: float = 3.0
+    reassert_period_s: float = 1.0      # a stale or slowed stream's SET_MESSAGE_INTERVAL is re-sent this often
+    unobserved_s: float = 10.0          # a needed stream not restored within this (wall): the vehicle is unobserved
+                                        # (no decision on stale data; the failsafe brings it down)
+
+    def __post_init__(self) -> None:
+        check_finite_range("stale_periods", self.stale_periods, 1.0, 100.0)
+        check_finite_range("min_deadline_s", self.min_deadline_s, 0.05, 60.0)
+        check_finite_range("slowed_frac", self.slowed_frac, 0.0, 1.0)
+        check_finite_range("rate_window_s", self.rate_window_s, 0.5, 120.0)
+        check_finite_range("reassert_period_s", self.reassert_period_s, 0.1, 60.0)
+        check_finite_range("unobserved_s", self.unobserved_s, 0.5, 600.0)
+
+
+@dataclasses.dataclass(frozen=True)
 class AgentConfig:
     link: LinkParams = dataclasses.field(default_factory=LinkParams)
     flight: FlightParams = dataclasses.field(default_factory=FlightParams)
@@ -213,6 +277,9 @@ class AgentConfig:
     battery: BatteryParams = dataclasses.field(default_factory=BatteryParams)
     fleet: FleetSection = dataclasses.field(default_factory=FleetSection)
     status: StatusParams = dataclasses.field(default_factory=StatusParams)
+    failsafe: FailsafeParams = dataclasses.field(default_factory=FailsafeParams)
+    pilot: PilotParams = dataclasses.field(default_factory=PilotParams)
+    streams: StreamWatchParams = dataclasses.field(default_factory=StreamWatchParams)
     flight_log: str = "out/agent/flight.jsonl"
 
 
@@ -220,5 +287,6 @@ def load_agent_config(path: str | Path | None = None) -> AgentConfig:
     secs = load_sections(path or DEFAULT_AGENT_CONFIG, {"link": LinkParams, "flight": FlightParams,
                                                         "scenario": ScenarioParams, "wind_map": WindMapParams,
                                                         "battery": BatteryParams, "fleet": FleetSection,
-                                                        "status": StatusParams})
+                                                        "status": StatusParams, "failsafe": FailsafeParams,
+                                                        "pilot": PilotParams, "streams": StreamWatchParams})
     return AgentConfig(**secs)

@@ -165,6 +165,7 @@ class SortieHost:
         v = self.view
         if isinstance(eff, Sense):
             await self.hold_while_lost()
+            await self.wait_fresh()          # no decision on a stale position (agent.runtime.watchdog)
             self._decision_pos_wall = self._pos_wall
             est, est_d = self._estimate(v.t_s)
             uav_ne = self.ne_of(v.lat_deg, v.lon_deg)
@@ -223,13 +224,13 @@ class SortieHost:
                                                              label="energy exhausted")
                 return self._status()
             await self.safe(lambda: self.command(mav.MAV_CMD_NAV_LAND, (0, 0, 0, math.nan, 0, 0, 0), name="land"))
-            await self.wait_flight(lambda: self.view.rel_alt_m <= fp.land_alt_m, fp.land_timeout_s, "landing")
+            await self.wait_touchdown(fp.land_timeout_s, "landing")
             return self._status()
         if isinstance(eff, ReturnToLaunch):
             if eff.reason.startswith("sortie timeout"):
                 raise FlightAnomaly(f"sortie timeout: {fp.sortie_timeout_s:.0f} s of vehicle time")
             await self.safe(lambda: self.command(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, name="rtl (no return path)"))
-            await self.wait_flight(lambda: self.view.rel_alt_m <= fp.land_alt_m, fp.rtl_timeout_s, "RTL landing")
+            await self.wait_touchdown(fp.rtl_timeout_s, "RTL landing")
             return self._status()
         raise TypeError(f"unknown sortie effect {eff!r}")   # pragma: no cover - a driver/host mismatch
 
@@ -448,7 +449,7 @@ class SortieHost:
                                              timeout_s=fp.decision_period_s))
             await self.safe(lambda: self.command(mav.MAV_CMD_NAV_LAND, (0, 0, 0, math.nan, 0, 0, 0),
                                                  name="land (divert)"))
-            await self.wait_flight(lambda: self.view.rel_alt_m <= fp.land_alt_m, fp.land_timeout_s, "divert landing")
+            await self.wait_touchdown(fp.land_timeout_s, "divert landing")
         finally:
             self._diverting = False
         outcome = Outcome.SUCCESS if self._sortie.delivered else Outcome.SAFE_ABORT

@@ -1,5 +1,8 @@
 """The live status line of ``ewr agent`` on stderr: phase, E_rem, last margin, next waypoint, wind +- eps.
 
+The phase shows who has the vehicle: FAILSAFE, or PILOT (its mode and for how long) after a takeover, and
+UNOBSERVED while a needed telemetry stream is stale past its bound (:mod:`agent.runtime.watchdog`).
+
 On a TTY one line is redrawn in place every ``[status] tty_period_s`` of wall time; otherwise (a
 journal, a file) a plain line is written every ``[status] period_s``. ``--quiet`` turns it off. It
 only reads the agent's state (never awaits the link), so it cannot delay a command.
@@ -22,11 +25,17 @@ def status_text(agent) -> str:
         phase = "connecting"
     elif getattr(agent, "_failsafe_active", False):
         phase = "FAILSAFE"
+    elif getattr(agent, "pilot", None) is not None and agent.pilot.active:
+        phase = agent.pilot_status()
     elif s is not None and not s.done:
         phase = s.phase
     else:
         phase = "on ground" if agent._on_ground() else "airborne"
+    if getattr(agent, "_failsafe_active", False) and getattr(agent, "pilot", None) is not None and agent.pilot.active:
+        phase += f" ({agent.pilot_status()})"       # a pilot holds the vehicle during the failsafe: not fought
     parts = [f"uav {agent.uav_id}", phase]
+    if getattr(agent, "unobserved", None):
+        parts.append("UNOBSERVED")
     if math.isfinite(v.t_s):
         parts.append(f"t {v.t_s:7.1f} s")
     try:

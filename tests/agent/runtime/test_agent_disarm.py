@@ -1,5 +1,6 @@
 """A refused disarm (MAV_RESULT_FAILED: ArduCopter in strong wind at the ground does not think it has
-landed) is retried, then left to the autopilot's auto-disarm: never a crash. Real UDP, pymavlink autopilot."""
+landed) is retried; without landed_state and position agreeing it is never forced, and the vehicle is
+reported as left armed (exit 6): never a crash. Real UDP, pymavlink autopilot."""
 
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ from tests.agent.runtime.test_keys import MiniAutopilot
 
 
 @pytest.mark.timeout(60)
-def test_a_refused_disarm_is_retried_then_left_to_the_autopilot(tmp_path, monkeypatch):
+def test_a_refused_disarm_is_retried_then_reported_never_forced_blind(tmp_path, monkeypatch):
     ap = MiniAutopilot()
     ap.base_mode = 81 | mav.MAV_MODE_FLAG_SAFETY_ARMED       # armed on the ground, and stays so
     ap.answer = lambda c: mav.MAV_RESULT_FAILED if c == mav.MAV_CMD_COMPONENT_ARM_DISARM else mav.MAV_RESULT_ACCEPTED
@@ -39,7 +40,7 @@ def test_a_refused_disarm_is_retried_then_left_to_the_autopilot(tmp_path, monkey
         try:
             await real_wait(a.link_alive, 5.0, "heartbeat")
             assert a.view.armed
-            await a.disarm_on_ground()          # must return, not raise
+            assert await a.disarm_on_ground() is False         # must return, not raise
             return a
         finally:
             hb.cancel()
@@ -55,7 +56,9 @@ def test_a_refused_disarm_is_retried_then_left_to_the_autopilot(tmp_path, monkey
     assert len(refused) >= 3          # the first try and two retries, each answered FAILED
     assert a.counters["disarm_refused"] == 3
     ev = [json.loads(x)["event"] for x in (tmp_path / "flight.jsonl").read_text().splitlines()]
-    assert ev.count("disarm_refused") == 3 and ev[-1] == "disarm_left_to_autopilot"
+    assert ev.count("disarm_refused") == 3 and ev[-2:] == ["disarm_not_forced", "disarm_failed"], ev
+    assert not any(c == mav.MAV_CMD_COMPONENT_ARM_DISARM and p2 == 21196 for c, _, p2, _ in ap.received)
+    assert a.left_unsafe and a.exit_code == 6
 
 
 @pytest.mark.timeout(60)

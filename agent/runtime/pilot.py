@@ -1,0 +1,222 @@
+"""Mode awareness and pilot takeover: the agent knows which mode it commanded; any other never fights it.
+
+:class:`ModeWatch` (pure: wall times are arguments) keeps the set of HEARTBEAT ``custom_mode`` values the
+agent's latest command can lead to (its own mode and the ones the autopilot moves to by itself: PX4's
+AUTO.TAKEOFF -> AUTO.LOITER, RTL -> LAND), in the identified autopilot's numbering. While the vehicle is
+armed, a mode outside that set (after ``takeover_grace_s`` for the heartbeat to show the agent's own change)
+is a takeover by a pilot or another client: from then on the agent sends no flight command
+(:meth:`Agent.command` refuses them), keeps estimating and re-certifying the return from where the vehicle
+is (``certify_period_s``), and shows the pilot's state in the log and the status line. A pilot selecting a
+hand-back mode (``handback_modes``, GUIDED by default) gives control back: the agent re-plans from where the
+vehicle is (the divert's certificate at the planning airspeed, a hold is not a headway fault), certifies and
+flies to the certified target. A pilot who lands and disarms ends the sortie where the vehicle really is;
+a pilot keeping control past ``pilot_timeout_s`` ends the agent's part (exit 6, the vehicle is the pilot's).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from agent.runtime.common import GUIDED, LAND_MODE, RTL_MODE, FlightAnomaly, PilotTakeover, _finite
+
+# the modes an agent command can leave the vehicle in: ArduCopter custom modes, PX4 (main << 16 | sub << 24)
+_PX4 = lambda main, sub=0: (main << 16) | (sub << 24)           # noqa: E731
+PX4_TAKEOFF, PX4_LOITER, PX4_RTL, PX4_LAND = _PX4(4, 2), _PX4(4, 3), _PX4(4, 5), _PX4(4, 6)
+MODE_SETS = {"ardupilot": {"guided": {GUIDED}, "rtl": {RTL_MODE, LAND_MODE}, "land": {LAND_MODE}},
+             "px4": {"guided": {PX4_LOITER, PX4_TAKEOFF}, "rtl": {PX4_RTL, PX4_LAND, PX4_LOITER},
+                     "land": {PX4_LAND}}}
+# commands that change the mode, and to which of the agent's modes
+_COMMAND_MODES = {mav.MAV_CMD_NAV_TAKEOFF: "guided", mav.MAV_CMD_DO_REPOSITION: "guided",
+                  mav.MAV_CMD_NAV_RETURN_TO_LAUNCH: "rtl", mav.MAV_CMD_NAV_LAND: "land"}
+# commands the agent may still send while a pilot has control (they fly nothing)
+PASSIVE_COMMANDS = {mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAV_CMD_REQUEST_MESSAGE}
+
+
+class ModeWatch:
+    """Which modes the agent commanded, and whether a pilot holds the vehicle (times are arguments)."""
+
+    def __init__(self, params, autopilot=lambda: "ardupilot"):
+        self.p = params
+        self.autopilot = autopilot
+        self.expected: set[int] = set()
+        self._prev: set[int] = set()
+        self._prev_until = -math.inf
+        self.active = False            # a pilot (or another client) has the vehicle
+        self.since = math.nan
+        self.mode = -1
+        self.takeovers = 0
+
+    def _sets(self) -> dict:
+        return MODE_SETS["px4" if self.autopilot() == "px4" else "ardupilot"]
+
+    def modes_for(self, name: str) -> set[int]:
+        return set(self._sets()[name])
+
+    def expect(self, name: str, now: float | None = None) -> None:
+        """The agent is about to command mode ``name`` ('guided' | 'rtl' | 'land')."""
+        now = time.monotonic() if now is None else now
+        new = self.modes_for(name)
+        if new != self.expected:
+            self._prev, self._prev_until = self.expected, now + self.p.takeover_grace_s
+            self.expected = new
+
+    def before_command(self, cmd: int, params, now: float | None = None) -> None:
+        """Every command the agent sends: a mode-changing one updates the expected modes."""
+        name = _COMMAND_MODES.get(int(cmd))
+        if int(cmd) == mav.MAV_CMD_DO_SET_MODE:
+            main, sub = int(params[1]), int(params[2])
+            for n, modes in self._sets().items():
+                wire = main if self.autopilot() != "px4" else _PX4(main, sub)
+                if wire in modes:
+                    name = n
+                    break
+        if name is not None:
+            self.expect(name, now)
+
+    def is_handback(self, mode: int) -> bool:
+        return any(mode in self.modes_for(n) for n in self.p.handback_modes)
+
+    def is_pilot_mode(self, mode: int) -> bool:
+        """A mode none of the agent's commands leads to (a pilot's: LOITER, STABILIZE, POSHOLD, ...)."""
+        return not any(mode in modes for modes in self._sets().values())
+
+    def observe(self, mode: int, armed: bool, now: float) -> str | None:
+        """One vehicle HEARTBEAT: 'takeover' or 'handback' on a change of who has control, else None."""
+        self.mode = int(mode)
+        if self.active:
+            if armed and self.is_handback(mode):
+                self.active = False
+                self.expected = {m for n in self.p.handback_modes for m in self.modes_for(n) if m == mode} or \
+                    self.modes_for(self.p.handback_modes[0])
+                return "handback"
+            return None
+        if not armed or not self.expected:
+            return None
+        if mode in self.expected or (now < self._prev_until and mode in self._prev):
+            return None
+        self.active, self.since = True, now
+        self.takeovers += 1
+        return "takeover"
+
+
+class PilotHost:
+    """Pilot-takeover methods of :class:`agent.runtime.agent.Agent`."""
+
+    def _on_mode_heartbeat(self, mode: int, armed: bool) -> None:
+        change = self.pilot.observe(mode, armed, time.monotonic())
+        if change is not None:
+            self.log.write({"event": "pilot_" + change, "mode": int(mode), "armed": bool(armed),
+                            "t_s": _finite(self.view.t_s, -1.0), "rel_alt_m": _finite(self.view.rel_alt_m, -1.0),
+                            "failsafe": bool(self._failsafe_active)})
+            if self._tick is not None:
+                self._tick.set()
+
+    def pilot_status(self) -> str | None:
+        """The status line's pilot part, or None when the agent has control."""
+        if not self.pilot.active:
+            return None
+        held = time.monotonic() - self.pilot.since
+        return f"PILOT (mode {self.pilot.mode}, {held:.0f} s)"
+
+    def _pilot_edge(self):
+        """The edge and its target the return is certified along: the leg being flown, else any out-edge of
+        the sortie's node (before the first decision)."""
+        u = getattr(self, "_goto_node", None)
+        last = getattr(self, "_last_decision", None)
+        if u is not None and last is not None and last[1].edge is not None:
+            return int(last[1].edge), int(u)
+        s = self._sortie
+        node = int(s.node) if s is not None else int(self.scenario.depot)
+        a, b = int(self.graph.out_ptr[node]), int(self.graph.out_ptr[node + 1])
+        return (a, int(self.graph.dst[a])) if b > a else (None, None)
+
+    async def pilot_phase(self, customer: int) -> dict | None:
+        """A pilot has the vehicle: send nothing, keep certifying the return, wait for the hand-back (then
+        re-plan from here and fly to a certified target), the pilot's landing (the sortie ends where the
+        vehicle is) or ``pilot_timeout_s``. Returns the sortie's result (the run ends), or raises Diverted /
+        FlightAnomaly from the resumed flight (fly_sortie's callers handle them)."""
+        pp = self.cfg.pilot
+        self._pilot_phase = True
+        self.counters["pilot_takeovers"] = self.counters.get("pilot_takeovers", 0) + 1
+        edge, u = self._pilot_edge()
+        self._goto_node = None      # the leg's headway track is void: a pilot's hold is not a headway fault
+        self._track = None
+        t0 = time.monotonic()
+        next_cert = t0
+        try:
+            while True:
+                now = time.monotonic()
+                if self.stop_reason is not None:
+                    self.left_unsafe = f"stop requested while a pilot had control ({self.stop_reason})"
+                    self.log.write({"event": "pilot_stop", "reason": self.stop_reason})
+                    return self._pilot_result(customer, "stopped while a pilot had control")
+                if not self.view.armed and self.touched_down("ground"):
+                    self.log.write({"event": "pilot_landed", "t_s": _finite(self.view.t_s, -1.0),
+                                    "evidence": self._evidence_record()})
+                    return self._pilot_result(customer, "the pilot landed")
+                if not self.pilot.active:
+                    break
+                if now - t0 > pp.pilot_timeout_s:
+                    self.left_unsafe = f"a pilot kept control for more than {pp.pilot_timeout_s:.0f} s"
+                    self.log.write({"event": "pilot_kept_control", "mode": self.pilot.mode,
+                                    "t_s": _finite(self.view.t_s, -1.0)})
+                    return self._pilot_result(customer, "a pilot kept control")
+                if now >= next_cert and edge is not None and self.link_alive() and self.view.home is not None \
+                        and math.isfinite(self.view.lat_deg):
+                    next_cert = now + pp.certify_period_s
+                    self._pilot_certify(edge, u)
+                await asyncio.sleep(0.05)
+        finally:
+            self._pilot_phase = False
+        # hand-back: re-plan from where the vehicle is
+        self.log.write({"event": "pilot_resume", "t_s": _finite(self.view.t_s, -1.0), "edge": edge,
+                        "airborne": not self._on_ground()})
+        if self._on_ground():
+            if self.view.armed:
+                await self.disarm_on_ground()
+            return self._pilot_result(customer, "handed back on the ground")
+        if edge is None:
+            raise FlightAnomaly("pilot hand-back with no edge to certify a return from")
+        self.pilot.expect("guided")
+        await self.divert(FlightAnomaly("pilot hand-back: re-planned from where the vehicle is"), edge, u)
+        raise FlightAnomaly("pilot hand-back: the divert returned without landing")   # pragma: no cover
+
+    def _pilot_certify(self, edge: int, u: int) -> None:
+        try:
+            dp = self.divert_plan(edge, u)
+        except Exception as exc:   # noqa: BLE001 - certification under a pilot is advice, never fatal
+            self.log.write({"event": "pilot_certify", "error": f"{type(exc).__name__}: {exc}"})
+            return
+        best = dp["plan"]
+        self.log.write({"event": "pilot_certify", "t_s": dp["t_s"], "edge": int(edge),
+                        "certified": best is not None,
+                        "target": None if best is None else int(best["path"][-1]),
+                        "margin_wh": None if best is None else float(best["margin_wh"])})
+
+    def _pilot_result(self, customer: int, why: str) -> dict:
+        from agent.core.mission import Outcome, start_sortie
+        import dataclasses
+
+        s = self._sortie or start_sortie(self.uav_id, customer, int(self.scenario.depot), self.params.uav.payload_kg)
+        near = None
+        if self.view.home is not None and math.isfinite(self.view.lat_deg):
+            here = self.ne_of(self.view.lat_deg, self.view.lon_deg)
+            d = [math.dist(here, self.graph.ne_m[n]) for n in range(len(self.graph.ne_m))]
+            k = min(range(len(d)), key=d.__getitem__)
+            near = k if d[k] <= self.cfg.flight.acceptance_radius_m else None
+        if not s.done:
+            s = dataclasses.replace(s, node=near if near is not None else s.node,
+                                    outcome=Outcome.SUCCESS if s.delivered else Outcome.SAFE_ABORT)
+            self._report(s, "aborted", why)
+        self._sortie = s
+        return self._result(s, customer, pilot=why, landed_node=near)
+
+
+def raise_if_pilot(agent) -> None:
+    """``_check``'s part: a takeover raises out of every mission wait (not in the failsafe or pilot phase)."""
+    if agent.pilot.active and not getattr(agent, "_pilot_phase", False):
+        raise PilotTakeover(f"mode {agent.pilot.mode} not commanded by the agent")
