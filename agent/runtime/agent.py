@@ -147,7 +147,7 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, SortieHost):
             return 4
         if any(r["outcome"] == Outcome.RETURN_FAILURE.value for r in self.results):
             return 1
-        if any(r.get("pilot") for r in self.results):
+        if any(r.get("ended_by_pilot") for r in self.results):
             return 3
         if any(r.get("delivered") for r in self.results):
             return 0

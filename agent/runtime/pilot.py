@@ -3,7 +3,7 @@
 :class:`ModeWatch` (pure: wall times are arguments) keeps the set of HEARTBEAT ``custom_mode`` values the
 agent's latest command can lead to (its own mode and the ones the autopilot moves to by itself: PX4's
 AUTO.TAKEOFF -> AUTO.LOITER, RTL -> LAND), in the identified autopilot's numbering. While the vehicle is
-armed, a mode outside that set (after ``takeover_grace_s`` for the heartbeat to show the agent's own change)
+armed, a mode outside that set (no judgement for ``takeover_grace_s`` after the agent's own mode command: the heartbeat may not show it yet)
 is a takeover by a pilot or another client: from then on the agent sends no flight command
 (:meth:`Agent.command` refuses them), keeps estimating and re-certifying the return from where the vehicle
 is (``certify_period_s``), and shows the pilot's state in the log and the status line. A pilot selecting a
@@ -96,7 +96,7 @@ class ModeWatch:
             return None
         if not armed or not self.expected:
             return None
-        if mode in self.expected or (now < self._prev_until and mode in self._prev):
+        if mode in self.expected or now < self._prev_until:   # our own change may not show yet
             return None
         self.active, self.since = True, now
         self.takeovers += 1
@@ -202,7 +202,7 @@ class PilotHost:
         import dataclasses
 
         s = self._sortie or start_sortie(self.uav_id, customer, int(self.scenario.depot), self.params.uav.payload_kg)
-        near = None
+        near = here = None
         if self.view.home is not None and math.isfinite(self.view.lat_deg):
             here = self.ne_of(self.view.lat_deg, self.view.lon_deg)
             d = [math.dist(here, self.graph.ne_m[n]) for n in range(len(self.graph.ne_m))]
@@ -213,7 +213,8 @@ class PilotHost:
                                     outcome=Outcome.SUCCESS if s.delivered else Outcome.SAFE_ABORT)
             self._report(s, "aborted", why)
         self._sortie = s
-        return self._result(s, customer, pilot=why, landed_node=near)
+        return self._result(s, customer, pilot=why, landed_node=near, ended_by_pilot=True,
+                            at_ne_m=None if here is None else [round(float(x), 1) for x in here])
 
 
 def raise_if_pilot(agent) -> None:
