@@ -564,6 +564,7 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, SortieHost):
                 self.streams[msg_id] = "refused"
                 self.log.write({"event": "stream_refused", "msg_id": msg_id, "why": str(exc)})
         t_req = time.monotonic()
+        wanted0 = list(wanted)
         for attempt in (0, 1):
             try:
                 await self.wait_for(lambda: all(self._seen.get(i, -math.inf) >= t_req for i, _, _ in wanted),
@@ -588,8 +589,9 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, SortieHost):
                 wanted = missing
                 t_req = time.monotonic()
         now = time.monotonic()
-        for msg_id, hz, needed in plan:     # the watchdog's deadlines: every stream that arrived
-            if self.streams.get(msg_id) == "ok":
+        gone = {i for i, _, _ in missing}
+        for msg_id, hz, needed in wanted0:   # the watchdog's deadlines: every requested stream that arrived
+            if msg_id not in gone:
                 self.watch.requested(msg_id, hz, needed, now)
         if not missing:
             return
