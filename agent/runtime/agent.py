@@ -16,11 +16,14 @@ rejects and counts bad values.
 
 One failsafe path (:meth:`Agent.failsafe`) ends every other failure: a refused or unanswered command,
 an exception, a flight timeout, a loss of headway or an energy burn beyond the certificate when no divert
-to a certified target exists (:meth:`SortieHost.divert`), SIGTERM / SIGINT. It logs the reason, commands
-RTL (LAND where it is when that is the safer choice), falling
-back to the mode change and then LAND if the autopilot refuses, and waits (bounded by
-``rtl_timeout_s``, holding while the link is lost) until the vehicle is on the ground or, on a second
-stop request, handed over; only then does the run end with a non-zero exit code. An autopilot reboot
+to a certified target exists (:meth:`SortieHost.divert`), a vehicle left unobserved by a stale stream
+(:mod:`agent.runtime.watchdog`), SIGTERM / SIGINT. It logs the reason; on the ground and armed it only
+disarms; in the air it commands RTL (LAND where it is when that is the safer choice), falling back to the
+mode change and then LAND if the autopilot refuses, re-asserts it if another client cancels it, and waits
+(bounded by ``rtl_timeout_s``, holding while the link is lost) until the vehicle is on the ground on
+consistent evidence (:mod:`agent.runtime.failsafe`) or, on a second stop request, handed over; only then
+does the run end with a non-zero exit code (:attr:`Agent.exit_code`). A mode the agent did not command is a
+pilot's (:mod:`agent.runtime.pilot`): the agent never fights it. An autopilot reboot
 (its ``time_boot_ms`` jumps back, or a BOOT heartbeat) is re-synchronized instead: streams are
 requested again, and a vehicle on the ground at a return target flies its sortie again (re-plan),
 one still airborne lands.

@@ -133,7 +133,7 @@ def test_ewr_agent_flies_a_fleet_sortie_with_a_status_line(tmp_path):
                         "--flight-log", str(tmp_path / "f.jsonl"), "--connect-timeout-s", "30"], 340)
     finally:
         co_out = _stop(co)
-    assert p.returncode in (0, 1), p.stdout[-3000:] + p.stderr[-3000:]
+    assert p.returncode in (0, 1, 5), p.stdout[-3000:] + p.stderr[-3000:]
     assert "Traceback" not in p.stderr
     status = [ln for ln in p.stderr.splitlines() if ln.startswith(f"uav {uav} | ")]
     assert len(status) >= 5, p.stderr[-3000:]

@@ -275,7 +275,8 @@ def test_an_energy_burn_beyond_the_certificate_diverts_to_a_certified_target(tmp
     agent, results, log = _fly_with_a_tiny_certificate(tmp_path)
     dv = next(r for r in log if r["event"] == "divert")
     assert dv["action"] == "divert" and dv["decision"]["target"] == 0, dv
-    assert "land (divert)" in agent.acked and not agent.failsafe_reasons and agent.exit_code == 0
+    # nothing delivered, nothing failed, on the ground and disarmed: exit 5 ("refused everything")
+    assert "land (divert)" in agent.acked and not agent.failsafe_reasons and agent.exit_code == 5
     assert results[0]["diverted"] == 0 and results[0]["landed_node"] == 0 and results[0]["outcome"] == "safe_abort"
     assert not agent.view.armed and agent.view.rel_alt_m <= 0.5
     n, diffs = replay(tmp_path / "flight.jsonl", None, None)     # the divert's decision included
@@ -336,7 +337,8 @@ def test_no_headway_when_already_returning_lands_where_it_is():
 @pytest.mark.timeout(120)
 def test_a_vehicle_that_never_comes_back_ends_the_run_bounded(tmp_path):
     """sim_bridge dies in flight and is not restarted: the agent holds for lost_handover_s, then ends in the
-    failsafe, which cannot reach the vehicle and gives up after rtl_timeout_s: outcome 'lost', exit 3."""
+    failsafe, which cannot reach the vehicle and gives up after rtl_timeout_s: outcome 'lost', exit 6 (the
+    vehicle may still be armed in the air: a supervisor must not read it as a landed failsafe)."""
     link = LinkParams(heartbeat_timeout_s=1.0, command_timeout_s=1.0, lost_handover_s=3.0)
     flight = FlightParams(converge_timeout_s=120.0, rtl_timeout_s=3.0)
 
@@ -363,4 +365,4 @@ def test_a_vehicle_that_never_comes_back_ends_the_run_bounded(tmp_path):
     fs = next(r for r in log if r["event"] == "failsafe")
     assert "vehicle lost for 3 s" in fs["reason"] and fs["armed"]
     assert next(r for r in log if r["event"] == "failsafe_end")["outcome"] == "lost"
-    assert agent.exit_code == 3 and log[-1]["event"] == "end"
+    assert agent.exit_code == 6 and log[-1]["event"] == "end"      # lost armed: not left safe (exit 6)

@@ -52,7 +52,7 @@ def test_strong_wind_without_headway_ends_on_the_ground_disarmed_and_replays(tmp
     assert not agent.view.armed and agent.view.rel_alt_m <= agent.cfg.flight.land_alt_m, (agent.view.armed,
                                                                                           agent.view.rel_alt_m)
     assert results and results[0]["outcome"] in ("success", "safe_abort"), results
-    assert ev[-1] == "end" and log[-1]["exit_code"] in (0, 3)
+    assert ev[-1] == "end" and log[-1]["exit_code"] in (0, 3, 5)
     n, diffs = replay(tmp_path / "flight.jsonl", None, None)   # every decision, the divert's included
     assert n == len(decisions) and not diffs, diffs[:3]
 

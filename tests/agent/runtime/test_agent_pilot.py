@@ -192,3 +192,40 @@ def test_a_pilot_who_lands_and_disarms_ends_the_sortie_where_the_vehicle_is(tmp_
     r = agent.results[-1]
     assert r["pilot"] == "the pilot landed" and not r["delivered"], r
     assert not airborne and not armed and agent.exit_code == 3
+
+
+@pytest.mark.timeout(200)
+def test_a_pilot_keeping_control_past_the_timeout_ends_the_agents_part_cleanly(tmp_path):
+    """The pilot holds LOITER and never hands back: after pilot_timeout_s the run ends (exit 6: the vehicle is
+    the pilot's, airborne), the agent having sent nothing since the takeover."""
+    core = make_vehicle(speedup=40.0)
+
+    async def go(sim, gcs):
+        agent = agent_for(sim.port, tmp_path, failsafe=FS, flight=FlightParams(converge_timeout_s=120.0),
+                          pilot=PilotParams(takeover_grace_s=0.3, pilot_timeout_s=2.0))
+        out = {}
+
+        async def pilot():
+            await _until(lambda: agent.counters["decisions"] >= 2 and agent._goto_node is not None
+                         and agent.view.rel_alt_m > 20.0, 120.0, "a leg in flight")
+            gcs.set_mode(LOITER)
+            await _until(lambda: agent.pilot.active, 10.0, "the takeover")
+            out["n0"] = sim.call(lambda: len(sim.core.command_log))
+        task = asyncio.create_task(pilot())
+        try:
+            await asyncio.wait_for(agent.run(connect_timeout_s=20.0), 180.0)
+        finally:
+            task.cancel()
+        after = sim.call(lambda: _agent_commands(sim, out["n0"]))
+        return agent, after, sim.call(lambda: (sim.core.state.airborne, sim.core.mode))
+
+    with SimThread(core) as sim:
+        gcs = GroundStation(sim.port)
+        try:
+            agent, after, (airborne, mode) = asyncio.run(go(sim, gcs))
+        finally:
+            gcs.close()
+    names = [e["event"] for e in _events(tmp_path)]
+    assert "pilot_kept_control" in names and "failsafe" not in names, names
+    assert after == [] and airborne and mode == LOITER, (after, airborne, mode)
+    assert agent.results[-1]["pilot"] == "a pilot kept control" and agent.exit_code == 6
