@@ -55,21 +55,21 @@ def test_mode_watch_knows_its_own_modes_and_a_pilots():
 
 @pytest.mark.timeout(90)
 def test_a_cancelled_failsafe_rtl_is_re_asserted_and_a_pilot_is_never_fought(tmp_path):
-    """The failsafe's RTL is under way 300 m out. A client selects GUIDED (the RTL is cancelled, the copter
+    """The failsafe's RTL is under way 400 m out. A client selects GUIDED (the RTL is cancelled, the copter
     hovers): the agent re-asserts RTL within seconds (old code: waited for a touchdown that never came).
     Then a pilot selects LOITER: the agent sends nothing for as long as the pilot holds it; the pilot
     selects LAND and the vehicle comes down: the failsafe ends on the ground."""
-    core = make_vehicle(speedup=10.0)
+    core = make_vehicle(speedup=20.0)
 
     async def go(sim, gcs):
         agent = agent_for(sim.port, tmp_path, failsafe=FS, flight=FlightParams(rtl_timeout_s=60.0))
         tasks = await connected(agent)
         try:
             await agent.launch(30.0)
-            await agent.goto(300.0, 0.0)
+            await agent.goto(500.0, 0.0)
             await _until(lambda: agent.view.lat_deg > 0 and agent.ne_of(agent.view.lat_deg,
-                                                                                 agent.view.lon_deg)[0] > 200.0,
-                                 30.0, "200 m out")
+                                                                                 agent.view.lon_deg)[0] > 400.0,
+                                 30.0, "400 m out")
             out = {}
 
             async def ground_station():
@@ -81,7 +81,7 @@ def test_a_cancelled_failsafe_rtl_is_re_asserted_and_a_pilot_is_never_fought(tmp
                 gcs.set_mode(LOITER)                                 # a pilot takes it
                 await _until(lambda: agent.view.custom_mode == LOITER, 10.0, "LOITER")
                 n0 = sim.call(lambda: len(sim.core.command_log))
-                await asyncio.sleep(3.0)                             # 30 s of vehicle time with the pilot
+                await asyncio.sleep(1.5)                             # 30 s of vehicle time with the pilot
                 out["during_pilot"] = sim.call(lambda: _agent_commands(sim, n0))
                 out["alt_with_pilot"] = agent.view.rel_alt_m
                 gcs.set_mode(LAND)                                   # the pilot lands it

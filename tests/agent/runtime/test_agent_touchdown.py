@@ -255,3 +255,24 @@ def test_the_service_restart_rule_and_the_readme_know_every_exit_code():
     assert "SuccessExitStatus=5" in unit
     readme = (REPO_ROOT / "README.md").read_text()
     assert "5 refused everything" in readme and "6 failed unsafe" in readme
+
+
+def test_ground_evidence_needs_two_fresh_sources_and_no_contradiction():
+    from agent.runtime.failsafe import GroundEvidence, ground_votes, verdict
+
+    fp = FailsafeParams()
+    G, L, A = mav.MAV_LANDED_STATE_ON_GROUND, mav.MAV_LANDED_STATE_LANDING, mav.MAV_LANDED_STATE_IN_AIR
+    v = lambda **kw: verdict(*ground_votes(fp, **kw))                       # noqa: E731
+    assert v(landed_state=G, rel_alt_m=1.98, vd_m_s=0.0, armed=True) == "ground"     # PX4's touchdown reading
+    assert v(landed_state=None, rel_alt_m=-4.5, vd_m_s=0.0, armed=False) == "ground"  # PX4 after RTL: below home
+    assert v(landed_state=None, rel_alt_m=30.0, vd_m_s=0.0, armed=False) == "air"     # a forged disarmed bit
+    assert v(landed_state=None, rel_alt_m=None, vd_m_s=None, armed=False) == "unknown"  # the bit alone: nothing
+    assert v(landed_state=A, rel_alt_m=0.2, vd_m_s=0.0, armed=False) == "air"         # the autopilot says flying
+    assert v(landed_state=L, rel_alt_m=0.0, vd_m_s=0.0, armed=True) == "settled"      # ArduCopter's stuck detector
+    assert v(landed_state=G, rel_alt_m=2.0, vd_m_s=0.6, armed=True) == "air"          # still sinking
+    ev = GroundEvidence()
+    votes, against = ground_votes(fp, landed_state=G, rel_alt_m=0.0, vd_m_s=0.0, armed=False)
+    ev.update(10.0, votes, against)
+    assert not ev.held("ground", 12.0, 3.0) and ev.held("ground", 13.0, 3.0)
+    ev.update(13.5, *ground_votes(fp, landed_state=None, rel_alt_m=25.0, vd_m_s=0.0, armed=False))
+    assert not ev.held("ground", 20.0, 3.0)                                           # one reading resets the hold
