@@ -60,3 +60,18 @@ def test_tty_redraws_one_line_and_a_pipe_gets_plain_lines():
     assert pipe.getvalue().count("\n") == 2 and "\r" not in pipe.getvalue()
     assert math.isnan(a.view.t_s)
     a.log.close()
+
+
+def test_status_text_shows_a_pilot_and_an_unobserved_vehicle():
+    import time
+
+    a = _agent()
+    a.link = object()
+    a.view.t_s, a.view.armed, a.view.rel_alt_m = 50.0, True, 30.0
+    a.pilot.active, a.pilot.mode, a.pilot.since = True, 5, time.monotonic() - 12.0
+    assert "| PILOT (mode 5, 12 s) |" in status_text(a)
+    a._failsafe_active = True
+    assert "FAILSAFE (PILOT (mode 5" in status_text(a)
+    a.pilot.active, a._failsafe_active = False, False
+    a.unobserved = "streams [33] stale for more than 10 s"
+    assert "UNOBSERVED" in status_text(a)
