@@ -19,7 +19,7 @@ import time
 from typing import Callable, Iterable
 
 from agent.core.errors import ConfigError, MissingExtra
-from sim_bridge.experiments.campaign import trial as _trial
+import sim_bridge.experiments.campaign.trial as _trial
 from sim_bridge.experiments.campaign.config import TrialSpec
 from sim_bridge.experiments.campaign.trial import WorkerContext
 
