@@ -162,9 +162,10 @@ def test_agent_flies_three_sorties_and_survives_a_link_cut(tmp_path):
 def test_a_link_cut_during_landing_holds_instead_of_timing_out(tmp_path):
     """The link goes down right after NAV_LAND for longer than the landing's own time limit: the agent
     holds (the time without a link does not count), sees the touchdown once the link is back, and goes on."""
-    flight = FlightParams(converge_timeout_s=120.0, land_timeout_s=4.0)
+    # the limit leaves room for the touchdown evidence ([failsafe] touchdown_hold_s = 3 s) once the link is back
+    flight = FlightParams(converge_timeout_s=120.0, land_timeout_s=7.0)
     with running_sim(duration_s=2 * 3600) as port:
-        agent, results, relay = asyncio.run(fly(tmp_path, port, sorties=1, cut_on_command="land", cut_s=6.0,
+        agent, results, relay = asyncio.run(fly(tmp_path, port, sorties=1, cut_on_command="land", cut_s=9.0,
                                                 flight=flight))
     log = [json.loads(x) for x in (tmp_path / "flight.jsonl").read_text().splitlines()]
     events = [r["event"] for r in log]
