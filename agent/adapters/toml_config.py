@@ -131,8 +131,27 @@ def load_model_params(path: str | Path | None = None):
 
     secs = load_sections(path or DEFAULT_UAV_CONFIG, {
         "uav": UavParams, "power_model": PowerModelParams, "planner": PlannerParams, "margin": MarginParams,
+        **_power_calibration_section(),      # validated here, read by load_power_calibration
     })
     return ModelParams(uav=secs["uav"], power=secs["power_model"], planner=secs["planner"], margin=secs["margin"])
+
+
+def _power_calibration_section() -> dict:
+    from agent.core.estimation.power_fit import PowerCalibration
+
+    return {"power_calibration": PowerCalibration}
+
+
+def load_power_calibration(path: str | Path | None = None):
+    """``[power_calibration]`` of ``configs/uav.toml`` (or ``path``), written by ``ewr calibrate --power``, as
+    :class:`agent.core.estimation.power_fit.PowerCalibration`; None when the file has no such section."""
+    from agent.core.estimation.power_fit import PowerCalibration
+
+    p = Path(path or DEFAULT_UAV_CONFIG)
+    table = read_toml(p).get("power_calibration")
+    if table is None:
+        return None
+    return load_section(PowerCalibration, table, f"{p}: [power_calibration]")
 
 
 DEFAULT_ESTIMATOR_CONFIG = CONFIG_DIR / "estimator.toml"

@@ -174,8 +174,12 @@ def main(argv: list[str] | None = None) -> int:
                 raise ConfigError(f"fleet config {fleet_path!r} (--fleet / [fleet] config): no such file")
             fcfg, cfg = _fleet_scenario(fleet_path, cfg)
         log_path = flight_log_path(args.flight_log, cfg.scenario.uav_index)
+        from agent.adapters.toml_config import load_power_calibration
+
+        power_cal = load_power_calibration(args.model_config)     # the preflight's power-model check
         if args.check:
             agent = Agent(cfg, params, args.mavlink, flight_log=log_path)
+            agent.power_calibration = power_cal
             checks = asyncio.run(_check(agent, args, cfg, fcfg, fleet_path))
             print(format_report(checks))
             return EXIT_BLOCKED if any(c.level == BLOCK for c in checks) else 0
@@ -183,6 +187,7 @@ def main(argv: list[str] | None = None) -> int:
 
         prewarm(cfg, params)                    # JIT / cache load before the event loop: never inside it
         agent = Agent(cfg, params, args.mavlink, flight_log=log_path)
+        agent.power_calibration = power_cal
         if not args.quiet:
             print(f"ewr agent: flight log {log_path}", file=sys.stderr)
         results = asyncio.run(_run(agent, args, cfg, fcfg))

@@ -10,7 +10,8 @@ quasi-steady samples in flight and fits ``f - a = (mcoef + rho |x| / (2 B)) x``,
 - neither (the default): fitted with the coefficients as one constant wind (fly several headings).
 
 It prints the fit, its residual and the residual by air-speed bin, and writes (``--out``, default
-stdout only) the ``[drag]`` section to paste into configs/estimator.toml. Exit 0 on a fit, 2 on an error
+stdout only) the ``[drag]`` section to paste into configs/estimator.toml. ``ewr calibrate --power TLOG...``
+fits the power model instead (:mod:`agent.cli.calibrate_power`). Exit 0 on a fit, 2 on an error
 (too few steady samples, unreadable tlog).
 """
 
@@ -119,6 +120,13 @@ def report(fit: DragFit, path: str | Path) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    import sys
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if "--power" in argv:        # ewr calibrate --power TLOG...: the power model (agent.cli.calibrate_power)
+        from agent.cli.calibrate_power import main as power_main
+
+        return power_main([a for a in argv if a != "--power"])
     ap = argparse.ArgumentParser(prog="ewr calibrate", description=__doc__.split("\n")[0])
     ap.add_argument("tlog", help="MAVLink tlog of a flight of this airframe (straight legs at several speeds)")
     ap.add_argument("--out", metavar="PATH", help="write the [drag] section for configs/estimator.toml here")

@@ -83,9 +83,29 @@ async def read_pack(agent) -> list[Check]:
 
 async def launch_checks(agent) -> None:
     """Before the first sortie of a run: the battery checks; a BLOCK raises :class:`PreflightBlocked`."""
-    blocked = [c for c in await read_pack(agent) if c.level == BLOCK]
+    blocked = [c for c in await read_pack(agent) + [power_model_check(agent.params, getattr(agent, "power_calibration", None))]
+               if c.level == BLOCK]
     if blocked:
         raise PreflightBlocked("; ".join(f"{c.name}: {c.detail}" for c in blocked))
+
+
+def power_model_check(params, calibration) -> Check:
+    """The power model against the airframe's calibration (configs/uav.toml [power_calibration], written by
+    ``ewr calibrate --power``): WARN without one; BLOCK when the configured hover or cruise power is further
+    from the fitted one than the calibration's margin_rel (the certificate would price another airframe)."""
+    from agent.core.energy import hover_power_w, power_terms
+    from agent.core.estimation.power_fit import model_offset_rel
+
+    cruise, hover = power_terms(params, 0.0).p_nominal_w, hover_power_w(params, 0.0)
+    if calibration is None or calibration.legs == 0:
+        return Check("power model", WARN, f"not calibrated for this airframe (no [power_calibration]; "
+                                          f"`ewr calibrate --power TLOG...`): cruise {cruise:.0f} W, hover {hover:.0f} W assumed")
+    off = model_offset_rel(calibration.hover_power_w, calibration.cruise_power_w, params)
+    detail = (f"configured cruise {cruise:.0f} W / hover {hover:.0f} W, calibrated ({calibration.airframe}, "
+              f"{calibration.legs} legs) {calibration.cruise_power_w:.0f} / {calibration.hover_power_w:.0f} W: "
+              f"{100 * off:.1f} % off, margin {100 * calibration.margin_rel:.1f} %, fit error "
+              f"{100 * calibration.fit_rel_error:.1f} %")
+    return Check("power model", BLOCK if off > calibration.margin_rel else OK, detail)
 
 
 def _version(fsw: int | None) -> str:
@@ -143,6 +163,7 @@ async def run_check(agent, connect_timeout_s: float) -> list[Check]:
             checks.append(Check("home", BLOCK, f"no HOME_POSITION / position within {connect_timeout_s:g} s"
                                                + (f" ({sync_err})" if isinstance(sync_err, TimeoutError) else "")))
         checks += await read_pack(agent)
+        checks.append(power_model_check(agent.params, getattr(agent, "power_calibration", None)))
         checks.append(_estimator_check(agent))
         checks.append(_signing_check(agent))
         checks.append(_lock_check(agent))
