@@ -17,6 +17,7 @@ BENCHES = {
     "claim": "bench.claim",
     "lambda": "bench.lambda_choices",
     "refusals": "bench.refusals",
+    "energy": "bench.energy",
 }
 
 

@@ -265,6 +265,7 @@ class MissionResult:
     truck: dict | None = None           # the late-truck record (run_mission's truck_delay): per-sortie holds, counts
     edges_flown: int = 0                # edges flown to arrival or lost on (every UAV, every sortie)
     edges_outside: int = 0              # ... whose true mean wind left the claimed disk (see edge_truth_inside)
+    edge_energy: list[dict] | None = None  # per flown edge (tracing only): true energy, claim, payload (bench energy)
 
 
 def edge_truth_inside(field: TrueWindField, a_ne_m, b_ne_m, t_mid_s: float, alt_m: float, mean_ne_m_s,
@@ -352,6 +353,7 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
     steps_total = 0
     flight_s = 0.0
     traces: list[dict] = []
+    edge_log: list[dict] = []
     track: list[tuple] | None = [] if trace else None
     track_every = max(1, int(round(2.0 * fid.physics_hz)))     # a trajectory point every ~2 s when tracing
     uav_results: list[UavResult] = []
@@ -514,7 +516,7 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                     tn, te = float(ne[eff.node, 0]), float(ne[eff.node, 1])
                     acc = flight.acceptance_radius_m
                     if rec.get("leg") != eff.edge:
-                        rec["leg"], rec["leg_t0"] = eff.edge, s.t_s
+                        rec["leg"], rec["leg_t0"], rec["leg_e0"] = eff.edge, s.t_s, s.energy_used_wh
                     s = fly(Command(target_ne_m=(tn, te), target_alt_m=alt),
                             lambda s: (s.n_m - tn) ** 2 + (s.e_m - te) ** 2 <= acc * acc, eff.timeout_s + dt)
                     arrived = (s.n_m - tn) ** 2 + (s.e_m - te) ** 2 <= acc * acc
@@ -523,8 +525,14 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                     if (arrived or s.crashed) and rec.get("claim", (None,))[0] == eff.edge:
                         _, m_e, eps_e = rec["claim"]
                         edges_flown += 1
-                        edges_outside += not edge_truth_inside(field, ne[g.src[eff.edge]], ne[g.dst[eff.edge]],
-                                                               0.5 * (rec["leg_t0"] + s.t_s), alt, m_e, eps_e)
+                        inside = edge_truth_inside(field, ne[g.src[eff.edge]], ne[g.dst[eff.edge]],
+                                                   0.5 * (rec["leg_t0"] + s.t_s), alt, m_e, eps_e)
+                        edges_outside += not inside
+                        if trace:
+                            edge_log.append({"uav": uav, "sortie": k, "edge": int(eff.edge), "arrived": bool(arrived),
+                                             "t0_s": rec["leg_t0"], "t1_s": s.t_s, "inside": bool(inside),
+                                             "energy_wh": s.energy_used_wh - rec["leg_e0"], "claim_ne": list(m_e),
+                                             "eps_m_s": eps_e, "payload_kg": veh.payload_kg})
                         rec["leg"] = None
                     return FlightStatus(s.t_s, s.airborne, s.crashed, arrived and not s.crashed, s.crash_reason or "")
                 elif isinstance(eff, Release):
@@ -591,7 +599,7 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
         uavs=uav_results, trace=traces if trace else None, track=track,
         truck=_truck_summary([_truck_sortie(*raw, ev_at[0] if ev_at else None, dt, lambda t: sched(n_late(t))[0])
                               for raw in truck_raw], events, ev_at) if events else None, edges_flown=edges_flown,
-        edges_outside=edges_outside)
+        edges_outside=edges_outside, edge_energy=edge_log if trace else None)
 
 
 # ------------------------------------------------------------------------------------------ the late truck
