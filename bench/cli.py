@@ -18,6 +18,7 @@ BENCHES = {
     "lambda": "bench.lambda_choices",
     "refusals": "bench.refusals",
     "energy": "bench.energy",
+    "certificate": "bench.certificate",
 }
 
 

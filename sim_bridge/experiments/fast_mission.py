@@ -266,6 +266,7 @@ class MissionResult:
     edges_flown: int = 0                # edges flown to arrival or lost on (every UAV, every sortie)
     edges_outside: int = 0              # ... whose true mean wind left the claimed disk (see edge_truth_inside)
     edge_energy: list[dict] | None = None  # per flown edge (tracing only): true energy, claim, payload (bench energy)
+    sortie_energy: list[dict] | None = None  # per sortie (tracing only): true energy used, outcome (bench certificate)
 
 
 def edge_truth_inside(field: TrueWindField, a_ne_m, b_ne_m, t_mid_s: float, alt_m: float, mean_ne_m_s,
@@ -354,6 +355,7 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
     flight_s = 0.0
     traces: list[dict] = []
     edge_log: list[dict] = []
+    sortie_log: list[dict] = []
     track: list[tuple] | None = [] if trace else None
     track_every = max(1, int(round(2.0 * fid.physics_hz)))     # a trajectory point every ~2 s when tracing
     uav_results: list[UavResult] = []
@@ -495,7 +497,7 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                                            "returning": d.returning, "target": d.target, "path": list(d.path),
                                            "margin_wh": dd["margin_wh"], "e_rem_wh": rd.energy_rem_wh,
                                            "est_ne": list(mean), "eps": _eps_used(rd), "true_ne": list(tw),
-                                           "pos_ne": [s.n_m, s.e_m]})
+                                           "pos_ne": [s.n_m, s.e_m], "energy_used_wh": s.energy_used_wh})
                     return None
                 if isinstance(eff, Takeoff):
                     s = fly(Command(target_alt_m=eff.alt_m, airspeed_m_s=va_hold),
@@ -553,6 +555,9 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                                 int(sc.depot), wind_fn)
             res = run_sync(drv, perform)
             s = st["s"]
+            if trace:
+                sortie_log.append({"uav": uav, "sortie": k, "energy_wh": s.energy_used_wh,
+                                   "outcome": res.state.outcome.value, "delivered": bool(res.state.delivered)})
             sortie = res.state
             path = res.path
             decisions += res.decisions
@@ -599,7 +604,8 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
         uavs=uav_results, trace=traces if trace else None, track=track,
         truck=_truck_summary([_truck_sortie(*raw, ev_at[0] if ev_at else None, dt, lambda t: sched(n_late(t))[0])
                               for raw in truck_raw], events, ev_at) if events else None, edges_flown=edges_flown,
-        edges_outside=edges_outside, edge_energy=edge_log if trace else None)
+        edges_outside=edges_outside, edge_energy=edge_log if trace else None,
+        sortie_energy=sortie_log if trace else None)
 
 
 # ------------------------------------------------------------------------------------------ the late truck

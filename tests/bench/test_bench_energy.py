@@ -79,3 +79,27 @@ def test_m100_family_held_out_error():
     assert x["test_median_rel"] < 0.04 and x["test_worst_rel"] < 0.15
     assert x["baseline_median_rel"] > 3 * x["test_median_rel"]
     assert not math.isnan(x["train_median_rel"])
+
+
+def test_certificate_tightness_split_is_exact_per_sortie():
+    """``ewr bench certificate``: per delivered sortie the terms add up to need - actual, need >= actual."""
+    from agent.adapters.toml_config import load_model_params
+    from agent.core.estimation.params import EstimatorParams
+    from agent.core.scenario import generate_scenario
+    from agent.core.step import graph_and_windows
+    from bench import certificate as bc
+    from sim_bridge.experiments import fast_mission as fm
+    from sim_bridge.params import load_sim_config
+    from sim_bridge.wind.logs import read_wind_log
+
+    params, sim = load_model_params(None), load_sim_config(None)
+    series = read_wind_log(WIND_DATA / "iem_hfmetar5min_CVG_2024-03-01_tab.txt")
+    sc = generate_scenario(4, 1, seed=100)
+    r = fm.run_mission(fm.MissionSetup(sc, series, 3600.0 * 3, 1.0, 100, "ardupilot", 100.0), "EWR", params, sim,
+                       EstimatorParams(), fm.FidelityParams(), trace=True)
+    rows = bc.sortie_rows(r, graph_and_windows(sc)[0], params)
+    assert rows
+    for x in rows:
+        assert sum(x["terms_wh"].values()) == pytest.approx(x["need_wh"] - x["actual_wh"], abs=1e-9)
+        assert x["terms_wh"]["reserve floor"] == pytest.approx(params.floor_wh)
+        assert x["dominant"] in bc.TERMS and x["ratio"] > 1.0 and x["actual_wh"] > 0
