@@ -206,17 +206,23 @@ def session_rows(legs: list[dict], params) -> list[dict]:
             e_cal = (float(hover_power_wind_w(hover_coefficients(cal, 0.0), w)) * lg.leg.duration_s / 3600.0
                      if cal else math.nan)
             t_model = lg.leg.duration_s
+            e_cap = e_cal
         else:
             e, _ = certified_wh(pv, lg.ground_m, lg.track_ne, x["wind_ne"], 0.0, 0.0)
             e_cal = certified_wh(cal, lg.ground_m, lg.track_ne, x["wind_ne"], 0.0, 0.0)[0] if cal else math.nan
             from agent.core.wind import decompose, ground_speed_m_s
 
             wp, wq = decompose(np.asarray(x["wind_ne"], float).reshape(1, 2), np.asarray(lg.track_ne).reshape(1, 2))
-            t_model = lg.ground_m / float(ground_speed_m_s(wp, wq, pv.uav.airspeed_m_s)[0])
+            vg = float(ground_speed_m_s(wp, wq, pv.uav.airspeed_m_s)[0])
+            t_model = lg.ground_m / vg
+            # the same calibrated model with the autopilot's ground-speed limit (ArduCopter holds WPNAV_SPEED
+            # over ground): V_G = min(V_G, WPNAV_SPEED), the energy scales with the time
+            e_cap = e_cal * vg / min(vg, ARDUPILOT_WPNAV_SPEED_M_S) if cal else math.nan
         rows.append({"autopilot": x["autopilot"], "session": x["session"], "leg": lg.leg.label,
                      "ground_m": lg.ground_m, "duration_s": lg.leg.duration_s, "actual_wh": lg.leg.energy_wh,
                      "e_wh": e, "certified_wh": e, "ratio": lg.leg.energy_wh / e, "time_ratio": lg.leg.duration_s / t_model,
                      "calibrated_wh": e_cal, "ratio_calibrated": lg.leg.energy_wh / e_cal if cal else math.nan,
+                     "ratio_calibrated_capped": lg.leg.energy_wh / e_cap if cal else math.nan,
                      "inside": True, "mean_ground_speed_m_s": lg.mean_ground_speed_m_s})
     return rows
 
@@ -302,13 +308,18 @@ def main(argv: list[str]) -> int:
             report["sessions"][ap_name] = {**s, "calibrated_median": float(np.median(rc)) if rc.size else math.nan,
                                            "calibrated_worst": float(np.max(rc)) if rc.size else math.nan}
             print(f"{ap_name} SITL legs (configured model, true wind, eps 0): {_fmt(s)}")
+            rk = np.array([r["ratio_calibrated_capped"] for r in rs if math.isfinite(r["ratio_calibrated_capped"])])
+            report["sessions"][ap_name].update(capped_median=float(np.median(rk)) if rk.size else math.nan,
+                                               capped_worst=float(np.max(rk)) if rk.size else math.nan)
             if rc.size:
                 print(f"    calibrated on the other sessions: median {np.median(rc):.3f}, worst {np.max(rc):.3f}, "
-                      f"best {np.min(rc):.3f}")
+                      f"best {np.min(rc):.3f}; with V_G capped at WPNAV_SPEED {ARDUPILOT_WPNAV_SPEED_M_S:g} m/s: "
+                      f"median {np.median(rk):.3f}, worst {np.max(rk):.3f}, best {np.min(rk):.3f}")
             for r in rs:
                 print(f"    {r['leg']}: {r['ground_m']:.0f} m in {r['duration_s']:.0f} s, actual {r['actual_wh']:.2f} Wh, "
                       f"model {r['certified_wh']:.2f} Wh ({r['ratio']:.2f}x: time {r['time_ratio']:.2f}x, power "
-                      f"{r['ratio'] / r['time_ratio']:.2f}x), calibrated {r['ratio_calibrated']:.3f}x")
+                      f"{r['ratio'] / r['time_ratio']:.2f}x), calibrated {r['ratio_calibrated']:.3f}x, capped "
+                      f"{r['ratio_calibrated_capped']:.3f}x")
         else:
             print(f"{ap_name} SITL: no leg with measured energy")
     for n in notes:
