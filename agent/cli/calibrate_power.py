@@ -26,6 +26,7 @@ from agent.core.params import ModelParams
 
 COMPANION_COMPONENT = 191
 LEG_COMMANDS = {16, 20, 21, 22, 178, 192}       # waypoint, RTL, land, takeoff, change speed, reposition
+AUTOPILOTS = {3: "ardupilot", 12: "px4"}         # HEARTBEAT.autopilot, as agent.runtime.common names them
 EARTH_R_M = 6371000.0
 
 
@@ -41,6 +42,7 @@ class TlogLeg:
     track_ne: tuple[float, float]  # unit direction of the ground track (north, east)
     mean_ground_speed_m_s: float
     energy_source: str            # "energy_consumed" or "current x voltage"
+    autopilot: str = ""           # from the vehicle's HEARTBEAT
 
 
 def parse_tlog_arg(arg: str) -> tuple[str, tuple[float, float]]:
@@ -59,7 +61,8 @@ def parse_tlog_arg(arg: str) -> tuple[str, tuple[float, float]]:
 
 
 def _read(path: str | Path, sysid: int = 1):
-    """(positions [boot, t, lat, lon, alt, vn, ve, vd], batteries [boot, t, hJ, cA, mV], commands [boot, t, cmd])."""
+    """(positions [boot, t, lat, lon, alt, vn, ve, vd], batteries [boot, t, hJ, cA, mV], commands [boot, t, cmd],
+    the autopilot named by the vehicle's HEARTBEAT)."""
     from pymavlink import mavutil
 
     p = Path(path)
@@ -67,6 +70,7 @@ def _read(path: str | Path, sysid: int = 1):
         raise InputError(f"{p}: tlog not found")
     conn = mavutil.mavlink_connection(str(p), dialect="ardupilotmega", robust_parsing=True)
     pos, bat, cmd = [], [], []
+    autopilots: set[str] = set()
     boot, t_last = 0, None
     try:
         while True:
@@ -81,6 +85,8 @@ def _read(path: str | Path, sysid: int = 1):
                 continue
             if src != sysid or comp == COMPANION_COMPONENT:
                 continue
+            if typ == "HEARTBEAT" and m.autopilot in AUTOPILOTS:
+                autopilots.add(AUTOPILOTS[m.autopilot])
             if typ == "GLOBAL_POSITION_INT":
                 t = m.time_boot_ms / 1000.0
                 if t_last is not None and t < t_last - 5.0:
@@ -94,7 +100,8 @@ def _read(path: str | Path, sysid: int = 1):
         conn.close()
     if not pos:
         raise InputError(f"{p}: no GLOBAL_POSITION_INT from system {sysid}: not a flight tlog")
-    return np.array(pos, float), np.array(bat, float).reshape(-1, 5), np.array(cmd, float).reshape(-1, 3)
+    return (np.array(pos, float), np.array(bat, float).reshape(-1, 5), np.array(cmd, float).reshape(-1, 3),
+            ",".join(sorted(autopilots)))
 
 
 def _energy_curve(bat: np.ndarray) -> tuple[np.ndarray, np.ndarray, str] | None:
@@ -118,7 +125,7 @@ def _energy_curve(bat: np.ndarray) -> tuple[np.ndarray, np.ndarray, str] | None:
 def tlog_legs(path: str | Path, wind_ne_m_s=(0.0, 0.0), *, mass_kg: float, min_alt_m: float = 5.0,
               min_leg_s: float = 10.0, sysid: int = 1) -> tuple[list[TlogLeg], str]:
     """The legs of level flight of one tlog (module docstring), and a note when none has measured energy."""
-    pos, bat, cmd = _read(path, sysid)
+    pos, bat, cmd, autopilot = _read(path, sysid)
     wn, we = float(wind_ne_m_s[0]), float(wind_ne_m_s[1])
     out: list[TlogLeg] = []
     note = ""
@@ -153,11 +160,11 @@ def tlog_legs(path: str | Path, wind_ne_m_s=(0.0, 0.0), *, mass_kg: float, min_a
             label = f"{Path(path).name}#{int(boot)}@{s[0, 1]:.0f}-{s[-1, 1]:.0f}s"
             out.append(TlogLeg(PowerLeg(s[:, 1].copy(), v_air, mass_kg, e_wh, label), int(boot), float(s[0, 1]),
                                float(s[-1, 1]), dist, (dn / dist, de / dist) if dist > 0 else (1.0, 0.0),
-                               float(np.mean(np.hypot(s[:, 5], s[:, 6]))), src))
+                               float(np.mean(np.hypot(s[:, 5], s[:, 6]))), src, autopilot))
     return out, note
 
 
-def toml_section(fit: PowerFit, airframe: str, sources: list[str], margin_rel: float) -> str:
+def toml_section(fit: PowerFit, airframe: str, sources: list[str], margin_rel: float, autopilot: str = "") -> str:
     """The ``[uav]`` power keys and the ``[power_calibration]`` section for configs/uav.toml."""
     return "\n".join([
         f"# ewr calibrate --power: {fit.legs} legs of level flight, air speed {fit.v_air_min_m_s:.1f}-"
@@ -168,6 +175,7 @@ def toml_section(fit: PowerFit, airframe: str, sources: list[str], margin_rel: f
         "",
         "[power_calibration]",
         f'airframe = "{airframe}"',
+        f'autopilot = "{autopilot}"       # the tlogs\' HEARTBEAT; the preflight warns when another one is connected',
         "sources = [" + ", ".join(f'"{s}"' for s in sources) + "]",
         f"legs = {fit.legs}",
         f"cruise_power_w = {fit.cruise_power_w:.1f}     # fitted P_0 (V_A, body mass)",
@@ -208,7 +216,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{lg.leg.duration_s:.0f} s, air {np.mean(lg.leg.v_air_m_s):.1f} m/s")
     margin = max(args.margin_sigmas * fit.fit_rel_error, 0.05)
     section = toml_section(fit, args.airframe or Path(parse_tlog_arg(args.tlogs[0])[0]).name,
-                           [Path(parse_tlog_arg(a)[0]).name for a in args.tlogs], margin)
+                           [Path(parse_tlog_arg(a)[0]).name for a in args.tlogs], margin,
+                           ",".join(sorted({lg.autopilot for lg in legs if lg.autopilot})))
     print("\n" + section)
     if args.out:
         Path(args.out).write_text(section)

@@ -83,15 +83,16 @@ async def read_pack(agent) -> list[Check]:
 
 async def launch_checks(agent) -> None:
     """Before the first sortie of a run: the battery checks; a BLOCK raises :class:`PreflightBlocked`."""
-    blocked = [c for c in await read_pack(agent) + [power_model_check(agent.params, getattr(agent, "power_calibration", None))]
+    blocked = [c for c in await read_pack(agent) + [power_model_check(agent.params, getattr(agent, "power_calibration", None),
+                                                                  agent.autopilot_name())]
                if c.level == BLOCK]
     if blocked:
         raise PreflightBlocked("; ".join(f"{c.name}: {c.detail}" for c in blocked))
 
 
-def power_model_check(params, calibration) -> Check:
+def power_model_check(params, calibration, autopilot: str = "") -> Check:
     """The power model against the airframe's calibration (configs/uav.toml [power_calibration], written by
-    ``ewr calibrate --power``): WARN without one; BLOCK when the configured hover or cruise power is further
+    ``ewr calibrate --power``): WARN without one or when it was fitted on another autopilot; BLOCK when the configured hover or cruise power is further
     from the fitted one than the calibration's margin_rel (the certificate would price another airframe)."""
     from agent.core.energy import hover_power_w, power_terms
     from agent.core.estimation.power_fit import model_offset_rel
@@ -105,7 +106,11 @@ def power_model_check(params, calibration) -> Check:
               f"{calibration.legs} legs) {calibration.cruise_power_w:.0f} / {calibration.hover_power_w:.0f} W: "
               f"{100 * off:.1f} % off, margin {100 * calibration.margin_rel:.1f} %, fit error "
               f"{100 * calibration.fit_rel_error:.1f} %")
-    return Check("power model", BLOCK if off > calibration.margin_rel else OK, detail)
+    if off > calibration.margin_rel:
+        return Check("power model", BLOCK, detail)
+    if calibration.autopilot and autopilot and autopilot not in calibration.autopilot.split(","):
+        return Check("power model", WARN, f"calibrated on {calibration.autopilot}, connected {autopilot}: {detail}")
+    return Check("power model", OK, detail)
 
 
 def _version(fsw: int | None) -> str:
@@ -163,7 +168,7 @@ async def run_check(agent, connect_timeout_s: float) -> list[Check]:
             checks.append(Check("home", BLOCK, f"no HOME_POSITION / position within {connect_timeout_s:g} s"
                                                + (f" ({sync_err})" if isinstance(sync_err, TimeoutError) else "")))
         checks += await read_pack(agent)
-        checks.append(power_model_check(agent.params, getattr(agent, "power_calibration", None)))
+        checks.append(power_model_check(agent.params, getattr(agent, "power_calibration", None), name))
         checks.append(_estimator_check(agent))
         checks.append(_signing_check(agent))
         checks.append(_lock_check(agent))

@@ -182,6 +182,7 @@ class PowerCalibration:
     power was measured to be, how well the model fits it, and how far off the configured model may be."""
 
     airframe: str = ""
+    autopilot: str = ""             # the tlogs' autopilot (HEARTBEAT: "ardupilot", "px4"); "" = not recorded
     sources: tuple[str, ...] = ()
     legs: int = 0                   # 0: no calibration (the section absent)
     cruise_power_w: float = 0.0     # fitted P_0 at V_A, body mass

@@ -116,7 +116,9 @@ def test_calibrate_power_on_the_recorded_arducopter_delivery(tmp_path, capsys):
     assert chk.level == BLOCK and "off" in chk.detail
     tuned = dataclasses.replace(params, uav=dataclasses.replace(params.uav, cruise_power_w=cal.cruise_power_w,
                                                                 hover_power_w=cal.hover_power_w))
-    assert power_model_check(tuned, cal).level == OK
+    assert cal.autopilot == "ardupilot"
+    assert power_model_check(tuned, cal, "ardupilot").level == OK
+    assert power_model_check(tuned, cal, "px4").level == WARN            # fitted on another autopilot
 
 
 def test_power_calibration_section_in_the_uav_config(tmp_path):
