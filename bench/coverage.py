@@ -1,6 +1,6 @@
 """``ewr bench coverage``: how often the true mean wind over an edge lies inside the per-edge ball the planner used.
 
-Single UAV. For each wind log (``data/wind/``; the hold-out log of ``../shared/data/holdout/`` on its
+Single UAV. For each wind log (``../shared/data/wind/``; the hold-out log of ``../shared/data/holdout/`` on its
 own line, evaluated only, never used to tune anything) the truth simulator flies one vehicle on a seeded
 waypoint pattern (as ``ewr bench estimator``: :class:`~sim_bridge.wind.field.TrueWindField`, vehicle
 physics and telemetry at 10 Hz) and a cold-started estimator (``configs/estimator.toml``, a black box

@@ -5,7 +5,7 @@
 calibrated by ``ewr calibrate`` on the delivery flight, and with sim_bridge's uncalibrated drag
 (:func:`bench_tlogs`, :func:`replay_tlog`).
 
-For each wind log (``data/wind/``; the hold-out log of ``../shared/data/holdout/`` on its own line,
+For each wind log (``../shared/data/wind/``; the hold-out log of ``../shared/data/holdout/`` on its own line,
 never used to tune anything) the truth simulator flies one vehicle on a seeded waypoint pattern at
 30 m (physics at 10 Hz: :class:`~sim_bridge.wind.field.TrueWindField` with its profile law, gust zones,
 vortex and shear, Dryden turbulence and discrete gusts; :class:`~sim_bridge.vehicle.physics.VehicleTruth`;
@@ -50,7 +50,7 @@ from agent.adapters.toml_config import REPO_ROOT, load_sections
 from agent.core.estimation.estimator import ACCEPTED, GATED, RESET, WindEstimator
 from agent.core.estimation.params import SECTIONS, EstimatorParams, sim_bridge_params
 
-LOG_DIR = REPO_ROOT / "data" / "wind"
+LOG_DIR = Path(os.environ.get("EWR_SHARED_DATA", REPO_ROOT.parent / "shared" / "data")) / "wind"   # read in place
 HOLDOUT = REPO_ROOT.parent / "shared" / "data" / "holdout" / "iem_asos_ORD_2010-10-23_28_storm.csv"
 DEFAULT_CONFIG = REPO_ROOT / "configs" / "estimator.toml"
 DT_S = 0.1

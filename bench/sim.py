@@ -22,6 +22,7 @@ import argparse
 import dataclasses
 import json
 import math
+import os
 import statistics
 import sys
 import time
@@ -31,7 +32,7 @@ import numpy as np
 
 from agent.adapters.toml_config import REPO_ROOT
 
-CLE_LOG = REPO_ROOT / "data" / "wind" / "iem_asos_CLE_2010-10-23_28_storm.csv"  # shipped with the repo
+CLE_LOG = Path(os.environ.get("EWR_SHARED_DATA", REPO_ROOT.parent / "shared" / "data")) / "wind" / "iem_asos_CLE_2010-10-23_28_storm.csv"  # read in place
 DT_S = 0.1
 MISSION_S = 1800.0
 TARGET_STEPS_PER_S = 50_000.0

@@ -11,7 +11,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "mission": ("sim_bridge.cli.mission", "main", "fly one delivery scenario in fast simulated time under a real wind log (main job)"),
     "campaign": ("sim_bridge.cli.campaign", "main", "reproduce the paper's experiments: 'ewr campaign --config configs/paper.toml --out DIR'"),
     "coordinator": ("agent.cli.coordinator", "main", "truck-side fleet coordinator over Zenoh: 'ewr coordinator --config configs/fleet.toml'"),
-    "wind": ("sim_bridge.cli.wind", "main", "wind-log tools: 'ewr wind inspect PATH [--json]'"),
+    "wind": ("sim_bridge.cli.wind", "main", "wind-log tools: 'ewr wind inspect PATH', 'ewr wind fetch STATION START END', 'ewr wind synth --out PATH'"),
     "bench": ("bench.cli", "main", "benchmarks: 'ewr bench planning|sim [--json PATH]'"),
     "graph": ("agent.cli.graph", "main", "export a scenario's energy graph (GraphML / JSON)"),
     "agent": ("agent.cli.agent", "main", "companion agent: 'ewr agent --config configs/agent.toml --mavlink udpin:127.0.0.1:14540'"),

@@ -30,7 +30,9 @@ DEFAULT_ESTIMATOR_CONFIG = REPO_ROOT / "configs" / "estimator.toml"
 
 
 def default_wind_log() -> Path:
-    return REPO_ROOT / "data" / "wind" / DEFAULT_LOG
+    from sim_bridge.wind.data import storm_log
+
+    return storm_log()   # the public storm log, read in place from the shared data folder
 
 
 def _estimator_params(path: Path | None, confidence: float):
@@ -48,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
 
     methods_all = list(PLANNERS) + [CLAIRVOYANT]
     ap = argparse.ArgumentParser(prog="ewr mission", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--wind-log", type=Path, default=None, help=f"wind log (default: the shipped {DEFAULT_LOG})")
+    ap.add_argument("--wind-log", type=Path, default=None, help=f"wind log (default: {DEFAULT_LOG} of the shared data folder)")
     ap.add_argument("--config", type=Path, default=None, help="UAV/planner config (default configs/uav.toml)")
     ap.add_argument("--sim-config", type=Path, default=None, help="simulator config (default configs/sim.toml)")
     ap.add_argument("--estimator-config", type=Path, default=None, help="estimator config (default configs/estimator.toml)")

@@ -44,7 +44,9 @@ from agent.adapters.toml_config import REPO_ROOT
 CLI_DEFAULT_PROFILE = "ardupilot"
 # defaults that never collide with `ewr agent` (udpin:127.0.0.1:14540) or a ground station (14550)
 DEFAULT_LISTEN, DEFAULT_SEND_TO = "udp:127.0.0.1:18570", "udp:127.0.0.1:14540"
-DEFAULT_WIND_LOG = REPO_ROOT / "data" / "wind" / "iem_asos_CLE_2010-10-23_28_storm.csv"
+from sim_bridge.wind.data import storm_log  # noqa: E402
+
+DEFAULT_WIND_LOG = storm_log()   # the public storm log, read in place from the shared data folder
 
 
 def build_parser() -> argparse.ArgumentParser:

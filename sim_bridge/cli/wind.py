@@ -1,4 +1,10 @@
-"""``ewr wind inspect PATH [--json] [--lenient] [--max-gap-s S]``: what a wind log holds, before it is replayed.
+"""``ewr wind inspect|fetch|synth``: wind-log tools.
+
+``ewr wind inspect PATH [--json] [--lenient] [--max-gap-s S]``: what a wind log holds, before it is replayed.
+``ewr wind fetch STATION START END [--out PATH]``: a station's ASOS observations from the Iowa Environmental
+Mesonet into a local IEM ASOS CSV (START inclusive, END exclusive, UTC dates; resumes an existing file;
+:mod:`sim_bridge.wind.fetch`). ``ewr wind synth --out PATH [--hours H] [--seed S]``: the project's own
+seeded synthetic wind (:mod:`sim_bridge.wind.synth`).
 
 Prints the detected format, station, valid / skipped rows, time span, speed range, gusts, calm and
 variable counts and the largest direction change between consecutive non-calm, non-variable reports.
@@ -15,7 +21,6 @@ import numpy as np
 
 from sim_bridge.wind.logs import (DEFAULT_MAX_GAP_S, DEFAULT_MAX_SPEED_KT, FORMATS, format_time,
                                   read_wind_log_report)
-from sim_bridge.wind.series import KNOT_M_S
 from sim_bridge.wind.series import KNOT_M_S, WindSeries
 
 _MAX_LISTED = 20
@@ -43,9 +48,9 @@ def _positive_knots(s: str) -> float:
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="ewr wind", description="wind-log tools")
-    sub = p.add_subparsers(dest="cmd", required=True, metavar="{inspect}")
+    sub = p.add_subparsers(dest="cmd", required=True, metavar="{inspect,fetch,synth}")
     ins = sub.add_parser("inspect", help="summarise a wind log (format, rows, span, speeds, direction changes)",
-                         description=__doc__.split("\n\n")[1] if __doc__ else None)
+                         description="what a wind log holds, before it is replayed")
     ins.add_argument("path", metavar="PATH", help="IEM ASOS CSV / asos.py tab / high-frequency METAR / plain CSV")
     ins.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     ins.add_argument("--lenient", action="store_true", help="skip malformed rows and sort out-of-order ones, "
@@ -54,6 +59,25 @@ def _parser() -> argparse.ArgumentParser:
                      help=f"largest accepted gap between reports, seconds (default {DEFAULT_MAX_GAP_S:g}; inf = any)")
     ins.add_argument("--max-speed-kt", type=_positive_knots, default=DEFAULT_MAX_SPEED_KT, metavar="KT",
                      help=f"plausibility limit of a speed or gust, knots (default {DEFAULT_MAX_SPEED_KT:g}; inf = none)")
+    from sim_bridge.wind.fetch import IEM_ASOS_URL
+
+    fe = sub.add_parser("fetch", help="download a station's ASOS observations from the Iowa Environmental Mesonet",
+                        description="download STATION's ASOS wind (drct, sknt, gust) from START (inclusive) to END "
+                                    "(exclusive), UTC dates YYYY-MM-DD, into an IEM ASOS CSV; an existing --out "
+                                    "of the same station is resumed from its last timestamp")
+    fe.add_argument("station", metavar="STATION", help="ASOS station id, e.g. EWR or KEWR")
+    fe.add_argument("start", metavar="START", help="first day, YYYY-MM-DD (UTC)")
+    fe.add_argument("end", metavar="END", help="day after the last, YYYY-MM-DD (UTC, exclusive)")
+    fe.add_argument("--out", default=None, metavar="PATH",
+                    help="output file (default iem_asos_STATION_START_END.csv in the working directory)")
+    fe.add_argument("--specials", action="store_true", help="also the special reports (default: routine only)")
+    fe.add_argument("--base-url", default=IEM_ASOS_URL, help=f"the asos.py service (default {IEM_ASOS_URL})")
+    fe.add_argument("--timeout-s", type=_positive_seconds, default=120.0, metavar="S", help="per request")
+    sy = sub.add_parser("synth", help="write the project's seeded synthetic wind log (sim_bridge/wind/synth.py)",
+                        description="write a synthetic wind log: OU mean speed and direction, gust fronts, Dryden gusts")
+    sy.add_argument("--out", required=True, metavar="PATH")
+    sy.add_argument("--hours", type=float, default=12.0, help="duration (default 12 h)")
+    sy.add_argument("--seed", type=int, default=0)
     return p
 
 
@@ -150,6 +174,24 @@ def main(argv: list[str]) -> int:
         args = _parser().parse_args(argv)
     except SystemExit as exc:  # argparse: usage error (2) or --help (0); return it instead of exiting
         return int(exc.code) if isinstance(exc.code, int) else (0 if exc.code is None else 2)
+    if args.cmd == "fetch":
+        from sim_bridge.wind.fetch import fetch
+
+        out = args.out or f"iem_asos_{args.station.upper()}_{args.start}_{args.end}.csv"
+        rep = fetch(args.station, args.start, args.end, out, base_url=args.base_url, specials=args.specials,
+                    timeout_s=args.timeout_s, log=lambda m: print(m, flush=True))
+        res = f" (resumed after {rep['resumed_from']})" if rep["resumed_from"] else ""
+        print(f"wrote {rep['rows_appended']} rows of {rep['station']} to {rep['out']} in {rep['requests']} "
+              f"request(s){res}")
+        return 0
+    if args.cmd == "synth":
+        import dataclasses
+
+        from sim_bridge.wind.synth import SynthWindParams, synth_log
+
+        p = synth_log(args.out, dataclasses.replace(SynthWindParams(), duration_h=args.hours), seed=args.seed)
+        print(f"wrote {p}")
+        return 0
     max_gap = None if math.isinf(args.max_gap_s) else args.max_gap_s
     max_speed = None if math.isinf(args.max_speed_kt) else args.max_speed_kt * KNOT_M_S
     series, report = read_wind_log_report(args.path, lenient=args.lenient, max_gap_s=max_gap,

@@ -41,7 +41,7 @@ from agent.runtime.config import AgentConfig, LinkParams, ScenarioParams
 from agent.adapters.toml_config import REPO_ROOT, load_model_params
 from agent.core.scenario import generate_scenario
 
-DEFAULT_LOG = REPO_ROOT / "data" / "wind" / "iem_asos_CLE_2010-10-23_28_storm.csv"
+DEFAULT_LOG = None   # the project's own wind: sim_bridge/wind/synth.py's seeded generator, written into --out at start
 
 
 def _per_sortie(records, keep):
@@ -115,7 +115,7 @@ def _stop(p) -> str:
 
 
 async def run_demo(*, n_uavs: int = 3, customers: int = 10, seed: int = 0, speedup: float = 40.0,
-                   wind_log: Path = DEFAULT_LOG, out: Path = Path("out/demo"), sorties: int = 0,
+                   wind_log: Path | None = DEFAULT_LOG, out: Path = Path("out/demo"), sorties: int = 0,
                    live: bool = True, deadline_s: float = 170.0, restart_coordinator_at_s: float | None = None,
                    coordinator_down_s: float = 2.0, truck_delay_s: float | None = None,
                    truck_delay_at_s: float | None = None) -> dict:
@@ -137,6 +137,10 @@ async def run_demo(*, n_uavs: int = 3, customers: int = 10, seed: int = 0, speed
     from agent.runtime.agent import Agent
 
     out.mkdir(parents=True, exist_ok=True)
+    if wind_log is None:
+        from sim_bridge.wind.synth import demo_wind_log
+
+        wind_log = demo_wind_log(out, seed)
     _check_not_in_use(out / "ledger.sqlite")
     for old in [out / f"ledger.sqlite{x}" for x in ("", "-wal", "-shm")] + list(out.glob("flight_uav*.jsonl")):
         old.unlink(missing_ok=True)
@@ -421,7 +425,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--speedup", type=float, default=40.0)
     ap.add_argument("--sorties", type=int, default=0, help="sorties per UAV (0 = all assigned)")
-    ap.add_argument("--wind-log", type=Path, default=DEFAULT_LOG)
+    ap.add_argument("--wind-log", type=Path, default=DEFAULT_LOG,
+                    help="wind log to replay (default: the project's seeded synthetic wind, sim_bridge/wind/synth.py)")
     ap.add_argument("--out", type=Path, default=Path("out/demo"))
     ap.add_argument("--quiet", action="store_true", help="no live status table")
     ap.add_argument("--restart-coordinator-at", type=float, metavar="S", default=None,

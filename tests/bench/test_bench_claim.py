@@ -4,6 +4,9 @@ from __future__ import annotations
 
 from bench import claim
 from sim_bridge.experiments.campaign.config import load_campaign_config
+from tests.paths import needs_shared_wind  # noqa: E402
+
+pytestmark = needs_shared_wind   # the campaign replays the public wind logs of ../shared/data/wind
 
 
 def test_a_claim_level_changes_the_planner_and_the_estimator_alike():

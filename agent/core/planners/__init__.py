@@ -24,7 +24,13 @@ def make_planner(name: str) -> Planner:
     try:
         return PLANNERS[name]()
     except KeyError:
-        raise ValueError(f"unknown planner {name!r}; expected one of {list(PLANNERS)}") from None
+        from agent.core.planners.baselines import make_variant   # a baseline with an operator's rule
+
+        p = make_variant(name)
+        if p is None:
+            raise ValueError(f"unknown planner {name!r}; expected one of {list(PLANNERS)}, or a baseline "
+                             "with an operator's rule ('Online-Replan R30', 'SP-NoWind W0.4')") from None
+        return p
 
 
 __all__ = ["PLANNERS", "make_planner", "Planner", "EWRPlanner", "SPNoWindPlanner", "EnergySPPlanner",

@@ -6,6 +6,15 @@ SP-NoWind (Dijkstra on length, fixed at leg start, check with wind-free unloaded
 weights then fixed), Online-Replan (Dijkstra on the latest estimate every step), D* Lite (same
 weights, incremental repair of one search tree), Greedy-Energy (the locally cheapest feasible
 out-edge that makes progress toward the goal).
+
+What operators fly (the operators' frontier, ``ewr campaign --only frontier``) are the same baselines
+with an operator's rule on top, named ``"<baseline> R<p>"`` and ``"<baseline> W<f>"`` (:func:`make_variant`):
+- ``R<p>``: a fixed reserve of p % of the pack, ``E_res = p / 100 * E_max``, in place of the model's E_res
+  in the reserve check (``"Online-Replan R30"``);
+- ``W<f>``: a go/no-go launch wind limit: at the launch decision of a sortie (its first decision, loaded
+  and outbound) the UAV stays on the truck when the estimated mean wind at the launch node (the vector
+  mean of its out-edges' wind estimates) exceeds f V_A (``"SP-NoWind W0.4"``).
+Without a rule (the six names alone) every baseline behaves exactly as before.
 """
 
 
@@ -30,13 +39,35 @@ class _FixedReserveBaseline:
     name = "baseline"
     static = True          # plan fixed at leg start
 
+    reserve_frac: float | None = None        # operator's rule R<p>: E_res = reserve_frac * E_max
+    launch_wind_frac: float | None = None    # operator's rule W<f>: no launch when |W_hat| > f * V_A
+
     def __init__(self) -> None:
         self._plans: dict[int, list[int]] = {}
         self._returning: dict[int, bool] = {}
+        self._fresh: dict[int, bool] = {}     # a leg started and no decision yet (the launch, if outbound)
 
     def start_leg(self, uav_id: int) -> None:
         self._plans.pop(uav_id, None)
         self._returning.pop(uav_id, None)
+        self._fresh[uav_id] = True
+
+    def _reserve_wh(self, ctx) -> float:
+        u = ctx.params.uav
+        return u.reserve_wh if self.reserve_frac is None else self.reserve_frac * u.battery_capacity_wh
+
+    def _launch_refused(self, ctx, obs) -> bool:
+        """The W<f> rule at a launch decision: the mean wind estimate at the launch node above f V_A."""
+        if not self._fresh.pop(obs.uav_id, False) or self.launch_wind_frac is None:
+            return False
+        if obs.goal is None or obs.phase != "outbound_loaded":
+            return False
+        g = ctx.graph
+        out = g.out_edges(obs.node)
+        if out.size == 0:
+            return False
+        w = np.mean(ctx.wind.mean_ne_m_s[out], axis=0)
+        return float(np.hypot(w[0], w[1])) > self.launch_wind_frac * ctx.params.uav.airspeed_m_s
 
     # subclasses: (path-selection weights, energy weights for the check, durations)
     def weights(self, ctx: StepContext, obs: UavObservation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -50,7 +81,7 @@ class _FixedReserveBaseline:
             return False
         u = int(ctx.graph.dst[e])
         e_ret, _ = ctx.return_energy(self._key() + "_E", energy, dur, obs.payload_kg, u, ctx.t_s + float(dur[e]))
-        return obs.energy_rem_wh - energy[e] - e_ret - ctx.params.uav.reserve_wh >= 0.0
+        return obs.energy_rem_wh - energy[e] - e_ret - self._reserve_wh(ctx) >= 0.0
 
     def _plan_path(self, ctx, obs, plan_w: np.ndarray, goal: int) -> list[int]:
         dist, hop = ctx.cost_to_go(self._key() + "_P", plan_w, goal, obs.payload_kg)
@@ -67,6 +98,12 @@ class _FixedReserveBaseline:
 
     def decide(self, ctx: StepContext, obs: UavObservation) -> Decision:
         g = ctx.graph
+        if self._launch_refused(ctx, obs):
+            self._returning[obs.uav_id] = True
+            v = obs.node
+            return Decision(edge=None, returning=True, target=v if _at_target(ctx, v) else None, path=(v,),
+                            reason=f"launch wind limit: mean wind above {self.launch_wind_frac:g} V_A")
+        self._fresh.pop(obs.uav_id, None)
         plan_w, energy, dur = self.weights(ctx, obs)
         if obs.goal is not None and not self._returning.get(obs.uav_id):
             path = self._forward_path(ctx, obs, plan_w, energy, dur)
@@ -236,4 +273,41 @@ class GreedyEnergyPlanner(OnlineReplanPlanner):
         e = int(out[np.argmin(np.where(ok, energy[out], math.inf))])
         return [v, int(g.dst[e])]
 
+
+BASELINES = {c.name: c for c in (SPNoWindPlanner, EnergySPPlanner, InitialWindSPPlanner, OnlineReplanPlanner,
+                                 DStarLitePlanner, GreedyEnergyPlanner)}
+
+
+def variant_name(base: str, reserve_pct: float | None = None, launch_wind_frac: float | None = None) -> str:
+    """The name of a baseline with an operator's rule (module docstring)."""
+    if (reserve_pct is None) == (launch_wind_frac is None):
+        raise ValueError("a variant has exactly one rule: reserve_pct or launch_wind_frac")
+    return f"{base} R{reserve_pct:g}" if reserve_pct is not None else f"{base} W{launch_wind_frac:g}"
+
+
+def parse_variant(name: str) -> tuple[str, float | None, float | None] | None:
+    """``(baseline, reserve fraction, launch wind fraction)`` of a variant name, or None if it is not one."""
+    base, _, rule = name.rpartition(" ")
+    if base not in BASELINES or len(rule) < 2 or rule[0] not in "RW":
+        return None
+    try:
+        x = float(rule[1:])
+    except ValueError:
+        return None
+    if rule[0] == "R" and 0.0 <= x < 100.0:
+        return base, x / 100.0, None
+    if rule[0] == "W" and 0.0 < x <= 2.0:
+        return base, None, x
+    return None
+
+
+def make_variant(name: str):
+    """A baseline planner with an operator's rule from its name (``"Online-Replan R30"``), or None."""
+    v = parse_variant(name)
+    if v is None:
+        return None
+    base, r, w = v
+    p = BASELINES[base]()
+    p.reserve_frac, p.launch_wind_frac = r, w      # weights unchanged: the per-step caches stay valid
+    return p
 

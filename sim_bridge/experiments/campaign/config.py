@@ -85,10 +85,11 @@ class CampaignParams:
 class WindReplayParams:
     """[wind]: which real logs are replayed and how."""
 
-    logs: tuple[str, ...] = (
-        "data/wind/iem_asos_CLE_2010-10-23_28_storm.csv", "data/wind/iem_asos_GRB_2010-10-23_28_storm.csv",
-        "data/wind/iem_asos_MSP_2010-10-23_28_storm.csv", "data/wind/iem_asos_VOHY_2014-03_tab.txt",
-        "data/wind/iem_hfmetar5min_CVG_2024-03-01_tab.txt")
+    logs: tuple[str, ...] = (           # read in place from the shared data folder (sim_bridge.wind.data)
+        "../shared/data/wind/iem_asos_CLE_2010-10-23_28_storm.csv",
+        "../shared/data/wind/iem_asos_GRB_2010-10-23_28_storm.csv",
+        "../shared/data/wind/iem_asos_MSP_2010-10-23_28_storm.csv", "../shared/data/wind/iem_asos_VOHY_2014-03_tab.txt",
+        "../shared/data/wind/iem_hfmetar5min_CVG_2024-03-01_tab.txt")
     max_gap_s: float = 36000.0          # reader's longest accepted gap between reports (VOHY has 10 h gaps)
     speedup: float = 1.0                # log seconds per simulated second (the mean only): 1 = physical time
     horizon_h: float = 3.0              # simulated hours a trial may need at least (trial.mission_horizon_s)
@@ -195,7 +196,7 @@ class SweepParams:
     autopilot), so each axis is compared paired. The first value of each axis is its reference."""
 
     enabled: bool = False
-    logs: tuple[str, ...] = ("data/wind/*.csv",)       # globs of IEM ASOS/METAR files
+    logs: tuple[str, ...] = ("../shared/data/wind/*.csv",)   # globs of IEM ASOS/METAR files
     methods: tuple[str, ...] = ("EWR", "Online-Replan")
     budgets_pct: tuple[float, ...] = (100.0,)
     lambda_values: tuple[float, ...] = ()               # () = the configured lambda_risk only
@@ -310,30 +311,36 @@ class CampaignConfig:
 
 
 def _resolve(p: str, where: str) -> Path:
-    """A configured path: as given if it exists (absolute or relative to the working directory), else
-    relative to the repository root."""
-    cand = Path(p).expanduser()
-    if cand.exists():
-        return cand.resolve()
-    alt = REPO_ROOT / p
-    if alt.exists():
-        return alt.resolve()
-    raise ConfigError(f"{where}: file not found: {p!r} (looked in {Path.cwd()} and {REPO_ROOT})")
+    """A configured path by :mod:`sim_bridge.wind.data`'s search rule: ``../shared/data/...`` in
+    ``$EWR_SHARED_DATA`` first; then as given (absolute or relative to the working directory), else relative
+    to the repository root."""
+    from sim_bridge.wind.data import candidates, missing_hint
+
+    for cand in candidates(p):
+        if cand.exists():
+            return cand.resolve()
+    raise ConfigError(f"{where}: file not found: {p!r} (looked in {Path.cwd()} and {REPO_ROOT}){missing_hint(p)}")
 
 
 def _expand_globs(globs: tuple[str, ...], where: str) -> tuple[str, ...]:
-    """Each glob as given (absolute or relative to the working directory), else relative to the repository
+    """Each glob by the search rule of :func:`_resolve`: as given (absolute or relative to the working directory), else relative to the repository
     root; every glob must match a file and two matches may not share a file name (it keys the trials)."""
+    from sim_bridge.wind.data import candidates, missing_hint
+
     out: dict[str, Path] = {}
     for i, g in enumerate(globs):
-        gp = Path(g).expanduser()
-        if gp.is_absolute():
-            hits = sorted(Path(gp.anchor).glob(str(gp.relative_to(gp.anchor))))
-        else:
-            hits = sorted(Path.cwd().glob(g)) or sorted(REPO_ROOT.glob(g))
-        hits = [h.resolve() for h in hits if h.is_file()]
+        hits = []
+        for gp in candidates(g):                      # sim_bridge.wind.data's search rule, first folder that matches
+            if gp.is_absolute():
+                hits = sorted(Path(gp.anchor).glob(str(gp.relative_to(gp.anchor))))
+            else:
+                hits = sorted(Path.cwd().glob(str(gp)))
+            hits = [h.resolve() for h in hits if h.is_file()]
+            if hits:
+                break
         if not hits:
-            raise ConfigError(f"{where}[{i}]: no file matches {g!r} (looked in {Path.cwd()} and {REPO_ROOT})")
+            raise ConfigError(f"{where}[{i}]: no file matches {g!r} (looked in {Path.cwd()} and {REPO_ROOT})"
+                              f"{missing_hint(g)}")
         for h in hits:
             if h.name in out and out[h.name] != h:
                 raise ConfigError(f"{where}[{i}]: two logs share the file name {h.name!r} ({out[h.name]} and {h}); "

@@ -33,12 +33,12 @@ from sim_bridge.params import DEFAULT_SIM_CONFIG, SimConfig, load_sim_config
 from sim_bridge.wind.logs import read_wind_log
 
 M = mavlink
-from tests.paths import REPO
-WIND_LOG = REPO / "data" / "wind" / "iem_asos_CLE_2010-10-23_28_storm.csv"
+from tests.paths import REPO, WIND_DATA, needs_shared_wind
+WIND_LOG = WIND_DATA / "iem_asos_CLE_2010-10-23_28_storm.csv"   # the public log, read in place
 NAN = float("nan")
 KEY = bytes(range(32))
 
-pytestmark = pytest.mark.timeout(120)
+pytestmark = [pytest.mark.timeout(120), needs_shared_wind]   # every vehicle here flies the CLE log
 
 
 # ---------------------------------------------------------------- fixtures and helpers

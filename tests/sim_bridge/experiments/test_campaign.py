@@ -14,6 +14,9 @@ import pytest
 
 from agent.cli.main import main
 from sim_bridge.experiments import campaign as cp
+from tests.paths import needs_shared_wind  # noqa: E402
+
+pytestmark = needs_shared_wind   # the campaign replays the public wind logs of ../shared/data/wind
 
 TINY = """
 [campaign]

@@ -19,6 +19,9 @@ import pytest
 
 from agent.core.errors import ConfigError
 from sim_bridge.experiments import campaign as cp
+from tests.paths import needs_shared_wind  # noqa: E402
+
+pytestmark = needs_shared_wind   # the campaign replays the public wind logs of ../shared/data/wind
 
 SMALL = """
 [campaign]

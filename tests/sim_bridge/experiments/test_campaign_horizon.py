@@ -8,6 +8,9 @@ import numpy as np
 
 from sim_bridge.experiments.campaign import trial as T
 from sim_bridge.experiments.campaign.config import load_campaign_config, trial_specs
+from tests.paths import needs_shared_wind  # noqa: E402
+
+pytestmark = needs_shared_wind   # the campaign replays the public wind logs of ../shared/data/wind
 
 
 def test_every_scalability_offset_leaves_the_mission_its_log():

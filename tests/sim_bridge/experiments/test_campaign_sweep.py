@@ -13,6 +13,9 @@ import pytest
 
 from agent.cli.main import main
 from sim_bridge.experiments import campaign as cp
+from tests.paths import needs_shared_wind  # noqa: E402
+
+pytestmark = needs_shared_wind   # the campaign replays the public wind logs of ../shared/data/wind
 
 BASE = """
 [campaign]
@@ -27,7 +30,7 @@ enabled = false
 
 SWEEP = """
 [sweep]
-logs = ["data/wind/iem_asos_[CG]*_storm.csv"]    # CLE and GRB
+logs = ["../shared/data/wind/iem_asos_[CG]*_storm.csv"]    # CLE and GRB
 methods = ["EWR", "Online-Replan"]
 budgets_pct = [100.0]
 sizes = [4, 6]

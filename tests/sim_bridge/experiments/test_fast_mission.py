@@ -11,12 +11,12 @@ from agent.core.scenario import generate_scenario
 from sim_bridge.experiments import fast_mission as fm
 from sim_bridge.params import load_sim_config
 from sim_bridge.wind.logs import read_wind_log
-from tests.paths import WIND_DATA
+from tests.paths import wind_log
 
 
 @pytest.fixture(scope="module")
 def world():
-    series = read_wind_log(WIND_DATA / "iem_asos_CLE_2010-10-23_28_storm.csv")
+    series = read_wind_log(wind_log("iem_asos_CLE_2010-10-23_28_storm.csv"))
     return load_model_params(None), load_sim_config(None), EstimatorParams(), series
 
 

@@ -18,12 +18,12 @@ from agent.core.scenario import generate_scenario
 from sim_bridge.experiments import fast_mission as fm
 from sim_bridge.params import load_sim_config
 from sim_bridge.wind.logs import read_wind_log
-from tests.paths import WIND_DATA
+from tests.paths import needs_shared_wind, wind_log
 
 
 @pytest.fixture(scope="module")
 def world():
-    series = read_wind_log(WIND_DATA / "iem_asos_CLE_2010-10-23_28_storm.csv")
+    series = read_wind_log(wind_log("iem_asos_CLE_2010-10-23_28_storm.csv"))
     return load_model_params(None), load_sim_config(None), EstimatorParams(), series
 
 
@@ -85,6 +85,7 @@ def test_unchecked_hover_at_the_certified_target_fails_the_check(world, monkeypa
     assert min(x["min_hover_slack_s"] for x in r.truck["sorties"] if x["min_hover_slack_s"] is not None) < 0.0
 
 
+@needs_shared_wind
 def test_campaign_truck_delay_section(tmp_path):
     from sim_bridge.experiments.campaign.config import load_campaign_config, trial_specs
 

@@ -6,6 +6,9 @@ from __future__ import annotations
 
 from sim_bridge.experiments.campaign import trial as T
 from sim_bridge.experiments.campaign.config import load_campaign_config, trial_specs
+from tests.paths import needs_shared_wind  # noqa: E402
+
+pytestmark = needs_shared_wind   # the campaign replays the public wind logs of ../shared/data/wind
 
 
 def test_a_crash_on_an_edge_is_judged_against_that_edges_claim():

@@ -21,8 +21,8 @@ try:  # the reader is written concurrently; the lead removes this guard
 except ImportError:  # pragma: no cover
     read_wind_log = None
 
-from tests.paths import REPO  # noqa: E402
-CLE = REPO / "data" / "wind" / "iem_asos_CLE_2010-10-23_28_storm.csv"
+from tests.paths import REPO, WIND_DATA, needs_shared_wind  # noqa: E402
+CLE = WIND_DATA / "iem_asos_CLE_2010-10-23_28_storm.csv"
 T0 = 1.2878e9
 
 
@@ -277,6 +277,7 @@ def test_shipped_config_loads_and_equals_the_defaults():
 
 
 # ---- the real log -----------------------------------------------------------------------------------
+@needs_shared_wind
 @pytest.mark.skipif(read_wind_log is None, reason="sim_bridge.wind.logs not importable yet")
 def test_real_cle_log_replays_mean_profile_and_turbulence():
     s = read_wind_log(CLE)

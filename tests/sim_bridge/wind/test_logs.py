@@ -24,13 +24,13 @@ from sim_bridge.wind.logs import (
 from sim_bridge.wind.series import KNOT_M_S
 
 HERE = Path(__file__).resolve().parent
-from tests.paths import REPO, SHARED_DATA  # noqa: E402
+from tests.paths import REPO, SHARED_DATA, WIND_DATA, needs_shared_wind  # noqa: E402
 BAD = REPO / "tests" / "data" / "wind_bad"
 SHARED = SHARED_DATA
-WIND = REPO / "data" / "wind"  # the logs the repo ships
+WIND = WIND_DATA  # the public logs, read in place from ../shared/data/wind (never shipped)
 HOLDOUT = SHARED / "holdout"
 
-needs_data = pytest.mark.skipif(not WIND.is_dir(), reason=f"shipped wind logs not found at {WIND}")
+needs_data = needs_shared_wind
 
 ASOS_HEADER = "station,valid, tmpc ,  dwpc ,  drct ,  sknt ,  mslp ,  p01m\n"
 

@@ -24,8 +24,12 @@ from agent.core.estimation.params import (SECTIONS, SIM_BRIDGE_DRAG, AirspeedPar
 from agent.core.errors import ConfigError, InputError
 
 CONFIG = REPO_ROOT / "configs" / "estimator.toml"
-LOGS = REPO_ROOT / "data" / "wind"
-CLE = LOGS / "iem_asos_CLE_2010-10-23_28_storm.csv"
+from tests.paths import wind_log  # noqa: E402  (the public logs, read in place)
+
+CLE_NAME = "iem_asos_CLE_2010-10-23_28_storm.csv"
+SHARED_LOGS = ("iem_asos_CLE_2010-10-23_28_storm.csv", "iem_asos_GRB_2010-10-23_28_storm.csv",
+               "iem_asos_MSP_2010-10-23_28_storm.csv", "iem_asos_VOHY_2014-03_tab.txt",
+               "iem_hfmetar5min_CVG_2024-03-01_tab.txt")
 
 
 def replace(p: EstimatorParams, **sections) -> EstimatorParams:
@@ -108,7 +112,7 @@ def test_closed_form_predict_equals_filterpy_and_van_loan(x, a, b, c, dt, q, s_a
 def test_backends_agree_on_a_simulated_flight():
     from bench.estimator import read_log, run_flight
 
-    series = read_log(CLE)
+    series = read_log(wind_log(CLE_NAME))
     fast = run_flight(series, SIM, seed=5, duration_s=60.0, start_offset_s=30 * 3600.0)
     ref = run_flight(series, SIM, seed=5, duration_s=60.0, start_offset_s=30 * 3600.0,
                      backend="filterpy")
@@ -147,7 +151,7 @@ def test_attitude_inversion_matches_the_simulator():
 def cle():
     from bench.estimator import read_log
 
-    return read_log(CLE)
+    return read_log(wind_log(CLE_NAME))
 
 
 def test_coverage_rmse_and_nees_on_seeded_turbulent_flights(cle):
@@ -167,11 +171,11 @@ def test_coverage_rmse_and_nees_on_seeded_turbulent_flights(cle):
 
 
 @pytest.mark.soak
-@pytest.mark.parametrize("log", sorted(p.name for p in LOGS.iterdir() if p.suffix in (".csv", ".txt")))
+@pytest.mark.parametrize("log", SHARED_LOGS)
 def test_soak_coverage_band_on_every_shipped_log(log):
     from bench.estimator import metrics, offsets, read_log, run_flight
 
-    series = read_log(LOGS / log)
+    series = read_log(wind_log(log))
     m = metrics([run_flight(series, SIM, seed=31 + i, duration_s=900.0, start_offset_s=o)
                  for i, o in enumerate(offsets(series, 4))])
     assert 0.92 <= m["coverage"] <= 0.98 and m["rmse_m_s"] <= 1.0, m
