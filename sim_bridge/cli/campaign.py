@@ -2,7 +2,13 @@
 
     ewr campaign --config configs/paper.toml --out DIR [--trials N] [--resume] [--sweep FILE]
                  [--engine local|dask] [--jobs J] [--workers N] [--scheduler tcp://HOST:8786]
-                 [--only main,lambda,scalability,acceptance,sweep,truck_delay] [--no-figures] [--quiet]
+                 [--only main,lambda,scalability,acceptance,sweep,truck_delay,stress,frontier] [--no-figures]
+                 [--quiet]
+
+``--config configs/climate.toml``: the operations climate (whole years of hourly ASOS, daylight starts,
+gaps skipped; per station, per season and over all) with the storm logs as a separate stress line.
+``--only frontier``: the operators' frontier (each baseline with fixed reserves and launch wind limits,
+EWR at several claim levels) on the main worlds: ``frontier.md`` and ``frontier.png``.
 
 Writes to DIR: ``trials.sqlite`` (the results store: one row per finished trial, appended as it completes,
 keyed by config fingerprint and trial), ``trials.csv`` (every trial, sorted), ``summary.json`` (per method
@@ -68,6 +74,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"ewr campaign: unknown experiment(s) {bad}; expected some of {list(EXPERIMENTS)}", file=sys.stderr)
         return 2
     cfg = load_campaign_config(args.config)
+    if args.only and "frontier" in only:           # asked for: the operators' frontier on the main worlds
+        import dataclasses
+
+        cfg = dataclasses.replace(cfg, frontier=dataclasses.replace(cfg.frontier, enabled=True))
     if args.sweep is not None:
         cfg = with_sweep(cfg, args.sweep)
     if args.trials is not None:

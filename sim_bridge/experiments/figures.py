@@ -7,6 +7,9 @@
 - ``scalability.png``: planning ms per step and R_succ against graph size, with the paper's values;
 - ``sweep_<axis>.png``: one per sweep axis: R_succ, R_fail and M_min at each value (± s.e. / sd), and the
   paired difference from the axis's reference value with its paired-bootstrap CI;
+- ``frontier.png``: the operators' frontier: R_succ against R_fail, one point per family member (each baseline
+  with its fixed reserves and launch wind limits, one colour per baseline), EWR's claim levels marked (red
+  stars), the baselines' Pareto frontier as a step line and the R_fail limit as a dashed line; a panel per budget;
 - ``routing_snapshots.png``: four moments of one traced mission: the true mean wind field at flight
   altitude (speed and arrows), the truck route and the truck, the UAV paths flown so far and each UAV's
   current return link (the robust return path of its latest decision) (paper Fig. visual).
@@ -271,9 +274,58 @@ def fig_sweep_axis(out: Path, axis: str, a: dict, confidence: float) -> str:
     return p.name
 
 
+def fig_frontier(out: Path, f: dict) -> str | None:
+    """The operators' frontier (module docstring)."""
+    budgets = list((f or {}).get("budgets", {}))
+    if not budgets:
+        return None
+    fig, axes = plt.subplots(1, len(budgets), figsize=(6.5 * len(budgets), 5.5), constrained_layout=True,
+                             squeeze=False)
+    for ax, bk in zip(axes[0], budgets):
+        d = f["budgets"][bk]
+        fams = []
+        for x in d["members"]:
+            if not x["is_ewr"] and x["family"] not in fams:
+                fams.append(x["family"])
+        for k, fam in enumerate(fams):
+            xs = [x for x in d["members"] if x["family"] == fam]
+            mk = ["o" if " R" in x["method"] else "^" for x in xs]
+            for x, m in zip(xs, mk):
+                ax.scatter(x["R_fail"], x["R_succ"], marker=m, s=40, color=COLORS[(k + 1) % len(COLORS)],
+                           alpha=0.85, label=fam if x is xs[0] else None)
+                ax.annotate(x["method"].split()[-1], (x["R_fail"], x["R_succ"]), fontsize=6,
+                            xytext=(3, 2), textcoords="offset points")
+        front = sorted((x for x in d["members"] if x["method"] in set(d["baseline_frontier"])),
+                       key=lambda x: x["R_fail"])
+        if front:
+            ax.step([x["R_fail"] for x in front], [x["R_succ"] for x in front], where="post", color="0.3", lw=1,
+                    label="baselines' frontier")
+        ew = [x for x in d["members"] if x["is_ewr"]]
+        ax.scatter([x["R_fail"] for x in ew], [x["R_succ"] for x in ew], marker="*", s=220, color=COLORS[0],
+                   edgecolor="k", zorder=5, label="EWR (claim levels)")
+        for x in ew:
+            ax.annotate(x["method"].split()[-1], (x["R_fail"], x["R_succ"]), fontsize=7, color=COLORS[0],
+                        xytext=(4, -9), textcoords="offset points")
+        ax.axvline(f["r_fail_limit_pct"], color="k", ls="--", lw=0.8)
+        ax.set_xlabel("R_fail, return failures (% of trials)")
+        ax.set_ylabel("R_succ, mission success (% of trials)")
+        ax.set_title(f"{bk}: EWR {'on or above' if d['ewr_on_or_above_frontier'] else 'below'} the frontier "
+                     f"at R_fail <= {f['r_fail_limit_pct']:g} %", fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="lower right")
+    fig.suptitle("The operators' frontier: fixed reserve (o, R %) and launch wind limit (^, W x V_A) per baseline")
+    p = Path(out) / "frontier.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return p.name
+
+
 def write_all(out: Path, cfg, summary: dict, rows: list[dict], snap: dict | None) -> list[str]:
     out = Path(out)
     names = []
+    n = fig_frontier(out, summary.get("frontier"))
+    if n:
+        names.append(n)
     if summary.get("main"):
         names += [fig_success(out, summary), fig_return_safety(out, summary)]
     for fn in (fig_lambda, fig_scalability):

@@ -260,10 +260,102 @@ class TruckDelayParams:
         return self.at_min_s + u * (self.at_max_s - self.at_min_s)
 
 
+@dataclasses.dataclass(frozen=True)
+class ClimateParams:
+    """[climate]: the operations climate (sim_bridge/experiments/campaign/climate.py gives the rules): the
+    main worlds start in daylight anywhere in the [wind] logs' years, never on or across a long gap; the
+    storm logs are a separate stress line."""
+
+    enabled: bool = False
+    max_gap_s: float = 10800.0          # a trial never starts on or flies through a gap longer than this
+    daylight: str = "sun"               # "sun" (sunrise-sunset at the station) | "fixed" | "any"
+    fixed_hours_utc: tuple[float, float] = (12.0, 22.0)   # daylight = "fixed": [open, close) UTC hours
+    stations: tuple[tuple[str, float, float], ...] = ()   # (station id, latitude deg N, longitude deg E)
+    draws: int = 1000                   # rejection draws per trial before the config is refused
+    stress_logs: tuple[str, ...] = ()   # globs: the storm stress line (experiment "stress"), never the headline
+    stress_trials: int = 20             # paired trials of the stress line (rotating over its logs)
+
+    def __post_init__(self) -> None:
+        check_finite_range("max_gap_s", self.max_gap_s, 0.0, 1e7, lo_open=True)
+        check(self.daylight in ("sun", "fixed", "any"), "daylight",
+              f"{self.daylight!r} must be 'sun', 'fixed' or 'any'")
+        h0, h1 = self.fixed_hours_utc
+        check(0.0 <= h0 < h1 <= 48.0, "fixed_hours_utc", f"{list(self.fixed_hours_utc)} must be [open, close) "
+              "hours with 0 <= open < close <= 48")
+        for i, (sid, lat, lon) in enumerate(self.stations):
+            check(bool(sid) and -90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0, f"stations[{i}]",
+                  f"{[sid, lat, lon]} must be [\"ID\", latitude -90..90, longitude -180..180]")
+        check(len({s[0] for s in self.stations}) == len(self.stations), "stations", "lists a station twice")
+        check(isinstance(self.draws, int) and 1 <= self.draws <= 10 ** 6, "draws", f"{self.draws!r} must be >= 1")
+        check(isinstance(self.stress_trials, int) and 0 <= self.stress_trials <= 100_000, "stress_trials",
+              f"{self.stress_trials!r} must be an integer in [0, 100000]")
+
+
+@dataclasses.dataclass(frozen=True)
+class FrontierParams:
+    """[frontier]: the operators' frontier on the main worlds (``--only frontier``): each baseline with a
+    fixed reserve of each ``reserves_pct`` % of the pack and with each launch wind limit (mean wind at launch
+    at most ``wind_limits`` x V_A; agent/core/planners/baselines.py), and EWR at each claim level (the
+    confidence of the planner and the estimator alike, as ``ewr bench claim``)."""
+
+    enabled: bool = False               # also on with `--only frontier` (the CLI turns it on when asked)
+    baselines: tuple[str, ...] = ("SP-NoWind", "Energy-SP", "Initial-Wind-SP", "Online-Replan", "D* Lite",
+                                  "Greedy-Energy")
+    reserves_pct: tuple[float, ...] = (10.0, 20.0, 30.0, 40.0)
+    wind_limits: tuple[float, ...] = (0.3, 0.4, 0.5)
+    claim_levels: tuple[float, ...] = (0.5, 0.8, 0.9, 0.95)
+    budgets_pct: tuple[float, ...] = (100.0, 50.0)
+    trials: int = 100                   # paired trials (capped by --trials): worlds 0..trials-1 of the main
+    r_fail_limit_pct: float = 1.0       # the frontier is compared at R_fail <= this
+
+    def __post_init__(self) -> None:
+        from agent.core.planners.baselines import BASELINES
+
+        check(len(self.baselines) > 0 and all(b in BASELINES for b in self.baselines), "baselines",
+              f"must be some of {list(BASELINES)}")
+        check(all(math.isfinite(r) and 0.0 <= r < 100.0 for r in self.reserves_pct), "reserves_pct",
+              "must be % of the pack in [0, 100)")
+        check(all(math.isfinite(w) and 0.0 < w <= 2.0 for w in self.wind_limits), "wind_limits",
+              "must be fractions of V_A in (0, 2]")
+        check(all(math.isfinite(c) and 0.0 < c < 1.0 for c in self.claim_levels), "claim_levels",
+              "must be confidences in (0, 1)")
+        _check_budgets("budgets_pct", self.budgets_pct)
+        check(isinstance(self.trials, int) and 1 <= self.trials <= 100_000, "trials",
+              f"{self.trials!r} must be an integer in [1, 100000]")
+        check_finite_range("r_fail_limit_pct", self.r_fail_limit_pct, 0.0, 100.0)
+
+    def members(self) -> list[tuple[str, str]]:
+        """(family, method name) of every frontier member, in order; family = the baseline or "EWR"."""
+        from agent.core.planners.baselines import variant_name
+
+        out = []
+        for b in self.baselines:
+            out += [(b, variant_name(b, reserve_pct=r)) for r in self.reserves_pct]
+            out += [(b, variant_name(b, launch_wind_frac=w)) for w in self.wind_limits]
+        out += [("EWR", claim_name(c)) for c in self.claim_levels]
+        return out
+
+
+def claim_name(confidence: float) -> str:
+    """EWR at a claim level, as ``ewr bench claim`` names it."""
+    return f"EWR conf {confidence:g}"
+
+
+def with_claim(cfg: "CampaignConfig", method: str) -> tuple["CampaignConfig", str]:
+    """(config, planner) of a method name: ``"EWR conf C"`` sets the one confidence of the planner and the
+    estimator to C (bench/claim.py's variant); any other name is itself."""
+    if not method.startswith("EWR conf "):
+        return cfg, method
+    c = float(method.split()[-1])
+    params = dataclasses.replace(cfg.params, planner=dataclasses.replace(cfg.params.planner, confidence=c))
+    return dataclasses.replace(cfg, params=params, estimator=dataclasses.replace(cfg.estimator, confidence=c)), "EWR"
+
+
 SECTIONS: dict[str, type] = {
     "campaign": CampaignParams, "wind": WindReplayParams, "fidelity": FidelityParams,
     "lambda_sensitivity": LambdaParams, "scalability": ScalabilityParams, "real_log": RealLogParams,
     "targets": TargetParams, "snapshots": SnapshotParams, "sweep": SweepParams, "truck_delay": TruckDelayParams,
+    "climate": ClimateParams, "frontier": FrontierParams,
 }
 
 
@@ -290,6 +382,9 @@ class CampaignConfig:
     sweep_path: str = ""                     # the --sweep file, if any
     agent: Any = None                        # agent.runtime.config.AgentConfig (how the UAV flies)
     truck_delay: TruckDelayParams = TruckDelayParams()   # the late-truck stress experiment (off by default)
+    climate: ClimateParams = ClimateParams()             # the operations climate (off by default)
+    stress_log_paths: tuple[str, ...] = ()               # [climate] stress_logs, expanded
+    frontier: FrontierParams = FrontierParams()          # the operators' frontier (``--only frontier``)
 
     @property
     def uavs(self) -> int:
@@ -307,6 +402,11 @@ class CampaignConfig:
         d["wind"].pop("logs")
         if self.truck_delay.enabled:    # only then: stores of campaigns without it keep their fingerprint
             d["truck_delay"] = dataclasses.asdict(self.truck_delay)
+        if self.climate.enabled:        # the start rule changes every main world (frontier: keys only)
+            c = dataclasses.asdict(self.climate)
+            c.pop("stress_logs")
+            c.pop("stress_trials")
+            d["climate"] = c
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
@@ -402,9 +502,12 @@ def load_campaign_config(path: str | Path | None = None) -> CampaignConfig:
     acc = str(_resolve(rl.acceptance_log, f"{path}: [real_log] acceptance_log")) if rl.acceptance_log else ""
     sw: SweepParams = secs["sweep"]
     sweep_logs = _expand_globs(sw.logs, f"{path}: [sweep] logs") if sw.enabled else ()
+    cl: ClimateParams = secs["climate"]
+    stress = _expand_globs(cl.stress_logs, f"{path}: [climate] stress_logs") if cl.stress_logs else ()
     return CampaignConfig(str(path), c, w, secs["fidelity"], secs["lambda_sensitivity"], secs["scalability"], rl,
                           secs["targets"], secs["snapshots"], params, sim, est, logs, acc, sw, sweep_logs,
-                          agent=agent_cfg, truck_delay=secs["truck_delay"])
+                          agent=agent_cfg, truck_delay=secs["truck_delay"], climate=cl, stress_log_paths=stress,
+                          frontier=secs["frontier"])
 
 
 def with_trials(cfg: CampaignConfig, n: int) -> CampaignConfig:
@@ -418,14 +521,16 @@ def with_trials(cfg: CampaignConfig, n: int) -> CampaignConfig:
         scalability=dataclasses.replace(cfg.scalability, trials=min(cfg.scalability.trials, n)),
         real_log=dataclasses.replace(cfg.real_log, acceptance_trials=min(cfg.real_log.acceptance_trials, n)),
         sweep=dataclasses.replace(cfg.sweep, trials=min(cfg.sweep.trials, n)),
-        truck_delay=dataclasses.replace(cfg.truck_delay, trials=min(cfg.truck_delay.trials, n)))
+        truck_delay=dataclasses.replace(cfg.truck_delay, trials=min(cfg.truck_delay.trials, n)),
+        climate=dataclasses.replace(cfg.climate, stress_trials=min(cfg.climate.stress_trials, n)),
+        frontier=dataclasses.replace(cfg.frontier, trials=min(cfg.frontier.trials, n)))
 
 
 # ============================================================================================ trials
 
-EXPERIMENTS = ("main", "lambda", "scalability", "acceptance", "sweep", "truck_delay")
+EXPERIMENTS = ("main", "lambda", "scalability", "acceptance", "sweep", "truck_delay", "stress", "frontier")
 _FAMILY = {"main": 0, "lambda": 0, "scalability": 1, "acceptance": 2, "sweep": 3,
-           "truck_delay": 0}   # lambda and truck_delay reuse the main worlds
+           "truck_delay": 0, "stress": 4, "frontier": 0}   # lambda, truck_delay and frontier reuse the main worlds
 
 
 @dataclasses.dataclass(frozen=True, order=True)
@@ -478,6 +583,19 @@ def trial_specs(cfg: CampaignConfig, experiments: Iterable[str] = EXPERIMENTS) -
         for i in range(td.trials):
             for m in td.methods:
                 out.append(TrialSpec("truck_delay", m, td.budget_pct, nan, c.customers, cfg.uavs, i))
+    cl = cfg.climate
+    if "stress" in exps and cfg.stress_log_paths and cl.stress_trials:
+        names = [Path(p).name for p in cfg.stress_log_paths]
+        for i in range(cl.stress_trials):
+            for b in c.budgets_pct:
+                for m in c.methods:
+                    out.append(TrialSpec("stress", m, b, nan, c.customers, cfg.uavs, i, names[i % len(names)]))
+    fr = cfg.frontier
+    if "frontier" in exps and fr.enabled:
+        for i in range(fr.trials):
+            for b in fr.budgets_pct:
+                for _fam, m in fr.members():
+                    out.append(TrialSpec("frontier", m, b, nan, c.customers, cfg.uavs, i))
     sw = cfg.sweep
     if "sweep" in exps and sw.enabled:
         lams = tuple(float(v) for v in sw.lambda_values) or (nan,)

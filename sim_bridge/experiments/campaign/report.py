@@ -169,8 +169,80 @@ def markdown_tables(cfg: CampaignConfig, s: dict) -> str:
             L.append("")
         L += [t.get("M_min_pairs", "") + ".", ""]
     L += issue_target_lines(t.get("issue11") or {})
+    L += climate_tables(s)
+    L += frontier_tables(s.get("frontier"))
     L += sweep_tables(s.get("sweep"))
     return "\n".join(L) + "\n"
+
+
+def _rate_table(title: str, groups: dict, methods) -> list[str]:
+    """One table: a row per (group, method) with the main tables' rate statistics."""
+    L = [title, "", "| group | method | trials | R_succ % | R_fail % | safe abort % | M_min Wh | deliveries |",
+         "|---|---|---|---|---|---|---|---|"]
+    for g, ms in groups.items():
+        for m in methods:
+            a = ms.get(m)
+            if not a or not a["trials"]:
+                continue
+            L.append(f"| {g} | {m} | {a['trials']} | {_f(a['R_succ'], 1, a['R_succ_se'])} | "
+                     f"{_f(a['R_fail'], 1, a['R_fail_se'])} | {_f(a['safe_abort'], 1, a['safe_abort_se'])} | "
+                     f"{_f(a['M_min_mean'], 2, a['M_min_std'])} | {_f(a['deliveries_mean'], 2)} |")
+    return L + [""]
+
+
+def climate_tables(s: dict) -> list[str]:
+    """The operations climate per station and per season, the storm stress line, issue 21's targets."""
+    L: list[str] = []
+    c = s.get("climate")
+    if c:
+        r = c["rules"]
+        L += [f"## Operations climate ({c['label']}; daylight = {r['daylight']}, no start on or flight through a gap "
+              f"over {r['max_gap_s']:g} s)", ""]
+        for bk, d in c["budgets"].items():
+            methods = list(d["all"])
+            L += _rate_table(f"### {bk}: over all", {"all": d["all"]}, methods)
+            L += _rate_table(f"### {bk}: per station", d["per_station"], methods)
+            L += _rate_table(f"### {bk}: per season (meteorological, at the start)", d["per_season"], methods)
+    st = s.get("stress")
+    if st:
+        L += [f"## Stress line: {st['label']} ({', '.join(st['logs'])})", ""]
+        for bk, ms in st["budgets"].items():
+            L += _rate_table(f"### {bk}", {"storm": ms}, list(ms))
+    t = (s.get("targets") or {}).get("issue21")
+    if t and t.get("budgets"):
+        yn = {True: "met", False: "NOT met", None: "n/a (no frontier run)"}
+        L += [f"## Issue 21 targets ({t['method']}): {'ALL MET' if t['all_met'] else 'NOT ALL MET'}", ""]
+        for bk, r in t["budgets"].items():
+            bb = r["best_baseline"] or {}
+            size = "" if r["trials"] >= t["trials_stated"] else f" (fewer than the stated {t['trials_stated']})"
+            L += [f"### {bk}: {r['trials']} paired trials{size}", "",
+                  f"- EWR R_fail {_f(r['ewr']['R_fail'])} % <= 1 %: {yn[r['r_fail_at_most_1']]}; the lowest of all "
+                  f"methods: {yn[r['r_fail_lowest']]}",
+                  f"- EWR R_succ {_f(r['ewr']['R_succ'])} % within 3 pts of the best baseline ({bb.get('method', '-')} "
+                  f"{_f(bb.get('R_succ'))} %): {yn[r['r_succ_within_3_of_best']]}",
+                  f"- within 5 pts of the clairvoyant row ({_f(r['clairvoyant_R_succ'])} %): "
+                  f"{yn[r['r_succ_within_5_of_clairvoyant']]}",
+                  f"- on or above the operators' frontier at R_fail <= 1 %: {yn[r['on_or_above_frontier']]}", ""]
+    return L
+
+
+def frontier_tables(f: dict | None) -> list[str]:
+    """The operators' frontier: every member's R_succ / R_fail, the baselines' Pareto frontier, the verdict."""
+    if not f:
+        return []
+    L = [f"## The operators' frontier (fixed reserves, launch wind limits, EWR claim levels; same paired worlds)", ""]
+    for bk, d in f["budgets"].items():
+        front = set(d["baseline_frontier"])
+        L += [f"### {bk}: EWR {'ON OR ABOVE' if d['ewr_on_or_above_frontier'] else 'BELOW'} the frontier at "
+              f"R_fail <= {f['r_fail_limit_pct']:g} % ({d['verdict']})", "",
+              "| family | member | trials | R_succ % | R_fail % | safe abort % | on the baselines' frontier |",
+              "|---|---|---|---|---|---|---|"]
+        for x in d["members"]:
+            on = "EWR" if x["is_ewr"] else ("yes" if x["method"] in front else "")
+            L.append(f"| {x['family']} | {x['method']} | {x['trials']} | {_f(x['R_succ'], 1, x['R_succ_se'])} | "
+                     f"{_f(x['R_fail'], 1, x['R_fail_se'])} | {_f(x['safe_abort'], 1)} | {on} |")
+        L.append("")
+    return L
 
 
 def _ci(d: dict | None, nd: int = 1) -> str:

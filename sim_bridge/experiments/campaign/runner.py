@@ -195,6 +195,10 @@ def run_campaign(cfg: CampaignConfig, out: str | Path, *, jobs: int = 1, resume:
                       "cpu_count": os.cpu_count(), "fidelity": fidelity_text(cfg)}
     (out / "summary.json").write_text(json.dumps(_clean(summary), indent=2, allow_nan=False))
     (out / "tables.md").write_text(markdown_tables(cfg, summary))
+    if summary.get("frontier"):
+        from sim_bridge.experiments.campaign.report import frontier_tables
+
+        (out / "frontier.md").write_text("\n".join(frontier_tables(summary["frontier"])) + "\n")
     if figures:
         from sim_bridge.experiments import figures as figs
 

@@ -296,7 +296,128 @@ def summarize(cfg: CampaignConfig, rows: list[dict]) -> dict:
     td = [r for r in rows if r["experiment"] == "truck_delay"]
     if td:
         s["truck_delay"] = truck_delay_summary(cfg, td)
+    if cfg.climate.enabled and main:
+        s["climate"] = climate_summary(cfg, main)
+    st = [r for r in rows if r["experiment"] == "stress"]
+    if st:
+        s["stress"] = {"label": "storm logs: a stress line, reported separately (not the headline)",
+                       "logs": sorted({r["log_file"] for r in st}),
+                       "budgets": {f"B={b:g}": {m: aggregate([r for r in st if r["budget_pct"] == b
+                                                              and r["method"] == m]) for m in cfg.campaign.methods}
+                                   for b in cfg.campaign.budgets_pct}}
+    fr = [r for r in rows if r["experiment"] == "frontier"]
+    if fr:
+        s["frontier"] = frontier_summary(cfg, fr)
+    if cfg.climate.enabled and main:
+        s["targets"]["issue21"] = issue21_targets(cfg, main, s.get("frontier"))
     return s
+
+
+ISSUE21_R_FAIL_PCT = 1.0          # EWR's R_fail at most 1 % and the lowest of all methods
+ISSUE21_SUCC_TOL_PTS = 3.0        # EWR's R_succ within 3 points of the best baseline
+ISSUE21_CLAIRVOYANT_PTS = 5.0     # ... and within 5 of the clairvoyant row
+
+
+def issue21_targets(cfg: CampaignConfig, main_rows: list[dict], frontier: dict | None) -> dict:
+    """Issue 21's targets per main budget of a climate campaign, each with whether it is met (measured)."""
+    me = cfg.targets.method
+    out: dict = {"method": me, "trials_stated": ISSUE_TRIALS, "budgets": {}}
+    all_met = True
+    for b in cfg.campaign.budgets_pct:
+        rb = [r for r in main_rows if r["budget_pct"] == b]
+        agg = {m: aggregate([r for r in rb if r["method"] == m]) for m in cfg.campaign.methods}
+        if me not in agg or not agg[me]["trials"]:
+            continue
+        base = [m for m in cfg.campaign.methods if m != me and m not in REFERENCES]
+        best = max(base, key=lambda m: (agg[m]["R_succ"], -agg[m]["R_fail"])) if base else None
+        others = [m for m in cfg.campaign.methods if m != me]
+        e = agg[me]
+        res = {"trials": e["trials"], "ewr": {"R_succ": e["R_succ"], "R_fail": e["R_fail"]},
+               "r_fail_at_most_1": e["R_fail"] <= ISSUE21_R_FAIL_PCT,
+               "r_fail_lowest": all(e["R_fail"] <= agg[m]["R_fail"] for m in others),
+               "best_baseline": None if best is None else {"method": best, "R_succ": agg[best]["R_succ"],
+                                                           "R_fail": agg[best]["R_fail"]},
+               "r_succ_within_3_of_best": best is None or e["R_succ"] >= agg[best]["R_succ"] - ISSUE21_SUCC_TOL_PTS,
+               "clairvoyant_R_succ": agg[CLAIRVOYANT]["R_succ"] if CLAIRVOYANT in agg else None,
+               "r_succ_within_5_of_clairvoyant": (None if CLAIRVOYANT not in agg else
+                                                  e["R_succ"] >= agg[CLAIRVOYANT]["R_succ"] - ISSUE21_CLAIRVOYANT_PTS)}
+        fb = ((frontier or {}).get("budgets") or {}).get(f"B={b:g}")
+        res["on_or_above_frontier"] = None if fb is None else fb["ewr_on_or_above_frontier"]
+        checks = [res["r_fail_at_most_1"], res["r_fail_lowest"], res["r_succ_within_3_of_best"],
+                  res["r_succ_within_5_of_clairvoyant"] is not False, res["on_or_above_frontier"] is not False]
+        res["all_met"] = bool(all(checks))
+        all_met &= res["all_met"]
+        out["budgets"][f"B={b:g}"] = res
+    out["all_met"] = bool(out["budgets"]) and all_met
+    return out
+
+
+def climate_summary(cfg: CampaignConfig, main_rows: list[dict]) -> dict:
+    """The main comparison of an operations-climate campaign per budget: over all, per station, per season
+    (the start's meteorological season), each with :func:`aggregate`'s statistics per method."""
+    c = cfg.climate
+    out: dict = {"label": "operations climate: daylight starts across whole years of hourly ASOS",
+                 "rules": {"daylight": c.daylight, "max_gap_s": c.max_gap_s,
+                           "fixed_hours_utc": list(c.fixed_hours_utc) if c.daylight == "fixed" else None},
+                 "budgets": {}}
+    for b in cfg.campaign.budgets_pct:
+        rb = [r for r in main_rows if r["budget_pct"] == b]
+
+        def by(rs):
+            return {m: aggregate([r for r in rs if r["method"] == m]) for m in cfg.campaign.methods}
+
+        out["budgets"][f"B={b:g}"] = {
+            "all": by(rb),
+            "per_station": {st: by([r for r in rb if r["log"] == st]) for st in sorted({r["log"] for r in rb})},
+            "per_season": {se: by([r for r in rb if r.get("season") == se])
+                           for se in ("DJF", "MAM", "JJA", "SON") if any(r.get("season") == se for r in rb)},
+        }
+    return out
+
+
+def _dominates(a: dict, b: dict) -> bool:
+    return (a["R_succ"] >= b["R_succ"] and a["R_fail"] <= b["R_fail"]
+            and (a["R_succ"] > b["R_succ"] or a["R_fail"] < b["R_fail"]))
+
+
+def frontier_summary(cfg: CampaignConfig, rows: list[dict]) -> dict:
+    """The operators' frontier per budget: every member's R_succ and R_fail on the same paired worlds, the
+    baselines' Pareto frontier (no other baseline member has at least its R_succ at most its R_fail, one of
+    them strictly), and whether EWR's best member at R_fail <= the limit reaches the best baseline member's
+    R_succ there (on or above the frontier)."""
+    fp = cfg.frontier
+    lim = fp.r_fail_limit_pct
+    fam = dict((m, f) for f, m in fp.members())
+    out: dict = {"r_fail_limit_pct": lim, "budgets": {}}
+    for b in fp.budgets_pct:
+        rb = [r for r in rows if r["budget_pct"] == b]
+        mem = []
+        for _f, m in fp.members():
+            rs = [r for r in rb if r["method"] == m]
+            if rs:
+                a = aggregate(rs)
+                mem.append({"family": fam[m], "method": m, "is_ewr": fam[m] == "EWR", "trials": a["trials"],
+                            "R_succ": a["R_succ"], "R_fail": a["R_fail"], "safe_abort": a["safe_abort"],
+                            "R_succ_se": a["R_succ_se"], "R_fail_se": a["R_fail_se"]})
+        base = [x for x in mem if not x["is_ewr"]]
+        front = [x["method"] for x in base if not any(_dominates(y, x) for y in base)]
+        ok_b = [x for x in base if x["R_fail"] <= lim]
+        ok_e = [x for x in mem if x["is_ewr"] and x["R_fail"] <= lim]
+        best_b = max(ok_b, key=lambda x: (x["R_succ"], -x["R_fail"])) if ok_b else None
+        best_e = max(ok_e, key=lambda x: (x["R_succ"], -x["R_fail"])) if ok_e else None
+        if best_e is None:
+            on, why = False, f"no EWR claim level has R_fail <= {lim:g} %"
+        elif best_b is None:
+            on, why = True, f"no baseline member has R_fail <= {lim:g} %"
+        else:
+            on = best_e["R_succ"] >= best_b["R_succ"]
+            why = (f"EWR ({best_e['method']}) {best_e['R_succ']:.1f} % vs the best baseline member "
+                   f"({best_b['method']}) {best_b['R_succ']:.1f} % at R_fail <= {lim:g} %")
+        out["budgets"][f"B={b:g}"] = {
+            "members": mem, "baseline_frontier": front,
+            "best_baseline_at_limit": best_b, "best_ewr_at_limit": best_e,
+            "ewr_on_or_above_frontier": bool(on), "verdict": why}
+    return out
 
 
 def truck_delay_summary(cfg: CampaignConfig, rows: list[dict]) -> dict:

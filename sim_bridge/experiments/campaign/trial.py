@@ -18,7 +18,7 @@ import numpy as np
 
 from agent.core.planners import PLANNERS
 from agent.core.scenario import generate_scenario
-from sim_bridge.experiments.campaign.config import CampaignConfig, TrialSpec, world_seeds
+from sim_bridge.experiments.campaign.config import CampaignConfig, TrialSpec, with_claim, world_seeds
 from sim_bridge.experiments.fast_mission import MissionSetup, TruckDelay, run_mission
 
 _W: dict = {}
@@ -45,7 +45,7 @@ class WorkerContext:
     def load(cls, cfg: CampaignConfig) -> WorkerContext:
         gap = cfg.wind.max_gap_s
         series = tuple(_load_series(p, gap) for p in cfg.log_paths)
-        sweep = {Path(p).name: _load_series(p, gap) for p in cfg.sweep_log_paths}
+        sweep = {Path(p).name: _load_series(p, gap) for p in cfg.sweep_log_paths + cfg.stress_log_paths}
         acc = _load_series(cfg.acceptance_log_path, gap) if cfg.acceptance_log_path else None
         ident = [cfg.fingerprint(), [Path(p).name for p in cfg.log_paths], sorted(sweep), cfg.acceptance_log_path]
         token = hashlib.sha256(json.dumps(ident).encode()).hexdigest()[:16]
@@ -134,10 +134,27 @@ def _setup(cfg: CampaignConfig, spec: TrialSpec, ctx: WorkerContext):
     t = np.asarray(series.t_s, dtype=float)
     span = float(t[-1] - t[0]) if t.size else 0.0
     sc = generate_scenario(spec.customers, spec.uavs, seed=ws["scenario_seed"])
-    room = max(span - cfg.wind.speedup * mission_horizon_s(cfg, sc), 0.0)
-    offset = ws["offset_u"] * room
+    horizon = cfg.wind.speedup * mission_horizon_s(cfg, sc)
+    if cfg.climate.enabled and not spec.log and spec.experiment != "acceptance":
+        from sim_bridge.experiments.campaign import climate as cl
+
+        lat_lon = cl.station_lat_lon(cfg.climate, series.station, series.source)
+        rng = np.random.default_rng([ws["scenario_seed"], ws["wind_seed"], 21])   # the world's, paired
+        t0 = cl.draw_start_s(series, horizon, cfg.climate, lat_lon, rng)
+        offset = t0 - float(t[0])
+        ws["season"] = cl.season_of(t0, lat_lon[0] if lat_lon else None)
+    else:
+        offset = ws["offset_u"] * max(span - horizon, 0.0)
+        ws["season"] = ""
+    ws["start_utc"] = _utc(float(t[0]) + offset) if t.size else ""
     setup = MissionSetup(sc, series, offset, cfg.wind.speedup, ws["wind_seed"], ws["autopilot"], spec.budget_pct)
     return setup, ws, series
+
+
+def _utc(t_s: float) -> str:
+    import datetime as dt
+
+    return dt.datetime.fromtimestamp(t_s, tz=dt.timezone.utc).strftime("%Y-%m-%d %H:%M")
 
 
 MISSION_TAIL_S = 1800.0     # after the truck is back: the last sorties' flights home
@@ -170,22 +187,22 @@ CSV_COLUMNS = ("key", "experiment", "method", "budget_pct", "lambda_risk", "cust
                "success", "return_failure", "safe_abort", "m_min_wh", "deliveries", "assigned",
                "energy_used_wh", "sorties", "decisions", "flight_time_s", "sim_steps", "est_err_m_s",
                "est_eps_m_s", "crash_reason", "edges_flown", "edges_outside", "truth_inside", "planning_ms_mean",
-               "planning_ms_max", "wall_s") + tuple(f"truck_{k}" for k in TRUCK_KEYS)
+               "planning_ms_max", "wall_s") + tuple(f"truck_{k}" for k in TRUCK_KEYS) + ("start_utc", "season")
 
 
 def run_trial(spec: TrialSpec, ctx: WorkerContext | None = None) -> dict:
     """One trial (of ``ctx``, else of this process's :func:`init_context`): the row of the per-trial table."""
     ctx = ctx if ctx is not None else _W["ctx"]
-    cfg = ctx.cfg
     t0 = time.perf_counter()
-    setup, ws, series = _setup(cfg, spec, ctx)
+    setup, ws, series = _setup(ctx.cfg, spec, ctx)
+    cfg, method = with_claim(ctx.cfg, spec.method)     # "EWR conf C": EWR at claim level C
     params = _params_for(cfg, spec)
     late = None
     if spec.experiment == "truck_delay":
         td = cfg.truck_delay
         t_draw = td.at_s(cfg.campaign.seed, spec.trial)
         late = TruckDelay(td.delay_s, at_s=t_draw) if td.when == "at" else TruckDelay(td.delay_s, after_s=t_draw)
-    r = run_mission(setup, spec.method, params, cfg.sim, cfg.estimator, cfg.fidelity, agent=cfg.agent,
+    r = run_mission(setup, method, params, cfg.sim, cfg.estimator, cfg.fidelity, agent=cfg.agent,
                     truck_delay=late)
     sc = setup.scenario
     tk = r.truck or {}
@@ -208,4 +225,5 @@ def run_trial(spec: TrialSpec, ctx: WorkerContext | None = None) -> dict:
         "wall_s": _num(time.perf_counter() - t0, 3),
         # the late-truck stress experiment only (None elsewhere): fast_mission.MissionResult.truck
         **{f"truck_{k}": (_num(tk[k], 2) if isinstance(tk.get(k), float) else tk.get(k)) for k in TRUCK_KEYS},
+        "start_utc": ws["start_utc"], "season": ws["season"] or None,
     }
