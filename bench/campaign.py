@@ -7,13 +7,17 @@ off) with 1 and with 2 worker processes. It reports trials/s for each, the 2-wor
 trial's own compute time, and the round trip of a no-op task), checks the three engines gave the same rows,
 and projects the wall time of a 100,000-trial sweep on N workers from the measured per-trial cost:
 
-    T(N) = max(100000 (c + o) / (N e), 100000 s)
+    T(N) = max(100000 (c + o) / (N e), 100000 s / b)
 
-with c the mean compute time of one trial in a worker, o the per-trial overhead measured with 1 worker,
+with b the trials per Dask task (``--batch``, the engine's default 8: one scheduler round trip per batch),
+c the mean compute time of one trial in a worker, o the per-trial overhead measured with 1 worker,
 e the parallel efficiency measured with 2 workers (ratio / 2, at most 1; e = 1 for N = 1: a pessimistic
 figure on a shared 2-core machine, where two workers also compete with the client and the scheduler for
 the cores, and with other users) and s the scheduler's time per
-task (no-op tasks through the 1-worker cluster: the bound one scheduler puts on any number of workers).
+task (no-op tasks through the 1-worker cluster: the bound one scheduler puts on any number of workers;
+divided by b, since a task carries b trials). The default size (160 trials: 20 batches per worker at 1
+worker, 10 at 2) keeps the engines' start-up and the last batch's tail small against the run, so two
+workers can show their speed-up (at the old default of 40 single-trial tasks they could not: 0.88x).
 The machine's load average is printed beside the figures: the ratio is only as good as the cores are free.
 """
 
@@ -43,10 +47,11 @@ def _load() -> list[float]:
 
 
 def project(n_trials: int, compute_s: float, overhead_s: float, efficiency: float, sched_s: float,
-            workers: tuple[int, ...] = PROJECT_WORKERS) -> dict[str, float]:
+            workers: tuple[int, ...] = PROJECT_WORKERS, batch: int = 1) -> dict[str, float]:
     """Projected wall seconds of ``n_trials`` on each worker count (see the module docstring)."""
     e = min(max(efficiency, 1e-3), 1.0)
-    return {str(n): max(n_trials * (compute_s + overhead_s) / (n * (e if n > 1 else 1.0)), n_trials * sched_s)
+    return {str(n): max(n_trials * (compute_s + overhead_s) / (n * (e if n > 1 else 1.0)),
+                        n_trials * sched_s / max(batch, 1))
             for n in workers}
 
 
@@ -87,14 +92,18 @@ def main(argv: list[str] | None = None) -> int:
 
     ap = argparse.ArgumentParser(prog="ewr bench campaign", description=__doc__.split("\n\n")[0])
     ap.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
-    ap.add_argument("--trials", type=int, default=40, help="trials timed per engine (default 40)")
+    from sim_bridge.experiments.campaign.engines import DEFAULT_BATCH
+
+    ap.add_argument("--trials", type=int, default=160, help="trials timed per engine (default 160)")
+    ap.add_argument("--batch", type=int, default=DEFAULT_BATCH,
+                    help=f"trials per Dask task (default {DEFAULT_BATCH}, as ewr campaign)")
     ap.add_argument("--customers", type=int, default=10, help="scenario size (default 10: 42 nodes, 2 UAVs)")
     ap.add_argument("--methods", default="EWR,Online-Replan", help="comma list (default EWR,Online-Replan)")
     ap.add_argument("--noop-tasks", type=int, default=2000, help="no-op tasks for the scheduler overhead")
     ap.add_argument("--json", metavar="PATH")
     args = ap.parse_args(argv)
-    if args.trials < 2:
-        print("ewr bench campaign: --trials must be >= 2", file=sys.stderr)
+    if args.trials < 2 or args.batch < 1:
+        print("ewr bench campaign: --trials must be >= 2 and --batch >= 1", file=sys.stderr)
         return 2
     methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
     cfg = load_campaign_config(args.config)
@@ -114,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
                                "trials_per_s": len(specs) / t_run}
     rows_by = {"local": rows_local}
     for w in (1, 2):
-        eng = DaskEngine(workers=w)
+        eng = DaskEngine(workers=w, batch=args.batch)
         t_su, t_run, rows = _time_engine(eng, ctx, specs)
         try:
             e = {"startup_s": round(t_su, 2), "run_s": round(t_run, 2), "trials_per_s": len(specs) / t_run,
@@ -138,13 +147,15 @@ def main(argv: list[str] | None = None) -> int:
     res["dask1_over_local"] = d1["trials_per_s"] / res["engines"]["local"]["trials_per_s"]
     res["scheduling_overhead_s_per_trial"] = d1["overhead_s_per_trial"]
     c, o, s = d1["compute_s_per_trial"], max(d1["overhead_s_per_trial"], 0.0), d1["noop_task_s"]
+    res["batch"] = args.batch
     res["projection"] = {"trials": PROJECT_TRIALS, "compute_s_per_trial": c, "overhead_s_per_trial": o,
-                         "efficiency": min(ratio / 2.0, 1.0), "scheduler_s_per_task": s,
-                         "wall_s_by_workers": project(PROJECT_TRIALS, c, o, ratio / 2.0, s)}
+                         "efficiency": min(ratio / 2.0, 1.0), "scheduler_s_per_task": s, "batch": args.batch,
+                         "wall_s_by_workers": project(PROJECT_TRIALS, c, o, ratio / 2.0, s, batch=args.batch)}
 
     L = res["engines"]
     print(f"campaign throughput, {len(specs)} trials of {args.customers} customers / {cfg.uavs} UAVs "
-          f"({', '.join(methods)}, B = 100), {os.cpu_count()} cores, load average {load_before} -> "
+          f"({', '.join(methods)}, B = 100; Dask {args.batch} trials per task), {os.cpu_count()} cores, "
+          f"load average {load_before} -> "
           f"{res['load_avg_after']}:")
     for name, e in L.items():
         print(f"  {name:<7} {e['trials_per_s']:6.2f} trials/s  (run {e['run_s']:.1f} s, start-up {e['startup_s']:.1f} s)")

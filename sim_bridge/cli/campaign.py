@@ -53,6 +53,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=None,
                     help="dask engine without --scheduler: LocalCluster worker processes (default: all cores)")
     ap.add_argument("--scheduler", default=None, help="dask engine: attach to this scheduler (tcp://HOST:8786)")
+    ap.add_argument("--batch", type=int, default=None,
+                    help="dask engine: trials per task (default 8: the scheduler's ~8.5 ms per task paid once per batch)")
     ap.add_argument("--resume", action="store_true", help="continue the campaign in --out, skipping finished trials")
     ap.add_argument("--only", default=None,
                     help="comma list of experiments to run: " + ", ".join(EXPERIMENTS) + " (default: all)")
@@ -65,8 +67,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.workers is not None and args.workers < 1:
         print("ewr campaign: --workers must be >= 1", file=sys.stderr)
         return 2
-    if args.engine == "local" and (args.workers is not None or args.scheduler is not None):
-        print("ewr campaign: --workers and --scheduler need --engine dask", file=sys.stderr)
+    if args.engine == "local" and (args.workers is not None or args.scheduler is not None or args.batch is not None):
+        print("ewr campaign: --workers, --scheduler and --batch need --engine dask", file=sys.stderr)
         return 2
     only = [e.strip() for e in (args.only or ",".join(EXPERIMENTS)).split(",") if e.strip()]
     bad = [e for e in only if e not in EXPERIMENTS]
@@ -91,7 +93,10 @@ def main(argv: list[str] | None = None) -> int:
         cfg = dataclasses.replace(cfg, wind=dataclasses.replace(cfg.wind, speedup=float(args.stress_speedup)))
         print(f"ewr campaign: STRESS experiment: the logs' mean is replayed at {args.stress_speedup:g}x "
               "(a mission sees that many times its duration of weather)")
-    engine = make_engine(args.engine, jobs=args.jobs, scheduler=args.scheduler, workers=args.workers)
+    from sim_bridge.experiments.campaign.engines import DEFAULT_BATCH
+
+    engine = make_engine(args.engine, jobs=args.jobs, scheduler=args.scheduler, workers=args.workers,
+                         batch=args.batch if args.batch is not None else DEFAULT_BATCH)
     t0 = time.perf_counter()
     try:
         s = run_campaign(cfg, args.out, jobs=args.jobs, resume=args.resume, experiments=only,

@@ -4,8 +4,10 @@ Both run the same pure function of (config, trial spec) and hand each finished r
 arrives (the runner stores it at once), so the rows do not depend on the engine. The Dask engine starts a
 ``LocalCluster`` of separate worker processes on loopback (127.0.0.1, dashboard off) or attaches to a
 running scheduler (``tcp://HOST:8786``); its workers need only the installed package: the config and the
-parsed wind logs are shipped to them once (scattered), not read from their disks. A worker that dies
-loses only the trial it was running: the scheduler runs it again on another worker.
+parsed wind logs are shipped to them once (scattered), not read from their disks. Trials travel in batches
+(``batch`` trials per Dask task, default :data:`DEFAULT_BATCH`): the scheduler's cost per task (about 8.5 ms
+measured) is paid once per batch, not per trial; the rows of a batch are stored as soon as it completes. A
+worker that dies loses only the batch it was running: the scheduler runs it again on another worker.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from sim_bridge.experiments.campaign.config import TrialSpec
 from sim_bridge.experiments.campaign.trial import WorkerContext
 
 ENGINES = ("local", "dask")
+DEFAULT_BATCH = 8              # trials per Dask task: 8.5 ms of scheduling per task is about 1 ms per trial
 OnRow = Callable[[dict], None]
 
 
@@ -106,9 +109,12 @@ class DaskEngine:
     name = "dask"
 
     def __init__(self, scheduler: str | None = None, workers: int | None = None, window_per_thread: int = 4,
-                 connect_timeout_s: float = 20.0):
+                 connect_timeout_s: float = 20.0, batch: int = DEFAULT_BATCH):
         if workers is not None and not (isinstance(workers, int) and workers >= 1):
             raise ConfigError(f"--workers: {workers!r} must be an integer >= 1")
+        if not (isinstance(batch, int) and 1 <= batch <= 10_000):
+            raise ConfigError(f"--batch: {batch!r} must be an integer in [1, 10000]")
+        self.batch = batch
         if scheduler is not None and "://" not in scheduler:
             raise ConfigError(f"--scheduler: {scheduler!r} must be an address such as tcp://HOST:8786")
         self.scheduler = scheduler
@@ -175,33 +181,39 @@ class DaskEngine:
         self.client.run(_init_on_worker, self._ctx)
 
     def run(self, specs: Iterable[TrialSpec], on_row: OnRow) -> None:
-        """Submit a bounded window of trials (``window_per_thread`` per worker thread), hand each row to
-        ``on_row`` as it completes and top the window up, so 100,000 trials never sit in memory at once."""
+        """Submit a bounded window of batches (``window_per_thread`` per worker thread, ``batch`` trials
+        each; smaller batches when there are few trials per thread, so every worker gets work), hand each
+        row to ``on_row`` as its batch completes and top the window up, so 100,000 trials never sit in
+        memory at once."""
         from distributed import as_completed
 
+        specs = list(specs)
         it = iter(specs)
         token = self._ctx.token
         pending = as_completed()
         n_pending = 0
+        b = max(1, min(self.batch, len(specs) // (2 * self._threads()) or 1))
 
         def submit_more() -> None:
             nonlocal n_pending
             want = self.window_per_thread * self._threads() + 2
             while n_pending < want:
-                s = next(it, None)
-                if s is None:
+                chunk = [s for s in (next(it, None) for _ in range(b)) if s is not None]
+                if not chunk:
                     return
-                key = "ewr-trial-" + hashlib.sha256(f"{token}|{s.key}".encode()).hexdigest()[:24]
-                pending.add(self.client.submit(_trial.run_trial_in, self._ctx_future, s, key=key))
+                ident = "|".join(s.key for s in chunk)
+                key = "ewr-trials-" + hashlib.sha256(f"{token}|{ident}".encode()).hexdigest()[:24]
+                pending.add(self.client.submit(_trial.run_trials_in, self._ctx_future, chunk, key=key))
                 n_pending += 1
 
         try:
             submit_more()
             for fut in pending:
                 n_pending -= 1
-                row = fut.result()
+                rows = fut.result()
                 fut.release()
-                on_row(row)
+                for row in rows:
+                    on_row(row)
                 submit_more()
         except BaseException:
             futs = list(pending.futures)
@@ -247,12 +259,12 @@ def _init_on_worker(ctx: WorkerContext) -> None:
 
 
 def make_engine(engine: str = "local", *, jobs: int = 1, scheduler: str | None = None,
-                workers: int | None = None):
+                workers: int | None = None, batch: int = DEFAULT_BATCH):
     """``--engine local|dask`` with its options."""
     if engine == "local":
         if scheduler is not None:
             raise ConfigError("--scheduler needs --engine dask")
         return LocalEngine(jobs)
     if engine == "dask":
-        return DaskEngine(scheduler, workers)
+        return DaskEngine(scheduler, workers, batch=batch)
     raise ConfigError(f"--engine: {engine!r} is not one of {list(ENGINES)}")

@@ -86,6 +86,12 @@ def run_trial_in(ctx: WorkerContext, spec: TrialSpec) -> dict:
     return run_trial(spec, ctx)
 
 
+def run_trials_in(ctx: WorkerContext, specs: list) -> list[dict]:
+    """A distributed task of several trials (one scheduler round trip for the batch), rows in order."""
+    warm_up_process(ctx)
+    return [run_trial(s, ctx) for s in specs]
+
+
 def warm_up_process(ctx: WorkerContext) -> None:
     """Once per process (thread-safe): load the compiled kernels; no nested numba threads per task."""
     if not _W.get("warm"):

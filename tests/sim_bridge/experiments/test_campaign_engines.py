@@ -102,6 +102,39 @@ def test_dask_resumes_a_local_store_and_survives_a_killed_worker(tmp_path):
     assert untimed(s) == untimed(s_ref)                                  # the summary, from the store
 
 
+def test_dask_batches_trials_per_task_with_the_same_rows(tmp_path):
+    cfg = _cfg(tmp_path)
+    ref = tmp_path / "local"
+    cp.run_campaign(cfg, ref, jobs=1, experiments=("main",), progress=False, figures=False)
+    eng = cp.DaskEngine(workers=1, batch=3)
+    real_open, submitted = eng.open, []
+
+    def open_and_count(ctx):
+        real_open(ctx)
+        real_submit = eng.client.submit
+
+        def submit(fn, *a, **kw):
+            submitted.append(len(a[1]))
+            return real_submit(fn, *a, **kw)
+        eng.client.submit = submit
+
+    eng.open = open_and_count
+    out = tmp_path / "dask"
+    s = cp.run_campaign(cfg, out, experiments=("main",), progress=False, figures=False, engine=eng)
+    assert submitted == [3, 3] and s["run"]["trials_run_now"] == 6      # 6 trials in 2 tasks
+    assert _csv(out) == _csv(ref)
+    with pytest.raises(ConfigError, match="--batch"):
+        cp.DaskEngine(batch=0)
+
+
+def test_bench_projection_pays_the_scheduler_once_per_batch():
+    from bench.campaign import project
+
+    one = project(100_000, 0.1, 0.0, 1.0, 0.0085, workers=(32,), batch=1)["32"]
+    eight = project(100_000, 0.1, 0.0, 1.0, 0.0085, workers=(32,), batch=8)["32"]
+    assert one == pytest.approx(850.0) and eight == pytest.approx(100_000 * 0.1 / 32)
+
+
 def test_store_is_wal_keyed_and_rejects_foreign_files(tmp_path):
     p = tmp_path / cp.STORE
     with cp.ResultStore(p) as st:
