@@ -230,7 +230,7 @@ def frontier_tables(f: dict | None) -> list[str]:
     """The operators' frontier: every member's R_succ / R_fail, the baselines' Pareto frontier, the verdict."""
     if not f:
         return []
-    L = [f"## The operators' frontier (fixed reserves, launch wind limits, EWR claim levels; same paired worlds)", ""]
+    L = ["## The operators' frontier (fixed reserves, launch wind limits, EWR claim levels; same paired worlds)", ""]
     for bk, d in f["budgets"].items():
         front = set(d["baseline_frontier"])
         L += [f"### {bk}: EWR {'ON OR ABOVE' if d['ewr_on_or_above_frontier'] else 'BELOW'} the frontier at "

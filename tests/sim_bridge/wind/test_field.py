@@ -21,7 +21,7 @@ try:  # the reader is written concurrently; the lead removes this guard
 except ImportError:  # pragma: no cover
     read_wind_log = None
 
-from tests.paths import REPO, WIND_DATA, needs_shared_wind  # noqa: E402
+from tests.paths import WIND_DATA, needs_shared_wind  # noqa: E402
 CLE = WIND_DATA / "iem_asos_CLE_2010-10-23_28_storm.csv"
 T0 = 1.2878e9
 
