@@ -12,7 +12,7 @@ TOML section       dataclass                  used by
 ``[spatial]``      :class:`SpatialParams`      idem (gust zones, vortex, linear shear)
 ``[vehicle]``      :class:`VehicleParams`      :class:`sim_bridge.vehicle.physics.VehicleTruth`
 ``[power_model]``  ``agent.core.params.PowerModelParams`` (Liu et al. 2017, same defaults as the planner)
-``[battery]``      :class:`BatteryParams`      :class:`sim_bridge.vehicle.physics.Battery`
+``[battery]``      :class:`PackModelParams`      :class:`sim_bridge.vehicle.physics.Battery`
 ``[soc_estimate]`` :class:`SocEstimateParams`  the autopilot's coulomb counter
 ``[telemetry]``    :class:`TelemetryParams`    :class:`sim_bridge.vehicle.telemetry.TelemetrySynth`
 =================  =========================  ==============================================
@@ -222,7 +222,7 @@ class VehicleParams:
 
 
 @dataclasses.dataclass(frozen=True)
-class BatteryParams:
+class PackModelParams:
     """Equivalent circuit of an nS LiPo pack: OCV(SOC) - R0 I - (R1 || C) polarization; cutoff voltage."""
 
     capacity_wh: float = 100.0      # E_max: energy of the OCV curve from full to empty (nominal)
@@ -328,7 +328,7 @@ class SimConfig:
     spatial: SpatialParams = dataclasses.field(default_factory=SpatialParams)
     vehicle: VehicleParams = dataclasses.field(default_factory=VehicleParams)
     power_model: PowerModelParams = dataclasses.field(default_factory=PowerModelParams)
-    battery: BatteryParams = dataclasses.field(default_factory=BatteryParams)
+    battery: PackModelParams = dataclasses.field(default_factory=PackModelParams)
     soc_estimate: SocEstimateParams = dataclasses.field(default_factory=SocEstimateParams)
     telemetry: TelemetryParams = dataclasses.field(default_factory=TelemetryParams)
 
@@ -341,7 +341,7 @@ class SimConfig:
 SECTIONS: dict[str, type] = {
     "replay": ReplayParams, "wind_profile": WindProfileParams, "turbulence": TurbulenceParams,
     "gusts": DiscreteGustParams, "spatial": SpatialParams, "vehicle": VehicleParams,
-    "power_model": PowerModelParams, "battery": BatteryParams, "soc_estimate": SocEstimateParams,
+    "power_model": PowerModelParams, "battery": PackModelParams, "soc_estimate": SocEstimateParams,
     "telemetry": TelemetryParams,
 }
 

@@ -174,7 +174,7 @@ class IdentityLimits:
 
 
 @dataclasses.dataclass
-class LinkStats:
+class FleetLinkStats:
     """Counters of one link; ``rejected`` is keyed by reason, ``rejected_by_topic`` by (topic, reason)."""
 
     received: collections.Counter = dataclasses.field(default_factory=collections.Counter)
@@ -305,7 +305,7 @@ class Inbox(Generic[T]):
     ``maxlen`` None: unbounded (lossless).
     """
 
-    def __init__(self, loop: asyncio.AbstractEventLoop, topic: str, maxlen: int | None, stats: LinkStats,
+    def __init__(self, loop: asyncio.AbstractEventLoop, topic: str, maxlen: int | None, stats: FleetLinkStats,
                  warn_depth: int = 10_000, lock: threading.Lock | None = None, refuse_newest: bool = False):
         self.topic = topic
         self.maxlen = maxlen
@@ -491,7 +491,7 @@ class ZenohLink:
     def __init__(self, spec: SessionSpec, *, name: str = "zenoh", lossless_warn: int = 10_000):
         self.spec = spec
         self.name = name
-        self.stats = LinkStats()
+        self.stats = FleetLinkStats()
         self.lossless_warn = lossless_warn
         self.session: zenoh.Session | None = None
         self._loop: asyncio.AbstractEventLoop | None = None

@@ -9,7 +9,7 @@ Per sortie (a UAV, one customer), flown by the one sortie driver :func:`agent.co
 :func:`sortie_policy`):
 
 1. **Launch.** From the truck or the depot (see *Truck* below) with a fresh battery at the budget B
-   (``BatteryParams.initial_soc = B / 100``; the autopilot and the companion computer restart with the
+   (``PackModelParams.initial_soc = B / 100``; the autopilot and the companion computer restart with the
    swap: a new :class:`~sim_bridge.vehicle.telemetry.TelemetrySynth` and a cold :class:`WindEstimator`). As
    the agent (configs/agent.toml [flight] ``launch``, ``min_hover_s``, ``converge_timeout_s``): the vehicle
    takes off to the cruise altitude and hovers at least ``min_hover_s`` and until the estimate converges

@@ -73,7 +73,7 @@ import numpy as np
 
 from agent.core.energy import liu_power_w
 from agent.core.params import PowerModelParams
-from sim_bridge.params import BatteryParams, SimConfig, SocEstimateParams, VehicleParams
+from sim_bridge.params import PackModelParams, SimConfig, SocEstimateParams, VehicleParams
 
 G = 9.80665
 _new = tuple.__new__     # VehicleState(...) without the Python-level NamedTuple __new__ frame
@@ -191,8 +191,8 @@ class Battery:
         'cutoff_v', 'energy_used_wh', 'params', 'soc', 'v_rc', 'voltage_v',
     )
 
-    def __init__(self, p: BatteryParams | None = None, soc: float | None = None):
-        self.params = p = p or BatteryParams()
+    def __init__(self, p: PackModelParams | None = None, soc: float | None = None):
+        self.params = p = p or PackModelParams()
         s = np.linspace(0.0, 1.0, _OCV_GRID)
         ocv = p.cells * np.interp(s, p.ocv_soc, p.ocv_v_per_cell)
         mean_ocv = float(np.trapezoid(ocv, s)) if hasattr(np, "trapezoid") else float(np.trapz(ocv, s))
@@ -300,7 +300,7 @@ class VehicleTruth:
     )
 
     def __init__(self, rng: np.random.Generator, *, vehicle: VehicleParams | None = None,
-                 battery: BatteryParams | None = None, soc_estimate: SocEstimateParams | None = None,
+                 battery: PackModelParams | None = None, soc_estimate: SocEstimateParams | None = None,
                  power: PowerModelParams | None = None, payload_kg: float = 0.0,
                  start_ne_m: Sequence[float] = (0.0, 0.0), start_alt_m: float = 0.0, t_s: float = 0.0):
         self.vp = vp = vehicle or VehicleParams()

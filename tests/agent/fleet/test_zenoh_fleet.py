@@ -26,7 +26,7 @@ import zenoh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from agent.adapters.zenoh_link import Inbox, LinkStats, Policy, SessionSpec, ZenohLink
+from agent.adapters.zenoh_link import Inbox, FleetLinkStats, Policy, SessionSpec, ZenohLink
 from agent.fleet.coordinator import Coordinator, load_mission
 from agent.core.scenario import generate_scenario
 from agent.core.step import graph_and_windows
@@ -80,7 +80,7 @@ def status(fc: FleetClient, t_s: float, phase: str = "idle") -> bool:
 def test_inbox_drop_oldest_and_lossless_from_threads():
     async def main():
         loop = asyncio.get_running_loop()
-        stats = LinkStats()
+        stats = FleetLinkStats()
         latest = Inbox(loop, "status", 4, stats)
         for i in range(10):
             latest.push(i)

@@ -11,7 +11,7 @@ import pytest
 
 from agent.core.energy import power_terms
 from agent.core.params import ModelParams
-from sim_bridge.params import BatteryParams, SocEstimateParams, VehicleParams, WindFieldParams
+from sim_bridge.params import PackModelParams, SocEstimateParams, VehicleParams, WindFieldParams
 from sim_bridge.vehicle.physics import (G, Battery, Command, VehicleTruth, air_velocity_from_attitude, drag_specific_force,
                                 vehicle_from_config)
 from sim_bridge.params import SimConfig
@@ -128,7 +128,7 @@ def test_quadratic_drag_inversion():
 
 # ---- battery ----------------------------------------------------------------------------------------
 def test_voltage_sags_with_current():
-    b = Battery(BatteryParams())
+    b = Battery(PackModelParams())
     ocv = b.ocv_v(1.0)
     v_lo, i_lo, _ = b.terminal(100.0)
     v_hi, i_hi, _ = b.terminal(600.0)
@@ -142,7 +142,7 @@ def test_voltage_sags_with_current():
 
 def test_usable_energy_shrinks_at_high_current():
     def delivered(power_w):
-        b = Battery(BatteryParams())
+        b = Battery(PackModelParams())
         e = 0.0
         while True:
             v, i, ok = b.step(power_w, 1.0)
@@ -156,7 +156,7 @@ def test_usable_energy_shrinks_at_high_current():
 
 def test_inlined_battery_update_equals_battery_step():
     v = cruising(0.5)
-    ref = Battery(BatteryParams())
+    ref = Battery(PackModelParams())
     for s in fly(v, NORTH, (3.0, -2.0), 300.0):
         volt, cur, _ = ref.step(s.power_w, DT)
         assert s.voltage_v == pytest.approx(volt, rel=1e-12) and s.current_a == pytest.approx(cur, rel=1e-12)
@@ -179,7 +179,7 @@ def test_soc_estimate_error_stays_within_its_bound(gain):
 
 
 def test_crash_when_energy_runs_out():
-    v = VehicleTruth(np.random.default_rng(0), battery=BatteryParams(initial_soc=0.03), start_alt_m=30.0,
+    v = VehicleTruth(np.random.default_rng(0), battery=PackModelParams(initial_soc=0.03), start_alt_m=30.0,
                      payload_kg=0.5)
     states = fly(v, NORTH, (0.0, 0.0), 600.0)
     crash = next(s for s in states if s.crashed)
@@ -190,7 +190,7 @@ def test_crash_when_energy_runs_out():
 
 
 def test_heavy_load_browns_out_at_the_cutoff_voltage():
-    v = VehicleTruth(np.random.default_rng(0), battery=BatteryParams(r0_ohm=0.4, initial_soc=0.5), start_alt_m=30.0,
+    v = VehicleTruth(np.random.default_rng(0), battery=PackModelParams(r0_ohm=0.4, initial_soc=0.5), start_alt_m=30.0,
                      payload_kg=0.5)
     s = fly(v, NORTH, (0.0, 0.0), 30.0)[-1]
     assert s.crashed and s.crash_reason in ("voltage_cutoff", "power_unavailable") and s.soc > 0.4
