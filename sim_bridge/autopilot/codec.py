@@ -34,10 +34,15 @@ import struct
 import types
 from typing import Any, Callable
 
+from agent.adapters.mavlink_events import MAVLink_event_message   # EVENT (410): not in pymavlink 2.4.50
 from agent.adapters.mavlink_link import check_signature_hmac_first, reset_parser  # shared with the agent
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim_bridge.autopilot.common import SIGNING_EPOCH_UNIX_S, UNSIGNED_OK_MSGIDS, _allow_any
+
+
+def _ms(t_s: float) -> int:
+    return max(int(round(t_s * 1e3)), 0) & 0xFFFFFFFF
 
 log = logging.getLogger("sim_bridge.autopilot.vehicle")
 
@@ -222,6 +227,11 @@ class CodecMixin:
 
     def _statustext(self, severity: int, text: str) -> None:
         self.statustexts.append((self.state.t_s, severity, text))
+        if self.profile.px4_semantics:
+            # PX4: STATUSTEXT only on a link that hears a ground station's HEARTBEAT, each text ending in a TAB
+            if self._wall - self._gcs_heartbeat_wall > 5.0:
+                return
+            text = text + "\t"
         data = text.encode("ascii", "replace")
         chunks = [data[i:i + 50] for i in range(0, len(data), 50)] or [b""]
         if len(chunks) == 1:
@@ -232,6 +242,13 @@ class CodecMixin:
             self._send(self._mav.statustext_encode(severity, c, self._status_id, k))
         if len(chunks[-1]) == 50:
             self._send(self._mav.statustext_encode(severity, b"", self._status_id, len(chunks)))
+
+    def _event(self, event_id: int, args: tuple = (), log_levels: int = 0x66) -> None:
+        """PX4's EVENT (410): sent on every link (id and argument bytes as PX4 v1.15.4 sends them)."""
+        self.events_sent.append((round(self.state.t_s, 3), int(event_id), tuple(args)))
+        self._event_seq = (self._event_seq + 1) & 0xFFFF
+        self._send(MAVLink_event_message(0, 0, int(event_id), _ms(self.state.t_s), self._event_seq, log_levels,
+                                         list(args)))
 
     def _ack(self, m, command: int, result: int) -> None:
         self._send(self._mav.command_ack_encode(command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()))

@@ -46,6 +46,7 @@ from sim_bridge.autopilot.common import (ARDUCOPTER_OTHER_MODES, AUTO, FORCE_MAG
                                          MAV_CMD_NAME, MODE_NAMES, MSG_STATUSTEXT, RTL, M, _AMSL_FRAMES,
                                          _GLOBAL_FRAMES, _QUERY_COMMANDS, _REL_FRAMES, _finite)
 from sim_bridge.autopilot.profiles import DATA_STREAM_GROUPS
+from sim_bridge.autopilot.px4 import PX4_NO_STREAM
 from sim_bridge.vehicle.physics import Command
 
 
@@ -65,6 +66,8 @@ class CommandsMixin:
     # ================================================================ heartbeat / timesync / set_mode
     def _on_heartbeat(self, m) -> None:
         self.events["peer_heartbeat"] += 1
+        if m.type == M.MAV_TYPE_GCS:
+            self._gcs_heartbeat_wall = self._wall
 
     def _on_timesync(self, m) -> None:
         if m.tc1 == 0:
@@ -77,7 +80,11 @@ class CommandsMixin:
             return
         if self.profile.px4_modes:
             cm = int(m.custom_mode)
-            self._ack(m, M.MAVLINK_MSG_ID_SET_MODE, self._request_px4_mode((cm >> 16) & 0xFF, (cm >> 24) & 0xFF))
+            main, sub = (cm >> 16) & 0xFF, (cm >> 24) & 0xFF
+            if self.profile.px4_semantics:     # PX4 acknowledges SET_MODE as DO_SET_MODE (176)
+                self._ack(m, M.MAV_CMD_DO_SET_MODE, self._px4_set_mode(main, sub))
+                return
+            self._ack(m, M.MAVLINK_MSG_ID_SET_MODE, self._request_px4_mode(main, sub))
             return
         self._ack(m, M.MAVLINK_MSG_ID_SET_MODE, self._request_mode(int(m.custom_mode)))
 
@@ -126,6 +133,8 @@ class CommandsMixin:
         return M.MAV_RESULT_DENIED
 
     def _cmd_arm_disarm(self, p, frame, extra) -> int:
+        if self.profile.px4_semantics:
+            return self._px4_arm_disarm(p, frame, extra)
         p1, p2 = p[0], p[1]
         if not math.isfinite(p1):
             return self._nan()
@@ -184,6 +193,8 @@ class CommandsMixin:
         self._send_heartbeat()
 
     def _cmd_takeoff(self, p, frame, extra) -> int:
+        if self.profile.px4_semantics:
+            return self._px4_takeoff_cmd(p, frame, extra)
         alt = p[6]
         if not math.isfinite(alt):
             return self._nan()
@@ -211,6 +222,8 @@ class CommandsMixin:
             return self._invalid()
         if self.profile.px4_modes:
             sub = p[2] if math.isfinite(p[2]) and p[2] == int(p[2]) and 0 <= p[2] < 256 else 0
+            if self.profile.px4_semantics:
+                return self._px4_set_mode(int(p[1]), int(sub))
             return self._request_px4_mode(int(p[1]), int(sub))
         return self._request_mode(int(p[1]))
 
@@ -271,6 +284,8 @@ class CommandsMixin:
             self._speed = min(max(float(v), 0.5), self.vp.max_airspeed_m_s)
 
     def _cmd_reposition(self, p, frame, extra) -> int:
+        if self.profile.px4_semantics:
+            return self._px4_reposition(p, frame, extra)
         if frame is None and not self.profile.reposition_long:
             return M.MAV_RESULT_UNSUPPORTED            # ArduCopter: DO_REPOSITION only as COMMAND_INT
         tgt = self._target_from(p, frame, int_frame=frame is not None, default_frame=M.MAV_FRAME_GLOBAL)
@@ -392,6 +407,10 @@ class CommandsMixin:
         if mid != int(mid):
             return self._invalid()
         st = self._streams.get(int(mid))
+        if st is None and self.profile.px4_semantics:
+            # PX4: FAILED for what it has no stream of; other messages it has but sim_bridge does not build are
+            # ACCEPTED and never sent (the conformance test lists them)
+            return M.MAV_RESULT_FAILED if int(mid) in PX4_NO_STREAM else M.MAV_RESULT_ACCEPTED
         if st is None:
             if self.profile.deny_unknown_streams:     # ArduPilot: a message it has no sender for
                 extra.append(lambda: self._statustext(M.MAV_SEVERITY_INFO, f"No ap_message for mavlink id ({int(mid)})"))
@@ -431,6 +450,9 @@ class CommandsMixin:
         if mid != int(mid) or mid < 0:
             return self._invalid()
         mid = int(mid)
+        if self.profile.px4_semantics and (mid == M.MAVLINK_MSG_ID_WIND or (
+                mid == M.MAVLINK_MSG_ID_WIND_COV and not self._px4_wind_estimate())):
+            return M.MAV_RESULT_DENIED                 # PX4: no WIND; WIND_COV only with a wind estimate
         if mid not in self._streams and mid not in (M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, MSG_STATUSTEXT):
             return M.MAV_RESULT_UNSUPPORTED
         extra.append(lambda: self._build_now(mid))

@@ -91,7 +91,8 @@ class MissionMixin:
         return len(self.mission) > (1 if self.profile.home_item else 0)
 
     def _request_item(self, up: _Upload) -> None:
-        enc = self._mav.mission_request_int_encode if self.profile.mission_request_int else self._mav.mission_request_encode
+        use_int = self.profile.mission_request_int or self._px4_req_int   # PX4: the partner's last variant
+        enc = self._mav.mission_request_int_encode if use_int else self._mav.mission_request_encode
         self._send(enc(up.partner[0], up.partner[1], up.next_seq, up.mission_type))
         up.deadline = self._wall + self.mission_timeout_s
 
@@ -227,6 +228,11 @@ class MissionMixin:
         self._mission_ack(src, M.MAV_MISSION_ACCEPTED, up.mission_type)
         if self.profile.ardupilot_texts:
             self._statustext(M.MAV_SEVERITY_INFO, "Flight plan received")
+        if self.profile.px4_semantics:
+            cmds = [i.command for i in up.items]
+            if NAV_TAKEOFF in cmds[1:] and cmds[0] != NAV_TAKEOFF:   # PX4: accepted, but not valid
+                self._event(33440290)                # navigator_mis_takeoff_not_first
+                self._statustext(M.MAV_SEVERITY_CRITICAL, "Mission rejected: takeoff not first waypoint item")
 
     def _install_mission(self, items: list[MissionItem]) -> None:
         self.mission = list(items)
@@ -255,6 +261,8 @@ class MissionMixin:
 
     def _on_mission_request(self, m) -> None:
         src = (m.get_srcSystem(), m.get_srcComponent())
+        if self.profile.px4_semantics:
+            self._px4_req_int = m.get_type() == "MISSION_REQUEST_INT"
         mtype = getattr(m, "mission_type", 0)
         if mtype != M.MAV_MISSION_TYPE_MISSION or not 0 <= m.seq < len(self.mission):
             self._reject("mission_protocol")

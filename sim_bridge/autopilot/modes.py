@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 from sim_bridge.autopilot.common import AUTO, GUIDED, LAND, LOITER, RTL, STABILIZE, M, _GROUND
 from sim_bridge.autopilot.profiles import (PX4_AUTO_LAND, PX4_AUTO_LOITER, PX4_AUTO_MISSION, PX4_AUTO_RTL,
@@ -36,6 +37,10 @@ class ModesMixin:
         """HEARTBEAT.custom_mode: the ArduCopter mode number, or PX4's main/sub encoding."""
         if not self.profile.px4_modes:
             return self.mode
+        if self.profile.px4_semantics:
+            w = self._px4_wire_mode()
+            if w is not None:
+                return w
         mode = self.mode
         if mode == STABILIZE:
             return px4_custom_mode(PX4_MAIN_POSCTL)
@@ -46,7 +51,18 @@ class ModesMixin:
 
     # ================================================================ modes and guidance
     def _cruise_speed(self) -> float:
-        return self._speed if self._speed is not None else self._params["WPNAV_SPEED"].value / 100.0
+        """The speed the vehicle flies: DO_CHANGE_SPEED's, else WPNAV_SPEED (PX4: MPC_XY_CRUISE), within the
+        airframe's tilt limit (``max_speed_m_s``; the commanded value is still what a client sees as the target)."""
+        v = self._commanded_speed()
+        lim = self.profile.max_speed_m_s
+        return v if lim is None else min(v, lim)
+
+    def _commanded_speed(self) -> float:
+        if self._speed is not None:
+            return self._speed
+        if self.profile.px4_semantics:
+            return self._params["MPC_XY_CRUISE"].value
+        return self._params["WPNAV_SPEED"].value / 100.0
 
     def _refresh_speed(self) -> None:
         v = self._cruise_speed()
@@ -63,6 +79,8 @@ class ModesMixin:
     def _enter_mode(self, mode: int) -> None:
         prev = self.mode
         s = self.state
+        self._px4_takeoff = False
+        self._px4_offboard = False
         if prev == AUTO and mode != AUTO and self.mission_state == M.MISSION_STATE_ACTIVE:
             self.mission_state = M.MISSION_STATE_PAUSED
         self.mode = mode
@@ -90,7 +108,10 @@ class ModesMixin:
 
     def _rtl_start(self) -> dict:
         s = self.state
-        rtl_alt = max(self._params["RTL_ALT"].value / 100.0, s.alt_m)
+        if self.profile.px4_semantics:
+            rtl_alt = max(self._params["RTL_RETURN_ALT"].value, s.alt_m)
+        else:
+            rtl_alt = max(self._params["RTL_ALT"].value / 100.0, s.alt_m)
         return {"phase": "climb" if s.airborne else "done", "alt": rtl_alt, "from": (s.n_m, s.e_m)}
 
     def _rtl_cmd(self, r: dict) -> Command:
@@ -102,6 +123,8 @@ class ModesMixin:
             c = Command(target_ne_m=r["from"], target_alt_m=r["alt"])
         elif ph == "return":
             sp = self._params["RTL_SPEED"].value / 100.0
+            if self.profile.px4_semantics:          # PX4 returns at MPC_XY_CRUISE, not the last leg's speed
+                sp = min(self._params["MPC_XY_CRUISE"].value, self.profile.max_speed_m_s or math.inf)
             c = Command(target_ne_m=self.home_ne, target_alt_m=r["alt"], airspeed_m_s=sp if sp > 0 else self._cruise_speed())
         elif ph == "land":
             c = Command(target_ne_m=self.home_ne, land=True)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import struct
 
 from sim_bridge.autopilot.common import M
 
@@ -28,9 +29,18 @@ class Param:
     lo: float
     hi: float
     writable: bool = True
+    bytewise: bool = False            # PX4: an INT32 travels as its four bytes in the float field
+    hidden: bool = False              # internal (an ArduPilot name the px4 profile flies by): not on the wire
 
     def wire_value(self) -> float:
+        if self.bytewise:
+            return struct.unpack("<f", struct.pack("<i", int(self.value)))[0]
         return float(self.value)      # c-cast encoding: integers travel as their float value
+
+    def from_wire(self, v: float) -> float:
+        if self.bytewise:
+            return float(struct.unpack("<i", struct.pack("<f", v))[0])
+        return v
 
 
 
@@ -55,29 +65,57 @@ class ParamsMixin:
             Param("BATT_CAPACITY", T.MAV_PARAM_TYPE_INT32, float(round(cap_mah)), 0, 1e9, writable=False),
             Param("SIM_SPEEDUP", T.MAV_PARAM_TYPE_REAL32, float(self.speedup), 0, 1e7, writable=False),
         ]
-        if self.profile.name == "px4":   # PX4's name for the pack capacity (mAh, FLOAT; -1 = unset)
-            plist.append(Param("BAT1_CAPACITY", T.MAV_PARAM_TYPE_REAL32, float(round(cap_mah)), -1.0, 1e6,
-                               writable=False))
+        if self.profile.px4_semantics:
+            # PX4 v1.15.4's names and defaults (the recorded SIH airframe's where they are the autopilot's,
+            # the simulated airframe's where they describe it); ArduPilot's names stay internal (hidden)
+            for p in plist:
+                p.hidden = p.name not in ("SYS_AUTOSTART",)
+            R, I = T.MAV_PARAM_TYPE_REAL32, T.MAV_PARAM_TYPE_INT32
+            plist += [
+                Param("MPC_XY_CRUISE", R, vp.airspeed_m_s, 0.0, 20.0),
+                Param("MPC_XY_VEL_MAX", R, 12.0, 0.0, 20.0, writable=False),
+                Param("MPC_TILTMAX_AIR", R, 45.0, 20.0, 89.0, writable=False),
+                Param("MIS_TAKEOFF_ALT", R, 2.5, 0.0, 100.0),
+                Param("RTL_RETURN_ALT", R, 30.0, 0.0, 150.0),
+                Param("RTL_DESCEND_ALT", R, 10.0, 0.0, 500.0, writable=False),
+                Param("NAV_ACC_RAD", R, 2.0, 0.05, 200.0, writable=False),
+                Param("COM_DISARM_PRFLT", R, float(self.profile.disarm_delay_s), -1.0, 20.0, writable=False),
+                Param("COM_DISARM_LAND", R, float(self.profile.disarm_land_s), -1.0, 20.0, writable=False),
+                Param("EKF2_DRAG_CTRL", I, 0.0, 0.0, 2.0 ** 31 - 1, bytewise=True),
+                Param("EKF2_MCOEF", R, 0.15, 0.0, 1.0),
+                Param("EKF2_BCOEF_X", R, 100.0, 0.0, 200.0),
+                Param("EKF2_BCOEF_Y", R, 100.0, 0.0, 200.0),
+                Param("NAV_DLL_ACT", I, 0.0, 0.0, 6.0, bytewise=True),
+                Param("COM_OBC_LOSS_T", R, 20.0, 0.0, 60.0),
+                # -1 = unknown, as PX4 ships it: without a current sensor only battery_remaining is real
+                Param("BAT1_CAPACITY", R, -1.0, -1.0, 1e6),
+                Param("BAT1_N_CELLS", I, float(self.cfg.battery.cells), 1.0, 16.0, bytewise=True, writable=False),
+            ]
         if self.profile.stat_runtime_period_s is not None:
             plist.append(Param("STAT_RUNTIME", T.MAV_PARAM_TYPE_INT32, 0.0, 0, 4e9, writable=False))
         return {p.name: p for p in plist}
 
+    def _wire_params(self) -> dict[str, Param]:
+        return {k: p for k, p in self._params.items() if not p.hidden}
+
     def _send_param(self, p: Param, index: int) -> None:
-        self._send(self._mav.param_value_encode(p.name.encode(), p.wire_value(), p.ptype, len(self._params), index))
+        self._send(self._mav.param_value_encode(p.name.encode(), p.wire_value(), p.ptype, len(self._wire_params()),
+                                                index))
 
     def _on_param_request_list(self, m) -> None:
-        for i, p in enumerate(self._params.values()):
+        for i, p in enumerate(self._wire_params().values()):
             self._send_param(p, i)
 
     def _on_param_request_read(self, m) -> None:
-        names = list(self._params)
+        params = self._wire_params()
+        names = list(params)
         idx = m.param_index
         if 0 <= idx < len(names):
             self._send_param(self._params[names[idx]], idx)
             return
         name = self._param_name(m.param_id)
-        if idx == -1 and name in self._params:
-            self._send_param(self._params[name], names.index(name) if self.profile.param_index_by_name else 65535)
+        if idx == -1 and name in params:
+            self._send_param(params[name], names.index(name) if self.profile.param_index_by_name else 65535)
         else:
             self._reject("param_unknown")
 
@@ -89,12 +127,13 @@ class ParamsMixin:
 
     def _on_param_set(self, m) -> None:
         name = self._param_name(m.param_id)
-        p = self._params.get(name)
+        params = self._wire_params()
+        p = params.get(name)
         if p is None:
             self._reject("param_unknown")
             return
-        idx = list(self._params).index(name) if self.profile.param_index_by_name else 65535
-        v = float(m.param_value)
+        idx = list(params).index(name) if self.profile.param_index_by_name else 65535
+        v = p.from_wire(float(m.param_value))
         if not math.isfinite(v):
             self._reject("nan_field")
             self._send_param(p, idx)
@@ -110,7 +149,7 @@ class ParamsMixin:
             self._send_param(p, idx)
             return
         p.value = v
-        if name == "WPNAV_SPEED":
+        if name in ("WPNAV_SPEED", "MPC_XY_CRUISE"):
             self._refresh_speed()
         self._send_param(p, idx)
 

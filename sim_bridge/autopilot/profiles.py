@@ -91,11 +91,16 @@ class AutopilotProfile:
     sim_truth: bool                         # SIMSTATE (164) and SIM_STATE (108), ArduPilot SITL's truth
     boot_s: float                           # system_status BOOT until this simulated time (0 = none)
     stat_runtime_period_s: float | None     # unsolicited PARAM_VALUE STAT_RUNTIME (index 65535) period
+    px4_semantics: bool = False             # PX4 v1.15 as recorded (see the module docstring's px4 entry)
+    home_from_s: float = 0.0                # HOME_POSITION streams from this simulated time (PX4: 2.2 s)
+    disarm_land_s: float = 0.0              # PX4 COM_DISARM_LAND: disarm this long after "Landing detected"
+    max_speed_m_s: float | None = None      # the airframe's tilt-limited speed (PX4 SIH: 10 m/s at 45 deg)
 
 
 ARDUCOPTER_CAPABILITIES = 64495            # as the recorded ArduCopter 4.7.0-dev reports
 ARDUCOPTER_SW_VERSION = 0x04070000         # 4.7.0, FIRMWARE_VERSION_TYPE_DEV
-PX4_SW_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 255     # v1.14.0 official
+PX4_SW_VERSION = 0x010F0400             # v1.15.4 as recorded (AUTOPILOT_VERSION.flight_sw_version)
+PX4_CAPABILITIES = 59647                 # 0xE8FF as recorded
 
 LEGACY = AutopilotProfile(
     name="legacy", autopilot=M.MAV_AUTOPILOT_ARDUPILOTMEGA, streams_by_default=True, wind_msg=True,
@@ -118,7 +123,9 @@ ARDUPILOT = dataclasses.replace(
 
 PX4 = dataclasses.replace(
     LEGACY, name="px4", autopilot=M.MAV_AUTOPILOT_PX4, wind_msg=False, disarm_delay_s=10.0, takeoff_any_mode=True,
-    px4_modes=True, flight_sw_version=PX4_SW_VERSION)
+    px4_modes=True, flight_sw_version=PX4_SW_VERSION, capabilities=PX4_CAPABILITIES, position_ready_s=34.6,
+    mission_request_int=False, reposition_on_ground_ok=True, param_index_by_name=False,
+    px4_semantics=True, home_from_s=2.2, disarm_land_s=2.0, max_speed_m_s=10.0)
 
 PROFILES: dict[str, AutopilotProfile] = {p.name: p for p in (ARDUPILOT, PX4, LEGACY)}
 DEFAULT_PROFILE = "ardupilot"

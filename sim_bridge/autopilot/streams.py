@@ -62,6 +62,13 @@ class StreamsMixin:
         if prof.sim_truth:                           # ArduPilot SITL's truth messages, 5 Hz when asked
             d[M.MAVLINK_MSG_ID_SIMSTATE] = 0.2
             d[M.MAVLINK_MSG_ID_SIM_STATE] = 0.2
+        if prof.px4_semantics:                   # PX4's onboard link defaults (vehicle time), as recorded
+            d.update({M.MAVLINK_MSG_ID_SYS_STATUS: 0.2, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 0.2,
+                      M.MAVLINK_MSG_ID_GPS_RAW_INT: 0.125, M.MAVLINK_MSG_ID_VFR_HUD: 0.1,
+                      M.MAVLINK_MSG_ID_BATTERY_STATUS: 2.0, M.MAVLINK_MSG_ID_HOME_POSITION: 2.0,
+                      M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.02, M.MAVLINK_MSG_ID_ATTITUDE: 0.01,
+                      M.MAVLINK_MSG_ID_WIND_COV: 0.5, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 1.0 / 30.0})
+            d[M.MAVLINK_MSG_ID_POSITION_TARGET_GLOBAL_INT] = None    # PX4: only when requested, only while armed
         if not prof.streams_by_default:          # ArduPilot: nothing until requested; HEARTBEAT always
             return {k: _Stream(v if k == M.MAVLINK_MSG_ID_HEARTBEAT else None, v, 0.0) for k, v in d.items()}
         return {k: _Stream(v, v, 0.0) for k, v in d.items()}
@@ -77,12 +84,15 @@ class StreamsMixin:
             M.MAVLINK_MSG_ID_BATTERY_STATUS: self._build_battery,
             M.MAVLINK_MSG_ID_WIND: self._build_wind,
             M.MAVLINK_MSG_ID_WIND_COV: self._build_wind_cov,
-            M.MAVLINK_MSG_ID_HOME_POSITION: lambda t: self._send(self._home_position()),
+            M.MAVLINK_MSG_ID_HOME_POSITION: lambda t: (self._send(self._home_position())
+                                                       if t + 1e-9 >= self.profile.home_from_s else None),
             M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: lambda t: self._send(
                 self._mav.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, self.landed_state)),
             M.MAVLINK_MSG_ID_MISSION_CURRENT: lambda t: self._send_mission_current(),
             M.MAVLINK_MSG_ID_SIMSTATE: lambda t: self._send(self._simstate()),
             M.MAVLINK_MSG_ID_SIM_STATE: lambda t: self._send(self._sim_state()),
+            M.MAVLINK_MSG_ID_POSITION_TARGET_GLOBAL_INT: self._build_position_target,
+            M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self._build_local_position,
         }
 
     # ArduPilot SITL's truth (no noise, no delay): attitude, body specific force and rates, position, velocity
@@ -124,10 +134,43 @@ class StreamsMixin:
     def _queue(self, rec) -> None:
         self._pending.append((rec.available_t_s, rec))
 
+    def _px4_no_position(self) -> bool:
+        """PX4: no attitude or global position before the estimator has one (34.6 s after boot)."""
+        return self.profile.px4_semantics and self.state.t_s < self.profile.position_ready_s
+
+    def _px4_wind_estimate(self) -> bool:
+        """PX4 has a wind estimate (WIND_COV flows) once airborne with EKF2_DRAG_CTRL 1 (none by default)."""
+        p = self._params.get("EKF2_DRAG_CTRL")
+        return p is not None and int(p.value) == 1 and self.events["takeoff"] > 0
+
+    def _build_position_target(self, t: float) -> None:
+        """POSITION_TARGET_GLOBAL_INT (PX4, while armed): the current target, frame GLOBAL_INT, alt AMSL, the
+        commanded speed (vx; not the tilt-limited speed flown)."""
+        s = self.state
+        if not s.armed:
+            return
+        c = self._last_step_cmd
+        n, e = c.target_ne_m if c is not None and c.target_ne_m is not None else (s.n_m, s.e_m)
+        alt = c.target_alt_m if c is not None and c.target_alt_m is not None else s.alt_m
+        lat, lon = self.origin.ne_to_latlon(n, e)
+        self._send(self._mav.position_target_global_int_encode(
+            int(t * 1e3), M.MAV_FRAME_GLOBAL_INT, 0, int(round(lat * 1e7)), int(round(lon * 1e7)),
+            float(self.origin.alt_msl_m + alt), float(self._commanded_speed()), 0.0, 0.0, math.nan, math.nan, math.nan,
+            math.nan, 0.0))
+
+    def _build_local_position(self, t: float) -> None:
+        s = self.state
+        self._send(self._mav.local_position_ned_encode(int(t * 1e3), s.n_m, s.e_m, -s.alt_m, s.vn_m_s, s.ve_m_s,
+                                                       -s.vu_m_s))
+
     def _build_attitude(self, t: float) -> None:
+        if self._px4_no_position():
+            return
         self._queue(tlm.make_attitude(self.state, t, self.tp.attitude_delay_s, self._noise["att"].row()))
 
     def _build_position(self, t: float) -> None:
+        if self._px4_no_position():
+            return
         self._queue(tlm.make_global_position_int(self.state, t, self.tp.position_delay_s, self._noise["pos"].row(),
                                                  self.origin))
 
@@ -140,7 +183,7 @@ class StreamsMixin:
 
     def _build_battery(self, t: float) -> None:
         self._queue(tlm.make_battery_status(self.state, t, self.tp.battery_delay_s, self._noise["bat"].row(),
-                                            self.cfg.battery.cells))
+                                            self.cfg.battery.cells, px4=self.profile.px4_semantics))
 
     def _build_wind(self, t: float) -> None:
         if self.state.t_s < self.profile.position_ready_s:
@@ -152,6 +195,8 @@ class StreamsMixin:
                                   self.tp.ardupilot_signed_direction))
 
     def _build_wind_cov(self, t: float) -> None:
+        if self.profile.px4_semantics and not self._px4_wind_estimate():
+            return                                   # PX4: no WIND_COV without a wind estimate
         self._queue(tlm.make_wind_cov(t, self.tp.wind_cov_delay_s, self._wind_est(self._noise["wind"].row()),
                                       self.origin.alt_msl_m + self.state.alt_m, self.tp.wind_cov_sigma_m_s))
 
@@ -202,6 +247,8 @@ class StreamsMixin:
 
     # message builders
     def _base_mode(self) -> int:
+        if self.profile.px4_semantics:
+            return self._px4_base_mode()
         b = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED | M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
         if self.mode in _GUIDED_FLAG_MODES or (self.mode == LAND and self.profile.guided_flag_land):
             b |= M.MAV_MODE_FLAG_GUIDED_ENABLED
@@ -210,6 +257,8 @@ class StreamsMixin:
         return b
 
     def _system_status(self) -> int:
+        if self.profile.px4_semantics:
+            return self._px4_system_status()
         s = self.state
         if s.crashed:
             return M.MAV_STATE_EMERGENCY
@@ -239,7 +288,7 @@ class StreamsMixin:
 
         return self._mav.sys_status_encode(
             present, present, health, 0, min(max(int(round(s.voltage_v * 1000)), 0), 65534),
-            _clamp_i16(s.current_a * 100.0), max(min(int(round(s.soc_est * 100)), 100), 0), 0,
+            -100 if self.profile.px4_semantics else _clamp_i16(s.current_a * 100.0), max(min(int(round(s.soc_est * 100)), 100), 0), 0,
             min(self.rejected_total, 65535), c16(_SIGNING_REASONS), c16(_ADDRESS_REASONS), c16(_FRAMING_REASONS),
             c16(("nan_field", "invalid_param", "unsupported_frame", "unsupported_setpoint", "mission_protocol",
                  "param_unknown", "param_readonly", "not_guided")))

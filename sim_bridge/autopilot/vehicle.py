@@ -72,6 +72,7 @@ from sim_bridge.autopilot.mission_protocol import MissionItem, MissionMixin, _Up
 from sim_bridge.autopilot.modes import ModesMixin
 from sim_bridge.autopilot.params_protocol import Param, ParamsMixin
 from sim_bridge.autopilot.profiles import DEFAULT_PROFILE, PROFILES, AutopilotProfile, get_profile
+from sim_bridge.autopilot.px4 import Px4Mixin
 from sim_bridge.autopilot.streams import StreamsMixin
 from sim_bridge.autopilot.transport import VehicleServer, parse_endpoint  # noqa: F401
 from sim_bridge.params import SimConfig, TelemetryParams
@@ -85,7 +86,7 @@ __all__ = ["PROFILES", "AutopilotProfile", "AUTO", "GUIDED", "LAND", "LOITER", "
 
 
 # ---- the core -----------------------------------------------------------------------------------------
-class MavlinkVehicle(CodecMixin, StreamsMixin, ParamsMixin, CommandsMixin, ModesMixin, MissionMixin):
+class MavlinkVehicle(CodecMixin, StreamsMixin, ParamsMixin, CommandsMixin, ModesMixin, MissionMixin, Px4Mixin):
     """Sans-I/O MAVLink endpoint of one simulated copter (see the module docstring for the conventions).
 
     ``cfg`` gives the vehicle, battery, wind and telemetry models; ``series`` the replayed wind log.
@@ -173,9 +174,16 @@ class MavlinkVehicle(CodecMixin, StreamsMixin, ParamsMixin, CommandsMixin, Modes
         self._last_hb_wall = -math.inf
         self._last_cmd: dict[tuple[int, int], _LastCommand] = {}
         self._status_id = 0
+        self.events_sent: collections.deque = collections.deque(maxlen=500)   # (t_sim, EVENT id, args), px4
+        self._event_seq = 0
+        self._gcs_heartbeat_wall = -math.inf      # last HEARTBEAT of type GCS (PX4 sends STATUSTEXT only then)
+        self._px4_takeoff = False                 # PX4 mode AUTO/TAKEOFF (kept after a takeoff that never climbed)
+        self._px4_offboard = False                # PX4 OFFBOARD (accepted on the ground; holds like Hold)
+        self._px4_disarm_at: float | None = None  # PX4: disarm at this time after "Landing detected"
+        self._px4_req_int = False                 # PX4 answers mission transfers in the partner's last variant
 
         # autopilot state
-        self.mode = STABILIZE
+        self.mode = LOITER if self.profile.px4_semantics else STABILIZE    # PX4 boots in Hold
         self.home_ne = (0.0, 0.0)
         self.home_alt_msl = self.origin.alt_msl_m
         self._home_locked = False
@@ -333,6 +341,8 @@ class MavlinkVehicle(CodecMixin, StreamsMixin, ParamsMixin, CommandsMixin, Modes
         self.state = s2
         self._synth.step(s2)
         self._after_step(s, s2, cmd)
+        if self.profile.px4_semantics:
+            self._px4_step(s, self.state)
         self._run_streams()
         self._profile_events()
 
@@ -359,7 +369,10 @@ class MavlinkVehicle(CodecMixin, StreamsMixin, ParamsMixin, CommandsMixin, Modes
             self.events["landed"] += 1
             if self.profile.ardupilot_texts:
                 self._statustext(M.MAV_SEVERITY_INFO, f"SIM Hit ground at {abs(s.vu_m_s):.6f} m/s")
-            if self._near_ground_wind_too_strong(s2) and self.vehicle.arm():
+            if self.profile.px4_semantics:
+                self._px4_after_touchdown(s2)
+                s2 = self.state
+            elif self._near_ground_wind_too_strong(s2) and self.vehicle.arm():
                 # ArduCopter's land detector in wind: on the ground but not "landed", so it stays armed
                 s2 = self.state = s2._replace(armed=True)
                 self._land_pending = True
@@ -384,6 +397,9 @@ class MavlinkVehicle(CodecMixin, StreamsMixin, ParamsMixin, CommandsMixin, Modes
         if s2.airborne:
             if self.mode == GUIDED and self._takeoff_alt is not None and s2.arrived and cmd is self._guided_cmd:
                 self._takeoff_alt = None
+                if self._px4_takeoff:                       # PX4: at the takeoff altitude, back to Hold
+                    self._px4_takeoff = False
+                    self._send_heartbeat()
             if self.mode == RTL and self._rtl is not None:
                 self._rtl_advance(self._rtl, s2)
             if self.mode == AUTO:
@@ -396,7 +412,10 @@ class MavlinkVehicle(CodecMixin, StreamsMixin, ParamsMixin, CommandsMixin, Modes
                 if self._armed_idle_t is None:
                     self._armed_idle_t = s2.t_s
                 if delay > 0 and s2.t_s - self._armed_idle_t >= delay and cmd is _GROUND:
-                    if self.vehicle.disarm():
+                    if self.profile.px4_semantics:
+                        if self._px4_disarm_at is None:     # (after a landing COM_DISARM_LAND decides)
+                            self._px4_disarm(7)             # "Disarmed by auto preflight disarming"
+                    elif self.vehicle.disarm():
                         self._statustext(M.MAV_SEVERITY_INFO, "Disarming motors" if self.profile.ardupilot_texts
                                          else "Disarming motors (DISARM_DELAY)")
                         self._set_armed_view(False)

@@ -206,6 +206,7 @@ class BatteryStatus:
     energy_consumed_hj: int
     battery_remaining_pct: int
     cells: int
+    charge_state: int
 
     def mavlink_fields(self) -> dict[str, Any]:
         mv = min(max(round(self.voltage_v * 1e3), 0), UINT16_MAX - 1)
@@ -213,7 +214,7 @@ class BatteryStatus:
                 "temperature": INT16_MAX, "voltages": [mv] + [UINT16_MAX] * 9,
                 "current_battery": _i16(self.current_a * 100.0), "current_consumed": int(self.current_consumed_mah),
                 "energy_consumed": int(self.energy_consumed_hj), "battery_remaining": int(self.battery_remaining_pct),
-                "time_remaining": 0, "charge_state": 0, "voltages_ext": [0, 0, 0, 0], "mode": 0, "fault_bitmask": 0}
+                "time_remaining": 0, "charge_state": int(self.charge_state), "voltages_ext": [0, 0, 0, 0], "mode": 0, "fault_bitmask": 0}
 
 
 @_record
@@ -360,12 +361,19 @@ def make_vfr_hud(s: VehicleState, t_s: float, delay_s: float, z, origin: GeoOrig
         origin.alt_msl_m + s.alt_m + z[2], s.vu_m_s + z[3]))
 
 
-def make_battery_status(s: VehicleState, t_s: float, delay_s: float, z, cells: int) -> BatteryStatus:
-    """BATTERY_STATUS from the truth's terminal values and its SOC ESTIMATE; ``z`` = noise of (V, A)."""
+def make_battery_status(s: VehicleState, t_s: float, delay_s: float, z, cells: int, px4: bool = False) -> BatteryStatus:
+    """BATTERY_STATUS from the truth's terminal values and its SOC ESTIMATE; ``z`` = noise of (V, A).
+
+    ``px4``: as PX4 v1.15.4 fills it without a current sensor (SIH, ``../shared/data/px4-sitl/``):
+    current_battery -1 A (-100 cA, "no sensor"), current_consumed 0 mAh (never counts), energy_consumed -1,
+    charge_state 1 (OK); the percent is the only charge it reports."""
     pct = int(round(100.0 * s.soc_est))
+    pct = 0 if pct < 0 else 100 if pct > 100 else pct
+    if px4:
+        return _new(BatteryStatus, (t_s, t_s + delay_s, s.voltage_v + z[0], -1.0, 0, -1, pct, cells, 1))
     return _new(BatteryStatus, (
         t_s, t_s + delay_s, s.voltage_v + z[0], s.current_a + z[1], max(int(s.est_consumed_mah), 0),
-        max(int(s.est_energy_consumed_j / 100.0), 0), 0 if pct < 0 else 100 if pct > 100 else pct, cells))
+        max(int(s.est_energy_consumed_j / 100.0), 0), pct, cells, 0))
 
 
 def wind_from_deg(wind_n_m_s: float, wind_e_m_s: float, signed: bool = False) -> float:

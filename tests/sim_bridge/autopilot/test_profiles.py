@@ -289,17 +289,23 @@ def test_unknown_profile_is_a_clear_error():
 
 # ---------------------------------------------------------------- px4
 def test_px4_profile_identity_modes_streams_and_commands():
+    """The px4 profile as PX4 v1.15.4 was recorded (test_conformance_px4.py holds it to the tlogs row by row)."""
     core = make("px4", wind=(5.0, 90.0))
     link = CoreLink(core)
     got = link.run(3.0)
     hb = [m for m in got if m.get_type() == "HEARTBEAT"]
-    assert hb and hb[0].autopilot == M.MAV_AUTOPILOT_PX4 and hb[0].custom_mode == px4_custom_mode(3)   # POSCTL
-    assert {"GLOBAL_POSITION_INT", "ATTITUDE", "WIND_COV"} <= types(got) and "WIND" not in types(got)
-    assert link.cmd(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_WIND, 500_000) == M.MAV_RESULT_UNSUPPORTED
+    assert hb and hb[0].autopilot == M.MAV_AUTOPILOT_PX4 and hb[0].custom_mode == px4_custom_mode(4, 3)   # Hold
+    assert hb[0].system_status == M.MAV_STATE_UNINIT                       # no position estimate yet
+    assert not {"GLOBAL_POSITION_INT", "ATTITUDE", "WIND_COV", "WIND"} & types(got)
+    assert link.cmd(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_TEMPORARILY_REJECTED
+    got = link.run(34.0)
+    assert "GLOBAL_POSITION_INT" in types(got) and "WIND_COV" not in types(got)   # no wind estimate by default
+    assert link.cmd(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_WIND, 500_000) == M.MAV_RESULT_FAILED
     assert link.cmd(M.MAV_CMD_DO_SET_MODE, 1, 1) == M.MAV_RESULT_UNSUPPORTED                   # MANUAL
     assert link.cmd(M.MAV_CMD_DO_SET_MODE, 1, 4, 3) == M.MAV_RESULT_ACCEPTED and core.mode == LOITER
     assert link.cmd(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
-    assert link.cmd(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, 0, 0, 10) == M.MAV_RESULT_ACCEPTED    # from AUTO.LOITER
+    assert link.cmd(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN,
+                    core.home_alt_msl + 10) == M.MAV_RESULT_ACCEPTED                             # param7 AMSL
     hb = [m for m in link.run(1.0) if m.get_type() == "HEARTBEAT"]
     assert hb[-1].custom_mode == px4_custom_mode(4, 2)                                          # AUTO.TAKEOFF
     for _ in range(30):
@@ -310,11 +316,11 @@ def test_px4_profile_identity_modes_streams_and_commands():
     hb = [m for m in link.run(1.5) if m.get_type() == "HEARTBEAT"]
     assert hb[-1].custom_mode == px4_custom_mode(4, 3)                                          # AUTO.LOITER
     lat, lon = latlon_e7(core, 100.0, 0.0)
-    assert link.cmd(M.MAV_CMD_DO_REPOSITION, -1, 0, 0, NAN, lat * 1e-7, lon * 1e-7,
+    assert link.cmd(M.MAV_CMD_DO_REPOSITION, -1, 1, 0, NAN, lat * 1e-7, lon * 1e-7,
                     core.origin.alt_msl_m + 10.0) == M.MAV_RESULT_ACCEPTED                      # COMMAND_LONG ok
     assert core.mode == GUIDED and core._guided_cmd.target_ne_m[0] == pytest.approx(100.0, abs=0.5)
     out = link.send(link.mav.mission_count_encode(1, 1, 1, 0))
-    assert "MISSION_REQUEST_INT" in types(out)
+    assert "MISSION_REQUEST" in types(out)                           # PX4 starts in the float variant
     assert link.cmd(M.MAV_CMD_DO_SET_MODE, 1, 4, 5) == M.MAV_RESULT_ACCEPTED                   # AUTO.RTL
     hb = [m for m in link.run(1.5) if m.get_type() == "HEARTBEAT"]
     assert hb[-1].custom_mode == px4_custom_mode(4, 5)
@@ -363,7 +369,7 @@ def test_setup_signing_unsigned_is_refused_while_signing_is_required():
 
 # ---------------------------------------------------------------- the CLI
 @pytest.mark.parametrize("how, autopilot, custom_mode", [
-    (["--profile", "px4"], M.MAV_AUTOPILOT_PX4, px4_custom_mode(3)),
+    (["--profile", "px4"], M.MAV_AUTOPILOT_PX4, px4_custom_mode(4, 3)),     # PX4 boots in Hold
     ("env:ardupilot", M.MAV_AUTOPILOT_ARDUPILOTMEGA, 0),
     ([], M.MAV_AUTOPILOT_ARDUPILOTMEGA, 0)])      # the CLI default: ardupilot
 def test_cli_profile_option_and_environment_default(how, autopilot, custom_mode):
