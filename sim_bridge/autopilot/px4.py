@@ -170,6 +170,7 @@ class Px4Mixin:
         self._takeoff_alt = None
         self._guided_cmd = Command(target_ne_m=(float(n), float(e)), target_alt_m=alt,
                                    airspeed_m_s=self._cruise_speed())
+        self._px4_target_amsl = (self._guided_cmd, float(z))     # POSITION_TARGET_GLOBAL_INT shows z as sent
         self._send_heartbeat()
         return result                              # UNSUPPORTED without the flag: flown anyway
 

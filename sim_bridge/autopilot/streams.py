@@ -152,10 +152,14 @@ class StreamsMixin:
         c = self._last_step_cmd
         n, e = c.target_ne_m if c is not None and c.target_ne_m is not None else (s.n_m, s.e_m)
         alt = c.target_alt_m if c is not None and c.target_alt_m is not None else s.alt_m
+        amsl = self.origin.alt_msl_m + alt
+        shown = getattr(self, "_px4_target_amsl", None)
+        if shown is not None and c is not None and (c is shown[0] or c == shown[0]):
+            amsl = shown[1]                          # the reposition's z, also when below the ground
         lat, lon = self.origin.ne_to_latlon(n, e)
         self._send(self._mav.position_target_global_int_encode(
             int(t * 1e3), M.MAV_FRAME_GLOBAL_INT, 0, int(round(lat * 1e7)), int(round(lon * 1e7)),
-            float(self.origin.alt_msl_m + alt), float(self._commanded_speed()), 0.0, 0.0, math.nan, math.nan, math.nan,
+            float(amsl), float(self._commanded_speed()), 0.0, 0.0, math.nan, math.nan, math.nan,
             math.nan, 0.0))
 
     def _build_local_position(self, t: float) -> None:
