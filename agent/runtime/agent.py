@@ -39,6 +39,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from agent.adapters import mavlink_events   # registers PX4's EVENT (410) in the dialect the link decodes
 from agent.adapters.mavlink_link import MavlinkLink, load_signing_key, open_link
 from agent.runtime.config import AgentConfig
 from agent.core.estimation.estimator import WindEstimator
@@ -110,6 +111,8 @@ class Agent(SortieHost):
         self.params_read: dict[str, float] = {}   # PARAM_VALUE by name (read_params)
         self.pack: tuple[float, float] | None = None   # (E_pack Wh, nominal V) read at connection (preflight)
         self.preflight_blocked: str | None = None
+        self.origin: tuple[float, float] | None = None   # the mission frame's origin (the depot): latched once
+        self.autopilot_says: list[tuple[float, str]] = []   # (vehicle t, text) of EVENTs and STATUSTEXTs, latest 50
 
     # ------------------------------------------------------------------ control
     def request_stop(self, reason: str = "stop requested") -> None:
@@ -207,6 +210,7 @@ class Agent(SortieHost):
             v.t_s = ts
             v.lat_deg, v.lon_deg = m.lat / 1e7, m.lon / 1e7
             v.rel_alt_m = m.relative_alt / 1000.0
+            v.alt_msl_m = m.alt / 1000.0
             v.vn_m_s, v.ve_m_s = m.vx / 100.0, m.vy / 100.0
             self.estimator.position(ts, v.vn_m_s, v.ve_m_s, v.rel_alt_m, sysid=sysid)
             self._pos_wall = time.perf_counter()
@@ -234,8 +238,18 @@ class Agent(SortieHost):
         elif t == "SYS_STATUS":
             if not math.isfinite(v.battery_voltage_v):
                 v.battery_voltage_v = pack_voltage_v((), m.voltage_battery)
+            v.sensors_present = int(m.onboard_control_sensors_present)
+            v.sensors_health = int(m.onboard_control_sensors_health)
+        elif t == "EXTENDED_SYS_STATE":
+            v.landed_state = int(m.landed_state)
         elif t == "HOME_POSITION":
             v.home = (m.latitude / 1e7, m.longitude / 1e7)
+            v.home_alt_msl_m = m.altitude / 1000.0
+            self._latch_origin("HOME_POSITION")
+        elif t == "EVENT":
+            self._on_event_msg(m)
+        elif t == "STATUSTEXT":
+            self._autopilot_said(m.text.rstrip("\t\x00 "), m.severity)
         elif t == "AUTOPILOT_VERSION":
             v.flight_sw_version = int(m.flight_sw_version)
         elif t == "PARAM_VALUE":
@@ -291,13 +305,62 @@ class Agent(SortieHost):
         self.log.write({"event": "params_read", "values": got})
         return got
 
-    # ------------------------------------------------------------------ geometry
+    # ------------------------------------------------------------------ autopilot reasons
+    def _on_event_msg(self, m) -> None:
+        """PX4's EVENT (410): its reasons (arming refused, takeoff not flown, ...) on every link; logged, shown."""
+        if m.get_srcSystem() != self.cfg.link.vehicle_sysid:
+            return
+        name, text = mavlink_events.describe(m.id, m.arguments)
+        self.log.write({"event": "autopilot_event", "id": int(m.id), "name": name, "text": text,
+                        "t_s": _finite(self.view.t_s, -1.0)})
+        if text:
+            self._autopilot_said(text, None)
+
+    def _autopilot_said(self, text: str, severity) -> None:
+        t = _finite(self.view.t_s, -1.0)
+        self.autopilot_says = (self.autopilot_says + [(t, text)])[-50:]
+        if severity is not None:
+            self.log.write({"event": "autopilot_text", "severity": int(severity), "text": text, "t_s": t})
+        log.info("autopilot: %s", text)
+
+    def reasons_since(self, t_s: float) -> list[str]:
+        """What the autopilot said (EVENT / STATUSTEXT) at or after vehicle time ``t_s`` (its reasons for a refusal)."""
+        return [x for t, x in self.autopilot_says if t >= t_s - 1e-3 or t < 0]
+
+    # ------------------------------------------------------------------ geometry: one mission frame
+    def _latch_origin(self, why: str) -> None:
+        """The mission frame's origin is latched once: the depot, where the vehicle is (its first HOME_POSITION)
+        before the first arming. A later HOME_POSITION (PX4 moves home to every landing point, ArduCopter to
+        where it arms) never re-bases it: home is only an altitude reference."""
+        v = self.view
+        if self.origin is not None or v.home is None:
+            return
+        self.origin = v.home
+        self.log.write({"event": "mission_origin", "lat": v.home[0], "lon": v.home[1], "from": why,
+                        "armed": v.armed, "t_s": _finite(v.t_s, -1.0)})
+
+    def alt_ref_msl_m(self) -> float:
+        """AMSL of the ground the relative altitudes are counted from: HOME_POSITION.altitude (else the
+        position's alt - relative_alt)."""
+        v = self.view
+        if math.isfinite(v.home_alt_msl_m):
+            return v.home_alt_msl_m
+        return v.alt_msl_m - v.rel_alt_m
+
+    def nearest_node(self, lat: float, lon: float) -> tuple[int | None, float]:
+        """The mission node nearest to a position and its distance (m): where the vehicle really is."""
+        if self.origin is None or not (math.isfinite(lat) and math.isfinite(lon)):
+            return None, math.inf
+        here = self.ne_of(lat, lon)
+        d = [math.dist(here, p) for p in self.graph.ne_m]
+        k = min(range(len(d)), key=d.__getitem__)
+        return int(k), float(d[k])
+
     def ne_of(self, lat: float, lon: float) -> tuple[float, float]:
         self._need_home()
-        lat0, lon0 = self.view.home
-        n = math.radians(lat - lat0) * EARTH_R_M
-        e = math.radians(lon - lon0) * EARTH_R_M * math.cos(math.radians(lat0))
-        return n, e
+        lat0, lon0 = self.origin or self.view.home
+        r_n, r_e = _radii_m(lat0)
+        return math.radians(lat - lat0) * r_n, math.radians(lon - lon0) * r_e
 
     def _need_home(self) -> None:
         if self.view.home is None:
@@ -306,9 +369,9 @@ class Agent(SortieHost):
 
     def latlon_of(self, n: float, e: float) -> tuple[float, float]:
         self._need_home()
-        lat0, lon0 = self.view.home
-        return (lat0 + math.degrees(n / EARTH_R_M),
-                lon0 + math.degrees(e / (EARTH_R_M * math.cos(math.radians(lat0)))))
+        lat0, lon0 = self.origin or self.view.home
+        r_n, r_e = _radii_m(lat0)
+        return lat0 + math.degrees(n / r_n), lon0 + math.degrees(e / r_e)
 
     # ------------------------------------------------------------------ commands out
     def _send(self, msg) -> bool:
@@ -364,10 +427,15 @@ class Agent(SortieHost):
             self.latencies_ms.append((time.perf_counter() - self._decision_pos_wall) * 1e3)
             self._decision_pos_wall = math.nan
         lat, lon = self.latlon_of(n, e)
+        if self.autopilot_name() == "px4":    # PX4 ignores the frame and reads z as AMSL: send GLOBAL_INT, AMSL
+            frame, z = mav.MAV_FRAME_GLOBAL_INT, self.alt_ref_msl_m() + self.cfg.flight.cruise_alt_m
+        else:                                 # ArduPilot honours GLOBAL_RELATIVE_ALT_INT (above home)
+            frame, z = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, self.cfg.flight.cruise_alt_m
+        if not math.isfinite(z):
+            raise CommandError(None, "reposition (no altitude reference: no HOME_POSITION altitude)")
         await self.command(mav.MAV_CMD_DO_REPOSITION, (-1, mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0, math.nan,
-                                                       int(round(lat * 1e7)), int(round(lon * 1e7)),
-                                                       self.cfg.flight.cruise_alt_m),
-                           use_int=True, frame=mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, name="reposition")
+                                                       int(round(lat * 1e7)), int(round(lon * 1e7)), z),
+                           use_int=True, frame=frame, name="reposition")
 
     async def upload_route(self, path: list[int]) -> bool:
         """Upload the planned route as a mission so a ground station shows it (best effort, bounded)."""
@@ -507,9 +575,31 @@ class Agent(SortieHost):
                         "flight_sw_version": None if fsw is None else
                         f"{fsw >> 24 & 255}.{fsw >> 16 & 255}.{fsw >> 8 & 255}"})
         plan = STREAMS_BY_AUTOPILOT.get(name, STREAMS_BY_AUTOPILOT["px4"])
+        have = {i for i, _, _ in plan}
+        # landed_state (touchdown, takeoff confirmation) and SYS_STATUS (estimator health before arming)
+        plan = tuple(plan) + tuple(x for x in ((245, 2, False), (1, 1, False)) if x[0] not in have)
+        if name == "px4":
+            # PX4 streams ~35 messages (410/s) on the onboard link unasked: the fast ones first set to our rates,
+            # then its heavy defaults stopped (interval -1), as the recorded companion did
+            fast = (33, 30)
+            plan = tuple(x for x in plan if x[0] in fast) + tuple(x for x in plan if x[0] not in fast)
+            await self.request_streams(plan[:2])
+            await self.stop_streams(PX4_HEAVY_DEFAULTS)
+            plan = plan[2:]
         await self.request_streams(plan)
         await self.wait_for(lambda: self.view.home is not None and math.isfinite(self.view.t_s),
                             timeout_s, "HOME_POSITION and GLOBAL_POSITION_INT")
+
+    async def stop_streams(self, msg_ids) -> None:
+        """SET_MESSAGE_INTERVAL -1 for each (best effort: a refusal or no answer is logged, never fatal)."""
+        refused = []
+        for msg_id in msg_ids:
+            try:
+                await self.safe(lambda: self.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, -1, 0, 0, 0, 0, 0),
+                                                     name=f"stop_stream({msg_id})"), no_ack_rounds=0)
+            except CommandError as exc:
+                refused.append((msg_id, exc.result))
+        self.log.write({"event": "streams_stopped", "msg_ids": list(msg_ids), "refused": refused})
 
     async def request_streams(self, plan) -> None:
         """SET_MESSAGE_INTERVAL for each stream; a refusal of an optional one is logged, not fatal. Each
@@ -680,6 +770,7 @@ class Agent(SortieHost):
             hb = asyncio.create_task(self.heartbeat_task())
             await self.sync_vehicle(connect_timeout_s)
             await launch_checks(self)     # the pack against the model's E_max: a blocker never arms
+            await self.wait_ready()       # position, home, estimator health, pre-arm: bounded, with progress
             await self.cruise_speed_setup()   # V_A of the certificate: min(WPNAV_SPEED / MPC_XY_CRUISE, model V_A)
             if self.fleet is not None:
                 try:
@@ -785,6 +876,21 @@ class Agent(SortieHost):
             self._report(s, "aborted", "vehicle rebooted")
         self._sortie = s
         return self._result(s, customer, rebooted=True, landed_node=near[0])
+
+
+def _radii_m(lat_deg: float) -> tuple[float, float]:
+    """The local tangent plane's metres per radian north (WGS-84 meridian radius) and east (prime vertical x
+    cos lat) at ``lat_deg``: a sphere of EARTH_R_M is 0.17 % off north at 45 deg (2.5 m on 1.5 km), enough to
+    land a copter outside a 2 m landing spot."""
+    a, e2 = EARTH_R_M, 6.69437999014e-3
+    s2 = math.sin(math.radians(lat_deg)) ** 2
+    return a * (1.0 - e2) / (1.0 - e2 * s2) ** 1.5, a / math.sqrt(1.0 - e2 * s2) * math.cos(math.radians(lat_deg))
+
+
+# PX4's heavy onboard defaults a companion does not use (HIGHRES_IMU, ATTITUDE_QUATERNION, ODOMETRY,
+# ACTUATOR/SERVO, ATTITUDE_TARGET, DISTANCE_SENSOR, POSITION_TARGET_LOCAL_NED, SERVO_OUTPUT_RAW, TIMESYNC, ...,
+# LOCAL_POSITION_NED): stopped after the connection (``../shared/data/px4-sitl/``, about 410 -> 40 messages/s)
+PX4_HEAVY_DEFAULTS = (105, 31, 331, 141, 83, 132, 85, 36, 111, 12901, 12904, 332, 32)
 
 
 def _label(exc: BaseException) -> str:

@@ -76,6 +76,11 @@ class VehicleView:
     battery_voltage_v: float = math.nan     # pack voltage: voltages[] / SYS_STATUS.voltage_battery
     pack_capacity_mah: float | None = None  # BATT_CAPACITY / BAT1_CAPACITY as read (None = not read / unknown)
     heartbeat_signed: bool = False          # the latest vehicle HEARTBEAT carried a MAVLink 2 signature
+    landed_state: int = 0                   # EXTENDED_SYS_STATE.landed_state (0 = undefined / never received)
+    alt_msl_m: float = math.nan             # GLOBAL_POSITION_INT.alt (AMSL)
+    home_alt_msl_m: float = math.nan        # HOME_POSITION.altitude (AMSL): the altitude reference, never the frame
+    sensors_health: int = -1                # SYS_STATUS onboard_control_sensors_health (-1 = no SYS_STATUS yet)
+    sensors_present: int = 0                # SYS_STATUS onboard_control_sensors_present
 
 
 AUTOPILOT_NAMES = {mav.MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot", mav.MAV_AUTOPILOT_PX4: "px4"}

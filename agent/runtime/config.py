@@ -80,9 +80,21 @@ class FlightParams:
     headway_min_m: float = 10.0
     burn_factor: float = 1.5
     burn_slack_wh: float = 3.0
+    # before NAV_LAND: hold over the stop until within land_hold_radius_m and slower than land_hold_speed_m_s
+    # (PX4 and ArduCopter land where they are), at most land_hold_timeout_s of vehicle time (then land anyway)
+    land_hold_radius_m: float = 1.5
+    land_hold_speed_m_s: float = 1.0
+    land_hold_timeout_s: float = 60.0
+    ready_timeout_s: float = 180.0      # wall: wait for position, home, estimator health and the pre-arm checks
+    takeoff_confirm_s: float = 5.0      # vehicle time: a takeoff must show (landed_state or a climb) within this
 
     def __post_init__(self) -> None:
         check_finite_range("cruise_alt_m", self.cruise_alt_m, 2.0, 500.0)
+        check_finite_range("land_hold_radius_m", self.land_hold_radius_m, 0.2, 50.0)
+        check_finite_range("land_hold_speed_m_s", self.land_hold_speed_m_s, 0.05, 10.0)
+        check_finite_range("land_hold_timeout_s", self.land_hold_timeout_s, 0.0, 3600.0)
+        check_finite_range("ready_timeout_s", self.ready_timeout_s, 0.1, 1e5)
+        check_finite_range("takeoff_confirm_s", self.takeoff_confirm_s, 0.5, 600.0)
         check_finite_range("acceptance_radius_m", self.acceptance_radius_m, 0.5, 200.0)
         check_finite_range("decision_period_s", self.decision_period_s, 0.05, 600.0)
         check_finite_range("land_alt_m", self.land_alt_m, 0.0, 10.0)

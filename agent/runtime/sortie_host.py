@@ -151,6 +151,10 @@ class SortieHost:
             await self.disarm_on_ground()
         return self._result(s, customer)
 
+    def _in_air(self) -> bool:
+        v = self.view
+        return v.armed and not self.touched_down()
+
     def _status(self, arrived: bool = False) -> FlightStatus:
         return FlightStatus(self.view.t_s, airborne=not self._on_ground(), arrived=arrived)
 
@@ -222,14 +226,19 @@ class SortieHost:
                 self._failsafe_outcome = await self.failsafe("energy exhausted in flight", land=True,
                                                              label="energy exhausted")
                 return self._status()
+            if eff.node is not None and self.origin is not None:
+                await self.hold_over(int(eff.node))
             await self.safe(lambda: self.command(mav.MAV_CMD_NAV_LAND, (0, 0, 0, math.nan, 0, 0, 0), name="land"))
-            await self.wait_flight(lambda: self.view.rel_alt_m <= fp.land_alt_m, fp.land_timeout_s, "landing")
+            await self.wait_flight(self.touched_down, fp.land_timeout_s, "landing")
+            self._book_landing("land")
             return self._status()
         if isinstance(eff, ReturnToLaunch):
             if eff.reason.startswith("sortie timeout"):
                 raise FlightAnomaly(f"sortie timeout: {fp.sortie_timeout_s:.0f} s of vehicle time")
+            self._book_rtl_destination()
             await self.safe(lambda: self.command(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, name="rtl (no return path)"))
-            await self.wait_flight(lambda: self.view.rel_alt_m <= fp.land_alt_m, fp.rtl_timeout_s, "RTL landing")
+            await self.wait_flight(self.touched_down, fp.rtl_timeout_s, "RTL landing")
+            self._book_landing("rtl")
             return self._status()
         raise TypeError(f"unknown sortie effect {eff!r}")   # pragma: no cover - a driver/host mismatch
 
@@ -240,18 +249,36 @@ class SortieHost:
         the ground before it climbed, is re-armed and retried ``takeoff_retries`` times, ``takeoff_retry_wait_s``
         of vehicle time apart, each logged (``takeoff_retry``). Raises the last refusal after that."""
         fp = self.cfg.flight
-        for attempt in range(fp.takeoff_retries + 1):
+        await self.wait_ready()
+        t_ready_end = time.monotonic() + fp.ready_timeout_s
+        attempt = -1
+        while attempt < fp.takeoff_retries:
+            attempt += 1
             last = attempt == fp.takeoff_retries
+            t_try = _finite(self.view.t_s, -1.0)
             try:
-                await self.safe(lambda: self.set_mode("guided"))
-                await self.safe(lambda: self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0),
-                                                     name="arm"))
-                await self.safe(lambda: self.command(mav.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, math.nan, 0, 0, alt_m),
+                await self.safe(lambda: self.set_mode("guided"))     # PX4: Hold (a takeoff left AUTO/TAKEOFF)
+                try:
+                    await self.safe(lambda: self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0),
+                                                         name="arm"))
+                except CommandError as exc:
+                    if exc.result is not None and time.monotonic() < t_ready_end:
+                        # the pre-arm checks are the autopilot's: a refused ARM (ArduCopter "Need Position
+                        # Estimate", PX4 "Resolve system health failures") waits, within ready_timeout_s
+                        self.log.write({"event": "arm_refused", "result": exc.result, "t_s": _finite(self.view.t_s, -1.0),
+                                        "autopilot": self.reasons_since(t_try)[-3:]})
+                        attempt -= 1
+                        t0 = self.view.t_s
+                        await self.wait_for(lambda: self.view.t_s >= t0 + fp.takeoff_retry_wait_s,
+                                            fp.takeoff_timeout_s, "the pre-arm retry wait")
+                        continue
+                    raise
+                await self.safe(lambda: self.command(mav.MAV_CMD_NAV_TAKEOFF, self.takeoff_params(alt_m),
                                                      name="takeoff"))
             except CommandError as exc:
                 if last or exc.result is None:     # unanswered: safe() already retried it
-                    raise
-                why = str(exc)
+                    raise CommandError(exc.result, exc.call + self._said(t_try)) from None
+                why = str(exc) + self._said(t_try)
             else:
                 if attempt == 0:
                     self._report(self._sortie, "in_flight")
@@ -259,18 +286,133 @@ class SortieHost:
                 climbed = lambda: self.view.rel_alt_m >= 0.9 * alt_m                        # noqa: E731
                 # disarmed before climbing: a heartbeat sent after the takeoff ACK says disarmed
                 dropped = lambda: self.view.last_heartbeat_wall > t_ack and not self.view.armed  # noqa: E731
-                await self.wait_flight(lambda: climbed() or dropped(), fp.takeoff_timeout_s, "takeoff altitude")
-                if climbed():
+                started = await self.takeoff_started(alt_m)
+                if started:
+                    await self.wait_flight(lambda: climbed() or dropped(), fp.takeoff_timeout_s, "takeoff altitude")
+                if started and climbed():
                     await self.set_cruise_speed()
                     return
+                why = ("disarmed on the ground before climbing" if started else
+                       f"takeoff accepted but not flown within {fp.takeoff_confirm_s:g} s") + self._said(t_try)
+                if not started and self.view.armed and not self._in_air():
+                    # PX4 acknowledges takeoffs it will not fly: never leave it armed in AUTO/TAKEOFF
+                    try:
+                        await self.safe(lambda: self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (0, 0, 0, 0, 0, 0, 0),
+                                                             name="disarm (takeoff not flown)"), no_ack_rounds=0)
+                    except CommandError as exc:      # its auto-disarm follows (COM_DISARM_PRFLT)
+                        self.log.write({"event": "disarm_refused", "attempt": 0, "result": exc.result})
                 if last:
-                    raise FlightAnomaly(f"disarmed before climbing after {attempt + 1} takeoffs")
-                why = "disarmed on the ground before climbing"
+                    raise FlightAnomaly(f"{why}, after {attempt + 1} takeoffs")
             self.log.write({"event": "takeoff_retry", "attempt": attempt + 1, "why": why,
                             "t_s": _finite(self.view.t_s, -1.0), "armed": self.view.armed})
             t0 = self.view.t_s
             await self.wait_for(lambda: self.view.t_s >= t0 + fp.takeoff_retry_wait_s, fp.takeoff_timeout_s,
                                 "the takeoff retry wait")
+
+    def _said(self, t_s: float) -> str:
+        r = self.reasons_since(t_s)
+        return f" (autopilot: {'; '.join(r[-4:])})" if r else ""
+
+    def takeoff_params(self, alt_m: float) -> tuple:
+        """NAV_TAKEOFF params in the autopilot's frame. PX4: param7 AMSL (home's altitude + alt_m), param5/6 NaN
+        (here: 0, 0 is a point it would never start toward), yaw NaN. ArduPilot: param7 relative to home."""
+        if self.autopilot_name() == "px4":
+            ref = self.alt_ref_msl_m()
+            if not math.isfinite(ref):
+                raise CommandError(None, "takeoff (no altitude reference: no HOME_POSITION altitude)")
+            return (0, 0, 0, math.nan, math.nan, math.nan, ref + alt_m)
+        return (0, 0, 0, math.nan, 0, 0, alt_m)
+
+    async def takeoff_started(self, alt_m: float) -> bool:
+        """True once the takeoff shows: landed_state TAKEOFF / IN_AIR, or 1 m of climb, within
+        ``takeoff_confirm_s`` of vehicle time and at least 1 s of wall time (telemetry read late by a loaded
+        companion on an accelerated simulation is not a takeoff that failed). PX4 answers ACCEPTED to takeoffs
+        it will not fly."""
+        fp = self.cfg.flight
+        v = self.view
+        t0, a0, w0 = v.t_s, v.rel_alt_m, time.monotonic()
+        ok = lambda: (v.landed_state in (mav.MAV_LANDED_STATE_TAKEOFF, mav.MAV_LANDED_STATE_IN_AIR)  # noqa: E731
+                      or v.rel_alt_m >= min(a0 + 1.0, 0.9 * alt_m))
+        late = lambda: v.t_s >= t0 + fp.takeoff_confirm_s and time.monotonic() >= w0 + 1.0          # noqa: E731
+        try:
+            await self.wait_flight(lambda: ok() or late() or not v.armed, fp.takeoff_timeout_s, "the takeoff to start")
+        except TimeoutError:
+            return False
+        started = ok()
+        self.log.write({"event": "takeoff_started" if started else "takeoff_not_started", "t_s": _finite(v.t_s, -1.0),
+                        "landed_state": v.landed_state, "rel_alt_m": _finite(v.rel_alt_m, -1.0)})
+        return started
+
+    def ready_missing(self) -> list[str]:
+        """What the vehicle still lacks before arming (empty: ready): a global position, HOME_POSITION, a
+        healthy estimator (SYS_STATUS: GPS, AHRS and, where present, the pre-arm bit healthy), PX4 STANDBY
+        (UNINIT is PX4's 'pre-flight checks not passing')."""
+        v = self.view
+        out = []
+        if not (math.isfinite(v.lat_deg) and math.isfinite(v.t_s)) or (v.lat_deg == 0.0 and v.lon_deg == 0.0):
+            out.append("global position")
+        if v.home is None:
+            out.append("HOME_POSITION")
+        if v.sensors_health >= 0:
+            for bit, what in ((mav.MAV_SYS_STATUS_SENSOR_GPS, "GPS"), (mav.MAV_SYS_STATUS_AHRS, "AHRS/EKF"),
+                              (mav.MAV_SYS_STATUS_PREARM_CHECK, "pre-arm checks")):
+                if v.sensors_present & bit and not v.sensors_health & bit:
+                    out.append(f"{what} unhealthy")
+        if self.autopilot_name() == "px4" and not v.armed and v.system_status != mav.MAV_STATE_STANDBY:
+            out.append(f"PX4 pre-flight checks (system_status {v.system_status}, not STANDBY)")
+        return out
+
+    async def wait_ready(self) -> None:
+        """Before arming: wait (``ready_timeout_s`` of wall time, progress logged every 5 s) until
+        :meth:`ready_missing` is empty; else a preflight blocker naming what is missing and what the autopilot
+        said. Returns at once when ready or already armed (taken over)."""
+        from agent.runtime.preflight import PreflightBlocked
+
+        fp = self.cfg.flight
+        t0 = time.monotonic()
+        t_said = _finite(self.view.t_s, -1.0)
+        nxt = t0
+        while True:
+            self._check()
+            missing = [] if self.view.armed else self.ready_missing()
+            now = time.monotonic()
+            if not missing:
+                if now - t0 > 0.05:
+                    self.log.write({"event": "ready", "waited_s": round(now - t0, 2), "t_s": _finite(self.view.t_s, -1.0)})
+                return
+            if now - t0 > fp.ready_timeout_s:
+                raise PreflightBlocked(f"vehicle not ready after {fp.ready_timeout_s:g} s: {', '.join(missing)}"
+                                       + self._said(t_said))
+            if now >= nxt:
+                self.log.write({"event": "waiting_ready", "missing": missing, "waited_s": round(now - t0, 1),
+                                "t_s": _finite(self.view.t_s, -1.0), "autopilot": self.reasons_since(t_said)[-3:]})
+                nxt = now + 5.0
+            await asyncio.sleep(0.05)
+
+    def touched_down(self) -> bool:
+        """On the ground after a landing: disarmed, or landed_state ON_GROUND where the autopilot reports it
+        (PX4 reported ON_GROUND at +1.98 m relative altitude), else relative altitude <= land_alt_m."""
+        v = self.view
+        if not v.armed:
+            return True
+        if v.landed_state:
+            return v.landed_state == mav.MAV_LANDED_STATE_ON_GROUND
+        return math.isfinite(v.rel_alt_m) and v.rel_alt_m <= self.cfg.flight.land_alt_m
+
+    async def hold_over(self, node: int) -> None:
+        """Before NAV_LAND (both autopilots land where they are): reposition onto the node and wait until within
+        ``land_hold_radius_m`` and slower than ``land_hold_speed_m_s`` (bounded by ``land_hold_timeout_s`` of
+        vehicle time; past it the landing goes on where the vehicle is, logged)."""
+        fp = self.cfg.flight
+        v = self.view
+        await self.safe(lambda: self.goto(*self.graph.ne_m[node]))
+        t_end = v.t_s + fp.land_hold_timeout_s
+        still = lambda: math.hypot(v.vn_m_s, v.ve_m_s) <= fp.land_hold_speed_m_s                 # noqa: E731
+        await self.wait_flight(lambda: (self._dist_to(node) <= fp.land_hold_radius_m and still()) or v.t_s >= t_end,
+                               fp.land_timeout_s, f"hold over node {node}")
+        self.log.write({"event": "land_hold", "node": int(node), "dist_m": round(self._dist_to(node), 2),
+                        "speed_m_s": round(math.hypot(v.vn_m_s, v.ve_m_s), 2), "t_s": _finite(v.t_s, -1.0),
+                        "held": self._dist_to(node) <= fp.land_hold_radius_m and still()})
 
     def _truck_windows(self, t_s: float):
         """The coordinator's latest truck windows for a decision at ``t_s`` (None: the plan's, no fleet or
@@ -446,9 +588,11 @@ class SortieHost:
                     await self.hold_while_lost()
                     await self._perform(Goto(node=node, edge=e if e is not None else edge,
                                              timeout_s=fp.decision_period_s))
+            await self.hold_over(target)
             await self.safe(lambda: self.command(mav.MAV_CMD_NAV_LAND, (0, 0, 0, math.nan, 0, 0, 0),
                                                  name="land (divert)"))
-            await self.wait_flight(lambda: self.view.rel_alt_m <= fp.land_alt_m, fp.land_timeout_s, "divert landing")
+            await self.wait_flight(self.touched_down, fp.land_timeout_s, "divert landing")
+            self._book_landing("divert")
         finally:
             self._diverting = False
         outcome = Outcome.SUCCESS if self._sortie.delivered else Outcome.SAFE_ABORT
@@ -537,9 +681,28 @@ class SortieHost:
                                 "certified_wh": w[2], "allowed_wh": allowed})
                 raise FlightAnomaly(f"energy burn on edge {edge}: {used:.1f} Wh used, certified {w[2]:.1f} Wh")
 
+    def _book_rtl_destination(self) -> None:
+        """RTL flies to the autopilot's home, wherever it is now (PX4 moves it to every landing point,
+        ArduCopter to where it armed): logged as the node nearest to it, not assumed to be the depot."""
+        h = self.view.home
+        node, d = self.nearest_node(*h) if h is not None else (None, math.inf)
+        self.log.write({"event": "rtl_destination", "home": list(h) if h else None, "node": node,
+                        "dist_m": round(d, 1) if math.isfinite(d) else None, "t_s": _finite(self.view.t_s, -1.0)})
+
+    def _book_landing(self, how: str) -> None:
+        v = self.view
+        node, d = self.nearest_node(v.lat_deg, v.lon_deg)
+        self._landed_at = (node, d)
+        self.log.write({"event": "landed", "how": how, "node": node, "dist_m": round(d, 2) if math.isfinite(d) else None,
+                        "lat": _finite(v.lat_deg, 0.0), "lon": _finite(v.lon_deg, 0.0), "t_s": _finite(v.t_s, -1.0)})
+
     def _result(self, s, customer: int, **extra) -> dict:
+        v = self.view
+        node, d = self.nearest_node(v.lat_deg, v.lon_deg) if not self._in_air() else (None, math.inf)
         r = {"customer": customer, "outcome": s.outcome.value, "delivered": s.delivered, "landed_node": s.node,
-             "battery_pct": _finite(self.view.battery_pct, -1.0), "t_s": _finite(self.view.t_s, -1.0)}
+             "battery_pct": _finite(self.view.battery_pct, -1.0), "t_s": _finite(self.view.t_s, -1.0),
+             # where the vehicle really is: the nearest mission node and its distance (None while flying)
+             "at_node": node, "at_node_dist_m": round(d, 2) if math.isfinite(d) else None}
         if s.outcome is Outcome.IN_PROGRESS:    # ended by the failsafe
             r["outcome"] = Outcome.SAFE_ABORT.value
         r.update(extra)

@@ -40,7 +40,8 @@ def test_auto_disarm_before_takeoff_is_re_armed_and_the_sortie_flown(tmp_path):
     with running_sim(2 * 3600, extra=("--profile", "ardupilot")) as port:
         agent, results, log = _fly(tmp_path, port, takeoff_retries=5)
     retries = [r for r in log if r["event"] == "takeoff_retry"]
-    assert retries and retries[0]["why"] == "takeoff: MAV_RESULT 4", retries      # FAILED: disarmed meanwhile
+    assert retries and retries[0]["why"].startswith("takeoff: MAV_RESULT 4"), retries   # FAILED: disarmed meanwhile
+    assert "Takeoff: arm first" in retries[0]["why"]                                 # with the autopilot's reason
     assert not agent.failsafe_reasons and agent.exit_code == 0, agent.failsafe_reasons
     assert len(results) == 1 and results[0]["outcome"] in ("success", "safe_abort"), results
     assert "failsafe" not in results[0]

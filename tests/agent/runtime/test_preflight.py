@@ -198,8 +198,9 @@ def test_check_on_px4_reads_bat1_capacity(tmp_path):
         p = _ewr_agent(port, tmp_path, "--check")
     rows = _lines(p.stdout)
     assert p.returncode == 0, p.stdout + p.stderr
-    assert rows["autopilot"][1].startswith("px4 1.14.0")
-    assert rows["battery capacity"][0] == "OK" and "BAT1_CAPACITY = 6480 mAh" in rows["battery capacity"][1]
+    assert rows["autopilot"][1].startswith("px4 1.15.4")                 # as recorded
+    # PX4 ships BAT1_CAPACITY -1 and the SIH battery has no current sensor: percent is the only charge it reports
+    assert rows["battery capacity"][0] == "WARN" and "BAT1_CAPACITY = -1 (unset)" in rows["battery capacity"][1]
 
 
 @pytest.mark.timeout(240)
