@@ -232,6 +232,7 @@ class Agent(SortieHost):
                 v.battery_pct = float(m.battery_remaining)
             v.battery_energy_consumed_hj = int(m.energy_consumed) if m.energy_consumed >= 0 else -1
             v.battery_current_consumed_mah = int(m.current_consumed) if m.current_consumed >= 0 else -1
+            v.battery_current_sensor = int(m.current_battery) not in (-1, -100)   # -1 cA (spec), -1 A (PX4)
             volt = pack_voltage_v(m.voltages)
             if math.isfinite(volt):
                 v.battery_voltage_v = volt
@@ -333,7 +334,7 @@ class Agent(SortieHost):
         before the first arming. A later HOME_POSITION (PX4 moves home to every landing point, ArduCopter to
         where it arms) never re-bases it: home is only an altitude reference."""
         v = self.view
-        if self.origin is not None or v.home is None:
+        if self.origin is not None or v.home is None or v.home == (0.0, 0.0):   # (0, 0): no home yet
             return
         self.origin = v.home
         self.log.write({"event": "mission_origin", "lat": v.home[0], "lon": v.home[1], "from": why,

@@ -37,6 +37,7 @@ class BatteryReading:
     energy_consumed_hj: int = -1
     current_consumed_mah: int = -1
     voltage_v: float = math.nan             # pack voltage: voltages[] (sum of the valid cells) or SYS_STATUS
+    current_sensor: bool | None = None      # current_battery measured (False: -1, the counters count nothing)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,6 +46,7 @@ class EnergyEstimate:
     err_wh: float
     source: str                            # "energy_consumed" | "current_consumed" | "percent" | "none"
     pack_wh: float | None                  # E_pack, None when the capacity or the voltage is unknown
+    disagree_wh: float = 0.0               # |counter E_rem - percent x E_pack| beyond both errors (cross-check)
 
 
 def pack_voltage_v(voltages_mv, sys_status_mv: int | None = None) -> float:
@@ -86,7 +88,10 @@ class Anchor:
 
 
 def counter_used_wh(r: BatteryReading, nominal_v: float | None) -> tuple[float, str] | None:
-    """Energy the autopilot counted as used, Wh, and which counter; None without either."""
+    """Energy the autopilot counted as used, Wh, and which counter; None without either, or without a current
+    sensor (PX4 without one sends current_consumed 0 for the whole flight: a counter that counts nothing)."""
+    if r.current_sensor is False:
+        return None
     if r.energy_consumed_hj >= 0:
         return r.energy_consumed_hj / HJ_PER_WH, "energy_consumed"
     if nominal_v and r.current_consumed_mah >= 0:
@@ -107,11 +112,18 @@ def next_anchor(prev: Anchor | None, r: BatteryReading, nominal_v: float | None,
 
 
 def energy_estimate(r: BatteryReading, pack_wh: float | None, nominal_v: float | None, e_max_wh: float,
-                    soc_error_frac: float, voltage_error_frac: float, anchor: Anchor | None = None) -> EnergyEstimate:
+                    soc_error_frac: float, voltage_error_frac: float, anchor: Anchor | None = None,
+                    percent_error_frac: float | None = None) -> EnergyEstimate:
     """E_rem and its error bound from one reading: E_pack x pct_0 / 100 minus what the counter counted since
     the anchor (pct_0: ``battery_remaining`` at the anchor, so a pack that was not full is not taken as
-    full); without a pack capacity or a counter, percent x E_max. See the module docstring."""
+    full); without a pack capacity or a counter, percent x E_max. See the module docstring.
+
+    ``percent_error_frac`` (None: ``soc_error_frac``): the percent's own error when no current sensor backs it
+    (``r.current_sensor`` False: a voltage estimate). With a counter and a percent both, they are cross-checked:
+    when E_pack x pct / 100 differs from the counter's E_rem by more than both errors, the lower of the two is
+    E_rem and the difference is added to the error (``disagree_wh``)."""
     base = soc_error_frac * e_max_wh
+    pct_err = base if percent_error_frac is None or r.current_sensor is not False else percent_error_frac * e_max_wh
     u = counter_used_wh(r, nominal_v)
     if pack_wh is not None and u is not None:
         used, src = u
@@ -119,12 +131,18 @@ def energy_estimate(r: BatteryReading, pack_wh: float | None, nominal_v: float |
         frac0 = a.pct / 100.0 if math.isfinite(a.pct) else 1.0
         since = used - a.used_wh
         if src == "energy_consumed":
-            return EnergyEstimate(pack_wh * frac0 - since, base + 1.0 / HJ_PER_WH, src, pack_wh)
-        return EnergyEstimate(pack_wh * frac0 - since, base + nominal_v / 1000.0 + voltage_error_frac * since,
-                              src, pack_wh)
+            e, err = pack_wh * frac0 - since, base + 1.0 / HJ_PER_WH
+        else:
+            e, err = pack_wh * frac0 - since, base + nominal_v / 1000.0 + voltage_error_frac * since
+        if math.isfinite(r.pct):
+            e_pct = r.pct / 100.0 * pack_wh
+            gap = abs(e - e_pct) - err - base - 0.01 * pack_wh     # beyond both errors and the 1 % step
+            if gap > 0:
+                return EnergyEstimate(min(e, e_pct), err + abs(e - e_pct), src, pack_wh, gap)
+        return EnergyEstimate(e, err, src, pack_wh)
     if math.isfinite(r.pct):
-        return EnergyEstimate(r.pct / 100.0 * e_max_wh, base, "percent", pack_wh)
-    return EnergyEstimate(0.0, base, "none", pack_wh)
+        return EnergyEstimate(r.pct / 100.0 * e_max_wh, pct_err, "percent", pack_wh)
+    return EnergyEstimate(0.0, pct_err, "none", pack_wh)
 
 
 def capacity_mismatch_frac(pack_wh: float, e_max_wh: float) -> float:

@@ -74,6 +74,7 @@ class VehicleView:
     battery_energy_consumed_hj: int = -1    # BATTERY_STATUS.energy_consumed (hJ), -1 = unknown
     battery_current_consumed_mah: int = -1  # BATTERY_STATUS.current_consumed (mAh), -1 = unknown
     battery_voltage_v: float = math.nan     # pack voltage: voltages[] / SYS_STATUS.voltage_battery
+    battery_current_sensor: bool | None = None   # BATTERY_STATUS.current_battery measured (-1 / PX4's -100 cA: no sensor)
     pack_capacity_mah: float | None = None  # BATT_CAPACITY / BAT1_CAPACITY as read (None = not read / unknown)
     heartbeat_signed: bool = False          # the latest vehicle HEARTBEAT carried a MAVLink 2 signature
     landed_state: int = 0                   # EXTENDED_SYS_STATE.landed_state (0 = undefined / never received)

@@ -181,6 +181,7 @@ class BatteryParams:
     voltage_error_frac: float = 0.05    # current_consumed x nominal voltage vs the energy drawn: error bound
     capacity_tolerance_frac: float = 0.10   # |E_pack - E_max| / E_max above this is a preflight blocker
     param_timeout_s: float = 3.0        # wall time to read the capacity parameter (then: unknown, percent fallback)
+    percent_error_frac: float = 0.15    # battery_remaining's error when no current sensor backs it (voltage-based)
 
     def __post_init__(self) -> None:
         check(isinstance(self.capacity_param, str) and len(self.capacity_param) <= 16, "capacity_param",
@@ -190,6 +191,7 @@ class BatteryParams:
         check_finite_range("voltage_error_frac", self.voltage_error_frac, 0.0, 0.5)
         check_finite_range("capacity_tolerance_frac", self.capacity_tolerance_frac, 0.0, 1.0)
         check_finite_range("param_timeout_s", self.param_timeout_s, 0.1, 60.0)
+        check_finite_range("percent_error_frac", self.percent_error_frac, 0.0, 1.0)
 
 
 @dataclasses.dataclass(frozen=True)

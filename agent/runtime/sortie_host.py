@@ -40,11 +40,17 @@ class SortieHost:
         v = self.view
         pack_wh, nominal_v = getattr(self, "pack", None) or (None, None)
         r = BatteryReading(v.battery_pct, v.battery_energy_consumed_hj, v.battery_current_consumed_mah,
-                           v.battery_voltage_v)
+                           v.battery_voltage_v, getattr(v, "battery_current_sensor", None))
         self._batt_anchor = next_anchor(getattr(self, "_batt_anchor", None), r, nominal_v, v.armed)
-        return energy_estimate(r, pack_wh, nominal_v, self.params.uav.battery_capacity_wh,
-                               self.params.margin.soc_error_frac, self.cfg.battery.voltage_error_frac,
-                               self._batt_anchor)
+        en = energy_estimate(r, pack_wh, nominal_v, self.params.uav.battery_capacity_wh,
+                             self.params.margin.soc_error_frac, self.cfg.battery.voltage_error_frac,
+                             self._batt_anchor, self.cfg.battery.percent_error_frac)
+        if en.disagree_wh > 0 and not getattr(self, "_batt_disagree_logged", False):
+            self._batt_disagree_logged = True       # once per run: the counter and the percent disagree
+            self.log.write({"event": "battery_disagree", "source": en.source, "e_rem_wh": en.e_rem_wh,
+                            "disagree_wh": en.disagree_wh, "pct": _finite(v.battery_pct, -1.0),
+                            "t_s": _finite(v.t_s, -1.0)})
+        return en
 
     def observe(self, sortie) -> UavObservation:
         en = self.energy_now()
@@ -351,7 +357,7 @@ class SortieHost:
         out = []
         if not (math.isfinite(v.lat_deg) and math.isfinite(v.t_s)) or (v.lat_deg == 0.0 and v.lon_deg == 0.0):
             out.append("global position")
-        if v.home is None:
+        if v.home is None or v.home == (0.0, 0.0) or self.origin is None:
             out.append("HOME_POSITION")
         if v.sensors_health >= 0:
             for bit, what in ((mav.MAV_SYS_STATUS_SENSOR_GPS, "GPS"), (mav.MAV_SYS_STATUS_AHRS, "AHRS/EKF"),
@@ -391,12 +397,14 @@ class SortieHost:
 
     def touched_down(self) -> bool:
         """On the ground after a landing: disarmed, or landed_state ON_GROUND where the autopilot reports it
-        (PX4 reported ON_GROUND at +1.98 m relative altitude), else relative altitude <= land_alt_m."""
+        (PX4 reported ON_GROUND at +1.98 m relative altitude, and -4.5 m after an RTL), or relative altitude
+        <= land_alt_m unless landed_state says IN_AIR / TAKEOFF (ArduCopter in wind at the ground stays
+        LANDING, armed: then the disarm on the ground takes over)."""
         v = self.view
-        if not v.armed:
+        if not v.armed or v.landed_state == mav.MAV_LANDED_STATE_ON_GROUND:
             return True
-        if v.landed_state:
-            return v.landed_state == mav.MAV_LANDED_STATE_ON_GROUND
+        if v.landed_state in (mav.MAV_LANDED_STATE_IN_AIR, mav.MAV_LANDED_STATE_TAKEOFF):
+            return False
         return math.isfinite(v.rel_alt_m) and v.rel_alt_m <= self.cfg.flight.land_alt_m
 
     async def hold_over(self, node: int) -> None:
