@@ -111,6 +111,7 @@ class Agent(SortieHost):
         self.params_read: dict[str, float] = {}   # PARAM_VALUE by name (read_params)
         self.pack: tuple[float, float] | None = None   # (E_pack Wh, nominal V) read at connection (preflight)
         self.preflight_blocked: str | None = None
+        self.wind_sources: list[str] = []              # named by the preflight (wind_source_check)
         self.origin: tuple[float, float] | None = None   # the mission frame's origin (the depot): latched once
         self.autopilot_says: list[tuple[float, str]] = []   # (vehicle t, text) of EVENTs and STATUSTEXTs, latest 50
 
@@ -222,9 +223,12 @@ class Agent(SortieHost):
             self.estimator.attitude(m.time_boot_ms / 1000.0, m.roll, m.pitch, m.yaw, sysid=sysid)
         elif t == "WIND":
             if math.isfinite(v.t_s):
-                self.estimator.wind(v.t_s, m.direction, m.speed, sysid=sysid)
+                d = math.radians(m.direction)            # where it comes FROM: the air moves toward d + 180
+                if self._wind_plausible(-m.speed * math.cos(d), -m.speed * math.sin(d), "WIND"):
+                    self.estimator.wind(v.t_s, m.direction, m.speed, sysid=sysid)
         elif t == "WIND_COV":
-            self.estimator.wind_cov(m.time_usec / 1e6, m.wind_x, m.wind_y, m.var_horiz, sysid=sysid)
+            if self._wind_plausible(m.wind_x, m.wind_y, "WIND_COV"):
+                self.estimator.wind_cov(m.time_usec / 1e6, m.wind_x, m.wind_y, m.var_horiz, sysid=sysid)
         elif t == "BATTERY_STATUS":
             if m.id != 0:        # the first battery (the flight pack) only
                 return
@@ -305,6 +309,26 @@ class Agent(SortieHost):
         got = {n: self.params_read.get(n) for n in want}
         self.log.write({"event": "params_read", "values": got})
         return got
+
+    def _wind_plausible(self, wn: float, we: float, what: str) -> bool:
+        """Cross-check an autopilot's wind (north, east: where the air moves) against the vehicle's own motion
+        before fusing it: the airspeed it implies, |v_ground - w|, cannot exceed WIND_AIRSPEED_BOUND x V_A (the
+        airframe holds about V_A; PX4's EKF2 drag fusion with coefficients that do not fit read a 17-20 m/s
+        headwind opposite the ground velocity at 10 m/s: an implied airspeed near 28 m/s). Rejected: counted,
+        logged (the first and every 100th), never fused."""
+        v = self.view
+        if not (math.isfinite(wn) and math.isfinite(we)):
+            return True                     # the estimator rejects and counts non-finite values itself
+        air = math.hypot(v.vn_m_s - wn, v.ve_m_s - we)
+        bound = WIND_AIRSPEED_BOUND * float(getattr(self, "model_airspeed_m_s", self.params.uav.airspeed_m_s))
+        if air <= bound:
+            return True
+        n = self.counters["wind_rejected"] = self.counters.get("wind_rejected", 0) + 1
+        if n == 1 or n % 100 == 0:
+            self.log.write({"event": "wind_rejected", "source": what, "wind_ne_m_s": [wn, we],
+                            "ground_ne_m_s": [v.vn_m_s, v.ve_m_s], "implied_airspeed_m_s": air, "bound_m_s": bound,
+                            "count": n, "t_s": _finite(v.t_s, -1.0)})
+        return False
 
     # ------------------------------------------------------------------ autopilot reasons
     def _on_event_msg(self, m) -> None:
@@ -886,6 +910,9 @@ def _radii_m(lat_deg: float) -> tuple[float, float]:
     a, e2 = EARTH_R_M, 6.69437999014e-3
     s2 = math.sin(math.radians(lat_deg)) ** 2
     return a * (1.0 - e2) / (1.0 - e2 * s2) ** 1.5, a / math.sqrt(1.0 - e2 * s2) * math.cos(math.radians(lat_deg))
+
+
+WIND_AIRSPEED_BOUND = 1.5   # an autopilot wind implying more airspeed than 1.5 V_A is not the air (see _wind_plausible)
 
 
 # PX4's heavy onboard defaults a companion does not use (HIGHRES_IMU, ATTITUDE_QUATERNION, ODOMETRY,

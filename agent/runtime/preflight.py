@@ -81,9 +81,41 @@ async def read_pack(agent) -> list[Check]:
     return checks
 
 
+# the autopilot's own wind estimate: the parameter that turns it on, per autopilot (name, on when > 0)
+WIND_PARAMS = {"px4": "EKF2_DRAG_CTRL", "ardupilot": "EK3_DRAG_BCOEF_X"}
+
+
+async def wind_source_check(agent) -> Check:
+    """The certificate's wind source, named: the autopilot's estimate (PX4 WIND_COV with EKF2_DRAG_CTRL 1; ArduCopter
+    WIND with EK3_DRAG_BCOEF_X/Y set) and/or the agent's own calibrated drag channel. None of them: a BLOCK (PX4's
+    defaults estimate no wind: eps_W would stay at its prior and every sortie be refused after the hover). An
+    autopilot parameter left unanswered is a WARN (the stream is taken as the source and cross-checked in flight)."""
+    name = agent.autopilot_name()
+    ep = agent.estimator.params
+    own = bool(getattr(ep.drag, "enabled", False))
+    own_txt = f"the agent's drag channel ({ep.drag.airframe})" if own else ""
+    pname = WIND_PARAMS.get(name)
+    val = (await agent.read_params([pname], agent.cfg.battery.param_timeout_s)).get(pname) if pname else None
+    stream = {"px4": "WIND_COV (231)", "ardupilot": "WIND (168)"}.get(name, "WIND / WIND_COV")
+    ap_on = val is not None and val > 0
+    srcs = ([f"{stream} from {pname} = {val:g}"] if ap_on else []) + ([own_txt] if own else [])
+    agent.wind_sources = srcs
+    if srcs:
+        extra = "; autopilot wind cross-checked against the vehicle's motion before fusing" if ap_on else ""
+        return Check("wind source", OK, " and ".join(srcs) + extra)
+    if val is None:
+        return Check("wind source", WARN, f"{pname or 'the wind parameter'} not answered: {stream} taken as the source "
+                                          f"if it arrives (cross-checked in flight); no drag channel calibrated")
+    return Check("wind source", BLOCK, f"no wind source: {pname} = {val:g} (the autopilot estimates no wind) and the "
+                                       f"agent's drag channel is off (`ewr calibrate TLOG`)")
+
+
 async def launch_checks(agent) -> None:
-    """Before the first sortie of a run: the battery checks; a BLOCK raises :class:`PreflightBlocked`."""
-    blocked = [c for c in await read_pack(agent) if c.level == BLOCK]
+    """Before the first sortie of a run: the battery and wind-source checks; a BLOCK raises
+    :class:`PreflightBlocked`."""
+    checks = await read_pack(agent) + [await wind_source_check(agent)]
+    agent.log.write({"event": "wind_source", "check": dataclasses.asdict(checks[-1])})
+    blocked = [c for c in checks if c.level == BLOCK]
     if blocked:
         raise PreflightBlocked("; ".join(f"{c.name}: {c.detail}" for c in blocked))
 
@@ -148,6 +180,7 @@ async def run_check(agent, connect_timeout_s: float) -> list[Check]:
             checks.append(Check("home", BLOCK, f"no HOME_POSITION / position within {connect_timeout_s:g} s"
                                                + (f" ({sync_err})" if isinstance(sync_err, TimeoutError) else "")))
         checks += await read_pack(agent)
+        checks.append(await wind_source_check(agent))
         checks.append(_estimator_check(agent))
         checks.append(_signing_check(agent))
         checks.append(Check("vehicle", WARN if v.armed else OK,

@@ -668,10 +668,40 @@ class SortieHost:
                            "hover_budget_s": max(budget_wh, 0.0) / hover_w * 3600.0 if hover_w > 0 else None}
         return out
 
+    def measure_airspeed(self, edge: int, track: list) -> None:
+        """The speed as flown: the headway over the leg's last ``SPEED_WINDOW_S`` (from ``SPEED_SETTLE_S`` after
+        the leg began, so the acceleration is left out) and the estimated wind give the airspeed the airframe
+        made good (:func:`effective_airspeed_m_s`, the inverse of V_G = sqrt(V^2 - W_perp^2) + W_par). Below 95 %
+        of the planning V_A, the certificate's V_A becomes it (only ever lowered; every later decision record
+        carries it): PX4 accepts DO_CHANGE_SPEED 12 and a tilt-limited airframe flies 10."""
+        if len(track) < 2 or getattr(self, "_diverting", False):
+            return
+        t, d = track[-1]
+        t_leg = track[0][0]
+        old = [(ti, di) for ti, di in track if ti >= t_leg + SPEED_SETTLE_S and t - ti >= SPEED_WINDOW_S]
+        if not old or not (math.isfinite(d) and math.isfinite(old[-1][1])):
+            return
+        t0, d0 = old[-1]
+        headway = (d0 - d) / (t - t0)
+        est = self.estimator.estimate(self.view.t_s)
+        if not est.converged:
+            return
+        unit = np.asarray(self.graph.unit_ne[edge], dtype=float)
+        w = np.array([est.north_m_s, est.east_m_s], dtype=float)
+        w_par, w_perp = float(w @ unit), float(abs(w[0] * unit[1] - w[1] * unit[0]))
+        v_plan = float(self.params.uav.airspeed_m_s)
+        v_eff = effective_airspeed_m_s(headway, w_par, w_perp, v_plan)
+        if v_eff < 0.95 * v_plan:
+            self.params = dataclasses.replace(self.params, uav=dataclasses.replace(self.params.uav, airspeed_m_s=v_eff))
+            self.log.write({"event": "airspeed_as_flown", "t_s": self.view.t_s, "edge": int(edge),
+                            "headway_m_s": headway, "w_par_m_s": w_par, "w_perp_m_s": w_perp,
+                            "was_v_a_m_s": v_plan, "planning_v_a_m_s": v_eff})
+
     def _watch_progress(self, s, edge: int, u: int, track: list, dist_now_m: float) -> None:
         fp = self.cfg.flight
         t = self.view.t_s
         track.append((t, dist_now_m))
+        self.measure_airspeed(edge, track)
         old = [d for (ti, d) in track if t - ti >= fp.headway_window_s]
         if old and old[-1] - dist_now_m < fp.headway_min_m:
             returning = s.phase not in ("outbound_loaded", "delivery")
@@ -716,6 +746,10 @@ class SortieHost:
         r.update(extra)
         self.log.write({"event": "sortie", **r})
         return r
+
+
+SPEED_SETTLE_S = 10.0     # vehicle s after a leg begins before its speed is measured (the acceleration)
+SPEED_WINDOW_S = 20.0     # vehicle s of headway the speed as flown is measured over
 
 
 def effective_airspeed_m_s(headway_m_s: float, w_par_m_s: float, w_perp_m_s: float, cap_m_s: float,

@@ -40,13 +40,18 @@ def px4_vehicle(seed: int = 3) -> MavlinkVehicle:
     return core
 
 
-def fly(tmp_path, sorties: int, between=None, timeout_s: float = 240.0):
+def fly(tmp_path, sorties: int, between=None, timeout_s: float = 240.0, battery=None, second_nearest=False):
     """Fly ``sorties`` against an in-process px4 vehicle; ``between(core, sim, agent)`` runs after each sortie."""
     core = px4_vehicle()
     with SimThread(core) as sim:
         cfg = AgentConfig(link=LinkParams(heartbeat_timeout_s=2.0), flight=FlightParams(converge_timeout_s=120.0),
-                          scenario=ScenarioParams(max_sorties=sorties), flight_log=str(tmp_path / "flight.jsonl"))
+                          scenario=ScenarioParams(max_sorties=sorties), flight_log=str(tmp_path / "flight.jsonl"),
+                          **({"battery": battery} if battery is not None else {}))
         agent = Agent(cfg, load_model_params(), f"udpout:127.0.0.1:{sim.port}")
+        if second_nearest:     # the second sortie to the scenario's customer nearest the depot (one pack, no swap)
+            pool = [int(c) for a in agent.scenario.assignment for c in a if int(c) != agent.customers[0]]
+            near = min(pool, key=lambda c: math.dist((0.0, 0.0), agent.graph.ne_m[c]))
+            agent.customers = [agent.customers[0], near]
         if between is not None:
             real = agent.fly_sortie
 
@@ -102,10 +107,14 @@ def test_two_sorties_home_moved_to_a_truck_stop_the_frame_is_not_re_based(tmp_pa
                 core._home_locked = True           # as after a DO_SET_HOME: it stays there
             sim.call(set_home)
 
-    agent, results, (st, home, targets, cmds), log = fly(tmp_path, 2, between=move_home, timeout_s=280.0)
-    assert moved and math.dist(home, moved["home"]) < 1e-6
-    assert len(results) == 2, results
+    # a percent trusted to 2 % (a pack with a current sensor would give that): the second sortie is certifiable
+    from agent.runtime.config import BatteryParams
+    agent, results, (st, home, targets, cmds), log = fly(tmp_path, 2, between=move_home, timeout_s=280.0,
+                                                         battery=BatteryParams(percent_error_frac=0.02),
+                                                         second_nearest=True)
     assert not agent.failsafe_reasons, agent.failsafe_reasons
+    assert moved and math.dist(home, moved["home"]) < 1e-6
+    assert len(results) == 2 and results[1]["delivered"], results
     nodes = [tuple(map(float, p)) for p in agent.graph.ne_m]
     later = [t for t in targets if t[0] > moved["t"]]
     assert later, "no reposition after home moved"

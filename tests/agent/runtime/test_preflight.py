@@ -197,7 +197,9 @@ def test_check_on_px4_reads_bat1_capacity(tmp_path):
     with running_sim(duration_s=3600, speedup=10.0, extra=("--profile", "px4")) as port:
         p = _ewr_agent(port, tmp_path, "--check")
     rows = _lines(p.stdout)
-    assert p.returncode == 0, p.stdout + p.stderr
+    # PX4's defaults estimate no wind (EKF2_DRAG_CTRL 0) and no drag channel is calibrated: blocked, never armed
+    assert p.returncode == 4, p.stdout + p.stderr
+    assert rows["wind source"][0] == "BLOCK" and "EKF2_DRAG_CTRL = 0" in rows["wind source"][1], rows["wind source"]
     assert rows["autopilot"][1].startswith("px4 1.15.4")                 # as recorded
     # PX4 ships BAT1_CAPACITY -1 and the SIH battery has no current sensor: percent is the only charge it reports
     assert rows["battery capacity"][0] == "WARN" and "BAT1_CAPACITY = -1 (unset)" in rows["battery capacity"][1]

@@ -37,3 +37,30 @@ def test_a_counter_and_a_percent_that_disagree_take_the_lower_and_the_gap_as_err
     e_counter = PACK_WH - 0.2 * V_NOM
     assert e.disagree_wh > 0 and e.e_rem_wh == pytest.approx(0.6 * PACK_WH)
     assert e.err_wh >= abs(e_counter - 0.6 * PACK_WH)
+
+
+# ---------------------------------------------------------------- the autopilot's wind, cross-checked before fusing
+def _agent(tmp_path):
+    from agent.adapters.toml_config import load_model_params
+    from agent.runtime.agent import Agent
+    from agent.runtime.config import AgentConfig
+
+    return Agent(AgentConfig(flight_log=str(tmp_path / "f.jsonl")), load_model_params(), "udpout:127.0.0.1:9")
+
+
+def test_a_false_headwind_opposite_the_ground_velocity_is_rejected_a_real_wind_fused(tmp_path):
+    """PX4 EKF2 drag fusion with default coefficients at 10 m/s north: WIND_COV -18 m/s north (recorded)."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    a = _agent(tmp_path)
+    fused = []
+    a.estimator.wind_cov = lambda *args, **kw: fused.append(args)
+    a.view.vn_m_s, a.view.ve_m_s = 10.0, 0.0
+    mk = lambda wx, wy: mav.MAVLink_wind_cov_message(1_000_000, wx, wy, 0.0, 0.2, 0.0, 62.0, 0.0, 0.0)  # noqa: E731
+    a.on_message(mk(-18.2, 0.3))                 # implied airspeed 28 m/s: not the air
+    assert not fused and a.counters["wind_rejected"] == 1
+    a.on_message(mk(-5.0, 1.0))                  # a 5 m/s headwind: 15 m/s of airspeed, plausible
+    a.view.vn_m_s = 0.0
+    a.on_message(mk(11.0, 0.0))                  # 11 m/s while holding position
+    assert len(fused) == 2
+    a.log.close()
