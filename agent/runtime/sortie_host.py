@@ -283,7 +283,10 @@ class SortieHost:
                                                      name="takeoff"))
             except CommandError as exc:
                 if last or exc.result is None:     # unanswered: safe() already retried it
-                    raise CommandError(exc.result, exc.call + self._said(t_try)) from None
+                    said = self._said(t_try)
+                    if said:                       # the autopilot's reasons in the exit message
+                        exc.args = (str(exc) + said,)
+                    raise
                 why = str(exc) + self._said(t_try)
             else:
                 if attempt == 0:

@@ -65,6 +65,12 @@ class ParamsMixin:
             Param("BATT_CAPACITY", T.MAV_PARAM_TYPE_INT32, float(round(cap_mah)), 0, 1e9, writable=False),
             Param("SIM_SPEEDUP", T.MAV_PARAM_TYPE_REAL32, float(self.speedup), 0, 1e7, writable=False),
         ]
+        if self.profile.name == "ardupilot":
+            # EKF3's drag model, as set in the recorded wind runs (ArduCopter estimates no wind without it; its
+            # default 0 is what a companion's preflight must refuse)
+            plist += [Param("EK3_DRAG_BCOEF_X", T.MAV_PARAM_TYPE_REAL32, 17.209, 0.0, 1000.0),
+                      Param("EK3_DRAG_BCOEF_Y", T.MAV_PARAM_TYPE_REAL32, 17.209, 0.0, 1000.0),
+                      Param("EK3_DRAG_MCOEF", T.MAV_PARAM_TYPE_REAL32, 0.209, 0.0, 1.0)]
         if self.profile.px4_semantics:
             # PX4 v1.15.4's names and defaults (the recorded SIH airframe's where they are the autopilot's,
             # the simulated airframe's where they describe it); ArduPilot's names stay internal (hidden)

@@ -33,14 +33,18 @@ One vehicle, three faces, chosen with ``MavlinkVehicle(..., profile=NAME)`` or `
   ...), LOCAL_POSITION_NED, GLOBAL_POSITION_INT with lat/lon 0 before the origin, a reboot, STAT_FLTTIME and
   the calibration PARAM_VALUE broadcasts; ``tests/sim_bridge/autopilot/test_conformance_ardupilot.py`` lists
   each accepted difference.
-- ``px4``: PX4 by its documented behavior: streams from the start (WIND_COV, no WIND: 168 is an ArduPilot
-  message), HEARTBEAT autopilot MAV_AUTOPILOT_PX4 (12) with PX4 custom modes (main mode << 16 | sub mode << 24:
-  POSCTL, AUTO.LOITER for hold and guided, AUTO.TAKEOFF, AUTO.MISSION, AUTO.RTL, AUTO.LAND), NAV_TAKEOFF and
-  DO_REPOSITION (COMMAND_LONG or _INT) in any mode (they switch to AUTO.TAKEOFF / AUTO.LOITER), mission items
-  0..n-1 requested with MISSION_REQUEST_INT, COM_DISARM_PRFLT-style auto-disarm after 10 s on the ground.
-  Not modelled (documented differences): PX4's parameter names and bytewise parameter encoding (the table
-  keeps ArduPilot's names, c-cast), and SET_MESSAGE_INTERVAL of a message it cannot send answers
-  UNSUPPORTED (not checked against a PX4 recording).
+- ``px4``: PX4 v1.15.4 (SIH quadrotor) as recorded in ``../shared/data/px4-sitl/`` (README there, row by row;
+  held to the five recorded sessions by ``tests/sim_bridge/autopilot/test_conformance_px4.py``; the commands
+  and events are in :mod:`~sim_bridge.autopilot.px4`): streams from the start at PX4's onboard rates, but no
+  position or attitude before the estimator has one (``position_ready_s`` 34.6 s: HEARTBEAT UNINIT, ARM
+  TEMPORARILY_REJECTED until then), boots in Hold; HEARTBEAT autopilot MAV_AUTOPILOT_PX4 (12) with PX4 custom
+  modes (main << 16 | sub << 24) and base_mode 29 / 157; NAV_TAKEOFF param7 AMSL, param5/6 lat/lon (NaN = here),
+  always ACCEPTED; DO_REPOSITION z AMSL in any frame; home follows the vehicle while disarmed (it moves to every
+  landing point), auto-disarm 2 s after landing (COM_DISARM_LAND), COM_DISARM_PRFLT 10 s; EVENT (410) for its
+  reasons, STATUSTEXT only to a link with a GCS heartbeat; BATTERY_STATUS without a current sensor; tilt-limited
+  to ``max_speed_m_s`` 10 m/s; WIND_COV only with EKF2_DRAG_CTRL 1 once airborne; MISSION_REQUEST (float) first,
+  then the partner's variant; item 0 a real waypoint; PX4 parameter names (INT32 bytewise). Not modelled: the
+  905 parameters, the sensor-internal streams, a reboot (the conformance test lists each accepted difference).
 - ``legacy``: sim_bridge before profiles existed, byte for byte (streams at once, WIND and WIND_COV, every
   command form accepted, item 0 a waypoint, no auto-disarm); the tests written against it select it.
 """

@@ -33,7 +33,11 @@ def test_strong_wind_without_headway_ends_on_the_ground_disarmed_and_replays(tmp
                                                                                                12.0, 8.0)
     assert next(r for r in log if r["event"] == "speed_set")["airspeed_m_s"] == 12.0
     decisions = [r for r in log if r["event"] == "decision"]
-    assert decisions and all(r["airspeed_m_s"] == 8.0 or r.get("divert") for r in decisions)
+    assert decisions and decisions[0]["airspeed_m_s"] == 8.0
+    # later ones at the airspeed as flown once it fell below 95 % of it (measured headway and the wind estimate)
+    flown = [r["planning_v_a_m_s"] for r in log if r["event"] == "airspeed_as_flown"]
+    assert all(r["airspeed_m_s"] == 8.0 or r.get("divert") or r["airspeed_m_s"] in flown for r in decisions)
+    assert all(v < 0.95 * 8.0 for v in flown)
     # measured headway with every re-check; it went negative once the wind rose (drifting back)
     heads = [r["headway_m_s"] for r in log if r["event"] == "recheck" and r["headway_m_s"] is not None]
     assert heads and min(heads) < 0.5, heads[-5:]
@@ -99,7 +103,7 @@ async def _cruise_speed(tmp_path, port):
 @pytest.mark.parametrize("profile, airspeed, expect", [
     ("ardupilot", 10.0, ("WPNAV_SPEED", 10.0, 10.0)),     # WPNAV_SPEED 1000 cm/s < V_A: planned at 10 m/s
     ("ardupilot", 15.0, ("WPNAV_SPEED", 15.0, 12.0)),     # faster than V_A: the model's V_A
-    ("px4", 10.0, ("MPC_XY_CRUISE", None, 12.0))])        # sim_bridge's px4 keeps ArduPilot names: unknown -> V_A
+    ("px4", 10.0, ("MPC_XY_CRUISE", 10.0, 10.0))])        # sim_bridge's px4 has PX4's names (as recorded)
 def test_the_planning_airspeed_is_min_of_the_autopilots_cruise_speed_and_v_a(tmp_path, profile, airspeed, expect):
     import asyncio
 
