@@ -82,10 +82,15 @@ class VehicleView:
     battery_energy_consumed_hj: int = -1    # BATTERY_STATUS.energy_consumed (hJ), -1 = unknown
     battery_current_consumed_mah: int = -1  # BATTERY_STATUS.current_consumed (mAh), -1 = unknown
     battery_voltage_v: float = math.nan     # pack voltage: voltages[] / SYS_STATUS.voltage_battery
+    battery_current_sensor: bool | None = None   # BATTERY_STATUS.current_battery measured (-1 / PX4's -100 cA: no sensor)
     pack_capacity_mah: float | None = None  # BATT_CAPACITY / BAT1_CAPACITY as read (None = not read / unknown)
     heartbeat_signed: bool = False          # the latest vehicle HEARTBEAT carried a MAVLink 2 signature
     vd_m_s: float = math.nan                # GLOBAL_POSITION_INT.vz: vertical speed, down positive
     landed_state: int = -1                  # EXTENDED_SYS_STATE.landed_state (MAV_LANDED_STATE_*), -1 = never sent
+    alt_msl_m: float = math.nan             # GLOBAL_POSITION_INT.alt (AMSL)
+    home_alt_msl_m: float = math.nan        # HOME_POSITION.altitude (AMSL): the altitude reference, never the frame
+    sensors_health: int = -1                # SYS_STATUS onboard_control_sensors_health (-1 = no SYS_STATUS yet)
+    sensors_present: int = 0                # SYS_STATUS onboard_control_sensors_present
 
 
 AUTOPILOT_NAMES = {mav.MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot", mav.MAV_AUTOPILOT_PX4: "px4"}
