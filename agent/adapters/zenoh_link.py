@@ -69,9 +69,9 @@ import time
 from typing import Any, Callable, Generic, TypeVar
 
 from agent.core.errors import EwrError, Reason, require_extra
+from agent.fleet.messages import MessageError
 
 zenoh = require_extra("zenoh", "fleet", "the fleet link (Eclipse Zenoh)")
-from agent.fleet.messages import MessageError
 
 log = logging.getLogger(__name__)
 

@@ -150,7 +150,7 @@ class FleetView:
         """The current state (also kept as ``self.state``); call it periodically for tracks and history."""
         co = self._get()
         self._hook(co)
-        lay = self.layout()
+        self.layout()
         now = self._wall()
         if co is None or getattr(co, "ledger", None) is None:
             base = dict(self.state) if self.state else {"uavs": [], "truck": None, "deliveries": None}

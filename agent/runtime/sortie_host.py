@@ -300,7 +300,6 @@ class SortieHost:
         if isinstance(eff, Goto):
             u = eff.node
             if self._goto_node != u:        # a new leg: command it, then show the route to the ground station
-                s = self._sortie
                 await self.safe(lambda: self.goto(*self.graph.ne_m[u]))
                 d = self._last_decision[1] if getattr(self, "_last_decision", None) else None
                 await self.upload_route(list(d.path) if d is not None else [u])

@@ -19,7 +19,7 @@ import math
 import sys
 from pathlib import Path
 
-from agent.adapters.toml_config import CONFIG_DIR, REPO_ROOT, load_model_params, load_sections
+from agent.adapters.toml_config import CONFIG_DIR, load_model_params, load_sections
 from agent.core.planners import PLANNERS
 from agent.core.scenario import generate_scenario
 from sim_bridge.params import DEFAULT_SIM_CONFIG, SimConfig, load_sim_config

@@ -38,7 +38,6 @@ import signal
 import sys
 from pathlib import Path
 
-from agent.adapters.toml_config import REPO_ROOT
 
 # the recorded ArduCopter's behavior: what the agent's end-to-end tests and `ewr demo` fly
 CLI_DEFAULT_PROFILE = "ardupilot"

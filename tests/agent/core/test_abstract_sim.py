@@ -13,7 +13,7 @@ from agent.core.graph import EdgeWind
 from agent.core.mission import Outcome
 from agent.core.params import ModelParams
 from agent.core.planners import EWRPlanner, OnlineReplanPlanner
-from agent.core.sortie import Goto, Hold, Land, Sense, Takeoff, sortie_driver
+from agent.core.sortie import Goto, Hold, Land, Sense, Takeoff
 from agent.core.step import ReturnWindows
 from tests.agent.core.graphs import knn_graph
 

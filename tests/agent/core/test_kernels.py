@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from agent.core.graph import EdgeWind, update_edges, update_edges_kernel
-from agent.core.params import ModelParams, UavParams
+from agent.core.params import ModelParams
 from agent.core.planners import EWRPlanner
 from agent.core.step import ReturnWindows, StepContext, UavObservation
 from tests.agent.core.graphs import knn_graph

@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 
 from agent.core.abstract_sim import fly_sortie
-from agent.core.energy import edge_energy, power_terms
+from agent.core.energy import power_terms
 from agent.core.graph import EdgeWind, follow
 from agent.core.mission import Outcome
 from agent.core.params import MarginParams, ModelParams, PlannerParams, UavParams

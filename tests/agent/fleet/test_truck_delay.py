@@ -4,7 +4,6 @@ landing. Real Zenoh sessions on tcp/127.0.0.1 (multicast scouting off), every wa
 
 from __future__ import annotations
 
-import asyncio
 import math
 import time
 

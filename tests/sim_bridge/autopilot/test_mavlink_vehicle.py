@@ -32,8 +32,9 @@ from sim_bridge.autopilot.vehicle import (AUTO, GUIDED, LAND, LOITER, RTL, STABI
 from sim_bridge.params import DEFAULT_SIM_CONFIG, SimConfig, load_sim_config
 from sim_bridge.wind.logs import read_wind_log
 
-M = mavlink
 from tests.paths import REPO, WIND_DATA, needs_shared_wind
+
+M = mavlink
 WIND_LOG = WIND_DATA / "iem_asos_CLE_2010-10-23_28_storm.csv"   # the public log, read in place
 NAN = float("nan")
 KEY = bytes(range(32))

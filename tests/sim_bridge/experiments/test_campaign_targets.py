@@ -11,7 +11,6 @@ import csv
 import json
 import math
 import types
-from pathlib import Path
 
 import pytest
 from scipy.stats import binomtest

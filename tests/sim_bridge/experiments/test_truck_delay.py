@@ -5,7 +5,6 @@ shows the check fails when the hover at the certified target is left unchecked."
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import pytest
