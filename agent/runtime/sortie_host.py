@@ -287,7 +287,6 @@ class SortieHost:
             self._on_event(eff)
             return None
         if isinstance(eff, Takeoff):
-            s = self._sortie
             await self.launch(eff.alt_m)
             self._decision_pos_wall = math.nan  # the launch decision's latency includes the takeoff: not measured
             return self._status()
