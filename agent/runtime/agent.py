@@ -59,7 +59,7 @@ from agent.runtime.common import (AUTOPILOT_NAMES, EARTH_R_M, MODE_PARAMS, REBOO
                                   LinkLost, PilotTakeover,
                                   StopRequested, VehicleRebooted, VehicleUnobserved, VehicleView, _finite)
 from agent.runtime.common import decision_inputs  # noqa: F401  (re-exported: ewr replay, tests)
-from agent.runtime.battery import pack_voltage_v
+from agent.core.battery import pack_voltage_v
 from agent.runtime.link import VehicleLink
 from agent.runtime.preflight import PreflightBlocked, launch_checks, scenario_mismatch
 from agent.runtime.failsafe import FailsafeHost, GroundEvidence

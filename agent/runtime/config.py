@@ -177,7 +177,7 @@ class WindMapParams:
 
 @dataclasses.dataclass(frozen=True)
 class BatteryParams:
-    """[battery]: the pack as the autopilot reports it (:mod:`agent.runtime.battery`)."""
+    """[battery]: the pack as the autopilot reports it (:mod:`agent.core.battery`)."""
 
     capacity_param: str = ""            # "" = BATT_CAPACITY (ArduPilot) / BAT1_CAPACITY (PX4), in mAh
     cells: int = 0                      # series cells; 0 = from the pack voltage (smallest count at 3.5-4.35 V/cell)

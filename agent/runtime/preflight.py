@@ -17,7 +17,7 @@ import asyncio
 import dataclasses
 import math
 
-from agent.runtime.battery import (capacity_mismatch_frac, cells_from_voltage, pack_energy_wh)
+from agent.core.battery import (capacity_mismatch_frac, cells_from_voltage, pack_energy_wh)
 
 OK, WARN, BLOCK = "OK", "WARN", "BLOCK"
 EXIT_BLOCKED = 4

@@ -33,18 +33,17 @@ class SortieHost:
     """Sortie methods of :class:`agent.runtime.agent.Agent`."""
 
     def energy_now(self):
-        """E_rem and its error bound (dE_soc) as the autopilot reports them: :func:`agent.runtime.battery.energy_estimate`
+        """E_rem and its error bound (dE_soc) as the autopilot reports them: :func:`agent.core.battery.energy_estimate`
         with the pack read at connection (``self.pack``: E_pack Wh, V_nom), percent x E_max without it."""
-        from agent.runtime.battery import BatteryReading, energy_estimate, next_anchor
+        from agent.core.battery import BatteryReading, e_rem
 
         v = self.view
         pack_wh, nominal_v = getattr(self, "pack", None) or (None, None)
         r = BatteryReading(v.battery_pct, v.battery_energy_consumed_hj, v.battery_current_consumed_mah,
                            v.battery_voltage_v, getattr(v, "battery_current_sensor", None))
-        self._batt_anchor = next_anchor(getattr(self, "_batt_anchor", None), r, nominal_v, v.armed)
-        en = energy_estimate(r, pack_wh, nominal_v, self.params.uav.battery_capacity_wh,
-                             self.params.margin.soc_error_frac, self.cfg.battery.voltage_error_frac,
-                             self._batt_anchor, self.cfg.battery.percent_error_frac)
+        en, self._batt_anchor = e_rem(r, getattr(self, "_batt_anchor", None), v.armed, pack_wh, nominal_v,
+                                      self.params.uav.battery_capacity_wh, self.params.margin.soc_error_frac,
+                                      self.cfg.battery.voltage_error_frac, self.cfg.battery.percent_error_frac)
         if en.disagree_wh > 0 and not getattr(self, "_batt_disagree_logged", False):
             self._batt_disagree_logged = True       # once per run: the counter and the percent disagree
             self.log.write({"event": "battery_disagree", "source": en.source, "e_rem_wh": en.e_rem_wh,

@@ -24,8 +24,9 @@ Per sortie (a UAV, one customer), flown by the one sortie driver :func:`agent.co
      autopilot's WIND (ArduPilot) or WIND_COV (PX4) report), ``estimate(t)`` -> mean, eps_W, tau;
      eps_W is raised to ``unconverged_eps_m_s`` while the filter says it has not converged; per-edge
      wind by :func:`agent.core.planners.fleet.local_edge_wind` (eps_W, tau_e grow with distance from the UAV);
-   - energy: E_rem = BATTERY_STATUS ``battery_remaining`` (the autopilot's coulomb-counter SOC, integer
-     percent) times E_max, dE_soc = ``soc_error_frac`` E_max;
+   - energy: E_rem and dE_soc from the BATTERY_STATUS fields by :func:`agent.core.battery.e_rem`, the agent's
+     own path (the counter against the pack that BATT_CAPACITY x cells x the nominal cell voltage gives, the
+     percent where no current sensor counts);
    - one step context per decision (:func:`agent.core.planners.fleet.fleet_context`).
 
    Planning time per step = wall time of estimate -> per-edge wind -> context -> ``decide``; the M_min
@@ -89,6 +90,7 @@ import time
 
 import numpy as np
 
+from agent.core.battery import BatteryReading, e_rem, pack_energy_wh
 from agent.core.estimation.estimator import WindEstimator
 from agent.runtime.common import decision_inputs
 from agent.core.planners.fleet import fleet_context
@@ -340,7 +342,6 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
     dt = 1.0 / fid.physics_hz
     alt = flight.cruise_alt_m
     e_max = params.uav.battery_capacity_wh
-    soc_err = params.margin.soc_error_frac * e_max
     payload0 = params.uav.payload_kg
     tel_p = _telemetry_params(sim, fid, setup.autopilot)
     sim_b = dataclasses.replace(sim, battery=dataclasses.replace(sim.battery, initial_soc=setup.budget_pct / 100.0))
@@ -419,7 +420,11 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
             tel = TelemetrySynth(tel_p, np.random.default_rng(ss[1]), cells=sim.battery.cells)
             est = WindEstimator(est_params)
             feed = est.feed
-            bat = {"pct": math.nan}
+            bat = {"r": BatteryReading(), "anchor": None}
+            # the pack as the agent reads it: BATT_CAPACITY (the model's nominal mAh) x cells x the nominal cell voltage
+            nominal_v = sim.battery.cells * agent.battery.cell_nominal_v
+            pack_wh = pack_energy_wh(veh.battery.capacity_nominal_ah * 1000.0, sim.battery.cells,
+                                     agent.battery.cell_nominal_v)
             st = {"s": veh.state, "n": 0}
 
             def fly(cmd: Command, done, max_s: float) -> object:
@@ -434,7 +439,9 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                     n += 1
                     for r in tstep(s):
                         if r.NAME == "BATTERY_STATUS":
-                            bat["pct"] = r.battery_remaining_pct
+                            bat["r"] = BatteryReading(float(r.battery_remaining_pct), int(r.energy_consumed_hj),
+                                                      int(r.current_consumed_mah), float(r.voltage_v),
+                                                      bool(r.current_a >= 0.0))
                         else:
                             feed(r)
                     if track is not None and n % track_every == 0:
@@ -469,8 +476,11 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                 if isinstance(eff, Sense):
                     rec["t0"] = time.perf_counter()
                     e = est.estimate(s.t_s)
-                    e_rem = bat["pct"] / 100.0 * e_max if math.isfinite(bat["pct"]) else 0.0
-                    return Reading(s.t_s, e_rem, soc_err, {"north_m_s": e.north_m_s, "east_m_s": e.east_m_s,
+                    # E_rem as the agent computes it from the same BATTERY_STATUS fields (agent.core.battery.e_rem)
+                    en, bat["anchor"] = e_rem(bat["r"], bat["anchor"], s.airborne, pack_wh, nominal_v, e_max,
+                                              params.margin.soc_error_frac, agent.battery.voltage_error_frac,
+                                              agent.battery.percent_error_frac)
+                    return Reading(s.t_s, en.e_rem_wh, en.err_wh, {"north_m_s": e.north_m_s, "east_m_s": e.east_m_s,
                                                            "eps_m_s": e.eps_m_s, "tau_s": e.tau_s,
                                                            "converged": bool(e.converged)},
                                    windows=sched(n_late(s.t_s))[1])

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from agent.runtime.battery import BatteryReading, energy_estimate, next_anchor
+from agent.core.battery import BatteryReading, energy_estimate, next_anchor
 
 E_MAX, SOC_ERR, V_ERR, PCT_ERR = 100.0, 0.02, 0.05, 0.15
 PACK_WH, V_NOM = 95.9, 14.8                     # BAT1_CAPACITY 6480 mAh x 4 x 3.7 V

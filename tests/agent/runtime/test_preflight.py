@@ -1,6 +1,6 @@
 """Preflight and the battery as the autopilot reports it.
 
-- the pure battery reading (agent.runtime.battery): counters against the pack capacity, the anchor, the
+- the pure battery reading (agent.core.battery): counters against the pack capacity, the anchor, the
   percent fallback, the cell count from the voltage;
 - ``ewr agent --check`` as a real process against a real sim_bridge (``ardupilot`` profile) over loopback
   UDP: a ready vehicle exits 0, a pack far from the model's E_max is a BLOCK (exit 4), and a run with that
@@ -17,7 +17,7 @@ import sys
 import pytest
 
 from agent.adapters.toml_config import REPO_ROOT
-from agent.runtime.battery import (Anchor, BatteryReading, cells_from_voltage, energy_estimate, next_anchor,
+from agent.core.battery import (Anchor, BatteryReading, cells_from_voltage, energy_estimate, next_anchor,
                                    pack_energy_wh, pack_voltage_v)
 from tests.agent.runtime.simproc import running_sim
 
@@ -163,7 +163,7 @@ def test_the_battery_reading_on_the_recorded_arducopter_delivery():
     counter leaves 23.4 Wh where percent x E_max would claim 30 Wh."""
     from pymavlink import mavutil
 
-    from agent.runtime.battery import capacity_mismatch_frac
+    from agent.core.battery import capacity_mismatch_frac
     from tests.paths import SHARED_DATA
 
     tlog = SHARED_DATA / "ardupilot-sitl" / "companion-delivery-wind5.tlog"

@@ -148,3 +148,13 @@ def energy_estimate(r: BatteryReading, pack_wh: float | None, nominal_v: float |
 def capacity_mismatch_frac(pack_wh: float, e_max_wh: float) -> float:
     """|E_pack - E_max| / E_max (the preflight compares it with ``capacity_tolerance_frac``)."""
     return abs(pack_wh - e_max_wh) / e_max_wh
+
+
+def e_rem(r: BatteryReading, anchor: Anchor | None, armed: bool, pack_wh: float | None, nominal_v: float | None,
+          e_max_wh: float, soc_error_frac: float, voltage_error_frac: float,
+          percent_error_frac: float | None = None) -> tuple[EnergyEstimate, Anchor | None]:
+    """E_rem of one BATTERY_STATUS reading and the anchor to keep: the one path the agent and the campaign
+    both take (:func:`next_anchor`, then :func:`energy_estimate`)."""
+    a = next_anchor(anchor, r, nominal_v, armed)
+    return energy_estimate(r, pack_wh, nominal_v, e_max_wh, soc_error_frac, voltage_error_frac, a,
+                           percent_error_frac), a
