@@ -8,15 +8,34 @@ does; DISARM_DELAY defaults to the profile's (10 s for ``ardupilot`` and ``px4``
   (cm/s, 0 = WPNAV_SPEED), LAND_SPEED, DISARM_DELAY, BATT_CAPACITY (mAh: the battery model's nominal
   capacity, the one its coulomb counter and battery_remaining use), SIM_SPEEDUP; the ``px4`` profile also
   BAT1_CAPACITY (PX4's name, the same value). Read-only ones answer a
-  PARAM_SET with their unchanged value (counted ``param_readonly``); unknown names get no answer.
+  PARAM_SET with their unchanged value (counted ``param_readonly``); unknown names get no answer. The
+  ``ardupilot`` profile also has ``ARDUCOPTER_GCS_PARAMS`` (FENCE_*, RALLY_TOTAL, ARMING_CHECK,
+  BATT_MONITOR), read-only, with ArduCopter's recorded defaults and types.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import struct
 
 from sim_bridge.autopilot.common import M
+
+# ArduCopter 4.7's defaults (name, type, value) of the parameters a ground station's geofence, rally, arming and
+# battery views read, as recorded (mavproxy-gcs-session.tlog). Read-only here: sim_bridge enforces no fence.
+ARDUCOPTER_GCS_PARAMS: tuple[tuple[str, int, float], ...] = (
+    ("FENCE_ENABLE", M.MAV_PARAM_TYPE_INT8, 0.0), ("FENCE_TYPE", M.MAV_PARAM_TYPE_INT8, 7.0),
+    ("FENCE_ACTION", M.MAV_PARAM_TYPE_INT8, 1.0), ("FENCE_ALT_MAX", M.MAV_PARAM_TYPE_REAL32, 100.0),
+    ("FENCE_RADIUS", M.MAV_PARAM_TYPE_REAL32, 150.0), ("FENCE_MARGIN", M.MAV_PARAM_TYPE_REAL32, 2.0),
+    ("FENCE_TOTAL", M.MAV_PARAM_TYPE_INT8, 0.0), ("FENCE_ALT_MIN", M.MAV_PARAM_TYPE_REAL32, -10.0),
+    ("FENCE_AUTOENABLE", M.MAV_PARAM_TYPE_INT8, 0.0), ("RALLY_TOTAL", M.MAV_PARAM_TYPE_INT8, 0.0),
+    ("ARMING_CHECK", M.MAV_PARAM_TYPE_INT32, 1.0), ("BATT_MONITOR", M.MAV_PARAM_TYPE_INT8, 4.0),
+)
+
+
+FTP_ACK, FTP_NAK = 128, 129                          # MAVFTP opcodes and error code (mavlink.io/en/services/ftp)
+FTP_OP_TERMINATE_SESSION, FTP_OP_RESET_SESSIONS = 1, 2
+FTP_ERR_FILE_NOT_FOUND = 10
 
 
 # ---- parameters ---------------------------------------------------------------------------------------
@@ -58,6 +77,8 @@ class ParamsMixin:
         if self.profile.name == "px4":   # PX4's name for the pack capacity (mAh, FLOAT; -1 = unset)
             plist.append(Param("BAT1_CAPACITY", T.MAV_PARAM_TYPE_REAL32, float(round(cap_mah)), -1.0, 1e6,
                                writable=False))
+        if self.profile.arducopter_gcs:   # what MAVProxy's fence/rally/arm/battery modules read: recorded defaults
+            plist += [Param(n, t, v, v, v, writable=False) for n, t, v in ARDUCOPTER_GCS_PARAMS]
         if self.profile.stat_runtime_period_s is not None:
             plist.append(Param("STAT_RUNTIME", T.MAV_PARAM_TYPE_INT32, 0.0, 0, 4e9, writable=False))
         return {p.name: p for p in plist}
@@ -113,4 +134,21 @@ class ParamsMixin:
         if name == "WPNAV_SPEED":
             self._refresh_speed()
         self._send_param(p, idx)
+
+    # ================================================================ MAVFTP (what a ground station tries first)
+    def _on_file_transfer_protocol(self, m) -> None:
+        """MAVFTP: no files here. ArduCopter serves ``@PARAM/param.pck``; MAVProxy asks for it before
+        PARAM_REQUEST_LIST. sim_bridge answers every file request NAK FileNotFound (a session reset or
+        terminate ACK), so the client falls back to the parameter protocol at once instead of timing out."""
+        if m.target_system not in (0, self.sysid) or m.target_component not in (0, self.compid):
+            return
+        seq, session, opcode = struct.unpack_from("<HBB", bytes(m.payload[:4]))
+        ack = opcode in (FTP_OP_TERMINATE_SESSION, FTP_OP_RESET_SESSIONS)
+        data = b"" if ack else bytes([FTP_ERR_FILE_NOT_FOUND])
+        hdr = struct.pack("<HBBBBBBI", (seq + 1) & 0xFFFF, session, FTP_ACK if ack else FTP_NAK, len(data), opcode,
+                          0, 0, 0)
+        payload = list((hdr + data).ljust(251, b"\0"))
+        self._send(self._mav.file_transfer_protocol_encode(0, m.get_srcSystem(), m.get_srcComponent(), payload))
+        if not ack:
+            self.events["ftp_refused"] += 1
 

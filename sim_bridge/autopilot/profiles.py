@@ -24,6 +24,12 @@ One vehicle, three faces, chosen with ``MavlinkVehicle(..., profile=NAME)`` or `
   - AUTOPILOT_VERSION flight_sw_version 0x04070000 (4.7.0 dev), capabilities 64495; GET_HOME_POSITION (410)
     FAILED before the origin is set;
   - PARAM_VALUE answering a read by name or a PARAM_SET carries param_index 65535;
+  - SYS_STATUS sensor bits as recorded: the geofence (and terrain, logging, proximity, RC receiver,
+    propulsion) present, the fence not enabled but healthy, AHRS once the origin is set, position and altitude
+    control in the modes that use them, logging while armed; FENCE_*, RALLY_TOTAL, ARMING_CHECK and
+    BATT_MONITOR parameters with the recorded defaults (read-only), so a ground station behind a router
+    (MAVProxy's fence, rally, arm and battery modules) sees what it sees with ArduCopter: no false
+    "fence breach";
   - the land detector: after a touchdown with the near-ground wind (the mean wind at 10 m) above
     ``land_detect_max_wind_m_s`` the copter is not "landed": it stays armed (landed_state LANDING) and a
     disarm is refused with MAV_RESULT_FAILED until the wind has been below the limit for 1 s (a forced
@@ -91,6 +97,8 @@ class AutopilotProfile:
     sim_truth: bool                         # SIMSTATE (164) and SIM_STATE (108), ArduPilot SITL's truth
     boot_s: float                           # system_status BOOT until this simulated time (0 = none)
     stat_runtime_period_s: float | None     # unsolicited PARAM_VALUE STAT_RUNTIME (index 65535) period
+    arducopter_gcs: bool = False            # what a ground station reads, as ArduCopter: SYS_STATUS sensor bits
+                                            # (geofence present, healthy), FENCE_*/RALLY_TOTAL params, MAVFTP NAK
 
 
 ARDUCOPTER_CAPABILITIES = 64495            # as the recorded ArduCopter 4.7.0-dev reports
@@ -114,7 +122,7 @@ ARDUPILOT = dataclasses.replace(
     reposition_long=False, reposition_on_ground_ok=True, flight_sw_version=ARDUCOPTER_SW_VERSION,
     capabilities=ARDUCOPTER_CAPABILITIES, param_index_by_name=False, request_data_stream=True,
     get_home_position=True, ardupilot_texts=True, land_detect_max_wind_m_s=7.5, guided_flag_land=True,
-    sim_truth=True, boot_s=2.0, stat_runtime_period_s=30.0)
+    sim_truth=True, boot_s=2.0, stat_runtime_period_s=30.0, arducopter_gcs=True)
 
 PX4 = dataclasses.replace(
     LEGACY, name="px4", autopilot=M.MAV_AUTOPILOT_PX4, wind_msg=False, disarm_delay_s=10.0, takeoff_any_mode=True,

@@ -24,10 +24,16 @@ import hashlib
 import math
 from typing import Callable
 
-from sim_bridge.autopilot.common import (AUTO, LAND, M, MSG_STATUSTEXT, _ADDRESS_REASONS,
+from sim_bridge.autopilot.common import (AUTO, LAND, M, MSG_STATUSTEXT, STABILIZE, _ADDRESS_REASONS,
                                          _FRAMING_REASONS, _GUIDED_FLAG_MODES, _SENSORS, _SIGNING_REASONS, _Stream,
                                          _clamp_i16)
 from sim_bridge.vehicle import telemetry as tlm
+
+# SYS_STATUS sensor bits of the recorded ArduCopter 4.7 SITL (see StreamsMixin._arducopter_gcs)
+_AP_PRESENT = 0x5371FC2F       # sensors, controls, motors, RC, GEOFENCE, AHRS, terrain, logging, battery, prearm
+_AP_ENABLED = 0x52419C2F       # disarmed in STABILIZE before the AHRS is up: no geofence, no position control
+_AP_HEALTH = 0x47519C2F        # the same, with GEOFENCE and PROXIMITY healthy
+_AP_POS_CONTROL = M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
 
 
 class StreamsMixin:
@@ -226,19 +232,50 @@ class StreamsMixin:
         self._send(self._mav.heartbeat_encode(M.MAV_TYPE_QUADROTOR, self.profile.autopilot, self._base_mode(),
                                               self._wire_mode(), self._system_status(), 3))
 
+    def _arducopter_gcs(self) -> tuple[int, int, int]:
+        """SYS_STATUS (present, enabled, health) as the recorded ArduCopter 4.7 SITL sends them.
+
+        Recorded (companion-refusals, -turbulent-wind8, -request-data-stream): present 0x5371fc2f; enabled
+        0x52419c2f + AHRS from about 3 s after the EKF origin, + Z/XY position control in the modes that use
+        it, + LOGGING while armed and 15 s after; health 0x47519c2f (the geofence HEALTHY although not enabled: a ground
+        station reads a missing health bit as a breach) + AHRS, the enabled controls, PREARM_CHECK from
+        about 4 s after the origin unless a position mode waits for the EKF to use GPS.
+        """
+        s, prof = self.state, self.profile
+        t_origin = prof.origin_set_s if prof.home_events else 0.0
+        enabled, health = _AP_ENABLED, _AP_HEALTH
+        if s.t_s >= t_origin + 3.0:
+            enabled |= M.MAV_SYS_STATUS_AHRS
+            health |= M.MAV_SYS_STATUS_AHRS
+        if self.mode != STABILIZE:
+            enabled |= _AP_POS_CONTROL
+            health |= _AP_POS_CONTROL
+        if s.armed:                                  # logging: while armed and 15 s after the disarm, as recorded
+            self._ap_logging_until_s = s.t_s + 15.0
+        if s.t_s < getattr(self, "_ap_logging_until_s", -1.0):
+            enabled |= M.MAV_SYS_STATUS_LOGGING
+        if s.crashed:
+            health &= ~M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+        needs_gps = self.mode != STABILIZE and s.t_s < prof.position_ready_s
+        if not s.crashed and s.soc_est >= 0.05 and s.t_s >= t_origin + 4.0 and not needs_gps:
+            health |= M.MAV_SYS_STATUS_PREARM_CHECK
+        return _AP_PRESENT, enabled, health
+
     def _sys_status(self):
         s = self.state
         r = self.rejected
         health = _SENSORS if not s.crashed else _SENSORS & ~M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
         if not s.crashed and s.soc_est >= 0.05:
             health |= M.MAV_SYS_STATUS_PREARM_CHECK
-        present = _SENSORS | M.MAV_SYS_STATUS_PREARM_CHECK
+        present = enabled = _SENSORS | M.MAV_SYS_STATUS_PREARM_CHECK
+        if self.profile.arducopter_gcs:
+            present, enabled, health = self._arducopter_gcs()
 
         def c16(keys) -> int:
             return min(sum(r[k] for k in keys), 65535)
 
         return self._mav.sys_status_encode(
-            present, present, health, 0, min(max(int(round(s.voltage_v * 1000)), 0), 65534),
+            present, enabled, health, 0, min(max(int(round(s.voltage_v * 1000)), 0), 65534),
             _clamp_i16(s.current_a * 100.0), max(min(int(round(s.soc_est * 100)), 100), 0), 0,
             min(self.rejected_total, 65535), c16(_SIGNING_REASONS), c16(_ADDRESS_REASONS), c16(_FRAMING_REASONS),
             c16(("nan_field", "invalid_param", "unsupported_frame", "unsupported_setpoint", "mission_protocol",

@@ -225,6 +225,8 @@ class MavlinkVehicle(CodecMixin, StreamsMixin, ParamsMixin, CommandsMixin, Modes
         }
         if self.profile.request_data_stream:
             self._handlers[M.MAVLINK_MSG_ID_REQUEST_DATA_STREAM] = self._on_request_data_stream
+        if self.profile.arducopter_gcs:     # MAVFTP answered (FileNotFound): a ground station falls back at once
+            self._handlers[M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL] = self._on_file_transfer_protocol
         self._commands = {
             M.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
             M.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff,

@@ -61,13 +61,14 @@ SESSIONS = {
 
 # Accepted differences: (kind, key) -> reason. Keys are produced by the tests below.
 EXCEPTIONS: dict[tuple[str, str], str] = {
-    ("param", "param_count"): "ArduCopter has 1349 parameters; sim_bridge has the 11 its physics uses "
-                              "(PARAM_VALUE carries our true count)",
+    ("param", "param_count"): "ArduCopter has 1349 parameters; sim_bridge has the 12 its physics uses and the "
+                              "12 a ground station's fence, rally, arm and battery views read (PARAM_VALUE "
+                              "carries our true count)",
     ("param", "value BATT_CAPACITY"): "the recorded run set BATT_CAPACITY 10000; sim_bridge reports the "
                                       "configured airframe's pack (configs/sim.toml)",
     ("param", "value WPNAV_SPEED"): "ArduCopter's default 1000 cm/s; sim_bridge's default is the airframe's "
                                     "cruise airspeed (configs/sim.toml)",
-    ("param", "PARAM_REQUEST_LIST"): "a full list is 1349 PARAM_VALUEs on ArduCopter, 11 here (same protocol)",
+    ("param", "PARAM_REQUEST_LIST"): "a full list is 1349 PARAM_VALUEs on ArduCopter, 24 here (same protocol)",
     ("stream", "extra types"): "after REQUEST_DATA_STREAM ArduCopter also streams sensor internals sim_bridge "
                                "does not model (AHRS, AHRS2, RAW_IMU, SCALED_IMU2/3, SCALED_PRESSURE(2), "
                                "EKF_STATUS_REPORT, ESC_TELEMETRY_1_TO_4, MEMINFO, NAV_CONTROLLER_OUTPUT, "
@@ -76,6 +77,9 @@ EXCEPTIONS: dict[tuple[str, str], str] = {
     ("stream", "unsolicited PARAM_VALUE"): "ArduCopter broadcasts PARAM_VALUE when it saves a value: sim_bridge "
                                            "does it for STAT_RUNTIME (every 30 s), not for the calibration "
                                            "values (INS_*, BARO*, COMPASS_*) or STAT_FLTTIME it has none of",
+    ("sys_status", "logging"): "ArduCopter's LOGGING enabled bit starts at an arming attempt, a refused one "
+                               "included (turbulent-wind8: 'Arm: Need Position Estimate'); sim_bridge's at the "
+                               "arm, both hold it 15 s after the disarm",
 }
 # message types ArduCopter sends that sim_bridge does not synthesize (the ("stream", "extra types") exception)
 NOT_MODELLED = frozenset({
@@ -428,6 +432,44 @@ def test_statustexts_of_refusals_like_arducopter():
             CONFORMANCE_TABLE.append((name, f"STATUSTEXT {t!r}", "sent", "sent" if t in got_ours else "missing",
                                       "yes" if t in got_ours else "NO"))
             assert t in got_ours, f"sim_bridge did not send {t!r} in {name}"
+
+
+def _sys_status_states(events, t_from_s: float = 30.0) -> collections.Counter:
+    return collections.Counter((e[2].onboard_control_sensors_present, e[2].onboard_control_sensors_enabled,
+                                e[2].onboard_control_sensors_health) for e in events
+                               if e[0] == "V" and e[2].get_type() == "SYS_STATUS" and e[1] >= t_from_s)
+
+
+@pytest.mark.parametrize("name", ["companion-refusals.tlog", "companion-request-data-stream.tlog",
+                                  "companion-turbulent-wind8.tlog"])
+def test_sys_status_sensor_bits_match_arducopter(name):
+    """SYS_STATUS sensor bits (issue 26.6): a ground station's fence module reads a missing geofence HEALTH bit as
+    a breach (MAVProxy: "fence breach"). After the first 30 s (GPS detected): the same present mask, the same
+    geofence bits (present, not enabled, healthy) in every sample, and no (enabled, health) state ArduCopter
+    never sends, LOGGING aside."""
+    rec, ours = _sys_status_states(recorded_events(name)), _sys_status_states(replay(name).events)
+    assert rec and ours
+    fence, log = M.MAV_SYS_STATUS_GEOFENCE, M.MAV_SYS_STATUS_LOGGING
+
+    def fence_bits(states) -> set:
+        return {(bool(p & fence), bool(e & fence), bool(h & fence)) for p, e, h in states}
+
+    def show(states) -> str:
+        return " ".join(f"{p:#x}/{e:#x}/{h:#x}" for p, e, h in sorted(states))
+
+    rows = [("SYS_STATUS present", {f"{p:#x}" for p, _, _ in rec}, {f"{p:#x}" for p, _, _ in ours}, "NO"),
+            ("SYS_STATUS geofence present/enabled/healthy", fence_bits(rec), fence_bits(ours), "NO")]
+    for what, a, b, miss in rows:
+        CONFORMANCE_TABLE.append((name, what, str(sorted(a)), str(sorted(b)), "yes" if a == b else miss))
+    unseen = set(ours) - set(rec)
+    unseen_but_logging = {(p, e & ~log, h) for p, e, h in ours} - {(p, e & ~log, h) for p, e, h in rec}
+    CONFORMANCE_TABLE.append((name, "SYS_STATUS present/enabled/health states", show(rec), show(ours),
+                              "yes" if not unseen else "NO" if unseen_but_logging else "exception"))
+    assert {p for p, _, _ in rec} == {p for p, _, _ in ours}
+    assert fence_bits(rec) == fence_bits(ours) == {(True, False, True)}
+    assert not unseen_but_logging, f"states ArduCopter never sends: {show(unseen_but_logging)}"
+    if unseen:
+        assert ("sys_status", "logging") in EXCEPTIONS
 
 
 def test_zz_print_conformance_table():
