@@ -35,7 +35,8 @@ One vehicle, three faces, chosen with ``MavlinkVehicle(..., profile=NAME)`` or `
     disarm is refused with MAV_RESULT_FAILED until the wind has been below the limit for 1 s (a forced
     disarm, param2 21196, is accepted).
 
-  Not modelled: the 1349 parameters (12 here), the sensor-internal streams (AHRS, RAW_IMU, EKF_STATUS_REPORT,
+  Not modelled: the 1349 parameters (24 here), MAVFTP (every file request: NAK FileNotFound, so a ground station
+  falls back to PARAM_REQUEST_LIST), the sensor-internal streams (AHRS, RAW_IMU, EKF_STATUS_REPORT,
   ...), LOCAL_POSITION_NED, GLOBAL_POSITION_INT with lat/lon 0 before the origin, a reboot, STAT_FLTTIME and
   the calibration PARAM_VALUE broadcasts; ``tests/sim_bridge/autopilot/test_conformance_ardupilot.py`` lists
   each accepted difference.
