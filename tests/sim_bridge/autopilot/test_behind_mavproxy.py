@@ -7,7 +7,8 @@ PARAM_REQUEST_LIST, REQUEST_DATA_STREAM) must be answered as the recorded ArduCo
 prints no false "fence breach" (its fence module reads a missing SYS_STATUS geofence HEALTH bit as a breach;
 ArduCopter reports the fence present, not enabled, healthy) and no error; the client sees the vehicle's
 HEARTBEAT, its parameters (FENCE_* with ArduCopter's defaults), an empty fence and rally (MISSION_COUNT 0 of
-their types) and a mission it uploads, downloaded back through the router.
+their types, to the client and to MAVProxy's own ``fence list`` / ``rally list``) and a mission it uploads,
+downloaded back through the router.
 """
 
 from __future__ import annotations
@@ -64,7 +65,8 @@ def test_sim_bridge_behind_mavproxy_no_false_fence_breach_params_and_missions(tm
         with open(log, "w") as fh:
             router = subprocess.Popen(
                 ["mavproxy.py", f"--master=udpout:{LOOP}:{sim.port}", f"--out=udp:{LOOP}:{out}", "--daemon",
-                 "--non-interactive", f"--state-basedir={tmp_path}", f"--logfile={tmp_path}/mav.tlog"],
+                 "--non-interactive", f"--state-basedir={tmp_path}", f"--logfile={tmp_path}/mav.tlog",
+                 "--cmd=fence list;rally list;wp list"],     # MAVProxy's own modules fetch fence, rally, mission
                 cwd=tmp_path, stdout=fh, stderr=subprocess.STDOUT)
         problems: list[str] = []
         try:
@@ -145,10 +147,29 @@ def test_sim_bridge_behind_mavproxy_no_false_fence_breach_params_and_missions(tm
                   f"fence, rally and mission in {time.monotonic() - t0:.1f} s")
         finally:
             if router.poll() is None:
-                router.kill()
+                router.terminate()               # SIGTERM: MAVProxy closes its tlog
+                try:
+                    router.wait(5)
+                except subprocess.TimeoutExpired:
+                    router.kill()
             router.wait(10)
             client.close()
     text = log.read_text()
+    # MAVProxy's fence and rally modules fetched with the mission protocol: MISSION_COUNT 0 in their own type
+    tlog = mavutil.mavlink_connection(str(tmp_path / "mav.tlog"), dialect="ardupilotmega")
+    asked, counted = set(), {}
+    while (m := tlog.recv_match(type=["MISSION_REQUEST_LIST", "MISSION_COUNT"])) is not None:
+        if m.get_type() == "MISSION_REQUEST_LIST" and m.get_srcSystem() == 255:
+            asked.add(m.mission_type)
+        elif m.get_type() == "MISSION_COUNT" and m.get_srcSystem() == 1 and m.target_system == 255:
+            counted.setdefault(m.mission_type, m.count)
+    tlog.close()
+    for mtype in (mav.MAV_MISSION_TYPE_FENCE, mav.MAV_MISSION_TYPE_RALLY):
+        if mtype not in asked:
+            problems.append(f"MAVProxy did not ask for mission type {mtype}")
+        elif counted.get(mtype) != 0:
+            problems.append(f"MAVProxy's MISSION_REQUEST_LIST type {mtype}: MISSION_COUNT {counted.get(mtype)}, "
+                            "ArduCopter without a fence/rally: 0")
     assert re.search(r"Received \d+ parameters", text), f"MAVProxy did not get the parameters:\n{text}"
     assert "(ftp)" not in text                   # sim_bridge serves no param.pck: the parameter protocol did it
     problems += [f"MAVProxy: {ln}" for ln in text.splitlines() if BAD_LINE.search(ln)]
