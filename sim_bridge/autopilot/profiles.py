@@ -24,12 +24,19 @@ One vehicle, three faces, chosen with ``MavlinkVehicle(..., profile=NAME)`` or `
   - AUTOPILOT_VERSION flight_sw_version 0x04070000 (4.7.0 dev), capabilities 64495; GET_HOME_POSITION (410)
     FAILED before the origin is set;
   - PARAM_VALUE answering a read by name or a PARAM_SET carries param_index 65535;
+  - SYS_STATUS sensor bits as recorded: the geofence (and terrain, logging, proximity, RC receiver,
+    propulsion) present, the fence not enabled but healthy, AHRS once the origin is set, position and altitude
+    control in the modes that use them, logging while armed; FENCE_*, RALLY_TOTAL, ARMING_CHECK and
+    BATT_MONITOR parameters with the recorded defaults (read-only), so a ground station behind a router
+    (MAVProxy's fence, rally, arm and battery modules) sees what it sees with ArduCopter: no false
+    "fence breach";
   - the land detector: after a touchdown with the near-ground wind (the mean wind at 10 m) above
     ``land_detect_max_wind_m_s`` the copter is not "landed": it stays armed (landed_state LANDING) and a
     disarm is refused with MAV_RESULT_FAILED until the wind has been below the limit for 1 s (a forced
     disarm, param2 21196, is accepted).
 
-  Not modelled: the 1349 parameters (12 here), the sensor-internal streams (AHRS, RAW_IMU, EKF_STATUS_REPORT,
+  Not modelled: the 1349 parameters (24 here), MAVFTP (every file request: NAK FileNotFound, so a ground station
+  falls back to PARAM_REQUEST_LIST), the sensor-internal streams (AHRS, RAW_IMU, EKF_STATUS_REPORT,
   ...), LOCAL_POSITION_NED, GLOBAL_POSITION_INT with lat/lon 0 before the origin, a reboot, STAT_FLTTIME and
   the calibration PARAM_VALUE broadcasts; ``tests/sim_bridge/autopilot/test_conformance_ardupilot.py`` lists
   each accepted difference.
@@ -99,6 +106,8 @@ class AutopilotProfile:
     home_from_s: float = 0.0                # HOME_POSITION streams from this simulated time (PX4: 2.2 s)
     disarm_land_s: float = 0.0              # PX4 COM_DISARM_LAND: disarm this long after "Landing detected"
     max_speed_m_s: float | None = None      # the airframe's tilt-limited speed (PX4 SIH: 10 m/s at 45 deg)
+    arducopter_gcs: bool = False            # what a ground station reads, as ArduCopter: SYS_STATUS sensor bits
+                                            # (geofence present, healthy), FENCE_*/RALLY_TOTAL params, MAVFTP NAK
 
 
 ARDUCOPTER_CAPABILITIES = 64495            # as the recorded ArduCopter 4.7.0-dev reports
@@ -123,7 +132,7 @@ ARDUPILOT = dataclasses.replace(
     reposition_long=False, reposition_on_ground_ok=True, flight_sw_version=ARDUCOPTER_SW_VERSION,
     capabilities=ARDUCOPTER_CAPABILITIES, param_index_by_name=False, request_data_stream=True,
     get_home_position=True, ardupilot_texts=True, land_detect_max_wind_m_s=7.5, guided_flag_land=True,
-    sim_truth=True, boot_s=2.0, stat_runtime_period_s=30.0)
+    sim_truth=True, boot_s=2.0, stat_runtime_period_s=30.0, arducopter_gcs=True)
 
 PX4 = dataclasses.replace(
     LEGACY, name="px4", autopilot=M.MAV_AUTOPILOT_PX4, wind_msg=False, disarm_delay_s=10.0, takeoff_any_mode=True,
