@@ -12,11 +12,13 @@ import time
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from agent.adapters.toml_config import REPO_ROOT, load_model_params
+from agent.adapters.toml_config import load_model_params
 from agent.runtime.agent import Agent
 from agent.runtime.config import AgentConfig, LinkParams, ScenarioParams
 
-WIND_LOG = REPO_ROOT / "data" / "wind" / "iem_asos_CLE_2010-10-23_28_storm.csv"
+from tests.paths import wind_log
+
+WIND_LOG = "iem_asos_CLE_2010-10-23_28_storm.csv"   # the public storm log, read in place (skips when absent)
 _SERIES = None
 
 
@@ -27,7 +29,7 @@ def make_vehicle(*, profile: str = "ardupilot", speedup: float = 20.0, seed: int
 
     global _SERIES
     if _SERIES is None:
-        _SERIES = read_wind_log(WIND_LOG)
+        _SERIES = read_wind_log(wind_log(WIND_LOG))
     return MavlinkVehicle(load_sim_config(), _SERIES, seed=seed, speedup=speedup, profile=profile, **kw)
 
 
