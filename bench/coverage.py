@@ -145,10 +145,14 @@ def fly_fleet(series, params, model_params, *, seed: int, n_uavs: int, cluster_m
     from agent.core.estimation.estimator import WindEstimator
     from agent.core.estimation.fleet_wind import FleetWindMap, WindObservation
     from agent.core.planners.fleet import local_edge_wind
-    from agent.runtime.common import decision_inputs
+    from agent.core.pipeline import decision_inputs
 
     if n_uavs < 2:
         raise ValueError(f"bench coverage --fleet: {n_uavs} UAVs; a fleet needs at least 2")
+    if fleet_params is None:
+        from agent.adapters.toml_config import load_fleet_wind_params
+
+        fleet_params = load_fleet_wind_params()
     cfg = sim_config(True, 0.0)
     off = float(np.random.default_rng(seed).uniform(0.0, max(float(series.t_s[-1] - series.t_s[0])
                                                                 - speedup * duration_s, 0.0)))

@@ -144,5 +144,10 @@ def load_fleet_wind_params(path: str | Path | None = None):
 
             _FLEET_WIND_CACHE[key] = FleetWindParams()
         else:
+            raw = read_toml(p).get("fleet_wind", {})
+            for k in ("arrival_age_q_m2_s3", "arrival_speed_m_s"):
+                if k in raw:
+                    raise ConfigError(f"{p}: [fleet_wind] {k}: set in configs/agent.toml [wind_map] "
+                                      f"({k.replace('arrival_age', 'age')}), its one definition; remove it here")
             _FLEET_WIND_CACHE[key] = load_sections(p, SECTIONS)["fleet_wind"]
     return _FLEET_WIND_CACHE[key]

@@ -22,8 +22,9 @@ def replay(log_path: Path, agent_config=None, model_config=None) -> tuple[int, l
     from agent.adapters.toml_config import load_model_params
     from agent.core.planners import EWRPlanner
     from agent.core.scenario import generate_scenario
-    from agent.core.step import StepContext, UavObservation, graph_and_windows
-    from agent.runtime.agent import decision_inputs
+    from agent.core.step import UavObservation, graph_and_windows
+    from agent.adapters.toml_config import load_fleet_wind_params
+    from agent.core.pipeline import decision_inputs, step_context
     from agent.runtime.sortie_host import windows_from_record
 
     cfg = load_agent_config(agent_config)
@@ -38,6 +39,7 @@ def replay(log_path: Path, agent_config=None, model_config=None) -> tuple[int, l
     graph, windows = graph_and_windows(sc)
     planner = EWRPlanner()
     n, diffs = 0, []
+    prev_wind = None
     for lineno, line in enumerate(log_path.read_text().splitlines(), 1):
         if not line.strip():
             continue
@@ -57,11 +59,14 @@ def replay(log_path: Path, agent_config=None, model_config=None) -> tuple[int, l
         p = params   # the V_A the agent planned with (min of the autopilot's cruise speed and the model's; a divert's)
         if rec.get("airspeed_m_s") is not None and rec["airspeed_m_s"] != params.uav.airspeed_m_s:
             p = dataclasses.replace(params, uav=dataclasses.replace(params.uav, airspeed_m_s=float(rec["airspeed_m_s"])))
-        wind = decision_inputs(graph, p, rec["estimate"], rec["uav_ne_m"], cfg.wind_map, rec.get("prev_mean"),
-                               fleet_obs=rec.get("fleet_obs"))
+        fleet_obs = rec.get("fleet_obs")
+        # W_hat_t-: a fleet decision's is the previous decision's per-edge mean (the agent keeps it so)
+        prev = prev_wind if fleet_obs is not None and prev_wind is not None else rec.get("prev_mean")
+        wind = decision_inputs(graph, p, rec["estimate"], rec["uav_ne_m"], cfg.wind_map, prev, fleet_obs=fleet_obs,
+                               fleet_params=load_fleet_wind_params() if fleet_obs is not None else None)
+        prev_wind = wind.mean_ne_m_s
         win = windows_from_record(rec["windows"]) if rec.get("windows") else windows   # the truck's, as flown
-        ctx = StepContext(graph, p, obs.t_s, wind, win,
-                          energy_limit_wh=obs.energy_rem_wh + p.uav.battery_capacity_wh)
+        ctx = step_context(graph, p, obs.t_s, wind, win, obs.energy_rem_wh)
         d = planner.decide(ctx, obs)
         got = {"edge": d.edge, "returning": d.returning, "target": d.target, "path": list(d.path), "reason": d.reason}
         if got != rec["decision"]:

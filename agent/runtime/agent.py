@@ -53,7 +53,6 @@ from agent.runtime.common import (AUTOPILOT_NAMES, EARTH_R_M, MODE_PARAMS, REBOO
                                   STREAMS_BY_AUTOPILOT, STREAMS_COMMON, CommandError, FlightAnomaly, HandedOver,  # noqa: F401
                                   LinkLost,
                                   StopRequested, VehicleRebooted, VehicleView, _finite)
-from agent.runtime.common import decision_inputs  # noqa: F401  (re-exported: ewr replay, tests)
 from agent.runtime.battery import pack_voltage_v
 from agent.runtime.preflight import PreflightBlocked, launch_checks, scenario_mismatch
 from agent.runtime.sortie_host import SortieHost

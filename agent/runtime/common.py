@@ -1,5 +1,5 @@
 """What the agent's modules share: the vehicle view, the failure types its failsafe handles, the
-autopilots' modes and streams, and the pure per-edge wind of a decision (``ewr replay`` calls it)."""
+autopilots' modes and streams (the per-edge wind of a decision is the core's: agent.core.pipeline)."""
 
 from __future__ import annotations
 
@@ -8,9 +8,6 @@ import math
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from agent.core.planners.fleet import local_edge_wind
-from agent.core.graph import EdgeWind
-from agent.core.params import ModelParams
 
 
 EARTH_R_M = 6378137.0
@@ -94,27 +91,3 @@ REBOOT_CLOCK_JUMP_MS = 1000          # time_boot_ms going back by more than this
 
 def _finite(x: float, fill: float) -> float:
     return float(x) if math.isfinite(x) else fill
-
-
-def decision_inputs(graph, params: ModelParams, est, uav_ne, wind_map, prev_mean, fleet_obs=None,
-                    fleet_params=None) -> EdgeWind:
-    """The per-edge wind a decision uses (pure given its inputs; ``ewr replay`` calls the same function).
-
-    With ``fleet_obs`` (the fleet wind map's observations, own estimate included) the fleet wind map
-    gives every edge its wind, with ``fleet_params`` (default: configs/estimator.toml [fleet_wind], the
-    coordinator's and the fleet client's too); otherwise the UAV's own estimate is extended with distance.
-    """
-    if fleet_obs is not None:
-        from agent.adapters.toml_config import load_fleet_wind_params
-        from agent.core.estimation.fleet_wind import FleetWindMap, WindObservation
-
-        m = FleetWindMap(fleet_params if fleet_params is not None else load_fleet_wind_params(),
-                         confidence=params.planner.confidence)
-        for o in fleet_obs:
-            m.add(WindObservation(**o))
-        # the deciding UAV's position: each edge's radius grows with the time it takes to get there
-        return m.edge_wind(graph, est["t_s"], from_ne_m=uav_ne)
-    eps = wind_map.decision_eps_m_s(est)
-    return local_edge_wind(graph, (est["north_m_s"], est["east_m_s"]), eps, est["tau_s"], uav_ne,
-                           prev_mean, wind_map.eps_per_km_m_s, wind_map.tau_per_km_s,
-                           structure=wind_map.structure_function(params.planner.confidence))

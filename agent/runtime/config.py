@@ -6,6 +6,7 @@ import dataclasses
 from pathlib import Path
 
 from agent.adapters.toml_config import REPO_ROOT, check, check_finite_range, load_sections
+from agent.core.pipeline import WindMapParams  # noqa: F401  ([wind_map]: defined in the core, loaded here)
 
 DEFAULT_AGENT_CONFIG = REPO_ROOT / "configs" / "agent.toml"
 
@@ -116,47 +117,6 @@ class ScenarioParams:
         check(self.uavs >= 1, "uavs", f"{self.uavs} must be >= 1")
         check(0 <= self.uav_index < self.uavs, "uav_index", f"{self.uav_index} must be in 0..uavs-1")
         check(self.max_sorties >= 0, "max_sorties", f"{self.max_sorties} must be >= 0")
-
-
-@dataclasses.dataclass(frozen=True)
-class WindMapParams:
-    """[wind_map]: how the UAV's own estimate is extended to every edge (agent.core.planners.fleet.local_edge_wind).
-
-    ``radius = "structure"`` (the default): the estimator's eps_W plus a mean-vs-felt term are one error
-    shared by every edge, and each edge adds the calibrated structure function of its distance plus an
-    age term (:class:`agent.core.wind.StructureFunction`; `ewr bench coverage`: 93-98 % at a 95 % claim).
-    ``"linear"``: eps_W + eps_per_km_m_s per km (the earlier rule; it under-covers near edges)."""
-
-    radius: str = "structure"           # "structure" | "linear"
-    eps_per_km_m_s: float = 0.6         # linear radius only: eps_W growth per km of edge distance from the UAV
-    tau_per_km_s: float = 30.0          # staleness growth per km
-    unconverged_eps_m_s: float = 6.0    # eps_W used while the estimator has not converged
-    near_m_s_per_km: float = 0.5        # structure: a, the radius per km up to near_km ...
-    near_km: float = 1.0
-    exponent: float = 0.6               # ... then a near_km (d / near_km)^exponent (sublinear)
-    age_q_m2_s3: float = 0.0001         # structure: random-walk growth of the mean wind at a point
-    mean_frac: float = 0.2              # structure: the estimate's distance from the edge mean, a fraction of |W|
-    arrival_speed_m_s: float = 8.0      # structure: ground speed assumed to reach an edge (for the age term)
-
-    def __post_init__(self) -> None:
-        check(self.radius in ("structure", "linear"), "radius", f"{self.radius!r} must be 'structure' or 'linear'")
-        check_finite_range("eps_per_km_m_s", self.eps_per_km_m_s, 0.0, 50.0)
-        check_finite_range("tau_per_km_s", self.tau_per_km_s, 0.0, 3600.0)
-        check_finite_range("unconverged_eps_m_s", self.unconverged_eps_m_s, 0.0, 50.0)
-        self.structure_function(0.95)    # validates the structure keys (each names itself)
-
-    def decision_eps_m_s(self, est: dict) -> float:
-        """eps_W a decision uses at the UAV: the estimator's, floored while it has not converged."""
-        return est["eps_m_s"] if est["converged"] else max(est["eps_m_s"], self.unconverged_eps_m_s)
-
-    def structure_function(self, confidence: float):
-        """The :class:`agent.core.wind.StructureFunction` at the planner's ``confidence``, or None (linear)."""
-        from agent.core.wind import StructureFunction
-
-        sf = StructureFunction(near_m_s_per_km=self.near_m_s_per_km, near_km=self.near_km, exponent=self.exponent,
-                               age_q_m2_s3=self.age_q_m2_s3, mean_frac=self.mean_frac,
-                               arrival_speed_m_s=self.arrival_speed_m_s, confidence=confidence)
-        return sf if self.radius == "structure" else None
 
 
 @dataclasses.dataclass(frozen=True)

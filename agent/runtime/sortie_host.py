@@ -18,7 +18,8 @@ from agent.core.sortie import (Event, FlightStatus, Goto, Hold, Land, Reading, R
                                Sense, SortiePolicy, SortieSpec, Takeoff, run_async, sortie_driver)
 from agent.core.step import StepContext, UavObservation
 
-from agent.runtime.common import CommandError, FlightAnomaly, _finite, decision_inputs
+from agent.core.pipeline import decision_inputs, fleet_map, merge_observations, step_context
+from agent.runtime.common import CommandError, FlightAnomaly, _finite
 
 
 class Diverted(Exception):
@@ -107,12 +108,20 @@ class SortieHost:
     def _wind_fn(self, rd: Reading, node: int, prev_mean) -> EdgeWind:
         """The per-edge wind of a decision (the same pure function ``ewr replay`` calls)."""
         e = rd.estimate
+        fmap = self._fleet_wind_map() if e.get("fleet_obs") is not None else None   # merged at Sense
         return decision_inputs(self.graph, self.params, e, e["uav_ne_m"], self.cfg.wind_map, self._prev_mean,
-                               fleet_obs=e.get("fleet_obs"))
+                               fmap=fmap)
+
+    def _fleet_wind_map(self):
+        """The fleet wind map this agent decides on: kept between decisions, updated incrementally."""
+        if getattr(self, "_fleet_map", None) is None:
+            from agent.adapters.toml_config import load_fleet_wind_params
+
+            self._fleet_map = fleet_map(load_fleet_wind_params(), self.params.planner.confidence, self.cfg.wind_map)
+        return self._fleet_map
 
     def _context_fn(self, t_s: float, wind: EdgeWind, windows, obs: UavObservation) -> StepContext:
-        return StepContext(self.graph, self.params, t_s, wind, windows,
-                           energy_limit_wh=obs.energy_rem_wh + self.params.uav.battery_capacity_wh)
+        return step_context(self.graph, self.params, t_s, wind, windows, obs.energy_rem_wh)
 
     async def fly_sortie(self, customer: int, launch_node: int) -> dict:
         """One sortie, flown by :func:`agent.core.sortie.sortie_driver` (the campaign flies the same
@@ -170,7 +179,8 @@ class SortieHost:
             uav_ne = self.ne_of(v.lat_deg, v.lon_deg)
             fleet_obs = None
             if self.fleet is not None:
-                wmap = self.fleet.wind_map(v.t_s, exclude_self=True)
+                wmap = self._fleet_wind_map()   # the coordinator's latest, merged into this agent's map
+                merge_observations(wmap, self.fleet.wind_map(v.t_s, exclude_self=True).observations())
                 wmap.observe(f"uav{self.uav_id}", v.t_s, uav_ne, est)
                 fleet_obs = [dataclasses.asdict(o) for o in wmap.observations()]
             self._sensed = (est, uav_ne, time.perf_counter())
@@ -465,7 +475,7 @@ class SortieHost:
             obs, d, ctx, wind, rd = dd["obs"], dd["decision"], dd["ctx"], dd["wind"], dd["reading"]
             est, uav_ne, t_sense = self._sensed
             plan_ms = (time.perf_counter() - t_sense) * 1e3      # per-edge wind, context and decide
-            self._prev_mean = (est.north_m_s, est.east_m_s)
+            self._prev_mean = wind.mean_ne_m_s.copy()    # W_hat_t- of the next decision (paper eq. U, beta_g)
             if d.edge is not None:   # the certified energy of the edge about to be flown: the burn watch's budget
                 st = ctx.state(obs.payload_kg)
                 self._edge_watch = (int(d.edge), obs.energy_rem_wh, float(st.energy_wh[d.edge] + st.de_w_wh[d.edge]))

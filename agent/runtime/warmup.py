@@ -19,7 +19,7 @@ _lock = threading.Lock()
 
 def warm_planner(graph, windows, params, scenario, cfg) -> None:
     """One EWR decision and one margin re-check on ``graph`` (results discarded)."""
-    from agent.runtime.agent import decision_inputs
+    from agent.core.pipeline import decision_inputs
 
     with _lock:   # several agents in one process: one compiles, the others then find it done
         depot = int(scenario.depot)

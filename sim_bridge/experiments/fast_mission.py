@@ -90,7 +90,7 @@ import time
 import numpy as np
 
 from agent.core.estimation.estimator import WindEstimator
-from agent.runtime.common import decision_inputs
+from agent.core.pipeline import decision_inputs
 from agent.core.planners.fleet import fleet_context
 from agent.core.mission import Outcome
 from agent.core.sortie import (Event, FlightStatus, Goto, Hold, Land, Reading, Release, ReturnToLaunch, Sense,
@@ -455,7 +455,7 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                     rec["prev_truth"] = truth.mean_ne_m_s
                     if view == CLAIRVOYANT:
                         return truth
-                # the agent's own per-edge wind (agent.runtime.common.decision_inputs), from the waypoint
+                # the agent's own per-edge wind (agent.core.pipeline.decision_inputs), from the waypoint
                 return reference_view(view, decision_inputs(g, params, rd.estimate, ne[v], wind_map, prev_mean), truth)
 
             def perform(eff):

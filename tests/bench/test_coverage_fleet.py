@@ -1,7 +1,7 @@
 """``ewr bench coverage --fleet K``: the fleet table's structure, and coverage computed from the samples.
 
 Small seeded runs (a couple of simulated minutes) on one shipped log; the real estimator, truth field,
-FleetWindMap and agent.runtime.common.decision_inputs, nothing mocked.
+FleetWindMap and agent.core.pipeline.decision_inputs, nothing mocked.
 """
 
 from __future__ import annotations
@@ -88,7 +88,7 @@ def test_the_agents_fleet_wind_has_the_arrival_term():
 
     from agent.adapters.toml_config import load_fleet_wind_params, load_model_params
     from agent.core.estimation.fleet_wind import WindObservation
-    from agent.runtime.common import decision_inputs
+    from agent.core.pipeline import decision_inputs
 
     mp = load_model_params()
     obs = [dataclasses.asdict(WindObservation(f"uav{i}", 50.0, 200.0 * i, -100.0 * i, 6.0 - i, 1.0, 0.04, 1.0))
@@ -98,7 +98,7 @@ def test_the_agents_fleet_wind_has_the_arrival_term():
     g = types.SimpleNamespace(ne_m=np.concatenate([a, a + 300.0]), src=np.arange(12), dst=np.arange(12) + 12,
                               n_edges=12)
     fp0 = dataclasses.replace(load_fleet_wind_params(), arrival_age_q_m2_s3=0.0)
-    with_term = decision_inputs(g, mp, {"t_s": 50.0}, (0.0, 0.0), None, None, obs, None)
+    with_term = decision_inputs(g, mp, {"t_s": 50.0}, (0.0, 0.0), None, None, obs, load_fleet_wind_params())
     ref = decision_inputs(g, mp, {"t_s": 50.0}, (0.0, 0.0), None, None, obs, fp0)
     np.testing.assert_array_equal(with_term.mean_ne_m_s, ref.mean_ne_m_s)
     assert with_term.eps_m_s.mean() > ref.eps_m_s.mean()

@@ -16,7 +16,7 @@ t_k, staleness tau_k, at distance d_k from m) at decision time t:
   difference across d km has the structure function of a fractional Brownian field, per-axis sigma
   ``s d^H`` (``distance_sigma_m_s_at_1km`` s, ``distance_hurst`` H; configs/estimator.toml gives the
   calibration: H = 0.5 fits the sim's field at 1-4 km), and the wind at a fixed point does a random walk
-  with age (``age_q_m2_s3``); both monotone;
+  with age (``observation_age_q_m2_s3``); both monotone;
 - staleness: ``T_k = tau_k + (t - t_k) + tau_per_km d_k`` (a structure seen d km away arrives later);
 - per source, the trail point with the smallest V_k (points of one trail share their filter's errors, so
   they are not fused with each other); then the ``k_nearest`` sources with the smallest V are fused by
@@ -204,6 +204,11 @@ class FleetWindMap:
         return self.add(WindObservation(str(source), float(t_s), float(ne_m[0]), float(ne_m[1]), wn, we, var,
                                         float(tau_s)))
 
+    def latest_t_s(self, source: str) -> float:
+        """Time of the newest observation held from ``source`` (-inf: none)."""
+        o = self._latest.get(source)
+        return -math.inf if o is None else o.t_s
+
     def observations(self) -> list[WindObservation]:
         """Every kept observation (trails and newest), source by source."""
         out = []
@@ -247,7 +252,7 @@ class FleetWindMap:
         """V = v + v_felt + s^2 d^2H + q_age age (per axis), vectorized; monotone in distance and age."""
         p = self.params
         return (np.asarray(var_m2_s2, dtype=float) + np.asarray(felt_m2_s2, dtype=float)
-                + self.spatial_variance(distance_m) + p.age_q_m2_s3 * np.maximum(np.asarray(age_s, dtype=float), 0.0))
+                + self.spatial_variance(distance_m) + p.observation_age_q_m2_s3 * np.maximum(np.asarray(age_s, dtype=float), 0.0))
 
     def at_points(self, ne_m, t_s: float, *, from_ne_m=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(mean (M, 2), per-axis variance (M,), tau (M,)) at points ``ne_m`` (M, 2) and time ``t_s``; with
@@ -291,7 +296,7 @@ class FleetWindMap:
         pos, w, var, t, tau = self._arrays()
         felt = np.where(np.isfinite(var), self.felt_variance(w), 0.0)         # (S, L) mean-vs-felt
         age = t_s - t                                                          # (S, L)
-        base = np.where(age <= p.max_age_s, var + felt + p.age_q_m2_s3 * np.maximum(age, 0.0), np.inf)
+        base = np.where(age <= p.max_age_s, var + felt + p.observation_age_q_m2_s3 * np.maximum(age, 0.0), np.inf)
         dn = pts[:, 0, None, None] - pos[None, :, :, 0]
         de = pts[:, 1, None, None] - pos[None, :, :, 1]
         d2 = dn * dn
@@ -336,7 +341,7 @@ class FleetWindMap:
         gk = dk ** h2
         A = np.where(ok, As, 0.0)
         shared = (0.5 * s2) * (gk[:, :, None] + gk[:, None, :] - (dkl_m * 1e-3) ** h2)
-        shared += p.age_q_m2_s3 * np.minimum(A[:, :, None], A[:, None, :])
+        shared += p.observation_age_q_m2_s3 * np.minimum(A[:, :, None], A[:, None, :])
         shared *= pair
         # one felt variance for every fused source, the largest (f max|w_k|)^2: per-source values would weigh the
         # sources reporting less wind more, a bias toward calm readings

@@ -239,7 +239,8 @@ class FleetWindParams:
     k_nearest: int = 4                        # observations fused per edge (smallest inflated variance)
     distance_sigma_m_s_at_1km: float = 0.5    # per-axis sigma of the wind difference 1 km apart ...
     distance_hurst: float = 0.5               # ... growing as d^H (0.5: sqrt, the measured structure; 1: linear)
-    age_q_m2_s3: float = 0.02                 # random-walk growth of an observation's variance with age
+    age_q_m2_s3: float | None = None          # renamed: observation_age_q_m2_s3 (a different quantity than [wind_map]'s)
+    observation_age_q_m2_s3: float = 0.02     # growth of a fused observation's per-axis variance with its age, (m/s)^2 per s
     felt_sigma_frac: float = 0.14             # per-axis sigma of a source's felt wind about the mean wind, x |W|
     felt_length_m: float = 150.0              # correlation length of that felt error between sources ...
     felt_shared: float = 0.0                  # ... plus this correlation at any distance (the filters' common lag)
@@ -255,8 +256,11 @@ class FleetWindParams:
     profile_exponent: float = 1.0 / 7.0       # power-law profile from the mast to the flight altitude
     anemometer_rel_sigma: float = 0.15        # profile-correction error, a fraction of |W| (per axis)
     max_sigma_m_s: float = 20.0               # per-edge sigma never reported above this
-    arrival_age_q_m2_s3: float = 0.0001       # random walk of the mean wind at a point until the UAV gets there ...
-    arrival_speed_m_s: float = 8.0            # ... at this ground speed from the deciding UAV (FleetWindMap.edge_wind)
+    # the arrival age term (FleetWindMap.edge_wind from_ne_m): configs/agent.toml [wind_map] age_q_m2_s3 and
+    # arrival_speed_m_s (their one definition, agent.core.wind.StructureFunction), handed in by the decision
+    # pipeline (agent.core.pipeline.fleet_map); not [fleet_wind] keys (the loader refuses them there)
+    arrival_age_q_m2_s3: float = 0.0001
+    arrival_speed_m_s: float = 8.0
     shared_fraction: float = 0.0              # alpha: the part of the sources' common error claimed as shared (0: none)
 
     def __post_init__(self) -> None:
@@ -265,7 +269,10 @@ class FleetWindParams:
               f"{self.k_nearest!r} must be an integer in [1, 1000]")
         check_finite_range("distance_sigma_m_s_at_1km", self.distance_sigma_m_s_at_1km, 0.0, 100.0)
         check_finite_range("distance_hurst", self.distance_hurst, 0.0, 1.0, lo_open=True)
-        check_finite_range("age_q_m2_s3", self.age_q_m2_s3, 0.0, 100.0)
+        check(self.age_q_m2_s3 is None, "age_q_m2_s3",
+              f"{self.age_q_m2_s3!r}: renamed observation_age_q_m2_s3 (how fast an observation's variance grows with "
+              "its age); configs/agent.toml [wind_map] age_q_m2_s3 is the mean wind's random walk until arrival")
+        check_finite_range("observation_age_q_m2_s3", self.observation_age_q_m2_s3, 0.0, 100.0)
         check_finite_range("felt_sigma_frac", self.felt_sigma_frac, 0.0, 5.0)
         check_finite_range("felt_length_m", self.felt_length_m, 0.0, 1e5)
         check_finite_range("felt_shared", self.felt_shared, 0.0, 1.0)

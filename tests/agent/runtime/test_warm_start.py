@@ -14,7 +14,7 @@ from agent.adapters.toml_config import load_model_params
 from agent.core.planners import EWRPlanner
 from agent.core.scenario import generate_scenario
 from agent.core.step import StepContext, UavObservation, graph_and_windows
-from agent.runtime.agent import decision_inputs
+from agent.core.pipeline import decision_inputs
 from agent.runtime.config import AgentConfig
 from agent.runtime.loop_monitor import LoopStallMonitor
 from agent.runtime.warmup import warm_planner

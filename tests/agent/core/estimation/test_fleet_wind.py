@@ -162,7 +162,7 @@ def test_the_felt_term_is_per_source_and_averages_over_independent_sources():
             m.add(obs(f"u{i}", 10.0, spread_m * i, 0.0, 10.0, 0.0, 0.01))
         return m.at_points([[0.0, 0.0]], 10.0)[1][0]
 
-    p = FleetWindParams(distance_sigma_m_s_at_1km=0.0, age_q_m2_s3=0.0)
+    p = FleetWindParams(distance_sigma_m_s_at_1km=0.0, observation_age_q_m2_s3=0.0)
     f2 = (p.felt_sigma_frac * 10.0) ** 2
     one = FleetWindMap(p)
     one.add(obs("u0", 10.0, 0.0, 0.0, 10.0, 0.0, 0.01))
@@ -241,7 +241,7 @@ def test_truck_anemometer_is_carried_to_flight_altitude():
 
 
 def test_trail_keeps_spaced_past_estimates():
-    p = FleetWindParams(trail_spacing_m=250.0, trail_length=5, age_q_m2_s3=0.001, distance_sigma_m_s_at_1km=1.0)
+    p = FleetWindParams(trail_spacing_m=250.0, trail_length=5, observation_age_q_m2_s3=0.001, distance_sigma_m_s_at_1km=1.0)
     m = FleetWindMap(p)
     for k in range(100):                                             # 10 m steps east, wind changing
         m.add(obs("uav0", float(k), 0.0, 10.0 * k, wn=float(k)))
@@ -276,7 +276,7 @@ def reference_at_points(m: FleetWindMap, pts, t):
                     continue
                 d = math.hypot(x - o.north_m, y - o.east_m)
                 f = (p.felt_sigma_frac * math.hypot(o.wind_n_m_s, o.wind_e_m_s)) ** 2
-                V = o.var_m2_s2 + f + s2 * (d / 1000) ** h2 + p.age_q_m2_s3 * max(age, 0)
+                V = o.var_m2_s2 + f + s2 * (d / 1000) ** h2 + p.observation_age_q_m2_s3 * max(age, 0)
                 T = o.tau_s + max(age, 0) + p.tau_per_km_s * d / 1000
                 cands.append((V, T, o, d / 1000, max(age, 0), f))
             if cands:
@@ -293,7 +293,7 @@ def reference_at_points(m: FleetWindMap, pts, t):
         for i, (Vi, _, oi, di, ai, fi) in enumerate(best):
             for j, (Vj, _, oj, dj, aj, fj) in enumerate(best):
                 dij = math.hypot(oi.north_m - oj.north_m, oi.east_m - oj.east_m)
-                Sh[i, j] = 0.5 * s2 * (di ** h2 + dj ** h2 - (dij / 1000) ** h2) + p.age_q_m2_s3 * min(ai, aj)
+                Sh[i, j] = 0.5 * s2 * (di ** h2 + dj ** h2 - (dij / 1000) ** h2) + p.observation_age_q_m2_s3 * min(ai, aj)
                 rho = math.exp(-dij / p.felt_length_m) if p.felt_length_m > 0 else float(dij == 0)
                 Own[i, j] = math.sqrt(fi * fj) * (p.felt_shared + (1 - p.felt_shared) * rho)
             Own[i, i] = max(oi.var_m2_s2 + fi, 1e-9)

@@ -1,5 +1,5 @@
 """One source of truth for the fleet wind map's parameters: configs/estimator.toml [fleet_wind] reaches every
-consumer (the coordinator's map, the fleet client's map, the agent's decision_inputs that ``ewr replay`` calls),
+consumer (the coordinator's map, the fleet client's map, the decision pipeline's agent.core.pipeline.decision_inputs),
 its new keys are validated, and a bad value is an error naming the file, the section and the key."""
 
 from __future__ import annotations
@@ -27,10 +27,14 @@ def test_the_loader_reads_the_shipped_section():
                                        ("felt_shared = 1.5", "felt_shared"),
                                        ("felt_length_m = nan", "felt_length_m"),
                                        ("felt_sigma = 0.1", "felt_sigma"),
-                                       ("arrival_age_q_m2_s3 = -0.001", "arrival_age_q_m2_s3"),
-                                       ("arrival_speed_m_s = 0.0", "arrival_speed_m_s"),
+                                       ("observation_age_q_m2_s3 = -0.001", "observation_age_q_m2_s3"),
+                                       ("age_q_m2_s3 = 0.02", "age_q_m2_s3"),
+                                       ("arrival_age_q_m2_s3 = 0.0001", "arrival_age_q_m2_s3"),
+                                       ("arrival_speed_m_s = 8.0", "arrival_speed_m_s"),
                                        ("arrival_speed = 8.0", "arrival_speed")])
 def test_bad_keys_name_file_section_and_key(tmp_path, line, key):
+    """A bad value, an unknown key, the renamed age_q_m2_s3 and the arrival keys (defined in [wind_map]) are
+    errors naming the file, the section and the key."""
     f = tmp_path / "estimator.toml"
     f.write_text(f"[fleet_wind]\n{line}\n")
     with pytest.raises(ConfigError) as ei:
@@ -39,28 +43,24 @@ def test_bad_keys_name_file_section_and_key(tmp_path, line, key):
     assert str(f) in msg and "[fleet_wind]" in msg and key in msg
 
 
-def test_the_arrival_age_term_is_configured_and_is_the_single_uavs():
-    """[fleet_wind] arrival_age_q_m2_s3 / arrival_speed_m_s are read (a file setting them is what the map uses)
-    and the shipped values are the single UAV's age term (configs/agent.toml [wind_map]): one physical
-    quantity, one value."""
-    from agent.runtime.config import load_agent_config
+def test_the_arrival_age_term_is_the_single_uavs_one_definition():
+    """The fleet map a decision uses takes its arrival age term from [wind_map] (age_q_m2_s3,
+    arrival_speed_m_s): one physical quantity, one key; a [wind_map] value is what the map uses."""
+    from agent.adapters.toml_config import load_model_params
+    from agent.core.pipeline import WindMapParams, decision_inputs, fleet_map
 
-    p = load_fleet_wind_params()
-    wm = load_agent_config(REPO_ROOT / "configs" / "agent.toml").wind_map
-    assert p.arrival_age_q_m2_s3 == wm.age_q_m2_s3 > 0.0
-    assert p.arrival_speed_m_s == wm.arrival_speed_m_s > 0.0
-
-
-def test_a_file_sets_the_arrival_age_term(tmp_path):
-    f = tmp_path / "estimator.toml"
-    f.write_text("[fleet_wind]\narrival_age_q_m2_s3 = 0.003\narrival_speed_m_s = 12.5\n")
-    p = load_fleet_wind_params(f)
-    assert (p.arrival_age_q_m2_s3, p.arrival_speed_m_s) == (0.003, 12.5)
-    m = FleetWindMap(p)
+    mp = load_model_params()
+    wm = WindMapParams(age_q_m2_s3=0.003, arrival_speed_m_s=12.5)
+    m = fleet_map(load_fleet_wind_params(), mp.planner.confidence, wm)
+    assert (m.params.arrival_age_q_m2_s3, m.params.arrival_speed_m_s) == (0.003, 12.5)
     m.add(WindObservation("uav0", 100.0, 0.0, 0.0, 5.0, 0.0, 0.04, 1.0))
     v0 = m.at_points([[2500.0, 0.0]], 100.0)[1][0]
     v1 = m.at_points([[2500.0, 0.0]], 100.0, from_ne_m=(0.0, 0.0))[1][0]
     assert v1 - v0 == pytest.approx(0.003 * 2500.0 / 12.5, rel=1e-9)
+    g = _graph()
+    wide = decision_inputs(g, mp, {"t_s": 100.0}, (0.0, 0.0), wm, None, _obs(), load_fleet_wind_params())
+    ship = decision_inputs(g, mp, {"t_s": 100.0}, (0.0, 0.0), WindMapParams(), None, _obs(), load_fleet_wind_params())
+    assert np.all(wide.eps_m_s >= ship.eps_m_s) and wide.eps_m_s.max() > ship.eps_m_s.max()
 
 
 def _obs():
@@ -75,9 +75,12 @@ def _graph():
     return types.SimpleNamespace(ne_m=np.concatenate([a, b]), src=np.arange(n), dst=np.arange(n) + n, n_edges=n)
 
 
-def test_decision_inputs_use_the_configured_fleet_params(monkeypatch):
+def test_decision_inputs_use_the_fleet_params_passed():
+    """The core reads no file: the fleet params are an argument (the caller loads [fleet_wind]), and a
+    fleet decision without them is an error that says so."""
     from agent.adapters.toml_config import load_model_params
-    from agent.runtime.common import decision_inputs
+    from agent.core.errors import InputError
+    from agent.core.pipeline import decision_inputs
 
     mp = load_model_params()
     g = _graph()
@@ -88,18 +91,14 @@ def test_decision_inputs_use_the_configured_fleet_params(monkeypatch):
             m.add(WindObservation(**o))
         return m.edge_wind(g, 100.0, from_ne_m=(0.0, 0.0)).eps_m_s    # the deciding UAV's arrival age term
 
-    got = decision_inputs(g, mp, {"t_s": 100.0}, (0.0, 0.0), None, None, _obs()).eps_m_s
+    got = decision_inputs(g, mp, {"t_s": 100.0}, (0.0, 0.0), None, None, _obs(), load_fleet_wind_params()).eps_m_s
     np.testing.assert_allclose(got, expect(load_fleet_wind_params()), rtol=1e-12)
-    # a different [fleet_wind] in the file changes the agent's per-edge eps (the loader is what it reads) ...
     other = dataclasses.replace(load_fleet_wind_params(), felt_sigma_frac=0.0)
-    monkeypatch.setitem(toml_config._FLEET_WIND_CACHE, str(toml_config.DEFAULT_ESTIMATOR_CONFIG.resolve()), other)
-    got0 = decision_inputs(g, mp, {"t_s": 100.0}, (0.0, 0.0), None, None, _obs()).eps_m_s
+    got0 = decision_inputs(g, mp, {"t_s": 100.0}, (0.0, 0.0), None, None, _obs(), other).eps_m_s
     np.testing.assert_allclose(got0, expect(other), rtol=1e-12)
     assert np.abs(got0 - got).max() > 0.01     # (without the felt term these sources disagree more)
-    # ... and an explicit argument wins
-    got1 = decision_inputs(g, mp, {"t_s": 100.0}, (0.0, 0.0), None, None, _obs(),
-                           fleet_params=FleetWindParams()).eps_m_s
-    np.testing.assert_allclose(got1, expect(FleetWindParams()), rtol=1e-12)
+    with pytest.raises(InputError, match="fleet_params"):
+        decision_inputs(g, mp, {"t_s": 100.0}, (0.0, 0.0), None, None, _obs())
 
 
 def test_coordinator_and_fleet_client_maps_use_the_configured_params(monkeypatch, tmp_path):
