@@ -248,11 +248,11 @@ class EdgeState:
     robust_ok: np.ndarray      # bool, eq. (wind_feasibility) passed
     duration_s: np.ndarray     # l / V_G, inf where not flyable
     duration_max_s: np.ndarray  # l / min V_G over the eps ball: the certified latest arrival
-    robust_energy_wh: np.ndarray | None = None  # E + dE_W, the certified upper bound (computed if not given)
+    robust_energy_wh: np.ndarray | None = None  # E + dE_W where robust_ok (inf elsewhere; computed if not given)
 
     def __post_init__(self) -> None:
         if self.robust_energy_wh is None:
-            self.robust_energy_wh = self.energy_wh + self.de_w_wh
+            self.robust_energy_wh = np.where(self.robust_ok, self.energy_wh + self.de_w_wh, np.inf)
 
 
 def update_edges(graph: CompiledGraph, wind: EdgeWind, params: ModelParams, payload_kg: float,
@@ -276,7 +276,9 @@ def update_edges(graph: CompiledGraph, wind: EdgeWind, params: ModelParams, payl
     with np.errstate(divide="ignore", invalid="ignore"):
         duration = np.where(np.isfinite(ee.energy_wh), graph.length_m / ee.ground_speed_m_s, np.inf)
         duration_max = np.where(ee.ground_speed_min_m_s > 0, graph.length_m / ee.ground_speed_min_m_s, np.inf)
-    return EdgeState(float(payload_kg), ee.energy_wh, de_w, sigma_e, pen, cost, robust, duration, duration_max)
+    # E + dE_W only over edges the reachability filter admits (returns and lookahead routes use these weights)
+    return EdgeState(float(payload_kg), ee.energy_wh, de_w, sigma_e, pen, cost, robust, duration, duration_max,
+                     np.where(robust, ee.energy_wh + de_w, np.inf))
 
 
 def update_edges_kernel(graph: CompiledGraph, wind: EdgeWind, params: ModelParams, payload_kg: float) -> EdgeState:

@@ -256,7 +256,9 @@ def _edge_finish(k, eps, prm, geo, o):
     o[F_COST, k] = en + prm[P_LAM] * u_pen if rob else INF
     o[F_DUR, k] = geo[G_DUR, k]
     o[F_DUR_MAX, k] = geo[G_DUR_MAX, k]
-    o[F_ROBUST, k] = en + dw
+    # the certified bound only where the reachability filter admits the edge: a return or a lookahead route
+    # is certified over admitted edges only (paper eq. wind_feasibility), inf elsewhere
+    o[F_ROBUST, k] = en + dw if rob else INF
     return rob
 
 
