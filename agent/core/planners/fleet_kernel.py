@@ -39,7 +39,7 @@ from agent.core.kernels import (hover_bound, F_DUR_MAX, F_ROBUST, F_SIGMA, F_COS
                                 _route_need, _structured_pass, structured_workspace, until_max)
 
 INF = math.inf
-KERNELS_SHA256 = "5fc24d1e10340f9b404d8515968e2556189f4a929332c7354baaa1e56b502bc8"  # of kernels.py (docstring)
+KERNELS_SHA256 = "24e09cf58e32588d70f23df389c59c743790397d9f87d894f7c748cf6fad8df8"  # of kernels.py (docstring)
 
 # rp_f / rp_i fields
 R_DIST, R_TRET, R_SRET, R_SUM = range(4)   # R_DIST: E_ret (structured); R_SUM: the per-edge sum
