@@ -42,6 +42,7 @@ import sys
 
 import numpy as np
 
+from agent.adapters.toml_config import REPO_ROOT
 from bench.estimator import ALT_M, DT_S, HOLDOUT, LOG_DIR, load_params, read_log, sim_config, waypoints
 
 NEAR_KM = 1.0
@@ -59,7 +60,7 @@ def _edges(rng, uav_ne, k: int):
 
 
 def fly(series, params, *, seed: int, duration_s: float, speedup: float, every_s: float, edges_per_eval: int,
-        arrival_speed_m_s: float, structure, eps_per_km_m_s: float) -> dict:
+        arrival_speed_m_s: float, structure, eps_per_km_m_s: float, turbulence: bool = True) -> dict:
     """One flight; returns per-sample (distance km, |error| m/s, radius linear, radius structure, eps_W, |W_hat|)."""
     from sim_bridge.vehicle.physics import Command, vehicle_from_config
     from sim_bridge.vehicle.telemetry import TelemetrySynth
@@ -67,7 +68,7 @@ def fly(series, params, *, seed: int, duration_s: float, speedup: float, every_s
 
     from agent.core.estimation.estimator import WindEstimator
 
-    cfg = sim_config(True, 0.0)
+    cfg = sim_config(turbulence, 0.0)
     off = float(np.random.default_rng(seed).uniform(0.0, max(float(series.t_s[-1] - series.t_s[0])
                                                                 - speedup * duration_s, 0.0)))
     cfg = dataclasses.replace(cfg, replay=dataclasses.replace(cfg.replay, speedup=speedup, start_offset_s=off))
@@ -108,7 +109,7 @@ def fly(series, params, *, seed: int, duration_s: float, speedup: float, every_s
         err = np.hypot(truth[:, 0] - e.north_m_s, truth[:, 1] - e.east_m_s)
         speed = math.hypot(e.north_m_s, e.east_m_s)
         out.append(np.stack([d_km, err, e.eps_m_s + eps_per_km_m_s * d_km,
-                             structure.shared_radius_m_s(e.eps_m_s, speed) + structure.radius_m_s(d_km),
+                             structure.shared_radius_m_s(e.eps_m_s, e.variability_m_s) + structure.radius_m_s(d_km),
                              np.full(d_km.size, e.eps_m_s), np.full(d_km.size, speed)], axis=1))
     return {"rows": np.concatenate(out) if out else np.empty((0, 6))}
 
@@ -132,7 +133,7 @@ def cluster_waypoints(rng, radius_m: float, k: int = 40) -> list[tuple[float, fl
 
 def fly_fleet(series, params, model_params, *, seed: int, n_uavs: int, cluster_m: float, duration_s: float,
               speedup: float, every_s: float, publish_s: float, edges_per_eval: int, arrival_speed_m_s: float,
-              structure, fleet_params=None, min_sigma_m_s: float = 0.1) -> dict:
+              structure, fleet_params=None, min_sigma_m_s: float = 0.1, turbulence: bool = True) -> dict:
     """One fleet flight (module docstring, "Fleet"); per-sample rows at the reference UAV:
     (distance km, |error| single, radius single, |error| fleet, radius fleet, distance to the nearest other UAV km,
     the fleet wind's eps_shared_m_s)."""
@@ -153,7 +154,7 @@ def fly_fleet(series, params, model_params, *, seed: int, n_uavs: int, cluster_m
         from agent.adapters.toml_config import load_fleet_wind_params
 
         fleet_params = load_fleet_wind_params()
-    cfg = sim_config(True, 0.0)
+    cfg = sim_config(turbulence, 0.0)
     off = float(np.random.default_rng(seed).uniform(0.0, max(float(series.t_s[-1] - series.t_s[0])
                                                                 - speedup * duration_s, 0.0)))
     cfg = dataclasses.replace(cfg, replay=dataclasses.replace(cfg.replay, speedup=speedup, start_offset_s=off))
@@ -249,6 +250,105 @@ def summarize(rows: np.ndarray) -> dict:
     return res
 
 
+# ------------------------------------------------------------------------------------------- regimes
+CLIMATE_DIR = REPO_ROOT.parent / "shared" / "data" / "climate"
+REGIMES = ("steady", "turbulent", "storm", "ordinary")
+BAND = (0.92, 0.98)
+
+
+def steady_series(speed_m_s: float = 6.0, dir_from_deg: float = 200.0, hours: int = 48):
+    """A constant wind at the flight altitude (height 30 m: no profile correction), as issue 20's sortie."""
+    from sim_bridge.wind.series import WindSeries
+
+    t = 1.7e9 + 3600.0 * np.arange(hours)
+    n = t.size
+    return WindSeries("STEADY", f"steady {speed_m_s:g} m/s from {dir_from_deg:g} deg", t, np.full(n, speed_m_s),
+                      np.full(n, dir_from_deg), np.full(n, np.nan), np.zeros(n, bool), height_m=ALT_M)
+
+
+def regime_items(regime: str) -> list[tuple[object, bool]]:
+    """(series, turbulence) of one regime: the steady wind without and with turbulence and gusts, the shipped
+    storm logs, a year of ordinary weather at each climate station (../shared/data/climate, hourly)."""
+    if regime == "steady":
+        return [(steady_series(), False)]
+    if regime == "turbulent":
+        return [(steady_series(), True)]
+    if regime == "storm":
+        return [(read_log(p), True) for p in sorted(LOG_DIR.glob("*storm*"))]
+    if regime == "ordinary":
+        if not CLIMATE_DIR.is_dir():
+            raise FileNotFoundError(f"ewr bench coverage --regimes: no climate data at {CLIMATE_DIR}")
+        from sim_bridge.wind.logs import read_wind_log
+
+        # a year has gaps of up to a day (the README): bridged by the replay's interpolation, never invented
+        return [(read_wind_log(p, max_gap_s=2 * 86400.0), True) for p in sorted(CLIMATE_DIR.glob("*_hourly.csv"))]
+    raise ValueError(f"unknown regime {regime!r}; expected one of {REGIMES}")
+
+
+def regime_coverage(regime: str, params, model_params, *, flights: int, flight_s: float, every_s: float,
+                    edges: int, arrival_speed_m_s: float, structure, fleet: int, seed: int,
+                    fleet_params=None, publish_s: float = 2.0, cluster_m: float = 500.0) -> dict:
+    """One regime's row: single-UAV (the agent's structure ball) and, with ``fleet`` >= 2, fleet-map coverage,
+    near and far, over ``flights`` seeded flights spread over the regime's series."""
+    items = regime_items(regime)
+    single, flt = [], []
+    for j in range(flights):
+        series, turb = items[j % len(items)]
+        s = seed + 1000 * j + 17
+        single.append(fly(series, params, seed=s, duration_s=flight_s, speedup=1.0, every_s=every_s,
+                          edges_per_eval=edges, arrival_speed_m_s=arrival_speed_m_s, structure=structure,
+                          eps_per_km_m_s=0.6, turbulence=turb)["rows"])
+        if fleet >= 2:
+            flt.append(fly_fleet(series, params, model_params, seed=s, n_uavs=fleet, cluster_m=cluster_m,
+                                 duration_s=flight_s, speedup=1.0, every_s=every_s, publish_s=publish_s,
+                                 edges_per_eval=edges, arrival_speed_m_s=arrival_speed_m_s, structure=structure,
+                                 fleet_params=fleet_params, turbulence=turb)["rows"])
+    r = summarize(np.concatenate(single))
+    out = {"regime": regime, "samples_near": r["samples_near"], "samples_far": r["samples_far"],
+           "single_near": r["structure_near"], "single_far": r["structure_far"],
+           "single_mean_radius_far_m_s": r["structure_mean_radius_far_m_s"]}
+    if flt:
+        f = summarize_fleet(np.concatenate(flt))
+        out.update(fleet_near=f["fleet_near"], fleet_far=f["fleet_far"],
+                   fleet_mean_radius_far_m_s=f["fleet_mean_radius_far_m_s"])
+    cols = [k for k in ("single_near", "single_far", "fleet_near", "fleet_far") if k in out]
+    out["in_band"] = all(BAND[0] <= out[k] <= BAND[1] for k in cols if math.isfinite(out[k]))
+    return out
+
+
+def _main_regimes(args, params, structure) -> int:
+    from agent.adapters.toml_config import load_fleet_wind_params, load_model_params
+
+    model_params = load_model_params()
+    print(f"coverage per regime at the {100 * model_params.planner.confidence:.0f} % claim (band "
+          f"{100 * BAND[0]:.0f}-{100 * BAND[1]:.0f} %); {args.flights} flights of {args.flight_s:.0f} s each, "
+          f"fleet of {args.fleet} (0: none)")
+    print(f"{'regime':<10} {'near n':>7} {'far n':>7} {'sgl near':>8} {'sgl far':>8} {'flt near':>8} {'flt far':>8} "
+          f"{'r far s':>8} {'r far f':>8} band")
+    rows = []
+    for reg in (args.regimes.split(",") if args.regimes != "all" else REGIMES):
+        r = regime_coverage(reg, params, model_params, flights=args.flights, flight_s=args.flight_s,
+                            every_s=args.every, edges=args.edges, arrival_speed_m_s=args.arrival_speed,
+                            structure=structure, fleet=args.fleet, seed=args.seed,
+                            fleet_params=load_fleet_wind_params(), publish_s=args.publish, cluster_m=args.cluster_m)
+        rows.append(r)
+
+        def pct(k):
+            return f"{100 * r[k]:>7.1f}%" if k in r and math.isfinite(r[k]) else f"{'-':>8}"
+
+        def rad(k):
+            return f"{r[k]:>8.2f}" if k in r and math.isfinite(r[k]) else f"{'-':>8}"
+
+        print(f"{reg:<10} {r['samples_near']:>7} {r['samples_far']:>7} {pct('single_near')} {pct('single_far')} "
+              f"{pct('fleet_near')} {pct('fleet_far')} {rad('single_mean_radius_far_m_s')} "
+              f"{rad('fleet_mean_radius_far_m_s')} {'ok' if r['in_band'] else 'OUT'}", flush=True)
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(rows, fh, indent=2)
+        print(f"wrote {args.json}", file=sys.stderr)
+    return 0 if all(r["in_band"] for r in rows) else 1
+
+
 def main(argv: list[str] | None = None) -> int:
     from agent.core.wind import StructureFunction
 
@@ -272,6 +372,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="fleet: claim this fraction of the common error as eps_shared (default: [fleet_wind])")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--logs", default="", help="comma list of log file names (default: every shipped log)")
+    ap.add_argument("--regimes", default="", metavar="LIST",
+                    help=f"'all' or a comma list of {', '.join(REGIMES)}: one row per regime (single UAV and, "
+                         "with --fleet K, the fleet map), exit 1 if a row leaves the 92-98 %% band")
     args = ap.parse_args(argv)
     params = load_params()
     structure = StructureFunction(age_q_m2_s3=args.age_q, confidence=params.confidence
@@ -281,6 +384,8 @@ def main(argv: list[str] | None = None) -> int:
         keep = set(args.logs.split(","))
         logs = [p for p in logs if p.name in keep]
     items = [(p, False) for p in logs] + ([(HOLDOUT, True)] if HOLDOUT.exists() else [])
+    if args.regimes:
+        return _main_regimes(args, params, structure)
     if args.fleet:
         return _main_fleet(args, params, structure, items)
     rows = []

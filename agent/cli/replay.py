@@ -9,6 +9,7 @@ match, 1 (listing the first differences) otherwise.
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import json
 import sys
@@ -17,7 +18,7 @@ from pathlib import Path
 from agent.core.errors import InputError
 
 
-def replay(log_path: Path, agent_config=None, model_config=None) -> tuple[int, list[str]]:
+def replay(log_path: Path, agent_config=None, model_config=None, explain=None) -> tuple[int, list[str]]:
     from agent.runtime.config import load_agent_config
     from agent.adapters.toml_config import load_model_params
     from agent.core.planners import EWRPlanner
@@ -67,11 +68,47 @@ def replay(log_path: Path, agent_config=None, model_config=None) -> tuple[int, l
         prev_wind = wind.mean_ne_m_s
         win = windows_from_record(rec["windows"]) if rec.get("windows") else windows   # the truck's, as flown
         ctx = step_context(graph, p, obs.t_s, wind, win, obs.energy_rem_wh)
+        if explain is not None:
+            before = copy.deepcopy(planner)
         d = planner.decide(ctx, obs)
+        if explain is not None:
+            explain(lineno, rec, _explained(before, graph, p, obs, wind, win, d, rec))
         got = {"edge": d.edge, "returning": d.returning, "target": d.target, "path": list(d.path), "reason": d.reason}
         if got != rec["decision"]:
             diffs.append(f"line {lineno} (t={obs.t_s:.1f} s): logged {rec['decision']} replayed {got}")
     return n, diffs
+
+
+def _explained(planner, graph, p, obs, wind, win, d, rec) -> dict:
+    """The decision's terms (agent.core.explain) and the smallest wind change (a factor on the estimated mean
+    wind) that would flip it, rebuilt with the core on a copy of the planner's state before the decision."""
+    from agent.core.explain import decision_terms, flip_wind_scale
+    from agent.core.pipeline import step_context
+
+    terms = decision_terms(step_context(graph, p, obs.t_s, wind, win, obs.energy_rem_wh), obs, d, rec["estimate"])
+    if obs.goal is None:
+        return terms
+
+    def flies(s: float) -> bool:
+        w = dataclasses.replace(wind, mean_ne_m_s=wind.mean_ne_m_s * s)
+        dd = copy.deepcopy(planner).decide(step_context(graph, p, obs.t_s, w, win, obs.energy_rem_wh), obs)
+        return dd.edge is not None and not dd.returning
+
+    terms["flip_wind_scale"] = flip_wind_scale(flies, admitted=d.edge is not None and not d.returning)
+    return terms
+
+
+def _print_explained(lineno: int, rec: dict, t: dict) -> None:
+    e = t.get("edge") or {}
+    print(f"line {lineno} t={rec['obs']['t_s']:.1f} s node {rec['obs']['node']} -> {rec['decision']['reason']!r}: "
+          f"check {t['check']}")
+    w = t["wind"]
+    print("  wind: " + ", ".join(f"{k} {v}" for k, v in w.items()))
+    if e:
+        print("  edge: " + ", ".join(f"{k} {v}" for k, v in e.items()))
+    for k in ("filter_excess_m_s", "lookahead_need_wh", "flip_energy_wh", "flip_wind_scale"):
+        if k in t:
+            print(f"  {k}: {t[k]}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -79,8 +116,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("log", type=Path)
     ap.add_argument("--config", type=Path, default=None, help="agent config the flight used")
     ap.add_argument("--model-config", type=Path, default=None)
+    ap.add_argument("--explain", action="store_true",
+                    help="print every decision's terms (which check decided, term by term) and the smallest change "
+                         "that flips it: energy (Wh) and a factor on the estimated mean wind")
     args = ap.parse_args(argv)
-    n, diffs = replay(args.log, args.config, args.model_config)
+    n, diffs = replay(args.log, args.config, args.model_config, explain=_print_explained if args.explain else None)
     if diffs:
         print(f"{len(diffs)} of {n} decisions differ:")
         for d in diffs[:20]:

@@ -106,9 +106,9 @@ class PlannerParams:
 class MarginParams:
     """Adaptive margin E_safe = E_res + alpha_w sigma_E + alpha_b dE_soc + alpha_p rho_phase (eq. adaptive_margin)."""
 
-    alpha_w: float = 2.0                # multiples of sigma_E
+    alpha_w: float = 0.0                # multiples of sigma_E (0: dE_W is the worst case over the same disk)
     alpha_b: float = 1.0                # multiples of the SOC energy error dE_soc
-    alpha_p_wh: float = 2.0             # Wh per unit of rho_phase
+    alpha_p_wh: float = 0.0             # Wh per unit of rho_phase (0: no physical source)
     soc_error_frac: float = 0.02        # bound of the SOC estimate error as a fraction of E_max
     # resolution of the E_rem reading as a fraction of E_max (BATTERY_STATUS battery_remaining is an
     # integer percent: up to 1 % off by rounding alone); the margin covers it on top of dE_soc

@@ -22,6 +22,7 @@ decision's per-edge mean (an (E, 2) array) or the previous estimate (a 2-vector)
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any, Iterable, Mapping
 
 import numpy as np
@@ -39,8 +40,8 @@ _SF = StructureFunction()   # the structure keys' one definition (meaning, unit,
 class WindMapParams:
     """configs/agent.toml [wind_map]: how the UAV's own estimate is extended to every edge.
 
-    ``radius = "structure"`` (the default): the estimator's eps_W plus a mean-vs-felt term are one error
-    shared by every edge, and each edge adds the calibrated structure function of its distance plus an
+    ``radius = "structure"`` (the default): the estimator's eps_W and the wind variability the UAV measured
+    (the estimate record's ``variability_m_s``) are one error shared by every edge, and each edge adds the calibrated structure function of its distance plus an
     age term (:class:`agent.core.wind.StructureFunction`, where each structure key's meaning and unit are
     defined). ``"linear"``: eps_W + eps_per_km_m_s per km (the earlier rule; it under-covers near edges).
     ``age_q_m2_s3`` and ``arrival_speed_m_s`` are also the fleet wind map's arrival age term (the same
@@ -55,7 +56,6 @@ class WindMapParams:
     near_km: float = _SF.near_km                    # StructureFunction.near_km
     exponent: float = _SF.exponent                  # StructureFunction.exponent
     age_q_m2_s3: float = _SF.age_q_m2_s3            # StructureFunction.age_q_m2_s3
-    mean_frac: float = _SF.mean_frac                # StructureFunction.mean_frac
     arrival_speed_m_s: float = _SF.arrival_speed_m_s  # StructureFunction.arrival_speed_m_s
 
     def __post_init__(self) -> None:
@@ -71,12 +71,22 @@ class WindMapParams:
 
     def _structure(self, confidence: float) -> StructureFunction:
         return StructureFunction(near_m_s_per_km=self.near_m_s_per_km, near_km=self.near_km, exponent=self.exponent,
-                                 age_q_m2_s3=self.age_q_m2_s3, mean_frac=self.mean_frac,
+                                 age_q_m2_s3=self.age_q_m2_s3,
                                  arrival_speed_m_s=self.arrival_speed_m_s, confidence=confidence)
 
     def structure_function(self, confidence: float) -> StructureFunction | None:
         """The :class:`agent.core.wind.StructureFunction` at the planner's ``confidence``, or None (linear)."""
         return self._structure(confidence) if self.radius == "structure" else None
+
+
+ESTIMATE_KEYS = ("t_s", "north_m_s", "east_m_s", "eps_m_s", "tau_s", "converged", "variability_m_s")
+
+
+def estimate_record(est, t_s: float) -> dict:
+    """The plain record of a :class:`~agent.core.estimation.estimator.WindEstimate` that a decision reads (and
+    the flight log keeps, so ``ewr replay`` decides on the same numbers): :data:`ESTIMATE_KEYS`."""
+    return {"t_s": float(t_s), "north_m_s": est.north_m_s, "east_m_s": est.east_m_s, "eps_m_s": est.eps_m_s,
+            "tau_s": est.tau_s, "converged": bool(est.converged), "variability_m_s": est.variability_m_s}
 
 
 def fleet_map(fleet_params, confidence: float, wind_map: WindMapParams | None = None):
@@ -129,7 +139,14 @@ def decision_inputs(graph: CompiledGraph, params: ModelParams, est: Mapping[str,
     eps = wind_map.decision_eps_m_s(est)
     return local_edge_wind(graph, (est["north_m_s"], est["east_m_s"]), eps, est["tau_s"], uav_ne,
                            prev_mean, wind_map.eps_per_km_m_s, wind_map.tau_per_km_s,
-                           structure=wind_map.structure_function(params.planner.confidence))
+                           structure=wind_map.structure_function(params.planner.confidence),
+                           variability_m_s=_variability(est))
+
+
+def _variability(est: Mapping[str, Any]) -> float:
+    """The record's measured wind variability (m/s, a radius); NaN when it has none (eps_W stands in)."""
+    v = est.get("variability_m_s")
+    return float(v) if v is not None else math.nan
 
 
 def _per_edge(prev_mean, n_edges: int) -> np.ndarray | None:

@@ -76,19 +76,17 @@ class StructureFunction:
     (configs/estimator.toml [fleet_wind]: the 95th percentile of |W(a) - W(b)| is 0.45-0.50 m/s per km
     up to 1 km, 0.37 per km at 2 km, 0.24 per km at 4 km; a = 0.5, d0 = 1, p = 0.6 covers all three).
     The age part is a random walk of the mean wind at a fixed point, k sqrt(q t), t = d / v_arrive,
-    k the 2-D chi-square radius at ``confidence``. ``mean_frac`` and ``age_q_m2_s3`` are calibrated with
-    ``ewr bench coverage`` on the shipped logs only (physical-time replay, 12 flights, 28,800 edge samples:
-    95.1 % near, 95.5 % far at the 95 % claim); the hold-out log is reported, never used."""
+    k the 2-D chi-square radius at ``confidence``. Neither part has a nugget (both are 0 at d = 0): the
+    estimate's distance from the local mean wind at the UAV is the wind variability the UAV measured itself
+    (:attr:`agent.core.estimation.estimator.WindEstimate.variability_m_s`), part of the shared error
+    (:meth:`shared_radius_m_s`), never a constant fraction of |W|. ``age_q_m2_s3`` is calibrated with
+    ``ewr bench coverage`` on the shipped logs only; the hold-out log is reported, never used."""
 
-    near_m_s_per_km: float = 0.5
-    near_km: float = 1.0
-    exponent: float = 0.6
+    near_m_s_per_km: float = 0.5      # a: radius per km of distance from the UAV up to near_km, m/s per km
+    near_km: float = 1.0              # d0: where the linear part ends, km
+    exponent: float = 0.6             # p: the sublinear growth beyond d0, a d0 (d / d0)^p
     age_q_m2_s3: float = 0.0001       # per-axis variance growth of the mean wind at a point, (m/s)^2 per s
-    # the estimate tracks the wind felt at the UAV, turbulence included, while an edge's energy follows the
-    # mean wind over it: the estimate's distance from the local mean is a fraction of the wind speed
-    # (turbulence intensity times the 2-D radius); it is one vector for every edge, so part of the shared error
-    mean_frac: float = 0.2
-    arrival_speed_m_s: float = 8.0    # ground speed assumed to reach an edge (conservative: later = older)
+    arrival_speed_m_s: float = 8.0    # ground speed assumed to reach an edge, m/s (conservative: later = older)
     confidence: float = 0.95
 
     def __post_init__(self) -> None:
@@ -98,11 +96,14 @@ class StructureFunction:
         check_finite_range("age_q_m2_s3", self.age_q_m2_s3, 0.0, 100.0)
         check_finite_range("arrival_speed_m_s", self.arrival_speed_m_s, 0.0, 100.0, lo_open=True)
         check_finite_range("confidence", self.confidence, 0.5, 0.999999)
-        check_finite_range("mean_frac", self.mean_frac, 0.0, 5.0)
 
-    def shared_radius_m_s(self, eps_m_s: float, speed_m_s: float) -> float:
-        """Radius of the error shared by every edge: the estimator's eps_W plus the mean-vs-felt term."""
-        return float(eps_m_s) + self.mean_frac * float(speed_m_s)
+    @staticmethod
+    def shared_radius_m_s(eps_m_s: float, variability_m_s: float) -> float:
+        """Radius of the error shared by every edge: the estimator's eps_W (its posterior: the estimate against
+        the wind it felt) and the measured variability (the felt wind against the local mean), independent
+        errors at the same confidence, so in quadrature. A non-finite variability counts as eps_W."""
+        v = float(variability_m_s) if math.isfinite(variability_m_s) else float(eps_m_s)
+        return math.hypot(float(eps_m_s), v)
 
     def radius_m_s(self, d_km) -> np.ndarray:
         d = np.maximum(np.asarray(d_km, dtype=float), 0.0)

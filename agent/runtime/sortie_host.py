@@ -18,7 +18,9 @@ from agent.core.sortie import (Event, FlightStatus, Goto, Hold, Land, Reading, R
                                Sense, SortiePolicy, SortieSpec, Takeoff, run_async, sortie_driver)
 from agent.core.step import StepContext, UavObservation
 
-from agent.core.pipeline import decision_inputs, fleet_map, merge_observations, step_context
+from agent.core.explain import decision_terms
+from agent.core.pipeline import (ESTIMATE_KEYS, decision_inputs, estimate_record, fleet_map, merge_observations,
+                                 step_context)
 from agent.runtime.common import CommandError, FlightAnomaly, _finite
 
 
@@ -55,8 +57,7 @@ class SortieHost:
     def _estimate(self, t_s: float):
         """The estimator's output at t_s and the plain record of it that the flight log keeps."""
         est = self.estimator.estimate(t_s)
-        return est, {"t_s": t_s, "north_m_s": est.north_m_s, "east_m_s": est.east_m_s, "eps_m_s": est.eps_m_s,
-                     "tau_s": est.tau_s, "converged": bool(est.converged)}
+        return est, estimate_record(est, t_s)
 
     def _margin_of(self, obs, d) -> float:
         m = self.planner.last_margins.get(self.uav_id)
@@ -361,11 +362,16 @@ class SortieHost:
         v_eff = effective_airspeed_m_s(headway, w_par, w_perp, v_plan)
         prm = dataclasses.replace(self.params, uav=dataclasses.replace(self.params.uav, airspeed_m_s=v_eff))
         en = self.energy_now()
-        est_d = dict(est_d, uav_ne_m=list(map(float, here)))
-        wind = decision_inputs(g, prm, est_d, est_d["uav_ne_m"], self.cfg.wind_map, self._prev_mean)
+        fmap, fleet_obs = None, None
+        if self.fleet is not None:   # certified on the wind map the decisions use: the fleet map, updated
+            fmap = self._fleet_wind_map()
+            fmap.observe(f"uav{self.uav_id}", t, here, est)
+            fleet_obs = [dataclasses.asdict(o) for o in fmap.observations()]
+        est_d = dict(est_d, uav_ne_m=list(map(float, here)), fleet_obs=fleet_obs)
+        wind = decision_inputs(g, prm, est_d, est_d["uav_ne_m"], self.cfg.wind_map, self._prev_mean, fmap=fmap)
         windows = self._truck_windows(t)
         windows = windows if windows is not None else self.windows
-        ctx = StepContext(g, prm, t, wind, windows, energy_limit_wh=en.e_rem_wh + prm.uav.battery_capacity_wh)
+        ctx = step_context(g, prm, t, wind, windows, en.e_rem_wh)
         phase = "return_unloaded" if s.delivered else "return_loaded"
         pay = ctx.return_payload_kg(s.payload_kg)
         st = ctx.state(pay)
@@ -425,9 +431,9 @@ class SortieHost:
         self.counters["decisions"] += 1
         self.counters["diverts"] = self.counters.get("diverts", 0) + 1
         rec = {"event": "decision", "uav": self.uav_id, "t_s": obs.t_s, "obs": dataclasses.asdict(obs),
-               "estimate": {k: dp["estimate"][k] for k in ("t_s", "north_m_s", "east_m_s", "eps_m_s", "tau_s",
-                                                            "converged")},
-               "uav_ne_m": dp["estimate"]["uav_ne_m"], "fleet_obs": None, "margin_wh": best["margin_wh"],
+               "estimate": {k: dp["estimate"][k] for k in ESTIMATE_KEYS},
+               "uav_ne_m": dp["estimate"]["uav_ne_m"], "fleet_obs": dp["estimate"].get("fleet_obs"),
+               "margin_wh": best["margin_wh"],
                "prev_mean": list(dp["wind"].prev_mean_ne_m_s[0]) if dp["wind"].prev_mean_ne_m_s.size else None,
                "decision": {"edge": d.edge, "returning": d.returning, "target": d.target, "path": list(d.path),
                             "reason": d.reason}, "plan_ms": 0.0, "airspeed_m_s": dp["effective_v_a_m_s"], "divert": True}
@@ -488,7 +494,7 @@ class SortieHost:
                                         delivery_id=self.fleet.delivery_id_for(sortie.customer),
                                         target=d.target, returning=d.returning, reason=d.reason)
                 self._publish_status(sortie)
-            est_d = {k: rd.estimate[k] for k in ("t_s", "north_m_s", "east_m_s", "eps_m_s", "tau_s", "converged")}
+            est_d = {k: rd.estimate[k] for k in ESTIMATE_KEYS}
             self.log.write({"event": "decision", "uav": self.uav_id, "t_s": obs.t_s, "obs": dataclasses.asdict(obs),
                             "estimate": est_d, "uav_ne_m": list(uav_ne), "fleet_obs": rd.estimate.get("fleet_obs"),
                             "margin_wh": self._last_decision[2] if math.isfinite(self._last_decision[2]) else None,
@@ -496,6 +502,7 @@ class SortieHost:
                             "decision": {"edge": d.edge, "returning": d.returning, "target": d.target,
                                          "path": list(d.path), "reason": d.reason}, "plan_ms": plan_ms,
                             "airspeed_m_s": self.params.uav.airspeed_m_s,
+                            "terms": decision_terms(ctx, obs, d, est_d),   # which check decided, term by term
                             **self._truck_record(obs, d, ctx, rd)})
         elif eff.kind == "recheck":
             m = dd["margin_wh"]

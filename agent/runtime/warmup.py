@@ -24,7 +24,8 @@ def warm_planner(graph, windows, params, scenario, cfg) -> None:
     with _lock:   # several agents in one process: one compiles, the others then find it done
         depot = int(scenario.depot)
         goal = next((int(c) for a in scenario.assignment for c in a), None)
-        est = {"t_s": 1.0, "north_m_s": 0.0, "east_m_s": 0.0, "eps_m_s": 1.0, "tau_s": 0.0, "converged": False}
+        est = {"t_s": 1.0, "north_m_s": 0.0, "east_m_s": 0.0, "eps_m_s": 1.0, "tau_s": 0.0, "converged": False,
+               "variability_m_s": 1.0}
         wind = decision_inputs(graph, params, est, graph.ne_m[depot], cfg.wind_map, None)
         e_max = params.uav.battery_capacity_wh
         planner = EWRPlanner()

@@ -90,7 +90,8 @@ import time
 import numpy as np
 
 from agent.core.estimation.estimator import WindEstimator
-from agent.core.pipeline import decision_inputs
+from agent.core.explain import decision_terms
+from agent.core.pipeline import decision_inputs, estimate_record
 from agent.core.planners.fleet import fleet_context
 from agent.core.mission import Outcome
 from agent.core.sortie import (Event, FlightStatus, Goto, Hold, Land, Reading, Release, ReturnToLaunch, Sense,
@@ -466,9 +467,7 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                     rec["t0"] = time.perf_counter()
                     e = est.estimate(s.t_s)
                     e_rem = bat["pct"] / 100.0 * e_max if math.isfinite(bat["pct"]) else 0.0
-                    return Reading(s.t_s, e_rem, soc_err, {"north_m_s": e.north_m_s, "east_m_s": e.east_m_s,
-                                                           "eps_m_s": e.eps_m_s, "tau_s": e.tau_s,
-                                                           "converged": bool(e.converged)},
+                    return Reading(s.t_s, e_rem, soc_err, estimate_record(e, s.t_s),
                                    windows=sched(n_late(s.t_s))[1])
                 if isinstance(eff, Event):
                     if eff.kind == "decision":
@@ -493,7 +492,8 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                                            "returning": d.returning, "target": d.target, "path": list(d.path),
                                            "margin_wh": dd["margin_wh"], "e_rem_wh": rd.energy_rem_wh,
                                            "est_ne": list(mean), "eps": _eps_used(rd), "true_ne": list(tw),
-                                           "pos_ne": [s.n_m, s.e_m]})
+                                           "pos_ne": [s.n_m, s.e_m],
+                                           "terms": decision_terms(dd["ctx"], obs, d, rd.estimate)})
                     return None
                 if isinstance(eff, Takeoff):
                     s = fly(Command(target_alt_m=eff.alt_m, airspeed_m_s=va_hold),

@@ -154,6 +154,9 @@ class WindEstimate:
     n_updates: int              # accepted updates since the last (re)start
     disagreement: bool = False  # the autopilot's reports and the filter disagree (window chi-square test)
     n_disagreements: int = 0    # disagreement episodes since the estimator was made (counter for the log)
+    # radius (at the confidence) of the spread of the UAV's own recent estimates about their mean
+    # ([filter] variability_window_s): what it measured of gusts and turbulence; eps_W while too few samples
+    variability_m_s: float = math.nan
 
     @property
     def mean_ne_m_s(self) -> np.ndarray:
@@ -294,6 +297,7 @@ class WindEstimator:
         self._t_acc: float | None = None       # newest accepted measurement time
         self._n_acc = 0
         self._n_rej_run = 0
+        self._var_hist: collections.deque = collections.deque()   # (t, W_n, W_e) of accepted estimates
         self._last_acc = dict.fromkeys(SOURCES, -math.inf)
         self._last_t = dict.fromkeys(("wind", "wind_cov", "position", "attitude", "airspeed"), -math.inf)
         self._t_gps = -math.inf
@@ -449,6 +453,12 @@ class WindEstimator:
     def _accept(self, src: str, t_m: float) -> str:
         self._n_rej_run = 0
         self._n_acc += 1
+        h = self._var_hist
+        fp = self.params.filter
+        if not h or t_m >= h[-1][0] + fp.variability_sample_s:
+            h.append((t_m, self._w0, self._w1))
+            while h and h[0][0] < t_m - fp.variability_window_s:
+                h.popleft()
         self.accepted[src] += 1
         if self._t_acc is None or t_m > self._t_acc:
             self._t_acc = t_m
@@ -873,7 +883,20 @@ class WindEstimator:
         srcs = tuple(s for s in SOURCES if t_s - self._last_acc[s] <= recent)
         conv = self._n_acc >= fp.converged_min_updates and eps <= fp.converged_max_eps_m_s
         return WindEstimate(t_s, self._w0, self._w1, c, 0.0, c, eps, tau, srcs, conv, self._n_acc,
-                            self._dis_on, self.disagreements)
+                            self._dis_on, self.disagreements, self._variability(t_s, eps))
+
+    def _variability(self, t_s: float, eps: float) -> float:
+        """sqrt(chi2_2(confidence) s^2), s^2 the per-axis sample variance of the accepted estimates of the
+        last ``variability_window_s`` before t_s about their mean; eps_W with fewer than the minimum samples."""
+        fp = self.params.filter
+        pts = [(n, e) for t, n, e in self._var_hist if t_s - fp.variability_window_s <= t <= t_s]
+        k = len(pts)
+        if k < fp.variability_min_samples:
+            return eps
+        mn = sum(p[0] for p in pts) / k
+        me = sum(p[1] for p in pts) / k
+        ss = sum((p[0] - mn) ** 2 + (p[1] - me) ** 2 for p in pts)
+        return math.sqrt(self._chi2_out * ss / (2.0 * (k - 1)))
 
     def stats(self) -> dict:
         """Counters: rejections by reason, gated / accepted per source, drag-channel skips, resets."""

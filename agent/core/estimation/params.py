@@ -65,6 +65,12 @@ class FilterParams:
     converged_max_eps_m_s: float = 3.0        # ... and eps_W at most this
     cold_tau_s: float = 600.0                 # tau before any accepted update (plus the time since start)
     source_recent_s: float = 10.0             # a source "contributes" if accepted within this
+    # wind variability, measured by the UAV itself (WindEstimate.variability_m_s): the spread of its own
+    # accepted estimates about their mean over the last variability_window_s (sampled at most once per
+    # variability_sample_s); fewer than variability_min_samples in the window: eps_W stands in for it
+    variability_window_s: float = 60.0
+    variability_sample_s: float = 1.0
+    variability_min_samples: int = 8
 
     def __post_init__(self) -> None:
         check(self.confidence is None, "confidence", f"{self.confidence!r} {CONFIDENCE_MOVED}")
@@ -88,6 +94,10 @@ class FilterParams:
         check_finite_range("converged_max_eps_m_s", self.converged_max_eps_m_s, 0.0, 1000.0, lo_open=True)
         check_finite_range("cold_tau_s", self.cold_tau_s, 0.0, 1e7)
         check_finite_range("source_recent_s", self.source_recent_s, 0.0, 1e6, lo_open=True)
+        check_finite_range("variability_window_s", self.variability_window_s, 0.0, 1e5, lo_open=True)
+        check_finite_range("variability_sample_s", self.variability_sample_s, 0.0, self.variability_window_s)
+        check(isinstance(self.variability_min_samples, int) and 2 <= self.variability_min_samples <= 100_000,
+              "variability_min_samples", f"{self.variability_min_samples!r} must be an integer in [2, 100000]")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -56,14 +56,16 @@ def fleet_context(graph: CompiledGraph, params: ModelParams, t_s: float, wind: E
 
 def local_edge_wind(graph: CompiledGraph, mean_ne_m_s, eps_m_s: float, tau_s: float, uav_ne_m,
                     prev_mean_ne_m_s=None, eps_per_km_m_s: float = 0.6, tau_per_km_s: float = 30.0,
-                    structure=None) -> EdgeWind:
+                    structure=None, variability_m_s: float = math.nan) -> EdgeWind:
     """Per-edge wind from one UAV's own estimate: the mean everywhere, eps_W and tau_e growing with the
     distance of each edge's midpoint from the UAV (the single-agent case of the fleet wind map).
 
     The claim is structured: the estimator's own error (radius ``eps_m_s``) is one vector shared by
     every edge (``EdgeWind.eps_shared_m_s``), and each edge adds its own deviation: ``eps_per_km_m_s``
     per km (linear), or, with ``structure`` (an :class:`agent.core.wind.StructureFunction`), the
-    calibrated sublinear structure function of distance plus the age term for the time to get there."""
+    calibrated sublinear structure function of distance plus the age term for the time to get there; the shared
+    part is then the estimator's eps_W and the UAV's measured ``variability_m_s`` in quadrature (NaN: eps_W
+    stands in for it)."""
     mid = 0.5 * (graph.ne_m[graph.src] + graph.ne_m[graph.dst])
     d_km = np.hypot(mid[:, 0] - float(uav_ne_m[0]), mid[:, 1] - float(uav_ne_m[1])) / 1000.0
     mean = np.broadcast_to(np.asarray(mean_ne_m_s, dtype=float), (graph.n_edges, 2)).copy()
@@ -72,9 +74,8 @@ def local_edge_wind(graph: CompiledGraph, mean_ne_m_s, eps_m_s: float, tau_s: fl
     eps0 = float(eps_m_s)
     if structure is None:
         shared, own = eps0, eps_per_km_m_s * d_km
-    else:  # the estimator's eps plus the mean-vs-felt term are one shared error; distance and age per edge
-        shared = structure.shared_radius_m_s(eps0, math.hypot(float(mean[0, 0]), float(mean[0, 1]))) \
-            if mean.shape[0] else eps0
+    else:  # the estimator's eps and the measured variability are one shared error; distance and age per edge
+        shared = structure.shared_radius_m_s(eps0, variability_m_s)
         own = structure.radius_m_s(d_km)
     shared = shared if math.isfinite(shared) and shared >= 0 else 0.0
     return EdgeWind(mean, shared + own, tau_s + tau_per_km_s * d_km, prev, eps_shared_m_s=shared)

@@ -43,3 +43,55 @@ def test_a_return_path_uses_only_edges_the_reachability_filter_admits(backend):
     assert all(st.robust_ok[g.edge_id(a, b)] for a, b in zip(path[:-1], path[1:]))
     d = EWRPlanner().decide(ctx, obs)
     assert d.returning and d.path == (1, 2, 0)
+
+
+def test_a_divert_is_certified_on_the_fleet_wind_map_that_decided():
+    """A fleet agent's divert (SortieHost.divert_plan) re-certifies on the same fleet wind map its decisions use
+    (another UAV's observation far away changes the far edges' wind), not on its own estimate alone. The host is
+    a stub of the agent (unit test of the divert's wind: its methods the divert calls are replaced)."""
+    import types
+
+    from agent.core.estimation.estimator import WindEstimate
+    from agent.core.estimation.fleet_wind import WindObservation
+    from agent.core.mission import start_sortie
+    from agent.core.scenario import generate_scenario
+    from agent.core.step import graph_and_windows
+    from agent.runtime.common import VehicleView
+    from agent.runtime.config import AgentConfig
+    from agent.runtime.sortie_host import SortieHost
+    from agent.adapters.toml_config import load_model_params
+
+    sc = generate_scenario(10, 2, seed=0)
+    g, win = graph_and_windows(sc)
+    est = WindEstimate(100.0, 3.0, 1.0, 0.04, 0.0, 0.04, 0.5, 1.0, ("wind",), True, 20, variability_m_s=0.2)
+
+    class Host(SortieHost):
+        def ne_of(self, lat, lon):
+            return (float(g.ne_m[0, 0]), float(g.ne_m[0, 1]))
+
+        def _estimate(self, t_s):
+            from agent.core.pipeline import estimate_record
+            return est, estimate_record(est, t_s)
+
+        def headway_m_s(self):
+            return 10.0
+
+        def energy_now(self):
+            return types.SimpleNamespace(e_rem_wh=80.0, err_wh=2.0)
+
+        def _truck_windows(self, t_s):
+            return None
+
+    h = Host()
+    h.graph, h.params, h.cfg, h.windows, h.uav_id = g, load_model_params(), AgentConfig(), win, 0
+    h.view = VehicleView(t_s=100.0, lat_deg=0.0, lon_deg=0.0)
+    h._sortie = start_sortie(0, int(sc.assignment[0][0]), 0, 0.5)
+    h._prev_mean = None
+    h.fleet = object()
+    far = g.ne_m[int(np.argmax(np.hypot(*g.ne_m.T)))]
+    h._fleet_wind_map().add(WindObservation("uav1", 99.0, float(far[0]), float(far[1]), -4.0, 6.0, 0.04, 1.0))
+    edge = int(g.out_ptr[0])
+    dp = h.divert_plan(edge, int(g.dst[edge]))
+    mean = dp["wind"].mean_ne_m_s
+    assert np.abs(mean - np.array([3.0, 1.0])).max() > 1.0           # the fleet map's fusion, not the own estimate
+    assert dp["estimate"]["fleet_obs"] and any(o["source"] == "uav1" for o in dp["estimate"]["fleet_obs"])

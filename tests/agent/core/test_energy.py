@@ -354,8 +354,10 @@ def test_local_edge_wind_marks_the_shared_error_and_grows_with_distance():
     assert lin.eps_shared_m_s == 0.8 and np.all(lin.eps_m_s >= 0.8)
     lin.validate(g.n_edges)
     sf = StructureFunction()
-    st_ = local_edge_wind(g, (3.0, 4.0), 0.8, 2.0, (0.0, 0.0), structure=sf)
-    assert st_.eps_shared_m_s == pytest.approx(0.8 + sf.mean_frac * 5.0)
+    st_ = local_edge_wind(g, (3.0, 4.0), 0.8, 2.0, (0.0, 0.0), structure=sf, variability_m_s=0.6)
+    assert st_.eps_shared_m_s == pytest.approx(1.0)           # eps_W and the measured variability in quadrature
+    assert local_edge_wind(g, (3.0, 4.0), 0.8, 2.0, (0.0, 0.0), structure=sf).eps_shared_m_s == \
+        pytest.approx(0.8 * 2 ** 0.5)                           # none measured: eps_W stands in for it
     mid = 0.5 * (g.ne_m[g.src] + g.ne_m[g.dst])
     d = np.hypot(mid[:, 0], mid[:, 1])
     order = np.argsort(d)

@@ -1,0 +1,66 @@
+"""Every refusal explained (issue 20 item 5): the check that decided, by how much, and the energy that
+flips it (adding it to E_rem makes the same decision fly)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from agent.core.explain import decision_terms, flip_wind_scale
+from agent.core.graph import EdgeWind, compile_graph
+from agent.core.params import ModelParams
+from agent.core.planners import EWRPlanner
+from agent.core.step import ReturnWindows, StepContext, UavObservation
+
+
+def _line():
+    ne = np.array([[0.0, 0.0], [0.0, 1000.0], [0.0, 2500.0]])
+    pairs = [(0, 1), (1, 0), (1, 2), (2, 1)]
+    src, dst = np.array(pairs).T
+    return compile_graph(ne, src, dst, np.array([0]))
+
+
+def _ctx(g, wind_ne, eps):
+    n = g.n_edges
+    w = EdgeWind(np.tile(wind_ne, (n, 1)), np.full(n, eps), np.zeros(n), np.tile(wind_ne, (n, 1)))
+    return StepContext(g, ModelParams(), 0.0, w, ReturnWindows.depot_only(1))
+
+
+def _obs(e_rem):
+    return UavObservation(0, 0.0, 0, 2, "outbound_loaded", 0.5, e_rem, 2.0)
+
+
+def test_a_filter_refusal_names_the_edge_and_the_excess():
+    g = _line()
+    ctx = _ctx(g, [9.2, 0.0], 0.3)          # crosswind 9.2 + 0.3 against rho_perp V_A = 9.0
+    d = EWRPlanner().decide(ctx, _obs(100.0))
+    t = decision_terms(ctx, _obs(100.0), d, {"eps_m_s": 0.3, "variability_m_s": 0.0, "converged": True})
+    assert d.returning and t["check"] == "filter"
+    assert t["edge"]["edge"] == g.edge_id(0, 1) and t["filter_excess_m_s"] == pytest.approx(0.5, abs=1e-6)
+    assert t["wind"]["eps_estimator_m_s"] == 0.3
+
+
+@pytest.mark.parametrize("e_rem", [18.0, 26.0, 30.0])
+def test_the_flip_energy_flips_an_energy_refusal(e_rem):
+    g = _line()
+    ctx = _ctx(g, [0.0, -5.0], 1.0)         # a 5 m/s headwind out
+    obs = _obs(e_rem)
+    d = EWRPlanner().decide(ctx, obs)
+    t = decision_terms(ctx, obs, d)
+    assert d.returning and t["check"] in ("margin", "lookahead") and t["flip_energy_wh"] > 0
+    e = t["edge"]
+    parts = (e["E_edge_wh"] + e["dE_W_wh"] + e["E_ret_wh"] + e["drop_wh"] + e["E_res_wh"] + e["reading_resolution_wh"]
+             + e["alpha_w_sigma_E_wh"] + e["alpha_b_dE_soc_wh"] + e["alpha_p_rho_phase_wh"])
+    assert e["E_rem_wh"] - parts == pytest.approx(e["margin_wh"], abs=1e-3)     # the terms add up to the margin
+    more = dataclasses.replace(obs, energy_rem_wh=e_rem + t["flip_energy_wh"] + 0.01)
+    less = dataclasses.replace(obs, energy_rem_wh=e_rem + t["flip_energy_wh"] - 0.01)
+    assert not EWRPlanner().decide(ctx, more).returning
+    assert EWRPlanner().decide(ctx, less).returning
+
+
+def test_flip_wind_scale_bisects_to_the_threshold():
+    assert flip_wind_scale(lambda s: s < 0.37, admitted=False) == pytest.approx(0.37, abs=1e-3)
+    assert flip_wind_scale(lambda s: s < 1.8, admitted=True) == pytest.approx(1.8, abs=1e-3)
+    assert flip_wind_scale(lambda s: True, admitted=True) is None
