@@ -4,7 +4,9 @@
 for the edge that decided (the chosen edge; for a refusal, the out-edge closest to being admitted):
 
 - the reachability filter (eq. wind_feasibility): ``crosswind_excess_m_s`` = |W_perp| + eps_W - rho_perp V_A
-  (> 0 refuses) and ``headway_m_s`` = V_G - eps_v (<= 0 refuses);
+  (> 0 refuses) and ``headway_m_s`` = V_G - eps_v (<= 0 refuses); ``disk_flyable`` false: a vertex of the
+  disk's circumscribed polygon has no headway or too much crosswind, so dE_W is infinite and the edge refused
+  although both excesses pass;
 - the per-edge rule E_rem - E_t(e) - E_ret(u) - E_safe(t, e) - dE_W(t, e) >= 0 with E_safe = E_res +
   reading resolution + alpha_w sigma_E + alpha_b dE_soc + alpha_p rho_phase (eq. adaptive_margin), each term
   named with its value (Wh);
@@ -57,7 +59,9 @@ def edge_terms(ctx: StepContext, obs: UavObservation, edge: int) -> dict:
     e_ret = obs.energy_rem_wh - e_edge - de_w - sum(e_safe.values()) - drop - mg if math.isfinite(mg) else math.inf
     return {"edge": int(edge), "to": u, "eps_W_m_s": _f(eps), "W_par_m_s": _f(w_par), "W_perp_m_s": _f(w_perp),
             "crosswind_excess_m_s": _f(w_perp + eps - p.uav.rho_perp * va), "headway_m_s": _f(vg - eps),
-            "filter_ok": bool(st.robust_ok[edge]), "E_rem_wh": _f(obs.energy_rem_wh), "E_edge_wh": _f(e_edge),
+            "filter_ok": bool(st.robust_ok[edge]),
+            # the disk's worst vertex flyable (crosswind below V_A, headway > 0): else dE_W is infinite
+            "disk_flyable": bool(math.isfinite(float(st.de_w_wh[edge]))), "E_rem_wh": _f(obs.energy_rem_wh), "E_edge_wh": _f(e_edge),
             "dE_W_wh": _f(de_w), "E_ret_wh": _f(e_ret), "drop_wh": _f(drop),
             **{k: _f(v) for k, v in e_safe.items()}, "margin_wh": _f(mg)}
 

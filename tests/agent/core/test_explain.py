@@ -64,3 +64,43 @@ def test_flip_wind_scale_bisects_to_the_threshold():
     assert flip_wind_scale(lambda s: s < 0.37, admitted=False) == pytest.approx(0.37, abs=1e-3)
     assert flip_wind_scale(lambda s: s < 1.8, admitted=True) == pytest.approx(1.8, abs=1e-3)
     assert flip_wind_scale(lambda s: True, admitted=True) is None
+
+
+def test_ewr_replay_explain_rebuilds_a_logged_refusal(tmp_path, capsys):
+    """A flight log with one launch decision in a strong wind (refused): ``ewr replay --explain`` reproduces it
+    with the core and prints which check decided and the wind factor and energy that would flip it."""
+    import json
+
+    from agent.cli.replay import main, replay
+    from agent.core.pipeline import WindMapParams, decision_inputs, step_context
+    from agent.core.scenario import generate_scenario
+    from agent.core.step import graph_and_windows
+    from agent.adapters.toml_config import load_model_params
+
+    sc = generate_scenario(10, 2, seed=0)
+    g, win = graph_and_windows(sc)
+    p = load_model_params()
+    est = {"t_s": 50.0, "north_m_s": -9.0, "east_m_s": -3.0, "eps_m_s": 1.5, "tau_s": 1.0, "converged": True,
+           "variability_m_s": 1.0}
+    ne = [float(x) for x in g.ne_m[int(sc.depot)]]
+    wind = decision_inputs(g, p, est, ne, WindMapParams(), None)
+    obs = UavObservation(1, 50.0, int(sc.depot), int(sc.assignment[1][0]), "outbound_loaded", 0.5, 98.0, 2.0)
+    d = EWRPlanner().decide(step_context(g, p, 50.0, wind, win, 98.0), obs)
+    assert d.returning, "the case must be a refusal"
+    log = tmp_path / "flight.jsonl"
+    recs = [{"event": "start", "scenario": {"customers": 10, "uavs": 2, "seed": 0}},
+            {"event": "sortie_start", "uav": 1},
+            {"event": "decision", "uav": 1, "t_s": 50.0, "obs": dataclasses.asdict(obs), "estimate": est,
+             "uav_ne_m": ne, "fleet_obs": None, "prev_mean": None,
+             "decision": {"edge": d.edge, "returning": d.returning, "target": d.target, "path": list(d.path),
+                          "reason": d.reason}, "airspeed_m_s": p.uav.airspeed_m_s}]
+    log.write_text("".join(json.dumps(r) + "\n" for r in recs))
+    seen = []
+    n, diffs = replay(log, explain=lambda lineno, rec, t: seen.append(t))
+    assert n == 1 and not diffs
+    t = seen[0]
+    assert t["check"] in ("filter", "margin", "lookahead") and t["wind"]["variability_m_s"] == 1.0
+    assert t["flip_wind_scale"] is not None and 0.0 < t["flip_wind_scale"] < 1.0
+    assert main(["--explain", str(log)]) == 0
+    out = capsys.readouterr().out
+    assert f"check {t['check']}" in out and "flip_wind_scale" in out and "all 1 decisions reproduced" in out
