@@ -514,6 +514,19 @@ def until_max(targets, open_until, r):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
+def route_latest_s(best, goal, dst, dur_max, hhop, hnedge):
+    """Certified latest duration of edge ``best`` and the cost-to-go route on to ``goal`` (slowest ground speeds)."""
+    t = dur_max[best]
+    v = dst[best]
+    steps = 0
+    while v != goal and hnedge[v] >= 0 and steps < hhop.shape[0]:
+        t += dur_max[hnedge[v]]
+        v = hhop[v]
+        steps += 1
+    return t
+
+
+@njit(cache=True, inline="always", error_model="numpy")
 def edge_margin(e_rem, energy_k, e_ret_u, sigma_k, s_ret_u, de_w_k, soc_err, rho, at_customer, drop_wh,
                 reserve, alpha_w, alpha_b, alpha_p, sigma_return):
     """E_rem - E_t(e) - E_ret(u) - E_safe(t,e) - dE_W(t,e) (minus the drop at the customer); -inf for NaN."""
@@ -803,7 +816,8 @@ def ewr_choose(out_ptr, dst, rev_ptr, rev_src, rev_eid,
                node, goal, e_rem, soc_err, rho, t_now, reserve, alpha_w, alpha_b, alpha_p, drop_s, drop_wh,
                h, hhop, hnedge, hroot, ht, hs, hsettled, hk, hn, zeros, out_margin, out_fb,
                blocked, lookahead, robust, sigma_return, g_e_ret, g_s_ret, g_fb, g_e_ret_plan,
-               eps_shared, ret_hop0, robust0, length, unit, wind, eps, pay_coef, va, g_e_sum_plan):
+               eps_shared, ret_hop0, robust0, length, unit, wind, eps, pay_coef, va, g_e_sum_plan,
+               g_deadline, g_e_ret_depot):
     """EWR's forward decision for one UAV at ``node`` toward ``goal``.
 
     Returns (edge, n_admissible); edge -1: nothing admissible; edge -2: a candidate's truck stop
@@ -816,7 +830,9 @@ def ewr_choose(out_ptr, dst, rev_ptr, rev_src, rev_eid,
     also bounds the route with the shared-error path bound (:func:`shared_route_need`; ``ret_hop0`` and
     ``robust0`` are the empty UAV's return plan and robust weights, ``pay_coef`` rows 0 = this payload,
     1 = empty; ``g_e_sum_plan`` the customer's untightened E_ret, the per-edge sum the route bound's
-    target offset is read from).
+    target offset is read from). A plan target whose window closes before the UAV, at its latest along the route,
+    has dropped the parcel and flown the plan's return (``g_deadline``: the latest arrival at the customer its
+    window allows) is no return target: the lookahead then uses the depot-only return ``g_e_ret_depot``.
     ``out_margin[j]`` receives the margin of the j-th out-edge (-inf where filtered), ``out_fb[j]``
     whether its E_ret came from the depot-only fallback.
     """
@@ -869,10 +885,14 @@ def ewr_choose(out_ptr, dst, rev_ptr, rev_src, rev_eid,
     best = best_admissible(lo, hi, out_margin, cost, h, dst)
     if best >= 0 and lookahead:
         alt = INF
-        if eps_shared > 0.0:
+        e_look = g_e_ret_plan
+        late = t_now + route_latest_s(best, goal, dst, dur_max, hhop, hnedge) > g_deadline
+        if late:
+            e_look = g_e_ret_depot
+        if eps_shared > 0.0 and not late:
             alt = shared_route_need(best, goal, out_ptr, dst, hhop, hnedge, ret_hop0, robust0, g_e_sum_plan, length,
                                     unit, wind, eps, eps_shared, pay_coef, 0, 1, va)
-        if not goal_certifiable(best, goal, dst, robust, hhop, hnedge, g_e_ret_plan, e_rem, drop_wh, reserve, alpha_b,
+        if not goal_certifiable(best, goal, dst, robust, hhop, hnedge, e_look, e_rem, drop_wh, reserve, alpha_b,
                                 soc_err, alpha_p, rho, alt):
             return -3, n_ok
     return best, n_ok

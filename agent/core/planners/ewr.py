@@ -133,6 +133,7 @@ class EWRPlanner:
         u_p = ctx.params.uav
         drop_wh = ctx.drop_wh(obs.payload_kg, goal)
         g_er, g_sr, g_fb, g_plan, g_sum = self._customer_return(ctx, obs, v)
+        g_deadline, g_depot = self._customer_deadline(ctx, obs)
         shared = self._shared_args(ctx, obs)
         margins = ws["margin"]
         blocked = self._blocked(ctx, obs)
@@ -147,7 +148,7 @@ class EWRPlanner:
                 m.rho_phase(obs.phase), ctx.t_s, ctx.floor_wh, m.alpha_w, m.alpha_b, m.alpha_p_wh,
                 u_p.delivery_hover_s, drop_wh, *ws["search"], ws["zeros"], margins, ws["fallback"],
                 blocked, ctx.params.planner.lookahead, st.robust_energy_wh, m.sigma_includes_return,
-                g_er, g_sr, g_fb, g_plan, *shared, g_sum)
+                g_er, g_sr, g_fb, g_plan, *shared, g_sum, g_deadline, g_depot)
             if edge != -2:
                 break
             fallback = ctx.return_plan("robust", st.robust_energy_wh, st.duration_max_s, obs.payload_kg,
@@ -182,6 +183,22 @@ class EWRPlanner:
                 np.ascontiguousarray(g.length_m, dtype=float), np.ascontiguousarray(g.unit_ne, dtype=float),
                 np.ascontiguousarray(w.mean_ne_m_s, dtype=float), np.ascontiguousarray(w.eps_m_s, dtype=float),
                 coef, ctx.params.uav.airspeed_m_s)
+
+    @staticmethod
+    def _customer_deadline(ctx: StepContext, obs: UavObservation) -> tuple[float, float]:
+        """The lookahead's return from the customer: (the latest arrival at the customer for which the plan's
+        target is still open when the UAV gets there after the drop and the plan's return, the depot-only
+        E_ret of the customer). A truck stop whose window will have closed is no return target."""
+        g, goal = ctx.graph, obs.goal
+        pay = ctx.return_payload_kg(obs.payload_kg, at_customer=True)
+        s0 = ctx.state(pay)
+        rp = ctx.return_plan("robust", s0.robust_energy_wh, s0.duration_max_s, pay, sigma_wh=s0.sigma_e_wh)
+        k = np.flatnonzero(g.targets == rp.target[goal])
+        until = float(np.max(ctx.windows.open_until_s[k])) if k.size else -math.inf
+        deadline = until - float(rp.t_ret_s[goal]) - ctx.params.uav.delivery_hover_s
+        dp = ctx.return_plan("robust", s0.robust_energy_wh, s0.duration_max_s, pay, depot_only=True,
+                             sigma_wh=s0.sigma_e_wh)
+        return (deadline if math.isfinite(float(rp.e_ret_wh[goal])) else math.inf), float(dp.e_ret_wh[goal])
 
     @staticmethod
     def _customer_return(ctx: StepContext, obs: UavObservation, v: int) -> tuple[float, float, bool, float, float]:
@@ -258,6 +275,12 @@ class EWRPlanner:
         rp = ctx.return_plan("robust", sr.robust_energy_wh, sr.duration_max_s, pay, sigma_wh=sr.sigma_e_wh)
         e_ret = float(rp.e_ret_wh[goal])
         shared = float(getattr(ctx.wind, "eps_shared_m_s", 0.0))
+        deadline, depot = self._customer_deadline(ctx, obs)
+        dur = 0.0
+        for k in route:     # as the kernel adds (left to right, then the time now)
+            dur += float(st.duration_max_s[k])
+        if ctx.t_s + dur > deadline:   # the plan's stop will have closed: the depot-only return, no shared alternative
+            e_ret, shared = depot, 0.0
         if shared > 0.0 and math.isfinite(e_ret):
             # the same route and return under the structured claim (one shared error): the smaller sound bound
             from agent.core.energy import power_terms, shared_path_bound_wh

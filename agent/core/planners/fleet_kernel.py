@@ -35,11 +35,11 @@ from numba import njit
 
 from agent.core.kernels import (hover_bound, F_DUR_MAX, F_ROBUST, F_SIGMA, F_COST, F_DE_W, F_ENERGY, P_ALPHA_B,
                                 P_ALPHA_P, P_ALPHA_W, P_DROP_S, P_LOOKAHEAD, P_RESERVE, P_SIGMA_RETURN, edges_serial,
-                                N_GEO, P_VA, best_admissible, edge_margin, goal_certifiable, search,
+                                N_GEO, P_VA, best_admissible, edge_margin, goal_certifiable, route_latest_s, search,
                                 _route_need, _structured_pass, structured_workspace, until_max)
 
 INF = math.inf
-KERNELS_SHA256 = "24e09cf58e32588d70f23df389c59c743790397d9f87d894f7c748cf6fad8df8"  # of kernels.py (docstring)
+KERNELS_SHA256 = "eac38ee21147f4ffb87d27145a9609c7b5e6e132a4921a3257b5691c15e77e9c"  # of kernels.py (docstring)
 
 # rp_f / rp_i fields
 R_DIST, R_TRET, R_SRET, R_SUM = range(4)   # R_DIST: E_ret (structured); R_SUM: the per-edge sum
@@ -320,17 +320,30 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
                                  rev_eid, st_f, stop_mark, n_stops, off, rp_f, rp_i, rp_have, src_buf, sd_buf,
                                  settled, hk, hn, wind, eps, sx)
                     alt = INF
+                    e_look = rp_f[p0, 0, R_DIST, goal]
+                    # a plan stop whose window closes before the UAV gets back there from the customer (at its
+                    # latest) is no return target: the depot-only return (EWRPlanner._customer_deadline)
+                    deadline = INF
+                    if math.isfinite(e_look):
+                        deadline = (until_max(targets, open_until, rp_i[p0, 0, R_ROOT, goal])
+                                    - rp_f[p0, 0, R_TRET, goal] - drop_s)
+                    late = t_now + route_latest_s(best, goal, dst, dur_max, hhop, hnedge) > deadline
+                    if late:
+                        _return_plan(p0, 1, t_now, targets, open_from, open_until, pay_coef, limit, rev_ptr,
+                                     rev_src, rev_eid, st_f, stop_mark, n_stops, off, rp_f, rp_i, rp_have, src_buf,
+                                     sd_buf, settled, hk, hn, wind, eps, sx)
+                        e_look = rp_f[p0, 1, R_DIST, goal]
                     # the shared-error route bound can only lower the need: skip it when the per-edge need
                     # already fits with room to spare (1e-9 Wh + 1e-12 E_rem, far above the few ulps by which
                     # swapping the bound in could raise the need), so the outcome is the same either way
-                    if eps_shared > 0.0 and not goal_certifiable(best, goal, dst, robust, hhop, hnedge,
+                    if eps_shared > 0.0 and not late and not goal_certifiable(best, goal, dst, robust, hhop, hnedge,
                                                                  rp_f[p0, 0, R_DIST, goal],
                                                                  e_rem - (1e-9 + 1e-12 * abs(e_rem)), drop_wh,
                                                                  reserve, alpha_b, soc_err, alpha_p, rho, INF):
                         alt = _route_need(best, goal, out_ptr, dst, hhop, hnedge, rp_i[p0, 0, R_HOP],
                                           st_f[p0, F_ROBUST], rp_f[p0, 0, R_SUM, goal], length, unit, wind,
                                           eps, eps_shared, pay_coef, p, p0, prm[P_VA], sw[0])
-                    if not goal_certifiable(best, goal, dst, robust, hhop, hnedge, rp_f[p0, 0, R_DIST, goal], e_rem,
+                    if not goal_certifiable(best, goal, dst, robust, hhop, hnedge, e_look, e_rem,
                                             drop_wh, reserve, alpha_b, soc_err, alpha_p, rho, alt):
                         best = -1
                 if best >= 0:

@@ -95,3 +95,43 @@ def test_a_divert_is_certified_on_the_fleet_wind_map_that_decided():
     mean = dp["wind"].mean_ne_m_s
     assert np.abs(mean - np.array([3.0, 1.0])).max() > 1.0           # the fleet map's fusion, not the own estimate
     assert dp["estimate"]["fleet_obs"] and any(o["source"] == "uav1" for o in dp["estimate"]["fleet_obs"])
+
+
+def _stop_line():
+    """Depot 0 at the origin, waypoints 1, 2 east, customer 3 at 4 km, truck stop 4 just past it (at 4.3 km)."""
+    ne = np.array([[0.0, 0.0], [0.0, 1500.0], [0.0, 3000.0], [0.0, 4000.0], [0.0, 4300.0]])
+    pairs = [(0, 1), (1, 0), (1, 2), (2, 1), (2, 3), (3, 2), (3, 4), (4, 3)]
+    src, dst = np.array(pairs).T
+    return compile_graph(ne, src, dst, np.array([0, 4]))
+
+
+@pytest.mark.parametrize("planner", ["kernel", "reference", "fleet"])
+def test_a_stop_that_will_have_closed_is_no_return_target_in_the_lookahead(planner):
+    """The customer's cheapest return is the truck stop beside it, open now but closing before the UAV can be
+    back there (its latest arrival along the route, the drop, the hop to the stop): the lookahead must price
+    the return from the customer to the depot. With E_rem between the two needs the UAV refuses; with the
+    stop open long enough it flies."""
+    from agent.core.planners.fleet import FleetEWR
+
+    g = _stop_line()
+    p = ModelParams()
+    n = g.n_edges
+    wind = EdgeWind(np.zeros((n, 2)), np.full(n, 0.5), np.zeros(n), np.zeros((n, 2)))
+
+    def decide(until_s, e_rem):
+        win = ReturnWindows(np.array([-math.inf, 0.0]), np.array([math.inf, until_s]))
+        ctx = StepContext(g, p, 0.0, wind, win, backend="reference" if planner == "reference" else "kernel")
+        obs = UavObservation(0, 0.0, 0, 3, "outbound_loaded", 0.5, e_rem, 2.0)
+        pl = FleetEWR(g, p) if planner == "fleet" else EWRPlanner()
+        return pl.decide(ctx, obs)
+
+    # needs: to the stop ~ out 4 km + 0.3 km back; to the depot ~ out 4 km + 4 km back
+    e_stop = 0.0
+    for e_rem in np.arange(20.0, 100.0, 0.5):
+        if not decide(1e6, e_rem).returning:
+            e_stop = e_rem
+            break
+    assert e_stop > 0.0
+    assert not decide(1e6, e_stop).returning           # the stop stays open: flies on the stop's return
+    assert decide(200.0, e_stop).returning             # the stop closes at 200 s, before the UAV is back: refuses
+    assert not decide(200.0, 99.0).returning           # a battery for the depot return: flies
