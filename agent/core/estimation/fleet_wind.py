@@ -8,8 +8,9 @@ t_k, staleness tau_k, at distance d_k from m) at decision time t:
 - inflated variance (per axis): ``V_k = v_k + f^2 |w_k|^2 + s^2 d_k^(2H) + q_age (t - t_k)`` (d in km).
   ``v_k`` is the source's filter variance for the wind it FELT; ``f |w_k|`` (``felt_sigma_frac``) is how far
   that felt wind (turbulence and gusts the filter passes) lies from the local mean wind that an edge's energy
-  follows: the per-axis form of the single UAV's mean-vs-felt term (configs/agent.toml [wind_map] mean_frac,
-  a radius). In the fusion every source fused at a point gets the largest of these (f max|w_k|)^2, so the
+  follows. The single UAV measures that term itself (WindEstimate.variability_m_s, the spread of its own
+  estimates); the fleet map still uses this fraction of |W| as a proxy for it (a source's observation carries no
+  variability yet). In the fusion every source fused at a point gets the largest of these (f max|w_k|)^2, so the
   weights do not favour the sources that report less wind. Turbulence is the vehicle's own: two sources' felt errors correlate as
   ``exp(-d_kl / felt_length_m)`` (the Dryden length, ~150 m at 30 m), so clustered UAVs average it out.
   The wind
