@@ -104,3 +104,34 @@ def test_ewr_replay_explain_rebuilds_a_logged_refusal(tmp_path, capsys):
     assert main(["--explain", str(log)]) == 0
     out = capsys.readouterr().out
     assert f"check {t['check']}" in out and "flip_wind_scale" in out and "all 1 decisions reproduced" in out
+
+
+def test_the_2_7_km_sortie_in_a_steady_6_m_s_wind_is_certified_and_the_old_stack_refused_it():
+    """Issue 20's sortie: UAV 1's first customer (node 9, 2.7 km) in a steady 6 m/s from 200 deg, 12 m/s
+    airframe, at the launch decision the agent logged on sim_bridge (estimate 5.53 m/s, eps_W 1.79 m/s, measured
+    variability 1.06 m/s, E_rem 94.7 Wh). One budget: admitted. The old stack (a 0.2 |W| turbulence proxy on
+    top of eps_W, a wind sigma on top of dE_W, an unsourced phase term) refuses the same decision."""
+    from agent.adapters.toml_config import load_model_params
+    from agent.core.pipeline import WindMapParams, decision_inputs, step_context
+    from agent.core.planners.fleet import local_edge_wind
+    from agent.core.scenario import generate_scenario
+    from agent.core.step import graph_and_windows
+
+    sc = generate_scenario(10, 2, seed=0)
+    g, win = graph_and_windows(sc)
+    p = load_model_params()
+    est = {"t_s": 65.34, "north_m_s": 5.2133, "east_m_s": 1.8529, "eps_m_s": 1.7899, "tau_s": 3.8, "converged": True,
+           "variability_m_s": 1.0570}
+    ne = (-0.356, -0.317)
+    obs = UavObservation(1, 65.34, 0, 9, "outbound_loaded", 0.5, 94.737, 2.028)
+    wind = decision_inputs(g, p, est, ne, WindMapParams(), (5.2133, 1.8529))
+    d = EWRPlanner().decide(step_context(g, p, 65.34, wind, win, obs.energy_rem_wh), obs)
+    assert not d.returning and d.path[-1] == 9
+    old = dataclasses.replace(p, margin=dataclasses.replace(p.margin, alpha_w=2.0, alpha_p_wh=2.0))
+    shared_old = 1.7899 + 0.2 * float(np.hypot(5.2133, 1.8529))
+    sf = WindMapParams().structure_function(p.planner.confidence)
+    w_old = local_edge_wind(g, (5.2133, 1.8529), 1.7899, 3.8, ne, (5.2133, 1.8529), structure=sf)
+    w_old = dataclasses.replace(w_old, eps_m_s=w_old.eps_m_s - w_old.eps_shared_m_s + shared_old,
+                                eps_shared_m_s=shared_old)
+    d_old = EWRPlanner().decide(step_context(g, old, 65.34, w_old, win, obs.energy_rem_wh), obs)
+    assert d_old.returning
