@@ -214,7 +214,8 @@ def fly_fleet(series, params, model_params, *, seed: int, n_uavs: int, cluster_m
         graph = types.SimpleNamespace(ne_m=np.concatenate([a, b]), src=np.arange(n), dst=np.arange(n) + n,
                                       n_edges=n)
         fw = decision_inputs(graph, model_params, {"t_s": float(t)}, ne, None, None, fleet_obs, fleet_params)
-        sw = local_edge_wind(graph, (e.north_m_s, e.east_m_s), e.eps_m_s, e.tau_s, ne, structure=structure)
+        sw = local_edge_wind(graph, (e.north_m_s, e.east_m_s), e.eps_m_s, e.tau_s, ne, structure=structure,
+                             variability_m_s=e.variability_m_s)
         truth = _truth(field, a, b, s.t_s + d_km * 1000.0 / arrival_speed_m_s)
         err_s = np.hypot(truth[:, 0] - sw.mean_ne_m_s[:, 0], truth[:, 1] - sw.mean_ne_m_s[:, 1])
         err_f = np.hypot(truth[:, 0] - fw.mean_ne_m_s[:, 0], truth[:, 1] - fw.mean_ne_m_s[:, 1])
