@@ -121,7 +121,7 @@ def flight_log_edges(path: Path, agent_config=None, model_config=None) -> list[d
     from agent.adapters.toml_config import load_model_params
     from agent.core.scenario import generate_scenario
     from agent.core.step import UavObservation, graph_and_windows
-    from agent.runtime.agent import decision_inputs
+    from agent.core.pipeline import decision_inputs
     from agent.runtime.config import load_agent_config
 
     cfg = load_agent_config(agent_config)

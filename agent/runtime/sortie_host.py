@@ -18,7 +18,10 @@ from agent.core.sortie import (Event, FlightStatus, Goto, Hold, Land, Reading, R
                                Sense, SortiePolicy, SortieSpec, Takeoff, run_async, sortie_driver)
 from agent.core.step import StepContext, UavObservation
 
-from agent.runtime.common import CommandError, FlightAnomaly, _finite, decision_inputs
+from agent.core.explain import decision_terms
+from agent.core.pipeline import (ESTIMATE_KEYS, decision_inputs, estimate_record, fleet_map, merge_observations,
+                                 step_context)
+from agent.runtime.common import CommandError, FlightAnomaly, _finite
 
 
 class Diverted(Exception):
@@ -59,8 +62,7 @@ class SortieHost:
     def _estimate(self, t_s: float):
         """The estimator's output at t_s and the plain record of it that the flight log keeps."""
         est = self.estimator.estimate(t_s)
-        return est, {"t_s": t_s, "north_m_s": est.north_m_s, "east_m_s": est.east_m_s, "eps_m_s": est.eps_m_s,
-                     "tau_s": est.tau_s, "converged": bool(est.converged)}
+        return est, estimate_record(est, t_s)
 
     def _margin_of(self, obs, d, ctx=None) -> float:
         """The certified margin (Wh) of decision ``d``. Forward: the decision rule's slack of the chosen edge,
@@ -205,12 +207,20 @@ class SortieHost:
     def _wind_fn(self, rd: Reading, node: int, prev_mean) -> EdgeWind:
         """The per-edge wind of a decision (the same pure function ``ewr replay`` calls)."""
         e = rd.estimate
+        fmap = self._fleet_wind_map() if e.get("fleet_obs") is not None else None   # merged at Sense
         return decision_inputs(self.graph, self.params, e, e["uav_ne_m"], self.cfg.wind_map, self._prev_mean,
-                               fleet_obs=e.get("fleet_obs"))
+                               fmap=fmap)
+
+    def _fleet_wind_map(self):
+        """The fleet wind map this agent decides on: kept between decisions, updated incrementally."""
+        if getattr(self, "_fleet_map", None) is None:
+            from agent.adapters.toml_config import load_fleet_wind_params
+
+            self._fleet_map = fleet_map(load_fleet_wind_params(), self.params.planner.confidence, self.cfg.wind_map)
+        return self._fleet_map
 
     def _context_fn(self, t_s: float, wind: EdgeWind, windows, obs: UavObservation) -> StepContext:
-        return StepContext(self.graph, self.params, t_s, wind, windows,
-                           energy_limit_wh=obs.energy_rem_wh + self.params.uav.battery_capacity_wh)
+        return step_context(self.graph, self.params, t_s, wind, windows, obs.energy_rem_wh)
 
     async def fly_sortie(self, customer: int, launch_node: int) -> dict:
         """One sortie, flown by :func:`agent.core.sortie.sortie_driver` (the campaign flies the same
@@ -274,7 +284,8 @@ class SortieHost:
             uav_ne = self.ne_of(v.lat_deg, v.lon_deg)
             fleet_obs = None
             if self.fleet is not None:
-                wmap = self.fleet.wind_map(v.t_s, exclude_self=True)
+                wmap = self._fleet_wind_map()   # the coordinator's latest, merged into this agent's map
+                merge_observations(wmap, self.fleet.wind_map(v.t_s, exclude_self=True).observations())
                 wmap.observe(f"uav{self.uav_id}", v.t_s, uav_ne, est)
                 fleet_obs = [dataclasses.asdict(o) for o in wmap.observations()]
             self._sensed = (est, uav_ne, time.perf_counter())
@@ -567,7 +578,7 @@ class SortieHost:
         to fly to x (its robust E + dE_W, pro rata) is taken off E_rem and EWR's return from x is certified:
         E_rem - E_back - E_ret(x) - E_res - dE_soc >= 0 (E_ret to the depot or a truck stop whose window is
         open then). Returns the chosen plan (``plan``: None when no end certifies) and every candidate."""
-        from agent.core.step import StepContext, UavObservation
+        from agent.core.step import UavObservation
 
         g, v = self.graph, self.view
         t = v.t_s
@@ -584,11 +595,16 @@ class SortieHost:
         v_eff = effective_airspeed_m_s(headway, w_par, w_perp, v_plan)
         prm = dataclasses.replace(self.params, uav=dataclasses.replace(self.params.uav, airspeed_m_s=v_eff))
         en = self.energy_now()
-        est_d = dict(est_d, uav_ne_m=list(map(float, here)))
-        wind = decision_inputs(g, prm, est_d, est_d["uav_ne_m"], self.cfg.wind_map, self._prev_mean)
+        fmap, fleet_obs = None, None
+        if self.fleet is not None:   # certified on the wind map the decisions use: the fleet map, updated
+            fmap = self._fleet_wind_map()
+            fmap.observe(f"uav{self.uav_id}", t, here, est)
+            fleet_obs = [dataclasses.asdict(o) for o in fmap.observations()]
+        est_d = dict(est_d, uav_ne_m=list(map(float, here)), fleet_obs=fleet_obs)
+        wind = decision_inputs(g, prm, est_d, est_d["uav_ne_m"], self.cfg.wind_map, self._prev_mean, fmap=fmap)
         windows = self._truck_windows(t)
         windows = windows if windows is not None else self.windows
-        ctx = StepContext(g, prm, t, wind, windows, energy_limit_wh=en.e_rem_wh + prm.uav.battery_capacity_wh)
+        ctx = step_context(g, prm, t, wind, windows, en.e_rem_wh)
         phase = "return_unloaded" if s.delivered else "return_loaded"
         pay = ctx.return_payload_kg(s.payload_kg)
         st = ctx.state(pay)
@@ -648,9 +664,9 @@ class SortieHost:
         self.counters["decisions"] += 1
         self.counters["diverts"] = self.counters.get("diverts", 0) + 1
         rec = {"event": "decision", "uav": self.uav_id, "t_s": obs.t_s, "obs": dataclasses.asdict(obs),
-               "estimate": {k: dp["estimate"][k] for k in ("t_s", "north_m_s", "east_m_s", "eps_m_s", "tau_s",
-                                                            "converged")},
-               "uav_ne_m": dp["estimate"]["uav_ne_m"], "fleet_obs": None, "margin_wh": best["margin_wh"],
+               "estimate": {k: dp["estimate"][k] for k in ESTIMATE_KEYS},
+               "uav_ne_m": dp["estimate"]["uav_ne_m"], "fleet_obs": dp["estimate"].get("fleet_obs"),
+               "margin_wh": best["margin_wh"],
                "prev_mean": list(dp["wind"].prev_mean_ne_m_s[0]) if dp["wind"].prev_mean_ne_m_s.size else None,
                "decision": {"edge": d.edge, "returning": d.returning, "target": d.target, "path": list(d.path),
                             "reason": d.reason}, "plan_ms": 0.0, "airspeed_m_s": dp["effective_v_a_m_s"], "divert": True}
@@ -702,7 +718,7 @@ class SortieHost:
             obs, d, ctx, wind, rd = dd["obs"], dd["decision"], dd["ctx"], dd["wind"], dd["reading"]
             est, uav_ne, t_sense = self._sensed
             plan_ms = (time.perf_counter() - t_sense) * 1e3      # per-edge wind, context and decide
-            self._prev_mean = (est.north_m_s, est.east_m_s)
+            self._prev_mean = wind.mean_ne_m_s.copy()    # W_hat_t- of the next decision (paper eq. U, beta_g)
             if d.edge is not None:   # the certified energy of the edge about to be flown: the burn watch's budget
                 st = ctx.state(obs.payload_kg)
                 self._edge_watch = (int(d.edge), obs.energy_rem_wh, float(st.energy_wh[d.edge] + st.de_w_wh[d.edge]))
@@ -715,7 +731,7 @@ class SortieHost:
                                         delivery_id=self.fleet.delivery_id_for(sortie.customer),
                                         target=d.target, returning=d.returning, reason=d.reason)
                 self._publish_status(sortie)
-            est_d = {k: rd.estimate[k] for k in ("t_s", "north_m_s", "east_m_s", "eps_m_s", "tau_s", "converged")}
+            est_d = {k: rd.estimate[k] for k in ESTIMATE_KEYS}
             self.log.write({"event": "decision", "uav": self.uav_id, "t_s": obs.t_s, "obs": dataclasses.asdict(obs),
                             "estimate": est_d, "uav_ne_m": list(uav_ne), "fleet_obs": rd.estimate.get("fleet_obs"),
                             "margin_wh": self._last_decision[2] if not d.returning and math.isfinite(
@@ -724,6 +740,7 @@ class SortieHost:
                             "decision": {"edge": d.edge, "returning": d.returning, "target": d.target,
                                          "path": list(d.path), "reason": d.reason}, "plan_ms": plan_ms,
                             "airspeed_m_s": self.params.uav.airspeed_m_s,
+                            "terms": decision_terms(ctx, obs, d, est_d),   # which check decided, term by term
                             **self._truck_record(obs, d, ctx, rd)})
         elif eff.kind == "recheck":
             m = dd["margin_wh"]

@@ -92,7 +92,8 @@ import numpy as np
 
 from agent.core.battery import BatteryReading, e_rem, pack_energy_wh
 from agent.core.estimation.estimator import WindEstimator
-from agent.runtime.common import decision_inputs
+from agent.core.explain import decision_terms
+from agent.core.pipeline import decision_inputs, estimate_record
 from agent.core.planners.fleet import fleet_context
 from agent.core.mission import Outcome
 from agent.core.sortie import (Event, FlightStatus, Goto, Hold, Land, Reading, Release, ReturnToLaunch, Sense,
@@ -466,7 +467,7 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                     rec["prev_truth"] = truth.mean_ne_m_s
                     if view == CLAIRVOYANT:
                         return truth
-                # the agent's own per-edge wind (agent.runtime.common.decision_inputs), from the waypoint
+                # the agent's own per-edge wind (agent.core.pipeline.decision_inputs), from the waypoint
                 return reference_view(view, decision_inputs(g, params, rd.estimate, ne[v], wind_map, prev_mean), truth)
 
             def perform(eff):
@@ -480,9 +481,7 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                     en, bat["anchor"] = e_rem(bat["r"], bat["anchor"], s.airborne, pack_wh, nominal_v, e_max,
                                               params.margin.soc_error_frac, agent.battery.voltage_error_frac,
                                               agent.battery.percent_error_frac)
-                    return Reading(s.t_s, en.e_rem_wh, en.err_wh, {"north_m_s": e.north_m_s, "east_m_s": e.east_m_s,
-                                                           "eps_m_s": e.eps_m_s, "tau_s": e.tau_s,
-                                                           "converged": bool(e.converged)},
+                    return Reading(s.t_s, en.e_rem_wh, en.err_wh, estimate_record(e, s.t_s),
                                    windows=sched(n_late(s.t_s))[1])
                 if isinstance(eff, Event):
                     if eff.kind == "decision":
@@ -507,7 +506,8 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                                            "returning": d.returning, "target": d.target, "path": list(d.path),
                                            "margin_wh": dd["margin_wh"], "e_rem_wh": rd.energy_rem_wh,
                                            "est_ne": list(mean), "eps": _eps_used(rd), "true_ne": list(tw),
-                                           "pos_ne": [s.n_m, s.e_m], "energy_used_wh": s.energy_used_wh})
+                                           "pos_ne": [s.n_m, s.e_m], "energy_used_wh": s.energy_used_wh,
+                                           "terms": decision_terms(dd["ctx"], obs, d, rd.estimate)})
                     return None
                 if isinstance(eff, Takeoff):
                     s = fly(Command(target_alt_m=eff.alt_m, airspeed_m_s=va_hold),
