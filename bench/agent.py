@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.runtime.config import AgentConfig, FlightParams, ScenarioParams
+from agent.config import AgentConfig, FlightParams, ScenarioParams
 from agent.adapters.toml_config import REPO_ROOT, load_model_params
 
 

@@ -122,7 +122,7 @@ def flight_log_edges(path: Path, agent_config=None, model_config=None) -> list[d
     from agent.core.scenario import generate_scenario
     from agent.core.step import UavObservation, graph_and_windows
     from agent.core.pipeline import decision_inputs
-    from agent.runtime.config import load_agent_config
+    from agent.config import load_agent_config
 
     cfg = load_agent_config(agent_config)
     params = load_model_params(model_config)

@@ -54,7 +54,7 @@ def fly_wind_case(out: Path, kt_before: float, kt_after: float, *, ramp_min: int
     results, flight-log records). Files go to ``out``."""
     from agent.adapters.toml_config import load_model_params
     from agent.runtime.agent import Agent
-    from agent.runtime.config import AgentConfig, FlightParams, LinkParams, ScenarioParams
+    from agent.config import AgentConfig, FlightParams, LinkParams, ScenarioParams
     from agent.runtime.warmup import prewarm
 
     out.mkdir(parents=True, exist_ok=True)

@@ -29,7 +29,7 @@ from pathlib import Path
 
 from agent.adapters.toml_config import load_model_params
 from agent.core.errors import ConfigError, EwrError
-from agent.runtime.config import load_agent_config
+from agent.config import load_agent_config
 
 
 DEFAULT_FLIGHT_LOG = "out/agent/flight-uav{uav}-{utc}.jsonl"
@@ -69,7 +69,7 @@ def _fleet_scenario(fleet_path: str, cfg):
     (customers, uavs, seed) as UAV ``[scenario] uav_index`` (the coordinator's truck plan names its scenario;
     a different one is a preflight blocker)."""
     from agent.fleet.config import check_security, load_fleet_config
-    from agent.runtime.config import ScenarioParams
+    from agent.config import ScenarioParams
 
     fcfg = load_fleet_config(fleet_path)
     sp, mp = cfg.scenario, fcfg.mission

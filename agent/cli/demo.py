@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.runtime.config import AgentConfig, LinkParams, ScenarioParams
+from agent.config import AgentConfig, LinkParams, ScenarioParams
 from agent.adapters.toml_config import REPO_ROOT, load_model_params
 from agent.core.scenario import generate_scenario
 

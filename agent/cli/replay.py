@@ -19,7 +19,7 @@ from agent.core.errors import InputError
 
 
 def replay(log_path: Path, agent_config=None, model_config=None, explain=None) -> tuple[int, list[str]]:
-    from agent.runtime.config import load_agent_config
+    from agent.config import load_agent_config
     from agent.adapters.toml_config import load_model_params
     from agent.core.planners import EWRPlanner
     from agent.core.scenario import generate_scenario

@@ -25,10 +25,10 @@ import numpy as np
 from agent.core.energy import adaptive_margin_wh, hover_bound_w
 from agent.core.graph import (NO_PRED, CompiledGraph, EdgeState, EdgeWind, cost_to_goal, follow, next_edges,
                               return_search, tree_accumulate, update_edges, update_edges_kernel)
-
-_NO_STOPS = np.empty(0, dtype=np.int64)
 from agent.core.params import PHASES, ModelParams
 from agent.core.errors import InputError
+
+_NO_STOPS = np.empty(0, dtype=np.int64)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -39,13 +39,12 @@ import logging
 import math
 import struct
 import time
-from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from agent.adapters import mavlink_events   # noqa: F401  (registers PX4's EVENT (410) in the dialect the link decodes)
 from agent.adapters.mavlink_link import MavlinkLink, load_signing_key
-from agent.runtime.config import AgentConfig
+from agent.config import AgentConfig, estimator_params
 from agent.core.estimation.estimator import WindEstimator
 from agent.core.mission import (Outcome, on_energy_exhausted, start_sortie)
 from agent.core.params import ModelParams
@@ -885,18 +884,6 @@ def _label(exc: BaseException) -> str:
     if isinstance(exc, FlightAnomaly):
         return "flight anomaly"
     return "failsafe"
-
-
-def estimator_params(params: ModelParams, vehicle_sysid: int, path=None):
-    """configs/estimator.toml (or ``path``) with the planner's confidence, taking telemetry from this
-    agent's vehicle system id (the estimator rejects every other id)."""
-    from agent.adapters.toml_config import CONFIG_DIR, load_sections
-    from agent.core.estimation.params import SECTIONS, EstimatorParams
-
-    p = Path(path) if path is not None else CONFIG_DIR / "estimator.toml"
-    secs = load_sections(p, SECTIONS) if p.exists() else {}
-    ep = EstimatorParams.from_sections(secs, confidence=params.planner.confidence)
-    return dataclasses.replace(ep, input=dataclasses.replace(ep.input, expected_sysid=int(vehicle_sysid)))
 
 
 def _read_key(path: str) -> bytes | None:

@@ -41,7 +41,7 @@ def warm_planner(graph, windows, params, scenario, cfg) -> None:
 
 def _warm_estimator(params, cfg) -> None:
     """Feed a throwaway estimator a few seconds of hovering telemetry (lazy imports, scipy set-up)."""
-    from agent.runtime.agent import estimator_params
+    from agent.config import estimator_params
     from agent.core.estimation.estimator import WindEstimator
 
     est = WindEstimator(estimator_params(params, cfg.link.vehicle_sysid))
@@ -64,7 +64,7 @@ def prewarm(cfg=None, params=None) -> float:
     from agent.adapters.toml_config import load_model_params
     from agent.core.scenario import generate_scenario
     from agent.core.step import graph_and_windows
-    from agent.runtime.config import AgentConfig
+    from agent.config import AgentConfig
 
     import gc
 

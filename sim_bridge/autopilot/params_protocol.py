@@ -94,7 +94,7 @@ class ParamsMixin:
             # the simulated airframe's where they describe it); ArduPilot's names stay internal (hidden)
             for p in plist:
                 p.hidden = p.name not in ("SYS_AUTOSTART",)
-            R, I = T.MAV_PARAM_TYPE_REAL32, T.MAV_PARAM_TYPE_INT32
+            R, INT32 = T.MAV_PARAM_TYPE_REAL32, T.MAV_PARAM_TYPE_INT32
             plist += [
                 Param("MPC_XY_CRUISE", R, vp.airspeed_m_s, 0.0, 20.0),
                 Param("MPC_XY_VEL_MAX", R, 12.0, 0.0, 20.0, writable=False),
@@ -105,15 +105,15 @@ class ParamsMixin:
                 Param("NAV_ACC_RAD", R, 2.0, 0.05, 200.0, writable=False),
                 Param("COM_DISARM_PRFLT", R, float(self.profile.disarm_delay_s), -1.0, 20.0, writable=False),
                 Param("COM_DISARM_LAND", R, float(self.profile.disarm_land_s), -1.0, 20.0, writable=False),
-                Param("EKF2_DRAG_CTRL", I, 0.0, 0.0, 2.0 ** 31 - 1, bytewise=True),
+                Param("EKF2_DRAG_CTRL", INT32, 0.0, 0.0, 2.0 ** 31 - 1, bytewise=True),
                 Param("EKF2_MCOEF", R, 0.15, 0.0, 1.0),
                 Param("EKF2_BCOEF_X", R, 100.0, 0.0, 200.0),
                 Param("EKF2_BCOEF_Y", R, 100.0, 0.0, 200.0),
-                Param("NAV_DLL_ACT", I, 0.0, 0.0, 6.0, bytewise=True),
+                Param("NAV_DLL_ACT", INT32, 0.0, 0.0, 6.0, bytewise=True),
                 Param("COM_OBC_LOSS_T", R, 20.0, 0.0, 60.0),
                 # -1 = unknown, as PX4 ships it: without a current sensor only battery_remaining is real
                 Param("BAT1_CAPACITY", R, -1.0, -1.0, 1e6),
-                Param("BAT1_N_CELLS", I, float(self.cfg.battery.cells), 1.0, 16.0, bytewise=True, writable=False),
+                Param("BAT1_N_CELLS", INT32, float(self.cfg.battery.cells), 1.0, 16.0, bytewise=True, writable=False),
             ]
         if self.profile.arducopter_gcs:   # what MAVProxy's fence/rally/arm/battery modules read: recorded defaults
             plist += [Param(n, t, v, v, v, writable=False) for n, t, v in ARDUCOPTER_GCS_PARAMS]

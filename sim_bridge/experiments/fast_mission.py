@@ -329,9 +329,9 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                 fid: FidelityParams = FidelityParams(), *, agent=None, field: TrueWindField | None = None,
                 trace: bool = False, truck_delay: TruckDelay | None = None) -> MissionResult:
     """Fly every UAV's sorties of ``setup`` with ``method``; see the module docstring. ``agent``: the
-    agent's :class:`agent.runtime.config.AgentConfig` (default: its built-in defaults, = configs/agent.toml).
+    agent's :class:`agent.config.AgentConfig` (default: its built-in defaults, = configs/agent.toml).
     ``truck_delay``: the late truck (module docstring, *The late truck*); None: the truck keeps its schedule."""
-    from agent.runtime.config import AgentConfig
+    from agent.config import AgentConfig
 
     agent = agent or AgentConfig()
     flight, wind_map = agent.flight, agent.wind_map

@@ -380,7 +380,7 @@ class CampaignConfig:
     sweep: SweepParams = SweepParams()
     sweep_log_paths: tuple[str, ...] = ()   # the [sweep] globs, expanded (sorted, one per file name)
     sweep_path: str = ""                     # the --sweep file, if any
-    agent: Any = None                        # agent.runtime.config.AgentConfig (how the UAV flies)
+    agent: Any = None                        # agent.config.AgentConfig (how the UAV flies)
     truck_delay: TruckDelayParams = TruckDelayParams()   # the late-truck stress experiment (off by default)
     climate: ClimateParams = ClimateParams()             # the operations climate (off by default)
     stress_log_paths: tuple[str, ...] = ()               # [climate] stress_logs, expanded
@@ -474,7 +474,7 @@ def with_sweep(cfg: CampaignConfig, sweep_file: str | Path) -> CampaignConfig:
 def load_campaign_config(path: str | Path | None = None) -> CampaignConfig:
     """Load ``configs/paper.toml`` (or ``path``) and the model files it names; errors name file, section, key."""
     from agent.core.estimation.params import SECTIONS as EST_SECTIONS, EstimatorParams, sim_bridge_params
-    from agent.runtime.config import load_agent_config
+    from agent.config import load_agent_config
     from sim_bridge.params import load_sim_config
 
     path = Path(path) if path is not None else DEFAULT_CONFIG

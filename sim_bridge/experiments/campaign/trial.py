@@ -142,7 +142,7 @@ def _setup(cfg: CampaignConfig, spec: TrialSpec, ctx: WorkerContext):
     sc = generate_scenario(spec.customers, spec.uavs, seed=ws["scenario_seed"])
     horizon = cfg.wind.speedup * mission_horizon_s(cfg, sc)
     if cfg.climate.enabled and not spec.log and spec.experiment != "acceptance":
-        from sim_bridge.experiments.campaign import climate as cl
+        import sim_bridge.experiments.campaign.climate as cl
 
         lat_lon = cl.station_lat_lon(cfg.climate, series.station, series.source)
         rng = np.random.default_rng([ws["scenario_seed"], ws["wind_seed"], 21])   # the world's, paired

@@ -50,7 +50,7 @@ def test_shared_settings_have_one_value_in_the_shipped_configs():
     import tomllib
 
     from agent.adapters.toml_config import REPO_ROOT
-    from agent.runtime.config import load_agent_config
+    from agent.config import load_agent_config
 
     agent = load_agent_config(REPO_ROOT / "configs" / "agent.toml")
     est = tomllib.loads((REPO_ROOT / "configs" / "estimator.toml").read_text())

@@ -57,7 +57,7 @@ def test_a_divert_is_certified_on_the_fleet_wind_map_that_decided():
     from agent.core.scenario import generate_scenario
     from agent.core.step import graph_and_windows
     from agent.runtime.common import VehicleView
-    from agent.runtime.config import AgentConfig
+    from agent.config import AgentConfig
     from agent.runtime.sortie_host import SortieHost
     from agent.adapters.toml_config import load_model_params
 

@@ -23,7 +23,7 @@ from agent.fleet.config import loopback_config
 from agent.fleet.coordinator import Coordinator, mission_from_scenario
 from agent.fleet.webview import FleetView, format_table
 from agent.runtime.agent import Agent
-from agent.runtime.config import AgentConfig, FlightParams, LinkParams, ScenarioParams
+from agent.config import AgentConfig, FlightParams, LinkParams, ScenarioParams
 from agent.runtime.warmup import prewarm
 from bench.winds import KT_PER_M_S, PROFILE_30M, write_sim_config, write_wind_log
 

@@ -14,7 +14,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from agent.adapters.toml_config import load_model_params
 from agent.runtime.agent import Agent
-from agent.runtime.config import AgentConfig, LinkParams, ScenarioParams
+from agent.config import AgentConfig, LinkParams, ScenarioParams
 
 from tests.paths import wind_log
 

@@ -13,7 +13,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from agent.adapters.mavlink_link import open_link
 from agent.adapters.toml_config import load_model_params
 from agent.runtime.agent import Agent
-from agent.runtime.config import AgentConfig, LinkParams
+from agent.config import AgentConfig, LinkParams
 from tests.agent.runtime.test_keys import MiniAutopilot
 
 

@@ -16,7 +16,7 @@ import sys
 
 import pytest
 
-from agent.runtime.config import AgentConfig, FlightParams, LinkParams, ScenarioParams
+from agent.config import AgentConfig, FlightParams, LinkParams, ScenarioParams
 from agent.adapters.toml_config import REPO_ROOT, load_model_params
 from agent.cli.replay import replay
 from agent.runtime.agent import Agent

@@ -21,7 +21,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from agent.adapters.toml_config import REPO_ROOT, load_model_params
 from agent.cli.replay import replay
 from agent.runtime.agent import Agent
-from agent.runtime.config import AgentConfig, FlightParams, LinkParams, ScenarioParams
+from agent.config import AgentConfig, FlightParams, LinkParams, ScenarioParams
 from tests.agent.runtime.simproc import running_sim, start_sim, stop_sim
 
 

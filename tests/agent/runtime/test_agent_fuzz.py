@@ -17,7 +17,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from agent.adapters.mavlink_link import MavlinkLink
-from agent.runtime.config import AgentConfig, LinkParams
+from agent.config import AgentConfig, LinkParams
 from agent.adapters.toml_config import REPO_ROOT, load_model_params
 from agent.runtime.agent import Agent, CommandError
 

@@ -82,7 +82,7 @@ async def _cruise_speed(tmp_path, port):
     from agent.adapters.mavlink_link import open_link
     from agent.adapters.toml_config import load_model_params
     from agent.runtime.agent import Agent
-    from agent.runtime.config import AgentConfig, LinkParams
+    from agent.config import AgentConfig, LinkParams
 
     a = Agent(AgentConfig(link=LinkParams(heartbeat_timeout_s=2.0, stream_timeout_s=1.0),
                           flight_log=str(tmp_path / "flight.jsonl")), load_model_params(), f"udpout:127.0.0.1:{port}")

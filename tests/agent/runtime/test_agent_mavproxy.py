@@ -17,7 +17,7 @@ import time
 
 import pytest
 
-from agent.runtime.config import FailsafeParams, FlightParams
+from agent.config import FailsafeParams, FlightParams
 from tests.agent.runtime.simthread import GroundStation, SimThread, agent_for, close, connected, make_vehicle
 
 GUIDED, LOITER, RTL, LAND = 4, 5, 6, 9

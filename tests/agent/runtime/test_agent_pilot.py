@@ -10,7 +10,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from agent.runtime.config import FailsafeParams, FlightParams, PilotParams
+from agent.config import FailsafeParams, FlightParams, PilotParams
 from agent.runtime.pilot import MODE_SETS, ModeWatch
 from tests.agent.runtime.simthread import GroundStation, SimThread, agent_for, close, connected, make_vehicle
 

@@ -17,7 +17,7 @@ import pytest
 
 from agent.adapters.toml_config import load_model_params
 from agent.runtime.agent import Agent
-from agent.runtime.config import AgentConfig, FlightParams, LinkParams, ScenarioParams
+from agent.config import AgentConfig, FlightParams, LinkParams, ScenarioParams
 from sim_bridge.autopilot.vehicle import MavlinkVehicle
 from tests.sim_bridge.autopilot.test_mavlink_vehicle import SimThread, sim_config, wind_series
 
@@ -108,7 +108,7 @@ def test_two_sorties_home_moved_to_a_truck_stop_the_frame_is_not_re_based(tmp_pa
             sim.call(set_home)
 
     # a percent trusted to 2 % (a pack with a current sensor would give that): the second sortie is certifiable
-    from agent.runtime.config import BatteryParams
+    from agent.config import BatteryParams
     agent, results, (st, home, targets, cmds), log = fly(tmp_path, 2, between=move_home, timeout_s=280.0,
                                                          battery=BatteryParams(percent_error_frac=0.02),
                                                          second_nearest=True)

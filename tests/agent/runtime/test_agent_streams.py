@@ -13,7 +13,7 @@ import agent.runtime.agent as agent_mod
 from agent.adapters.mavlink_link import open_link
 from agent.adapters.toml_config import load_model_params
 from agent.runtime.agent import Agent, CommandError
-from agent.runtime.config import AgentConfig, LinkParams
+from agent.config import AgentConfig, LinkParams
 from tests.agent.runtime.simproc import running_sim
 
 UNKNOWN_ID = 12345   # no such stream on the vehicle: SET_MESSAGE_INTERVAL answered UNSUPPORTED

@@ -10,7 +10,7 @@ import pytest
 
 from agent.adapters.toml_config import load_model_params
 from agent.runtime.agent import Agent
-from agent.runtime.config import AgentConfig, FlightParams, LinkParams, ScenarioParams
+from agent.config import AgentConfig, FlightParams, LinkParams, ScenarioParams
 from tests.agent.runtime.simproc import running_sim
 
 

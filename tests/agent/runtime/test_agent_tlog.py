@@ -12,7 +12,7 @@ import pytest
 from agent.adapters.mavlink_link import MavlinkLink
 from agent.adapters.toml_config import load_model_params
 from agent.runtime.agent import Agent
-from agent.runtime.config import AgentConfig
+from agent.config import AgentConfig
 from tests.agent.adapters.test_transports import TLOG_DIR, autopilot_frames
 
 ADDR = ("127.0.0.1", 5760)

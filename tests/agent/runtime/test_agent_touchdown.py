@@ -16,7 +16,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from agent.adapters.toml_config import REPO_ROOT
-from agent.runtime.config import FailsafeParams, LinkParams
+from agent.config import FailsafeParams, LinkParams
 from tests.agent.runtime.simthread import SimThread, agent_for, close, connected, make_vehicle
 
 pytestmark = pytest.mark.timeout(90)
@@ -226,7 +226,7 @@ def test_a_refused_disarm_is_forced_only_when_landed_state_and_position_agree(tm
 def _agent_with(results, **state):
     from agent.adapters.toml_config import load_model_params
     from agent.runtime.agent import Agent
-    from agent.runtime.config import AgentConfig
+    from agent.config import AgentConfig
 
     a = Agent(AgentConfig(flight_log="/dev/null"), load_model_params(), "udpin:127.0.0.1:0")
     a.results = results

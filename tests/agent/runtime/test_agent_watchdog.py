@@ -12,7 +12,7 @@ import time
 import pytest
 
 from agent.runtime.common import VehicleUnobserved
-from agent.runtime.config import FailsafeParams, LinkParams, StreamWatchParams
+from agent.config import FailsafeParams, LinkParams, StreamWatchParams
 from agent.runtime.watchdog import StreamWatch
 from tests.agent.runtime.simthread import GroundStation, SimThread, agent_for, close, connected, make_vehicle
 

@@ -43,7 +43,7 @@ def test_a_counter_and_a_percent_that_disagree_take_the_lower_and_the_gap_as_err
 def _agent(tmp_path):
     from agent.adapters.toml_config import load_model_params
     from agent.runtime.agent import Agent
-    from agent.runtime.config import AgentConfig
+    from agent.config import AgentConfig
 
     return Agent(AgentConfig(flight_log=str(tmp_path / "f.jsonl")), load_model_params(), "udpout:127.0.0.1:9")
 

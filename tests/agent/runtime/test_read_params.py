@@ -12,7 +12,7 @@ import pytest
 from agent.adapters.mavlink_link import open_link
 from agent.adapters.toml_config import load_model_params
 from agent.runtime.agent import Agent
-from agent.runtime.config import AgentConfig, LinkParams
+from agent.config import AgentConfig, LinkParams
 from tests.agent.runtime.simproc import running_sim
 
 

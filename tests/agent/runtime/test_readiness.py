@@ -11,7 +11,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from agent.adapters.toml_config import load_model_params
 from agent.runtime.agent import Agent
-from agent.runtime.config import AgentConfig, FlightParams
+from agent.config import AgentConfig, FlightParams
 from agent.runtime.preflight import PreflightBlocked
 
 

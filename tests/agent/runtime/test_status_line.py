@@ -8,7 +8,7 @@ import math
 from agent.adapters.toml_config import load_model_params
 from agent.core.mission import start_sortie
 from agent.runtime.agent import Agent
-from agent.runtime.config import AgentConfig
+from agent.config import AgentConfig
 from agent.runtime.status_line import StatusLine, status_text
 
 

@@ -21,7 +21,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from agent.adapters.toml_config import load_model_params
 from agent.runtime.agent import Agent
-from agent.runtime.config import AgentConfig, LinkParams
+from agent.config import AgentConfig, LinkParams
 from sim_bridge.autopilot.vehicle import VehicleServer
 from tests.sim_bridge.autopilot.test_mavlink_vehicle import make_core
 

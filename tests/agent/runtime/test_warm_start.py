@@ -15,7 +15,7 @@ from agent.core.planners import EWRPlanner
 from agent.core.scenario import generate_scenario
 from agent.core.step import StepContext, UavObservation, graph_and_windows
 from agent.core.pipeline import decision_inputs
-from agent.runtime.config import AgentConfig
+from agent.config import AgentConfig
 from agent.runtime.loop_monitor import LoopStallMonitor
 from agent.runtime.warmup import warm_planner
 

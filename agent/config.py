@@ -268,3 +268,15 @@ def load_agent_config(path: str | Path | None = None) -> AgentConfig:
                                                         "status": StatusParams, "failsafe": FailsafeParams,
                                                         "pilot": PilotParams, "streams": StreamWatchParams})
     return AgentConfig(**secs)
+
+
+def estimator_params(params, vehicle_sysid: int, path=None):
+    """configs/estimator.toml (or ``path``) with the planner's confidence, taking telemetry from this
+    agent's vehicle system id (the estimator rejects every other id)."""
+    from agent.adapters.toml_config import CONFIG_DIR, load_sections
+    from agent.core.estimation.params import SECTIONS, EstimatorParams
+
+    p = Path(path) if path is not None else CONFIG_DIR / "estimator.toml"
+    secs = load_sections(p, SECTIONS) if p.exists() else {}
+    ep = EstimatorParams.from_sections(secs, confidence=params.planner.confidence)
+    return dataclasses.replace(ep, input=dataclasses.replace(ep.input, expected_sysid=int(vehicle_sysid)))
