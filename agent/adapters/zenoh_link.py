@@ -68,7 +68,8 @@ import threading
 import time
 from typing import Any, Callable, Generic, TypeVar
 
-from agent.core.errors import EwrError, Reason, require_extra
+from agent.adapters.extras import require_extra
+from agent.core.errors import EwrError, Reason
 from agent.fleet.messages import MessageError
 
 zenoh = require_extra("zenoh", "fleet", "the fleet link (Eclipse Zenoh)")

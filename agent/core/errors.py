@@ -45,15 +45,6 @@ class MissingExtra(EwrError, ImportError):
         self.module, self.extra = module, extra
 
 
-def require_extra(module: str, extra: str, what: str):
-    """Import ``module`` or raise :class:`MissingExtra` naming the extra that brings it."""
-    import importlib
-
-    try:
-        return importlib.import_module(module)
-    except ImportError as exc:
-        raise MissingExtra(module, extra, what) from exc
-
 
 class InputError(EwrError, ValueError):
     """Bad data handed to the core (NaN wind, negative length, ...)."""

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.core.errors import require_extra
+from agent.adapters.extras import require_extra
 
 matplotlib = require_extra("matplotlib", "campaign", "figures (campaign, demo)")
 matplotlib.use("Agg")
