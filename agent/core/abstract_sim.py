@@ -193,6 +193,7 @@ def fly_sortie(graph: CompiledGraph, params: ModelParams, planner, *, uav_id: in
         return float(hover_power_wind_w(hover_coefficients(params, payload_kg), true_speed[last_edge]))
 
     if truth is None:
+        assert true_wind_ne_m_s is not None  # checked above: exactly one of the two is given
         tables = {p: true_edge_energy(graph, params, true_wind_ne_m_s, p) for p in {params.uav.payload_kg, 0.0}}
 
         def truth(e: int, t_s: float, payload_kg: float) -> tuple[float, float]:

@@ -133,6 +133,7 @@ def energy_estimate(r: BatteryReading, pack_wh: float | None, nominal_v: float |
         if src == "energy_consumed":
             e, err = pack_wh * frac0 - since, base + 1.0 / HJ_PER_WH
         else:
+            assert nominal_v is not None  # counter_used_wh reads current_consumed only with a nominal voltage
             e, err = pack_wh * frac0 - since, base + nominal_v / 1000.0 + voltage_error_frac * since
         if math.isfinite(r.pct):
             e_pct = r.pct / 100.0 * pack_wh

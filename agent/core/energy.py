@@ -199,10 +199,10 @@ class EdgeEnergy:
     w_par_m_s: np.ndarray
     w_perp_m_s: np.ndarray
     ground_speed_min_m_s: np.ndarray  # slowest V_G over the eps disk (0 where not certifiable)
-    de_w_wh: np.ndarray | None = None  # dE_W = max over the polygon's vertices of E, minus E(W_hat)
+    de_w_wh: np.ndarray            # dE_W = max over the polygon's vertices of E, minus E(W_hat)
 
 
-def edge_energy(length_m: np.ndarray, unit_ne: np.ndarray, wind_ne_m_s: np.ndarray, eps_m_s: np.ndarray,
+def edge_energy(length_m: np.ndarray, unit_ne: np.ndarray, wind_ne_m_s: np.ndarray, eps_m_s: np.ndarray | float,
                 terms: PowerTerms, airspeed_m_s: float, min_ground_speed_m_s: float) -> EdgeEnergy:
     """E_t(e) = l / V_G (P_0 + P_par + P_perp + P_load) with dE/dW and the Lipschitz bound L_E (eq. 11)."""
     length = np.asarray(length_m, dtype=float)

@@ -248,11 +248,7 @@ class EdgeState:
     robust_ok: np.ndarray      # bool, eq. (wind_feasibility) passed
     duration_s: np.ndarray     # l / V_G, inf where not flyable
     duration_max_s: np.ndarray  # l / min V_G over the eps ball: the certified latest arrival
-    robust_energy_wh: np.ndarray | None = None  # E + dE_W where robust_ok (inf elsewhere; computed if not given)
-
-    def __post_init__(self) -> None:
-        if self.robust_energy_wh is None:
-            self.robust_energy_wh = np.where(self.robust_ok, self.energy_wh + self.de_w_wh, np.inf)
+    robust_energy_wh: np.ndarray  # E + dE_W where robust_ok (inf elsewhere)
 
 
 def update_edges(graph: CompiledGraph, wind: EdgeWind, params: ModelParams, payload_kg: float,

@@ -205,30 +205,31 @@ class StepContext:
                     depot_only: bool = False, sigma_wh: np.ndarray | None = None) -> ReturnPlan:
         """Cached multi-source return search on ``weights`` (``key`` names the weight vector)."""
         ck = (key, float(payload_kg), depot_only)
-        rp = self._returns.get(ck)
-        if rp is None:
-            g = self.graph
-            off = self.target_offsets_wh(payload_kg, depot_only)
-            sig = np.zeros(g.n_edges) if sigma_wh is None else sigma_wh
-            if self.backend == "kernel":
-                rp, edge_of = self._kernel_return_plan(weights, duration_s, sig, off)
-            else:
-                dist, hop = return_search(g, weights, off)
-                if math.isfinite(self.energy_limit_wh):
-                    # the energy limit as the kernel's search applies it: a node whose E_ret exceeds it is
-                    # unreachable (no node on a within-limit return path is beyond it)
-                    far = dist > self.energy_limit_wh
-                    dist = np.where(far, math.inf, dist)
-                    hop = np.where(far, NO_PRED, hop)
-                edge_of = next_edges(g, hop)
-                sums, root = tree_accumulate(hop, edge_of, np.stack([duration_s, sig], axis=1))
-                rp = ReturnPlan(dist, hop, root, sums[:, 0], sums[:, 1])
-            if key == "robust":
-                self._structured(rp, edge_of, weights, payload_kg)
-            self._returns[ck] = rp
+        cached = self._returns.get(ck)
+        if cached is not None:
+            return cached
+        g = self.graph
+        off = self.target_offsets_wh(payload_kg, depot_only)
+        sig = np.zeros(g.n_edges) if sigma_wh is None else sigma_wh
+        if self.backend == "kernel":
+            rp, edge_of = self._kernel_return_plan(weights, duration_s, sig, off)
+        else:
+            dist, hop = return_search(g, weights, off)
+            if math.isfinite(self.energy_limit_wh):
+                # the energy limit as the kernel's search applies it: a node whose E_ret exceeds it is
+                # unreachable (no node on a within-limit return path is beyond it)
+                far = dist > self.energy_limit_wh
+                dist = np.where(far, math.inf, dist)
+                hop = np.where(far, NO_PRED, hop)
+            edge_of = next_edges(g, hop)
+            sums, root = tree_accumulate(hop, edge_of, np.stack([duration_s, sig], axis=1))
+            rp = ReturnPlan(dist, hop, root, sums[:, 0], sums[:, 1])
+        if key == "robust":
+            self._structured(rp, edge_of, weights, payload_kg)
+        self._returns[ck] = rp
         return rp
 
-    def _kernel_return_plan(self, weights, duration_s, sig, offsets) -> ReturnPlan:
+    def _kernel_return_plan(self, weights, duration_s, sig, offsets) -> tuple[ReturnPlan, np.ndarray]:
         from agent.core.kernels import reverse_search
 
         g = self.graph
@@ -298,7 +299,7 @@ class StepContext:
         return is_t & (t_at_u_s + rp.t_ret_s[u] <= until)
 
     def return_energies(self, key: str, weights: np.ndarray, duration_s: np.ndarray, payload_kg: float,
-                        u: np.ndarray, t_at_u_s: np.ndarray, sigma_wh: np.ndarray | None = None
+                        u: np.ndarray, t_at_u_s: np.ndarray | float, sigma_wh: np.ndarray | None = None
                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Vectorized E_ret(u) honouring deadlines (else the depot): (e_ret, sigma_ret, used_depot_only)."""
         u = np.asarray(u, dtype=np.int64)
@@ -335,8 +336,7 @@ class StepContext:
         ck = (key, goal, float(payload_kg))
         r = self._ctg.get(ck)
         if r is None:
-            r = cost_to_goal(self.graph, weights, goal)
-            self._ctg[ck] = r
+            r = self._ctg[ck] = cost_to_goal(self.graph, weights, goal)
         return r
 
     # ---------------------------------------------------------------- EWR quantities and M_min
@@ -404,7 +404,7 @@ class StepContext:
         u = self.graph.dst[edges].astype(np.int64)
         drop_s = self.params.uav.delivery_hover_s
         at_customer = (u == obs.goal) if obs.goal is not None else np.zeros(u.shape, bool)
-        drop_wh = self.drop_wh(obs.payload_kg, obs.goal) if at_customer.any() else 0.0
+        drop_wh = self.drop_wh(obs.payload_kg, obs.goal) if obs.goal is not None and at_customer.any() else 0.0
         e_ret = np.empty(u.shape)
         sig_ret = np.empty(u.shape)
         depot = np.zeros(u.shape, bool)

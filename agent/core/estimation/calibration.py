@@ -156,7 +156,7 @@ def concat_samples(parts: list[DragSamples]) -> DragSamples:
     if not parts:
         raise InputError("drag calibration: no samples")
     cat = [np.concatenate([getattr(p, k) for p in parts]) for k in ("t_s", "vn_m_s", "ve_m_s", "dn_m_s2", "de_m_s2")]
-    return DragSamples(*cat, sum(p.candidates for p in parts), parts[0].window_s)
+    return DragSamples(cat[0], cat[1], cat[2], cat[3], cat[4], sum(p.candidates for p in parts), parts[0].window_s)
 
 
 def fit_drag(s: DragSamples, wind_ne=None, *, quadratic: bool = True, air_density_kg_m3: float = AIR_DENSITY_KG_M3,

@@ -384,6 +384,7 @@ class WindEstimator:
 
     def _kf_load(self) -> KalmanFilter:
         kf = self._kf
+        assert kf is not None  # loaded only by the filterpy backend
         kf.x = self._x4()
         kf.P = self._p4()
         return kf
@@ -396,6 +397,7 @@ class WindEstimator:
     # ---- filter steps -----------------------------------------------------------------------------
     def _predict_to(self, t: float) -> None:
         """Advance the filter to t: the wind random walk, and the velocity through the drag model."""
+        assert self._tf is not None  # every caller sets the filter time first
         dt = t - self._tf
         if dt <= 0.0:
             return
@@ -836,7 +838,8 @@ class WindEstimator:
 
     def feed(self, record, sysid: int | None = None) -> str:
         """Dispatch a typed telemetry record by its ``NAME`` (field names as in ``sim_bridge.vehicle.telemetry``)."""
-        f = self._dispatch.get(getattr(record, "NAME", None))
+        name = getattr(record, "NAME", None)
+        f = self._dispatch.get(name) if name is not None else None
         if f is None:
             self.ignored += 1
             return IGNORED

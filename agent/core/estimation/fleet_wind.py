@@ -158,7 +158,7 @@ class FleetWindMap:
         self._trails: dict[str, list[WindObservation]] = {}
         self._latest: dict[str, WindObservation] = {}
         self.rejected = 0
-        self._prev_key = None
+        self._prev_key: tuple[int, int] | None = None
         self._prev_t = -math.inf
         self._prev_mean: np.ndarray | None = None      # mean returned at _prev_t
         self._prev_prev: np.ndarray | None = None      # the previous mean handed out at _prev_t
@@ -425,7 +425,9 @@ class FleetWindMap:
             self._prev_t = t_s
             self._prev_prev = prev
         elif t_s == self._prev_t:
-            prev = self._prev_prev
+            pp = self._prev_prev
+            assert pp is not None  # set together with _prev_mean (first branches)
+            prev = pp
         else:                        # a query into the past: compare with the newest accepted mean
             return EdgeWind(mean, eps, tau, self._prev_mean.copy(), eps_shared)
         self._prev_mean = mean.copy()

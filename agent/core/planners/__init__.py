@@ -3,13 +3,15 @@ incremental D* Lite (:mod:`.dstar_lite`) and the fused fleet step (:mod:`.fleet`
 
 from __future__ import annotations
 
+from typing import Callable
+
 from agent.core.graph import cost_to_goal
 from agent.core.planners.base import Planner
 from agent.core.planners.baselines import (DStarLitePlanner, EnergySPPlanner, GreedyEnergyPlanner,
                                            InitialWindSPPlanner, OnlineReplanPlanner, SPNoWindPlanner)
 from agent.core.planners.ewr import EWRPlanner
 
-PLANNERS = {
+PLANNERS: dict[str, Callable[[], Planner]] = {
     "EWR": EWRPlanner,
     "SP-NoWind": SPNoWindPlanner,
     "Energy-SP": EnergySPPlanner,

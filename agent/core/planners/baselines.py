@@ -21,6 +21,7 @@ Without a rule (the six names alone) every baseline behaves exactly as before.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -29,6 +30,9 @@ from agent.core.step import Decision, StepContext, UavObservation
 
 
 from agent.core.planners.base import _at_target
+
+if TYPE_CHECKING:
+    from agent.core.planners.dstar_lite import DStarLite
 
 
 # ========================================================================================= baselines
@@ -229,7 +233,7 @@ class DStarLitePlanner(OnlineReplanPlanner):
 
     def __init__(self) -> None:
         super().__init__()
-        self._trees: dict[int, tuple[int, object]] = {}
+        self._trees: dict[int, tuple[int | None, DStarLite]] = {}
         self.expansions_total = 0
 
     def start_leg(self, uav_id: int) -> None:

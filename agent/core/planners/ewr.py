@@ -124,6 +124,7 @@ class EWRPlanner:
 
         g = ctx.graph
         v, goal = obs.node, obs.goal
+        assert goal is not None  # decide() calls _forward only while outbound
         if g.out_ptr[v + 1] == g.out_ptr[v]:
             return None
         rp = ctx.return_plan("robust", st.robust_energy_wh, st.duration_max_s, obs.payload_kg, sigma_wh=st.sigma_e_wh)
@@ -140,7 +141,7 @@ class EWRPlanner:
         fallback = None
         for _ in range(2):
             f = fallback if fallback is not None else rp
-            edge, n_ok = ewr_choose(
+            edge, n_ok = ewr_choose(  # type: ignore[call-arg]  # numba's Dispatcher stub hides the jitted signature
                 ka["out_ptr"], ka["dst"], ka["rev_ptr"], ka["rev_src"], ka["rev_eid"],
                 st.energy_wh, st.de_w_wh, st.sigma_e_wh, st.cost, st.robust_ok, st.duration_max_s,
                 rp.e_ret_wh, rp.target, rp.t_ret_s, rp.sigma_ret_wh, fallback is not None, f.e_ret_wh, f.sigma_ret_wh,
@@ -206,6 +207,7 @@ class EWRPlanner:
         (E_ret with the chosen stop's deadline honoured, its sigma sum, whether from the depot-only plan,
         the plan's E_ret of the customer for the lookahead, and its untightened per-edge sum)."""
         g, goal = ctx.graph, obs.goal
+        assert goal is not None  # only asked while outbound
         pay = ctx.return_payload_kg(obs.payload_kg, at_customer=True)
         s0 = ctx.state(pay)
         rp = ctx.return_plan("robust", s0.robust_energy_wh, s0.duration_max_s, pay, sigma_wh=s0.sigma_e_wh)
@@ -231,6 +233,7 @@ class EWRPlanner:
     def _forward_reference(self, ctx: StepContext, obs: UavObservation, st: EdgeState) -> Decision | None:
         g = ctx.graph
         v, goal = obs.node, obs.goal
+        assert goal is not None  # decide() calls _forward only while outbound
         out = g.out_edges(v)
         if out.size == 0:
             return None
@@ -335,7 +338,7 @@ class EWRPlanner:
             return Decision(edge=None, returning=True, target=v, path=(v,), reason="at certified return target")
         use_cert = rem is not None and len(rem[0]) > 1 and (not math.isfinite(e_ret) or e_ret > budget) \
             and rem[1] < e_ret
-        if use_cert:
+        if use_cert and rem is not None:  # use_cert implies rem is not None
             path = rem[0]
             why = f"{reason}; following the return certificate (bound {rem[1]:.2f} Wh)"
         else:

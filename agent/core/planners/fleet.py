@@ -10,6 +10,7 @@ with its planner state in arrays; the two decide identically (tests/core/test_fl
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -17,6 +18,9 @@ from agent.core.graph import CompiledGraph, EdgeWind, require_return_reachable
 from agent.core.params import PHASES, ModelParams
 from agent.core.step import Decision, ReturnWindows, StepContext, UavObservation
 from agent.core.errors import InputError, ScenarioError
+
+if TYPE_CHECKING:
+    from agent.core.planners.base import Planner
 
 
 def check_assignment(graph: CompiledGraph, assignment, launch_node: int) -> None:
@@ -32,7 +36,7 @@ def check_assignment(graph: CompiledGraph, assignment, launch_node: int) -> None
 
 
 def fleet_step(graph: CompiledGraph, params: ModelParams, t_s: float, wind: EdgeWind, windows: ReturnWindows,
-               planners: dict[int, object], observations: list[UavObservation]) -> dict[int, Decision]:
+               planners: dict[int, Planner], observations: list[UavObservation]) -> dict[int, Decision]:
     """Every UAV decides once on a shared step context; returns decisions keyed by uav id."""
     for obs in observations:
         obs.validate(graph.n_nodes)
@@ -96,6 +100,12 @@ class FleetEWR:
     """
 
     name = "EWR"
+    # planner state, (re)allocated by _alloc_slots: one row per UAV slot
+    _visited: np.ndarray
+    _cert_len: np.ndarray
+    _cert_nodes: np.ndarray
+    _cert_bounds: np.ndarray
+    _cert_tail: np.ndarray
 
     def __init__(self, graph: CompiledGraph, params: ModelParams, max_uavs: int = 16):
         from agent.core.planners import fleet_kernel as fk  # numba: imported on first use, not with the package
@@ -204,7 +214,8 @@ class FleetEWR:
         as :func:`fleet_context`)."""
         fk, g = self._fk, self.graph
         n_obs = len(observations)
-        rows, pays = [], {}
+        rows: list[float | None] = []   # r is None only for a phase that validate() rejects
+        pays: dict[float, int] = {}
         rho, slots = self._rho, self._slots
         e_top = 0.0
         any_goal = False
