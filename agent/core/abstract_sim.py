@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
@@ -35,9 +35,12 @@ from agent.core.energy import edge_energy, hover_coefficients, hover_power_w, ho
 from agent.core.graph import CompiledGraph, EdgeWind
 from agent.core.mission import Outcome
 from agent.core.params import ModelParams
-from agent.core.sortie import (Event, FlightStatus, Goto, Hold, Land, Reading, Release, ReturnToLaunch, Sense,
+from agent.core.sortie import (Effect, Event, FlightStatus, Goto, Hold, Land, Reading, Release, ReturnToLaunch, Sense,
                                SortiePolicy, SortieSpec, Takeoff, run_sync, sortie_driver)
 from agent.core.step import ReturnWindows, StepContext, UavObservation
+
+if TYPE_CHECKING:
+    from agent.core.planners.base import Planner
 
 #: How the ledger world flies a sortie: a ground launch on the converged estimate, no sortie timeout
 #: worth the name (``max_steps`` bounds the sortie), edges flown whole (no re-checks).
@@ -100,7 +103,7 @@ class LedgerHost:
             return e
         return math.ceil(e / self.resolution_wh) * self.resolution_wh
 
-    def _status(self, **kw) -> FlightStatus:
+    def _status(self, **kw: Any) -> FlightStatus:
         return FlightStatus(self.t_s, self.airborne, **kw)
 
     def _drain(self, e_wh: float, why: str) -> FlightStatus:
@@ -110,7 +113,7 @@ class LedgerHost:
             return self._status(crashed=True, crash_reason=why)
         return self._status()
 
-    def perform(self, eff):
+    def perform(self, eff: Effect) -> Any:
         if isinstance(eff, Sense):
             if self.senses >= self.max_steps:
                 raise _StepLimit
@@ -161,8 +164,9 @@ class LedgerHost:
         raise TypeError(f"abstract_sim: unknown sortie effect {eff!r}")
 
 
-def fly_sortie(graph: CompiledGraph, params: ModelParams, planner, *, uav_id: int, customer: int, launch_node: int,
-               t0_s: float, energy_wh: float, windows: ReturnWindows, true_wind_ne_m_s: np.ndarray | None = None,
+def fly_sortie(graph: CompiledGraph, params: ModelParams, planner: Planner, *, uav_id: int, customer: int,
+               launch_node: int, t0_s: float, energy_wh: float, windows: ReturnWindows,
+               true_wind_ne_m_s: np.ndarray | None = None,
                estimate: Callable[[int, float], EdgeWind], soc_bias_wh: float = 0.0,
                soc_error_wh: float | None = None, max_steps: int = 1000,
                truth: Callable[[int, float, float], tuple[float, float]] | None = None,

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Iterable
 
 UINT16_MAX = 65535
 HJ_PER_WH = 36.0                     # 1 Wh = 3600 J = 36 hJ
@@ -49,7 +50,7 @@ class EnergyEstimate:
     disagree_wh: float = 0.0               # |counter E_rem - percent x E_pack| beyond both errors (cross-check)
 
 
-def pack_voltage_v(voltages_mv, sys_status_mv: int | None = None) -> float:
+def pack_voltage_v(voltages_mv: Iterable[int] | None, sys_status_mv: int | None = None) -> float:
     """The pack voltage from BATTERY_STATUS.voltages[] (mV; UINT16_MAX = no cell; a single value = the
     whole pack, as ArduPilot sends it; several = per cell, summed), else SYS_STATUS.voltage_battery."""
     vals = [int(x) for x in (voltages_mv or ()) if 0 < int(x) < UINT16_MAX]

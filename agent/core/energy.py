@@ -42,16 +42,22 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
+import numpy.typing as npt
 
 from agent.core.params import ModelParams, PowerModelParams
 from agent.core.wind import decompose, ground_speed_m_s
 
+if TYPE_CHECKING:
+    from agent.core.graph import CompiledGraph, EdgeWind
+
 WH_PER_J = 1.0 / 3600.0
 
 
-def liu_power_w(v_air_m_s, mass_kg, p: PowerModelParams | None = None):
+def liu_power_w(v_air_m_s: npt.ArrayLike, mass_kg: npt.ArrayLike, p: PowerModelParams | None = None
+                ) -> np.ndarray | float:
     """Electrical power (W) of a multirotor at air-relative speed ``v_air_m_s`` and total mass ``mass_kg``."""
     p = p or PowerModelParams()
     v = np.asarray(v_air_m_s, dtype=float)
@@ -157,7 +163,7 @@ def hover_coefficients(params: ModelParams, payload_kg: float) -> tuple[float, f
     return memo[key]
 
 
-def hover_power_wind_w(coef, v_air_m_s):
+def hover_power_wind_w(coef: Sequence[float], v_air_m_s: npt.ArrayLike) -> np.ndarray:
     """P_h(V) from :func:`hover_coefficients` (vectorized over V)."""
     k, mg, c5, c4, s4 = coef
     v = np.asarray(v_air_m_s, dtype=float)
@@ -166,7 +172,8 @@ def hover_power_wind_w(coef, v_air_m_s):
     return k * t ** 0.75 + s4 * v2 * v
 
 
-def hover_bound_w(graph, wind, params: ModelParams, payload_kg: float, nodes) -> np.ndarray:
+def hover_bound_w(graph: CompiledGraph, wind: EdgeWind, params: ModelParams, payload_kg: float, nodes: npt.ArrayLike
+                  ) -> np.ndarray:
     """Upper bound of the hover power at each node over the eps disks of its in-edges' wind: P_h has one
     minimum in V (tests/agent/core/test_energy.py), so over |W| in [|W_hat| - eps, |W_hat| + eps] its
     maximum is at an end. A node without in-edges gets still-air hover."""
@@ -242,8 +249,9 @@ def edge_energy(length_m: np.ndarray, unit_ne: np.ndarray, wind_ne_m_s: np.ndarr
     return EdgeEnergy(energy, vg, grad, lip, w_par, w_perp, np.where(ok, vmin, 0.0), de_w)
 
 
-def shared_path_bound_wh(length_m, unit_ne, wind_ne_m_s, eps_m_s, eps_shared_m_s: float, groups, airspeed_m_s: float
-                         ) -> float:
+def shared_path_bound_wh(length_m: npt.ArrayLike, unit_ne: npt.ArrayLike, wind_ne_m_s: npt.ArrayLike,
+                         eps_m_s: npt.ArrayLike, eps_shared_m_s: float,
+                         groups: Sequence[tuple[npt.ArrayLike, PowerTerms]], airspeed_m_s: float) -> float:
     """Worst case of a path's energy sum under the structured claim: one error d with |d| <= eps_shared
     common to every edge, plus each edge's own deviation of radius eps_e - eps_shared.
 
@@ -283,14 +291,15 @@ def shared_path_bound_wh(length_m, unit_ne, wind_ne_m_s, eps_m_s, eps_shared_m_s
     return float(worst)
 
 
-def uncertainty_penalty(eps_m_s, tau_s, wind_ne_m_s, prev_wind_ne_m_s, beta_w, beta_tau, beta_g):
+def uncertainty_penalty(eps_m_s: npt.ArrayLike, tau_s: npt.ArrayLike, wind_ne_m_s: npt.ArrayLike,
+                        prev_wind_ne_m_s: npt.ArrayLike, beta_w: float, beta_tau: float, beta_g: float) -> np.ndarray:
     """U_t(e) = beta_W eps_W + beta_tau tau_e + beta_g |W_t - W_t-| (paper eq. wind_uncertainty_penalty), in Wh."""
     jump = np.linalg.norm(np.asarray(wind_ne_m_s, float) - np.asarray(prev_wind_ne_m_s, float), axis=-1)
     return beta_w * np.asarray(eps_m_s, float) + beta_tau * np.asarray(tau_s, float) + beta_g * jump
 
 
-def adaptive_margin_wh(reserve_wh: float, sigma_e_wh, soc_error_wh: float, rho_phase: float,
-                       alpha_w: float, alpha_b: float, alpha_p_wh: float):
+def adaptive_margin_wh(reserve_wh: float, sigma_e_wh: npt.ArrayLike, soc_error_wh: float, rho_phase: float,
+                       alpha_w: float, alpha_b: float, alpha_p_wh: float) -> np.ndarray:
     """E_safe(t, e) = E_res + alpha_w sigma_E + alpha_b dE_soc + alpha_p rho_phase (paper eq. adaptive_margin).
     With alpha_w = 0 the sigma term is 0 also on an unflyable edge (sigma_E = inf), not 0 * inf = nan."""
     sig = np.asarray(sigma_e_wh, float)
@@ -298,7 +307,8 @@ def adaptive_margin_wh(reserve_wh: float, sigma_e_wh, soc_error_wh: float, rho_p
     return reserve_wh + w_term + alpha_b * soc_error_wh + alpha_p_wh * rho_phase
 
 
-def feasibility_margin_wh(e_rem_wh, e_edge_wh, e_ret_wh, e_safe_wh, de_w_wh):
+def feasibility_margin_wh(e_rem_wh: npt.ArrayLike, e_edge_wh: npt.ArrayLike, e_ret_wh: npt.ArrayLike,
+                          e_safe_wh: npt.ArrayLike, de_w_wh: npt.ArrayLike) -> np.ndarray:
     """E_rem - E_t(e) - E_ret(u) - E_safe(t, e) - dE_W(t, e): the decision rule, and the summand of M_min."""
     return (np.asarray(e_rem_wh, float) - np.asarray(e_edge_wh, float) - np.asarray(e_ret_wh, float)
             - np.asarray(e_safe_wh, float) - np.asarray(de_w_wh, float))

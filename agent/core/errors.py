@@ -7,6 +7,7 @@ Every error says what is wrong, where, and (where it helps) what to do, e.g.
 from __future__ import annotations
 
 import enum
+from typing import Any
 
 
 class Reason(enum.Enum):
@@ -45,7 +46,7 @@ class MissingExtra(EwrError, ImportError):
         self.module, self.extra = module, extra
 
 
-def require_extra(module: str, extra: str, what: str):
+def require_extra(module: str, extra: str, what: str) -> Any:
     """Import ``module`` or raise :class:`MissingExtra` naming the extra that brings it."""
     import importlib
 

@@ -23,14 +23,14 @@ Pure: data in, a plain dict out (the flight log's ``decision`` events and the ca
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
 from agent.core.step import Decision, StepContext, UavObservation
 
 
-def _f(x) -> float | None:
+def _f(x: Any) -> float | None:
     x = float(x)
     return round(x, 4) if math.isfinite(x) else None
 
@@ -111,7 +111,7 @@ def decision_terms(ctx: StepContext, obs: UavObservation, d: Decision,
     terms = [edge_terms(ctx, obs, e) for e in range(lo, hi)]
     admitted = [t for t in terms if t["filter_ok"]]
     if not admitted:          # the filter refused every out-edge: the one closest to passing, by how many m/s
-        def excess(t):
+        def excess(t: Mapping[str, Any]) -> float:
             return max(t["crosswind_excess_m_s"] if t["crosswind_excess_m_s"] is not None else math.inf,
                        -(t["headway_m_s"] if t["headway_m_s"] is not None else -math.inf))
         best = min(terms, key=excess)
@@ -127,7 +127,8 @@ def decision_terms(ctx: StepContext, obs: UavObservation, d: Decision,
     return out
 
 
-def flip_wind_scale(flies, admitted: bool, lo: float = 0.0, hi: float = 3.0, iters: int = 12) -> float | None:
+def flip_wind_scale(flies: Callable[[float], bool], admitted: bool, lo: float = 0.0, hi: float = 3.0,
+                    iters: int = 12) -> float | None:
     """The wind change that flips a decision, as a factor on the estimated mean wind: ``flies(s)`` decides
     with the mean scaled by s (True: it flies on toward the customer). For a refusal the largest s < 1 at which
     it flies, for an admitted edge the smallest s > 1 at which it is refused (bisection; None: no flip in

@@ -23,9 +23,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Iterable
 
 import networkx as nx
 import numpy as np
+import numpy.typing as npt
 import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
@@ -108,7 +110,7 @@ class CompiledGraph:
         return g
 
 
-def compile_graph(ne_m: np.ndarray, src: np.ndarray, dst: np.ndarray, targets: np.ndarray) -> CompiledGraph:
+def compile_graph(ne_m: npt.ArrayLike, src: npt.ArrayLike, dst: npt.ArrayLike, targets: npt.ArrayLike) -> CompiledGraph:
     """Validate and compile a waypoint graph. ``targets``: return-target nodes (depot first)."""
     ne = np.ascontiguousarray(ne_m, dtype=np.float64)
     if ne.ndim != 2 or ne.shape[1] != 2:
@@ -159,7 +161,8 @@ def compile_graph(ne_m: np.ndarray, src: np.ndarray, dst: np.ndarray, targets: n
                          targets, fwd, rev, rev_perm)
 
 
-def from_networkx(g: nx.DiGraph, targets, pos_attrs=("north_m", "east_m")) -> CompiledGraph:
+def from_networkx(g: nx.DiGraph, targets: npt.ArrayLike, pos_attrs: tuple[str, str] = ("north_m", "east_m")
+                  ) -> CompiledGraph:
     """Compile a networkx DiGraph whose nodes are 0..n-1 with position attributes."""
     n = g.number_of_nodes()
     if set(g.nodes) != set(range(n)):
@@ -228,8 +231,8 @@ class EdgeWind:
             (eps.size == 0 or s <= eps.min())
 
     @classmethod
-    def uniform(cls, n_edges: int, wind_ne_m_s=(0.0, 0.0), eps_m_s: float = 0.0, tau_s: float = 0.0,
-                prev_ne_m_s=None) -> "EdgeWind":
+    def uniform(cls, n_edges: int, wind_ne_m_s: npt.ArrayLike = (0.0, 0.0), eps_m_s: float = 0.0, tau_s: float = 0.0,
+                prev_ne_m_s: npt.ArrayLike | None = None) -> "EdgeWind":
         w = np.tile(np.asarray(wind_ne_m_s, dtype=float), (n_edges, 1))
         prev = w.copy() if prev_ne_m_s is None else np.tile(np.asarray(prev_ne_m_s, dtype=float), (n_edges, 1))
         return cls(w, np.full(n_edges, float(eps_m_s)), np.full(n_edges, float(tau_s)), prev)
@@ -403,7 +406,7 @@ def tree_accumulate(next_hop: np.ndarray, edge_of: np.ndarray, values: np.ndarra
     return acc, nxt
 
 
-def require_return_reachable(graph: CompiledGraph, nodes, what: str = "node") -> None:
+def require_return_reachable(graph: CompiledGraph, nodes: Iterable[int], what: str = "node") -> None:
     """Raise GraphError if some ``nodes`` cannot reach any return target (geometric reachability)."""
     offsets = np.zeros(graph.targets.size)
     dist, _ = return_search(graph, graph.length_m, offsets)

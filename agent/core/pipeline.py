@@ -23,15 +23,21 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Iterable, Mapping
+from typing import TYPE_CHECKING, Any, Iterable, Mapping, Sequence
 
 import numpy as np
+import numpy.typing as npt
 
 from agent.core._validate import check, check_finite_range
 from agent.core.errors import InputError
 from agent.core.graph import CompiledGraph, EdgeWind
 from agent.core.params import ModelParams
 from agent.core.wind import StructureFunction
+
+if TYPE_CHECKING:
+    from agent.core.estimation.fleet_wind import FleetWindMap
+    from agent.core.estimation.params import FleetWindParams
+    from agent.core.step import ReturnWindows, StepContext
 
 _SF = StructureFunction()   # the structure keys' one definition (meaning, unit, calibrated default)
 
@@ -82,14 +88,15 @@ class WindMapParams:
 ESTIMATE_KEYS = ("t_s", "north_m_s", "east_m_s", "eps_m_s", "tau_s", "converged", "variability_m_s")
 
 
-def estimate_record(est, t_s: float) -> dict:
+def estimate_record(est: Any, t_s: float) -> dict:
     """The plain record of a :class:`~agent.core.estimation.estimator.WindEstimate` that a decision reads (and
     the flight log keeps, so ``ewr replay`` decides on the same numbers): :data:`ESTIMATE_KEYS`."""
     return {"t_s": float(t_s), "north_m_s": est.north_m_s, "east_m_s": est.east_m_s, "eps_m_s": est.eps_m_s,
             "tau_s": est.tau_s, "converged": bool(est.converged), "variability_m_s": est.variability_m_s}
 
 
-def fleet_map(fleet_params, confidence: float, wind_map: WindMapParams | None = None):
+def fleet_map(fleet_params: FleetWindParams | None, confidence: float, wind_map: WindMapParams | None = None
+              ) -> FleetWindMap:
     """An empty :class:`~agent.core.estimation.fleet_wind.FleetWindMap` for the decision pipeline: the
     [fleet_wind] params with the arrival age term of ``wind_map`` (its one definition; None: as given)."""
     from agent.core.estimation.fleet_wind import FleetWindMap
@@ -103,7 +110,7 @@ def fleet_map(fleet_params, confidence: float, wind_map: WindMapParams | None = 
     return FleetWindMap(fleet_params, confidence=confidence)
 
 
-def merge_observations(fmap, fleet_obs: Iterable[Any]) -> int:
+def merge_observations(fmap: FleetWindMap, fleet_obs: Iterable[Any]) -> int:
     """Add to ``fmap`` every observation (a WindObservation or its dict) newer than what it holds from that
     source, in order (the incremental update of the map between decisions); returns how many were added."""
     from agent.core.estimation.fleet_wind import WindObservation
@@ -117,8 +124,10 @@ def merge_observations(fmap, fleet_obs: Iterable[Any]) -> int:
     return n
 
 
-def decision_inputs(graph: CompiledGraph, params: ModelParams, est: Mapping[str, Any], uav_ne, wind_map,
-                    prev_mean, fleet_obs=None, fleet_params=None, fmap=None) -> EdgeWind:
+def decision_inputs(graph: CompiledGraph, params: ModelParams, est: Mapping[str, Any],
+                    uav_ne: Sequence[float] | np.ndarray, wind_map: WindMapParams, prev_mean: npt.ArrayLike | None,
+                    fleet_obs: Iterable[Any] | None = None,
+                    fleet_params: FleetWindParams | None = None, fmap: FleetWindMap | None = None) -> EdgeWind:
     """The per-edge wind of one decision (pure given its inputs; ``fmap``, when given, is updated in place).
 
     ``est``: the estimate's record (t_s, north_m_s, east_m_s, eps_m_s, tau_s, converged); ``uav_ne`` the
@@ -149,7 +158,7 @@ def _variability(est: Mapping[str, Any]) -> float:
     return float(v) if v is not None else math.nan
 
 
-def _per_edge(prev_mean, n_edges: int) -> np.ndarray | None:
+def _per_edge(prev_mean: npt.ArrayLike | None, n_edges: int) -> np.ndarray | None:
     """``prev_mean`` as an (E, 2) array (a 2-vector broadcast), or None if absent or not of this graph."""
     if prev_mean is None:
         return None
@@ -161,7 +170,8 @@ def _per_edge(prev_mean, n_edges: int) -> np.ndarray | None:
     return None
 
 
-def step_context(graph: CompiledGraph, params: ModelParams, t_s: float, wind: EdgeWind, windows, energy_rem_wh: float):
+def step_context(graph: CompiledGraph, params: ModelParams, t_s: float, wind: EdgeWind, windows: ReturnWindows,
+                 energy_rem_wh: float) -> StepContext:
     """The :class:`~agent.core.step.StepContext` of one UAV's decision: return searches bounded by its E_rem
     plus E_max (so clipped margins are unchanged)."""
     from agent.core.step import StepContext

@@ -68,7 +68,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 from scipy.sparse import coo_matrix
@@ -575,8 +575,8 @@ def _build(
     return s
 
 
-def _truck_assisted(ne: np.ndarray, stops: np.ndarray, assignment, dwell: np.ndarray, ground_speed_m_s: float,
-                    overhead_s: float):
+def _truck_assisted(ne: np.ndarray, stops: np.ndarray, assignment: Sequence[Sequence[int]], dwell: np.ndarray,
+                    ground_speed_m_s: float, overhead_s: float) -> tuple[tuple[tuple[int, ...], ...], np.ndarray]:
     """The truck-assisted geometry: each UAV customer is served from its *home*, the truck stop (or the
     depot) closest to it; every UAV flies its customers in the truck's route order (stop by stop, the
     nearest first at a stop, depot customers last, once the truck is back), and the truck dwells at a stop

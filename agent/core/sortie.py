@@ -45,7 +45,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Callable, Generator
+from typing import TYPE_CHECKING, Any, Awaitable, Callable, Generator
 
 import numpy as np
 
@@ -55,6 +55,9 @@ from agent.core._validate import check, check_finite_range
 from agent.core.graph import CompiledGraph, EdgeWind
 from agent.core.params import ModelParams
 from agent.core.step import Decision, ReturnWindows, StepContext, UavObservation
+
+if TYPE_CHECKING:
+    from agent.core.planners.base import Planner
 
 
 # ------------------------------------------------------------------------------------------ effects
@@ -205,7 +208,7 @@ def fleet_context_fn(graph: CompiledGraph, params: ModelParams) -> ContextFn:
 
 
 # ------------------------------------------------------------------------------------------ driver
-def sortie_driver(spec: SortieSpec, policy: SortiePolicy, planner, graph: CompiledGraph, params: ModelParams,
+def sortie_driver(spec: SortieSpec, policy: SortiePolicy, planner: Planner, graph: CompiledGraph, params: ModelParams,
                   windows: ReturnWindows, depot: int, wind_fn: WindFn, context_fn: ContextFn | None = None
                   ) -> Generator[Effect, Any, SortieResult]:
     """Fly one sortie (see the module docstring); returns its :class:`SortieResult`."""
@@ -218,7 +221,7 @@ def sortie_driver(spec: SortieSpec, policy: SortiePolicy, planner, graph: Compil
     prev_mean = None
     win = windows
 
-    def decide(rd: Reading, st: SortieState):
+    def decide(rd: Reading, st: SortieState) -> Generator[Effect, Any, tuple[Decision, StepContext]]:
         """Reading -> per-edge wind -> context -> decision; logs it (yield from)."""
         nonlocal prev_mean, win
         if rd.windows is not None:
@@ -245,7 +248,7 @@ def sortie_driver(spec: SortieSpec, policy: SortiePolicy, planner, graph: Compil
                                  "margin_wh": margin})
         return d, ctx
 
-    def finish(st: SortieState, fs: FlightStatus | None, why: str):
+    def finish(st: SortieState, fs: FlightStatus | None, why: str) -> Generator[Effect, Any, SortieResult]:
         res.state = st
         res.t_end_s = fs.t_s if fs is not None else math.nan
         yield Event("outcome", {"state": st, "reason": why, "crash_reason": res.crash_reason})
@@ -379,7 +382,8 @@ def sortie_driver(spec: SortieSpec, policy: SortiePolicy, planner, graph: Compil
     return (yield from finish(on_landed(s, depot), fs, "sortie timeout: RTL"))
 
 
-async def run_async(driver: Generator[Effect, Any, SortieResult], perform) -> SortieResult:
+async def run_async(driver: Generator[Effect, Any, SortieResult], perform: Callable[[Effect], Awaitable[Any]]
+                    ) -> SortieResult:
     """Drive a sortie with an asyncio host: ``await perform(effect) -> reply`` (the MAVLink agent). An
     exception the host raises (a failsafe condition) propagates to the caller, which handles it."""
     effect = next(driver)

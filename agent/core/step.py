@@ -19,14 +19,19 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 
 from agent.core.energy import adaptive_margin_wh, hover_bound_w
 from agent.core.graph import (NO_PRED, CompiledGraph, EdgeState, EdgeWind, cost_to_goal, follow, next_edges,
                               return_search, tree_accumulate, update_edges, update_edges_kernel)
 from agent.core.params import PHASES, ModelParams
 from agent.core.errors import InputError
+
+if TYPE_CHECKING:
+    from agent.core.scenario import Scenario
 
 _NO_STOPS = np.empty(0, dtype=np.int64)
 
@@ -120,7 +125,7 @@ class StepContext:
 
     def __init__(self, graph: CompiledGraph, params: ModelParams, t_s: float, wind: EdgeWind,
                  windows: ReturnWindows, validate: bool = True, backend: str = "kernel",
-                 energy_limit_wh: float = math.inf, focus_nodes=None):
+                 energy_limit_wh: float = math.inf, focus_nodes: npt.ArrayLike | None = None) -> None:
         """``backend``: "kernel" (compiled, the default) or "reference" (numpy + scipy), equal by test.
 
         ``energy_limit_wh``: return searches stop beyond this energy, and a node whose E_ret exceeds it
@@ -152,7 +157,7 @@ class StepContext:
         self._states: dict[float, EdgeState] = {}
         self._returns: dict[tuple, ReturnPlan] = {}
         self._ctg: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
-        self._heap_arrays = None
+        self._heap_arrays: tuple[np.ndarray, np.ndarray] | None = None
         # per distinct target node, its latest window end (a truck may come back to a stop)
         nodes, inv, dup = _target_groups(graph)
         self._target_sorted = nodes
@@ -229,7 +234,8 @@ class StepContext:
         self._returns[ck] = rp
         return rp
 
-    def _kernel_return_plan(self, weights, duration_s, sig, offsets) -> tuple[ReturnPlan, np.ndarray]:
+    def _kernel_return_plan(self, weights: np.ndarray, duration_s: np.ndarray, sig: np.ndarray, offsets: np.ndarray
+                            ) -> tuple[ReturnPlan, np.ndarray]:
         from agent.core.kernels import reverse_search
 
         g = self.graph
@@ -284,7 +290,7 @@ class StepContext:
             self.graph._ewr_workspace = ws
         return ws
 
-    def _heap(self):
+    def _heap(self) -> tuple[np.ndarray, np.ndarray]:
         if self._heap_arrays is None:
             size = self.graph.n_edges + self.graph.n_nodes + self.graph.targets.size + 1
             self._heap_arrays = (np.empty(size), np.empty(size, np.int64))
@@ -349,7 +355,7 @@ class StepContext:
         (an abort carries its parcel home)."""
         return 0.0 if at_customer else float(payload_kg)
 
-    def hover_bound_w(self, payload_kg: float, nodes) -> np.ndarray:
+    def hover_bound_w(self, payload_kg: float, nodes: npt.ArrayLike) -> np.ndarray:
         """Hover power bound at ``nodes`` over the eps disks of their in-edges (wind-dependent hover)."""
         nodes = np.ascontiguousarray(np.atleast_1d(nodes), dtype=np.int64)
         if self.backend == "kernel":
@@ -434,7 +440,7 @@ def _target_groups(graph: CompiledGraph) -> tuple[np.ndarray, np.ndarray, bool]:
     return g
 
 
-def graph_and_windows(scenario) -> tuple[CompiledGraph, ReturnWindows]:
+def graph_and_windows(scenario: Scenario) -> tuple[CompiledGraph, ReturnWindows]:
     """Compile a :class:`agent.core.scenario.Scenario` and its return-target windows (depot first)."""
     from agent.core.graph import compile_graph
 

@@ -20,6 +20,7 @@ import dataclasses
 import math
 
 import numpy as np
+import numpy.typing as npt
 
 from agent.core._validate import check_finite_range
 
@@ -105,7 +106,7 @@ class StructureFunction:
         v = float(variability_m_s) if math.isfinite(variability_m_s) else float(eps_m_s)
         return math.hypot(float(eps_m_s), v)
 
-    def radius_m_s(self, d_km) -> np.ndarray:
+    def radius_m_s(self, d_km: npt.ArrayLike) -> np.ndarray:
         d = np.maximum(np.asarray(d_km, dtype=float), 0.0)
         a, d0 = self.near_m_s_per_km, self.near_km
         space = np.where(d <= d0, a * d, a * d0 * (d / d0) ** self.exponent)

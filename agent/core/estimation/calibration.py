@@ -29,12 +29,17 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
+import numpy.typing as npt
 from scipy.optimize import least_squares
 
 from agent.core.errors import InputError
 from agent.core.estimation.estimator import attitude_specific_force
+
+if TYPE_CHECKING:
+    from agent.core.estimation.params import DragParams
 
 AIR_DENSITY_KG_M3 = 1.225
 
@@ -80,7 +85,7 @@ class DragFit:
         """|D| at an air speed."""
         return (self.mcoef_per_s + self.quad_per_m * air_speed_m_s) * air_speed_m_s
 
-    def drag_params(self, airframe: str):
+    def drag_params(self, airframe: str) -> DragParams:
         """The estimator's :class:`~agent.core.estimation.params.DragParams` for this fit (enabled)."""
         from agent.core.estimation.params import DragParams
 
@@ -122,7 +127,9 @@ def _mean_in_windows(t: np.ndarray, x: np.ndarray, lo: np.ndarray, hi: np.ndarra
         return (cs[i1] - cs[i0]) / n, n
 
 
-def drag_samples(pos_t_s, vn_m_s, ve_m_s, vd_m_s, alt_rel_m, att_t_s, roll_rad, pitch_rad, yaw_rad, *,
+def drag_samples(pos_t_s: npt.ArrayLike, vn_m_s: npt.ArrayLike, ve_m_s: npt.ArrayLike, vd_m_s: npt.ArrayLike,
+                 alt_rel_m: npt.ArrayLike, att_t_s: npt.ArrayLike, roll_rad: Sequence[float] | np.ndarray,
+                 pitch_rad: Sequence[float] | np.ndarray, yaw_rad: Sequence[float] | np.ndarray, *,
                  half_window_s: float = 0.5, min_alt_m: float = 5.0, max_accel_m_s2: float = 0.3,
                  max_climb_m_s: float = 0.3) -> DragSamples:
     """Quasi-steady samples of the drag acceleration ``f - a`` (see the module docstring); times in one base."""
@@ -159,7 +166,8 @@ def concat_samples(parts: list[DragSamples]) -> DragSamples:
     return DragSamples(cat[0], cat[1], cat[2], cat[3], cat[4], sum(p.candidates for p in parts), parts[0].window_s)
 
 
-def fit_drag(s: DragSamples, wind_ne=None, *, quadratic: bool = True, air_density_kg_m3: float = AIR_DENSITY_KG_M3,
+def fit_drag(s: DragSamples, wind_ne: npt.ArrayLike | None = None, *, quadratic: bool = True,
+             air_density_kg_m3: float = AIR_DENSITY_KG_M3,
              min_samples: int = 50, min_rel_sigma: float = 0.05, min_accel_noise_m2_s3: float = 0.0005, bin_m_s: float = 2.0, corr_samples: int = 10,
              max_wind_se_m_s: float = 0.5, cell_m_s: float = 2.0, cell_min_samples: int = 20) -> DragFit:
     """Fit ``f - a = (mcoef + c |x|) x``, ``x = v - W`` (see the module docstring).
@@ -182,14 +190,14 @@ def fit_drag(s: DragSamples, wind_ne=None, *, quadratic: bool = True, air_densit
         if not np.all(np.isfinite(w)):
             raise InputError("drag calibration: the reference wind is not finite")
 
-    def model(p):
+    def model(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         m, c = p[0], (p[1] if quadratic else 0.0)
         ww = p[-2:] if fit_wind else w
         x = v - ww
         sp = np.hypot(x[:, 0], x[:, 1])
         return (m + c * sp)[:, None] * x, x, sp
 
-    def resid(p):
+    def resid(p: np.ndarray) -> np.ndarray:
         dm, _, _ = model(p)
         return (d - dm).ravel()
 

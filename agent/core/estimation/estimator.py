@@ -110,6 +110,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import math
+from typing import Any
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
@@ -177,7 +178,8 @@ class WindEstimate:
 # The full state is (W_n, W_e, v_n, v_e) with covariance C (x) I_2: every model and noise below is isotropic,
 # so both axes share C and the 4 x 4 algebra reduces to this 2 x 2 (tests compare with filterpy's 4-state filter).
 
-def drag_transition(k: float, dt: float, q: float, s_a: float, f_var: float):
+def drag_transition(k: float, dt: float, q: float, s_a: float, f_var: float
+                    ) -> tuple[float, float, float, float, float, float]:
     """Exact discretization over dt of W' = w (density q), v' = f - k (v - W) + n_a (density s_a), f held
     with error variance f_var: returns (a, b, g, Qww, Qwv, Qvv) with v+ = a v + b W + g f, F = [[1, 0], [b, a]]."""
     b = -math.expm1(-k * dt)
@@ -187,12 +189,14 @@ def drag_transition(k: float, dt: float, q: float, s_a: float, f_var: float):
     return a, b, g, q * dt, q * (dt - g), q * (dt - 2.0 * g + h) + s_a * h + g * g * f_var
 
 
-def predict_cov(cww, cwv, cvv, a, b, qww, qwv, qvv):
+def predict_cov(cww: float, cwv: float, cvv: float, a: float, b: float, qww: float, qwv: float, qvv: float
+                ) -> tuple[float, float, float]:
     """F C F^T + Q with F = [[1, 0], [b, a]]."""
     return (cww + qww, b * cww + a * cwv + qwv, b * b * cww + 2.0 * a * b * cwv + a * a * cvv + qvv)
 
 
-def update_velocity(cww, cwv, cvv, r):
+def update_velocity(cww: float, cwv: float, cvv: float, r: float
+                    ) -> tuple[float, float, float, tuple[float, float, float]]:
     """Velocity measurement (H = [0, 1] per axis, noise r): gains (Kw, Kv), S and the Joseph-form C."""
     s = cvv + r
     kw = cwv / s
@@ -202,7 +206,7 @@ def update_velocity(cww, cwv, cvv, r):
     return kw, kv, s, (cww - kw * cwv - kw * t + r * kw * kw, t * m + r * kw * kv, m * m * cvv + r * kv * kv)
 
 
-def update_wind(cww, cwv, cvv, r):
+def update_wind(cww: float, cwv: float, cvv: float, r: float) -> tuple[float, float, float, tuple[float, float, float]]:
     """Wind measurement (H = [1, 0] per axis, noise r): gains (Kw, Kv), S and the Joseph-form C."""
     s = cww + r
     kw = cww / s
@@ -836,7 +840,7 @@ class WindEstimator:
 
     # ---- generic entry points ------------------------------------------------------------------------
 
-    def feed(self, record, sysid: int | None = None) -> str:
+    def feed(self, record: Any, sysid: int | None = None) -> str:
         """Dispatch a typed telemetry record by its ``NAME`` (field names as in ``sim_bridge.vehicle.telemetry``)."""
         name = getattr(record, "NAME", None)
         f = self._dispatch.get(name) if name is not None else None
@@ -845,7 +849,7 @@ class WindEstimator:
             return IGNORED
         return f(record, sysid)
 
-    def feed_mavlink(self, msg, t_s: float) -> str:
+    def feed_mavlink(self, msg: Any, t_s: float) -> str:
         """A pymavlink message (wire units) measured at ``t_s`` (the caller maps its clock to ours)."""
         typ = msg.get_type()
         sysid = msg.get_srcSystem()

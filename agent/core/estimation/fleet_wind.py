@@ -95,12 +95,17 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
+import numpy.typing as npt
 
 from agent.core.estimation.params import FleetWindParams, check_confidence, chi2_2dof
 from agent.core.errors import InputError
 from agent.core.graph import CompiledGraph, EdgeWind
+
+if TYPE_CHECKING:
+    from agent.core.estimation.estimator import WindEstimate
 
 _BIRGE_ITERATIONS = 8      # fixed-point steps of the disagreement factor b (monotone from below)
 _BIRGE_TOL = 1e-3          # stop when chi2 / (n - 1) <= 1 + this
@@ -185,7 +190,7 @@ class FleetWindMap:
         self._latest[obs.source] = obs
         return True
 
-    def observe(self, source: str, t_s: float, ne_m, estimate) -> bool:
+    def observe(self, source: str, t_s: float, ne_m: Sequence[float] | np.ndarray, estimate: WindEstimate) -> bool:
         """A UAV's :class:`~agent.core.estimation.estimator.WindEstimate` (taken at ``t_s``) at position ``ne_m``."""
         if not estimate.converged and not self.params.use_unconverged:
             return False
@@ -194,7 +199,8 @@ class FleetWindMap:
                                         float(estimate.north_m_s), float(estimate.east_m_s), var,
                                         float(estimate.tau_s)))
 
-    def observe_anemometer(self, t_s: float, ne_m, wind_ne_m_s, sigma_m_s: float = 0.5, *,
+    def observe_anemometer(self, t_s: float, ne_m: Sequence[float] | np.ndarray,
+                           wind_ne_m_s: Sequence[float] | np.ndarray, sigma_m_s: float = 0.5, *,
                            tau_s: float = 0.0, source: str = "truck") -> bool:
         """The truck mast's wind at ``anemometer_height_m``, carried to the flight altitude by the power law;
         its variance adds the profile-correction error (``anemometer_rel_sigma`` of |W|)."""
@@ -219,7 +225,7 @@ class FleetWindMap:
         return out
 
     # ---- fusion -----------------------------------------------------------------------------------
-    def _arrays(self):
+    def _arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Observations padded to (sources, trail) arrays; missing slots have infinite variance."""
         srcs = list(self._latest)
         L = max((len(self._trails.get(s, [])) + 1 for s in srcs), default=1)
@@ -238,36 +244,39 @@ class FleetWindMap:
                 tau[i, j] = o.tau_s
         return pos, w, var, t, tau
 
-    def felt_variance(self, wind_ne_m_s):
+    def felt_variance(self, wind_ne_m_s: npt.ArrayLike) -> np.ndarray:
         """Per-axis variance of a source's felt wind about the local mean wind, (f |W|)^2 (vectorized, (..., 2))."""
         w = np.asarray(wind_ne_m_s, dtype=float)
         return (self.params.felt_sigma_frac ** 2) * (w[..., 0] ** 2 + w[..., 1] ** 2)
 
-    def spatial_variance(self, distance_m):
+    def spatial_variance(self, distance_m: npt.ArrayLike) -> np.ndarray:
         """Per-axis variance of the wind difference across ``distance_m``: s^2 d_km^(2H) (vectorized)."""
         p = self.params
         d_km = np.asarray(distance_m, dtype=float) / 1000.0
         return p.distance_sigma_m_s_at_1km ** 2 * d_km ** (2.0 * p.distance_hurst)
 
-    def inflated_variance(self, var_m2_s2, distance_m, age_s, felt_m2_s2=0.0):
+    def inflated_variance(self, var_m2_s2: npt.ArrayLike, distance_m: npt.ArrayLike, age_s: npt.ArrayLike,
+                          felt_m2_s2: npt.ArrayLike = 0.0) -> np.ndarray:
         """V = v + v_felt + s^2 d^2H + q_age age (per axis), vectorized; monotone in distance and age."""
         p = self.params
         return (np.asarray(var_m2_s2, dtype=float) + np.asarray(felt_m2_s2, dtype=float)
                 + self.spatial_variance(distance_m) + p.observation_age_q_m2_s3 * np.maximum(np.asarray(age_s, dtype=float), 0.0))
 
-    def at_points(self, ne_m, t_s: float, *, from_ne_m=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def at_points(self, ne_m: npt.ArrayLike, t_s: float, *, from_ne_m: npt.ArrayLike | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(mean (M, 2), per-axis variance (M,), tau (M,)) at points ``ne_m`` (M, 2) and time ``t_s``; with
         ``from_ne_m`` (the deciding UAV) the variance adds the arrival age term (module docstring)."""
         f = self.fusion(ne_m, t_s, from_ne_m=from_ne_m, decompose=False)
         return f.mean, f.var, f.tau
 
-    def arrival_variance(self, distance_m):
+    def arrival_variance(self, distance_m: npt.ArrayLike) -> np.ndarray:
         """Per-axis variance the mean wind at a point random-walks until a UAV ``distance_m`` away gets there:
         ``arrival_age_q_m2_s3 * distance / arrival_speed_m_s`` (vectorized; monotone in distance)."""
         p = self.params
         return p.arrival_age_q_m2_s3 * np.maximum(np.asarray(distance_m, dtype=float), 0.0) / p.arrival_speed_m_s
 
-    def fusion(self, ne_m, t_s: float, *, from_ne_m=None, decompose: bool = True) -> "Fusion":
+    def fusion(self, ne_m: npt.ArrayLike, t_s: float, *, from_ne_m: npt.ArrayLike | None = None,
+               decompose: bool = True) -> "Fusion":
         """The fused wind at points ``ne_m`` (M, 2) with its shared/own decomposition (:class:`Fusion`);
         ``decompose`` False skips the decomposition (nothing shared: ``var_shared`` 0, zero weights), for callers
         that claim no shared error (the mean, var and tau are the same either way)."""
@@ -405,7 +414,7 @@ class FleetWindMap:
             cross_b = np.einsum("mk,mkl,ml->m", cm, bown, wgls - cm)           # c^T (b own) (w - c) >= 0
         return Fusion(mean, var_out, tau_out, var_sh, cross_a, cross_b, weights, c_obs, b)
 
-    def edge_wind(self, graph: CompiledGraph, t_s: float, *, from_ne_m=None) -> EdgeWind:
+    def edge_wind(self, graph: CompiledGraph, t_s: float, *, from_ne_m: npt.ArrayLike | None = None) -> EdgeWind:
         """Per-edge :class:`EdgeWind` at the edge midpoints at decision time ``t_s``, for the UAV deciding at
         ``from_ne_m`` (its distance to each edge sets the arrival age term; None: no arrival term). The
         shared radius is ``eps_shared_m_s`` (module docstring, "Shared error"; 0 where nothing is shared)."""

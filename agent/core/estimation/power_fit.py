@@ -21,8 +21,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Sequence
 
 import numpy as np
+import numpy.typing as npt
 
 from agent.core.errors import InputError
 from agent.core.params import ModelParams, PowerModelParams
@@ -63,13 +65,14 @@ class PowerFit:
     rel_errors: tuple[float, ...]
 
 
-def _liu(v, m, pw: PowerModelParams):
+def _liu(v: npt.ArrayLike, m: npt.ArrayLike, pw: PowerModelParams) -> np.ndarray | float:
     from agent.core.energy import liu_power_w
 
     return liu_power_w(v, m, pw)
 
 
-def planner_power_w(v_air_m_s, mass_kg: float, scale_hover: float, scale_cruise: float, params: ModelParams):
+def planner_power_w(v_air_m_s: npt.ArrayLike, mass_kg: float, scale_hover: float, scale_cruise: float,
+                    params: ModelParams) -> np.ndarray:
     """P(V, m) of the blended planner model (module docstring)."""
     v = np.abs(np.asarray(v_air_m_s, dtype=float))
     f = np.minimum(v / params.uav.airspeed_m_s, 1.0)
@@ -157,7 +160,8 @@ class FamilyFit:
     baseline_median_rel: float    # the same for E = the training mean (no model): how much the family explains
 
 
-def fit_linear_family(x: np.ndarray, energy_wh: np.ndarray, names, *, seed: int, test_frac: float = 0.3) -> FamilyFit:
+def fit_linear_family(x: np.ndarray, energy_wh: np.ndarray, names: Sequence[str], *, seed: int,
+                      test_frac: float = 0.3) -> FamilyFit:
     """Least squares of E = X beta on the relative error over a seeded random train split; scored on the rest."""
     x = np.asarray(x, dtype=float)
     e = np.asarray(energy_wh, dtype=float)

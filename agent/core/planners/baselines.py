@@ -56,11 +56,11 @@ class _FixedReserveBaseline:
         self._returning.pop(uav_id, None)
         self._fresh[uav_id] = True
 
-    def _reserve_wh(self, ctx) -> float:
+    def _reserve_wh(self, ctx: StepContext) -> float:
         u = ctx.params.uav
         return u.reserve_wh if self.reserve_frac is None else self.reserve_frac * u.battery_capacity_wh
 
-    def _launch_refused(self, ctx, obs) -> bool:
+    def _launch_refused(self, ctx: StepContext, obs: UavObservation) -> bool:
         """The W<f> rule at a launch decision: the mean wind estimate at the launch node above f V_A."""
         if not self._fresh.pop(obs.uav_id, False) or self.launch_wind_frac is None:
             return False
@@ -80,20 +80,20 @@ class _FixedReserveBaseline:
     def _key(self) -> str:
         return self.name
 
-    def _check(self, ctx, obs, e: int, energy: np.ndarray, dur: np.ndarray) -> bool:
+    def _check(self, ctx: StepContext, obs: UavObservation, e: int, energy: np.ndarray, dur: np.ndarray) -> bool:
         if not math.isfinite(energy[e]):
             return False
         u = int(ctx.graph.dst[e])
         e_ret, _ = ctx.return_energy(self._key() + "_E", energy, dur, obs.payload_kg, u, ctx.t_s + float(dur[e]))
         return obs.energy_rem_wh - energy[e] - e_ret - self._reserve_wh(ctx) >= 0.0
 
-    def _plan_path(self, ctx, obs, plan_w: np.ndarray, goal: int) -> list[int]:
+    def _plan_path(self, ctx: StepContext, obs: UavObservation, plan_w: np.ndarray, goal: int) -> list[int]:
         dist, hop = ctx.cost_to_go(self._key() + "_P", plan_w, goal, obs.payload_kg)
         if not math.isfinite(dist[obs.node]):
             return [obs.node]
         return follow(hop, obs.node, ctx.graph.n_nodes)
 
-    def _next_on_plan(self, ctx, obs, plan_w, goal) -> list[int]:
+    def _next_on_plan(self, ctx: StepContext, obs: UavObservation, plan_w: np.ndarray, goal: int) -> list[int]:
         plan = self._plans.get(obs.uav_id)
         if not self.static or plan is None or obs.node not in plan or plan[-1] != goal:
             plan = self._plan_path(ctx, obs, plan_w, goal)
@@ -124,10 +124,13 @@ class _FixedReserveBaseline:
             reason = "returning"
         return self._return(ctx, obs, energy, dur, reason)
 
-    def _forward_path(self, ctx, obs, plan_w, energy, dur) -> list[int]:
+    def _forward_path(self, ctx: StepContext, obs: UavObservation, plan_w: np.ndarray, energy: np.ndarray,
+                      dur: np.ndarray) -> list[int]:
+        assert obs.goal is not None  # decide() plans forward only while outbound
         return self._next_on_plan(ctx, obs, plan_w, obs.goal)
 
-    def _return(self, ctx, obs, energy, dur, reason) -> Decision:
+    def _return(self, ctx: StepContext, obs: UavObservation, energy: np.ndarray, dur: np.ndarray, reason: str
+                ) -> Decision:
         g = ctx.graph
         v = obs.node
         plan = self._plans.get(obs.uav_id)
@@ -163,7 +166,7 @@ class SPNoWindPlanner(_FixedReserveBaseline):
         super().__init__()
         self._cache: dict = {}
 
-    def weights(self, ctx, obs):
+    def weights(self, ctx: StepContext, obs: UavObservation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         e, dur = _nominal(ctx, 0.0, self._cache)
         return ctx.graph.length_m, e, dur
 
@@ -177,7 +180,7 @@ class EnergySPPlanner(_FixedReserveBaseline):
         super().__init__()
         self._cache: dict = {}
 
-    def weights(self, ctx, obs):
+    def weights(self, ctx: StepContext, obs: UavObservation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         e, dur = _nominal(ctx, obs.payload_kg, self._cache)
         return e, e, dur
 
@@ -197,7 +200,7 @@ class InitialWindSPPlanner(_FixedReserveBaseline):
         for k in [k for k in self._states if k[0] == uav_id]:
             del self._states[k]
 
-    def weights(self, ctx, obs):
+    def weights(self, ctx: StepContext, obs: UavObservation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if obs.uav_id not in self._wind0:
             self._wind0[obs.uav_id] = ctx.wind
         key = (obs.uav_id, round(obs.payload_kg, 6))
@@ -217,7 +220,7 @@ class OnlineReplanPlanner(_FixedReserveBaseline):
     name = "Online-Replan"
     static = False
 
-    def weights(self, ctx, obs):
+    def weights(self, ctx: StepContext, obs: UavObservation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         st = ctx.state(obs.payload_kg)
         return st.energy_wh, st.energy_wh, st.duration_s
 
@@ -240,10 +243,12 @@ class DStarLitePlanner(OnlineReplanPlanner):
         super().start_leg(uav_id)
         self._trees.pop(uav_id, None)
 
-    def _forward_path(self, ctx, obs, plan_w, energy, dur) -> list[int]:
+    def _forward_path(self, ctx: StepContext, obs: UavObservation, plan_w: np.ndarray, energy: np.ndarray,
+                      dur: np.ndarray) -> list[int]:
         from agent.core.planners.dstar_lite import DStarLite
 
         g = ctx.graph
+        assert obs.goal is not None  # decide() plans forward only while outbound
         tree = self._trees.get(obs.uav_id)
         if tree is None or tree[0] != obs.goal:
             ds = DStarLite(g.n_nodes, g.src, g.dst, plan_w.copy(), obs.node, obs.goal)
@@ -262,7 +267,8 @@ class GreedyEnergyPlanner(OnlineReplanPlanner):
 
     name = "Greedy-Energy"
 
-    def _forward_path(self, ctx, obs, plan_w, energy, dur) -> list[int]:
+    def _forward_path(self, ctx: StepContext, obs: UavObservation, plan_w: np.ndarray, energy: np.ndarray,
+                      dur: np.ndarray) -> list[int]:
         g = ctx.graph
         v, goal = obs.node, obs.goal
         out = g.out_edges(v)
@@ -305,7 +311,7 @@ def parse_variant(name: str) -> tuple[str, float | None, float | None] | None:
     return None
 
 
-def make_variant(name: str):
+def make_variant(name: str) -> _FixedReserveBaseline | None:
     """A baseline planner with an operator's rule from its name (``"Online-Replan R30"``), or None."""
     v = parse_variant(name)
     if v is None:

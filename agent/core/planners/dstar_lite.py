@@ -96,8 +96,10 @@ from __future__ import annotations
 import heapq
 import math
 import operator
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from agent.core.errors import GraphError
 
@@ -112,7 +114,7 @@ _CONSISTENCY_RTOL = 1e-12
 # validation helpers
 # --------------------------------------------------------------------------------------------
 
-def _node_index(name: str, value, n_nodes: int) -> int:
+def _node_index(name: str, value: Any, n_nodes: int) -> int:
     if isinstance(value, (bool, np.bool_)):
         raise GraphError(f"{name} must be an integer node id, got {value!r}")
     try:
@@ -124,7 +126,7 @@ def _node_index(name: str, value, n_nodes: int) -> int:
     return i
 
 
-def _int_edge_array(name: str, a, n_nodes: int, n_edges: int | None) -> np.ndarray:
+def _int_edge_array(name: str, a: npt.ArrayLike, n_nodes: int, n_edges: int | None) -> np.ndarray:
     arr = np.asarray(a)
     if arr.ndim != 1:
         raise GraphError(f"{name} must be a 1-D array of node ids, got shape {arr.shape}")
@@ -142,7 +144,7 @@ def _int_edge_array(name: str, a, n_nodes: int, n_edges: int | None) -> np.ndarr
     return arr
 
 
-def _cost_array(a, n_edges: int, name: str = "cost") -> np.ndarray:
+def _cost_array(a: npt.ArrayLike, n_edges: int, name: str = "cost") -> np.ndarray:
     try:
         arr = np.array(a, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -159,7 +161,8 @@ def _cost_array(a, n_edges: int, name: str = "cost") -> np.ndarray:
     return arr
 
 
-def _validate_graph(n_nodes, src, dst, cost):
+def _validate_graph(n_nodes: Any, src: npt.ArrayLike, dst: npt.ArrayLike, cost: npt.ArrayLike
+                    ) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
     if isinstance(n_nodes, (bool, np.bool_)):
         raise GraphError(f"n_nodes must be a positive integer, got {n_nodes!r}")
     try:
@@ -217,7 +220,7 @@ def _find_zero_cycle(n: int, src: np.ndarray, dst: np.ndarray, cost: np.ndarray)
     return cyc
 
 
-def _zero_cycle_error(cyc: list[int], src, dst) -> GraphError:
+def _zero_cycle_error(cyc: list[int], src: np.ndarray, dst: np.ndarray) -> GraphError:
     nodes = [int(src[e]) for e in cyc] + [int(dst[cyc[-1]])]
     shown = " -> ".join(map(str, nodes[:12])) + (" -> ..." if len(nodes) > 12 else "")
     return GraphError(

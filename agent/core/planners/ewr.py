@@ -26,8 +26,8 @@ import math
 
 import numpy as np
 
-from agent.core.graph import EdgeState, follow
-from agent.core.step import Decision, StepContext, UavObservation, with_wind_terms
+from agent.core.graph import CompiledGraph, EdgeState, follow
+from agent.core.step import Decision, ReturnPlan, StepContext, UavObservation, with_wind_terms
 
 
 from agent.core.planners.base import Planner, _at_target  # noqa: F401
@@ -41,8 +41,8 @@ class _Certificate:
     Built lazily (the path is only walked if the UAV ever has to follow it).
     """
 
-    def __init__(self, graph, plan, start: int, edge_bounds_wh: np.ndarray, offsets_wh: np.ndarray,
-                 depot_offsets_wh: np.ndarray):
+    def __init__(self, graph: CompiledGraph, plan: ReturnPlan, start: int, edge_bounds_wh: np.ndarray,
+                 offsets_wh: np.ndarray, depot_offsets_wh: np.ndarray) -> None:
         self._g, self._plan, self._start = graph, plan, start
         self._w, self._off, self._doff = edge_bounds_wh, offsets_wh, depot_offsets_wh
         self._path: list[int] | None = None
@@ -262,7 +262,8 @@ class EWRPlanner:
         return Decision(edge=e, returning=False, target=None, path=tuple(path), reason="admissible",
                         admissible=int(ok.sum()))
 
-    def _goal_certifiable(self, ctx, obs, st, e, hop, goal) -> bool:
+    def _goal_certifiable(self, ctx: StepContext, obs: UavObservation, st: EdgeState, e: int, hop: np.ndarray,
+                          goal: int) -> bool:
         """Lookahead: robust energy of e, the route on to the customer, the drop, and the customer's E_ret."""
         g, m = ctx.graph, ctx.params.margin
         drop_wh = ctx.drop_wh(obs.payload_kg, goal)

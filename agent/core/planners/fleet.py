@@ -10,9 +10,10 @@ with its planner state in arrays; the two decide identically (tests/core/test_fl
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
+import numpy.typing as npt
 
 from agent.core.graph import CompiledGraph, EdgeWind, require_return_reachable
 from agent.core.params import PHASES, ModelParams
@@ -23,7 +24,7 @@ if TYPE_CHECKING:
     from agent.core.planners.base import Planner
 
 
-def check_assignment(graph: CompiledGraph, assignment, launch_node: int) -> None:
+def check_assignment(graph: CompiledGraph, assignment: Sequence[Sequence[int]], launch_node: int) -> None:
     """An assignment must give at least one UAV a customer, and every customer must have a way home."""
     if not assignment or not any(len(a) for a in assignment):
         raise ScenarioError("empty assignment: no UAV has a customer to deliver")
@@ -58,9 +59,10 @@ def fleet_context(graph: CompiledGraph, params: ModelParams, t_s: float, wind: E
     return StepContext(graph, params, t_s, wind, windows, backend=backend, energy_limit_wh=limit, focus_nodes=focus)
 
 
-def local_edge_wind(graph: CompiledGraph, mean_ne_m_s, eps_m_s: float, tau_s: float, uav_ne_m,
-                    prev_mean_ne_m_s=None, eps_per_km_m_s: float = 0.6, tau_per_km_s: float = 30.0,
-                    structure=None, variability_m_s: float = math.nan) -> EdgeWind:
+def local_edge_wind(graph: CompiledGraph, mean_ne_m_s: npt.ArrayLike, eps_m_s: float, tau_s: float,
+                    uav_ne_m: Sequence[float] | np.ndarray, prev_mean_ne_m_s: npt.ArrayLike | None = None,
+                    eps_per_km_m_s: float = 0.6, tau_per_km_s: float = 30.0,
+                    structure: Any = None, variability_m_s: float = math.nan) -> EdgeWind:
     """Per-edge wind from one UAV's own estimate: the mean everywhere, eps_W and tau_e growing with the
     distance of each edge's midpoint from the UAV (the single-agent case of the fleet wind map).
 
@@ -303,7 +305,7 @@ class FleetEWR:
                           ws["sd_buf"], ws["hk"], ws["hn"], ws["err"])
                       for k in range(1, self._n_pay + 1)}
 
-    def _explain(self, status: int, where: int, wind: EdgeWind, observations) -> None:
+    def _explain(self, status: int, where: int, wind: EdgeWind, observations: list[UavObservation]) -> None:
         if status == self._fk.BAD_WIND:
             wind.validate(self.graph.n_edges)  # raises, naming the field and edge
             raise InputError("edge wind: an edge is not finite or has a negative eps_W / tau_e")
@@ -311,7 +313,7 @@ class FleetEWR:
         o.validate(self.graph.n_nodes)
         raise InputError(f"uav {o.uav_id}: observation {where} is invalid")
 
-    def _decisions(self, observations) -> list[Decision]:
+    def _decisions(self, observations: list[UavObservation]) -> list[Decision]:
         fk = self._fk
         n = len(observations)
         res = self._res_i[:n].tolist()
@@ -351,7 +353,8 @@ class FleetEWR:
 _new_object, _set_attr = object.__new__, object.__setattr__
 
 
-def _decision(edge, returning, target, path, reason, admissible, de_w_wh, l_e_wh_per_m_s) -> Decision:
+def _decision(edge: int | None, returning: bool, target: int | None, path: tuple[int, ...], reason: str,
+              admissible: int, de_w_wh: float | None, l_e_wh_per_m_s: float | None) -> Decision:
     """``Decision(...)`` without the frozen dataclass's per-field ``object.__setattr__`` (a third of the cost);
     equal, hashable and printed as the dataclass's own (tests/agent/core/planners/test_fleet_kernel.py)."""
     d = _new_object(Decision)
@@ -360,6 +363,6 @@ def _decision(edge, returning, target, path, reason, admissible, de_w_wh, l_e_wh
     return d
 
 
-def _f64(a) -> np.ndarray:
+def _f64(a: Any) -> np.ndarray:
     return a if (type(a) is np.ndarray and a.dtype == np.float64 and a.flags.c_contiguous) \
         else np.ascontiguousarray(a, dtype=np.float64)
