@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Iterable
 
 UINT16_MAX = 65535
 HJ_PER_WH = 36.0                     # 1 Wh = 3600 J = 36 hJ
@@ -49,7 +50,7 @@ class EnergyEstimate:
     disagree_wh: float = 0.0               # |counter E_rem - percent x E_pack| beyond both errors (cross-check)
 
 
-def pack_voltage_v(voltages_mv, sys_status_mv: int | None = None) -> float:
+def pack_voltage_v(voltages_mv: Iterable[int] | None, sys_status_mv: int | None = None) -> float:
     """The pack voltage from BATTERY_STATUS.voltages[] (mV; UINT16_MAX = no cell; a single value = the
     whole pack, as ArduPilot sends it; several = per cell, summed), else SYS_STATUS.voltage_battery."""
     vals = [int(x) for x in (voltages_mv or ()) if 0 < int(x) < UINT16_MAX]
@@ -133,6 +134,7 @@ def energy_estimate(r: BatteryReading, pack_wh: float | None, nominal_v: float |
         if src == "energy_consumed":
             e, err = pack_wh * frac0 - since, base + 1.0 / HJ_PER_WH
         else:
+            assert nominal_v is not None  # counter_used_wh reads current_consumed only with a nominal voltage
             e, err = pack_wh * frac0 - since, base + nominal_v / 1000.0 + voltage_error_frac * since
         if math.isfinite(r.pct):
             e_pct = r.pct / 100.0 * pack_wh

@@ -19,14 +19,19 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 
 from agent.core.energy import adaptive_margin_wh, hover_bound_w
 from agent.core.graph import (NO_PRED, CompiledGraph, EdgeState, EdgeWind, cost_to_goal, follow, next_edges,
                               return_search, tree_accumulate, update_edges, update_edges_kernel)
 from agent.core.params import PHASES, ModelParams
 from agent.core.errors import InputError
+
+if TYPE_CHECKING:
+    from agent.core.scenario import Scenario
 
 _NO_STOPS = np.empty(0, dtype=np.int64)
 
@@ -120,7 +125,7 @@ class StepContext:
 
     def __init__(self, graph: CompiledGraph, params: ModelParams, t_s: float, wind: EdgeWind,
                  windows: ReturnWindows, validate: bool = True, backend: str = "kernel",
-                 energy_limit_wh: float = math.inf, focus_nodes=None):
+                 energy_limit_wh: float = math.inf, focus_nodes: npt.ArrayLike | None = None) -> None:
         """``backend``: "kernel" (compiled, the default) or "reference" (numpy + scipy), equal by test.
 
         ``energy_limit_wh``: return searches stop beyond this energy, and a node whose E_ret exceeds it
@@ -152,7 +157,7 @@ class StepContext:
         self._states: dict[float, EdgeState] = {}
         self._returns: dict[tuple, ReturnPlan] = {}
         self._ctg: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
-        self._heap_arrays = None
+        self._heap_arrays: tuple[np.ndarray, np.ndarray] | None = None
         # per distinct target node, its latest window end (a truck may come back to a stop)
         nodes, inv, dup = _target_groups(graph)
         self._target_sorted = nodes
@@ -205,30 +210,32 @@ class StepContext:
                     depot_only: bool = False, sigma_wh: np.ndarray | None = None) -> ReturnPlan:
         """Cached multi-source return search on ``weights`` (``key`` names the weight vector)."""
         ck = (key, float(payload_kg), depot_only)
-        rp = self._returns.get(ck)
-        if rp is None:
-            g = self.graph
-            off = self.target_offsets_wh(payload_kg, depot_only)
-            sig = np.zeros(g.n_edges) if sigma_wh is None else sigma_wh
-            if self.backend == "kernel":
-                rp, edge_of = self._kernel_return_plan(weights, duration_s, sig, off)
-            else:
-                dist, hop = return_search(g, weights, off)
-                if math.isfinite(self.energy_limit_wh):
-                    # the energy limit as the kernel's search applies it: a node whose E_ret exceeds it is
-                    # unreachable (no node on a within-limit return path is beyond it)
-                    far = dist > self.energy_limit_wh
-                    dist = np.where(far, math.inf, dist)
-                    hop = np.where(far, NO_PRED, hop)
-                edge_of = next_edges(g, hop)
-                sums, root = tree_accumulate(hop, edge_of, np.stack([duration_s, sig], axis=1))
-                rp = ReturnPlan(dist, hop, root, sums[:, 0], sums[:, 1])
-            if key == "robust":
-                self._structured(rp, edge_of, weights, payload_kg)
-            self._returns[ck] = rp
+        cached = self._returns.get(ck)
+        if cached is not None:
+            return cached
+        g = self.graph
+        off = self.target_offsets_wh(payload_kg, depot_only)
+        sig = np.zeros(g.n_edges) if sigma_wh is None else sigma_wh
+        if self.backend == "kernel":
+            rp, edge_of = self._kernel_return_plan(weights, duration_s, sig, off)
+        else:
+            dist, hop = return_search(g, weights, off)
+            if math.isfinite(self.energy_limit_wh):
+                # the energy limit as the kernel's search applies it: a node whose E_ret exceeds it is
+                # unreachable (no node on a within-limit return path is beyond it)
+                far = dist > self.energy_limit_wh
+                dist = np.where(far, math.inf, dist)
+                hop = np.where(far, NO_PRED, hop)
+            edge_of = next_edges(g, hop)
+            sums, root = tree_accumulate(hop, edge_of, np.stack([duration_s, sig], axis=1))
+            rp = ReturnPlan(dist, hop, root, sums[:, 0], sums[:, 1])
+        if key == "robust":
+            self._structured(rp, edge_of, weights, payload_kg)
+        self._returns[ck] = rp
         return rp
 
-    def _kernel_return_plan(self, weights, duration_s, sig, offsets) -> ReturnPlan:
+    def _kernel_return_plan(self, weights: np.ndarray, duration_s: np.ndarray, sig: np.ndarray, offsets: np.ndarray
+                            ) -> tuple[ReturnPlan, np.ndarray]:
         from agent.core.kernels import reverse_search
 
         g = self.graph
@@ -283,7 +290,7 @@ class StepContext:
             self.graph._ewr_workspace = ws
         return ws
 
-    def _heap(self):
+    def _heap(self) -> tuple[np.ndarray, np.ndarray]:
         if self._heap_arrays is None:
             size = self.graph.n_edges + self.graph.n_nodes + self.graph.targets.size + 1
             self._heap_arrays = (np.empty(size), np.empty(size, np.int64))
@@ -298,7 +305,7 @@ class StepContext:
         return is_t & (t_at_u_s + rp.t_ret_s[u] <= until)
 
     def return_energies(self, key: str, weights: np.ndarray, duration_s: np.ndarray, payload_kg: float,
-                        u: np.ndarray, t_at_u_s: np.ndarray, sigma_wh: np.ndarray | None = None
+                        u: np.ndarray, t_at_u_s: np.ndarray | float, sigma_wh: np.ndarray | None = None
                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Vectorized E_ret(u) honouring deadlines (else the depot): (e_ret, sigma_ret, used_depot_only)."""
         u = np.asarray(u, dtype=np.int64)
@@ -335,8 +342,7 @@ class StepContext:
         ck = (key, goal, float(payload_kg))
         r = self._ctg.get(ck)
         if r is None:
-            r = cost_to_goal(self.graph, weights, goal)
-            self._ctg[ck] = r
+            r = self._ctg[ck] = cost_to_goal(self.graph, weights, goal)
         return r
 
     # ---------------------------------------------------------------- EWR quantities and M_min
@@ -349,7 +355,7 @@ class StepContext:
         (an abort carries its parcel home)."""
         return 0.0 if at_customer else float(payload_kg)
 
-    def hover_bound_w(self, payload_kg: float, nodes) -> np.ndarray:
+    def hover_bound_w(self, payload_kg: float, nodes: npt.ArrayLike) -> np.ndarray:
         """Hover power bound at ``nodes`` over the eps disks of their in-edges (wind-dependent hover)."""
         nodes = np.ascontiguousarray(np.atleast_1d(nodes), dtype=np.int64)
         if self.backend == "kernel":
@@ -404,7 +410,7 @@ class StepContext:
         u = self.graph.dst[edges].astype(np.int64)
         drop_s = self.params.uav.delivery_hover_s
         at_customer = (u == obs.goal) if obs.goal is not None else np.zeros(u.shape, bool)
-        drop_wh = self.drop_wh(obs.payload_kg, obs.goal) if at_customer.any() else 0.0
+        drop_wh = self.drop_wh(obs.payload_kg, obs.goal) if obs.goal is not None and at_customer.any() else 0.0
         e_ret = np.empty(u.shape)
         sig_ret = np.empty(u.shape)
         depot = np.zeros(u.shape, bool)
@@ -434,7 +440,7 @@ def _target_groups(graph: CompiledGraph) -> tuple[np.ndarray, np.ndarray, bool]:
     return g
 
 
-def graph_and_windows(scenario) -> tuple[CompiledGraph, ReturnWindows]:
+def graph_and_windows(scenario: Scenario) -> tuple[CompiledGraph, ReturnWindows]:
     """Compile a :class:`agent.core.scenario.Scenario` and its return-target windows (depot first)."""
     from agent.core.graph import compile_graph
 

@@ -26,8 +26,8 @@ import math
 
 import numpy as np
 
-from agent.core.graph import EdgeState, follow
-from agent.core.step import Decision, StepContext, UavObservation, with_wind_terms
+from agent.core.graph import CompiledGraph, EdgeState, follow
+from agent.core.step import Decision, ReturnPlan, StepContext, UavObservation, with_wind_terms
 
 
 from agent.core.planners.base import Planner, _at_target  # noqa: F401
@@ -41,8 +41,8 @@ class _Certificate:
     Built lazily (the path is only walked if the UAV ever has to follow it).
     """
 
-    def __init__(self, graph, plan, start: int, edge_bounds_wh: np.ndarray, offsets_wh: np.ndarray,
-                 depot_offsets_wh: np.ndarray):
+    def __init__(self, graph: CompiledGraph, plan: ReturnPlan, start: int, edge_bounds_wh: np.ndarray,
+                 offsets_wh: np.ndarray, depot_offsets_wh: np.ndarray) -> None:
         self._g, self._plan, self._start = graph, plan, start
         self._w, self._off, self._doff = edge_bounds_wh, offsets_wh, depot_offsets_wh
         self._path: list[int] | None = None
@@ -124,6 +124,7 @@ class EWRPlanner:
 
         g = ctx.graph
         v, goal = obs.node, obs.goal
+        assert goal is not None  # decide() calls _forward only while outbound
         if g.out_ptr[v + 1] == g.out_ptr[v]:
             return None
         rp = ctx.return_plan("robust", st.robust_energy_wh, st.duration_max_s, obs.payload_kg, sigma_wh=st.sigma_e_wh)
@@ -140,7 +141,7 @@ class EWRPlanner:
         fallback = None
         for _ in range(2):
             f = fallback if fallback is not None else rp
-            edge, n_ok = ewr_choose(
+            edge, n_ok = ewr_choose(  # type: ignore[call-arg]  # numba's Dispatcher stub hides the jitted signature
                 ka["out_ptr"], ka["dst"], ka["rev_ptr"], ka["rev_src"], ka["rev_eid"],
                 st.energy_wh, st.de_w_wh, st.sigma_e_wh, st.cost, st.robust_ok, st.duration_max_s,
                 rp.e_ret_wh, rp.target, rp.t_ret_s, rp.sigma_ret_wh, fallback is not None, f.e_ret_wh, f.sigma_ret_wh,
@@ -206,6 +207,7 @@ class EWRPlanner:
         (E_ret with the chosen stop's deadline honoured, its sigma sum, whether from the depot-only plan,
         the plan's E_ret of the customer for the lookahead, and its untightened per-edge sum)."""
         g, goal = ctx.graph, obs.goal
+        assert goal is not None  # only asked while outbound
         pay = ctx.return_payload_kg(obs.payload_kg, at_customer=True)
         s0 = ctx.state(pay)
         rp = ctx.return_plan("robust", s0.robust_energy_wh, s0.duration_max_s, pay, sigma_wh=s0.sigma_e_wh)
@@ -231,6 +233,7 @@ class EWRPlanner:
     def _forward_reference(self, ctx: StepContext, obs: UavObservation, st: EdgeState) -> Decision | None:
         g = ctx.graph
         v, goal = obs.node, obs.goal
+        assert goal is not None  # decide() calls _forward only while outbound
         out = g.out_edges(v)
         if out.size == 0:
             return None
@@ -259,7 +262,8 @@ class EWRPlanner:
         return Decision(edge=e, returning=False, target=None, path=tuple(path), reason="admissible",
                         admissible=int(ok.sum()))
 
-    def _goal_certifiable(self, ctx, obs, st, e, hop, goal) -> bool:
+    def _goal_certifiable(self, ctx: StepContext, obs: UavObservation, st: EdgeState, e: int, hop: np.ndarray,
+                          goal: int) -> bool:
         """Lookahead: robust energy of e, the route on to the customer, the drop, and the customer's E_ret."""
         g, m = ctx.graph, ctx.params.margin
         drop_wh = ctx.drop_wh(obs.payload_kg, goal)
@@ -335,7 +339,7 @@ class EWRPlanner:
             return Decision(edge=None, returning=True, target=v, path=(v,), reason="at certified return target")
         use_cert = rem is not None and len(rem[0]) > 1 and (not math.isfinite(e_ret) or e_ret > budget) \
             and rem[1] < e_ret
-        if use_cert:
+        if use_cert and rem is not None:  # use_cert implies rem is not None
             path = rem[0]
             why = f"{reason}; following the return certificate (bound {rem[1]:.2f} Wh)"
         else:
