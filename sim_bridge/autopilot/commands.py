@@ -44,7 +44,7 @@ import struct
 
 from sim_bridge.autopilot.common import (ARDUCOPTER_OTHER_MODES, AUTO, FORCE_MAGIC, GUIDED, INT32_MAX, LAND,
                                          MAV_CMD_NAME, MODE_NAMES, MSG_STATUSTEXT, RTL, M, _AMSL_FRAMES,
-                                         _GLOBAL_FRAMES, _QUERY_COMMANDS, _REL_FRAMES, _finite)
+                                         _GLOBAL_FRAMES, _QUERY_COMMANDS, _REL_FRAMES, _all_finite)
 from sim_bridge.autopilot.profiles import DATA_STREAM_GROUPS
 from sim_bridge.autopilot.px4 import PX4_NO_STREAM
 from sim_bridge.vehicle.physics import Command
@@ -216,7 +216,7 @@ class CommandsMixin:
         return M.MAV_RESULT_ACCEPTED
 
     def _cmd_set_mode(self, p, frame, extra) -> int:
-        if not _finite(p[0], p[1]):
+        if not _all_finite(p[0], p[1]):
             return self._nan()
         if not (int(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED) or p[1] != int(p[1]) or not 0 <= p[1] < 256:
             return self._invalid()
@@ -260,7 +260,7 @@ class CommandsMixin:
                 n, e = self.origin.latlon_to_ne(lat, lon)
         else:
             lat, lon, z = p[4], p[5], p[6]
-            if not _finite(lat, lon, z):
+            if not _all_finite(lat, lon, z):
                 return self._nan()
             if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
                 return self._invalid()
@@ -402,7 +402,7 @@ class CommandsMixin:
 
     def _cmd_set_message_interval(self, p, frame, extra) -> int:
         mid, us = p[0], p[1]
-        if not _finite(mid, us):
+        if not _all_finite(mid, us):
             return self._nan()
         if mid != int(mid):
             return self._invalid()

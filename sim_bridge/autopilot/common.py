@@ -64,7 +64,7 @@ SIGNING_EPOCH_UNIX_S = 1420070400       # MAVLink 2 signing timestamps count 10 
 _GROUND = Command()                     # on the ground: stay there
 
 
-def _finite(*xs: float) -> bool:
+def _all_finite(*xs: float) -> bool:
     for x in xs:
         if not math.isfinite(x):
             return False
@@ -87,7 +87,7 @@ MAV_CMD_NAME = {v: k[len("MAV_CMD_"):] for k, v in vars(mavlink).items()
 
 
 @dataclasses.dataclass
-class _Stream:
+class _RequestedStream:
     interval: float | None      # simulated seconds; None = off
     default: float | None
     next_due: float = 0.0

@@ -24,7 +24,7 @@ import struct
 from sim_bridge.autopilot.common import (AUTO, DO_CHANGE_SPEED, LOITER, M, NAV_DELAY, NAV_LAND, NAV_RTL, NAV_TAKEOFF,
                                          NAV_LOITER_TIME, NAV_LOITER_UNLIM, NAV_WAYPOINT, _AMSL_FRAMES, _GLOBAL_FRAMES,
                                          _GROUND, _LATLON_ZERO_IS_HERE, _NAV_POSITIONAL, _NAV_SUPPORTED, _REL_FRAMES,
-                                         _finite)
+                                         _all_finite)
 from sim_bridge.vehicle.physics import Command, VehicleState
 
 
@@ -141,7 +141,7 @@ class MissionMixin:
             x, y = int(m.x), int(m.y)
         else:                                    # float MISSION_ITEM: degrees in global frames
             if m.frame in _GLOBAL_FRAMES and m.command in _NAV_POSITIONAL:
-                if not _finite(m.x, m.y):
+                if not _all_finite(m.x, m.y):
                     raise _ItemError(M.MAV_MISSION_INVALID_PARAM5_X if not math.isfinite(m.x)
                                      else M.MAV_MISSION_INVALID_PARAM6_Y)
                 if abs(m.x) > 90 or abs(m.y) > 180:

@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import math
 
-from sim_bridge.autopilot.common import AUTO, GUIDED, LAND, LOITER, RTL, STABILIZE, M, _finite
+from sim_bridge.autopilot.common import AUTO, GUIDED, LAND, LOITER, RTL, STABILIZE, M, _all_finite
 from sim_bridge.vehicle.physics import Command
 
 EV_ARM_DENIED, EV_ARMED_BY, EV_DISARMED_BY, EV_DISARM_DENIED = 16910493, 26266355, 32794487, 25868725
@@ -128,7 +128,7 @@ class Px4Mixin:
                 self._guided_cmd = None
                 self._takeoff_alt = None
             return M.MAV_RESULT_ACCEPTED
-        if _finite(lat, lon):
+        if _all_finite(lat, lon):
             n, e = self.origin.latlon_to_ne(lat, lon)
             if math.hypot(n - s.n_m, e - s.e_m) > self.max_range_m:   # (0, 0): never starts, nothing said
                 if not s.airborne:
@@ -150,7 +150,7 @@ class Px4Mixin:
             z = p[6]
         if not math.isfinite(z):
             z = self.origin.alt_msl_m + s.alt_m
-        if _finite(lat, lon):
+        if _all_finite(lat, lon):
             if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
                 return self._invalid()
             n, e = self.origin.latlon_to_ne(lat, lon)

@@ -25,7 +25,7 @@ import math
 from typing import Callable
 
 from sim_bridge.autopilot.common import (AUTO, LAND, M, MSG_STATUSTEXT, STABILIZE, _ADDRESS_REASONS,
-                                         _FRAMING_REASONS, _GUIDED_FLAG_MODES, _SENSORS, _SIGNING_REASONS, _Stream,
+                                         _FRAMING_REASONS, _GUIDED_FLAG_MODES, _SENSORS, _SIGNING_REASONS, _RequestedStream,
                                          _clamp_i16)
 from sim_bridge.vehicle import telemetry as tlm
 
@@ -40,7 +40,7 @@ class StreamsMixin:
     """Stream scheduling and message builders. Mixed into :class:`MavlinkVehicle`."""
 
     # ================================================================ streams
-    def _make_streams(self) -> dict[int, _Stream]:
+    def _make_streams(self) -> dict[int, _RequestedStream]:
         tp = self.tp
 
         def per(hz: float) -> float | None:
@@ -76,8 +76,8 @@ class StreamsMixin:
                       M.MAVLINK_MSG_ID_WIND_COV: 0.5, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 1.0 / 30.0})
             d[M.MAVLINK_MSG_ID_POSITION_TARGET_GLOBAL_INT] = None    # PX4: only when requested, only while armed
         if not prof.streams_by_default:          # ArduPilot: nothing until requested; HEARTBEAT always
-            return {k: _Stream(v if k == M.MAVLINK_MSG_ID_HEARTBEAT else None, v, 0.0) for k, v in d.items()}
-        return {k: _Stream(v, v, 0.0) for k, v in d.items()}
+            return {k: _RequestedStream(v if k == M.MAVLINK_MSG_ID_HEARTBEAT else None, v, 0.0) for k, v in d.items()}
+        return {k: _RequestedStream(v, v, 0.0) for k, v in d.items()}
 
     def _make_builders(self) -> dict[int, Callable[[float], None]]:
         return {

@@ -1,4 +1,4 @@
-"""The asyncio driver around the sans-I/O core: UDP (peers learned or static) and TCP, plus ``parse_endpoint``."""
+"""The asyncio driver around the sans-I/O core: UDP (peers learned or static) and TCP, plus ``parse_sim_endpoint``."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ if TYPE_CHECKING:
 UDP_RCVBUF_BYTES = 1 << 22          # the kernel caps it at net.core.rmem_max
 
 
-def parse_endpoint(spec: str) -> tuple[str, str, int]:
+def parse_sim_endpoint(spec: str) -> tuple[str, str, int]:
     """``udp:HOST:PORT`` / ``tcp:HOST:PORT`` (also ``udpin:``/``udpout:``) -> (kind, host, port)."""
     try:
         kind, host, port = spec.rsplit(":", 2)

@@ -74,7 +74,7 @@ from sim_bridge.autopilot.params_protocol import Param, ParamsMixin
 from sim_bridge.autopilot.profiles import DEFAULT_PROFILE, PROFILES, AutopilotProfile, get_profile
 from sim_bridge.autopilot.px4 import Px4Mixin
 from sim_bridge.autopilot.streams import StreamsMixin
-from sim_bridge.autopilot.transport import VehicleServer, parse_endpoint  # noqa: F401
+from sim_bridge.autopilot.transport import VehicleServer, parse_sim_endpoint  # noqa: F401
 from sim_bridge.params import SimConfig, TelemetryParams
 from sim_bridge.vehicle import telemetry as tlm
 from sim_bridge.vehicle.physics import Command, VehicleState, vehicle_from_config
@@ -82,7 +82,7 @@ from sim_bridge.wind.field import TrueWindField
 from sim_bridge.wind.series import WindSeries
 
 __all__ = ["PROFILES", "AutopilotProfile", "AUTO", "GUIDED", "LAND", "LOITER", "MAV_CMD_NAME", "MODE_NAMES", "MODE_NUMBERS", "RTL", "STABILIZE",
-           "MavlinkVehicle", "MissionItem", "Param", "VehicleServer", "load_signing_key", "parse_endpoint"]
+           "MavlinkVehicle", "MissionItem", "Param", "VehicleServer", "load_signing_key", "parse_sim_endpoint"]
 
 
 # ---- the core -----------------------------------------------------------------------------------------

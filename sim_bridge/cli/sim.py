@@ -85,7 +85,7 @@ def _load_config(path: Path | None):
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from sim_bridge.autopilot.vehicle import MavlinkVehicle, load_signing_key, parse_endpoint
+    from sim_bridge.autopilot.vehicle import MavlinkVehicle, load_signing_key, parse_sim_endpoint
     from sim_bridge.wind.logs import read_wind_log
 
     udp = tcp = None
@@ -93,14 +93,14 @@ def main(argv: list[str] | None = None) -> int:
         if not args.listen and not args.send_to:   # `ewr sim` + `ewr agent` on their defaults: no shared port
             args.send_to = [DEFAULT_SEND_TO]
         for spec in args.listen or [DEFAULT_LISTEN]:
-            kind, host, port = parse_endpoint(spec)
+            kind, host, port = parse_sim_endpoint(spec)
             if kind == "udp":
                 udp = (host, port)
             else:
                 tcp = (host, port)
         send_to = []
         for spec in args.send_to:
-            kind, host, port = parse_endpoint(spec)
+            kind, host, port = parse_sim_endpoint(spec)
             if kind != "udp":
                 raise ValueError(f"--send-to {spec!r}: only udp peers")
             send_to.append((host, port))

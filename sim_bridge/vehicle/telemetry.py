@@ -399,7 +399,7 @@ def make_wind_cov(t_s: float, delay_s: float, wind_est_ne_m_s: tuple[float, floa
 
 
 # ---- scheduler --------------------------------------------------------------------------------------
-class _Stream:
+class _TelemetryStream:
     """One telemetry stream's schedule: due times t0 + k / rate, records pending until t + delay."""
 
     __slots__ = ("period", "delay", "k", "t0", "next_due", "next_event", "pending", "make", "noise", "args",
@@ -448,15 +448,15 @@ class TelemetrySynth:
         o = self.origin
         wv = p.wind_estimate_noise_m_s
         self._streams = [
-            _Stream(p.position_rate_hz, p.position_delay_s, make_global_position_int,
+            _TelemetryStream(p.position_rate_hz, p.position_delay_s, make_global_position_int,
                     RowNoise(rng, position_sigmas(p)), (o,)),
-            _Stream(p.attitude_rate_hz, p.attitude_delay_s, make_attitude, RowNoise(rng, attitude_sigmas(p))),
-            _Stream(p.vfr_hud_rate_hz, p.vfr_hud_delay_s, self._make_vfr_hud,
+            _TelemetryStream(p.attitude_rate_hz, p.attitude_delay_s, make_attitude, RowNoise(rng, attitude_sigmas(p))),
+            _TelemetryStream(p.vfr_hud_rate_hz, p.vfr_hud_delay_s, self._make_vfr_hud,
                     RowNoise(rng, vfr_hud_sigmas(p) + (wv, wv))),
-            _Stream(p.battery_rate_hz, p.battery_delay_s, make_battery_status, RowNoise(rng, battery_sigmas(p)),
+            _TelemetryStream(p.battery_rate_hz, p.battery_delay_s, make_battery_status, RowNoise(rng, battery_sigmas(p)),
                     (self.cells,)),
-            _Stream(p.wind_rate_hz, p.wind_delay_s, self._make_wind, RowNoise(rng, (wv, wv))),
-            _Stream(p.wind_cov_rate_hz, p.wind_cov_delay_s, self._make_wind_cov, RowNoise(rng, (wv, wv))),
+            _TelemetryStream(p.wind_rate_hz, p.wind_delay_s, self._make_wind, RowNoise(rng, (wv, wv))),
+            _TelemetryStream(p.wind_cov_rate_hz, p.wind_cov_delay_s, self._make_wind_cov, RowNoise(rng, (wv, wv))),
         ]
         self._active = [st for st in self._streams if st.period > 0.0]
 
