@@ -34,13 +34,7 @@ import sys
 from pathlib import Path
 
 from agent.fleet.config import INSECURE_WARNING, LedgerParams, check_security, insecure_config, load_fleet_config
-
-
-def format_table(state: dict) -> str:
-    """The live status table (see :func:`agent.fleet.webview.format_table`: the page's numbers)."""
-    from agent.fleet.webview import format_table as fmt
-
-    return fmt(state)
+from agent.fleet.webview import format_table
 
 
 def _origin_arg(text: str) -> tuple[float, float]:

@@ -94,7 +94,6 @@ from agent.core.battery import BatteryReading, e_rem, pack_energy_wh
 from agent.core.estimation.estimator import WindEstimator
 from agent.core.explain import decision_terms
 from agent.core.pipeline import decision_inputs, estimate_record
-from agent.core.planners.fleet import fleet_context
 from agent.core.mission import Outcome
 from agent.core.sortie import (Event, FlightStatus, Goto, Hold, Land, Reading, Release, ReturnToLaunch, Sense,
                                SortiePolicy, SortieSpec, Takeoff, run_sync, sortie_driver,
@@ -102,7 +101,7 @@ from agent.core.sortie import (Event, FlightStatus, Goto, Hold, Land, Reading, R
 from agent.core.params import ModelParams
 from agent.core.planners import make_planner
 from agent.core.scenario import Scenario, next_launch
-from agent.core.step import StepContext, graph_and_windows
+from agent.core.step import graph_and_windows
 from agent.core._validate import check, check_finite_range
 from sim_bridge.params import ReplayParams, SimConfig
 from sim_bridge.vehicle.telemetry import TelemetrySynth
@@ -287,11 +286,6 @@ def make_field(setup: MissionSetup, sim: SimConfig) -> TrueWindField:
     wf = dataclasses.replace(sim.wind_field, replay=ReplayParams(speedup=setup.speedup,
                                                                  start_offset_s=setup.start_offset_s))
     return TrueWindField(setup.series, wf, rng=np.random.default_rng(np.random.SeedSequence([setup.wind_seed, 0])))
-
-
-def step_context(graph, params: ModelParams, t_s: float, wind, windows, observations) -> StepContext:
-    """The fleet's shared step context (:func:`agent.core.planners.fleet.fleet_context`)."""
-    return fleet_context(graph, params, t_s, wind, windows, observations)
 
 
 def _telemetry_params(sim: SimConfig, fid: FidelityParams, autopilot: str):

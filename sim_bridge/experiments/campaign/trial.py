@@ -112,7 +112,7 @@ def _warm_up(cfg: CampaignConfig) -> None:
     from agent.core.planners.fleet import local_edge_wind
     from agent.core.planners import make_planner
     from agent.core.step import UavObservation, graph_and_windows
-    from sim_bridge.experiments.fast_mission import step_context
+    from agent.core.planners.fleet import fleet_context
 
     sc = generate_scenario(10, 2, seed=1)
     g, win = graph_and_windows(sc)
@@ -121,7 +121,7 @@ def _warm_up(cfg: CampaignConfig) -> None:
     for m in PLANNERS:
         obs = UavObservation(0, 1.0, int(sc.depot), int(goal), "outbound_loaded", cfg.params.uav.payload_kg,
                              90.0, 2.0)
-        ctx = step_context(g, cfg.params, 1.0, wind, win, [obs])
+        ctx = fleet_context(g, cfg.params, 1.0, wind, win, [obs])
         d = make_planner(m).decide(ctx, obs)
         if d.edge is not None:
             ctx.margin_terms(obs, np.array([d.edge]))
