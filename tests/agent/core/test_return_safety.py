@@ -251,19 +251,32 @@ def run_cases(n: int, start: int = 0):
     return counts, low
 
 
-def test_ewr_lands_with_the_reserve_in_2000_scenarios():
-    counts, low = run_cases(2000)
+def _assert_meaningful(counts, low, n: int, closest_wh: float):
+    """No stranding, the fused fleet step flies the same sorties, and the scenarios are hard enough to matter:
+    EWR delivers in many, a margin-free planner fails in some, EWR's closest landing is close to E_res."""
     ewr, base = counts["EWR"], counts["Online-Replan"]
     print("EWR", {k.value: v for k, v in ewr.items()}, "Online-Replan", {k.value: v for k, v in base.items()},
           "closest EWR landing above E_res (Wh)", low["EWR"],
           "Online-Replan landings below E_res", low["Online-Replan-below-reserve"])
     assert ewr[Outcome.RETURN_FAILURE] == 0
-    assert counts["EWR-fleet"] == ewr  # the fused fleet step flies the same sorties
-    # the scenarios are hard enough to matter: EWR delivers in many, a margin-free planner fails in
-    # some, and EWR's closest landing is close to E_res (the test sees the margin it guards)
-    assert ewr[Outcome.SUCCESS] > 250
-    assert base[Outcome.RETURN_FAILURE] > 20
-    assert low["EWR"] < 1.0
+    assert counts["EWR-fleet"] == ewr
+    # thresholds per 2000 scenarios: > 250 deliveries, > 20 Online-Replan strandings (seen at 500: 162, 33)
+    assert ewr[Outcome.SUCCESS] > 250 * n // 2000
+    assert base[Outcome.RETURN_FAILURE] > 20 * n // 2000
+    assert low["EWR"] < closest_wh
+
+
+def test_ewr_lands_with_the_reserve_in_500_scenarios():
+    # default size (2000 before: ~4 min of a 2-core machine); the closest landing over seeds 0-499 is 2.08 Wh
+    # above E_res, under 1 Wh over 2000: the soak run keeps that tighter check
+    counts, low = run_cases(500)
+    _assert_meaningful(counts, low, 500, closest_wh=2.5)
+
+
+@pytest.mark.soak
+def test_ewr_lands_with_the_reserve_in_2000_scenarios_soak():
+    counts, low = run_cases(2000)
+    _assert_meaningful(counts, low, 2000, closest_wh=1.0)
 
 
 @pytest.mark.soak

@@ -440,12 +440,27 @@ def payloads(draw):
     return json.dumps(obj).encode()
 
 
-@settings(max_examples=2500, derandomize=True, database=None, deadline=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+FUZZ_N, FUZZ_SOAK_N = 500, 2500       # samples per run: default, and the soak size (added on top)
+_FUZZ = dict(derandomize=True, database=None, deadline=None,
+             suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+
+
+@settings(max_examples=FUZZ_N, **_FUZZ)
 @given(topic=st.sampled_from(COORD_TOPICS + AGENT_TOPICS), uav=st.sampled_from(["0", "1", "7", "x"]),
        payload=payloads())
 def test_fuzzed_payloads_on_every_topic(fuzz_fleet, topic, uav, payload):
-    f = fuzz_fleet
+    _fuzz_one(fuzz_fleet, topic, uav, payload)
+
+
+@pytest.mark.soak
+@settings(max_examples=FUZZ_SOAK_N, **_FUZZ)
+@given(topic=st.sampled_from(COORD_TOPICS + AGENT_TOPICS), uav=st.sampled_from(["0", "1", "7", "x"]),
+       payload=payloads())
+def test_fuzzed_payloads_on_every_topic_soak(fuzz_fleet, topic, uav, payload):
+    _fuzz_one(fuzz_fleet, topic, uav, payload)
+
+
+def _fuzz_one(f, topic, uav, payload):
     k = FleetKeys(f.cfg.fleet.name)
     if topic in COORD_TOPICS:
         key = f"{k.root}/uav/{uav}/{topic}"
@@ -467,7 +482,7 @@ def test_fuzz_accounting_and_everyone_still_works(fuzz_fleet):
     """Runs after the fuzz test (file order): every fuzzed sample reached the coordinator and was
     either accepted or rejected with a reason; no task died; a normal exchange still works."""
     f = fuzz_fleet
-    assert sum(f.sent.values()) >= 2000
+    assert sum(f.sent.values()) >= 0.8 * FUZZ_N
     st_ = f.co.link.stats
 
     def accounted():
