@@ -19,10 +19,11 @@ from agent.cli.demo import partial_dir, run_demo
 from tests.paths import REPO
 
 
+@pytest.mark.soak   # the same checks run on the restart run below and on the late-truck run (test_truck_delay_demo)
 @pytest.mark.timeout(300)
 def test_demo_three_uavs_ledger_matches_the_flights(tmp_path):
     s = asyncio.run(run_demo(n_uavs=3, customers=10, seed=0, speedup=50.0, out=tmp_path, sorties=1, live=False))
-    _check_ledger_matches_the_flights(s, tmp_path)
+    check_ledger_matches_the_flights(s, tmp_path)
 
 
 @pytest.mark.timeout(300)
@@ -32,11 +33,11 @@ def test_demo_survives_a_coordinator_restart_mid_mission(tmp_path):
     s = asyncio.run(run_demo(n_uavs=3, customers=10, seed=0, speedup=50.0, out=tmp_path, sorties=1, live=False,
                              restart_coordinator_at_s=4.0, coordinator_down_s=3.5))
     assert len(s["fleet"]["coordinator_restarts_wall_s"]) == 1 and s["fleet"]["epoch"] == 2
-    _check_ledger_matches_the_flights(s, tmp_path)
+    check_ledger_matches_the_flights(s, tmp_path)
     assert s["deliveries"] >= 1
 
 
-def _check_ledger_matches_the_flights(s, tmp_path):
+def check_ledger_matches_the_flights(s, tmp_path):
     assert [u["error"] for u in s["uavs"]] == [None, None, None]
     assert s["return_failures"] == 0
     assert all(len(u["outcomes"]) == 1 for u in s["uavs"])

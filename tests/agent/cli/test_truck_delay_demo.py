@@ -14,6 +14,7 @@ import pytest
 from agent.cli.replay import replay
 from agent.core.scenario import generate_scenario
 from agent.cli.demo import run_demo
+from tests.agent.cli.test_demo import check_ledger_matches_the_flights
 
 
 @pytest.mark.timeout(400)
@@ -21,8 +22,7 @@ def test_demo_with_a_late_truck_never_hovers_past_the_budget(tmp_path):
     s = asyncio.run(run_demo(n_uavs=3, customers=10, seed=0, speedup=50.0, out=tmp_path, sorties=1, live=False,
                              truck_delay_s=600.0))
     tk = s["truck"]
-    assert [u["error"] for u in s["uavs"]] == [None, None, None]
-    assert s["return_failures"] == 0
+    check_ledger_matches_the_flights(s, tmp_path)     # errors, return failures, ledger, reports, replay
     assert len(tk["revisions"]) == 1 and tk["revisions"][0]["delay_s"] == 600.0     # announced mid-mission
     assert tk["over_budget"] == 0 and all(h["min_slack_s"] >= 0.0 for h in tk["holds"]), tk["holds"]
     stops = {}

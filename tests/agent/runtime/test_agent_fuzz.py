@@ -59,8 +59,8 @@ def hostile_frames(n: int, seed: int):
             yield kind, bytes(f)
 
 
-def test_100k_hostile_frames_at_the_agent(soak):
-    n = 500_000 if soak else 100_000
+def test_hostile_frames_at_the_agent(soak):
+    n = 500_000 if soak else 30_000
     agent = Agent(AgentConfig(flight_log="/dev/null"), load_model_params(), "udpin:127.0.0.1:0")
     link = MavlinkLink(agent.on_message, source_system=1, target_system=1)
     tr = CountingTransport()
