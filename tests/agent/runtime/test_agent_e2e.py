@@ -136,13 +136,12 @@ async def fly(tmp_path, sim_port, sorties, cut_at_s=None, cut_on_command=None, c
 
 
 @pytest.mark.timeout(400)
-def test_agent_flies_sorties_and_survives_a_link_cut(tmp_path, soak):
-    sorties = 3 if soak else 2          # the link cut is in the first; each further sortie costs ~40 s loaded
+def test_agent_flies_three_sorties_and_survives_a_link_cut(tmp_path):
     with running_sim(duration_s=4 * 3600) as port:
-        agent, results, relay = asyncio.run(fly(tmp_path, port, sorties=sorties, cut_at_s=60.0))
-    assert len(results) == sorties
+        agent, results, relay = asyncio.run(fly(tmp_path, port, sorties=3, cut_at_s=60.0))
+    assert len(results) == 3
     assert all(r["outcome"] in ("success", "safe_abort") for r in results), results
-    assert sum(r["delivered"] for r in results) >= sorties - 1, results
+    assert sum(r["delivered"] for r in results) >= 2, results
     assert relay.dropped > 0 and agent.counters["holds"] >= 1
     log = [json.loads(x) for x in (tmp_path / "flight.jsonl").read_text().splitlines()]
     events = [r["event"] for r in log]
