@@ -440,7 +440,7 @@ def payloads(draw):
     return json.dumps(obj).encode()
 
 
-FUZZ_N, FUZZ_SOAK_N = 500, 2500       # samples per run: default, and the soak size (added on top)
+FUZZ_N, FUZZ_SOAK_N = 1500, 2500      # default, and the soak size on top (500 missed bad_value once in a directory run)
 _FUZZ = dict(derandomize=True, database=None, deadline=None,
              suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 
