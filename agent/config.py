@@ -196,6 +196,8 @@ class FailsafeParams:
                                         # when landed_state ON_GROUND and the position agree
     reassert_period_s: float = 2.0      # the failsafe's RTL/LAND cancelled by another client (mode changed while
                                         # airborne, no pilot): re-commanded at most this often
+    require_companion_loss_action: bool = False  # preflight "companion loss": BLOCK (not WARN) unless the
+                                        # autopilot's own failsafe lands or returns when the agent falls silent
 
     def __post_init__(self) -> None:
         check_finite_range("touchdown_hold_s", self.touchdown_hold_s, 0.0, 120.0)
@@ -204,6 +206,8 @@ class FailsafeParams:
         check_finite_range("auto_disarm_wait_s", self.auto_disarm_wait_s, 0.0, 600.0)
         check(isinstance(self.force_disarm, bool), "force_disarm", "must be true or false")
         check_finite_range("reassert_period_s", self.reassert_period_s, 0.1, 60.0)
+        check(isinstance(self.require_companion_loss_action, bool), "require_companion_loss_action",
+              "must be true or false")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -110,12 +110,86 @@ async def wind_source_check(agent) -> Check:
                                        f"agent's drag channel is off (`ewr calibrate TLOG`)")
 
 
+# What the autopilot does when the companion falls silent (issue 22 item 8: PX4 1.15 hovered armed 200 s after
+# a SIGKILL of the agent). Semantics used, from the autopilots' parameter references:
+# - PX4 (docs.px4.io, parameter reference / safety "Data Link Loss Failsafe"): NAV_DLL_ACT is the action on loss of
+#   the *GCS* link (0 disabled, 1 Hold, 2 Return, 3 Land, 5 Terminate, 6 Disarm), counted from heartbeats of a
+#   MAV_TYPE_GCS peer; a MAV_TYPE_ONBOARD_CONTROLLER peer (this agent) is a "mission computer" whose loss after
+#   COM_OBC_LOSS_T only raises "Connection to mission computer lost" (recorded, px4-sitl README); COM_OBL_RC_ACT is
+#   the action on loss of offboard setpoints, which applies in Offboard mode only (the agent never flies it).
+# - ArduCopter (ardupilot.org Copter parameters, GCS failsafe): FS_GCS_ENABLE 0 disabled, 1 RTL, 2 continue the
+#   mission in Auto (else RTL), 3 SmartRTL or RTL, 4 SmartRTL or Land, 5 Land, 6 Auto DO_LAND_START or RTL,
+#   7 Brake or Land; the failsafe counts only heartbeats from system MAV_GCS_SYSID (4.7; SYSID_MYGCS before).
+PX4_DLL_DOWN = {2: "Return", 3: "Land", 6: "Disarm"}
+ARDU_GCS_DOWN = {1: "RTL", 3: "SmartRTL or RTL", 4: "SmartRTL or Land", 5: "Land", 6: "DO_LAND_START or RTL",
+                 7: "Brake or Land"}
+COMPANION_LOSS_PARAMS = {"px4": ["NAV_DLL_ACT", "COM_OBC_LOSS_T", "COM_OBL_RC_ACT"],
+                         "ardupilot": ["FS_GCS_ENABLE", "MAV_GCS_SYSID", "SYSID_MYGCS"]}
+
+
+def companion_loss_decision(autopilot: str, params: dict, companion_sysid: int, companion_is_gcs: bool,
+                            require: bool) -> Check:
+    """The "companion loss" check from the autopilot's parameter values (None = not answered): OK when the
+    autopilot's own failsafe brings the vehicle down (RTL/Land) once the agent's heartbeats stop; otherwise BLOCK
+    when ``require`` ([failsafe] require_companion_loss_action), else WARN, naming the parameter to set."""
+    bad = BLOCK if require else WARN
+    name = "companion loss"
+
+    def ival(k):
+        v = params.get(k)
+        return None if v is None or not math.isfinite(v) else int(round(v))
+
+    if autopilot == "px4":
+        dll, obl, obc_t = ival("NAV_DLL_ACT"), ival("COM_OBL_RC_ACT"), params.get("COM_OBC_LOSS_T")
+        seen = f"NAV_DLL_ACT = {dll}, COM_OBL_RC_ACT = {obl}, COM_OBC_LOSS_T = {obc_t}"
+        if dll in PX4_DLL_DOWN and companion_is_gcs:
+            return Check(name, OK, f"{seen}: the companion is the GCS link; PX4 flies {PX4_DLL_DOWN[dll]} "
+                                   f"when it falls silent")
+        why = ("the companion heartbeats as an onboard controller: PX4 only warns 'Connection to mission computer "
+               "lost' after COM_OBC_LOSS_T and keeps hovering armed; NAV_DLL_ACT acts on the GCS link only and "
+               "COM_OBL_RC_ACT in Offboard mode only")
+        return Check(name, bad, f"{seen}: nothing brings the vehicle down when the agent falls silent ({why}); "
+                                "set NAV_DLL_ACT 2 (Return) or 3 (Land) with the companion as the GCS link, or keep "
+                                "a GCS that acts")
+    if autopilot == "ardupilot":
+        fs = ival("FS_GCS_ENABLE")
+        gname = "MAV_GCS_SYSID" if params.get("MAV_GCS_SYSID") is not None else "SYSID_MYGCS"
+        gcs = ival(gname)
+        seen = f"FS_GCS_ENABLE = {fs}, {gname} = {gcs}"
+        if fs is None:
+            return Check(name, bad, f"FS_GCS_ENABLE not answered: what ArduCopter does when the agent falls "
+                                    f"silent is unknown; set FS_GCS_ENABLE 1 (RTL) or 5 (Land)")
+        if fs not in ARDU_GCS_DOWN:
+            return Check(name, bad, f"{seen}: the GCS failsafe does not bring the vehicle down (it would hover "
+                                    f"or fly on); set FS_GCS_ENABLE 1 (RTL) or 5 (Land)")
+        if gcs != companion_sysid:
+            return Check(name, bad, f"{seen}: the agent's heartbeats (system {companion_sysid}) are not the GCS's, "
+                                    f"so its silence triggers nothing; set {gname} {companion_sysid}")
+        return Check(name, OK, f"{seen}: the agent is the GCS; its silence triggers {ARDU_GCS_DOWN[fs]}")
+    return Check(name, bad, f"autopilot {autopilot or 'unknown'}: what it does when the companion falls silent is "
+                            "not known")
+
+
+async def companion_loss_check(agent) -> Check:
+    """Read the autopilot's companion-loss parameters and decide (:func:`companion_loss_decision`)."""
+    ap = agent.autopilot_name()
+    names = COMPANION_LOSS_PARAMS.get(ap, [])
+    got = await agent.read_params(names, agent.cfg.battery.param_timeout_s) if names else {}
+    # the agent heartbeats as MAV_TYPE_ONBOARD_CONTROLLER with the vehicle's system id (agent/runtime/link.py)
+    return companion_loss_decision(ap, got, int(agent.cfg.link.vehicle_sysid), companion_is_gcs=False,
+                                   require=bool(agent.cfg.failsafe.require_companion_loss_action))
+
+
 async def launch_checks(agent) -> None:
-    """Before the first sortie of a run: the battery, power-model and wind-source checks; a BLOCK raises
-    :class:`PreflightBlocked`."""
-    checks = await read_pack(agent) + [power_model_check(agent.params, getattr(agent, "power_calibration", None),
-                                                         agent.autopilot_name()), await wind_source_check(agent)]
-    agent.log.write({"event": "wind_source", "check": dataclasses.asdict(checks[-1])})
+    """Before the first sortie of a run: the battery, power-model, wind-source and companion-loss checks; a BLOCK
+    raises :class:`PreflightBlocked`."""
+    pack = await read_pack(agent)
+    wind = await wind_source_check(agent)
+    loss = await companion_loss_check(agent)
+    checks = pack + [power_model_check(agent.params, getattr(agent, "power_calibration", None),
+                                                         agent.autopilot_name()), wind, loss]
+    agent.log.write({"event": "wind_source", "check": dataclasses.asdict(wind)})
+    agent.log.write({"event": "companion_loss", "check": dataclasses.asdict(loss)})
     blocked = [c for c in checks if c.level == BLOCK]
     if blocked:
         raise PreflightBlocked("; ".join(f"{c.name}: {c.detail}" for c in blocked))
@@ -201,6 +275,7 @@ async def run_check(agent, connect_timeout_s: float) -> list[Check]:
         checks += await read_pack(agent)
         checks.append(power_model_check(agent.params, getattr(agent, "power_calibration", None), name))
         checks.append(await wind_source_check(agent))
+        checks.append(await companion_loss_check(agent))
         checks.append(_estimator_check(agent))
         checks.append(_signing_check(agent))
         checks.append(_lock_check(agent))

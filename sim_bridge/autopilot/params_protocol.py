@@ -10,7 +10,9 @@ does; DISARM_DELAY defaults to the profile's (10 s for ``ardupilot`` and ``px4``
   BAT1_CAPACITY (PX4's name, the same value). Read-only ones answer a
   PARAM_SET with their unchanged value (counted ``param_readonly``); unknown names get no answer. The
   ``ardupilot`` profile also has ``ARDUCOPTER_GCS_PARAMS`` (FENCE_*, RALLY_TOTAL, ARMING_CHECK,
-  BATT_MONITOR), read-only, with ArduCopter's recorded defaults and types.
+  BATT_MONITOR), read-only, with ArduCopter's recorded defaults and types, and the GCS failsafe's
+  FS_GCS_ENABLE 0, FS_GCS_TIMEOUT 5, MAV_GCS_SYSID 255 (stored, not flown); the ``px4`` profile NAV_DLL_ACT 0,
+  COM_OBC_LOSS_T 20, COM_OBL_RC_ACT 0 (also stored, not flown).
 """
 
 from __future__ import annotations
@@ -88,7 +90,12 @@ class ParamsMixin:
             # default 0 is what a companion's preflight must refuse)
             plist += [Param("EK3_DRAG_BCOEF_X", T.MAV_PARAM_TYPE_REAL32, 17.209, 0.0, 1000.0),
                       Param("EK3_DRAG_BCOEF_Y", T.MAV_PARAM_TYPE_REAL32, 17.209, 0.0, 1000.0),
-                      Param("EK3_DRAG_MCOEF", T.MAV_PARAM_TYPE_REAL32, 0.209, 0.0, 1.0)]
+                      Param("EK3_DRAG_MCOEF", T.MAV_PARAM_TYPE_REAL32, 0.209, 0.0, 1.0),
+                      # the GCS failsafe, ArduCopter 4.7's recorded defaults and types (mavproxy-gcs-session.tlog):
+                      # disabled, GCS = system 255. Stored and answered only: sim_bridge flies no GCS failsafe
+                      Param("FS_GCS_ENABLE", T.MAV_PARAM_TYPE_INT8, 0.0, 0.0, 7.0),
+                      Param("FS_GCS_TIMEOUT", T.MAV_PARAM_TYPE_REAL32, 5.0, 2.0, 120.0),
+                      Param("MAV_GCS_SYSID", T.MAV_PARAM_TYPE_INT16, 255.0, 1.0, 255.0)]
         if self.profile.px4_semantics:
             # PX4 v1.15.4's names and defaults (the recorded SIH airframe's where they are the autopilot's,
             # the simulated airframe's where they describe it); ArduPilot's names stay internal (hidden)
@@ -111,6 +118,7 @@ class ParamsMixin:
                 Param("EKF2_BCOEF_Y", R, 100.0, 0.0, 200.0),
                 Param("NAV_DLL_ACT", INT32, 0.0, 0.0, 6.0, bytewise=True),
                 Param("COM_OBC_LOSS_T", R, 20.0, 0.0, 60.0),
+                Param("COM_OBL_RC_ACT", INT32, 0.0, 0.0, 7.0, bytewise=True),
                 # -1 = unknown, as PX4 ships it: without a current sensor only battery_remaining is real
                 Param("BAT1_CAPACITY", R, -1.0, -1.0, 1e6),
                 Param("BAT1_N_CELLS", INT32, float(self.cfg.battery.cells), 1.0, 16.0, bytewise=True, writable=False),
