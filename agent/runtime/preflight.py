@@ -124,7 +124,7 @@ PX4_DLL_DOWN = {2: "Return", 3: "Land", 6: "Disarm"}
 ARDU_GCS_DOWN = {1: "RTL", 3: "SmartRTL or RTL", 4: "SmartRTL or Land", 5: "Land", 6: "DO_LAND_START or RTL",
                  7: "Brake or Land"}
 COMPANION_LOSS_PARAMS = {"px4": ["NAV_DLL_ACT", "COM_OBC_LOSS_T", "COM_OBL_RC_ACT"],
-                         "ardupilot": ["FS_GCS_ENABLE", "MAV_GCS_SYSID", "SYSID_MYGCS"]}
+                         "ardupilot": ["FS_GCS_ENABLE", "MAV_GCS_SYSID"]}
 
 
 def companion_loss_decision(autopilot: str, params: dict, companion_sysid: int, companion_is_gcs: bool,
@@ -141,7 +141,8 @@ def companion_loss_decision(autopilot: str, params: dict, companion_sysid: int, 
 
     if autopilot == "px4":
         dll, obl, obc_t = ival("NAV_DLL_ACT"), ival("COM_OBL_RC_ACT"), params.get("COM_OBC_LOSS_T")
-        seen = f"NAV_DLL_ACT = {dll}, COM_OBL_RC_ACT = {obl}, COM_OBC_LOSS_T = {obc_t}"
+        seen = (f"NAV_DLL_ACT = {dll}, COM_OBL_RC_ACT = {obl}, COM_OBC_LOSS_T = "
+                f"{'None' if obc_t is None else format(obc_t, 'g')} s")
         if dll in PX4_DLL_DOWN and companion_is_gcs:
             return Check(name, OK, f"{seen}: the companion is the GCS link; PX4 flies {PX4_DLL_DOWN[dll]} "
                                    f"when it falls silent")
@@ -174,7 +175,10 @@ async def companion_loss_check(agent) -> Check:
     """Read the autopilot's companion-loss parameters and decide (:func:`companion_loss_decision`)."""
     ap = agent.autopilot_name()
     names = COMPANION_LOSS_PARAMS.get(ap, [])
-    got = await agent.read_params(names, agent.cfg.battery.param_timeout_s) if names else {}
+    tmo = agent.cfg.battery.param_timeout_s
+    got = await agent.read_params(names, tmo) if names else {}
+    if ap == "ardupilot" and got.get("MAV_GCS_SYSID") is None:   # before 4.7 the GCS id is SYSID_MYGCS (an
+        got.update(await agent.read_params(["SYSID_MYGCS"], tmo))  # unknown name is never answered: a wait)
     # the agent heartbeats as MAV_TYPE_ONBOARD_CONTROLLER with the vehicle's system id (agent/runtime/link.py)
     return companion_loss_decision(ap, got, int(agent.cfg.link.vehicle_sysid), companion_is_gcs=False,
                                    require=bool(agent.cfg.failsafe.require_companion_loss_action))

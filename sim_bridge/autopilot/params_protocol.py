@@ -10,8 +10,8 @@ does; DISARM_DELAY defaults to the profile's (10 s for ``ardupilot`` and ``px4``
   BAT1_CAPACITY (PX4's name, the same value). Read-only ones answer a
   PARAM_SET with their unchanged value (counted ``param_readonly``); unknown names get no answer. The
   ``ardupilot`` profile also has ``ARDUCOPTER_GCS_PARAMS`` (FENCE_*, RALLY_TOTAL, ARMING_CHECK,
-  BATT_MONITOR), read-only, with ArduCopter's recorded defaults and types, and the GCS failsafe's
-  FS_GCS_ENABLE 0, FS_GCS_TIMEOUT 5, MAV_GCS_SYSID 255 (stored, not flown); the ``px4`` profile NAV_DLL_ACT 0,
+  BATT_MONITOR), read-only, with ArduCopter's recorded defaults and types; ``ardupilot`` and ``legacy`` the GCS
+  failsafe's FS_GCS_ENABLE 0, FS_GCS_TIMEOUT 5, MAV_GCS_SYSID 255 (stored, not flown); the ``px4`` profile NAV_DLL_ACT 0,
   COM_OBC_LOSS_T 20, COM_OBL_RC_ACT 0 (also stored, not flown).
 """
 
@@ -90,10 +90,11 @@ class ParamsMixin:
             # default 0 is what a companion's preflight must refuse)
             plist += [Param("EK3_DRAG_BCOEF_X", T.MAV_PARAM_TYPE_REAL32, 17.209, 0.0, 1000.0),
                       Param("EK3_DRAG_BCOEF_Y", T.MAV_PARAM_TYPE_REAL32, 17.209, 0.0, 1000.0),
-                      Param("EK3_DRAG_MCOEF", T.MAV_PARAM_TYPE_REAL32, 0.209, 0.0, 1.0),
-                      # the GCS failsafe, ArduCopter 4.7's recorded defaults and types (mavproxy-gcs-session.tlog):
-                      # disabled, GCS = system 255. Stored and answered only: sim_bridge flies no GCS failsafe
-                      Param("FS_GCS_ENABLE", T.MAV_PARAM_TYPE_INT8, 0.0, 0.0, 7.0),
+                      Param("EK3_DRAG_MCOEF", T.MAV_PARAM_TYPE_REAL32, 0.209, 0.0, 1.0)]
+        if not self.profile.px4_semantics:
+            # the GCS failsafe, ArduCopter 4.7's recorded defaults and types (mavproxy-gcs-session.tlog): disabled,
+            # GCS = system 255. Stored and answered only: sim_bridge flies no GCS failsafe
+            plist += [Param("FS_GCS_ENABLE", T.MAV_PARAM_TYPE_INT8, 0.0, 0.0, 7.0),
                       Param("FS_GCS_TIMEOUT", T.MAV_PARAM_TYPE_REAL32, 5.0, 2.0, 120.0),
                       Param("MAV_GCS_SYSID", T.MAV_PARAM_TYPE_INT16, 255.0, 1.0, 255.0)]
         if self.profile.px4_semantics:

@@ -112,3 +112,18 @@ def test_check_against_sim_bridge_ardupilot(tmp_path):
     row = _lines(fixed.stdout)["companion loss"]
     assert row[0] == "OK" and "Land" in row[1], fixed.stdout
     assert fixed.returncode == 0, fixed.stdout + fixed.stderr
+
+
+@pytest.mark.timeout(240)
+def test_check_against_sim_bridge_px4(tmp_path):
+    """PX4 answers NAV_DLL_ACT byte-wise; even set to 3 (Land) it acts on a GCS link, not on this onboard
+    controller's silence: the line stays WARN and names why."""
+    import struct
+    land_bytes = struct.unpack("<f", struct.pack("<i", 3))[0]
+    with running_sim(duration_s=3600, speedup=10.0, extra=("--profile", "px4")) as port:
+        echo = _param_set(port, {"NAV_DLL_ACT": (land_bytes, 6)})
+        p = _ewr_agent(port, tmp_path, "--check")
+    assert echo == {"NAV_DLL_ACT": land_bytes}
+    row = _lines(p.stdout)["companion loss"]
+    assert row[0] == "WARN" and "NAV_DLL_ACT = 3, COM_OBL_RC_ACT = 0, COM_OBC_LOSS_T = 20" in row[1], p.stdout
+    assert "mission computer lost" in row[1]
