@@ -158,8 +158,8 @@ def companion_loss_decision(autopilot: str, params: dict, companion_sysid: int, 
         gcs = ival(gname)
         seen = f"FS_GCS_ENABLE = {fs}, {gname} = {gcs}"
         if fs is None:
-            return Check(name, bad, f"FS_GCS_ENABLE not answered: what ArduCopter does when the agent falls "
-                                    f"silent is unknown; set FS_GCS_ENABLE 1 (RTL) or 5 (Land)")
+            return Check(name, bad, "FS_GCS_ENABLE not answered: what ArduCopter does when the agent falls "
+                                    "silent is unknown; set FS_GCS_ENABLE 1 (RTL) or 5 (Land)")
         if fs not in ARDU_GCS_DOWN:
             return Check(name, bad, f"{seen}: the GCS failsafe does not bring the vehicle down (it would hover "
                                     f"or fly on); set FS_GCS_ENABLE 1 (RTL) or 5 (Land)")
