@@ -214,15 +214,15 @@ def test_nan_is_accepted_where_mavlink_means_unknown_and_rejected_where_the_agen
 
 
 def test_endpoint_forms_and_clear_errors():
-    from agent.adapters.mavlink_link import parse_address, parse_sim_endpoint
+    from agent.adapters.mavlink_link import parse_address, parse_endpoint
     from agent.core.errors import ConfigError
 
-    assert parse_sim_endpoint("udpin:127.0.0.1:14540") == ("udpin", "127.0.0.1", 14540)
-    assert parse_sim_endpoint("tcp:127.0.0.1:5760") == ("tcp", "127.0.0.1", 5760)
-    assert parse_sim_endpoint("serial:/dev/ttyAMA0:921600") == ("serial", "/dev/ttyAMA0", 921600)
+    assert parse_endpoint("udpin:127.0.0.1:14540") == ("udpin", "127.0.0.1", 14540)
+    assert parse_endpoint("tcp:127.0.0.1:5760") == ("tcp", "127.0.0.1", 5760)
+    assert parse_endpoint("serial:/dev/ttyAMA0:921600") == ("serial", "/dev/ttyAMA0", 921600)
     assert parse_address("") is None and parse_address("10.0.0.2:14550") == ("10.0.0.2", 14550)
     for bad in ("udp:1.2.3.4:5", "tcp:127.0.0.1", "tcp:127.0.0.1:99999", "serial:/dev/x:0", "nonsense"):
         with pytest.raises(ConfigError, match="mavlink endpoint"):
-            parse_sim_endpoint(bad)
+            parse_endpoint(bad)
     with pytest.raises(ConfigError, match="vehicle_address"):
         parse_address("localhost", "vehicle_address")
