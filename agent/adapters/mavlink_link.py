@@ -388,19 +388,7 @@ class MavlinkLink(asyncio.DatagramProtocol):
         """Send ``msg`` to ``addr`` (the gate's challenge to a candidate address), not to the peer."""
         if self.kind != "udp" or self.transport is None:
             return False
-        try:
-            buf = msg.pack(self.mav)
-        except Exception:
-            self.stats.rejected["pack_error"] += 1
-            return False
-        self.mav.seq = (self.mav.seq + 1) % 256
-        try:
-            self.transport.sendto(buf, tuple(addr))
-        except OSError:
-            self.stats.rejected["send_error"] += 1
-            return False
-        self.stats.tx_frames += 1
-        return True
+        return self._write(msg, lambda buf: self.transport.sendto(buf, tuple(addr)))
 
     def error_received(self, exc) -> None:
         self.stats.rejected["socket_error"] += 1
@@ -419,6 +407,12 @@ class MavlinkLink(asyncio.DatagramProtocol):
             return False
         if self.kind != "udp" and self._writer is None:
             return False
+        if self.kind == "udp":
+            return self._write(msg, lambda buf: self.transport.sendto(buf, self.peer))
+        return self._write(msg, self._writer)
+
+    def _write(self, msg, out: Callable[[bytes], object]) -> bool:
+        """Pack ``msg`` (signing it when set up, next sequence number) and hand the bytes to ``out``; counted."""
         try:
             buf = msg.pack(self.mav)
         except Exception:
@@ -426,10 +420,7 @@ class MavlinkLink(asyncio.DatagramProtocol):
             return False
         self.mav.seq = (self.mav.seq + 1) % 256
         try:
-            if self.kind == "udp":
-                self.transport.sendto(buf, self.peer)
-            else:
-                self._writer(buf)
+            out(buf)
         except OSError:
             self.stats.rejected["send_error"] += 1
             return False
