@@ -4,7 +4,9 @@ Both run the same pure function of (config, trial spec) and hand each finished r
 arrives (the runner stores it at once), so the rows do not depend on the engine. The Dask engine starts a
 ``LocalCluster`` of separate worker processes on loopback (127.0.0.1, dashboard off) or attaches to a
 running scheduler (``tcp://HOST:8786``); its workers need only the installed package: the config and the
-parsed wind logs are shipped to them once (scattered), not read from their disks. Trials travel in batches
+parsed wind logs are shipped to them once, in a worker plugin (every worker that joins or is restarted
+after a crash gets it; scattered data would be lost with the worker that held it, dask/distributed#3149),
+not read from their disks. Trials travel in batches
 (``batch`` trials per Dask task, default :data:`DEFAULT_BATCH`): the scheduler's cost per task (about 8.5 ms
 measured) is paid once per batch, not per trial; the rows of a batch are stored as soon as it completes. A
 worker that dies loses only the batch it was running: the scheduler runs it again on another worker.
@@ -123,7 +125,7 @@ class DaskEngine:
         self.connect_timeout_s = connect_timeout_s
         self.cluster = None
         self.client = None
-        self._ctx_future = None
+        self._plugin_name: str | None = None
         self._ctx: WorkerContext | None = None
         self._info_cache: tuple[float, int, int] | None = None
 
@@ -144,7 +146,10 @@ class DaskEngine:
                 except OSError as exc:
                     raise ConfigError(f"--scheduler {self.scheduler}: cannot reach the Dask scheduler within "
                                       f"{self.connect_timeout_s:g} s ({exc})") from exc
-            self._ctx_future = self.client.scatter(ctx, broadcast=True, hash=False)
+            self._plugin_name = f"ewr-campaign-{ctx.token}"
+            from sim_bridge.experiments.campaign.dask_plugin import ContextPlugin
+
+            self.client.register_plugin(ContextPlugin(ctx), name=self._plugin_name)
         except BaseException:
             self.close()
             raise
@@ -203,7 +208,7 @@ class DaskEngine:
                     return
                 ident = "|".join(s.key for s in chunk)
                 key = "ewr-trials-" + hashlib.sha256(f"{token}|{ident}".encode()).hexdigest()[:24]
-                pending.add(self.client.submit(_trial.run_trials_in, self._ctx_future, chunk, key=key))
+                pending.add(self.client.submit(_trial.run_trials_of, token, chunk, key=key))
                 n_pending += 1
 
         try:
@@ -225,6 +230,10 @@ class DaskEngine:
         self._info_cache = None
         if self.client is not None:
             try:
+                if self._plugin_name is not None and self.scheduler is not None:
+                    with contextlib.suppress(Exception):   # a shared cluster: free the workers' copies
+                        self.client.unregister_worker_plugin(self._plugin_name)
+                self._plugin_name = None
                 self.client.close()
             finally:
                 self.client = None

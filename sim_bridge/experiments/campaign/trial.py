@@ -92,6 +92,28 @@ def run_trials_in(ctx: WorkerContext, specs: list) -> list[dict]:
     return [run_trial(s, ctx) for s in specs]
 
 
+_CONTEXTS: dict[str, WorkerContext] = {}       # token -> context, installed on a Dask worker by its plugin
+
+
+def install_context(ctx: WorkerContext) -> None:
+    """A Dask worker's copy of a campaign's context (its plugin calls this at every worker's start, a
+    worker that the nanny restarted after a crash too: nothing of the campaign lives only in one worker)."""
+    _CONTEXTS[ctx.token] = ctx
+
+
+def remove_context(token: str) -> None:
+    _CONTEXTS.pop(token, None)
+
+
+def run_trials_of(token: str, specs: list) -> list[dict]:
+    """A Dask task: several trials of the campaign ``token``, whose context this worker's plugin holds."""
+    ctx = _CONTEXTS.get(token)
+    if ctx is None:
+        raise RuntimeError(f"campaign {token}: this Dask worker has no context for it (its worker plugin "
+                           f"was not installed; known: {sorted(_CONTEXTS) or 'none'})")
+    return run_trials_in(ctx, specs)
+
+
 def warm_up_process(ctx: WorkerContext) -> None:
     """Once per process (thread-safe): load the compiled kernels; no nested numba threads per task."""
     if not _W.get("warm"):

@@ -13,6 +13,7 @@ import json
 import os
 import signal
 import sqlite3
+import time
 from pathlib import Path
 
 import pytest
@@ -100,6 +101,38 @@ def test_dask_resumes_a_local_store_and_survives_a_killed_worker(tmp_path):
                 for m, a in summary["main"]["B=100"].items()}
 
     assert untimed(s) == untimed(s_ref)                                  # the summary, from the store
+
+
+def test_dask_a_worker_restarted_after_a_crash_gets_the_campaign_context(tmp_path):
+    """The context reaches workers in a plugin, not as scattered data: the only worker that started with the
+    campaign is killed before any trial runs and its replacement still runs every trial (scattered data is
+    lost with the worker holding it, dask/distributed#3149: this is the run that failed in CI)."""
+    cfg = _cfg(tmp_path)
+    ref = tmp_path / "local"
+    cp.run_campaign(cfg, ref, jobs=1, experiments=("main",), progress=False, figures=False)
+    eng = cp.DaskEngine(workers=1)
+    real_run = eng.run
+
+    def kill_then_run(specs, on_row):
+        (pid,) = eng.client.run(os.getpid).values()
+        os.kill(pid, signal.SIGKILL)
+        for _ in range(300):                                  # bounded: the nanny restarts it within seconds
+            try:
+                pids = set(eng.client.run(os.getpid).values())
+            except Exception:  # noqa: BLE001 - the worker is gone for a moment
+                pids = set()
+            if pids and pid not in pids:
+                break
+            time.sleep(0.1)
+        else:
+            pytest.fail("the nanny did not restart the killed worker within 30 s")
+        real_run(specs, on_row)
+
+    eng.run = kill_then_run
+    out = tmp_path / "dask"
+    s = cp.run_campaign(cfg, out, experiments=("main",), progress=False, figures=False, engine=eng)
+    assert s["run"]["trials_run_now"] == 6
+    assert _csv(out) == _csv(ref)
 
 
 def test_dask_batches_trials_per_task_with_the_same_rows(tmp_path):
