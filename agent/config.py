@@ -7,6 +7,7 @@ from pathlib import Path
 
 from agent.adapters.toml_config import CONFIG_DIR, check, check_finite_range, load_sections
 from agent.core.pipeline import WindMapParams  # noqa: F401  ([wind_map]: defined in the core, loaded here)
+from agent.core.sortie import RecoursePolicy  # ([recourse]: defined in the core, loaded here)
 
 DEFAULT_AGENT_CONFIG = CONFIG_DIR / "agent.toml"
 
@@ -262,6 +263,7 @@ class AgentConfig:
     failsafe: FailsafeParams = dataclasses.field(default_factory=FailsafeParams)
     pilot: PilotParams = dataclasses.field(default_factory=PilotParams)
     streams: StreamWatchParams = dataclasses.field(default_factory=StreamWatchParams)
+    recourse: RecoursePolicy = dataclasses.field(default_factory=RecoursePolicy)   # a refused customer's recourse
     flight_log: str = "out/agent/flight.jsonl"
 
 
@@ -270,7 +272,8 @@ def load_agent_config(path: str | Path | None = None) -> AgentConfig:
                                                         "scenario": ScenarioParams, "wind_map": WindMapParams,
                                                         "battery": BatteryParams, "fleet": FleetSection,
                                                         "status": StatusParams, "failsafe": FailsafeParams,
-                                                        "pilot": PilotParams, "streams": StreamWatchParams})
+                                                        "pilot": PilotParams, "streams": StreamWatchParams,
+                                                        "recourse": RecoursePolicy})
     return AgentConfig(**secs)
 
 

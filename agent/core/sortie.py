@@ -36,7 +36,12 @@ One sortie (paper, "Task Allocation and EWR Routing"; the state machine is :mod:
    hover against the latest windows and may divert), and lands only on a decision whose windows
    (``Reading.windows``: the coordinator's revised ones, or the plan's) say it is open: the truck is
    there. At the depot or an open stop it lands. With no return path at all the autopilot's RTL.
-6. **Terminal states.** A crash, or a battery reading of empty, is a return failure; a sortie timeout
+6. **Recourse** (:class:`RecoursePolicy`, configs/agent.toml ``[recourse]``): a sortie that refuses its customer
+   (at launch, or by turning back loaded) records a :class:`Refusal` (which check decided, from
+   :func:`agent.core.explain.decision_terms`, and the estimate it decided on). The host asks
+   :func:`recourse_action` what to do with that customer later: retry it (the estimate or the route changed
+   enough to matter), or hand it back to the coordinator (another UAV, else the truck).
+7. **Terminal states.** A crash, or a battery reading of empty, is a return failure; a sortie timeout
    hands the vehicle to RTL. In every terminal state with the vehicle still airborne the driver yields
    a :class:`Land` or :class:`ReturnToLaunch` first: no sortie ends with the vehicle left in the air.
 """
@@ -45,10 +50,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import TYPE_CHECKING, Any, Awaitable, Callable, Generator
+from typing import TYPE_CHECKING, Any, Awaitable, Callable, Generator, Mapping, Sequence
 
 import numpy as np
 
+from agent.core.explain import decision_terms
 from agent.core.mission import (Outcome, SortieState, on_arrival, on_decision, on_drop, on_energy_exhausted,
                                 on_landed, start_sortie)
 from agent.core._validate import check, check_finite_range
@@ -177,6 +183,85 @@ class SortiePolicy:
 
 
 @dataclasses.dataclass(frozen=True)
+class RecoursePolicy:
+    """What becomes of a customer a sortie refused (configs/agent.toml ``[recourse]``; :func:`recourse_action`).
+
+    The refusal is kept with the estimate it was decided on; the customer goes to the end of the UAV's
+    queue and, at its turn, is retried (at most ``max_retries`` times) if the UAV's latest estimate differs
+    from the refusal's by at least ``mean_change_m_s`` in the mean wind or eps_W has fallen by at least
+    ``eps_drop_m_s``, or (``new_route``) the sortie would launch from another node than the refused one
+    (another route to the customer). Otherwise, with ``hand_back``, it is handed back to the coordinator for
+    another UAV or the truck; without, it stays undelivered. Every retry is a new sortie, certified as
+    any other: recourse never relaxes a check."""
+    max_retries: int = 1
+    mean_change_m_s: float = 1.0
+    eps_drop_m_s: float = 0.5
+    new_route: bool = True
+    hand_back: bool = True
+
+    def __post_init__(self) -> None:
+        check(isinstance(self.max_retries, int) and not isinstance(self.max_retries, bool)
+              and 0 <= self.max_retries <= 10, "max_retries", f"{self.max_retries!r} must be an integer 0..10")
+        check_finite_range("mean_change_m_s", self.mean_change_m_s, 0.0, 100.0)
+        check_finite_range("eps_drop_m_s", self.eps_drop_m_s, 0.0, 100.0)
+        for name in ("new_route", "hand_back"):
+            check(isinstance(getattr(self, name), bool), name, f"{getattr(self, name)!r} must be true or false")
+
+
+@dataclasses.dataclass(frozen=True)
+class Refusal:
+    """A sortie's refusal of its customer: where and when, the check that decided
+    (:func:`agent.core.explain.decision_terms`: filter, margin, lookahead, ...) and the estimate it decided on."""
+    customer: int
+    launch_node: int
+    node: int                        # where it refused (the launch node: at launch; else on the way)
+    t_s: float
+    check: str
+    reason: str
+    mean_ne_m_s: tuple[float, float]
+    eps_m_s: float
+    at_launch: bool
+    terms: dict = dataclasses.field(default_factory=dict, compare=False, repr=False)
+
+
+def recourse_action(refusal: Refusal, latest_estimate: Mapping[str, Any] | None, launch_node: int, tries: int,
+                    policy: RecoursePolicy) -> str:
+    """The recourse rule of :class:`RecoursePolicy` (pure): ``"retry"``, ``"hand_back"`` or ``"keep"`` (no
+    hand-back configured: the customer stays undelivered). ``latest_estimate``: the UAV's latest estimate
+    record (north_m_s, east_m_s, eps_m_s; None: none since the refusal); ``launch_node``: where the retry
+    would launch; ``tries``: retries already flown for this customer."""
+    if tries < policy.max_retries:
+        if policy.new_route and int(launch_node) != refusal.launch_node:
+            return "retry"
+        if latest_estimate is not None:
+            dn = float(latest_estimate["north_m_s"]) - refusal.mean_ne_m_s[0]
+            de = float(latest_estimate["east_m_s"]) - refusal.mean_ne_m_s[1]
+            eps = float(latest_estimate.get("eps_m_s", math.inf))
+            if math.hypot(dn, de) >= policy.mean_change_m_s or refusal.eps_m_s - eps >= policy.eps_drop_m_s:
+                return "retry"
+    return "hand_back" if policy.hand_back else "keep"
+
+
+def launch_decision_covered(open_until_s: float, t_launch_s: float, policy: SortiePolicy) -> bool:
+    """A launch at a return target whose window ends at ``open_until_s`` (inf: the depot) keeps that target
+    open until the launch decision at the latest (takeoff, ``min_hover_s`` and ``converge_timeout_s``):
+    a sortie refused at launch can then land where it took off. Recourse flies a retry or a handed-back
+    delivery only from such a launch (a refusal there would otherwise leave a UAV whose truck has gone
+    with no return target near)."""
+    return open_until_s - t_launch_s >= policy.min_hover_s + policy.converge_timeout_s
+
+
+def hand_back_to(from_uav: int, candidates: Sequence[int]) -> int | None:
+    """The UAV a handed-back delivery goes to: the first of ``candidates`` (the coordinator's live UAVs in
+    its order) after ``from_uav`` cyclically, never ``from_uav`` itself; None: the truck delivers it."""
+    others = sorted(int(u) for u in candidates if int(u) != int(from_uav))
+    if not others:
+        return None
+    later = [u for u in others if u > from_uav]
+    return later[0] if later else others[0]
+
+
+@dataclasses.dataclass(frozen=True)
 class SortieSpec:
     uav_id: int
     customer: int
@@ -194,6 +279,8 @@ class SortieResult:
     crash_reason: str = ""
     last_decision: Decision | None = None
     t_end_s: float = math.nan
+    refusal: Refusal | None = None          # the sortie refused its customer (recourse: RecoursePolicy)
+    last_estimate: dict | None = None       # the estimate record of the last decision (recourse_action)
 
 
 WindFn = Callable[[Reading, int, Any], EdgeWind]     # (reading, node, prev_mean) -> per-edge wind
@@ -244,8 +331,16 @@ def sortie_driver(spec: SortieSpec, policy: SortiePolicy, planner: Planner, grap
                 res.launch_margin_wh = max(float(np.max(mg_all)), -e_max)
         res.decisions += 1
         res.last_decision = d
+        res.last_estimate = dict(rd.estimate)
+        refusal = None
+        if st.phase == "outbound_loaded" and (d.returning or d.edge is None) and res.refusal is None:
+            terms = decision_terms(ctx, obs, d, rd.estimate)   # which check refused, term by term
+            refusal = res.refusal = Refusal(
+                spec.customer, spec.launch_node, int(st.node), float(rd.t_s), str(terms.get("check", "")), d.reason,
+                (float(rd.estimate["north_m_s"]), float(rd.estimate["east_m_s"])),
+                float(rd.estimate.get("eps_m_s", math.nan)), res.decisions == 1, terms)
         yield Event("decision", {"state": st, "obs": obs, "decision": d, "ctx": ctx, "wind": wind, "reading": rd,
-                                 "margin_wh": margin})
+                                 "margin_wh": margin, "refusal": refusal})
         return d, ctx
 
     def finish(st: SortieState, fs: FlightStatus | None, why: str) -> Generator[Effect, Any, SortieResult]:
@@ -407,7 +502,8 @@ def run_sync(driver: Generator[Effect, Any, SortieResult], perform: Callable[[Ef
 
 __all__ = ["Effect", "Sense", "Takeoff", "Hold", "Goto", "Release", "Land", "ReturnToLaunch", "Event",
            "FlightStatus", "Reading", "SortiePolicy", "SortieSpec", "SortieResult", "sortie_driver", "run_sync", "run_async",
-           "fleet_context_fn", "Outcome", "sortie_m_min_wh"]
+           "fleet_context_fn", "Outcome", "sortie_m_min_wh", "RecoursePolicy", "Refusal", "recourse_action",
+           "hand_back_to", "launch_decision_covered"]
 
 
 def sortie_m_min_wh(res: SortieResult) -> float:

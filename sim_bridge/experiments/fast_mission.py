@@ -84,6 +84,7 @@ measured planning times vary between runs.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
 import time
@@ -96,8 +97,9 @@ from agent.core.explain import decision_terms
 from agent.core.pipeline import decision_inputs, estimate_record
 from agent.core.mission import Outcome
 from agent.core.sortie import (Event, FlightStatus, Goto, Hold, Land, Reading, Release, ReturnToLaunch, Sense,
-                               SortiePolicy, SortieSpec, Takeoff, run_sync, sortie_driver,
-                               sortie_m_min_wh)
+                               SortiePolicy, SortieSpec, Takeoff, hand_back_to, launch_decision_covered,
+                               recourse_action, run_sync,
+                               sortie_driver, sortie_m_min_wh)
 from agent.core.params import ModelParams
 from agent.core.planners import make_planner
 from agent.core.scenario import Scenario, next_launch
@@ -269,6 +271,10 @@ class MissionResult:
     edges_outside: int = 0              # ... whose true mean wind left the claimed disk (see edge_truth_inside)
     edge_energy: list[dict] | None = None  # per flown edge (tracing only): true energy, claim, payload (bench energy)
     sortie_energy: list[dict] | None = None  # per sortie (tracing only): true energy used, outcome (bench certificate)
+    # recourse (agent.core.sortie.RecoursePolicy): refusals, retried, retried_delivered, handed_back (to another
+    # UAV), handed_delivered, handed_to_truck, kept (no hand-back configured); refusals by deciding check
+    recourse: dict = dataclasses.field(default_factory=dict)
+    refusal_checks: dict = dataclasses.field(default_factory=dict)
 
 
 def edge_truth_inside(field: TrueWindField, a_ne_m, b_ne_m, t_mid_s: float, alt_m: float, mean_ne_m_s,
@@ -393,22 +399,67 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
     stop_nodes = {int(x) for x in sc.truck_stops}
     truck_raw: list[tuple] = []
 
-    for uav, customers in enumerate(sc.assignment):
-        if not customers:
-            continue
-        turb = field.turbulence(np.random.default_rng(np.random.SeedSequence([setup.wind_seed, 1, uav])))
-        landed, t_ready = int(sc.depot), 0.0
-        outcomes: list[Outcome] = []
-        used = 0.0
-        m_min = math.inf
-        decisions = 0
-        delivered = 0
-        crash = ""
-        paths: list[list[int]] = []
-        for k, cust in enumerate(customers):
+    recourse = agent.recourse
+    policy0 = sortie_policy(flight)
+    n_uav = len(sc.assignment)
+    uav_state: dict[int, dict] = {}
+    pending: dict[int, list[int]] = {v: [] for v in range(n_uav)}   # handed-back deliveries per UAV
+    delivered_set: set[int] = set()
+    rc = {"refusals": 0, "retried": 0, "retried_delivered": 0, "handed_back": 0, "handed_delivered": 0,
+          "handed_to_truck": 0, "kept": 0}
+    refusal_checks: dict[str, int] = {}
+
+    def hand_back(uav: int, cust: int, action: str) -> None:
+        """The coordinator's side of recourse: another UAV still flying (agent.core.sortie.hand_back_to), else
+        the truck."""
+        if action == "keep":
+            rc["kept"] += 1
+            return
+        uav_state[uav]["held"].discard(cust)
+        to = hand_back_to(uav, [v for v in range(n_uav) if not uav_state.get(v, {}).get("lost")])
+        if to is None:
+            rc["handed_to_truck"] += 1
+            return
+        rc["handed_back"] += 1
+        pending[to].append(cust)
+
+    def run_uav(uav: int, queue: collections.deque) -> None:
+        """Fly ``queue`` ((customer, kind): "first" the UAV's own, "deferred" a refused one at its recourse
+        turn, "handed" one handed to it) on the UAV's state (a later call continues it)."""
+        nonlocal steps_total, flight_s
+        u = uav_state.get(uav)
+        if u is None:
+            u = uav_state[uav] = {
+                "turb": field.turbulence(np.random.default_rng(np.random.SeedSequence([setup.wind_seed, 1, uav]))),
+                "landed": int(sc.depot), "t_ready": 0.0, "outcomes": [], "used": 0.0, "m_min": math.inf,
+                "decisions": 0, "delivered": 0, "crash": "", "paths": [], "k": 0, "last_est": None,
+                "refusals": {}, "tries": {}, "lost": False, "held": set()}
+        turb, landed, t_ready = u["turb"], u["landed"], u["t_ready"]
+        outcomes, paths = u["outcomes"], u["paths"]
+        used, m_min, decisions, delivered, crash = u["used"], u["m_min"], u["decisions"], u["delivered"], u["crash"]
+        while queue and not u["lost"]:
+            cust, kind = queue.popleft()
+            u["held"].add(cust)
+            k = u["k"]
             node, t = next_launch(sc, int(cust), landed, t_ready, truck_assisted=fid.truck_launch)
             if n_late(t):      # the truck is late by then: it launches on its real schedule
                 node, t = next_launch(sched(n_late(t))[0], int(cust), landed, t_ready, truck_assisted=fid.truck_launch)
+            if kind != "first":     # recourse flies only from a launch that stays a return target until it decides
+                covered = launch_decision_covered(_open_until(sched(n_late(t))[0], node, t), t, policy0)
+            if kind == "deferred":   # the recourse rule (agent.core.sortie.recourse_action) at its turn
+                act = recourse_action(u["refusals"][cust], u["last_est"], node, u["tries"][cust], recourse)
+                if act == "retry" and not covered:
+                    act = "hand_back" if recourse.hand_back else "keep"
+                if act != "retry":
+                    hand_back(uav, cust, act)
+                    continue
+                u["tries"][cust] += 1
+                rc["retried"] += 1
+            elif kind == "handed" and not covered:
+                u["held"].discard(cust)
+                rc["handed_to_truck"] += 1
+                continue
+            u["k"] += 1
             ss = np.random.SeedSequence([setup.wind_seed, 2, uav, k]).spawn(2)
             veh = vehicle_from_config(sim_b, np.random.default_rng(ss[0]), payload_kg=payload0,
                                       start_ne_m=(float(ne[node, 0]), float(ne[node, 1])), start_alt_m=0.0, t_s=t)
@@ -576,22 +627,56 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
             paths.append(path)
             if late is not None:
                 truck_raw.append((trk, uav, k, t_launch, s.t_s, sortie))
+            u["last_est"] = res.last_estimate or u["last_est"]
+            if sortie.delivered:
+                delivered_set.add(int(cust))
+                rc["retried_delivered"] += kind == "deferred"
+                rc["handed_delivered"] += kind == "handed"
+            elif res.refusal is not None and sortie.outcome is not Outcome.RETURN_FAILURE:
+                rc["refusals"] += 1
+                refusal_checks[res.refusal.check] = refusal_checks.get(res.refusal.check, 0) + 1
+                u["refusals"][cust] = res.refusal
+                if kind == "handed":            # refused by the UAV it was handed to: the truck takes it
+                    u["held"].discard(cust)
+                    rc["handed_to_truck"] += 1
+                elif recourse.max_retries > 0 or recourse.hand_back:
+                    u["tries"].setdefault(cust, 0)
+                    queue.append((cust, "deferred"))
             if sortie.outcome is Outcome.RETURN_FAILURE:
+                u["lost"] = True
                 break
             landed, t_ready = sortie.node, s.t_s + fid.swap_time_s
-        if any(o is Outcome.RETURN_FAILURE for o in outcomes):
+        u.update(landed=landed, t_ready=t_ready, used=used, m_min=m_min, decisions=decisions, delivered=delivered,
+                 crash=crash)
+
+    for uav, customers in enumerate(sc.assignment):
+        q = collections.deque((int(c), "first") for c in customers)
+        q.extend((c, "handed") for c in pending[uav])
+        pending[uav].clear()
+        if q:
+            run_uav(uav, q)
+    while any(pending.values()):    # handed to a UAV simulated earlier: it flies them after its own tour
+        for v in range(n_uav):
+            if pending[v]:
+                q = collections.deque((c, "handed") for c in pending[v])
+                pending[v].clear()
+                run_uav(v, q)
+    for uav in sorted(uav_state):
+        u = uav_state[uav]
+        if u["lost"] or any(o is Outcome.RETURN_FAILURE for o in u["outcomes"]):
             out = Outcome.RETURN_FAILURE
-        elif len(outcomes) == len(customers) and all(o is Outcome.SUCCESS for o in outcomes):
+        elif u["held"] <= delivered_set:
             out = Outcome.SUCCESS
         else:
             out = Outcome.SAFE_ABORT
-        uav_results.append(UavResult(uav, out.value, delivered, len(customers), len(outcomes), used, m_min,
-                                     decisions, crash, paths))
+        uav_results.append(UavResult(uav, out.value, u["delivered"], len(sc.assignment[uav]), len(u["outcomes"]),
+                                     u["used"], u["m_min"], u["decisions"], u["crash"], u["paths"]))
 
     outs = [u.outcome for u in uav_results]
+    all_customers = {int(c) for cs in sc.assignment for c in cs}
     if Outcome.RETURN_FAILURE.value in outs:
         fleet = Outcome.RETURN_FAILURE
-    elif outs and all(o == Outcome.SUCCESS.value for o in outs):
+    elif outs and all_customers <= delivered_set:
         fleet = Outcome.SUCCESS
     else:
         fleet = Outcome.SAFE_ABORT
@@ -609,7 +694,16 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
         truck=_truck_summary([_truck_sortie(*raw, ev_at[0] if ev_at else None, dt, lambda t: sched(n_late(t))[0])
                               for raw in truck_raw], events, ev_at) if events else None, edges_flown=edges_flown,
         edges_outside=edges_outside, edge_energy=edge_log if trace else None,
-        sortie_energy=sortie_log if trace else None)
+        sortie_energy=sortie_log if trace else None, recourse=dict(rc), refusal_checks=dict(refusal_checks))
+
+
+def _open_until(sc: Scenario, node: int, t_s: float) -> float:
+    """When the return target ``node`` closes after ``t_s`` on the truck's schedule ``sc`` (the depot: never)."""
+    if int(node) == int(sc.depot):
+        return math.inf
+    ends = [float(b) for v, a, b in zip(sc.truck_stops, sc.truck_arrive_s, sc.truck_depart_s)
+            if int(v) == int(node) and float(b) >= t_s]
+    return max(ends) if ends else -math.inf
 
 
 # ------------------------------------------------------------------------------------------ the late truck

@@ -396,7 +396,7 @@ class CampaignConfig:
              "wind": dataclasses.asdict(self.wind), "logs": [Path(p).name for p in self.log_paths],
              "fidelity": dataclasses.asdict(self.fidelity), "params": dataclasses.asdict(self.params),
              "sim": dataclasses.asdict(self.sim), "estimator": dataclasses.asdict(self.estimator),
-             "agent": {k: dataclasses.asdict(getattr(self.agent, k)) for k in ("flight", "wind_map")}
+             "agent": {k: dataclasses.asdict(getattr(self.agent, k)) for k in ("flight", "wind_map", "recourse")}
              if self.agent is not None else None,
              "acceptance_log": Path(self.acceptance_log_path).name if self.acceptance_log_path else ""}
         d["wind"].pop("logs")

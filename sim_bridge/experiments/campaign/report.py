@@ -93,6 +93,7 @@ def markdown_tables(cfg: CampaignConfig, s: dict) -> str:
                      f" | {_f(a['deliveries_mean'], 2)}/{_f(a['assigned_mean'], 0)} | {_f(a['energy_used_wh_mean'], 0)}"
                      f" | {_f(a['planning_ms_mean'], 2, a['planning_ms_std'])} |")
         L.append("")
+    L += recourse_tables(s)
     rl = s.get("real_log", {})
     if rl.get("all_logs"):
         L += [f"## Validation under real-world wind-log replay, B = {cfg.real_log.budget_pct:g} (paper's table format)",
@@ -173,6 +174,27 @@ def markdown_tables(cfg: CampaignConfig, s: dict) -> str:
     L += frontier_tables(s.get("frontier"))
     L += sweep_tables(s.get("sweep"))
     return "\n".join(L) + "\n"
+
+
+def recourse_tables(s: dict) -> list[str]:
+    """Per budget and method: the refusals by the check that decided them (agent.core.explain: the
+    reachability filter, the per-edge margin, EWR's lookahead, other) and what recourse made of them
+    (agent.core.sortie.RecoursePolicy): retried, retried and delivered, handed back to another UAV (and
+    delivered by it), left to the truck. Totals over the trials."""
+    L: list[str] = []
+    for bk, ms in s.get("main", {}).items():
+        if not ms:
+            continue
+        L += [f"## Refusals by deciding check and recourse, {bk}", "",
+              "| method | trials | refusals | filter | margin | lookahead | other | retried | retried, delivered "
+              "| handed back | handed, delivered | to truck |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        for m, a in ms.items():
+            L.append(f"| {m} | {a['trials']} | {a.get('refusals', 0)} | {a.get('refused_filter', 0)} | "
+                     f"{a.get('refused_margin', 0)} | {a.get('refused_lookahead', 0)} | {a.get('refused_other', 0)} | "
+                     f"{a.get('retried', 0)} | {a.get('retried_delivered', 0)} | {a.get('handed_back', 0)} | "
+                     f"{a.get('handed_delivered', 0)} | {a.get('handed_to_truck', 0)} |")
+        L.append("")
+    return L
 
 
 def _rate_table(title: str, groups: dict, methods) -> list[str]:

@@ -10,6 +10,7 @@ import numpy as np
 
 from sim_bridge.experiments.fast_mission import CLAIRVOYANT, REFERENCES
 
+from sim_bridge.experiments.campaign.trial import RECOURSE_COLUMNS
 from sim_bridge.experiments.campaign.config import (PAPER_MAIN_TEXT, PAPER_REAL_LOG_B100, PAPER_SCALABILITY,
                                                     CampaignConfig)
 
@@ -46,6 +47,8 @@ def aggregate(rows: list[dict]) -> dict:
         "assigned_mean": float(np.mean([r["assigned"] for r in rows])) if n else None,
         "energy_used_wh_mean": float(np.mean([r["energy_used_wh"] or 0.0 for r in rows])) if n else None,
         "est_err_m_s_mean": stat(np.array([r["est_err_m_s"] for r in rows if r["est_err_m_s"] is not None]), np.mean),
+        # totals over the rows: recourse and the refusals by deciding check (rows of older stores: 0)
+        **{k: int(sum(r.get(k) or 0 for r in rows)) for k in RECOURSE_COLUMNS},
     }
 
 

@@ -210,12 +210,16 @@ def _num(x: float, nd: int = 4):
 TIMING_COLUMNS = ("planning_ms_mean", "planning_ms_max", "wall_s")
 TRUCK_KEYS = ("at_s", "delay_s", "affected", "waited", "diverted", "landed", "over_budget", "landed_without_truck",
               "return_failures")
+REFUSAL_CHECKS = ("filter", "margin", "lookahead")     # agent.core.explain's deciding checks; others: "other"
+RECOURSE_KEYS = ("refusals", "retried", "retried_delivered", "handed_back", "handed_delivered", "handed_to_truck")
+RECOURSE_COLUMNS = RECOURSE_KEYS + tuple(f"refused_{c}" for c in REFUSAL_CHECKS + ("other",))
 CSV_COLUMNS = ("key", "experiment", "method", "budget_pct", "lambda_risk", "customers", "uavs", "nodes", "edges",
                "trial", "scenario_seed", "wind_seed", "log", "log_file", "start_offset_h", "autopilot", "outcome",
                "success", "return_failure", "safe_abort", "m_min_wh", "deliveries", "assigned",
                "energy_used_wh", "sorties", "decisions", "flight_time_s", "sim_steps", "est_err_m_s",
                "est_eps_m_s", "crash_reason", "edges_flown", "edges_outside", "truth_inside", "planning_ms_mean",
-               "planning_ms_max", "wall_s") + tuple(f"truck_{k}" for k in TRUCK_KEYS) + ("start_utc", "season")
+               "planning_ms_max", "wall_s") + tuple(f"truck_{k}" for k in TRUCK_KEYS) + ("start_utc", "season"
+               ) + RECOURSE_COLUMNS
 
 
 def run_trial(spec: TrialSpec, ctx: WorkerContext | None = None) -> dict:
@@ -254,4 +258,8 @@ def run_trial(spec: TrialSpec, ctx: WorkerContext | None = None) -> dict:
         # the late-truck stress experiment only (None elsewhere): fast_mission.MissionResult.truck
         **{f"truck_{k}": (_num(tk[k], 2) if isinstance(tk.get(k), float) else tk.get(k)) for k in TRUCK_KEYS},
         "start_utc": ws["start_utc"], "season": ws["season"] or None,
+        # recourse (agent.core.sortie.RecoursePolicy) and every refusal by the check that decided it
+        **{k: int(r.recourse.get(k, 0)) for k in RECOURSE_KEYS},
+        **{f"refused_{c}": int(r.refusal_checks.get(c, 0)) for c in REFUSAL_CHECKS},
+        "refused_other": int(sum(n for c, n in r.refusal_checks.items() if c not in REFUSAL_CHECKS)),
     }
