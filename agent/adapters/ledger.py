@@ -176,7 +176,8 @@ class Ledger:
             raise LedgerError(f"{path}: cannot open the delivery ledger ({exc}); "
                               "is it an SQLite file written by 'ewr coordinator'?") from None
         self.counters: dict[str, int] = {"applied": 0, "duplicate": 0, "stale": 0, "after_terminal": 0,
-                                         "unassigned": 0, "seq_out_of_range": 0, "uav_lost_marks": 0}
+                                         "unassigned": 0, "seq_out_of_range": 0, "uav_lost_marks": 0,
+                                         "handed_back": 0}
 
     # ------------------------------------------------------------------ lifecycle
     def close(self) -> None:
@@ -306,6 +307,39 @@ class Ledger:
                                  (did, int(uav_id), int(seq), reason, t_s, now))
         self.counters["uav_lost_marks"] += len(rows)
         return [r[0] for r in rows]
+
+    def hand_back(self, delivery_id: str, from_uav: int, to_uav: int | None, *, reason: str,
+                  t_s: float | None = None) -> bool:
+        """A refused delivery handed back (recourse): the row of ``from_uav`` stays ``aborted``, its reason
+        followed by ``; handed back to uav <k>`` (or ``; handed back to the truck``), and a coordinator event; with
+        ``to_uav`` the delivery gets a row of that UAV, ``assigned`` (an existing non-terminal row of it is
+        assigned again). False (nothing changed) unless the row of ``from_uav`` exists and is ``aborted``."""
+        now = self._clock()
+        where = "the truck" if to_uav is None else f"uav {int(to_uav)}"
+        why = f"{reason[:400]}; handed back to {where}"
+        with self._tx():
+            row = self._db.execute("SELECT state, last_event_seq, mission_id, customer_node, tour_order FROM "
+                                   "deliveries WHERE delivery_id = ? AND uav_id = ?",
+                                   (str(delivery_id), int(from_uav))).fetchone()
+            if row is None or row[0] != "aborted":
+                return False
+            self._db.execute("UPDATE deliveries SET reason = ?, updated_t_s = ?, updated_wall_s = ? "
+                             "WHERE delivery_id = ? AND uav_id = ?", (why, t_s, now, str(delivery_id), int(from_uav)))
+            # (a coordinator mark at the same sequence, a uav_lost one, is kept: the row's reason says the rest)
+            self._db.execute("INSERT OR IGNORE INTO events(delivery_id, uav_id, event_seq, source, state, reason, "
+                             "t_s, wall_s, applied) VALUES (?, ?, ?, 'coordinator', 'aborted', ?, ?, ?, 1)",
+                             (str(delivery_id), int(from_uav), int(row[1]), why, t_s, now))
+            if to_uav is not None:
+                self._db.execute(
+                    "INSERT INTO deliveries(delivery_id, uav_id, mission_id, customer_node, tour_order, state, reason, "
+                    "assigned, updated_t_s, updated_wall_s) VALUES (?, ?, ?, ?, ?, 'assigned', ?, 1, ?, ?) "
+                    "ON CONFLICT(delivery_id, uav_id) DO UPDATE SET state = 'assigned', assigned = 1, "
+                    "reason = excluded.reason, updated_t_s = excluded.updated_t_s, "
+                    "updated_wall_s = excluded.updated_wall_s WHERE deliveries.state NOT IN ('delivered', 'failed')",
+                    (str(delivery_id), int(to_uav), row[2], int(row[3]), int(row[4]),
+                     f"handed over by uav {int(from_uav)}: {reason}"[:500], t_s, now))
+        self.counters["handed_back"] += 1
+        return True
 
     # ------------------------------------------------------------------ queries
     def get(self, delivery_id: str, uav_id: int) -> LedgerRow | None:

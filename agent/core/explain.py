@@ -127,6 +127,32 @@ def decision_terms(ctx: StepContext, obs: UavObservation, d: Decision,
     return out
 
 
+def check_summary(terms: Mapping[str, Any] | None) -> str:
+    """One short line of which check decided a refusal and by how much (the status line, the logs):
+    ``filter: edge 12 (to 5) +0.5 m/s``, ``margin: -3.2 Wh on edge 12 (to 5)`` (``margin: edge 12 (to 5) not
+    flyable over its eps_W disk (eps_W 2.9 m/s)`` when dE_W is infinite), ``lookahead: need 81.2 Wh > E_rem
+    70.4 Wh``; '' when ``terms`` (:func:`decision_terms`) is None or admitted the edge."""
+    if not terms or terms.get("check") in (None, "admissible"):
+        return ""
+    chk, e = str(terms["check"]), terms.get("edge") or {}
+    where = f"edge {e['edge']} (to {e['to']})" if e.get("edge") is not None else ""
+
+    def num(x: Any, unit: str, sign: bool = False) -> str:
+        return "-" if x is None else (f"{x:+.1f} {unit}" if sign else f"{x:.1f} {unit}")
+
+    if chk == "filter":
+        return f"filter: {where} {num(terms.get('filter_excess_m_s'), 'm/s', True)}".strip()
+    if chk == "margin":
+        if e.get("disk_flyable") is False:     # dE_W infinite: some wind of the eps_W disk cannot be flown
+            return f"margin: {where} not flyable over its eps_W disk (eps_W {num(e.get('eps_W_m_s'), 'm/s')})"
+        if e.get("margin_wh") is None:          # E_ret infinite: no certified return from its end
+            return f"margin: no certified return after {where}"
+        return f"margin: {num(e.get('margin_wh'), 'Wh')} on {where}".strip()
+    if chk == "lookahead":
+        return f"lookahead: need {num(terms.get('lookahead_need_wh'), 'Wh')} > E_rem {num(e.get('E_rem_wh'), 'Wh')}"
+    return chk
+
+
 def flip_wind_scale(flies: Callable[[float], bool], admitted: bool, lo: float = 0.0, hi: float = 3.0,
                     iters: int = 12) -> float | None:
     """The wind change that flips a decision, as a factor on the estimated mean wind: ``flies(s)`` decides

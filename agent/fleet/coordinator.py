@@ -22,6 +22,12 @@ What it does, over one :class:`~agent.adapters.zenoh_link.ZenohLink` session:
   ``aborted`` / ``uav_lost`` (never deleted; a later UAV event with a higher sequence restores the
   truth). After a restart, UAVs holding in-flight rows whose token is not back within
   ``lost_grace_s`` are marked the same way;
+* recourse (:func:`agent.core.sortie.hand_back_to`): a delivery its UAV reports ``aborted`` as refused (the
+  reason begins with one of :data:`HAND_BACK_PREFIXES`, e.g. the agent's "not certifiable at launch: ..."),
+  or one handed back by :meth:`Coordinator.hand_back`, goes to the next live UAV (a new ``assigned`` row of
+  it, published at once), else to the truck; the refusing UAV's row keeps ``aborted``, its reason followed by
+  ``; handed back to uav <k>`` / ``; handed back to the truck`` (``Ledger.hand_back``). A delivery is handed on
+  at most once per UAV (a UAV that already had it is never chosen again), so it cannot circle;
 * serves the ledger on the ``ewr/<fleet>/ledger`` queryable, in pages (``?offset=<n>;limit=<m>``);
 * keeps the truck plan's revisions in the ledger (meta ``truck_plan:<mission_id>``): a restarted
   coordinator publishes the revised plan, not the mission's.
@@ -77,7 +83,10 @@ from agent.fleet.security import fleet_acl, uav_common_name
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Mission", "Coordinator", "load_mission", "mission_from_scenario", "delivery_id_for", "decode_uav"]
+HAND_BACK_PREFIXES = ("not certifiable at launch", "refused", "handed back")   # the agent: agent/runtime/sortie_host.py
+"""An ``aborted`` event whose reason begins with one of these is a refusal the coordinator hands on."""
+
+__all__ = ["HAND_BACK_PREFIXES", "Mission", "Coordinator", "load_mission", "mission_from_scenario", "delivery_id_for", "decode_uav"]
 
 
 # --------------------------------------------------------------------------------------------
@@ -228,6 +237,8 @@ class Coordinator:
         self.counters: collections.Counter = collections.Counter()
         self.rejected_events: collections.Counter = collections.Counter()   # per reason
         self._mission_deliveries = {d[0]: (d[1], d[2]) for d in mission.deliveries}  # id -> (uav, customer)
+        self._holders: dict[str, set[int]] = {}   # id -> every UAV it was handed to (recourse), from the ledger
+        self.handed_back: list[tuple[str, int, int | None, str]] = []   # (id, from uav, to uav / None: truck, why)
         qp = cfg.queues   # limits per sender identity (uav-<k>; see _identity)
         self.limits = IdentityLimits({"telemetry": (qp.telemetry_rate_per_s, qp.telemetry_burst),
                                       "delivery": (qp.event_rate_per_s, qp.event_burst)},
@@ -264,6 +275,9 @@ class Coordinator:
         await self.link.open()   # a busy port fails here: before any epoch is taken
         self.epoch = led.bump_epoch()
         led.assign(self.mission.mission_id, self.mission.deliveries)
+        for r in led.rows(self.mission.mission_id):   # deliveries handed on before a restart keep their holders
+            if r.delivery_id in self._mission_deliveries and r.uav_id != self._mission_deliveries[r.delivery_id][0]:
+                self._holders.setdefault(r.delivery_id, set()).add(r.uav_id)
         self.start_wall_s = led.mission_start_wall(self.mission.mission_id, self._wall())
         self._restore_truck_plan()
         k, q, ln, qp = self.keys, self.cfg.queues.telemetry_size, self.link, self.cfg.queues
@@ -617,9 +631,29 @@ class Coordinator:
         owner = self._mission_deliveries.get(ev.delivery_id)
         if owner is None:
             return "not_in_mission"
-        if owner[0] != ev.uav_id:
+        if owner[0] != ev.uav_id and ev.uav_id not in self._holders.get(ev.delivery_id, ()):
             return "not_assigned_uav"
         return None
+
+    def hand_back(self, delivery_id: str, uav_id: int, reason: str) -> int | None:
+        """Recourse: the ``aborted`` delivery of ``uav_id`` goes to the next live UAV that never had it
+        (:func:`agent.core.sortie.hand_back_to`), else to the truck (None); recorded in the ledger with
+        ``reason`` and published at once. Raises ``ValueError`` for a delivery that is not ``aborted`` there."""
+        from agent.core.sortie import hand_back_to
+
+        had = {self._mission_deliveries[delivery_id][0], *self._holders.get(delivery_id, ())} \
+            if delivery_id in self._mission_deliveries else set()
+        to = hand_back_to(uav_id, [u for u in sorted(self.alive) if u not in had or u == uav_id])
+        if not self.ledger.hand_back(delivery_id, uav_id, to, reason=reason, t_s=self.mission_time_s()):
+            raise ValueError(f"hand back {delivery_id!r} of uav {uav_id}: no aborted row of that UAV in the ledger")
+        if to is not None:
+            self._holders.setdefault(delivery_id, set()).add(to)
+        self.handed_back.append((delivery_id, uav_id, to, reason))
+        self.counters["handed_back" if to is not None else "handed_to_truck"] += 1
+        self._assign_dirty = True       # the new holder hears of it at the publish loop's next tick
+        log.info("recourse: %s of uav %d handed back to %s (%s)", delivery_id, uav_id,
+                 "the truck" if to is None else f"uav {to}", reason)
+        return to
 
     def _on_event(self, ev: DeliveryEvent) -> None:
         why = self.event_check(ev)
@@ -643,6 +677,8 @@ class Coordinator:
         if res.applied:
             self._assign_dirty = True
             log.info("ledger: %s uav %d -> %s (seq %d)", ev.delivery_id, ev.uav_id, res.state, ev.event_seq)
+            if res.state == "aborted" and ev.reason.startswith(HAND_BACK_PREFIXES):
+                self.hand_back(ev.delivery_id, ev.uav_id, ev.reason)
 
     def _on_presence(self, p: Presence) -> None:
         try:

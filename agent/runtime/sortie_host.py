@@ -18,7 +18,7 @@ from agent.core.sortie import (Event, FlightStatus, Goto, Hold, Land, Reading, R
                                Sense, SortiePolicy, SortieSpec, Takeoff, run_async, sortie_driver)
 from agent.core.step import StepContext, UavObservation
 
-from agent.core.explain import decision_terms
+from agent.core.explain import check_summary, decision_terms
 from agent.core.pipeline import (ESTIMATE_KEYS, decision_inputs, estimate_record, fleet_map, merge_observations,
                                  step_context)
 from agent.runtime.common import CommandError, FlightAnomaly, _finite
@@ -231,6 +231,7 @@ class SortieHost:
         self._goto_node = None
         self._failsafe_outcome = None
         self._status_flags = {"decisions": 0, "refused": False, "divert_margin_wh": None}   # for _publish_status
+        self._refusal = None                     # the sortie's refusal, with its deciding check (status line)
         self.log.write({"event": "sortie_start", "uav": self.uav_id, "customer": customer, "node": launch_node,
                         "t_s": _finite(self.view.t_s, -1.0)})
         drv = sortie_driver(SortieSpec(self.uav_id, customer, launch_node, self.view.t_s), self.sortie_policy(),
@@ -254,8 +255,11 @@ class SortieHost:
                 return self._result(s, customer, failsafe="energy exhausted", failsafe_outcome=self._failsafe_outcome)
             return self._result(s, customer)
         if not s.delivered:
-            why = ("not certifiable at launch: " if res.decisions <= 1 and s.node == launch_node else "safe abort: ")
-            self._report(s, "aborted", why + (d.reason if d is not None else ""))
+            ref = res.refusal          # the check that refused, for the ledger (and the coordinator's hand-back)
+            why = ("not certifiable at launch: " if res.decisions <= 1 and s.node == launch_node else
+                   "refused on the way: " if ref is not None else "safe abort: ")
+            chk = f" [{check_summary(ref.terms) or ref.check}]" if ref is not None else ""
+            self._report(s, "aborted", why + (d.reason if d is not None else "") + chk)
         if self.view.armed:
             await self.disarm_on_ground()
         return self._result(s, customer)
@@ -724,6 +728,7 @@ class SortieHost:
                 self._edge_watch = (int(d.edge), obs.energy_rem_wh, float(st.energy_wh[d.edge] + st.de_w_wh[d.edge]))
             self.counters["decisions"] += 1
             self._last_decision = (obs, d, self._note_decision(obs, d, ctx))
+            self._refusal = dd.get("refusal") or getattr(self, "_refusal", None)
             sortie = dd["state"]
             if self.fleet is not None:
                 self.fleet.publish_estimate(est, uav_ne)

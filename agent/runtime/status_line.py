@@ -1,4 +1,6 @@
-"""The live status line of ``ewr agent`` on stderr: phase, E_rem, last margin, next waypoint, wind +- eps.
+"""The live status line of ``ewr agent`` on stderr: phase, E_rem, last margin, next waypoint, wind +- eps, and
+after a refusal or an abort of the sortie the check that decided it (``refused: lookahead: need 81.2 Wh >
+E_rem 70.4 Wh``; :func:`agent.core.explain.check_summary` of the driver's :class:`agent.core.sortie.Refusal`).
 
 The phase shows who has the vehicle: FAILSAFE, or PILOT (its mode and for how long) after a takeover, and
 UNOBSERVED while a needed telemetry stream is stale past its bound (:mod:`agent.runtime.watchdog`).
@@ -13,6 +15,8 @@ from __future__ import annotations
 import asyncio
 import math
 import sys
+
+from agent.core.explain import check_summary
 
 
 def status_text(agent) -> str:
@@ -54,6 +58,9 @@ def status_text(agent) -> str:
         elif d.target is not None:
             nxt = f"{d.target} (target)"
     parts.append(f"next {nxt}")
+    ref = getattr(agent, "_refusal", None)       # this sortie's refusal (the driver's decision event)
+    if ref is not None:
+        parts.append(f"refused: {check_summary(ref.terms) or ref.check}")
     if math.isfinite(v.t_s):
         try:
             est = agent.estimator.estimate(v.t_s)

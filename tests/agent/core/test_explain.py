@@ -135,3 +135,26 @@ def test_the_2_7_km_sortie_in_a_steady_6_m_s_wind_is_certified_and_the_old_stack
                                 eps_shared_m_s=shared_old)
     d_old = EWRPlanner().decide(step_context(g, old, 65.34, w_old, win, obs.energy_rem_wh), obs)
     assert d_old.returning
+
+
+def test_check_summary_names_the_check_the_edge_and_by_how_much():
+    from agent.core.explain import check_summary
+
+    g = _line()
+    ctx = _ctx(g, [9.2, 0.0], 0.3)
+    obs = _obs(100.0)
+    t = decision_terms(ctx, obs, EWRPlanner().decide(ctx, obs))
+    assert check_summary(t) == f"filter: edge {g.edge_id(0, 1)} (to 1) +0.5 m/s"
+    ctx = _ctx(g, [0.0, -5.0], 1.0)
+    for e_rem in (18.0, 30.0):
+        obs = _obs(e_rem)
+        t = decision_terms(ctx, obs, EWRPlanner().decide(ctx, obs))
+        s = check_summary(t)
+        if t["check"] == "margin":
+            assert s == f"margin: {t['edge']['margin_wh']:.1f} Wh on edge {t['edge']['edge']} (to 1)"
+        else:
+            assert t["check"] == "lookahead"
+            assert s == f"lookahead: need {t['lookahead_need_wh']:.1f} Wh > E_rem {e_rem:.1f} Wh"
+    obs = _obs(100.0)
+    t = decision_terms(ctx, obs, EWRPlanner().decide(ctx, obs))
+    assert t["check"] == "admissible" and check_summary(t) == "" and check_summary(None) == ""

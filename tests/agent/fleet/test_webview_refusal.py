@@ -24,6 +24,7 @@ from agent.fleet.coordinator import Coordinator, mission_from_scenario
 from agent.fleet.webview import FleetView, format_table
 from agent.runtime.agent import Agent
 from agent.config import AgentConfig, FlightParams, LinkParams, ScenarioParams
+from agent.runtime.status_line import status_text
 from agent.runtime.warmup import prewarm
 from bench.winds import KT_PER_M_S, PROFILE_30M, write_sim_config, write_wind_log
 
@@ -69,16 +70,16 @@ def test_a_sortie_refused_at_launch_shows_as_refused_with_its_reason(tmp_path):
             while not task.done():
                 await asyncio.sleep(0.1)
                 st = view.sample()
-                seen.append(dict(st["uavs"][0], table=format_table(st)))
+                seen.append(dict(st["uavs"][0], table=format_table(st), line=status_text(agent)))
             results = task.result()
             await asyncio.sleep(1.0)                      # the last status and the abort event reach the coordinator
-            return results, view.sample(), co.status[0]
+            return results, view.sample(), co.status[0], list(co.handed_back)
         finally:
             await client.stop()
             await co.stop()
 
     try:
-        results, final, last_status = asyncio.run(asyncio.wait_for(fly(), 150.0))
+        results, final, last_status, handed = asyncio.run(asyncio.wait_for(fly(), 150.0))
     finally:
         sim.terminate()
         sim.communicate(timeout=10)
@@ -96,3 +97,13 @@ def test_a_sortie_refused_at_launch_shows_as_refused_with_its_reason(tmp_path):
     assert last_status.phase == "refused"
     assert "refused: not certifiable at launch" in format_table(final)
     assert final["deliveries"]["counts"]["aborted"] == 1 and final["deliveries"]["delivered"] == 0
+    # which check refused, in the agent's status line and the ledger's reason (issue 20 item 5): in a 12 m/s
+    # wind against a 12 m/s airframe no first edge survives the filter or its eps_W disk; the same words in both
+    lines = [u["line"] for u in seen if "refused: " in u["line"]]
+    assert lines, seen[-1]["line"]
+    said = re.search(r"refused: ((filter|margin|lookahead): [^|]*\bedge \d+ [^|]*?)( \| wind|$)", lines[-1])
+    assert said, lines[-1]
+    assert ev["reason"].startswith("not certifiable at launch: ") and f"[{said.group(1)}]" in ev["reason"], ev
+    # recourse: the refusal is handed back; UAV 0 is the only live UAV, so the truck takes it
+    assert len(handed) == 1 and handed[0][1:3] == (0, None), handed
+    assert ev["reason"].endswith("; handed back to the truck"), ev

@@ -75,3 +75,32 @@ def test_status_text_shows_a_pilot_and_an_unobserved_vehicle():
     a.pilot.active, a._failsafe_active = False, False
     a.unobserved = "streams [33] stale for more than 10 s"
     assert "UNOBSERVED" in status_text(a)
+
+
+def test_status_text_shows_the_check_that_refused_the_sortie():
+    """After a refusal (the driver's Refusal in its decision event) the line says which check decided and by
+    how much, for the rest of the sortie."""
+    import numpy as np
+
+    from agent.core.explain import decision_terms
+    from agent.core.graph import EdgeWind, compile_graph
+    from agent.core.params import ModelParams
+    from agent.core.planners import EWRPlanner
+    from agent.core.sortie import Refusal
+    from agent.core.step import ReturnWindows, StepContext, UavObservation
+
+    g = compile_graph(np.array([[0.0, 0.0], [0.0, 1000.0], [0.0, 2500.0]]), np.array([0, 1, 1, 2]),
+                      np.array([1, 0, 2, 1]), np.array([0]))
+    w = EdgeWind(np.tile([9.2, 0.0], (4, 1)), np.full(4, 0.3), np.zeros(4), np.tile([9.2, 0.0], (4, 1)))
+    ctx = StepContext(g, ModelParams(), 0.0, w, ReturnWindows.depot_only(1))
+    obs = UavObservation(0, 0.0, 0, 2, "outbound_loaded", 0.5, 100.0, 2.0)
+    d = EWRPlanner().decide(ctx, obs)
+    terms = decision_terms(ctx, obs, d)
+    a = _agent()
+    a.link = object()
+    a.view.t_s = 10.0
+    a._sortie = start_sortie(0, 2, 0, 0.5)
+    assert "refused" not in status_text(a)
+    a._refusal = Refusal(2, 0, 0, 10.0, terms["check"], d.reason, (9.2, 0.0), 0.3, True, terms)
+    assert f"| refused: filter: edge {g.edge_id(0, 1)} (to 1) +0.5 m/s |" in status_text(a)
+    a.log.close()
