@@ -40,6 +40,18 @@ def test_a_launch_refusal_records_the_deciding_check_and_its_estimate():
     assert r.check in ("margin", "lookahead")
 
 
+def test_a_turn_back_on_the_way_is_a_refusal_too():
+    """Energy drains faster than planned (20 Wh per step): the UAV turns back loaded on the way; the refusal
+    is recorded where it happened, with its check, and not as a launch refusal."""
+    sc, g, win = _world()
+    host = TeleportHost(g, e_rem_wh=PARAMS.uav.battery_capacity_wh, drain_wh=20.0, wind=(1.0, 0.0), eps=0.3)
+    res = _fly(host, sc, g, win)
+    assert res.state.outcome is Outcome.SAFE_ABORT and not res.state.delivered
+    r = res.refusal
+    assert r is not None and not r.at_launch and r.node != r.launch_node == int(sc.depot)
+    assert r.node in res.path and r.check in ("filter", "margin", "lookahead")
+
+
 def test_a_delivered_sortie_records_no_refusal():
     sc, g, win = _world()
     host = TeleportHost(g, e_rem_wh=PARAMS.uav.battery_capacity_wh, drain_wh=0.5, wind=(1.0, 0.0), eps=0.3)
