@@ -683,6 +683,7 @@ class SortieHost:
         if getattr(self, "_status_flags", None) is not None:   # the fleet status shows the divert's certified margin
             self._status_flags["divert_margin_wh"] = best["margin_wh"]
         self._diverting = True
+        self._divert_why = str(exc)              # the watch that decided it (status line)
         try:
             fp = self.cfg.flight
             for k, node in enumerate(route):

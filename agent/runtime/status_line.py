@@ -1,6 +1,7 @@
 """The live status line of ``ewr agent`` on stderr: phase, E_rem, last margin, next waypoint, wind +- eps, and
 after a refusal or an abort of the sortie the check that decided it (``refused: lookahead: need 81.2 Wh >
-E_rem 70.4 Wh``; :func:`agent.core.explain.check_summary` of the driver's :class:`agent.core.sortie.Refusal`).
+E_rem 70.4 Wh``; :func:`agent.core.explain.check_summary` of the driver's :class:`agent.core.sortie.Refusal`),
+and while diverting the watch that decided it (no headway, an energy burn beyond the certificate).
 
 The phase shows who has the vehicle: FAILSAFE, or PILOT (its mode and for how long) after a takeover, and
 UNOBSERVED while a needed telemetry stream is stale past its bound (:mod:`agent.runtime.watchdog`).
@@ -61,6 +62,8 @@ def status_text(agent) -> str:
     ref = getattr(agent, "_refusal", None)       # this sortie's refusal (the driver's decision event)
     if ref is not None:
         parts.append(f"refused: {check_summary(ref.terms) or ref.check}")
+    if getattr(agent, "_diverting", False):      # the progress / burn watch that decided the divert
+        parts.append(f"divert: {getattr(agent, '_divert_why', '') or '-'}")
     if math.isfinite(v.t_s):
         try:
             est = agent.estimator.estimate(v.t_s)

@@ -103,4 +103,6 @@ def test_status_text_shows_the_check_that_refused_the_sortie():
     assert "refused" not in status_text(a)
     a._refusal = Refusal(2, 0, 0, 10.0, terms["check"], d.reason, (9.2, 0.0), 0.3, True, terms)
     assert f"| refused: filter: edge {g.edge_id(0, 1)} (to 1) +0.5 m/s |" in status_text(a)
+    a._diverting, a._divert_why = True, "no headway: 4.2 m closer in 60 s toward node 3"
+    assert "| divert: no headway: 4.2 m closer in 60 s toward node 3 |" in status_text(a)
     a.log.close()
