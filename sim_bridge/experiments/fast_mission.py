@@ -52,6 +52,17 @@ it is left at the depot after the truck has gone. The battery swap takes ``swap_
 landing. Without ``truck_launch``, the truck is only a base: the UAV relaunches where it landed while the
 truck is still there, otherwise at the truck's next stop or the depot.
 
+**Recourse** (the agent's ``[recourse]``, :class:`agent.core.sortie.RecoursePolicy`): each UAV flies a queue,
+its own customers first. A sortie that refuses its customer (the driver's :class:`agent.core.sortie.Refusal`,
+with the check that decided) puts it at the end of the queue; at its turn
+:func:`agent.core.sortie.recourse_action` retries it (the UAV's latest estimate or the launch node changed
+enough) or hands it back: to the next UAV not lost (:func:`agent.core.sortie.hand_back_to`), which flies it
+after its own tour (a UAV simulated earlier continues from where its tour ended), and refused there to the
+truck. A retry or a handed-back delivery launches only where its return target stays open through the
+launch decision (:func:`agent.core.sortie.launch_decision_covered`), else it goes on (hand back / truck).
+The first sorties of every UAV are those without recourse (same seeds): recourse only adds sorties after
+them. ``MissionResult.recourse`` and ``refusal_checks`` count it.
+
 **The late truck** (``truck_delay``, :class:`TruckDelay`; the stress experiment ``[truck_delay]`` of
 ``configs/paper.toml``, off in the headline tables): at mission time ``at_s`` (or when the first UAV turns
 back toward a truck stop after ``after_s``) the truck runs ``delay_s`` late from the stop it is driving to or

@@ -31,6 +31,11 @@ UAV landed safely on the truck or at the depot, a RETURN FAILURE if any UAV ran 
 the minimum over the mission (all UAVs, every decision that flies an edge) of the paper's
 E_rem - E_t(e) - E_ret(u) - E_safe(t, e) - dE_W(t, e), computed by the core for every method alike from
 the same estimate, clipped at -E_max (an eps ball reaching unflyable wind makes dE_W infinite).
+Every assigned delivery may be made by a UAV other than the assigned one: recourse (configs/agent.toml
+``[recourse]``) retries a refused customer or hands it to another UAV; a customer left to the truck is not
+made. Per trial: ``refusals`` (refused sorties) and ``refused_<check>`` by the check that decided them
+(filter, margin, lookahead, other: :mod:`agent.core.explain`), ``retried``, ``retried_delivered``,
+``handed_back``, ``handed_delivered``, ``handed_to_truck``; totals per method in the tables.
 
 Targets (stated in ``summary.json`` by the campaign itself, per budget): EWR has (1) the lowest R_fail of
 all methods, each pairwise difference significant by a one-sided exact McNemar test at p < alpha;
