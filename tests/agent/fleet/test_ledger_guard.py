@@ -86,7 +86,9 @@ def test_an_out_of_range_sequence_from_the_real_uav_is_renumbered(tmp_path):
             c0._last_seq[d] = 1_765_000_000_000     # as if numbered by the wall clock in ms
             c0.report_delivery(d, "in_flight")
             await until(lambda: co.ledger.get(d, 0).state == "in_flight", 5.0, "the renumbered event")
-            assert co.rejected_events["seq_out_of_range"] == 1 and c0.counters["renumbered"] == 1
+            # the client renumbers once; the coordinator may refuse the out-of-range event more than once,
+            # since under load the client's ack retry (0.2 s here) can resend it before the first ack arrives
+            assert co.rejected_events["seq_out_of_range"] >= 1 and c0.counters["renumbered"] == 1
             assert co.ledger.get(d, 0).last_event_seq == 1
     run(main(), 30.0)
 
