@@ -10,7 +10,9 @@ equal (``tests/core/test_kernels.py``):
   with two exact prunings: ``limit`` (nodes whose distance exceeds it are left at inf: for E_ret, a
   node farther than the fleet's largest E_rem can never pass the decision rule) and the stop nodes
   (stop once all of them are settled: every node on their shortest paths is settled before them);
-- :func:`ewr_choose` = :meth:`agent.core.planners.ewr.EWRPlanner._forward` for many UAVs at once.
+- :func:`ewr_choose` = :meth:`agent.core.planners.ewr.EWRPlanner._forward` for many UAVs at once;
+- :func:`held_target_bound` and :func:`hold_return_target`: the return target's hysteresis, one rule that
+  both :class:`agent.core.planners.ewr.EWRPlanner` and the fused fleet step call.
 
 Binary heap with lazy deletion; arrays are preallocated by the caller. Compiled on first use and
 cached on disk (``cache=True``).
@@ -39,7 +41,7 @@ G_PEN, G_ROB, G_IV, G_IVR, G_WPAR, G_WPERP, G_FLY, G_OK, G_LWH, G_DUR, G_DUR_MAX
 F_ENERGY, F_DE_W, F_SIGMA, F_PEN, F_COST, F_DUR, F_DUR_MAX, F_ROBUST, N_FIELDS = range(9)
 # prm: the parameter vector
 P_VA, P_VMIN_GS, P_RHO_PERP, P_LAM, P_BW, P_BT, P_BG, P_SIGMA_PER_EPS, P_RESERVE, P_ALPHA_W, P_ALPHA_B, \
-    P_ALPHA_P, P_DROP_S, P_LOOKAHEAD, P_SIGMA_RETURN, N_PRM = range(16)
+    P_ALPHA_P, P_DROP_S, P_LOOKAHEAD, P_SIGMA_RETURN, P_HOLD_WH, N_PRM = range(17)
 # pay_coef columns: P = p_nom + a_par W_par^2 + a_perp W_perp^2; still-air hover power; the hover power in
 # wind P_h(V) = K [(m g - c5' V^2)^2 + (c4 V^2)^2]^(3/4) + S V^3 (agent.core.energy.hover_coefficients)
 C_P_NOM, C_A_PAR, C_A_PERP, C_HOVER_W, C_H_K, C_H_MG, C_H_C5, C_H_C4, C_H_S4, N_COEF = range(10)
@@ -371,6 +373,7 @@ def param_vector(params) -> np.ndarray:
     prm[P_SIGMA_PER_EPS], prm[P_RESERVE], prm[P_ALPHA_W] = pl.sigma_per_eps, params.floor_wh, m.alpha_w
     prm[P_ALPHA_B], prm[P_ALPHA_P], prm[P_DROP_S] = m.alpha_b, m.alpha_p_wh, u.delivery_hover_s
     prm[P_LOOKAHEAD], prm[P_SIGMA_RETURN] = float(pl.lookahead), float(m.sigma_includes_return)
+    prm[P_HOLD_WH] = pl.target_hysteresis_wh
     return prm
 
 
@@ -637,6 +640,48 @@ def _edge_max_polygon(k, dn, de, rr, length, unit, wind, pay_coef, p, va, pc, ps
         for q in range(nq):
             m = max(m, tmp[q])
         out[j] = m
+
+
+@njit(cache=True, error_model="numpy")
+def held_target_bound(nodes, start, count, out_ptr, dst, robust, dur_max, targets, offsets, open_until, t_now):
+    """Bound of the held return: the rest ``nodes[start:count]`` of the return being flown, re-priced at
+    this step (robust edge weights E + dE_W added left to right, then the target's hover-wait offset from
+    now, as the return search prices it); inf if an edge is no longer admissible (robust weight inf),
+    the target is closed, or its window closes before the UAV's latest arrival (slowest ground speeds).
+    ``offsets``: the per-target offsets of the step (every open target); the depot costs 0."""
+    total = 0.0
+    t = t_now
+    for j in range(start, count - 1):
+        k = _edge_to(out_ptr, dst, nodes[j], nodes[j + 1])
+        if k < 0:
+            return INF
+        total += robust[k]
+        t += dur_max[k]
+    last = nodes[count - 1]
+    tail = INF
+    tail_d = INF
+    found = False
+    for i in range(targets.shape[0]):
+        if targets[i] == last:
+            found = True
+            tail = min(tail, offsets[i])
+            tail_d = min(tail_d, 0.0 if i == 0 else INF)
+    if found and not math.isfinite(tail):
+        tail = tail_d
+    if not (t <= until_max(targets, open_until, last)):
+        return INF
+    return total + tail
+
+
+@njit(cache=True, error_model="numpy")
+def hold_return_target(best_wh, held_wh, budget_wh, threshold_wh):
+    """Hysteresis of the return target: keep the target being flown to while its return is certified
+    (bound ``held_wh`` <= ``budget_wh`` = E_rem - E_res - dE_soc) unless the best target's bound is lower by
+    more than ``threshold_wh`` (the certified margin gained by switching). An uncertifiable or infeasible
+    held return (inf, NaN or above the budget) is dropped at once."""
+    if not held_wh <= budget_wh:
+        return False
+    return not (held_wh - best_wh > threshold_wh)
 
 
 @njit(cache=True, error_model="numpy")

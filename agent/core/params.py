@@ -87,9 +87,14 @@ class PlannerParams:
     # certified (robust energy to it along the chosen route + its return > E_rem - E_safe), and never
     # revisit a waypoint within a leg (the per-edge rule alone can ping-pong between two admissible edges).
     lookahead: bool = True
+    # EWR: hysteresis of the return target (truck stop or depot) while returning: the target being flown to
+    # is kept while its return is still certified, unless another's certified margin is larger by more
+    # than this (an infeasible or uncertifiable target is dropped at once)
+    target_hysteresis_wh: float = 1.0
 
     def __post_init__(self) -> None:
         check_finite_range("lambda_risk", self.lambda_risk, 0.0, 1e6)
+        check_finite_range("target_hysteresis_wh", self.target_hysteresis_wh, 0.0, 1e4)
         check_finite_range("beta_w_wh_per_m_s", self.beta_w_wh_per_m_s, 0.0, 1e6)
         check_finite_range("beta_tau_wh_per_s", self.beta_tau_wh_per_s, 0.0, 1e6)
         check_finite_range("beta_g_wh_per_m_s", self.beta_g_wh_per_m_s, 0.0, 1e6)

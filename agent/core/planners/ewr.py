@@ -316,6 +316,23 @@ class EWRPlanner:
         off = off[np.isfinite(off)]
         return off.size > 0 and not self._divert(ctx, float(np.min(off)), budget_wh)
 
+    @staticmethod
+    def _held_bound(ctx: StepContext, obs: UavObservation, st: EdgeState, rem: tuple[list[int], float] | None,
+                    path: list[int], e_ret: float, budget: float) -> float | None:
+        """Hysteresis of the return target: when the fresh return goes elsewhere than the return being flown
+        (the certificate's rest ``rem``), that return's bound re-priced at this step if it is to be kept
+        (:func:`agent.core.kernels.hold_return_target`), else None. The fleet kernel calls the same two functions."""
+        if rem is None or len(rem[0]) < 2 or len(path) < 2 or path[-1] == rem[0][-1]:
+            return None
+        from agent.core.kernels import held_target_bound, hold_return_target
+
+        ka = ctx.graph.kernel_arrays()
+        nodes = np.asarray(rem[0], dtype=np.int64)
+        hb = float(held_target_bound(nodes, 0, nodes.size, ka["out_ptr"], ka["dst"], st.robust_energy_wh,
+                                     st.duration_max_s, ka["targets"], ctx.target_offsets_wh(obs.payload_kg),
+                                     ctx.windows.open_until_s, ctx.t_s))
+        return hb if hold_return_target(e_ret, hb, budget, ctx.params.planner.target_hysteresis_wh) else None
+
     def _return(self, ctx: StepContext, obs: UavObservation, st: EdgeState, reason: str) -> Decision:
         g = ctx.graph
         v = obs.node
@@ -337,9 +354,13 @@ class EWRPlanner:
         if not diverting and rem is not None and len(rem[0]) == 1 and ctx.target_available(v) \
                 and self._hover_fits(ctx, obs, v, budget):
             return Decision(edge=None, returning=True, target=v, path=(v,), reason="at certified return target")
-        use_cert = rem is not None and len(rem[0]) > 1 and (not math.isfinite(e_ret) or e_ret > budget) \
-            and rem[1] < e_ret
-        if use_cert and rem is not None:  # use_cert implies rem is not None
+        held = self._held_bound(ctx, obs, st, rem, path, e_ret, budget)
+        use_cert = held is None and rem is not None and len(rem[0]) > 1 \
+            and (not math.isfinite(e_ret) or e_ret > budget) and rem[1] < e_ret
+        if held is not None and rem is not None:  # held implies rem is not None
+            path = rem[0]
+            why = f"{reason}; holding return target {path[-1]} (bound {held:.2f} Wh)"
+        elif use_cert and rem is not None:  # use_cert implies rem is not None
             path = rem[0]
             why = f"{reason}; following the return certificate (bound {rem[1]:.2f} Wh)"
         else:

@@ -339,6 +339,8 @@ class FleetEWR:
                 reason = "at certified return target"
             elif why == fk.WHY_CERT:
                 reason = f"{base}; following the return certificate (bound {bound:.2f} Wh)"
+            elif why == fk.WHY_HOLD:
+                reason = f"{base}; holding return target {target} (bound {bound:.2f} Wh)"
             elif why == fk.WHY_BOUND:
                 reason = f"{base}; return bound {bound:.2f} Wh"
             elif why == fk.WHY_LAND:

@@ -34,12 +34,13 @@ import numpy as np
 from numba import njit
 
 from agent.core.kernels import (hover_bound, F_DUR_MAX, F_ROBUST, F_SIGMA, F_COST, F_DE_W, F_ENERGY, P_ALPHA_B,
-                                P_ALPHA_P, P_ALPHA_W, P_DROP_S, P_LOOKAHEAD, P_RESERVE, P_SIGMA_RETURN, edges_serial,
+                                P_ALPHA_P, P_ALPHA_W, P_DROP_S, P_HOLD_WH, P_LOOKAHEAD, P_RESERVE, P_SIGMA_RETURN,
+                                edges_serial, held_target_bound, hold_return_target,
                                 N_GEO, P_VA, best_admissible, edge_margin, goal_certifiable, route_latest_s, search,
                                 _route_need, _structured_pass, structured_workspace, until_max)
 
 INF = math.inf
-KERNELS_SHA256 = "eac38ee21147f4ffb87d27145a9609c7b5e6e132a4921a3257b5691c15e77e9c"  # of kernels.py (docstring)
+KERNELS_SHA256 = "0ed9f8a4b93fb492f068f28b65da7bebe2465512a580f757936479933c4f7723"  # of kernels.py (docstring)
 
 # rp_f / rp_i fields
 R_DIST, R_TRET, R_SRET, R_SUM = range(4)   # R_DIST: E_ret (structured); R_SUM: the per-edge sum
@@ -48,7 +49,7 @@ R_HOP, R_NEDGE, R_ROOT = range(3)
 O_SLOT, O_NODE, O_GOAL, O_PAY, O_EREM, O_SOC, O_RHO, O_PAYLOAD, O_T, N_OBS = range(10)
 # res_i columns
 X_EDGE, X_TARGET, X_PATH_LEN, X_N_OK, X_REASON, X_N_MARGINS, N_XI = range(7)
-WHY_ADMISSIBLE, WHY_AT_TARGET, WHY_AT_CERT_TARGET, WHY_CERT, WHY_BOUND, WHY_LAND, WHY_NO_PATH = range(7)
+WHY_ADMISSIBLE, WHY_AT_TARGET, WHY_AT_CERT_TARGET, WHY_CERT, WHY_BOUND, WHY_LAND, WHY_NO_PATH, WHY_HOLD = range(8)
 # status
 OK, BAD_WIND, BAD_OBS = 0, 1, 2
 
@@ -437,15 +438,29 @@ def fleet_step_kernel(out_ptr, dst, rev_ptr, rev_src, rev_eid, targets, length, 
             res_path[i, 0] = v
             res_i[i, X_REASON] = WHY_AT_CERT_TARGET
             continue
+        # hysteresis: the target being flown to (the certificate's) is kept while certified at this step,
+        # unless the fresh return's target is better by more than the threshold (EWRPlanner._return)
+        held = False
+        hb = INF
+        if ci >= 0 and cl - ci > 1 and L > 1 and res_path[i, L - 1] != cert_nodes[slot, cl - 1]:
+            hb = held_target_bound(cert_nodes[slot], ci, cl, out_ptr, dst, robust, dur_max, targets, off[p, 0],
+                                   open_until, t_now)
+            held = hold_return_target(er, hb, budget, prm[P_HOLD_WH])
         use_cert = False
         bound = INF
-        if ci >= 0 and cl - ci > 1:
+        if ci >= 0 and cl - ci > 1 and not held:
             s = 0.0
             for j in range(ci, cl - 1):
                 s += cert_bounds[slot, j]
             bound = s + cert_tail[slot]
             use_cert = ((not math.isfinite(er)) or er > budget) and bound < er
-        if use_cert:
+        if held:
+            L = cl - ci
+            for j in range(L):
+                res_path[i, j] = cert_nodes[slot, ci + j]
+            why = WHY_HOLD
+            res_f[i, 0] = hb
+        elif use_cert:
             L = cl - ci
             for j in range(L):
                 res_path[i, j] = cert_nodes[slot, ci + j]

@@ -263,7 +263,8 @@ def _odd_params(rng):
         uav=UavParams(battery_capacity_wh=float(rng.choice([100.0, 50.0, 30.0])),
                       reserve_wh=float(rng.choice([10.0, 5.0, 0.0])), delivery_hover_s=float(rng.choice([20.0, 0.0])),
                       hover_power_w=float(rng.choice([0.0, 0.0, 250.0]))),
-        planner=PlannerParams(lookahead=bool(rng.random() < 0.5)),
+        planner=PlannerParams(lookahead=bool(rng.random() < 0.5),
+                              target_hysteresis_wh=float(rng.choice([0.0, 1.0, 5.0, 50.0]))),
         margin=MarginParams(sigma_includes_return=bool(rng.random() < 0.5), alpha_w=float(rng.choice([2.0, 0.0]))))
 
 
@@ -343,6 +344,7 @@ def test_randomized_graphs_windows_and_params_decide_exactly_as_the_reference():
                    "returning; return bound X Wh", "returning; no return path", "returning; landing here"):
         assert seen[reason] > 5, (reason, seen)
     assert sum(v for k, v in seen.items() if "certificate" in k) > 5, seen
+    assert sum(v for k, v in seen.items() if "holding return target" in k) > 5, seen   # the hysteresis, same rule
 
 
 @pytest.mark.soak
