@@ -807,7 +807,7 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, SortieHost):
         while True:
             try:
                 r = await self.pilot_phase(customer)
-                return r, False
+                return r, "resumed_at_node" in r      # a resumed delivery goes on with the next sortie
             except PilotTakeover:
                 continue             # taken over again while flying the re-planned return
             except Diverted as dv:

@@ -8,14 +8,16 @@ is a takeover by a pilot or another client: from then on the agent sends no flig
 (:meth:`Agent.command` refuses them), keeps estimating and re-certifying the return from where the vehicle
 is (``certify_period_s``), and shows the pilot's state in the log and the status line. A pilot selecting a
 hand-back mode (``handback_modes``, GUIDED by default) gives control back: the agent re-plans from where the
-vehicle is (the divert's certificate at the planning airspeed, a hold is not a headway fault), certifies and
-flies to the certified target. A pilot who lands and disarms ends the sortie where the vehicle really is;
+vehicle is (the divert's certificate at the airspeed held, a hold is not a headway fault): with the parcel
+still on board and EWR's forward decision admissible from an end of the leg whose return certifies, it flies
+there and resumes the delivery; otherwise it flies to the certified return target and lands. A pilot who lands and disarms ends the sortie where the vehicle really is;
 a pilot keeping control past ``pilot_timeout_s`` ends the agent's part (exit 6, the vehicle is the pilot's).
 """
 
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import math
 import time
 
@@ -182,8 +184,67 @@ class PilotHost:
         if edge is None:
             raise FlightAnomaly("pilot hand-back with no edge to certify a return from")
         self.pilot.expect("guided")
+        resumed = await self._resume_delivery(customer, edge, u)
+        if resumed is not None:
+            return resumed
         await self.divert(FlightAnomaly("pilot hand-back: re-planned from where the vehicle is"), edge, u)
         raise FlightAnomaly("pilot hand-back: the divert returned without landing")   # pragma: no cover
+
+    def _resume_plan(self, customer: int, edge: int, u: int):
+        """After a hand-back with the parcel still on board: from where the vehicle is, each end x of the leg
+        whose return certifies (:meth:`divert_plan`, E_rem less the flight to x) is tried as the next waypoint
+        of the delivery: EWR's forward decision at x toward the customer (E_rem less that flight). The first
+        that is admissible (on along the leg before back; never the customer itself, whose arrival is the
+        drop's) is returned with its decision, else None (the return: :meth:`divert`)."""
+        s = self._sortie
+        if s is None or s.delivered or s.done or int(s.customer) != int(customer):
+            return None, None
+        dp = self.divert_plan(edge, u)
+        tried = []
+        for c in sorted(dp["candidates"], key=lambda c: c["node"] != u):
+            if not c["certified"] or c["node"] == customer or c["via_edge"] is None:
+                continue
+            obs = dataclasses.replace(c["obs"], goal=int(customer), phase="outbound_loaded",
+                                      payload_kg=float(s.payload_kg))
+            d = self.planner.decide(dp["ctx"], obs)
+            tried.append({"node": int(c["node"]), "edge": d.edge, "returning": d.returning, "reason": d.reason,
+                          "return_margin_wh": c["margin_wh"]})
+            if d.edge is not None and not d.returning:
+                return c, tried
+        return None, tried
+
+    async def _resume_delivery(self, customer: int, edge: int, u: int) -> dict | None:
+        """Resume the delivery after a hand-back when the certificate allows (:meth:`_resume_plan`): fly to
+        the certified waypoint, then fly the sortie on from there (the driver's launch is skipped: the vehicle
+        is airborne). None when it does not certify (the caller returns to a certified target instead)."""
+        from agent.core.sortie import Goto
+
+        best, tried = self._resume_plan(customer, edge, u)
+        self.log.write({"event": "pilot_resume_check", "t_s": _finite(self.view.t_s, -1.0), "edge": int(edge),
+                        "tried": tried, "resume": None if best is None else int(best["node"])})
+        if best is None:
+            return None
+        x, via = int(best["node"]), int(best["via_edge"])
+        fp = self.cfg.flight
+        self._goto_node = None
+        await self._perform(Goto(node=x, edge=via, timeout_s=fp.headway_window_s))
+        t_end = self.view.t_s + fp.sortie_timeout_s
+        while self._dist_to(x) > fp.acceptance_radius_m:   # bounded: headway watch (divert), battery, time
+            if self.view.battery_pct <= 0.0:
+                raise FlightAnomaly(f"battery empty resuming toward node {x}", land=True)
+            if self.view.t_s > t_end:
+                raise FlightAnomaly(f"resume to node {x} not done in {fp.sortie_timeout_s:.0f} s", land=True)
+            await self.hold_while_lost()
+            await self._perform(Goto(node=x, edge=via, timeout_s=fp.decision_period_s))
+        self._goto_node = None
+        self._resume_airborne = True
+        try:
+            r = await self.fly_sortie(customer, x)
+        finally:
+            self._resume_airborne = False
+        r["pilot"] = "handed back, delivery resumed"
+        r["resumed_at_node"] = x
+        return r
 
     def _pilot_certify(self, edge: int, u: int) -> None:
         try:

@@ -297,6 +297,11 @@ class SortieHost:
             self._on_event(eff)
             return None
         if isinstance(eff, Takeoff):
+            if getattr(self, "_resume_airborne", False) and self.view.armed and not self._on_ground():
+                self._resume_airborne = False      # a delivery resumed after a pilot's hand-back: already flying
+                self.log.write({"event": "takeoff_skipped", "why": "resumed airborne",
+                                "rel_alt_m": _finite(self.view.rel_alt_m, -1.0)})
+                return self._status()
             await self.launch(eff.alt_m)
             self._decision_pos_wall = math.nan  # the launch decision's latency includes the takeoff: not measured
             return self._status()

@@ -116,7 +116,8 @@ def test_a_pilot_takeover_mid_sortie_is_never_fought_and_the_hand_back_resumes_c
     """Flying a leg, a pilot selects LOITER and holds the copter for 3 s wall (120 s vehicle time, twice the
     headway window): the agent sends nothing, logs the takeover, keeps certifying the return, and does not
     read the hold as a headway fault. The pilot selects GUIDED: the agent re-plans from where the vehicle is,
-    flies to the certified target and lands there, and the run ends with the vehicle disarmed."""
+    certifies, and resumes the delivery (old code: flew to a certified return target and landed, the parcel
+    still on board); the run ends with the parcel delivered and the vehicle on the ground, disarmed."""
     core = make_vehicle(speedup=40.0)
 
     async def go(sim, gcs):
@@ -155,9 +156,14 @@ def test_a_pilot_takeover_mid_sortie_is_never_fought_and_the_hand_back_resumes_c
     assert "PILOT (mode 5" in out["status"], out["status"]
     assert "no_headway" not in names and not agent.failsafe_reasons, agent.failsafe_reasons
     assert any(e["event"] == "pilot_certify" and "certified" in e for e in ev)
+    check = [e for e in ev if e["event"] == "pilot_resume_check"]
+    assert check and check[0]["resume"] is not None, check
+    assert "takeoff_skipped" in names, names               # the resumed sortie starts in the air
     r = agent.results[-1]
-    assert r["pilot"] == "handed back" and r["landed_node"] == r["diverted"], r
-    assert not airborne and not armed and agent.exit_code in (0, 5)
+    assert r["pilot"] == "handed back, delivery resumed" and r["delivered"], r
+    assert r["resumed_at_node"] == check[0]["resume"], r
+    # after the hand-back the agent commanded again (GUIDED legs), and never a takeoff in the air
+    assert not airborne and not armed and agent.exit_code == 0, agent.exit_code
 
 
 @pytest.mark.timeout(200)
@@ -229,3 +235,48 @@ def test_a_pilot_keeping_control_past_the_timeout_ends_the_agents_part_cleanly(t
     assert "pilot_kept_control" in names and "failsafe" not in names, names
     assert after == [] and airborne and mode == LOITER, (after, airborne, mode)
     assert agent.results[-1]["pilot"] == "a pilot kept control" and agent.exit_code == 6
+
+
+@pytest.mark.timeout(200)
+def test_a_hand_back_after_the_delivery_returns_to_a_certified_target(tmp_path):
+    """The parcel is delivered; on a return leg a pilot selects LOITER, then GUIDED: nothing is left to
+    resume, so the agent re-plans from where the vehicle is and flies to a certified return target (the
+    'else return' of the hand-back), lands and disarms."""
+    core = make_vehicle(speedup=40.0)
+
+    async def go(sim, gcs):
+        agent = agent_for(sim.port, tmp_path, failsafe=FS, flight=FlightParams(converge_timeout_s=120.0),
+                          pilot=PilotParams(certify_period_s=0.5, takeover_grace_s=0.3))
+
+        async def pilot():
+            await _until(lambda: agent._sortie is not None and agent._sortie.delivered
+                         and agent._goto_node is not None and agent.view.rel_alt_m > 20.0
+                         and agent._dist_to(agent._goto_node) > 150.0, 150.0, "a return leg")
+            gcs.set_mode(LOITER)
+            await _until(lambda: agent.pilot.active, 10.0, "the takeover")
+            # past sim_bridge's 3 s (wall) retry window: an identical DO_REPOSITION re-sent sooner is taken
+            # for a retry of the one before the takeover and not flown (ArduCopter flies every COMMAND_INT)
+            await asyncio.sleep(3.5)
+            gcs.set_mode(GUIDED)
+        task = asyncio.create_task(pilot())
+        try:
+            await asyncio.wait_for(agent.run(connect_timeout_s=20.0), 180.0)
+        finally:
+            task.cancel()
+        return agent, sim.call(lambda: (sim.core.state.airborne, sim.core.state.armed))
+
+    with SimThread(core) as sim:
+        gcs = GroundStation(sim.port)
+        try:
+            agent, (airborne, armed) = asyncio.run(go(sim, gcs))
+        finally:
+            gcs.close()
+    ev = _events(tmp_path)
+    names = [e["event"] for e in ev]
+    assert "pilot_handback" in names and "pilot_resume" in names, names
+    check = [e for e in ev if e["event"] == "pilot_resume_check"]
+    assert check and check[0]["resume"] is None, check     # nothing to resume: the return
+    r = agent.results[-1]
+    assert r.get("pilot") == "handed back" and r["delivered"] and r["landed_node"] == r["diverted"], (r, names)
+    assert "takeoff_skipped" not in names
+    assert not airborne and not armed and agent.exit_code == 0, agent.exit_code
