@@ -218,6 +218,9 @@ class PilotParams:
     takeover_grace_s: float = 3.0       # after the agent's own mode command the old mode may still show this long
     pilot_timeout_s: float = 300.0      # the pilot keeps control this long (wall): the agent's part ends (exit 6)
     certify_period_s: float = 5.0       # under a pilot: re-certify the return from where the vehicle is this often
+    rc_stick_channels: tuple[int, ...] = (1, 2, 3, 4)   # RC_CHANNELS channels of the sticks (ArduPilot RCMAP_*)
+    rc_deadband_us: float = 100.0       # a stick further than this from its rest (RC_CHANNELS, us) is a pilot's input
+    rc_hold_s: float = 0.5              # ... for this long (wall); back within the deadband this long: released
 
     def __post_init__(self) -> None:
         modes = tuple(self.handback_modes)
@@ -227,6 +230,12 @@ class PilotParams:
         check_finite_range("takeover_grace_s", self.takeover_grace_s, 0.0, 60.0)
         check_finite_range("pilot_timeout_s", self.pilot_timeout_s, 1.0, 1e5)
         check_finite_range("certify_period_s", self.certify_period_s, 0.1, 600.0)
+        chans = tuple(self.rc_stick_channels)
+        check(len(chans) > 0 and all(isinstance(c, int) and 1 <= c <= 18 for c in chans), "rc_stick_channels",
+              f"{list(chans)} must be RC channel numbers 1-18")
+        object.__setattr__(self, "rc_stick_channels", chans)
+        check_finite_range("rc_deadband_us", self.rc_deadband_us, 1.0, 1000.0)
+        check_finite_range("rc_hold_s", self.rc_hold_s, 0.0, 60.0)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -294,6 +294,9 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, SortieHost):
             self._on_param_value(m)
         elif t == "COMMAND_ACK":
             self.vlink.on_command_ack(m)     # the agent's own ACKs only
+        elif t == "RC_CHANNELS":
+            if m.get_srcComponent() == self.cfg.link.vehicle_compid:
+                self._on_rc_channels(m)      # an RC override it did not command: a pilot takeover (pilot.py)
         elif t in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"):
             try:
                 self._mission_q.put_nowait(m)

@@ -101,7 +101,8 @@ STREAMS_COMMON = ((33, 10, True),    # GLOBAL_POSITION_INT
                   (74, 2, False),    # VFR_HUD
                   (245, 1, False))   # EXTENDED_SYS_STATE (landed_state: touchdown evidence; PX4 streams it at 5 Hz
                                      # by default, ArduCopter only on request)
-STREAMS_BY_AUTOPILOT = {"ardupilot": STREAMS_COMMON,                    # WIND_COV (231) is PX4's: DENIED
+STREAMS_BY_AUTOPILOT = {"ardupilot": STREAMS_COMMON + ((65, 2, False),),   # RC_CHANNELS: RC override detection
+                                                                           # (WIND_COV (231) is PX4's: DENIED)
                         "px4": STREAMS_COMMON + ((231, 2, False),)}
 REBOOT_CLOCK_JUMP_MS = 1000          # time_boot_ms going back by more than this is a reboot
 

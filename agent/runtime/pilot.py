@@ -4,7 +4,8 @@
 agent's latest command can lead to (its own mode and the ones the autopilot moves to by itself: PX4's
 AUTO.TAKEOFF -> AUTO.LOITER, RTL -> LAND), in the identified autopilot's numbering. While the vehicle is
 armed, a mode outside that set (no judgement for ``takeover_grace_s`` after the agent's own mode command: the heartbeat may not show it yet)
-is a takeover by a pilot or another client: from then on the agent sends no flight command
+is a takeover by a pilot or another client, and so is an RC override (:class:`RcWatch`: the vehicle's RC_CHANNELS
+show a stick away from its rest; the agent never overrides): from then on the agent sends no flight command
 (:meth:`Agent.command` refuses them), keeps estimating and re-certifying the return from where the vehicle
 is (``certify_period_s``), and shows the pilot's state in the log and the status line. A pilot selecting a
 hand-back mode (``handback_modes``, GUIDED by default) gives control back: the agent re-plans from where the
@@ -51,6 +52,7 @@ class ModeWatch:
         self.since = math.nan
         self.mode = -1
         self.takeovers = 0
+        self.by_rc = False             # the takeover is an RC override (sticks), not a mode change
 
     def _sets(self) -> dict:
         return MODE_SETS["px4" if self.autopilot() == "px4" else "ardupilot"]
@@ -90,6 +92,8 @@ class ModeWatch:
         """One vehicle HEARTBEAT: 'takeover' or 'handback' on a change of who has control, else None."""
         self.mode = int(mode)
         if self.active:
+            if self.by_rc:             # sticks held: the hand-back is their release (rc_release), not the mode
+                return None
             if armed and self.is_handback(mode):
                 self.active = False
                 self.expected = {m for n in self.p.handback_modes for m in self.modes_for(n) if m == mode} or \
@@ -104,6 +108,74 @@ class ModeWatch:
         self.takeovers += 1
         return "takeover"
 
+    def rc_takeover(self, now: float) -> bool:
+        """An RC override the agent did not command (it never sends one): True if it starts a takeover."""
+        if self.active:
+            return False
+        self.active, self.since, self.by_rc = True, now, True
+        self.takeovers += 1
+        return True
+
+    def rc_release(self, mode: int, armed: bool) -> str | None:
+        """The sticks are back: 'handback' if the vehicle is still in a hand-back mode (the pilot never left
+        it), else the takeover goes on as a mode takeover (GUIDED re-selected hands back)."""
+        if not (self.active and self.by_rc):
+            return None
+        self.by_rc = False
+        if armed and self.is_handback(mode):
+            self.active = False
+            return "handback"
+        return None
+
+
+class RcWatch:
+    """RC override detection from the vehicle's RC_CHANNELS (wall times are arguments).
+
+    A companion never sees another client's RC_CHANNELS_OVERRIDE (it is addressed to the autopilot, and a
+    router sends it there only); it sees the autopilot's RC_CHANNELS, which carry the channels it uses,
+    overrides applied (ArduPilot). The agent sends no override, so a stick channel (``rc_stick_channels``)
+    further than ``rc_deadband_us`` from where it rested when the vehicle was armed, for ``rc_hold_s``, is a
+    pilot's input; back within the deadband for ``rc_hold_s``, released. 0 and UINT16_MAX (no value) are not
+    judged. The rest position is taken anew whenever the vehicle is disarmed."""
+
+    def __init__(self, params):
+        self.p = params
+        self.rest: tuple[int, ...] | None = None
+        self.held = False
+        self._since = math.nan
+        self.last: tuple[int, ...] = ()
+        self.deviation_us = 0
+
+    def observe(self, channels, armed: bool, now: float) -> str | None:
+        """One RC_CHANNELS: 'override' or 'released' on a change, else None."""
+        idx = [c - 1 for c in self.p.rc_stick_channels]
+        if any(i >= len(channels) for i in idx):
+            return None
+        sticks = tuple(int(channels[i]) for i in idx)
+        self.last = sticks
+        if any(c in (0, 0xFFFF) for c in sticks):
+            return None
+        if not armed:
+            self.rest, self._since = sticks, math.nan
+            if self.held:
+                self.held = False
+                return "released"
+            return None
+        if self.rest is None:
+            self.rest = sticks
+            return None
+        self.deviation_us = max(abs(a - b) for a, b in zip(sticks, self.rest))
+        moved = self.deviation_us > self.p.rc_deadband_us
+        if moved != self.held:
+            if math.isnan(self._since):
+                self._since = now
+            if now - self._since >= self.p.rc_hold_s:
+                self.held, self._since = moved, math.nan
+                return "override" if moved else "released"
+        else:
+            self._since = math.nan
+        return None
+
 
 class PilotHost:
     """Pilot-takeover methods of :class:`agent.runtime.agent.Agent`."""
@@ -117,12 +189,40 @@ class PilotHost:
             if self._tick is not None:
                 self._tick.set()
 
+    def _on_rc_channels(self, m) -> None:
+        """One RC_CHANNELS of the vehicle: an RC override the agent did not command is a pilot takeover
+        (:class:`RcWatch`); the sticks' release hands back while the vehicle is still in a hand-back mode."""
+        rc = self.__dict__.get("_rc_watch")
+        if rc is None:
+            rc = self._rc_watch = RcWatch(self.cfg.pilot)
+        n = max(0, min(int(getattr(m, "chancount", 18)) or 18, 18))
+        chans = [int(getattr(m, f"chan{i}_raw")) for i in range(1, n + 1)]
+        now = time.monotonic()
+        change = rc.observe(chans, self.view.armed, now)
+        if change is None:
+            return
+        rec = {"via": "rc_override", "sticks": list(rc.last), "rest": list(rc.rest or ()),
+               "deviation_us": int(rc.deviation_us), "mode": int(self.view.custom_mode), "armed": bool(self.view.armed),
+               "t_s": _finite(self.view.t_s, -1.0), "rel_alt_m": _finite(self.view.rel_alt_m, -1.0),
+               "failsafe": bool(self._failsafe_active)}
+        if change == "override":
+            if self.pilot.rc_takeover(now):
+                self.log.write({"event": "pilot_takeover", **rec})
+            else:
+                self.log.write({"event": "pilot_rc_input", **rec})   # the pilot already has it (a mode change)
+        else:
+            got = self.pilot.rc_release(self.view.custom_mode, self.view.armed)
+            self.log.write({"event": "pilot_handback" if got == "handback" else "pilot_rc_released", **rec})
+        if self._tick is not None:
+            self._tick.set()
+
     def pilot_status(self) -> str | None:
         """The status line's pilot part, or None when the agent has control."""
         if not self.pilot.active:
             return None
         held = time.monotonic() - self.pilot.since
-        return f"PILOT (mode {self.pilot.mode}, {held:.0f} s)"
+        how = "RC override, " if self.pilot.by_rc else ""
+        return f"PILOT ({how}mode {self.pilot.mode}, {held:.0f} s)"
 
     def _pilot_edge(self):
         """The edge and its target the return is certified along: the leg being flown, else any out-edge of
@@ -281,4 +381,5 @@ class PilotHost:
 def raise_if_pilot(agent) -> None:
     """``_check``'s part: a takeover raises out of every mission wait (not in the failsafe or pilot phase)."""
     if agent.pilot.active and not getattr(agent, "_pilot_phase", False):
-        raise PilotTakeover(f"mode {agent.pilot.mode} not commanded by the agent")
+        how = "an RC override" if agent.pilot.by_rc else f"mode {agent.pilot.mode}"
+        raise PilotTakeover(f"{how} not commanded by the agent")

@@ -67,12 +67,13 @@ from sim_bridge.autopilot.codec import CodecMixin
 from sim_bridge.autopilot.commands import CommandsMixin
 from sim_bridge.autopilot.commands import _LastCommand
 from sim_bridge.autopilot.common import (AUTO, GUIDED, LAND, LOITER, MAV_CMD_NAME, MODE_NAMES, MODE_NUMBERS, RTL,
-                                         STABILIZE, M, _GROUND, _allow_any)
+                                         STABILIZE, M, _GROUND, _RequestedStream, _allow_any)
 from sim_bridge.autopilot.mission_protocol import MissionItem, MissionMixin, _Upload
 from sim_bridge.autopilot.modes import ModesMixin
 from sim_bridge.autopilot.params_protocol import Param, ParamsMixin
 from sim_bridge.autopilot.profiles import DEFAULT_PROFILE, PROFILES, AutopilotProfile, get_profile
 from sim_bridge.autopilot.px4 import Px4Mixin
+from sim_bridge.autopilot.rc import RcMixin
 from sim_bridge.autopilot.streams import StreamsMixin
 from sim_bridge.autopilot.transport import VehicleServer, parse_sim_endpoint  # noqa: F401
 from sim_bridge.params import SimConfig, TelemetryParams
@@ -86,7 +87,7 @@ __all__ = ["PROFILES", "AutopilotProfile", "AUTO", "GUIDED", "LAND", "LOITER", "
 
 
 # ---- the core -----------------------------------------------------------------------------------------
-class MavlinkVehicle(CodecMixin, StreamsMixin, ParamsMixin, CommandsMixin, ModesMixin, MissionMixin, Px4Mixin):
+class MavlinkVehicle(CodecMixin, StreamsMixin, ParamsMixin, CommandsMixin, ModesMixin, MissionMixin, Px4Mixin, RcMixin):
     """Sans-I/O MAVLink endpoint of one simulated copter (see the module docstring for the conventions).
 
     ``cfg`` gives the vehicle, battery, wind and telemetry models; ``series`` the replayed wind log.
@@ -233,6 +234,11 @@ class MavlinkVehicle(CodecMixin, StreamsMixin, ParamsMixin, CommandsMixin, Modes
         }
         if self.profile.request_data_stream:
             self._handlers[M.MAVLINK_MSG_ID_REQUEST_DATA_STREAM] = self._on_request_data_stream
+        if not self.profile.px4_semantics:      # ArduCopter's RC input (rc.py); PX4 SIH has no RC
+            self._rc_init()
+            self._handlers[M.MAVLINK_MSG_ID_RC_CHANNELS_OVERRIDE] = self._on_rc_channels_override
+            self._builders[M.MAVLINK_MSG_ID_RC_CHANNELS] = self._build_rc_channels
+            self._streams[M.MAVLINK_MSG_ID_RC_CHANNELS] = _RequestedStream(None, None, 0.0)
         if self.profile.arducopter_gcs:     # MAVFTP answered (FileNotFound): a ground station falls back at once
             self._handlers[M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL] = self._on_file_transfer_protocol
         self._commands = {
