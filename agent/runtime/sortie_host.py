@@ -582,7 +582,9 @@ class SortieHost:
         V_A. With it, for each end x of the edge (back to its source, on to ``u``) the part of the edge still
         to fly to x (its robust E + dE_W, pro rata) is taken off E_rem and EWR's return from x is certified:
         E_rem - E_back - E_ret(x) - E_res - dE_soc >= 0 (E_ret to the depot or a truck stop whose window is
-        open then). Returns the chosen plan (``plan``: None when no end certifies) and every candidate."""
+        open then); an end farther than 1.5 edge lengths from the vehicle does not certify (off the leg, e.g. after
+        a pilot's flight, the edge's price bounds nothing). Returns the chosen plan (``plan``: None when no end
+        certifies) and every candidate."""
         from agent.core.step import UavObservation
 
         g, v = self.graph, self.view
@@ -616,8 +618,11 @@ class SortieHost:
         length = float(g.length_m[edge])
         cands = []
         for x, fly_edge in ((a, self._edge_or_none(u, a)), (int(u), int(edge))):
-            frac = min(float(np.linalg.norm(here - g.ne_m[x])) / length, 1.5) if length > 0 else 0.0
-            ok_edge = fly_edge is not None and bool(st.robust_ok[fly_edge]) and math.isfinite(st.robust_energy_wh[fly_edge])
+            # the flight to x is priced as the part of the edge still to fly; farther than 1.5 edge lengths (a
+            # pilot flew the vehicle off the leg) the edge's robust energy bounds nothing: not certified
+            frac = float(np.linalg.norm(here - g.ne_m[x])) / length if length > 0 else 0.0
+            ok_edge = fly_edge is not None and bool(st.robust_ok[fly_edge]) and math.isfinite(st.robust_energy_wh[fly_edge]) \
+                and frac <= 1.5
             back_wh = frac * float(st.robust_energy_wh[fly_edge]) if ok_edge else math.inf
             back_s = frac * float(st.duration_max_s[fly_edge]) if ok_edge else math.inf
             obs = UavObservation(self.uav_id, t, x, None, phase, pay, en.e_rem_wh - back_wh if ok_edge else en.e_rem_wh,
