@@ -4,18 +4,21 @@
 agent's latest command can lead to (its own mode and the ones the autopilot moves to by itself: PX4's
 AUTO.TAKEOFF -> AUTO.LOITER, RTL -> LAND), in the identified autopilot's numbering. While the vehicle is
 armed, a mode outside that set (no judgement for ``takeover_grace_s`` after the agent's own mode command: the heartbeat may not show it yet)
-is a takeover by a pilot or another client: from then on the agent sends no flight command
+is a takeover by a pilot or another client, and so is an RC override (:class:`RcWatch`: the vehicle's RC_CHANNELS
+show a stick away from its rest; the agent never overrides): from then on the agent sends no flight command
 (:meth:`Agent.command` refuses them), keeps estimating and re-certifying the return from where the vehicle
 is (``certify_period_s``), and shows the pilot's state in the log and the status line. A pilot selecting a
 hand-back mode (``handback_modes``, GUIDED by default) gives control back: the agent re-plans from where the
-vehicle is (the divert's certificate at the planning airspeed, a hold is not a headway fault), certifies and
-flies to the certified target. A pilot who lands and disarms ends the sortie where the vehicle really is;
+vehicle is (the divert's certificate at the airspeed held, a hold is not a headway fault): with the parcel
+still on board and EWR's forward decision admissible from an end of the leg whose return certifies, it flies
+there and resumes the delivery; otherwise it flies to the certified return target and lands. A pilot who lands and disarms ends the sortie where the vehicle really is;
 a pilot keeping control past ``pilot_timeout_s`` ends the agent's part (exit 6, the vehicle is the pilot's).
 """
 
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import math
 import time
 
@@ -49,6 +52,7 @@ class ModeWatch:
         self.since = math.nan
         self.mode = -1
         self.takeovers = 0
+        self.by_rc = False             # the takeover is an RC override (sticks), not a mode change
 
     def _sets(self) -> dict:
         return MODE_SETS["px4" if self.autopilot() == "px4" else "ardupilot"]
@@ -88,6 +92,8 @@ class ModeWatch:
         """One vehicle HEARTBEAT: 'takeover' or 'handback' on a change of who has control, else None."""
         self.mode = int(mode)
         if self.active:
+            if self.by_rc:             # sticks held: the hand-back is their release (rc_release), not the mode
+                return None
             if armed and self.is_handback(mode):
                 self.active = False
                 self.expected = {m for n in self.p.handback_modes for m in self.modes_for(n) if m == mode} or \
@@ -102,6 +108,74 @@ class ModeWatch:
         self.takeovers += 1
         return "takeover"
 
+    def rc_takeover(self, now: float) -> bool:
+        """An RC override the agent did not command (it never sends one): True if it starts a takeover."""
+        if self.active:
+            return False
+        self.active, self.since, self.by_rc = True, now, True
+        self.takeovers += 1
+        return True
+
+    def rc_release(self, mode: int, armed: bool) -> str | None:
+        """The sticks are back: 'handback' if the vehicle is still in a hand-back mode (the pilot never left
+        it), else the takeover goes on as a mode takeover (GUIDED re-selected hands back)."""
+        if not (self.active and self.by_rc):
+            return None
+        self.by_rc = False
+        if armed and self.is_handback(mode):
+            self.active = False
+            return "handback"
+        return None
+
+
+class RcWatch:
+    """RC override detection from the vehicle's RC_CHANNELS (wall times are arguments).
+
+    A companion never sees another client's RC_CHANNELS_OVERRIDE (it is addressed to the autopilot, and a
+    router sends it there only); it sees the autopilot's RC_CHANNELS, which carry the channels it uses,
+    overrides applied (ArduPilot). The agent sends no override, so a stick channel (``rc_stick_channels``)
+    further than ``rc_deadband_us`` from where it rested when the vehicle was armed, for ``rc_hold_s``, is a
+    pilot's input; back within the deadband for ``rc_hold_s``, released. 0 and UINT16_MAX (no value) are not
+    judged. The rest position is taken anew whenever the vehicle is disarmed."""
+
+    def __init__(self, params):
+        self.p = params
+        self.rest: tuple[int, ...] | None = None
+        self.held = False
+        self._since = math.nan
+        self.last: tuple[int, ...] = ()
+        self.deviation_us = 0
+
+    def observe(self, channels, armed: bool, now: float) -> str | None:
+        """One RC_CHANNELS: 'override' or 'released' on a change, else None."""
+        idx = [c - 1 for c in self.p.rc_stick_channels]
+        if any(i >= len(channels) for i in idx):
+            return None
+        sticks = tuple(int(channels[i]) for i in idx)
+        self.last = sticks
+        if any(c in (0, 0xFFFF) for c in sticks):
+            return None
+        if not armed:
+            self.rest, self._since = sticks, math.nan
+            if self.held:
+                self.held = False
+                return "released"
+            return None
+        if self.rest is None:
+            self.rest = sticks
+            return None
+        self.deviation_us = max(abs(a - b) for a, b in zip(sticks, self.rest))
+        moved = self.deviation_us > self.p.rc_deadband_us
+        if moved != self.held:
+            if math.isnan(self._since):
+                self._since = now
+            if now - self._since >= self.p.rc_hold_s:
+                self.held, self._since = moved, math.nan
+                return "override" if moved else "released"
+        else:
+            self._since = math.nan
+        return None
+
 
 class PilotHost:
     """Pilot-takeover methods of :class:`agent.runtime.agent.Agent`."""
@@ -115,12 +189,40 @@ class PilotHost:
             if self._tick is not None:
                 self._tick.set()
 
+    def _on_rc_channels(self, m) -> None:
+        """One RC_CHANNELS of the vehicle: an RC override the agent did not command is a pilot takeover
+        (:class:`RcWatch`); the sticks' release hands back while the vehicle is still in a hand-back mode."""
+        rc = self.__dict__.get("_rc_watch")
+        if rc is None:
+            rc = self._rc_watch = RcWatch(self.cfg.pilot)
+        n = max(0, min(int(getattr(m, "chancount", 18)) or 18, 18))
+        chans = [int(getattr(m, f"chan{i}_raw")) for i in range(1, n + 1)]
+        now = time.monotonic()
+        change = rc.observe(chans, self.view.armed, now)
+        if change is None:
+            return
+        rec = {"via": "rc_override", "sticks": list(rc.last), "rest": list(rc.rest or ()),
+               "deviation_us": int(rc.deviation_us), "mode": int(self.view.custom_mode), "armed": bool(self.view.armed),
+               "t_s": _finite(self.view.t_s, -1.0), "rel_alt_m": _finite(self.view.rel_alt_m, -1.0),
+               "failsafe": bool(self._failsafe_active)}
+        if change == "override":
+            if self.pilot.rc_takeover(now):
+                self.log.write({"event": "pilot_takeover", **rec})
+            else:
+                self.log.write({"event": "pilot_rc_input", **rec})   # the pilot already has it (a mode change)
+        else:
+            got = self.pilot.rc_release(self.view.custom_mode, self.view.armed)
+            self.log.write({"event": "pilot_handback" if got == "handback" else "pilot_rc_released", **rec})
+        if self._tick is not None:
+            self._tick.set()
+
     def pilot_status(self) -> str | None:
         """The status line's pilot part, or None when the agent has control."""
         if not self.pilot.active:
             return None
         held = time.monotonic() - self.pilot.since
-        return f"PILOT (mode {self.pilot.mode}, {held:.0f} s)"
+        how = "RC override, " if self.pilot.by_rc else ""
+        return f"PILOT ({how}mode {self.pilot.mode}, {held:.0f} s)"
 
     def _pilot_edge(self):
         """The edge and its target the return is certified along: the leg being flown, else any out-edge of
@@ -182,8 +284,67 @@ class PilotHost:
         if edge is None:
             raise FlightAnomaly("pilot hand-back with no edge to certify a return from")
         self.pilot.expect("guided")
+        resumed = await self._resume_delivery(customer, edge, u)
+        if resumed is not None:
+            return resumed
         await self.divert(FlightAnomaly("pilot hand-back: re-planned from where the vehicle is"), edge, u)
         raise FlightAnomaly("pilot hand-back: the divert returned without landing")   # pragma: no cover
+
+    def _resume_plan(self, customer: int, edge: int, u: int):
+        """After a hand-back with the parcel still on board: from where the vehicle is, each end x of the leg
+        whose return certifies (:meth:`divert_plan`, E_rem less the flight to x) is tried as the next waypoint
+        of the delivery: EWR's forward decision at x toward the customer (E_rem less that flight). The first
+        that is admissible (on along the leg before back; never the customer itself, whose arrival is the
+        drop's) is returned with its decision, else None (the return: :meth:`divert`)."""
+        s = self._sortie
+        if s is None or s.delivered or s.done or int(s.customer) != int(customer):
+            return None, None
+        dp = self.divert_plan(edge, u)
+        tried = []
+        for c in sorted(dp["candidates"], key=lambda c: c["node"] != u):
+            if not c["certified"] or c["node"] == customer or c["via_edge"] is None:
+                continue
+            obs = dataclasses.replace(c["obs"], goal=int(customer), phase="outbound_loaded",
+                                      payload_kg=float(s.payload_kg))
+            d = self.planner.decide(dp["ctx"], obs)
+            tried.append({"node": int(c["node"]), "edge": d.edge, "returning": d.returning, "reason": d.reason,
+                          "return_margin_wh": c["margin_wh"]})
+            if d.edge is not None and not d.returning:
+                return c, tried
+        return None, tried
+
+    async def _resume_delivery(self, customer: int, edge: int, u: int) -> dict | None:
+        """Resume the delivery after a hand-back when the certificate allows (:meth:`_resume_plan`): fly to
+        the certified waypoint, then fly the sortie on from there (the driver's launch is skipped: the vehicle
+        is airborne). None when it does not certify (the caller returns to a certified target instead)."""
+        from agent.core.sortie import Goto
+
+        best, tried = self._resume_plan(customer, edge, u)
+        self.log.write({"event": "pilot_resume_check", "t_s": _finite(self.view.t_s, -1.0), "edge": int(edge),
+                        "tried": tried, "resume": None if best is None else int(best["node"])})
+        if best is None:
+            return None
+        x, via = int(best["node"]), int(best["via_edge"])
+        fp = self.cfg.flight
+        self._goto_node = None
+        await self._perform(Goto(node=x, edge=via, timeout_s=fp.headway_window_s))
+        t_end = self.view.t_s + fp.sortie_timeout_s
+        while self._dist_to(x) > fp.acceptance_radius_m:   # bounded: headway watch (divert), battery, time
+            if self.view.battery_pct <= 0.0:
+                raise FlightAnomaly(f"battery empty resuming toward node {x}", land=True)
+            if self.view.t_s > t_end:
+                raise FlightAnomaly(f"resume to node {x} not done in {fp.sortie_timeout_s:.0f} s", land=True)
+            await self.hold_while_lost()
+            await self._perform(Goto(node=x, edge=via, timeout_s=fp.decision_period_s))
+        self._goto_node = None
+        self._resume_airborne = True
+        try:
+            r = await self.fly_sortie(customer, x)
+        finally:
+            self._resume_airborne = False
+        r["pilot"] = "handed back, delivery resumed"
+        r["resumed_at_node"] = x
+        return r
 
     def _pilot_certify(self, edge: int, u: int) -> None:
         try:
@@ -220,4 +381,5 @@ class PilotHost:
 def raise_if_pilot(agent) -> None:
     """``_check``'s part: a takeover raises out of every mission wait (not in the failsafe or pilot phase)."""
     if agent.pilot.active and not getattr(agent, "_pilot_phase", False):
-        raise PilotTakeover(f"mode {agent.pilot.mode} not commanded by the agent")
+        how = "an RC override" if agent.pilot.by_rc else f"mode {agent.pilot.mode}"
+        raise PilotTakeover(f"{how} not commanded by the agent")
