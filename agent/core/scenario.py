@@ -846,7 +846,7 @@ def _build_edges(ne: np.ndarray, links: int, cap_m: float, strict: bool = True,
 
 
 def next_launch(sc: Scenario, customer: int, landed_node: int, t_ready_s: float, *,
-                truck_assisted: bool = True) -> tuple[int, float]:
+                truck_assisted: bool = True, decision_s: float = 0.0) -> tuple[int, float]:
     """Where and when a UAV launches for ``customer``, ready (battery swapped) at ``t_ready_s`` after
     landing at ``landed_node`` (the depot at the start of the mission, at t = 0).
 
@@ -856,6 +856,9 @@ def next_launch(sc: Scenario, customer: int, landed_node: int, t_ready_s: float,
     (or is at) that is closest to the customer, at ``max(arrival, t_ready_s)``, or the depot if that
     is closer; ties go to the earlier launch. Without it: relaunch where it landed while the truck is
     still there, else at the truck's next stop, else the depot (the truck-as-base geometry).
+    A stop is a launch option only if the truck stays there ``decision_s`` after the launch (the launch
+    decision's takeoff, hover and convergence): a sortie refused at launch then lands where it took off,
+    not beside a truck that has left.
     """
     stops = [int(x) for x in sc.truck_stops]
     arrive = [float(x) for x in sc.truck_arrive_s]
@@ -871,11 +874,11 @@ def next_launch(sc: Scenario, customer: int, landed_node: int, t_ready_s: float,
     if not truck_assisted:
         if landed_node in stops:
             k = first
-            if t_ready_s <= depart[k]:
+            if t_ready_s + decision_s <= depart[k]:
                 return landed_node, t_ready_s
             for j in range(k + 1, len(stops)):
                 t_j = max(arrive[j], t_ready_s)
-                if t_j <= depart[j]:
+                if t_j + decision_s <= depart[j]:
                     return stops[j], t_j
             return depot, t_back
         return depot, t_ready_s
@@ -885,7 +888,7 @@ def next_launch(sc: Scenario, customer: int, landed_node: int, t_ready_s: float,
     if on_truck:
         for j in range(first, len(stops)):
             t_j = max(arrive[j], t_ready_s)
-            if t_j <= depart[j]:
+            if t_j + decision_s <= depart[j]:
                 options.append((dist(stops[j]), t_j, stops[j]))
         options.append((dist(depot), t_ready_s if landed_node == depot else t_back, depot))
     else:

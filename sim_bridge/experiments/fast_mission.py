@@ -412,6 +412,7 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
 
     recourse = agent.recourse
     policy0 = sortie_policy(flight)
+    decide_s = policy0.min_hover_s + policy0.converge_timeout_s     # a launch stop's window covers its decision
     n_uav = len(sc.assignment)
     uav_state: dict[int, dict] = {}
     pending: dict[int, list[int]] = {v: [] for v in range(n_uav)}   # handed-back deliveries per UAV
@@ -452,9 +453,11 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
             cust, kind = queue.popleft()
             u["held"].add(cust)
             k = u["k"]
-            node, t = next_launch(sc, int(cust), landed, t_ready, truck_assisted=fid.truck_launch)
+            node, t = next_launch(sc, int(cust), landed, t_ready, truck_assisted=fid.truck_launch,
+                                  decision_s=decide_s)
             if n_late(t):      # the truck is late by then: it launches on its real schedule
-                node, t = next_launch(sched(n_late(t))[0], int(cust), landed, t_ready, truck_assisted=fid.truck_launch)
+                node, t = next_launch(sched(n_late(t))[0], int(cust), landed, t_ready, truck_assisted=fid.truck_launch,
+                                      decision_s=decide_s)
             if kind != "first":     # recourse flies only from a launch that stays a return target until it decides
                 covered = launch_decision_covered(_open_until(sched(n_late(t))[0], node, t), t, policy0)
             if kind == "deferred":   # the recourse rule (agent.core.sortie.recourse_action) at its turn

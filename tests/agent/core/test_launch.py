@@ -62,3 +62,22 @@ def test_truck_as_base_geometry_is_the_old_rule(sc):
     node, t = next_launch(sc, c, stops[-1], after, truck_assisted=False)
     assert node == int(sc.depot) and t == max(float(sc.truck_return_s), after)
     assert math.isfinite(t)
+
+
+@pytest.mark.parametrize("truck_assisted", [True, False])
+def test_a_stop_the_truck_leaves_before_the_launch_decision_is_no_launch_point(sc, truck_assisted):
+    """Ready at stop k 10 s before the truck leaves, with a 60 s launch decision (takeoff, hover,
+    convergence): launching there would leave a sortie refused at launch beside a truck that has gone."""
+    stops = [int(x) for x in sc.truck_stops]
+    for k in range(len(stops) - 1):
+        t_ready = float(sc.truck_depart_s[k]) - 10.0
+        if t_ready < float(sc.truck_arrive_s[k]):
+            continue
+        for c in [int(x) for x in sc.uav_customers]:
+            node, t = next_launch(sc, c, stops[k], t_ready, truck_assisted=truck_assisted, decision_s=60.0)
+            assert node != stops[k] or t + 60.0 <= float(sc.truck_depart_s[k])
+            if node in stops:
+                assert t + 60.0 <= float(sc.truck_depart_s[stops.index(node)])
+        # without the decision time the old rule launches there (the test can fail)
+        if not truck_assisted:
+            assert next_launch(sc, int(sc.uav_customers[0]), stops[k], t_ready, truck_assisted=False)[0] == stops[k]
