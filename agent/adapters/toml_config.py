@@ -133,7 +133,18 @@ def load_model_params(path: str | Path | None = None):
         "uav": UavParams, "power_model": PowerModelParams, "planner": PlannerParams, "margin": MarginParams,
         **_power_calibration_section(),      # validated here, read by load_power_calibration
     })
-    return ModelParams(uav=secs["uav"], power=secs["power_model"], planner=secs["planner"], margin=secs["margin"])
+    power = secs["power_model"]
+    src = Path(path or DEFAULT_UAV_CONFIG)
+    if "model_error_rel" in (read_toml(src).get("power_model") or {}):
+        raise ConfigError(f"{src}: [power_model] model_error_rel: not a key; the power-model term is set from "
+                          f"[power_calibration] fit_rel_error (`ewr calibrate --power`)")
+    cal = secs.get("power_calibration")
+    if cal is not None and cal.legs > 0:     # the budget's power-model term: z fit_rel_error, one-sided
+        from statistics import NormalDist
+
+        z = NormalDist().inv_cdf(secs["planner"].confidence)
+        power = dataclasses.replace(power, model_error_rel=z * cal.fit_rel_error)
+    return ModelParams(uav=secs["uav"], power=power, planner=secs["planner"], margin=secs["margin"])
 
 
 def _power_calibration_section() -> dict:

@@ -35,6 +35,10 @@ wind_energy_error_bound, now the exact secant slope instead of a gradient bound)
 speed over the disk is bounded by the slowest vertex (V_G is concave: its minimum over the polygon is
 at a vertex). Where a vertex is unflyable (crosswind >= V_A or no headway) dE_W is infinite.
 
+Power-model error (the budget's power-model term, counted once): every power above, cruise, load, wind and
+hover, is multiplied by 1 + ``PowerModelParams.model_error_rel`` (z times the calibration's per-leg fit error;
+0 uncalibrated), so each edge, the drop hover and every return are priced with the same over-bound.
+
 sigma_E = |grad_E(W_hat)| sigma_W with sigma_W = eps_W / k (k from the chi-square confidence).
 """
 
@@ -111,12 +115,13 @@ def _power_terms(params: ModelParams, payload_kg: float) -> PowerTerms:
     d1 = (p_plus - p_minus) / (2 * h)
     d2 = (p_plus - 2 * p_mid + p_minus) / (h * h)
     i2 = pw.turbulence_intensity ** 2
+    k = 1.0 + pw.model_error_rel          # the power-model term (module docstring)
     return PowerTerms(
         payload_kg=float(payload_kg),
-        p_nominal_w=float(p0 + p_load),
-        p_load_w=float(p_load),
-        a_par_w_per_m2s2=float(0.5 * scale * max(d2, 0.0) * i2),
-        a_perp_w_per_m2s2=float(0.5 * scale * max(d1 / va, 0.0) * i2),
+        p_nominal_w=float(k * (p0 + p_load)),
+        p_load_w=float(k * p_load),
+        a_par_w_per_m2s2=float(k * 0.5 * scale * max(d2, 0.0) * i2),
+        a_perp_w_per_m2s2=float(k * 0.5 * scale * max(d1 / va, 0.0) * i2),
     )
 
 
@@ -131,11 +136,12 @@ def hover_power_w(params: ModelParams, payload_kg: float) -> float:
 
 def _hover_power_w(params: ModelParams, payload_kg: float) -> float:
     u, pw = params.uav, params.power
+    k = 1.0 + pw.model_error_rel          # the power-model term (module docstring)
     if u.hover_power_w > 0:
-        return u.hover_power_w * liu_power_w(0.0, u.body_mass_kg + payload_kg, pw) / liu_power_w(0.0, u.body_mass_kg, pw)
+        return k * u.hover_power_w * liu_power_w(0.0, u.body_mass_kg + payload_kg, pw) / liu_power_w(0.0, u.body_mass_kg, pw)
     p_body = liu_power_w(u.airspeed_m_s, u.body_mass_kg, pw)
     scale = u.cruise_power_w / p_body if pw.calibrate_to_cruise_power else 1.0
-    return float(scale * liu_power_w(0.0, u.body_mass_kg + payload_kg, pw))
+    return float(k * scale * liu_power_w(0.0, u.body_mass_kg + payload_kg, pw))
 
 
 POLY_N = 12                                   # vertices of the circumscribed polygon of the eps_W disk
@@ -158,6 +164,7 @@ def hover_coefficients(params: ModelParams, payload_kg: float) -> tuple[float, f
             scale = u.cruise_power_w / liu_power_w(u.airspeed_m_s, u.body_mass_kg, pw) \
                 if pw.calibrate_to_cruise_power else 1.0
         cos_a = math.cos(math.radians(pw.pitch_deg))
+        scale *= 1.0 + pw.model_error_rel     # the power-model term (module docstring)
         memo[key] = (scale * (pw.k1 / pw.k2 + pw.c2), (u.body_mass_kg + payload_kg) * pw.gravity_m_s2,
                      pw.c5 * cos_a * cos_a, pw.c4, scale * pw.c4)
     return memo[key]

@@ -64,6 +64,13 @@ class PowerModelParams:
     turbulence_intensity: float = 0.17
     # Scale the model so that P(V_A, body mass) equals cruise_power_w (the paper's P_0).
     calibrate_to_cruise_power: bool = True
+    # The uncertainty budget's power-model term: every power the certificate prices (cruise, load, wind,
+    # hover) is the model's times (1 + this). Not a [power_model] key: the loader sets it from
+    # configs/uav.toml [power_calibration] fit_rel_error (the per-leg sd of E_model / E_actual - 1 that
+    # `ewr calibrate --power` measured) at the planner's one-sided confidence, z fit_rel_error
+    # (agent/adapters/toml_config.py); 0 without a calibration (the campaign's truth is this model: measured
+    # per edge, `ewr bench energy`).
+    model_error_rel: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("k1", "k2", "c2", "c4", "c5"):
@@ -71,6 +78,7 @@ class PowerModelParams:
         check_finite_range("pitch_deg", self.pitch_deg, 0.0, 45.0)
         check_finite_range("gravity_m_s2", self.gravity_m_s2, 0.0, 20.0, lo_open=True)
         check_finite_range("turbulence_intensity", self.turbulence_intensity, 0.0, 1.0)
+        check_finite_range("model_error_rel", self.model_error_rel, 0.0, 10.0)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -137,9 +137,11 @@ def fit_power_legs(legs: list[PowerLeg], params: ModelParams | None = None, *, m
 
 def model_offset_rel(fit_hover_w: float, fit_cruise_w: float, params: ModelParams) -> float:
     """How far the configured planner model is off the calibration: max over hover and cruise of
-    |P_config / P_calibrated - 1|, with the configured model's own hover and cruise power at body mass."""
+    |P_config / P_calibrated - 1|, with the configured model's own hover and cruise power at body mass (the
+    model itself: without the power-model term's over-bound)."""
     from agent.core.energy import hover_power_w, power_terms
 
+    params = dataclasses.replace(params, power=dataclasses.replace(params.power, model_error_rel=0.0))
     cruise = power_terms(params, 0.0).p_nominal_w
     hover = hover_power_w(params, 0.0)
     return float(max(abs(cruise / fit_cruise_w - 1.0), abs(hover / fit_hover_w - 1.0)))
