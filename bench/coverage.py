@@ -67,6 +67,7 @@ def fly(series, params, *, seed: int, duration_s: float, speedup: float, every_s
     from sim_bridge.wind.field import TrueWindField
 
     from agent.core.estimation.estimator import WindEstimator
+    from agent.core.pipeline import decision_mean, estimate_record
 
     cfg = sim_config(turbulence, 0.0)
     off = float(np.random.default_rng(seed).uniform(0.0, max(float(series.t_s[-1] - series.t_s[0])
@@ -106,10 +107,11 @@ def fly(series, params, *, seed: int, duration_s: float, speedup: float, every_s
             pts = a + f * (b - a)
             truth += np.array([field.mean_at(float(p[0]), float(p[1]), ALT_M, float(t)) for p, t in zip(pts, t_fly)])
         truth /= fracs.size
-        err = np.hypot(truth[:, 0] - e.north_m_s, truth[:, 1] - e.east_m_s)
-        speed = math.hypot(e.north_m_s, e.east_m_s)
+        (mn, me), var = decision_mean(estimate_record(e, s.t_s))    # what a decision is handed
+        err = np.hypot(truth[:, 0] - mn, truth[:, 1] - me)
+        speed = math.hypot(mn, me)
         out.append(np.stack([d_km, err, e.eps_m_s + eps_per_km_m_s * d_km,
-                             structure.shared_radius_m_s(e.eps_m_s, e.variability_m_s) + structure.radius_m_s(d_km),
+                             structure.shared_radius_m_s(e.eps_m_s, var) + structure.radius_m_s(d_km),
                              np.full(d_km.size, e.eps_m_s), np.full(d_km.size, speed)], axis=1))
     return {"rows": np.concatenate(out) if out else np.empty((0, 6))}
 
@@ -146,7 +148,7 @@ def fly_fleet(series, params, model_params, *, seed: int, n_uavs: int, cluster_m
     from agent.core.estimation.estimator import WindEstimator
     from agent.core.estimation.fleet_wind import FleetWindMap, WindObservation
     from agent.core.planners.fleet import local_edge_wind
-    from agent.core.pipeline import decision_inputs
+    from agent.core.pipeline import decision_inputs, decision_mean, estimate_record
 
     if n_uavs < 2:
         raise ValueError(f"bench coverage --fleet: {n_uavs} UAVs; a fleet needs at least 2")
@@ -214,8 +216,8 @@ def fly_fleet(series, params, model_params, *, seed: int, n_uavs: int, cluster_m
         graph = types.SimpleNamespace(ne_m=np.concatenate([a, b]), src=np.arange(n), dst=np.arange(n) + n,
                                       n_edges=n)
         fw = decision_inputs(graph, model_params, {"t_s": float(t)}, ne, None, None, fleet_obs, fleet_params)
-        sw = local_edge_wind(graph, (e.north_m_s, e.east_m_s), e.eps_m_s, e.tau_s, ne, structure=structure,
-                             variability_m_s=e.variability_m_s)
+        mean, var = decision_mean(estimate_record(e, s.t_s))
+        sw = local_edge_wind(graph, mean, e.eps_m_s, e.tau_s, ne, structure=structure, variability_m_s=var)
         truth = _truth(field, a, b, s.t_s + d_km * 1000.0 / arrival_speed_m_s)
         err_s = np.hypot(truth[:, 0] - sw.mean_ne_m_s[:, 0], truth[:, 1] - sw.mean_ne_m_s[:, 1])
         err_f = np.hypot(truth[:, 0] - fw.mean_ne_m_s[:, 0], truth[:, 1] - fw.mean_ne_m_s[:, 1])

@@ -85,14 +85,22 @@ class WindMapParams:
         return self._structure(confidence) if self.radius == "structure" else None
 
 
-ESTIMATE_KEYS = ("t_s", "north_m_s", "east_m_s", "eps_m_s", "tau_s", "converged", "variability_m_s")
+ESTIMATE_KEYS = ("t_s", "north_m_s", "east_m_s", "eps_m_s", "tau_s", "converged", "variability_m_s",
+                 "mean_north_m_s", "mean_east_m_s", "mean_variability_m_s")
 
 
 def estimate_record(est: Any, t_s: float) -> dict:
     """The plain record of a :class:`~agent.core.estimation.estimator.WindEstimate` that a decision reads (and
-    the flight log keeps, so ``ewr replay`` decides on the same numbers): :data:`ESTIMATE_KEYS`."""
+    the flight log keeps, so ``ewr replay`` decides on the same numbers): :data:`ESTIMATE_KEYS` (the window
+    mean's ``mean_*`` are None when the estimator has none)."""
     return {"t_s": float(t_s), "north_m_s": est.north_m_s, "east_m_s": est.east_m_s, "eps_m_s": est.eps_m_s,
-            "tau_s": est.tau_s, "converged": bool(est.converged), "variability_m_s": est.variability_m_s}
+            "tau_s": est.tau_s, "converged": bool(est.converged), "variability_m_s": est.variability_m_s,
+            **{k: _finite_or_none(getattr(est, k)) for k in ("mean_north_m_s", "mean_east_m_s", "mean_variability_m_s")}}
+
+
+def _finite_or_none(x: float) -> float | None:
+    """The record's optional numbers: None when absent (NaN: the flight log writes no NaN)."""
+    return float(x) if math.isfinite(x) else None
 
 
 def fleet_map(fleet_params: FleetWindParams | None, confidence: float, wind_map: WindMapParams | None = None
@@ -146,16 +154,22 @@ def decision_inputs(graph: CompiledGraph, params: ModelParams, est: Mapping[str,
         prev = _per_edge(prev_mean, graph.n_edges)
         return w if prev is None else dataclasses.replace(w, prev_mean_ne_m_s=prev)
     eps = wind_map.decision_eps_m_s(est)
-    return local_edge_wind(graph, (est["north_m_s"], est["east_m_s"]), eps, est["tau_s"], uav_ne,
+    mean, var = decision_mean(est)
+    return local_edge_wind(graph, mean, eps, est["tau_s"], uav_ne,
                            prev_mean, wind_map.eps_per_km_m_s, wind_map.tau_per_km_s,
                            structure=wind_map.structure_function(params.planner.confidence),
-                           variability_m_s=_variability(est))
+                           variability_m_s=var)
 
 
-def _variability(est: Mapping[str, Any]) -> float:
-    """The record's measured wind variability (m/s, a radius); NaN when it has none (eps_W stands in)."""
+def decision_mean(est: Mapping[str, Any]) -> tuple[tuple[float, float], float]:
+    """The mean wind a decision uses and its variability radius: the estimator's window mean of its own
+    estimates with the turbulence left in it (``mean_*``), when the record has them; else the latest
+    estimate with the measured spread (NaN: none, eps_W stands in)."""
+    mn, me, mv = (est.get(k) for k in ("mean_north_m_s", "mean_east_m_s", "mean_variability_m_s"))
+    if mn is not None and me is not None and mv is not None and all(math.isfinite(float(x)) for x in (mn, me, mv)):
+        return (float(mn), float(me)), float(mv)
     v = est.get("variability_m_s")
-    return float(v) if v is not None else math.nan
+    return (float(est["north_m_s"]), float(est["east_m_s"])), float(v) if v is not None else math.nan
 
 
 def _per_edge(prev_mean: npt.ArrayLike | None, n_edges: int) -> np.ndarray | None:

@@ -158,6 +158,13 @@ class WindEstimate:
     # radius (at the confidence) of the spread of the UAV's own recent estimates about their mean
     # ([filter] variability_window_s): what it measured of gusts and turbulence; eps_W while too few samples
     variability_m_s: float = math.nan
+    # the estimate of the MEAN wind, which an edge's energy follows ([filter] window_mean_output): the mean of
+    # those same window samples, and the radius (at the confidence) of the turbulence left in it, the spread's
+    # radius x min(1, sqrt(2 turbulence_time_s / span)); NaN when off or too few samples (then a decision uses
+    # the latest estimate and variability_m_s)
+    mean_north_m_s: float = math.nan
+    mean_east_m_s: float = math.nan
+    mean_variability_m_s: float = math.nan
 
     @property
     def mean_ne_m_s(self) -> np.ndarray:
@@ -889,21 +896,29 @@ class WindEstimator:
         recent = fp.source_recent_s
         srcs = tuple(s for s in SOURCES if t_s - self._last_acc[s] <= recent)
         conv = self._n_acc >= fp.converged_min_updates and eps <= fp.converged_max_eps_m_s
+        var, mn, me, mvar = self._variability(t_s, eps)
         return WindEstimate(t_s, self._w0, self._w1, c, 0.0, c, eps, tau, srcs, conv, self._n_acc,
-                            self._dis_on, self.disagreements, self._variability(t_s, eps))
+                            self._dis_on, self.disagreements, var, mn, me, mvar)
 
-    def _variability(self, t_s: float, eps: float) -> float:
-        """sqrt(chi2_2(confidence) s^2), s^2 the per-axis sample variance of the accepted estimates of the
-        last ``variability_window_s`` before t_s about their mean; eps_W with fewer than the minimum samples."""
+    def _variability(self, t_s: float, eps: float) -> tuple[float, float, float, float]:
+        """(r, mean_n, mean_e, r_mean) of the accepted estimates of the last ``variability_window_s`` before t_s:
+        r = sqrt(chi2_2(confidence) s^2), s^2 their per-axis sample variance about their mean (eps_W with
+        fewer than the minimum samples); their mean and the radius of the turbulence left in it,
+        r min(1, sqrt(2 T / span)) (the standard error of the mean over a span of a process with integral
+        time scale T = ``turbulence_time_s``); NaN without ``window_mean_output`` or the samples."""
         fp = self.params.filter
-        pts = [(n, e) for t, n, e in self._var_hist if t_s - fp.variability_window_s <= t <= t_s]
+        pts = [(t, n, e) for t, n, e in self._var_hist if t_s - fp.variability_window_s <= t <= t_s]
         k = len(pts)
         if k < fp.variability_min_samples:
-            return eps
-        mn = sum(p[0] for p in pts) / k
-        me = sum(p[1] for p in pts) / k
-        ss = sum((p[0] - mn) ** 2 + (p[1] - me) ** 2 for p in pts)
-        return math.sqrt(self._chi2_out * ss / (2.0 * (k - 1)))
+            return eps, math.nan, math.nan, math.nan
+        mn = sum(p[1] for p in pts) / k
+        me = sum(p[2] for p in pts) / k
+        ss = sum((p[1] - mn) ** 2 + (p[2] - me) ** 2 for p in pts)
+        r = math.sqrt(self._chi2_out * ss / (2.0 * (k - 1)))
+        if not fp.window_mean_output:
+            return r, math.nan, math.nan, math.nan
+        span = max(pts[-1][0] - pts[0][0], fp.variability_sample_s)     # the time the mean averages over
+        return r, mn, me, r * min(1.0, math.sqrt(2.0 * fp.turbulence_time_s / span))
 
     def stats(self) -> dict:
         """Counters: rejections by reason, gated / accepted per source, drag-channel skips, resets."""

@@ -71,6 +71,13 @@ class FilterParams:
     variability_window_s: float = 60.0
     variability_sample_s: float = 1.0
     variability_min_samples: int = 8
+    # the estimate of the MEAN wind (which an edge's energy follows; WindEstimate.mean_*): the mean of those
+    # window samples, not the latest one (which follows the turbulence), with the radius of the turbulence
+    # left in it, the spread's radius x min(1, sqrt(2 turbulence_time_s / span)) (the standard error of a
+    # window mean of a process with integral time scale T); false: decisions use the latest estimate and
+    # the spread
+    window_mean_output: bool = True
+    turbulence_time_s: float = 12.5           # T = L_u / V_A: MIL-F-8785C L_u ~ 150 m at 30 m, swept at 12 m/s
 
     def __post_init__(self) -> None:
         check(self.confidence is None, "confidence", f"{self.confidence!r} {CONFIDENCE_MOVED}")
@@ -98,6 +105,9 @@ class FilterParams:
         check_finite_range("variability_sample_s", self.variability_sample_s, 0.0, self.variability_window_s)
         check(isinstance(self.variability_min_samples, int) and 2 <= self.variability_min_samples <= 100_000,
               "variability_min_samples", f"{self.variability_min_samples!r} must be an integer in [2, 100000]")
+        check(isinstance(self.window_mean_output, bool), "window_mean_output",
+              f"{self.window_mean_output!r} must be true or false")
+        check_finite_range("turbulence_time_s", self.turbulence_time_s, 0.0, 1e4)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from agent.core.estimation.estimator import WindEstimator
 from agent.core.estimation.params import EstimatorParams
@@ -39,3 +40,53 @@ def test_steady_air_has_small_variability_and_gusts_large():
 def test_too_few_samples_stand_in_with_eps():
     first = _fly(0.0, seconds=6)[-1]
     assert first.variability_m_s == first.eps_m_s
+    assert math.isnan(first.mean_north_m_s) and math.isnan(first.mean_variability_m_s)
+
+
+TRUE_N, TRUE_E = -6.0 * math.cos(math.radians(200)), -6.0 * math.sin(math.radians(200))
+
+
+def test_the_window_mean_is_closer_to_the_mean_wind_than_the_latest_estimate():
+    """In gusts the latest estimate follows them; the mean of the window's estimates is the mean wind's
+    estimate (what an edge's energy follows), with the turbulence left in it as its variability radius."""
+    p = EstimatorParams().filter
+    latest, mean = [], []
+    for seed in range(6):
+        for e in _fly(1.0, seed=seed)[120:]:
+            latest.append(math.hypot(e.north_m_s - TRUE_N, e.east_m_s - TRUE_E))
+            mean.append(math.hypot(e.mean_north_m_s - TRUE_N, e.mean_east_m_s - TRUE_E))
+    assert np.median(mean) < 0.7 * np.median(latest), (np.median(mean), np.median(latest))
+    e = _fly(1.0)[-1]
+    span = p.variability_window_s - p.variability_sample_s      # samples 1 s apart fill the window
+    ratio = e.mean_variability_m_s / e.variability_m_s
+    assert ratio == pytest.approx(math.sqrt(2.0 * p.turbulence_time_s / span), rel=0.05)
+    assert 0.0 < ratio < 1.0
+
+
+def test_without_the_window_mean_a_decision_uses_the_latest_estimate():
+    """[filter] window_mean_output = false: no mean fields, and the decision's wind is the latest estimate with
+    the measured spread (the pipeline's fallback; old flight logs without the fields decide the same way)."""
+    from dataclasses import replace
+
+    from agent.core.pipeline import decision_mean, estimate_record
+
+    on = EstimatorParams()
+    off = replace(on, filter=replace(on.filter, window_mean_output=False))
+    for params in (on, off):
+        est = WindEstimator(params)
+        for k in range(1, 121):
+            est.position(float(k), 0.0, 0.0, 30.0, sysid=1)
+            if k % 2 == 0:
+                est.wind(float(k), 200.0 + 10.0 * math.sin(k / 7.0), 6.0 + math.cos(k / 5.0), sysid=1)
+        e = est.estimate(120.0)
+        (n, ea), var = decision_mean(estimate_record(e, 120.0))
+        if params is on:
+            assert (n, ea, var) == (e.mean_north_m_s, e.mean_east_m_s, e.mean_variability_m_s)
+            assert var < e.variability_m_s
+        else:
+            assert math.isnan(e.mean_north_m_s)
+            assert (n, ea, var) == (e.north_m_s, e.east_m_s, e.variability_m_s)
+    assert {estimate_record(e, 120.0)[k] for k in ("mean_north_m_s", "mean_east_m_s", "mean_variability_m_s")} \
+        == {None}                                                  # the flight log writes no NaN
+    old = {k: v for k, v in estimate_record(e, 120.0).items() if not k.startswith("mean_")}
+    assert decision_mean(old) == ((e.north_m_s, e.east_m_s), e.variability_m_s)
