@@ -19,6 +19,7 @@ BENCHES = {
     "refusals": "bench.refusals",
     "energy": "bench.energy",
     "certificate": "bench.certificate",
+    "budget": "bench.budget",
 }
 
 
