@@ -16,7 +16,8 @@ for the edge that decided (the chosen edge; for a refusal, the out-edge closest 
 ``check`` names what decided ("admissible", "filter", "margin", "lookahead", "returning") and
 ``flip_energy_wh`` the energy that would flip it for the deciding edge (the larger of the per-edge and the
 lookahead deficits; the slack when admitted). The wind budget at
-the UAV (the estimator's eps_W, the measured variability, the shared radius) comes with the estimate record.
+the UAV (the estimator's eps_W, the measured variability, the turbulence left in the window mean when the decision used
+it, the shared radius) comes with the estimate record.
 Pure: data in, a plain dict out (the flight log's ``decision`` events and the campaign trace keep it).
 """
 
@@ -95,8 +96,10 @@ def decision_terms(ctx: StepContext, obs: UavObservation, d: Decision,
     g = ctx.graph
     out: dict[str, Any] = {"wind": {"eps_shared_m_s": _f(ctx.wind.eps_shared_m_s)}}
     if estimate is not None:
+        mv = estimate.get("mean_variability_m_s")      # the window mean's, when the decision used it
         out["wind"].update(eps_estimator_m_s=_f(estimate.get("eps_m_s", math.nan)),
                            variability_m_s=_f(estimate.get("variability_m_s", math.nan) or math.nan),
+                           **({"mean_variability_m_s": _f(mv)} if mv is not None else {}),
                            converged=bool(estimate.get("converged", False)))
     v = obs.node
     lo, hi = int(g.out_ptr[v]), int(g.out_ptr[v + 1])
