@@ -162,14 +162,29 @@ def test_fleet_exchanges_everything(tmp_path):
 
             # telemetry is the lossy, periodic channel (drop-oldest inboxes; agents publish it every 0.5 s):
             # publish it as an agent does, periodically, until the coordinator has every UAV's (bounded)
+            # At least two rounds: a UAV that publishes twice from one point holds two map observations (its
+            # trail keeps its first one), so the fleet wind carries 3 to 6 observations, one UAV's or more each.
             t_end = time.monotonic() + 15.0
-            while not (len(co.status) == 3 and len(co.plans) == 3 and len(co.wind) == 3):
+            rounds = 0
+            while rounds < 2 or not (len(co.status) == 3 and len(co.plans) == 3 and len(co.wind) == 3):
                 assert time.monotonic() < t_end, "timed out after 15 s waiting for telemetry"
                 publish_telemetry()
+                rounds += 1
                 await asyncio.sleep(0.5)
             assert co.plans[1].path[-1] == c1.customers[0]
-            await until(lambda: all(fc.fleet_wind and len(fc.fleet_wind.observations) == 3 for fc in clients), 5.0,
-                        "fleet wind with three observations")
+
+            def newest_by_uav(fw):
+                newest = {}
+                for o in fw.observations if fw else ():
+                    if o.uav_id not in newest or o.t_s >= newest[o.uav_id].t_s:
+                        newest[o.uav_id] = o
+                return newest
+            await until(lambda: all(set(newest_by_uav(fc.fleet_wind)) == {0, 1, 2} for fc in clients), 5.0,
+                        "fleet wind with every UAV's observation")
+            for fc in clients:
+                for i, o in newest_by_uav(fc.fleet_wind).items():
+                    assert o.ne_m == (0.0, 100.0 * i) and o.wind_ne_m_s == (3.0 + i, -1.0), o
+                assert 3 <= len(fc.fleet_wind.observations) <= 6
             fused = c0.fleet_wind.fused_wind_ne_m_s
             assert 3.0 <= fused[0] <= 5.0 and fused[1] == pytest.approx(-1.0)
             # the fleet wind feeds the agent's per-edge estimate (FleetWindMap in the agent's own clock)
@@ -181,7 +196,7 @@ def test_fleet_exchanges_everything(tmp_path):
             near = np.hypot(mid[:, 0], mid[:, 1] - 100.0) < 1500.0
             assert near.any() and np.all((ew.mean_ne_m_s[near, 0] > 2.9) & (ew.mean_ne_m_s[near, 0] < 5.1))
             assert ew.eps_m_s[near].max() < 10.0  # far better than no data
-            assert len(c0.wind_map(1000.0, exclude_self=True).observations()) == 2
+            assert {o.source for o in c0.wind_map(1000.0, exclude_self=True).observations()} == {"uav1", "uav2"}
             # deliveries: in flight, then delivered / aborted; every event acknowledged
             for fc in clients:
                 fc.report_delivery(fc.assignment[0].delivery_id, "in_flight", t_s=2.0)
