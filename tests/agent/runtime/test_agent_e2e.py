@@ -16,12 +16,16 @@ import sys
 
 import pytest
 
-from agent.config import AgentConfig, FlightParams, LinkParams, ScenarioParams
+from agent.config import AgentConfig, FailsafeParams, FlightParams, LinkParams, ScenarioParams
 from agent.adapters.toml_config import REPO_ROOT, load_model_params
 from agent.cli.replay import replay
 from agent.runtime.agent import Agent
 
 SPEEDUP = 40.0
+# Scenarios of the agent's default size (10 customers, 2 UAVs) whose UAV 0 has close customers: these tests are
+# about the link, the landing and the failsafe, not the distance (seed 0's sorties go 2.6-2.9 km out).
+THREE_CLOSE = dict(customers=10, seed=17)   # UAV 0's first three customers 2.05, 0.93 and 1.18 km out
+ONE_CLOSE = dict(customers=6, seed=4)       # UAV 0's first customer 0.77 km out
 
 
 def start_sim(duration_s: float):
@@ -86,7 +90,8 @@ class SimSide(asyncio.DatagramProtocol):
             self.relay.transport.sendto(data, self.relay.agent_addr)
 
 
-async def fly(tmp_path, sim_port, sorties, cut_at_s=None, cut_on_command=None, cut_s=3.0, flight=None):
+async def fly(tmp_path, sim_port, sorties, cut_at_s=None, cut_on_command=None, cut_s=3.0, flight=None, scenario=None,
+              failsafe=None):
     """Fly ``sorties``; cut the link ``cut_at_s`` of vehicle time after the first climb through 20 m, or right
     after the agent sends the command named ``cut_on_command``, for ``cut_s`` wall seconds."""
     loop = asyncio.get_running_loop()
@@ -96,7 +101,8 @@ async def fly(tmp_path, sim_port, sorties, cut_at_s=None, cut_on_command=None, c
     t_out, _ = await loop.create_datagram_endpoint(lambda: side, local_addr=("127.0.0.1", 0))
     relay.sim_side = side
     cfg = AgentConfig(link=LinkParams(heartbeat_timeout_s=2.0), flight=flight or FlightParams(converge_timeout_s=120.0),
-                      scenario=ScenarioParams(max_sorties=sorties), flight_log=str(tmp_path / "flight.jsonl"))
+                      scenario=ScenarioParams(max_sorties=sorties, **(scenario or {})),
+                      failsafe=failsafe or FailsafeParams(), flight_log=str(tmp_path / "flight.jsonl"))
     agent = Agent(cfg, load_model_params(), f"udpout:127.0.0.1:{t_in.get_extra_info('sockname')[1]}")
 
     sent, command = asyncio.Event(), agent.command
@@ -137,8 +143,11 @@ async def fly(tmp_path, sim_port, sorties, cut_at_s=None, cut_on_command=None, c
 
 @pytest.mark.timeout(400)
 def test_agent_flies_three_sorties_and_survives_a_link_cut(tmp_path):
+    # touchdown evidence held 1 s of wall time, not 3 (40 vehicle seconds at 40x; the rule itself is
+    # test_agent_touchdown's): three landings, 6 s less
     with running_sim(duration_s=4 * 3600) as port:
-        agent, results, relay = asyncio.run(fly(tmp_path, port, sorties=3, cut_at_s=60.0))
+        agent, results, relay = asyncio.run(fly(tmp_path, port, sorties=3, cut_at_s=60.0, scenario=THREE_CLOSE,
+                                                failsafe=FailsafeParams(touchdown_hold_s=1.0)))
     assert len(results) == 3
     assert all(r["outcome"] in ("success", "safe_abort") for r in results), results
     assert sum(r["delivered"] for r in results) >= 2, results
@@ -166,7 +175,7 @@ def test_a_link_cut_during_landing_holds_instead_of_timing_out(tmp_path):
     flight = FlightParams(converge_timeout_s=120.0, land_timeout_s=7.0)
     with running_sim(duration_s=2 * 3600) as port:
         agent, results, relay = asyncio.run(fly(tmp_path, port, sorties=1, cut_on_command="land", cut_s=9.0,
-                                                flight=flight))
+                                                flight=flight, scenario=ONE_CLOSE))
     log = [json.loads(x) for x in (tmp_path / "flight.jsonl").read_text().splitlines()]
     events = [r["event"] for r in log]
     assert relay.dropped > 0 and "link_lost" in events and "link_restored" in events
@@ -182,7 +191,7 @@ def test_an_autopilot_that_does_not_land_in_time_gets_rtl_and_the_agent_ends_cle
     sortie and closes its log."""
     flight = FlightParams(converge_timeout_s=120.0, land_timeout_s=0.1)
     with running_sim(duration_s=2 * 3600) as port:
-        agent, results, _ = asyncio.run(fly(tmp_path, port, sorties=2, flight=flight))
+        agent, results, _ = asyncio.run(fly(tmp_path, port, sorties=2, flight=flight, scenario=ONE_CLOSE))
     log = [json.loads(x) for x in (tmp_path / "flight.jsonl").read_text().splitlines()]
     events = [r["event"] for r in log]
     assert agent.counters["flight_timeouts"] == 1 and "flight_timeout" in events
