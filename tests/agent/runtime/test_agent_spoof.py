@@ -23,7 +23,8 @@ N_SPOOF = 750
 
 async def _fly_and_spoof(tmp_path, port, link: LinkParams):
     cfg = AgentConfig(link=link, flight=FlightParams(converge_timeout_s=120.0),
-                      scenario=ScenarioParams(max_sorties=1), flight_log=str(tmp_path / "flight.jsonl"))
+                      scenario=ScenarioParams(max_sorties=1, customers=6, seed=4),   # 0.77 km out, not 2.6
+                      flight_log=str(tmp_path / "flight.jsonl"))
     agent = Agent(cfg, load_model_params(), f"udpout:127.0.0.1:{port}")
     spoofer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     spoofer.bind(("127.0.0.1", 0))
