@@ -83,7 +83,7 @@ def _agent(args, timeout):
 
 
 @pytest.mark.timeout(300)
-def test_ewr_agent_joins_the_coordinator_and_gets_its_assignment(tmp_path):
+def test_ewr_agent_joins_the_coordinator_and_gets_its_assignment(tmp_path, capsys):
     uav = 1
     want = [int(c) for c in generate_scenario(10, 3, seed=0).assignment[uav]]
     fleet = _fleet_toml(tmp_path, _free_tcp_port())
@@ -101,9 +101,12 @@ def test_ewr_agent_joins_the_coordinator_and_gets_its_assignment(tmp_path):
     # a UAV id beyond the fleet's mission is a one-line configuration error
     cfg = tmp_path / "agent6.toml"
     cfg.write_text("[scenario]\nuavs = 6\nuav_index = 5\n")
-    bad = _agent(["--check", "--config", str(cfg), "--fleet", str(fleet)], 60)
-    assert bad.returncode == 2 and "uav_index = 5" in bad.stderr and "has 3 UAVs" in bad.stderr, bad.stderr
-    assert "Traceback" not in bad.stderr
+    from agent.cli.main import main
+
+    capsys.readouterr()
+    rc = main(["agent", "--check", "--config", str(cfg), "--fleet", str(fleet)])   # in this process: no link opens
+    err = capsys.readouterr().err
+    assert rc == 2 and "uav_index = 5" in err and "has 3 UAVs" in err and "Traceback" not in err, err
 
 
 @pytest.mark.timeout(300)
@@ -129,7 +132,7 @@ def test_ewr_agent_flies_a_fleet_sortie_with_a_status_line(tmp_path):
     """One assigned sortie, flown by the `ewr agent` process against sim_bridge at 40x, in the fleet: the
     coordinator's ledger gets the UAV's delivery events, stderr (not a TTY) gets plain status lines."""
     uav = 0
-    fleet = _fleet_toml(tmp_path, _free_tcp_port())
+    fleet = _fleet_toml(tmp_path, _free_tcp_port(), seed=33)   # UAV 0's first customer 0.85 km out (seed 0: 2.6)
     co = _start_coordinator(fleet, 360.0)
     try:
         with running_sim(duration_s=4 * 3600, speedup=40.0, extra=("--profile", "ardupilot")) as port:
@@ -150,17 +153,21 @@ def test_ewr_agent_flies_a_fleet_sortie_with_a_status_line(tmp_path):
     assert re.search(r'"(in_flight|delivered|aborted|failed)"', co_out), co_out[-3000:]
 
 
-def test_bad_input_is_one_line_not_a_traceback(tmp_path):
-    p = _agent(["--mavlink", "bogus:1"], 60)
+def test_bad_input_is_one_line_not_a_traceback(tmp_path, capsys):
+    from agent.cli.main import main
+
+    p = _agent(["--mavlink", "bogus:1"], 60)     # the real process: exit code and stderr
     assert p.returncode == 2 and "mavlink endpoint 'bogus:1'" in p.stderr and "Traceback" not in p.stderr
-    p = _agent(["--check", "--fleet", str(tmp_path / "none.toml")], 60)
-    assert p.returncode == 2 and "no such file" in p.stderr and "Traceback" not in p.stderr
-    p = _agent(["--check", "--flight-log", "out/{nope}.jsonl"], 60)
-    assert p.returncode == 2 and "only {utc} and {uav}" in p.stderr and "Traceback" not in p.stderr
+    capsys.readouterr()
     bad = tmp_path / "agent.toml"
     bad.write_text("[battery]\ncapacity_tolerance_frac = 2.0\n")
-    p = _agent(["--check", "--config", str(bad)], 60)
-    assert p.returncode == 2 and "capacity_tolerance_frac" in p.stderr and "Traceback" not in p.stderr
+    # the same entry point in this process (no interpreter start each): an exception would fail the test here
+    for args, want in ((["--check", "--fleet", str(tmp_path / "none.toml")], "no such file"),
+                       (["--check", "--flight-log", "out/{nope}.jsonl"], "only {utc} and {uav}"),
+                       (["--check", "--config", str(bad)], "capacity_tolerance_frac")):
+        rc = main(["agent", *args])
+        err = capsys.readouterr().err
+        assert rc == 2 and want in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, (args, err)
 
 
 def test_one_flight_log_per_run():
