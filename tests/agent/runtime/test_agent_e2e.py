@@ -188,16 +188,22 @@ def test_a_link_cut_during_landing_holds_instead_of_timing_out(tmp_path):
 def test_an_autopilot_that_does_not_land_in_time_gets_rtl_and_the_agent_ends_cleanly(tmp_path):
     """A landing limit shorter than any real landing: the wait times out with the link up. The agent
     hands the vehicle to the autopilot's RTL (the failsafe), waits for touchdown, reports, flies no further
-    sortie and closes its log."""
+    sortie and closes its log. Every stream stalls for 1.5 s right after the RTL is acknowledged (shorter than
+    the heartbeat timeout: the link stays up), as a loaded machine stalls them: the stream watchdog re-requests
+    them, which is no flight command."""
     flight = FlightParams(converge_timeout_s=120.0, land_timeout_s=0.1)
     with running_sim(duration_s=2 * 3600) as port:
-        agent, results, _ = asyncio.run(fly(tmp_path, port, sorties=2, flight=flight, scenario=ONE_CLOSE))
+        agent, results, relay = asyncio.run(fly(tmp_path, port, sorties=2, flight=flight, scenario=ONE_CLOSE,
+                                                cut_on_command="rtl (flight timeout)", cut_s=1.5))
     log = [json.loads(x) for x in (tmp_path / "flight.jsonl").read_text().splitlines()]
     events = [r["event"] for r in log]
     assert agent.counters["flight_timeouts"] == 1 and "flight_timeout" in events
     assert "timed out" in next(r["what"] for r in log if r["event"] == "flight_timeout")
     # the timed-out sortie's result says so, and no second sortie was flown
     assert len(results) == 1 and "timed out" in results[0]["failsafe"], results
-    assert agent.acked_commands[-1] == "rtl (flight timeout)"  # sim_bridge acknowledged the RTL
+    # sim_bridge acknowledged the RTL, the last flight command (the watchdog's SET_MESSAGE_INTERVALs, sent when
+    # a stream stalls, are not flight commands: counting them made this test fail under load)
+    flight_commands = [c for c in agent.acked_commands if not c.startswith("set_message_interval")]
+    assert flight_commands[-1] == "rtl (flight timeout)" and relay.dropped > 0, agent.acked_commands[-5:]
     assert next(r for r in log if r["event"] == "failsafe_end")["outcome"] == "on_ground"
     assert events.count("sortie_start") == 1 and events[-1] == "end" and agent.exit_code == 3
