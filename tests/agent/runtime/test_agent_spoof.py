@@ -9,6 +9,7 @@ import asyncio
 import json
 import os
 import socket
+import time
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -44,6 +45,12 @@ async def _fly_and_spoof(tmp_path, port, link: LinkParams):
             state["sent"] += 1
             if i % 10 == 9:
                 await asyncio.sleep(0.002)   # paced so that loopback buffers drop nothing
+                # ... and at most 50 ahead of what the agent has read: UDP drops what a full socket buffer cannot
+                # take, and a loaded machine stalls the agent's loop (730 of 750 counted once under load)
+                t_wait = time.monotonic() + 10.0
+                while (state["sent"] - agent.link.stats.rejected["wrong_address"] > 50
+                       and time.monotonic() < t_wait):
+                    await asyncio.sleep(0.01)
         for _ in range(40):                  # does the agent talk to the spoofer? (it must not)
             try:
                 while spoofer.recv(2048):
