@@ -9,6 +9,7 @@ import asyncio
 import json
 import os
 import socket
+import time
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -23,7 +24,8 @@ N_SPOOF = 750
 
 async def _fly_and_spoof(tmp_path, port, link: LinkParams):
     cfg = AgentConfig(link=link, flight=FlightParams(converge_timeout_s=120.0),
-                      scenario=ScenarioParams(max_sorties=1), flight_log=str(tmp_path / "flight.jsonl"))
+                      scenario=ScenarioParams(max_sorties=1, customers=6, seed=4),   # 0.77 km out, not 2.6
+                      flight_log=str(tmp_path / "flight.jsonl"))
     agent = Agent(cfg, load_model_params(), f"udpout:127.0.0.1:{port}")
     spoofer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     spoofer.bind(("127.0.0.1", 0))
@@ -43,6 +45,12 @@ async def _fly_and_spoof(tmp_path, port, link: LinkParams):
             state["sent"] += 1
             if i % 10 == 9:
                 await asyncio.sleep(0.002)   # paced so that loopback buffers drop nothing
+                # ... and at most 50 ahead of what the agent has read: UDP drops what a full socket buffer cannot
+                # take, and a loaded machine stalls the agent's loop (730 of 750 counted once under load)
+                t_wait = time.monotonic() + 10.0
+                while (state["sent"] - agent.link.stats.rejected["wrong_address"] > 50
+                       and time.monotonic() < t_wait):
+                    await asyncio.sleep(0.01)
         for _ in range(40):                  # does the agent talk to the spoofer? (it must not)
             try:
                 while spoofer.recv(2048):
