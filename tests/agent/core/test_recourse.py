@@ -11,7 +11,8 @@ import pytest
 
 from agent.core.errors import ConfigError
 from agent.core.mission import Outcome
-from agent.core.sortie import RecoursePolicy, Refusal, SortiePolicy, hand_back_to, recourse_action
+from agent.core.sortie import (RecoursePolicy, Refusal, SortiePolicy, hand_back_to, launch_decision_covered,
+                               recourse_action)
 from tests.agent.core.test_sortie import PARAMS, TeleportHost, _fly, _world
 
 
@@ -109,3 +110,10 @@ def test_the_agent_config_loads_recourse_and_refuses_unknown_keys(tmp_path):
     bad.write_text("[recourse]\nmax_retry = 2\n")
     with pytest.raises(ConfigError, match="max_retry"):
         load_agent_config(bad)
+
+
+def test_a_recourse_launch_needs_its_stop_open_through_the_launch_decision():
+    pol = SortiePolicy(min_hover_s=20.0, converge_timeout_s=40.0)        # the decision: up to 60 s after launch
+    assert launch_decision_covered(100.0, 40.0, pol)                       # open exactly through it
+    assert not launch_decision_covered(100.0, 41.0, pol)                   # the truck leaves 1 s too early
+    assert launch_decision_covered(math.inf, 1e6, pol)                      # the depot never closes

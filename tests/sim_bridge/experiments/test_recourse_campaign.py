@@ -63,14 +63,19 @@ def test_a_handed_back_delivery_makes_the_trial_a_success(world):
     assert on.deliveries == on.assigned
 
 
-def test_recourse_never_launches_where_the_truck_leaves_before_the_decision(world):
-    """Seed 10 at B = 50: a handed-back delivery would launch from a truck stop the truck leaves before the
-    launch decision; refused there, the UAV has only the depot, 80 Wh away, left (a return failure that
-    the world without recourse does not have). Recourse hands it to the truck instead."""
-    off, on = _pair(world, 10, 50.0)
-    assert off.outcome == "safe_abort"
+@pytest.mark.parametrize("seed", [10, 12])
+def test_recourse_never_adds_a_return_failure(world, seed):
+    """Seed 10 at B = 50 was the world where a handed-back delivery launched from a truck stop the truck left
+    before the launch decision and was lost (80 Wh from the depot). Launches are now covered twice: by
+    ``next_launch(decision_s=...)`` for every sortie (tests/agent/core/test_launch.py fails on the old rule)
+    and by ``launch_decision_covered`` for recourse (tests/agent/core/test_recourse.py); this world no
+    longer reaches the hole since decisions use the window-mean wind, so here the paired property alone."""
+    off, on = _pair(world, seed, 50.0)
+    _consistent(off)
+    _consistent(on)
     assert on.outcome != "return_failure", on.crash_reason
-    assert on.recourse["handed_to_truck"] >= 1 and on.deliveries >= off.deliveries
+    assert off.outcome != "return_failure", off.crash_reason
+    assert on.deliveries >= off.deliveries
 
 
 def test_the_tables_count_refusals_by_deciding_check_and_recourse():
