@@ -184,6 +184,61 @@ async def companion_loss_check(agent) -> Check:
                                    require=bool(agent.cfg.failsafe.require_companion_loss_action))
 
 
+G_M_S2 = 9.80665
+# the speed limits the autopilot applies to a DO_CHANGE_SPEED: (tilt parameter, its unit in degrees, the
+# horizontal velocity limit or None). PX4: MPC_TILTMAX_AIR (deg), MPC_XY_VEL_MAX (m/s); ArduCopter: ANGLE_MAX
+# (centidegrees; it flies a DO_CHANGE_SPEED in GUIDED whatever WPNAV_SPEED says, ArduCopter/mode_guided.cpp)
+SPEED_LIMIT_PARAMS = {"px4": ("MPC_TILTMAX_AIR", 1.0, "MPC_XY_VEL_MAX"), "ardupilot": ("ANGLE_MAX", 0.01, None)}
+
+
+def tilt_limited_speed_m_s(tilt_max_deg: float, mcoef_per_s: float, bcoef_kg_m2: float,
+                           air_density_kg_m3: float) -> float:
+    """The steady airspeed at the autopilot's tilt limit: the drag model the estimator uses,
+    (mcoef + rho v / (2 B)) v = g tan(tilt) (agent.core.estimation.calibration), solved for v. ArduCopter SITL's
+    fitted drag (0.29 v + 0.025 v^2) at ANGLE_MAX 30 deg gives 10.3 m/s, the speed recorded there without a
+    DO_CHANGE_SPEED (``../shared/data/ardupilot-sitl/``); PX4 SIH (linear 1.0 /s) at 45 deg 9.8 m/s, recorded
+    "tilt-limited below about 10 m/s". inf when nothing limits it (no drag, a tilt of 90 deg)."""
+    if not (math.isfinite(tilt_max_deg) and 0.0 < tilt_max_deg < 90.0):
+        return math.inf
+    f = G_M_S2 * math.tan(math.radians(tilt_max_deg))
+    c = air_density_kg_m3 / (2.0 * bcoef_kg_m2) if bcoef_kg_m2 > 0 else 0.0
+    m = max(mcoef_per_s, 0.0)
+    if c > 0:
+        return (-m + math.sqrt(m * m + 4.0 * c * f)) / (2.0 * c)
+    return f / m if m > 0 else math.inf
+
+
+async def speed_limit(agent) -> dict:
+    """What the airframe can hold when the agent asks for V_A (DO_CHANGE_SPEED): the autopilot's horizontal
+    velocity limit (PX4 MPC_XY_VEL_MAX) and the tilt-limited speed from its tilt parameter with the drag model
+    calibrated for this airframe (``[drag]`` of configs/estimator.toml, only when enabled: uncalibrated
+    coefficients say nothing about this airframe). ``v_m_s`` inf when neither is known."""
+    tilt_name, scale, vmax_name = SPEED_LIMIT_PARAMS.get(agent.autopilot_name(), (None, 1.0, None))
+    out = {"v_m_s": math.inf, "tilt_param": tilt_name, "tilt_deg": None, "tilt_limited_m_s": None,
+           "vel_max_param": vmax_name, "vel_max_m_s": None}
+    if tilt_name is None:
+        return out
+    drag = getattr(getattr(agent.estimator, "params", None), "drag", None)
+    calibrated = drag is not None and bool(drag.enabled)
+    names = ([vmax_name] if vmax_name else []) + ([tilt_name] if calibrated else [])
+    if not names:
+        return out
+    got = await agent.read_params(names, agent.cfg.link.stream_timeout_s)
+    vmax = got.get(vmax_name) if vmax_name else None
+    if vmax is not None and math.isfinite(vmax) and vmax > 0:
+        out["vel_max_m_s"] = float(vmax)
+        out["v_m_s"] = min(out["v_m_s"], float(vmax))
+    tilt = got.get(tilt_name)
+    if tilt is not None and math.isfinite(tilt) and tilt > 0:
+        out["tilt_deg"] = float(tilt) * scale
+        if drag is not None and drag.enabled:
+            v = tilt_limited_speed_m_s(out["tilt_deg"], drag.mcoef_per_s, drag.bcoef_kg_m2, drag.air_density_kg_m3)
+            if math.isfinite(v):
+                out["tilt_limited_m_s"] = v
+                out["v_m_s"] = min(out["v_m_s"], v)
+    return out
+
+
 async def launch_checks(agent) -> None:
     """Before the first sortie of a run: the battery, power-model, wind-source and companion-loss checks; a BLOCK
     raises :class:`PreflightBlocked`."""

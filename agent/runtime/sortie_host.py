@@ -541,10 +541,14 @@ class SortieHost:
             if got is not None and math.isfinite(got) and got > 0:
                 reported = float(got) * scale
         v_plan = min(reported, v_model) if reported is not None else v_model
+        from agent.runtime.preflight import speed_limit   # the autopilot's limit: tilt (calibrated drag), PX4 vel max
+
+        lim = await speed_limit(self)
+        v_plan = min(v_plan, lim["v_m_s"])
         if v_plan != self.params.uav.airspeed_m_s:
             self.params = dataclasses.replace(self.params, uav=dataclasses.replace(self.params.uav, airspeed_m_s=v_plan))
         self.log.write({"event": "cruise_speed", "param": name, "reported_m_s": reported, "model_v_a_m_s": v_model,
-                        "planning_v_a_m_s": v_plan})
+                        "planning_v_a_m_s": v_plan, "limit": {k: x for k, x in lim.items() if k != "v_m_s"}})
 
     async def set_cruise_speed(self) -> None:
         """DO_CHANGE_SPEED (airspeed, the model's V_A) once airborne in GUIDED, where the autopilot keeps it for

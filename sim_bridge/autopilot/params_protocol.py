@@ -90,7 +90,10 @@ class ParamsMixin:
             # default 0 is what a companion's preflight must refuse)
             plist += [Param("EK3_DRAG_BCOEF_X", T.MAV_PARAM_TYPE_REAL32, 17.209, 0.0, 1000.0),
                       Param("EK3_DRAG_BCOEF_Y", T.MAV_PARAM_TYPE_REAL32, 17.209, 0.0, 1000.0),
-                      Param("EK3_DRAG_MCOEF", T.MAV_PARAM_TYPE_REAL32, 0.209, 0.0, 1.0)]
+                      Param("EK3_DRAG_MCOEF", T.MAV_PARAM_TYPE_REAL32, 0.209, 0.0, 1.0),
+                      # the lean-angle limit (cdeg; ArduCopter's default 3000): the simulated airframe's tilt limit
+                      Param("ANGLE_MAX", T.MAV_PARAM_TYPE_INT16, float(round(vp.max_tilt_deg * 100.0)), 1000.0,
+                            8000.0, writable=False)]
         if not self.profile.px4_semantics:
             # the GCS failsafe, ArduCopter 4.7's recorded defaults and types (mavproxy-gcs-session.tlog): disabled,
             # GCS = system 255. Stored and answered only: sim_bridge flies no GCS failsafe
