@@ -31,6 +31,7 @@ import logging
 import math
 import time
 
+import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from agent.runtime.common import CommandError, HandedOver, _finite
@@ -168,6 +169,7 @@ class FailsafeHost:
         if self._sortie is not None and not self._sortie.done:
             self._report(self._sortie, "failed", reason)
         outcome = "on_ground"
+        self._rtl_point_set = False
         t_end = time.monotonic() + fp.rtl_timeout_s
         try:
             if self.view.last_heartbeat_wall == -math.inf:
@@ -180,6 +182,8 @@ class FailsafeHost:
                 await self._failsafe_command(action, label, t_end)
                 outcome = "handed_over"
                 outcome = await self._failsafe_wait(action, label, t_end)
+                if outcome == "on_ground":
+                    self._book_landing(f"failsafe {action}")
                 if outcome == "on_ground" and self.view.armed:
                     await self.disarm_on_ground()
         except HandedOver:
@@ -194,6 +198,65 @@ class FailsafeHost:
                         "t_s": _finite(self.view.t_s, -1.0), "armed": self.view.armed,
                         "rel_alt_m": _finite(self.view.rel_alt_m, -1.0), "evidence": self._evidence_record()})
         return outcome
+
+    # ---------------------------------------------------------------- where an RTL lands
+    def landed_node(self) -> int | None:
+        """The mission node the vehicle sits on: the nearest node, if within the acceptance radius and the
+        vehicle on the ground; None elsewhere (a field, 1.9 km from where the plan thought) or flying."""
+        v = self.view
+        if not self._on_ground():
+            return None
+        node, d = self.nearest_node(v.lat_deg, v.lon_deg)
+        return node if d <= self.cfg.flight.acceptance_radius_m else None
+
+    def rtl_node(self) -> int:
+        """The node an RTL should land on: the current sortie's return target while it can be landed on now
+        (the depot, or a truck stop whose window is open), else the depot (always open)."""
+        depot = int(self.scenario.depot)
+        s = getattr(self, "_sortie", None)
+        tgt = s.target if s is not None and not s.done else None
+        if tgt is None or int(tgt) == depot or not math.isfinite(self.view.t_s):
+            return depot
+        win = self._truck_windows(self.view.t_s) if self.fleet is not None else None
+        win = win if win is not None else self.windows
+        k = np.flatnonzero(self.graph.targets == int(tgt))
+        t = self.view.t_s
+        open_now = bool(k.size) and bool(np.any((win.open_from_s[k] <= t) & (win.open_until_s[k] >= t)))
+        return int(tgt) if open_now else depot
+
+    async def set_return_point(self, node: int, label: str) -> int | None:
+        """Before an RTL: MAV_CMD_DO_SET_HOME (param1 0) at ``node``, so the autopilot's RTL lands there and not
+        where it armed (ArduCopter) or last landed (PX4). COMMAND_INT in GLOBAL_INT, z AMSL = the current home's
+        ground altitude (the mission's ground is flat): ArduCopter honours the frame, PX4 reads z as AMSL in any
+        frame (both recorded ACCEPTED: ``../shared/data/*-sitl/README.md``). Best effort: refused, unanswered,
+        the vehicle lost or a pilot in control, the RTL flies to the autopilot's own home. Logs
+        ``rtl_destination``; returns the node the RTL is expected to land on (None: unknown)."""
+        v = self.view
+        ok, why = False, None
+        if self.origin is not None and v.home is not None and self.link_alive():
+            lat, lon = self.latlon_of(*self.graph.ne_m[int(node)])
+            z = self.alt_ref_msl_m()
+            if math.isfinite(z):
+                try:
+                    await self.command(mav.MAV_CMD_DO_SET_HOME, (0, 0, 0, math.nan, int(round(lat * 1e7)),
+                                                                 int(round(lon * 1e7)), z),
+                                       use_int=True, frame=mav.MAV_FRAME_GLOBAL_INT, name=f"set_home ({label})")
+                    ok = True
+                except CommandError as exc:
+                    why = str(exc)
+            else:
+                why = "no altitude reference"
+        else:
+            why = "no mission frame or vehicle"
+        if ok:
+            dest, d = int(node), 0.0
+        else:
+            h = v.home
+            dest, d = self.nearest_node(*h) if h is not None else (None, math.inf)
+        self.log.write({"event": "rtl_destination", "set_home": ok, "wanted": int(node), "node": dest,
+                        "home": list(v.home) if v.home else None, "why": why,
+                        "dist_m": round(d, 1) if math.isfinite(d) else None, "t_s": _finite(v.t_s, -1.0)})
+        return dest
 
     def _failsafe_modes(self, action: str) -> set[int]:
         return self.pilot.modes_for("rtl") | self.pilot.modes_for("land") if action == "rtl" \
@@ -256,6 +319,9 @@ class FailsafeHost:
         tries = (rtl + lnd) if action == "rtl" else lnd
         while time.monotonic() < t_end:
             self._check()
+            if self.link_alive() and action == "rtl" and not self._rtl_point_set:
+                self._rtl_point_set = True       # once per failsafe, when the vehicle can hear it
+                await self.set_return_point(self.rtl_node(), label)
             if self.link_alive():
                 for call, make in tries:
                     try:

@@ -344,7 +344,7 @@ class SortieHost:
         if isinstance(eff, ReturnToLaunch):
             if eff.reason.startswith("sortie timeout"):
                 raise FlightAnomaly(f"sortie timeout: {fp.sortie_timeout_s:.0f} s of vehicle time")
-            self._book_rtl_destination()
+            await self.set_return_point(int(self.scenario.depot), "no return path")   # the driver books the depot
             await self.safe(lambda: self.command(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, name="rtl (no return path)"))
             await self.wait_touchdown(fp.rtl_timeout_s, "RTL landing")
             self._book_landing("rtl")

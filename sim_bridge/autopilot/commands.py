@@ -317,18 +317,27 @@ class CommandsMixin:
         return self._request_mode(LAND)
 
     def _cmd_set_home(self, p, frame, extra) -> int:
+        """DO_SET_HOME 179. ArduCopter (GCS_Common handle_command_do_set_home): param1 1, or COMMAND_INT x = y = 0,
+        is "here"; param1 0 a point in the command's frame (COMMAND_LONG: GLOBAL, AMSL), any altitude (recorded:
+        a point 100 m east ACCEPTED, altitude 0 AMSL ACCEPTED). PX4 (Commander, HomePosition::setManually):
+        param5/6 latitude/longitude, param7 AMSL whatever the frame, DENIED without a global position; a
+        manual home is never moved by PX4 itself again (landing, disarm). Both: allowed in flight."""
         if not math.isfinite(p[0]):
             return self._nan()
         s = self.state
-        if p[0] == 1.0:
+        px4 = self.profile.px4_semantics
+        here = p[0] == 1.0 or (not px4 and p[0] == 0.0 and p[4] == 0 and p[5] == 0)
+        if px4 and s.t_s < self.profile.position_ready_s:
+            return M.MAV_RESULT_DENIED            # no global position yet
+        if here:
             self.home_ne = (s.n_m, s.e_m)
             self.home_alt_msl = self.origin.alt_msl_m
         elif p[0] == 0.0:
             tgt = self._target_from(p, frame, int_frame=frame is not None, default_frame=M.MAV_FRAME_GLOBAL,
-                                    any_alt=self.profile.home_events)      # ArduPilot: any home altitude
+                                    any_alt=True)      # neither autopilot checks the home's altitude
             if isinstance(tgt, int):
                 return tgt
-            if frame is not None and frame not in _AMSL_FRAMES:
+            if frame is not None and frame not in _AMSL_FRAMES and not px4:
                 alt_msl = self.origin.alt_msl_m + tgt[2]
             else:
                 alt_msl = p[6]

@@ -398,3 +398,41 @@ def test_cli_profile_option_and_environment_default(how, autopilot, custom_mode)
     bad = subprocess.run([sys.executable, "-m", "sim_bridge", "--duration-s", "1"], capture_output=True, text=True,
                          cwd=REPO, env=env, timeout=60)
     assert bad.returncode == 2 and "autopilot profile 'apm'" in bad.stderr
+
+
+# ---------------------------------------------------------------- DO_SET_HOME, both profiles
+@pytest.mark.parametrize("profile", ["ardupilot", "px4"])
+def test_do_set_home_in_flight_moves_the_rtl_destination(profile):
+    """DO_SET_HOME param1 0 (COMMAND_INT, GLOBAL_INT, z AMSL) as recorded on ArduCopter (a point 100 m east:
+    ACCEPTED, HOME_POSITION moves) and as PX4's Commander takes it (param5/6/7, z AMSL in any frame; DENIED
+    without a global position): in flight, the RTL then lands at the new home."""
+    core = make(profile)
+    link = CoreLink(core)
+    lat, lon = latlon_e7(core, 0.0, 200.0)
+    alt = core.origin.alt_msl_m
+    if profile == "px4":
+        link.run(3.0)      # no global position yet
+        assert send_cmd_int(link, M.MAV_CMD_DO_SET_HOME, M.MAV_FRAME_GLOBAL_INT, 0, x=lat, y=lon, z=alt) \
+            == M.MAV_RESULT_DENIED
+        link.run(34.0)
+        assert link.cmd(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+        assert link.cmd(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, alt + 15.0) == M.MAV_RESULT_ACCEPTED
+        for _ in range(60):
+            link.run(1.0)
+            if core.state.alt_m > 14.0:
+                break
+    else:
+        fly_to(link, 15.0)
+    out = link.send(link.mav.command_int_encode(1, 1, M.MAV_FRAME_GLOBAL_INT, M.MAV_CMD_DO_SET_HOME, 0, 0,
+                                                0, 0, 0, NAN, lat, lon, alt))
+    assert [m.result for m in out if m.get_type() == "COMMAND_ACK"] == [M.MAV_RESULT_ACCEPTED]
+    home = [m for m in out if m.get_type() == "HOME_POSITION"]
+    assert home and abs(home[-1].latitude - lat) <= 1 and abs(home[-1].longitude - lon) <= 1
+    assert abs(home[-1].altitude / 1000.0 - alt) < 0.01
+    assert link.cmd(M.MAV_CMD_NAV_RETURN_TO_LAUNCH) == M.MAV_RESULT_ACCEPTED
+    for _ in range(240):
+        link.run(1.0)
+        if not core.state.armed:
+            break
+    assert not core.state.airborne and not core.state.armed
+    assert math.hypot(core.state.n_m, core.state.e_m - 200.0) < 3.0, (core.state.n_m, core.state.e_m)
