@@ -63,6 +63,7 @@ from agent.runtime.preflight import PreflightBlocked, launch_checks, scenario_mi
 from agent.runtime.failsafe import FailsafeHost, GroundEvidence
 from agent.runtime.pilot import PASSIVE_COMMANDS, ModeWatch, PilotHost, raise_if_pilot
 from agent.runtime.sortie_host import Diverted, SortieHost
+from agent.runtime.takeover import TakeoverHost
 from agent.runtime.watchdog import StreamWatch, WatchdogHost
 
 log = logging.getLogger(__name__)
@@ -70,7 +71,7 @@ _INT_PARAM_TYPES = (mav.MAV_PARAM_TYPE_UINT8, mav.MAV_PARAM_TYPE_INT8, mav.MAV_P
                     mav.MAV_PARAM_TYPE_INT16, mav.MAV_PARAM_TYPE_UINT32, mav.MAV_PARAM_TYPE_INT32)
 
 
-class Agent(FailsafeHost, PilotHost, WatchdogHost, SortieHost):
+class Agent(FailsafeHost, PilotHost, WatchdogHost, TakeoverHost, SortieHost):
     """One companion agent flying one UAV's assigned sorties."""
 
     def __init__(self, cfg: AgentConfig, params: ModelParams, mavlink: str, *, flight_log: str | None = None,
@@ -145,13 +146,14 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, SortieHost):
     def exit_code(self) -> int:
         """What a supervisor needs to tell apart (2, configuration, is the CLI's):
         0 delivered: at least one delivery, nothing failed, the vehicle on the ground and disarmed;
-        1 a return failure; 3 ended in the failsafe (or by a pilot's landing), on the ground and disarmed;
+        1 a return failure; 3 ended in the failsafe (or by a pilot's landing, or a vehicle found in the air at
+        start and brought home), on the ground and disarmed;
         4 a preflight blocker (never armed); 5 refused everything: nothing delivered, nothing failed, the
         vehicle on the ground and disarmed; 6 failed unsafe: the agent could not leave the vehicle on the
         ground and disarmed (a refused disarm, lost, handed over, a pilot keeping control): a human must look."""
         if self.left_unsafe is not None:
             return 6
-        if self.failsafe_reasons:
+        if self.failsafe_reasons or any(r.get("taken_over") for r in self.results):
             return 3
         if self.preflight_blocked:
             return 4
@@ -710,6 +712,10 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, SortieHost):
             hb = asyncio.create_task(self.heartbeat_task())
             wd = asyncio.create_task(self.watchdog_task())
             await self.sync_vehicle(connect_timeout_s)
+            if await self.airborne_at_start():   # restarted mid-flight: never launch it, never refuse it
+                await self.cruise_speed_setup()
+                await self._recover_airborne()
+                return self.results
             await launch_checks(self)     # the pack against the model's E_max: a blocker never arms
             await self.wait_ready()       # position, home, estimator health, pre-arm: bounded, with progress
             await self.cruise_speed_setup()   # V_A of the certificate: min(WPNAV_SPEED / MPC_XY_CRUISE, model V_A)
@@ -793,12 +799,33 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, SortieHost):
                                               label=_label(exc))
                 if s is not None:
                     s = on_energy_exhausted(s) if self.view.battery_pct <= 0.0 else s
-                    self.results.append(self._result(s, c, failsafe=str(exc), failsafe_outcome=outcome))
+                    self.results.append(self._result(s, c, failsafe=str(exc), failsafe_outcome=outcome,
+                                                     landed_node=self.landed_node()))
                 return
             self.results.append(r)
             if r["outcome"] == Outcome.RETURN_FAILURE.value:
                 return
             node = r["landed_node"]
+
+    async def _recover_airborne(self) -> None:
+        """The vehicle was in the air at start: :meth:`TakeoverHost.take_over_airborne` brings it to a certified
+        target; any failure there (nothing certified included) ends in the one failsafe (RTL to the depot, or
+        LAND)."""
+        try:
+            self.results.append(await self.take_over_airborne())
+        except Exception as exc:     # noqa: BLE001 - every failure of the take-over ends in the failsafe
+            if not isinstance(exc, (StopRequested, CommandError, TimeoutError, FlightAnomaly, PilotTakeover,
+                                    VehicleRebooted)):
+                import traceback
+
+                log.error("agent error taking over the vehicle: %s: %s", type(exc).__name__, exc)
+                self.log.write({"event": "exception", "error": f"{type(exc).__name__}: {exc}",
+                                "traceback": traceback.format_exc()})
+            outcome = await self.failsafe(f"{type(exc).__name__}: {exc}", land=getattr(exc, "land", False),
+                                          label="taken over")
+            s = self._sortie or start_sortie(self.uav_id, -1, int(self.scenario.depot), self.params.uav.payload_kg)
+            self.results.append(self._result(s, -1, taken_over="airborne at start", failsafe=str(exc),
+                                             failsafe_outcome=outcome, landed_node=self.landed_node()))
 
     async def _fly_under_pilot(self, customer: int) -> tuple[dict, bool]:
         """A pilot took over mid-sortie (:meth:`PilotHost.pilot_phase`): (the sortie's result, whether the run
