@@ -1,0 +1,312 @@
+"""Optional: ``ewr agent`` (the shipped CLI, a real subprocess) against ArduCopter SITL itself, built outside the
+project (../shared/SITL.md). Skipped unless ``EWR_ARDUCOPTER_SITL`` (the ``arducopter`` binary) and
+``EWR_ARDUCOPTER_DEFAULTS`` (its ``Tools/autotest/default_params/copter.parm``) are set:
+
+    EWR_ARDUCOPTER_SITL=/path/build/sitl/bin/arducopter \\
+    EWR_ARDUCOPTER_DEFAULTS=/path/Tools/autotest/default_params/copter.parm \\
+    python -m pytest -q -n0 tests/sitl
+
+Each case starts its own SITL instance (``--model + --speedup 5 -w``, a fresh parameter set plus an
+``extra.parm``: the pack, EKF3's drag model for a wind estimate, the case's wind) in a scratch folder, on
+127.0.0.1 only, and ends it; every wait is bounded. After the agent exits, a second MAVLink link to the SITL
+(its SERIAL1, TCP 5762+10N) reads the vehicle itself: every case asserts it is on the ground, disarmed, and
+where the flight log says it landed.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.paths import REPO
+
+SITL = os.environ.get("EWR_ARDUCOPTER_SITL", "")
+DEFAULTS = os.environ.get("EWR_ARDUCOPTER_DEFAULTS", "")
+MAVPROXY = shutil.which("mavproxy.py")
+_why = ("ArduCopter SITL not configured: set EWR_ARDUCOPTER_SITL=/path/to/arducopter and "
+        "EWR_ARDUCOPTER_DEFAULTS=/path/to/copter.parm (build: ../shared/SITL.md)")
+if SITL and not (os.path.isfile(SITL) and os.access(SITL, os.X_OK)):
+    _why = f"EWR_ARDUCOPTER_SITL={SITL!r} is not an executable file"
+elif DEFAULTS and not os.path.isfile(DEFAULTS):
+    _why = f"EWR_ARDUCOPTER_DEFAULTS={DEFAULTS!r} is not a file"
+CONFIGURED = bool(SITL and DEFAULTS) and os.path.isfile(SITL) and os.access(SITL, os.X_OK) and os.path.isfile(DEFAULTS)
+pytestmark = [pytest.mark.skipif(not CONFIGURED, reason=_why), pytest.mark.timeout(900)]
+
+SPEEDUP = 5
+# the pack (ArduPilot SITL's 3S BATT_CAPACITY 10000 is 111 Wh, over configs/uav.toml's E_max: 9000 is 100 Wh),
+# EKF3's drag model as in the recorded wind runs (ArduCopter estimates no wind without it: the preflight refuses)
+BASE_PARAMS = {"BATT_CAPACITY": 9000, "EK3_DRAG_BCOEF_X": 17.209, "EK3_DRAG_BCOEF_Y": 17.209, "EK3_DRAG_MCOEF": 0.209}
+AGENT_TOML = """[link]
+heartbeat_timeout_s = 5.0
+[scenario]
+max_sorties = 1
+"""
+
+
+def _free_port(kind=socket.SOCK_DGRAM) -> int:
+    s = socket.socket(socket.AF_INET, kind)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def _instance() -> int:
+    """A SITL instance number whose TCP ports (5760+10N, 5762+10N) are free on 127.0.0.1."""
+    for n in range(20, 60):
+        ok = True
+        for port in (5760 + 10 * n, 5762 + 10 * n):
+            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                ok = False
+            finally:
+                s.close()
+        if ok:
+            return n
+    raise RuntimeError("no free SITL instance ports")
+
+
+class Sitl:
+    """One ArduCopter SITL process in ``folder`` (binary and parameter files copied there)."""
+
+    def __init__(self, folder: Path, params: dict):
+        self.folder = folder
+        self.n = _instance()
+        self.port, self.port2 = 5760 + 10 * self.n, 5762 + 10 * self.n
+        shutil.copy(DEFAULTS, folder / "copter.parm")
+        (folder / "extra.parm").write_text("".join(f"{k} {v}\n" for k, v in {**BASE_PARAMS, **params}.items()))
+        self.out = open(folder / "sitl.out", "w")
+        self.p = subprocess.Popen([SITL, "--model", "+", "--speedup", str(SPEEDUP), "--defaults",
+                                   "copter.parm,extra.parm", "-I", str(self.n), "-w"], cwd=folder,
+                                  stdin=subprocess.DEVNULL, stdout=self.out, stderr=subprocess.STDOUT)
+        t_end = time.monotonic() + 60
+        while time.monotonic() < t_end:               # it listens on 5760+10N once started (and waits there)
+            if self.p.poll() is not None:
+                raise RuntimeError(f"SITL exited {self.p.returncode}: {(folder / 'sitl.out').read_text()[-2000:]}")
+            if "Waiting for connection" in (folder / "sitl.out").read_text() or _listening(self.port):
+                return
+            time.sleep(0.2)
+        raise RuntimeError("SITL did not open its TCP port in 60 s")
+
+    def close(self) -> None:
+        if self.p.poll() is None:
+            self.p.send_signal(signal.SIGTERM)
+            try:
+                self.p.wait(10)
+            except subprocess.TimeoutExpired:
+                self.p.kill()
+                self.p.wait(10)
+        self.out.close()
+
+    def truth(self, timeout_s: float = 30.0) -> dict:
+        """The vehicle as it says itself, on its second link: armed, relative altitude, lat/lon, landed state."""
+        from pymavlink import mavutil
+
+        m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{self.port2}", source_system=245, source_component=190)
+        try:
+            t_end = time.monotonic() + timeout_s
+            hb = m.recv_match(type="HEARTBEAT", blocking=True, timeout=timeout_s)
+            assert hb is not None, "no HEARTBEAT on the SITL's second link"
+            for msg_id in (33, 245):
+                m.mav.command_long_send(1, 1, 511, 0, msg_id, 200000, 0, 0, 0, 0, 0)
+            out = {}
+            while time.monotonic() < t_end and not {"pos", "hb"} <= out.keys():
+                x = m.recv_match(type=["GLOBAL_POSITION_INT", "HEARTBEAT", "EXTENDED_SYS_STATE"], blocking=True,
+                                 timeout=1.0)
+                if x is None:
+                    continue
+                if x.get_type() == "HEARTBEAT" and x.get_srcComponent() == 1:
+                    out["hb"] = True
+                    out["armed"] = bool(x.base_mode & 128)
+                elif x.get_type() == "GLOBAL_POSITION_INT":
+                    out["pos"] = True
+                    out.update(lat=x.lat / 1e7, lon=x.lon / 1e7, rel_alt_m=x.relative_alt / 1000.0)
+                elif x.get_type() == "EXTENDED_SYS_STATE":
+                    out["landed_state"] = int(x.landed_state)
+            assert {"pos", "hb"} <= out.keys(), out
+            return out
+        finally:
+            m.close()
+
+
+def _listening(port: int) -> bool:
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    s.settimeout(0.2)
+    try:
+        return s.connect_ex(("127.0.0.1", port)) == 0
+    finally:
+        s.close()
+
+
+def _agent(tmp_path: Path, mavlink: str, toml: str = AGENT_TOML) -> tuple[subprocess.Popen, Path]:
+    cfg = tmp_path / "agent.toml"
+    cfg.write_text(toml)
+    log = tmp_path / "flight.jsonl"
+    env = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONPATH=str(REPO))
+    p = subprocess.Popen([sys.executable, "-m", "agent.cli.main", "agent", "--config", str(cfg), "--mavlink", mavlink,
+                          "--flight-log", str(log), "--quiet"], cwd=REPO, env=env, stdin=subprocess.DEVNULL,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return p, log
+
+
+def _events(log: Path) -> list[dict]:
+    return [json.loads(x) for x in log.read_text().splitlines()] if log.exists() else []
+
+
+def _wait_log(p, log: Path, cond, timeout_s: float, what: str) -> None:
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        if p.poll() is not None:
+            raise AssertionError(f"the agent exited {p.returncode} before {what}: {p.stderr.read()[-3000:]}")
+        if cond(_events(log)):
+            return
+        time.sleep(0.5)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def _finish(p, timeout_s: float) -> tuple[int, str]:
+    try:
+        _, err = p.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        p.send_signal(signal.SIGINT)
+        try:
+            _, err = p.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            _, err = p.communicate()
+        raise AssertionError(f"the agent did not finish in {timeout_s:.0f} s: {err[-3000:]}")
+    return p.returncode, err
+
+
+def _dist_m(lat1, lon1, lat2, lon2) -> float:
+    r = 6371000.0
+    dn = math.radians(lat2 - lat1) * r
+    de = math.radians(lon2 - lon1) * r * math.cos(math.radians(lat1))
+    return math.hypot(dn, de)
+
+
+def _assert_on_the_ground_where_logged(sitl: Sitl, ev: list[dict], code: int) -> dict:
+    """The vehicle (its own second link) on the ground, disarmed, within 10 m of the last position the log
+    booked (its ``landed`` event, else the last sortie's ``at_node``)."""
+    truth = sitl.truth()
+    assert truth["armed"] is False, truth
+    assert truth["rel_alt_m"] < 1.5, truth
+    end = ev[-1]
+    assert end["event"] == "end" and end["exit_code"] == code and end["left_unsafe"] is None, end
+    landed = [r for r in ev if r["event"] == "landed"]
+    if landed:
+        assert _dist_m(landed[-1]["lat"], landed[-1]["lon"], truth["lat"], truth["lon"]) < 10.0, (landed[-1], truth)
+    sortie = [r for r in ev if r["event"] == "sortie"]
+    assert sortie and sortie[-1]["at_node"] is not None and sortie[-1]["at_node_dist_m"] < 15.0, sortie[-1:]
+    return truth
+
+
+@pytest.fixture
+def sitl(tmp_path, request):
+    params = getattr(request, "param", {})
+    s = Sitl(tmp_path, params)
+    yield s
+    s.close()
+
+
+@pytest.mark.parametrize("sitl", [{"SIM_WIND_SPD": 3, "SIM_WIND_DIR": 270, "SIM_WIND_TURB": 0}], indirect=True)
+def test_sitl_delivery_from_the_depot_and_back(tmp_path, sitl):
+    p, log = _agent(tmp_path, f"tcp:127.0.0.1:{sitl.port}")
+    code, err = _finish(p, 600)
+    ev = _events(log)
+    assert code == 0, (code, err[-3000:])
+    sortie = next(r for r in ev if r["event"] == "sortie")
+    assert sortie["delivered"] and sortie["outcome"] == "success", sortie
+    _assert_on_the_ground_where_logged(sitl, ev, 0)
+
+
+@pytest.mark.parametrize("sitl", [{"SIM_WIND_SPD": 12, "SIM_WIND_DIR": 90, "SIM_WIND_TURB": 0}], indirect=True)
+def test_sitl_high_wind_is_refused_and_ends_disarmed_on_the_ground(tmp_path, sitl):
+    p, log = _agent(tmp_path, f"tcp:127.0.0.1:{sitl.port}")
+    code, err = _finish(p, 600)
+    ev = _events(log)
+    assert code == 5, (code, err[-3000:])                       # refused everything, on the ground, disarmed
+    assert not any(r.get("delivered") for r in ev if r["event"] == "sortie")
+    _assert_on_the_ground_where_logged(sitl, ev, 5)
+
+
+@pytest.mark.parametrize("sitl", [{"SIM_WIND_SPD": 3, "SIM_WIND_DIR": 270, "SIM_WIND_TURB": 0}], indirect=True)
+def test_sitl_sigterm_mid_leg_rtl_lands_at_the_depot_and_disarms(tmp_path, sitl):
+    p, log = _agent(tmp_path, f"tcp:127.0.0.1:{sitl.port}")
+    _wait_log(p, log, lambda ev: sum(r["event"] == "recheck" for r in ev) >= 2, 400, "a leg under way")
+    p.send_signal(signal.SIGTERM)
+    code, err = _finish(p, 600)
+    ev = _events(log)
+    assert code == 3, (code, err[-3000:])
+    fs = next(r for r in ev if r["event"] == "failsafe")
+    assert "SIGTERM" in fs["reason"] and fs["action"] == "rtl" and fs["rel_alt_m"] > 5.0, fs
+    dest = next(r for r in ev if r["event"] == "rtl_destination")
+    assert dest["set_home"] is True, dest                       # ArduCopter accepted DO_SET_HOME in flight
+    end = next(r for r in ev if r["event"] == "failsafe_end")
+    assert end["outcome"] == "on_ground"
+    truth = _assert_on_the_ground_where_logged(sitl, ev, 3)
+    origin = next(r for r in ev if r["event"] == "mission_origin")
+    assert _dist_m(origin["lat"], origin["lon"], truth["lat"], truth["lon"]) < 15.0, (origin, truth)   # the depot
+
+
+@pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy not installed (pip install MAVProxy: the [test] extra)")
+@pytest.mark.parametrize("sitl", [{"SIM_WIND_SPD": 3, "SIM_WIND_DIR": 270, "SIM_WIND_TURB": 0}], indirect=True)
+def test_sitl_behind_mavproxy_a_pilots_loiter_and_hand_back(tmp_path, sitl):
+    """SITL <- MAVProxy -> the agent and a ground station (each on its own UDP output). The ground station
+    selects LOITER for 15 s wall (75 s of vehicle time), then GUIDED: the agent never fights the pilot,
+    resumes, and the run ends with the vehicle on the ground and disarmed where the log says."""
+    from pymavlink import mavutil
+
+    a_port, g_port = _free_port(), _free_port()
+    router = subprocess.Popen([sys.executable, MAVPROXY, f"--master=tcp:127.0.0.1:{sitl.port}",
+                               f"--out=udpin:127.0.0.1:{a_port}", f"--out=udpin:127.0.0.1:{g_port}", "--daemon",
+                               "--non-interactive", f"--state-basedir={tmp_path}", f"--logfile={tmp_path / 'mav.tlog'}",
+                               "--default-modules=link,mode,cmdlong"], cwd=tmp_path, stdin=subprocess.DEVNULL,
+                              stdout=open(tmp_path / "mavproxy.out", "w"), stderr=subprocess.STDOUT)
+    gcs = None
+    try:
+        time.sleep(3.0)
+        gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{g_port}", source_system=255, source_component=190)
+        gcs.mav.heartbeat_send(6, 8, 0, 0, 4)
+        p, log = _agent(tmp_path, f"udpout:127.0.0.1:{a_port}")
+        t_hb = time.monotonic()
+
+        def beat(ev):
+            nonlocal t_hb
+            if time.monotonic() - t_hb > 1.0:
+                gcs.mav.heartbeat_send(6, 8, 0, 0, 4)
+                t_hb = time.monotonic()
+            return sum(r["event"] == "recheck" for r in ev) >= 2
+        _wait_log(p, log, beat, 400, "a leg under way")
+        gcs.mav.command_long_send(1, 1, 176, 0, 1, 5, 0, 0, 0, 0, 0)       # DO_SET_MODE LOITER
+        t_end = time.monotonic() + 15.0
+        while time.monotonic() < t_end:
+            gcs.mav.heartbeat_send(6, 8, 0, 0, 4)
+            time.sleep(1.0)
+        gcs.mav.command_long_send(1, 1, 176, 0, 1, 4, 0, 0, 0, 0, 0)       # GUIDED: hand back
+        code, err = _finish(p, 600)
+    finally:
+        if gcs is not None:
+            gcs.close()
+        router.send_signal(signal.SIGTERM)
+        try:
+            router.wait(10)
+        except subprocess.TimeoutExpired:
+            router.kill()
+    ev = _events(log)
+    assert code in (0, 3), (code, err[-3000:])
+    assert ev[-1]["pilot_takeovers"] >= 1, ev[-1]
+    assert not any(r["event"] == "no_headway" for r in ev)      # the pilot's hold is not a headway fault
+    _assert_on_the_ground_where_logged(sitl, ev, code)
