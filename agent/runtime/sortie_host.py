@@ -446,8 +446,11 @@ class SortieHost:
         ok = lambda: (v.landed_state in (mav.MAV_LANDED_STATE_TAKEOFF, mav.MAV_LANDED_STATE_IN_AIR)  # noqa: E731
                       or v.rel_alt_m >= min(a0 + 1.0, 0.9 * alt_m))
         late = lambda: v.t_s >= t0 + fp.takeoff_confirm_s and time.monotonic() >= w0 + 1.0          # noqa: E731
+        # disarmed: a HEARTBEAT sent after the takeoff's ACK says so (ArduCopter's armed bit arrives with its next
+        # 1 Hz heartbeat, after the ARM and takeoff ACKs: the bit seen now may be the old one)
+        dropped = lambda: v.last_heartbeat_wall > w0 and not v.armed                                # noqa: E731
         try:
-            await self.wait_flight(lambda: ok() or late() or not v.armed, fp.takeoff_timeout_s, "the takeoff to start")
+            await self.wait_flight(lambda: ok() or late() or dropped(), fp.takeoff_timeout_s, "the takeoff to start")
         except TimeoutError:
             return False
         started = ok()

@@ -58,3 +58,42 @@ def test_without_takeoff_retries_the_same_launch_ends_in_the_failsafe(tmp_path):
     assert agent.exit_code == 3 and "takeoff: MAV_RESULT 4" in agent.failsafe_reasons[0], agent.failsafe_reasons
     end = [r for r in log if r["event"] == "failsafe_end"]
     assert end and end[-1]["armed"] is False
+
+
+@pytest.mark.timeout(120)
+def test_the_armed_bit_arriving_after_the_takeoff_ack_is_not_a_takeoff_that_failed(tmp_path):
+    """ArduCopter SITL: its armed bit comes with its next HEARTBEAT, after the ARM and NAV_TAKEOFF ACKs (in the
+    recorded delivery 85 ms after the ARM ACK; flown against ArduCopter SITL 4.7 the agent saw itself disarmed at
+    the takeoff check, judged the accepted takeoff 'not flown', re-sent NAV_TAKEOFF to a climbing copter (FAILED
+    5 times) and ended in the failsafe). sim_bridge in-process with its heartbeat at arming held back to the
+    periodic one (speedup 2: 0.5 s of wall time): the climb is confirmed, no takeoff retry."""
+    from tests.agent.runtime.simthread import SimThread, agent_for, close, connected, make_vehicle
+
+    import dataclasses
+
+    core = make_vehicle(speedup=2.0)
+    core.profile = dataclasses.replace(core.profile, origin_set_s=2.0, position_ready_s=3.0)   # no 41 s GPS wait
+    orig = core._set_armed_view
+
+    def armed_bit_with_the_next_heartbeat(armed):
+        if armed:
+            core.state = core.state._replace(armed=True)
+        else:
+            orig(armed)
+    core._set_armed_view = armed_bit_with_the_next_heartbeat
+
+    async def go(sim):
+        agent = agent_for(sim.port, tmp_path)
+        tasks = await connected(agent)
+        try:
+            await asyncio.wait_for(agent.launch(5.0), 90.0)
+            return agent
+        finally:
+            close(agent, tasks)
+
+    with SimThread(core) as sim:
+        agent = asyncio.run(go(sim))
+    ev = [json.loads(x) for x in (tmp_path / "flight.jsonl").read_text().splitlines()]
+    names = [r["event"] for r in ev]
+    assert "takeoff_started" in names and "takeoff_retry" not in names, [r for r in ev if "takeoff" in r["event"]]
+    assert agent.view.rel_alt_m >= 4.5
