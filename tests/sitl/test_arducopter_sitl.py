@@ -197,9 +197,10 @@ def _dist_m(lat1, lon1, lat2, lon2) -> float:
     return math.hypot(dn, de)
 
 
-def _assert_on_the_ground_where_logged(sitl: Sitl, ev: list[dict], code: int) -> dict:
+def _assert_on_the_ground_where_logged(sitl: Sitl, ev: list[dict], code: int, at_node: bool = True) -> dict:
     """The vehicle (its own second link) on the ground, disarmed, within 10 m of the last position the log
-    booked (its ``landed`` event, else the last sortie's ``at_node``)."""
+    booked (its ``landed`` event, and the last sortie's ``at_ne_m`` in the mission frame); ``at_node``: on a
+    mission node (within 15 m)."""
     truth = sitl.truth()
     assert truth["armed"] is False, truth
     assert truth["rel_alt_m"] < 1.5, truth
@@ -209,7 +210,15 @@ def _assert_on_the_ground_where_logged(sitl: Sitl, ev: list[dict], code: int) ->
     if landed:
         assert _dist_m(landed[-1]["lat"], landed[-1]["lon"], truth["lat"], truth["lon"]) < 10.0, (landed[-1], truth)
     sortie = [r for r in ev if r["event"] == "sortie"]
-    assert sortie and sortie[-1]["at_node"] is not None and sortie[-1]["at_node_dist_m"] < 15.0, sortie[-1:]
+    assert sortie, [r["event"] for r in ev][-20:]
+    origin = next(r for r in ev if r["event"] == "mission_origin")
+    if sortie[-1].get("at_ne_m") is not None:
+        r = 6371000.0
+        n = math.radians(truth["lat"] - origin["lat"]) * r
+        e = math.radians(truth["lon"] - origin["lon"]) * r * math.cos(math.radians(origin["lat"]))
+        assert math.dist((n, e), sortie[-1]["at_ne_m"]) < 10.0, (sortie[-1], n, e)
+    if at_node:
+        assert sortie[-1]["at_node"] is not None and sortie[-1]["at_node_dist_m"] < 15.0, sortie[-1:]
     return truth
 
 
@@ -245,7 +254,7 @@ def test_sitl_high_wind_is_refused_and_ends_disarmed_on_the_ground(tmp_path, sit
 @pytest.mark.parametrize("sitl", [{"SIM_WIND_SPD": 3, "SIM_WIND_DIR": 270, "SIM_WIND_TURB": 0}], indirect=True)
 def test_sitl_sigterm_mid_leg_rtl_lands_at_the_depot_and_disarms(tmp_path, sitl):
     p, log = _agent(tmp_path, f"tcp:127.0.0.1:{sitl.port}")
-    _wait_log(p, log, lambda ev: sum(r["event"] == "recheck" for r in ev) >= 2, 400, "a leg under way")
+    _wait_log(p, log, lambda ev: sum(r["event"] == "recheck" for r in ev) >= 12, 400, "a leg under way")
     p.send_signal(signal.SIGTERM)
     code, err = _finish(p, 600)
     ev = _events(log)
@@ -270,11 +279,12 @@ def test_sitl_behind_mavproxy_a_pilots_loiter_and_hand_back(tmp_path, sitl):
     from pymavlink import mavutil
 
     a_port, g_port = _free_port(), _free_port()
+    router_out = open(tmp_path / "mavproxy.out", "w")
     router = subprocess.Popen([sys.executable, MAVPROXY, f"--master=tcp:127.0.0.1:{sitl.port}",
                                f"--out=udpin:127.0.0.1:{a_port}", f"--out=udpin:127.0.0.1:{g_port}", "--daemon",
                                "--non-interactive", f"--state-basedir={tmp_path}", f"--logfile={tmp_path / 'mav.tlog'}",
                                "--default-modules=link,mode,cmdlong"], cwd=tmp_path, stdin=subprocess.DEVNULL,
-                              stdout=open(tmp_path / "mavproxy.out", "w"), stderr=subprocess.STDOUT)
+                              stdout=router_out, stderr=subprocess.STDOUT)
     gcs = None
     try:
         time.sleep(3.0)
@@ -292,10 +302,14 @@ def test_sitl_behind_mavproxy_a_pilots_loiter_and_hand_back(tmp_path, sitl):
         _wait_log(p, log, beat, 400, "a leg under way")
         gcs.mav.command_long_send(1, 1, 176, 0, 1, 5, 0, 0, 0, 0, 0)       # DO_SET_MODE LOITER
         t_end = time.monotonic() + 15.0
-        while time.monotonic() < t_end:
-            gcs.mav.heartbeat_send(6, 8, 0, 0, 4)
-            time.sleep(1.0)
+        while time.monotonic() < t_end:           # the pilot's sticks centred (SITL's own RC has throttle low:
+            gcs.mav.heartbeat_send(6, 8, 0, 0, 4)  # LOITER would descend and land)
+            gcs.mav.rc_channels_override_send(1, 1, 1500, 1500, 1500, 1500, 0, 0, 0, 0)
+            time.sleep(0.5)
         gcs.mav.command_long_send(1, 1, 176, 0, 1, 4, 0, 0, 0, 0, 0)       # GUIDED: hand back
+        for _ in range(3):
+            gcs.mav.rc_channels_override_send(1, 1, 0, 0, 0, 0, 0, 0, 0, 0)   # sticks released
+            time.sleep(0.2)
         code, err = _finish(p, 600)
     finally:
         if gcs is not None:
@@ -305,8 +319,34 @@ def test_sitl_behind_mavproxy_a_pilots_loiter_and_hand_back(tmp_path, sitl):
             router.wait(10)
         except subprocess.TimeoutExpired:
             router.kill()
+            router.wait(10)
+        router_out.close()
     ev = _events(log)
-    assert code in (0, 3), (code, err[-3000:])
+    # the hand-back re-plans from where the vehicle is to a certified target: on to the customer (0), or back
+    # without a delivery (5; flown 2026-12-25: back to the depot, 0.31 m), or the failsafe (3)
+    assert code in (0, 3, 5), (code, err[-3000:])
     assert ev[-1]["pilot_takeovers"] >= 1, ev[-1]
+    assert "pilot_handback" in [r["event"] for r in ev]
     assert not any(r["event"] == "no_headway" for r in ev)      # the pilot's hold is not a headway fault
     _assert_on_the_ground_where_logged(sitl, ev, code)
+
+
+@pytest.mark.parametrize("sitl", [{"SIM_WIND_SPD": 3, "SIM_WIND_DIR": 270, "SIM_WIND_TURB": 0}], indirect=True)
+def test_sitl_agent_killed_mid_leg_a_restarted_agent_takes_over_and_brings_it_home(tmp_path, sitl):
+    """SIGKILL mid-leg (no failsafe, no goodbye: ArduCopter flies on in GUIDED); a new ``ewr agent`` on the same
+    port finds it armed in the air, never launches or refuses it, and brings it down where its log says."""
+    first = tmp_path / "first"
+    first.mkdir()
+    p1, log1 = _agent(first, f"tcp:127.0.0.1:{sitl.port}")
+    _wait_log(p1, log1, lambda ev: sum(r["event"] == "recheck" for r in ev) >= 12, 400, "a leg under way")
+    p1.kill()
+    p1.communicate(timeout=30)
+    time.sleep(2.0)
+    p, log = _agent(tmp_path, f"tcp:127.0.0.1:{sitl.port}")
+    code, err = _finish(p, 600)
+    ev = _events(log)
+    names = [r["event"] for r in ev]
+    assert code == 3, (code, err[-3000:])
+    assert "airborne_at_start" in names and "takeover_plan" in names, names
+    assert not {"takeoff_started", "takeoff_retry", "takeoff_not_started", "sortie_start"} & set(names), names
+    _assert_on_the_ground_where_logged(sitl, ev, 3)
