@@ -353,7 +353,7 @@ class SortieHost:
         if isinstance(eff, ReturnToLaunch):
             if eff.reason.startswith("sortie timeout"):
                 raise FlightAnomaly(f"sortie timeout: {fp.sortie_timeout_s:.0f} s of vehicle time")
-            self._book_rtl_destination()
+            await self.set_return_point(int(self.scenario.depot), "no return path")   # the driver books the depot
             await self.safe(lambda: self.command(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, name="rtl (no return path)"))
             await self.wait_touchdown(fp.rtl_timeout_s, "RTL landing")
             self._book_landing("rtl")
@@ -455,8 +455,11 @@ class SortieHost:
         ok = lambda: (v.landed_state in (mav.MAV_LANDED_STATE_TAKEOFF, mav.MAV_LANDED_STATE_IN_AIR)  # noqa: E731
                       or v.rel_alt_m >= min(a0 + 1.0, 0.9 * alt_m))
         late = lambda: v.t_s >= t0 + fp.takeoff_confirm_s and time.monotonic() >= w0 + 1.0          # noqa: E731
+        # disarmed: a HEARTBEAT sent after the takeoff's ACK says so (ArduCopter's armed bit arrives with its next
+        # 1 Hz heartbeat, after the ARM and takeoff ACKs: the bit seen now may be the old one)
+        dropped = lambda: v.last_heartbeat_wall > w0 and not v.armed                                # noqa: E731
         try:
-            await self.wait_flight(lambda: ok() or late() or not v.armed, fp.takeoff_timeout_s, "the takeoff to start")
+            await self.wait_flight(lambda: ok() or late() or dropped(), fp.takeoff_timeout_s, "the takeoff to start")
         except TimeoutError:
             return False
         started = ok()
@@ -550,10 +553,14 @@ class SortieHost:
             if got is not None and math.isfinite(got) and got > 0:
                 reported = float(got) * scale
         v_plan = min(reported, v_model) if reported is not None else v_model
+        from agent.runtime.preflight import speed_limit   # the autopilot's limit: tilt (calibrated drag), PX4 vel max
+
+        lim = await speed_limit(self)
+        v_plan = min(v_plan, lim["v_m_s"])
         if v_plan != self.params.uav.airspeed_m_s:
             self.params = dataclasses.replace(self.params, uav=dataclasses.replace(self.params.uav, airspeed_m_s=v_plan))
         self.log.write({"event": "cruise_speed", "param": name, "reported_m_s": reported, "model_v_a_m_s": v_model,
-                        "planning_v_a_m_s": v_plan})
+                        "planning_v_a_m_s": v_plan, "limit": {k: x for k, x in lim.items() if k != "v_m_s"}})
 
     async def set_cruise_speed(self) -> None:
         """DO_CHANGE_SPEED (airspeed, the model's V_A) once airborne in GUIDED, where the autopilot keeps it for
