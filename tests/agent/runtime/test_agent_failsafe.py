@@ -29,10 +29,14 @@ def _events(path):
     return [json.loads(x) for x in path.read_text().splitlines()]
 
 
-def _agent(tmp_path, port, *, sorties=1, link=None, flight=None):
+CLOSE = dict(customers=6, seed=4)   # UAV 0's first customer 0.77 km out (seed 0's: 2.6 km): failsafe paths, not distance
+
+
+def _agent(tmp_path, port, *, sorties=1, link=None, flight=None, close=True):
+    scenario = ScenarioParams(max_sorties=sorties, **(CLOSE if close else {}))
     cfg = AgentConfig(link=link or LinkParams(heartbeat_timeout_s=2.0, command_timeout_s=1.0),
                       flight=flight or FlightParams(converge_timeout_s=120.0),
-                      scenario=ScenarioParams(max_sorties=sorties), flight_log=str(tmp_path / "flight.jsonl"))
+                      scenario=scenario, flight_log=str(tmp_path / "flight.jsonl"))
     agent = Agent(cfg, load_model_params(), f"udpout:127.0.0.1:{port}")
     agent.acked = []
     command = agent.command
@@ -155,7 +159,7 @@ def test_an_autopilot_reboot_mid_flight_is_resynced_and_the_sortie_flown_again(t
     reboot, re-requests its streams, ends the interrupted sortie (safe abort, 'rebooted') and flies it again."""
     async def go(tmp_path):
         sim, port = start_sim(2 * 3600)
-        agent = _agent(tmp_path, port)
+        agent = _agent(tmp_path, port, close=False)    # the reboot comes after 2 decisions, before the delivery
         out = {}
 
         async def reboot():
