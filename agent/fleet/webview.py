@@ -184,7 +184,9 @@ class FleetView:
                           for s in co.stops]
         state = {"mission_id": m.mission_id, "epoch": co.epoch, "coordinator": "up", "wall_s": round(now, 3),
                  "uavs": uavs, "truck": truck,
-                 "deliveries": {"delivered": counts["delivered"], "total": sum(counts.values()), "counts": counts,
+                 "deliveries": {"delivered": counts["delivered"], "counts": counts,
+                                # the mission's deliveries: a handed-back one has a row per UAV that held it
+                                "total": len({r.delivery_id for r in rows if r.assigned}),
                                 "rows": [{"delivery_id": r.delivery_id, "uav_id": r.uav_id,
                                           "customer_node": r.customer_node, "state": r.state, "reason": r.reason}
                                          for r in rows if r.assigned]},

@@ -87,6 +87,19 @@ def test_state_schema_and_numbers_match_the_statuses(fleet):
     assert "deliveries 0 of 7" in format_table(st)
 
 
+def test_a_handed_back_delivery_is_counted_once_in_the_total(fleet):
+    """Recourse gives a refused delivery a second ledger row (the UAV it was handed to): the page's total is
+    the mission's deliveries, not the rows (it read 8 of 7 in the browser demo once a refusal was handed on)."""
+    co, view, mission = fleet
+    d0 = mission.for_uav(0)[0][0]
+    co._on_event(DeliveryEvent(d0, 0, 1, "aborted", 5.0, "not certifiable at launch", time.time()))
+    assert co.ledger.hand_back(d0, 0, 1, reason="not certifiable at launch", t_s=6.0)
+    dl = view.sample()["deliveries"]
+    assert dl["total"] == len(mission.deliveries) == 7
+    assert dl["counts"]["aborted"] == 1 and sum(dl["counts"].values()) == 8     # both rows still shown
+    assert "deliveries 0 of 7" in format_table(view.sample())
+
+
 def test_refusal_turn_back_divert_and_delivery_show_with_their_reasons(fleet):
     co, view, mission = fleet
     (d0, _, c0, _), = mission.for_uav(0)[:1]
