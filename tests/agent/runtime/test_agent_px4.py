@@ -48,10 +48,13 @@ def fly(tmp_path, sorties: int, between=None, timeout_s: float = 240.0, battery=
                           scenario=ScenarioParams(max_sorties=sorties), flight_log=str(tmp_path / "flight.jsonl"),
                           **({"battery": battery} if battery is not None else {}))
         agent = Agent(cfg, load_model_params(), f"udpout:127.0.0.1:{sim.port}")
-        if second_nearest:     # the second sortie to the scenario's customer nearest the depot (one pack, no swap)
-            pool = [int(c) for a in agent.scenario.assignment for c in a if int(c) != agent.customers[0]]
-            near = min(pool, key=lambda c: math.dist((0.0, 0.0), agent.graph.ne_m[c]))
-            agent.customers = [agent.customers[0], near]
+        if second_nearest:
+            # both sorties to the scenario's two customers nearest the depot (one pack, no swap): the second
+            # sortie must stay certifiable on what the first left, whatever the machine's load did to the
+            # first one's hover times (after a 2.6 km first sortie it had 28-31 % left and was refused)
+            pool = [int(c) for a in agent.scenario.assignment for c in a]
+            near = sorted(pool, key=lambda c: math.dist((0.0, 0.0), agent.graph.ne_m[c]))[:2]
+            agent.customers = near
         if between is not None:
             real = agent.fly_sortie
 
