@@ -344,11 +344,15 @@ def _summarize(sc, agents, results, ledger_counts, fleet_summary, wall_s, speedu
 def truck_holds(agents) -> dict:
     """Every hold at a truck stop in the flight logs: from each hold decision (its ``hold`` record: the wait
     and the hover budget to E_res) to the next record that is not a hold there (the landing's sortie record
-    or a decision to fly on), the hover against that decision's budget. ``over_budget``: holds that hovered
-    longer than a hold decision's budget allowed."""
+    or a decision to fly on; a landing ends at its touchdown, when the ground evidence began, not when its
+    ``touchdown_hold_s`` of wall time confirmed it), the hover against that decision's budget.
+    ``over_budget``: holds that hovered longer than a hold decision's budget allowed."""
     holds, over = [], 0
     for a in agents:
-        recs = [r for r in _flight_records(a) if r.get("event") in ("decision", "sortie", "sortie_start")]
+        all_recs = _flight_records(a)
+        recs = [r for r in all_recs if r.get("event") in ("decision", "sortie", "sortie_start")]
+        touchdown = {id(r): p.get("touchdown_t_s") for p, r in zip(all_recs, all_recs[1:])
+                     if p.get("event") == "landed" and r.get("event") == "sortie"}
         i = 0
         while i < len(recs):
             r = recs[i]
@@ -363,6 +367,8 @@ def truck_holds(agents) -> dict:
                 run.append(recs[j])
                 j += 1
             t_end = recs[j]["t_s"] if j < len(recs) else run[-1]["t_s"]
+            if j < len(recs) and touchdown.get(id(recs[j])) is not None:
+                t_end = min(t_end, touchdown[id(recs[j])])   # airborne until the evidence said down, not its hold
             slack = min((x["hold"]["hover_budget_s"] or 0.0) - (t_end - x["t_s"]) for x in run)
             landed = j < len(recs) and recs[j].get("event") == "sortie" and recs[j].get("landed_node") == h["node"]
             holds.append({"uav": a.uav_id, "node": h["node"], "t_s": r["t_s"], "hover_s": t_end - r["t_s"],

@@ -77,17 +77,21 @@ class GroundEvidence:
 
     def __init__(self):
         self.since: dict[str, float] = {}
+        self.since_t_s: dict[str, float] = {}      # the same starts in vehicle time (the flight log's clock)
         self.last = ("unknown", set(), set())
 
-    def update(self, now: float, votes: set[str], against: set[str]) -> str:
+    def update(self, now: float, votes: set[str], against: set[str], t_s: float | None = None) -> str:
         v = verdict(votes, against)
         self.last = (v, votes, against)
         for k, ok in (("ground", v == "ground"), ("settled", v in ("ground", "settled")),
                       ("landed", {"landed_state", "position"} <= votes and not against)):
             if ok:
+                if k not in self.since and t_s is not None:
+                    self.since_t_s[k] = t_s
                 self.since.setdefault(k, now)
             else:
                 self.since.pop(k, None)
+                self.since_t_s.pop(k, None)
         return v
 
     def held(self, kind: str, now: float, hold_s: float) -> bool:
@@ -110,7 +114,7 @@ class FailsafeHost:
                                       rel_alt_m=v.rel_alt_m if pos_fresh else None,
                                       vd_m_s=v.vd_m_s if pos_fresh else None,
                                       armed=v.armed if self.link_alive() else None)
-        return self.evidence.update(now, votes, against)
+        return self.evidence.update(now, votes, against, v.t_s if math.isfinite(v.t_s) else None)
 
     def _on_ground(self) -> bool:
         """On the ground now (instantaneous): the fresh sources say "ground" or "settled"; with no fresh

@@ -859,8 +859,11 @@ class SortieHost:
         v = self.view
         node, d = self.nearest_node(v.lat_deg, v.lon_deg)
         self._landed_at = (node, d)
+        ev = getattr(self, "evidence", None)
+        t_down = ev.since_t_s.get("settled") if ev is not None else None   # when the evidence first said down
         self.log.write({"event": "landed", "how": how, "node": node, "dist_m": round(d, 2) if math.isfinite(d) else None,
-                        "lat": _finite(v.lat_deg, 0.0), "lon": _finite(v.lon_deg, 0.0), "t_s": _finite(v.t_s, -1.0)})
+                        "lat": _finite(v.lat_deg, 0.0), "lon": _finite(v.lon_deg, 0.0), "t_s": _finite(v.t_s, -1.0),
+                        "touchdown_t_s": _finite(t_down, None) if t_down is not None else None})
 
     def _result(self, s, customer: int, **extra) -> dict:
         v = self.view
