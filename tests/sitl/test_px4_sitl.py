@@ -321,3 +321,26 @@ def test_px4_sitl_agent_killed_mid_leg_a_restarted_agent_takes_over_and_brings_i
     assert "airborne_at_start" in names and "takeover_plan" in names, names
     assert not {"takeoff_started", "takeoff_retry", "takeoff_not_started", "sortie_start"} & set(names), names
     _assert_on_the_ground_where_logged(px4, ev, 3)
+
+
+def test_px4_sitl_a_ground_stations_rtl_mid_leg_is_a_takeover_never_fought(tmp_path, px4):
+    """A ground station (PX4's GCS link) selects Return mid-leg (DO_SET_MODE 1, 4, 5): a mode the agent did not
+    command, a pilot's takeover; the agent sends no flight command against it, PX4 flies home and lands, and the
+    run ends with the vehicle on the ground and disarmed where the log says."""
+    p, log = _agent(tmp_path, px4)
+    _wait_log(p, log, lambda ev: sum(r["event"] == "recheck" for r in ev) >= 12, 500, "a leg under way")
+    for _ in range(3):
+        px4.gcs.mav.heartbeat_send(6, 8, 0, 0, 4)
+        px4.gcs.mav.command_long_send(px4.sysid, 1, 176, 0, 1, 4, 5, 0, 0, 0, 0)
+        time.sleep(0.3)
+    code, err = _finish(p, 700)
+    ev = _events(log)
+    assert code == 3, (code, err[-3000:])                       # ended by the pilot's landing
+    names = [r["event"] for r in ev]
+    assert ev[-1]["pilot_takeovers"] >= 1 and "pilot_takeover" in names, ev[-1]
+    assert "failsafe" not in names, names                       # the pilot's Return is never fought or replaced
+    sortie = next(r for r in ev if r["event"] == "sortie")
+    assert sortie["ended_by_pilot"] and not sortie["delivered"], sortie
+    truth = _assert_on_the_ground_where_logged(px4, ev, 3)
+    origin = next(r for r in ev if r["event"] == "mission_origin")
+    assert _dist_m(origin["lat"], origin["lon"], truth["lat"], truth["lon"]) < 15.0, (origin, truth)   # PX4's home
