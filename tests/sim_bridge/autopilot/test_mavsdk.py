@@ -107,9 +107,12 @@ async def _fly(core: MavlinkVehicle, timings: dict) -> None:
             await act.goto_location(lat, lon, home.absolute_altitude_m + 20.0, float("nan"))
             await until(lambda: truth_distance(core, 150.0, -80.0) < 2.5 and abs(core.state.alt_m - 20.0) < 1.0,
                         30, "goto_location")
-            p = await tel.position()
-            n, e = core.origin.latlon_to_ne(p.latitude_deg, p.longitude_deg)
-            assert math.hypot(n - 150.0, e + 80.0) < 4.0 and abs(p.relative_altitude_m - 20.0) < 2.0
+            # MAVSDK's own position agrees (its telemetry may trail the truth by a sample or two under load)
+            async def mavsdk_there():
+                p = await tel.position()
+                n, e = core.origin.latlon_to_ne(p.latitude_deg, p.longitude_deg)
+                return math.hypot(n - 150.0, e + 80.0) < 4.0 and abs(p.relative_altitude_m - 20.0) < 2.0
+            await until(mavsdk_there, 10, "MAVSDK's position at the goto target")
             timings["goto_s"] = time.monotonic() - t0
 
             # ---- a mission through the Mission plugin: upload, download, run
