@@ -847,14 +847,6 @@ class SortieHost:
                                 "certified_wh": w[2], "allowed_wh": allowed})
                 raise FlightAnomaly(f"energy burn on edge {edge}: {used:.1f} Wh used, certified {w[2]:.1f} Wh")
 
-    def _book_rtl_destination(self) -> None:
-        """RTL flies to the autopilot's home, wherever it is now (PX4 moves it to every landing point,
-        ArduCopter to where it armed): logged as the node nearest to it, not assumed to be the depot."""
-        h = self.view.home
-        node, d = self.nearest_node(*h) if h is not None else (None, math.inf)
-        self.log.write({"event": "rtl_destination", "home": list(h) if h else None, "node": node,
-                        "dist_m": round(d, 1) if math.isfinite(d) else None, "t_s": _finite(self.view.t_s, -1.0)})
-
     def _book_landing(self, how: str) -> None:
         v = self.view
         node, d = self.nearest_node(v.lat_deg, v.lon_deg)

@@ -17,7 +17,6 @@ flight log says it landed.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import signal
@@ -31,6 +30,7 @@ from pathlib import Path
 import pytest
 
 from tests.paths import REPO
+from tests.sitl.agent_process import _dist_m, _events, _finish, _wait_log
 
 PX4 = os.environ.get("EWR_PX4_SITL", "")
 ETC = os.environ.get("EWR_PX4_ETC", "")
@@ -183,42 +183,6 @@ def _agent(tmp_path: Path, px4: Px4, extra: str = "") -> tuple[subprocess.Popen,
                           f"udpin:127.0.0.1:{px4.onboard_port}", "--flight-log", str(log), "--quiet"], cwd=REPO,
                          env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     return p, log
-
-
-def _events(log: Path) -> list[dict]:
-    return [json.loads(x) for x in log.read_text().splitlines()] if log.exists() else []
-
-
-def _wait_log(p, log: Path, cond, timeout_s: float, what: str) -> None:
-    t_end = time.monotonic() + timeout_s
-    while time.monotonic() < t_end:
-        if p.poll() is not None:
-            raise AssertionError(f"the agent exited {p.returncode} before {what}: {p.stderr.read()[-3000:]}")
-        if cond(_events(log)):
-            return
-        time.sleep(0.5)
-    raise AssertionError(f"timed out waiting for {what}")
-
-
-def _finish(p, timeout_s: float) -> tuple[int, str]:
-    try:
-        _, err = p.communicate(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        p.send_signal(signal.SIGINT)
-        try:
-            _, err = p.communicate(timeout=30)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            _, err = p.communicate()
-        raise AssertionError(f"the agent did not finish in {timeout_s:.0f} s: {err[-3000:]}")
-    return p.returncode, err
-
-
-def _dist_m(lat1, lon1, lat2, lon2) -> float:
-    r = 6371000.0
-    dn = math.radians(lat2 - lat1) * r
-    de = math.radians(lon2 - lon1) * r * math.cos(math.radians(lat1))
-    return math.hypot(dn, de)
 
 
 def _assert_on_the_ground_where_logged(px4: Px4, ev: list[dict], code: int, at_node: bool = True) -> dict:
