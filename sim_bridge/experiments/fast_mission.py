@@ -52,11 +52,12 @@ it is left at the depot after the truck has gone. The battery swap takes ``swap_
 landing. Without ``truck_launch``, the truck is only a base: the UAV relaunches where it landed while the
 truck is still there, otherwise at the truck's next stop or the depot.
 
-**Recourse** (the agent's ``[recourse]``, :class:`agent.core.sortie.RecoursePolicy`): each UAV flies a queue,
-its own customers first. A sortie that refuses its customer (the driver's :class:`agent.core.sortie.Refusal`,
-with the check that decided) puts it at the end of the queue; at its turn
-:func:`agent.core.sortie.recourse_action` retries it (the UAV's latest estimate or the launch node changed
-enough) or hands it back: to the next UAV not lost (:func:`agent.core.sortie.hand_back_to`), which flies it
+**Recourse** (the agent's ``[recourse]``, :class:`agent.core.sortie.RecoursePolicy`): each UAV flies the
+agent's own mission queue, :class:`agent.core.recourse.MissionQueue`, its own customers first. A sortie that
+refuses its customer (the driver's :class:`agent.core.sortie.Refusal`, with the check that decided) puts it at
+the end of the queue; at its turn :func:`agent.core.sortie.recourse_action` retries it (the UAV's latest
+estimate or the launch node changed enough) or the queue releases it and this module, in the coordinator's
+place, hands it back: to the next UAV not lost (:func:`agent.core.sortie.hand_back_to`), which flies it
 after its own tour (a UAV simulated earlier continues from where its tour ended), and refused there to the
 truck. A retry or a handed-back delivery launches only where its return target stays open through the
 launch decision (:func:`agent.core.sortie.launch_decision_covered`), else it goes on (hand back / truck).
@@ -95,7 +96,6 @@ measured planning times vary between runs.
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 import math
 import time
@@ -109,8 +109,8 @@ from agent.core.pipeline import decision_inputs, estimate_record
 from agent.core.mission import Outcome
 from agent.core.sortie import (Event, FlightStatus, Goto, Hold, Land, Reading, Release, ReturnToLaunch, Sense,
                                SortiePolicy, SortieSpec, Takeoff, hand_back_to, launch_decision_covered,
-                               recourse_action, run_sync,
-                               sortie_driver, sortie_m_min_wh)
+                               run_sync, sortie_driver, sortie_m_min_wh)
+from agent.core.recourse import DELIVERED, FIRST, FLY, HAND_BACK, HANDED, RETRY, MissionQueue
 from agent.core.params import ModelParams
 from agent.core.planners import make_planner
 from agent.core.scenario import Scenario, next_launch
@@ -410,68 +410,59 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
     stop_nodes = {int(x) for x in sc.truck_stops}
     truck_raw: list[tuple] = []
 
-    recourse = agent.recourse
     policy0 = sortie_policy(flight)
     decide_s = policy0.min_hover_s + policy0.converge_timeout_s     # a launch stop's window covers its decision
     n_uav = len(sc.assignment)
     uav_state: dict[int, dict] = {}
     pending: dict[int, list[int]] = {v: [] for v in range(n_uav)}   # handed-back deliveries per UAV
     delivered_set: set[int] = set()
-    rc = {"refusals": 0, "retried": 0, "retried_delivered": 0, "handed_back": 0, "handed_delivered": 0,
-          "handed_to_truck": 0, "kept": 0}
-    refusal_checks: dict[str, int] = {}
+    rc = {"handed_back": 0, "handed_to_truck": 0}                   # the coordinator's side of recourse
 
-    def hand_back(uav: int, cust: int, action: str) -> None:
-        """The coordinator's side of recourse: another UAV still flying (agent.core.sortie.hand_back_to), else
-        the truck."""
-        if action == "keep":
-            rc["kept"] += 1
-            return
-        uav_state[uav]["held"].discard(cust)
-        to = hand_back_to(uav, [v for v in range(n_uav) if not uav_state.get(v, {}).get("lost")])
+    def hand_back(uav: int, cust: int, kind: str) -> None:
+        """The coordinator's side of recourse, for a customer UAV ``uav``'s queue released: another UAV still
+        flying (agent.core.sortie.hand_back_to), else the truck; a handed delivery released again goes to the
+        truck."""
+        to = None if kind == HANDED else hand_back_to(
+            uav, [v for v in range(n_uav) if not uav_state.get(v, {}).get("lost")])
         if to is None:
             rc["handed_to_truck"] += 1
             return
         rc["handed_back"] += 1
         pending[to].append(cust)
 
-    def run_uav(uav: int, queue: collections.deque) -> None:
-        """Fly ``queue`` ((customer, kind): "first" the UAV's own, "deferred" a refused one at its recourse
-        turn, "handed" one handed to it) on the UAV's state (a later call continues it)."""
+    def run_uav(uav: int, customers=()) -> None:
+        """Fly the UAV's mission queue (agent.core.recourse.MissionQueue: its own ``customers`` first, then
+        deliveries handed to it, refused ones at their recourse turn) on the UAV's state (a later call
+        continues it)."""
         nonlocal steps_total, flight_s
         u = uav_state.get(uav)
         if u is None:
             u = uav_state[uav] = {
                 "turb": field.turbulence(np.random.default_rng(np.random.SeedSequence([setup.wind_seed, 1, uav]))),
                 "landed": int(sc.depot), "t_ready": 0.0, "outcomes": [], "used": 0.0, "m_min": math.inf,
-                "decisions": 0, "delivered": 0, "crash": "", "paths": [], "k": 0, "last_est": None,
-                "refusals": {}, "tries": {}, "lost": False, "held": set()}
+                "decisions": 0, "delivered": 0, "crash": "", "paths": [], "k": 0,
+                "queue": MissionQueue.of(customers, agent.recourse), "lost": False}
+        queue: MissionQueue = u["queue"]
+        for c in pending[uav]:
+            queue.hand_to(c)
+        pending[uav].clear()
         turb, landed, t_ready = u["turb"], u["landed"], u["t_ready"]
         outcomes, paths = u["outcomes"], u["paths"]
         used, m_min, decisions, delivered, crash = u["used"], u["m_min"], u["decisions"], u["delivered"], u["crash"]
         while queue and not u["lost"]:
-            cust, kind = queue.popleft()
-            u["held"].add(cust)
+            cust, kind = queue.pop()
             k = u["k"]
             node, t = next_launch(sc, int(cust), landed, t_ready, truck_assisted=fid.truck_launch,
                                   decision_s=decide_s)
             if n_late(t):      # the truck is late by then: it launches on its real schedule
                 node, t = next_launch(sched(n_late(t))[0], int(cust), landed, t_ready, truck_assisted=fid.truck_launch,
                                       decision_s=decide_s)
-            if kind != "first":     # recourse flies only from a launch that stays a return target until it decides
-                covered = launch_decision_covered(_open_until(sched(n_late(t))[0], node, t), t, policy0)
-            if kind == "deferred":   # the recourse rule (agent.core.sortie.recourse_action) at its turn
-                act = recourse_action(u["refusals"][cust], u["last_est"], node, u["tries"][cust], recourse)
-                if act == "retry" and not covered:
-                    act = "hand_back" if recourse.hand_back else "keep"
-                if act != "retry":
-                    hand_back(uav, cust, act)
-                    continue
-                u["tries"][cust] += 1
-                rc["retried"] += 1
-            elif kind == "handed" and not covered:
-                u["held"].discard(cust)
-                rc["handed_to_truck"] += 1
+            # recourse flies only from a launch that stays a return target until it decides
+            covered = kind == FIRST or launch_decision_covered(_open_until(sched(n_late(t))[0], node, t), t, policy0)
+            act = queue.at_turn(cust, kind, node, covered)
+            if act == HAND_BACK:
+                hand_back(uav, cust, kind)
+            if act not in (FLY, RETRY):
                 continue
             u["k"] += 1
             ss = np.random.SeedSequence([setup.wind_seed, 2, uav, k]).spawn(2)
@@ -641,21 +632,13 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
             paths.append(path)
             if late is not None:
                 truck_raw.append((trk, uav, k, t_launch, s.t_s, sortie))
-            u["last_est"] = res.last_estimate or u["last_est"]
-            if sortie.delivered:
+            after = queue.after_sortie(cust, kind, delivered=sortie.delivered, refusal=res.refusal,
+                                       last_estimate=res.last_estimate,
+                                       lost=sortie.outcome is Outcome.RETURN_FAILURE)
+            if after == DELIVERED:
                 delivered_set.add(int(cust))
-                rc["retried_delivered"] += kind == "deferred"
-                rc["handed_delivered"] += kind == "handed"
-            elif res.refusal is not None and sortie.outcome is not Outcome.RETURN_FAILURE:
-                rc["refusals"] += 1
-                refusal_checks[res.refusal.check] = refusal_checks.get(res.refusal.check, 0) + 1
-                u["refusals"][cust] = res.refusal
-                if kind == "handed":            # refused by the UAV it was handed to: the truck takes it
-                    u["held"].discard(cust)
-                    rc["handed_to_truck"] += 1
-                elif recourse.max_retries > 0 or recourse.hand_back:
-                    u["tries"].setdefault(cust, 0)
-                    queue.append((cust, "deferred"))
+            elif after == HAND_BACK:            # refused by the UAV it was handed to: the truck takes it
+                hand_back(uav, cust, kind)
             if sortie.outcome is Outcome.RETURN_FAILURE:
                 u["lost"] = True
                 break
@@ -664,22 +647,25 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                  crash=crash)
 
     for uav, customers in enumerate(sc.assignment):
-        q = collections.deque((int(c), "first") for c in customers)
-        q.extend((c, "handed") for c in pending[uav])
-        pending[uav].clear()
-        if q:
-            run_uav(uav, q)
+        if len(customers) or pending[uav]:
+            run_uav(uav, customers)
     while any(pending.values()):    # handed to a UAV simulated earlier: it flies them after its own tour
         for v in range(n_uav):
             if pending[v]:
-                q = collections.deque((c, "handed") for c in pending[v])
-                pending[v].clear()
-                run_uav(v, q)
+                run_uav(v)
+    queues = [uav_state[v]["queue"] for v in sorted(uav_state)]
+    recourse = {k: sum(q.counts[k] for q in queues) for k in ("refusals", "retried", "retried_delivered")}
+    recourse.update(handed_back=rc["handed_back"], handed_delivered=sum(q.counts["handed_delivered"] for q in queues),
+                    handed_to_truck=rc["handed_to_truck"], kept=sum(q.counts["kept"] for q in queues))
+    refusal_checks: dict[str, int] = {}
+    for q in queues:
+        for c, n in q.refusal_checks.items():
+            refusal_checks[c] = refusal_checks.get(c, 0) + n
     for uav in sorted(uav_state):
         u = uav_state[uav]
         if u["lost"] or any(o is Outcome.RETURN_FAILURE for o in u["outcomes"]):
             out = Outcome.RETURN_FAILURE
-        elif u["held"] <= delivered_set:
+        elif u["queue"].held <= delivered_set:
             out = Outcome.SUCCESS
         else:
             out = Outcome.SAFE_ABORT
@@ -708,7 +694,7 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
         truck=_truck_summary([_truck_sortie(*raw, ev_at[0] if ev_at else None, dt, lambda t: sched(n_late(t))[0])
                               for raw in truck_raw], events, ev_at) if events else None, edges_flown=edges_flown,
         edges_outside=edges_outside, edge_energy=edge_log if trace else None,
-        sortie_energy=sortie_log if trace else None, recourse=dict(rc), refusal_checks=dict(refusal_checks))
+        sortie_energy=sortie_log if trace else None, recourse=recourse, refusal_checks=refusal_checks)
 
 
 def _open_until(sc: Scenario, node: int, t_s: float) -> float:
