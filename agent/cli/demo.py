@@ -186,7 +186,9 @@ async def fly_demo(*, n_uavs: int = 3, customers: int = 10, seed: int = 0, speed
         generate_fleet_pki(out / "certs", n_uavs, hosts=("127.0.0.1", "localhost"), days=1)
         fcfg = tls_config(_free_tcp_port(), out / "certs", ledger_path=out / "ledger.sqlite")
     fcfg = dataclasses.replace(fcfg, mission=dataclasses.replace(fcfg.mission, time_scale=speedup))
-    mission = mission_from_scenario(sc, f"demo-s{seed}")
+    # the ledger holds what the demo flies: with --sorties N each UAV's first N customers
+    mission = mission_from_scenario(sc, f"demo-s{seed}",
+                                    assignment=tuple(a[:sorties] for a in sc.assignment) if sorties else None)
     sims, t_zero = [], []        # a vehicle's clock starts when it reports its port (speedup x wall time from then)
     for k in range(n_uavs):
         sims.append(_start_sim(k + 1, speedup, wind_log, seed, 6 * 3600.0))

@@ -24,7 +24,9 @@ What it does, over one :class:`~agent.adapters.zenoh_link.ZenohLink` session:
   ``lost_grace_s`` are marked the same way;
 * recourse (:func:`agent.core.sortie.hand_back_to`): a delivery its UAV reports ``aborted`` as refused (the
   reason begins with one of :data:`HAND_BACK_PREFIXES`, e.g. the agent's "not certifiable at launch: ..."),
-  or one handed back by :meth:`Coordinator.hand_back`, goes to the next live UAV (a new ``assigned`` row of
+  or one handed back by :meth:`Coordinator.hand_back`, goes to the next live UAV still flying its queue (one
+  holding an ``assigned`` or ``in_flight`` row; the agent flies what it is handed between sorties and hands
+  back what it will not fly) (a new ``assigned`` row of
   it, published at once), else to the truck; the refusing UAV's row keeps ``aborted``, its reason followed by
   ``; handed back to uav <k>`` / ``; handed back to the truck`` (``Ledger.hand_back``). A delivery is handed on
   at most once per UAV (a UAV that already had it is never chosen again), so it cannot circle;
@@ -636,14 +638,17 @@ class Coordinator:
         return None
 
     def hand_back(self, delivery_id: str, uav_id: int, reason: str) -> int | None:
-        """Recourse: the ``aborted`` delivery of ``uav_id`` goes to the next live UAV that never had it
-        (:func:`agent.core.sortie.hand_back_to`), else to the truck (None); recorded in the ledger with
-        ``reason`` and published at once. Raises ``ValueError`` for a delivery that is not ``aborted`` there."""
+        """Recourse: the ``aborted`` delivery of ``uav_id`` goes to the next live UAV that never had it and still
+        flies its queue (holds an ``assigned`` or ``in_flight`` row: a UAV whose rows are all closed may have ended
+        its run, and a delivery handed to it would stay ``assigned``) (:func:`agent.core.sortie.hand_back_to`),
+        else to the truck (None); recorded in the ledger with ``reason`` and published at once. Raises
+        ``ValueError`` for a delivery that is not ``aborted`` there."""
         from agent.core.sortie import hand_back_to
 
         had = {self._mission_deliveries[delivery_id][0], *self._holders.get(delivery_id, ())} \
             if delivery_id in self._mission_deliveries else set()
-        to = hand_back_to(uav_id, [u for u in sorted(self.alive) if u not in had or u == uav_id])
+        busy = {r.uav_id for r in self.ledger.rows(self.mission.mission_id) if r.state in ("assigned", "in_flight")}
+        to = hand_back_to(uav_id, [u for u in sorted(self.alive) if (u not in had and u in busy) or u == uav_id])
         if not self.ledger.hand_back(delivery_id, uav_id, to, reason=reason, t_s=self.mission_time_s()):
             raise ValueError(f"hand back {delivery_id!r} of uav {uav_id}: no aborted row of that UAV in the ledger")
         if to is not None:

@@ -766,49 +766,160 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, TakeoverHost, SortieHost):
         return self.results
 
     async def _fly_all(self, connect_timeout_s: float) -> None:
-        node = self.scenario.depot
-        queue = list(self.customers)
-        retried: set[int] = set()
-        while queue:
-            c = int(queue.pop(0))
-            try:
-                try:
-                    r = await self.fly_sortie(c, node)
-                except PilotTakeover as exc:
-                    self.log.write({"event": "pilot_control", "why": str(exc), "t_s": _finite(self.view.t_s, -1.0)})
-                    r, go_on = await self._fly_under_pilot(c)
-                    if not go_on:
-                        self.results.append(r)
-                        return
-            except VehicleRebooted as exc:
-                r = await self._after_reboot(c, node, str(exc), connect_timeout_s)
-                if r is None:
-                    return
-                if not r["delivered"] and c not in retried:  # re-plan: fly the interrupted sortie again
-                    retried.add(c)
-                    queue.insert(0, c)
-            except (StopRequested, CommandError, TimeoutError, FlightAnomaly, Exception) as exc:
-                if isinstance(exc, TimeoutError):
-                    self.counters["flight_timeouts"] += 1
-                    self.log.write({"event": "flight_timeout", "what": str(exc), "t_s": _finite(self.view.t_s, -1.0)})
-                if not isinstance(exc, (StopRequested, CommandError, TimeoutError, FlightAnomaly)):
-                    import traceback   # one line on stderr; the traceback goes to the flight log
+        """Fly the mission queue, the campaign's (:class:`agent.core.recourse.MissionQueue`): the assigned customers
+        in order; standalone, a refused one goes to the end and at its turn is retried by ``[recourse]`` (its
+        estimate moved enough, or it launches from another node, from a launch covered through its decision), else
+        stays undelivered. With a coordinator a refusal is reported to it (``aborted``, by the sortie) and it hands it
+        on; deliveries it hands to this UAV are taken between sorties and flown, and at the end every handed one this
+        UAV did not fly (a sortie limit, a stop, a hand-back that raced its last sortie) is handed back (``aborted``,
+        "handed back: ..."), so none is left ``assigned`` to a UAV that is done (its own tour's rows stay its own,
+        as before: a later run flies them)."""
+        from agent.core.pipeline import estimate_record
+        from agent.core.recourse import DELIVERED, FIRST, FLY, HAND_BACK, HANDED, RETRY, MissionQueue, window_end_s
+        from agent.core.sortie import launch_decision_covered
 
-                    log.error("agent error in flight: %s: %s (traceback in the flight log)", type(exc).__name__, exc)
-                    self.log.write({"event": "exception", "error": f"{type(exc).__name__}: {exc}",
-                                    "traceback": traceback.format_exc()})
-                s = self._sortie
-                outcome = await self.failsafe(f"{type(exc).__name__}: {exc}", land=getattr(exc, "land", False),
-                                              label=_label(exc))
-                if s is not None:
-                    s = on_energy_exhausted(s) if self.view.battery_pct <= 0.0 else s
-                    self.results.append(self._result(s, c, failsafe=str(exc), failsafe_outcome=outcome,
-                                                     landed_node=self.landed_node()))
-                return
-            self.results.append(r)
-            if r["outcome"] == Outcome.RETURN_FAILURE.value:
-                return
-            node = r["landed_node"]
+        node = self.scenario.depot
+        fleet = self.fleet if self.fleet is not None and self.fleet.assignment else None
+        q = MissionQueue.of(self.customers, self.cfg.recourse, defer=fleet is None)
+        tour = {d.delivery_id for d in fleet.assignment} if fleet is not None else set()   # its own, at start
+        seen = set(tour)
+        started: set[int] = set()        # customers a sortie was started for
+        released: set[str] = set()       # delivery ids handed back at the end
+        limit, flown = self.cfg.scenario.max_sorties, 0
+        retried: set[int] = set()
+
+        def take_handed() -> None:       # deliveries the coordinator handed to this UAV since
+            for d in fleet.assignment:
+                if d.delivery_id not in seen and d.state == "assigned":
+                    seen.add(d.delivery_id)
+                    if q.hand_to(d.customer_node):
+                        self.log.write({"event": "recourse", "customer": d.customer_node, "kind": HANDED,
+                                        "action": "queued", "delivery_id": d.delivery_id})
+
+        def echo_current() -> bool:   # the assignment's ledger echo shows every event of ours acknowledged
+            have = {d.delivery_id: d.last_event_seq for d in fleet.assignment}
+            return all(have.get(did, 0) >= ack.last_event_seq for (did, _), ack in list(fleet.acks.items()))
+
+        async def fresh_assignment() -> None:
+            """Wait (bounded) for an assignment published after the ledger applied this UAV's last event: any
+            hand-back to it before that is in it (the coordinator hands nothing to a UAV that holds no open row)."""
+            wait_s = 2.0 * fleet.cfg.rates.resync_period_s + 1.0
+            await fleet.wait_acked(wait_s)
+            t_end = time.monotonic() + wait_s
+            while not echo_current() and time.monotonic() < t_end:
+                await asyncio.sleep(0.05)
+
+        def hand_back_rest(why: str) -> int:    # what it was handed and will not fly goes back to the coordinator
+            n = 0
+            for d in fleet.assignment:
+                if (d.state == "assigned" and d.delivery_id not in tour and d.customer_node not in started
+                        and d.delivery_id not in released):
+                    released.add(d.delivery_id)
+                    fleet.report_delivery(d.delivery_id, "aborted", t_s=_finite(self.view.t_s, 0.0),
+                                          reason=f"handed back: not flown by uav {self.uav_id} ({why})")
+                    self.log.write({"event": "recourse", "customer": d.customer_node, "action": HAND_BACK,
+                                    "delivery_id": d.delivery_id, "why": why})
+                    n += 1
+            return n
+
+        why_end = "run ended"
+        redo: tuple[int, str] | None = None      # a sortie an autopilot reboot interrupted: flown again first
+        try:
+            while True:
+                if redo is not None:
+                    (c, kind), redo = redo, None
+                    t, covered, act = _finite(self.view.t_s, 0.0), True, FLY
+                else:
+                    if fleet is not None:
+                        take_handed()
+                        if not q:
+                            await fresh_assignment()
+                            take_handed()
+                    if not q:
+                        why_end = f"sortie limit {limit}" if limit else "queue done"
+                        break
+                    if limit and flown >= limit:
+                        why_end = f"sortie limit {limit}"
+                        break
+                    c, kind = q.pop()
+                    t = _finite(self.view.t_s, 0.0)
+                    covered = kind == FIRST or launch_decision_covered(window_end_s(
+                        self.graph.targets, (self._truck_windows(t) or self.windows).open_until_s, node, t),
+                        t, self.sortie_policy())
+                    act = q.at_turn(c, kind, node, covered)
+                    flown += act in (FLY, RETRY)
+                if kind != FIRST:
+                    self.log.write({"event": "recourse", "customer": c, "kind": kind, "action": act, "node": int(node),
+                                    "covered": bool(covered), "t_s": t})
+                if act == HAND_BACK and fleet is not None:   # a handed delivery whose launch closes too early
+                    did = fleet.delivery_id_for(c)
+                    if did is not None:
+                        released.add(did)
+                        fleet.report_delivery(did, "aborted", t_s=t, reason=f"handed back: launch at node {node} "
+                                              "closes before the launch decision")
+                if act not in (FLY, RETRY):
+                    continue
+                started.add(c)
+                try:
+                    try:
+                        r = await self.fly_sortie(c, node)
+                    except PilotTakeover as exc:
+                        self.log.write({"event": "pilot_control", "why": str(exc),
+                                        "t_s": _finite(self.view.t_s, -1.0)})
+                        r, go_on = await self._fly_under_pilot(c)
+                        if not go_on:
+                            self.results.append(r)
+                            return
+                except VehicleRebooted as exc:
+                    r = await self._after_reboot(c, node, str(exc), connect_timeout_s)
+                    if r is None:
+                        return
+                    if not r["delivered"] and c not in retried:  # re-plan: fly the interrupted sortie again
+                        retried.add(c)
+                        redo = (c, kind)
+                except (StopRequested, CommandError, TimeoutError, FlightAnomaly, Exception) as exc:
+                    if isinstance(exc, TimeoutError):
+                        self.counters["flight_timeouts"] += 1
+                        self.log.write({"event": "flight_timeout", "what": str(exc),
+                                        "t_s": _finite(self.view.t_s, -1.0)})
+                    if not isinstance(exc, (StopRequested, CommandError, TimeoutError, FlightAnomaly)):
+                        import traceback   # one line on stderr; the traceback goes to the flight log
+
+                        log.error("agent error in flight: %s: %s (traceback in the flight log)", type(exc).__name__,
+                                  exc)
+                        self.log.write({"event": "exception", "error": f"{type(exc).__name__}: {exc}",
+                                        "traceback": traceback.format_exc()})
+                    s = self._sortie
+                    outcome = await self.failsafe(f"{type(exc).__name__}: {exc}", land=getattr(exc, "land", False),
+                                                  label=_label(exc))
+                    if s is not None:
+                        s = on_energy_exhausted(s) if self.view.battery_pct <= 0.0 else s
+                        self.results.append(self._result(s, c, failsafe=str(exc), failsafe_outcome=outcome,
+                                                         landed_node=self.landed_node()))
+                    why_end = f"failsafe: {_label(exc)}"
+                    return
+                self.results.append(r)
+                lost = r["outcome"] == Outcome.RETURN_FAILURE.value
+                if redo is None:
+                    sensed = getattr(self, "_sensed", None)   # the estimate the sortie last decided or re-checked on
+                    after = q.after_sortie(c, kind, delivered=bool(r["delivered"]),
+                                           refusal=getattr(self, "_refusal", None),
+                                           last_estimate=estimate_record(sensed[0], t) if sensed else None, lost=lost)
+                    if after != DELIVERED:
+                        self.log.write({"event": "recourse", "customer": c, "kind": kind, "action": after,
+                                        "t_s": _finite(self.view.t_s, -1.0)})
+                if lost:
+                    why_end = "return failure"
+                    return
+                node = r["landed_node"]
+        finally:
+            self.log.write({"event": "queue", "counts": dict(q.counts), "refusal_checks": dict(q.refusal_checks),
+                            "left": [list(i) for i in q.items], "end": why_end})
+            if fleet is not None:
+                for _ in range(int(self.scenario.n_uavs) + 1):   # a delivery is handed to each UAV at most once
+                    if not hand_back_rest(why_end):
+                        break
+                    await fresh_assignment()     # a hand-back that raced the ones above is handed back too
 
     async def _recover_airborne(self) -> None:
         """The vehicle was in the air at start: :meth:`TakeoverHost.take_over_airborne` brings it to a certified

@@ -48,6 +48,8 @@ def check_ledger_matches_the_flights(s, tmp_path):
     assert len(delivered) == s["deliveries"] == sum(u["delivered"] for u in s["uavs"])
     assert len({r["delivery_id"] for r in delivered}) == len(delivered)
     assert not [r for r in rows if r["state"] == "in_flight"]
+    # nothing left assigned to a UAV that is done (a delivery it did not fly is handed back: another UAV or the truck)
+    assert not [r for r in rows if r["state"] == "assigned"], [r for r in rows if r["state"] == "assigned"]
     for name in ("map.png", "margins.png", "summary.md", "summary.json"):
         assert (tmp_path / name).stat().st_size > 0
     for k in range(3):

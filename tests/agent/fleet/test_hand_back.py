@@ -94,3 +94,28 @@ def test_with_no_other_live_uav_the_truck_takes_it_and_it_never_circles(tmp_path
             assert await c1.wait_acked(5.0)
             assert len(co.handed_back) == 2 and co.ledger.get(d1, 0) is None
     run(main(), 60.0)
+
+
+def test_a_uav_whose_rows_are_all_closed_gets_nothing_handed(tmp_path):
+    """A UAV that holds no ``assigned`` or ``in_flight`` row may have ended its run (the agent flies what it is
+    handed between sorties, and hands back what it will not fly): a delivery handed to it would stay
+    ``assigned`` for good. The coordinator skips it (before: the next live UAV, busy or not)."""
+    cfg = _cfg(tmp_path)
+    mission = load_mission(cfg)
+    d0 = next(d for d, u, _, _ in mission.deliveries if u == 0)
+    mine1 = [d for d, u, _, _ in mission.deliveries if u == 1]
+
+    async def main():
+        async with Coordinator(cfg, mission) as co, FleetClient(cfg, 0) as c0, FleetClient(cfg, 1) as c1, \
+                FleetClient(cfg, 2) as c2:
+            for c in (c0, c1, c2):
+                await c.wait_assignment(10.0)
+            await until(lambda: co.alive == {0, 1, 2}, 5.0, "UAVs alive")
+            for d in mine1:                     # UAV 1 is done: every row of it closed
+                c1.report_delivery(d, "delivered")
+            assert await c1.wait_acked(5.0)
+            c0.report_delivery(d0, "aborted", reason=REFUSED)
+            assert await c0.wait_acked(5.0)
+            await until(lambda: co.handed_back, 5.0, "the hand-back")
+            assert co.handed_back == [(d0, 0, 2, REFUSED)] and co.ledger.get(d0, 1) is None
+    run(main(), 60.0)
