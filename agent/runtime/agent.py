@@ -780,7 +780,9 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, TakeoverHost, SortieHost):
 
         node = self.scenario.depot
         fleet = self.fleet if self.fleet is not None and self.fleet.assignment else None
-        q = MissionQueue.of(self.customers, self.cfg.recourse, defer=fleet is None)
+        # standalone nobody takes a hand-back: a refusal the rule does not retry stays undelivered ("keep")
+        policy = self.cfg.recourse if fleet is not None else dataclasses.replace(self.cfg.recourse, hand_back=False)
+        q = MissionQueue.of(self.customers, policy, defer=fleet is None)
         tour = {d.delivery_id for d in fleet.assignment} if fleet is not None else set()   # its own, at start
         seen = set(tour)
         started: set[int] = set()        # customers a sortie was started for

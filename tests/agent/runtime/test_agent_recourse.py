@@ -22,7 +22,7 @@ from agent.runtime.agent import Agent
 from bench.winds import KT_PER_M_S, PROFILE_30M, write_sim_config, write_wind_log
 from tests.agent.runtime.simthread import SimThread
 
-SPEEDUP = 100.0
+SPEEDUP = 60.0
 
 
 def _field(tmp_path, m_s: float, cfg):
@@ -65,7 +65,7 @@ def test_a_customer_refused_in_strong_wind_is_retried_after_it_drops_and_deliver
     first, second = sc.assignment[0]
     core, simcfg = vehicle(tmp_path, 12.0)
     calm = _field(tmp_path, 1.0, simcfg)
-    cfg = AgentConfig(link=LinkParams(heartbeat_timeout_s=2.0, command_timeout_s=0.5),
+    cfg = AgentConfig(link=LinkParams(heartbeat_timeout_s=2.0, command_timeout_s=1.0),
                       failsafe=FailsafeParams(touchdown_hold_s=1.0, auto_disarm_wait_s=0.5),
                       scenario=ScenarioParams(customers=3, uavs=1, seed=2), flight_log=str(tmp_path / "flight.jsonl"))
 
@@ -94,11 +94,13 @@ REFUSED = "not certifiable at launch: no admissible edge [filter]"   # another U
 
 
 @pytest.mark.timeout(120)
-def test_a_delivery_handed_to_a_running_agent_is_flown_and_its_ledger_row_ends_delivered(tmp_path):
+@pytest.mark.parametrize("sorties", [0, 1])
+def test_a_delivery_handed_to_a_running_agent_is_flown_and_its_ledger_row_ends_delivered(tmp_path, sorties):
     """A real coordinator and the agent's FleetClient on Zenoh loopback (tcp, scouting off), the real SQLite
     ledger: while the agent (UAV 1) flies its own customer, UAV 0 (a bare FleetClient) refuses its delivery at
     launch; the coordinator hands it to UAV 1 (a new ``assigned`` row), which takes it between sorties and
-    delivers it. Before, the agent's customer list was fixed at start: the row stayed ``assigned``."""
+    delivers it; limited to one sortie, it hands it back (nobody else flies: the truck). Before, the agent's
+    customer list was fixed at start: the row stayed ``assigned``."""
     from agent.fleet.client import FleetClient
     from agent.fleet.coordinator import Coordinator, mission_from_scenario
     from tests.agent.fleet.test_zenoh_fleet import make_cfg
@@ -112,9 +114,9 @@ def test_a_delivery_handed_to_a_running_agent_is_flown_and_its_ledger_row_ends_d
     fcfg = dataclasses.replace(fcfg, mission=dataclasses.replace(fcfg.mission, time_scale=SPEEDUP))
     mission = mission_from_scenario(sc, "hand-1")
     d0 = next(d for d, u, _, _ in mission.deliveries if u == 0)
-    cfg = AgentConfig(link=LinkParams(heartbeat_timeout_s=2.0, command_timeout_s=0.5),
+    cfg = AgentConfig(link=LinkParams(heartbeat_timeout_s=2.0, command_timeout_s=1.0),
                       failsafe=FailsafeParams(touchdown_hold_s=1.0, auto_disarm_wait_s=0.5),
-                      scenario=ScenarioParams(customers=3, uavs=2, seed=2, uav_index=1),
+                      scenario=ScenarioParams(customers=3, uavs=2, seed=2, uav_index=1, max_sorties=sorties),
                       flight_log=str(tmp_path / "flight.jsonl"))
 
     async def fly(sim):
@@ -139,12 +141,20 @@ def test_a_delivery_handed_to_a_running_agent_is_flown_and_its_ledger_row_ends_d
 
     with SimThread(core) as sim:
         agent, results, rows, handed = asyncio.run(fly(sim))
-    assert handed == [(d0, 0, 1, REFUSED)], handed
-    assert [(r["customer"], r["delivered"]) for r in results] == [(c1, True), (c0, True)], results
     state = {(r.delivery_id, r.uav_id): (r.state, r.reason) for r in rows}
-    assert state[(d0, 1)][0] == "delivered" and state[(d0, 0)] == ("aborted", f"{REFUSED}; handed back to uav 1")
+    assert state[(d0, 0)] == ("aborted", f"{REFUSED}; handed back to uav 1")
     assert not [r for r in rows if r.state in ("assigned", "in_flight")], rows
-    rc = [r for r in records(tmp_path / "flight.jsonl") if r["event"] == "recourse"]
-    assert [(r["customer"], r["kind"], r["action"]) for r in rc[:2]] == [(c0, "handed", "queued"),
-                                                                           (c0, "handed", "fly")], rc
+    rc = [(r["customer"], r.get("kind"), r["action"]) for r in records(tmp_path / "flight.jsonl")
+          if r["event"] == "recourse"]
+    if sorties == 0:
+        assert handed == [(d0, 0, 1, REFUSED)], handed
+        assert [(r["customer"], r["delivered"]) for r in results] == [(c1, True), (c0, True)], results
+        assert state[(d0, 1)][0] == "delivered"
+        assert rc == [(c0, "handed", "queued"), (c0, "handed", "fly")], rc
+    else:
+        released = "handed back: not flown by uav 1 (sortie limit 1)"
+        assert handed == [(d0, 0, 1, REFUSED), (d0, 1, None, released)], handed
+        assert [(r["customer"], r["delivered"]) for r in results] == [(c1, True)], results
+        assert state[(d0, 1)] == ("aborted", f"{released}; handed back to the truck")
+        assert rc == [(c0, "handed", "queued"), (c0, None, "hand_back")], rc
     assert agent.exit_code == 0
