@@ -38,9 +38,10 @@ One sortie (paper, "Task Allocation and EWR Routing"; the state machine is :mod:
    there. At the depot or an open stop it lands. With no return path at all the autopilot's RTL.
 6. **Recourse** (:class:`RecoursePolicy`, configs/agent.toml ``[recourse]``): a sortie that refuses its customer
    (at launch, or by turning back loaded) records a :class:`Refusal` (which check decided, from
-   :func:`agent.core.explain.decision_terms`, and the estimate it decided on). The host asks
-   :func:`recourse_action` what to do with that customer later: retry it (the estimate or the route changed
-   enough to matter), or hand it back to the coordinator (another UAV, else the truck).
+   :func:`agent.core.explain.decision_terms`, and the estimate it decided on). The host's mission queue
+   (:class:`agent.core.recourse.MissionQueue`, the campaign's and the agent's) asks :func:`recourse_action` what
+   to do with that customer later: retry it (the estimate or the route changed enough to matter), or hand it
+   back to the coordinator (another UAV, else the truck).
 7. **Terminal states.** A crash, or a battery reading of empty, is a return failure; a sortie timeout
    hands the vehicle to RTL. In every terminal state with the vehicle still airborne the driver yields
    a :class:`Land` or :class:`ReturnToLaunch` first: no sortie ends with the vehicle left in the air.
