@@ -721,7 +721,7 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, TakeoverHost, SortieHost):
                 return self.results
             await launch_checks(self)     # the pack against the model's E_max: a blocker never arms
             await self.wait_ready()       # position, home, estimator health, pre-arm: bounded, with progress
-            await self.cruise_speed_setup()   # V_A of the certificate: min(WPNAV_SPEED / MPC_XY_CRUISE, model V_A)
+            await self.cruise_speed_setup()   # V_A of the certificate: min(model V_A, the autopilot's limit)
             if self.fleet is not None:
                 try:
                     await self.fleet.wait_assignment(self.cfg.fleet.assignment_timeout_s)

@@ -12,6 +12,7 @@ import time
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from agent.core.airspeed import airspeed_as_flown_m_s, effective_airspeed_m_s, planning_airspeed_m_s  # noqa: F401 (re-exported)
 from agent.core.graph import EdgeWind
 from agent.core.mission import (Outcome, start_sortie)
 from agent.core.sortie import (Event, FlightStatus, Goto, Hold, Land, Reading, Release, ReturnToLaunch,
@@ -541,10 +542,12 @@ class SortieHost:
     SPEED_PARAMS = {"ardupilot": ("WPNAV_SPEED", 0.01), "px4": ("MPC_XY_CRUISE", 1.0)}   # name, to m/s
 
     async def cruise_speed_setup(self) -> None:
-        """The V_A the certificate uses for this vehicle: min(the autopilot's cruise speed, the model's V_A).
-        ArduPilot reports WPNAV_SPEED (cm/s), PX4 MPC_XY_CRUISE (m/s); unknown or unanswered: the model's V_A.
-        ``self.params`` becomes a replaced copy (the planner and the sortie driver take it as data); every
-        decision record carries it (``airspeed_m_s``) so ``ewr replay`` plans with the same speed."""
+        """The V_A the certificate uses for this vehicle: min(the model's V_A, the autopilot's limit), the speed
+        DO_CHANGE_SPEED makes it fly (:func:`agent.core.airspeed.planning_airspeed_m_s`). The cruise parameter
+        (ArduPilot WPNAV_SPEED cm/s, PX4 MPC_XY_CRUISE m/s: what it flies uncommanded) is read and kept as the
+        fallback of a refused DO_CHANGE_SPEED (:meth:`set_cruise_speed`). ``self.params`` becomes a replaced
+        copy (the planner and the sortie driver take it as data); every decision record carries it
+        (``airspeed_m_s``) so ``ewr replay`` plans with the same speed."""
         v_model = self.model_airspeed_m_s = float(getattr(self, "model_airspeed_m_s", self.params.uav.airspeed_m_s))
         name, scale = self.SPEED_PARAMS.get(self.autopilot_name(), (None, None))
         reported = None
@@ -552,26 +555,37 @@ class SortieHost:
             got = (await self.read_params([name], self.cfg.link.stream_timeout_s)).get(name)
             if got is not None and math.isfinite(got) and got > 0:
                 reported = float(got) * scale
-        v_plan = min(reported, v_model) if reported is not None else v_model
         from agent.runtime.preflight import speed_limit   # the autopilot's limit: tilt (calibrated drag), PX4 vel max
 
         lim = await speed_limit(self)
-        v_plan = min(v_plan, lim["v_m_s"])
+        v_plan = planning_airspeed_m_s(v_model, lim["v_m_s"], reported, speed_commanded=True)
+        self._speed_fallback = (name, planning_airspeed_m_s(v_model, lim["v_m_s"], reported, speed_commanded=False))
         if v_plan != self.params.uav.airspeed_m_s:
             self.params = dataclasses.replace(self.params, uav=dataclasses.replace(self.params.uav, airspeed_m_s=v_plan))
         self.log.write({"event": "cruise_speed", "param": name, "reported_m_s": reported, "model_v_a_m_s": v_model,
-                        "planning_v_a_m_s": v_plan, "limit": {k: x for k, x in lim.items() if k != "v_m_s"}})
+                        "planning_v_a_m_s": v_plan, "fallback_v_a_m_s": self._speed_fallback[1],
+                        "limit": {k: x for k, x in lim.items() if k != "v_m_s"}})
 
     async def set_cruise_speed(self) -> None:
         """DO_CHANGE_SPEED (airspeed, the model's V_A) once airborne in GUIDED, where the autopilot keeps it for
-        the legs to come; a refusal is logged and flown without (the certificate already uses min(WPNAV, V_A))."""
+        the legs to come. Refused or unanswered, the autopilot flies its cruise parameter: the certificate is
+        re-planned at it (``speed_fallback``) before the next decision (the driver's decisions read
+        ``self.params``)."""
         v = float(getattr(self, "model_airspeed_m_s", self.params.uav.airspeed_m_s))
         try:
             await self.safe(lambda: self.command(mav.MAV_CMD_DO_CHANGE_SPEED, (0, v, -1, 0, 0, 0, 0),
                                                  name="change_speed"), no_ack_rounds=0)
             self.log.write({"event": "speed_set", "airspeed_m_s": v, "t_s": _finite(self.view.t_s, -1.0)})
         except CommandError as exc:
-            self.log.write({"event": "speed_refused", "airspeed_m_s": v, "why": str(exc)})
+            self.log.write({"event": "speed_refused", "airspeed_m_s": v, "why": str(exc), "result": exc.result})
+            name, v_fb = getattr(self, "_speed_fallback", (None, None))
+            was = float(self.params.uav.airspeed_m_s)
+            if v_fb is not None and v_fb < was:
+                self.params = dataclasses.replace(self.params, uav=dataclasses.replace(self.params.uav,
+                                                                                       airspeed_m_s=v_fb))
+            self.log.write({"event": "speed_fallback", "param": name, "was_v_a_m_s": was,
+                            "planning_v_a_m_s": float(self.params.uav.airspeed_m_s),
+                            "t_s": _finite(self.view.t_s, -1.0)})
 
     def headway_m_s(self) -> float:
         """Measured headway: the ground speed toward the leg's waypoint averaged over the leg so far (m/s;
@@ -799,9 +813,9 @@ class SortieHost:
     def measure_airspeed(self, edge: int, track: list) -> None:
         """The speed as flown: the headway over the leg's last ``SPEED_WINDOW_S`` (from ``SPEED_SETTLE_S`` after
         the leg began, so the acceleration is left out) and the estimated wind give the airspeed the airframe
-        made good (:func:`effective_airspeed_m_s`, the inverse of V_G = sqrt(V^2 - W_perp^2) + W_par). Below 95 %
-        of the planning V_A, the certificate's V_A becomes it (only ever lowered; every later decision record
-        carries it): PX4 accepts DO_CHANGE_SPEED 12 and a tilt-limited airframe flies 10."""
+        made good (:func:`agent.core.airspeed.airspeed_as_flown_m_s`, the inverse of V_G = sqrt(V^2 - W_perp^2) +
+        W_par). More than its tolerance (2 %) below the planning V_A, the certificate's V_A becomes it (only ever
+        lowered; every later decision record carries it): PX4 accepts DO_CHANGE_SPEED 12 and flies 9.3-9.5."""
         if len(track) < 2 or getattr(self, "_diverting", False):
             return
         t, d = track[-1]
@@ -818,8 +832,8 @@ class SortieHost:
         w = np.array([est.north_m_s, est.east_m_s], dtype=float)
         w_par, w_perp = float(w @ unit), float(abs(w[0] * unit[1] - w[1] * unit[0]))
         v_plan = float(self.params.uav.airspeed_m_s)
-        v_eff = effective_airspeed_m_s(headway, w_par, w_perp, v_plan)
-        if v_eff < 0.95 * v_plan:
+        v_eff = airspeed_as_flown_m_s(v_plan, headway, w_par, w_perp)
+        if v_eff is not None:
             self.params = dataclasses.replace(self.params, uav=dataclasses.replace(self.params.uav, airspeed_m_s=v_eff))
             self.log.write({"event": "airspeed_as_flown", "t_s": self.view.t_s, "edge": int(edge),
                             "headway_m_s": headway, "w_par_m_s": w_par, "w_perp_m_s": w_perp,
@@ -877,17 +891,6 @@ class SortieHost:
 
 SPEED_SETTLE_S = 10.0     # vehicle s after a leg begins before its speed is measured (the acceleration)
 SPEED_WINDOW_S = 20.0     # vehicle s of headway the speed as flown is measured over
-
-
-def effective_airspeed_m_s(headway_m_s: float, w_par_m_s: float, w_perp_m_s: float, cap_m_s: float,
-                           floor_m_s: float = 0.5) -> float:
-    """The airspeed the airframe made good, from the measured ground speed along the track (headway) and the
-    estimated wind: the inverse of the model's V_G = sqrt(V_A^2 - W_perp^2) + W_par (paper, ground speed of an
-    edge), V = sqrt((V_G - W_par)^2 + W_perp^2), within [floor_m_s, cap_m_s]; the cap without a measurement."""
-    if not math.isfinite(headway_m_s):
-        return float(cap_m_s)
-    v = math.sqrt((headway_m_s - w_par_m_s) ** 2 + w_perp_m_s ** 2)
-    return float(min(max(v, floor_m_s), cap_m_s))
 
 
 def windows_record(win, revision: int) -> dict:

@@ -34,6 +34,7 @@ ARDUCOPTER_GCS_PARAMS: tuple[tuple[str, int, float], ...] = (
     ("ARMING_CHECK", M.MAV_PARAM_TYPE_INT32, 1.0), ("BATT_MONITOR", M.MAV_PARAM_TYPE_INT8, 4.0),
 )
 
+PX4_XY_CRUISE_M_S = 5.0    # PX4 v1.15.4's MPC_XY_CRUISE default (../shared/data/px4-sitl/README, parameters)
 
 FTP_ACK, FTP_NAK = 128, 129                          # MAVFTP opcodes and error code (mavlink.io/en/services/ftp)
 FTP_OP_TERMINATE_SESSION, FTP_OP_RESET_SESSIONS = 1, 2
@@ -107,7 +108,8 @@ class ParamsMixin:
                 p.hidden = p.name not in ("SYS_AUTOSTART",)
             R, INT32 = T.MAV_PARAM_TYPE_REAL32, T.MAV_PARAM_TYPE_INT32
             plist += [
-                Param("MPC_XY_CRUISE", R, vp.airspeed_m_s, 0.0, 20.0),
+                # PX4's default (recorded: 5 m/s): what it flies with no DO_CHANGE_SPEED, and RTL's speed
+                Param("MPC_XY_CRUISE", R, PX4_XY_CRUISE_M_S, 0.0, 20.0),
                 Param("MPC_XY_VEL_MAX", R, 12.0, 0.0, 20.0, writable=False),
                 Param("MPC_TILTMAX_AIR", R, 45.0, 20.0, 89.0, writable=False),
                 Param("MIS_TAKEOFF_ALT", R, 2.5, 0.0, 100.0),

@@ -17,7 +17,7 @@ import pytest
 
 from agent.cli.replay import replay
 from agent.core.wind import ground_speed_m_s
-from agent.runtime.sortie_host import effective_airspeed_m_s
+from agent.core.airspeed import effective_airspeed_m_s
 from bench.winds import fly_wind_case     # sim_bridge (ardupilot profile, a synthetic wind log) + one sortie
 
 
@@ -27,17 +27,21 @@ def test_strong_wind_without_headway_ends_on_the_ground_disarmed_and_replays(tmp
     ev = [r["event"] for r in log]
     launch = next(r for r in log if r["event"] == "sortie_start")
     assert launch["t_s"] < 300.0, f"launched at {launch['t_s']} s, the wind rises at 360 s: nothing to test"
-    # the certificate uses the speed the airframe holds: WPNAV_SPEED 8 m/s < V_A 12 m/s; the agent asks for V_A
+    # the certificate plans at what DO_CHANGE_SPEED asks for (V_A 12 m/s, no limit known: drag uncalibrated),
+    # WPNAV_SPEED 8 m/s only its fallback; the airframe holds 8 whatever it is told
     cs = next(r for r in log if r["event"] == "cruise_speed")
-    assert (cs["param"], cs["reported_m_s"], cs["model_v_a_m_s"], cs["planning_v_a_m_s"]) == ("WPNAV_SPEED", 8.0,
-                                                                                               12.0, 8.0)
+    assert (cs["param"], cs["reported_m_s"], cs["model_v_a_m_s"], cs["planning_v_a_m_s"], cs["fallback_v_a_m_s"]) \
+        == ("WPNAV_SPEED", 8.0, 12.0, 12.0, 8.0)
     assert next(r for r in log if r["event"] == "speed_set")["airspeed_m_s"] == 12.0
     decisions = [r for r in log if r["event"] == "decision"]
-    assert decisions and decisions[0]["airspeed_m_s"] == 8.0
-    # later ones at the airspeed as flown once it fell below 95 % of it (measured headway and the wind estimate)
-    flown = [r["planning_v_a_m_s"] for r in log if r["event"] == "airspeed_as_flown"]
-    assert all(r["airspeed_m_s"] == 8.0 or r.get("divert") or r["airspeed_m_s"] in flown for r in decisions)
-    assert all(v < 0.95 * 8.0 for v in flown)
+    assert decisions and decisions[0]["airspeed_m_s"] == 12.0
+    # later ones at the airspeed as flown once a leg made good less than planned (measured headway and the wind
+    # estimate): the 8 m/s the airframe holds, then only ever lower
+    flown = [r for r in log if r["event"] == "airspeed_as_flown"]
+    assert flown and flown[0]["planning_v_a_m_s"] <= 8.3, flown[:1]
+    assert all(r["planning_v_a_m_s"] < 0.98 * r["was_v_a_m_s"] for r in flown)
+    assert all(r["airspeed_m_s"] == 12.0 or r.get("divert") or r["airspeed_m_s"] in
+               [f["planning_v_a_m_s"] for f in flown] for r in decisions)
     # measured headway with every re-check; it went negative once the wind rose (drifting back)
     heads = [r["headway_m_s"] for r in log if r["event"] == "recheck" and r["headway_m_s"] is not None]
     assert heads and min(heads) < 0.5, heads[-5:]
@@ -101,10 +105,12 @@ async def _cruise_speed(tmp_path, port):
 
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize("profile, airspeed, expect", [
-    ("ardupilot", 10.0, ("WPNAV_SPEED", 10.0, 10.0)),     # WPNAV_SPEED 1000 cm/s < V_A: planned at 10 m/s
-    ("ardupilot", 15.0, ("WPNAV_SPEED", 15.0, 12.0)),     # faster than V_A: the model's V_A
-    ("px4", 10.0, ("MPC_XY_CRUISE", 10.0, 10.0))])        # sim_bridge's px4 has PX4's names (as recorded)
-def test_the_planning_airspeed_is_min_of_the_autopilots_cruise_speed_and_v_a(tmp_path, profile, airspeed, expect):
+    ("ardupilot", 10.0, ("WPNAV_SPEED", 10.0, 12.0, 10.0)),   # WPNAV_SPEED 1000 cm/s < V_A: only the fallback
+    ("ardupilot", 15.0, ("WPNAV_SPEED", 15.0, 12.0, 12.0)),   # faster than V_A: the model's V_A either way
+    ("px4", 10.0, ("MPC_XY_CRUISE", 5.0, 12.0, 5.0))])         # PX4's names and its default 5 m/s (as recorded)
+def test_the_planning_airspeed_is_v_a_and_the_cruise_speed_its_fallback(tmp_path, profile, airspeed, expect):
+    """Planned at min(V_A, the autopilot's limit): what DO_CHANGE_SPEED makes it fly; the cruise parameter is
+    what it flies when that is refused (the fallback)."""
     import asyncio
 
     from tests.agent.runtime.simproc import running_sim
@@ -114,5 +120,5 @@ def test_the_planning_airspeed_is_min_of_the_autopilots_cruise_speed_and_v_a(tmp
     with running_sim(3600, extra=("--profile", profile, "--config", str(cfg))) as port:
         a = asyncio.run(_cruise_speed(tmp_path, port))
     rec = next(json.loads(x) for x in (tmp_path / "flight.jsonl").read_text().splitlines() if '"cruise_speed"' in x)
-    assert (rec["param"], rec["reported_m_s"], rec["planning_v_a_m_s"]) == expect
+    assert (rec["param"], rec["reported_m_s"], rec["planning_v_a_m_s"], rec["fallback_v_a_m_s"]) == expect
     assert a.params.uav.airspeed_m_s == expect[2] and a.model_airspeed_m_s == 12.0

@@ -40,9 +40,13 @@ def px4_vehicle(seed: int = 3) -> MavlinkVehicle:
     return core
 
 
-def fly(tmp_path, sorties: int, between=None, timeout_s: float = 240.0, battery=None, second_nearest=False):
-    """Fly ``sorties`` against an in-process px4 vehicle; ``between(core, sim, agent)`` runs after each sortie."""
+def fly(tmp_path, sorties: int, between=None, timeout_s: float = 240.0, battery=None, second_nearest=False,
+        customers=None, setup_core=None):
+    """Fly ``sorties`` against an in-process px4 vehicle; ``between(core, sim, agent)`` runs after each sortie;
+    ``customers(agent)`` picks the customers to fly, ``setup_core(core)`` changes the vehicle before it starts."""
     core = px4_vehicle()
+    if setup_core is not None:
+        setup_core(core)
     with SimThread(core) as sim:
         cfg = AgentConfig(link=LinkParams(heartbeat_timeout_s=2.0), flight=FlightParams(converge_timeout_s=120.0),
                           scenario=ScenarioParams(max_sorties=sorties), flight_log=str(tmp_path / "flight.jsonl"),
@@ -55,6 +59,8 @@ def fly(tmp_path, sorties: int, between=None, timeout_s: float = 240.0, battery=
             pool = [int(c) for a in agent.scenario.assignment for c in a]
             near = sorted(pool, key=lambda c: math.dist((0.0, 0.0), agent.graph.ne_m[c]))[:2]
             agent.customers = near
+        if customers is not None:
+            agent.customers = customers(agent)
         if between is not None:
             real = agent.fly_sortie
 

@@ -55,8 +55,9 @@ async def _setup(tmp_path, port, drag_mcoef):
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize("drag_mcoef, expect_m_s", [(1.0, 9.81), (None, 12.0)])
 def test_px4_plans_with_the_tilt_limited_speed_not_mpc_xy_cruise(tmp_path, drag_mcoef, expect_m_s):
-    """sim_bridge's px4 profile with MPC_XY_CRUISE 12 (= V_A): the old planning V_A was 12 m/s on an airframe
-    that flies 10; with the calibrated drag it is the tilt-limited 9.81 m/s; uncalibrated, the cruise value."""
+    """sim_bridge's px4 profile (MPC_XY_CRUISE 5, PX4's default: flown only without DO_CHANGE_SPEED, the
+    fallback): with the calibrated drag the plan is the tilt-limited 9.81 m/s; uncalibrated, V_A within
+    MPC_XY_VEL_MAX 12."""
     from tests.agent.runtime.simproc import running_sim
 
     cfg = tmp_path / "sim.toml"
@@ -64,7 +65,7 @@ def test_px4_plans_with_the_tilt_limited_speed_not_mpc_xy_cruise(tmp_path, drag_
     with running_sim(3600, extra=("--profile", "px4", "--config", str(cfg))) as port:
         a = asyncio.run(_setup(tmp_path, port, drag_mcoef))
     rec = next(json.loads(x) for x in (tmp_path / "flight.jsonl").read_text().splitlines() if '"cruise_speed"' in x)
-    assert rec["reported_m_s"] == 12.0
+    assert rec["reported_m_s"] == 5.0 and rec["fallback_v_a_m_s"] == 5.0
     assert rec["planning_v_a_m_s"] == pytest.approx(expect_m_s, abs=0.01), rec
     assert rec["limit"]["vel_max_m_s"] == 12.0
     assert a.params.uav.airspeed_m_s == pytest.approx(expect_m_s, abs=0.01) and a.model_airspeed_m_s == 12.0

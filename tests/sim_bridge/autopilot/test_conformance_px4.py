@@ -59,7 +59,7 @@ EXCEPTIONS: dict[str, str] = {
                           "...); sim_bridge builds the ones a companion uses; SET_MESSAGE_INTERVAL of the others is "
                           "ACCEPTED (as PX4) and they are not sent",
     "parameters": "905 PX4 parameters; sim_bridge has the ones its physics and a companion use (PX4 names, INT32 "
-                  "bytewise); MPC_XY_CRUISE is the simulated airframe's cruise speed, not SIH's 5 m/s",
+                  "bytewise); MPC_XY_CRUISE at PX4's 5 m/s",
     "climb profile": "SIH climbs at 1.5 then 3 m/s (MPC_TKO_SPEED, MPC_Z_V_AUTO_UP); sim_bridge's airframe at its "
                      "own climb rate: the times differ, what climbs and where it stops do not",
 }
