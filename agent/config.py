@@ -128,8 +128,14 @@ class ScenarioParams:
     seed: int = 0
     uav_index: int = 0                  # which UAV of the scenario's assignment this agent flies
     max_sorties: int = 0                # 0 = all assigned customers
+    depot_lat_lon_deg: tuple[float, ...] = ()   # the depot, the mission frame's origin; () = latched (agent/runtime/frame.py)
 
     def __post_init__(self) -> None:
+        check(len(self.depot_lat_lon_deg) in (0, 2), "depot_lat_lon_deg",
+              f"{list(self.depot_lat_lon_deg)} must be [] or [latitude, longitude]")
+        if self.depot_lat_lon_deg:
+            check_finite_range("depot_lat_lon_deg[0]", self.depot_lat_lon_deg[0], -90.0, 90.0)
+            check_finite_range("depot_lat_lon_deg[1]", self.depot_lat_lon_deg[1], -180.0, 180.0)
         check(self.customers >= 1, "customers", f"{self.customers} must be >= 1")
         check(self.uavs >= 1, "uavs", f"{self.uavs} must be >= 1")
         check(0 <= self.uav_index < self.uavs, "uav_index", f"{self.uav_index} must be in 0..uavs-1")

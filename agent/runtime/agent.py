@@ -58,6 +58,7 @@ from agent.runtime.common import (AUTOPILOT_NAMES, EARTH_R_M, MODE_PARAMS, REBOO
                                   LinkLost, PilotTakeover,
                                   StopRequested, VehicleRebooted, VehicleUnobserved, VehicleView, _finite)
 from agent.core.battery import pack_voltage_v
+from agent.runtime.frame import initial_origin, start_node
 from agent.runtime.link import VehicleLink
 from agent.runtime.preflight import PreflightBlocked, launch_checks, scenario_mismatch
 from agent.runtime.failsafe import FailsafeHost, GroundEvidence
@@ -129,6 +130,9 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, TakeoverHost, SortieHost):
         self.left_unsafe: str | None = None        # why the vehicle may not be on the ground and disarmed (exit 6)
         self.wind_sources: list[str] = []              # named by the preflight (wind_source_check)
         self.origin: tuple[float, float] | None = None   # the mission frame's origin (the depot): latched once
+        self._origin_known = initial_origin(cfg.scenario.depot_lat_lon_deg, flight_log or cfg.flight_log,
+                                            int(self.scenario.depot))
+        self.origin_from: str | None = None
         self.autopilot_says: list[tuple[float, str]] = []   # (vehicle t, text) of EVENTs and STATUSTEXTs, latest 50
 
     # ------------------------------------------------------------------ control
@@ -396,9 +400,10 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, TakeoverHost, SortieHost):
         v = self.view
         if self.origin is not None or v.home is None or v.home == (0.0, 0.0):   # (0, 0): no home yet
             return
-        self.origin = v.home
-        self.log.write({"event": "mission_origin", "lat": v.home[0], "lon": v.home[1], "from": why,
-                        "armed": v.armed, "t_s": _finite(v.t_s, -1.0)})
+        known = self._origin_known                 # declared, or an interrupted run's (agent/runtime/frame.py)
+        self.origin, self.origin_from = (known[:2], known[2]) if known is not None else (v.home, why)
+        self.log.write({"event": "mission_origin", "lat": self.origin[0], "lon": self.origin[1],
+                        "from": self.origin_from, "home": list(v.home), "armed": v.armed, "t_s": _finite(v.t_s, -1.0)})
 
     def alt_ref_msl_m(self) -> float:
         """AMSL of the ground the relative altitudes are counted from: HOME_POSITION.altitude (else the
@@ -766,7 +771,7 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, TakeoverHost, SortieHost):
         return self.results
 
     async def _fly_all(self, connect_timeout_s: float) -> None:
-        node = self.scenario.depot
+        node = start_node(self)        # the depot or the truck stop it stands on, in the latched frame
         queue = list(self.customers)
         retried: set[int] = set()
         while queue:
