@@ -10,8 +10,8 @@ arms. ``--fleet configs/fleet.toml`` (or ``[fleet] config``): join the truck coo
 SIGTERM / Ctrl-C end the run in the failsafe (RTL, wait for touchdown); a second one hands the vehicle over.
 Exit codes (:attr:`agent.runtime.agent.Agent.exit_code`): 0 delivered (``--check``: no blocker); 1 a return
 failure; 2 a usage/configuration error (a missing,
-unreadable or malformed signing key file included, before any link opens); 3 the run ended in the failsafe or by a pilot's landing, on the ground
-and disarmed (the reason is in the flight log and on stderr); 4 a preflight blocker (never armed); 5 refused
+unreadable or malformed signing key file included, before any link opens); 3 the run ended in the failsafe or by a pilot (a landing, or a hand-back that
+returned without the delivery), on the ground and disarmed (the reason is in the flight log and on stderr); 4 a preflight blocker (never armed); 5 refused
 everything: nothing delivered, nothing failed, on the ground and disarmed; 6 failed unsafe: the vehicle may be
 armed or airborne (a refused disarm, lost, handed over, a pilot keeping control): a human must look.
 """
@@ -209,6 +209,11 @@ def main(argv: list[str] | None = None) -> int:
                       "link_rejected": dict(agent.link.stats.rejected) if agent.link else {}}, indent=2))
     if agent.failsafe_reasons:
         print(f"ewr agent: ended in the failsafe: {agent.failsafe_reasons[0]}", file=sys.stderr)
+    for r in results:                           # what a pilot's intervention did (exit 3 when undelivered)
+        if r.get("pilot"):
+            print(f"ewr agent: a pilot took over the sortie to customer {r['customer']}: {r['pilot']}; "
+                  f"{'delivered' if r.get('delivered') else 'not delivered'}, on node {r.get('landed_node')}",
+                  file=sys.stderr)
     if agent.preflight_blocked:
         print(f"ewr agent: preflight blocked, not armed: {agent.preflight_blocked}", file=sys.stderr)
     if agent.left_unsafe:

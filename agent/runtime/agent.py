@@ -150,8 +150,8 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, TakeoverHost, SortieHost):
     def exit_code(self) -> int:
         """What a supervisor needs to tell apart (2, configuration, is the CLI's):
         0 delivered: at least one delivery, nothing failed, the vehicle on the ground and disarmed;
-        1 a return failure; 3 ended in the failsafe (or by a pilot's landing, or a vehicle found in the air at
-        start and brought home), on the ground and disarmed;
+        1 a return failure; 3 ended in the failsafe (or by a pilot: a landing, or a hand-back that returned
+        without the delivery; or a vehicle found in the air at start and brought home), on the ground and disarmed;
         4 a preflight blocker (never armed); 5 refused everything: nothing delivered, nothing failed, the
         vehicle on the ground and disarmed; 6 failed unsafe: the agent could not leave the vehicle on the
         ground and disarmed (a refused disarm, lost, handed over, a pilot keeping control): a human must look."""
@@ -163,8 +163,8 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, TakeoverHost, SortieHost):
             return 4
         if any(r["outcome"] == Outcome.RETURN_FAILURE.value for r in self.results):
             return 1
-        if any(r.get("ended_by_pilot") for r in self.results):
-            return 3
+        if any(r.get("ended_by_pilot") or (r.get("pilot") and not r.get("delivered")) for r in self.results):
+            return 3                # a pilot ended a sortie: landed it, or handed it back and it returned undelivered
         if any(r.get("delivered") for r in self.results):
             return 0
         return 5
