@@ -475,7 +475,8 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, TakeoverHost, SortieHost):
             frame, z = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, self.cfg.flight.cruise_alt_m
         if not math.isfinite(z):
             raise CommandError(None, "reposition (no altitude reference: no HOME_POSITION altitude)")
-        await self.command(mav.MAV_CMD_DO_REPOSITION, (-1, mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0, math.nan,
+        await self.command(mav.MAV_CMD_DO_REPOSITION, (self.reposition_speed_m_s(),  # PX4: the leg's speed
+                                                       mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0, math.nan,
                                                        int(round(lat * 1e7)), int(round(lon * 1e7)), z),
                            use_int=True, frame=frame, name="reposition")
 

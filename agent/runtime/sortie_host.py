@@ -587,6 +587,15 @@ class SortieHost:
                             "planning_v_a_m_s": float(self.params.uav.airspeed_m_s),
                             "t_s": _finite(self.view.t_s, -1.0)})
 
+    def reposition_speed_m_s(self) -> float:
+        """DO_REPOSITION param1 (ground speed, m/s; -1 = the autopilot's current speed). PX4: the speed asked
+        for, on every leg: entering Hold (the end of the takeoff, any mode change) resets a DO_CHANGE_SPEED to
+        MPC_XY_CRUISE (Loiter::on_activation; flown on SITL: 4.75 m/s after DO_CHANGE_SPEED 12). ArduPilot
+        keeps DO_CHANGE_SPEED across its GUIDED legs: -1."""
+        if self.autopilot_name() != "px4":
+            return -1.0
+        return float(getattr(self, "model_airspeed_m_s", self.params.uav.airspeed_m_s))
+
     def headway_m_s(self) -> float:
         """Measured headway: the ground speed toward the leg's waypoint averaged over the leg so far (m/s;
         NaN before two samples)."""

@@ -89,6 +89,8 @@ class ModesMixin:
             self._guided_cmd = None
         if mode == GUIDED and prev != GUIDED:
             self._guided_cmd = self._hold_here() if s.airborne else None
+            if self.profile.px4_semantics:      # PX4 entering Hold: the speed back to MPC_XY_CRUISE
+                self._speed = None
         self._hold_cmd = self._hold_here() if s.airborne else None
         # LAND descends where it is while holding that point as well as it can (ArduCopter: in a wind it
         # cannot hold against it drifts on the way down); a target would first be flown to, then descended on

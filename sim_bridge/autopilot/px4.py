@@ -24,7 +24,10 @@
   home moves to every landing point); it is re-set at arming.
 - RTL: climbs to RTL_RETURN_ALT (30 m) if lower, returns at MPC_XY_CRUISE, lands at home; the mode stays AUTO/RTL.
 - Speed: the airframe is tilt-limited to ``max_speed_m_s`` (10 m/s): a faster DO_CHANGE_SPEED is accepted and
-  shown in POSITION_TARGET_GLOBAL_INT, but not flown.
+  shown in POSITION_TARGET_GLOBAL_INT, but not flown. Entering Hold (the end of a takeoff, DO_SET_MODE, a
+  DO_REPOSITION from another mode) resets the speed to MPC_XY_CRUISE (PX4's Loiter::on_activation
+  reset_cruising_speed), and so does a DO_REPOSITION with param1 -1 sent during the takeoff; a DO_REPOSITION
+  param1 > 0 sets the leg's speed (navigator_main.cpp).
 - SET_MESSAGE_INTERVAL: ACCEPTED for every message PX4 has (WIND_COV included, which flows only with a wind
   estimate: EKF2_DRAG_CTRL 1 and airborne), FAILED for WIND (168) and UTM_GLOBAL_POSITION (340);
   REQUEST_MESSAGE 168 DENIED, 231 DENIED without a wind estimate.
@@ -163,10 +166,12 @@ class Px4Mixin:
         if s.crashed or not s.airborne:
             return result                          # on the ground: nothing moves
         alt = max(float(z) - self.origin.alt_msl_m, 0.0)    # the frame is ignored: z is AMSL (clamped at the ground)
+        if self._px4_takeoff and not (math.isfinite(p[0]) and p[0] > 0.0):
+            self._speed = None                     # param1 -1 from another mode than Hold: MPC_XY_CRUISE
         if self.mode != GUIDED:
-            self._enter_mode(GUIDED)
+            self._enter_mode(GUIDED)               # entering Hold resets the speed (Loiter::on_activation)
         self._px4_takeoff = False
-        self._speed_from(p[0])
+        self._speed_from(p[0])                     # param1 > 0: this leg's speed
         self._takeoff_alt = None
         self._guided_cmd = Command(target_ne_m=(float(n), float(e)), target_alt_m=alt,
                                    airspeed_m_s=self._cruise_speed())

@@ -407,6 +407,8 @@ class MavlinkVehicle(CodecMixin, StreamsMixin, ParamsMixin, CommandsMixin, Modes
                 self._takeoff_alt = None
                 if self._px4_takeoff:                       # PX4: at the takeoff altitude, back to Hold
                     self._px4_takeoff = False
+                    self._speed = None                      # Hold's activation resets the speed (MPC_XY_CRUISE)
+                    self._refresh_speed()
                     self._send_heartbeat()
             if self.mode == RTL and self._rtl is not None:
                 self._rtl_advance(self._rtl, s2)

@@ -47,11 +47,10 @@ pytestmark = [pytest.mark.skipif(not CONFIGURED, reason=_why), pytest.mark.timeo
 SPEED = 4
 # EKF2's drag model fitted to SIH's quad (linear drag SIH_KDV 1 N/(m/s) on 1 kg): with PX4's defaults it reports a
 # false 17-20 m/s headwind (../shared/data/px4-sitl/README.md); SIH's battery: 100 % per SIM_BAT_DRAIN s armed, down
-# to SIM_BAT_MIN_PCT (defaults 60 s and 50 %: a pack half empty a minute after arming); the cruise speed at what SIH's
-# tilt-limited quad holds (PX4's default MPC_XY_CRUISE 5 m/s is the planner's speed: every far customer refused)
+# to SIM_BAT_MIN_PCT (defaults 60 s and 50 %: a pack half empty a minute after arming). MPC_XY_CRUISE stays at PX4's
+# 5 m/s: the agent plans at the speed DO_CHANGE_SPEED makes it fly, the cruise parameter is only its fallback
 BASE_PARAMS = {"EKF2_DRAG_CTRL": ("i", 1), "EKF2_MCOEF": ("f", 1.0), "EKF2_BCOEF_X": ("f", 0.0),
-               "EKF2_BCOEF_Y": ("f", 0.0), "SIM_BAT_DRAIN": ("f", 1800.0), "SIM_BAT_MIN_PCT": ("f", 5.0),
-               "MPC_XY_CRUISE": ("f", 10.0)}
+               "EKF2_BCOEF_Y": ("f", 0.0), "SIM_BAT_DRAIN": ("f", 1800.0), "SIM_BAT_MIN_PCT": ("f", 5.0)}
 
 
 def _instance() -> int:
@@ -217,7 +216,12 @@ def px4(tmp_path, request):
     s.close()
 
 
-def test_px4_sitl_delivery_from_the_depot_and_back(tmp_path, px4):
+def test_px4_sitl_delivery_from_the_depot_and_back_at_the_speed_flown(tmp_path, px4):
+    """A delivery at PX4's default MPC_XY_CRUISE (5 m/s), what it flies only uncommanded: planned at it, the
+    2.6 km customer was refused at the lookahead (flown: need 130.4 Wh > 100). Planned at V_A within
+    MPC_XY_VEL_MAX (12), sent with every DO_REPOSITION (PX4's Hold resets a DO_CHANGE_SPEED: flown, 4.75 m/s
+    after DO_CHANGE_SPEED 12), it is certified; once a leg shows the tilt-limited quad making good less (flown:
+    9.8 m/s), the decisions plan at that; delivered, landed at the depot, exit 0."""
     p, log = _agent(tmp_path, px4)
     code, err = _finish(p, 700)
     ev = _events(log)
@@ -226,25 +230,17 @@ def test_px4_sitl_delivery_from_the_depot_and_back(tmp_path, px4):
     assert {"takeoff_started", "land_hold", "landed", "autopilot_event"} <= names, names
     ws = next(r for r in ev if r["event"] == "wind_source")
     assert "WIND_COV" in ws["check"]["detail"], ws
+    cs = next(r for r in ev if r["event"] == "cruise_speed")
+    assert (cs["reported_m_s"], cs["planning_v_a_m_s"], cs["fallback_v_a_m_s"]) == (5.0, 12.0, 5.0), cs
+    assert next(r for r in ev if r["event"] == "speed_set")["airspeed_m_s"] == 12.0
+    flown = [r for r in ev if r["event"] == "airspeed_as_flown"]
+    assert flown and 8.5 <= flown[0]["planning_v_a_m_s"] <= 11.0, flown[:3]
+    dec = [r for r in ev if r["event"] == "decision"]
+    assert dec[0]["airspeed_m_s"] == 12.0 and dec[-1]["airspeed_m_s"] < 11.0, (dec[0]["airspeed_m_s"],
+                                                                               dec[-1]["airspeed_m_s"])
     sortie = next(r for r in ev if r["event"] == "sortie")
     assert sortie["delivered"] and sortie["outcome"] == "success", sortie
     _assert_on_the_ground_where_logged(px4, ev, 0)
-
-
-@pytest.mark.parametrize("px4", [{"MPC_XY_CRUISE": ("f", 5.0)}], indirect=True)
-def test_px4_sitl_far_customer_at_px4s_default_cruise_is_refused_and_ends_disarmed_at_the_depot(tmp_path, px4):
-    """PX4's default MPC_XY_CRUISE (5 m/s) is the speed the planner certifies at: the customer is too far for the
-    pack at that speed (the lookahead refuses after the hover), landed at the depot, exit 5."""
-    p, log = _agent(tmp_path, px4)
-    code, err = _finish(p, 700)
-    ev = _events(log)
-    assert code == 5, (code, err[-3000:])
-    cs = next(r for r in ev if r["event"] == "cruise_speed")
-    assert cs["planning_v_a_m_s"] == 5.0, cs
-    dec = [r for r in ev if r["event"] == "decision"]
-    assert dec and dec[0]["terms"]["check"] == "lookahead", dec[:1]
-    assert not any(r.get("delivered") for r in ev if r["event"] == "sortie")
-    _assert_on_the_ground_where_logged(px4, ev, 5)
 
 
 def test_px4_sitl_sigterm_mid_leg_rtl_lands_at_the_depot_and_disarms(tmp_path, px4):
