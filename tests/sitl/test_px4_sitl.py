@@ -264,20 +264,23 @@ def test_px4_sitl_sigterm_mid_leg_rtl_lands_at_the_depot_and_disarms(tmp_path, p
 def test_px4_sitl_agent_killed_mid_leg_a_restarted_agent_takes_over_and_brings_it_home(tmp_path, px4):
     """SIGKILL mid-leg (no failsafe, no goodbye: PX4 1.15 finishes the reposition and holds there, armed, with only
     "Connection to mission computer lost"); a new ``ewr agent`` on the same port finds it armed in the air, never
-    launches or refuses it, and brings it down where its log says."""
-    first = tmp_path / "first"
-    first.mkdir()
-    p1, log1 = _agent(first, px4)
+    launches or refuses it, and brings it down where its log says. It runs as systemd would restart it: the same
+    configuration and flight log, whose interrupted run (no ``end``) gives it the mission frame's origin."""
+    p1, log1 = _agent(tmp_path, px4)
     _wait_log(p1, log1, lambda ev: sum(r["event"] == "recheck" for r in ev) >= 20, 500, "a leg under way")
     p1.kill()
     p1.communicate(timeout=30)
     time.sleep(2.0)
     assert px4.truth()["armed"] is True                          # PX4 does nothing about the silent companion
+    n1 = len(_events(log1))
     p, log = _agent(tmp_path, px4)
     code, err = _finish(p, 700)
-    ev = _events(log)
+    first, ev = _events(log)[:n1], _events(log)[n1:]             # the restarted run's records
     names = [r["event"] for r in ev]
     assert code == 3, (code, err[-3000:])
+    o1 = next(r for r in first if r["event"] == "mission_origin")
+    o2 = next(r for r in ev if r["event"] == "mission_origin")
+    assert o2["from"] == "interrupted run" and (o2["lat"], o2["lon"]) == (o1["lat"], o1["lon"]), (o1, o2)
     assert "airborne_at_start" in names and "takeover_plan" in names, names
     assert not {"takeoff_started", "takeoff_retry", "takeoff_not_started", "sortie_start"} & set(names), names
     _assert_on_the_ground_where_logged(px4, ev, 3)
