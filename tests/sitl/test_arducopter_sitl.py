@@ -46,6 +46,7 @@ SPEEDUP = 5
 # the pack (ArduPilot SITL's 3S BATT_CAPACITY 10000 is 111 Wh, over configs/uav.toml's E_max: 9000 is 100 Wh),
 # EKF3's drag model as in the recorded wind runs (ArduCopter estimates no wind without it: the preflight refuses)
 BASE_PARAMS = {"BATT_CAPACITY": 9000, "EK3_DRAG_BCOEF_X": 17.209, "EK3_DRAG_BCOEF_Y": 17.209, "EK3_DRAG_MCOEF": 0.209}
+DEPOT = (-35.363261, 149.165230, 584.0)   # ArduPilot SITL's default start (CMAC): the scenario's depot
 AGENT_TOML = """[link]
 heartbeat_timeout_s = 5.0
 [scenario]
@@ -81,7 +82,7 @@ def _instance() -> int:
 class Sitl:
     """One ArduCopter SITL process in ``folder`` (binary and parameter files copied there)."""
 
-    def __init__(self, folder: Path, params: dict):
+    def __init__(self, folder: Path, params: dict, home: tuple[float, float] | None = None):
         self.folder = folder
         self.n = _instance()
         self.port, self.port2 = 5760 + 10 * self.n, 5762 + 10 * self.n
@@ -89,7 +90,9 @@ class Sitl:
         (folder / "extra.parm").write_text("".join(f"{k} {v}\n" for k, v in {**BASE_PARAMS, **params}.items()))
         self.out = open(folder / "sitl.out", "w")
         self.p = subprocess.Popen([SITL, "--model", "+", "--speedup", str(SPEEDUP), "--defaults",
-                                   "copter.parm,extra.parm", "-I", str(self.n), "-w"], cwd=folder,
+                                   "copter.parm,extra.parm", "-I", str(self.n), "-w",
+                                   *(["--home", f"{home[0]:.8f},{home[1]:.8f},{DEPOT[2]},0"] if home else [])],
+                                  cwd=folder,
                                   stdin=subprocess.DEVNULL, stdout=self.out, stderr=subprocess.STDOUT)
         t_end = time.monotonic() + 60
         while time.monotonic() < t_end:               # it listens on 5760+10N once started (and waits there)
@@ -188,10 +191,30 @@ def _assert_on_the_ground_where_logged(sitl: Sitl, ev: list[dict], code: int, at
 
 @pytest.fixture
 def sitl(tmp_path, request):
-    params = getattr(request, "param", {})
-    s = Sitl(tmp_path, params)
+    params = dict(getattr(request, "param", {}))
+    home = params.pop("home", None)
+    s = Sitl(tmp_path, params, home)
     yield s
     s.close()
+
+
+def _truck_stop_near_the_depot() -> tuple[int, tuple[float, float]]:
+    """The scenario's truck stop nearest the depot and its latitude/longitude in the frame centred on DEPOT
+    (the agent's own tangent plane)."""
+    from agent.adapters.toml_config import load_model_params
+    from agent.config import AgentConfig
+    from agent.runtime.agent import Agent, _radii_m
+
+    a = Agent(AgentConfig(flight_log=os.devnull), load_model_params(), "udpout:127.0.0.1:1")
+    stops = [int(k) for k in a.graph.targets if int(k) != int(a.scenario.depot)]
+    stop = min(stops, key=lambda k: math.hypot(*a.graph.ne_m[k]))
+    n, e = (float(x) for x in a.graph.ne_m[stop])
+    r_n, r_e = _radii_m(DEPOT[0])
+    a.log.close()
+    return stop, (DEPOT[0] + math.degrees(n / r_n), DEPOT[1] + math.degrees(e / r_e))
+
+
+STOP, STOP_LATLON = _truck_stop_near_the_depot() if CONFIGURED else (None, None)
 
 
 @pytest.mark.parametrize("sitl", [{"SIM_WIND_SPD": 3, "SIM_WIND_DIR": 270, "SIM_WIND_TURB": 0}], indirect=True)
@@ -287,8 +310,8 @@ def test_sitl_behind_mavproxy_a_pilots_loiter_and_hand_back(tmp_path, sitl):
         router_out.close()
     ev = _events(log)
     # the hand-back re-plans from where the vehicle is to a certified target: on to the customer (0), or back
-    # without a delivery (5; flown 2026-12-25: back to the depot, 0.31 m), or the failsafe (3)
-    assert code in (0, 3, 5), (code, err[-3000:])
+    # without a delivery (3: ended by a pilot; flown 2026-12-25: back to the depot, 0.31 m), or the failsafe (3)
+    assert code in (0, 3), (code, err[-3000:])
     assert ev[-1]["pilot_takeovers"] >= 1, ev[-1]
     assert "pilot_handback" in [r["event"] for r in ev]
     assert not any(r["event"] == "no_headway" for r in ev)      # the pilot's hold is not a headway fault
@@ -314,3 +337,24 @@ def test_sitl_agent_killed_mid_leg_a_restarted_agent_takes_over_and_brings_it_ho
     assert "airborne_at_start" in names and "takeover_plan" in names, names
     assert not {"takeoff_started", "takeoff_retry", "takeoff_not_started", "sortie_start"} & set(names), names
     _assert_on_the_ground_where_logged(sitl, ev, 3)
+
+
+@pytest.mark.parametrize("sitl", [{"SIM_WIND_SPD": 3, "SIM_WIND_DIR": 270, "SIM_WIND_TURB": 0, "home": STOP_LATLON}],
+                         indirect=True)
+def test_sitl_launch_from_a_truck_stop_in_the_depots_frame(tmp_path, sitl):
+    """The vehicle starts at the truck stop nearest the depot (SITL's --home there: its HOME_POSITION is the
+    stop), the depot declared in ``[scenario] depot_lat_lon_deg``: the mission frame is the depot's, the vehicle
+    stands on the stop in it, the sortie launches from the stop, and the run ends on the ground, disarmed, at a
+    node, where the log says (delivered, or refused from the stop)."""
+    toml = AGENT_TOML + f"depot_lat_lon_deg = [{DEPOT[0]}, {DEPOT[1]}]\n"
+    p, log = _agent(tmp_path, f"tcp:127.0.0.1:{sitl.port}", toml)
+    code, err = _finish(p, 600)
+    ev = _events(log)
+    assert code in (0, 5), (code, err[-3000:])
+    origin = next(r for r in ev if r["event"] == "mission_origin")
+    assert origin["from"] == "config" and (origin["lat"], origin["lon"]) == DEPOT[:2], origin
+    assert _dist_m(origin["home"][0], origin["home"][1], *STOP_LATLON) < 5.0, origin   # home is the stop
+    sp = next(r for r in ev if r["event"] == "start_position")
+    assert sp["node"] == STOP and sp["dist_m"] < 5.0, sp
+    assert next(r for r in ev if r["event"] == "sortie_start")["node"] == STOP
+    _assert_on_the_ground_where_logged(sitl, ev, code)
