@@ -58,7 +58,7 @@ from agent.runtime.common import (AUTOPILOT_NAMES, EARTH_R_M, MODE_PARAMS, REBOO
                                   LinkLost, PilotTakeover,
                                   StopRequested, VehicleRebooted, VehicleUnobserved, VehicleView, _finite)
 from agent.core.battery import pack_voltage_v
-from agent.runtime.frame import initial_origin, start_node
+from agent.runtime.frame import BOOT_CLOCKED, initial_origin, start_node
 from agent.runtime.link import VehicleLink
 from agent.runtime.preflight import PreflightBlocked, launch_checks, scenario_mismatch
 from agent.runtime.failsafe import FailsafeHost, GroundEvidence
@@ -221,6 +221,10 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, TakeoverHost, SortieHost):
         sysid = m.get_srcSystem()
         self._seen[m.get_msgId()] = time.monotonic()
         self.watch.seen(m.get_msgId(), self._seen[m.get_msgId()])
+        if t not in BOOT_CLOCKED and m.get_srcComponent() == self.cfg.link.vehicle_compid:
+            boot_ms = getattr(m, "time_boot_ms", None)   # the autopilot's boot clock (frame.BOOT_CLOCKED)
+            if isinstance(boot_ms, int) and boot_ms > 0:
+                self._clock(boot_ms, t)
         if t == "HEARTBEAT":
             if m.get_srcComponent() != self.cfg.link.vehicle_compid:
                 return

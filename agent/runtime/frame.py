@@ -21,6 +21,10 @@ import json
 import math
 from pathlib import Path
 
+# the messages whose time_boot_ms the agent's handlers clock themselves; every other message of the autopilot
+# with a time_boot_ms is clocked too: PX4 sends no GLOBAL_POSITION_INT or ATTITUDE for 35 s after a boot (its
+# estimator), but LOCAL_POSITION_NED, SYSTEM_TIME, ... from 0.3 s (recorded power cycle): the reboot is seen then
+BOOT_CLOCKED = frozenset({"GLOBAL_POSITION_INT", "ATTITUDE"})
 START_NODE_RADIUS_M = 25.0   # on the ground at start within this of a mission node: the sortie launches there
 
 
