@@ -321,19 +321,23 @@ def test_sitl_behind_mavproxy_a_pilots_loiter_and_hand_back(tmp_path, sitl):
 @pytest.mark.parametrize("sitl", [{"SIM_WIND_SPD": 3, "SIM_WIND_DIR": 270, "SIM_WIND_TURB": 0}], indirect=True)
 def test_sitl_agent_killed_mid_leg_a_restarted_agent_takes_over_and_brings_it_home(tmp_path, sitl):
     """SIGKILL mid-leg (no failsafe, no goodbye: ArduCopter flies on in GUIDED); a new ``ewr agent`` on the same
-    port finds it armed in the air, never launches or refuses it, and brings it down where its log says."""
-    first = tmp_path / "first"
-    first.mkdir()
-    p1, log1 = _agent(first, f"tcp:127.0.0.1:{sitl.port}")
+    port finds it armed in the air, never launches or refuses it, and brings it down where its log says. It runs
+    as systemd would restart it: the same configuration and flight log, whose interrupted run (no ``end``) gives
+    it the mission frame's origin."""
+    p1, log1 = _agent(tmp_path, f"tcp:127.0.0.1:{sitl.port}")
     _wait_log(p1, log1, lambda ev: sum(r["event"] == "recheck" for r in ev) >= 12, 400, "a leg under way")
     p1.kill()
     p1.communicate(timeout=30)
     time.sleep(2.0)
+    n1 = len(_events(log1))
     p, log = _agent(tmp_path, f"tcp:127.0.0.1:{sitl.port}")
     code, err = _finish(p, 600)
-    ev = _events(log)
+    first, ev = _events(log)[:n1], _events(log)[n1:]             # the restarted run's records
     names = [r["event"] for r in ev]
     assert code == 3, (code, err[-3000:])
+    o1 = next(r for r in first if r["event"] == "mission_origin")
+    o2 = next(r for r in ev if r["event"] == "mission_origin")
+    assert o2["from"] == "interrupted run" and (o2["lat"], o2["lon"]) == (o1["lat"], o1["lon"]), (o1, o2)
     assert "airborne_at_start" in names and "takeover_plan" in names, names
     assert not {"takeoff_started", "takeoff_retry", "takeoff_not_started", "sortie_start"} & set(names), names
     _assert_on_the_ground_where_logged(sitl, ev, 3)
