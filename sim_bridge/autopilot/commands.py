@@ -115,6 +115,10 @@ class CommandsMixin:
             self.events[f"unsupported_command_{command}"] += 1
         else:
             result = h(p, frame, extra)
+        if result is None:                           # a handler that never answers (an autopilot dropping it)
+            self.events[f"unanswered_command_{command}"] += 1
+            self.command_log.append((round(self.state.t_s, 3), src, MAV_CMD_NAME.get(command, str(command)), None))
+            return
         if result != M.MAV_RESULT_ACCEPTED and h is not None:
             self.denied[MAV_CMD_NAME.get(command, str(command))] += 1
         self.command_log.append((round(self.state.t_s, 3), src, MAV_CMD_NAME.get(command, str(command)), result))

@@ -39,14 +39,15 @@ def test_px4_at_its_default_cruise_certifies_and_flies_a_far_customer_at_the_spe
 
 
 @pytest.mark.timeout(300)
-def test_px4_refusing_do_change_speed_plans_at_its_cruise_parameter(tmp_path):
-    """DO_CHANGE_SPEED DENIED: the vehicle flies MPC_XY_CRUISE (5 m/s), and the launch decision (the first
-    one, after the takeoff) is planned at it: the far customer is refused, never flown at a speed never held."""
+@pytest.mark.parametrize("answer", [M.MAV_RESULT_DENIED, None])
+def test_px4_refusing_do_change_speed_plans_at_its_cruise_parameter(tmp_path, answer):
+    """DO_CHANGE_SPEED DENIED or never answered: the agent takes the vehicle to fly MPC_XY_CRUISE (5 m/s), and
+    the launch decision (the first one, after the takeoff) is planned at it: the far customer is refused."""
     def refuse_speed(core):
-        core._commands[M.MAV_CMD_DO_CHANGE_SPEED] = lambda p, frame, extra: M.MAV_RESULT_DENIED
+        core._commands[M.MAV_CMD_DO_CHANGE_SPEED] = lambda p, frame, extra: answer
 
     agent, results, (st, home, targets, cmds), log = fly(tmp_path, 1, customers=_far, setup_core=refuse_speed)
-    assert any(r["event"] == "speed_refused" and r["result"] == M.MAV_RESULT_DENIED for r in log)
+    assert any(r["event"] == "speed_refused" and r["result"] == answer for r in log)
     fb = next(r for r in log if r["event"] == "speed_fallback")
     assert (fb["param"], fb["was_v_a_m_s"], fb["planning_v_a_m_s"]) == ("MPC_XY_CRUISE", 12.0, 5.0), fb
     decisions = [r for r in log if r["event"] == "decision"]
