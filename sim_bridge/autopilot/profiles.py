@@ -48,8 +48,9 @@ One vehicle, three faces, chosen with ``MavlinkVehicle(..., profile=NAME)`` or `
   modes (main << 16 | sub << 24) and base_mode 29 / 157; NAV_TAKEOFF param7 AMSL, param5/6 lat/lon (NaN = here),
   always ACCEPTED; DO_REPOSITION z AMSL in any frame; home follows the vehicle while disarmed (it moves to every
   landing point), auto-disarm 2 s after landing (COM_DISARM_LAND), COM_DISARM_PRFLT 10 s; EVENT (410) for its
-  reasons, STATUSTEXT only to a link with a GCS heartbeat; BATTERY_STATUS without a current sensor; tilt-limited
-  to ``max_speed_m_s`` 10 m/s; WIND_COV only with EKF2_DRAG_CTRL 1 once airborne; MISSION_REQUEST (float) first,
+  reasons, STATUSTEXT only to a link with a GCS heartbeat; BATTERY_STATUS without a current sensor; MPC_XY_CRUISE 5 m/s,
+  restored on entering Hold (a DO_CHANGE_SPEED before the end of the takeoff is lost; DO_REPOSITION param1 sets a
+  leg's speed); tilt-limited to ``max_speed_m_s`` 10 m/s; WIND_COV only with EKF2_DRAG_CTRL 1 once airborne; MISSION_REQUEST (float) first,
   then the partner's variant; item 0 a real waypoint; PX4 parameter names (INT32 bytewise). Not modelled: the
   905 parameters, the sensor-internal streams, a reboot (the conformance test lists each accepted difference).
 - ``legacy``: sim_bridge before profiles existed, byte for byte (streams at once, WIND and WIND_COV, every
