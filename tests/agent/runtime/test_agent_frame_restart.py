@@ -23,7 +23,8 @@ from tests.sim_bridge.autopilot.test_mavlink_vehicle import SimThread, sim_confi
 
 
 def _agent(log_path, port, depot=()) -> Agent:
-    cfg = AgentConfig(link=LinkParams(heartbeat_timeout_s=2.0), scenario=ScenarioParams(depot_lat_lon_deg=depot),
+    cfg = AgentConfig(link=LinkParams(heartbeat_timeout_s=2.0, stream_timeout_s=2.0),   # PX4: no WIND_COV yet
+                      scenario=ScenarioParams(depot_lat_lon_deg=depot),
                       flight_log=str(log_path))
     return Agent(cfg, load_model_params(), f"udpout:127.0.0.1:{port}")
 
@@ -38,8 +39,8 @@ async def _connect(a: Agent):
 
 async def _first_run_lands_at_the_stop(log_path, port, stop: int) -> tuple[float, float]:
     """Run 1, interrupted: its run began (the ``start`` record run() writes first), it latched the depot,
-    flew to the truck stop, landed there, armed there once more (ArduCopter moves home to where it arms; PX4
-    already moved it at the landing) and disarmed, and was killed (no ``end`` record)."""
+    flew to the truck stop, landed there (ArduCopter: armed there once more, it moves home to where it arms; PX4
+    moved it at the landing) and disarmed, and was killed (no ``end`` record)."""
     a = _agent(log_path, port)
     a.log.write({"event": "start", "uav": a.uav_id})
     hb = await _connect(a)
@@ -52,10 +53,11 @@ async def _first_run_lands_at_the_stop(log_path, port, stop: int) -> tuple[float
         await a.safe(lambda: a.command(mav.MAV_CMD_NAV_LAND, (0, 0, 0, math.nan, 0, 0, 0), name="land"))
         await a.wait_touchdown(a.cfg.flight.land_timeout_s, "landing")
         await a.disarm_on_ground()
-        await a.safe(lambda: a.set_mode("guided"))
-        await a.safe(lambda: a.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0), name="arm"))
-        await a.wait_for(lambda: a.view.armed, 10.0, "armed")
-        await a.disarm_on_ground()
+        if a.autopilot_name() != "px4":         # PX4 moved home at the landing; ArduCopter moves it when it arms
+            await a.safe(lambda: a.set_mode("guided"))
+            await a.safe(lambda: a.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0), name="arm"))
+            await a.wait_for(lambda: a.view.armed, 10.0, "armed")
+            await a.disarm_on_ground()
         return a.origin
     finally:
         hb.cancel()
@@ -84,7 +86,7 @@ async def _restarted(log_path, port, depot=()):
 @pytest.mark.timeout(300)
 @pytest.mark.parametrize("profile", ["ardupilot", "px4"])
 def test_a_restarted_agent_keeps_the_depots_frame_after_a_landing_at_a_truck_stop(tmp_path, profile):
-    core = MavlinkVehicle(sim_config(), wind_series(), seed=3, speedup=60.0, profile=profile)
+    core = MavlinkVehicle(sim_config(), wind_series(), seed=3, speedup=120.0, profile=profile)
     log1 = tmp_path / "flight.jsonl"
     with SimThread(core) as sim:
         probe = _agent(tmp_path / "probe.jsonl", sim.port)
