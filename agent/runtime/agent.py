@@ -58,6 +58,7 @@ from agent.runtime.common import (AUTOPILOT_NAMES, EARTH_R_M, MODE_PARAMS, REBOO
                                   LinkLost, PilotTakeover,
                                   StopRequested, VehicleRebooted, VehicleUnobserved, VehicleView, _finite)
 from agent.core.battery import pack_voltage_v
+from agent.runtime.frame import BOOT_CLOCKED, initial_origin, start_node
 from agent.runtime.link import VehicleLink
 from agent.runtime.preflight import PreflightBlocked, launch_checks, scenario_mismatch
 from agent.runtime.failsafe import FailsafeHost, GroundEvidence
@@ -129,6 +130,9 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, TakeoverHost, SortieHost):
         self.left_unsafe: str | None = None        # why the vehicle may not be on the ground and disarmed (exit 6)
         self.wind_sources: list[str] = []              # named by the preflight (wind_source_check)
         self.origin: tuple[float, float] | None = None   # the mission frame's origin (the depot): latched once
+        self._origin_known = initial_origin(cfg.scenario.depot_lat_lon_deg, flight_log or cfg.flight_log,
+                                            int(self.scenario.depot))
+        self.origin_from: str | None = None
         self.autopilot_says: list[tuple[float, str]] = []   # (vehicle t, text) of EVENTs and STATUSTEXTs, latest 50
 
     # ------------------------------------------------------------------ control
@@ -146,8 +150,8 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, TakeoverHost, SortieHost):
     def exit_code(self) -> int:
         """What a supervisor needs to tell apart (2, configuration, is the CLI's):
         0 delivered: at least one delivery, nothing failed, the vehicle on the ground and disarmed;
-        1 a return failure; 3 ended in the failsafe (or by a pilot's landing, or a vehicle found in the air at
-        start and brought home), on the ground and disarmed;
+        1 a return failure; 3 ended in the failsafe (or by a pilot: a landing, or a hand-back that returned
+        without the delivery; or a vehicle found in the air at start and brought home), on the ground and disarmed;
         4 a preflight blocker (never armed); 5 refused everything: nothing delivered, nothing failed, the
         vehicle on the ground and disarmed; 6 failed unsafe: the agent could not leave the vehicle on the
         ground and disarmed (a refused disarm, lost, handed over, a pilot keeping control): a human must look."""
@@ -159,8 +163,8 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, TakeoverHost, SortieHost):
             return 4
         if any(r["outcome"] == Outcome.RETURN_FAILURE.value for r in self.results):
             return 1
-        if any(r.get("ended_by_pilot") for r in self.results):
-            return 3
+        if any(r.get("ended_by_pilot") or (r.get("pilot") and not r.get("delivered")) for r in self.results):
+            return 3                # a pilot ended a sortie: landed it, or handed it back and it returned undelivered
         if any(r.get("delivered") for r in self.results):
             return 0
         return 5
@@ -217,6 +221,10 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, TakeoverHost, SortieHost):
         sysid = m.get_srcSystem()
         self._seen[m.get_msgId()] = time.monotonic()
         self.watch.seen(m.get_msgId(), self._seen[m.get_msgId()])
+        if t not in BOOT_CLOCKED and m.get_srcComponent() == self.cfg.link.vehicle_compid:
+            boot_ms = getattr(m, "time_boot_ms", None)   # the autopilot's boot clock (frame.BOOT_CLOCKED)
+            if isinstance(boot_ms, int) and boot_ms > 0:
+                self._clock(boot_ms, t)
         if t == "HEARTBEAT":
             if m.get_srcComponent() != self.cfg.link.vehicle_compid:
                 return
@@ -396,9 +404,10 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, TakeoverHost, SortieHost):
         v = self.view
         if self.origin is not None or v.home is None or v.home == (0.0, 0.0):   # (0, 0): no home yet
             return
-        self.origin = v.home
-        self.log.write({"event": "mission_origin", "lat": v.home[0], "lon": v.home[1], "from": why,
-                        "armed": v.armed, "t_s": _finite(v.t_s, -1.0)})
+        known = self._origin_known                 # declared, or an interrupted run's (agent/runtime/frame.py)
+        self.origin, self.origin_from = (known[:2], known[2]) if known is not None else (v.home, why)
+        self.log.write({"event": "mission_origin", "lat": self.origin[0], "lon": self.origin[1],
+                        "from": self.origin_from, "home": list(v.home), "armed": v.armed, "t_s": _finite(v.t_s, -1.0)})
 
     def alt_ref_msl_m(self) -> float:
         """AMSL of the ground the relative altitudes are counted from: HOME_POSITION.altitude (else the
@@ -470,7 +479,8 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, TakeoverHost, SortieHost):
             frame, z = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, self.cfg.flight.cruise_alt_m
         if not math.isfinite(z):
             raise CommandError(None, "reposition (no altitude reference: no HOME_POSITION altitude)")
-        await self.command(mav.MAV_CMD_DO_REPOSITION, (-1, mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0, math.nan,
+        await self.command(mav.MAV_CMD_DO_REPOSITION, (self.reposition_speed_m_s(),  # PX4: the leg's speed
+                                                       mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0, math.nan,
                                                        int(round(lat * 1e7)), int(round(lon * 1e7)), z),
                            use_int=True, frame=frame, name="reposition")
 
@@ -721,7 +731,7 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, TakeoverHost, SortieHost):
                 return self.results
             await launch_checks(self)     # the pack against the model's E_max: a blocker never arms
             await self.wait_ready()       # position, home, estimator health, pre-arm: bounded, with progress
-            await self.cruise_speed_setup()   # V_A of the certificate: min(WPNAV_SPEED / MPC_XY_CRUISE, model V_A)
+            await self.cruise_speed_setup()   # V_A of the certificate: min(model V_A, the autopilot's limit)
             if self.fleet is not None:
                 try:
                     await self.fleet.wait_assignment(self.cfg.fleet.assignment_timeout_s)
@@ -778,7 +788,7 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, TakeoverHost, SortieHost):
         from agent.core.recourse import DELIVERED, FIRST, FLY, HAND_BACK, HANDED, RETRY, MissionQueue, window_end_s
         from agent.core.sortie import launch_decision_covered
 
-        node = self.scenario.depot
+        node = start_node(self)        # the depot or the truck stop it stands on, in the latched frame
         fleet = self.fleet if self.fleet is not None and self.fleet.assignment else None
         # standalone nobody takes a hand-back: a refusal the rule does not retry stays undelivered ("keep")
         policy = self.cfg.recourse if fleet is not None else dataclasses.replace(self.cfg.recourse, hand_back=False)
