@@ -61,6 +61,9 @@ class WindMapParams:
     near_m_s_per_km: float = _SF.near_m_s_per_km    # StructureFunction.near_m_s_per_km
     near_km: float = _SF.near_km                    # StructureFunction.near_km
     exponent: float = _SF.exponent                  # StructureFunction.exponent
+    speed_frac: float = _SF.speed_frac              # StructureFunction.speed_frac
+    speed_km: float = _SF.speed_km                  # StructureFunction.speed_km
+    turbulence_length_m: float = _SF.turbulence_length_m  # StructureFunction.turbulence_length_m
     age_q_m2_s3: float = _SF.age_q_m2_s3            # StructureFunction.age_q_m2_s3
     arrival_speed_m_s: float = _SF.arrival_speed_m_s  # StructureFunction.arrival_speed_m_s
 
@@ -72,12 +75,17 @@ class WindMapParams:
         self._structure(0.95)    # validates the structure keys (each names itself)
 
     def decision_eps_m_s(self, est: Mapping[str, Any]) -> float:
-        """eps_W a decision uses at the UAV: the estimator's, floored while it has not converged."""
-        return est["eps_m_s"] if est["converged"] else max(est["eps_m_s"], self.unconverged_eps_m_s)
+        """eps_W a decision uses at the UAV: the estimator's error in the estimate the decision uses (the
+        window mean's ``mean_eps_m_s`` with the window mean, :func:`decision_mean`; else ``eps_m_s``),
+        floored while it has not converged."""
+        me = est.get("mean_eps_m_s")
+        eps = float(me) if me is not None and math.isfinite(float(me)) and _has_window_mean(est) else est["eps_m_s"]
+        return eps if est["converged"] else max(est["eps_m_s"], self.unconverged_eps_m_s)
 
     def _structure(self, confidence: float) -> StructureFunction:
         return StructureFunction(near_m_s_per_km=self.near_m_s_per_km, near_km=self.near_km, exponent=self.exponent,
-                                 age_q_m2_s3=self.age_q_m2_s3,
+                                 speed_frac=self.speed_frac, speed_km=self.speed_km,
+                                 turbulence_length_m=self.turbulence_length_m, age_q_m2_s3=self.age_q_m2_s3,
                                  arrival_speed_m_s=self.arrival_speed_m_s, confidence=confidence)
 
     def structure_function(self, confidence: float) -> StructureFunction | None:
@@ -86,7 +94,7 @@ class WindMapParams:
 
 
 ESTIMATE_KEYS = ("t_s", "north_m_s", "east_m_s", "eps_m_s", "tau_s", "converged", "variability_m_s",
-                 "mean_north_m_s", "mean_east_m_s", "mean_variability_m_s")
+                 "mean_north_m_s", "mean_east_m_s", "mean_variability_m_s", "mean_eps_m_s", "mean_offset_m")
 
 
 def estimate_record(est: Any, t_s: float) -> dict:
@@ -95,7 +103,8 @@ def estimate_record(est: Any, t_s: float) -> dict:
     mean's ``mean_*`` are None when the estimator has none)."""
     return {"t_s": float(t_s), "north_m_s": est.north_m_s, "east_m_s": est.east_m_s, "eps_m_s": est.eps_m_s,
             "tau_s": est.tau_s, "converged": bool(est.converged), "variability_m_s": est.variability_m_s,
-            **{k: _finite_or_none(getattr(est, k)) for k in ("mean_north_m_s", "mean_east_m_s", "mean_variability_m_s")}}
+            **{k: _finite_or_none(getattr(est, k, math.nan))
+               for k in ("mean_north_m_s", "mean_east_m_s", "mean_variability_m_s", "mean_eps_m_s", "mean_offset_m")}}
 
 
 def _finite_or_none(x: float) -> float | None:
@@ -158,7 +167,27 @@ def decision_inputs(graph: CompiledGraph, params: ModelParams, est: Mapping[str,
     return local_edge_wind(graph, mean, eps, est["tau_s"], uav_ne,
                            prev_mean, wind_map.eps_per_km_m_s, wind_map.tau_per_km_s,
                            structure=wind_map.structure_function(params.planner.confidence),
+                           track_km=decision_track_km(est), spread_m_s=_spread_m_s(est),
                            variability_m_s=var)
+
+
+def _spread_m_s(est: Mapping[str, Any]) -> float:
+    """The spread of the UAV's own estimates the record carries (``variability_m_s``), NaN without it."""
+    v = est.get("variability_m_s")
+    return float(v) if v is not None and math.isfinite(float(v)) else math.nan
+
+
+def decision_track_km(est: Mapping[str, Any]) -> float:
+    """How far from the UAV the mean a decision uses was measured (the estimator's ``mean_offset_m``, km):
+    0 for the latest estimate or a record without it."""
+    off = est.get("mean_offset_m")
+    return float(off) / 1000.0 if off is not None and math.isfinite(float(off)) and _has_window_mean(est) else 0.0
+
+
+def _has_window_mean(est: Mapping[str, Any]) -> bool:
+    """The record carries the estimator's window mean (:func:`decision_mean` uses it)."""
+    vals = [est.get(k) for k in ("mean_north_m_s", "mean_east_m_s", "mean_variability_m_s")]
+    return all(x is not None and math.isfinite(float(x)) for x in vals)
 
 
 def decision_mean(est: Mapping[str, Any]) -> tuple[tuple[float, float], float]:

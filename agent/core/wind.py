@@ -71,21 +71,31 @@ def wind_from_met(speed_m_s: np.ndarray, dir_from_deg: np.ndarray) -> np.ndarray
 @dataclasses.dataclass(frozen=True)
 class StructureFunction:
     """Radius (at ``confidence``) of how far the true mean wind over an edge d km from the UAV can differ
-    from the wind at the UAV: a spatial structure function plus an age term for the time until the UAV
-    gets there. The spatial part is linear up to ``near_km`` and sublinear beyond,
-    r(d) = a d (d <= d0), a d0 (d / d0)^p (d > d0), fitted to the calibration of the fleet wind map
-    (configs/estimator.toml [fleet_wind]: the 95th percentile of |W(a) - W(b)| is 0.45-0.50 m/s per km
-    up to 1 km, 0.37 per km at 2 km, 0.24 per km at 4 km; a = 0.5, d0 = 1, p = 0.6 covers all three).
-    The age part is a random walk of the mean wind at a fixed point, k sqrt(q t), t = d / v_arrive,
-    k the 2-D chi-square radius at ``confidence``. Neither part has a nugget (both are 0 at d = 0): the
-    estimate's distance from the local mean wind at the UAV is the wind variability the UAV measured itself
-    (:attr:`agent.core.estimation.estimator.WindEstimate.variability_m_s`), part of the shared error
-    (:meth:`shared_radius_m_s`), never a constant fraction of |W|. ``age_q_m2_s3`` is calibrated with
-    ``ewr bench coverage`` on the shipped logs only; the hold-out log is reported, never used."""
+    from the wind at the UAV: two spatial sources and an age term, independent, so in quadrature.
 
-    near_m_s_per_km: float = 0.5      # a: radius per km of distance from the UAV up to near_km, m/s per km
-    near_km: float = 1.0              # d0: where the linear part ends, km
-    exponent: float = 0.6             # p: the sublinear growth beyond d0, a d0 (d / d0)^p
+    - an absolute part (the mean field's shear and vortices, m/s whatever the wind): a g(d), g linear up to
+      ``near_km`` and sublinear beyond, g(d) = d (d <= d0), d0 (d / d0)^p (d > d0);
+    - a part proportional to the mean speed |W| the UAV measured (gust zones amplify the mean speed by a
+      factor): b |W| min(d / d1, 1), saturating at the zones' size d1 = ``speed_km``;
+    - the age part, a random walk of the mean wind at a fixed point, k sqrt(q t), t = d / v_arrive, k the
+      2-D chi-square radius at ``confidence``.
+
+    Fitted with ``ewr bench coverage --fit-space 40`` (the spatial error's 95th percentile per distance and
+    |W| on the shipped logs of ../shared/data/wind and ../shared/data/climate, 40 seeded sim worlds each:
+    93.4-97.3 % covered in every cell of distance 0-5 km x |W| 0-3, 3-6, 6-9, > 9 m/s; the hold-out log
+    unused). None of the parts has a nugget (all are 0 at d = 0): the estimate's distance from the local mean
+    wind at the UAV is the turbulence left in the estimator's window mean, which the UAV measured itself
+    (:attr:`agent.core.estimation.estimator.WindEstimate.mean_variability_m_s`), part of the shared error
+    (:meth:`shared_radius_m_s`). ``age_q_m2_s3`` is calibrated with ``ewr bench coverage`` on the shipped
+    logs only."""
+
+    near_m_s_per_km: float = 0.8      # a: absolute part, m/s per km of distance from the UAV up to near_km
+    near_km: float = 2.0              # d0: where the absolute part's linear growth ends, km
+    exponent: float = 0.5             # p: its sublinear growth beyond d0, a d0 (d / d0)^p
+    speed_frac: float = 0.14          # b: the part proportional to the measured mean speed, x |W| (at d >= d1)
+    speed_km: float = 0.5             # d1: distance at which that part saturates (the gust zones' size), km
+    turbulence_length_m: float = 150.0  # L_u: the turbulence's integral length at flight altitude, m (MIL-F-8785C
+                                      # at 30 m, as the sim's Dryden model; physical, not fitted)
     age_q_m2_s3: float = 0.0001       # per-axis variance growth of the mean wind at a point, (m/s)^2 per s
     arrival_speed_m_s: float = 8.0    # ground speed assumed to reach an edge, m/s (conservative: later = older)
     confidence: float = 0.95
@@ -94,22 +104,56 @@ class StructureFunction:
         check_finite_range("near_m_s_per_km", self.near_m_s_per_km, 0.0, 100.0)
         check_finite_range("near_km", self.near_km, 0.0, 1000.0, lo_open=True)
         check_finite_range("exponent", self.exponent, 0.0, 1.0)
+        check_finite_range("speed_frac", self.speed_frac, 0.0, 10.0)
+        check_finite_range("speed_km", self.speed_km, 0.0, 1000.0, lo_open=True)
+        check_finite_range("turbulence_length_m", self.turbulence_length_m, 0.0, 100000.0)
         check_finite_range("age_q_m2_s3", self.age_q_m2_s3, 0.0, 100.0)
         check_finite_range("arrival_speed_m_s", self.arrival_speed_m_s, 0.0, 100.0, lo_open=True)
         check_finite_range("confidence", self.confidence, 0.5, 0.999999)
 
-    @staticmethod
-    def shared_radius_m_s(eps_m_s: float, variability_m_s: float) -> float:
-        """Radius of the error shared by every edge: the estimator's eps_W (its posterior: the estimate against
-        the wind it felt) and the measured variability (the felt wind against the local mean), independent
-        errors at the same confidence, so in quadrature. A non-finite variability counts as eps_W."""
+    def shared_radius_m_s(self, eps_m_s: float, variability_m_s: float, track_km: float = 0.0,
+                          speed_m_s: float = 0.0) -> float:
+        """Radius of the error shared by every edge: the estimator's error in the estimate the decision uses
+        (its posterior: the estimate against the wind it felt), the measured variability (the felt wind
+        against the local mean) and, for a window mean measured along the track, the spatial structure at
+        ``track_km`` (where it was measured, against the UAV's position): independent errors at the same
+        confidence, so in quadrature. A non-finite variability counts as eps_W."""
         v = float(variability_m_s) if math.isfinite(variability_m_s) else float(eps_m_s)
-        return math.hypot(float(eps_m_s), v)
+        tr = float(self.space_radius_m_s(track_km, speed_m_s)) if track_km > 0.0 else 0.0
+        return math.sqrt(float(eps_m_s) ** 2 + v * v + tr * tr)
 
-    def radius_m_s(self, d_km: npt.ArrayLike) -> np.ndarray:
+    def space_radius_m_s(self, d_km: npt.ArrayLike, speed_m_s: npt.ArrayLike = 0.0) -> np.ndarray:
+        """The spatial part alone (m/s): the absolute and the speed-proportional parts in quadrature."""
         d = np.maximum(np.asarray(d_km, dtype=float), 0.0)
         a, d0 = self.near_m_s_per_km, self.near_km
-        space = np.where(d <= d0, a * d, a * d0 * (d / d0) ** self.exponent)
+        absolute = a * np.where(d <= d0, d, d0 * (d / d0) ** self.exponent)
+        w = np.maximum(np.nan_to_num(np.asarray(speed_m_s, dtype=float), nan=0.0), 0.0)
+        rel = self.speed_frac * w * np.minimum(d / self.speed_km, 1.0)
+        return np.hypot(absolute, rel)
+
+    def edge_turbulence_m_s(self, spread_m_s: float, length_m: npt.ArrayLike) -> np.ndarray:
+        """The turbulence left in the mean wind the UAV will feel over an edge of ``length_m``: the spread it
+        measured (a radius at the confidence) x min(1, sqrt(2 L_u / length)), the standard error of the mean
+        of a frozen turbulence swept over the edge (integral length L_u); 0 without a measured spread."""
+        ln = np.maximum(np.asarray(length_m, dtype=float), 1e-9)
+        sp = float(spread_m_s) if math.isfinite(spread_m_s) and spread_m_s > 0.0 else 0.0
+        return sp * np.minimum(1.0, np.sqrt(2.0 * self.turbulence_length_m / ln))
+
+    def age_radius_m_s(self, d_km: npt.ArrayLike) -> np.ndarray:
+        """The age part k sqrt(q t), t = d / v_arrive, alone (m/s)."""
+        d = np.maximum(np.asarray(d_km, dtype=float), 0.0)
         k = math.sqrt(-2.0 * math.log(1.0 - self.confidence))
-        age_s = d * 1000.0 / self.arrival_speed_m_s
-        return space + k * np.sqrt(self.age_q_m2_s3 * age_s)
+        return k * np.sqrt(self.age_q_m2_s3 * d * 1000.0 / self.arrival_speed_m_s)
+
+    def radius_m_s(self, d_km: npt.ArrayLike, shared_m_s: float = 0.0, speed_m_s: npt.ArrayLike = 0.0,
+                   turbulence_m_s: npt.ArrayLike = 0.0) -> np.ndarray:
+        """Each edge's own radius on top of the shared one (:meth:`shared_radius_m_s`), ``speed_m_s`` the
+        mean speed the UAV measured, ``turbulence_m_s`` the turbulence left in the edge's own mean
+        (:meth:`edge_turbulence_m_s`): the shared error, the spatial, the age and the edge's turbulence parts
+        are independent sources, so the edge's disk has the radius of their sum, sqrt(shared^2 + space^2 +
+        age^2 + turbulence^2) (radii of independent isotropic errors at one confidence add in quadrature), of
+        which ``shared_m_s`` is common to every edge and the rest is the edge's own."""
+        sh = float(shared_m_s) if math.isfinite(shared_m_s) and shared_m_s > 0.0 else 0.0
+        sp, ag = self.space_radius_m_s(d_km, speed_m_s), self.age_radius_m_s(d_km)
+        tu = np.nan_to_num(np.asarray(turbulence_m_s, dtype=float), nan=0.0)
+        return np.sqrt(sh * sh + sp * sp + ag * ag + tu * tu) - sh

@@ -165,6 +165,14 @@ class WindEstimate:
     mean_north_m_s: float = math.nan
     mean_east_m_s: float = math.nan
     mean_variability_m_s: float = math.nan
+    # radius (at the confidence) of the estimator's own error in that mean: the filter's random-walk error
+    # averaged over the window (variance x min(1, 2 tau_f / span), tau_f = P / q its error's correlation time,
+    # the random-walk Kalman filter's time constant), plus its systematic parts (drag coefficient,
+    # disagreement) unaveraged; NaN with the window mean
+    mean_eps_m_s: float = math.nan
+    # distance from the UAV to where that mean was measured (the centroid of the window's track), m: the
+    # structure function at this distance is the mean's own spatial error at the UAV; NaN with the window mean
+    mean_offset_m: float = math.nan
 
     @property
     def mean_ne_m_s(self) -> np.ndarray:
@@ -308,7 +316,8 @@ class WindEstimator:
         self._t_acc: float | None = None       # newest accepted measurement time
         self._n_acc = 0
         self._n_rej_run = 0
-        self._var_hist: collections.deque = collections.deque()   # (t, W_n, W_e) of accepted estimates
+        self._var_hist: collections.deque = collections.deque()   # (t, W_n, W_e, alt, dr_n, dr_e) of accepted estimates
+        self._dr = (-math.inf, 0.0, 0.0)       # (t, n, e): the track dead-reckoned from the ground velocity, m
         self._last_acc = dict.fromkeys(SOURCES, -math.inf)
         self._last_t = dict.fromkeys(("wind", "wind_cov", "position", "attitude", "airspeed"), -math.inf)
         self._t_gps = -math.inf
@@ -469,7 +478,7 @@ class WindEstimator:
         h = self._var_hist
         fp = self.params.filter
         if not h or t_m >= h[-1][0] + fp.variability_sample_s:
-            h.append((t_m, self._w0, self._w1))
+            h.append((t_m, self._w0, self._w1, self._alt[1], self._dr[1], self._dr[2]))
             while h and h[0][0] < t_m - fp.variability_window_s:
                 h.popleft()
         self.accepted[src] += 1
@@ -749,6 +758,10 @@ class WindEstimator:
             return bad
         self._v_meas = (t_s, vn_m_s, ve_m_s)
         self._alt = (t_s, relative_alt_m)
+        td, dn, de = self._dr
+        dt = t_s - td
+        self._dr = (t_s, dn + vn_m_s * dt, de + ve_m_s * dt) if 0.0 < dt <= self.params.input.max_time_jump_s \
+            else (t_s, dn, de) if dt > 0.0 else self._dr
         dp = self.params.drag
         if not dp.enabled:
             self.ignored += 1
@@ -881,8 +894,10 @@ class WindEstimator:
         fp = self.params.filter
         c = self._cww
         tf = self._tf
+        q = self._q()
         if tf is not None and t_s > tf:
-            c += self._q() * (t_s - tf)
+            c += q * (t_s - tf)
+        c_rand = c                               # the filter's own error: a random walk tracked, averages out
         if self._v_ok:                           # the drag coefficient's error is systematic: not averaged
             xn, xe = self._v0 - self._w0, self._v1 - self._w1
             c += (self.params.drag.coef_rel_sigma * math.sqrt(xn * xn + xe * xe)) ** 2
@@ -896,29 +911,46 @@ class WindEstimator:
         recent = fp.source_recent_s
         srcs = tuple(s for s in SOURCES if t_s - self._last_acc[s] <= recent)
         conv = self._n_acc >= fp.converged_min_updates and eps <= fp.converged_max_eps_m_s
-        var, mn, me, mvar = self._variability(t_s, eps)
+        var, mn, me, mvar, span, off = self._variability(t_s, eps)
+        meps = math.nan
+        if span == span:   # the window mean's own estimator error (its random part averaged, the rest not)
+            tau_f = c_rand / q if q > 0.0 else span
+            cm = c_rand * min(1.0, 2.0 * tau_f / span) + (c - c_rand)
+            if "wind" in srcs or "wind_cov" in srcs:   # the autopilot's bias: the same in every report
+                cm += self.params.wind_report.bias_sigma_m_s ** 2
+            meps = math.sqrt(self._chi2_out * (self._lo if cm < self._lo else cm))
         return WindEstimate(t_s, self._w0, self._w1, c, 0.0, c, eps, tau, srcs, conv, self._n_acc,
-                            self._dis_on, self.disagreements, var, mn, me, mvar)
+                            self._dis_on, self.disagreements, var, mn, me, mvar, meps, off)
 
-    def _variability(self, t_s: float, eps: float) -> tuple[float, float, float, float]:
-        """(r, mean_n, mean_e, r_mean) of the accepted estimates of the last ``variability_window_s`` before t_s:
-        r = sqrt(chi2_2(confidence) s^2), s^2 their per-axis sample variance about their mean (eps_W with
-        fewer than the minimum samples); their mean and the radius of the turbulence left in it,
-        r min(1, sqrt(2 T / span)) (the standard error of the mean over a span of a process with integral
-        time scale T = ``turbulence_time_s``); NaN without ``window_mean_output`` or the samples."""
+    def _variability(self, t_s: float, eps: float) -> tuple[float, float, float, float, float, float]:
+        """(r, mean_n, mean_e, r_mean, span, offset_m) of the accepted estimates of the last
+        ``variability_window_s`` before t_s taken within ``variability_alt_band_m`` of the current height (a
+        climb's lower, slower wind is not the wind up here): r = sqrt(chi2_2(confidence) s^2), s^2 their
+        per-axis sample variance about their mean (eps_W with fewer than the minimum samples); their mean and
+        the radius of the turbulence left in it, r min(1, sqrt(2 T / span)) (the standard error of the mean
+        over a span of a process with integral time scale T = ``turbulence_time_s``), the span (s) and the
+        distance from the UAV to where the mean was measured (the centroid of the samples' track, dead-
+        reckoned from the ground velocity, m); NaN without ``window_mean_output`` or the samples."""
         fp = self.params.filter
-        pts = [(t, n, e) for t, n, e in self._var_hist if t_s - fp.variability_window_s <= t <= t_s]
+        alt = self._alt[1]
+        band = fp.variability_alt_band_m
+        pts = [p for p in self._var_hist if t_s - fp.variability_window_s <= p[0] <= t_s
+               and not (math.isfinite(alt) and math.isfinite(p[3]) and abs(p[3] - alt) > band)]
         k = len(pts)
+        nan = math.nan
         if k < fp.variability_min_samples:
-            return eps, math.nan, math.nan, math.nan
+            # no mean at this height yet (a launch): the latest estimate, eps_W standing in for the spread (the
+            # whole window's spread, climb included, covers the launch error less: 90.7 % against 94.2 %)
+            return eps, nan, nan, nan, nan, nan
         mn = sum(p[1] for p in pts) / k
         me = sum(p[2] for p in pts) / k
         ss = sum((p[1] - mn) ** 2 + (p[2] - me) ** 2 for p in pts)
         r = math.sqrt(self._chi2_out * ss / (2.0 * (k - 1)))
         if not fp.window_mean_output:
-            return r, math.nan, math.nan, math.nan
+            return r, nan, nan, nan, nan, nan
         span = max(pts[-1][0] - pts[0][0], fp.variability_sample_s)     # the time the mean averages over
-        return r, mn, me, r * min(1.0, math.sqrt(2.0 * fp.turbulence_time_s / span))
+        off = math.hypot(self._dr[1] - sum(p[4] for p in pts) / k, self._dr[2] - sum(p[5] for p in pts) / k)
+        return r, mn, me, r * min(1.0, math.sqrt(2.0 * fp.turbulence_time_s / span)), span, off
 
     def stats(self) -> dict:
         """Counters: rejections by reason, gated / accepted per source, drag-channel skips, resets."""

@@ -71,6 +71,7 @@ class FilterParams:
     variability_window_s: float = 60.0
     variability_sample_s: float = 1.0
     variability_min_samples: int = 8
+    variability_alt_band_m: float = 5.0       # only samples within this of the current height (a climb is not the cruise wind)
     # the estimate of the MEAN wind (which an edge's energy follows; WindEstimate.mean_*): the mean of those
     # window samples, not the latest one (which follows the turbulence), with the radius of the turbulence
     # left in it, the spread's radius x min(1, sqrt(2 turbulence_time_s / span)) (the standard error of a
@@ -103,6 +104,7 @@ class FilterParams:
         check_finite_range("source_recent_s", self.source_recent_s, 0.0, 1e6, lo_open=True)
         check_finite_range("variability_window_s", self.variability_window_s, 0.0, 1e5, lo_open=True)
         check_finite_range("variability_sample_s", self.variability_sample_s, 0.0, self.variability_window_s)
+        check_finite_range("variability_alt_band_m", self.variability_alt_band_m, 0.0, 10000.0, lo_open=True)
         check(isinstance(self.variability_min_samples, int) and 2 <= self.variability_min_samples <= 100_000,
               "variability_min_samples", f"{self.variability_min_samples!r} must be an integer in [2, 100000]")
         check(isinstance(self.window_mean_output, bool), "window_mean_output",
@@ -147,9 +149,11 @@ class WindReportParams:
     require_airborne: bool = True             # autopilot reports (WIND and WIND_COV) only while airborne
     min_relative_alt_m: float = 2.0           # airborne (when the caller does not say): GLOBAL_POSITION_INT
     max_position_age_s: float = 2.0           # relative_alt >= this, from a sample at most this old
+    bias_sigma_m_s: float = 0.17              # systematic part of sigma_m_s (WIND and WIND_COV): a window mean keeps it
 
     def __post_init__(self) -> None:
         check_finite_range("sigma_m_s", self.sigma_m_s, 0.0, 100.0, lo_open=True)
+        check_finite_range("bias_sigma_m_s", self.bias_sigma_m_s, 0.0, 100.0)
         check_finite_range("delay_s", self.delay_s, 0.0, 600.0)
         check_finite_range("min_interval_s", self.min_interval_s, 0.0, 3600.0)
         check_finite_range("min_relative_alt_m", self.min_relative_alt_m, -1000.0, 10000.0)

@@ -62,7 +62,8 @@ def fleet_context(graph: CompiledGraph, params: ModelParams, t_s: float, wind: E
 def local_edge_wind(graph: CompiledGraph, mean_ne_m_s: npt.ArrayLike, eps_m_s: float, tau_s: float,
                     uav_ne_m: Sequence[float] | np.ndarray, prev_mean_ne_m_s: npt.ArrayLike | None = None,
                     eps_per_km_m_s: float = 0.6, tau_per_km_s: float = 30.0,
-                    structure: Any = None, variability_m_s: float = math.nan) -> EdgeWind:
+                    structure: Any = None, variability_m_s: float = math.nan, track_km: float = 0.0,
+                    spread_m_s: float = math.nan) -> EdgeWind:
     """Per-edge wind from one UAV's own estimate: the mean everywhere, eps_W and tau_e growing with the
     distance of each edge's midpoint from the UAV (the single-agent case of the fleet wind map).
 
@@ -70,8 +71,9 @@ def local_edge_wind(graph: CompiledGraph, mean_ne_m_s: npt.ArrayLike, eps_m_s: f
     every edge (``EdgeWind.eps_shared_m_s``), and each edge adds its own deviation: ``eps_per_km_m_s``
     per km (linear), or, with ``structure`` (an :class:`agent.core.wind.StructureFunction`), the
     calibrated sublinear structure function of distance plus the age term for the time to get there; the shared
-    part is then the estimator's eps_W and the UAV's measured ``variability_m_s`` in quadrature (NaN: eps_W
-    stands in for it)."""
+    part is then the estimator's eps_W, the UAV's measured ``variability_m_s`` (NaN: eps_W stands in for it)
+    and the structure function at ``track_km``, how far from the UAV its mean was measured, in quadrature; each
+    edge's own part adds the turbulence left in that edge's mean from the measured ``spread_m_s``."""
     mid = 0.5 * (graph.ne_m[graph.src] + graph.ne_m[graph.dst])
     d_km = np.hypot(mid[:, 0] - float(uav_ne_m[0]), mid[:, 1] - float(uav_ne_m[1])) / 1000.0
     mean = np.broadcast_to(np.asarray(mean_ne_m_s, dtype=float), (graph.n_edges, 2)).copy()
@@ -81,8 +83,11 @@ def local_edge_wind(graph: CompiledGraph, mean_ne_m_s: npt.ArrayLike, eps_m_s: f
     if structure is None:
         shared, own = eps0, eps_per_km_m_s * d_km
     else:  # the estimator's eps and the measured variability are one shared error; distance and age per edge
-        shared = structure.shared_radius_m_s(eps0, variability_m_s)
-        own = structure.radius_m_s(d_km)
+        speed = np.hypot(mean[:, 0], mean[:, 1])
+        shared = structure.shared_radius_m_s(eps0, variability_m_s, track_km, float(speed[0]) if speed.size else 0.0)
+        span = graph.ne_m[graph.dst] - graph.ne_m[graph.src]           # the edge's straight length, m
+        turb = structure.edge_turbulence_m_s(spread_m_s, np.hypot(span[:, 0], span[:, 1]))
+        own = structure.radius_m_s(d_km, shared, speed, turb)
     shared = shared if math.isfinite(shared) and shared >= 0 else 0.0
     return EdgeWind(mean, shared + own, tau_s + tau_per_km_s * d_km, prev, eps_shared_m_s=shared)
 

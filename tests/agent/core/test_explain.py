@@ -116,6 +116,7 @@ def test_the_2_7_km_sortie_in_a_steady_6_m_s_wind_is_certified_and_the_old_stack
     from agent.core.planners.fleet import local_edge_wind
     from agent.core.scenario import generate_scenario
     from agent.core.step import graph_and_windows
+    from agent.core.wind import StructureFunction
 
     sc = generate_scenario(10, 2, seed=0)
     g, win = graph_and_windows(sc)
@@ -129,10 +130,15 @@ def test_the_2_7_km_sortie_in_a_steady_6_m_s_wind_is_certified_and_the_old_stack
     assert not d.returning and d.path[-1] == 9
     old = dataclasses.replace(p, margin=dataclasses.replace(p.margin, alpha_w=2.0, alpha_p_wh=2.0))
     shared_old = 1.7899 + 0.2 * float(np.hypot(5.2133, 1.8529))
-    sf = WindMapParams().structure_function(p.planner.confidence)
-    w_old = local_edge_wind(g, (5.2133, 1.8529), 1.7899, 3.8, ne, (5.2133, 1.8529), structure=sf)
-    w_old = dataclasses.replace(w_old, eps_m_s=w_old.eps_m_s - w_old.eps_shared_m_s + shared_old,
-                                eps_shared_m_s=shared_old)
+    # the old stack's own radius: the speed-blind structure function (a = 0.5 m/s per km to 1 km, p = 0.6) and
+    # the age term ADDED to the shared radius (not in quadrature)
+    sf_old = StructureFunction(near_m_s_per_km=0.5, near_km=1.0, exponent=0.6, speed_frac=0.0,
+                               confidence=p.planner.confidence)
+    w_old = local_edge_wind(g, (5.2133, 1.8529), 1.7899, 3.8, ne, (5.2133, 1.8529))
+    mid = 0.5 * (g.ne_m[g.src] + g.ne_m[g.dst])
+    d_km = np.hypot(mid[:, 0] - ne[0], mid[:, 1] - ne[1]) / 1000.0
+    own_old = sf_old.space_radius_m_s(d_km) + sf_old.age_radius_m_s(d_km)
+    w_old = dataclasses.replace(w_old, eps_m_s=shared_old + own_old, eps_shared_m_s=shared_old)
     d_old = EWRPlanner().decide(step_context(g, old, 65.34, w_old, win, obs.energy_rem_wh), obs)
     assert d_old.returning
 

@@ -666,7 +666,7 @@ def test_old_call_signatures_still_work():
     est.position(1.0, 0.0, 0.0, 30.0)
     assert est.wind(1.2, 90.0, 5.0) == ACCEPTED                     # no airborne argument: judged by altitude
     e = est.estimate(2.0)
-    assert e == dataclasses.replace(e) and len(dataclasses.astuple(e)) == 17
+    assert e == dataclasses.replace(e) and len(dataclasses.astuple(e)) == 19
     with pytest.raises(ConfigError, match="confidence"):
         EstimatorParams(confidence=1.0)
     with pytest.raises(ConfigError, match=r"uav.toml \[planner\] confidence"):

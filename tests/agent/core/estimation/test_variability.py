@@ -90,3 +90,66 @@ def test_without_the_window_mean_a_decision_uses_the_latest_estimate():
         == {None}                                                  # the flight log writes no NaN
     old = {k: v for k, v in estimate_record(e, 120.0).items() if not k.startswith("mean_")}
     assert decision_mean(old) == ((e.north_m_s, e.east_m_s), e.variability_m_s)
+
+
+def test_the_window_means_own_estimator_error_is_the_filters_averaged_over_the_window():
+    """mean_eps_m_s: the filter's random-walk error averaged over the window (variance x 2 tau_f / span,
+    tau_f = P / q), smaller than eps_W in gusts, where the adapted process noise makes eps_W follow them; the
+    mean's actual distance from the wind the UAV felt over the window stays inside it."""
+    for sigma in (0.0, 1.0):
+        out = _fly(sigma, seed=4)
+        e = out[-1]
+        assert e.converged and math.isfinite(e.mean_eps_m_s)
+        assert e.mean_eps_m_s <= e.eps_m_s + 1e-12
+    gusty = _fly(1.0, seed=4)
+    assert np.median([e.mean_eps_m_s / e.eps_m_s for e in gusty[120:]]) < 0.6
+    assert math.isnan(_fly(0.0, seconds=6)[-1].mean_eps_m_s)   # no window mean: none
+
+
+def test_the_window_mean_keeps_a_systematic_error_unaveraged():
+    """A systematic error (the sources disagreeing: the widening rule's variance) is not averaged by the
+    window: it stays whole in mean_eps_m_s, only the filter's random-walk part shrinks."""
+    out = _fly(1.0, seed=4)
+    est = WindEstimator(EstimatorParams())
+    rng = np.random.default_rng(4)
+    for k in range(1, 241):
+        est.position(float(k), 0.0, 0.0, 30.0, sysid=1)
+        if k % 2 == 0:
+            n, e = TRUE_N + rng.standard_normal(), TRUE_E + rng.standard_normal()
+            est.wind(float(k), math.degrees(math.atan2(-e, -n)) % 360.0, math.hypot(n, e), sysid=1)
+    base = est.estimate(240.0)
+    assert base.mean_eps_m_s == pytest.approx(out[-1].mean_eps_m_s)      # the same flight: deterministic
+    est._disagreement_var = lambda: 1.5 ** 2                              # as if the reports disagreed
+    wide = est.estimate(240.0)
+    assert wide.mean_eps_m_s >= math.sqrt(est._chi2_out) * 1.5
+    assert wide.mean_eps_m_s ** 2 == pytest.approx(base.mean_eps_m_s ** 2 + est._chi2_out * 1.5 ** 2, rel=1e-9)
+
+
+def _climb_then_cruise(band_m: float, until_s: int) -> WindEstimator:
+    """A climb from 5 to 30 m over 60 s in 3 m/s (6 m/s from 25 m up), then cruise at 30 m, 10 m/s east."""
+    from dataclasses import replace
+
+    p = EstimatorParams()
+    est = WindEstimator(replace(p, filter=replace(p.filter, variability_alt_band_m=band_m)))
+    for k in range(1, until_s + 1):
+        t = float(k)
+        alt = 5.0 + 25.0 * k / 60.0 if k <= 60 else 30.0
+        est.position(t, 0.0, 10.0, alt, sysid=1)
+        if k % 2 == 0:
+            est.wind(t, 270.0, 3.0 if alt < 25.0 else 6.0, sysid=1)     # from the west: toward east
+    return est
+
+
+def test_the_window_mean_is_of_the_current_height_and_knows_where_it_was_measured():
+    """Samples taken more than [filter] variability_alt_band_m below (a climb after a launch, in the weaker
+    wind near the ground) are not part of the window mean; the mean's offset from the UAV is the centroid of
+    the window's track, dead-reckoned from the ground velocity."""
+    band = EstimatorParams().filter.variability_alt_band_m
+    assert band == 5.0
+    e = _climb_then_cruise(band, 75).estimate(75.0)
+    mixed = _climb_then_cruise(1000.0, 75).estimate(75.0)          # a 1 km band: the climb mixed in
+    assert e.mean_east_m_s > 5.2 and mixed.mean_east_m_s < e.mean_east_m_s - 1.0   # (the filter lags the step)
+    cruise = _climb_then_cruise(band, 150).estimate(150.0)
+    assert cruise.mean_east_m_s == pytest.approx(6.0, abs=0.1)
+    # the window: the last 60 s flown at 10 m/s east, its centroid ~30 s = ~300 m behind
+    assert cruise.mean_offset_m == pytest.approx(300.0, rel=0.05)
