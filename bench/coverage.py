@@ -306,7 +306,8 @@ def fly_fleet(series, params, model_params, *, seed: int, n_uavs: int, cluster_m
         n = d_km.size
         graph = types.SimpleNamespace(ne_m=np.concatenate([a, b]), src=np.arange(n), dst=np.arange(n) + n,
                                       n_edges=n, length_m=np.hypot(*(b - a).T))
-        fw = decision_inputs(graph, model_params, {"t_s": float(t)}, ne, None, None, fleet_obs, fleet_params)
+        fw = decision_inputs(graph, model_params, {"t_s": float(t), "variability_m_s": e.variability_m_s}, ne,
+                             wind_map, None, fleet_obs, fleet_params)
         rec = estimate_record(e, s.t_s)
         mean, var = decision_mean(rec)
         sw = local_edge_wind(graph, mean, wind_map.decision_eps_m_s(rec), e.tau_s, ne, structure=structure,

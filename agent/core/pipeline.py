@@ -159,7 +159,8 @@ def decision_inputs(graph: CompiledGraph, params: ModelParams, est: Mapping[str,
             fmap = fleet_map(fleet_params, params.planner.confidence, wind_map)
         if fleet_obs is not None:
             merge_observations(fmap, fleet_obs)
-        w = fmap.edge_wind(graph, est["t_s"], from_ne_m=uav_ne)
+        w = _with_edge_turbulence(fmap.edge_wind(graph, est["t_s"], from_ne_m=uav_ne), graph, est, wind_map,
+                                  params.planner.confidence)
         prev = _per_edge(prev_mean, graph.n_edges)
         return w if prev is None else dataclasses.replace(w, prev_mean_ne_m_s=prev)
     eps = wind_map.decision_eps_m_s(est)
@@ -169,6 +170,20 @@ def decision_inputs(graph: CompiledGraph, params: ModelParams, est: Mapping[str,
                            structure=wind_map.structure_function(params.planner.confidence),
                            track_km=decision_track_km(est), spread_m_s=_spread_m_s(est),
                            variability_m_s=var)
+
+
+def _with_edge_turbulence(w: EdgeWind, graph: CompiledGraph, est: Mapping[str, Any], wind_map: WindMapParams | None,
+                          confidence: float) -> EdgeWind:
+    """The fleet map's per-edge wind with the turbulence the deciding UAV will feel over each edge (from the
+    spread it measured, :meth:`agent.core.wind.StructureFunction.edge_turbulence_m_s`) added to each edge's
+    disk in quadrature, as the single-UAV map does; unchanged without a spread or a structure wind map."""
+    sf = wind_map.structure_function(confidence) if wind_map is not None else None
+    spread = _spread_m_s(est)
+    if sf is None or not spread > 0.0:
+        return w
+    span = graph.ne_m[graph.dst] - graph.ne_m[graph.src]
+    turb = sf.edge_turbulence_m_s(spread, np.hypot(span[:, 0], span[:, 1]))
+    return dataclasses.replace(w, eps_m_s=np.sqrt(np.square(w.eps_m_s) + np.square(turb)))
 
 
 def _spread_m_s(est: Mapping[str, Any]) -> float:

@@ -128,3 +128,23 @@ def test_decision_inputs_name_every_term_of_the_record():
     d_km = np.hypot(mid[:, 0], mid[:, 1]) / 1000.0
     want = want_shared + sf.radius_m_s(d_km, want_shared, speed, sf.edge_turbulence_m_s(1.5, g.length_m))
     assert np.allclose(w.eps_m_s, want) and np.allclose(w.mean_ne_m_s, (1.1, 2.1))
+
+
+def test_the_fleet_map_holds_the_deciding_uavs_edge_turbulence_too():
+    from agent.adapters.toml_config import load_fleet_wind_params, load_model_params
+    from agent.core.pipeline import decision_inputs
+    from tests.agent.core.graphs import knn_graph
+
+    g = knn_graph(30, 1)
+    p = load_model_params()
+    wm = WindMapParams()
+    obs = [{"source": "uav1", "t_s": 9.0, "north_m": 100.0, "east_m": 0.0, "wind_n_m_s": 3.0,
+            "wind_e_m_s": 4.0, "var_m2_s2": 0.25, "tau_s": 1.0}]
+    calm = decision_inputs(g, p, {"t_s": 10.0}, (0.0, 0.0), wm, None, obs, load_fleet_wind_params())
+    gust = decision_inputs(g, p, {"t_s": 10.0, "variability_m_s": 2.0}, (0.0, 0.0), wm, None, obs,
+                           load_fleet_wind_params())
+    ln = np.hypot(*(g.ne_m[g.dst] - g.ne_m[g.src]).T)
+    turb = wm.structure_function(p.planner.confidence).edge_turbulence_m_s(2.0, ln)
+    assert np.allclose(gust.eps_m_s, np.sqrt(calm.eps_m_s ** 2 + turb ** 2))
+    assert gust.eps_shared_m_s == calm.eps_shared_m_s
+    gust.validate(g.n_edges)
