@@ -60,18 +60,18 @@ from agent.runtime.common import (AUTOPILOT_NAMES, EARTH_R_M, MODE_PARAMS, REBOO
 from agent.core.battery import pack_voltage_v
 from agent.runtime.link import VehicleLink
 from agent.runtime.preflight import PreflightBlocked, launch_checks, scenario_mismatch
-from agent.runtime.failsafe import FailsafeHost, GroundEvidence
-from agent.runtime.pilot import PASSIVE_COMMANDS, ModeWatch, PilotHost, raise_if_pilot
+from agent.runtime.failsafe import Failsafe
+from agent.runtime.pilot import PilotControl, PilotHost
 from agent.runtime.sortie_host import Diverted, SortieHost
 from agent.runtime.takeover import TakeoverHost
-from agent.runtime.watchdog import StreamWatch, WatchdogHost
+from agent.runtime.watchdog import StreamWatchdog
 
 log = logging.getLogger(__name__)
 _INT_PARAM_TYPES = (mav.MAV_PARAM_TYPE_UINT8, mav.MAV_PARAM_TYPE_INT8, mav.MAV_PARAM_TYPE_UINT16,
                     mav.MAV_PARAM_TYPE_INT16, mav.MAV_PARAM_TYPE_UINT32, mav.MAV_PARAM_TYPE_INT32)
 
 
-class Agent(FailsafeHost, PilotHost, WatchdogHost, TakeoverHost, SortieHost):
+class Agent(PilotHost, TakeoverHost, SortieHost):
     """One companion agent flying one UAV's assigned sorties."""
 
     def __init__(self, cfg: AgentConfig, params: ModelParams, mavlink: str, *, flight_log: str | None = None,
@@ -107,12 +107,9 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, TakeoverHost, SortieHost):
         self._last_ms: dict[str, int] = {}         # message type -> its latest time_boot_ms
         self._reboot_pending: str | None = None    # why a reboot was detected, until re-synchronized
         self._resyncing = False
-        self._failsafe_active = False
         self.stop_reason: str | None = None
         self._stop_count = 0
-        self.failsafe_reasons: list[str] = []
         self.stall = None                          # LoopStallMonitor of the run
-        self.streams: dict[int, str] = {}          # message id -> "ok" | "refused" | "missing"
         self._edge_watch = None                    # (edge, energy at start Wh, certified E + dE_W Wh)
         self.params_read: dict[str, float] = {}   # PARAM_VALUE by name (read_params)
         self.pack: tuple[float, float] | None = None   # (E_pack Wh, nominal V) read at connection (preflight)
@@ -121,15 +118,123 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, TakeoverHost, SortieHost):
         # configuration error before anything starts)
         self.vlink = VehicleLink(cfg.link, send=lambda msg: self._send(msg), check=lambda: self._check(),
                                  log_write=lambda rec: self.log.write(rec), counters=self.counters)
-        self.watch = StreamWatch(cfg.streams)      # per-stream freshness (agent.runtime.watchdog)
-        self.unobserved: str | None = None         # why the vehicle is unobserved (a needed stream stale too long)
-        self.pilot = ModeWatch(cfg.pilot, self.autopilot_name)   # mode awareness (agent.runtime.pilot)
-        self._pilot_phase = False
-        self.evidence = GroundEvidence()           # touchdown evidence over time (agent.runtime.failsafe)
-        self.left_unsafe: str | None = None        # why the vehicle may not be on the ground and disarmed (exit 6)
+        # the capabilities, each given only the ports it uses (agent.runtime.ports): this Agent implements
+        # Telemetry and Commands over the vehicle link
+        self.watchdog_ctl = StreamWatchdog(cfg.streams, self, self, self.log, self.counters,
+                                           paused=lambda: self._reboot_pending is not None or self._resyncing)
+        self.pilot_ctl = PilotControl(cfg.pilot, self.autopilot_name, self, self.log,
+                                      failsafe_active=lambda: self._failsafe_active)
+        self.failsafe_ctl = Failsafe(cfg, self, self, self.log, self.pilot_ctl.modes, self, self, self.counters)
         self.wind_sources: list[str] = []              # named by the preflight (wind_source_check)
         self.origin: tuple[float, float] | None = None   # the mission frame's origin (the depot): latched once
         self.autopilot_says: list[tuple[float, str]] = []   # (vehicle t, text) of EVENTs and STATUSTEXTs, latest 50
+
+    # ------------------------------------------------------------------ the capabilities' state, as before
+    @property
+    def streams(self) -> dict[int, str]:
+        """Message id -> 'ok' | 'refused' | 'missing' | 'stale' | 'slowed' (the watchdog's)."""
+        return self.watchdog_ctl.streams
+
+    @property
+    def watch(self):
+        """Per-stream freshness (:class:`agent.runtime.watchdog.StreamWatch`)."""
+        return self.watchdog_ctl.watch
+
+    @property
+    def unobserved(self) -> str | None:
+        """Why the vehicle is unobserved (a needed stream stale too long), else None."""
+        return self.watchdog_ctl.unobserved
+
+    @unobserved.setter
+    def unobserved(self, why: str | None) -> None:
+        self.watchdog_ctl.unobserved = why
+
+    @property
+    def evidence(self):
+        """Touchdown evidence over time (:class:`agent.runtime.failsafe.GroundEvidence`)."""
+        return self.failsafe_ctl.evidence
+
+    @property
+    def failsafe_reasons(self) -> list[str]:
+        return self.failsafe_ctl.reasons
+
+    @failsafe_reasons.setter
+    def failsafe_reasons(self, reasons: list[str]) -> None:
+        self.failsafe_ctl.reasons = reasons
+
+    @property
+    def left_unsafe(self) -> str | None:
+        """Why the vehicle may not be on the ground and disarmed (exit 6), else None."""
+        return self.failsafe_ctl.left_unsafe
+
+    @left_unsafe.setter
+    def left_unsafe(self, why: str | None) -> None:
+        self.failsafe_ctl.left_unsafe = why
+
+    @property
+    def _failsafe_active(self) -> bool:
+        return self.failsafe_ctl.active
+
+    @_failsafe_active.setter
+    def _failsafe_active(self, on: bool) -> None:
+        self.failsafe_ctl.active = on
+
+    async def failsafe(self, reason: str, *, land: bool = False, label: str = "failsafe") -> str:
+        """The one failsafe (:meth:`agent.runtime.failsafe.Failsafe.run`)."""
+        return await self.failsafe_ctl.run(reason, land=land, label=label)
+
+    async def disarm_on_ground(self) -> bool:
+        return await self.failsafe_ctl.disarm_on_ground()
+
+    def ground_evidence(self) -> str:
+        return self.failsafe_ctl.ground_evidence()
+
+    def _on_ground(self) -> bool:
+        return self.failsafe_ctl.on_ground()
+
+    def touched_down(self, kind: str = "ground") -> bool:
+        return self.failsafe_ctl.touched_down(kind)
+
+    def _evidence_record(self) -> dict:
+        return self.failsafe_ctl.evidence_record()
+
+    async def wait_touchdown(self, timeout_s: float, what: str) -> None:
+        await self.failsafe_ctl.wait_touchdown(timeout_s, what)
+
+    async def settle_on_ground(self) -> bool:
+        return await self.failsafe_ctl.settle_on_ground()
+
+    def landed_node(self) -> int | None:
+        return self.failsafe_ctl.landed_node()
+
+    async def set_return_point(self, node: int, label: str) -> int | None:
+        return await self.failsafe_ctl.set_return_point(node, label)
+
+    def failsafe_started(self, reason: str) -> None:
+        """SortieHooks: the sortie in flight, if any, is reported failed."""
+        if self._sortie is not None and not self._sortie.done:
+            self._report(self._sortie, "failed", reason)
+
+    def book_landing(self, how: str) -> None:
+        """SortieHooks: where the vehicle landed, booked and logged."""
+        self._book_landing(how)
+
+    @property
+    def pilot(self):
+        """Mode awareness (:class:`agent.runtime.pilot.ModeWatch`): ``pilot.active`` while a pilot has control."""
+        return self.pilot_ctl.modes
+
+    def pilot_status(self) -> str | None:
+        return self.pilot_ctl.status()
+
+    def stream_fresh(self, msg_id: int) -> bool:
+        return self.watchdog_ctl.fresh(msg_id)
+
+    async def wait_fresh(self, msg_ids=(33,), what: str = "a fresh position") -> None:
+        await self.watchdog_ctl.wait_fresh(msg_ids, what)
+
+    async def watchdog_task(self) -> None:
+        await self.watchdog_ctl.run()
 
     # ------------------------------------------------------------------ control
     def request_stop(self, reason: str = "stop requested") -> None:
@@ -165,6 +270,26 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, TakeoverHost, SortieHost):
             return 0
         return 5
 
+    def check(self) -> None:
+        """The Telemetry port's check: :meth:`_check`."""
+        self._check()
+
+    def wake(self) -> None:
+        """Wake every telemetry wait (they re-check their condition and :meth:`_check`)."""
+        if self._tick is not None:
+            self._tick.set()
+
+    async def wait_tick(self, timeout_s: float) -> None:
+        """Wait for the next position update (or anything that wakes the waits), at most ``timeout_s``."""
+        if self._tick is not None:
+            self._tick.clear()
+            try:
+                await asyncio.wait_for(self._tick.wait(), timeout_s)
+            except asyncio.TimeoutError:
+                pass
+        else:
+            await asyncio.sleep(timeout_s)
+
     def _check(self) -> None:
         """Raised out of every wait: a stop request, or a detected reboot (not during the failsafe/resync)."""
         if self._failsafe_active:
@@ -175,8 +300,8 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, TakeoverHost, SortieHost):
             raise StopRequested(self.stop_reason)
         if self._reboot_pending is not None and not self._resyncing:
             raise VehicleRebooted(self._reboot_pending)
-        raise_if_pilot(self)
-        if self.unobserved is not None and not self._pilot_phase:
+        self.pilot_ctl.check()
+        if self.unobserved is not None and not self.pilot_ctl.phase:
             raise VehicleUnobserved(f"vehicle unobserved: {self.unobserved}")
 
     def _reboot(self, why: str) -> None:
@@ -185,8 +310,7 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, TakeoverHost, SortieHost):
         self._reboot_pending = why
         self.counters["reboots"] += 1
         self._seen.clear()            # the autopilot forgot every stream request
-        self.watch.forget()
-        self.unobserved = None
+        self.watchdog_ctl.forget()
         self.view.home = None
         self.log.write({"event": "reboot_detected", "why": why, "t_s": _finite(self.view.t_s, -1.0)})
         est = self.estimator          # a fresh clock: a fresh estimator on it
@@ -216,7 +340,7 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, TakeoverHost, SortieHost):
         v = self.view
         sysid = m.get_srcSystem()
         self._seen[m.get_msgId()] = time.monotonic()
-        self.watch.seen(m.get_msgId(), self._seen[m.get_msgId()])
+        self.watchdog_ctl.seen(m.get_msgId(), self._seen[m.get_msgId()])
         if t == "HEARTBEAT":
             if m.get_srcComponent() != self.cfg.link.vehicle_compid:
                 return
@@ -235,7 +359,7 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, TakeoverHost, SortieHost):
             if m.system_status == mav.MAV_STATE_BOOT and v.system_status > mav.MAV_STATE_BOOT:
                 self._reboot("BOOT heartbeat")
             v.system_status = int(m.system_status)
-            self._on_mode_heartbeat(v.custom_mode, armed)
+            self.pilot_ctl.on_heartbeat(v.custom_mode, armed)
         elif t == "GLOBAL_POSITION_INT":
             if not self._clock(int(m.time_boot_ms), t):
                 return
@@ -298,7 +422,7 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, TakeoverHost, SortieHost):
             self.vlink.on_command_ack(m)     # the agent's own ACKs only
         elif t == "RC_CHANNELS":
             if m.get_srcComponent() == self.cfg.link.vehicle_compid:
-                self._on_rc_channels(m)      # an RC override it did not command: a pilot takeover (pilot.py)
+                self.pilot_ctl.on_rc_channels(m)   # an RC override it did not command: a pilot takeover (pilot.py)
         elif t in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"):
             try:
                 self._mission_q.put_nowait(m)
@@ -428,6 +552,10 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, TakeoverHost, SortieHost):
             self._check()       # after a reboot the home is unknown until re-synchronized
             raise VehicleRebooted("no HOME_POSITION (vehicle not synchronized)")
 
+    def node_ne_m(self, node: int) -> tuple[float, float]:
+        n, e = self.graph.ne_m[int(node)]
+        return float(n), float(e)
+
     def latlon_of(self, n: float, e: float) -> tuple[float, float]:
         self._need_home()
         lat0, lon0 = self.origin or self.view.home
@@ -444,9 +572,7 @@ class Agent(FailsafeHost, PilotHost, WatchdogHost, TakeoverHost, SortieHost):
         self._check()
         if not self.link_alive():
             raise CommandError(None, f"{name or cmd} (vehicle lost: not sent)")
-        if self.pilot.active and int(cmd) not in PASSIVE_COMMANDS:   # never fight a pilot
-            raise CommandError(None, f"{name or cmd} (a pilot has control: not sent)")
-        self.pilot.before_command(cmd, params)
+        self.pilot_ctl.gate(cmd, params, name)     # never fight a pilot
         return await self.vlink.command(cmd, params, use_int=use_int, frame=frame, name=name)
 
     async def set_mode(self, mode: int | str) -> None:

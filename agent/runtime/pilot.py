@@ -21,10 +21,12 @@ import asyncio
 import dataclasses
 import math
 import time
+from collections.abc import Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from agent.runtime.common import GUIDED, LAND_MODE, RTL_MODE, FlightAnomaly, PilotTakeover, _finite
+from agent.runtime.common import GUIDED, LAND_MODE, RTL_MODE, CommandError, FlightAnomaly, PilotTakeover, _finite
+from agent.runtime.ports import WALL_CLOCK, Clock, FlightLogPort, VehicleState
 
 # the modes an agent command can leave the vehicle in: ArduCopter custom modes, PX4 (main << 16 | sub << 24)
 _PX4 = lambda main, sub=0: (main << 16) | (sub << 24)           # noqa: E731
@@ -177,52 +179,82 @@ class RcWatch:
         return None
 
 
-class PilotHost:
-    """Pilot-takeover methods of :class:`agent.runtime.agent.Agent`."""
+class PilotControl:
+    """The pilot capability: who has the vehicle. Ports: ``state`` (the view, waking the waits), ``log``;
+    ``autopilot()`` names the identified autopilot (its mode numbering), ``failsafe_active()`` goes into the
+    records. It owns the mode awareness (``modes``: :class:`ModeWatch`), the RC override watch and ``phase``
+    (the agent is waiting under a pilot: :meth:`PilotHost.pilot_phase`), and gates every command
+    (:meth:`gate`): while a pilot has control only :data:`PASSIVE_COMMANDS` are sent."""
 
-    def _on_mode_heartbeat(self, mode: int, armed: bool) -> None:
-        change = self.pilot.observe(mode, armed, time.monotonic())
+    def __init__(self, params, autopilot: Callable[[], str], state: VehicleState, log: FlightLogPort,
+                 failsafe_active: Callable[[], bool], clock: Clock = WALL_CLOCK):
+        self.p, self.state, self.log, self.failsafe_active, self.clock = params, state, log, failsafe_active, clock
+        self.modes = ModeWatch(params, autopilot)
+        self.rc: RcWatch | None = None            # made on the first RC_CHANNELS
+        self.phase = False
+
+    def on_heartbeat(self, mode: int, armed: bool) -> None:
+        """One vehicle HEARTBEAT: a change of who has control is logged and wakes the waits."""
+        v = self.state.view
+        change = self.modes.observe(mode, armed, self.clock.monotonic())
         if change is not None:
             self.log.write({"event": "pilot_" + change, "mode": int(mode), "armed": bool(armed),
-                            "t_s": _finite(self.view.t_s, -1.0), "rel_alt_m": _finite(self.view.rel_alt_m, -1.0),
-                            "failsafe": bool(self._failsafe_active)})
-            if self._tick is not None:
-                self._tick.set()
+                            "t_s": _finite(v.t_s, -1.0), "rel_alt_m": _finite(v.rel_alt_m, -1.0),
+                            "failsafe": bool(self.failsafe_active())})
+            self.state.wake()
 
-    def _on_rc_channels(self, m) -> None:
+    def on_rc_channels(self, m) -> None:
         """One RC_CHANNELS of the vehicle: an RC override the agent did not command is a pilot takeover
         (:class:`RcWatch`); the sticks' release hands back while the vehicle is still in a hand-back mode."""
-        rc = self.__dict__.get("_rc_watch")
+        rc = self.rc
         if rc is None:
-            rc = self._rc_watch = RcWatch(self.cfg.pilot)
+            rc = self.rc = RcWatch(self.p)
+        v = self.state.view
         n = max(0, min(int(getattr(m, "chancount", 18)) or 18, 18))
         chans = [int(getattr(m, f"chan{i}_raw")) for i in range(1, n + 1)]
-        now = time.monotonic()
-        change = rc.observe(chans, self.view.armed, now)
+        now = self.clock.monotonic()
+        change = rc.observe(chans, v.armed, now)
         if change is None:
             return
         rec = {"via": "rc_override", "sticks": list(rc.last), "rest": list(rc.rest or ()),
-               "deviation_us": int(rc.deviation_us), "mode": int(self.view.custom_mode), "armed": bool(self.view.armed),
-               "t_s": _finite(self.view.t_s, -1.0), "rel_alt_m": _finite(self.view.rel_alt_m, -1.0),
-               "failsafe": bool(self._failsafe_active)}
+               "deviation_us": int(rc.deviation_us), "mode": int(v.custom_mode), "armed": bool(v.armed),
+               "t_s": _finite(v.t_s, -1.0), "rel_alt_m": _finite(v.rel_alt_m, -1.0),
+               "failsafe": bool(self.failsafe_active())}
         if change == "override":
-            if self.pilot.rc_takeover(now):
+            if self.modes.rc_takeover(now):
                 self.log.write({"event": "pilot_takeover", **rec})
             else:
                 self.log.write({"event": "pilot_rc_input", **rec})   # the pilot already has it (a mode change)
         else:
-            got = self.pilot.rc_release(self.view.custom_mode, self.view.armed)
+            got = self.modes.rc_release(v.custom_mode, v.armed)
             self.log.write({"event": "pilot_handback" if got == "handback" else "pilot_rc_released", **rec})
-        if self._tick is not None:
-            self._tick.set()
+        self.state.wake()
 
-    def pilot_status(self) -> str | None:
+    def status(self) -> str | None:
         """The status line's pilot part, or None when the agent has control."""
-        if not self.pilot.active:
+        if not self.modes.active:
             return None
-        held = time.monotonic() - self.pilot.since
-        how = "RC override, " if self.pilot.by_rc else ""
-        return f"PILOT ({how}mode {self.pilot.mode}, {held:.0f} s)"
+        held = self.clock.monotonic() - self.modes.since
+        how = "RC override, " if self.modes.by_rc else ""
+        return f"PILOT ({how}mode {self.modes.mode}, {held:.0f} s)"
+
+    def check(self) -> None:
+        """The agent's ``check`` part: a takeover raises out of every mission wait (not in the pilot phase)."""
+        if self.modes.active and not self.phase:
+            how = "an RC override" if self.modes.by_rc else f"mode {self.modes.mode}"
+            raise PilotTakeover(f"{how} not commanded by the agent")
+
+    def gate(self, cmd: int, params, name: str = "") -> None:
+        """Before every command: never fight a pilot (a flight command while a pilot has control is refused,
+        :class:`CommandError` with no result); a mode-changing one updates the expected modes."""
+        if self.modes.active and int(cmd) not in PASSIVE_COMMANDS:
+            raise CommandError(None, f"{name or cmd} (a pilot has control: not sent)")
+        self.modes.before_command(cmd, params, self.clock.monotonic())
+
+
+class PilotHost:
+    """The sortie flow under a pilot (a mixin of :class:`agent.runtime.agent.Agent`, on the sortie's state):
+    certify the return while the pilot flies, re-plan and fly on after the hand-back."""
 
     def _pilot_edge(self):
         """The edge and its target the return is certified along: the leg being flown, else any out-edge of
@@ -242,7 +274,7 @@ class PilotHost:
         vehicle is) or ``pilot_timeout_s``. Returns the sortie's result (the run ends), or raises Diverted /
         FlightAnomaly from the resumed flight (fly_sortie's callers handle them)."""
         pp = self.cfg.pilot
-        self._pilot_phase = True
+        self.pilot_ctl.phase = True
         self.counters["pilot_takeovers"] = self.counters.get("pilot_takeovers", 0) + 1
         edge, u = self._pilot_edge()
         self._goto_node = None      # the leg's headway track is void: a pilot's hold is not a headway fault
@@ -273,7 +305,7 @@ class PilotHost:
                     self._pilot_certify(edge, u)
                 await asyncio.sleep(0.05)
         finally:
-            self._pilot_phase = False
+            self.pilot_ctl.phase = False
         # hand-back: re-plan from where the vehicle is
         self.log.write({"event": "pilot_resume", "t_s": _finite(self.view.t_s, -1.0), "edge": edge,
                         "airborne": not self._on_ground()})
@@ -377,9 +409,3 @@ class PilotHost:
         return self._result(s, customer, pilot=why, landed_node=near, ended_by_pilot=True,
                             at_ne_m=None if here is None else [round(float(x), 1) for x in here])
 
-
-def raise_if_pilot(agent) -> None:
-    """``_check``'s part: a takeover raises out of every mission wait (not in the failsafe or pilot phase)."""
-    if agent.pilot.active and not getattr(agent, "_pilot_phase", False):
-        how = "an RC override" if agent.pilot.by_rc else f"mode {agent.pilot.mode}"
-        raise PilotTakeover(f"{how} not commanded by the agent")

@@ -875,6 +875,22 @@ class SortieHost:
         return r
 
 
+    def rtl_node(self) -> int:
+        """The node an RTL should land on: the current sortie's return target while it can be landed on now
+        (the depot, or a truck stop whose window is open), else the depot (always open)."""
+        depot = int(self.scenario.depot)
+        s = getattr(self, "_sortie", None)
+        tgt = s.target if s is not None and not s.done else None
+        if tgt is None or int(tgt) == depot or not math.isfinite(self.view.t_s):
+            return depot
+        win = self._truck_windows(self.view.t_s) if self.fleet is not None else None
+        win = win if win is not None else self.windows
+        k = np.flatnonzero(self.graph.targets == int(tgt))
+        t = self.view.t_s
+        open_now = bool(k.size) and bool(np.any((win.open_from_s[k] <= t) & (win.open_until_s[k] >= t)))
+        return int(tgt) if open_now else depot
+
+
 SPEED_SETTLE_S = 10.0     # vehicle s after a leg begins before its speed is measured (the acceleration)
 SPEED_WINDOW_S = 20.0     # vehicle s of headway the speed as flown is measured over
 

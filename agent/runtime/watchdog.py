@@ -4,7 +4,7 @@ A ground station on the same router can stop or slow a stream the agent asked fo
 or a lower rate). :class:`StreamWatch` (pure: times are arguments) keeps, per message id, the requested rate
 and the wall times of its last frames; a stream is *stale* after ``stale_periods`` requested periods (at
 least ``min_deadline_s``) without a frame, *slowed* when fewer than ``slowed_frac`` of the requested frames
-arrived over ``rate_window_s``. :class:`WatchdogHost` (a mixin of the agent) re-asserts the interval of a
+arrived over ``rate_window_s``. :class:`StreamWatchdog` (a capability the agent composes) re-asserts the interval of a
 stale or slowed stream every ``reassert_period_s``; a *needed* stream (position, battery, home) that stays
 stale past ``unobserved_s`` makes the vehicle *unobserved*: no decision is made on its stale data and the
 failsafe brings it down (:class:`~agent.runtime.common.VehicleUnobserved`).
@@ -12,14 +12,14 @@ failsafe brings it down (:class:`~agent.runtime.common.VehicleUnobserved`).
 
 from __future__ import annotations
 
-import asyncio
 import collections
 import math
-import time
+from collections.abc import Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from agent.runtime.common import CommandError, _finite
+from agent.runtime.common import CommandError, VehicleUnobserved, _finite
+from agent.runtime.ports import WALL_CLOCK, Clock, Commands, FlightLogPort, Telemetry
 
 
 class StreamWatch:
@@ -95,67 +95,87 @@ class StreamWatch:
         return bad, restored, unobserved
 
 
-class WatchdogHost:
-    """The agent's watchdog task (a mixin of :class:`agent.runtime.agent.Agent`)."""
+class StreamWatchdog:
+    """The watchdog capability: stream freshness for decisions and the task that re-asserts stale streams.
 
-    def stream_fresh(self, msg_id: int) -> bool:
-        return self.watch.fresh(int(msg_id), time.monotonic())
+    Ports: ``tel`` (the view's clock for the log, link liveness, bounded waits, waking the waits), ``cmd``
+    (SET_MESSAGE_INTERVAL), ``log``; ``paused()`` is true while a reboot is being re-synchronized (it re-requests
+    every stream itself). It owns the per-stream state (``streams``: id -> 'ok' | 'refused' | 'missing' |
+    'stale' | 'slowed', also written by the agent's stream requests) and ``unobserved`` (read by the agent's
+    ``check``)."""
+
+    def __init__(self, params, tel: Telemetry, cmd: Commands, log: FlightLogPort, counters: dict,
+                 paused: Callable[[], bool], clock: Clock = WALL_CLOCK):
+        self.p, self.tel, self.cmd, self.log, self.counters = params, tel, cmd, log, counters
+        self.paused, self.clock = paused, clock
+        self.watch = StreamWatch(params)
+        self.streams: dict[int, str] = {}
+        self.unobserved: str | None = None       # why the vehicle is unobserved (a needed stream stale too long)
+
+    def seen(self, msg_id: int, now: float) -> None:
+        self.watch.seen(msg_id, now)
+
+    def forget(self) -> None:
+        """After a reboot: nothing is watched until requested again, and the vehicle is not unobserved."""
+        self.watch.forget()
+        self.unobserved = None
+
+    def fresh(self, msg_id: int) -> bool:
+        return self.watch.fresh(int(msg_id), self.clock.monotonic())
 
     async def wait_fresh(self, msg_ids=(33,), what: str = "a fresh position") -> None:
         """Before a decision: the streams it reads must be fresh (no decision on stale data); waits up to
         ``unobserved_s`` (the watchdog re-asserts them meanwhile), then the vehicle is unobserved."""
-        if all(self.stream_fresh(i) or i not in self.watch.rates_hz for i in msg_ids):
+        if all(self.fresh(i) or i not in self.watch.rates_hz for i in msg_ids):
             return
         self.log.write({"event": "decision_waits_for_fresh_data", "msg_ids": list(msg_ids),
-                        "t_s": _finite(self.view.t_s, -1.0)})
+                        "t_s": _finite(self.tel.view.t_s, -1.0)})
         try:
-            await self.wait_for(lambda: all(self.stream_fresh(i) for i in msg_ids), self.cfg.streams.unobserved_s,
-                                what, poll_s=0.05)
+            await self.tel.wait_for(lambda: all(self.fresh(i) for i in msg_ids), self.p.unobserved_s, what,
+                                    poll_s=0.05)
         except TimeoutError:
-            from agent.runtime.common import VehicleUnobserved
+            raise VehicleUnobserved(f"vehicle unobserved: no {what} within {self.p.unobserved_s:.0f} s")
 
-            raise VehicleUnobserved(f"vehicle unobserved: no {what} within {self.cfg.streams.unobserved_s:.0f} s")
-
-    async def watchdog_task(self) -> None:
+    async def run(self) -> None:
         """Every 0.2 s (wall): re-assert the interval of each stale or slowed stream (rate-limited, one at a
-        time), log stale/restored transitions, and flag the vehicle unobserved (read by ``_check``)."""
-        sp = self.cfg.streams
+        time), log stale/restored transitions, and flag the vehicle unobserved (read by the agent's ``check``)."""
+        sp = self.p
         last_req: dict[int, float] = {}
         logged: set[int] = set()
         while True:
-            await asyncio.sleep(0.2)
-            if self._reboot_pending is not None or self._resyncing or not self.link_alive():
+            await self.clock.sleep(0.2)
+            if self.paused() or not self.tel.link_alive():
                 continue           # a lost link is the link watchdog's; a reboot re-requests everything
-            now = time.monotonic()
+            now = self.clock.monotonic()
+            t_s = _finite(self.tel.view.t_s, -1.0)
             bad, restored, unobserved = self.watch.check(now)
             for i in restored:
                 logged.discard(i)
                 self.streams[i] = "ok"
-                self.log.write({"event": "stream_restored", "msg_id": i, "t_s": _finite(self.view.t_s, -1.0)})
+                self.log.write({"event": "stream_restored", "msg_id": i, "t_s": t_s})
             if unobserved and self.unobserved is None:
                 ids = [i for i, st in bad if st == "stale" and i in self.watch.needed]
                 self.unobserved = f"streams {ids} stale for more than {sp.unobserved_s:.0f} s"
-                self.log.write({"event": "vehicle_unobserved", "msg_ids": ids, "t_s": _finite(self.view.t_s, -1.0)})
-                if self._tick is not None:
-                    self._tick.set()
+                self.log.write({"event": "vehicle_unobserved", "msg_ids": ids, "t_s": t_s})
+                self.tel.wake()
             elif not unobserved and self.unobserved is not None and not bad:
-                self.log.write({"event": "vehicle_observed", "t_s": _finite(self.view.t_s, -1.0)})
+                self.log.write({"event": "vehicle_observed", "t_s": t_s})
                 self.unobserved = None
             for i, st in bad:
                 if i not in logged:
                     logged.add(i)
                     self.streams[i] = st
                     self.log.write({"event": "stream_" + st, "msg_id": i, "requested_hz": self.watch.rates_hz[i],
-                                    "t_s": _finite(self.view.t_s, -1.0)})
+                                    "t_s": _finite(self.tel.view.t_s, -1.0)})
                 if now - last_req.get(i, -math.inf) < sp.reassert_period_s:
                     continue
                 last_req[i] = now
                 hz = self.watch.rates_hz[i]
                 self.counters["stream_reasserts"] = self.counters.get("stream_reasserts", 0) + 1
                 try:
-                    await self.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, (i, 1e6 / hz, 0, 0, 0, 0, 0),
-                                       name=f"set_message_interval({i}) (watchdog)")
-                    self.watch.since_request[i] = time.monotonic()
+                    await self.cmd.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, (i, 1e6 / hz, 0, 0, 0, 0, 0),
+                                           name=f"set_message_interval({i}) (watchdog)")
+                    self.watch.since_request[i] = self.clock.monotonic()
                     self.log.write({"event": "stream_reasserted", "msg_id": i, "state": st})
                 except CommandError as exc:
                     self.log.write({"event": "stream_reassert_failed", "msg_id": i, "why": str(exc)})
