@@ -1,0 +1,229 @@
+"""The agent's capabilities (failsafe, pilot, watchdog) unit-tested against the in-process fake autopilot.
+
+Each capability is built from its ports only (agent/runtime/ports.py) over :mod:`tests.agent.runtime.fakes`:
+commands answered from a script, a vehicle in memory, virtual time (a 300 s failsafe wait runs in
+milliseconds). The same rules are flown end to end over real sockets by test_agent_failsafe.py,
+test_agent_touchdown.py, test_agent_disarm.py, test_agent_pilot.py and test_agent_watchdog.py.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from agent.config import AgentConfig
+from agent.runtime.common import GUIDED, RTL_MODE, CommandError, PilotTakeover
+from agent.runtime.failsafe import FORCE_DISARM_MAGIC, Failsafe
+from agent.runtime.pilot import PilotControl
+from agent.runtime.watchdog import StreamWatchdog
+from tests.agent.runtime.fakes import DENIED, FakeAutopilot, FakeMission, ListLog, VirtualClock
+
+ARM = mav.MAV_CMD_COMPONENT_ARM_DISARM
+FLYING = {mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, mav.MAV_CMD_NAV_LAND, mav.MAV_CMD_DO_SET_MODE, mav.MAV_CMD_NAV_TAKEOFF,
+          mav.MAV_CMD_DO_REPOSITION, mav.MAV_CMD_DO_SET_HOME}
+LOITER = 5                       # ArduCopter LOITER: a pilot's mode (none of the agent's commands leads there)
+
+
+def _run(coro, wall_s: float = 10.0):
+    return asyncio.run(asyncio.wait_for(coro, wall_s))
+
+
+def _rig(cfg: AgentConfig | None = None, **vehicle):
+    """A Failsafe and a PilotControl over one fake vehicle, on one virtual clock."""
+    cfg = cfg or AgentConfig(flight_log="/dev/null")
+    clock = VirtualClock()
+    ap = FakeAutopilot(clock, **vehicle)
+    log, mission = ListLog(), FakeMission()
+    box: dict = {}
+    pilot = PilotControl(cfg.pilot, lambda: ap.autopilot, ap, log, failsafe_active=lambda: box["fs"].active,
+                         clock=clock)
+    fs = box["fs"] = Failsafe(cfg, ap, ap, log, pilot.modes, mission, mission,
+                              {"failsafes": 0, "disarm_refused": 0}, clock=clock)
+    return fs, pilot, ap, log, mission, clock
+
+
+# ------------------------------------------------------------------ failsafe
+def test_on_the_ground_and_armed_the_failsafe_only_disarms_never_rtl():
+    fs, _, ap, log, _, _ = _rig(armed=True, rel_alt_m=0.0, landed_state=mav.MAV_LANDED_STATE_ON_GROUND)
+    assert _run(fs.run("test: on the ground")) == "on_ground"
+    assert [c[0] for c in ap.sent] == [ARM] and ap.sent[0][1][0] == 0      # one disarm, nothing that flies
+    assert not ap.view.armed and fs.left_unsafe is None and not fs.active
+    assert log.events("failsafe_on_ground") and not log.events("failsafe_commanded")
+
+
+def test_on_the_ground_the_autopilots_auto_disarm_is_waited_for_first():
+    fs, _, ap, _, _, _ = _rig(armed=True, rel_alt_m=0.0, landed_state=mav.MAV_LANDED_STATE_ON_GROUND,
+                              auto_disarm_after_s=4.0)
+    assert _run(fs.run("test: on the ground")) == "on_ground"
+    assert ap.sent == [] and not ap.view.armed
+
+
+def test_in_the_air_the_failsafe_sets_the_return_point_commands_rtl_and_disarms_on_evidence():
+    fs, _, ap, log, mission, clock = _rig(armed=True, rel_alt_m=30.0, auto_disarm_after_s=1.0)
+    assert _run(fs.run("test: in the air", label="test")) == "on_ground"
+    assert ap.names()[:2] == ["set_home (test)", "rtl (test)"]
+    assert not set(c[0] for c in ap.sent) & {mav.MAV_CMD_NAV_TAKEOFF, mav.MAV_CMD_DO_REPOSITION}
+    assert ap.view.rel_alt_m == 0.0 and not ap.view.armed
+    assert mission.failed == ["test: in the air"] and mission.landings == ["failsafe rtl"]
+    assert log.events("failsafe_end")[-1]["outcome"] == "on_ground" and fs.left_unsafe is None
+
+
+def test_a_refused_rtl_falls_back_to_the_mode_change_then_land():
+    fs, _, ap, log, _, _ = _rig(armed=True, rel_alt_m=20.0, auto_disarm_after_s=1.0)
+    ap.answers = {mav.MAV_CMD_NAV_RETURN_TO_LAUNCH: ["denied"], mav.MAV_CMD_DO_SET_MODE: ["denied"]}
+    assert _run(fs.run("test: refused", label="test")) == "on_ground"
+    assert ap.names()[:4] == ["set_home (test)", "rtl (test)", "set_mode(rtl)", "land (test)"]
+    assert [r["result"] for r in log.events("failsafe_command_failed")] == [DENIED, DENIED]
+    assert log.events("failsafe_commanded")[0]["call"] == "land (test)"
+
+
+def test_a_refused_disarm_is_retried_then_forced_when_landed_state_and_position_both_say_landed():
+    cfg = AgentConfig(flight_log="/dev/null")
+    fs, _, ap, log, _, _ = _rig(cfg, armed=True, rel_alt_m=0.0, landed_state=mav.MAV_LANDED_STATE_ON_GROUND)
+    n = cfg.link.disarm_retries + 1
+    ap.answers = {ARM: ["denied"] * n}
+    assert _run(fs.disarm_on_ground()) is True
+    disarms = ap.commands(ARM)
+    assert [c[1][1] for c in disarms] == [0] * n + [FORCE_DISARM_MAGIC]   # retried n times, then forced once
+    assert fs.counters["disarm_refused"] == n and log.events("disarm_forced") and fs.left_unsafe is None
+
+
+def test_a_refused_disarm_is_never_forced_when_only_the_position_says_landed():
+    cfg = AgentConfig(flight_log="/dev/null")
+    # ArduCopter's land detector stuck at LANDING on the ground: the position alone says landed
+    fs, _, ap, log, _, _ = _rig(cfg, armed=True, rel_alt_m=0.0, landed_state=mav.MAV_LANDED_STATE_LANDING,
+                                reports_landed=False)
+    ap.answers = {ARM: ["denied"] * (cfg.link.disarm_retries + 1)}
+    assert _run(fs.disarm_on_ground()) is False
+    assert all(c[1][1] != FORCE_DISARM_MAGIC for c in ap.commands(ARM))
+    assert log.events("disarm_not_forced") and ap.view.armed
+    assert fs.left_unsafe == "armed on the ground: disarm refused"
+
+
+def _switch_mode_after_rtl(ap, clock, mode: int, after_s: float = 1.0) -> None:
+    """Another party changes the mode once, ``after_s`` after the failsafe's RTL."""
+    done = []
+
+    def step(now):
+        rtl = [k for k, c in enumerate(ap.sent) if c[0] == mav.MAV_CMD_NAV_RETURN_TO_LAUNCH]
+        if rtl and not done:
+            done.append(now)
+        if done and len(done) == 1 and now >= done[0] + after_s:
+            done.append(now)
+            ap.view.custom_mode = mode
+    clock.on_advance.append(step)
+
+
+def test_the_failsafe_never_fights_a_pilots_mode_and_ends_pilot_after_pilot_timeout():
+    cfg = AgentConfig(flight_log="/dev/null")
+    cfg = dataclasses.replace(cfg, pilot=dataclasses.replace(cfg.pilot, pilot_timeout_s=30.0))
+    fs, _, ap, log, _, clock = _rig(cfg, armed=True, rel_alt_m=30.0, sink_m_s=1.0)
+    _switch_mode_after_rtl(ap, clock, LOITER)
+    assert _run(fs.run("test: pilot", label="test")) == "pilot"
+    assert len(ap.commands(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH)) == 1           # RTL once, never re-asserted
+    assert [r["action"] for r in log.events("failsafe_cancelled")] == ["pilot"]
+    assert fs.left_unsafe == "failsafe ended 'pilot'"
+
+
+def test_the_failsafe_re_asserts_an_rtl_another_client_cancelled():
+    fs, _, ap, log, _, clock = _rig(armed=True, rel_alt_m=30.0, sink_m_s=1.0, auto_disarm_after_s=1.0)
+    _switch_mode_after_rtl(ap, clock, GUIDED)                   # not a pilot's mode: a client cancelled the RTL
+    assert _run(fs.run("test: cancelled", label="test")) == "on_ground"
+    assert len(ap.commands(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH)) == 2
+    assert [r["action"] for r in log.events("failsafe_cancelled")] == ["reassert"]
+
+
+# ------------------------------------------------------------------ pilot
+def test_the_pilot_control_never_fights_a_mode_it_did_not_command():
+    _, pilot, ap, log, _, clock = _rig(armed=True, rel_alt_m=30.0, mode="guided")
+    pilot.gate(mav.MAV_CMD_DO_REPOSITION, (0,) * 7, "reposition")        # the agent flies GUIDED
+    pilot.on_heartbeat(GUIDED, True)
+    pilot.gate(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, (0,) * 7, "rtl")        # its own RTL: the old mode may still show
+    pilot.on_heartbeat(GUIDED, True)
+    pilot.on_heartbeat(RTL_MODE, True)
+    assert not pilot.modes.active and not log.events("pilot_takeover")
+    _run(clock.sleep(cfg_grace_s(pilot) + 0.1))
+    pilot.on_heartbeat(LOITER, True)                                      # a mode no agent command leads to
+    assert pilot.modes.active and log.events("pilot_takeover")
+    with pytest.raises(PilotTakeover):
+        pilot.check()                                                     # out of every mission wait
+    for cmd in (mav.MAV_CMD_DO_REPOSITION, mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, mav.MAV_CMD_NAV_LAND,
+                mav.MAV_CMD_DO_SET_MODE, mav.MAV_CMD_COMPONENT_ARM_DISARM):
+        with pytest.raises(CommandError, match="a pilot has control"):
+            pilot.gate(cmd, (0, 4, 0, 0, 0, 0, 0), str(cmd))
+    pilot.gate(mav.MAV_CMD_SET_MESSAGE_INTERVAL, (33, 1e5, 0, 0, 0, 0, 0), "stream")   # passive: still sent
+    pilot.phase = True
+    pilot.check()                                                         # the pilot phase waits on it
+    assert pilot.status().startswith(f"PILOT (mode {LOITER}")
+    pilot.on_heartbeat(GUIDED, True)                                      # the hand-back mode
+    assert not pilot.modes.active and log.events("pilot_handback")
+    pilot.gate(mav.MAV_CMD_DO_REPOSITION, (0,) * 7, "reposition")
+
+
+def cfg_grace_s(pilot) -> float:
+    return float(pilot.p.takeover_grace_s)
+
+
+def test_an_rc_override_is_a_takeover_and_its_release_in_guided_hands_back():
+    _, pilot, ap, log, _, clock = _rig(armed=True, rel_alt_m=30.0, mode="guided")
+
+    class Rc:
+        chancount = 8
+
+        def __init__(self, roll):
+            for i in range(1, 9):
+                setattr(self, f"chan{i}_raw", 1500)
+            self.chan1_raw = roll
+    pilot.on_rc_channels(Rc(1500))                                        # the rest position while armed
+    for _ in range(12):
+        _run(clock.sleep(0.1))
+        pilot.on_rc_channels(Rc(1800))                                    # a stick held away from its rest
+    assert pilot.modes.active and pilot.modes.by_rc and log.events("pilot_takeover")[0]["via"] == "rc_override"
+    with pytest.raises(CommandError):
+        pilot.gate(mav.MAV_CMD_DO_REPOSITION, (0,) * 7, "reposition")
+    for _ in range(12):
+        _run(clock.sleep(0.1))
+        pilot.on_rc_channels(Rc(1500))
+    assert not pilot.modes.active and log.events("pilot_handback")
+
+
+# ------------------------------------------------------------------ watchdog
+def test_a_stopped_needed_stream_is_re_asserted_rate_limited_then_the_vehicle_is_unobserved_then_restored():
+    cfg = AgentConfig(flight_log="/dev/null")
+    sp = cfg.streams
+    clock = VirtualClock()
+    ap = FakeAutopilot(clock)
+    log = ListLog()
+    counters: dict = {}
+    wd = StreamWatchdog(sp, ap, ap, log, counters, paused=lambda: False, clock=clock)
+    t0 = clock.t
+    wd.watch.requested(33, 10, True, t0)
+    streaming = {"on": False}
+    clock.on_advance.append(lambda now: wd.seen(33, now) if streaming["on"] else None)
+    wd.seen(33, t0)
+
+    async def drive():
+        task = asyncio.create_task(wd.run())
+        try:
+            while clock.t < t0 + sp.unobserved_s + 3.0:
+                await asyncio.sleep(0)
+            assert wd.unobserved is not None
+            streaming["on"] = True
+            t1 = clock.t
+            while clock.t < t1 + 2.0:
+                await asyncio.sleep(0)
+        finally:
+            task.cancel()
+    _run(drive())
+    sent = ap.commands(mav.MAV_CMD_SET_MESSAGE_INTERVAL)
+    assert sent and all(c[1][:2] == (33, 1e5) and c[2].endswith("(watchdog)") for c in sent)
+    # at most one re-assertion per reassert_period_s while it was stale
+    stale_s = sp.unobserved_s + 3.0 - sp.stale_periods / 10
+    assert len(sent) <= stale_s / sp.reassert_period_s + 1
+    assert [r["event"] for r in log.records if r["event"] in ("stream_stale", "vehicle_unobserved", "stream_restored",
+                                                                "vehicle_observed")] == \
+        ["stream_stale", "vehicle_unobserved", "stream_restored", "vehicle_observed"]
+    assert wd.unobserved is None and wd.streams[33] == "ok"
