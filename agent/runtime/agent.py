@@ -63,7 +63,7 @@ from agent.runtime.preflight import PreflightBlocked, launch_checks, scenario_mi
 from agent.runtime.failsafe import Failsafe
 from agent.runtime.pilot import PilotControl, PilotHost
 from agent.runtime.sortie_host import Diverted, SortieHost
-from agent.runtime.takeover import TakeoverHost
+from agent.runtime.takeover import Takeover
 from agent.runtime.watchdog import StreamWatchdog
 
 log = logging.getLogger(__name__)
@@ -71,7 +71,7 @@ _INT_PARAM_TYPES = (mav.MAV_PARAM_TYPE_UINT8, mav.MAV_PARAM_TYPE_INT8, mav.MAV_P
                     mav.MAV_PARAM_TYPE_INT16, mav.MAV_PARAM_TYPE_UINT32, mav.MAV_PARAM_TYPE_INT32)
 
 
-class Agent(PilotHost, TakeoverHost, SortieHost):
+class Agent(PilotHost, SortieHost):
     """One companion agent flying one UAV's assigned sorties."""
 
     def __init__(self, cfg: AgentConfig, params: ModelParams, mavlink: str, *, flight_log: str | None = None,
@@ -125,6 +125,7 @@ class Agent(PilotHost, TakeoverHost, SortieHost):
         self.pilot_ctl = PilotControl(cfg.pilot, self.autopilot_name, self, self.log,
                                       failsafe_active=lambda: self._failsafe_active)
         self.failsafe_ctl = Failsafe(cfg, self, self, self.log, self.pilot_ctl.modes, self, self, self.counters)
+        self.takeover_ctl = Takeover(cfg, self, self, self.log, self.pilot_ctl.modes, self.failsafe_ctl, self)
         self.wind_sources: list[str] = []              # named by the preflight (wind_source_check)
         self.origin: tuple[float, float] | None = None   # the mission frame's origin (the depot): latched once
         self.autopilot_says: list[tuple[float, str]] = []   # (vehicle t, text) of EVENTs and STATUSTEXTs, latest 50
@@ -216,8 +217,30 @@ class Agent(PilotHost, TakeoverHost, SortieHost):
             self._report(self._sortie, "failed", reason)
 
     def book_landing(self, how: str) -> None:
-        """SortieHooks: where the vehicle landed, booked and logged."""
+        """SortieHooks, ReturnFlight: where the vehicle landed, booked and logged."""
         self._book_landing(how)
+
+    # ReturnFlight (the take-over's view of the sortie flow)
+    def depot_node(self) -> int:
+        return int(self.scenario.depot)
+
+    def prev_mean(self):
+        return self._prev_mean
+
+    def return_windows(self, t_s: float):
+        """The windows a return target is open in at ``t_s``: the coordinator's truck windows, else the plan's."""
+        win = self._truck_windows(t_s) if self.fleet is not None else None
+        return win if win is not None else self.windows
+
+    def dist_to(self, node: int) -> float:
+        return self._dist_to(node)
+
+    def set_sortie(self, sortie):
+        self._sortie = sortie
+        return sortie
+
+    def result(self, sortie, customer: int, **extra) -> dict:
+        return self._result(sortie, customer, **extra)
 
     @property
     def pilot(self):
@@ -841,7 +864,7 @@ class Agent(PilotHost, TakeoverHost, SortieHost):
             hb = asyncio.create_task(self.heartbeat_task())
             wd = asyncio.create_task(self.watchdog_task())
             await self.sync_vehicle(connect_timeout_s)
-            if await self.airborne_at_start():   # restarted mid-flight: never launch it, never refuse it
+            if await self.takeover_ctl.airborne_at_start():   # restarted mid-flight: never launch it, never refuse it
                 await self.cruise_speed_setup()
                 await self._recover_airborne()
                 return self.results
@@ -937,11 +960,11 @@ class Agent(PilotHost, TakeoverHost, SortieHost):
             node = r["landed_node"]
 
     async def _recover_airborne(self) -> None:
-        """The vehicle was in the air at start: :meth:`TakeoverHost.take_over_airborne` brings it to a certified
+        """The vehicle was in the air at start: :meth:`Takeover.fly_home` brings it to a certified
         target; any failure there (nothing certified included) ends in the one failsafe (RTL to the depot, or
         LAND)."""
         try:
-            self.results.append(await self.take_over_airborne())
+            self.results.append(await self.takeover_ctl.fly_home())
         except Exception as exc:     # noqa: BLE001 - every failure of the take-over ends in the failsafe
             if not isinstance(exc, (StopRequested, CommandError, TimeoutError, FlightAnomaly, PilotTakeover,
                                     VehicleRebooted)):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import overload
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -107,5 +108,10 @@ STREAMS_BY_AUTOPILOT = {"ardupilot": STREAMS_COMMON + ((65, 2, False),),   # RC_
 REBOOT_CLOCK_JUMP_MS = 1000          # time_boot_ms going back by more than this is a reboot
 
 
-def _finite(x: float, fill: float) -> float:
+@overload
+def _finite(x: float, fill: float) -> float: ...
+@overload
+def _finite(x: float, fill: None) -> float | None: ...
+def _finite(x: float, fill: float | None) -> float | None:
+    """``x`` as a float if finite, else ``fill`` (the flight log allows no NaN or infinity)."""
     return float(x) if math.isfinite(x) else fill

@@ -1,10 +1,10 @@
-"""A vehicle found in the air at start (the agent restarted mid-flight): take it over and bring it home (a mixin
-of the agent).
+"""A vehicle found in the air at start (the agent restarted mid-flight): take it over and bring it home
+(:class:`Takeover`, a capability the agent composes).
 
 The agent never tries to launch an airborne vehicle and never refuses it. Found armed and airborne (the ground
 evidence says "air"), it holds where the vehicle is (unless the autopilot's own RTL / LAND is already bringing
 it down: then that failsafe is followed), waits (bounded) for the wind estimate, and certifies a return from
-where it is (:meth:`TakeoverHost.takeover_plan`): for the nearest nodes and every return target x, the straight
+where it is (:meth:`Takeover.plan`): for the nearest nodes and every return target x, the straight
 leg here -> x priced robustly (E + dE_W over the leg's uncertainty disk, eq. 11, at the worst payload: the
 agent does not know whether the parcel is still aboard), then EWR's certified return from x,
 E_rem - E_leg - E_ret(x) - E_res - dE_soc >= 0. The best margin is flown (each leg bounded, with a headway
@@ -23,40 +23,51 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from agent.core.mission import Outcome, start_sortie
 from agent.runtime.common import FlightAnomaly, _finite
+from agent.runtime.ports import Commands, FlightLogPort, Ground, Modes, ReturnFlight, Telemetry
 
 TAKEOVER_CANDIDATES = 8      # the nearest nodes tried as the first waypoint of the return (plus every target)
 
 
-class TakeoverHost:
-    """Take-over methods of :class:`agent.runtime.agent.Agent`."""
+class Takeover:
+    """The take-over capability. Ports: ``tel`` (the view, bounded waits), ``cmd`` (hold, reposition, LAND),
+    ``log``, ``modes`` (which modes are the autopilot's own RTL / LAND), ``ground`` (touchdown on evidence and
+    the disarm: the :class:`~agent.runtime.failsafe.Failsafe`), ``flight`` (the mission's graph, estimate,
+    energy and return windows, the hold over a node, the landing and the result booked: the sortie flow);
+    ``cfg`` is the agent's configuration (data)."""
+
+    def __init__(self, cfg, tel: Telemetry, cmd: Commands, log: FlightLogPort, modes: Modes, ground: Ground,
+                 flight: ReturnFlight):
+        self.cfg, self.tel, self.cmd, self.log, self.modes = cfg, tel, cmd, log, modes
+        self.ground, self.flight = ground, flight
 
     async def airborne_at_start(self) -> bool:
         """After the connection: is the vehicle armed and in the air (the fresh sources say "air")?"""
-        if not self.view.armed:
+        if not self.tel.view.armed:
             return False
-        return not await self.settle_on_ground() and self.ground_evidence() == "air"
+        return not await self.ground.settle_on_ground() and self.ground.ground_evidence() == "air"
 
-    def takeover_plan(self) -> dict:
+    def plan(self) -> dict:
         """The certified return from where the vehicle is (see the module's docstring). Returns the chosen plan
         (``plan``: None when nothing certifies) and every candidate."""
         from agent.core.energy import edge_energy, power_terms
-        from agent.core.pipeline import decision_inputs, step_context
+        from agent.core.pipeline import decision_inputs, estimate_record, step_context
         from agent.core.step import UavObservation
         from agent.core.wind import reachable_robust
 
-        g, v, prm = self.graph, self.view, self.params
+        fl = self.flight
+        g, v, prm = fl.graph, self.tel.view, fl.params
         t = v.t_s
-        here = np.asarray(self.ne_of(v.lat_deg, v.lon_deg), dtype=float)
-        est, est_d = self._estimate(t)
+        here = np.asarray(fl.ne_of(v.lat_deg, v.lon_deg), dtype=float)
+        est = fl.estimator.estimate(t)
+        est_d = estimate_record(est, t)
         est_d = dict(est_d, uav_ne_m=list(map(float, here)), fleet_obs=None)
-        en = self.energy_now()
+        en = fl.energy_now()
         out = {"t_s": t, "here_ne_m": [float(x) for x in here], "e_rem_wh": en.e_rem_wh,
                "converged": bool(est.converged), "candidates": [], "plan": None}
         if not est.converged or not math.isfinite(en.e_rem_wh):
             return out
-        wind = decision_inputs(g, prm, est_d, est_d["uav_ne_m"], self.cfg.wind_map, self._prev_mean)
-        windows = self._truck_windows(t) if self.fleet is not None else None
-        windows = windows if windows is not None else self.windows
+        wind = decision_inputs(g, prm, est_d, est_d["uav_ne_m"], self.cfg.wind_map, fl.prev_mean())
+        windows = fl.return_windows(t)
         ctx = step_context(g, prm, t, wind, windows, en.e_rem_wh)
         pay = float(prm.uav.payload_kg)                   # the parcel may still be aboard: the worse case
         terms = power_terms(prm, pay)
@@ -79,7 +90,7 @@ class TakeoverHost:
                 vmin = float(ee.ground_speed_min_m_s[0])
                 leg_s = length / vmin if ok_leg and vmin > 0 else math.inf
                 ok_leg = ok_leg and math.isfinite(leg_wh) and math.isfinite(leg_s)
-            obs = UavObservation(self.uav_id, t, x, None, "return_loaded", pay,
+            obs = UavObservation(fl.uav_id, t, x, None, "return_loaded", pay,
                                  en.e_rem_wh - (leg_wh if ok_leg else 0.0), en.err_wh)
             e_ret, path = ctx.robust_return(obs, x, t + leg_s) if ok_leg else (math.inf, [x])
             budget = obs.energy_rem_wh - ctx.floor_wh - obs.soc_error_wh
@@ -93,28 +104,28 @@ class TakeoverHost:
         out["plan"] = max(ok, key=lambda c: c["margin_wh"]) if ok else None
         return out
 
-    async def take_over_airborne(self) -> dict:
+    async def fly_home(self) -> dict:
         """The vehicle is in the air at start: bring it home (see the module's docstring). Returns the result
         (``taken_over``); raises what the flight raises (the caller's failsafe ends it)."""
-        v, fp = self.view, self.cfg.flight
-        rtl, land = self.pilot.modes_for("rtl"), self.pilot.modes_for("land")
+        v, fp, fl = self.tel.view, self.cfg.flight, self.flight
+        rtl, land = self.modes.modes_for("rtl"), self.modes.modes_for("land")
         self.log.write({"event": "airborne_at_start", "mode": v.custom_mode, "rel_alt_m": _finite(v.rel_alt_m, -1.0),
                         "battery_pct": _finite(v.battery_pct, -1.0), "t_s": _finite(v.t_s, -1.0),
-                        "evidence": self._evidence_record()})
-        s = start_sortie(self.uav_id, -1, int(self.scenario.depot), self.params.uav.payload_kg)
-        self._sortie = dataclasses.replace(s, phase="return_loaded")
-        if v.custom_mode in land and v.custom_mode not in self.pilot.modes_for("guided"):
+                        "evidence": self.ground.evidence_record()})
+        s = start_sortie(fl.uav_id, -1, int(fl.depot_node()), fl.params.uav.payload_kg)
+        s = fl.set_sortie(dataclasses.replace(s, phase="return_loaded"))
+        if v.custom_mode in land and v.custom_mode not in self.modes.modes_for("guided"):
             raise FlightAnomaly("airborne at start, the autopilot landing", land=True)
-        if v.custom_mode in rtl and v.custom_mode not in self.pilot.modes_for("guided"):
+        if v.custom_mode in rtl and v.custom_mode not in self.modes.modes_for("guided"):
             raise FlightAnomaly("airborne at start, the autopilot returning")
         if v.battery_pct <= 0.0:
             raise FlightAnomaly("airborne at start with an empty battery", land=True)
-        here = self.ne_of(v.lat_deg, v.lon_deg)
-        await self.safe(lambda: self.goto(*here))          # hold where it is (GUIDED) while the estimate converges
+        here = fl.ne_of(v.lat_deg, v.lon_deg)
+        await self.cmd.safe(lambda: self.cmd.goto(*here))   # hold where it is (GUIDED) while the estimate converges
         t_end = v.t_s + fp.converge_timeout_s
-        await self.wait_flight(lambda: self.estimator.estimate(self.view.t_s).converged or self.view.t_s >= t_end,
-                               fp.converge_timeout_s + 600.0, "the wind estimate (taken over in the air)")
-        tp = self.takeover_plan()
+        await self.tel.wait_flight(lambda: fl.estimator.estimate(v.t_s).converged or v.t_s >= t_end,
+                                   fp.converge_timeout_s + 600.0, "the wind estimate (taken over in the air)")
+        tp = self.plan()
         best = tp["plan"]
         self.log.write({"event": "takeover_plan", **{k: tp[k] for k in ("t_s", "here_ne_m", "e_rem_wh", "converged")},
                         "candidates": tp["candidates"], "decision": None if best is None else
@@ -124,36 +135,36 @@ class TakeoverHost:
             raise FlightAnomaly("airborne at start: no certified return from where it is")
         route = [int(best["node"])] + [int(n) for n in best["path"][1:]]
         target = route[-1]
-        self._sortie = dataclasses.replace(self._sortie, target=target)
+        s = fl.set_sortie(dataclasses.replace(s, target=target))
         for node in route:
             await self._fly_to_node(node)
-        await self.hold_over(target)
-        await self.safe(lambda: self.command(mav.MAV_CMD_NAV_LAND, (0, 0, 0, math.nan, 0, 0, 0),
-                                             name="land (taken over)"))
-        await self.wait_touchdown(fp.land_timeout_s, "landing (taken over)")
-        self._book_landing("taken over")
-        if self.view.armed:
-            await self.disarm_on_ground()
-        self._sortie = dataclasses.replace(self._sortie, node=target, outcome=Outcome.SAFE_ABORT)
-        return self._result(self._sortie, -1, taken_over="airborne at start", landed_node=self.landed_node())
+        await fl.hold_over(target)
+        await self.cmd.safe(lambda: self.cmd.command(mav.MAV_CMD_NAV_LAND, (0, 0, 0, math.nan, 0, 0, 0),
+                                                     name="land (taken over)"))
+        await self.ground.wait_touchdown(fp.land_timeout_s, "landing (taken over)")
+        fl.book_landing("taken over")
+        if v.armed:
+            await self.ground.disarm_on_ground()
+        s = fl.set_sortie(dataclasses.replace(s, node=target, outcome=Outcome.SAFE_ABORT))
+        return fl.result(s, -1, taken_over="airborne at start", landed_node=self.ground.landed_node())
 
     async def _fly_to_node(self, node: int) -> None:
         """One leg of the take-over's return: DO_REPOSITION to ``node`` and wait until within the acceptance
         radius; bounded by the headway watch (``headway_min_m`` in ``headway_window_s``) and the sortie timeout,
         both of vehicle time, and an empty battery. A failure raises (the failsafe)."""
-        fp, v = self.cfg.flight, self.view
-        await self.safe(lambda: self.goto(*self.graph.ne_m[node]))
+        fp, v, fl = self.cfg.flight, self.tel.view, self.flight
+        await self.cmd.safe(lambda: self.cmd.goto(*fl.graph.ne_m[node]))
         t_end = v.t_s + fp.sortie_timeout_s
-        track = [(v.t_s, self._dist_to(node))]
-        while self._dist_to(node) > fp.acceptance_radius_m:
+        track = [(v.t_s, fl.dist_to(node))]
+        while fl.dist_to(node) > fp.acceptance_radius_m:
             if v.battery_pct <= 0.0:
                 raise FlightAnomaly(f"battery empty returning to node {node} (taken over)", land=True)
             if v.t_s > t_end:
                 raise FlightAnomaly(f"return to node {node} not done in {fp.sortie_timeout_s:.0f} s (taken over)")
             t0 = v.t_s
-            await self.wait_flight(lambda: self._dist_to(node) <= fp.acceptance_radius_m
-                                   or self.view.t_s >= t0 + fp.decision_period_s, 600.0, f"arrival at node {node}")
-            track.append((v.t_s, self._dist_to(node)))
+            await self.tel.wait_flight(lambda: fl.dist_to(node) <= fp.acceptance_radius_m
+                                       or v.t_s >= t0 + fp.decision_period_s, 600.0, f"arrival at node {node}")
+            track.append((v.t_s, fl.dist_to(node)))
             old = [d for (ti, d) in track if v.t_s - ti >= fp.headway_window_s]
             if old and old[-1] - track[-1][1] < fp.headway_min_m:
                 raise FlightAnomaly(f"no headway toward node {node} (taken over): {old[-1] - track[-1][1]:.1f} m "

@@ -2,7 +2,8 @@
 
 Each capability is built from its ports only (agent/runtime/ports.py) over :mod:`tests.agent.runtime.fakes`:
 commands answered from a script, a vehicle in memory, virtual time (a 300 s failsafe wait runs in
-milliseconds). The same rules are flown end to end over real sockets by test_agent_failsafe.py,
+milliseconds). Also the take-over's first rules (never launch or refuse an airborne vehicle; follow the
+autopilot's own RTL / LAND). The same rules are flown end to end over real sockets by test_agent_failsafe.py,
 test_agent_touchdown.py, test_agent_disarm.py, test_agent_pilot.py and test_agent_watchdog.py.
 """
 
@@ -10,14 +11,16 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import types
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from agent.config import AgentConfig
-from agent.runtime.common import GUIDED, RTL_MODE, CommandError, PilotTakeover
+from agent.runtime.common import GUIDED, LAND_MODE, RTL_MODE, CommandError, FlightAnomaly, PilotTakeover
 from agent.runtime.failsafe import FORCE_DISARM_MAGIC, Failsafe
 from agent.runtime.pilot import PilotControl
+from agent.runtime.takeover import Takeover
 from agent.runtime.watchdog import StreamWatchdog
 from tests.agent.runtime.fakes import DENIED, FakeAutopilot, FakeMission, ListLog, VirtualClock
 
@@ -227,3 +230,50 @@ def test_a_stopped_needed_stream_is_re_asserted_rate_limited_then_the_vehicle_is
                                                                 "vehicle_observed")] == \
         ["stream_stale", "vehicle_unobserved", "stream_restored", "vehicle_observed"]
     assert wd.unobserved is None and wd.streams[33] == "ok"
+
+
+# ------------------------------------------------------------------ take-over
+class _Flight:
+    """ReturnFlight, as far as the take-over's checks before its plan go (no graph, no estimator)."""
+
+    def __init__(self):
+        self.params = types.SimpleNamespace(uav=types.SimpleNamespace(payload_kg=0.5))
+        self.uav_id, self.graph, self.estimator = 0, None, None
+        self.sorties: list = []
+
+    def depot_node(self) -> int:
+        return 0
+
+    def set_sortie(self, s):
+        self.sorties.append(s)
+        return s
+
+    def ne_of(self, lat, lon):
+        return (0.0, 0.0)
+
+
+def _takeover(**vehicle):
+    fs, pilot, ap, log, _, _ = _rig(**vehicle)
+    fl = _Flight()
+    return Takeover(fs.cfg, ap, ap, log, pilot.modes, fs, fl), ap, fl, log
+
+
+@pytest.mark.parametrize("vehicle, airborne", [
+    ({"armed": True, "rel_alt_m": 30.0}, True),
+    ({"armed": True, "rel_alt_m": 0.0, "landed_state": mav.MAV_LANDED_STATE_ON_GROUND}, False),
+    ({"armed": False, "rel_alt_m": 30.0}, False)])
+def test_the_take_over_starts_only_for_a_vehicle_armed_in_the_air(vehicle, airborne):
+    to, ap, _, _ = _takeover(**vehicle)
+    assert _run(to.airborne_at_start()) is airborne
+    assert ap.sent == []                                                 # looking sends nothing
+
+
+@pytest.mark.parametrize("mode, battery, land", [(RTL_MODE, 50.0, False), (LAND_MODE, 50.0, True),
+                                                 (GUIDED, 0.0, True)])
+def test_the_take_over_follows_the_autopilots_own_return_and_lands_an_empty_battery(mode, battery, land):
+    to, ap, fl, log = _takeover(armed=True, rel_alt_m=30.0, mode=mode)
+    ap.view.battery_pct = battery
+    with pytest.raises(FlightAnomaly) as exc:
+        _run(to.fly_home())
+    assert exc.value.land is land and ap.sent == []                      # nothing commanded: the failsafe's
+    assert fl.sorties[-1].phase == "return_loaded" and log.events("airborne_at_start")
