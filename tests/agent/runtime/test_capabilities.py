@@ -139,6 +139,31 @@ def test_the_failsafe_re_asserts_an_rtl_another_client_cancelled():
     assert [r["action"] for r in log.events("failsafe_cancelled")] == ["reassert"]
 
 
+def test_a_second_stop_request_hands_the_vehicle_over_after_the_rtl_and_a_lost_link_ends_lost():
+    from agent.runtime.common import HandedOver
+
+    cfg = AgentConfig(flight_log="/dev/null")
+    cfg = dataclasses.replace(cfg, flight=dataclasses.replace(cfg.flight, rtl_timeout_s=60.0))
+    fs, _, ap, _, _, clock = _rig(cfg, armed=True, rel_alt_m=30.0, sink_m_s=0.1)
+    clock.on_advance.append(lambda now: setattr(ap, "raise_in_check", HandedOver("second stop request"))
+                            if ap.commands(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH) else None)
+    assert _run(fs.run("test: stop", label="test")) == "handed_over"
+    assert ap.names()[-1] == "rtl (test)"                      # never left without a command that brings it down
+    assert fs.left_unsafe == "failsafe ended 'handed_over'" and not fs.active
+
+    fs, _, ap, _, _, clock = _rig(cfg, armed=True, rel_alt_m=30.0, sink_m_s=0.1)
+    clock.on_advance.append(lambda now: setattr(ap, "alive", False)
+                            if ap.commands(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH) else None)
+    assert _run(fs.run("test: lost", label="test")) == "lost"
+    assert len(ap.commands(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH)) == 1 and fs.left_unsafe == "failsafe ended 'lost'"
+
+
+def test_a_vehicle_never_heard_gets_no_command():
+    fs, _, ap, _, _, _ = _rig(armed=False)
+    ap.view.last_heartbeat_wall = float("-inf")
+    assert _run(fs.run("test: nothing there")) == "no_vehicle" and ap.sent == []
+
+
 # ------------------------------------------------------------------ pilot
 def test_the_pilot_control_never_fights_a_mode_it_did_not_command():
     _, pilot, ap, log, _, clock = _rig(armed=True, rel_alt_m=30.0, mode="guided")
