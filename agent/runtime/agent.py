@@ -2,7 +2,18 @@
 
 Composition (the only place that picks implementations): a :class:`VehicleLink` (agent/runtime/link.py:
 the lock on the vehicle, heartbeats, commands with the agent's own ACKs) over a :class:`MavlinkLink` (adapter), the
-pure :class:`WindEstimator` and EWR planning core, a JSONL flight log (adapter). Supervised tasks:
+pure :class:`WindEstimator` and EWR planning core, a JSONL flight log (adapter), and the capabilities, each an
+object given only the ports it uses (:mod:`agent.runtime.ports`, like MAVSDK's plugins):
+
+    watchdog_ctl  StreamWatchdog (watchdog.py)  stream deadlines, re-assertion, "unobserved"
+    pilot_ctl     PilotControl   (pilot.py)     mode awareness, RC override, the command gate
+    failsafe_ctl  Failsafe       (failsafe.py)  ground evidence, the one failsafe, the disarm
+    takeover_ctl  Takeover       (takeover.py)  a vehicle found in the air at start
+
+The Agent itself decodes the vehicle's messages and implements the Telemetry, Commands, MissionFrame,
+SortieHooks and ReturnFlight ports over the link; the sortie flow (the core driver's effects:
+:class:`SortieHost`, and :class:`PilotHost` under a pilot) is still a mixin on its state. The capabilities'
+rules are unit-tested on an in-process fake autopilot (tests/agent/runtime/fakes.py). Supervised tasks:
 heartbeat out at 1 Hz, link watchdog, and the mission task, which is an explicit state machine
 whose every step checks the previous result, failsafe first:
 

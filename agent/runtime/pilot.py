@@ -6,7 +6,7 @@ AUTO.TAKEOFF -> AUTO.LOITER, RTL -> LAND), in the identified autopilot's numberi
 armed, a mode outside that set (no judgement for ``takeover_grace_s`` after the agent's own mode command: the heartbeat may not show it yet)
 is a takeover by a pilot or another client, and so is an RC override (:class:`RcWatch`: the vehicle's RC_CHANNELS
 show a stick away from its rest; the agent never overrides): from then on the agent sends no flight command
-(:meth:`Agent.command` refuses them), keeps estimating and re-certifying the return from where the vehicle
+(:meth:`PilotControl.gate` refuses them), keeps estimating and re-certifying the return from where the vehicle
 is (``certify_period_s``), and shows the pilot's state in the log and the status line. A pilot selecting a
 hand-back mode (``handback_modes``, GUIDED by default) gives control back: the agent re-plans from where the
 vehicle is (the divert's certificate at the airspeed held, a hold is not a headway fault): with the parcel

@@ -1,6 +1,7 @@
 """The agent as the host of the core's one sortie driver (:mod:`agent.core.sortie`): it performs the
 driver's effects as MAVLink commands and waits on telemetry, and turns its records into the flight log
-and the fleet link. A mixin of :class:`agent.runtime.agent.Agent` (the link, commands, waits, failsafe)."""
+and the fleet link. A mixin of :class:`agent.runtime.agent.Agent` (its Telemetry and Commands, and the
+failsafe through the Agent's delegations)."""
 
 from __future__ import annotations
 
