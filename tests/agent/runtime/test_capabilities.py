@@ -64,23 +64,35 @@ def test_on_the_ground_the_autopilots_auto_disarm_is_waited_for_first():
     assert ap.sent == [] and not ap.view.armed
 
 
-def test_in_the_air_the_failsafe_sets_the_return_point_commands_rtl_and_disarms_on_evidence():
-    fs, _, ap, log, mission, clock = _rig(armed=True, rel_alt_m=30.0, auto_disarm_after_s=1.0)
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+def test_in_the_air_the_failsafe_sets_the_return_point_commands_rtl_and_disarms_on_evidence(autopilot):
+    fs, _, ap, log, mission, clock = _rig(armed=True, rel_alt_m=30.0, auto_disarm_after_s=1.0, autopilot=autopilot)
     assert _run(fs.run("test: in the air", label="test")) == "on_ground"
     assert ap.names()[:2] == ["set_home (test)", "rtl (test)"]
     assert not set(c[0] for c in ap.sent) & {mav.MAV_CMD_NAV_TAKEOFF, mav.MAV_CMD_DO_REPOSITION}
     assert ap.view.rel_alt_m == 0.0 and not ap.view.armed
     assert mission.failed == ["test: in the air"] and mission.landings == ["failsafe rtl"]
     assert log.events("failsafe_end")[-1]["outcome"] == "on_ground" and fs.left_unsafe is None
+    assert not log.events("failsafe_cancelled")        # its own RTL, in the autopilot's numbering, is no cancel
 
 
-def test_a_refused_rtl_falls_back_to_the_mode_change_then_land():
-    fs, _, ap, log, _, _ = _rig(armed=True, rel_alt_m=20.0, auto_disarm_after_s=1.0)
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+def test_a_refused_rtl_falls_back_to_the_mode_change_then_land(autopilot):
+    fs, _, ap, log, _, _ = _rig(armed=True, rel_alt_m=20.0, auto_disarm_after_s=1.0, autopilot=autopilot)
     ap.answers = {mav.MAV_CMD_NAV_RETURN_TO_LAUNCH: ["denied"], mav.MAV_CMD_DO_SET_MODE: ["denied"]}
     assert _run(fs.run("test: refused", label="test")) == "on_ground"
     assert ap.names()[:4] == ["set_home (test)", "rtl (test)", "set_mode(rtl)", "land (test)"]
     assert [r["result"] for r in log.events("failsafe_command_failed")] == [DENIED, DENIED]
     assert log.events("failsafe_commanded")[0]["call"] == "land (test)"
+
+
+def test_a_refused_set_home_still_flies_the_rtl_to_the_autopilots_own_home():
+    fs, _, ap, log, _, _ = _rig(armed=True, rel_alt_m=20.0, auto_disarm_after_s=1.0)
+    ap.answers = {mav.MAV_CMD_DO_SET_HOME: ["denied"]}
+    assert _run(fs.run("test: no set_home", label="test")) == "on_ground"
+    assert ap.names()[:2] == ["set_home (test)", "rtl (test)"]
+    dest = log.events("rtl_destination")[0]
+    assert dest["set_home"] is False and "MAV_RESULT" in dest["why"] and dest["node"] == 0
 
 
 def test_a_refused_disarm_is_retried_then_forced_when_landed_state_and_position_both_say_landed():
