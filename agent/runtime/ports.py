@@ -5,7 +5,8 @@ it uses, in its constructor. :class:`~agent.runtime.agent.Agent` is the composit
 them over the real MAVLink link; ``tests/agent/runtime/fakes.py`` implements them in memory (no sockets, a
 virtual clock) so the capabilities' rules are unit-tested directly.
 
-Structural types (:class:`typing.Protocol`): anything with these members is a port; nothing inherits them.
+Structural types (:class:`typing.Protocol`, runtime-checkable: tests check that the Agent and the fakes have every
+member): anything with these members is a port; nothing inherits them.
 """
 
 from __future__ import annotations
@@ -13,11 +14,12 @@ from __future__ import annotations
 import asyncio
 import time
 from collections.abc import Awaitable, Callable
-from typing import Any, Protocol
+from typing import Any, Protocol, runtime_checkable
 
 from agent.runtime.common import VehicleView
 
 
+@runtime_checkable
 class Clock(Protocol):
     """Wall time for link timeouts and bounded waits (the vehicle's own clock is ``VehicleView.t_s``)."""
 
@@ -39,12 +41,14 @@ class WallClock:
 WALL_CLOCK = WallClock()
 
 
+@runtime_checkable
 class FlightLogPort(Protocol):
     """The flight log: one JSON record per call (:class:`agent.adapters.flight_log.FlightLog`)."""
 
     def write(self, record: dict) -> None: ...
 
 
+@runtime_checkable
 class VehicleState(Protocol):
     """The latest telemetry of the locked vehicle, and a way to wake every telemetry wait at once."""
 
@@ -54,6 +58,7 @@ class VehicleState(Protocol):
     def wake(self) -> None: ...
 
 
+@runtime_checkable
 class Telemetry(VehicleState, Protocol):
     """Telemetry as the capabilities wait on it: link liveness, stream freshness, bounded waits that re-check
     ``check()`` (a stop request, a reboot, a pilot takeover raise out of every wait)."""
@@ -72,6 +77,7 @@ class Telemetry(VehicleState, Protocol):
     async def wait_tick(self, timeout_s: float) -> None: ...
 
 
+@runtime_checkable
 class Commands(Protocol):
     """Commands to the vehicle with the agent's own ACK, timeout and retries. ``command`` raises
     :class:`~agent.runtime.common.CommandError` on a refusal (``result`` set) or no answer (``result`` None);
@@ -87,6 +93,7 @@ class Commands(Protocol):
     async def safe(self, make_call: Callable[[], Awaitable[Any]], no_ack_rounds: int = 2) -> Any: ...
 
 
+@runtime_checkable
 class Modes(Protocol):
     """Which custom modes the agent's commands lead to, and whose a mode is (:class:`~agent.runtime.pilot.ModeWatch`)."""
 
@@ -99,6 +106,7 @@ class Modes(Protocol):
     def is_pilot_mode(self, mode: int) -> bool: ...
 
 
+@runtime_checkable
 class MissionFrame(Protocol):
     """The mission's local frame (origin latched at the depot) and its nodes."""
 
@@ -114,6 +122,7 @@ class MissionFrame(Protocol):
     def alt_ref_msl_m(self) -> float: ...
 
 
+@runtime_checkable
 class SortieHooks(Protocol):
     """What the failsafe tells the sortie flow, and asks it: where an RTL should land (the sortie's open return
     target, else the depot), a failed sortie to report, a landing to book."""
@@ -125,6 +134,7 @@ class SortieHooks(Protocol):
     def book_landing(self, how: str) -> None: ...
 
 
+@runtime_checkable
 class Ground(Protocol):
     """Touchdown on evidence and the disarm on the ground (:class:`~agent.runtime.failsafe.Failsafe`)."""
 
@@ -141,6 +151,7 @@ class Ground(Protocol):
     def landed_node(self) -> int | None: ...
 
 
+@runtime_checkable
 class ReturnFlight(Protocol):
     """What a return flown outside the sortie driver (the take-over) uses of the sortie flow: the mission's
     graph and model, the wind estimator and E_rem, the windows a return target is open in, the hold over a node

@@ -314,3 +314,24 @@ def test_the_take_over_follows_the_autopilots_own_return_and_lands_an_empty_batt
         _run(to.fly_home())
     assert exc.value.land is land and ap.sent == []                      # nothing commanded: the failsafe's
     assert fl.sorties[-1].phase == "return_loaded" and log.events("airborne_at_start")
+
+
+# ------------------------------------------------------------------ the ports
+def test_the_agent_and_the_fakes_implement_every_port():
+    from agent.adapters.toml_config import load_model_params
+    from agent.runtime.agent import Agent
+    from agent.runtime.ports import (Clock, Commands, FlightLogPort, Ground, MissionFrame, Modes, ReturnFlight,
+                                     SortieHooks, Telemetry)
+
+    a = Agent(AgentConfig(flight_log="/dev/null"), load_model_params(), "udpin:127.0.0.1:0")
+    try:
+        for port in (Telemetry, Commands, MissionFrame, SortieHooks, ReturnFlight):
+            assert isinstance(a, port), port.__name__
+        assert isinstance(a.failsafe_ctl, Ground) and isinstance(a.pilot_ctl.modes, Modes)
+        assert isinstance(a.log, FlightLogPort) and isinstance(a.failsafe_ctl.clock, Clock)
+    finally:
+        a.log.close()
+    clock = VirtualClock()
+    ap, mission = FakeAutopilot(clock), FakeMission()
+    assert isinstance(ap, Telemetry) and isinstance(ap, Commands) and isinstance(clock, Clock)
+    assert isinstance(mission, MissionFrame) and isinstance(mission, SortieHooks) and isinstance(ListLog(), FlightLogPort)
