@@ -8,11 +8,12 @@ object given only the ports it uses (:mod:`agent.runtime.ports`, like MAVSDK's p
     watchdog_ctl  StreamWatchdog (watchdog.py)  stream deadlines, re-assertion, "unobserved"
     pilot_ctl     PilotControl   (pilot.py)     mode awareness, RC override, the command gate
     failsafe_ctl  Failsafe       (failsafe.py)  ground evidence, the one failsafe, the disarm
+    launch_ctl    Launch         (launch.py)    ready, GUIDED, arm, takeoff, with the retries
     takeover_ctl  Takeover       (takeover.py)  a vehicle found in the air at start
 
 The Agent itself decodes the vehicle's messages and implements the Telemetry, Commands, MissionFrame,
-SortieHooks and ReturnFlight ports over the link; the sortie flow (the core driver's effects:
-:class:`SortieHost`, and :class:`PilotHost` under a pilot) is still a mixin on its state. The capabilities'
+SortieHooks, ReturnFlight, AutopilotInfo and LaunchHooks ports over the link; the sortie flow (the core
+driver's effects: :class:`SortieHost`, and :class:`PilotHost` under a pilot) is still a mixin on its state. The capabilities'
 rules are unit-tested on an in-process fake autopilot (tests/agent/runtime/fakes.py). Supervised tasks:
 heartbeat out at 1 Hz, link watchdog, and the mission task, which is an explicit state machine
 whose every step checks the previous result, failsafe first:
@@ -72,6 +73,7 @@ from agent.core.battery import pack_voltage_v
 from agent.runtime.link import VehicleLink
 from agent.runtime.preflight import PreflightBlocked, launch_checks, scenario_mismatch
 from agent.runtime.failsafe import Failsafe
+from agent.runtime.launch import Launch
 from agent.runtime.pilot import PilotControl, PilotHost
 from agent.runtime.sortie_host import Diverted, SortieHost
 from agent.runtime.takeover import Takeover
@@ -137,6 +139,7 @@ class Agent(PilotHost, SortieHost):
                                       failsafe_active=lambda: self._failsafe_active)
         self.failsafe_ctl = Failsafe(cfg, self, self, self.log, self.pilot_ctl.modes, self, self, self.counters)
         self.takeover_ctl = Takeover(cfg, self, self, self.log, self.pilot_ctl.modes, self.failsafe_ctl, self)
+        self.launch_ctl = Launch(cfg, self, self, self.log, self.failsafe_ctl, self, self, self)
         self.wind_sources: list[str] = []              # named by the preflight (wind_source_check)
         self.origin: tuple[float, float] | None = None   # the mission frame's origin (the depot): latched once
         self.autopilot_says: list[tuple[float, str]] = []   # (vehicle t, text) of EVENTs and STATUSTEXTs, latest 50
@@ -230,6 +233,21 @@ class Agent(PilotHost, SortieHost):
     def book_landing(self, how: str) -> None:
         """SortieHooks, ReturnFlight: where the vehicle landed, booked and logged."""
         self._book_landing(how)
+
+    # LaunchHooks (set_cruise_speed is SortieHost's)
+    def launched(self) -> None:
+        """The sortie's first takeoff was accepted: the fleet's ledger shows it in flight."""
+        self._report(self._sortie, "in_flight")
+
+    async def launch(self, alt_m: float) -> None:
+        """GUIDED, arm, takeoff to ``alt_m``, with the retries (:meth:`agent.runtime.launch.Launch.launch`)."""
+        await self.launch_ctl.launch(alt_m)
+
+    def ready_missing(self) -> list[str]:
+        return self.launch_ctl.ready_missing()
+
+    async def wait_ready(self) -> None:
+        await self.launch_ctl.wait_ready()
 
     # ReturnFlight (the take-over's view of the sortie flow)
     def depot_node(self) -> int:

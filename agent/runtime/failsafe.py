@@ -182,7 +182,8 @@ class Failsafe:
         self.counters["failsafes"] += 1
         self.reasons.append(reason)
         action = "land" if land else "rtl"
-        self.log.write({"event": "failsafe", "reason": reason, "action": action, "t_s": _finite(self.tel.view.t_s, -1.0),
+        self.log.write({"event": "failsafe", "reason": reason, "action": action,
+                        "t_s": _finite(self.tel.view.t_s, -1.0),
                         "armed": self.tel.view.armed, "rel_alt_m": _finite(self.tel.view.rel_alt_m, -1.0),
                         "battery_pct": _finite(self.tel.view.battery_pct, -1.0)})
         log.warning("failsafe (%s): %s", action, reason)
@@ -243,8 +244,8 @@ class Failsafe:
             if math.isfinite(z):
                 try:
                     await self.cmd.command(mav.MAV_CMD_DO_SET_HOME, (0, 0, 0, math.nan, int(round(lat * 1e7)),
-                                                                 int(round(lon * 1e7)), z),
-                                       use_int=True, frame=mav.MAV_FRAME_GLOBAL_INT, name=f"set_home ({label})")
+                                                                     int(round(lon * 1e7)), z),
+                                           use_int=True, frame=mav.MAV_FRAME_GLOBAL_INT, name=f"set_home ({label})")
                     ok = True
                 except CommandError as exc:
                     why = str(exc)
@@ -312,7 +313,7 @@ class Failsafe:
         rtl = [(f"rtl ({label})", lambda: self.cmd.command(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, name=f"rtl ({label})")),
                ("set_mode(rtl)", lambda: self.cmd.set_mode("rtl"))]
         lnd = [(f"land ({label})", lambda: self.cmd.command(mav.MAV_CMD_NAV_LAND, (0, 0, 0, math.nan, 0, 0, 0),
-                                                         name=f"land ({label})")),
+                                                             name=f"land ({label})")),
                ("set_mode(land)", lambda: self.cmd.set_mode("land"))]
         tries = (rtl + lnd) if action == "rtl" else lnd
         while self.clock.monotonic() < t_end:
@@ -347,7 +348,8 @@ class Failsafe:
         landed (held). True when disarmed; else ``left_unsafe`` says why (exit 6). Never raises a refusal."""
         lp, fs = self.cfg.link, self.cfg.failsafe
         try:
-            await self.tel.wait_for(lambda: not self.tel.view.armed, fs.auto_disarm_wait_s, "auto-disarm", poll_s=0.05)
+            await self.tel.wait_for(lambda: not self.tel.view.armed, fs.auto_disarm_wait_s, "auto-disarm",
+                                    poll_s=0.05)
             return True
         except TimeoutError:
             pass
@@ -359,7 +361,7 @@ class Failsafe:
                 break
             try:
                 await self.cmd.safe(lambda: self.cmd.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (0, 0, 0, 0, 0, 0, 0),
-                                                     name="disarm"))
+                                                             name="disarm"))
                 await self.tel.wait_for(lambda: not self.tel.view.armed, 3.0, "disarmed heartbeat", poll_s=0.05)
                 return True
             except (CommandError, TimeoutError) as exc:
@@ -370,13 +372,14 @@ class Failsafe:
         if self.tel.view.armed and fs.force_disarm:
             try:
                 await self.tel.wait_for(lambda: self.touched_down("landed"), fs.touchdown_hold_s + 1.0,
-                                    "landed_state ON_GROUND and the position agreeing", poll_s=0.05)
+                                        "landed_state ON_GROUND and the position agreeing", poll_s=0.05)
             except TimeoutError:
                 pass
             if self.touched_down("landed"):
                 try:
                     await self.cmd.safe(lambda: self.cmd.command(mav.MAV_CMD_COMPONENT_ARM_DISARM,
-                                                         (0, FORCE_DISARM_MAGIC, 0, 0, 0, 0, 0), name="disarm (forced)"))
+                                                                 (0, FORCE_DISARM_MAGIC, 0, 0, 0, 0, 0),
+                                                                 name="disarm (forced)"))
                     self.counters["disarm_forced"] = self.counters.get("disarm_forced", 0) + 1
                     self.log.write({"event": "disarm_forced", "evidence": self.evidence_record()})
                     await self.tel.wait_for(lambda: not self.tel.view.armed, 3.0, "disarmed heartbeat", poll_s=0.05)

@@ -95,7 +95,8 @@ class Commands(Protocol):
 
 @runtime_checkable
 class Modes(Protocol):
-    """Which custom modes the agent's commands lead to, and whose a mode is (:class:`~agent.runtime.pilot.ModeWatch`)."""
+    """Which custom modes the agent's commands lead to, and whose a mode is
+    (:class:`~agent.runtime.pilot.ModeWatch`)."""
 
     def modes_for(self, name: str) -> set[int]: ...
 
@@ -139,6 +140,8 @@ class Ground(Protocol):
     """Touchdown on evidence and the disarm on the ground (:class:`~agent.runtime.failsafe.Failsafe`)."""
 
     def ground_evidence(self) -> str: ...
+
+    def touched_down(self, kind: str = "ground") -> bool: ...
 
     async def settle_on_ground(self) -> bool: ...
 
@@ -188,3 +191,22 @@ class ReturnFlight(Protocol):
     def book_landing(self, how: str) -> None: ...
 
     def result(self, sortie: Any, customer: int, **extra: Any) -> dict: ...
+
+
+@runtime_checkable
+class AutopilotInfo(Protocol):
+    """The identified autopilot ('ardupilot' | 'px4' | ...) and what it said (EVENT / STATUSTEXT) since ``t_s``."""
+
+    def autopilot_name(self) -> str: ...
+
+    def reasons_since(self, t_s: float) -> list[str]: ...
+
+
+@runtime_checkable
+class LaunchHooks(Protocol):
+    """What the launch tells the sortie flow: the sortie is in flight (its first takeoff accepted), and the
+    cruise speed to set once airborne."""
+
+    def launched(self) -> None: ...
+
+    async def set_cruise_speed(self) -> None: ...

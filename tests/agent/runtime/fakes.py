@@ -66,11 +66,12 @@ class FakeAutopilot:
     def __init__(self, clock: VirtualClock, *, armed: bool = True, rel_alt_m: float = 30.0,
                  landed_state: int = mav.MAV_LANDED_STATE_IN_AIR, mode: str | int = "guided",
                  autopilot: str = "ardupilot", sink_m_s: float = 3.0, reports_landed: bool = True,
-                 auto_disarm_after_s: float | None = None):
+                 auto_disarm_after_s: float | None = None, climb_m_s: float = 5.0, flies_takeoffs: int = 1000):
         self.clock, self.autopilot = clock, autopilot
         self._view = VehicleView(t_s=100.0, lat_deg=47.0, lon_deg=8.0, rel_alt_m=rel_alt_m, armed=armed,
                                  last_heartbeat_wall=clock.t, home=(47.0, 8.0), home_alt_msl_m=400.0,
-                                 landed_state=landed_state, vd_m_s=0.0, battery_pct=50.0)
+                                 landed_state=landed_state, vd_m_s=0.0, battery_pct=50.0,
+                                 system_status=mav.MAV_STATE_STANDBY)
         self._view.custom_mode = self.mode_number(mode) if isinstance(mode, str) else int(mode)
         self.alive = True
         self.fresh: dict[int, bool] = {}        # msg id -> fresh (default: fresh)
@@ -78,6 +79,9 @@ class FakeAutopilot:
         self.default = "accepted"
         self.sent: list[tuple[int, tuple, str]] = []
         self.sink_m_s, self.reports_landed, self.auto_disarm_after_s = sink_m_s, reports_landed, auto_disarm_after_s
+        self.climb_m_s, self.flies_takeoffs = climb_m_s, flies_takeoffs   # accepted takeoffs it flies (then: none)
+        self._climb_to: float | None = None
+        self.said: list[tuple[float, str]] = []  # (vehicle t, text): the autopilot's reasons (AutopilotInfo)
         self._ground_since: float | None = None
         self._t_last = clock.t
         self.raise_in_check: BaseException | None = None
@@ -93,6 +97,11 @@ class FakeAutopilot:
         v.t_s += dt
         if self.alive:
             v.last_heartbeat_wall = now
+        if self._climb_to is not None and v.armed:
+            v.rel_alt_m = min(v.rel_alt_m + self.climb_m_s * dt, self._climb_to)
+            v.landed_state = mav.MAV_LANDED_STATE_IN_AIR
+            if v.rel_alt_m >= self._climb_to:
+                self._climb_to = None
         descending = v.custom_mode in (self.mode_number("rtl"), self.mode_number("land"))
         if v.armed and descending and v.rel_alt_m > 0.0:
             v.rel_alt_m = max(v.rel_alt_m - self.sink_m_s * dt, 0.0)
@@ -103,7 +112,8 @@ class FakeAutopilot:
             if self.reports_landed:
                 v.landed_state = mav.MAV_LANDED_STATE_ON_GROUND
             self._ground_since = now if self._ground_since is None else self._ground_since
-            if v.armed and self.auto_disarm_after_s is not None and now - self._ground_since >= self.auto_disarm_after_s:
+            if v.armed and self.auto_disarm_after_s is not None and \
+                    now - self._ground_since >= self.auto_disarm_after_s:
                 v.armed = False
         else:
             self._ground_since = None
@@ -174,12 +184,25 @@ class FakeAutopilot:
             v.custom_mode = self.mode_number("rtl")
         elif cmd == mav.MAV_CMD_NAV_LAND:
             v.custom_mode = self.mode_number("land")
-        elif cmd in (mav.MAV_CMD_DO_REPOSITION, mav.MAV_CMD_NAV_TAKEOFF):
+        elif cmd == mav.MAV_CMD_DO_REPOSITION:
             v.custom_mode = self.mode_number("guided")
+        elif cmd == mav.MAV_CMD_NAV_TAKEOFF and v.armed:
+            v.custom_mode = self.mode_number("guided")
+            if self.flies_takeoffs > 0:
+                self.flies_takeoffs -= 1
+                alt = float(params[6])
+                self._climb_to = alt - v.home_alt_msl_m if self.autopilot == "px4" else alt
         elif cmd == mav.MAV_CMD_DO_SET_MODE:
             for n, (main, sub) in MODE_PARAMS[self.autopilot].items():
                 if (int(params[1]), int(params[2])) == (main, sub):
                     v.custom_mode = self.mode_number(n)
+
+    # ------------------------------------------------------------ AutopilotInfo
+    def autopilot_name(self) -> str:
+        return self.autopilot
+
+    def reasons_since(self, t_s: float) -> list[str]:
+        return [x for t, x in self.said if t >= t_s - 1e-3 or t < 0]
 
     async def set_mode(self, mode: int | str) -> None:
         main, sub = MODE_PARAMS[self.autopilot][mode] if isinstance(mode, str) else (int(mode), 0)
@@ -205,12 +228,20 @@ class FakeAutopilot:
 
 
 class FakeMission:
-    """MissionFrame + SortieHooks: one node (0, the depot) at the vehicle's position."""
+    """MissionFrame + SortieHooks + LaunchHooks: one node (0, the depot) at the vehicle's position."""
 
     def __init__(self, origin=(47.0, 8.0)):
         self._origin = origin
         self.failed: list[str] = []
         self.landings: list[str] = []
+        self.launches = 0
+        self.cruise_speed_set = 0
+
+    def launched(self) -> None:
+        self.launches += 1
+
+    async def set_cruise_speed(self) -> None:
+        self.cruise_speed_set += 1
 
     @property
     def origin(self):

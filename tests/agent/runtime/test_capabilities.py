@@ -3,7 +3,7 @@
 Each capability is built from its ports only (agent/runtime/ports.py) over :mod:`tests.agent.runtime.fakes`:
 commands answered from a script, a vehicle in memory, virtual time (a 300 s failsafe wait runs in
 milliseconds). Also the take-over's first rules (never launch or refuse an airborne vehicle; follow the
-autopilot's own RTL / LAND). The same rules are flown end to end over real sockets by test_agent_failsafe.py,
+autopilot's own RTL / LAND) and the launch's retries. The same rules are flown end to end over real sockets by test_agent_failsafe.py,
 test_agent_touchdown.py, test_agent_disarm.py, test_agent_pilot.py and test_agent_watchdog.py.
 """
 
@@ -19,6 +19,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from agent.config import AgentConfig
 from agent.runtime.common import GUIDED, LAND_MODE, RTL_MODE, CommandError, FlightAnomaly, PilotTakeover
 from agent.runtime.failsafe import FORCE_DISARM_MAGIC, Failsafe
+from agent.runtime.launch import Launch
 from agent.runtime.pilot import PilotControl
 from agent.runtime.takeover import Takeover
 from agent.runtime.watchdog import StreamWatchdog
@@ -320,12 +321,12 @@ def test_the_take_over_follows_the_autopilots_own_return_and_lands_an_empty_batt
 def test_the_agent_and_the_fakes_implement_every_port():
     from agent.adapters.toml_config import load_model_params
     from agent.runtime.agent import Agent
-    from agent.runtime.ports import (Clock, Commands, FlightLogPort, Ground, MissionFrame, Modes, ReturnFlight,
-                                     SortieHooks, Telemetry)
+    from agent.runtime.ports import (AutopilotInfo, Clock, Commands, FlightLogPort, Ground, LaunchHooks, MissionFrame,
+                                     Modes, ReturnFlight, SortieHooks, Telemetry)
 
     a = Agent(AgentConfig(flight_log="/dev/null"), load_model_params(), "udpin:127.0.0.1:0")
     try:
-        for port in (Telemetry, Commands, MissionFrame, SortieHooks, ReturnFlight):
+        for port in (Telemetry, Commands, MissionFrame, SortieHooks, ReturnFlight, AutopilotInfo, LaunchHooks):
             assert isinstance(a, port), port.__name__
         assert isinstance(a.failsafe_ctl, Ground) and isinstance(a.pilot_ctl.modes, Modes)
         assert isinstance(a.log, FlightLogPort) and isinstance(a.failsafe_ctl.clock, Clock)
@@ -334,4 +335,49 @@ def test_the_agent_and_the_fakes_implement_every_port():
     clock = VirtualClock()
     ap, mission = FakeAutopilot(clock), FakeMission()
     assert isinstance(ap, Telemetry) and isinstance(ap, Commands) and isinstance(clock, Clock)
-    assert isinstance(mission, MissionFrame) and isinstance(mission, SortieHooks) and isinstance(ListLog(), FlightLogPort)
+    assert isinstance(mission, MissionFrame) and isinstance(mission, SortieHooks) and isinstance(mission, LaunchHooks)
+    assert isinstance(ap, AutopilotInfo) and isinstance(ListLog(), FlightLogPort)
+
+
+# ------------------------------------------------------------------ launch
+TAKEOFF = mav.MAV_CMD_NAV_TAKEOFF
+ON_THE_GROUND = {"armed": False, "rel_alt_m": 0.0, "landed_state": mav.MAV_LANDED_STATE_ON_GROUND}
+
+
+def _launch(**vehicle):
+    fs, _, ap, log, mission, clock = _rig(**vehicle)
+    return Launch(fs.cfg, ap, ap, log, fs, mission, ap, mission, clock=clock), ap, log, mission
+
+
+@pytest.mark.parametrize("autopilot, param7", [("ardupilot", 30.0), ("px4", 430.0)])
+def test_a_refused_arm_waits_for_the_pre_arm_checks_then_the_takeoff_is_flown_in_the_autopilots_frame(autopilot,
+                                                                                                       param7):
+    lc, ap, log, mission = _launch(autopilot=autopilot, **ON_THE_GROUND)
+    ap.answers = {ARM: ["denied", "denied"]}
+    ap.said = [(-1.0, "PreArm: Need Position Estimate")]
+    _run(lc.launch(30.0))
+    assert ap.view.armed and ap.view.rel_alt_m >= 27.0
+    assert ap.names() == ["set_mode(guided)", "arm"] * 3 + ["takeoff"]      # a refused arm is no takeoff attempt
+    assert [r["autopilot"] for r in log.events("arm_refused")] == [["PreArm: Need Position Estimate"]] * 2
+    assert ap.commands(TAKEOFF)[0][1][6] == param7                            # PX4: AMSL (home 400 m + 30 m)
+    assert not log.events("takeoff_retry") and mission.launches == 1 and mission.cruise_speed_set == 1
+
+
+def test_a_takeoff_acknowledged_but_never_flown_is_retried_and_never_left_armed():
+    lc, ap, log, mission = _launch(autopilot="px4", flies_takeoffs=0, **ON_THE_GROUND)
+    n = lc.cfg.flight.takeoff_retries + 1
+    with pytest.raises(FlightAnomaly, match=f"not flown within .* s, after {n} takeoffs"):
+        _run(lc.launch(30.0))
+    assert len(ap.commands(TAKEOFF)) == n and len(log.events("takeoff_retry")) == n - 1
+    assert len(log.events("takeoff_not_started")) == n and mission.launches == 1
+    assert "disarm (takeoff not flown)" in ap.names() and not ap.view.armed   # PX4 would sit in AUTO/TAKEOFF
+
+
+def test_a_takeoff_refused_every_time_fails_with_the_autopilots_reasons():
+    lc, ap, log, mission = _launch(**ON_THE_GROUND)
+    n = lc.cfg.flight.takeoff_retries + 1
+    ap.answers = {TAKEOFF: ["denied"] * n}                                 # MAV_RESULT_DENIED = 2
+    ap.said = [(-1.0, "Takeoff refused: throttle not zero")]
+    with pytest.raises(CommandError, match=r"takeoff: MAV_RESULT 2 \(autopilot: Takeoff refused: throttle not zero\)"):
+        _run(lc.launch(30.0))
+    assert len(ap.commands(TAKEOFF)) == n and len(log.events("takeoff_retry")) == n - 1 and mission.launches == 0
