@@ -1,0 +1,213 @@
+"""The narrow interfaces the agent's capabilities are built on (like MAVSDK-Python's plugins: ``drone.action``,
+``drone.telemetry``, ...): each capability object (:class:`~agent.runtime.watchdog.StreamWatchdog`,
+:class:`~agent.runtime.pilot.PilotControl`, :class:`~agent.runtime.failsafe.Failsafe`,
+:class:`~agent.runtime.launch.Launch`, :class:`~agent.runtime.takeover.Takeover`) is given only the ports it
+uses, in its constructor. :class:`~agent.runtime.agent.Agent` is the composition root that implements
+them over the real MAVLink link; ``tests/agent/runtime/fakes.py`` implements them in memory (no sockets, a
+virtual clock) so the capabilities' rules are unit-tested directly.
+
+Structural types (:class:`typing.Protocol`, runtime-checkable: tests check that the Agent and the fakes have every
+member): anything with these members is a port; nothing inherits them.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Awaitable, Callable
+from typing import Any, Protocol, runtime_checkable
+
+from agent.runtime.common import VehicleView
+
+
+@runtime_checkable
+class Clock(Protocol):
+    """Wall time for link timeouts and bounded waits (the vehicle's own clock is ``VehicleView.t_s``)."""
+
+    def monotonic(self) -> float: ...
+
+    async def sleep(self, seconds: float) -> None: ...
+
+
+class WallClock:
+    """The real clock: :func:`time.monotonic` and :func:`asyncio.sleep`."""
+
+    def monotonic(self) -> float:
+        return time.monotonic()
+
+    async def sleep(self, seconds: float) -> None:
+        await asyncio.sleep(seconds)
+
+
+WALL_CLOCK = WallClock()
+
+
+@runtime_checkable
+class FlightLogPort(Protocol):
+    """The flight log: one JSON record per call (:class:`agent.adapters.flight_log.FlightLog`)."""
+
+    def write(self, record: dict) -> None: ...
+
+
+@runtime_checkable
+class VehicleState(Protocol):
+    """The latest telemetry of the locked vehicle, and a way to wake every telemetry wait at once."""
+
+    @property
+    def view(self) -> VehicleView: ...
+
+    def wake(self) -> None: ...
+
+
+@runtime_checkable
+class Telemetry(VehicleState, Protocol):
+    """Telemetry as the capabilities wait on it: link liveness, stream freshness, bounded waits that re-check
+    ``check()`` (a stop request, a reboot, a pilot takeover raise out of every wait)."""
+
+    def link_alive(self) -> bool: ...
+
+    def stream_fresh(self, msg_id: int) -> bool: ...
+
+    def check(self) -> None: ...
+
+    async def wait_for(self, cond: Callable[[], bool], timeout_s: float, what: str, poll_s: float = 0.05) -> None: ...
+
+    async def wait_flight(self, cond: Callable[[], bool], timeout_s: float, what: str,
+                          poll_s: float = 0.05) -> None: ...
+
+    async def wait_tick(self, timeout_s: float) -> None: ...
+
+
+@runtime_checkable
+class Commands(Protocol):
+    """Commands to the vehicle with the agent's own ACK, timeout and retries. ``command`` raises
+    :class:`~agent.runtime.common.CommandError` on a refusal (``result`` set) or no answer (``result`` None);
+    ``safe`` holds while the link is lost and gives an unanswered command more rounds."""
+
+    async def command(self, cmd: int, params: Any = (0, 0, 0, 0, 0, 0, 0), *, use_int: bool = False,
+                      frame: int = 0, name: str = "") -> int: ...
+
+    async def set_mode(self, mode: int | str) -> None: ...
+
+    async def goto(self, n: float, e: float) -> None: ...
+
+    async def safe(self, make_call: Callable[[], Awaitable[Any]], no_ack_rounds: int = 2) -> Any: ...
+
+
+@runtime_checkable
+class Modes(Protocol):
+    """Which custom modes the agent's commands lead to, and whose a mode is
+    (:class:`~agent.runtime.pilot.ModeWatch`)."""
+
+    def modes_for(self, name: str) -> set[int]: ...
+
+    def expect(self, name: str, now: float | None = None) -> None: ...
+
+    def is_handback(self, mode: int) -> bool: ...
+
+    def is_pilot_mode(self, mode: int) -> bool: ...
+
+
+@runtime_checkable
+class MissionFrame(Protocol):
+    """The mission's local frame (origin latched at the depot) and its nodes."""
+
+    @property
+    def origin(self) -> tuple[float, float] | None: ...
+
+    def latlon_of(self, n: float, e: float) -> tuple[float, float]: ...
+
+    def node_ne_m(self, node: int) -> tuple[float, float]: ...
+
+    def nearest_node(self, lat: float, lon: float) -> tuple[int | None, float]: ...
+
+    def alt_ref_msl_m(self) -> float: ...
+
+
+@runtime_checkable
+class SortieHooks(Protocol):
+    """What the failsafe tells the sortie flow, and asks it: where an RTL should land (the sortie's open return
+    target, else the depot), a failed sortie to report, a landing to book."""
+
+    def rtl_node(self) -> int: ...
+
+    def failsafe_started(self, reason: str) -> None: ...
+
+    def book_landing(self, how: str) -> None: ...
+
+
+@runtime_checkable
+class Ground(Protocol):
+    """Touchdown on evidence and the disarm on the ground (:class:`~agent.runtime.failsafe.Failsafe`)."""
+
+    def ground_evidence(self) -> str: ...
+
+    def touched_down(self, kind: str = "ground") -> bool: ...
+
+    async def settle_on_ground(self) -> bool: ...
+
+    def evidence_record(self) -> dict: ...
+
+    async def wait_touchdown(self, timeout_s: float, what: str) -> None: ...
+
+    async def disarm_on_ground(self) -> bool: ...
+
+    def landed_node(self) -> int | None: ...
+
+
+@runtime_checkable
+class ReturnFlight(Protocol):
+    """What a return flown outside the sortie driver (the take-over) uses of the sortie flow: the mission's
+    graph and model, the wind estimator and E_rem, the windows a return target is open in, the hold over a node
+    before LAND, and the sortie state, landing and result booked as the sortie flow books them."""
+
+    @property
+    def graph(self) -> Any: ...
+
+    @property
+    def params(self) -> Any: ...
+
+    @property
+    def uav_id(self) -> int: ...
+
+    @property
+    def estimator(self) -> Any: ...
+
+    def depot_node(self) -> int: ...
+
+    def prev_mean(self) -> Any: ...
+
+    def energy_now(self) -> Any: ...
+
+    def return_windows(self, t_s: float) -> Any: ...
+
+    def ne_of(self, lat: float, lon: float) -> tuple[float, float]: ...
+
+    def dist_to(self, node: int) -> float: ...
+
+    async def hold_over(self, node: int) -> None: ...
+
+    def set_sortie(self, sortie: Any) -> Any: ...
+
+    def book_landing(self, how: str) -> None: ...
+
+    def result(self, sortie: Any, customer: int, **extra: Any) -> dict: ...
+
+
+@runtime_checkable
+class AutopilotInfo(Protocol):
+    """The identified autopilot ('ardupilot' | 'px4' | ...) and what it said (EVENT / STATUSTEXT) since ``t_s``."""
+
+    def autopilot_name(self) -> str: ...
+
+    def reasons_since(self, t_s: float) -> list[str]: ...
+
+
+@runtime_checkable
+class LaunchHooks(Protocol):
+    """What the launch tells the sortie flow: the sortie is in flight (its first takeoff accepted), and the
+    cruise speed to set once airborne."""
+
+    def launched(self) -> None: ...
+
+    async def set_cruise_speed(self) -> None: ...
