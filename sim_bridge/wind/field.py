@@ -345,20 +345,27 @@ class TurbulenceState:
     """
 
     __slots__ = (
-        '_alt_cache', '_den_u', '_gp', '_gust', '_local', '_w20_k', '_k_gust', '_lu', '_lw', '_next_gust_t',
-        '_su', '_sw', '_tp', '_tu',
-        '_tv', '_tw', '_xu', '_xv1', '_xv2', '_xw1', '_xw2', 'field', 'rng', '_rows', '_j',
+        '_alt_cache', '_den_u', '_enabled', '_gp', '_gust', '_gusts_on', '_j', '_k_gust', '_log_gusts', '_lu', '_lw',
+        '_next_gust_t', '_rows', '_scale', '_seg', '_su', '_sw', '_tp', '_tu', '_tv', '_tw', '_v_min', '_vertical',
+        '_w20_k', '_xu', '_xv1', '_xv2', '_xw1', '_xw2', 'field', 'rng',
     )
 
     def __init__(self, field: TrueWindField, rng: np.random.Generator):
         self.field = field
         self.rng = rng
-        self._local = field.local
         self._w20_k = 0.1 * field._p20      # sigma_w = 0.1 W20, W20 = p20 * speed10
         self._k_gust = field._k_gust
         p = field.params
         self._tp = p.turbulence
         self._gp = p.gusts
+        tp = p.turbulence      # the flags and constants of the hot path, read once (frozen parameters)
+        self._enabled = tp.enabled
+        self._log_gusts = tp.use_log_gusts
+        self._scale = tp.intensity_scale
+        self._v_min = tp.min_airspeed_m_s
+        self._vertical = tp.vertical
+        self._gusts_on = p.gusts.enabled
+        self._seg: tuple | None = None   # the log segment of the last sample (TrueWindField.local's fast path)
         # stationary initial state: x_u ~ N(0, 1); (x1, x2) ~ N(0, [[1, 1/2], [1/2, 1/2]])
         n = rng.standard_normal(5).tolist()
         self._rows: list[list[float]] = []     # blocks of 5 standard normals per step
@@ -402,9 +409,70 @@ class TurbulenceState:
 
     def sample_neu(self, n_m: float, e_m: float, alt_m: float, t_s: float, airspeed_m_s: float,
                    dt_s: float) -> tuple[float, float, float]:
-        """``(wind_n, wind_e, wind_up)`` m/s felt by the vehicle; advances the filters by ``dt_s`` first."""
-        wn, we, s10, gex, gt = self._local(n_m, e_m, alt_m, t_s)
-        tp = self._tp
+        """``(wind_n, wind_e, wind_up)`` m/s felt by the vehicle; advances the filters by ``dt_s`` first.
+
+        The local mean is :meth:`TrueWindField.local`'s arithmetic, inlined (the hot path; a test checks the
+        equality), with the per-segment log values and the configuration flags read once.
+        """
+        fld = self.field
+        # ---- the local mean (TrueWindField.local, inlined) ----
+        tl = fld._t_off + fld.speedup * t_s
+        seg = self._seg
+        if seg is not None and seg[0] <= tl <= seg[1] and fld._i == seg[9]:
+            t0, _, dts, wn0, wn1, we0, we1, s0, s1, _, g0, g1 = seg
+            f = (tl - t0) / dts
+            g = 1.0 - f
+            wn10 = g * wn0 + f * wn1
+            we10 = g * we0 + f * we1
+            s10 = g * s0 + f * s1
+            gex = g0 if f < 0.5 else g1
+        else:
+            i = fld._i
+            t = fld._t
+            if fld._n > 1 and t[i] <= tl <= t[i + 1]:
+                t0 = t[i]
+                f = (tl - t0) / (t[i + 1] - t0)
+                g = 1.0 - f
+                wn10 = g * fld._wn[i] + f * fld._wn[i + 1]
+                we10 = g * fld._we[i] + f * fld._we[i + 1]
+                s10 = g * fld._s[i] + f * fld._s[i + 1]
+                gex = fld._g[i] if f < 0.5 else fld._g[i + 1]
+                self._seg = (t0, t[i + 1], t[i + 1] - t0, fld._wn[i], fld._wn[i + 1], fld._we[i], fld._we[i + 1],
+                             fld._s[i], fld._s[i + 1], i, fld._g[i], fld._g[i + 1])
+            else:
+                wn10, we10, s10, gex = fld._interp(fld.log_time_s(t_s))
+                self._seg = None
+        fz = fld._prof_val if alt_m == fld._prof_alt else fld._profile(alt_m)
+        wn = wn10 * fz
+        we = we10 * fz
+        gt = 1.0
+        if fld._spatial:
+            gm = 1.0
+            for zn, ze, inv_r2, dgm, dgt in fld._zones:
+                dn = n_m - zn
+                de = e_m - ze
+                x = (dn * dn + de * de) * inv_r2
+                if x < ZONE_CUTOFF:
+                    b = math.exp(-x)
+                    gm += dgm * b
+                    gt += dgt * b
+            mag = math.sqrt(wn * wn + we * we)
+            if mag > 1e-9:
+                sn, se = fld.shear_axis_ne
+                speed = mag * gm + fld._shear * (n_m * sn + e_m * se)
+                k = (speed if speed > 0.0 else 0.0) / mag
+                wn *= k
+                we *= k
+            if fld._vortex_on:
+                vn, ve, rc, inv_rc2, vk = fld._vortex
+                dn = n_m - vn
+                de = e_m - ve
+                r2 = dn * dn + de * de
+                if r2 > 1e-12:
+                    r = math.sqrt(r2)
+                    vt = vk * rc / r * (-math.expm1(-r2 * inv_rc2)) / r
+                    wn += de * vt
+                    we -= dn * vt
         # Dryden parameters (cached per altitude)
         if alt_m != self._alt_cache:
             h = min(max(alt_m / FT_M, 10.0), 1000.0)
@@ -414,60 +482,60 @@ class TurbulenceState:
             self._lw = h * FT_M
             self._alt_cache = alt_m
         sw = self._w20_k * s10
-        if tp.use_log_gusts and gex == gex:          # gex == gex: not NaN
+        if self._log_gusts and gex == gex:          # gex == gex: not NaN
             sg = gex * self._k_gust
             if sg > sw:
                 sw = sg
-        sw *= gt * tp.intensity_scale
+        sw *= gt * self._scale
         su = sw * self._den_u
-        # advance the forming filters (exact discretization over dt along V / L)
-        if dt_s > 0.0 and tp.enabled:
-            v = airspeed_m_s if airspeed_m_s > tp.min_airspeed_m_s else tp.min_airspeed_m_s
-            vdt = v * dt_s
-            j = self._j
-            rows = self._rows
-            if j >= len(rows):
-                self._rows = rows = self.rng.standard_normal((64, 5)).tolist()
-                j = 0
-            n1, n2, n3, n4, n5 = rows[j]
-            self._j = j + 1
-            a = vdt / self._lu
-            phi = math.exp(-a)
-            self._xu = phi * self._xu + math.sqrt(1.0 - phi * phi) * n1
-            if a >= 1e-3:    # lateral_discretization(a), inlined
-                e2 = phi * phi
-                q11 = 1.0 - e2
-                q12 = 0.5 * (1.0 - e2 * (1.0 + 2.0 * a))
-                schur = 0.5 * (1.0 - e2 * (1.0 + 2.0 * a + 2.0 * a * a)) - q12 * q12 / q11
-                l11 = math.sqrt(q11)
-                l21 = q12 / l11
-                l22 = math.sqrt(schur) if schur > 0.0 else 0.0
-                e1 = phi
-            else:
-                e1, l11, l21, l22 = lateral_discretization(a)
-            x1 = self._xv1
-            self._xv1 = e1 * x1 + l11 * n2
-            self._xv2 = e1 * (a * x1 + self._xv2) + l21 * n2 + l22 * n3
-            if tp.vertical:
-                aw = vdt / self._lw
-                if aw >= 1e-3:    # lateral_discretization(aw), inlined
-                    e1 = math.exp(-aw)
-                    e2 = e1 * e1
+        if self._enabled:
+            # advance the forming filters (exact discretization over dt along V / L)
+            if dt_s > 0.0:
+                v = airspeed_m_s if airspeed_m_s > self._v_min else self._v_min
+                vdt = v * dt_s
+                j = self._j
+                rows = self._rows
+                if j >= len(rows):
+                    self._rows = rows = self.rng.standard_normal((64, 5)).tolist()
+                    j = 0
+                n1, n2, n3, n4, n5 = rows[j]
+                self._j = j + 1
+                a = vdt / self._lu
+                phi = math.exp(-a)
+                self._xu = phi * self._xu + math.sqrt(1.0 - phi * phi) * n1
+                if a >= 1e-3:    # lateral_discretization(a), inlined
+                    e2 = phi * phi
                     q11 = 1.0 - e2
-                    q12 = 0.5 * (1.0 - e2 * (1.0 + 2.0 * aw))
-                    schur = 0.5 * (1.0 - e2 * (1.0 + 2.0 * aw + 2.0 * aw * aw)) - q12 * q12 / q11
+                    q12 = 0.5 * (1.0 - e2 * (1.0 + 2.0 * a))
+                    schur = 0.5 * (1.0 - e2 * (1.0 + 2.0 * a + 2.0 * a * a)) - q12 * q12 / q11
                     l11 = math.sqrt(q11)
                     l21 = q12 / l11
                     l22 = math.sqrt(schur) if schur > 0.0 else 0.0
+                    e1 = phi
                 else:
-                    e1, l11, l21, l22 = lateral_discretization(aw)
-                x1 = self._xw1
-                self._xw1 = e1 * x1 + l11 * n4
-                self._xw2 = e1 * (aw * x1 + self._xw2) + l21 * n4 + l22 * n5
-        if tp.enabled:
+                    e1, l11, l21, l22 = lateral_discretization(a)
+                x1 = self._xv1
+                self._xv1 = e1 * x1 + l11 * n2
+                self._xv2 = e1 * (a * x1 + self._xv2) + l21 * n2 + l22 * n3
+                if self._vertical:
+                    aw = vdt / self._lw
+                    if aw >= 1e-3:    # lateral_discretization(aw), inlined
+                        e1 = math.exp(-aw)
+                        e2 = e1 * e1
+                        q11 = 1.0 - e2
+                        q12 = 0.5 * (1.0 - e2 * (1.0 + 2.0 * aw))
+                        schur = 0.5 * (1.0 - e2 * (1.0 + 2.0 * aw + 2.0 * aw * aw)) - q12 * q12 / q11
+                        l11 = math.sqrt(q11)
+                        l21 = q12 / l11
+                        l22 = math.sqrt(schur) if schur > 0.0 else 0.0
+                    else:
+                        e1, l11, l21, l22 = lateral_discretization(aw)
+                    x1 = self._xw1
+                    self._xw1 = e1 * x1 + l11 * n4
+                    self._xw2 = e1 * (aw * x1 + self._xw2) + l21 * n4 + l22 * n5
             tu = su * self._xu
             tv = su * INV_SQRT2 * (SQRT3 * self._xv1 + (1.0 - SQRT3) * self._xv2)
-            tw = sw * INV_SQRT2 * (SQRT3 * self._xw1 + (1.0 - SQRT3) * self._xw2) if tp.vertical else 0.0
+            tw = sw * INV_SQRT2 * (SQRT3 * self._xw1 + (1.0 - SQRT3) * self._xw2) if self._vertical else 0.0
         else:
             tu = tv = tw = 0.0
         self._su = su
@@ -484,11 +552,11 @@ class TurbulenceState:
         out_n = wn + tu * cn - tv * ce
         out_e = we + tu * ce + tv * cn
         # discrete 1-cosine gusts
-        gp = self._gp
-        if gp.enabled:
+        if self._gusts_on:
             if self._next_gust_t != self._next_gust_t:        # first call
                 self._next_gust_t = t_s + self._exp_wait()
             if t_s >= self._next_gust_t:
+                gp = self._gp
                 if not (gp.only_without_log_gust and gex == gex):
                     rng = self.rng
                     amp = gp.amplitude_sigma * su * (1.0 + gp.amplitude_spread_frac * (2.0 * rng.random() - 1.0))
