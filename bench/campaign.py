@@ -19,6 +19,12 @@ divided by b, since a task carries b trials). The default size (160 trials: 20 b
 worker, 10 at 2) keeps the engines' start-up and the last batch's tail small against the run, so two
 workers can show their speed-up (at the old default of 40 single-trial tasks they could not: 0.88x).
 The machine's load average is printed beside the figures: the ratio is only as good as the cores are free.
+
+``--against REF`` measures instead one trial's compute against the code of git revision ``REF`` (e.g. ``main``
+or a commit), in the same run: the same trials in this tree and in ``git archive REF`` unpacked to a temporary
+directory, in alternating subprocesses (``--rounds``, default 5), each timing the process CPU of its trials
+after one warm-up trial; it prints the fastest round of each (the least disturbed by the other users of a
+shared machine), their ratio, and whether both gave the same rows (timing columns aside).
 """
 
 from __future__ import annotations
@@ -86,6 +92,72 @@ def _noop_round_trip_s(client, n: int) -> float:
     return (time.perf_counter() - t0) / n
 
 
+# One side of --against: run in a subprocess with only the campaign's stable API, so any revision can run it.
+_COMPUTE_WORKER = """
+import dataclasses, hashlib, json, sys, time
+from sim_bridge.experiments.campaign import (DEFAULT_CONFIG, TIMING_COLUMNS, WorkerContext,
+                                             load_campaign_config, trial_specs)
+from sim_bridge.experiments.campaign.trial import init_context, run_trial
+n, customers, methods, config = int(sys.argv[1]), int(sys.argv[2]), tuple(sys.argv[3].split(",")), sys.argv[4]
+cfg = load_campaign_config(config or DEFAULT_CONFIG)
+cfg = dataclasses.replace(cfg, campaign=dataclasses.replace(
+    cfg.campaign, methods=methods, budgets_pct=(100.0,), customers=customers, uavs=0, trials=-(-n // len(methods))))
+specs = trial_specs(cfg, ("main",))[:n]
+ctx = WorkerContext.load(cfg)
+init_context(ctx)
+run_trial(specs[0], ctx)
+t0 = time.process_time()
+rows = [run_trial(s, ctx) for s in specs]
+cpu = (time.process_time() - t0) / len(specs)
+untimed = [{k: v for k, v in sorted(r.items()) if k not in TIMING_COLUMNS} for r in rows]
+print(json.dumps({"cpu_s_per_trial": cpu,
+                  "rows_sha256": hashlib.sha256(json.dumps(untimed, default=str).encode()).hexdigest()}))
+"""
+
+
+def compute_against(ref: str, trials: int, rounds: int, customers: int, methods: tuple[str, ...],
+                    config: Path | None) -> dict:
+    """CPU seconds per trial of this tree and of git revision ``ref`` (see the module docstring)."""
+    import subprocess
+    import tarfile
+    import tempfile
+    from io import BytesIO
+
+    from agent.adapters.toml_config import REPO_ROOT
+
+    arch = subprocess.run(["git", "-C", str(REPO_ROOT), "archive", ref], capture_output=True, check=False)
+    if arch.returncode != 0:
+        raise SystemExit(f"ewr bench campaign --against: git archive {ref!r} failed: "
+                         f"{arch.stderr.decode(errors='replace').strip()}")
+    shared = os.environ.get("EWR_SHARED_DATA", str(REPO_ROOT.parent / "shared" / "data"))
+    out: dict = {"ref": ref, "trials": trials, "rounds": rounds, "load_avg_before": _load(), "this": [], "ref_runs": []}
+    with tempfile.TemporaryDirectory(prefix="ewr-bench-ref-") as tmp:
+        with tarfile.open(fileobj=BytesIO(arch.stdout)) as tf:
+            if hasattr(tarfile, "data_filter"):
+                tf.extractall(tmp, filter="data")
+            else:  # pragma: no cover - Python before 3.10.12
+                tf.extractall(tmp)
+        cfg_arg = str(config.resolve()) if config is not None else ""
+        sides = (("this", str(REPO_ROOT)), ("ref_runs", tmp))
+        for _ in range(rounds):
+            for key, root in sides:
+                env = dict(os.environ, PYTHONPATH=root, EWR_SHARED_DATA=shared)
+                r = subprocess.run([sys.executable, "-c", _COMPUTE_WORKER, str(trials), str(customers),
+                                    ",".join(methods), cfg_arg], cwd=root, env=env, capture_output=True, text=True,
+                                   check=False)
+                if r.returncode != 0:
+                    raise SystemExit(f"ewr bench campaign --against: the {'reference' if root == tmp else 'current'} "
+                                     f"tree failed:\n{r.stderr[-2000:]}")
+                out[key].append(json.loads(r.stdout.strip().splitlines()[-1]))
+    out["load_avg_after"] = _load()
+    best = {k: min(x["cpu_s_per_trial"] for x in out[k]) for k in ("this", "ref_runs")}
+    out["cpu_s_per_trial_this"] = best["this"]
+    out["cpu_s_per_trial_ref"] = best["ref_runs"]
+    out["speedup"] = best["ref_runs"] / best["this"]
+    out["same_rows"] = len({x["rows_sha256"] for k in ("this", "ref_runs") for x in out[k]}) == 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     from sim_bridge.experiments.campaign import (DEFAULT_CONFIG, DaskEngine, LocalEngine, WorkerContext,
                                                  load_campaign_config, trial_specs)
@@ -94,14 +166,35 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
     from sim_bridge.experiments.campaign.engines import DEFAULT_BATCH
 
-    ap.add_argument("--trials", type=int, default=160, help="trials timed per engine (default 160)")
+    ap.add_argument("--trials", type=int, default=None,
+                    help="trials timed per engine (default 160; with --against 8 per round)")
     ap.add_argument("--batch", type=int, default=DEFAULT_BATCH,
                     help=f"trials per Dask task (default {DEFAULT_BATCH}, as ewr campaign)")
     ap.add_argument("--customers", type=int, default=10, help="scenario size (default 10: 42 nodes, 2 UAVs)")
     ap.add_argument("--methods", default="EWR,Online-Replan", help="comma list (default EWR,Online-Replan)")
     ap.add_argument("--noop-tasks", type=int, default=2000, help="no-op tasks for the scheduler overhead")
     ap.add_argument("--json", metavar="PATH")
+    ap.add_argument("--against", metavar="REF",
+                    help="only time one trial's compute against git revision REF (module docstring)")
+    ap.add_argument("--rounds", type=int, default=5, help="alternating rounds of --against (default 5)")
     args = ap.parse_args(argv)
+    if args.trials is None:
+        args.trials = 8 if args.against else 160
+    if args.against:
+        if args.trials < 1 or args.rounds < 1:
+            print("ewr bench campaign: --trials and --rounds must be >= 1", file=sys.stderr)
+            return 2
+        methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
+        config = args.config if args.config != DEFAULT_CONFIG else None
+        r = compute_against(args.against, args.trials, args.rounds, args.customers, methods, config)
+        print(f"one trial's compute ({args.trials} trials of {args.customers} customers, {', '.join(methods)}, "
+              f"B = 100; fastest of {args.rounds} alternating rounds; load average {r['load_avg_before']} -> "
+              f"{r['load_avg_after']}):")
+        print(f"  this tree {r['cpu_s_per_trial_this'] * 1e3:.0f} ms CPU per trial, {args.against} "
+              f"{r['cpu_s_per_trial_ref'] * 1e3:.0f} ms: {r['speedup']:.2f}x; same rows: {r['same_rows']}")
+        if args.json:
+            Path(args.json).write_text(json.dumps(r, indent=2))
+        return 0 if r["same_rows"] else 1
     if args.trials < 2 or args.batch < 1:
         print("ewr bench campaign: --trials must be >= 2 and --batch >= 1", file=sys.stderr)
         return 2

@@ -117,7 +117,7 @@ from agent.core.scenario import Scenario, next_launch
 from agent.core.step import graph_and_windows
 from agent.core._validate import check, check_finite_range
 from sim_bridge.params import ReplayParams, SimConfig
-from sim_bridge.vehicle.telemetry import TelemetrySynth
+from sim_bridge.vehicle.telemetry import BatteryStatus, TelemetrySynth
 from sim_bridge.vehicle.physics import Command, vehicle_from_config
 from sim_bridge.wind.field import TrueWindField
 
@@ -484,21 +484,23 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                 t_end = s.t_s + max_s
                 sample, step, tstep = turb.sample_neu, veh.step, tel.step
                 n = 0
+                b = None        # the last BATTERY_STATUS: only the agent's next Sense reads it (after this call)
                 while True:
-                    w = sample(s.n_m, s.e_m, s.alt_m, s.t_s + dt, s.airspeed_m_s, dt)
-                    s = step(cmd, w, dt)
+                    s = step(cmd, sample(s.n_m, s.e_m, s.alt_m, s.t_s + dt, s.airspeed_m_s, dt), dt)
                     n += 1
                     for r in tstep(s):
-                        if r.NAME == "BATTERY_STATUS":
-                            bat["r"] = BatteryReading(float(r.battery_remaining_pct), int(r.energy_consumed_hj),
-                                                      int(r.current_consumed_mah), float(r.voltage_v),
-                                                      bool(r.current_a >= 0.0))
+                        if type(r) is BatteryStatus:
+                            b = r
                         else:
                             feed(r)
                     if track is not None and n % track_every == 0:
                         track.append((uav, s.t_s, s.n_m, s.e_m, s.alt_m))
                     if s.crashed or done(s) or s.t_s >= t_end:
                         break
+                if b is not None:
+                    bat["r"] = BatteryReading(float(b.battery_remaining_pct), int(b.energy_consumed_hj),
+                                              int(b.current_consumed_mah), float(b.voltage_v),
+                                              bool(b.current_a >= 0.0))
                 st["s"] = s
                 st["n"] += n
                 return s

@@ -416,9 +416,9 @@ class VehicleTruth:
             raise ValueError(f"dt_s {dt_s!r} must be > 0")
         (va_def, va_max, cancel_frac, frac, decel2, kpos, acc_r, alt_acc, climb, descent, land_v, land_alt,
          kalt, nav_alt, mcoef, bq, fmax, hover_thr) = self._consts
-        if len(wind) == 3:
+        try:
             wn, we, wu = wind
-        else:
+        except ValueError:
             wn, we = wind
             wu = 0.0
         self._t += dt_s

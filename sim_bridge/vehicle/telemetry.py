@@ -398,12 +398,26 @@ def make_wind_cov(t_s: float, delay_s: float, wind_est_ne_m_s: tuple[float, floa
                           2.0 * sigma_m_s * sigma_m_s, 0.0, alt_msl_m, 0.0, 0.0))
 
 
+def _position_maker(origin: GeoOrigin):
+    """:func:`make_global_position_int` with ``origin`` bound: the same arithmetic, the origin's constants read once."""
+    lat0, lon0, alt0 = origin.lat_deg, origin.lon_deg, origin.alt_msl_m
+    dpn, dpe = origin.deg_per_m_north, origin.deg_per_m_east
+
+    def make(s: VehicleState, t_s: float, delay_s: float, z) -> GlobalPositionInt:
+        alt = s.alt_m + z[2]
+        return _new(GlobalPositionInt, (
+            t_s, t_s + delay_s, lat0 + (s.n_m + z[0]) * dpn, lon0 + (s.e_m + z[1]) * dpe, alt0 + alt, alt,
+            s.vn_m_s + z[4], s.ve_m_s + z[5], z[6] - s.vu_m_s, (s.yaw_rad / DEG + z[3]) % 360.0))
+
+    return make
+
+
 # ---- scheduler --------------------------------------------------------------------------------------
 class _TelemetryStream:
     """One telemetry stream's schedule: due times t0 + k / rate, records pending until t + delay."""
 
     __slots__ = ("period", "delay", "k", "t0", "next_due", "next_event", "pending", "make", "noise", "args",
-                 "rows", "j")
+                 "rows", "j", "call")
 
     def __init__(self, rate_hz: float, delay_s: float, make, noise: "RowNoise", args=()):
         self.period = 1.0 / rate_hz if rate_hz > 0 else 0.0
@@ -416,6 +430,8 @@ class _TelemetryStream:
         self.make = make            # make(state, t_s, delay_s, noise_row, *args) -> record
         self.noise = noise
         self.args = args
+        # the same call with the arguments bound (the scheduler's hot path calls it with four)
+        self.call = make if not args else (lambda s, t_s, delay_s, z: make(s, t_s, delay_s, z, *args))
         self.rows: list = []        # a block of noise rows, consumed in order
         self.j = 0
 
@@ -458,6 +474,7 @@ class TelemetrySynth:
             _TelemetryStream(p.wind_rate_hz, p.wind_delay_s, self._make_wind, RowNoise(rng, (wv, wv))),
             _TelemetryStream(p.wind_cov_rate_hz, p.wind_cov_delay_s, self._make_wind_cov, RowNoise(rng, (wv, wv))),
         ]
+        self._streams[0].call = _position_maker(o)
         self._active = [st for st in self._streams if st.period > 0.0]
 
     def wind_estimate_ne_m_s(self, z=(0.0, 0.0)) -> tuple[float, float]:
@@ -507,13 +524,12 @@ class TelemetrySynth:
                 out.append(pend.popleft())
             nd = st.next_due
             if nd <= tol:
-                make, args, delay, period, t0, k, rows, j = (st.make, st.args, st.delay, st.period, st.t0, st.k,
-                                                             st.rows, st.j)
+                make, delay, period, t0, k, rows, j = st.call, st.delay, st.period, st.t0, st.k, st.rows, st.j
                 while nd <= tol:
                     if j >= len(rows):
                         st.rows = rows = st.noise.block()
                         j = 0
-                    r = make(s, nd, delay, rows[j], *args)
+                    r = make(s, nd, delay, rows[j])
                     if pend or r.available_t_s > tol:
                         pend.append(r)
                     else:                 # already deliverable and nothing older waits: skip the queue
@@ -524,5 +540,9 @@ class TelemetrySynth:
                 st.k = k
                 st.j = j
                 st.next_due = nd
-            st.next_event = pend[0].available_t_s if pend and pend[0].available_t_s < nd else nd
+            if pend:
+                a = pend[0].available_t_s
+                st.next_event = a if a < nd else nd
+            else:
+                st.next_event = nd
         return out
