@@ -229,8 +229,15 @@ class TrueWindField:
                 self._g[i] if f < 0.5 else self._g[i + 1])
 
     def _profile(self, alt_m: float) -> float:
+        """:func:`profile_factor` at one altitude, cached. The power law in ``math``: the same floats, since
+        numpy raises a float64 scalar to a power with the C library's ``pow``, as Python does (a test checks)."""
         if alt_m != self._prof_alt:
-            self._prof_val = profile_factor(alt_m, self.ref_height_m, self.params.profile)
+            pp = self.params.profile
+            if pp.law == "power":
+                z = alt_m if not alt_m < pp.min_height_m else pp.min_height_m    # np.maximum: NaN stays NaN
+                self._prof_val = (z / max(self.ref_height_m, pp.min_height_m)) ** pp.power_exponent
+            else:
+                self._prof_val = profile_factor(alt_m, self.ref_height_m, pp)
             self._prof_alt = alt_m
         return self._prof_val
 
