@@ -229,3 +229,21 @@ def test_records_are_frozen_dataclasses_with_every_field():
             r.t_s = 0.0
         assert dataclasses.replace(r, t_s=-1.0).t_s == -1.0 and dataclasses.asdict(r)["t_s"] == r.t_s
         assert cls(**dataclasses.asdict(r)) == r
+
+
+def test_scheduler_records_equal_the_pure_constructors_with_the_same_noise():
+    """The scheduler's bound makers (GLOBAL_POSITION_INT's with the origin's constants read once) build the
+    records the public ``make_*`` constructors build from the same state, time, delay and noise row."""
+    from sim_bridge.vehicle.telemetry import (RowNoise, make_attitude, make_battery_status,
+                                              make_global_position_int, position_sigmas)
+
+    p = TelemetryParams(origin_lat_deg=41.4, origin_lon_deg=-81.85, origin_alt_msl_m=240.0)
+    tel = TelemetrySynth(p, np.random.default_rng(0))
+    _, states, _ = flight(p, (3.0, -2.0), 20.0)
+    z_rows = RowNoise(np.random.default_rng(1), position_sigmas(p) + (0.3,) * 3)
+    pos, att, bat = tel._streams[0].call, tel._streams[1].call, tel._streams[3].call
+    for s in states:
+        z = z_rows.row()
+        assert pos(s, s.t_s, 0.1, z) == make_global_position_int(s, s.t_s, 0.1, z, tel.origin)
+        assert att(s, s.t_s, 0.02, z) == make_attitude(s, s.t_s, 0.02, z)
+        assert bat(s, s.t_s, 0.2, z) == make_battery_status(s, s.t_s, 0.2, z, tel.cells)

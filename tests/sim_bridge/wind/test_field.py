@@ -292,3 +292,38 @@ def test_real_cle_log_replays_mean_profile_and_turbulence():
     ws = np.array([ts.sample_neu(0.0, 12.0 * k * 0.1, 40.0, 0.1 * k, 12.0, 0.1) for k in range(18000)])
     assert np.all(np.isfinite(ws))
     assert 0.5 < np.max(np.linalg.norm(ws[:, :2], axis=1)) < 40.0
+
+
+def test_sample_neu_mean_is_locals_arithmetic_exactly():
+    """sample_neu inlines TrueWindField.local (and caches the log segment): with turbulence and discrete gusts
+    off it returns local's mean bit for bit, across log segments, with gusts in some rows, and with other
+    callers (mean_at at other times) moving the field's segment index in between."""
+    t = T0 + 600.0 * np.arange(8)
+    speed = np.array([3.0, 8.0, 12.0, 6.0, 0.0, 9.0, 15.0, 4.0])
+    gust = np.array([np.nan, 14.0, np.nan, 11.0, np.nan, np.nan, 22.0, np.nan])
+    ws = WindSeries("TST", "synthetic", t, speed, np.linspace(200.0, 330.0, 8), gust, np.zeros(8, bool))
+    params = WindFieldParams(turbulence=TurbulenceParams(enabled=False), gusts=DiscreteGustParams(enabled=False),
+                             replay=ReplayParams(speedup=7.0))
+    f = TrueWindField(ws, params, rng=np.random.default_rng(4))
+    ts = f.turbulence(np.random.default_rng(5))
+    rng = np.random.default_rng(6)
+    t_s = 0.0
+    for k in range(600):
+        t_s += float(rng.uniform(0.0, 3.0))
+        n, e = (float(x) for x in rng.uniform(-2500.0, 2500.0, 2))
+        alt = float(rng.uniform(0.0, 60.0))
+        if k % 7 == 0:
+            f.mean_at(0.0, 0.0, 40.0, float(rng.uniform(0.0, 700.0)))    # another caller moves the segment
+        wn, we, wu = ts.sample_neu(n, e, alt, t_s, 12.0, 0.5)
+        ref = f.local(n, e, alt, t_s)
+        assert (wn, we, wu) == (ref[0], ref[1], 0.0)
+    assert t_s * 7.0 > 3 * 600.0      # the replay crossed several log rows
+
+
+def test_profile_cache_power_law_matches_profile_factor_exactly():
+    f = TrueWindField(series(), WindFieldParams(), rng=np.random.default_rng(0))
+    rng = np.random.default_rng(1)
+    for h in [*rng.uniform(-5.0, 200.0, 3000), 0.0, 2.0, f.ref_height_m, math.nan]:
+        got = f._profile(float(h))
+        want = profile_factor(float(h), f.ref_height_m, f.params.profile)
+        assert got == want or (math.isnan(got) and math.isnan(want))
