@@ -412,6 +412,19 @@ def _position_maker(origin: GeoOrigin):
     return make
 
 
+def _battery_maker(cells: int):
+    """:func:`make_battery_status` (ArduPilot's form) with ``cells`` bound: the same arithmetic, one frame."""
+
+    def make(s: VehicleState, t_s: float, delay_s: float, z) -> BatteryStatus:
+        pct = int(round(100.0 * s.soc_est))
+        pct = 0 if pct < 0 else 100 if pct > 100 else pct
+        return _new(BatteryStatus, (
+            t_s, t_s + delay_s, s.voltage_v + z[0], s.current_a + z[1], max(int(s.est_consumed_mah), 0),
+            max(int(s.est_energy_consumed_j / 100.0), 0), pct, cells, 0))
+
+    return make
+
+
 # ---- scheduler --------------------------------------------------------------------------------------
 class _TelemetryStream:
     """One telemetry stream's schedule: due times t0 + k / rate, records pending until t + delay."""
@@ -475,6 +488,7 @@ class TelemetrySynth:
             _TelemetryStream(p.wind_cov_rate_hz, p.wind_cov_delay_s, self._make_wind_cov, RowNoise(rng, (wv, wv))),
         ]
         self._streams[0].call = _position_maker(o)
+        self._streams[3].call = _battery_maker(self.cells)
         self._active = [st for st in self._streams if st.period > 0.0]
 
     def wind_estimate_ne_m_s(self, z=(0.0, 0.0)) -> tuple[float, float]:
