@@ -483,20 +483,29 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                 s = st["s"]
                 t_end = s.t_s + max_s
                 sample, step, tstep = turb.sample_neu, veh.step, tel.step
-                n = 0
-                b = None        # the last BATTERY_STATUS: only the agent's next Sense reads it (after this call)
+                # The physics first, then its telemetry, then the estimator: within one call nothing flows back
+                # (telemetry and estimator only read the states, each from its own generator), so the three
+                # tight loops compute what one interleaved loop does, in the same order, with warmer caches.
+                states = []
+                push = states.append
                 while True:
                     s = step(cmd, sample(s.n_m, s.e_m, s.alt_m, s.t_s + dt, s.airspeed_m_s, dt), dt)
-                    n += 1
-                    for r in tstep(s):
-                        if type(r) is BatteryStatus:
-                            b = r
-                        else:
-                            feed(r)
-                    if track is not None and n % track_every == 0:
-                        track.append((uav, s.t_s, s.n_m, s.e_m, s.alt_m))
+                    push(s)
                     if s.crashed or done(s) or s.t_s >= t_end:
                         break
+                n = len(states)
+                recs = []
+                add = recs.extend
+                for x in states:
+                    add(tstep(x))
+                b = None        # the last BATTERY_STATUS: only the agent's next Sense reads it (after this call)
+                for r in recs:
+                    if type(r) is BatteryStatus:
+                        b = r
+                    else:
+                        feed(r)
+                if track is not None:
+                    track.extend((uav, x.t_s, x.n_m, x.e_m, x.alt_m) for x in states[track_every - 1::track_every])
                 if b is not None:
                     bat["r"] = BatteryReading(float(b.battery_remaining_pct), int(b.energy_consumed_hj),
                                               int(b.current_consumed_mah), float(b.voltage_v),
