@@ -19,6 +19,10 @@ divided by b, since a task carries b trials). The default size (160 trials: 20 b
 worker, 10 at 2) keeps the engines' start-up and the last batch's tail small against the run, so two
 workers can show their speed-up (at the old default of 40 single-trial tasks they could not: 0.88x).
 The machine's load average is printed beside the figures: the ratio is only as good as the cores are free.
+On a shared machine c (wall seconds) also counts the time the worker waited for a core, and e the other
+users' share of the two cores; a second projection takes c as the 1-worker cluster's CPU seconds per trial
+(``client.run(time.process_time)`` before and after the run, summed over the workers) and e = 1: the sweep on
+32 workers that each have a core, as far as the code decides it (labelled as such, beside the first).
 
 ``--against REF`` measures instead one trial's compute against the code of git revision ``REF`` (e.g. ``main``
 or a commit), in the same run: the same trials in this tree and in ``git archive REF`` unpacked to a temporary
@@ -67,21 +71,31 @@ def _untimed(rows: list[dict]) -> list[dict]:
     return sorted(({k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows), key=lambda r: r["key"])
 
 
-def _time_engine(eng, ctx, specs) -> tuple[float, float, list[dict]]:
-    """(start-up s, run s, rows) of one engine on ``specs`` (start-up includes the workers' warm-up)."""
+def _cpu_s(eng) -> float:
+    """CPU seconds used so far by the processes that run ``eng``'s trials (this one, or each Dask worker)."""
+    client = getattr(eng, "client", None)
+    if client is None:
+        return time.process_time()
+    return sum(client.run(time.process_time).values())
+
+
+def _time_engine(eng, ctx, specs) -> tuple[float, float, list[dict], float]:
+    """(start-up s, run s, rows, CPU s of the run) of one engine on ``specs`` (start-up includes the warm-up)."""
     rows: list[dict] = []
     t0 = time.perf_counter()
     eng.open(ctx)
     try:
         if hasattr(eng, "warm_up"):
             eng.warm_up()
+        c1 = _cpu_s(eng)
         t1 = time.perf_counter()
         eng.run(specs, rows.append)
         t2 = time.perf_counter()
+        cpu = _cpu_s(eng) - c1
     except BaseException:
         eng.close()
         raise
-    return t1 - t0, t2 - t1, rows
+    return t1 - t0, t2 - t1, rows, cpu
 
 
 def _noop_round_trip_s(client, n: int) -> float:
@@ -210,19 +224,20 @@ def main(argv: list[str] | None = None) -> int:
     res: dict = {"trials": len(specs), "customers": args.customers, "uavs": cfg.uavs, "methods": list(methods),
                  "cpu_count": os.cpu_count(), "load_avg_before": load_before, "engines": {}}
     local = LocalEngine(1)
-    t_su, t_run, rows_local = _time_engine(local, ctx, specs)
+    t_su, t_run, rows_local, _ = _time_engine(local, ctx, specs)
     local.close()
     res["engines"]["local"] = {"startup_s": round(t_su, 2), "run_s": round(t_run, 2),
                                "trials_per_s": len(specs) / t_run}
     rows_by = {"local": rows_local}
     for w in (1, 2):
         eng = DaskEngine(workers=w, batch=args.batch)
-        t_su, t_run, rows = _time_engine(eng, ctx, specs)
+        t_su, t_run, rows, cpu = _time_engine(eng, ctx, specs)
         try:
             e = {"startup_s": round(t_su, 2), "run_s": round(t_run, 2), "trials_per_s": len(specs) / t_run,
                  "workers": eng.workers()}
             compute = sum(r["wall_s"] for r in rows)
             e["compute_s_per_trial"] = compute / len(rows)
+            e["cpu_s_per_trial"] = cpu / len(rows)      # the workers' CPU: what a trial costs on a core of its own
             e["overhead_s_per_trial"] = (w * t_run - compute) / len(rows)   # idle + scheduling, per trial
             if w == 1:
                 e["noop_task_s"] = _noop_round_trip_s(eng.client, args.noop_tasks)
@@ -244,6 +259,10 @@ def main(argv: list[str] | None = None) -> int:
     res["projection"] = {"trials": PROJECT_TRIALS, "compute_s_per_trial": c, "overhead_s_per_trial": o,
                          "efficiency": min(ratio / 2.0, 1.0), "scheduler_s_per_task": s, "batch": args.batch,
                          "wall_s_by_workers": project(PROJECT_TRIALS, c, o, ratio / 2.0, s, batch=args.batch)}
+    c_cpu = d1["cpu_s_per_trial"]
+    res["projection_cpu"] = {"trials": PROJECT_TRIALS, "compute_s_per_trial": c_cpu, "overhead_s_per_trial": o,
+                             "efficiency": 1.0, "scheduler_s_per_task": s, "batch": args.batch,
+                             "wall_s_by_workers": project(PROJECT_TRIALS, c_cpu, o, 1.0, s, batch=args.batch)}
 
     L = res["engines"]
     print(f"campaign throughput, {len(specs)} trials of {args.customers} customers / {cfg.uavs} UAVs "
@@ -257,9 +276,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  per trial: compute {c * 1e3:.0f} ms, overhead with 1 worker {d1['overhead_s_per_trial'] * 1e3:.1f} ms, "
           f"with 2 workers {d2['overhead_s_per_trial'] * 1e3:.1f} ms; no-op task round trip {s * 1e3:.2f} ms")
     print(f"  same rows on every engine (timing columns aside): {res['same_rows_all_engines']}")
-    proj = res["projection"]["wall_s_by_workers"]
-    print(f"  projected {PROJECT_TRIALS:,}-trial sweep: " + ", ".join(
-        f"{n} workers {v / 3600:.2f} h" if v >= 3600 else f"{n} workers {v / 60:.1f} min" for n, v in proj.items()))
+    def fmt(proj: dict) -> str:
+        return ", ".join(f"{n} workers {v / 3600:.2f} h" if v >= 3600 else f"{n} workers {v / 60:.1f} min"
+                         for n, v in proj.items())
+
+    print(f"  projected {PROJECT_TRIALS:,}-trial sweep: " + fmt(res["projection"]["wall_s_by_workers"]))
+    print(f"  the same on cores of their own (c = the worker's CPU per trial, {c_cpu * 1e3:.0f} ms, e = 1): "
+          + fmt(res["projection_cpu"]["wall_s_by_workers"]))
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2))
     return 0 if res["same_rows_all_engines"] else 1

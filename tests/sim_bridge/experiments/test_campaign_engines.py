@@ -319,3 +319,10 @@ def test_a_killed_campaign_process_keeps_its_finished_trials(tmp_path):
     ref = tmp_path / "ref"
     cp.run_campaign(cfg, ref, experiments=("main",), progress=False, figures=False)
     assert _csv(out) == _csv(ref)
+
+
+def test_bench_against_an_unknown_revision_says_which():
+    from bench.campaign import compute_against
+
+    with pytest.raises(SystemExit, match="git archive 'no-such-rev-xyz' failed"):
+        compute_against("no-such-rev-xyz", 1, 1, 10, ("EWR",), None)
