@@ -117,7 +117,7 @@ from agent.core.scenario import Scenario, next_launch
 from agent.core.step import graph_and_windows
 from agent.core._validate import check, check_finite_range
 from sim_bridge.params import ReplayParams, SimConfig
-from sim_bridge.vehicle.telemetry import TelemetrySynth
+from sim_bridge.vehicle.telemetry import BatteryStatus, TelemetrySynth
 from sim_bridge.vehicle.physics import Command, vehicle_from_config
 from sim_bridge.wind.field import TrueWindField
 
@@ -483,22 +483,33 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                 s = st["s"]
                 t_end = s.t_s + max_s
                 sample, step, tstep = turb.sample_neu, veh.step, tel.step
-                n = 0
+                # The physics first, then its telemetry, then the estimator: within one call nothing flows back
+                # (telemetry and estimator only read the states, each from its own generator), so the three
+                # tight loops compute what one interleaved loop does, in the same order, with warmer caches.
+                states = []
+                push = states.append
                 while True:
-                    w = sample(s.n_m, s.e_m, s.alt_m, s.t_s + dt, s.airspeed_m_s, dt)
-                    s = step(cmd, w, dt)
-                    n += 1
-                    for r in tstep(s):
-                        if r.NAME == "BATTERY_STATUS":
-                            bat["r"] = BatteryReading(float(r.battery_remaining_pct), int(r.energy_consumed_hj),
-                                                      int(r.current_consumed_mah), float(r.voltage_v),
-                                                      bool(r.current_a >= 0.0))
-                        else:
-                            feed(r)
-                    if track is not None and n % track_every == 0:
-                        track.append((uav, s.t_s, s.n_m, s.e_m, s.alt_m))
+                    s = step(cmd, sample(s.n_m, s.e_m, s.alt_m, s.t_s + dt, s.airspeed_m_s, dt), dt)
+                    push(s)
                     if s.crashed or done(s) or s.t_s >= t_end:
                         break
+                n = len(states)
+                recs = []
+                add = recs.extend
+                for x in states:
+                    add(tstep(x))
+                b = None        # the last BATTERY_STATUS: only the agent's next Sense reads it (after this call)
+                for r in recs:
+                    if type(r) is BatteryStatus:
+                        b = r
+                    else:
+                        feed(r)
+                if track is not None:
+                    track.extend((uav, x.t_s, x.n_m, x.e_m, x.alt_m) for x in states[track_every - 1::track_every])
+                if b is not None:
+                    bat["r"] = BatteryReading(float(b.battery_remaining_pct), int(b.energy_consumed_hj),
+                                              int(b.current_consumed_mah), float(b.voltage_v),
+                                              bool(b.current_a >= 0.0))
                 st["s"] = s
                 st["n"] += n
                 return s
