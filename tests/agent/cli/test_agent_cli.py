@@ -136,7 +136,8 @@ def test_ewr_agent_flies_a_fleet_sortie_with_a_status_line(tmp_path):
     co = _start_coordinator(fleet, 360.0)
     try:
         with running_sim(duration_s=4 * 3600, speedup=40.0, extra=("--profile", "ardupilot")) as port:
-            cfg = _agent_toml(tmp_path, uav, "[status]\nperiod_s = 1.0\n")
+            # touchdown evidence held 1 s of wall time, not 3: two landings, the status line is what is tested
+            cfg = _agent_toml(tmp_path, uav, "[status]\nperiod_s = 1.0\n[failsafe]\ntouchdown_hold_s = 1.0\n")
             p = _agent(["--config", str(cfg), "--fleet", str(fleet), "--mavlink", f"udpout:127.0.0.1:{port}",
                         "--flight-log", str(tmp_path / "f.jsonl"), "--connect-timeout-s", "30"], 340)
     finally:

@@ -171,11 +171,13 @@ def test_agent_flies_three_sorties_and_survives_a_link_cut(tmp_path):
 def test_a_link_cut_during_landing_holds_instead_of_timing_out(tmp_path):
     """The link goes down right after NAV_LAND for longer than the landing's own time limit: the agent
     holds (the time without a link does not count), sees the touchdown once the link is back, and goes on."""
-    # the limit leaves room for the touchdown evidence ([failsafe] touchdown_hold_s = 3 s) once the link is back
+    # the limit (7 s of vehicle time, far less than the 9 s wall = 360 s vehicle cut) leaves room for the
+    # touchdown evidence (touchdown_hold_s = 1 s here) once the link is back
     flight = FlightParams(converge_timeout_s=120.0, land_timeout_s=7.0)
     with running_sim(duration_s=2 * 3600) as port:
         agent, results, relay = asyncio.run(fly(tmp_path, port, sorties=1, cut_on_command="land", cut_s=9.0,
-                                                flight=flight, scenario=ONE_CLOSE))
+                                                flight=flight, scenario=ONE_CLOSE,
+                                                failsafe=FailsafeParams(touchdown_hold_s=1.0)))
     log = [json.loads(x) for x in (tmp_path / "flight.jsonl").read_text().splitlines()]
     events = [r["event"] for r in log]
     assert relay.dropped > 0 and "link_lost" in events and "link_restored" in events
@@ -194,7 +196,8 @@ def test_an_autopilot_that_does_not_land_in_time_gets_rtl_and_the_agent_ends_cle
     flight = FlightParams(converge_timeout_s=120.0, land_timeout_s=0.1)
     with running_sim(duration_s=2 * 3600) as port:
         agent, results, relay = asyncio.run(fly(tmp_path, port, sorties=2, flight=flight, scenario=ONE_CLOSE,
-                                                cut_on_command="rtl (flight timeout)", cut_s=1.5))
+                                                cut_on_command="rtl (flight timeout)", cut_s=1.5,
+                                                failsafe=FailsafeParams(touchdown_hold_s=1.0)))
     log = [json.loads(x) for x in (tmp_path / "flight.jsonl").read_text().splitlines()]
     events = [r["event"] for r in log]
     assert agent.counters["flight_timeouts"] == 1 and "flight_timeout" in events

@@ -21,7 +21,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from agent.adapters.toml_config import REPO_ROOT, load_model_params
 from agent.cli.replay import replay
 from agent.runtime.agent import Agent
-from agent.config import AgentConfig, FlightParams, LinkParams, ScenarioParams
+from agent.config import AgentConfig, FailsafeParams, FlightParams, LinkParams, ScenarioParams
 from tests.agent.runtime.simproc import running_sim, start_sim, stop_sim
 
 
@@ -30,13 +30,16 @@ def _events(path):
 
 
 CLOSE = dict(customers=6, seed=4)   # UAV 0's first customer 0.77 km out (seed 0's: 2.6 km): failsafe paths, not distance
+# touchdown evidence held 1 s of wall time, not 3 (40 vehicle seconds at 40x): every test here ends on the ground;
+# the hold rule itself is test_agent_touchdown's
+FS = FailsafeParams(touchdown_hold_s=1.0)
 
 
 def _agent(tmp_path, port, *, sorties=1, link=None, flight=None, close=True):
     scenario = ScenarioParams(max_sorties=sorties, **(CLOSE if close else {}))
     cfg = AgentConfig(link=link or LinkParams(heartbeat_timeout_s=2.0, command_timeout_s=1.0),
                       flight=flight or FlightParams(converge_timeout_s=120.0),
-                      scenario=scenario, flight_log=str(tmp_path / "flight.jsonl"))
+                      scenario=scenario, failsafe=FS, flight_log=str(tmp_path / "flight.jsonl"))
     agent = Agent(cfg, load_model_params(), f"udpout:127.0.0.1:{port}")
     agent.acked = []
     command = agent.command
@@ -200,7 +203,8 @@ def test_sigterm_mid_flight_rtl_arrives_at_the_sim_and_the_exit_code_says_so(tmp
     """``ewr agent`` as a subprocess; SIGTERM once it is flying an edge. It must command RTL (sim_bridge
     acknowledges it and lands), wait for touchdown, log the reason and exit 3."""
     cfg = tmp_path / "agent.toml"
-    cfg.write_text("[link]\nheartbeat_timeout_s = 2.0\ncommand_timeout_s = 1.0\n[scenario]\nmax_sorties = 1\n")
+    cfg.write_text("[link]\nheartbeat_timeout_s = 2.0\ncommand_timeout_s = 1.0\n[scenario]\nmax_sorties = 1\n"
+                   "[failsafe]\ntouchdown_hold_s = 1.0\n")
     flight_log = tmp_path / "flight.jsonl"
     with running_sim(duration_s=2 * 3600) as port:
         env = dict(os.environ, PYTHONUNBUFFERED="1")

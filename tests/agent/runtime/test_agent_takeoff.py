@@ -13,14 +13,19 @@ import pytest
 from agent.adapters.toml_config import load_model_params
 from agent.cli.replay import replay
 from agent.runtime.agent import Agent
-from agent.config import AgentConfig, FlightParams, LinkParams, ScenarioParams
+from agent.config import AgentConfig, FailsafeParams, FlightParams, LinkParams, ScenarioParams
 from tests.agent.runtime.simproc import running_sim
+
+# touchdown evidence held 1 s of wall time, not 3 (40 vehicle seconds at 40x); the hold rule is test_agent_touchdown's
+FS = FailsafeParams(touchdown_hold_s=1.0)
+CLOSE = dict(customers=6, seed=4)   # UAV 0's first customer 0.77 km out (seed 0's: 2.6 km): the launch, not distance
 
 
 def _fly(tmp_path, port, takeoff_retries):
     cfg = AgentConfig(link=LinkParams(heartbeat_timeout_s=2.0, command_timeout_s=1.0),
                       flight=FlightParams(converge_timeout_s=120.0, takeoff_retries=takeoff_retries),
-                      scenario=ScenarioParams(max_sorties=1), flight_log=str(tmp_path / "flight.jsonl"))
+                      scenario=ScenarioParams(max_sorties=1, **CLOSE), failsafe=FS,
+                      flight_log=str(tmp_path / "flight.jsonl"))
     agent = Agent(cfg, load_model_params(), f"udpout:127.0.0.1:{port}")
     command, stalled = agent.command, {"n": 0}
 

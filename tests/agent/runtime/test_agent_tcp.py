@@ -10,7 +10,7 @@ import pytest
 
 from agent.adapters.toml_config import load_model_params
 from agent.runtime.agent import Agent
-from agent.config import AgentConfig, FlightParams, LinkParams, ScenarioParams
+from agent.config import AgentConfig, FailsafeParams, FlightParams, LinkParams, ScenarioParams
 from tests.agent.runtime.simproc import running_sim
 
 CLOSE = dict(customers=6, seed=4)   # UAV 0's first customer 0.77 km out: the transport is tested, not the distance
@@ -20,7 +20,8 @@ CLOSE = dict(customers=6, seed=4)   # UAV 0's first customer 0.77 km out: the tr
 def test_a_sortie_over_tcp(tmp_path):
     with running_sim(duration_s=2 * 3600, extra=("--listen", "tcp:127.0.0.1:0"), want="tcp") as port:
         cfg = AgentConfig(link=LinkParams(heartbeat_timeout_s=2.0), flight=FlightParams(converge_timeout_s=120.0),
-                          scenario=ScenarioParams(max_sorties=1, **CLOSE), flight_log=str(tmp_path / "flight.jsonl"))
+                          scenario=ScenarioParams(max_sorties=1, **CLOSE), flight_log=str(tmp_path / "flight.jsonl"),
+                          failsafe=FailsafeParams(touchdown_hold_s=1.0))   # 1 s, not 3: the landing, not its rule
         agent = Agent(cfg, load_model_params(), f"tcp:127.0.0.1:{port}")
         results = asyncio.run(asyncio.wait_for(agent.run(connect_timeout_s=20.0), 240.0))
     assert agent.link.kind == "tcp" and agent.link.tcp_client.connects >= 1
