@@ -114,11 +114,17 @@ class GroundStation:
         self.sock.close()
 
 
-def agent_for(port: int, tmp_path, *, sorties: int = 1, **sections) -> Agent:
-    """An agent for the in-process vehicle (short link timeouts); ``sections``: AgentConfig fields."""
+# UAV 0's first customer 1.12 km out in two legs (578 m, 543 m) and back in two (seed 0's: 2.6 km in three):
+# a test about a leg, not the distance, flies this one
+TWO_SHORT_LEGS = dict(customers=8, seed=34)
+
+
+def agent_for(port: int, tmp_path, *, sorties: int = 1, scenario: dict | None = None, **sections) -> Agent:
+    """An agent for the in-process vehicle (short link timeouts); ``scenario``: ScenarioParams fields
+    (customers, seed), ``sections``: AgentConfig fields."""
     sections.setdefault("link", LinkParams(heartbeat_timeout_s=2.0, command_timeout_s=0.5))
-    cfg = AgentConfig(scenario=ScenarioParams(max_sorties=sorties), flight_log=str(tmp_path / "flight.jsonl"),
-                      **sections)
+    cfg = AgentConfig(scenario=ScenarioParams(max_sorties=sorties, **(scenario or {})),
+                      flight_log=str(tmp_path / "flight.jsonl"), **sections)
     return Agent(cfg, load_model_params(), f"udpout:127.0.0.1:{port}")
 
 

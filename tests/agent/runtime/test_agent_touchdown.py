@@ -176,7 +176,10 @@ class _LandedAutopilot(threading.Thread):
                                 self.armed = False
                             else:
                                 res = mav.MAV_RESULT_FAILED
-                        self.sock.sendto(mav.MAVLink_command_ack_message(m.command, res).pack(self.mav), addr)
+                        # addressed to the sender, as an autopilot does (the agent takes no ACK for another)
+                        ack = mav.MAVLink_command_ack_message(m.command, res, 0, 0, m.get_srcSystem(),
+                                                              m.get_srcComponent())
+                        self.sock.sendto(ack.pack(self.mav), addr)
             except socket.timeout:
                 pass
             now = time.monotonic()
