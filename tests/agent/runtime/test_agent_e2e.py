@@ -22,9 +22,9 @@ from agent.cli.replay import replay
 from agent.runtime.agent import Agent
 
 SPEEDUP = 40.0
-# Scenarios of the agent's default size (10 customers, 2 UAVs) whose UAV 0 has close customers: these tests are
-# about the link, the landing and the failsafe, not the distance (seed 0's sorties go 2.6-2.9 km out).
-THREE_CLOSE = dict(customers=10, seed=17)   # UAV 0's first three customers 2.05, 0.93 and 1.18 km out
+# Scenarios whose UAV 0 has close customers: these tests are about the link, the landing and the failsafe, not
+# the distance (seed 0's sorties go 2.6-2.9 km out).
+THREE_CLOSE = dict(customers=8, seed=163)   # UAV 0's first three customers 1.00, 0.52 and 0.74 km out
 ONE_CLOSE = dict(customers=6, seed=4)       # UAV 0's first customer 0.77 km out
 
 
@@ -171,11 +171,12 @@ def test_agent_flies_three_sorties_and_survives_a_link_cut(tmp_path):
 def test_a_link_cut_during_landing_holds_instead_of_timing_out(tmp_path):
     """The link goes down right after NAV_LAND for longer than the landing's own time limit: the agent
     holds (the time without a link does not count), sees the touchdown once the link is back, and goes on."""
-    # the limit (7 s of vehicle time, far less than the 9 s wall = 360 s vehicle cut) leaves room for the
-    # touchdown evidence (touchdown_hold_s = 1 s here) once the link is back
-    flight = FlightParams(converge_timeout_s=120.0, land_timeout_s=7.0)
+    # the landing limit (wall time with a link) is shorter than the cut (6 s), and leaves room for the link
+    # timeout (2 s, counted before the link is known lost) and the touchdown evidence (touchdown_hold_s = 1 s
+    # here) once the link is back: 2 s to spare, as with the default 3 s hold, a 7 s limit and a 9 s cut
+    flight = FlightParams(converge_timeout_s=120.0, land_timeout_s=5.0)
     with running_sim(duration_s=2 * 3600) as port:
-        agent, results, relay = asyncio.run(fly(tmp_path, port, sorties=1, cut_on_command="land", cut_s=9.0,
+        agent, results, relay = asyncio.run(fly(tmp_path, port, sorties=1, cut_on_command="land", cut_s=6.0,
                                                 flight=flight, scenario=ONE_CLOSE,
                                                 failsafe=FailsafeParams(touchdown_hold_s=1.0)))
     log = [json.loads(x) for x in (tmp_path / "flight.jsonl").read_text().splitlines()]

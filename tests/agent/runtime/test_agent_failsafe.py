@@ -23,6 +23,7 @@ from agent.cli.replay import replay
 from agent.runtime.agent import Agent
 from agent.config import AgentConfig, FailsafeParams, FlightParams, LinkParams, ScenarioParams
 from tests.agent.runtime.simproc import running_sim, start_sim, stop_sim
+from tests.agent.runtime.simthread import TWO_SHORT_LEGS
 
 
 def _events(path):
@@ -36,7 +37,7 @@ FS = FailsafeParams(touchdown_hold_s=1.0)
 
 
 def _agent(tmp_path, port, *, sorties=1, link=None, flight=None, close=True):
-    scenario = ScenarioParams(max_sorties=sorties, **(CLOSE if close else {}))
+    scenario = ScenarioParams(max_sorties=sorties, **(CLOSE if close is True else close or {}))
     cfg = AgentConfig(link=link or LinkParams(heartbeat_timeout_s=2.0, command_timeout_s=1.0),
                       flight=flight or FlightParams(converge_timeout_s=120.0),
                       scenario=scenario, failsafe=FS, flight_log=str(tmp_path / "flight.jsonl"))
@@ -162,7 +163,8 @@ def test_an_autopilot_reboot_mid_flight_is_resynced_and_the_sortie_flown_again(t
     reboot, re-requests its streams, ends the interrupted sortie (safe abort, 'rebooted') and flies it again."""
     async def go(tmp_path):
         sim, port = start_sim(2 * 3600)
-        agent = _agent(tmp_path, port, close=False)    # the reboot comes after 2 decisions, before the delivery
+        # the reboot comes after 2 decisions, before the delivery: a customer two legs out (1.12 km, not 2.6)
+        agent = _agent(tmp_path, port, close=TWO_SHORT_LEGS)
         out = {}
 
         async def reboot():
@@ -170,9 +172,11 @@ def test_an_autopilot_reboot_mid_flight_is_resynced_and_the_sortie_flown_again(t
             while not (agent.view.armed and agent.view.rel_alt_m > 20.0 and agent.counters["decisions"] >= 2):
                 await asyncio.sleep(0.05)
             out["killed_at_s"] = agent.view.t_s
-            stop_sim(sim, kill=True)
+            # off the agent's loop: a loaded machine takes seconds to start a process, and a blocked loop
+            # would stall the agent's own timers (its heartbeat, its link watch) instead of the vehicle's
+            await asyncio.to_thread(stop_sim, sim, kill=True)
             await asyncio.sleep(3.0)            # longer than the heartbeat timeout: the agent holds
-            sim, _ = start_sim(2 * 3600, port=port)
+            sim, _ = await asyncio.to_thread(start_sim, 2 * 3600, port=port)
 
         task = asyncio.create_task(reboot())
         try:
@@ -357,7 +361,7 @@ def test_a_vehicle_that_never_comes_back_ends_the_run_bounded(tmp_path):
         async def kill():
             while not (agent.view.armed and agent.view.rel_alt_m > 20.0):
                 await asyncio.sleep(0.05)
-            stop_sim(sim, kill=True)
+            await asyncio.to_thread(stop_sim, sim, kill=True)
 
         task = asyncio.create_task(kill())
         t0 = time.monotonic()
