@@ -15,7 +15,7 @@ from agent.config import FailsafeParams
 from agent.core._validate import ConfigError
 from agent.runtime.preflight import BLOCK, OK, WARN, companion_loss_decision
 from tests.agent.runtime.simproc import running_sim
-from tests.agent.runtime.test_preflight import _events, _ewr_agent, _lines
+from tests.agent.runtime.test_preflight import _events, _ewr_agent_here, _lines
 
 PX4_DEFAULTS = {"NAV_DLL_ACT": 0.0, "COM_OBC_LOSS_T": 20.0, "COM_OBL_RC_ACT": 0.0}    # px4-sitl README
 ARDU_DEFAULTS = {"FS_GCS_ENABLE": 0.0, "MAV_GCS_SYSID": 255.0, "SYSID_MYGCS": None}    # mavproxy-gcs-session.tlog
@@ -92,14 +92,15 @@ def _param_set(port: int, values: dict[str, tuple[float, int]]) -> dict[str, flo
 
 
 @pytest.mark.timeout(240)
-def test_check_against_sim_bridge_ardupilot(tmp_path):
+def test_check_against_sim_bridge_ardupilot(tmp_path, capsys):
     req = tmp_path / "agent.toml"
     req.write_text("[failsafe]\nrequire_companion_loss_action = true\n")
     with running_sim(duration_s=3600, speedup=10.0, extra=("--profile", "ardupilot")) as port:
-        default = _ewr_agent(port, tmp_path, "--check")
-        blocked = _ewr_agent(port, tmp_path, "--config", str(req))      # a run: launch_checks refuses to arm
+        # ewr agent's main in this process (test_preflight_power runs a blocked run as a real process)
+        default = _ewr_agent_here(capsys, port, tmp_path, "--check")
+        blocked = _ewr_agent_here(capsys, port, tmp_path, "--config", str(req))   # a run: launch_checks refuses to arm
         echo = _param_set(port, {"FS_GCS_ENABLE": (5.0, 2), "MAV_GCS_SYSID": (1.0, 4)})
-        fixed = _ewr_agent(port, tmp_path, "--check", "--config", str(req))
+        fixed = _ewr_agent_here(capsys, port, tmp_path, "--check", "--config", str(req))
     row = _lines(default.stdout)["companion loss"]
     assert default.returncode == 0 and row[0] == "WARN", default.stdout + default.stderr
     assert "FS_GCS_ENABLE = 0, MAV_GCS_SYSID = 255" in row[1]
@@ -115,14 +116,14 @@ def test_check_against_sim_bridge_ardupilot(tmp_path):
 
 
 @pytest.mark.timeout(240)
-def test_check_against_sim_bridge_px4(tmp_path):
+def test_check_against_sim_bridge_px4(tmp_path, capsys):
     """PX4 answers NAV_DLL_ACT byte-wise; even set to 3 (Land) it acts on a GCS link, not on this onboard
     controller's silence: the line stays WARN and names why."""
     import struct
     land_bytes = struct.unpack("<f", struct.pack("<i", 3))[0]
     with running_sim(duration_s=3600, speedup=10.0, extra=("--profile", "px4")) as port:
         echo = _param_set(port, {"NAV_DLL_ACT": (land_bytes, 6)})
-        p = _ewr_agent(port, tmp_path, "--check")
+        p = _ewr_agent_here(capsys, port, tmp_path, "--check")
     assert echo == {"NAV_DLL_ACT": land_bytes}
     row = _lines(p.stdout)["companion loss"]
     assert row[0] == "WARN" and "NAV_DLL_ACT = 3, COM_OBL_RC_ACT = 0, COM_OBC_LOSS_T = 20" in row[1], p.stdout

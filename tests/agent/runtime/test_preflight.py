@@ -86,6 +86,22 @@ def _ewr_agent(port, tmp_path, *args, timeout=240):
                            *args], cwd=REPO_ROOT, capture_output=True, text=True, timeout=timeout)
 
 
+def _ewr_agent_here(capsys, port, tmp_path, *args):
+    """The same ``ewr agent`` command line run by its ``main`` in this process (what it prints captured): for the
+    checks whose subject is the report, not the process boundary (the ready check, the check without a vehicle
+    and the power-model run stay real processes with their exit codes). Saves a Python start, the imports and
+    the kernel cache load per call."""
+    from types import SimpleNamespace
+
+    from agent.cli.agent import main
+
+    capsys.readouterr()
+    rc = main(["--mavlink", f"udpout:127.0.0.1:{port}", "--flight-log", str(tmp_path / "flight.jsonl"),
+               "--connect-timeout-s", "20", "--quiet", *args])
+    out = capsys.readouterr()
+    return SimpleNamespace(returncode=rc, stdout=out.out, stderr=out.err)
+
+
 def _lines(out: str) -> dict:
     rows = {}
     for ln in out.splitlines():
@@ -119,11 +135,11 @@ def test_check_on_a_ready_vehicle_reports_every_check_and_exits_0(tmp_path):
 
 
 @pytest.mark.timeout(300)
-def test_a_pack_far_from_the_models_e_max_blocks_the_check_and_the_run(tmp_path):
+def test_a_pack_far_from_the_models_e_max_blocks_the_check_and_the_run(tmp_path, capsys):
     uav = _uav_toml(tmp_path, 150.0)                              # the model thinks 150 Wh; the pack is 96 Wh
     with running_sim(duration_s=3600, speedup=10.0, extra=("--profile", "ardupilot")) as port:
-        chk = _ewr_agent(port, tmp_path, "--check", "--model-config", str(uav))
-        run = _ewr_agent(port, tmp_path, "--model-config", str(uav))
+        chk = _ewr_agent_here(capsys, port, tmp_path, "--check", "--model-config", str(uav))
+        run = _ewr_agent_here(capsys, port, tmp_path, "--model-config", str(uav))
     rows = _lines(chk.stdout)
     assert chk.returncode == 4, chk.stdout + chk.stderr
     assert rows["battery capacity"][0] == "BLOCK" and "150.0 Wh" in rows["battery capacity"][1]
@@ -193,9 +209,9 @@ def test_the_battery_reading_on_the_recorded_arducopter_delivery():
 
 
 @pytest.mark.timeout(240)
-def test_check_on_px4_reads_bat1_capacity(tmp_path):
+def test_check_on_px4_reads_bat1_capacity(tmp_path, capsys):
     with running_sim(duration_s=3600, speedup=10.0, extra=("--profile", "px4")) as port:
-        p = _ewr_agent(port, tmp_path, "--check")
+        p = _ewr_agent_here(capsys, port, tmp_path, "--check")
     rows = _lines(p.stdout)
     # PX4's defaults estimate no wind (EKF2_DRAG_CTRL 0) and no drag channel is calibrated: blocked, never armed
     assert p.returncode == 4, p.stdout + p.stderr
@@ -206,7 +222,7 @@ def test_check_on_px4_reads_bat1_capacity(tmp_path):
 
 
 @pytest.mark.timeout(240)
-def test_check_with_signing_required_on_a_signed_vehicle(tmp_path):
+def test_check_with_signing_required_on_a_signed_vehicle(tmp_path, capsys):
     """sim_bridge with a signing key (unsigned frames refused), the agent with the same key and
     require_signing = true: the signing check is OK (the vehicle's HEARTBEAT carries a valid signature)."""
     from agent.cli.keys import generate_key_file
@@ -216,7 +232,7 @@ def test_check_with_signing_required_on_a_signed_vehicle(tmp_path):
     cfg = tmp_path / "agent.toml"
     cfg.write_text(f'[link]\nsigning_key_file = "{key}"\nrequire_signing = true\n')
     with running_sim(duration_s=3600, speedup=10.0, extra=("--profile", "ardupilot", "--signing-key", str(key))) as port:
-        p = _ewr_agent(port, tmp_path, "--check", "--config", str(cfg))
+        p = _ewr_agent_here(capsys, port, tmp_path, "--check", "--config", str(cfg))
     rows = _lines(p.stdout)
     assert p.returncode == 0, p.stdout + p.stderr
     assert rows["signing"] == ("OK", "signed both ways, unsigned frames dropped")

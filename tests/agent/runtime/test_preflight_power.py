@@ -7,7 +7,7 @@ import pytest
 
 from agent.adapters.toml_config import REPO_ROOT
 from tests.agent.runtime.simproc import running_sim
-from tests.agent.runtime.test_preflight import _events, _ewr_agent, _lines
+from tests.agent.runtime.test_preflight import _events, _ewr_agent, _ewr_agent_here, _lines
 
 CALIBRATION = """
 [power_calibration]
@@ -22,12 +22,12 @@ margin_rel = 0.05
 
 
 @pytest.mark.timeout(300)
-def test_a_calibration_far_from_the_model_blocks_the_check_and_the_run(tmp_path):
+def test_a_calibration_far_from_the_model_blocks_the_check_and_the_run(tmp_path, capsys):
     uav = tmp_path / "uav.toml"
     uav.write_text((REPO_ROOT / "configs" / "uav.toml").read_text() + CALIBRATION)
     with running_sim(duration_s=3600, speedup=10.0, extra=("--profile", "ardupilot")) as port:
-        chk = _ewr_agent(port, tmp_path, "--check", "--model-config", str(uav))
-        run = _ewr_agent(port, tmp_path, "--model-config", str(uav))
+        chk = _ewr_agent_here(capsys, port, tmp_path, "--check", "--model-config", str(uav))
+        run = _ewr_agent(port, tmp_path, "--model-config", str(uav))      # a real process: a blocked run exits 4
     rows = _lines(chk.stdout)
     assert chk.returncode == 4, chk.stdout + chk.stderr
     assert rows["power model"][0] == "BLOCK" and "test airframe" in rows["power model"][1], chk.stdout
