@@ -114,9 +114,10 @@ class GroundStation:
         self.sock.close()
 
 
-# UAV 0's first customer 1.12 km out in two legs (578 m, 543 m) and back in two (seed 0's: 2.6 km in three):
-# a test about a leg, not the distance, flies this one
-TWO_SHORT_LEGS = dict(customers=8, seed=34)
+# UAV 0's first customer 1.56 km out in two legs (619 m, then 942 m: 2.4 s of wall time at 40x to act on the
+# second leg before the delivery, seed 0's second leg gave 2.7) and back in two (968 m); seed 0's is 2.6 km out
+# in three: a test about a leg, not the distance, flies this one
+TWO_LEGS = dict(customers=6, seed=40)
 
 
 def agent_for(port: int, tmp_path, *, sorties: int = 1, scenario: dict | None = None, **sections) -> Agent:

@@ -23,7 +23,7 @@ from agent.cli.replay import replay
 from agent.runtime.agent import Agent
 from agent.config import AgentConfig, FailsafeParams, FlightParams, LinkParams, ScenarioParams
 from tests.agent.runtime.simproc import running_sim, start_sim, stop_sim
-from tests.agent.runtime.simthread import TWO_SHORT_LEGS
+from tests.agent.runtime.simthread import TWO_LEGS
 
 
 def _events(path):
@@ -163,8 +163,8 @@ def test_an_autopilot_reboot_mid_flight_is_resynced_and_the_sortie_flown_again(t
     reboot, re-requests its streams, ends the interrupted sortie (safe abort, 'rebooted') and flies it again."""
     async def go(tmp_path):
         sim, port = start_sim(2 * 3600)
-        # the reboot comes after 2 decisions, before the delivery: a customer two legs out (1.12 km, not 2.6)
-        agent = _agent(tmp_path, port, close=TWO_SHORT_LEGS)
+        # the reboot comes after 2 decisions, before the delivery: a customer two legs out (1.56 km, not 2.6)
+        agent = _agent(tmp_path, port, close=TWO_LEGS)
         out = {}
 
         async def reboot():

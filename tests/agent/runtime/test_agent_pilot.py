@@ -12,7 +12,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from agent.config import FailsafeParams, FlightParams, PilotParams
 from agent.runtime.pilot import MODE_SETS, ModeWatch
-from tests.agent.runtime.simthread import (TWO_SHORT_LEGS, GroundStation, SimThread, agent_for, close, connected,
+from tests.agent.runtime.simthread import (TWO_LEGS, GroundStation, SimThread, agent_for, close, connected,
                                            make_vehicle)
 
 GUIDED, LOITER, RTL, LAND = 4, 5, 6, 9
@@ -123,7 +123,7 @@ def test_a_pilot_takeover_mid_sortie_is_never_fought_and_the_hand_back_resumes_c
 
     async def go(sim, gcs):
         agent = agent_for(sim.port, tmp_path, failsafe=FS, flight=FlightParams(converge_timeout_s=120.0),
-                          pilot=PilotParams(certify_period_s=0.5, takeover_grace_s=0.3), scenario=TWO_SHORT_LEGS)
+                          pilot=PilotParams(certify_period_s=0.5, takeover_grace_s=0.3), scenario=TWO_LEGS)
         out = {}
 
         async def pilot():
@@ -247,7 +247,7 @@ def test_a_hand_back_after_the_delivery_returns_to_a_certified_target(tmp_path):
 
     async def go(sim, gcs):
         agent = agent_for(sim.port, tmp_path, failsafe=FS, flight=FlightParams(converge_timeout_s=120.0),
-                          pilot=PilotParams(certify_period_s=0.5, takeover_grace_s=0.3), scenario=TWO_SHORT_LEGS)
+                          pilot=PilotParams(certify_period_s=0.5, takeover_grace_s=0.3), scenario=TWO_LEGS)
 
         async def pilot():
             await _until(lambda: agent._sortie is not None and agent._sortie.delivered

@@ -22,7 +22,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from agent.config import FailsafeParams, FlightParams, PilotParams
 from agent.runtime.pilot import ModeWatch, RcWatch
-from tests.agent.runtime.simthread import TWO_SHORT_LEGS, GroundStation, SimThread, agent_for, make_vehicle
+from tests.agent.runtime.simthread import GroundStation, SimThread, agent_for, make_vehicle
 
 GUIDED, LOITER = 4, 5
 FS = FailsafeParams(touchdown_hold_s=1.0, auto_disarm_wait_s=0.5, reassert_period_s=1.0)
@@ -78,7 +78,7 @@ def _fly_with_override(tmp_path, gcs_port_of, sim_port_for_agent=None, speedup=4
 
     async def go(sim, gcs, agent_port):
         agent = agent_for(agent_port, tmp_path, failsafe=FS, flight=FlightParams(converge_timeout_s=120.0),
-                          pilot=PilotParams(certify_period_s=0.5, rc_hold_s=0.3), scenario=TWO_SHORT_LEGS)
+                          pilot=PilotParams(certify_period_s=0.5, rc_hold_s=0.3))
 
         async def pilot():
             await _until(lambda: agent.counters["decisions"] >= 2 and agent._goto_node is not None
