@@ -31,6 +31,8 @@ def pytest_configure(config):
     each on this 2-core machine. The workers then load them from the cache (about a second)."""
     if hasattr(config, "workerinput") or not config.getoption("numprocesses", None):
         return
+    if config.getoption("help", False) or config.getoption("version", False) or config.getoption("collectonly", False):
+        return
     import time
 
     t0 = time.perf_counter()
