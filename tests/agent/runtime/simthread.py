@@ -114,11 +114,18 @@ class GroundStation:
         self.sock.close()
 
 
-def agent_for(port: int, tmp_path, *, sorties: int = 1, **sections) -> Agent:
-    """An agent for the in-process vehicle (short link timeouts); ``sections``: AgentConfig fields."""
+# UAV 0's first customer 1.56 km out in two legs (619 m, then 942 m: 2.4 s of wall time at 40x to act on the
+# second leg before the delivery, seed 0's second leg gave 2.7) and back in two (968 m); seed 0's is 2.6 km out
+# in three: a test about a leg, not the distance, flies this one
+TWO_LEGS = dict(customers=6, seed=40)
+
+
+def agent_for(port: int, tmp_path, *, sorties: int = 1, scenario: dict | None = None, **sections) -> Agent:
+    """An agent for the in-process vehicle (short link timeouts); ``scenario``: ScenarioParams fields
+    (customers, seed), ``sections``: AgentConfig fields."""
     sections.setdefault("link", LinkParams(heartbeat_timeout_s=2.0, command_timeout_s=0.5))
-    cfg = AgentConfig(scenario=ScenarioParams(max_sorties=sorties), flight_log=str(tmp_path / "flight.jsonl"),
-                      **sections)
+    cfg = AgentConfig(scenario=ScenarioParams(max_sorties=sorties, **(scenario or {})),
+                      flight_log=str(tmp_path / "flight.jsonl"), **sections)
     return Agent(cfg, load_model_params(), f"udpout:127.0.0.1:{port}")
 
 

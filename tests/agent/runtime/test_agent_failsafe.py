@@ -21,8 +21,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from agent.adapters.toml_config import REPO_ROOT, load_model_params
 from agent.cli.replay import replay
 from agent.runtime.agent import Agent
-from agent.config import AgentConfig, FlightParams, LinkParams, ScenarioParams
+from agent.config import AgentConfig, FailsafeParams, FlightParams, LinkParams, ScenarioParams
 from tests.agent.runtime.simproc import running_sim, start_sim, stop_sim
+from tests.agent.runtime.simthread import TWO_LEGS
 
 
 def _events(path):
@@ -30,13 +31,16 @@ def _events(path):
 
 
 CLOSE = dict(customers=6, seed=4)   # UAV 0's first customer 0.77 km out (seed 0's: 2.6 km): failsafe paths, not distance
+# touchdown evidence held 1 s of wall time, not 3 (40 vehicle seconds at 40x): every test here ends on the ground;
+# the hold rule itself is test_agent_touchdown's
+FS = FailsafeParams(touchdown_hold_s=1.0)
 
 
 def _agent(tmp_path, port, *, sorties=1, link=None, flight=None, close=True):
-    scenario = ScenarioParams(max_sorties=sorties, **(CLOSE if close else {}))
+    scenario = ScenarioParams(max_sorties=sorties, **(CLOSE if close is True else close or {}))
     cfg = AgentConfig(link=link or LinkParams(heartbeat_timeout_s=2.0, command_timeout_s=1.0),
                       flight=flight or FlightParams(converge_timeout_s=120.0),
-                      scenario=scenario, flight_log=str(tmp_path / "flight.jsonl"))
+                      scenario=scenario, failsafe=FS, flight_log=str(tmp_path / "flight.jsonl"))
     agent = Agent(cfg, load_model_params(), f"udpout:127.0.0.1:{port}")
     agent.acked = []
     command = agent.command
@@ -159,7 +163,8 @@ def test_an_autopilot_reboot_mid_flight_is_resynced_and_the_sortie_flown_again(t
     reboot, re-requests its streams, ends the interrupted sortie (safe abort, 'rebooted') and flies it again."""
     async def go(tmp_path):
         sim, port = start_sim(2 * 3600)
-        agent = _agent(tmp_path, port, close=False)    # the reboot comes after 2 decisions, before the delivery
+        # the reboot comes after 2 decisions, before the delivery: a customer two legs out (1.56 km, not 2.6)
+        agent = _agent(tmp_path, port, close=TWO_LEGS)
         out = {}
 
         async def reboot():
@@ -167,9 +172,11 @@ def test_an_autopilot_reboot_mid_flight_is_resynced_and_the_sortie_flown_again(t
             while not (agent.view.armed and agent.view.rel_alt_m > 20.0 and agent.counters["decisions"] >= 2):
                 await asyncio.sleep(0.05)
             out["killed_at_s"] = agent.view.t_s
-            stop_sim(sim, kill=True)
+            # off the agent's loop: a loaded machine takes seconds to start a process, and a blocked loop
+            # would stall the agent's own timers (its heartbeat, its link watch) instead of the vehicle's
+            await asyncio.to_thread(stop_sim, sim, kill=True)
             await asyncio.sleep(3.0)            # longer than the heartbeat timeout: the agent holds
-            sim, _ = start_sim(2 * 3600, port=port)
+            sim, _ = await asyncio.to_thread(start_sim, 2 * 3600, port=port)
 
         task = asyncio.create_task(reboot())
         try:
@@ -200,7 +207,8 @@ def test_sigterm_mid_flight_rtl_arrives_at_the_sim_and_the_exit_code_says_so(tmp
     """``ewr agent`` as a subprocess; SIGTERM once it is flying an edge. It must command RTL (sim_bridge
     acknowledges it and lands), wait for touchdown, log the reason and exit 3."""
     cfg = tmp_path / "agent.toml"
-    cfg.write_text("[link]\nheartbeat_timeout_s = 2.0\ncommand_timeout_s = 1.0\n[scenario]\nmax_sorties = 1\n")
+    cfg.write_text("[link]\nheartbeat_timeout_s = 2.0\ncommand_timeout_s = 1.0\n[scenario]\nmax_sorties = 1\n"
+                   "[failsafe]\ntouchdown_hold_s = 1.0\n")
     flight_log = tmp_path / "flight.jsonl"
     with running_sim(duration_s=2 * 3600) as port:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -353,7 +361,7 @@ def test_a_vehicle_that_never_comes_back_ends_the_run_bounded(tmp_path):
         async def kill():
             while not (agent.view.armed and agent.view.rel_alt_m > 20.0):
                 await asyncio.sleep(0.05)
-            stop_sim(sim, kill=True)
+            await asyncio.to_thread(stop_sim, sim, kill=True)
 
         task = asyncio.create_task(kill())
         t0 = time.monotonic()
