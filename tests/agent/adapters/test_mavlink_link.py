@@ -19,7 +19,7 @@ def _vehicle(sysid=1):
     return m
 
 
-async def _exchange(frames, *, signing_key=None, require=False):
+async def _exchange(frames, *, signing_key=None, require=False, done=None):
     got = []
     link = await open_link("udpin:127.0.0.1:0", got.append, source_system=1, target_system=1,
                            signing_key=signing_key, require_signing=require)
@@ -29,9 +29,9 @@ async def _exchange(frames, *, signing_key=None, require=False):
     try:
         for f in frames:
             s.sendto(f, ("127.0.0.1", port))
-        for _ in range(200):  # bounded wait for the loop to drain the socket
-            await asyncio.sleep(0.005)
-            if link.stats.rx_frames + sum(link.stats.rejected.values()) >= len(frames):
+        for _ in range(400):  # bounded wait for the loop to drain the socket: every frame sorted (a corrupted
+            await asyncio.sleep(0.005)   # frame can count as more than one bad frame, so counts alone do not tell)
+            if done(link.stats) if done else link.stats.rx_frames + sum(link.stats.rejected.values()) >= len(frames):
                 break
         # and the link answers the peer it heard
         link.send(mav.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
@@ -50,7 +50,9 @@ def test_valid_wrong_system_bad_crc_and_nan_frames_are_sorted_and_counted():
     bad = bytearray(mav.MAVLink_attitude_message(1000, 0.1, 0.2, 0.3, 0, 0, 0).pack(v))
     bad[-1] ^= 0xFF  # corrupt the CRC
     nan = mav.MAVLink_attitude_message(1000, math.nan, 0.2, 0.3, 0, 0, 0).pack(v)
-    got, link, reply = asyncio.run(_exchange([good, wrong, bytes(bad), nan]))
+    got, link, reply = asyncio.run(_exchange([good, wrong, bytes(bad), nan], done=lambda st: (
+        st.rx_frames >= 1 and st.rejected["wrong_system"] >= 1 and st.rejected["non_finite"] >= 1
+        and st.rejected["bad_frame"] >= 1)))
     assert [m.get_type() for m in got] == ["HEARTBEAT"]
     assert link.stats.rejected["wrong_system"] == 1
     assert link.stats.rejected["non_finite"] == 1

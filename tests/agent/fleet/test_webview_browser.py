@@ -74,7 +74,8 @@ def test_demo_fleet_view_in_headless_chromium(tmp_path):
             return_margins.extend(u["margin_wh"] for u in st["uavs"] if u["phase"] in RETURNING)
             return st if any(u["phase"] in FLYING and u["e_rem_wh"] is not None for u in st["uavs"]) else None
         st = _wait("a UAV in flight in /api/state", flying, 60.0)
-        assert [u["id"] for u in st["uavs"]] == [0, 1, 2] and st["deliveries"]["total"] == 7
+        # --sorties 1: the mission assigns each of the 3 UAVs its first customer (a hand-back keeps the id)
+        assert [u["id"] for u in st["uavs"]] == [0, 1, 2] and st["deliveries"]["total"] == 3
         for u in st["uavs"]:
             assert set(u) == set(STATE_UAV_FIELDS)
         up = [u for u in st["uavs"] if u["phase"] in FLYING]
@@ -108,7 +109,7 @@ def test_demo_fleet_view_in_headless_chromium(tmp_path):
                           " phases: [...document.querySelectorAll('.card .phase')].map(e => e.textContent),"
                           " margins: [...document.querySelectorAll('.card .margin')].map(e => e.textContent),"
                           " plots: document.querySelectorAll('.card .plot polyline.erem').length})")
-            assert int(page["d"]) == final["deliveries"]["delivered"] >= 1 and page["t"] == "7"
+            assert int(page["d"]) == final["deliveries"]["delivered"] >= 1 and page["t"] == "3"
             assert page["phases"] == [u["phase"] for u in final["uavs"]]      # the page shows the state
             assert page["margins"] == [f"{u['margin_wh']:.1f} Wh" for u in final["uavs"]]
             flown = sum(len(u["track"]) > 1 for u in final["uavs"])     # a sortie refused at launch has none
