@@ -29,7 +29,9 @@ lock goes with the descriptor (close or death). SQLite's own locks are POSIX ``f
 The coordinator's own marks (a UAV whose liveliness disappeared: ``in_flight -> aborted``, reason
 ``uav_lost``) are ``source = 'coordinator'`` events at the row's current ``last_event_seq``; they
 do not consume UAV sequence numbers, so a UAV that was only partitioned and reports again with a
-higher ``event_seq`` restores the truth. Nothing is ever deleted.
+higher ``event_seq`` restores the truth; so are hand-backs and hand-ons (:meth:`Ledger.hand_back`,
+:meth:`Ledger.hand_on`: the row closes ``aborted`` and the delivery gets a new ``assigned`` row of another
+UAV, or the truck, in one transaction). Nothing is ever deleted.
 
 Durability: WAL journal, ``synchronous = FULL``, one ``BEGIN IMMEDIATE`` transaction per update;
 reopening the file restores every row (restart without losing or duplicating a delivery). The
@@ -177,7 +179,7 @@ class Ledger:
                               "is it an SQLite file written by 'ewr coordinator'?") from None
         self.counters: dict[str, int] = {"applied": 0, "duplicate": 0, "stale": 0, "after_terminal": 0,
                                          "unassigned": 0, "seq_out_of_range": 0, "uav_lost_marks": 0,
-                                         "handed_back": 0}
+                                         "handed_back": 0, "handed_on": 0}
 
     # ------------------------------------------------------------------ lifecycle
     def close(self) -> None:
@@ -314,6 +316,19 @@ class Ledger:
         followed by ``; handed back to uav <k>`` (or ``; handed back to the truck``), and a coordinator event; with
         ``to_uav`` the delivery gets a row of that UAV, ``assigned`` (an existing non-terminal row of it is
         assigned again). False (nothing changed) unless the row of ``from_uav`` exists and is ``aborted``."""
+        return self._hand(delivery_id, from_uav, to_uav, reason=reason, t_s=t_s, from_state="aborted")
+
+    def hand_on(self, delivery_id: str, from_uav: int, to_uav: int | None, *, reason: str,
+                t_s: float | None = None) -> bool:
+        """A delivery held ``assigned`` by a UAV that is gone, handed on (recourse): in one transaction its row
+        becomes ``aborted``, ``reason`` followed by ``; handed back to ...``, and the delivery goes to ``to_uav``
+        as in :meth:`hand_back`. False (nothing changed) unless that row exists and is still ``assigned``: the
+        ledger is the source of truth, so a second call (a restarted coordinator) hands nothing twice, and a row
+        its UAV already started (``in_flight``) is never taken from it."""
+        return self._hand(delivery_id, from_uav, to_uav, reason=reason, t_s=t_s, from_state="assigned")
+
+    def _hand(self, delivery_id: str, from_uav: int, to_uav: int | None, *, reason: str, t_s: float | None,
+              from_state: str) -> bool:
         now = self._clock()
         where = "the truck" if to_uav is None else f"uav {int(to_uav)}"
         why = f"{reason[:400]}; handed back to {where}"
@@ -321,10 +336,11 @@ class Ledger:
             row = self._db.execute("SELECT state, last_event_seq, mission_id, customer_node, tour_order FROM "
                                    "deliveries WHERE delivery_id = ? AND uav_id = ?",
                                    (str(delivery_id), int(from_uav))).fetchone()
-            if row is None or row[0] != "aborted":
+            if row is None or row[0] != from_state:
                 return False
-            self._db.execute("UPDATE deliveries SET reason = ?, updated_t_s = ?, updated_wall_s = ? "
-                             "WHERE delivery_id = ? AND uav_id = ?", (why, t_s, now, str(delivery_id), int(from_uav)))
+            self._db.execute("UPDATE deliveries SET state = 'aborted', reason = ?, updated_t_s = ?, "
+                             "updated_wall_s = ? WHERE delivery_id = ? AND uav_id = ?",
+                             (why, t_s, now, str(delivery_id), int(from_uav)))
             # (a coordinator mark at the same sequence, a uav_lost one, is kept: the row's reason says the rest)
             self._db.execute("INSERT OR IGNORE INTO events(delivery_id, uav_id, event_seq, source, state, reason, "
                              "t_s, wall_s, applied) VALUES (?, ?, ?, 'coordinator', 'aborted', ?, ?, ?, 1)",
@@ -338,7 +354,7 @@ class Ledger:
                     "updated_wall_s = excluded.updated_wall_s WHERE deliveries.state NOT IN ('delivered', 'failed')",
                     (str(delivery_id), int(to_uav), row[2], int(row[3]), int(row[4]),
                      f"handed over by uav {int(from_uav)}: {reason}"[:500], t_s, now))
-        self.counters["handed_back"] += 1
+        self.counters["handed_back" if from_state == "aborted" else "handed_on"] += 1
         return True
 
     # ------------------------------------------------------------------ queries

@@ -542,9 +542,10 @@ class Coordinator:
                 pass
 
     async def _grace_check(self) -> None:
-        """After a (re)start: UAVs with in-flight rows whose token did not come back are lost."""
+        """After a (re)start: UAVs with in-flight rows, or handed rows still ``assigned``, whose token did not come
+        back are lost."""
         await asyncio.sleep(self.cfg.rates.lost_grace_s)
-        for uav in sorted(self.ledger.in_flight_uavs() - self.alive):
+        for uav in sorted((self.ledger.in_flight_uavs() | self._handed_uavs()) - self.alive):
             self._mark_lost(uav, "uav_lost")
 
     # ------------------------------------------------------------------ handlers (loop thread)
@@ -643,12 +644,7 @@ class Coordinator:
         its run, and a delivery handed to it would stay ``assigned``) (:func:`agent.core.sortie.hand_back_to`),
         else to the truck (None); recorded in the ledger with ``reason`` and published at once. Raises
         ``ValueError`` for a delivery that is not ``aborted`` there."""
-        from agent.core.sortie import hand_back_to
-
-        had = {self._mission_deliveries[delivery_id][0], *self._holders.get(delivery_id, ())} \
-            if delivery_id in self._mission_deliveries else set()
-        busy = {r.uav_id for r in self.ledger.rows(self.mission.mission_id) if r.state in ("assigned", "in_flight")}
-        to = hand_back_to(uav_id, [u for u in sorted(self.alive) if (u not in had and u in busy) or u == uav_id])
+        to = self._next_holder(delivery_id, uav_id)
         if not self.ledger.hand_back(delivery_id, uav_id, to, reason=reason, t_s=self.mission_time_s()):
             raise ValueError(f"hand back {delivery_id!r} of uav {uav_id}: no aborted row of that UAV in the ledger")
         if to is not None:
@@ -659,6 +655,51 @@ class Coordinator:
         log.info("recourse: %s of uav %d handed back to %s (%s)", delivery_id, uav_id,
                  "the truck" if to is None else f"uav {to}", reason)
         return to
+
+    def _next_holder(self, delivery_id: str, from_uav: int) -> int | None:
+        """:func:`agent.core.sortie.hand_back_to` over the live UAVs that never had ``delivery_id`` and still hold
+        an open (``assigned`` or ``in_flight``) row; None: the truck."""
+        from agent.core.sortie import hand_back_to
+
+        had = {self._mission_deliveries[delivery_id][0], *self._holders.get(delivery_id, ())} \
+            if delivery_id in self._mission_deliveries else set()
+        busy = {r.uav_id for r in self.ledger.rows(self.mission.mission_id) if r.state in ("assigned", "in_flight")}
+        return hand_back_to(from_uav, [u for u in sorted(self.alive) if u not in had and u in busy and u != from_uav])
+
+    def hand_on_lost(self, uav_id: int) -> list[tuple[str, int | None]]:
+        """Recourse for a UAV declared lost (its liveliness token gone, or not back ``lost_grace_s`` after a
+        restart): each delivery *handed to it* (not its own tour's) that it still holds ``assigned`` goes on by the
+        hand-back rule (:meth:`_next_holder`: another live UAV still flying its queue, else the truck), its row
+        closed ``aborted`` with the reason ``handed on: uav <k> lost; handed back to ...`` (:meth:`Ledger.hand_on`).
+        The ledger decides: a row already handed on is no longer ``assigned``, so a restarted coordinator never
+        hands it twice. Never an ``in_flight`` row: a UAV whose link dropped in flight may still be flying it, so it
+        stays with it (``aborted`` / ``uav_lost`` until its own later event says otherwise). Its own tour's rows stay
+        its own too: the agent knows its tour from the mission and flies it through a partition (and a later run
+        flies what is left), so handing those on would fly them twice. A UAV that comes back is not given back what
+        was handed on: its row stays closed and it flies what it still holds. Returns ``(delivery_id, to)``."""
+        out: list[tuple[str, int | None]] = []
+        why = f"handed on: uav {int(uav_id)} lost"
+        for r in self.ledger.rows(self.mission.mission_id):
+            owner = self._mission_deliveries.get(r.delivery_id)
+            if r.uav_id != uav_id or r.state != "assigned" or owner is None or owner[0] == uav_id:
+                continue
+            to = self._next_holder(r.delivery_id, uav_id)
+            if not self.ledger.hand_on(r.delivery_id, uav_id, to, reason=why, t_s=self.mission_time_s()):
+                continue
+            if to is not None:
+                self._holders.setdefault(r.delivery_id, set()).add(to)
+            self.handed_back.append((r.delivery_id, uav_id, to, why))
+            self.counters["handed_on_lost" if to is not None else "handed_to_truck"] += 1
+            self._assign_dirty = True
+            out.append((r.delivery_id, to))
+            log.info("recourse: %s held by lost uav %d handed on to %s", r.delivery_id, uav_id,
+                     "the truck" if to is None else f"uav {to}")
+        return out
+
+    def _handed_uavs(self) -> set[int]:
+        """UAVs holding an ``assigned`` row of a delivery handed to them (not their own tour's)."""
+        return {r.uav_id for r in self.ledger.rows(self.mission.mission_id) if r.state == "assigned"
+                and r.delivery_id in self._mission_deliveries and self._mission_deliveries[r.delivery_id][0] != r.uav_id}
 
     def _on_event(self, ev: DeliveryEvent) -> None:
         why = self.event_check(ev)
@@ -710,6 +751,7 @@ class Coordinator:
             self.lost_log.append((uav, marked))
             self._assign_dirty = True
             log.info("uav %d lost: %d in-flight deliveries marked aborted (%s)", uav, len(marked), reason)
+        self.hand_on_lost(uav)
 
     def ledger_page(self, offset: int, limit: int) -> LedgerPage:
         """Mission rows ``offset ..`` (at most ``limit``, capped by ``[ledger] page_size``)."""
