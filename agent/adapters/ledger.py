@@ -390,6 +390,12 @@ class Ledger:
         return {(r[0], int(r[1])): int(r[2]) for r in self._db.execute(
             "SELECT delivery_id, uav_id, last_event_seq FROM deliveries").fetchall()}
 
+    def open_holders(self, delivery_id: str) -> set[int]:
+        """UAVs whose row of ``delivery_id`` is ``assigned``, ``in_flight`` or ``delivered`` (someone has it)."""
+        return {int(r[0]) for r in self._db.execute(
+            "SELECT uav_id FROM deliveries WHERE delivery_id = ? AND state IN ('assigned', 'in_flight', 'delivered')",
+            (str(delivery_id),)).fetchall()}
+
     def in_flight_uavs(self) -> set[int]:
         return {int(r[0]) for r in self._db.execute(
             "SELECT DISTINCT uav_id FROM deliveries WHERE state = 'in_flight'").fetchall()}

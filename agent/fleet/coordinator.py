@@ -724,7 +724,14 @@ class Coordinator:
             self._assign_dirty = True
             log.info("ledger: %s uav %d -> %s (seq %d)", ev.delivery_id, ev.uav_id, res.state, ev.event_seq)
             if res.state == "aborted" and ev.reason.startswith(HAND_BACK_PREFIXES):
-                self.hand_back(ev.delivery_id, ev.uav_id, ev.reason)
+                if self.ledger.open_holders(ev.delivery_id) - {ev.uav_id}:
+                    # another UAV has it already (handed on while this one was lost, and this one, back, hands
+                    # back its stale copy): handing it again would give it to two
+                    self.counters["hand_back_held_elsewhere"] += 1
+                    log.info("recourse: %s of uav %d not handed back: another UAV holds it", ev.delivery_id,
+                             ev.uav_id)
+                else:
+                    self.hand_back(ev.delivery_id, ev.uav_id, ev.reason)
 
     def _on_presence(self, p: Presence) -> None:
         try:

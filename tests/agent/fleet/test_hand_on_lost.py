@@ -66,7 +66,14 @@ def test_a_lost_uavs_handed_delivery_goes_on_and_its_in_flight_one_stays(tmp_pat
                 c1b.report_delivery(d_fly, "in_flight")
                 assert await c1b.wait_acked(5.0)
                 assert co.ledger.get(d_fly, 1).state == "in_flight"
+                # its stale hand-back of what was handed on (sent before it saw the new assignment) is not handed
+                # again: UAV 2 holds it
+                c1b.report_delivery(d_wait, "aborted", reason="handed back: not flown by uav 1 (run ended)")
+                assert await c1b.wait_acked(5.0)
+                assert co.counters["hand_back_held_elsewhere"] == 1
             assert co.ledger.get(d_wait, 2).state == "assigned" and co.counters["handed_on_lost"] == 1
+            assert co.ledger.open_holders(d_wait) == {2} and "handed_to_truck" not in co.counters
+            assert len(co.handed_back) == 3     # two refusals by UAV 0, one hand-on
     run(main(), 90.0)
 
 
