@@ -29,7 +29,12 @@ What it does, over one :class:`~agent.adapters.zenoh_link.ZenohLink` session:
   back what it will not fly) (a new ``assigned`` row of
   it, published at once), else to the truck; the refusing UAV's row keeps ``aborted``, its reason followed by
   ``; handed back to uav <k>`` / ``; handed back to the truck`` (``Ledger.hand_back``). A delivery is handed on
-  at most once per UAV (a UAV that already had it is never chosen again), so it cannot circle;
+  at most once per UAV (a UAV that already had it is never chosen again), so it cannot circle, and not again
+  while another UAV holds it (``hand_back_held_elsewhere``). A UAV declared lost (token gone, or not back
+  ``lost_grace_s`` after a restart) has each delivery handed to it that it still holds ``assigned`` handed on by
+  the same rule, reason ``handed on: uav <k> lost`` (:meth:`Coordinator.hand_on_lost`, ``Ledger.hand_on``: the
+  ledger decides, so a restart hands nothing twice); never an ``in_flight`` one (it may still be flying it), nor
+  its own tour's (it flies those through a partition); a UAV that comes back is not given back what was handed on;
 * serves the ledger on the ``ewr/<fleet>/ledger`` queryable, in pages (``?offset=<n>;limit=<m>``);
 * keeps the truck plan's revisions in the ledger (meta ``truck_plan:<mission_id>``): a restarted
   coordinator publishes the revised plan, not the mission's.
