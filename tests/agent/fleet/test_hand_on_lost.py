@@ -11,6 +11,7 @@ import asyncio
 from agent.adapters.ledger import Ledger
 from agent.fleet.client import FleetClient
 from agent.fleet.coordinator import Coordinator, load_mission
+from agent.fleet.messages import DeliveryEvent
 from tests.agent.fleet.test_hand_back import REFUSED, _cfg
 from tests.agent.fleet.test_zenoh_fleet import run, until
 
@@ -118,3 +119,23 @@ def test_lost_while_the_coordinator_was_down_goes_to_the_truck_once(tmp_path):
     with Ledger(cfg.ledger.path) as led:
         assert len(_hand_ons(led)) == 1
         assert all(led.get(d, u).state == "assigned" for d, u, _, _ in mission.deliveries if d != d0)  # own tours
+
+
+def test_ledger_hand_on_takes_only_an_assigned_row_once(tmp_path):
+    """``Ledger.hand_on`` on the SQLite file alone: an ``assigned`` row is closed and the delivery goes on, in one
+    transaction; a second call, an ``in_flight`` row or a missing one change nothing; all survives a reopen."""
+    path = tmp_path / "ledger.sqlite"
+    with Ledger(path) as led:
+        led.assign("m", [("m:c1", 1, 1, 0), ("m:c2", 1, 2, 1)])
+        assert led.apply_event(DeliveryEvent("m:c2", 1, 1, "in_flight", 5.0, "", 0.0)).applied
+        assert led.hand_on("m:c1", 1, 2, reason=LOST1, t_s=7.0)
+        assert not led.hand_on("m:c1", 1, 0, reason=LOST1)            # already handed on
+        assert not led.hand_on("m:c2", 1, 2, reason=LOST1)            # in flight: stays with UAV 1
+        assert not led.hand_on("m:c9", 1, 2, reason=LOST1)            # no such row
+        assert led.counters["handed_on"] == 1
+    with Ledger(path) as led:
+        assert not led.hand_on("m:c1", 1, 0, reason=LOST1)            # the file remembers
+        assert led.get("m:c1", 1).state == "aborted" and led.get("m:c1", 1).reason == f"{LOST1}; handed back to uav 2"
+        assert led.get("m:c1", 2).state == "assigned" and led.get("m:c1", 0) is None
+        assert led.get("m:c2", 1).state == "in_flight" and led.get("m:c2", 2) is None
+        assert led.open_holders("m:c1") == {2} and len(_hand_ons(led)) == 1
