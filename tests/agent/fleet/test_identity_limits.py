@@ -87,11 +87,18 @@ def test_one_identity_flooding_never_drops_or_delays_another(tmp_path, pki):
                 await task
             assert ack_s < 1.0, f"UAV 0's event waited {ack_s:.2f} s behind UAV 1's flood"
             assert co.ledger.get(d0[0], 0).state == "in_flight"       # not UAV 1's forged "failed"
+            # Zenoh's sender drops 100 kB puts itself under congestion (congestion control DROP): under load every
+            # one of the 200 can be dropped before the coordinator sees it (CI: KeyError 'telemetry_oversize'). The
+            # refusal is what is tested, not the transport: sent again, unloaded, until one arrives (bounded)
+            for _ in range(30):
+                if co.summary()["limits"]["per_identity"].get("uav-1", {}).get("telemetry_oversize", 0) >= 1:
+                    break
+                atk.put_raw(k.uav(1, "status"), big)
+                await asyncio.sleep(0.1)
             lim = co.summary()["limits"]
             assert lim["identity"].startswith("acl: certificate common name + user name")
             u1, u0 = lim["per_identity"]["uav-1"], lim["per_identity"]["uav-0"]
-            # (Zenoh's sender drops some of the 100 kB ones itself: congestion control DROP)
-            assert u1["telemetry_rate_limited"] > 2000 and u1["telemetry_oversize"] >= 1
+            assert u1["telemetry_rate_limited"] > 2000 and u1.get("telemetry_oversize", 0) >= 1
             assert u1["bytes"] < 100_000             # no 100 kB message was ever admitted (refused before a copy)
             assert u1["delivery_rate_limited"] > 0
             assert co.refused_by("uav-1") == sum(v for kk, v in u1.items() if not kk.endswith("_admitted") and kk != "bytes")
