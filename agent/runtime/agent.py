@@ -10,10 +10,13 @@ object given only the ports it uses (:mod:`agent.runtime.ports`, like MAVSDK's p
     failsafe_ctl  Failsafe       (failsafe.py)  ground evidence, the one failsafe, the disarm
     launch_ctl    Launch         (launch.py)    ready, GUIDED, arm, takeoff, with the retries
     takeover_ctl  Takeover       (takeover.py)  a vehicle found in the air at start
+    sortie_ctl    SortieEffects  (sortie_host.py) the sortie driver's effects: decide, reposition, arrive,
+                                                divert, land, the cruise speed; the sortie's state
 
 The Agent itself decodes the vehicle's messages and implements the Telemetry, Commands, MissionFrame,
-SortieHooks, ReturnFlight, AutopilotInfo and LaunchHooks ports over the link; the sortie flow (the core
-driver's effects: :class:`SortieHost`, and :class:`PilotHost` under a pilot) is still a mixin on its state. The capabilities'
+SortieHooks, ReturnFlight, AutopilotInfo, LaunchHooks and SortieServices ports over the link (the sortie's names
+that the pilot flow, the status line, the CLI and tests use on the Agent are thin delegations to ``sortie_ctl``); the
+flow under a pilot (:class:`PilotHost`) is still a mixin on the Agent's state. The capabilities'
 rules are unit-tested on an in-process fake autopilot (tests/agent/runtime/fakes.py). Supervised tasks:
 heartbeat out at 1 Hz, link watchdog, and the mission task, which is an explicit state machine
 whose every step checks the previous result, failsafe first:
@@ -29,7 +32,7 @@ rejects and counts bad values.
 
 One failsafe path (:meth:`Agent.failsafe`) ends every other failure: a refused or unanswered command,
 an exception, a flight timeout, a loss of headway or an energy burn beyond the certificate when no divert
-to a certified target exists (:meth:`SortieHost.divert`), a vehicle left unobserved by a stale stream
+to a certified target exists (:meth:`SortieEffects.divert`), a vehicle left unobserved by a stale stream
 (:mod:`agent.runtime.watchdog`), SIGTERM / SIGINT. It logs the reason; on the ground and armed it only
 disarms; in the air it commands RTL (LAND where it is when that is the safer choice), falling back to the
 mode change and then LAND if the autopilot refuses, re-asserts it if another client cancels it, and waits
@@ -51,6 +54,7 @@ import logging
 import math
 import struct
 import time
+from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -73,10 +77,11 @@ from agent.core.battery import pack_voltage_v
 from agent.runtime.frame import BOOT_CLOCKED, initial_origin, start_node
 from agent.runtime.link import VehicleLink
 from agent.runtime.preflight import PreflightBlocked, launch_checks, scenario_mismatch
+from agent.runtime.preflight import speed_limit as preflight_speed_limit
 from agent.runtime.failsafe import Failsafe
 from agent.runtime.launch import Launch
 from agent.runtime.pilot import PilotControl, PilotHost
-from agent.runtime.sortie_host import Diverted, SortieHost
+from agent.runtime.sortie_host import Diverted, SortieEffects
 from agent.runtime.takeover import Takeover
 from agent.runtime.watchdog import StreamWatchdog
 
@@ -85,14 +90,22 @@ _INT_PARAM_TYPES = (mav.MAV_PARAM_TYPE_UINT8, mav.MAV_PARAM_TYPE_INT8, mav.MAV_P
                     mav.MAV_PARAM_TYPE_INT16, mav.MAV_PARAM_TYPE_UINT32, mav.MAV_PARAM_TYPE_INT32)
 
 
-class Agent(PilotHost, SortieHost):
+def _sortie_attr(name: str) -> Any:
+    """The sortie's effects' (:class:`SortieEffects`) ``name`` as the Agent's, read and written there: the
+    pilot flow (still a mixin), the status line, the CLI and tests use these names on the Agent, and a test
+    that replaces one on the Agent (``agent._on_event = ...``) replaces it where the sortie calls it."""
+    return property(lambda self: getattr(self.sortie_ctl, name),
+                    lambda self, value: setattr(self.sortie_ctl, name, value))
+
+
+class Agent(PilotHost):
     """One companion agent flying one UAV's assigned sorties."""
 
     def __init__(self, cfg: AgentConfig, params: ModelParams, mavlink: str, *, flight_log: str | None = None,
                  estimator: WindEstimator | None = None, fleet=None, scenario=None):
         """``fleet``: an optional :class:`agent.fleet.client.FleetClient` (the coordinator's assignment,
         truck plan and fleet wind in; status, estimates, plans and delivery events out)."""
-        self.cfg, self.params, self.mavlink_spec = cfg, params, mavlink
+        self.cfg, self.mavlink_spec = cfg, mavlink
         sc = scenario or generate_scenario(cfg.scenario.customers, cfg.scenario.uavs, seed=cfg.scenario.seed)
         self.scenario = sc
         self.fleet = fleet
@@ -108,13 +121,10 @@ class Agent(PilotHost, SortieHost):
         self.log = FlightLog(flight_log or cfg.flight_log)
         self.link: MavlinkLink | None = None
         self._mission_q: asyncio.Queue = asyncio.Queue(maxsize=64)
-        self._prev_mean = None
         self.results: list[dict] = []
         self._tick: asyncio.Event | None = None   # set on every position update (event-driven waits)
         self._pos_wall = math.nan                  # wall time of the latest position message
         self.latencies_ms: list[float] = []        # telemetry arrival -> command sent, per decision
-        self._decision_pos_wall = math.nan
-        self._sortie = None
         self.counters = {"decisions": 0, "commands": 0, "command_retries": 0, "holds": 0, "flight_timeouts": 0,
                          "failsafes": 0, "reboots": 0, "disarm_refused": 0}
         self._seen: dict[int, float] = {}          # message id -> wall time last accepted (stream checks)
@@ -124,7 +134,6 @@ class Agent(PilotHost, SortieHost):
         self.stop_reason: str | None = None
         self._stop_count = 0
         self.stall = None                          # LoopStallMonitor of the run
-        self._edge_watch = None                    # (edge, energy at start Wh, certified E + dE_W Wh)
         self.params_read: dict[str, float] = {}   # PARAM_VALUE by name (read_params)
         self.pack: tuple[float, float] | None = None   # (E_pack Wh, nominal V) read at connection (preflight)
         self.preflight_blocked: str | None = None
@@ -141,12 +150,63 @@ class Agent(PilotHost, SortieHost):
         self.failsafe_ctl = Failsafe(cfg, self, self, self.log, self.pilot_ctl.modes, self, self, self.counters)
         self.takeover_ctl = Takeover(cfg, self, self, self.log, self.pilot_ctl.modes, self.failsafe_ctl, self)
         self.launch_ctl = Launch(cfg, self, self, self.log, self.failsafe_ctl, self, self, self)
+        self.sortie_ctl = SortieEffects(cfg, params, self, self, self.log, self, self.failsafe_ctl, self,
+                                        graph=self.graph, windows=self.windows, scenario=sc, uav_id=self.uav_id,
+                                        planner=self.planner, counters=self.counters)
         self.wind_sources: list[str] = []              # named by the preflight (wind_source_check)
         self.origin: tuple[float, float] | None = None   # the mission frame's origin (the depot): latched once
         self._origin_known = initial_origin(cfg.scenario.depot_lat_lon_deg, flight_log or cfg.flight_log,
                                             int(self.scenario.depot))
         self.origin_from: str | None = None
         self.autopilot_says: list[tuple[float, str]] = []   # (vehicle t, text) of EVENTs and STATUSTEXTs, latest 50
+
+    # ------------------------------------------------------------------ the sortie's effects (sortie_ctl)
+    params = _sortie_attr("params")   # the planning model: the cruise speed and the speed as flown replace it
+    _sortie = _sortie_attr("_sortie")
+    _goto_node = _sortie_attr("_goto_node")
+    _track = _sortie_attr("_track")
+    _last_decision = _sortie_attr("_last_decision")
+    _edge_watch = _sortie_attr("_edge_watch")
+    _prev_mean = _sortie_attr("_prev_mean")
+    _decision_pos_wall = _sortie_attr("_decision_pos_wall")
+    _resume_airborne = _sortie_attr("_resume_airborne")
+    _diverting = _sortie_attr("_diverting")
+    _divert_why = _sortie_attr("_divert_why")
+    _refusal = _sortie_attr("_refusal")
+    _sensed = _sortie_attr("_sensed")
+    model_airspeed_m_s = _sortie_attr("model_airspeed_m_s")
+    energy_now = _sortie_attr("energy_now")
+    observe = _sortie_attr("observe")
+    _publish_status = _sortie_attr("_publish_status")
+    status_task = _sortie_attr("status_task")
+    _report = _sortie_attr("_report")
+    sortie_policy = _sortie_attr("sortie_policy")
+    fly_sortie = _sortie_attr("fly_sortie")
+    _dist_to = _sortie_attr("_dist_to")
+    _perform = _sortie_attr("_perform")
+    hold_over = _sortie_attr("hold_over")
+    _truck_windows = _sortie_attr("_truck_windows")
+    cruise_speed_setup = _sortie_attr("cruise_speed_setup")
+    set_cruise_speed = _sortie_attr("set_cruise_speed")
+    reposition_speed_m_s = _sortie_attr("reposition_speed_m_s")
+    headway_m_s = _sortie_attr("headway_m_s")
+    divert_plan = _sortie_attr("divert_plan")
+    divert = _sortie_attr("divert")
+    _on_event = _sortie_attr("_on_event")
+    _watch_progress = _sortie_attr("_watch_progress")
+    _book_landing = _sortie_attr("_book_landing")
+    _result = _sortie_attr("_result")
+    rtl_node = _sortie_attr("rtl_node")
+
+    # SortieServices (what the sortie's effects use of the rest of the agent)
+    def pos_wall(self) -> float:
+        return self._pos_wall
+
+    def failsafe_active(self) -> bool:
+        return self._failsafe_active
+
+    async def speed_limit(self) -> dict:
+        return await preflight_speed_limit(self)
 
     # ------------------------------------------------------------------ the capabilities' state, as before
     @property
@@ -238,7 +298,7 @@ class Agent(PilotHost, SortieHost):
         """SortieHooks, ReturnFlight: where the vehicle landed, booked and logged."""
         self._book_landing(how)
 
-    # LaunchHooks (set_cruise_speed is SortieHost's)
+    # LaunchHooks (set_cruise_speed is the sortie's effects')
     def launched(self) -> None:
         """The sortie's first takeoff was accepted: the fleet's ledger shows it in flight."""
         self._report(self._sortie, "in_flight")

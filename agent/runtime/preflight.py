@@ -41,7 +41,7 @@ def capacity_param_name(agent) -> str:
 
 async def read_pack(agent) -> list[Check]:
     """Read the capacity parameter, work out the cells and E_pack; set ``agent.pack`` (E_pack Wh, V_nom)
-    for :meth:`SortieHost.energy_now`, and return the battery checks (the capacity one may be a BLOCK)."""
+    for :meth:`SortieEffects.energy_now`, and return the battery checks (the capacity one may be a BLOCK)."""
     bp = agent.cfg.battery
     v = agent.view
     name = capacity_param_name(agent)

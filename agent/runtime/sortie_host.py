@@ -1,7 +1,9 @@
-"""The agent as the host of the core's one sortie driver (:mod:`agent.core.sortie`): it performs the
-driver's effects as MAVLink commands and waits on telemetry, and turns its records into the flight log
-and the fleet link. A mixin of :class:`agent.runtime.agent.Agent` (its Telemetry and Commands, and the
-failsafe through the Agent's delegations)."""
+"""The sortie's effects (:class:`SortieEffects`): the host of the core's one sortie driver
+(:mod:`agent.core.sortie`). It performs the driver's effects (decide, reposition, arrive, divert, land, the
+cruise speed) as commands and waits on telemetry, and turns its records into the flight log and the fleet
+link. An object built from its ports (:mod:`agent.runtime.ports`: Telemetry, Commands, FlightLogPort,
+MissionFrame, Ground, SortieServices); it owns the sortie's state (the sortie, the leg, the last decision,
+the burn watch, the planning ``params``)."""
 
 from __future__ import annotations
 
@@ -24,6 +26,7 @@ from agent.core.explain import check_summary, decision_terms
 from agent.core.pipeline import (ESTIMATE_KEYS, decision_inputs, estimate_record, fleet_map, merge_observations,
                                  step_context)
 from agent.runtime.common import CommandError, FlightAnomaly, _finite
+from agent.runtime.ports import Commands, FlightLogPort, Ground, MissionFrame, SortieServices, Telemetry
 
 
 class Diverted(Exception):
@@ -34,8 +37,42 @@ class Diverted(Exception):
         self.node = node
 
 
-class SortieHost:
-    """Sortie methods of :class:`agent.runtime.agent.Agent`."""
+class SortieEffects:
+    """The sortie flow's effects and state, on its ports. ``params`` is the planning model this object keeps
+    (the cruise speed and the speed as flown replace it); ``graph``, ``windows``, ``scenario``, ``uav_id``,
+    ``planner`` and ``counters`` are the mission's data and the run's counters."""
+
+    def __init__(self, cfg, params, tel: Telemetry, cmd: Commands, log: FlightLogPort, frame: MissionFrame,
+                 ground: Ground, host: SortieServices, *, graph, windows, scenario, uav_id: int, planner,
+                 counters: dict):
+        self.cfg, self.params, self.tel, self.cmd, self.log = cfg, params, tel, cmd, log
+        self.frame, self.ground, self.host = frame, ground, host
+        self.graph, self.windows, self.scenario, self.uav_id = graph, windows, scenario, uav_id
+        self.planner, self.counters = planner, counters
+        self._sortie = None                        # the sortie flown (agent.core.mission.SortieState)
+        self._goto_node: int | None = None         # the node of the leg commanded
+        self._track: list = []                     # (t_s, distance to the leg's node) along the leg
+        self._last_decision = None                 # (obs, decision, margin Wh) of the latest decision
+        self._edge_watch = None                    # (edge, energy at start Wh, certified E + dE_W Wh)
+        self._prev_mean = None                     # W_hat_t- of the next decision
+        self._decision_pos_wall = math.nan         # wall time of the position the latest decision sensed
+        self._resume_airborne = False              # a delivery resumed after a pilot's hand-back
+        self._diverting = False
+        self._refusal = None
+
+    @property
+    def view(self):
+        return self.tel.view
+
+    @property
+    def fleet(self):
+        """The fleet client (set by the CLI after the Agent is built; None alone)."""
+        return self.host.fleet
+
+    @property
+    def estimator(self):
+        """The wind estimator (the Agent replaces it on an autopilot reboot)."""
+        return self.host.estimator
 
     def energy_now(self):
         """E_rem and its error bound (dE_soc) as the autopilot reports them: :func:`agent.core.battery.energy_estimate`
@@ -43,7 +80,7 @@ class SortieHost:
         from agent.core.battery import BatteryReading, e_rem
 
         v = self.view
-        pack_wh, nominal_v = getattr(self, "pack", None) or (None, None)
+        pack_wh, nominal_v = self.host.pack or (None, None)
         r = BatteryReading(v.battery_pct, v.battery_energy_consumed_hj, v.battery_current_consumed_mah,
                            v.battery_voltage_v, getattr(v, "battery_current_sensor", None))
         en, self._batt_anchor = e_rem(r, getattr(self, "_batt_anchor", None), v.armed, pack_wh, nominal_v,
@@ -129,7 +166,7 @@ class SortieHost:
         takeoff before the sortie's first decision), or the ended sortie's outcome (landed, aborted,
         return_failure); ``idle`` before the first sortie."""
         flags = getattr(self, "_status_flags", None) or {}
-        if getattr(self, "_failsafe_active", False):
+        if self.host.failsafe_active():
             return "failsafe"
         if s is None:
             return "idle"
@@ -142,7 +179,7 @@ class SortieHost:
         if not flags.get("decisions"):
             return "takeoff"                     # launched, no decision yet (climbing, converging): no margin
         last = getattr(self, "_last_decision", None)
-        if last is not None and last[1].edge is None and last[1].target == s.node and not self._on_ground():
+        if last is not None and last[1].edge is None and last[1].target == s.node and not self.ground.on_ground():
             return "holding"
         return s.phase
 
@@ -176,7 +213,7 @@ class SortieHost:
             margin = getattr(self, "_published_margin_wh", 0.0)
         self._published_margin_wh = margin
         self.fleet.publish_status(
-            t_s=v.t_s, ne_m=self.ne_of(v.lat_deg, v.lon_deg), alt_rel_m=_finite(v.rel_alt_m, 0.0),
+            t_s=v.t_s, ne_m=self.host.ne_of(v.lat_deg, v.lon_deg), alt_rel_m=_finite(v.rel_alt_m, 0.0),
             energy_rem_wh=obs.energy_rem_wh if obs else 0.0, margin_wh=margin, phase=self._status_phase(s),
             next_node=(int(self.graph.dst[last[1].edge]) if last and last[1].edge is not None else None),
             delivery_id=self.fleet.delivery_id_for(s.customer) if s is not None else None)
@@ -246,7 +283,7 @@ class SortieHost:
             if not s.delivered:
                 self._report(s, "aborted", str(dv))
             if self.view.armed:
-                await self.disarm_on_ground()
+                await self.ground.disarm_on_ground()
             return self._result(s, customer, diverted=dv.node, landed_node=dv.node)
         s = res.state
         d = res.last_decision
@@ -263,31 +300,31 @@ class SortieHost:
             chk = f" [{check_summary(ref.terms) or ref.check}]" if ref is not None else ""
             self._report(s, "aborted", why + (d.reason if d is not None else "") + chk)
         if self.view.armed:
-            await self.disarm_on_ground()
+            await self.ground.disarm_on_ground()
         return self._result(s, customer)
 
     def _in_air(self) -> bool:
         v = self.view
-        return v.armed and not self.touched_down()
+        return v.armed and not self.ground.touched_down()
 
     def _status(self, arrived: bool = False) -> FlightStatus:
-        return FlightStatus(self.view.t_s, airborne=not self._on_ground(), arrived=arrived)
+        return FlightStatus(self.view.t_s, airborne=not self.ground.on_ground(), arrived=arrived)
 
     def _dist_to(self, node: int) -> float:
         if self.view.home is None or not math.isfinite(self.view.lat_deg):
             return math.inf
-        return math.dist(self.ne_of(self.view.lat_deg, self.view.lon_deg), self.graph.ne_m[node])
+        return math.dist(self.host.ne_of(self.view.lat_deg, self.view.lon_deg), self.graph.ne_m[node])
 
     async def _perform(self, eff):
         """One effect of the sortie driver, as MAVLink commands and waits on telemetry."""
         fp = self.cfg.flight
         v = self.view
         if isinstance(eff, Sense):
-            await self.hold_while_lost()
-            await self.wait_fresh()          # no decision on a stale position (agent.runtime.watchdog)
-            self._decision_pos_wall = self._pos_wall
+            await self.host.hold_while_lost()
+            await self.host.wait_fresh()          # no decision on a stale position (agent.runtime.watchdog)
+            self._decision_pos_wall = self.host.pos_wall()
             est, est_d = self._estimate(v.t_s)
-            uav_ne = self.ne_of(v.lat_deg, v.lon_deg)
+            uav_ne = self.host.ne_of(v.lat_deg, v.lon_deg)
             fleet_obs = None
             if self.fleet is not None:
                 wmap = self._fleet_wind_map()   # the coordinator's latest, merged into this agent's map
@@ -303,35 +340,35 @@ class SortieHost:
             self._on_event(eff)
             return None
         if isinstance(eff, Takeoff):
-            if getattr(self, "_resume_airborne", False) and self.view.armed and not self._on_ground():
+            if getattr(self, "_resume_airborne", False) and self.view.armed and not self.ground.on_ground():
                 self._resume_airborne = False      # a delivery resumed after a pilot's hand-back: already flying
                 self.log.write({"event": "takeoff_skipped", "why": "resumed airborne",
                                 "rel_alt_m": _finite(self.view.rel_alt_m, -1.0)})
                 return self._status()
-            await self.launch(eff.alt_m)
+            await self.host.launch(eff.alt_m)
             self._decision_pos_wall = math.nan  # the launch decision's latency includes the takeoff: not measured
             return self._status()
         if isinstance(eff, Hold):
             until = eff.until_t_s
-            wait = self.wait_flight if not self._on_ground() else self.wait_for
+            wait = self.tel.wait_flight if not self.ground.on_ground() else self.tel.wait_for
             await wait(lambda: self.view.t_s >= until, max(until - v.t_s, 0.0) + 600.0,
                        "hold" if eff.at_node is None else f"hold at node {eff.at_node}", poll_s=0.02)
             return self._status()
         if isinstance(eff, Goto):
             u = eff.node
             if self._goto_node != u:        # a new leg: command it, then show the route to the ground station
-                await self.safe(lambda: self.goto(*self.graph.ne_m[u]))
+                await self.cmd.safe(lambda: self.cmd.goto(*self.graph.ne_m[u]))
                 d = self._last_decision[1] if getattr(self, "_last_decision", None) else None
-                await self.upload_route(list(d.path) if d is not None else [u])
+                await self.host.upload_route(list(d.path) if d is not None else [u])
                 self._goto_node = u
                 self._track = [(v.t_s, self._dist_to(u))]
             t_check = v.t_s + eff.timeout_s
-            await self.wait_for(lambda: self._dist_to(u) <= fp.acceptance_radius_m or self.view.battery_pct <= 0.0
-                                or not self.link_alive() or self.view.t_s >= t_check, 3600.0, f"arrival at node {u}")
+            await self.tel.wait_for(lambda: self._dist_to(u) <= fp.acceptance_radius_m or self.view.battery_pct <= 0.0
+                                or not self.tel.link_alive() or self.view.t_s >= t_check, 3600.0, f"arrival at node {u}")
             if self._dist_to(u) <= fp.acceptance_radius_m:   # arrival: within the radius, nothing else
                 self._goto_node = None
                 return self._status(arrived=True)
-            if self.view.battery_pct > 0.0 and self.link_alive():
+            if self.view.battery_pct > 0.0 and self.tel.link_alive():
                 try:
                     self._watch_progress(self._sortie, eff.edge, u, self._track, self._dist_to(u))
                 except FlightAnomaly as exc:
@@ -343,21 +380,21 @@ class SortieHost:
             return None                     # the parcel release itself is the payload's (gripper) job
         if isinstance(eff, Land):
             if eff.reason == "battery empty":   # never leave it in the air: land where it is
-                self._failsafe_outcome = await self.failsafe("energy exhausted in flight", land=True,
+                self._failsafe_outcome = await self.host.failsafe("energy exhausted in flight", land=True,
                                                              label="energy exhausted")
                 return self._status()
-            if eff.node is not None and self.origin is not None:
+            if eff.node is not None and self.frame.origin is not None:
                 await self.hold_over(int(eff.node))
-            await self.safe(lambda: self.command(mav.MAV_CMD_NAV_LAND, (0, 0, 0, math.nan, 0, 0, 0), name="land"))
-            await self.wait_touchdown(fp.land_timeout_s, "landing")
+            await self.cmd.safe(lambda: self.cmd.command(mav.MAV_CMD_NAV_LAND, (0, 0, 0, math.nan, 0, 0, 0), name="land"))
+            await self.ground.wait_touchdown(fp.land_timeout_s, "landing")
             self._book_landing("land")
             return self._status()
         if isinstance(eff, ReturnToLaunch):
             if eff.reason.startswith("sortie timeout"):
                 raise FlightAnomaly(f"sortie timeout: {fp.sortie_timeout_s:.0f} s of vehicle time")
-            await self.set_return_point(int(self.scenario.depot), "no return path")   # the driver books the depot
-            await self.safe(lambda: self.command(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, name="rtl (no return path)"))
-            await self.wait_touchdown(fp.rtl_timeout_s, "RTL landing")
+            await self.host.set_return_point(int(self.scenario.depot), "no return path")   # the driver books the depot
+            await self.cmd.safe(lambda: self.cmd.command(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, name="rtl (no return path)"))
+            await self.ground.wait_touchdown(fp.rtl_timeout_s, "RTL landing")
             self._book_landing("rtl")
             return self._status()
         raise TypeError(f"unknown sortie effect {eff!r}")   # pragma: no cover - a driver/host mismatch
@@ -368,10 +405,10 @@ class SortieHost:
         vehicle time; past it the landing goes on where the vehicle is, logged)."""
         fp = self.cfg.flight
         v = self.view
-        await self.safe(lambda: self.goto(*self.graph.ne_m[node]))
+        await self.cmd.safe(lambda: self.cmd.goto(*self.graph.ne_m[node]))
         t_end = v.t_s + fp.land_hold_timeout_s
         still = lambda: math.hypot(v.vn_m_s, v.ve_m_s) <= fp.land_hold_speed_m_s                 # noqa: E731
-        await self.wait_flight(lambda: (self._dist_to(node) <= fp.land_hold_radius_m and still()) or v.t_s >= t_end,
+        await self.tel.wait_flight(lambda: (self._dist_to(node) <= fp.land_hold_radius_m and still()) or v.t_s >= t_end,
                                fp.land_timeout_s, f"hold over node {node}")
         self.log.write({"event": "land_hold", "node": int(node), "dist_m": round(self._dist_to(node), 2),
                         "speed_m_s": round(math.hypot(v.vn_m_s, v.ve_m_s), 2), "t_s": _finite(v.t_s, -1.0),
@@ -397,15 +434,13 @@ class SortieHost:
         copy (the planner and the sortie driver take it as data); every decision record carries it
         (``airspeed_m_s``) so ``ewr replay`` plans with the same speed."""
         v_model = self.model_airspeed_m_s = float(getattr(self, "model_airspeed_m_s", self.params.uav.airspeed_m_s))
-        name, scale = self.SPEED_PARAMS.get(self.autopilot_name(), (None, None))
+        name, scale = self.SPEED_PARAMS.get(self.host.autopilot_name(), (None, None))
         reported = None
         if name is not None:
-            got = (await self.read_params([name], self.cfg.link.stream_timeout_s)).get(name)
+            got = (await self.host.read_params([name], self.cfg.link.stream_timeout_s)).get(name)
             if got is not None and math.isfinite(got) and got > 0:
                 reported = float(got) * scale
-        from agent.runtime.preflight import speed_limit   # the autopilot's limit: tilt (calibrated drag), PX4 vel max
-
-        lim = await speed_limit(self)
+        lim = await self.host.speed_limit()   # the autopilot's limit: tilt (calibrated drag), PX4 vel max
         v_plan = planning_airspeed_m_s(v_model, lim["v_m_s"], reported, speed_commanded=True)
         self._speed_fallback = (name, planning_airspeed_m_s(v_model, lim["v_m_s"], reported, speed_commanded=False))
         if v_plan != self.params.uav.airspeed_m_s:
@@ -421,7 +456,7 @@ class SortieHost:
         ``self.params``)."""
         v = float(getattr(self, "model_airspeed_m_s", self.params.uav.airspeed_m_s))
         try:
-            await self.safe(lambda: self.command(mav.MAV_CMD_DO_CHANGE_SPEED, (0, v, -1, 0, 0, 0, 0),
+            await self.cmd.safe(lambda: self.cmd.command(mav.MAV_CMD_DO_CHANGE_SPEED, (0, v, -1, 0, 0, 0, 0),
                                                  name="change_speed"), no_ack_rounds=0)
             self.log.write({"event": "speed_set", "airspeed_m_s": v, "t_s": _finite(self.view.t_s, -1.0)})
         except CommandError as exc:
@@ -440,7 +475,7 @@ class SortieHost:
         for, on every leg: entering Hold (the end of the takeoff, any mode change) resets a DO_CHANGE_SPEED to
         MPC_XY_CRUISE (Loiter::on_activation; flown on SITL: 4.75 m/s after DO_CHANGE_SPEED 12). ArduPilot
         keeps DO_CHANGE_SPEED across its GUIDED legs: -1."""
-        if self.autopilot_name() != "px4":
+        if self.host.autopilot_name() != "px4":
             return -1.0
         return float(getattr(self, "model_airspeed_m_s", self.params.uav.airspeed_m_s))
 
@@ -473,7 +508,7 @@ class SortieHost:
         t = v.t_s
         s = self._sortie
         a = int(g.src[edge])
-        here = np.asarray(self.ne_of(v.lat_deg, v.lon_deg), dtype=float)
+        here = np.asarray(self.host.ne_of(v.lat_deg, v.lon_deg), dtype=float)
         est, est_d = self._estimate(t)
         unit = np.asarray(g.unit_ne[edge], dtype=float)
         w = np.array([est.north_m_s, est.east_m_s], dtype=float)
@@ -587,13 +622,13 @@ class SortieHost:
                     if self.view.t_s > t_end:
                         raise FlightAnomaly(f"divert to node {target} not done in {fp.sortie_timeout_s:.0f} s",
                                             land=True)
-                    await self.hold_while_lost()
+                    await self.host.hold_while_lost()
                     await self._perform(Goto(node=node, edge=e if e is not None else edge,
                                              timeout_s=fp.decision_period_s))
             await self.hold_over(target)
-            await self.safe(lambda: self.command(mav.MAV_CMD_NAV_LAND, (0, 0, 0, math.nan, 0, 0, 0),
+            await self.cmd.safe(lambda: self.cmd.command(mav.MAV_CMD_NAV_LAND, (0, 0, 0, math.nan, 0, 0, 0),
                                                  name="land (divert)"))
-            await self.wait_touchdown(fp.land_timeout_s, "divert landing")
+            await self.ground.wait_touchdown(fp.land_timeout_s, "divert landing")
             self._book_landing("divert")
         finally:
             self._diverting = False
@@ -720,9 +755,9 @@ class SortieHost:
 
     def _book_landing(self, how: str) -> None:
         v = self.view
-        node, d = self.nearest_node(v.lat_deg, v.lon_deg)
+        node, d = self.frame.nearest_node(v.lat_deg, v.lon_deg)
         self._landed_at = (node, d)
-        ev = getattr(self, "evidence", None)
+        ev = self.host.evidence
         t_down = ev.since_t_s.get("settled") if ev is not None else None   # when the evidence first said down
         self.log.write({"event": "landed", "how": how, "node": node, "dist_m": round(d, 2) if math.isfinite(d) else None,
                         "lat": _finite(v.lat_deg, 0.0), "lon": _finite(v.lon_deg, 0.0), "t_s": _finite(v.t_s, -1.0),
@@ -730,7 +765,7 @@ class SortieHost:
 
     def _result(self, s, customer: int, **extra) -> dict:
         v = self.view
-        node, d = self.nearest_node(v.lat_deg, v.lon_deg) if not self._in_air() else (None, math.inf)
+        node, d = self.frame.nearest_node(v.lat_deg, v.lon_deg) if not self._in_air() else (None, math.inf)
         r = {"customer": customer, "outcome": s.outcome.value, "delivered": s.delivered, "landed_node": s.node,
              "battery_pct": _finite(self.view.battery_pct, -1.0), "t_s": _finite(self.view.t_s, -1.0),
              # where the vehicle really is: the nearest mission node and its distance (None while flying)

@@ -46,7 +46,7 @@ def test_a_return_path_uses_only_edges_the_reachability_filter_admits(backend):
 
 
 def test_a_divert_is_certified_on_the_fleet_wind_map_that_decided():
-    """A fleet agent's divert (SortieHost.divert_plan) re-certifies on the same fleet wind map its decisions use
+    """A fleet agent's divert (SortieEffects.divert_plan) re-certifies on the same fleet wind map its decisions use
     (another UAV's observation far away changes the far edges' wind), not on its own estimate alone. The host is
     a stub of the agent (unit test of the divert's wind: its methods the divert calls are replaced)."""
     import types
@@ -58,14 +58,16 @@ def test_a_divert_is_certified_on_the_fleet_wind_map_that_decided():
     from agent.core.step import graph_and_windows
     from agent.runtime.common import VehicleView
     from agent.config import AgentConfig
-    from agent.runtime.sortie_host import SortieHost
+    from agent.runtime.sortie_host import SortieEffects
     from agent.adapters.toml_config import load_model_params
 
     sc = generate_scenario(10, 2, seed=0)
     g, win = graph_and_windows(sc)
     est = WindEstimate(100.0, 3.0, 1.0, 0.04, 0.0, 0.04, 0.5, 1.0, ("wind",), True, 20, variability_m_s=0.2)
 
-    class Host(SortieHost):
+    class Host(SortieEffects):
+        view = fleet = None      # set below (the Telemetry / SortieServices ports' values: this stub is its own ports)
+
         def ne_of(self, lat, lon):
             return (float(g.ne_m[0, 0]), float(g.ne_m[0, 1]))
 
@@ -82,7 +84,8 @@ def test_a_divert_is_certified_on_the_fleet_wind_map_that_decided():
         def _truck_windows(self, t_s):
             return None
 
-    h = Host()
+    h = Host.__new__(Host)     # no ports built: the attributes the rule reads are set below
+    h.tel = h.host = h
     h.graph, h.params, h.cfg, h.windows, h.uav_id = g, load_model_params(), AgentConfig(), win, 0
     h.view = VehicleView(t_s=100.0, lat_deg=0.0, lon_deg=0.0)
     h._sortie = start_sortie(0, int(sc.assignment[0][0]), 0, 0.5)

@@ -322,11 +322,12 @@ def test_the_agent_and_the_fakes_implement_every_port():
     from agent.adapters.toml_config import load_model_params
     from agent.runtime.agent import Agent
     from agent.runtime.ports import (AutopilotInfo, Clock, Commands, FlightLogPort, Ground, LaunchHooks, MissionFrame,
-                                     Modes, ReturnFlight, SortieHooks, Telemetry)
+                                     Modes, ReturnFlight, SortieHooks, SortieServices, Telemetry)
 
     a = Agent(AgentConfig(flight_log="/dev/null"), load_model_params(), "udpin:127.0.0.1:0")
     try:
-        for port in (Telemetry, Commands, MissionFrame, SortieHooks, ReturnFlight, AutopilotInfo, LaunchHooks):
+        for port in (Telemetry, Commands, MissionFrame, SortieHooks, ReturnFlight, AutopilotInfo, LaunchHooks,
+                     SortieServices):
             assert isinstance(a, port), port.__name__
         assert isinstance(a.failsafe_ctl, Ground) and isinstance(a.pilot_ctl.modes, Modes)
         assert isinstance(a.log, FlightLogPort) and isinstance(a.failsafe_ctl.clock, Clock)

@@ -1,4 +1,4 @@
-"""The hand-back's certificate (SortieHost.divert_plan, PilotHost._resume_plan) from where the vehicle really is.
+"""The hand-back's certificate (SortieEffects.divert_plan, PilotHost._resume_plan) from where the vehicle really is.
 
 A unit test of the re-plan's logic on a stub of the agent (its telemetry methods replaced; the planner, the
 step context and the certificate are the real ones): near the leg the delivery resumes; flown off the leg by
@@ -20,7 +20,7 @@ from agent.core.scenario import generate_scenario
 from agent.core.step import graph_and_windows
 from agent.runtime.common import VehicleView
 from agent.runtime.pilot import PilotHost
-from agent.runtime.sortie_host import SortieHost
+from agent.runtime.sortie_host import SortieEffects
 
 
 def _host(here_ne):
@@ -28,7 +28,9 @@ def _host(here_ne):
     g, win = graph_and_windows(sc)
     est = WindEstimate(100.0, 1.0, 0.5, 0.04, 0.0, 0.04, 0.5, 1.0, ("wind",), True, 20, variability_m_s=0.2)
 
-    class Host(PilotHost, SortieHost):
+    class Host(PilotHost, SortieEffects):
+        view = fleet = None      # set below (the Telemetry / SortieServices ports' values: this stub is its own ports)
+
         def ne_of(self, lat, lon):
             return (float(here_ne[0]), float(here_ne[1]))
 
@@ -45,7 +47,8 @@ def _host(here_ne):
         def _truck_windows(self, t_s):
             return None
 
-    h = Host()
+    h = Host.__new__(Host)     # no ports built: the attributes the rule reads are set below
+    h.tel = h.host = h
     h.graph, h.params, h.cfg, h.windows, h.uav_id = g, load_model_params(), AgentConfig(), win, 0
     h.view = VehicleView(t_s=100.0, lat_deg=0.0, lon_deg=0.0)
     customer = int(sc.assignment[0][0])

@@ -17,7 +17,7 @@ from agent.core.params import ModelParams
 from agent.core.planners import EWRPlanner
 from agent.core.scenario import generate_scenario
 from agent.core.step import StepContext, UavObservation, graph_and_windows
-from agent.runtime.sortie_host import SortieHost
+from agent.runtime.sortie_host import SortieEffects
 
 P = ModelParams()
 
@@ -44,8 +44,13 @@ class _View:
     armed: bool = True
 
 
-class _Host(SortieHost):
+class _Host(SortieEffects):
+    """The sortie's effects with this stub as their Telemetry, Ground and SortieServices ports."""
+    view = fleet = None                 # the ports' values, set here (they are the ports' properties)
+
     def __init__(self, sc, graph):
+        self.tel = self.ground = self.host = self
+        self._failsafe_active = False
         self.uav_id, self.graph, self.params, self.scenario = 0, graph, P, sc
         self.planner = EWRPlanner()
         self.fleet = _Fleet()
@@ -59,8 +64,11 @@ class _Host(SortieHost):
     def ne_of(self, lat, lon):
         return (0.0, 0.0)
 
-    def _on_ground(self):
+    def on_ground(self):
         return not self.view.armed
+
+    def failsafe_active(self):
+        return self._failsafe_active
 
 
 @pytest.fixture
