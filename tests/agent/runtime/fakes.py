@@ -6,7 +6,8 @@ every command is recorded and answered from a script per command id (``"accepted
 and touch down, a mode change), and the vehicle's state (armed, altitude, ``landed_state``, link up, stream
 freshness) is set by the test. :class:`VirtualClock` is the Clock port: a sleep advances virtual time at
 once and steps the vehicle, so a 30 s failsafe runs in milliseconds. :class:`FakeMission` is the
-MissionFrame and SortieHooks ports. This is a fake for the capabilities' rules; the process boundary
+MissionFrame and SortieHooks ports, :class:`FakeServices` the SortieServices port. This is a fake for the
+capabilities' rules; the process boundary
 (pymavlink on a real socket, the simulator, SITL recordings) keeps its own tests.
 """
 
@@ -267,3 +268,58 @@ class FakeMission:
 
     def book_landing(self, how: str) -> None:
         self.landings.append(how)
+
+
+class FakeServices:
+    """SortieServices: the rest of the agent as the sortie's effects see it. The vehicle's local position is
+    ``ne`` (set by the test); no estimator, no fleet, no pack; the launch, failsafe and return point are
+    recorded, the link is never lost, every position fresh."""
+
+    def __init__(self, ne=(0.0, 0.0), autopilot: str = "ardupilot"):
+        self.ne = tuple(float(x) for x in ne)
+        self.autopilot = autopilot
+        self.estimator = None
+        self.fleet = None
+        self.pack: tuple[float, float] | None = None
+        self.evidence = None
+        self.routes: list[list[int]] = []
+        self.calls: list[tuple] = []
+
+    def pos_wall(self) -> float:
+        return math.nan
+
+    def failsafe_active(self) -> bool:
+        return False
+
+    def ne_of(self, lat: float, lon: float) -> tuple[float, float]:
+        return self.ne
+
+    def autopilot_name(self) -> str:
+        return self.autopilot
+
+    async def hold_while_lost(self) -> None:
+        pass
+
+    async def wait_fresh(self, msg_ids=(33,), what: str = "a fresh position") -> None:
+        pass
+
+    async def upload_route(self, path: list[int]) -> bool:
+        self.routes.append(list(path))
+        return True
+
+    async def launch(self, alt_m: float) -> None:
+        self.calls.append(("launch", alt_m))
+
+    async def failsafe(self, reason: str, *, land: bool = False, label: str = "failsafe") -> str:
+        self.calls.append(("failsafe", reason, land))
+        return "on_ground"
+
+    async def set_return_point(self, node: int, label: str) -> int | None:
+        self.calls.append(("set_return_point", node))
+        return node
+
+    async def read_params(self, names: list[str], timeout_s: float) -> dict[str, float | None]:
+        return {n: None for n in names}
+
+    async def speed_limit(self) -> dict:
+        return {"v_m_s": math.inf}

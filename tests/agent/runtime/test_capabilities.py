@@ -3,7 +3,8 @@
 Each capability is built from its ports only (agent/runtime/ports.py) over :mod:`tests.agent.runtime.fakes`:
 commands answered from a script, a vehicle in memory, virtual time (a 300 s failsafe wait runs in
 milliseconds). Also the take-over's first rules (never launch or refuse an airborne vehicle; follow the
-autopilot's own RTL / LAND) and the launch's retries. The same rules are flown end to end over real sockets by test_agent_failsafe.py,
+autopilot's own RTL / LAND), the launch's retries, and the sortie's effects (a leg's arrival, the burn
+watch's divert, a divert that certifies nothing). The same rules are flown end to end over real sockets by test_agent_failsafe.py,
 test_agent_touchdown.py, test_agent_disarm.py, test_agent_pilot.py and test_agent_watchdog.py.
 """
 
@@ -23,7 +24,7 @@ from agent.runtime.launch import Launch
 from agent.runtime.pilot import PilotControl
 from agent.runtime.takeover import Takeover
 from agent.runtime.watchdog import StreamWatchdog
-from tests.agent.runtime.fakes import DENIED, FakeAutopilot, FakeMission, ListLog, VirtualClock
+from tests.agent.runtime.fakes import DENIED, FakeAutopilot, FakeMission, FakeServices, ListLog, VirtualClock
 
 ARM = mav.MAV_CMD_COMPONENT_ARM_DISARM
 FLYING = {mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, mav.MAV_CMD_NAV_LAND, mav.MAV_CMD_DO_SET_MODE, mav.MAV_CMD_NAV_TAKEOFF,
@@ -338,6 +339,7 @@ def test_the_agent_and_the_fakes_implement_every_port():
     assert isinstance(ap, Telemetry) and isinstance(ap, Commands) and isinstance(clock, Clock)
     assert isinstance(mission, MissionFrame) and isinstance(mission, SortieHooks) and isinstance(mission, LaunchHooks)
     assert isinstance(ap, AutopilotInfo) and isinstance(ListLog(), FlightLogPort)
+    assert isinstance(FakeServices(), SortieServices)
 
 
 # ------------------------------------------------------------------ launch
@@ -382,3 +384,87 @@ def test_a_takeoff_refused_every_time_fails_with_the_autopilots_reasons():
     with pytest.raises(CommandError, match=r"takeoff: MAV_RESULT 2 \(autopilot: Takeoff refused: throttle not zero\)"):
         _run(lc.launch(30.0))
     assert len(ap.commands(TAKEOFF)) == n and len(log.events("takeoff_retry")) == n - 1 and mission.launches == 0
+
+
+# ------------------------------------------------------------------ the sortie's effects
+def _sortie_rig(**vehicle):
+    """A SortieEffects over the fake vehicle (its Telemetry, Commands), the fake mission frame, the Failsafe
+    (Ground) and FakeServices, on a generated mission's graph; a loaded sortie just launched from the depot."""
+    from agent.adapters.toml_config import load_model_params
+    from agent.core.mission import start_sortie
+    from agent.core.planners import EWRPlanner
+    from agent.core.scenario import generate_scenario
+    from agent.core.step import graph_and_windows
+    from agent.runtime.sortie_host import SortieEffects
+
+    cfg = AgentConfig(flight_log="/dev/null")
+    fs, _, ap, log, mission, _ = _rig(cfg, **vehicle)
+    sc = generate_scenario(10, 2, seed=0)
+    g, win = graph_and_windows(sc)
+    svc = FakeServices()
+    params = load_model_params()
+    fx = SortieEffects(cfg, params, ap, ap, log, mission, fs, svc, graph=g, windows=win, scenario=sc, uav_id=0,
+                       planner=EWRPlanner(), counters={"decisions": 0})
+    customer = int(sc.assignment[0][0])
+    fx._sortie = start_sortie(0, customer, int(sc.depot), params.uav.payload_kg)
+    edge = int(g.out_ptr[int(sc.depot)])           # the leg: the depot's first out-edge
+    return fx, ap, log, svc, g, edge, int(g.dst[edge])
+
+
+@pytest.mark.parametrize("k", [0.5, 0.99, 1.01, 1.5])
+def test_a_leg_arrives_within_the_acceptance_radius_only(k):
+    """Arrival is the horizontal distance to the node within ``acceptance_radius_m``, nothing else: the leg is
+    commanded once (reposition + the route shown), and short of the radius the leg goes on (its track grows)."""
+    from agent.core.sortie import Goto
+
+    fx, ap, _, svc, g, edge, u = _sortie_rig()
+    r = fx.cfg.flight.acceptance_radius_m
+    svc.ne = (float(g.ne_m[u][0]) + k * r, float(g.ne_m[u][1]))
+    st = _run(fx._perform(Goto(node=u, edge=edge, timeout_s=2.0)))
+    assert ap.names() == ["reposition"] and svc.routes == [[u]]
+    assert st.arrived is (k <= 1.0) and st.airborne
+    assert (fx._goto_node is None) is (k <= 1.0)
+    assert len(fx._track) == (1 if k <= 1.0 else 2)              # short: the progress watch took a sample
+
+
+@pytest.mark.parametrize("over", [False, True])
+def test_an_energy_burn_beyond_the_certificate_diverts_and_within_it_the_leg_goes_on(over):
+    """The burn watch: more energy used along the edge than burn_factor x its certified E + dE_W plus
+    burn_slack_wh is a FlightAnomaly handed to the divert (not the failsafe), logged as ``energy_burn``."""
+    from agent.core.sortie import Goto
+
+    fx, ap, log, svc, g, edge, u = _sortie_rig()
+    fp = fx.cfg.flight
+    svc.ne = (float(g.ne_m[u][0]) + 500.0, float(g.ne_m[u][1]))   # 500 m short of the node
+    certified = 2.0
+    allowed = fp.burn_factor * certified + fp.burn_slack_wh
+    e_now = fx.energy_now().e_rem_wh
+    fx._edge_watch = (edge, e_now + allowed + (1.0 if over else -1.0), certified)
+    diverts: list = []
+
+    async def divert(exc, e, node):
+        diverts.append((str(exc), e, node))
+    fx.divert = divert
+    st = _run(fx._perform(Goto(node=u, edge=edge, timeout_s=2.0)))
+    assert not st.arrived and svc.calls == []                      # never the failsafe from here
+    if over:
+        assert diverts == [(diverts[0][0], edge, u)] and diverts[0][0].startswith(f"energy burn on edge {edge}")
+        burn = log.events("energy_burn")[-1]
+        assert burn["certified_wh"] == certified and burn["used_wh"] > burn["allowed_wh"] == pytest.approx(allowed)
+    else:
+        assert diverts == [] and not log.events("energy_burn")
+
+
+def test_a_divert_with_nothing_certifiable_hands_the_anomaly_to_the_failsafe():
+    """When no end of the edge certifies a return, the divert logs its candidates with action "rtl" and
+    re-raises the anomaly (the caller's failsafe flies RTL): nothing commanded by the divert itself."""
+    fx, ap, log, _, _, edge, u = _sortie_rig()
+    fx.divert_plan = lambda e, node: {"t_s": 100.0, "edge": e, "estimate": {k: 0.0 for k in (
+        "north_m_s", "east_m_s", "eps_m_s", "converged")}, "headway_m_s": 0.1, "w_par_m_s": -9.0, "w_perp_m_s": 0.0,
+        "planning_v_a_m_s": 10.0, "effective_v_a_m_s": 1.0, "candidates": [], "plan": None}
+    exc = FlightAnomaly(f"energy burn on edge {edge}: test")
+    with pytest.raises(FlightAnomaly) as got:
+        _run(fx.divert(exc, edge, u))
+    assert got.value is exc and ap.sent == [] and not fx._diverting
+    dv = log.events("divert")[-1]
+    assert dv["action"] == "rtl" and dv["decision"] is None and dv["edge"] == edge
