@@ -12,11 +12,12 @@ object given only the ports it uses (:mod:`agent.runtime.ports`, like MAVSDK's p
     takeover_ctl  Takeover       (takeover.py)  a vehicle found in the air at start
     sortie_ctl    SortieEffects  (sortie_host.py) the sortie driver's effects: decide, reposition, arrive,
                                                 divert, land, the cruise speed; the sortie's state
+    pilot_flow    PilotFlow      (pilot.py)     the sortie under a pilot: certify, hand-back, resume
 
 The Agent itself decodes the vehicle's messages and implements the Telemetry, Commands, MissionFrame,
 SortieHooks, ReturnFlight, AutopilotInfo, LaunchHooks and SortieServices ports over the link (the sortie's names
-that the pilot flow, the status line, the CLI and tests use on the Agent are thin delegations to ``sortie_ctl``); the
-flow under a pilot (:class:`PilotHost`) is still a mixin on the Agent's state. The capabilities'
+that the status line, the CLI and tests use on the Agent are thin delegations to ``sortie_ctl``); nothing is a
+mixin on the Agent's state any more. The capabilities'
 rules are unit-tested on an in-process fake autopilot (tests/agent/runtime/fakes.py). Supervised tasks:
 heartbeat out at 1 Hz, link watchdog, and the mission task, which is an explicit state machine
 whose every step checks the previous result, failsafe first:
@@ -80,7 +81,7 @@ from agent.runtime.preflight import PreflightBlocked, launch_checks, scenario_mi
 from agent.runtime.preflight import speed_limit as preflight_speed_limit
 from agent.runtime.failsafe import Failsafe
 from agent.runtime.launch import Launch
-from agent.runtime.pilot import PilotControl, PilotHost
+from agent.runtime.pilot import PilotControl, PilotFlow
 from agent.runtime.sortie_host import Diverted, SortieEffects
 from agent.runtime.takeover import Takeover
 from agent.runtime.watchdog import StreamWatchdog
@@ -98,7 +99,7 @@ def _sortie_attr(name: str) -> Any:
                     lambda self, value: setattr(self.sortie_ctl, name, value))
 
 
-class Agent(PilotHost):
+class Agent:
     """One companion agent flying one UAV's assigned sorties."""
 
     def __init__(self, cfg: AgentConfig, params: ModelParams, mavlink: str, *, flight_log: str | None = None,
@@ -153,6 +154,9 @@ class Agent(PilotHost):
         self.sortie_ctl = SortieEffects(cfg, params, self, self, self.log, self, self.failsafe_ctl, self,
                                         graph=self.graph, windows=self.windows, scenario=sc, uav_id=self.uav_id,
                                         planner=self.planner, counters=self.counters)
+        self.pilot_flow = PilotFlow(cfg, self, self.log, self.failsafe_ctl, self.pilot_ctl, self.sortie_ctl, self,
+                                    self.counters, stop_reason=lambda: self.stop_reason,
+                                    set_left_unsafe=lambda why: setattr(self, "left_unsafe", why))
         self.wind_sources: list[str] = []              # named by the preflight (wind_source_check)
         self.origin: tuple[float, float] | None = None   # the mission frame's origin (the depot): latched once
         self._origin_known = initial_origin(cfg.scenario.depot_lat_lon_deg, flight_log or cfg.flight_log,
@@ -1192,12 +1196,12 @@ class Agent(PilotHost):
                                              failsafe_outcome=outcome, landed_node=self.landed_node()))
 
     async def _fly_under_pilot(self, customer: int) -> tuple[dict, bool]:
-        """A pilot took over mid-sortie (:meth:`PilotHost.pilot_phase`): (the sortie's result, whether the run
+        """A pilot took over mid-sortie (:meth:`PilotFlow.pilot_phase`): (the sortie's result, whether the run
         goes on). A hand-back that lands at a certified target goes on; a pilot's landing, a stop or a pilot
         keeping control ends the run. Raises what the resumed flight raises (the failsafe handles it)."""
         while True:
             try:
-                r = await self.pilot_phase(customer)
+                r = await self.pilot_flow.pilot_phase(customer)
                 return r, "resumed_at_node" in r      # a resumed delivery goes on with the next sortie
             except PilotTakeover:
                 continue             # taken over again while flying the re-planned return

@@ -26,7 +26,7 @@ from collections.abc import Callable
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from agent.runtime.common import GUIDED, LAND_MODE, RTL_MODE, CommandError, FlightAnomaly, PilotTakeover, _finite
-from agent.runtime.ports import WALL_CLOCK, Clock, FlightLogPort, VehicleState
+from agent.runtime.ports import WALL_CLOCK, Clock, FlightLogPort, Ground, SortieServices, Telemetry, VehicleState
 
 # the modes an agent command can leave the vehicle in: ArduCopter custom modes, PX4 (main << 16 | sub << 24)
 _PX4 = lambda main, sub=0: (main << 16) | (sub << 24)           # noqa: E731
@@ -252,21 +252,32 @@ class PilotControl:
         self.modes.before_command(cmd, params, self.clock.monotonic())
 
 
-class PilotHost:
-    """The sortie flow under a pilot (a mixin of :class:`agent.runtime.agent.Agent`, on the sortie's state):
-    certify the return while the pilot flies, re-plan and fly on after the hand-back."""
+class PilotFlow:
+    """The sortie flow under a pilot: certify the return while the pilot flies, re-plan and fly on after the
+    hand-back. Built from its ports: Telemetry, the flight log, Ground (the failsafe's touchdown evidence and
+    disarm), the PilotControl (its mode watch and ``phase``), the sortie's effects it flies on
+    (:class:`~agent.runtime.sortie_host.SortieEffects`: the sortie's state, the divert plan, the legs) and the
+    SortieServices; ``stop_reason()`` is the run's stop request, ``set_left_unsafe(why)`` books a vehicle left
+    to the pilot."""
+
+    def __init__(self, cfg, tel: Telemetry, log: FlightLogPort, ground: Ground, pilot_ctl: PilotControl, sortie,
+                 services: SortieServices, counters: dict, *, stop_reason: Callable[[], str | None],
+                 set_left_unsafe: Callable[[str], None]):
+        self.cfg, self.tel, self.log, self.ground, self.pilot_ctl = cfg, tel, log, ground, pilot_ctl
+        self.sortie, self.services, self.counters = sortie, services, counters
+        self.stop_reason, self.set_left_unsafe = stop_reason, set_left_unsafe
 
     def _pilot_edge(self):
         """The edge and its target the return is certified along: the leg being flown, else any out-edge of
         the sortie's node (before the first decision)."""
-        u = getattr(self, "_goto_node", None)
-        last = getattr(self, "_last_decision", None)
+        u = self.sortie._goto_node
+        last = self.sortie._last_decision
         if u is not None and last is not None and last[1].edge is not None:
             return int(last[1].edge), int(u)
-        s = self._sortie
-        node = int(s.node) if s is not None else int(self.scenario.depot)
-        a, b = int(self.graph.out_ptr[node]), int(self.graph.out_ptr[node + 1])
-        return (a, int(self.graph.dst[a])) if b > a else (None, None)
+        s = self.sortie._sortie
+        node = int(s.node) if s is not None else int(self.sortie.scenario.depot)
+        a, b = int(self.sortie.graph.out_ptr[node]), int(self.sortie.graph.out_ptr[node + 1])
+        return (a, int(self.sortie.graph.dst[a])) if b > a else (None, None)
 
     async def pilot_phase(self, customer: int) -> dict | None:
         """A pilot has the vehicle: send nothing, keep certifying the return, wait for the hand-back (then
@@ -277,49 +288,49 @@ class PilotHost:
         self.pilot_ctl.phase = True
         self.counters["pilot_takeovers"] = self.counters.get("pilot_takeovers", 0) + 1
         edge, u = self._pilot_edge()
-        self._goto_node = None      # the leg's headway track is void: a pilot's hold is not a headway fault
-        self._track = None
+        self.sortie._goto_node = None      # the leg's headway track is void: a pilot's hold is not a headway fault
+        self.sortie._track = None
         t0 = time.monotonic()
         next_cert = t0
         try:
             while True:
                 now = time.monotonic()
-                if self.stop_reason is not None:
-                    self.left_unsafe = f"stop requested while a pilot had control ({self.stop_reason})"
-                    self.log.write({"event": "pilot_stop", "reason": self.stop_reason})
+                if self.stop_reason() is not None:
+                    self.set_left_unsafe(f"stop requested while a pilot had control ({self.stop_reason()})")
+                    self.log.write({"event": "pilot_stop", "reason": self.stop_reason()})
                     return self._pilot_result(customer, "stopped while a pilot had control")
-                if not self.view.armed and self.touched_down("ground"):
-                    self.log.write({"event": "pilot_landed", "t_s": _finite(self.view.t_s, -1.0),
-                                    "evidence": self._evidence_record()})
+                if not self.tel.view.armed and self.ground.touched_down("ground"):
+                    self.log.write({"event": "pilot_landed", "t_s": _finite(self.tel.view.t_s, -1.0),
+                                    "evidence": self.ground.evidence_record()})
                     return self._pilot_result(customer, "the pilot landed")
-                if not self.pilot.active:
+                if not self.pilot_ctl.modes.active:
                     break
                 if now - t0 > pp.pilot_timeout_s:
-                    self.left_unsafe = f"a pilot kept control for more than {pp.pilot_timeout_s:.0f} s"
-                    self.log.write({"event": "pilot_kept_control", "mode": self.pilot.mode,
-                                    "t_s": _finite(self.view.t_s, -1.0)})
+                    self.set_left_unsafe(f"a pilot kept control for more than {pp.pilot_timeout_s:.0f} s")
+                    self.log.write({"event": "pilot_kept_control", "mode": self.pilot_ctl.modes.mode,
+                                    "t_s": _finite(self.tel.view.t_s, -1.0)})
                     return self._pilot_result(customer, "a pilot kept control")
-                if now >= next_cert and edge is not None and self.link_alive() and self.view.home is not None \
-                        and math.isfinite(self.view.lat_deg):
+                if now >= next_cert and edge is not None and self.tel.link_alive() and self.tel.view.home is not None \
+                        and math.isfinite(self.tel.view.lat_deg):
                     next_cert = now + pp.certify_period_s
                     self._pilot_certify(edge, u)
                 await asyncio.sleep(0.05)
         finally:
             self.pilot_ctl.phase = False
         # hand-back: re-plan from where the vehicle is
-        self.log.write({"event": "pilot_resume", "t_s": _finite(self.view.t_s, -1.0), "edge": edge,
-                        "airborne": not self._on_ground()})
-        if self._on_ground():
-            if self.view.armed:
-                await self.disarm_on_ground()
+        self.log.write({"event": "pilot_resume", "t_s": _finite(self.tel.view.t_s, -1.0), "edge": edge,
+                        "airborne": not self.ground.on_ground()})
+        if self.ground.on_ground():
+            if self.tel.view.armed:
+                await self.ground.disarm_on_ground()
             return self._pilot_result(customer, "handed back on the ground")
         if edge is None:
             raise FlightAnomaly("pilot hand-back with no edge to certify a return from")
-        self.pilot.expect("guided")
+        self.pilot_ctl.modes.expect("guided")
         resumed = await self._resume_delivery(customer, edge, u)
         if resumed is not None:
             return resumed
-        await self.divert(FlightAnomaly("pilot hand-back: re-planned from where the vehicle is"), edge, u)
+        await self.sortie.divert(FlightAnomaly("pilot hand-back: re-planned from where the vehicle is"), edge, u)
         raise FlightAnomaly("pilot hand-back: the divert returned without landing")   # pragma: no cover
 
     def _resume_plan(self, customer: int, edge: int, u: int):
@@ -328,17 +339,17 @@ class PilotHost:
         of the delivery: EWR's forward decision at x toward the customer (E_rem less that flight). The first
         that is admissible (on along the leg before back; never the customer itself, whose arrival is the
         drop's) is returned with its decision, else None (the return: :meth:`divert`)."""
-        s = self._sortie
+        s = self.sortie._sortie
         if s is None or s.delivered or s.done or int(s.customer) != int(customer):
             return None, None
-        dp = self.divert_plan(edge, u)
+        dp = self.sortie.divert_plan(edge, u)
         tried = []
         for c in sorted(dp["candidates"], key=lambda c: c["node"] != u):
             if not c["certified"] or c["node"] == customer or c["via_edge"] is None:
                 continue
             obs = dataclasses.replace(c["obs"], goal=int(customer), phase="outbound_loaded",
                                       payload_kg=float(s.payload_kg))
-            d = self.planner.decide(dp["ctx"], obs)
+            d = self.sortie.planner.decide(dp["ctx"], obs)
             tried.append({"node": int(c["node"]), "edge": d.edge, "returning": d.returning, "reason": d.reason,
                           "return_margin_wh": c["margin_wh"]})
             if d.edge is not None and not d.returning:
@@ -352,35 +363,35 @@ class PilotHost:
         from agent.core.sortie import Goto
 
         best, tried = self._resume_plan(customer, edge, u)
-        self.log.write({"event": "pilot_resume_check", "t_s": _finite(self.view.t_s, -1.0), "edge": int(edge),
+        self.log.write({"event": "pilot_resume_check", "t_s": _finite(self.tel.view.t_s, -1.0), "edge": int(edge),
                         "tried": tried, "resume": None if best is None else int(best["node"])})
         if best is None:
             return None
         x, via = int(best["node"]), int(best["via_edge"])
         fp = self.cfg.flight
-        self._goto_node = None
-        await self._perform(Goto(node=x, edge=via, timeout_s=fp.headway_window_s))
-        t_end = self.view.t_s + fp.sortie_timeout_s
-        while self._dist_to(x) > fp.acceptance_radius_m:   # bounded: headway watch (divert), battery, time
-            if self.view.battery_pct <= 0.0:
+        self.sortie._goto_node = None
+        await self.sortie._perform(Goto(node=x, edge=via, timeout_s=fp.headway_window_s))
+        t_end = self.tel.view.t_s + fp.sortie_timeout_s
+        while self.sortie._dist_to(x) > fp.acceptance_radius_m:   # bounded: headway watch (divert), battery, time
+            if self.tel.view.battery_pct <= 0.0:
                 raise FlightAnomaly(f"battery empty resuming toward node {x}", land=True)
-            if self.view.t_s > t_end:
+            if self.tel.view.t_s > t_end:
                 raise FlightAnomaly(f"resume to node {x} not done in {fp.sortie_timeout_s:.0f} s", land=True)
-            await self.hold_while_lost()
-            await self._perform(Goto(node=x, edge=via, timeout_s=fp.decision_period_s))
-        self._goto_node = None
-        self._resume_airborne = True
+            await self.services.hold_while_lost()
+            await self.sortie._perform(Goto(node=x, edge=via, timeout_s=fp.decision_period_s))
+        self.sortie._goto_node = None
+        self.sortie._resume_airborne = True
         try:
-            r = await self.fly_sortie(customer, x)
+            r = await self.sortie.fly_sortie(customer, x)
         finally:
-            self._resume_airborne = False
+            self.sortie._resume_airborne = False
         r["pilot"] = "handed back, delivery resumed"
         r["resumed_at_node"] = x
         return r
 
     def _pilot_certify(self, edge: int, u: int) -> None:
         try:
-            dp = self.divert_plan(edge, u)
+            dp = self.sortie.divert_plan(edge, u)
         except Exception as exc:   # noqa: BLE001 - certification under a pilot is advice, never fatal
             self.log.write({"event": "pilot_certify", "error": f"{type(exc).__name__}: {exc}"})
             return
@@ -394,18 +405,18 @@ class PilotHost:
         from agent.core.mission import Outcome, start_sortie
         import dataclasses
 
-        s = self._sortie or start_sortie(self.uav_id, customer, int(self.scenario.depot), self.params.uav.payload_kg)
+        s = self.sortie._sortie or start_sortie(self.sortie.uav_id, customer, int(self.sortie.scenario.depot), self.sortie.params.uav.payload_kg)
         near = here = None
-        if self.view.home is not None and math.isfinite(self.view.lat_deg):
-            here = self.ne_of(self.view.lat_deg, self.view.lon_deg)
-            d = [math.dist(here, self.graph.ne_m[n]) for n in range(len(self.graph.ne_m))]
+        if self.tel.view.home is not None and math.isfinite(self.tel.view.lat_deg):
+            here = self.services.ne_of(self.tel.view.lat_deg, self.tel.view.lon_deg)
+            d = [math.dist(here, self.sortie.graph.ne_m[n]) for n in range(len(self.sortie.graph.ne_m))]
             k = min(range(len(d)), key=d.__getitem__)
             near = k if d[k] <= self.cfg.flight.acceptance_radius_m else None
         if not s.done:
             s = dataclasses.replace(s, node=near if near is not None else s.node,
                                     outcome=Outcome.SUCCESS if s.delivered else Outcome.SAFE_ABORT)
-            self._report(s, "aborted", why)
-        self._sortie = s
-        return self._result(s, customer, pilot=why, landed_node=near, ended_by_pilot=True,
+            self.sortie._report(s, "aborted", why)
+        self.sortie._sortie = s
+        return self.sortie._result(s, customer, pilot=why, landed_node=near, ended_by_pilot=True,
                             at_ne_m=None if here is None else [round(float(x), 1) for x in here])
 

@@ -2,7 +2,7 @@
 ``drone.telemetry``, ...): each capability object (:class:`~agent.runtime.watchdog.StreamWatchdog`,
 :class:`~agent.runtime.pilot.PilotControl`, :class:`~agent.runtime.failsafe.Failsafe`,
 :class:`~agent.runtime.launch.Launch`, :class:`~agent.runtime.takeover.Takeover`,
-:class:`~agent.runtime.sortie_host.SortieEffects`) is given only the ports it
+:class:`~agent.runtime.sortie_host.SortieEffects`, :class:`~agent.runtime.pilot.PilotFlow`) is given only the ports it
 uses, in its constructor. :class:`~agent.runtime.agent.Agent` is the composition root that implements
 them over the real MAVLink link; ``tests/agent/runtime/fakes.py`` implements them in memory (no sockets, a
 virtual clock) so the capabilities' rules are unit-tested directly.

@@ -1,4 +1,4 @@
-"""The hand-back's certificate (SortieEffects.divert_plan, PilotHost._resume_plan) from where the vehicle really is.
+"""The hand-back's certificate (SortieEffects.divert_plan, PilotFlow._resume_plan) from where the vehicle really is.
 
 A unit test of the re-plan's logic on a stub of the agent (its telemetry methods replaced; the planner, the
 step context and the certificate are the real ones): near the leg the delivery resumes; flown off the leg by
@@ -19,7 +19,7 @@ from agent.core.planners import EWRPlanner
 from agent.core.scenario import generate_scenario
 from agent.core.step import graph_and_windows
 from agent.runtime.common import VehicleView
-from agent.runtime.pilot import PilotHost
+from agent.runtime.pilot import PilotFlow
 from agent.runtime.sortie_host import SortieEffects
 
 
@@ -28,7 +28,7 @@ def _host(here_ne):
     g, win = graph_and_windows(sc)
     est = WindEstimate(100.0, 1.0, 0.5, 0.04, 0.0, 0.04, 0.5, 1.0, ("wind",), True, 20, variability_m_s=0.2)
 
-    class Host(PilotHost, SortieEffects):
+    class Host(SortieEffects):
         view = fleet = None      # set below (the Telemetry / SortieServices ports' values: this stub is its own ports)
 
         def ne_of(self, lat, lon):
@@ -56,6 +56,9 @@ def _host(here_ne):
     h._prev_mean = None
     h.fleet = None
     h.planner = EWRPlanner()
+    flow = PilotFlow(h.cfg, h, None, None, None, h, h, {}, stop_reason=lambda: None,   # the flow on this stub
+                     set_left_unsafe=lambda why: None)
+    h._resume_plan = flow._resume_plan
     return h, g, customer
 
 
