@@ -17,7 +17,6 @@ a pilot keeping control past ``pilot_timeout_s`` ends the agent's part (exit 6, 
 
 from __future__ import annotations
 
-import asyncio
 import dataclasses
 import math
 import time
@@ -257,13 +256,14 @@ class PilotFlow:
     hand-back. Built from its ports: Telemetry, the flight log, Ground (the failsafe's touchdown evidence and
     disarm), the PilotControl (its mode watch and ``phase``), the sortie's effects it flies on
     (:class:`~agent.runtime.sortie_host.SortieEffects`: the sortie's state, the divert plan, the legs) and the
-    SortieServices; ``stop_reason()`` is the run's stop request, ``set_left_unsafe(why)`` books a vehicle left
+    SortieServices, and the Clock of its waits; ``stop_reason()`` is the run's stop request, ``set_left_unsafe(why)`` books a vehicle left
     to the pilot."""
 
     def __init__(self, cfg, tel: Telemetry, log: FlightLogPort, ground: Ground, pilot_ctl: PilotControl, sortie,
                  services: SortieServices, counters: dict, *, stop_reason: Callable[[], str | None],
-                 set_left_unsafe: Callable[[str], None]):
+                 set_left_unsafe: Callable[[str], None], clock: Clock = WALL_CLOCK):
         self.cfg, self.tel, self.log, self.ground, self.pilot_ctl = cfg, tel, log, ground, pilot_ctl
+        self.clock = clock                     # wall time: the pilot's timeout and the certify period
         self.sortie, self.services, self.counters = sortie, services, counters
         self.stop_reason, self.set_left_unsafe = stop_reason, set_left_unsafe
 
@@ -290,11 +290,11 @@ class PilotFlow:
         edge, u = self._pilot_edge()
         self.sortie._goto_node = None      # the leg's headway track is void: a pilot's hold is not a headway fault
         self.sortie._track = None
-        t0 = time.monotonic()
+        t0 = self.clock.monotonic()
         next_cert = t0
         try:
             while True:
-                now = time.monotonic()
+                now = self.clock.monotonic()
                 if self.stop_reason() is not None:
                     self.set_left_unsafe(f"stop requested while a pilot had control ({self.stop_reason()})")
                     self.log.write({"event": "pilot_stop", "reason": self.stop_reason()})
@@ -314,7 +314,7 @@ class PilotFlow:
                         and math.isfinite(self.tel.view.lat_deg):
                     next_cert = now + pp.certify_period_s
                     self._pilot_certify(edge, u)
-                await asyncio.sleep(0.05)
+                await self.clock.sleep(0.05)
         finally:
             self.pilot_ctl.phase = False
         # hand-back: re-plan from where the vehicle is

@@ -3,8 +3,9 @@
 Each capability is built from its ports only (agent/runtime/ports.py) over :mod:`tests.agent.runtime.fakes`:
 commands answered from a script, a vehicle in memory, virtual time (a 300 s failsafe wait runs in
 milliseconds). Also the take-over's first rules (never launch or refuse an airborne vehicle; follow the
-autopilot's own RTL / LAND), the launch's retries, and the sortie's effects (a leg's arrival, the burn
-watch's divert, a divert that certifies nothing). The same rules are flown end to end over real sockets by test_agent_failsafe.py,
+autopilot's own RTL / LAND), the launch's retries, the sortie's effects (a leg's arrival, the burn
+watch's divert, a divert that certifies nothing) and the flow under a pilot (nothing sent; the pilot's
+landing; the pilot's timeout). The same rules are flown end to end over real sockets by test_agent_failsafe.py,
 test_agent_touchdown.py, test_agent_disarm.py, test_agent_pilot.py and test_agent_watchdog.py.
 """
 
@@ -387,7 +388,7 @@ def test_a_takeoff_refused_every_time_fails_with_the_autopilots_reasons():
 
 
 # ------------------------------------------------------------------ the sortie's effects
-def _sortie_rig(**vehicle):
+def _sortie_rig(parts: dict | None = None, **vehicle):
     """A SortieEffects over the fake vehicle (its Telemetry, Commands), the fake mission frame, the Failsafe
     (Ground) and FakeServices, on a generated mission's graph; a loaded sortie just launched from the depot."""
     from agent.adapters.toml_config import load_model_params
@@ -398,7 +399,7 @@ def _sortie_rig(**vehicle):
     from agent.runtime.sortie_host import SortieEffects
 
     cfg = AgentConfig(flight_log="/dev/null")
-    fs, _, ap, log, mission, _ = _rig(cfg, **vehicle)
+    fs, pilot, ap, log, mission, clock = _rig(cfg, **vehicle)
     sc = generate_scenario(10, 2, seed=0)
     g, win = graph_and_windows(sc)
     svc = FakeServices()
@@ -408,6 +409,8 @@ def _sortie_rig(**vehicle):
     customer = int(sc.assignment[0][0])
     fx._sortie = start_sortie(0, customer, int(sc.depot), params.uav.payload_kg)
     edge = int(g.out_ptr[int(sc.depot)])           # the leg: the depot's first out-edge
+    if parts is not None:
+        parts.update(pilot=pilot, clock=clock)
     return fx, ap, log, svc, g, edge, int(g.dst[edge])
 
 
@@ -468,3 +471,51 @@ def test_a_divert_with_nothing_certifiable_hands_the_anomaly_to_the_failsafe():
     assert got.value is exc and ap.sent == [] and not fx._diverting
     dv = log.events("divert")[-1]
     assert dv["action"] == "rtl" and dv["decision"] is None and dv["edge"] == edge
+
+
+# ------------------------------------------------------------------ the sortie under a pilot
+def _pilot_flow(**vehicle):
+    """A PilotFlow on the sortie rig's SortieEffects, the rig's Failsafe (Ground) and PilotControl, on the
+    virtual clock; a pilot has taken the vehicle (LOITER while armed in the air)."""
+    from agent.runtime.pilot import PilotFlow
+
+    parts: dict = {}
+    fx, ap, log, svc, g, edge, u = _sortie_rig(parts, **vehicle)
+    fs, pilot, clock = fx.ground, parts["pilot"], parts["clock"]
+    unsafe: list[str] = []
+    flow = PilotFlow(fx.cfg, ap, log, fs, pilot, fx, svc, {}, stop_reason=lambda: None,
+                     set_left_unsafe=unsafe.append, clock=clock)
+    pilot.gate(mav.MAV_CMD_DO_REPOSITION, (0,) * 7, "reposition")        # the agent flew GUIDED
+    pilot.on_heartbeat(GUIDED, True)
+    _run(clock.sleep(cfg_grace_s(pilot) + 0.1))
+    ap.view.custom_mode = LOITER
+    pilot.on_heartbeat(LOITER, True)                                      # then a pilot's mode
+    assert pilot.modes.active
+    return flow, fx, ap, log, pilot, clock, unsafe
+
+
+def test_under_a_pilot_the_flow_sends_nothing_and_ends_the_sortie_where_the_pilot_landed():
+    """While a pilot flies the agent commands nothing (it only certifies the return); the pilot lands and
+    disarms: the sortie ends there, ``ended_by_pilot``, with the touchdown evidence logged."""
+    flow, fx, ap, log, pilot, clock, unsafe = _pilot_flow()
+
+    def pilot_lands(now):
+        if now > clock.t0 + 20.0:
+            ap.view.rel_alt_m, ap.view.armed = 0.0, False
+            ap.view.landed_state = mav.MAV_LANDED_STATE_ON_GROUND
+    clock.t0 = clock.t
+    clock.on_advance.append(pilot_lands)
+    r = _run(flow.pilot_phase(fx._sortie.customer))
+    assert ap.sent == [] and unsafe == [] and not pilot.phase
+    assert r["pilot"] == "the pilot landed" and r["ended_by_pilot"] and r["outcome"] == "safe_abort"
+    assert log.events("pilot_landed") and log.events("pilot_certify")
+
+
+def test_a_pilot_who_keeps_control_past_the_timeout_ends_the_agents_part_unsafe():
+    """pilot_timeout_s (wall time, virtual here) with the pilot still flying: the agent's part ends, the
+    vehicle booked as left unsafe (exit 6), nothing commanded."""
+    flow, fx, ap, log, pilot, clock, unsafe = _pilot_flow()
+    r = _run(flow.pilot_phase(fx._sortie.customer))
+    assert ap.sent == [] and r["pilot"] == "a pilot kept control"
+    assert unsafe == [f"a pilot kept control for more than {fx.cfg.pilot.pilot_timeout_s:.0f} s"]
+    assert log.events("pilot_kept_control")
