@@ -258,8 +258,13 @@ class TrueWindField:
         else:
             wn10, we10, s10, gex = self._interp(self.log_time_s(t_s))
         fz = self._prof_val if alt_m == self._prof_alt else self._profile(alt_m)
-        wn = wn10 * fz
-        we = we10 * fz
+        wn, we, gt = self._spatial_ne(wn10 * fz, we10 * fz, n_m, e_m)
+        return wn, we, s10, gex, gt
+
+    def _spatial_ne(self, wn: float, we: float, n_m: float, e_m: float) -> tuple[float, float, float]:
+        """The spatial structure on the log's mean (wn, we) at (n_m, e_m): gust zones (mean and turbulence
+        gains), the along-axis shear and the vortex; (wn, we, turbulence gain). The one copy of it for
+        :meth:`local` and the per-step :meth:`TurbulenceState.sample_neu`."""
         gt = 1.0
         if self._spatial:
             gm = 1.0
@@ -288,7 +293,7 @@ class TrueWindField:
                     vt = vk * rc / r * (-math.expm1(-r2 * inv_rc2)) / r
                     wn += de * vt
                     we -= dn * vt
-        return wn, we, s10, gex, gt
+        return wn, we, gt
 
     def mean_at(self, n_m: float, e_m: float, alt_m: float, t_s: float) -> tuple[float, float]:
         """Mean wind (north, east) TOWARD, m/s, at one point (no turbulence, no gusts)."""
@@ -450,36 +455,7 @@ class TurbulenceState:
                 wn10, we10, s10, gex = fld._interp(fld.log_time_s(t_s))
                 self._seg = None
         fz = fld._prof_val if alt_m == fld._prof_alt else fld._profile(alt_m)
-        wn = wn10 * fz
-        we = we10 * fz
-        gt = 1.0
-        if fld._spatial:
-            gm = 1.0
-            for zn, ze, inv_r2, dgm, dgt in fld._zones:
-                dn = n_m - zn
-                de = e_m - ze
-                x = (dn * dn + de * de) * inv_r2
-                if x < ZONE_CUTOFF:
-                    b = math.exp(-x)
-                    gm += dgm * b
-                    gt += dgt * b
-            mag = math.sqrt(wn * wn + we * we)
-            if mag > 1e-9:
-                sn, se = fld.shear_axis_ne
-                speed = mag * gm + fld._shear * (n_m * sn + e_m * se)
-                k = (speed if speed > 0.0 else 0.0) / mag
-                wn *= k
-                we *= k
-            if fld._vortex_on:
-                vn, ve, rc, inv_rc2, vk = fld._vortex
-                dn = n_m - vn
-                de = e_m - ve
-                r2 = dn * dn + de * de
-                if r2 > 1e-12:
-                    r = math.sqrt(r2)
-                    vt = vk * rc / r * (-math.expm1(-r2 * inv_rc2)) / r
-                    wn += de * vt
-                    we -= dn * vt
+        wn, we, gt = fld._spatial_ne(wn10 * fz, we10 * fz, n_m, e_m)
         # Dryden parameters (cached per altitude)
         if alt_m != self._alt_cache:
             h = min(max(alt_m / FT_M, 10.0), 1000.0)
