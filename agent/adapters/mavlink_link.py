@@ -434,17 +434,20 @@ class MavlinkLink(asyncio.DatagramProtocol):
             self.transport.close()
 
 
-async def open_link(spec: str, on_message, *, lock_address: tuple[str, int] | None = None, **kwargs) -> MavlinkLink:
-    """Open ``spec`` (see the module docstring) and return its :class:`MavlinkLink`."""
+async def open_link(spec: str, on_message, *, lock_address: tuple[str, int] | None = None,
+                    udp_cls: type[MavlinkLink] | None = None, **kwargs) -> MavlinkLink:
+    """Open ``spec`` (see the module docstring) and return its :class:`MavlinkLink` (``udp_cls``: a subclass for
+    the UDP kinds)."""
     kind, host, port = parse_endpoint(spec)
     loop = asyncio.get_running_loop()
+    cls = udp_cls or MavlinkLink
     if kind == "udpin":
         _, proto = await loop.create_datagram_endpoint(
-            lambda: MavlinkLink(on_message, lock_address=lock_address, **kwargs), local_addr=(host, port))
+            lambda: cls(on_message, lock_address=lock_address, **kwargs), local_addr=(host, port))
         return proto
     if kind == "udpout":
         _, proto = await loop.create_datagram_endpoint(
-            lambda: MavlinkLink(on_message, lock_address=lock_address or (host, port), **kwargs),
+            lambda: cls(on_message, lock_address=lock_address or (host, port), **kwargs),
             local_addr=("127.0.0.1" if host.startswith("127.") else "0.0.0.0", 0))
         return proto
     from agent.adapters.transports import open_serial, open_tcp

@@ -1011,6 +1011,7 @@ class Agent:
                             "autopilot": self.autopilot_name(), "loop": self.stall.report(),
                             "link_rejected": dict(self.link.stats.rejected) if self.link else {},
                             "vehicle_moves": self.vlink.moves, "vehicle_lock": self.vlink.report(),
+                            "link_socket": self.vlink.socket_report(),
                             "estimator_rejected": dict(getattr(self.estimator, "rejected", {}) or {})})
             self.log.close()
             if self.link is not None:

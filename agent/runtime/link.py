@@ -31,6 +31,26 @@ its target_system / target_component are the agent's own ids. Both autopilots' r
 (/work/shared/data/ardupilot-sitl, px4-sitl: every COMMAND_ACK) name the requester in those fields (1/191 for
 the companion, 255/230 for MAVProxy); an ACK addressed to anyone else, a target of 0 included, is another
 client's (counted ``ack_not_ours``) and never completes or fails the agent's request.
+
+An ACK names only the command, so the vehicle's answer to a resent copy of an earlier request can arrive after
+that request is over, while a later request of the same command waits: it would be taken as the later one's
+(seen under load: SET_MESSAGE_INTERVAL of VFR_HUD "refused" by the FAILED answer to a resend for WIND). The link
+counts the copies of each request still unanswered; a later request of that command with other parameters is
+sent once those answers are in (an answer to a copy already answered is counted ``ack_late``), or after ``command_timeout_s`` at most (counted
+``ack_drain_timeouts``); a request identical to the earlier one is sent at once (an answer to either is its own).
+
+The UDP socket's receive buffer is widened to :data:`UDP_RCVBUF_BYTES` (the kernel caps it at
+``net.core.rmem_max``): the kernel queues every datagram that arrives while the agent's event loop is busy or
+descheduled, and with Linux's default (``rmem_default``, 208 KiB, about 270 MAVLink datagrams) a stall of a
+fraction of a second behind a high-rate stream (a router forwarding everything, an accelerated SITL) overflows
+it, and the kernel drops whatever comes next, COMMAND_ACKs included. The granted size and the kernel's drop
+count for the socket (``/proc/net/udp``) are in :meth:`VehicleLink.socket_report`. A longer queue alone would
+make every ACK wait behind the stale telemetry ahead of it (asyncio reads one datagram per loop iteration, and
+each costs a decode), so the link catches up (:class:`CatchUpLink`): at each read it also takes every datagram
+already queued, and when more than :data:`CATCH_UP_BACKLOG` are (the agent fell behind by more than the default
+buffer held), periodic telemetry from the vehicle is handled at its newest frame per message and sender only
+(counted ``superseded``); every other frame (COMMAND_ACK, HEARTBEAT, STATUSTEXT, EVENT, PARAM_VALUE, the
+mission protocol) is handled, in order.
 """
 
 from __future__ import annotations
@@ -38,7 +58,10 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+import os
 import secrets
+import socket
+import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -60,6 +83,13 @@ from agent.runtime.common import CommandError
 log = logging.getLogger(__name__)
 
 MAX_CANDIDATES = 8
+UDP_RCVBUF_BYTES = 1 << 22         # 4 MiB asked (the sim_bridge's own socket asks the same)
+CATCH_UP_BACKLOG = 256             # datagrams queued at once beyond which stale telemetry is caught up
+CATCH_UP_MAX_READ = 8192           # datagrams taken from the socket per read at most
+# periodic state whose newest frame supersedes the older ones: SYS_STATUS, GPS_RAW_INT, ATTITUDE,
+# LOCAL_POSITION_NED, GLOBAL_POSITION_INT, MISSION_CURRENT, RC_CHANNELS, VFR_HUD, BATTERY_STATUS, WIND, WIND_COV,
+# HOME_POSITION, EXTENDED_SYS_STATE (not HEARTBEAT: a mode it shows for a moment is a pilot's)
+SUPERSEDED_MSG_IDS = frozenset({1, 24, 30, 32, 33, 42, 65, 74, 147, 168, 231, 242, 245})
 SPOOFABLE = ("first-peer lock: the link locks onto the first sender of the vehicle's HEARTBEAT and follows "
              "it after silence; without MAVLink 2 signing (require_signing = true) anyone who reaches the port "
              "can take it (spoofable)")
@@ -75,6 +105,90 @@ class _Candidate:
     challenges: int = 0
     nonces: tuple[int, ...] = ()       # the latest challenges' TIMESYNC ts1 (a late answer still counts)
     answered_wall: float = -math.inf   # when a fresh signed answer came back
+
+
+class CatchUpLink(MavlinkLink):
+    """The vehicle's UDP link that catches up after a stall (see the module docstring): every read also takes what
+    is already queued on the socket (through a duplicate of its descriptor: asyncio's transport reads one datagram
+    per loop iteration), and a backlog of more than :data:`CATCH_UP_BACKLOG` datagrams is handled with its periodic
+    telemetry from the locked peer at the newest frame per (sender, message) only."""
+
+    _rx: socket.socket | None = None
+
+    def connection_made(self, transport) -> None:
+        super().connection_made(transport)
+        try:
+            self._rx = socket.socket(fileno=os.dup(transport.get_extra_info("socket").fileno()))
+            self._rx.setblocking(False)
+        except (OSError, AttributeError):      # the one-datagram-per-iteration read stays
+            self._rx = None
+
+    def connection_lost(self, exc) -> None:
+        self._close_rx()
+
+    def close(self) -> None:
+        self._close_rx()
+        super().close()
+
+    def _close_rx(self) -> None:
+        if self._rx is not None:
+            self._rx.close()
+            self._rx = None
+
+    def datagram_received(self, data: bytes, addr) -> None:
+        batch = [(data, addr)]
+        rx = self._rx
+        while rx is not None and len(batch) < CATCH_UP_MAX_READ:
+            try:
+                batch.append(rx.recvfrom(65535))
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                self.stats.rejected["socket_error"] += 1
+                break
+        if len(batch) > CATCH_UP_BACKLOG:
+            batch = self.catch_up(batch)
+        for d, a in batch:
+            super().datagram_received(d, a)
+
+    def catch_up(self, batch: list[tuple[bytes, tuple]]) -> list[tuple[bytes, tuple]]:
+        """``batch`` without the periodic telemetry frames a newer one of the same sender and message follows."""
+        keys = [self._superseding_key(d, a) for d, a in batch]
+        last = {k: i for i, k in enumerate(keys) if k is not None}
+        out = [b for i, (b, k) in enumerate(zip(batch, keys)) if k is None or last[k] == i]
+        self.stats.rejected["superseded"] += len(batch) - len(out)
+        return out
+
+    def _superseding_key(self, d: bytes, addr) -> tuple | None:
+        """(system, component, message id) of a datagram from the locked peer that is exactly one frame of
+        periodic telemetry (:data:`SUPERSEDED_MSG_IDS`), read from its header; else None (handled in any case)."""
+        if not self.locked or tuple(addr[:2]) != self.peer:
+            return None
+        n = len(d)
+        if n >= 12 and d[0] == 0xFD:
+            if n != 12 + d[1] + (13 if d[2] & 0x01 else 0):
+                return None
+            sysid, compid, msgid = d[5], d[6], d[7] | (d[8] << 8) | (d[9] << 16)
+        elif n >= 8 and d[0] == 0xFE:
+            if n != 8 + d[1]:
+                return None
+            sysid, compid, msgid = d[3], d[4], d[5]
+        else:
+            return None
+        return (sysid, compid, msgid) if msgid in SUPERSEDED_MSG_IDS else None
+
+
+class _Owed:
+    """The copies of one request sent and answered (COMMAND_ACKs taken while it waited, and after it)."""
+
+    __slots__ = ("key", "copies", "answered", "active", "drained")
+
+    def __init__(self, key: bytes):
+        self.key = key                     # the request's command frame, parameters (NaN compares equal here)
+        self.copies = 0
+        self.answered = 0
+        self.active = True                 # the request still waits for its ACK
+        self.drained = asyncio.Event()     # every copy answered, after the request was over
 
 
 class VehicleLink:
@@ -100,6 +214,7 @@ class VehicleLink:
         self.moves: list[dict] = []
         self._acks: dict[int, asyncio.Future] = {}
         self._cmd_locks: dict[int, asyncio.Lock] = {}   # one request per command id at a time: its ACK is its own
+        self._owed: dict[int, _Owed] = {}                # command id -> the last request's unanswered copies
         self._skew_logged = False
 
     # ------------------------------------------------------------------ opening
@@ -108,6 +223,19 @@ class VehicleLink:
         ad = self.adapter
         return {"state": self.state, "peer": _fmt(ad.peer) if ad is not None else None,
                 "authenticated": self.authenticated, "moves": len(self.moves)}
+
+    def socket_report(self) -> dict:
+        """The UDP socket's receive buffer (bytes granted) and the datagrams the kernel dropped for it (a full
+        buffer: the agent's loop was stalled behind a fast stream; None where the OS does not say); empty for
+        TCP, serial or a closed link (the flight log's ``end`` record)."""
+        sock = _udp_socket(self.adapter)
+        if sock is None:
+            return {}
+        try:
+            return {"udp_rcvbuf_bytes": int(sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)),
+                    "udp_kernel_drops": udp_kernel_drops(sock)}
+        except OSError:                    # closed already
+            return {}
 
     @property
     def state(self) -> str:
@@ -122,14 +250,16 @@ class VehicleLink:
         kind = parse_endpoint(spec)[0]
         pin = parse_address(lp.vehicle_address, "vehicle_address")
         gated = kind == "udpin" and pin is None
-        self.adapter = await open_link(spec, on_message, source_system=lp.vehicle_sysid,
+        self.adapter = await open_link(spec, on_message, udp_cls=CatchUpLink, source_system=lp.vehicle_sysid,
                                        target_system=lp.vehicle_sysid, target_component=lp.vehicle_compid,
                                        signing_key=self.key, require_signing=lp.require_signing,
                                        lock_address=pin, gate=self if gated else None)
+        rcvbuf = widen_rcvbuf(self.adapter)
         mode = ("authenticated (signed, fresh, challenge answered)" if self.key is not None and lp.require_signing
                 else SPOOFABLE) if gated else ("pinned to the configured address" if kind != "tcp" and kind != "serial"
                                                else f"one {kind} peer")
-        self._log({"event": "vehicle_lock_mode", "mode": mode, "spoofable": self.spoofable() and gated})
+        self._log({"event": "vehicle_lock_mode", "mode": mode, "spoofable": self.spoofable() and gated,
+                   **({"udp_rcvbuf_bytes": rcvbuf} if rcvbuf is not None else {})})
         if gated and self.spoofable():
             log.warning("vehicle link: %s", SPOOFABLE)
         return self.adapter
@@ -259,9 +389,17 @@ class VehicleLink:
             if self.adapter is not None:
                 self.adapter.stats.rejected["ack_not_ours"] += 1
             return
-        fut = self._acks.get(int(m.command))
+        cmd = int(m.command)
+        owed = self._owed.get(cmd)
+        fut = self._acks.get(cmd)
         if fut is not None and not fut.done():
             fut.set_result(int(m.result))
+        elif owed is not None and owed.copies > owed.answered:
+            self.counters["ack_late"] = self.counters.get("ack_late", 0) + 1   # to a copy already answered
+        if owed is not None and owed.copies > owed.answered:
+            owed.answered += 1
+            if not owed.active and owed.copies <= owed.answered:
+                owed.drained.set()
 
     async def command(self, cmd: int, params=(0, 0, 0, 0, 0, 0, 0), *, use_int: bool = False, frame: int = 0,
                       name: str = "") -> int:
@@ -272,9 +410,28 @@ class VehicleLink:
         loop = asyncio.get_running_loop()
         lock = self._cmd_locks.setdefault(cmd, asyncio.Lock())
         async with lock:
-            return await self._command(cmd, params, use_int, frame, name, loop)
+            key = struct.pack(f"<?i{len(params)}d", bool(use_int), int(frame), *(float(x) for x in params))
+            await self._drain_late_acks(cmd, key)
+            owed = self._owed[cmd] = _Owed(key)
+            try:
+                return await self._command(cmd, params, use_int, frame, name, loop, owed)
+            finally:
+                owed.active = False
+                if owed.copies <= owed.answered:
+                    owed.drained.set()
 
-    async def _command(self, cmd, params, use_int, frame, name, loop) -> int:
+    async def _drain_late_acks(self, cmd: int, key: bytes) -> None:
+        """Before a request of ``cmd`` with other parameters than the last one, wait (``command_timeout_s`` at
+        most) for the answers still owed to the last one's copies (see the module docstring)."""
+        owed = self._owed.get(cmd)
+        if owed is None or owed.key == key or owed.drained.is_set():
+            return
+        try:
+            await asyncio.wait_for(owed.drained.wait(), self.lp.command_timeout_s)
+        except asyncio.TimeoutError:           # lost, or later still: this request's wait starts now
+            self.counters["ack_drain_timeouts"] = self.counters.get("ack_drain_timeouts", 0) + 1
+
+    async def _command(self, cmd, params, use_int, frame, name, loop, owed: _Owed) -> int:
         lp = self.lp
         for attempt in range(lp.command_retries + 1):
             self._check()
@@ -286,7 +443,8 @@ class VehicleLink:
                                                       p[0], p[1], p[2], p[3], int(p[4]), int(p[5]), p[6])
             else:
                 msg = mav.MAVLink_command_long_message(self.sysid, self.compid, cmd, attempt, *params)
-            self._send(msg)
+            if self._send(msg) is not False:   # (a copy that never left is owed no answer)
+                owed.copies += 1
             self.counters["commands"] = self.counters.get("commands", 0) + 1
             if attempt:
                 self.counters["command_retries"] = self.counters.get("command_retries", 0) + 1
@@ -318,6 +476,47 @@ def read_link_key(lp) -> bytes | None:
     if not lp.signing_key_file:
         return None
     return load_signing_key(lp.signing_key_file, "[link] signing_key_file")
+
+
+def _udp_socket(adapter: MavlinkLink | None) -> socket.socket | None:
+    if adapter is None or adapter.kind != "udp" or adapter.transport is None:
+        return None
+    return adapter.transport.get_extra_info("socket")
+
+
+def widen_rcvbuf(adapter: MavlinkLink | None, size: int = UDP_RCVBUF_BYTES) -> int | None:
+    """Ask for a ``size``-byte receive buffer on a UDP link's socket (see the module docstring); the size the
+    kernel granted (None: not UDP). Logged as a warning when it is less than asked (``net.core.rmem_max``)."""
+    sock = _udp_socket(adapter)
+    if sock is None:
+        return None
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)
+    except OSError as exc:                 # the OS keeps its default
+        log.warning("vehicle link: cannot set SO_RCVBUF to %d bytes: %s", size, exc)
+    granted = int(sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF))
+    if granted < size:                     # (Linux reports twice the size it was asked, capped at rmem_max)
+        log.warning("vehicle link: UDP receive buffer %d bytes, less than the %d asked (raise "
+                    "net.core.rmem_max): a stall of the agent behind a fast stream can drop COMMAND_ACKs",
+                    granted, size)
+    return granted
+
+
+def udp_kernel_drops(sock: socket.socket) -> int | None:
+    """Datagrams the kernel dropped for ``sock`` (a full receive buffer): the ``drops`` column of
+    ``/proc/net/udp`` / ``udp6`` for the socket's inode; None where that is not available (not Linux)."""
+    try:
+        inode = str(os.fstat(sock.fileno()).st_ino)
+        for table in ("/proc/net/udp", "/proc/net/udp6"):
+            with open(table) as f:
+                next(f, None)
+                for line in f:
+                    cols = line.split()
+                    if len(cols) > 12 and cols[9] == inode:
+                        return int(cols[12])
+    except (OSError, ValueError):
+        pass
+    return None
 
 
 def _fmt(addr) -> str | None:
