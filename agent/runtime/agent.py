@@ -1263,8 +1263,11 @@ WIND_AIRSPEED_BOUND = 1.5   # an autopilot wind implying more airspeed than 1.5 
 
 # PX4's heavy onboard defaults a companion does not use (HIGHRES_IMU, ATTITUDE_QUATERNION, ODOMETRY,
 # ACTUATOR/SERVO, ATTITUDE_TARGET, DISTANCE_SENSOR, POSITION_TARGET_LOCAL_NED, SERVO_OUTPUT_RAW, TIMESYNC, ...,
-# LOCAL_POSITION_NED): stopped after the connection (``../shared/data/px4-sitl/``, about 410 -> 40 messages/s)
-PX4_HEAVY_DEFAULTS = (105, 31, 331, 141, 83, 132, 85, 36, 111, 12901, 12904, 332, 32)
+# LOCAL_POSITION_NED): stopped after the connection (``../shared/data/px4-sitl/``, about 410 -> 40 messages/s).
+# LOCAL_POSITION_NED (30 Hz) first, and GPS_RAW_INT (8 Hz) and MISSION_CURRENT, which the agent never reads,
+# too: every frame the agent receives costs it a decode, and on an accelerated SITL (60x) these three alone
+# were 2,300 datagrams/s of wall time, enough to overflow its socket while its loop is stalled
+PX4_HEAVY_DEFAULTS = (32, 24, 105, 31, 331, 141, 83, 132, 85, 36, 111, 12901, 12904, 332, 42)
 
 
 def _label(exc: BaseException) -> str:
