@@ -5,6 +5,8 @@ the lock on the vehicle, heartbeats, commands with the agent's own ACKs) over a 
 pure :class:`WindEstimator` and EWR planning core, a JSONL flight log (adapter), and the capabilities, each an
 object given only the ports it uses (:mod:`agent.runtime.ports`, like MAVSDK's plugins):
 
+    commands      VehicleCommands (commands.py) the Commands port: COMMAND_LONG / INT with the link's own ACK,
+                                                DO_SET_MODE, DO_REPOSITION in the autopilot's frame, ``safe``
     watchdog_ctl  StreamWatchdog (watchdog.py)  stream deadlines, re-assertion, "unobserved"
     pilot_ctl     PilotControl   (pilot.py)     mode awareness, RC override, the command gate
     failsafe_ctl  Failsafe       (failsafe.py)  ground evidence, the one failsafe, the disarm
@@ -14,9 +16,10 @@ object given only the ports it uses (:mod:`agent.runtime.ports`, like MAVSDK's p
                                                 divert, land, the cruise speed; the sortie's state
     pilot_flow    PilotFlow      (pilot.py)     the sortie under a pilot: certify, hand-back, resume
 
-The Agent itself decodes the vehicle's messages and implements the Telemetry, Commands, MissionFrame,
-SortieHooks, ReturnFlight, AutopilotInfo, LaunchHooks and SortieServices ports over the link (the sortie's names
-that the status line, the CLI and tests use on the Agent are thin delegations to ``sortie_ctl``); nothing is a
+The Agent itself decodes the vehicle's messages and implements the Telemetry, MissionFrame, SortieHooks,
+ReturnFlight, AutopilotInfo, LaunchHooks and SortieServices ports over the link (the sortie's names that the
+status line, the CLI and tests use on the Agent are thin delegations to ``sortie_ctl``, its ``command``,
+``set_mode``, ``goto`` and ``safe`` to ``commands``); nothing is a
 mixin on the Agent's state any more. The capabilities'
 rules are unit-tested on an in-process fake autopilot (tests/agent/runtime/fakes.py). Supervised tasks:
 heartbeat out at 1 Hz, link watchdog, and the mission task, which is an explicit state machine
@@ -70,12 +73,13 @@ from agent.core.scenario import generate_scenario
 from agent.core.step import graph_and_windows
 
 from agent.adapters.flight_log import FlightLog, _json_default  # noqa: F401  (re-exported)
-from agent.runtime.common import (AUTOPILOT_NAMES, EARTH_R_M, MODE_PARAMS, REBOOT_CLOCK_JUMP_MS,
+from agent.runtime.common import (AUTOPILOT_NAMES, EARTH_R_M, REBOOT_CLOCK_JUMP_MS,
                                   STREAMS_BY_AUTOPILOT, STREAMS_COMMON, CommandError, FlightAnomaly, HandedOver,  # noqa: F401
                                   LinkLost, PilotTakeover,
                                   StopRequested, VehicleRebooted, VehicleUnobserved, VehicleView, _finite)
 from agent.core.battery import pack_voltage_v
 from agent.runtime.frame import BOOT_CLOCKED, initial_origin, start_node
+from agent.runtime.commands import VehicleCommands
 from agent.runtime.link import VehicleLink
 from agent.runtime.preflight import PreflightBlocked, launch_checks, scenario_mismatch
 from agent.runtime.preflight import speed_limit as preflight_speed_limit
@@ -89,6 +93,14 @@ from agent.runtime.watchdog import StreamWatchdog
 log = logging.getLogger(__name__)
 _INT_PARAM_TYPES = (mav.MAV_PARAM_TYPE_UINT8, mav.MAV_PARAM_TYPE_INT8, mav.MAV_PARAM_TYPE_UINT16,
                     mav.MAV_PARAM_TYPE_INT16, mav.MAV_PARAM_TYPE_UINT32, mav.MAV_PARAM_TYPE_INT32)
+
+
+def _commands_attr(name: str) -> Any:
+    """The Commands object's (:class:`VehicleCommands`) ``name`` as the Agent's, read and written there: tests and
+    the Agent's own connection code use ``agent.command`` / ``goto`` / ``set_mode`` / ``safe``, and a test that
+    replaces one on the Agent (``agent.command = spy``) replaces it where every capability calls it."""
+    return property(lambda self: getattr(self.commands, name),
+                    lambda self, value: setattr(self.commands, name, value))
 
 
 def _sortie_attr(name: str) -> Any:
@@ -142,16 +154,22 @@ class Agent:
         # configuration error before anything starts)
         self.vlink = VehicleLink(cfg.link, send=lambda msg: self._send(msg), check=lambda: self._check(),
                                  log_write=lambda rec: self.log.write(rec), counters=self.counters)
-        # the capabilities, each given only the ports it uses (agent.runtime.ports): this Agent implements
-        # Telemetry and Commands over the vehicle link
-        self.watchdog_ctl = StreamWatchdog(cfg.streams, self, self, self.log, self.counters,
+        # the Commands port over the vehicle link (commands.py); the Agent implements Telemetry
+        self.commands = VehicleCommands(self.vlink, self, self.log, self, autopilot=self.autopilot_name,
+                                        gate=lambda cmd, params, name: self.pilot_ctl.gate(cmd, params, name),
+                                        cruise_alt_m=cfg.flight.cruise_alt_m,
+                                        reposition_speed_m_s=lambda: self.reposition_speed_m_s(),
+                                        on_goto=self._goto_latency)
+        # the capabilities, each given only the ports it uses (agent.runtime.ports)
+        cmd = self.commands
+        self.watchdog_ctl = StreamWatchdog(cfg.streams, self, cmd, self.log, self.counters,
                                            paused=lambda: self._reboot_pending is not None or self._resyncing)
         self.pilot_ctl = PilotControl(cfg.pilot, self.autopilot_name, self, self.log,
                                       failsafe_active=lambda: self._failsafe_active)
-        self.failsafe_ctl = Failsafe(cfg, self, self, self.log, self.pilot_ctl.modes, self, self, self.counters)
-        self.takeover_ctl = Takeover(cfg, self, self, self.log, self.pilot_ctl.modes, self.failsafe_ctl, self)
-        self.launch_ctl = Launch(cfg, self, self, self.log, self.failsafe_ctl, self, self, self)
-        self.sortie_ctl = SortieEffects(cfg, params, self, self, self.log, self, self.failsafe_ctl, self,
+        self.failsafe_ctl = Failsafe(cfg, self, cmd, self.log, self.pilot_ctl.modes, self, self, self.counters)
+        self.takeover_ctl = Takeover(cfg, self, cmd, self.log, self.pilot_ctl.modes, self.failsafe_ctl, self)
+        self.launch_ctl = Launch(cfg, self, cmd, self.log, self.failsafe_ctl, self, self, self)
+        self.sortie_ctl = SortieEffects(cfg, params, self, cmd, self.log, self, self.failsafe_ctl, self,
                                         graph=self.graph, windows=self.windows, scenario=sc, uav_id=self.uav_id,
                                         planner=self.planner, counters=self.counters)
         self.pilot_flow = PilotFlow(cfg, self, self.log, self.failsafe_ctl, self.pilot_ctl, self.sortie_ctl, self,
@@ -691,40 +709,17 @@ class Agent:
     def _send(self, msg) -> bool:
         return self.link is not None and self.link.send(msg)
 
-    async def command(self, cmd: int, params=(0, 0, 0, 0, 0, 0, 0), *, use_int: bool = False, frame: int = 0,
-                      name: str = "") -> int:
-        """COMMAND_LONG / COMMAND_INT with the agent's own ACK, timeout and retries (:meth:`VehicleLink.command`)."""
-        self._check()
-        if not self.link_alive():
-            raise CommandError(None, f"{name or cmd} (vehicle lost: not sent)")
-        self.pilot_ctl.gate(cmd, params, name)     # never fight a pilot
-        return await self.vlink.command(cmd, params, use_int=use_int, frame=frame, name=name)
+    # the Commands port (commands.py): the Agent's names for it, read and written on ``self.commands``
+    command = _commands_attr("command")
+    set_mode = _commands_attr("set_mode")
+    goto = _commands_attr("goto")
+    safe = _commands_attr("safe")
 
-    async def set_mode(self, mode: int | str) -> None:
-        """DO_SET_MODE: an ArduCopter custom mode number, or 'guided' / 'rtl' / 'land' in the identified
-        autopilot's own numbering (ArduPilot's unless it is PX4)."""
-        if isinstance(mode, str):
-            main, sub = MODE_PARAMS["px4" if self.autopilot_name() == "px4" else "ardupilot"][mode]
-        else:
-            main, sub = int(mode), 0
-        await self.command(mav.MAV_CMD_DO_SET_MODE, (mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub, 0, 0, 0, 0),
-                           name=f"set_mode({mode})")
-
-    async def goto(self, n: float, e: float) -> None:
+    def _goto_latency(self) -> None:
+        """Before a DO_REPOSITION: the latency from the position the latest decision sensed to its command."""
         if math.isfinite(self._decision_pos_wall):
             self.latencies_ms.append((time.perf_counter() - self._decision_pos_wall) * 1e3)
             self._decision_pos_wall = math.nan
-        lat, lon = self.latlon_of(n, e)
-        if self.autopilot_name() == "px4":    # PX4 ignores the frame and reads z as AMSL: send GLOBAL_INT, AMSL
-            frame, z = mav.MAV_FRAME_GLOBAL_INT, self.alt_ref_msl_m() + self.cfg.flight.cruise_alt_m
-        else:                                 # ArduPilot honours GLOBAL_RELATIVE_ALT_INT (above home)
-            frame, z = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, self.cfg.flight.cruise_alt_m
-        if not math.isfinite(z):
-            raise CommandError(None, "reposition (no altitude reference: no HOME_POSITION altitude)")
-        await self.command(mav.MAV_CMD_DO_REPOSITION, (self.reposition_speed_m_s(),  # PX4: the leg's speed
-                                                       mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0, math.nan,
-                                                       int(round(lat * 1e7)), int(round(lon * 1e7)), z),
-                           use_int=True, frame=frame, name="reposition")
 
     async def upload_route(self, path: list[int]) -> bool:
         """Upload the planned route as a mission so a ground station shows it (best effort, bounded)."""
@@ -804,23 +799,6 @@ class Agent:
             await asyncio.sleep(0.05)
         self.log.write({"event": "link_restored", "t_s": _finite(self.view.t_s, -1.0)})
         self._check()
-
-    async def safe(self, make_call, no_ack_rounds: int = 2):
-        """Run a command coroutine; if the vehicle is lost, hold until it is back and try again. An
-        unanswered command (no COMMAND_ACK, link up: a loaded link or autopilot) gets ``no_ack_rounds``
-        more rounds of retries; a refusal is raised (the caller's failsafe handles it)."""
-        while True:
-            await self.hold_while_lost()
-            self._check()
-            try:
-                return await make_call()
-            except CommandError as exc:
-                if self.link_alive():
-                    if exc.result is not None or no_ack_rounds <= 0:
-                        raise
-                    no_ack_rounds -= 1
-                    self.log.write({"event": "no_ack", "call": exc.call, "t_s": _finite(self.view.t_s, -1.0)})
-                # lost while commanding: hold, then resend (the vehicle answers retries idempotently)
 
     # ------------------------------------------------------------------ connection and streams
     async def warm_up(self) -> float:

@@ -3,9 +3,10 @@
 :class:`~agent.runtime.pilot.PilotControl`, :class:`~agent.runtime.failsafe.Failsafe`,
 :class:`~agent.runtime.launch.Launch`, :class:`~agent.runtime.takeover.Takeover`,
 :class:`~agent.runtime.sortie_host.SortieEffects`, :class:`~agent.runtime.pilot.PilotFlow`) is given only the ports it
-uses, in its constructor. :class:`~agent.runtime.agent.Agent` is the composition root that implements
-them over the real MAVLink link; ``tests/agent/runtime/fakes.py`` implements them in memory (no sockets, a
-virtual clock) so the capabilities' rules are unit-tested directly.
+uses, in its constructor. :class:`~agent.runtime.agent.Agent` is the composition root: the Commands port is its
+own object over the real MAVLink link (:class:`~agent.runtime.commands.VehicleCommands`), the other ports the
+Agent implements; ``tests/agent/runtime/fakes.py`` implements them in memory (no sockets, a virtual clock) so
+the capabilities' rules are unit-tested directly.
 
 Structural types (:class:`typing.Protocol`, runtime-checkable: tests check that the Agent and the fakes have every
 member): anything with these members is a port; nothing inherits them.

@@ -6,7 +6,8 @@ every command is recorded and answered from a script per command id (``"accepted
 and touch down, a mode change), and the vehicle's state (armed, altitude, ``landed_state``, link up, stream
 freshness) is set by the test. :class:`VirtualClock` is the Clock port: a sleep advances virtual time at
 once and steps the vehicle, so a 30 s failsafe runs in milliseconds. :class:`FakeMission` is the
-MissionFrame and SortieHooks ports, :class:`FakeServices` the SortieServices port. This is a fake for the
+MissionFrame and SortieHooks ports, :class:`FakeServices` the SortieServices port, :class:`FakeLink` the
+link's request-and-ACK under :class:`~agent.runtime.commands.VehicleCommands`. This is a fake for the
 capabilities' rules; the process boundary
 (pymavlink on a real socket, the simulator, SITL recordings) keeps its own tests.
 """
@@ -160,6 +161,12 @@ class FakeAutopilot:
     async def wait_tick(self, timeout_s: float) -> None:
         await self.clock.sleep(timeout_s)
 
+    async def hold_while_lost(self, poll_s: float = 0.05) -> None:
+        """While the link is down, wait (virtual time; the test brings it back, e.g. from ``clock.on_advance``)."""
+        while not self.alive:
+            self.check()
+            await self.clock.sleep(poll_s)
+
     # ------------------------------------------------------------ Commands
     async def command(self, cmd: int, params=(0, 0, 0, 0, 0, 0, 0), *, use_int: bool = False, frame: int = 0,
                       name: str = "") -> int:
@@ -226,6 +233,27 @@ class FakeAutopilot:
                     if exc.result is not None or no_ack_rounds <= 0:
                         raise
                     no_ack_rounds -= 1
+
+
+class FakeLink:
+    """The request-and-ACK of :class:`~agent.runtime.link.VehicleLink` (what :class:`VehicleCommands` sends through):
+    every request recorded as ``(cmd, params, use_int, frame, name)`` and answered from ``answers`` ("accepted",
+    "denied", "none": no COMMAND_ACK), one per request, then "accepted"."""
+
+    def __init__(self, answers: list[str] | None = None):
+        self.answers = list(answers or [])
+        self.requests: list[tuple] = []
+
+    async def command(self, cmd: int, params=(0, 0, 0, 0, 0, 0, 0), *, use_int: bool = False, frame: int = 0,
+                      name: str = "") -> int:
+        self.requests.append((int(cmd), tuple(params), use_int, frame, name))
+        await asyncio.sleep(0)
+        answer = self.answers.pop(0) if self.answers else "accepted"
+        if answer == "none":
+            raise CommandError(None, name or str(cmd))
+        if answer == "denied":
+            raise CommandError(DENIED, name or str(cmd))
+        return mav.MAV_RESULT_ACCEPTED
 
 
 class FakeMission:

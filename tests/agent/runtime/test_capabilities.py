@@ -25,7 +25,7 @@ from agent.runtime.launch import Launch
 from agent.runtime.pilot import PilotControl
 from agent.runtime.takeover import Takeover
 from agent.runtime.watchdog import StreamWatchdog
-from tests.agent.runtime.fakes import DENIED, FakeAutopilot, FakeMission, FakeServices, ListLog, VirtualClock
+from tests.agent.runtime.fakes import DENIED, FakeAutopilot, FakeLink, FakeMission, FakeServices, ListLog, VirtualClock
 
 ARM = mav.MAV_CMD_COMPONENT_ARM_DISARM
 FLYING = {mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, mav.MAV_CMD_NAV_LAND, mav.MAV_CMD_DO_SET_MODE, mav.MAV_CMD_NAV_TAKEOFF,
@@ -519,3 +519,99 @@ def test_a_pilot_who_keeps_control_past_the_timeout_ends_the_agents_part_unsafe(
     assert ap.sent == [] and r["pilot"] == "a pilot kept control"
     assert unsafe == [f"a pilot kept control for more than {fx.cfg.pilot.pilot_timeout_s:.0f} s"]
     assert log.events("pilot_kept_control")
+
+
+# ---------------------------------------------------------------------------- the Commands object (commands.py)
+def _commands(autopilot: str = "ardupilot", answers=None, gate=None, alt_ref_msl_m: float = 400.0):
+    from agent.runtime.commands import VehicleCommands
+    clock = VirtualClock()
+    ap, mission, link, log = FakeAutopilot(clock, autopilot=autopilot), FakeMission(), FakeLink(answers), ListLog()
+    mission.alt_ref_msl_m = lambda: alt_ref_msl_m          # type: ignore[method-assign]
+    gotos: list[int] = []
+    cmd = VehicleCommands(link, ap, log, mission, autopilot=lambda: autopilot,
+                          gate=gate or (lambda c, p, n: None), cruise_alt_m=30.0,
+                          reposition_speed_m_s=lambda: 12.5, on_goto=lambda: gotos.append(1))
+    return cmd, ap, link, log, clock, mission, gotos
+
+
+def test_commands_object_is_the_commands_port_and_sends_nothing_blind_or_against_a_pilot():
+    from agent.runtime.ports import Commands
+    cmd, ap, link, log, clock, _, _ = _commands()
+    assert isinstance(cmd, Commands)
+    assert _run(cmd.command(ARM, (1, 0, 0, 0, 0, 0, 0), name="arm")) == mav.MAV_RESULT_ACCEPTED
+    assert link.requests == [(ARM, (1, 0, 0, 0, 0, 0, 0), False, 0, "arm")]
+    ap.alive = False                                       # the vehicle unheard: not sent
+    with pytest.raises(CommandError, match="vehicle lost: not sent") as exc:
+        _run(cmd.command(ARM, (0, 0, 0, 0, 0, 0, 0), name="disarm"))
+    assert exc.value.result is None and len(link.requests) == 1
+
+    def gate(c, p, n):
+        raise PilotTakeover("a pilot flies")
+    cmd, ap, link, *_ = _commands(gate=gate)
+    with pytest.raises(PilotTakeover):
+        _run(cmd.goto(10.0, 20.0))
+    assert link.requests == []
+
+
+def test_commands_object_set_mode_and_goto_in_each_autopilots_numbering_and_frame():
+    from agent.runtime.common import MODE_PARAMS
+    for autopilot in ("ardupilot", "px4"):
+        cmd, ap, link, log, clock, mission, gotos = _commands(autopilot)
+        _run(cmd.set_mode("rtl"))
+        main, sub = MODE_PARAMS[autopilot]["rtl"]
+        assert link.requests[-1] == (mav.MAV_CMD_DO_SET_MODE,
+                                     (mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub, 0, 0, 0, 0), False, 0,
+                                     "set_mode(rtl)")
+        _run(cmd.goto(111.0, -75.0))
+        c, p, use_int, frame, name = link.requests[-1]
+        lat, lon = mission.latlon_of(111.0, -75.0)
+        assert (c, use_int, name, gotos) == (mav.MAV_CMD_DO_REPOSITION, True, "reposition", [1])
+        assert p[0] == 12.5 and p[1] == mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE and p[3] != p[3]   # NaN yaw
+        assert (p[4], p[5]) == (int(round(lat * 1e7)), int(round(lon * 1e7)))
+        if autopilot == "px4":                             # z AMSL whatever the frame
+            assert (frame, p[6]) == (mav.MAV_FRAME_GLOBAL_INT, 430.0)
+        else:
+            assert (frame, p[6]) == (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 30.0)
+    _run(cmd.set_mode(GUIDED))                             # a number: ArduCopter's custom mode
+    assert link.requests[-1][1][:3] == (mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, GUIDED, 0)
+    cmd, ap, link, *_ = _commands("px4", alt_ref_msl_m=float("nan"))
+    with pytest.raises(CommandError, match="no altitude reference"):
+        _run(cmd.goto(0.0, 0.0))
+    assert link.requests == []
+
+
+def test_commands_object_safe_gives_an_unanswered_command_more_rounds_raises_a_refusal_and_holds_while_lost():
+    cmd, ap, link, log, clock, *_ = _commands(answers=["none", "none", "accepted"])
+    assert _run(cmd.safe(lambda: cmd.command(ARM, (1, 0, 0, 0, 0, 0, 0), name="arm"))) == mav.MAV_RESULT_ACCEPTED
+    assert len(link.requests) == 3 and [r["call"] for r in log.events("no_ack")] == ["arm", "arm"]
+    cmd, ap, link, log, *_ = _commands(answers=["none", "none", "none"])
+    with pytest.raises(CommandError) as exc:
+        _run(cmd.safe(lambda: cmd.command(ARM, (1, 0, 0, 0, 0, 0, 0), name="arm")))
+    assert exc.value.result is None and len(link.requests) == 3
+    cmd, ap, link, log, *_ = _commands(answers=["denied"])
+    with pytest.raises(CommandError) as exc:
+        _run(cmd.safe(lambda: cmd.command(ARM, (1, 0, 0, 0, 0, 0, 0), name="arm")))
+    assert exc.value.result == DENIED and len(link.requests) == 1 and not log.events("no_ack")
+    cmd, ap, link, log, clock, *_ = _commands()
+    ap.alive, t_lost = False, clock.t                      # lost: nothing sent until it is back (after 3 s)
+    clock.on_advance.append(lambda now: setattr(ap, "alive", ap.alive or now >= t_lost + 3.0))
+    assert _run(cmd.safe(lambda: cmd.command(ARM, (1, 0, 0, 0, 0, 0, 0), name="arm"))) == mav.MAV_RESULT_ACCEPTED
+    assert len(link.requests) == 1 and clock.t >= t_lost + 3.0
+
+
+def test_the_agents_capabilities_hold_its_commands_object_and_a_replacement_on_the_agent_reaches_them():
+    from agent.adapters.toml_config import load_model_params
+    from agent.runtime.agent import Agent
+    from agent.runtime.commands import VehicleCommands
+    a = Agent(AgentConfig(flight_log="/dev/null"), load_model_params(), "udpin:127.0.0.1:0")
+    try:
+        assert isinstance(a.commands, VehicleCommands) and a.commands.link is a.vlink
+        for cap in (a.watchdog_ctl, a.failsafe_ctl, a.takeover_ctl, a.launch_ctl, a.sortie_ctl):
+            assert cap.cmd is a.commands, type(cap).__name__
+
+        async def spy(*args, **kw):
+            return mav.MAV_RESULT_ACCEPTED
+        a.command = spy                                    # as tests spy on it: where the capabilities call it
+        assert a.launch_ctl.cmd.command is spy and a.command is spy
+    finally:
+        a.log.close()
