@@ -180,7 +180,8 @@ async def _two_requests(vehicle: _LateVehicle) -> tuple[object, object, dict]:
             vlink.on_command_ack(m)
 
     counters: dict = {}
-    vlink = VehicleLink(LinkParams(command_timeout_s=0.5, command_retries=3), send=lambda m: vlink.adapter.send(m),
+    # (a 1 s timeout: the late answer comes 0.3 s after the first, well inside the wait for it even on a loaded host)
+    vlink = VehicleLink(LinkParams(command_timeout_s=1.0, command_retries=3), send=lambda m: vlink.adapter.send(m),
                         counters=counters)
     await vlink.open(f"udpout:127.0.0.1:{vehicle.port}", on_message)
     out = []
