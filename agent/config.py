@@ -71,6 +71,7 @@ class FlightParams:
     launch: str = "airborne"            # "airborne": take off, hover, converge, decide (the autopilot's wind is
                                         # only an estimate in the air); "ground": converge and decide on the truck
     min_hover_s: float = 10.0           # airborne launch: hover at least this long (vehicle time) before deciding
+    measure_before_launch: bool = True  # ... and until the UAV has measured its own wind variability at cruise height
     takeoff_retries: int = 5            # a refused arm/takeoff or a disarm before the climb (ArduCopter: EKF not
                                         # ready yet, DISARM_DELAY): re-arm and take off again this many times ...
     takeoff_retry_wait_s: float = 5.0   # ... this long apart (vehicle time)
@@ -110,6 +111,8 @@ class FlightParams:
         check_finite_range("reconverge_timeout_s", self.reconverge_timeout_s, 0.0, 3600.0)
         check(self.launch in ("airborne", "ground"), "launch", f"{self.launch!r} must be 'airborne' or 'ground'")
         check_finite_range("min_hover_s", self.min_hover_s, 0.0, 3600.0)
+        check(isinstance(self.measure_before_launch, bool), "measure_before_launch",
+              f"{self.measure_before_launch!r} must be true or false")
         check(isinstance(self.takeoff_retries, int) and 0 <= self.takeoff_retries <= 50, "takeoff_retries",
               f"{self.takeoff_retries} must be an integer 0..50")
         check_finite_range("takeoff_retry_wait_s", self.takeoff_retry_wait_s, 0.0, 600.0)

@@ -79,7 +79,7 @@ class WindMapParams:
         window mean's ``mean_eps_m_s`` with the window mean, :func:`decision_mean`; else ``eps_m_s``),
         floored while it has not converged."""
         me = est.get("mean_eps_m_s")
-        eps = float(me) if me is not None and math.isfinite(float(me)) and _has_window_mean(est) else est["eps_m_s"]
+        eps = float(me) if me is not None and math.isfinite(float(me)) and window_mean_measured(est) else est["eps_m_s"]
         return eps if est["converged"] else max(est["eps_m_s"], self.unconverged_eps_m_s)
 
     def _structure(self, confidence: float) -> StructureFunction:
@@ -196,11 +196,12 @@ def decision_track_km(est: Mapping[str, Any]) -> float:
     """How far from the UAV the mean a decision uses was measured (the estimator's ``mean_offset_m``, km):
     0 for the latest estimate or a record without it."""
     off = est.get("mean_offset_m")
-    return float(off) / 1000.0 if off is not None and math.isfinite(float(off)) and _has_window_mean(est) else 0.0
+    return float(off) / 1000.0 if off is not None and math.isfinite(float(off)) and window_mean_measured(est) else 0.0
 
 
-def _has_window_mean(est: Mapping[str, Any]) -> bool:
-    """The record carries the estimator's window mean (:func:`decision_mean` uses it)."""
+def window_mean_measured(est: Mapping[str, Any]) -> bool:
+    """The record carries the estimator's window mean (:func:`decision_mean` uses it): the UAV has measured
+    its own variability at this height. Without it the decision counts eps_W a second time in its place."""
     vals = [est.get(k) for k in ("mean_north_m_s", "mean_east_m_s", "mean_variability_m_s")]
     return all(x is not None and math.isfinite(float(x)) for x in vals)
 

@@ -19,7 +19,8 @@ host performs it and sends back the result (a :class:`FlightStatus`, a :class:`R
 One sortie (paper, "Task Allocation and EWR Routing"; the state machine is :mod:`agent.core.mission`):
 
 1. **Launch.** ``policy.launch == "airborne"``: take off, hover ``min_hover_s``, keep hovering until the
-   estimate has converged or ``converge_timeout_s`` has passed, then decide. ``"ground"``: wait on the truck
+   estimate has converged and (``measure_before_launch``) carries the window mean of the UAV's own estimates
+   at cruise height, its measured variability, or ``converge_timeout_s`` has passed, then decide. ``"ground"``: wait on the truck
    until converged or ``converge_timeout_s``, decide, and take off only if the first edge is admissible
    (otherwise the UAV never leaves the truck: a safe abort).
 2. **Decisions** at every waypoint: :class:`Reading` -> per-edge wind (``wind_fn``, the host's wind map) ->
@@ -56,6 +57,7 @@ from typing import TYPE_CHECKING, Any, Awaitable, Callable, Generator, Mapping, 
 import numpy as np
 
 from agent.core.explain import decision_terms
+from agent.core.pipeline import window_mean_measured
 from agent.core.mission import (Outcome, SortieState, on_arrival, on_decision, on_drop, on_energy_exhausted,
                                 on_landed, start_sortie)
 from agent.core._validate import check, check_finite_range
@@ -160,6 +162,8 @@ class SortiePolicy:
     cruise_alt_m: float = 30.0
     launch: str = "airborne"                 # "airborne" | "ground" (see the module docstring)
     min_hover_s: float = 10.0                # airborne launch: hover at least this long before deciding
+    measure_before_launch: bool = True       # ... and until the UAV has measured its own variability at cruise
+                                             # height (pipeline.window_mean_measured), within converge_timeout_s
     converge_timeout_s: float = 10.0         # ... and at most this long waiting for convergence
     converge_poll_s: float = 1.0             # convergence is checked this often while waiting
     reconverge_timeout_s: float = 30.0       # a later decision on an unconverged estimate: hover this long at most
@@ -170,6 +174,8 @@ class SortiePolicy:
 
     def __post_init__(self) -> None:
         check(self.launch in ("airborne", "ground"), "launch", f"{self.launch!r} must be 'airborne' or 'ground'")
+        check(isinstance(self.measure_before_launch, bool), "measure_before_launch",
+              f"{self.measure_before_launch!r} must be true or false")
         check_finite_range("cruise_alt_m", self.cruise_alt_m, 2.0, 500.0)
         check_finite_range("min_hover_s", self.min_hover_s, 0.0, 3600.0)
         check_finite_range("converge_timeout_s", self.converge_timeout_s, 0.0, 3600.0)
@@ -374,7 +380,8 @@ def sortie_driver(spec: SortieSpec, policy: SortiePolicy, planner: Planner, grap
         t_conv = spec.t_launch_s + policy.converge_timeout_s
         while not fs.crashed and fs.t_s < t_conv:
             rd = yield Sense()
-            if rd.estimate.get("converged", False):
+            if rd.estimate.get("converged", False) and (
+                    not policy.measure_before_launch or window_mean_measured(rd.estimate)):
                 break
             fs = yield Hold(until_t_s=min(t_conv, fs.t_s + policy.converge_poll_s))
         pending = None

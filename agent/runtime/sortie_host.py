@@ -238,6 +238,7 @@ class SortieEffects:
         """configs/agent.toml [flight] as the driver's policy (the campaign reads the same section)."""
         fp = self.cfg.flight
         return SortiePolicy(cruise_alt_m=fp.cruise_alt_m, launch=fp.launch, min_hover_s=fp.min_hover_s,
+                            measure_before_launch=fp.measure_before_launch,
                             converge_timeout_s=fp.converge_timeout_s, converge_poll_s=0.5,
                             reconverge_timeout_s=fp.reconverge_timeout_s,
                             sortie_timeout_s=fp.sortie_timeout_s, rtl_timeout_s=fp.rtl_timeout_s,

@@ -327,6 +327,7 @@ def sortie_policy(flight) -> SortiePolicy:
     """The agent's sortie policy (configs/agent.toml [flight]) as the campaign flies it: the launch, its
     hover and convergence wait, the sortie timeout. (Edge re-checks only log margins: not simulated.)"""
     return SortiePolicy(cruise_alt_m=flight.cruise_alt_m, launch=flight.launch, min_hover_s=flight.min_hover_s,
+                            measure_before_launch=flight.measure_before_launch,
                         converge_timeout_s=flight.converge_timeout_s,
                         reconverge_timeout_s=flight.reconverge_timeout_s, sortie_timeout_s=flight.sortie_timeout_s,
                         rtl_timeout_s=flight.rtl_timeout_s)

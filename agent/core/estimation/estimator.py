@@ -127,6 +127,10 @@ V_VAR_HI = 1e4
 SOURCES = ("wind", "wind_cov", "drag", "airspeed")
 
 # statuses returned by the input methods
+# the window's spread is corrected for its samples' correlation g by 1 / (1 - g), at most 1 / MIN_DECORRELATION:
+# a window whose samples all saw one gust (a hover in near calm) says little of the variance, and the turbulence
+# there is weak (MIL-F-8785C: sigma ~ 0.1 W20)
+MIN_DECORRELATION = 0.2
 ACCEPTED = "accepted"      # a Kalman update was applied
 GATED = "gated"            # the innovation failed the chi-square gate
 RESET = "reset"            # gated, and the sustained rejection restarted the filter from this measurement
@@ -160,7 +164,8 @@ class WindEstimate:
     variability_m_s: float = math.nan
     # the estimate of the MEAN wind, which an edge's energy follows ([filter] window_mean_output): the mean of
     # those same window samples, and the radius (at the confidence) of the turbulence left in it, the spread's
-    # radius x min(1, sqrt(2 turbulence_time_s / span)); NaN when off or too few samples (then a decision uses
+    # radius x sqrt(g), g the samples' mean correlation (Estimator._mean_correlation); NaN when off or too few
+    # samples (then a decision uses
     # the latest estimate and variability_m_s)
     mean_north_m_s: float = math.nan
     mean_east_m_s: float = math.nan
@@ -316,8 +321,9 @@ class WindEstimator:
         self._t_acc: float | None = None       # newest accepted measurement time
         self._n_acc = 0
         self._n_rej_run = 0
-        self._var_hist: collections.deque = collections.deque()   # (t, W_n, W_e, alt, dr_n, dr_e) of accepted estimates
+        self._var_hist: collections.deque = collections.deque()   # (t, W_n, W_e, alt, dr_n, dr_e, air_n, air_e) of accepted estimates
         self._dr = (-math.inf, 0.0, 0.0)       # (t, n, e): the track dead-reckoned from the ground velocity, m
+        self._air = (0.0, 0.0)                 # (n, e): the same track through the air mass (ground velocity less wind), m
         self._last_acc = dict.fromkeys(SOURCES, -math.inf)
         self._last_t = dict.fromkeys(("wind", "wind_cov", "position", "attitude", "airspeed"), -math.inf)
         self._t_gps = -math.inf
@@ -478,7 +484,7 @@ class WindEstimator:
         h = self._var_hist
         fp = self.params.filter
         if not h or t_m >= h[-1][0] + fp.variability_sample_s:
-            h.append((t_m, self._w0, self._w1, self._alt[1], self._dr[1], self._dr[2]))
+            h.append((t_m, self._w0, self._w1, self._alt[1], self._dr[1], self._dr[2], self._air[0], self._air[1]))
             while h and h[0][0] < t_m - fp.variability_window_s:
                 h.popleft()
         self.accepted[src] += 1
@@ -762,6 +768,8 @@ class WindEstimator:
         dt = t_s - td
         self._dr = (t_s, dn + vn_m_s * dt, de + ve_m_s * dt) if 0.0 < dt <= self.params.input.max_time_jump_s \
             else (t_s, dn, de) if dt > 0.0 else self._dr
+        if 0.0 < dt <= self.params.input.max_time_jump_s:   # the track through the air mass (frozen turbulence)
+            self._air = (self._air[0] + (vn_m_s - self._w0) * dt, self._air[1] + (ve_m_s - self._w1) * dt)
         dp = self.params.drag
         if not dp.enabled:
             self.ignored += 1
@@ -926,9 +934,9 @@ class WindEstimator:
         """(r, mean_n, mean_e, r_mean, span, offset_m) of the accepted estimates of the last
         ``variability_window_s`` before t_s taken within ``variability_alt_band_m`` of the current height (a
         climb's lower, slower wind is not the wind up here): r = sqrt(chi2_2(confidence) s^2), s^2 their
-        per-axis sample variance about their mean (eps_W with fewer than the minimum samples); their mean and
-        the radius of the turbulence left in it, r min(1, sqrt(2 T / span)) (the standard error of the mean
-        over a span of a process with integral time scale T = ``turbulence_time_s``), the span (s) and the
+        per-axis variance estimated from the spread about their mean, corrected for the samples' correlation,
+        s^2 = ss / (2 k (1 - g)) (:meth:`_mean_correlation`; eps_W with fewer than the minimum samples); their
+        mean and the radius of the turbulence left in it, r sqrt(g), the span (s) and the
         distance from the UAV to where the mean was measured (the centroid of the samples' track, dead-
         reckoned from the ground velocity, m); NaN without ``window_mean_output`` or the samples."""
         fp = self.params.filter
@@ -945,12 +953,24 @@ class WindEstimator:
         mn = sum(p[1] for p in pts) / k
         me = sum(p[2] for p in pts) / k
         ss = sum((p[1] - mn) ** 2 + (p[2] - me) ** 2 for p in pts)
-        r = math.sqrt(self._chi2_out * ss / (2.0 * (k - 1)))
+        g = self._mean_correlation(pts)
+        r = math.sqrt(self._chi2_out * ss / (2.0 * k * max(1.0 - g, MIN_DECORRELATION)))
         if not fp.window_mean_output:
             return r, nan, nan, nan, nan, nan
         span = max(pts[-1][0] - pts[0][0], fp.variability_sample_s)     # the time the mean averages over
         off = math.hypot(self._dr[1] - sum(p[4] for p in pts) / k, self._dr[2] - sum(p[5] for p in pts) / k)
-        return r, mn, me, r * min(1.0, math.sqrt(2.0 * fp.turbulence_time_s / span)), span, off
+        return r, mn, me, r * math.sqrt(g), span, off
+
+    def _mean_correlation(self, pts: list) -> float:
+        """g = var(window mean) / sigma^2 = (1/k^2) sum_ij rho_ij of the window's samples, rho_ij = exp(-|a_i -
+        a_j| / L_u) with a the samples' positions in the air mass (frozen turbulence, Taylor; the Dryden
+        longitudinal correlation, which bounds the lateral one) and L_u = ``turbulence_length_m``. 1/k for
+        independent samples; near 1 for a short window or a hover in light wind, whose samples all see the same
+        gust. The per-axis spread about the window mean then has expectation sigma^2 (1 - g), and the window
+        mean's turbulence left in it variance g sigma^2."""
+        a = np.array([(p[6], p[7]) for p in pts], dtype=float)
+        d = np.hypot(a[:, None, 0] - a[None, :, 0], a[:, None, 1] - a[None, :, 1])
+        return float(np.exp(-d / self.params.filter.turbulence_length_m).mean())
 
     def stats(self) -> dict:
         """Counters: rejections by reason, gated / accepted per source, drag-channel skips, resets."""

@@ -74,11 +74,11 @@ class FilterParams:
     variability_alt_band_m: float = 5.0       # only samples within this of the current height (a climb is not the cruise wind)
     # the estimate of the MEAN wind (which an edge's energy follows; WindEstimate.mean_*): the mean of those
     # window samples, not the latest one (which follows the turbulence), with the radius of the turbulence
-    # left in it, the spread's radius x min(1, sqrt(2 turbulence_time_s / span)) (the standard error of a
-    # window mean of a process with integral time scale T); false: decisions use the latest estimate and
-    # the spread
+    # left in it, the spread's radius x sqrt(g), g the window samples' mean correlation in the air mass (the
+    # spread itself corrected by 1 / (1 - g)); false: decisions use the latest estimate and the spread
     window_mean_output: bool = True
-    turbulence_time_s: float = 12.5           # T = L_u / V_A: MIL-F-8785C L_u ~ 150 m at 30 m, swept at 12 m/s
+    turbulence_length_m: float = 150.0        # L_u: MIL-F-8785C at 30 m (physical, not fitted); the same L_u as
+                                              # configs/agent.toml [wind_map] turbulence_length_m
 
     def __post_init__(self) -> None:
         check(self.confidence is None, "confidence", f"{self.confidence!r} {CONFIDENCE_MOVED}")
@@ -109,7 +109,7 @@ class FilterParams:
               "variability_min_samples", f"{self.variability_min_samples!r} must be an integer in [2, 100000]")
         check(isinstance(self.window_mean_output, bool), "window_mean_output",
               f"{self.window_mean_output!r} must be true or false")
-        check_finite_range("turbulence_time_s", self.turbulence_time_s, 0.0, 1e4)
+        check_finite_range("turbulence_length_m", self.turbulence_length_m, 0.0, 1e5, lo_open=True)
 
 
 @dataclasses.dataclass(frozen=True)

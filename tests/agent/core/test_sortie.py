@@ -279,3 +279,52 @@ def test_the_reconvergence_wait_is_bounded():
     assert res.decisions >= 2 and not all(host.decisions_seen)
     assert sum(isinstance(e, Hold) and e.at_node is not None for e in host.effects) <= 6 * res.decisions
     _assert_brought_down(host, res)
+
+
+class MeasuringHost(TeleportHost):
+    """In the air, the estimate carries the window mean of the UAV's own estimates (its measured variability)
+    only from the ``measured_after``-th reading on (None: never), as the estimator once it has its samples."""
+
+    def __init__(self, g, measured_after: int | None, **kw):
+        super().__init__(g, **kw)
+        self.measured_after, self.senses, self.first_decision = measured_after, 0, None
+
+    def perform(self, eff):
+        if isinstance(eff, Event) and eff.kind == "decision" and self.first_decision is None:
+            self.first_decision = (self.t, dict(eff.data["reading"].estimate))
+        r = super().perform(eff)
+        if isinstance(eff, Sense) and self.airborne:
+            self.senses += 1
+            if self.measured_after is not None and self.senses >= self.measured_after:
+                r.estimate.update(mean_north_m_s=self.wind[0], mean_east_m_s=self.wind[1],
+                                  mean_variability_m_s=0.2, mean_eps_m_s=0.2)
+        return r
+
+
+@pytest.mark.parametrize("measure", [True, False])
+def test_an_airborne_launch_decides_once_the_uav_has_measured_its_variability(measure):
+    """``measure_before_launch``: the first decision waits (bounded) until the estimate carries the window
+    mean at cruise height; otherwise the launch decides as soon as the estimate has converged, on eps_W
+    standing in for the variability (counted twice)."""
+    from agent.core.pipeline import window_mean_measured
+
+    sc, g, win = _world()
+    host = MeasuringHost(g, measured_after=6, e_rem_wh=PARAMS.uav.battery_capacity_wh, drain_wh=0.1,
+                         wind=(1.0, 0.0), eps=0.3)
+    _fly(host, sc, g, win, SortiePolicy(min_hover_s=2.0, converge_timeout_s=60.0, converge_poll_s=1.0,
+                                        measure_before_launch=measure))
+    t_dec, est = host.first_decision
+    assert window_mean_measured(est) is measure
+    assert (t_dec >= 10.0 + 2.0 + 5.0) is measure          # takeoff 10 s, the hover, 5 more polls
+
+
+def test_the_wait_for_a_measured_variability_is_bounded_by_the_convergence_timeout():
+    from agent.core.pipeline import window_mean_measured
+
+    sc, g, win = _world()
+    host = MeasuringHost(g, measured_after=None, e_rem_wh=PARAMS.uav.battery_capacity_wh, drain_wh=0.1,
+                         wind=(1.0, 0.0), eps=0.3)
+    res = _fly(host, sc, g, win, SortiePolicy(min_hover_s=2.0, converge_timeout_s=20.0, converge_poll_s=1.0))
+    t_dec, est = host.first_decision
+    assert not window_mean_measured(est) and 20.0 <= t_dec <= 21.0 + 1e-9
+    _assert_brought_down(host, res)

@@ -57,10 +57,57 @@ def test_the_window_mean_is_closer_to_the_mean_wind_than_the_latest_estimate():
             mean.append(math.hypot(e.mean_north_m_s - TRUE_N, e.mean_east_m_s - TRUE_E))
     assert np.median(mean) < 0.7 * np.median(latest), (np.median(mean), np.median(latest))
     e = _fly(1.0)[-1]
-    span = p.variability_window_s - p.variability_sample_s      # samples 1 s apart fill the window
+    # hovering, the UAV's track through the air is -W t: the samples (2 s apart, 60 s window) are 12 m apart
+    t = np.arange(0.0, p.variability_window_s, 2.0)
+    g = np.exp(-6.0 * np.abs(t[:, None] - t[None, :]) / p.turbulence_length_m).mean()
     ratio = e.mean_variability_m_s / e.variability_m_s
-    assert ratio == pytest.approx(math.sqrt(2.0 * p.turbulence_time_s / span), rel=0.05)
+    assert ratio == pytest.approx(math.sqrt(g), rel=0.05)
     assert 0.0 < ratio < 1.0
+
+
+def _hover_in_correlated_gusts(seed: int, sigma_m_s: float, window_s: int, speed_m_s: float = 6.0):
+    """Hover in frozen turbulence swept past at the mean wind: per-axis AR(1) gusts of time scale L_u / |W|
+    (the Dryden longitudinal correlation), WIND at 0.5 Hz; the estimate after ``window_s`` s at height."""
+    p = EstimatorParams()
+    rng = np.random.default_rng(seed)
+    est = WindEstimator(p)
+    tau = p.filter.turbulence_length_m / speed_m_s
+    a = math.exp(-1.0 / tau)
+    gn, ge = sigma_m_s * rng.standard_normal(2)
+    n0, e0 = -speed_m_s * math.cos(math.radians(200)), -speed_m_s * math.sin(math.radians(200))
+    for k in range(1, window_s + 1):
+        gn = a * gn + math.sqrt(1 - a * a) * sigma_m_s * rng.standard_normal()
+        ge = a * ge + math.sqrt(1 - a * a) * sigma_m_s * rng.standard_normal()
+        est.position(float(k), 0.0, 0.0, 30.0, sysid=1)
+        if k % 2 == 0:
+            n, e = n0 + gn, e0 + ge
+            est.wind(float(k), math.degrees(math.atan2(-e, -n)) % 360.0, math.hypot(n, e), sysid=1)
+    return est.estimate(float(window_s)), (n0, e0)
+
+
+def test_a_short_hover_window_in_correlated_gusts_is_corrected_for_its_correlation():
+    """A launch measures its variability over a short hover, whose samples see the same few gusts: their
+    spread about their own mean is biased low (by 1 - g) and their mean is off the mean wind by the turbulence
+    left in it (variance g sigma^2). Corrected, the spread estimates sigma and the window mean's radius covers
+    the mean wind at about the 95 % claim; uncorrected (the spread as measured, the window mean's radius the
+    large-window asymptote of the earlier rule) both fall short."""
+    k = math.sqrt(-2.0 * math.log(0.05))          # the 2-D radius at 95 %
+    sig, covered, raw_sig, raw_cov = [], 0, [], 0
+    runs = 200
+    for seed in range(runs):
+        e, (n0, e0) = _hover_in_correlated_gusts(seed, 1.0, 20)
+        g_frac = (e.mean_variability_m_s / e.variability_m_s) ** 2          # g
+        sig.append(e.variability_m_s / k)
+        raw = e.variability_m_s * math.sqrt(max(1.0 - g_frac, 0.2))        # the spread as measured
+        raw_sig.append(raw / k)
+        err = math.hypot(e.mean_north_m_s - n0, e.mean_east_m_s - e0)
+        covered += err <= math.hypot(e.mean_variability_m_s, e.mean_eps_m_s)
+        raw_cov += err <= math.hypot(raw * min(1.0, math.sqrt(2.0 * 12.5 / 18.0)), e.mean_eps_m_s)
+    rms = math.sqrt(np.mean(np.square(sig)))
+    raw_rms = math.sqrt(np.mean(np.square(raw_sig)))
+    # per-axis sigma 1 m/s, from 10 samples of the filter's (smoothed) estimates: corrected it is within 30 %
+    assert 0.7 < rms < 1.3 and raw_rms < 0.6 * rms, (rms, raw_rms)
+    assert covered / runs >= 0.88 and raw_cov / runs < covered / runs - 0.1, (raw_cov / runs, covered / runs)
 
 
 def test_without_the_window_mean_a_decision_uses_the_latest_estimate():
