@@ -110,6 +110,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ramp-min", type=int, default=0, help="minute of the log the wind steps up (0: from the start)")
     ap.add_argument("--airspeed", type=float, default=12.0, help="airspeed the simulated airframe holds at most (m/s)")
     ap.add_argument("--speedup", type=float, default=40.0)
+    ap.add_argument("--uav-index", type=int, default=0, help="which UAV of the default scenario flies its first customer")
     ap.add_argument("--json", metavar="PATH")
     args = ap.parse_args(argv)
     try:
@@ -124,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
             kt = w / PROFILE_30M * KT_PER_M_S
             agent, results, log = fly_wind_case(out, args.calm_kt, kt, ramp_min=args.ramp_min,
                                                 dir_from_deg=args.dir_from, airspeed_m_s=args.airspeed,
-                                                speedup=args.speedup)
+                                                speedup=args.speedup, uav_index=args.uav_index)
             rows.append(case_row(w, agent, results, log, out / "flight.jsonl"))
             print(json.dumps(rows[-1]), flush=True)
     print(f"\nwind from {args.dir_from:g} deg{f' after {args.ramp_min} min of {args.calm_kt:g} kt' if args.ramp_min else ''}, "
