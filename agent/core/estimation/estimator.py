@@ -962,15 +962,16 @@ class WindEstimator:
         return r, mn, me, r * math.sqrt(g), span, off
 
     def _mean_correlation(self, pts: list) -> float:
-        """g = var(window mean) / sigma^2 = (1/k^2) sum_ij rho_ij of the window's samples, rho_ij = exp(-|a_i -
-        a_j| / L_u) with a the samples' positions in the air mass (frozen turbulence, Taylor; the Dryden
-        longitudinal correlation, which bounds the lateral one) and L_u = ``turbulence_length_m``. 1/k for
-        independent samples; near 1 for a short window or a hover in light wind, whose samples all see the same
-        gust. The per-axis spread about the window mean then has expectation sigma^2 (1 - g), and the window
-        mean's turbulence left in it variance g sigma^2."""
+        """g = var(window mean) / sigma^2 = (1/k^2) sum_ij rho_ij of the window's samples, a the samples' positions
+        in the air mass (frozen turbulence, Taylor) and rho(r) the horizontal wind's correlation at separation r,
+        summed over both axes: in isotropic (Dryden) turbulence of integral length L = ``turbulence_length_m``
+        the component along the separation has f(r) = exp(-r / L), the one across it (1 - r / 2L) exp(-r / L),
+        so rho = (f + g) / 2 = (1 - r / 4L) exp(-r / L). 1/k for independent samples; near 1 for a short window
+        or a hover in light wind, whose samples all see the same gust. The spread about the window mean then has
+        expectation sigma^2 (1 - g) per axis, and the turbulence left in the window mean variance g sigma^2."""
         a = np.array([(p[6], p[7]) for p in pts], dtype=float)
-        d = np.hypot(a[:, None, 0] - a[None, :, 0], a[:, None, 1] - a[None, :, 1])
-        return float(np.exp(-d / self.params.filter.turbulence_length_m).mean())
+        x = np.hypot(a[:, None, 0] - a[None, :, 0], a[:, None, 1] - a[None, :, 1]) / self.params.filter.turbulence_length_m
+        return float(((1.0 - 0.25 * x) * np.exp(-x)).mean())
 
     def stats(self) -> dict:
         """Counters: rejections by reason, gated / accepted per source, drag-channel skips, resets."""

@@ -59,25 +59,28 @@ def test_the_window_mean_is_closer_to_the_mean_wind_than_the_latest_estimate():
     e = _fly(1.0)[-1]
     # hovering, the UAV's track through the air is -W t: the samples (2 s apart, 60 s window) are 12 m apart
     t = np.arange(0.0, p.variability_window_s, 2.0)
-    g = np.exp(-6.0 * np.abs(t[:, None] - t[None, :]) / p.turbulence_length_m).mean()
+    x = 6.0 * np.abs(t[:, None] - t[None, :]) / p.turbulence_length_m
+    g = ((1.0 - 0.25 * x) * np.exp(-x)).mean()
     ratio = e.mean_variability_m_s / e.variability_m_s
     assert ratio == pytest.approx(math.sqrt(g), rel=0.05)
     assert 0.0 < ratio < 1.0
 
 
 def _hover_in_correlated_gusts(seed: int, sigma_m_s: float, window_s: int, speed_m_s: float = 6.0):
-    """Hover in frozen turbulence swept past at the mean wind: per-axis AR(1) gusts of time scale L_u / |W|
-    (the Dryden longitudinal correlation), WIND at 0.5 Hz; the estimate after ``window_s`` s at height."""
+    """Hover in frozen isotropic turbulence (integral length L_u) swept past at the mean wind: the gust along
+    the wind has correlation exp(-r / L_u) at separation r = |W| dt, the one across it (1 - r / 2 L_u) exp(-r /
+    L_u) (Dryden), drawn exactly (Cholesky); WIND at 0.5 Hz; the estimate after ``window_s`` s at height."""
     p = EstimatorParams()
     rng = np.random.default_rng(seed)
     est = WindEstimator(p)
-    tau = p.filter.turbulence_length_m / speed_m_s
-    a = math.exp(-1.0 / tau)
-    gn, ge = sigma_m_s * rng.standard_normal(2)
-    n0, e0 = -speed_m_s * math.cos(math.radians(200)), -speed_m_s * math.sin(math.radians(200))
+    t = np.arange(1, window_s + 1, dtype=float)
+    x = speed_m_s * np.abs(t[:, None] - t[None, :]) / p.filter.turbulence_length_m
+    along = sigma_m_s * np.linalg.cholesky(np.exp(-x) + 1e-9 * np.eye(t.size)) @ rng.standard_normal(t.size)
+    across = sigma_m_s * np.linalg.cholesky((1 - 0.5 * x) * np.exp(-x) + 1e-9 * np.eye(t.size)) @ rng.standard_normal(t.size)
+    un, ue = -math.cos(math.radians(200)), -math.sin(math.radians(200))     # the direction the wind blows to
+    n0, e0 = speed_m_s * un, speed_m_s * ue
     for k in range(1, window_s + 1):
-        gn = a * gn + math.sqrt(1 - a * a) * sigma_m_s * rng.standard_normal()
-        ge = a * ge + math.sqrt(1 - a * a) * sigma_m_s * rng.standard_normal()
+        gn, ge = along[k - 1] * un - across[k - 1] * ue, along[k - 1] * ue + across[k - 1] * un
         est.position(float(k), 0.0, 0.0, 30.0, sysid=1)
         if k % 2 == 0:
             n, e = n0 + gn, e0 + ge
