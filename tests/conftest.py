@@ -42,8 +42,13 @@ def pytest_configure(config):
 
 def _compile_kernels() -> None:
     """The agent's warm-up (every kernel signature a flight uses), then one decision and margin re-check per
-    planner on a fleet context, as the campaign's workers warm up (the fleet kernel, the threaded edges)."""
+    planner on a fleet context, as the campaign's workers warm up (the fleet kernel, the threaded edges), and
+    the campaign's compiled fly loop."""
     import numpy as np
+
+    from sim_bridge.vehicle.flight_kernel import warm_up as warm_flight
+
+    warm_flight()
 
     from agent.adapters.toml_config import load_model_params
     from agent.core.planners import PLANNERS, make_planner

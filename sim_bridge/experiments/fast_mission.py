@@ -119,6 +119,8 @@ from agent.core._validate import check, check_finite_range
 from sim_bridge.params import ReplayParams, SimConfig
 from sim_bridge.vehicle.telemetry import BatteryStatus, TelemetrySynth
 from sim_bridge.vehicle.physics import Command, vehicle_from_config
+from sim_bridge.vehicle import flight_kernel
+from sim_bridge.vehicle.flight_kernel import UNTIL_ALT, UNTIL_LANDED, UNTIL_NEAR, UNTIL_TIME
 from sim_bridge.wind.field import TrueWindField
 
 __all__ = ["FidelityParams", "TruckDelay", "late_schedule", "MissionSetup", "MissionResult", "run_mission",
@@ -313,14 +315,16 @@ def _telemetry_params(sim: SimConfig, fid: FidelityParams, autopilot: str):
         wind_cov_rate_hz=fid.wind_report_rate_hz if autopilot == "px4" else 0.0)
 
 
+LANDED = (UNTIL_LANDED, 0.0, 0.0, 0.0)
+
+
 def _rtl(fly, target_ne, alt: float, *, acc_r: float, land: Command, max_s: float):
     """The autopilot's RTL failsafe: straight to ``target_ne`` at cruise altitude, then LAND there."""
     tn, te = float(target_ne[0]), float(target_ne[1])
-    s = fly(Command(target_ne_m=(tn, te), target_alt_m=alt),
-            lambda s: (s.n_m - tn) ** 2 + (s.e_m - te) ** 2 <= acc_r * acc_r, max_s)
+    s = fly(Command(target_ne_m=(tn, te), target_alt_m=alt), (UNTIL_NEAR, tn, te, acc_r * acc_r), max_s)
     if s.crashed:
         return s
-    return fly(land, lambda s: not s.airborne, 900.0)
+    return fly(land, LANDED, 900.0)
 
 
 def sortie_policy(flight) -> SortiePolicy:
@@ -338,10 +342,12 @@ def _eps_used_fn(wind_map):
 
 def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimConfig, est_params,
                 fid: FidelityParams = FidelityParams(), *, agent=None, field: TrueWindField | None = None,
-                trace: bool = False, truck_delay: TruckDelay | None = None) -> MissionResult:
+                trace: bool = False, truck_delay: TruckDelay | None = None, compiled: bool = True) -> MissionResult:
     """Fly every UAV's sorties of ``setup`` with ``method``; see the module docstring. ``agent``: the
     agent's :class:`agent.config.AgentConfig` (default: its built-in defaults, = configs/agent.toml).
-    ``truck_delay``: the late truck (module docstring, *The late truck*); None: the truck keeps its schedule."""
+    ``truck_delay``: the late truck (module docstring, *The late truck*); None: the truck keeps its schedule.
+    ``compiled``: the physics and turbulence by the compiled loop (:func:`sim_bridge.vehicle.flight_kernel.fly`);
+    False: by the same loop in Python (the reference; the same floats, a test holds them equal)."""
     from agent.config import AgentConfig
 
     agent = agent or AgentConfig()
@@ -349,6 +355,7 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
     sc = setup.scenario
     g, windows = graph_and_windows(sc)
     field = field or make_field(setup, sim)
+    fly_steps = flight_kernel.fly if compiled and flight_kernel.supported(field) else flight_kernel.fly_python
     view = method if method in REFERENCES else ""
     planner = make_planner("EWR" if view else method)
     dt = 1.0 / fid.physics_hz
@@ -478,21 +485,17 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                                      agent.battery.cell_nominal_v)
             st = {"s": veh.state, "n": 0}
 
-            def fly(cmd: Command, done, max_s: float) -> object:
-                """Step physics + telemetry + estimator until ``done(state)``, a crash or ``max_s``."""
-                s = st["s"]
-                t_end = s.t_s + max_s
-                sample, step, tstep = turb.sample_neu, veh.step, tel.step
-                # The physics first, then its telemetry, then the estimator: within one call nothing flows back
-                # (telemetry and estimator only read the states, each from its own generator), so the three
-                # tight loops compute what one interleaved loop does, in the same order, with warmer caches.
-                states = []
-                push = states.append
-                while True:
-                    s = step(cmd, sample(s.n_m, s.e_m, s.alt_m, s.t_s + dt, s.airspeed_m_s, dt), dt)
-                    push(s)
-                    if s.crashed or done(s) or s.t_s >= t_end:
-                        break
+            def fly(cmd: Command, until: tuple, max_s: float) -> object:
+                """Step physics + telemetry + estimator until the stop condition ``until``
+                (:mod:`sim_bridge.vehicle.flight_kernel`), a crash or ``max_s``."""
+                t_end = st["s"].t_s + max_s
+                tstep = tel.step
+                # The physics first (the compiled loop, or the same loop in Python), then its telemetry, then the
+                # estimator: within one call nothing flows back (telemetry and estimator only read the states,
+                # each from its own generator), so the three tight loops compute what one interleaved loop does,
+                # in the same order, with warmer caches.
+                states = fly_steps(veh, turb, cmd, dt, until, t_end)
+                s = states[-1]
                 n = len(states)
                 recs = []
                 add = recs.extend
@@ -572,7 +575,7 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                     return None
                 if isinstance(eff, Takeoff):
                     s = fly(Command(target_alt_m=eff.alt_m, airspeed_m_s=va_hold),
-                            lambda s: s.alt_m >= eff.alt_m - 1.0, 120.0)
+                            (UNTIL_ALT, eff.alt_m - 1.0, 0.0, 0.0), 120.0)
                 elif isinstance(eff, Hold):
                     until = eff.until_t_s
                     if not s.airborne:          # a ground launch waiting on the truck: stay down
@@ -582,7 +585,7 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                     else:
                         cmd = Command(target_ne_m=tuple(ne[eff.at_node]), target_alt_m=alt, airspeed_m_s=va_hold)
                     t_hold0 = s.t_s
-                    s = fly(cmd, lambda s: s.t_s >= until, until - s.t_s + dt)
+                    s = fly(cmd, (UNTIL_TIME, until, 0.0, 0.0), until - s.t_s + dt)
                     if eff.at_node in stop_nodes and s.airborne:
                         trk["holds"].append((int(eff.at_node), t_hold0, s.t_s))
                 elif isinstance(eff, Goto):
@@ -590,8 +593,8 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                     acc = flight.acceptance_radius_m
                     if rec.get("leg") != eff.edge:
                         rec["leg"], rec["leg_t0"], rec["leg_e0"] = eff.edge, s.t_s, s.energy_used_wh
-                    s = fly(Command(target_ne_m=(tn, te), target_alt_m=alt),
-                            lambda s: (s.n_m - tn) ** 2 + (s.e_m - te) ** 2 <= acc * acc, eff.timeout_s + dt)
+                    s = fly(Command(target_ne_m=(tn, te), target_alt_m=alt), (UNTIL_NEAR, tn, te, acc * acc),
+                            eff.timeout_s + dt)
                     arrived = (s.n_m - tn) ** 2 + (s.e_m - te) ** 2 <= acc * acc
                     # an edge counts once flown to its end, or when the UAV is lost on it (a crash on an edge
                     # whose truth left the claim must not count as a trial whose truth stayed inside)
@@ -614,7 +617,7 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                 elif isinstance(eff, Land):
                     if eff.node is not None:
                         trk["land"] = (int(eff.node), s.t_s)
-                    s = fly(land_here, lambda s: not s.airborne, 900.0)
+                    s = fly(land_here, LANDED, 900.0)
                 elif isinstance(eff, ReturnToLaunch):
                     s = _rtl(fly, ne[sc.depot], alt, acc_r=flight.acceptance_radius_m, land=land_here,
                              max_s=eff.timeout_s)

@@ -187,7 +187,7 @@ class Battery:
     """Equivalent-circuit LiPo pack (see the module docstring). Scalar, stateful, pure."""
 
     __slots__ = (
-        '_dt', '_e', '_krc', '_ocv', '_q_as', '_scale', 'capacity_ah', 'capacity_nominal_ah', 'current_a',
+        '_dt', '_e', '_kernel_tables', '_krc', '_ocv', '_q_as', '_scale', 'capacity_ah', 'capacity_nominal_ah', 'current_a',
         'cutoff_v', 'energy_used_wh', 'params', 'soc', 'v_rc', 'voltage_v',
     )
 
@@ -212,6 +212,7 @@ class Battery:
         self.energy_used_wh = 0.0
         self._dt = math.nan
         self._krc = 1.0
+        self._kernel_tables = None      # _ocv and _e as arrays (sim_bridge.vehicle.flight_kernel)
 
     def ocv_v(self, soc: float) -> float:
         """Pack open-circuit voltage at ``soc`` (clamped to [0, 1])."""

@@ -131,7 +131,7 @@ class TrueWindField:
     """
 
     __slots__ = (
-        '_g', '_g_arr', '_i', '_k_gust', '_n', '_p20', '_prof_alt', '_prof_val', '_s', '_s_arr', '_shear',
+        '_g', '_g_arr', '_i', '_k_gust', '_kernel_arrays', '_n', '_p20', '_prof_alt', '_prof_val', '_s', '_s_arr', '_shear',
         '_span', '_spatial', '_t', '_t_arr', '_t_off', '_vortex', '_vortex_on', '_w_arr', '_we', '_wn',
         '_zone_arr', '_zones', 'params', 'ref_height_m', 'series', 'shear_axis_ne', 'speedup', 't_first_s',
         't_last_s', 'vortex', 'zones',
@@ -199,6 +199,7 @@ class TrueWindField:
         self._vortex = (self.vortex[0], self.vortex[1], vr, 1.0 / (vr * vr), self.vortex[3] / LAMB_OSEEN_PEAK)
         self._shear = (sp.shear_m_s_per_km / 1000.0) if sp.enabled else 0.0
         self._zone_arr = np.array(zones if sp.enabled else [], dtype=float).reshape(-1, 5)  # raw zones
+        self._kernel_arrays = None      # the log and zones as sim_bridge.vehicle.flight_kernel reads them
 
     # ---- time -------------------------------------------------------------------------------------
     def log_time_s(self, t_s: float) -> float:

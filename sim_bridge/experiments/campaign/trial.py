@@ -131,6 +131,9 @@ def warm_up_process(ctx: WorkerContext) -> None:
 
 def _warm_up(cfg: CampaignConfig) -> None:
     """Load the compiled kernels (numba, cached on disk) before any planning time is measured."""
+    from sim_bridge.vehicle.flight_kernel import warm_up as warm_flight
+
+    warm_flight()
     from agent.core.planners.fleet import local_edge_wind
     from agent.core.planners import make_planner
     from agent.core.step import UavObservation, graph_and_windows
