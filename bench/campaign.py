@@ -15,10 +15,14 @@ e the parallel efficiency measured with 2 workers (ratio / 2, at most 1; e = 1 f
 figure on a shared 2-core machine, where two workers also compete with the client and the scheduler for
 the cores, and with other users) and s the scheduler's time per
 task (no-op tasks through the 1-worker cluster: the bound one scheduler puts on any number of workers;
-divided by b, since a task carries b trials). The default size (160 trials: 20 batches per worker at 1
-worker, 10 at 2) keeps the engines' start-up and the last batch's tail small against the run, so two
-workers can show their speed-up (at the old default of 40 single-trial tasks they could not: 0.88x).
-The machine's load average is printed beside the figures: the ratio is only as good as the cores are free.
+divided by b, since a task carries b trials). The default size (256 trials: 32 batches at 1 worker, 16 per
+worker at 2, so the last batch's tail is at most 1/16 of the 2-worker run) keeps the engines' start-up and
+that tail small against the run, so two workers can show their speed-up (at the old default of 40
+single-trial tasks they could not: 0.88x; 160 trials made runs of a few seconds once the fly loop was
+compiled). The machine's load average is printed beside the figures: the ratio is only as good as the
+cores are free; so are the cores each cluster's workers got (their CPU seconds over the run's wall
+seconds) and the 2-worker / 1-worker ratio per core received (about 1 when the code scales: what is left of
+the ratio is the other users' share of the cores).
 On a shared machine c (wall seconds) also counts the time the worker waited for a core, and e the other
 users' share of the two cores; a second projection takes c as the 1-worker cluster's CPU seconds per trial
 (``client.run(time.process_time)`` before and after the run, summed over the workers) and e = 1: the sweep on
@@ -181,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
     from sim_bridge.experiments.campaign.engines import DEFAULT_BATCH
 
     ap.add_argument("--trials", type=int, default=None,
-                    help="trials timed per engine (default 160; with --against 8 per round)")
+                    help="trials timed per engine (default 256; with --against 8 per round)")
     ap.add_argument("--batch", type=int, default=DEFAULT_BATCH,
                     help=f"trials per Dask task (default {DEFAULT_BATCH}, as ewr campaign)")
     ap.add_argument("--customers", type=int, default=10, help="scenario size (default 10: 42 nodes, 2 UAVs)")
@@ -193,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rounds", type=int, default=5, help="alternating rounds of --against (default 5)")
     args = ap.parse_args(argv)
     if args.trials is None:
-        args.trials = 8 if args.against else 160
+        args.trials = 8 if args.against else 256
     if args.against:
         if args.trials < 1 or args.rounds < 1:
             print("ewr bench campaign: --trials and --rounds must be >= 1", file=sys.stderr)
@@ -238,6 +242,7 @@ def main(argv: list[str] | None = None) -> int:
             compute = sum(r["wall_s"] for r in rows)
             e["compute_s_per_trial"] = compute / len(rows)
             e["cpu_s_per_trial"] = cpu / len(rows)      # the workers' CPU: what a trial costs on a core of its own
+            e["cores_used"] = cpu / t_run                 # the cores the workers got, on average over the run
             e["overhead_s_per_trial"] = (w * t_run - compute) / len(rows)   # idle + scheduling, per trial
             if w == 1:
                 e["noop_task_s"] = _noop_round_trip_s(eng.client, args.noop_tasks)
@@ -251,6 +256,7 @@ def main(argv: list[str] | None = None) -> int:
     d1, d2 = res["engines"]["dask_1"], res["engines"]["dask_2"]
     ratio = d2["trials_per_s"] / d1["trials_per_s"]
     res["dask2_over_dask1"] = ratio
+    res["dask2_over_dask1_per_core"] = ratio * d1["cores_used"] / d2["cores_used"] if d2["cores_used"] > 0 else None
     res["target_dask2_over_dask1"] = 1.8
     res["dask1_over_local"] = d1["trials_per_s"] / res["engines"]["local"]["trials_per_s"]
     res["scheduling_overhead_s_per_trial"] = d1["overhead_s_per_trial"]
@@ -273,6 +279,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {name:<7} {e['trials_per_s']:6.2f} trials/s  (run {e['run_s']:.1f} s, start-up {e['startup_s']:.1f} s)")
     print(f"  dask 2 workers / 1 worker = {ratio:.2f}x (target >= 1.8: {'met' if ratio >= 1.8 else 'NOT met'}); "
           f"dask 1 worker / local = {res['dask1_over_local']:.2f}x")
+    pc = res["dask2_over_dask1_per_core"]
+    print(f"  cores the workers got: 1 worker {d1['cores_used']:.2f}, 2 workers {d2['cores_used']:.2f}; "
+          f"2 / 1 per core received = {pc:.2f}x" if pc is not None else "  cores the workers got: unknown")
     print(f"  per trial: compute {c * 1e3:.0f} ms, overhead with 1 worker {d1['overhead_s_per_trial'] * 1e3:.1f} ms, "
           f"with 2 workers {d2['overhead_s_per_trial'] * 1e3:.1f} ms; no-op task round trip {s * 1e3:.2f} ms")
     print(f"  same rows on every engine (timing columns aside): {res['same_rows_all_engines']}")
