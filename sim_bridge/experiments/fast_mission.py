@@ -120,6 +120,7 @@ from sim_bridge.params import ReplayParams, SimConfig
 from sim_bridge.vehicle.telemetry import BatteryStatus, TelemetrySynth
 from sim_bridge.vehicle.physics import Command, vehicle_from_config
 from sim_bridge.vehicle import flight_kernel
+from sim_bridge.vehicle.telemetry_kernel import CompiledTelemetry
 from sim_bridge.vehicle.flight_kernel import UNTIL_ALT, UNTIL_LANDED, UNTIL_NEAR, UNTIL_TIME
 from sim_bridge.wind.field import TrueWindField
 
@@ -346,8 +347,9 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
     """Fly every UAV's sorties of ``setup`` with ``method``; see the module docstring. ``agent``: the
     agent's :class:`agent.config.AgentConfig` (default: its built-in defaults, = configs/agent.toml).
     ``truck_delay``: the late truck (module docstring, *The late truck*); None: the truck keeps its schedule.
-    ``compiled``: the physics and turbulence by the compiled loop (:func:`sim_bridge.vehicle.flight_kernel.fly`);
-    False: by the same loop in Python (the reference; the same floats, a test holds them equal)."""
+    ``compiled``: the physics and turbulence by the compiled loop (:func:`sim_bridge.vehicle.flight_kernel.fly_rows`)
+    and the telemetry by the compiled scheduler (:class:`sim_bridge.vehicle.telemetry_kernel.CompiledTelemetry`);
+    False: the same loops in Python (the reference; the same floats and records, tests hold them equal)."""
     from agent.config import AgentConfig
 
     agent = agent or AgentConfig()
@@ -355,7 +357,8 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
     sc = setup.scenario
     g, windows = graph_and_windows(sc)
     field = field or make_field(setup, sim)
-    fly_steps = flight_kernel.fly if compiled and flight_kernel.supported(field) else flight_kernel.fly_python
+    compiled_path = compiled and flight_kernel.supported(field)
+    make_tel = CompiledTelemetry if compiled_path else TelemetrySynth
     view = method if method in REFERENCES else ""
     planner = make_planner("EWR" if view else method)
     dt = 1.0 / fid.physics_hz
@@ -475,7 +478,7 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
             ss = np.random.SeedSequence([setup.wind_seed, 2, uav, k]).spawn(2)
             veh = vehicle_from_config(sim_b, np.random.default_rng(ss[0]), payload_kg=payload0,
                                       start_ne_m=(float(ne[node, 0]), float(ne[node, 1])), start_alt_m=0.0, t_s=t)
-            tel = TelemetrySynth(tel_p, np.random.default_rng(ss[1]), cells=sim.battery.cells)
+            tel = make_tel(tel_p, np.random.default_rng(ss[1]), cells=sim.battery.cells)
             est = WindEstimator(est_params)
             feed = est.feed
             bat = {"r": BatteryReading(), "anchor": None}
@@ -489,26 +492,34 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                 """Step physics + telemetry + estimator until the stop condition ``until``
                 (:mod:`sim_bridge.vehicle.flight_kernel`), a crash or ``max_s``."""
                 t_end = st["s"].t_s + max_s
-                tstep = tel.step
                 # The physics first (the compiled loop, or the same loop in Python), then its telemetry, then the
                 # estimator: within one call nothing flows back (telemetry and estimator only read the states,
                 # each from its own generator), so the three tight loops compute what one interleaved loop does,
-                # in the same order, with warmer caches.
-                states = fly_steps(veh, turb, cmd, dt, until, t_end)
-                s = states[-1]
-                n = len(states)
-                recs = []
-                add = recs.extend
-                for x in states:
-                    add(tstep(x))
+                # in the same order, with warmer caches. Compiled, the states stay rows of floats: the compiled
+                # telemetry reads them (only the last becomes a VehicleState).
+                if compiled_path:
+                    rows = flight_kernel.fly_rows(veh, turb, cmd, dt, until, t_end)
+                    s = veh.state
+                    n = len(rows)
+                    recs = tel.run(rows)
+                    if track is not None:
+                        track.extend((uav, *x) for x in rows[track_every - 1::track_every, :4].tolist())
+                else:
+                    states = flight_kernel.fly_python(veh, turb, cmd, dt, until, t_end)
+                    s = states[-1]
+                    n = len(states)
+                    recs = []
+                    add = recs.extend
+                    for x in states:
+                        add(tel.step(x))
+                    if track is not None:
+                        track.extend((uav, x.t_s, x.n_m, x.e_m, x.alt_m) for x in states[track_every - 1::track_every])
                 b = None        # the last BATTERY_STATUS: only the agent's next Sense reads it (after this call)
                 for r in recs:
                     if type(r) is BatteryStatus:
                         b = r
                     else:
                         feed(r)
-                if track is not None:
-                    track.extend((uav, x.t_s, x.n_m, x.e_m, x.alt_m) for x in states[track_every - 1::track_every])
                 if b is not None:
                     bat["r"] = BatteryReading(float(b.battery_remaining_pct), int(b.energy_consumed_hj),
                                               int(b.current_consumed_mah), float(b.voltage_v),

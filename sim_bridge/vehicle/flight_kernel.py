@@ -785,14 +785,53 @@ def _constants(veh: VehicleTruth, turb: TurbulenceState, cmd: Command, dt: float
     return C
 
 
+def _state(r: list) -> VehicleState:
+    """A VehicleState from one kernel row (a list)."""
+    r[35:36] = _TAILS[int(r[35])]
+    return _new(VehicleState, r)
+
+
+def _row(s: VehicleState) -> tuple:
+    """A kernel row from a VehicleState (its float fields; the flags as the kernel codes them)."""
+    code = (s.armed + 2 * s.airborne + 4 * s.crashed + 8 * s.arrived + 16 * _REASON_CODE[s.crash_reason])
+    return s[:35] + (float(code), s.dist_to_target_m)
+
+
 def fly(veh: VehicleTruth, turb: TurbulenceState, cmd: Command | None, dt: float, until: tuple,
         t_end: float) -> list[VehicleState]:
     """Step ``veh`` under ``turb`` with ``cmd`` until the stop condition ``until``, a crash or ``t_end``
     (the module docstring's loop, compiled); the states of every step, in order (the last is ``veh.state``)."""
+    out: list[VehicleState] = []
+    segs = _segments(veh, turb, cmd, dt, until, t_end)
+    for seg in segs:
+        if isinstance(seg, list):
+            out += seg
+        else:
+            out += map(_state, seg.tolist())
+    if not isinstance(segs[-1], list):
+        out[-1] = veh.state         # the same state, the same object
+    return out
+
+
+def fly_rows(veh: VehicleTruth, turb: TurbulenceState, cmd: Command | None, dt: float, until: tuple,
+             t_end: float) -> np.ndarray:
+    """:func:`fly`'s states as rows (n, N_OUT): VehicleState's 35 float fields, the flags' code, the distance to
+    the target; the last state is ``veh.state`` (the campaign's telemetry reads the rows, see
+    :mod:`sim_bridge.vehicle.telemetry_kernel`)."""
+    segs = _segments(veh, turb, cmd, dt, until, t_end)
+    parts = [np.array([_row(s) for s in seg], dtype=float).reshape(-1, N_OUT) if isinstance(seg, list) else seg
+             for seg in segs]
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+
+def _segments(veh: VehicleTruth, turb: TurbulenceState, cmd: Command | None, dt: float, until: tuple,
+              t_end: float) -> list:
+    """The steps of one fly call, in order, as segments: arrays of kernel rows, or lists of VehicleStates (the
+    steps the Python methods made); ``veh.state`` is the last state."""
     if not dt > 0.0:
         raise ValueError(f"dt_s {dt!r} must be > 0")
     if not supported(turb.field):
-        return fly_python(veh, turb, cmd, dt, until, t_end)
+        return [fly_python(veh, turb, cmd, dt, until, t_end)]
     if cmd is None:
         cmd = HOLD
     if cmd is not veh._cmd and cmd != veh._cmd:     # VehicleTruth.step's new-command rule, before the first step
@@ -816,8 +855,7 @@ def fly(veh: VehicleTruth, turb: TurbulenceState, cmd: Command | None, dt: float
     rows = _pack(veh, turb, X)
     rows_new = False
     OUT = np.empty((BUFFER_ROWS, N_OUT))
-    states: list[VehicleState] = []
-    push = states.append
+    segs: list = []
     k = 0
     rng = turb.rng
     while True:
@@ -840,26 +878,25 @@ def fly(veh: VehicleTruth, turb: TurbulenceState, cmd: Command | None, dt: float
             X[X_PD_READY] = 1.0
             continue
         if k:
-            tails = _TAILS
-            for r in OUT[:k].tolist():
-                r[35:36] = tails[int(r[35])]
-                push(_new(VehicleState, r))
+            segs.append(OUT[:k].copy())
             k = 0
         if code == R_FULL:
             continue
-        _unpack(X, veh, turb, rows, rows_new, states[-1] if states else veh.state)
+        _unpack(X, veh, turb, rows, rows_new, _state(segs[-1][-1].tolist()) if segs else veh.state)
         if code == R_STOP:
-            return states
+            return segs
         # R_PY_STEP: on the ground (or crashed) under a command that keeps it there (a ground step never takes
         # off): the rest of the call is ground steps, by the Python methods themselves
         stop = stop_of(until)
         sample, step = turb.sample_neu, veh.step
         s = veh.state
+        py: list[VehicleState] = []
+        segs.append(py)
         while True:
             s = step(cmd, sample(s.n_m, s.e_m, s.alt_m, s.t_s + dt, s.airspeed_m_s, dt), dt)
-            push(s)
+            py.append(s)
             if s.crashed or stop(s) or s.t_s >= t_end:
-                return states
+                return segs
 
 
 def fly_python(veh: VehicleTruth, turb: TurbulenceState, cmd: Command | None, dt: float, until: tuple,
@@ -878,7 +915,7 @@ def fly_python(veh: VehicleTruth, turb: TurbulenceState, cmd: Command | None, dt
 
 
 def warm_up() -> None:
-    """Compile (or load from the on-disk cache) the kernel: one short seeded flight."""
+    """Compile (or load from the on-disk cache) the kernels: one short seeded flight and its telemetry."""
     from sim_bridge.wind.series import WindSeries
     from sim_bridge.wind.field import TrueWindField
 
@@ -887,4 +924,7 @@ def warm_up() -> None:
     fld = TrueWindField(series, rng=np.random.default_rng(0))
     turb = fld.turbulence(np.random.default_rng(1))
     veh = VehicleTruth(np.random.default_rng(2))
-    fly(veh, turb, Command(target_alt_m=30.0), 0.5, (UNTIL_ALT, 29.0, 0.0, 0.0), 60.0)
+    rows = fly_rows(veh, turb, Command(target_alt_m=30.0), 0.5, (UNTIL_ALT, 29.0, 0.0, 0.0), 60.0)
+    from sim_bridge.vehicle.telemetry_kernel import CompiledTelemetry
+
+    CompiledTelemetry(None, np.random.default_rng(3)).run(rows)

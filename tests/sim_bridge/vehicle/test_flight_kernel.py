@@ -123,8 +123,9 @@ def test_stop_conditions_as_predicates():
 
 
 def test_campaign_mission_is_the_same_compiled_or_not():
-    """One campaign mission (EWR, 6 customers, a storm log) flown with the compiled loop and with the Python one:
-    the same result, field for field (the planning times aside)."""
+    """One campaign mission (EWR, 6 customers, a storm log, traced) flown with the compiled loops (physics and
+    telemetry) and with the Python ones: the same result, field for field, the trajectory and every decision's
+    trace too (the planning times aside)."""
     from agent.adapters.toml_config import load_model_params
     from agent.core.estimation.params import EstimatorParams
     from agent.core.scenario import generate_scenario
@@ -136,11 +137,11 @@ def test_campaign_mission_is_the_same_compiled_or_not():
     series = read_wind_log(wind_log("iem_asos_CLE_2010-10-23_28_storm.csv"))
     params, sim = load_model_params(None), load_sim_config(None)
     setup = fm.MissionSetup(generate_scenario(6, 1, seed=3), series, 7200.0, 1.0, 5, "ardupilot", 100.0)
-    res = [dataclasses.asdict(fm.run_mission(setup, "EWR", params, sim, EstimatorParams(), compiled=c))
+    res = [dataclasses.asdict(fm.run_mission(setup, "EWR", params, sim, EstimatorParams(), compiled=c, trace=True))
            for c in (False, True)]
     for r in res:
         r.pop("planning_ms_mean")
         r.pop("planning_ms_max")
-    assert res[0]["sim_steps"] > 500 and res[0]["decisions"] > 0
+    assert res[0]["sim_steps"] > 500 and res[0]["decisions"] > 0 and len(res[0]["track"]) > 100
     assert res[0] == res[1]
     assert math.isfinite(res[0]["m_min_wh"])
