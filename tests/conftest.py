@@ -1,16 +1,51 @@
-"""Shared pytest options: ``--soak`` runs the large property / fuzz sizes (marked ``soak``)."""
+"""Shared pytest options: ``--soak`` runs the large property / fuzz sizes (marked ``soak``); under xdist the
+test files go to the workers longest first (``tests/file_durations.json``)."""
 
 from __future__ import annotations
 
+import json
+from collections import defaultdict
+from pathlib import Path
+
 import pytest
+
+FILE_DURATIONS = Path(__file__).with_name("file_durations.json")
+UNKNOWN_FILE_S_PER_TEST = 0.3   # a file not in FILE_DURATIONS (a new one): its weight per collected test
 
 
 def pytest_addoption(parser):
     parser.addoption("--soak", action="store_true", default=False,
                      help="run soak-size property, fuzz and scaling tests (slow)")
+    parser.addoption("--record-file-durations", metavar="PATH", default=None,
+                     help="write each test file's summed setup+call+teardown seconds to PATH (JSON), the "
+                          "format of tests/file_durations.json")
+
+
+def _longest_files_first(items) -> None:
+    """Order the items by their file's recorded duration, longest first, each file's own order kept.
+
+    pyproject runs ``-n 3 --dist loadfile --no-loadscope-reorder``: xdist hands whole files to the workers in
+    collection order, so this is longest-processing-time-first scheduling and no 40 s file starts last to
+    make the tail (xdist's own reorder sorts by test count, which put the one-test browser flight last).
+    The durations only steer the order: a stale or missing entry costs time, never a result."""
+    try:
+        known = json.loads(FILE_DURATIONS.read_text())
+    except (OSError, ValueError):
+        return
+    per_file: dict[str, list] = defaultdict(list)
+    for it in items:
+        per_file[it.nodeid.split("::")[0]].append(it)
+    first = {f: i for i, f in enumerate(per_file)}
+
+    def weight(f: str) -> float:
+        s = known.get(f)
+        return float(s) if isinstance(s, (int, float)) else UNKNOWN_FILE_S_PER_TEST * len(per_file[f])
+    items[:] = [it for f in sorted(per_file, key=lambda f: (-weight(f), first[f])) for it in per_file[f]]
 
 
 def pytest_collection_modifyitems(config, items):
+    if hasattr(config, "workerinput"):      # the workers' collection is what xdist's scheduler distributes
+        _longest_files_first(items)
     if config.getoption("--soak"):
         return
     skip = pytest.mark.skip(reason="soak size: run with --soak")
@@ -33,16 +68,33 @@ def pytest_configure(config):
         return
     if config.getoption("help", False) or config.getoption("version", False) or config.getoption("collectonly", False):
         return
+    import subprocess
+    import sys
     import time
 
     t0 = time.perf_counter()
     _compile_kernels()
     config._ewr_kernels_s = time.perf_counter() - t0
+    # the fused fleet kernel only the core tests call: compiled beside the workers (niced), not before them;
+    # the longest files (the flights) go first, so it is on disk before a worker reaches a fleet test
+    config._ewr_fleet_warm = subprocess.Popen(
+        [sys.executable, "-c", "import os; os.nice(10); from tests.conftest import _compile_fleet_kernels as f; f()"],
+        cwd=Path(__file__).resolve().parents[1], stdin=subprocess.DEVNULL)
+
+
+def pytest_unconfigure(config):
+    p = getattr(config, "_ewr_fleet_warm", None)
+    if p is not None and p.poll() is None:
+        try:
+            p.wait(120)
+        except Exception:  # noqa: BLE001 - a compile left running only costs its cache file
+            p.kill()
+            p.wait(10)
 
 
 def _compile_kernels() -> None:
     """The agent's warm-up (every kernel signature a flight uses), then one decision and margin re-check per
-    planner on a fleet context, as the campaign's workers warm up (the fleet kernel, the threaded edges)."""
+    planner on a fleet context, as the campaign's workers warm up."""
     import numpy as np
 
     from agent.adapters.toml_config import load_model_params
@@ -64,6 +116,49 @@ def _compile_kernels() -> None:
         d = make_planner(m).decide(ctx, obs)
         if d.edge is not None:
             ctx.margin_terms(obs, np.array([d.edge]))
+
+
+def _compile_fleet_kernels() -> None:
+    """The fused fleet step (FleetEWR's kernel, its return plan and certificate hold), with the threaded edge
+    update and without: without this each worker that reached a fleet test compiled it at once (about 26 s
+    of CPU each; a clean-clone run on a loaded machine: 204 s for test_fleet_kernel's first test)."""
+    import agent.core.kernels as kn
+    from agent.adapters.toml_config import load_model_params
+    from agent.core.planners.fleet import FleetEWR, local_edge_wind
+    from agent.core.scenario import generate_scenario
+    from agent.core.step import UavObservation, graph_and_windows
+
+    params = load_model_params()
+    sc = generate_scenario(10, 2, seed=1)
+    g, win = graph_and_windows(sc)
+    wind = local_edge_wind(g, (3.0, 1.0), 1.0, 2.0, g.ne_m[0], None)
+    goal = int(sc.assignment[0][0])
+    fleet = FleetEWR(g, params, max_uavs=2)
+    node = int(sc.depot)
+    for step, parallel_min in enumerate((kn.PARALLEL_MIN_EDGES, 0)):
+        obs = [UavObservation(0, 1.0 + step, node, goal, "outbound_loaded", params.uav.payload_kg, 90.0, 2.0),
+               UavObservation(1, 1.0 + step, node, None, "return_unloaded", 0.0, 40.0, 2.0)]
+        saved, kn.PARALLEL_MIN_EDGES = kn.PARALLEL_MIN_EDGES, parallel_min
+        try:
+            d = fleet.step(1.0 + step, wind, win, obs)[0]
+        finally:
+            kn.PARALLEL_MIN_EDGES = saved
+        if d.edge is not None:
+            node = int(g.dst[d.edge])
+
+
+_file_s: dict[str, float] = defaultdict(float)
+
+
+def pytest_runtest_logreport(report):
+    _file_s[report.nodeid.split("::")[0]] += report.duration
+
+
+def pytest_sessionfinish(session):
+    path = session.config.getoption("--record-file-durations")
+    if path and not hasattr(session.config, "workerinput") and _file_s:
+        Path(path).write_text(json.dumps({f: round(s, 1) for f, s in sorted(_file_s.items(), key=lambda x: -x[1])},
+                                         indent=0) + "\n")
 
 
 def pytest_report_header(config):
