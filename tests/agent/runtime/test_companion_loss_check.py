@@ -95,7 +95,7 @@ def _param_set(port: int, values: dict[str, tuple[float, int]]) -> dict[str, flo
 def test_check_against_sim_bridge_ardupilot(tmp_path, capsys):
     req = tmp_path / "agent.toml"
     req.write_text("[failsafe]\nrequire_companion_loss_action = true\n")
-    with running_sim(duration_s=3600, speedup=10.0, extra=("--profile", "ardupilot")) as port:
+    with running_sim(duration_s=3600, speedup=40.0, extra=("--profile", "ardupilot")) as port:
         # ewr agent's main in this process (test_preflight_power runs a blocked run as a real process)
         default = _ewr_agent_here(capsys, port, tmp_path, "--check")
         blocked = _ewr_agent_here(capsys, port, tmp_path, "--config", str(req))   # a run: launch_checks refuses to arm
@@ -121,7 +121,7 @@ def test_check_against_sim_bridge_px4(tmp_path, capsys):
     controller's silence: the line stays WARN and names why."""
     import struct
     land_bytes = struct.unpack("<f", struct.pack("<i", 3))[0]
-    with running_sim(duration_s=3600, speedup=10.0, extra=("--profile", "px4")) as port:
+    with running_sim(duration_s=3600, speedup=40.0, extra=("--profile", "px4")) as port:
         echo = _param_set(port, {"NAV_DLL_ACT": (land_bytes, 6)})
         p = _ewr_agent_here(capsys, port, tmp_path, "--check")
     assert echo == {"NAV_DLL_ACT": land_bytes}

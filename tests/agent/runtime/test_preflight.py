@@ -117,7 +117,7 @@ def _events(path):
 
 @pytest.mark.timeout(240)
 def test_check_on_a_ready_vehicle_reports_every_check_and_exits_0(tmp_path):
-    with running_sim(duration_s=3600, speedup=10.0, extra=("--profile", "ardupilot")) as port:
+    with running_sim(duration_s=3600, speedup=40.0, extra=("--profile", "ardupilot")) as port:
         p = _ewr_agent(port, tmp_path, "--check")
     rows = _lines(p.stdout)
     assert p.returncode == 0, p.stdout + p.stderr
@@ -137,7 +137,7 @@ def test_check_on_a_ready_vehicle_reports_every_check_and_exits_0(tmp_path):
 @pytest.mark.timeout(300)
 def test_a_pack_far_from_the_models_e_max_blocks_the_check_and_the_run(tmp_path, capsys):
     uav = _uav_toml(tmp_path, 150.0)                              # the model thinks 150 Wh; the pack is 96 Wh
-    with running_sim(duration_s=3600, speedup=10.0, extra=("--profile", "ardupilot")) as port:
+    with running_sim(duration_s=3600, speedup=40.0, extra=("--profile", "ardupilot")) as port:
         chk = _ewr_agent_here(capsys, port, tmp_path, "--check", "--model-config", str(uav))
         run = _ewr_agent_here(capsys, port, tmp_path, "--model-config", str(uav))
     rows = _lines(chk.stdout)
@@ -210,7 +210,7 @@ def test_the_battery_reading_on_the_recorded_arducopter_delivery():
 
 @pytest.mark.timeout(240)
 def test_check_on_px4_reads_bat1_capacity(tmp_path, capsys):
-    with running_sim(duration_s=3600, speedup=10.0, extra=("--profile", "px4")) as port:
+    with running_sim(duration_s=3600, speedup=40.0, extra=("--profile", "px4")) as port:
         p = _ewr_agent_here(capsys, port, tmp_path, "--check")
     rows = _lines(p.stdout)
     # PX4's defaults estimate no wind (EKF2_DRAG_CTRL 0) and no drag channel is calibrated: blocked, never armed
@@ -231,7 +231,7 @@ def test_check_with_signing_required_on_a_signed_vehicle(tmp_path, capsys):
     generate_key_file(key)
     cfg = tmp_path / "agent.toml"
     cfg.write_text(f'[link]\nsigning_key_file = "{key}"\nrequire_signing = true\n')
-    with running_sim(duration_s=3600, speedup=10.0, extra=("--profile", "ardupilot", "--signing-key", str(key))) as port:
+    with running_sim(duration_s=3600, speedup=40.0, extra=("--profile", "ardupilot", "--signing-key", str(key))) as port:
         p = _ewr_agent_here(capsys, port, tmp_path, "--check", "--config", str(cfg))
     rows = _lines(p.stdout)
     assert p.returncode == 0, p.stdout + p.stderr

@@ -25,7 +25,7 @@ margin_rel = 0.05
 def test_a_calibration_far_from_the_model_blocks_the_check_and_the_run(tmp_path, capsys):
     uav = tmp_path / "uav.toml"
     uav.write_text((REPO_ROOT / "configs" / "uav.toml").read_text() + CALIBRATION)
-    with running_sim(duration_s=3600, speedup=10.0, extra=("--profile", "ardupilot")) as port:
+    with running_sim(duration_s=3600, speedup=40.0, extra=("--profile", "ardupilot")) as port:
         chk = _ewr_agent_here(capsys, port, tmp_path, "--check", "--model-config", str(uav))
         run = _ewr_agent(port, tmp_path, "--model-config", str(uav))      # a real process: a blocked run exits 4
     rows = _lines(chk.stdout)
