@@ -89,7 +89,7 @@ def test_ewr_agent_joins_the_coordinator_and_gets_its_assignment(tmp_path, capsy
     fleet = _fleet_toml(tmp_path, _free_tcp_port())
     co = _start_coordinator(fleet, 240.0)
     try:
-        with running_sim(duration_s=3600, speedup=10.0, extra=("--profile", "ardupilot")) as port:
+        with running_sim(duration_s=3600, speedup=40.0, extra=("--profile", "ardupilot")) as port:
             p = _agent(["--check", "--config", str(_agent_toml(tmp_path, uav)), "--fleet", str(fleet),
                         "--mavlink", f"udpout:127.0.0.1:{port}", "--flight-log", str(tmp_path / "f.jsonl"),
                         "--connect-timeout-s", "20"], 240)
@@ -116,7 +116,7 @@ def test_a_coordinator_on_another_scenario_is_a_blocker(tmp_path):
     port = _free_tcp_port()
     co = _start_coordinator(_fleet_toml(tmp_path, port, seed=1, name="truck.toml"), 240.0)
     try:
-        with running_sim(duration_s=3600, speedup=10.0, extra=("--profile", "ardupilot")) as sim_port:
+        with running_sim(duration_s=3600, speedup=40.0, extra=("--profile", "ardupilot")) as sim_port:
             p = _agent(["--check", "--config", str(_agent_toml(tmp_path, 0)), "--fleet", str(_fleet_toml(tmp_path, port)),
                         "--mavlink", f"udpout:127.0.0.1:{sim_port}", "--flight-log", str(tmp_path / "f.jsonl"),
                         "--connect-timeout-s", "20"], 240)
