@@ -1,6 +1,6 @@
 """Issue 13.2 / 12.3: every failure path ends in the one failsafe, against sim_bridge on loopback UDP.
 
-sim_bridge runs as a real subprocess (80x; the reboot and the exception 40x); the agent in this test's loop talks to it directly or through a
+sim_bridge runs as a real subprocess (40x); the agent in this test's loop talks to it directly or through a
 UDP relay that can drop chosen frames. Each test checks the outcome at the vehicle (acknowledged RTL, the
 vehicle on the ground), the reason in the flight log, and the exit code.
 """
@@ -34,10 +34,6 @@ CLOSE = dict(customers=6, seed=4)   # UAV 0's first customer 0.77 km out (seed 0
 # touchdown evidence held 1 s of wall time, not 3 (40 vehicle seconds at 40x): every test here ends on the ground;
 # the hold rule itself is test_agent_touchdown's
 FS = FailsafeParams(touchdown_hold_s=1.0)
-# the vehicle's time per wall second: these are about the failsafe's path, which counts vehicle time (its
-# wall-time limits are seconds), so 80x; the reboot (it must kill the sim before the delivery) and the injected
-# exception stay at 40x
-SPEEDUP = 80.0
 
 
 def _agent(tmp_path, port, *, sorties=1, link=None, flight=None, close=True):
@@ -112,7 +108,7 @@ def _assert_rtl_to_the_ground(agent, log, reason_part, label):
 def test_a_refused_command_in_flight_ends_in_rtl_and_touchdown(tmp_path):
     """The second reposition is sent in a frame the autopilot does not support (MAV_FRAME_BODY_FRD):
     sim_bridge answers DENIED. The agent does not crash: RTL, wait for touchdown, exit code 3."""
-    with running_sim(duration_s=2 * 3600, speedup=SPEEDUP) as port:
+    with running_sim(duration_s=2 * 3600) as port:
         agent = _agent(tmp_path, port)
         goto, n = agent.goto, {"k": 0}
 
@@ -152,7 +148,7 @@ def test_an_unanswered_command_ends_in_rtl_not_a_crash(tmp_path):
             t_in.close()
             t_out.close()
 
-    with running_sim(duration_s=2 * 3600, speedup=SPEEDUP) as port:
+    with running_sim(duration_s=2 * 3600) as port:
         agent, results, relay = asyncio.run(go(port))
     log = _events(tmp_path / "flight.jsonl")
     assert relay.dropped >= 3
@@ -214,7 +210,7 @@ def test_sigterm_mid_flight_rtl_arrives_at_the_sim_and_the_exit_code_says_so(tmp
     cfg.write_text("[link]\nheartbeat_timeout_s = 2.0\ncommand_timeout_s = 1.0\n[scenario]\nmax_sorties = 1\n"
                    "[failsafe]\ntouchdown_hold_s = 1.0\n")
     flight_log = tmp_path / "flight.jsonl"
-    with running_sim(duration_s=2 * 3600, speedup=SPEEDUP) as port:
+    with running_sim(duration_s=2 * 3600) as port:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         p = subprocess.Popen([sys.executable, "-m", "agent.cli.main", "agent", "--config", str(cfg), "--mavlink",
                               f"udpout:127.0.0.1:{port}", "--flight-log", str(flight_log)], cwd=REPO_ROOT, env=env,
@@ -251,7 +247,7 @@ def test_no_headway_over_the_window_ends_in_rtl(tmp_path):
     """A progress requirement no copter meets (10 km closer within 6 s of vehicle time): the progress watch
     fires on the first edge and the failsafe returns the vehicle (outbound: RTL) and waits for touchdown."""
     flight = FlightParams(converge_timeout_s=120.0, headway_window_s=6.0, headway_min_m=10_000.0)
-    with running_sim(duration_s=2 * 3600, speedup=SPEEDUP) as port:
+    with running_sim(duration_s=2 * 3600) as port:
         agent = _agent(tmp_path, port, flight=flight)
         asyncio.run(_run(agent))
     log = _events(tmp_path / "flight.jsonl")
@@ -264,7 +260,7 @@ def _fly_with_a_tiny_certificate(tmp_path, nothing_certifies=False):
     """The certified energy of the first edge is replaced by 0.01 Wh: as soon as the battery reading drops by
     more than burn_slack_wh along it, the burn watch fires. ``nothing_certifies``: the divert finds no target."""
     flight = FlightParams(converge_timeout_s=120.0, burn_factor=1.0, burn_slack_wh=0.5)
-    with running_sim(duration_s=2 * 3600, speedup=SPEEDUP) as port:
+    with running_sim(duration_s=2 * 3600) as port:
         agent = _agent(tmp_path, port, flight=flight)
         on_event = agent._on_event
 
@@ -309,7 +305,7 @@ def test_an_energy_burn_with_nothing_certifiable_ends_in_rtl(tmp_path):
 @pytest.mark.timeout(300)
 def test_an_exception_in_flight_ends_in_rtl_not_a_traceback(tmp_path):
     """A bug in the agent (here: the second decision raises) must not leave the vehicle in the air."""
-    with running_sim(duration_s=2 * 3600) as port:     # 40x: at 80x it failed 2 runs in 3 (in the file's run)
+    with running_sim(duration_s=2 * 3600) as port:
         agent = _agent(tmp_path, port)
         on_event, n = agent._on_event, {"k": 0}
 
@@ -359,7 +355,7 @@ def test_a_vehicle_that_never_comes_back_ends_the_run_bounded(tmp_path):
     flight = FlightParams(converge_timeout_s=120.0, rtl_timeout_s=3.0)
 
     async def go():
-        sim, port = start_sim(2 * 3600, speedup=SPEEDUP)
+        sim, port = start_sim(2 * 3600)
         agent = _agent(tmp_path, port, link=link, flight=flight)
 
         async def kill():
