@@ -14,13 +14,11 @@ from agent.config import AgentConfig, FailsafeParams, FlightParams, LinkParams, 
 from tests.agent.runtime.simproc import running_sim
 
 CLOSE = dict(customers=6, seed=4)   # UAV 0's first customer 0.77 km out: the transport is tested, not the distance
-# (and not the time: sim_bridge at 80x, the frame count is per vehicle second)
 
 
 @pytest.mark.timeout(300)
 def test_a_sortie_over_tcp(tmp_path):
-    with running_sim(duration_s=2 * 3600, speedup=80.0, extra=("--listen", "tcp:127.0.0.1:0"),
-                     want="tcp") as port:
+    with running_sim(duration_s=2 * 3600, extra=("--listen", "tcp:127.0.0.1:0"), want="tcp") as port:
         cfg = AgentConfig(link=LinkParams(heartbeat_timeout_s=2.0), flight=FlightParams(converge_timeout_s=120.0),
                           scenario=ScenarioParams(max_sorties=1, **CLOSE), flight_log=str(tmp_path / "flight.jsonl"),
                           failsafe=FailsafeParams(touchdown_hold_s=1.0))   # 1 s, not 3: the landing, not its rule
