@@ -1,16 +1,51 @@
-"""Shared pytest options: ``--soak`` runs the large property / fuzz sizes (marked ``soak``)."""
+"""Shared pytest options: ``--soak`` runs the large property / fuzz sizes (marked ``soak``); under xdist the
+test files go to the workers longest first (``tests/file_durations.json``)."""
 
 from __future__ import annotations
 
+import json
+from collections import defaultdict
+from pathlib import Path
+
 import pytest
+
+FILE_DURATIONS = Path(__file__).with_name("file_durations.json")
+UNKNOWN_FILE_S_PER_TEST = 0.3   # a file not in FILE_DURATIONS (a new one): its weight per collected test
 
 
 def pytest_addoption(parser):
     parser.addoption("--soak", action="store_true", default=False,
                      help="run soak-size property, fuzz and scaling tests (slow)")
+    parser.addoption("--record-file-durations", metavar="PATH", default=None,
+                     help="write each test file's summed setup+call+teardown seconds to PATH (JSON), the "
+                          "format of tests/file_durations.json")
+
+
+def _longest_files_first(items) -> None:
+    """Order the items by their file's recorded duration, longest first, each file's own order kept.
+
+    pyproject runs ``-n 3 --dist loadfile --no-loadscope-reorder``: xdist hands whole files to the workers in
+    collection order, so this is longest-processing-time-first scheduling and no 40 s file starts last to
+    make the tail (xdist's own reorder sorts by test count, which put the one-test browser flight last).
+    The durations only steer the order: a stale or missing entry costs time, never a result."""
+    try:
+        known = json.loads(FILE_DURATIONS.read_text())
+    except (OSError, ValueError):
+        return
+    per_file: dict[str, list] = defaultdict(list)
+    for it in items:
+        per_file[it.nodeid.split("::")[0]].append(it)
+    first = {f: i for i, f in enumerate(per_file)}
+
+    def weight(f: str) -> float:
+        s = known.get(f)
+        return float(s) if isinstance(s, (int, float)) else UNKNOWN_FILE_S_PER_TEST * len(per_file[f])
+    items[:] = [it for f in sorted(per_file, key=lambda f: (-weight(f), first[f])) for it in per_file[f]]
 
 
 def pytest_collection_modifyitems(config, items):
+    if hasattr(config, "workerinput"):      # the workers' collection is what xdist's scheduler distributes
+        _longest_files_first(items)
     if config.getoption("--soak"):
         return
     skip = pytest.mark.skip(reason="soak size: run with --soak")
@@ -42,8 +77,7 @@ def pytest_configure(config):
 
 def _compile_kernels() -> None:
     """The agent's warm-up (every kernel signature a flight uses), then one decision and margin re-check per
-    planner on a fleet context, as the campaign's workers warm up (the fleet kernel, the threaded edges), and
-    the campaign's compiled fly loop."""
+    planner on a fleet context, as the campaign's workers warm up, and the campaign's compiled fly loop."""
     import numpy as np
 
     from sim_bridge.vehicle.flight_kernel import warm_up as warm_flight
@@ -69,6 +103,20 @@ def _compile_kernels() -> None:
         d = make_planner(m).decide(ctx, obs)
         if d.edge is not None:
             ctx.margin_terms(obs, np.array([d.edge]))
+
+
+_file_s: dict[str, float] = defaultdict(float)
+
+
+def pytest_runtest_logreport(report):
+    _file_s[report.nodeid.split("::")[0]] += report.duration
+
+
+def pytest_sessionfinish(session):
+    path = session.config.getoption("--record-file-durations")
+    if path and not hasattr(session.config, "workerinput") and _file_s:
+        Path(path).write_text(json.dumps({f: round(s, 1) for f, s in sorted(_file_s.items(), key=lambda x: -x[1])},
+                                         indent=0) + "\n")
 
 
 def pytest_report_header(config):
