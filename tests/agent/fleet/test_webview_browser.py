@@ -111,7 +111,9 @@ def test_demo_fleet_view_in_headless_chromium(tmp_path):
                           " plots: document.querySelectorAll('.card .plot polyline.erem').length})")
             assert int(page["d"]) == final["deliveries"]["delivered"] >= 1 and page["t"] == "3"
             assert page["phases"] == [u["phase"] for u in final["uavs"]]      # the page shows the state
-            assert page["margins"] == [f"{u['margin_wh']:.1f} Wh" for u in final["uavs"]]
+            # a UAV with no decision yet (idle, takeoff) has no margin: the page's fmt shows "-"
+            assert page["margins"] == [("-" if u["margin_wh"] is None else f"{u['margin_wh']:.1f}") + " Wh"
+                                       for u in final["uavs"]]
             flown = sum(len(u["track"]) > 1 for u in final["uavs"])     # a sortie refused at launch has none
             assert page["tracks"] == flown >= 1 and page["plots"] == 3
         # a return leg shows its real certified margin (it was published as 0.0)
