@@ -144,7 +144,22 @@ def fly_kernel(X, C, LT, LW, ZONES, OCV, EB, ROWS, OUT, k0):
         # ==== TurbulenceState.sample_neu(n_m, e_m, alt_m, t, airspeed, dt) ====
         tl = C[C_T_OFF] + C[C_SPEEDUP] * t
         i = int(X[X_FI])
-        if nlog > 1 and LT[i] <= tl <= LT[i + 1]:
+        edge = -1                   # the log's first or last row (clamped), else interpolate in segment i
+        if not (nlog > 1 and LT[i] <= tl <= LT[i + 1]):     # not the same log segment as last time
+            if C[C_WRAP] != 0.0 and C[C_SPAN] > 0.0 and tl > LT[nlog - 1]:
+                tl = C[C_T_FIRST] + np.fmod(tl - C[C_T_FIRST], C[C_SPAN])   # exact, as math.fmod
+            if nlog == 1 or tl <= LT[0]:
+                edge = 0
+            elif tl >= LT[nlog - 1]:
+                edge = nlog - 1
+            elif not (LT[i] <= tl <= LT[i + 1]):
+                i = np.searchsorted(LT, tl, side="right") - 1
+                if i > nlog - 2:
+                    i = nlog - 2
+                X[X_FI] = i
+        if edge >= 0:
+            wn10, we10, s10, gex = LW[edge, 0], LW[edge, 1], LW[edge, 2], LW[edge, 3]
+        else:
             t0 = LT[i]
             f = (tl - t0) / (LT[i + 1] - t0)
             g = 1.0 - f
@@ -152,26 +167,6 @@ def fly_kernel(X, C, LT, LW, ZONES, OCV, EB, ROWS, OUT, k0):
             we10 = g * LW[i, 1] + f * LW[i + 1, 1]
             s10 = g * LW[i, 2] + f * LW[i + 1, 2]
             gex = LW[i, 3] if f < 0.5 else LW[i + 1, 3]
-        else:
-            if C[C_WRAP] != 0.0 and C[C_SPAN] > 0.0 and tl > LT[nlog - 1]:
-                tl = C[C_T_FIRST] + np.fmod(tl - C[C_T_FIRST], C[C_SPAN])   # exact, as math.fmod
-            if nlog == 1 or tl <= LT[0]:
-                wn10, we10, s10, gex = LW[0, 0], LW[0, 1], LW[0, 2], LW[0, 3]
-            elif tl >= LT[nlog - 1]:
-                wn10, we10, s10, gex = LW[nlog - 1, 0], LW[nlog - 1, 1], LW[nlog - 1, 2], LW[nlog - 1, 3]
-            else:
-                if not (LT[i] <= tl <= LT[i + 1]):
-                    i = np.searchsorted(LT, tl, side="right") - 1
-                    if i > nlog - 2:
-                        i = nlog - 2
-                    X[X_FI] = i
-                t0 = LT[i]
-                f = (tl - t0) / (LT[i + 1] - t0)
-                g = 1.0 - f
-                wn10 = g * LW[i, 0] + f * LW[i + 1, 0]
-                we10 = g * LW[i, 1] + f * LW[i + 1, 1]
-                s10 = g * LW[i, 2] + f * LW[i + 1, 2]
-                gex = LW[i, 3] if f < 0.5 else LW[i + 1, 3]
         # ---- random draws first (Python's), in the order sample_neu makes them ----
         if C[C_TURB_ON] != 0.0 and dt > 0.0 and X[X_J] >= nrows:
             return R_NEED_ROWS, k
