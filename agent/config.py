@@ -7,7 +7,7 @@ from pathlib import Path
 
 from agent.adapters.toml_config import CONFIG_DIR, check, check_finite_range, load_sections
 from agent.core.pipeline import WindMapParams  # noqa: F401  ([wind_map]: defined in the core, loaded here)
-from agent.core.sortie import RecoursePolicy  # ([recourse]: defined in the core, loaded here)
+from agent.core.sortie import RecoursePolicy, SortiePolicy  # ([recourse]: defined in the core, loaded here)
 
 DEFAULT_AGENT_CONFIG = CONFIG_DIR / "agent.toml"
 
@@ -122,6 +122,22 @@ class FlightParams:
         check_finite_range("headway_min_m", self.headway_min_m, 0.0, 1e4)
         check_finite_range("burn_factor", self.burn_factor, 1.0, 100.0)
         check_finite_range("burn_slack_wh", self.burn_slack_wh, 0.0, 1e4)
+
+    def sortie_policy(self, *, converge_poll_s: float = 0.5, recheck: bool = True,
+                      hold_redecide: bool = True) -> SortiePolicy:
+        """This [flight] section as the core's sortie driver policy: the one constructor the agent
+        (:class:`agent.runtime.sortie_host.SortieEffects`) and the campaign (``sim_bridge.experiments.fast_mission``)
+        both call. ``recheck`` / ``hold_redecide``: re-check the flown edge / re-decide while early at a truck stop
+        every ``decision_period_s`` (the campaign does not simulate the re-checks, which only log margins);
+        ``converge_poll_s``: how often (vehicle time) convergence is checked while waiting for it."""
+        period = self.decision_period_s
+        return SortiePolicy(cruise_alt_m=self.cruise_alt_m, launch=self.launch, min_hover_s=self.min_hover_s,
+                            measure_before_launch=self.measure_before_launch,
+                            converge_timeout_s=self.converge_timeout_s, converge_poll_s=converge_poll_s,
+                            reconverge_timeout_s=self.reconverge_timeout_s,
+                            sortie_timeout_s=self.sortie_timeout_s, rtl_timeout_s=self.rtl_timeout_s,
+                            recheck_period_s=period if recheck else None,
+                            hold_redecide_period_s=period if hold_redecide else None)
 
 
 @dataclasses.dataclass(frozen=True)

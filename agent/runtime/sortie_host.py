@@ -235,14 +235,9 @@ class SortieEffects:
 
     # ------------------------------------------------------------------ the sortie: the core's one driver
     def sortie_policy(self) -> SortiePolicy:
-        """configs/agent.toml [flight] as the driver's policy (the campaign reads the same section)."""
-        fp = self.cfg.flight
-        return SortiePolicy(cruise_alt_m=fp.cruise_alt_m, launch=fp.launch, min_hover_s=fp.min_hover_s,
-                            measure_before_launch=fp.measure_before_launch,
-                            converge_timeout_s=fp.converge_timeout_s, converge_poll_s=0.5,
-                            reconverge_timeout_s=fp.reconverge_timeout_s,
-                            sortie_timeout_s=fp.sortie_timeout_s, rtl_timeout_s=fp.rtl_timeout_s,
-                            recheck_period_s=fp.decision_period_s, hold_redecide_period_s=fp.decision_period_s)
+        """configs/agent.toml [flight] as the driver's policy (:meth:`agent.config.FlightParams.sortie_policy`, which
+        the campaign calls too)."""
+        return self.cfg.flight.sortie_policy()
 
     def _wind_fn(self, rd: Reading, node: int, prev_mean) -> EdgeWind:
         """The per-edge wind of a decision (the same pure function ``ewr replay`` calls)."""

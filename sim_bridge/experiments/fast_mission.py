@@ -328,14 +328,12 @@ def _rtl(fly, target_ne, alt: float, *, acc_r: float, land: Command, max_s: floa
     return fly(land, LANDED, 900.0)
 
 
-def sortie_policy(flight) -> SortiePolicy:
-    """The agent's sortie policy (configs/agent.toml [flight]) as the campaign flies it: the launch, its
-    hover and convergence wait, the sortie timeout. (Edge re-checks only log margins: not simulated.)"""
-    return SortiePolicy(cruise_alt_m=flight.cruise_alt_m, launch=flight.launch, min_hover_s=flight.min_hover_s,
-                            measure_before_launch=flight.measure_before_launch,
-                        converge_timeout_s=flight.converge_timeout_s,
-                        reconverge_timeout_s=flight.reconverge_timeout_s, sortie_timeout_s=flight.sortie_timeout_s,
-                        rtl_timeout_s=flight.rtl_timeout_s)
+def sortie_policy(flight, *, holding: bool = False) -> SortiePolicy:
+    """The agent's sortie policy (configs/agent.toml [flight], :meth:`agent.config.FlightParams.sortie_policy`) as
+    the campaign flies it: the launch, its hover and convergence wait (checked every 1 s), the sortie timeout;
+    ``holding`` at a stop, re-decide every decision period (as the agent does). Edge re-checks only log margins:
+    not simulated."""
+    return flight.sortie_policy(converge_poll_s=1.0, recheck=False, hold_redecide=holding)
 
 
 def _eps_used_fn(wind_map):
@@ -530,9 +528,7 @@ def run_mission(setup: MissionSetup, method: str, params: ModelParams, sim: SimC
                 return s
 
             t_launch = t
-            policy = sortie_policy(flight)
-            if late is not None:        # holding at a stop, re-decide every decision period (as the agent does)
-                policy = dataclasses.replace(policy, hold_redecide_period_s=flight.decision_period_s)
+            policy = sortie_policy(flight, holding=late is not None)
             rec = {"t0": 0.0}
             trk = {"hold_decisions": [], "holds": [], "targets": []}
 
