@@ -5,6 +5,8 @@ the lock on the vehicle, heartbeats, commands with the agent's own ACKs) over a 
 pure :class:`WindEstimator` and EWR planning core, a JSONL flight log (adapter), and the capabilities, each an
 object given only the ports it uses (:mod:`agent.runtime.ports`, like MAVSDK's plugins):
 
+    telemetry     VehicleTelemetry (telemetry.py) the vehicle's frames in: the view, stream arrivals, parameters,
+                                                what the autopilot said, its boot clock and reboots; the waits
     commands      VehicleCommands (commands.py) the Commands port: COMMAND_LONG / INT with the link's own ACK,
                                                 DO_SET_MODE, DO_REPOSITION in the autopilot's frame, ``safe``
     watchdog_ctl  StreamWatchdog (watchdog.py)  stream deadlines, re-assertion, "unobserved"
@@ -16,11 +18,12 @@ object given only the ports it uses (:mod:`agent.runtime.ports`, like MAVSDK's p
                                                 divert, land, the cruise speed; the sortie's state
     pilot_flow    PilotFlow      (pilot.py)     the sortie under a pilot: certify, hand-back, resume
 
-The Agent itself decodes the vehicle's messages and implements the Telemetry, MissionFrame, SortieHooks,
-ReturnFlight, AutopilotInfo, LaunchHooks and SortieServices ports over the link (the sortie's names that the
-status line, the CLI and tests use on the Agent are thin delegations to ``sortie_ctl``, its ``command``,
-``set_mode``, ``goto`` and ``safe`` to ``commands``); nothing is a
-mixin on the Agent's state any more. The capabilities'
+The telemetry and the Agent's check share the run's wait state explicitly (:class:`RunState`: the tick, the stop
+request, the pending reboot). The Agent implements the MissionFrame, SortieHooks, ReturnFlight, LaunchHooks and
+SortieServices ports (the names that the status line, the preflight, the CLI and tests use on the Agent are thin
+delegations: the sortie's to ``sortie_ctl``, ``view`` / ``wait_for`` / ``on_message`` / ... to ``telemetry``,
+``command``, ``set_mode``, ``goto`` and ``safe`` to ``commands``); nothing is a mixin on the Agent's state any
+more. The capabilities'
 rules are unit-tested on an in-process fake autopilot (tests/agent/runtime/fakes.py). Supervised tasks:
 heartbeat out at 1 Hz, link watchdog, and the mission task, which is an explicit state machine
 whose every step checks the previous result, failsafe first:
@@ -56,7 +59,6 @@ import dataclasses
 import gc
 import logging
 import math
-import struct
 import time
 from typing import Any
 
@@ -73,12 +75,10 @@ from agent.core.scenario import generate_scenario
 from agent.core.step import graph_and_windows
 
 from agent.adapters.flight_log import FlightLog, _json_default  # noqa: F401  (re-exported)
-from agent.runtime.common import (AUTOPILOT_NAMES, EARTH_R_M, REBOOT_CLOCK_JUMP_MS,
-                                  STREAMS_BY_AUTOPILOT, STREAMS_COMMON, CommandError, FlightAnomaly, HandedOver,  # noqa: F401
-                                  LinkLost, PilotTakeover,
-                                  StopRequested, VehicleRebooted, VehicleUnobserved, VehicleView, _finite)
-from agent.core.battery import pack_voltage_v
-from agent.runtime.frame import BOOT_CLOCKED, initial_origin, start_node
+from agent.runtime.common import (EARTH_R_M, STREAMS_BY_AUTOPILOT, STREAMS_COMMON, CommandError,  # noqa: F401
+                                  FlightAnomaly, HandedOver, LinkLost, PilotTakeover, StopRequested,  # noqa: F401
+                                  VehicleRebooted, VehicleUnobserved, _finite)
+from agent.runtime.frame import initial_origin, start_node
 from agent.runtime.commands import VehicleCommands
 from agent.runtime.link import VehicleLink
 from agent.runtime.preflight import PreflightBlocked, launch_checks, scenario_mismatch
@@ -88,11 +88,10 @@ from agent.runtime.launch import Launch
 from agent.runtime.pilot import PilotControl, PilotFlow
 from agent.runtime.sortie_host import Diverted, SortieEffects
 from agent.runtime.takeover import Takeover
+from agent.runtime.telemetry import RunState, VehicleTelemetry
 from agent.runtime.watchdog import StreamWatchdog
 
 log = logging.getLogger(__name__)
-_INT_PARAM_TYPES = (mav.MAV_PARAM_TYPE_UINT8, mav.MAV_PARAM_TYPE_INT8, mav.MAV_PARAM_TYPE_UINT16,
-                    mav.MAV_PARAM_TYPE_INT16, mav.MAV_PARAM_TYPE_UINT32, mav.MAV_PARAM_TYPE_INT32)
 
 
 def _commands_attr(name: str) -> Any:
@@ -101,6 +100,21 @@ def _commands_attr(name: str) -> Any:
     replaces one on the Agent (``agent.command = spy``) replaces it where every capability calls it."""
     return property(lambda self: getattr(self.commands, name),
                     lambda self, value: setattr(self.commands, name, value))
+
+
+def _telemetry_attr(name: str) -> Any:
+    """The Telemetry object's (:class:`VehicleTelemetry`) ``name`` as the Agent's, read and written there: tests,
+    the preflight and the Agent's own connection code use ``agent.view`` / ``wait_for`` / ``on_message`` / ...,
+    and a test that replaces one on the Agent (``agent.wait_for = short``) replaces it where every capability
+    calls it."""
+    return property(lambda self: getattr(self.telemetry, name),
+                    lambda self, value: setattr(self.telemetry, name, value))
+
+
+def _run_attr(name: str) -> Any:
+    """The run's shared state's (:class:`RunState`) ``name`` as the Agent's."""
+    return property(lambda self: getattr(self.run_state, name),
+                    lambda self, value: setattr(self.run_state, name, value))
 
 
 def _sortie_attr(name: str) -> Any:
@@ -129,50 +143,51 @@ class Agent:
             customers = customers[: cfg.scenario.max_sorties]
         self.customers = customers
         self.planner = EWRPlanner()
-        self.estimator = estimator or WindEstimator(estimator_params(params, cfg.link.vehicle_sysid))
-        self.view = VehicleView()
         self.log = FlightLog(flight_log or cfg.flight_log)
         self.link: MavlinkLink | None = None
         self._mission_q: asyncio.Queue = asyncio.Queue(maxsize=64)
         self.results: list[dict] = []
-        self._tick: asyncio.Event | None = None   # set on every position update (event-driven waits)
-        self._pos_wall = math.nan                  # wall time of the latest position message
         self.latencies_ms: list[float] = []        # telemetry arrival -> command sent, per decision
         self.counters = {"decisions": 0, "commands": 0, "command_retries": 0, "holds": 0, "flight_timeouts": 0,
                          "failsafes": 0, "reboots": 0, "disarm_refused": 0}
-        self._seen: dict[int, float] = {}          # message id -> wall time last accepted (stream checks)
-        self._last_ms: dict[str, int] = {}         # message type -> its latest time_boot_ms
-        self._reboot_pending: str | None = None    # why a reboot was detected, until re-synchronized
-        self._resyncing = False
-        self.stop_reason: str | None = None
-        self._stop_count = 0
         self.stall = None                          # LoopStallMonitor of the run
-        self.params_read: dict[str, float] = {}   # PARAM_VALUE by name (read_params)
         self.pack: tuple[float, float] | None = None   # (E_pack Wh, nominal V) read at connection (preflight)
         self.preflight_blocked: str | None = None
         # the vehicle link: lock, heartbeats, commands (the signing key is read here: a bad one is a
         # configuration error before anything starts)
         self.vlink = VehicleLink(cfg.link, send=lambda msg: self._send(msg), check=lambda: self._check(),
                                  log_write=lambda rec: self.log.write(rec), counters=self.counters)
-        # the Commands port over the vehicle link (commands.py); the Agent implements Telemetry
-        self.commands = VehicleCommands(self.vlink, self, self.log, self, autopilot=self.autopilot_name,
+        # the run's shared wait state (tick, stop, reboot) and the Telemetry capability (telemetry.py): the
+        # vehicle's frames in, its state out
+        self.run_state = RunState()
+        tel = self.telemetry = VehicleTelemetry(
+            cfg.link, cfg.streams, self.run_state, self.log,
+            estimator or WindEstimator(estimator_params(params, cfg.link.vehicle_sysid)), self.counters,
+            send=lambda msg: self._send(msg), check=lambda: self._check(),
+            failsafe_active=lambda: self._failsafe_active,
+            airspeed_m_s=lambda: getattr(self.sortie_ctl, "model_airspeed_m_s",
+                                         self.sortie_ctl.params.uav.airspeed_m_s))
+        # the Commands port over the vehicle link (commands.py)
+        self.commands = VehicleCommands(self.vlink, tel, self.log, self, autopilot=tel.autopilot_name,
                                         gate=lambda cmd, params, name: self.pilot_ctl.gate(cmd, params, name),
                                         cruise_alt_m=cfg.flight.cruise_alt_m,
                                         reposition_speed_m_s=lambda: self.reposition_speed_m_s(),
                                         on_goto=self._goto_latency)
         # the capabilities, each given only the ports it uses (agent.runtime.ports)
         cmd = self.commands
-        self.watchdog_ctl = StreamWatchdog(cfg.streams, self, cmd, self.log, self.counters,
-                                           paused=lambda: self._reboot_pending is not None or self._resyncing)
-        self.pilot_ctl = PilotControl(cfg.pilot, self.autopilot_name, self, self.log,
+        run = self.run_state
+        self.watchdog_ctl = StreamWatchdog(cfg.streams, tel, cmd, self.log, self.counters,
+                                           paused=lambda: run.reboot_pending is not None or run.resyncing,
+                                           watch=tel.watch)
+        self.pilot_ctl = PilotControl(cfg.pilot, tel.autopilot_name, tel, self.log,
                                       failsafe_active=lambda: self._failsafe_active)
-        self.failsafe_ctl = Failsafe(cfg, self, cmd, self.log, self.pilot_ctl.modes, self, self, self.counters)
-        self.takeover_ctl = Takeover(cfg, self, cmd, self.log, self.pilot_ctl.modes, self.failsafe_ctl, self)
-        self.launch_ctl = Launch(cfg, self, cmd, self.log, self.failsafe_ctl, self, self, self)
-        self.sortie_ctl = SortieEffects(cfg, params, self, cmd, self.log, self, self.failsafe_ctl, self,
+        self.failsafe_ctl = Failsafe(cfg, tel, cmd, self.log, self.pilot_ctl.modes, self, self, self.counters)
+        self.takeover_ctl = Takeover(cfg, tel, cmd, self.log, self.pilot_ctl.modes, self.failsafe_ctl, self)
+        self.launch_ctl = Launch(cfg, tel, cmd, self.log, self.failsafe_ctl, self, tel, self)
+        self.sortie_ctl = SortieEffects(cfg, params, tel, cmd, self.log, self, self.failsafe_ctl, self,
                                         graph=self.graph, windows=self.windows, scenario=sc, uav_id=self.uav_id,
                                         planner=self.planner, counters=self.counters)
-        self.pilot_flow = PilotFlow(cfg, self, self.log, self.failsafe_ctl, self.pilot_ctl, self.sortie_ctl, self,
+        self.pilot_flow = PilotFlow(cfg, tel, self.log, self.failsafe_ctl, self.pilot_ctl, self.sortie_ctl, self,
                                     self.counters, stop_reason=lambda: self.stop_reason,
                                     set_left_unsafe=lambda why: setattr(self, "left_unsafe", why))
         self.wind_sources: list[str] = []              # named by the preflight (wind_source_check)
@@ -180,7 +195,54 @@ class Agent:
         self._origin_known = initial_origin(cfg.scenario.depot_lat_lon_deg, flight_log or cfg.flight_log,
                                             int(self.scenario.depot))
         self.origin_from: str | None = None
-        self.autopilot_says: list[tuple[float, str]] = []   # (vehicle t, text) of EVENTs and STATUSTEXTs, latest 50
+        # what the other capabilities take of the vehicle's frames (after the telemetry has taken its part)
+        tel.on_reboot.append(self.watchdog_ctl.forget)
+        tel.subscribe("HEARTBEAT", lambda m: self.pilot_ctl.on_heartbeat(tel.view.custom_mode, tel.view.armed))
+        tel.subscribe("HOME_POSITION", lambda m: self._latch_origin("HOME_POSITION"))
+        tel.subscribe("COMMAND_ACK", lambda m: self.vlink.on_command_ack(m))     # the agent's own ACKs only
+        # an RC override it did not command: a pilot takeover (pilot.py)
+        tel.subscribe("RC_CHANNELS", lambda m: self.pilot_ctl.on_rc_channels(m))
+        for t in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"):
+            tel.subscribe(t, self._mission_in)
+
+    # ------------------------------------------------------------------ the telemetry (telemetry_ctl)
+    view = _telemetry_attr("view")
+    estimator = _telemetry_attr("estimator")   # fed by the telemetry; a fresh one after a reboot
+    on_message = _telemetry_attr("on_message")
+    _seen = _telemetry_attr("seen")
+    _last_ms = _telemetry_attr("last_ms")
+    _pos_wall = _telemetry_attr("pos_wall")
+    params_read = _telemetry_attr("params_read")
+    autopilot_says = _telemetry_attr("autopilot_says")
+    _clock = _telemetry_attr("clock_boot")
+    _reboot = _telemetry_attr("reboot")
+    _wind_plausible = _telemetry_attr("wind_plausible")
+    _on_event_msg = _telemetry_attr("_on_event_msg")
+    _autopilot_said = _telemetry_attr("autopilot_said")
+    _on_param_value = _telemetry_attr("_on_param_value")
+    reasons_since = _telemetry_attr("reasons_since")
+    autopilot_name = _telemetry_attr("autopilot_name")
+    read_params = _telemetry_attr("read_params")
+    stream_fresh = _telemetry_attr("stream_fresh")
+    link_alive = _telemetry_attr("link_alive")
+    wake = _telemetry_attr("wake")
+    wait_tick = _telemetry_attr("wait_tick")
+    wait_for = _telemetry_attr("wait_for")
+    wait_flight = _telemetry_attr("wait_flight")
+    hold_while_lost = _telemetry_attr("hold_while_lost")
+    # the run's wait state (RunState), shared by the telemetry's waits and the Agent's check
+    _tick = _run_attr("tick")
+    stop_reason = _run_attr("stop_reason")
+    _stop_count = _run_attr("stop_count")
+    _reboot_pending = _run_attr("reboot_pending")
+    _resyncing = _run_attr("resyncing")
+
+    def _mission_in(self, m) -> None:
+        """MISSION_REQUEST(_INT) / MISSION_ACK for the route upload (bounded: a flood is dropped)."""
+        try:
+            self._mission_q.put_nowait(m)
+        except asyncio.QueueFull:
+            pass
 
     # ------------------------------------------------------------------ the sortie's effects (sortie_ctl)
     params = _sortie_attr("params")   # the planning model: the cruise speed and the speed as flown replace it
@@ -365,9 +427,6 @@ class Agent:
     def pilot_status(self) -> str | None:
         return self.pilot_ctl.status()
 
-    def stream_fresh(self, msg_id: int) -> bool:
-        return self.watchdog_ctl.fresh(msg_id)
-
     async def wait_fresh(self, msg_ids=(33,), what: str = "a fresh position") -> None:
         await self.watchdog_ctl.wait_fresh(msg_ids, what)
 
@@ -382,8 +441,7 @@ class Agent:
             self.stop_reason = reason
         self.log.write({"event": "stop_requested", "reason": reason, "count": self._stop_count,
                         "t_s": _finite(self.view.t_s, -1.0)})
-        if self._tick is not None:
-            self._tick.set()
+        self.run_state.wake()
 
     @property
     def exit_code(self) -> int:
@@ -412,22 +470,6 @@ class Agent:
         """The Telemetry port's check: :meth:`_check`."""
         self._check()
 
-    def wake(self) -> None:
-        """Wake every telemetry wait (they re-check their condition and :meth:`_check`)."""
-        if self._tick is not None:
-            self._tick.set()
-
-    async def wait_tick(self, timeout_s: float) -> None:
-        """Wait for the next position update (or anything that wakes the waits), at most ``timeout_s``."""
-        if self._tick is not None:
-            self._tick.clear()
-            try:
-                await asyncio.wait_for(self._tick.wait(), timeout_s)
-            except asyncio.TimeoutError:
-                pass
-        else:
-            await asyncio.sleep(timeout_s)
-
     def _check(self) -> None:
         """Raised out of every wait: a stop request, or a detected reboot (not during the failsafe/resync)."""
         if self._failsafe_active:
@@ -441,218 +483,6 @@ class Agent:
         self.pilot_ctl.check()
         if self.unobserved is not None and not self.pilot_ctl.phase:
             raise VehicleUnobserved(f"vehicle unobserved: {self.unobserved}")
-
-    def _reboot(self, why: str) -> None:
-        if self._reboot_pending is not None:
-            return
-        self._reboot_pending = why
-        self.counters["reboots"] += 1
-        self._seen.clear()            # the autopilot forgot every stream request
-        self.watchdog_ctl.forget()
-        self.view.home = None
-        self.log.write({"event": "reboot_detected", "why": why, "t_s": _finite(self.view.t_s, -1.0)})
-        est = self.estimator          # a fresh clock: a fresh estimator on it
-        self.estimator = type(est)(est.params, backend=est.backend) if hasattr(est, "backend") else type(est)()
-        self.view.t_s = math.nan
-        if self._tick is not None:
-            self._tick.set()
-
-    # ------------------------------------------------------------------ telemetry in
-    def _clock(self, boot_ms: int, kind: str) -> bool:
-        """Track time_boot_ms: a jump back of more than REBOOT_CLOCK_JUMP_MS below the latest of any
-        message is a reboot; a frame older than the previous one of its own type is dropped (False)."""
-        v = self.view
-        if v.boot_ms >= 0 and boot_ms < v.boot_ms - REBOOT_CLOCK_JUMP_MS:
-            self._reboot(f"time_boot_ms went back from {v.boot_ms} to {boot_ms}")
-            v.boot_ms = boot_ms
-            self._last_ms = {kind: boot_ms}
-            return True
-        if boot_ms < self._last_ms.get(kind, -1):
-            return False
-        self._last_ms[kind] = boot_ms
-        v.boot_ms = max(v.boot_ms, boot_ms)
-        return True
-
-    def on_message(self, m) -> None:
-        t = m.get_type()
-        v = self.view
-        sysid = m.get_srcSystem()
-        self._seen[m.get_msgId()] = time.monotonic()
-        self.watchdog_ctl.seen(m.get_msgId(), self._seen[m.get_msgId()])
-        if t not in BOOT_CLOCKED and m.get_srcComponent() == self.cfg.link.vehicle_compid:
-            boot_ms = getattr(m, "time_boot_ms", None)   # the autopilot's boot clock (frame.BOOT_CLOCKED)
-            if isinstance(boot_ms, int) and boot_ms > 0:
-                self._clock(boot_ms, t)
-        if t == "HEARTBEAT":
-            if m.get_srcComponent() != self.cfg.link.vehicle_compid:
-                return
-            now = time.monotonic()
-            armed = bool(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
-            if (v.armed and not armed and v.rel_alt_m > 2.0
-                    and now - v.last_heartbeat_wall > self.cfg.link.heartbeat_timeout_s):
-                # back after a loss, disarmed though it was flying: it restarted (its BOOT heartbeats went
-                # out before it knew our address, and ArduPilot streams nothing until asked again)
-                self._reboot("disarmed after a link loss while flying")
-            v.last_heartbeat_wall = now
-            v.heartbeat_signed = bool(getattr(m, "_signed", False))
-            v.armed = armed
-            v.custom_mode = int(m.custom_mode)
-            v.autopilot = int(m.autopilot)
-            if m.system_status == mav.MAV_STATE_BOOT and v.system_status > mav.MAV_STATE_BOOT:
-                self._reboot("BOOT heartbeat")
-            v.system_status = int(m.system_status)
-            self.pilot_ctl.on_heartbeat(v.custom_mode, armed)
-        elif t == "GLOBAL_POSITION_INT":
-            if not self._clock(int(m.time_boot_ms), t):
-                return
-            ts = m.time_boot_ms / 1000.0
-            if ts <= 0:
-                return
-            v.t_s = ts
-            v.lat_deg, v.lon_deg = m.lat / 1e7, m.lon / 1e7
-            v.rel_alt_m = m.relative_alt / 1000.0
-            v.alt_msl_m = m.alt / 1000.0
-            v.vn_m_s, v.ve_m_s = m.vx / 100.0, m.vy / 100.0
-            v.vd_m_s = m.vz / 100.0
-            self.estimator.position(ts, v.vn_m_s, v.ve_m_s, v.rel_alt_m, sysid=sysid)
-            self._pos_wall = time.perf_counter()
-            if self._tick is not None:
-                self._tick.set()
-        elif t == "ATTITUDE":
-            if not self._clock(int(m.time_boot_ms), t) or m.time_boot_ms <= 0:
-                return
-            self.estimator.attitude(m.time_boot_ms / 1000.0, m.roll, m.pitch, m.yaw, sysid=sysid)
-        elif t == "WIND":
-            if math.isfinite(v.t_s):
-                d = math.radians(m.direction)            # where it comes FROM: the air moves toward d + 180
-                if self._wind_plausible(-m.speed * math.cos(d), -m.speed * math.sin(d), "WIND"):
-                    self.estimator.wind(v.t_s, m.direction, m.speed, sysid=sysid)
-        elif t == "WIND_COV":
-            if self._wind_plausible(m.wind_x, m.wind_y, "WIND_COV"):
-                self.estimator.wind_cov(m.time_usec / 1e6, m.wind_x, m.wind_y, m.var_horiz, sysid=sysid)
-        elif t == "BATTERY_STATUS":
-            if m.id != 0:        # the first battery (the flight pack) only
-                return
-            if 0 <= m.battery_remaining <= 100:
-                v.battery_pct = float(m.battery_remaining)
-            v.battery_energy_consumed_hj = int(m.energy_consumed) if m.energy_consumed >= 0 else -1
-            v.battery_current_consumed_mah = int(m.current_consumed) if m.current_consumed >= 0 else -1
-            v.battery_current_sensor = int(m.current_battery) not in (-1, -100)   # -1 cA (spec), -1 A (PX4)
-            volt = pack_voltage_v(m.voltages)
-            if math.isfinite(volt):
-                v.battery_voltage_v = volt
-        elif t == "SYS_STATUS":
-            if not math.isfinite(v.battery_voltage_v):
-                v.battery_voltage_v = pack_voltage_v((), m.voltage_battery)
-            v.sensors_present = int(m.onboard_control_sensors_present)
-            v.sensors_health = int(m.onboard_control_sensors_health)
-        elif t == "EXTENDED_SYS_STATE":
-            v.landed_state = int(m.landed_state)
-        elif t == "HOME_POSITION":
-            v.home = (m.latitude / 1e7, m.longitude / 1e7)
-            v.home_alt_msl_m = m.altitude / 1000.0
-            self._latch_origin("HOME_POSITION")
-        elif t == "EVENT":
-            self._on_event_msg(m)
-        elif t == "STATUSTEXT":
-            self._autopilot_said(m.text.rstrip("\t\x00 "), m.severity)
-        elif t == "AUTOPILOT_VERSION":
-            v.flight_sw_version = int(m.flight_sw_version)
-        elif t == "PARAM_VALUE":
-            self._on_param_value(m)
-        elif t == "COMMAND_ACK":
-            self.vlink.on_command_ack(m)     # the agent's own ACKs only
-        elif t == "RC_CHANNELS":
-            if m.get_srcComponent() == self.cfg.link.vehicle_compid:
-                self.pilot_ctl.on_rc_channels(m)   # an RC override it did not command: a pilot takeover (pilot.py)
-        elif t in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"):
-            try:
-                self._mission_q.put_nowait(m)
-            except asyncio.QueueFull:
-                pass
-
-    def _on_param_value(self, m) -> None:
-        """PARAM_VALUE: stored by name. PX4 sends integer parameters bytewise (the int's bits in the float),
-        ArduPilot c-cast (the int's value as a float)."""
-        pid = m.param_id
-        if isinstance(pid, (bytes, bytearray)):
-            pid = pid.decode("ascii", "replace")
-        name = str(pid).split("\x00", 1)[0].strip()
-        v = float(m.param_value)
-        if self.autopilot_name() == "px4" and int(m.param_type) in _INT_PARAM_TYPES:
-            v = float(struct.unpack("<i", struct.pack("<f", v))[0])
-        if name and math.isfinite(v):
-            self.params_read[name] = v
-
-    async def read_params(self, names: list[str], timeout_s: float) -> dict[str, float | None]:
-        """PARAM_REQUEST_READ by name (param_index -1) for each of ``names`` not yet answered, in up to
-        ``link.command_retries + 1`` rounds within ``timeout_s`` (wall); PARAM_VALUE is matched by param_id.
-        A parameter never answered (unknown to the autopilot, or the link lost) is None: never fatal."""
-        lp = self.cfg.link
-        want = [str(n)[:16] for n in names]
-        for n in want:
-            self.params_read.pop(n, None)
-        rounds = lp.command_retries + 1
-        t_end = time.monotonic() + max(float(timeout_s), 0.0)
-        for r in range(rounds):
-            missing = [n for n in want if n not in self.params_read]
-            left = t_end - time.monotonic()
-            if not missing or left <= 0:
-                break
-            if self.link_alive():
-                for n in missing:
-                    self._send(mav.MAVLink_param_request_read_message(lp.vehicle_sysid, lp.vehicle_compid,
-                                                                     n.encode("ascii"), -1))
-            try:
-                await self.wait_for(lambda: all(n in self.params_read for n in missing),
-                                    min(left / (rounds - r), left), f"PARAM_VALUE {missing}")
-            except TimeoutError:
-                continue
-        got = {n: self.params_read.get(n) for n in want}
-        self.log.write({"event": "params_read", "values": got})
-        return got
-
-    def _wind_plausible(self, wn: float, we: float, what: str) -> bool:
-        """Cross-check an autopilot's wind (north, east: where the air moves) against the vehicle's own motion
-        before fusing it: the airspeed it implies, |v_ground - w|, cannot exceed WIND_AIRSPEED_BOUND x V_A (the
-        airframe holds about V_A; PX4's EKF2 drag fusion with coefficients that do not fit read a 17-20 m/s
-        headwind opposite the ground velocity at 10 m/s: an implied airspeed near 28 m/s). Rejected: counted,
-        logged (the first and every 100th), never fused."""
-        v = self.view
-        if not (math.isfinite(wn) and math.isfinite(we)):
-            return True                     # the estimator rejects and counts non-finite values itself
-        air = math.hypot(v.vn_m_s - wn, v.ve_m_s - we)
-        bound = WIND_AIRSPEED_BOUND * float(getattr(self, "model_airspeed_m_s", self.params.uav.airspeed_m_s))
-        if air <= bound:
-            return True
-        n = self.counters["wind_rejected"] = self.counters.get("wind_rejected", 0) + 1
-        if n == 1 or n % 100 == 0:
-            self.log.write({"event": "wind_rejected", "source": what, "wind_ne_m_s": [wn, we],
-                            "ground_ne_m_s": [v.vn_m_s, v.ve_m_s], "implied_airspeed_m_s": air, "bound_m_s": bound,
-                            "count": n, "t_s": _finite(v.t_s, -1.0)})
-        return False
-
-    # ------------------------------------------------------------------ autopilot reasons
-    def _on_event_msg(self, m) -> None:
-        """PX4's EVENT (410): its reasons (arming refused, takeoff not flown, ...) on every link; logged, shown."""
-        if m.get_srcSystem() != self.cfg.link.vehicle_sysid:
-            return
-        name, text = mavlink_events.describe(m.id, m.arguments)
-        self.log.write({"event": "autopilot_event", "id": int(m.id), "name": name, "text": text,
-                        "t_s": _finite(self.view.t_s, -1.0)})
-        if text:
-            self._autopilot_said(text, None)
-
-    def _autopilot_said(self, text: str, severity) -> None:
-        t = _finite(self.view.t_s, -1.0)
-        self.autopilot_says = (self.autopilot_says + [(t, text)])[-50:]
-        if severity is not None:
-            self.log.write({"event": "autopilot_text", "severity": int(severity), "text": text, "t_s": t})
-        log.info("autopilot: %s", text)
-
-    def reasons_since(self, t_s: float) -> list[str]:
-        """What the autopilot said (EVENT / STATUSTEXT) at or after vehicle time ``t_s`` (its reasons for a refusal)."""
-        return [x for t, x in self.autopilot_says if t >= t_s - 1e-3 or t < 0]
 
     # ------------------------------------------------------------------ geometry: one mission frame
     def _latch_origin(self, why: str) -> None:
@@ -749,56 +579,8 @@ class Agent:
         return False
 
     # ------------------------------------------------------------------ supervised tasks
-    def link_alive(self) -> bool:
-        return time.monotonic() - self.view.last_heartbeat_wall <= self.cfg.link.heartbeat_timeout_s
-
     async def heartbeat_task(self) -> None:
         await self.vlink.heartbeat_task()
-
-    async def wait_for(self, cond, timeout_s: float, what: str, poll_s: float = 0.05) -> None:
-        """Wait (wall-time bounded) until ``cond()``; re-checked on every position update, or every poll_s."""
-        if self._tick is None:
-            self._tick = asyncio.Event()
-        t_end = time.monotonic() + timeout_s
-        while True:
-            self._check()
-            if cond():
-                return
-            left = t_end - time.monotonic()
-            if left <= 0:
-                raise TimeoutError(f"timed out after {timeout_s:.0f} s waiting for {what}")
-            self._tick.clear()
-            try:
-                await asyncio.wait_for(self._tick.wait(), min(poll_s, left))
-            except asyncio.TimeoutError:
-                pass
-
-    async def wait_flight(self, cond, timeout_s: float, what: str, poll_s: float = 0.05) -> None:
-        """:meth:`wait_for` a flight condition, holding while the vehicle is lost: time without a link does
-        not count against ``timeout_s``, and the wait goes on once the vehicle is back."""
-        left = timeout_s
-        while True:
-            await self.hold_while_lost()
-            t0 = time.monotonic()
-            await self.wait_for(lambda: cond() or not self.link_alive(), max(left, 1e-3), what, poll_s)
-            if cond():
-                return
-            left -= time.monotonic() - t0   # the link went down: hold, then wait for the rest
-
-    async def hold_while_lost(self) -> None:
-        """Failsafe: with the vehicle lost, send nothing and wait for it to come back."""
-        if self.link_alive():
-            return
-        self.counters["holds"] += 1
-        self.log.write({"event": "link_lost", "t_s": _finite(self.view.t_s, -1.0)})
-        t_lost = time.monotonic()
-        while not self.link_alive():
-            self._check()
-            if not self._failsafe_active and time.monotonic() - t_lost > self.cfg.link.lost_handover_s:
-                raise LinkLost(f"vehicle lost for {self.cfg.link.lost_handover_s:.0f} s")
-            await asyncio.sleep(0.05)
-        self.log.write({"event": "link_restored", "t_s": _finite(self.view.t_s, -1.0)})
-        self._check()
 
     # ------------------------------------------------------------------ connection and streams
     async def warm_up(self) -> float:
@@ -812,9 +594,6 @@ class Agent:
         dt = time.perf_counter() - t0
         self.log.write({"event": "warm_up", "wall_s": round(dt, 3)})
         return dt
-
-    def autopilot_name(self) -> str:
-        return AUTOPILOT_NAMES.get(self.view.autopilot, f"autopilot {self.view.autopilot}")
 
     async def sync_vehicle(self, timeout_s: float) -> None:
         """Wait for the vehicle, identify it, request the streams it has and check they arrive; then wait
@@ -1234,9 +1013,6 @@ def _radii_m(lat_deg: float) -> tuple[float, float]:
     a, e2 = EARTH_R_M, 6.69437999014e-3
     s2 = math.sin(math.radians(lat_deg)) ** 2
     return a * (1.0 - e2) / (1.0 - e2 * s2) ** 1.5, a / math.sqrt(1.0 - e2 * s2) * math.cos(math.radians(lat_deg))
-
-
-WIND_AIRSPEED_BOUND = 1.5   # an autopilot wind implying more airspeed than 1.5 V_A is not the air (see _wind_plausible)
 
 
 # PX4's heavy onboard defaults a companion does not use (HIGHRES_IMU, ATTITUDE_QUATERNION, ODOMETRY,

@@ -4,9 +4,11 @@
 :class:`~agent.runtime.launch.Launch`, :class:`~agent.runtime.takeover.Takeover`,
 :class:`~agent.runtime.sortie_host.SortieEffects`, :class:`~agent.runtime.pilot.PilotFlow`) is given only the ports it
 uses, in its constructor. :class:`~agent.runtime.agent.Agent` is the composition root: the Commands port is its
-own object over the real MAVLink link (:class:`~agent.runtime.commands.VehicleCommands`), the other ports the
-Agent implements; ``tests/agent/runtime/fakes.py`` implements them in memory (no sockets, a virtual clock) so
-the capabilities' rules are unit-tested directly.
+own object over the real MAVLink link (:class:`~agent.runtime.commands.VehicleCommands`), the Telemetry,
+AutopilotInfo, MessageIntake and Parameters ports another over the vehicle's frames
+(:class:`~agent.runtime.telemetry.VehicleTelemetry`), the mission's ports the Agent implements;
+``tests/agent/runtime/fakes.py`` implements them in memory (no sockets, a virtual clock) so the capabilities' rules
+are unit-tested directly.
 
 Structural types (:class:`typing.Protocol`, runtime-checkable: tests check that the Agent and the fakes have every
 member): anything with these members is a port; nothing inherits them.
@@ -63,8 +65,9 @@ class VehicleState(Protocol):
 
 @runtime_checkable
 class Telemetry(VehicleState, Protocol):
-    """Telemetry as the capabilities wait on it: link liveness, stream freshness, bounded waits that re-check
-    ``check()`` (a stop request, a reboot, a pilot takeover raise out of every wait)."""
+    """Telemetry as the capabilities wait on it (:class:`~agent.runtime.telemetry.VehicleTelemetry`): link
+    liveness, stream freshness, bounded waits that re-check ``check()`` (a stop request, a reboot, a pilot
+    takeover raise out of every wait), and the hold while the vehicle is lost."""
 
     def link_alive(self) -> bool: ...
 
@@ -78,6 +81,25 @@ class Telemetry(VehicleState, Protocol):
                           poll_s: float = 0.05) -> None: ...
 
     async def wait_tick(self, timeout_s: float) -> None: ...
+
+    async def hold_while_lost(self) -> None: ...
+
+
+@runtime_checkable
+class MessageIntake(Protocol):
+    """Where the link delivers each decoded frame of the locked vehicle, and where a capability takes the frames
+    the telemetry does not keep (COMMAND_ACK, RC_CHANNELS, MISSION_*): ``fn(m)`` after the telemetry's own part."""
+
+    def on_message(self, m: Any) -> None: ...
+
+    def subscribe(self, msg_type: str, fn: Callable[[Any], None]) -> None: ...
+
+
+@runtime_checkable
+class Parameters(Protocol):
+    """The autopilot's parameters by name (PARAM_REQUEST_READ / PARAM_VALUE); an unanswered one is None."""
+
+    async def read_params(self, names: list[str], timeout_s: float) -> dict[str, float | None]: ...
 
 
 @runtime_checkable

@@ -99,16 +99,17 @@ class StreamWatchdog:
     """The watchdog capability: stream freshness for decisions and the task that re-asserts stale streams.
 
     Ports: ``tel`` (the view's clock for the log, link liveness, bounded waits, waking the waits), ``cmd``
-    (SET_MESSAGE_INTERVAL), ``log``; ``paused()`` is true while a reboot is being re-synchronized (it re-requests
+    (SET_MESSAGE_INTERVAL), ``log``; ``watch``: the arrivals the telemetry records
+    (:attr:`agent.runtime.telemetry.VehicleTelemetry.watch`; its own when none is given); ``paused()`` is true while a reboot is being re-synchronized (it re-requests
     every stream itself). It owns the per-stream state (``streams``: id -> 'ok' | 'refused' | 'missing' |
     'stale' | 'slowed', also written by the agent's stream requests) and ``unobserved`` (read by the agent's
     ``check``)."""
 
     def __init__(self, params, tel: Telemetry, cmd: Commands, log: FlightLogPort, counters: dict,
-                 paused: Callable[[], bool], clock: Clock = WALL_CLOCK):
+                 paused: Callable[[], bool], clock: Clock = WALL_CLOCK, watch: StreamWatch | None = None):
         self.p, self.tel, self.cmd, self.log, self.counters = params, tel, cmd, log, counters
         self.paused, self.clock = paused, clock
-        self.watch = StreamWatch(params)
+        self.watch = watch if watch is not None else StreamWatch(params)   # the telemetry's, where it feeds it
         self.streams: dict[int, str] = {}
         self.unobserved: str | None = None       # why the vehicle is unobserved (a needed stream stale too long)
 
