@@ -9,6 +9,7 @@ object given only the ports it uses (:mod:`agent.runtime.ports`, like MAVSDK's p
                                                 what the autopilot said, its boot clock and reboots; the waits
     commands      VehicleCommands (commands.py) the Commands port: COMMAND_LONG / INT with the link's own ACK,
                                                 DO_SET_MODE, DO_REPOSITION in the autopilot's frame, ``safe``
+    sync_ctl      VehicleSync    (sync.py)      connection: identify, request the streams, wait for home
     watchdog_ctl  StreamWatchdog (watchdog.py)  stream deadlines, re-assertion, "unobserved"
     pilot_ctl     PilotControl   (pilot.py)     mode awareness, RC override, the command gate
     failsafe_ctl  Failsafe       (failsafe.py)  ground evidence, the one failsafe, the disarm
@@ -87,6 +88,7 @@ from agent.runtime.failsafe import Failsafe
 from agent.runtime.launch import Launch
 from agent.runtime.pilot import PilotControl, PilotFlow
 from agent.runtime.sortie_host import Diverted, SortieEffects
+from agent.runtime.sync import VehicleSync
 from agent.runtime.takeover import Takeover
 from agent.runtime.telemetry import RunState, VehicleTelemetry
 from agent.runtime.watchdog import StreamWatchdog
@@ -187,6 +189,7 @@ class Agent:
         self.sortie_ctl = SortieEffects(cfg, params, tel, cmd, self.log, self, self.failsafe_ctl, self,
                                         graph=self.graph, windows=self.windows, scenario=sc, uav_id=self.uav_id,
                                         planner=self.planner, counters=self.counters)
+        self.sync_ctl = VehicleSync(cfg.link, tel, cmd, self.log, self.watchdog_ctl.streams, tel.watch)
         self.pilot_flow = PilotFlow(cfg, tel, self.log, self.failsafe_ctl, self.pilot_ctl, self.sortie_ctl, self,
                                     self.counters, stop_reason=lambda: self.stop_reason,
                                     set_left_unsafe=lambda why: setattr(self, "left_unsafe", why))
@@ -596,112 +599,8 @@ class Agent:
         return dt
 
     async def sync_vehicle(self, timeout_s: float) -> None:
-        """Wait for the vehicle, identify it, request the streams it has and check they arrive; then wait
-        for home and position. Used at connection and after a reboot."""
-        lp = self.cfg.link
-        await self.wait_for(self.link_alive, timeout_s, "the vehicle's HEARTBEAT")
-        try:   # ArduPilot accepts stream requests during BOOT but may never start them: wait for STANDBY
-            await self.wait_for(lambda: self.view.system_status >= mav.MAV_STATE_STANDBY, lp.standby_timeout_s,
-                                "a STANDBY heartbeat")
-        except TimeoutError:
-            self.log.write({"event": "no_standby", "system_status": self.view.system_status})
-        name = self.autopilot_name()
-        try:
-            await self.command(mav.MAV_CMD_REQUEST_MESSAGE, (mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0),
-                               name="request_message(AUTOPILOT_VERSION)")
-            await self.wait_for(lambda: self.view.flight_sw_version is not None, lp.stream_timeout_s,
-                                "AUTOPILOT_VERSION")
-        except (CommandError, TimeoutError) as exc:   # optional: identification by the HEARTBEAT alone
-            self.log.write({"event": "autopilot_version_unavailable", "why": str(exc)})
-        fsw = self.view.flight_sw_version
-        self.log.write({"event": "autopilot", "autopilot": name, "heartbeat_autopilot": self.view.autopilot,
-                        "flight_sw_version": None if fsw is None else
-                        f"{fsw >> 24 & 255}.{fsw >> 16 & 255}.{fsw >> 8 & 255}"})
-        plan = STREAMS_BY_AUTOPILOT.get(name, STREAMS_BY_AUTOPILOT["px4"])
-        have = {i for i, _, _ in plan}
-        # landed_state (touchdown, takeoff confirmation) and SYS_STATUS (estimator health before arming)
-        plan = tuple(plan) + tuple(x for x in ((245, 2, False), (1, 1, False)) if x[0] not in have)
-        if name == "px4":
-            # PX4 streams ~35 messages (410/s) on the onboard link unasked: the fast ones first set to our rates,
-            # then its heavy defaults stopped (interval -1), as the recorded companion did
-            fast = (33, 30)
-            plan = tuple(x for x in plan if x[0] in fast) + tuple(x for x in plan if x[0] not in fast)
-            await self.request_streams(plan[:2])
-            await self.stop_streams(PX4_HEAVY_DEFAULTS)
-            plan = plan[2:]
-        await self.request_streams(plan)
-        await self.wait_for(lambda: self.view.home is not None and math.isfinite(self.view.t_s),
-                            timeout_s, "HOME_POSITION and GLOBAL_POSITION_INT")
-
-    async def stop_streams(self, msg_ids) -> None:
-        """SET_MESSAGE_INTERVAL -1 for each (best effort: a refusal or no answer is logged, never fatal)."""
-        refused = []
-        for msg_id in msg_ids:
-            try:
-                await self.safe(lambda: self.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, -1, 0, 0, 0, 0, 0),
-                                                     name=f"stop_stream({msg_id})"), no_ack_rounds=0)
-            except CommandError as exc:
-                refused.append((msg_id, exc.result))
-        self.log.write({"event": "streams_stopped", "msg_ids": list(msg_ids), "refused": refused})
-
-    async def request_streams(self, plan) -> None:
-        """SET_MESSAGE_INTERVAL for each stream; a refusal of an optional one is logged, not fatal. Each
-        accepted stream must then arrive within ``stream_timeout_s``; a missing one is requested once more."""
-        lp = self.cfg.link
-        wanted = []
-        for msg_id, hz, needed in plan:
-            try:
-                await self.safe(lambda: self.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL,
-                                                     (msg_id, 1e6 / hz, 0, 0, 0, 0, 0),
-                                                     name=f"set_message_interval({msg_id})"), no_ack_rounds=0)
-                wanted.append((msg_id, hz, needed))
-            except CommandError as exc:
-                if exc.result is None:   # unanswered (a loaded link): whether the stream arrives decides
-                    self.log.write({"event": "no_ack", "call": exc.call, "t_s": _finite(self.view.t_s, -1.0)})
-                    wanted.append((msg_id, hz, needed))
-                    continue
-                if needed:
-                    raise
-                self.streams[msg_id] = "refused"
-                self.log.write({"event": "stream_refused", "msg_id": msg_id, "why": str(exc)})
-        t_req = time.monotonic()
-        wanted0 = list(wanted)
-        for attempt in (0, 1):
-            try:
-                await self.wait_for(lambda: all(self._seen.get(i, -math.inf) >= t_req for i, _, _ in wanted),
-                                    lp.stream_timeout_s, "the requested streams")
-            except TimeoutError:
-                pass
-            missing = [(i, hz, n) for i, hz, n in wanted if self._seen.get(i, -math.inf) < t_req]
-            for i, _, _ in wanted:
-                if (i, _, _) not in missing:
-                    self.streams[i] = "ok"
-            if not missing:
-                break
-            if attempt == 0:
-                self.log.write({"event": "stream_missing", "msg_ids": [i for i, _, _ in missing], "retry": True})
-                for i, hz, _ in missing:
-                    try:
-                        await self.safe(lambda: self.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL,
-                                                             (i, 1e6 / hz, 0, 0, 0, 0, 0),
-                                                             name=f"set_message_interval({i})"), no_ack_rounds=0)
-                    except CommandError:
-                        pass
-                wanted = missing
-                t_req = time.monotonic()
-        now = time.monotonic()
-        gone = {i for i, _, _ in missing}
-        for msg_id, hz, needed in wanted0:   # the watchdog's deadlines: every requested stream that arrived
-            if msg_id not in gone:
-                self.watch.requested(msg_id, hz, needed, now)
-        if not missing:
-            return
-        for i, _, _ in missing:
-            self.streams[i] = "missing"
-        self.log.write({"event": "stream_missing", "msg_ids": [i for i, _, _ in missing], "retry": False})
-        needed = [i for i, _, n in missing if n]
-        if needed:
-            raise CommandError(None, f"streams {needed} requested twice and never arrived")
+        """Identify the vehicle, request its streams, wait for home and position (:class:`VehicleSync`)."""
+        await self.sync_ctl.sync_vehicle(timeout_s)
 
     # ------------------------------------------------------------------ the mission
     async def run(self, connect_timeout_s: float = 30.0) -> list[dict]:
@@ -1013,15 +912,6 @@ def _radii_m(lat_deg: float) -> tuple[float, float]:
     a, e2 = EARTH_R_M, 6.69437999014e-3
     s2 = math.sin(math.radians(lat_deg)) ** 2
     return a * (1.0 - e2) / (1.0 - e2 * s2) ** 1.5, a / math.sqrt(1.0 - e2 * s2) * math.cos(math.radians(lat_deg))
-
-
-# PX4's heavy onboard defaults a companion does not use (HIGHRES_IMU, ATTITUDE_QUATERNION, ODOMETRY,
-# ACTUATOR/SERVO, ATTITUDE_TARGET, DISTANCE_SENSOR, POSITION_TARGET_LOCAL_NED, SERVO_OUTPUT_RAW, TIMESYNC, ...,
-# LOCAL_POSITION_NED): stopped after the connection (``../shared/data/px4-sitl/``, about 410 -> 40 messages/s).
-# LOCAL_POSITION_NED (30 Hz) first, and GPS_RAW_INT (8 Hz) and MISSION_CURRENT, which the agent never reads,
-# too: every frame the agent receives costs it a decode, and on an accelerated SITL (60x) these three alone
-# were 2,300 datagrams/s of wall time, enough to overflow its socket while its loop is stalled
-PX4_HEAVY_DEFAULTS = (32, 24, 105, 31, 331, 141, 83, 132, 85, 36, 111, 12901, 12904, 332, 42)
 
 
 def _label(exc: BaseException) -> str:
