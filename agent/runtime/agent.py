@@ -7,6 +7,7 @@ object given only the ports it uses (:mod:`agent.runtime.ports`, like MAVSDK's p
 
     telemetry     VehicleTelemetry (telemetry.py) the vehicle's frames in: the view, stream arrivals, parameters,
                                                 what the autopilot said, its boot clock and reboots; the waits
+    frame         MissionGeometry (frame.py)    the MissionFrame port: the origin latched once, positions, nodes
     commands      VehicleCommands (commands.py) the Commands port: COMMAND_LONG / INT with the link's own ACK,
                                                 DO_SET_MODE, DO_REPOSITION in the autopilot's frame, ``safe``
     sync_ctl      VehicleSync    (sync.py)      connection: identify, request the streams, wait for home
@@ -20,9 +21,10 @@ object given only the ports it uses (:mod:`agent.runtime.ports`, like MAVSDK's p
     pilot_flow    PilotFlow      (pilot.py)     the sortie under a pilot: certify, hand-back, resume
 
 The telemetry and the Agent's check share the run's wait state explicitly (:class:`RunState`: the tick, the stop
-request, the pending reboot). The Agent implements the MissionFrame, SortieHooks, ReturnFlight, LaunchHooks and
-SortieServices ports (the names that the status line, the preflight, the CLI and tests use on the Agent are thin
+request, the pending reboot). The Agent implements the SortieHooks, ReturnFlight, LaunchHooks and SortieServices
+ports (the names that the status line, the preflight, the CLI and tests use on the Agent are thin
 delegations: the sortie's to ``sortie_ctl``, ``view`` / ``wait_for`` / ``on_message`` / ... to ``telemetry``,
+``origin`` / ``ne_of`` / ``latlon_of`` / ... to ``frame``,
 ``command``, ``set_mode``, ``goto`` and ``safe`` to ``commands``); nothing is a mixin on the Agent's state any
 more. The capabilities'
 rules are unit-tested on an in-process fake autopilot (tests/agent/runtime/fakes.py). Supervised tasks:
@@ -76,10 +78,11 @@ from agent.core.scenario import generate_scenario
 from agent.core.step import graph_and_windows
 
 from agent.adapters.flight_log import FlightLog, _json_default  # noqa: F401  (re-exported)
-from agent.runtime.common import (EARTH_R_M, STREAMS_BY_AUTOPILOT, STREAMS_COMMON, CommandError,  # noqa: F401
-                                  FlightAnomaly, HandedOver, LinkLost, PilotTakeover, StopRequested,  # noqa: F401
-                                  VehicleRebooted, VehicleUnobserved, _finite)
-from agent.runtime.frame import initial_origin, start_node
+from agent.runtime.common import (STREAMS_BY_AUTOPILOT, STREAMS_COMMON, CommandError, FlightAnomaly,  # noqa: F401
+                                  HandedOver, LinkLost, PilotTakeover, StopRequested, VehicleRebooted,  # noqa: F401
+                                  VehicleUnobserved, _finite)
+from agent.runtime.frame import _radii_m  # noqa: F401  (re-exported)
+from agent.runtime.frame import MissionGeometry, initial_origin, start_node
 from agent.runtime.commands import VehicleCommands
 from agent.runtime.link import VehicleLink
 from agent.runtime.preflight import PreflightBlocked, launch_checks, scenario_mismatch
@@ -111,6 +114,11 @@ def _telemetry_attr(name: str) -> Any:
     calls it."""
     return property(lambda self: getattr(self.telemetry, name),
                     lambda self, value: setattr(self.telemetry, name, value))
+
+
+def _frame_attr(name: str) -> Any:
+    """The mission frame's (:class:`MissionGeometry`) ``name`` as the Agent's, read and written there."""
+    return property(lambda self: getattr(self.frame, name), lambda self, value: setattr(self.frame, name, value))
 
 
 def _run_attr(name: str) -> Any:
@@ -169,8 +177,12 @@ class Agent:
             failsafe_active=lambda: self._failsafe_active,
             airspeed_m_s=lambda: getattr(self.sortie_ctl, "model_airspeed_m_s",
                                          self.sortie_ctl.params.uav.airspeed_m_s))
+        # the mission frame (frame.py): the origin latched once at the depot, positions and nodes in it
+        frame = self.frame = MissionGeometry(tel, self.graph.ne_m, self.log, check=lambda: self._check(),
+                                             known=initial_origin(cfg.scenario.depot_lat_lon_deg,
+                                                                  flight_log or cfg.flight_log, int(sc.depot)))
         # the Commands port over the vehicle link (commands.py)
-        self.commands = VehicleCommands(self.vlink, tel, self.log, self, autopilot=tel.autopilot_name,
+        self.commands = VehicleCommands(self.vlink, tel, self.log, frame, autopilot=tel.autopilot_name,
                                         gate=lambda cmd, params, name: self.pilot_ctl.gate(cmd, params, name),
                                         cruise_alt_m=cfg.flight.cruise_alt_m,
                                         reposition_speed_m_s=lambda: self.reposition_speed_m_s(),
@@ -183,10 +195,10 @@ class Agent:
                                            watch=tel.watch)
         self.pilot_ctl = PilotControl(cfg.pilot, tel.autopilot_name, tel, self.log,
                                       failsafe_active=lambda: self._failsafe_active)
-        self.failsafe_ctl = Failsafe(cfg, tel, cmd, self.log, self.pilot_ctl.modes, self, self, self.counters)
+        self.failsafe_ctl = Failsafe(cfg, tel, cmd, self.log, self.pilot_ctl.modes, frame, self, self.counters)
         self.takeover_ctl = Takeover(cfg, tel, cmd, self.log, self.pilot_ctl.modes, self.failsafe_ctl, self)
-        self.launch_ctl = Launch(cfg, tel, cmd, self.log, self.failsafe_ctl, self, tel, self)
-        self.sortie_ctl = SortieEffects(cfg, params, tel, cmd, self.log, self, self.failsafe_ctl, self,
+        self.launch_ctl = Launch(cfg, tel, cmd, self.log, self.failsafe_ctl, frame, tel, self)
+        self.sortie_ctl = SortieEffects(cfg, params, tel, cmd, self.log, frame, self.failsafe_ctl, self,
                                         graph=self.graph, windows=self.windows, scenario=sc, uav_id=self.uav_id,
                                         planner=self.planner, counters=self.counters)
         self.sync_ctl = VehicleSync(cfg.link, tel, cmd, self.log, self.watchdog_ctl.streams, tel.watch)
@@ -194,21 +206,28 @@ class Agent:
                                     self.counters, stop_reason=lambda: self.stop_reason,
                                     set_left_unsafe=lambda why: setattr(self, "left_unsafe", why))
         self.wind_sources: list[str] = []              # named by the preflight (wind_source_check)
-        self.origin: tuple[float, float] | None = None   # the mission frame's origin (the depot): latched once
-        self._origin_known = initial_origin(cfg.scenario.depot_lat_lon_deg, flight_log or cfg.flight_log,
-                                            int(self.scenario.depot))
-        self.origin_from: str | None = None
         # what the other capabilities take of the vehicle's frames (after the telemetry has taken its part)
         tel.on_reboot.append(self.watchdog_ctl.forget)
         tel.subscribe("HEARTBEAT", lambda m: self.pilot_ctl.on_heartbeat(tel.view.custom_mode, tel.view.armed))
-        tel.subscribe("HOME_POSITION", lambda m: self._latch_origin("HOME_POSITION"))
+        tel.subscribe("HOME_POSITION", lambda m: self.frame.latch("HOME_POSITION"))
         tel.subscribe("COMMAND_ACK", lambda m: self.vlink.on_command_ack(m))     # the agent's own ACKs only
         # an RC override it did not command: a pilot takeover (pilot.py)
         tel.subscribe("RC_CHANNELS", lambda m: self.pilot_ctl.on_rc_channels(m))
         for t in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"):
             tel.subscribe(t, self._mission_in)
 
-    # ------------------------------------------------------------------ the telemetry (telemetry_ctl)
+    # ------------------------------------------------------------------ the mission frame (frame)
+    origin = _frame_attr("origin")
+    origin_from = _frame_attr("origin_from")
+    _origin_known = _frame_attr("known")
+    _latch_origin = _frame_attr("latch")
+    alt_ref_msl_m = _frame_attr("alt_ref_msl_m")
+    nearest_node = _frame_attr("nearest_node")
+    ne_of = _frame_attr("ne_of")
+    node_ne_m = _frame_attr("node_ne_m")
+    latlon_of = _frame_attr("latlon_of")
+
+    # ------------------------------------------------------------------ the telemetry (telemetry)
     view = _telemetry_attr("view")
     estimator = _telemetry_attr("estimator")   # fed by the telemetry; a fresh one after a reboot
     on_message = _telemetry_attr("on_message")
@@ -486,57 +505,6 @@ class Agent:
         self.pilot_ctl.check()
         if self.unobserved is not None and not self.pilot_ctl.phase:
             raise VehicleUnobserved(f"vehicle unobserved: {self.unobserved}")
-
-    # ------------------------------------------------------------------ geometry: one mission frame
-    def _latch_origin(self, why: str) -> None:
-        """The mission frame's origin is latched once: the depot, where the vehicle is (its first HOME_POSITION)
-        before the first arming. A later HOME_POSITION (PX4 moves home to every landing point, ArduCopter to
-        where it arms) never re-bases it: home is only an altitude reference."""
-        v = self.view
-        if self.origin is not None or v.home is None or v.home == (0.0, 0.0):   # (0, 0): no home yet
-            return
-        known = self._origin_known                 # declared, or an interrupted run's (agent/runtime/frame.py)
-        self.origin, self.origin_from = (known[:2], known[2]) if known is not None else (v.home, why)
-        self.log.write({"event": "mission_origin", "lat": self.origin[0], "lon": self.origin[1],
-                        "from": self.origin_from, "home": list(v.home), "armed": v.armed, "t_s": _finite(v.t_s, -1.0)})
-
-    def alt_ref_msl_m(self) -> float:
-        """AMSL of the ground the relative altitudes are counted from: HOME_POSITION.altitude (else the
-        position's alt - relative_alt)."""
-        v = self.view
-        if math.isfinite(v.home_alt_msl_m):
-            return v.home_alt_msl_m
-        return v.alt_msl_m - v.rel_alt_m
-
-    def nearest_node(self, lat: float, lon: float) -> tuple[int | None, float]:
-        """The mission node nearest to a position and its distance (m): where the vehicle really is."""
-        if self.origin is None or not (math.isfinite(lat) and math.isfinite(lon)):
-            return None, math.inf
-        here = self.ne_of(lat, lon)
-        d = [math.dist(here, p) for p in self.graph.ne_m]
-        k = min(range(len(d)), key=d.__getitem__)
-        return int(k), float(d[k])
-
-    def ne_of(self, lat: float, lon: float) -> tuple[float, float]:
-        self._need_home()
-        lat0, lon0 = self.origin or self.view.home
-        r_n, r_e = _radii_m(lat0)
-        return math.radians(lat - lat0) * r_n, math.radians(lon - lon0) * r_e
-
-    def _need_home(self) -> None:
-        if self.view.home is None:
-            self._check()       # after a reboot the home is unknown until re-synchronized
-            raise VehicleRebooted("no HOME_POSITION (vehicle not synchronized)")
-
-    def node_ne_m(self, node: int) -> tuple[float, float]:
-        n, e = self.graph.ne_m[int(node)]
-        return float(n), float(e)
-
-    def latlon_of(self, n: float, e: float) -> tuple[float, float]:
-        self._need_home()
-        lat0, lon0 = self.origin or self.view.home
-        r_n, r_e = _radii_m(lat0)
-        return lat0 + math.degrees(n / r_n), lon0 + math.degrees(e / r_e)
 
     # ------------------------------------------------------------------ commands out
     def _send(self, msg) -> bool:
@@ -903,15 +871,6 @@ class Agent:
             self._report(s, "aborted", "vehicle rebooted")
         self._sortie = s
         return self._result(s, customer, rebooted=True, landed_node=near[0])
-
-
-def _radii_m(lat_deg: float) -> tuple[float, float]:
-    """The local tangent plane's metres per radian north (WGS-84 meridian radius) and east (prime vertical x
-    cos lat) at ``lat_deg``: a sphere of EARTH_R_M is 0.17 % off north at 45 deg (2.5 m on 1.5 km), enough to
-    land a copter outside a 2 m landing spot."""
-    a, e2 = EARTH_R_M, 6.69437999014e-3
-    s2 = math.sin(math.radians(lat_deg)) ** 2
-    return a * (1.0 - e2) / (1.0 - e2 * s2) ** 1.5, a / math.sqrt(1.0 - e2 * s2) * math.cos(math.radians(lat_deg))
 
 
 def _label(exc: BaseException) -> str:

@@ -1,6 +1,6 @@
 """One mission frame across restarts: where the depot (the frame's origin) comes from, and where the vehicle is in it.
 
-The mission's north-east frame is centred on the depot and latched once (``Agent._latch_origin``). A first
+The mission's north-east frame is centred on the depot and latched once (:meth:`MissionGeometry.latch`). A first
 HOME_POSITION is the depot only when the vehicle boots there: PX4 moves home to every landing point, ArduCopter
 to where it arms, so an agent restarted after a landing at a truck stop would re-base the whole mission on the
 stop. The origin therefore comes, best first, from:
@@ -19,7 +19,11 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from pathlib import Path
+
+from agent.runtime.common import EARTH_R_M, VehicleRebooted, _finite
+from agent.runtime.ports import FlightLogPort, VehicleState
 
 # the messages whose time_boot_ms the agent's handlers clock themselves; every other message of the autopilot
 # with a time_boot_ms is clocked too: PX4 sends no GLOBAL_POSITION_INT or ATTITUDE for 35 s after a boot (its
@@ -98,3 +102,78 @@ def start_node(agent) -> int:
                                f"of the mission frame (origin from {getattr(agent, 'origin_from', None)}): set "
                                f"[scenario] depot_lat_lon_deg, or bring the vehicle to the depot or a truck stop")
     return node
+
+
+class MissionGeometry:
+    """The MissionFrame port: the mission's north-east frame, its origin latched once (:meth:`latch`, on every
+    HOME_POSITION: the module's rules), positions in it and its nodes. ``state``: the telemetry's view (home, the
+    position's altitudes); ``ne_m``: each node's (north, east) in m; ``known``: the origin known before any
+    HOME_POSITION (:func:`initial_origin`); ``check()``: raised when the home is unknown (after a reboot) before
+    :class:`VehicleRebooted`."""
+
+    def __init__(self, state: VehicleState, ne_m, log: FlightLogPort, check: Callable[[], None],
+                 known: tuple[float, float, str] | None):
+        self.state, self.ne_m, self.log, self.check, self.known = state, ne_m, log, check, known
+        self.origin: tuple[float, float] | None = None   # the frame's origin (the depot): latched once
+        self.origin_from: str | None = None
+
+    def latch(self, why: str) -> None:
+        """The mission frame's origin is latched once: the depot, where the vehicle is (its first HOME_POSITION)
+        before the first arming. A later HOME_POSITION (PX4 moves home to every landing point, ArduCopter to
+        where it arms) never re-bases it: home is only an altitude reference."""
+        v = self.state.view
+        if self.origin is not None or v.home is None or v.home == (0.0, 0.0):   # (0, 0): no home yet
+            return
+        known = self.known                 # declared, or an interrupted run's (initial_origin)
+        self.origin, self.origin_from = (known[:2], known[2]) if known is not None else (v.home, why)
+        self.log.write({"event": "mission_origin", "lat": self.origin[0], "lon": self.origin[1],
+                        "from": self.origin_from, "home": list(v.home), "armed": v.armed, "t_s": _finite(v.t_s, -1.0)})
+
+    def alt_ref_msl_m(self) -> float:
+        """AMSL of the ground the relative altitudes are counted from: HOME_POSITION.altitude (else the
+        position's alt - relative_alt)."""
+        v = self.state.view
+        if math.isfinite(v.home_alt_msl_m):
+            return v.home_alt_msl_m
+        return v.alt_msl_m - v.rel_alt_m
+
+    def nearest_node(self, lat: float, lon: float) -> tuple[int | None, float]:
+        """The mission node nearest to a position and its distance (m): where the vehicle really is."""
+        if self.origin is None or not (math.isfinite(lat) and math.isfinite(lon)):
+            return None, math.inf
+        here = self.ne_of(lat, lon)
+        d = [math.dist(here, p) for p in self.ne_m]
+        k = min(range(len(d)), key=d.__getitem__)
+        return int(k), float(d[k])
+
+    def ne_of(self, lat: float, lon: float) -> tuple[float, float]:
+        lat0, lon0 = self._reference()
+        r_n, r_e = _radii_m(lat0)
+        return math.radians(lat - lat0) * r_n, math.radians(lon - lon0) * r_e
+
+    def _reference(self) -> tuple[float, float]:
+        """The frame's origin, else home; no home (after a reboot, until re-synchronized): the check, then
+        :class:`VehicleRebooted`."""
+        home = self.state.view.home
+        if home is None:
+            self.check()
+            raise VehicleRebooted("no HOME_POSITION (vehicle not synchronized)")
+        return self.origin or home
+
+    def node_ne_m(self, node: int) -> tuple[float, float]:
+        n, e = self.ne_m[int(node)]
+        return float(n), float(e)
+
+    def latlon_of(self, n: float, e: float) -> tuple[float, float]:
+        lat0, lon0 = self._reference()
+        r_n, r_e = _radii_m(lat0)
+        return lat0 + math.degrees(n / r_n), lon0 + math.degrees(e / r_e)
+
+
+def _radii_m(lat_deg: float) -> tuple[float, float]:
+    """The local tangent plane's metres per radian north (WGS-84 meridian radius) and east (prime vertical x
+    cos lat) at ``lat_deg``: a sphere of EARTH_R_M is 0.17 % off north at 45 deg (2.5 m on 1.5 km), enough to
+    land a copter outside a 2 m landing spot."""
+    a, e2 = EARTH_R_M, 6.69437999014e-3
+    s2 = math.sin(math.radians(lat_deg)) ** 2
+    return a * (1.0 - e2) / (1.0 - e2 * s2) ** 1.5, a / math.sqrt(1.0 - e2 * s2) * math.cos(math.radians(lat_deg))

@@ -1,9 +1,17 @@
-"""Real pymavlink frames as the link delivers them (packed as the autopilot's system and component, decoded), for
-in-process tests of the telemetry and the connection; and a wind estimator that records its inputs."""
+"""For in-process tests of the telemetry and what is built on it: real pymavlink frames as the link delivers them
+(packed as the autopilot's system and component, decoded), a wind estimator that records its inputs, a clock the
+test sets, and a :class:`VehicleTelemetry` with its ports recorded (:func:`rig`)."""
 
 from __future__ import annotations
 
+import asyncio
+import types
+
 from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from agent.config import AgentConfig, LinkParams
+from agent.runtime.telemetry import RunState, VehicleTelemetry
+from tests.agent.runtime.fakes import ListLog
 
 ARDUPILOT, PX4 = mav.MAV_AUTOPILOT_ARDUPILOTMEGA, mav.MAV_AUTOPILOT_PX4
 ARMED = mav.MAV_MODE_FLAG_SAFETY_ARMED | mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
@@ -45,3 +53,38 @@ class SpyEstimator:
         if name in ("position", "attitude", "wind", "wind_cov"):
             return lambda *args, **kw: self.calls.append((name, args, kw))
         raise AttributeError(name)
+
+
+class ManualClock:
+    """The Clock port at a wall time the test sets."""
+
+    def __init__(self, t: float = 1000.0):
+        self.t = t
+
+    def monotonic(self) -> float:
+        return self.t
+
+    async def sleep(self, seconds: float) -> None:
+        self.t += seconds
+        await asyncio.sleep(0)
+
+
+def rig(clock=None, estimator=None, **link):
+    """A VehicleTelemetry over ``[link]`` overrides, with its ports recorded: frames sent, the log, the reboot
+    hook's calls, whether the failsafe runs, what ``check`` raises."""
+    cfg = AgentConfig(link=LinkParams(**link), flight_log="/dev/null")
+    r = types.SimpleNamespace(sent=[], log=ListLog(), run=RunState(), rebooted=0, failsafe=False, raise_=None,
+                              counters={"reboots": 0, "holds": 0})
+
+    def check():
+        if r.raise_ is not None:
+            raise r.raise_
+
+    def on_reboot():
+        r.rebooted += 1
+    est = estimator if estimator is not None else SpyEstimator()
+    r.tel = VehicleTelemetry(cfg.link, cfg.streams, r.run, r.log, est, r.counters, send=lambda m: r.sent.append(m) or True, check=check,
+                             failsafe_active=lambda: r.failsafe, airspeed_m_s=lambda: 10.0,
+                             clock=clock if clock is not None else ManualClock())
+    r.tel.on_reboot.append(on_reboot)
+    return r

@@ -13,7 +13,6 @@ import asyncio
 import math
 import struct
 import time
-import types
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -21,50 +20,15 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from agent.adapters import mavlink_events
 from agent.adapters.mavlink_link import MavlinkLink
 from agent.adapters.toml_config import load_model_params
-from agent.config import AgentConfig, LinkParams, estimator_params
+from agent.config import estimator_params
 from agent.core.estimation.estimator import WindEstimator
 from agent.runtime.common import LinkLost, StopRequested
 from agent.runtime.ports import WALL_CLOCK, AutopilotInfo, MessageIntake, Parameters, Telemetry
-from agent.runtime.telemetry import RunState, VehicleTelemetry
-from tests.agent.runtime.fakes import ListLog, VirtualClock
-from tests.agent.runtime.frames import ARDUPILOT, PX4, SpyEstimator, frame, heartbeat, home, position, system_time
+from tests.agent.runtime.fakes import VirtualClock
+from tests.agent.runtime.frames import (ARDUPILOT, PX4, ManualClock, SpyEstimator, frame, heartbeat, home, position,
+                                        rig, system_time)
 
 ADDR = ("127.0.0.1", 14555)
-
-
-class ManualClock:
-    """The Clock port at a wall time the test sets."""
-
-    def __init__(self, t: float = 1000.0):
-        self.t = t
-
-    def monotonic(self) -> float:
-        return self.t
-
-    async def sleep(self, seconds: float) -> None:
-        self.t += seconds
-        await asyncio.sleep(0)
-
-
-def rig(clock=None, estimator=None, **link):
-    """A VehicleTelemetry over ``[link]`` overrides, with its ports recorded: frames sent, the log, the reboot
-    hook's calls, whether the failsafe runs, what ``check`` raises."""
-    cfg = AgentConfig(link=LinkParams(**link), flight_log="/dev/null")
-    r = types.SimpleNamespace(sent=[], log=ListLog(), run=RunState(), rebooted=0, failsafe=False, raise_=None,
-                              counters={"reboots": 0, "holds": 0})
-
-    def check():
-        if r.raise_ is not None:
-            raise r.raise_
-
-    def on_reboot():
-        r.rebooted += 1
-    est = estimator if estimator is not None else SpyEstimator()
-    r.tel = VehicleTelemetry(cfg.link, cfg.streams, r.run, r.log, est, r.counters, send=lambda m: r.sent.append(m) or True, check=check,
-                             failsafe_active=lambda: r.failsafe, airspeed_m_s=lambda: 10.0,
-                             clock=clock if clock is not None else ManualClock())
-    r.tel.on_reboot.append(on_reboot)
-    return r
 
 
 def test_the_telemetry_implements_its_ports():
