@@ -377,7 +377,7 @@ class PilotFlow:
                 raise FlightAnomaly(f"battery empty resuming toward node {x}", land=True)
             if self.tel.view.t_s > t_end:
                 raise FlightAnomaly(f"resume to node {x} not done in {fp.sortie_timeout_s:.0f} s", land=True)
-            await self.services.hold_while_lost()
+            await self.tel.hold_while_lost()
             await self.sortie._perform(Goto(node=x, edge=via, timeout_s=fp.decision_period_s))
         self.sortie._goto_node = None
         self.sortie._resume_airborne = True

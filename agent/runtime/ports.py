@@ -243,9 +243,10 @@ class LaunchHooks(Protocol):
 class SortieServices(Protocol):
     """What the sortie's effects (:class:`~agent.runtime.sortie_host.SortieEffects`) use of the rest of the agent:
     the wind estimator and the fleet client (both may be replaced during a run), the battery pack read at
-    connection, the touchdown evidence, the position's wall time and whether the failsafe runs; the hold while the
-    link is lost, a fresh position, the route shown to the ground station, the launch, the one failsafe, the
-    return point, parameters and the autopilot's speed limit."""
+    connection, the touchdown evidence, the position's wall time and whether the failsafe runs; a position in the
+    mission frame, a fresh position, the route shown to the ground station, the launch, the one failsafe, the
+    return point, parameters and the autopilot's speed limit (the hold while the link is lost and the autopilot's
+    name are the telemetry's: the sortie's ``tel`` port)."""
 
     @property
     def estimator(self) -> Any: ...
@@ -264,10 +265,6 @@ class SortieServices(Protocol):
     def failsafe_active(self) -> bool: ...
 
     def ne_of(self, lat: float, lon: float) -> tuple[float, float]: ...
-
-    def autopilot_name(self) -> str: ...
-
-    async def hold_while_lost(self) -> None: ...
 
     async def wait_fresh(self, msg_ids: Any = (33,), what: str = "a fresh position") -> None: ...
 

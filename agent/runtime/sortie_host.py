@@ -11,6 +11,7 @@ import asyncio
 import dataclasses
 import math
 import time
+from typing import Protocol
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -26,7 +27,11 @@ from agent.core.explain import check_summary, decision_terms
 from agent.core.pipeline import (ESTIMATE_KEYS, decision_inputs, estimate_record, fleet_map, merge_observations,
                                  step_context)
 from agent.runtime.common import CommandError, FlightAnomaly, _finite
-from agent.runtime.ports import Commands, FlightLogPort, Ground, MissionFrame, SortieServices, Telemetry
+from agent.runtime.ports import AutopilotInfo, Commands, FlightLogPort, Ground, MissionFrame, SortieServices, Telemetry
+
+
+class SortieTelemetry(Telemetry, AutopilotInfo, Protocol):
+    """What the sortie reads of the telemetry: the view, the waits, the hold while lost, the autopilot's name."""
 
 
 class Diverted(Exception):
@@ -42,7 +47,7 @@ class SortieEffects:
     (the cruise speed and the speed as flown replace it); ``graph``, ``windows``, ``scenario``, ``uav_id``,
     ``planner`` and ``counters`` are the mission's data and the run's counters."""
 
-    def __init__(self, cfg, params, tel: Telemetry, cmd: Commands, log: FlightLogPort, frame: MissionFrame,
+    def __init__(self, cfg, params, tel: SortieTelemetry, cmd: Commands, log: FlightLogPort, frame: MissionFrame,
                  ground: Ground, host: SortieServices, *, graph, windows, scenario, uav_id: int, planner,
                  counters: dict):
         self.cfg, self.params, self.tel, self.cmd, self.log = cfg, params, tel, cmd, log
@@ -316,7 +321,7 @@ class SortieEffects:
         fp = self.cfg.flight
         v = self.view
         if isinstance(eff, Sense):
-            await self.host.hold_while_lost()
+            await self.tel.hold_while_lost()
             await self.host.wait_fresh()          # no decision on a stale position (agent.runtime.watchdog)
             self._decision_pos_wall = self.host.pos_wall()
             est, est_d = self._estimate(v.t_s)
@@ -430,7 +435,7 @@ class SortieEffects:
         copy (the planner and the sortie driver take it as data); every decision record carries it
         (``airspeed_m_s``) so ``ewr replay`` plans with the same speed."""
         v_model = self.model_airspeed_m_s = float(getattr(self, "model_airspeed_m_s", self.params.uav.airspeed_m_s))
-        name, scale = self.SPEED_PARAMS.get(self.host.autopilot_name(), (None, None))
+        name, scale = self.SPEED_PARAMS.get(self.tel.autopilot_name(), (None, None))
         reported = None
         if name is not None:
             got = (await self.host.read_params([name], self.cfg.link.stream_timeout_s)).get(name)
@@ -471,7 +476,7 @@ class SortieEffects:
         for, on every leg: entering Hold (the end of the takeoff, any mode change) resets a DO_CHANGE_SPEED to
         MPC_XY_CRUISE (Loiter::on_activation; flown on SITL: 4.75 m/s after DO_CHANGE_SPEED 12). ArduPilot
         keeps DO_CHANGE_SPEED across its GUIDED legs: -1."""
-        if self.host.autopilot_name() != "px4":
+        if self.tel.autopilot_name() != "px4":
             return -1.0
         return float(getattr(self, "model_airspeed_m_s", self.params.uav.airspeed_m_s))
 
@@ -618,7 +623,7 @@ class SortieEffects:
                     if self.view.t_s > t_end:
                         raise FlightAnomaly(f"divert to node {target} not done in {fp.sortie_timeout_s:.0f} s",
                                             land=True)
-                    await self.host.hold_while_lost()
+                    await self.tel.hold_while_lost()
                     await self._perform(Goto(node=node, edge=e if e is not None else edge,
                                              timeout_s=fp.decision_period_s))
             await self.hold_over(target)
