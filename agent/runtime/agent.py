@@ -219,8 +219,6 @@ class Agent:
     # ------------------------------------------------------------------ the mission frame (frame)
     origin = _frame_attr("origin")
     origin_from = _frame_attr("origin_from")
-    _origin_known = _frame_attr("known")
-    _latch_origin = _frame_attr("latch")
     alt_ref_msl_m = _frame_attr("alt_ref_msl_m")
     nearest_node = _frame_attr("nearest_node")
     ne_of = _frame_attr("ne_of")
@@ -231,17 +229,7 @@ class Agent:
     view = _telemetry_attr("view")
     estimator = _telemetry_attr("estimator")   # fed by the telemetry; a fresh one after a reboot
     on_message = _telemetry_attr("on_message")
-    _seen = _telemetry_attr("seen")
-    _last_ms = _telemetry_attr("last_ms")
-    _pos_wall = _telemetry_attr("pos_wall")
-    params_read = _telemetry_attr("params_read")
-    autopilot_says = _telemetry_attr("autopilot_says")
-    _clock = _telemetry_attr("clock_boot")
-    _reboot = _telemetry_attr("reboot")
-    _wind_plausible = _telemetry_attr("wind_plausible")
-    _on_event_msg = _telemetry_attr("_on_event_msg")
     _autopilot_said = _telemetry_attr("autopilot_said")
-    _on_param_value = _telemetry_attr("_on_param_value")
     reasons_since = _telemetry_attr("reasons_since")
     autopilot_name = _telemetry_attr("autopilot_name")
     read_params = _telemetry_attr("read_params")
@@ -306,7 +294,7 @@ class Agent:
 
     # SortieServices (what the sortie's effects use of the rest of the agent)
     def pos_wall(self) -> float:
-        return self._pos_wall
+        return self.telemetry.pos_wall
 
     def failsafe_active(self) -> bool:
         return self._failsafe_active
