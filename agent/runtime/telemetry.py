@@ -13,7 +13,8 @@ plausible). It implements the Telemetry, AutopilotInfo, MessageIntake and Parame
 What it shares with the rest of the run is explicit: a :class:`RunState` (the tick that wakes the waits, the stop
 request, the pending reboot and the re-synchronization), the ``check`` raised out of every wait (composed by the
 agent: stop, reboot, pilot, unobserved), whether the failsafe runs, and the frames it does not keep itself
-(COMMAND_ACK, RC_CHANNELS, MISSION_*), handed to whoever :meth:`~VehicleTelemetry.subscribe`\\ d to them.
+(COMMAND_ACK, RC_CHANNELS, MISSION_*) and those others act on too (HEARTBEAT, HOME_POSITION), handed to their
+subscribers (:meth:`~VehicleTelemetry.subscribe`) after the telemetry's own part.
 """
 
 from __future__ import annotations
@@ -94,7 +95,8 @@ class VehicleTelemetry:
     # ------------------------------------------------------------------ MessageIntake
     def subscribe(self, msg_type: str, fn: Callable[[Any], None]) -> None:
         """``fn(m)`` for every ``msg_type`` frame, after the telemetry has taken what it keeps of it (HEARTBEAT
-        and RC_CHANNELS: the vehicle's component only)."""
+        and RC_CHANNELS: the vehicle's component only; a frame the telemetry drops, out of order or of another
+        battery, is not handed on)."""
         self._subs.setdefault(msg_type, []).append(fn)
 
     def on_message(self, m) -> None:
