@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import itertools
 import os
 import signal
 import threading
@@ -33,7 +34,14 @@ OnRow = Callable[[dict], None]
 
 
 class LocalEngine:
-    """``--jobs 1``: trials in this process; ``--jobs J``: a pool of J forked processes."""
+    """``--jobs 1``: trials in this process; ``--jobs J``: a pool of J forked processes.
+
+    The pool is a :class:`concurrent.futures.ProcessPoolExecutor`, not ``multiprocessing.Pool``: when a run
+    fails, ``Pool.terminate()`` can deadlock for good (it kills the workers, then sends a sentinel through the
+    result queue, whose lock a killed worker may hold: python/cpython#96995; seen here in a clean-clone CI
+    run under load, the worker set-up failure test hung past its 120 s timeout). The executor's teardown
+    neither joins through that lock nor waits: the failure path cancels what is queued and kills the
+    workers. At most 2 J trials are in flight, so a failure stops the run early."""
 
     name = "local"
 
@@ -49,10 +57,12 @@ class LocalEngine:
         if self.jobs <= 1:
             _trial.init_context(ctx)
         else:
+            import concurrent.futures as cf
             import multiprocessing as mp
 
             mpc = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
-            self._pool = mpc.Pool(processes=self.jobs, initializer=_pool_init, initargs=(ctx,))
+            self._pool = cf.ProcessPoolExecutor(max_workers=self.jobs, mp_context=mpc, initializer=_pool_init,
+                                                initargs=(ctx,))
 
     def workers(self) -> int:
         return self.jobs
@@ -66,19 +76,39 @@ class LocalEngine:
             for s in specs:
                 on_row(_trial.run_trial(s))
             return
+        import concurrent.futures as cf
+
+        pool = self._pool
+        todo = iter(specs)
         try:
-            for row in self._pool.imap_unordered(_pool_trial, specs, chunksize=1):
-                on_row(row)
+            pending = {pool.submit(_pool_trial, s) for s in itertools.islice(todo, 2 * self.jobs)}
+            while pending:
+                done, pending = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
+                for f in done:
+                    on_row(f.result())                     # in completion order, as the rows arrive
+                    nxt = next(todo, None)
+                    if nxt is not None:
+                        pending.add(pool.submit(_pool_trial, nxt))
         except BaseException:
-            self._pool.terminate()
-            self._pool.join()
-            self._pool = None
+            self._abort()
             raise
+
+    def _abort(self) -> None:
+        """A failed run: drop what is queued and kill the workers (no join that could wait forever)."""
+        pool, self._pool = self._pool, None
+        if pool is None:
+            return
+        procs = list((getattr(pool, "_processes", None) or {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for p in procs:
+            if p.is_alive():
+                p.kill()
+        for p in procs:
+            p.join(timeout=5.0)
 
     def close(self) -> None:
         if self._pool is not None:
-            self._pool.close()
-            self._pool.join()
+            self._pool.shutdown(wait=True)
             self._pool = None
 
     def __enter__(self):
@@ -89,8 +119,8 @@ class LocalEngine:
 
 
 def _pool_init(ctx: WorkerContext) -> None:
-    """A pool worker's set-up; a failure is kept and raised by its first trial (multiprocessing would
-    otherwise replace the failed worker forever and the campaign would hang)."""
+    """A pool worker's set-up; a failure is kept and raised by its first trial, so the run fails with the
+    set-up's own error (an initializer that raises only marks the whole pool broken)."""
     try:
         _trial.init_context(ctx, in_pool=True)
     except Exception as exc:  # noqa: BLE001 - re-raised in the parent by _pool_trial
