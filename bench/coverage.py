@@ -75,7 +75,7 @@ C = {k: i for i, k in enumerate(COLS)}
 
 def fly(series, params, *, seed: int, duration_s: float, speedup: float, every_s: float, edges_per_eval: int,
         arrival_speed_m_s: float, structure, eps_per_km_m_s: float, turbulence: bool = True,
-        wind_map=None, at_arrivals: bool = False, felt_truth: bool = True) -> dict:
+        wind_map=None, at_arrivals: bool = False, felt_truth: bool = True, at_launch: bool = False) -> dict:
     """One flight (``wind_map``: configs/agent.toml [wind_map], the eps_W a decision uses); returns per-sample rows, columns :data:`COLS`: distance km, |error| m/s, radius linear,
     radius structure, eps_W, |W_hat|, then the decomposition ``--terms`` reports: the decision's variability
     radius, the structure function's spatial and age radii; the actual error split into the estimate against
@@ -83,7 +83,13 @@ def fly(series, params, *, seed: int, duration_s: float, speedup: float, every_s
     the felt window mean against the mean field along the same track (e_turb: turbulence left in the mean),
     that track mean against the field at the UAV now (e_track), the edge's mean now against the UAV's point
     (e_space) and the edge's mean at its flight time against now (e_age); the measured spread radius, the
-    felt wind's spread radius about the mean field (at the claim), the edge length and the true speed."""
+    felt wind's spread radius about the mean field (at the claim), the edge length and the true speed.
+
+    ``at_launch``: the launch decision instead (the first of every sortie, where EWR decides the whole
+    route on the least data): the UAV starts on the ground, climbs to the cruise height, hovers, and is
+    evaluated once, at the first moment its estimate carries the window mean at that height (the agent's
+    ``[flight] measure_before_launch``: :func:`agent.core.pipeline.window_mean_measured`); one row block
+    per flight (``duration_s`` bounds the hover)."""
     from collections import deque
 
     from sim_bridge.vehicle.physics import Command, vehicle_from_config
@@ -91,7 +97,8 @@ def fly(series, params, *, seed: int, duration_s: float, speedup: float, every_s
     from sim_bridge.wind.field import TrueWindField
 
     from agent.core.estimation.estimator import WindEstimator
-    from agent.core.pipeline import WindMapParams, decision_mean, decision_track_km, estimate_record
+    from agent.core.pipeline import (WindMapParams, decision_mean, decision_track_km, estimate_record,
+                                     window_mean_measured)
 
     wind_map = WindMapParams() if wind_map is None else wind_map
     cfg = sim_config(turbulence, 0.0)
@@ -101,9 +108,10 @@ def fly(series, params, *, seed: int, duration_s: float, speedup: float, every_s
     ss = np.random.SeedSequence(seed).spawn(6)
     field = TrueWindField(series, cfg.wind_field, rng=np.random.default_rng(ss[0]))
     turb = field.turbulence(np.random.default_rng(ss[1]))
-    veh = vehicle_from_config(cfg, np.random.default_rng(ss[2]), start_alt_m=ALT_M)
+    veh = vehicle_from_config(cfg, np.random.default_rng(ss[2]), start_alt_m=0.0 if at_launch else ALT_M)
     tel = TelemetrySynth(cfg.telemetry, np.random.default_rng(ss[3]), cells=cfg.battery.cells)
-    cmds = [Command(target_ne_m=w, target_alt_m=ALT_M) for w in waypoints(np.random.default_rng(ss[4]))]
+    cmds = ([Command(target_alt_m=ALT_M)] if at_launch else
+            [Command(target_ne_m=w, target_alt_m=ALT_M) for w in waypoints(np.random.default_rng(ss[4]))])
     erng = np.random.default_rng(ss[5])
     trng = np.random.default_rng([seed, 99])      # the turbulence each edge's flight will meet
     from agent.adapters.toml_config import load_model_params
@@ -121,7 +129,7 @@ def fly(series, params, *, seed: int, duration_s: float, speedup: float, every_s
     for i in range(1, int(round(duration_s / DT_S)) + 1):
         w = turb.sample_neu(s.n_m, s.e_m, s.alt_m, s.t_s + DT_S, s.airspeed_m_s, DT_S)
         s = veh.step(cmds[k], w, DT_S)
-        if i % per_s == 0:
+        if i % per_s == 0 and not (at_launch and s.alt_m < ALT_M - 1.0):     # (a launch: at height only)
             hist.append((s.t_s, w[0], w[1], *field.mean_at(s.n_m, s.e_m, ALT_M, s.t_s)))
             while hist and hist[0][0] < s.t_s - win_s:
                 hist.popleft()
@@ -130,12 +138,17 @@ def fly(series, params, *, seed: int, duration_s: float, speedup: float, every_s
         for r in recs:
             est.feed(r, 1)
         arrived = s.arrived
-        if arrived:
+        if arrived and not at_launch:
             k = (k + 1) % len(cmds)
-        if (not arrived) if at_arrivals else (i % every):
+        if at_launch:
+            if s.alt_m < ALT_M - 1.0 or i % per_s:
+                continue    # climbing; then once per second, as the launch hover looks
+        elif (not arrived) if at_arrivals else (i % every):
             continue        # a decision: every `every` s, or (at_arrivals) where the agent decides, at a node
         e = est.estimate(s.t_s)
         if not e.converged:
+            continue
+        if at_launch and not window_mean_measured(estimate_record(e, s.t_s)):
             continue
         a, b, d_km = _edges(erng, (s.n_m, s.e_m), edges_per_eval)
         t_fly = s.t_s + d_km * 1000.0 / arrival_speed_m_s
@@ -173,6 +186,8 @@ def fly(series, params, *, seed: int, duration_s: float, speedup: float, every_s
             np.hypot(now[:, 0] - un, now[:, 1] - ue), np.hypot(truth[:, 0] - now[:, 0], truth[:, 1] - now[:, 1]),
             col(e.variability_m_s), col(felt_spread), ln, col(math.hypot(un, ue)), r_et,
             np.hypot(resid[:, 0], resid[:, 1]), err_mean], axis=1))
+        if at_launch:
+            break           # one launch decision per flight
     return {"rows": np.concatenate(out) if out else np.empty((0, len(COLS)))}
 
 
@@ -418,7 +433,7 @@ def regime_items(regime: str) -> list[tuple[object, bool]]:
 def regime_coverage(regime: str, params, model_params, *, flights: int, flight_s: float, every_s: float,
                     edges: int, arrival_speed_m_s: float, structure, fleet: int, seed: int,
                     fleet_params=None, publish_s: float = 2.0, cluster_m: float = 500.0, wind_map=None,
-                    at_arrivals: bool = False) -> dict:
+                    at_arrivals: bool = False, at_launch: bool = False) -> dict:
     """One regime's row: single-UAV (the agent's structure ball) and, with ``fleet`` >= 2, fleet-map coverage,
     near and far, over ``flights`` seeded flights spread over the regime's series."""
     items = regime_items(regime)
@@ -428,7 +443,8 @@ def regime_coverage(regime: str, params, model_params, *, flights: int, flight_s
         s = seed + 1000 * j + 17
         single.append(fly(series, params, seed=s, duration_s=flight_s, speedup=1.0, every_s=every_s,
                           edges_per_eval=edges, arrival_speed_m_s=arrival_speed_m_s, structure=structure,
-                          eps_per_km_m_s=0.6, turbulence=turb, wind_map=wind_map, at_arrivals=at_arrivals)["rows"])
+                          eps_per_km_m_s=0.6, turbulence=turb, wind_map=wind_map, at_arrivals=at_arrivals,
+                          at_launch=at_launch)["rows"])
         if fleet >= 2:
             flt.append(fly_fleet(series, params, model_params, seed=s, n_uavs=fleet, cluster_m=cluster_m,
                                  duration_s=flight_s, speedup=1.0, every_s=every_s, publish_s=publish_s,
@@ -546,7 +562,7 @@ def _main_regimes(args, params, structure) -> int:
                             every_s=args.every, edges=args.edges, arrival_speed_m_s=args.arrival_speed,
                             structure=structure, fleet=args.fleet, seed=args.seed,
                             fleet_params=load_fleet_wind_params(), publish_s=args.publish, cluster_m=args.cluster_m,
-                            wind_map=args.wind_map, at_arrivals=args.at_arrivals)
+                            wind_map=args.wind_map, at_arrivals=args.at_arrivals, at_launch=args.at_launch)
         rows.append(r)
 
         def pct(k):
@@ -594,6 +610,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--at-arrivals", action="store_true",
                     help="single UAV: evaluate where the agent decides, at each waypoint arrival (the UAV "
                          "decelerating at a node), instead of every --every s of cruise")
+    ap.add_argument("--at-launch", action="store_true",
+                    help="--regimes: evaluate the launch decision instead (climb, hover until the window mean is "
+                         "measured, one evaluation per flight: --flights launches; --flight-s bounds the hover)")
     ap.add_argument("--terms", action="store_true",
                     help="--regimes: per regime and near/far, each radius term's mean and the 95th percentile of "
                          "each part of the actual error (estimate vs the field at the UAV, vs the felt window "
