@@ -316,12 +316,14 @@ class WindEstimator:
         self._w0 = self._w1 = 0.0
         self._v0 = self._v1 = 0.0
         self._cww, self._cwv, self._cvv = s2, 0.0, V_VAR_HI
+        # (W, v) estimates' sensitivity to the autopilot reports' constant bias b: their error is this x b
+        self._bw = self._bv = 0.0
         self._v_ok = False                     # velocity channel (drag model) initialized
         self._tf: float | None = None          # filter time
         self._t_acc: float | None = None       # newest accepted measurement time
         self._n_acc = 0
         self._n_rej_run = 0
-        self._var_hist: collections.deque = collections.deque()   # (t, W_n, W_e, alt, dr_n, dr_e, air_n, air_e) of accepted estimates
+        self._var_hist: collections.deque = collections.deque()   # (t, W_n, W_e, alt, dr_n, dr_e, air_n, air_e, bias sensitivity) of accepted estimates
         self._dr = (-math.inf, 0.0, 0.0)       # (t, n, e): the track dead-reckoned from the ground velocity, m
         self._air = (0.0, 0.0)                 # (n, e): the same track through the air mass (ground velocity less wind), m
         self._last_acc = dict.fromkeys(SOURCES, -math.inf)
@@ -458,6 +460,7 @@ class WindEstimator:
             fm2 = (fn * fn + fe * fe) / (G * G)
             a, b, g, qww, qwv, qvv = drag_transition(k, dt, q, dp.accel_noise_m2_s3,
                                                      self._f_var * (1.0 + fm2) ** 2 / n)
+            self._bv = a * self._bv + b * self._bw
             if self._kf is None:
                 self._v0 = a * self._v0 + b * self._w0 + g * fn
                 self._v1 = a * self._v1 + b * self._w1 + g * fe
@@ -484,7 +487,8 @@ class WindEstimator:
         h = self._var_hist
         fp = self.params.filter
         if not h or t_m >= h[-1][0] + fp.variability_sample_s:
-            h.append((t_m, self._w0, self._w1, self._alt[1], self._dr[1], self._dr[2], self._air[0], self._air[1]))
+            h.append((t_m, self._w0, self._w1, self._alt[1], self._dr[1], self._dr[2], self._air[0], self._air[1],
+                      self._bw))
             while h and h[0][0] < t_m - fp.variability_window_s:
                 h.popleft()
         self.accepted[src] += 1
@@ -505,6 +509,7 @@ class WindEstimator:
         if not self._v_ok:                       # (re)start the velocity channel from this sample
             self._v0, self._v1 = zn, ze
             self._cwv, self._cvv = 0.0, r
+            self._bv = 0.0
             self._v_ok = True
             att = self._att
             while att and att[0][0] <= t:
@@ -518,11 +523,14 @@ class WindEstimator:
                 self.resets += 1                 # the drag channel diverged: restart it and the wind variance
                 self._v0, self._v1 = zn, ze
                 self._cww, self._cwv, self._cvv = self.params.filter.initial_sigma_m_s ** 2, 0.0, r
+                self._bv = 0.0
                 self._n_acc = 0
                 self._n_rej_run = 0
                 self._snap = (math.nan, 0.0, 0.0)   # the jump is not an increment of the wind
                 return RESET
             return GATED
+        self._bw -= kw * self._bv                # y = z - v: z carries no report bias
+        self._bv -= kv * self._bv
         if self._kf is None:
             self._w0 += kw * yn
             self._w1 += kw * ye
@@ -560,6 +568,7 @@ class WindEstimator:
                 self.resets += 1                 # nothing agreed with the filter for a while: restart the wind
                 self._w0, self._w1 = zn, ze
                 self._cww, self._cwv = r, 0.0
+                self._bw = 1.0
                 self._clamp()
                 self._n_acc = 0
                 self._n_rej_run = 0
@@ -567,6 +576,10 @@ class WindEstimator:
                 self._accept(src, t_m)
                 return RESET
             return GATED
+        y_b = 1.0 - self._bw                     # y = z - W: z = W + b
+        self._bw += kw * y_b
+        if self._v_ok:
+            self._bv += kv * y_b
         if self._kf is None:
             self._w0 += kw * yn
             self._w1 += kw * ye
@@ -919,47 +932,58 @@ class WindEstimator:
         recent = fp.source_recent_s
         srcs = tuple(s for s in SOURCES if t_s - self._last_acc[s] <= recent)
         conv = self._n_acc >= fp.converged_min_updates and eps <= fp.converged_max_eps_m_s
-        var, mn, me, mvar, span, off = self._variability(t_s, eps)
+        var, mn, me, mvar, span, off, bw, g = self._variability(t_s, eps)
         meps = math.nan
         if span == span:   # the window mean's own estimator error (its random part averaged, the rest not)
+            # the filter's error averages over the window as the slower of its own correlation (tau_f = P / q)
+            # and the turbulence it lags behind (the window's correlation g in the air mass: a hover's samples
+            # all see one gust, so its tracking error does not average either)
             tau_f = c_rand / q if q > 0.0 else span
-            cm = c_rand * min(1.0, 2.0 * tau_f / span) + (c - c_rand)
-            if "wind" in srcs or "wind_cov" in srcs:   # the autopilot's bias: the same in every report
-                cm += self.params.wind_report.bias_sigma_m_s ** 2
+            cm = c_rand * min(1.0, max(2.0 * tau_f / span, g)) + (c - c_rand)
+            # the autopilot reports' bias, the same in every report, in the share the estimates carry of it
+            # (about 1 from the reports alone; less where the drag channel also measures the wind)
+            cm += (bw * self.params.wind_report.bias_sigma_m_s) ** 2
             meps = math.sqrt(self._chi2_out * (self._lo if cm < self._lo else cm))
         return WindEstimate(t_s, self._w0, self._w1, c, 0.0, c, eps, tau, srcs, conv, self._n_acc,
                             self._dis_on, self.disagreements, var, mn, me, mvar, meps, off)
 
-    def _variability(self, t_s: float, eps: float) -> tuple[float, float, float, float, float, float]:
-        """(r, mean_n, mean_e, r_mean, span, offset_m) of the accepted estimates of the last
+    def _variability(self, t_s: float, eps: float) -> tuple[float, float, float, float, float, float, float, float]:
+        """(r, mean_n, mean_e, r_mean, span, offset_m, bias share, g) of the accepted estimates of the last
         ``variability_window_s`` before t_s taken within ``variability_alt_band_m`` of the current height (a
         climb's lower, slower wind is not the wind up here): r = sqrt(chi2_2(confidence) s^2), s^2 their
         per-axis variance estimated from the spread about their mean, corrected for the samples' correlation,
         s^2 = ss / (2 k (1 - g)) (:meth:`_mean_correlation`; eps_W with fewer than the minimum samples); their
         mean and the radius of the turbulence left in it, r sqrt(g), the span (s) and the
         distance from the UAV to where the mean was measured (the centroid of the samples' track, dead-
-        reckoned from the ground velocity, m); NaN without ``window_mean_output`` or the samples."""
+        reckoned from the ground velocity, m) and the samples' mean sensitivity to the autopilot reports' bias
+        (the window mean's error is this x the bias) and g (:meth:`_mean_correlation`); NaN without
+        ``window_mean_output`` or the samples."""
         fp = self.params.filter
         alt = self._alt[1]
         band = fp.variability_alt_band_m
         pts = [p for p in self._var_hist if t_s - fp.variability_window_s <= p[0] <= t_s
                and not (math.isfinite(alt) and math.isfinite(p[3]) and abs(p[3] - alt) > band)]
+        if fp.variability_settle_s > 0.0:
+            # the last sample outside the band (the climb into it): the estimates lag the wind change for a while
+            t_out = max((p[0] for p in self._var_hist if p[0] <= t_s and math.isfinite(alt) and math.isfinite(p[3])
+                         and abs(p[3] - alt) > band), default=-math.inf)
+            pts = [p for p in pts if p[0] >= t_out + fp.variability_settle_s]
         k = len(pts)
         nan = math.nan
         if k < fp.variability_min_samples:
             # no mean at this height yet (a launch): the latest estimate, eps_W standing in for the spread (the
             # whole window's spread, climb included, covers the launch error less: 90.7 % against 94.2 %)
-            return eps, nan, nan, nan, nan, nan
+            return eps, nan, nan, nan, nan, nan, nan, nan
         mn = sum(p[1] for p in pts) / k
         me = sum(p[2] for p in pts) / k
         ss = sum((p[1] - mn) ** 2 + (p[2] - me) ** 2 for p in pts)
         g = self._mean_correlation(pts)
         r = math.sqrt(self._chi2_out * ss / (2.0 * k * max(1.0 - g, MIN_DECORRELATION)))
         if not fp.window_mean_output:
-            return r, nan, nan, nan, nan, nan
+            return r, nan, nan, nan, nan, nan, nan, nan
         span = max(pts[-1][0] - pts[0][0], fp.variability_sample_s)     # the time the mean averages over
         off = math.hypot(self._dr[1] - sum(p[4] for p in pts) / k, self._dr[2] - sum(p[5] for p in pts) / k)
-        return r, mn, me, r * math.sqrt(g), span, off
+        return r, mn, me, r * math.sqrt(g), span, off, sum(p[8] for p in pts) / k, g
 
     def _mean_correlation(self, pts: list) -> float:
         """g = var(window mean) / sigma^2 = (1/k^2) sum_ij rho_ij of the window's samples, a the samples' positions

@@ -72,6 +72,8 @@ class FilterParams:
     variability_sample_s: float = 1.0
     variability_min_samples: int = 8
     variability_alt_band_m: float = 5.0       # only samples within this of the current height (a climb is not the cruise wind)
+    variability_settle_s: float = 10.0        # ... and taken at least this long after the UAV entered that band (the
+                                              # estimates still lag the climb's wind change: a launch transient)
     # the estimate of the MEAN wind (which an edge's energy follows; WindEstimate.mean_*): the mean of those
     # window samples, not the latest one (which follows the turbulence), with the radius of the turbulence
     # left in it, the spread's radius x sqrt(g), g the window samples' mean correlation in the air mass (the
@@ -105,6 +107,7 @@ class FilterParams:
         check_finite_range("variability_window_s", self.variability_window_s, 0.0, 1e5, lo_open=True)
         check_finite_range("variability_sample_s", self.variability_sample_s, 0.0, self.variability_window_s)
         check_finite_range("variability_alt_band_m", self.variability_alt_band_m, 0.0, 10000.0, lo_open=True)
+        check_finite_range("variability_settle_s", self.variability_settle_s, 0.0, self.variability_window_s)
         check(isinstance(self.variability_min_samples, int) and 2 <= self.variability_min_samples <= 100_000,
               "variability_min_samples", f"{self.variability_min_samples!r} must be an integer in [2, 100000]")
         check(isinstance(self.window_mean_output, bool), "window_mean_output",

@@ -110,7 +110,9 @@ def test_a_short_hover_window_in_correlated_gusts_is_corrected_for_its_correlati
     raw_rms = math.sqrt(np.mean(np.square(raw_sig)))
     # per-axis sigma 1 m/s, from 10 samples of the filter's (smoothed) estimates: corrected it is within 30 %
     assert 0.7 < rms < 1.3 and raw_rms < 0.6 * rms, (rms, raw_rms)
-    assert covered / runs >= 0.88 and raw_cov / runs < covered / runs - 0.1, (raw_cov / runs, covered / runs)
+    # (the window mean's estimator term averages no better than the turbulence the filter lags behind, so it
+    # is a larger, shared part of both radii: the two coverages differ by less than the radii do)
+    assert covered / runs >= 0.88 and raw_cov / runs < covered / runs - 0.04, (raw_cov / runs, covered / runs)
 
 
 def test_without_the_window_mean_a_decision_uses_the_latest_estimate():
@@ -143,16 +145,17 @@ def test_without_the_window_mean_a_decision_uses_the_latest_estimate():
 
 
 def test_the_window_means_own_estimator_error_is_the_filters_averaged_over_the_window():
-    """mean_eps_m_s: the filter's random-walk error averaged over the window (variance x 2 tau_f / span,
-    tau_f = P / q), smaller than eps_W in gusts, where the adapted process noise makes eps_W follow them; the
-    mean's actual distance from the wind the UAV felt over the window stays inside it."""
+    """mean_eps_m_s: the filter's random-walk error averaged over the window (variance x max(2 tau_f / span,
+    g), tau_f = P / q, g the window's correlation in the air mass: a filter lagging a turbulence correlated
+    over the window is off by the same amount all along it), smaller than eps_W in gusts, where the adapted
+    process noise makes eps_W follow them. A 60 s hover in 6 m/s sweeps 360 m of air (g ~ 0.5)."""
     for sigma in (0.0, 1.0):
         out = _fly(sigma, seed=4)
         e = out[-1]
         assert e.converged and math.isfinite(e.mean_eps_m_s)
         assert e.mean_eps_m_s <= e.eps_m_s + 1e-12
     gusty = _fly(1.0, seed=4)
-    assert np.median([e.mean_eps_m_s / e.eps_m_s for e in gusty[120:]]) < 0.6
+    assert 0.6 < np.median([e.mean_eps_m_s / e.eps_m_s for e in gusty[120:]]) < 0.8
     assert math.isnan(_fly(0.0, seconds=6)[-1].mean_eps_m_s)   # no window mean: none
 
 
@@ -175,12 +178,13 @@ def test_the_window_mean_keeps_a_systematic_error_unaveraged():
     assert wide.mean_eps_m_s ** 2 == pytest.approx(base.mean_eps_m_s ** 2 + est._chi2_out * 1.5 ** 2, rel=1e-9)
 
 
-def _climb_then_cruise(band_m: float, until_s: int) -> WindEstimator:
+def _climb_then_cruise(band_m: float, until_s: int, settle_s: float = 0.0) -> WindEstimator:
     """A climb from 5 to 30 m over 60 s in 3 m/s (6 m/s from 25 m up), then cruise at 30 m, 10 m/s east."""
     from dataclasses import replace
 
     p = EstimatorParams()
-    est = WindEstimator(replace(p, filter=replace(p.filter, variability_alt_band_m=band_m)))
+    est = WindEstimator(replace(p, filter=replace(p.filter, variability_alt_band_m=band_m,
+                                                  variability_settle_s=settle_s)))
     for k in range(1, until_s + 1):
         t = float(k)
         alt = 5.0 + 25.0 * k / 60.0 if k <= 60 else 30.0
@@ -203,3 +207,19 @@ def test_the_window_mean_is_of_the_current_height_and_knows_where_it_was_measure
     assert cruise.mean_east_m_s == pytest.approx(6.0, abs=0.1)
     # the window: the last 60 s flown at 10 m/s east, its centroid ~30 s = ~300 m behind
     assert cruise.mean_offset_m == pytest.approx(300.0, rel=0.05)
+
+
+def test_the_window_mean_waits_out_the_climbs_transient():
+    """[filter] variability_settle_s: samples taken within this of the climb into the height band (the last
+    sample outside it) are left out: the filter still lags the climb's wind change there. The launch's
+    window mean is then closer to the wind at height, and its span starts that much later."""
+    band = EstimatorParams().filter.variability_alt_band_m
+    at = 70.0
+    raw = _climb_then_cruise(band, int(at)).estimate(at)
+    settled = _climb_then_cruise(band, int(at), settle_s=10.0).estimate(at)
+    assert math.isfinite(settled.mean_east_m_s)
+    assert abs(settled.mean_east_m_s - 6.0) < 0.5 * abs(raw.mean_east_m_s - 6.0)
+    # the last sample below the band is at t = 47 s (alt 24.6 m): the settled window starts at 57 s or later
+    assert raw.mean_offset_m > settled.mean_offset_m
+    assert _climb_then_cruise(band, 150, settle_s=10.0).estimate(150.0).mean_east_m_s == pytest.approx(
+        _climb_then_cruise(band, 150).estimate(150.0).mean_east_m_s, abs=1e-12)   # a cruise window: no change
