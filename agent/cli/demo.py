@@ -450,7 +450,8 @@ def _figures(out: Path, sc, agents, wind_log: Path, seed: int) -> None:
     ax.set_ylabel("north (m)")
     ax.set_aspect("equal")
     ax.set_title("EWR demo: wind field, truck route, UAV tracks, return links (dotted)")
-    ax.legend(loc="upper left", fontsize=8)
+    if ax.get_legend_handles_labels()[0]:      # (a run with nothing labelled drawn: no legend, no warning)
+        ax.legend(loc="upper left", fontsize=8)
     fig.savefig(out / "map.png", dpi=110)
     plt.close(fig)
 
@@ -464,7 +465,8 @@ def _figures(out: Path, sc, agents, wind_log: Path, seed: int) -> None:
     ax.set_xlabel("vehicle time (s)")
     ax.set_ylabel("feasibility margin of the chosen edge (Wh)")
     ax.set_title("E_rem - E(e) - E_ret(u) - E_safe - dE_W at every en-route decision (a line per sortie)")
-    ax.legend()
+    if ax.get_legend_handles_labels()[0]:      # no en-route decision with a margin (every UAV refused at launch)
+        ax.legend()
     fig.savefig(out / "margins.png", dpi=110)
     plt.close(fig)
 
