@@ -72,7 +72,7 @@ class FilterParams:
     variability_sample_s: float = 1.0
     variability_min_samples: int = 8
     variability_alt_band_m: float = 5.0       # only samples within this of the current height (a climb is not the cruise wind)
-    variability_settle_s: float = 10.0        # ... and taken at least this long after the UAV entered that band (the
+    variability_settle_s: float = 0.0         # ... and taken at least this long after the UAV entered that band (the
                                               # estimates still lag the climb's wind change: a launch transient)
     # the estimate of the MEAN wind (which an edge's energy follows; WindEstimate.mean_*): the mean of those
     # window samples, not the latest one (which follows the turbulence), with the radius of the turbulence

@@ -44,7 +44,7 @@ def _consistent(r):
     assert set(r.refusal_checks) <= {"filter", "margin", "lookahead", "returning"}
 
 
-@pytest.mark.parametrize("seed, budget, key", [(11, 100.0, "retried_delivered"), (1, 100.0, "handed_delivered")])
+@pytest.mark.parametrize("seed, budget, key", [(11, 100.0, "retried_delivered"), (24, 100.0, "handed_delivered")])
 def test_recourse_delivers_refused_customers_on_paired_worlds(world, seed, budget, key):
     off, on = _pair(world, seed, budget)
     _consistent(off)
@@ -58,7 +58,7 @@ def test_recourse_delivers_refused_customers_on_paired_worlds(world, seed, budge
 
 
 def test_a_handed_back_delivery_makes_the_trial_a_success(world):
-    off, on = _pair(world, 1, 100.0)
+    off, on = _pair(world, 24, 100.0)
     assert off.outcome == "safe_abort" and on.outcome == "success"
     assert on.deliveries == on.assigned
 

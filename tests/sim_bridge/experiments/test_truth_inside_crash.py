@@ -12,14 +12,13 @@ pytestmark = needs_shared_wind   # the campaign replays the public wind logs of 
 
 
 def test_a_crash_on_an_edge_is_judged_against_that_edges_claim():
-    # a real campaign world (scalability, 75 customers, trial 2, the MSP storm log) where EWR loses a UAV on
-    # an edge whose true wind left its claim (earlier such worlds, now safe aborts: 50 customers trial 6 on
-    # GRB until the launch measured its variability first, 30 customers trial 0 on CLE until it waited out
-    # the climb)
+    # a real campaign world (scalability, 30 customers, trial 0, the CLE storm log) where EWR loses a UAV on
+    # an edge whose true wind left its claim (until the launch measured its variability first, scalability
+    # 50 customers trial 6 on the GRB log was such a world; it is now a safe abort)
     cfg = load_campaign_config(None)
     ctx = T.WorkerContext.load(cfg)
-    spec = next(s for s in trial_specs(cfg, ["scalability"]) if s.customers == 75 and s.trial == 2 and s.method == "EWR")
+    spec = next(s for s in trial_specs(cfg, ["scalability"]) if s.customers == 30 and s.trial == 0 and s.method == "EWR")
     r = T.run_trial(spec, ctx)
-    assert r["log_file"].startswith("iem_asos_MSP") and r["outcome"] == "return_failure"
+    assert r["log_file"].startswith("iem_asos_CLE") and r["outcome"] == "return_failure"
     assert r["edges_flown"] >= 1 and r["edges_outside"] >= 1
     assert r["truth_inside"] == 0
