@@ -90,7 +90,8 @@ def child_command(module: str, *args: str) -> list[str]:
 
 def _start_sim(sysid: int, speedup: float, wind_log: Path, seed: int, duration_s: float, profile: str = "ardupilot"):
     p = subprocess.Popen(child_command("sim_bridge", "--listen", "udp:127.0.0.1:0", "--speedup", str(speedup),
-                                       "--sysid", str(sysid), "--wind-log", str(wind_log), "--seed", str(seed),
+                                       "--sysid", str(sysid), "--wind-log", str(Path(wind_log).absolute()),
+                                       "--seed", str(seed),
                                        "--duration-s", str(duration_s), "--profile", profile),
                          cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                          start_new_session=True)  # its own group: a terminal's Ctrl-C reaches the demo, which stops it
@@ -125,8 +126,9 @@ def partial_dir(out: Path) -> Path:
 
 async def run_demo(*, out: Path = Path("out/demo"), **kw) -> dict:
     """:func:`fly_demo` into ``<out>.partial``; ``out`` is replaced only by a run that wrote its summary, so a
-    failed or interrupted run never deletes an earlier run's report (its own files stay in ``<out>.partial``)."""
-    out = Path(out)
+    failed or interrupted run never deletes an earlier run's report (its own files stay in ``<out>.partial``).
+    Paths are made absolute here: the simulators and agents run in the repository, not in the caller's folder."""
+    out = Path(out).absolute()
     part = partial_dir(out)
     if part.exists():
         _check_not_in_use(part / "ledger.sqlite")      # another demo is writing there right now

@@ -158,3 +158,20 @@ def test_a_failed_demo_keeps_the_earlier_report(tmp_path):
     assert (out / "summary.json").read_text() == '{"earlier": true}'
     assert (out / "flight_uav0.jsonl").exists()
     assert partial_dir(out).is_dir()
+
+
+def test_the_simulators_get_absolute_paths_when_the_demo_runs_in_another_folder(tmp_path, monkeypatch):
+    """The simulators run in the repository (cwd REPO_ROOT): a wind log or report folder given relative to
+    the caller's folder must reach them absolute (`ewr demo` outside the clone failed with 'ewr sim: error:
+    out/demo.partial/wind_synth_seed0.csv: no such file')."""
+    from agent.cli.demo import _start_sim, _stop
+    from sim_bridge.wind.synth import demo_wind_log
+
+    monkeypatch.chdir(tmp_path)
+    log = demo_wind_log(Path("out"), 0)
+    assert not log.is_absolute() and (tmp_path / log).exists()
+    p, port = _start_sim(1, 10.0, log, 0, 5.0)
+    try:
+        assert port > 0
+    finally:
+        _stop(p)
