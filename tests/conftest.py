@@ -71,8 +71,72 @@ def pytest_configure(config):
     import time
 
     t0 = time.perf_counter()
+    bytecode = _start_bytecode_pass(config)
     _compile_kernels()
     config._ewr_kernels_s = time.perf_counter() - t0
+    config._ewr_bytecode = _finish_bytecode_pass(bytecode)
+
+
+BYTECODE_PASS_TIMEOUT_S = 180.0
+
+
+def _stale_test_bytecode(config) -> bool:
+    """True when a test module under the rootdir has no assertion-rewritten bytecode newer than its source."""
+    try:
+        from _pytest.assertion.rewrite import PYC_TAIL
+    except ImportError:                       # another pytest: let the pass decide
+        return True
+    for src in Path(config.rootpath, "tests").rglob("*.py"):
+        pyc = src.parent / "__pycache__" / (src.name[:-3] + PYC_TAIL)
+        try:
+            if pyc.stat().st_mtime < src.stat().st_mtime:
+                return True
+        except OSError:
+            return True
+    return False
+
+
+def _start_bytecode_pass(config):
+    """Write the bytecode once, on the core the kernel compilation leaves idle, before the workers start.
+
+    Without it (a clean clone, or PYTHONDONTWRITEBYTECODE=1 as on this machine's CI, where a clean clone
+    never gets a .pyc) every worker rewrites and compiles all test modules at collection (about 15 s of
+    CPU each, 6 s with the bytecode) and every ``ewr agent`` / ``python -m sim_bridge`` subprocess compiles
+    the packages it imports. A ``pytest --collect-only`` of the same arguments writes pytest's
+    assertion-rewritten bytecode of the test modules and conftests, ``compileall`` that of the packages;
+    next to the numba cache files in the same ``__pycache__`` folders (git-ignored). Only a speed-up:
+    if it fails or is late, the workers compile as before."""
+    import os
+    import subprocess
+    import sys
+
+    if not _stale_test_bytecode(config):
+        return None
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    pkgs = [str(Path(config.rootpath, p)) for p in ("agent", "sim_bridge", "bench")]
+    code = ("import compileall, sys, pytest; "
+            f"[compileall.compile_dir(p, quiet=1) for p in {pkgs!r}]; "
+            "sys.exit(pytest.main(sys.argv[1:]))")
+    args = ["--collect-only", "-q", "-p", "no:cacheprovider", "-o", "addopts=", *config.args]
+    try:
+        return subprocess.Popen([sys.executable, "-c", code, *args], cwd=config.invocation_params.dir, env=env,
+                                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    except OSError:
+        return None
+
+
+def _finish_bytecode_pass(proc) -> str:
+    import subprocess
+
+    if proc is None:
+        return "up to date"
+    try:
+        proc.wait(timeout=BYTECODE_PASS_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+        return "timed out"
+    return "written" if proc.returncode == 0 else f"pass exited {proc.returncode}"
 
 
 def _compile_kernels() -> None:
@@ -121,4 +185,5 @@ def pytest_sessionfinish(session):
 
 def pytest_report_header(config):
     s = getattr(config, "_ewr_kernels_s", None)
-    return None if s is None else f"numba kernels compiled or loaded in the controller: {s:.1f} s"
+    return None if s is None else (f"numba kernels compiled or loaded in the controller: {s:.1f} s; "
+                                   f"bytecode {config._ewr_bytecode}")

@@ -7,6 +7,7 @@ dependency), so a cycle or an upward import fails here whatever the import order
 from __future__ import annotations
 
 import ast
+from functools import cache
 from pathlib import Path
 
 import networkx as nx
@@ -36,7 +37,10 @@ def _walk_runtime(tree):
         todo.extend(ast.iter_child_nodes(node))
 
 
+@cache
 def _imports() -> nx.DiGraph:
+    """The import graph of the packages, read once on first use (not at collection: every xdist worker
+    collects this file, one runs it)."""
     g = nx.DiGraph()
     mods = {_module_of(p): p for pkg in PACKAGES for p in (REPO / pkg).rglob("*.py")}
     for mod, path in mods.items():
@@ -67,16 +71,13 @@ def _imports() -> nx.DiGraph:
     return g
 
 
-GRAPH = _imports()
-
-
 def test_no_import_cycles():
-    cycles = list(nx.simple_cycles(GRAPH))
+    cycles = list(nx.simple_cycles(_imports()))
     assert not cycles, "import cycles: " + "; ".join(" -> ".join(c + [c[0]]) for c in cycles[:5])
 
 
 def _edges_from(prefix: str, to: tuple[str, ...]):
-    return sorted((a, b) for a, b in GRAPH.edges if a.startswith(prefix) and b.startswith(to))
+    return sorted((a, b) for a, b in _imports().edges if a.startswith(prefix) and b.startswith(to))
 
 
 def test_the_core_imports_nothing_above_it():
