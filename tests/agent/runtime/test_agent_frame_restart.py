@@ -23,7 +23,9 @@ from tests.sim_bridge.autopilot.test_mavlink_vehicle import SimThread, sim_confi
 
 
 def _agent(log_path, port, depot=()) -> Agent:
-    cfg = AgentConfig(link=LinkParams(heartbeat_timeout_s=2.0, stream_timeout_s=2.0),   # PX4: no WIND_COV yet
+    # PX4 sends no WIND_COV on the ground: each of the 4 connections waits twice stream_timeout_s for it (1 s of
+    # wall time is 120 s of vehicle time here; every other requested stream arrives within a vehicle second)
+    cfg = AgentConfig(link=LinkParams(heartbeat_timeout_s=2.0, stream_timeout_s=1.0),
                       scenario=ScenarioParams(depot_lat_lon_deg=depot),
                       flight_log=str(log_path))
     return Agent(cfg, load_model_params(), f"udpout:127.0.0.1:{port}")

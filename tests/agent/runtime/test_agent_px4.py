@@ -48,7 +48,10 @@ def fly(tmp_path, sorties: int, between=None, timeout_s: float = 240.0, battery=
     if setup_core is not None:
         setup_core(core)
     with SimThread(core) as sim:
-        cfg = AgentConfig(link=LinkParams(heartbeat_timeout_s=2.0), flight=FlightParams(converge_timeout_s=120.0),
+        # stream_timeout_s 1 s of wall time (60 s of vehicle time), not 3: PX4 sends no WIND_COV on the ground, so
+        # the agent waits for it twice before flying without it (the requested streams arrive within a vehicle second)
+        cfg = AgentConfig(link=LinkParams(heartbeat_timeout_s=2.0, stream_timeout_s=1.0),
+                          flight=FlightParams(converge_timeout_s=120.0),
                           scenario=ScenarioParams(max_sorties=sorties), flight_log=str(tmp_path / "flight.jsonl"),
                           **({"battery": battery} if battery is not None else {}))
         agent = Agent(cfg, load_model_params(), f"udpout:127.0.0.1:{sim.port}")

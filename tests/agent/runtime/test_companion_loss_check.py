@@ -121,9 +121,11 @@ def test_check_against_sim_bridge_px4(tmp_path, capsys):
     controller's silence: the line stays WARN and names why."""
     import struct
     land_bytes = struct.unpack("<f", struct.pack("<i", 3))[0]
+    cfg = tmp_path / "agent.toml"       # PX4 sends no WIND_COV on the ground: waited for twice 1 s, not 3 s
+    cfg.write_text("[link]\nstream_timeout_s = 1.0\n")
     with running_sim(duration_s=3600, speedup=40.0, extra=("--profile", "px4")) as port:
         echo = _param_set(port, {"NAV_DLL_ACT": (land_bytes, 6)})
-        p = _ewr_agent_here(capsys, port, tmp_path, "--check")
+        p = _ewr_agent_here(capsys, port, tmp_path, "--check", "--config", str(cfg))
     assert echo == {"NAV_DLL_ACT": land_bytes}
     row = _lines(p.stdout)["companion loss"]
     assert row[0] == "WARN" and "NAV_DLL_ACT = 3, COM_OBL_RC_ACT = 0, COM_OBC_LOSS_T = 20" in row[1], p.stdout

@@ -210,8 +210,10 @@ def test_the_battery_reading_on_the_recorded_arducopter_delivery():
 
 @pytest.mark.timeout(240)
 def test_check_on_px4_reads_bat1_capacity(tmp_path, capsys):
+    cfg = tmp_path / "agent.toml"       # PX4 sends no WIND_COV on the ground: waited for twice 1 s, not 3 s
+    cfg.write_text("[link]\nstream_timeout_s = 1.0\n")
     with running_sim(duration_s=3600, speedup=40.0, extra=("--profile", "px4")) as port:
-        p = _ewr_agent_here(capsys, port, tmp_path, "--check")
+        p = _ewr_agent_here(capsys, port, tmp_path, "--check", "--config", str(cfg))
     rows = _lines(p.stdout)
     # PX4's defaults estimate no wind (EKF2_DRAG_CTRL 0) and no drag channel is calibrated: blocked, never armed
     assert p.returncode == 4, p.stdout + p.stderr
