@@ -20,9 +20,15 @@ from tests.paths import wind_log
 
 WIND_LOG = "iem_asos_CLE_2010-10-23_28_storm.csv"   # the public storm log, read in place (skips when absent)
 _SERIES = None
+# past the boot of both profiles (ardupilot: EKF origin at 20 s, GPS used at 41 s; px4: a position at 34.6 s): a
+# vehicle that booted before the agent connected, for a test whose subject is not the boot (the boot is 2 s of
+# wall time at 20x, in which a flight test waits)
+BOOTED_S = 42.0
 
 
-def make_vehicle(*, profile: str = "ardupilot", speedup: float = 20.0, seed: int = 3, **kw):
+def make_vehicle(*, profile: str = "ardupilot", speedup: float = 20.0, seed: int = 3, preroll_s: float = 0.0, **kw):
+    """The in-process vehicle; ``preroll_s`` (``BOOTED_S``: past the boot) simulated at once before it serves,
+    what it sent meanwhile dropped: a vehicle that booted before the agent connected."""
     from sim_bridge.autopilot.vehicle import MavlinkVehicle
     from sim_bridge.params import load_sim_config
     from sim_bridge.wind.logs import read_wind_log
@@ -30,7 +36,10 @@ def make_vehicle(*, profile: str = "ardupilot", speedup: float = 20.0, seed: int
     global _SERIES
     if _SERIES is None:
         _SERIES = read_wind_log(wind_log(WIND_LOG))
-    return MavlinkVehicle(load_sim_config(), _SERIES, seed=seed, speedup=speedup, profile=profile, **kw)
+    core = MavlinkVehicle(load_sim_config(), _SERIES, seed=seed, speedup=speedup, profile=profile, **kw)
+    if preroll_s:
+        core.advance_sim(preroll_s)
+    return core
 
 
 class SimThread:

@@ -12,7 +12,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from agent.config import FailsafeParams, FlightParams, PilotParams
 from agent.runtime.pilot import MODE_SETS, ModeWatch
-from tests.agent.runtime.simthread import (TWO_LEGS, GroundStation, SimThread, agent_for, close, connected,
+from tests.agent.runtime.simthread import (BOOTED_S, TWO_LEGS, GroundStation, SimThread, agent_for, close, connected,
                                            make_vehicle)
 
 GUIDED, LOITER, RTL, LAND = 4, 5, 6, 9
@@ -60,7 +60,7 @@ def test_a_cancelled_failsafe_rtl_is_re_asserted_and_a_pilot_is_never_fought(tmp
     hovers): the agent re-asserts RTL within seconds (old code: waited for a touchdown that never came).
     Then a pilot selects LOITER: the agent sends nothing for as long as the pilot holds it; the pilot
     selects LAND and the vehicle comes down: the failsafe ends on the ground."""
-    core = make_vehicle(speedup=20.0)
+    core = make_vehicle(preroll_s=BOOTED_S, speedup=20.0)
 
     async def go(sim, gcs):
         agent = agent_for(sim.port, tmp_path, failsafe=FS, flight=FlightParams(rtl_timeout_s=60.0))
@@ -119,7 +119,7 @@ def test_a_pilot_takeover_mid_sortie_is_never_fought_and_the_hand_back_resumes_c
     read the hold as a headway fault. The pilot selects GUIDED: the agent re-plans from where the vehicle is,
     certifies, and resumes the delivery (old code: flew to a certified return target and landed, the parcel
     still on board); the run ends with the parcel delivered and the vehicle on the ground, disarmed."""
-    core = make_vehicle(speedup=40.0)
+    core = make_vehicle(preroll_s=BOOTED_S, speedup=40.0)
 
     async def go(sim, gcs):
         agent = agent_for(sim.port, tmp_path, failsafe=FS, flight=FlightParams(converge_timeout_s=120.0),
@@ -169,7 +169,7 @@ def test_a_pilot_takeover_mid_sortie_is_never_fought_and_the_hand_back_resumes_c
 
 @pytest.mark.timeout(200)
 def test_a_pilot_who_lands_and_disarms_ends_the_sortie_where_the_vehicle_is(tmp_path):
-    core = make_vehicle(speedup=40.0)
+    core = make_vehicle(preroll_s=BOOTED_S, speedup=40.0)
 
     async def go(sim, gcs):
         agent = agent_for(sim.port, tmp_path, failsafe=FS, flight=FlightParams(converge_timeout_s=120.0),
@@ -205,7 +205,7 @@ def test_a_pilot_who_lands_and_disarms_ends_the_sortie_where_the_vehicle_is(tmp_
 def test_a_pilot_keeping_control_past_the_timeout_ends_the_agents_part_cleanly(tmp_path):
     """The pilot holds LOITER and never hands back: after pilot_timeout_s the run ends (exit 6: the vehicle is
     the pilot's, airborne), the agent having sent nothing since the takeover."""
-    core = make_vehicle(speedup=40.0)
+    core = make_vehicle(preroll_s=BOOTED_S, speedup=40.0)
 
     async def go(sim, gcs):
         agent = agent_for(sim.port, tmp_path, failsafe=FS, flight=FlightParams(converge_timeout_s=120.0),
@@ -243,7 +243,7 @@ def test_a_hand_back_after_the_delivery_returns_to_a_certified_target(tmp_path):
     """The parcel is delivered; on a return leg a pilot selects LOITER, then GUIDED: nothing is left to
     resume, so the agent re-plans from where the vehicle is and flies to a certified return target (the
     'else return' of the hand-back), lands and disarms."""
-    core = make_vehicle(speedup=40.0)
+    core = make_vehicle(preroll_s=BOOTED_S, speedup=40.0)
 
     async def go(sim, gcs):
         agent = agent_for(sim.port, tmp_path, failsafe=FS, flight=FlightParams(converge_timeout_s=120.0),

@@ -22,7 +22,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from agent.config import FailsafeParams, FlightParams, PilotParams
 from agent.runtime.pilot import ModeWatch, RcWatch
-from tests.agent.runtime.simthread import GroundStation, SimThread, agent_for, make_vehicle
+from tests.agent.runtime.simthread import BOOTED_S, GroundStation, SimThread, agent_for, make_vehicle
 
 GUIDED, LOITER = 4, 5
 FS = FailsafeParams(touchdown_hold_s=1.0, auto_disarm_wait_s=0.5, reassert_period_s=1.0)
@@ -73,7 +73,7 @@ def test_rc_watch_judges_sticks_against_their_rest_and_needs_a_hold():
 def _fly_with_override(tmp_path, gcs_port_of, sim_port_for_agent=None, speedup=40.0):
     """A sortie; on a leg the ground station holds roll at 1700 us (overrides at 25 Hz wall, about 1.6 s of
     vehicle time apart at 40x, within RC_OVERRIDE_TIME) for 3.5 s wall, then stops: the override lapses."""
-    core = make_vehicle(speedup=speedup)
+    core = make_vehicle(preroll_s=BOOTED_S, speedup=speedup)
     out: dict = {}
 
     async def go(sim, gcs, agent_port):

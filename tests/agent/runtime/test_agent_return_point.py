@@ -14,8 +14,8 @@ import time
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from agent.config import FailsafeParams, FlightParams
-from tests.agent.runtime.simthread import GroundStation, SimThread, agent_for, close, connected, make_vehicle
+from agent.config import FailsafeParams, FlightParams, LinkParams
+from tests.agent.runtime.simthread import BOOTED_S, GroundStation, SimThread, agent_for, close, connected, make_vehicle
 
 FS = FailsafeParams(touchdown_hold_s=1.0, auto_disarm_wait_s=0.5)
 
@@ -30,10 +30,12 @@ async def _until(cond, timeout_s, what):
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize("profile", ["ardupilot", "px4"])
 def test_failsafe_rtl_sets_the_depot_as_home_and_books_the_real_landing(tmp_path, profile):
-    core = make_vehicle(profile=profile, speedup=40.0)
+    core = make_vehicle(preroll_s=BOOTED_S, profile=profile, speedup=40.0)
 
     async def go(sim, gcs):
-        agent = agent_for(sim.port, tmp_path, failsafe=FS, flight=FlightParams(rtl_timeout_s=90.0))
+        # stream_timeout_s 1 s (40 s of vehicle time), not 3: px4 sends no WIND_COV on the ground, waited for twice
+        agent = agent_for(sim.port, tmp_path, failsafe=FS, flight=FlightParams(rtl_timeout_s=90.0),
+                          link=LinkParams(heartbeat_timeout_s=2.0, command_timeout_s=0.5, stream_timeout_s=1.0))
         tasks = await connected(agent)
         try:
             await agent.launch(30.0)

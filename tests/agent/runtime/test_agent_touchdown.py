@@ -17,7 +17,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from agent.adapters.toml_config import REPO_ROOT
 from agent.config import FailsafeParams, LinkParams
-from tests.agent.runtime.simthread import SimThread, agent_for, close, connected, make_vehicle
+from tests.agent.runtime.simthread import BOOTED_S, SimThread, agent_for, close, connected, make_vehicle
 
 pytestmark = pytest.mark.timeout(90)
 
@@ -75,7 +75,7 @@ def test_a_forged_disarmed_heartbeat_never_ends_the_touchdown_wait_at_altitude(t
     """Flying at 30 m, the failsafe's RTL under way; a forged disarmed HEARTBEAT of the vehicle's ids is
     forwarded by the router 50 times a second. The wait ends only when the vehicle really is on the ground
     (old code: 'on_ground' at once, the copter still at altitude)."""
-    core = make_vehicle(speedup=20.0)
+    core = make_vehicle(preroll_s=BOOTED_S, speedup=20.0)
     forged = mav.MAVLink(None, srcSystem=1, srcComponent=1)
 
     async def go(sim):
@@ -116,7 +116,7 @@ def test_a_forged_disarmed_heartbeat_never_ends_the_touchdown_wait_at_altitude(t
 def test_the_failsafe_on_a_landed_armed_vehicle_disarms_and_never_commands_a_climb(tmp_path):
     """Armed on the ground in GUIDED (a refused sortie before takeoff): the failsafe must disarm it and send
     no RTL, takeoff or mode change (ArduCopter took off to 15 m on the old RTL)."""
-    core = make_vehicle(speedup=20.0)
+    core = make_vehicle(preroll_s=BOOTED_S, speedup=20.0)
     core._params["DISARM_DELAY"].value = 0.0          # it would never auto-disarm
 
     async def go(sim):

@@ -335,6 +335,17 @@ def test_cli_usage_errors(tmp_path):
     assert main(["--wind-log", str(tmp_path / "missing.csv"), "--duration-s", "1"]) == 2
 
 
+def test_preroll_is_the_boot_already_run_with_nothing_sent():
+    """What ``tests/agent/runtime/simthread.make_vehicle(preroll_s=...)`` relies on: ``advance_sim`` runs the boot
+    (the ardupilot profile uses GPS at 41 s) at once, and the first real tick goes on from there."""
+    core = MavlinkVehicle(sim_config(), wind_series(), seed=3, speedup=40.0)
+    assert core.advance_sim(42.0) and core.sim_time == pytest.approx(42.0)     # the boot's frames, dropped
+    assert core.state.t_s >= core.profile.position_ready_s
+    core.update(1000.0)                       # the first real tick goes on from there: no catch-up burst
+    core.update(1000.5)
+    assert core.sim_time == pytest.approx(42.0 + 0.5 * 40.0, abs=0.05)
+
+
 def test_load_signing_key_formats(tmp_path):
     hexf = tmp_path / "k.hex"
     hexf.write_text(KEY.hex() + "\n")
