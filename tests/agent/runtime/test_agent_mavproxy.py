@@ -18,7 +18,7 @@ import time
 import pytest
 
 from agent.config import FailsafeParams, FlightParams
-from tests.agent.runtime.simthread import GroundStation, SimThread, agent_for, close, connected, make_vehicle
+from tests.agent.runtime.simthread import BOOTED_S, GroundStation, SimThread, agent_for, close, connected, make_vehicle
 
 GUIDED, LOITER, RTL, LAND = 4, 5, 6, 9
 MAVPROXY = shutil.which("mavproxy.py")
@@ -42,7 +42,7 @@ async def _until(cond, timeout_s, what):
 
 
 def test_behind_mavproxy_a_failsafe_cancelled_by_the_ground_station_is_re_asserted_and_a_pilot_not_fought(tmp_path):
-    core = make_vehicle(speedup=10.0)
+    core = make_vehicle(preroll_s=BOOTED_S, speedup=10.0)
     fs = FailsafeParams(touchdown_hold_s=1.0, auto_disarm_wait_s=0.5, reassert_period_s=1.0)
     a_port, g_port = _free_udp_port(), _free_udp_port()
     with SimThread(core) as sim:

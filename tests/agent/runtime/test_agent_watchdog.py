@@ -14,7 +14,7 @@ import pytest
 from agent.runtime.common import VehicleUnobserved
 from agent.config import FailsafeParams, LinkParams, StreamWatchParams
 from agent.runtime.watchdog import StreamWatch
-from tests.agent.runtime.simthread import GroundStation, SimThread, agent_for, close, connected, make_vehicle
+from tests.agent.runtime.simthread import BOOTED_S, GroundStation, SimThread, agent_for, close, connected, make_vehicle
 
 FS = FailsafeParams(touchdown_hold_s=1.0, auto_disarm_wait_s=0.5)
 pytestmark = pytest.mark.timeout(90)
@@ -91,7 +91,7 @@ def test_a_stream_that_cannot_be_restored_leaves_the_vehicle_unobserved_and_the_
     armed bit (the stale position says nothing)."""
     from pymavlink.dialects.v20 import ardupilotmega as mav
 
-    core = make_vehicle(speedup=20.0)
+    core = make_vehicle(preroll_s=BOOTED_S, speedup=20.0)
     sp = StreamWatchParams(reassert_period_s=0.5, unobserved_s=2.0)
     orig = core._commands[mav.MAV_CMD_SET_MESSAGE_INTERVAL]
     locked = {"on": False}
