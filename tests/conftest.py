@@ -81,18 +81,26 @@ BYTECODE_PASS_TIMEOUT_S = 180.0
 
 
 def _stale_test_bytecode(config) -> bool:
-    """True when a test module under the rootdir has no assertion-rewritten bytecode newer than its source."""
+    """True when a module under the run's paths has no bytecode newer than its source (pytest's
+    assertion-rewritten one for test modules and conftests, the interpreter's for the others)."""
+    import importlib.util
+
     try:
         from _pytest.assertion.rewrite import PYC_TAIL
     except ImportError:                       # another pytest: let the pass decide
         return True
-    for src in Path(config.rootpath, "tests").rglob("*.py"):
-        pyc = src.parent / "__pycache__" / (src.name[:-3] + PYC_TAIL)
-        try:
-            if pyc.stat().st_mtime < src.stat().st_mtime:
+    for arg in config.args:
+        root = Path(config.invocation_params.dir, arg.split("::")[0])
+        for src in ([root] if root.is_file() else root.rglob("*.py")):
+            if src.name.startswith("test_") or src.name == "conftest.py":
+                pyc = src.parent / "__pycache__" / (src.name[:-3] + PYC_TAIL)
+            else:
+                pyc = Path(importlib.util.cache_from_source(str(src)))
+            try:
+                if pyc.stat().st_mtime < src.stat().st_mtime:
+                    return True
+            except (OSError, ValueError):
                 return True
-        except OSError:
-            return True
     return False
 
 
