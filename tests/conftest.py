@@ -80,6 +80,13 @@ def pytest_configure(config):
 BYTECODE_PASS_TIMEOUT_S = 180.0
 
 
+def _run_dir(config) -> Path:
+    """Where the run's paths are relative to: the rootdir for pyproject's testpaths, else the invocation dir."""
+    if config.args_source == pytest.Config.ArgsSource.TESTPATHS:
+        return Path(config.rootpath)
+    return Path(config.invocation_params.dir)
+
+
 def _stale_test_bytecode(config) -> bool:
     """True when a module under the run's paths has no bytecode newer than its source (pytest's
     assertion-rewritten one for test modules and conftests, the interpreter's for the others)."""
@@ -90,7 +97,7 @@ def _stale_test_bytecode(config) -> bool:
     except ImportError:                       # another pytest: let the pass decide
         return True
     for arg in config.args:
-        root = Path(config.invocation_params.dir, arg.split("::")[0])
+        root = _run_dir(config) / arg.split("::")[0]
         for src in ([root] if root.is_file() else root.rglob("*.py")):
             if src.name.startswith("test_") or src.name == "conftest.py":
                 pyc = src.parent / "__pycache__" / (src.name[:-3] + PYC_TAIL)
@@ -127,7 +134,7 @@ def _start_bytecode_pass(config):
             "sys.exit(pytest.main(sys.argv[1:]))")
     args = ["--collect-only", "-q", "-p", "no:cacheprovider", "-o", "addopts=", *config.args]
     try:
-        return subprocess.Popen([sys.executable, "-c", code, *args], cwd=config.invocation_params.dir, env=env,
+        return subprocess.Popen([sys.executable, "-c", code, *args], cwd=_run_dir(config), env=env,
                                 stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     except OSError:
         return None
