@@ -14,7 +14,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from agent.adapters.toml_config import load_model_params
-from agent.config import AgentConfig, LinkParams, ScenarioParams
+from agent.config import AgentConfig, FailsafeParams, LinkParams, ScenarioParams
 from agent.runtime.agent import Agent
 from agent.runtime.frame import last_run_origin, start_node
 from agent.runtime.preflight import PreflightBlocked
@@ -26,6 +26,7 @@ def _agent(log_path, port, depot=()) -> Agent:
     # PX4 sends no WIND_COV on the ground: each of the 4 connections waits twice stream_timeout_s for it (1 s of
     # wall time is 120 s of vehicle time here; every other requested stream arrives within a vehicle second)
     cfg = AgentConfig(link=LinkParams(heartbeat_timeout_s=2.0, stream_timeout_s=1.0),
+                      failsafe=FailsafeParams(touchdown_hold_s=1.0),    # 1 s, not 3: the landing, not its rule
                       scenario=ScenarioParams(depot_lat_lon_deg=depot),
                       flight_log=str(log_path))
     return Agent(cfg, load_model_params(), f"udpout:127.0.0.1:{port}")

@@ -17,7 +17,7 @@ import pytest
 
 from agent.adapters.toml_config import load_model_params
 from agent.runtime.agent import Agent
-from agent.config import AgentConfig, FlightParams, LinkParams, ScenarioParams
+from agent.config import AgentConfig, FailsafeParams, FlightParams, LinkParams, ScenarioParams
 from sim_bridge.autopilot.vehicle import MavlinkVehicle
 from tests.sim_bridge.autopilot.test_mavlink_vehicle import SimThread, sim_config, wind_series
 
@@ -52,6 +52,8 @@ def fly(tmp_path, sorties: int, between=None, timeout_s: float = 240.0, battery=
         # the agent waits for it twice before flying without it (the requested streams arrive within a vehicle second)
         cfg = AgentConfig(link=LinkParams(heartbeat_timeout_s=2.0, stream_timeout_s=1.0),
                           flight=FlightParams(converge_timeout_s=120.0),
+                          # touchdown evidence held 1 s of wall time, not 3 (the rule is test_agent_touchdown's)
+                          failsafe=FailsafeParams(touchdown_hold_s=1.0),
                           scenario=ScenarioParams(max_sorties=sorties), flight_log=str(tmp_path / "flight.jsonl"),
                           **({"battery": battery} if battery is not None else {}))
         agent = Agent(cfg, load_model_params(), f"udpout:127.0.0.1:{sim.port}")

@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from agent.adapters.toml_config import load_model_params
 from agent.runtime.agent import Agent
-from agent.config import AgentConfig, FlightParams, LinkParams, ScenarioParams
+from agent.config import AgentConfig, FailsafeParams, FlightParams, LinkParams, ScenarioParams
 from tests.agent.runtime.simproc import running_sim
 
 N_SPOOF = 750
@@ -24,6 +24,7 @@ N_SPOOF = 750
 
 async def _fly_and_spoof(tmp_path, port, link: LinkParams):
     cfg = AgentConfig(link=link, flight=FlightParams(converge_timeout_s=120.0),
+                      failsafe=FailsafeParams(touchdown_hold_s=1.0),   # 1 s, not 3: the landing, not its rule
                       scenario=ScenarioParams(max_sorties=1, customers=6, seed=4),   # 0.77 km out, not 2.6
                       flight_log=str(tmp_path / "flight.jsonl"))
     agent = Agent(cfg, load_model_params(), f"udpout:127.0.0.1:{port}")
