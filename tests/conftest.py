@@ -63,7 +63,8 @@ def pytest_configure(config):
     """With xdist workers (pyproject's ``-n 3``): compile the numba kernels once, in the controller, before
     the workers start. On a clean clone the on-disk cache is empty and every worker (and every ``ewr agent``
     subprocess started before a cache file exists) would compile the same kernels at once: about 24 s of CPU
-    each on this 2-core machine. The workers then load them from the cache (about a second)."""
+    each on this 2-core machine. The workers then load them from the cache (about a second). Meanwhile the
+    bytecode is written once (:func:`_start_bytecode_pass`)."""
     if hasattr(config, "workerinput") or not config.getoption("numprocesses", None):
         return
     if config.getoption("help", False) or config.getoption("version", False) or config.getoption("collectonly", False):
