@@ -27,19 +27,24 @@ from agent.runtime.link import UDP_RCVBUF_BYTES, VehicleLink, udp_kernel_drops
 BURST = 3000          # datagrams the vehicle sends ahead of its ACK while the agent is stalled (~2 s at 60x)
 
 
-class _Vehicle(threading.Thread):
-    """Answers the first COMMAND_LONG with BURST ATTITUDE frames and then its COMMAND_ACK; resends get nothing,
-    so the command succeeds only if that one ACK reaches the agent."""
+class _UdpVehicle(threading.Thread):
+    """A vehicle on a real loopback UDP socket (pymavlink frames both ways) that hands every COMMAND_LONG to
+    :meth:`on_command`; it stops when its socket is closed or idle for 10 s."""
 
-    def __init__(self):
-        super().__init__(daemon=True, name="stall-vehicle")
+    def __init__(self, name: str):
+        super().__init__(daemon=True, name=name)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
         self.sock.settimeout(10.0)
         self.port = self.sock.getsockname()[1]
         self.mav = mav.MAVLink(None, srcSystem=1, srcComponent=1)
-        self.sent = threading.Event()
-        self.requests = 0
+
+    def ack(self, m, addr, result: int) -> None:
+        a = mav.MAVLink_command_ack_message(m.command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent())
+        self.sock.sendto(a.pack(self.mav), addr)
+
+    def on_command(self, m, addr) -> None:
+        raise NotImplementedError
 
     def run(self) -> None:
         parser = mav.MAVLink(None)
@@ -47,30 +52,46 @@ class _Vehicle(threading.Thread):
             while True:
                 data, addr = self.sock.recvfrom(4096)
                 for m in parser.parse_buffer(data) or []:
-                    if m.get_type() != "COMMAND_LONG":
-                        continue
-                    self.requests += 1
-                    if self.requests > 1:
-                        continue
-                    for k in range(BURST):
-                        self.sock.sendto(mav.MAVLink_attitude_message(k, 0, 0, 0, 0, 0, 0).pack(self.mav), addr)
-                    ack = mav.MAVLink_command_ack_message(m.command, mav.MAV_RESULT_ACCEPTED, 0, 0,
-                                                          m.get_srcSystem(), m.get_srcComponent())
-                    self.sock.sendto(ack.pack(self.mav), addr)
-                    self.sent.set()
+                    if m.get_type() == "COMMAND_LONG":
+                        self.on_command(m, addr)
         except OSError:                      # closed, or the timeout: the test is over
             pass
 
 
-async def _command_behind_a_stall(vehicle: _Vehicle) -> tuple[int | None, dict, int]:
+async def _open_link(vehicle: _UdpVehicle, params: LinkParams, **kw) -> VehicleLink:
+    """The agent's link to ``vehicle``, its COMMAND_ACKs handed to the link as the Agent does."""
     vlink: VehicleLink | None = None
 
     def on_message(m):
         if m.get_type() == "COMMAND_ACK":
             vlink.on_command_ack(m)
 
-    vlink = VehicleLink(LinkParams(command_timeout_s=0.5, command_retries=3), send=lambda m: vlink.adapter.send(m))
+    vlink = VehicleLink(params, send=lambda m: vlink.adapter.send(m), **kw)
     await vlink.open(f"udpout:127.0.0.1:{vehicle.port}", on_message)
+    return vlink
+
+
+class _Vehicle(_UdpVehicle):
+    """Answers the first COMMAND_LONG with BURST ATTITUDE frames and then its COMMAND_ACK; resends get nothing,
+    so the command succeeds only if that one ACK reaches the agent."""
+
+    def __init__(self):
+        super().__init__("stall-vehicle")
+        self.sent = threading.Event()
+        self.requests = 0
+
+    def on_command(self, m, addr) -> None:
+        self.requests += 1
+        if self.requests > 1:
+            return
+        for k in range(BURST):
+            self.sock.sendto(mav.MAVLink_attitude_message(k, 0, 0, 0, 0, 0, 0).pack(self.mav), addr)
+        self.ack(m, addr, mav.MAV_RESULT_ACCEPTED)
+        self.sent.set()
+
+
+async def _command_behind_a_stall(vehicle: _Vehicle) -> tuple[int | None, dict, int]:
+    vlink = await _open_link(vehicle, LinkParams(command_timeout_s=0.5, command_retries=3))
     try:
         task = asyncio.ensure_future(vlink.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, (33, 100000, 0, 0, 0, 0, 0),
                                                    name="set_message_interval(33)"))
@@ -131,59 +152,36 @@ def test_the_link_reports_its_receive_buffer_and_the_kernels_drops():
     assert rep["udp_kernel_drops"] is None or rep["udp_kernel_drops"] == 0
 
 
-class _LateVehicle(threading.Thread):
+class _LateVehicle(_UdpVehicle):
     """A stalled autopilot: it answers the first request (SET_MESSAGE_INTERVAL of WIND, 168: refused, as PX4)
     only once the agent has resent it, the copies 0.3 s apart (its loop stalled again between them, as
     sim_bridge's did under load); everything after that at once (accepted)."""
 
     def __init__(self):
-        super().__init__(daemon=True, name="late-vehicle")
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(10.0)
-        self.port = self.sock.getsockname()[1]
-        self.mav = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+        super().__init__("late-vehicle")
         self.seen: list[int] = []          # param1 (the message id) of every COMMAND_LONG received
+        self._held: list | None = []
 
-    def _ack(self, m, addr) -> None:
-        result = mav.MAV_RESULT_FAILED if int(m.param1) == 168 else mav.MAV_RESULT_ACCEPTED
-        ack = mav.MAVLink_command_ack_message(m.command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent())
-        self.sock.sendto(ack.pack(self.mav), addr)
+    def _answer(self, m, addr) -> None:
+        self.ack(m, addr, mav.MAV_RESULT_FAILED if int(m.param1) == 168 else mav.MAV_RESULT_ACCEPTED)
 
-    def run(self) -> None:
-        parser, held = mav.MAVLink(None), []
-        try:
-            while True:
-                data, addr = self.sock.recvfrom(4096)
-                for m in parser.parse_buffer(data) or []:
-                    if m.get_type() != "COMMAND_LONG":
-                        continue
-                    self.seen.append(int(m.param1))
-                    if held is None:
-                        self._ack(m, addr)
-                        continue
-                    held.append(m)
-                    if len(held) == 2:           # the request and its resend, answered 0.3 s apart
-                        self._ack(held[0], addr)
-                        time.sleep(0.3)
-                        self._ack(held[1], addr)
-                        held = None
-        except OSError:
-            pass
+    def on_command(self, m, addr) -> None:
+        self.seen.append(int(m.param1))
+        if self._held is None:
+            self._answer(m, addr)
+            return
+        self._held.append(m)
+        if len(self._held) == 2:           # the request and its resend, answered 0.3 s apart
+            self._answer(self._held[0], addr)
+            time.sleep(0.3)
+            self._answer(self._held[1], addr)
+            self._held = None
 
 
 async def _two_requests(vehicle: _LateVehicle) -> tuple[object, object, dict]:
-    vlink: VehicleLink | None = None
-
-    def on_message(m):
-        if m.get_type() == "COMMAND_ACK":
-            vlink.on_command_ack(m)
-
     counters: dict = {}
     # (a 1 s timeout: the late answer comes 0.3 s after the first, well inside the wait for it even on a loaded host)
-    vlink = VehicleLink(LinkParams(command_timeout_s=1.0, command_retries=3), send=lambda m: vlink.adapter.send(m),
-                        counters=counters)
-    await vlink.open(f"udpout:127.0.0.1:{vehicle.port}", on_message)
+    vlink = await _open_link(vehicle, LinkParams(command_timeout_s=1.0, command_retries=3), counters=counters)
     out = []
     try:
         for msg_id in (168, 74):
